@@ -1,0 +1,5 @@
+"""Companion-computer guidance for UAV fleets.
+
+``companion.guidance`` is the pure numpy core (no I/O, no clock). The rest of the package wraps
+it: configuration schemas, frames, MAVLink links, vehicle sessions, the fleet service, the bus.
+"""

@@ -1,0 +1,161 @@
+"""Guidance parameters, with the paper's numbers as a named preset.
+
+Every number of the paper (K_r, K_v, Q_sink, Q_source, standoff radius, speed, turn-rate limit,
+spacing) is a field here. What each one *means in this implementation* is stated on the field:
+the paper gives only its numbers, so the readings follow docs/guidance-math.md section 2.7
+(the reading that reproduces the paper's "120 +- 20 degrees by 500 s").
+
+Units are in the names (SI; angles in radians). ``GuidanceParams`` is a frozen dataclass with
+no I/O: the user-facing schema that builds it (with readable errors) lives in
+``companion.config``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Literal
+
+SourceMode = Literal["paper", "safe"]
+PhaseLaw = Literal["auto", "ring", "chain"]
+
+
+@dataclass(frozen=True)
+class SeparationParams:
+    """Other fleet members as short-range potential-flow sources (off in the paper preset).
+
+    A member j at distance d pushes vehicle i away with speed
+    ``strength_m_s * radius_m / d`` along (p_i - p_j)/d, weighted by a cosine window that is 1
+    within ``window_on_m`` of the radius and 0 beyond ``window_off_m``.
+    """
+
+    enabled: bool = False
+    radius_m: float = 60.0
+    """Radius of the keep-out disc about each member (m)."""
+    strength_m_s: float = 20.4
+    """Source speed at ``radius_m`` (m/s)."""
+    window_on_m: float = 0.0
+    """Full weight up to this distance beyond ``radius_m`` (m)."""
+    window_off_m: float = 100.0
+    """No influence beyond this distance beyond ``radius_m`` (m)."""
+
+
+@dataclass(frozen=True)
+class GuidanceParams:
+    """Parameters of the combined guidance (guidance-math section 6).
+
+    Symbols in brackets are those of the maths notes and of the paper.
+    """
+
+    standoff_radius_m: float = 300.0
+    """[r_d] Loiter (standoff) circle radius about the target (m). Paper: 300 m."""
+    orbit_sense: int = 1
+    """[lambda] +1 counter-clockwise in ENU (seen from above), -1 clockwise."""
+    field_speed_m_s: float = 20.0
+    """[v0 = Q_sink] Speed of the Lyapunov field relative to the target (m/s); the paper's
+    Q_sink = 20 read as the magnitude of the field that replaces the sink, which is also its
+    commanded UAV speed of 20 m/s."""
+    airspeed_min_m_s: float = 10.0
+    """[v_min] Lower airspeed bound (m/s). Formulation A needs v0 - |v_t - W| >= v_min."""
+    airspeed_max_m_s: float = 30.0
+    """[v_max] Upper airspeed bound (m/s). Formulation A needs v0 + |v_t - W| <= v_max."""
+    turn_rate_max_rad_s: float = 0.2
+    """[omega_max] Heading-rate limit (rad/s). Paper: 0.2 rad/s."""
+    climb_rate_max_m_s: float = 5.0
+    """[hdot_max] Climb/sink-rate limit of the altitude channel (m/s); not in the paper."""
+    heading_gain_1_s: float = 20.0
+    """[K_psi = K_r] Proportional gain on heading error (1/s), added to the feed-forward and
+    saturated at omega_max. The paper's K_r = 20 read as this gain; it needs a guidance step
+    dt <= 0.05 s (Euler, K dt < 1). At a 10-20 Hz companion loop use about 1/s."""
+    altitude_gain_1_s: float = 0.5
+    """[K_h] Proportional gain of the altitude channel (1/s); not in the paper."""
+    phase_gain_1_s: float = 0.005
+    """[K_v] Phase-keeping gain (1/s): speed demand v_i = v0 + K_v r_d e_i, with e_i the phase
+    error in radians. Paper: 0.005; ring-law time constant 2/(3 K_v) = 133 s for 3 vehicles."""
+    phase_spacing_rad: float | None = None
+    """[Delta theta_d] Desired spacing between neighbours (rad). None = auto, 2 pi / (number of
+    live vehicles), so that the others re-space when one drops out. Paper: 120 degrees."""
+    phase_law: PhaseLaw = "auto"
+    """"ring" gap-balancing (even spacing, any n), "chain" leader-follower in vehicle order
+    (e_1 = 0, e_i = wrap(theta_{i-1} - theta_i - spacing)), or "auto": ring when the spacing
+    is 2 pi / n, chain otherwise (for example two vehicles at 90 degrees)."""
+    source_strength_m_s: float = 20.4
+    """[Q_source] Source speed at an obstacle's inflated boundary (m/s): a circle of inflated
+    radius a induces Q a / d at distance d from its centre. Paper: 20.4 (= 1.02 Q_sink)."""
+    source_mode: SourceMode = "paper"
+    """"paper": every obstacle uses Q_source. "safe": Q_j = safe_source_gain *
+    (max v_i + |v_t - V_oj| + |W|), which keeps the boundary impenetrable in the ground frame
+    for moving targets and obstacles (guidance-math 3.2), at the cost of larger detours."""
+    safe_source_gain: float = 1.02
+    """[k_Q] Multiplier of the closing speed in "safe" source mode."""
+    inflation_margin_m: float = 50.0
+    """[m] Obstacles are inflated by this margin (m); default 0.5 R_min = 0.5 v0/omega_max."""
+    window_on_m: float = 300.0
+    """[s_on] Full source weight within this distance of the inflated boundary (m); 3 R_min."""
+    window_off_m: float = 600.0
+    """[s_off] No source influence beyond this distance of the inflated boundary (m); 6 R_min.
+    Steps skip obstacles beyond it, which is what makes large scenes cheap."""
+    vortex_gain: float = 0.0
+    """[k_Gamma] Anti-stagnation vortex, as a fraction of Q_j at the inflated boundary; its
+    sense follows the obstacle-free demand and is latched while the obstacle is in the
+    window. 0 in the paper preset; 0.3-0.5 for robustness."""
+    stagnation_ratio: float = 0.05
+    """If |desired air velocity| < ratio * commanded airspeed, keep the previous desired
+    heading (stagnation guard, guidance-math 3.3.3)."""
+    target_guard_radius_m: float = 1.0
+    """Within this range of the target the field is undefined: keep the previous heading."""
+    feedforward: bool = True
+    """Add the desired-heading rate as feed-forward to the heading loop: analytic (eq. 1.7)
+    with no obstacle active, a wrap-aware finite difference otherwise."""
+    separation: SeparationParams = field(default_factory=SeparationParams)
+
+    def __post_init__(self) -> None:
+        problems: list[str] = []
+        if not self.standoff_radius_m > 0:
+            problems.append("standoff_radius_m must be > 0")
+        if self.orbit_sense not in (1, -1):
+            problems.append("orbit_sense must be +1 or -1")
+        if not 0 <= self.airspeed_min_m_s <= self.airspeed_max_m_s:
+            problems.append("need 0 <= airspeed_min_m_s <= airspeed_max_m_s")
+        if not self.field_speed_m_s > 0:
+            problems.append("field_speed_m_s must be > 0")
+        for name in ("turn_rate_max_rad_s", "climb_rate_max_m_s"):
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be > 0")
+        for name in ("heading_gain_1_s", "altitude_gain_1_s", "phase_gain_1_s",
+                     "source_strength_m_s", "safe_source_gain", "inflation_margin_m",
+                     "vortex_gain", "stagnation_ratio", "target_guard_radius_m"):
+            if not getattr(self, name) >= 0:
+                problems.append(f"{name} must be >= 0")
+        if not 0 <= self.window_on_m < self.window_off_m:
+            problems.append("need 0 <= window_on_m < window_off_m")
+        if self.phase_spacing_rad is not None and not 0 < self.phase_spacing_rad <= 2 * math.pi:
+            problems.append("phase_spacing_rad must be in (0, 2 pi] or None (auto)")
+        sep = self.separation
+        if not (sep.radius_m >= 0 and sep.strength_m_s >= 0
+                and 0 <= sep.window_on_m < sep.window_off_m):
+            problems.append("separation: need radius_m, strength_m_s >= 0 and "
+                            "0 <= window_on_m < window_off_m")
+        if problems:
+            raise ValueError("; ".join(problems))
+
+    def with_changes(self, **changes: object) -> GuidanceParams:
+        """A copy with some fields replaced (validated again)."""
+        return replace(self, **changes)  # type: ignore[arg-type]
+
+    @property
+    def min_turn_radius_m(self) -> float:
+        """R_min = v0 / omega_max (m): the scale of obstacle margins and windows."""
+        return self.field_speed_m_s / self.turn_rate_max_rad_s
+
+
+PAPER = GuidanceParams()
+"""The paper's numbers: r_d 300 m, v0 = Q_sink 20 m/s, omega_max 0.2 rad/s, K_r 20, K_v 0.005,
+Q_source 20.4, spacing auto (120 degrees for three), airspeed 10-30 m/s. For a guidance step of
+0.02 s (the simulator's default)."""
+
+COMPANION_20HZ = replace(PAPER, heading_gain_1_s=1.0)
+"""The paper's numbers for a 10-20 Hz companion loop: K_psi = 1/s with feed-forward
+(K_r = 20 needs dt <= 0.05 s; guidance-math 1.5)."""
+
+PRESETS: dict[str, GuidanceParams] = {"paper": PAPER, "companion-20hz": COMPANION_20HZ}

@@ -1,0 +1,115 @@
+"""Phase keeping: space the vehicles around the loiter circle by modulating their speed.
+
+References: Frew, Lawrence & Morris 2008 (two-vehicle speed law); docs/guidance-math.md 1.6.
+
+Phases theta_i = atan2(y_r, x_r) are measured about the target. They are mirrored by the orbit
+sense lambda (theta' = lambda theta) so that "ahead" always means "in the direction of travel".
+Speed law (angular-rate form, eq. 1.10)::
+
+    v_i = v0 + K_v r_d e_i
+
+Phase errors e_i (radians):
+
+* ring gap-balancing, even spacing 2 pi / n for any n (permutation invariant, continuous when
+  two vehicles swap order)::
+
+      e_i = 1/2 [ mod2pi(theta'_ahead - theta'_i) - mod2pi(theta'_i - theta'_behind) ]
+
+  linearised, e decays with rate 3 K_v / 2 for n = 3 (tau = 133 s at K_v = 0.005);
+* chain leader-follower in vehicle order, for spacings other than 2 pi / n (two vehicles at
+  90 degrees)::
+
+      e_1 = 0,   e_i = wrap(theta'_{i-1} - theta'_i - spacing)
+
+Only live vehicles take part: with spacing auto (2 pi / n_live) the rest re-space when one
+drops out.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.guidance.params import PhaseLaw
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+TWO_PI = 2.0 * math.pi
+
+
+def ring_phase_errors(phase_rad: FloatArray) -> FloatArray:
+    """Ring gap-balancing errors for phases already mirrored by the orbit sense."""
+    n = phase_rad.shape[0]
+    if n < 2:
+        return np.zeros(n)
+    order = np.argsort(phase_rad)
+    sorted_phase = phase_rad[order]
+    # Sorted differences plus the wrap-around gap: the gaps always sum to 2 pi, even when
+    # phases coincide (then the last vehicle sees the whole circle ahead and speeds up).
+    gap_ahead = np.empty(n)
+    gap_ahead[:-1] = np.diff(sorted_phase)
+    gap_ahead[-1] = sorted_phase[0] + TWO_PI - sorted_phase[-1]
+    gap_behind = np.roll(gap_ahead, 1)
+    errors = np.empty(n)
+    errors[order] = 0.5 * (gap_ahead - gap_behind)
+    return errors
+
+
+def chain_phase_errors(phase_rad: FloatArray, spacing_rad: float) -> FloatArray:
+    """Leader-follower errors in the given order, for phases mirrored by the orbit sense."""
+    n = phase_rad.shape[0]
+    errors = np.zeros(n)
+    if n >= 2:
+        diff = phase_rad[:-1] - phase_rad[1:] - spacing_rad
+        errors[1:] = np.arctan2(np.sin(diff), np.cos(diff))
+    return errors
+
+
+def resolve_spacing_rad(spacing_rad: float | None, live_count: int) -> float:
+    """The spacing in force: the configured one, or 2 pi / n_live for auto (None)."""
+    if spacing_rad is not None:
+        return spacing_rad
+    return TWO_PI / max(live_count, 1)
+
+
+def phase_errors(phase_rad: FloatArray, live: BoolArray, orbit_sense: int,
+                 spacing_rad: float | None, law: PhaseLaw) -> FloatArray:
+    """Phase error of every vehicle (0 for vehicles that are not live).
+
+    Args:
+        phase_rad: theta_i about the target (rad), shape (n,).
+        live: which vehicles take part, shape (n,).
+        orbit_sense: lambda, +1 counter-clockwise.
+        spacing_rad: desired neighbour spacing (rad), or None for 2 pi / n_live.
+        law: "ring", "chain" or "auto" (ring when the spacing is 2 pi / n_live).
+    """
+    errors = np.zeros(phase_rad.shape[0])
+    idx = np.flatnonzero(live)
+    n_live = idx.shape[0]
+    if n_live < 2:
+        return errors
+    spacing = resolve_spacing_rad(spacing_rad, n_live)
+    use_ring = law == "ring" or (law == "auto" and math.isclose(spacing * n_live, TWO_PI,
+                                                                 rel_tol=1e-6))
+    mirrored = orbit_sense * phase_rad[idx]
+    if use_ring:
+        errors[idx] = ring_phase_errors(mirrored)
+    else:
+        errors[idx] = chain_phase_errors(mirrored, spacing)
+    return errors
+
+
+def neighbour_gaps_rad(phase_rad: FloatArray) -> FloatArray:
+    """Gaps between neighbouring phases sorted around the circle (sum 2 pi; 2 pi / n if even).
+
+    The fleet metric of the architecture's metrics contract; for n = 1 it is [2 pi].
+    """
+    n = phase_rad.shape[0]
+    if n == 0:
+        return np.zeros(0)
+    s = np.sort(np.mod(phase_rad, TWO_PI))
+    gaps = np.diff(np.concatenate([s, s[:1] + TWO_PI]))
+    return gaps

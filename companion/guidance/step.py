@@ -1,0 +1,283 @@
+"""The combined guidance step, batched over vehicles: (state, inputs) -> (commands, state').
+
+Reference: docs/guidance-math.md section 6 (per-step algorithm), after Frew et al. 2008 (the
+Lyapunov field, formulation A: velocity addition) and Waydo & Murray 2003 (sources). Per
+vehicle i, with the target p_t, v_t, the wind W and phases theta_k of the live vehicles:
+
+1. z_r = p_i - p_t, r = |z_r|, theta_i = arg z_r (within the target guard: hold psi_d).
+2. Unit field f_hat (eq. 1.1).
+3. Phase keeping: v_i = clip(v0 + K_v r_d e_i, v_min, v_max) (ring or chain law).
+4. Obstacle-free demand: g0 = v_t + v_i f_hat, a0 = g0 - W, u1 = clip(|a0|, v_min, v_max).
+5. Sources: a = a0 + sum_j w_j Q_j S_j (+ vortex; + fleet members if enabled); inside an
+   inflated boundary, psi_d = the outward normal (emergency).
+6. psi_d = arg a (stagnation guard: hold psi_d when |a| < ratio u1).
+7. Feed-forward: eq. 1.7 with no obstacle active, else wrap(psi_d - psi_d_prev) / dt.
+8. u2 = sat(psi_dot_ff + K_psi wrap(psi_d - psi)), u3 = sat(K_h (h_d - h)).
+
+There is no Python loop over vehicles or obstacles; a vehicle's memory (previous desired
+heading, vortex latches) travels in ``GuidanceState``. The step has no clock: mission time and
+each vehicle's dt come in ``GuidanceInputs``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.guidance import lyapunov_field as lgvf
+from companion.guidance.obstacles import ObstacleSet, evaluate, window_weight
+from companion.guidance.params import GuidanceParams
+from companion.guidance.phase_keeping import phase_errors
+
+FloatArray = NDArray[np.float64]
+ComplexArray = NDArray[np.complex128]
+BoolArray = NDArray[np.bool_]
+Int8Array = NDArray[np.int8]
+
+
+@dataclass(frozen=True)
+class GuidanceInputs:
+    """What the guidance needs for one step of a fleet of n vehicles (ENU, SI units).
+
+    Attributes:
+        t_s: mission time (s); moves the obstacles.
+        position_m: (n, 2) vehicle positions x east, y north.
+        ground_velocity_m_s: (n, 2) vehicle ground velocities.
+        heading_rad: (n,) air-relative headings psi (from +x, CCW).
+        altitude_m: (n,) altitudes h.
+        altitude_target_m: (n,) each vehicle's own desired altitude.
+        dt_s: (n,) time since each vehicle's previous step, from its own timestamps
+            (<= 0 for a first step).
+        live: (n,) vehicles with fresh state; only these are guided and phase-spaced.
+        target_position_m: (2,) target position estimate.
+        target_velocity_m_s: (2,) target velocity estimate.
+        wind_m_s: (2,) wind (0 if unknown); ground velocity = air velocity + wind.
+    """
+
+    t_s: float
+    position_m: FloatArray
+    ground_velocity_m_s: FloatArray
+    heading_rad: FloatArray
+    altitude_m: FloatArray
+    altitude_target_m: FloatArray
+    dt_s: FloatArray
+    live: BoolArray
+    target_position_m: FloatArray
+    target_velocity_m_s: FloatArray
+    wind_m_s: FloatArray
+
+    @property
+    def count(self) -> int:
+        return int(self.heading_rad.shape[0])
+
+
+@dataclass(frozen=True)
+class GuidanceState:
+    """A fleet's guidance memory between steps."""
+
+    heading_demand_rad: FloatArray
+    """Previous desired heading psi_d per vehicle."""
+    has_heading_demand: BoolArray
+    vortex_sense: Int8Array
+    """(n, obstacles) latched vortex sense (+1/-1, 0 = unlatched)."""
+
+    @classmethod
+    def initial(cls, vehicles: int, obstacles: int) -> GuidanceState:
+        return cls(np.zeros(vehicles), np.zeros(vehicles, dtype=bool),
+                   np.zeros((vehicles, obstacles), dtype=np.int8))
+
+
+@dataclass(frozen=True)
+class GuidanceCommands:
+    """The step's output per vehicle (ENU, SI units). Every value is finite.
+
+    ``valid`` is False for vehicles that were not live or whose inputs were not finite; their
+    commands are placeholders that must not be sent.
+    """
+
+    valid: BoolArray
+    heading_rad: FloatArray
+    """Desired air-relative heading psi_d."""
+    airspeed_m_s: FloatArray
+    """Commanded airspeed u1, within [v_min, v_max]."""
+    turn_rate_rad_s: FloatArray
+    """Commanded heading rate u2, within +- omega_max."""
+    climb_rate_m_s: FloatArray
+    """Commanded climb rate u3, within +- hdot_max."""
+    ground_velocity_m_s: FloatArray
+    """(n, 2) desired ground velocity u1 (cos psi_d, sin psi_d) + W: the velocity setpoint."""
+    range_m: FloatArray
+    phase_rad: FloatArray
+    phase_error_rad: FloatArray
+    speed_demand_m_s: FloatArray
+    """v_i from phase keeping."""
+    emergency: BoolArray
+    """Inside an inflated obstacle boundary: steering out along the normal."""
+    stagnation: BoolArray
+    target_guard: BoolArray
+    obstacles_active: NDArray[np.intp]
+    """Number of obstacles with a non-zero window weight."""
+
+
+def _as_complex(xy: FloatArray) -> ComplexArray:
+    out: ComplexArray = xy[..., 0] + 1j * xy[..., 1]
+    return out
+
+
+def _wrap(angle: FloatArray) -> FloatArray:
+    out: FloatArray = np.arctan2(np.sin(angle), np.cos(angle))
+    return out
+
+
+def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: GuidanceState,
+                  inputs: GuidanceInputs) -> tuple[GuidanceCommands, GuidanceState]:
+    """One step of the combined guidance for every vehicle of the fleet."""
+    n = inputs.count
+    rd, lam = params.standoff_radius_m, params.orbit_sense
+    v_min, v_max = params.airspeed_min_m_s, params.airspeed_max_m_s
+    w_max = params.turn_rate_max_rad_s
+
+    # Inputs that are not finite make a vehicle invalid; sanitise so nothing NaN propagates.
+    vehicle_rows = np.column_stack([inputs.position_m, inputs.ground_velocity_m_s,
+                                    inputs.heading_rad, inputs.altitude_m,
+                                    inputs.altitude_target_m, inputs.dt_s])
+    finite_rows: BoolArray = np.asarray(np.isfinite(vehicle_rows).all(axis=1))
+    shared = np.concatenate([inputs.target_position_m, inputs.target_velocity_m_s,
+                             inputs.wind_m_s, [inputs.t_s]])
+    if not np.isfinite(shared).all():
+        finite_rows = np.zeros(n, dtype=bool)
+        shared = np.zeros_like(shared)
+    valid = inputs.live & finite_rows
+    rows = np.where(finite_rows[:, None], vehicle_rows, 0.0)
+    p = rows[:, 0] + 1j * rows[:, 1]
+    v_ground = rows[:, 2] + 1j * rows[:, 3]
+    psi, h, h_d, dt = rows[:, 4], rows[:, 5], rows[:, 6], rows[:, 7]
+    p_t = complex(shared[0], shared[1])
+    v_t = complex(shared[2], shared[3])
+    wind = complex(shared[4], shared[5])
+    t_s = float(shared[6])
+
+    # 1-2. Relative state and unit field.
+    z_r = p - p_t
+    r = np.abs(z_r)
+    theta = np.angle(z_r)
+    guard = r < params.target_guard_radius_m
+    f_hat = lgvf.unit_field(z_r, rd, lam)
+
+    # 3. Phase keeping among the valid vehicles.
+    e = phase_errors(theta, valid, lam, params.phase_spacing_rad, params.phase_law)
+    v_i = np.clip(params.field_speed_m_s + params.phase_gain_1_s * rd * e, v_min, v_max)
+
+    # 4. Obstacle-free demand (formulation A).
+    a0 = v_t + v_i * f_hat - wind
+    u1 = np.clip(np.abs(a0), v_min, v_max)
+
+    # 5. Obstacle sources.
+    a = a0
+    prev_psi_d = np.where(state.has_heading_demand, state.heading_demand_rad, psi)
+    emergency = np.zeros(n, dtype=bool)
+    escape = np.zeros(n, dtype=np.complex128)
+    active_count = np.zeros(n, dtype=np.intp)
+    vortex = state.vortex_sense
+    infl = evaluate(obstacles, p, valid, t_s, params.inflation_margin_m, params.window_off_m)
+    if infl.count:
+        vi, oj = infl.vehicle, infl.obstacle
+        w = window_weight(infl.clearance_m, params.window_on_m, params.window_off_m)
+        if params.source_mode == "paper":
+            q = np.full(infl.count, params.source_strength_m_s)
+        else:
+            closing = (float(np.max(v_i[valid], initial=params.field_speed_m_s))
+                       + np.abs(v_t - obstacles.velocity[oj]) + abs(wind))
+            q = params.safe_source_gain * closing
+        push = w * q * infl.source_per_q
+        if params.vortex_gain > 0:
+            vortex = vortex.copy()
+            tangent = 1j * infl.normal  # (-n_y, n_x)
+            in_window = w > 0
+            sense = vortex[vi, oj].astype(np.float64)
+            fresh = in_window & (sense == 0)
+            along = (a0[vi] * np.conj(tangent)).real
+            sense = np.where(fresh, np.where(along > 0, 1.0, np.where(along < 0, -1.0, lam)),
+                             sense)
+            sense = np.where(in_window, sense, 0.0)
+            vortex[vi, oj] = sense.astype(np.int8)
+            a_eq = obstacles.equivalent_radius_m[oj] + params.inflation_margin_m
+            decay = a_eq / (a_eq + np.maximum(infl.clearance_m, 0.0))
+            push = push + w * params.vortex_gain * q * decay * sense * tangent
+        a = a + np.bincount(vi, weights=push.real, minlength=n) \
+            + 1j * np.bincount(vi, weights=push.imag, minlength=n)
+        active_count = np.bincount(vi, weights=(w > 0).astype(np.float64),
+                                   minlength=n).astype(np.intp)
+        # Emergency: the deepest penetration per vehicle decides the escape direction.
+        k = np.flatnonzero(infl.clearance_m <= 0.0)
+        if k.size:
+            order = k[np.argsort(infl.clearance_m[k])[::-1]]  # deepest last wins below
+            escape[vi[order]] = infl.normal[order]
+            emergency[vi[k]] = True
+    if params.separation.enabled and n > 1:
+        a = a + _separation_push(params, p, valid)
+
+    # 6. Desired heading with the stagnation and target guards.
+    stagnation = np.abs(a) < params.stagnation_ratio * u1
+    psi_d = np.where(stagnation | guard, prev_psi_d, np.angle(a))
+    psi_d = np.where(emergency, np.angle(escape), psi_d)
+
+    # 7. Feed-forward.
+    if params.feedforward:
+        rel_v = v_ground - v_t
+        field_rate = lgvf.field_direction_rate_rad_s(z_r, rel_v, rd, lam)
+        analytic = lgvf.demand_heading_rate_rad_s(v_i, field_rate, a0, f_hat)
+        safe_dt = np.where(dt > 0, dt, 1.0)
+        finite_diff = np.where(state.has_heading_demand & (dt > 0),
+                               _wrap(psi_d - prev_psi_d) / safe_dt, 0.0)
+        ff = np.where(active_count > 0, finite_diff, analytic)
+        ff = np.where(emergency | stagnation | guard, 0.0, np.clip(ff, -w_max, w_max))
+    else:
+        ff = np.zeros(n)
+
+    # 8. Commands.
+    u2 = np.clip(ff + params.heading_gain_1_s * _wrap(psi_d - psi), -w_max, w_max)
+    u3 = np.clip(params.altitude_gain_1_s * (h_d - h), -params.climb_rate_max_m_s,
+                 params.climb_rate_max_m_s)
+    g = u1 * np.exp(1j * psi_d) + wind
+
+    zero = np.zeros(n)
+    commands = GuidanceCommands(
+        valid=valid,
+        heading_rad=np.where(valid, psi_d, psi),
+        airspeed_m_s=np.where(valid, u1, np.clip(zero, v_min, v_max)),
+        turn_rate_rad_s=np.where(valid, u2, zero),
+        climb_rate_m_s=np.where(valid, u3, zero),
+        ground_velocity_m_s=np.where(valid[:, None], np.column_stack([g.real, g.imag]), 0.0),
+        range_m=r,
+        phase_rad=theta,
+        phase_error_rad=e,
+        speed_demand_m_s=v_i,
+        emergency=emergency & valid,
+        stagnation=stagnation & valid,
+        target_guard=guard & valid,
+        obstacles_active=np.where(valid, active_count, 0),
+    )
+    new_state = GuidanceState(
+        heading_demand_rad=np.where(valid, psi_d, state.heading_demand_rad),
+        has_heading_demand=state.has_heading_demand | valid,
+        vortex_sense=vortex,
+    )
+    return commands, new_state
+
+
+def _separation_push(params: GuidanceParams, p: ComplexArray, valid: BoolArray) -> ComplexArray:
+    """Short-range sources on the other fleet members (dense pairs; small fleets)."""
+    sep = params.separation
+    rel = p[:, None] - p[None, :]
+    d = np.abs(rel)
+    pair = valid[:, None] & valid[None, :] & ~np.eye(p.shape[0], dtype=bool)
+    clearance = d - sep.radius_m
+    w = np.where(pair, window_weight(clearance, sep.window_on_m, sep.window_off_m), 0.0)
+    safe_d = np.where(d > 1e-9, d, 1.0)
+    n_hat = np.where(d > 1e-9, rel / safe_d, 0.0)
+    mag = sep.strength_m_s * sep.radius_m / np.maximum(d, sep.radius_m * 0.1 + 1e-9)
+    out: ComplexArray = (w * mag * n_hat).sum(axis=1)
+    return out

@@ -1,0 +1,41 @@
+"""`sim`: the simulator's command line. Each subcommand lives in its own module and registers
+itself here (``register(subparsers)``), so this file only lists them."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Sequence
+from importlib import import_module
+
+# module path -> registers one or more subcommands; imported lazily so that one broken optional
+# part does not take the others down.
+SUBCOMMAND_MODULES = (
+    "sim.scenario_cli",
+    "sim.stub.cli",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="sim", description=__doc__)
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in SUBCOMMAND_MODULES:
+        try:
+            module = import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name == name:  # not written yet
+                continue
+            raise
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    rc: int = args.run(args)
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
