@@ -20,7 +20,7 @@ Scalar = TypeVar("Scalar", float, NDArray[np.float64])
 
 
 def wrap_pi(angle_rad: Scalar) -> Scalar:
-    """Wrap an angle to (-pi, pi]."""
+    """Wrap an angle to [-pi, pi] (atan2 of sin and cos; -pi stays -pi)."""
     return np.arctan2(np.sin(angle_rad), np.cos(angle_rad))  # type: ignore[return-value]
 
 
@@ -35,12 +35,12 @@ def ned_to_enu(north_m: Scalar, east_m: Scalar, down_m: Scalar) -> tuple[Scalar,
 
 
 def heading_enu_to_yaw_ned(psi_rad: Scalar) -> Scalar:
-    """ENU heading (from +x/east, CCW) -> NED yaw (from north, CW), wrapped to (-pi, pi]."""
+    """ENU heading (from +x/east, CCW) -> NED yaw (from north, CW), wrapped to [-pi, pi]."""
     return wrap_pi(np.pi / 2 - psi_rad)
 
 
 def yaw_ned_to_heading_enu(yaw_rad: Scalar) -> Scalar:
-    """NED yaw (from north, CW) -> ENU heading (from +x/east, CCW), wrapped to (-pi, pi]."""
+    """NED yaw (from north, CW) -> ENU heading (from +x/east, CCW), wrapped to [-pi, pi]."""
     return wrap_pi(np.pi / 2 - yaw_rad)
 
 

@@ -21,51 +21,79 @@ FloatArray = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class AirframeLimits:
-    """Physical limits of a fixed-wing kinematic airframe (SI)."""
+    """Physical limits of a fixed-wing kinematic airframe (SI); scalars or per-vehicle arrays."""
 
-    airspeed_min_m_s: float = 10.0
-    airspeed_max_m_s: float = 30.0
-    turn_rate_max_rad_s: float = 0.2
-    climb_rate_max_m_s: float = 5.0
+    airspeed_min_m_s: float | FloatArray = 10.0
+    airspeed_max_m_s: float | FloatArray = 30.0
+    turn_rate_max_rad_s: float | FloatArray = 0.2
+    climb_rate_max_m_s: float | FloatArray = 5.0
+
+    @classmethod
+    def stacked(cls, limits: list[AirframeLimits]) -> AirframeLimits:
+        """Per-vehicle limits as arrays, so one clip serves a mixed fleet."""
+        return cls(*(np.array([getattr(lim, f) for lim in limits], dtype=float)
+                     for f in ("airspeed_min_m_s", "airspeed_max_m_s",
+                               "turn_rate_max_rad_s", "climb_rate_max_m_s")))
 
 
 @dataclass
 class UnicycleFleet:
-    """Mutable state of n unicycles (ENU). Arrays of shape (n,)."""
+    """Mutable state of n unicycles (ENU). ``position_m`` is (n, 2); the rest are (n,).
 
-    x_m: FloatArray
-    y_m: FloatArray
+    ``x_m`` and ``y_m`` are views of ``position_m``'s columns, and ``ground_velocity_m_s`` is
+    kept up to date by ``step``, so a caller can hand these arrays on without copying.
+    """
+
+    position_m: FloatArray
     h_m: FloatArray
     psi_rad: FloatArray
     airspeed_m_s: FloatArray
     turn_rate_rad_s: FloatArray
     climb_rate_m_s: FloatArray
+    ground_velocity_m_s: FloatArray
+
+    @property
+    def x_m(self) -> FloatArray:
+        return self.position_m[:, 0]
+
+    @property
+    def y_m(self) -> FloatArray:
+        return self.position_m[:, 1]
 
     @classmethod
     def at(cls, x_m: FloatArray, y_m: FloatArray, h_m: FloatArray, psi_rad: FloatArray,
-           airspeed_m_s: FloatArray) -> UnicycleFleet:
+           airspeed_m_s: FloatArray, wind_m_s: FloatArray | None = None) -> UnicycleFleet:
         n = len(x_m)
-        return cls(np.asarray(x_m, float).copy(), np.asarray(y_m, float).copy(),
-                   np.asarray(h_m, float).copy(), np.asarray(psi_rad, float).copy(),
-                   np.asarray(airspeed_m_s, float).copy(), np.zeros(n), np.zeros(n))
+        fleet = cls(np.column_stack([x_m, y_m]).astype(float), np.asarray(h_m, float).copy(),
+                    np.asarray(psi_rad, float).copy(), np.asarray(airspeed_m_s, float).copy(),
+                    np.zeros(n), np.zeros(n), np.zeros((n, 2)))
+        fleet._update_ground_velocity(np.zeros(2) if wind_m_s is None else wind_m_s)
+        return fleet
 
-    def ground_velocity(self, wind_m_s: FloatArray) -> FloatArray:
-        """(n, 2) ground velocity = air velocity + wind."""
-        return np.column_stack([self.airspeed_m_s * np.cos(self.psi_rad) + wind_m_s[0],
-                                self.airspeed_m_s * np.sin(self.psi_rad) + wind_m_s[1]])
+    def _update_ground_velocity(self, wind_m_s: FloatArray) -> None:
+        self.ground_velocity_m_s[:, 0] = self.airspeed_m_s * np.cos(self.psi_rad) + wind_m_s[0]
+        self.ground_velocity_m_s[:, 1] = self.airspeed_m_s * np.sin(self.psi_rad) + wind_m_s[1]
 
     def step(self, airspeed_cmd_m_s: FloatArray, turn_rate_cmd_rad_s: FloatArray,
              climb_rate_cmd_m_s: FloatArray, wind_m_s: FloatArray,
              limits: AirframeLimits, dt_s: float) -> None:
         """Advance every vehicle by dt with the commands clipped to the limits (Euler)."""
-        u1 = np.clip(airspeed_cmd_m_s, limits.airspeed_min_m_s, limits.airspeed_max_m_s)
-        u2 = np.clip(turn_rate_cmd_rad_s, -limits.turn_rate_max_rad_s, limits.turn_rate_max_rad_s)
-        u3 = np.clip(climb_rate_cmd_m_s, -limits.climb_rate_max_m_s, limits.climb_rate_max_m_s)
-        self.x_m += (u1 * np.cos(self.psi_rad) + wind_m_s[0]) * dt_s
-        self.y_m += (u1 * np.sin(self.psi_rad) + wind_m_s[1]) * dt_s
-        self.h_m += u3 * dt_s
-        psi = self.psi_rad + u2 * dt_s
-        self.psi_rad = np.arctan2(np.sin(psi), np.cos(psi))
+        # minimum/maximum rather than np.clip: this runs every step on tiny arrays.
+        u1 = np.minimum(np.maximum(airspeed_cmd_m_s, limits.airspeed_min_m_s),
+                        limits.airspeed_max_m_s)
+        u2 = np.minimum(np.maximum(turn_rate_cmd_rad_s, -limits.turn_rate_max_rad_s),
+                        limits.turn_rate_max_rad_s)
+        u3 = np.minimum(np.maximum(climb_rate_cmd_m_s, -limits.climb_rate_max_m_s),
+                        limits.climb_rate_max_m_s)
         self.airspeed_m_s = u1
+        self._update_ground_velocity(wind_m_s)
+        self.position_m += self.ground_velocity_m_s * dt_s
+        self.h_m += u3 * dt_s
+        # Wrap to (-pi, pi] only when needed (cheaper than atan2 every step).
+        psi = self.psi_rad + u2 * dt_s
+        if np.any(np.abs(psi) > np.pi):
+            psi = np.arctan2(np.sin(psi), np.cos(psi))
+        self.psi_rad = psi
         self.turn_rate_rad_s = u2
         self.climb_rate_m_s = u3
+        self._update_ground_velocity(wind_m_s)

@@ -23,6 +23,8 @@ from numpy.typing import NDArray
 ComplexArray = NDArray[np.complex128]
 FloatArray = NDArray[np.float64]
 
+_TINY = 1e-300  # keeps 0/0 at the field's centre finite without a branch
+
 
 def unit_field(rel_m: ComplexArray, standoff_radius_m: float, orbit_sense: int) -> ComplexArray:
     """Unit field direction f/v0 at target-relative positions ``rel_m`` (eq. 1.1).
@@ -30,9 +32,9 @@ def unit_field(rel_m: ComplexArray, standoff_radius_m: float, orbit_sense: int) 
     Undefined at r = 0; there it returns 0 (callers hold their previous heading).
     """
     r = np.abs(rel_m)
-    safe_r = np.where(r > 0.0, r, 1.0)
-    spiral = (r - 1j * orbit_sense * standoff_radius_m) ** 2 / (r * r + standoff_radius_m**2)
-    out: ComplexArray = -(rel_m / safe_r) * spiral
+    q = r - 1j * (orbit_sense * standoff_radius_m)
+    # -(z/r) q^2 / |q|^2 = -z q / (r conj(q)); the tiny term makes it 0 (not NaN) at z = 0.
+    out: ComplexArray = (rel_m * q) / ((r + _TINY) * -np.conj(q))
     return out
 
 
@@ -60,13 +62,12 @@ def field_direction_rate_rad_s(rel_m: ComplexArray, rel_velocity_m_s: ComplexArr
     theta_dot = Im(conj(z_r) z_r_dot) / r^2,  r_dot = Re(conj(z_r) z_r_dot) / r.
     Returns 0 where r = 0.
     """
-    r2 = np.abs(rel_m) ** 2
-    safe_r2 = np.where(r2 > 0.0, r2, 1.0)
+    r2 = (rel_m * np.conj(rel_m)).real + _TINY
     cross = np.conj(rel_m) * rel_velocity_m_s
-    theta_dot = cross.imag / safe_r2
-    r_dot = cross.real / np.sqrt(safe_r2)
-    rate = theta_dot + orbit_sense * 2.0 * standoff_radius_m * r_dot / (r2 + standoff_radius_m**2)
-    out: FloatArray = np.where(r2 > 0.0, rate, 0.0)
+    theta_dot = cross.imag / r2
+    r_dot = cross.real / np.sqrt(r2)
+    out: FloatArray = theta_dot + orbit_sense * 2.0 * standoff_radius_m * r_dot / (
+        r2 + standoff_radius_m**2)
     return out
 
 
@@ -78,11 +79,9 @@ def demand_heading_rate_rad_s(speed_demand_m_s: FloatArray, field_rate_rad_s: Fl
     With a = v_t + v_i f_hat - W and v_i, v_t, W constant:
     psi_d_dot = v_i psi_f_dot (a . f_hat) / |a|^2.  Returns 0 where |a| = 0.
     """
-    a2 = np.abs(air_demand_m_s) ** 2
+    a2 = (air_demand_m_s * np.conj(air_demand_m_s)).real + _TINY
     dot = (air_demand_m_s * np.conj(unit_field_dir)).real
-    out: FloatArray = np.where(a2 > 0.0,
-                               speed_demand_m_s * field_rate_rad_s * dot / np.where(a2 > 0, a2, 1),
-                               0.0)
+    out: FloatArray = speed_demand_m_s * field_rate_rad_s * dot / a2
     return out
 
 

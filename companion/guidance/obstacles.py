@@ -25,15 +25,13 @@ grows with the (vehicle, nearby obstacle) pairs, not with vehicles x obstacles.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from companion.guidance.geometry import (
-    crosses_ray,
-    nearest_on_segment,
     polygon_area_m2,
     polygon_centroid,
     polygon_signed_distance,
@@ -121,13 +119,39 @@ class ObstacleSet:
     seg_a0: ComplexArray
     seg_b0: ComplexArray
     seg_obstacle: IntArray
+    seg_ab: ComplexArray
+    """B - A per segment (translation-invariant, so valid for moving obstacles too)."""
+    seg_inv_len2: FloatArray
     seg_length_m: FloatArray
     seg_rotation: ComplexArray
     """e^{-i beta} per segment."""
-    seg_sigma_is_wall: BoolArray
+    seg_sigma0: FloatArray
+    seg_sigma1: FloatArray
+    """Line-source density per unit Q_j: sigma / Q_j = sigma0 + sigma1 * margin (walls: 2, 0;
+    polygon edges: 2 pi a_circ / perimeter, 2 pi / perimeter)."""
     seg_away: ComplexArray
     """Unit normal of each segment pointing away from its obstacle's centre (fallback normal)."""
-    perimeter_m: FloatArray
+    has_circles: bool
+    has_segments: bool
+    circle_index: IntArray
+    seg_group: IntArray
+    """Per segment, the index of its obstacle among ``segment_obstacles``."""
+    seg_reverse_index: IntArray
+    """S - arange(S), for the first-minimum trick."""
+    """Indices of the circle obstacles."""
+    segment_obstacles: IntArray
+    """Indices of the obstacles made of segments (walls, polygons), in segment order."""
+    _coef_cache: dict[float, ComplexArray] = field(default_factory=dict, compare=False,
+                                                   repr=False)
+
+    def source_coefficient(self, margin_m: float) -> ComplexArray:
+        """(sigma / Q_j) / (2 pi) * e^{-i beta} per segment for this margin (cached)."""
+        coef = self._coef_cache.get(margin_m)
+        if coef is None:
+            sigma = self.seg_sigma0 + self.seg_sigma1 * margin_m
+            coef = (sigma / (2.0 * np.pi)) * self.seg_rotation
+            self._coef_cache[margin_m] = coef
+        return coef
 
     @property
     def count(self) -> int:
@@ -155,11 +179,11 @@ class ObstacleSet:
         closed = np.zeros(m, dtype=bool)
         seg_start = np.zeros(m, dtype=np.intp)
         seg_count = np.zeros(m, dtype=np.intp)
-        perimeter = np.zeros(m)
         a_list: list[complex] = []
         b_list: list[complex] = []
         owner: list[int] = []
-        wall_flag: list[bool] = []
+        sigma0: list[float] = []
+        sigma1: list[float] = []
         for j, ob in enumerate(obstacles):
             v = ob.vertices(0.0)
             velocity[j] = ob.velocity
@@ -179,11 +203,17 @@ class ObstacleSet:
             bound[j] = equivalent[j] = float(np.max(np.abs(v - center0[j])))
             seg_start[j] = len(a_list)
             seg_count[j] = a.shape[0]
-            perimeter[j] = float(np.sum(np.abs(b - a)))
+            count = a.shape[0]
             a_list.extend(a.tolist())
             b_list.extend(b.tolist())
-            owner.extend([j] * a.shape[0])
-            wall_flag.extend([ob.kind == "wall"] * a.shape[0])
+            owner.extend([j] * count)
+            if ob.kind == "wall":
+                sigma0.extend([2.0] * count)
+                sigma1.extend([0.0] * count)
+            else:
+                perimeter = float(np.sum(np.abs(b - a)))
+                sigma0.extend([2.0 * np.pi * equivalent[j] / perimeter] * count)
+                sigma1.extend([2.0 * np.pi / perimeter] * count)
         seg_a0 = np.array(a_list, dtype=np.complex128)
         seg_b0 = np.array(b_list, dtype=np.complex128)
         seg_obstacle = np.array(owner, dtype=np.intp)
@@ -201,112 +231,156 @@ class ObstacleSet:
                    bound_radius_m=bound, equivalent_radius_m=equivalent, is_circle=is_circle,
                    circle_radius_m=radius, closed=closed, seg_start=seg_start,
                    seg_count=seg_count, seg_a0=seg_a0, seg_b0=seg_b0, seg_obstacle=seg_obstacle,
-                   seg_length_m=length, seg_rotation=rotation,
-                   seg_sigma_is_wall=np.array(wall_flag, dtype=bool), seg_away=away,
-                   perimeter_m=perimeter)
+                   seg_ab=ab, seg_inv_len2=1.0 / length**2, seg_length_m=length,
+                   seg_rotation=rotation, seg_sigma0=np.array(sigma0),
+                   seg_sigma1=np.array(sigma1), seg_away=away,
+                   has_circles=bool(is_circle.any()), has_segments=len(a_list) > 0,
+                   circle_index=np.flatnonzero(is_circle),
+                   seg_group=np.searchsorted(np.flatnonzero(~is_circle), seg_obstacle),
+                   seg_reverse_index=len(a_list) - np.arange(len(a_list)),
+                   segment_obstacles=np.flatnonzero(~is_circle))
 
 
 @dataclass(frozen=True)
 class ObstacleInfluence:
-    """(vehicle, obstacle) pairs within reach of the window, with their geometry.
+    """Geometry of every (vehicle, obstacle) pair, as (n, m) arrays.
 
-    All arrays have one entry per pair.
+    Pairs that the window prefilter skipped have clearance +inf (so zero weight), and zero
+    normal and source.
     """
 
-    vehicle: IntArray
-    obstacle: IntArray
     clearance_m: FloatArray
-    """Signed distance to the inflated boundary (< 0 inside)."""
+    """Signed distance to the inflated boundary (< 0 inside); +inf where not evaluated."""
     normal: ComplexArray
     """Unit outward normal at the nearest boundary point (the escape direction)."""
     source_per_q: ComplexArray
     """Source-induced ground velocity for Q_j = 1 m/s (multiply by Q_j)."""
-
-    @property
-    def count(self) -> int:
-        return int(self.vehicle.shape[0])
+    any_in_reach: bool
+    """False when no live vehicle is within the window of any obstacle (all weights zero)."""
 
 
-def _line_source_per_q(p: ComplexArray, seg: IntArray, obs: ObstacleSet, offset: ComplexArray,
-                       sigma_per_q: FloatArray, dist: FloatArray) -> ComplexArray:
-    """Velocity of uniform line sources (eq. 2.2) at points p, for Q_j = 1."""
-    zeta = (p - obs.seg_a0[seg] - offset) * obs.seg_rotation[seg]
-    length = obs.seg_length_m[seg]
-    on_line = dist < _ON_BOUNDARY_M
-    zeta = np.where(on_line, zeta + 1j, zeta)  # finite placeholder; zeroed below
-    w = (sigma_per_q / (2.0 * np.pi)) * np.log(zeta / (zeta - length)) * obs.seg_rotation[seg]
-    out: ComplexArray = np.where(on_line, 0.0, np.conj(w))
-    return out
+# Below this many (vehicle, segment) elements every pair is evaluated densely (fewer numpy
+# calls); above it only the pairs that the window prefilter keeps (less arithmetic).
+DENSE_LIMIT_ELEMENTS = 4096
+
+
+def _segment_terms(pa: ComplexArray, ab: ComplexArray, inv_len2: FloatArray,
+                   rotation: ComplexArray, length: FloatArray, coef: ComplexArray
+                   ) -> tuple[ComplexArray, FloatArray, ComplexArray, NDArray[np.intp]]:
+    """Per (point, segment) element, with pa = p - A: the vector from the nearest point to p,
+    its length, the line-source complex velocity u - i v (eq. 2.2, for Q_j = 1) and whether
+    the +x ray from p crosses the segment (0/1, for the crossing-number inside test)."""
+    t = np.minimum(np.maximum((pa * np.conj(ab)).real * inv_len2, 0.0), 1.0)
+    from_near = pa - t * ab
+    dist = np.abs(from_near)
+    # The 1e-9 j keeps the log finite exactly on a segment's ends, where the vehicle is
+    # inside the inflated boundary anyway (emergency path).
+    zeta = pa * rotation + 1e-9j
+    w = coef * np.log(zeta / (zeta - length))
+    y = pa.imag
+    side = pa.real * ab.imag - y * ab.real  # < 0 with ab.y > 0: the crossing lies right of p
+    crosses = ((y < 0) != (y < ab.imag)) & ((side < 0) == (ab.imag > 0))
+    return from_near, dist, w, crosses.astype(np.intp)
 
 
 def evaluate(obs: ObstacleSet, position: ComplexArray, live: BoolArray, t_s: float,
              margin_m: float, window_off_m: float) -> ObstacleInfluence:
-    """Find the (vehicle, obstacle) pairs within the window and their clearance and sources."""
-    empty_i = np.zeros(0, dtype=np.intp)
-    empty_c = np.zeros(0, dtype=np.complex128)
-    if obs.count == 0 or position.shape[0] == 0:
-        return ObstacleInfluence(empty_i, empty_i, np.zeros(0), empty_c, empty_c)
-    offset_all = obs.velocity * t_s
-    centers = obs.center0 + offset_all
-    lower_bound = (np.abs(position[:, None] - centers[None, :])
-                   - obs.bound_radius_m[None, :] - margin_m)
-    vi, oj = np.nonzero((lower_bound < window_off_m) & live[:, None])
-    n_pairs = vi.shape[0]
-    if n_pairs == 0:
-        return ObstacleInfluence(empty_i, empty_i, np.zeros(0), empty_c, empty_c)
-    p = position[vi]
-    clearance = np.empty(n_pairs)
-    normal = np.empty(n_pairs, dtype=np.complex128)
-    source = np.empty(n_pairs, dtype=np.complex128)
+    """Clearance, escape normal and unit-strength source of every (vehicle, obstacle) pair.
 
-    circ = obs.is_circle[oj]
-    if np.any(circ):
-        k = np.flatnonzero(circ)
-        rel = p[k] - centers[oj[k]]
+    Only pairs whose bounding circles come within ``window_off_m`` of the inflated boundary
+    are evaluated exactly (the rest cannot have weight), which keeps large scenes cheap.
+    """
+    n, m = position.shape[0], obs.count
+    clearance = np.full((n, m), np.inf)
+    normal = np.zeros((n, m), dtype=np.complex128)
+    source = np.zeros((n, m), dtype=np.complex128)
+    if m == 0 or n == 0:
+        return ObstacleInfluence(clearance, normal, source, False)
+    offset = obs.velocity * t_s
+    centers = obs.center0 + offset
+    reach = (np.abs(position[:, None] - centers[None, :])
+             < (obs.bound_radius_m + (margin_m + window_off_m))[None, :]) & live[:, None]
+    if not reach.any():
+        return ObstacleInfluence(clearance, normal, source, False)
+
+    if obs.has_circles:
+        c = obs.circle_index
+        rel = position[:, None] - centers[None, c]
         d = np.abs(rel)
-        a = obs.circle_radius_m[oj[k]] + margin_m
-        n_hat = np.where(d > _ON_BOUNDARY_M, rel / np.where(d > 0, d, 1.0), 1.0)
-        clearance[k] = d - a
-        normal[k] = n_hat
-        source[k] = (a / np.maximum(d, _ON_BOUNDARY_M)) * n_hat
+        a = obs.circle_radius_m[c] + margin_m
+        n_hat = np.where(d > _ON_BOUNDARY_M, rel / np.maximum(d, _ON_BOUNDARY_M), 1.0)
+        clearance[:, c] = d - a
+        normal[:, c] = n_hat
+        source[:, c] = (a / np.maximum(d, _ON_BOUNDARY_M)) * n_hat
 
-    if not np.all(circ):
-        k = np.flatnonzero(~circ)
-        o = oj[k]
+    if obs.has_segments:
+        _segment_pairs(obs, position, reach, offset, margin_m, clearance, normal, source)
+    return ObstacleInfluence(clearance, normal, source, True)
+
+
+def _segment_pairs(obs: ObstacleSet, position: ComplexArray, reach: BoolArray,
+                   offset: ComplexArray, margin_m: float, clearance: FloatArray,
+                   normal: ComplexArray, source: ComplexArray) -> None:
+    """Fill the (n, m) outputs for the walls and polygons (in place)."""
+    coef = obs.source_coefficient(margin_m)
+    seg_a = obs.seg_a0 + offset[obs.seg_obstacle]
+    polys = obs.segment_obstacles
+    rows: tuple[slice | IntArray, IntArray]
+    if position.shape[0] * obs.seg_a0.shape[0] <= DENSE_LIMIT_ELEMENTS:
+        # Dense: every vehicle against every segment, reduced per obstacle along axis 1.
+        starts = obs.seg_start[polys]
+        pa = position[:, None] - seg_a[None, :]
+        from_near, dist, w, crosses = _segment_terms(
+            pa, obs.seg_ab, obs.seg_inv_len2, obs.seg_rotation, obs.seg_length_m, coef)
+        dmin = np.minimum.reduceat(dist, starts, axis=1)
+        # First segment attaining each obstacle's minimum (reverse index trick, one reduceat).
+        size = dist.shape[1]
+        rev = np.where(dist <= dmin[:, obs.seg_group], obs.seg_reverse_index, 0)
+        nearest = size - np.maximum.reduceat(rev, starts, axis=1)
+        from_nearest = from_near[np.arange(dist.shape[0])[:, None], nearest]
+        away = obs.seg_away[nearest]
+        inside = obs.closed[polys] & (np.add.reduceat(crosses, starts, axis=1) % 2 == 1)
+        total_w = np.add.reduceat(w, starts, axis=1)
+        rows = (slice(None), polys)
+    else:
+        # Sparse: only the (vehicle, obstacle) pairs in reach, expanded to their segments.
+        vi, oj = np.nonzero(reach[:, polys])
+        if vi.shape[0] == 0:
+            return
+        o = polys[oj]
         counts = obs.seg_count[o]
-        starts = np.cumsum(counts) - counts
-        total = int(counts.sum())
-        seg = (np.arange(total) - np.repeat(starts - obs.seg_start[o], counts))
-        pe = np.repeat(p[k], counts)
-        off = offset_all[obs.seg_obstacle[seg]]
-        a_e = obs.seg_a0[seg] + off
-        b_e = obs.seg_b0[seg] + off
-        near = nearest_on_segment(pe, a_e, b_e)
-        dist = np.abs(pe - near)
-        # sigma / Q_j: 2 for walls, 2 pi a_circ / perimeter for polygon edges (a_circ inflated).
-        owner = obs.seg_obstacle[seg]
-        sigma = np.where(obs.seg_sigma_is_wall[seg], 2.0,
-                         2.0 * np.pi * (obs.equivalent_radius_m[owner] + margin_m)
-                         / np.where(obs.perimeter_m[owner] > 0, obs.perimeter_m[owner], 1.0))
-        src = _line_source_per_q(pe, seg, obs, off, sigma, dist)
+        ends = np.cumsum(counts)
+        starts = ends - counts
+        seg = np.arange(int(ends[-1])) - np.repeat(starts - obs.seg_start[o], counts)
+        pa = np.repeat(position[vi], counts) - seg_a[seg]
+        from_near, dist, w, crosses = _segment_terms(
+            pa, obs.seg_ab[seg], obs.seg_inv_len2[seg], obs.seg_rotation[seg],
+            obs.seg_length_m[seg], coef[seg])
         dmin = np.minimum.reduceat(dist, starts)
-        # First element attaining the minimum, per pair (for the normal).
-        rev = np.where(dist <= np.repeat(dmin, counts), total - np.arange(total), 0)
-        first = total - np.maximum.reduceat(rev, starts)
-        crossings = np.add.reduceat(crosses_ray(pe, a_e, b_e).astype(np.intp), starts)
-        inside = obs.closed[o] & (crossings % 2 == 1)
-        rel = p[k] - near[first]
-        n_hat = np.where(dmin > _ON_BOUNDARY_M, rel / np.where(dmin > 0, dmin, 1.0),
-                         obs.seg_away[seg[first]])
-        n_hat = np.where(inside, -n_hat, n_hat)
-        clearance[k] = np.where(inside, -dmin, dmin) - margin_m
-        normal[k] = n_hat
-        source[k] = np.add.reduceat(src, starts)
-    return ObstacleInfluence(vi.astype(np.intp), oj.astype(np.intp), clearance, normal, source)
+        nearest_local = _first_min(dist, dmin, starts)
+        from_nearest = from_near[nearest_local]
+        away = obs.seg_away[seg[nearest_local]]
+        inside = obs.closed[o] & (np.add.reduceat(crosses, starts) % 2 == 1)
+        total_w = np.add.reduceat(w, starts)
+        rows = (vi, o)
+    n_hat = np.where(dmin > _ON_BOUNDARY_M, from_nearest / np.maximum(dmin, 1e-300), away)
+    sign = 1.0 - 2.0 * inside
+    clearance[rows] = sign * dmin - margin_m
+    normal[rows] = sign * n_hat
+    source[rows] = np.conj(total_w)
+
+
+def _first_min(values: FloatArray, group_min: FloatArray, starts: IntArray) -> IntArray:
+    """Index of the first element attaining each contiguous group's minimum."""
+    size = values.shape[0]
+    counts = np.diff(np.append(starts, size))
+    rev = np.where(values <= np.repeat(group_min, counts), size - np.arange(size), 0)
+    out: IntArray = size - np.maximum.reduceat(rev, starts)
+    return out
 
 
 def window_weight(clearance_m: FloatArray, on_m: float, off_m: float) -> FloatArray:
     """Cosine influence window: 1 within ``on_m`` of the inflated boundary, 0 beyond ``off_m``."""
-    x = np.clip((clearance_m - on_m) / (off_m - on_m), 0.0, 1.0)
-    out: FloatArray = 0.5 * (1.0 + np.cos(np.pi * x))
+    x = np.minimum(np.maximum((clearance_m - on_m) * (np.pi / (off_m - on_m)), 0.0), np.pi)
+    out: FloatArray = 0.5 + 0.5 * np.cos(x)
     return out

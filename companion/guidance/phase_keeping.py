@@ -49,10 +49,13 @@ def ring_phase_errors(phase_rad: FloatArray) -> FloatArray:
     sorted_phase = phase_rad[order]
     # Sorted differences plus the wrap-around gap: the gaps always sum to 2 pi, even when
     # phases coincide (then the last vehicle sees the whole circle ahead and speeds up).
+    # Plain slicing rather than np.diff/np.roll: this runs every step on tiny arrays.
     gap_ahead = np.empty(n)
-    gap_ahead[:-1] = np.diff(sorted_phase)
+    np.subtract(sorted_phase[1:], sorted_phase[:-1], out=gap_ahead[:-1])
     gap_ahead[-1] = sorted_phase[0] + TWO_PI - sorted_phase[-1]
-    gap_behind = np.roll(gap_ahead, 1)
+    gap_behind = np.empty(n)
+    gap_behind[1:] = gap_ahead[:-1]
+    gap_behind[0] = gap_ahead[-1]
     errors = np.empty(n)
     errors[order] = 0.5 * (gap_ahead - gap_behind)
     return errors
@@ -86,30 +89,30 @@ def phase_errors(phase_rad: FloatArray, live: BoolArray, orbit_sense: int,
         spacing_rad: desired neighbour spacing (rad), or None for 2 pi / n_live.
         law: "ring", "chain" or "auto" (ring when the spacing is 2 pi / n_live).
     """
-    errors = np.zeros(phase_rad.shape[0])
-    idx = np.flatnonzero(live)
-    n_live = idx.shape[0]
+    all_live = bool(live.all())
+    n_live = phase_rad.shape[0] if all_live else int(np.count_nonzero(live))
     if n_live < 2:
-        return errors
+        return np.zeros(phase_rad.shape[0])
     spacing = resolve_spacing_rad(spacing_rad, n_live)
-    use_ring = law == "ring" or (law == "auto" and math.isclose(spacing * n_live, TWO_PI,
-                                                                 rel_tol=1e-6))
-    mirrored = orbit_sense * phase_rad[idx]
-    if use_ring:
-        errors[idx] = ring_phase_errors(mirrored)
-    else:
-        errors[idx] = chain_phase_errors(mirrored, spacing)
+    use_ring = law == "ring" or (law == "auto" and abs(spacing * n_live - TWO_PI) < 1e-6)
+    mirrored = phase_rad * orbit_sense if all_live else phase_rad[live] * orbit_sense
+    errors_live = (ring_phase_errors(mirrored) if use_ring
+                   else chain_phase_errors(mirrored, spacing))
+    if all_live:
+        return errors_live
+    errors = np.zeros(phase_rad.shape[0])
+    errors[live] = errors_live
     return errors
 
 
 def neighbour_gaps_rad(phase_rad: FloatArray) -> FloatArray:
     """Gaps between neighbouring phases sorted around the circle (sum 2 pi; 2 pi / n if even).
 
-    The fleet metric of the architecture's metrics contract; for n = 1 it is [2 pi].
+    The fleet metric of the architecture's metrics contract. Works along the last axis, so a
+    (times, n) array gives (times, n) gaps; for n = 1 the gap is 2 pi.
     """
-    n = phase_rad.shape[0]
-    if n == 0:
-        return np.zeros(0)
-    s = np.sort(np.mod(phase_rad, TWO_PI))
-    gaps = np.diff(np.concatenate([s, s[:1] + TWO_PI]))
+    if phase_rad.shape[-1] == 0:
+        return np.zeros(phase_rad.shape)
+    s = np.sort(np.mod(phase_rad, TWO_PI), axis=-1)
+    gaps: FloatArray = np.diff(np.concatenate([s, s[..., :1] + TWO_PI], axis=-1), axis=-1)
     return gaps

@@ -21,6 +21,7 @@ each vehicle's dt come in ``GuidanceInputs``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,8 @@ FloatArray = NDArray[np.float64]
 ComplexArray = NDArray[np.complex128]
 BoolArray = NDArray[np.bool_]
 Int8Array = NDArray[np.int8]
+Vec2 = tuple[float, float] | FloatArray
+"""A plane vector (x, y): a pair of floats or a (2,) array."""
 
 
 @dataclass(frozen=True)
@@ -64,9 +67,9 @@ class GuidanceInputs:
     altitude_target_m: FloatArray
     dt_s: FloatArray
     live: BoolArray
-    target_position_m: FloatArray
-    target_velocity_m_s: FloatArray
-    wind_m_s: FloatArray
+    target_position_m: Vec2
+    target_velocity_m_s: Vec2
+    wind_m_s: Vec2
 
     @property
     def count(self) -> int:
@@ -126,6 +129,18 @@ def _as_complex(xy: FloatArray) -> ComplexArray:
     return out
 
 
+def _clip(x: FloatArray, lo: float | FloatArray, hi: float | FloatArray) -> FloatArray:
+    """np.clip without its wrapper overhead (this runs every step on small arrays)."""
+    out: FloatArray = np.minimum(np.maximum(x, lo), hi)
+    return out
+
+
+def _angle(z: ComplexArray) -> FloatArray:
+    """np.angle without its wrapper overhead."""
+    out: FloatArray = np.arctan2(z.imag, z.real)
+    return out
+
+
 def _wrap(angle: FloatArray) -> FloatArray:
     out: FloatArray = np.arctan2(np.sin(angle), np.cos(angle))
     return out
@@ -140,20 +155,24 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
     w_max = params.turn_rate_max_rad_s
 
     # Inputs that are not finite make a vehicle invalid; sanitise so nothing NaN propagates.
-    vehicle_rows = np.column_stack([inputs.position_m, inputs.ground_velocity_m_s,
-                                    inputs.heading_rad, inputs.altitude_m,
-                                    inputs.altitude_target_m, inputs.dt_s])
-    finite_rows: BoolArray = np.asarray(np.isfinite(vehicle_rows).all(axis=1))
-    shared = np.concatenate([inputs.target_position_m, inputs.target_velocity_m_s,
-                             inputs.wind_m_s, [inputs.t_s]])
-    if not np.isfinite(shared).all():
+    # (A sum is non-finite iff a term is: one check per row instead of one per column.)
+    pos = np.ascontiguousarray(inputs.position_m, dtype=np.float64)
+    vel = np.ascontiguousarray(inputs.ground_velocity_m_s, dtype=np.float64)
+    psi, h, h_d, dt = inputs.heading_rad, inputs.altitude_m, inputs.altitude_target_m, inputs.dt_s
+    finite_rows: BoolArray = np.isfinite(pos[:, 0] + pos[:, 1] + vel[:, 0] + vel[:, 1] + psi
+                                         + h + h_d + dt)
+    shared = (*inputs.target_position_m, *inputs.target_velocity_m_s, *inputs.wind_m_s,
+              inputs.t_s)
+    if not math.isfinite(sum(shared)):
         finite_rows = np.zeros(n, dtype=bool)
-        shared = np.zeros_like(shared)
+        shared = (0.0,) * 7
+    if not finite_rows.all():
+        good = finite_rows[:, None]
+        pos, vel = np.where(good, pos, 0.0), np.where(good, vel, 0.0)
+        psi, h, h_d, dt = (np.where(finite_rows, a, 0.0) for a in (psi, h, h_d, dt))
     valid = inputs.live & finite_rows
-    rows = np.where(finite_rows[:, None], vehicle_rows, 0.0)
-    p = rows[:, 0] + 1j * rows[:, 1]
-    v_ground = rows[:, 2] + 1j * rows[:, 3]
-    psi, h, h_d, dt = rows[:, 4], rows[:, 5], rows[:, 6], rows[:, 7]
+    p = pos.view(np.complex128)[:, 0]
+    v_ground = vel.view(np.complex128)[:, 0]
     p_t = complex(shared[0], shared[1])
     v_t = complex(shared[2], shared[3])
     wind = complex(shared[4], shared[5])
@@ -162,104 +181,104 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
     # 1-2. Relative state and unit field.
     z_r = p - p_t
     r = np.abs(z_r)
-    theta = np.angle(z_r)
+    theta = _angle(z_r)
     guard = r < params.target_guard_radius_m
     f_hat = lgvf.unit_field(z_r, rd, lam)
 
     # 3. Phase keeping among the valid vehicles.
     e = phase_errors(theta, valid, lam, params.phase_spacing_rad, params.phase_law)
-    v_i = np.clip(params.field_speed_m_s + params.phase_gain_1_s * rd * e, v_min, v_max)
+    v_i = _clip(params.field_speed_m_s + params.phase_gain_1_s * rd * e, v_min, v_max)
 
     # 4. Obstacle-free demand (formulation A).
     a0 = v_t + v_i * f_hat - wind
-    u1 = np.clip(np.abs(a0), v_min, v_max)
+    u1 = _clip(np.abs(a0), v_min, v_max)
 
     # 5. Obstacle sources.
     a = a0
     prev_psi_d = np.where(state.has_heading_demand, state.heading_demand_rad, psi)
-    emergency = np.zeros(n, dtype=bool)
+    emergency: BoolArray = np.zeros(n, dtype=bool)
     escape = np.zeros(n, dtype=np.complex128)
-    active_count = np.zeros(n, dtype=np.intp)
+    active_count: NDArray[np.intp] = np.zeros(n, dtype=np.intp)
     vortex = state.vortex_sense
     infl = evaluate(obstacles, p, valid, t_s, params.inflation_margin_m, params.window_off_m)
-    if infl.count:
-        vi, oj = infl.vehicle, infl.obstacle
+    if infl.any_in_reach:
         w = window_weight(infl.clearance_m, params.window_on_m, params.window_off_m)
         if params.source_mode == "paper":
-            q = np.full(infl.count, params.source_strength_m_s)
+            q: float | FloatArray = params.source_strength_m_s
         else:
             closing = (float(np.max(v_i[valid], initial=params.field_speed_m_s))
-                       + np.abs(v_t - obstacles.velocity[oj]) + abs(wind))
+                       + np.abs(v_t - obstacles.velocity) + abs(wind))
             q = params.safe_source_gain * closing
-        push = w * q * infl.source_per_q
+        weight = w * q
+        push = weight * infl.source_per_q
         if params.vortex_gain > 0:
-            vortex = vortex.copy()
+            # Latch the sense that follows the obstacle-free demand around the obstacle (ties:
+            # the orbit sense); it resets to 0 when the obstacle leaves the window.
             tangent = 1j * infl.normal  # (-n_y, n_x)
-            in_window = w > 0
-            sense = vortex[vi, oj].astype(np.float64)
-            fresh = in_window & (sense == 0)
-            along = (a0[vi] * np.conj(tangent)).real
-            sense = np.where(fresh, np.where(along > 0, 1.0, np.where(along < 0, -1.0, lam)),
-                             sense)
-            sense = np.where(in_window, sense, 0.0)
-            vortex[vi, oj] = sense.astype(np.int8)
-            a_eq = obstacles.equivalent_radius_m[oj] + params.inflation_margin_m
+            along = np.sign((a0[:, None] * np.conj(tangent)).real)
+            along[along == 0] = lam
+            latched = state.vortex_sense
+            vortex = (np.where(latched == 0, along, latched) * (w > 0)).astype(np.int8)
+            a_eq = obstacles.equivalent_radius_m + params.inflation_margin_m
             decay = a_eq / (a_eq + np.maximum(infl.clearance_m, 0.0))
-            push = push + w * params.vortex_gain * q * decay * sense * tangent
-        a = a + np.bincount(vi, weights=push.real, minlength=n) \
-            + 1j * np.bincount(vi, weights=push.imag, minlength=n)
-        active_count = np.bincount(vi, weights=(w > 0).astype(np.float64),
-                                   minlength=n).astype(np.intp)
-        # Emergency: the deepest penetration per vehicle decides the escape direction.
-        k = np.flatnonzero(infl.clearance_m <= 0.0)
-        if k.size:
-            order = k[np.argsort(infl.clearance_m[k])[::-1]]  # deepest last wins below
-            escape[vi[order]] = infl.normal[order]
-            emergency[vi[k]] = True
+            push = push + (weight * params.vortex_gain * decay * vortex) * tangent
+        a = a + push.sum(axis=1)
+        active_count = (w > 0).sum(axis=1)
+        # Emergency: the deepest penetration decides the escape direction.
+        inside = infl.clearance_m <= 0.0
+        if inside.any():
+            emergency = np.asarray(inside.any(axis=1))
+            deepest = np.argmin(infl.clearance_m, axis=1)
+            escape = infl.normal[np.arange(n), deepest]
+    elif params.vortex_gain > 0 and state.vortex_sense.any():
+        vortex = np.zeros_like(state.vortex_sense)
     if params.separation.enabled and n > 1:
         a = a + _separation_push(params, p, valid)
 
     # 6. Desired heading with the stagnation and target guards.
     stagnation = np.abs(a) < params.stagnation_ratio * u1
-    psi_d = np.where(stagnation | guard, prev_psi_d, np.angle(a))
-    psi_d = np.where(emergency, np.angle(escape), psi_d)
+    psi_d = np.where(stagnation | guard, prev_psi_d, _angle(a))
+    psi_d = np.where(emergency, _angle(escape), psi_d)
 
     # 7. Feed-forward.
     if params.feedforward:
-        rel_v = v_ground - v_t
-        field_rate = lgvf.field_direction_rate_rad_s(z_r, rel_v, rd, lam)
-        analytic = lgvf.demand_heading_rate_rad_s(v_i, field_rate, a0, f_hat)
-        safe_dt = np.where(dt > 0, dt, 1.0)
-        finite_diff = np.where(state.has_heading_demand & (dt > 0),
-                               _wrap(psi_d - prev_psi_d) / safe_dt, 0.0)
-        ff = np.where(active_count > 0, finite_diff, analytic)
-        ff = np.where(emergency | stagnation | guard, 0.0, np.clip(ff, -w_max, w_max))
+        any_active = bool(active_count.any())
+        if any_active:
+            safe_dt = np.where(dt > 0, dt, 1.0)
+            finite_diff = np.where(state.has_heading_demand & (dt > 0),
+                                   _wrap(psi_d - prev_psi_d) / safe_dt, 0.0)
+        if not any_active or not active_count.all():
+            field_rate = lgvf.field_direction_rate_rad_s(z_r, v_ground - v_t, rd, lam)
+            analytic = lgvf.demand_heading_rate_rad_s(v_i, field_rate, a0, f_hat)
+            ff = np.where(active_count > 0, finite_diff, analytic) if any_active else analytic
+        else:
+            ff = finite_diff
+        ff = np.where(emergency | stagnation | guard, 0.0, _clip(ff, -w_max, w_max))
     else:
         ff = np.zeros(n)
 
     # 8. Commands.
-    u2 = np.clip(ff + params.heading_gain_1_s * _wrap(psi_d - psi), -w_max, w_max)
-    u3 = np.clip(params.altitude_gain_1_s * (h_d - h), -params.climb_rate_max_m_s,
+    u2 = _clip(ff + params.heading_gain_1_s * _wrap(psi_d - psi), -w_max, w_max)
+    u3 = _clip(params.altitude_gain_1_s * (h_d - h), -params.climb_rate_max_m_s,
                  params.climb_rate_max_m_s)
     g = u1 * np.exp(1j * psi_d) + wind
+    ground_velocity = np.empty((n, 2))
+    ground_velocity[:, 0] = g.real
+    ground_velocity[:, 1] = g.imag
 
-    zero = np.zeros(n)
+    if not valid.all():  # placeholders for vehicles that must not be commanded
+        zero = np.zeros(n)
+        psi_d = np.where(valid, psi_d, psi)
+        u1 = np.where(valid, u1, v_min)
+        u2, u3 = np.where(valid, u2, zero), np.where(valid, u3, zero)
+        ground_velocity[~valid] = 0.0
+        emergency, stagnation, guard = emergency & valid, stagnation & valid, guard & valid
+        active_count = np.where(valid, active_count, 0)
     commands = GuidanceCommands(
-        valid=valid,
-        heading_rad=np.where(valid, psi_d, psi),
-        airspeed_m_s=np.where(valid, u1, np.clip(zero, v_min, v_max)),
-        turn_rate_rad_s=np.where(valid, u2, zero),
-        climb_rate_m_s=np.where(valid, u3, zero),
-        ground_velocity_m_s=np.where(valid[:, None], np.column_stack([g.real, g.imag]), 0.0),
-        range_m=r,
-        phase_rad=theta,
-        phase_error_rad=e,
-        speed_demand_m_s=v_i,
-        emergency=emergency & valid,
-        stagnation=stagnation & valid,
-        target_guard=guard & valid,
-        obstacles_active=np.where(valid, active_count, 0),
-    )
+        valid=valid, heading_rad=psi_d, airspeed_m_s=u1, turn_rate_rad_s=u2, climb_rate_m_s=u3,
+        ground_velocity_m_s=ground_velocity, range_m=r, phase_rad=theta, phase_error_rad=e,
+        speed_demand_m_s=v_i, emergency=emergency, stagnation=stagnation, target_guard=guard,
+        obstacles_active=active_count)
     new_state = GuidanceState(
         heading_demand_rad=np.where(valid, psi_d, state.heading_demand_rad),
         has_heading_demand=state.has_heading_demand | valid,

@@ -1,0 +1,89 @@
+"""The mission clock (architecture: Time contract).
+
+Every process of a run shares a mission epoch (UTC wall-clock) and a time scale K:
+``mission_time_s = (now - epoch) * K``. Each process maps the epoch once onto its monotonic
+clock at construction, so later wall-clock steps (NTP, DST) do not move mission time.
+Durations and rates elsewhere are mission time unless a name says ``wall``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable
+from datetime import UTC, datetime
+
+
+def parse_epoch(text: str, now_utc_s: Callable[[], float] = time.time) -> float:
+    """Epoch as unix seconds from ``"now"``, unix seconds (``"1767225600.5"``) or ISO-8601.
+
+    An ISO time without a zone is taken as UTC; ``Z`` and explicit offsets are honoured.
+    """
+    value = text.strip()
+    if value.lower() == "now":
+        return float(now_utc_s())
+    try:
+        seconds = float(value)
+    except ValueError:
+        pass
+    else:
+        if not math.isfinite(seconds):
+            raise ValueError(f"epoch must be finite: {text!r}")
+        return seconds
+    try:
+        stamp = datetime.fromisoformat(value.replace("Z", "+00:00").replace("z", "+00:00"))
+    except ValueError as exc:
+        raise ValueError(f"epoch is neither 'now', unix seconds nor ISO-8601: {text!r}") from exc
+    if stamp.tzinfo is None:
+        stamp = stamp.replace(tzinfo=UTC)
+    return stamp.timestamp()
+
+
+class MissionClock:
+    """Mission time from a UTC epoch and a time scale, read off the monotonic clock."""
+
+    def __init__(self, epoch_utc: float, time_scale: float = 1.0, *,
+                 wall_clock_s: Callable[[], float] = time.time,
+                 monotonic_s: Callable[[], float] = time.monotonic) -> None:
+        if not math.isfinite(epoch_utc):
+            raise ValueError(f"epoch must be finite, got {epoch_utc}")
+        if not (math.isfinite(time_scale) and time_scale > 0.0):
+            raise ValueError(f"time scale must be finite and > 0, got {time_scale}")
+        self.epoch_utc = float(epoch_utc)
+        self.time_scale = float(time_scale)
+        self._monotonic_s = monotonic_s
+        # Read both clocks back to back: the one place wall time enters.
+        mono_now = monotonic_s()
+        wall_now = wall_clock_s()
+        self._monotonic_at_epoch_s = mono_now - (wall_now - self.epoch_utc)
+
+    @classmethod
+    def starting_now(cls, time_scale: float = 1.0) -> MissionClock:
+        """A clock whose mission time is 0 now."""
+        return cls(time.time(), time_scale)
+
+    def mission_time_s(self) -> float:
+        """Current mission time (negative before the epoch)."""
+        return (self._monotonic_s() - self._monotonic_at_epoch_s) * self.time_scale
+
+    def monotonic_at_s(self, mission_s: float) -> float:
+        """The monotonic-clock reading at which mission time ``mission_s`` arrives."""
+        return self._monotonic_at_epoch_s + mission_s / self.time_scale
+
+    def wall_duration_s(self, mission_duration_s: float) -> float:
+        """Wall seconds a mission duration takes."""
+        return mission_duration_s / self.time_scale
+
+    def wall_delay_s(self, mission_s: float) -> float:
+        """Wall seconds from now until mission time ``mission_s`` (0 if already past)."""
+        return max(0.0, (mission_s - self.mission_time_s()) / self.time_scale)
+
+    async def sleep_until(self, mission_s: float) -> None:
+        """Sleep until mission time ``mission_s`` (returns at once if it has passed)."""
+        delay = self.wall_delay_s(mission_s)
+        await asyncio.sleep(delay)
+
+    async def sleep(self, mission_duration_s: float) -> None:
+        """Sleep for a mission duration."""
+        await asyncio.sleep(max(0.0, self.wall_duration_s(mission_duration_s)))

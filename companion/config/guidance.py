@@ -1,0 +1,85 @@
+"""Guidance parameters in a config: a named preset plus overrides.
+
+Example (YAML)::
+
+    guidance:
+      preset: paper              # or companion-20hz
+      standoff_radius_m: 300
+      phase_spacing_deg: auto    # 360 / live vehicles
+      orbit_sense: ccw           # ccw (+1) or cw (-1), seen from above
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import fields, replace
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from companion.guidance.params import PRESETS, GuidanceParams, SeparationParams
+
+
+class SeparationConfig(BaseModel):
+    """Other fleet members as short-range sources (see SeparationParams)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    enabled: bool = False
+    radius_m: float = Field(60.0, ge=0)
+    strength_m_s: float = Field(20.4, ge=0)
+    window_on_m: float = Field(0.0, ge=0)
+    window_off_m: float = Field(100.0, gt=0)
+
+
+class GuidanceConfig(BaseModel):
+    """A preset by name with any of its fields overridden (None = the preset's value)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    preset: Literal["paper", "companion-20hz"] = "paper"
+    standoff_radius_m: float | None = Field(None, gt=0)
+    orbit_sense: Literal["ccw", "cw", 1, -1] | None = None
+    field_speed_m_s: float | None = Field(None, gt=0)
+    airspeed_min_m_s: float | None = Field(None, ge=0)
+    airspeed_max_m_s: float | None = Field(None, gt=0)
+    turn_rate_max_rad_s: float | None = Field(None, gt=0)
+    climb_rate_max_m_s: float | None = Field(None, gt=0)
+    heading_gain_1_s: float | None = Field(None, ge=0)
+    altitude_gain_1_s: float | None = Field(None, ge=0)
+    phase_gain_1_s: float | None = Field(None, ge=0)
+    phase_spacing_deg: Literal["auto"] | float | None = None
+    phase_law: Literal["auto", "ring", "chain"] | None = None
+    source_strength_m_s: float | None = Field(None, ge=0)
+    source_mode: Literal["paper", "safe"] | None = None
+    safe_source_gain: float | None = Field(None, ge=0)
+    inflation_margin_m: float | None = Field(None, ge=0)
+    window_on_m: float | None = Field(None, ge=0)
+    window_off_m: float | None = Field(None, gt=0)
+    vortex_gain: float | None = Field(None, ge=0)
+    stagnation_ratio: float | None = Field(None, ge=0)
+    target_guard_radius_m: float | None = Field(None, ge=0)
+    feedforward: bool | None = None
+    separation: SeparationConfig | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> GuidanceConfig:
+        self.to_params()  # raises ValueError with the core's own reasons
+        return self
+
+    def to_params(self) -> GuidanceParams:
+        base = PRESETS[self.preset]
+        changes: dict[str, object] = {}
+        names = {f.name for f in fields(GuidanceParams)}
+        for key, value in self:
+            if value is None or key not in names or key in ("orbit_sense", "separation"):
+                continue
+            changes[key] = value
+        if self.orbit_sense is not None:
+            changes["orbit_sense"] = {"ccw": 1, "cw": -1, 1: 1, -1: -1}[self.orbit_sense]
+        if self.phase_spacing_deg is not None:
+            changes["phase_spacing_rad"] = (None if self.phase_spacing_deg == "auto"
+                                            else math.radians(float(self.phase_spacing_deg)))
+        if self.separation is not None:
+            changes["separation"] = SeparationParams(**self.separation.model_dump())
+        return replace(base, **changes)  # type: ignore[arg-type]

@@ -1,0 +1,73 @@
+"""Obstacles in a config, in fleet-frame metres or in lat/lon.
+
+Examples (YAML)::
+
+    - {id: hill, kind: circle, center_m: [600, 950], radius_m: 60}
+    - {id: ridge, kind: wall, points_m: [[250, 500], [250, 800]]}
+    - {id: block, kind: polygon, points_m: [[100, 100], [180, 100], [180, 180], [100, 180]]}
+    - {id: convoy, kind: polygon, points_deg: [[47.39, 8.54], ...], velocity_m_s: [0, 5]}
+
+``points_deg`` are [lat, lon] pairs (``center_deg`` likewise), converted about the fleet origin.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from companion.config.geo import GeoOrigin
+from companion.guidance.obstacles import Obstacle
+
+Point = tuple[float, float]
+
+
+class ObstacleConfig(BaseModel):
+    """One obstacle; geometry at mission time 0, moving at ``velocity_m_s``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    id: str = Field(min_length=1)
+    kind: Literal["circle", "wall", "polygon"]
+    points_m: list[Point] | None = None
+    points_deg: list[Point] | None = None
+    center_m: Point | None = None
+    center_deg: Point | None = None
+    radius_m: float | None = Field(None, gt=0)
+    velocity_m_s: Point = (0.0, 0.0)
+
+    @model_validator(mode="after")
+    def _shape(self) -> ObstacleConfig:
+        if self.kind == "circle":
+            if (self.center_m is None) == (self.center_deg is None):
+                raise ValueError("a circle needs exactly one of center_m or center_deg")
+            if self.radius_m is None:
+                raise ValueError("a circle needs radius_m")
+            if self.points_m is not None or self.points_deg is not None:
+                raise ValueError("a circle takes center_m/center_deg, not points")
+        else:
+            if (self.points_m is None) == (self.points_deg is None):
+                raise ValueError(f"a {self.kind} needs exactly one of points_m or points_deg")
+            need = 2 if self.kind == "wall" else 3
+            pts = self.points_m if self.points_m is not None else self.points_deg
+            if pts is not None and len(pts) < need:
+                raise ValueError(f"a {self.kind} needs at least {need} points")
+        return self
+
+    def to_obstacle(self, origin: GeoOrigin) -> Obstacle:
+        def metres(p: Point | None, p_deg: Point | None) -> Point:
+            if p is not None:
+                return (float(p[0]), float(p[1]))
+            assert p_deg is not None
+            x, y, _ = origin.to_enu_m(p_deg[0], p_deg[1])
+            return (x, y)
+
+        if self.kind == "circle":
+            points: tuple[Point, ...] = (metres(self.center_m, self.center_deg),)
+        elif self.points_m is not None:
+            points = tuple((float(x), float(y)) for x, y in self.points_m)
+        else:
+            points = tuple(metres(None, p) for p in self.points_deg or [])
+        return Obstacle(id=self.id, kind=self.kind, points_m=points,
+                        radius_m=float(self.radius_m or 0.0),
+                        velocity_m_s=(float(self.velocity_m_s[0]), float(self.velocity_m_s[1])))

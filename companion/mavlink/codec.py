@@ -1,0 +1,113 @@
+"""MAVLink 2 encode/decode around pymavlink, one datagram at a time, never raising on input.
+
+A datagram holds whole frames (UDP keeps boundaries), so the parser starts empty for each one:
+a truncated or corrupt frame cannot poison the next datagram. Every rejected piece is reported
+with a short reason key, for counting.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from dataclasses import dataclass, field
+
+from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
+
+# pymavlink's MAVLink_bad_data reasons -> short keys for counters.
+_BAD_DATA_REASONS = (
+    ("prefix", "bad_prefix"),
+    ("CRC", "bad_crc"),
+    ("length", "bad_length"),
+    ("incompat_flags", "bad_flags"),
+    ("signature", "bad_signature"),
+)
+
+
+class EncodeError(ValueError):
+    """A message could not be packed (a field out of its wire type's range)."""
+
+
+@dataclass
+class DecodedDatagram:
+    """What one datagram held: decoded messages and the reasons of everything rejected."""
+
+    messages: list[MAVLinkMessage] = field(default_factory=list)
+    rejects: list[str] = field(default_factory=list)
+
+
+def _bad_data_reason(bad: MAVLinkBadData) -> str:
+    text = str(getattr(bad, "reason", ""))
+    for needle, key in _BAD_DATA_REASONS:
+        if needle in text:
+            return key
+    return "bad_data"
+
+
+def non_finite_field(msg: MAVLinkMessage) -> str | None:
+    """Name of the first float field holding NaN or inf, else None."""
+    for name in msg.get_fieldnames():
+        value = getattr(msg, name, None)
+        if isinstance(value, float):
+            if not math.isfinite(value):
+                return name
+        elif isinstance(value, list):
+            for item in value:
+                if isinstance(item, float) and not math.isfinite(item):
+                    return name
+    return None
+
+
+class MavlinkCodec:
+    """Packs outgoing messages as (src_system, src_component) and parses incoming datagrams.
+
+    ``encoder`` exposes pymavlink's ``<msg>_encode`` builders; :meth:`pack` assigns the
+    sequence number. One codec per link, since MAVLink sequence numbers are per link.
+    """
+
+    def __init__(self, src_system: int, src_component: int) -> None:
+        self.encoder = mavlink2.MAVLink(None, src_system, src_component)
+        self._parser = mavlink2.MAVLink(None, 0, 0)
+        self._parser.robust_parsing = True
+        self._idle_expected_length = self._parser.expected_length
+
+    @property
+    def src_system(self) -> int:
+        return int(self.encoder.srcSystem)
+
+    @property
+    def src_component(self) -> int:
+        return int(self.encoder.srcComponent)
+
+    def pack(self, msg: MAVLinkMessage) -> bytes:
+        """Serialise one message as a MAVLink 2 frame; raises EncodeError on bad field values."""
+        try:
+            buf = msg.pack(self.encoder)
+        except (struct.error, TypeError, ValueError, OverflowError) as exc:
+            raise EncodeError(f"cannot pack {msg.get_type()}: {exc}") from exc
+        self.encoder.seq = (self.encoder.seq + 1) % 256
+        return bytes(buf)
+
+    def decode(self, datagram: bytes) -> DecodedDatagram:
+        """All frames in one datagram; never raises."""
+        out = DecodedDatagram()
+        parser = self._parser
+        parser.buf = bytearray()
+        parser.buf_index = 0
+        parser.expected_length = self._idle_expected_length
+        parser.have_prefix_error = False
+        try:
+            items = parser.parse_buffer(datagram) or []
+        except (MAVLinkError, struct.error, IndexError, ValueError, TypeError,
+                UnicodeDecodeError) as exc:
+            out.rejects.append(f"decode_error:{type(exc).__name__}")
+            return out
+        for item in items:
+            if isinstance(item, MAVLinkBadData):
+                out.rejects.append(_bad_data_reason(item))
+            elif isinstance(item, mavlink2.MAVLink_unknown):
+                out.rejects.append("unknown_msg")
+            else:
+                out.messages.append(item)
+        if parser.buf_len() > 0:
+            out.rejects.append("truncated")
+        return out

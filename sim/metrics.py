@@ -1,0 +1,416 @@
+"""Run metrics (the ``metrics.json`` contract) and the fleet time grid they are computed on.
+
+Contract (docs/architecture.md, "Files a run writes"). Layout::
+
+    {"vehicles": {name: {"settle_time_s", "final_range_error_m", "min_clearance_m",
+                         "max_turn_rate_rad_s"}},
+     "fleet": {"phase_gap_deg": {"min", "max"}, "phase_gap_error_deg_max",
+               "phase_gap_desired_deg", "phase_settle_time_s", "min_vehicle_separation_m"},
+     "criteria": {"range_tolerance_m", "phase_tolerance_deg", "window_s",
+                  "standoff_radius_m", "phase_spacing_deg", "window_start_s", "window_end_s"}}
+
+Values that do not exist (never settled, no obstacles, fewer than two vehicles) are ``None``.
+
+Per-vehicle metrics use that vehicle's own samples. Fleet metrics need all vehicles at one
+time, but every stub samples on its own clock, so they use a common grid (``fleet_grid``):
+each vehicle's x, y and target are interpolated onto it, and a vehicle takes part at a grid
+time only if it has a sample within ``hold_s`` (1 s) of it, so a vehicle killed mid-run drops
+out and the others' gaps are judged alone (against 360/n_remaining when spacing is "auto").
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from companion.guidance.obstacles import Obstacle
+from companion.guidance.phase_keeping import neighbour_gaps_rad
+from sim.trajectory import Trajectory
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.intp]
+
+RANGE_TOLERANCE_M = 15.0
+PHASE_TOLERANCE_DEG = 20.0
+WINDOW_S = 100.0
+HOLD_S = 1.0
+"""A vehicle counts as present at a grid time within this long of one of its samples."""
+_CHUNK_POINTS = 16384
+"""Points per signed-distance call: bounds the (points x vertices) temporaries."""
+
+
+# -- obstacles -------------------------------------------------------------------------------
+
+def obstacles_from_resolved(resolved: Mapping[str, Any]) -> list[Obstacle]:
+    """The obstacles of ``scenario.resolved.json`` as guidance ``Obstacle`` objects (t = 0)."""
+    out: list[Obstacle] = []
+    for k, spec in enumerate(resolved.get("obstacles") or []):
+        ob_id = str(spec.get("id", f"obstacle{k}"))
+        kind = spec.get("kind")
+        velocity = tuple(float(v) for v in spec.get("velocity_m_s", (0.0, 0.0)))
+        if len(velocity) != 2:
+            raise ValueError(f"obstacle {ob_id!r}: velocity_m_s must be [vx, vy]")
+        vel = (velocity[0], velocity[1])
+        if kind == "circle":
+            cx, cy = (float(c) for c in spec["center_m"])
+            out.append(Obstacle(ob_id, "circle", ((cx, cy),), float(spec["radius_m"]), vel))
+        elif kind in ("wall", "polygon"):
+            pts = tuple((float(p[0]), float(p[1])) for p in spec["polygon_m"])
+            out.append(Obstacle(ob_id, kind, pts, 0.0, vel))
+        else:
+            raise ValueError(f"obstacle {ob_id!r}: unknown kind {kind!r}")
+    return out
+
+
+def clearance_m(obstacles: list[Obstacle], x_m: FloatArray, y_m: FloatArray,
+                t_s: FloatArray) -> FloatArray:
+    """Per point, the smallest signed distance to any obstacle at that point's own time.
+
+    Obstacles move rigidly, so the distance to obstacle j at time t equals the distance from
+    p - v_j t to obstacle j at t = 0: one vectorised call per obstacle, whatever the times.
+    Returns +inf everywhere when there are no obstacles.
+    """
+    p = x_m + 1j * y_m
+    best = np.full(p.shape[0], np.inf)
+    for ob in obstacles:
+        q = p - ob.velocity * t_s if ob.velocity != 0 else p
+        for start in range(0, q.shape[0], _CHUNK_POINTS):
+            sl = slice(start, start + _CHUNK_POINTS)
+            best[sl] = np.minimum(best[sl], ob.signed_distance_m(q[sl], 0.0))
+    return best
+
+
+def _bound_circle(ob: Obstacle) -> tuple[complex, float]:
+    """A centre and radius whose disc contains the obstacle at t = 0."""
+    v = ob.vertices(0.0)
+    if ob.kind == "circle":
+        return complex(v[0]), ob.radius_m
+    center = complex(np.mean(v))
+    return center, float(np.max(np.abs(v - center)))
+
+
+def min_clearance_m(obstacles: list[Obstacle], x_m: FloatArray, y_m: FloatArray,
+                    t_s: FloatArray) -> float:
+    """min over points of ``clearance_m``, evaluating exact distances only where they matter.
+
+    With c, R the obstacle's bounding disc and d = |p - c|, the signed distance lies in
+    [d - R, d + R]; points whose lower bound exceeds a known exact value cannot hold the
+    minimum, so most of an orbit is skipped for obstacles it never comes near.
+    """
+    best = math.inf
+    if x_m.shape[0] == 0:
+        return best
+    p = x_m + 1j * y_m
+    for ob in obstacles:
+        q = p - ob.velocity * t_s if ob.velocity != 0 else p
+        center, bound_m = _bound_circle(ob)
+        lower = np.abs(q - center) - bound_m
+        k = int(np.argmin(lower))
+        cap = min(best, float(ob.signed_distance_m(q[k:k + 1], 0.0)[0]))
+        candidates = q[lower <= cap]
+        if candidates.size:
+            cap = min(cap, float(clearance_m([ob], candidates.real, candidates.imag,
+                                             np.zeros(candidates.shape[0])).min()))
+        best = min(best, cap)
+    return best
+
+
+# -- fleet time grid -------------------------------------------------------------------------
+
+def _median_period_s(t_s: FloatArray) -> float | None:
+    dt = np.diff(t_s)
+    dt = dt[dt > 0]
+    return float(np.median(dt)) if dt.size else None
+
+
+def _interp_linear(t_grid: FloatArray, t: FloatArray, v: FloatArray) -> FloatArray:
+    """np.interp, but extrapolating linearly (not holding) beyond the ends."""
+    out: FloatArray = np.interp(t_grid, t, v)
+    if t.shape[0] >= 2:
+        for sel, (i0, i1) in ((t_grid < t[0], (0, 1)), (t_grid > t[-1], (-2, -1))):
+            if np.any(sel) and t[i1] > t[i0]:
+                slope = (v[i1] - v[i0]) / (t[i1] - t[i0])
+                ref_t, ref_v = (t[0], v[0]) if i0 == 0 else (t[-1], v[-1])
+                out[sel] = ref_v + slope * (t_grid[sel] - ref_t)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class FleetGrid:
+    """All vehicles on one time grid. 2-D arrays are (vehicles, grid times)."""
+
+    t_s: FloatArray
+    vehicles: tuple[str, ...]
+    x_m: FloatArray
+    y_m: FloatArray
+    target_x_m: FloatArray
+    target_y_m: FloatArray
+    present: BoolArray
+    """Vehicle has a sample within the hold time of the grid time (and is interpolated)."""
+
+    @property
+    def phase_rad(self) -> FloatArray:
+        """Phase about the target, atan2(y - y_t, x - x_t); NaN where absent or no target."""
+        out: FloatArray = np.arctan2(self.y_m - self.target_y_m, self.x_m - self.target_x_m)
+        valid = self.present & np.isfinite(out)
+        return np.where(valid, out, np.nan)
+
+
+def fleet_grid(traj: Trajectory, period_s: float | None = None,
+               hold_s: float = HOLD_S) -> FleetGrid:
+    """Interpolate every vehicle onto a common grid.
+
+    The grid spans the union of the vehicles' time spans at ``period_s`` (default: the median
+    sample period). Angles are not interpolated: the phase comes from interpolated x, y.
+    """
+    names = traj.vehicles()
+    per_vehicle = [traj.for_vehicle(name) for name in names]
+    if len(traj) == 0:
+        empty = np.zeros((0, 0))
+        return FleetGrid(np.zeros(0), (), empty, empty, empty, empty,
+                         np.zeros((0, 0), dtype=bool))
+    periods = [p for p in (_median_period_s(v.t_s) for v in per_vehicle) if p is not None]
+    if period_s is None:
+        period_s = float(np.median(periods)) if periods else 1.0
+    if not period_s > 0:
+        raise ValueError(f"grid period must be > 0, got {period_s}")
+    t0, t1 = float(traj.t_s.min()), float(traj.t_s.max())
+    count = math.floor((t1 - t0) / period_s + 1e-6) + 1
+    t_grid: FloatArray = t0 + period_s * np.arange(count, dtype=np.float64)
+    n = len(names)
+    x = np.full((n, count), np.nan)
+    y = np.full((n, count), np.nan)
+    tx = np.full((n, count), np.nan)
+    ty = np.full((n, count), np.nan)
+    present = np.zeros((n, count), dtype=bool)
+    for i, v in enumerate(per_vehicle):
+        t = v.t_s
+        # A vehicle sampled slower than the hold time must not look absent between samples.
+        own = _median_period_s(t)
+        hold = max(hold_s, 1.5 * own) if own is not None else hold_s
+        k = np.searchsorted(t, t_grid)
+        before = np.abs(t_grid - t[np.clip(k - 1, 0, t.shape[0] - 1)])
+        after = np.abs(t[np.clip(k, 0, t.shape[0] - 1)] - t_grid)
+        present[i] = np.minimum(before, after) <= hold
+        x[i] = _interp_linear(t_grid, t, v.x_m)
+        y[i] = _interp_linear(t_grid, t, v.y_m)
+        has_target = np.isfinite(v.target_x_m) & np.isfinite(v.target_y_m)
+        if np.any(has_target):
+            tt = t[has_target]
+            tx[i] = _interp_linear(t_grid, tt, v.target_x_m[has_target])
+            ty[i] = _interp_linear(t_grid, tt, v.target_y_m[has_target])
+    x[~present] = np.nan
+    y[~present] = np.nan
+    return FleetGrid(t_grid, tuple(names), x, y, tx, ty, present)
+
+
+def phase_spacing_deg(resolved: Mapping[str, Any]) -> float | None:
+    """The configured neighbour spacing (degrees), or None for "auto" (360 / n)."""
+    spacing = resolved.get("phase_spacing_deg", "auto")
+    if spacing is None or (isinstance(spacing, str) and spacing.strip().lower() == "auto"):
+        return None
+    return float(spacing)
+
+
+def desired_gaps_deg(spacing_deg: float | None, count: int) -> FloatArray:
+    """Desired neighbour gaps, sorted ascending, for ``count`` vehicles.
+
+    Even spacing (auto, or spacing * n = 360) is n equal gaps; otherwise a chain formation:
+    n - 1 gaps of ``spacing_deg`` and the rest of the circle.
+    """
+    if count < 2:
+        return np.full(max(count, 0), 360.0)
+    if spacing_deg is None or math.isclose(spacing_deg * count, 360.0, rel_tol=1e-9):
+        return np.full(count, 360.0 / count)
+    gaps = np.array([spacing_deg] * (count - 1) + [360.0 - (count - 1) * spacing_deg])
+    return np.sort(gaps)
+
+
+@dataclass(frozen=True, eq=False)
+class PhaseGaps:
+    """Neighbour phase gaps on the fleet grid. 2-D arrays are (grid times, max vehicles),
+    sorted ascending per row and NaN-padded where fewer vehicles take part."""
+
+    t_s: FloatArray
+    count: IntArray
+    """Vehicles with a phase at each grid time."""
+    gaps_deg: FloatArray
+    desired_deg: FloatArray
+    error_deg: FloatArray
+    """max |sorted gap - sorted desired gap| per grid time; NaN with fewer than 2 vehicles."""
+
+
+def phase_gaps(grid: FleetGrid, spacing_deg: float | None) -> PhaseGaps:
+    """Gaps between neighbouring phases sorted around the circle, at every grid time."""
+    phase = grid.phase_rad  # (n, m)
+    n, m = phase.shape
+    valid = np.isfinite(phase)
+    count = valid.sum(axis=0).astype(np.intp)
+    gaps = np.full((m, n), np.nan)
+    desired = np.full((m, n), np.nan)
+    error = np.full(m, np.nan)
+    if m == 0 or n == 0:
+        return PhaseGaps(grid.t_s, count, gaps, desired, error)
+    # Grid times share few presence patterns: handle each pattern's times as one block.
+    patterns, which = np.unique(valid.T, axis=0, return_inverse=True)
+    which = which.reshape(-1)
+    for p_idx, pattern in enumerate(patterns):
+        k = int(pattern.sum())
+        if k < 2:
+            continue
+        cols = np.flatnonzero(which == p_idx)
+        block = phase[pattern][:, cols].T  # (times, k)
+        g = np.degrees(np.sort(np.array([neighbour_gaps_rad(row) for row in block]), axis=1))
+        d = desired_gaps_deg(spacing_deg, k)
+        gaps[cols, :k] = g
+        desired[cols, :k] = d
+        error[cols] = np.max(np.abs(g - d[None, :]), axis=1)
+    return PhaseGaps(grid.t_s, count, gaps, desired, error)
+
+
+# -- metrics ---------------------------------------------------------------------------------
+
+def _settle_time_s(t_s: FloatArray, ok: BoolArray) -> float | None:
+    """First time after which ``ok`` holds to the end; None if it does not hold at the end."""
+    if t_s.shape[0] == 0 or not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return float(t_s[0] if bad.size == 0 else t_s[bad[-1] + 1])
+
+
+def _opt(value: float) -> float | None:
+    """JSON-safe: NaN and infinities (no data) become None."""
+    return float(value) if math.isfinite(value) else None
+
+
+def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
+                    range_tol_m: float = RANGE_TOLERANCE_M,
+                    phase_tol_deg: float = PHASE_TOLERANCE_DEG,
+                    window_s: float = WINDOW_S,
+                    grid_period_s: float | None = None) -> dict[str, Any]:
+    """The metrics.json content for a run (layout in the module docstring)."""
+    standoff_m = float(resolved["standoff_radius_m"])
+    spacing_deg = phase_spacing_deg(resolved)
+    obstacles = obstacles_from_resolved(resolved)
+    t_end = float(traj.t_s.max()) if len(traj) else 0.0
+    window_start = t_end - window_s
+
+    names, code = traj.vehicle_codes()
+    range_err = np.abs(np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
+                       - standoff_m)
+    vehicles: dict[str, dict[str, float | None]] = {}
+    for i, name in enumerate(names):
+        idx = np.flatnonzero(code == i)
+        idx = idx[np.argsort(traj.t_s[idx], kind="stable")]
+        t = traj.t_s[idx]
+        err = range_err[idx]
+        has_range = np.isfinite(err)
+        in_window = has_range & (t >= window_start)
+        vehicles[name] = {
+            "settle_time_s": _settle_time_s(t[has_range], err[has_range] <= range_tol_m),
+            "final_range_error_m": _opt(float(np.max(err[in_window]))) if in_window.any()
+            else None,
+            "min_clearance_m": _opt(min_clearance_m(obstacles, traj.x_m[idx], traj.y_m[idx],
+                                                    traj.t_s[idx])) if obstacles else None,
+            "max_turn_rate_rad_s": _opt(float(np.nanmax(np.abs(traj.turn_rate_rad_s[idx]),
+                                                        initial=-np.inf))),
+        }
+
+    grid = fleet_grid(traj, grid_period_s)
+    gaps = phase_gaps(grid, spacing_deg)
+    spaced = gaps.count >= 2
+    last = spaced & (gaps.t_s >= window_start)
+    # With fewer than two vehicles there is nothing to space: such times do not unsettle.
+    phase_ok = ~spaced | (gaps.error_deg <= phase_tol_deg)
+    end_desired = (gaps.desired_deg[-1][np.isfinite(gaps.desired_deg[-1])].tolist()
+                   if spaced.any() and spaced[-1] else None)
+    fleet: dict[str, Any] = {
+        "phase_gap_deg": {
+            "min": float(np.nanmin(gaps.gaps_deg[last])) if last.any() else None,
+            "max": float(np.nanmax(gaps.gaps_deg[last])) if last.any() else None,
+        },
+        "phase_gap_error_deg_max": float(np.max(gaps.error_deg[last])) if last.any()
+        else None,
+        "phase_gap_desired_deg": end_desired,
+        "phase_settle_time_s": _settle_time_s(gaps.t_s, phase_ok) if spaced.any() else None,
+        "min_vehicle_separation_m": _min_separation_m(grid),
+    }
+    criteria = {
+        "range_tolerance_m": range_tol_m,
+        "phase_tolerance_deg": phase_tol_deg,
+        "window_s": window_s,
+        "window_start_s": window_start,
+        "window_end_s": t_end,
+        "standoff_radius_m": standoff_m,
+        "phase_spacing_deg": "auto" if spacing_deg is None else spacing_deg,
+    }
+    return {"vehicles": vehicles, "fleet": fleet, "criteria": criteria}
+
+
+def _min_separation_m(grid: FleetGrid) -> float | None:
+    """Smallest horizontal distance between two vehicles present at the same grid time."""
+    best = math.inf
+    n = len(grid.vehicles)
+    for i in range(n):
+        for j in range(i + 1, n):
+            both = grid.present[i] & grid.present[j]
+            if both.any():
+                d = np.hypot(grid.x_m[i, both] - grid.x_m[j, both],
+                             grid.y_m[i, both] - grid.y_m[j, both])
+                best = min(best, float(d.min()))
+    return _opt(best)
+
+
+def metrics_pass(metrics: Mapping[str, Any], *, settle_time_max_s: float = 300.0,
+                 phase_tol_deg: float = PHASE_TOLERANCE_DEG,
+                 turn_rate_max: float = 0.2) -> list[str]:
+    """Failures of the acceptance criteria, human-readable; empty when the run passes.
+
+    Every vehicle settles within ``settle_time_max_s``, neighbour gaps stay within the desired
+    spacing +- ``phase_tol_deg`` over the metrics window, clearance stays > 0 and the turn rate
+    within ``turn_rate_max`` (rad/s). A fleet of two or more with fewer than two vehicles
+    left in the window fails: it no longer shows phase keeping.
+    """
+    failures: list[str] = []
+    vehicles: Mapping[str, Mapping[str, Any]] = metrics["vehicles"]
+    if not vehicles:
+        failures.append("run: no vehicle samples")
+    for name, m in vehicles.items():
+        settle = m.get("settle_time_s")
+        if settle is None:
+            failures.append(f"{name}: range never settled within tolerance")
+        elif settle > settle_time_max_s:
+            failures.append(f"{name}: settle time {settle:.1f} s > {settle_time_max_s:g} s")
+        clearance = m.get("min_clearance_m")
+        if clearance is not None and not clearance > 0:
+            failures.append(f"{name}: min clearance {clearance:.2f} m <= 0 (hit an obstacle)")
+        turn = m.get("max_turn_rate_rad_s")
+        if turn is not None and turn > turn_rate_max + 1e-9:
+            failures.append(f"{name}: max turn rate {turn:.4f} rad/s > {turn_rate_max:g}")
+    fleet: Mapping[str, Any] = metrics["fleet"]
+    error = fleet.get("phase_gap_error_deg_max")
+    if len(vehicles) >= 2:
+        gap = fleet.get("phase_gap_deg") or {}
+        if error is None:
+            failures.append("fleet: no phase gaps in the final window")
+        elif error > phase_tol_deg:
+            failures.append(
+                f"fleet: phase gaps {gap.get('min', float('nan')):.1f}-"
+                f"{gap.get('max', float('nan')):.1f} deg, up to {error:.1f} deg from the "
+                f"desired {fleet.get('phase_gap_desired_deg')} (tolerance {phase_tol_deg:g})")
+    return failures
+
+
+def write_metrics_json(metrics: Mapping[str, Any], path: str | Path) -> Path:
+    """Write metrics.json (strict JSON: no NaN)."""
+    path = Path(path)
+    path.write_text(json.dumps(metrics, indent=2, allow_nan=False) + "\n", encoding="utf-8")
+    return path
