@@ -13,6 +13,7 @@ from importlib import import_module
 SUBCOMMAND_MODULES = (
     "sim.scenario_cli",
     "sim.stub.cli",
+    "sim.launch_cli",
 )
 
 

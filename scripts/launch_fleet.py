@@ -1,0 +1,15 @@
+#!/usr/bin/env python3
+"""Fleet launcher (thin wrapper): see sim/launch_cli.py and sim/launcher.py.
+
+    .venv/bin/python scripts/launch_fleet.py configs/paper.yaml --out out/fleet --duration 60
+"""
+
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from sim.launch_cli import main  # noqa: E402
+
+if __name__ == "__main__":
+    sys.exit(main())

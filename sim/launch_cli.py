@@ -1,0 +1,78 @@
+"""`sim fleet` / scripts/launch_fleet.py: start a scenario's vehicles as stub autopilots on
+PX4 SITL's ports and run them until --duration mission seconds or Ctrl-C.
+
+Exit codes: 0 done, 2 bad config or a plan that cannot start (nothing was started),
+1 a process failed, 130 interrupted before the duration.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from pathlib import Path
+from typing import Any
+
+from companion.config import ConfigError
+from sim.launcher import LaunchError, PortScheme, launch
+from sim.processes import ProcessFailed
+from sim.scenario import load_scenario
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
+    p.add_argument("--out", type=Path, required=True, help="run folder (stub logs, outputs)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="end after S mission seconds and write the merged outputs")
+    p.add_argument("--time-scale", type=float, default=1.0, help="mission s per wall s")
+    p.add_argument("--airframe", default="unicycle", choices=("unicycle", "multicopter"))
+    p.add_argument("--no-freeze", action="store_true",
+                   help="do not hold stubs at their start state until first in OFFBOARD")
+    p.add_argument("--lead", type=float, default=3.0, metavar="WALL_S",
+                   help="mission time 0 this many wall seconds after launch")
+    p.add_argument("--api-bind-base", type=int, default=14580)
+    p.add_argument("--api-remote-base", type=int, default=14540)
+    p.add_argument("--gcs-bind-base", type=int, default=18570)
+    p.add_argument("--gcs-remote-port", type=int, default=14550)
+    p.add_argument("--no-gcs", action="store_true", help="no GCS links")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--quiet", action="store_true")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not args.time_scale > 0:
+        print("sim fleet: --time-scale must be > 0", file=sys.stderr)
+        return 2
+    try:
+        scn = load_scenario(args.config)
+    except ConfigError as exc:
+        print(f"sim fleet: {exc}", file=sys.stderr)
+        return 2
+    ports = PortScheme(args.api_bind_base, args.api_remote_base, args.gcs_bind_base,
+                       args.gcs_remote_port, gcs=not args.no_gcs)
+    try:
+        return asyncio.run(launch(scn, args.out, ports=ports, time_scale=args.time_scale,
+                                  duration_s=args.duration, frozen=not args.no_freeze,
+                                  airframe=args.airframe, lead_s=args.lead,
+                                  figures=not args.no_figures, quiet=args.quiet))
+    except LaunchError as exc:
+        print(f"sim fleet: {exc}", file=sys.stderr)
+        return 2
+    except ProcessFailed as exc:
+        print(f"sim fleet: {exc}", file=sys.stderr)
+        return 1
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("fleet", help="start a scenario's vehicles as stubs on SITL ports",
+                       description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(p)
+    p.set_defaults(run=run)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="launch_fleet.py", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))

@@ -1,0 +1,270 @@
+"""Fleet launcher: N stub autopilots on PX4 SITL's ports, started from a scenario.
+
+For vehicle i of the scenario (instance i, sysid i + 1) the stub binds 127.0.0.1:14580+i and
+sends to 14540+i (API link), binds 18570+i and sends to 14550 (GCS link): PX4 SITL's scheme
+(architecture: Processes and ports). Bases are overridable so that runs can overlap.
+
+The launcher checks the whole plan before it starts anything (duplicate sysids, ports clashing
+within the plan or already in use), gives every process the same mission epoch (UTC) and time
+scale, keeps each stub's logs in DIR/stub-<sysid>/, ends every process it started by its pid,
+and with a duration writes the merged DIR/trajectory.csv (target columns from the scenario's
+true target), scenario.resolved.json and metrics.json. More processes (companions, a broker, a
+target publisher) join a run through ``FleetRun.add_process``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import signal
+import socket
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from companion.guidance import ObstacleSet
+from sim.outputs import RunOutputs, write_run_outputs
+from sim.processes import ManagedProcess, ProcessFailed
+from sim.scenario import Scenario
+from sim.simulator import initial_headings
+from sim.trajectory import Trajectory
+
+LOOPBACK = "127.0.0.1"
+
+
+class LaunchError(ValueError):
+    """The fleet cannot be started as planned (nothing was started)."""
+
+
+@dataclass(frozen=True)
+class PortScheme:
+    """UDP ports of instance i: PX4 SITL's by default."""
+
+    api_bind_base: int = 14580
+    api_remote_base: int = 14540
+    gcs_bind_base: int = 18570
+    gcs_remote_port: int = 14550
+    gcs: bool = True
+
+
+@dataclass(frozen=True)
+class StubPlan:
+    """Everything one stub process is started with."""
+
+    vehicle: str
+    instance: int
+    sysid: int
+    airframe: str
+    autopilot: str
+    api_bind: int
+    api_remote: int
+    gcs_bind: int | None
+    gcs_remote: int | None
+    start: tuple[float, float, float, float]
+    """x_m, y_m, h_m, psi_rad (fleet-frame ENU)."""
+    log_dir: Path
+
+    def bind_ports(self) -> list[tuple[int, str]]:
+        ports = [(self.api_bind, f"{self.vehicle} API link")]
+        if self.gcs_bind is not None:
+            ports.append((self.gcs_bind, f"{self.vehicle} GCS link"))
+        return ports
+
+
+def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *,
+               airframe: str = "unicycle", autopilot: str = "px4", first_instance: int = 0,
+               sysids: Sequence[int] | None = None) -> list[StubPlan]:
+    """One stub per scenario vehicle, instance ``first_instance + i``."""
+    headings = initial_headings(scn, ObstacleSet.compile(scn.obstacles))
+    plans = []
+    for k, v in enumerate(scn.vehicles):
+        i = first_instance + k
+        sysid = i + 1 if sysids is None else int(sysids[k])
+        plans.append(StubPlan(
+            vehicle=v.name, instance=i, sysid=sysid, airframe=airframe, autopilot=autopilot,
+            api_bind=ports.api_bind_base + i, api_remote=ports.api_remote_base + i,
+            gcs_bind=ports.gcs_bind_base + i if ports.gcs else None,
+            gcs_remote=ports.gcs_remote_port if ports.gcs else None,
+            start=(v.start_x_m, v.start_y_m, v.start_h_m, float(headings[k])),
+            log_dir=out_dir / f"stub-{sysid}"))
+    return plans
+
+
+def check_plans(plans: Sequence[StubPlan]) -> None:
+    """Refuse duplicate sysids and clashing or occupied ports, before anything starts."""
+    problems: list[str] = []
+    seen: dict[int, str] = {}
+    for p in plans:
+        if not 1 <= p.sysid <= 254:
+            problems.append(f"{p.vehicle}: sysid {p.sysid} is outside 1..254")
+        if p.sysid in seen:
+            problems.append(f"{p.vehicle}: sysid {p.sysid} is already used by {seen[p.sysid]}")
+        seen.setdefault(p.sysid, p.vehicle)
+    claimed: dict[int, str] = {}
+    for p in plans:
+        for port, what in p.bind_ports():
+            if not 1 <= port <= 65535:
+                problems.append(f"{what}: port {port} is out of range")
+            elif port in claimed:
+                problems.append(f"{what}: port {port} is also planned for {claimed[port]}")
+            else:
+                claimed[port] = what
+    for port, what in claimed.items():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind((LOOPBACK, port))
+            except OSError as exc:
+                problems.append(f"{what}: UDP port {LOOPBACK}:{port} is in use "
+                                f"({exc.strerror or exc})")
+    if problems:
+        raise LaunchError("; ".join(problems))
+
+
+def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: float,
+              frozen: bool, extra: Sequence[str] = ()) -> list[str]:
+    o = scn.origin
+    x, y, h, psi = plan.start
+    argv = [sys.executable, "-m", "sim.stub", "--instance", str(plan.instance),
+            "--sysid", str(plan.sysid), "--autopilot", plan.autopilot,
+            "--airframe", plan.airframe, "--name", plan.vehicle,
+            "--api-bind", f"{LOOPBACK}:{plan.api_bind}",
+            "--api-remote", f"{LOOPBACK}:{plan.api_remote}",
+            "--start", f"{x!r},{y!r},{h!r},{psi!r}",
+            "--origin", f"{o.lat_deg!r},{o.lon_deg!r},{o.alt_m!r}",
+            "--epoch", repr(epoch_utc), "--time-scale", repr(time_scale),
+            "--wind", f"{scn.wind_m_s[0]!r},{scn.wind_m_s[1]!r}",
+            "--log", str(plan.log_dir)]
+    if plan.gcs_bind is None:
+        argv.append("--no-gcs")
+    else:
+        argv += ["--gcs-bind", f"{LOOPBACK}:{plan.gcs_bind}",
+                 "--gcs-remote", f"{LOOPBACK}:{plan.gcs_remote}"]
+    if frozen:
+        argv.append("--frozen-until-offboard")
+    return argv + list(extra)
+
+
+@dataclass
+class FleetRun:
+    """The processes of one run, sharing a mission epoch and time scale."""
+
+    scenario: Scenario
+    out_dir: Path
+    plans: list[StubPlan]
+    epoch_utc: float
+    time_scale: float = 1.0
+    frozen: bool = True
+    stub_extra: Sequence[str] = ()
+    processes: list[ManagedProcess] = field(default_factory=list)
+
+    def mission_time_s(self) -> float:
+        return (time.time() - self.epoch_utc) * self.time_scale
+
+    def add_process(self, process: ManagedProcess) -> None:
+        """Another child of the run (a companion, a broker, a target publisher)."""
+        self.processes.append(process)
+
+    async def start(self, ready_timeout_s: float = 30.0) -> None:
+        """Check the plan, start every stub and wait until all are up; on failure end what was
+        started and raise."""
+        check_plans(self.plans)
+        stubs = [ManagedProcess(f"stub-{p.sysid} ({p.vehicle})",
+                                stub_argv(p, self.scenario, epoch_utc=self.epoch_utc,
+                                          time_scale=self.time_scale, frozen=self.frozen,
+                                          extra=self.stub_extra),
+                                p.log_dir, ready_prefix="READY") for p in self.plans]
+        self.processes[:0] = stubs
+        try:
+            for proc in self.processes:
+                await proc.start()
+            await asyncio.gather(*(p.wait_ready(ready_timeout_s) for p in self.processes))
+        except BaseException:
+            await self.stop()
+            raise
+
+    async def stop(self) -> None:
+        """End every process this run started, by pid, in reverse order of start."""
+        for proc in reversed(self.processes):
+            await proc.stop()
+
+    async def run_until(self, mission_time_s: float) -> None:
+        while (left := mission_time_s - self.mission_time_s()) > 0:
+            failed = [p.name for p in self.processes if p.proc is not None and not p.running]
+            if failed:
+                raise ProcessFailed(f"{', '.join(failed)} exited during the run")
+            await asyncio.sleep(min(left / self.time_scale, 0.5))
+
+    def merged_trajectory(self) -> Trajectory:
+        """The stubs' ground truth merged, target columns from the scenario's true target."""
+        parts = [Trajectory.read_csv(p.log_dir / "truth.csv") for p in self.plans
+                 if (p.log_dir / "truth.csv").exists()]
+        merged = Trajectory.concat(parts)
+        target = [self.scenario.target.state_at(float(t)) for t in merged.t_s]
+        return Trajectory.from_columns(
+            t_s=merged.t_s, vehicle=merged.vehicle, x_m=merged.x_m, y_m=merged.y_m,
+            h_m=merged.h_m, psi_rad=merged.psi_rad, airspeed_m_s=merged.airspeed_m_s,
+            turn_rate_rad_s=merged.turn_rate_rad_s,
+            target_x_m=np.array([s.x_m for s in target]),
+            target_y_m=np.array([s.y_m for s in target]))
+
+    def write_outputs(self, *, figures: bool = True) -> RunOutputs:
+        resolved = self.scenario.resolved([p.start[3] for p in self.plans])
+        resolved["launch"] = {
+            "epoch_utc": self.epoch_utc, "time_scale": self.time_scale, "frozen": self.frozen,
+            "stubs": [{"vehicle": p.vehicle, "sysid": p.sysid, "instance": p.instance,
+                       "airframe": p.airframe, "autopilot": p.autopilot,
+                       "api_bind": p.api_bind, "api_remote": p.api_remote,
+                       "gcs_bind": p.gcs_bind, "gcs_remote": p.gcs_remote}
+                      for p in self.plans]}
+        return write_run_outputs(self.out_dir, self.merged_trajectory(), resolved,
+                                 figures=figures)
+
+
+async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: float,
+                 duration_s: float | None, frozen: bool, airframe: str, lead_s: float,
+                 figures: bool, quiet: bool = False) -> int:
+    """Start the fleet, run until ``duration_s`` mission seconds or Ctrl-C, end it."""
+    plans = plan_stubs(scn, out_dir, ports, airframe=airframe)
+    run = FleetRun(scn, out_dir, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
+                   frozen=frozen)
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    interrupted = False
+    try:
+        await run.start()
+        if not quiet:
+            for p, proc in zip(plans, run.processes, strict=False):
+                gcs = (f", GCS {p.gcs_bind}->{p.gcs_remote}" if p.gcs_bind is not None else "")
+                print(f"{p.vehicle}: sysid {p.sysid}, API {p.api_bind}->{p.api_remote}{gcs}, "
+                      f"pid {proc.pid}, logs {p.log_dir}", flush=True)
+            print(f"fleet up: {len(plans)} stubs, epoch {run.epoch_utc:.3f} UTC, "
+                  f"time scale {time_scale:g}" + ("" if duration_s is None else
+                                                  f", {duration_s:g} mission s"), flush=True)
+        until = math.inf if duration_s is None else duration_s
+        runner = asyncio.create_task(run.run_until(until))
+        waiter = asyncio.create_task(stop.wait())
+        done, _ = await asyncio.wait({runner, waiter}, return_when=asyncio.FIRST_COMPLETED)
+        interrupted = waiter in done
+        runner.cancel()
+        waiter.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await runner
+        if runner in done and runner.exception() is not None:
+            raise runner.exception()  # type: ignore[misc]
+    finally:
+        await run.stop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    if duration_s is not None or interrupted:
+        outputs = run.write_outputs(figures=figures)
+        if not quiet:
+            print(f"wrote {out_dir}/trajectory.csv, scenario.resolved.json, metrics.json")
+        del outputs
+    return 130 if interrupted and duration_s is not None else 0
