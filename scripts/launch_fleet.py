@@ -9,7 +9,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sim.launch_cli import main  # noqa: E402
+from sim.launch_cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -15,7 +15,7 @@ from typing import Any
 
 from companion.config import ConfigError
 from sim.launcher import LaunchError, PortScheme, launch
-from sim.processes import ProcessFailed
+from sim.processes import ProcessFailedError
 from sim.scenario import load_scenario
 
 
@@ -58,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     except LaunchError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
         return 2
-    except ProcessFailed as exc:
+    except ProcessFailedError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
         return 1
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from companion.guidance import ObstacleSet
 from sim.outputs import RunOutputs, write_run_outputs
-from sim.processes import ManagedProcess, ProcessFailed
+from sim.processes import ManagedProcess, ProcessFailedError
 from sim.scenario import Scenario
 from sim.simulator import initial_headings
 from sim.trajectory import Trajectory
@@ -196,7 +196,7 @@ class FleetRun:
         while (left := mission_time_s - self.mission_time_s()) > 0:
             failed = [p.name for p in self.processes if p.proc is not None and not p.running]
             if failed:
-                raise ProcessFailed(f"{', '.join(failed)} exited during the run")
+                raise ProcessFailedError(f"{', '.join(failed)} exited during the run")
             await asyncio.sleep(min(left / self.time_scale, 0.5))
 
     def merged_trajectory(self) -> Trajectory:

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 
-class ProcessFailed(RuntimeError):
+class ProcessFailedError(RuntimeError):
     """A child exited or stayed silent before it was ready."""
 
 
@@ -73,12 +73,12 @@ class ManagedProcess:
         try:
             await asyncio.wait_for(self._ready.wait(), timeout_s)
         except TimeoutError:
-            raise ProcessFailed(f"{self.name}: no {self.ready_prefix!r} line within "
+            raise ProcessFailedError(f"{self.name}: no {self.ready_prefix!r} line within "
                                 f"{timeout_s:.0f} s (logs in {self.log_dir})") from None
         if self.ready_line is None:
             rc = None if self.proc is None else await self.proc.wait()
             tail = self.stderr_tail()
-            raise ProcessFailed(f"{self.name}: exited (code {rc}) before it was ready"
+            raise ProcessFailedError(f"{self.name}: exited (code {rc}) before it was ready"
                                 + (f": {tail}" if tail else f" (logs in {self.log_dir})"))
         return self.ready_line
 

@@ -136,7 +136,8 @@ def test_duplicate_sysids_and_planned_clashes_are_refused(tmp_path: Path) -> Non
     with pytest.raises(LaunchError, match="uav3: sysid 1 is already used by uav1"):
         check_plans(plans)
     clash = plan_stubs(scn, tmp_path, PortScheme(bases[0], bases[1], bases[0] + 2, bases[3]))
-    with pytest.raises(LaunchError, match="uav3 API link: port [0-9]+ is also planned for uav1 GCS"):
+    with pytest.raises(LaunchError,
+                       match=r"uav3 API link: port \d+ is also planned for uav1 GCS link"):
         check_plans(clash)
 
 
@@ -159,7 +160,7 @@ def test_ctrl_c_is_forwarded_and_every_stub_ends(tmp_path: Path) -> None:
         assert len(pids) == 3 and all(_alive(p) for p in pids)
         time.sleep(1.0)
         proc.send_signal(signal.SIGINT)
-        rest, err = proc.communicate(timeout=60)
+        _, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
