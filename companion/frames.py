@@ -11,7 +11,7 @@ All functions work on floats and numpy arrays alike.
 
 from __future__ import annotations
 
-from typing import TypeVar
+from typing import TypeVar, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -21,17 +21,17 @@ Scalar = TypeVar("Scalar", float, NDArray[np.float64])
 
 def wrap_pi(angle_rad: Scalar) -> Scalar:
     """Wrap an angle to [-pi, pi] (atan2 of sin and cos; -pi stays -pi)."""
-    return np.arctan2(np.sin(angle_rad), np.cos(angle_rad))  # type: ignore[return-value]
+    return cast(Scalar, np.arctan2(np.sin(angle_rad), np.cos(angle_rad)))
 
 
 def enu_to_ned(east_m: Scalar, north_m: Scalar, up_m: Scalar) -> tuple[Scalar, Scalar, Scalar]:
     """ENU (x east, y north, h up) -> NED (north, east, down)."""
-    return north_m, east_m, -up_m  # type: ignore[return-value]
+    return north_m, east_m, -up_m
 
 
 def ned_to_enu(north_m: Scalar, east_m: Scalar, down_m: Scalar) -> tuple[Scalar, Scalar, Scalar]:
     """NED (north, east, down) -> ENU (x east, y north, h up)."""
-    return east_m, north_m, -down_m  # type: ignore[return-value]
+    return east_m, north_m, -down_m
 
 
 def heading_enu_to_yaw_ned(psi_rad: Scalar) -> Scalar:
@@ -46,9 +46,9 @@ def yaw_ned_to_heading_enu(yaw_rad: Scalar) -> Scalar:
 
 def turn_rate_enu_to_yaw_rate_ned(psi_dot_rad_s: Scalar) -> Scalar:
     """ENU heading rate (CCW positive) -> NED yaw rate (CW positive)."""
-    return -psi_dot_rad_s  # type: ignore[return-value]
+    return -psi_dot_rad_s
 
 
 def yaw_rate_ned_to_turn_rate_enu(yaw_rate_rad_s: Scalar) -> Scalar:
     """NED yaw rate (CW positive) -> ENU heading rate (CCW positive)."""
-    return -yaw_rate_rad_s  # type: ignore[return-value]
+    return -yaw_rate_rad_s

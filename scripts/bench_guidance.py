@@ -35,6 +35,9 @@ from companion.guidance import (  # noqa: E402
     ObstacleSet,
     guidance_step,
 )
+from sim.outputs import write_run_outputs  # noqa: E402
+from sim.scenario import load_scenario  # noqa: E402
+from sim.simulator import simulate  # noqa: E402
 
 
 def make_obstacles(elements: int, side_m: float, rng: np.random.Generator) -> list[Obstacle]:
@@ -130,11 +133,13 @@ def bench_steps(repeats: int) -> bool:
         centers = obs.center0 + obs.velocity * inputs.t_s
         reach = (np.abs(p[:, None] - centers[None, :])
                  < obs.bound_radius_m + params.inflation_margin_m + params.window_off_m)
-        batched = time_call(lambda: guidance_step(params, obs, state, inputs), repeats=repeats)
+        batched = time_call(lambda obs=obs, state=state, inputs=inputs:
+                            guidance_step(params, obs, state, inputs), repeats=repeats)
         singles = split(inputs)
         one_state = GuidanceState.initial(1, obs.count)
 
-        def per_vehicle() -> None:
+        def per_vehicle(singles: list[GuidanceInputs] = singles, obs: ObstacleSet = obs,
+                        one_state: GuidanceState = one_state) -> None:
             for single in singles:
                 guidance_step(params, obs, one_state, single)
 
@@ -153,10 +158,6 @@ def bench_steps(repeats: int) -> bool:
 
 
 def bench_simulation(repeats: int) -> bool:
-    from sim.outputs import write_run_outputs
-    from sim.scenario import load_scenario
-    from sim.simulator import simulate
-
     scn = load_scenario(ROOT / "configs" / "paper.yaml")
     times = []
     result = None

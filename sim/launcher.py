@@ -32,6 +32,7 @@ from sim.outputs import RunOutputs, write_run_outputs
 from sim.processes import ManagedProcess, ProcessFailedError
 from sim.scenario import Scenario
 from sim.simulator import initial_headings
+from sim.stub.config import API_BIND_BASE, API_REMOTE_BASE, GCS_BIND_BASE, GCS_REMOTE_PORT
 from sim.trajectory import Trajectory
 
 LOOPBACK = "127.0.0.1"
@@ -43,12 +44,12 @@ class LaunchError(ValueError):
 
 @dataclass(frozen=True)
 class PortScheme:
-    """UDP ports of instance i: PX4 SITL's by default."""
+    """UDP ports of instance i: PX4 SITL's by default (the stub's own defaults)."""
 
-    api_bind_base: int = 14580
-    api_remote_base: int = 14540
-    gcs_bind_base: int = 18570
-    gcs_remote_port: int = 14550
+    api_bind_base: int = API_BIND_BASE
+    api_remote_base: int = API_REMOTE_BASE
+    gcs_bind_base: int = GCS_BIND_BASE
+    gcs_remote_port: int = GCS_REMOTE_PORT
     gcs: bool = True
 
 
@@ -68,6 +69,8 @@ class StubPlan:
     start: tuple[float, float, float, float]
     """x_m, y_m, h_m, psi_rad (fleet-frame ENU)."""
     log_dir: Path
+    params: tuple[tuple[str, float], ...] = ()
+    """Autopilot parameters set at start (the scenario's airframe limits)."""
 
     def bind_ports(self) -> list[tuple[int, str]]:
         ports = [(self.api_bind, f"{self.vehicle} API link")]
@@ -91,7 +94,13 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
             gcs_bind=ports.gcs_bind_base + i if ports.gcs else None,
             gcs_remote=ports.gcs_remote_port if ports.gcs else None,
             start=(v.start_x_m, v.start_y_m, v.start_h_m, float(headings[k])),
-            log_dir=out_dir / f"stub-{sysid}"))
+            log_dir=out_dir / f"stub-{sysid}",
+            params=(("FW_AIRSPD_MIN", float(v.limits.airspeed_min_m_s)),
+                    ("FW_AIRSPD_MAX", float(v.limits.airspeed_max_m_s)),
+                    # cruise at the guidance's field speed, as the simulator starts
+                    ("FW_AIRSPD_TRIM", float(scn.guidance.field_speed_m_s)),
+                    ("SIM_FW_TURN_RMAX", float(v.limits.turn_rate_max_rad_s)),
+                    ("FW_T_CLMB_MAX", float(v.limits.climb_rate_max_m_s)))))
     return plans
 
 
@@ -146,6 +155,8 @@ def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: fl
                  "--gcs-remote", f"{LOOPBACK}:{plan.gcs_remote}"]
     if frozen:
         argv.append("--frozen-until-offboard")
+    for name, value in plan.params:
+        argv += ["--param", f"{name}={value!r}"]
     return argv + list(extra)
 
 

@@ -29,7 +29,7 @@ from companion.config import (
 from companion.guidance import GuidanceParams, Obstacle
 from companion.guidance.geometry import circle_polygon
 from companion.guidance.phase_keeping import resolve_spacing_rad
-from companion.targets import TargetMotion
+from companion.targets import TargetMotion, WaypointTarget
 from sim.kinematics import AirframeLimits
 
 Point = tuple[float, float]
@@ -172,7 +172,7 @@ class Scenario:
                        "motion": type(self.target).__name__,
                        **({"waypoints_m": [list(p) for p in self.target.waypoints_m],
                            "speed_m_s": self.target.speed_m_s}
-                          if hasattr(self.target, "waypoints_m") else {})},
+                          if isinstance(self.target, WaypointTarget) else {})},
             "obstacles": [obstacle_resolved(o) for o in self.obstacles],
             "standoff_radius_m": self.guidance.standoff_radius_m,
             "orbit_sense": self.guidance.orbit_sense,

@@ -46,14 +46,15 @@ def _bad_data_reason(bad: MAVLinkBadData) -> str:
 def non_finite_field(msg: MAVLinkMessage) -> str | None:
     """Name of the first float field holding NaN or inf, else None."""
     for name in msg.get_fieldnames():
-        value = getattr(msg, name, None)
+        field_name = str(name)
+        value = getattr(msg, field_name, None)
         if isinstance(value, float):
             if not math.isfinite(value):
-                return name
+                return field_name
         elif isinstance(value, list):
             for item in value:
                 if isinstance(item, float) and not math.isfinite(item):
-                    return name
+                    return field_name
     return None
 
 

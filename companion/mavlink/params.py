@@ -18,12 +18,25 @@ _INT_TYPES = {MavParamType.UINT8: "<B", MavParamType.INT8: "<b", MavParamType.UI
               MavParamType.INT16: "<h", MavParamType.UINT32: "<I", MavParamType.INT32: "<i"}
 
 
+def is_signaling_nan_pattern(raw: bytes) -> bool:
+    """True for the 4-byte patterns of a signalling NaN, which a Python float cannot carry
+    (the float -> double conversion quiets it, changing the bytes)."""
+    bits = int.from_bytes(raw, "little")
+    return (bits & 0x7F800000) == 0x7F800000 and not bits & 0x00400000 and bool(bits & 0x003FFFFF)
+
+
 def encode_param_value(value: float, param_type: MavParamType) -> float:
-    """Native value -> the float to put on the wire (integers byte-wise)."""
+    """Native value -> the float to put on the wire (integers byte-wise).
+
+    Raises ValueError for the few int32 values whose bytes form a signalling NaN
+    (-8388607..-4194305 and 2139095041..2143289343): they cannot travel through pymavlink.
+    """
     if param_type is MavParamType.REAL32:
         return float(value)
     fmt = _INT_TYPES[param_type]
     raw = struct.pack(fmt, int(value)).ljust(4, b"\x00")
+    if is_signaling_nan_pattern(raw):
+        raise ValueError(f"int value {value} is not representable in a PX4 bytewise float")
     wire: float = struct.unpack("<f", raw)[0]
     return wire
 

@@ -1,0 +1,209 @@
+"""The companion daemon's configuration (``companion run --config FILE``).
+
+Example (YAML; every key but ``vehicles`` and ``target`` has a default)::
+
+    mission: {epoch: now, time_scale: 1.0}
+    origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
+    vehicles:
+      - {name: uav1, link: "udpin://127.0.0.1:14540", sysid: 1, altitude_m: 100, stub: true}
+      - {name: uav2, link: "serial:///dev/ttyAMA0:921600", sysid: 2, altitude_m: 110}
+    guidance: {preset: companion-20hz}
+    target: {start_m: [-400, 0], velocity_m_s: [0, 10]}
+    obstacles: []
+    rates: {guidance_hz: 20}
+    watchdogs: {telemetry_timeout_s: 0.5}
+    offboard: {auto_enter: true, resume: after-own-loss}
+    end_of_mission: hold
+
+Link URLs: ``udpin://HOST:PORT`` (bind and answer whoever sends: PX4 SITL's API link sends from
+14580+i to 14540+i), ``udpout://HOST:PORT`` (send to a fixed address), ``tcp://HOST:PORT``
+(connect), ``serial:///dev/ttyX[:BAUD]``. All durations and rates are mission time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+from urllib.parse import urlsplit
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from companion.clock import parse_epoch
+from companion.config.geo import GeoOrigin
+from companion.config.guidance import GuidanceConfig
+from companion.config.obstacles import ObstacleConfig
+from companion.config.target import TargetConfig
+
+LinkScheme = Literal["udpin", "udpout", "tcp", "serial"]
+ADAPTERS = ("px4-multicopter",)
+
+
+@dataclass(frozen=True)
+class LinkUrl:
+    """A parsed vehicle link URL."""
+
+    scheme: LinkScheme
+    host: str
+    port: int
+    device: str = ""
+    baud: int = 57600
+
+    def __str__(self) -> str:
+        if self.scheme == "serial":
+            return f"serial://{self.device}:{self.baud}"
+        return f"{self.scheme}://{self.host}:{self.port}"
+
+
+def parse_link_url(text: str) -> LinkUrl:
+    """Parse ``udpin://h:p``, ``udpout://h:p``, ``tcp://h:p`` or ``serial:///dev/x[:baud]``."""
+    parts = urlsplit(text)
+    scheme = parts.scheme
+    if scheme == "serial":
+        path = parts.path or parts.netloc
+        device, _, baud = path.rpartition(":") if path.count(":") else (path, "", "")
+        if not device:
+            raise ValueError(f"serial link needs a device path: {text!r}")
+        try:
+            baud_rate = int(baud) if baud else 57600
+        except ValueError:
+            raise ValueError(f"bad baud rate in {text!r}") from None
+        return LinkUrl("serial", "", 0, device, baud_rate)
+    if scheme not in ("udpin", "udpout", "tcp"):
+        raise ValueError(f"unknown link scheme {scheme!r} in {text!r} "
+                         "(udpin://, udpout://, tcp://, serial://)")
+    try:
+        port = parts.port
+    except ValueError:
+        raise ValueError(f"bad port in {text!r}") from None
+    if not parts.hostname or port is None:
+        raise ValueError(f"link needs HOST:PORT: {text!r}")
+    if scheme == "udpout" and parts.hostname == "0.0.0.0":
+        raise ValueError(f"udpout needs a destination address, not 0.0.0.0: {text!r}")
+    return LinkUrl(scheme, parts.hostname, port)  # type: ignore[arg-type]
+
+
+class MissionConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    epoch: str = Field("now", description="UTC: 'now', unix seconds or ISO-8601")
+    time_scale: float = Field(1.0, gt=0, description="mission seconds per wall second")
+    duration_s: float | None = Field(None, gt=0, description="end the mission after this")
+
+    @field_validator("epoch", mode="before")
+    @classmethod
+    def _epoch(cls, value: object) -> str:
+        text = str(value)
+        parse_epoch(text)  # raises ValueError with the reason
+        return text
+
+
+class VehicleLinkConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(min_length=1)
+    link: str
+    sysid: int = Field(ge=1, le=254, description="expected autopilot system id")
+    adapter: Literal["px4-multicopter"] = "px4-multicopter"
+    altitude_m: float = Field(100.0, description="this vehicle's desired altitude (m)")
+    stub: bool = Field(False, description="a stub autopilot: the companion may arm and take "
+                                          "off by itself (never for a real aircraft)")
+
+    @field_validator("link")
+    @classmethod
+    def _link(cls, value: str) -> str:
+        parse_link_url(value)
+        return value
+
+    @property
+    def link_url(self) -> LinkUrl:
+        return parse_link_url(self.link)
+
+
+class RatesConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    guidance_hz: float = Field(20.0, gt=0, le=100)
+    heartbeat_hz: float = Field(1.0, gt=0, le=10)
+    telemetry_hz: dict[str, float] = Field(
+        default_factory=lambda: {"LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0,
+                                 "GLOBAL_POSITION_INT": 50.0, "VFR_HUD": 10.0,
+                                 "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0},
+        description="message name -> rate requested with SET_MESSAGE_INTERVAL")
+
+    @field_validator("telemetry_hz")
+    @classmethod
+    def _rates(cls, value: dict[str, float]) -> dict[str, float]:
+        for name, hz in value.items():
+            if not (math.isfinite(hz) and 0 < hz <= 500):
+                raise ValueError(f"{name}: rate must be in (0, 500] Hz")
+        return value
+
+
+class WatchdogConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    telemetry_timeout_s: float = Field(0.5, gt=0, description="older state: send nothing")
+    heartbeat_timeout_s: float = Field(3.0, gt=0, description="vehicle counted as lost")
+    target_timeout_s: float = Field(2.0, gt=0, description="older target: safe loiter")
+    connect_timeout_s: float = Field(10.0, gt=0, description="first heartbeat at start")
+
+
+class OffboardConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    auto_arm: bool = Field(True, description="arm and take off vehicles marked stub: true")
+    auto_enter: bool = Field(True, description="request OFFBOARD after the pre-stream")
+    pre_stream_s: float = Field(1.0, ge=1.0, description="stream setpoints this long first")
+    retry_interval_s: float = Field(1.0, gt=0)
+    resume: Literal["never", "after-own-loss"] = Field(
+        "never", description="re-enter OFFBOARD after a loss the companion caused itself "
+                             "(its watchdog stopped the stream); a takeover is never resumed")
+
+
+class PreflightConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    on_mismatch: Literal["warn", "refuse"] = "warn"
+
+
+class LoggingConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    jsonl: bool = True
+    tlog: bool = True
+    level: Literal["debug", "info", "warning", "error"] = "info"
+
+
+class CompanionConfig(BaseModel):
+    """The whole companion config file."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    mission: MissionConfig = Field(default_factory=MissionConfig)
+    origin: GeoOrigin = Field(default_factory=GeoOrigin)
+    vehicles: list[VehicleLinkConfig] = Field(min_length=1)
+    guidance: GuidanceConfig = Field(default_factory=lambda: GuidanceConfig(
+        preset="companion-20hz"))
+    target: TargetConfig
+    obstacles: list[ObstacleConfig] = Field(default_factory=list)
+    wind_m_s: tuple[float, float] = (0.0, 0.0)
+    rates: RatesConfig = Field(default_factory=RatesConfig)
+    watchdogs: WatchdogConfig = Field(default_factory=WatchdogConfig)
+    offboard: OffboardConfig = Field(default_factory=OffboardConfig)
+    preflight: PreflightConfig = Field(default_factory=PreflightConfig)
+    end_of_mission: Literal["hold", "return", "none"] = "hold"
+    logging: LoggingConfig = Field(default_factory=LoggingConfig)
+
+    @model_validator(mode="after")
+    def _unique(self) -> CompanionConfig:
+        checks: list[tuple[str, list[object]]] = [
+            ("vehicles: names", [v.name for v in self.vehicles]),
+            ("vehicles: sysids", [v.sysid for v in self.vehicles]),
+            ("vehicles: links", [v.link for v in self.vehicles]),
+            ("obstacles: ids", [o.id for o in self.obstacles])]
+        for what, values in checks:
+            dup = sorted({str(x) for x in values if values.count(x) > 1})
+            if dup:
+                raise ValueError(f"{what} must be unique, repeated: {', '.join(dup)}")
+        return self

@@ -1,0 +1,1 @@
+"""Per-vehicle parts of the companion: telemetry state, offboard lifecycle, commands."""

@@ -1,0 +1,152 @@
+"""The offboard lifecycle of one vehicle, as pure logic (no I/O, no clock: times come in).
+
+PX4's offboard rules (mavlink-notes 1, 8): stream setpoints for at least a second before asking
+for OFFBOARD; confirm OFFBOARD from the HEARTBEAT, not from the ACK; a TEMPORARILY_REJECTED
+request is retried while streaming. Safety rules of this product:
+
+* Leaving OFFBOARD while the companion was streaming fresh setpoints is a takeover (pilot,
+  ground station or an autopilot failsafe): stop commanding that vehicle, for good.
+* When the companion's own watchdog stops the stream (stale telemetry), the autopilot's
+  offboard-loss failsafe acts. The companion re-enters OFFBOARD afterwards only if the resume
+  policy allows it.
+
+Phases::
+
+    waiting -> ready -> streaming -> offboard -> paused (own loss) -> streaming ... (resume)
+                                         \\-> taken-over (terminal)        \\-> held (no resume)
+    any -> ended (end of mission)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+
+class Phase(StrEnum):
+    WAITING = "waiting"
+    """No heartbeat from the autopilot (yet, or any more)."""
+    READY = "ready"
+    """Connected; no fresh guidance to stream yet."""
+    STREAMING = "streaming"
+    """Streaming setpoints; OFFBOARD requested after the pre-stream, not yet confirmed."""
+    OFFBOARD = "offboard"
+    """The HEARTBEAT confirms OFFBOARD and the companion streams."""
+    PAUSED = "paused"
+    """The companion stopped streaming itself (stale data); the autopilot's failsafe acts."""
+    HELD = "held"
+    """After an own loss with resume disabled: the companion no longer commands."""
+    TAKEN_OVER = "taken-over"
+    """Left OFFBOARD while the companion streamed: never commanded again."""
+    ENDED = "ended"
+    """End of mission: no more setpoints."""
+
+
+@dataclass(frozen=True)
+class Decision:
+    """What to do this tick."""
+
+    send_setpoint: bool
+    request_offboard: bool
+    event: str | None = None
+    """A lifecycle event worth logging and announcing (STATUSTEXT), if any."""
+
+
+@dataclass
+class OffboardLifecycle:
+    """One vehicle's offboard state machine."""
+
+    pre_stream_s: float = 1.0
+    retry_interval_s: float = 1.0
+    auto_enter: bool = True
+    resume_after_own_loss: bool = False
+    fresh_stream_s: float = 0.5
+    """A setpoint sent this recently means the companion was streaming "fresh"."""
+
+    phase: Phase = Phase.WAITING
+    in_offboard: bool = False
+    stream_started_s: float | None = None
+    last_sent_s: float | None = None
+    last_request_s: float | None = None
+    requests: int = 0
+
+    # -- inputs -------------------------------------------------------------------------------
+
+    def on_heartbeat(self, now_s: float, in_offboard: bool) -> str | None:
+        """The autopilot's HEARTBEAT: its mode decides offboard, takeover and own loss."""
+        was = self.in_offboard
+        self.in_offboard = in_offboard
+        if self.phase in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD):
+            return None
+        if self.phase == Phase.WAITING:
+            self.phase = Phase.READY
+            return "connected"
+        if in_offboard and self.phase == Phase.STREAMING:
+            self.phase = Phase.OFFBOARD
+            return "offboard confirmed"
+        if was and not in_offboard:
+            if self.phase == Phase.OFFBOARD and self._streaming_fresh(now_s):
+                self.phase = Phase.TAKEN_OVER
+                return "left OFFBOARD while streaming: takeover, no longer commanding"
+            if self.phase in (Phase.OFFBOARD, Phase.PAUSED):
+                self.stream_started_s = None
+                if self.resume_after_own_loss:
+                    self.phase = Phase.PAUSED
+                    return "offboard lost after the companion stopped streaming; will resume"
+                self.phase = Phase.HELD
+                return "offboard lost after the companion stopped streaming; not resuming"
+        return None
+
+    def on_link_lost(self) -> str | None:
+        """No heartbeat for the heartbeat timeout."""
+        if self.phase in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD, Phase.WAITING):
+            return None
+        self.stream_started_s = None
+        if self.phase == Phase.OFFBOARD and not self.resume_after_own_loss:
+            self.phase = Phase.HELD
+        else:
+            self.phase = Phase.WAITING
+        return "heartbeat lost"
+
+    def end(self) -> str | None:
+        if self.phase == Phase.ENDED:
+            return None
+        self.phase = Phase.ENDED
+        return "end of mission"
+
+    # -- the tick -----------------------------------------------------------------------------
+
+    def decide(self, now_s: float, setpoint_fresh: bool) -> Decision:
+        """Whether to send this tick's setpoint and whether to ask for OFFBOARD now."""
+        if self.phase in (Phase.WAITING, Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD):
+            return Decision(False, False)
+        event = None
+        if not setpoint_fresh:
+            if self.phase in (Phase.STREAMING, Phase.OFFBOARD):
+                self.phase = Phase.PAUSED if self.phase == Phase.OFFBOARD else Phase.READY
+                self.stream_started_s = None
+                event = "stale data: setpoints stopped"
+            return Decision(False, False, event)
+        if self.phase in (Phase.READY, Phase.PAUSED):
+            if self.phase == Phase.PAUSED and self.in_offboard:
+                # Data fresh again before the autopilot's failsafe fired: carry on.
+                self.phase = Phase.OFFBOARD
+                event = "data fresh again: streaming"
+            else:
+                self.phase = Phase.STREAMING
+                self.stream_started_s = now_s
+                event = "streaming setpoints"
+        request = False
+        if (self.phase == Phase.STREAMING and self.auto_enter and not self.in_offboard
+                and self.stream_started_s is not None
+                and now_s - self.stream_started_s >= self.pre_stream_s
+                and (self.last_request_s is None
+                     or now_s - self.last_request_s >= self.retry_interval_s)):
+            request = True
+            self.last_request_s = now_s
+            self.requests += 1
+        self.last_sent_s = now_s
+        return Decision(True, request, event)
+
+    def _streaming_fresh(self, now_s: float) -> bool:
+        return self.last_sent_s is not None and now_s - self.last_sent_s <= self.fresh_stream_s

@@ -1,0 +1,161 @@
+#!/usr/bin/env python3
+"""Benchmark the stub autopilot; prints figures, asserts nothing.
+
+1. CPU used by one stub (default rates, API and GCS links) at time scale 1 and 10: the child's
+   utime + stime from /proc over a fixed wall window.
+2. How many stubs this machine runs at time scale 1 while every one holds its 50 Hz
+   LOCAL_POSITION_NED within 10 %: N stubs, one raw UDP listener per API link (msg ids read
+   from the MAVLink 2 header, no decoding), N grows until one stub falls below 45 Hz.
+
+Usage: .venv/bin/python scripts/bench_stub.py [--window S] [--max-stubs N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import selectors
+import socket
+import sys
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from tests.helpers.processes import ChildProcess, python_module  # noqa: E402
+
+LPN_MSG_ID = 32
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime, stime
+
+
+class Sink:
+    """UDP sockets that count LOCAL_POSITION_NED frames per socket, in a thread."""
+
+    def __init__(self, count: int) -> None:
+        self.sel = selectors.DefaultSelector()
+        self.socks: list[socket.socket] = []
+        self.counts = [0] * count
+        for i in range(count):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+            self.sel.register(s, selectors.EVENT_READ, i)
+            self.socks.append(s)
+        self._stop = False
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def port(self, i: int) -> int:
+        return int(self.socks[i].getsockname()[1])
+
+    def _run(self) -> None:
+        while not self._stop:
+            for key, _ in self.sel.select(0.2):
+                sock: socket.socket = key.fileobj  # type: ignore[assignment]
+                while True:
+                    try:
+                        data = sock.recv(2048)
+                    except BlockingIOError:
+                        break
+                    if len(data) >= 10 and data[0] == 0xFD and (
+                            data[7] | data[8] << 8 | data[9] << 16) == LPN_MSG_ID:
+                        self.counts[key.data] += 1
+
+    def close(self) -> None:
+        self._stop = True
+        self.thread.join(2.0)
+        for s in self.socks:
+            s.close()
+
+
+def start_stubs(sink: Sink, n: int, gcs_sink_port: int, time_scale: float) -> list[ChildProcess]:
+    stubs: list[ChildProcess] = []
+    for i in range(n):
+        child = ChildProcess(python_module(
+            "sim.stub", "--instance", str(i), "--api-bind", "127.0.0.1:0",
+            "--api-remote", f"127.0.0.1:{sink.port(i)}", "--gcs-bind", "127.0.0.1:0",
+            "--gcs-remote", f"127.0.0.1:{gcs_sink_port}", "--time-scale", str(time_scale)))
+        stubs.append(child)
+    for child in stubs:
+        child.wait_for_line("READY", 60.0)
+    return stubs
+
+
+def stop_all(stubs: list[ChildProcess]) -> None:
+    for child in stubs:
+        child.stop()
+
+
+def bench_cpu(time_scale: float, window_s: float) -> tuple[float, float]:
+    sink = Sink(2)
+    try:
+        stubs = start_stubs(sink, 1, sink.port(1), time_scale)
+        try:
+            time.sleep(2.0)
+            pid = stubs[0].pid
+            c0, n0, t0 = cpu_s(pid), sink.counts[0], time.monotonic()
+            time.sleep(window_s)
+            c1, n1, t1 = cpu_s(pid), sink.counts[0], time.monotonic()
+        finally:
+            stop_all(stubs)
+    finally:
+        sink.close()
+    return 100.0 * (c1 - c0) / (t1 - t0), (n1 - n0) / (t1 - t0)
+
+
+def bench_fleet(n: int, window_s: float) -> tuple[float, float, float]:
+    sink = Sink(n + 1)
+    try:
+        stubs = start_stubs(sink, n, sink.port(n), 1.0)
+        try:
+            time.sleep(3.0)
+            before, t0 = list(sink.counts), time.monotonic()
+            cpu0 = sum(cpu_s(c.pid) for c in stubs)
+            time.sleep(window_s)
+            after, t1 = list(sink.counts), time.monotonic()
+            cpu1 = sum(cpu_s(c.pid) for c in stubs)
+        finally:
+            stop_all(stubs)
+    finally:
+        sink.close()
+    rates = [(after[i] - before[i]) / (t1 - t0) for i in range(n)]
+    return min(rates), sum(rates) / n, 100.0 * (cpu1 - cpu0) / (t1 - t0)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--window", type=float, default=10.0, help="wall seconds per measure")
+    parser.add_argument("--max-stubs", type=int, default=64)
+    args = parser.parse_args()
+    print(f"machine: {os.cpu_count()} CPUs; default rates, API + GCS links per stub")
+    for scale in (1.0, 10.0):
+        cpu_pct, lpn_hz = bench_cpu(scale, args.window)
+        print(f"one stub, time scale {scale:g}: CPU {cpu_pct:.1f} % of one core, "
+              f"LOCAL_POSITION_NED {lpn_hz:.1f} Hz wall on the API link")
+    best = 0
+    n = 4
+    while n <= args.max_stubs:
+        worst, mean, cpu_pct = bench_fleet(n, args.window)
+        ok = worst >= 45.0
+        print(f"{n:3d} stubs at time scale 1: LOCAL_POSITION_NED min {worst:.1f} Hz, mean "
+              f"{mean:.1f} Hz, stubs' CPU {cpu_pct:.0f} % of one core -> "
+              f"{'holds' if ok else 'below 45 Hz'}")
+        if not ok:
+            break
+        best = n
+        n = n + 4 if n < 16 else n + 8
+    print(f"stubs holding 50 Hz within 10 %: {best}" + ("" if n <= args.max_stubs else
+                                                       " (stopped at --max-stubs)"))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,302 @@
+"""Airframe models of the stub: what the vehicle does with a navigator demand, in fleet ENU.
+
+- ``unicycle``: the paper's fixed-wing kinematic model (``sim.kinematics.UnicycleFleet`` with
+  one vehicle). Velocity demand -> airspeed u1 = |v_ground - wind| (clipped), heading rate from
+  the yaw-rate demand (clipped), or steered towards a heading. Loiter = the Lyapunov guidance
+  field about a centre (radius >= v / omega_max), the same field the companion uses.
+- ``multicopter``: first-order lag (time constant ``tau_s``) to a ground-velocity demand and a
+  yaw-rate limit; position/loiter demands become velocity by a P gain; hovers in place.
+
+Demands come from the navigator (``sim.stub.vehicle``); units are in the names. No I/O here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+from typing import Protocol
+
+import numpy as np
+
+from companion.frames import wrap_pi
+from companion.guidance.lyapunov_field import turn_rate_along_field_rad_s, unit_field
+from sim.kinematics import AirframeLimits, UnicycleFleet
+
+HEADING_GAIN_1_S = 1.0
+"""Heading error -> turn rate (fixed-wing steering)."""
+POSITION_GAIN_1_S = 1.0
+"""Position error -> velocity demand (multicopter hold and goto)."""
+ALTITUDE_GAIN_1_S = 0.5
+"""Altitude error -> climb-rate demand."""
+LOITER_MARGIN = 1.2
+"""Loiter radius over the tightest circle the turn-rate limit allows."""
+
+
+class DemandKind(Enum):
+    IDLE = "idle"           # on the ground, motors idle
+    VELOCITY = "velocity"   # ground velocity (+ optional heading or turn rate)
+    POSITION = "position"   # go to and hold / loiter about a point
+    FROZEN = "frozen"       # hold the state exactly (frozen start, disarmed in the air)
+
+
+@dataclass(frozen=True)
+class Demand:
+    """What the navigator asks of the airframe this step (fleet ENU, SI)."""
+
+    kind: DemandKind
+    east_m_s: float = 0.0
+    north_m_s: float = 0.0
+    up_m_s: float | None = None          # None: hold altitude ``h_m``
+    x_m: float = 0.0
+    y_m: float = 0.0
+    h_m: float = 0.0
+    heading_rad: float | None = None     # ENU heading to steer to
+    turn_rate_rad_s: float | None = None  # ENU heading rate (wins over heading_rad)
+    speed_m_s: float | None = None       # cruise speed for POSITION (None: airframe default)
+
+
+@dataclass(frozen=True)
+class AirframeState:
+    """Ground truth of one vehicle (fleet ENU)."""
+
+    x_m: float
+    y_m: float
+    h_m: float
+    psi_rad: float
+    east_m_s: float
+    north_m_s: float
+    up_m_s: float
+    airspeed_m_s: float
+    turn_rate_rad_s: float
+    on_ground: bool
+
+
+class Airframe(Protocol):
+    """One vehicle's dynamics."""
+
+    kind: str
+
+    def state(self) -> AirframeState: ...
+
+    def step(self, demand: Demand, wind_m_s: tuple[float, float], dt_s: float) -> None: ...
+
+    def loiter_radius_m(self) -> float: ...
+
+    def reset_to(self, x_m: float, y_m: float, h_m: float, psi_rad: float) -> None: ...
+
+
+def _finite_or(value: float, fallback: float) -> float:
+    return value if math.isfinite(value) else fallback
+
+
+@dataclass
+class UnicycleLimits:
+    """Fixed-wing limits, read from the parameters each step (they may change in flight)."""
+
+    airspeed_min_m_s: float = 10.0
+    airspeed_max_m_s: float = 30.0
+    airspeed_trim_m_s: float = 15.0
+    turn_rate_max_rad_s: float = 0.2
+    climb_rate_max_m_s: float = 5.0
+    loiter_radius_min_m: float = 80.0
+
+
+class UnicycleAirframe:
+    """The paper's unicycle (sim.kinematics) for one vehicle."""
+
+    kind = "unicycle"
+
+    def __init__(self, x_m: float, y_m: float, h_m: float, psi_rad: float,
+                 limits: UnicycleLimits) -> None:
+        self.limits = limits
+        self._fleet = UnicycleFleet.at(np.array([x_m]), np.array([y_m]), np.array([h_m]),
+                                       np.array([psi_rad]), np.array([limits.airspeed_trim_m_s]))
+        self._on_ground = h_m <= 0.0
+        self._wind = np.zeros(2)
+        self._orbit_sense = 1
+
+    def reset_to(self, x_m: float, y_m: float, h_m: float, psi_rad: float) -> None:
+        f = self._fleet
+        f.x_m[0], f.y_m[0], f.h_m[0], f.psi_rad[0] = x_m, y_m, h_m, psi_rad
+
+    def _kin_limits(self) -> AirframeLimits:
+        lim = self.limits
+        return AirframeLimits(lim.airspeed_min_m_s, lim.airspeed_max_m_s,
+                              lim.turn_rate_max_rad_s, lim.climb_rate_max_m_s)
+
+    def loiter_radius_m(self) -> float:
+        lim = self.limits
+        speed = lim.airspeed_trim_m_s + float(np.hypot(*self._wind))
+        tightest = speed / max(lim.turn_rate_max_rad_s, 1e-3)
+        return max(lim.loiter_radius_min_m, LOITER_MARGIN * tightest)
+
+    def state(self) -> AirframeState:
+        f = self._fleet
+        on_ground = self._on_ground
+        airspeed = 0.0 if on_ground else float(f.airspeed_m_s[0])
+        psi = float(f.psi_rad[0])
+        wind_e, wind_n = (0.0, 0.0) if on_ground else (float(self._wind[0]), float(self._wind[1]))
+        return AirframeState(
+            x_m=float(f.x_m[0]), y_m=float(f.y_m[0]), h_m=float(f.h_m[0]), psi_rad=psi,
+            east_m_s=airspeed * math.cos(psi) + wind_e, north_m_s=airspeed * math.sin(psi) + wind_n,
+            up_m_s=0.0 if on_ground else float(f.climb_rate_m_s[0]), airspeed_m_s=airspeed,
+            turn_rate_rad_s=0.0 if on_ground else float(f.turn_rate_rad_s[0]), on_ground=on_ground)
+
+    def _steer(self, heading_rad: float, feedforward_rad_s: float = 0.0) -> float:
+        error = float(wrap_pi(heading_rad - float(self._fleet.psi_rad[0])))
+        return HEADING_GAIN_1_S * error + feedforward_rad_s
+
+    def _climb_to(self, h_m: float) -> float:
+        return ALTITUDE_GAIN_1_S * (h_m - float(self._fleet.h_m[0]))
+
+    def step(self, demand: Demand, wind_m_s: tuple[float, float], dt_s: float) -> None:
+        self._wind = np.array(wind_m_s, dtype=float)
+        if demand.kind is DemandKind.FROZEN:
+            return
+        if demand.kind is DemandKind.IDLE:
+            self._on_ground = self._fleet.h_m[0] <= 0.0 or self._on_ground
+            if self._on_ground:
+                self._fleet.h_m[0] = max(0.0, float(self._fleet.h_m[0]))
+                return
+        f = self._fleet
+        lim = self.limits
+        wind_e, wind_n = wind_m_s
+        if demand.kind is DemandKind.VELOCITY:
+            air_e, air_n = demand.east_m_s - wind_e, demand.north_m_s - wind_n
+            airspeed = math.hypot(air_e, air_n)
+            if demand.turn_rate_rad_s is not None:
+                turn = demand.turn_rate_rad_s
+            elif demand.heading_rad is not None:
+                turn = self._steer(demand.heading_rad)
+            elif airspeed > 0.1:
+                turn = self._steer(math.atan2(air_n, air_e))
+            else:
+                turn = 0.0
+            climb = (self._climb_to(demand.h_m) if demand.up_m_s is None else demand.up_m_s)
+        else:  # POSITION, or IDLE while airborne: loiter about the point on the guidance field
+            speed = lim.airspeed_trim_m_s if demand.speed_m_s is None else demand.speed_m_s
+            radius = self.loiter_radius_m()
+            if demand.kind is DemandKind.IDLE:
+                cx, cy, h_target = float(f.x_m[0]), float(f.y_m[0]), 0.0
+            else:
+                cx, cy, h_target = demand.x_m, demand.y_m, demand.h_m
+            rel = np.array([complex(float(f.x_m[0]) - cx, float(f.y_m[0]) - cy)])
+            field = unit_field(rel, radius, self._orbit_sense)[0]
+            air = speed * field - complex(wind_e, wind_n)
+            airspeed = speed
+            if abs(field) < 1e-9:  # at the centre: keep the heading until the field is defined
+                turn = 0.0
+            else:
+                ff = float(turn_rate_along_field_rad_s(abs(rel[0]), radius, speed,
+                                                       self._orbit_sense))
+                turn = self._steer(math.atan2(air.imag, air.real), ff)
+            climb = self._climb_to(h_target) if demand.up_m_s is None else demand.up_m_s
+        turn = _finite_or(turn, 0.0)
+        climb = _finite_or(climb, 0.0)
+        airspeed = _finite_or(airspeed, lim.airspeed_trim_m_s)
+        was_on_ground = self._on_ground
+        if was_on_ground and climb <= 0.0:
+            return  # stays on the runway
+        self._on_ground = False
+        f.step(np.array([airspeed]), np.array([turn]), np.array([climb]), self._wind,
+               self._kin_limits(), dt_s)
+        if f.h_m[0] <= 0.0 and not was_on_ground and climb < 0.0:
+            f.h_m[0] = 0.0  # touchdown
+            self._on_ground = True
+
+
+@dataclass
+class MulticopterLimits:
+    """Multicopter limits (PX4 MPC_* equivalents, SI)."""
+
+    horizontal_speed_max_m_s: float = 12.0
+    up_speed_max_m_s: float = 3.0
+    down_speed_max_m_s: float = 1.5
+    yaw_rate_max_rad_s: float = math.radians(45.0)
+    cruise_speed_m_s: float = 5.0
+    tau_s: float = 0.3
+
+
+class MulticopterAirframe:
+    """Point mass with a first-order velocity lag and a rate-limited yaw."""
+
+    kind = "multicopter"
+
+    def __init__(self, x_m: float, y_m: float, h_m: float, psi_rad: float,
+                 limits: MulticopterLimits) -> None:
+        self.limits = limits
+        self._pos = [x_m, y_m, h_m]
+        self._vel = [0.0, 0.0, 0.0]
+        self._psi = psi_rad
+        self._turn_rate = 0.0
+        self._on_ground = h_m <= 0.0
+        self._wind = (0.0, 0.0)
+
+    def reset_to(self, x_m: float, y_m: float, h_m: float, psi_rad: float) -> None:
+        self._pos = [x_m, y_m, h_m]
+        self._psi = psi_rad
+
+    def loiter_radius_m(self) -> float:
+        return 0.0
+
+    def state(self) -> AirframeState:
+        ve, vn, vu = self._vel
+        return AirframeState(
+            x_m=self._pos[0], y_m=self._pos[1], h_m=self._pos[2], psi_rad=self._psi,
+            east_m_s=ve, north_m_s=vn, up_m_s=vu,
+            airspeed_m_s=math.hypot(ve - self._wind[0], vn - self._wind[1]),
+            turn_rate_rad_s=self._turn_rate, on_ground=self._on_ground)
+
+    def step(self, demand: Demand, wind_m_s: tuple[float, float], dt_s: float) -> None:
+        self._wind = wind_m_s
+        if demand.kind is DemandKind.FROZEN:
+            return
+        lim = self.limits
+        x, y, h = self._pos
+        if demand.kind is DemandKind.IDLE:
+            ve_d, vn_d, vu_d = 0.0, 0.0, (0.0 if self._on_ground else -lim.down_speed_max_m_s)
+            turn_d = 0.0
+        else:
+            if demand.kind is DemandKind.VELOCITY:
+                ve_d, vn_d = demand.east_m_s, demand.north_m_s
+            else:
+                ve_d = POSITION_GAIN_1_S * (demand.x_m - x)
+                vn_d = POSITION_GAIN_1_S * (demand.y_m - y)
+                cap = lim.cruise_speed_m_s if demand.speed_m_s is None else demand.speed_m_s
+                speed = math.hypot(ve_d, vn_d)
+                if speed > cap > 0.0:
+                    ve_d, vn_d = ve_d * cap / speed, vn_d * cap / speed
+            vu_d = (POSITION_GAIN_1_S * (demand.h_m - h) if demand.up_m_s is None
+                    else demand.up_m_s)
+            if demand.turn_rate_rad_s is not None:
+                turn_d = demand.turn_rate_rad_s
+            elif demand.heading_rad is not None:
+                turn_d = 2.0 * float(wrap_pi(demand.heading_rad - self._psi))
+            else:
+                turn_d = 0.0
+        speed = math.hypot(ve_d, vn_d)
+        if speed > lim.horizontal_speed_max_m_s:
+            scale = lim.horizontal_speed_max_m_s / speed
+            ve_d, vn_d = ve_d * scale, vn_d * scale
+        vu_d = min(max(vu_d, -lim.down_speed_max_m_s), lim.up_speed_max_m_s)
+        turn_d = min(max(turn_d, -lim.yaw_rate_max_rad_s), lim.yaw_rate_max_rad_s)
+        if self._on_ground:
+            if vu_d <= 0.0:  # no sliding on the ground
+                self._vel = [0.0, 0.0, 0.0]
+                self._turn_rate = 0.0
+                return
+            self._on_ground = False
+        alpha = 1.0 - math.exp(-dt_s / max(lim.tau_s, 1e-3))
+        ve, vn, vu = self._vel
+        ve += (ve_d - ve) * alpha
+        vn += (vn_d - vn) * alpha
+        vu += (vu_d - vu) * alpha
+        self._vel = [ve, vn, vu]
+        self._pos = [x + ve * dt_s, y + vn * dt_s, h + vu * dt_s]
+        self._turn_rate = turn_d
+        self._psi = float(wrap_pi(self._psi + turn_d * dt_s))
+        if self._pos[2] <= 0.0 and vu <= 0.0:
+            self._pos[2] = 0.0
+            self._vel = [0.0, 0.0, 0.0]
+            self._on_ground = True

@@ -1,0 +1,140 @@
+"""`sim stub`: run one stub autopilot process (also ``python -m sim.stub``).
+
+Prints ``READY <sysid> api=<port> gcs=<port>`` once its links are bound (gcs=0 without a GCS
+link), ends cleanly on SIGINT/SIGTERM (writing DIR/summary.json with ``--log DIR``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from companion.clock import parse_epoch
+from sim.stub.config import (
+    AIRFRAMES,
+    API_BIND_BASE,
+    API_REMOTE_BASE,
+    AUTOPILOTS,
+    DEFAULT_ORIGIN,
+    GCS_BIND_BASE,
+    GCS_REMOTE_PORT,
+    LOOPBACK,
+    StartState,
+    StubConfig,
+    parse_address,
+    parse_floats,
+    parse_origin,
+    parse_param,
+    parse_rate,
+    parse_start,
+)
+from sim.stub.telemetry import DEFAULT_RATES_HZ
+
+
+def _arg(parse: Any, name: str) -> Any:
+    """Wrap a parser so argparse reports its ValueError as a usage error."""
+    def convert(text: str) -> Any:
+        try:
+            return parse(text)
+        except ValueError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from exc
+    convert.__name__ = name
+    return convert
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--instance", type=int, default=0, help="SITL instance i (sysid i+1)")
+    p.add_argument("--sysid", type=int, default=None, help="override the system id")
+    p.add_argument("--autopilot", choices=AUTOPILOTS, default="px4")
+    p.add_argument("--airframe", choices=AIRFRAMES, default="multicopter")
+    p.add_argument("--name", default=None, help="vehicle name in truth.csv (default uav<sysid>)")
+    p.add_argument("--api-bind", type=_arg(parse_address, "address"), default=None,
+                   help=f"HOST:PORT (default {LOOPBACK}:{API_BIND_BASE}+i; port 0 = any)")
+    p.add_argument("--api-remote", type=_arg(parse_address, "address"), default=None,
+                   help=f"HOST:PORT (default {LOOPBACK}:{API_REMOTE_BASE}+i)")
+    p.add_argument("--gcs-bind", type=_arg(parse_address, "address"), default=None,
+                   help=f"HOST:PORT (default {LOOPBACK}:{GCS_BIND_BASE}+i)")
+    p.add_argument("--gcs-remote", type=_arg(parse_address, "address"), default=None,
+                   help=f"HOST:PORT (default {LOOPBACK}:{GCS_REMOTE_PORT})")
+    p.add_argument("--no-gcs", action="store_true", help="no GCS link")
+    p.add_argument("--start", type=_arg(parse_start, "start"), default=None,
+                   help="X,Y,H,PSI start state (fleet ENU m, rad)")
+    p.add_argument("--origin", type=_arg(parse_origin, "origin"), default=None,
+                   help="LAT,LON,ALT fleet origin (deg, deg, m AMSL)")
+    p.add_argument("--epoch", type=_arg(parse_epoch, "epoch"), default=None,
+                   help="mission epoch: 'now', unix seconds or ISO-8601 UTC (default now)")
+    p.add_argument("--time-scale", type=float, default=1.0, help="mission s per wall s")
+    p.add_argument("--wind", type=_arg(lambda t: parse_floats(t, 2, "--wind"), "wind"),
+                   default=(0.0, 0.0), help="WX,WY wind (ENU m/s)")
+    p.add_argument("--frozen-until-offboard", action="store_true",
+                   help="hold the start state until first in OFFBOARD")
+    p.add_argument("--refuse-offboard", type=int, default=0, metavar="N",
+                   help="refuse the first N OFFBOARD requests (tests)")
+    p.add_argument("--arm-delay", type=float, default=0.0, metavar="S",
+                   help="not armable for the first S mission seconds")
+    p.add_argument("--log", type=Path, default=None, metavar="DIR",
+                   help="write DIR/truth.csv and DIR/summary.json")
+    p.add_argument("--rate", type=_arg(parse_rate, "rate"), action="append", default=[],
+                   metavar="MSG=HZ", help=f"stream rate (mission Hz); streams: "
+                   f"{', '.join(f'{k}' for k in DEFAULT_RATES_HZ)}")
+    p.add_argument("--truth-rate", type=float, default=10.0, metavar="HZ",
+                   help="truth.csv sample rate (mission Hz)")
+    p.add_argument("--physics-step", type=float, default=0.02, metavar="S",
+                   help="physics step (mission s)")
+    p.add_argument("--param", type=_arg(parse_param, "param"), action="append", default=[],
+                   metavar="NAME=VALUE", help="parameter default override")
+
+
+def config_from_args(args: argparse.Namespace) -> StubConfig:
+    i = int(args.instance)
+    sysid = i + 1 if args.sysid is None else int(args.sysid)
+    if not 1 <= sysid <= 254:
+        raise ValueError(f"sysid must be 1..254, got {sysid}")
+    if not (args.time_scale > 0 and args.physics_step > 0 and args.truth_rate > 0):
+        raise ValueError("--time-scale, --physics-step and --truth-rate must be > 0")
+    rates = dict(DEFAULT_RATES_HZ)
+    rates.update(dict(args.rate))
+    no_gcs = bool(args.no_gcs)
+    return StubConfig(
+        instance=i, sysid=sysid, autopilot=args.autopilot, airframe=args.airframe,
+        name=args.name or f"uav{sysid}",
+        api_bind=args.api_bind or (LOOPBACK, API_BIND_BASE + i),
+        api_remote=args.api_remote or (LOOPBACK, API_REMOTE_BASE + i),
+        gcs_bind=None if no_gcs else (args.gcs_bind or (LOOPBACK, GCS_BIND_BASE + i)),
+        gcs_remote=None if no_gcs else (args.gcs_remote or (LOOPBACK, GCS_REMOTE_PORT)),
+        start=args.start or StartState(), origin=args.origin or DEFAULT_ORIGIN,
+        epoch_utc=time.time() if args.epoch is None else args.epoch,
+        time_scale=float(args.time_scale), wind_m_s=(float(args.wind[0]), float(args.wind[1])),
+        frozen_until_offboard=bool(args.frozen_until_offboard),
+        refuse_offboard=max(0, int(args.refuse_offboard)), arm_delay_s=float(args.arm_delay),
+        log_dir=args.log, rates_hz=rates, truth_rate_hz=float(args.truth_rate),
+        physics_step_s=float(args.physics_step), param_overrides=dict(args.param))
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.stub.server import serve  # noqa: PLC0415 (lazy: keeps `sim --help` light)
+
+    try:
+        config = config_from_args(args)
+    except ValueError as exc:
+        print(f"sim stub: {exc}", file=sys.stderr)
+        return 2
+    return serve(config)
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``stub`` subcommand to ``sim``'s subparsers."""
+    p = subparsers.add_parser("stub", help="PX4-like MAVLink stub autopilot (one vehicle)",
+                              description=__doc__)
+    add_arguments(p)
+    p.set_defaults(run=run)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m sim.stub", description=__doc__)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))

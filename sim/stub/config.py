@@ -1,0 +1,123 @@
+"""Configuration of one stub process, and the parsers of its command-line values.
+
+Ports follow PX4 SITL (architecture: Processes and ports): instance i has sysid i + 1, the API
+link binds 127.0.0.1:14580+i and sends to 127.0.0.1:14540+i, the GCS link binds 18570+i and
+sends to 127.0.0.1:14550. Rates and durations are mission time.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from companion.config.geo import GeoOrigin
+from sim.stub.telemetry import DEFAULT_RATES_HZ, STREAM_NAMES
+
+Address = tuple[str, int]
+
+API_BIND_BASE = 14580
+API_REMOTE_BASE = 14540
+GCS_BIND_BASE = 18570
+GCS_REMOTE_PORT = 14550
+LOOPBACK = "127.0.0.1"
+AIRFRAMES = ("unicycle", "multicopter")
+DEFAULT_ORIGIN = GeoOrigin.model_validate({})
+"""PX4 SITL's default home (GeoOrigin's defaults)."""
+AUTOPILOTS = ("px4",)
+
+
+@dataclass(frozen=True)
+class StartState:
+    """Start pose in the fleet frame (ENU metres, heading from east CCW)."""
+
+    x_m: float = 0.0
+    y_m: float = 0.0
+    h_m: float = 0.0
+    psi_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class StubConfig:
+    instance: int = 0
+    sysid: int = 1
+    compid: int = 1
+    autopilot: str = "px4"
+    airframe: str = "multicopter"
+    name: str = "uav1"
+    api_bind: Address = (LOOPBACK, API_BIND_BASE)
+    api_remote: Address | None = (LOOPBACK, API_REMOTE_BASE)
+    gcs_bind: Address | None = (LOOPBACK, GCS_BIND_BASE)
+    gcs_remote: Address | None = (LOOPBACK, GCS_REMOTE_PORT)
+    start: StartState = StartState()
+    origin: GeoOrigin = DEFAULT_ORIGIN
+    epoch_utc: float = 0.0
+    time_scale: float = 1.0
+    wind_m_s: tuple[float, float] = (0.0, 0.0)
+    frozen_until_offboard: bool = False
+    refuse_offboard: int = 0
+    arm_delay_s: float = 0.0
+    log_dir: Path | None = None
+    rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+    truth_rate_hz: float = 10.0
+    physics_step_s: float = 0.02
+    param_overrides: dict[str, float] = field(default_factory=dict)
+
+
+def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:
+    """``"a,b,c"`` -> floats (exactly ``count``, all finite)."""
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != count:
+        raise ValueError(f"{what}: expected {count} comma-separated numbers, got {text!r}")
+    values = tuple(float(p) for p in parts)
+    if not all(math.isfinite(v) for v in values):
+        raise ValueError(f"{what}: numbers must be finite, got {text!r}")
+    return values
+
+
+def parse_start(text: str) -> StartState:
+    x, y, h, psi = parse_floats(text, 4, "--start X,Y,H,PSI")
+    return StartState(x, y, h, psi)
+
+
+def parse_origin(text: str) -> GeoOrigin:
+    lat, lon, alt = parse_floats(text, 3, "--origin LAT,LON,ALT")
+    return GeoOrigin(lat_deg=lat, lon_deg=lon, alt_m=alt)
+
+
+def parse_address(text: str, default_host: str = LOOPBACK) -> Address:
+    """``HOST:PORT`` or ``PORT``."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        host, port = default_host, text
+    value = int(port)
+    if not 0 <= value <= 65535:
+        raise ValueError(f"port out of range: {text!r}")
+    return (host or default_host, value)
+
+
+def parse_rate(text: str) -> tuple[int, float]:
+    """``MESSAGE=HZ`` (name or numeric id; 0 turns the stream off)."""
+    name, sep, hz = text.partition("=")
+    if not sep:
+        raise ValueError(f"--rate expects MESSAGE=HZ, got {text!r}")
+    key = name.strip().upper()
+    msg_id = STREAM_NAMES.get(key)
+    if msg_id is None:
+        if not key.isdigit() or int(key) not in STREAM_NAMES.values():
+            raise ValueError(f"--rate: unknown stream {name!r}; known: {sorted(STREAM_NAMES)}")
+        msg_id = int(key)
+    rate = float(hz)
+    if not (math.isfinite(rate) and 0.0 <= rate <= 1000.0):
+        raise ValueError(f"--rate: rate must be within 0..1000 Hz, got {hz!r}")
+    return msg_id, rate
+
+
+def parse_param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep:
+        raise ValueError(f"--param expects NAME=VALUE, got {text!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise ValueError(f"--param value must be finite, got {text!r}")
+    return name.strip().upper(), number

@@ -1,0 +1,80 @@
+"""Ground truth of one stub run: DIR/truth.csv (trajectory.csv columns, target columns empty)
+and the DIR/summary.json counters written at clean shutdown.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections import Counter, defaultdict
+from pathlib import Path
+from typing import IO, Any
+
+from sim.stub.airframes import AirframeState
+from sim.trajectory import HEADER
+
+TRUTH_FILE = "truth.csv"
+SUMMARY_FILE = "summary.json"
+_FLUSH_EVERY_ROWS = 50
+
+
+class TruthWriter:
+    """Appends one row per sample period (mission time) as physics steps arrive."""
+
+    def __init__(self, path: Path, vehicle: str, period_s: float) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[str] = path.open("w", encoding="ascii", newline="")
+        self._file.write(HEADER + "\n")
+        self._vehicle = vehicle
+        self._period_s = period_s
+        self._next_t_s: float | None = None
+        self._rows = 0
+
+    def on_step(self, t_s: float, s: AirframeState) -> None:
+        if t_s < 0.0:  # before the mission epoch: not part of the run
+            return
+        if self._next_t_s is None:
+            self._next_t_s = math.ceil(t_s / self._period_s - 1e-9) * self._period_s
+        if t_s + 1e-9 < self._next_t_s:
+            return
+        self._next_t_s += self._period_s
+        if self._next_t_s <= t_s:
+            self._next_t_s = t_s + self._period_s
+        self._file.write(f"{t_s:.3f},{self._vehicle},{s.x_m:.4f},{s.y_m:.4f},{s.h_m:.4f},"
+                         f"{s.psi_rad:.6f},{s.airspeed_m_s:.4f},{s.turn_rate_rad_s:.6f},,\n")
+        self._rows += 1
+        if self._rows % _FLUSH_EVERY_ROWS == 0:
+            self._file.flush()
+
+    def close(self) -> None:
+        if not self._file.closed:
+            self._file.close()
+
+
+class RunSummary:
+    """Counters for summary.json."""
+
+    def __init__(self) -> None:
+        self.received: Counter[str] = Counter()
+        self.commands: defaultdict[str, Counter[str]] = defaultdict(Counter)
+        self.rejected: Counter[str] = Counter()
+        self.sent: Counter[str] = Counter()
+
+    def command(self, command_id: int, result_name: str) -> None:
+        self.commands[str(command_id)][result_name] += 1
+
+    def to_dict(self, extra: dict[str, Any]) -> dict[str, Any]:
+        return {
+            "received_by_type": dict(sorted(self.received.items())),
+            "commands_by_id": {k: dict(v) for k, v in sorted(self.commands.items())},
+            "rejected_by_reason": dict(sorted(self.rejected.items())),
+            "rejected_total": sum(self.rejected.values()),
+            **extra,
+        }
+
+
+def write_summary(path: Path, payload: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n", encoding="utf-8")
+    tmp.replace(path)

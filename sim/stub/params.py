@@ -1,0 +1,100 @@
+"""The stub's parameter table: typed specs, native values, the PX4 wire encoding.
+
+Values are stored natively (int or float); ``companion.mavlink.params`` does the bytewise
+INT32-in-float encoding on the way in and out. Out-of-range or non-finite sets are refused (the
+reply then carries the unchanged value, which is how a client sees the refusal).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from companion.mavlink.enums import MavParamType
+from companion.mavlink.params import decode_param_value, encode_param_value
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: name (<= 16 chars), type, default and allowed range."""
+
+    name: str
+    param_type: MavParamType
+    default: float
+    min_value: float = -math.inf
+    max_value: float = math.inf
+    description: str = ""
+
+
+class ParamStore:
+    """Ordered parameters with native values."""
+
+    def __init__(self, specs: Iterable[ParamSpec]) -> None:
+        self._specs: dict[str, ParamSpec] = {}
+        self._values: dict[str, float | int] = {}
+        for spec in specs:
+            if spec.name in self._specs:
+                raise ValueError(f"duplicate parameter {spec.name}")
+            self._specs[spec.name] = spec
+            self._values[spec.name] = self._native(spec, spec.default)
+        self._order = list(self._specs)
+        self.version = 0
+        """Bumped on every change, so readers can cache derived settings."""
+
+    @staticmethod
+    def _native(spec: ParamSpec, value: float) -> float | int:
+        return float(value) if spec.param_type is MavParamType.REAL32 else round(value)
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._specs
+
+    def __len__(self) -> int:
+        return len(self._order)
+
+    def names(self) -> list[str]:
+        return list(self._order)
+
+    def spec(self, name: str) -> ParamSpec:
+        return self._specs[name]
+
+    def index_of(self, name: str) -> int:
+        return self._order.index(name)
+
+    def name_at(self, index: int) -> str | None:
+        return self._order[index] if 0 <= index < len(self._order) else None
+
+    def get(self, name: str) -> float:
+        return float(self._values[name])
+
+    def get_int(self, name: str) -> int:
+        return int(self._values[name])
+
+    def wire_value(self, name: str) -> float:
+        return encode_param_value(self._values[name], self._specs[name].param_type)
+
+    def set_native(self, name: str, value: float) -> str | None:
+        """Set a native value; returns a refusal reason or None."""
+        spec = self._specs.get(name)
+        if spec is None:
+            return "unknown_param"
+        if not math.isfinite(value):
+            return "non_finite"
+        if not spec.min_value <= value <= spec.max_value:
+            return "out_of_range"
+        native = self._native(spec, value)
+        if native != self._values[name]:
+            self._values[name] = native
+            self.version += 1
+        return None
+
+    def set_wire(self, name: str, wire_value: float) -> str | None:
+        """Set from a PARAM_SET float (decoded with the stored type); refusal reason or None."""
+        spec = self._specs.get(name)
+        if spec is None:
+            return "unknown_param"
+        try:
+            native = decode_param_value(wire_value, spec.param_type)
+        except ValueError:
+            return "non_finite"
+        return self.set_native(name, native)

@@ -1,0 +1,486 @@
+"""The stub process: links, message dispatch, the command/parameter/mission/time protocols,
+the mission-clock loop that advances physics and emits telemetry, and clean shutdown.
+
+Everything runs on one asyncio loop. Incoming input is checked before it reaches the vehicle
+core; whatever is wrong is counted by reason in summary.json and dropped, never raised.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import signal
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from typing import Any
+
+from companion.clock import MissionClock
+from companion.mavlink.codec import MavlinkCodec
+from companion.mavlink.dialect import MAVLinkMessage, mavlink2
+from companion.mavlink.enums import MavCmd, MavResult, MavSeverity, MavType, MsgId
+from companion.mavlink.params import param_id_to_bytes, param_id_to_str
+from companion.mavlink.udp import Address, UdpLink
+from sim.stub.airframes import (
+    Airframe,
+    MulticopterAirframe,
+    MulticopterLimits,
+    UnicycleAirframe,
+    UnicycleLimits,
+)
+from sim.stub.config import StubConfig
+from sim.stub.groundtruth import SUMMARY_FILE, TRUTH_FILE, RunSummary, TruthWriter, write_summary
+from sim.stub.params import ParamStore
+from sim.stub.personality import CommandRequest, NavMode, Personality
+from sim.stub.px4 import Px4Personality
+from sim.stub.setpoint import SetpointRejectedError, parse_local_ned_setpoint
+from sim.stub.telemetry import StreamTable, TelemetryBuilder
+from sim.stub.vehicle import ModeTransition, VehicleCore
+
+AUTOPILOT_COMPID = 1
+HOUSEKEEPING_S = 0.1
+"""Longest mission time between two wake-ups (failsafe timers, with every stream off)."""
+STATUSTEXT_MIN_GAP_S = 1.0
+"""Mission seconds between two STATUSTEXTs of the same text (bad input must not flood)."""
+FTP_OPCODE_NAK = 129
+FTP_ERROR_UNKNOWN_COMMAND = 9
+MAX_INTERVAL_US = 100_000_000
+
+
+def make_personality(name: str) -> Personality:
+    if name == "px4":
+        return Px4Personality()
+    raise ValueError(f"unknown autopilot personality {name!r}")
+
+
+def make_airframe(config: StubConfig, params: ParamStore) -> Airframe:
+    s = config.start
+    if config.airframe == "unicycle":
+        # Start at the configured trim airspeed (the vehicle core re-reads the limits from
+        # the parameters every step; this only sets the initial state).
+        lo, hi = params.get("FW_AIRSPD_MIN"), params.get("FW_AIRSPD_MAX")
+        trim = min(max(params.get("FW_AIRSPD_TRIM"), lo), hi)
+        return UnicycleAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad,
+                                UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi,
+                                               airspeed_trim_m_s=trim))
+    return MulticopterAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, MulticopterLimits())
+
+
+class StubServer:
+    """One stub vehicle on its links."""
+
+    def __init__(self, config: StubConfig) -> None:
+        self.config = config
+        self.clock = MissionClock(config.epoch_utc, config.time_scale)
+        self.personality = make_personality(config.autopilot)
+        self.params = ParamStore(self.personality.param_specs(config.airframe, config.sysid))
+        for name, value in config.param_overrides.items():
+            reason = self.params.set_native(name, value)
+            if reason is not None:
+                raise ValueError(f"--param {name}={value}: {reason}")
+        start_t = self.clock.mission_time_s()
+        self.vehicle = VehicleCore(
+            airframe=make_airframe(config, self.params), params=self.params,
+            personality=self.personality,
+            home_x_m=config.start.x_m, home_y_m=config.start.y_m, wind_m_s=config.wind_m_s,
+            step_s=config.physics_step_s, start_t_s=start_t,
+            frozen_until_offboard=config.frozen_until_offboard,
+            refuse_offboard=config.refuse_offboard, arm_delay_s=config.arm_delay_s)
+        self.telemetry = TelemetryBuilder(self.vehicle, config.origin, config.airframe,
+                                          config.sysid)
+        self.vehicle.home_alt_amsl_m = self.telemetry.home_alt_m
+        self.summary = RunSummary()
+        self.links: list[UdpLink] = []
+        self.streams: dict[int, StreamTable] = {}
+        self.truth: TruthWriter | None = None
+        if config.log_dir is not None:
+            self.truth = TruthWriter(config.log_dir / TRUTH_FILE, config.name,
+                                     1.0 / config.truth_rate_hz)
+            self.vehicle.on_step = self.truth.on_step
+        self.vehicle.on_mode_change = self._on_mode_change
+        self.vehicle.on_statustext = self._on_statustext
+        self._last_text_t: dict[str, float] = {}
+        self._wake = asyncio.Event()
+        self._handlers: dict[str, Callable[[MAVLinkMessage, Address, UdpLink], None]] = {
+            "HEARTBEAT": self._on_heartbeat,
+            "COMMAND_LONG": self._on_command_long,
+            "COMMAND_INT": self._on_command_int,
+            "SET_MODE": self._on_set_mode,
+            "SET_POSITION_TARGET_LOCAL_NED": self._on_setpoint,
+            "PARAM_REQUEST_LIST": self._on_param_request_list,
+            "PARAM_REQUEST_READ": self._on_param_request_read,
+            "PARAM_SET": self._on_param_set,
+            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_CLEAR_ALL": self._on_mission_clear_all,
+            "TIMESYNC": self._on_timesync,
+            "PING": self._on_ping,
+            "FILE_TRANSFER_PROTOCOL": self._on_ftp,
+        }
+
+    # -- lifecycle -------------------------------------------------------------------------
+
+    async def open(self) -> None:
+        c = self.config
+        api = await UdpLink.open(MavlinkCodec(c.sysid, c.compid), c.api_bind, self._dispatch,
+                                 remote=c.api_remote, name="api")
+        self.links.append(api)
+        if c.gcs_bind is not None:
+            gcs = await UdpLink.open(MavlinkCodec(c.sysid, c.compid), c.gcs_bind, self._dispatch,
+                                     remote=c.gcs_remote, name="gcs")
+            self.links.append(gcs)
+        for link in self.links:
+            self.streams[id(link)] = StreamTable.from_rates(c.rates_hz)
+
+    def ready_line(self) -> str:
+        ports = [link.local_address[1] if link.local_address else 0 for link in self.links]
+        gcs = ports[1] if len(ports) > 1 else 0
+        return f"READY {self.config.sysid} api={ports[0]} gcs={gcs}"
+
+    async def run(self, stop: asyncio.Event) -> None:
+        """The mission-clock loop: advance physics, emit what is due, sleep to the next event."""
+        while not stop.is_set():
+            now = self.clock.mission_time_s()
+            self.vehicle.advance_to(now)
+            t = self.vehicle.t_s
+            next_t = t + HOUSEKEEPING_S
+            for link in self.links:
+                table = self.streams[id(link)]
+                built: dict[int, MAVLinkMessage | None] = {}
+                for msg_id in table.due(t):
+                    if msg_id not in built:
+                        builder = self.telemetry.builders.get(msg_id)
+                        built[msg_id] = builder() if builder is not None else None
+                    msg = built[msg_id]
+                    if msg is not None:
+                        link.send(msg)
+                due = table.next_time_s()
+                if due is not None:
+                    next_t = min(next_t, due)
+            if self.vehicle.mode is NavMode.OFFBOARD and self.vehicle.setpoint_t_s is not None:
+                # wake exactly when the offboard signal would time out
+                deadline = self.vehicle.setpoint_t_s + self.params.get("COM_OF_LOSS_T") + 1e-6
+                if deadline > t:
+                    next_t = min(next_t, deadline + self.config.physics_step_s)
+            self._wake.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), self.clock.wall_delay_s(next_t))
+
+    def close(self) -> None:
+        self.vehicle.advance_to(self.clock.mission_time_s())
+        for link in self.links:
+            link.close()
+        if self.truth is not None:
+            self.truth.close()
+        if self.config.log_dir is not None:
+            write_summary(self.config.log_dir / SUMMARY_FILE, self.summary_payload())
+
+    def summary_payload(self) -> dict[str, Any]:
+        for link in self.links:
+            for reason, n in link.stats.rejects.items():
+                self.summary.rejected[f"{link.name}:{reason}"] = n
+        v = self.vehicle
+        s = v.state()
+        return self.summary.to_dict({
+            "sysid": self.config.sysid, "vehicle": self.config.name,
+            "autopilot": self.config.autopilot, "airframe": self.config.airframe,
+            "time_scale": self.config.time_scale, "end_t_s": v.t_s,
+            "mode_transitions": [t.__dict__ for t in v.transitions],
+            "offboard_loss_events": [f.__dict__ for f in v.failsafes
+                                     if f.kind == "offboard_loss"],
+            "failsafe_events": [f.__dict__ for f in v.failsafes],
+            "final_state": {"x_m": s.x_m, "y_m": s.y_m, "h_m": s.h_m, "psi_rad": s.psi_rad,
+                            "airspeed_m_s": s.airspeed_m_s, "armed": v.armed,
+                            "mode": self.personality.mode_name(v.mode),
+                            "finite": all(math.isfinite(x) for x in
+                                          (s.x_m, s.y_m, s.h_m, s.psi_rad, s.airspeed_m_s))},
+            "links": {link.name: {"datagrams_in": link.stats.datagrams_in,
+                                  "messages_in": link.stats.messages_in,
+                                  "datagrams_out": link.stats.datagrams_out,
+                                  "handler_errors": link.stats.handler_errors}
+                      for link in self.links},
+        })
+
+    # -- events from the vehicle -------------------------------------------------------------
+
+    def _broadcast(self, msg: MAVLinkMessage) -> None:
+        for link in self.links:
+            link.send(msg)
+
+    def _on_mode_change(self, event: ModeTransition) -> None:
+        # PX4 shows a mode change in the next HEARTBEAT; send that HEARTBEAT now.
+        self._broadcast(self.telemetry.heartbeat())
+
+    def _on_statustext(self, severity: int, text: str) -> None:
+        t = self.vehicle.t_s
+        last = self._last_text_t.get(text)
+        if last is not None and t - last < STATUSTEXT_MIN_GAP_S and severity > MavSeverity.CRITICAL:
+            return
+        self._last_text_t[text] = t
+        self._broadcast(mavlink2.MAVLink_statustext_message(severity, text.encode()[:50]))
+
+    # -- dispatch ----------------------------------------------------------------------------
+
+    def _reject(self, reason: str) -> None:
+        self.summary.rejected[reason] += 1
+
+    def _targets_us(self, msg: MAVLinkMessage, with_component: bool = True) -> bool:
+        """Target check (own sysid or broadcast; autopilot compid or broadcast); counts misses."""
+        target_system = int(getattr(msg, "target_system", 0))
+        if target_system not in (0, self.config.sysid):
+            self._reject("other_system")
+            return False
+        if with_component:
+            target_component = int(getattr(msg, "target_component", 0))
+            if target_component not in (0, self.config.compid):
+                self._reject("other_component")
+                return False
+        return True
+
+    def _dispatch(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        kind = msg.get_type()
+        self.summary.received[kind] += 1
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if src == (self.config.sysid, self.config.compid):
+            self._reject("own_id_echo")  # our own id coming back: a loop or an impostor
+            return
+        handler = self._handlers.get(kind)
+        if handler is None:
+            return
+        # Bring the physics up to now so the input acts at the right mission time.
+        self.vehicle.advance_to(self.clock.mission_time_s())
+        handler(msg, addr, link)
+
+    def _on_heartbeat(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if int(msg.type) == MavType.GCS:
+            self.vehicle.on_gcs_heartbeat()
+
+    # -- commands ----------------------------------------------------------------------------
+
+    def _on_command_long(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if not self._targets_us(msg):
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
+                  msg.param7)
+        self._command(CommandRequest(int(msg.command), params, msg.get_srcSystem(),
+                                     msg.get_srcComponent()), addr, link)
+
+    def _on_command_int(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if not self._targets_us(msg):
+            return
+        params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y),
+                  msg.z)
+        self._command(CommandRequest(int(msg.command), params, msg.get_srcSystem(),
+                                     msg.get_srcComponent(), is_int=True, frame=int(msg.frame)),
+                      addr, link)
+
+    def _command(self, req: CommandRequest, addr: Address, link: UdpLink) -> None:
+        follow_up: MAVLinkMessage | None = None
+        result = self.personality.handle_command(req, self.vehicle)
+        if result is None:
+            result, follow_up = self._link_command(req, link)
+        self.summary.command(req.command, MavResult(result).name)
+        ack = mavlink2.MAVLink_command_ack_message(req.command, int(result), 0, 0,
+                                                   req.source_system, req.source_component)
+        link.send_to(ack, addr)
+        if follow_up is not None:
+            link.send_to(follow_up, addr)
+
+    def _link_command(
+            self, req: CommandRequest, link: UdpLink) -> tuple[MavResult, MAVLinkMessage | None]:
+        """Commands PX4's mavlink module answers itself (per link)."""
+        p = req.params
+        cmd = req.command
+        if cmd == MavCmd.SET_MESSAGE_INTERVAL:
+            msg_id = _as_int(p[0])
+            interval_us = _as_int(p[1])
+            if (msg_id is None or interval_us is None or msg_id not in self.telemetry.builders
+                    or msg_id == MsgId.AUTOPILOT_VERSION
+                    or not -1 <= interval_us <= MAX_INTERVAL_US):
+                return MavResult.DENIED, None
+            table = self.streams[id(link)]
+            if interval_us == -1:
+                interval_s: float | None = None
+            elif interval_us == 0:
+                rate = self.config.rates_hz.get(msg_id, 0.0)
+                interval_s = 1.0 / rate if rate > 0 else None
+            else:
+                interval_s = interval_us * 1e-6
+            table.set_interval(msg_id, interval_s, self.vehicle.t_s)
+            self._wake.set()
+            return MavResult.ACCEPTED, None
+        if cmd == MavCmd.GET_MESSAGE_INTERVAL:
+            msg_id = _as_int(p[0])
+            if msg_id is None or not 0 <= msg_id <= 0xFFFFFF:
+                return MavResult.DENIED, None
+            interval = self.streams[id(link)].intervals_s.get(msg_id)
+            if msg_id not in self.telemetry.builders:
+                interval_us = 0
+            else:
+                interval_us = -1 if interval is None else round(interval * 1e6)
+            return MavResult.ACCEPTED, mavlink2.MAVLink_message_interval_message(
+                msg_id & 0xFFFF, interval_us)
+        if cmd == MavCmd.REQUEST_MESSAGE:
+            msg_id = _as_int(p[0])
+            builder = self.telemetry.builders.get(msg_id) if msg_id is not None else None
+            if builder is None:
+                return MavResult.DENIED, None
+            msg = builder()
+            return (MavResult.ACCEPTED, msg) if msg is not None else (MavResult.FAILED, None)
+        if cmd == MavCmd.REQUEST_AUTOPILOT_CAPABILITIES:
+            if _as_int(p[0]) != 1:
+                return MavResult.DENIED, None
+            return MavResult.ACCEPTED, self.telemetry.autopilot_version()
+        return MavResult.UNSUPPORTED, None
+
+    def _on_set_mode(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if not self._targets_us(msg, with_component=False):
+            return
+        mode = self.personality.mode_from_set_mode(int(msg.base_mode), int(msg.custom_mode))
+        if mode is None:
+            self._reject("set_mode_unknown")
+            return
+        result = self.vehicle.request_mode(mode)
+        self.summary.command(11, f"SET_MODE_{MavResult(result).name}")
+
+    # -- offboard ----------------------------------------------------------------------------
+
+    def _on_setpoint(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if not self._targets_us(msg):
+            return
+        v = self.vehicle
+        s = v.state()
+        yaw_ned = math.pi / 2 - s.psi_rad  # BODY_NED rotation; wrapping not needed for cos/sin
+        try:
+            setpoint = parse_local_ned_setpoint(msg, yaw_ned, v.home_x_m, v.home_y_m)
+        except SetpointRejectedError as exc:
+            self._reject(f"setpoint_{exc.reason}")
+            if exc.reason.startswith("unsupported") or exc.reason in ("invalid",
+                                                                      "body_position"):
+                v.statustext_warning(exc.text)
+            return
+        v.on_setpoint(setpoint)
+
+    # -- parameters --------------------------------------------------------------------------
+
+    def _param_value(self, name: str) -> MAVLinkMessage:
+        p = self.params
+        return mavlink2.MAVLink_param_value_message(
+            param_id_to_bytes(name), p.wire_value(name), int(p.spec(name).param_type), len(p),
+            p.index_of(name))
+
+    def _on_param_request_list(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if not self._targets_us(msg):
+            return
+        for name in self.params.names():
+            link.send_to(self._param_value(name), addr)
+
+    def _on_param_request_read(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if not self._targets_us(msg):
+            return
+        index = int(msg.param_index)
+        name = self.params.name_at(index) if index >= 0 else param_id_to_str(msg.param_id)
+        if not name or name not in self.params:
+            self._reject("param_unknown")
+            return
+        link.send_to(self._param_value(name), addr)
+
+    def _on_param_set(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if not self._targets_us(msg):
+            return
+        name = param_id_to_str(msg.param_id)
+        if name not in self.params:
+            self._reject("param_unknown")
+            return
+        reason = self.params.set_wire(name, float(msg.param_value))
+        if reason is not None:
+            self._reject(f"param_{reason}")
+        # Echo the (possibly unchanged) value on every link, as PX4 does after a set.
+        self._broadcast(self._param_value(name))
+
+    # -- missions, time, ping, ftp -----------------------------------------------------------
+
+    def _on_mission_request_list(self, msg: MAVLinkMessage, addr: Address, link: UdpLink
+                                 ) -> None:
+        if not self._targets_us(msg):
+            return
+        link.send_to(mavlink2.MAVLink_mission_count_message(
+            msg.get_srcSystem(), msg.get_srcComponent(), 0, int(msg.mission_type)), addr)
+
+    def _on_mission_clear_all(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if not self._targets_us(msg):
+            return
+        link.send_to(mavlink2.MAVLink_mission_ack_message(
+            msg.get_srcSystem(), msg.get_srcComponent(), mavlink2.MAV_MISSION_ACCEPTED,
+            int(msg.mission_type)), addr)
+
+    def _on_timesync(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if int(msg.tc1) != 0:
+            return  # a reply to someone's request, not for us
+        link.send_to(mavlink2.MAVLink_timesync_message(time.monotonic_ns(), int(msg.ts1)), addr)
+
+    def _on_ping(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if int(msg.target_system) != 0:
+            return  # a response (or for someone else)
+        link.send_to(mavlink2.MAVLink_ping_message(int(msg.time_usec), int(msg.seq),
+                                                   msg.get_srcSystem(), msg.get_srcComponent()),
+                     addr)
+
+    def _on_ftp(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
+        if not self._targets_us(msg):
+            return
+        req = bytes(msg.payload)
+        seq = int.from_bytes(req[0:2], "little")
+        payload = bytearray(251)
+        payload[0:2] = ((seq + 1) & 0xFFFF).to_bytes(2, "little")
+        payload[2] = req[2]                       # session
+        payload[3] = FTP_OPCODE_NAK
+        payload[4] = 1                            # size of data: one error code
+        payload[5] = req[3]                       # req_opcode
+        payload[12] = FTP_ERROR_UNKNOWN_COMMAND   # data[0]
+        link.send_to(mavlink2.MAVLink_file_transfer_protocol_message(
+            0, msg.get_srcSystem(), msg.get_srcComponent(), list(payload)), addr)
+
+
+def _as_int(value: float) -> int | None:
+    if not math.isfinite(value) or abs(value) > 2**31:
+        return None
+    return round(value)
+
+
+async def _main(config: StubConfig) -> int:
+    server = StubServer(config)
+    try:
+        await server.open()
+    except OSError as exc:
+        print(f"sim stub: cannot bind: {exc}", file=sys.stderr)
+        return 3
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    print(server.ready_line(), flush=True)
+    runner = asyncio.create_task(server.run(stop))
+    stop_wait = asyncio.create_task(stop.wait())
+    await asyncio.wait({runner, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
+    stop.set()
+    runner.cancel()
+    rc = 0
+    try:
+        await runner
+    except asyncio.CancelledError:
+        pass
+    except Exception:  # a bug in the loop: still shut down cleanly, but say so
+        traceback.print_exc()
+        rc = 1
+    server.close()
+    return rc
+
+
+def serve(config: StubConfig) -> int:
+    """Run one stub until SIGINT/SIGTERM; returns the exit code."""
+    try:
+        return asyncio.run(_main(config))
+    except KeyboardInterrupt:
+        return 0

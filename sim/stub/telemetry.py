@@ -1,0 +1,264 @@
+"""Telemetry of the stub: message builders from the vehicle core's state, and per-link streams
+scheduled on mission time (SET_MESSAGE_INTERVAL changes one link's table).
+
+ENU -> NED only through ``companion.frames``; geodesy through ``companion.config.geo``. Local
+NED is relative to home (x, y of the start position, ground level), as on a real vehicle whose
+EKF origin is where it booted; GLOBAL_POSITION_INT places it in the fleet frame.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+from companion.config.geo import GeoOrigin
+from companion.frames import enu_to_ned, heading_enu_to_yaw_ned, turn_rate_enu_to_yaw_rate_ned
+from companion.mavlink.dialect import MAVLinkMessage, mavlink2
+from companion.mavlink.enums import (
+    MavState,
+    MavVtolState,
+    MsgId,
+    ProtocolCapability,
+    SysStatusSensor,
+)
+from companion.mavlink.enums import PositionTargetMask as Mask
+from sim.stub.airframes import AirframeState
+from sim.stub.personality import NavMode
+from sim.stub.vehicle import VehicleCore
+
+GRAVITY_M_S2 = 9.80665
+UINT16_MAX = 0xFFFF
+INT16_MAX = 0x7FFF
+
+DEFAULT_RATES_HZ: dict[int, float] = {
+    MsgId.HEARTBEAT: 1.0,
+    MsgId.SYS_STATUS: 1.0,
+    MsgId.SYSTEM_TIME: 1.0,
+    MsgId.LOCAL_POSITION_NED: 50.0,
+    MsgId.ATTITUDE: 50.0,
+    MsgId.GLOBAL_POSITION_INT: 10.0,
+    MsgId.POSITION_TARGET_LOCAL_NED: 10.0,
+    MsgId.HOME_POSITION: 0.5,
+    MsgId.EXTENDED_SYS_STATE: 1.0,
+    MsgId.VFR_HUD: 4.0,
+    MsgId.BATTERY_STATUS: 0.5,
+}
+"""SITL-like defaults, mission Hz (messages not listed are off until requested)."""
+
+STREAM_NAMES: dict[str, int] = {MsgId(k).name: int(k) for k in DEFAULT_RATES_HZ}
+
+_SENSORS = (SysStatusSensor.GYRO_3D | SysStatusSensor.ACCEL_3D | SysStatusSensor.MAG_3D
+            | SysStatusSensor.ABSOLUTE_PRESSURE | SysStatusSensor.GPS
+            | SysStatusSensor.GEOFENCE | SysStatusSensor.BATTERY)
+CAPABILITIES = int(ProtocolCapability.MAVLINK2 | ProtocolCapability.COMMAND_INT
+                   | ProtocolCapability.MISSION_INT | ProtocolCapability.PARAM_FLOAT
+                   | ProtocolCapability.PARAM_ENCODE_BYTEWISE
+                   | ProtocolCapability.SET_POSITION_TARGET_LOCAL_NED
+                   | ProtocolCapability.SET_ATTITUDE_TARGET)
+
+_B = mavlink2.MAVLink(None)  # only for its *_encode builders (they hold no link state)
+
+
+def _clip_int(value: float, lo: int, hi: int) -> int:
+    if not math.isfinite(value):
+        return 0
+    return int(min(max(round(value), lo), hi))
+
+
+class TelemetryBuilder:
+    """Builds each periodic message from the current state (cached per physics time)."""
+
+    def __init__(self, vehicle: VehicleCore, origin: GeoOrigin, airframe_kind: str,
+                 sysid: int) -> None:
+        self.vehicle = vehicle
+        self.origin = origin
+        self.sysid = sysid
+        self.airframe_kind = airframe_kind
+        home = origin.to_geodetic(vehicle.home_x_m, vehicle.home_y_m, 0.0)
+        self.home_lat_deg, self.home_lon_deg, self.home_alt_m = home
+        self._geo_cache: tuple[float, tuple[float, float, float]] | None = None
+        self.builders: dict[int, Callable[[], MAVLinkMessage | None]] = {
+            MsgId.HEARTBEAT: self.heartbeat,
+            MsgId.SYS_STATUS: self.sys_status,
+            MsgId.SYSTEM_TIME: self.system_time,
+            MsgId.LOCAL_POSITION_NED: self.local_position_ned,
+            MsgId.ATTITUDE: self.attitude,
+            MsgId.GLOBAL_POSITION_INT: self.global_position_int,
+            MsgId.POSITION_TARGET_LOCAL_NED: self.position_target_local_ned,
+            MsgId.HOME_POSITION: self.home_position,
+            MsgId.EXTENDED_SYS_STATE: self.extended_sys_state,
+            MsgId.VFR_HUD: self.vfr_hud,
+            MsgId.BATTERY_STATUS: self.battery_status,
+            MsgId.AUTOPILOT_VERSION: self.autopilot_version,
+        }
+
+    # -- helpers ---------------------------------------------------------------------------
+
+    def time_boot_ms(self) -> int:
+        return int((self.vehicle.t_s - self.vehicle.boot_t_s) * 1000.0) & 0xFFFFFFFF
+
+    def _geodetic(self, s: AirframeState) -> tuple[float, float, float]:
+        t = self.vehicle.t_s
+        if self._geo_cache is None or self._geo_cache[0] != t:
+            self._geo_cache = (t, self.origin.to_geodetic(s.x_m, s.y_m, s.h_m))
+        return self._geo_cache[1]
+
+    def _local(self, s: AirframeState) -> tuple[float, float, float, float, float, float]:
+        v = self.vehicle
+        north, east, down = enu_to_ned(s.x_m - v.home_x_m, s.y_m - v.home_y_m, s.h_m)
+        vn, ve, vd = enu_to_ned(s.east_m_s, s.north_m_s, s.up_m_s)
+        return north, east, down, vn, ve, vd
+
+    def battery_remaining_pct(self) -> int:
+        # Drains 1 %/min of armed mission time down to 20 %: plausible, never a failsafe.
+        v = self.vehicle
+        return max(20, 100 - int((v.t_s - v.boot_t_s) / 60.0)) if v.armed else 100
+
+    # -- builders --------------------------------------------------------------------------
+
+    def heartbeat(self) -> MAVLinkMessage:
+        v = self.vehicle
+        p = v.personality
+        if v.mode is NavMode.TERMINATION:
+            status = MavState.FLIGHT_TERMINATION
+        else:
+            status = MavState.ACTIVE if v.armed else MavState.STANDBY
+        return _B.heartbeat_encode(p.vehicle_type(self.airframe_kind), p.autopilot,
+                                   p.base_mode(v.armed), p.custom_mode(v.mode), status)
+
+    def sys_status(self) -> MAVLinkMessage:
+        v = self.vehicle
+        present = int(_SENSORS | SysStatusSensor.PREARM_CHECK)
+        health = int(_SENSORS)
+        if v.armed or v.armable():
+            health |= int(SysStatusSensor.PREARM_CHECK)
+        remaining = self.battery_remaining_pct()
+        voltage_mv = int(12000 + 6 * remaining * 10)
+        return _B.sys_status_encode(present, present, health, 100, voltage_mv, -1, remaining,
+                                    0, 0, 0, 0, 0, 0)
+
+    def system_time(self) -> MAVLinkMessage:
+        return _B.system_time_encode(int(time.time() * 1e6), self.time_boot_ms())
+
+    def local_position_ned(self) -> MAVLinkMessage:
+        s = self.vehicle.state()
+        return _B.local_position_ned_encode(self.time_boot_ms(), *self._local(s))
+
+    def attitude(self) -> MAVLinkMessage:
+        s = self.vehicle.state()
+        yaw = float(heading_enu_to_yaw_ned(s.psi_rad))
+        yaw_rate = float(turn_rate_enu_to_yaw_rate_ned(s.turn_rate_rad_s))
+        if self.airframe_kind == "unicycle" and not s.on_ground:
+            roll = math.atan(s.airspeed_m_s * yaw_rate / GRAVITY_M_S2)  # coordinated turn
+            pitch = math.atan2(s.up_m_s, max(s.airspeed_m_s, 1.0))
+        else:
+            roll = pitch = 0.0
+        return _B.attitude_encode(self.time_boot_ms(), roll, pitch, yaw, 0.0, 0.0, yaw_rate)
+
+    def global_position_int(self) -> MAVLinkMessage:
+        s = self.vehicle.state()
+        lat, lon, alt = self._geodetic(s)
+        _, _, _, vn, ve, vd = self._local(s)
+        hdg_deg = math.degrees(float(heading_enu_to_yaw_ned(s.psi_rad))) % 360.0
+        return _B.global_position_int_encode(
+            self.time_boot_ms(), _clip_int(lat * 1e7, -900_000_000, 900_000_000),
+            _clip_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
+            _clip_int(alt * 1000.0, -(2**31), 2**31 - 1),
+            _clip_int(s.h_m * 1000.0, -(2**31), 2**31 - 1),
+            _clip_int(vn * 100.0, -32768, 32767), _clip_int(ve * 100.0, -32768, 32767),
+            _clip_int(vd * 100.0, -32768, 32767), _clip_int(hdg_deg * 100.0, 0, 35999))
+
+    def position_target_local_ned(self) -> MAVLinkMessage | None:
+        v = self.vehicle
+        sp = v.setpoint
+        if v.mode is NavMode.OFFBOARD and sp is not None:
+            f = sp.local_ned(v.home_x_m, v.home_y_m)
+            return _B.position_target_local_ned_encode(
+                self.time_boot_ms(), mavlink2.MAV_FRAME_LOCAL_NED, sp.type_mask, f["x"], f["y"],
+                f["z"], f["vx"], f["vy"], f["vz"], 0.0, 0.0, 0.0, f["yaw"], f["yaw_rate"])
+        if not v.armed:
+            return None
+        north, east, down = enu_to_ned(*self._anchor_rel())
+        mask = int(Mask.VX | Mask.VY | Mask.VZ | Mask.AX | Mask.AY | Mask.AZ | Mask.YAW
+                   | Mask.YAW_RATE)
+        return _B.position_target_local_ned_encode(
+            self.time_boot_ms(), mavlink2.MAV_FRAME_LOCAL_NED, mask, north, east, down,
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def _anchor_rel(self) -> tuple[float, float, float]:
+        v = self.vehicle
+        ax, ay, ah = v.anchor
+        return ax - v.home_x_m, ay - v.home_y_m, ah
+
+    def home_position(self) -> MAVLinkMessage:
+        return _B.home_position_encode(
+            _clip_int(self.home_lat_deg * 1e7, -900_000_000, 900_000_000),
+            _clip_int(self.home_lon_deg * 1e7, -1_800_000_000, 1_800_000_000),
+            _clip_int(self.home_alt_m * 1000.0, -(2**31), 2**31 - 1),
+            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(time.time() * 1e6))
+
+    def extended_sys_state(self) -> MAVLinkMessage:
+        return _B.extended_sys_state_encode(MavVtolState.UNDEFINED, self.vehicle.landed_state)
+
+    def vfr_hud(self) -> MAVLinkMessage:
+        s = self.vehicle.state()
+        _, _, alt = self._geodetic(s)
+        heading = int(math.degrees(float(heading_enu_to_yaw_ned(s.psi_rad))) % 360.0)
+        throttle = 0 if s.on_ground or not self.vehicle.armed else 50
+        return _B.vfr_hud_encode(s.airspeed_m_s, math.hypot(s.east_m_s, s.north_m_s), heading,
+                                 throttle, alt, s.up_m_s)
+
+    def battery_status(self) -> MAVLinkMessage:
+        remaining = self.battery_remaining_pct()
+        voltages = [int(12000 + 6 * remaining * 10)] + [UINT16_MAX] * 9
+        return _B.battery_status_encode(0, mavlink2.MAV_BATTERY_FUNCTION_ALL,
+                                        mavlink2.MAV_BATTERY_TYPE_LIPO, INT16_MAX, voltages,
+                                        -1, -1, -1, remaining)
+
+    def autopilot_version(self) -> MAVLinkMessage:
+        p = self.vehicle.personality
+        return _B.autopilot_version_encode(CAPABILITIES, p.flight_sw_version(), 0, 0, 0,
+                                           [0] * 8, [0] * 8, [0] * 8, 0, 0,
+                                           0x5354_5542_0000_0000 | self.sysid)
+
+
+@dataclass
+class StreamTable:
+    """One link's periodic messages: interval (mission s, None = off) and next due time."""
+
+    intervals_s: dict[int, float | None]
+    next_due_s: dict[int, float] = field(default_factory=dict)
+
+    @classmethod
+    def from_rates(cls, rates_hz: dict[int, float]) -> StreamTable:
+        return cls({k: (1.0 / hz if hz > 0 else None) for k, hz in rates_hz.items()})
+
+    def set_interval(self, msg_id: int, interval_s: float | None, now_s: float) -> None:
+        self.intervals_s[msg_id] = interval_s
+        if interval_s is None:
+            self.next_due_s.pop(msg_id, None)
+        else:
+            self.next_due_s[msg_id] = now_s  # start the new rate at once
+
+    def due(self, now_s: float) -> list[int]:
+        """Message ids due at ``now_s``; advances their schedules (phase-locked, no bursts)."""
+        out: list[int] = []
+        for msg_id, interval in self.intervals_s.items():
+            if interval is None:
+                continue
+            due = self.next_due_s.get(msg_id)
+            if due is None:
+                due = now_s
+            if due <= now_s + 1e-9:
+                out.append(msg_id)
+                due += interval
+                if due <= now_s:  # fell behind (stall): restart from now
+                    due = now_s + interval
+            self.next_due_s[msg_id] = due
+        return out
+
+    def next_time_s(self) -> float | None:
+        times = [t for k, t in self.next_due_s.items() if self.intervals_s.get(k) is not None]
+        return min(times) if times else None

@@ -1,0 +1,431 @@
+"""The autopilot-neutral vehicle core: arming, modes, offboard proof of life and failsafes, the
+navigator that turns a mode into an airframe demand, and fixed-step physics on mission time.
+
+No I/O and no clock: the server calls :meth:`VehicleCore.advance_to` with the mission time
+before it reads or changes anything, so physics always runs on the fixed grid
+``t = k * step_s`` whatever the wall-clock jitter (the same trajectory at any time scale).
+Parameters are read by their PX4 names (the stub's internal vocabulary; another personality
+maps its own names onto them).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from companion.mavlink.enums import MavLandedState, MavResult, MavSeverity
+from sim.stub.airframes import (
+    Airframe,
+    AirframeState,
+    Demand,
+    DemandKind,
+    MulticopterAirframe,
+    UnicycleAirframe,
+)
+from sim.stub.params import ParamStore
+from sim.stub.personality import FailsafeAction, NavMode, Personality
+from sim.stub.setpoint import Setpoint
+
+MAX_CATCH_UP_STEPS = 100_000
+"""Beyond this many steps behind (a stalled process) the core skips ahead instead."""
+ARRIVED_M = 1.0
+TAKEOFF_DONE_M = 0.2
+MANUAL_MODES = (NavMode.POSITION, NavMode.ALTITUDE, NavMode.MANUAL, NavMode.STABILIZED,
+                NavMode.ACRO)
+
+
+@dataclass(frozen=True)
+class ModeTransition:
+    t_s: float
+    from_mode: str
+    to_mode: str
+    reason: str
+
+
+@dataclass(frozen=True)
+class FailsafeEvent:
+    t_s: float
+    kind: str
+    action: str
+
+
+ModeListener = Callable[[ModeTransition], None]
+TextListener = Callable[[int, str], None]
+SampleListener = Callable[[float, AirframeState], None]
+
+
+class VehicleCore:
+    """State machine + navigator + physics of one vehicle."""
+
+    def __init__(self, *, airframe: Airframe, params: ParamStore, personality: Personality,
+                 home_x_m: float, home_y_m: float, wind_m_s: tuple[float, float],
+                 step_s: float, start_t_s: float, frozen_until_offboard: bool = False,
+                 refuse_offboard: int = 0, arm_delay_s: float = 0.0) -> None:
+        self.airframe = airframe
+        self.params = params
+        self.personality = personality
+        self.home_x_m = home_x_m
+        self.home_y_m = home_y_m
+        self.wind_m_s = wind_m_s
+        self.step_s = step_s
+        self._k = math.floor(start_t_s / step_s)
+        self.t_s = self._k * step_s
+        self.boot_t_s = self.t_s
+        self.armed = False
+        self.mode = NavMode.HOLD
+        self.frozen = frozen_until_offboard
+        # A frozen start also waits for mission time 0, so that every vehicle of a run
+        # begins the mission at its start state at t = 0 (architecture: Time contract).
+        self._hold_until_epoch = frozen_until_offboard
+        self.refuse_offboard_left = refuse_offboard
+        self.armable_from_t_s = self.t_s + arm_delay_s
+        self.setpoint: Setpoint | None = None
+        self.setpoint_t_s: float | None = None
+        self._setpoint_hold_h_m = 0.0
+        self._anchor = (0.0, 0.0, 0.0)
+        self._takeoff_h_m = 0.0
+        self._armed_t_s = 0.0
+        self._flew_since_arming = False
+        self._landed_since_t_s: float | None = None
+        self._gcs_heartbeat_t_s: float | None = None
+        self._datalink_lost = False
+        self._params_version = -1
+        self.transitions: list[ModeTransition] = []
+        self.failsafes: list[FailsafeEvent] = []
+        self.on_mode_change: ModeListener | None = None
+        self.on_statustext: TextListener | None = None
+        self.on_step: SampleListener | None = None
+        self._apply_params()
+        self._set_anchor_here()
+
+    # -- derived state ---------------------------------------------------------------------
+
+    def state(self) -> AirframeState:
+        return self.airframe.state()
+
+    @property
+    def landed(self) -> bool:
+        return self.airframe.state().on_ground
+
+    @property
+    def landed_state(self) -> MavLandedState:
+        if self.landed:
+            return MavLandedState.ON_GROUND
+        if self.mode is NavMode.TAKEOFF:
+            return MavLandedState.TAKEOFF
+        if self.mode is NavMode.LAND:
+            return MavLandedState.LANDING
+        return MavLandedState.IN_AIR
+
+    @property
+    def anchor(self) -> tuple[float, float, float]:
+        """The hold / land / takeoff point (fleet ENU)."""
+        return self._anchor
+
+    def armable(self) -> bool:
+        """Pre-arm checks: boot delay over and a manual-input setting that needs no RC."""
+        return self.t_s >= self.armable_from_t_s and self.params.get_int("COM_RC_IN_MODE") != 0
+
+    def offboard_signal(self) -> bool:
+        """A valid setpoint within COM_OF_LOSS_T (mission s)."""
+        if self.setpoint_t_s is None:
+            return False
+        return self.t_s - self.setpoint_t_s <= self.params.get("COM_OF_LOSS_T")
+
+    # -- events ----------------------------------------------------------------------------
+
+    def statustext(self, severity: int, text: str) -> None:
+        if self.on_statustext is not None:
+            self.on_statustext(severity, text)
+
+    def statustext_warning(self, text: str) -> None:
+        self.statustext(MavSeverity.WARNING, text)
+
+    def _set_mode(self, mode: NavMode, reason: str) -> None:
+        if mode is self.mode:
+            return
+        old = self.mode
+        self.mode = mode
+        if mode is NavMode.OFFBOARD:
+            self.frozen = False
+        if mode is NavMode.HOLD or mode is NavMode.LAND:
+            self._set_anchor_here()
+        if mode is NavMode.RETURN:
+            self._set_anchor_here()
+        event = ModeTransition(self.t_s, self.personality.mode_name(old),
+                               self.personality.mode_name(mode), reason)
+        self.transitions.append(event)
+        if self.on_mode_change is not None:
+            self.on_mode_change(event)
+
+    def _set_anchor_here(self) -> None:
+        s = self.airframe.state()
+        self._anchor = (s.x_m, s.y_m, s.h_m)
+
+    def _set_armed(self, armed: bool, reason: str) -> None:
+        if armed == self.armed:
+            return
+        self.armed = armed
+        self._armed_t_s = self.t_s
+        self._flew_since_arming = False
+        self._landed_since_t_s = self.t_s if self.landed else None
+        self.statustext(MavSeverity.INFO, f"{'Armed' if armed else 'Disarmed'} by {reason}")
+        # A mode change is not involved, but clients watch base_mode: tell them now.
+        if self.on_mode_change is not None:
+            self.on_mode_change(ModeTransition(self.t_s, self.personality.mode_name(self.mode),
+                                               self.personality.mode_name(self.mode),
+                                               "armed" if armed else "disarmed"))
+
+    # -- requests (from commands) ----------------------------------------------------------
+
+    def request_arm(self, force: bool) -> MavResult:
+        if self.armed:
+            return MavResult.ACCEPTED
+        if not force and not self.armable():
+            self.statustext_warning("Arming denied: pre-arm checks failed")
+            return MavResult.TEMPORARILY_REJECTED
+        if not force and self.mode is NavMode.OFFBOARD and not self.offboard_signal():
+            self.statustext_warning("Arming denied: no offboard signal")
+            return MavResult.TEMPORARILY_REJECTED
+        self._set_armed(True, "external command")
+        return MavResult.ACCEPTED
+
+    def request_disarm(self, force: bool) -> MavResult:
+        if not self.armed:
+            return MavResult.ACCEPTED
+        if not force and not self.landed:
+            self.statustext_warning("Disarming denied: not landed")
+            return MavResult.TEMPORARILY_REJECTED
+        self._set_armed(False, "external command")
+        return MavResult.ACCEPTED
+
+    def request_mode(
+            self, mode: NavMode, reason: str = "command") -> MavResult:
+        if mode is self.mode:
+            return MavResult.ACCEPTED
+        if mode is NavMode.OFFBOARD:
+            if self.refuse_offboard_left > 0:
+                self.refuse_offboard_left -= 1
+                self.statustext_warning("Offboard refused (stub --refuse-offboard)")
+                return MavResult.TEMPORARILY_REJECTED
+            if not self.offboard_signal():
+                self.statustext_warning("Switching to Offboard is currently not available")
+                return MavResult.TEMPORARILY_REJECTED
+        elif mode is NavMode.TAKEOFF:
+            return self.request_takeoff(None)
+        elif mode is NavMode.MISSION:
+            self.statustext_warning("Mission rejected: no valid mission")
+            return MavResult.TEMPORARILY_REJECTED
+        elif mode in MANUAL_MODES or mode is NavMode.READY:
+            self.statustext_warning("Mode not available: no manual control input")
+            return MavResult.TEMPORARILY_REJECTED
+        elif mode is NavMode.TERMINATION:
+            return MavResult.DENIED
+        self._set_mode(mode, reason)
+        return MavResult.ACCEPTED
+
+    def request_takeoff(self, altitude_amsl_m: float | None) -> MavResult:
+        if not self.armed:
+            self.statustext_warning("Takeoff denied: disarmed")
+            return MavResult.TEMPORARILY_REJECTED
+        default_h = self.params.get("MIS_TAKEOFF_ALT")
+        if altitude_amsl_m is None:
+            target = self.state().h_m + default_h if not self.landed else default_h
+        else:
+            target = altitude_amsl_m - self.home_alt_amsl_m
+            if not 0.0 < target < 10_000.0:
+                return MavResult.DENIED
+        if self.mode is NavMode.TAKEOFF:
+            return MavResult.ACCEPTED  # a retry: keep the running takeoff
+        self._takeoff_h_m = max(target, default_h if self.landed else 0.0)
+        self._set_anchor_here()
+        self._set_mode(NavMode.TAKEOFF, "command")
+        return MavResult.ACCEPTED
+
+    home_alt_amsl_m = 0.0
+    """Set by the server: AMSL altitude of home (h = 0), for AMSL command altitudes."""
+
+    # -- inputs ----------------------------------------------------------------------------
+
+    def on_setpoint(self, setpoint: Setpoint) -> None:
+        """An accepted offboard setpoint (proof of life in any mode; applied in OFFBOARD)."""
+        self.setpoint = setpoint
+        self.setpoint_t_s = self.t_s
+        if setpoint.h_m is None and setpoint.up_m_s is None:
+            self._setpoint_hold_h_m = self.state().h_m
+
+    def on_gcs_heartbeat(self) -> None:
+        self._gcs_heartbeat_t_s = self.t_s
+        if self._datalink_lost:
+            self._datalink_lost = False
+            self.statustext(MavSeverity.INFO, "Data link regained")
+
+    # -- physics ---------------------------------------------------------------------------
+
+    def advance_to(self, t_s: float) -> None:
+        """Integrate fixed steps until the state is at the last grid time <= t_s."""
+        target_k = math.floor(t_s / self.step_s)
+        if target_k - self._k > MAX_CATCH_UP_STEPS:
+            self._k = target_k - MAX_CATCH_UP_STEPS
+        while self._k < target_k:
+            self._k += 1
+            self.t_s = self._k * self.step_s
+            self._step()
+
+    def _apply_params(self) -> None:
+        if self.params.version == self._params_version:
+            return
+        self._params_version = self.params.version
+        p = self.params
+        frame = self.airframe
+        if isinstance(frame, UnicycleAirframe):
+            lim = frame.limits
+            lim.airspeed_min_m_s = p.get("FW_AIRSPD_MIN")
+            lim.airspeed_max_m_s = max(p.get("FW_AIRSPD_MAX"), lim.airspeed_min_m_s)
+            lim.airspeed_trim_m_s = min(max(p.get("FW_AIRSPD_TRIM"), lim.airspeed_min_m_s),
+                                        lim.airspeed_max_m_s)
+            lim.turn_rate_max_rad_s = p.get("SIM_FW_TURN_RMAX")
+            lim.climb_rate_max_m_s = p.get("FW_T_CLMB_MAX")
+            lim.loiter_radius_min_m = p.get("NAV_LOITER_RAD")
+        elif isinstance(frame, MulticopterAirframe):
+            mc = frame.limits
+            mc.horizontal_speed_max_m_s = p.get("MPC_XY_VEL_MAX")
+            mc.cruise_speed_m_s = p.get("MPC_XY_CRUISE")
+            mc.up_speed_max_m_s = p.get("MPC_Z_VEL_MAX_UP")
+            mc.down_speed_max_m_s = p.get("MPC_Z_VEL_MAX_DN")
+            mc.yaw_rate_max_rad_s = math.radians(p.get("MPC_YAWRAUTO_MAX"))
+            mc.tau_s = p.get("SIM_MC_TAU")
+
+    def _failsafe(self, kind: str, action: FailsafeAction, text: str) -> None:
+        self.failsafes.append(FailsafeEvent(self.t_s, kind, action.value))
+        self.statustext(MavSeverity.CRITICAL, f"{text}, failsafe: {action.value}")
+        if action is FailsafeAction.DISARM:
+            self._set_mode(NavMode.HOLD, kind)
+            self._set_armed(False, f"failsafe ({kind})")
+        elif action is FailsafeAction.TERMINATE:
+            self._set_mode(NavMode.TERMINATION, kind)
+            self._set_armed(False, f"termination ({kind})")
+        else:
+            mode = {FailsafeAction.HOLD: NavMode.HOLD, FailsafeAction.RETURN: NavMode.RETURN,
+                    FailsafeAction.LAND: NavMode.LAND}[action]
+            self._set_mode(mode, kind)
+
+    def _check_failsafes(self) -> None:
+        p = self.params
+        if self.mode is NavMode.OFFBOARD and not self.offboard_signal():
+            self._failsafe("offboard_loss", self.personality.offboard_loss_action(p),
+                           "Offboard connection lost")
+        dll = self.personality.datalink_loss_action(p)
+        if (dll is not None and self.armed and not self._datalink_lost
+                and self._gcs_heartbeat_t_s is not None
+                and self.t_s - self._gcs_heartbeat_t_s > p.get("COM_DL_LOSS_T")):
+            self._datalink_lost = True
+            self._failsafe("datalink_loss", dll, "Connection to ground station lost")
+
+    def _check_auto_disarm(self) -> None:
+        if not self.armed:
+            return
+        if not self.landed:
+            self._flew_since_arming = True
+            self._landed_since_t_s = None
+            return
+        if self._landed_since_t_s is None:
+            self._landed_since_t_s = self.t_s
+        if self.mode is NavMode.TAKEOFF:
+            return
+        if self._flew_since_arming:
+            limit = self.params.get("COM_DISARM_LAND")
+            since = self._landed_since_t_s
+        else:
+            limit = self.params.get("COM_DISARM_PRFLT")
+            since = self._armed_t_s
+        if limit > 0.0 and self.t_s - since >= limit:
+            if self.mode in (NavMode.LAND, NavMode.RETURN):
+                self._set_mode(NavMode.HOLD, "landed")
+            self._set_armed(False, "auto disarm")
+
+    def _step(self) -> None:
+        self._apply_params()
+        self._check_failsafes()
+        self._check_auto_disarm()
+        demand = self._demand()
+        self.airframe.step(demand, self.wind_m_s, self.step_s)
+        if self.mode is NavMode.TAKEOFF and self.state().h_m >= self._takeoff_h_m - TAKEOFF_DONE_M:
+            self._set_mode(NavMode.HOLD, "takeoff complete")
+        if self.on_step is not None:
+            self.on_step(self.t_s, self.airframe.state())
+
+    # -- navigator -------------------------------------------------------------------------
+
+    def _demand(self) -> Demand:
+        s = self.airframe.state()
+        if (self.frozen or self.mode is NavMode.TERMINATION
+                or (self._hold_until_epoch and self.t_s < 0.0)):
+            return Demand(DemandKind.FROZEN)
+        if not self.armed:
+            return Demand(DemandKind.IDLE if s.on_ground else DemandKind.FROZEN)
+        fixed_wing = isinstance(self.airframe, UnicycleAirframe)
+        ax, ay, ah = self._anchor
+        mode = self.mode
+        if mode is NavMode.OFFBOARD and self.setpoint is not None:
+            return self._offboard_demand(self.setpoint)
+        if mode is NavMode.TAKEOFF:
+            if fixed_wing:
+                speed = self.params.get("FW_AIRSPD_TRIM")
+                return Demand(DemandKind.VELOCITY, east_m_s=speed * math.cos(s.psi_rad),
+                              north_m_s=speed * math.sin(s.psi_rad),
+                              up_m_s=self.params.get("FW_T_CLMB_MAX"), turn_rate_rad_s=0.0)
+            climb = min(self.params.get("MPC_TKO_SPEED"), max(0.3, self._takeoff_h_m - s.h_m))
+            return Demand(DemandKind.POSITION, x_m=ax, y_m=ay, h_m=self._takeoff_h_m,
+                          up_m_s=climb)
+        if mode is NavMode.LAND:
+            if s.on_ground:
+                return Demand(DemandKind.IDLE)
+            if fixed_wing:
+                speed = self.params.get("FW_AIRSPD_MIN")
+                sink = min(2.0, self.params.get("FW_T_CLMB_MAX"))
+                return Demand(DemandKind.VELOCITY, east_m_s=speed * math.cos(s.psi_rad),
+                              north_m_s=speed * math.sin(s.psi_rad), up_m_s=-sink,
+                              turn_rate_rad_s=0.0)
+            return Demand(DemandKind.POSITION, x_m=ax, y_m=ay, h_m=0.0,
+                          up_m_s=-self.params.get("MPC_LAND_SPEED"))
+        if mode is NavMode.RETURN:
+            return self._return_demand(s, fixed_wing)
+        # HOLD and anything else: loiter / hover at the anchor.
+        if s.on_ground:
+            return Demand(DemandKind.IDLE)
+        return Demand(DemandKind.POSITION, x_m=ax, y_m=ay, h_m=ah)
+
+    def _return_demand(self, s: AirframeState, fixed_wing: bool) -> Demand:
+        rtl_h = max(self.params.get("RTL_RETURN_ALT"), 0.0)
+        hx, hy = self.home_x_m, self.home_y_m
+        if s.on_ground:
+            return Demand(DemandKind.IDLE)
+        if fixed_wing:
+            return Demand(DemandKind.POSITION, x_m=hx, y_m=hy, h_m=max(rtl_h, 10.0))
+        away = math.hypot(s.x_m - hx, s.y_m - hy)
+        if away > ARRIVED_M and s.h_m < rtl_h - 0.5:  # climb first, in place
+            ax, ay, _ = self._anchor
+            return Demand(DemandKind.POSITION, x_m=ax, y_m=ay, h_m=rtl_h)
+        if away > ARRIVED_M:
+            return Demand(DemandKind.POSITION, x_m=hx, y_m=hy, h_m=max(rtl_h, s.h_m))
+        return Demand(DemandKind.POSITION, x_m=hx, y_m=hy, h_m=0.0,
+                      up_m_s=-self.params.get("MPC_LAND_SPEED"))
+
+    def _offboard_demand(self, sp: Setpoint) -> Demand:
+        s = self.airframe.state()
+        hold_h = self._setpoint_hold_h_m if sp.h_m is None else sp.h_m
+        if sp.has_velocity:
+            assert sp.east_m_s is not None and sp.north_m_s is not None
+            return Demand(DemandKind.VELOCITY, east_m_s=sp.east_m_s, north_m_s=sp.north_m_s,
+                          up_m_s=sp.up_m_s, h_m=hold_h, heading_rad=sp.heading_rad,
+                          turn_rate_rad_s=sp.turn_rate_rad_s)
+        if sp.has_position:
+            assert sp.x_m is not None and sp.y_m is not None
+            return Demand(DemandKind.POSITION, x_m=sp.x_m, y_m=sp.y_m, h_m=hold_h,
+                          up_m_s=sp.up_m_s, heading_rad=sp.heading_rad,
+                          turn_rate_rad_s=sp.turn_rate_rad_s)
+        # Vertical / yaw only: keep the horizontal position of the moment.
+        return Demand(DemandKind.POSITION, x_m=s.x_m, y_m=s.y_m, h_m=hold_h, up_m_s=sp.up_m_s,
+                      heading_rad=sp.heading_rad, turn_rate_rad_s=sp.turn_rate_rad_s)

@@ -1,0 +1,63 @@
+"""Start a stub autopilot (``python -m sim.stub``) on OS-chosen loopback ports for a test."""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from tests.helpers.ports import free_udp_port
+from tests.helpers.processes import ChildProcess, python_module
+
+READY_RE = re.compile(r"READY (\d+) api=(\d+) gcs=(\d+)")
+
+
+@dataclass
+class StubHandle:
+    child: ChildProcess
+    sysid: int
+    api_port: int
+    gcs_port: int
+    log_dir: Path | None
+
+    @property
+    def api_address(self) -> tuple[str, int]:
+        return ("127.0.0.1", self.api_port)
+
+    def stop(self) -> int:
+        return self.child.stop()
+
+    def summary(self) -> dict[str, Any]:
+        assert self.log_dir is not None
+        data: dict[str, Any] = json.loads((self.log_dir / "summary.json").read_text())
+        return data
+
+
+def start_stub(*, api_remote_port: int, instance: int = 0, airframe: str = "multicopter",
+               log_dir: Path | None = None, gcs_remote_port: int | None = None,
+               extra: tuple[str, ...] = (), ready_timeout_s: float = 30.0) -> StubHandle:
+    """Stub bound to free ports (``api`` on port 0), sending API traffic to ``api_remote_port``.
+
+    Without ``gcs_remote_port`` the GCS link is off (one link costs less on a loaded machine).
+    """
+    args = ["--instance", str(instance), "--airframe", airframe,
+            "--api-bind", "127.0.0.1:0", "--api-remote", f"127.0.0.1:{api_remote_port}"]
+    if gcs_remote_port is None:
+        args.append("--no-gcs")
+    else:
+        args += ["--gcs-bind", f"127.0.0.1:{free_udp_port()}",
+                 "--gcs-remote", f"127.0.0.1:{gcs_remote_port}"]
+    if log_dir is not None:
+        args += ["--log", str(log_dir)]
+    child = ChildProcess(python_module("sim.stub", *args, *extra))
+    try:
+        line = child.wait_for_line("READY", ready_timeout_s)
+    except BaseException:
+        child.stop()
+        raise
+    match = READY_RE.match(line)
+    assert match, line
+    return StubHandle(child, int(match.group(1)), int(match.group(2)), int(match.group(3)),
+                      log_dir)

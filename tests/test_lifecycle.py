@@ -1,0 +1,91 @@
+"""The offboard lifecycle state machine (pure logic)."""
+
+from __future__ import annotations
+
+from companion.vehicle.lifecycle import OffboardLifecycle, Phase
+
+
+def _stream(lc: OffboardLifecycle, t0: float, t1: float, dt: float = 0.05,
+            fresh: bool = True) -> list[float]:
+    """Tick from t0 to t1; return the times an OFFBOARD request was made."""
+    requests = []
+    t = t0
+    while t < t1 - 1e-9:
+        if lc.decide(t, fresh).request_offboard:
+            requests.append(t)
+        t += dt
+    return requests
+
+
+def test_streams_for_the_pre_stream_then_requests_and_confirms_from_the_heartbeat() -> None:
+    lc = OffboardLifecycle(pre_stream_s=1.0, retry_interval_s=1.0)
+    assert not lc.decide(0.0, True).send_setpoint  # no heartbeat yet
+    assert lc.on_heartbeat(0.0, False) == "connected"
+    requests = _stream(lc, 0.0, 3.2)
+    assert requests and abs(requests[0] - 1.0) < 0.051
+    assert len(requests) == 3  # retried every second while not confirmed (e.g. rejected)
+    assert lc.phase == Phase.STREAMING
+    assert lc.on_heartbeat(3.2, True) == "offboard confirmed"
+    assert lc.phase == Phase.OFFBOARD
+    assert _stream(lc, 3.2, 6.0) == []  # no more requests once in OFFBOARD
+
+
+def test_leaving_offboard_while_streaming_is_a_takeover_for_good() -> None:
+    lc = OffboardLifecycle()
+    lc.on_heartbeat(0.0, False)
+    _stream(lc, 0.0, 2.0)
+    lc.on_heartbeat(2.0, True)
+    _stream(lc, 2.0, 5.0)
+    event = lc.on_heartbeat(5.0, False)  # a ground station switched to Hold
+    assert event is not None and "takeover" in event
+    assert lc.phase == Phase.TAKEN_OVER
+    assert _stream(lc, 5.0, 8.0) == []
+    assert not lc.decide(8.0, True).send_setpoint
+    lc.on_heartbeat(9.0, True)
+    assert lc.phase == Phase.TAKEN_OVER  # never re-entered, even if OFFBOARD shows again
+
+
+def _own_loss(resume: bool) -> OffboardLifecycle:
+    lc = OffboardLifecycle(resume_after_own_loss=resume)
+    lc.on_heartbeat(0.0, False)
+    _stream(lc, 0.0, 2.0)
+    lc.on_heartbeat(2.0, True)
+    _stream(lc, 2.0, 4.0)
+    assert lc.decide(4.0, False).event == "stale data: setpoints stopped"
+    assert lc.phase == Phase.PAUSED
+    assert not lc.decide(4.5, False).send_setpoint
+    event = lc.on_heartbeat(5.2, False)  # the autopilot's COM_OF_LOSS_T failsafe fired
+    assert event is not None and "stopped streaming" in event
+    return lc
+
+
+def test_own_loss_resumes_only_when_allowed() -> None:
+    lc = _own_loss(resume=True)
+    assert lc.phase == Phase.PAUSED
+    requests = _stream(lc, 6.0, 8.0)
+    assert requests and requests[0] >= 7.0 - 1e-9  # pre-stream again before asking
+    lc.on_heartbeat(8.0, True)
+    assert lc.phase == Phase.OFFBOARD
+    held = _own_loss(resume=False)
+    assert held.phase == Phase.HELD
+    assert _stream(held, 6.0, 9.0) == [] and not held.decide(9.0, True).send_setpoint
+
+
+def test_fresh_again_before_the_failsafe_carries_on() -> None:
+    lc = OffboardLifecycle()
+    lc.on_heartbeat(0.0, False)
+    _stream(lc, 0.0, 2.0)
+    lc.on_heartbeat(2.0, True)
+    lc.decide(3.0, False)
+    assert lc.phase == Phase.PAUSED
+    d = lc.decide(3.3, True)
+    assert d.send_setpoint and not d.request_offboard and lc.phase == Phase.OFFBOARD
+
+
+def test_end_of_mission_stops_everything() -> None:
+    lc = OffboardLifecycle()
+    lc.on_heartbeat(0.0, False)
+    _stream(lc, 0.0, 2.0)
+    assert lc.end() == "end of mission"
+    assert not lc.decide(2.1, True).send_setpoint
+    assert lc.end() is None
