@@ -95,6 +95,9 @@ class ScenarioConfig(BaseModel):
     name: str = "scenario"
     duration_s: float = Field(500.0, gt=0)
     dt_s: float = Field(0.02, gt=0, le=1.0)
+    guidance_period_s: float | None = Field(
+        None, gt=0, le=1.0, description="guidance step period (commands held in between, as a "
+                                         "companion loop does); default every dt_s")
     origin: GeoOrigin = Field(default_factory=GeoOrigin)
     wind_m_s: Point = (0.0, 0.0)
     target: TargetConfig
@@ -112,6 +115,10 @@ class ScenarioConfig(BaseModel):
                 raise ValueError(f"{what}: duplicate names {dup}")
         if not all(math.isfinite(c) for c in self.wind_m_s):
             raise ValueError("wind_m_s must be finite")
+        if self.guidance_period_s is not None:
+            ratio = self.guidance_period_s / self.dt_s
+            if abs(ratio - round(ratio)) > 1e-6:
+                raise ValueError("guidance_period_s must be a whole multiple of dt_s")
         return self
 
 
@@ -134,6 +141,7 @@ class Scenario:
     name: str
     duration_s: float
     dt_s: float
+    guidance_period_s: float
     origin: GeoOrigin
     wind_m_s: Point
     target: TargetMotion
@@ -165,6 +173,7 @@ class Scenario:
             "source": self.source,
             "duration_s": self.duration_s,
             "dt_s": self.dt_s,
+            "guidance_period_s": self.guidance_period_s,
             "origin": self.origin.model_dump(),
             "wind_m_s": list(self.wind_m_s),
             "vehicles": vehicles,
@@ -218,7 +227,8 @@ def scenario_from_config(cfg: ScenarioConfig, source: str = "<memory>") -> Scena
             start_heading_rad=heading, altitude_m=v.altitude_m,
             limits=AirframeLimits(**v.limits.model_dump())))
     return Scenario(
-        name=cfg.name, duration_s=cfg.duration_s, dt_s=cfg.dt_s, origin=origin,
+        name=cfg.name, duration_s=cfg.duration_s, dt_s=cfg.dt_s,
+        guidance_period_s=cfg.guidance_period_s or cfg.dt_s, origin=origin,
         wind_m_s=(float(cfg.wind_m_s[0]), float(cfg.wind_m_s[1])),
         target=cfg.target.to_motion(origin), vehicles=tuple(vehicles),
         obstacles=tuple(o.to_obstacle(origin) for o in cfg.obstacles),

@@ -79,9 +79,10 @@ def simulate(scn: Scenario, progress: ProgressCallback | None = None) -> Simulat
                              np.full(n, scn.guidance.field_speed_m_s), wind)
     steps = round(scn.duration_s / scn.dt_s)
     dt = scn.dt_s
+    every = max(round(scn.guidance_period_s / dt), 1)  # guidance steps hold in between
     live = np.ones(n, dtype=bool)
     dt_first = np.zeros(n)
-    dt_next = np.full(n, dt)
+    dt_next = np.full(n, dt * every)
     h_target = start["altitude_m"]
     state = GuidanceState.initial(n, obstacles.count)
 
@@ -97,7 +98,8 @@ def simulate(scn: Scenario, progress: ProgressCallback | None = None) -> Simulat
     for k in range(rows):
         t = k * dt
         inputs = _inputs(scn, fleet, t, dt_first if k == 0 else dt_next, live, h_target, wind)
-        cmds, state = guidance_step(scn.guidance, obstacles, state, inputs)
+        if k % every == 0:
+            cmds, state = guidance_step(scn.guidance, obstacles, state, inputs)
         x[k] = fleet.position_m[:, 0]
         y[k] = fleet.position_m[:, 1]
         h[k] = fleet.h_m

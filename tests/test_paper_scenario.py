@@ -112,3 +112,14 @@ def test_narrow_airspeed_envelope_degrades_standoff(bounds: tuple[float, float])
     worst = max(m["final_range_error_m"] for m in metrics["vehicles"].values())
     assert worst >= 5.0
     assert np.all(result.trajectory.airspeed_m_s <= bounds[1] + 1e-9)
+
+
+def test_companion_rate_guidance_meets_the_criteria() -> None:
+    """The companion's loop: guidance at 20 Hz (commands held in between, dt 0.01 s) with the
+    companion-20hz preset (K_psi = 1/s with feed-forward; guidance-math 1.5)."""
+    mapping = paper_mapping()
+    mapping.update(dt_s=0.01, guidance_period_s=0.05)
+    mapping["guidance"]["preset"] = "companion-20hz"
+    scn, _, metrics, failures = run(mapping)
+    assert scn.guidance.heading_gain_1_s == 1.0
+    _assert_criteria(metrics, failures, 120.0)
