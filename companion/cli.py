@@ -1,8 +1,13 @@
 """`companion`: the companion computer's command line.
 
-Today: ``companion params`` prints the guidance parameters a preset (plus overrides from a
-config's ``guidance:`` section) resolves to, with what each one means. The daemon
-(``companion run``), ``check-config`` and ``plot`` arrive with the companion issue.
+    companion run --config FILE [--dry-run] [--log DIR] [--replay LOGDIR]
+    companion check-config FILE
+    companion params [--preset NAME | --config FILE]
+
+Exit codes of ``run``: 0 mission ended (also after SIGINT/SIGTERM: the end-of-mission action
+is carried out and the logs flushed), 1 unexpected failure, 2 bad config, 3 a link could not
+be opened (port in use, no such device), 4 a vehicle unreachable or with a wrong sysid,
+5 refused by the pre-flight check.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from dataclasses import fields
 from pathlib import Path
 
 from companion.config import ConfigError, GuidanceConfig, load_yaml_mapping, validate
+from companion.config.companion import CompanionConfig
 from companion.guidance.params import PRESETS, GuidanceParams
 
 
@@ -56,6 +62,57 @@ def _params(args: argparse.Namespace) -> int:
     return 0
 
 
+def _load_config(path: Path) -> CompanionConfig:
+    return validate(CompanionConfig, load_yaml_mapping(path), str(path))
+
+
+def _check_config(args: argparse.Namespace) -> int:
+    try:
+        cfg = _load_config(args.file)
+    except ConfigError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    print(f"{args.file}: ok ({len(cfg.vehicles)} vehicles, guidance preset "
+          f"{cfg.guidance.preset}, {cfg.rates.guidance_hz:g} Hz)")
+    return 0
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from companion.analysis.companion_log import load_companion_log  # noqa: PLC0415
+    from companion.analysis.metrics import compute_metrics, metrics_pass, write_metrics_json  # noqa: PLC0415
+    from companion.analysis.outputs import summary_lines  # noqa: PLC0415
+    from companion.analysis.plots import write_figures  # noqa: PLC0415
+
+    try:
+        traj, resolved = load_companion_log(args.log_dir)
+    except (ConfigError, ValueError, OSError) as exc:
+        print(f"companion plot: {exc}", file=sys.stderr)
+        return 2
+    if len(traj) == 0:
+        print(f"companion plot: {args.log_dir}: no ticks with vehicle state", file=sys.stderr)
+        return 2
+    out = args.out or args.log_dir
+    out.mkdir(parents=True, exist_ok=True)
+    metrics = compute_metrics(traj, resolved)
+    write_metrics_json(metrics, out / "metrics.json")
+    write_figures(traj, resolved, out)
+    print(f"{args.log_dir}: metrics.json and figures in {out}/ (the companion's own view)")
+    print("\n".join(summary_lines(metrics, metrics_pass(metrics))))
+    return 0
+
+
+def _run(args: argparse.Namespace) -> int:
+    from companion.daemon import run_daemon  # noqa: PLC0415 (keeps the light commands light)
+
+    try:
+        cfg = _load_config(args.config)
+    except ConfigError as exc:
+        print(str(exc), file=sys.stderr)
+        return 2
+    return run_daemon(cfg, source=str(args.config), dry_run=args.dry_run, log_dir=args.log,
+                      replay=args.replay)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="companion", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -65,6 +122,22 @@ def build_parser() -> argparse.ArgumentParser:
     group.add_argument("--preset", choices=sorted(PRESETS), default="paper")
     group.add_argument("--config", type=Path, help="a YAML file with a guidance: section")
     p.set_defaults(run=_params)
+    r = sub.add_parser("run", help="run the mission: telemetry -> guidance -> setpoints")
+    r.add_argument("--config", type=Path, required=True)
+    r.add_argument("--dry-run", action="store_true",
+                   help="compute and log guidance, command nothing")
+    r.add_argument("--log", type=Path, default=None, metavar="DIR",
+                   help="JSONL, events and tlogs (with a JSON sidecar) in DIR")
+    r.add_argument("--replay", type=Path, default=None, metavar="LOGDIR",
+                   help="feed a recorded log folder's tlogs through the guidance instead")
+    r.set_defaults(run=_run)
+    pl = sub.add_parser("plot", help="metrics and the three figures from a companion log")
+    pl.add_argument("log_dir", type=Path, metavar="LOGDIR")
+    pl.add_argument("--out", type=Path, default=None, help="default: LOGDIR")
+    pl.set_defaults(run=_plot)
+    c = sub.add_parser("check-config", help="validate a companion config; name every bad key")
+    c.add_argument("file", type=Path)
+    c.set_defaults(run=_check_config)
     return parser
 
 

@@ -16,7 +16,7 @@ from typing import Any
 from companion.config import ConfigError
 from sim.launcher import LaunchError, PortScheme, launch
 from sim.processes import ProcessFailedError
-from sim.scenario import load_scenario
+from sim.scenario import load_scenario_mapping, scenario_from_mapping
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -35,6 +35,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs-bind-base", type=int, default=18570)
     p.add_argument("--gcs-remote-port", type=int, default=14550)
     p.add_argument("--no-gcs", action="store_true", help="no GCS links")
+    p.add_argument("--companion", action="store_true",
+                   help="also run one companion guiding the whole fleet (the demo)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--quiet", action="store_true")
 
@@ -44,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
         print("sim fleet: --time-scale must be > 0", file=sys.stderr)
         return 2
     try:
-        scn = load_scenario(args.config)
+        source = load_scenario_mapping(args.config)
+        scn = scenario_from_mapping(source, str(args.config))
     except ConfigError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
         return 2
@@ -54,7 +57,8 @@ def run(args: argparse.Namespace) -> int:
         return asyncio.run(launch(scn, args.out, ports=ports, time_scale=args.time_scale,
                                   duration_s=args.duration, frozen=not args.no_freeze,
                                   airframe=args.airframe, lead_s=args.lead,
-                                  figures=not args.no_figures, quiet=args.quiet))
+                                  figures=not args.no_figures, quiet=args.quiet,
+                                  companion=args.companion, scenario_source=source))
     except LaunchError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
         return 2

@@ -24,16 +24,18 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import yaml
 
+from companion.analysis.outputs import RunOutputs, write_run_outputs
+from companion.analysis.trajectory import Trajectory
 from companion.guidance import ObstacleSet
-from sim.outputs import RunOutputs, write_run_outputs
 from sim.processes import ManagedProcess, ProcessFailedError
 from sim.scenario import Scenario
 from sim.simulator import initial_headings
 from sim.stub.config import API_BIND_BASE, API_REMOTE_BASE, GCS_BIND_BASE, GCS_REMOTE_PORT
-from sim.trajectory import Trajectory
 
 LOOPBACK = "127.0.0.1"
 
@@ -236,13 +238,62 @@ class FleetRun:
                                  figures=figures)
 
 
+def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_utc: float,
+                             time_scale: float, duration_s: float | None,
+                             scenario_source: dict[str, Any] | None = None) -> dict[str, Any]:
+    """A companion config that guides the planned stubs through the scenario (one process for
+    the whole fleet): links on each stub's API remote port, the scenario's target, obstacles,
+    wind and guidance overrides on the 20 Hz companion preset."""
+    guidance = dict((scenario_source or {}).get("guidance", {}))
+    guidance["preset"] = "companion-20hz"
+    raw = scenario_source or {}
+    return {
+        "mission": {"epoch": repr(epoch_utc), "time_scale": time_scale,
+                    **({} if duration_s is None else {"duration_s": duration_s})},
+        "origin": scn.origin.model_dump(),
+        "vehicles": [{"name": p.vehicle, "link": f"udpin://{LOOPBACK}:{p.api_remote}",
+                      "sysid": p.sysid, "altitude_m": v.altitude_m, "stub": True}
+                     for p, v in zip(plans, scn.vehicles, strict=True)],
+        "guidance": guidance,
+        "target": raw.get("target", {"start_m": [scn.target.start_state.x_m,
+                                                 scn.target.start_state.y_m],
+                                     "velocity_m_s": [scn.target.start_state.vx_m_s,
+                                                      scn.target.start_state.vy_m_s]}),
+        "obstacles": raw.get("obstacles", []),
+        "wind_m_s": list(scn.wind_m_s),
+        "offboard": {"resume": "after-own-loss"},
+        "end_of_mission": "hold",
+    }
+
+
+def companion_process(config_path: Path, log_dir: Path, *, dry_run: bool = False
+                      ) -> ManagedProcess:
+    argv = [sys.executable, "-m", "companion.cli", "run", "--config", str(config_path),
+            "--log", str(log_dir)]
+    if dry_run:
+        argv.append("--dry-run")
+    return ManagedProcess("companion", argv, log_dir / "process")
+
+
 async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: float,
                  duration_s: float | None, frozen: bool, airframe: str, lead_s: float,
-                 figures: bool, quiet: bool = False) -> int:
-    """Start the fleet, run until ``duration_s`` mission seconds or Ctrl-C, end it."""
+                 figures: bool, quiet: bool = False, companion: bool = False,
+                 scenario_source: dict[str, Any] | None = None) -> int:
+    """Start the fleet (and with ``companion`` one companion guiding it), run until
+    ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs."""
     plans = plan_stubs(scn, out_dir, ports, airframe=airframe)
     run = FleetRun(scn, out_dir, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
                    frozen=frozen)
+    if companion:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        cfg_path = out_dir / "companion.yaml"
+        # The companion ends its own mission a little after the stubs' last sample is due.
+        mapping = companion_config_mapping(
+            scn, plans, epoch_utc=run.epoch_utc, time_scale=time_scale,
+            duration_s=None if duration_s is None else duration_s + 1.0,
+            scenario_source=scenario_source)
+        cfg_path.write_text(yaml.safe_dump(mapping, sort_keys=False), encoding="utf-8")
+        run.add_process(companion_process(cfg_path, out_dir / "companion"))
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

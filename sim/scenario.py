@@ -18,6 +18,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from companion.analysis.metrics import obstacle_resolved
 from companion.config import (
     GeoOrigin,
     GuidanceConfig,
@@ -27,7 +28,6 @@ from companion.config import (
     validate,
 )
 from companion.guidance import GuidanceParams, Obstacle
-from companion.guidance.geometry import circle_polygon
 from companion.guidance.phase_keeping import resolve_spacing_rad
 from companion.targets import TargetMotion, WaypointTarget
 from sim.kinematics import AirframeLimits
@@ -193,21 +193,6 @@ class Scenario:
             "sample_period_s": self.sample_period_s,
             **self.extra,
         }
-
-
-def obstacle_resolved(ob: Obstacle) -> dict[str, Any]:
-    """An obstacle as the resolved-scenario contract gives it (polygon at t = 0)."""
-    out: dict[str, Any] = {"id": ob.id, "kind": ob.kind,
-                           "velocity_m_s": list(ob.velocity_m_s)}
-    if ob.kind == "circle":
-        c = complex(*ob.points_m[0])
-        poly = circle_polygon(c, ob.radius_m, 64)
-        out["polygon_m"] = [[float(p.real), float(p.imag)] for p in poly]
-        out["center_m"] = [c.real, c.imag]
-        out["radius_m"] = ob.radius_m
-    else:
-        out["polygon_m"] = [list(p) for p in ob.points_m]
-    return out
 
 
 def scenario_from_config(cfg: ScenarioConfig, source: str = "<memory>") -> Scenario:

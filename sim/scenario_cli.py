@@ -13,8 +13,8 @@ from typing import Any
 
 import yaml
 
+from companion.analysis.outputs import summary_lines, write_run_outputs
 from companion.config import ConfigError
-from sim.outputs import summary_lines, write_run_outputs
 from sim.scenario import load_scenario_mapping, scenario_from_mapping
 from sim.simulator import simulate
 

@@ -14,10 +14,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.analysis.trajectory import Trajectory
 from companion.guidance import GuidanceInputs, GuidanceState, ObstacleSet, guidance_step
 from sim.kinematics import AirframeLimits, UnicycleFleet
 from sim.scenario import Scenario, start_arrays
-from sim.trajectory import Trajectory
 
 ProgressCallback = Callable[[float], None]
 

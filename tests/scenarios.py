@@ -7,7 +7,7 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
-from sim.metrics import compute_metrics, metrics_pass
+from companion.analysis.metrics import compute_metrics, metrics_pass
 from sim.scenario import Scenario, load_scenario_mapping, scenario_from_mapping
 from sim.simulator import SimulationResult, simulate
 

@@ -14,9 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.guidance.geometry import circle_polygon
-from companion.guidance.obstacles import Obstacle
-from sim.metrics import (
+from companion.analysis.metrics import (
     clearance_m,
     compute_metrics,
     desired_gaps_deg,
@@ -27,8 +25,10 @@ from sim.metrics import (
     phase_gaps,
     write_metrics_json,
 )
-from sim.plots import write_figures
-from sim.trajectory import HEADER, Trajectory
+from companion.analysis.plots import write_figures
+from companion.analysis.trajectory import HEADER, Trajectory
+from companion.guidance.geometry import circle_polygon
+from companion.guidance.obstacles import Obstacle
 
 RD_M = 300.0
 TAU_S = 40.0

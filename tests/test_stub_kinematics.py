@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.analysis.trajectory import COLUMNS, Trajectory
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import TYPE_MASK_VELOCITY_YAW_RATE, MavCmd, MavResult
 from companion.mavlink.px4_modes import HOLD, OFFBOARD
-from sim.trajectory import COLUMNS, Trajectory
 from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, stream_setpoints
 from tests.helpers.stub import StubHandle

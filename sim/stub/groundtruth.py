@@ -10,8 +10,8 @@ from collections import Counter, defaultdict
 from pathlib import Path
 from typing import IO, Any
 
+from companion.analysis.trajectory import HEADER
 from sim.stub.airframes import AirframeState
-from sim.trajectory import HEADER
 
 TRUTH_FILE = "truth.csv"
 SUMMARY_FILE = "summary.json"

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sim.metrics import compute_metrics, metrics_pass, write_metrics_json
-from sim.plots import write_figures
-from sim.trajectory import Trajectory
+from companion.analysis.metrics import compute_metrics, metrics_pass, write_metrics_json
+from companion.analysis.plots import write_figures
+from companion.analysis.trajectory import Trajectory
 
 
 @dataclass(frozen=True)

@@ -30,9 +30,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.analysis.trajectory import Trajectory
+from companion.guidance.geometry import circle_polygon
 from companion.guidance.obstacles import Obstacle
 from companion.guidance.phase_keeping import neighbour_gaps_rad
-from sim.trajectory import Trajectory
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -48,6 +49,21 @@ _CHUNK_POINTS = 16384
 
 
 # -- obstacles -------------------------------------------------------------------------------
+
+def obstacle_resolved(ob: Obstacle) -> dict[str, Any]:
+    """An obstacle as the resolved-scenario contract gives it (polygon at t = 0)."""
+    out: dict[str, Any] = {"id": ob.id, "kind": ob.kind,
+                           "velocity_m_s": list(ob.velocity_m_s)}
+    if ob.kind == "circle":
+        c = complex(*ob.points_m[0])
+        poly = circle_polygon(c, ob.radius_m, 64)
+        out["polygon_m"] = [[float(p.real), float(p.imag)] for p in poly]
+        out["center_m"] = [c.real, c.imag]
+        out["radius_m"] = ob.radius_m
+    else:
+        out["polygon_m"] = [list(p) for p in ob.points_m]
+    return out
+
 
 def obstacles_from_resolved(resolved: Mapping[str, Any]) -> list[Obstacle]:
     """The obstacles of ``scenario.resolved.json`` as guidance ``Obstacle`` objects (t = 0)."""

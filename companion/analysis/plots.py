@@ -21,9 +21,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
-from companion.guidance.geometry import polygon_centroid
-from companion.guidance.obstacles import Obstacle
-from sim.metrics import (
+from companion.analysis.metrics import (
     PHASE_TOLERANCE_DEG,
     RANGE_TOLERANCE_M,
     fleet_grid,
@@ -31,7 +29,9 @@ from sim.metrics import (
     phase_gaps,
     phase_spacing_deg,
 )
-from sim.trajectory import Trajectory
+from companion.analysis.trajectory import Trajectory
+from companion.guidance.geometry import polygon_centroid
+from companion.guidance.obstacles import Obstacle
 
 PLOT_POINTS = 2000
 """Samples per vehicle drawn at most: more adds time, not information, at figure size."""

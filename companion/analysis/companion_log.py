@@ -1,0 +1,86 @@
+"""Reading a companion's log folder (``companion run --log DIR``) for analysis.
+
+``ticks.jsonl`` holds one record per vehicle per guidance tick: the companion's own view (its
+telemetry, extrapolated to the tick, and its target estimate), dry-run or live. This turns it
+into the trajectory table and a resolved scenario, so that the same metrics and figures as for
+simulated and stub runs can be drawn from it (``companion plot``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.analysis.metrics import obstacle_resolved
+from companion.analysis.trajectory import Trajectory
+from companion.config import ConfigError, validate
+from companion.config.companion import CompanionConfig
+
+SIDECAR = "companion.json"
+TICKS = "ticks.jsonl"
+
+
+def read_sidecar(log_dir: Path) -> dict[str, Any]:
+    path = log_dir / SIDECAR
+    try:
+        data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError) as exc:
+        raise ConfigError(str(path), [f"cannot read the log's sidecar: {exc}"]) from None
+    return data
+
+
+def trajectory_from_ticks(path: Path) -> Trajectory:
+    """The companion's belief as a trajectory (ticks with fresh state only)."""
+    cols: dict[str, list[Any]] = {k: [] for k in (
+        "t_s", "vehicle", "x_m", "y_m", "h_m", "psi_rad", "airspeed_m_s", "turn_rate_rad_s",
+        "target_x_m", "target_y_m")}
+    with path.open(encoding="utf-8") as f:
+        for lineno, line in enumerate(f, 1):
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                raise ValueError(f"{path}: line {lineno}: not JSON") from None
+            state = rec.get("state")
+            if not state:
+                continue
+            target = rec.get("target") or {}
+            cols["t_s"].append(rec["t_s"])
+            cols["vehicle"].append(rec["vehicle"])
+            cols["x_m"].append(state["x_m"])
+            cols["y_m"].append(state["y_m"])
+            cols["h_m"].append(math.nan if state.get("h_m") is None else state["h_m"])
+            cols["psi_rad"].append(state["psi_rad"])
+            cols["airspeed_m_s"].append(rec.get("airspeed_m_s") or 0.0)
+            cols["turn_rate_rad_s"].append(rec.get("turn_rate_rad_s") or 0.0)
+            cols["target_x_m"].append(target.get("x_m", math.nan))
+            cols["target_y_m"].append(target.get("y_m", math.nan))
+    h = np.array(cols.pop("h_m"), dtype=float)
+    return Trajectory.from_columns(h_m=np.nan_to_num(h, nan=0.0), **cols)
+
+
+def resolved_from_config(config: CompanionConfig) -> dict[str, Any]:
+    """The parts of the resolved-scenario contract that metrics and figures need."""
+    params = config.guidance.to_params()
+    spacing = params.phase_spacing_rad
+    target = config.target.to_motion(config.origin).start_state
+    return {
+        "name": "companion",
+        "vehicles": [{"name": v.name, "sysid": v.sysid} for v in config.vehicles],
+        "target": {"start_m": [target.x_m, target.y_m],
+                   "velocity_m_s": [target.vx_m_s, target.vy_m_s]},
+        "obstacles": [obstacle_resolved(o.to_obstacle(config.origin))
+                      for o in config.obstacles],
+        "standoff_radius_m": params.standoff_radius_m,
+        "orbit_sense": params.orbit_sense,
+        "phase_spacing_deg": "auto" if spacing is None else math.degrees(spacing),
+    }
+
+
+def load_companion_log(log_dir: Path) -> tuple[Trajectory, dict[str, Any]]:
+    sidecar = read_sidecar(log_dir)
+    config = validate(CompanionConfig, sidecar.get("config"), str(log_dir / SIDECAR))
+    return trajectory_from_ticks(log_dir / TICKS), resolved_from_config(config)

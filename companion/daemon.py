@@ -1,0 +1,41 @@
+"""Running the fleet service as a process: signals, stderr logging, exit codes."""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import signal
+from pathlib import Path
+
+from companion.config.companion import CompanionConfig
+from companion.logs import setup_stderr_logging
+from companion.service import EXIT_FAILED, FleetService
+
+log = logging.getLogger("companion")
+
+
+async def _main(service: FleetService) -> int:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    try:
+        return await service.run(stop)
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+
+
+def run_daemon(config: CompanionConfig, *, source: str, dry_run: bool, log_dir: Path | None,
+               replay: Path | None = None) -> int:
+    setup_stderr_logging(config.logging.level)
+    if replay is not None:
+        from companion.replay import replay_logs  # noqa: PLC0415
+
+        return replay_logs(config, replay, log_dir=log_dir)
+    try:
+        service = FleetService(config, dry_run=dry_run, log_dir=log_dir, source=source)
+        return asyncio.run(_main(service))
+    except Exception:
+        log.exception("companion failed")
+        return EXIT_FAILED

@@ -1,0 +1,166 @@
+"""One guidance tick for the whole fleet, from telemetry to setpoints, without I/O.
+
+The live service and the tlog replay both drive this, so a replay computes exactly what the
+live run computed from the same telemetry. Per tick: which vehicles have fresh state (age of
+position and heading within the telemetry timeout, mission time), their states extrapolated to
+the tick with their own velocity, dt from each vehicle's own time_boot_ms, the target (stale
+beyond its timeout: frozen where it was predicted to be, so the fleet loiters about it), one
+batched guidance step, and per vehicle the Setpoint or None.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from companion.adapters import Setpoint
+from companion.guidance import (
+    GuidanceCommands,
+    GuidanceInputs,
+    GuidanceParams,
+    GuidanceState,
+    ObstacleSet,
+    guidance_step,
+)
+from companion.targets import TargetState
+from companion.vehicle.telemetry import TelemetryState
+
+
+@dataclass(frozen=True)
+class TargetEstimate:
+    """A target estimate and the mission time it refers to."""
+
+    state: TargetState
+    t_s: float
+
+    def predicted(self, t_s: float) -> TargetState:
+        dt = t_s - self.t_s
+        s = self.state
+        return TargetState(s.x_m + s.vx_m_s * dt, s.y_m + s.vy_m_s * dt, s.vx_m_s, s.vy_m_s)
+
+
+@dataclass(frozen=True)
+class TickResult:
+    """What one tick computed."""
+
+    t_s: float
+    commands: GuidanceCommands
+    setpoints: list[Setpoint | None]
+    fresh: list[bool]
+    state_age_s: list[float]
+    target: TargetState
+    target_stale: bool
+    positions_m: np.ndarray
+    headings_rad: np.ndarray
+    altitudes_m: np.ndarray
+
+
+@dataclass
+class FleetGuidance:
+    """The fleet's guidance memory between ticks (GuidanceState, last vehicle timestamps)."""
+
+    params: GuidanceParams
+    obstacles: ObstacleSet
+    altitudes_m: list[float]
+    telemetry_timeout_s: float
+    target_timeout_s: float
+    wind_m_s: tuple[float, float] = (0.0, 0.0)
+    state: GuidanceState = field(init=False)
+    _last_boot_s: list[float | None] = field(init=False)
+    _stale_target: TargetState | None = field(default=None, init=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.altitudes_m)
+        self.state = GuidanceState.initial(n, self.obstacles.count)
+        self._last_boot_s = [None] * n
+
+    def tick(self, t_s: float, now_s: float, time_scale: float,
+             telemetry: list[TelemetryState], target: TargetEstimate,
+             commandable: list[bool]) -> TickResult:
+        """One batched guidance step. ``commandable``: vehicles the companion may guide (not
+        taken over, not ended); only fresh, commandable vehicles are live for phase spacing."""
+        n = len(telemetry)
+        pos = np.zeros((n, 2))
+        vel = np.zeros((n, 2))
+        psi = np.zeros(n)
+        h = np.zeros(n)
+        dt = np.zeros(n)
+        fresh: list[bool] = []
+        ages: list[float] = []
+        for i, tel in enumerate(telemetry):
+            age = tel.state_age_s(now_s, time_scale)
+            ok = age <= self.telemetry_timeout_s and tel.position is not None \
+                and tel.heading_rad is not None
+            fresh.append(ok)
+            ages.append(age)
+            if not ok or tel.position is None or tel.heading_rad is None:
+                continue
+            p = tel.position
+            lead = max((now_s - p.arrival_s) * time_scale, 0.0)  # extrapolate to the tick
+            pos[i] = (p.x_m + p.vx_m_s * lead, p.y_m + p.vy_m_s * lead)
+            vel[i] = (p.vx_m_s, p.vy_m_s)
+            psi[i] = tel.heading_rad
+            h[i] = p.h_m + p.vz_m_s * lead
+            last = self._last_boot_s[i]
+            dt[i] = 0.0 if last is None else max(p.boot_s - last, 0.0)
+            self._last_boot_s[i] = p.boot_s
+        target_age = t_s - target.t_s
+        target_stale = target_age > self.target_timeout_s
+        if target_stale:
+            # Loiter about where the target was predicted to be when it went stale.
+            if self._stale_target is None:
+                frozen = target.predicted(target.t_s + self.target_timeout_s)
+                self._stale_target = TargetState(frozen.x_m, frozen.y_m, 0.0, 0.0)
+            tgt = self._stale_target
+        else:
+            self._stale_target = None
+            tgt = target.predicted(t_s)
+        live = np.array([f and c for f, c in zip(fresh, commandable, strict=True)], dtype=bool)
+        inputs = GuidanceInputs(
+            t_s=t_s, position_m=pos, ground_velocity_m_s=vel, heading_rad=psi, altitude_m=h,
+            altitude_target_m=np.array(self.altitudes_m, dtype=float), dt_s=dt, live=live,
+            target_position_m=(tgt.x_m, tgt.y_m), target_velocity_m_s=(tgt.vx_m_s, tgt.vy_m_s),
+            wind_m_s=self.wind_m_s)
+        cmds, self.state = guidance_step(self.params, self.obstacles, self.state, inputs)
+        setpoints: list[Setpoint | None] = []
+        for i in range(n):
+            if not cmds.valid[i]:
+                setpoints.append(None)
+                continue
+            gv = cmds.ground_velocity_m_s[i]
+            values = (float(gv[0]), float(gv[1]), float(cmds.climb_rate_m_s[i]),
+                      float(cmds.turn_rate_rad_s[i]), float(cmds.heading_rad[i]),
+                      float(cmds.airspeed_m_s[i]))
+            # The core guarantees finite outputs; never send anything else regardless.
+            setpoints.append(Setpoint(*values) if all(math.isfinite(v) for v in values)
+                             else None)
+        return TickResult(t_s, cmds, setpoints, fresh, ages, tgt, target_stale, pos, psi, h)
+
+
+def tick_record(result: TickResult, i: int, name: str) -> dict[str, Any]:
+    """The JSONL fields of one vehicle at one tick that the guidance determines."""
+    c = result.commands
+    r = 4
+
+    def f(x: float) -> float | None:
+        return round(float(x), r) if math.isfinite(float(x)) else None
+
+    return {
+        "state": None if not result.fresh[i] else {
+            "x_m": f(result.positions_m[i, 0]), "y_m": f(result.positions_m[i, 1]),
+            "h_m": f(result.altitudes_m[i]), "psi_rad": f(result.headings_rad[i])},
+        "state_age_s": f(result.state_age_s[i]),
+        "target": {"x_m": f(result.target.x_m), "y_m": f(result.target.y_m),
+                   "vx_m_s": f(result.target.vx_m_s), "vy_m_s": f(result.target.vy_m_s)},
+        "phase_rad": f(c.phase_rad[i]), "range_m": f(c.range_m[i]),
+        "phase_error_rad": f(c.phase_error_rad[i]),
+        "desired_heading_rad": f(c.heading_rad[i]), "airspeed_m_s": f(c.airspeed_m_s[i]),
+        "turn_rate_rad_s": f(c.turn_rate_rad_s[i]), "climb_rate_m_s": f(c.climb_rate_m_s[i]),
+        "flags": {"emergency": bool(c.emergency[i]), "stagnation": bool(c.stagnation[i]),
+                  "target_guard": bool(c.target_guard[i]),
+                  "obstacles_active": int(c.obstacles_active[i])},
+        "vehicle": name,
+    }

@@ -1,0 +1,263 @@
+"""The fleet service: one guidance loop for every vehicle, their sessions, watchdogs, logs.
+
+At ``rates.guidance_hz`` (mission time) it runs one FleetGuidance tick for the vehicles with
+fresh state, then per vehicle lets the offboard lifecycle decide: fresh guidance is streamed;
+stale telemetry sends nothing (so the autopilot's own offboard-loss failsafe acts); a takeover
+is never commanded again. Every tick writes one JSONL record per vehicle. Ticks that cannot
+keep up are counted as overruns; missed ticks are skipped, never sent in a burst.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from companion.adapters import make_adapter
+from companion.clock import MissionClock, parse_epoch
+from companion.config.companion import CompanionConfig
+from companion.fleet_guidance import FleetGuidance, TargetEstimate, tick_record
+from companion.guidance import ObstacleSet
+from companion.logs import JsonlLog
+from companion.mavlink.links import LinkError
+from companion.mavlink.tlog import TlogWriter, write_sidecar
+from companion.vehicle.lifecycle import Phase
+from companion.vehicle.session import VehicleSession, VehicleUnreachableError
+
+log = logging.getLogger("companion")
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_CONFIG = 2
+EXIT_LINK = 3
+EXIT_UNREACHABLE = 4
+EXIT_PREFLIGHT = 5
+
+PREFLIGHT_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_IN_MODE", "FW_AIRSPD_MIN",
+                    "FW_AIRSPD_MAX", "MPC_XY_VEL_MAX")
+
+
+class PreflightRefusedError(RuntimeError):
+    pass
+
+
+@dataclass
+class RunStats:
+    ticks: int = 0
+    overruns: int = 0
+    skipped_ticks: int = 0
+
+
+class FleetService:
+    """Runs the mission for every configured vehicle until stopped or its duration ends."""
+
+    def __init__(self, config: CompanionConfig, *, dry_run: bool = False,
+                 log_dir: Path | None = None, source: str = "<config>",
+                 clock: MissionClock | None = None) -> None:
+        self.config = config
+        self.dry_run = dry_run
+        self.log_dir = log_dir
+        self.source = source
+        self.clock = clock or MissionClock(parse_epoch(config.mission.epoch),
+                                           config.mission.time_scale)
+        self.params = config.guidance.to_params()
+        self.obstacles = ObstacleSet.compile([o.to_obstacle(config.origin)
+                                              for o in config.obstacles])
+        self.target = config.target.to_motion(config.origin)
+        self.stats = RunStats()
+        self.jsonl: JsonlLog | None = None
+        self.events: JsonlLog | None = None
+        self.tlogs: list[TlogWriter] = []
+        self.sessions: list[VehicleSession] = []
+        for i, v in enumerate(config.vehicles):
+            tlog = None
+            if log_dir is not None and config.logging.tlog:
+                tlog = TlogWriter(log_dir / f"{v.name}.tlog")
+                self.tlogs.append(tlog)
+            self.sessions.append(VehicleSession(
+                config=v, index=i, origin=config.origin, clock=self.clock,
+                adapter=make_adapter(v.adapter), offboard=config.offboard,
+                watchdogs=config.watchdogs, dry_run=dry_run, tlog=tlog,
+                on_event=self._on_event))
+        self.guidance = FleetGuidance(
+            self.params, self.obstacles, [v.altitude_m for v in config.vehicles],
+            config.watchdogs.telemetry_timeout_s, config.watchdogs.target_timeout_s,
+            tuple(config.wind_m_s))  # type: ignore[arg-type]
+
+    # -- logging -----------------------------------------------------------------------------
+
+    def _on_event(self, session: VehicleSession, text: str, fields: dict[str, Any]) -> None:
+        t_s = round(self.clock.mission_time_s(), 3)
+        log.info("%s: %s", session.name, text, extra={"fields": {"t_s": t_s, **fields}})
+        if self.events is not None:
+            self.events.write({"t_s": t_s, "vehicle": session.name, "event": text, **fields})
+
+    def _open_logs(self) -> None:
+        if self.log_dir is None:
+            return
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        if self.config.logging.jsonl:
+            self.jsonl = JsonlLog(self.log_dir / "ticks.jsonl")
+        self.events = JsonlLog(self.log_dir / "events.jsonl")
+        write_sidecar(self.log_dir / "companion.json", {
+            "epoch_utc": self.clock.epoch_utc, "time_scale": self.clock.time_scale,
+            "dry_run": self.dry_run, "source": self.source,
+            "config": json.loads(self.config.model_dump_json()),
+            "vehicles": [{"name": s.name, "sysid": s.config.sysid, "link": s.config.link,
+                          "tlog": f"{s.name}.tlog" if self.config.logging.tlog else None}
+                         for s in self.sessions]})
+
+    def _close_logs(self) -> None:
+        for lg in (self.jsonl, self.events):
+            if lg is not None:
+                lg.close()
+        for tlog in self.tlogs:
+            tlog.close()
+
+    # -- the run -----------------------------------------------------------------------------
+
+    async def run(self, stop: asyncio.Event | None = None) -> int:
+        stop = stop or asyncio.Event()
+        self._open_logs()
+        try:
+            return await self._run(stop)
+        finally:
+            for s in self.sessions:
+                await s.close()
+            self._close_logs()
+
+    async def _run(self, stop: asyncio.Event) -> int:
+        try:
+            for s in self.sessions:
+                await s.open()
+        except LinkError as exc:
+            log.error("%s", exc)
+            return EXIT_LINK
+        try:
+            await asyncio.gather(*(s.wait_connected() for s in self.sessions))
+        except VehicleUnreachableError as exc:
+            log.error("%s", exc)
+            return EXIT_UNREACHABLE
+        try:
+            await asyncio.gather(*(self._set_up(s) for s in self.sessions))
+        except PreflightRefusedError as exc:
+            log.error("%s", exc)
+            return EXIT_PREFLIGHT
+        log.info("mission running", extra={"fields": {
+            "vehicles": len(self.sessions), "dry_run": self.dry_run,
+            "t_s": round(self.clock.mission_time_s(), 3),
+            "guidance_hz": self.config.rates.guidance_hz}})
+        await self._loop(stop)
+        await asyncio.gather(*(s.end_of_mission(self.config.end_of_mission)
+                               for s in self.sessions), return_exceptions=True)
+        log.info("mission ended", extra={"fields": {
+            "ticks": self.stats.ticks, "overruns": self.stats.overruns,
+            "skipped_ticks": self.stats.skipped_ticks}})
+        return EXIT_OK
+
+    async def _set_up(self, s: VehicleSession) -> None:
+        results = await s.request_rates(self.config.rates.telemetry_hz)
+        if results:
+            self._on_event(s, "message rates requested", {"results": results})
+        params = await s.read_params(list(PREFLIGHT_PARAMS))
+        problems = preflight_problems(params, self.params.airspeed_min_m_s,
+                                      self.params.airspeed_max_m_s,
+                                      fixed_wing=s.telemetry.vehicle_type == 1)
+        self._on_event(s, "preflight", {"params": params, "problems": problems})
+        if problems and self.config.preflight.on_mismatch == "refuse":
+            raise PreflightRefusedError(f"{s.name}: preflight refused: {'; '.join(problems)}")
+
+    async def _loop(self, stop: asyncio.Event) -> None:
+        period = 1.0 / self.config.rates.guidance_hz
+        duration = self.config.mission.duration_s
+        t_next = self.clock.mission_time_s()
+        while not stop.is_set():
+            if duration is not None and t_next > duration:
+                break
+            await self._sleep_until(t_next, stop)
+            if stop.is_set():
+                break
+            started = time.monotonic()
+            self._tick(t_next)
+            self.stats.ticks += 1
+            elapsed_mission = (time.monotonic() - started) * self.clock.time_scale
+            if elapsed_mission > period:
+                self.stats.overruns += 1
+                log.warning("loop overrun", extra={"fields": {
+                    "t_s": round(t_next, 3), "took_s": round(elapsed_mission, 4)}})
+            t_next += period
+            now = self.clock.mission_time_s()
+            if now > t_next + period:  # fell behind: skip, never burst
+                skipped = int((now - t_next) / period)
+                self.stats.skipped_ticks += skipped
+                t_next += skipped * period
+
+    async def _sleep_until(self, t_s: float, stop: asyncio.Event) -> None:
+        delay = self.clock.wall_delay_s(t_s)
+        if delay > 0:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), delay)
+
+    def _tick(self, t_s: float) -> None:
+        now = time.monotonic()
+        target = TargetEstimate(self.target.state_at(t_s), t_s)
+        commandable = [s.lifecycle.phase not in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD)
+                       for s in self.sessions]
+        result = self.guidance.tick(t_s, now, self.clock.time_scale,
+                                    [s.telemetry for s in self.sessions], target, commandable)
+        for i, s in enumerate(self.sessions):
+            setpoint = result.setpoints[i]
+            decision = s.lifecycle.decide(t_s, setpoint is not None)
+            if decision.event is not None:
+                self._on_event(s, decision.event, {})
+            sent: Any = None
+            if decision.send_setpoint and setpoint is not None:
+                if self.dry_run:
+                    sent = {"dry_run": True, **s.adapter.describe(setpoint)}
+                elif s.send_setpoint(setpoint):
+                    sent = s.adapter.describe(setpoint)
+            if decision.request_offboard:
+                s.request_offboard()
+            if self.jsonl is not None:
+                record = tick_record(result, i, s.name)
+                record.update({
+                    "t_s": round(t_s, 4), "sysid": s.config.sysid, "setpoint": sent,
+                    "lifecycle": s.lifecycle.phase.value, "mode": list(s.telemetry.px4_mode),
+                    "armed": s.telemetry.armed,
+                    "watchdog": {"telemetry_stale": not result.fresh[i],
+                                 "target_stale": result.target_stale}})
+                self.jsonl.write(record)
+
+
+def preflight_problems(params: dict[str, float], airspeed_min_m_s: float,
+                       airspeed_max_m_s: float, *, fixed_wing: bool) -> list[str]:
+    """What in the autopilot's parameters disagrees with flying this guidance offboard."""
+    problems = []
+    loss = params.get("COM_OF_LOSS_T")
+    if loss is None:
+        problems.append("COM_OF_LOSS_T unreadable")
+    elif loss > 2.0:
+        problems.append(f"COM_OF_LOSS_T = {loss:g} s: offboard loss acts late")
+    action = params.get("COM_OBL_RC_ACT")
+    if action is not None and int(action) in (0, 1, 2):
+        problems.append(f"COM_OBL_RC_ACT = {int(action)} needs RC (Position/Altitude/"
+                        "Stabilized); use 5 Hold or 4 Land for a companion-only fleet")
+    if fixed_wing:
+        lo, hi = params.get("FW_AIRSPD_MIN"), params.get("FW_AIRSPD_MAX")
+        if lo is not None and lo > airspeed_min_m_s + 1e-6:
+            problems.append(f"FW_AIRSPD_MIN = {lo:g} m/s > guidance minimum "
+                            f"{airspeed_min_m_s:g} m/s: phase keeping loses authority")
+        if hi is not None and hi < airspeed_max_m_s - 1e-6:
+            problems.append(f"FW_AIRSPD_MAX = {hi:g} m/s < guidance maximum "
+                            f"{airspeed_max_m_s:g} m/s: fast legs are clipped")
+    else:
+        vmax = params.get("MPC_XY_VEL_MAX")
+        if vmax is not None and vmax < airspeed_max_m_s - 1e-6:
+            problems.append(f"MPC_XY_VEL_MAX = {vmax:g} m/s < guidance maximum "
+                            f"{airspeed_max_m_s:g} m/s")
+    return problems

@@ -1,0 +1,267 @@
+"""One vehicle's session: its link, telemetry, commands, offboard lifecycle and heartbeat.
+
+The session owns the I/O for one vehicle; the fleet service decides what to send each tick.
+The companion identifies as the vehicle's sysid with compid 191 (MAV_COMP_ID_ONBOARD_COMPUTER),
+HEARTBEAT type ONBOARD_CONTROLLER, 1 Hz. In dry-run it sends nothing that changes the vehicle:
+no setpoint, no command, no rate request (heartbeats and parameter reads only).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from companion.adapters import Setpoint, SetpointAdapter
+from companion.clock import MissionClock
+from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
+from companion.config.geo import GeoOrigin
+from companion.mavlink.codec import MavlinkCodec
+from companion.mavlink.dialect import MAVLinkMessage, mavlink2
+from companion.mavlink.enums import MavAutopilot, MavCmd, MavResult, MavSeverity, MavState
+from companion.mavlink.links import MavlinkLink, open_link
+from companion.mavlink.params import decode_param_value, param_id_to_bytes, param_id_to_str
+from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
+from companion.mavlink.tlog import TlogWriter
+from companion.vehicle.commands import CommandClient
+from companion.vehicle.lifecycle import OffboardLifecycle, Phase
+from companion.vehicle.telemetry import TelemetryState
+
+COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+MAV_TYPE_ONBOARD_CONTROLLER = 18
+
+log = logging.getLogger("companion.vehicle")
+
+
+class VehicleUnreachableError(RuntimeError):
+    """No HEARTBEAT from the expected autopilot within the connect timeout."""
+
+
+@dataclass
+class VehicleSession:
+    """Link + telemetry + commands + lifecycle of one vehicle."""
+
+    config: VehicleLinkConfig
+    index: int
+    origin: GeoOrigin
+    clock: MissionClock
+    adapter: SetpointAdapter
+    offboard: OffboardConfig
+    watchdogs: WatchdogConfig
+    dry_run: bool = False
+    tlog: TlogWriter | None = None
+    on_event: Callable[[VehicleSession, str, dict[str, Any]], None] | None = None
+    link: MavlinkLink | None = None
+    telemetry: TelemetryState = field(init=False)
+    lifecycle: OffboardLifecycle = field(init=False)
+    commands: CommandClient = field(init=False)
+    codec: MavlinkCodec = field(init=False)
+    setpoints_sent: int = 0
+    _params: dict[str, float | int] = field(default_factory=dict)
+    _param_waiters: dict[str, asyncio.Future[float | int]] = field(default_factory=dict)
+    _tasks: list[asyncio.Task[Any]] = field(default_factory=list)
+    _connected: asyncio.Event = field(default_factory=asyncio.Event)
+    _mode_task: asyncio.Task[Any] | None = None
+    _lost: bool = False
+
+    def __post_init__(self) -> None:
+        self.telemetry = TelemetryState(self.config.sysid, self.origin)
+        self.lifecycle = OffboardLifecycle(
+            pre_stream_s=self.offboard.pre_stream_s,
+            retry_interval_s=self.offboard.retry_interval_s,
+            auto_enter=self.offboard.auto_enter,
+            resume_after_own_loss=self.offboard.resume == "after-own-loss",
+            fresh_stream_s=self.watchdogs.telemetry_timeout_s)
+        self.codec = MavlinkCodec(self.config.sysid, COMPANION_COMPID)
+        self.commands = CommandClient(self._send, self.codec.encoder, self.config.sysid,
+                                      clock=self.clock)
+
+    @property
+    def name(self) -> str:
+        return self.config.name
+
+    # -- I/O ---------------------------------------------------------------------------------
+
+    async def open(self) -> None:
+        self.link = await open_link(self.config.link_url, self.codec, name=self.name)
+        self.link.on_message = self._on_message
+        if self.tlog is not None:
+            self.link.on_frame = self.tlog.write_frame
+        self._tasks.append(asyncio.create_task(self._heartbeat_loop(),
+                                               name=f"{self.name}-heartbeat"))
+
+    async def close(self) -> None:
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        if self.link is not None:
+            await self.link.close()
+
+    def _send(self, msg: MAVLinkMessage) -> bool:
+        return self.link is not None and self.link.send(msg)
+
+    def _event(self, text: str, **fields: Any) -> None:
+        if self.on_event is not None:
+            self.on_event(self, text, fields)
+
+    def announce(self, text: str, severity: int = MavSeverity.INFO) -> None:
+        """STATUSTEXT to the ground station (not in dry-run)."""
+        if self.dry_run:
+            return
+        self._send(self.codec.encoder.statustext_encode(
+            severity, f"{self.name}: {text}"[:50].encode("ascii", "replace")))
+
+    def _on_message(self, msg: MAVLinkMessage) -> None:
+        now = time.monotonic()
+        kind = self.telemetry.update(msg, now)
+        mtype = msg.get_type()
+        if mtype == "COMMAND_ACK":
+            self.commands.on_message(msg)
+        elif mtype == "PARAM_VALUE" and msg.get_srcSystem() == self.config.sysid:
+            self._on_param(msg)
+        if kind == "HEARTBEAT":
+            self._connected.set()
+            if self._lost:
+                self._lost = False
+                self._event("heartbeat back")
+            event = self.lifecycle.on_heartbeat(self.clock.mission_time_s(),
+                                                self.telemetry.in_offboard)
+            if event is not None:
+                self._event(event, mode=self.telemetry.px4_mode, armed=self.telemetry.armed)
+                self.announce(event, MavSeverity.WARNING if "takeover" in event
+                              else MavSeverity.INFO)
+
+    def _on_param(self, msg: MAVLinkMessage) -> None:
+        name = param_id_to_str(msg.param_id)
+        try:
+            value = decode_param_value(msg.param_value, msg.param_type)
+        except (ValueError, TypeError):
+            return
+        self._params[name] = value
+        waiter = self._param_waiters.pop(name, None)
+        if waiter is not None and not waiter.done():
+            waiter.set_result(value)
+
+    async def _heartbeat_loop(self) -> None:
+        period_s = 1.0  # mission seconds
+        while True:
+            self._send(self.codec.encoder.heartbeat_encode(
+                MAV_TYPE_ONBOARD_CONTROLLER, MavAutopilot.INVALID, 0, 0, MavState.ACTIVE))
+            age = self.telemetry.heartbeat_age_s(time.monotonic(), self.clock.time_scale)
+            if (self._connected.is_set() and not self._lost
+                    and age > self.watchdogs.heartbeat_timeout_s):
+                self._lost = True
+                event = self.lifecycle.on_link_lost()
+                self._event(event or "heartbeat lost", age_s=round(age, 2))
+            await self.clock.sleep(period_s)
+
+    # -- connection and set-up ---------------------------------------------------------------
+
+    async def wait_connected(self) -> None:
+        timeout_wall = self.clock.wall_duration_s(self.watchdogs.connect_timeout_s)
+        try:
+            await asyncio.wait_for(self._connected.wait(), timeout_wall)
+        except TimeoutError:
+            heard = sorted(self.telemetry.wrong_sysids)
+            hint = (f"; heard autopilot sysid {', '.join(map(str, heard))} instead"
+                    if heard else "")
+            raise VehicleUnreachableError(
+                f"{self.name} at {self.config.link}: no HEARTBEAT from sysid "
+                f"{self.config.sysid} within {self.watchdogs.connect_timeout_s:g} s{hint}"
+            ) from None
+
+    async def request_rates(self, rates_hz: dict[str, float]) -> dict[str, str]:
+        """SET_MESSAGE_INTERVAL for each message; returns name -> result (ACKs checked)."""
+        if self.dry_run:
+            return {}
+        results: dict[str, str] = {}
+        for name, hz in rates_hz.items():
+            msg_id = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
+            if msg_id is None:
+                results[name] = "unknown message"
+                continue
+            res = await self.commands.request_message_interval(int(msg_id), hz)
+            results[name] = "no answer" if res.result is None else MavResult(res.result).name
+            if not res.accepted:
+                self._event("rate request not accepted", message=name, result=results[name])
+        return results
+
+    async def read_params(self, names: list[str], timeout_s: float = 1.0) -> dict[str, float]:
+        """PARAM_REQUEST_READ each name (3 tries, mission-time timeout); missing ones absent."""
+        out: dict[str, float] = {}
+        loop = asyncio.get_running_loop()
+        for name in names:
+            for _ in range(3):
+                fut: asyncio.Future[float | int] = loop.create_future()
+                self._param_waiters[name] = fut
+                self._send(self.codec.encoder.param_request_read_encode(
+                    self.config.sysid, 1, param_id_to_bytes(name), -1))
+                try:
+                    out[name] = float(await asyncio.wait_for(
+                        fut, self.clock.wall_duration_s(timeout_s)))
+                    break
+                except TimeoutError:
+                    continue
+        return out
+
+    # -- commanding --------------------------------------------------------------------------
+
+    def send_setpoint(self, setpoint: Setpoint) -> bool:
+        if self.dry_run:
+            return False
+        boot_ms = int(self.clock.mission_time_s() * 1000) & 0xFFFFFFFF
+        ok = False
+        for msg in self.adapter.messages(setpoint, self.codec.encoder, self.config.sysid,
+                                         boot_ms):
+            ok = self._send(msg) or ok
+        if ok:
+            self.setpoints_sent += 1
+        return ok
+
+    def request_offboard(self) -> None:
+        """Ask for OFFBOARD in the background (arming a stub first when configured)."""
+        if self.dry_run or (self._mode_task is not None and not self._mode_task.done()):
+            return
+        self._mode_task = asyncio.create_task(self._enter_offboard(),
+                                              name=f"{self.name}-offboard")
+
+    async def _enter_offboard(self) -> None:
+        if self.config.stub and self.offboard.auto_arm and not self.telemetry.armed:
+            res = await self.commands.command_long(MavCmd.COMPONENT_ARM_DISARM, 1)
+            self._event("arm", result=_result_name(res.result))
+            if not res.accepted:
+                return
+        res = await self.commands.set_mode_px4(Px4MainMode.OFFBOARD, 0,
+                                               armed=self.telemetry.armed)
+        self._event("offboard requested", result=_result_name(res.result),
+                    attempt=self.lifecycle.requests)
+
+    async def end_of_mission(self, action: str) -> None:
+        """Stop streaming and carry out the end-of-mission action on commanded vehicles."""
+        commanded = self.lifecycle.phase in (Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED)
+        self.lifecycle.end()
+        if self.dry_run or not commanded or action == "none":
+            self._event("end of mission", action="none" if not commanded else action)
+            return
+        if action == "hold":
+            res = await self.commands.set_mode_px4(Px4MainMode.AUTO, Px4AutoSubMode.LOITER,
+                                                   armed=self.telemetry.armed)
+        else:
+            res = await self.commands.command_long(MavCmd.NAV_RETURN_TO_LAUNCH)
+        self._event("end of mission", action=action, result=_result_name(res.result))
+        self.announce(f"end of mission: {action}")
+
+
+def _result_name(result: int | None) -> str:
+    if result is None:
+        return "no answer"
+    try:
+        return MavResult(result).name
+    except ValueError:
+        return str(result)
