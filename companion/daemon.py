@@ -32,7 +32,7 @@ def run_daemon(config: CompanionConfig, *, source: str, dry_run: bool, log_dir: 
     if replay is not None:
         from companion.replay import replay_logs  # noqa: PLC0415
 
-        return replay_logs(config, replay, log_dir=log_dir)
+        return replay_logs(config, replay, log_dir_out=log_dir)
     try:
         service = FleetService(config, dry_run=dry_run, log_dir=log_dir, source=source)
         return asyncio.run(_main(service))

@@ -205,6 +205,7 @@ class FleetService:
 
     def _tick(self, t_s: float) -> None:
         now = time.monotonic()
+        wall = time.time()  # logged so that a replay can use the same "now" as this tick
         target = TargetEstimate(self.target.state_at(t_s), t_s)
         commandable = [s.lifecycle.phase not in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD)
                        for s in self.sessions]
@@ -226,7 +227,8 @@ class FleetService:
             if self.jsonl is not None:
                 record = tick_record(result, i, s.name)
                 record.update({
-                    "t_s": round(t_s, 4), "sysid": s.config.sysid, "setpoint": sent,
+                    "t_s": round(t_s, 4), "wall_s": wall, "sysid": s.config.sysid,
+                    "setpoint": sent,
                     "lifecycle": s.lifecycle.phase.value, "mode": list(s.telemetry.px4_mode),
                     "armed": s.telemetry.armed,
                     "watchdog": {"telemetry_stale": not result.fresh[i],

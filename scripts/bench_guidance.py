@@ -27,6 +27,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from companion.analysis.outputs import write_run_outputs  # noqa: E402
 from companion.guidance import (  # noqa: E402
     PAPER,
     GuidanceInputs,
@@ -35,7 +36,6 @@ from companion.guidance import (  # noqa: E402
     ObstacleSet,
     guidance_step,
 )
-from sim.outputs import write_run_outputs  # noqa: E402
 from sim.scenario import load_scenario  # noqa: E402
 from sim.simulator import simulate  # noqa: E402
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from companion.analysis.outputs import RunOutputs, write_run_outputs
+from companion.analysis.outputs import RunOutputs, summary_lines, write_run_outputs
 from companion.analysis.trajectory import Trajectory
 from companion.guidance import ObstacleSet
 from sim.processes import ManagedProcess, ProcessFailedError
@@ -173,7 +173,10 @@ class FleetRun:
     time_scale: float = 1.0
     frozen: bool = True
     stub_extra: Sequence[str] = ()
+    stub_extra_by_vehicle: dict[str, list[str]] = field(default_factory=dict)
+    """Extra stub arguments for single vehicles (faults for tests: outages, refusals)."""
     processes: list[ManagedProcess] = field(default_factory=list)
+    ended_on_purpose: set[str] = field(default_factory=set)
 
     def mission_time_s(self) -> float:
         return (time.time() - self.epoch_utc) * self.time_scale
@@ -189,7 +192,9 @@ class FleetRun:
         stubs = [ManagedProcess(f"stub-{p.sysid} ({p.vehicle})",
                                 stub_argv(p, self.scenario, epoch_utc=self.epoch_utc,
                                           time_scale=self.time_scale, frozen=self.frozen,
-                                          extra=self.stub_extra),
+                                          extra=[*self.stub_extra,
+                                                 *self.stub_extra_by_vehicle.get(p.vehicle,
+                                                                                 [])]),
                                 p.log_dir, ready_prefix="READY") for p in self.plans]
         self.processes[:0] = stubs
         try:
@@ -205,9 +210,21 @@ class FleetRun:
         for proc in reversed(self.processes):
             await proc.stop()
 
+    def process(self, name_prefix: str) -> ManagedProcess:
+        """The process whose name starts with ``name_prefix`` (e.g. "stub-2", "companion")."""
+        return next(p for p in self.processes if p.name.startswith(name_prefix))
+
+    async def end_process(self, name_prefix: str) -> None:
+        """End one process of the run by pid (a vehicle lost for good, a crash to recover
+        from); the run goes on without it."""
+        proc = self.process(name_prefix)
+        self.ended_on_purpose.add(proc.name)
+        await proc.stop()
+
     async def run_until(self, mission_time_s: float) -> None:
         while (left := mission_time_s - self.mission_time_s()) > 0:
-            failed = [p.name for p in self.processes if p.proc is not None and not p.running]
+            failed = [p.name for p in self.processes if p.proc is not None and not p.running
+                      and p.name not in self.ended_on_purpose]
             if failed:
                 raise ProcessFailedError(f"{', '.join(failed)} exited during the run")
             await asyncio.sleep(min(left / self.time_scale, 0.5))
@@ -327,6 +344,7 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
     if duration_s is not None or interrupted:
         outputs = run.write_outputs(figures=figures)
         if not quiet:
-            print(f"wrote {out_dir}/trajectory.csv, scenario.resolved.json, metrics.json")
-        del outputs
+            print(f"wrote {out_dir}/: trajectory.csv (stubs' ground truth), "
+                  "scenario.resolved.json, metrics.json" + (", figures" if figures else ""))
+            print("\n".join(summary_lines(outputs.metrics, outputs.failures)))
     return 130 if interrupted and duration_s is not None else 0

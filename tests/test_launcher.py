@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import socket
 import subprocess
@@ -18,29 +17,8 @@ import pytest
 from companion.mavlink.codec import MavlinkCodec
 from sim.launcher import LaunchError, PortScheme, check_plans, plan_stubs
 from sim.scenario import load_scenario
+from tests.helpers.ports import free_port_bases
 from tests.scenarios import PAPER_YAML, ROOT
-
-
-def _free_range(count: int, bases: int = 4) -> list[int]:
-    """``bases`` starting ports, each followed by ``count`` free UDP ports (random probing)."""
-    rng = random.Random(os.getpid() ^ time.time_ns())
-    for _ in range(200):
-        base = rng.randrange(20000, 60000, 10)
-        starts = [base + 100 * k for k in range(bases)]
-        socks: list[socket.socket] = []
-        try:
-            for s in starts:
-                for port in range(s, s + count):
-                    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    socks.append(sock)
-                    sock.bind(("127.0.0.1", port))
-            return starts
-        except OSError:
-            continue
-        finally:
-            for sock in socks:
-                sock.close()
-    raise RuntimeError("no free port range")
 
 
 def _launcher(out: Path, bases: list[int], *extra: str) -> subprocess.Popen[str]:
@@ -68,7 +46,7 @@ def _alive(pid: int) -> bool:
 
 
 def test_three_stubs_up_on_their_ports_then_a_clean_shutdown(tmp_path: Path) -> None:
-    bases = _free_range(3)
+    bases = free_port_bases(3)
     listeners = []
     for i in range(3):  # the companion side of each API link: 14540+i equivalents
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -116,7 +94,7 @@ def test_three_stubs_up_on_their_ports_then_a_clean_shutdown(tmp_path: Path) -> 
 
 
 def test_port_clash_is_refused_before_anything_starts(tmp_path: Path) -> None:
-    bases = _free_range(3)
+    bases = free_port_bases(3)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as squatter:
         squatter.bind(("127.0.0.1", bases[0] + 1))  # uav2's API port
         proc = _launcher(tmp_path / "run", bases, "--duration", "5")
@@ -130,7 +108,7 @@ def test_port_clash_is_refused_before_anything_starts(tmp_path: Path) -> None:
 
 def test_duplicate_sysids_and_planned_clashes_are_refused(tmp_path: Path) -> None:
     scn = load_scenario(PAPER_YAML)
-    bases = _free_range(3)
+    bases = free_port_bases(3)
     plans = plan_stubs(scn, tmp_path, PortScheme(bases[0], bases[1], bases[2], bases[3]),
                        sysids=[1, 2, 1])
     with pytest.raises(LaunchError, match="uav3: sysid 1 is already used by uav1"):
@@ -142,7 +120,7 @@ def test_duplicate_sysids_and_planned_clashes_are_refused(tmp_path: Path) -> Non
 
 
 def test_ctrl_c_is_forwarded_and_every_stub_ends(tmp_path: Path) -> None:
-    bases = _free_range(3)
+    bases = free_port_bases(3)
     proc = _launcher(tmp_path / "run", bases)  # no duration: runs until interrupted
     lines: list[str] = []
     try:

@@ -29,7 +29,7 @@ import os
 import socket
 import struct
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,7 +60,7 @@ MAX_OUT_BUFFER_BYTES = 64 * 1024
 _COMPACT_AFTER_BYTES = 4096
 
 
-class LinkError(OSError):
+class LinkError(Exception):
     """A link could not be opened; ``str()`` is one line naming the link, URL and OS reason."""
 
     def __init__(self, name: str, url: LinkUrl, action: str, reason: str) -> None:
@@ -72,11 +72,15 @@ class LinkError(OSError):
 def os_reason(exc: BaseException) -> str:
     """A short, one-line OS reason for an exception (``Address already in use``)."""
     code = getattr(exc, "errno", None)
+    strerror = getattr(exc, "strerror", None)
     text = str(exc)
     if isinstance(code, int) and code in (errno.EAGAIN, errno.EWOULDBLOCK) and "lock" in text:
         return "in use by another process (exclusive lock held)"
-    if isinstance(code, int) and code > 0:
-        return os.strerror(code)
+    if isinstance(code, int) and code > 0 and not (isinstance(strerror, str) and strerror
+                                                   and "[Errno" not in strerror):
+        return os.strerror(code)  # pyserial nests the OS error in its own text: unwrap it
+    if isinstance(strerror, str) and strerror:
+        return strerror.splitlines()[0]
     if isinstance(exc, TimeoutError):
         return "timed out"
     first = text.strip().splitlines()[0] if text.strip() else ""
@@ -241,18 +245,17 @@ class UdpMavlinkLink(MavlinkLink):
 
     @classmethod
     async def open(cls, url: LinkUrl, codec: MavlinkCodec, name: str) -> UdpMavlinkLink:
+        remote: Address | None = None
         if url.scheme == "udpin":
             local: Address = (url.host, url.port)
-            remote: Address | None = None
             action = f"cannot bind {url.host}:{url.port}"
         else:
-            local = ("::" if ":" in url.host else "0.0.0.0", 0)
-            remote = (url.host, url.port)
             action = "cannot open"
         try:
-            if remote is not None:
-                # resolve here so a bad name fails now, and sendto never resolves per datagram
-                remote = await _resolve_udp(remote)
+            if url.scheme == "udpout":
+                # resolve now: a bad name fails here, and sendto never resolves per datagram
+                remote = await _resolve_udp((url.host, url.port))
+                local = ("::" if ":" in remote[0] else "0.0.0.0", 0)
             udp = await UdpLink.open(codec, local, remote=remote, name=name)
         except OSError as exc:
             raise LinkError(name, url, action, os_reason(exc)) from exc
@@ -457,11 +460,76 @@ def _open_serial(device: str, baud: int) -> Any:
     return serial.Serial(device, baud, timeout=0, write_timeout=0, exclusive=True)
 
 
+class FdWriter:
+    """Non-blocking writes to a descriptor (a tty, a pty master) from the event loop.
+
+    What the descriptor does not take at once waits in a buffer of at most ``max_bytes``
+    flushed by ``loop.add_writer``; beyond that new data is refused (a slow UART drops frames
+    instead of delivering stale ones late). A write error calls ``on_error(reason)`` once.
+    """
+
+    def __init__(self, fd: int, *, max_bytes: int = MAX_OUT_BUFFER_BYTES,
+                 on_error: Callable[[str], None] | None = None) -> None:
+        self._fd: int | None = fd
+        self._loop = asyncio.get_running_loop()
+        self.max_bytes = max_bytes
+        self._on_error = on_error
+        self._out = bytearray()
+        self._armed = False
+        self.dropped = 0
+
+    @property
+    def buffered_bytes(self) -> int:
+        return len(self._out)
+
+    def write(self, data: bytes) -> bool:
+        """Queue ``data`` whole or not at all; False when refused or closed."""
+        if self._fd is None:
+            return False
+        if len(self._out) + len(data) > self.max_bytes:
+            self.dropped += 1
+            return False
+        self._out += data
+        if not self._armed:
+            self._flush()
+        return self._fd is not None  # False if that flush hit an error
+
+    def _flush(self) -> None:
+        fd = self._fd
+        if fd is None:
+            return
+        try:
+            n = os.write(fd, self._out)
+        except (BlockingIOError, InterruptedError):
+            n = 0
+        except OSError as exc:
+            reason = f"write failed: {os_reason(exc)}"
+            self.close()
+            if self._on_error is not None:
+                self._on_error(reason)
+            return
+        del self._out[:n]
+        if self._out and not self._armed:
+            self._loop.add_writer(fd, self._flush)
+            self._armed = True
+        elif not self._out and self._armed:
+            self._loop.remove_writer(fd)
+            self._armed = False
+
+    def close(self) -> None:
+        """Stop writing (the descriptor itself belongs to the caller); drops what is queued."""
+        if self._fd is not None and self._armed:
+            self._loop.remove_writer(self._fd)
+        self._armed = False
+        self._fd = None
+        self._out.clear()
+
+
 class SerialMavlinkLink(_StreamLink):
     """serial:///dev/ttyX:BAUD via pyserial; reads with ``loop.add_reader``, never blocking.
 
-    Writes go straight to the (non-blocking) descriptor; what the device does not take at once
-    waits in a bounded buffer flushed by ``loop.add_writer``.
+    Writes go straight to the (non-blocking) descriptor through an :class:`FdWriter`
+    (pyserial's own ``write`` spins on EAGAIN when ``write_timeout=0``).
     """
 
     def __init__(self, url: LinkUrl, codec: MavlinkCodec, name: str) -> None:
@@ -469,8 +537,7 @@ class SerialMavlinkLink(_StreamLink):
         self._serial: Any = None
         self._fd: int | None = None
         self._lost: asyncio.Future[str] | None = None
-        self._out = bytearray()
-        self._writer_armed = False
+        self._writer: FdWriter | None = None
 
     @classmethod
     async def open(cls, url: LinkUrl, codec: MavlinkCodec, name: str) -> SerialMavlinkLink:
@@ -480,17 +547,17 @@ class SerialMavlinkLink(_StreamLink):
 
     async def _connect_once(self) -> None:
         try:
-            # the open does termios ioctls (and may wait on a USB adapter): off the loop
+            # the open does termios ioctls (and may wait on a USB adapter): off the loop.
+            # pyserial's SerialException is an OSError already.
             ser = await asyncio.to_thread(_open_serial, self.url.device, self.url.baud)
-        except (serial.SerialException, ValueError) as exc:
-            code = getattr(exc, "errno", None)
-            raise OSError(code if isinstance(code, int) else errno.EIO, os_reason(exc),
-                          self.url.device) from exc
+        except ValueError as exc:  # a baud rate the driver refuses
+            raise OSError(errno.EINVAL, f"bad setting: {exc}") from exc
         loop = asyncio.get_running_loop()
         self.parser.reset()
         self._serial = ser
         self._fd = int(ser.fileno())
         self._lost = loop.create_future()
+        self._writer = FdWriter(self._fd, on_error=self._on_write_error)
         loop.add_reader(self._fd, self._on_readable)
 
     @property
@@ -503,15 +570,18 @@ class SerialMavlinkLink(_StreamLink):
             return "not open"
         return await lost
 
+    def _on_write_error(self, reason: str) -> None:
+        self.stats.send_errors += 1
+        self._mark_lost(reason)
+
     def _mark_lost(self, reason: str) -> None:
-        lost = self._lost
         if self._fd is not None:
-            loop = asyncio.get_running_loop()
-            loop.remove_reader(self._fd)
-            if self._writer_armed:
-                loop.remove_writer(self._fd)
-                self._writer_armed = False
+            asyncio.get_running_loop().remove_reader(self._fd)
         self._fd = None  # no more reads or writes until reopened
+        if self._writer is not None:
+            self._writer.close()
+            self._writer = None
+        lost = self._lost
         if lost is not None and not lost.done():
             lost.set_result(reason)
 
@@ -532,40 +602,16 @@ class SerialMavlinkLink(_StreamLink):
         self._received(data)
 
     def _write(self, frame: bytes) -> bool:
-        if self._fd is None:
+        writer = self._writer
+        if writer is None:
             return False
-        if len(self._out) + len(frame) > MAX_OUT_BUFFER_BYTES:
+        if not writer.write(frame):
             self.stats.dropped_out += 1
             return False
-        self._out += frame
-        if not self._writer_armed:
-            self._flush()
         return True
-
-    def _flush(self) -> None:
-        fd = self._fd
-        if fd is None:
-            return
-        try:
-            n = os.write(fd, self._out)
-        except (BlockingIOError, InterruptedError):
-            n = 0
-        except OSError as exc:
-            self.stats.send_errors += 1
-            self._mark_lost(f"write failed: {os_reason(exc)}")
-            return
-        del self._out[:n]
-        loop = asyncio.get_running_loop()
-        if self._out and not self._writer_armed:
-            loop.add_writer(fd, self._flush)
-            self._writer_armed = True
-        elif not self._out and self._writer_armed:
-            loop.remove_writer(fd)
-            self._writer_armed = False
 
     def _disconnect(self) -> None:
         self._mark_lost("closed")
-        self._out.clear()
         ser, self._serial = self._serial, None
         if ser is not None:
             with contextlib.suppress(Exception):
@@ -594,8 +640,3 @@ async def open_link(url: LinkUrl, codec: MavlinkCodec, *, name: str,
     link.on_message = on_message
     link.on_frame = on_frame
     return link
-
-
-def frames_of(messages: Iterable[MAVLinkMessage]) -> list[bytes]:
-    """Raw frames of decoded messages (as received: pymavlink keeps them)."""
-    return [bytes(m.get_msgbuf()) for m in messages]

@@ -85,6 +85,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="truth.csv sample rate (mission Hz)")
     p.add_argument("--physics-step", type=float, default=0.02, metavar="S",
                    help="physics step (mission s)")
+    p.add_argument("--telemetry-outage", type=_arg(lambda t: parse_floats(
+                       t, 2, "--telemetry-outage START_S,DURATION_S"), "outage"),
+                   action="append", default=[], metavar="START_S,DURATION_S",
+                   help="mission-time window with no periodic output on the API link "
+                        "(repeatable; tests of the companion's watchdogs)")
     p.add_argument("--param", type=_arg(parse_param, "param"), action="append", default=[],
                    metavar="NAME=VALUE", help="parameter default override")
 
@@ -112,7 +117,8 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
         frozen_until_offboard=bool(args.frozen_until_offboard),
         refuse_offboard=max(0, int(args.refuse_offboard)), arm_delay_s=float(args.arm_delay),
         log_dir=args.log, rates_hz=rates, truth_rate_hz=float(args.truth_rate),
-        physics_step_s=float(args.physics_step), param_overrides=dict(args.param))
+        physics_step_s=float(args.physics_step), param_overrides=dict(args.param),
+        telemetry_outages=tuple((float(a), float(b)) for a, b in args.telemetry_outage))
 
 
 def run(args: argparse.Namespace) -> int:

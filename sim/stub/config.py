@@ -62,6 +62,9 @@ class StubConfig:
     truth_rate_hz: float = 10.0
     physics_step_s: float = 0.02
     param_overrides: dict[str, float] = field(default_factory=dict)
+    telemetry_outages: tuple[tuple[float, float], ...] = ()
+    """(start_s, duration_s) mission-time windows in which the API link sends no periodic
+    messages (telemetry, heartbeats): a test's way to make the companion's data go stale."""
 
 
 def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:

@@ -145,10 +145,14 @@ class StubServer:
             self.vehicle.advance_to(now)
             t = self.vehicle.t_s
             next_t = t + HOUSEKEEPING_S
+            silent = any(a <= t < a + d for a, d in self.config.telemetry_outages)
             for link in self.links:
                 table = self.streams[id(link)]
                 built: dict[int, MAVLinkMessage | None] = {}
+                mute = silent and link is self.links[0]  # outages are on the API link
                 for msg_id in table.due(t):
+                    if mute:
+                        continue
                     if msg_id not in built:
                         builder = self.telemetry.builders.get(msg_id)
                         built[msg_id] = builder() if builder is not None else None

@@ -1,0 +1,219 @@
+"""Telemetry logs (tlog) in pymavlink's format, both directions, and their JSON sidecar.
+
+A tlog is a sequence of records: an 8-byte big-endian UNIX timestamp in microseconds whose two
+low bits are cleared (pymavlink stores a link number there) and one raw MAVLink frame, exactly
+what ``mavutil``'s ``setup_logfile`` writes for received messages (mavlink-notes 5.5).
+mavutil logs only what it receives; :class:`TlogWriter` logs both directions, hooked to a
+link's ``on_frame``. Per the MAVLink signing spec, SETUP_SIGNING frames (they carry the key)
+are never written and signatures are stripped from signed frames.
+
+:func:`read_tlog` reads a tlog back with the project's dialect (pymavlink's parser, the same
+record walk as ``mavutil.mavlogfile``); the files are also read by ``mavlogdump.py``.
+The sidecar (``<name>.tlog.json``) holds what the frames cannot: the mission epoch, the time
+scale and the resolved configuration, as the caller provides them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import struct
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import IO, Any
+
+from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
+
+FLUSH_PERIOD_WALL_S = 1.0
+SETUP_SIGNING_MSG_ID = 256
+_STAMP = struct.Struct(">Q")
+_V2_MAGIC = 0xFD
+_V2_HEADER_BYTES = 10
+_CRC_BYTES = 2
+_SIGNATURE_BYTES = 13
+_IFLAG_SIGNED = 0x01
+
+
+def tlog_timestamp_us(unix_s: float) -> int:
+    """The record header value for a UNIX time: µs with the two link bits cleared."""
+    return int(unix_s * 1e6) & ~3
+
+
+def frame_msg_id(frame: bytes) -> int | None:
+    """Message id of a raw MAVLink 1 or 2 frame, None if it is too short to tell."""
+    if len(frame) >= _V2_HEADER_BYTES and frame[0] == _V2_MAGIC:
+        return frame[7] | (frame[8] << 8) | (frame[9] << 16)
+    if len(frame) >= 6 and frame[0] == 0xFE:
+        return frame[5]
+    return None
+
+
+def strip_signature(frame: bytes) -> bytes:
+    """A signed MAVLink 2 frame without its signature (flag cleared, CRC recomputed).
+
+    Frames that are not signed, or whose message is unknown to the dialect (no CRC_EXTRA to
+    recompute the checksum with), come back unchanged.
+    """
+    if len(frame) < _V2_HEADER_BYTES or frame[0] != _V2_MAGIC or not frame[2] & _IFLAG_SIGNED:
+        return frame
+    msg_id = frame_msg_id(frame)
+    msg_class = mavlink2.mavlink_map.get(msg_id) if msg_id is not None else None
+    payload_len = frame[1]
+    end = _V2_HEADER_BYTES + payload_len
+    if msg_class is None or len(frame) < end + _CRC_BYTES + _SIGNATURE_BYTES:
+        return frame
+    header = bytearray(frame[:_V2_HEADER_BYTES])
+    header[2] &= ~_IFLAG_SIGNED & 0xFF
+    body = bytes(header) + frame[_V2_HEADER_BYTES:end]
+    crc = mavlink2.x25crc(body[1:])
+    crc.accumulate(struct.pack("B", msg_class.crc_extra))
+    return body + struct.pack("<H", crc.crc)
+
+
+class TlogWriter:
+    """Appends frames to a tlog; use :meth:`on_frame` as a link's ``on_frame`` hook.
+
+    Writes are buffered and flushed at least once a second (on the next write, and by a timer
+    when an event loop is running) and on :meth:`close`; the page-cache writes of a buffered
+    file are short enough for the event loop.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *,
+                 wall_clock_s: Callable[[], float] = time.time,
+                 monotonic_s: Callable[[], float] = time.monotonic) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._file: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        self._wall_clock_s = wall_clock_s
+        self._monotonic_s = monotonic_s
+        self._last_flush_s = monotonic_s()
+        self._flush_timer: asyncio.TimerHandle | None = None
+        self.frames_written = 0
+        self.frames_in = 0
+        self.frames_out = 0
+        self.frames_skipped = 0
+        """SETUP_SIGNING frames and anything that is not a frame."""
+
+    @property
+    def closed(self) -> bool:
+        return self._file is None
+
+    def on_frame(self, frame: bytes, outgoing: bool) -> None:
+        """Record one frame (the ``on_frame(frame, outgoing)`` link hook)."""
+        self.write(frame, outgoing=outgoing)
+
+    def write(self, frame: bytes, *, outgoing: bool = False,
+              unix_s: float | None = None) -> bool:
+        """Record one frame at ``unix_s`` (default now); False if skipped or closed."""
+        f = self._file
+        if f is None:
+            return False
+        msg_id = frame_msg_id(frame)
+        if msg_id is None or msg_id == SETUP_SIGNING_MSG_ID:
+            self.frames_skipped += 1  # the signing key must never reach a log
+            return False
+        stamp = tlog_timestamp_us(self._wall_clock_s() if unix_s is None else unix_s)
+        f.write(_STAMP.pack(stamp) + strip_signature(bytes(frame)))
+        self.frames_written += 1
+        if outgoing:
+            self.frames_out += 1
+        else:
+            self.frames_in += 1
+        if self._monotonic_s() - self._last_flush_s >= FLUSH_PERIOD_WALL_S:
+            self.flush()
+        elif self._flush_timer is None:
+            self._arm_timer()
+        return True
+
+    def _arm_timer(self) -> None:
+        try:
+            loop = asyncio.get_running_loop()
+        except RuntimeError:
+            return  # no loop: flushed on the next write after a second, and on close
+        self._flush_timer = loop.call_later(FLUSH_PERIOD_WALL_S, self.flush)
+
+    def flush(self) -> None:
+        if self._flush_timer is not None:
+            self._flush_timer.cancel()
+            self._flush_timer = None
+        if self._file is not None:
+            self._file.flush()
+        self._last_flush_s = self._monotonic_s()
+
+    def close(self) -> None:
+        if self._file is None:
+            return
+        self.flush()
+        self._file.close()
+        self._file = None
+
+    def __enter__(self) -> TlogWriter:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def sidecar_path(tlog_path: str | os.PathLike[str]) -> Path:
+    """Where a tlog's sidecar goes: ``run.tlog`` -> ``run.tlog.json``."""
+    path = Path(tlog_path)
+    return path.with_name(path.name + ".json")
+
+
+def write_sidecar(path: str | os.PathLike[str], data: dict[str, Any]) -> Path:
+    """Write the sidecar JSON (epoch, time scale, resolved config: the caller's dict).
+
+    Written to a temporary file and renamed, so a reader never sees half a file. Values JSON
+    cannot hold (paths, enums, datetimes) are written as their ``str()``.
+    """
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = target.with_name(target.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+    os.replace(tmp, target)
+    return target
+
+
+def read_sidecar(path: str | os.PathLike[str]) -> dict[str, Any]:
+    data: dict[str, Any] = json.loads(Path(path).read_text())
+    return data
+
+
+def read_tlog(path: str | os.PathLike[str]) -> Iterator[tuple[float, MAVLinkMessage]]:
+    """(UNIX seconds, message) for every decodable record, in file order.
+
+    Walks the records like ``mavutil.mavlogfile``: an 8-byte stamp, then the parser reads
+    exactly the bytes the frame header asks for. Corrupt frames are skipped; a truncated last
+    record (a log cut by a crash) ends the iteration.
+    """
+    parser = mavlink2.MAVLink(None, 0, 0)
+    parser.robust_parsing = True
+    with open(path, "rb") as f:
+        while True:
+            stamp = f.read(_STAMP.size)
+            if len(stamp) < _STAMP.size:
+                return
+            t_s = _STAMP.unpack(stamp)[0] * 1e-6
+            msg = _read_one(parser, f)
+            if msg is None:
+                return
+            if isinstance(msg, MAVLinkBadData | mavlink2.MAVLink_unknown):
+                continue
+            yield t_s, msg
+
+
+def _read_one(parser: Any, f: IO[bytes]) -> MAVLinkMessage | None:
+    """The next frame's message (BAD_DATA if undecodable), None at the end of the file."""
+    while True:
+        chunk = f.read(parser.bytes_needed())
+        try:
+            msg: MAVLinkMessage | None = parser.parse_char(chunk)
+        except (MAVLinkError, struct.error, ValueError, IndexError, TypeError,
+                UnicodeDecodeError) as exc:
+            return MAVLinkBadData(b"", f"decode error: {type(exc).__name__}")
+        if msg is not None:
+            return msg
+        if not chunk:
+            return None

@@ -1,0 +1,137 @@
+"""Replay: feed a recorded log folder's tlogs through the same guidance, log what it would
+have commanded, and compare with the setpoints that were sent.
+
+The log folder of ``companion run --log DIR`` holds ``companion.json`` (epoch, time scale,
+config), one tlog per vehicle (both directions, wall-clock stamps) and ``ticks.jsonl`` (each
+tick's mission time and wall time). The replay runs FleetGuidance at the recorded ticks, with
+each vehicle's telemetry as it had arrived by then, so it reproduces the live computation.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from companion.adapters import make_adapter
+from companion.analysis.companion_log import SIDECAR, TICKS
+from companion.config import ConfigError, validate
+from companion.config.companion import CompanionConfig
+from companion.fleet_guidance import FleetGuidance, TargetEstimate, tick_record
+from companion.guidance import ObstacleSet
+from companion.logs import JsonlLog
+from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.tlog import read_tlog
+from companion.vehicle.telemetry import TelemetryState
+
+log = logging.getLogger("companion.replay")
+
+COMPANION_COMPID = 191
+
+
+@dataclass
+class ReplayReport:
+    ticks: int
+    compared: int
+    max_velocity_diff_m_s: float
+    max_yaw_rate_diff_rad_s: float
+
+
+def _ticks(path: Path) -> list[tuple[float, float]]:
+    """(mission t_s, wall_s) of every recorded tick, in order, without repeats."""
+    seen: dict[float, float] = {}
+    with path.open(encoding="utf-8") as f:
+        for line in f:
+            rec = json.loads(line)
+            if "wall_s" in rec:
+                seen.setdefault(rec["t_s"], rec["wall_s"])
+    return sorted(seen.items())
+
+
+def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
+           ) -> ReplayReport:
+    sidecar = json.loads((log_dir / SIDECAR).read_text(encoding="utf-8"))
+    time_scale = float(sidecar["time_scale"])
+    names = [v.name for v in config.vehicles]
+    streams: list[list[tuple[float, MAVLinkMessage]]] = []
+    for entry in sidecar["vehicles"]:
+        tlog = entry.get("tlog")
+        streams.append(list(read_tlog(log_dir / tlog)) if tlog else [])
+    telemetry = [TelemetryState(v.sysid, config.origin) for v in config.vehicles]
+    adapters = [make_adapter(v.adapter) for v in config.vehicles]
+    guidance = FleetGuidance(
+        config.guidance.to_params(),
+        ObstacleSet.compile([o.to_obstacle(config.origin) for o in config.obstacles]),
+        [v.altitude_m for v in config.vehicles], config.watchdogs.telemetry_timeout_s,
+        config.watchdogs.target_timeout_s, tuple(config.wind_m_s))  # type: ignore[arg-type]
+    target = config.target.to_motion(config.origin)
+    cursor = [0] * len(streams)
+    # The setpoints that were sent, per vehicle: (wall time, vx, vy, vz, yaw_rate).
+    sent: list[list[tuple[float, float, float, float, float]]] = [[] for _ in streams]
+    for i, stream in enumerate(streams):
+        for stamp, msg in stream:
+            if (msg.get_srcComponent() == COMPANION_COMPID
+                    and msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"):
+                sent[i].append((stamp, msg.vx, msg.vy, msg.vz, msg.yaw_rate))
+    sent_cursor = [0] * len(streams)
+    report = ReplayReport(0, 0, 0.0, 0.0)
+    for t_s, wall_s in _ticks(log_dir / TICKS):
+        for i, stream in enumerate(streams):
+            while cursor[i] < len(stream) and stream[cursor[i]][0] <= wall_s:
+                stamp, msg = stream[cursor[i]]
+                if msg.get_srcComponent() != COMPANION_COMPID:
+                    telemetry[i].update(msg, stamp)
+                cursor[i] += 1
+        result = guidance.tick(t_s, wall_s, time_scale, telemetry,
+                               TargetEstimate(target.state_at(t_s), t_s), [True] * len(names))
+        report.ticks += 1
+        for i, name in enumerate(names):
+            sp = result.setpoints[i]
+            described = None if sp is None else adapters[i].describe(sp)
+            # The live setpoint of this tick is the first one sent at or after the tick.
+            while sent_cursor[i] < len(sent[i]) and sent[i][sent_cursor[i]][0] < wall_s - 1e-4:
+                sent_cursor[i] += 1
+            if described is not None and sent_cursor[i] < len(sent[i]):
+                stamp, vx, vy, vz, yaw_rate = sent[i][sent_cursor[i]]
+                if stamp - wall_s < 0.5 / max(time_scale, 1.0):
+                    dv = math.dist((vx, vy, vz), (described["vx_north_m_s"],
+                                                  described["vy_east_m_s"],
+                                                  described["vz_down_m_s"]))
+                    dr = abs(yaw_rate - described["yaw_rate_rad_s"])
+                    report.compared += 1
+                    report.max_velocity_diff_m_s = max(report.max_velocity_diff_m_s, dv)
+                    report.max_yaw_rate_diff_rad_s = max(report.max_yaw_rate_diff_rad_s, dr)
+            if out is not None:
+                record: dict[str, Any] = tick_record(result, i, name)
+                record.update({"t_s": t_s, "setpoint": described, "replay": True})
+                out.write(record)
+    return report
+
+
+def replay_logs(config: CompanionConfig, log_dir: Path, *, log_dir_out: Path | None = None
+                ) -> int:
+    """``companion run --replay LOGDIR [--log OUT]``: returns an exit code. The recording's
+    own config (from its sidecar) decides what is replayed; ``config`` is only checked."""
+    try:
+        sidecar = json.loads((log_dir / SIDECAR).read_text(encoding="utf-8"))
+        recorded = validate(CompanionConfig, sidecar.get("config"), str(log_dir / SIDECAR))
+    except (OSError, json.JSONDecodeError) as exc:
+        log.error("%s: cannot read the recording: %s", log_dir, exc)
+        return 2
+    except ConfigError as exc:
+        log.error("%s", exc)
+        return 2
+    if [v.name for v in config.vehicles] != [v.name for v in recorded.vehicles]:
+        log.warning("the config's vehicles differ from the recording's; replaying the "
+                    "recording's", extra={"fields": {"recording": str(log_dir)}})
+    out = JsonlLog((log_dir_out or log_dir) / "replay.jsonl")
+    try:
+        report = replay(recorded, log_dir, out)
+    finally:
+        out.close()
+    log.info("replay done", extra={"fields": vars(report)})
+    print(json.dumps(vars(report)))
+    return 0

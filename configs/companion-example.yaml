@@ -1,0 +1,44 @@
+# A companion config for real vehicles (example; check it with `companion check-config FILE`).
+# All durations and rates are mission time. Coordinates: fleet-frame ENU metres about `origin`,
+# or lat/lon (`*_deg` keys).
+mission:
+  epoch: now            # UTC: now, unix seconds or ISO-8601; share it across machines (NTP)
+  time_scale: 1.0
+  # duration_s: 900     # end the mission (end_of_mission action) after this
+origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
+vehicles:
+  # The autopilot on the companion computer's UART (PX4: MAV_0_CONFIG on TELEM2).
+  - name: uav1
+    link: "serial:///dev/ttyAMA0:921600"
+    sysid: 1
+    adapter: px4-multicopter
+    altitude_m: 100
+    stub: false          # a real aircraft: the companion never arms it or takes off itself
+  # A PX4 SITL instance on this machine (API link: PX4 sends from 14581 to 14541).
+  - name: uav2
+    link: "udpin://127.0.0.1:14541"
+    sysid: 2
+    altitude_m: 110
+guidance:
+  preset: companion-20hz      # the paper's numbers with K_psi = 1/s for a 20 Hz loop
+  standoff_radius_m: 300
+  phase_spacing_deg: auto
+target:
+  start_m: [-400, 0]
+  velocity_m_s: [0, 10]
+obstacles:
+  - {id: mast, kind: circle, center_deg: [47.3985, 8.5461], radius_m: 40}
+rates:
+  guidance_hz: 20
+watchdogs:
+  telemetry_timeout_s: 0.5   # older vehicle state: send nothing (PX4's COM_OF_LOSS_T acts)
+  heartbeat_timeout_s: 3.0
+  target_timeout_s: 2.0
+  connect_timeout_s: 15.0
+offboard:
+  auto_enter: true           # stream 1 s, then request OFFBOARD; confirmed from HEARTBEAT
+  resume: never              # after the companion's own loss: never / after-own-loss
+preflight:
+  on_mismatch: warn          # warn / refuse (COM_OF_LOSS_T, COM_OBL_RC_ACT, speed limits)
+end_of_mission: hold         # hold / return / none
+logging: {jsonl: true, tlog: true, level: info}

@@ -1,0 +1,68 @@
+"""Running stubs and a companion together in a test: the launcher's FleetRun on free ports."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.analysis.metrics import compute_metrics, metrics_pass
+from sim.launcher import (
+    FleetRun,
+    PortScheme,
+    companion_config_mapping,
+    companion_process,
+    plan_stubs,
+)
+from sim.scenario import scenario_from_mapping
+from tests.helpers.ports import free_port_bases
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    return [json.loads(line) for line in path.read_text(encoding="utf-8").splitlines() if line]
+
+
+async def fleet_with_companion(
+        mapping: dict[str, Any], out: Path, *, time_scale: float, duration_s: float,
+        lead_s: float = 2.0, dry_run: bool = False, companion: bool = True,
+        edit_companion: Callable[[dict[str, Any]], None] | None = None,
+        stub_extra_by_vehicle: dict[str, list[str]] | None = None,
+        during: Callable[[FleetRun], Any] | None = None, gcs: bool = False) -> FleetRun:
+    """Start the scenario's stubs (+ one companion), run ``duration_s`` mission seconds (with
+    ``during(run)`` awaited concurrently), end everything by pid. Returns the finished run."""
+    scn = scenario_from_mapping(mapping, "test")
+    bases = free_port_bases(len(scn.vehicles))
+    plans = plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs))
+    run = FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
+                   stub_extra_by_vehicle=stub_extra_by_vehicle or {})
+    if companion:
+        cfg = companion_config_mapping(scn, plans, epoch_utc=run.epoch_utc,
+                                       time_scale=time_scale, duration_s=duration_s + 1.0,
+                                       scenario_source=mapping)
+        if edit_companion is not None:
+            edit_companion(cfg)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "companion.yaml").write_text(yaml.safe_dump(cfg), encoding="utf-8")
+        run.add_process(companion_process(out / "companion.yaml", out / "companion",
+                                          dry_run=dry_run))
+    await run.start(ready_timeout_s=60)
+    try:
+        if during is not None:
+            import asyncio  # noqa: PLC0415
+
+            await asyncio.gather(run.run_until(duration_s), during(run))
+        else:
+            await run.run_until(duration_s)
+    finally:
+        await run.stop()
+    return run
+
+
+def ground_truth_metrics(run: FleetRun) -> tuple[dict[str, Any], list[str]]:
+    resolved = run.scenario.resolved([p.start[3] for p in run.plans])
+    metrics = compute_metrics(run.merged_trajectory(), resolved)
+    return metrics, metrics_pass(metrics)

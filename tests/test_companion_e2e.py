@@ -1,0 +1,193 @@
+"""The companion end to end over real UDP: stubs as autopilots, one companion guiding the
+fleet, criteria measured from the stubs' ground truth (issue 4's acceptance)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.mavlink.enums import MavCmd, MavResult
+from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
+from sim.launcher import FleetRun
+from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
+from tests.helpers.mav_client import MavClient
+from tests.scenarios import ROOT, paper_mapping
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
+    """The paper scenario, 3 stubs + 1 companion at time scale 10 (one run shared by tests)."""
+    out = tmp_path_factory.mktemp("paper")
+    t0 = time.monotonic()
+    run = asyncio.run(fleet_with_companion(paper_mapping(), out, time_scale=10.0,
+                                           duration_s=500.0))
+    run.wall_s = time.monotonic() - t0  # type: ignore[attr-defined]
+    return run
+
+
+def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None:
+    metrics, failures = ground_truth_metrics(paper_run)
+    assert failures == [], (failures, json.dumps(metrics["fleet"]))
+    gaps = metrics["fleet"]["phase_gap_deg"]
+    assert 100 <= gaps["min"] <= gaps["max"] <= 140
+    assert all(m["min_clearance_m"] > 0 for m in metrics["vehicles"].values())
+    assert paper_run.wall_s < 90  # type: ignore[attr-defined]
+    ticks = read_jsonl(paper_run.out_dir / "companion" / "ticks.jsonl")
+    sent = [r for r in ticks if r["setpoint"] is not None]
+    assert len(sent) > 0.9 * len(ticks)
+
+
+def test_replay_reproduces_the_setpoints_that_were_sent(paper_run: FleetRun,
+                                                        tmp_path: Path) -> None:
+    log_dir = paper_run.out_dir / "companion"
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "run", "--config",
+         str(paper_run.out_dir / "companion.yaml"), "--replay", str(log_dir),
+         "--log", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300,
+        check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["compared"] > 0.8 * report["ticks"] * 3
+    assert report["max_velocity_diff_m_s"] < 0.05
+    assert report["max_yaw_rate_diff_rad_s"] < 1e-3
+    assert (tmp_path / "replay.jsonl").stat().st_size > 0
+
+
+def test_companion_plot_draws_from_its_own_log(paper_run: FleetRun, tmp_path: Path) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "plot", str(paper_run.out_dir / "companion"),
+         "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=120,
+        check=False)
+    assert proc.returncode == 0, proc.stderr
+    for name in ("metrics.json", "fig_trajectories.png", "fig_range.png", "fig_phase.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    belief = json.loads((tmp_path / "metrics.json").read_text())
+    assert all(m["settle_time_s"] is not None for m in belief["vehicles"].values())
+
+
+def test_dry_run_commands_nothing_and_logs_a_setpoint_every_tick(tmp_path: Path) -> None:
+    mapping = paper_mapping()
+    run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
+                                           duration_s=30.0, dry_run=True))
+    for p in run.plans:
+        summary = json.loads((p.log_dir / "summary.json").read_text())
+        received = summary["received_by_type"]
+        assert not any(k.startswith("SET_POSITION_TARGET") for k in received), received
+        assert "COMMAND_LONG" not in received and "COMMAND_INT" not in received, received
+        assert not summary["commands_by_id"]
+        assert "SET_MODE" not in received
+        assert received.get("HEARTBEAT", 0) > 0  # the companion was there, read-only
+    ticks = read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+    by_vehicle: dict[str, list[dict[str, Any]]] = {}
+    for r in ticks:
+        by_vehicle.setdefault(r["vehicle"], []).append(r)
+    assert set(by_vehicle) == {"uav1", "uav2", "uav3"}
+    for recs in by_vehicle.values():
+        assert len(recs) > 0.9 * 30 * 20 * 0.9
+        live = [r for r in recs if r["state"] is not None]
+        assert live and all(r["setpoint"] and r["setpoint"]["dry_run"] for r in live)
+
+
+def _events(run: FleetRun) -> list[dict[str, Any]]:
+    return read_jsonl(run.out_dir / "companion" / "events.jsonl")
+
+
+def _transitions(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
+    plan = next(p for p in run.plans if p.vehicle == vehicle)
+    summary = json.loads((plan.log_dir / "summary.json").read_text())
+    return summary["mode_transitions"]
+
+
+@pytest.mark.parametrize("resume", ["after-own-loss", "never"])
+def test_telemetry_watchdog_stops_setpoints_and_the_resume_policy(tmp_path: Path,
+                                                                  resume: str) -> None:
+    mapping = paper_mapping()
+    mapping["vehicles"] = mapping["vehicles"][:2]
+
+    def edit(cfg: dict[str, Any]) -> None:
+        cfg["offboard"]["resume"] = resume
+
+    run = asyncio.run(fleet_with_companion(
+        mapping, tmp_path, time_scale=10.0, duration_s=60.0, edit_companion=edit,
+        stub_extra_by_vehicle={"uav2": ["--telemetry-outage", "30,2"]}))
+    ticks = [r for r in read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+             if r["vehicle"] == "uav2"]
+    sent_times = [r["t_s"] for r in ticks if r["setpoint"] is not None]
+    before = [t for t in sent_times if t < 32.0]
+    assert 30.0 <= max(before) <= 30.0 + 0.5 + 0.05 + 1e-6  # stopped within 0.5 s + a tick
+    stale = [r for r in ticks if 30.6 <= r["t_s"] < 32.0]
+    assert stale and all(r["watchdog"]["telemetry_stale"] for r in stale)
+    holds = [tr for tr in _transitions(run, "uav2")
+             if tr["from_mode"] == "OFFBOARD" and 30.0 < tr["t_s"] < 33.0]
+    assert holds and holds[0]["to_mode"] == "LOITER"
+    assert holds[0]["t_s"] >= max(before) + 0.9  # COM_OF_LOSS_T after the last setpoint
+    events = [e["event"] for e in _events(run) if e["vehicle"] == "uav2"]
+    assert any("stale data" in e for e in events)
+    resumed = [t for t in sent_times if t > 33.0]
+    if resume == "after-own-loss":
+        assert resumed, "no setpoints after telemetry came back"
+        back = [tr for tr in _transitions(run, "uav2") if tr["t_s"] > 32 and
+                tr["to_mode"] == "OFFBOARD"]
+        assert back
+    else:
+        assert not resumed
+        assert ticks[-1]["lifecycle"] == "held"
+
+
+def test_offboard_refusals_are_retried_and_a_takeover_is_final(tmp_path: Path) -> None:
+    mapping = paper_mapping()
+    mapping["vehicles"] = mapping["vehicles"][:2]
+
+    async def take_over(run: FleetRun) -> None:
+        plan = next(p for p in run.plans if p.vehicle == "uav1")
+        # A ground station on the stub's GCS link switches uav1 to Hold at mission 40 s.
+        client = await MavClient.open(remote=("127.0.0.1", plan.gcs_bind or 0),
+                                      local_port=plan.gcs_remote or 0)
+        try:
+            while run.mission_time_s() < 40.0:
+                await asyncio.sleep(0.05)
+            ack = await client.command(plan.sysid, MavCmd.DO_SET_MODE, 1, Px4MainMode.AUTO,
+                                       Px4AutoSubMode.LOITER)
+            assert ack.result == MavResult.ACCEPTED
+        finally:
+            client.close()
+
+    run = asyncio.run(fleet_with_companion(
+        mapping, tmp_path, time_scale=10.0, duration_s=60.0, gcs=True, during=take_over,
+        stub_extra_by_vehicle={"uav2": ["--refuse-offboard", "2"]}))
+    events = _events(run)
+    uav2 = [e for e in events if e["vehicle"] == "uav2"]
+    requests = [e for e in uav2 if e["event"] == "offboard requested"]
+    assert len(requests) >= 3
+    assert [r["result"] for r in requests[:2]] == ["TEMPORARILY_REJECTED"] * 2
+    assert any(e["event"] == "offboard confirmed" for e in uav2)
+    uav1 = [r for r in read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+            if r["vehicle"] == "uav1"]
+    after = [r for r in uav1 if r["t_s"] > 41.0]
+    assert after and all(r["setpoint"] is None for r in after)
+    assert after[-1]["lifecycle"] == "taken-over"
+    assert any("takeover" in e["event"] for e in events if e["vehicle"] == "uav1")
+
+
+def test_a_lost_vehicle_drops_out_and_the_others_re_space(tmp_path: Path) -> None:
+    mapping = paper_mapping()
+    mapping["duration_s"] = 600
+
+    async def kill_uav2(run: FleetRun) -> None:
+        while run.mission_time_s() < 250.0:
+            await asyncio.sleep(0.1)
+        await run.end_process("stub-2")
+
+    run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
+                                           duration_s=600.0, during=kill_uav2))
+    metrics, _ = ground_truth_metrics(run)
+    gaps = metrics["fleet"]["phase_gap_deg"]
+    assert sorted(metrics["fleet"]["phase_gap_desired_deg"]) == [180.0, 180.0]
+    assert 160 <= gaps["min"] <= gaps["max"] <= 200, metrics["fleet"]
