@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import signal
 from pathlib import Path
@@ -15,6 +16,10 @@ log = logging.getLogger("companion")
 
 
 async def _main(service: FleetService) -> int:
+    # Everything allocated so far (modules, the MAVLink dialect's classes) lives for the whole
+    # run: freezing it keeps the collector's full passes short, so they never stall the loop.
+    gc.collect()
+    gc.freeze()
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):

@@ -11,6 +11,7 @@ All functions work on floats and numpy arrays alike.
 
 from __future__ import annotations
 
+import math
 from typing import TypeVar, cast
 
 import numpy as np
@@ -21,7 +22,10 @@ Scalar = TypeVar("Scalar", float, NDArray[np.float64])
 
 def wrap_pi(angle_rad: Scalar) -> Scalar:
     """Wrap an angle to [-pi, pi] (atan2 of sin and cos; -pi stays -pi)."""
-    return cast(Scalar, np.arctan2(np.sin(angle_rad), np.cos(angle_rad)))
+    if isinstance(angle_rad, np.ndarray):
+        return cast(Scalar, np.arctan2(np.sin(angle_rad), np.cos(angle_rad)))
+    # plain floats: math is ~20x cheaper than numpy on scalars
+    return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
 
 
 def enu_to_ned(east_m: Scalar, north_m: Scalar, up_m: Scalar) -> tuple[Scalar, Scalar, Scalar]:

@@ -165,6 +165,7 @@ class FleetService:
         if results:
             self._on_event(s, "message rates requested", {"results": results})
         params = await s.read_params(list(PREFLIGHT_PARAMS))
+        s.apply_preflight(params)
         problems = preflight_problems(params, self.params.airspeed_min_m_s,
                                       self.params.airspeed_max_m_s,
                                       fixed_wing=s.telemetry.vehicle_type == 1)
@@ -183,13 +184,16 @@ class FleetService:
             if stop.is_set():
                 break
             started = time.monotonic()
+            cpu_started = time.process_time()
             self._tick(t_next)
             self.stats.ticks += 1
             elapsed_mission = (time.monotonic() - started) * self.clock.time_scale
             if elapsed_mission > period:
                 self.stats.overruns += 1
+                cpu_mission = (time.process_time() - cpu_started) * self.clock.time_scale
                 log.warning("loop overrun", extra={"fields": {
-                    "t_s": round(t_next, 3), "took_s": round(elapsed_mission, 4)}})
+                    "t_s": round(t_next, 3), "took_s": round(elapsed_mission, 4),
+                    "cpu_s": round(cpu_mission, 4)}})
             t_next += period
             now = self.clock.mission_time_s()
             if now > t_next + period:  # fell behind: skip, never burst

@@ -89,3 +89,27 @@ def test_end_of_mission_stops_everything() -> None:
     assert lc.end() == "end of mission"
     assert not lc.decide(2.1, True).send_setpoint
     assert lc.end() is None
+
+
+def test_a_gap_in_our_own_stream_explains_the_failsafe() -> None:
+    """The companion stalled longer than COM_OF_LOSS_T, resumed, and only then saw the
+    failsafe's Hold: that is its own loss, not a takeover."""
+    hold = (4, 3)
+    lc = OffboardLifecycle(resume_after_own_loss=True, loss_timeout_s=1.0, loss_modes=(hold,))
+    lc.on_heartbeat(0.0, False)
+    _stream(lc, 0.0, 2.0)
+    lc.on_heartbeat(2.0, True)
+    _stream(lc, 2.0, 4.0)
+    _stream(lc, 5.2, 5.3)  # a 1.2 s stall, then streaming again
+    event = lc.on_heartbeat(5.35, False, hold)
+    assert event is not None and "stopped streaming" in event
+    assert lc.phase == Phase.PAUSED
+    # The same exit into a mode the failsafe does not use (a pilot's Position) is a takeover.
+    lc2 = OffboardLifecycle(resume_after_own_loss=True, loss_timeout_s=1.0, loss_modes=(hold,))
+    lc2.on_heartbeat(0.0, False)
+    _stream(lc2, 0.0, 2.0)
+    lc2.on_heartbeat(2.0, True)
+    _stream(lc2, 2.0, 4.0)
+    _stream(lc2, 5.2, 5.3)
+    assert lc2.on_heartbeat(5.35, False, (3, 0)) is not None
+    assert lc2.phase == Phase.TAKEN_OVER

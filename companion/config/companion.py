@@ -126,17 +126,21 @@ class RatesConfig(BaseModel):
     guidance_hz: float = Field(20.0, gt=0, le=100)
     heartbeat_hz: float = Field(1.0, gt=0, le=10)
     telemetry_hz: dict[str, float] = Field(
-        default_factory=lambda: {"LOCAL_POSITION_NED": 50.0, "ATTITUDE": 50.0,
-                                 "GLOBAL_POSITION_INT": 50.0, "VFR_HUD": 10.0,
-                                 "SYS_STATUS": 1.0, "EXTENDED_SYS_STATE": 1.0},
-        description="message name -> rate requested with SET_MESSAGE_INTERVAL")
+        # What the guidance needs, a little faster than its loop; streams it does not use
+        # are turned off (0) so that a busy link or CPU carries only what matters.
+        default_factory=lambda: {"GLOBAL_POSITION_INT": 25.0, "ATTITUDE": 25.0,
+                                 "VFR_HUD": 4.0, "SYS_STATUS": 1.0,
+                                 "EXTENDED_SYS_STATE": 1.0, "LOCAL_POSITION_NED": 0.0,
+                                 "POSITION_TARGET_LOCAL_NED": 0.0},
+        description="message name -> rate (Hz) requested with SET_MESSAGE_INTERVAL; "
+                    "0 turns the stream off")
 
     @field_validator("telemetry_hz")
     @classmethod
     def _rates(cls, value: dict[str, float]) -> dict[str, float]:
         for name, hz in value.items():
-            if not (math.isfinite(hz) and 0 < hz <= 500):
-                raise ValueError(f"{name}: rate must be in (0, 500] Hz")
+            if not (math.isfinite(hz) and 0 <= hz <= 500):
+                raise ValueError(f"{name}: rate must be in [0, 500] Hz (0 = off)")
         return value
 
 

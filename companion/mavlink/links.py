@@ -76,11 +76,10 @@ def os_reason(exc: BaseException) -> str:
     text = str(exc)
     if isinstance(code, int) and code in (errno.EAGAIN, errno.EWOULDBLOCK) and "lock" in text:
         return "in use by another process (exclusive lock held)"
-    if isinstance(code, int) and code > 0 and not (isinstance(strerror, str) and strerror
-                                                   and "[Errno" not in strerror):
-        return os.strerror(code)  # pyserial nests the OS error in its own text: unwrap it
+    if isinstance(code, int) and code > 0:
+        return os.strerror(code)  # asyncio and pyserial wrap the OS text in their own
     if isinstance(strerror, str) and strerror:
-        return strerror.splitlines()[0]
+        return strerror.splitlines()[0]  # resolver errors (negative codes)
     if isinstance(exc, TimeoutError):
         return "timed out"
     first = text.strip().splitlines()[0] if text.strip() else ""
@@ -551,7 +550,7 @@ class SerialMavlinkLink(_StreamLink):
             # pyserial's SerialException is an OSError already.
             ser = await asyncio.to_thread(_open_serial, self.url.device, self.url.baud)
         except ValueError as exc:  # a baud rate the driver refuses
-            raise OSError(errno.EINVAL, f"bad setting: {exc}") from exc
+            raise OSError(f"bad setting: {exc}") from exc
         loop = asyncio.get_running_loop()
         self.parser.reset()
         self._serial = ser

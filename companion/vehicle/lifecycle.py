@@ -8,7 +8,9 @@ request is retried while streaming. Safety rules of this product:
   ground station or an autopilot failsafe): stop commanding that vehicle, for good.
 * When the companion's own watchdog stops the stream (stale telemetry), the autopilot's
   offboard-loss failsafe acts. The companion re-enters OFFBOARD afterwards only if the resume
-  policy allows it.
+  policy allows it. A gap in its own stream at least as long as the autopilot's loss timeout
+  (COM_OF_LOSS_T), followed by the failsafe's mode, is such an own loss too, even when the
+  stream resumed before the HEARTBEAT showed the mode change; any other exit is a takeover.
 
 Phases::
 
@@ -62,6 +64,12 @@ class OffboardLifecycle:
     resume_after_own_loss: bool = False
     fresh_stream_s: float = 0.5
     """A setpoint sent this recently means the companion was streaming "fresh"."""
+    loss_timeout_s: float = 1.0
+    """The autopilot's offboard-loss timeout (PX4 COM_OF_LOSS_T), read at pre-flight."""
+    loss_modes: tuple[tuple[int, int], ...] | None = None
+    """Modes the autopilot's loss failsafe switches to (None: not known, any)."""
+    heartbeat_lag_s: float = 1.5
+    """How late a HEARTBEAT may show a mode change (1 Hz heartbeats plus transit)."""
 
     phase: Phase = Phase.WAITING
     in_offboard: bool = False
@@ -69,10 +77,13 @@ class OffboardLifecycle:
     last_sent_s: float | None = None
     last_request_s: float | None = None
     requests: int = 0
+    own_gap_end_s: float | None = None
+    """When the companion's stream last resumed after a gap >= the loss timeout."""
 
     # -- inputs -------------------------------------------------------------------------------
 
-    def on_heartbeat(self, now_s: float, in_offboard: bool) -> str | None:
+    def on_heartbeat(self, now_s: float, in_offboard: bool,
+                     mode: tuple[int, int] | None = None) -> str | None:
         """The autopilot's HEARTBEAT: its mode decides offboard, takeover and own loss."""
         was = self.in_offboard
         self.in_offboard = in_offboard
@@ -85,7 +96,8 @@ class OffboardLifecycle:
             self.phase = Phase.OFFBOARD
             return "offboard confirmed"
         if was and not in_offboard:
-            if self.phase == Phase.OFFBOARD and self._streaming_fresh(now_s):
+            if (self.phase == Phase.OFFBOARD and self._streaming_fresh(now_s)
+                    and not self._own_gap_explains(now_s, mode)):
                 self.phase = Phase.TAKEN_OVER
                 return "left OFFBOARD while streaming: takeover, no longer commanding"
             if self.phase in (Phase.OFFBOARD, Phase.PAUSED):
@@ -145,8 +157,15 @@ class OffboardLifecycle:
             request = True
             self.last_request_s = now_s
             self.requests += 1
+        if self.last_sent_s is not None and now_s - self.last_sent_s >= self.loss_timeout_s:
+            self.own_gap_end_s = now_s
         self.last_sent_s = now_s
         return Decision(True, request, event)
+
+    def _own_gap_explains(self, now_s: float, mode: tuple[int, int] | None) -> bool:
+        if self.own_gap_end_s is None or now_s - self.own_gap_end_s > self.heartbeat_lag_s:
+            return False
+        return self.loss_modes is None or mode is None or mode in self.loss_modes
 
     def _streaming_fresh(self, now_s: float) -> bool:
         return self.last_sent_s is not None and now_s - self.last_sent_s <= self.fresh_stream_s

@@ -36,6 +36,17 @@ MAV_TYPE_ONBOARD_CONTROLLER = 18
 
 log = logging.getLogger("companion.vehicle")
 
+# COM_OBL_RC_ACT -> the PX4 modes its offboard-loss failsafe switches to (main, sub).
+_AUTO = int(Px4MainMode.AUTO)
+PX4_LOSS_MODES: dict[int, tuple[tuple[int, int], ...]] = {
+    0: ((int(Px4MainMode.POSCTL), 0), (_AUTO, int(Px4AutoSubMode.LOITER))),
+    1: ((int(Px4MainMode.ALTCTL), 0), (_AUTO, int(Px4AutoSubMode.LOITER))),
+    2: ((int(Px4MainMode.STABILIZED), 0), (_AUTO, int(Px4AutoSubMode.LOITER))),
+    3: ((_AUTO, int(Px4AutoSubMode.RTL)),),
+    4: ((_AUTO, int(Px4AutoSubMode.LAND)),),
+    5: ((_AUTO, int(Px4AutoSubMode.LOITER)),),
+}
+
 
 class VehicleUnreachableError(RuntimeError):
     """No HEARTBEAT from the expected autopilot within the connect timeout."""
@@ -77,8 +88,8 @@ class VehicleSession:
             resume_after_own_loss=self.offboard.resume == "after-own-loss",
             fresh_stream_s=self.watchdogs.telemetry_timeout_s)
         self.codec = MavlinkCodec(self.config.sysid, COMPANION_COMPID)
-        self.commands = CommandClient(self._send, self.codec.encoder, self.config.sysid,
-                                      clock=self.clock)
+        self.commands = CommandClient(self._send, self.codec.encoder,
+                                      target_system=self.config.sysid, clock=self.clock)
 
     @property
     def name(self) -> str:
@@ -90,7 +101,7 @@ class VehicleSession:
         self.link = await open_link(self.config.link_url, self.codec, name=self.name)
         self.link.on_message = self._on_message
         if self.tlog is not None:
-            self.link.on_frame = self.tlog.write_frame
+            self.link.on_frame = self.tlog.on_frame
         self._tasks.append(asyncio.create_task(self._heartbeat_loop(),
                                                name=f"{self.name}-heartbeat"))
 
@@ -131,7 +142,8 @@ class VehicleSession:
                 self._lost = False
                 self._event("heartbeat back")
             event = self.lifecycle.on_heartbeat(self.clock.mission_time_s(),
-                                                self.telemetry.in_offboard)
+                                                self.telemetry.in_offboard,
+                                                self.telemetry.px4_mode)
             if event is not None:
                 self._event(event, mode=self.telemetry.px4_mode, armed=self.telemetry.armed)
                 self.announce(event, MavSeverity.WARNING if "takeover" in event
@@ -191,6 +203,15 @@ class VehicleSession:
             if not res.accepted:
                 self._event("rate request not accepted", message=name, result=results[name])
         return results
+
+    def apply_preflight(self, params: dict[str, float]) -> None:
+        """Teach the lifecycle the autopilot's own offboard-loss timeout and action."""
+        loss = params.get("COM_OF_LOSS_T")
+        if loss is not None and loss > 0:
+            self.lifecycle.loss_timeout_s = loss
+        action = params.get("COM_OBL_RC_ACT")
+        if action is not None:
+            self.lifecycle.loss_modes = PX4_LOSS_MODES.get(int(action))
 
     async def read_params(self, names: list[str], timeout_s: float = 1.0) -> dict[str, float]:
         """PARAM_REQUEST_READ each name (3 tries, mission-time timeout); missing ones absent."""
