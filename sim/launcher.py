@@ -22,7 +22,7 @@ import socket
 import sys
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +38,18 @@ from sim.simulator import initial_headings
 from sim.stub.config import API_BIND_BASE, API_REMOTE_BASE, GCS_BIND_BASE, GCS_REMOTE_PORT
 
 LOOPBACK = "127.0.0.1"
+
+WALL_JITTER_ALLOWANCE_S = 0.3
+"""Wall-clock hiccups an accelerated run must ride through. This 2-core VM stalls every
+process for 30-190 ms a few times a minute even when idle (a sleep of 2 ms measured); at time
+scale K that is K times as long in mission time, so the run's mission-time timeouts are
+widened to cover this much wall time (at K = 1 the defaults already do)."""
+
+
+def widened_s(default_mission_s: float, time_scale: float,
+              allowance_wall_s: float = WALL_JITTER_ALLOWANCE_S) -> float:
+    """A mission-time timeout that still covers ``allowance_wall_s`` of wall-clock jitter."""
+    return max(default_mission_s, allowance_wall_s * time_scale)
 
 
 class LaunchError(ValueError):
@@ -104,6 +116,17 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
                     ("SIM_FW_TURN_RMAX", float(v.limits.turn_rate_max_rad_s)),
                     ("FW_T_CLMB_MAX", float(v.limits.climb_rate_max_m_s)))))
     return plans
+
+
+def widen_for_time_scale(plans: list[StubPlan], time_scale: float) -> list[StubPlan]:
+    """The stubs' offboard-loss timeout (COM_OF_LOSS_T, default 1 s) widened for a run at
+    ``time_scale`` (see WALL_JITTER_ALLOWANCE_S); unchanged at time scale 1."""
+    loss_s = widened_s(1.0, time_scale, 1.2 * WALL_JITTER_ALLOWANCE_S)
+    if loss_s == 1.0:
+        return plans
+    return [replace(p, params=(*p.params, ("COM_OF_LOSS_T", loss_s))) for p in plans]
+
+
 
 
 def check_plans(plans: Sequence[StubPlan]) -> None:
@@ -206,9 +229,12 @@ class FleetRun:
             raise
 
     async def stop(self) -> None:
-        """End every process this run started, by pid, in reverse order of start."""
-        for proc in reversed(self.processes):
+        """End every process this run started, by pid: the later ones (companions) first, then
+        all stubs together so that their ground truth ends at about the same time."""
+        others = [p for p in self.processes if not p.name.startswith("stub-")]
+        for proc in reversed(others):
             await proc.stop()
+        await asyncio.gather(*(p.stop() for p in self.processes if p.name.startswith("stub-")))
 
     def process(self, name_prefix: str) -> ManagedProcess:
         """The process whose name starts with ``name_prefix`` (e.g. "stub-2", "companion")."""
@@ -229,11 +255,14 @@ class FleetRun:
                 raise ProcessFailedError(f"{', '.join(failed)} exited during the run")
             await asyncio.sleep(min(left / self.time_scale, 0.5))
 
-    def merged_trajectory(self) -> Trajectory:
-        """The stubs' ground truth merged, target columns from the scenario's true target."""
+    def merged_trajectory(self, until_s: float | None = None) -> Trajectory:
+        """The stubs' ground truth merged (up to ``until_s`` mission seconds: the stubs end one
+        after another), target columns from the scenario's true target."""
         parts = [Trajectory.read_csv(p.log_dir / "truth.csv") for p in self.plans
                  if (p.log_dir / "truth.csv").exists()]
         merged = Trajectory.concat(parts)
+        if until_s is not None:
+            merged = merged.take(merged.t_s <= until_s + 1e-9)
         target = [self.scenario.target.state_at(float(t)) for t in merged.t_s]
         return Trajectory.from_columns(
             t_s=merged.t_s, vehicle=merged.vehicle, x_m=merged.x_m, y_m=merged.y_m,
@@ -242,7 +271,8 @@ class FleetRun:
             target_x_m=np.array([s.x_m for s in target]),
             target_y_m=np.array([s.y_m for s in target]))
 
-    def write_outputs(self, *, figures: bool = True) -> RunOutputs:
+    def write_outputs(self, *, figures: bool = True, until_s: float | None = None
+                      ) -> RunOutputs:
         resolved = self.scenario.resolved([p.start[3] for p in self.plans])
         resolved["launch"] = {
             "epoch_utc": self.epoch_utc, "time_scale": self.time_scale, "frozen": self.frozen,
@@ -251,7 +281,7 @@ class FleetRun:
                        "api_bind": p.api_bind, "api_remote": p.api_remote,
                        "gcs_bind": p.gcs_bind, "gcs_remote": p.gcs_remote}
                       for p in self.plans]}
-        return write_run_outputs(self.out_dir, self.merged_trajectory(), resolved,
+        return write_run_outputs(self.out_dir, self.merged_trajectory(until_s), resolved,
                                  figures=figures)
 
 
@@ -279,6 +309,11 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
         "obstacles": raw.get("obstacles", []),
         "wind_m_s": list(scn.wind_m_s),
         "offboard": {"resume": "after-own-loss"},
+        # Mission-time watchdogs that still cover the machine's wall-clock jitter at this
+        # time scale (the defaults, 0.5 s and 3 s, at time scale 1).
+        "watchdogs": {"telemetry_timeout_s": widened_s(0.5, time_scale),
+                      "heartbeat_timeout_s": widened_s(3.0, time_scale, 2.0),
+                      "target_timeout_s": widened_s(2.0, time_scale)},
         "end_of_mission": "hold",
     }
 
@@ -298,7 +333,7 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                  scenario_source: dict[str, Any] | None = None) -> int:
     """Start the fleet (and with ``companion`` one companion guiding it), run until
     ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs."""
-    plans = plan_stubs(scn, out_dir, ports, airframe=airframe)
+    plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, airframe=airframe), time_scale)
     run = FleetRun(scn, out_dir, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
                    frozen=frozen)
     if companion:
@@ -342,7 +377,7 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
     if duration_s is not None or interrupted:
-        outputs = run.write_outputs(figures=figures)
+        outputs = run.write_outputs(figures=figures, until_s=duration_s)
         if not quiet:
             print(f"wrote {out_dir}/: trajectory.csv (stubs' ground truth), "
                   "scenario.resolved.json, metrics.json" + (", figures" if figures else ""))

@@ -17,6 +17,7 @@ from sim.launcher import (
     companion_config_mapping,
     companion_process,
     plan_stubs,
+    widen_for_time_scale,
 )
 from sim.scenario import scenario_from_mapping
 from tests.helpers.ports import free_port_bases
@@ -36,7 +37,9 @@ async def fleet_with_companion(
     ``during(run)`` awaited concurrently), end everything by pid. Returns the finished run."""
     scn = scenario_from_mapping(mapping, "test")
     bases = free_port_bases(len(scn.vehicles))
-    plans = plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs))
+    plans = widen_for_time_scale(
+        plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs)),
+        time_scale)
     run = FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
                    stub_extra_by_vehicle=stub_extra_by_vehicle or {})
     if companion:
@@ -62,7 +65,7 @@ async def fleet_with_companion(
     return run
 
 
-def ground_truth_metrics(run: FleetRun) -> tuple[dict[str, Any], list[str]]:
+def ground_truth_metrics(run: FleetRun, until_s: float) -> tuple[dict[str, Any], list[str]]:
     resolved = run.scenario.resolved([p.start[3] for p in run.plans])
-    metrics = compute_metrics(run.merged_trajectory(), resolved)
+    metrics = compute_metrics(run.merged_trajectory(until_s), resolved)
     return metrics, metrics_pass(metrics)

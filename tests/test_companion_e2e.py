@@ -33,7 +33,7 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
 
 
 def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None:
-    metrics, failures = ground_truth_metrics(paper_run)
+    metrics, failures = ground_truth_metrics(paper_run, 500.0)
     assert failures == [], (failures, json.dumps(metrics["fleet"]))
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert 100 <= gaps["min"] <= gaps["max"] <= 140
@@ -108,14 +108,17 @@ def _transitions(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
 @pytest.mark.parametrize("resume", ["after-own-loss", "never"])
 def test_telemetry_watchdog_stops_setpoints_and_the_resume_policy(tmp_path: Path,
                                                                   resume: str) -> None:
+    """At time scale 1, with the default timeouts (0.5 s telemetry, COM_OF_LOSS_T 1 s):
+    accelerated runs widen them for wall-clock jitter, which would blur what is measured."""
     mapping = paper_mapping()
     mapping["vehicles"] = mapping["vehicles"][:2]
 
     def edit(cfg: dict[str, Any]) -> None:
         cfg["offboard"]["resume"] = resume
+        assert cfg["watchdogs"]["telemetry_timeout_s"] == 0.5
 
     run = asyncio.run(fleet_with_companion(
-        mapping, tmp_path, time_scale=10.0, duration_s=60.0, edit_companion=edit,
+        mapping, tmp_path, time_scale=1.0, duration_s=36.0, lead_s=4.0, edit_companion=edit,
         stub_extra_by_vehicle={"uav2": ["--telemetry-outage", "30,2"]}))
     ticks = [r for r in read_jsonl(tmp_path / "companion" / "ticks.jsonl")
              if r["vehicle"] == "uav2"]
@@ -187,7 +190,7 @@ def test_a_lost_vehicle_drops_out_and_the_others_re_space(tmp_path: Path) -> Non
 
     run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
                                            duration_s=600.0, during=kill_uav2))
-    metrics, _ = ground_truth_metrics(run)
+    metrics, _ = ground_truth_metrics(run, 600.0)
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert sorted(metrics["fleet"]["phase_gap_desired_deg"]) == [180.0, 180.0]
     assert 160 <= gaps["min"] <= gaps["max"] <= 200, metrics["fleet"]

@@ -334,7 +334,11 @@ class _StreamLink(MavlinkLink):
     async def _supervise(self) -> None:
         delay_s = RECONNECT_MIN_WALL_S
         while not self._closing:
-            reason = await self._serve()
+            try:
+                reason = await self._serve()
+            except Exception as exc:  # a bug must not leave the link dead without a word
+                log.exception("%s: %s reader failed", self.name, self.url)
+                reason = f"reader failed: {type(exc).__name__}"
             self._disconnect()
             self.stats.disconnects += 1
             if self._closing:
@@ -345,7 +349,7 @@ class _StreamLink(MavlinkLink):
                 await asyncio.sleep(delay_s)  # wall backoff: never a hot loop on a dead peer
                 try:
                     await self._connect_once()
-                except OSError as exc:
+                except Exception as exc:  # OSError mostly; anything else: keep trying too
                     self._disconnect()
                     self.stats.connect_failures += 1
                     log.debug("%s: %s reconnect failed: %s", self.name, self.url, os_reason(exc))
@@ -524,6 +528,13 @@ class FdWriter:
         self._out.clear()
 
 
+def _close_opened_serial(opening: asyncio.Future[Any]) -> None:
+    if opening.cancelled() or opening.exception() is not None:
+        return
+    with contextlib.suppress(Exception):
+        opening.result().close()
+
+
 class SerialMavlinkLink(_StreamLink):
     """serial:///dev/ttyX:BAUD via pyserial; reads with ``loop.add_reader``, never blocking.
 
@@ -545,10 +556,16 @@ class SerialMavlinkLink(_StreamLink):
         return link
 
     async def _connect_once(self) -> None:
+        # The open does termios ioctls (and may wait on a USB adapter): off the loop.
+        # pyserial's SerialException is an OSError already.
+        opening = asyncio.ensure_future(
+            asyncio.to_thread(_open_serial, self.url.device, self.url.baud))
         try:
-            # the open does termios ioctls (and may wait on a USB adapter): off the loop.
-            # pyserial's SerialException is an OSError already.
-            ser = await asyncio.to_thread(_open_serial, self.url.device, self.url.baud)
+            ser = await asyncio.shield(opening)
+        except asyncio.CancelledError:
+            # closed while the thread opens the port: release it (and its lock) when it has
+            opening.add_done_callback(_close_opened_serial)
+            raise
         except ValueError as exc:  # a baud rate the driver refuses
             raise OSError(f"bad setting: {exc}") from exc
         loop = asyncio.get_running_loop()
