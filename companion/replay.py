@@ -40,15 +40,20 @@ class ReplayReport:
     max_yaw_rate_diff_rad_s: float
 
 
-def _ticks(path: Path) -> list[tuple[float, float]]:
-    """(mission t_s, wall_s) of every recorded tick, in order, without repeats."""
+def _ticks(path: Path) -> tuple[list[tuple[float, float]], set[tuple[float, str]]]:
+    """(mission t_s, wall_s) of every recorded tick in order, and the (t_s, vehicle) pairs at
+    which a setpoint was actually sent."""
     seen: dict[float, float] = {}
+    sent: set[tuple[float, str]] = set()
     with path.open(encoding="utf-8") as f:
         for line in f:
             rec = json.loads(line)
             if "wall_s" in rec:
                 seen.setdefault(rec["t_s"], rec["wall_s"])
-    return sorted(seen.items())
+                sp = rec.get("setpoint")
+                if sp and not sp.get("dry_run"):
+                    sent.add((rec["t_s"], rec["vehicle"]))
+    return sorted(seen.items()), sent
 
 
 def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
@@ -77,8 +82,11 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
                     and msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED"):
                 sent[i].append((stamp, msg.vx, msg.vy, msg.vz, msg.yaw_rate))
     sent_cursor = [0] * len(streams)
+    # A tick's setpoint goes out during the tick: within half a period (wall) of its start.
+    window_wall_s = 0.5 / config.rates.guidance_hz / time_scale
     report = ReplayReport(0, 0, 0.0, 0.0)
-    for t_s, wall_s in _ticks(log_dir / TICKS):
+    ticks, sent_at = _ticks(log_dir / TICKS)
+    for t_s, wall_s in ticks:
         for i, stream in enumerate(streams):
             while cursor[i] < len(stream) and stream[cursor[i]][0] <= wall_s:
                 stamp, msg = stream[cursor[i]]
@@ -92,11 +100,13 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
             sp = result.setpoints[i]
             described = None if sp is None else adapters[i].describe(sp)
             # The live setpoint of this tick is the first one sent at or after the tick.
-            while sent_cursor[i] < len(sent[i]) and sent[i][sent_cursor[i]][0] < wall_s - 1e-4:
+            # (tlog stamps are floored to 4 us; a previous tick may end just before this one)
+            while sent_cursor[i] < len(sent[i]) and sent[i][sent_cursor[i]][0] < wall_s - 5e-6:
                 sent_cursor[i] += 1
-            if described is not None and sent_cursor[i] < len(sent[i]):
+            if (described is not None and (t_s, name) in sent_at
+                    and sent_cursor[i] < len(sent[i])):
                 stamp, vx, vy, vz, yaw_rate = sent[i][sent_cursor[i]]
-                if stamp - wall_s < 0.5 / max(time_scale, 1.0):
+                if stamp - wall_s < window_wall_s:
                     dv = math.dist((vx, vy, vz), (described["vx_north_m_s"],
                                                   described["vy_east_m_s"],
                                                   described["vz_down_m_s"]))

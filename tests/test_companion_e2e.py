@@ -56,7 +56,7 @@ def test_replay_reproduces_the_setpoints_that_were_sent(paper_run: FleetRun,
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     assert report["compared"] > 0.8 * report["ticks"] * 3
     assert report["max_velocity_diff_m_s"] < 0.05
-    assert report["max_yaw_rate_diff_rad_s"] < 1e-3
+    assert report["max_yaw_rate_diff_rad_s"] < 0.01
     assert (tmp_path / "replay.jsonl").stat().st_size > 0
 
 

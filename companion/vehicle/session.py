@@ -78,6 +78,7 @@ class VehicleSession:
     _connected: asyncio.Event = field(default_factory=asyncio.Event)
     _mode_task: asyncio.Task[Any] | None = None
     _lost: bool = False
+    _arrival_s: float | None = None
 
     def __post_init__(self) -> None:
         self.telemetry = TelemetryState(self.config.sysid, self.origin)
@@ -101,7 +102,7 @@ class VehicleSession:
         self.link = await open_link(self.config.link_url, self.codec, name=self.name)
         self.link.on_message = self._on_message
         if self.tlog is not None:
-            self.link.on_frame = self.tlog.on_frame
+            self.link.on_frame = self._on_frame
         self._tasks.append(asyncio.create_task(self._heartbeat_loop(),
                                                name=f"{self.name}-heartbeat"))
 
@@ -128,8 +129,19 @@ class VehicleSession:
         self._send(self.codec.encoder.statustext_encode(
             severity, f"{self.name}: {text}"[:50].encode("ascii", "replace")))
 
+    def _on_frame(self, frame: bytes, outgoing: bool) -> None:
+        """tlog hook: a received frame is stamped once, and the same instant becomes the
+        message's arrival time, so that a replay of the tlog sees what the live run saw."""
+        assert self.tlog is not None
+        if outgoing:
+            self.tlog.write(frame, outgoing=True)
+            return
+        self._arrival_s = time.monotonic()
+        self.tlog.write(frame, unix_s=time.time())
+
     def _on_message(self, msg: MAVLinkMessage) -> None:
-        now = time.monotonic()
+        now = self._arrival_s if self._arrival_s is not None else time.monotonic()
+        self._arrival_s = None
         kind = self.telemetry.update(msg, now)
         mtype = msg.get_type()
         if mtype == "COMMAND_ACK":
