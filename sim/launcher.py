@@ -168,10 +168,11 @@ def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: fl
             "--airframe", plan.airframe, "--name", plan.vehicle,
             "--api-bind", f"{LOOPBACK}:{plan.api_bind}",
             "--api-remote", f"{LOOPBACK}:{plan.api_remote}",
-            "--start", f"{x!r},{y!r},{h!r},{psi!r}",
-            "--origin", f"{o.lat_deg!r},{o.lon_deg!r},{o.alt_m!r}",
-            "--epoch", repr(epoch_utc), "--time-scale", repr(time_scale),
-            "--wind", f"{scn.wind_m_s[0]!r},{scn.wind_m_s[1]!r}",
+            # "--opt=value": a value may start with "-" (a negative coordinate)
+            f"--start={x!r},{y!r},{h!r},{psi!r}",
+            f"--origin={o.lat_deg!r},{o.lon_deg!r},{o.alt_m!r}",
+            f"--epoch={epoch_utc!r}", f"--time-scale={time_scale!r}",
+            f"--wind={scn.wind_m_s[0]!r},{scn.wind_m_s[1]!r}",
             "--log", str(plan.log_dir)]
     if plan.gcs_bind is None:
         argv.append("--no-gcs")
@@ -181,7 +182,7 @@ def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: fl
     if frozen:
         argv.append("--frozen-until-offboard")
     for name, value in plan.params:
-        argv += ["--param", f"{name}={value!r}"]
+        argv.append(f"--param={name}={value!r}")
     return argv + list(extra)
 
 
