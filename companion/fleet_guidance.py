@@ -83,6 +83,9 @@ class FleetGuidance:
         """One batched guidance step. ``commandable``: vehicles the companion may guide (not
         taken over, not ended); only fresh, commandable vehicles are live for phase spacing."""
         n = len(telemetry)
+        if n != len(self.altitudes_m) or len(commandable) != n:
+            raise ValueError(f"tick for {n} vehicles, but the fleet has "
+                             f"{len(self.altitudes_m)}")
         pos = np.zeros((n, 2))
         vel = np.zeros((n, 2))
         psi = np.zeros(n)

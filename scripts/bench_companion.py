@@ -139,18 +139,18 @@ def main() -> int:
     print("criterion: p99 < 10 ms" + ("" if b99 < 10 else
           f" is out of reach here (idle floor {b99:.1f} ms); instead >= {limit:.1%} of periods "
           "within 10 ms"))
-    largest = 0
+    largest = n_prev = 0  # the largest size up to which every size passed
     for n in (int(s) for s in args.sizes.split(",")):
         with tempfile.TemporaryDirectory() as tmp:
             r = asyncio.run(run_fleet(n, args.seconds, Path(tmp)))
         ok = r["jitter_p99_ms"] < 10.0 if b99 < 10 else r["within_10ms"] >= limit
-        largest = n if ok else largest
+        if ok and largest == n_prev:
+            largest = n
+        n_prev = n
         print(f"{n:>8} {r['latency_p50_ms']:>11.1f} {r['latency_p99_ms']:>7.1f} "
               f"{r['jitter_p50_ms']:>10.2f} {r['jitter_p95_ms']:>6.2f} {r['jitter_p99_ms']:>7.2f} "
               f"{r['within_10ms']:>7.1%} {r['cpu_total_pct']:>12.1f}% "
               f"{r['cpu_per_vehicle_pct']:>10.2f}%{'' if ok else '   (over the criterion)'}")
-        if not ok:
-            break
     print(f"largest fleet within the criterion: {largest} vehicles")
     return 0
 

@@ -42,6 +42,14 @@ def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None
     ticks = read_jsonl(paper_run.out_dir / "companion" / "ticks.jsonl")
     sent = [r for r in ticks if r["setpoint"] is not None]
     assert len(sent) > 0.9 * len(ticks)
+    # The launcher ended the companion with SIGTERM: end-of-mission Hold, logs flushed, exit 0.
+    assert paper_run.process("companion").proc.returncode == 0  # type: ignore[union-attr]
+    ends = [e for e in _events(paper_run) if e["event"] == "end of mission"]
+    assert {e["vehicle"] for e in ends} == {"uav1", "uav2", "uav3"}
+    assert all(e["action"] == "hold" and e["result"] == "ACCEPTED" for e in ends)
+    for p in paper_run.plans:
+        last = json.loads((p.log_dir / "summary.json").read_text())["mode_transitions"][-1]
+        assert (last["from_mode"], last["to_mode"]) == ("OFFBOARD", "LOITER")
 
 
 def test_replay_reproduces_the_setpoints_that_were_sent(paper_run: FleetRun,

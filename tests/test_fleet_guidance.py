@@ -1,0 +1,62 @@
+"""FleetGuidance: stale vehicles get no setpoint and leave the phase spacing; a stale target
+is frozen where it was predicted to be."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from companion.config.geo import GeoOrigin
+from companion.fleet_guidance import FleetGuidance, TargetEstimate
+from companion.guidance import COMPANION_20HZ, ObstacleSet
+from companion.targets import TargetState
+from companion.vehicle.telemetry import PositionSample, TelemetryState
+
+
+def _vehicle(sysid: int, x: float, y: float, arrival_s: float) -> TelemetryState:
+    tel = TelemetryState(sysid, GeoOrigin())
+    tel.position = PositionSample(x, y, 100.0, 0.0, 20.0, 0.0, arrival_s, arrival_s)
+    tel.heading_rad = math.pi / 2
+    tel.heading_arrival_s = arrival_s
+    return tel
+
+
+def _guidance(n: int) -> FleetGuidance:
+    return FleetGuidance(COMPANION_20HZ, ObstacleSet.empty(), [100.0] * n, 0.5, 2.0)
+
+
+def test_stale_vehicle_gets_nothing_and_the_others_re_space() -> None:
+    target = TargetEstimate(TargetState(0.0, 0.0, 0.0, 0.0), 10.0)
+    fresh = [_vehicle(1, 300, 0, 9.99), _vehicle(2, -300, 0, 9.99), _vehicle(3, 0, 300, 9.99)]
+    res = _guidance(3).tick(10.0, 10.0, 1.0, fresh, target, [True] * 3)
+    assert all(sp is not None for sp in res.setpoints)
+    stale = [_vehicle(1, 300, 0, 9.99), _vehicle(2, -300, 0, 9.99), _vehicle(3, 0, 300, 9.0)]
+    res = _guidance(3).tick(10.0, 10.0, 1.0, stale, target, [True] * 3)
+    assert res.setpoints[2] is None and not res.fresh[2]
+    # Two live vehicles (about) 180 degrees apart: (almost) no phase error any more, where
+    # three would want 120-degree gaps (errors of about 30 degrees).
+    assert abs(res.commands.phase_error_rad[0]) < 0.01
+    with_three = _guidance(3).tick(10.0, 10.0, 1.0, fresh, target, [True] * 3)
+    assert abs(with_three.commands.phase_error_rad[0]) > 0.3
+    # At time scale 10 the same 1 s of wall time is 10 mission seconds: stale as well.
+    res = _guidance(1).tick(10.0, 10.0, 10.0, [_vehicle(1, 300, 0, 9.9)], target, [True])
+    assert res.setpoints[0] is None
+
+
+def test_positions_are_extrapolated_to_the_tick() -> None:
+    target = TargetEstimate(TargetState(0.0, 0.0, 0.0, 0.0), 10.0)
+    res = _guidance(1).tick(10.0, 10.0, 1.0, [_vehicle(1, 300, 0, 9.9)], target, [True])
+    assert res.positions_m[0, 1] == pytest.approx(20.0 * 0.1)  # 0.1 s at 20 m/s north
+
+
+def test_stale_target_is_frozen_where_it_was_predicted() -> None:
+    g = _guidance(1)
+    estimate = TargetEstimate(TargetState(0.0, 0.0, 0.0, 10.0), 0.0)
+    res = g.tick(1.0, 1.0, 1.0, [_vehicle(1, 300, 0, 1.0)], estimate, [True])
+    assert not res.target_stale and res.target.y_m == 10.0
+    res = g.tick(5.0, 5.0, 1.0, [_vehicle(1, 300, 0, 5.0)], estimate, [True])
+    assert res.target_stale
+    assert (res.target.y_m, res.target.vy_m_s) == (20.0, 0.0)  # at its timeout (2 s), at rest
+    res = g.tick(9.0, 9.0, 1.0, [_vehicle(1, 300, 0, 9.0)], estimate, [True])
+    assert res.target.y_m == 20.0  # loiters about that point, not a drifting prediction
