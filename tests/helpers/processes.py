@@ -1,6 +1,6 @@
 """Child processes for tests: started with a readiness line, always ended by pid.
 
-Never by name (no pkill/killall): each helper ends exactly the process it started (and waits
+Never by name, only by pid: each helper ends exactly the process it started (and waits
 for it), first with SIGINT so the child can shut down cleanly, then SIGTERM, then SIGKILL.
 """
 
