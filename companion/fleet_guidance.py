@@ -79,7 +79,8 @@ class FleetGuidance:
 
     def tick(self, t_s: float, now_s: float, time_scale: float,
              telemetry: list[TelemetryState], target: TargetEstimate,
-             commandable: list[bool]) -> TickResult:
+             commandable: list[bool], wind_m_s: tuple[float, float] | None = None
+             ) -> TickResult:
         """One batched guidance step. ``commandable``: vehicles the companion may guide (not
         taken over, not ended); only fresh, commandable vehicles are live for phase spacing."""
         n = len(telemetry)
@@ -126,7 +127,7 @@ class FleetGuidance:
             t_s=t_s, position_m=pos, ground_velocity_m_s=vel, heading_rad=psi, altitude_m=h,
             altitude_target_m=np.array(self.altitudes_m, dtype=float), dt_s=dt, live=live,
             target_position_m=(tgt.x_m, tgt.y_m), target_velocity_m_s=(tgt.vx_m_s, tgt.vy_m_s),
-            wind_m_s=self.wind_m_s)
+            wind_m_s=self.wind_m_s if wind_m_s is None else wind_m_s)
         cmds, self.state = guidance_step(self.params, self.obstacles, self.state, inputs)
         setpoints: list[Setpoint | None] = []
         for i in range(n):

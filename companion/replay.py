@@ -26,6 +26,7 @@ from companion.logs import JsonlLog
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.tlog import read_tlog
 from companion.vehicle.telemetry import TelemetryState
+from companion.wind import WindSource
 
 log = logging.getLogger("companion.replay")
 
@@ -71,7 +72,8 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
         config.guidance.to_params(),
         ObstacleSet.compile([o.to_obstacle(config.origin) for o in config.obstacles]),
         [v.altitude_m for v in config.vehicles], config.watchdogs.telemetry_timeout_s,
-        config.watchdogs.target_timeout_s, tuple(config.wind_m_s))  # type: ignore[arg-type]
+        config.watchdogs.target_timeout_s)
+    wind = WindSource(config.wind_m_s)
     target = config.target.to_motion(config.origin)
     cursor = [0] * len(streams)
     # The setpoints that were sent, per vehicle: (wall time, vx, vy, vz, yaw_rate).
@@ -94,7 +96,8 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
                     telemetry[i].update(msg, stamp)
                 cursor[i] += 1
         result = guidance.tick(t_s, wall_s, time_scale, telemetry,
-                               TargetEstimate(target.state_at(t_s), t_s), [True] * len(names))
+                               TargetEstimate(target.state_at(t_s), t_s), [True] * len(names),
+                               wind.update(telemetry))
         report.ticks += 1
         for i, name in enumerate(names):
             sp = result.setpoints[i]

@@ -28,6 +28,7 @@ from companion.mavlink.links import LinkError
 from companion.mavlink.tlog import TlogWriter, write_sidecar
 from companion.vehicle.lifecycle import Phase
 from companion.vehicle.session import VehicleSession, VehicleUnreachableError
+from companion.wind import WindSource
 
 log = logging.getLogger("companion")
 
@@ -86,8 +87,8 @@ class FleetService:
                 on_event=self._on_event))
         self.guidance = FleetGuidance(
             self.params, self.obstacles, [v.altitude_m for v in config.vehicles],
-            config.watchdogs.telemetry_timeout_s, config.watchdogs.target_timeout_s,
-            tuple(config.wind_m_s))  # type: ignore[arg-type]
+            config.watchdogs.telemetry_timeout_s, config.watchdogs.target_timeout_s)
+        self.wind = WindSource(config.wind_m_s)
 
     # -- logging -----------------------------------------------------------------------------
 
@@ -213,8 +214,10 @@ class FleetService:
         target = TargetEstimate(self.target.state_at(t_s), t_s)
         commandable = [s.lifecycle.phase not in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD)
                        for s in self.sessions]
-        result = self.guidance.tick(t_s, now, self.clock.time_scale,
-                                    [s.telemetry for s in self.sessions], target, commandable)
+        telemetry = [s.telemetry for s in self.sessions]
+        wind = self.wind.update(telemetry)
+        result = self.guidance.tick(t_s, now, self.clock.time_scale, telemetry, target,
+                                    commandable, wind)
         for i, s in enumerate(self.sessions):
             setpoint = result.setpoints[i]
             decision = s.lifecycle.decide(t_s, setpoint is not None)
@@ -236,7 +239,8 @@ class FleetService:
                     "lifecycle": s.lifecycle.phase.value, "mode": list(s.telemetry.px4_mode),
                     "armed": s.telemetry.armed,
                     "watchdog": {"telemetry_stale": not result.fresh[i],
-                                 "target_stale": result.target_stale}})
+                                 "target_stale": result.target_stale},
+                    "wind": self.wind.record()})
                 self.jsonl.write(record)
 
 

@@ -308,7 +308,7 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
                                      "velocity_m_s": [scn.target.start_state.vx_m_s,
                                                       scn.target.start_state.vy_m_s]}),
         "obstacles": raw.get("obstacles", []),
-        "wind_m_s": list(scn.wind_m_s),
+        "wind_m_s": list(scn.wind_m_s),  # known; drop the key to have it estimated
         "offboard": {"resume": "after-own-loss"},
         # Mission-time watchdogs that still cover the machine's wall-clock jitter at this
         # time scale (the defaults, 0.5 s and 3 s, at time scale 1).

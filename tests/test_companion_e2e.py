@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import subprocess
 import sys
 import time
@@ -202,3 +203,26 @@ def test_a_lost_vehicle_drops_out_and_the_others_re_space(tmp_path: Path) -> Non
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert sorted(metrics["fleet"]["phase_gap_desired_deg"]) == [180.0, 180.0]
     assert 160 <= gaps["min"] <= gaps["max"] <= 200, metrics["fleet"]
+
+
+def test_wind_unknown_to_the_companion_is_estimated_from_telemetry(tmp_path: Path) -> None:
+    """A 5 m/s wind towards -x that the companion is not told about: its estimate (from
+    ground velocity, VFR_HUD airspeed and heading) is within 1 m/s of the truth after 60 s,
+    and the vehicles still settle on the circle."""
+    mapping = paper_mapping()
+    mapping["obstacles"] = []
+    mapping["wind_m_s"] = [-5.0, 0.0]
+    mapping["vehicles"] = mapping["vehicles"][1:]
+
+    def edit(cfg: dict[str, Any]) -> None:
+        del cfg["wind_m_s"]
+
+    run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
+                                           duration_s=150.0, edit_companion=edit))
+    ticks = read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+    late = [r["wind"] for r in ticks if r["t_s"] >= 60.0]
+    assert late and all(w["source"] == "estimate" for w in late)
+    assert all(math.dist((w["x_m_s"], w["y_m_s"]), (-5.0, 0.0)) < 1.0 for w in late)
+    metrics, _ = ground_truth_metrics(run, 150.0)
+    for name, m in metrics["vehicles"].items():
+        assert m["settle_time_s"] is not None and m["settle_time_s"] < 120, name

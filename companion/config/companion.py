@@ -191,7 +191,9 @@ class CompanionConfig(BaseModel):
         preset="companion-20hz"))
     target: TargetConfig
     obstacles: list[ObstacleConfig] = Field(default_factory=list)
-    wind_m_s: tuple[float, float] = (0.0, 0.0)
+    wind_m_s: tuple[float, float] | None = Field(
+        None, description="known wind (ENU m/s); absent: estimated from the fixed-wing "
+                          "vehicles' telemetry (0 until the estimate converges)")
     rates: RatesConfig = Field(default_factory=RatesConfig)
     watchdogs: WatchdogConfig = Field(default_factory=WatchdogConfig)
     offboard: OffboardConfig = Field(default_factory=OffboardConfig)
