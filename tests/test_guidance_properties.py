@@ -76,6 +76,7 @@ def scene(draw: st.DrawFn) -> tuple[GuidanceParams, list[Obstacle], GuidanceInpu
         orbit_sense=draw(st.sampled_from([1, -1])),
         separation=SeparationParams(enabled=draw(st.booleans())),
         phase_spacing_rad=draw(st.sampled_from([None, math.pi / 2])),
+        formulation=draw(st.sampled_from(["A", "B"])),
     )
     t_s = draw(st.floats(0, 600))
     inputs = GuidanceInputs(

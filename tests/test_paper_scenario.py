@@ -123,3 +123,31 @@ def test_companion_rate_guidance_meets_the_criteria() -> None:
     scn, _, metrics, failures = run(mapping)
     assert scn.guidance.heading_gain_1_s == 1.0
     _assert_criteria(metrics, failures, 120.0)
+
+
+def test_constant_airspeed_formulation_with_a_slow_target_keeps_phase() -> None:
+    """Formulation B (constant airspeed, phase by orbit radius; for command paths without an
+    airspeed channel): with the target at 3 m/s the fleet meets the 120 +- 20 criterion."""
+    mapping = paper_mapping()
+    mapping["obstacles"] = []
+    mapping["target"]["velocity_m_s"] = [0, 3]
+    mapping["guidance"]["formulation"] = "B"
+    _, result, metrics, failures = run(mapping)
+    _assert_criteria(metrics, failures, 120.0)
+    assert np.ptp(result.trajectory.airspeed_m_s) < 1e-9  # constant airspeed throughout
+
+
+def test_constant_airspeed_formulation_with_the_papers_target_speed() -> None:
+    """Formulation B with the paper's 10 m/s target: the standoff holds (radius authority
+    limited to 10 m) but phase cannot be kept within +- 20 degrees: the relative speed swings
+    10-30 m/s around the orbit (guidance-math 1.4 B). Documents why formulation A is the
+    default."""
+    mapping = paper_mapping()
+    mapping["obstacles"] = []
+    mapping["guidance"].update(formulation="B", radius_phase_max_m=10)
+    _, _, metrics, _ = run(mapping)
+    for name, m in metrics["vehicles"].items():
+        assert m["settle_time_s"] is not None and m["settle_time_s"] <= 300, name
+        assert m["final_range_error_m"] < 15.0, name
+    gaps = metrics["fleet"]["phase_gap_deg"]
+    assert gaps["min"] < 100 or gaps["max"] > 140  # the spread B reaches (56-244 deg)

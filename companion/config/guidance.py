@@ -50,6 +50,8 @@ class GuidanceConfig(BaseModel):
     phase_gain_1_s: float | None = Field(None, ge=0)
     phase_spacing_deg: Literal["auto"] | float | None = None
     phase_law: Literal["auto", "ring", "chain"] | None = None
+    formulation: Literal["A", "B"] | None = None
+    radius_phase_max_m: float | None = Field(None, ge=0)
     source_strength_m_s: float | None = Field(None, ge=0)
     source_mode: Literal["paper", "safe"] | None = None
     safe_source_gain: float | None = Field(None, ge=0)

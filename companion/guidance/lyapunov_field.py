@@ -26,13 +26,14 @@ FloatArray = NDArray[np.float64]
 _TINY = 1e-300  # keeps 0/0 at the field's centre finite without a branch
 
 
-def unit_field(rel_m: ComplexArray, standoff_radius_m: float, orbit_sense: int) -> ComplexArray:
+def unit_field(rel_m: ComplexArray, standoff_radius_m: float | FloatArray,
+               orbit_sense: int) -> ComplexArray:
     """Unit field direction f/v0 at target-relative positions ``rel_m`` (eq. 1.1).
 
     Undefined at r = 0; there it returns 0 (callers hold their previous heading).
     """
     r = np.abs(rel_m)
-    q = r - 1j * (orbit_sense * standoff_radius_m)
+    q: ComplexArray = r - 1j * (orbit_sense * np.asarray(standoff_radius_m, dtype=np.float64))
     # -(z/r) q^2 / |q|^2 = -z q / (r conj(q)); the tiny term makes it 0 (not NaN) at z = 0.
     out: ComplexArray = (rel_m * q) / ((r + _TINY) * -np.conj(q))
     return out
@@ -56,7 +57,8 @@ def turn_rate_along_field_rad_s(range_m: FloatArray | float, standoff_radius_m: 
 
 
 def field_direction_rate_rad_s(rel_m: ComplexArray, rel_velocity_m_s: ComplexArray,
-                               standoff_radius_m: float, orbit_sense: int) -> FloatArray:
+                               standoff_radius_m: float | FloatArray,
+                               orbit_sense: int) -> FloatArray:
     """Rate of change of psi_f for an arbitrary relative velocity (eq. 1.5, chain rule on 1.2).
 
     theta_dot = Im(conj(z_r) z_r_dot) / r^2,  r_dot = Re(conj(z_r) z_r_dot) / r.

@@ -18,6 +18,7 @@ from typing import Literal
 
 SourceMode = Literal["paper", "safe"]
 PhaseLaw = Literal["auto", "ring", "chain"]
+Formulation = Literal["A", "B"]
 
 
 @dataclass(frozen=True)
@@ -79,6 +80,15 @@ class GuidanceParams:
     """"ring" gap-balancing (even spacing, any n), "chain" leader-follower in vehicle order
     (e_1 = 0, e_i = wrap(theta_{i-1} - theta_i - spacing)), or "auto": ring when the spacing
     is 2 pi / n, chain otherwise (for example two vehicles at 90 degrees)."""
+    formulation: Formulation = "A"
+    """How the moving target and the wind enter (guidance-math 1.4). "A": velocity addition,
+    g = v_t + v_i f_hat, with the airspeed |g - W| varying around the orbit (10-30 m/s here) and
+    phase kept by the speed demand v_i. "B": constant airspeed (the aircraft's cruise speed
+    ``field_speed_m_s``; for command paths without an airspeed channel): the air velocity is
+    steered so that the relative velocity points along f_hat (eq. 1.8), and phase is kept by
+    each vehicle's orbit radius instead (as Paparazzi's distributed circular formation does)."""
+    radius_phase_max_m: float = 45.0
+    """Formulation B: the largest change of a vehicle's orbit radius for phase keeping (m)."""
     source_strength_m_s: float = 20.4
     """[Q_source] Source speed at an obstacle's inflated boundary (m/s): a circle of inflated
     radius a induces Q a / d at distance d from its centre. Paper: 20.4 (= 1.02 Q_sink)."""
@@ -129,6 +139,10 @@ class GuidanceParams:
                 problems.append(f"{name} must be >= 0")
         if not 0 <= self.window_on_m < self.window_off_m:
             problems.append("need 0 <= window_on_m < window_off_m")
+        if self.formulation not in ("A", "B"):
+            problems.append("formulation must be A or B")
+        if not 0 <= self.radius_phase_max_m < self.standoff_radius_m:
+            problems.append("need 0 <= radius_phase_max_m < standoff_radius_m")
         if self.phase_spacing_rad is not None and not 0 < self.phase_spacing_rad <= 2 * math.pi:
             problems.append("phase_spacing_rad must be in (0, 2 pi] or None (auto)")
         sep = self.separation

@@ -178,20 +178,39 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
     wind = complex(shared[4], shared[5])
     t_s = float(shared[6])
 
-    # 1-2. Relative state and unit field.
+    # 1. Relative state.
     z_r = p - p_t
     r = np.abs(z_r)
     theta = _angle(z_r)
     guard = r < params.target_guard_radius_m
-    f_hat = lgvf.unit_field(z_r, rd, lam)
 
-    # 3. Phase keeping among the valid vehicles.
+    # 3. Phase keeping among the valid vehicles (before the field: in formulation B it sets
+    # each vehicle's orbit radius).
     e = phase_errors(theta, valid, lam, params.phase_spacing_rad, params.phase_law)
-    v_i = _clip(params.field_speed_m_s + params.phase_gain_1_s * rd * e, v_min, v_max)
+    v0 = params.field_speed_m_s
+    if params.formulation == "A":
+        v_i = _clip(v0 + params.phase_gain_1_s * rd * e, v_min, v_max)
+        radius: float | FloatArray = rd
+    else:
+        # Angular rate v0 / r_i = v0 / r_d + K_v e  ->  r_i = r_d v0 / (v0 + K_v r_d e).
+        v_i = np.full(n, v0)
+        dr = params.radius_phase_max_m
+        radius = _clip(rd * v0 / np.maximum(v0 + params.phase_gain_1_s * rd * e, 1e-6),
+                       rd - dr, rd + dr)
 
-    # 4. Obstacle-free demand (formulation A).
-    a0 = v_t + v_i * f_hat - wind
-    u1 = _clip(np.abs(a0), v_min, v_max)
+    # 2. Unit field about each vehicle's orbit radius.
+    f_hat = lgvf.unit_field(z_r, radius, lam)
+
+    # 4. Obstacle-free demand.
+    if params.formulation == "A":  # velocity addition: g0 = v_t + v_i f_hat
+        a0 = v_t + v_i * f_hat - wind
+        u1 = _clip(np.abs(a0), v_min, v_max)
+    else:  # constant airspeed: a = c + alpha f_hat, |a| = u1, c = v_t - W (eq. 1.8)
+        c = v_t - wind
+        u1 = np.full(n, min(max(v0, v_min), v_max))
+        fc = (f_hat * np.conj(c)).real
+        alpha = -fc + np.sqrt(np.maximum(fc * fc - abs(c) ** 2 + u1 * u1, 0.0))
+        a0 = c + np.maximum(alpha, 0.0) * f_hat
 
     # 5. Obstacle sources.
     a = a0
@@ -243,16 +262,19 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
     # 7. Feed-forward.
     if params.feedforward:
         any_active = bool(active_count.any())
-        if any_active:
+        # Eq. 1.7 holds for velocity addition without obstacles; otherwise (obstacles near,
+        # or formulation B) a wrap-aware finite difference of the desired heading.
+        use_fd = any_active or params.formulation == "B"
+        if use_fd:
             safe_dt = np.where(dt > 0, dt, 1.0)
             finite_diff = np.where(state.has_heading_demand & (dt > 0),
                                    _wrap(psi_d - prev_psi_d) / safe_dt, 0.0)
-        if not any_active or not active_count.all():
-            field_rate = lgvf.field_direction_rate_rad_s(z_r, v_ground - v_t, rd, lam)
+        if params.formulation == "B" or (any_active and active_count.all()):
+            ff = finite_diff
+        else:
+            field_rate = lgvf.field_direction_rate_rad_s(z_r, v_ground - v_t, radius, lam)
             analytic = lgvf.demand_heading_rate_rad_s(v_i, field_rate, a0, f_hat)
             ff = np.where(active_count > 0, finite_diff, analytic) if any_active else analytic
-        else:
-            ff = finite_diff
         ff = np.where(emergency | stagnation | guard, 0.0, _clip(ff, -w_max, w_max))
     else:
         ff = np.zeros(n)
