@@ -41,11 +41,17 @@ class ReplayReport:
     max_yaw_rate_diff_rad_s: float
 
 
-def _ticks(path: Path) -> tuple[list[tuple[float, float]], set[tuple[float, str]]]:
-    """(mission t_s, wall_s) of every recorded tick in order, and the (t_s, vehicle) pairs at
-    which a setpoint was actually sent."""
+NOT_COMMANDABLE = ("taken-over", "ended", "held")
+
+
+def _ticks(path: Path) -> tuple[list[tuple[float, float]], set[tuple[float, str]],
+                                set[tuple[float, str]]]:
+    """(mission t_s, wall_s) of every recorded tick in order, the (t_s, vehicle) pairs at
+    which a setpoint was actually sent, and those at which the vehicle was not commandable
+    (its lifecycle had ended guidance for it: it left the live phase spacing)."""
     seen: dict[float, float] = {}
     sent: set[tuple[float, str]] = set()
+    idle: set[tuple[float, str]] = set()
     with path.open(encoding="utf-8") as f:
         for line in f:
             rec = json.loads(line)
@@ -54,7 +60,9 @@ def _ticks(path: Path) -> tuple[list[tuple[float, float]], set[tuple[float, str]
                 sp = rec.get("setpoint")
                 if sp and not sp.get("dry_run"):
                     sent.add((rec["t_s"], rec["vehicle"]))
-    return sorted(seen.items()), sent
+                if rec.get("lifecycle") in NOT_COMMANDABLE:
+                    idle.add((rec["t_s"], rec["vehicle"]))
+    return sorted(seen.items()), sent, idle
 
 
 def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
@@ -87,7 +95,7 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
     # A tick's setpoint goes out during the tick: within half a period (wall) of its start.
     window_wall_s = 0.5 / config.rates.guidance_hz / time_scale
     report = ReplayReport(0, 0, 0.0, 0.0)
-    ticks, sent_at = _ticks(log_dir / TICKS)
+    ticks, sent_at, idle_at = _ticks(log_dir / TICKS)
     for t_s, wall_s in ticks:
         for i, stream in enumerate(streams):
             while cursor[i] < len(stream) and stream[cursor[i]][0] <= wall_s:
@@ -96,7 +104,8 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
                     telemetry[i].update(msg, stamp)
                 cursor[i] += 1
         result = guidance.tick(t_s, wall_s, time_scale, telemetry,
-                               TargetEstimate(target.state_at(t_s), t_s), [True] * len(names),
+                               TargetEstimate(target.state_at(t_s), t_s),
+                               [(t_s, name) not in idle_at for name in names],
                                wind.update(telemetry))
         report.ticks += 1
         for i, name in enumerate(names):

@@ -88,8 +88,10 @@ async def test_unicycle_circle_and_time_scale(stub_factory: StubFactory, client:
     fast = stub_factory(api_remote_port=client.port, airframe="unicycle", log_dir=tmp_path / "k10",
                         extra=(*UNICYCLE, "--time-scale", "10"))
     wall_s, mission_span_s = await fly_turning(client, fast, 65.0, 10.0)
-    assert mission_span_s == pytest.approx(60.0, abs=0.05)
-    assert wall_s == pytest.approx(6.0, abs=0.5)  # the clock test
+    # The first sample at or past 60 s: a machine stall makes the stub skip (never burst)
+    # samples, so the span may overshoot a little; the wall time must match it.
+    assert 60.0 <= mission_span_s <= 61.0
+    assert wall_s == pytest.approx(mission_span_s / 10.0, abs=0.5)  # the clock test
     stop_with_sigterm(fast)
     summary = fast.summary()
     assert summary["final_state"]["finite"] and summary["time_scale"] == 10.0

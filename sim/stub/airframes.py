@@ -3,7 +3,11 @@
 - ``unicycle``: the paper's fixed-wing kinematic model (``sim.kinematics.UnicycleFleet`` with
   one vehicle). Velocity demand -> airspeed u1 = |v_ground - wind| (clipped), heading rate from
   the yaw-rate demand (clipped), or steered towards a heading. Loiter = the Lyapunov guidance
-  field about a centre (radius >= v / omega_max), the same field the companion uses.
+  field about a centre (radius >= v / omega_max), the same field the companion uses. Course
+  demand (fixed-wing command paths): steer the wind-corrected heading that makes the ground
+  track the commanded course, at the commanded airspeed; carrot demand: a course towards the
+  point, then the loiter once within the loiter radius. Turn rate saturates at omega_max.
+  Also flown for ``--airframe fixed-wing``.
 - ``multicopter``: first-order lag (time constant ``tau_s``) to a ground-velocity demand and a
   yaw-rate limit; position/loiter demands become velocity by a P gain; hovers in place.
 
@@ -31,12 +35,19 @@ ALTITUDE_GAIN_1_S = 0.5
 """Altitude error -> climb-rate demand."""
 LOITER_MARGIN = 1.2
 """Loiter radius over the tightest circle the turn-rate limit allows."""
+FIXED_WING_KINDS = ("unicycle", "fixed-wing")
+"""Airframes flown by the unicycle model. ``unicycle`` is the paper's model with PX4 velocity
+setpoints (the stub's historical behaviour); ``fixed-wing`` is the same model with the real
+autopilot's fixed-wing command paths (PX4: position-only offboard, Guided Course; ArduPilot:
+Plane GUIDED)."""
 
 
 class DemandKind(Enum):
     IDLE = "idle"           # on the ground, motors idle
     VELOCITY = "velocity"   # ground velocity (+ optional heading or turn rate)
     POSITION = "position"   # go to and hold / loiter about a point
+    COURSE = "course"       # fixed-wing: hold a course over ground (or heading), airspeed, alt
+    CARROT = "carrot"       # fixed-wing: fly towards a point, loiter about it once there
     FROZEN = "frozen"       # hold the state exactly (frozen start, disarmed in the air)
 
 
@@ -53,7 +64,10 @@ class Demand:
     h_m: float = 0.0
     heading_rad: float | None = None     # ENU heading to steer to
     turn_rate_rad_s: float | None = None  # ENU heading rate (wins over heading_rad)
-    speed_m_s: float | None = None       # cruise speed for POSITION (None: airframe default)
+    speed_m_s: float | None = None       # cruise speed for POSITION / COURSE / CARROT
+    course_rad: float | None = None      # COURSE: ENU course over ground (or heading)
+    course_is_heading: bool = False      # COURSE: course_rad is the air-relative heading
+    turn_rate_max_rad_s: float | None = None  # extra turn-rate limit (e.g. a lateral-accel cap)
 
 
 @dataclass(frozen=True)
@@ -88,6 +102,16 @@ class Airframe(Protocol):
 
 def _finite_or(value: float, fallback: float) -> float:
     return value if math.isfinite(value) else fallback
+
+
+def crab_heading_rad(course_rad: float, airspeed_m_s: float,
+                     wind_m_s: tuple[float, float]) -> float:
+    """Air-relative heading whose ground track is ``course_rad`` (ENU) in the wind: the
+    crosswind component is cancelled, ``V sin(psi - course) = -W . n`` (n: left normal).
+    A crosswind stronger than the airspeed is cancelled as far as it goes."""
+    cross = -wind_m_s[0] * math.sin(course_rad) + wind_m_s[1] * math.cos(course_rad)
+    ratio = min(max(-cross / max(airspeed_m_s, 1e-3), -1.0), 1.0)
+    return course_rad + math.asin(ratio)
 
 
 @dataclass
@@ -174,7 +198,27 @@ class UnicycleAirframe:
             else:
                 turn = 0.0
             climb = (self._climb_to(demand.h_m) if demand.up_m_s is None else demand.up_m_s)
-        else:  # POSITION, or IDLE while airborne: loiter about the point on the guidance field
+        elif demand.kind is DemandKind.COURSE or (
+                demand.kind is DemandKind.CARROT
+                and math.hypot(demand.x_m - float(f.x_m[0]), demand.y_m - float(f.y_m[0]))
+                > self.loiter_radius_m()):
+            # Course over ground held by steering the wind-corrected (crab) heading; the
+            # carrot is a course towards the point. Turn rate saturates in the kinematics.
+            airspeed = lim.airspeed_trim_m_s if demand.speed_m_s is None else demand.speed_m_s
+            airspeed = min(max(airspeed, lim.airspeed_min_m_s), lim.airspeed_max_m_s)
+            if demand.kind is DemandKind.CARROT:
+                course = math.atan2(demand.y_m - float(f.y_m[0]), demand.x_m - float(f.x_m[0]))
+            else:
+                course = 0.0 if demand.course_rad is None else demand.course_rad
+            heading = (course if demand.course_is_heading
+                       else crab_heading_rad(course, airspeed, (wind_e, wind_n)))
+            turn = self._steer(heading)
+            if demand.turn_rate_max_rad_s is not None:
+                cap = max(demand.turn_rate_max_rad_s, 0.0)
+                turn = min(max(turn, -cap), cap)
+            climb = self._climb_to(demand.h_m) if demand.up_m_s is None else demand.up_m_s
+        else:  # POSITION, CARROT within the loiter radius, or IDLE while airborne: loiter
+            # about the point on the guidance field
             speed = lim.airspeed_trim_m_s if demand.speed_m_s is None else demand.speed_m_s
             radius = self.loiter_radius_m()
             if demand.kind is DemandKind.IDLE:
@@ -260,7 +304,11 @@ class MulticopterAirframe:
         else:
             if demand.kind is DemandKind.VELOCITY:
                 ve_d, vn_d = demand.east_m_s, demand.north_m_s
-            else:
+            elif demand.kind is DemandKind.COURSE:
+                speed_c = lim.cruise_speed_m_s if demand.speed_m_s is None else demand.speed_m_s
+                course_c = 0.0 if demand.course_rad is None else demand.course_rad
+                ve_d, vn_d = speed_c * math.cos(course_c), speed_c * math.sin(course_c)
+            else:  # POSITION, CARROT
                 ve_d = POSITION_GAIN_1_S * (demand.x_m - x)
                 vn_d = POSITION_GAIN_1_S * (demand.y_m - y)
                 cap = lim.cruise_speed_m_s if demand.speed_m_s is None else demand.speed_m_s

@@ -18,6 +18,7 @@ from sim.stub.config import (
     AIRFRAMES,
     API_BIND_BASE,
     API_REMOTE_BASE,
+    ARDUPILOT_AIRFRAMES,
     AUTOPILOTS,
     DEFAULT_ORIGIN,
     GCS_BIND_BASE,
@@ -49,8 +50,13 @@ def _arg(parse: Any, name: str) -> Any:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--instance", type=int, default=0, help="SITL instance i (sysid i+1)")
     p.add_argument("--sysid", type=int, default=None, help="override the system id")
-    p.add_argument("--autopilot", choices=AUTOPILOTS, default="px4")
-    p.add_argument("--airframe", choices=AIRFRAMES, default="multicopter")
+    p.add_argument("--autopilot", choices=AUTOPILOTS, default="px4",
+                   help="personality: px4 (packed modes, offboard) or ardupilot (Copter / "
+                        "Plane: plain mode numbers, GUIDED)")
+    p.add_argument("--airframe", choices=AIRFRAMES, default="multicopter",
+                   help="unicycle (paper model, PX4 velocity setpoints), multicopter, or "
+                        "fixed-wing (the unicycle model with the autopilot's real fixed-wing "
+                        "command paths)")
     p.add_argument("--name", default=None, help="vehicle name in truth.csv (default uav<sysid>)")
     p.add_argument("--api-bind", type=_arg(parse_address, "address"), default=None,
                    help=f"HOST:PORT (default {LOOPBACK}:{API_BIND_BASE}+i; port 0 = any)")
@@ -99,6 +105,9 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
     sysid = i + 1 if args.sysid is None else int(args.sysid)
     if not 1 <= sysid <= 254:
         raise ValueError(f"sysid must be 1..254, got {sysid}")
+    if args.autopilot == "ardupilot" and args.airframe not in ARDUPILOT_AIRFRAMES:
+        raise ValueError(f"--autopilot ardupilot needs --airframe "
+                         f"{' or '.join(ARDUPILOT_AIRFRAMES)}, got {args.airframe!r}")
     if not (args.time_scale > 0 and args.physics_step > 0 and args.truth_rate > 0):
         raise ValueError("--time-scale, --physics-step and --truth-rate must be > 0")
     rates = dict(DEFAULT_RATES_HZ)

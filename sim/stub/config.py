@@ -21,10 +21,12 @@ API_REMOTE_BASE = 14540
 GCS_BIND_BASE = 18570
 GCS_REMOTE_PORT = 14550
 LOOPBACK = "127.0.0.1"
-AIRFRAMES = ("unicycle", "multicopter")
+AIRFRAMES = ("unicycle", "multicopter", "fixed-wing")
 DEFAULT_ORIGIN = GeoOrigin.model_validate({})
 """PX4 SITL's default home (GeoOrigin's defaults)."""
-AUTOPILOTS = ("px4",)
+AUTOPILOTS = ("px4", "ardupilot")
+ARDUPILOT_AIRFRAMES = ("multicopter", "fixed-wing")
+"""Airframes of the ArduPilot personality (Copter, Plane)."""
 
 
 @dataclass(frozen=True)

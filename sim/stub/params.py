@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable
 from dataclasses import dataclass
+from typing import Protocol
 
 from companion.mavlink.enums import MavParamType
 from companion.mavlink.params import decode_param_value, encode_param_value
@@ -98,3 +99,47 @@ class ParamStore:
         except ValueError:
             return "non_finite"
         return self.set_native(name, native)
+
+
+class ParamReader(Protocol):
+    """What the vehicle core reads: values by the stub's internal (PX4) names."""
+
+    @property
+    def version(self) -> int: ...
+
+    def get(self, name: str) -> float: ...
+
+    def get_int(self, name: str) -> int: ...
+
+
+@dataclass(frozen=True)
+class Alias:
+    """An internal name served by another autopilot's parameter: ``native * scale``."""
+
+    native: str
+    scale: float = 1.0
+
+
+class ParamView:
+    """The internal (PX4) names over another autopilot's table: an :class:`Alias` reads the
+    native parameter (with its unit scale), a number is a fixed value (no such parameter on
+    that autopilot), and a name in neither map reads the native table directly."""
+
+    def __init__(self, store: ParamStore, mapping: dict[str, Alias | float]) -> None:
+        self.store = store
+        self.mapping = mapping
+
+    @property
+    def version(self) -> int:
+        return self.store.version
+
+    def get(self, name: str) -> float:
+        target = self.mapping.get(name)
+        if target is None:
+            return self.store.get(name)
+        if isinstance(target, Alias):
+            return self.store.get(target.native) * target.scale
+        return float(target)
+
+    def get_int(self, name: str) -> int:
+        return round(self.get(name))

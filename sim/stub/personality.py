@@ -2,7 +2,8 @@
 boundary (mode encoding, vehicle type, parameter names, command semantics, failsafe mapping),
 in front of one autopilot-neutral vehicle core (``sim.stub.vehicle``).
 
-Only PX4 exists now (``sim.stub.px4``); a later issue adds ArduPilot and PX4 fixed-wing ones.
+Personalities: PX4 (``sim.stub.px4``: multicopter, the paper's unicycle, and a fixed-wing with
+PX4's real fixed-wing command paths) and ArduPilot (``sim.stub.ardupilot``: Copter, Plane).
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ from enum import Enum
 from typing import TYPE_CHECKING, Protocol
 
 from companion.mavlink.enums import MavAutopilot, MavResult, MavType
-from sim.stub.params import ParamSpec, ParamStore
+from sim.stub.params import ParamReader, ParamSpec, ParamStore
+from sim.stub.setpoint import Setpoint
 
 if TYPE_CHECKING:
     from sim.stub.vehicle import VehicleCore
@@ -34,6 +36,10 @@ class NavMode(Enum):
     STABILIZED = "stabilized"
     ACRO = "acro"
     TERMINATION = "termination"
+    GUIDED = "guided"
+    """Commands without a stream: PX4 Guided Course (fixed-wing course / speed / altitude) and
+    ArduPilot GUIDED (Copter: velocity setpoints with GUID_TIMEOUT, positions, takeoff;
+    Plane: GUIDED_CHANGE_HEADING / SPEED / ALTITUDE, else a loiter about the entry point)."""
 
 
 class FailsafeAction(Enum):
@@ -63,6 +69,10 @@ class Personality(Protocol):
 
     name: str
     autopilot: MavAutopilot
+    airframe_kind: str
+    guided_resets_targets: bool
+    """True: entering GUIDED clears the speed and altitude targets (ArduPilot); False: they
+    persist until overridden (PX4's cruise speed / altitude commands)."""
 
     def vehicle_type(self, airframe_kind: str) -> MavType:
         """HEARTBEAT.type for the airframe."""
@@ -88,10 +98,20 @@ class Personality(Protocol):
         """The parameter table (names and defaults in the autopilot's vocabulary)."""
         ...
 
-    def offboard_loss_action(self, params: ParamStore) -> FailsafeAction:
+    def vehicle_params(self, store: ParamStore) -> ParamReader:
+        """The table as the vehicle core reads it (internal PX4 names)."""
         ...
 
-    def datalink_loss_action(self, params: ParamStore) -> FailsafeAction | None:
+    def filter_setpoint(self, setpoint: Setpoint,
+                        vehicle: VehicleCore) -> tuple[Setpoint | None, str | None]:
+        """A parsed SET_POSITION_TARGET_LOCAL_NED as this autopilot uses it, or (None,
+        reason) when it ignores it (then it is no proof of life either)."""
+        ...
+
+    def offboard_loss_action(self, params: ParamReader) -> FailsafeAction:
+        ...
+
+    def datalink_loss_action(self, params: ParamReader) -> FailsafeAction | None:
         """None: data-link loss failsafe disabled."""
         ...
 

@@ -3,13 +3,43 @@
 Behaviour follows docs/mavlink-notes.md sections 1 and 7: DO_SET_MODE takes main/sub mode
 unpacked (param1 must carry CUSTOM_MODE_ENABLED), ARM_DISARM param1 1/0 with 21196 = force,
 NAV_TAKEOFF param7 AMSL altitude, refusals as TEMPORARILY_REJECTED.
+
+Airframes: ``multicopter``; ``unicycle`` (the paper's model: flies velocity + yaw-rate
+setpoints, the stub's historical behaviour); ``fixed-wing`` (PX4's real fixed-wing command
+paths, mavlink-notes 1.7 and peers 0.2):
+
+- OFFBOARD takes position setpoints only (type_mask 3576, and the FW types of 1.7: 292 glide,
+  4096 takeoff, 8192 land, 12288 loiter = circle about the point, 16384 idle). A setpoint
+  without a finite x/y (velocity-only, altitude-only) is ignored: not applied and, by the
+  stub's choice, *no proof of life* (PX4 publishes offboard_control_mode for it, but with the
+  position NaN the fixed-wing mode selection is skipped, so the vehicle behaves as if nothing
+  came; modelled as no signal: OFFBOARD is refused, or lost after COM_OF_LOSS_T). Counted in
+  summary.json ``rejected_by_reason`` as ``setpoint_fw_velocity_ignored`` /
+  ``setpoint_fw_no_position``. Velocity, acceleration and yaw fields of accepted setpoints are
+  dropped; the aircraft flies towards the point at FW_AIRSPD_TRIM (course to the point, wind
+  corrected, turn rate saturated at SIM_FW_TURN_RMAX) and loiters about it once within the
+  loiter radius; loiter (12288) circles it. Takeoff, land, idle and glide are flown as that
+  same position setpoint (a simplification).
+- Guided Course (PX4 PR #27156), encoded here as main AUTO (4), sub 11 (the first EXTERNAL
+  slot; custom_mode 184811520 = 0x0B040000): entered by DO_SET_MODE(1, 4, 11) or implicitly by
+  the first MAV_CMD_GUIDED_CHANGE_HEADING (armed and airborne only). GUIDED_CHANGE_HEADING:
+  param1 HEADING_TYPE 0 (course over ground; other types DENIED), param2 course in degrees
+  from north in [0, 360). MAV_CMD_DO_CHANGE_SPEED: param1 speed type 0 (airspeed; others
+  DENIED), param2 airspeed m/s clipped to FW_AIRSPD_MIN..MAX (-1 no change, -2 back to
+  FW_AIRSPD_TRIM). MAV_CMD_DO_CHANGE_ALTITUDE: param1 altitude m, param2 MAV_FRAME (0/5 AMSL,
+  3/6 above home). Course, speed and altitude are held without a stream; without a course the
+  aircraft loiters about the point where it entered the mode (at the altitude it had). Speed
+  and altitude may be sent before or after entry and persist across mode changes until
+  overridden (they act in Guided Course only); the course is cleared on every mode change.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import TYPE_CHECKING
 
+from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import (
     MavAutopilot,
     MavCmd,
@@ -19,13 +49,30 @@ from companion.mavlink.enums import (
     MavType,
 )
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, Px4Mode
-from sim.stub.params import ParamSpec, ParamStore
+from sim.stub.airframes import FIXED_WING_KINDS
+from sim.stub.params import ParamReader, ParamSpec, ParamStore
 from sim.stub.personality import CommandRequest, FailsafeAction, NavMode
+from sim.stub.setpoint import Setpoint
 
 if TYPE_CHECKING:
     from sim.stub.vehicle import VehicleCore
 
 ARM_FORCE_MAGIC = 21196
+GUIDED_COURSE_SUB_MODE = 11
+"""Guided Course as AUTO sub mode 11 (EXTERNAL1's slot): the stub's choice, see above."""
+GUIDED_COURSE_NAME = "GUIDED_COURSE"
+CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING    # 43002
+CMD_DO_CHANGE_SPEED = mavlink2.MAV_CMD_DO_CHANGE_SPEED                # 178
+CMD_DO_CHANGE_ALTITUDE = mavlink2.MAV_CMD_DO_CHANGE_ALTITUDE          # 186
+HEADING_TYPE_COURSE_OVER_GROUND = mavlink2.HEADING_TYPE_COURSE_OVER_GROUND  # 0
+SPEED_TYPE_AIRSPEED = mavlink2.SPEED_TYPE_AIRSPEED                    # 0
+FRAMES_AMSL = (mavlink2.MAV_FRAME_GLOBAL, mavlink2.MAV_FRAME_GLOBAL_INT)
+FRAMES_ABOVE_HOME = (mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+                     mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
+FW_TYPE_TAKEOFF = 0x1000
+FW_TYPE_LAND = 0x2000
+FW_TYPE_LOITER = 0x3000
+FW_TYPE_IDLE = 0x4000
 
 _A = Px4MainMode.AUTO
 MODES: dict[NavMode, Px4Mode] = {
@@ -42,6 +89,7 @@ MODES: dict[NavMode, Px4Mode] = {
     NavMode.STABILIZED: Px4Mode(Px4MainMode.STABILIZED),
     NavMode.ACRO: Px4Mode(Px4MainMode.ACRO),
     NavMode.TERMINATION: Px4Mode(Px4MainMode.TERMINATION),
+    NavMode.GUIDED: Px4Mode(_A, GUIDED_COURSE_SUB_MODE),
 }
 _BY_WORD = {(m.main, m.sub): mode for mode, m in MODES.items()}
 
@@ -90,20 +138,49 @@ def _finite_int(value: float) -> int | None:
     return round(value) if math.isfinite(value) and abs(value) < 2**31 else None
 
 
+def fixed_wing_setpoint(setpoint: Setpoint) -> tuple[Setpoint | None, str | None]:
+    """PX4 fixed-wing offboard: position only, the type from the type_mask's high bits."""
+    if not setpoint.has_position:
+        return None, ("fw_velocity_ignored" if setpoint.has_velocity else "fw_no_position")
+    mask = setpoint.type_mask
+    if mask & FW_TYPE_LOITER == FW_TYPE_LOITER:
+        kind = "loiter"
+    elif mask & FW_TYPE_IDLE:
+        kind = "idle"
+    elif mask & FW_TYPE_TAKEOFF:
+        kind = "takeoff"
+    elif mask & FW_TYPE_LAND:
+        kind = "land"
+    elif setpoint.h_m is None:
+        kind = "glide"
+    else:
+        kind = "position"
+    return dataclasses.replace(setpoint, east_m_s=None, north_m_s=None, up_m_s=None,
+                               heading_rad=None, turn_rate_rad_s=None, fw_type=kind), None
+
+
 class Px4Personality:
     """PX4 v1.14+ as seen over MAVLink."""
 
     name = "px4"
     autopilot = MavAutopilot.PX4
+    guided_resets_targets = False
+
+    def __init__(self, airframe_kind: str = "multicopter") -> None:
+        self.airframe_kind = airframe_kind
+
+    @property
+    def fixed_wing(self) -> bool:
+        return self.airframe_kind in FIXED_WING_KINDS
 
     def vehicle_type(self, airframe_kind: str) -> MavType:
-        return MavType.FIXED_WING if airframe_kind == "unicycle" else MavType.QUADROTOR
+        return MavType.FIXED_WING if airframe_kind in FIXED_WING_KINDS else MavType.QUADROTOR
 
     def custom_mode(self, mode: NavMode) -> int:
         return MODES[mode].custom_mode
 
     def mode_name(self, mode: NavMode) -> str:
-        return MODES[mode].name
+        return GUIDED_COURSE_NAME if mode is NavMode.GUIDED else MODES[mode].name
 
     def base_mode(self, armed: bool) -> int:
         flags = MavModeFlag.CUSTOM_MODE_ENABLED
@@ -112,7 +189,10 @@ class Px4Personality:
     def mode_from_main_sub(self, main: int, sub: int) -> NavMode | None:
         if main != Px4MainMode.AUTO:
             sub = 0
-        return _BY_WORD.get((main, sub))
+        mode = _BY_WORD.get((main, sub))
+        if mode is NavMode.GUIDED and not self.fixed_wing:
+            return None  # Guided Course is a fixed-wing mode
+        return mode
 
     def mode_from_set_mode(self, base_mode: int, custom_mode: int) -> NavMode | None:
         if not base_mode & MavModeFlag.CUSTOM_MODE_ENABLED:
@@ -122,13 +202,22 @@ class Px4Personality:
 
     def param_specs(self, airframe_kind: str, sysid: int) -> list[ParamSpec]:
         own = [ParamSpec("MAV_SYS_ID", INT, sysid, 1, 254, "system id (applies after restart)")]
-        frame = FIXED_WING_PARAMS if airframe_kind == "unicycle" else MULTICOPTER_PARAMS
+        frame = FIXED_WING_PARAMS if airframe_kind in FIXED_WING_KINDS else MULTICOPTER_PARAMS
         return [*own, *COMMON_PARAMS, *frame]
 
-    def offboard_loss_action(self, params: ParamStore) -> FailsafeAction:
+    def vehicle_params(self, store: ParamStore) -> ParamReader:
+        return store
+
+    def filter_setpoint(self, setpoint: Setpoint,
+                        vehicle: VehicleCore) -> tuple[Setpoint | None, str | None]:
+        if self.airframe_kind == "fixed-wing":
+            return fixed_wing_setpoint(setpoint)
+        return setpoint, None
+
+    def offboard_loss_action(self, params: ParamReader) -> FailsafeAction:
         return _OBL_ACTIONS.get(params.get_int("COM_OBL_RC_ACT"), FailsafeAction.HOLD)
 
-    def datalink_loss_action(self, params: ParamStore) -> FailsafeAction | None:
+    def datalink_loss_action(self, params: ParamReader) -> FailsafeAction | None:
         return _DLL_ACTIONS.get(params.get_int("NAV_DLL_ACT"))
 
     def flight_sw_version(self) -> int:
@@ -164,4 +253,44 @@ class Px4Personality:
             return vehicle.request_mode(NavMode.LAND)
         if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
             return vehicle.request_mode(NavMode.RETURN)
+        if self.fixed_wing and cmd in (CMD_GUIDED_CHANGE_HEADING, CMD_DO_CHANGE_SPEED,
+                                       CMD_DO_CHANGE_ALTITUDE):
+            return self._guided_course_command(request, vehicle)
         return None
+
+    def _guided_course_command(self, request: CommandRequest,
+                               vehicle: VehicleCore) -> MavResult:
+        p = request.params
+        cmd = request.command
+        if cmd == CMD_GUIDED_CHANGE_HEADING:
+            course_deg = p[1]
+            if (_finite_int(p[0]) != HEADING_TYPE_COURSE_OVER_GROUND
+                    or not math.isfinite(course_deg) or not 0.0 <= course_deg < 360.0):
+                return MavResult.DENIED
+            return vehicle.guided_set_course(math.radians(90.0 - course_deg), enter=True)
+        if cmd == CMD_DO_CHANGE_SPEED:
+            speed_type = _finite_int(p[0]) if math.isfinite(p[0]) else SPEED_TYPE_AIRSPEED
+            speed = p[1]
+            if speed_type != SPEED_TYPE_AIRSPEED or not math.isfinite(speed):
+                return MavResult.DENIED
+            if speed == -1.0:
+                return MavResult.ACCEPTED
+            if speed == -2.0:
+                return vehicle.guided_set_airspeed(None)
+            if speed <= 0.0:
+                return MavResult.DENIED
+            lo, hi = vehicle.params.get("FW_AIRSPD_MIN"), vehicle.params.get("FW_AIRSPD_MAX")
+            return vehicle.guided_set_airspeed(min(max(speed, lo), max(hi, lo)))
+        # DO_CHANGE_ALTITUDE
+        frame = _finite_int(p[1]) if math.isfinite(p[1]) else mavlink2.MAV_FRAME_GLOBAL
+        if not math.isfinite(p[0]):
+            return MavResult.DENIED
+        if frame in FRAMES_AMSL:
+            h = p[0] - vehicle.home_alt_amsl_m
+        elif frame in FRAMES_ABOVE_HOME:
+            h = p[0]
+        else:
+            return MavResult.DENIED
+        if not 0.0 < h < 10_000.0:
+            return MavResult.DENIED
+        return vehicle.guided_set_altitude(h)

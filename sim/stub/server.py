@@ -24,15 +24,17 @@ from companion.mavlink.enums import MavCmd, MavResult, MavSeverity, MavType, Msg
 from companion.mavlink.params import param_id_to_bytes, param_id_to_str
 from companion.mavlink.udp import Address, UdpLink
 from sim.stub.airframes import (
+    FIXED_WING_KINDS,
     Airframe,
     MulticopterAirframe,
     MulticopterLimits,
     UnicycleAirframe,
     UnicycleLimits,
 )
+from sim.stub.ardupilot import ArduPilotPersonality
 from sim.stub.config import StubConfig
 from sim.stub.groundtruth import SUMMARY_FILE, TRUTH_FILE, RunSummary, TruthWriter, write_summary
-from sim.stub.params import ParamStore
+from sim.stub.params import ParamReader, ParamStore
 from sim.stub.personality import CommandRequest, NavMode, Personality
 from sim.stub.px4 import Px4Personality
 from sim.stub.setpoint import SetpointRejectedError, parse_local_ned_setpoint
@@ -49,15 +51,17 @@ FTP_ERROR_UNKNOWN_COMMAND = 9
 MAX_INTERVAL_US = 100_000_000
 
 
-def make_personality(name: str) -> Personality:
+def make_personality(name: str, airframe: str = "multicopter") -> Personality:
     if name == "px4":
-        return Px4Personality()
+        return Px4Personality(airframe)
+    if name == "ardupilot":
+        return ArduPilotPersonality(airframe)
     raise ValueError(f"unknown autopilot personality {name!r}")
 
 
-def make_airframe(config: StubConfig, params: ParamStore) -> Airframe:
+def make_airframe(config: StubConfig, params: ParamReader) -> Airframe:
     s = config.start
-    if config.airframe == "unicycle":
+    if config.airframe in FIXED_WING_KINDS:
         # Start at the configured trim airspeed (the vehicle core re-reads the limits from
         # the parameters every step; this only sets the initial state).
         lo, hi = params.get("FW_AIRSPD_MIN"), params.get("FW_AIRSPD_MAX")
@@ -74,15 +78,16 @@ class StubServer:
     def __init__(self, config: StubConfig) -> None:
         self.config = config
         self.clock = MissionClock(config.epoch_utc, config.time_scale)
-        self.personality = make_personality(config.autopilot)
+        self.personality = make_personality(config.autopilot, config.airframe)
         self.params = ParamStore(self.personality.param_specs(config.airframe, config.sysid))
         for name, value in config.param_overrides.items():
             reason = self.params.set_native(name, value)
             if reason is not None:
                 raise ValueError(f"--param {name}={value}: {reason}")
         start_t = self.clock.mission_time_s()
+        core_params = self.personality.vehicle_params(self.params)
         self.vehicle = VehicleCore(
-            airframe=make_airframe(config, self.params), params=self.params,
+            airframe=make_airframe(config, core_params), params=core_params,
             personality=self.personality,
             home_x_m=config.start.x_m, home_y_m=config.start.y_m, wind_m_s=config.wind_m_s,
             step_s=config.physics_step_s, start_t_s=start_t,
@@ -164,7 +169,8 @@ class StubServer:
                     next_t = min(next_t, due)
             if self.vehicle.mode is NavMode.OFFBOARD and self.vehicle.setpoint_t_s is not None:
                 # wake exactly when the offboard signal would time out
-                deadline = self.vehicle.setpoint_t_s + self.params.get("COM_OF_LOSS_T") + 1e-6
+                deadline = (self.vehicle.setpoint_t_s + self.vehicle.params.get("COM_OF_LOSS_T")
+                            + 1e-6)
                 if deadline > t:
                     next_t = min(next_t, deadline + self.config.physics_step_s)
             self._wake.clear()
@@ -194,6 +200,8 @@ class StubServer:
             "offboard_loss_events": [f.__dict__ for f in v.failsafes
                                      if f.kind == "offboard_loss"],
             "failsafe_events": [f.__dict__ for f in v.failsafes],
+            "guided_timeouts": len(v.guided_timeouts),
+            "guided_timeout_t_s": list(v.guided_timeouts),
             "final_state": {"x_m": s.x_m, "y_m": s.y_m, "h_m": s.h_m, "psi_rad": s.psi_rad,
                             "airspeed_m_s": s.airspeed_m_s, "armed": v.armed,
                             "mode": self.personality.mode_name(v.mode),
@@ -364,7 +372,12 @@ class StubServer:
                                                                       "body_position"):
                 v.statustext_warning(exc.text)
             return
-        v.on_setpoint(setpoint)
+        used, reason = self.personality.filter_setpoint(setpoint, v)
+        if used is None:
+            # ignored by this autopilot: not applied and no proof of life
+            self._reject(f"setpoint_{reason}")
+            return
+        v.on_setpoint(used)
 
     # -- parameters --------------------------------------------------------------------------
 

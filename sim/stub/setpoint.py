@@ -58,6 +58,9 @@ class Setpoint:
     up_m_s: float | None
     heading_rad: float | None
     turn_rate_rad_s: float | None
+    fw_type: str | None = None
+    """PX4 fixed-wing setpoint type (``position``, ``glide``, ``takeoff``, ``land``, ``loiter``,
+    ``idle``; from type_mask, mavlink-notes 1.7) when the personality reads it that way."""
 
     @property
     def has_position(self) -> bool:

@@ -24,7 +24,7 @@ from companion.mavlink.enums import (
     SysStatusSensor,
 )
 from companion.mavlink.enums import PositionTargetMask as Mask
-from sim.stub.airframes import AirframeState
+from sim.stub.airframes import FIXED_WING_KINDS, AirframeState
 from sim.stub.personality import NavMode
 from sim.stub.vehicle import VehicleCore
 
@@ -150,7 +150,7 @@ class TelemetryBuilder:
         s = self.vehicle.state()
         yaw = float(heading_enu_to_yaw_ned(s.psi_rad))
         yaw_rate = float(turn_rate_enu_to_yaw_rate_ned(s.turn_rate_rad_s))
-        if self.airframe_kind == "unicycle" and not s.on_ground:
+        if self.airframe_kind in FIXED_WING_KINDS and not s.on_ground:
             roll = math.atan(s.airspeed_m_s * yaw_rate / GRAVITY_M_S2)  # coordinated turn
             pitch = math.atan2(s.up_m_s, max(s.airspeed_m_s, 1.0))
         else:

@@ -5,7 +5,13 @@ No I/O and no clock: the server calls :meth:`VehicleCore.advance_to` with the mi
 before it reads or changes anything, so physics always runs on the fixed grid
 ``t = k * step_s`` whatever the wall-clock jitter (the same trajectory at any time scale).
 Parameters are read by their PX4 names (the stub's internal vocabulary; another personality
-maps its own names onto them).
+maps its own names onto them through ``Personality.vehicle_params``).
+
+GUIDED (``NavMode.GUIDED``) holds commands that need no stream: for a fixed-wing a course over
+ground (or heading), an airspeed and an altitude, loitering about the entry point until a
+course arrives; for a multicopter (ArduCopter) the latest velocity setpoint until GUID_TIMEOUT
+without an update (then it stops, stays in GUIDED, and the timeout is counted), position
+setpoints (no timeout) and a takeoff to an altitude without leaving the mode.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from sim.stub.airframes import (
     MulticopterAirframe,
     UnicycleAirframe,
 )
-from sim.stub.params import ParamStore
+from sim.stub.params import ParamReader
 from sim.stub.personality import FailsafeAction, NavMode, Personality
 from sim.stub.setpoint import Setpoint
 
@@ -58,7 +64,7 @@ SampleListener = Callable[[float, AirframeState], None]
 class VehicleCore:
     """State machine + navigator + physics of one vehicle."""
 
-    def __init__(self, *, airframe: Airframe, params: ParamStore, personality: Personality,
+    def __init__(self, *, airframe: Airframe, params: ParamReader, personality: Personality,
                  home_x_m: float, home_y_m: float, wind_m_s: tuple[float, float],
                  step_s: float, start_t_s: float, frozen_until_offboard: bool = False,
                  refuse_offboard: int = 0, arm_delay_s: float = 0.0) -> None:
@@ -96,6 +102,18 @@ class VehicleCore:
         self.on_mode_change: ModeListener | None = None
         self.on_statustext: TextListener | None = None
         self.on_step: SampleListener | None = None
+        # GUIDED targets (see the module docstring); ENU radians, m/s, m above home.
+        self.guided_course_rad: float | None = None
+        self.guided_course_is_heading = False
+        self.guided_turn_rate_cap_rad_s: float | None = None
+        self.guided_airspeed_m_s: float | None = None
+        self.guided_h_m: float | None = None
+        self._guided_entry_t_s = -math.inf
+        self._guided_takeoff_h_m: float | None = None
+        self._guided_timed_out = False
+        self._guided_stop: tuple[float, float, float] | None = None
+        self.guided_timeouts: list[float] = []
+        """Mission times at which a GUIDED velocity setpoint timed out (GUID_TIMEOUT)."""
         self._apply_params()
         self._set_anchor_here()
 
@@ -147,10 +165,12 @@ class VehicleCore:
             return
         old = self.mode
         self.mode = mode
-        if mode is NavMode.OFFBOARD:
+        if mode is NavMode.OFFBOARD or mode is NavMode.GUIDED:
             self.frozen = False
         if mode is NavMode.HOLD or mode is NavMode.LAND:
             self._set_anchor_here()
+        if old is NavMode.GUIDED or mode is NavMode.GUIDED:
+            self._reset_guided(entering=mode is NavMode.GUIDED)
         if mode is NavMode.RETURN:
             self._set_anchor_here()
         event = ModeTransition(self.t_s, self.personality.mode_name(old),
@@ -158,6 +178,20 @@ class VehicleCore:
         self.transitions.append(event)
         if self.on_mode_change is not None:
             self.on_mode_change(event)
+
+    def _reset_guided(self, entering: bool) -> None:
+        self.guided_course_rad = None
+        self.guided_course_is_heading = False
+        self.guided_turn_rate_cap_rad_s = None
+        self._guided_takeoff_h_m = None
+        self._guided_timed_out = False
+        self._guided_stop = None
+        if self.personality.guided_resets_targets:
+            self.guided_airspeed_m_s = None
+            self.guided_h_m = None
+        if entering:
+            self._guided_entry_t_s = self.t_s
+            self._set_anchor_here()
 
     def _set_anchor_here(self) -> None:
         s = self.airframe.state()
@@ -222,8 +256,61 @@ class VehicleCore:
             return MavResult.TEMPORARILY_REJECTED
         elif mode is NavMode.TERMINATION:
             return MavResult.DENIED
+        elif mode is NavMode.GUIDED and self.fixed_wing and (not self.armed or self.landed):
+            self.statustext_warning("Guided: not available on the ground")
+            return MavResult.TEMPORARILY_REJECTED
         self._set_mode(mode, reason)
         return MavResult.ACCEPTED
+
+    @property
+    def fixed_wing(self) -> bool:
+        return isinstance(self.airframe, UnicycleAirframe)
+
+    # -- GUIDED targets (commands without a stream) ------------------------------------------
+
+    def guided_set_course(self, course_rad: float, *, heading: bool = False,
+                          turn_rate_cap_rad_s: float | None = None,
+                          enter: bool = False) -> MavResult:
+        """Hold a course over ground (ENU rad; ``heading``: air-relative heading instead).
+        ``enter``: switch to GUIDED first if not in it (PX4 Guided Course's implicit entry)."""
+        if self.mode is not NavMode.GUIDED:
+            if not enter:
+                return MavResult.FAILED
+            result = self.request_mode(NavMode.GUIDED)
+            if result != MavResult.ACCEPTED:
+                return result
+        self.guided_course_rad = course_rad
+        self.guided_course_is_heading = heading
+        self.guided_turn_rate_cap_rad_s = turn_rate_cap_rad_s
+        return MavResult.ACCEPTED
+
+    def guided_set_airspeed(self, airspeed_m_s: float | None) -> MavResult:
+        """The GUIDED airspeed (None: back to the cruise airspeed FW_AIRSPD_TRIM)."""
+        self.guided_airspeed_m_s = airspeed_m_s
+        return MavResult.ACCEPTED
+
+    def guided_set_altitude(self, h_m: float) -> MavResult:
+        """The GUIDED altitude (m above home)."""
+        self.guided_h_m = h_m
+        return MavResult.ACCEPTED
+
+    def request_guided_takeoff(self, h_m: float) -> MavResult:
+        """ArduCopter's NAV_TAKEOFF: in GUIDED, armed, on the ground; climbs to ``h_m`` above
+        home and hovers there, staying in GUIDED."""
+        if self.mode is not NavMode.GUIDED or not self.armed or not self.landed:
+            self.statustext_warning("Takeoff: needs GUIDED, armed and landed")
+            return MavResult.FAILED
+        if not 0.0 < h_m < 10_000.0:
+            return MavResult.DENIED
+        self._set_anchor_here()
+        self._guided_takeoff_h_m = h_m
+        self._guided_entry_t_s = self.t_s  # setpoints sent before the takeoff are stale
+        return MavResult.ACCEPTED
+
+    def _guided_setpoint(self) -> Setpoint | None:
+        if self.setpoint is None or self.setpoint_t_s is None:
+            return None
+        return self.setpoint if self.setpoint_t_s >= self._guided_entry_t_s else None
 
     def request_takeoff(self, altitude_amsl_m: float | None) -> MavResult:
         if not self.armed:
@@ -252,6 +339,8 @@ class VehicleCore:
         """An accepted offboard setpoint (proof of life in any mode; applied in OFFBOARD)."""
         self.setpoint = setpoint
         self.setpoint_t_s = self.t_s
+        self._guided_timed_out = False
+        self._guided_stop = None
         if setpoint.h_m is None and setpoint.up_m_s is None:
             self._setpoint_hold_h_m = self.state().h_m
 
@@ -323,6 +412,19 @@ class VehicleCore:
             self._datalink_lost = True
             self._failsafe("datalink_loss", dll, "Connection to ground station lost")
 
+    def _check_guided_timeout(self) -> None:
+        """ArduCopter: a GUIDED velocity target older than GUID_TIMEOUT stops the vehicle."""
+        if self.mode is not NavMode.GUIDED or self.fixed_wing or self._guided_timed_out:
+            return
+        sp = self._guided_setpoint()
+        if sp is None or not sp.has_velocity or self.setpoint_t_s is None:
+            return
+        if self.t_s - self.setpoint_t_s > self.params.get("GUID_TIMEOUT"):
+            self._guided_timed_out = True
+            s = self.state()
+            self._guided_stop = (s.x_m, s.y_m, s.h_m)
+            self.guided_timeouts.append(self.t_s)
+
     def _check_auto_disarm(self) -> None:
         if not self.armed:
             return
@@ -332,7 +434,7 @@ class VehicleCore:
             return
         if self._landed_since_t_s is None:
             self._landed_since_t_s = self.t_s
-        if self.mode is NavMode.TAKEOFF:
+        if self.mode is NavMode.TAKEOFF or self._guided_takeoff_h_m is not None:
             return
         if self._flew_since_arming:
             limit = self.params.get("COM_DISARM_LAND")
@@ -348,11 +450,17 @@ class VehicleCore:
     def _step(self) -> None:
         self._apply_params()
         self._check_failsafes()
+        self._check_guided_timeout()
         self._check_auto_disarm()
         demand = self._demand()
         self.airframe.step(demand, self.wind_m_s, self.step_s)
         if self.mode is NavMode.TAKEOFF and self.state().h_m >= self._takeoff_h_m - TAKEOFF_DONE_M:
             self._set_mode(NavMode.HOLD, "takeoff complete")
+        if (self._guided_takeoff_h_m is not None
+                and self.state().h_m >= self._guided_takeoff_h_m - TAKEOFF_DONE_M):
+            self._guided_takeoff_h_m = None
+            self._set_anchor_here()
+            self.statustext(MavSeverity.INFO, "Takeoff complete")
         if self.on_step is not None:
             self.on_step(self.t_s, self.airframe.state())
 
@@ -370,6 +478,8 @@ class VehicleCore:
         mode = self.mode
         if mode is NavMode.OFFBOARD and self.setpoint is not None:
             return self._offboard_demand(self.setpoint)
+        if mode is NavMode.GUIDED:
+            return self._guided_demand(s, fixed_wing)
         if mode is NavMode.TAKEOFF:
             if fixed_wing:
                 speed = self.params.get("FW_AIRSPD_TRIM")
@@ -413,9 +523,42 @@ class VehicleCore:
         return Demand(DemandKind.POSITION, x_m=hx, y_m=hy, h_m=0.0,
                       up_m_s=-self.params.get("MPC_LAND_SPEED"))
 
+    def _guided_demand(self, s: AirframeState, fixed_wing: bool) -> Demand:
+        ax, ay, ah = self._anchor
+        if fixed_wing:
+            if s.on_ground:
+                return Demand(DemandKind.IDLE)
+            h = ah if self.guided_h_m is None else self.guided_h_m
+            if self.guided_course_rad is None:  # loiter about the entry point
+                return Demand(DemandKind.POSITION, x_m=ax, y_m=ay, h_m=h,
+                              speed_m_s=self.guided_airspeed_m_s)
+            return Demand(DemandKind.COURSE, h_m=h, speed_m_s=self.guided_airspeed_m_s,
+                          course_rad=self.guided_course_rad,
+                          course_is_heading=self.guided_course_is_heading,
+                          turn_rate_max_rad_s=self.guided_turn_rate_cap_rad_s)
+        sp = self._guided_setpoint()
+        if self._guided_takeoff_h_m is not None and sp is None:
+            climb = min(self.params.get("MPC_TKO_SPEED"),
+                        max(0.3, self._guided_takeoff_h_m - s.h_m))
+            return Demand(DemandKind.POSITION, x_m=ax, y_m=ay, h_m=self._guided_takeoff_h_m,
+                          up_m_s=climb)
+        if s.on_ground:
+            return Demand(DemandKind.IDLE)  # velocity setpoints do not take off
+        if sp is not None and sp.has_velocity:
+            if self._guided_stop is not None:  # GUID_TIMEOUT: stop, hold the altitude
+                return Demand(DemandKind.VELOCITY, h_m=self._guided_stop[2], turn_rate_rad_s=0.0)
+            return self._offboard_demand(sp)
+        if sp is not None and sp.has_position:
+            return self._offboard_demand(sp)
+        return Demand(DemandKind.POSITION, x_m=ax, y_m=ay, h_m=ah)
+
     def _offboard_demand(self, sp: Setpoint) -> Demand:
         s = self.airframe.state()
         hold_h = self._setpoint_hold_h_m if sp.h_m is None else sp.h_m
+        if sp.fw_type is not None and sp.x_m is not None and sp.y_m is not None:
+            # PX4 fixed-wing position setpoint: fly to the point (carrot), or circle it.
+            kind = DemandKind.POSITION if sp.fw_type == "loiter" else DemandKind.CARROT
+            return Demand(kind, x_m=sp.x_m, y_m=sp.y_m, h_m=hold_h)
         if sp.has_velocity:
             assert sp.east_m_s is not None and sp.north_m_s is not None
             return Demand(DemandKind.VELOCITY, east_m_s=sp.east_m_s, north_m_s=sp.north_m_s,

@@ -1,0 +1,286 @@
+"""The ArduPilot personality: ArduCopter (``--airframe multicopter``) and ArduPlane
+(``--airframe fixed-wing``) as seen over MAVLink, after docs/mavlink-notes.md 2.4 and the
+ArduPilot sources' command handlers.
+
+- HEARTBEAT: autopilot MAV_AUTOPILOT_ARDUPILOTMEGA (3), type QUADROTOR / FIXED_WING,
+  base_mode CUSTOM_MODE_ENABLED (+ SAFETY_ARMED), custom_mode the plain mode number
+  (pymavlink's ``mode_mapping_acm`` / ``mode_mapping_apm`` names). Copter: 0 STABILIZE,
+  1 ACRO, 2 ALT_HOLD, 3 AUTO, 4 GUIDED, 5 LOITER, 6 RTL, 9 LAND, 16 POSHOLD. Plane: 0 MANUAL,
+  2 STABILIZE, 4 ACRO, 10 AUTO, 11 RTL, 12 LOITER, 13 TAKEOFF, 15 GUIDED. The stub boots in
+  LOITER (the core's Hold). Modes that need a pilot or a mission are refused (FAILED).
+- Mode change: MAV_CMD_DO_SET_MODE param1 = 1 (CUSTOM_MODE_ENABLED, else DENIED), param2 = the
+  mode number (unknown or refused: FAILED), or the SET_MODE message (custom_mode = number).
+- ARM_DISARM as ArduPilot: param1 1/0, param2 21196 forces; refusals FAILED.
+- Copter GUIDED: SET_POSITION_TARGET_LOCAL_NED (frames as the stub's parser) is used only in
+  GUIDED (otherwise ignored, counted ``setpoint_not_guided``). Velocity (+ yaw / yaw rate)
+  targets are followed; with no update for GUID_TIMEOUT (default 3 s) the vehicle stops
+  (velocity 0, altitude held) and stays in GUIDED; each such stop is counted
+  (summary.json ``guided_timeouts``). Position targets do not time out. MAV_CMD_NAV_TAKEOFF
+  (param7 = altitude above home) in GUIDED, armed and landed climbs and hovers, staying in
+  GUIDED. NAV_LAND -> LAND, NAV_RETURN_TO_LAUNCH -> RTL.
+- Plane GUIDED: loiters about the point where GUIDED was entered, at the altitude it had,
+  until a course arrives. MAV_CMD_GUIDED_CHANGE_HEADING (43002: param1 HEADING_TYPE 0 course
+  over ground / 1 heading, param2 degrees from north in [0, 360), param3 the lateral
+  acceleration limit in m/s^2, at least 0.05: it caps the turn rate at param3 / airspeed,
+  the airspeed at the time of the command; send param3 >= V * SIM_FW_TURN_RMAX),
+  MAV_CMD_GUIDED_CHANGE_SPEED (43000: param1 0 = airspeed only, param2 m/s; outside
+  ARSPD_FBW_MIN..ARSPD_FBW_MAX DENIED, as ArduPlane's ``handle_change_airspeed`` rejects it),
+  MAV_CMD_GUIDED_CHANGE_ALTITUDE (43001: altitude in param7 / z; 0 and -1 DENIED; COMMAND_INT
+  frame 0/5 AMSL, 3/6 above home, 10/11 terrain = above home on the stub's flat world, others
+  DENIED; COMMAND_LONG carries no frame and is read as above home). All three only in GUIDED
+  (else FAILED), accepted as COMMAND_INT and COMMAND_LONG, held without a stream; entering
+  GUIDED clears them. ArduPlane ignores SET_POSITION_TARGET_LOCAL_NED here (counted
+  ``setpoint_plane_ignored``).
+- No offboard mode, so no offboard proof of life; the GCS-loss failsafe (FS_GCS_ENABLE) is not
+  modelled. Parameters in ArduPilot's names and units (cm, cm/s where ArduPilot uses them),
+  mapped onto the core's internal names by a :class:`ParamView`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+from companion.mavlink.dialect import mavlink2
+from companion.mavlink.enums import (
+    MavAutopilot,
+    MavCmd,
+    MavModeFlag,
+    MavParamType,
+    MavResult,
+    MavType,
+)
+from sim.stub.params import Alias, ParamReader, ParamSpec, ParamStore, ParamView
+from sim.stub.personality import CommandRequest, FailsafeAction, NavMode
+from sim.stub.setpoint import Setpoint
+
+if TYPE_CHECKING:
+    from sim.stub.vehicle import VehicleCore
+
+ARM_FORCE_MAGIC = 21196
+CMD_GUIDED_CHANGE_SPEED = mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED        # 43000
+CMD_GUIDED_CHANGE_ALTITUDE = mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE  # 43001
+CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING    # 43002
+HEADING_TYPE_COG = mavlink2.HEADING_TYPE_COURSE_OVER_GROUND
+HEADING_TYPE_HEADING = mavlink2.HEADING_TYPE_HEADING
+MIN_HEADING_ACCEL_M_S2 = 0.05
+"""ArduPlane: ``target_heading_accel_limit = MAX(param3, 0.05)``."""
+_F = mavlink2
+ALT_FRAMES_AMSL = (_F.MAV_FRAME_GLOBAL, _F.MAV_FRAME_GLOBAL_INT)
+ALT_FRAMES_ABOVE_HOME = (_F.MAV_FRAME_GLOBAL_RELATIVE_ALT, _F.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                         _F.MAV_FRAME_GLOBAL_TERRAIN_ALT, _F.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT)
+
+COPTER_MODES: dict[NavMode, tuple[int, str]] = {
+    NavMode.STABILIZED: (0, "STABILIZE"),
+    NavMode.ACRO: (1, "ACRO"),
+    NavMode.ALTITUDE: (2, "ALT_HOLD"),
+    NavMode.MISSION: (3, "AUTO"),
+    NavMode.GUIDED: (4, "GUIDED"),
+    NavMode.HOLD: (5, "LOITER"),
+    NavMode.RETURN: (6, "RTL"),
+    NavMode.LAND: (9, "LAND"),
+    NavMode.POSITION: (16, "POSHOLD"),
+}
+PLANE_MODES: dict[NavMode, tuple[int, str]] = {
+    NavMode.MANUAL: (0, "MANUAL"),
+    NavMode.STABILIZED: (2, "STABILIZE"),
+    NavMode.ACRO: (4, "ACRO"),
+    NavMode.MISSION: (10, "AUTO"),
+    NavMode.RETURN: (11, "RTL"),
+    NavMode.HOLD: (12, "LOITER"),
+    NavMode.TAKEOFF: (13, "TAKEOFF"),
+    NavMode.GUIDED: (15, "GUIDED"),
+}
+COPTER_GUIDED = 4
+PLANE_GUIDED = 15
+
+INT, FLT = MavParamType.INT32, MavParamType.REAL32
+
+COPTER_PARAMS = (
+    ParamSpec("GUID_TIMEOUT", FLT, 3.0, 0.1, 5.0, "GUIDED velocity target timeout (s)"),
+    ParamSpec("DISARM_DELAY", INT, 10, 0, 127, "auto-disarm on the ground (s, 0 off)"),
+    ParamSpec("RTL_ALT", INT, 1500, 200, 300000, "return altitude (cm)"),
+    ParamSpec("WPNAV_SPEED", FLT, 500.0, 20.0, 2000.0, "horizontal auto speed (cm/s)"),
+    ParamSpec("WPNAV_SPEED_UP", FLT, 250.0, 10.0, 1000.0, "climb speed (cm/s)"),
+    ParamSpec("WPNAV_SPEED_DN", FLT, 150.0, 10.0, 500.0, "descent speed (cm/s)"),
+    ParamSpec("LAND_SPEED", INT, 50, 30, 200, "final landing descent (cm/s)"),
+    ParamSpec("SIM_MC_TAU", FLT, 0.3, 0.01, 0.5, "stub: velocity lag time constant (s)"),
+)
+COPTER_VIEW: dict[str, Alias | float] = {
+    "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RC_IN_MODE": 4, "NAV_DLL_ACT": 0,
+    "COM_DL_LOSS_T": 10.0, "COM_DISARM_PRFLT": Alias("DISARM_DELAY"),
+    "COM_DISARM_LAND": 1.0, "MIS_TAKEOFF_ALT": 2.5, "RTL_RETURN_ALT": Alias("RTL_ALT", 0.01),
+    "NAV_LOITER_RAD": 80.0, "MPC_XY_VEL_MAX": 15.0,
+    "MPC_XY_CRUISE": Alias("WPNAV_SPEED", 0.01),
+    "MPC_Z_VEL_MAX_UP": Alias("WPNAV_SPEED_UP", 0.01),
+    "MPC_Z_VEL_MAX_DN": Alias("WPNAV_SPEED_DN", 0.01),
+    "MPC_TKO_SPEED": Alias("WPNAV_SPEED_UP", 0.01),
+    "MPC_LAND_SPEED": Alias("LAND_SPEED", 0.01), "MPC_YAWRAUTO_MAX": 90.0,
+}
+PLANE_PARAMS = (
+    ParamSpec("ARSPD_FBW_MIN", INT, 9, 5, 100, "min airspeed (m/s)"),
+    ParamSpec("ARSPD_FBW_MAX", INT, 22, 5, 100, "max airspeed (m/s)"),
+    ParamSpec("TRIM_ARSPD_CM", INT, 1200, 500, 10000, "cruise airspeed (cm/s)"),
+    ParamSpec("TECS_CLMB_MAX", FLT, 5.0, 0.1, 20.0, "max climb rate (m/s)"),
+    ParamSpec("WP_LOITER_RAD", INT, 60, 1, 32767, "loiter radius floor (m)"),
+    ParamSpec("ALT_HOLD_RTL", INT, 10000, -1, 1000000, "return altitude (cm)"),
+    ParamSpec("LAND_DISARMDELAY", INT, 20, 0, 127, "auto-disarm after landing (s)"),
+    ParamSpec("GUIDED_TIMEOUT", FLT, 3.0, 0.1, 5.0,
+              "forced roll/pitch/throttle timeout (s; not modelled)"),
+    ParamSpec("SIM_FW_TURN_RMAX", FLT, 0.2, 0.01, 3.0, "stub: max turn rate (rad/s)"),
+)
+PLANE_VIEW: dict[str, Alias | float] = {
+    "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RC_IN_MODE": 4, "NAV_DLL_ACT": 0,
+    "COM_DL_LOSS_T": 10.0, "COM_DISARM_PRFLT": 0.0,
+    "COM_DISARM_LAND": Alias("LAND_DISARMDELAY"), "MIS_TAKEOFF_ALT": 50.0,
+    "RTL_RETURN_ALT": Alias("ALT_HOLD_RTL", 0.01),
+    "NAV_LOITER_RAD": Alias("WP_LOITER_RAD"),
+    "FW_AIRSPD_MIN": Alias("ARSPD_FBW_MIN"), "FW_AIRSPD_MAX": Alias("ARSPD_FBW_MAX"),
+    "FW_AIRSPD_TRIM": Alias("TRIM_ARSPD_CM", 0.01), "FW_T_CLMB_MAX": Alias("TECS_CLMB_MAX"),
+}
+
+
+def _finite_int(value: float) -> int | None:
+    return round(value) if math.isfinite(value) and abs(value) < 2**31 else None
+
+
+def _refusal(result: MavResult) -> MavResult:
+    """ArduPilot answers a refused arm / mode change with FAILED."""
+    return MavResult.FAILED if result == MavResult.TEMPORARILY_REJECTED else result
+
+
+class ArduPilotPersonality:
+    """ArduCopter / ArduPlane 4.5 as seen over MAVLink."""
+
+    name = "ardupilot"
+    autopilot = MavAutopilot.ARDUPILOTMEGA
+    guided_resets_targets = True
+
+    def __init__(self, airframe_kind: str) -> None:
+        if airframe_kind not in ("multicopter", "fixed-wing"):
+            raise ValueError(f"ardupilot personality: no airframe {airframe_kind!r}")
+        self.airframe_kind = airframe_kind
+        self.plane = airframe_kind == "fixed-wing"
+        self.modes = PLANE_MODES if self.plane else COPTER_MODES
+        self._by_number = {number: mode for mode, (number, _) in self.modes.items()}
+
+    def vehicle_type(self, airframe_kind: str) -> MavType:
+        return MavType.FIXED_WING if self.plane else MavType.QUADROTOR
+
+    def custom_mode(self, mode: NavMode) -> int:
+        return self.modes.get(mode, self.modes[NavMode.HOLD])[0]
+
+    def mode_name(self, mode: NavMode) -> str:
+        entry = self.modes.get(mode)
+        return entry[1] if entry is not None else mode.value.upper()
+
+    def base_mode(self, armed: bool) -> int:
+        flags = MavModeFlag.CUSTOM_MODE_ENABLED
+        return int(flags | MavModeFlag.SAFETY_ARMED) if armed else int(flags)
+
+    def mode_from_number(self, number: int) -> NavMode | None:
+        return self._by_number.get(number)
+
+    def mode_from_set_mode(self, base_mode: int, custom_mode: int) -> NavMode | None:
+        if not base_mode & MavModeFlag.CUSTOM_MODE_ENABLED:
+            return None
+        return self.mode_from_number(custom_mode)
+
+    def param_specs(self, airframe_kind: str, sysid: int) -> list[ParamSpec]:
+        own = [ParamSpec("SYSID_THISMAV", INT, sysid, 1, 255, "system id (after restart)")]
+        return [*own, *(PLANE_PARAMS if self.plane else COPTER_PARAMS)]
+
+    def vehicle_params(self, store: ParamStore) -> ParamReader:
+        return ParamView(store, PLANE_VIEW if self.plane else COPTER_VIEW)
+
+    def filter_setpoint(self, setpoint: Setpoint,
+                        vehicle: VehicleCore) -> tuple[Setpoint | None, str | None]:
+        if vehicle.mode is not NavMode.GUIDED:
+            return None, "not_guided"
+        if self.plane:
+            return None, "plane_ignored"
+        return setpoint, None
+
+    def offboard_loss_action(self, params: ParamReader) -> FailsafeAction:
+        return FailsafeAction.HOLD  # no offboard mode: never used
+
+    def datalink_loss_action(self, params: ParamReader) -> FailsafeAction | None:
+        return None  # FS_GCS_ENABLE not modelled
+
+    def flight_sw_version(self) -> int:
+        return (4 << 24) | (5 << 16) | (7 << 8) | 255  # 4.5.7 official
+
+    def handle_command(
+            self, request: CommandRequest, vehicle: VehicleCore) -> MavResult | None:
+        p = request.params
+        cmd = request.command
+        if cmd == MavCmd.COMPONENT_ARM_DISARM:
+            arm = _finite_int(p[0])
+            force = _finite_int(p[1]) == ARM_FORCE_MAGIC
+            if arm == 1:
+                return _refusal(vehicle.request_arm(force))
+            if arm == 0:
+                return _refusal(vehicle.request_disarm(force))
+            return MavResult.DENIED
+        if cmd == MavCmd.DO_SET_MODE:
+            base, number = _finite_int(p[0]), _finite_int(p[1])
+            if base is None or number is None or not base & MavModeFlag.CUSTOM_MODE_ENABLED:
+                return MavResult.DENIED
+            mode = self.mode_from_number(number)
+            if mode is None:
+                vehicle.statustext_warning(f"Unknown mode {number}")
+                return MavResult.FAILED
+            return _refusal(vehicle.request_mode(mode))
+        if cmd == MavCmd.NAV_TAKEOFF:
+            if self.plane:
+                return MavResult.FAILED  # a plane takes off in AUTO / TAKEOFF mode
+            return vehicle.request_guided_takeoff(p[6] if math.isfinite(p[6]) else 0.0)
+        if cmd == MavCmd.NAV_LAND:
+            return MavResult.UNSUPPORTED if self.plane else _refusal(
+                vehicle.request_mode(NavMode.LAND))
+        if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
+            return _refusal(vehicle.request_mode(NavMode.RETURN))
+        if self.plane and cmd in (CMD_GUIDED_CHANGE_SPEED, CMD_GUIDED_CHANGE_ALTITUDE,
+                                  CMD_GUIDED_CHANGE_HEADING):
+            return self._guided_slew(request, vehicle)
+        return None
+
+    def _guided_slew(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult:
+        """ArduPlane's ``handle_command_int_guided_slew_commands``."""
+        if vehicle.mode is not NavMode.GUIDED:
+            return MavResult.FAILED
+        p = request.params
+        cmd = request.command
+        if cmd == CMD_GUIDED_CHANGE_SPEED:
+            if _finite_int(p[0]) != 0 or not math.isfinite(p[1]):  # airspeed only
+                return MavResult.DENIED
+            lo = vehicle.params.get("FW_AIRSPD_MIN")
+            hi = vehicle.params.get("FW_AIRSPD_MAX")
+            if not lo <= p[1] <= hi:
+                return MavResult.DENIED  # outside the tuning envelope
+            return vehicle.guided_set_airspeed(p[1])
+        if cmd == CMD_GUIDED_CHANGE_ALTITUDE:
+            alt = p[6]
+            if not math.isfinite(alt) or alt in (0.0, -1.0):
+                return MavResult.DENIED
+            frame = request.frame if request.is_int else _F.MAV_FRAME_GLOBAL_RELATIVE_ALT
+            if frame in ALT_FRAMES_AMSL:
+                h = alt - vehicle.home_alt_amsl_m
+            elif frame in ALT_FRAMES_ABOVE_HOME:
+                h = alt
+            else:
+                return MavResult.DENIED
+            return vehicle.guided_set_altitude(h)
+        # GUIDED_CHANGE_HEADING
+        heading_deg = p[1]
+        kind = _finite_int(p[0])
+        if not math.isfinite(heading_deg) or not 0.0 <= heading_deg < 360.0:
+            return MavResult.DENIED
+        if kind not in (HEADING_TYPE_COG, HEADING_TYPE_HEADING):
+            return MavResult.DENIED
+        accel = max(p[2], MIN_HEADING_ACCEL_M_S2) if math.isfinite(p[2]) else \
+            MIN_HEADING_ACCEL_M_S2
+        speed = max(vehicle.state().airspeed_m_s, 1.0)
+        return vehicle.guided_set_course(math.radians(90.0 - heading_deg),
+                                         heading=kind == HEADING_TYPE_HEADING,
+                                         turn_rate_cap_rad_s=accel / speed)
