@@ -51,13 +51,19 @@ from companion.mavlink.enums import (
     MavType,
 )
 from sim.stub.params import Alias, ParamReader, ParamSpec, ParamStore, ParamView
-from sim.stub.personality import CommandRequest, FailsafeAction, NavMode
+from sim.stub.personality import (
+    ARM_FORCE_MAGIC,
+    CommandRequest,
+    FailsafeAction,
+    NavMode,
+    custom_mode_base_mode,
+    finite_int,
+)
 from sim.stub.setpoint import Setpoint
 
 if TYPE_CHECKING:
     from sim.stub.vehicle import VehicleCore
 
-ARM_FORCE_MAGIC = 21196
 CMD_GUIDED_CHANGE_SPEED = mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED        # 43000
 CMD_GUIDED_CHANGE_ALTITUDE = mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE  # 43001
 CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING    # 43002
@@ -140,10 +146,6 @@ PLANE_VIEW: dict[str, Alias | float] = {
 }
 
 
-def _finite_int(value: float) -> int | None:
-    return round(value) if math.isfinite(value) and abs(value) < 2**31 else None
-
-
 def _refusal(result: MavResult) -> MavResult:
     """ArduPilot answers a refused arm / mode change with FAILED."""
     return MavResult.FAILED if result == MavResult.TEMPORARILY_REJECTED else result
@@ -175,8 +177,7 @@ class ArduPilotPersonality:
         return entry[1] if entry is not None else mode.value.upper()
 
     def base_mode(self, armed: bool) -> int:
-        flags = MavModeFlag.CUSTOM_MODE_ENABLED
-        return int(flags | MavModeFlag.SAFETY_ARMED) if armed else int(flags)
+        return custom_mode_base_mode(armed)
 
     def mode_from_number(self, number: int) -> NavMode | None:
         return self._by_number.get(number)
@@ -215,15 +216,15 @@ class ArduPilotPersonality:
         p = request.params
         cmd = request.command
         if cmd == MavCmd.COMPONENT_ARM_DISARM:
-            arm = _finite_int(p[0])
-            force = _finite_int(p[1]) == ARM_FORCE_MAGIC
+            arm = finite_int(p[0])
+            force = finite_int(p[1]) == ARM_FORCE_MAGIC
             if arm == 1:
                 return _refusal(vehicle.request_arm(force))
             if arm == 0:
                 return _refusal(vehicle.request_disarm(force))
             return MavResult.DENIED
         if cmd == MavCmd.DO_SET_MODE:
-            base, number = _finite_int(p[0]), _finite_int(p[1])
+            base, number = finite_int(p[0]), finite_int(p[1])
             if base is None or number is None or not base & MavModeFlag.CUSTOM_MODE_ENABLED:
                 return MavResult.DENIED
             mode = self.mode_from_number(number)
@@ -252,7 +253,7 @@ class ArduPilotPersonality:
         p = request.params
         cmd = request.command
         if cmd == CMD_GUIDED_CHANGE_SPEED:
-            if _finite_int(p[0]) != 0 or not math.isfinite(p[1]):  # airspeed only
+            if finite_int(p[0]) != 0 or not math.isfinite(p[1]):  # airspeed only
                 return MavResult.DENIED
             lo = vehicle.params.get("FW_AIRSPD_MIN")
             hi = vehicle.params.get("FW_AIRSPD_MAX")
@@ -273,7 +274,7 @@ class ArduPilotPersonality:
             return vehicle.guided_set_altitude(h)
         # GUIDED_CHANGE_HEADING
         heading_deg = p[1]
-        kind = _finite_int(p[0])
+        kind = finite_int(p[0])
         if not math.isfinite(heading_deg) or not 0.0 <= heading_deg < 360.0:
             return MavResult.DENIED
         if kind not in (HEADING_TYPE_COG, HEADING_TYPE_HEADING):

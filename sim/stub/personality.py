@@ -8,11 +8,12 @@ PX4's real fixed-wing command paths) and ArduPilot (``sim.stub.ardupilot``: Copt
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import Enum
 from typing import TYPE_CHECKING, Protocol
 
-from companion.mavlink.enums import MavAutopilot, MavResult, MavType
+from companion.mavlink.enums import MavAutopilot, MavModeFlag, MavResult, MavType
 from sim.stub.params import ParamReader, ParamSpec, ParamStore
 from sim.stub.setpoint import Setpoint
 
@@ -62,6 +63,21 @@ class CommandRequest:
     source_component: int
     is_int: bool = False
     frame: int = 0
+
+
+ARM_FORCE_MAGIC = 21196
+"""COMPONENT_ARM_DISARM param2 that forces arming/disarming (PX4 and ArduPilot alike)."""
+
+
+def finite_int(value: float) -> int | None:
+    """A command parameter as an int, or None if it is not a finite int32-sized number."""
+    return round(value) if math.isfinite(value) and abs(value) < 2**31 else None
+
+
+def custom_mode_base_mode(armed: bool) -> int:
+    """HEARTBEAT.base_mode of an autopilot that reports custom modes (PX4, ArduPilot)."""
+    flags = MavModeFlag.CUSTOM_MODE_ENABLED
+    return int(flags | MavModeFlag.SAFETY_ARMED) if armed else int(flags)
 
 
 class Personality(Protocol):

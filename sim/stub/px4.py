@@ -51,13 +51,19 @@ from companion.mavlink.enums import (
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, Px4Mode
 from sim.stub.airframes import FIXED_WING_KINDS
 from sim.stub.params import ParamReader, ParamSpec, ParamStore
-from sim.stub.personality import CommandRequest, FailsafeAction, NavMode
+from sim.stub.personality import (
+    ARM_FORCE_MAGIC,
+    CommandRequest,
+    FailsafeAction,
+    NavMode,
+    custom_mode_base_mode,
+    finite_int,
+)
 from sim.stub.setpoint import Setpoint
 
 if TYPE_CHECKING:
     from sim.stub.vehicle import VehicleCore
 
-ARM_FORCE_MAGIC = 21196
 GUIDED_COURSE_SUB_MODE = 11
 """Guided Course as AUTO sub mode 11 (EXTERNAL1's slot): the stub's choice, see above."""
 GUIDED_COURSE_NAME = "GUIDED_COURSE"
@@ -134,10 +140,6 @@ MULTICOPTER_PARAMS = (
 )
 
 
-def _finite_int(value: float) -> int | None:
-    return round(value) if math.isfinite(value) and abs(value) < 2**31 else None
-
-
 def fixed_wing_setpoint(setpoint: Setpoint) -> tuple[Setpoint | None, str | None]:
     """PX4 fixed-wing offboard: position only, the type from the type_mask's high bits."""
     if not setpoint.has_position:
@@ -183,8 +185,7 @@ class Px4Personality:
         return GUIDED_COURSE_NAME if mode is NavMode.GUIDED else MODES[mode].name
 
     def base_mode(self, armed: bool) -> int:
-        flags = MavModeFlag.CUSTOM_MODE_ENABLED
-        return int(flags | MavModeFlag.SAFETY_ARMED) if armed else int(flags)
+        return custom_mode_base_mode(armed)
 
     def mode_from_main_sub(self, main: int, sub: int) -> NavMode | None:
         if main != Px4MainMode.AUTO:
@@ -228,8 +229,8 @@ class Px4Personality:
         p = request.params
         cmd = request.command
         if cmd == MavCmd.COMPONENT_ARM_DISARM:
-            arm = _finite_int(p[0])
-            force = _finite_int(p[1]) == ARM_FORCE_MAGIC
+            arm = finite_int(p[0])
+            force = finite_int(p[1]) == ARM_FORCE_MAGIC
             if arm == 1:
                 return vehicle.request_arm(force)
             if arm == 0:
@@ -237,7 +238,7 @@ class Px4Personality:
             vehicle.statustext_warning("Unsupported ARM_DISARM param")
             return MavResult.DENIED
         if cmd == MavCmd.DO_SET_MODE:
-            base, main, sub = (_finite_int(v) for v in p[:3])
+            base, main, sub = (finite_int(v) for v in p[:3])
             if base is None or main is None or sub is None:
                 return MavResult.DENIED
             if not base & MavModeFlag.CUSTOM_MODE_ENABLED:
@@ -264,12 +265,12 @@ class Px4Personality:
         cmd = request.command
         if cmd == CMD_GUIDED_CHANGE_HEADING:
             course_deg = p[1]
-            if (_finite_int(p[0]) != HEADING_TYPE_COURSE_OVER_GROUND
+            if (finite_int(p[0]) != HEADING_TYPE_COURSE_OVER_GROUND
                     or not math.isfinite(course_deg) or not 0.0 <= course_deg < 360.0):
                 return MavResult.DENIED
             return vehicle.guided_set_course(math.radians(90.0 - course_deg), enter=True)
         if cmd == CMD_DO_CHANGE_SPEED:
-            speed_type = _finite_int(p[0]) if math.isfinite(p[0]) else SPEED_TYPE_AIRSPEED
+            speed_type = finite_int(p[0]) if math.isfinite(p[0]) else SPEED_TYPE_AIRSPEED
             speed = p[1]
             if speed_type != SPEED_TYPE_AIRSPEED or not math.isfinite(speed):
                 return MavResult.DENIED
@@ -282,7 +283,7 @@ class Px4Personality:
             lo, hi = vehicle.params.get("FW_AIRSPD_MIN"), vehicle.params.get("FW_AIRSPD_MAX")
             return vehicle.guided_set_airspeed(min(max(speed, lo), max(hi, lo)))
         # DO_CHANGE_ALTITUDE
-        frame = _finite_int(p[1]) if math.isfinite(p[1]) else mavlink2.MAV_FRAME_GLOBAL
+        frame = finite_int(p[1]) if math.isfinite(p[1]) else mavlink2.MAV_FRAME_GLOBAL
         if not math.isfinite(p[0]):
             return MavResult.DENIED
         if frame in FRAMES_AMSL:
