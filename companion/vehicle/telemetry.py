@@ -54,6 +54,11 @@ class TelemetryState:
     base_mode: int = 0
     custom_mode: int = 0
     system_status: int = 0
+    local_ned_m: tuple[float, float, float] | None = None
+    """The autopilot's own LOCAL_POSITION_NED (its EKF origin, not the fleet's)."""
+    local_arrival_s: float | None = None
+    home_alt_amsl_m: float | None = None
+    """HOME_POSITION altitude, when the autopilot sent one."""
     wrong_sysids: Counter[int] = field(default_factory=Counter)
     rejects: Counter[str] = field(default_factory=Counter)
     counts: Counter[str] = field(default_factory=Counter)
@@ -85,37 +90,77 @@ class TelemetryState:
     def _heartbeat(self, msg: MAVLinkMessage, arrival_s: float) -> bool:
         if msg.autopilot == MavAutopilot.INVALID:
             return False  # not an autopilot (a gimbal, a companion)
-        self.heartbeat_arrival_s = arrival_s
-        self.autopilot = int(msg.autopilot)
-        self.vehicle_type = int(msg.type)
-        self.base_mode = int(msg.base_mode)
-        self.custom_mode = int(msg.custom_mode)
-        self.system_status = int(msg.system_status)
+        self.record_heartbeat(arrival_s, autopilot=int(msg.autopilot),
+                              vehicle_type=int(msg.type), base_mode=int(msg.base_mode),
+                              custom_mode=int(msg.custom_mode),
+                              system_status=int(msg.system_status))
         return True
 
     def _global_position(self, msg: MAVLinkMessage, arrival_s: float) -> bool:
-        lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
-        if not (-90 <= lat <= 90 and -180 <= lon <= 180) or (msg.lat == 0 and msg.lon == 0):
-            return False
-        x, y, h = self.origin.to_enu_m(lat, lon, msg.alt * 1e-3)
-        vx, vy, vz = ned_to_enu(msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)
-        values = (x, y, h, vx, vy, vz)
-        if not all(math.isfinite(v) for v in values):
-            return False
-        self.position = PositionSample(x, y, h, vx, vy, vz, msg.time_boot_ms * 1e-3, arrival_s)
-        return True
+        north, east, down = msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01
+        return self.record_position(arrival_s, lat_deg=msg.lat * 1e-7, lon_deg=msg.lon * 1e-7,
+                                    alt_amsl_m=msg.alt * 1e-3, north_m_s=north,
+                                    east_m_s=east, down_m_s=down,
+                                    boot_s=msg.time_boot_ms * 1e-3)
 
     def _attitude(self, msg: MAVLinkMessage, arrival_s: float) -> bool:
-        if not math.isfinite(msg.yaw) or abs(msg.yaw) > 2 * math.pi + 1e-6:
+        return self.record_yaw(arrival_s, float(msg.yaw))
+
+    def _vfr_hud(self, msg: MAVLinkMessage, arrival_s: float) -> bool:
+        return self.record_airspeed(float(msg.airspeed))
+
+    def _local_position(self, msg: MAVLinkMessage, arrival_s: float) -> bool:
+        values = (float(msg.x), float(msg.y), float(msg.z))
+        if not all(math.isfinite(v) and abs(v) < 1e7 for v in values):
             return False
-        self.heading_rad = float(yaw_ned_to_heading_enu(float(msg.yaw)))
+        self.local_ned_m = values
+        self.local_arrival_s = arrival_s
+        return True
+
+    def _home_position(self, msg: MAVLinkMessage, arrival_s: float) -> bool:
+        alt = msg.altitude * 1e-3
+        if not math.isfinite(alt) or abs(alt) > 1e5:
+            return False
+        self.home_alt_amsl_m = alt
+        return True
+
+    # -- ingest without MAVLink messages (links that decode for us: MAVSDK) ------------------
+
+    def record_heartbeat(self, arrival_s: float, *, autopilot: int, vehicle_type: int,
+                         base_mode: int, custom_mode: int, system_status: int) -> None:
+        self.heartbeat_arrival_s = arrival_s
+        self.autopilot = autopilot
+        self.vehicle_type = vehicle_type
+        self.base_mode = base_mode
+        self.custom_mode = custom_mode
+        self.system_status = system_status
+
+    def record_position(self, arrival_s: float, *, lat_deg: float, lon_deg: float,
+                        alt_amsl_m: float, north_m_s: float, east_m_s: float,
+                        down_m_s: float, boot_s: float) -> bool:
+        """A geodetic position and NED velocity; False (not stored) when out of range."""
+        if not (-90 <= lat_deg <= 90 and -180 <= lon_deg <= 180) \
+                or (lat_deg == 0 and lon_deg == 0):
+            return False
+        x, y, h = self.origin.to_enu_m(lat_deg, lon_deg, alt_amsl_m)
+        vx, vy, vz = ned_to_enu(north_m_s, east_m_s, down_m_s)
+        values = (x, y, h, vx, vy, vz, boot_s)
+        if not all(math.isfinite(v) for v in values):
+            return False
+        self.position = PositionSample(x, y, h, vx, vy, vz, boot_s, arrival_s)
+        return True
+
+    def record_yaw(self, arrival_s: float, yaw_ned_rad: float) -> bool:
+        if not math.isfinite(yaw_ned_rad) or abs(yaw_ned_rad) > 2 * math.pi + 1e-6:
+            return False
+        self.heading_rad = float(yaw_ned_to_heading_enu(yaw_ned_rad))
         self.heading_arrival_s = arrival_s
         return True
 
-    def _vfr_hud(self, msg: MAVLinkMessage, arrival_s: float) -> bool:
-        if not (math.isfinite(msg.airspeed) and 0 <= msg.airspeed < 200):
+    def record_airspeed(self, airspeed_m_s: float) -> bool:
+        if not (math.isfinite(airspeed_m_s) and 0 <= airspeed_m_s < 200):
             return False
-        self.airspeed_m_s = float(msg.airspeed)
+        self.airspeed_m_s = airspeed_m_s
         return True
 
     # -- queries -----------------------------------------------------------------------------
@@ -150,4 +195,6 @@ _HANDLERS = {
     "GLOBAL_POSITION_INT": TelemetryState._global_position,
     "ATTITUDE": TelemetryState._attitude,
     "VFR_HUD": TelemetryState._vfr_hud,
+    "LOCAL_POSITION_NED": TelemetryState._local_position,
+    "HOME_POSITION": TelemetryState._home_position,
 }
