@@ -139,8 +139,8 @@ class FleetGuidance:
                       float(cmds.turn_rate_rad_s[i]), float(cmds.heading_rad[i]),
                       float(cmds.airspeed_m_s[i]))
             # The core guarantees finite outputs; never send anything else regardless.
-            setpoints.append(Setpoint(*values) if all(math.isfinite(v) for v in values)
-                             else None)
+            setpoints.append(Setpoint(*values, altitude_m=float(self.altitudes_m[i]))
+                             if all(math.isfinite(v) for v in values) else None)
         return TickResult(t_s, cmds, setpoints, fresh, ages, tgt, target_stale, pos, psi, h)
 
 

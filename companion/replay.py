@@ -16,13 +16,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.adapters import make_adapter
+from companion.adapters import VehicleContext, VelocityYawRate, fleet_params, make_adapter
 from companion.analysis.companion_log import SIDECAR, TICKS
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
 from companion.fleet_guidance import FleetGuidance, TargetEstimate, tick_record
 from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog
+from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.tlog import read_tlog
 from companion.vehicle.telemetry import TelemetryState
@@ -75,9 +76,11 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
         tlog = entry.get("tlog")
         streams.append(list(read_tlog(log_dir / tlog)) if tlog else [])
     telemetry = [TelemetryState(v.sysid, config.origin) for v in config.vehicles]
-    adapters = [make_adapter(v.adapter) for v in config.vehicles]
+    params0 = config.guidance.to_params()
+    adapters = [make_adapter(v.adapter, params0.turn_rate_max_rad_s) for v in config.vehicles]
+    encoder = MavlinkCodec(1, COMPANION_COMPID).encoder
     guidance = FleetGuidance(
-        config.guidance.to_params(),
+        fleet_params(params0, adapters)[0],
         ObstacleSet.compile([o.to_obstacle(config.origin) for o in config.obstacles]),
         [v.altitude_m for v in config.vehicles], config.watchdogs.telemetry_timeout_s,
         config.watchdogs.target_timeout_s)
@@ -110,12 +113,15 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
         report.ticks += 1
         for i, name in enumerate(names):
             sp = result.setpoints[i]
-            described = None if sp is None else adapters[i].describe(sp)
+            described = None if sp is None else adapters[i].output(sp, VehicleContext(
+                t_s, encoder, config.vehicles[i].sysid, 0, telemetry[i], config.origin.alt_m,
+                in_control_mode=False)).record
             # The live setpoint of this tick is the first one sent at or after the tick.
             # (tlog stamps are floored to 4 us; a previous tick may end just before this one)
             while sent_cursor[i] < len(sent[i]) and sent[i][sent_cursor[i]][0] < wall_s - 5e-6:
                 sent_cursor[i] += 1
             if (described is not None and (t_s, name) in sent_at
+                    and isinstance(adapters[i], VelocityYawRate)
                     and sent_cursor[i] < len(sent[i])):
                 stamp, vx, vy, vz, yaw_rate = sent[i][sent_cursor[i]]
                 if stamp - wall_s < window_wall_s:

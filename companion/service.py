@@ -18,7 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.adapters import make_adapter
+from companion import preflight
+from companion.adapters import fleet_params, make_adapter
 from companion.clock import MissionClock, parse_epoch
 from companion.config.companion import CompanionConfig
 from companion.fleet_guidance import FleetGuidance, TargetEstimate, tick_record
@@ -26,6 +27,7 @@ from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog
 from companion.mavlink.links import LinkError
 from companion.mavlink.tlog import TlogWriter, write_sidecar
+from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import Phase
 from companion.vehicle.session import VehicleSession, VehicleUnreachableError
 from companion.wind import WindSource
@@ -38,10 +40,6 @@ EXIT_CONFIG = 2
 EXIT_LINK = 3
 EXIT_UNREACHABLE = 4
 EXIT_PREFLIGHT = 5
-
-PREFLIGHT_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_IN_MODE", "FW_AIRSPD_MIN",
-                    "FW_AIRSPD_MAX", "MPC_XY_VEL_MAX")
-
 
 class PreflightRefusedError(RuntimeError):
     pass
@@ -66,7 +64,10 @@ class FleetService:
         self.source = source
         self.clock = clock or MissionClock(parse_epoch(config.mission.epoch),
                                            config.mission.time_scale)
-        self.params = config.guidance.to_params()
+        params = config.guidance.to_params()
+        adapters = [make_adapter(v.adapter, params.turn_rate_max_rad_s)
+                    for v in config.vehicles]
+        self.params, self.formulation_note = fleet_params(params, adapters)
         self.obstacles = ObstacleSet.compile([o.to_obstacle(config.origin)
                                               for o in config.obstacles])
         self.target = config.target.to_motion(config.origin)
@@ -75,14 +76,14 @@ class FleetService:
         self.events: JsonlLog | None = None
         self.tlogs: list[TlogWriter] = []
         self.sessions: list[VehicleSession] = []
-        for i, v in enumerate(config.vehicles):
+        for i, (v, adapter) in enumerate(zip(config.vehicles, adapters, strict=True)):
             tlog = None
             if log_dir is not None and config.logging.tlog:
                 tlog = TlogWriter(log_dir / f"{v.name}.tlog")
                 self.tlogs.append(tlog)
-            self.sessions.append(VehicleSession(
-                config=v, index=i, origin=config.origin, clock=self.clock,
-                adapter=make_adapter(v.adapter), offboard=config.offboard,
+            self.sessions.append(make_session(
+                v.driver, config=v, index=i, origin=config.origin, clock=self.clock,
+                adapter=adapter, offboard=config.offboard,
                 watchdogs=config.watchdogs, dry_run=dry_run, tlog=tlog,
                 on_event=self._on_event))
         self.guidance = FleetGuidance(
@@ -149,6 +150,8 @@ class FleetService:
         except PreflightRefusedError as exc:
             log.error("%s", exc)
             return EXIT_PREFLIGHT
+        if self.formulation_note is not None:
+            log.warning("%s", self.formulation_note)
         log.info("mission running", extra={"fields": {
             "vehicles": len(self.sessions), "dry_run": self.dry_run,
             "t_s": round(self.clock.mission_time_s(), 3),
@@ -162,17 +165,28 @@ class FleetService:
         return EXIT_OK
 
     async def _set_up(self, s: VehicleSession) -> None:
-        results = await s.request_rates(self.config.rates.telemetry_hz)
+        rates = {**self.config.rates.telemetry_hz, **s.adapter.message_rates_hz}
+        results = await s.request_rates(rates)
         if results:
             self._on_event(s, "message rates requested", {"results": results})
-        params = await s.read_params(list(PREFLIGHT_PARAMS))
+        params = await s.read_params(list(s.adapter.profile.preflight_params))
         s.apply_preflight(params)
-        problems = preflight_problems(params, self.params.airspeed_min_m_s,
-                                      self.params.airspeed_max_m_s,
-                                      fixed_wing=s.telemetry.vehicle_type == 1)
-        self._on_event(s, "preflight", {"params": params, "problems": problems})
-        if problems and self.config.preflight.on_mismatch == "refuse":
-            raise PreflightRefusedError(f"{s.name}: preflight refused: {'; '.join(problems)}")
+        report = preflight.check(s.adapter, params, self.params,
+                                 autopilot=s.telemetry.autopilot,
+                                 vehicle_type=s.telemetry.vehicle_type,
+                                 guidance_hz=self.config.rates.guidance_hz)
+        s.adapter.airspeed_limits = report.airspeed_limits
+        limits = report.airspeed_limits
+        self._on_event(s, "preflight", {
+            "adapter": s.adapter.name, "params": params,
+            "problems": report.fatal + report.problems,
+            "airspeed_commands_m_s": [limits.min_m_s, limits.max_m_s]})
+        if report.fatal:
+            raise PreflightRefusedError(f"{s.name}: preflight refused: "
+                                        f"{'; '.join(report.fatal)}")
+        if report.problems and self.config.preflight.on_mismatch == "refuse":
+            raise PreflightRefusedError(f"{s.name}: preflight refused: "
+                                        f"{'; '.join(report.problems)}")
 
     async def _loop(self, stop: asyncio.Event) -> None:
         period = 1.0 / self.config.rates.guidance_hz
@@ -224,11 +238,10 @@ class FleetService:
             if decision.event is not None:
                 self._on_event(s, decision.event, {})
             sent: Any = None
-            if decision.send_setpoint and setpoint is not None:
-                if self.dry_run:
-                    sent = {"dry_run": True, **s.adapter.describe(setpoint)}
-                elif s.send_setpoint(setpoint):
-                    sent = s.adapter.describe(setpoint)
+            sending = decision.send_setpoint and setpoint is not None
+            if sending and setpoint is not None:
+                sent = s.send_setpoint(setpoint)
+            s.on_tick(t_s, sending)
             if decision.request_offboard:
                 s.request_offboard()
             if self.jsonl is not None:
@@ -236,38 +249,9 @@ class FleetService:
                 record.update({
                     "t_s": round(t_s, 4), "wall_s": wall, "sysid": s.config.sysid,
                     "setpoint": sent,
-                    "lifecycle": s.lifecycle.phase.value, "mode": list(s.telemetry.px4_mode),
+                    "lifecycle": s.lifecycle.phase.value, "mode": list(s.mode_word),
                     "armed": s.telemetry.armed,
                     "watchdog": {"telemetry_stale": not result.fresh[i],
                                  "target_stale": result.target_stale},
                     "wind": self.wind.record()})
                 self.jsonl.write(record)
-
-
-def preflight_problems(params: dict[str, float], airspeed_min_m_s: float,
-                       airspeed_max_m_s: float, *, fixed_wing: bool) -> list[str]:
-    """What in the autopilot's parameters disagrees with flying this guidance offboard."""
-    problems = []
-    loss = params.get("COM_OF_LOSS_T")
-    if loss is None:
-        problems.append("COM_OF_LOSS_T unreadable")
-    elif loss > 2.0:
-        problems.append(f"COM_OF_LOSS_T = {loss:g} s: offboard loss acts late")
-    action = params.get("COM_OBL_RC_ACT")
-    if action is not None and int(action) in (0, 1, 2):
-        problems.append(f"COM_OBL_RC_ACT = {int(action)} needs RC (Position/Altitude/"
-                        "Stabilized); use 5 Hold or 4 Land for a companion-only fleet")
-    if fixed_wing:
-        lo, hi = params.get("FW_AIRSPD_MIN"), params.get("FW_AIRSPD_MAX")
-        if lo is not None and lo > airspeed_min_m_s + 1e-6:
-            problems.append(f"FW_AIRSPD_MIN = {lo:g} m/s > guidance minimum "
-                            f"{airspeed_min_m_s:g} m/s: phase keeping loses authority")
-        if hi is not None and hi < airspeed_max_m_s - 1e-6:
-            problems.append(f"FW_AIRSPD_MAX = {hi:g} m/s < guidance maximum "
-                            f"{airspeed_max_m_s:g} m/s: fast legs are clipped")
-    else:
-        vmax = params.get("MPC_XY_VEL_MAX")
-        if vmax is not None and vmax < airspeed_max_m_s - 1e-6:
-            problems.append(f"MPC_XY_VEL_MAX = {vmax:g} m/s < guidance maximum "
-                            f"{airspeed_max_m_s:g} m/s")
-    return problems

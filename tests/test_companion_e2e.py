@@ -176,7 +176,7 @@ def test_offboard_refusals_are_retried_and_a_takeover_is_final(tmp_path: Path) -
         stub_extra_by_vehicle={"uav2": ["--refuse-offboard", "2"]}))
     events = _events(run)
     uav2 = [e for e in events if e["vehicle"] == "uav2"]
-    requests = [e for e in uav2 if e["event"] == "offboard requested"]
+    requests = [e for e in uav2 if e["event"] == "OFFBOARD requested"]
     assert len(requests) >= 3
     assert [r["result"] for r in requests[:2]] == ["TEMPORARILY_REJECTED"] * 2
     assert any(e["event"] == "offboard confirmed" for e in uav2)

@@ -36,7 +36,8 @@ from companion.config.obstacles import ObstacleConfig
 from companion.config.target import TargetConfig
 
 LinkScheme = Literal["udpin", "udpout", "tcp", "serial"]
-ADAPTERS = ("px4-multicopter",)
+AdapterName = Literal["px4-multicopter", "px4-fw-course", "px4-fw-offboard",
+                      "ardupilot-copter", "ardupilot-plane"]
 
 
 @dataclass(frozen=True)
@@ -104,7 +105,10 @@ class VehicleLinkConfig(BaseModel):
     name: str = Field(min_length=1)
     link: str
     sysid: int = Field(ge=1, le=254, description="expected autopilot system id")
-    adapter: Literal["px4-multicopter"] = "px4-multicopter"
+    adapter: AdapterName = Field(
+        "px4-multicopter", description="command path (README: Setpoint adapters)")
+    driver: Literal["pymavlink", "mavsdk"] = Field(
+        "pymavlink", description="MAVLink library of the link; mavsdk for PX4 adapters only")
     altitude_m: float = Field(100.0, description="this vehicle's desired altitude (m)")
     stub: bool = Field(False, description="a stub autopilot: the companion may arm and take "
                                           "off by itself (never for a real aircraft)")
@@ -114,6 +118,13 @@ class VehicleLinkConfig(BaseModel):
     def _link(cls, value: str) -> str:
         parse_link_url(value)
         return value
+
+    @model_validator(mode="after")
+    def _driver(self) -> VehicleLinkConfig:
+        if self.driver == "mavsdk" and self.adapter != "px4-multicopter":
+            raise ValueError(f"driver mavsdk supports adapter px4-multicopter only, "
+                             f"not {self.adapter}")
+        return self
 
     @property
     def link_url(self) -> LinkUrl:
@@ -151,6 +162,9 @@ class WatchdogConfig(BaseModel):
     heartbeat_timeout_s: float = Field(3.0, gt=0, description="vehicle counted as lost")
     target_timeout_s: float = Field(2.0, gt=0, description="older target: safe loiter")
     connect_timeout_s: float = Field(10.0, gt=0, description="first heartbeat at start")
+    command_hold_s: float = Field(
+        1.0, gt=0, description="command paths (px4-fw-course, ardupilot-plane): stale this "
+                               "long -> command the autopilot's hold mode")
 
 
 class OffboardConfig(BaseModel):

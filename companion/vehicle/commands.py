@@ -191,7 +191,29 @@ class CommandClient:
         async with lock:
             return await self._run(cmd, p)
 
-    async def _run(self, cmd: int, p: list[float]) -> CommandResult:
+    async def command_int(self, command: int, frame: int, *params: float) -> CommandResult:
+        """Send COMMAND_INT ``command`` in MAV_FRAME ``frame``: params 1-4, then x, y (degrees,
+        sent as degE7) and z, as in COMMAND_LONG's param order; missing ones 0."""
+        if len(params) > 7:
+            raise ValueError(f"COMMAND_INT takes 7 params, got {len(params)}")
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        cmd = int(command)
+        lock = self._locks.setdefault(cmd, asyncio.Lock())
+        async with lock:
+            return await self._run(cmd, p, frame=int(frame))
+
+    def _encode(self, cmd: int, p: list[float], attempt: int, frame: int | None
+                ) -> MAVLinkMessage:
+        if frame is None:
+            return self._encoder.command_long_encode(
+                self.target_system, self.target_component, cmd, min(attempt, 255), *p)
+        # COMMAND_INT has no confirmation field: a resend is the same message again.
+        return self._encoder.command_int_encode(
+            self.target_system, self.target_component, frame, cmd, 0, 0, p[0], p[1], p[2],
+            p[3], round(p[4] * 1e7), round(p[5] * 1e7), p[6])
+
+    async def _run(self, cmd: int, p: list[float], frame: int | None = None
+                   ) -> CommandResult:
         self.stats.commands += 1
         pending = _Pending()
         self._pending[cmd] = pending
@@ -205,8 +227,7 @@ class CommandClient:
                 if not in_progress:
                     if attempts > self.retries:
                         break
-                    msg = self._encoder.command_long_encode(
-                        self.target_system, self.target_component, cmd, min(attempts, 255), *p)
+                    msg = self._encode(cmd, p, attempts, frame)
                     attempts += 1
                     self.stats.sends += 1
                     if not self._send(msg):

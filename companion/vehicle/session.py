@@ -1,6 +1,13 @@
 """One vehicle's session: its link, telemetry, commands, offboard lifecycle and heartbeat.
 
 The session owns the I/O for one vehicle; the fleet service decides what to send each tick.
+The autopilot family's modes come from the adapter's profile (companion.autopilots): "in
+control" means the HEARTBEAT shows the mode the companion commands in (PX4 OFFBOARD or Guided
+Course, ArduPilot GUIDED), and the lifecycle's offboard rules apply to that mode. Commands an
+adapter asks for (course, speed, altitude) run in the background, one in flight per kind,
+their ACKs checked and refusals logged. For paths the autopilot holds without a stream, the
+session's watchdog commands the profile's hold mode when data stays stale for
+``watchdogs.command_hold_s`` (the part an offboard-loss failsafe plays elsewhere).
 The companion identifies as the vehicle's sysid with compid 191 (MAV_COMP_ID_ONBOARD_COMPUTER),
 HEARTBEAT type ONBOARD_CONTROLLER, 1 Hz. In dry-run it sends nothing that changes the vehicle:
 no setpoint, no command, no rate request (heartbeats and parameter reads only).
@@ -16,7 +23,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from companion.adapters import Setpoint, SetpointAdapter
+from companion.adapters import CommandSpec, Setpoint, SetpointAdapter, VehicleContext
 from companion.clock import MissionClock
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
@@ -25,9 +32,8 @@ from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavAutopilot, MavCmd, MavResult, MavSeverity, MavState
 from companion.mavlink.links import MavlinkLink, open_link
 from companion.mavlink.params import decode_param_value, param_id_to_bytes, param_id_to_str
-from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
 from companion.mavlink.tlog import TlogWriter
-from companion.vehicle.commands import CommandClient
+from companion.vehicle.commands import CommandClient, CommandResult
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 from companion.vehicle.telemetry import TelemetryState
 
@@ -35,18 +41,6 @@ COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 
 log = logging.getLogger("companion.vehicle")
-
-# COM_OBL_RC_ACT -> the PX4 modes its offboard-loss failsafe switches to (main, sub).
-_AUTO = int(Px4MainMode.AUTO)
-PX4_LOSS_MODES: dict[int, tuple[tuple[int, int], ...]] = {
-    0: ((int(Px4MainMode.POSCTL), 0), (_AUTO, int(Px4AutoSubMode.LOITER))),
-    1: ((int(Px4MainMode.ALTCTL), 0), (_AUTO, int(Px4AutoSubMode.LOITER))),
-    2: ((int(Px4MainMode.STABILIZED), 0), (_AUTO, int(Px4AutoSubMode.LOITER))),
-    3: ((_AUTO, int(Px4AutoSubMode.RTL)),),
-    4: ((_AUTO, int(Px4AutoSubMode.LAND)),),
-    5: ((_AUTO, int(Px4AutoSubMode.LOITER)),),
-}
-
 
 class VehicleUnreachableError(RuntimeError):
     """No HEARTBEAT from the expected autopilot within the connect timeout."""
@@ -79,15 +73,27 @@ class VehicleSession:
     _mode_task: asyncio.Task[Any] | None = None
     _lost: bool = False
     _arrival_s: float | None = None
+    _in_flight: dict[str, asyncio.Task[Any]] = field(default_factory=dict)
+    _refusals: dict[str, str] = field(default_factory=dict)
+    _stale_since_s: float | None = None
+    _hold_commanded: bool = False
+    command_refusals: int = 0
+    holds_commanded: int = 0
 
     def __post_init__(self) -> None:
         self.telemetry = TelemetryState(self.config.sysid, self.origin)
+        pre_stream_s = self.adapter.pre_stream_s
         self.lifecycle = OffboardLifecycle(
-            pre_stream_s=self.offboard.pre_stream_s,
+            pre_stream_s=self.offboard.pre_stream_s if pre_stream_s is None else pre_stream_s,
             retry_interval_s=self.offboard.retry_interval_s,
             auto_enter=self.offboard.auto_enter,
             resume_after_own_loss=self.offboard.resume == "after-own-loss",
-            fresh_stream_s=self.watchdogs.telemetry_timeout_s)
+            fresh_stream_s=self.watchdogs.telemetry_timeout_s,
+            loss_timeout_s=(1.0 if self.adapter.stale_action == "stop-stream"
+                            else self.watchdogs.command_hold_s))
+        if self.adapter.stale_action == "hold-after-timeout":
+            # The only mode change an own loss causes is the hold the session commands.
+            self.lifecycle.loss_modes = (self.profile.mode_word(self.profile.hold_mode),)
         self.codec = MavlinkCodec(self.config.sysid, COMPANION_COMPID)
         self.commands = CommandClient(self._send, self.codec.encoder,
                                       target_system=self.config.sysid, clock=self.clock)
@@ -95,6 +101,20 @@ class VehicleSession:
     @property
     def name(self) -> str:
         return self.config.name
+
+    @property
+    def profile(self) -> Any:
+        return self.adapter.profile
+
+    @property
+    def in_control(self) -> bool:
+        """The HEARTBEAT shows the mode the companion commands in."""
+        return (self.telemetry.heartbeat_arrival_s is not None
+                and self.profile.in_control_mode(self.telemetry.custom_mode))
+
+    @property
+    def mode_word(self) -> tuple[int, int]:
+        return self.profile.mode_word(self.telemetry.custom_mode)  # type: ignore[no-any-return]
 
     # -- I/O ---------------------------------------------------------------------------------
 
@@ -107,9 +127,9 @@ class VehicleSession:
                                                name=f"{self.name}-heartbeat"))
 
     async def close(self) -> None:
-        for task in self._tasks:
+        for task in [*self._tasks, *self._in_flight.values()]:
             task.cancel()
-        for task in self._tasks:
+        for task in [*self._tasks, *self._in_flight.values()]:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
         if self.link is not None:
@@ -153,11 +173,13 @@ class VehicleSession:
             if self._lost:
                 self._lost = False
                 self._event("heartbeat back")
-            event = self.lifecycle.on_heartbeat(self.clock.mission_time_s(),
-                                                self.telemetry.in_offboard,
-                                                self.telemetry.px4_mode)
+            in_control = self.in_control
+            if not in_control:
+                self.adapter.reset()  # course, speed and altitude end with the mode
+            event = self.lifecycle.on_heartbeat(self.clock.mission_time_s(), in_control,
+                                                self.mode_word)
             if event is not None:
-                self._event(event, mode=self.telemetry.px4_mode, armed=self.telemetry.armed)
+                self._event(event, mode=self.mode_word, armed=self.telemetry.armed)
                 self.announce(event, MavSeverity.WARNING if "takeover" in event
                               else MavSeverity.INFO)
 
@@ -217,13 +239,14 @@ class VehicleSession:
         return results
 
     def apply_preflight(self, params: dict[str, float]) -> None:
-        """Teach the lifecycle the autopilot's own offboard-loss timeout and action."""
-        loss = params.get("COM_OF_LOSS_T")
+        """Teach the lifecycle the autopilot's own setpoint-loss timeout and failsafe modes
+        (PX4 COM_OF_LOSS_T / COM_OBL_RC_ACT; ArduCopter GUID_TIMEOUT, which keeps GUIDED)."""
+        name = self.profile.loss_timeout_param
+        loss = params.get(name) if name is not None else None
         if loss is not None and loss > 0:
             self.lifecycle.loss_timeout_s = loss
-        action = params.get("COM_OBL_RC_ACT")
-        if action is not None:
-            self.lifecycle.loss_modes = PX4_LOSS_MODES.get(int(action))
+        if self.adapter.stale_action == "stop-stream":
+            self.lifecycle.loss_modes = self.profile.loss_modes(params)
 
     async def read_params(self, names: list[str], timeout_s: float = 1.0) -> dict[str, float]:
         """PARAM_REQUEST_READ each name (3 tries, mission-time timeout); missing ones absent."""
@@ -245,17 +268,82 @@ class VehicleSession:
 
     # -- commanding --------------------------------------------------------------------------
 
-    def send_setpoint(self, setpoint: Setpoint) -> bool:
+    def context(self) -> VehicleContext:
+        return VehicleContext(
+            t_s=self.clock.mission_time_s(), encoder=self.codec.encoder,
+            target_system=self.config.sysid,
+            time_boot_ms=int(self.clock.mission_time_s() * 1000) & 0xFFFFFFFF,
+            telemetry=self.telemetry, origin_alt_amsl_m=self.origin.alt_m,
+            in_control_mode=self.in_control)
+
+    def send_setpoint(self, setpoint: Setpoint) -> dict[str, Any] | None:
+        """Send this tick's setpoint the adapter's way; returns what was (in dry-run: would
+        have been) sent, for the tick log, or None when nothing could be sent."""
+        out = self.adapter.output(setpoint, self.context())
         if self.dry_run:
-            return False
-        boot_ms = int(self.clock.mission_time_s() * 1000) & 0xFFFFFFFF
-        ok = False
-        for msg in self.adapter.messages(setpoint, self.codec.encoder, self.config.sysid,
-                                         boot_ms):
+            for spec in out.commands:
+                self.adapter.command_result(spec, True)
+            return {"dry_run": True, **out.record}
+        # A command path may have nothing due this tick; a stream path must send its stream.
+        ok = (not out.stream and not out.commands
+              and self.adapter.stale_action == "hold-after-timeout")
+        for msg in out.stream:
             ok = self._send(msg) or ok
+        for spec in out.commands:
+            ok = self._command(spec) or ok
         if ok:
             self.setpoints_sent += 1
-        return ok
+        return out.record if ok else None
+
+    def _command(self, spec: CommandSpec) -> bool:
+        """Start ``spec`` unless one of its kind is in flight (then the adapter re-sends it
+        later, as its value still differs from what was acknowledged)."""
+        task = self._in_flight.get(spec.key)
+        if task is not None and not task.done():
+            self.adapter.command_result(spec, False)
+            return False
+        self._in_flight[spec.key] = asyncio.create_task(self._run_command(spec),
+                                                        name=f"{self.name}-{spec.key}")
+        return True
+
+    async def _run_command(self, spec: CommandSpec) -> None:
+        if spec.frame is None:
+            res = await self.commands.command_long(spec.command, *spec.params)
+        else:
+            res = await self.commands.command_int(spec.command, spec.frame, *spec.params)
+        self.adapter.command_result(spec, res.accepted)
+        name = res.result_name
+        if not res.accepted:
+            self.command_refusals += 1
+        if self._refusals.get(spec.key, "ACCEPTED") != name:  # log changes, not every send
+            self._event(f"{spec.key} command {name}", command=spec.command,
+                        params=[round(v, 3) for v in spec.params])
+        self._refusals[spec.key] = name
+
+    def on_tick(self, t_s: float, sending: bool) -> None:
+        """Every tick, after the lifecycle's decision: the hold watchdog of command paths."""
+        if sending or self.dry_run:
+            self._stale_since_s = None
+            self._hold_commanded = False
+            return
+        if self.adapter.stale_action != "hold-after-timeout" or not self.in_control:
+            return
+        if self.lifecycle.phase != Phase.PAUSED:
+            return
+        if self._stale_since_s is None:
+            self._stale_since_s = t_s
+        if (not self._hold_commanded
+                and t_s - self._stale_since_s >= self.watchdogs.command_hold_s):
+            self._hold_commanded = True
+            self.holds_commanded += 1
+            self._event("stale data: commanding hold", mode=self.profile.hold_mode)
+            self.announce("stale data: hold", MavSeverity.WARNING)
+            self._tasks.append(asyncio.create_task(self._set_mode(self.profile.hold_mode),
+                                                   name=f"{self.name}-hold"))
+
+    async def _set_mode(self, custom_mode: int) -> CommandResult:
+        cmd = self.profile.set_mode(custom_mode, armed=self.telemetry.armed)
+        return await self.commands.command_long(cmd.command, *cmd.params)
 
     def request_offboard(self) -> None:
         """Ask for OFFBOARD in the background (arming a stub first when configured)."""
@@ -270,10 +358,9 @@ class VehicleSession:
             self._event("arm", result=_result_name(res.result))
             if not res.accepted:
                 return
-        res = await self.commands.set_mode_px4(Px4MainMode.OFFBOARD, 0,
-                                               armed=self.telemetry.armed)
-        self._event("offboard requested", result=_result_name(res.result),
-                    attempt=self.lifecycle.requests)
+        res = await self._set_mode(self.profile.control_mode)
+        self._event(f"{self.profile.control_mode_name} requested",
+                    result=_result_name(res.result), attempt=self.lifecycle.requests)
 
     async def end_of_mission(self, action: str) -> None:
         """Stop streaming and carry out the end-of-mission action on commanded vehicles."""
@@ -283,8 +370,7 @@ class VehicleSession:
             self._event("end of mission", action="none" if not commanded else action)
             return
         if action == "hold":
-            res = await self.commands.set_mode_px4(Px4MainMode.AUTO, Px4AutoSubMode.LOITER,
-                                                   armed=self.telemetry.armed)
+            res = await self._set_mode(self.profile.hold_mode)
         else:
             res = await self.commands.command_long(MavCmd.NAV_RETURN_TO_LAUNCH)
         self._event("end of mission", action=action, result=_result_name(res.result))

@@ -1,0 +1,175 @@
+"""The setpoint-adapter interface: one vehicle's guidance output -> what its autopilot takes.
+
+An adapter is pure logic (no I/O, no clock: the mission time comes in). Per tick it turns the
+vehicle's :class:`Setpoint` into an :class:`AdapterOutput`: MAVLink messages to stream now
+(velocity or position setpoints, the proof of life of offboard paths) and commands to send
+with their ACKs checked (course, speed, altitude, which the autopilot then holds without a
+stream). Rate limiting of commands lives here too, so the logs and a replay see the same
+decisions as the link.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal, Protocol
+
+from companion.autopilots import AutopilotProfile
+from companion.mavlink.dialect import MAVLinkMessage
+from companion.vehicle.telemetry import TelemetryState
+
+AUTOPILOT_COMPID = 1
+
+StaleAction = Literal["stop-stream", "hold-after-timeout"]
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """One vehicle's guidance output in the fleet frame (ENU, SI units)."""
+
+    east_m_s: float
+    north_m_s: float
+    up_m_s: float
+    turn_rate_rad_s: float
+    """ENU heading rate, counter-clockwise positive."""
+    heading_rad: float
+    airspeed_m_s: float
+    altitude_m: float = math.nan
+    """The vehicle's desired altitude (fleet frame: metres above the origin's altitude)."""
+
+    @property
+    def course_deg(self) -> float:
+        """Course over ground, degrees clockwise from north in [0, 360)."""
+        return math.degrees(math.atan2(self.east_m_s, self.north_m_s)) % 360.0
+
+
+@dataclass(frozen=True)
+class Channels:
+    """What an adapter can command (for the README and the pre-flight report)."""
+
+    course: str
+    airspeed: str
+    altitude: str
+    rate: str
+    proof_of_life: str
+
+
+@dataclass(frozen=True)
+class CommandSpec:
+    """One command to send with its ACK checked. ``frame`` not None: COMMAND_INT with that
+    MAV_FRAME (params 5-7 as x, y, z), else COMMAND_LONG."""
+
+    key: str
+    """What it sets (``course``, ``airspeed``, ``altitude``): one in flight per key."""
+    command: int
+    params: tuple[float, ...]
+    frame: int | None = None
+
+
+@dataclass
+class AdapterOutput:
+    """What one tick sends for one vehicle."""
+
+    stream: list[MAVLinkMessage] = field(default_factory=list)
+    commands: list[CommandSpec] = field(default_factory=list)
+    record: dict[str, Any] = field(default_factory=dict)
+    """The same in the autopilot's own terms, for the tick log."""
+
+
+@dataclass(frozen=True)
+class VehicleContext:
+    """What an adapter may know of its vehicle at a tick."""
+
+    t_s: float
+    """Mission time."""
+    encoder: Any
+    target_system: int
+    time_boot_ms: int
+    telemetry: TelemetryState
+    origin_alt_amsl_m: float
+    """AMSL altitude of the fleet frame's origin (the datum of Setpoint.altitude_m)."""
+    in_control_mode: bool
+
+
+@dataclass
+class AirspeedLimits:
+    """The autopilot's airspeed range as read at pre-flight (None: not known)."""
+
+    min_m_s: float | None = None
+    max_m_s: float | None = None
+
+    def clamp(self, airspeed_m_s: float) -> float:
+        lo = -math.inf if self.min_m_s is None else self.min_m_s
+        hi = math.inf if self.max_m_s is None else self.max_m_s
+        return min(max(airspeed_m_s, lo), hi)
+
+
+class SetpointAdapter(Protocol):
+    """Turns a Setpoint into what one autopilot takes, through one command path."""
+
+    name: str
+    profile: AutopilotProfile
+    channels: Channels
+    formulation: Literal["A", "B"]
+    """Guidance formulation this path can fly: "B" when it has no airspeed channel."""
+    stale_action: StaleAction
+    """On stale data: stop the stream (the autopilot's loss failsafe acts), or, for paths
+    the autopilot holds without a stream, command the profile's hold mode after a timeout."""
+    pre_stream_s: float | None
+    """Stream this long before asking for the control mode (None: the config's)."""
+    message_rates_hz: dict[str, float]
+    """Telemetry this path needs beyond the defaults (message name -> Hz)."""
+    airspeed_limits: AirspeedLimits
+
+    def output(self, setpoint: Setpoint, ctx: VehicleContext) -> AdapterOutput: ...
+
+    def command_result(self, spec: CommandSpec, accepted: bool) -> None:
+        """The ACK of a command this adapter asked for (a refusal makes it send again)."""
+        ...
+
+    def reset(self) -> None:
+        """Forget what was sent (the mode was left: course, speed and altitude are gone)."""
+        ...
+
+
+@dataclass
+class _Sent:
+    value: float
+    t_s: float
+
+
+@dataclass
+class CommandLimiter:
+    """When to re-send a held command: its value moved by more than ``deadband`` and at
+    least ``min_interval_s`` passed, or ``refresh_s`` passed (a lost ACK, a reboot).
+
+    Mission seconds; ``wrap`` for angles in degrees (the difference is taken mod 360).
+    """
+
+    deadband: float
+    min_interval_s: float
+    refresh_s: float = 5.0
+    wrap: bool = False
+    _last: _Sent | None = None
+
+    def due(self, value: float, t_s: float) -> bool:
+        last = self._last
+        if last is None:
+            return True
+        age = t_s - last.t_s
+        if age < self.min_interval_s:
+            return False
+        delta = value - last.value
+        if self.wrap:
+            delta = (delta + 180.0) % 360.0 - 180.0
+        return abs(delta) > self.deadband or age >= self.refresh_s
+
+    def sent(self, value: float, t_s: float) -> None:
+        self._last = _Sent(value, t_s)
+
+    def forget(self) -> None:
+        self._last = None
+
+
+def finite(*values: float) -> bool:
+    return all(math.isfinite(v) for v in values)

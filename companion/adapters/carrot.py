@@ -1,0 +1,99 @@
+"""PX4 fixed-wing OFFBOARD by a position "carrot" (``px4-fw-offboard``).
+
+A real PX4 fixed-wing ignores velocity setpoints in OFFBOARD: it flies to position setpoints
+(mavlink-notes 1.7, peers 0.2). So the desired course becomes a point ahead of the aircraft:
+SET_POSITION_TARGET_LOCAL_NED, position only (type_mask 3576; never the loiter mask 12288,
+which would circle the point), at a distance
+
+    L = carrot_turn_radii * R_min,   R_min = V / omega_max
+
+along the desired course from the aircraft's own LOCAL_POSITION_NED (its EKF origin, not the
+fleet's: the offset is what matters, so the fleet frame and the vehicle frame need not
+agree). Two minimum turn radii keep the point outside the circle the aircraft cannot turn
+inside, so PX4 flies towards it rather than loitering about it. The altitude is the vehicle's
+desired altitude, placed by the same offset (z_local + h - h_desired, NED down).
+
+Channels: course (the carrot's bearing), altitude (the carrot's z). No airspeed channel: the
+aircraft flies its cruise airspeed (FW_AIRSPD_TRIM), so the guidance runs formulation B
+(constant airspeed) and keeps phase by each vehicle's orbit radius. No rate channel: PX4's
+path controller turns at its own limits. Proof of life: the stream, every tick (> 2 Hz);
+stale data stops it and COM_OF_LOSS_T hands the aircraft to PX4's failsafe.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from companion.adapters.base import (
+    AUTOPILOT_COMPID,
+    AdapterOutput,
+    AirspeedLimits,
+    Channels,
+    CommandSpec,
+    Setpoint,
+    StaleAction,
+    VehicleContext,
+)
+from companion.autopilots import PX4_OFFBOARD_FW, AutopilotProfile
+from companion.mavlink.enums import MavFrame
+
+# Ignore velocity, acceleration, yaw and yaw rate; use x, y, z (mavlink-notes 1.7).
+TYPE_MASK_POSITION = 3576
+
+CARROT_CHANNELS = Channels(
+    course="position carrot ahead on the course", airspeed="none (cruise FW_AIRSPD_TRIM)",
+    altitude="carrot altitude", rate="none (PX4's path controller)",
+    proof_of_life="the setpoint stream")
+
+
+@dataclass
+class PositionCarrot:
+    """Position setpoint ``carrot_turn_radii`` minimum turn radii ahead on the course."""
+
+    turn_rate_max_rad_s: float = 0.2
+    """The aircraft's turn-rate limit (rad/s): R_min = V / omega_max."""
+    carrot_turn_radii: float = 2.0
+    name: str = "px4-fw-offboard"
+    profile: AutopilotProfile = PX4_OFFBOARD_FW
+    channels: Channels = CARROT_CHANNELS
+    formulation: Literal["A", "B"] = "B"
+    stale_action: StaleAction = "stop-stream"
+    pre_stream_s: float | None = None
+    message_rates_hz: dict[str, float] = field(
+        default_factory=lambda: {"LOCAL_POSITION_NED": 25.0})
+    airspeed_limits: AirspeedLimits = field(default_factory=AirspeedLimits)
+
+    def carrot_distance_m(self, airspeed_m_s: float) -> float:
+        return self.carrot_turn_radii * max(airspeed_m_s, 1.0) / self.turn_rate_max_rad_s
+
+    def output(self, setpoint: Setpoint, ctx: VehicleContext) -> AdapterOutput:
+        tel = ctx.telemetry
+        if tel.local_ned_m is None or tel.position is None:
+            return AdapterOutput(record={"carrot": None, "why": "no LOCAL_POSITION_NED yet"})
+        x, y, z = tel.local_ned_m
+        speed = tel.airspeed_m_s if tel.airspeed_m_s is not None else setpoint.airspeed_m_s
+        dist = self.carrot_distance_m(max(speed, setpoint.airspeed_m_s))
+        course = math.atan2(setpoint.east_m_s, setpoint.north_m_s)  # from north, clockwise
+        north = x + dist * math.cos(course)
+        east = y + dist * math.sin(course)
+        if math.isfinite(setpoint.altitude_m):
+            down = z + (tel.position.h_m - setpoint.altitude_m)
+        else:
+            down = z
+        msg = ctx.encoder.set_position_target_local_ned_encode(
+            ctx.time_boot_ms & 0xFFFFFFFF, ctx.target_system, AUTOPILOT_COMPID,
+            MavFrame.LOCAL_NED, TYPE_MASK_POSITION, north, east, down, 0.0, 0.0, 0.0,
+            0.0, 0.0, 0.0, 0.0, 0.0)
+        return AdapterOutput(stream=[msg], record={
+            "type_mask": TYPE_MASK_POSITION, "frame": "LOCAL_NED",
+            "x_north_m": round(north, 2), "y_east_m": round(east, 2),
+            "z_down_m": round(down, 2), "carrot_m": round(dist, 1),
+            "course_deg": round(setpoint.course_deg, 2)})
+
+    def command_result(self, spec: CommandSpec, accepted: bool) -> None:
+        return None
+
+    def reset(self) -> None:
+        return None

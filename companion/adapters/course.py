@@ -1,0 +1,148 @@
+"""Course, airspeed and altitude commands: PX4 Guided Course and ArduPlane GUIDED.
+
+Both autopilots hold a commanded course over ground, airspeed and altitude without a stream,
+so the adapter sends a command only when its value moved (deadband) and not more often than
+a minimum interval, re-sending each now and then in case one was lost; every command's ACK is
+checked and a refusal makes it go out again. Commands are sent only while the vehicle is in
+the control mode (the session enters it with DO_SET_MODE first).
+
+* ``px4-fw-course`` (PX4-Autopilot PR #27156, Guided Course): MAV_CMD_GUIDED_CHANGE_HEADING
+  (param1 HEADING_TYPE 0 = course over ground, param2 degrees from north),
+  MAV_CMD_DO_CHANGE_SPEED (param1 0 = airspeed, param2 m/s, param3 -1 = throttle unchanged),
+  MAV_CMD_DO_CHANGE_ALTITUDE (param1 metres, param2 MAV_FRAME 0 = AMSL).
+* ``ardupilot-plane`` (GUIDED, mode 15): MAV_CMD_GUIDED_CHANGE_HEADING (param1 0, param2
+  degrees, param3 lateral-acceleration limit = V * omega_max, so that ArduPlane turns as fast
+  as the guidance asks), MAV_CMD_GUIDED_CHANGE_SPEED (param1 0 = airspeed, param2 m/s; sent
+  clamped to ARSPD_FBW_MIN..MAX, which ArduPlane otherwise DENIES) and
+  MAV_CMD_GUIDED_CHANGE_ALTITUDE as COMMAND_INT in MAV_FRAME_GLOBAL (AMSL, z = altitude).
+
+Channels: course, airspeed (clamped to the autopilot's limits read at pre-flight), altitude;
+no rate channel (the autopilot's own course loop turns, at its limits), so the guidance's
+feed-forward turn rate is not used. Proof of life: none (the autopilot holds the last
+commands), so on stale data the companion's watchdog commands the profile's hold mode
+(PX4 Hold, ArduPlane LOITER) after ``watchdogs.command_hold_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Literal
+
+from companion.adapters.base import (
+    AdapterOutput,
+    AirspeedLimits,
+    Channels,
+    CommandLimiter,
+    CommandSpec,
+    Setpoint,
+    StaleAction,
+    VehicleContext,
+)
+from companion.autopilots import ARDUPLANE_GUIDED, PX4_COURSE_FW, AutopilotProfile
+from companion.mavlink.dialect import mavlink2
+
+CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING  # 43002
+CMD_GUIDED_CHANGE_SPEED = mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED      # 43000
+CMD_GUIDED_CHANGE_ALTITUDE = mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE  # 43001
+CMD_DO_CHANGE_SPEED = mavlink2.MAV_CMD_DO_CHANGE_SPEED              # 178
+CMD_DO_CHANGE_ALTITUDE = mavlink2.MAV_CMD_DO_CHANGE_ALTITUDE        # 186
+HEADING_TYPE_COURSE_OVER_GROUND = 0
+SPEED_TYPE_AIRSPEED = 0
+FRAME_GLOBAL_AMSL = mavlink2.MAV_FRAME_GLOBAL                       # 0
+MIN_LATERAL_ACCEL_M_S2 = 0.05
+
+COURSE_CHANNELS = Channels(
+    course="course-over-ground command", airspeed="airspeed command (clamped to the limits)",
+    altitude="altitude command (AMSL)", rate="none (the autopilot's course loop)",
+    proof_of_life="none: commands are held; the companion's watchdog commands hold")
+
+
+@dataclass
+class CourseCommands:
+    """Course/airspeed/altitude commands, rate-limited and ACK-checked."""
+
+    name: str
+    profile: AutopilotProfile
+    turn_rate_max_rad_s: float = 0.2
+    channels: Channels = COURSE_CHANNELS
+    formulation: Literal["A", "B"] = "A"
+    stale_action: StaleAction = "hold-after-timeout"
+    pre_stream_s: float | None = 0.0
+    message_rates_hz: dict[str, float] = field(default_factory=dict)
+    airspeed_limits: AirspeedLimits = field(default_factory=AirspeedLimits)
+    course: CommandLimiter = field(
+        default_factory=lambda: CommandLimiter(1.0, 0.2, wrap=True))
+    """Degrees; at most 5 Hz (a 0.2 rad/s turn moves 11 degrees a second)."""
+    airspeed: CommandLimiter = field(default_factory=lambda: CommandLimiter(0.25, 0.5))
+    altitude: CommandLimiter = field(default_factory=lambda: CommandLimiter(1.0, 1.0))
+
+    @property
+    def ardupilot(self) -> bool:
+        return self.profile.family == "ardupilot"
+
+    def output(self, setpoint: Setpoint, ctx: VehicleContext) -> AdapterOutput:
+        course_deg = setpoint.course_deg
+        airspeed = self.airspeed_limits.clamp(setpoint.airspeed_m_s)
+        alt_amsl = ctx.origin_alt_amsl_m + setpoint.altitude_m
+        record: dict[str, object] = {"course_deg": round(course_deg, 2),
+                                     "airspeed_m_s": round(airspeed, 3),
+                                     "altitude_amsl_m": (round(alt_amsl, 2)
+                                                         if math.isfinite(alt_amsl) else None)}
+        if not ctx.in_control_mode:
+            record["sent"] = []
+            return AdapterOutput(record=record)
+        commands: list[CommandSpec] = []
+        if self.course.due(course_deg, ctx.t_s):
+            self.course.sent(course_deg, ctx.t_s)
+            commands.append(self._course(course_deg, airspeed))
+        if self.airspeed.due(airspeed, ctx.t_s):
+            self.airspeed.sent(airspeed, ctx.t_s)
+            commands.append(self._airspeed(airspeed))
+        if math.isfinite(alt_amsl) and self.altitude.due(alt_amsl, ctx.t_s):
+            self.altitude.sent(alt_amsl, ctx.t_s)
+            commands.append(self._altitude(alt_amsl))
+        record["sent"] = [c.key for c in commands]
+        return AdapterOutput(commands=commands, record=record)
+
+    def _course(self, course_deg: float, airspeed_m_s: float) -> CommandSpec:
+        accel = 0.0
+        if self.ardupilot:
+            accel = max(airspeed_m_s * self.turn_rate_max_rad_s, MIN_LATERAL_ACCEL_M_S2)
+        return CommandSpec("course", CMD_GUIDED_CHANGE_HEADING,
+                           (HEADING_TYPE_COURSE_OVER_GROUND, course_deg, accel))
+
+    def _airspeed(self, airspeed_m_s: float) -> CommandSpec:
+        if self.ardupilot:
+            return CommandSpec("airspeed", CMD_GUIDED_CHANGE_SPEED,
+                               (SPEED_TYPE_AIRSPEED, airspeed_m_s))
+        return CommandSpec("airspeed", CMD_DO_CHANGE_SPEED,
+                           (SPEED_TYPE_AIRSPEED, airspeed_m_s, -1.0))
+
+    def _altitude(self, alt_amsl_m: float) -> CommandSpec:
+        if self.ardupilot:
+            return CommandSpec("altitude", CMD_GUIDED_CHANGE_ALTITUDE,
+                               (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, alt_amsl_m),
+                               frame=FRAME_GLOBAL_AMSL)
+        return CommandSpec("altitude", CMD_DO_CHANGE_ALTITUDE,
+                           (alt_amsl_m, float(FRAME_GLOBAL_AMSL)))
+
+    def command_result(self, spec: CommandSpec, accepted: bool) -> None:
+        if not accepted:
+            self._limiter(spec.key).forget()
+
+    def _limiter(self, key: str) -> CommandLimiter:
+        return {"course": self.course, "airspeed": self.airspeed,
+                "altitude": self.altitude}[key]
+
+    def reset(self) -> None:
+        for limiter in (self.course, self.airspeed, self.altitude):
+            limiter.forget()
+
+
+def px4_fw_course(turn_rate_max_rad_s: float = 0.2) -> CourseCommands:
+    return CourseCommands("px4-fw-course", PX4_COURSE_FW, turn_rate_max_rad_s)
+
+
+def ardupilot_plane(turn_rate_max_rad_s: float = 0.2) -> CourseCommands:
+    return CourseCommands("ardupilot-plane", ARDUPLANE_GUIDED, turn_rate_max_rad_s)

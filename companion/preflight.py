@@ -1,0 +1,109 @@
+"""The pre-flight check: what in the autopilot disagrees with flying this guidance through this
+command path, and what the companion will do about it (one line each).
+
+Read once per vehicle after connecting, from the parameters the adapter's autopilot profile
+names. ``fatal`` problems (the wrong autopilot family: its mode numbers would be garbage)
+refuse the vehicle whatever ``preflight.on_mismatch`` says; the others refuse only with
+``on_mismatch: refuse``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from companion.adapters import AirspeedLimits, SetpointAdapter
+from companion.guidance import GuidanceParams
+from companion.mavlink.enums import MavAutopilot
+
+MAV_TYPE_FIXED_WING = 1
+
+
+@dataclass
+class PreflightReport:
+    problems: list[str] = field(default_factory=list)
+    fatal: list[str] = field(default_factory=list)
+    airspeed_limits: AirspeedLimits = field(default_factory=AirspeedLimits)
+
+
+def autopilot_airspeed_limits(params: dict[str, float]) -> AirspeedLimits:
+    """PX4 FW_AIRSPD_MIN/MAX or ArduPlane ARSPD_FBW_MIN/MAX (m/s), whichever was read."""
+    lo = params.get("FW_AIRSPD_MIN", params.get("ARSPD_FBW_MIN"))
+    hi = params.get("FW_AIRSPD_MAX", params.get("ARSPD_FBW_MAX"))
+    return AirspeedLimits(lo, hi)
+
+
+def check(adapter: SetpointAdapter, params: dict[str, float], guidance: GuidanceParams, *,
+          autopilot: int | None, vehicle_type: int | None, guidance_hz: float
+          ) -> PreflightReport:
+    """The pre-flight report for one vehicle (``params``: what could be read)."""
+    report = PreflightReport()
+    prof = adapter.profile
+    if autopilot is not None and autopilot != prof.autopilot_id:
+        try:
+            heard = MavAutopilot(autopilot).name
+        except ValueError:
+            heard = str(autopilot)
+        report.fatal.append(f"adapter {adapter.name} is for {prof.family}, but the HEARTBEAT "
+                            f"says autopilot {heard}: not commanding this vehicle")
+        return report
+    for name in prof.preflight_params:
+        if name not in params:
+            report.problems.append(f"{name} unreadable")
+    if prof.family == "px4" and prof.loss_timeout_param == "COM_OF_LOSS_T":
+        _px4_offboard(params, report.problems)
+    if adapter.name == "ardupilot-copter":
+        timeout = params.get("GUID_TIMEOUT")
+        period = 1.0 / guidance_hz
+        if timeout is not None and 3 * period > timeout:
+            report.problems.append(
+                f"GUID_TIMEOUT = {timeout:g} s is within 3 guidance periods ({period:g} s): "
+                "a late tick stops the copter; raise the guidance rate")
+    if adapter.name == "px4-multicopter":
+        vmax = params.get("MPC_XY_VEL_MAX")
+        if vmax is not None and vmax < guidance.airspeed_max_m_s - 1e-6:
+            report.problems.append(
+                f"MPC_XY_VEL_MAX = {vmax:g} m/s < guidance maximum "
+                f"{guidance.airspeed_max_m_s:g} m/s: PX4 caps the fast legs")
+    fixed_wing = vehicle_type == MAV_TYPE_FIXED_WING or adapter.name in (
+        "px4-fw-course", "px4-fw-offboard", "ardupilot-plane")
+    if fixed_wing:
+        limits = autopilot_airspeed_limits(params)
+        report.airspeed_limits = limits
+        if adapter.formulation == "B":
+            _cruise(params, guidance, report.problems)
+        else:
+            _airspeed_range(limits, guidance, report.problems)
+    return report
+
+
+def _px4_offboard(params: dict[str, float], problems: list[str]) -> None:
+    loss = params.get("COM_OF_LOSS_T")
+    if loss is not None and loss > 2.0:
+        problems.append(f"COM_OF_LOSS_T = {loss:g} s: offboard loss acts late")
+    action = params.get("COM_OBL_RC_ACT")
+    if action is not None and int(action) in (0, 1, 2):
+        problems.append(f"COM_OBL_RC_ACT = {int(action)} needs RC (Position/Altitude/"
+                        "Stabilized); use 5 Hold or 4 Land for a companion-only fleet")
+
+
+def _airspeed_range(limits: AirspeedLimits, guidance: GuidanceParams,
+                    problems: list[str]) -> None:
+    lo, hi = limits.min_m_s, limits.max_m_s
+    if lo is not None and lo > guidance.airspeed_min_m_s + 1e-6:
+        problems.append(f"autopilot minimum airspeed {lo:g} m/s > guidance minimum "
+                        f"{guidance.airspeed_min_m_s:g} m/s: airspeed commands are raised to "
+                        f"{lo:g} m/s, so phase keeping loses authority on slow legs")
+    if hi is not None and hi < guidance.airspeed_max_m_s - 1e-6:
+        problems.append(f"autopilot maximum airspeed {hi:g} m/s < guidance maximum "
+                        f"{guidance.airspeed_max_m_s:g} m/s: airspeed commands are capped at "
+                        f"{hi:g} m/s, so fast legs fall behind")
+    if lo is not None and hi is not None and lo > hi:
+        problems.append(f"autopilot airspeed limits inverted ({lo:g} > {hi:g} m/s)")
+
+
+def _cruise(params: dict[str, float], guidance: GuidanceParams, problems: list[str]) -> None:
+    trim = params.get("FW_AIRSPD_TRIM")
+    if trim is not None and abs(trim - guidance.field_speed_m_s) > 0.5:
+        problems.append(f"FW_AIRSPD_TRIM = {trim:g} m/s, but the constant-airspeed guidance "
+                        f"assumes {guidance.field_speed_m_s:g} m/s (field_speed_m_s): "
+                        "the orbit is flown at the cruise speed, phase keeping adapts")
