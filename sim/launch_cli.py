@@ -1,6 +1,12 @@
 """`sim fleet` / scripts/launch_fleet.py: start a scenario's vehicles as stub autopilots on
 PX4 SITL's ports and run them until --duration mission seconds or Ctrl-C.
 
+Each vehicle's stub gets the autopilot personality of its setpoint adapter:
+px4-multicopter -> px4 unicycle (--airframe multicopter: px4 multicopter), px4-fw-course and
+px4-fw-offboard -> px4 fixed-wing, ardupilot-copter -> ardupilot multicopter, ardupilot-plane
+-> ardupilot fixed-wing. --adapter NAME sets the default, --adapter VEHICLE=NAME one vehicle
+(repeatable); a vehicle's own `adapter` key in the scenario comes between the two.
+
 Exit codes: 0 done, 2 bad config or a plan that cannot start (nothing was started),
 1 a process failed, 130 interrupted before the duration.
 """
@@ -14,7 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError
-from sim.launcher import LaunchError, PortScheme, launch
+from sim.launcher import ADAPTER_STUBS, LaunchError, PortScheme, launch
 from sim.processes import ProcessFailedError
 from sim.scenario import load_scenario_mapping, scenario_from_mapping
 
@@ -25,7 +31,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="end after S mission seconds and write the merged outputs")
     p.add_argument("--time-scale", type=float, default=1.0, help="mission s per wall s")
-    p.add_argument("--airframe", default="unicycle", choices=("unicycle", "multicopter"))
+    p.add_argument("--adapter", action="append", default=[], metavar="[VEHICLE=]NAME",
+                   help="setpoint adapter (and so stub personality) of every vehicle, or with "
+                        f"VEHICLE= of one (repeatable): {', '.join(ADAPTER_STUBS)}; default "
+                        "the scenario vehicle's `adapter` key, else px4-multicopter")
+    p.add_argument("--airframe", default=None, choices=("unicycle", "multicopter"),
+                   help="stub airframe of the px4-multicopter vehicles (default unicycle, the "
+                        "paper's model)")
     p.add_argument("--no-freeze", action="store_true",
                    help="do not hold stubs at their start state until first in OFFBOARD")
     p.add_argument("--lead", type=float, default=3.0, metavar="WALL_S",
@@ -41,6 +53,29 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true")
 
 
+def parse_adapter_args(values: list[str]) -> tuple[str | None, dict[str, str]]:
+    """``--adapter`` values -> (default, {vehicle: adapter}); a name given twice with two
+    different adapters is a LaunchError (names themselves are checked by the launcher)."""
+    default: str | None = None
+    per_vehicle: dict[str, str] = {}
+    for text in values:
+        vehicle, sep, name = (t.strip() for t in text.partition("="))
+        if not sep:
+            vehicle, name = "", vehicle
+        if not name or (sep and not vehicle):
+            raise LaunchError(f"--adapter {text!r}: expected NAME or VEHICLE=NAME")
+        if not sep:
+            if default not in (None, name):
+                raise LaunchError(f"--adapter given twice for all vehicles ({default}, {name})")
+            default = name
+        else:
+            if per_vehicle.get(vehicle, name) != name:
+                raise LaunchError(f"--adapter given twice for {vehicle} "
+                                  f"({per_vehicle[vehicle]}, {name})")
+            per_vehicle[vehicle] = name
+    return default, per_vehicle
+
+
 def run(args: argparse.Namespace) -> int:
     if not args.time_scale > 0:
         print("sim fleet: --time-scale must be > 0", file=sys.stderr)
@@ -54,11 +89,13 @@ def run(args: argparse.Namespace) -> int:
     ports = PortScheme(args.api_bind_base, args.api_remote_base, args.gcs_bind_base,
                        args.gcs_remote_port, gcs=not args.no_gcs)
     try:
+        adapter, adapters = parse_adapter_args(args.adapter)
         return asyncio.run(launch(scn, args.out, ports=ports, time_scale=args.time_scale,
                                   duration_s=args.duration, frozen=not args.no_freeze,
                                   airframe=args.airframe, lead_s=args.lead,
                                   figures=not args.no_figures, quiet=args.quiet,
-                                  companion=args.companion, scenario_source=source))
+                                  companion=args.companion, scenario_source=source,
+                                  adapter=adapter, adapters=adapters))
     except LaunchError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
         return 2

@@ -10,6 +10,12 @@ scale, keeps each stub's logs in DIR/stub-<sysid>/, ends every process it starte
 and with a duration writes the merged DIR/trajectory.csv (target columns from the scenario's
 true target), scenario.resolved.json and metrics.json. More processes (companions, a broker, a
 target publisher) join a run through ``FleetRun.add_process``.
+
+Each vehicle flies one companion setpoint adapter (companion config ``vehicles[i].adapter``),
+and its stub gets the matching autopilot personality (``ADAPTER_STUBS``). Which adapter: the
+launcher's per-vehicle choice, else the scenario vehicle's ``adapter`` key, else the launcher's
+default, else px4-multicopter. The stub starts with the scenario's airframe limits written in
+that personality's own parameter names and units (``stub_params``).
 """
 
 from __future__ import annotations
@@ -21,7 +27,7 @@ import signal
 import socket
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -33,9 +39,12 @@ from companion.analysis.outputs import RunOutputs, summary_lines, write_run_outp
 from companion.analysis.trajectory import Trajectory
 from companion.guidance import ObstacleSet
 from sim.processes import ManagedProcess, ProcessFailedError
-from sim.scenario import Scenario
+from sim.scenario import Scenario, VehicleSpec
 from sim.simulator import initial_headings
+from sim.stub.ardupilot import ArduPilotPersonality
 from sim.stub.config import API_BIND_BASE, API_REMOTE_BASE, GCS_BIND_BASE, GCS_REMOTE_PORT
+from sim.stub.params import ParamSpec
+from sim.stub.px4 import Px4Personality
 
 LOOPBACK = "127.0.0.1"
 
@@ -54,6 +63,115 @@ def widened_s(default_mission_s: float, time_scale: float,
 
 class LaunchError(ValueError):
     """The fleet cannot be started as planned (nothing was started)."""
+
+
+@dataclass(frozen=True)
+class StubPersonality:
+    """The stub's ``--autopilot`` and ``--airframe`` for one setpoint adapter."""
+
+    autopilot: str
+    airframe: str
+
+
+DEFAULT_ADAPTER = "px4-multicopter"
+ADAPTER_STUBS: dict[str, StubPersonality] = {
+    # PX4 velocity + yaw rate: the paper's unicycle by default (``--airframe multicopter``
+    # for the stub's multicopter model)
+    "px4-multicopter": StubPersonality("px4", "unicycle"),
+    "px4-fw-course": StubPersonality("px4", "fixed-wing"),    # Guided Course commands
+    "px4-fw-offboard": StubPersonality("px4", "fixed-wing"),  # position-only offboard
+    "ardupilot-copter": StubPersonality("ardupilot", "multicopter"),  # GUIDED velocity
+    "ardupilot-plane": StubPersonality("ardupilot", "fixed-wing"),    # GUIDED_CHANGE_*
+}
+"""Setpoint adapter -> the stub personality it is flown against (keys: ``AdapterName``)."""
+PX4_MULTICOPTER_AIRFRAMES = ("unicycle", "multicopter")
+"""Airframes the launcher may give a px4-multicopter vehicle's stub."""
+
+
+def _check_adapter(name: str, what: str) -> str:
+    if name not in ADAPTER_STUBS:
+        raise LaunchError(f"{what}: unknown adapter {name!r} "
+                          f"(known: {', '.join(ADAPTER_STUBS)})")
+    return name
+
+
+def vehicle_adapters(scn: Scenario, default: str | None = None,
+                     per_vehicle: Mapping[str, str] | None = None) -> list[str]:
+    """Every vehicle's adapter: ``per_vehicle[name]``, else the scenario vehicle's ``adapter``
+    key, else ``default``, else px4-multicopter. Unknown names (adapters, vehicles) are
+    LaunchErrors."""
+    per_vehicle = dict(per_vehicle or {})
+    names = [v.name for v in scn.vehicles]
+    for n, a in per_vehicle.items():
+        if n not in names:
+            raise LaunchError(f"--adapter {n}={a}: no vehicle {n!r} in the scenario "
+                              f"(vehicles: {', '.join(names)})")
+        _check_adapter(a, f"--adapter {n}={a}")
+    if default is not None:
+        _check_adapter(default, f"--adapter {default}")
+    return [per_vehicle.get(v.name) or v.adapter or default or DEFAULT_ADAPTER
+            for v in scn.vehicles]
+
+
+def _cm(value_m: float) -> float:
+    return float(round(value_m * 100.0))
+
+
+def stub_params(autopilot: str, airframe: str, v: VehicleSpec, scn: Scenario
+                ) -> tuple[tuple[str, float], ...]:
+    """The scenario's airframe limits as the stub personality's start parameters (its names,
+    its units). Fixed-wing cruise is the guidance's field speed, as the simulator starts."""
+    lim = v.limits
+    field_speed = float(scn.guidance.field_speed_m_s)
+    climb = float(lim.climb_rate_max_m_s)
+    if autopilot == "px4" and airframe in ("unicycle", "fixed-wing"):
+        return (("FW_AIRSPD_MIN", float(lim.airspeed_min_m_s)),
+                ("FW_AIRSPD_MAX", float(lim.airspeed_max_m_s)),
+                ("FW_AIRSPD_TRIM", field_speed),
+                ("SIM_FW_TURN_RMAX", float(lim.turn_rate_max_rad_s)),
+                ("FW_T_CLMB_MAX", climb))
+    if autopilot == "px4" and airframe == "multicopter":
+        # A multicopter follows the velocity setpoint itself: allow every ground speed the
+        # guidance can ask for (its airspeed bound plus the wind).
+        top = max(lim.airspeed_max_m_s, scn.guidance.airspeed_max_m_s) + math.hypot(*scn.wind_m_s)
+        return (("MPC_XY_VEL_MAX", float(top)),
+                ("MPC_XY_CRUISE", field_speed),
+                ("MPC_Z_VEL_MAX_UP", climb),
+                ("MPC_Z_VEL_MAX_DN", climb),
+                ("MPC_YAWRAUTO_MAX", math.degrees(lim.turn_rate_max_rad_s)))  # deg/s
+    if autopilot == "ardupilot" and airframe == "fixed-wing":
+        # ARSPD_FBW_MIN/MAX are whole m/s: rounded inwards, so that the autopilot never allows
+        # an airspeed the airframe cannot fly.
+        return (("ARSPD_FBW_MIN", float(math.ceil(lim.airspeed_min_m_s - 1e-9))),
+                ("ARSPD_FBW_MAX", float(math.floor(lim.airspeed_max_m_s + 1e-9))),
+                ("TRIM_ARSPD_CM", _cm(field_speed)),                   # cm/s
+                ("SIM_FW_TURN_RMAX", float(lim.turn_rate_max_rad_s)),  # rad/s
+                ("TECS_CLMB_MAX", climb))                              # m/s
+    if autopilot == "ardupilot" and airframe == "multicopter":
+        return (("WPNAV_SPEED", _cm(field_speed)),    # cm/s: the stub's cruise speed
+                ("WPNAV_SPEED_UP", _cm(climb)),       # cm/s
+                ("WPNAV_SPEED_DN", _cm(climb)))       # cm/s
+    raise LaunchError(f"no stub personality {autopilot}/{airframe}")
+
+
+def _stub_param_specs(autopilot: str, airframe: str, sysid: int) -> dict[str, ParamSpec]:
+    personality = (Px4Personality(airframe) if autopilot == "px4"
+                   else ArduPilotPersonality(airframe))
+    return {s.name: s for s in personality.param_specs(airframe, sysid)}
+
+
+def check_stub_params(plan: StubPlan) -> None:
+    """Refuse a parameter the stub would refuse at start (unknown name, out of its range)."""
+    specs = _stub_param_specs(plan.autopilot, plan.airframe, plan.sysid)
+    for name, value in plan.params:
+        spec = specs.get(name)
+        where = f"{plan.vehicle} ({plan.adapter}: {plan.autopilot} {plan.airframe} stub)"
+        if spec is None:
+            raise LaunchError(f"{where}: the stub has no parameter {name}")
+        if not (math.isfinite(value) and spec.min_value <= value <= spec.max_value):
+            raise LaunchError(f"{where}: {name} = {value:g} is outside the stub's range "
+                              f"{spec.min_value:g}..{spec.max_value:g} ({spec.description}); "
+                              "check the scenario's limits and guidance speeds")
 
 
 @dataclass(frozen=True)
@@ -85,6 +203,8 @@ class StubPlan:
     log_dir: Path
     params: tuple[tuple[str, float], ...] = ()
     """Autopilot parameters set at start (the scenario's airframe limits)."""
+    adapter: str = DEFAULT_ADAPTER
+    """The companion's setpoint adapter for this vehicle (``ADAPTER_STUBS``)."""
 
     def bind_ports(self) -> list[tuple[int, str]]:
         ports = [(self.api_bind, f"{self.vehicle} API link")]
@@ -94,39 +214,53 @@ class StubPlan:
 
 
 def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *,
-               airframe: str = "unicycle", autopilot: str = "px4", first_instance: int = 0,
+               adapter: str | None = None, adapters: Mapping[str, str] | None = None,
+               airframe: str | None = None, first_instance: int = 0,
                sysids: Sequence[int] | None = None) -> list[StubPlan]:
-    """One stub per scenario vehicle, instance ``first_instance + i``."""
+    """One stub per scenario vehicle, instance ``first_instance + i``, with the personality of
+    the vehicle's adapter (``vehicle_adapters``: ``adapters`` per vehicle name > the scenario's
+    key > ``adapter`` > px4-multicopter). ``airframe`` (unicycle or multicopter) is the stub
+    airframe of px4-multicopter vehicles. Raises LaunchError for unknown names and for limits
+    the stub would refuse."""
+    chosen = vehicle_adapters(scn, adapter, adapters)
+    if airframe is not None:
+        if airframe not in PX4_MULTICOPTER_AIRFRAMES:
+            raise LaunchError(f"--airframe {airframe}: the px4-multicopter stub flies "
+                              f"{' or '.join(PX4_MULTICOPTER_AIRFRAMES)}")
+        if "px4-multicopter" not in chosen:
+            raise LaunchError(f"--airframe {airframe}: no vehicle has the px4-multicopter "
+                              "adapter (the airframe of the others follows their adapter)")
     headings = initial_headings(scn, ObstacleSet.compile(scn.obstacles))
     plans = []
-    for k, v in enumerate(scn.vehicles):
+    for k, (v, name) in enumerate(zip(scn.vehicles, chosen, strict=True)):
         i = first_instance + k
         sysid = i + 1 if sysids is None else int(sysids[k])
-        plans.append(StubPlan(
-            vehicle=v.name, instance=i, sysid=sysid, airframe=airframe, autopilot=autopilot,
+        stub = ADAPTER_STUBS[name]
+        frame = (airframe if name == "px4-multicopter" and airframe is not None
+                 else stub.airframe)
+        plan = StubPlan(
+            vehicle=v.name, instance=i, sysid=sysid, airframe=frame, autopilot=stub.autopilot,
             api_bind=ports.api_bind_base + i, api_remote=ports.api_remote_base + i,
             gcs_bind=ports.gcs_bind_base + i if ports.gcs else None,
             gcs_remote=ports.gcs_remote_port if ports.gcs else None,
             start=(v.start_x_m, v.start_y_m, v.start_h_m, float(headings[k])),
             log_dir=out_dir / f"stub-{sysid}",
-            params=(("FW_AIRSPD_MIN", float(v.limits.airspeed_min_m_s)),
-                    ("FW_AIRSPD_MAX", float(v.limits.airspeed_max_m_s)),
-                    # cruise at the guidance's field speed, as the simulator starts
-                    ("FW_AIRSPD_TRIM", float(scn.guidance.field_speed_m_s)),
-                    ("SIM_FW_TURN_RMAX", float(v.limits.turn_rate_max_rad_s)),
-                    ("FW_T_CLMB_MAX", float(v.limits.climb_rate_max_m_s)))))
+            params=stub_params(stub.autopilot, frame, v, scn), adapter=name)
+        check_stub_params(plan)
+        plans.append(plan)
     return plans
 
 
 def widen_for_time_scale(plans: list[StubPlan], time_scale: float) -> list[StubPlan]:
-    """The stubs' offboard-loss timeout (COM_OF_LOSS_T, default 1 s) widened for a run at
-    ``time_scale`` (see WALL_JITTER_ALLOWANCE_S); unchanged at time scale 1."""
+    """The PX4 stubs' offboard-loss timeout (COM_OF_LOSS_T, default 1 s) widened for a run at
+    ``time_scale`` (see WALL_JITTER_ALLOWANCE_S); unchanged at time scale 1. ArduPilot stubs
+    keep GUID_TIMEOUT at its default (3 s): the companion must never let it fire while its
+    guidance is fresh."""
     loss_s = widened_s(1.0, time_scale, 1.2 * WALL_JITTER_ALLOWANCE_S)
     if loss_s == 1.0:
         return plans
-    return [replace(p, params=(*p.params, ("COM_OF_LOSS_T", loss_s))) for p in plans]
-
-
+    return [replace(p, params=(*p.params, ("COM_OF_LOSS_T", loss_s)))
+            if p.autopilot == "px4" else p for p in plans]
 
 
 def check_plans(plans: Sequence[StubPlan]) -> None:
@@ -278,7 +412,7 @@ class FleetRun:
         resolved["launch"] = {
             "epoch_utc": self.epoch_utc, "time_scale": self.time_scale, "frozen": self.frozen,
             "stubs": [{"vehicle": p.vehicle, "sysid": p.sysid, "instance": p.instance,
-                       "airframe": p.airframe, "autopilot": p.autopilot,
+                       "adapter": p.adapter, "airframe": p.airframe, "autopilot": p.autopilot,
                        "api_bind": p.api_bind, "api_remote": p.api_remote,
                        "gcs_bind": p.gcs_bind, "gcs_remote": p.gcs_remote}
                       for p in self.plans]}
@@ -300,7 +434,8 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
                     **({} if duration_s is None else {"duration_s": duration_s})},
         "origin": scn.origin.model_dump(),
         "vehicles": [{"name": p.vehicle, "link": f"udpin://{LOOPBACK}:{p.api_remote}",
-                      "sysid": p.sysid, "altitude_m": v.altitude_m, "stub": True}
+                      "sysid": p.sysid, "adapter": p.adapter, "altitude_m": v.altitude_m,
+                      "stub": True}
                      for p, v in zip(plans, scn.vehicles, strict=True)],
         "guidance": guidance,
         "target": raw.get("target", {"start_m": [scn.target.start_state.x_m,
@@ -329,12 +464,15 @@ def companion_process(config_path: Path, log_dir: Path, *, dry_run: bool = False
 
 
 async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: float,
-                 duration_s: float | None, frozen: bool, airframe: str, lead_s: float,
+                 duration_s: float | None, frozen: bool, airframe: str | None, lead_s: float,
                  figures: bool, quiet: bool = False, companion: bool = False,
-                 scenario_source: dict[str, Any] | None = None) -> int:
+                 scenario_source: dict[str, Any] | None = None, adapter: str | None = None,
+                 adapters: Mapping[str, str] | None = None) -> int:
     """Start the fleet (and with ``companion`` one companion guiding it), run until
-    ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs."""
-    plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, airframe=airframe), time_scale)
+    ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs. Adapters
+    and ``airframe`` as ``plan_stubs``."""
+    plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
+                                            adapters=adapters, airframe=airframe), time_scale)
     run = FleetRun(scn, out_dir, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
                    frozen=frozen)
     if companion:
@@ -357,8 +495,9 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
         if not quiet:
             for p, proc in zip(plans, run.processes, strict=False):
                 gcs = (f", GCS {p.gcs_bind}->{p.gcs_remote}" if p.gcs_bind is not None else "")
-                print(f"{p.vehicle}: sysid {p.sysid}, API {p.api_bind}->{p.api_remote}{gcs}, "
-                      f"pid {proc.pid}, logs {p.log_dir}", flush=True)
+                print(f"{p.vehicle}: sysid {p.sysid}, {p.adapter} ({p.autopilot} {p.airframe}), "
+                      f"API {p.api_bind}->{p.api_remote}{gcs}, pid {proc.pid}, logs {p.log_dir}",
+                      flush=True)
             print(f"fleet up: {len(plans)} stubs, epoch {run.epoch_utc:.3f} UTC, "
                   f"time scale {time_scale:g}" + ("" if duration_s is None else
                                                   f", {duration_s:g} mission s"), flush=True)

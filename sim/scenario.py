@@ -27,6 +27,7 @@ from companion.config import (
     load_yaml_mapping,
     validate,
 )
+from companion.config.companion import AdapterName
 from companion.guidance import GuidanceParams, Obstacle
 from companion.guidance.phase_keeping import resolve_spacing_rad
 from companion.targets import TargetMotion, WaypointTarget
@@ -79,6 +80,10 @@ class VehicleConfig(BaseModel):
     start: StartConfig
     altitude_m: float = Field(100.0, description="The vehicle's own desired altitude (m)")
     limits: LimitsConfig = Field(default_factory=LimitsConfig)
+    adapter: AdapterName | None = Field(
+        None, description="the companion's setpoint adapter (companion config "
+                          "vehicles[i].adapter), and so the stub's personality, when this "
+                          "scenario is flown over MAVLink; default the launcher's")
 
 
 class OutputConfig(BaseModel):
@@ -132,6 +137,9 @@ class VehicleSpec:
     """None = along the guidance field at t = 0."""
     altitude_m: float
     limits: AirframeLimits
+    adapter: str | None = None
+    """The vehicle's setpoint adapter when flown over MAVLink (None: the launcher's default);
+    the kinematic simulator ignores it."""
 
 
 @dataclass(frozen=True)
@@ -210,7 +218,7 @@ def scenario_from_config(cfg: ScenarioConfig, source: str = "<memory>") -> Scena
             name=v.name, start_x_m=float(x), start_y_m=float(y),
             start_h_m=float(v.altitude_m if s.h_m is None else s.h_m),
             start_heading_rad=heading, altitude_m=v.altitude_m,
-            limits=AirframeLimits(**v.limits.model_dump())))
+            limits=AirframeLimits(**v.limits.model_dump()), adapter=v.adapter))
     return Scenario(
         name=cfg.name, duration_s=cfg.duration_s, dt_s=cfg.dt_s,
         guidance_period_s=cfg.guidance_period_s or cfg.dt_s, origin=origin,

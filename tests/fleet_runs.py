@@ -32,13 +32,21 @@ async def fleet_with_companion(
         lead_s: float = 2.0, dry_run: bool = False, companion: bool = True,
         edit_companion: Callable[[dict[str, Any]], None] | None = None,
         stub_extra_by_vehicle: dict[str, list[str]] | None = None,
-        during: Callable[[FleetRun], Any] | None = None, gcs: bool = False) -> FleetRun:
+        during: Callable[[FleetRun], Any] | None = None, gcs: bool = False,
+        adapter: str | dict[str, str] | None = None) -> FleetRun:
     """Start the scenario's stubs (+ one companion), run ``duration_s`` mission seconds (with
-    ``during(run)`` awaited concurrently), end everything by pid. Returns the finished run."""
+    ``during(run)`` awaited concurrently), end everything by pid. Returns the finished run.
+
+    ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
+    ``plan_stubs`` takes them: a name is the default (a vehicle's own ``adapter`` key in the
+    scenario wins over it), a dict maps vehicle names to adapters (wins over the scenario);
+    None: the scenario's keys, else px4-multicopter."""
     scn = scenario_from_mapping(mapping, "test")
     bases = free_port_bases(len(scn.vehicles))
+    default, per_vehicle = (adapter, None) if not isinstance(adapter, dict) else (None, adapter)
     plans = widen_for_time_scale(
-        plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs)),
+        plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs),
+                   adapter=default, adapters=per_vehicle),
         time_scale)
     run = FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
                    stub_extra_by_vehicle=stub_extra_by_vehicle or {})
