@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from companion.adapters import AirspeedLimits, SetpointAdapter
+from companion.adapters.course import COURSE_CHANNELS
 from companion.guidance import GuidanceParams
 from companion.mavlink.enums import MavAutopilot
 
@@ -25,10 +26,18 @@ class PreflightReport:
     airspeed_limits: AirspeedLimits = field(default_factory=AirspeedLimits)
 
 
+PLAUSIBLE_AIRSPEED_M_S = (0.5, 150.0)
+
+
 def autopilot_airspeed_limits(params: dict[str, float]) -> AirspeedLimits:
-    """PX4 FW_AIRSPD_MIN/MAX or ArduPlane ARSPD_FBW_MIN/MAX (m/s), whichever was read."""
-    lo = params.get("FW_AIRSPD_MIN", params.get("ARSPD_FBW_MIN"))
-    hi = params.get("FW_AIRSPD_MAX", params.get("ARSPD_FBW_MAX"))
+    """PX4 FW_AIRSPD_MIN/MAX or ArduPlane ARSPD_FBW_MIN/MAX (m/s), whichever was read; a
+    value no aircraft flies (a mis-decoded parameter) counts as not read."""
+    def plausible(value: float | None) -> float | None:
+        lo, hi = PLAUSIBLE_AIRSPEED_M_S
+        return value if value is not None and lo <= value <= hi else None
+
+    lo = plausible(params.get("FW_AIRSPD_MIN", params.get("ARSPD_FBW_MIN")))
+    hi = plausible(params.get("FW_AIRSPD_MAX", params.get("ARSPD_FBW_MAX")))
     return AirspeedLimits(lo, hi)
 
 
@@ -46,7 +55,12 @@ def check(adapter: SetpointAdapter, params: dict[str, float], guidance: Guidance
         report.fatal.append(f"adapter {adapter.name} is for {prof.family}, but the HEARTBEAT "
                             f"says autopilot {heard}: not commanding this vehicle")
         return report
-    for name in prof.preflight_params:
+    # Unreadable matters only where the companion relies on the value: the autopilot's loss
+    # timeout, and the airspeed limits that command paths clamp to.
+    needed = [n for n in (prof.loss_timeout_param,) if n is not None]
+    if adapter.formulation == "A" and adapter.channels is COURSE_CHANNELS:
+        needed += [n for n in prof.preflight_params if "MIN" in n or "MAX" in n]
+    for name in needed:
         if name not in params:
             report.problems.append(f"{name} unreadable")
     if prof.family == "px4" and prof.loss_timeout_param == "COM_OF_LOSS_T":
@@ -69,6 +83,12 @@ def check(adapter: SetpointAdapter, params: dict[str, float], guidance: Guidance
     if fixed_wing:
         limits = autopilot_airspeed_limits(params)
         report.airspeed_limits = limits
+        for name in ("FW_AIRSPD_MIN", "FW_AIRSPD_MAX", "ARSPD_FBW_MIN", "ARSPD_FBW_MAX"):
+            value = params.get(name)
+            lo, hi = PLAUSIBLE_AIRSPEED_M_S
+            if value is not None and not lo <= value <= hi:
+                report.problems.append(f"{name} = {value:g} m/s is implausible: ignored, "
+                                       "airspeed commands are not clamped to it")
         if adapter.formulation == "B":
             _cruise(params, guidance, report.problems)
         else:

@@ -449,7 +449,10 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
         # time scale (the defaults, 0.5 s and 3 s, at time scale 1).
         "watchdogs": {"telemetry_timeout_s": widened_s(0.5, time_scale),
                       "heartbeat_timeout_s": widened_s(3.0, time_scale, 2.0),
-                      "target_timeout_s": widened_s(2.0, time_scale)},
+                      "target_timeout_s": widened_s(2.0, time_scale),
+                      # the course paths' hold watchdog plays COM_OF_LOSS_T's part
+                      "command_hold_s": widened_s(1.0, time_scale,
+                                                  1.2 * WALL_JITTER_ALLOWANCE_S)},
         "end_of_mission": "hold",
     }
 

@@ -171,5 +171,38 @@ class CommandLimiter:
         self._last = None
 
 
+@dataclass
+class CourseLead:
+    """A course command that leads the desired course by its rate times the autopilot's
+    course time constant.
+
+    An autopilot's course loop (PX4's and ArduPlane's L1/NPFG, the stub's P loop) lags a
+    course that keeps turning by about rate x time constant; on the orbit that lag is a
+    steady heading error, which the Lyapunov field balances with a range error of about
+    r_d x lag (24 m for a 1 s loop at the paper's 0.07-0.1 rad/s). The rate is a low-pass
+    filtered finite difference of the desired course over the ticks; the lead is capped so
+    that a sudden swing (an obstacle's source, the target guard) is not overshot.
+    """
+
+    time_constant_s: float = 1.0
+    """The autopilot's course time constant (1 / its course gain), mission s."""
+    max_deg: float = 10.0
+    rate_tau_s: float = 0.2
+    """Low-pass time constant of the desired course's rate (mission s)."""
+    _prev: tuple[float, float] | None = None
+    _rate_deg_s: float = 0.0
+
+    def led_course_deg(self, course_deg: float, t_s: float) -> float:
+        prev = self._prev
+        self._prev = (t_s, course_deg)
+        if prev is None or not t_s > prev[0]:
+            return course_deg % 360.0
+        dt = t_s - prev[0]
+        rate = ((course_deg - prev[1] + 180.0) % 360.0 - 180.0) / dt
+        self._rate_deg_s += min(dt / self.rate_tau_s, 1.0) * (rate - self._rate_deg_s)
+        lead = min(max(self._rate_deg_s * self.time_constant_s, -self.max_deg), self.max_deg)
+        return (course_deg + lead) % 360.0
+
+
 def finite(*values: float) -> bool:
     return all(math.isfinite(v) for v in values)

@@ -7,7 +7,8 @@ which would circle the point), at a distance
 
     L = carrot_turn_radii * R_min,   R_min = V / omega_max
 
-along the desired course from the aircraft's own LOCAL_POSITION_NED (its EKF origin, not the
+along the desired course (led by its rate, as base.CourseLead explains) from the aircraft's
+own LOCAL_POSITION_NED (its EKF origin, not the
 fleet's: the offset is what matters, so the fleet frame and the vehicle frame need not
 agree). Two minimum turn radii keep the point outside the circle the aircraft cannot turn
 inside, so PX4 flies towards it rather than loitering about it. The altitude is the vehicle's
@@ -32,6 +33,7 @@ from companion.adapters.base import (
     AirspeedLimits,
     Channels,
     CommandSpec,
+    CourseLead,
     Setpoint,
     StaleAction,
     VehicleContext,
@@ -64,6 +66,7 @@ class PositionCarrot:
     message_rates_hz: dict[str, float] = field(
         default_factory=lambda: {"LOCAL_POSITION_NED": 25.0})
     airspeed_limits: AirspeedLimits = field(default_factory=AirspeedLimits)
+    lead: CourseLead = field(default_factory=CourseLead)
 
     def carrot_distance_m(self, airspeed_m_s: float) -> float:
         return self.carrot_turn_radii * max(airspeed_m_s, 1.0) / self.turn_rate_max_rad_s
@@ -75,7 +78,8 @@ class PositionCarrot:
         x, y, z = tel.local_ned_m
         speed = tel.airspeed_m_s if tel.airspeed_m_s is not None else setpoint.airspeed_m_s
         dist = self.carrot_distance_m(max(speed, setpoint.airspeed_m_s))
-        course = math.atan2(setpoint.east_m_s, setpoint.north_m_s)  # from north, clockwise
+        course_deg = self.lead.led_course_deg(setpoint.course_deg, ctx.t_s)
+        course = math.radians(course_deg)  # from north, clockwise
         north = x + dist * math.cos(course)
         east = y + dist * math.sin(course)
         if math.isfinite(setpoint.altitude_m):
@@ -90,7 +94,8 @@ class PositionCarrot:
             "type_mask": TYPE_MASK_POSITION, "frame": "LOCAL_NED",
             "x_north_m": round(north, 2), "y_east_m": round(east, 2),
             "z_down_m": round(down, 2), "carrot_m": round(dist, 1),
-            "course_deg": round(setpoint.course_deg, 2)})
+            "course_deg": round(course_deg, 2),
+            "desired_course_deg": round(setpoint.course_deg, 2)})
 
     def command_result(self, spec: CommandSpec, accepted: bool) -> None:
         return None

@@ -11,16 +11,22 @@ the control mode (the session enters it with DO_SET_MODE first).
   MAV_CMD_DO_CHANGE_SPEED (param1 0 = airspeed, param2 m/s, param3 -1 = throttle unchanged),
   MAV_CMD_DO_CHANGE_ALTITUDE (param1 metres, param2 MAV_FRAME 0 = AMSL).
 * ``ardupilot-plane`` (GUIDED, mode 15): MAV_CMD_GUIDED_CHANGE_HEADING (param1 0, param2
-  degrees, param3 lateral-acceleration limit = V * omega_max, so that ArduPlane turns as fast
-  as the guidance asks), MAV_CMD_GUIDED_CHANGE_SPEED (param1 0 = airspeed, param2 m/s; sent
-  clamped to ARSPD_FBW_MIN..MAX, which ArduPlane otherwise DENIES) and
+  degrees, param3 lateral-acceleration limit = V_max * omega_max, so that ArduPlane turns as
+  fast as the guidance asks at any airspeed it may have), MAV_CMD_GUIDED_CHANGE_SPEED
+  (param1 0 = airspeed, param2 m/s; sent clamped to ARSPD_FBW_MIN..MAX, which ArduPlane
+  otherwise DENIES) and
   MAV_CMD_GUIDED_CHANGE_ALTITUDE as COMMAND_INT in MAV_FRAME_GLOBAL (AMSL, z = altitude).
 
 Channels: course, airspeed (clamped to the autopilot's limits read at pre-flight), altitude;
-no rate channel (the autopilot's own course loop turns, at its limits), so the guidance's
-feed-forward turn rate is not used. Proof of life: none (the autopilot holds the last
-commands), so on stale data the companion's watchdog commands the profile's hold mode
-(PX4 Hold, ArduPlane LOITER) after ``watchdogs.command_hold_s``.
+no rate channel: the autopilot's own course loop turns, at its limits, and lags a course that
+keeps turning by about rate / gain. On the orbit that lag is a steady heading error, which the
+Lyapunov field balances with a range error of about r_d * lag (24 m for the stub's 1/s loop at
+the paper's 0.07-0.1 rad/s). So the commanded course *leads* the desired one by its rate
+times the autopilot's course time constant (base.CourseLead).
+
+Proof of life: none (the autopilot holds the last commands), so on stale data the companion's
+watchdog commands the profile's hold mode (PX4 Hold, ArduPlane LOITER) after
+``watchdogs.command_hold_s``.
 """
 
 from __future__ import annotations
@@ -35,6 +41,7 @@ from companion.adapters.base import (
     Channels,
     CommandLimiter,
     CommandSpec,
+    CourseLead,
     Setpoint,
     StaleAction,
     VehicleContext,
@@ -51,6 +58,8 @@ HEADING_TYPE_COURSE_OVER_GROUND = 0
 SPEED_TYPE_AIRSPEED = 0
 FRAME_GLOBAL_AMSL = mavlink2.MAV_FRAME_GLOBAL                       # 0
 MIN_LATERAL_ACCEL_M_S2 = 0.05
+MAX_AIRSPEED_UNKNOWN_M_S = 40.0
+"""Sizes ArduPlane's lateral-acceleration limit when ARSPD_FBW_MAX could not be read."""
 
 COURSE_CHANNELS = Channels(
     course="course-over-ground command", airspeed="airspeed command (clamped to the limits)",
@@ -76,16 +85,19 @@ class CourseCommands:
     """Degrees; at most 5 Hz (a 0.2 rad/s turn moves 11 degrees a second)."""
     airspeed: CommandLimiter = field(default_factory=lambda: CommandLimiter(0.25, 0.5))
     altitude: CommandLimiter = field(default_factory=lambda: CommandLimiter(1.0, 1.0))
+    lead: CourseLead = field(default_factory=CourseLead)
 
     @property
     def ardupilot(self) -> bool:
         return self.profile.family == "ardupilot"
 
     def output(self, setpoint: Setpoint, ctx: VehicleContext) -> AdapterOutput:
-        course_deg = setpoint.course_deg
+        desired_deg = setpoint.course_deg
+        course_deg = self.lead.led_course_deg(desired_deg, ctx.t_s)
         airspeed = self.airspeed_limits.clamp(setpoint.airspeed_m_s)
         alt_amsl = ctx.origin_alt_amsl_m + setpoint.altitude_m
         record: dict[str, object] = {"course_deg": round(course_deg, 2),
+                                     "desired_course_deg": round(desired_deg, 2),
                                      "airspeed_m_s": round(airspeed, 3),
                                      "altitude_amsl_m": (round(alt_amsl, 2)
                                                          if math.isfinite(alt_amsl) else None)}
@@ -108,7 +120,13 @@ class CourseCommands:
     def _course(self, course_deg: float, airspeed_m_s: float) -> CommandSpec:
         accel = 0.0
         if self.ardupilot:
-            accel = max(airspeed_m_s * self.turn_rate_max_rad_s, MIN_LATERAL_ACCEL_M_S2)
+            # ArduPlane caps the turn rate at param3 / (its airspeed when the command comes),
+            # which may be well above the airspeed now commanded: size the limit for the
+            # fastest the aircraft may fly, so the cap is never below omega_max.
+            fastest = max(airspeed_m_s, self.airspeed_limits.max_m_s or 0.0,
+                          MAX_AIRSPEED_UNKNOWN_M_S if self.airspeed_limits.max_m_s is None
+                          else 0.0)
+            accel = max(fastest * self.turn_rate_max_rad_s, MIN_LATERAL_ACCEL_M_S2)
         return CommandSpec("course", CMD_GUIDED_CHANGE_HEADING,
                            (HEADING_TYPE_COURSE_OVER_GROUND, course_deg, accel))
 

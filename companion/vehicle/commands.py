@@ -138,6 +138,7 @@ class CommandClient:
         self.stats = CommandStats()
         self._pending: dict[int, _Pending] = {}
         self._locks: dict[int, asyncio.Lock] = {}
+        self._fired: dict[int, asyncio.Future[int]] = {}
 
     # -- time --------------------------------------------------------------------------------
 
@@ -161,7 +162,8 @@ class CommandClient:
         if msg.get_type() != "COMMAND_ACK":
             return
         pending = self._pending.get(int(msg.command))
-        if pending is None:
+        fired = self._fired.get(int(msg.command))
+        if pending is None and fired is None:
             self.stats.acks_unmatched += 1
             return
         if ((self.target_system != 0 and msg.get_srcSystem() != self.target_system)
@@ -177,7 +179,12 @@ class CommandClient:
             self.stats.acks_foreign += 1
             return
         self.stats.acks_matched += 1
-        pending.acks.put_nowait(msg)
+        if pending is not None:
+            pending.acks.put_nowait(msg)
+        elif fired is not None and int(msg.result) != MavResult.IN_PROGRESS:
+            del self._fired[int(msg.command)]
+            if not fired.done():
+                fired.set_result(int(msg.result))
 
     # -- commands ----------------------------------------------------------------------------
 
@@ -201,6 +208,28 @@ class CommandClient:
         lock = self._locks.setdefault(cmd, asyncio.Lock())
         async with lock:
             return await self._run(cmd, p, frame=int(frame))
+
+    def fire(self, command: int, *params: float, frame: int | None = None
+             ) -> asyncio.Future[int]:
+        """Send a command whose newest value supersedes the older ones (held course, speed,
+        altitude): no retries and no waiting for the previous ACK, so a slow ACK never holds
+        back a new value. The future gets the result code of the first final ACK for this
+        command id after the send (an ACK names only the id: it stands for the newest value);
+        an older future still open is cancelled. The caller times out and re-sends."""
+        if len(params) > 7:
+            raise ValueError(f"a command takes 7 params, got {len(params)}")
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        cmd = int(command)
+        old = self._fired.pop(cmd, None)
+        if old is not None and not old.done():
+            old.cancel()
+        fut: asyncio.Future[int] = asyncio.get_running_loop().create_future()
+        self._fired[cmd] = fut
+        self.stats.commands += 1
+        self.stats.sends += 1
+        if not self._send(self._encode(cmd, p, 0, frame)):
+            self.stats.send_failures += 1
+        return fut
 
     def _encode(self, cmd: int, p: list[float], attempt: int, frame: int | None
                 ) -> MAVLinkMessage:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import time
 from collections.abc import Callable
@@ -31,12 +32,19 @@ from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavAutopilot, MavCmd, MavResult, MavSeverity, MavState
 from companion.mavlink.links import MavlinkLink, open_link
-from companion.mavlink.params import decode_param_value, param_id_to_bytes, param_id_to_str
+from companion.mavlink.params import (
+    decode_param_value,
+    param_encoding_for,
+    param_id_to_bytes,
+    param_id_to_str,
+)
 from companion.mavlink.tlog import TlogWriter
 from companion.vehicle.commands import CommandClient, CommandResult
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 from companion.vehicle.telemetry import TelemetryState
 
+COMMAND_ACK_TIMEOUT_S = 1.0
+"""Mission seconds a held-value command may wait for its ACK before it is sent again."""
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 
@@ -73,7 +81,8 @@ class VehicleSession:
     _mode_task: asyncio.Task[Any] | None = None
     _lost: bool = False
     _arrival_s: float | None = None
-    _in_flight: dict[str, asyncio.Task[Any]] = field(default_factory=dict)
+    _in_flight: dict[str, tuple[CommandSpec, float, asyncio.Future[int]]] = field(
+        default_factory=dict)
     _refusals: dict[str, str] = field(default_factory=dict)
     _stale_since_s: float | None = None
     _hold_commanded: bool = False
@@ -127,9 +136,11 @@ class VehicleSession:
                                                name=f"{self.name}-heartbeat"))
 
     async def close(self) -> None:
-        for task in [*self._tasks, *self._in_flight.values()]:
+        for _spec, _t, fut in self._in_flight.values():
+            fut.cancel()
+        for task in self._tasks:
             task.cancel()
-        for task in [*self._tasks, *self._in_flight.values()]:
+        for task in self._tasks:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await task
         if self.link is not None:
@@ -185,8 +196,9 @@ class VehicleSession:
 
     def _on_param(self, msg: MAVLinkMessage) -> None:
         name = param_id_to_str(msg.param_id)
+        encoding = param_encoding_for(autopilot=self.telemetry.autopilot)
         try:
-            value = decode_param_value(msg.param_value, msg.param_type)
+            value = decode_param_value(msg.param_value, msg.param_type, encoding)
         except (ValueError, TypeError):
             return
         self._params[name] = value
@@ -239,14 +251,7 @@ class VehicleSession:
         return results
 
     def apply_preflight(self, params: dict[str, float]) -> None:
-        """Teach the lifecycle the autopilot's own setpoint-loss timeout and failsafe modes
-        (PX4 COM_OF_LOSS_T / COM_OBL_RC_ACT; ArduCopter GUID_TIMEOUT, which keeps GUIDED)."""
-        name = self.profile.loss_timeout_param
-        loss = params.get(name) if name is not None else None
-        if loss is not None and loss > 0:
-            self.lifecycle.loss_timeout_s = loss
-        if self.adapter.stale_action == "stop-stream":
-            self.lifecycle.loss_modes = self.profile.loss_modes(params)
+        apply_preflight(self.lifecycle, self.adapter, params)
 
     async def read_params(self, names: list[str], timeout_s: float = 1.0) -> dict[str, float]:
         """PARAM_REQUEST_READ each name (3 tries, mission-time timeout); missing ones absent."""
@@ -296,32 +301,45 @@ class VehicleSession:
         return out.record if ok else None
 
     def _command(self, spec: CommandSpec) -> bool:
-        """Start ``spec`` unless one of its kind is in flight (then the adapter re-sends it
-        later, as its value still differs from what was acknowledged)."""
-        task = self._in_flight.get(spec.key)
-        if task is not None and not task.done():
-            self.adapter.command_result(spec, False)
-            return False
-        self._in_flight[spec.key] = asyncio.create_task(self._run_command(spec),
-                                                        name=f"{self.name}-{spec.key}")
+        """Send ``spec`` now (a newer value of a kind supersedes one still waiting for its
+        ACK); the ACK, or its absence within ``COMMAND_ACK_TIMEOUT_S``, goes back to the
+        adapter, which re-sends what was not accepted."""
+        fut = self.commands.fire(spec.command, *spec.params, frame=spec.frame)
+        self._in_flight[spec.key] = (spec, self.clock.mission_time_s(), fut)
+        fut.add_done_callback(functools.partial(self._command_done, spec))
         return True
 
-    async def _run_command(self, spec: CommandSpec) -> None:
-        if spec.frame is None:
-            res = await self.commands.command_long(spec.command, *spec.params)
-        else:
-            res = await self.commands.command_int(spec.command, spec.frame, *spec.params)
-        self.adapter.command_result(spec, res.accepted)
-        name = res.result_name
-        if not res.accepted:
+    def _command_done(self, spec: CommandSpec, fut: asyncio.Future[int]) -> None:
+        if fut.cancelled():
+            return  # superseded by a newer value of the same kind
+        current = self._in_flight.get(spec.key)
+        if current is not None and current[2] is fut:
+            del self._in_flight[spec.key]
+        code = fut.result()
+        accepted = code == MavResult.ACCEPTED
+        self.adapter.command_result(spec, accepted)
+        self._note_result(spec, "ACCEPTED" if accepted else _result_name(code))
+
+    def _note_result(self, spec: CommandSpec, name: str) -> None:
+        if name != "ACCEPTED":
             self.command_refusals += 1
         if self._refusals.get(spec.key, "ACCEPTED") != name:  # log changes, not every send
             self._event(f"{spec.key} command {name}", command=spec.command,
                         params=[round(v, 3) for v in spec.params])
         self._refusals[spec.key] = name
 
+    def _expire_commands(self, t_s: float) -> None:
+        for key, (spec, sent_s, fut) in list(self._in_flight.items()):
+            if t_s - sent_s > COMMAND_ACK_TIMEOUT_S and not fut.done():
+                del self._in_flight[key]
+                fut.cancel()
+                self.adapter.command_result(spec, False)
+                self._note_result(spec, "NO_ANSWER")
+
     def on_tick(self, t_s: float, sending: bool) -> None:
-        """Every tick, after the lifecycle's decision: the hold watchdog of command paths."""
+        """Every tick, after the lifecycle's decision: command ACK timeouts and the hold
+        watchdog of command paths."""
+        self._expire_commands(t_s)
         if sending or self.dry_run:
             self._stale_since_s = None
             self._hold_commanded = False
@@ -375,6 +393,18 @@ class VehicleSession:
             res = await self.commands.command_long(MavCmd.NAV_RETURN_TO_LAUNCH)
         self._event("end of mission", action=action, result=_result_name(res.result))
         self.announce(f"end of mission: {action}")
+
+
+def apply_preflight(lifecycle: OffboardLifecycle, adapter: SetpointAdapter,
+                    params: dict[str, float]) -> None:
+    """Teach the lifecycle the autopilot's own setpoint-loss timeout and failsafe modes
+    (PX4 COM_OF_LOSS_T / COM_OBL_RC_ACT; ArduCopter GUID_TIMEOUT, which keeps GUIDED)."""
+    name = adapter.profile.loss_timeout_param
+    loss = params.get(name) if name is not None else None
+    if loss is not None and loss > 0:
+        lifecycle.loss_timeout_s = loss
+    if adapter.stale_action == "stop-stream":
+        lifecycle.loss_modes = adapter.profile.loss_modes(params)
 
 
 def _result_name(result: int | None) -> str:

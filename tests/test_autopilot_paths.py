@@ -1,0 +1,164 @@
+"""Issue 5's acceptance: the same guidance through real autopilots' command paths, end to end
+over UDP against the stub personalities, criteria measured from the stubs' ground truth.
+
+Each run is the paper scenario (or a stated variant) at time scale 10: three stubs with the
+adapter's personality (sim.launcher.ADAPTER_STUBS) and one companion guiding them.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from sim.launcher import FleetRun
+from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
+from tests.scenarios import ROOT, paper_mapping
+
+TIME_SCALE = 10.0
+
+
+def _run(mapping: dict[str, Any], out: Path, adapter: str | dict[str, str] | None,
+         duration_s: float = 500.0, **kwargs: Any) -> FleetRun:
+    return asyncio.run(fleet_with_companion(mapping, out, time_scale=TIME_SCALE,
+                                            duration_s=duration_s, adapter=adapter, **kwargs))
+
+
+def _events(run: FleetRun) -> list[dict[str, Any]]:
+    return read_jsonl(run.out_dir / "companion" / "events.jsonl")
+
+
+def _ticks(run: FleetRun) -> list[dict[str, Any]]:
+    return read_jsonl(run.out_dir / "companion" / "ticks.jsonl")
+
+
+def _summary(run: FleetRun, vehicle: str) -> dict[str, Any]:
+    plan = next(p for p in run.plans if p.vehicle == vehicle)
+    return dict(json.loads((plan.log_dir / "summary.json").read_text(encoding="utf-8")))
+
+
+def _assert_no_refusals(run: FleetRun) -> None:
+    bad = [e for e in _events(run) if e["event"].endswith(("DENIED", "FAILED",
+                                                            "UNSUPPORTED"))]
+    assert bad == [], bad[:5]
+
+
+@pytest.mark.parametrize("adapter", ["px4-fw-course", "ardupilot-plane"])
+def test_paper_scenario_through_course_commands(adapter: str, tmp_path: Path) -> None:
+    """Course, airspeed and altitude commands (PX4 Guided Course; ArduPlane GUIDED) with the
+    stubs' airspeed limits at 10-30 m/s: the guidance issue's criteria hold."""
+    run = _run(paper_mapping(), tmp_path, adapter)
+    metrics, failures = ground_truth_metrics(run, 500.0)
+    assert failures == [], (failures, metrics)
+    for p in run.plans:
+        assert p.adapter == adapter
+    ticks = _ticks(run)
+    modes = {tuple(r["mode"]) for r in ticks if r["lifecycle"] == "offboard"}
+    assert modes == ({(4, 11)} if adapter == "px4-fw-course" else {(15, 0)})
+    sent = [r["setpoint"] for r in ticks if r["setpoint"] is not None]
+    assert len(sent) > 0.9 * len(ticks)
+    # Airspeed commands stayed within the autopilot's limits that pre-flight read.
+    assert all(10.0 - 1e-6 <= s["airspeed_m_s"] <= 30.0 + 1e-6 for s in sent)
+    pre = [e for e in _events(run) if e["event"] == "preflight"]
+    assert len(pre) == 3 and all(e["airspeed_commands_m_s"] == [10.0, 30.0] for e in pre)
+    _assert_no_refusals(run)
+
+
+def test_px4_fixed_wing_offboard_carrot_holds_the_standoff(tmp_path: Path) -> None:
+    """Position-only offboard (type_mask 3576), constant airspeed (formulation B). With the
+    paper's 10 m/s target the relative speed swings 10-30 m/s around the orbit, so phase
+    cannot be held by the radius alone: radius authority 10 m keeps every vehicle within 15 m
+    of 300 m, and the phase spread reached is printed (docs/benchmarks.md records it)."""
+    mapping = paper_mapping()
+    mapping["guidance"]["radius_phase_max_m"] = 10
+    run = _run(mapping, tmp_path, "px4-fw-offboard")
+    metrics, _ = ground_truth_metrics(run, 500.0)
+    for name, m in metrics["vehicles"].items():
+        assert m["settle_time_s"] is not None, (name, m)
+        assert m["final_range_error_m"] < 15.0, (name, m)
+        assert m["min_clearance_m"] > 0, (name, m)
+    gaps = metrics["fleet"]["phase_gap_deg"]
+    print(f"px4-fw-offboard, paper scenario: phase gaps {gaps['min']:.0f}-{gaps['max']:.0f} "
+          "deg over 400-500 s; settle times "
+          + ", ".join(f"{m['settle_time_s']:.0f}" for m in metrics["vehicles"].values()))
+    ticks = _ticks(run)
+    sent = [r["setpoint"] for r in ticks if r["setpoint"] is not None]
+    assert sent and all(s["type_mask"] == 3576 for s in sent)
+    assert all(s["carrot_m"] >= 2 * 20.0 / 0.2 - 1e-6 for s in sent)  # >= 2 R_min
+    assert any("formulation B" in line for line in
+               (run.out_dir / "companion" / "process" / "err.log").read_text().splitlines())
+    for p in run.plans:  # the stub took position setpoints, never the loiter type
+        counts = _summary(run, p.vehicle).get("rejected_by_reason", {})
+        assert not any("fw" in k for k in counts), counts
+
+
+def test_px4_fixed_wing_offboard_keeps_phase_with_a_slow_target(tmp_path: Path) -> None:
+    """The carrot path with the target at 3 m/s meets the 120 +- 20 degree criterion. Without
+    the paper's obstacles: a 3 m/s target stays among them for the whole run (it reaches
+    y = 1500 m by 500 s), so the circle keeps crossing them and even the kinematic
+    simulator's formulation A misses the criteria there (final range errors 100-340 m)."""
+    mapping = paper_mapping()
+    mapping["obstacles"] = []
+    mapping["target"]["velocity_m_s"] = [0, 3]
+    run = _run(mapping, tmp_path, "px4-fw-offboard")
+    metrics, failures = ground_truth_metrics(run, 500.0)
+    assert failures == [], (failures, metrics)
+
+
+def test_unknown_wind_on_the_course_path(tmp_path: Path) -> None:
+    """5 m/s towards -x that the companion is not told about: it estimates the wind from
+    ground velocity, VFR_HUD airspeed and heading (within 1 m/s after 60 s), and the fleet on
+    px4-fw-course still meets the standoff and phase criteria."""
+    mapping = paper_mapping()
+    mapping["wind_m_s"] = [-5.0, 0.0]
+
+    def edit(cfg: dict[str, Any]) -> None:
+        del cfg["wind_m_s"]
+
+    run = _run(mapping, tmp_path, "px4-fw-course", edit_companion=edit)
+    late = [r["wind"] for r in _ticks(run) if r["t_s"] >= 60.0]
+    assert late and all(w["source"] == "estimate" for w in late)
+    worst = max(math.dist((w["x_m_s"], w["y_m_s"]), (-5.0, 0.0)) for w in late)
+    assert worst < 1.0, worst
+    metrics, failures = ground_truth_metrics(run, 500.0)
+    assert failures == [], (failures, metrics)
+
+
+def test_ardupilot_copter_guid_timeout_never_fires_while_fresh(tmp_path: Path) -> None:
+    """ArduCopter GUIDED velocity: the stream goes out every tick (20 Hz), well inside
+    GUID_TIMEOUT (3 s), so the stub never stops a vehicle for want of a target while the
+    companion's data is fresh; the vehicles settle on the circle. (The stub's own stop after
+    GUID_TIMEOUT is shown by tests/test_stub_personalities.py.)"""
+    mapping = paper_mapping()
+    mapping["obstacles"] = []
+    mapping["target"]["velocity_m_s"] = [0, 3]  # ArduCopter's WPNAV_SPEED caps at 20 m/s
+    run = _run(mapping, tmp_path, "ardupilot-copter", duration_s=300.0)
+    ticks = _ticks(run)
+    stale = [r for r in ticks if r["watchdog"]["telemetry_stale"] and r["t_s"] > 0]
+    for p in run.plans:
+        summary = _summary(run, p.vehicle)
+        if not any(r["vehicle"] == p.vehicle for r in stale):
+            assert summary["guided_timeouts"] == 0, (p.vehicle, summary)
+    assert {tuple(r["mode"]) for r in ticks if r["lifecycle"] == "offboard"} == {(4, 0)}
+    metrics, _ = ground_truth_metrics(run, 300.0)
+    for name, m in metrics["vehicles"].items():
+        assert m["settle_time_s"] is not None and m["final_range_error_m"] < 15.0, (name, m)
+
+
+def test_mixed_fleet_converges(tmp_path: Path) -> None:
+    """configs/mixed-fleet.yaml: PX4 multicopter, PX4 Guided Course, ArduCopter GUIDED and
+    ArduPlane GUIDED in one fleet, 90 degrees apart, meet the criteria."""
+    from sim.scenario import load_scenario_mapping  # noqa: PLC0415
+
+    mapping = load_scenario_mapping(ROOT / "configs" / "mixed-fleet.yaml")
+    duration = float(mapping["duration_s"])
+    run = _run(mapping, tmp_path, None, duration_s=duration)
+    assert sorted(p.adapter for p in run.plans) == sorted(
+        ["px4-multicopter", "px4-fw-course", "ardupilot-copter", "ardupilot-plane"])
+    metrics, failures = ground_truth_metrics(run, duration)
+    assert failures == [], (failures, metrics)
+    _assert_no_refusals(run)
