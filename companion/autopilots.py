@@ -8,9 +8,8 @@ sends what it returns.
 * PX4: HEARTBEAT custom_mode is the packed (main, sub) word; MAV_CMD_DO_SET_MODE takes them
   unpacked (param1 CUSTOM_MODE_ENABLED, param2 main, param3 sub). OFFBOARD is main 6; Guided
   Course (PX4-Autopilot PR #27156) is encoded as AUTO sub 11 (the first external-mode slot,
-  as the project's stub does; a real PX4 registers it under a dynamic external-mode id, so
-  a real aircraft may show a different word: the course adapter therefore also accepts any
-  mode word it entered by its own GUIDED_CHANGE_HEADING). Hold is AUTO/LOITER.
+  as the project's stub does; a real PX4 registers external modes under dynamic ids, so a
+  real aircraft may show a different word: check it before flying). Hold is AUTO/LOITER.
 * ArduPilot: custom_mode is the plain mode number; DO_SET_MODE(1, number). Copter GUIDED 4,
   LOITER 5; Plane GUIDED 15, LOITER 12. There is no offboard-loss failsafe: Copter stops
   after GUID_TIMEOUT without a velocity target, Plane holds its last course for good.
