@@ -79,10 +79,12 @@ class FleetGuidance:
 
     def tick(self, t_s: float, now_s: float, time_scale: float,
              telemetry: list[TelemetryState], target: TargetEstimate,
-             commandable: list[bool], wind_m_s: tuple[float, float] | None = None
-             ) -> TickResult:
+             commandable: list[bool], wind_m_s: tuple[float, float] | None = None,
+             timeouts_s: list[float] | None = None) -> TickResult:
         """One batched guidance step. ``commandable``: vehicles the companion may guide (not
-        taken over, not ended); only fresh, commandable vehicles are live for phase spacing."""
+        taken over, not ended); only fresh, commandable vehicles are live for phase spacing.
+        ``timeouts_s``: per-vehicle staleness limits (default the telemetry timeout for all;
+        distributed mode gives neighbours the bus's)."""
         n = len(telemetry)
         if n != len(self.altitudes_m) or len(commandable) != n:
             raise ValueError(f"tick for {n} vehicles, but the fleet has "
@@ -96,7 +98,8 @@ class FleetGuidance:
         ages: list[float] = []
         for i, tel in enumerate(telemetry):
             age = tel.state_age_s(now_s, time_scale)
-            ok = age <= self.telemetry_timeout_s and tel.position is not None \
+            limit = self.telemetry_timeout_s if timeouts_s is None else timeouts_s[i]
+            ok = age <= limit and tel.position is not None \
                 and tel.heading_rad is not None
             fresh.append(ok)
             ages.append(age)

@@ -26,6 +26,7 @@ from companion.logs import JsonlLog
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.tlog import read_tlog
+from companion.vehicle.lifecycle import NOT_COMMANDABLE
 from companion.vehicle.telemetry import TelemetryState
 from companion.wind import WindSource
 
@@ -42,7 +43,6 @@ class ReplayReport:
     max_yaw_rate_diff_rad_s: float
 
 
-NOT_COMMANDABLE = ("taken-over", "ended", "held")
 
 
 def _ticks(path: Path) -> tuple[list[tuple[float, float]], set[tuple[float, str]],

@@ -28,7 +28,7 @@ from companion.logs import JsonlLog
 from companion.mavlink.links import LinkError
 from companion.mavlink.tlog import TlogWriter, write_sidecar
 from companion.vehicle.factory import make_session
-from companion.vehicle.lifecycle import Phase
+from companion.vehicle.lifecycle import NOT_COMMANDABLE
 from companion.vehicle.session import VehicleSession, VehicleUnreachableError
 from companion.wind import WindSource
 
@@ -226,8 +226,7 @@ class FleetService:
         now = time.monotonic()
         wall = time.time()  # logged so that a replay can use the same "now" as this tick
         target = TargetEstimate(self.target.state_at(t_s), t_s)
-        commandable = [s.lifecycle.phase not in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD)
-                       for s in self.sessions]
+        commandable = [s.lifecycle.phase not in NOT_COMMANDABLE for s in self.sessions]
         telemetry = [s.telemetry for s in self.sessions]
         wind = self.wind.update(telemetry)
         result = self.guidance.tick(t_s, now, self.clock.time_scale, telemetry, target,

@@ -17,6 +17,7 @@ Phases::
     waiting -> ready -> streaming -> offboard -> paused (own loss) -> streaming ... (resume)
                                          \\-> taken-over (terminal)        \\-> held (no resume)
     any -> ended (end of mission)
+    commanded -> operator-hold -> ready ... (an operator's hold / resume over the bus)
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from enum import StrEnum
 
 
 class Phase(StrEnum):
+    """The lifecycle phases (values as logged)."""
+
     WAITING = "waiting"
     """No heartbeat from the autopilot (yet, or any more)."""
     READY = "ready"
@@ -42,6 +45,9 @@ class Phase(StrEnum):
     """Left OFFBOARD while the companion streamed: never commanded again."""
     ENDED = "ended"
     """End of mission: no more setpoints."""
+    OPERATOR_HOLD = "operator-hold"
+    """An operator's hold command: the companion commanded the hold mode and waits for a
+    resume (then it enters the control mode again as at the start)."""
 
 
 @dataclass(frozen=True)
@@ -87,7 +93,7 @@ class OffboardLifecycle:
         """The autopilot's HEARTBEAT: its mode decides offboard, takeover and own loss."""
         was = self.in_offboard
         self.in_offboard = in_offboard
-        if self.phase in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD):
+        if self.phase in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD, Phase.OPERATOR_HOLD):
             return None
         if self.phase == Phase.WAITING:
             self.phase = Phase.READY
@@ -111,7 +117,8 @@ class OffboardLifecycle:
 
     def on_link_lost(self) -> str | None:
         """No heartbeat for the heartbeat timeout."""
-        if self.phase in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD, Phase.WAITING):
+        if self.phase in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD, Phase.WAITING,
+                          Phase.OPERATOR_HOLD):
             return None
         self.stream_started_s = None
         if self.phase == Phase.OFFBOARD and not self.resume_after_own_loss:
@@ -119,6 +126,23 @@ class OffboardLifecycle:
         else:
             self.phase = Phase.WAITING
         return "heartbeat lost"
+
+    def operator_hold(self) -> str | None:
+        """The operator asked for hold (the session commands the hold mode)."""
+        if self.phase in (Phase.TAKEN_OVER, Phase.ENDED, Phase.OPERATOR_HOLD, Phase.WAITING):
+            return None
+        self.phase = Phase.OPERATOR_HOLD
+        self.stream_started_s = None
+        return "operator hold"
+
+    def operator_resume(self) -> str | None:
+        """The operator asked to resume: start again as from connected (pre-stream, mode
+        request). A takeover stays final; a vehicle held after its own loss resumes too,
+        since a person decided it."""
+        if self.phase not in (Phase.OPERATOR_HOLD, Phase.HELD):
+            return None
+        self.phase = Phase.READY
+        return "operator resume"
 
     def end(self) -> str | None:
         if self.phase == Phase.ENDED:
@@ -130,7 +154,8 @@ class OffboardLifecycle:
 
     def decide(self, now_s: float, setpoint_fresh: bool) -> Decision:
         """Whether to send this tick's setpoint and whether to ask for OFFBOARD now."""
-        if self.phase in (Phase.WAITING, Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD):
+        if self.phase in (Phase.WAITING, Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD,
+                          Phase.OPERATOR_HOLD):
             return Decision(False, False)
         event = None
         if not setpoint_fresh:
@@ -169,3 +194,7 @@ class OffboardLifecycle:
 
     def _streaming_fresh(self, now_s: float) -> bool:
         return self.last_sent_s is not None and now_s - self.last_sent_s <= self.fresh_stream_s
+
+
+NOT_COMMANDABLE = frozenset({Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD, Phase.OPERATOR_HOLD})
+"""Phases in which the companion does not guide the vehicle (nor count it for spacing)."""

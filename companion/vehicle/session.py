@@ -380,6 +380,26 @@ class VehicleSession:
         self._event(f"{self.profile.control_mode_name} requested",
                     result=_result_name(res.result), attempt=self.lifecycle.requests)
 
+    async def operator_hold(self) -> None:
+        """An operator's hold: stop guiding, command the hold mode, wait for resume."""
+        commanded = self.lifecycle.phase in (Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED)
+        event = self.lifecycle.operator_hold()
+        if event is None:
+            return
+        if self.dry_run or not commanded:
+            self._event(event, result="not commanded")
+            return
+        res = await self._set_mode(self.profile.hold_mode)
+        self._event(event, result=_result_name(res.result))
+        self.announce("operator hold")
+
+    def operator_resume(self) -> None:
+        event = self.lifecycle.operator_resume()
+        if event is not None:
+            self.adapter.reset()
+            self._event(event)
+            self.announce("operator resume")
+
     async def end_of_mission(self, action: str) -> None:
         """Stop streaming and carry out the end-of-mission action on commanded vehicles."""
         commanded = self.lifecycle.phase in (Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED)
