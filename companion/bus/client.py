@@ -1,0 +1,424 @@
+"""The MQTT connection of one bus participant (companion, operator tool, target publisher).
+
+:class:`BusClient` wraps ``aiomqtt.Client`` (MQTT v5, which mosquitto 2 and paho 2 support)
+and keeps it connected: a reconnect loop with exponential backoff (0.1 s doubling to 2 s,
+wall time, reset after a successful connection), so a client is back at most ~2 s after the
+broker returns. On every (re)connect it subscribes to its filters again (clean start: the
+broker keeps no session, so nothing stale is replayed), publishes its retained ``online``
+status and re-publishes the retained messages it owns (the broker runs without persistence,
+so a restarted broker has forgotten them). It never raises into the caller on a broker
+outage: a publish while disconnected returns False and is counted in ``stats``.
+
+Per topic (see :mod:`companion.bus.topics` for the layout):
+
+==========================  ===  ======  ===========  =========================================
+topic                       QoS  retain  expiry       why
+==========================  ===  ======  ===========  =========================================
+vehicle/<sysid>/state       0    no      2 s          10 Hz stream: the next one supersedes a
+                                                      lost one, a retransmitted or retained old
+                                                      state is worse than none; the expiry
+                                                      matches the receivers' 2 s staleness
+vehicle/<sysid>/status      1    yes     none         liveness must arrive and late joiners
+                                                      must see it; the last will (QoS 1,
+                                                      retained) says ``offline`` when the
+                                                      connection dies without a DISCONNECT
+target/track                0    no      5 s          a stream like state; 5 s = target age
+obstacles                   1    yes     none         rare, must arrive, late joiners need it
+cmd                         1    no      10 s         must arrive once seen; not retained so a
+                                                      restarting companion does not re-run an
+                                                      old hold; expiry = the 10 s cmd age
+==========================  ===  ======  ===========  =========================================
+
+Expiry is the MQTT v5 message expiry interval, wall seconds at the broker (an integer >= 1);
+with a mission time scale K it is ``ceil(age / K)``. It only bounds what the broker may still
+hand out (queued for a slow subscriber); the receivers' :class:`~companion.bus.inbox.Inbox`
+checks the mission-time age of every message itself. Subscriptions are made at QoS 1 with
+MQTT v5 *no local*, so a client never receives its own publishes.
+
+A refusal by the broker's ACL is silent for QoS 0 (MQTT has no acknowledgement); for QoS 1 a
+v5 broker answers with a PUBACK reason code (135, not authorised), which ``stats.refused``
+counts and which makes the publish return False.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import ssl
+import time
+from collections import Counter
+from collections.abc import AsyncIterator, Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import aiomqtt
+from paho.mqtt.packettypes import PacketTypes
+from paho.mqtt.properties import Properties
+from paho.mqtt.reasoncodes import ReasonCode
+from paho.mqtt.subscribeoptions import SubscribeOptions
+
+from companion.bus.inbox import DEFAULT_MAX_AGE_S
+from companion.bus.messages import (
+    BusMessage,
+    ObstacleList,
+    OperatorCommand,
+    TargetTrack,
+    VehicleState,
+    VehicleStatus,
+)
+from companion.bus.topics import Kind, Topics
+
+LOG = logging.getLogger("companion.bus")
+
+BACKOFF_INITIAL_S = 0.1
+BACKOFF_MAX_S = 2.0
+
+
+class RawMessage(NamedTuple):
+    """A message as it came off the wire: topic, payload, monotonic arrival stamp."""
+
+    topic: str
+    payload: bytes
+    arrival_s: float
+
+
+@dataclass
+class BusStats:
+    """What the connection did (counters by message kind where it matters)."""
+
+    connects: int = 0
+    disconnects: int = 0
+    connect_failures: int = 0
+    published: Counter[str] = field(default_factory=Counter)
+    dropped_disconnected: Counter[str] = field(default_factory=Counter)
+    publish_errors: Counter[str] = field(default_factory=Counter)
+    refused: Counter[str] = field(default_factory=Counter)
+    received: int = 0
+    queue_overflow: int = 0
+    last_error: str | None = None
+    last_refusal: str | None = None
+    connected_at_s: float | None = None      # monotonic, last successful connect
+    disconnected_at_s: float | None = None   # monotonic, last loss of the connection
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"connects": self.connects, "disconnects": self.disconnects,
+                "connect_failures": self.connect_failures, "published": dict(self.published),
+                "dropped_disconnected": dict(self.dropped_disconnected),
+                "publish_errors": dict(self.publish_errors), "refused": dict(self.refused),
+                "received": self.received, "queue_overflow": self.queue_overflow,
+                "last_error": self.last_error, "last_refusal": self.last_refusal}
+
+
+class _Client(aiomqtt.Client):
+    """aiomqtt's client, plus the PUBACK reason code of each QoS 1 publish (aiomqtt drops
+    it). Relies on aiomqtt 2.x calling paho's ``publish`` synchronously inside its own
+    ``publish`` and on its ``_on_publish`` callback; without them reasons stay unknown."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.reasons: dict[int, ReasonCode] = {}
+        self._mid_sink: list[int] | None = None
+        paho_publish = self._client.publish
+
+        def publish(*a: Any, **kw: Any) -> Any:
+            info = paho_publish(*a, **kw)
+            if self._mid_sink is not None:
+                self._mid_sink.append(info.mid)
+            return info
+
+        self._client.publish = publish  # type: ignore[method-assign]
+
+    def _on_publish(self, client: Any, userdata: Any, mid: int,
+                    reason_code: ReasonCode, properties: Any) -> None:
+        if len(self.reasons) > 1000:
+            self.reasons.clear()
+        self.reasons[mid] = reason_code
+        super()._on_publish(client, userdata, mid, reason_code, properties)
+
+    async def publish_checked(self, topic: str, payload: bytes, qos: int, retain: bool,
+                              properties: Properties | None, timeout_s: float
+                              ) -> ReasonCode | None:
+        """Publish; for QoS 1 the broker's PUBACK reason code (None if unknown)."""
+        sink: list[int] = []
+        self._mid_sink = sink  # filled synchronously, before publish's first suspension
+        try:
+            await self.publish(topic, payload, qos=qos, retain=retain, properties=properties,
+                               timeout=timeout_s)
+        finally:
+            self._mid_sink = None
+        return self.reasons.pop(sink[0], None) if sink and qos > 0 else None
+
+
+@dataclass(frozen=True)
+class _Policy:
+    qos: int
+    retain: bool
+    expiry_s: float | None  # mission seconds
+
+
+POLICY: dict[Kind, _Policy] = {
+    "state": _Policy(0, False, DEFAULT_MAX_AGE_S["state"]),
+    "status": _Policy(1, True, None),
+    "target": _Policy(0, False, DEFAULT_MAX_AGE_S["target"]),
+    "obstacles": _Policy(1, True, None),
+    "cmd": _Policy(1, False, DEFAULT_MAX_AGE_S["cmd"]),
+}
+
+
+class BusClient:
+    """One participant's connection to the fleet's broker, kept alive across outages.
+
+    ``sysid`` is the companion's own vehicle (None for an operator tool or a target
+    publisher): it gets a last will and an ``online`` status on its status topic.
+    ``subscriptions`` are topic filters (``Topics.companion_filters()`` for a companion).
+    ``mission_time_s`` stamps the status messages (None: ``t_s`` is null).
+    Use ``await start()`` (or ``async with``), read ``messages()``, ``await close()``.
+    """
+
+    def __init__(self, topics: Topics, *, host: str, port: int, username: str,
+                 password: str, client_id: str | None = None, sysid: int | None = None,
+                 subscriptions: Sequence[str] = (), tls_ca_file: Path | None = None,
+                 keepalive_s: int = 5, connect_timeout_s: float = 3.0,
+                 publish_timeout_s: float = 2.0, backoff_initial_s: float = BACKOFF_INITIAL_S,
+                 backoff_max_s: float = BACKOFF_MAX_S, queue_size: int = 10000,
+                 time_scale: float = 1.0,
+                 mission_time_s: Callable[[], float] | None = None) -> None:
+        if sysid is not None:
+            topics.status(sysid)  # validates the sysid
+        if not (math.isfinite(time_scale) and time_scale > 0):
+            raise ValueError(f"time_scale must be finite and > 0, got {time_scale}")
+        self.topics = topics
+        self.host, self.port = host, int(port)
+        self.username, self._password = username, password
+        self.client_id = client_id or username
+        self.sysid = sysid
+        self.subscriptions = tuple(subscriptions)
+        self.tls_ca_file = tls_ca_file
+        self.keepalive_s = int(keepalive_s)
+        self.connect_timeout_s = connect_timeout_s
+        self.publish_timeout_s = publish_timeout_s
+        self.backoff_initial_s = backoff_initial_s
+        self.backoff_max_s = backoff_max_s
+        self.mission_time_s = mission_time_s
+        self.stats = BusStats()
+        self._expiry: dict[Kind, Properties] = {}
+        for kind, policy in POLICY.items():
+            if policy.expiry_s is not None:
+                props = Properties(PacketTypes.PUBLISH)  # type: ignore[no-untyped-call]
+                props.MessageExpiryInterval = max(1, math.ceil(policy.expiry_s / time_scale))
+                self._expiry[kind] = props
+        self._queue: asyncio.Queue[RawMessage | None] = asyncio.Queue(maxsize=queue_size)
+        self._client: _Client | None = None
+        self._connected = asyncio.Event()
+        self._closing = False
+        self._wake = asyncio.Event()
+        self._task: asyncio.Task[None] | None = None
+        self._owned_retained: dict[str, tuple[Kind, bytes]] = {}
+
+    # Lifecycle.
+    @property
+    def connected(self) -> bool:
+        return self._connected.is_set()
+
+    async def start(self) -> None:
+        """Start the connection loop (returns at once; see ``wait_connected``)."""
+        if self._task is None:
+            self._task = asyncio.create_task(self._run(), name=f"bus-{self.client_id}")
+
+    async def wait_connected(self, timeout_s: float) -> bool:
+        """True once connected, subscribed and announced; False after ``timeout_s``."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._connected.wait(), timeout_s)
+        return self.connected
+
+    async def close(self) -> None:
+        """Publish ``offline`` (retained), disconnect cleanly, end ``messages()``."""
+        if self._closing:
+            return
+        if self.sysid is not None and self.connected:
+            await self.publish_status(VehicleStatus(sysid=self.sysid, state="offline",
+                                                    t_s=self._now()))
+        self._closing = True
+        self._wake.set()
+        if self._task is not None:
+            self._task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+        self._connected.clear()
+        self._client = None
+        self._put(None)
+
+    async def __aenter__(self) -> BusClient:
+        await self.start()
+        return self
+
+    async def __aexit__(self, *exc: object) -> None:
+        await self.close()
+
+    # Receiving.
+    async def messages(self) -> AsyncIterator[RawMessage]:
+        """Raw messages from all connections, in arrival order, until ``close()``."""
+        while True:
+            item = await self._queue.get()
+            if item is None:
+                return
+            yield item
+
+    def _put(self, item: RawMessage | None) -> None:
+        while True:
+            try:
+                self._queue.put_nowait(item)
+                return
+            except asyncio.QueueFull:
+                # Newest data is worth more than oldest: drop from the head.
+                self._queue.get_nowait()
+                self.stats.queue_overflow += 1
+
+    # Publishing.
+    async def publish_state(self, msg: VehicleState) -> bool:
+        return await self._publish("state", self.topics.state(msg.sysid), msg)
+
+    async def publish_status(self, msg: VehicleStatus) -> bool:
+        return await self._publish("status", self.topics.status(msg.sysid), msg)
+
+    async def publish_target(self, msg: TargetTrack) -> bool:
+        return await self._publish("target", self.topics.target_track(), msg)
+
+    async def publish_obstacles(self, msg: ObstacleList) -> bool:
+        return await self._publish("obstacles", self.topics.obstacles(), msg)
+
+    async def publish_cmd(self, msg: OperatorCommand) -> bool:
+        return await self._publish("cmd", self.topics.cmd(), msg)
+
+    async def publish_raw(self, topic: str, payload: bytes, *, qos: int = 0,
+                          retain: bool = False) -> bool:
+        """Publish bytes as they are (tests, tools); same outage handling."""
+        return await self._send("raw", topic, payload, qos, retain, None)
+
+    async def _publish(self, kind: Kind, topic: str, msg: BusMessage) -> bool:
+        policy = POLICY[kind]
+        payload = msg.to_payload()
+        if policy.retain:
+            self._owned_retained[topic] = (kind, payload)
+        return await self._send(kind, topic, payload, policy.qos, policy.retain,
+                                self._expiry.get(kind))
+
+    async def _send(self, kind: str, topic: str, payload: bytes, qos: int, retain: bool,
+                    props: Properties | None) -> bool:
+        client = self._client
+        if client is None or not self._connected.is_set():
+            self.stats.dropped_disconnected[kind] += 1
+            return False
+        return await self._send_on(client, kind, topic, payload, qos, retain, props)
+
+    async def _send_on(self, client: _Client, kind: str, topic: str, payload: bytes, qos: int,
+                       retain: bool, props: Properties | None) -> bool:
+        try:
+            reason = await client.publish_checked(topic, payload, qos, retain, props,
+                                                  self.publish_timeout_s)
+        except aiomqtt.MqttError as exc:
+            self.stats.publish_errors[kind] += 1
+            self.stats.last_error = f"publish {topic}: {exc}"
+            return False
+        if reason is not None and reason.is_failure:
+            self.stats.refused[kind] += 1
+            self.stats.last_refusal = f"{topic}: {reason} ({reason.value})"
+            LOG.warning("bus %s: publish to %s refused by the broker: %s", self.client_id,
+                        topic, reason)
+            return False
+        self.stats.published[kind] += 1
+        return True
+
+    # The connection loop.
+    def _now(self) -> float | None:
+        return None if self.mission_time_s is None else float(self.mission_time_s())
+
+    def _make_client(self) -> _Client:
+        will = None
+        if self.sysid is not None:
+            offline = VehicleStatus(sysid=self.sysid, state="offline", t_s=None)
+            will = aiomqtt.Will(self.topics.status(self.sysid), offline.to_payload(), qos=1,
+                                retain=True)
+        tls_context = None
+        if self.tls_ca_file is not None:
+            tls_context = ssl.create_default_context(cafile=str(self.tls_ca_file))
+        return _Client(self.host, self.port, username=self.username,
+                       password=self._password, identifier=self.client_id,
+                       protocol=aiomqtt.ProtocolVersion.V5, will=will, clean_start=True,
+                       keepalive=self.keepalive_s, timeout=self.connect_timeout_s,
+                       tls_context=tls_context,
+                       logger=logging.getLogger(f"companion.bus.mqtt.{self.client_id}"))
+
+    async def _session(self, client: _Client) -> None:
+        """Subscribe, announce, re-publish owned retained messages, then pump messages."""
+        options = SubscribeOptions(qos=1, noLocal=True)
+        for topic_filter in self.subscriptions:
+            codes = await client.subscribe(topic_filter, options=options)
+            for code in codes:
+                if isinstance(code, ReasonCode) and code.is_failure:
+                    LOG.warning("bus %s: subscription %s refused: %s", self.client_id,
+                                topic_filter, code)
+        if self.sysid is not None:
+            online = VehicleStatus(sysid=self.sysid, state="online", t_s=self._now())
+            self._owned_retained[self.topics.status(self.sysid)] = ("status",
+                                                                     online.to_payload())
+        for topic, (kind, payload) in list(self._owned_retained.items()):
+            policy = POLICY[kind]
+            await self._send_on(client, kind, topic, payload, policy.qos, policy.retain, None)
+        self._connected.set()
+        async for m in client.messages:
+            payload = m.payload
+            if not isinstance(payload, bytes):
+                payload = bytes(payload) if isinstance(payload, bytearray) else \
+                    str(payload).encode()
+            self.stats.received += 1
+            self._put(RawMessage(m.topic.value, payload, time.monotonic()))
+
+    async def _run(self) -> None:
+        delay = self.backoff_initial_s
+        failures = 0
+        while not self._closing:
+            was_connected = False
+            try:
+                client = self._make_client()
+                async with client:
+                    self._client = client
+                    was_connected = True
+                    now = time.monotonic()
+                    self.stats.connects += 1
+                    self.stats.connected_at_s = now
+                    lost_at = self.stats.disconnected_at_s
+                    outage = ("" if lost_at is None else
+                              f" after an outage of {now - lost_at:.2f} s ({failures} failed "
+                              "attempts)")
+                    LOG.info("bus %s: connected to %s:%d%s", self.client_id, self.host,
+                             self.port, outage)
+                    failures = 0
+                    delay = self.backoff_initial_s
+                    await self._session(client)
+                    raise aiomqtt.MqttError("message stream ended")
+            except Exception as exc:  # MqttError, OSError, ssl: never raise
+                self.stats.last_error = f"{type(exc).__name__}: {exc}"
+                if was_connected:
+                    self.stats.disconnects += 1
+                    self.stats.disconnected_at_s = time.monotonic()
+                    LOG.warning("bus %s: connection lost: %s; reconnecting", self.client_id,
+                                self.stats.last_error)
+                else:
+                    self.stats.connect_failures += 1
+                    failures += 1
+                    level = logging.WARNING if failures == 1 else logging.DEBUG
+                    LOG.log(level, "bus %s: cannot connect to %s:%d: %s (retrying, backoff "
+                            "up to %.1f s)", self.client_id, self.host, self.port,
+                            self.stats.last_error, self.backoff_max_s)
+            finally:
+                self._connected.clear()
+                self._client = None
+            if self._closing:
+                break
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._wake.wait(), delay)
+            delay = min(delay * 2.0, self.backoff_max_s)
