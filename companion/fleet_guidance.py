@@ -11,7 +11,7 @@ batched guidance step, and per vehicle the Setpoint or None.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -76,6 +76,13 @@ class FleetGuidance:
         n = len(self.altitudes_m)
         self.state = GuidanceState.initial(n, self.obstacles.count)
         self._last_boot_s = [None] * n
+
+    def set_obstacles(self, obstacles: ObstacleSet) -> None:
+        """A new obstacle set (from the bus): per-obstacle memory starts afresh."""
+        fresh = GuidanceState.initial(len(self.altitudes_m), obstacles.count)
+        self.obstacles = obstacles
+        self.state = replace(self.state, vortex_sense=fresh.vortex_sense) \
+            if self.state.vortex_sense.shape != fresh.vortex_sense.shape else self.state
 
     def tick(self, t_s: float, now_s: float, time_scale: float,
              telemetry: list[TelemetryState], target: TargetEstimate,

@@ -16,27 +16,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Protocol
 
+from companion.bus.messages import VehicleState
 from companion.config.geo import GeoOrigin
 from companion.vehicle.lifecycle import NOT_COMMANDABLE
 from companion.vehicle.telemetry import PositionSample, TelemetryState
-
-
-class StateMessage(Protocol):
-    """The fields of a bus VehicleState this module reads."""
-
-    sysid: int
-    name: str
-    t_s: float
-    x_m: float
-    y_m: float
-    h_m: float
-    vx_m_s: float
-    vy_m_s: float
-    psi_rad: float
-    lifecycle: str
-    fresh: bool
 
 
 @dataclass
@@ -60,7 +44,7 @@ class Neighbours:
     ignored_full: int = 0
     """States from a sysid that found every slot taken."""
 
-    def update(self, msg: StateMessage, arrival_s: float) -> bool:
+    def update(self, msg: VehicleState, arrival_s: float) -> bool:
         """Take one validated state (``arrival_s``: monotonic wall time it arrived)."""
         if msg.sysid in self.own_sysids:
             return False  # our own echo

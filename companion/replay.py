@@ -85,6 +85,9 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
         [v.altitude_m for v in config.vehicles], config.watchdogs.telemetry_timeout_s,
         config.watchdogs.target_timeout_s)
     wind = WindSource(config.wind_m_s)
+    if config.target is None:
+        raise ValueError("the recording tracked its target from the bus; replay needs a "
+                         "scripted target")
     target = config.target.to_motion(config.origin)
     cursor = [0] * len(streams)
     # The setpoints that were sent, per vehicle: (wall time, vx, vy, vz, yaw_rate).
@@ -158,6 +161,9 @@ def replay_logs(config: CompanionConfig, log_dir: Path, *, log_dir_out: Path | N
     out = JsonlLog((log_dir_out or log_dir) / "replay.jsonl")
     try:
         report = replay(recorded, log_dir, out)
+    except ValueError as exc:
+        log.error("%s: %s", log_dir, exc)
+        return 2
     finally:
         out.close()
     log.info("replay done", extra={"fields": vars(report)})

@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,13 +21,16 @@ from typing import Any
 
 from companion import preflight
 from companion.adapters import fleet_params, make_adapter
+from companion.bus.messages import VehicleState
 from companion.clock import MissionClock, parse_epoch
 from companion.config.companion import CompanionConfig
-from companion.fleet_guidance import FleetGuidance, TargetEstimate, tick_record
+from companion.distributed import FleetBus
+from companion.fleet_guidance import FleetGuidance, TargetEstimate, TickResult, tick_record
 from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog
 from companion.mavlink.links import LinkError
 from companion.mavlink.tlog import TlogWriter, write_sidecar
+from companion.targets import TargetState
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import NOT_COMMANDABLE
 from companion.vehicle.session import VehicleSession, VehicleUnreachableError
@@ -70,7 +74,8 @@ class FleetService:
         self.params, self.formulation_note = fleet_params(params, adapters)
         self.obstacles = ObstacleSet.compile([o.to_obstacle(config.origin)
                                               for o in config.obstacles])
-        self.target = config.target.to_motion(config.origin)
+        self.target = (None if config.target is None
+                       else config.target.to_motion(config.origin))
         self.stats = RunStats()
         self.jsonl: JsonlLog | None = None
         self.events: JsonlLog | None = None
@@ -86,9 +91,22 @@ class FleetService:
                 adapter=adapter, offboard=config.offboard,
                 watchdogs=config.watchdogs, dry_run=dry_run, tlog=tlog,
                 on_event=self._on_event))
-        self.guidance = FleetGuidance(
-            self.params, self.obstacles, [v.altitude_m for v in config.vehicles],
-            config.watchdogs.telemetry_timeout_s, config.watchdogs.target_timeout_s)
+        self.bus: FleetBus | None = None
+        self._tasks: set[asyncio.Task[None]] = set()
+        altitudes = [v.altitude_m for v in config.vehicles]
+        self.timeouts_s = [config.watchdogs.telemetry_timeout_s] * len(altitudes)
+        target_timeout_s = config.watchdogs.target_timeout_s
+        if config.bus is not None:
+            self.bus = FleetBus(config.bus, config.origin, self.clock,
+                                {v.sysid: v.name for v in config.vehicles},
+                                self._on_bus_event)
+            # Neighbours take the slots after the own vehicles (never commanded).
+            altitudes += [0.0] * config.bus.max_neighbours
+            self.timeouts_s += [config.bus.neighbour_timeout_s] * config.bus.max_neighbours
+            if config.bus.target_from_bus:  # the track is predicted through gaps
+                target_timeout_s = max(target_timeout_s, config.bus.target_max_age_s)
+        self.guidance = FleetGuidance(self.params, self.obstacles, altitudes,
+                                      config.watchdogs.telemetry_timeout_s, target_timeout_s)
         self.wind = WindSource(config.wind_m_s)
 
     # -- logging -----------------------------------------------------------------------------
@@ -98,6 +116,12 @@ class FleetService:
         log.info("%s: %s", session.name, text, extra={"fields": {"t_s": t_s, **fields}})
         if self.events is not None:
             self.events.write({"t_s": t_s, "vehicle": session.name, "event": text, **fields})
+
+    def _on_bus_event(self, text: str, fields: dict[str, Any]) -> None:
+        t_s = round(self.clock.mission_time_s(), 3)
+        log.info("bus: %s", text, extra={"fields": {"t_s": t_s, **fields}})
+        if self.events is not None:
+            self.events.write({"t_s": t_s, "vehicle": None, "event": text, **fields})
 
     def _open_logs(self) -> None:
         if self.log_dir is None:
@@ -127,10 +151,15 @@ class FleetService:
         stop = stop or asyncio.Event()
         self._open_logs()
         try:
+            if self.bus is not None:
+                await self.bus.start()
             return await self._run(stop)
         finally:
             for s in self.sessions:
                 await s.close()
+            if self.bus is not None:
+                await self.bus.close()
+                self._on_bus_event("bus summary", self.bus.stats())
             self._close_logs()
 
     async def _run(self, stop: asyncio.Event) -> int:
@@ -163,6 +192,75 @@ class FleetService:
             "ticks": self.stats.ticks, "overruns": self.stats.overruns,
             "skipped_ticks": self.stats.skipped_ticks}})
         return EXIT_OK
+
+    def _target_estimate(self, t_s: float) -> TargetEstimate:
+        """The scripted target, or the bus's track (a never-seen track counts as stale from
+        mission time -inf, so the fleet loiters where it is until the first detection)."""
+        bus = self.bus
+        if bus is not None and bus.config.target_from_bus:
+            est = bus.tracker.guidance_estimate()
+            if est is not None:
+                return est
+            return TargetEstimate(TargetState(0.0, 0.0, 0.0, 0.0), -math.inf)
+        assert self.target is not None
+        return TargetEstimate(self.target.state_at(t_s), t_s)
+
+    def _bus_state(self, bus: FleetBus, result: TickResult, i: int, s: VehicleSession,
+                   t_s: float) -> VehicleState | None:
+        tel = s.telemetry.position
+        if tel is None or s.telemetry.heading_rad is None:
+            return None
+        lead = max((time.monotonic() - tel.arrival_s) * self.clock.time_scale, 0.0)
+        c = result.commands
+
+        def opt(x: float) -> float | None:
+            return float(x) if math.isfinite(float(x)) else None
+
+        try:
+            return VehicleState(
+                v=1, sysid=s.config.sysid, name=s.name, seq=bus.next_seq(s.config.sysid),
+                t_s=t_s, x_m=tel.x_m + tel.vx_m_s * lead, y_m=tel.y_m + tel.vy_m_s * lead,
+                h_m=tel.h_m, vx_m_s=tel.vx_m_s, vy_m_s=tel.vy_m_s,
+                psi_rad=s.telemetry.heading_rad, phase_rad=opt(c.phase_rad[i]),
+                range_m=opt(c.range_m[i]), lifecycle=s.lifecycle.phase.value,
+                fresh=bool(result.fresh[i]))
+        except ValueError:  # out of the schema's ranges: say nothing rather than garbage
+            return None
+
+    def _apply_bus(self, bus: FleetBus) -> None:
+        """Operator commands and obstacle sets that arrived since the last tick."""
+        while bus.commands:
+            cmd = bus.commands.popleft()
+            fields = {"cmd": cmd.cmd, "value": cmd.value, "seq": cmd.seq}
+            if cmd.cmd == "hold":
+                for s in self.sessions:
+                    task = asyncio.create_task(s.operator_hold())
+                    self._tasks.add(task)
+                    task.add_done_callback(self._tasks.discard)
+            elif cmd.cmd == "resume":
+                for s in self.sessions:
+                    s.operator_resume()
+            elif cmd.cmd == "set_standoff_radius" and cmd.value is not None:
+                self._set_params(standoff_radius_m=float(cmd.value))
+            elif cmd.cmd == "set_orbit_sense" and cmd.value is not None:
+                self._set_params(orbit_sense=int(cmd.value))
+            self._on_bus_event("operator command", fields)
+        if bus.obstacles_changed and bus.obstacles is not None:
+            bus.obstacles_changed = False
+            self.obstacles = ObstacleSet.compile([o.to_obstacle(self.config.origin)
+                                                  for o in bus.obstacles.obstacles])
+            self.guidance.set_obstacles(self.obstacles)
+            self._on_bus_event("obstacles replaced", {"count": self.obstacles.count})
+
+    def _set_params(self, **changes: Any) -> None:
+        try:
+            params = self.params.with_changes(**changes)  # validated again
+        except (ValueError, TypeError) as exc:
+            self._on_bus_event("operator command refused", {"changes": changes,
+                                                            "problem": str(exc)})
+            return
+        self.params = params
+        self.guidance.params = params
 
     async def _set_up(self, s: VehicleSession) -> None:
         rates = {**self.config.rates.telemetry_hz, **s.adapter.message_rates_hz}
@@ -225,12 +323,21 @@ class FleetService:
     def _tick(self, t_s: float) -> None:
         now = time.monotonic()
         wall = time.time()  # logged so that a replay can use the same "now" as this tick
-        target = TargetEstimate(self.target.state_at(t_s), t_s)
+        bus = self.bus
+        if bus is not None:
+            self._apply_bus(bus)
+        target = self._target_estimate(t_s)
         commandable = [s.lifecycle.phase not in NOT_COMMANDABLE for s in self.sessions]
         telemetry = [s.telemetry for s in self.sessions]
         wind = self.wind.update(telemetry)
+        if bus is not None:
+            telemetry = telemetry + bus.neighbours.telemetry()
+            commandable = commandable + bus.neighbours.commandable()
         result = self.guidance.tick(t_s, now, self.clock.time_scale, telemetry, target,
-                                    commandable, wind)
+                                    commandable, wind, self.timeouts_s)
+        if bus is not None:
+            bus.publish_states(t_s, [self._bus_state(bus, result, i, s, t_s)
+                                     for i, s in enumerate(self.sessions)])
         for i, s in enumerate(self.sessions):
             setpoint = result.setpoints[i]
             decision = s.lifecycle.decide(t_s, setpoint is not None)
@@ -253,4 +360,6 @@ class FleetService:
                     "watchdog": {"telemetry_stale": not result.fresh[i],
                                  "target_stale": result.target_stale},
                     "wind": self.wind.record()})
+                if bus is not None and bus.config.target_from_bus:
+                    record["track"] = bus.tracker.record(t_s)
                 self.jsonl.write(record)

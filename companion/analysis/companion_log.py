@@ -66,12 +66,15 @@ def resolved_from_config(config: CompanionConfig) -> dict[str, Any]:
     """The parts of the resolved-scenario contract that metrics and figures need."""
     params = config.guidance.to_params()
     spacing = params.phase_spacing_rad
-    target = config.target.to_motion(config.origin).start_state
+    scripted = None if config.target is None else config.target.to_motion(config.origin)
+    target = None if scripted is None else scripted.start_state
     return {
         "name": "companion",
         "vehicles": [{"name": v.name, "sysid": v.sysid} for v in config.vehicles],
-        "target": {"start_m": [target.x_m, target.y_m],
-                   "velocity_m_s": [target.vx_m_s, target.vy_m_s]},
+        # a target tracked from the bus has no script: the ticks carry its estimate
+        "target": None if target is None else {
+            "start_m": [target.x_m, target.y_m],
+            "velocity_m_s": [target.vx_m_s, target.vy_m_s]},
         "obstacles": [obstacle_resolved(o.to_obstacle(config.origin))
                       for o in config.obstacles],
         "standoff_radius_m": params.standoff_radius_m,

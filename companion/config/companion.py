@@ -193,6 +193,39 @@ class LoggingConfig(BaseModel):
     level: Literal["debug", "info", "warning", "error"] = "info"
 
 
+class BusConfig(BaseModel):
+    """Distributed mode: one companion per aircraft, sharing states over an MQTT broker."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    url: str = Field(description="mqtt://HOST:PORT (mqtts://HOST:PORT with ca_file for TLS)")
+    fleet: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    prefix: str = Field("uavc/v1", description="topic prefix; v1 = the topic layout version")
+    username: str | None = None
+    password_file: str | None = Field(None, description="file holding the password (one line)")
+    ca_file: str | None = None
+    state_hz: float = Field(10.0, gt=0, le=50, description="own state publish rate")
+    neighbour_timeout_s: float = Field(
+        2.0, gt=0, description="older neighbour state: excluded from the phase spacing")
+    max_neighbours: int = Field(16, ge=1, le=254)
+    target_from_bus: bool = Field(
+        False, description="take the target from <prefix>/<fleet>/target/track (a tracker "
+                           "turns detections into position and velocity) instead of `target`")
+    target_max_age_s: float = Field(
+        5.0, gt=0, description="the track predicted this long after its last detection")
+    drift_warn_s: float = Field(0.5, gt=0, description="warn when a neighbour's time stamps "
+                                                       "differ from ours by more")
+
+    @field_validator("url")
+    @classmethod
+    def _url(cls, value: str) -> str:
+        parts = urlsplit(value)
+        if parts.scheme not in ("mqtt", "mqtts") or not parts.hostname or parts.port is None:
+            raise ValueError(f"broker URL must be mqtt://HOST:PORT or mqtts://HOST:PORT, "
+                             f"got {value!r}")
+        return value
+
+
 class CompanionConfig(BaseModel):
     """The whole companion config file."""
 
@@ -203,7 +236,10 @@ class CompanionConfig(BaseModel):
     vehicles: list[VehicleLinkConfig] = Field(min_length=1)
     guidance: GuidanceConfig = Field(default_factory=lambda: GuidanceConfig(
         preset="companion-20hz"))
-    target: TargetConfig
+    target: TargetConfig | None = Field(
+        None, description="scripted target (required unless bus.target_from_bus)")
+    bus: BusConfig | None = Field(None, description="distributed mode (absent: one process "
+                                                    "for the whole fleet)")
     obstacles: list[ObstacleConfig] = Field(default_factory=list)
     wind_m_s: tuple[float, float] | None = Field(
         None, description="known wind (ENU m/s); absent: estimated from the fixed-wing "
@@ -214,6 +250,12 @@ class CompanionConfig(BaseModel):
     preflight: PreflightConfig = Field(default_factory=PreflightConfig)
     end_of_mission: Literal["hold", "return", "none"] = "hold"
     logging: LoggingConfig = Field(default_factory=LoggingConfig)
+
+    @model_validator(mode="after")
+    def _target(self) -> CompanionConfig:
+        if self.target is None and not (self.bus is not None and self.bus.target_from_bus):
+            raise ValueError("target: required unless bus.target_from_bus is true")
+        return self
 
     @model_validator(mode="after")
     def _unique(self) -> CompanionConfig:

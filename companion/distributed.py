@@ -1,0 +1,207 @@
+"""Distributed mode: this companion's side of the fleet bus (issue 6).
+
+One companion per aircraft; each guides its own vehicle(s) and learns the rest of the fleet
+over MQTT (companion.bus: topic layout v1, validated payloads, a reconnecting client). This
+module joins the bus to the fleet service:
+
+* incoming: neighbour states into :class:`~companion.neighbours.Neighbours` (the guidance
+  treats them like its own vehicles, never commands them, and drops them from the spacing
+  when stale or offline); target detections into a constant-velocity
+  :class:`~companion.target_track.TargetTracker`; obstacle sets; operator commands (hold,
+  resume, set standoff radius, set orbit sense) queued for the service's next tick;
+* outgoing: the own vehicles' states at ``bus.state_hz`` (mission time), with a sequence
+  number per vehicle; ``online`` / last-will ``offline`` status is the client's.
+
+Malformed, stale, out-of-order and drifting messages are counted by the Inbox; the first of
+each kind and reason is logged as an event, and the counters go to the end-of-run log. A broker
+outage never stops the service: the guidance goes on with what is fresh (neighbour states
+for ``bus.neighbour_timeout_s``, the target predicted from its track for
+``bus.target_max_age_s``) while the client reconnects with backoff.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+from companion.bus.client import BusClient
+from companion.bus.inbox import Accepted, Drop, Inbox
+from companion.bus.messages import (
+    ObstacleList,
+    OperatorCommand,
+    TargetTrack,
+    VehicleState,
+    VehicleStatus,
+)
+from companion.bus.topics import Topics
+from companion.clock import MissionClock
+from companion.config.companion import BusConfig
+from companion.config.geo import GeoOrigin
+from companion.neighbours import Neighbours
+from companion.target_track import TargetTracker, TrackerParams
+
+EventFn = Callable[[str, dict[str, Any]], None]
+
+
+def read_password(path: str | None) -> str:
+    """The broker password from its file (first line), or "" without one."""
+    if path is None:
+        return ""
+    try:
+        return Path(path).read_text(encoding="utf-8").splitlines()[0].strip()
+    except (OSError, IndexError) as exc:
+        raise ValueError(f"bus.password_file {path}: cannot read a password ({exc})") from None
+
+
+@dataclass
+class FleetBus:
+    """The bus side of one companion: what it hears and what it says."""
+
+    config: BusConfig
+    origin: GeoOrigin
+    clock: MissionClock
+    own: dict[int, str]
+    """Own vehicles: sysid -> name."""
+    on_event: EventFn
+    topics: Topics = field(init=False)
+    inbox: Inbox = field(init=False)
+    neighbours: Neighbours = field(init=False)
+    tracker: TargetTracker = field(init=False)
+    client: BusClient = field(init=False)
+    commands: deque[OperatorCommand] = field(default_factory=lambda: deque(maxlen=64))
+    obstacles: ObstacleList | None = None
+    """The newest obstacle set from the bus (None: the config's); the service takes it."""
+    obstacles_changed: bool = False
+    offline: set[int] = field(default_factory=set)
+    _seq: dict[int, int] = field(default_factory=dict)
+    _next_publish_s: float = -math.inf
+    _reader: asyncio.Task[None] | None = None
+    _publishing: set[asyncio.Task[bool]] = field(default_factory=set)
+    _reported: set[tuple[str, str]] = field(default_factory=set)
+
+    def __post_init__(self) -> None:
+        cfg = self.config
+        self.topics = Topics(prefix=cfg.prefix, fleet=cfg.fleet)
+        self.inbox = Inbox(self.topics, max_age_s={"state": cfg.neighbour_timeout_s,
+                                                   "target": cfg.target_max_age_s},
+                           drift_warn_s=cfg.drift_warn_s, on_drop=self._on_drop,
+                           on_drift=self._on_drift)
+        self.neighbours = Neighbours(self.origin, frozenset(self.own), cfg.max_neighbours)
+        self.tracker = TargetTracker(TrackerParams(max_age_s=cfg.target_max_age_s))
+        url = urlsplit(cfg.url)
+        sysid = next(iter(self.own)) if len(self.own) == 1 else None
+        self.client = BusClient(
+            self.topics, host=url.hostname or "", port=url.port or 1883,
+            username=cfg.username or "", password=read_password(cfg.password_file),
+            client_id=f"companion-{cfg.fleet}-{'-'.join(map(str, sorted(self.own)))}",
+            sysid=sysid, subscriptions=self.topics.companion_filters(),
+            tls_ca_file=Path(cfg.ca_file) if cfg.ca_file else None,
+            time_scale=self.clock.time_scale, mission_time_s=self.clock.mission_time_s)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        await self.client.start()
+        self._reader = asyncio.create_task(self._read(), name="bus-reader")
+
+    async def close(self) -> None:
+        for task in list(self._publishing):
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(task, 1.0)
+        await self.client.close()
+        if self._reader is not None:
+            self._reader.cancel()
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await self._reader
+
+    def stats(self) -> dict[str, Any]:
+        return {"client": self.client.stats.as_dict(), "inbox": self.inbox.stats(),
+                "tracker": self.tracker.record(self.clock.mission_time_s()),
+                "neighbours": {n.name: n.messages for n in self.neighbours.slots},
+                "neighbours_ignored_full": self.neighbours.ignored_full}
+
+    # -- incoming ----------------------------------------------------------------------------
+
+    async def _read(self) -> None:
+        async for raw in self.client.messages():
+            acc = self.inbox.accept(raw.topic, raw.payload, raw.arrival_s,
+                                    self.clock.mission_time_s())
+            if acc is not None:
+                self._take(acc)
+
+    def _take(self, acc: Accepted) -> None:
+        msg = acc.message
+        if isinstance(msg, VehicleState):
+            if self.neighbours.update(msg, acc.arrival_s) and msg.sysid in self.offline:
+                self.offline.discard(msg.sysid)
+                self.on_event("neighbour back", {"sysid": msg.sysid, "name": msg.name})
+        elif isinstance(msg, VehicleStatus):
+            if msg.sysid in self.own:
+                return
+            if msg.state == "offline" and msg.sysid not in self.offline:
+                self.offline.add(msg.sysid)
+                self._mark_offline(msg.sysid)
+                self.on_event("neighbour offline", {"sysid": msg.sysid})
+        elif isinstance(msg, TargetTrack):
+            self.tracker.update(msg.t_s, msg.x_m, msg.y_m, msg.sigma_m, msg.vx_m_s,
+                                msg.vy_m_s)
+        elif isinstance(msg, OperatorCommand):
+            self.commands.append(msg)
+        elif isinstance(msg, ObstacleList):
+            self.obstacles = msg
+            self.obstacles_changed = True
+
+    def _mark_offline(self, sysid: int) -> None:
+        """Its companion is gone (last will): out of the spacing at once, not after the
+        state timeout (its vehicle now flies its autopilot's failsafe)."""
+        for n in self.neighbours.slots:
+            if n.sysid == sysid:
+                n.publisher_fresh = False
+
+    def _on_drop(self, drop: Drop) -> None:
+        key = (drop.kind, drop.category)
+        if key not in self._reported:  # the first of each; the counters carry the rest
+            self._reported.add(key)
+            self.on_event("bus message dropped", {"kind": drop.kind,
+                                                  "category": drop.category,
+                                                  "reason": drop.reason})
+
+    def _on_drift(self, source: str, offset_s: float) -> None:
+        key = ("drift", source)
+        if key not in self._reported:
+            self._reported.add(key)
+            self.on_event("bus clock drift", {
+                "source": source, "offset_s": round(offset_s, 3),
+                "hint": "companions share the mission epoch as UTC: check NTP"})
+
+    # -- outgoing ----------------------------------------------------------------------------
+
+    def publish_states(self, t_s: float, states: list[VehicleState | None]) -> None:
+        """Publish the own vehicles' states if one is due at ``bus.state_hz``."""
+        if t_s < self._next_publish_s:
+            return
+        period = 1.0 / self.config.state_hz
+        self._next_publish_s = max(self._next_publish_s + period, t_s) if math.isfinite(
+            self._next_publish_s) else t_s + period
+        for state in states:
+            if state is None:
+                continue
+            task = asyncio.create_task(self.client.publish_state(state))
+            self._publishing.add(task)
+            task.add_done_callback(self._publishing.discard)
+
+    def next_seq(self, sysid: int) -> int:
+        seq = self._seq.get(sysid, -1) + 1
+        self._seq[sysid] = seq
+        return seq
+
+    def arrival_now(self) -> float:
+        return time.monotonic()
