@@ -77,3 +77,38 @@ def ground_truth_metrics(run: FleetRun, until_s: float) -> tuple[dict[str, Any],
     resolved = run.scenario.resolved([p.start[3] for p in run.plans])
     metrics = compute_metrics(run.merged_trajectory(until_s), resolved)
     return metrics, metrics_pass(metrics)
+
+
+async def distributed_fleet(
+        mapping: dict[str, Any], out: Path, *, time_scale: float, duration_s: float,
+        lead_s: float = 3.0, target: Any = "default",
+        edit_companion: Callable[[dict[str, Any]], None] | None = None,
+        during: Callable[[FleetRun], Any] | None = None,
+        adapter: str | dict[str, str] | None = None) -> FleetRun:
+    """The scenario in distributed mode: stubs, a mosquitto broker, one companion per vehicle
+    and (``target``: a sim.distributed.TargetPublisher, "default", or None for the scripted
+    target) the target publisher; ``during(run)`` awaited concurrently; all ended by pid."""
+    import asyncio  # noqa: PLC0415
+
+    from sim.distributed import TargetPublisher, add_distributed  # noqa: PLC0415
+
+    scn = scenario_from_mapping(mapping, "test")
+    bases = free_port_bases(len(scn.vehicles))
+    plans = widen_for_time_scale(
+        plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=False),
+                   adapter=adapter), time_scale)
+    run = FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale)
+    out.mkdir(parents=True, exist_ok=True)
+    publisher = TargetPublisher() if target == "default" else target
+    run.broker = add_distributed(  # type: ignore[attr-defined]
+        run, plans, scenario_source=mapping, duration_s=duration_s, target=publisher,
+        edit_companion=edit_companion)
+    await run.start(ready_timeout_s=60)
+    try:
+        if during is not None:
+            await asyncio.gather(run.run_until(duration_s), during(run))
+        else:
+            await run.run_until(duration_s)
+    finally:
+        await run.stop()
+    return run
