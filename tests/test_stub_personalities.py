@@ -1,6 +1,7 @@
 """Stub personalities over real UDP: the PX4 fixed-wing (position-only offboard, Guided Course),
-ArduCopter GUIDED (velocity setpoints, GUID_TIMEOUT) and ArduPlane GUIDED (heading / speed /
-altitude commands held without a stream).
+ArduCopter GUIDED (velocity setpoints, GUID_TIMEOUT, the speed and yaw-rate limits) and
+ArduPlane GUIDED (heading / speed / altitude commands held without a stream), and each
+autopilot's parameter encoding (PX4 byte-wise, ArduPilot C-cast).
 
 Time scale 5 keeps them short; every wait is for a condition with a generous timeout.
 """
@@ -22,7 +23,17 @@ from companion.mavlink.enums import (
     TYPE_MASK_POSITION,
     TYPE_MASK_VELOCITY_YAW_RATE,
     MavCmd,
+    MavParamType,
     MavResult,
+)
+from companion.mavlink.params import (
+    CAP_PARAM_ENCODE_BYTEWISE,
+    CAP_PARAM_ENCODE_C_CAST,
+    CAP_PARAM_FLOAT,
+    ParamEncoding,
+    decode_param_value,
+    encode_param_value,
+    param_encoding_for,
 )
 from companion.mavlink.px4_modes import HOLD, OFFBOARD, Px4Mode
 from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
@@ -253,3 +264,111 @@ async def test_ardupilot_plane_guided_commands_hold_without_stream(
     summary = stub.summary()
     assert summary["commands_by_id"][str(CHANGE_SPEED_AP)] == {"ACCEPTED": 1, "DENIED": 2}
     assert summary["guided_timeouts"] == 0
+
+
+async def read_param(client: MavClient, sysid: int, name: str) -> MAVLinkMessage:
+    waiter = client.expect("PARAM_VALUE", lambda m: m.param_id == name, 5.0)
+    await asyncio.sleep(0)
+    client.send(mavlink2.MAVLink_param_request_read_message(sysid, 1, name.encode(), -1))
+    return await waiter
+
+
+async def set_param(client: MavClient, sysid: int, name: str, wire: float,
+                    ptype: MavParamType) -> MAVLinkMessage:
+    waiter = client.expect("PARAM_VALUE", lambda m: m.param_id == name, 5.0)
+    await asyncio.sleep(0)
+    client.send(mavlink2.MAVLink_param_set_message(sysid, 1, name.encode(), wire, int(ptype)))
+    return await waiter
+
+
+async def capabilities(client: MavClient, sysid: int) -> int:
+    waiter = client.expect("AUTOPILOT_VERSION")
+    assert (await client.command(sysid, MavCmd.REQUEST_MESSAGE, 148)).result == R.ACCEPTED
+    return int((await waiter).capabilities)
+
+
+@pytest.mark.parametrize(("autopilot", "airframe", "name", "value", "new"), [
+    ("ardupilot", "multicopter", "DISARM_DELAY", 10, 7),
+    ("ardupilot", "fixed-wing", "ARSPD_FBW_MIN", 9, 12),
+    ("px4", "multicopter", "COM_OBL_RC_ACT", 5, 2),
+])
+async def test_integer_parameter_encoding_per_autopilot(
+        stub_factory: StubFactory, client: MavClient, autopilot: str, airframe: str, name: str,
+        value: int, new: int) -> None:
+    """ArduPilot puts an INT32 in PARAM_VALUE as float(value) and reads PARAM_SET the same way
+    (C-cast); PX4 puts its bytes there. AUTOPILOT_VERSION says so as each one does: PX4 with
+    PARAM_ENCODE_BYTEWISE, ArduPilot 4.5 with the deprecated PARAM_FLOAT bit alone."""
+    stub = stub_factory(api_remote_port=client.port, airframe=airframe,
+                        extra=("--autopilot", autopilot, *LIGHT))
+    await connect(client, stub)
+    s = stub.sysid
+    hb = client.messages["HEARTBEAT"][-1]
+    caps = await capabilities(client, s)
+    ardupilot = autopilot == "ardupilot"
+    encoding = ParamEncoding.C_CAST if ardupilot else ParamEncoding.BYTEWISE
+    if ardupilot:
+        assert caps & CAP_PARAM_FLOAT
+        assert not caps & (CAP_PARAM_ENCODE_BYTEWISE | CAP_PARAM_ENCODE_C_CAST)
+    else:
+        assert caps & CAP_PARAM_ENCODE_BYTEWISE and not caps & CAP_PARAM_ENCODE_C_CAST
+    assert param_encoding_for(caps) is encoding
+    assert param_encoding_for(None, int(hb.autopilot)) is encoding
+
+    msg = await read_param(client, s, name)
+    assert int(msg.param_type) == MavParamType.INT32
+    if ardupilot:
+        assert msg.param_value == float(value)  # the number itself, not its bytes
+    else:
+        assert msg.param_value != float(value) and abs(msg.param_value) < 1e-40  # bytes
+    assert decode_param_value(msg.param_value, msg.param_type, encoding) == value
+
+    # PARAM_SET in the autopilot's own encoding: accepted and echoed the same way
+    echo = await set_param(client, s, name, encode_param_value(new, MavParamType.INT32,
+                                                               encoding), MavParamType.INT32)
+    assert decode_param_value(echo.param_value, echo.param_type, encoding) == new
+    if ardupilot:
+        assert echo.param_value == float(new)
+        # a fractional C-cast value lands on the nearest integer
+        echo = await set_param(client, s, name, value + 0.2, MavParamType.INT32)
+        assert echo.param_value == float(value)
+    read_back = await read_param(client, s, name)
+    assert read_back.param_value == echo.param_value
+    # a float parameter travels as itself in either encoding
+    real = "SIM_MC_TAU" if airframe == "multicopter" else "SIM_FW_TURN_RMAX"
+    msg = await read_param(client, s, real)
+    assert int(msg.param_type) == MavParamType.REAL32 and 0.0 < msg.param_value < 1.0
+
+
+async def test_ardupilot_copter_guided_velocity_and_yaw_rate_limits(
+        stub_factory: StubFactory, client: MavClient) -> None:
+    """ArduCopter does not cap GUIDED velocity targets by WPNAV_SPEED (that caps position
+    targets): the stub's airframe top speed SIM_MC_VEL_MAX does. With it at 20 m/s, 25 m/s
+    asked gives 20 m/s over ground, and 10 m/s asked gives 10 (above WPNAV_SPEED's 5 m/s).
+    The yaw rate is capped at ATC_SLEW_YAW (60 deg/s) or ATC_RATE_Y_MAX when lower (45)."""
+    stub = stub_factory(api_remote_port=client.port, airframe="multicopter",
+                        extra=("--autopilot", "ardupilot", "--param", "SIM_MC_VEL_MAX=20",
+                               "--param", "ATC_RATE_Y_MAX=45", *LIGHT))
+    await connect(client, stub)
+    s = stub.sysid
+    assert (await read_param(client, s, "SIM_MC_VEL_MAX")).param_value == 20.0
+    assert (await read_param(client, s, "WPNAV_SPEED")).param_value == 500.0  # cm/s
+    assert (await client.command(s, MavCmd.DO_SET_MODE, 1, 4)).result == R.ACCEPTED
+    await mode_is(client, 4)
+    assert (await client.command(s, MavCmd.COMPONENT_ARM_DISARM, 1)).result == R.ACCEPTED
+    assert (await client.command(s, MavCmd.NAV_TAKEOFF, *[0.0] * 6, 10.0)).result == R.ACCEPTED
+    await steady(client, lambda m: m.z < -9.5, seconds=0.2)
+
+    for asked, expected in ((25.0, 20.0), (10.0, 10.0)):
+        stop = asyncio.Event()
+        task = asyncio.create_task(stream_setpoints(
+            client, s, 0.1, stop, type_mask=TYPE_MASK_VELOCITY_YAW_RATE, vx=asked * 0.6,
+            vy=asked * 0.8, yaw_rate=math.radians(120.0)))
+        m = await steady(client, lambda m, e=expected: abs(math.hypot(m.vx, m.vy) - e) < 0.05,
+                         seconds=0.5)
+        assert math.degrees(math.atan2(m.vy, m.vx)) == pytest.approx(53.13, abs=0.5)
+        yaw = await client.wait_for("ATTITUDE", timeout_s=5.0)
+        assert math.degrees(abs(yaw.yawspeed)) == pytest.approx(45.0, abs=0.5)
+        stop.set()
+        await task
+    stub.stop()
+    assert stub.summary()["final_state"]["mode"] == "GUIDED"

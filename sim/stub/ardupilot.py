@@ -31,6 +31,23 @@ ArduPilot sources' command handlers.
   (else FAILED), accepted as COMMAND_INT and COMMAND_LONG, held without a stream; entering
   GUIDED clears them. ArduPlane ignores SET_POSITION_TARGET_LOCAL_NED here (counted
   ``setpoint_plane_ignored``).
+- Copter speed and yaw-rate limits, as ArduCopter 4.5's GUIDED: a velocity target goes
+  straight to the position controller (``ModeGuided::set_velaccel`` ->
+  ``AC_PosControl::input_vel_accel_NE_cm``), which shapes it by acceleration and jerk only.
+  Neither WPNAV_SPEED nor any PSC_* parameter caps it (WPNAV_SPEED is the speed limit of
+  *position* targets, ``pva_control_start``, and of AUTO; the stub uses it as the cruise cap of
+  every position demand). What stops a real copter is its airframe: ANGLE_MAX against drag.
+  The stub has no drag model, so that top speed is its own parameter SIM_MC_VEL_MAX (m/s,
+  default 15, 1..50; SITL-style ``SIM_`` name because ArduCopter has no such parameter): every
+  horizontal demand, GUIDED velocity included, is capped there. The yaw rate of every demand
+  (a GUIDED yaw-rate target included) is capped like ``AC_AttitudeControl::
+  get_slew_yaw_max_degs``: ATC_SLEW_YAW (cdeg/s, default 6000 = 60 deg/s, 500..18000), and
+  ATC_RATE_Y_MAX (deg/s, default 0 = no limit, 0..1080) when it is set and lower.
+- Parameters: PARAM_VALUE / PARAM_SET carry integers C-cast (``AP_Param::cast_to_float`` /
+  ``set_float``: DISARM_DELAY 10 travels as 10.0), not byte-wise as PX4. AUTOPILOT_VERSION
+  announces it as ArduPilot 4.5 does, with the deprecated MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+  bit only: 4.5 sets neither PARAM_ENCODE_C_CAST nor PARAM_ENCODE_BYTEWISE
+  (``companion.mavlink.params.param_encoding_for`` reads PARAM_FLOAT alone as C-cast).
 - No offboard mode, so no offboard proof of life; the GCS-loss failsafe (FS_GCS_ENABLE) is not
   modelled. Parameters in ArduPilot's names and units (cm, cm/s where ArduPilot uses them),
   mapped onto the core's internal names by a :class:`ParamView`.
@@ -50,7 +67,8 @@ from companion.mavlink.enums import (
     MavResult,
     MavType,
 )
-from sim.stub.params import Alias, ParamReader, ParamSpec, ParamStore, ParamView
+from companion.mavlink.params import CAP_PARAM_FLOAT, ParamEncoding
+from sim.stub.params import Alias, Derived, ParamReader, ParamSpec, ParamStore, ParamView
 from sim.stub.personality import (
     ARM_FORCE_MAGIC,
     CommandRequest,
@@ -110,18 +128,33 @@ COPTER_PARAMS = (
     ParamSpec("WPNAV_SPEED_UP", FLT, 250.0, 10.0, 1000.0, "climb speed (cm/s)"),
     ParamSpec("WPNAV_SPEED_DN", FLT, 150.0, 10.0, 500.0, "descent speed (cm/s)"),
     ParamSpec("LAND_SPEED", INT, 50, 30, 200, "final landing descent (cm/s)"),
+    ParamSpec("ATC_SLEW_YAW", FLT, 6000.0, 500.0, 18000.0, "yaw target slew rate (cdeg/s)"),
+    ParamSpec("ATC_RATE_Y_MAX", FLT, 0.0, 0.0, 1080.0, "max yaw rate (deg/s, 0 = no limit)"),
     ParamSpec("SIM_MC_TAU", FLT, 0.3, 0.01, 0.5, "stub: velocity lag time constant (s)"),
+    ParamSpec("SIM_MC_VEL_MAX", FLT, 15.0, 1.0, 50.0,
+              "stub: airframe top horizontal speed (m/s), caps GUIDED velocity targets"),
 )
-COPTER_VIEW: dict[str, Alias | float] = {
+
+
+def copter_yaw_rate_max_deg_s(store: ParamStore) -> float:
+    """ArduCopter's yaw-rate limit (``AC_AttitudeControl::get_slew_yaw_max_degs``):
+    ATC_SLEW_YAW (cdeg/s), or ATC_RATE_Y_MAX (deg/s) when positive and lower."""
+    slew = store.get("ATC_SLEW_YAW") * 0.01
+    rate_max = store.get("ATC_RATE_Y_MAX")
+    return min(rate_max, slew) if rate_max > 0.0 else slew
+
+
+COPTER_VIEW: dict[str, Alias | Derived | float] = {
     "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RC_IN_MODE": 4, "NAV_DLL_ACT": 0,
     "COM_DL_LOSS_T": 10.0, "COM_DISARM_PRFLT": Alias("DISARM_DELAY"),
     "COM_DISARM_LAND": 1.0, "MIS_TAKEOFF_ALT": 2.5, "RTL_RETURN_ALT": Alias("RTL_ALT", 0.01),
-    "NAV_LOITER_RAD": 80.0, "MPC_XY_VEL_MAX": 15.0,
+    "NAV_LOITER_RAD": 80.0, "MPC_XY_VEL_MAX": Alias("SIM_MC_VEL_MAX"),
     "MPC_XY_CRUISE": Alias("WPNAV_SPEED", 0.01),
     "MPC_Z_VEL_MAX_UP": Alias("WPNAV_SPEED_UP", 0.01),
     "MPC_Z_VEL_MAX_DN": Alias("WPNAV_SPEED_DN", 0.01),
     "MPC_TKO_SPEED": Alias("WPNAV_SPEED_UP", 0.01),
-    "MPC_LAND_SPEED": Alias("LAND_SPEED", 0.01), "MPC_YAWRAUTO_MAX": 90.0,
+    "MPC_LAND_SPEED": Alias("LAND_SPEED", 0.01),
+    "MPC_YAWRAUTO_MAX": Derived(copter_yaw_rate_max_deg_s),
 }
 PLANE_PARAMS = (
     ParamSpec("ARSPD_FBW_MIN", INT, 9, 5, 100, "min airspeed (m/s)"),
@@ -135,7 +168,7 @@ PLANE_PARAMS = (
               "forced roll/pitch/throttle timeout (s; not modelled)"),
     ParamSpec("SIM_FW_TURN_RMAX", FLT, 0.2, 0.01, 3.0, "stub: max turn rate (rad/s)"),
 )
-PLANE_VIEW: dict[str, Alias | float] = {
+PLANE_VIEW: dict[str, Alias | Derived | float] = {
     "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RC_IN_MODE": 4, "NAV_DLL_ACT": 0,
     "COM_DL_LOSS_T": 10.0, "COM_DISARM_PRFLT": 0.0,
     "COM_DISARM_LAND": Alias("LAND_DISARMDELAY"), "MIS_TAKEOFF_ALT": 50.0,
@@ -157,6 +190,8 @@ class ArduPilotPersonality:
     name = "ardupilot"
     autopilot = MavAutopilot.ARDUPILOTMEGA
     guided_resets_targets = True
+    param_encoding = ParamEncoding.C_CAST
+    param_capabilities = CAP_PARAM_FLOAT
 
     def __init__(self, airframe_kind: str) -> None:
         if airframe_kind not in ("multicopter", "fixed-wing"):

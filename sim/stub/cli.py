@@ -131,10 +131,11 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.stub.server import serve  # noqa: PLC0415 (lazy: keeps `sim --help` light)
+    from sim.stub.server import make_params, serve  # noqa: PLC0415 (lazy: keeps `sim --help` light)
 
     try:
         config = config_from_args(args)
+        make_params(config)  # an unknown or out-of-range --param: one line, exit 2
     except ValueError as exc:
         print(f"sim stub: {exc}", file=sys.stderr)
         return 2

@@ -1,19 +1,21 @@
-"""The stub's parameter table: typed specs, native values, the PX4 wire encoding.
+"""The stub's parameter table: typed specs, native values, the personality's wire encoding.
 
-Values are stored natively (int or float); ``companion.mavlink.params`` does the bytewise
-INT32-in-float encoding on the way in and out. Out-of-range or non-finite sets are refused (the
-reply then carries the unchanged value, which is how a client sees the refusal).
+Values are stored natively (int or float); ``companion.mavlink.params`` does the integer
+encoding on the way in and out, byte-wise for PX4 and C-cast for ArduPilot (the personality's
+``param_encoding``). Out-of-range or non-finite sets are refused (the reply then carries the
+unchanged value, which is how a client sees the refusal).
 """
 
 from __future__ import annotations
 
+import difflib
 import math
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Protocol
 
 from companion.mavlink.enums import MavParamType
-from companion.mavlink.params import decode_param_value, encode_param_value
+from companion.mavlink.params import ParamEncoding, decode_param_value, encode_param_value
 
 
 @dataclass(frozen=True)
@@ -31,7 +33,9 @@ class ParamSpec:
 class ParamStore:
     """Ordered parameters with native values."""
 
-    def __init__(self, specs: Iterable[ParamSpec]) -> None:
+    def __init__(self, specs: Iterable[ParamSpec],
+                 encoding: ParamEncoding = ParamEncoding.BYTEWISE) -> None:
+        self.encoding = encoding
         self._specs: dict[str, ParamSpec] = {}
         self._values: dict[str, float | int] = {}
         for spec in specs:
@@ -72,7 +76,8 @@ class ParamStore:
         return int(self._values[name])
 
     def wire_value(self, name: str) -> float:
-        return encode_param_value(self._values[name], self._specs[name].param_type)
+        return encode_param_value(self._values[name], self._specs[name].param_type,
+                                  self.encoding)
 
     def set_native(self, name: str, value: float) -> str | None:
         """Set a native value; returns a refusal reason or None."""
@@ -95,10 +100,35 @@ class ParamStore:
         if spec is None:
             return "unknown_param"
         try:
-            native = decode_param_value(wire_value, spec.param_type)
+            native = decode_param_value(wire_value, spec.param_type, self.encoding)
         except ValueError:
-            return "non_finite"
+            return "non_finite" if not math.isfinite(wire_value) else "out_of_range"
         return self.set_native(name, native)
+
+    def override_error(self, name: str, value: float, where: str) -> str | None:
+        """Why a start-up override NAME=VALUE cannot be applied (one line naming the
+        parameter; ``where`` names the autopilot and airframe), or None if it can."""
+        spec = self._specs.get(name)
+        if spec is None:
+            close = difflib.get_close_matches(name, self._order, n=1)
+            hint = f" (did you mean {close[0]}?)" if close else ""
+            return f"--param {name}={value:g}: unknown parameter for {where}{hint}"
+        if not math.isfinite(value):
+            return f"--param {name}={value:g}: not a finite number"
+        if not spec.min_value <= value <= spec.max_value:
+            what = f" ({spec.description})" if spec.description else ""
+            return (f"--param {name}={value:g}: out of range for {where}: "
+                    f"{spec.min_value:g}..{spec.max_value:g}{what}")
+        return None
+
+    def apply_overrides(self, overrides: Mapping[str, float], where: str) -> None:
+        """Set start-up overrides; ValueError (with :meth:`override_error`'s line) on the first
+        that cannot be applied."""
+        for name, value in overrides.items():
+            error = self.override_error(name, value, where)
+            if error is not None:
+                raise ValueError(error)
+            self.set_native(name, value)
 
 
 class ParamReader(Protocol):
@@ -120,12 +150,20 @@ class Alias:
     scale: float = 1.0
 
 
+@dataclass(frozen=True)
+class Derived:
+    """An internal name computed from several native parameters (``compute(store)``)."""
+
+    compute: Callable[[ParamStore], float]
+
+
 class ParamView:
     """The internal (PX4) names over another autopilot's table: an :class:`Alias` reads the
-    native parameter (with its unit scale), a number is a fixed value (no such parameter on
-    that autopilot), and a name in neither map reads the native table directly."""
+    native parameter (with its unit scale), a :class:`Derived` computes from the table, a
+    number is a fixed value (no such parameter on that autopilot), and a name in none of them
+    reads the native table directly."""
 
-    def __init__(self, store: ParamStore, mapping: dict[str, Alias | float]) -> None:
+    def __init__(self, store: ParamStore, mapping: dict[str, Alias | Derived | float]) -> None:
         self.store = store
         self.mapping = mapping
 
@@ -139,6 +177,8 @@ class ParamView:
             return self.store.get(name)
         if isinstance(target, Alias):
             return self.store.get(target.native) * target.scale
+        if isinstance(target, Derived):
+            return float(target.compute(self.store))
         return float(target)
 
     def get_int(self, name: str) -> int:

@@ -14,6 +14,7 @@ from enum import Enum
 from typing import TYPE_CHECKING, Protocol
 
 from companion.mavlink.enums import MavAutopilot, MavModeFlag, MavResult, MavType
+from companion.mavlink.params import ParamEncoding
 from sim.stub.params import ParamReader, ParamSpec, ParamStore
 from sim.stub.setpoint import Setpoint
 
@@ -89,6 +90,12 @@ class Personality(Protocol):
     guided_resets_targets: bool
     """True: entering GUIDED clears the speed and altitude targets (ArduPilot); False: they
     persist until overridden (PX4's cruise speed / altitude commands)."""
+    param_encoding: ParamEncoding
+    """How integer parameters ride in PARAM_VALUE / PARAM_SET: PX4 byte-wise, ArduPilot
+    C-cast."""
+    param_capabilities: int
+    """The AUTOPILOT_VERSION.capabilities bits this autopilot sets about its parameter protocol
+    (the rest of the capabilities are common to the personalities)."""
 
     def vehicle_type(self, airframe_kind: str) -> MavType:
         """HEARTBEAT.type for the airframe."""

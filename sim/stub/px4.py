@@ -48,6 +48,7 @@ from companion.mavlink.enums import (
     MavResult,
     MavType,
 )
+from companion.mavlink.params import CAP_PARAM_ENCODE_BYTEWISE, CAP_PARAM_FLOAT, ParamEncoding
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, Px4Mode
 from sim.stub.airframes import FIXED_WING_KINDS
 from sim.stub.params import ParamReader, ParamSpec, ParamStore
@@ -167,6 +168,8 @@ class Px4Personality:
     name = "px4"
     autopilot = MavAutopilot.PX4
     guided_resets_targets = False
+    param_encoding = ParamEncoding.BYTEWISE
+    param_capabilities = CAP_PARAM_FLOAT | CAP_PARAM_ENCODE_BYTEWISE
 
     def __init__(self, airframe_kind: str = "multicopter") -> None:
         self.airframe_kind = airframe_kind

@@ -59,6 +59,16 @@ def make_personality(name: str, airframe: str = "multicopter") -> Personality:
     raise ValueError(f"unknown autopilot personality {name!r}")
 
 
+def make_params(config: StubConfig, personality: Personality | None = None) -> ParamStore:
+    """The parameter table with the ``--param`` overrides applied; ValueError with a one-line
+    reason (unknown on this autopilot / airframe, out of range) for the first bad one."""
+    personality = personality or make_personality(config.autopilot, config.airframe)
+    store = ParamStore(personality.param_specs(config.airframe, config.sysid),
+                       personality.param_encoding)
+    store.apply_overrides(config.param_overrides, f"{config.autopilot} {config.airframe}")
+    return store
+
+
 def make_airframe(config: StubConfig, params: ParamReader) -> Airframe:
     s = config.start
     if config.airframe in FIXED_WING_KINDS:
@@ -79,11 +89,7 @@ class StubServer:
         self.config = config
         self.clock = MissionClock(config.epoch_utc, config.time_scale)
         self.personality = make_personality(config.autopilot, config.airframe)
-        self.params = ParamStore(self.personality.param_specs(config.airframe, config.sysid))
-        for name, value in config.param_overrides.items():
-            reason = self.params.set_native(name, value)
-            if reason is not None:
-                raise ValueError(f"--param {name}={value}: {reason}")
+        self.params = make_params(config, self.personality)
         start_t = self.clock.mission_time_s()
         core_params = self.personality.vehicle_params(self.params)
         self.vehicle = VehicleCore(

@@ -52,11 +52,12 @@ STREAM_NAMES: dict[str, int] = {MsgId(k).name: int(k) for k in DEFAULT_RATES_HZ}
 _SENSORS = (SysStatusSensor.GYRO_3D | SysStatusSensor.ACCEL_3D | SysStatusSensor.MAG_3D
             | SysStatusSensor.ABSOLUTE_PRESSURE | SysStatusSensor.GPS
             | SysStatusSensor.GEOFENCE | SysStatusSensor.BATTERY)
-CAPABILITIES = int(ProtocolCapability.MAVLINK2 | ProtocolCapability.COMMAND_INT
-                   | ProtocolCapability.MISSION_INT | ProtocolCapability.PARAM_FLOAT
-                   | ProtocolCapability.PARAM_ENCODE_BYTEWISE
-                   | ProtocolCapability.SET_POSITION_TARGET_LOCAL_NED
-                   | ProtocolCapability.SET_ATTITUDE_TARGET)
+BASE_CAPABILITIES = int(ProtocolCapability.MAVLINK2 | ProtocolCapability.COMMAND_INT
+                        | ProtocolCapability.MISSION_INT
+                        | ProtocolCapability.SET_POSITION_TARGET_LOCAL_NED
+                        | ProtocolCapability.SET_ATTITUDE_TARGET)
+"""AUTOPILOT_VERSION.capabilities of every personality; each adds its parameter-encoding bits
+(``Personality.param_capabilities``)."""
 
 _B = mavlink2.MAVLink(None)  # only for its *_encode builders (they hold no link state)
 
@@ -219,7 +220,8 @@ class TelemetryBuilder:
 
     def autopilot_version(self) -> MAVLinkMessage:
         p = self.vehicle.personality
-        return _B.autopilot_version_encode(CAPABILITIES, p.flight_sw_version(), 0, 0, 0,
+        caps = BASE_CAPABILITIES | p.param_capabilities
+        return _B.autopilot_version_encode(caps, p.flight_sw_version(), 0, 0, 0,
                                            [0] * 8, [0] * 8, [0] * 8, 0, 0,
                                            0x5354_5542_0000_0000 | self.sysid)
 
