@@ -130,10 +130,10 @@ def stub_params(autopilot: str, airframe: str, v: VehicleSpec, scn: Scenario
                 ("FW_AIRSPD_TRIM", field_speed),
                 ("SIM_FW_TURN_RMAX", float(lim.turn_rate_max_rad_s)),
                 ("FW_T_CLMB_MAX", climb))
+    # A multicopter follows the velocity setpoint itself: allow every ground speed the
+    # guidance can ask for (its airspeed bound plus the wind).
+    top = max(lim.airspeed_max_m_s, scn.guidance.airspeed_max_m_s) + math.hypot(*scn.wind_m_s)
     if autopilot == "px4" and airframe == "multicopter":
-        # A multicopter follows the velocity setpoint itself: allow every ground speed the
-        # guidance can ask for (its airspeed bound plus the wind).
-        top = max(lim.airspeed_max_m_s, scn.guidance.airspeed_max_m_s) + math.hypot(*scn.wind_m_s)
         return (("MPC_XY_VEL_MAX", float(top)),
                 ("MPC_XY_CRUISE", field_speed),
                 ("MPC_Z_VEL_MAX_UP", climb),
@@ -148,7 +148,10 @@ def stub_params(autopilot: str, airframe: str, v: VehicleSpec, scn: Scenario
                 ("SIM_FW_TURN_RMAX", float(lim.turn_rate_max_rad_s)),  # rad/s
                 ("TECS_CLMB_MAX", climb))                              # m/s
     if autopilot == "ardupilot" and airframe == "multicopter":
-        return (("WPNAV_SPEED", _cm(field_speed)),    # cm/s: the stub's cruise speed
+        # ArduCopter caps GUIDED velocity targets by no parameter (lean angle and drag do):
+        # the stub's SIM_MC_VEL_MAX stands in for that airframe limit.
+        return (("SIM_MC_VEL_MAX", float(top)),       # m/s
+                ("WPNAV_SPEED", _cm(field_speed)),    # cm/s: the stub's cruise speed
                 ("WPNAV_SPEED_UP", _cm(climb)),       # cm/s
                 ("WPNAV_SPEED_DN", _cm(climb)))       # cm/s
     raise LaunchError(f"no stub personality {autopilot}/{airframe}")

@@ -135,7 +135,6 @@ def test_ardupilot_copter_guid_timeout_never_fires_while_fresh(tmp_path: Path) -
     GUID_TIMEOUT is shown by tests/test_stub_personalities.py.)"""
     mapping = paper_mapping()
     mapping["obstacles"] = []
-    mapping["target"]["velocity_m_s"] = [0, 3]  # ArduCopter's WPNAV_SPEED caps at 20 m/s
     run = _run(mapping, tmp_path, "ardupilot-copter", duration_s=300.0)
     ticks = _ticks(run)
     stale = [r for r in ticks if r["watchdog"]["telemetry_stale"] and r["t_s"] > 0]

@@ -18,7 +18,7 @@ import pytest
 from companion.adapters import ADAPTER_NAMES
 from companion.config.companion import AdapterName
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
-from companion.mavlink.params import decode_param_value
+from companion.mavlink.params import decode_param_value, param_encoding_for
 from sim.launch_cli import main as launch_main
 from sim.launcher import (
     ADAPTER_STUBS,
@@ -97,7 +97,8 @@ def test_each_adapter_starts_its_personality_with_the_scenario_limits(adapter: s
     expected = {
         "px4": {"FW_AIRSPD_MIN": 11.0, "FW_AIRSPD_MAX": 28.0, "FW_AIRSPD_TRIM": 20.0,
                 "SIM_FW_TURN_RMAX": 0.25, "FW_T_CLMB_MAX": 4.0},
-        "ardupilot-copter": {"WPNAV_SPEED": 2000.0, "WPNAV_SPEED_UP": 400.0,  # cm/s
+        "ardupilot-copter": {"SIM_MC_VEL_MAX": 30.0,  # m/s: the guidance's top speed
+                             "WPNAV_SPEED": 2000.0, "WPNAV_SPEED_UP": 400.0,  # cm/s
                              "WPNAV_SPEED_DN": 400.0},
         "ardupilot-plane": {"ARSPD_FBW_MIN": 11.0, "ARSPD_FBW_MAX": 28.0,     # m/s
                             "TRIM_ARSPD_CM": 2000.0,                          # cm/s
@@ -289,7 +290,9 @@ def test_mixed_fleet_stubs_start_with_their_personalities(tmp_path: Path) -> Non
     for plan in run.plans:
         for name, value in plan.params:
             wire, ptype = seen[plan.vehicle]["params"][name]
-            assert decode_param_value(wire, ptype) == pytest.approx(value), (plan.vehicle, name)
+            encoding = param_encoding_for(None, seen[plan.vehicle]["autopilot"])
+            assert decode_param_value(wire, ptype, encoding) == pytest.approx(value), (
+                plan.vehicle, name)
         summary = json.loads((plan.log_dir / "summary.json").read_text())
         assert (summary["vehicle"], summary["autopilot"], summary["airframe"]) == (
             plan.vehicle, *MIXED[plan.vehicle][1:3])
