@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-from companion.bus.client import BusClient
+from companion.bus.client import BACKOFF_INITIAL_S, BACKOFF_MAX_S, BusClient
 from companion.bus.inbox import Accepted, Drop, Inbox
 from companion.bus.messages import (
     ObstacleList,
@@ -104,6 +104,10 @@ class FleetBus:
             client_id=f"companion-{cfg.fleet}-{'-'.join(map(str, sorted(self.own)))}",
             sysid=sysid, subscriptions=self.topics.companion_filters(),
             tls_ca_file=Path(cfg.ca_file) if cfg.ca_file else None,
+            # Backoff in mission time (0.1 s doubling to 2 s at time scale 1), so that a run
+            # at time scale K is back as soon, in mission seconds, as a real one.
+            backoff_initial_s=BACKOFF_INITIAL_S / max(self.clock.time_scale, 1.0),
+            backoff_max_s=BACKOFF_MAX_S / max(self.clock.time_scale, 1.0),
             time_scale=self.clock.time_scale, mission_time_s=self.clock.mission_time_s)
 
     # -- lifecycle ---------------------------------------------------------------------------

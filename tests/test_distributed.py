@@ -1,0 +1,212 @@
+"""Issue 6's acceptance: the paper scenario in distributed mode, one companion per aircraft,
+states over a real mosquitto (password file, per-vehicle ACL), criteria from ground truth.
+
+Runs at time scale 5 (eight processes share two cores: 3 stubs, 3 companions, the broker
+and the target publisher); durations are mission time.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.analysis.metrics import compute_metrics
+from companion.bus.client import BusClient
+from companion.bus.messages import OperatorCommand
+from companion.bus.topics import Topics
+from sim.broker import MONITOR, OPERATOR
+from sim.launcher import FleetRun
+from sim.processes import ManagedProcess
+from tests.fleet_runs import distributed_fleet, ground_truth_metrics, read_jsonl
+from tests.scenarios import paper_mapping
+
+TIME_SCALE = 5.0
+
+
+def _ticks(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
+    return read_jsonl(run.out_dir / f"companion-{vehicle}" / "ticks.jsonl")
+
+
+def _events(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
+    return read_jsonl(run.out_dir / f"companion-{vehicle}" / "events.jsonl")
+
+
+def _client(run: FleetRun, user: str, **kwargs: Any) -> BusClient:
+    broker = run.broker  # type: ignore[attr-defined]
+    return BusClient(broker.topics, host=broker.host, port=broker.port, username=user,
+                     password=broker.password(user), time_scale=TIME_SCALE,
+                     mission_time_s=run.mission_time_s, **kwargs)
+
+
+async def _at(run: FleetRun, mission_s: float) -> None:
+    while run.mission_time_s() < mission_s:
+        await asyncio.sleep(0.05)
+
+
+def test_paper_scenario_distributed_with_the_target_from_sim_target(tmp_path: Path) -> None:
+    """3 stubs, 3 companions, mosquitto and `sim target` (5 m noise, 5 Hz detections): each
+    companion guides its own vehicle from its neighbours' published states and its own
+    track of the target, and the fleet meets the guidance issue's criteria."""
+    run = asyncio.run(distributed_fleet(paper_mapping(), tmp_path, time_scale=TIME_SCALE,
+                                        duration_s=500.0))
+    metrics, failures = ground_truth_metrics(run, 500.0)
+    assert failures == [], (failures, metrics)
+    truth = run.scenario.target
+    for p in run.plans:
+        ticks = [r for r in _ticks(run, p.vehicle) if r["vehicle"] == p.vehicle]
+        late = [r for r in ticks if r["t_s"] >= 20.0]
+        assert late and all(r["track"]["valid"] for r in late), p.vehicle
+        # the track (not the script) is what the guidance used: within a few sigma of truth
+        errors = [math.dist((r["target"]["x_m"], r["target"]["y_m"]),
+                            (truth.state_at(r["t_s"]).x_m, truth.state_at(r["t_s"]).y_m))
+                  for r in late]
+        assert float(np.percentile(errors, 95)) < 10.0, (p.vehicle, max(errors))
+        assert all(r["setpoint"] is not None for r in late[::50]), p.vehicle
+        summary = next(e for e in _events(run, p.vehicle) if e["event"] == "bus summary")
+        heard = summary["neighbours"]
+        assert sorted(heard) == sorted(q.vehicle for q in run.plans if q is not p)
+        assert all(n > 1000 for n in heard.values()), heard  # ~10 Hz for 500 s
+
+
+def test_a_killed_companion_goes_offline_and_the_others_re_space(tmp_path: Path) -> None:
+    """uav2's companion is killed (SIGKILL: no goodbye) at mission time 250 s: the broker
+    publishes its last will, the others drop it from the spacing at once and re-space to
+    180 +- 20 degrees by the end of a 600 s run. Its vehicle flies on in its autopilot's
+    failsafe (Hold), so it is left out of the phase metrics."""
+    mapping = paper_mapping()
+    mapping["duration_s"] = 600
+    statuses: list[tuple[float, str]] = []
+
+    async def kill_uav2(run: FleetRun) -> None:
+        monitor = _client(run, MONITOR, subscriptions=[Topics(fleet="fleet").status(2)])
+        await monitor.start()
+        reader = asyncio.create_task(_collect_status(run, monitor, statuses))
+        await _at(run, 250.0)
+        proc = run.process("companion-uav2")
+        run.ended_on_purpose.add(proc.name)
+        assert proc.pid is not None
+        os.kill(proc.pid, signal.SIGKILL)
+        await _at(run, 300.0)
+        reader.cancel()
+        await monitor.close()
+
+    run = asyncio.run(distributed_fleet(mapping, tmp_path, time_scale=TIME_SCALE,
+                                        duration_s=600.0, target=None, during=kill_uav2))
+    offline = [t for t, s in statuses if s == "offline"]
+    assert offline and 250.0 <= offline[0] < 255.0, statuses
+    for name in ("uav1", "uav3"):
+        ev = [e for e in _events(run, name) if e["event"] == "neighbour offline"]
+        assert ev and ev[0]["sysid"] == 2 and ev[0]["t_s"] < 255.0, (name, ev)
+    traj = run.merged_trajectory(600.0)
+    traj = traj.take(traj.vehicle != "uav2")
+    resolved = run.scenario.resolved([p.start[3] for p in run.plans])
+    metrics = compute_metrics(traj, resolved)
+    gaps = metrics["fleet"]["phase_gap_deg"]
+    assert sorted(metrics["fleet"]["phase_gap_desired_deg"]) == [180.0, 180.0]
+    assert 160.0 <= gaps["min"] <= gaps["max"] <= 200.0, metrics["fleet"]
+
+
+async def _collect_status(run: FleetRun, client: BusClient,
+                          out: list[tuple[float, str]]) -> None:
+    async for raw in client.messages():
+        if raw.topic.endswith("/status"):
+            text = raw.payload.decode()
+            out.append((run.mission_time_s(), "offline" if "offline" in text else "online"))
+
+
+def test_the_broker_restarting_mid_flight(tmp_path: Path) -> None:
+    """The broker stopped for 3 s (mission) at 200 s and started again on its port: every
+    companion flies on while its data is fresh (the target predicted from its track),
+    reconnects and resumes publishing within 5 s of the broker's return, and the run still
+    meets the criteria."""
+    back_wall: list[float] = []
+    first_after: dict[int, float] = {}
+
+    async def restart_broker(run: FleetRun) -> None:
+        await _at(run, 200.0)
+        old = run.process("broker")
+        run.ended_on_purpose.add(old.name)
+        await old.stop()
+        await _at(run, 203.0)
+        new = ManagedProcess("broker", list(old.argv), old.log_dir)
+        await new.start()
+        run.processes[run.processes.index(old)] = new
+        back_wall.append(time.monotonic())
+        broker = run.broker  # type: ignore[attr-defined]
+        monitor = _client(run, MONITOR, subscriptions=[broker.topics.all_states()])
+        await monitor.start()
+        try:
+            async with asyncio.timeout(30.0 / TIME_SCALE):
+                async for raw in monitor.messages():
+                    sysid = int(raw.topic.split("/")[-2])
+                    first_after.setdefault(sysid, raw.arrival_s)
+                    if len(first_after) == len(run.plans):
+                        break
+        except TimeoutError:
+            pass
+        await monitor.close()
+
+    run = asyncio.run(distributed_fleet(paper_mapping(), tmp_path, time_scale=TIME_SCALE,
+                                        duration_s=500.0, during=restart_broker))
+    assert sorted(first_after) == [p.sysid for p in run.plans], first_after
+    recover_s = {s: (t - back_wall[0]) * TIME_SCALE for s, t in first_after.items()}
+    assert max(recover_s.values()) < 5.0, recover_s  # mission seconds
+    metrics, failures = ground_truth_metrics(run, 500.0)
+    assert failures == [], (failures, metrics)
+    for p in run.plans:
+        summary = next(e for e in _events(run, p.vehicle) if e["event"] == "bus summary")
+        assert summary["client"]["connects"] == 2, summary["client"]
+        ticks = [r for r in _ticks(run, p.vehicle) if r["vehicle"] == p.vehicle]
+        during = [r for r in ticks if 200.0 <= r["t_s"] <= 203.0]
+        # flying on through the outage: setpoints kept going from fresh data
+        assert during and all(r["setpoint"] is not None for r in during), p.vehicle
+
+
+def test_operator_commands_change_the_radius_and_the_orbit_sense(tmp_path: Path) -> None:
+    """An operator (the only user the ACL lets publish cmd) sets the standoff radius to
+    400 m at 200 s, then the orbit sense to clockwise at 350 s: the fleet converges to each."""
+    mapping = paper_mapping()
+    mapping["obstacles"] = []
+    mapping["duration_s"] = 600
+
+    async def operate(run: FleetRun) -> None:
+        op = _client(run, OPERATOR)
+        await op.start()
+        assert await op.wait_connected(10.0)
+        await _at(run, 200.0)
+        assert await op.publish_cmd(OperatorCommand(
+            v=1, seq=1, t_s=run.mission_time_s(), cmd="set_standoff_radius", value=400.0))
+        await _at(run, 350.0)
+        assert await op.publish_cmd(OperatorCommand(
+            v=1, seq=2, t_s=run.mission_time_s(), cmd="set_orbit_sense", value=-1))
+        await op.close()
+
+    run = asyncio.run(distributed_fleet(mapping, tmp_path, time_scale=TIME_SCALE,
+                                        duration_s=600.0, target=None, during=operate))
+    for p in run.plans:
+        applied = [e for e in _events(run, p.vehicle) if e["event"] == "operator command"]
+        assert [e["cmd"] for e in applied] == ["set_standoff_radius", "set_orbit_sense"]
+    traj = run.merged_trajectory(600.0)
+    rng = np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
+    before = (traj.t_s >= 300.0) & (traj.t_s <= 350.0)
+    end = traj.t_s >= 500.0
+    assert np.all(np.abs(rng[before] - 400.0) < 15.0), np.abs(rng[before] - 400.0).max()
+    assert np.all(np.abs(rng[end] - 400.0) < 15.0), np.abs(rng[end] - 400.0).max()
+    for name in traj.vehicles():
+        v = traj.for_vehicle(name)
+        theta = np.unwrap(np.arctan2(v.y_m - v.target_y_m, v.x_m - v.target_x_m))
+        early = (v.t_s >= 250.0) & (v.t_s <= 350.0)
+        late = v.t_s >= 500.0
+        assert np.polyfit(v.t_s[early], theta[early], 1)[0] > 0, name  # counter-clockwise
+        assert np.polyfit(v.t_s[late], theta[late], 1)[0] < 0, name    # clockwise
+    resolved = run.scenario.resolved([p.start[3] for p in run.plans])
+    resolved["standoff_radius_m"] = 400.0
+    gaps = compute_metrics(traj.take(traj.t_s <= 600.0), resolved)["fleet"]["phase_gap_deg"]
+    assert 100.0 <= gaps["min"] <= gaps["max"] <= 140.0, gaps
