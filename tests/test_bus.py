@@ -33,10 +33,10 @@ from companion.bus.messages import (
     VehicleStatus,
     parse,
 )
-from companion.bus.topics import KINDS, Kind, TopicRef, Topics
+from companion.bus.topics import KINDS, Kind, TopicRef, Topics, check_filter
 from companion.clock import MissionClock
 from companion.config.obstacles import ObstacleConfig
-from sim.broker import Mosquitto, hash_password, make_self_signed_tls
+from sim.broker import LOOPBACK, Mosquitto, hash_password, make_self_signed_tls
 from tests.helpers.broker import TEST_FLEET, BrokerFactory, broker_factory, bus_client, mosquitto
 from tests.helpers.processes import ChildProcess, python_module
 
@@ -102,6 +102,17 @@ def test_fleet_names_with_wildcards_or_separators_are_refused(fleet: str) -> Non
 def test_bad_prefixes_are_refused(prefix: str) -> None:
     with pytest.raises(ValueError, match="prefix"):
         Topics(fleet="a", prefix=prefix)
+
+
+@pytest.mark.parametrize("bad", ["", "a/#/b", "a/b#", "a/+b", "a+/c", "x\0"])
+def test_bad_subscription_filters_are_refused_up_front(bad: str) -> None:
+    with pytest.raises(ValueError, match="topic filter"):
+        check_filter(bad)
+    with pytest.raises(ValueError, match="topic filter"):
+        BusClient(TOPICS, host=LOOPBACK, port=1, username="u", password="p",
+                  subscriptions=[bad])
+    for good in ("#", "+", "a/+/b", "a/#", TOPICS.all_states()):
+        assert check_filter(good) == good
 
 
 def test_sysid_out_of_range_is_refused() -> None:
@@ -650,6 +661,39 @@ async def test_broker_restart_mid_flight_recovers_within_5_s(
         await sub.close()
     text = caplog.text
     assert "connection lost" in text and "after an outage of" in text
+
+
+async def test_mqtt_311_works_too_and_drops_its_own_echoes(mosquitto: Mosquitto) -> None:
+    clock = MissionClock.starting_now()
+    uav1 = bus_client(mosquitto, "uav1", sysid=1, subscriptions=[TOPICS.all_states()],
+                      protocol="3.1.1")
+    uav2 = bus_client(mosquitto, "uav2", sysid=2, subscriptions=[TOPICS.all_states()],
+                      protocol="3.1.1")
+    await _started(uav1, uav2)
+    got1, got2 = Collector(uav1, clock), Collector(uav2, clock)
+    try:
+        now = clock.mission_time_s()
+        assert await uav1.publish_state(state(1, 1, now))
+        assert await uav2.publish_state(state(2, 1, now))
+        await got2.wait_for(_is_state(1, 1))
+        await got1.wait_for(_is_state(2, 1))
+        assert uav1.stats.echoes == 1 and uav2.stats.echoes == 1  # no "no local" in 3.1.1
+        assert not [a for a in got1.accepted if a.sysid == 1]
+        # no PUBACK reason codes in 3.1.1: a refused QoS 1 publish looks accepted, but the
+        # broker still drops it
+        assert await uav1.publish_raw(TOPICS.state(2), state(2, 9, now).to_payload(), qos=1)
+        assert await uav1.publish_state(state(1, 2, now))
+        await got2.wait_for(_is_state(1, 2))
+        for _ in range(500):  # the echo of state 2 follows anything uav1 sent before it
+            if uav1.stats.echoes >= 2:
+                break
+            await asyncio.sleep(0.01)
+        assert uav1.stats.echoes == 2
+        # uav1 itself would have received a forged vehicle-2 state had the broker taken it
+        assert not [m for m in got1.raw if b'"seq":9' in m.payload]
+    finally:
+        await uav1.close()
+        await uav2.close()
 
 
 async def test_no_broker_publishes_are_dropped_and_counted_without_raising(

@@ -50,9 +50,9 @@ import ssl
 import time
 from collections import Counter
 from collections.abc import AsyncIterator, Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 import aiomqtt
 from paho.mqtt.packettypes import PacketTypes
@@ -69,10 +69,11 @@ from companion.bus.messages import (
     VehicleState,
     VehicleStatus,
 )
-from companion.bus.topics import Kind, Topics
+from companion.bus.topics import Kind, Topics, check_filter
 
 LOG = logging.getLogger("companion.bus")
 
+PROTOCOLS = {"5": aiomqtt.ProtocolVersion.V5, "3.1.1": aiomqtt.ProtocolVersion.V311}
 BACKOFF_INITIAL_S = 0.1
 BACKOFF_MAX_S = 2.0
 
@@ -97,6 +98,7 @@ class BusStats:
     publish_errors: Counter[str] = field(default_factory=Counter)
     refused: Counter[str] = field(default_factory=Counter)
     received: int = 0
+    echoes: int = 0
     queue_overflow: int = 0
     last_error: str | None = None
     last_refusal: str | None = None
@@ -104,21 +106,26 @@ class BusStats:
     disconnected_at_s: float | None = None   # monotonic, last loss of the connection
 
     def as_dict(self) -> dict[str, Any]:
-        return {"connects": self.connects, "disconnects": self.disconnects,
-                "connect_failures": self.connect_failures, "published": dict(self.published),
-                "dropped_disconnected": dict(self.dropped_disconnected),
-                "publish_errors": dict(self.publish_errors), "refused": dict(self.refused),
-                "received": self.received, "queue_overflow": self.queue_overflow,
-                "last_error": self.last_error, "last_refusal": self.last_refusal}
+        """Plain JSON-able data (counters as dicts)."""
+        return {f.name: dict(v) if isinstance(v := getattr(self, f.name), Counter) else v
+                for f in fields(self)}
 
 
 class _Client(aiomqtt.Client):
-    """aiomqtt's client, plus the PUBACK reason code of each QoS 1 publish (aiomqtt drops
-    it). Relies on aiomqtt 2.x calling paho's ``publish`` synchronously inside its own
-    ``publish`` and on its ``_on_publish`` callback; without them reasons stay unknown."""
+    """aiomqtt's client with two changes, both on aiomqtt 2.x's paho callbacks:
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    - incoming messages go straight to ``sink(topic, payload)`` from paho's ``on_message``
+      (aiomqtt's own path builds a ``Message`` and a validated ``Topic`` and runs a task per
+      message in its iterator: a third of the receive cost at fleet rates); ``messages`` then
+      only serves to notice the disconnection;
+    - the PUBACK reason code of each QoS 1 publish is kept (aiomqtt drops it). This relies on
+      aiomqtt calling paho's ``publish`` synchronously inside its own ``publish``; without it
+      reasons stay unknown (None), never wrong.
+    """
+
+    def __init__(self, *args: Any, sink: Callable[[str, bytes], None], **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
+        self._sink = sink
         self.reasons: dict[int, ReasonCode] = {}
         self._mid_sink: list[int] | None = None
         paho_publish = self._client.publish
@@ -130,6 +137,13 @@ class _Client(aiomqtt.Client):
             return info
 
         self._client.publish = publish  # type: ignore[method-assign]
+
+    def _on_message(self, client: Any, userdata: Any, message: Any) -> None:
+        try:
+            topic = message.topic  # paho decodes UTF-8 (mosquitto has validated it)
+        except UnicodeDecodeError:
+            return
+        self._sink(topic, message.payload)
 
     def _on_publish(self, client: Any, userdata: Any, mid: int,
                     reason_code: ReasonCode, properties: Any) -> None:
@@ -184,7 +198,7 @@ class BusClient:
                  keepalive_s: int = 5, connect_timeout_s: float = 3.0,
                  publish_timeout_s: float = 2.0, backoff_initial_s: float = BACKOFF_INITIAL_S,
                  backoff_max_s: float = BACKOFF_MAX_S, queue_size: int = 10000,
-                 time_scale: float = 1.0,
+                 time_scale: float = 1.0, protocol: Literal["5", "3.1.1"] = "5",
                  mission_time_s: Callable[[], float] | None = None) -> None:
         if sysid is not None:
             topics.status(sysid)  # validates the sysid
@@ -195,7 +209,7 @@ class BusClient:
         self.username, self._password = username, password
         self.client_id = client_id or username
         self.sysid = sysid
-        self.subscriptions = tuple(subscriptions)
+        self.subscriptions = tuple(check_filter(f) for f in subscriptions)
         self.tls_ca_file = tls_ca_file
         self.keepalive_s = int(keepalive_s)
         self.connect_timeout_s = connect_timeout_s
@@ -204,6 +218,13 @@ class BusClient:
         self.backoff_max_s = backoff_max_s
         self.mission_time_s = mission_time_s
         self.stats = BusStats()
+        if protocol not in PROTOCOLS:
+            raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
+        self.protocol = protocol
+        self._protocol = PROTOCOLS[protocol]
+        # v3.1.1 has no "no local": drop our own vehicle's echoes on arrival
+        self._echo_prefix = (None if protocol == "5" or sysid is None
+                             else topics.vehicle(sysid) + "/")
         self._expiry: dict[Kind, Properties] = {}
         for kind, policy in POLICY.items():
             if policy.expiry_s is not None:
@@ -345,18 +366,26 @@ class BusClient:
         tls_context = None
         if self.tls_ca_file is not None:
             tls_context = ssl.create_default_context(cafile=str(self.tls_ca_file))
+        if self._protocol == aiomqtt.ProtocolVersion.V5:
+            session: dict[str, Any] = {"clean_start": True}
+        else:
+            session = {"clean_session": True}
         return _Client(self.host, self.port, username=self.username,
                        password=self._password, identifier=self.client_id,
-                       protocol=aiomqtt.ProtocolVersion.V5, will=will, clean_start=True,
+                       protocol=self._protocol, will=will, sink=self._on_raw,
                        keepalive=self.keepalive_s, timeout=self.connect_timeout_s,
-                       tls_context=tls_context,
+                       tls_context=tls_context, **session,
                        logger=logging.getLogger(f"companion.bus.mqtt.{self.client_id}"))
 
     async def _session(self, client: _Client) -> None:
         """Subscribe, announce, re-publish owned retained messages, then pump messages."""
-        options = SubscribeOptions(qos=1, noLocal=True)
+        v5 = self._protocol == aiomqtt.ProtocolVersion.V5
         for topic_filter in self.subscriptions:
-            codes = await client.subscribe(topic_filter, options=options)
+            if v5:
+                codes = await client.subscribe(topic_filter,
+                                               options=SubscribeOptions(qos=1, noLocal=True))
+            else:
+                codes = await client.subscribe(topic_filter, qos=1)
             for code in codes:
                 if isinstance(code, ReasonCode) and code.is_failure:
                     LOG.warning("bus %s: subscription %s refused: %s", self.client_id,
@@ -369,13 +398,15 @@ class BusClient:
             policy = POLICY[kind]
             await self._send_on(client, kind, topic, payload, policy.qos, policy.retain, None)
         self._connected.set()
-        async for m in client.messages:
-            payload = m.payload
-            if not isinstance(payload, bytes):
-                payload = bytes(payload) if isinstance(payload, bytearray) else \
-                    str(payload).encode()
-            self.stats.received += 1
-            self._put(RawMessage(m.topic.value, payload, time.monotonic()))
+        async for _ in client.messages:  # messages go to _on_raw; this ends in MqttError
+            pass
+
+    def _on_raw(self, topic: str, payload: bytes) -> None:
+        if self._echo_prefix is not None and topic.startswith(self._echo_prefix):
+            self.stats.echoes += 1  # MQTT 3.1.1 has no "no local": our own publishes
+            return
+        self.stats.received += 1
+        self._put(RawMessage(topic, payload, time.monotonic()))
 
     async def _run(self) -> None:
         delay = self.backoff_initial_s
@@ -397,14 +428,21 @@ class BusClient:
                     LOG.info("bus %s: connected to %s:%d%s", self.client_id, self.host,
                              self.port, outage)
                     failures = 0
-                    delay = self.backoff_initial_s
                     await self._session(client)
                     raise aiomqtt.MqttError("message stream ended")
-            except Exception as exc:  # MqttError, OSError, ssl: never raise
+            except Exception as exc:  # MqttError, OSError, ssl, ...: never raise to the caller
                 self.stats.last_error = f"{type(exc).__name__}: {exc}"
+                if not isinstance(exc, aiomqtt.MqttError | OSError):
+                    LOG.exception("bus %s: unexpected error in the connection", self.client_id)
                 if was_connected:
+                    now = time.monotonic()
                     self.stats.disconnects += 1
-                    self.stats.disconnected_at_s = time.monotonic()
+                    self.stats.disconnected_at_s = now
+                    # Back off from the start only after a connection that held: a session
+                    # that fails at once (ACL, bad filter) must not reconnect in a tight loop.
+                    assert self.stats.connected_at_s is not None
+                    if now - self.stats.connected_at_s >= self.backoff_max_s:
+                        delay = self.backoff_initial_s
                     LOG.warning("bus %s: connection lost: %s; reconnecting", self.client_id,
                                 self.stats.last_error)
                 else:

@@ -37,6 +37,19 @@ def _check_sysid(sysid: int) -> int:
     return sysid
 
 
+def check_filter(topic_filter: str) -> str:
+    """A valid MQTT subscription filter (``+`` whole levels, ``#`` only last), else ValueError."""
+    levels = topic_filter.split("/")
+    ok = bool(topic_filter) and "\0" not in topic_filter and len(topic_filter) <= 1024
+    for i, level in enumerate(levels):
+        if ("#" in level and (level != "#" or i != len(levels) - 1)) or \
+                ("+" in level and level != "+"):
+            ok = False
+    if not ok:
+        raise ValueError(f"not a valid MQTT topic filter: {topic_filter[:100]!r}")
+    return topic_filter
+
+
 @dataclass(frozen=True)
 class TopicRef:
     """What a concrete topic is: its kind and, for vehicle topics, the sysid in it."""
