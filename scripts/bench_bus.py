@@ -54,6 +54,7 @@ from companion.clock import MissionClock  # noqa: E402
 from sim.broker import Mosquitto, find_executable, vehicle_user  # noqa: E402
 
 RATE_HZ = 10.0
+DRAIN_MAX_S = 30.0
 
 
 def _cpu_s(pid: int) -> float:
@@ -176,8 +177,10 @@ async def run_fleet(n: int, seconds: float, warmup_s: float, workdir: Path,
         cpu1, bcpu1, wall1 = time.process_time(), _cpu_s(broker.pid), time.monotonic()
         stop.set()
         await asyncio.gather(*flyers)
-        # Let the window's deliveries arrive: until none came for 1 s (a backlog drains).
-        while clock.mission_time_s() - max(last_arrival[0], window.end_s) < 1.0:
+        # Let the window's deliveries arrive: until none came for 1 s (a backlog drains),
+        # at most DRAIN_MAX_S.
+        while (clock.mission_time_s() - max(last_arrival[0], window.end_s) < 1.0
+               and clock.mission_time_s() - window.end_s < DRAIN_MAX_S):
             await asyncio.sleep(0.2)
         result.drain_s = max(0.0, last_arrival[0] - window.end_s)
         result.proc_cpu = (cpu1 - cpu0) / (wall1 - wall0)

@@ -254,9 +254,7 @@ def _payloads(draw: st.DrawFn) -> tuple[Kind, bytes]:
     return kind, json.dumps(data).encode()
 
 
-@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(_payloads())
-def test_fuzz_parse_raises_only_bad_message_error(case: tuple[Kind, bytes]) -> None:
+def _check_parse(case: tuple[Kind, bytes]) -> None:
     kind, payload = case
     try:
         msg = parse(kind, payload)
@@ -265,6 +263,19 @@ def test_fuzz_parse_raises_only_bad_message_error(case: tuple[Kind, bytes]) -> N
         assert "\n" not in exc.reason
     else:
         assert parse(kind, msg.to_payload()) == msg  # what validates re-serialises
+
+
+@settings(max_examples=500, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_payloads())
+def test_fuzz_parse_raises_only_bad_message_error(case: tuple[Kind, bytes]) -> None:
+    _check_parse(case)
+
+
+@pytest.mark.slow
+@settings(max_examples=20000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(_payloads())
+def test_fuzz_parse_large(case: tuple[Kind, bytes]) -> None:
+    _check_parse(case)
 
 
 # --- inbox -------------------------------------------------------------------------------

@@ -116,8 +116,8 @@ class _Client(aiomqtt.Client):
 
     - incoming messages go straight to ``sink(topic, payload)`` from paho's ``on_message``
       (aiomqtt's own path builds a ``Message`` and a validated ``Topic`` and runs a task per
-      message in its iterator: a third of the receive cost at fleet rates); ``messages`` then
-      only serves to notice the disconnection;
+      message in its iterator: about 30 % of the receive cost in ``scripts/bench_bus.py``);
+      ``messages`` then only serves to notice the disconnection;
     - the PUBACK reason code of each QoS 1 publish is kept (aiomqtt drops it). This relies on
       aiomqtt calling paho's ``publish`` synchronously inside its own ``publish``; without it
       reasons stay unknown (None), never wrong.
@@ -126,14 +126,18 @@ class _Client(aiomqtt.Client):
     def __init__(self, *args: Any, sink: Callable[[str, bytes], None], **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._sink = sink
-        self.reasons: dict[int, ReasonCode] = {}
         self._mid_sink: list[int] | None = None
+        self._awaited: set[int] = set()          # mids of checked publishes in flight
+        self._reasons: dict[int, ReasonCode] = {}
         paho_publish = self._client.publish
 
         def publish(*a: Any, **kw: Any) -> Any:
             info = paho_publish(*a, **kw)
-            if self._mid_sink is not None:
-                self._mid_sink.append(info.mid)
+            sink = self._mid_sink
+            if sink is not None:  # the checked publish that set it, and only that one
+                self._mid_sink = None
+                sink.append(info.mid)
+                self._awaited.add(info.mid)
             return info
 
         self._client.publish = publish  # type: ignore[method-assign]
@@ -147,23 +151,33 @@ class _Client(aiomqtt.Client):
 
     def _on_publish(self, client: Any, userdata: Any, mid: int,
                     reason_code: ReasonCode, properties: Any) -> None:
-        if len(self.reasons) > 1000:
-            self.reasons.clear()
-        self.reasons[mid] = reason_code
+        if mid in self._awaited:
+            self._reasons[mid] = reason_code
         super()._on_publish(client, userdata, mid, reason_code, properties)
 
     async def publish_checked(self, topic: str, payload: bytes, qos: int, retain: bool,
                               properties: Properties | None, timeout_s: float
                               ) -> ReasonCode | None:
         """Publish; for QoS 1 the broker's PUBACK reason code (None if unknown)."""
+        if qos == 0:
+            await self.publish(topic, payload, qos=0, retain=retain, properties=properties,
+                               timeout=timeout_s)
+            return None
         sink: list[int] = []
-        self._mid_sink = sink  # filled synchronously, before publish's first suspension
+        # Awaited directly, aiomqtt's publish calls paho's synchronously, before its first
+        # suspension, so the mid the wrapper above records is this publish's.
+        self._mid_sink = sink
+        reason: ReasonCode | None = None
         try:
             await self.publish(topic, payload, qos=qos, retain=retain, properties=properties,
                                timeout=timeout_s)
         finally:
-            self._mid_sink = None
-        return self.reasons.pop(sink[0], None) if sink and qos > 0 else None
+            if self._mid_sink is sink:
+                self._mid_sink = None
+            for mid in sink:
+                self._awaited.discard(mid)
+                reason = self._reasons.pop(mid, None)
+        return reason
 
 
 @dataclass(frozen=True)
