@@ -49,6 +49,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-gcs", action="store_true", help="no GCS links")
     p.add_argument("--companion", action="store_true",
                    help="also run one companion guiding the whole fleet (the demo)")
+    p.add_argument("--distributed", action="store_true",
+                   help="instead: a mosquitto broker, one companion per vehicle sharing "
+                        "states over it, and `sim target` publishing the target's track")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--quiet", action="store_true")
 
@@ -95,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
                                   airframe=args.airframe, lead_s=args.lead,
                                   figures=not args.no_figures, quiet=args.quiet,
                                   companion=args.companion, scenario_source=source,
+                                  distributed=args.distributed,
                                   adapter=adapter, adapters=adapters))
     except LaunchError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)

@@ -473,15 +473,22 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                  duration_s: float | None, frozen: bool, airframe: str | None, lead_s: float,
                  figures: bool, quiet: bool = False, companion: bool = False,
                  scenario_source: dict[str, Any] | None = None, adapter: str | None = None,
-                 adapters: Mapping[str, str] | None = None) -> int:
-    """Start the fleet (and with ``companion`` one companion guiding it), run until
-    ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs. Adapters
-    and ``airframe`` as ``plan_stubs``."""
+                 adapters: Mapping[str, str] | None = None, distributed: bool = False) -> int:
+    """Start the fleet (and with ``companion`` one companion guiding it; with
+    ``distributed`` a broker, one companion per vehicle and the target publisher instead),
+    run until ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs.
+    Adapters and ``airframe`` as ``plan_stubs``."""
     plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
                                             adapters=adapters, airframe=airframe), time_scale)
     run = FleetRun(scn, out_dir, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
                    frozen=frozen)
-    if companion:
+    if distributed:
+        from sim.distributed import add_distributed  # noqa: PLC0415 (imports this module)
+
+        out_dir.mkdir(parents=True, exist_ok=True)
+        add_distributed(run, plans, scenario_source=scenario_source or {},
+                        duration_s=duration_s)
+    elif companion:
         out_dir.mkdir(parents=True, exist_ok=True)
         cfg_path = out_dir / "companion.yaml"
         # The companion ends its own mission a little after the stubs' last sample is due.
