@@ -14,6 +14,7 @@ SUBCOMMAND_MODULES = (
     "sim.scenario_cli",
     "sim.stub.cli",
     "sim.launch_cli",
+    "sim.target_cli",
 )
 
 
