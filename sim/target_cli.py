@@ -33,22 +33,12 @@ from urllib.parse import urlsplit
 
 from companion.clock import MissionClock, parse_epoch
 from companion.config import ConfigError
+from sim.cli_args import argtype as _arg
 from sim.target_publisher import DetectionGenerator, parse_dropout
 
 DEFAULT_RATE_HZ = 5.0
 DEFAULT_NOISE_M = 5.0
 DEFAULT_USERNAME = "target"
-
-
-def _arg(parse: Any, name: str) -> Any:
-    """Wrap a parser so argparse reports its ValueError as a usage error."""
-    def convert(text: str) -> Any:
-        try:
-            return parse(text)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from exc
-    convert.__name__ = name
-    return convert
 
 
 @dataclass(frozen=True)

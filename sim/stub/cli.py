@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.clock import parse_epoch
+from sim.cli_args import argtype as _arg
 from sim.stub.config import (
     AIRFRAMES,
     API_BIND_BASE,
@@ -34,17 +35,6 @@ from sim.stub.config import (
     parse_start,
 )
 from sim.stub.telemetry import DEFAULT_RATES_HZ
-
-
-def _arg(parse: Any, name: str) -> Any:
-    """Wrap a parser so argparse reports its ValueError as a usage error."""
-    def convert(text: str) -> Any:
-        try:
-            return parse(text)
-        except ValueError as exc:
-            raise argparse.ArgumentTypeError(str(exc)) from exc
-    convert.__name__ = name
-    return convert
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
