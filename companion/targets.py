@@ -23,14 +23,17 @@ class TargetState:
 
 @dataclass(frozen=True)
 class ConstantVelocityTarget:
-    """p(t) = p0 + v t."""
+    """p(t) = p0 + v max(t, 0): the mission starts at t = 0, so before it the target waits
+    at its start (as WaypointTarget does), and a companion that starts early sees the t = 0
+    geometry rather than a target extrapolated backwards."""
 
     start_m: tuple[float, float]
     velocity_m_s: tuple[float, float]
 
     def state_at(self, t_s: float) -> TargetState:
         vx, vy = self.velocity_m_s
-        return TargetState(self.start_m[0] + vx * t_s, self.start_m[1] + vy * t_s, vx, vy)
+        t = max(t_s, 0.0)
+        return TargetState(self.start_m[0] + vx * t, self.start_m[1] + vy * t, vx, vy)
 
     @property
     def start_state(self) -> TargetState:

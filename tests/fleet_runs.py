@@ -30,7 +30,8 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
 
 def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s: float,
                 adapter: str | dict[str, str] | None = None, gcs: bool = False,
-                stub_extra_by_vehicle: dict[str, list[str]] | None = None) -> FleetRun:
+                stub_extra_by_vehicle: dict[str, list[str]] | None = None,
+                airframe: str | None = None) -> FleetRun:
     """The scenario's stubs planned on free ports (not started).
 
     ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
@@ -42,7 +43,7 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
     default, per_vehicle = (adapter, None) if not isinstance(adapter, dict) else (None, adapter)
     plans = widen_for_time_scale(
         plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs),
-                   adapter=default, adapters=per_vehicle),
+                   adapter=default, adapters=per_vehicle, airframe=airframe),
         time_scale)
     out.mkdir(parents=True, exist_ok=True)
     return FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
@@ -70,11 +71,11 @@ async def fleet_with_companion(
         edit_companion: Callable[[dict[str, Any]], None] | None = None,
         stub_extra_by_vehicle: dict[str, list[str]] | None = None,
         during: Callable[[FleetRun], Any] | None = None, gcs: bool = False,
-        adapter: str | dict[str, str] | None = None) -> FleetRun:
+        adapter: str | dict[str, str] | None = None, airframe: str | None = None) -> FleetRun:
     """The scenario's stubs (+ one companion guiding them all) for ``duration_s`` mission
-    seconds; see ``planned_run`` for ``adapter``. Returns the finished run."""
+    seconds; see ``planned_run`` for ``adapter`` and ``airframe``. Returns the finished run."""
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
-                      gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle)
+                      gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe)
     if companion:
         cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
                                        time_scale=time_scale, duration_s=duration_s + 1.0,

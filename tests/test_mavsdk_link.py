@@ -21,7 +21,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 
 from companion.adapters import Setpoint, make_adapter
 from companion.clock import MissionClock
@@ -35,18 +34,10 @@ from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import Phase
 from companion.vehicle.mavsdk_session import TYPE_MASK_VELOCITY_YAW, MavsdkSession
 from companion.vehicle.session import VehicleUnreachableError
-from sim.launcher import (
-    FleetRun,
-    PortScheme,
-    companion_config_mapping,
-    companion_process,
-    plan_stubs,
-    widen_for_time_scale,
-)
-from sim.scenario import scenario_from_mapping
-from tests.fleet_runs import ground_truth_metrics, read_jsonl
+from sim.launcher import FleetRun
+from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from tests.helpers.mav_client import MavClient
-from tests.helpers.ports import free_port_bases, free_udp_port
+from tests.helpers.ports import free_udp_port
 from tests.helpers.stub import StubHandle, start_stub
 from tests.scenarios import paper_mapping
 
@@ -391,43 +382,14 @@ def paper_mavsdk(tmp_path_factory: pytest.TempPathFactory) -> Iterator[PaperRun]
 
 
 async def _paper_on_mavsdk(out: Path, *, time_scale: float, duration_s: float) -> FleetRun:
-    """tests/fleet_runs.fleet_with_companion with multicopter stubs and ``driver: mavsdk``."""
-    mapping = paper_mapping()
-    scn = scenario_from_mapping(mapping, "test")
-    bases = free_port_bases(len(scn.vehicles))
-    plans = widen_for_time_scale(
-        plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=False),
-                   adapter="px4-multicopter", airframe="multicopter"), time_scale)
-    run = FleetRun(scn, out, plans, epoch_utc=time.time() + 2.0, time_scale=time_scale)
-    cfg = companion_config_mapping(scn, plans, epoch_utc=run.epoch_utc, time_scale=time_scale,
-                                   duration_s=duration_s + 1.0, scenario_source=mapping)
-    for v in cfg["vehicles"]:
-        v["driver"] = "mavsdk"
-    cfg["target"] = _target_still_before_the_epoch(scn)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "companion.yaml").write_text(yaml.safe_dump(cfg), encoding="utf-8")
-    run.add_process(companion_process(out / "companion.yaml", out / "companion"))
-    await run.start(ready_timeout_s=60)
-    try:
-        await run.run_until(duration_s)
-    finally:
-        await run.stop()
-    return run
+    """The paper scenario with multicopter stubs and every vehicle on ``driver: mavsdk``."""
+    def on_mavsdk(cfg: dict[str, Any]) -> None:
+        for v in cfg["vehicles"]:
+            v["driver"] = "mavsdk"
 
-
-def _target_still_before_the_epoch(scn: Any) -> dict[str, Any]:
-    """The scenario's constant-velocity target as the same straight line flown as a waypoint
-    target, which (companion.targets.WaypointTarget) waits at its start before mission time 0
-    instead of being extrapolated backwards. Identical from t = 0 on; before it, while the
-    frozen stubs wait for OFFBOARD, the guidance then sees the t = 0 geometry. Without this the
-    outcome depends on how early the companion starts: from about 10 mission seconds before
-    the epoch on, uav3's obstacle vortex latches the other way (desired heading 1.586 instead
-    of 1.415 rad at t = 0) and the phase gaps end at ~106-141 deg on either driver."""
-    s0 = scn.target.start_state
-    speed = math.hypot(s0.vx_m_s, s0.vy_m_s)
-    far_s = 10.0 * scn.duration_s  # the line's end: never reached
-    end = [s0.x_m + s0.vx_m_s * far_s, s0.y_m + s0.vy_m_s * far_s]
-    return {"waypoints_m": [[s0.x_m, s0.y_m], end], "speed_m_s": speed}
+    return await fleet_with_companion(paper_mapping(), out, time_scale=time_scale,
+                                      duration_s=duration_s, adapter="px4-multicopter",
+                                      airframe="multicopter", edit_companion=on_mavsdk)
 
 
 def test_paper_scenario_on_the_mavsdk_link_meets_the_criteria(paper_mavsdk: PaperRun) -> None:
