@@ -33,6 +33,7 @@ from companion.clock import parse_epoch
 from companion.config.geo import GeoOrigin
 from companion.config.guidance import GuidanceConfig
 from companion.config.obstacles import ObstacleConfig
+from companion.config.signing import SigningConfig
 from companion.config.target import TargetConfig
 
 LinkScheme = Literal["udpin", "udpout", "tcp", "serial"]
@@ -112,6 +113,8 @@ class VehicleLinkConfig(BaseModel):
     altitude_m: float = Field(100.0, description="this vehicle's desired altitude (m)")
     stub: bool = Field(False, description="a stub autopilot: the companion may arm and take "
                                           "off by itself (never for a real aircraft)")
+    signing: SigningConfig | None = Field(
+        None, description="MAVLink 2 signing (key file path only; companion.config.signing)")
 
     @field_validator("link")
     @classmethod

@@ -3,6 +3,10 @@
 A datagram holds whole frames (UDP keeps boundaries), so the parser starts empty for each one:
 a truncated or corrupt frame cannot poison the next datagram. Every rejected piece is reported
 with a short reason key, for counting.
+
+Signing (companion.mavlink.signing): a codec built with ``signing=`` signs what it packs and
+checks what it decodes; a frame refused for its signature is counted as ``unsigned`` (no
+signature) or ``bad_signature`` (wrong key or replayed timestamp).
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ import struct
 from dataclasses import dataclass, field
 
 from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
+from companion.mavlink.signing import Signing
 
 # pymavlink's MAVLink_bad_data reasons -> short keys for counters.
 _BAD_DATA_REASONS = (
@@ -21,6 +26,7 @@ _BAD_DATA_REASONS = (
     ("incompat_flags", "bad_flags"),
     ("signature", "bad_signature"),
 )
+_IFLAG_SIGNED = 0x01
 
 
 class EncodeError(ValueError):
@@ -39,6 +45,10 @@ def _bad_data_reason(bad: MAVLinkBadData) -> str:
     text = str(getattr(bad, "reason", ""))
     for needle, key in _BAD_DATA_REASONS:
         if needle in text:
+            if key == "bad_signature":
+                data = getattr(bad, "data", b"")
+                signed = len(data) > 2 and data[0] == 0xFD and data[2] & _IFLAG_SIGNED
+                return "bad_signature" if signed else "unsigned"
             return key
     return "bad_data"
 
@@ -65,11 +75,26 @@ class MavlinkCodec:
     sequence number. One codec per link, since MAVLink sequence numbers are per link.
     """
 
-    def __init__(self, src_system: int, src_component: int) -> None:
+    def __init__(self, src_system: int, src_component: int, *,
+                 signing: Signing | None = None) -> None:
         self.encoder = mavlink2.MAVLink(None, src_system, src_component)
         self._parser = mavlink2.MAVLink(None, 0, 0)
         self._parser.robust_parsing = True
         self._idle_expected_length = self._parser.expected_length
+        self.signing: Signing | None = None
+        if signing is not None:
+            self.set_signing(signing)
+
+    def set_signing(self, signing: Signing) -> None:
+        """Sign everything packed from now on; check incoming frames per ``signing.require``."""
+        self.signing = signing
+        signing.apply(self.encoder, sign_outgoing=True)
+        signing.apply(self._parser, sign_outgoing=False)
+
+    def configure_parser(self, mav: object) -> None:
+        """Give another pymavlink parser (a stream link's) this codec's signature checks."""
+        if self.signing is not None and mav is not None:
+            self.signing.apply(mav, sign_outgoing=False)
 
     @property
     def src_system(self) -> int:
@@ -81,6 +106,8 @@ class MavlinkCodec:
 
     def pack(self, msg: MAVLinkMessage) -> bytes:
         """Serialise one message as a MAVLink 2 frame; raises EncodeError on bad field values."""
+        if self.signing is not None:
+            Signing.bump_timestamp(self.encoder)
         try:
             buf = msg.pack(self.encoder)
         except (struct.error, TypeError, ValueError, OverflowError) as exc:

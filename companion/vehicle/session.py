@@ -31,13 +31,14 @@ from companion.config.geo import GeoOrigin
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavAutopilot, MavCmd, MavResult, MavSeverity, MavState
-from companion.mavlink.links import MavlinkLink, open_link
+from companion.mavlink.links import LinkError, MavlinkLink, open_link
 from companion.mavlink.params import (
     decode_param_value,
     param_encoding_for,
     param_id_to_bytes,
     param_id_to_str,
 )
+from companion.mavlink.signing import Signing, SigningKeyError
 from companion.mavlink.tlog import TlogWriter
 from companion.vehicle.commands import CommandClient, CommandResult
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
@@ -128,7 +129,15 @@ class VehicleSession:
     # -- I/O ---------------------------------------------------------------------------------
 
     async def open(self) -> None:
+        if self.config.signing is not None:  # MAVLink 2 signing (companion.mavlink.signing)
+            try:
+                self.codec.set_signing(Signing.from_config(self.config.signing))
+            except SigningKeyError as exc:
+                raise LinkError(self.name, self.config.link_url, "signing", str(exc)) from None
         self.link = await open_link(self.config.link_url, self.codec, name=self.name)
+        stream_parser = getattr(self.link, "parser", None)  # TCP/serial parse on their own
+        if stream_parser is not None:
+            self.codec.configure_parser(getattr(stream_parser, "_parser", None))
         self.link.on_message = self._on_message
         if self.tlog is not None:
             self.link.on_frame = self._on_frame
@@ -148,6 +157,12 @@ class VehicleSession:
 
     def _send(self, msg: MAVLinkMessage) -> bool:
         return self.link is not None and self.link.send(msg)
+
+    @property
+    def signing_rejects(self) -> dict[str, int]:
+        """Incoming frames dropped for their signature so far (for logs and errors)."""
+        rejects = self.link.stats.rejects if self.link is not None else {}
+        return {key: int(rejects.get(key, 0)) for key in ("unsigned", "bad_signature")}
 
     def _event(self, text: str, **fields: Any) -> None:
         if self.on_event is not None:
@@ -229,6 +244,10 @@ class VehicleSession:
             heard = sorted(self.telemetry.wrong_sysids)
             hint = (f"; heard autopilot sysid {', '.join(map(str, heard))} instead"
                     if heard else "")
+            dropped = self.signing_rejects
+            if any(dropped.values()):
+                hint += (f"; dropped {dropped['unsigned']} unsigned and "
+                         f"{dropped['bad_signature']} badly signed frames")
             raise VehicleUnreachableError(
                 f"{self.name} at {self.config.link}: no HEARTBEAT from sysid "
                 f"{self.config.sysid} within {self.watchdogs.connect_timeout_s:g} s{hint}"

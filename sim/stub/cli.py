@@ -2,6 +2,9 @@
 
 Prints ``READY <sysid> api=<port> gcs=<port>`` once its links are bound (gcs=0 without a GCS
 link), ends cleanly on SIGINT/SIGTERM (writing DIR/summary.json with ``--log DIR``).
+``--signing-key FILE`` signs every frame sent (MAVLink 2 signing; FILE: 32 raw bytes or 64 hex
+digits, chmod 600); with ``--require-signing`` unsigned or badly signed input is dropped and
+counted, never answered.
 """
 
 from __future__ import annotations
@@ -88,6 +91,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(repeatable; tests of the companion's watchdogs)")
     p.add_argument("--param", type=_arg(parse_param, "param"), action="append", default=[],
                    metavar="NAME=VALUE", help="parameter default override")
+    p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
+                   help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits, mode "
+                        "0600): sign every frame sent")
+    p.add_argument("--require-signing", action="store_true",
+                   help="drop unsigned / badly signed input (RADIO_STATUS excepted), counted "
+                        "in summary.json as <link>:unsigned and <link>:bad_signature")
 
 
 def config_from_args(args: argparse.Namespace) -> StubConfig:
@@ -100,6 +109,8 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
                          f"{' or '.join(ARDUPILOT_AIRFRAMES)}, got {args.airframe!r}")
     if not (args.time_scale > 0 and args.physics_step > 0 and args.truth_rate > 0):
         raise ValueError("--time-scale, --physics-step and --truth-rate must be > 0")
+    if args.require_signing and args.signing_key is None:
+        raise ValueError("--require-signing needs --signing-key FILE")
     rates = dict(DEFAULT_RATES_HZ)
     rates.update(dict(args.rate))
     no_gcs = bool(args.no_gcs)
@@ -117,15 +128,21 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
         refuse_offboard=max(0, int(args.refuse_offboard)), arm_delay_s=float(args.arm_delay),
         log_dir=args.log, rates_hz=rates, truth_rate_hz=float(args.truth_rate),
         physics_step_s=float(args.physics_step), param_overrides=dict(args.param),
-        telemetry_outages=tuple((float(a), float(b)) for a, b in args.telemetry_outage))
+        telemetry_outages=tuple((float(a), float(b)) for a, b in args.telemetry_outage),
+        signing_key=args.signing_key, require_signing=bool(args.require_signing))
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.stub.server import make_params, serve  # noqa: PLC0415 (lazy: keeps `sim --help` light)
+    from sim.stub.server import (  # noqa: PLC0415 (lazy: keeps `sim --help` light)
+        make_params,
+        make_signing,
+        serve,
+    )
 
     try:
         config = config_from_args(args)
         make_params(config)  # an unknown or out-of-range --param: one line, exit 2
+        make_signing(config)  # a bad key file: one line naming it, exit 2
     except ValueError as exc:
         print(f"sim stub: {exc}", file=sys.stderr)
         return 2

@@ -67,6 +67,11 @@ class StubConfig:
     telemetry_outages: tuple[tuple[float, float], ...] = ()
     """(start_s, duration_s) mission-time windows in which the API link sends no periodic
     messages (telemetry, heartbeats): a test's way to make the companion's data go stale."""
+    signing_key: Path | None = None
+    """MAVLink 2 signing key file (companion.mavlink.signing): every link signs its output."""
+    require_signing: bool = False
+    """Drop unsigned and badly signed input (counted as ``<link>:unsigned`` and
+    ``<link>:bad_signature`` in summary.json's ``rejected_by_reason``); needs signing_key."""
 
 
 def parse_floats(text: str, count: int, what: str) -> tuple[float, ...]:

@@ -22,6 +22,7 @@ from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavResult, MavSeverity, MavType, MsgId
 from companion.mavlink.params import param_id_to_bytes, param_id_to_str
+from companion.mavlink.signing import Signing
 from companion.mavlink.udp import Address, UdpLink
 from sim.stub.airframes import (
     FIXED_WING_KINDS,
@@ -67,6 +68,13 @@ def make_params(config: StubConfig, personality: Personality | None = None) -> P
                        personality.param_encoding)
     store.apply_overrides(config.param_overrides, f"{config.autopilot} {config.airframe}")
     return store
+
+
+def make_signing(config: StubConfig) -> Signing | None:
+    """The stub's signing from its key file (None without one); SigningKeyError if unusable."""
+    if config.signing_key is None:
+        return None
+    return Signing.from_file(config.signing_key, require=config.require_signing)
 
 
 def make_airframe(config: StubConfig, params: ParamReader) -> Airframe:
@@ -134,11 +142,13 @@ class StubServer:
 
     async def open(self) -> None:
         c = self.config
-        api = await UdpLink.open(MavlinkCodec(c.sysid, c.compid), c.api_bind, self._dispatch,
-                                 remote=c.api_remote, name="api")
+        signing = make_signing(c)
+        api = await UdpLink.open(MavlinkCodec(c.sysid, c.compid, signing=signing), c.api_bind,
+                                 self._dispatch, remote=c.api_remote, name="api")
         self.links.append(api)
         if c.gcs_bind is not None:
-            gcs = await UdpLink.open(MavlinkCodec(c.sysid, c.compid), c.gcs_bind, self._dispatch,
+            gcs = await UdpLink.open(MavlinkCodec(c.sysid, c.compid, signing=signing),
+                                     c.gcs_bind, self._dispatch,
                                      remote=c.gcs_remote, name="gcs")
             self.links.append(gcs)
         for link in self.links:
