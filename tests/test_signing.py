@@ -255,6 +255,47 @@ async def test_session_refuses_a_bad_key_file_as_a_link_error(tmp_path: Path) ->
     await session.close()
 
 
+async def test_session_with_unsigned_vehicle_never_connects(tmp_path: Path,
+                                                             stub_factory: StubFactory) -> None:
+    """A vehicle whose telemetry is unsigned stays unreachable (never commanded), and the
+    error says why; the same session set-up with a signing stub connects."""
+    from companion.config.companion import CompanionConfig  # noqa: PLC0415
+    from companion.service import FleetService  # noqa: PLC0415
+    from companion.vehicle.session import VehicleUnreachableError  # noqa: PLC0415
+
+    path = key_file(tmp_path)
+
+    def service(port: int) -> FleetService:
+        config = CompanionConfig.model_validate({
+            "vehicles": [{"name": "uav1", "link": f"udpin://127.0.0.1:{port}", "sysid": 1,
+                          "signing": {"key_file": str(path)}}],
+            "target": {"start_m": [0, 0], "velocity_m_s": [0, 0]},
+            "watchdogs": {"connect_timeout_s": 2.0}})
+        return FleetService(config, dry_run=True, log_dir=None, source="test")
+
+    port = free_udp_port()
+    session = service(port).sessions[0]
+    await session.open()
+    try:
+        stub_factory(api_remote_port=port)
+        with pytest.raises(VehicleUnreachableError, match=r"dropped [1-9]\d* unsigned"):
+            await session.wait_connected()
+        assert session.setpoints_sent == 0 and session.telemetry.heartbeat_arrival_s is None
+    finally:
+        await session.close()
+
+    port = free_udp_port()
+    session = service(port).sessions[0]
+    await session.open()
+    try:
+        stub_factory(api_remote_port=port, extra=("--signing-key", str(path)))
+        session.watchdogs = session.watchdogs.model_copy(update={"connect_timeout_s": 10.0})
+        await session.wait_connected()
+        assert session.signing_rejects == {"unsigned": 0, "bad_signature": 0}
+    finally:
+        await session.close()
+
+
 # -- tlog --------------------------------------------------------------------------------------
 
 def test_tlog_never_holds_setup_signing_or_the_key(tmp_path: Path) -> None:
