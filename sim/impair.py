@@ -37,8 +37,10 @@ Per datagram, in this order (t = mission time at which the proxy receives it):
 Mission time is ``(wall - epoch_utc) * time_scale`` (:class:`companion.clock.MissionClock`);
 every duration and rate above is mission time, converted to wall time by ``/ time_scale``.
 ``forwarded`` counts datagrams sent out (duplicates included), ``received`` those that came in.
-Random draws come from one ``random.Random`` per direction seeded from (``seed``, direction),
-so a run with the same seed and the same datagram sequence makes the same decisions.
+Random draws come from one ``random.Random`` per direction seeded from (``seed``, direction):
+three draws (plus one for jitter when ``jitter_s > 0``) per datagram past the outage and rate
+stages, so a run with the same seed and the same datagram sequence makes the same decisions.
+Datagrams still delayed or held when the proxy closes are not sent (nor counted as forwarded).
 
 In process: ``async with ImpairmentProxy(listen, forward, down=Impairment(loss=0.3)) as p:``
 (``p.listen_port``, ``p.stats()``). Command line: ``sim impair`` (sim/impair_cli.py).
@@ -169,6 +171,7 @@ class _Lane:
     _tokens: float = 0.0
     _bucket_t: float | None = None
     _held: list[bytes] | None = None
+    _held_delay_s: float = 0.0
     _held_timer: asyncio.TimerHandle | None = None
     _timers: set[asyncio.TimerHandle] = field(default_factory=set)
 
@@ -203,7 +206,7 @@ class _Lane:
             copies.append(data)
             st.duplicated += 1
         if self._held is None and r_reorder < imp.reorder:
-            self._held = copies
+            self._held, self._held_delay_s = copies, delay_s
             self._held_timer = self.loop.call_later(
                 imp.reorder_hold_s / self.clock.time_scale, self._release_held)
             return
@@ -227,8 +230,8 @@ class _Lane:
     def _release_held(self) -> None:
         self._held_timer = None
         held, self._held = self._held, None
-        if held is not None:
-            self._schedule(held, self._delay_s())
+        if held is not None:  # its own delay, drawn when it came in (no draw at timer time)
+            self._schedule(held, self._held_delay_s)
 
     def _schedule(self, copies: list[bytes], delay_s: float) -> None:
         if delay_s <= 0.0:
