@@ -90,8 +90,9 @@ from companion.mavlink.enums import MavAutopilot, MavModeFlag, MavSeverity, MavT
 from companion.mavlink.links import LinkError
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, pack_custom_mode
 from companion.mavlink.tlog import TlogWriter
+from companion.vehicle.common import SessionCommon, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
-from companion.vehicle.session import COMPANION_COMPID, VehicleUnreachableError, apply_preflight
+from companion.vehicle.session import COMPANION_COMPID, VehicleUnreachableError
 from companion.vehicle.telemetry import TelemetryState
 
 log = logging.getLogger("companion.vehicle")
@@ -217,7 +218,7 @@ class _SetpointStream:
 
 
 @dataclass
-class MavsdkSession:
+class MavsdkSession(SessionCommon):
     """MAVSDK link + telemetry + commands + lifecycle of one PX4 vehicle (module docstring)."""
 
     config: VehicleLinkConfig
@@ -259,31 +260,7 @@ class MavsdkSession:
             raise ValueError(f"{self.config.name}: the MAVSDK link streams setpoints; adapter "
                              f"{self.adapter.name} is a command path (use driver pymavlink)")
         self.telemetry = TelemetryState(self.config.sysid, self.origin)
-        pre_stream_s = self.adapter.pre_stream_s
-        self.lifecycle = OffboardLifecycle(
-            pre_stream_s=self.offboard.pre_stream_s if pre_stream_s is None else pre_stream_s,
-            retry_interval_s=self.offboard.retry_interval_s,
-            auto_enter=self.offboard.auto_enter,
-            resume_after_own_loss=self.offboard.resume == "after-own-loss",
-            fresh_stream_s=self.watchdogs.telemetry_timeout_s)
-
-    @property
-    def name(self) -> str:
-        return self.config.name
-
-    @property
-    def profile(self) -> Any:
-        return self.adapter.profile
-
-    @property
-    def in_control(self) -> bool:
-        """The HEARTBEAT (MAVSDK's flight mode) shows the mode the companion commands in."""
-        return (self.telemetry.heartbeat_arrival_s is not None
-                and self.profile.in_control_mode(self.telemetry.custom_mode))
-
-    @property
-    def mode_word(self) -> tuple[int, int]:
-        return self.profile.mode_word(self.telemetry.custom_mode)  # type: ignore[no-any-return]
+        self.lifecycle = new_lifecycle(self.adapter, self.offboard, self.watchdogs)
 
     # -- I/O ---------------------------------------------------------------------------------
 
@@ -341,10 +318,6 @@ class MavsdkSession:
         """A shielded MAVSDK request; its result name (``SUCCESS`` or the error's)."""
         result: str = await self._shielded(_mavsdk_call(call))
         return result
-
-    def _event(self, text: str, **fields: Any) -> None:
-        if self.on_event is not None:
-            self.on_event(self, text, fields)
 
     def _background(self, coro: Awaitable[Any], name: str) -> None:
         task = asyncio.ensure_future(coro)
@@ -526,11 +499,6 @@ class MavsdkSession:
             if results[name] != "SUCCESS":
                 self._event("rate request not accepted", message=name, result=results[name])
         return results
-
-    def apply_preflight(self, params: dict[str, float]) -> None:
-        """Teach the lifecycle the autopilot's own setpoint-loss timeout and failsafe modes
-        (the pymavlink session's logic: companion.vehicle.session.apply_preflight)."""
-        apply_preflight(self.lifecycle, self.adapter, params)
 
     async def read_params(self, names: list[str], timeout_s: float = 1.0) -> dict[str, float]:
         """``Param.get_param_float`` (``get_param_int`` on WRONG_TYPE) per name, at most

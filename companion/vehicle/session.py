@@ -41,6 +41,7 @@ from companion.mavlink.params import (
 from companion.mavlink.signing import Signing, SigningKeyError
 from companion.mavlink.tlog import TlogWriter
 from companion.vehicle.commands import CommandClient, CommandResult
+from companion.vehicle.common import SessionCommon, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 from companion.vehicle.telemetry import TelemetryState
 
@@ -56,7 +57,7 @@ class VehicleUnreachableError(RuntimeError):
 
 
 @dataclass
-class VehicleSession:
+class VehicleSession(SessionCommon):
     """Link + telemetry + commands + lifecycle of one vehicle."""
 
     config: VehicleLinkConfig
@@ -92,39 +93,10 @@ class VehicleSession:
 
     def __post_init__(self) -> None:
         self.telemetry = TelemetryState(self.config.sysid, self.origin)
-        pre_stream_s = self.adapter.pre_stream_s
-        self.lifecycle = OffboardLifecycle(
-            pre_stream_s=self.offboard.pre_stream_s if pre_stream_s is None else pre_stream_s,
-            retry_interval_s=self.offboard.retry_interval_s,
-            auto_enter=self.offboard.auto_enter,
-            resume_after_own_loss=self.offboard.resume == "after-own-loss",
-            fresh_stream_s=self.watchdogs.telemetry_timeout_s,
-            loss_timeout_s=(1.0 if self.adapter.stale_action == "stop-stream"
-                            else self.watchdogs.command_hold_s))
-        if self.adapter.stale_action == "hold-after-timeout":
-            # The only mode change an own loss causes is the hold the session commands.
-            self.lifecycle.loss_modes = (self.profile.mode_word(self.profile.hold_mode),)
+        self.lifecycle = new_lifecycle(self.adapter, self.offboard, self.watchdogs)
         self.codec = MavlinkCodec(self.config.sysid, COMPANION_COMPID)
         self.commands = CommandClient(self._send, self.codec.encoder,
                                       target_system=self.config.sysid, clock=self.clock)
-
-    @property
-    def name(self) -> str:
-        return self.config.name
-
-    @property
-    def profile(self) -> Any:
-        return self.adapter.profile
-
-    @property
-    def in_control(self) -> bool:
-        """The HEARTBEAT shows the mode the companion commands in."""
-        return (self.telemetry.heartbeat_arrival_s is not None
-                and self.profile.in_control_mode(self.telemetry.custom_mode))
-
-    @property
-    def mode_word(self) -> tuple[int, int]:
-        return self.profile.mode_word(self.telemetry.custom_mode)  # type: ignore[no-any-return]
 
     # -- I/O ---------------------------------------------------------------------------------
 
@@ -163,10 +135,6 @@ class VehicleSession:
         """Incoming frames dropped for their signature so far (for logs and errors)."""
         rejects = self.link.stats.rejects if self.link is not None else {}
         return {key: int(rejects.get(key, 0)) for key in ("unsigned", "bad_signature")}
-
-    def _event(self, text: str, **fields: Any) -> None:
-        if self.on_event is not None:
-            self.on_event(self, text, fields)
 
     def announce(self, text: str, severity: int = MavSeverity.INFO) -> None:
         """STATUSTEXT to the ground station (not in dry-run)."""
@@ -268,9 +236,6 @@ class VehicleSession:
             if not res.accepted:
                 self._event("rate request not accepted", message=name, result=results[name])
         return results
-
-    def apply_preflight(self, params: dict[str, float]) -> None:
-        apply_preflight(self.lifecycle, self.adapter, params)
 
     async def read_params(self, names: list[str], timeout_s: float = 1.0) -> dict[str, float]:
         """PARAM_REQUEST_READ each name (3 tries, mission-time timeout); missing ones absent."""
@@ -432,18 +397,6 @@ class VehicleSession:
             res = await self.commands.command_long(MavCmd.NAV_RETURN_TO_LAUNCH)
         self._event("end of mission", action=action, result=_result_name(res.result))
         self.announce(f"end of mission: {action}")
-
-
-def apply_preflight(lifecycle: OffboardLifecycle, adapter: SetpointAdapter,
-                    params: dict[str, float]) -> None:
-    """Teach the lifecycle the autopilot's own setpoint-loss timeout and failsafe modes
-    (PX4 COM_OF_LOSS_T / COM_OBL_RC_ACT; ArduCopter GUID_TIMEOUT, which keeps GUIDED)."""
-    name = adapter.profile.loss_timeout_param
-    loss = params.get(name) if name is not None else None
-    if loss is not None and loss > 0:
-        lifecycle.loss_timeout_s = loss
-    if adapter.stale_action == "stop-stream":
-        lifecycle.loss_modes = adapter.profile.loss_modes(params)
 
 
 def _result_name(result: int | None) -> str:
