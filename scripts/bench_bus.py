@@ -16,7 +16,8 @@ Figures over a measured window (after a warm-up), for each fleet size:
   message's own ``t_s``, stamped just before it was serialised and published. "Use in a
   neighbour's guidance" is measured as this delivery into the subscriber's Inbox (the guidance
   tick that reads it next adds up to one tick period on top). p50, p99, max;
-- CPU of this process and of mosquitto over the window (/proc), and Inbox drops.
+- CPU of this process and of mosquitto over the window (/proc), and this process's CPU per
+  message handled (publishes + deliveries, over the window and the drain that follows it).
 
 The baseline in the same run is a small fleet (5 vehicles by default) through the same broker
 setup: its delay is the bus's floor on this machine when nothing queues.
@@ -86,6 +87,7 @@ class Result:
     drops: int = 0
     drain_s: float = 0.0
     proc_cpu: float = 0.0
+    cpu_per_msg_s: float = 0.0
     broker_cpu: float = 0.0
 
 
@@ -183,6 +185,10 @@ async def run_fleet(n: int, seconds: float, warmup_s: float, workdir: Path,
                and clock.mission_time_s() - window.end_s < DRAIN_MAX_S):
             await asyncio.sleep(0.2)
         result.drain_s = max(0.0, last_arrival[0] - window.end_s)
+        # CPU per message handled: window and drain (a backlog is handled after the window),
+        # less the idle second that ends the drain; publishes and deliveries both count.
+        result.cpu_per_msg_s = (time.process_time() - cpu0) / max(
+            1, result.delivered + result.published)
         result.proc_cpu = (cpu1 - cpu0) / (wall1 - wall0)
         result.broker_cpu = (bcpu1 - bcpu0) / (wall1 - wall0)
         result.drops = sum(ib.dropped_total for ib in inboxes)
@@ -251,7 +257,7 @@ def _row(baseline: bool, r: Result) -> None:
     fresh = float(np.count_nonzero(d <= 2.0)) / expected if expected else math.nan
     p50, p99 = ((float(np.percentile(d, 50)) * 1e3, float(np.percentile(d, 99)) * 1e3)
                 if d.size else (math.nan, math.nan))
-    us_per = 1e6 * r.proc_cpu * r.seconds / max(1, r.delivered + r.published)
+    us_per = 1e6 * r.cpu_per_msg_s
     tag = "  (baseline)" if baseline else ""
     print(f"{r.protocol:>5} {r.n:>8} {r.subscribers:>4} {r.published / r.seconds:>7.1f} "
           f"{expected / r.seconds:>10.1f} {r.delivered / r.seconds:>11.1f} {fresh:>6.3f} "
