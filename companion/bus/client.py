@@ -2,12 +2,18 @@
 
 :class:`BusClient` wraps ``aiomqtt.Client`` (MQTT v5, which mosquitto 2 and paho 2 support)
 and keeps it connected: a reconnect loop with exponential backoff (0.1 s doubling to 2 s,
-wall time, reset after a successful connection), so a client is back at most ~2 s after the
-broker returns. On every (re)connect it subscribes to its filters again (clean start: the
-broker keeps no session, so nothing stale is replayed), publishes its retained ``online``
-status and re-publishes the retained messages it owns (the broker runs without persistence,
-so a restarted broker has forgotten them). It never raises into the caller on a broker
-outage: a publish while disconnected returns False and is counted in ``stats``.
+wall time, back to 0.1 s once a connection has held for 2 s, so a session that fails at once
+cannot spin), so a client is back at most ~2 s after the broker returns. A broker that dies
+without closing the TCP connection is noticed by the keepalive (5 s: after ~7.5 s).
+``protocol="3.1.1"`` is available: no *no local* (own echoes are dropped on arrival), no
+expiry, no PUBACK reason codes, but about a third less CPU per received message (paho builds
+a properties object for every v5 PUBLISH; see docs/benchmarks.md).
+
+On every (re)connect it subscribes to its filters again (clean start: the broker keeps no
+session, so nothing stale is replayed), publishes its retained ``online`` status and
+re-publishes the retained messages it owns (the broker runs without persistence, so a
+restarted broker has forgotten them). It never raises into the caller on a broker outage: a
+publish while disconnected returns False and is counted in ``stats``.
 
 Per topic (see :mod:`companion.bus.topics` for the layout):
 
