@@ -11,9 +11,14 @@ vehicles:
   - name: uav1
     link: "serial:///dev/ttyAMA0:921600"
     sysid: 1
+    # Command path (README: Setpoint adapters): px4-multicopter | px4-fw-offboard |
+    # px4-fw-course | ardupilot-copter | ardupilot-plane
     adapter: px4-multicopter
+    driver: pymavlink    # or mavsdk (px4-multicopter only): MAVSDK drives the link
     altitude_m: 100
     stub: false          # a real aircraft: the companion never arms it or takes off itself
+    # MAVLink 2 signing: a 32-byte key file (mode 0600); require drops unsigned telemetry.
+    # signing: {key_file: /etc/uav-companion/uav1.key, require: true}
   # A PX4 SITL instance on this machine (API link: PX4 sends from 14581 to 14541).
   - name: uav2
     link: "udpin://127.0.0.1:14541"
@@ -42,3 +47,7 @@ preflight:
   on_mismatch: warn          # warn / refuse (COM_OF_LOSS_T, COM_OBL_RC_ACT, speed limits)
 end_of_mission: hold         # hold / return / none
 logging: {jsonl: true, tlog: true, level: info}
+# Distributed mode (one companion per aircraft; README: Distributed mode): list only this
+# companion's own vehicle above and share the fleet over an MQTT broker.
+# bus: {url: "mqtt://10.0.0.1:1883", fleet: alpha, username: uav1,
+#       password_file: /etc/uav-companion/bus.pw, target_from_bus: true}
