@@ -83,7 +83,8 @@ class FleetService:
         self.sessions: list[VehicleSession] = []
         for i, (v, adapter) in enumerate(zip(config.vehicles, adapters, strict=True)):
             tlog = None
-            if log_dir is not None and config.logging.tlog:
+            if log_dir is not None and config.logging.tlog and v.driver == "pymavlink":
+                # (MAVSDK owns its port: the companion never sees its frames)
                 tlog = TlogWriter(log_dir / f"{v.name}.tlog")
                 self.tlogs.append(tlog)
             self.sessions.append(make_session(
@@ -135,7 +136,8 @@ class FleetService:
             "dry_run": self.dry_run, "source": self.source,
             "config": json.loads(self.config.model_dump_json()),
             "vehicles": [{"name": s.name, "sysid": s.config.sysid, "link": s.config.link,
-                          "tlog": f"{s.name}.tlog" if self.config.logging.tlog else None}
+                          "tlog": f"{s.name}.tlog" if self.config.logging.tlog
+                          and s.config.driver == "pymavlink" else None}
                          for s in self.sessions]})
 
     def _close_logs(self) -> None:
