@@ -5,7 +5,17 @@ live run computed from the same telemetry. Per tick: which vehicles have fresh s
 position and heading within the telemetry timeout, mission time), their states extrapolated to
 the tick with their own velocity, dt from each vehicle's own time_boot_ms, the target (stale
 beyond its timeout: frozen where it was predicted to be, so the fleet loiters about it), one
-batched guidance step, and per vehicle the Setpoint or None.
+batched guidance step, optionally the geofence clamp (``companion.geofence``), and per vehicle
+the Setpoint or None.
+
+With a geofence, the valid vehicles' ground velocity and climb rate demands are clamped to it
+before the Setpoints are built: the Setpoint's east/north/up are the clamped values and its
+heading is the ENU heading of the clamped velocity less the wind, atan2 of (v - W) (the guidance's
+heading is air-relative: ground = airspeed * e^(i psi) + W; with no wind it is atan2(north,
+east) of the clamped velocity). The turn rate is the guidance's
+unless the clamp turned the heading by more than a degree; then it is recomputed as the
+guidance's heading law without feed-forward, ``clip(K_psi wrap(psi_new - psi), +-omega_max)``.
+The airspeed is left as is (the clamp keeps the ground speed).
 """
 
 from __future__ import annotations
@@ -17,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from companion.adapters import Setpoint
+from companion.geofence import FenceResult, Geofence
 from companion.guidance import (
     GuidanceCommands,
     GuidanceInputs,
@@ -56,6 +67,8 @@ class TickResult:
     positions_m: np.ndarray
     headings_rad: np.ndarray
     altitudes_m: np.ndarray
+    fence: FenceResult | None = None
+    """The geofence clamp over all vehicles (None: no fence); meaningful where valid."""
 
 
 @dataclass
@@ -68,6 +81,7 @@ class FleetGuidance:
     telemetry_timeout_s: float
     target_timeout_s: float
     wind_m_s: tuple[float, float] = (0.0, 0.0)
+    geofence: Geofence | None = None
     state: GuidanceState = field(init=False)
     _last_boot_s: list[float | None] = field(init=False)
     _stale_target: TargetState | None = field(default=None, init=False)
@@ -139,19 +153,38 @@ class FleetGuidance:
             target_position_m=(tgt.x_m, tgt.y_m), target_velocity_m_s=(tgt.vx_m_s, tgt.vy_m_s),
             wind_m_s=self.wind_m_s if wind_m_s is None else wind_m_s)
         cmds, self.state = guidance_step(self.params, self.obstacles, self.state, inputs)
+        ground_v = np.asarray(cmds.ground_velocity_m_s, dtype=float)
+        climb = np.asarray(cmds.climb_rate_m_s, dtype=float)
+        heading = np.asarray(cmds.heading_rad, dtype=float)
+        turn = np.asarray(cmds.turn_rate_rad_s, dtype=float)
+        fence: FenceResult | None = None
+        if self.geofence is not None:
+            # Placeholders of invalid vehicles are finite (the core guarantees it), so the
+            # batch is clamped whole and only the valid rows are used.
+            fence = self.geofence.clamp(pos, h, ground_v, climb)
+            valid = np.asarray(cmds.valid, dtype=bool)
+            ground_v = np.where(valid[:, None], fence.velocity_m_s, ground_v)
+            climb = np.where(valid, fence.climb_rate_m_s, climb)
+            changed = valid & (fence.clamped | fence.outside)
+            wx, wy = inputs.wind_m_s
+            new_heading = np.arctan2(ground_v[:, 1] - wy, ground_v[:, 0] - wx)
+            turned = np.abs(np.angle(np.exp(1j * (new_heading - heading)))) > math.radians(1.0)
+            heading = np.where(changed, new_heading, heading)
+            law = np.clip(self.params.heading_gain_1_s * np.angle(np.exp(1j * (heading - psi))),
+                          -self.params.turn_rate_max_rad_s, self.params.turn_rate_max_rad_s)
+            turn = np.where(changed & turned, law, turn)
         setpoints: list[Setpoint | None] = []
         for i in range(n):
             if not cmds.valid[i]:
                 setpoints.append(None)
                 continue
-            gv = cmds.ground_velocity_m_s[i]
-            values = (float(gv[0]), float(gv[1]), float(cmds.climb_rate_m_s[i]),
-                      float(cmds.turn_rate_rad_s[i]), float(cmds.heading_rad[i]),
-                      float(cmds.airspeed_m_s[i]))
+            values = (float(ground_v[i, 0]), float(ground_v[i, 1]), float(climb[i]),
+                      float(turn[i]), float(heading[i]), float(cmds.airspeed_m_s[i]))
             # The core guarantees finite outputs; never send anything else regardless.
             setpoints.append(Setpoint(*values, altitude_m=float(self.altitudes_m[i]))
                              if all(math.isfinite(v) for v in values) else None)
-        return TickResult(t_s, cmds, setpoints, fresh, ages, tgt, target_stale, pos, psi, h)
+        return TickResult(t_s, cmds, setpoints, fresh, ages, tgt, target_stale, pos, psi, h,
+                          fence)
 
 
 def tick_record(result: TickResult, i: int, name: str) -> dict[str, Any]:
@@ -162,7 +195,7 @@ def tick_record(result: TickResult, i: int, name: str) -> dict[str, Any]:
     def f(x: float) -> float | None:
         return round(float(x), r) if math.isfinite(float(x)) else None
 
-    return {
+    out: dict[str, Any] = {
         "state": None if not result.fresh[i] else {
             "x_m": f(result.positions_m[i, 0]), "y_m": f(result.positions_m[i, 1]),
             "h_m": f(result.altitudes_m[i]), "psi_rad": f(result.headings_rad[i])},
@@ -178,3 +211,10 @@ def tick_record(result: TickResult, i: int, name: str) -> dict[str, Any]:
                   "obstacles_active": int(c.obstacles_active[i])},
         "vehicle": name,
     }
+    fence = result.fence
+    if fence is not None:
+        out["fence"] = {"clamped": bool(fence.clamped[i]), "outside": bool(fence.outside[i]),
+                        "alt_clamped": bool(fence.alt_clamped[i]),
+                        "alt_outside": bool(fence.alt_outside[i]),
+                        "distance_m": f(fence.distance_m[i])}
+    return out

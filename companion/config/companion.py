@@ -31,6 +31,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from companion.clock import parse_epoch
 from companion.config.geo import GeoOrigin
+from companion.config.geofence import GeofenceConfig
 from companion.config.guidance import GuidanceConfig
 from companion.config.obstacles import ObstacleConfig
 from companion.config.signing import SigningConfig
@@ -244,6 +245,9 @@ class CompanionConfig(BaseModel):
     bus: BusConfig | None = Field(None, description="distributed mode (absent: one process "
                                                     "for the whole fleet)")
     obstacles: list[ObstacleConfig] = Field(default_factory=list)
+    geofence: GeofenceConfig | None = Field(
+        None, description="polygon and altitude band the guidance is clamped to "
+                          "(companion.geofence); absent: no fence")
     wind_m_s: tuple[float, float] | None = Field(
         None, description="known wind (ENU m/s); absent: estimated from the fixed-wing "
                           "vehicles' telemetry (0 until the estimate converges)")
