@@ -325,3 +325,17 @@ def test_tick_with_a_fence_does_not_cross_it() -> None:
     rec = tick_record(res, 0, "uav1")
     assert rec["fence"] == {"clamped": True, "outside": False, "alt_clamped": False,
                             "alt_outside": False, "distance_m": 20.0}
+
+
+def test_tick_with_a_fence_and_a_stale_vehicle() -> None:
+    fence = Geofence([(-1000, -1000), (1000, -1000), (1000, 20), (-1000, 20)], 50.0, 150.0)
+    target = TargetEstimate(TargetState(0.0, 0.0, 0.0, 0.0), 10.0)
+    g = FleetGuidance(COMPANION_20HZ, ObstacleSet.empty(), [100.0, 100.0], 0.5, 2.0,
+                      geofence=fence)
+    res = g.tick(10.0, 10.0, 1.0, [_vehicle(300, 0, 10.0), _vehicle(-300, 0, 5.0)], target,
+                 [True, True], wind_m_s=(3.0, -2.0))
+    assert res.setpoints[1] is None
+    sp = res.setpoints[0]
+    assert sp is not None and sp.north_m_s <= 1e-9
+    # With wind the heading is that of the air velocity: ground velocity less the wind.
+    assert sp.heading_rad == pytest.approx(math.atan2(sp.north_m_s + 2.0, sp.east_m_s - 3.0))
