@@ -83,7 +83,9 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
         fleet_params(params0, adapters)[0],
         ObstacleSet.compile([o.to_obstacle(config.origin) for o in config.obstacles]),
         [v.altitude_m for v in config.vehicles], config.watchdogs.telemetry_timeout_s,
-        config.watchdogs.target_timeout_s)
+        config.watchdogs.target_timeout_s,
+        geofence=None if config.geofence is None else config.geofence.to_geofence(
+            config.origin))
     wind = WindSource(config.wind_m_s)
     if config.target is None:
         raise ValueError("the recording tracked its target from the bus; replay needs a "

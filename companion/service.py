@@ -107,7 +107,10 @@ class FleetService:
             if config.bus.target_from_bus:  # the track is predicted through gaps
                 target_timeout_s = max(target_timeout_s, config.bus.target_max_age_s)
         self.guidance = FleetGuidance(self.params, self.obstacles, altitudes,
-                                      config.watchdogs.telemetry_timeout_s, target_timeout_s)
+                                      config.watchdogs.telemetry_timeout_s, target_timeout_s,
+                                      geofence=None if config.geofence is None
+                                      else config.geofence.to_geofence(config.origin))
+        self._fence_state: list[str] = ["inside"] * len(self.sessions)
         self.wind = WindSource(config.wind_m_s)
 
     # -- logging -----------------------------------------------------------------------------
@@ -194,6 +197,23 @@ class FleetService:
             "ticks": self.stats.ticks, "overruns": self.stats.overruns,
             "skipped_ticks": self.stats.skipped_ticks}})
         return EXIT_OK
+
+    def _log_fence(self, result: TickResult) -> None:
+        """A geofence event per vehicle when its state changes (not every tick)."""
+        fence = result.fence
+        assert fence is not None
+        for i, s in enumerate(self.sessions):
+            if not result.fresh[i]:
+                continue
+            state = next((name for name, flags in (
+                ("outside", fence.outside), ("alt_outside", fence.alt_outside),
+                ("clamped", fence.clamped), ("alt_clamped", fence.alt_clamped))
+                if bool(flags[i])), "inside")
+            if state != self._fence_state[i]:
+                self._fence_state[i] = state
+                self._on_event(s, "geofence", {
+                    "state": state, "distance_m": round(float(fence.distance_m[i]), 1),
+                    "alt_m": round(float(result.altitudes_m[i]), 1)})
 
     def _target_estimate(self, t_s: float) -> TargetEstimate:
         """The scripted target, or the bus's track (a never-seen track counts as stale from
@@ -340,6 +360,8 @@ class FleetService:
         if bus is not None:
             bus.publish_states(t_s, [self._bus_state(bus, result, i, s, t_s)
                                      for i, s in enumerate(self.sessions)])
+        if result.fence is not None:
+            self._log_fence(result)
         for i, s in enumerate(self.sessions):
             setpoint = result.setpoints[i]
             decision = s.lifecycle.decide(t_s, setpoint is not None)

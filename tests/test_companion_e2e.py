@@ -12,6 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from companion.mavlink.enums import MavCmd, MavResult
@@ -226,3 +227,26 @@ def test_wind_unknown_to_the_companion_is_estimated_from_telemetry(tmp_path: Pat
     metrics, _ = ground_truth_metrics(run, 150.0)
     for name, m in metrics["vehicles"].items():
         assert m["settle_time_s"] is not None and m["settle_time_s"] < 120, name
+
+
+def test_geofence_brings_an_outside_vehicle_in_and_logs_it(tmp_path: Path) -> None:
+    """A fleet geofence whose east edge (x = 1000 m) leaves uav1's start (x = 1400 m) outside:
+    the companion commands uav1 back in (logged "outside", then "clamped" or "inside" once
+    back), and no vehicle that was inside ever leaves it."""
+    fence = [[-1500.0, -1500.0], [1000.0, -1500.0], [1000.0, 3000.0], [-1500.0, 3000.0]]
+
+    def edit(cfg: dict[str, Any]) -> None:
+        cfg["geofence"] = {"polygon_m": fence, "alt_min_m": 50.0, "alt_max_m": 200.0}
+
+    run = asyncio.run(fleet_with_companion(paper_mapping(), tmp_path, time_scale=10.0,
+                                           duration_s=60.0, edit_companion=edit))
+    states = [e["state"] for e in _events(run) if e["event"] == "geofence"
+              and e["vehicle"] == "uav1"]
+    assert states and states[0] == "outside" and states[-1] in ("inside", "clamped"), states
+    traj = run.merged_trajectory(60.0)
+    for name in ("uav2", "uav3"):
+        v = traj.for_vehicle(name)
+        assert float(v.x_m.max()) < 1000.0 and float(v.y_m.max()) < 3000.0, name
+    uav1 = traj.for_vehicle("uav1")
+    inside_from = np.flatnonzero(uav1.x_m < 1000.0)
+    assert inside_from.size and float(uav1.x_m[inside_from[0]:].max()) < 1000.0
