@@ -24,7 +24,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -206,6 +205,3 @@ class FleetBus:
         seq = self._seq.get(sysid, -1) + 1
         self._seq[sysid] = seq
         return seq
-
-    def arrival_now(self) -> float:
-        return time.monotonic()
