@@ -12,14 +12,17 @@ Examples (YAML)::
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from companion.config.geo import GeoOrigin
-from companion.guidance.obstacles import Obstacle
+from companion.guidance.obstacles import Obstacle, ObstacleSet
 
 Point = tuple[float, float]
+MAX_COORDINATE_M = 1.0e7
+"""Fleet-frame coordinates (and radii, speeds) beyond 10 000 km are garbage, not obstacles."""
 
 
 class ObstacleConfig(BaseModel):
@@ -52,7 +55,31 @@ class ObstacleConfig(BaseModel):
             pts = self.points_m if self.points_m is not None else self.points_deg
             if pts is not None and len(pts) < need:
                 raise ValueError(f"a {self.kind} needs at least {need} points")
+        self._check_geometry()
         return self
+
+    def _check_geometry(self) -> None:
+        """Refuse what the guidance would refuse later (a polygon without area, a repeated
+        point, a non-finite or huge coordinate, a lat/lon out of range), so that a bad
+        obstacle is a config or bus error naming it, not a failure when the set is compiled.
+        Lat/lon geometry is checked about its own first point (the fleet origin is not known
+        here; shape and area do not depend on it for obstacles of a few km)."""
+        degs = list(self.points_deg or ())
+        if self.center_deg is not None:
+            degs.append(self.center_deg)
+        for lat, lon in degs:
+            if not (-90 <= lat <= 90 and -180 <= lon <= 180):
+                raise ValueError(f"[{lat}, {lon}] is not a [lat, lon] pair")
+        metres = [c for p in (self.points_m or ()) for c in p] + list(self.center_m or ())
+        numbers = [*metres, *self.velocity_m_s, self.radius_m or 0.0]
+        if not all(math.isfinite(v) and abs(v) <= MAX_COORDINATE_M for v in numbers):
+            raise ValueError(f"coordinates, radius and velocity must be finite and within "
+                             f"{MAX_COORDINATE_M:g} (m, m/s)")
+        origin = GeoOrigin() if not degs else GeoOrigin(lat_deg=degs[0][0], lon_deg=degs[0][1])
+        try:
+            ObstacleSet.compile([self.to_obstacle(origin)])
+        except ValueError as exc:
+            raise ValueError(str(exc).removeprefix(f"obstacle {self.id!r}: ")) from None
 
     def to_obstacle(self, origin: GeoOrigin) -> Obstacle:
         def metres(p: Point | None, p_deg: Point | None) -> Point:
