@@ -11,6 +11,8 @@ import logging
 import math
 import sys
 import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -26,26 +28,150 @@ def _clean(value: Any) -> Any:
     return value
 
 
-class JsonlLog:
-    """Append-only JSONL file, flushed at least once a second (wall) and on close."""
+DEFAULT_MAX_FILE_BYTES = 100 * 1000 * 1000
+"""100 MB: a 3-vehicle mission at 20 Hz logs ~50 kB of ticks a mission second, so one file
+holds about half an hour and the default set of 5 a couple of hours (today's missions whole)."""
+DEFAULT_FILES_KEPT = 5
 
-    def __init__(self, path: Path, flush_every_s: float = 1.0) -> None:
+
+@dataclass(frozen=True)
+class Rotation:
+    """Size-based rotation: ``ticks.jsonl`` fills up to ``max_bytes``, then becomes
+    ``ticks.1.jsonl`` (the older ones shift to ``.2``, ``.3``, ...) and a fresh ``ticks.jsonl``
+    starts; ``files`` files in all are kept (the active one included), the oldest deleted.
+
+    A record is never split: rotation happens between records, before the one that would
+    overflow (a single record larger than ``max_bytes`` gets a file of its own).
+    """
+
+    max_bytes: int = DEFAULT_MAX_FILE_BYTES
+    files: int = DEFAULT_FILES_KEPT
+
+    def __post_init__(self) -> None:
+        if self.max_bytes < 1 or self.files < 1:
+            raise ValueError(f"rotation needs max_bytes >= 1 and files >= 1, got "
+                             f"{self.max_bytes} and {self.files}")
+
+
+def rotated_path(path: Path, index: int) -> Path:
+    """The ``index``-th older file of ``path``'s set: ``ticks.jsonl`` -> ``ticks.2.jsonl``
+    (index 0 is ``path`` itself)."""
+    if index == 0:
+        return path
+    return path.with_name(f"{path.stem}.{index}{path.suffix}")
+
+
+def rotated_set(path: Path) -> list[Path]:
+    """The existing files of ``path``'s rotation set, oldest first (``path`` itself last).
+
+    Numbers are followed from 1 up while the files exist, so a set is read whole and in the
+    order it was written."""
+    older: list[Path] = []
+    index = 1
+    while rotated_path(path, index).exists():
+        older.append(rotated_path(path, index))
+        index += 1
+    return [*reversed(older), *([path] if path.exists() else [])]
+
+
+def remove_rotated(path: Path) -> None:
+    """Delete the older files of ``path``'s set (a writer that truncates its file starts a
+    new set, and stale older files would read as its past)."""
+    for old in rotated_set(path):
+        if old != path:
+            old.unlink()
+
+
+def shift_set(path: Path, files: int) -> list[Path]:
+    """Rename ``path`` -> ``.1``, ``.1`` -> ``.2`` ... keeping ``files`` files in all; returns
+    the files deleted (the oldest beyond the bound). ``path`` must be closed."""
+    deleted: list[Path] = []
+    index = 1
+    while rotated_path(path, index).exists():
+        index += 1
+    for i in range(index - 1, 0, -1):  # highest first, so nothing is overwritten
+        src = rotated_path(path, i)
+        if i + 1 >= files:
+            src.unlink()
+            deleted.append(src)
+        else:
+            src.rename(rotated_path(path, i + 1))
+    if files == 1:
+        path.unlink()
+        deleted.append(path)
+    else:
+        path.rename(rotated_path(path, 1))
+    return deleted
+
+
+def jsonl_lines(path: Path) -> Iterator[str]:
+    """Every line of ``path``'s rotation set, oldest file first."""
+    for part in rotated_set(path):
+        with part.open(encoding="utf-8") as f:
+            yield from f
+
+
+RotateHook = Callable[[dict[str, Any]], None]
+
+
+class JsonlLog:
+    """Append-only JSONL file, flushed at least once a second (wall) and on close, rotated by
+    size (``rotation``; None: never). ``on_rotate(info)`` is called after each rotation, with
+    the new file open, so it may write (an event into this very log included)."""
+
+    def __init__(self, path: Path, flush_every_s: float = 1.0, *,
+                 rotation: Rotation | None = None, on_rotate: RotateHook | None = None
+                 ) -> None:
         path.parent.mkdir(parents=True, exist_ok=True)
         self.path = path
+        self.rotation = rotation
+        self.on_rotate = on_rotate
         self._file: TextIO | None = path.open("a", encoding="utf-8")
+        self._size = self._file.tell()
         self._flush_every_s = flush_every_s
         self._last_flush = time.monotonic()
         self.records = 0
+        self.bytes_written = 0
+        self.rotations = 0
+        self.files_deleted = 0
 
     def write(self, record: dict[str, Any]) -> None:
         if self._file is None:
             return
-        self._file.write(json.dumps(_clean(record), separators=(",", ":")) + "\n")
+        line = json.dumps(_clean(record), separators=(",", ":")) + "\n"
+        size = len(line.encode("utf-8"))
+        rot = self.rotation
+        if rot is not None and self._size > 0 and self._size + size > rot.max_bytes:
+            self._rotate(rot)
+            if self._file is None:
+                return
+        self._file.write(line)
+        self._size += size
+        self.bytes_written += size
         self.records += 1
         now = time.monotonic()
         if now - self._last_flush >= self._flush_every_s:
             self._file.flush()
             self._last_flush = now
+
+    def _rotate(self, rot: Rotation) -> None:
+        assert self._file is not None
+        closed_bytes = self._size
+        self._file.close()
+        deleted = shift_set(self.path, rot.files)
+        self._file = self.path.open("a", encoding="utf-8")
+        self._size = 0
+        self._last_flush = time.monotonic()
+        self.rotations += 1
+        self.files_deleted += len(deleted)
+        if self.on_rotate is not None:
+            self.on_rotate({"log": self.path.name, "bytes": closed_bytes,
+                            "rotations": self.rotations,
+                            "deleted": [p.name for p in deleted]})
+
+    def stats(self) -> dict[str, Any]:
+        return {"records": self.records, "bytes": self.bytes_written,
+                "rotations": self.rotations, "files_deleted": self.files_deleted}
 
     def close(self) -> None:
         if self._file is not None:

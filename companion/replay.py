@@ -22,10 +22,10 @@ from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
 from companion.fleet_guidance import FleetGuidance, TargetEstimate, tick_record
 from companion.guidance import ObstacleSet
-from companion.logs import JsonlLog
+from companion.logs import JsonlLog, jsonl_lines
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
-from companion.mavlink.tlog import read_tlog
+from companion.mavlink.tlog import read_tlog_set
 from companion.vehicle.lifecycle import NOT_COMMANDABLE
 from companion.vehicle.telemetry import TelemetryState
 from companion.wind import WindSource
@@ -53,16 +53,17 @@ def _ticks(path: Path) -> tuple[list[tuple[float, float]], set[tuple[float, str]
     seen: dict[float, float] = {}
     sent: set[tuple[float, str]] = set()
     idle: set[tuple[float, str]] = set()
-    with path.open(encoding="utf-8") as f:
-        for line in f:
-            rec = json.loads(line)
-            if "wall_s" in rec:
-                seen.setdefault(rec["t_s"], rec["wall_s"])
-                sp = rec.get("setpoint")
-                if sp and not sp.get("dry_run"):
-                    sent.add((rec["t_s"], rec["vehicle"]))
-                if rec.get("lifecycle") in NOT_COMMANDABLE:
-                    idle.add((rec["t_s"], rec["vehicle"]))
+    if not path.exists():
+        raise FileNotFoundError(path)
+    for line in jsonl_lines(path):  # a rotated set in order
+        rec = json.loads(line)
+        if "wall_s" in rec:
+            seen.setdefault(rec["t_s"], rec["wall_s"])
+            sp = rec.get("setpoint")
+            if sp and not sp.get("dry_run"):
+                sent.add((rec["t_s"], rec["vehicle"]))
+            if rec.get("lifecycle") in NOT_COMMANDABLE:
+                idle.add((rec["t_s"], rec["vehicle"]))
     return sorted(seen.items()), sent, idle
 
 
@@ -74,7 +75,7 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
     streams: list[list[tuple[float, MAVLinkMessage]]] = []
     for entry in sidecar["vehicles"]:
         tlog = entry.get("tlog")
-        streams.append(list(read_tlog(log_dir / tlog)) if tlog else [])
+        streams.append(list(read_tlog_set(log_dir / tlog)) if tlog else [])
     telemetry = [TelemetryState(v.sysid, config.origin) for v in config.vehicles]
     params0 = config.guidance.to_params()
     adapters = [make_adapter(v.adapter, params0.turn_rate_max_rad_s) for v in config.vehicles]
@@ -160,7 +161,7 @@ def replay_logs(config: CompanionConfig, log_dir: Path, *, log_dir_out: Path | N
     if [v.name for v in config.vehicles] != [v.name for v in recorded.vehicles]:
         log.warning("the config's vehicles differ from the recording's; replaying the "
                     "recording's", extra={"fields": {"recording": str(log_dir)}})
-    out = JsonlLog((log_dir_out or log_dir) / "replay.jsonl")
+    out = JsonlLog((log_dir_out or log_dir) / "replay.jsonl", rotation=config.logging.rotation())
     try:
         report = replay(recorded, log_dir, out)
     except ValueError as exc:

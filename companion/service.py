@@ -85,7 +85,9 @@ class FleetService:
             tlog = None
             if log_dir is not None and config.logging.tlog and v.driver == "pymavlink":
                 # (MAVSDK owns its port: the companion never sees its frames)
-                tlog = TlogWriter(log_dir / f"{v.name}.tlog")
+                tlog = TlogWriter(log_dir / f"{v.name}.tlog",
+                                  rotation=config.logging.rotation(),
+                                  on_rotate=self._on_log_rotated)
                 self.tlogs.append(tlog)
             self.sessions.append(make_session(
                 v.driver, config=v, index=i, origin=config.origin, clock=self.clock,
@@ -127,13 +129,23 @@ class FleetService:
         if self.events is not None:
             self.events.write({"t_s": t_s, "vehicle": None, "event": text, **fields})
 
+    def _on_log_rotated(self, info: dict[str, Any]) -> None:
+        """An event per rotation (written to the fresh events file when it rotates itself)."""
+        t_s = round(self.clock.mission_time_s(), 3)
+        log.info("log rotated", extra={"fields": {"t_s": t_s, **info}})
+        if self.events is not None:
+            self.events.write({"t_s": t_s, "vehicle": None, "event": "log rotated", **info})
+
     def _open_logs(self) -> None:
         if self.log_dir is None:
             return
         self.log_dir.mkdir(parents=True, exist_ok=True)
+        rotation = self.config.logging.rotation()
         if self.config.logging.jsonl:
-            self.jsonl = JsonlLog(self.log_dir / "ticks.jsonl")
-        self.events = JsonlLog(self.log_dir / "events.jsonl")
+            self.jsonl = JsonlLog(self.log_dir / "ticks.jsonl", rotation=rotation,
+                                  on_rotate=self._on_log_rotated)
+        self.events = JsonlLog(self.log_dir / "events.jsonl", rotation=rotation,
+                               on_rotate=self._on_log_rotated)
         write_sidecar(self.log_dir / "companion.json", {
             "epoch_utc": self.clock.epoch_utc, "time_scale": self.clock.time_scale,
             "dry_run": self.dry_run, "source": self.source,
@@ -144,6 +156,16 @@ class FleetService:
                          for s in self.sessions]})
 
     def _close_logs(self) -> None:
+        if self.events is not None:  # what the bounded logs and queues did (the soak reads it)
+            self.events.write({"t_s": round(self.clock.mission_time_s(), 3), "vehicle": None,
+                               "event": "resources", "logs": {
+                                   lg.path.name: lg.stats() for lg in (self.jsonl, self.events)
+                                   if lg is not None} | {
+                                   t.path.name: {"frames": t.frames_written,
+                                                 "bytes": t.bytes_written,
+                                                 "rotations": t.rotations} for t in self.tlogs},
+                               "commands": {s.name: vars(s.commands.stats)
+                                            for s in self.sessions}})
         for lg in (self.jsonl, self.events):
             if lg is not None:
                 lg.close()

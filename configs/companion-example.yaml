@@ -46,7 +46,8 @@ offboard:
 preflight:
   on_mismatch: warn          # warn / refuse (COM_OF_LOSS_T, COM_OBL_RC_ACT, speed limits)
 end_of_mission: hold         # hold / return / none
-logging: {jsonl: true, tlog: true, level: info}
+# Logs rotate by size: ticks.jsonl -> ticks.1.jsonl ... (tlogs alike), files_kept per log.
+logging: {jsonl: true, tlog: true, level: info, max_file_mb: 100, files_kept: 5}
 # Distributed mode (one companion per aircraft; README: Distributed mode): list only this
 # companion's own vehicle above and share the fleet over an MQTT broker.
 # bus: {url: "mqtt://10.0.0.1:1883", fleet: alpha, username: uav1,

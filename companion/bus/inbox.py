@@ -46,6 +46,8 @@ from companion.bus.topics import Kind, Topics
 
 DEFAULT_MAX_AGE_S: dict[Kind, float] = {"state": 2.0, "target": 5.0, "cmd": 10.0}
 DEFAULT_DRIFT_WARN_S = 0.5
+MAX_SOURCES = 254 + 2
+"""Sequence sources: a state per sysid, the target track, the operator."""
 
 DROP_CATEGORIES = ("unknown topic", "bad json", "schema", "non-finite", "oversize", "version",
                    "sysid mismatch", "duplicate", "out-of-order", "stale", "future")
@@ -97,6 +99,9 @@ class Inbox:
         self.drift_warn_s = float(drift_warn_s)
         self.on_drop = on_drop
         self.on_drift = on_drift
+        # Bounded by construction, whatever arrives: the counters are keyed by kind and drop
+        # category (fixed sets), the per-source maps by 'target', 'cmd' and 'state/<sysid>'
+        # with the sysid of a topic Topics.parse accepted (1..254): at most MAX_SOURCES keys.
         self.accepted: Counter[str] = Counter()
         self.drops: Counter[tuple[str, str]] = Counter()
         self.last_drop: Drop | None = None

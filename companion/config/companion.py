@@ -36,6 +36,7 @@ from companion.config.guidance import GuidanceConfig
 from companion.config.obstacles import ObstacleConfig
 from companion.config.signing import SigningConfig
 from companion.config.target import TargetConfig
+from companion.logs import Rotation
 
 LinkScheme = Literal["udpin", "udpout", "tcp", "serial"]
 AdapterName = Literal["px4-multicopter", "px4-fw-course", "px4-fw-offboard",
@@ -195,6 +196,15 @@ class LoggingConfig(BaseModel):
     jsonl: bool = True
     tlog: bool = True
     level: Literal["debug", "info", "warning", "error"] = "info"
+    # Size-based rotation of the JSONL logs and tlogs (companion.logs.Rotation): the defaults
+    # (100 MB x 5 files per log) hold a couple of hours of a 3-vehicle mission at 20 Hz.
+    max_file_mb: float = Field(100.0, gt=0, description="rotate a log file beyond this size "
+                                                          "(MB, 10^6 bytes)")
+    files_kept: int = Field(5, ge=1, le=1000, description="files kept per log, the active "
+                                                          "one included; the oldest deleted")
+
+    def rotation(self) -> Rotation:
+        return Rotation(max_bytes=max(1, round(self.max_file_mb * 1e6)), files=self.files_kept)
 
 
 class BusConfig(BaseModel):

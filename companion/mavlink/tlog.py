@@ -9,6 +9,9 @@ are never written and signatures are stripped from signed frames.
 
 :func:`read_tlog` reads a tlog back with the project's dialect (pymavlink's parser, the same
 record walk as ``mavutil.mavlogfile``); the files are also read by ``mavlogdump.py``.
+With a :class:`~companion.logs.Rotation` the writer rotates by size like the JSONL logs
+(``uav1.tlog`` -> ``uav1.1.tlog`` ..., between records, so every file is a valid tlog on its
+own); :func:`read_tlog_set` reads a rotated set back in order.
 The sidecar (``<name>.tlog.json``) holds what the frames cannot: the mission epoch, the time
 scale and the resolved configuration, as the caller provides them.
 """
@@ -24,6 +27,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from companion.logs import RotateHook, Rotation, remove_rotated, rotated_set, shift_set
 from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
 
 FLUSH_PERIOD_WALL_S = 1.0
@@ -77,15 +81,26 @@ class TlogWriter:
 
     Writes are buffered and flushed at least once a second (on the next write, and by a timer
     when an event loop is running) and on :meth:`close`; the page-cache writes of a buffered
-    file are short enough for the event loop.
+    file are short enough for the event loop. The file is truncated at open (and the older
+    files of an earlier rotated set removed); ``rotation`` rotates it by size, calling
+    ``on_rotate(info)`` after each rotation.
     """
 
     def __init__(self, path: str | os.PathLike[str], *,
                  wall_clock_s: Callable[[], float] = time.time,
-                 monotonic_s: Callable[[], float] = time.monotonic) -> None:
+                 monotonic_s: Callable[[], float] = time.monotonic,
+                 rotation: Rotation | None = None, on_rotate: RotateHook | None = None
+                 ) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        remove_rotated(self.path)
         self._file: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        self.rotation = rotation
+        self.on_rotate = on_rotate
+        self._size = 0
+        self.bytes_written = 0
+        self.rotations = 0
+        self.files_deleted = 0
         self._wall_clock_s = wall_clock_s
         self._monotonic_s = monotonic_s
         self._last_flush_s = monotonic_s()
@@ -115,7 +130,13 @@ class TlogWriter:
             self.frames_skipped += 1  # the signing key must never reach a log
             return False
         stamp = tlog_timestamp_us(self._wall_clock_s() if unix_s is None else unix_s)
-        f.write(_STAMP.pack(stamp) + strip_signature(bytes(frame)))
+        record = _STAMP.pack(stamp) + strip_signature(bytes(frame))
+        rot = self.rotation
+        if rot is not None and self._size > 0 and self._size + len(record) > rot.max_bytes:
+            f = self._rotate(rot)
+        f.write(record)
+        self._size += len(record)
+        self.bytes_written += len(record)
         self.frames_written += 1
         if outgoing:
             self.frames_out += 1
@@ -126,6 +147,22 @@ class TlogWriter:
         elif self._flush_timer is None:
             self._arm_timer()
         return True
+
+    def _rotate(self, rot: Rotation) -> IO[bytes]:
+        assert self._file is not None
+        closed_bytes = self._size
+        self._file.close()
+        deleted = shift_set(self.path, rot.files)
+        f: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        self._file = f
+        self._size = 0
+        self.rotations += 1
+        self.files_deleted += len(deleted)
+        if self.on_rotate is not None:
+            self.on_rotate({"log": self.path.name, "bytes": closed_bytes,
+                            "rotations": self.rotations,
+                            "deleted": [p.name for p in deleted]})
+        return f
 
     def _arm_timer(self) -> None:
         try:
@@ -202,6 +239,12 @@ def read_tlog(path: str | os.PathLike[str]) -> Iterator[tuple[float, MAVLinkMess
             if isinstance(msg, MAVLinkBadData | mavlink2.MAVLink_unknown):
                 continue
             yield t_s, msg
+
+
+def read_tlog_set(path: str | os.PathLike[str]) -> Iterator[tuple[float, MAVLinkMessage]]:
+    """:func:`read_tlog` over ``path``'s rotation set, oldest file first."""
+    for part in rotated_set(Path(path)) or [Path(path)]:  # none: fails as read_tlog
+        yield from read_tlog(part)
 
 
 def _read_one(parser: Any, f: IO[bytes]) -> MAVLinkMessage | None:

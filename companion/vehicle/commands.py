@@ -93,6 +93,9 @@ class CommandStats:
     """ACKs for a command not pending (late duplicates, someone else's commands)."""
     acks_foreign: int = 0
     """ACKs from another system/component, or addressed to another requester."""
+    acks_dropped: int = 0
+    """Matched ACKs dropped because a pending command's queue was full (an ACK flood): the
+    oldest go, so the newest answer (the final one after IN_PROGRESS) is always kept."""
 
 
 def _result_of(code: int) -> MavResult | int:
@@ -102,11 +105,25 @@ def _result_of(code: int) -> MavResult | int:
         return code
 
 
+MAX_QUEUED_ACKS = 16
+"""ACKs queued for one pending command. An honest autopilot sends one per send (4 with the
+retries) plus a few IN_PROGRESS; beyond that it is a flood, and only the newest matter."""
+
+
 class _Pending:
     """One command waiting for its ACKs (several: IN_PROGRESS, then the final one)."""
 
     def __init__(self) -> None:
-        self.acks: asyncio.Queue[MAVLinkMessage] = asyncio.Queue()
+        self.acks: asyncio.Queue[MAVLinkMessage] = asyncio.Queue(maxsize=MAX_QUEUED_ACKS)
+
+    def put(self, msg: MAVLinkMessage) -> bool:
+        """Queue ``msg``; when full drop the oldest first. False if one was dropped."""
+        dropped = False
+        if self.acks.full():
+            self.acks.get_nowait()
+            dropped = True
+        self.acks.put_nowait(msg)
+        return not dropped
 
 
 class CommandClient:
@@ -136,6 +153,8 @@ class CommandClient:
         self.in_progress_timeout_s = float(in_progress_timeout_s)
         self.min_wall_timeout_s = float(min_wall_timeout_s)
         self.stats = CommandStats()
+        # Keyed by the command ids this client sends (a handful, chosen by the code, never by
+        # what arrives), so these stay small; an ACK for any other id is only counted.
         self._pending: dict[int, _Pending] = {}
         self._locks: dict[int, asyncio.Lock] = {}
         self._fired: dict[int, asyncio.Future[int]] = {}
@@ -180,7 +199,8 @@ class CommandClient:
             return
         self.stats.acks_matched += 1
         if pending is not None:
-            pending.acks.put_nowait(msg)
+            if not pending.put(msg):
+                self.stats.acks_dropped += 1
         elif fired is not None and int(msg.result) != MavResult.IN_PROGRESS:
             del self._fired[int(msg.command)]
             if not fired.done():
