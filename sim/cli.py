@@ -16,6 +16,7 @@ SUBCOMMAND_MODULES = (
     "sim.launch_cli",
     "sim.target_cli",
     "sim.impair_cli",
+    "sim.faults_cli",
 )
 
 

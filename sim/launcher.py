@@ -336,8 +336,14 @@ class FleetRun:
     stub_extra: Sequence[str] = ()
     stub_extra_by_vehicle: dict[str, list[str]] = field(default_factory=dict)
     """Extra stub arguments for single vehicles (faults for tests: outages, refusals)."""
+    impair: dict[str, list[str]] = field(default_factory=dict)
+    """Per vehicle name: ``sim impair`` options. That vehicle's stub sends to an impairment
+    proxy (DIR/impair-<sysid>/, counters in stats.json) that forwards to the companion."""
     processes: list[ManagedProcess] = field(default_factory=list)
     ended_on_purpose: set[str] = field(default_factory=set)
+    proxy_ports: dict[str, int] = field(default_factory=dict)
+    restarts: list[tuple[str, float, float]] = field(default_factory=list)
+    """(process name, mission time it went down, mission time its successor was up)."""
 
     def mission_time_s(self) -> float:
         return (time.time() - self.epoch_utc) * self.time_scale
@@ -347,24 +353,50 @@ class FleetRun:
         self.processes.append(process)
 
     async def start(self, ready_timeout_s: float = 30.0) -> None:
-        """Check the plan, start every stub and wait until all are up; on failure end what was
-        started and raise."""
+        """Check the plan, start the impairment proxies, then every stub (sending to its proxy
+        where it has one) and the other processes, and wait until all are up; on failure end
+        what was started and raise."""
         check_plans(self.plans)
-        stubs = [ManagedProcess(f"stub-{p.sysid} ({p.vehicle})",
-                                stub_argv(p, self.scenario, epoch_utc=self.epoch_utc,
-                                          time_scale=self.time_scale, frozen=self.frozen,
-                                          extra=[*self.stub_extra,
-                                                 *self.stub_extra_by_vehicle.get(p.vehicle,
-                                                                                 [])]),
-                                p.log_dir, ready_prefix="READY") for p in self.plans]
-        self.processes[:0] = stubs
+        proxies = [self._proxy_process(p) for p in self.plans if p.vehicle in self.impair]
+        self.processes[:0] = proxies
         try:
-            for proc in self.processes:
+            for proc in proxies:
+                await proc.start()
+            for plan, proc in zip([p for p in self.plans if p.vehicle in self.impair], proxies,
+                                  strict=True):
+                self.proxy_ports[plan.vehicle] = _listen_port(
+                    await proc.wait_ready(ready_timeout_s))
+            stubs = [ManagedProcess(f"stub-{p.sysid} ({p.vehicle})", self.stub_argv(p),
+                                    p.log_dir, ready_prefix="READY") for p in self.plans]
+            self.processes[len(proxies):len(proxies)] = stubs
+            for proc in self.processes[len(proxies):]:
                 await proc.start()
             await asyncio.gather(*(p.wait_ready(ready_timeout_s) for p in self.processes))
         except BaseException:
             await self.stop()
             raise
+
+    def stub_argv(self, plan: StubPlan, *, resume_flight: bool = False) -> list[str]:
+        """The stub's command line in this run (to its proxy's port when it has one; with
+        ``resume_flight`` a restart mid-flight: no frozen start, picks up its truth.csv)."""
+        if plan.vehicle in self.proxy_ports:
+            plan = replace(plan, api_remote=self.proxy_ports[plan.vehicle])
+        extra = [*self.stub_extra, *self.stub_extra_by_vehicle.get(plan.vehicle, [])]
+        if resume_flight:
+            extra.append("--resume-flight")
+        return stub_argv(plan, self.scenario, epoch_utc=self.epoch_utc,
+                         time_scale=self.time_scale, frozen=self.frozen and not resume_flight,
+                         extra=extra)
+
+    def _proxy_process(self, plan: StubPlan) -> ManagedProcess:
+        """``sim impair`` between this vehicle's stub and the companion's port (api_remote)."""
+        folder = plan.log_dir.parent / f"impair-{plan.sysid}"
+        argv = [sys.executable, "-m", "sim.cli", "impair", "--listen", f"{LOOPBACK}:0",
+                "--forward", f"{LOOPBACK}:{plan.api_remote}", f"--epoch={self.epoch_utc!r}",
+                f"--time-scale={self.time_scale!r}", f"--seed={plan.sysid}",
+                "--stats", str(folder / "stats.json"), *self.impair[plan.vehicle]]
+        return ManagedProcess(f"impair-{plan.sysid} ({plan.vehicle})", argv, folder,
+                              ready_prefix="READY")
 
     async def stop(self) -> None:
         """End every process this run started, by pid: the later ones (companions) first, then
@@ -384,6 +416,37 @@ class FleetRun:
         proc = self.process(name_prefix)
         self.ended_on_purpose.add(proc.name)
         await proc.stop()
+
+    async def restart_process(self, name_prefix: str, *, crash: bool = False,
+                              down_s: float = 0.0, ready_timeout_s: float = 30.0
+                              ) -> ManagedProcess:
+        """End one process by pid (SIGTERM; SIGKILL with ``crash``), keep it down for
+        ``down_s`` mission seconds, start a new one with the same command line (a stub: the
+        same sysid and ports, resuming its flight where the old one left it) and wait until it
+        is up. The new process logs to <its log folder>-restart-<k>; a stub's summary.json is
+        kept as summary-<k>.json first (its truth.csv goes on)."""
+        index, proc = next((k, p) for k, p in enumerate(self.processes)
+                           if p.name.startswith(name_prefix))
+        self.ended_on_purpose.add(proc.name)
+        down_at = self.mission_time_s()
+        await (proc.kill() if crash else proc.stop())
+        k = 1 + sum(1 for name, _, _ in self.restarts if name == proc.name)
+        plan = next((p for p in self.plans if proc.name.startswith(f"stub-{p.sysid} ")), None)
+        argv = None
+        if plan is not None:
+            summary = plan.log_dir / "summary.json"
+            if summary.exists():
+                summary.rename(plan.log_dir / f"summary-{k}.json")
+            argv = self.stub_argv(plan, resume_flight=True)
+        while self.mission_time_s() < down_at + down_s:
+            await asyncio.sleep(0.01)
+        new = proc.again(proc.log_dir.parent / f"{proc.log_dir.name}-restart-{k}", argv)
+        self.processes[index] = new
+        await new.start()
+        await new.wait_ready(ready_timeout_s)
+        self.ended_on_purpose.discard(proc.name)
+        self.restarts.append((proc.name, down_at, self.mission_time_s()))
+        return new
 
     async def run_until(self, mission_time_s: float) -> None:
         while (left := mission_time_s - self.mission_time_s()) > 0:
@@ -421,6 +484,14 @@ class FleetRun:
                       for p in self.plans]}
         return write_run_outputs(self.out_dir, self.merged_trajectory(until_s), resolved,
                                  figures=figures)
+
+
+def _listen_port(ready_line: str) -> int:
+    """The vehicle-side port from ``READY impair listen=HOST:PORT ...``."""
+    for word in ready_line.split():
+        if word.startswith("listen="):
+            return int(word.rsplit(":", 1)[1])
+    raise ProcessFailedError(f"impairment proxy: no listen= in {ready_line!r}")
 
 
 def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_utc: float,

@@ -1,4 +1,4 @@
-"""Free loopback ports for tests (the OS picks them; runs can overlap)."""
+"""Free loopback ports (the OS picks them), so that runs (tests, the fault matrix) can overlap."""
 
 from __future__ import annotations
 

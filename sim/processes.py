@@ -89,6 +89,20 @@ class ManagedProcess:
         text = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
         return " | ".join(text[-lines:])
 
+    async def kill(self) -> int | None:
+        """A crash: SIGKILL by pid (no clean shutdown), then reap."""
+        if self.proc is None:
+            return None
+        if self.proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(self.proc.pid, signal.SIGKILL)
+        return await self.stop()
+
+    def again(self, log_dir: Path, argv: Sequence[str] | None = None) -> ManagedProcess:
+        """A new, not yet started process like this one (a restart), logging to ``log_dir``."""
+        return ManagedProcess(self.name, list(self.argv if argv is None else argv), log_dir,
+                              ready_prefix=self.ready_prefix, env=self.env)
+
     async def stop(self, grace_s: float = 10.0) -> int | None:
         """End the child by its pid: SIGTERM (clean shutdown), then SIGKILL."""
         if self.proc is None:

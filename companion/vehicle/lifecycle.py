@@ -18,6 +18,12 @@ Phases::
                                          \\-> taken-over (terminal)        \\-> held (no resume)
     any -> ended (end of mission)
     commanded -> operator-hold -> ready ... (an operator's hold / resume over the bus)
+
+A restarted companion (same mission, LOGDIR/state.json: companion/run_state.py) restores each
+vehicle: a takeover, a hold or the end stay as they were; a vehicle it was commanding is
+picked up again from telemetry. Still in OFFBOARD: streamed again with no mode request (no
+duplicate command). Out of OFFBOARD in the loss failsafe's mode: an own loss (the companion
+was down), resumed only under the resume policy. In any other mode: a takeover.
 """
 
 from __future__ import annotations
@@ -85,6 +91,10 @@ class OffboardLifecycle:
     requests: int = 0
     own_gap_end_s: float | None = None
     """When the companion's stream last resumed after a gap >= the loss timeout."""
+    mode: tuple[int, int] | None = None
+    """The autopilot's mode from its latest HEARTBEAT (None before one, or not known)."""
+    restored_commanding: bool = False
+    """Restarted: the previous companion process was commanding this vehicle."""
 
     # -- inputs -------------------------------------------------------------------------------
 
@@ -93,6 +103,7 @@ class OffboardLifecycle:
         """The autopilot's HEARTBEAT: its mode decides offboard, takeover and own loss."""
         was = self.in_offboard
         self.in_offboard = in_offboard
+        self.mode = mode
         if self.phase in (Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD, Phase.OPERATOR_HOLD):
             return None
         if self.phase == Phase.WAITING:
@@ -144,6 +155,32 @@ class OffboardLifecycle:
         self.phase = Phase.READY
         return "operator resume"
 
+    def restore(self, previous: Phase) -> str | None:
+        """A restarted companion's record of this vehicle from its previous process (same
+        mission). Returns an event to log, if any."""
+        if previous in NOT_COMMANDABLE:
+            self.phase = previous
+            return f"restarted: {previous.value} before the restart, stays so"
+        if previous in (Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED):
+            self.restored_commanding = True
+            return f"restarted: was {previous.value}; picking the vehicle up from telemetry"
+        return None
+
+    def _pick_up(self) -> str | None:
+        """The first fresh tick after a restart that found this vehicle commanded: carry on,
+        resume after the own loss, or leave a takeover alone. Returns the event."""
+        self.restored_commanding = False
+        if self.in_offboard:
+            return "restarted: still in OFFBOARD, streaming again (no mode request)"
+        if not (self.loss_modes is None or self.mode is None or self.mode in self.loss_modes):
+            self.phase = Phase.TAKEN_OVER
+            return (f"restarted: mode {list(self.mode)} is not the loss failsafe's: "
+                    "a takeover, no longer commanding")
+        if not self.resume_after_own_loss:
+            self.phase = Phase.HELD
+            return "restarted: offboard lost while the companion was down; not resuming"
+        return "restarted: offboard lost while the companion was down; will resume"
+
     def end(self) -> str | None:
         if self.phase == Phase.ENDED:
             return None
@@ -158,6 +195,10 @@ class OffboardLifecycle:
                           Phase.OPERATOR_HOLD):
             return Decision(False, False)
         event = None
+        if setpoint_fresh and self.restored_commanding and self.phase == Phase.READY:
+            event = self._pick_up()
+            if self.phase in NOT_COMMANDABLE:
+                return Decision(False, False, event)
         if not setpoint_fresh:
             if self.phase in (Phase.STREAMING, Phase.OFFBOARD):
                 self.phase = Phase.PAUSED if self.phase == Phase.OFFBOARD else Phase.READY
@@ -172,7 +213,7 @@ class OffboardLifecycle:
             else:
                 self.phase = Phase.STREAMING
                 self.stream_started_s = now_s
-                event = "streaming setpoints"
+                event = event or "streaming setpoints"
         request = False
         if (self.phase == Phase.STREAMING and self.auto_enter and not self.in_offboard
                 and self.stream_started_s is not None

@@ -94,6 +94,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--signing-key", type=Path, default=None, metavar="FILE",
                    help="MAVLink 2 signing key file (32 raw bytes or 64 hex digits, mode "
                         "0600): sign every frame sent")
+    p.add_argument("--resume-flight", action="store_true",
+                   help="a restart mid-flight: pick the vehicle up where the previous process "
+                        "left it (the last row of --log DIR/truth.csv), armed and airborne in "
+                        "the hold mode, and append to that truth.csv (--start stays home)")
     p.add_argument("--require-signing", action="store_true",
                    help="drop unsigned / badly signed input (RADIO_STATUS excepted), counted "
                         "in summary.json as <link>:unsigned and <link>:bad_signature")
@@ -111,6 +115,9 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
         raise ValueError("--time-scale, --physics-step and --truth-rate must be > 0")
     if args.require_signing and args.signing_key is None:
         raise ValueError("--require-signing needs --signing-key FILE")
+    if args.resume_flight and (args.log is None or args.frozen_until_offboard):
+        raise ValueError("--resume-flight needs --log DIR (its truth.csv) and no "
+                         "--frozen-until-offboard")
     rates = dict(DEFAULT_RATES_HZ)
     rates.update(dict(args.rate))
     no_gcs = bool(args.no_gcs)
@@ -129,10 +136,12 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
         log_dir=args.log, rates_hz=rates, truth_rate_hz=float(args.truth_rate),
         physics_step_s=float(args.physics_step), param_overrides=dict(args.param),
         telemetry_outages=tuple((float(a), float(b)) for a, b in args.telemetry_outage),
-        signing_key=args.signing_key, require_signing=bool(args.require_signing))
+        signing_key=args.signing_key, require_signing=bool(args.require_signing),
+        resume_flight=bool(args.resume_flight))
 
 
 def run(args: argparse.Namespace) -> int:
+    from sim.stub.groundtruth import TRUTH_FILE, last_truth_row  # noqa: PLC0415
     from sim.stub.server import (  # noqa: PLC0415 (lazy: keeps `sim --help` light)
         make_params,
         make_signing,
@@ -143,6 +152,8 @@ def run(args: argparse.Namespace) -> int:
         config = config_from_args(args)
         make_params(config)  # an unknown or out-of-range --param: one line, exit 2
         make_signing(config)  # a bad key file: one line naming it, exit 2
+        if config.resume_flight and config.log_dir is not None:
+            last_truth_row(config.log_dir / TRUTH_FILE)  # nothing to resume from: exit 2
     except ValueError as exc:
         print(f"sim stub: {exc}", file=sys.stderr)
         return 2

@@ -70,6 +70,9 @@ class StubConfig:
     signing_key: Path | None = None
     """MAVLink 2 signing key file (companion.mavlink.signing): every link signs its output."""
     require_signing: bool = False
+    resume_flight: bool = False
+    """Start where the previous process of this vehicle left it (log_dir/truth.csv), armed
+    and airborne in the hold mode: a stub restarted mid-flight."""
     """Drop unsigned and badly signed input (counted as ``<link>:unsigned`` and
     ``<link>:bad_signature`` in summary.json's ``rejected_by_reason``); needs signing_key."""
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter, defaultdict
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
@@ -21,10 +22,17 @@ _FLUSH_EVERY_ROWS = 50
 class TruthWriter:
     """Appends one row per sample period (mission time) as physics steps arrive."""
 
-    def __init__(self, path: Path, vehicle: str, period_s: float) -> None:
+    def __init__(self, path: Path, vehicle: str, period_s: float, *,
+                 append: bool = False) -> None:
+        """``append``: carry on an existing file (a stub restarted mid-flight): a torn last
+        row (the old process killed mid-write) is cut off first, no second header."""
         path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: IO[str] = path.open("w", encoding="ascii", newline="")
-        self._file.write(HEADER + "\n")
+        if append and path.exists():
+            _cut_torn_row(path)
+            self._file: IO[str] = path.open("a", encoding="ascii", newline="")
+        else:
+            self._file = path.open("w", encoding="ascii", newline="")
+            self._file.write(HEADER + "\n")
         self._vehicle = vehicle
         self._period_s = period_s
         self._next_t_s: float | None = None
@@ -49,6 +57,44 @@ class TruthWriter:
     def close(self) -> None:
         if not self._file.closed:
             self._file.close()
+
+
+def _cut_torn_row(path: Path) -> None:
+    data = path.read_bytes()
+    end = data.rfind(b"\n") + 1
+    if end < len(data):
+        with path.open("r+b") as f:
+            f.truncate(end)
+
+
+@dataclass(frozen=True)
+class TruthRow:
+    """The last ground-truth sample of a run: where a restarted stub picks the vehicle up."""
+
+    t_s: float
+    x_m: float
+    y_m: float
+    h_m: float
+    psi_rad: float
+    airspeed_m_s: float
+
+
+def last_truth_row(path: Path) -> TruthRow:
+    """The last complete row of a truth.csv; ValueError naming the file when there is none."""
+    if not path.exists():
+        raise ValueError(f"{path}: no such file (--resume-flight needs the previous run's "
+                         "truth.csv in --log DIR)")
+    lines = path.read_text(encoding="ascii", errors="replace").split("\n")
+    # the last line is "" after a complete row, or a torn row
+    for line in reversed(lines[1:-1]):
+        cells = line.split(",")
+        try:
+            t, x, y, h, psi, v = (float(cells[k]) for k in (0, 2, 3, 4, 5, 6))
+        except (ValueError, IndexError):
+            continue
+        if all(math.isfinite(c) for c in (t, x, y, h, psi, v)):
+            return TruthRow(t, x, y, h, psi, v)
+    raise ValueError(f"{path}: no complete ground-truth row to resume from")
 
 
 class RunSummary:

@@ -15,6 +15,7 @@ import sys
 import time
 import traceback
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 from companion.clock import MissionClock
@@ -33,8 +34,15 @@ from sim.stub.airframes import (
     UnicycleLimits,
 )
 from sim.stub.ardupilot import ArduPilotPersonality
-from sim.stub.config import StubConfig
-from sim.stub.groundtruth import SUMMARY_FILE, TRUTH_FILE, RunSummary, TruthWriter, write_summary
+from sim.stub.config import StartState, StubConfig
+from sim.stub.groundtruth import (
+    SUMMARY_FILE,
+    TRUTH_FILE,
+    RunSummary,
+    TruthWriter,
+    last_truth_row,
+    write_summary,
+)
 from sim.stub.params import ParamReader, ParamStore
 from sim.stub.personality import CommandRequest, NavMode, Personality
 from sim.stub.px4 import Px4Personality
@@ -100,8 +108,12 @@ class StubServer:
         self.params = make_params(config, self.personality)
         start_t = self.clock.mission_time_s()
         core_params = self.personality.vehicle_params(self.params)
+        pose = config
+        if config.resume_flight and config.log_dir is not None:
+            last = last_truth_row(config.log_dir / TRUTH_FILE)
+            pose = replace(config, start=StartState(last.x_m, last.y_m, last.h_m, last.psi_rad))
         self.vehicle = VehicleCore(
-            airframe=make_airframe(config, core_params), params=core_params,
+            airframe=make_airframe(pose, core_params), params=core_params,
             personality=self.personality,
             home_x_m=config.start.x_m, home_y_m=config.start.y_m, wind_m_s=config.wind_m_s,
             step_s=config.physics_step_s, start_t_s=start_t,
@@ -116,9 +128,12 @@ class StubServer:
         self.truth: TruthWriter | None = None
         if config.log_dir is not None:
             self.truth = TruthWriter(config.log_dir / TRUTH_FILE, config.name,
-                                     1.0 / config.truth_rate_hz)
+                                     1.0 / config.truth_rate_hz,
+                                     append=config.resume_flight)
             self.vehicle.on_step = self.truth.on_step
         self.vehicle.on_mode_change = self._on_mode_change
+        if config.resume_flight:
+            self.vehicle.resume_in_flight()
         self.vehicle.on_statustext = self._on_statustext
         self._last_text_t: dict[str, float] = {}
         self._wake = asyncio.Event()

@@ -193,6 +193,15 @@ class VehicleCore:
             self._guided_entry_t_s = self.t_s
             self._set_anchor_here()
 
+    def resume_in_flight(self) -> None:
+        """A restarted autopilot process picking up a vehicle that is still flying: armed,
+        unfrozen, in the hold mode around where it is (no takeoff, no arming checks)."""
+        self.frozen = False
+        self._hold_until_epoch = False
+        self._set_armed(True, "restart in flight")
+        self._flew_since_arming = True
+        self._set_anchor_here()
+
     def _set_anchor_here(self) -> None:
         s = self.airframe.state()
         self._anchor = (s.x_m, s.y_m, s.h_m)

@@ -1,0 +1,99 @@
+"""`sim faults`: the fault matrix (sim/faults.py): the paper scenario end to end under each
+fault, one table row per fault with the guidance metrics, the recovery times and PASS/FAIL.
+
+Runs one fault at a time (each starts its own stubs, proxies, companion or broker on free
+loopback ports and ends them by pid), writes every run under --out DIR/<fault>/ and the rows to
+DIR/faults.json. Exit 0 when every row passes, 1 when one fails, 2 for bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from companion.config import ConfigError
+from sim.faults import FAULT_NAMES, FAULTS, TABLE_HEADER, fault_by_name, run_fault, table_row
+from sim.faults import write_results as write_fault_results
+from sim.processes import ProcessFailedError
+from sim.scenario import load_scenario_mapping
+
+DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("faults", nargs="*", metavar="FAULT",
+                   help=f"faults to run (default all): {', '.join(FAULT_NAMES)}")
+    p.add_argument("--out", type=Path, required=True, help="folder for the runs and faults.json")
+    p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
+                   help="scenario YAML (default configs/paper.yaml)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="mission seconds per run (default: the fault's own, 600 or 900)")
+    p.add_argument("--time-scale", type=float, default=None,
+                   help="override every fault's time scale (default: its own, 10 or 5)")
+    p.add_argument("--list", action="store_true", help="list the faults and exit")
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``faults`` subcommand to ``sim``'s subparsers."""
+    p = subparsers.add_parser("faults", help="the fault matrix (paper scenario under faults)",
+                              description=__doc__,
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(p)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.list:
+        for f in FAULTS:
+            bound = "" if f.recovery_bound_s is None else f", recovery <= {f.recovery_bound_s:g} s"
+            print(f"{f.name}: {f.what} ({f.run_s:g} s at time scale {f.time_scale:g}{bound})")
+        return 0
+    try:
+        faults = [fault_by_name(n) for n in args.faults] or list(FAULTS)
+        mapping = load_scenario_mapping(args.scenario)
+    except KeyError as exc:
+        print(f"sim faults: {exc.args[0]}", file=sys.stderr)
+        return 2
+    except ConfigError as exc:
+        print(f"sim faults: {exc}", file=sys.stderr)
+        return 2
+    if not ((args.duration is None or args.duration > 0)
+            and (args.time_scale is None or args.time_scale > 0)):
+        print("sim faults: --duration and --time-scale must be > 0", file=sys.stderr)
+        return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(TABLE_HEADER)
+    print("|" + "---|" * (TABLE_HEADER.count("|") - 1), flush=True)
+    results = []
+    for fault in faults:
+        try:
+            result = asyncio.run(run_fault(fault, mapping, args.out / fault.name,
+                                           duration_s=args.duration,
+                                           time_scale=args.time_scale))
+        except ProcessFailedError as exc:
+            print(f"| {fault.name} | FAIL | {exc} |", flush=True)
+            continue
+        results.append(result)
+        print(table_row(result), flush=True)
+        write_fault_results(results, args.out / "faults.json")
+    failed = [r for r in results if not r.passed]
+    ran = len(results)
+    for r in failed:
+        print(f"{r.fault}: " + "; ".join(r.failures), file=sys.stderr)
+    print(f"{ran - len(failed)}/{len(faults)} faults passed; rows in {args.out / 'faults.json'}")
+    return 0 if ran == len(faults) and not failed else 1
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="sim faults", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,131 @@
+"""Whole runs in process: a scenario's stubs on free loopback ports, with one companion guiding
+them all or (distributed) a broker, a companion per vehicle and the target publisher, each
+vehicle optionally behind an impairment proxy. Used by the fault matrix (sim/faults.py) and
+the tests; every process is ended by its pid."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.analysis.metrics import compute_metrics, metrics_pass
+from sim.launcher import (
+    FleetRun,
+    PortScheme,
+    companion_config_mapping,
+    companion_process,
+    plan_stubs,
+    widen_for_time_scale,
+)
+from sim.ports import free_port_bases
+from sim.scenario import scenario_from_mapping
+
+
+def read_jsonl(path: Path) -> list[dict[str, Any]]:
+    """Every record of a JSONL file (a torn last line, from a killed writer, is skipped)."""
+    out = []
+    for line in path.read_text(encoding="utf-8").splitlines():
+        if line:
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return out
+
+
+def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s: float,
+                adapter: str | dict[str, str] | None = None, gcs: bool = False,
+                stub_extra_by_vehicle: dict[str, list[str]] | None = None,
+                airframe: str | None = None,
+                impair: dict[str, list[str]] | None = None) -> FleetRun:
+    """The scenario's stubs planned on free ports (not started).
+
+    ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
+    ``plan_stubs`` takes them: a name is the default (a vehicle's own ``adapter`` key in the
+    scenario wins over it), a dict maps vehicle names to adapters (wins over the scenario);
+    None: the scenario's keys, else px4-multicopter. ``impair``: vehicle name -> ``sim impair``
+    options (an impairment proxy between that stub and the companion)."""
+    scn = scenario_from_mapping(mapping, "test")
+    bases = free_port_bases(len(scn.vehicles))
+    default, per_vehicle = (adapter, None) if not isinstance(adapter, dict) else (None, adapter)
+    plans = widen_for_time_scale(
+        plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs),
+                   adapter=default, adapters=per_vehicle, airframe=airframe),
+        time_scale)
+    out.mkdir(parents=True, exist_ok=True)
+    return FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
+                    stub_extra_by_vehicle=stub_extra_by_vehicle or {}, impair=impair or {})
+
+
+async def fly(run: FleetRun, duration_s: float,
+              during: Callable[[FleetRun], Any] | None = None) -> FleetRun:
+    """Start every process of ``run``, run ``duration_s`` mission seconds (with
+    ``during(run)`` awaited concurrently), end everything by pid."""
+    await run.start(ready_timeout_s=60)
+    try:
+        if during is not None:
+            await asyncio.gather(run.run_until(duration_s), during(run))
+        else:
+            await run.run_until(duration_s)
+    finally:
+        await run.stop()
+    return run
+
+
+async def fleet_with_companion(
+        mapping: dict[str, Any], out: Path, *, time_scale: float, duration_s: float,
+        lead_s: float = 2.0, dry_run: bool = False, companion: bool = True,
+        edit_companion: Callable[[dict[str, Any]], None] | None = None,
+        stub_extra_by_vehicle: dict[str, list[str]] | None = None,
+        during: Callable[[FleetRun], Any] | None = None, gcs: bool = False,
+        adapter: str | dict[str, str] | None = None, airframe: str | None = None,
+        impair: dict[str, list[str]] | None = None) -> FleetRun:
+    """The scenario's stubs (+ one companion guiding them all) for ``duration_s`` mission
+    seconds; see ``planned_run`` for ``adapter``, ``airframe`` and ``impair``. Returns the
+    finished run."""
+    run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
+                      gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe,
+                      impair=impair)
+    if companion:
+        cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
+                                       time_scale=time_scale, duration_s=duration_s + 1.0,
+                                       scenario_source=mapping)
+        if edit_companion is not None:
+            edit_companion(cfg)
+        (out / "companion.yaml").write_text(yaml.safe_dump(cfg), encoding="utf-8")
+        run.add_process(companion_process(out / "companion.yaml", out / "companion",
+                                          dry_run=dry_run))
+    return await fly(run, duration_s, during)
+
+
+def ground_truth_metrics(run: FleetRun, until_s: float) -> tuple[dict[str, Any], list[str]]:
+    resolved = run.scenario.resolved([p.start[3] for p in run.plans])
+    metrics = compute_metrics(run.merged_trajectory(until_s), resolved)
+    return metrics, metrics_pass(metrics)
+
+
+async def distributed_fleet(
+        mapping: dict[str, Any], out: Path, *, time_scale: float, duration_s: float,
+        lead_s: float = 3.0, target: Any = "default",
+        edit_companion: Callable[[dict[str, Any]], None] | None = None,
+        during: Callable[[FleetRun], Any] | None = None,
+        adapter: str | dict[str, str] | None = None,
+        impair: dict[str, list[str]] | None = None) -> FleetRun:
+    """The scenario in distributed mode: stubs, a mosquitto broker (``run.broker``), one
+    companion per vehicle and (``target``: a sim.distributed.TargetPublisher, "default", or
+    None for the scripted target) the target publisher."""
+    from sim.distributed import TargetPublisher, add_distributed  # noqa: PLC0415
+
+    run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
+                      impair=impair)
+    publisher = TargetPublisher() if target == "default" else target
+    run.broker = add_distributed(  # type: ignore[attr-defined]
+        run, run.plans, scenario_source=mapping, duration_s=duration_s, target=publisher,
+        edit_companion=edit_companion)
+    return await fly(run, duration_s, during)
