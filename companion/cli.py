@@ -7,7 +7,7 @@
 Exit codes of ``run``: 0 mission ended (also after SIGINT/SIGTERM: the end-of-mission action
 is carried out and the logs flushed), 1 unexpected failure, 2 bad config, 3 a link could not
 be opened (port in use, no such device), 4 a vehicle unreachable or with a wrong sysid,
-5 refused by the pre-flight check.
+5 refused by the pre-flight check, 6 another companion holds the log folder (LOGDIR/companion.lock).
 """
 
 from __future__ import annotations

@@ -30,6 +30,7 @@ from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog
 from companion.mavlink.links import LinkError
 from companion.mavlink.tlog import TlogWriter, write_sidecar
+from companion.run_state import STATE_FILE, AlreadyRunningError, RunLock, RunState
 from companion.targets import TargetState
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import NOT_COMMANDABLE
@@ -44,6 +45,7 @@ EXIT_CONFIG = 2
 EXIT_LINK = 3
 EXIT_UNREACHABLE = 4
 EXIT_PREFLIGHT = 5
+EXIT_RUNNING = 6
 
 class PreflightRefusedError(RuntimeError):
     pass
@@ -114,6 +116,8 @@ class FleetService:
                                       else config.geofence.to_geofence(config.origin))
         self._fence_state: list[str] = ["inside"] * len(self.sessions)
         self.wind = WindSource(config.wind_m_s)
+        self._lock: RunLock | None = None
+        self._state: RunState | None = None
 
     # -- logging -----------------------------------------------------------------------------
 
@@ -144,7 +148,9 @@ class FleetService:
         if self.config.logging.jsonl:
             self.jsonl = JsonlLog(self.log_dir / "ticks.jsonl", rotation=rotation,
                                   on_rotate=self._on_log_rotated)
-        self.events = JsonlLog(self.log_dir / "events.jsonl", rotation=rotation,
+        # events are few and are what a crash must not lose: each is flushed when written
+        self.events = JsonlLog(self.log_dir / "events.jsonl", flush_every_s=0.0,
+                               rotation=rotation,
                                on_rotate=self._on_log_rotated)
         write_sidecar(self.log_dir / "companion.json", {
             "epoch_utc": self.clock.epoch_utc, "time_scale": self.clock.time_scale,
@@ -176,7 +182,13 @@ class FleetService:
 
     async def run(self, stop: asyncio.Event | None = None) -> int:
         stop = stop or asyncio.Event()
+        try:
+            self._claim_log_dir()
+        except AlreadyRunningError as exc:
+            log.error("%s", exc)
+            return EXIT_RUNNING
         self._open_logs()
+        self._restore_state()
         try:
             if self.bus is not None:
                 await self.bus.start()
@@ -187,7 +199,39 @@ class FleetService:
             if self.bus is not None:
                 await self.bus.close()
                 self._on_bus_event("bus summary", self.bus.stats())
+            self._save_state()
             self._close_logs()
+            if self._lock is not None:
+                self._lock.release()
+
+    # -- restarts (companion/run_state.py) ---------------------------------------------------
+
+    def _claim_log_dir(self) -> None:
+        if self.log_dir is None:
+            return
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._lock = RunLock(self.log_dir)
+        self._lock.acquire()
+        if not self.dry_run:  # a dry run's phases are not the vehicles'
+            self._state = RunState(self.log_dir / STATE_FILE, self.clock.epoch_utc)
+
+    def _restore_state(self) -> None:
+        if self._state is None:
+            return
+        phases, note = self._state.load({s.name: s.config.sysid for s in self.sessions})
+        if note is not None:
+            log.info("%s", note)
+        for s in self.sessions:
+            if s.name in phases:
+                event = s.lifecycle.restore(phases[s.name])
+                if event is not None:
+                    self._on_event(s, event, {"previous": phases[s.name].value})
+
+    def _save_state(self) -> None:
+        if self._state is not None:
+            with contextlib.suppress(OSError):  # a full disk must not stop the guidance
+                self._state.save({s.name: (s.config.sysid, s.lifecycle.phase)
+                                  for s in self.sessions}, self.clock.mission_time_s())
 
     async def _run(self, stop: asyncio.Event) -> int:
         try:
@@ -213,6 +257,9 @@ class FleetService:
             "t_s": round(self.clock.mission_time_s(), 3),
             "guidance_hz": self.config.rates.guidance_hz}})
         await self._loop(stop)
+        if stop.is_set():  # stopped, not finished: a successor picks the vehicles up
+            self._save_state()
+            self._state = None
         await asyncio.gather(*(s.end_of_mission(self.config.end_of_mission)
                                for s in self.sessions), return_exceptions=True)
         log.info("mission ended", extra={"fields": {
@@ -409,3 +456,4 @@ class FleetService:
                 if bus is not None and bus.config.target_from_bus:
                     record["track"] = bus.tracker.record(t_s)
                 self.jsonl.write(record)
+        self._save_state()
