@@ -42,6 +42,7 @@ MAX_POSITION_M = 1.0e7   # 10 000 km from the fleet origin: anything beyond is g
 MAX_SPEED_M_S = 1.0e3
 MAX_TIME_S = 1.0e9       # about 30 years of mission time
 MAX_SEQ = 2**63 - 1
+MAX_COMMAND_VALUE = 1.0e9
 STANDOFF_RADIUS_RANGE_M = (50.0, 5000.0)
 
 PARSE_CATEGORIES = ("bad json", "schema", "non-finite", "oversize", "version")
@@ -181,7 +182,8 @@ class OperatorCommand(BusMessage):
     seq: int = Seq
     t_s: float = Time
     cmd: Literal["hold", "resume", "set_standoff_radius", "set_orbit_sense"]
-    value: float | int | None = None
+    value: float | int | None = Field(None, ge=-MAX_COMMAND_VALUE, le=MAX_COMMAND_VALUE)
+    """Bounded on the wire: a 400-digit integer cannot become a float (OverflowError)."""
 
     @model_validator(mode="after")
     def _value(self) -> Self:
@@ -262,5 +264,5 @@ def parse(kind: Kind, payload: bytes | bytearray) -> Message:
         return cast(Message, model.model_validate_json(payload, strict=True, context=_WIRE))
     except ValidationError as exc:
         raise _explain(kind, exc) from None
-    except (ValueError, TypeError, RecursionError) as exc:  # defensive: never anything else
+    except (ValueError, TypeError, ArithmeticError, RecursionError) as exc:  # never else
         raise BadMessageError("schema", _one_line(f"{kind}: {exc}")) from None
