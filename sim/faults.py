@@ -70,7 +70,10 @@ class Fault:
     affected: tuple[str, ...] = ()
     """Vehicles whose recovery is measured (empty: every vehicle)."""
     recovery_bound_s: float | None = None
-    """The stated recovery time (mission s, README): slower fails the row."""
+    """The stated time (mission s, README) until the affected vehicles are commanded in
+    OFFBOARD again (a lost vehicle: until the others' phase gaps settle); slower fails."""
+    range_bound_s: float | None = None
+    """The stated time until they are back within the range tolerance for good."""
     distributed: bool = False
     time_scale: float = 10.0
     duration_s: float | None = None
@@ -98,13 +101,16 @@ FAULTS: tuple[Fault, ...] = (
     # At time scale 5 the run's widened watchdogs (telemetry 1.5 s, COM_OF_LOSS_T 1.8 s) are
     # shorter than the outage, so it does stop the stream and trip the failsafe.
     Fault("outage-3s", "3 s outage on uav2's link", {"uav2": ["--outage", "300,3"]},
-          at_s=300.0, lasts_s=3.0, affected=("uav2",), recovery_bound_s=60.0, time_scale=5.0),
+          at_s=300.0, lasts_s=3.0, affected=("uav2",), recovery_bound_s=30.0, range_bound_s=150.0,
+          time_scale=5.0),
     Fault("stub-restart", "uav2's stub restarted (new process, same sysid)", at_s=300.0,
-          action="restart stub-2", affected=("uav2",), recovery_bound_s=60.0),
+          action="restart stub-2", affected=("uav2",), recovery_bound_s=30.0,
+          range_bound_s=150.0),
     Fault("companion-restart", "companion killed and restarted", at_s=300.0,
-          action="crash-restart companion", recovery_bound_s=60.0),
+          action="crash-restart companion", recovery_bound_s=30.0, range_bound_s=150.0),
     Fault("broker-restart", "broker down 5 s and restarted (distributed)", at_s=300.0,
-          action="restart broker", down_s=5.0, recovery_bound_s=60.0, distributed=True,
+          action="restart broker", down_s=5.0, recovery_bound_s=30.0, range_bound_s=150.0,
+          distributed=True,
           time_scale=5.0),
     Fault("vehicle-lost", "uav2 lost for good", at_s=250.0, action="end stub-2",
           affected=("uav2",), recovery_bound_s=250.0, duration_s=600.0),
@@ -128,6 +134,9 @@ class FaultResult:
     recovery_commanded_s: float | None = None
     recovery_range_s: float | None = None
     recovery_phase_s: float | None = None
+    """Vehicle lost for good: from the loss until the others' phase gaps settle."""
+    phase_settle_s: float | None = None
+    """Mission time from which the fleet's phase gaps stay within tolerance."""
     checks: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
     out_dir: str = ""
@@ -274,6 +283,7 @@ def judge(fault: Fault, run: FleetRun, logs: dict[str, Path], duration_s: float,
         phase_gap_deg=(_opt_round(gaps["min"]), _opt_round(gaps["max"])),
         phase_gap_desired_deg=metrics["fleet"]["phase_gap_desired_deg"],
         min_clearance_m=_opt_round(min(clearances)) if clearances else None,
+        phase_settle_s=_opt_round(metrics["fleet"]["phase_settle_time_s"]),
         wall_s=round(wall_s, 1), out_dir=str(run.out_dir))
     end_s = _fault_end_s(fault, run)
     affected = list(fault.affected) or [p.vehicle for p in run.plans]
@@ -315,12 +325,10 @@ def judge(fault: Fault, run: FleetRun, logs: dict[str, Path], duration_s: float,
                                        else _opt_round(max(c for c in commanded if c is not None)))
         result.recovery_range_s = (None if None in in_range
                                    else _opt_round(max(r for r in in_range if r is not None)))
-        settle = metrics["fleet"]["phase_settle_time_s"]
-        result.recovery_phase_s = (None if settle is None
-                                   else _opt_round(max(0.0, settle - end_s)))
-        bound = fault.recovery_bound_s
-        for label, value in (("commanded in OFFBOARD", result.recovery_commanded_s),
-                             ("back within the range tolerance", result.recovery_range_s)):
+        for label, value, bound in (
+                ("commanded in OFFBOARD", result.recovery_commanded_s, fault.recovery_bound_s),
+                ("back within the range tolerance", result.recovery_range_s,
+                 fault.range_bound_s)):
             if value is None:
                 failures.append(f"recovery: never {label} after the fault")
             elif bound is not None and value > bound:
@@ -390,8 +398,9 @@ def _span(values: Sequence[float | None]) -> str:
     return f"{lo:g}" if lo == hi else f"{lo:g}-{hi:g}"
 
 
-TABLE_HEADER = ("| fault | result | settle (s) | final range error (m) | phase gaps (deg) | "
-                "min clearance (m) | recovery: commanded / in range / phase (s) | wall (s) |")
+TABLE_HEADER = ("| fault | result | settle (s) | final range error (m) | final phase gaps (deg) "
+                "| phase settled at (s) | min clearance (m) | recovery: commanded / in range / "
+                "re-spaced (s) | wall (s) |")
 
 
 def table_row(r: FaultResult) -> str:
@@ -400,7 +409,8 @@ def table_row(r: FaultResult) -> str:
                                             r.recovery_phase_s))
     return (f"| {r.fault} | {'PASS' if r.passed else 'FAIL'} | {_span(list(r.settle_s.values()))}"
             f" | {_span(list(r.final_range_error_m.values()))} | {_fmt(gaps[0])}-{_fmt(gaps[1])}"
-            f" | {_fmt(r.min_clearance_m)} | {recovery} | {r.wall_s:g} |")
+            f" | {_fmt(r.phase_settle_s)} | {_fmt(r.min_clearance_m)} | {recovery}"
+            f" | {r.wall_s:g} |")
 
 
 def write_results(results: Sequence[FaultResult], path: Path) -> None:

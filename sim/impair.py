@@ -155,6 +155,10 @@ class LaneStats:
     rate_dropped: int = 0
     no_peer: int = 0
     send_errors: int = 0
+    delayed: int = 0
+    """Datagrams (with their copies) scheduled with a delay > 0."""
+    delay_ms_total: int = 0
+    """Sum of those delays in mission milliseconds (mean = delay_ms_total / delayed)."""
 
 
 @dataclass
@@ -237,6 +241,8 @@ class _Lane:
         if delay_s <= 0.0:
             self._emit(copies)
             return
+        self.stats.delayed += len(copies)
+        self.stats.delay_ms_total += round(delay_s * 1000.0) * len(copies)
         handle: asyncio.TimerHandle | None = None
 
         def fire() -> None:

@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import shlex
 import sys
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 from companion.config import ConfigError
 from sim.launcher import ADAPTER_STUBS, LaunchError, PortScheme, launch
@@ -52,6 +53,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--distributed", action="store_true",
                    help="instead: a mosquitto broker, one companion per vehicle sharing "
                         "states over it, and `sim target` publishing the target's track")
+    p.add_argument("--impair", action="append", default=[], metavar="[VEHICLE=]OPTIONS",
+                   help="put an impairment proxy (sim impair) between a vehicle's stub and the "
+                        "companion, e.g. --impair 'uav2=--loss 0.3 --outage 300,3' (all "
+                        "vehicles without VEHICLE=; mission-time durations; repeatable)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--quiet", action="store_true")
 
@@ -79,6 +84,46 @@ def parse_adapter_args(values: list[str]) -> tuple[str | None, dict[str, str]]:
     return default, per_vehicle
 
 
+def parse_impair_args(values: list[str], vehicles: list[str]) -> dict[str, list[str]]:
+    """``--impair`` values -> {vehicle: sim impair options}; a vehicle's own entry wins over
+    the one for all. Bad options or unknown vehicles are LaunchErrors naming them."""
+    from sim.impair_cli import add_arguments as impair_arguments  # noqa: PLC0415
+    from sim.impair_cli import impairments  # noqa: PLC0415
+
+    common: list[str] | None = None
+    own: dict[str, list[str]] = {}
+    for text in values:
+        head, sep, rest = text.partition("=")
+        if sep and not head.startswith("-"):
+            vehicle, options = head.strip(), shlex.split(rest)
+            if vehicle not in vehicles:
+                raise LaunchError(f"--impair {text!r}: no vehicle {vehicle!r} in the scenario "
+                                  f"(vehicles: {', '.join(vehicles)})")
+        else:
+            vehicle, options = "", shlex.split(text)
+        checker = _QuietParser(prog="--impair", add_help=False)
+        impair_arguments(checker)
+        try:
+            impairments(checker.parse_args(["--listen", "127.0.0.1:0", "--forward",
+                                            "127.0.0.1:1", *options]))
+        except (_BadOptionsError, ValueError) as exc:
+            raise LaunchError(f"--impair {text!r}: {exc}") from None
+        if vehicle:
+            own[vehicle] = options
+        else:
+            common = options
+    return {v: own.get(v, common or []) for v in vehicles if v in own or common is not None}
+
+
+class _BadOptionsError(Exception):
+    pass
+
+
+class _QuietParser(argparse.ArgumentParser):
+    def error(self, message: str) -> NoReturn:
+        raise _BadOptionsError(message)
+
+
 def run(args: argparse.Namespace) -> int:
     if not args.time_scale > 0:
         print("sim fleet: --time-scale must be > 0", file=sys.stderr)
@@ -93,13 +138,14 @@ def run(args: argparse.Namespace) -> int:
                        args.gcs_remote_port, gcs=not args.no_gcs)
     try:
         adapter, adapters = parse_adapter_args(args.adapter)
+        impair = parse_impair_args(args.impair, [v.name for v in scn.vehicles])
         return asyncio.run(launch(scn, args.out, ports=ports, time_scale=args.time_scale,
                                   duration_s=args.duration, frozen=not args.no_freeze,
                                   airframe=args.airframe, lead_s=args.lead,
                                   figures=not args.no_figures, quiet=args.quiet,
                                   companion=args.companion, scenario_source=source,
                                   distributed=args.distributed,
-                                  adapter=adapter, adapters=adapters))
+                                  adapter=adapter, adapters=adapters, impair=impair))
     except LaunchError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
         return 2

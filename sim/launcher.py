@@ -544,15 +544,17 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                  duration_s: float | None, frozen: bool, airframe: str | None, lead_s: float,
                  figures: bool, quiet: bool = False, companion: bool = False,
                  scenario_source: dict[str, Any] | None = None, adapter: str | None = None,
-                 adapters: Mapping[str, str] | None = None, distributed: bool = False) -> int:
+                 adapters: Mapping[str, str] | None = None, distributed: bool = False,
+                 impair: Mapping[str, Sequence[str]] | None = None) -> int:
     """Start the fleet (and with ``companion`` one companion guiding it; with
     ``distributed`` a broker, one companion per vehicle and the target publisher instead),
     run until ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs.
-    Adapters and ``airframe`` as ``plan_stubs``."""
+    Adapters and ``airframe`` as ``plan_stubs``; ``impair``: vehicle -> ``sim impair``
+    options of a proxy between its stub and the companion."""
     plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
                                             adapters=adapters, airframe=airframe), time_scale)
     run = FleetRun(scn, out_dir, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
-                   frozen=frozen)
+                   frozen=frozen, impair={v: list(o) for v, o in (impair or {}).items()})
     if distributed:
         from sim.distributed import add_distributed  # noqa: PLC0415 (imports this module)
 
@@ -577,11 +579,18 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
     try:
         await run.start()
         if not quiet:
-            for p, proc in zip(plans, run.processes, strict=False):
+            stubs = [proc for proc in run.processes if proc.name.startswith("stub-")]
+            for p, proc in zip(plans, stubs, strict=False):
                 gcs = (f", GCS {p.gcs_bind}->{p.gcs_remote}" if p.gcs_bind is not None else "")
                 print(f"{p.vehicle}: sysid {p.sysid}, {p.adapter} ({p.autopilot} {p.airframe}), "
                       f"API {p.api_bind}->{p.api_remote}{gcs}, pid {proc.pid}, logs {p.log_dir}",
                       flush=True)
+            for p in plans:
+                if p.vehicle in run.proxy_ports:
+                    print(f"{p.vehicle}: impairment proxy {LOOPBACK}:{run.proxy_ports[p.vehicle]}"
+                          f" -> {p.api_remote} ({' '.join(run.impair[p.vehicle])}), counters "
+                          f"in {p.log_dir.parent / f'impair-{p.sysid}' / 'stats.json'}",
+                          flush=True)
             print(f"fleet up: {len(plans)} stubs, epoch {run.epoch_utc:.3f} UTC, "
                   f"time scale {time_scale:g}" + ("" if duration_s is None else
                                                   f", {duration_s:g} mission s"), flush=True)

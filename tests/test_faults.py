@@ -1,0 +1,96 @@
+"""The fault matrix (sim/faults.py), row by row: the paper scenario end to end under a fault,
+judged from the stubs' ground truth (issue 7's acceptance).
+
+The default tier runs the rows the acceptance names first (30 % loss, 100 +- 50 ms delay, an
+outage, both restarts); the slow tier the rest (10 % loss, duplication with reordering, the
+broker restart, a vehicle lost for good). `sim faults --out DIR` runs them all and prints the
+table the README quotes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim.faults import FAULT_NAMES, fault_by_name, run_fault
+from sim.launch_cli import parse_impair_args
+from sim.launcher import LaunchError
+from tests.helpers.ports import free_port_bases
+from tests.scenarios import ROOT, paper_mapping
+
+DEFAULT_TIER = ("loss-30", "delay-100ms", "outage-3s", "stub-restart", "companion-restart")
+SLOW_TIER = tuple(n for n in FAULT_NAMES if n not in DEFAULT_TIER)
+
+
+def _row(name: str, out: Path) -> None:
+    result = asyncio.run(run_fault(fault_by_name(name), paper_mapping(), out))
+    (out / "row.json").write_text(json.dumps(result.__dict__, indent=1, default=str))
+    assert result.passed, (result.failures, result.checks)
+    fault = fault_by_name(name)
+    # the proxy did impair: every impaired vehicle's counters show the fault, both ways
+    for vehicle, stats in result.checks["proxy"].items():
+        for direction in ("down", "up"):
+            s = stats[direction]
+            if name.startswith("loss"):
+                want = 0.3 if name == "loss-30" else 0.1
+                assert abs(s["lost"] / s["received"] - want) < 0.05, (vehicle, s)
+            elif name.startswith("delay"):
+                assert s["delayed"] > 0.95 * s["forwarded"], (vehicle, s)
+                assert 95 < s["delay_ms_total"] / s["delayed"] < 105, (vehicle, s)
+            elif name == "dup-reorder":
+                assert s["duplicated"] > 0.15 * s["received"], (vehicle, s)
+                assert s["reordered"] > 0.1 * s["received"], (vehicle, s)
+            elif name.startswith("outage"):
+                assert s["outage_dropped"] > 0, (vehicle, s)
+    if fault.at_s is not None and fault.action != "end stub-2":
+        assert result.recovery_commanded_s is not None
+        assert result.recovery_range_s is not None
+
+
+@pytest.mark.parametrize("name", DEFAULT_TIER)
+def test_fault_matrix_row(name: str, tmp_path: Path) -> None:
+    _row(name, tmp_path)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SLOW_TIER)
+def test_fault_matrix_row_slow(name: str, tmp_path: Path) -> None:
+    _row(name, tmp_path)
+
+
+def test_impair_options_are_checked_before_anything_starts() -> None:
+    vehicles = ["uav1", "uav2", "uav3"]
+    assert parse_impair_args(["--loss 0.1", "uav2=--loss 0.3 --outage 300,3"], vehicles) == {
+        "uav1": ["--loss", "0.1"], "uav2": ["--loss", "0.3", "--outage", "300,3"],
+        "uav3": ["--loss", "0.1"]}
+    assert parse_impair_args(["uav3=--delay 0.1"], vehicles) == {"uav3": ["--delay", "0.1"]}
+    with pytest.raises(LaunchError, match="no vehicle 'uav9'"):
+        parse_impair_args(["uav9=--loss 0.1"], vehicles)
+    with pytest.raises(LaunchError, match="--loss"):
+        parse_impair_args(["--loss 1.5"], vehicles)
+    with pytest.raises(LaunchError, match="unrecognized"):
+        parse_impair_args(["--lose 0.1"], vehicles)
+
+
+def test_sim_fleet_puts_a_proxy_between_stub_and_companion(tmp_path: Path) -> None:
+    """`sim fleet --companion --impair 'uav2=--loss 0.3'`: uav2's datagrams pass its proxy
+    (30 % lost, counted both ways), the others go direct, and the run completes."""
+    bases = free_port_bases(3)
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim.cli", "fleet", str(ROOT / "configs" / "paper.yaml"),
+         "--out", str(tmp_path), "--companion", "--duration", "40", "--time-scale", "10",
+         "--lead", "1", "--no-figures", "--no-gcs", "--api-bind-base", str(bases[0]),
+         "--api-remote-base", str(bases[1]), "--impair", "uav2=--loss 0.3"],
+        cwd=ROOT, capture_output=True, check=False, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    assert "uav2: impairment proxy" in proc.stdout
+    stats = json.loads((tmp_path / "impair-2" / "stats.json").read_text())
+    for direction in ("down", "up"):
+        s = stats[direction]
+        assert s["received"] > 100 and 0.2 < s["lost"] / s["received"] < 0.4, stats
+    assert not (tmp_path / "impair-1").exists()
