@@ -120,7 +120,7 @@ class BusGenerator:
         return seq
 
     def _t(self, rng: random.Random) -> float:
-        return self.now_s() + rng.choice((0.0, -0.1, 0.2, -1.5, 3.0, -30.0, 1e6))
+        return float(self.now_s()) + rng.choice((0.0, -0.1, 0.2, -1.5, 3.0, -30.0, 1e6))
 
     def _point(self, rng: random.Random, scale: float) -> list[float]:
         return [rng.uniform(-scale, scale), rng.uniform(-scale, scale)]
@@ -419,5 +419,5 @@ async def test_bus_corpus(path: Path) -> None:
     topic = f"{harness.bus.topics.root}/{topic_line.decode()}"
     for _ in range(CONSUME_EVERY):
         now = f"{harness.clock.mission_time_s():.3f}".encode()
-        harness.feed(BusCase(kind, topic, payload.replace(b"@NOW@", now)))  # type: ignore[arg-type]
+        harness.feed(BusCase(kind, topic, payload.replace(b"@NOW@", now)))
     await harness.drain()

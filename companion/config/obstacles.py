@@ -12,17 +12,20 @@ Examples (YAML)::
 
 from __future__ import annotations
 
+import itertools
 import math
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic_core import PydanticCustomError
 
 from companion.config.geo import GeoOrigin
-from companion.guidance.obstacles import Obstacle, ObstacleSet
+from companion.guidance.obstacles import Obstacle
 
 Point = tuple[float, float]
 MAX_COORDINATE_M = 1.0e7
 """Fleet-frame coordinates (and radii, speeds) beyond 10 000 km are garbage, not obstacles."""
+MIN_EDGE_M = 1.0e-3
 
 
 class ObstacleConfig(BaseModel):
@@ -72,14 +75,26 @@ class ObstacleConfig(BaseModel):
                 raise ValueError(f"[{lat}, {lon}] is not a [lat, lon] pair")
         metres = [c for p in (self.points_m or ()) for c in p] + list(self.center_m or ())
         numbers = [*metres, *self.velocity_m_s, self.radius_m or 0.0]
-        if not all(math.isfinite(v) and abs(v) <= MAX_COORDINATE_M for v in numbers):
-            raise ValueError(f"coordinates, radius and velocity must be finite and within "
+        if not all(math.isfinite(v) for v in numbers):
+            # the same error type as pydantic's own (the bus counts it as "non-finite")
+            raise PydanticCustomError("finite_number", "input should be a finite number")
+        if not all(abs(v) <= MAX_COORDINATE_M for v in numbers):
+            raise ValueError(f"coordinates, radius and velocity must be within "
                              f"{MAX_COORDINATE_M:g} (m, m/s)")
         origin = GeoOrigin() if not degs else GeoOrigin(lat_deg=degs[0][0], lon_deg=degs[0][1])
         try:
-            ObstacleSet.compile([self.to_obstacle(origin)])
+            ob = self.to_obstacle(origin)  # counts, finiteness, a polygon's area
         except ValueError as exc:
             raise ValueError(str(exc).removeprefix(f"obstacle {self.id!r}: ")) from None
+        # What ObstacleSet.compile refuses, and edges so short that 1 / length^2 overflows.
+        pts = ob.points_m
+        edges = list(itertools.pairwise(pts)) if self.kind != "circle" else []
+        if self.kind == "polygon":
+            edges.append((pts[-1], pts[0]))
+        for k, (a, b) in enumerate(edges):
+            if math.hypot(b[0] - a[0], b[1] - a[1]) < MIN_EDGE_M:
+                raise ValueError(f"edge {k} is shorter than {MIN_EDGE_M * 1000:g} mm "
+                                 f"(a repeated point)")
 
     def to_obstacle(self, origin: GeoOrigin) -> Obstacle:
         def metres(p: Point | None, p_deg: Point | None) -> Point:

@@ -16,7 +16,7 @@ What it provides:
   lines and tokens, plus hostile tokens such as ``.nan``, ``1e999`` or a YAML alias);
 * hostile values by type (:data:`HOSTILE_FLOATS`, :func:`hostile_int`);
 * :func:`run_fuzz`: generate -> check per input, count the outcomes, and on the first
-  exception raise :class:`FuzzFailure` naming surface, seed, input index and the input;
+  exception raise :class:`FuzzFailureError` naming surface, seed, input index and the input;
 * :func:`corpus_files`: the regression corpus of one surface (``tests/fuzz_corpus/<surface>``),
   replayed by the surfaces' own parametrised tests.
 """
@@ -184,7 +184,7 @@ def mutate_text(rng: random.Random, text: str, tokens: Sequence[str],
 
 # -- the loop ----------------------------------------------------------------------------------
 
-class FuzzFailure(AssertionError):
+class FuzzFailureError(AssertionError):
     """An input broke an invariant (or raised): surface, seed, index and the input."""
 
 
@@ -218,7 +218,7 @@ def run_fuzz(surface: str, count: int, seed: int, generate: Callable[[random.Ran
              suffix: str = ".bin") -> FuzzReport[T]:
     """Generate and check ``count`` inputs; ``check`` returns an outcome key for counting
     (``"accepted"``, ``"rejected:schema"``...) and raises on a broken invariant. The first
-    failure stops the run with a :class:`FuzzFailure` that says how to reproduce it."""
+    failure stops the run with a :class:`FuzzFailureError` that says how to reproduce it."""
     rng = random.Random(seed)
     report: FuzzReport[T] = FuzzReport(surface, seed)
     started = time.perf_counter()
@@ -230,7 +230,7 @@ def run_fuzz(surface: str, count: int, seed: int, generate: Callable[[random.Ran
             raw = to_bytes(case)
             path = save_failure(surface, seed, index, raw, suffix)
             shown = raw[:400]
-            raise FuzzFailure(
+            raise FuzzFailureError(
                 f"fuzz {surface}: input {index} (FUZZ_SEED={seed}) failed: "
                 f"{type(exc).__name__}: {exc}\n  input ({len(raw)} bytes): {shown!r}\n"
                 f"  saved: {path}\n{traceback.format_exc()}") from exc
