@@ -31,6 +31,7 @@ from __future__ import annotations
 import asyncio
 import math
 import random
+import socket
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +58,7 @@ from tests.helpers.fuzz import (
     mutate_bytes,
     run_fuzz,
 )
+from tests.helpers.ports import free_udp_port
 
 ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
 ADAPTERS_B = ["px4-multicopter", "px4-fw-offboard", "px4-fw-course", "ardupilot-copter",
@@ -470,3 +472,39 @@ async def test_mavlink_corpus(path: Path) -> None:
                 harness.feed(MavCase(data, v, 0, False))
         harness.build()
     await asyncio.sleep(0)
+
+
+async def test_corpus_over_real_udp() -> None:
+    """The corpus once over a real socket into a session opened as the service opens it: every
+    datagram is received and counted, no handler fails, and the session still answers."""
+    cfg = CompanionConfig.model_validate({
+        "origin": ORIGIN, "target": {"start_m": [0, 0], "velocity_m_s": [0, 0]},
+        "vehicles": [{"name": "uav1", "link": f"udpin://127.0.0.1:{free_udp_port()}",
+                      "sysid": 1}]})
+    service = FleetService(cfg, dry_run=True, log_dir=None, source="fuzz")
+    session = service.sessions[0]
+    await session.open()
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setblocking(False)
+        datagrams = [p.read_bytes() for p in CORPUS] + [generate_one(k) for k in range(200)]
+        for data in datagrams:
+            sock.sendto(data, ("127.0.0.1", session.config.link_url.port))
+        assert session.link is not None
+        stats = session.link.stats
+        for _ in range(200):
+            if stats.datagrams_in >= len(datagrams):
+                break
+            await asyncio.sleep(0.01)
+        assert stats.datagrams_in == len(datagrams), stats
+        assert stats.handler_errors == 0 and stats.messages_in > 0, stats
+        assert session.telemetry.heartbeat_arrival_s is not None
+        service._tick(1.0)
+    finally:
+        sock.close()
+        await session.close()
+
+
+def generate_one(k: int) -> bytes:
+    """Datagram ``k`` of a seeded generator run (for the real-socket test)."""
+    return MavGenerator(vehicles=1)(random.Random(k)).datagram
