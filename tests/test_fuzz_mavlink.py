@@ -32,6 +32,7 @@ import asyncio
 import math
 import random
 import socket
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,6 +45,7 @@ from companion.fleet_guidance import TickResult
 from companion.mavlink.codec import MavlinkCodec, non_finite_field
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.links import StreamParser, UdpMavlinkLink
+from companion.mavlink.signing import Signing
 from companion.mavlink.udp import UdpLink
 from companion.service import FleetService
 from tests.helpers.fuzz import (
@@ -64,6 +66,8 @@ ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
 ADAPTERS_B = ["px4-multicopter", "px4-fw-offboard", "px4-fw-course", "ardupilot-copter",
               "ardupilot-plane"]
 ADAPTERS_A = ["px4-multicopter", "px4-fw-course", "ardupilot-copter", "ardupilot-plane"]
+SIGNING_KEY = bytes(range(32))
+WRONG_KEY = bytes(range(1, 33))
 REBUILD_EVERY = 3000
 TICK_DT_S = 0.05
 TICK_EVERY = 2
@@ -192,6 +196,12 @@ class MavCase:
     frames: int
     clean: bool
     chunk: int = 64
+    signed_good: int = 0
+    """Frames signed with the fleet's key and a fresh timestamp: a session that requires
+    signing takes these ..."""
+    signed_maybe: int = 0
+    """... and perhaps these (the right key, a timestamp set back: a replay, refused only if
+    the session has seen a later one), never the others (unsigned, or a wrong key)."""
     """The stream parser gets the datagram in pieces of at most this many bytes."""
 
 
@@ -204,9 +214,19 @@ class MavGenerator:
     boot_ms: list[int] = field(default_factory=list)
     encoders: list[Any] = field(default_factory=list)
 
+    signed: list[Any] = field(default_factory=list)
+    last_signing: str = "bad"
+    wrongly_signed: list[Any] = field(default_factory=list)
+
     def __post_init__(self) -> None:
         self.boot_ms = [0] * 8
         self.encoders = [mavlink2.MAVLink(None, 1, 1) for _ in range(8)]
+        self.signed = [mavlink2.MAVLink(None, 1, 1) for _ in range(8)]
+        self.wrongly_signed = [mavlink2.MAVLink(None, 1, 1) for _ in range(8)]
+        for mav in self.signed:
+            Signing(SIGNING_KEY).apply(mav, sign_outgoing=True)
+        for mav in self.wrongly_signed:
+            Signing(WRONG_KEY).apply(mav, sign_outgoing=True)
 
     def frame(self, rng: random.Random, vehicle: int) -> bytes:
         name = rng.choices(CONSUMED, WEIGHTS)[0]
@@ -221,7 +241,16 @@ class MavGenerator:
         self.boot_ms[vehicle] = boot
         values = [_value(rng, spec, k, hostile_p, boot) for k in range(len(spec.names))]
         msg = spec.cls(*values)
-        enc = self.encoders[vehicle]
+        sign = rng.random()
+        enc = (self.encoders if sign < 0.6 else self.signed if sign < 0.9
+               else self.wrongly_signed)[vehicle]
+        self.last_signing = "good" if 0.6 <= sign < 0.9 else "bad"
+        if enc.signing.sign_outgoing:
+            Signing.bump_timestamp(enc)
+            if rng.random() < 0.05:  # a replay: the timestamp goes back
+                enc.signing.timestamp -= rng.randint(1, 10**6)
+                if self.last_signing == "good":
+                    self.last_signing = "maybe"
         enc.srcSystem = vehicle + 1 if rng.random() < 0.9 else hostile_int(rng, "uint8_t")
         enc.srcComponent = 1 if rng.random() < 0.9 else rng.choice((0, 191, 190, 255))
         enc.seq = rng.randrange(256) if rng.random() < 0.05 else enc.seq
@@ -235,7 +264,11 @@ class MavGenerator:
             case = MavCase(data, vehicle, 0, False)
         else:
             n = rng.choice((1, 1, 1, 2, 3, 4))
-            frames = [self.frame(rng, vehicle) for _ in range(n)]
+            frames = []
+            signing: Counter[str] = Counter()
+            for _ in range(n):
+                frames.append(self.frame(rng, vehicle))
+                signing[self.last_signing] += 1
             garbage = rng.random() < 0.1
             if garbage:
                 parts: list[bytes] = []
@@ -248,7 +281,8 @@ class MavGenerator:
                 data = mutate_bytes(rng, data, self.corpus)
                 case = MavCase(data, vehicle, n, False)
             else:
-                case = MavCase(data, vehicle, n, not garbage)
+                case = MavCase(data, vehicle, n, not garbage, signed_good=signing["good"],
+                               signed_maybe=signing["maybe"])
         case.chunk = rng.choice((1, 7, 64, 300))
         if len(self.corpus) < 64:
             self.corpus.append(case.datagram)
@@ -326,7 +360,9 @@ class MavHarness:
         self.builds += 1
         self.service = FleetService(cfg, dry_run=False, log_dir=None, source="fuzz")
         self.transports, self.links = [], []
-        for s in self.service.sessions:
+        for i, s in enumerate(self.service.sessions):
+            if i == 0 and self.builds % 2 == 0:  # MAVLink 2 signing required (fleet A)
+                s.codec.set_signing(Signing(SIGNING_KEY, require=True))
             udp = UdpLink(s.codec, name=s.name)
             transport = FakeTransport()
             udp.connection_made(transport)  # type: ignore[arg-type]
@@ -366,8 +402,13 @@ class MavHarness:
             err, self.error = self.error, None
             raise HandlerError(f"the session's handler raised {err!r}") from err
         decoded = link.stats.messages_in - before
-        if case.clean and decoded != case.frames:
+        signing = self.service.sessions[vehicle].codec.signing
+        if case.clean and signing is None and decoded != case.frames:
             raise AssertionError(f"{case.frames} valid frames, {decoded} decoded")
+        if case.clean and signing is not None and not (
+                case.signed_good <= decoded <= case.signed_good + case.signed_maybe):
+            raise AssertionError(f"signing required: {decoded} of {case.frames} frames taken, "
+                                 f"{case.signed_good} well signed, {case.signed_maybe} replayed")
         self._stream(case)
         self._check_telemetry()
         if self.inputs % TICK_EVERY == 0:
@@ -508,3 +549,36 @@ async def test_corpus_over_real_udp() -> None:
 def generate_one(k: int) -> bytes:
     """Datagram ``k`` of a seeded generator run (for the real-socket test)."""
     return MavGenerator(vehicles=1)(random.Random(k)).datagram
+
+
+def _forged_then_genuine() -> bytes:
+    """A frame signed with the wrong key and the latest possible timestamp, then a genuine
+    frame of the same stream (link 0, sysid 1, compid 1) signed with the fleet's key."""
+    forged = mavlink2.MAVLink(None, 1, 1)
+    Signing(WRONG_KEY).apply(forged, sign_outgoing=True)
+    forged.signing.timestamp = 2**48 - 2
+    genuine = mavlink2.MAVLink(None, 1, 1)
+    Signing(SIGNING_KEY).apply(genuine, sign_outgoing=True)
+    hb = mavlink2.MAVLink_heartbeat_message(2, 12, 1 | 128, 6 << 16, 4, 3)
+    return bytes(hb.pack(forged)) + bytes(hb.pack(genuine))
+
+
+def test_forged_signature_cannot_silence_a_signed_stream() -> None:
+    """Found by this fuzzer: pymavlink recorded a frame's timestamp before checking its
+    signature, so one forged frame with a late timestamp made every later genuine frame of
+    that stream a "replay" (the companion deaf to its signed autopilot). The codec's and the
+    stream parsers' check now counts the timestamp only for a verified signature."""
+    data = _forged_then_genuine()
+    codec = MavlinkCodec(1, 191, signing=Signing(SIGNING_KEY, require=True))
+    out = codec.decode(data)
+    assert out.rejects == ["bad_signature"] and [m.get_type() for m in out.messages] == [
+        "HEARTBEAT"]
+    parser = StreamParser()
+    codec.configure_parser(parser._parser)
+    # (a stream resynchronises through the forged frame's bytes: here one of them starts a
+    # MAVLink 1 header that wants 263 bytes, so the genuine frame needs the bytes after it)
+    got = parser.feed(data + bytes(300))
+    assert [m.get_type() for m in got.messages] == ["HEARTBEAT"], got.rejects
+    # a replay of the genuine frame is still refused
+    replay = codec.decode(data[len(data) // 2:])
+    assert replay.messages == [] and replay.rejects == ["bad_signature"]

@@ -7,13 +7,21 @@ with a short reason key, for counting.
 Signing (companion.mavlink.signing): a codec built with ``signing=`` signs what it packs and
 checks what it decodes; a frame refused for its signature is counted as ``unsigned`` (no
 signature) or ``bad_signature`` (wrong key or replayed timestamp).
+
+pymavlink (2.4.x) records a frame's signing timestamp for its stream *before* it checks the
+signature, so one forged frame with a late timestamp made every genuine frame of that stream
+"old" for good: anyone on the link could silence a signed autopilot (found by
+tests/test_fuzz_mavlink.py). :func:`verify_before_recording` replaces the check on every
+parser a codec configures: the timestamp counts only once the signature is right.
 """
 
 from __future__ import annotations
 
+import hashlib
 import math
 import struct
 from dataclasses import dataclass, field
+from typing import Any
 
 from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
 from companion.mavlink.signing import Signing
@@ -27,6 +35,39 @@ _BAD_DATA_REASONS = (
     ("signature", "bad_signature"),
 )
 _IFLAG_SIGNED = 0x01
+
+
+_NEW_STREAM_SLACK = 6000 * 1000
+"""A new stream's first timestamp may lag ours by one minute (10 us units, as pymavlink)."""
+
+
+def verify_before_recording(mav: Any) -> None:
+    """Give pymavlink parser ``mav`` a signature check that records a stream's timestamp only
+    for a frame whose signature verifies (same rules otherwise: a stream's timestamps must
+    increase; a new stream's first may lag the parser's own by at most a minute)."""
+
+    def check_signature(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        signing = mav.signing
+        key = signing.secret_key
+        if key is None or len(msgbuf) < 13:
+            return False
+        digest = hashlib.sha256(bytes(key) + bytes(msgbuf[:-6])).digest()[:6]
+        if digest != bytes(msgbuf[-6:]):
+            return False
+        tlow, thigh = mav.mav_sign_unpacker.unpack(msgbuf[-12:-6])
+        timestamp = int(tlow) + (int(thigh) << 32)
+        stream_key = (msgbuf[-13], src_system, src_component)
+        last = signing.stream_timestamps.get(stream_key)
+        if last is not None:
+            if timestamp <= last:
+                return False  # a replay
+        elif timestamp + _NEW_STREAM_SLACK < signing.timestamp:
+            return False
+        signing.stream_timestamps[stream_key] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+    mav.check_signature = check_signature
 
 
 class EncodeError(ValueError):
@@ -90,11 +131,13 @@ class MavlinkCodec:
         self.signing = signing
         signing.apply(self.encoder, sign_outgoing=True)
         signing.apply(self._parser, sign_outgoing=False)
+        verify_before_recording(self._parser)
 
     def configure_parser(self, mav: object) -> None:
         """Give another pymavlink parser (a stream link's) this codec's signature checks."""
         if self.signing is not None and mav is not None:
             self.signing.apply(mav, sign_outgoing=False)
+            verify_before_recording(mav)
 
     @property
     def src_system(self) -> int:
