@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import itertools
 import json
 import os
 import platform
@@ -60,6 +61,12 @@ def main() -> int:
     marks = [next((kb for t, kb in series if t >= m), series[-1][1])
              for m in range(0, int(args.duration) + 1, 600)]
     print(f"companion RSS every 600 mission s (kB): {marks}")
+    cpu = result["samples"].cpu["companion"]
+    at = [next((x for x in cpu if x[0] >= m), cpu[-1])
+          for m in range(0, int(args.duration) + 1, 600)]
+    rates = [round((b[1] - a[1]) / (b[0] - a[0]), 4)
+             for a, b in itertools.pairwise(at) if b[0] > a[0]]
+    print(f"companion CPU s per mission s, each 600 s: {rates}")
     files = result["log_files"]
     print(f"log files left: {len(files)}, {sum(files.values()) / 1e6:.1f} MB in all, largest "
           f"{max(files.values()) / 1e6:.2f} MB; rotation events: {result['rotations']}")

@@ -46,12 +46,12 @@ every process over the hour, RSS ~60 MB. 4 MB still catches a leak of ~60 bytes 
 tick (~58 000 ticks) or ~7 bytes per MAVLink frame the companion handles (~650 000)."""
 LOOP_SKIPPED_MAX = 0.25
 """Beyond this share of skipped guidance ticks the machine, not the software, flies the run
-(measured: at 19 % the criteria were met, at 35 % not)."""
-CPU_GROWTH_MAX = 1.5
-"""The companion's CPU per mission second at the end of the hour against the 120-600 s
-baseline: a loop that slows down with time (a growing table scanned every tick) shows here
-even when RSS does not. Load from other processes does not raise it (ticks are skipped
-then, which lowers it)."""
+(measured at time scale 20: met at 19 % and 31 % skipped, not at 35 % and 36 %)."""
+CPU_GROWTH_MAX = 2.0
+"""The companion's CPU per mission second in the last 10 minutes against the 120-600 s
+baseline: a loop whose work grows with time (a table scanned every tick) shows here even when
+RSS does not. Loose, because on this VM the same work costs more CPU when other runs contend
+for the cores (measured ratios 1.0-1.34 under load averages 3-6, per-tick CPU flat)."""
 
 
 def cpu_s(pid: int) -> float | None:
