@@ -52,6 +52,10 @@ from sim.stub.vehicle import ModeTransition, VehicleCore
 
 AUTOPILOT_COMPID = 1
 HOUSEKEEPING_S = 0.1
+STALL_WALL_S = 0.05
+"""Waking this much (wall s) later than planned means the process was not scheduled."""
+DRAIN_PASSES = 64
+"""Event-loop passes given to queued input after a stall (one datagram each, at most)."""
 """Longest mission time between two wake-ups (failsafe timers, with every stream off)."""
 STATUSTEXT_MIN_GAP_S = 1.0
 """Mission seconds between two STATUSTEXTs of the same text (bad input must not flood)."""
@@ -176,7 +180,14 @@ class StubServer:
 
     async def run(self, stop: asyncio.Event) -> None:
         """The mission-clock loop: advance physics, emit what is due, sleep to the next event."""
+        wake_wall: float | None = None
         while not stop.is_set():
+            if wake_wall is not None and time.monotonic() - wake_wall > STALL_WALL_S:
+                # This process was stalled (the machine's scheduler): read what arrived
+                # meanwhile before judging the setpoints' age, as PX4's receiving thread
+                # would have (asyncio reads one datagram per loop pass).
+                for _ in range(DRAIN_PASSES):
+                    await asyncio.sleep(0)
             now = self.clock.mission_time_s()
             self.vehicle.advance_to(now)
             t = self.vehicle.t_s
@@ -205,8 +216,12 @@ class StubServer:
                 if deadline > t:
                     next_t = min(next_t, deadline + self.config.physics_step_s)
             self._wake.clear()
+            delay = self.clock.wall_delay_s(next_t)
+            wake_wall = time.monotonic() + max(0.0, delay)
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), self.clock.wall_delay_s(next_t))
+                await asyncio.wait_for(self._wake.wait(), delay)
+            if self._wake.is_set():  # woken early by input, not late
+                wake_wall = None
 
     def close(self) -> None:
         self.vehicle.advance_to(self.clock.mission_time_s())
