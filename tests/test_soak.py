@@ -3,7 +3,8 @@ seconds at time scale 20 (~3 min wall) with 3 stubs and one companion over real 
 companion's logs rotated at a small bound. RSS of every process is sampled from
 /proc/<pid>/status; after the warm-up (mission 120 s) it must not grow beyond the bounds below,
 the logs must stay within their rotation bound and the guidance must still meet the paper's
-criteria (from the stubs' ground truth). ``scripts/soak.py`` runs the same soak and prints it.
+criteria at the end of the hour (from the stubs' ground truth; a miss while the VM made the
+loop skip over 25 % of its ticks is an xfail naming the cause). ``scripts/soak.py`` runs the same soak and prints it.
 """
 
 from __future__ import annotations
@@ -45,8 +46,8 @@ STUB_GROWTH_MAX_KB = 4 * 1024
 every process over the hour, RSS ~60 MB. 4 MB still catches a leak of ~60 bytes per guidance
 tick (~58 000 ticks) or ~7 bytes per MAVLink frame the companion handles (~650 000)."""
 LOOP_SKIPPED_MAX = 0.25
-"""Beyond this share of skipped guidance ticks the machine, not the software, flies the run
-(measured at time scale 20: met at 19 % and 31 % skipped, not at 35 % and 36 %)."""
+"""Beyond this share of skipped guidance ticks a guidance miss is the machine's, not the hour's
+(measured at time scale 20: met at 19, 26 and 31 % skipped, missed at 35 and 36 %)."""
 CPU_GROWTH_MAX = 2.0
 """The companion's CPU per mission second in the last 10 minutes against the 120-600 s
 baseline: a loop whose work grows with time (a table scanned every tick) shows here even when
@@ -252,15 +253,18 @@ def test_one_hour_mission_at_time_scale_20_stays_bounded(tmp_path: Path) -> None
     # the final window (range error, phase gaps) and the whole hour (clearance, turn rate).
     # The whole-hour settle time is reported, not asserted: one CPU stall of this shared VM
     # (at time scale 20 a 0.3 s stall is 6 mission s without guidance) moves it to the end.
-    # Judged only when the loop kept up: with other runs saturating this 2-core VM the
-    # companion skips a third of its ticks at time scale 20 (measured at load 5-7), which says
-    # nothing about the hour; the bounds above are asserted either way.
+    problems = [f for f in result["failures"] if "settle time" not in f] + [
+        f"{name}: final range error {m['final_range_error_m']:.1f} m"
+        for name, m in result["metrics"]["vehicles"].items()
+        if not m["final_range_error_m"] <= RANGE_TOLERANCE_M]
+    if not problems:
+        return
+    # A miss while the loop could not keep up is the VM's, not the hour's: with other runs
+    # saturating this 2-core VM the companion skips a third of its ticks at time scale 20. The
+    # bounds above are asserted either way.
     skipped = loop_skipped_share(result["loop"])
-    why = (result["failures"], result["metrics"]["vehicles"], result["loop"], os.getloadavg())
+    why = (problems, result["metrics"]["vehicles"], result["loop"], os.getloadavg())
     if skipped > LOOP_SKIPPED_MAX:
-        pytest.xfail(f"guidance not judged: the loop skipped {100 * skipped:.0f} % of its "
-                     f"ticks (load average {os.getloadavg()}); {why}")
-    for failure in result["failures"]:
-        assert "settle time" in failure, why
-    for m in result["metrics"]["vehicles"].values():
-        assert m["final_range_error_m"] <= RANGE_TOLERANCE_M, why
+        pytest.xfail(f"guidance missed while the loop skipped {100 * skipped:.0f} % of its "
+                     f"ticks: {why}")
+    raise AssertionError(why)
