@@ -186,6 +186,11 @@ def test_logging_config_defaults_and_checks() -> None:
     for bad in ({"max_file_mb": 0}, {"files_kept": 0}, {"max_files": 3}):
         with pytest.raises(ConfigError):
             validate(CompanionConfig, {**base, "logging": bad}, "test")
+    clash = {**base, "vehicles": [
+        {"name": "uav", "link": "udpin://127.0.0.1:14540", "sysid": 1},
+        {"name": "uav.1", "link": "udpin://127.0.0.1:14541", "sysid": 2}]}
+    with pytest.raises(ConfigError, match="rotated"):
+        validate(CompanionConfig, clash, "test")
     example = Path(__file__).resolve().parent.parent / "configs" / "companion-example.yaml"
     assert "max_file_mb: 100, files_kept: 5" in example.read_text(encoding="utf-8")
 

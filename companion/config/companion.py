@@ -285,4 +285,11 @@ class CompanionConfig(BaseModel):
             dup = sorted({str(x) for x in values if values.count(x) > 1})
             if dup:
                 raise ValueError(f"{what} must be unique, repeated: {', '.join(dup)}")
+        # A rotated log of vehicle "uav" is uav.1.tlog: the live tlog of a vehicle "uav.1".
+        names = {v.name for v in self.vehicles}
+        clash = sorted(n for n in names if "." in n and n.rsplit(".", 1)[1].isdigit()
+                       and n.rsplit(".", 1)[0] in names)
+        if clash:
+            raise ValueError(f"vehicles: names {', '.join(clash)} would clash with the rotated "
+                             f"logs of another vehicle (name.N.tlog): rename them")
         return self
