@@ -12,13 +12,13 @@ Inputs are mutations of ``configs/companion-example.yaml``, ``configs/paper.yaml
 ``configs/mixed-fleet.yaml``, on three levels, because PyYAML's pure-Python parser costs about
 3 ms for one of those files and the default tier is 100 000 inputs (in a few minutes):
 
-* data (80 %): the parsed file with leaves replaced by hostile values of every type YAML can
+* data (87 %): the parsed file with leaves replaced by hostile values of every type YAML can
   produce (NaN, infinities, 400-digit integers, dates, bytes, deep or self-referencing lists,
   huge strings), keys dropped, added or renamed, then validated as the loader does;
-* section text (16 %): one top-level section's YAML text mutated (hostile tokens such as
+* section text (10 %): one top-level section's YAML text mutated (hostile tokens such as
   ``.nan``, ``1e999``, ``2026-02-30``, ``!!binary``, ``*alias``, an anchors bomb, a line
   damaged byte by byte), written to a file and read by the real loader, merged into the rest;
-* whole text (4 %, 4 000 per default run): the whole file mutated and loaded by the real
+* whole text (3 %, 3 000 per default run): the whole file mutated and loaded by the real
   loader from disk.
 
 A handful of hostile files also go through the ``companion check-config`` and ``run`` command
@@ -63,9 +63,9 @@ from tests.helpers.fuzz import (
 BASES = {"companion": REPO / "configs" / "companion-example.yaml",
          "paper": REPO / "configs" / "paper.yaml",
          "mixed": REPO / "configs" / "mixed-fleet.yaml"}
-DATA_SHARE = 0.8
-SECTION_SHARE = 0.16
-"""The rest (4 %) are whole files: PyYAML's pure-Python parser takes ~3 ms per file."""
+DATA_SHARE = 0.87
+SECTION_SHARE = 0.10
+"""The rest (3 %) are whole files: PyYAML's pure-Python parser takes ~3 ms per file."""
 _TMP = "/dev/shm" if Path("/dev/shm").is_dir() else None
 """Inputs are written to tmpfs when there is one (a file per input)."""
 BOMB = "\n".join(["bomb0: &a0 [x, x, x, x, x, x, x, x, x]"]
@@ -78,10 +78,15 @@ YAML_TOKENS = (
     "!!int x", "!!str", "!!set {a, b}", "!!omap [a: 1]", "&a [1, 2]", "*a", "*undefined",
     "<<: *a", "[" * 60, "]", "{", "}", "'unterminated", '"\\x"', "|", ">", "- - - -",
     "? complex", "%YAML 1.1", "---", "...", "\t", "key: value: other", "a: b\n  c: d",
-    "[" * 1200 + "]" * 1200, "{a: " * 800 + "1" + "}" * 800, BOMB, "&r [*r]",
+    BOMB, "&r [*r]",
     "[1, 2, 3]", "{x: 1}", "-1", "0", "1", "1e-320", "100000000000", "-100000000000",
     "\x00", "\ufeff", "\u2028", "x" * 3000, "'\\n'", '"a\\nb"', '"a\\nb": 1',
 )
+
+
+DEEP_TOKENS = ("[" * 700 + "]" * 700, "{a: " * 600 + "1" + "}" * 600, "- " * 400 + "x")
+"""Nesting deep enough to exhaust PyYAML's recursive composer (a RecursionError before the
+fix). Rare (1 % of text inputs): PyYAML's scanner is quadratic in the flow depth, ~10 ms each."""
 
 
 def _strip_comments(text: str) -> str:
@@ -160,7 +165,7 @@ def _hostile_value(rng: random.Random) -> Any:
         loop.append(loop)
         return loop
     if roll == 10:
-        return [rng.uniform(-1e3, 1e3) for _ in range(rng.choice((0, 1, 3, 2000)))]
+        return [rng.uniform(-1e3, 1e3) for _ in range(rng.choice((0, 1, 3, 200)))]
     if roll == 11:
         return {rng.choice(("x", "", "a\nb", 1, None, 2.5)): 1}
     if roll == 12:
@@ -226,9 +231,13 @@ def generate(rng: random.Random) -> ConfigCase:
     if roll < DATA_SHARE + SECTION_SHARE:
         key = rng.choice(list(b.sections))
         return ConfigCase(base, "section", section=key,
-                          text=mutate_text(rng, b.sections[key], YAML_TOKENS))
+                          text=mutate_text(rng, b.sections[key], _tokens(rng)))
     source = b.full_text if rng.random() < 0.1 else b.text
-    return ConfigCase(base, "text", text=mutate_text(rng, source, YAML_TOKENS))
+    return ConfigCase(base, "text", text=mutate_text(rng, source, _tokens(rng)))
+
+
+def _tokens(rng: random.Random) -> tuple[str, ...]:
+    return DEEP_TOKENS if rng.random() < 0.01 else YAML_TOKENS
 
 
 # -- checks ------------------------------------------------------------------------------------

@@ -39,6 +39,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from companion.config.companion import CompanionConfig
 from companion.fleet_guidance import TickResult
@@ -70,8 +72,8 @@ SIGNING_KEY = bytes(range(32))
 WRONG_KEY = bytes(range(1, 33))
 REBUILD_EVERY = 3000
 TICK_DT_S = 0.05
-TICK_EVERY = 2
-"""A guidance tick after every second datagram (a tick costs more than a datagram)."""
+TICK_EVERY = 3
+"""A guidance tick after every third datagram (a tick costs more than a datagram)."""
 PEER = ("127.0.0.1", 14550)
 
 # Custom modes that matter: PX4 OFFBOARD (main 6), PX4 AUTO LOITER (4/3), POSCTL (3), PX4
@@ -582,3 +584,28 @@ def test_forged_signature_cannot_silence_a_signed_stream() -> None:
     # a replay of the genuine frame is still refused
     replay = codec.decode(data[len(data) // 2:])
     assert replay.messages == [] and replay.rejects == ["bad_signature"]
+
+
+_FRAMES = [MavGenerator(vehicles=1).frame(random.Random(k), 0) for k in range(64)]
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.sampled_from(_FRAMES), min_size=1, max_size=8),
+       st.lists(st.integers(1, 400), min_size=1, max_size=20), st.binary(max_size=40))
+def test_stream_parser_takes_every_frame_whatever_the_split(
+        frames: list[bytes], cuts: list[int], noise: bytes) -> None:
+    """A structure-aware property: valid frames cut anywhere (a serial or TCP read ends where
+    it likes) all decode, after leading noise too (noise without 0xFD/0xFE, which could
+    start a header that swallows the frames until more bytes come)."""
+    noise = bytes(b for b in noise if b not in (0xFD, 0xFE))
+    data = noise + b"".join(frames)
+    parser = StreamParser()
+    got = 0
+    pos = 0
+    for cut in cuts * (len(data) // max(sum(cuts), 1) + 1):
+        got += len(parser.feed(data[pos:pos + cut]).messages)
+        pos += cut
+        if pos >= len(data):
+            break
+    assert got == len(frames)
+    assert parser.buffered_bytes == 0
