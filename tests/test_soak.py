@@ -4,7 +4,8 @@ companion's logs rotated at a small bound. RSS of every process is sampled from
 /proc/<pid>/status; after the warm-up (mission 120 s) it must not grow beyond the bounds below,
 the logs must stay within their rotation bound and the guidance must still meet the paper's
 criteria at the end of the hour (from the stubs' ground truth; a miss while the VM made the
-loop skip over 25 % of its ticks is an xfail naming the cause). ``scripts/soak.py`` runs the same soak and prints it.
+loop skip over 25 % of its ticks is an xfail naming the cause). ``scripts/soak.py`` runs the
+same soak and prints it.
 """
 
 from __future__ import annotations
