@@ -5,15 +5,18 @@ handed to the real :class:`companion.mavlink.udp.UdpLink` (``datagram_received``
 decode, the per-reason reject counters) wrapped by the real
 :class:`companion.mavlink.links.UdpMavlinkLink` (``_deliver``), into a real
 :class:`companion.vehicle.session.VehicleSession` built by :class:`companion.service.FleetService`
-(telemetry, COMMAND_ACK, PARAM_VALUE, HEARTBEAT -> lifecycle), followed by one service tick
-(``FleetService._tick``: wind estimate, fleet guidance, geofence, lifecycle, the setpoint
-adapters, the frames packed and "sent" to a fake datagram transport). The same bytes also go,
+(telemetry, COMMAND_ACK, PARAM_VALUE, HEARTBEAT -> lifecycle; one vehicle writes a tlog),
+and after every third datagram a service tick (``FleetService._tick``: wind estimate, fleet
+guidance, geofence, lifecycle, the setpoint adapters, the frames packed and "sent" to a fake
+datagram transport). The same bytes also go,
 in random chunks, through the stream links' :class:`~companion.mavlink.links.StreamParser`.
 
 Random bytes almost never pass MAVLink's CRC, so most inputs are valid MAVLink 2 frames with a
 correct CRC (pymavlink's own packer) of the messages the companion consumes, with hostile
 field values (NaN, inf, float32 extremes, integer extremes, wrong sysid/compid, time_boot_ms
-that jumps back or wraps, modes that toggle the control mode); the rest are those datagrams
+that jumps back or wraps, modes that toggle the control mode; frames signed with the fleet's
+key, with a wrong key, unsigned or replayed, for the one vehicle that requires MAVLink 2
+signing); the rest are those datagrams
 mutated (bit flips, truncation, several frames and garbage in one datagram, splices) and plain
 random bytes. Fleets: one vehicle per setpoint adapter (formulation B with the PX4 fixed-wing
 carrot), and one without it (formulation A) with a geofence and an obstacle; each is rebuilt
@@ -22,8 +25,10 @@ every few thousand inputs so that no lifecycle stays taken over for good.
 Invariants checked per input: no exception from the link, the session's handler or the tick
 (the link would swallow a handler's exception and count it: that count must stay 0); stored
 telemetry is finite and in range; every Setpoint of the tick is finite; every frame the
-companion sent decodes and holds only finite floats; the stream parser never raises and keeps
-a bounded buffer, and decodes every frame of an unmutated datagram.
+companion sent decodes and holds only finite floats; an unmutated datagram's frames are all
+taken (by a signing vehicle: exactly the well-signed ones, perhaps a replay it cannot know
+yet, never a forged or unsigned one); the stream parser never raises, keeps a bounded
+buffer and decodes every frame of an unmutated datagram.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ import asyncio
 import math
 import random
 import socket
+import tempfile
 from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -48,6 +54,7 @@ from companion.mavlink.codec import MavlinkCodec, non_finite_field
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.links import StreamParser, UdpMavlinkLink
 from companion.mavlink.signing import Signing
+from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.udp import UdpLink
 from companion.service import FleetService
 from tests.helpers.fuzz import (
@@ -70,6 +77,7 @@ ADAPTERS_B = ["px4-multicopter", "px4-fw-offboard", "px4-fw-course", "ardupilot-
 ADAPTERS_A = ["px4-multicopter", "px4-fw-course", "ardupilot-copter", "ardupilot-plane"]
 SIGNING_KEY = bytes(range(32))
 WRONG_KEY = bytes(range(1, 33))
+_TMP = "/dev/shm" if Path("/dev/shm").is_dir() else None
 REBUILD_EVERY = 3000
 TICK_DT_S = 0.05
 TICK_EVERY = 3
@@ -336,7 +344,8 @@ class HandlerError(AssertionError):
 class MavHarness:
     """A FleetService whose sessions' links are real UdpMavlinkLinks over a fake transport."""
 
-    def __init__(self) -> None:
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
         self.configs = [fleet_config(ADAPTERS_B, fenced=False),
                         fleet_config(ADAPTERS_A, fenced=True)]
         self.builds = 0
@@ -360,6 +369,8 @@ class MavHarness:
     def build(self) -> None:
         cfg = self.configs[self.builds % len(self.configs)]
         self.builds += 1
+        if getattr(self, "service", None) is not None:
+            self.close()
         self.service = FleetService(cfg, dry_run=False, log_dir=None, source="fuzz")
         self.transports, self.links = [], []
         for i, s in enumerate(self.service.sessions):
@@ -370,6 +381,9 @@ class MavHarness:
             udp.connection_made(transport)  # type: ignore[arg-type]
             link = UdpMavlinkLink(s.config.link_url, s.codec, s.name, udp)
             link.on_message = self._guarded(s._on_message)
+            if i == 1:  # one vehicle logs a tlog, as with --log: every frame in and out
+                s.tlog = TlogWriter(self.folder / f"{s.name}-{self.builds}.tlog")
+                link.on_frame = s._on_frame
             s.link = link
             self.transports.append(transport)
             self.links.append(link)
@@ -380,6 +394,12 @@ class MavHarness:
             return self.last
 
         self.service.guidance.tick = capture  # type: ignore[method-assign]
+
+    def close(self) -> None:
+        """Close the tlog of the current fleet."""
+        for s in self.service.sessions:
+            if s.tlog is not None:
+                s.tlog.close()
 
     def _guarded(self, handler: Callable[[MAVLinkMessage], None]
                  ) -> Callable[[MAVLinkMessage], None]:
@@ -478,11 +498,17 @@ class MavHarness:
 
 
 async def _fuzz(count: int) -> None:
-    harness = MavHarness()
+    with tempfile.TemporaryDirectory(prefix="fuzz-mavlink-", dir=_TMP) as tmp:
+        await _fuzz_in(count, Path(tmp))
+
+
+async def _fuzz_in(count: int, folder: Path) -> None:
+    harness = MavHarness(folder)
     generate = MavGenerator(vehicles=len(ADAPTERS_B))
     report = run_fuzz("mavlink", count, fuzz_seed(), generate, harness.feed,
                       lambda case: case.datagram)
     assert report.inputs == count == harness.inputs
+    harness.close()
     # The fuzzer must have reached the far end of the path, not only the decoder.
     assert harness.setpoints > count // 20, harness.setpoints
     assert harness.sent_checked > count // 20, harness.sent_checked
@@ -505,15 +531,16 @@ CORPUS = corpus_files("mavlink")
 
 
 @pytest.mark.parametrize("path", CORPUS, ids=[p.stem for p in CORPUS])
-async def test_mavlink_corpus(path: Path) -> None:
+async def test_mavlink_corpus(path: Path, tmp_path: Path) -> None:
     """Each kept datagram, to every vehicle of both fleets, then ticks: no invariant broken."""
     data = path.read_bytes()
-    harness = MavHarness()
+    harness = MavHarness(tmp_path)
     for _ in range(2):
         for v in range(harness.vehicles):
             for _ in range(TICK_EVERY):
                 harness.feed(MavCase(data, v, 0, False))
         harness.build()
+    harness.close()
     await asyncio.sleep(0)
 
 

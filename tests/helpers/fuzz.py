@@ -19,6 +19,12 @@ What it provides:
   exception raise :class:`FuzzFailureError` naming surface, seed, input index and the input;
 * :func:`corpus_files`: the regression corpus of one surface (``tests/fuzz_corpus/<surface>``),
   replayed by the surfaces' own parametrised tests.
+
+Corpus files, one input each, named after what they caught: ``mavlink/<name>.bin`` a datagram
+(given to every vehicle of both test fleets); ``bus/<kind>--<name>.txt`` the kind on the first
+line, the topic below the fleet root on the second, then the payload (``@NOW@`` becomes the
+local mission time); ``config/companion--<name>.yaml`` a companion config and
+``config/scenario--<name>.yaml`` a scenario. A failure's saved input has the same format.
 """
 
 from __future__ import annotations
