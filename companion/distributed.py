@@ -76,6 +76,7 @@ class FleetBus:
     tracker: TargetTracker = field(init=False)
     client: BusClient = field(init=False)
     commands: deque[OperatorCommand] = field(default_factory=lambda: deque(maxlen=64))
+    commands_dropped: int = 0
     obstacles: ObstacleList | None = None
     """The newest obstacle set from the bus (None: the config's); the service takes it."""
     obstacles_changed: bool = False
@@ -129,7 +130,8 @@ class FleetBus:
         return {"client": self.client.stats.as_dict(), "inbox": self.inbox.stats(),
                 "tracker": self.tracker.record(self.clock.mission_time_s()),
                 "neighbours": {n.name: n.messages for n in self.neighbours.slots},
-                "neighbours_ignored_full": self.neighbours.ignored_full}
+                "neighbours_ignored_full": self.neighbours.ignored_full,
+                "commands_dropped": self.commands_dropped}
 
     # -- incoming ----------------------------------------------------------------------------
 
@@ -157,6 +159,8 @@ class FleetBus:
             self.tracker.update(msg.t_s, msg.x_m, msg.y_m, msg.sigma_m, msg.vx_m_s,
                                 msg.vy_m_s)
         elif isinstance(msg, OperatorCommand):
+            if len(self.commands) == self.commands.maxlen:  # the oldest goes: count it
+                self.commands_dropped += 1
             self.commands.append(msg)
         elif isinstance(msg, ObstacleList):
             self.obstacles = msg

@@ -47,6 +47,11 @@ EXIT_UNREACHABLE = 4
 EXIT_PREFLIGHT = 5
 EXIT_RUNNING = 6
 
+STALL_WALL_S = 0.05
+"""A tick this late (wall s) means the process was stalled (see ``_loop``)."""
+DRAIN_PASSES = 64
+"""Event-loop passes given to queued input after a stall (a datagram per socket each)."""
+
 class PreflightRefusedError(RuntimeError):
     pass
 
@@ -387,6 +392,13 @@ class FleetService:
             await self._sleep_until(t_next, stop)
             if stop.is_set():
                 break
+            if self.clock.wall_delay_s(t_next) == 0.0 and (
+                    self.clock.mission_time_s() - t_next) / self.clock.time_scale > STALL_WALL_S:
+                # This process was not scheduled for a while: read what arrived meanwhile
+                # (asyncio reads one datagram per socket and loop pass) before judging the
+                # data's age, or a stall of ours would look like stale telemetry.
+                for _ in range(DRAIN_PASSES):
+                    await asyncio.sleep(0)
             started = time.monotonic()
             cpu_started = time.process_time()
             self._tick(t_next)

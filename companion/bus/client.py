@@ -117,6 +117,10 @@ class BusStats:
                 for f in fields(self)}
 
 
+MAX_QUEUED_OUTGOING = 1000
+"""Messages paho may queue for a slow or absent broker before publishes fail (counted)."""
+
+
 class _Client(aiomqtt.Client):
     """aiomqtt's client with two changes, both on aiomqtt 2.x's paho callbacks:
 
@@ -395,6 +399,9 @@ class BusClient:
                        protocol=self._protocol, will=will, sink=self._on_raw,
                        keepalive=self.keepalive_s, timeout=self.connect_timeout_s,
                        tls_context=tls_context, **session,
+                       # paho's outgoing queue is unbounded by default: a slow broker
+                       # must not grow it without end (QoS 0 states are superseded anyway)
+                       max_queued_outgoing_messages=MAX_QUEUED_OUTGOING,
                        logger=logging.getLogger(f"companion.bus.mqtt.{self.client_id}"))
 
     async def _session(self, client: _Client) -> None:

@@ -27,6 +27,9 @@ def new_lifecycle(adapter: SetpointAdapter, offboard: OffboardConfig,
         auto_enter=offboard.auto_enter,
         resume_after_own_loss=offboard.resume == "after-own-loss",
         fresh_stream_s=watchdogs.telemetry_timeout_s,
+        # a 1 Hz heartbeat plus the jitter the telemetry watchdog allows for (1.5 s at the
+        # default 0.5 s; widened with it for accelerated runs)
+        heartbeat_lag_s=1.0 + watchdogs.telemetry_timeout_s,
         loss_timeout_s=(1.0 if adapter.stale_action == "stop-stream"
                         else watchdogs.command_hold_s))
     if adapter.stale_action == "hold-after-timeout":

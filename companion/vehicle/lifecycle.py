@@ -81,7 +81,8 @@ class OffboardLifecycle:
     loss_modes: tuple[tuple[int, int], ...] | None = None
     """Modes the autopilot's loss failsafe switches to (None: not known, any)."""
     heartbeat_lag_s: float = 1.5
-    """How late a HEARTBEAT may show a mode change (1 Hz heartbeats plus transit)."""
+    """How late a HEARTBEAT may show a mode change (1 Hz heartbeats plus transit and the
+    telemetry watchdog's jitter allowance: ``new_lifecycle``)."""
 
     phase: Phase = Phase.WAITING
     in_offboard: bool = False
@@ -223,7 +224,8 @@ class OffboardLifecycle:
             request = True
             self.last_request_s = now_s
             self.requests += 1
-        if self.last_sent_s is not None and now_s - self.last_sent_s >= self.loss_timeout_s:
+        if (self.last_sent_s is not None
+                and now_s - self.last_sent_s >= OWN_GAP_FRACTION * self.loss_timeout_s):
             self.own_gap_end_s = now_s
         self.last_sent_s = now_s
         return Decision(True, request, event)
@@ -236,6 +238,11 @@ class OffboardLifecycle:
     def _streaming_fresh(self, now_s: float) -> bool:
         return self.last_sent_s is not None and now_s - self.last_sent_s <= self.fresh_stream_s
 
+
+OWN_GAP_FRACTION = 0.8
+"""A gap in the companion's own stream this close to the autopilot's loss timeout may have
+tripped it: the companion's tick times and the autopilot's receive times differ by transit
+and scheduling (a stalled companion process resumes on a late tick)."""
 
 NOT_COMMANDABLE = frozenset({Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD, Phase.OPERATOR_HOLD})
 """Phases in which the companion does not guide the vehicle (nor count it for spacing)."""

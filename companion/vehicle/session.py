@@ -51,6 +51,9 @@ COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 
 log = logging.getLogger("companion.vehicle")
+MAX_PARAMS = 4096
+"""Parameter values kept per vehicle (PX4 has about 1500, ArduPilot about 1200)."""
+
 
 class VehicleUnreachableError(RuntimeError):
     """No HEARTBEAT from the expected autopilot within the connect timeout."""
@@ -177,6 +180,9 @@ class VehicleSession(SessionCommon):
                 self.announce(event, MavSeverity.WARNING if "takeover" in event
                               else MavSeverity.INFO)
 
+    params_ignored = 0
+    """PARAM_VALUEs of new names dropped because MAX_PARAMS were already held."""
+
     def _on_param(self, msg: MAVLinkMessage) -> None:
         name = param_id_to_str(msg.param_id)
         encoding = param_encoding_for(autopilot=self.telemetry.autopilot)
@@ -184,6 +190,11 @@ class VehicleSession(SessionCommon):
             value = decode_param_value(msg.param_value, msg.param_type, encoding)
         except (ValueError, TypeError):
             return
+        if name not in self._params and len(self._params) >= MAX_PARAMS:
+            # an autopilot (or an attacker) naming ever new parameters: keep what was asked
+            self.params_ignored += 1
+            if name not in self._param_waiters:
+                return
         self._params[name] = value
         waiter = self._param_waiters.pop(name, None)
         if waiter is not None and not waiter.done():
