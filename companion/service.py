@@ -343,10 +343,15 @@ class FleetService:
             self._on_bus_event("operator command", fields)
         if bus.obstacles_changed and bus.obstacles is not None:
             bus.obstacles_changed = False
-            self.obstacles = ObstacleSet.compile([o.to_obstacle(self.config.origin)
-                                                  for o in bus.obstacles.obstacles])
-            self.guidance.set_obstacles(self.obstacles)
-            self._on_bus_event("obstacles replaced", {"count": self.obstacles.count})
+            try:
+                obstacles = ObstacleSet.compile([o.to_obstacle(self.config.origin)
+                                                 for o in bus.obstacles.obstacles])
+            except ValueError as exc:  # geometry the schema let through: keep the old set
+                self._on_bus_event("obstacles refused", {"problem": str(exc)})
+            else:
+                self.obstacles = obstacles
+                self.guidance.set_obstacles(obstacles)
+                self._on_bus_event("obstacles replaced", {"count": obstacles.count})
 
     def _set_params(self, **changes: Any) -> None:
         try:

@@ -72,3 +72,14 @@ def test_duplicate_vehicles_are_refused() -> None:
     data["vehicles"][1]["sysid"] = 1
     with pytest.raises(ConfigError, match="sysids must be unique, repeated: 1"):
         validate(CompanionConfig, data, "c.yaml")
+
+
+@pytest.mark.parametrize("name", ["../../tmp/evil", "uav/1", "uav\n1", "uav\x001", ".hidden",
+                                  "x" * 33, ""])
+def test_vehicle_names_that_are_not_plain_file_names_are_refused(name: str) -> None:
+    """The name becomes LOGDIR/<name>.tlog and a STATUSTEXT: no path parts, no control
+    characters (found reviewing the config fuzzer's accepted inputs)."""
+    data = load_yaml_mapping(EXAMPLE)
+    data["vehicles"][0]["name"] = name
+    with pytest.raises(ConfigError, match=r"vehicles\[0\]\.name"):
+        validate(CompanionConfig, data, "c.yaml")

@@ -105,7 +105,10 @@ class MissionConfig(BaseModel):
 class VehicleLinkConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(min_length=1)
+    # The name is a file name (LOGDIR/<name>.tlog) and goes into STATUSTEXT: no path parts,
+    # no control characters.
+    name: str = Field(min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$",
+                      description="vehicle name: letters, digits, _ - . (not first)")
     link: str
     sysid: int = Field(ge=1, le=254, description="expected autopilot system id")
     adapter: AdapterName = Field(

@@ -219,7 +219,8 @@ class ObstacleSet:
         seg_obstacle = np.array(owner, dtype=np.intp)
         ab = seg_b0 - seg_a0
         length = np.abs(ab)
-        if np.any(length <= 0):
+        # 1 / length**2 must stay finite: edges shorter than ~1e-154 m square to 0
+        if np.any(length**2 <= 0):
             raise ValueError("obstacle has a zero-length edge (repeated point)")
         rotation: ComplexArray = (np.conj(ab) / length).astype(np.complex128)
         # Normal of each edge that points away from its obstacle's centre.
