@@ -346,7 +346,7 @@ def judge(fault: Fault, run: FleetRun, logs: dict[str, Path], duration_s: float,
 
 def _check_no_duplicate_commands(run: FleetRun, logs: dict[str, Path],
                                  result: FaultResult) -> None:
-    """After the restart: no second arm (the stub counts one for the whole run); a mode
+    """After the restart: no arm command (the stub's command times); a mode
     request only for a vehicle that left OFFBOARD while the companion was down, and then one
     accepted request (companion's events) and one commanded entry into OFFBOARD (the stub's
     mode transitions)."""
@@ -357,10 +357,11 @@ def _check_no_duplicate_commands(run: FleetRun, logs: dict[str, Path],
     if not restarted:
         result.failures.append("companion restart: the new process restored no vehicle")
     for p in run.plans:
-        arms = 0
+        arms = 0  # arm commands the stub received after the old companion went down
         entries = 0
         for summary in _stub_summaries(run, p.vehicle):
-            arms += sum(summary.get("commands_by_id", {}).get(ARM_COMMAND, {}).values())
+            arms += sum(1 for t in summary.get("command_times_s", {}).get(ARM_COMMAND, [])
+                        if t >= down_at)
             entries += sum(1 for t in summary.get("mode_transitions", [])
                            if t["to_mode"] == "OFFBOARD" and t["reason"] == "command"
                            and down_at <= t["t_s"])
@@ -372,11 +373,12 @@ def _check_no_duplicate_commands(run: FleetRun, logs: dict[str, Path],
                    for e in mine)
         want = 1 if left else 0
         result.checks[f"{p.vehicle}_after_restart"] = {
-            "arm_commands_total": arms, "re_arms": re_arms, "mode_requests_accepted": requests,
+            "arm_commands": arms, "re_arms": re_arms, "mode_requests_accepted": requests,
             "offboard_entries": entries, "left_offboard": left}
-        if arms != 1 or re_arms:
-            result.failures.append(f"{p.vehicle}: {arms} arm commands in the run, {re_arms} "
-                                   "after the restart (expected 1 and 0)")
+        if arms or re_arms:
+            result.failures.append(f"{p.vehicle}: {arms} arm commands reached the stub after "
+                                   f"the restart, {re_arms} logged (expected none: it was "
+                                   "armed)")
         if requests != want or entries != want:
             result.failures.append(
                 f"{p.vehicle}: {requests} accepted mode requests and {entries} entries into "

@@ -396,3 +396,19 @@ def test_obstacle_helper_matches_guidance_class() -> None:
     ob = obstacles_from_resolved(resolved([square(0.0, 0.0, 10.0)]))[0]
     assert isinstance(ob, Obstacle)
     assert float(ob.signed_distance_m(np.array([5 + 5j]), 0.0)[0]) == pytest.approx(-5.0)
+
+
+def test_a_path_through_a_wall_between_samples_is_a_hit() -> None:
+    """2 m between samples: a path through a wall never comes nearer than ~1 m to it at a
+    sample, yet it went through (the fault matrix's runs did): a negative clearance."""
+    wall = Obstacle(id="w", kind="wall", points_m=((0.0, 0.0), (0.0, 100.0)))
+    t = np.arange(0.0, 20.0, 0.1)
+    through_x = -19.3 + 2.0 * t  # samples at x = ..., -0.1, 0.1, ...
+    y = np.full(t.shape, 50.0)
+    assert min_clearance_m([wall], through_x, y, t) == pytest.approx(-0.1, abs=1e-6)
+    beside_y = np.full(t.shape, 101.0)  # passes 1 m beyond the wall's end: no hit
+    assert min_clearance_m([wall], through_x, beside_y, t) > 0.9
+    moving = Obstacle(id="m", kind="wall", points_m=((0.0, 0.0), (0.0, 100.0)),
+                      velocity_m_s=(0.0, 10.0))
+    # the wall moves away north: at t ~ 9.7 s (x = 0) it spans y 97-197, so y = 50 is clear
+    assert min_clearance_m([moving], through_x, y, t) > 0

@@ -20,6 +20,7 @@ out and the others' gaps are judged alone (against 360/n_remaining when spacing 
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 from collections.abc import Mapping
@@ -136,7 +137,40 @@ def min_clearance_m(obstacles: list[Obstacle], x_m: FloatArray, y_m: FloatArray,
             cap = min(cap, float(clearance_m([ob], candidates.real, candidates.imag,
                                              np.zeros(candidates.shape[0])).min()))
         best = min(best, cap)
+        if ob.kind == "wall":
+            best = min(best, _wall_crossing_m(ob, q))
     return best
+
+
+def _cross(a: NDArray[np.complex128], b: NDArray[np.complex128]) -> FloatArray:
+    return (a.real * b.imag - a.imag * b.real).astype(np.float64)
+
+
+def _wall_crossing_m(ob: Obstacle, q: NDArray[np.complex128]) -> float:
+    """A wall has no inside: a path that goes through it between two samples never comes
+    near it at a sample (at 10 Hz and 20 m/s the samples are 2 m apart). Such a crossing is a
+    hit: minus the nearer sample's distance to the wall (inf when the path never crosses)."""
+    if q.shape[0] < 2:
+        return math.inf
+    a, b = q[:-1], q[1:]
+    v = ob.vertices(0.0)
+    center, bound_m = _bound_circle(ob)
+    near = np.minimum(np.abs(a - center), np.abs(b - center)) - bound_m <= np.abs(b - a)
+    if not near.any():
+        return math.inf
+    a, b = a[near], b[near]
+    hit = np.zeros(a.shape[0], dtype=bool)
+    for c, d in itertools.pairwise(v):
+        s1 = _cross(b - a, np.full_like(a, c) - a)
+        s2 = _cross(b - a, np.full_like(a, d) - a)
+        s3 = _cross(np.full_like(a, d - c), a - c)
+        s4 = _cross(np.full_like(a, d - c), b - c)
+        hit |= (s1 * s2 < 0) & (s3 * s4 < 0)
+    if not hit.any():
+        return math.inf
+    dist = np.minimum(np.abs(ob.signed_distance_m(a[hit], 0.0)),
+                      np.abs(ob.signed_distance_m(b[hit], 0.0)))
+    return -float(dist.min())
 
 
 # -- fleet time grid -------------------------------------------------------------------------

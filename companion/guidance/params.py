@@ -168,8 +168,12 @@ PAPER = GuidanceParams()
 Q_source 20.4, spacing auto (120 degrees for three), airspeed 10-30 m/s. For a guidance step of
 0.02 s (the simulator's default)."""
 
-COMPANION_20HZ = replace(PAPER, heading_gain_1_s=1.0)
-"""The paper's numbers for a 10-20 Hz companion loop: K_psi = 1/s with feed-forward
-(K_r = 20 needs dt <= 0.05 s; guidance-math 1.5)."""
+COMPANION_20HZ = replace(PAPER, heading_gain_1_s=1.0, source_mode="safe")
+"""What the companion flies: the paper's numbers for a 10-20 Hz loop, K_psi = 1/s with
+feed-forward (K_r = 20 needs dt <= 0.05 s; guidance-math 1.5), and obstacle sources sized to
+the closing speed ("safe", guidance-math 3.2). With the paper's Q_source = 20.4 the target's
+10 m/s can carry a vehicle through a boundary: the paper scenario with the fleet starting
+5-18 s late (as over MAVLink, while the companion reads parameters and pre-streams) crossed
+wall_b in 5 of 16 runs; with "safe" sources in none (clearance >= 100 m, phase 112-132 deg)."""
 
 PRESETS: dict[str, GuidanceParams] = {"paper": PAPER, "companion-20hz": COMPANION_20HZ}

@@ -21,6 +21,14 @@ from companion.mavlink.enums import MavAutopilot, MavModeFlag
 from companion.mavlink.px4_modes import Px4MainMode, unpack_custom_mode
 
 AUTOPILOT_COMPID = 1
+REORDER_FRAMES = 64
+"""A HEARTBEAT whose MAVLink sequence number is 1..63 behind the newest frame already taken
+from its autopilot was overtaken on the way (a reordering link): its mode is older than what
+is known, so it is dropped (``out_of_order``). A larger step back is a reboot (the sequence
+starts again) or wrap-around, and is taken."""
+REBOOT_BACKSTEP_S = 10.0
+"""A position whose time_boot_ms is less than this far behind the stored one is an overtaken
+datagram (dropped); further back is a reboot (taken)."""
 
 
 @dataclass
@@ -62,6 +70,10 @@ class TelemetryState:
     wrong_sysids: Counter[int] = field(default_factory=Counter)
     rejects: Counter[str] = field(default_factory=Counter)
     counts: Counter[str] = field(default_factory=Counter)
+    out_of_order: Counter[str] = field(default_factory=Counter)
+    """Messages dropped because newer ones had already arrived (also counted in rejects)."""
+    last_seq: int | None = None
+    """Sequence number of the newest frame taken from the autopilot."""
 
     # -- ingest ------------------------------------------------------------------------------
 
@@ -74,6 +86,15 @@ class TelemetryState:
             if kind == "HEARTBEAT":
                 self.wrong_sysids[msg.get_srcSystem()] += 1
             return None
+        seq = int(msg.get_seq())
+        behind = 0 if self.last_seq is None else (self.last_seq - seq) % 256
+        if 0 < behind < REORDER_FRAMES:
+            if kind == "HEARTBEAT":  # a mode older than the one known: never act on it
+                self.out_of_order[kind] += 1
+                self.rejects[kind] += 1
+                return None
+        else:
+            self.last_seq = seq
         handler = _HANDLERS.get(kind)
         if handler is None:
             return None
@@ -146,6 +167,10 @@ class TelemetryState:
         vx, vy, vz = ned_to_enu(north_m_s, east_m_s, down_m_s)
         values = (x, y, h, vx, vy, vz, boot_s)
         if not all(math.isfinite(v) for v in values):
+            return False
+        last = self.position
+        if last is not None and last.boot_s - REBOOT_BACKSTEP_S < boot_s < last.boot_s:
+            self.out_of_order["position"] += 1  # overtaken on the way: older than the one held
             return False
         self.position = PositionSample(x, y, h, vx, vy, vz, boot_s, arrival_s)
         return True

@@ -17,6 +17,8 @@ from sim.stub.airframes import AirframeState
 TRUTH_FILE = "truth.csv"
 SUMMARY_FILE = "summary.json"
 _FLUSH_EVERY_ROWS = 50
+MAX_COMMAND_TIMES = 256
+"""Mission times kept per command id in summary.json (the first ones)."""
 
 
 class TruthWriter:
@@ -105,14 +107,19 @@ class RunSummary:
         self.commands: defaultdict[str, Counter[str]] = defaultdict(Counter)
         self.rejected: Counter[str] = Counter()
         self.sent: Counter[str] = Counter()
+        self.command_times: defaultdict[str, list[float]] = defaultdict(list)
 
-    def command(self, command_id: int, result_name: str) -> None:
+    def command(self, command_id: int, result_name: str, t_s: float | None = None) -> None:
         self.commands[str(command_id)][result_name] += 1
+        times = self.command_times[str(command_id)]
+        if t_s is not None and len(times) < MAX_COMMAND_TIMES:
+            times.append(round(t_s, 3))
 
     def to_dict(self, extra: dict[str, Any]) -> dict[str, Any]:
         return {
             "received_by_type": dict(sorted(self.received.items())),
             "commands_by_id": {k: dict(v) for k, v in sorted(self.commands.items())},
+            "command_times_s": dict(sorted(self.command_times.items())),
             "rejected_by_reason": dict(sorted(self.rejected.items())),
             "rejected_total": sum(self.rejected.values()),
             **extra,

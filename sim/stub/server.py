@@ -338,7 +338,7 @@ class StubServer:
         result = self.personality.handle_command(req, self.vehicle)
         if result is None:
             result, follow_up = self._link_command(req, link)
-        self.summary.command(req.command, MavResult(result).name)
+        self.summary.command(req.command, MavResult(result).name, self.vehicle.t_s)
         ack = mavlink2.MAVLink_command_ack_message(req.command, int(result), 0, 0,
                                                    req.source_system, req.source_component)
         link.send_to(ack, addr)
@@ -400,7 +400,7 @@ class StubServer:
             self._reject("set_mode_unknown")
             return
         result = self.vehicle.request_mode(mode)
-        self.summary.command(11, f"SET_MODE_{MavResult(result).name}")
+        self.summary.command(11, f"SET_MODE_{MavResult(result).name}", self.vehicle.t_s)
 
     # -- offboard ----------------------------------------------------------------------------
 
