@@ -22,6 +22,12 @@ from tests.scenarios import ROOT, paper_mapping
 TIME_SCALE = 10.0
 
 
+PAPER_RUN_S = 600.0
+"""The paper scenario over MAVLink: the fleet starts 5-18 s late (parameter reads, the
+pre-stream) and the companion preset's ground-frame-safe sources detour further, so phase
+keeping settles by 420-480 s; the criteria window is the last 100 s."""
+
+
 def _run(mapping: dict[str, Any], out: Path, adapter: str | dict[str, str] | None,
          duration_s: float = 500.0, **kwargs: Any) -> FleetRun:
     return asyncio.run(fleet_with_companion(mapping, out, time_scale=TIME_SCALE,
@@ -51,8 +57,8 @@ def _assert_no_refusals(run: FleetRun) -> None:
 def test_paper_scenario_through_course_commands(adapter: str, tmp_path: Path) -> None:
     """Course, airspeed and altitude commands (PX4 Guided Course; ArduPlane GUIDED) with the
     stubs' airspeed limits at 10-30 m/s: the guidance issue's criteria hold."""
-    run = _run(paper_mapping(), tmp_path, adapter)
-    metrics, failures = ground_truth_metrics(run, 500.0)
+    run = _run(paper_mapping(), tmp_path, adapter, duration_s=PAPER_RUN_S)
+    metrics, failures = ground_truth_metrics(run, PAPER_RUN_S)
     assert failures == [], (failures, metrics)
     for p in run.plans:
         assert p.adapter == adapter
@@ -75,15 +81,15 @@ def test_px4_fixed_wing_offboard_carrot_holds_the_standoff(tmp_path: Path) -> No
     of 300 m, and the phase spread reached is printed (docs/benchmarks.md records it)."""
     mapping = paper_mapping()
     mapping["guidance"]["radius_phase_max_m"] = 10
-    run = _run(mapping, tmp_path, "px4-fw-offboard")
-    metrics, _ = ground_truth_metrics(run, 500.0)
+    run = _run(mapping, tmp_path, "px4-fw-offboard", duration_s=PAPER_RUN_S)
+    metrics, _ = ground_truth_metrics(run, PAPER_RUN_S)
     for name, m in metrics["vehicles"].items():
         assert m["settle_time_s"] is not None, (name, m)
         assert m["final_range_error_m"] < 15.0, (name, m)
         assert m["min_clearance_m"] > 0, (name, m)
     gaps = metrics["fleet"]["phase_gap_deg"]
     print(f"px4-fw-offboard, paper scenario: phase gaps {gaps['min']:.0f}-{gaps['max']:.0f} "
-          "deg over 400-500 s; settle times "
+          "deg over 500-600 s; settle times "
           + ", ".join(f"{m['settle_time_s']:.0f}" for m in metrics["vehicles"].values()))
     ticks = _ticks(run)
     sent = [r["setpoint"] for r in ticks if r["setpoint"] is not None]

@@ -25,17 +25,19 @@ from tests.scenarios import ROOT, paper_mapping
 
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
-    """The paper scenario, 3 stubs + 1 companion at time scale 10 (one run shared by tests)."""
+    """The paper scenario, 3 stubs + 1 companion at time scale 10 (one run shared by tests),
+    600 s: over MAVLink the fleet starts 5-18 s late and the companion preset's safe obstacle
+    sources detour further, so phase settles by 420-480 s (criteria over the last 100 s)."""
     out = tmp_path_factory.mktemp("paper")
     t0 = time.monotonic()
     run = asyncio.run(fleet_with_companion(paper_mapping(), out, time_scale=10.0,
-                                           duration_s=500.0))
+                                           duration_s=600.0))
     run.wall_s = time.monotonic() - t0  # type: ignore[attr-defined]
     return run
 
 
 def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None:
-    metrics, failures = ground_truth_metrics(paper_run, 500.0)
+    metrics, failures = ground_truth_metrics(paper_run, 600.0)
     assert failures == [], (failures, json.dumps(metrics["fleet"]))
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert 100 <= gaps["min"] <= gaps["max"] <= 140

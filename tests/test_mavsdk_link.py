@@ -377,7 +377,7 @@ class PaperRun:
 def paper_mavsdk(tmp_path_factory: pytest.TempPathFactory) -> Iterator[PaperRun]:
     out = tmp_path_factory.mktemp("paper-mavsdk")
     t0 = time.monotonic()
-    run = asyncio.run(_paper_on_mavsdk(out, time_scale=10.0, duration_s=500.0))
+    run = asyncio.run(_paper_on_mavsdk(out, time_scale=10.0, duration_s=600.0))
     yield PaperRun(run, time.monotonic() - t0)
 
 
@@ -394,7 +394,7 @@ async def _paper_on_mavsdk(out: Path, *, time_scale: float, duration_s: float) -
 
 def test_paper_scenario_on_the_mavsdk_link_meets_the_criteria(paper_mavsdk: PaperRun) -> None:
     run = paper_mavsdk.run
-    metrics, failures = ground_truth_metrics(run, 500.0)
+    metrics, failures = ground_truth_metrics(run, 600.0)
     report = {"wall_s": round(paper_mavsdk.wall_s, 1), "fleet": metrics["fleet"],
               "vehicles": metrics["vehicles"],
               "max_course_rate_rad_s": _max_course_rate(run)}
@@ -437,7 +437,7 @@ def _max_course_rate(run: FleetRun) -> dict[str, float]:
     """Max |d(course)/dt| of each vehicle's ground track (truth, 0.5 s differences, at ground
     speeds above 5 m/s): what a multicopter's turn rate is when its yaw follows an absolute
     setpoint (for the report, not a criterion)."""
-    traj = run.merged_trajectory(500.0)
+    traj = run.merged_trajectory(600.0)
     out = {}
     for name in sorted(set(traj.vehicle)):
         sel = traj.vehicle == name
