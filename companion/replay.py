@@ -27,7 +27,7 @@ from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.tlog import read_tlog_set
 from companion.vehicle.lifecycle import NOT_COMMANDABLE
-from companion.vehicle.telemetry import TelemetryState
+from companion.vehicle.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 from companion.wind import WindSource
 
 log = logging.getLogger("companion.replay")
@@ -77,6 +77,8 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
         tlog = entry.get("tlog")
         streams.append(list(read_tlog_set(log_dir / tlog)) if tlog else [])
     telemetry = [TelemetryState(v.sysid, config.origin) for v in config.vehicles]
+    for t in telemetry:  # as the live sessions had it
+        t.reorder_window_s = HEARTBEAT_REORDER_WINDOW_S / config.mission.time_scale
     params0 = config.guidance.to_params()
     adapters = [make_adapter(v.adapter, params0.turn_rate_max_rad_s) for v in config.vehicles]
     encoder = MavlinkCodec(1, COMPANION_COMPID).encoder

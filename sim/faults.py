@@ -233,6 +233,24 @@ def _commanded_again_s(ticks: list[dict[str, Any]], after_s: float) -> float | N
     return None
 
 
+def _in_offboard_again_s(run: FleetRun, vehicle: str, after_s: float) -> float | None:
+    """When the stub (the truth, not the companion's view) is in OFFBOARD again at or after
+    ``after_s``: ``after_s`` itself if it never left, else its next entry. A restarted stub
+    starts in its hold mode."""
+    changes: list[tuple[float, str]] = []
+    for summary in _stub_summaries(run, vehicle):
+        changes += [(float(t["t_s"]), str(t["to_mode"]))
+                    for t in summary.get("mode_transitions", [])]
+    plan = next(p for p in run.plans if p.vehicle == vehicle)
+    changes += [(down, "RESTARTED") for name, down, _ in run.restarts
+                if name.startswith(f"stub-{plan.sysid} ")]
+    changes.sort()
+    before = [m for t, m in changes if t <= after_s]
+    if before and before[-1] == "OFFBOARD":
+        return after_s
+    return next((t for t, m in changes if t > after_s and m == "OFFBOARD"), None)
+
+
 def _in_range_for_good_s(run: FleetRun, vehicle: str, after_s: float, until_s: float
                          ) -> float | None:
     """From when on (>= ``after_s``) the vehicle stays within the range tolerance."""
@@ -317,7 +335,9 @@ def judge(fault: Fault, run: FleetRun, logs: dict[str, Path], duration_s: float,
         commanded: list[float | None] = []
         in_range: list[float | None] = []
         for v in affected:
-            again = _commanded_again_s(_ticks(logs, v), end_s)
+            sent = _commanded_again_s(_ticks(logs, v), end_s)
+            entered = _in_offboard_again_s(run, v, end_s)
+            again = None if sent is None or entered is None else max(sent, entered)
             commanded.append(None if again is None else again - end_s)
             good = _in_range_for_good_s(run, v, end_s, duration_s)
             in_range.append(None if good is None else good - end_s)

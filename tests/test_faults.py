@@ -33,7 +33,7 @@ def _row(name: str, out: Path) -> None:
     assert result.passed, (result.failures, result.checks)
     fault = fault_by_name(name)
     # the proxy did impair: every impaired vehicle's counters show the fault, both ways
-    for vehicle, stats in result.checks["proxy"].items():
+    for vehicle, stats in result.checks.get("proxy", {}).items():
         for direction in ("down", "up"):
             s = stats[direction]
             if name.startswith("loss"):

@@ -93,7 +93,7 @@ from companion.mavlink.tlog import TlogWriter
 from companion.vehicle.common import SessionCommon, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 from companion.vehicle.session import COMPANION_COMPID, VehicleUnreachableError
-from companion.vehicle.telemetry import TelemetryState
+from companion.vehicle.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 
 log = logging.getLogger("companion.vehicle")
 mavsdk_log = logging.getLogger("companion.mavsdk")
@@ -260,6 +260,7 @@ class MavsdkSession(SessionCommon):
             raise ValueError(f"{self.config.name}: the MAVSDK link streams setpoints; adapter "
                              f"{self.adapter.name} is a command path (use driver pymavlink)")
         self.telemetry = TelemetryState(self.config.sysid, self.origin)
+        self.telemetry.reorder_window_s = self.clock.wall_duration_s(HEARTBEAT_REORDER_WINDOW_S)
         self.lifecycle = new_lifecycle(self.adapter, self.offboard, self.watchdogs)
 
     # -- I/O ---------------------------------------------------------------------------------

@@ -43,7 +43,7 @@ from companion.mavlink.tlog import TlogWriter
 from companion.vehicle.commands import CommandClient, CommandResult
 from companion.vehicle.common import SessionCommon, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
-from companion.vehicle.telemetry import TelemetryState
+from companion.vehicle.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 
 COMMAND_ACK_TIMEOUT_S = 1.0
 """Mission seconds a held-value command may wait for its ACK before it is sent again."""
@@ -96,6 +96,7 @@ class VehicleSession(SessionCommon):
 
     def __post_init__(self) -> None:
         self.telemetry = TelemetryState(self.config.sysid, self.origin)
+        self.telemetry.reorder_window_s = self.clock.wall_duration_s(HEARTBEAT_REORDER_WINDOW_S)
         self.lifecycle = new_lifecycle(self.adapter, self.offboard, self.watchdogs)
         self.codec = MavlinkCodec(self.config.sysid, COMPANION_COMPID)
         self.commands = CommandClient(self._send, self.codec.encoder,

@@ -21,11 +21,13 @@ from companion.mavlink.enums import MavAutopilot, MavModeFlag
 from companion.mavlink.px4_modes import Px4MainMode, unpack_custom_mode
 
 AUTOPILOT_COMPID = 1
-REORDER_FRAMES = 64
-"""A HEARTBEAT whose MAVLink sequence number is 1..63 behind the newest frame already taken
-from its autopilot was overtaken on the way (a reordering link): its mode is older than what
-is known, so it is dropped (``out_of_order``). A larger step back is a reboot (the sequence
-starts again) or wrap-around, and is taken."""
+HEARTBEAT_REORDER_WINDOW_S = 0.5
+"""Mission seconds after a HEARTBEAT within which one whose MAVLink sequence number is 1..127
+behind it is taken for an older one that was overtaken on the way (a reordering link): its
+mode is older than what is known, so it is dropped (``out_of_order``). Heartbeats come at
+1 Hz; within half a period the sequence has moved by far less than 128 frames, so the
+comparison is safe from wrap-around and losses. Later, or further back, a HEARTBEAT is taken
+(a reboot starts the sequence again)."""
 REBOOT_BACKSTEP_S = 10.0
 """A position whose time_boot_ms is less than this far behind the stored one is an overtaken
 datagram (dropped); further back is a reboot (taken)."""
@@ -72,8 +74,10 @@ class TelemetryState:
     counts: Counter[str] = field(default_factory=Counter)
     out_of_order: Counter[str] = field(default_factory=Counter)
     """Messages dropped because newer ones had already arrived (also counted in rejects)."""
-    last_seq: int | None = None
-    """Sequence number of the newest frame taken from the autopilot."""
+    heartbeat_seq: int | None = None
+    """Sequence number of the newest HEARTBEAT taken."""
+    reorder_window_s: float = HEARTBEAT_REORDER_WINDOW_S
+    """HEARTBEAT_REORDER_WINDOW_S in wall seconds (the session divides by the time scale)."""
 
     # -- ingest ------------------------------------------------------------------------------
 
@@ -86,15 +90,10 @@ class TelemetryState:
             if kind == "HEARTBEAT":
                 self.wrong_sysids[msg.get_srcSystem()] += 1
             return None
-        seq = int(msg.get_seq())
-        behind = 0 if self.last_seq is None else (self.last_seq - seq) % 256
-        if 0 < behind < REORDER_FRAMES:
-            if kind == "HEARTBEAT":  # a mode older than the one known: never act on it
-                self.out_of_order[kind] += 1
-                self.rejects[kind] += 1
-                return None
-        else:
-            self.last_seq = seq
+        if kind == "HEARTBEAT" and self._overtaken(int(msg.get_seq()), arrival_s):
+            self.out_of_order[kind] += 1  # a mode older than the one known: never act on it
+            self.rejects[kind] += 1
+            return None
         handler = _HANDLERS.get(kind)
         if handler is None:
             return None
@@ -108,9 +107,15 @@ class TelemetryState:
         self.counts[kind] += 1
         return kind
 
+    def _overtaken(self, seq: int, arrival_s: float) -> bool:
+        last, at = self.heartbeat_seq, self.heartbeat_arrival_s
+        return (last is not None and at is not None and 0 < (last - seq) % 256 < 128
+                and arrival_s - at < self.reorder_window_s)
+
     def _heartbeat(self, msg: MAVLinkMessage, arrival_s: float) -> bool:
         if msg.autopilot == MavAutopilot.INVALID:
             return False  # not an autopilot (a gimbal, a companion)
+        self.heartbeat_seq = int(msg.get_seq())
         self.record_heartbeat(arrival_s, autopilot=int(msg.autopilot),
                               vehicle_type=int(msg.type), base_mode=int(msg.base_mode),
                               custom_mode=int(msg.custom_mode),
