@@ -175,8 +175,10 @@ class FleetService:
                                    t.path.name: {"frames": t.frames_written,
                                                  "bytes": t.bytes_written,
                                                  "rotations": t.rotations} for t in self.tlogs},
+                               # (a MAVSDK session's commands are MAVSDK's own)
                                "commands": {s.name: vars(s.commands.stats)
-                                            for s in self.sessions}})
+                                            for s in self.sessions
+                                            if isinstance(s, VehicleSession)}})
         for lg in (self.jsonl, self.events):
             if lg is not None:
                 lg.close()
