@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M, metrics_pass
+from companion.analysis.trajectory import Trajectory
 from sim.launcher import FleetRun
 from sim.runs import distributed_fleet, fleet_with_companion, ground_truth_metrics, read_jsonl
 
@@ -251,10 +252,9 @@ def _in_offboard_again_s(run: FleetRun, vehicle: str, after_s: float) -> float |
     return next((t for t, m in changes if t > after_s and m == "OFFBOARD"), None)
 
 
-def _in_range_for_good_s(run: FleetRun, vehicle: str, after_s: float, until_s: float
+def _in_range_for_good_s(run: FleetRun, traj: Trajectory, vehicle: str, after_s: float
                          ) -> float | None:
     """From when on (>= ``after_s``) the vehicle stays within the range tolerance."""
-    traj = run.merged_trajectory(until_s)
     sel = (traj.vehicle == vehicle) & (traj.t_s >= after_s)
     t = traj.t_s[sel]
     if len(t) == 0:
@@ -334,12 +334,13 @@ def judge(fault: Fault, run: FleetRun, logs: dict[str, Path], duration_s: float,
             failures.append(f"{fault.action}: did not happen")
         commanded: list[float | None] = []
         in_range: list[float | None] = []
+        traj = run.merged_trajectory(duration_s)  # read once, not per vehicle
         for v in affected:
             sent = _commanded_again_s(_ticks(logs, v), end_s)
             entered = _in_offboard_again_s(run, v, end_s)
             again = None if sent is None or entered is None else max(sent, entered)
             commanded.append(None if again is None else again - end_s)
-            good = _in_range_for_good_s(run, v, end_s, duration_s)
+            good = _in_range_for_good_s(run, traj, v, end_s)
             in_range.append(None if good is None else good - end_s)
         result.recovery_commanded_s = (None if None in commanded
                                        else _opt_round(max(c for c in commanded if c is not None)))
