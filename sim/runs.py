@@ -39,6 +39,39 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
     return out
 
 
+ROUTINE_EVENTS = frozenset({
+    "connected", "message rates requested", "preflight", "streaming setpoints", "arm",
+    "offboard confirmed", "OFFBOARD requested", "end of mission", "resources"})
+"""Events every run has: left out of ``run_digest``."""
+
+
+def run_digest(run: FleetRun, *, events_kept: int = 30) -> str:
+    """What a failed run's assertion should show (one JSON line): per vehicle the ticks that
+    sent nothing by lifecycle phase, the companion's other events (the first
+    ``events_kept``), each process's exit code and the last line of each stub's stderr."""
+    log_dir = run.out_dir / "companion"
+    unsent: dict[str, dict[str, int]] = {}
+    ticks = log_dir / "ticks.jsonl"
+    for r in read_jsonl(ticks) if ticks.exists() else []:
+        if r.get("setpoint") is None:
+            per = unsent.setdefault(str(r.get("vehicle")), {})
+            per[str(r.get("lifecycle"))] = per.get(str(r.get("lifecycle")), 0) + 1
+    events_path = log_dir / "events.jsonl"
+    events = [e for e in (read_jsonl(events_path) if events_path.exists() else [])
+              if e.get("event") not in ROUTINE_EVENTS]
+    stderr = {}
+    for p in run.plans:
+        err = p.log_dir / "err.log"
+        lines = err.read_text(encoding="utf-8", errors="replace").splitlines() \
+            if err.exists() else []
+        if lines:
+            stderr[p.vehicle] = lines[-1][:300]
+    codes = {p.name: (None if p.proc is None else p.proc.returncode) for p in run.processes}
+    return json.dumps({"unsent_ticks": unsent, "events": events[:events_kept],
+                       "events_total": len(events), "exit_codes": codes, "stub_stderr": stderr},
+                      default=str)
+
+
 def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s: float,
                 adapter: str | dict[str, str] | None = None, gcs: bool = False,
                 stub_extra_by_vehicle: dict[str, list[str]] | None = None,

@@ -7,7 +7,8 @@ from sim.runs import (
     ground_truth_metrics,
     planned_run,
     read_jsonl,
+    run_digest,
 )
 
 __all__ = ["distributed_fleet", "fleet_with_companion", "fly", "ground_truth_metrics",
-           "planned_run", "read_jsonl"]
+           "planned_run", "read_jsonl", "run_digest"]

@@ -35,7 +35,7 @@ from companion.vehicle.lifecycle import Phase
 from companion.vehicle.mavsdk_session import TYPE_MASK_VELOCITY_YAW, MavsdkSession
 from companion.vehicle.session import VehicleUnreachableError
 from sim.launcher import FleetRun
-from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
+from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl, run_digest
 from tests.helpers.mav_client import MavClient
 from tests.helpers.ports import free_udp_port
 from tests.helpers.stub import StubHandle, start_stub
@@ -399,7 +399,7 @@ def test_paper_scenario_on_the_mavsdk_link_meets_the_criteria(paper_mavsdk: Pape
               "vehicles": metrics["vehicles"],
               "max_course_rate_rad_s": _max_course_rate(run)}
     (run.out_dir / "report.json").write_text(json.dumps(report, indent=2, default=str))
-    assert failures == [], (failures, json.dumps(report, default=str))
+    assert failures == [], (failures, json.dumps(report, default=str), run_digest(run))
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert 100 <= gaps["min"] <= gaps["max"] <= 140
     assert all(m["min_clearance_m"] > 0 for m in metrics["vehicles"].values())
@@ -413,13 +413,13 @@ def test_paper_run_on_mavsdk_streamed_and_ended_in_hold(paper_mavsdk: PaperRun) 
     log_dir = run.out_dir / "companion"
     ticks = read_jsonl(log_dir / "ticks.jsonl")
     sent = [r for r in ticks if r["setpoint"] is not None]
-    assert len(sent) > 0.9 * len(ticks)
+    assert len(sent) > 0.9 * len(ticks), run_digest(run)
     assert all(r["setpoint"]["call"] == "set_velocity_ned" for r in sent)
     events = read_jsonl(log_dir / "events.jsonl")
     for name in ("uav1", "uav2", "uav3"):
         mine = [e["event"] for e in events if e["vehicle"] == name]
         assert "offboard confirmed" in mine
-        assert not any("takeover" in e or "stale" in e for e in mine), mine
+        assert not any("takeover" in e or "stale" in e for e in mine), run_digest(run)
     ends = [e for e in events if e["event"] == "end of mission"]
     assert {e["vehicle"] for e in ends} == {"uav1", "uav2", "uav3"}
     assert all(e["action"] == "hold" and e["result"] == "SUCCESS" for e in ends)
