@@ -52,11 +52,11 @@ from sim.stub.vehicle import ModeTransition, VehicleCore
 
 AUTOPILOT_COMPID = 1
 HOUSEKEEPING_S = 0.1
+"""Longest mission time between two wake-ups (failsafe timers, with every stream off)."""
 STALL_WALL_S = 0.05
-"""Waking this much (wall s) later than planned means the process was not scheduled."""
+"""Running this much (wall s) later than planned means the process was not scheduled."""
 DRAIN_PASSES = 64
 """Event-loop passes given to queued input after a stall (one datagram each, at most)."""
-"""Longest mission time between two wake-ups (failsafe timers, with every stream off)."""
 STATUSTEXT_MIN_GAP_S = 1.0
 """Mission seconds between two STATUSTEXTs of the same text (bad input must not flood)."""
 FTP_OPCODE_NAK = 129
@@ -141,6 +141,9 @@ class StubServer:
         self.vehicle.on_statustext = self._on_statustext
         self._last_text_t: dict[str, float] = {}
         self._wake = asyncio.Event()
+        self._catching_up = False
+        """After a stall of this process, until the input that waited meanwhile is read: the
+        physics catches up without judging the input's age (``_dispatch``)."""
         self._handlers: dict[str, Callable[[MAVLinkMessage, Address, UdpLink], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command_long,
@@ -180,14 +183,15 @@ class StubServer:
 
     async def run(self, stop: asyncio.Event) -> None:
         """The mission-clock loop: advance physics, emit what is due, sleep to the next event."""
-        wake_wall: float | None = None
         while not stop.is_set():
-            if wake_wall is not None and time.monotonic() - wake_wall > STALL_WALL_S:
+            if self._stalled():
                 # This process was stalled (the machine's scheduler): read what arrived
                 # meanwhile before judging the setpoints' age, as PX4's receiving thread
                 # would have (asyncio reads one datagram per loop pass).
+                self._catching_up = True
                 for _ in range(DRAIN_PASSES):
                     await asyncio.sleep(0)
+            self._catching_up = False
             now = self.clock.mission_time_s()
             self.vehicle.advance_to(now)
             t = self.vehicle.t_s
@@ -217,11 +221,16 @@ class StubServer:
                     next_t = min(next_t, deadline + self.config.physics_step_s)
             self._wake.clear()
             delay = self.clock.wall_delay_s(next_t)
-            wake_wall = time.monotonic() + max(0.0, delay)
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._wake.wait(), delay)
-            if self._wake.is_set():  # woken early by input, not late
-                wake_wall = None
+
+    def _stalled(self) -> bool:
+        """The physics lags mission time by more than a loop pass explains (it sleeps at most
+        HOUSEKEEPING_S): this process was not scheduled for over STALL_WALL_S, asleep or in the
+        middle of a pass (the machine's scheduler)."""
+        lag_s = self.clock.mission_time_s() - self.vehicle.t_s
+        return lag_s > (HOUSEKEEPING_S + self.config.physics_step_s
+                        + STALL_WALL_S * self.clock.time_scale)
 
     def close(self) -> None:
         self.vehicle.advance_to(self.clock.mission_time_s())
@@ -306,8 +315,12 @@ class StubServer:
         handler = self._handlers.get(kind)
         if handler is None:
             return
-        # Bring the physics up to now so the input acts at the right mission time.
-        self.vehicle.advance_to(self.clock.mission_time_s())
+        # Bring the physics up to now so the input acts at the right mission time. The first
+        # input after a stall of ours catches up without judging the input's age: the
+        # setpoints that waited in the socket meanwhile are read before the loop judges.
+        if self._stalled():
+            self._catching_up = True
+        self.vehicle.advance_to(self.clock.mission_time_s(), judge=not self._catching_up)
         handler(msg, addr, link)
 
     def _on_heartbeat(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:

@@ -361,15 +361,17 @@ class VehicleCore:
 
     # -- physics ---------------------------------------------------------------------------
 
-    def advance_to(self, t_s: float) -> None:
-        """Integrate fixed steps until the state is at the last grid time <= t_s."""
+    def advance_to(self, t_s: float, *, judge: bool = True) -> None:
+        """Integrate fixed steps until the state is at the last grid time <= t_s. ``judge``
+        False skips the input-age checks (offboard loss, GUID_TIMEOUT) on the way: the server
+        catching up after its own stall, before the input that waited meanwhile is read."""
         target_k = math.floor(t_s / self.step_s)
         if target_k - self._k > MAX_CATCH_UP_STEPS:
             self._k = target_k - MAX_CATCH_UP_STEPS
         while self._k < target_k:
             self._k += 1
             self.t_s = self._k * self.step_s
-            self._step()
+            self._step(judge)
 
     def _apply_params(self) -> None:
         if self.params.version == self._params_version:
@@ -456,10 +458,11 @@ class VehicleCore:
                 self._set_mode(NavMode.HOLD, "landed")
             self._set_armed(False, "auto disarm")
 
-    def _step(self) -> None:
+    def _step(self, judge: bool = True) -> None:
         self._apply_params()
-        self._check_failsafes()
-        self._check_guided_timeout()
+        if judge:
+            self._check_failsafes()
+            self._check_guided_timeout()
         self._check_auto_disarm()
         demand = self._demand()
         self.airframe.step(demand, self.wind_m_s, self.step_s)
