@@ -113,3 +113,37 @@ def test_a_gap_in_our_own_stream_explains_the_failsafe() -> None:
     _stream(lc2, 5.2, 5.3)
     assert lc2.on_heartbeat(5.35, False, (3, 0)) is not None
     assert lc2.phase == Phase.TAKEN_OVER
+
+
+def test_a_pause_for_stale_data_explains_the_failsafe_reported_after_it() -> None:
+    """The autopilot stalled (or its telemetry was late): the companion paused for stale data
+    for less than the loss timeout, was fresh again while the last heartbeat still showed
+    OFFBOARD and carried on; the autopilot had seen a longer gap and its failsafe's Hold
+    arrives next. That is the companion's own loss (the CI case of the MAVSDK paper run),
+    not a takeover; a mode the failsafe does not use still is one."""
+    hold = (4, 3)
+
+    def paused_then_fresh() -> OffboardLifecycle:
+        lc = OffboardLifecycle(resume_after_own_loss=True, loss_timeout_s=3.6,
+                               loss_modes=(hold,), heartbeat_lag_s=4.0)
+        lc.on_heartbeat(0.0, False)
+        _stream(lc, 0.0, 2.0)
+        lc.on_heartbeat(2.0, True)
+        _stream(lc, 2.0, 10.0)
+        _stream(lc, 10.0, 11.0, fresh=False)  # 1 s of stale data: below 0.8 x 3.6 s
+        assert lc.decide(11.0, True).event == "data fresh again: streaming"
+        assert lc.phase == Phase.OFFBOARD
+        _stream(lc, 11.05, 11.5)
+        return lc
+
+    lc = paused_then_fresh()
+    event = lc.on_heartbeat(11.5, False, hold)
+    assert event is not None and "will resume" in event
+    assert lc.phase == Phase.PAUSED
+    lc = paused_then_fresh()
+    assert "takeover" in (lc.on_heartbeat(11.5, False, (3, 0)) or "")
+    assert lc.phase == Phase.TAKEN_OVER
+    # Long after the pause the explanation has expired: a Hold then is a takeover.
+    lc = paused_then_fresh()
+    _stream(lc, 11.5, 20.0)
+    assert "takeover" in (lc.on_heartbeat(20.0, False, hold) or "")

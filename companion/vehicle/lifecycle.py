@@ -91,7 +91,10 @@ class OffboardLifecycle:
     last_request_s: float | None = None
     requests: int = 0
     own_gap_end_s: float | None = None
-    """When the companion's stream last resumed after a gap >= the loss timeout."""
+    """When the companion's stream last resumed after a gap that may have tripped the
+    autopilot's loss failsafe: one near the loss timeout, or any pause for stale data."""
+    stale_pause: bool = False
+    """The stream is paused because the companion's data went stale (not yet resumed)."""
     mode: tuple[int, int] | None = None
     """The autopilot's mode from its latest HEARTBEAT (None before one, or not known)."""
     restored_commanding: bool = False
@@ -204,6 +207,7 @@ class OffboardLifecycle:
             if self.phase in (Phase.STREAMING, Phase.OFFBOARD):
                 self.phase = Phase.PAUSED if self.phase == Phase.OFFBOARD else Phase.READY
                 self.stream_started_s = None
+                self.stale_pause = True
                 event = "stale data: setpoints stopped"
             return Decision(False, False, event)
         if self.phase in (Phase.READY, Phase.PAUSED):
@@ -224,9 +228,14 @@ class OffboardLifecycle:
             request = True
             self.last_request_s = now_s
             self.requests += 1
-        if (self.last_sent_s is not None
+        if self.stale_pause or (
+                self.last_sent_s is not None
                 and now_s - self.last_sent_s >= OWN_GAP_FRACTION * self.loss_timeout_s):
+            # Stale data means the link or the autopilot was disrupted: the autopilot's own
+            # view of the gap can be longer than the companion's (it was stalled, or it got
+            # the last setpoints late), so a loss failsafe it reports next is ours.
             self.own_gap_end_s = now_s
+            self.stale_pause = False
         self.last_sent_s = now_s
         return Decision(True, request, event)
 
