@@ -431,6 +431,8 @@ class FleetService:
                 await asyncio.wait_for(stop.wait(), delay)
 
     def _tick(self, t_s: float) -> None:
+        for s in self.sessions:
+            s.poll_input()  # modes queued by a link's own thread, before positions are used
         now = time.monotonic()
         wall = time.time()  # logged so that a replay can use the same "now" as this tick
         bus = self.bus

@@ -64,6 +64,10 @@ class SessionCommon:
     def name(self) -> str:
         return self.config.name
 
+    def poll_input(self) -> None:
+        """Handle input another thread has queued (the service calls it before each tick);
+        links that read on the event loop have none."""
+
     @property
     def profile(self) -> Any:
         return self.adapter.profile

@@ -16,9 +16,12 @@ the telemetry and sends the commands. What is used, and why:
   back position first: the pair is recorded when the velocity arrives), ``attitude_euler``
   (ATTITUDE yaw, as the pymavlink session uses), ``fixedwing_metrics`` (VFR_HUD airspeed),
   ``armed`` and ``flight_mode``. MAVSDK publishes armed and flight mode on every autopilot
-  HEARTBEAT, so the flight-mode update is this session's heartbeat, handled on the event
-  loop: the PX4 custom_mode is rebuilt from MAVSDK's FlightMode (PX4_MODES; modes MAVSDK
-  cannot name, such as Guided Course or Termination, become 0, "no mode") and fed to the
+  HEARTBEAT, so the flight-mode update is this session's heartbeat. It is queued on the
+  callback thread and handled on the event loop (``poll_input``: at once, and by the service
+  before every tick), so that a tick never uses positions that arrived after a mode change
+  it has not handled (the pymavlink session reads both in arrival order). The PX4
+  custom_mode is rebuilt from MAVSDK's FlightMode (PX4_MODES; modes MAVSDK cannot name,
+  such as Guided Course or Termination, become 0, "no mode") and fed to the
   lifecycle exactly as VehicleSession does. HEARTBEAT autopilot and type come from
   ``System.autopilot_type()`` / ``vehicle_type()`` (multicopter -> QUADROTOR); system_status
   is not exposed (0). MAVSDK does not expose time_boot_ms for positions: ``boot_s`` is the
@@ -69,6 +72,7 @@ import contextlib
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -254,6 +258,8 @@ class MavsdkSession(SessionCommon):
     _position: Any = field(default=None, init=False)
     _setpoint_error: str = field(default="SUCCESS", init=False)
     _closing: bool = field(default=False, init=False)
+    _heartbeats: deque[tuple[FlightMode, float]] = field(default_factory=deque, init=False)
+    """Flight-mode updates (the mode, its arrival) from MAVSDK's thread, not yet handled."""
 
     def __post_init__(self) -> None:
         if self.adapter.stale_action != "stop-stream":
@@ -374,9 +380,9 @@ class MavsdkSession(SessionCommon):
         def on_flight_mode(mode: FlightMode, arrival_s: float) -> None:
             if self._closing:
                 return
+            self._heartbeats.append((mode, arrival_s))  # deque appends are thread-safe
             with contextlib.suppress(RuntimeError):  # the loop closed under a late callback
-                asyncio.run_coroutine_threadsafe(self._on_heartbeat(mode, arrival_s),
-                                                 loop).add_done_callback(self._log_failure)
+                loop.call_soon_threadsafe(self.poll_input)
 
         sync = tel._plugin  # the wrapped mavsdk.plugins.telemetry.Telemetry
         handlers: dict[str, Callable[[Any, float], bool | None]] = {
@@ -386,9 +392,11 @@ class MavsdkSession(SessionCommon):
         for name, handler in handlers.items():
             getattr(sync, f"subscribe_{name}")(self._callback(name, handler))
 
-    def _log_failure(self, fut: Any) -> None:
-        if not fut.cancelled() and fut.exception() is not None:
-            log.error("%s: heartbeat handling failed", self.name, exc_info=fut.exception())
+    def poll_input(self) -> None:
+        """Handle the heartbeats MAVSDK's thread has queued, in arrival order (on the loop)."""
+        while self._heartbeats and not self._closing:
+            mode, arrival_s = self._heartbeats.popleft()
+            self._on_heartbeat(mode, arrival_s)
 
     def _callback(self, name: str, handler: Callable[[Any, float], bool | None]
                   ) -> Callable[[Any, Any], None]:
@@ -408,14 +416,17 @@ class MavsdkSession(SessionCommon):
     def _on_armed(self, armed: bool, arrival_s: float) -> None:
         self._armed = bool(armed)
 
-    async def _on_heartbeat(self, mode: FlightMode, arrival_s: float) -> None:
-        """One autopilot HEARTBEAT (on the loop, in arrival order: nothing here suspends), as
+    def _on_heartbeat(self, mode: FlightMode, arrival_s: float) -> None:
+        """One autopilot HEARTBEAT (on the loop, in arrival order), as
         VehicleSession._on_message handles it. Autopilot and vehicle type are read each time:
         MAVSDK knows the system as an autopilot from its first compid-1 message, which need
-        not be a HEARTBEAT, but it has decoded the HEARTBEAT before it calls this back."""
+        not be a HEARTBEAT, but it has decoded the HEARTBEAT before it calls this back. They
+        are read through the synchronous System the asyncio wrapper holds (its coroutines
+        only call it)."""
         assert self.system is not None
-        autopilot = (await self.system.autopilot_type()).name
-        vehicle = (await self.system.vehicle_type()).name
+        system = self.system._system  # the wrapped mavsdk.system.System
+        autopilot = system.autopilot_type().name
+        vehicle = system.vehicle_type().name
         base = int(MavModeFlag.CUSTOM_MODE_ENABLED)
         if self._armed:  # MAVSDK publishes armed just before the flight mode
             base |= int(MavModeFlag.SAFETY_ARMED)
