@@ -396,7 +396,10 @@ class MavsdkSession(SessionCommon):
         """Handle the heartbeats MAVSDK's thread has queued, in arrival order (on the loop)."""
         while self._heartbeats and not self._closing:
             mode, arrival_s = self._heartbeats.popleft()
-            self._on_heartbeat(mode, arrival_s)
+            try:
+                self._on_heartbeat(mode, arrival_s)
+            except Exception:  # one bad update is logged; the tick and the link go on
+                log.exception("%s: heartbeat handling failed", self.name)
 
     def _callback(self, name: str, handler: Callable[[Any, float], bool | None]
                   ) -> Callable[[Any, Any], None]:
