@@ -22,7 +22,7 @@ from companion.mavlink.enums import (
 from companion.mavlink.params import decode_param_value, encode_param_value
 from companion.mavlink.px4_modes import HOLD, LAND, OFFBOARD, RTL, Px4Mode
 from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
-from tests.helpers.mav_client import MavClient, stream_setpoints
+from tests.helpers.mav_client import MavClient, velocity_stream
 
 __all__ = ["client", "stub_factory"]  # fixtures used by name below
 
@@ -41,9 +41,7 @@ async def heartbeat_mode(client: MavClient, word: int, timeout_s: float = 1.5
 
 
 async def start_stream(client: MavClient, sysid: int) -> tuple[asyncio.Event, asyncio.Task[int]]:
-    stop = asyncio.Event()
-    task = asyncio.create_task(stream_setpoints(
-        client, sysid, 0.05, stop, type_mask=TYPE_MASK_VELOCITY_YAW_RATE, vx=1.0))
+    stop, task = velocity_stream(client, sysid)
     await asyncio.sleep(0.3)
     return stop, task
 

@@ -14,10 +14,10 @@ import asyncio
 import os
 import signal
 
-from companion.mavlink.enums import TYPE_MASK_VELOCITY_YAW_RATE, MavCmd, MavResult
+from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import HOLD, OFFBOARD
 from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
-from tests.helpers.mav_client import MavClient, stream_setpoints
+from tests.helpers.mav_client import MavClient, velocity_stream
 from tests.helpers.stub import StubHandle
 
 __all__ = ["client", "stub_factory"]  # fixtures used by name below
@@ -27,19 +27,12 @@ STALL_S = 2.5
 """Wall (= mission: time scale 1) seconds the stub is stopped: 2.5 x its COM_OF_LOSS_T."""
 
 
-def _stream(client: MavClient, sysid: int, period_s: float = 0.05
-            ) -> tuple[asyncio.Event, asyncio.Task[int]]:
-    stop = asyncio.Event()
-    return stop, asyncio.create_task(stream_setpoints(
-        client, sysid, period_s, stop, type_mask=TYPE_MASK_VELOCITY_YAW_RATE, vx=1.0))
-
-
 async def _in_offboard(client: MavClient, stub: StubHandle, period_s: float = 0.05
                        ) -> tuple[asyncio.Event, asyncio.Task[int]]:
     await connect(client, stub)
     s = stub.sysid
     assert (await client.command(s, MavCmd.COMPONENT_ARM_DISARM, 1)).result == MavResult.ACCEPTED
-    stop, task = _stream(client, s, period_s)
+    stop, task = velocity_stream(client, s, period_s)
     await asyncio.sleep(0.3)
     ack = await client.command(s, MavCmd.DO_SET_MODE, CUSTOM, 6, 0)
     assert ack.result == MavResult.ACCEPTED
@@ -93,7 +86,7 @@ async def test_stalls_at_time_scale_10_while_the_peer_pauses(stub_factory: StubF
         finally:
             os.kill(pid, signal.SIGCONT)
         await asyncio.sleep(0.005)
-        stop, task = _stream(client, stub.sysid, period_s)
+        stop, task = velocity_stream(client, stub.sysid, period_s)
         await asyncio.sleep(1.0)
     stop.set()
     await task

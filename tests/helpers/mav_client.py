@@ -16,6 +16,7 @@ from typing import Any
 
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
+from companion.mavlink.enums import TYPE_MASK_VELOCITY_YAW_RATE
 from companion.mavlink.udp import Address, UdpLink
 
 Predicate = Callable[[MAVLinkMessage], bool]
@@ -142,3 +143,13 @@ async def stream_setpoints(client: MavClient, target_system: int, period_s: floa
         with contextlib.suppress(TimeoutError):
             await asyncio.wait_for(stop.wait(), period_s)
     return n
+
+
+def velocity_stream(client: MavClient, target_system: int, period_s: float = 0.05,
+                    vx_m_s: float = 1.0) -> tuple[asyncio.Event, asyncio.Task[int]]:
+    """``stream_setpoints`` of a velocity + yaw-rate setpoint (vx only) as a task; set the
+    event to end it."""
+    stop = asyncio.Event()
+    return stop, asyncio.create_task(stream_setpoints(
+        client, target_system, period_s, stop, type_mask=TYPE_MASK_VELOCITY_YAW_RATE,
+        vx=vx_m_s))
