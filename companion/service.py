@@ -408,7 +408,10 @@ class FleetService:
                     await asyncio.sleep(0)
             started = time.monotonic()
             cpu_started = time.process_time()
-            self._tick(t_next)
+            # The tick is stamped with when it runs, not when it was due: a late tick judges
+            # the data's age now, so a record stamped earlier would show a decision made on
+            # data that had not arrived by its stamp.
+            self._tick(self.clock.mission_time_s())
             self.stats.ticks += 1
             elapsed_mission = (time.monotonic() - started) * self.clock.time_scale
             if elapsed_mission > period:
