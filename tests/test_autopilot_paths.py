@@ -20,6 +20,7 @@ from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_js
 from tests.scenarios import ROOT, paper_mapping
 
 TIME_SCALE = 10.0
+MIXED_LEAD_WALL_S = 6.0  # start-up time before the mission epoch
 
 
 PAPER_RUN_S = 600.0
@@ -167,9 +168,16 @@ def test_mixed_fleet_converges(tmp_path: Path) -> None:
 
     mapping = load_scenario_mapping(ROOT / "configs" / "mixed-fleet.yaml")
     duration = float(mapping["duration_s"])
-    run = _run(mapping, tmp_path, None, duration_s=duration)
+    # Guided from mission time 0, as the scenario says: with the default 2 s (wall) lead, a
+    # loaded machine's process start-up engaged the fleet at 2-3.5 s instead, the copters
+    # hovering meanwhile. That start alone moved the last window's worst gap from 18 to 22
+    # degrees (four vehicles' ring law settles slowly: tau = 1/K_v = 200 s).
+    run = _run(mapping, tmp_path, None, duration_s=duration, lead_s=MIXED_LEAD_WALL_S)
     assert sorted(p.adapter for p in run.plans) == sorted(
         ["px4-multicopter", "px4-fw-course", "ardupilot-copter", "ardupilot-plane"])
+    engaged = {e["vehicle"]: e["t_s"] for e in reversed(_events(run))
+               if e["event"] == "offboard confirmed"}
+    assert len(engaged) == 4 and max(engaged.values()) <= 0.0, engaged
     metrics, failures = ground_truth_metrics(run, duration)
     assert failures == [], (failures, metrics)
     _assert_no_refusals(run)
