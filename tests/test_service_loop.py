@@ -10,7 +10,6 @@ from companion.config.companion import CompanionConfig
 from companion.service import FleetService
 from tests.helpers.ports import free_udp_port
 
-ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
 LATE_WALL_S = 0.03  # each wake-up this late: a busy machine, under a tick (50 ms) behind
 
 
@@ -19,7 +18,7 @@ async def test_a_late_tick_is_stamped_with_when_it_ran(monkeypatch: pytest.Monke
     32.0 s fresh, and its record said 31.98 s. The data's age is judged when the tick runs, so
     the tick's time is when it runs (the schedule stays on its grid)."""
     cfg = CompanionConfig.model_validate({
-        "origin": ORIGIN, "target": {"start_m": [0, 0], "velocity_m_s": [0, 0]},
+        "target": {"start_m": [0, 0], "velocity_m_s": [0, 0]},  # the default origin
         "vehicles": [{"name": "uav1", "link": f"udpin://127.0.0.1:{free_udp_port()}",
                       "sysid": 1}]})
     service = FleetService(cfg, dry_run=True, log_dir=None, source="test")
