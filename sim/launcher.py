@@ -41,10 +41,9 @@ from companion.guidance import ObstacleSet
 from sim.processes import ManagedProcess, ProcessFailedError
 from sim.scenario import Scenario, VehicleSpec
 from sim.simulator import initial_headings
-from sim.stub.ardupilot import ArduPilotPersonality
 from sim.stub.config import API_BIND_BASE, API_REMOTE_BASE, GCS_BIND_BASE, GCS_REMOTE_PORT
 from sim.stub.params import ParamSpec
-from sim.stub.px4 import Px4Personality
+from sim.stub.server import make_personality
 
 LOOPBACK = "127.0.0.1"
 
@@ -157,15 +156,18 @@ def stub_params(autopilot: str, airframe: str, v: VehicleSpec, scn: Scenario
     raise LaunchError(f"no stub personality {autopilot}/{airframe}")
 
 
-def _stub_param_specs(autopilot: str, airframe: str, sysid: int) -> dict[str, ParamSpec]:
-    personality = (Px4Personality(airframe) if autopilot == "px4"
-                   else ArduPilotPersonality(airframe))
+def _stub_param_specs(autopilot: str, airframe: str, sysid: int,
+                      firmware: str | None = None) -> dict[str, ParamSpec]:
+    personality = make_personality(autopilot, airframe, firmware)
     return {s.name: s for s in personality.param_specs(airframe, sysid)}
 
 
 def check_stub_params(plan: StubPlan) -> None:
     """Refuse a parameter the stub would refuse at start (unknown name, out of its range)."""
-    specs = _stub_param_specs(plan.autopilot, plan.airframe, plan.sysid)
+    try:
+        specs = _stub_param_specs(plan.autopilot, plan.airframe, plan.sysid, plan.firmware)
+    except ValueError as exc:
+        raise LaunchError(f"{plan.vehicle}: {exc}") from None
     for name, value in plan.params:
         spec = specs.get(name)
         where = f"{plan.vehicle} ({plan.adapter}: {plan.autopilot} {plan.airframe} stub)"
@@ -208,6 +210,8 @@ class StubPlan:
     """Autopilot parameters set at start (the scenario's airframe limits)."""
     adapter: str = DEFAULT_ADAPTER
     """The companion's setpoint adapter for this vehicle (``ADAPTER_STUBS``)."""
+    firmware: str | None = None
+    """The firmware release the stub models (``sim stub --firmware``; None: its default)."""
 
     def bind_ports(self) -> list[tuple[int, str]]:
         ports = [(self.api_bind, f"{self.vehicle} API link")]
@@ -316,6 +320,8 @@ def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: fl
     else:
         argv += ["--gcs-bind", f"{LOOPBACK}:{plan.gcs_bind}",
                  "--gcs-remote", f"{LOOPBACK}:{plan.gcs_remote}"]
+    if plan.firmware is not None:
+        argv.append(f"--firmware={plan.firmware}")
     if frozen:
         argv.append("--frozen-until-offboard")
     for name, value in plan.params:

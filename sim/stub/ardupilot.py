@@ -67,6 +67,7 @@ from companion.mavlink.enums import (
     MavResult,
     MavType,
 )
+from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.params import CAP_PARAM_FLOAT, ParamEncoding
 from sim.stub.params import Alias, Derived, ParamReader, ParamSpec, ParamStore, ParamView
 from sim.stub.personality import (
@@ -119,6 +120,14 @@ COPTER_GUIDED = 4
 PLANE_GUIDED = 15
 
 INT, FLT = MavParamType.INT32, MavParamType.REAL32
+
+ARDUPILOT_DEFAULT_FIRMWARE = FirmwareVersion(4, 7, 0)
+"""The release the ArduPilot stub reports unless told (``sim stub --firmware``)."""
+ARDUPILOT_FIRMWARES = (FirmwareVersion(4, 4, 4), FirmwareVersion(4, 5, 7),
+                       FirmwareVersion(4, 6, 3), ARDUPILOT_DEFAULT_FIRMWARE)
+"""Releases the ArduPilot stub can stand in for: before the 4.5 airspeed parameter rename
+(ArduPilot PR #26025), after it, and 4.7 with AVAILABLE_MODES (PR #28566) and MAV_GCS_SYSID
+(PR #29617)."""
 
 COPTER_PARAMS = (
     ParamSpec("GUID_TIMEOUT", FLT, 3.0, 0.1, 5.0, "GUIDED velocity target timeout (s)"),
@@ -193,10 +202,11 @@ class ArduPilotPersonality:
     param_encoding = ParamEncoding.C_CAST
     param_capabilities = CAP_PARAM_FLOAT
 
-    def __init__(self, airframe_kind: str) -> None:
+    def __init__(self, airframe_kind: str, firmware: FirmwareVersion | None = None) -> None:
         if airframe_kind not in ("multicopter", "fixed-wing"):
             raise ValueError(f"ardupilot personality: no airframe {airframe_kind!r}")
         self.airframe_kind = airframe_kind
+        self.firmware = firmware or ARDUPILOT_DEFAULT_FIRMWARE
         self.plane = airframe_kind == "fixed-wing"
         self.modes = PLANE_MODES if self.plane else COPTER_MODES
         self._by_number = {number: mode for mode, (number, _) in self.modes.items()}
@@ -244,7 +254,7 @@ class ArduPilotPersonality:
         return None  # FS_GCS_ENABLE not modelled
 
     def flight_sw_version(self) -> int:
-        return (4 << 24) | (5 << 16) | (7 << 8) | 255  # 4.5.7 official
+        return self.firmware.word
 
     def handle_command(
             self, request: CommandRequest, vehicle: VehicleCore) -> MavResult | None:

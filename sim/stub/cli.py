@@ -50,6 +50,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="unicycle (paper model, PX4 velocity setpoints), multicopter, or "
                         "fixed-wing (the unicycle model with the autopilot's real fixed-wing "
                         "command paths)")
+    p.add_argument("--firmware", default=None, metavar="X.Y.Z",
+                   help="firmware release to model (AUTOPILOT_VERSION, parameter names, modes):"
+                        " px4 1.15.4, 1.16.0 or 1.18.0 (default); ardupilot 4.4.4, 4.5.7, "
+                        "4.6.3 or 4.7.0 (default)")
     p.add_argument("--name", default=None, help="vehicle name in truth.csv (default uav<sysid>)")
     p.add_argument("--api-bind", type=_arg(parse_address, "address"), default=None,
                    help=f"HOST:PORT (default {LOOPBACK}:{API_BIND_BASE}+i; port 0 = any)")
@@ -123,6 +127,7 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
     no_gcs = bool(args.no_gcs)
     return StubConfig(
         instance=i, sysid=sysid, autopilot=args.autopilot, airframe=args.airframe,
+        firmware=args.firmware,
         name=args.name or f"uav{sysid}",
         api_bind=args.api_bind or (LOOPBACK, API_BIND_BASE + i),
         api_remote=args.api_remote or (LOOPBACK, API_REMOTE_BASE + i),

@@ -46,6 +46,8 @@ class StubConfig:
     compid: int = 1
     autopilot: str = "px4"
     airframe: str = "multicopter"
+    firmware: str | None = None
+    """The firmware release to stand in for (``--firmware``; None: the personality's default)."""
     name: str = "uav1"
     api_bind: Address = (LOOPBACK, API_BIND_BASE)
     api_remote: Address | None = (LOOPBACK, API_REMOTE_BASE)

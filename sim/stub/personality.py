@@ -14,6 +14,7 @@ from enum import Enum
 from typing import TYPE_CHECKING, Protocol
 
 from companion.mavlink.enums import MavAutopilot, MavModeFlag, MavResult, MavType
+from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.params import ParamEncoding
 from sim.stub.params import ParamReader, ParamSpec, ParamStore
 from sim.stub.setpoint import Setpoint
@@ -87,6 +88,9 @@ class Personality(Protocol):
     name: str
     autopilot: MavAutopilot
     airframe_kind: str
+    firmware: FirmwareVersion
+    """The firmware release this personality models (AUTOPILOT_VERSION, and what depends on
+    the release: parameter names, modes, the standard modes protocol)."""
     guided_resets_targets: bool
     """True: entering GUIDED clears the speed and altitude targets (ArduPilot); False: they
     persist until overridden (PX4's cruise speed / altitude commands)."""

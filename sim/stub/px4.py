@@ -48,6 +48,7 @@ from companion.mavlink.enums import (
     MavResult,
     MavType,
 )
+from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.params import CAP_PARAM_ENCODE_BYTEWISE, CAP_PARAM_FLOAT, ParamEncoding
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, Px4Mode
 from sim.stub.airframes import FIXED_WING_KINDS
@@ -110,6 +111,12 @@ _DLL_ACTIONS = {1: FailsafeAction.HOLD, 2: FailsafeAction.RETURN, 3: FailsafeAct
 
 INT, FLT = MavParamType.INT32, MavParamType.REAL32
 
+PX4_DEFAULT_FIRMWARE = FirmwareVersion(1, 18, 0)
+"""The release the PX4 stub reports unless told (``sim stub --firmware``): the first with
+Guided Course (PX4 PR #27156; AUTO sub mode 19 since the EXTERNAL1..8 slots took 11-18)."""
+PX4_FIRMWARES = (FirmwareVersion(1, 15, 4), FirmwareVersion(1, 16, 0), PX4_DEFAULT_FIRMWARE)
+"""Releases the PX4 stub can stand in for."""
+
 COMMON_PARAMS = (
     ParamSpec("COM_OF_LOSS_T", FLT, 1.0, 0.0, 60.0, "offboard loss timeout (mission s)"),
     ParamSpec("COM_OBL_RC_ACT", INT, 5, 0, 7, "offboard loss action (stub default 5 Hold)"),
@@ -171,8 +178,10 @@ class Px4Personality:
     param_encoding = ParamEncoding.BYTEWISE
     param_capabilities = CAP_PARAM_FLOAT | CAP_PARAM_ENCODE_BYTEWISE
 
-    def __init__(self, airframe_kind: str = "multicopter") -> None:
+    def __init__(self, airframe_kind: str = "multicopter",
+                 firmware: FirmwareVersion | None = None) -> None:
         self.airframe_kind = airframe_kind
+        self.firmware = firmware or PX4_DEFAULT_FIRMWARE
 
     @property
     def fixed_wing(self) -> bool:
@@ -225,7 +234,7 @@ class Px4Personality:
         return _DLL_ACTIONS.get(params.get_int("NAV_DLL_ACT"))
 
     def flight_sw_version(self) -> int:
-        return (1 << 24) | (16 << 16) | (0 << 8) | 255  # v1.16.0 release
+        return self.firmware.word
 
     def handle_command(
             self, request: CommandRequest, vehicle: VehicleCore) -> MavResult | None:

@@ -22,6 +22,7 @@ from companion.clock import MissionClock
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavResult, MavSeverity, MavType, MsgId
+from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.params import param_id_to_bytes, param_id_to_str
 from companion.mavlink.signing import Signing
 from companion.mavlink.udp import Address, UdpLink
@@ -33,7 +34,7 @@ from sim.stub.airframes import (
     UnicycleAirframe,
     UnicycleLimits,
 )
-from sim.stub.ardupilot import ArduPilotPersonality
+from sim.stub.ardupilot import ARDUPILOT_FIRMWARES, ArduPilotPersonality
 from sim.stub.config import StartState, StubConfig
 from sim.stub.groundtruth import (
     SUMMARY_FILE,
@@ -45,7 +46,7 @@ from sim.stub.groundtruth import (
 )
 from sim.stub.params import ParamReader, ParamStore
 from sim.stub.personality import CommandRequest, NavMode, Personality
-from sim.stub.px4 import Px4Personality
+from sim.stub.px4 import PX4_FIRMWARES, Px4Personality
 from sim.stub.setpoint import SetpointRejectedError, parse_local_ned_setpoint
 from sim.stub.telemetry import StreamTable, TelemetryBuilder
 from sim.stub.vehicle import ModeTransition, VehicleCore
@@ -64,18 +65,29 @@ FTP_ERROR_UNKNOWN_COMMAND = 9
 MAX_INTERVAL_US = 100_000_000
 
 
-def make_personality(name: str, airframe: str = "multicopter") -> Personality:
+def make_personality(name: str, airframe: str = "multicopter",
+                     firmware: str | None = None) -> Personality:
+    """The personality for ``sim stub --autopilot NAME --airframe A --firmware X.Y.Z`` (a
+    release it models; None: its default); ValueError naming what is wrong."""
+    if name not in ("px4", "ardupilot"):
+        raise ValueError(f"unknown autopilot personality {name!r}")
+    known = PX4_FIRMWARES if name == "px4" else ARDUPILOT_FIRMWARES
+    version = None
+    if firmware is not None:
+        version = FirmwareVersion.parse(firmware)
+        if version not in known:
+            raise ValueError(f"--firmware {firmware}: the {name} stub models "
+                             f"{', '.join(str(v) for v in known)}")
     if name == "px4":
-        return Px4Personality(airframe)
-    if name == "ardupilot":
-        return ArduPilotPersonality(airframe)
-    raise ValueError(f"unknown autopilot personality {name!r}")
+        return Px4Personality(airframe, version)
+    return ArduPilotPersonality(airframe, version)
 
 
 def make_params(config: StubConfig, personality: Personality | None = None) -> ParamStore:
     """The parameter table with the ``--param`` overrides applied; ValueError with a one-line
     reason (unknown on this autopilot / airframe, out of range) for the first bad one."""
-    personality = personality or make_personality(config.autopilot, config.airframe)
+    personality = personality or make_personality(config.autopilot, config.airframe,
+                                                  config.firmware)
     store = ParamStore(personality.param_specs(config.airframe, config.sysid),
                        personality.param_encoding)
     store.apply_overrides(config.param_overrides, f"{config.autopilot} {config.airframe}")
@@ -108,7 +120,7 @@ class StubServer:
     def __init__(self, config: StubConfig) -> None:
         self.config = config
         self.clock = MissionClock(config.epoch_utc, config.time_scale)
-        self.personality = make_personality(config.autopilot, config.airframe)
+        self.personality = make_personality(config.autopilot, config.airframe, config.firmware)
         self.params = make_params(config, self.personality)
         start_t = self.clock.mission_time_s()
         core_params = self.personality.vehicle_params(self.params)
