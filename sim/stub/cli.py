@@ -37,7 +37,7 @@ from sim.stub.config import (
     parse_rate,
     parse_start,
 )
-from sim.stub.telemetry import DEFAULT_RATES_HZ
+from sim.stub.telemetry import STREAM_NAMES
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -83,7 +83,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write DIR/truth.csv and DIR/summary.json")
     p.add_argument("--rate", type=_arg(parse_rate, "rate"), action="append", default=[],
                    metavar="MSG=HZ", help=f"stream rate (mission Hz); streams: "
-                   f"{', '.join(f'{k}' for k in DEFAULT_RATES_HZ)}")
+                   f"{', '.join(STREAM_NAMES)}")
     p.add_argument("--truth-rate", type=float, default=10.0, metavar="HZ",
                    help="truth.csv sample rate (mission Hz)")
     p.add_argument("--physics-step", type=float, default=0.02, metavar="S",
@@ -122,8 +122,7 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
     if args.resume_flight and (args.log is None or args.frozen_until_offboard):
         raise ValueError("--resume-flight needs --log DIR (its truth.csv) and no "
                          "--frozen-until-offboard")
-    rates = dict(DEFAULT_RATES_HZ)
-    rates.update(dict(args.rate))
+    rates = dict(args.rate)
     no_gcs = bool(args.no_gcs)
     return StubConfig(
         instance=i, sysid=sysid, autopilot=args.autopilot, airframe=args.airframe,

@@ -48,7 +48,7 @@ from sim.stub.params import ParamReader, ParamStore
 from sim.stub.personality import CommandRequest, NavMode, Personality
 from sim.stub.px4 import PX4_FIRMWARES, Px4Personality
 from sim.stub.setpoint import SetpointRejectedError, parse_local_ned_setpoint
-from sim.stub.telemetry import StreamTable, TelemetryBuilder
+from sim.stub.telemetry import StreamTable, TelemetryBuilder, default_rates_hz
 from sim.stub.vehicle import ModeTransition, VehicleCore
 
 AUTOPILOT_COMPID = 1
@@ -141,6 +141,8 @@ class StubServer:
         self.summary = RunSummary()
         self.links: list[UdpLink] = []
         self.streams: dict[int, StreamTable] = {}
+        self.default_rates_hz: dict[int, dict[int, float]] = {}
+        """Each link's boot-time rates (what SET_MESSAGE_INTERVAL 0 goes back to)."""
         self.truth: TruthWriter | None = None
         if config.log_dir is not None:
             self.truth = TruthWriter(config.log_dir / TRUTH_FILE, config.name,
@@ -186,7 +188,9 @@ class StubServer:
                                      remote=c.gcs_remote, name="gcs")
             self.links.append(gcs)
         for link in self.links:
-            self.streams[id(link)] = StreamTable.from_rates(c.rates_hz)
+            rates = {**default_rates_hz(c.autopilot, link.name), **c.rates_hz}
+            self.default_rates_hz[id(link)] = rates
+            self.streams[id(link)] = StreamTable.from_rates(rates)
 
     def ready_line(self) -> str:
         ports = [link.local_address[1] if link.local_address else 0 for link in self.links]
@@ -213,7 +217,9 @@ class StubServer:
                 table = self.streams[id(link)]
                 built: dict[int, MAVLinkMessage | None] = {}
                 mute = silent and link is self.links[0]  # outages are on the API link
-                for msg_id in table.due(t):
+                # Due on mission time, not on the physics grid: a stream faster than the
+                # physics step (PX4 ONBOARD ATTITUDE 100 Hz) repeats the latest state.
+                for msg_id in table.due(now):
                     if mute:
                         continue
                     if msg_id not in built:
@@ -233,8 +239,11 @@ class StubServer:
                     next_t = min(next_t, deadline + self.config.physics_step_s)
             self._wake.clear()
             delay = self.clock.wall_delay_s(next_t)
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), delay)
+            # A timer that sets the event, not asyncio.wait_for: no task per pass (PX4's
+            # ONBOARD rates wake this loop a few hundred times per mission second).
+            timer = asyncio.get_running_loop().call_later(max(delay, 0.0), self._wake.set)
+            await self._wake.wait()
+            timer.cancel()
 
     def _stalled(self) -> bool:
         """The physics lags mission time by more than a loop pass explains (it sleeps at most
@@ -386,7 +395,7 @@ class StubServer:
             if interval_us == -1:
                 interval_s: float | None = None
             elif interval_us == 0:
-                rate = self.config.rates_hz.get(msg_id, 0.0)
+                rate = self.default_rates_hz[id(link)].get(msg_id, 0.0)
                 interval_s = 1.0 / rate if rate > 0 else None
             else:
                 interval_s = interval_us * 1e-6

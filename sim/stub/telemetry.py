@@ -31,6 +31,8 @@ from sim.stub.vehicle import VehicleCore
 GRAVITY_M_S2 = 9.80665
 UINT16_MAX = 0xFFFF
 INT16_MAX = 0x7FFF
+GPS_SATELLITES_USED = 10
+"""PX4 SITL's SIM_GPS_USED default (src/modules/simulation/sensor_gps_sim)."""
 
 DEFAULT_RATES_HZ: dict[int, float] = {
     MsgId.HEARTBEAT: 1.0,
@@ -47,7 +49,63 @@ DEFAULT_RATES_HZ: dict[int, float] = {
 }
 """SITL-like defaults, mission Hz (messages not listed are off until requested)."""
 
-STREAM_NAMES: dict[str, int] = {MsgId(k).name: int(k) for k in DEFAULT_RATES_HZ}
+_CURRENT_MODE = mavlink2.MAVLINK_MSG_ID_CURRENT_MODE                      # 436
+_AVAILABLE_MODES_MONITOR = mavlink2.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR  # 437
+PX4_GPS_UPDATE_HZ = 8.0
+"""PX4 SITL's GPS: src/modules/simulation/sensor_gps_sim SensorGpsSim::init schedules every
+125 ms; GPS_RAW_INT at "unlimited" rate goes out on each such update, so 8 Hz."""
+
+# PX4 src/modules/mavlink/mavlink_main.cpp Mavlink::configure_streams_to_default, MAVLINK_MODE_
+# NORMAL: the GCS link of SITL (udp 14550). Mission Hz; HEARTBEAT is configured apart at 1 Hz.
+PX4_NORMAL_RATES_HZ: dict[int, float] = {
+    MsgId.HEARTBEAT: 1.0,
+    MsgId.SYS_STATUS: 1.0,
+    MsgId.EXTENDED_SYS_STATE: 1.0,
+    MsgId.GLOBAL_POSITION_INT: 5.0,
+    MsgId.LOCAL_POSITION_NED: 1.0,
+    MsgId.ATTITUDE: 15.0,
+    MsgId.ATTITUDE_QUATERNION: 10.0,
+    MsgId.GPS_RAW_INT: 5.0,
+    MsgId.VFR_HUD: 4.0,
+    MsgId.HOME_POSITION: 0.5,
+    MsgId.BATTERY_STATUS: 0.5,
+    MsgId.POSITION_TARGET_LOCAL_NED: 1.5,
+    _CURRENT_MODE: 0.5,
+    _AVAILABLE_MODES_MONITOR: 0.3,
+}
+# Same function, MAVLINK_MODE_ONBOARD: SITL's API link (udp 14540, the companion's and
+# MAVSDK's). GPS_RAW_INT is "unlimited" (-1) there: every GPS update, PX4_GPS_UPDATE_HZ.
+PX4_ONBOARD_RATES_HZ: dict[int, float] = {
+    MsgId.HEARTBEAT: 1.0,
+    MsgId.SYS_STATUS: 5.0,
+    MsgId.EXTENDED_SYS_STATE: 5.0,
+    MsgId.GLOBAL_POSITION_INT: 50.0,
+    MsgId.LOCAL_POSITION_NED: 30.0,
+    MsgId.ATTITUDE: 100.0,
+    MsgId.ATTITUDE_QUATERNION: 50.0,
+    MsgId.GPS_RAW_INT: PX4_GPS_UPDATE_HZ,
+    MsgId.VFR_HUD: 10.0,
+    MsgId.HOME_POSITION: 0.5,
+    MsgId.BATTERY_STATUS: 0.5,
+    MsgId.POSITION_TARGET_LOCAL_NED: 10.0,
+    MsgId.SYSTEM_TIME: 1.0,
+    _CURRENT_MODE: 0.5,
+    _AVAILABLE_MODES_MONITOR: 0.3,
+}
+
+
+def default_rates_hz(autopilot: str, link_name: str) -> dict[int, float]:
+    """A link's streams at boot, mission Hz: PX4's ONBOARD table on the API link, its NORMAL
+    table on the GCS link; other autopilots DEFAULT_RATES_HZ on every link."""
+    if autopilot == "px4":
+        return dict(PX4_ONBOARD_RATES_HZ if link_name == "api" else PX4_NORMAL_RATES_HZ)
+    return dict(DEFAULT_RATES_HZ)
+
+
+STREAM_NAMES: dict[str, int] = {
+    MsgId(k).name: int(k)
+    for k in (*DEFAULT_RATES_HZ, MsgId.GPS_RAW_INT, MsgId.ATTITUDE_QUATERNION)}
+"""Streams ``--rate`` may set (every periodic message the stub builds)."""
 
 _SENSORS = (SysStatusSensor.GYRO_3D | SysStatusSensor.ACCEL_3D | SysStatusSensor.MAG_3D
             | SysStatusSensor.ABSOLUTE_PRESSURE | SysStatusSensor.GPS
@@ -79,13 +137,15 @@ class TelemetryBuilder:
         self.airframe_kind = airframe_kind
         home = origin.to_geodetic(vehicle.home_x_m, vehicle.home_y_m, 0.0)
         self.home_lat_deg, self.home_lon_deg, self.home_alt_m = home
-        self._geo_cache: tuple[float, tuple[float, float, float]] | None = None
+        self._geo_cache: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
         self.builders: dict[int, Callable[[], MAVLinkMessage | None]] = {
             MsgId.HEARTBEAT: self.heartbeat,
             MsgId.SYS_STATUS: self.sys_status,
             MsgId.SYSTEM_TIME: self.system_time,
             MsgId.LOCAL_POSITION_NED: self.local_position_ned,
             MsgId.ATTITUDE: self.attitude,
+            MsgId.ATTITUDE_QUATERNION: self.attitude_quaternion,
+            MsgId.GPS_RAW_INT: self.gps_raw_int,
             MsgId.GLOBAL_POSITION_INT: self.global_position_int,
             MsgId.POSITION_TARGET_LOCAL_NED: self.position_target_local_ned,
             MsgId.HOME_POSITION: self.home_position,
@@ -101,9 +161,9 @@ class TelemetryBuilder:
         return int((self.vehicle.t_s - self.vehicle.boot_t_s) * 1000.0) & 0xFFFFFFFF
 
     def _geodetic(self, s: AirframeState) -> tuple[float, float, float]:
-        t = self.vehicle.t_s
-        if self._geo_cache is None or self._geo_cache[0] != t:
-            self._geo_cache = (t, self.origin.to_geodetic(s.x_m, s.y_m, s.h_m))
+        key = (s.x_m, s.y_m, s.h_m)  # a hovering or parked vehicle converts once
+        if self._geo_cache is None or self._geo_cache[0] != key:
+            self._geo_cache = (key, self.origin.to_geodetic(s.x_m, s.y_m, s.h_m))
         return self._geo_cache[1]
 
     def _local(self, s: AirframeState) -> tuple[float, float, float, float, float, float]:
@@ -157,6 +217,36 @@ class TelemetryBuilder:
         else:
             roll = pitch = 0.0
         return _B.attitude_encode(self.time_boot_ms(), roll, pitch, yaw, 0.0, 0.0, yaw_rate)
+
+    def attitude_quaternion(self) -> MAVLinkMessage:
+        """The attitude of :meth:`attitude` as PX4 streams it to MAVSDK (Hamilton, w first,
+        body FRD to NED; ZYX Euler order)."""
+        a = self.attitude()
+        cr, sr = math.cos(a.roll / 2.0), math.sin(a.roll / 2.0)
+        cp, sp = math.cos(a.pitch / 2.0), math.sin(a.pitch / 2.0)
+        cy, sy = math.cos(a.yaw / 2.0), math.sin(a.yaw / 2.0)
+        q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+             cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+        return _B.attitude_quaternion_encode(a.time_boot_ms, *q, a.rollspeed, a.pitchspeed,
+                                             a.yawspeed, [0.0, 0.0, 0.0, 0.0])
+
+    def gps_raw_int(self) -> MAVLinkMessage:
+        """A healthy 3D fix at the true position, with the accuracies PX4 SITL's simulated GPS
+        reports (src/modules/simulation/sensor_gps_sim SensorGpsSim::Run: eph 0.9 m, epv
+        1.78 m, hdop 0.7, vdop 1.1, speed variance 0.5, SIM_GPS_USED satellites), in
+        GPS_RAW_INT's units (eph/epv = DOP x 100; h_acc, v_acc, vel_acc in mm, mm/s)."""
+        s = self.vehicle.state()
+        lat, lon, alt = self._geodetic(s)
+        ground_m_s = math.hypot(s.east_m_s, s.north_m_s)
+        cog_deg = math.degrees(math.atan2(s.east_m_s, s.north_m_s)) % 360.0
+        alt_mm = _clip_int(alt * 1000.0, -(2**31), 2**31 - 1)
+        return _B.gps_raw_int_encode(
+            int((self.vehicle.t_s - self.vehicle.boot_t_s) * 1e6),
+            mavlink2.GPS_FIX_TYPE_3D_FIX, _clip_int(lat * 1e7, -900_000_000, 900_000_000),
+            _clip_int(lon * 1e7, -1_800_000_000, 1_800_000_000), alt_mm, 70, 110,
+            _clip_int(ground_m_s * 100.0, 0, UINT16_MAX - 1),
+            _clip_int(cog_deg * 100.0, 0, 35999) if ground_m_s > 0.0 else UINT16_MAX,
+            GPS_SATELLITES_USED, alt_mm, 900, 1780, 500, 0, 0)
 
     def global_position_int(self) -> MAVLinkMessage:
         s = self.vehicle.state()
