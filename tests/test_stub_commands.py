@@ -275,7 +275,8 @@ async def test_message_interval_measured_on_the_wire(stub_factory: StubFactory,
     t0 = time.monotonic()
     await asyncio.sleep(2.0)
     rate_hz = _rate_hz(client, "LOCAL_POSITION_NED", t0, time.monotonic())
-    assert rate_hz == pytest.approx(50, rel=0.15)
+    # PX4's ONBOARD default on the API link (mavlink_main.cpp configure_streams_to_default)
+    assert rate_hz == pytest.approx(30, rel=0.15)
     ack = await client.command(s, MavCmd.SET_MESSAGE_INTERVAL, 32, 200_000)  # 5 Hz
     assert ack.result == R.ACCEPTED
     await asyncio.sleep(0.3)

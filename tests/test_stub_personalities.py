@@ -158,7 +158,7 @@ async def test_px4_fixed_wing_offboard_and_guided_course(
     assert ground == pytest.approx(math.sqrt(18.0**2 - 5.0**2), abs=0.2)  # crabbing
     # speed clipped to FW_AIRSPD_MAX / MIN
     assert (await client.command(s, DO_CHANGE_SPEED, 0, 55.0)).result == R.ACCEPTED
-    await vfr_airspeed(client, 30.0)
+    await vfr_airspeed(client, 20.0)  # PX4's FW_AIRSPD_MAX default
     assert (await client.command(s, DO_CHANGE_SPEED, 0, 2.0)).result == R.ACCEPTED
     await vfr_airspeed(client, 10.0)
     # still east (course over ground, with 5 m/s crosswind at 10 m/s airspeed) and in mode

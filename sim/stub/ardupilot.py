@@ -72,9 +72,11 @@ from companion.mavlink.params import CAP_PARAM_FLOAT, ParamEncoding
 from sim.stub.params import Alias, Derived, ParamReader, ParamSpec, ParamStore, ParamView
 from sim.stub.personality import (
     ARM_FORCE_MAGIC,
+    REPOSITION_FLAG_CHANGE_MODE,
     CommandRequest,
     FailsafeAction,
     NavMode,
+    command_lat_lon,
     custom_mode_base_mode,
     finite_int,
 )
@@ -286,10 +288,39 @@ class ArduPilotPersonality:
                 vehicle.request_mode(NavMode.LAND))
         if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
             return _refusal(vehicle.request_mode(NavMode.RETURN))
+        if cmd == MavCmd.DO_REPOSITION:
+            return self._reposition(request, vehicle)
         if self.plane and cmd in (CMD_GUIDED_CHANGE_SPEED, CMD_GUIDED_CHANGE_ALTITUDE,
                                   CMD_GUIDED_CHANGE_HEADING):
             return self._guided_slew(request, vehicle)
         return None
+
+    def _reposition(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult:
+        """DO_REPOSITION: GUIDED to the point (Copter hovers there, Plane loiters about it).
+        COMMAND_INT frames 0/5 AMSL, 3/6/10/11 above home; a COMMAND_LONG is read as above
+        home (the stub's choice, as for GUIDED_CHANGE_ALTITUDE)."""
+        p = request.params
+        flags = finite_int(p[1]) or 0
+        change_mode = bool(flags & REPOSITION_FLAG_CHANGE_MODE)
+        in_guided = vehicle.mode is NavMode.GUIDED
+        # ArduCopter GCS_MAVLink_Copter.cpp handle_command_int_do_reposition: DENIED
+        if not self.plane and not in_guided and not change_mode:
+            return MavResult.DENIED
+        lat, lon = command_lat_lon(request)
+        frame = request.frame if request.is_int else _F.MAV_FRAME_GLOBAL_RELATIVE_ALT
+        if (lat is None or lon is None or not -90.0 <= lat <= 90.0
+                or not -180.0 <= lon <= 180.0 or not math.isfinite(p[6])
+                or frame not in (*ALT_FRAMES_AMSL, *ALT_FRAMES_ABOVE_HOME)):
+            return MavResult.DENIED  # bad location or frame (both vehicles)
+        # ArduPlane GCS_MAVLink_Plane.cpp handle_command_int_do_reposition: FAILED
+        if not in_guided and not change_mode:
+            return MavResult.FAILED
+        if not in_guided and vehicle.request_mode(NavMode.GUIDED) != MavResult.ACCEPTED:
+            return MavResult.FAILED
+        h = p[6] - vehicle.home_alt_amsl_m if frame in ALT_FRAMES_AMSL else p[6]
+        x, y, _ = vehicle.geo_target(lat, lon, None)
+        vehicle.reposition(x, y, h)
+        return MavResult.ACCEPTED
 
     def _guided_slew(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult:
         """ArduPlane's ``handle_command_int_guided_slew_commands``."""

@@ -76,6 +76,25 @@ def finite_int(value: float) -> int | None:
     return round(value) if math.isfinite(value) and abs(value) < 2**31 else None
 
 
+INT32_MAX = 2**31 - 1
+"""COMMAND_INT x / y meaning "not set" (MAVLink's convention for an int coordinate)."""
+REPOSITION_FLAG_CHANGE_MODE = 1
+"""MAV_DO_REPOSITION_FLAGS_CHANGE_MODE: DO_REPOSITION param2 bit 0."""
+
+
+def command_lat_lon(request: CommandRequest) -> tuple[float | None, float | None]:
+    """A command's latitude / longitude in degrees (param5/6; COMMAND_INT degE7), None when
+    unset (NaN, or INT32_MAX in a COMMAND_INT)."""
+    lat, lon = request.params[4], request.params[5]
+    if request.is_int:
+        if INT32_MAX in (lat, lon):
+            return None, None
+        return lat * 1e-7, lon * 1e-7
+    if not (math.isfinite(lat) and math.isfinite(lon)):
+        return None, None
+    return lat, lon
+
+
 def custom_mode_base_mode(armed: bool) -> int:
     """HEARTBEAT.base_mode of an autopilot that reports custom modes (PX4, ArduPilot)."""
     flags = MavModeFlag.CUSTOM_MODE_ENABLED

@@ -55,9 +55,11 @@ from sim.stub.airframes import FIXED_WING_KINDS
 from sim.stub.params import ParamReader, ParamSpec, ParamStore
 from sim.stub.personality import (
     ARM_FORCE_MAGIC,
+    REPOSITION_FLAG_CHANGE_MODE,
     CommandRequest,
     FailsafeAction,
     NavMode,
+    command_lat_lon,
     custom_mode_base_mode,
     finite_int,
 )
@@ -123,19 +125,28 @@ COMMON_PARAMS = (
     ParamSpec("COM_RC_IN_MODE", INT, 4, 0, 8, "manual input source; 0 = RC only: not armable"),
     ParamSpec("NAV_DLL_ACT", INT, 0, 0, 6, "GCS link loss action (0 disabled)"),
     ParamSpec("COM_DL_LOSS_T", INT, 10, 5, 300, "GCS link loss timeout (mission s)"),
+    # PX4 src/modules/commander/commander_params.c: COM_DISARM_PRFLT 10 s, COM_DISARM_LAND 2 s
     ParamSpec("COM_DISARM_PRFLT", FLT, 10.0, -1.0, 20.0, "auto-disarm before takeoff (s, <=0 off)"),
     ParamSpec("COM_DISARM_LAND", FLT, 2.0, -1.0, 20.0, "auto-disarm after landing (s, <=0 off)"),
+    # PX4 src/modules/navigator/mission_params.c MIS_TAKEOFF_ALT 2.5 m
     ParamSpec("MIS_TAKEOFF_ALT", FLT, 2.5, 0.0, 200.0, "default takeoff altitude (m)"),
-    ParamSpec("RTL_RETURN_ALT", FLT, 30.0, 0.0, 500.0, "return altitude above home (m)"),
+    # PX4 src/modules/navigator/rtl_params.c RTL_RETURN_ALT 60 m (the stub had 30)
+    ParamSpec("RTL_RETURN_ALT", FLT, 60.0, 0.0, 500.0, "return altitude above home (m)"),
+    # PX4 src/modules/navigator/navigator_params.c NAV_LOITER_RAD 80 m
     ParamSpec("NAV_LOITER_RAD", FLT, 80.0, 5.0, 1000.0, "fixed-wing loiter radius floor (m)"),
 )
 FIXED_WING_PARAMS = (
+    # PX4 fw_pos_control / fw_path_navigation params (FW TECS / FW Performance): 10, 20, 15
+    # m/s (the stub had FW_AIRSPD_MAX 30), FW_T_CLMB_MAX 5 m/s
     ParamSpec("FW_AIRSPD_MIN", FLT, 10.0, 0.5, 100.0, "min airspeed (m/s)"),
-    ParamSpec("FW_AIRSPD_MAX", FLT, 30.0, 0.5, 100.0, "max airspeed (m/s)"),
+    ParamSpec("FW_AIRSPD_MAX", FLT, 20.0, 0.5, 100.0, "max airspeed (m/s)"),
     ParamSpec("FW_AIRSPD_TRIM", FLT, 15.0, 0.5, 100.0, "cruise airspeed (m/s)"),
     ParamSpec("FW_T_CLMB_MAX", FLT, 5.0, 0.1, 50.0, "max climb/sink rate (m/s)"),
     ParamSpec("SIM_FW_TURN_RMAX", FLT, 0.2, 0.01, 3.0, "stub: max turn rate (rad/s)"),
 )
+# PX4 src/modules/mc_pos_control/multicopter_*_params.c: MPC_XY_VEL_MAX 12, MPC_XY_CRUISE 5,
+# MPC_Z_VEL_MAX_UP 3, MPC_Z_VEL_MAX_DN 1.5, MPC_TKO_SPEED 1.5, MPC_LAND_SPEED 0.7 m/s,
+# MPC_YAWRAUTO_MAX 45 deg/s (all as shipped; SIM_* are the stub's own)
 MULTICOPTER_PARAMS = (
     ParamSpec("MPC_XY_VEL_MAX", FLT, 12.0, 0.1, 50.0, "max horizontal speed (m/s)"),
     ParamSpec("MPC_XY_CRUISE", FLT, 5.0, 0.1, 50.0, "auto-mode cruise speed (m/s)"),
@@ -266,10 +277,33 @@ class Px4Personality:
             return vehicle.request_mode(NavMode.LAND)
         if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
             return vehicle.request_mode(NavMode.RETURN)
+        if cmd == MavCmd.DO_REPOSITION:
+            return self._reposition(request, vehicle)
         if self.fixed_wing and cmd in (CMD_GUIDED_CHANGE_HEADING, CMD_DO_CHANGE_SPEED,
                                        CMD_DO_CHANGE_ALTITUDE):
             return self._guided_course_command(request, vehicle)
         return None
+
+    def _reposition(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult:
+        """DO_REPOSITION (a ground station's "fly here"; MAVSDK's goto_location): param2
+        flags, param5/6 lat/lon, param7 altitude AMSL (COMMAND_INT: frame 0/5 AMSL, 3/6 above
+        home, others DENIED by the stub); NaN / unset = the current coordinate."""
+        p = request.params
+        # PX4 Commander.cpp Commander::handle_command: bit 0 (CHANGE_MODE) alone, else UNSUPPORTED
+        if finite_int(p[1]) != REPOSITION_FLAG_CHANGE_MODE:
+            return MavResult.UNSUPPORTED
+        alt: float | None = p[6] if math.isfinite(p[6]) else None
+        if request.is_int and alt is not None:
+            if request.frame in FRAMES_ABOVE_HOME:
+                alt += vehicle.home_alt_amsl_m
+            elif request.frame not in FRAMES_AMSL:
+                return MavResult.DENIED
+        result = vehicle.request_mode(NavMode.HOLD)  # Hold; TEMPORARILY_REJECTED if it cannot
+        if result != MavResult.ACCEPTED:
+            return result
+        # PX4 navigator_main.cpp Navigator::run: the target applies only when armed
+        vehicle.reposition(*vehicle.geo_target(*command_lat_lon(request), alt))
+        return MavResult.ACCEPTED
 
     def _guided_course_command(self, request: CommandRequest,
                                vehicle: VehicleCore) -> MavResult:

@@ -8,7 +8,6 @@ core; whatever is wrong is counted by reason in summary.json and dropped, never 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import math
 import signal
 import sys
@@ -138,6 +137,7 @@ class StubServer:
         self.telemetry = TelemetryBuilder(self.vehicle, config.origin, config.airframe,
                                           config.sysid)
         self.vehicle.home_alt_amsl_m = self.telemetry.home_alt_m
+        self.vehicle.origin = config.origin
         self.summary = RunSummary()
         self.links: list[UdpLink] = []
         self.streams: dict[int, StreamTable] = {}

@@ -20,6 +20,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from companion.config.geo import GeoOrigin
 from companion.mavlink.enums import MavLandedState, MavResult, MavSeverity
 from sim.stub.airframes import (
     Airframe,
@@ -316,6 +317,24 @@ class VehicleCore:
         self._guided_entry_t_s = self.t_s  # setpoints sent before the takeoff are stale
         return MavResult.ACCEPTED
 
+    def reposition(self, x_m: float | None, y_m: float | None, h_m: float | None) -> None:
+        """Fly to a point and stay there (a ground station's "fly here", DO_REPOSITION): in
+        HOLD a multicopter hovers at it, a fixed-wing loiters about it; in GUIDED it replaces
+        the guided target (setpoints, course, altitude). None keeps that coordinate of the
+        current position (fleet ENU, h above home). Ignored while disarmed or in another
+        mode: the personality has already changed the mode as its firmware does."""
+        if not self.armed or self.mode not in (NavMode.HOLD, NavMode.GUIDED):
+            return
+        s = self.state()
+        self._anchor = (s.x_m if x_m is None else x_m, s.y_m if y_m is None else y_m,
+                        s.h_m if h_m is None else h_m)
+        if self.mode is NavMode.GUIDED:
+            self.guided_course_rad = None
+            self.guided_h_m = None
+            self._guided_takeoff_h_m = None
+            self._guided_stop = None
+            self._guided_entry_t_s = self.t_s  # earlier setpoints no longer apply
+
     def _guided_setpoint(self) -> Setpoint | None:
         if self.setpoint is None or self.setpoint_t_s is None:
             return None
@@ -341,6 +360,17 @@ class VehicleCore:
 
     home_alt_amsl_m = 0.0
     """Set by the server: AMSL altitude of home (h = 0), for AMSL command altitudes."""
+    origin: GeoOrigin = GeoOrigin()
+    """Set by the server: the fleet frame's origin, for commands with a latitude/longitude."""
+
+    def geo_target(self, lat_deg: float | None, lon_deg: float | None, alt_amsl_m: float | None
+                   ) -> tuple[float | None, float | None, float | None]:
+        """A command's target in fleet ENU (x, y, h above home); None where unset."""
+        x = y = None
+        if lat_deg is not None and lon_deg is not None:
+            x, y, _ = self.origin.to_enu_m(lat_deg, lon_deg)
+        h = None if alt_amsl_m is None else alt_amsl_m - self.home_alt_amsl_m
+        return x, y, h
 
     # -- inputs ----------------------------------------------------------------------------
 
