@@ -130,8 +130,6 @@ COMMON_PARAMS = (
     ParamSpec("COM_DISARM_LAND", FLT, 2.0, -1.0, 20.0, "auto-disarm after landing (s, <=0 off)"),
     # PX4 src/modules/navigator/mission_params.c MIS_TAKEOFF_ALT 2.5 m
     ParamSpec("MIS_TAKEOFF_ALT", FLT, 2.5, 0.0, 200.0, "default takeoff altitude (m)"),
-    # PX4 src/modules/navigator/rtl_params.c RTL_RETURN_ALT 60 m (the stub had 30)
-    ParamSpec("RTL_RETURN_ALT", FLT, 60.0, 0.0, 500.0, "return altitude above home (m)"),
     # PX4 src/modules/navigator/navigator_params.c NAV_LOITER_RAD 80 m
     ParamSpec("NAV_LOITER_RAD", FLT, 80.0, 5.0, 1000.0, "fixed-wing loiter radius floor (m)"),
 )
@@ -142,6 +140,8 @@ FIXED_WING_PARAMS = (
     ParamSpec("FW_AIRSPD_MAX", FLT, 20.0, 0.5, 100.0, "max airspeed (m/s)"),
     ParamSpec("FW_AIRSPD_TRIM", FLT, 15.0, 0.5, 100.0, "cruise airspeed (m/s)"),
     ParamSpec("FW_T_CLMB_MAX", FLT, 5.0, 0.1, 50.0, "max climb/sink rate (m/s)"),
+    # PX4 src/modules/navigator/rtl_params.c RTL_RETURN_ALT 60 m (the module's default)
+    ParamSpec("RTL_RETURN_ALT", FLT, 60.0, 0.0, 500.0, "return altitude above home (m)"),
     ParamSpec("SIM_FW_TURN_RMAX", FLT, 0.2, 0.01, 3.0, "stub: max turn rate (rad/s)"),
 )
 # PX4 src/modules/mc_pos_control/multicopter_*_params.c: MPC_XY_VEL_MAX 12, MPC_XY_CRUISE 5,
@@ -155,6 +155,8 @@ MULTICOPTER_PARAMS = (
     ParamSpec("MPC_TKO_SPEED", FLT, 1.5, 0.1, 10.0, "takeoff climb rate (m/s)"),
     ParamSpec("MPC_LAND_SPEED", FLT, 0.7, 0.1, 10.0, "landing descent rate (m/s)"),
     ParamSpec("MPC_YAWRAUTO_MAX", FLT, 45.0, 1.0, 360.0, "max yaw rate (deg/s, as PX4)"),
+    # PX4 ROMFS/px4fmu_common/init.d/rc.mc_defaults: RTL_RETURN_ALT 30 m on every multicopter
+    ParamSpec("RTL_RETURN_ALT", FLT, 30.0, 0.0, 500.0, "return altitude above home (m)"),
     ParamSpec("SIM_MC_TAU", FLT, 0.3, 0.01, 0.5, "stub: velocity lag time constant (s)"),
 )
 
