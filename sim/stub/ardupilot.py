@@ -5,9 +5,10 @@ ArduPilot sources' command handlers.
 - HEARTBEAT: autopilot MAV_AUTOPILOT_ARDUPILOTMEGA (3), type QUADROTOR / FIXED_WING,
   base_mode CUSTOM_MODE_ENABLED (+ SAFETY_ARMED), custom_mode the plain mode number
   (pymavlink's ``mode_mapping_acm`` / ``mode_mapping_apm`` names). Copter: 0 STABILIZE,
-  1 ACRO, 2 ALT_HOLD, 3 AUTO, 4 GUIDED, 5 LOITER, 6 RTL, 9 LAND, 16 POSHOLD. Plane: 0 MANUAL,
-  2 STABILIZE, 4 ACRO, 10 AUTO, 11 RTL, 12 LOITER, 13 TAKEOFF, 15 GUIDED. The stub boots in
-  LOITER (the core's Hold). Modes that need a pilot or a mission are refused (FAILED).
+  1 ACRO, 2 ALT_HOLD, 3 AUTO, 4 GUIDED, 5 LOITER, 6 RTL, 9 LAND, 16 POSHOLD, 17 BRAKE.
+  Plane: 0 MANUAL, 2 STABILIZE, 4 ACRO, 10 AUTO, 11 RTL, 12 LOITER, 13 TAKEOFF, 15 GUIDED.
+  The stub boots in LOITER (the core's Hold). Modes that need a pilot or a mission are
+  refused (FAILED).
 - Mode change: MAV_CMD_DO_SET_MODE param1 = 1 (CUSTOM_MODE_ENABLED, else DENIED), param2 = the
   mode number (unknown or refused: FAILED), or the SET_MODE message (custom_mode = number).
 - ARM_DISARM as ArduPilot: param1 1/0, param2 21196 forces; refusals FAILED.
@@ -107,6 +108,7 @@ COPTER_MODES: dict[NavMode, tuple[int, str]] = {
     NavMode.RETURN: (6, "RTL"),
     NavMode.LAND: (9, "LAND"),
     NavMode.POSITION: (16, "POSHOLD"),
+    NavMode.BRAKE: (17, "BRAKE"),
 }
 PLANE_MODES: dict[NavMode, tuple[int, str]] = {
     NavMode.MANUAL: (0, "MANUAL"),

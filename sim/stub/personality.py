@@ -27,6 +27,8 @@ class NavMode(Enum):
     """Autopilot-neutral flight modes of the vehicle core."""
 
     HOLD = "hold"
+    BRAKE = "brake"
+    """ArduCopter BRAKE (mode_brake.cpp): stop and hold where it stopped (MAVSDK's hold)."""
     OFFBOARD = "offboard"
     TAKEOFF = "takeoff"
     LAND = "land"

@@ -168,7 +168,7 @@ class VehicleCore:
         self.mode = mode
         if mode is NavMode.OFFBOARD or mode is NavMode.GUIDED:
             self.frozen = False
-        if mode is NavMode.HOLD or mode is NavMode.LAND:
+        if mode in (NavMode.HOLD, NavMode.LAND, NavMode.BRAKE):
             self._set_anchor_here()
         if old is NavMode.GUIDED or mode is NavMode.GUIDED:
             self._reset_guided(entering=mode is NavMode.GUIDED)
