@@ -7,9 +7,10 @@ sends what it returns.
 
 * PX4: HEARTBEAT custom_mode is the packed (main, sub) word; MAV_CMD_DO_SET_MODE takes them
   unpacked (param1 CUSTOM_MODE_ENABLED, param2 main, param3 sub). OFFBOARD is main 6; Guided
-  Course (PX4-Autopilot PR #27156) is encoded as AUTO sub 11 (the first external-mode slot,
-  as the project's stub does; a real PX4 registers external modes under dynamic ids, so a
-  real aircraft may show a different word: check it before flying). Hold is AUTO/LOITER.
+  Course (PX4-Autopilot PR #27156, v1.18) is AUTO sub 19 (``px4_custom_mode.h``: 11-18 are
+  EXTERNAL1..8, the slots of ROS 2 modes). Hold is AUTO/LOITER. The words here are the
+  fallback table: at connect the companion reads the vehicle's own list (AVAILABLE_MODES,
+  ``companion.mavlink.standard_modes``) and uses that (``resolve_modes``).
 * ArduPilot: custom_mode is the plain mode number; DO_SET_MODE(1, number). Copter GUIDED 4,
   LOITER 5; Plane GUIDED 15, LOITER 12. There is no offboard-loss failsafe: Copter stops
   after GUID_TIMEOUT without a velocity target, Plane holds its last course for good.
@@ -17,23 +18,42 @@ sends what it returns.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 from companion.mavlink.enums import MavAutopilot, MavCmd, MavModeFlag
+from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, unpack_custom_mode
+from companion.mavlink.standard_modes import ModeDiscovery
 
-PX4_GUIDED_COURSE_SUB_MODE = 11
+PX4_GUIDED_COURSE_SUB_MODE = int(Px4AutoSubMode.GUIDED_COURSE)
 
 _AUTO = int(Px4MainMode.AUTO)
-# COM_OBL_RC_ACT -> the PX4 modes its offboard-loss failsafe switches to (main, sub).
+_HOLD_WORD = (_AUTO, int(Px4AutoSubMode.LOITER))
+# COM_OBL_RC_ACT -> the PX4 modes its offboard-loss failsafe switches to (main, sub)
+# (PX4 failsafe.cpp Failsafe::fromOffboardLossActParam; 0-2 also list Hold, the fallback
+# when that manual mode cannot run).
 PX4_LOSS_MODES: dict[int, tuple[tuple[int, int], ...]] = {
-    0: ((int(Px4MainMode.POSCTL), 0), (_AUTO, int(Px4AutoSubMode.LOITER))),
-    1: ((int(Px4MainMode.ALTCTL), 0), (_AUTO, int(Px4AutoSubMode.LOITER))),
-    2: ((int(Px4MainMode.STABILIZED), 0), (_AUTO, int(Px4AutoSubMode.LOITER))),
+    0: ((int(Px4MainMode.POSCTL), 0), _HOLD_WORD),
+    1: ((int(Px4MainMode.ALTCTL), 0), _HOLD_WORD),
+    2: ((int(Px4MainMode.STABILIZED), 0), _HOLD_WORD),
     3: ((_AUTO, int(Px4AutoSubMode.RTL)),),
     4: ((_AUTO, int(Px4AutoSubMode.LAND)),),
-    5: ((_AUTO, int(Px4AutoSubMode.LOITER)),),
+    5: (_HOLD_WORD,),
 }
+SUPPORTED_RELEASES: dict[str, tuple[tuple[int, int], tuple[int, int]]] = {
+    "px4": ((1, 15), (1, 18)), "ardupilot": ((4, 4), (4, 7))}
+"""The releases (major, minor), inclusive, the project was written for and its stub models."""
+PX4_GUIDED_COURSE_SINCE = (1, 18)
+"""Guided Course: PX4 PR #27156, first released in v1.18."""
+MODE_NAMES = {("px4", "OFFBOARD"): "Offboard", ("px4", "GUIDED_COURSE"): "Guided Course",
+              ("ardupilot", "GUIDED"): "GUIDED"}
+"""AVAILABLE_MODES names of the control modes (PX4 ui.hpp nav_state_names; ArduPilot
+Mode::name())."""
+HOLD_MODE_NAMES = {"px4": "Hold", "ardupilot": "LOITER"}
+FAIL_ACT_DELAY_MIN_S = 0.1
+"""PX4 framework.cpp FailsafeBase::checkFailsafe arms the COM_FAIL_ACT_T delay only above
+0.1 s."""
 
 
 @dataclass(frozen=True)
@@ -60,6 +80,24 @@ class AutopilotProfile:
     loss_timeout_param: str | None
     """The autopilot's own setpoint-loss timeout parameter (None: it has none)."""
     preflight_params: tuple[str, ...] = field(default=())
+    firmware_range: tuple[tuple[int, int], tuple[int, int]] | None = None
+    """The releases (major, minor), inclusive, this path was written for (None: the
+    family's, ``SUPPORTED_RELEASES``)."""
+    control_mode_since: tuple[int, int] | None = None
+    """The first release that has the control mode (the fallback table's knowledge)."""
+
+    @property
+    def control_mode_key(self) -> str:
+        """The control mode's name in the vehicle's AVAILABLE_MODES list."""
+        return MODE_NAMES.get((self.family, self.control_mode_name), "")
+
+    @property
+    def hold_mode_key(self) -> str:
+        return HOLD_MODE_NAMES.get(self.family, "")
+
+    @property
+    def releases(self) -> tuple[tuple[int, int], tuple[int, int]]:
+        return self.firmware_range or SUPPORTED_RELEASES[self.family]
 
     def mode_word(self, custom_mode: int) -> tuple[int, int]:
         """The mode for the logs: PX4 (main, sub); ArduPilot (number, 0)."""
@@ -82,18 +120,76 @@ class AutopilotProfile:
         return ModeCommand(int(MavCmd.DO_SET_MODE), (float(base), float(custom_mode)))
 
     def loss_modes(self, params: dict[str, float]) -> tuple[tuple[int, int], ...] | None:
-        """Modes (as mode_word) the autopilot's loss failsafe switches to (None: unknown)."""
+        """Modes (as mode_word) the autopilot's loss failsafe switches to (None: unknown).
+
+        PX4's offboard loss is a mode fallback (failsafe.cpp checkStateAndMode: user takeover
+        ``Always``), which FailsafeBase::checkFailsafe never delays; but while another
+        failsafe's COM_FAIL_ACT_T delay runs, getSelectedAction shows any action as Hold
+        first. So with COM_FAIL_ACT_T > 0.1 s Hold counts as the loss failsafe's too."""
         if self.family != "px4":
             return None
         action = params.get("COM_OBL_RC_ACT")
-        return None if action is None else PX4_LOSS_MODES.get(int(action))
+        modes = None if action is None else PX4_LOSS_MODES.get(int(action))
+        if modes is None:
+            return None
+        hold = self.mode_word(self.hold_mode)
+        delay = params.get("COM_FAIL_ACT_T")
+        if delay is not None and delay > FAIL_ACT_DELAY_MIN_S and hold not in modes:
+            modes = (hold, *modes)
+        return modes
+
+    def firmware_problem(self, version: FirmwareVersion) -> str | None:
+        """Why this path does not fit ``version`` (None: it is in the range written for)."""
+        lo, hi = self.releases
+        if lo <= (version.major, version.minor) <= hi:
+            return None
+        return (f"{self.family} {version} is outside {lo[0]}.{lo[1]}-{hi[0]}.{hi[1]}, "
+                f"the releases this path was written for")
+
+
+@dataclass(frozen=True)
+class ModeResolution:
+    """The modes a vehicle is flown in, as found at connect."""
+
+    profile: AutopilotProfile
+    """The adapter's profile with the vehicle's own mode words."""
+    source: str
+    """``discovered`` (the vehicle's AVAILABLE_MODES) or ``table`` (the fallback table)."""
+    missing: str | None = None
+    """Why the control mode is not available on this vehicle (None: it is)."""
+
+
+def resolve_modes(profile: AutopilotProfile, discovery: ModeDiscovery | None,
+                  firmware: FirmwareVersion | None) -> ModeResolution:
+    """The control and hold mode words from the vehicle's mode list when it gave a complete
+    one, else from the per-firmware table (this module's words, and the release the control
+    mode first appeared in)."""
+    if discovery is not None and discovery.complete and profile.control_mode_key:
+        control = discovery.by_name(profile.control_mode_key)
+        hold = discovery.by_name(profile.hold_mode_key) if profile.hold_mode_key else None
+        resolved = dataclasses.replace(
+            profile, control_mode=profile.control_mode if control is None
+            else control.custom_mode,
+            hold_mode=profile.hold_mode if hold is None else hold.custom_mode)
+        missing = None
+        if control is None or not control.selectable:
+            missing = (f"{profile.control_mode_key} is not in the vehicle's mode list "
+                       f"(AVAILABLE_MODES, {discovery.number_modes} modes)")
+        return ModeResolution(resolved, "discovered", missing)
+    since = profile.control_mode_since
+    if firmware is not None and since is not None and (firmware.major, firmware.minor) < since:
+        return ModeResolution(profile, "table",
+                              f"{profile.control_mode_key or profile.control_mode_name} first "
+                              f"appeared in {profile.family} {since[0]}.{since[1]}; the "
+                              f"vehicle runs {firmware}")
+    return ModeResolution(profile, "table")
 
 
 PX4_OFFBOARD = (int(Px4MainMode.OFFBOARD) << 16)
 PX4_GUIDED_COURSE = (_AUTO << 16) | (PX4_GUIDED_COURSE_SUB_MODE << 24)
 PX4_HOLD = (_AUTO << 16) | (int(Px4AutoSubMode.LOITER) << 24)
 
-PX4_COMMON_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_IN_MODE")
+PX4_COMMON_PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_RC_IN_MODE", "COM_FAIL_ACT_T")
 
 PX4_OFFBOARD_MC = AutopilotProfile(
     "px4", int(MavAutopilot.PX4), PX4_OFFBOARD, "OFFBOARD", PX4_HOLD, "COM_OF_LOSS_T",
@@ -103,7 +199,9 @@ PX4_OFFBOARD_FW = AutopilotProfile(
     (*PX4_COMMON_PARAMS, "FW_AIRSPD_MIN", "FW_AIRSPD_MAX", "FW_AIRSPD_TRIM"))
 PX4_COURSE_FW = AutopilotProfile(
     "px4", int(MavAutopilot.PX4), PX4_GUIDED_COURSE, "GUIDED_COURSE", PX4_HOLD, None,
-    ("FW_AIRSPD_MIN", "FW_AIRSPD_MAX", "FW_AIRSPD_TRIM"))
+    ("FW_AIRSPD_MIN", "FW_AIRSPD_MAX", "FW_AIRSPD_TRIM"),
+    firmware_range=(PX4_GUIDED_COURSE_SINCE, SUPPORTED_RELEASES["px4"][1]),
+    control_mode_since=PX4_GUIDED_COURSE_SINCE)
 ARDUCOPTER_GUIDED = AutopilotProfile(
     "ardupilot", int(MavAutopilot.ARDUPILOTMEGA), 4, "GUIDED", 5, "GUID_TIMEOUT",
     ("GUID_TIMEOUT",))

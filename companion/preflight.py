@@ -13,8 +13,10 @@ from dataclasses import dataclass, field
 
 from companion.adapters import AirspeedLimits, SetpointAdapter
 from companion.adapters.course import COURSE_CHANNELS
+from companion.autopilots import ModeResolution
 from companion.guidance import GuidanceParams
 from companion.mavlink.enums import MavAutopilot
+from companion.mavlink.firmware import FirmwareVersion
 
 MAV_TYPE_FIXED_WING = 1
 
@@ -42,9 +44,12 @@ def autopilot_airspeed_limits(params: dict[str, float]) -> AirspeedLimits:
 
 
 def check(adapter: SetpointAdapter, params: dict[str, float], guidance: GuidanceParams, *,
-          autopilot: int | None, vehicle_type: int | None, guidance_hz: float
+          autopilot: int | None, vehicle_type: int | None, guidance_hz: float,
+          firmware: FirmwareVersion | str | None = None, modes: ModeResolution | None = None
           ) -> PreflightReport:
-    """The pre-flight report for one vehicle (``params``: what could be read)."""
+    """The pre-flight report for one vehicle (``params``: what could be read; ``firmware``:
+    the AUTOPILOT_VERSION release, or why it is unknown, None when not asked; ``modes``: the
+    control mode as found at connect)."""
     report = PreflightReport()
     prof = adapter.profile
     if autopilot is not None and autopilot != prof.autopilot_id:
@@ -55,6 +60,17 @@ def check(adapter: SetpointAdapter, params: dict[str, float], guidance: Guidance
         report.fatal.append(f"adapter {adapter.name} is for {prof.family}, but the HEARTBEAT "
                             f"says autopilot {heard}: not commanding this vehicle")
         return report
+    if isinstance(firmware, FirmwareVersion):
+        problem = prof.firmware_problem(firmware)
+        if problem is not None:
+            report.fatal.append(f"adapter {adapter.name}: {problem}")
+    elif firmware is not None:
+        first, last = prof.releases
+        report.problems.append(
+            f"firmware version unknown ({firmware}): adapter {adapter.name} was written for "
+            f"{prof.family} {first[0]}.{first[1]}-{last[0]}.{last[1]}")
+    if modes is not None and modes.missing is not None:
+        report.fatal.append(f"adapter {adapter.name}: {modes.missing}")
     # Unreadable matters only where the companion relies on the value: the autopilot's loss
     # timeout, and the airspeed limits that command paths clamp to.
     needed = [n for n in (prof.loss_timeout_param,) if n is not None]

@@ -21,6 +21,7 @@ from typing import Any
 
 from companion import preflight
 from companion.adapters import fleet_params, make_adapter
+from companion.autopilots import resolve_modes
 from companion.bus.messages import VehicleState
 from companion.clock import MissionClock, parse_epoch
 from companion.config.companion import CompanionConfig
@@ -28,6 +29,7 @@ from companion.distributed import FleetBus
 from companion.fleet_guidance import FleetGuidance, TargetEstimate, TickResult, tick_record
 from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog
+from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
 from companion.mavlink.tlog import TlogWriter, write_sidecar
 from companion.run_state import STATE_FILE, AlreadyRunningError, RunLock, RunState
@@ -370,16 +372,29 @@ class FleetService:
         results = await s.request_rates(rates)
         if results:
             self._on_event(s, "message rates requested", {"results": results})
+        # The release and the vehicle's own mode words first: the control mode the
+        # lifecycle asks for and the loss modes it classifies are the vehicle's.
+        firmware, discovery = await s.identify()
+        resolution = resolve_modes(s.adapter.profile, discovery,
+                                   firmware if isinstance(firmware, FirmwareVersion) else None)
+        s.use_modes(resolution)
         params = await s.read_params(list(s.adapter.profile.preflight_params))
         s.apply_preflight(params)
         report = preflight.check(s.adapter, params, self.params,
                                  autopilot=s.telemetry.autopilot,
                                  vehicle_type=s.telemetry.vehicle_type,
-                                 guidance_hz=self.config.rates.guidance_hz)
+                                 guidance_hz=self.config.rates.guidance_hz,
+                                 firmware=firmware, modes=resolution)
         s.adapter.airspeed_limits = report.airspeed_limits
         limits = report.airspeed_limits
+        prof = s.adapter.profile
         self._on_event(s, "preflight", {
             "adapter": s.adapter.name, "params": params,
+            "firmware": None if firmware is None else str(firmware),
+            "mode_source": resolution.source,
+            "modes": None if discovery is None else discovery.summary(),
+            "control_mode": list(prof.mode_word(prof.control_mode)),
+            "hold_mode": list(prof.mode_word(prof.hold_mode)),
             "problems": report.fatal + report.problems,
             "airspeed_commands_m_s": [limits.min_m_s, limits.max_m_s]})
         if report.fatal:

@@ -39,6 +39,17 @@ class Px4AutoSubMode(IntEnum):
     FOLLOW_TARGET = 8
     PRECLAND = 9
     VTOL_TAKEOFF = 10
+    EXTERNAL1 = 11
+    """11-18: modes registered by ROS 2 apps (PX4 ``px4_custom_mode.h``)."""
+    EXTERNAL2 = 12
+    EXTERNAL3 = 13
+    EXTERNAL4 = 14
+    EXTERNAL5 = 15
+    EXTERNAL6 = 16
+    EXTERNAL7 = 17
+    EXTERNAL8 = 18
+    GUIDED_COURSE = 19
+    """Guided Course (PX4 PR #27156, v1.18; moved to 19 when 11-18 became EXTERNAL1-8)."""
 
 
 def pack_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
@@ -92,3 +103,4 @@ RTL = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.RTL)
 MISSION = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.MISSION)
 READY = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.READY)
 POSCTL = Px4Mode(Px4MainMode.POSCTL)
+GUIDED_COURSE = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.GUIDED_COURSE)

@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from companion.adapters import SetpointAdapter
+from companion.autopilots import ModeResolution
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.vehicle.lifecycle import OffboardLifecycle
 from companion.vehicle.telemetry import TelemetryState
@@ -49,6 +50,9 @@ def apply_preflight(lifecycle: OffboardLifecycle, adapter: SetpointAdapter,
         lifecycle.loss_timeout_s = loss
     if adapter.stale_action == "stop-stream":
         lifecycle.loss_modes = adapter.profile.loss_modes(params)
+    else:  # the hold the session commands, in the vehicle's own word (mode discovery)
+        prof = adapter.profile
+        lifecycle.loss_modes = (prof.mode_word(prof.hold_mode),)
 
 
 class SessionCommon:
@@ -84,6 +88,11 @@ class SessionCommon:
 
     def apply_preflight(self, params: dict[str, float]) -> None:
         apply_preflight(self.lifecycle, self.adapter, params)
+
+    def use_modes(self, resolution: ModeResolution) -> None:
+        """Fly this vehicle in the mode words found at connect (its AVAILABLE_MODES, or the
+        fallback table); ``apply_preflight`` afterwards sets the lifecycle's loss modes."""
+        self.adapter.profile = resolution.profile
 
     def _event(self, text: str, **fields: Any) -> None:
         if self.on_event is not None:

@@ -515,6 +515,14 @@ class MavsdkSession(SessionCommon):
                 self._event("rate request not accepted", message=name, result=results[name])
         return results
 
+    async def identify(self) -> tuple[str | None, None]:
+        """The release and the mode list, as the pymavlink session's ``identify``: MAVSDK 4.1
+        exposes neither AVAILABLE_MODES nor a cheap version read here, so the release is
+        reported unknown and the modes come from the fallback table (None in dry-run)."""
+        if self.dry_run:
+            return None, None
+        return "unknown: not read through MAVSDK", None
+
     async def read_params(self, names: list[str], timeout_s: float = 1.0) -> dict[str, float]:
         """``Param.get_param_float`` (``get_param_int`` on WRONG_TYPE) per name, at most
         3 x ``timeout_s`` mission seconds each; missing ones absent."""

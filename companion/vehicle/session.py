@@ -9,8 +9,12 @@ their ACKs checked and refusals logged. For paths the autopilot holds without a 
 session's watchdog commands the profile's hold mode when data stays stale for
 ``watchdogs.command_hold_s`` (the part an offboard-loss failsafe plays elsewhere).
 The companion identifies as the vehicle's sysid with compid 191 (MAV_COMP_ID_ONBOARD_COMPUTER),
-HEARTBEAT type ONBOARD_CONTROLLER, 1 Hz. In dry-run it sends nothing that changes the vehicle:
-no setpoint, no command, no rate request (heartbeats and parameter reads only).
+HEARTBEAT type ONBOARD_CONTROLLER, 1 Hz. At connect (``identify``) it asks for AUTOPILOT_VERSION
+and the vehicle's mode list (AVAILABLE_MODES, companion.mavlink.standard_modes) with
+MAV_CMD_REQUEST_MESSAGE, within ``IDENTIFY_TIMEOUT_S`` mission seconds each; an
+AVAILABLE_MODES_MONITOR whose sequence changes makes it ask for the list again. In dry-run it
+sends nothing that changes the vehicle: no setpoint, no command, no rate request (heartbeats
+and parameter reads only; not even those requests).
 """
 
 from __future__ import annotations
@@ -25,12 +29,21 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from companion.adapters import CommandSpec, Setpoint, SetpointAdapter, VehicleContext
+from companion.autopilots import resolve_modes
 from companion.clock import MissionClock
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
-from companion.mavlink.enums import MavAutopilot, MavCmd, MavResult, MavSeverity, MavState
+from companion.mavlink.enums import (
+    MavAutopilot,
+    MavCmd,
+    MavResult,
+    MavSeverity,
+    MavState,
+    MsgId,
+)
+from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError, MavlinkLink, open_link
 from companion.mavlink.params import (
     decode_param_value,
@@ -39,6 +52,11 @@ from companion.mavlink.params import (
     param_id_to_str,
 )
 from companion.mavlink.signing import Signing, SigningKeyError
+from companion.mavlink.standard_modes import (
+    MSG_ID_AVAILABLE_MODES,
+    REQUEST_ALL_MODES,
+    ModeDiscovery,
+)
 from companion.mavlink.tlog import TlogWriter
 from companion.vehicle.commands import CommandClient, CommandResult
 from companion.vehicle.common import SessionCommon, new_lifecycle
@@ -49,6 +67,10 @@ COMMAND_ACK_TIMEOUT_S = 1.0
 """Mission seconds a held-value command may wait for its ACK before it is sent again."""
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_TYPE_ONBOARD_CONTROLLER = 18
+
+IDENTIFY_TIMEOUT_S = 2.0
+"""Mission seconds to wait for AUTOPILOT_VERSION, and for the mode list, after the request's
+ACK (PX4 sends AVAILABLE_MODES at once; ArduPilot at its PARAMS stream rate)."""
 
 log = logging.getLogger("companion.vehicle")
 MAX_PARAMS = 4096
@@ -93,6 +115,11 @@ class VehicleSession(SessionCommon):
     _hold_commanded: bool = False
     command_refusals: int = 0
     holds_commanded: int = 0
+    discovery: ModeDiscovery = field(default_factory=ModeDiscovery)
+    firmware: FirmwareVersion | None = None
+    """The AUTOPILOT_VERSION release (None: not heard)."""
+    _identified: asyncio.Event = field(default_factory=asyncio.Event)
+    """Set on AUTOPILOT_VERSION and on each AVAILABLE_MODES (the waiter checks what it needs)."""
 
     def __post_init__(self) -> None:
         self.telemetry = TelemetryState(self.config.sysid, self.origin)
@@ -166,6 +193,9 @@ class VehicleSession(SessionCommon):
             self.commands.on_message(msg)
         elif mtype == "PARAM_VALUE" and msg.get_srcSystem() == self.config.sysid:
             self._on_param(msg)
+        elif msg.get_srcSystem() == self.config.sysid and mtype in (
+                "AUTOPILOT_VERSION", "AVAILABLE_MODES", "AVAILABLE_MODES_MONITOR"):
+            self._on_identity(msg, mtype)
         if kind == "HEARTBEAT":
             self._connected.set()
             if self._lost:
@@ -180,6 +210,71 @@ class VehicleSession(SessionCommon):
                 self._event(event, mode=self.mode_word, armed=self.telemetry.armed)
                 self.announce(event, MavSeverity.WARNING if "takeover" in event
                               else MavSeverity.INFO)
+
+    def _on_identity(self, msg: MAVLinkMessage, mtype: str) -> None:
+        if mtype == "AUTOPILOT_VERSION":
+            self.firmware = FirmwareVersion.from_flight_sw_version(int(msg.flight_sw_version))
+        elif mtype == "AVAILABLE_MODES":
+            self.discovery.on_available_modes(
+                int(msg.number_modes), int(msg.mode_index), int(msg.standard_mode),
+                int(msg.custom_mode), int(msg.properties), msg.mode_name)
+            if self.discovery.complete and self._rediscovering:
+                self._rediscovering = False
+                self._modes_changed()
+        elif self.discovery.on_monitor(int(msg.seq)) and not self.dry_run:
+            # the vehicle's mode list changed (PX4: an external mode registered): ask again
+            self._rediscovering = True
+            self._event("mode list changed", seq=int(msg.seq))
+            self._tasks.append(asyncio.create_task(self._request_modes(0),
+                                                   name=f"{self.name}-modes"))
+        self._identified.set()
+
+    _rediscovering = False
+
+    def _modes_changed(self) -> None:
+        resolution = resolve_modes(self.profile, self.discovery, self.firmware)
+        self.use_modes(resolution)
+        self.apply_preflight({k: float(v) for k, v in self._params.items()})
+        self._event("modes discovered again", modes=self.discovery.summary(),
+                    control_mode=list(self.profile.mode_word(self.profile.control_mode)),
+                    missing=resolution.missing)
+
+    async def _request_modes(self, index: int) -> CommandResult:
+        return await self.commands.command_long(MavCmd.REQUEST_MESSAGE,
+                                                float(MSG_ID_AVAILABLE_MODES), float(index))
+
+    async def _wait_identity(self, done: Callable[[], bool]) -> bool:
+        deadline = time.monotonic() + self.clock.wall_duration_s(IDENTIFY_TIMEOUT_S)
+        while not done():
+            left = deadline - time.monotonic()
+            if left <= 0:
+                return False
+            self._identified.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._identified.wait(), left)
+        return True
+
+    async def identify(self) -> tuple[FirmwareVersion | str | None, ModeDiscovery | None]:
+        """The autopilot's release (or why it is unknown; None in dry-run: not asked) and its
+        complete mode list (None: it did not give one, the fallback table applies)."""
+        if self.dry_run:
+            return None, None
+        res = await self.commands.request_message(MsgId.AUTOPILOT_VERSION)
+        firmware: FirmwareVersion | str
+        if res.accepted and await self._wait_identity(lambda: self.firmware is not None):
+            assert self.firmware is not None
+            firmware = self.firmware
+        else:
+            firmware = f"no AUTOPILOT_VERSION, request {res.result_name}"
+        res = await self._request_modes(REQUEST_ALL_MODES)
+        if not res.accepted:
+            return firmware, None
+        if not await self._wait_identity(lambda: self.discovery.complete):
+            for index in range(1, (self.discovery.number_modes or 0) + 1):
+                if index not in self.discovery.modes:  # lost on the way: once more each
+                    await self._request_modes(index)
+            await self._wait_identity(lambda: self.discovery.complete)
+        return firmware, (self.discovery if self.discovery.complete else None)
 
     params_ignored = 0
     """PARAM_VALUEs of new names dropped because MAX_PARAMS were already held."""
