@@ -116,15 +116,21 @@ def _cm(value_m: float) -> float:
     return float(round(value_m * 100.0))
 
 
+PX4_FLEET_PARAMS = (("COM_OBL_RC_ACT", 5.0),)
+"""What an operator of a companion-only PX4 fleet sets (no RC): offboard loss -> Hold instead
+of PX4's shipped 0 Position, a stick mode nobody flies (the pre-flight warns about 0-2)."""
+
+
 def stub_params(autopilot: str, airframe: str, v: VehicleSpec, scn: Scenario
                 ) -> tuple[tuple[str, float], ...]:
     """The scenario's airframe limits as the stub personality's start parameters (its names,
-    its units). Fixed-wing cruise is the guidance's field speed, as the simulator starts."""
+    its units), and the failsafe settings an operator would make (``PX4_FLEET_PARAMS``).
+    Fixed-wing cruise is the guidance's field speed, as the simulator starts."""
     lim = v.limits
     field_speed = float(scn.guidance.field_speed_m_s)
     climb = float(lim.climb_rate_max_m_s)
     if autopilot == "px4" and airframe in ("unicycle", "fixed-wing"):
-        return (("FW_AIRSPD_MIN", float(lim.airspeed_min_m_s)),
+        return (*PX4_FLEET_PARAMS, ("FW_AIRSPD_MIN", float(lim.airspeed_min_m_s)),
                 ("FW_AIRSPD_MAX", float(lim.airspeed_max_m_s)),
                 ("FW_AIRSPD_TRIM", field_speed),
                 ("SIM_FW_TURN_RMAX", float(lim.turn_rate_max_rad_s)),
@@ -133,7 +139,7 @@ def stub_params(autopilot: str, airframe: str, v: VehicleSpec, scn: Scenario
     # guidance can ask for (its airspeed bound plus the wind).
     top = max(lim.airspeed_max_m_s, scn.guidance.airspeed_max_m_s) + math.hypot(*scn.wind_m_s)
     if autopilot == "px4" and airframe == "multicopter":
-        return (("MPC_XY_VEL_MAX", float(top)),
+        return (*PX4_FLEET_PARAMS, ("MPC_XY_VEL_MAX", float(top)),
                 ("MPC_XY_CRUISE", field_speed),
                 ("MPC_Z_VEL_MAX_UP", climb),
                 ("MPC_Z_VEL_MAX_DN", climb),

@@ -95,7 +95,8 @@ def test_each_adapter_starts_its_personality_with_the_scenario_limits(adapter: s
     assert (opts["--autopilot"], opts["--airframe"]) == (stub.autopilot, stub.airframe)
     assert opts["--name"] == "uav1"
     expected = {
-        "px4": {"FW_AIRSPD_MIN": 11.0, "FW_AIRSPD_MAX": 28.0, "FW_AIRSPD_TRIM": 20.0,
+        "px4": {"COM_OBL_RC_ACT": 5.0,  # the operator's Hold (launcher.PX4_FLEET_PARAMS)
+                "FW_AIRSPD_MIN": 11.0, "FW_AIRSPD_MAX": 28.0, "FW_AIRSPD_TRIM": 20.0,
                 "SIM_FW_TURN_RMAX": 0.25, "FW_T_CLMB_MAX": 4.0},
         "ardupilot-copter": {"SIM_MC_VEL_MAX": 30.0,  # m/s: the guidance's top speed
                              "WPNAV_SPEED": 2000.0, "WPNAV_SPEED_UP": 400.0,  # cm/s
@@ -115,6 +116,7 @@ def test_px4_multicopter_keeps_the_multicopter_airframe_with_its_own_parameters(
     for p in plans.values():
         assert (p.adapter, p.autopilot, p.airframe) == ("px4-multicopter", "px4", "multicopter")
         assert dict(p.params) == pytest.approx({
+            "COM_OBL_RC_ACT": 5.0,  # the operator's Hold (launcher.PX4_FLEET_PARAMS)
             "MPC_XY_VEL_MAX": 30.0 + 5.0,  # the guidance's top airspeed plus the wind
             "MPC_XY_CRUISE": 20.0, "MPC_Z_VEL_MAX_UP": 5.0, "MPC_Z_VEL_MAX_DN": 5.0,
             "MPC_YAWRAUTO_MAX": math.degrees(0.2)})  # deg/s

@@ -38,7 +38,7 @@ from sim.launcher import FleetRun
 from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl, run_digest
 from tests.helpers.mav_client import MavClient
 from tests.helpers.ports import free_udp_port
-from tests.helpers.stub import StubHandle, start_stub
+from tests.helpers.stub import PX4_FLEET_PARAMS, StubHandle, start_stub
 from tests.scenarios import paper_mapping
 
 TICK_S = 0.05
@@ -141,7 +141,7 @@ async def rig(tmp_path: Path, *, sysid: int = 1, stub_sysid: int | None = None,
     a relay, and a MavsdkSession for it (time scale 1)."""
     relay = Relay(free_udp_port())
     await relay.start()
-    extra = ["--start=0,0,50,0", "--frozen-until-offboard"]
+    extra = ["--start=0,0,50,0", "--frozen-until-offboard", *PX4_FLEET_PARAMS]
     if stub_sysid is not None:
         extra += ["--sysid", str(stub_sysid)]
     stub = start_stub(api_remote_port=relay.port, log_dir=tmp_path / "stub", extra=tuple(extra),

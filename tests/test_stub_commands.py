@@ -20,7 +20,7 @@ from companion.mavlink.enums import (
     SysStatusSensor,
 )
 from companion.mavlink.params import decode_param_value, encode_param_value
-from companion.mavlink.px4_modes import HOLD, LAND, OFFBOARD, RTL, Px4Mode
+from companion.mavlink.px4_modes import HOLD, LAND, OFFBOARD, POSCTL, RTL, Px4Mode
 from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, velocity_stream
 
@@ -161,16 +161,18 @@ async def test_offboard_entry_refusals_and_loss(stub_factory: StubFactory,
     await task
     last_setpoint = time.monotonic()
     text = client.expect("STATUSTEXT", lambda m: "Offboard" in m.text, 3.0)
-    await heartbeat_mode(client, HOLD.custom_mode, timeout_s=3.0)
+    # PX4's shipped COM_OBL_RC_ACT 0: Position (failsafe.cpp fromOffboardLossActParam), at
+    # once (a mode fallback: COM_FAIL_ACT_T does not delay it)
+    await heartbeat_mode(client, POSCTL.custom_mode, timeout_s=3.0)
     lost_after = time.monotonic() - last_setpoint
     assert 0.9 <= lost_after <= 1.6, lost_after  # COM_OF_LOSS_T = 1 s
     await text
     stub.stop()
     summary = stub.summary()
     events = summary["offboard_loss_events"]
-    assert len(events) == 1 and events[0]["action"] == "hold"
+    assert len(events) == 1 and events[0]["action"] == "position"
     modes = [(t["from_mode"], t["to_mode"]) for t in summary["mode_transitions"]]
-    assert ("LOITER", "OFFBOARD") in modes and ("OFFBOARD", "LOITER") in modes
+    assert ("LOITER", "OFFBOARD") in modes and ("OFFBOARD", "POSCTL") in modes
 
 
 async def test_parameters_set_read_back_and_behaviour(stub_factory: StubFactory,

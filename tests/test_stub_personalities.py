@@ -45,7 +45,7 @@ R = MavResult
 K = 5.0  # time scale
 LIGHT = ("--time-scale", str(K), "--rate", "LOCAL_POSITION_NED=10", "--rate", "ATTITUDE=5",
          "--rate", "GLOBAL_POSITION_INT=2", "--rate", "POSITION_TARGET_LOCAL_NED=0")
-GUIDED_COURSE = Px4Mode(4, 11).custom_mode
+GUIDED_COURSE = Px4Mode(4, 19).custom_mode  # px4_custom_mode.h: 11-18 are EXTERNAL1..8
 CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING
 CHANGE_SPEED_AP = mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED
 CHANGE_ALT_AP = mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE
@@ -107,7 +107,8 @@ async def test_px4_fixed_wing_offboard_and_guided_course(
     stub = stub_factory(api_remote_port=client.port, airframe="fixed-wing",
                         log_dir=tmp_path / "fw",
                         extra=("--autopilot", "px4", "--start", "0,0,100,0", "--wind",
-                               f"{wind[0]},{wind[1]}", "--param", "COM_OF_LOSS_T=3", *LIGHT))
+                               f"{wind[0]},{wind[1]}", "--param", "COM_OF_LOSS_T=3",
+                               "--param", "COM_OBL_RC_ACT=5", *LIGHT))
     await connect(client, stub)
     s = stub.sysid
     hb = client.messages["HEARTBEAT"][-1]
@@ -145,10 +146,23 @@ async def test_px4_fixed_wing_offboard_and_guided_course(
     stop.set()
     await task
 
-    # 4. Guided Course: implicit entry by the first CHANGE_HEADING, course east, 18 m/s
+    # 4. Guided Course, entered by an explicit mode change with the discovered word (PX4
+    #    navigator_main.cpp: GUIDED_CHANGE_HEADING outside Guided Course is DENIED, and
+    #    never enters it); course east, 18 m/s
+    result, modes = await client.available_modes(s)
+    assert result == R.ACCEPTED
+    course = next(m for m in modes if m.mode_name == "Guided Course")
+    assert int(course.custom_mode) == GUIDED_COURSE
+    main, sub = Px4Mode.from_custom_mode(int(course.custom_mode)).main, (
+        Px4Mode.from_custom_mode(int(course.custom_mode)).sub)
+    assert (await client.command(s, CHANGE_HEADING, 0, 90.0)).result == R.DENIED  # in Hold
+    assert (await client.command(s, MavCmd.DO_SET_MODE, 1, 4, 11)).result == (
+        R.TEMPORARILY_REJECTED)  # EXTERNAL1, no external mode registered
+    assert (await client.command(s, MavCmd.DO_SET_MODE, 1, main, sub)).result == R.ACCEPTED
+    hb = await mode_is(client, GUIDED_COURSE)
+    await vfr_airspeed(client, 15.0)  # Course::on_activation: the default speed
     assert (await client.command(s, CHANGE_HEADING, 1, 90.0)).result == R.DENIED  # heading
     assert (await client.command(s, CHANGE_HEADING, 0, 90.0)).result == R.ACCEPTED
-    hb = await mode_is(client, GUIDED_COURSE)
     assert (await client.command(s, DO_CHANGE_SPEED, 0, 18.0)).result == R.ACCEPTED
     assert (await client.command(s, DO_CHANGE_ALTITUDE, 150.0, 3)).result == R.ACCEPTED
     east = await steady(client, lambda m: angle_error_deg(course_deg(m), 90.0) < 1.0
@@ -290,7 +304,7 @@ async def capabilities(client: MavClient, sysid: int) -> int:
 @pytest.mark.parametrize(("autopilot", "airframe", "name", "value", "new"), [
     ("ardupilot", "multicopter", "DISARM_DELAY", 10, 7),
     ("ardupilot", "fixed-wing", "ARSPD_FBW_MIN", 9, 12),
-    ("px4", "multicopter", "COM_OBL_RC_ACT", 5, 2),
+    ("px4", "multicopter", "COM_RC_IN_MODE", 3, 2),  # PX4's default 3 (0 would not show bytes)
 ])
 async def test_integer_parameter_encoding_per_autopilot(
         stub_factory: StubFactory, client: MavClient, autopilot: str, airframe: str, name: str,

@@ -18,7 +18,7 @@ from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import HOLD, OFFBOARD
 from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, velocity_stream
-from tests.helpers.stub import StubHandle
+from tests.helpers.stub import PX4_FLEET_PARAMS, StubHandle
 
 __all__ = ["client", "stub_factory"]  # fixtures used by name below
 
@@ -98,7 +98,7 @@ async def test_stalls_at_time_scale_10_while_the_peer_pauses(stub_factory: StubF
 
 async def test_a_peer_silent_through_the_stall_still_trips_the_failsafe(
         stub_factory: StubFactory, client: MavClient) -> None:
-    stub = stub_factory(api_remote_port=client.port)
+    stub = stub_factory(api_remote_port=client.port, extra=PX4_FLEET_PARAMS)
     stop, task = await _in_offboard(client, stub)
     stop.set()
     await task

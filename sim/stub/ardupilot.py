@@ -74,6 +74,7 @@ from sim.stub.personality import (
     ARM_FORCE_MAGIC,
     CommandRequest,
     FailsafeAction,
+    ModeEntry,
     NavMode,
     custom_mode_base_mode,
     finite_int,
@@ -118,6 +119,17 @@ PLANE_MODES: dict[NavMode, tuple[int, str]] = {
 }
 COPTER_GUIDED = 4
 PLANE_GUIDED = 15
+AVAILABLE_MODES_SINCE = FirmwareVersion(4, 7, 0)
+PLANE_MODE_LIST = ((0, "MANUAL"), (1, "CIRCLE"), (2, "STABILIZE"), (3, "TRAINING"), (4, "ACRO"),
+                   (5, "FBWA"), (6, "FBWB"), (7, "CRUISE"), (8, "AUTOTUNE"), (10, "AUTO"),
+                   (11, "RTL"), (12, "LOITER"), (14, "AVOID_ADSB"), (15, "GUIDED"),
+                   (16, "INITIALISING"), (13, "TAKEOFF"))
+"""ArduPlane's AVAILABLE_MODES order (GCS_MAVLINK_Plane::send_available_mode, a build without
+quadplane, soaring or AUTOLAND)."""
+COPTER_MODE_LIST = ((0, "STABILIZE"), (1, "ACRO"), (2, "ALT_HOLD"), (3, "AUTO"), (4, "GUIDED"),
+                    (5, "LOITER"), (6, "RTL"), (7, "CIRCLE"), (9, "LAND"), (16, "POSHOLD"),
+                    (17, "BRAKE"), (21, "SMART_RTL"))
+"""ArduCopter's list: not read in its source; modelled as Plane's (non-standard, numbers)."""
 
 INT, FLT = MavParamType.INT32, MavParamType.REAL32
 
@@ -255,6 +267,28 @@ class ArduPilotPersonality:
 
     def flight_sw_version(self) -> int:
         return self.firmware.word
+
+    # -- the standard modes protocol (ArduPilot PR #28566, 4.7) --------------------------------
+
+    unknown_message_result = MavResult.FAILED
+    """GCS_MAVLINK::handle_command_request_message: an id it has no ap_message for."""
+    sends_current_mode = False
+    """No MSG_CURRENT_MODE in GCS_MAVLINK::try_send_message: the mode is in HEARTBEAT only."""
+
+    def available_modes(self) -> tuple[ModeEntry, ...] | None:
+        # ArduPlane GCS_MAVLINK_Plane::send_available_mode: every mode NON_STANDARD, the
+        # mode number as custom_mode, Mode::name(); INITIALISING not user-selectable
+        if self.firmware < AVAILABLE_MODES_SINCE:
+            return None
+        listed = PLANE_MODE_LIST if self.plane else COPTER_MODE_LIST
+        return tuple(ModeEntry(0, number, 2 if name == "INITIALISING" else 0, name)
+                     for number, name in listed)
+
+    def failsafe_delay_s(self, params: ParamReader) -> float:
+        return 0.0
+
+    def on_guided_entry(self, vehicle: VehicleCore) -> None:
+        return None  # guided_resets_targets clears the targets; it loiters until a course
 
     def handle_command(
             self, request: CommandRequest, vehicle: VehicleCore) -> MavResult | None:

@@ -53,6 +53,10 @@ class FailsafeAction(Enum):
     LAND = "land"
     DISARM = "disarm"
     TERMINATE = "terminate"
+    POSITION = "position"
+    """PX4's fallbacks into manual modes (COM_OBL_RC_ACT 0-2): flown without stick input."""
+    ALTITUDE = "altitude"
+    STABILIZED = "stabilized"
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,17 @@ class CommandRequest:
     source_component: int
     is_int: bool = False
     frame: int = 0
+
+
+@dataclass(frozen=True)
+class ModeEntry:
+    """One mode as the autopilot lists it in AVAILABLE_MODES (the standard modes protocol)."""
+
+    standard_mode: int
+    custom_mode: int
+    properties: int
+    name: str
+    """Empty for a standard mode (PX4); the autopilot's name otherwise."""
 
 
 ARM_FORCE_MAGIC = 21196
@@ -142,10 +157,30 @@ class Personality(Protocol):
         """None: data-link loss failsafe disabled."""
         ...
 
+    def failsafe_delay_s(self, params: ParamReader) -> float:
+        """Seconds a delayable failsafe (data-link loss) holds before its action (PX4
+        COM_FAIL_ACT_T; 0: none)."""
+        ...
+
+    def on_guided_entry(self, vehicle: VehicleCore) -> None:
+        """What entering GUIDED sets (PX4 Guided Course: the course, altitude and speed of
+        Course::on_activation; ArduPilot: nothing beyond ``guided_resets_targets``)."""
+        ...
+
     def handle_command(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult | None:
         """Execute a vehicle command; None if the personality does not handle it (the link
         layer then answers the generic ones, the rest UNSUPPORTED)."""
         ...
 
     def flight_sw_version(self) -> int:
+        ...
+
+    unknown_message_result: MavResult
+    """REQUEST_MESSAGE for a message id it cannot send (PX4 DENIED, ArduPilot FAILED)."""
+    sends_current_mode: bool
+    """CURRENT_MODE streamed (PX4); ArduPilot does not send it."""
+
+    def available_modes(self) -> tuple[ModeEntry, ...] | None:
+        """The AVAILABLE_MODES list in index order (None: the release does not answer
+        REQUEST_MESSAGE(435))."""
         ...

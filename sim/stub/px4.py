@@ -20,17 +20,37 @@ paths, mavlink-notes 1.7 and peers 0.2):
   corrected, turn rate saturated at SIM_FW_TURN_RMAX) and loiters about it once within the
   loiter radius; loiter (12288) circles it. Takeoff, land, idle and glide are flown as that
   same position setpoint (a simplification).
-- Guided Course (PX4 PR #27156), encoded here as main AUTO (4), sub 11 (the first EXTERNAL
-  slot; custom_mode 184811520 = 0x0B040000): entered by DO_SET_MODE(1, 4, 11) or implicitly by
-  the first MAV_CMD_GUIDED_CHANGE_HEADING (armed and airborne only). GUIDED_CHANGE_HEADING:
-  param1 HEADING_TYPE 0 (course over ground; other types DENIED), param2 course in degrees
-  from north in [0, 360). MAV_CMD_DO_CHANGE_SPEED: param1 speed type 0 (airspeed; others
-  DENIED), param2 airspeed m/s clipped to FW_AIRSPD_MIN..MAX (-1 no change, -2 back to
-  FW_AIRSPD_TRIM). MAV_CMD_DO_CHANGE_ALTITUDE: param1 altitude m, param2 MAV_FRAME (0/5 AMSL,
-  3/6 above home). Course, speed and altitude are held without a stream; without a course the
-  aircraft loiters about the point where it entered the mode (at the altitude it had). Speed
-  and altitude may be sent before or after entry and persist across mode changes until
-  overridden (they act in Guided Course only); the course is cleared on every mode change.
+- Guided Course (PX4 PR #27156, PX4 >= 1.18): AUTO (4) sub 19 (custom_mode 0x13040000;
+  ``px4_custom_mode.h``: 11-18 are EXTERNAL1..8). Entered only by DO_SET_MODE(1, 4, 19) (or
+  SET_MODE), armed and airborne. On activation it keeps the current ground-track course and
+  altitude and resets the speed to FW_AIRSPD_TRIM (Course::on_activation). DO_SET_MODE to
+  an EXTERNAL slot (no ROS 2 mode is ever registered) or an unknown AUTO sub mode is
+  TEMPORARILY_REJECTED, armed or not (PX4 accepts an unregistered external mode while
+  disarmed and then blocks arming; the stub refuses it at once: not modelled).
+  GUIDED_CHANGE_HEADING (navigator_main.cpp): DENIED unless fixed-wing, armed, in Guided
+  Course, param1 HEADING_TYPE 0 and a finite param2 (degrees from north) and a valid
+  velocity estimate (the stub's estimator is valid once the boot delay ``--arm-delay`` is
+  over, the condition that also gates arming); UNSUPPORTED before 1.18 (no handler).
+  DO_CHANGE_SPEED: always ACCEPTED (the navigator); param2 > 0 is the navigator's cruising
+  speed, and in Guided Course an airspeed (param1 0) applies at once, clamped to
+  FW_AIRSPD_MIN..MAX (FixedWingModeManager::vehicle_command_poll); param2 <= 0 resets the
+  navigator's speed to the default, which (like a ground speed, param1 1) takes effect when
+  the course setpoint is next republished: the next accepted heading or altitude command,
+  or the next activation. DO_CHANGE_ALTITUDE: param1 altitude m, param2 MAV_FRAME (0/5
+  AMSL, 3/6 above home). Course, speed and altitude are held without a stream, with no
+  timeout (Course::on_active is empty).
+- Standard modes: REQUEST_MESSAGE(435, index) answers AVAILABLE_MODES as
+  ``streams/AVAILABLE_MODES.hpp`` does (``px4_available_modes``); CURRENT_MODE streams at
+  0.5 Hz (mavlink_main.cpp default); AVAILABLE_MODES_MONITOR is sent only after a dynamic
+  update of the list (an external mode registering), which never happens in the stub, so
+  it is never sent.
+- Failsafes (commander_params.c defaults; failsafe.cpp / framework.cpp): offboard loss after
+  COM_OF_LOSS_T (1 s) is a mode fallback, never delayed by COM_FAIL_ACT_T: COM_OBL_RC_ACT
+  0 Position (default), 1 Altitude, 2 Stabilized, 3 Return, 4 Land, 5 Hold, 6 Terminate,
+  7 Disarm. The manual fallbacks can run without RC (modeCanRun ignores manual control) and
+  RC loss is ignored when there was none at arming, so the stub flies them stick-less:
+  position and altitude hold at where the fallback began. Data-link loss (NAV_DLL_ACT,
+  COM_DL_LOSS_T) is delayed: Hold for COM_FAIL_ACT_T (5 s), then Return or Land.
 """
 
 from __future__ import annotations
@@ -57,6 +77,7 @@ from sim.stub.personality import (
     ARM_FORCE_MAGIC,
     CommandRequest,
     FailsafeAction,
+    ModeEntry,
     NavMode,
     custom_mode_base_mode,
     finite_int,
@@ -66,9 +87,10 @@ from sim.stub.setpoint import Setpoint
 if TYPE_CHECKING:
     from sim.stub.vehicle import VehicleCore
 
-GUIDED_COURSE_SUB_MODE = 11
-"""Guided Course as AUTO sub mode 11 (EXTERNAL1's slot): the stub's choice, see above."""
+GUIDED_COURSE_SUB_MODE = int(Px4AutoSubMode.GUIDED_COURSE)
 GUIDED_COURSE_NAME = "GUIDED_COURSE"
+GUIDED_COURSE_SINCE = FirmwareVersion(1, 18, 0)
+EXTERNAL_SUB_MODES = range(int(Px4AutoSubMode.EXTERNAL1), int(Px4AutoSubMode.EXTERNAL8) + 1)
 CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING    # 43002
 CMD_DO_CHANGE_SPEED = mavlink2.MAV_CMD_DO_CHANGE_SPEED                # 178
 CMD_DO_CHANGE_ALTITUDE = mavlink2.MAV_CMD_DO_CHANGE_ALTITUDE          # 186
@@ -101,15 +123,71 @@ MODES: dict[NavMode, Px4Mode] = {
 }
 _BY_WORD = {(m.main, m.sub): mode for mode, m in MODES.items()}
 
-# COM_OBL_RC_ACT: 0 Position, 1 Altitude, 2 Stabilized need RC, which the stub never has, so
-# they fall back to Hold (as PX4 does without manual control).
-_OBL_ACTIONS = {0: FailsafeAction.HOLD, 1: FailsafeAction.HOLD, 2: FailsafeAction.HOLD,
-                3: FailsafeAction.RETURN, 4: FailsafeAction.LAND, 5: FailsafeAction.HOLD,
-                6: FailsafeAction.TERMINATE, 7: FailsafeAction.DISARM}
+# PX4 failsafe.cpp Failsafe::fromOffboardLossActParam; 0-2 run without RC (see above).
+_OBL_ACTIONS = {0: FailsafeAction.POSITION, 1: FailsafeAction.ALTITUDE,
+                2: FailsafeAction.STABILIZED, 3: FailsafeAction.RETURN, 4: FailsafeAction.LAND,
+                5: FailsafeAction.HOLD, 6: FailsafeAction.TERMINATE, 7: FailsafeAction.DISARM}
 _DLL_ACTIONS = {1: FailsafeAction.HOLD, 2: FailsafeAction.RETURN, 3: FailsafeAction.LAND,
                 5: FailsafeAction.TERMINATE, 6: FailsafeAction.DISARM}
 
 INT, FLT = MavParamType.INT32, MavParamType.REAL32
+FAIL_ACT_DELAY_MIN_S = 0.1
+"""PX4 framework.cpp FailsafeBase::checkFailsafe: the delay is armed only above 0.1 s."""
+
+# MAV_STANDARD_MODE and MAV_MODE_PROPERTY (src/lib/modes/standard_modes.hpp)
+STD_NON_STANDARD, STD_POSITION_HOLD, STD_ORBIT, STD_CRUISE, STD_ALTITUDE_HOLD = 0, 1, 2, 3, 4
+STD_SAFE_RECOVERY, STD_MISSION, STD_LAND, STD_TAKEOFF = 5, 6, 7, 8
+PROP_ADVANCED, PROP_NOT_USER_SELECTABLE = 1, 2
+_P, _M = Px4MainMode, Px4AutoSubMode
+# (nav_state name, main, sub, standard mode on a multicopter, on a fixed-wing) in nav_state
+# order: src/lib/modes/ui.hpp getValidNavStates / nav_state_names.
+_NAV_STATES: tuple[tuple[str, int, int, int, int], ...] = (
+    ("Manual", _P.MANUAL, 0, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Altitude", _P.ALTCTL, 0, STD_ALTITUDE_HOLD, STD_ALTITUDE_HOLD),
+    ("Position", _P.POSCTL, 0, STD_POSITION_HOLD, STD_CRUISE),
+    ("Mission", _P.AUTO, _M.MISSION, STD_MISSION, STD_MISSION),
+    ("Hold", _P.AUTO, _M.LOITER, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Return", _P.AUTO, _M.RTL, STD_SAFE_RECOVERY, STD_SAFE_RECOVERY),
+    ("Position Slow", _P.POSCTL, 2, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Guided Course", _P.AUTO, _M.GUIDED_COURSE, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Altitude Cruise", _P.ALTITUDE_CRUISE, 0, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Acro", _P.ACRO, 0, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Descend", _P.AUTO, _M.LAND, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Termination", _P.TERMINATION, 0, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Offboard", _P.OFFBOARD, 0, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Stabilized", _P.STABILIZED, 0, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Takeoff", _P.AUTO, _M.TAKEOFF, STD_TAKEOFF, STD_TAKEOFF),
+    ("Land", _P.AUTO, _M.LAND, STD_LAND, STD_LAND),
+    ("Follow Target", _P.AUTO, _M.FOLLOW_TARGET, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Precision Landing", _P.AUTO, _M.PRECLAND, STD_NON_STANDARD, STD_NON_STANDARD),
+    ("Orbit", _P.POSCTL, 1, STD_ORBIT, STD_ORBIT),
+    ("VTOL Takeoff", _P.AUTO, _M.VTOL_TAKEOFF, STD_NON_STANDARD, STD_NON_STANDARD),
+)
+_SINCE_1_18 = ("Guided Course", "Altitude Cruise")
+"""Listed from 1.18 only (the newest ui.hpp read has them; older releases: not verified
+for Altitude Cruise)."""
+_NOT_ADVANCED = ("Altitude", "Position")  # mode_util::isAdvanced (and the external modes)
+
+
+def px4_available_modes(fixed_wing: bool, firmware: FirmwareVersion) -> tuple[ModeEntry, ...]:
+    """PX4's AVAILABLE_MODES list (streams/AVAILABLE_MODES.hpp): the valid nav states in
+    nav_state order, the standard mode of getStandardModeFromNavState, an empty name for a
+    standard mode, and the eight EXTERNAL slots unregistered ("(Mode not available)")."""
+    out: list[ModeEntry] = []
+    for name, main, sub, std_mc, std_fw in _NAV_STATES:
+        if name in _SINCE_1_18 and firmware < GUIDED_COURSE_SINCE:
+            continue
+        std = std_fw if fixed_wing else std_mc
+        props = 0 if name in _NOT_ADVANCED else PROP_ADVANCED
+        if name == "Termination":
+            props |= PROP_NOT_USER_SELECTABLE  # valid, never in can_set_nav_states_mask
+        out.append(ModeEntry(std, Px4Mode(main, sub).custom_mode, props,
+                             "" if std != STD_NON_STANDARD else name))
+    for sub in EXTERNAL_SUB_MODES:
+        out.append(ModeEntry(STD_NON_STANDARD, Px4Mode(_P.AUTO, sub).custom_mode,
+                             PROP_NOT_USER_SELECTABLE, "(Mode not available)"))
+    return tuple(out)
+
 
 PX4_DEFAULT_FIRMWARE = FirmwareVersion(1, 18, 0)
 """The release the PX4 stub reports unless told (``sim stub --firmware``): the first with
@@ -118,9 +196,12 @@ PX4_FIRMWARES = (FirmwareVersion(1, 15, 4), FirmwareVersion(1, 16, 0), PX4_DEFAU
 """Releases the PX4 stub can stand in for."""
 
 COMMON_PARAMS = (
+    # PX4 src/modules/commander/commander_params.c: the shipped defaults
     ParamSpec("COM_OF_LOSS_T", FLT, 1.0, 0.0, 60.0, "offboard loss timeout (mission s)"),
-    ParamSpec("COM_OBL_RC_ACT", INT, 5, 0, 7, "offboard loss action (stub default 5 Hold)"),
-    ParamSpec("COM_RC_IN_MODE", INT, 4, 0, 8, "manual input source; 0 = RC only: not armable"),
+    ParamSpec("COM_OBL_RC_ACT", INT, 0, 0, 7, "offboard loss action (0 Position ... 5 Hold)"),
+    ParamSpec("COM_FAIL_ACT_T", FLT, 5.0, 0.0, 25.0,
+              "Hold this long before a delayable failsafe's action (mission s)"),
+    ParamSpec("COM_RC_IN_MODE", INT, 3, 0, 6, "manual input source; 0 = RC only: not armable"),
     ParamSpec("NAV_DLL_ACT", INT, 0, 0, 6, "GCS link loss action (0 disabled)"),
     ParamSpec("COM_DL_LOSS_T", INT, 10, 5, 300, "GCS link loss timeout (mission s)"),
     ParamSpec("COM_DISARM_PRFLT", FLT, 10.0, -1.0, 20.0, "auto-disarm before takeoff (s, <=0 off)"),
@@ -177,11 +258,44 @@ class Px4Personality:
     guided_resets_targets = False
     param_encoding = ParamEncoding.BYTEWISE
     param_capabilities = CAP_PARAM_FLOAT | CAP_PARAM_ENCODE_BYTEWISE
+    unknown_message_result = MavResult.DENIED
+    sends_current_mode = True
 
     def __init__(self, airframe_kind: str = "multicopter",
                  firmware: FirmwareVersion | None = None) -> None:
         self.airframe_kind = airframe_kind
         self.firmware = firmware or PX4_DEFAULT_FIRMWARE
+        self._modes = px4_available_modes(self.fixed_wing, self.firmware)
+        self.nav_speed_m_s: float | None = None
+        """The navigator's cruising speed (None: the default, FW_AIRSPD_TRIM)."""
+
+    @property
+    def guided_course(self) -> bool:
+        return self.fixed_wing and self.firmware >= GUIDED_COURSE_SINCE
+
+    def available_modes(self) -> tuple[ModeEntry, ...]:
+        return self._modes
+
+    def failsafe_delay_s(self, params: ParamReader) -> float:
+        delay = params.get("COM_FAIL_ACT_T")
+        return delay if delay > FAIL_ACT_DELAY_MIN_S else 0.0
+
+    def on_guided_entry(self, vehicle: VehicleCore) -> None:
+        # PX4 src/modules/navigator/course.cpp Course::on_activation: keeps the ground track
+        # and the altitude, resets the cruising speed
+        s = vehicle.state()
+        if vehicle.velocity_valid() and math.hypot(s.east_m_s, s.north_m_s) > 0.1:
+            vehicle.guided_course_rad = math.atan2(s.north_m_s, s.east_m_s)
+        else:
+            vehicle.guided_course_rad = s.psi_rad
+        vehicle.guided_h_m = s.h_m
+        self.nav_speed_m_s = None
+        self._republish(vehicle)
+
+    def _republish(self, vehicle: VehicleCore) -> None:
+        """The course setpoint republished: it carries the navigator's cruising speed."""
+        vehicle.guided_set_airspeed(None if self.nav_speed_m_s is None
+                                    else _clamp_airspeed(vehicle, self.nav_speed_m_s))
 
     @property
     def fixed_wing(self) -> bool:
@@ -203,8 +317,8 @@ class Px4Personality:
         if main != Px4MainMode.AUTO:
             sub = 0
         mode = _BY_WORD.get((main, sub))
-        if mode is NavMode.GUIDED and not self.fixed_wing:
-            return None  # Guided Course is a fixed-wing mode
+        if mode is NavMode.GUIDED and not self.guided_course:
+            return None  # Guided Course: fixed-wing, PX4 1.18+
         return mode
 
     def mode_from_set_mode(self, base_mode: int, custom_mode: int) -> NavMode | None:
@@ -256,8 +370,14 @@ class Px4Personality:
             if not base & MavModeFlag.CUSTOM_MODE_ENABLED:
                 return MavResult.DENIED  # only custom modes are meaningful on PX4
             mode = self.mode_from_main_sub(main, sub)
+            if mode is None and main == Px4MainMode.AUTO and sub in EXTERNAL_SUB_MODES:
+                # PX4 externalChecks.cpp checkNonRegisteredModes: no ROS 2 mode registered
+                vehicle.statustext_warning("Mode not available")
+                return MavResult.TEMPORARILY_REJECTED
             if mode is None:
-                vehicle.statustext_warning("Unsupported mode")
+                # PX4 Commander::handle_command DO_SET_MODE: default -> TRANSITION_DENIED
+                vehicle.statustext_warning("Unsupported auto mode" if main == Px4MainMode.AUTO
+                                           else "Unsupported mode")
                 return MavResult.TEMPORARILY_REJECTED
             return vehicle.request_mode(mode)
         if cmd == MavCmd.NAV_TAKEOFF:
@@ -266,35 +386,42 @@ class Px4Personality:
             return vehicle.request_mode(NavMode.LAND)
         if cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
             return vehicle.request_mode(NavMode.RETURN)
-        if self.fixed_wing and cmd in (CMD_GUIDED_CHANGE_HEADING, CMD_DO_CHANGE_SPEED,
-                                       CMD_DO_CHANGE_ALTITUDE):
-            return self._guided_course_command(request, vehicle)
+        if cmd == CMD_DO_CHANGE_SPEED:
+            return self._change_speed(request, vehicle)
+        if cmd == CMD_GUIDED_CHANGE_HEADING and self.firmware >= GUIDED_COURSE_SINCE:
+            return self._change_heading(request, vehicle)
+        if self.fixed_wing and cmd == CMD_DO_CHANGE_ALTITUDE:
+            return self._change_altitude(request, vehicle)
         return None
 
-    def _guided_course_command(self, request: CommandRequest,
-                               vehicle: VehicleCore) -> MavResult:
+    def _change_heading(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult:
+        # PX4 navigator_main.cpp Navigator::run GUIDED_CHANGE_HEADING: DENIED unless all hold
+        # (when disarmed the navigator leaves it to Commander; the stub answers DENIED too)
         p = request.params
-        cmd = request.command
-        if cmd == CMD_GUIDED_CHANGE_HEADING:
-            course_deg = p[1]
-            if (finite_int(p[0]) != HEADING_TYPE_COURSE_OVER_GROUND
-                    or not math.isfinite(course_deg) or not 0.0 <= course_deg < 360.0):
-                return MavResult.DENIED
-            return vehicle.guided_set_course(math.radians(90.0 - course_deg), enter=True)
-        if cmd == CMD_DO_CHANGE_SPEED:
-            speed_type = finite_int(p[0]) if math.isfinite(p[0]) else SPEED_TYPE_AIRSPEED
-            speed = p[1]
-            if speed_type != SPEED_TYPE_AIRSPEED or not math.isfinite(speed):
-                return MavResult.DENIED
-            if speed == -1.0:
-                return MavResult.ACCEPTED
-            if speed == -2.0:
-                return vehicle.guided_set_airspeed(None)
-            if speed <= 0.0:
-                return MavResult.DENIED
-            lo, hi = vehicle.params.get("FW_AIRSPD_MIN"), vehicle.params.get("FW_AIRSPD_MAX")
-            return vehicle.guided_set_airspeed(min(max(speed, lo), max(hi, lo)))
-        # DO_CHANGE_ALTITUDE
+        if (not self.fixed_wing or not vehicle.armed or vehicle.mode is not NavMode.GUIDED
+                or finite_int(p[0]) != HEADING_TYPE_COURSE_OVER_GROUND
+                or not math.isfinite(p[1]) or not vehicle.velocity_valid()):
+            return MavResult.DENIED
+        result = vehicle.guided_set_course(math.radians(90.0 - p[1]) % (2.0 * math.pi))
+        if result == MavResult.ACCEPTED:
+            self._republish(vehicle)  # Course::set_course republishes the triplet
+        return result
+
+    def _change_speed(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult:
+        # PX4 navigator_main.cpp DO_CHANGE_SPEED: always ACCEPTED; param2 <= 0 resets
+        p = request.params
+        speed = p[1]
+        airspeed = (finite_int(p[0]) if math.isfinite(p[0]) else SPEED_TYPE_AIRSPEED
+                    ) == SPEED_TYPE_AIRSPEED
+        self.nav_speed_m_s = speed if math.isfinite(speed) and speed > 0.0 else None
+        if (self.nav_speed_m_s is not None and airspeed and self.fixed_wing
+                and vehicle.mode is NavMode.GUIDED):
+            # PX4 FixedWingModeManager::vehicle_command_poll: an airspeed applies at once
+            vehicle.guided_set_airspeed(_clamp_airspeed(vehicle, self.nav_speed_m_s))
+        return MavResult.ACCEPTED
+
+    def _change_altitude(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult:
+        p = request.params
         frame = finite_int(p[1]) if math.isfinite(p[1]) else mavlink2.MAV_FRAME_GLOBAL
         if not math.isfinite(p[0]):
             return MavResult.DENIED
@@ -306,4 +433,12 @@ class Px4Personality:
             return MavResult.DENIED
         if not 0.0 < h < 10_000.0:
             return MavResult.DENIED
-        return vehicle.guided_set_altitude(h)
+        result = vehicle.guided_set_altitude(h)
+        if vehicle.mode is NavMode.GUIDED:
+            self._republish(vehicle)  # Course::set_altitude republishes the triplet
+        return result
+
+
+def _clamp_airspeed(vehicle: VehicleCore, airspeed_m_s: float) -> float:
+    lo, hi = vehicle.params.get("FW_AIRSPD_MIN"), vehicle.params.get("FW_AIRSPD_MAX")
+    return min(max(airspeed_m_s, lo), max(hi, lo))

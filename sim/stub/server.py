@@ -359,16 +359,37 @@ class StubServer:
                       addr, link)
 
     def _command(self, req: CommandRequest, addr: Address, link: UdpLink) -> None:
-        follow_up: MAVLinkMessage | None = None
+        follow_ups: list[MAVLinkMessage] = []
         result = self.personality.handle_command(req, self.vehicle)
-        if result is None:
+        if result is None and req.command == MavCmd.REQUEST_MESSAGE and _as_int(
+                req.params[0]) == MsgId.AVAILABLE_MODES:
+            result, follow_ups = self._available_modes(req.params[1])
+        elif result is None:
             result, follow_up = self._link_command(req, link)
+            follow_ups = [] if follow_up is None else [follow_up]
         self.summary.command(req.command, MavResult(result).name, self.vehicle.t_s)
         ack = mavlink2.MAVLink_command_ack_message(req.command, int(result), 0, 0,
                                                    req.source_system, req.source_component)
         link.send_to(ack, addr)
-        if follow_up is not None:
-            link.send_to(follow_up, addr)
+        for msg in follow_ups:
+            link.send_to(msg, addr)
+
+    def _available_modes(self, index_param: float) -> tuple[MavResult, list[MAVLinkMessage]]:
+        """REQUEST_MESSAGE(AVAILABLE_MODES, index): 0 all, else the 1-based index."""
+        modes = self.personality.available_modes()
+        if modes is None:
+            return self.personality.unknown_message_result, []
+        index = _as_int(index_param)
+        total = len(modes)
+        if index is None or not 0 <= index <= total:
+            # PX4 AVAILABLE_MODES.hpp request_message returns false (nothing sent); an
+            # ArduPilot accepts and sends nothing (send_available_modes)
+            return (MavResult.FAILED if self.personality.name == "px4"
+                    else MavResult.ACCEPTED), []
+        picked = range(1, total + 1) if index == 0 else (index,)
+        return MavResult.ACCEPTED, [mavlink2.MAVLink_available_modes_message(
+            total, i, modes[i - 1].standard_mode, modes[i - 1].custom_mode,
+            modes[i - 1].properties, modes[i - 1].name.encode()) for i in picked]
 
     def _link_command(
             self, req: CommandRequest, link: UdpLink) -> tuple[MavResult, MAVLinkMessage | None]:
@@ -408,7 +429,7 @@ class StubServer:
             msg_id = _as_int(p[0])
             builder = self.telemetry.builders.get(msg_id) if msg_id is not None else None
             if builder is None:
-                return MavResult.DENIED, None
+                return self.personality.unknown_message_result, None
             msg = builder()
             return (MavResult.ACCEPTED, msg) if msg is not None else (MavResult.FAILED, None)
         if cmd == MavCmd.REQUEST_AUTOPILOT_CAPABILITIES:

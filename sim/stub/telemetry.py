@@ -44,6 +44,7 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     MsgId.EXTENDED_SYS_STATE: 1.0,
     MsgId.VFR_HUD: 4.0,
     MsgId.BATTERY_STATUS: 0.5,
+    MsgId.CURRENT_MODE: 0.5,  # PX4 mavlink_main.cpp streams_mode_normal (ArduPilot: none)
 }
 """SITL-like defaults, mission Hz (messages not listed are off until requested)."""
 
@@ -93,6 +94,7 @@ class TelemetryBuilder:
             MsgId.VFR_HUD: self.vfr_hud,
             MsgId.BATTERY_STATUS: self.battery_status,
             MsgId.AUTOPILOT_VERSION: self.autopilot_version,
+            MsgId.CURRENT_MODE: self.current_mode,
         }
 
     # -- helpers ---------------------------------------------------------------------------
@@ -217,6 +219,18 @@ class TelemetryBuilder:
         return _B.battery_status_encode(0, mavlink2.MAV_BATTERY_FUNCTION_ALL,
                                         mavlink2.MAV_BATTERY_TYPE_LIPO, INT16_MAX, voltages,
                                         -1, -1, -1, remaining)
+
+    def current_mode(self) -> MAVLinkMessage | None:
+        """PX4 streams/CURRENT_MODE.hpp: custom_mode, its standard mode; the intended mode is
+        the same (the stub keeps no separate user intention). None: not sent (ArduPilot)."""
+        p = self.vehicle.personality
+        if not p.sends_current_mode:
+            return None
+        word = p.custom_mode(self.vehicle.mode)
+        listed = p.available_modes() or ()
+        # Descend and Land share AUTO/LAND: the standard one (Land) is the stub's LAND
+        standard = max((m.standard_mode for m in listed if m.custom_mode == word), default=0)
+        return _B.current_mode_encode(standard, word, word)
 
     def autopilot_version(self) -> MAVLinkMessage:
         p = self.vehicle.personality

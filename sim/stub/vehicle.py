@@ -39,6 +39,10 @@ ARRIVED_M = 1.0
 TAKEOFF_DONE_M = 0.2
 MANUAL_MODES = (NavMode.POSITION, NavMode.ALTITUDE, NavMode.MANUAL, NavMode.STABILIZED,
                 NavMode.ACRO)
+FAILSAFE_MODES = {FailsafeAction.HOLD: NavMode.HOLD, FailsafeAction.RETURN: NavMode.RETURN,
+                  FailsafeAction.LAND: NavMode.LAND, FailsafeAction.POSITION: NavMode.POSITION,
+                  FailsafeAction.ALTITUDE: NavMode.ALTITUDE,
+                  FailsafeAction.STABILIZED: NavMode.STABILIZED}
 
 
 @dataclass(frozen=True)
@@ -112,6 +116,7 @@ class VehicleCore:
         self._guided_takeoff_h_m: float | None = None
         self._guided_timed_out = False
         self._guided_stop: tuple[float, float, float] | None = None
+        self._pending_failsafe: tuple[float, str, FailsafeAction] | None = None
         self.guided_timeouts: list[float] = []
         """Mission times at which a GUIDED velocity setpoint timed out (GUID_TIMEOUT)."""
         self._apply_params()
@@ -145,6 +150,11 @@ class VehicleCore:
         """Pre-arm checks: boot delay over and a manual-input setting that needs no RC."""
         return self.t_s >= self.armable_from_t_s and self.params.get_int("COM_RC_IN_MODE") != 0
 
+    def velocity_valid(self) -> bool:
+        """A valid horizontal velocity estimate: the stub's estimator is ready once the boot
+        delay (``arm_delay_s``, the pre-arm wait) is over."""
+        return self.t_s >= self.armable_from_t_s
+
     def offboard_signal(self) -> bool:
         """A valid setpoint within COM_OF_LOSS_T (mission s)."""
         if self.setpoint_t_s is None:
@@ -167,8 +177,8 @@ class VehicleCore:
         self.mode = mode
         if mode is NavMode.OFFBOARD or mode is NavMode.GUIDED:
             self.frozen = False
-        if mode is NavMode.HOLD or mode is NavMode.LAND:
-            self._set_anchor_here()
+        if mode is NavMode.HOLD or mode is NavMode.LAND or mode in MANUAL_MODES:
+            self._set_anchor_here()  # a stick-less manual mode holds where it began
         if old is NavMode.GUIDED or mode is NavMode.GUIDED:
             self._reset_guided(entering=mode is NavMode.GUIDED)
         if mode is NavMode.RETURN:
@@ -192,6 +202,7 @@ class VehicleCore:
         if entering:
             self._guided_entry_t_s = self.t_s
             self._set_anchor_here()
+            self.personality.on_guided_entry(self)
 
     def resume_in_flight(self) -> None:
         """A restarted autopilot process picking up a vehicle that is still flying: armed,
@@ -278,16 +289,11 @@ class VehicleCore:
     # -- GUIDED targets (commands without a stream) ------------------------------------------
 
     def guided_set_course(self, course_rad: float, *, heading: bool = False,
-                          turn_rate_cap_rad_s: float | None = None,
-                          enter: bool = False) -> MavResult:
-        """Hold a course over ground (ENU rad; ``heading``: air-relative heading instead).
-        ``enter``: switch to GUIDED first if not in it (PX4 Guided Course's implicit entry)."""
+                          turn_rate_cap_rad_s: float | None = None) -> MavResult:
+        """Hold a course over ground (ENU rad; ``heading``: air-relative heading instead);
+        only in GUIDED (entered by a mode change, never by this command)."""
         if self.mode is not NavMode.GUIDED:
-            if not enter:
-                return MavResult.FAILED
-            result = self.request_mode(NavMode.GUIDED)
-            if result != MavResult.ACCEPTED:
-                return result
+            return MavResult.FAILED
         self.guided_course_rad = course_rad
         self.guided_course_is_heading = heading
         self.guided_turn_rate_cap_rad_s = turn_rate_cap_rad_s
@@ -407,9 +413,32 @@ class VehicleCore:
             self._set_mode(NavMode.TERMINATION, kind)
             self._set_armed(False, f"termination ({kind})")
         else:
-            mode = {FailsafeAction.HOLD: NavMode.HOLD, FailsafeAction.RETURN: NavMode.RETURN,
-                    FailsafeAction.LAND: NavMode.LAND}[action]
-            self._set_mode(mode, kind)
+            self._set_mode(FAILSAFE_MODES[action], kind)
+
+    def _delayed_failsafe(self, kind: str, action: FailsafeAction, text: str) -> None:
+        """A failsafe the autopilot delays (PX4 COM_FAIL_ACT_T): Hold first, the action when
+        the delay ends, unless a mode change took over meanwhile."""
+        delay = self.personality.failsafe_delay_s(self.params)
+        # PX4 framework.cpp FailsafeBase::getSelectedAction: Hold while _current_delay > 0
+        if delay <= 0.0 or action in (FailsafeAction.HOLD, FailsafeAction.DISARM,
+                                      FailsafeAction.TERMINATE):
+            self._failsafe(kind, action, text)
+            return
+        self.failsafes.append(FailsafeEvent(self.t_s, kind, f"hold, then {action.value}"))
+        self.statustext(MavSeverity.CRITICAL, f"{text}, failsafe: hold for {delay:g} s")
+        self._set_mode(NavMode.HOLD, f"{kind} (delay)")
+        self._pending_failsafe = (self.t_s + delay, kind, action)
+
+    def _check_pending_failsafe(self) -> None:
+        pending = self._pending_failsafe
+        if pending is None:
+            return
+        due_s, kind, action = pending
+        if self.mode is not NavMode.HOLD or not self.armed:
+            self._pending_failsafe = None  # a mode change during the delay: user takeover
+        elif self.t_s >= due_s:
+            self._pending_failsafe = None
+            self._failsafe(kind, action, "Failsafe delay over")
 
     def _check_failsafes(self) -> None:
         p = self.params
@@ -421,7 +450,7 @@ class VehicleCore:
                 and self._gcs_heartbeat_t_s is not None
                 and self.t_s - self._gcs_heartbeat_t_s > p.get("COM_DL_LOSS_T")):
             self._datalink_lost = True
-            self._failsafe("datalink_loss", dll, "Connection to ground station lost")
+            self._delayed_failsafe("datalink_loss", dll, "Connection to ground station lost")
 
     def _check_guided_timeout(self) -> None:
         """ArduCopter: a GUIDED velocity target older than GUID_TIMEOUT stops the vehicle."""
@@ -462,6 +491,8 @@ class VehicleCore:
         self._apply_params()
         if judge:
             self._check_failsafes()
+        self._check_pending_failsafe()
+        if judge:
             self._check_guided_timeout()
         self._check_auto_disarm()
         demand = self._demand()

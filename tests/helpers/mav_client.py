@@ -121,6 +121,28 @@ class MavClient:
         self.send(msg)
         return await waiter
 
+    async def available_modes(self, target_system: int, timeout_s: float = 3.0
+                              ) -> tuple[int, list[MAVLinkMessage]]:
+        """REQUEST_MESSAGE(AVAILABLE_MODES, 0 = all): the ACK's result and the modes that came
+        (sorted by mode_index; empty unless ACCEPTED)."""
+        got: dict[int, MAVLinkMessage] = {}
+        done = asyncio.get_running_loop().create_future()
+
+        def collect(m: MAVLinkMessage) -> bool:
+            got[int(m.mode_index)] = m
+            if len(got) >= int(m.number_modes) and not done.done():
+                done.set_result(None)
+            return False
+
+        self._waiters.append(("AVAILABLE_MODES", collect, asyncio.get_running_loop()
+                              .create_future()))
+        ack = await self.command(target_system, mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                                 float(mavlink2.MAVLINK_MSG_ID_AVAILABLE_MODES), 0.0)
+        if int(ack.result) == mavlink2.MAV_RESULT_ACCEPTED:
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(done, timeout_s)
+        return int(ack.result), [got[i] for i in sorted(got)]
+
     def heartbeat(self, mav_type: int = mavlink2.MAV_TYPE_GCS) -> None:
         self.send(mavlink2.MAVLink_heartbeat_message(mav_type, mavlink2.MAV_AUTOPILOT_INVALID,
                                                      0, 0, 0, 3))

@@ -35,6 +35,11 @@ class StubHandle:
         return data
 
 
+PX4_FLEET_PARAMS = ("--param", "COM_OBL_RC_ACT=5")
+"""A companion-only fleet's offboard-loss setting, as the launcher sets it (PX4's shipped
+COM_OBL_RC_ACT 0 is Position, a stick mode)."""
+
+
 def start_stub(*, api_remote_port: int, instance: int = 0, airframe: str = "multicopter",
                log_dir: Path | None = None, gcs_remote_port: int | None = None,
                extra: tuple[str, ...] = (), ready_timeout_s: float = 30.0) -> StubHandle:
