@@ -69,7 +69,7 @@ def check(adapter: SetpointAdapter, params: dict[str, float], guidance: Guidance
         report.problems.append(
             f"firmware version unknown ({firmware}): adapter {adapter.name} was written for "
             f"{prof.family} {first[0]}.{first[1]}-{last[0]}.{last[1]}")
-    if modes is not None and modes.missing is not None:
+    if modes is not None and modes.missing is not None and not report.fatal:  # one line
         report.fatal.append(f"adapter {adapter.name}: {modes.missing}")
     # Unreadable matters only where the companion relies on the value: the autopilot's loss
     # timeout, and the airspeed limits that command paths clamp to.

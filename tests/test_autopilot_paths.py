@@ -65,13 +65,15 @@ def test_paper_scenario_through_course_commands(adapter: str, tmp_path: Path) ->
         assert p.adapter == adapter
     ticks = _ticks(run)
     modes = {tuple(r["mode"]) for r in ticks if r["lifecycle"] == "offboard"}
-    assert modes == ({(4, 11)} if adapter == "px4-fw-course" else {(15, 0)})
+    # PX4 Guided Course is AUTO sub 19 (11 is EXTERNAL1), found in the stub's AVAILABLE_MODES
+    assert modes == ({(4, 19)} if adapter == "px4-fw-course" else {(15, 0)})
     sent = [r["setpoint"] for r in ticks if r["setpoint"] is not None]
     assert len(sent) > 0.9 * len(ticks)
     # Airspeed commands stayed within the autopilot's limits that pre-flight read.
     assert all(10.0 - 1e-6 <= s["airspeed_m_s"] <= 30.0 + 1e-6 for s in sent)
     pre = [e for e in _events(run) if e["event"] == "preflight"]
     assert len(pre) == 3 and all(e["airspeed_commands_m_s"] == [10.0, 30.0] for e in pre)
+    assert all(e["mode_source"] == "discovered" for e in pre), pre[0]
     _assert_no_refusals(run)
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from companion.autopilots import PX4_OFFBOARD_MC
+from companion.mavlink.px4_modes import HOLD, RTL
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 
 
@@ -147,3 +149,34 @@ def test_a_pause_for_stale_data_explains_the_failsafe_reported_after_it() -> Non
     lc = paused_then_fresh()
     _stream(lc, 11.5, 20.0)
     assert "takeover" in (lc.on_heartbeat(20.0, False, hold) or "")
+
+
+def test_px4_loss_modes_with_com_fail_act_t_count_the_hold_as_own_loss() -> None:
+    """COM_OBL_RC_ACT 3 (Return) with COM_FAIL_ACT_T 5 s: PX4's offboard-loss mode fallback is
+    not delayed itself, but while another failsafe's delay runs getSelectedAction shows it as
+    Hold first (framework.cpp). Both the Hold and the Return after an own gap are the loss
+    failsafe's; without the delay (COM_FAIL_ACT_T 0) a Hold is a takeover. Failed before the
+    fix: loss_modes ignored COM_FAIL_ACT_T, so the Hold was a takeover."""
+    hold, rtl = (HOLD.main, HOLD.sub), (RTL.main, RTL.sub)
+    delayed = PX4_OFFBOARD_MC.loss_modes({"COM_OBL_RC_ACT": 3, "COM_FAIL_ACT_T": 5.0})
+    assert delayed is not None and set(delayed) == {hold, rtl}
+    assert PX4_OFFBOARD_MC.loss_modes({"COM_OBL_RC_ACT": 3, "COM_FAIL_ACT_T": 0.0}) == (rtl,)
+
+    def own_gap_then(mode: tuple[int, int], loss_modes: tuple[tuple[int, int], ...]
+                     ) -> OffboardLifecycle:
+        lc = OffboardLifecycle(resume_after_own_loss=True, loss_timeout_s=1.0,
+                               loss_modes=loss_modes)
+        lc.on_heartbeat(0.0, False)
+        _stream(lc, 0.0, 2.0)
+        lc.on_heartbeat(2.0, True)
+        _stream(lc, 2.0, 4.0)
+        _stream(lc, 5.2, 5.3)  # a 1.2 s gap of ours, then streaming again
+        lc.on_heartbeat(5.35, False, mode)
+        return lc
+
+    assert own_gap_then(hold, delayed).phase == Phase.PAUSED
+    lc = own_gap_then(hold, delayed)
+    lc.on_heartbeat(10.4, False, rtl)  # the delayed action after the Hold
+    assert lc.phase == Phase.PAUSED
+    assert own_gap_then(rtl, delayed).phase == Phase.PAUSED
+    assert own_gap_then(hold, (rtl,)).phase == Phase.TAKEN_OVER
