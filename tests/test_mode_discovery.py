@@ -1,17 +1,23 @@
 """Mode discovery (the standard modes protocol), the per-firmware fallback table and the
-pre-flight's firmware gating: pure logic."""
+pre-flight's firmware gating (pure logic), and a session's identify at connect (stubs)."""
 
 from __future__ import annotations
 
 from companion.adapters import make_adapter
-from companion.autopilots import PX4_COURSE_FW, PX4_OFFBOARD_MC, resolve_modes
+from companion.autopilots import PX4_COURSE_FW, PX4_OFFBOARD_MC, ModeResolution, resolve_modes
+from companion.clock import MissionClock
+from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
+from companion.config.geo import GeoOrigin
 from companion.guidance import GuidanceParams
 from companion.mavlink.enums import MavAutopilot
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.px4_modes import GUIDED_COURSE, HOLD, Px4Mode
 from companion.mavlink.standard_modes import ModeDiscovery
 from companion.preflight import check
+from companion.vehicle.session import VehicleSession
 from sim.stub.px4 import px4_available_modes
+from tests.helpers.ports import free_udp_port
+from tests.helpers.stub import start_stub
 
 V118, V116 = FirmwareVersion(1, 18, 0), FirmwareVersion(1, 16, 0)
 
@@ -98,3 +104,44 @@ def test_preflight_refuses_an_adapter_outside_its_firmware_range() -> None:
     no_course = _discovered([(0, HOLD.custom_mode, 1, "Hold")])
     fatal, _ = _report("px4-fw-course", V118, no_course)
     assert len(fatal) == 1 and "Guided Course" in fatal[0]
+
+
+async def _identify(autopilot: str, firmware: str
+                    ) -> tuple[FirmwareVersion | str | None, ModeDiscovery | None, ModeResolution]:
+    port = free_udp_port()
+    stub = start_stub(api_remote_port=port, airframe="fixed-wing",
+                      extra=("--autopilot", autopilot, "--firmware", firmware,
+                             "--time-scale", "5"))
+    adapter = make_adapter("px4-fw-course" if autopilot == "px4" else "ardupilot-plane")
+    session = VehicleSession(
+        config=VehicleLinkConfig(name="uav1", link=f"udpin://127.0.0.1:{port}", sysid=stub.sysid),
+        index=0, origin=GeoOrigin(), clock=MissionClock.starting_now(5.0), adapter=adapter,
+        offboard=OffboardConfig(), watchdogs=WatchdogConfig(connect_timeout_s=15.0))
+    try:
+        await session.open()
+        await session.wait_connected()
+        firmware_found, discovery = await session.identify()
+        resolution = resolve_modes(adapter.profile, discovery,
+                                   firmware_found if isinstance(firmware_found, FirmwareVersion)
+                                   else None)
+        return firmware_found, discovery, resolution
+    finally:
+        await session.close()
+        stub.stop()
+
+
+async def test_session_discovers_px4_and_falls_back_to_the_table_for_an_old_ardupilot() -> None:
+    """At connect the session reads AUTOPILOT_VERSION and AVAILABLE_MODES: PX4 1.18 lists
+    Guided Course (sub 19); ArduPlane 4.5 answers REQUEST_MESSAGE(435) FAILED (no handler
+    before 4.7), so its GUIDED comes from the fallback table."""
+    firmware, discovery, res = await _identify("px4", "1.18.0")
+    assert firmware == V118 and discovery is not None and discovery.number_modes == 28
+    assert res.source == "discovered"
+    assert res.profile.control_mode == GUIDED_COURSE.custom_mode
+    firmware, discovery, res = await _identify("ardupilot", "4.5.7")
+    assert firmware == FirmwareVersion(4, 5, 7) and discovery is None
+    assert res.source == "table" and res.profile.control_mode == 15
+    firmware, discovery, res = await _identify("ardupilot", "4.7.0")
+    assert discovery is not None and res.source == "discovered"
+    guided = discovery.by_name("GUIDED")
+    assert guided is not None and guided.custom_mode == 15
