@@ -228,3 +228,24 @@ async def test_offboard_loss_is_not_delayed_but_datalink_loss_holds_first(
     summary = stub.summary()
     kinds = [(e["kind"], e["action"]) for e in summary["failsafe_events"]]
     assert kinds[:2] == [("offboard_loss", "return"), ("datalink_loss", "hold, then return")]
+
+
+@pytest.mark.parametrize(("firmware", "listed"), [("4.7.0", True), ("4.5.7", False)])
+async def test_ardupilot_lists_its_modes_from_4_7_and_never_sends_current_mode(
+        stub_factory: StubFactory, client: MavClient, firmware: str, listed: bool) -> None:
+    """ArduPlane 4.7 (PR #28566): every mode NON_STANDARD with its number and name; before
+    4.7 REQUEST_MESSAGE(435) is FAILED (handle_command_request_message: no ap_message).
+    ArduPilot has no CURRENT_MODE."""
+    stub = stub_factory(api_remote_port=client.port, airframe="fixed-wing",
+                        extra=("--autopilot", "ardupilot", "--firmware", firmware, *LIGHT))
+    await connect(client, stub)
+    result, modes = await client.available_modes(stub.sysid)
+    if listed:
+        assert result == R.ACCEPTED and len(modes) == int(modes[0].number_modes)
+        names = {m.mode_name: int(m.custom_mode) for m in modes}
+        assert names["GUIDED"] == 15 and names["LOITER"] == 12
+        assert all(int(m.standard_mode) == 0 for m in modes)
+    else:
+        assert (result, modes) == (R.FAILED, [])
+    await asyncio.sleep(3.0)  # CURRENT_MODE would come at 0.5 Hz (wall: x K)
+    assert client.messages["CURRENT_MODE"] == []
