@@ -144,7 +144,8 @@ async def test_activation_keeps_course_resets_speed_and_speed_reset_semantics(
     heading command). Failed before: the stub kept the old speed, loitered on entry, and read
     -1 as "no change"."""
     stub = stub_factory(api_remote_port=client.port, airframe="fixed-wing",
-                        extra=(*FW, "--param", "COM_OBL_RC_ACT=5"))
+                        extra=(*FW, "--param", "COM_OBL_RC_ACT=5",
+                               "--param", "FW_AIRSPD_MAX=30"))  # PX4 ships 20
     await connect(client, stub)
     s = stub.sysid
     assert (await client.command(s, MavCmd.COMPONENT_ARM_DISARM, 1)).result == R.ACCEPTED
