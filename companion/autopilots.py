@@ -60,6 +60,18 @@ class AutopilotProfile:
     loss_timeout_param: str | None
     """The autopilot's own setpoint-loss timeout parameter (None: it has none)."""
     preflight_params: tuple[str, ...] = field(default=())
+    legacy_params: tuple[tuple[str, str], ...] = field(default=())
+    """(current name, older firmware's name) of renamed pre-flight parameters: the old name
+    is read when the current one does not answer (a PARAM_REQUEST_READ of a name the
+    firmware lacks gets no reply)."""
+
+    def legacy_name(self, name: str) -> str | None:
+        return dict(self.legacy_params).get(name)
+
+    def fallback_params(self, read: dict[str, float]) -> list[str]:
+        """The older names to read for pre-flight parameters that did not answer."""
+        return [old for new, old in self.legacy_params
+                if new in self.preflight_params and new not in read and old not in read]
 
     def mode_word(self, custom_mode: int) -> tuple[int, int]:
         """The mode for the logs: PX4 (main, sub); ArduPilot (number, 0)."""
@@ -107,6 +119,10 @@ PX4_COURSE_FW = AutopilotProfile(
 ARDUCOPTER_GUIDED = AutopilotProfile(
     "ardupilot", int(MavAutopilot.ARDUPILOTMEGA), 4, "GUIDED", 5, "GUID_TIMEOUT",
     ("GUID_TIMEOUT",))
+ARDUPLANE_AIRSPEED_RENAMES = (("AIRSPEED_MIN", "ARSPD_FBW_MIN"),
+                              ("AIRSPEED_MAX", "ARSPD_FBW_MAX"),
+                              ("AIRSPEED_CRUISE", "TRIM_ARSPD_CM"))
+"""ArduPilot PR #26025 (4.5): the old names (TRIM_ARSPD_CM in cm/s) are gone from 4.5 on."""
 ARDUPLANE_GUIDED = AutopilotProfile(
     "ardupilot", int(MavAutopilot.ARDUPILOTMEGA), 15, "GUIDED", 12, None,
-    ("ARSPD_FBW_MIN", "ARSPD_FBW_MAX", "TRIM_ARSPD_CM"))
+    ("AIRSPEED_MIN", "AIRSPEED_MAX", "AIRSPEED_CRUISE"), ARDUPLANE_AIRSPEED_RENAMES)

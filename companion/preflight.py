@@ -9,6 +9,7 @@ refuse the vehicle whatever ``preflight.on_mismatch`` says; the others refuse on
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, field
 
 from companion.adapters import AirspeedLimits, SetpointAdapter
@@ -24,29 +25,61 @@ class PreflightReport:
     problems: list[str] = field(default_factory=list)
     fatal: list[str] = field(default_factory=list)
     airspeed_limits: AirspeedLimits = field(default_factory=AirspeedLimits)
+    airspeed_params: list[str] = field(default_factory=list)
+    """The parameter names the airspeed limits and cruise were read from."""
 
 
 PLAUSIBLE_AIRSPEED_M_S = (0.5, 150.0)
+AIRSPEED_MIN_NAMES = ("FW_AIRSPD_MIN", "AIRSPEED_MIN", "ARSPD_FBW_MIN")
+AIRSPEED_MAX_NAMES = ("FW_AIRSPD_MAX", "AIRSPEED_MAX", "ARSPD_FBW_MAX")
+"""PX4; ArduPlane 4.5 and later; ArduPlane before 4.5 (ArduPilot PR #26025). All m/s."""
+CRUISE_SCALES = (("FW_AIRSPD_TRIM", 1.0), ("AIRSPEED_CRUISE", 1.0), ("TRIM_ARSPD_CM", 0.01))
+"""Cruise airspeed parameters and their scale to m/s (TRIM_ARSPD_CM is cm/s)."""
+
+
+def _first(params: dict[str, float], names: tuple[str, ...]) -> tuple[str, float] | None:
+    return next(((n, params[n]) for n in names if n in params), None)
+
+
+def airspeed_param_names(params: dict[str, float]) -> list[str]:
+    """The airspeed parameters the limits and cruise were read from (for the event)."""
+    found = [_first(params, AIRSPEED_MIN_NAMES), _first(params, AIRSPEED_MAX_NAMES),
+             _first(params, tuple(n for n, _ in CRUISE_SCALES))]
+    return [f[0] for f in found if f is not None]
 
 
 def autopilot_airspeed_limits(params: dict[str, float]) -> AirspeedLimits:
-    """PX4 FW_AIRSPD_MIN/MAX or ArduPlane ARSPD_FBW_MIN/MAX (m/s), whichever was read; a
-    value no aircraft flies (a mis-decoded parameter) counts as not read."""
-    def plausible(value: float | None) -> float | None:
+    """PX4 FW_AIRSPD_MIN/MAX, ArduPlane AIRSPEED_MIN/MAX or (before 4.5) ARSPD_FBW_MIN/MAX
+    (m/s), whichever was read; a value no aircraft flies (a mis-decoded parameter) counts as
+    not read."""
+    def plausible(found: tuple[str, float] | None) -> float | None:
         lo, hi = PLAUSIBLE_AIRSPEED_M_S
-        return value if value is not None and lo <= value <= hi else None
+        return found[1] if found is not None and lo <= found[1] <= hi else None
 
-    lo = plausible(params.get("FW_AIRSPD_MIN", params.get("ARSPD_FBW_MIN")))
-    hi = plausible(params.get("FW_AIRSPD_MAX", params.get("ARSPD_FBW_MAX")))
-    return AirspeedLimits(lo, hi)
+    return AirspeedLimits(plausible(_first(params, AIRSPEED_MIN_NAMES)),
+                          plausible(_first(params, AIRSPEED_MAX_NAMES)))
+
+
+def autopilot_cruise_m_s(params: dict[str, float]) -> tuple[str, float] | None:
+    """(name, m/s) of the cruise airspeed read: FW_AIRSPD_TRIM, AIRSPEED_CRUISE or
+    TRIM_ARSPD_CM / 100."""
+    for name, scale in CRUISE_SCALES:
+        if name in params:
+            return name, params[name] * scale
+    return None
 
 
 def check(adapter: SetpointAdapter, params: dict[str, float], guidance: GuidanceParams, *,
-          autopilot: int | None, vehicle_type: int | None, guidance_hz: float
-          ) -> PreflightReport:
-    """The pre-flight report for one vehicle (``params``: what could be read)."""
+          autopilot: int | None, vehicle_type: int | None, guidance_hz: float,
+          unsupported: Collection[str] = ()) -> PreflightReport:
+    """The pre-flight report for one vehicle (``params``: what could be read;
+    ``unsupported``: command channels this vehicle answered UNSUPPORTED)."""
     report = PreflightReport()
     prof = adapter.profile
+    if unsupported:
+        report.fatal.append(f"adapter {adapter.name}: the autopilot answered UNSUPPORTED to "
+                            f"its {', '.join(sorted(unsupported))} command: this path "
+                            "cannot fly this vehicle")
     if autopilot is not None and autopilot != prof.autopilot_id:
         try:
             heard = MavAutopilot(autopilot).name
@@ -61,8 +94,10 @@ def check(adapter: SetpointAdapter, params: dict[str, float], guidance: Guidance
     if adapter.formulation == "A" and adapter.channels is COURSE_CHANNELS:
         needed += [n for n in prof.preflight_params if "MIN" in n or "MAX" in n]
     for name in needed:
-        if name not in params:
-            report.problems.append(f"{name} unreadable")
+        legacy = prof.legacy_name(name)
+        if name not in params and (legacy is None or legacy not in params):
+            older = f" (nor {legacy}, its name before ArduPilot 4.5)" if legacy else ""
+            report.problems.append(f"{name} unreadable{older}")
     if prof.family == "px4" and prof.loss_timeout_param == "COM_OF_LOSS_T":
         _px4_offboard(params, report.problems)
     if adapter.name == "ardupilot-copter":
@@ -83,7 +118,8 @@ def check(adapter: SetpointAdapter, params: dict[str, float], guidance: Guidance
     if fixed_wing:
         limits = autopilot_airspeed_limits(params)
         report.airspeed_limits = limits
-        for name in ("FW_AIRSPD_MIN", "FW_AIRSPD_MAX", "ARSPD_FBW_MIN", "ARSPD_FBW_MAX"):
+        report.airspeed_params = airspeed_param_names(params)
+        for name in (*AIRSPEED_MIN_NAMES, *AIRSPEED_MAX_NAMES):
             value = params.get(name)
             lo, hi = PLAUSIBLE_AIRSPEED_M_S
             if value is not None and not lo <= value <= hi:
@@ -122,8 +158,11 @@ def _airspeed_range(limits: AirspeedLimits, guidance: GuidanceParams,
 
 
 def _cruise(params: dict[str, float], guidance: GuidanceParams, problems: list[str]) -> None:
-    trim = params.get("FW_AIRSPD_TRIM")
-    if trim is not None and abs(trim - guidance.field_speed_m_s) > 0.5:
-        problems.append(f"FW_AIRSPD_TRIM = {trim:g} m/s, but the constant-airspeed guidance "
+    found = autopilot_cruise_m_s(params)
+    if found is None:
+        return
+    name, trim = found
+    if abs(trim - guidance.field_speed_m_s) > 0.5:
+        problems.append(f"{name}: cruise {trim:g} m/s, but the constant-airspeed guidance "
                         f"assumes {guidance.field_speed_m_s:g} m/s (field_speed_m_s): "
                         "the orbit is flown at the cruise speed, phase keeping adapts")

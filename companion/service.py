@@ -371,16 +371,22 @@ class FleetService:
         if results:
             self._on_event(s, "message rates requested", {"results": results})
         params = await s.read_params(list(s.adapter.profile.preflight_params))
+        legacy = s.adapter.profile.fallback_params(params)  # older firmware's names
+        if legacy:
+            params.update(await s.read_params(legacy))
         s.apply_preflight(params)
         report = preflight.check(s.adapter, params, self.params,
                                  autopilot=s.telemetry.autopilot,
                                  vehicle_type=s.telemetry.vehicle_type,
-                                 guidance_hz=self.config.rates.guidance_hz)
+                                 guidance_hz=self.config.rates.guidance_hz,
+                                 # a MAVSDK session flies no command path
+                                 unsupported=getattr(s, "unsupported_channels", ()))
         s.adapter.airspeed_limits = report.airspeed_limits
         limits = report.airspeed_limits
         self._on_event(s, "preflight", {
             "adapter": s.adapter.name, "params": params,
             "problems": report.fatal + report.problems,
+            "airspeed_params": report.airspeed_params,
             "airspeed_commands_m_s": [limits.min_m_s, limits.max_m_s]})
         if report.fatal:
             raise PreflightRefusedError(f"{s.name}: preflight refused: "

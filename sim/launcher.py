@@ -41,6 +41,7 @@ from companion.guidance import ObstacleSet
 from sim.processes import ManagedProcess, ProcessFailedError
 from sim.scenario import Scenario, VehicleSpec
 from sim.simulator import initial_headings
+from sim.stub.ardupilot import plane_airspeed_param_names
 from sim.stub.config import API_BIND_BASE, API_REMOTE_BASE, GCS_BIND_BASE, GCS_REMOTE_PORT
 from sim.stub.params import ParamSpec
 from sim.stub.server import make_personality
@@ -116,10 +117,11 @@ def _cm(value_m: float) -> float:
     return float(round(value_m * 100.0))
 
 
-def stub_params(autopilot: str, airframe: str, v: VehicleSpec, scn: Scenario
-                ) -> tuple[tuple[str, float], ...]:
-    """The scenario's airframe limits as the stub personality's start parameters (its names,
-    its units). Fixed-wing cruise is the guidance's field speed, as the simulator starts."""
+def stub_params(autopilot: str, airframe: str, v: VehicleSpec, scn: Scenario,
+                firmware: str | None = None) -> tuple[tuple[str, float], ...]:
+    """The scenario's airframe limits as the stub personality's start parameters (its names
+    in that firmware release, None: the stub's default; its units). Fixed-wing cruise is the
+    guidance's field speed, as the simulator starts."""
     lim = v.limits
     field_speed = float(scn.guidance.field_speed_m_s)
     climb = float(lim.climb_rate_max_m_s)
@@ -139,11 +141,14 @@ def stub_params(autopilot: str, airframe: str, v: VehicleSpec, scn: Scenario
                 ("MPC_Z_VEL_MAX_DN", climb),
                 ("MPC_YAWRAUTO_MAX", math.degrees(lim.turn_rate_max_rad_s)))  # deg/s
     if autopilot == "ardupilot" and airframe == "fixed-wing":
-        # ARSPD_FBW_MIN/MAX are whole m/s: rounded inwards, so that the autopilot never allows
-        # an airspeed the airframe cannot fly.
-        return (("ARSPD_FBW_MIN", float(math.ceil(lim.airspeed_min_m_s - 1e-9))),
-                ("ARSPD_FBW_MAX", float(math.floor(lim.airspeed_max_m_s + 1e-9))),
-                ("TRIM_ARSPD_CM", _cm(field_speed)),                   # cm/s
+        lo_name, hi_name, cruise_name = plane_airspeed_param_names(
+            make_personality(autopilot, airframe, firmware).firmware)
+        # the min/max are whole m/s (AP_Int16): rounded inwards, so that the autopilot never
+        # allows an airspeed the airframe cannot fly. Cruise: m/s, or cm/s before 4.5.
+        cruise = _cm(field_speed) if cruise_name == "TRIM_ARSPD_CM" else field_speed
+        return ((lo_name, float(math.ceil(lim.airspeed_min_m_s - 1e-9))),
+                (hi_name, float(math.floor(lim.airspeed_max_m_s + 1e-9))),
+                (cruise_name, cruise),
                 ("SIM_FW_TURN_RMAX", float(lim.turn_rate_max_rad_s)),  # rad/s
                 ("TECS_CLMB_MAX", climb))                              # m/s
     if autopilot == "ardupilot" and airframe == "multicopter":
@@ -223,12 +228,14 @@ class StubPlan:
 def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *,
                adapter: str | None = None, adapters: Mapping[str, str] | None = None,
                airframe: str | None = None, first_instance: int = 0,
-               sysids: Sequence[int] | None = None) -> list[StubPlan]:
+               sysids: Sequence[int] | None = None,
+               firmwares: Mapping[str, str] | None = None) -> list[StubPlan]:
     """One stub per scenario vehicle, instance ``first_instance + i``, with the personality of
     the vehicle's adapter (``vehicle_adapters``: ``adapters`` per vehicle name > the scenario's
     key > ``adapter`` > px4-multicopter). ``airframe`` (unicycle or multicopter) is the stub
-    airframe of px4-multicopter vehicles. Raises LaunchError for unknown names and for limits
-    the stub would refuse."""
+    airframe of px4-multicopter vehicles; ``firmwares`` (autopilot -> release) the releases
+    the stubs model (parameter names follow them). Raises LaunchError for unknown names and
+    for limits the stub would refuse."""
     chosen = vehicle_adapters(scn, adapter, adapters)
     if airframe is not None:
         if airframe not in PX4_MULTICOPTER_AIRFRAMES:
@@ -245,6 +252,7 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
         stub = ADAPTER_STUBS[name]
         frame = (airframe if name == "px4-multicopter" and airframe is not None
                  else stub.airframe)
+        firmware = (firmwares or {}).get(stub.autopilot)
         plan = StubPlan(
             vehicle=v.name, instance=i, sysid=sysid, airframe=frame, autopilot=stub.autopilot,
             api_bind=ports.api_bind_base + i, api_remote=ports.api_remote_base + i,
@@ -252,7 +260,8 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
             gcs_remote=ports.gcs_remote_port if ports.gcs else None,
             start=(v.start_x_m, v.start_y_m, v.start_h_m, float(headings[k])),
             log_dir=out_dir / f"stub-{sysid}",
-            params=stub_params(stub.autopilot, frame, v, scn), adapter=name)
+            params=stub_params(stub.autopilot, frame, v, scn, firmware), adapter=name,
+            firmware=firmware)
         check_stub_params(plan)
         plans.append(plan)
     return plans

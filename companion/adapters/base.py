@@ -123,8 +123,10 @@ class SetpointAdapter(Protocol):
 
     def output(self, setpoint: Setpoint, ctx: VehicleContext) -> AdapterOutput: ...
 
-    def command_result(self, spec: CommandSpec, accepted: bool) -> None:
-        """The ACK of a command this adapter asked for (a refusal makes it send again)."""
+    def command_result(self, spec: CommandSpec, result: int | None) -> str | None:
+        """The ACK's MAV_RESULT of a command this adapter asked for (None: no ACK within the
+        timeout). A refused value is never re-sent (refusal policy in
+        companion.adapters.course); returns a note for the log, or None."""
         ...
 
     def reset(self) -> None:

@@ -97,7 +97,7 @@ class PositionCarrot:
             "course_deg": round(course_deg, 2),
             "desired_course_deg": round(setpoint.course_deg, 2)})
 
-    def command_result(self, spec: CommandSpec, accepted: bool) -> None:
+    def command_result(self, spec: CommandSpec, result: int | None) -> str | None:
         return None
 
     def reset(self) -> None:

@@ -2,9 +2,18 @@
 
 Both autopilots hold a commanded course over ground, airspeed and altitude without a stream,
 so the adapter sends a command only when its value moved (deadband) and not more often than
-a minimum interval, re-sending each now and then in case one was lost; every command's ACK is
-checked and a refusal makes it go out again. Commands are sent only while the vehicle is in
-the control mode (the session enters it with DO_SET_MODE first).
+a minimum interval, re-sending each now and then in case one was lost. Commands are sent only
+while the vehicle is in the control mode (the session enters it with DO_SET_MODE first).
+
+Refusal policy (``command_result``): a value the vehicle refused is never re-sent. No ACK
+within the timeout (a lost command or ACK): sent again at once. DENIED / FAILED /
+TEMPORARILY_REJECTED: that channel's next command goes out on its next occasion (the value
+moved past the deadband after the minimum interval, or the refresh), which also retries a
+refusal for a passing reason (PX4 denies a course before it has a velocity estimate). An
+airspeed is always sent clamped to the limits read at pre-flight; if they could not be read,
+an out-of-range refusal is logged as such and nothing is guessed. UNSUPPORTED: the autopilot
+lacks the channel; it is never used again on that vehicle (the session then ends commanding
+it with a hold, and its pre-flight refuses the adapter).
 
 * ``px4-fw-course`` (PX4-Autopilot PR #27156, Guided Course): MAV_CMD_GUIDED_CHANGE_HEADING
   (param1 HEADING_TYPE 0 = course over ground, param2 degrees from north),
@@ -13,8 +22,8 @@ the control mode (the session enters it with DO_SET_MODE first).
 * ``ardupilot-plane`` (GUIDED, mode 15): MAV_CMD_GUIDED_CHANGE_HEADING (param1 0, param2
   degrees, param3 lateral-acceleration limit = V_max * omega_max, so that ArduPlane turns as
   fast as the guidance asks at any airspeed it may have), MAV_CMD_GUIDED_CHANGE_SPEED
-  (param1 0 = airspeed, param2 m/s; sent clamped to ARSPD_FBW_MIN..MAX, which ArduPlane
-  otherwise DENIES) and
+  (param1 0 = airspeed, param2 m/s; sent clamped to AIRSPEED_MIN..MAX, ARSPD_FBW_MIN..MAX
+  before ArduPilot 4.5, outside which ArduPlane's ``handle_change_airspeed`` FAILS it) and
   MAV_CMD_GUIDED_CHANGE_ALTITUDE as COMMAND_INT in MAV_FRAME_GLOBAL (AMSL, z = altitude).
 
 Channels: course, airspeed (clamped to the autopilot's limits read at pre-flight), altitude;
@@ -48,6 +57,7 @@ from companion.adapters.base import (
 )
 from companion.autopilots import ARDUPLANE_GUIDED, PX4_COURSE_FW, AutopilotProfile
 from companion.mavlink.dialect import mavlink2
+from companion.mavlink.enums import MavResult
 
 CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING  # 43002
 CMD_GUIDED_CHANGE_SPEED = mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED      # 43000
@@ -59,7 +69,7 @@ SPEED_TYPE_AIRSPEED = 0
 FRAME_GLOBAL_AMSL = mavlink2.MAV_FRAME_GLOBAL                       # 0
 MIN_LATERAL_ACCEL_M_S2 = 0.05
 MAX_AIRSPEED_UNKNOWN_M_S = 40.0
-"""Sizes ArduPlane's lateral-acceleration limit when ARSPD_FBW_MAX could not be read."""
+"""Sizes ArduPlane's lateral-acceleration limit when AIRSPEED_MAX could not be read."""
 
 COURSE_CHANNELS = Channels(
     course="course-over-ground command", airspeed="airspeed command (clamped to the limits)",
@@ -86,6 +96,8 @@ class CourseCommands:
     airspeed: CommandLimiter = field(default_factory=lambda: CommandLimiter(0.25, 0.5))
     altitude: CommandLimiter = field(default_factory=lambda: CommandLimiter(1.0, 1.0))
     lead: CourseLead = field(default_factory=CourseLead)
+    unsupported: set[str] = field(default_factory=set)
+    """Channels the autopilot answered UNSUPPORTED: never commanded again."""
 
     @property
     def ardupilot(self) -> bool:
@@ -105,13 +117,14 @@ class CourseCommands:
             record["sent"] = []
             return AdapterOutput(record=record)
         commands: list[CommandSpec] = []
-        if self.course.due(course_deg, ctx.t_s):
+        if "course" not in self.unsupported and self.course.due(course_deg, ctx.t_s):
             self.course.sent(course_deg, ctx.t_s)
             commands.append(self._course(course_deg, airspeed))
-        if self.airspeed.due(airspeed, ctx.t_s):
+        if "airspeed" not in self.unsupported and self.airspeed.due(airspeed, ctx.t_s):
             self.airspeed.sent(airspeed, ctx.t_s)
             commands.append(self._airspeed(airspeed))
-        if math.isfinite(alt_amsl) and self.altitude.due(alt_amsl, ctx.t_s):
+        if ("altitude" not in self.unsupported and math.isfinite(alt_amsl)
+                and self.altitude.due(alt_amsl, ctx.t_s)):
             self.altitude.sent(alt_amsl, ctx.t_s)
             commands.append(self._altitude(alt_amsl))
         record["sent"] = [c.key for c in commands]
@@ -145,9 +158,23 @@ class CourseCommands:
         return CommandSpec("altitude", CMD_DO_CHANGE_ALTITUDE,
                            (alt_amsl_m, float(FRAME_GLOBAL_AMSL)))
 
-    def command_result(self, spec: CommandSpec, accepted: bool) -> None:
-        if not accepted:
+    def command_result(self, spec: CommandSpec, result: int | None) -> str | None:
+        """The refusal policy (module docstring)."""
+        if result is None:  # no ACK: lost on the way there or back, send it again
             self._limiter(spec.key).forget()
+            return None
+        if result == MavResult.ACCEPTED:
+            return None
+        if result == MavResult.UNSUPPORTED:
+            self.unsupported.add(spec.key)
+            return f"the autopilot has no {spec.key} command {spec.command}: channel dropped"
+        # Refused: keep the limiter's record of the refused value, so that it goes out again
+        # only on the channel's next occasion, never in a loop.
+        limits = self.airspeed_limits
+        if spec.key == "airspeed" and (limits.min_m_s is None or limits.max_m_s is None):
+            return ("airspeed limits unknown at pre-flight: the value cannot be clamped; "
+                    "sent again only when it changes")
+        return None
 
     def _limiter(self, key: str) -> CommandLimiter:
         return {"course": self.course, "airspeed": self.airspeed,

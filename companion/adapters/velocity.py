@@ -68,7 +68,7 @@ class VelocityYawRate:
             "vx_north_m_s": round(north, 4), "vy_east_m_s": round(east, 4),
             "vz_down_m_s": round(down, 4), "yaw_rate_rad_s": round(yaw_rate, 6)})
 
-    def command_result(self, spec: CommandSpec, accepted: bool) -> None:
+    def command_result(self, spec: CommandSpec, result: int | None) -> str | None:
         return None
 
     def reset(self) -> None:

@@ -93,6 +93,8 @@ class VehicleSession(SessionCommon):
     _hold_commanded: bool = False
     command_refusals: int = 0
     holds_commanded: int = 0
+    unsupported_channels: set[str] = field(default_factory=set)
+    """Command channels the autopilot answered UNSUPPORTED (companion.adapters.course)."""
 
     def __post_init__(self) -> None:
         self.telemetry = TelemetryState(self.config.sysid, self.origin)
@@ -250,21 +252,26 @@ class VehicleSession(SessionCommon):
         return results
 
     async def read_params(self, names: list[str], timeout_s: float = 1.0) -> dict[str, float]:
-        """PARAM_REQUEST_READ each name (3 tries, mission-time timeout); missing ones absent."""
+        """PARAM_REQUEST_READ each name (3 rounds, mission-time timeout, all names of a round
+        at once); missing ones absent (an autopilot does not answer a name it lacks)."""
         out: dict[str, float] = {}
         loop = asyncio.get_running_loop()
-        for name in names:
-            for _ in range(3):
-                fut: asyncio.Future[float | int] = loop.create_future()
-                self._param_waiters[name] = fut
+        pending = list(dict.fromkeys(names))
+        for _ in range(3):
+            if not pending:
+                break
+            futs: dict[str, asyncio.Future[float | int]] = {}
+            for name in pending:
+                futs[name] = self._param_waiters[name] = loop.create_future()
                 self._send(self.codec.encoder.param_request_read_encode(
                     self.config.sysid, 1, param_id_to_bytes(name), -1))
-                try:
-                    out[name] = float(await asyncio.wait_for(
-                        fut, self.clock.wall_duration_s(timeout_s)))
-                    break
-                except TimeoutError:
-                    continue
+            await asyncio.wait(list(futs.values()), timeout=self.clock.wall_duration_s(timeout_s))
+            for name, fut in futs.items():
+                if fut.done() and not fut.cancelled():
+                    out[name] = float(fut.result())
+                elif self._param_waiters.get(name) is fut:
+                    del self._param_waiters[name]
+            pending = [n for n in pending if n not in out]
         return out
 
     # -- commanding --------------------------------------------------------------------------
@@ -283,7 +290,7 @@ class VehicleSession(SessionCommon):
         out = self.adapter.output(setpoint, self.context())
         if self.dry_run:
             for spec in out.commands:
-                self.adapter.command_result(spec, True)
+                self.adapter.command_result(spec, MavResult.ACCEPTED)
             return {"dry_run": True, **out.record}
         # A command path may have nothing due this tick; a stream path must send its stream.
         ok = (not out.stream and not out.commands
@@ -298,8 +305,8 @@ class VehicleSession(SessionCommon):
 
     def _command(self, spec: CommandSpec) -> bool:
         """Send ``spec`` now (a newer value of a kind supersedes one still waiting for its
-        ACK); the ACK, or its absence within ``COMMAND_ACK_TIMEOUT_S``, goes back to the
-        adapter, which re-sends what was not accepted."""
+        ACK); the ACK's result, or its absence within ``COMMAND_ACK_TIMEOUT_S``, goes back to
+        the adapter, which re-sends only what got no answer (its refusal policy)."""
         fut = self.commands.fire(spec.command, *spec.params, frame=spec.frame)
         self._in_flight[spec.key] = (spec, self.clock.mission_time_s(), fut)
         fut.add_done_callback(functools.partial(self._command_done, spec))
@@ -312,24 +319,45 @@ class VehicleSession(SessionCommon):
         if current is not None and current[2] is fut:
             del self._in_flight[spec.key]
         code = fut.result()
-        accepted = code == MavResult.ACCEPTED
-        self.adapter.command_result(spec, accepted)
-        self._note_result(spec, "ACCEPTED" if accepted else _result_name(code))
+        note = self.adapter.command_result(spec, code)
+        self._note_result(spec, _result_name(code), note)
+        if code == MavResult.UNSUPPORTED:
+            self._channel_unsupported(spec)
 
-    def _note_result(self, spec: CommandSpec, name: str) -> None:
+    def _note_result(self, spec: CommandSpec, name: str, note: str | None = None) -> None:
         if name != "ACCEPTED":
             self.command_refusals += 1
         if self._refusals.get(spec.key, "ACCEPTED") != name:  # log changes, not every send
-            self._event(f"{spec.key} command {name}", command=spec.command,
-                        params=[round(v, 3) for v in spec.params])
+            fields: dict[str, Any] = {"command": spec.command,
+                                      "params": [round(v, 3) for v in spec.params]}
+            if note is not None:
+                fields["note"] = note
+            self._event(f"{spec.key} command {name}", **fields)
         self._refusals[spec.key] = name
+
+    def _channel_unsupported(self, spec: CommandSpec) -> None:
+        """The autopilot lacks one of this path's channels: the guidance cannot be flown
+        through it, so stop commanding the vehicle and hand it to the hold mode (once). The
+        pre-flight of this session refuses the adapter from now on."""
+        first = not self.unsupported_channels
+        self.unsupported_channels.add(spec.key)
+        if not first or self.lifecycle.phase in (Phase.ENDED, Phase.TAKEN_OVER):
+            return
+        commanded = self.lifecycle.phase in (Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED)
+        self.lifecycle.end()
+        self._event("command path unsupported: no longer commanding", channel=spec.key,
+                    command=spec.command, mode=self.profile.hold_mode)
+        self.announce(f"{spec.key} command unsupported: hold", MavSeverity.WARNING)
+        if commanded and self.in_control and not self.dry_run:
+            self._tasks.append(asyncio.create_task(self._set_mode(self.profile.hold_mode),
+                                                   name=f"{self.name}-unsupported-hold"))
 
     def _expire_commands(self, t_s: float) -> None:
         for key, (spec, sent_s, fut) in list(self._in_flight.items()):
             if t_s - sent_s > COMMAND_ACK_TIMEOUT_S and not fut.done():
                 del self._in_flight[key]
                 fut.cancel()
-                self.adapter.command_result(spec, False)
+                self.adapter.command_result(spec, None)
                 self._note_result(spec, "NO_ANSWER")
 
     def on_tick(self, t_s: float, sending: bool) -> None:

@@ -86,8 +86,13 @@ if TYPE_CHECKING:
 CMD_GUIDED_CHANGE_SPEED = mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED        # 43000
 CMD_GUIDED_CHANGE_ALTITUDE = mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE  # 43001
 CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING    # 43002
+CMD_DO_CHANGE_SPEED = mavlink2.MAV_CMD_DO_CHANGE_SPEED                # 178
 HEADING_TYPE_COG = mavlink2.HEADING_TYPE_COURSE_OVER_GROUND
 HEADING_TYPE_HEADING = mavlink2.HEADING_TYPE_HEADING
+SPEED_TYPE_AIRSPEED = mavlink2.SPEED_TYPE_AIRSPEED        # 0
+SPEED_TYPE_GROUNDSPEED = mavlink2.SPEED_TYPE_GROUNDSPEED  # 1
+SPEED_RESET_TO_CRUISE = -2.0
+"""ArduPlane ``do_change_speed``: airspeed -2 returns to AIRSPEED_CRUISE."""
 MIN_HEADING_ACCEL_M_S2 = 0.05
 """ArduPlane: ``target_heading_accel_limit = MAX(param3, 0.05)``."""
 _F = mavlink2
@@ -120,6 +125,7 @@ COPTER_GUIDED = 4
 PLANE_GUIDED = 15
 
 INT, FLT = MavParamType.INT32, MavParamType.REAL32
+INT16, INT8 = MavParamType.INT16, MavParamType.INT8
 
 ARDUPILOT_DEFAULT_FIRMWARE = FirmwareVersion(4, 7, 0)
 """The release the ArduPilot stub reports unless told (``sim stub --firmware``)."""
@@ -130,15 +136,25 @@ ARDUPILOT_FIRMWARES = (FirmwareVersion(4, 4, 4), FirmwareVersion(4, 5, 7),
 (PR #29617)."""
 
 COPTER_PARAMS = (
+    # ArduCopter/Parameters.cpp ParametersG2 GUID_TIMEOUT: default 3 s
     ParamSpec("GUID_TIMEOUT", FLT, 3.0, 0.1, 5.0, "GUIDED velocity target timeout (s)"),
-    ParamSpec("DISARM_DELAY", INT, 10, 0, 127, "auto-disarm on the ground (s, 0 off)"),
+    # ArduCopter/Parameters.cpp DISARM_DELAY: AUTO_DISARMING_DELAY 10 s
+    ParamSpec("DISARM_DELAY", INT8, 10, 0, 127, "auto-disarm on the ground (s, 0 off)"),
+    # ArduCopter/config.h RTL_ALT 1500 cm
     ParamSpec("RTL_ALT", INT, 1500, 200, 300000, "return altitude (cm)"),
-    ParamSpec("WPNAV_SPEED", FLT, 500.0, 20.0, 2000.0, "horizontal auto speed (cm/s)"),
+    # libraries/AC_WPNav/AC_WPNav.cpp WPNAV_WP_SPEED 1000 cm/s
+    ParamSpec("WPNAV_SPEED", FLT, 1000.0, 20.0, 2000.0, "horizontal auto speed (cm/s)"),
+    # libraries/AC_WPNav/AC_WPNav.cpp WPNAV_WP_SPEED_UP 250 cm/s
     ParamSpec("WPNAV_SPEED_UP", FLT, 250.0, 10.0, 1000.0, "climb speed (cm/s)"),
+    # libraries/AC_WPNav/AC_WPNav.cpp WPNAV_WP_SPEED_DOWN 150 cm/s
     ParamSpec("WPNAV_SPEED_DN", FLT, 150.0, 10.0, 500.0, "descent speed (cm/s)"),
-    ParamSpec("LAND_SPEED", INT, 50, 30, 200, "final landing descent (cm/s)"),
+    # ArduCopter/config.h LAND_SPEED 50 cm/s
+    ParamSpec("LAND_SPEED", INT16, 50, 30, 200, "final landing descent (cm/s)"),
+    # libraries/AC_AttitudeControl/AC_AttitudeControl.h AC_ATTITUDE_CONTROL_SLEW_YAW_DEFAULT_CDS
     ParamSpec("ATC_SLEW_YAW", FLT, 6000.0, 500.0, 18000.0, "yaw target slew rate (cdeg/s)"),
+    # libraries/AC_AttitudeControl/AC_AttitudeControl.cpp ATC_RATE_Y_MAX: 0 = no limit
     ParamSpec("ATC_RATE_Y_MAX", FLT, 0.0, 0.0, 1080.0, "max yaw rate (deg/s, 0 = no limit)"),
+    # stub only (SITL-style SIM_ names): no ArduCopter parameter
     ParamSpec("SIM_MC_TAU", FLT, 0.3, 0.01, 0.5, "stub: velocity lag time constant (s)"),
     ParamSpec("SIM_MC_VEL_MAX", FLT, 15.0, 1.0, 50.0,
               "stub: airframe top horizontal speed (m/s), caps GUIDED velocity targets"),
@@ -165,27 +181,68 @@ COPTER_VIEW: dict[str, Alias | Derived | float] = {
     "MPC_LAND_SPEED": Alias("LAND_SPEED", 0.01),
     "MPC_YAWRAUTO_MAX": Derived(copter_yaw_rate_max_deg_s),
 }
-PLANE_PARAMS = (
-    ParamSpec("ARSPD_FBW_MIN", INT, 9, 5, 100, "min airspeed (m/s)"),
-    ParamSpec("ARSPD_FBW_MAX", INT, 22, 5, 100, "max airspeed (m/s)"),
+AIRSPEED_RENAME = FirmwareVersion(4, 5, 0)
+"""ArduPilot PR #26025 (4.5): ARSPD_FBW_MIN/MAX -> AIRSPEED_MIN/MAX, TRIM_ARSPD_CM (cm/s) ->
+AIRSPEED_CRUISE (m/s), ALT_HOLD_RTL (cm) -> RTL_ALTITUDE (m); the old names are gone."""
+MAV_SYSID_RENAME = FirmwareVersion(4, 7, 0)
+"""ArduPilot PR #29617 (4.7): SYSID_THISMAV -> MAV_SYSID (libraries/GCS_MAVLink/GCS.cpp)."""
+
+PLANE_PARAMS_4_5 = (
+    # ArduPlane/Parameters.cpp ASCALAR(airspeed_min): AIRSPEED_FBW_MIN 9 m/s (AP_Int16)
+    ParamSpec("AIRSPEED_MIN", INT16, 9, 5, 100, "min airspeed (m/s)"),
+    # ArduPlane/Parameters.cpp ASCALAR(airspeed_max): AIRSPEED_FBW_MAX 22 m/s (AP_Int16)
+    ParamSpec("AIRSPEED_MAX", INT16, 22, 5, 100, "max airspeed (m/s)"),
+    # ArduPlane/config.h AIRSPEED_CRUISE 12 m/s (AP_Float since PR #26025)
+    ParamSpec("AIRSPEED_CRUISE", FLT, 12.0, 5.0, 100.0, "cruise airspeed (m/s)"),
+    # ArduPlane/Parameters.cpp RTL_ALTITUDE: 100 m (ALT_HOLD_HOME), -1 = current
+    ParamSpec("RTL_ALTITUDE", FLT, 100.0, -1.0, 10000.0, "return altitude (m)"),
+)
+PLANE_PARAMS_4_4 = (
+    # ArduPlane/Parameters.cpp ARSPD_FBW_MIN: AIRSPEED_FBW_MIN 9 m/s (AP_Int16)
+    ParamSpec("ARSPD_FBW_MIN", INT16, 9, 5, 100, "min airspeed (m/s)"),
+    # ArduPlane/Parameters.cpp ARSPD_FBW_MAX: AIRSPEED_FBW_MAX 22 m/s (AP_Int16)
+    ParamSpec("ARSPD_FBW_MAX", INT16, 22, 5, 100, "max airspeed (m/s)"),
+    # ArduPlane/config.h AIRSPEED_CRUISE_CM 1200 cm/s (AP_Int32)
     ParamSpec("TRIM_ARSPD_CM", INT, 1200, 500, 10000, "cruise airspeed (cm/s)"),
-    ParamSpec("TECS_CLMB_MAX", FLT, 5.0, 0.1, 20.0, "max climb rate (m/s)"),
-    ParamSpec("WP_LOITER_RAD", INT, 60, 1, 32767, "loiter radius floor (m)"),
+    # ArduPlane/config.h ALT_HOLD_HOME_CM 10000 cm (AP_Int32), -1 = current
     ParamSpec("ALT_HOLD_RTL", INT, 10000, -1, 1000000, "return altitude (cm)"),
-    ParamSpec("LAND_DISARMDELAY", INT, 20, 0, 127, "auto-disarm after landing (s)"),
+)
+PLANE_PARAMS = (
+    # libraries/AP_TECS/AP_TECS.cpp TECS_CLMB_MAX: 5 m/s
+    ParamSpec("TECS_CLMB_MAX", FLT, 5.0, 0.1, 20.0, "max climb rate (m/s)"),
+    # ArduPlane/config.h LOITER_RADIUS_DEFAULT 60 m (AP_Int16)
+    ParamSpec("WP_LOITER_RAD", INT16, 60, 1, 32767, "loiter radius floor (m)"),
+    # ArduPlane/Parameters.cpp LAND_DISARMDELAY: 20 s (AP_Int8)
+    ParamSpec("LAND_DISARMDELAY", INT8, 20, 0, 127, "auto-disarm after landing (s)"),
+    # ArduPlane/Parameters.cpp GUIDED_TIMEOUT: 3 s
     ParamSpec("GUIDED_TIMEOUT", FLT, 3.0, 0.1, 5.0,
               "forced roll/pitch/throttle timeout (s; not modelled)"),
+    # stub only (SITL-style SIM_ name): no ArduPlane parameter
     ParamSpec("SIM_FW_TURN_RMAX", FLT, 0.2, 0.01, 3.0, "stub: max turn rate (rad/s)"),
 )
-PLANE_VIEW: dict[str, Alias | Derived | float] = {
+_PLANE_VIEW_COMMON: dict[str, Alias | Derived | float] = {
     "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RC_IN_MODE": 4, "NAV_DLL_ACT": 0,
     "COM_DL_LOSS_T": 10.0, "COM_DISARM_PRFLT": 0.0,
     "COM_DISARM_LAND": Alias("LAND_DISARMDELAY"), "MIS_TAKEOFF_ALT": 50.0,
-    "RTL_RETURN_ALT": Alias("ALT_HOLD_RTL", 0.01),
-    "NAV_LOITER_RAD": Alias("WP_LOITER_RAD"),
-    "FW_AIRSPD_MIN": Alias("ARSPD_FBW_MIN"), "FW_AIRSPD_MAX": Alias("ARSPD_FBW_MAX"),
-    "FW_AIRSPD_TRIM": Alias("TRIM_ARSPD_CM", 0.01), "FW_T_CLMB_MAX": Alias("TECS_CLMB_MAX"),
+    "NAV_LOITER_RAD": Alias("WP_LOITER_RAD"), "FW_T_CLMB_MAX": Alias("TECS_CLMB_MAX"),
 }
+PLANE_VIEW_4_5: dict[str, Alias | Derived | float] = {
+    **_PLANE_VIEW_COMMON, "RTL_RETURN_ALT": Alias("RTL_ALTITUDE"),
+    "FW_AIRSPD_MIN": Alias("AIRSPEED_MIN"), "FW_AIRSPD_MAX": Alias("AIRSPEED_MAX"),
+    "FW_AIRSPD_TRIM": Alias("AIRSPEED_CRUISE"),
+}
+PLANE_VIEW_4_4: dict[str, Alias | Derived | float] = {
+    **_PLANE_VIEW_COMMON, "RTL_RETURN_ALT": Alias("ALT_HOLD_RTL", 0.01),
+    "FW_AIRSPD_MIN": Alias("ARSPD_FBW_MIN"), "FW_AIRSPD_MAX": Alias("ARSPD_FBW_MAX"),
+    "FW_AIRSPD_TRIM": Alias("TRIM_ARSPD_CM", 0.01),
+}
+
+
+def plane_airspeed_param_names(firmware: FirmwareVersion) -> tuple[str, str, str]:
+    """ArduPlane's (min, max, cruise) airspeed parameter names in a release."""
+    if firmware >= AIRSPEED_RENAME:
+        return ("AIRSPEED_MIN", "AIRSPEED_MAX", "AIRSPEED_CRUISE")
+    return ("ARSPD_FBW_MIN", "ARSPD_FBW_MAX", "TRIM_ARSPD_CM")
 
 
 def _refusal(result: MavResult) -> MavResult:
@@ -233,11 +290,18 @@ class ArduPilotPersonality:
         return self.mode_from_number(custom_mode)
 
     def param_specs(self, airframe_kind: str, sysid: int) -> list[ParamSpec]:
-        own = [ParamSpec("SYSID_THISMAV", INT, sysid, 1, 255, "system id (after restart)")]
-        return [*own, *(PLANE_PARAMS if self.plane else COPTER_PARAMS)]
+        sysid_name = "MAV_SYSID" if self.firmware >= MAV_SYSID_RENAME else "SYSID_THISMAV"
+        own = [ParamSpec(sysid_name, INT16, sysid, 1, 255, "system id (after restart)")]
+        if not self.plane:
+            return [*own, *COPTER_PARAMS]
+        renamed = self.firmware >= AIRSPEED_RENAME
+        return [*own, *(PLANE_PARAMS_4_5 if renamed else PLANE_PARAMS_4_4), *PLANE_PARAMS]
 
     def vehicle_params(self, store: ParamStore) -> ParamReader:
-        return ParamView(store, PLANE_VIEW if self.plane else COPTER_VIEW)
+        if not self.plane:
+            return ParamView(store, COPTER_VIEW)
+        return ParamView(store, PLANE_VIEW_4_5 if self.firmware >= AIRSPEED_RENAME
+                         else PLANE_VIEW_4_4)
 
     def filter_setpoint(self, setpoint: Setpoint,
                         vehicle: VehicleCore) -> tuple[Setpoint | None, str | None]:
@@ -289,21 +353,43 @@ class ArduPilotPersonality:
         if self.plane and cmd in (CMD_GUIDED_CHANGE_SPEED, CMD_GUIDED_CHANGE_ALTITUDE,
                                   CMD_GUIDED_CHANGE_HEADING):
             return self._guided_slew(request, vehicle)
+        if self.plane and cmd == CMD_DO_CHANGE_SPEED:
+            return self._plane_change_speed(p, vehicle)
         return None
+
+    def _plane_change_speed(self, p: tuple[float, ...], vehicle: VehicleCore) -> MavResult:
+        """ArduPlane's ``handle_command_DO_CHANGE_SPEED`` and ``Plane::do_change_speed``."""
+        # ArduPlane/GCS_MAVLink_Plane.cpp handle_command_DO_CHANGE_SPEED: GUIDED or AUTO only
+        if vehicle.mode not in (NavMode.GUIDED, NavMode.MISSION):
+            return MavResult.FAILED
+        kind, speed, throttle = finite_int(p[0]), p[1], p[2]
+        if kind == SPEED_TYPE_AIRSPEED and speed == SPEED_RESET_TO_CRUISE:
+            return vehicle.guided_set_airspeed(None)
+        lo, hi = vehicle.params.get("FW_AIRSPD_MIN"), vehicle.params.get("FW_AIRSPD_MAX")
+        if kind == SPEED_TYPE_AIRSPEED and math.isfinite(speed) and lo <= speed <= hi:
+            return vehicle.guided_set_airspeed(speed)
+        if kind == SPEED_TYPE_GROUNDSPEED and math.isfinite(speed):
+            return MavResult.ACCEPTED  # sets the minimum groundspeed (not modelled)
+        # ArduPlane/commands_logic.cpp Plane::do_change_speed: else a throttle 0 < t <= 100
+        if math.isfinite(throttle) and 0.0 < throttle <= 100.0:
+            return MavResult.ACCEPTED  # throttle not modelled
+        return MavResult.FAILED
 
     def _guided_slew(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult:
         """ArduPlane's ``handle_command_int_guided_slew_commands``."""
+        # ArduPlane/GCS_MAVLink_Plane.cpp handle_command_int_guided_slew_commands: not GUIDED
         if vehicle.mode is not NavMode.GUIDED:
             return MavResult.FAILED
         p = request.params
         cmd = request.command
         if cmd == CMD_GUIDED_CHANGE_SPEED:
-            if finite_int(p[0]) != 0 or not math.isfinite(p[1]):  # airspeed only
+            if finite_int(p[0]) != SPEED_TYPE_AIRSPEED:  # airspeed only
                 return MavResult.DENIED
             lo = vehicle.params.get("FW_AIRSPD_MIN")
             hi = vehicle.params.get("FW_AIRSPD_MAX")
-            if not lo <= p[1] <= hi:
-                return MavResult.DENIED  # outside the tuning envelope
+            # ArduPlane/mode_guided.cpp ModeGuided::handle_change_airspeed: false -> FAILED
+            if not (math.isfinite(p[1]) and lo <= p[1] <= hi):
+                return MavResult.FAILED
             return vehicle.guided_set_airspeed(p[1])
         if cmd == CMD_GUIDED_CHANGE_ALTITUDE:
             alt = p[6]
