@@ -45,6 +45,9 @@ R = MavResult
 K = 5.0  # time scale
 LIGHT = ("--time-scale", str(K), "--rate", "LOCAL_POSITION_NED=10", "--rate", "ATTITUDE=5",
          "--rate", "GLOBAL_POSITION_INT=2", "--rate", "POSITION_TARGET_LOCAL_NED=0")
+ARDUPILOT = ("--autopilot", "ardupilot", "--time-scale", str(K))
+"""An ArduPilot stub with its firmware's default streams: the test requests what it reads."""
+ARDUPILOT_READS = {"LOCAL_POSITION_NED": 10.0, "ATTITUDE": 5.0, "VFR_HUD": 2.0}
 GUIDED_COURSE = Px4Mode(4, 11).custom_mode
 CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING
 CHANGE_SPEED_AP = mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED
@@ -182,10 +185,10 @@ async def test_px4_fixed_wing_offboard_and_guided_course(
 
 async def test_ardupilot_copter_guided_velocity_and_timeout(
         stub_factory: StubFactory, client: MavClient) -> None:
-    stub = stub_factory(api_remote_port=client.port, airframe="multicopter",
-                        extra=("--autopilot", "ardupilot", *LIGHT))
+    stub = stub_factory(api_remote_port=client.port, airframe="multicopter", extra=ARDUPILOT)
     await connect(client, stub)
     s = stub.sysid
+    await client.request_rates(s, ARDUPILOT_READS)
     hb = client.messages["HEARTBEAT"][-1]
     assert hb.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA == 3
     assert hb.type == mavlink2.MAV_TYPE_QUADROTOR and int(hb.custom_mode) == 5
@@ -224,15 +227,17 @@ async def test_ardupilot_plane_guided_commands_hold_without_stream(
         stub_factory: StubFactory, client: MavClient, tmp_path: Path) -> None:
     stub = stub_factory(api_remote_port=client.port, airframe="fixed-wing",
                         log_dir=tmp_path / "plane",
-                        extra=("--autopilot", "ardupilot", "--start", "0,0,100,0",
-                               "--wind", "4,0", *LIGHT))
+                        extra=(*ARDUPILOT, "--start", "0,0,100,0", "--wind", "4,0"))
     await connect(client, stub)
     s = stub.sysid
+    await client.request_rates(s, ARDUPILOT_READS)
     hb = client.messages["HEARTBEAT"][-1]
     assert (hb.autopilot, hb.type) == (3, mavlink2.MAV_TYPE_FIXED_WING)
     assert int(hb.custom_mode) == 12 and mavutil.mode_string_v10(hb) == "LOITER"
     assert (await client.command(s, CHANGE_HEADING, 0, 180.0, 4.0,
                                  use_int=True)).result == R.FAILED  # not in GUIDED
+    assert (await client.command(s, CHANGE_SPEED_AP, 0, 15.0)).result == R.FAILED  # LOITER
+    assert (await client.command(s, DO_CHANGE_SPEED, 0, 15.0, -1)).result == R.FAILED
     assert (await client.command(s, MavCmd.COMPONENT_ARM_DISARM, 1)).result == R.ACCEPTED
     assert (await client.command(s, MavCmd.DO_SET_MODE, 1, 15)).result == R.ACCEPTED
     hb = await mode_is(client, 15)
@@ -242,9 +247,14 @@ async def test_ardupilot_plane_guided_commands_hold_without_stream(
                                  use_int=True)).result == R.ACCEPTED
     assert (await client.command(s, CHANGE_HEADING, 0, 360.0)).result == R.DENIED
     assert (await client.command(s, CHANGE_SPEED_AP, 0, 20.0)).result == R.ACCEPTED
-    assert (await client.command(s, CHANGE_SPEED_AP, 0, 30.0)).result == R.DENIED  # > 22
+    # ArduPlane ModeGuided::handle_change_airspeed: outside AIRSPEED_MIN..MAX -> FAILED;
+    # a speed type other than airspeed -> DENIED
+    assert (await client.command(s, CHANGE_SPEED_AP, 0, 30.0)).result == R.FAILED  # > 22
     assert (await client.command(s, CHANGE_SPEED_AP, 0, 5.0, use_int=True)
-            ).result == R.DENIED  # < ARSPD_FBW_MIN 9
+            ).result == R.FAILED  # < AIRSPEED_MIN 9
+    assert (await client.command(s, CHANGE_SPEED_AP, 1, 15.0)).result == R.DENIED
+    # DO_CHANGE_SPEED in GUIDED: Plane::do_change_speed refuses an airspeed out of range
+    assert (await client.command(s, DO_CHANGE_SPEED, 0, 30.0, -1)).result == R.FAILED
     assert (await client.command(s, CHANGE_ALT_AP, *[0.0] * 6, 130.0, use_int=True,
                                  frame=mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
             ).result == R.ACCEPTED
@@ -262,7 +272,9 @@ async def test_ardupilot_plane_guided_commands_hold_without_stream(
     assert int(client.messages["HEARTBEAT"][-1].custom_mode) == 15
     stub.stop()
     summary = stub.summary()
-    assert summary["commands_by_id"][str(CHANGE_SPEED_AP)] == {"ACCEPTED": 1, "DENIED": 2}
+    assert summary["commands_by_id"][str(CHANGE_SPEED_AP)] == {"ACCEPTED": 1, "FAILED": 3,
+                                                                "DENIED": 1}
+    assert summary["commands_by_id"][str(DO_CHANGE_SPEED)] == {"FAILED": 2}
     assert summary["guided_timeouts"] == 0
 
 
@@ -287,14 +299,14 @@ async def capabilities(client: MavClient, sysid: int) -> int:
     return int((await waiter).capabilities)
 
 
-@pytest.mark.parametrize(("autopilot", "airframe", "name", "value", "new"), [
-    ("ardupilot", "multicopter", "DISARM_DELAY", 10, 7),
-    ("ardupilot", "fixed-wing", "ARSPD_FBW_MIN", 9, 12),
-    ("px4", "multicopter", "COM_OBL_RC_ACT", 5, 2),
+@pytest.mark.parametrize(("autopilot", "airframe", "name", "ptype", "value", "new"), [
+    ("ardupilot", "multicopter", "DISARM_DELAY", MavParamType.INT8, 10, 7),
+    ("ardupilot", "fixed-wing", "AIRSPEED_MIN", MavParamType.INT16, 9, 12),
+    ("px4", "multicopter", "COM_OBL_RC_ACT", MavParamType.INT32, 5, 2),
 ])
 async def test_integer_parameter_encoding_per_autopilot(
         stub_factory: StubFactory, client: MavClient, autopilot: str, airframe: str, name: str,
-        value: int, new: int) -> None:
+        ptype: MavParamType, value: int, new: int) -> None:
     """ArduPilot puts an INT32 in PARAM_VALUE as float(value) and reads PARAM_SET the same way
     (C-cast); PX4 puts its bytes there. AUTOPILOT_VERSION says so as each one does: PX4 with
     PARAM_ENCODE_BYTEWISE, ArduPilot 4.5 with the deprecated PARAM_FLOAT bit alone."""
@@ -315,7 +327,7 @@ async def test_integer_parameter_encoding_per_autopilot(
     assert param_encoding_for(None, int(hb.autopilot)) is encoding
 
     msg = await read_param(client, s, name)
-    assert int(msg.param_type) == MavParamType.INT32
+    assert int(msg.param_type) == ptype  # ArduPilot: the AP_Int8 / AP_Int16 it is declared as
     if ardupilot:
         assert msg.param_value == float(value)  # the number itself, not its bytes
     else:
@@ -323,13 +335,12 @@ async def test_integer_parameter_encoding_per_autopilot(
     assert decode_param_value(msg.param_value, msg.param_type, encoding) == value
 
     # PARAM_SET in the autopilot's own encoding: accepted and echoed the same way
-    echo = await set_param(client, s, name, encode_param_value(new, MavParamType.INT32,
-                                                               encoding), MavParamType.INT32)
+    echo = await set_param(client, s, name, encode_param_value(new, ptype, encoding), ptype)
     assert decode_param_value(echo.param_value, echo.param_type, encoding) == new
     if ardupilot:
         assert echo.param_value == float(new)
         # a fractional C-cast value lands on the nearest integer
-        echo = await set_param(client, s, name, value + 0.2, MavParamType.INT32)
+        echo = await set_param(client, s, name, value + 0.2, ptype)
         assert echo.param_value == float(value)
     read_back = await read_param(client, s, name)
     assert read_back.param_value == echo.param_value
@@ -343,13 +354,15 @@ async def test_ardupilot_copter_guided_velocity_and_yaw_rate_limits(
         stub_factory: StubFactory, client: MavClient) -> None:
     """ArduCopter does not cap GUIDED velocity targets by WPNAV_SPEED (that caps position
     targets): the stub's airframe top speed SIM_MC_VEL_MAX does. With it at 20 m/s, 25 m/s
-    asked gives 20 m/s over ground, and 10 m/s asked gives 10 (above WPNAV_SPEED's 5 m/s).
-    The yaw rate is capped at ATC_SLEW_YAW (60 deg/s) or ATC_RATE_Y_MAX when lower (45)."""
+    asked gives 20 m/s over ground, and 10 m/s asked gives 10 (above a WPNAV_SPEED of 5 m/s;
+    its default is 10). The yaw rate is capped at ATC_SLEW_YAW (60 deg/s) or ATC_RATE_Y_MAX
+    when lower (45)."""
     stub = stub_factory(api_remote_port=client.port, airframe="multicopter",
-                        extra=("--autopilot", "ardupilot", "--param", "SIM_MC_VEL_MAX=20",
-                               "--param", "ATC_RATE_Y_MAX=45", *LIGHT))
+                        extra=(*ARDUPILOT, "--param", "SIM_MC_VEL_MAX=20",
+                               "--param", "ATC_RATE_Y_MAX=45", "--param", "WPNAV_SPEED=500"))
     await connect(client, stub)
     s = stub.sysid
+    await client.request_rates(s, ARDUPILOT_READS)
     assert (await read_param(client, s, "SIM_MC_VEL_MAX")).param_value == 20.0
     assert (await read_param(client, s, "WPNAV_SPEED")).param_value == 500.0  # cm/s
     assert (await client.command(s, MavCmd.DO_SET_MODE, 1, 4)).result == R.ACCEPTED
@@ -372,3 +385,73 @@ async def test_ardupilot_copter_guided_velocity_and_yaw_rate_limits(
         await task
     stub.stop()
     assert stub.summary()["final_state"]["mode"] == "GUIDED"
+
+
+async def param_answered(client: MavClient, sysid: int, name: str) -> MAVLinkMessage | None:
+    """PARAM_VALUE of ``name``, or None when the stub does not answer it (ArduPilot sends
+    nothing for a name it lacks): a known parameter read right after it answers first."""
+    got: list[MAVLinkMessage] = []
+    waiter = client.expect("PARAM_VALUE", lambda m: m.param_id == name, 10.0)
+    probe = client.expect("PARAM_VALUE", lambda m: m.param_id == "SIM_FW_TURN_RMAX", 5.0)
+    await asyncio.sleep(0)
+    client.send(mavlink2.MAVLink_param_request_read_message(sysid, 1, name.encode(), -1))
+    client.send(mavlink2.MAVLink_param_request_read_message(sysid, 1, b"SIM_FW_TURN_RMAX", -1))
+    await probe
+    await asyncio.sleep(0.05)
+    if waiter.done():
+        got.append(waiter.result())
+    else:
+        waiter.cancel()
+    return got[0] if got else None
+
+
+@pytest.mark.parametrize(("firmware", "served", "absent"), [
+    (None, {"AIRSPEED_MIN": 9.0, "AIRSPEED_MAX": 22.0, "AIRSPEED_CRUISE": 12.0,
+            "RTL_ALTITUDE": 100.0, "MAV_SYSID": 1.0},
+     ("ARSPD_FBW_MIN", "ARSPD_FBW_MAX", "TRIM_ARSPD_CM", "ALT_HOLD_RTL", "SYSID_THISMAV")),
+    ("4.6.3", {"AIRSPEED_MIN": 9.0, "AIRSPEED_CRUISE": 12.0, "SYSID_THISMAV": 1.0},
+     ("ARSPD_FBW_MIN", "TRIM_ARSPD_CM", "MAV_SYSID")),
+    ("4.4.4", {"ARSPD_FBW_MIN": 9.0, "ARSPD_FBW_MAX": 22.0, "TRIM_ARSPD_CM": 1200.0,
+               "ALT_HOLD_RTL": 10000.0, "SYSID_THISMAV": 1.0},
+     ("AIRSPEED_MIN", "AIRSPEED_MAX", "AIRSPEED_CRUISE", "RTL_ALTITUDE", "MAV_SYSID")),
+])
+async def test_ardupilot_plane_parameter_names_by_firmware(
+        stub_factory: StubFactory, client: MavClient, firmware: str | None,
+        served: dict[str, float], absent: tuple[str, ...]) -> None:
+    """ArduPlane 4.5 renamed the airspeed parameters (PR #26025: AIRSPEED_MIN / MAX in m/s,
+    AIRSPEED_CRUISE in m/s for TRIM_ARSPD_CM in cm/s, RTL_ALTITUDE in m for ALT_HOLD_RTL in
+    cm) and 4.7 SYSID_THISMAV (PR #29617: MAV_SYSID): the stub serves its release's names
+    only, and a name that release lacks gets no answer, as from ArduPilot."""
+    extra = (*ARDUPILOT, *(("--firmware", firmware) if firmware else ()))
+    stub = stub_factory(api_remote_port=client.port, airframe="fixed-wing", extra=extra)
+    await connect(client, stub)
+    s = stub.sysid
+    for name, value in served.items():
+        msg = await param_answered(client, s, name)
+        assert msg is not None, name
+        assert msg.param_value == pytest.approx(value), name
+    for name in absent:
+        assert await param_answered(client, s, name) is None, name
+    stub.stop()
+    assert stub.summary()["rejected_by_reason"].get("param_unknown") == len(absent)
+
+
+@pytest.mark.parametrize(("airframe", "streamed"), [
+    ("multicopter", {"HEARTBEAT"}),
+    ("fixed-wing", {"HEARTBEAT", "SYS_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
+                    "ATTITUDE", "VFR_HUD", "SYSTEM_TIME", "BATTERY_STATUS"}),
+])
+async def test_ardupilot_default_streams_as_shipped(
+        stub_factory: StubFactory, client: MavClient, airframe: str, streamed: set[str]) -> None:
+    """ArduCopter's stream rates default to 0 (only HEARTBEAT until a client asks), ArduPlane's
+    to 1 Hz per stream group (GCS_MAVLink_Parameters.cpp); EXTENDED_SYS_STATE is in none."""
+    stub = stub_factory(api_remote_port=client.port, airframe=airframe, extra=ARDUPILOT)
+    await connect(client, stub)
+    client.messages.clear()
+    await asyncio.sleep(6.0 / K)  # 6 mission seconds
+    seen = {kind for kind, msgs in client.messages.items() if msgs}
+    assert seen == streamed
+    if airframe == "fixed-wing":
+        assert 4 <= len(client.messages["GLOBAL_POSITION_INT"]) <= 8  # 1 Hz
+    await client.request_rates(stub.sysid, {"EXTENDED_SYS_STATE": 2.0})
+    await client.wait_for("EXTENDED_SYS_STATE", timeout_s=5.0)

@@ -66,6 +66,7 @@ from companion.mavlink.enums import (
     MavParamType,
     MavResult,
     MavType,
+    MsgId,
 )
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.params import CAP_PARAM_FLOAT, ParamEncoding
@@ -245,6 +246,29 @@ def plane_airspeed_param_names(firmware: FirmwareVersion) -> tuple[str, str, str
     return ("ARSPD_FBW_MIN", "ARSPD_FBW_MAX", "TRIM_ARSPD_CM")
 
 
+# libraries/GCS_MAVLink/GCS_MAVLink_Parameters.cpp AP_MAV_DEFAULT_STREAM_RATE_*: Copter all 0
+ARDUCOPTER_RATES_HZ: dict[int, float] = {
+    MsgId.HEARTBEAT: 1.0,  # GCS_MAVLINK::update_send: HEARTBEAT at 1 Hz on every port, always
+}
+"""ArduCopter's default streams (SRx_* / MAVx_* all 0): nothing but HEARTBEAT until a client
+asks (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM)."""
+# libraries/GCS_MAVLink/GCS_MAVLink_Parameters.cpp: Plane 1 Hz for each stream group
+ARDUPLANE_RATES_HZ: dict[int, float] = {
+    MsgId.HEARTBEAT: 1.0,
+    MsgId.SYS_STATUS: 1.0,           # EXT_STAT
+    mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT: 1.0,  # EXT_STAT (sent once the stub builds it)
+    MsgId.GLOBAL_POSITION_INT: 1.0,  # POSITION
+    MsgId.LOCAL_POSITION_NED: 1.0,   # POSITION
+    MsgId.ATTITUDE: 1.0,             # EXTRA1
+    MsgId.VFR_HUD: 1.0,              # EXTRA2
+    MsgId.SYSTEM_TIME: 1.0,          # EXTRA3
+    MsgId.BATTERY_STATUS: 1.0,       # EXTRA3
+}
+"""ArduPlane's default streams: RAW_SENS .. EXTRA3 at 1 Hz (PARAMS 10 Hz is the parameter
+queue). EXTENDED_SYS_STATE, HOME_POSITION and POSITION_TARGET_* are in no default stream: a
+client requests them."""
+
+
 def _refusal(result: MavResult) -> MavResult:
     """ArduPilot answers a refused arm / mode change with FAILED."""
     return MavResult.FAILED if result == MavResult.TEMPORARILY_REJECTED else result
@@ -266,6 +290,7 @@ class ArduPilotPersonality:
         self.firmware = firmware or ARDUPILOT_DEFAULT_FIRMWARE
         self.plane = airframe_kind == "fixed-wing"
         self.modes = PLANE_MODES if self.plane else COPTER_MODES
+        self.default_rates_hz = ARDUPLANE_RATES_HZ if self.plane else ARDUCOPTER_RATES_HZ
         self._by_number = {number: mode for mode, (number, _) in self.modes.items()}
 
     def vehicle_type(self, airframe_kind: str) -> MavType:

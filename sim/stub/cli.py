@@ -82,7 +82,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log", type=Path, default=None, metavar="DIR",
                    help="write DIR/truth.csv and DIR/summary.json")
     p.add_argument("--rate", type=_arg(parse_rate, "rate"), action="append", default=[],
-                   metavar="MSG=HZ", help=f"stream rate (mission Hz); streams: "
+                   metavar="MSG=HZ", help=f"stream rate override (mission Hz; the defaults "
+                   f"are the firmware's: ArduCopter HEARTBEAT only, ArduPlane 1 Hz); streams: "
                    f"{', '.join(f'{k}' for k in DEFAULT_RATES_HZ)}")
     p.add_argument("--truth-rate", type=float, default=10.0, metavar="HZ",
                    help="truth.csv sample rate (mission Hz)")
@@ -122,8 +123,7 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
     if args.resume_flight and (args.log is None or args.frozen_until_offboard):
         raise ValueError("--resume-flight needs --log DIR (its truth.csv) and no "
                          "--frozen-until-offboard")
-    rates = dict(DEFAULT_RATES_HZ)
-    rates.update(dict(args.rate))
+    rates = dict(args.rate)  # over the personality's defaults (``default_rates_hz``)
     no_gcs = bool(args.no_gcs)
     return StubConfig(
         instance=i, sysid=sysid, autopilot=args.autopilot, airframe=args.airframe,

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.config.geo import GeoOrigin
-from sim.stub.telemetry import DEFAULT_RATES_HZ, STREAM_NAMES
+from sim.stub.telemetry import STREAM_NAMES
 
 Address = tuple[str, int]
 
@@ -62,7 +62,8 @@ class StubConfig:
     refuse_offboard: int = 0
     arm_delay_s: float = 0.0
     log_dir: Path | None = None
-    rates_hz: dict[int, float] = field(default_factory=lambda: dict(DEFAULT_RATES_HZ))
+    rates_hz: dict[int, float] = field(default_factory=dict)
+    """``--rate`` overrides over the personality's default streams (``default_rates_hz``)."""
     truth_rate_hz: float = 10.0
     physics_step_s: float = 0.02
     param_overrides: dict[str, float] = field(default_factory=dict)

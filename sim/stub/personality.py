@@ -100,6 +100,9 @@ class Personality(Protocol):
     param_capabilities: int
     """The AUTOPILOT_VERSION.capabilities bits this autopilot sets about its parameter protocol
     (the rest of the capabilities are common to the personalities)."""
+    default_rates_hz: dict[int, float]
+    """The streams a link carries before any client asks (message id -> mission Hz), as this
+    firmware ships; ``sim stub --rate`` overrides single entries."""
 
     def vehicle_type(self, airframe_kind: str) -> MavType:
         """HEARTBEAT.type for the airframe."""

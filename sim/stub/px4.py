@@ -62,6 +62,7 @@ from sim.stub.personality import (
     finite_int,
 )
 from sim.stub.setpoint import Setpoint
+from sim.stub.telemetry import DEFAULT_RATES_HZ
 
 if TYPE_CHECKING:
     from sim.stub.vehicle import VehicleCore
@@ -177,6 +178,7 @@ class Px4Personality:
     guided_resets_targets = False
     param_encoding = ParamEncoding.BYTEWISE
     param_capabilities = CAP_PARAM_FLOAT | CAP_PARAM_ENCODE_BYTEWISE
+    default_rates_hz = DEFAULT_RATES_HZ
 
     def __init__(self, airframe_kind: str = "multicopter",
                  firmware: FirmwareVersion | None = None) -> None:

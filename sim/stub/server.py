@@ -122,6 +122,8 @@ class StubServer:
         self.clock = MissionClock(config.epoch_utc, config.time_scale)
         self.personality = make_personality(config.autopilot, config.airframe, config.firmware)
         self.params = make_params(config, self.personality)
+        self.rates_hz = {**self.personality.default_rates_hz, **config.rates_hz}
+        """Each link's default streams: the firmware's, with the ``--rate`` overrides."""
         start_t = self.clock.mission_time_s()
         core_params = self.personality.vehicle_params(self.params)
         pose = config
@@ -186,7 +188,7 @@ class StubServer:
                                      remote=c.gcs_remote, name="gcs")
             self.links.append(gcs)
         for link in self.links:
-            self.streams[id(link)] = StreamTable.from_rates(c.rates_hz)
+            self.streams[id(link)] = StreamTable.from_rates(self.rates_hz)
 
     def ready_line(self) -> str:
         ports = [link.local_address[1] if link.local_address else 0 for link in self.links]
@@ -386,7 +388,7 @@ class StubServer:
             if interval_us == -1:
                 interval_s: float | None = None
             elif interval_us == 0:
-                rate = self.config.rates_hz.get(msg_id, 0.0)
+                rate = self.rates_hz.get(msg_id, 0.0)
                 interval_s = 1.0 / rate if rate > 0 else None
             else:
                 interval_s = interval_us * 1e-6

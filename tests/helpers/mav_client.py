@@ -121,6 +121,16 @@ class MavClient:
         self.send(msg)
         return await waiter
 
+    async def request_rates(self, target_system: int, rates_hz: dict[str, float]) -> None:
+        """SET_MESSAGE_INTERVAL for each message (mission Hz, 0 = off), as a ground station
+        asks an ArduPilot for what it reads (ArduCopter streams nothing by default)."""
+        for name, hz in rates_hz.items():
+            msg_id = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")
+            interval_us = 1e6 / hz if hz > 0 else -1
+            ack = await self.command(target_system, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                                     msg_id, interval_us)
+            assert int(ack.result) == mavlink2.MAV_RESULT_ACCEPTED, (name, ack)
+
     def heartbeat(self, mav_type: int = mavlink2.MAV_TYPE_GCS) -> None:
         self.send(mavlink2.MAVLink_heartbeat_message(mav_type, mavlink2.MAV_AUTOPILOT_INVALID,
                                                      0, 0, 0, 3))
