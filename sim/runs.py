@@ -76,20 +76,23 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                 adapter: str | dict[str, str] | None = None, gcs: bool = False,
                 stub_extra_by_vehicle: dict[str, list[str]] | None = None,
                 airframe: str | None = None,
-                impair: dict[str, list[str]] | None = None) -> FleetRun:
+                impair: dict[str, list[str]] | None = None,
+                firmwares: dict[str, str] | None = None) -> FleetRun:
     """The scenario's stubs planned on free ports (not started).
 
     ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
     ``plan_stubs`` takes them: a name is the default (a vehicle's own ``adapter`` key in the
     scenario wins over it), a dict maps vehicle names to adapters (wins over the scenario);
     None: the scenario's keys, else px4-multicopter. ``impair``: vehicle name -> ``sim impair``
-    options (an impairment proxy between that stub and the companion)."""
+    options (an impairment proxy between that stub and the companion). ``firmwares``:
+    autopilot -> the release its stubs model (None: the stubs' defaults)."""
     scn = scenario_from_mapping(mapping, "test")
     bases = free_port_bases(len(scn.vehicles))
     default, per_vehicle = (adapter, None) if not isinstance(adapter, dict) else (None, adapter)
     plans = widen_for_time_scale(
         plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs),
-                   adapter=default, adapters=per_vehicle, airframe=airframe),
+                   adapter=default, adapters=per_vehicle, airframe=airframe,
+                   firmwares=firmwares),
         time_scale)
     out.mkdir(parents=True, exist_ok=True)
     return FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
@@ -118,13 +121,14 @@ async def fleet_with_companion(
         stub_extra_by_vehicle: dict[str, list[str]] | None = None,
         during: Callable[[FleetRun], Any] | None = None, gcs: bool = False,
         adapter: str | dict[str, str] | None = None, airframe: str | None = None,
-        impair: dict[str, list[str]] | None = None) -> FleetRun:
+        impair: dict[str, list[str]] | None = None,
+        firmwares: dict[str, str] | None = None) -> FleetRun:
     """The scenario's stubs (+ one companion guiding them all) for ``duration_s`` mission
-    seconds; see ``planned_run`` for ``adapter``, ``airframe`` and ``impair``. Returns the
-    finished run."""
+    seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair`` and
+    ``firmwares``. Returns the finished run."""
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
                       gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe,
-                      impair=impair)
+                      impair=impair, firmwares=firmwares)
     if companion:
         cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
                                        time_scale=time_scale, duration_s=duration_s + 1.0,

@@ -75,6 +75,39 @@ def test_paper_scenario_through_course_commands(adapter: str, tmp_path: Path) ->
     _assert_no_refusals(run)
 
 
+AIRSPEED_RUN_S = 120.0
+
+
+@pytest.mark.parametrize(("firmware", "names"), [
+    (None, ["AIRSPEED_MIN", "AIRSPEED_MAX", "AIRSPEED_CRUISE"]),
+    ("4.4.4", ["ARSPD_FBW_MIN", "ARSPD_FBW_MAX", "TRIM_ARSPD_CM"]),
+])
+def test_ardupilot_plane_airspeed_clamped_below_the_guidance_maximum(
+        firmware: str | None, names: list[str], tmp_path: Path) -> None:
+    """ArduPlane's AIRSPEED_MAX (ARSPD_FBW_MAX before 4.5) at 24 m/s, below the guidance's
+    30: the pre-flight reads the limits under that release's names, every airspeed command
+    is clamped to them, none is refused, and the stubs received no refuse-and-resend loop
+    (an unclamped 30 m/s would be FAILED by ModeGuided::handle_change_airspeed)."""
+    mapping = paper_mapping()
+    for v in mapping["vehicles"]:
+        v["limits"] = {"airspeed_max_m_s": 24.0}
+    run = _run(mapping, tmp_path, "ardupilot-plane", duration_s=AIRSPEED_RUN_S,
+               firmwares={"ardupilot": firmware} if firmware else None)
+    pre = [e for e in _events(run) if e["event"] == "preflight"]
+    assert len(pre) == 3
+    assert all(e["airspeed_commands_m_s"] == [10.0, 24.0] for e in pre)
+    assert all(e["airspeed_params"] == names for e in pre)
+    sent = [r["setpoint"] for r in _ticks(run) if r["setpoint"] is not None]
+    assert max(s["airspeed_m_s"] for s in sent) == pytest.approx(24.0)
+    _assert_no_refusals(run)
+    change_speed = str(43000)  # MAV_CMD_GUIDED_CHANGE_SPEED
+    for p in run.plans:
+        counts = _summary(run, p.vehicle)["commands_by_id"][change_speed]
+        assert set(counts) == {"ACCEPTED"}, counts
+        # at most one per minimum interval (0.5 s), never one per tick (20 Hz)
+        assert sum(counts.values()) <= AIRSPEED_RUN_S / 0.5, counts
+
+
 def test_px4_fixed_wing_offboard_carrot_holds_the_standoff(tmp_path: Path) -> None:
     """Position-only offboard (type_mask 3576), constant airspeed (formulation B). With the
     paper's 10 m/s target the relative speed swings 10-30 m/s around the orbit, so phase

@@ -9,6 +9,7 @@ the channel is dropped for good and the pre-flight refuses the adapter.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import math
 
 from companion.adapters import Setpoint, VehicleContext
@@ -84,7 +85,7 @@ def test_a_refused_value_goes_out_again_on_its_next_occasion() -> None:
     # one per minimum interval (0.2 s) while the value keeps moving, never per tick
     assert 4 <= count(turning, "course") <= 5
     assert all(abs(b.params[1] - a.params[1]) > adapter.course.deadband
-               for a, b in zip(turning, turning[1:], strict=False) if a.key == b.key)
+               for a, b in itertools.pairwise(turning) if a.key == b.key)
 
 
 def test_no_answer_is_resent_at_once() -> None:

@@ -100,12 +100,30 @@ def test_each_adapter_starts_its_personality_with_the_scenario_limits(adapter: s
         "ardupilot-copter": {"SIM_MC_VEL_MAX": 30.0,  # m/s: the guidance's top speed
                              "WPNAV_SPEED": 2000.0, "WPNAV_SPEED_UP": 400.0,  # cm/s
                              "WPNAV_SPEED_DN": 400.0},
-        "ardupilot-plane": {"ARSPD_FBW_MIN": 11.0, "ARSPD_FBW_MAX": 28.0,     # m/s
-                            "TRIM_ARSPD_CM": 2000.0,                          # cm/s
+        "ardupilot-plane": {"AIRSPEED_MIN": 11.0, "AIRSPEED_MAX": 28.0,       # m/s
+                            "AIRSPEED_CRUISE": 20.0,                          # m/s
                             "SIM_FW_TURN_RMAX": 0.25, "TECS_CLMB_MAX": 4.0},
     }
     assert params == expected["px4" if stub.autopilot == "px4" else adapter]
     assert plan.params == tuple(params.items())
+
+
+def test_ardupilot_plane_limits_in_the_names_of_the_stubs_firmware() -> None:
+    """Before ArduPilot 4.5 (PR #26025) the launcher writes ARSPD_FBW_MIN/MAX (whole m/s)
+    and TRIM_ARSPD_CM (cm/s); from 4.5 AIRSPEED_MIN/MAX and AIRSPEED_CRUISE (m/s)."""
+    mapping = paper_mapping()
+    mapping["vehicles"][0]["limits"] = {"airspeed_min_m_s": 10.5, "airspeed_max_m_s": 28.5}
+    scn = scenario_from_mapping(mapping, "test")
+    for firmware, expected in (
+            ("4.4.4", {"ARSPD_FBW_MIN": 11.0, "ARSPD_FBW_MAX": 28.0, "TRIM_ARSPD_CM": 2000.0}),
+            ("4.5.7", {"AIRSPEED_MIN": 11.0, "AIRSPEED_MAX": 28.0, "AIRSPEED_CRUISE": 20.0}),
+            ("4.7.0", {"AIRSPEED_MIN": 11.0, "AIRSPEED_MAX": 28.0, "AIRSPEED_CRUISE": 20.0})):
+        plan = plan_stubs(scn, Path("/tmp/unused"), PORTS, adapter="ardupilot-plane",
+                          firmwares={"ardupilot": firmware})[0]
+        assert plan.firmware == firmware
+        assert dict(list(plan.params)[:3]) == expected, firmware
+        argv = stub_argv(plan, scn, epoch_utc=0.0, time_scale=1.0, frozen=True)
+        assert f"--firmware={firmware}" in argv
 
 
 def test_px4_multicopter_keeps_the_multicopter_airframe_with_its_own_parameters() -> None:
@@ -154,7 +172,7 @@ def test_mixed_fleet_config_plans_one_personality_per_vehicle() -> None:
     assert params["uav1"]["COM_OF_LOSS_T"] == params["uav2"]["COM_OF_LOSS_T"] > 1.0
     assert not any(n in params[v] for v in ("uav3", "uav4")
                    for n in ("COM_OF_LOSS_T", "GUID_TIMEOUT"))
-    assert params["uav4"]["ARSPD_FBW_MIN"] == 10 and params["uav4"]["ARSPD_FBW_MAX"] == 30
+    assert params["uav4"]["AIRSPEED_MIN"] == 10 and params["uav4"]["AIRSPEED_MAX"] == 30
     # the companion config names each vehicle's adapter
     cfg = companion_config_mapping(scn, plans, epoch_utc=0.0, time_scale=10.0,
                                    duration_s=None, scenario_source=mapping)
@@ -179,7 +197,7 @@ def test_limits_a_stub_would_refuse_are_refused_before_anything_starts() -> None
     mapping = paper_mapping()
     mapping["vehicles"][2]["limits"] = {"airspeed_min_m_s": 2.0}
     with pytest.raises(LaunchError, match=r"uav3 \(ardupilot-plane: ardupilot fixed-wing "
-                                          r"stub\): ARSPD_FBW_MIN = 2 is outside the stub's "
+                                          r"stub\): AIRSPEED_MIN = 2 is outside the stub's "
                                           r"range 5\.\.100"):
         _plans(mapping, adapters={"uav3": "ardupilot-plane"})
     _plans(mapping)  # the PX4 stub flies down to 0.5 m/s

@@ -121,7 +121,7 @@ def test_ardupilot_copter_limits_map_onto_the_core() -> None:
     view = ap.vehicle_params(store)
     assert view.get("MPC_XY_VEL_MAX") == 15.0
     assert view.get("MPC_YAWRAUTO_MAX") == pytest.approx(60.0)
-    assert view.get("MPC_XY_CRUISE") == pytest.approx(5.0)
+    assert view.get("MPC_XY_CRUISE") == pytest.approx(10.0)  # AC_WPNav WPNAV_WP_SPEED 1000
     store.apply_overrides({"SIM_MC_VEL_MAX": 20.0, "ATC_RATE_Y_MAX": 90.0,
                            "WPNAV_SPEED": 2000.0}, "test")
     assert view.get("MPC_XY_VEL_MAX") == 20.0
