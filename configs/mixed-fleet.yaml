@@ -10,7 +10,7 @@
 #
 # The launcher (`sim fleet`, scripts/demo --mixed) gives each stub the scenario's limits below
 # in its own parameter names and units (PX4 FW_AIRSPD_MIN/MAX/TRIM, SIM_FW_TURN_RMAX,
-# FW_T_CLMB_MAX; ArduPilot ARSPD_FBW_MIN/MAX, TRIM_ARSPD_CM, TECS_CLMB_MAX, WPNAV_SPEED*), and
+# FW_T_CLMB_MAX; ArduPilot AIRSPEED_MIN/MAX/CRUISE, TECS_CLMB_MAX, WPNAV_SPEED*), and
 # writes each vehicle's adapter into the companion config. `--adapter VEHICLE=NAME` overrides
 # one vehicle's adapter from the command line.
 #
