@@ -23,8 +23,8 @@ ArduPilot sources' command handlers.
   over ground / 1 heading, param2 degrees from north in [0, 360), param3 the lateral
   acceleration limit in m/s^2, at least 0.05: it caps the turn rate at param3 / airspeed,
   the airspeed at the time of the command; send param3 >= V * SIM_FW_TURN_RMAX),
-  MAV_CMD_GUIDED_CHANGE_SPEED (43000: param1 0 = airspeed only, param2 m/s; outside
-  ARSPD_FBW_MIN..ARSPD_FBW_MAX DENIED, as ArduPlane's ``handle_change_airspeed`` rejects it),
+  MAV_CMD_GUIDED_CHANGE_SPEED (43000: param1 0 = airspeed only, else DENIED; param2 m/s;
+  outside AIRSPEED_MIN..AIRSPEED_MAX FAILED, as ArduPlane's ``handle_change_airspeed``),
   MAV_CMD_GUIDED_CHANGE_ALTITUDE (43001: altitude in param7 / z; 0 and -1 DENIED; COMMAND_INT
   frame 0/5 AMSL, 3/6 above home, 10/11 terrain = above home on the stub's flat world, others
   DENIED; COMMAND_LONG carries no frame and is read as above home). All three only in GUIDED
@@ -49,8 +49,10 @@ ArduPilot sources' command handlers.
   bit only: 4.5 sets neither PARAM_ENCODE_C_CAST nor PARAM_ENCODE_BYTEWISE
   (``companion.mavlink.params.param_encoding_for`` reads PARAM_FLOAT alone as C-cast).
 - No offboard mode, so no offboard proof of life; the GCS-loss failsafe (FS_GCS_ENABLE) is not
-  modelled. Parameters in ArduPilot's names and units (cm, cm/s where ArduPilot uses them),
-  mapped onto the core's internal names by a :class:`ParamView`.
+  modelled. Parameters in ArduPilot's names, units and types in the release modelled (4.5
+  renamed the Plane airspeed and RTL parameters, 4.7 SYSID_THISMAV), mapped onto the core's
+  internal names by a :class:`ParamView`; a name the release lacks is not answered. Default
+  streams as shipped: ArduCopter HEARTBEAT only, ArduPlane 1 Hz per stream group.
 """
 
 from __future__ import annotations
