@@ -64,7 +64,7 @@ class StubConfig:
     log_dir: Path | None = None
     rates_hz: dict[int, float] = field(default_factory=dict)
     """``--rate`` overrides, on every link, of the autopilot's default streams
-    (``sim.stub.telemetry.default_rates_hz``)."""
+    (``Personality.default_rates_hz``)."""
     truth_rate_hz: float = 10.0
     physics_step_s: float = 0.02
     param_overrides: dict[str, float] = field(default_factory=dict)

@@ -136,6 +136,11 @@ class Personality(Protocol):
     param_capabilities: int
     """The AUTOPILOT_VERSION.capabilities bits this autopilot sets about its parameter protocol
     (the rest of the capabilities are common to the personalities)."""
+    def default_rates_hz(self, link_name: str) -> dict[int, float]:
+        """The streams link ``link_name`` (``api`` / ``gcs``) carries before any client asks
+        (message id -> mission Hz), as this firmware ships; ``sim stub --rate`` overrides
+        single entries."""
+        ...
 
     def vehicle_type(self, airframe_kind: str) -> MavType:
         """HEARTBEAT.type for the airframe."""

@@ -85,6 +85,7 @@ from sim.stub.personality import (
     finite_int,
 )
 from sim.stub.setpoint import Setpoint
+from sim.stub.telemetry import PX4_NORMAL_RATES_HZ, PX4_ONBOARD_RATES_HZ
 
 if TYPE_CHECKING:
     from sim.stub.vehicle import VehicleCore
@@ -313,6 +314,10 @@ class Px4Personality:
     @property
     def fixed_wing(self) -> bool:
         return self.airframe_kind in FIXED_WING_KINDS
+
+    def default_rates_hz(self, link_name: str) -> dict[int, float]:
+        """PX4's ONBOARD table on SITL's API link, NORMAL on its GCS link."""
+        return dict(PX4_ONBOARD_RATES_HZ if link_name == "api" else PX4_NORMAL_RATES_HZ)
 
     def vehicle_type(self, airframe_kind: str) -> MavType:
         return MavType.FIXED_WING if airframe_kind in FIXED_WING_KINDS else MavType.QUADROTOR

@@ -47,7 +47,7 @@ from sim.stub.params import ParamReader, ParamStore
 from sim.stub.personality import CommandRequest, NavMode, Personality
 from sim.stub.px4 import PX4_FIRMWARES, Px4Personality
 from sim.stub.setpoint import SetpointRejectedError, parse_local_ned_setpoint
-from sim.stub.telemetry import StreamTable, TelemetryBuilder, default_rates_hz
+from sim.stub.telemetry import StreamTable, TelemetryBuilder
 from sim.stub.vehicle import ModeTransition, VehicleCore
 
 AUTOPILOT_COMPID = 1
@@ -121,6 +121,7 @@ class StubServer:
         self.clock = MissionClock(config.epoch_utc, config.time_scale)
         self.personality = make_personality(config.autopilot, config.airframe, config.firmware)
         self.params = make_params(config, self.personality)
+        """Each link's default streams: the firmware's, with the ``--rate`` overrides."""
         start_t = self.clock.mission_time_s()
         core_params = self.personality.vehicle_params(self.params)
         pose = config
@@ -188,7 +189,7 @@ class StubServer:
                                      remote=c.gcs_remote, name="gcs")
             self.links.append(gcs)
         for link in self.links:
-            rates = {**default_rates_hz(c.autopilot, link.name), **c.rates_hz}
+            rates = {**self.personality.default_rates_hz(link.name), **c.rates_hz}
             self.default_rates_hz[id(link)] = rates
             self.streams[id(link)] = StreamTable.from_rates(rates)
 

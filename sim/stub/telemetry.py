@@ -34,21 +34,13 @@ INT16_MAX = 0x7FFF
 GPS_SATELLITES_USED = 10
 """PX4 SITL's SIM_GPS_USED default (src/modules/simulation/sensor_gps_sim)."""
 
-DEFAULT_RATES_HZ: dict[int, float] = {
-    MsgId.HEARTBEAT: 1.0,
-    MsgId.SYS_STATUS: 1.0,
-    MsgId.SYSTEM_TIME: 1.0,
-    MsgId.LOCAL_POSITION_NED: 50.0,
-    MsgId.ATTITUDE: 50.0,
-    MsgId.GLOBAL_POSITION_INT: 10.0,
-    MsgId.POSITION_TARGET_LOCAL_NED: 10.0,
-    MsgId.HOME_POSITION: 0.5,
-    MsgId.EXTENDED_SYS_STATE: 1.0,
-    MsgId.VFR_HUD: 4.0,
-    MsgId.BATTERY_STATUS: 0.5,
-    MsgId.CURRENT_MODE: 0.5,  # PX4 mavlink_main.cpp streams_mode_normal (ArduPilot: none)
-}
-"""SITL-like defaults, mission Hz (messages not listed are off until requested)."""
+PERIODIC_MESSAGES: tuple[MsgId, ...] = (
+    MsgId.HEARTBEAT, MsgId.SYS_STATUS, MsgId.SYSTEM_TIME, MsgId.LOCAL_POSITION_NED,
+    MsgId.ATTITUDE, MsgId.ATTITUDE_QUATERNION, MsgId.GLOBAL_POSITION_INT, MsgId.GPS_RAW_INT,
+    MsgId.POSITION_TARGET_LOCAL_NED, MsgId.HOME_POSITION, MsgId.EXTENDED_SYS_STATE,
+    MsgId.VFR_HUD, MsgId.BATTERY_STATUS, MsgId.CURRENT_MODE)
+"""The messages the stub can stream (each personality's ``default_rates_hz`` says which a link
+carries at boot)."""
 
 _CURRENT_MODE = mavlink2.MAVLINK_MSG_ID_CURRENT_MODE                      # 436
 _AVAILABLE_MODES_MONITOR = mavlink2.MAVLINK_MSG_ID_AVAILABLE_MODES_MONITOR  # 437
@@ -95,17 +87,7 @@ PX4_ONBOARD_RATES_HZ: dict[int, float] = {
 }
 
 
-def default_rates_hz(autopilot: str, link_name: str) -> dict[int, float]:
-    """A link's streams at boot, mission Hz: PX4's ONBOARD table on the API link, its NORMAL
-    table on the GCS link; other autopilots DEFAULT_RATES_HZ on every link."""
-    if autopilot == "px4":
-        return dict(PX4_ONBOARD_RATES_HZ if link_name == "api" else PX4_NORMAL_RATES_HZ)
-    return dict(DEFAULT_RATES_HZ)
-
-
-STREAM_NAMES: dict[str, int] = {
-    MsgId(k).name: int(k)
-    for k in (*DEFAULT_RATES_HZ, MsgId.GPS_RAW_INT, MsgId.ATTITUDE_QUATERNION)}
+STREAM_NAMES: dict[str, int] = {MsgId(k).name: int(k) for k in PERIODIC_MESSAGES}
 """Streams ``--rate`` may set (every periodic message the stub builds)."""
 
 _SENSORS = (SysStatusSensor.GYRO_3D | SysStatusSensor.ACCEL_3D | SysStatusSensor.MAG_3D
