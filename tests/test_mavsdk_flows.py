@@ -101,7 +101,7 @@ class Flows:
         assert info.value.result == result, info.value
 
     async def telemetry_on_the_ground(self, *, flight_mode: FlightMode, h_m: float = 0.0,
-                                      yaw_deg: float = 90.0) -> None:
+                                      yaw_deg: float = 90.0, sys_status: bool = True) -> None:
         """Every item of MAVSDK's telemetry at the start (default start pose: home, heading
         east; ``h_m`` > 0: a stub started airborne)."""
         tel = self.tel
@@ -131,8 +131,12 @@ class Flows:
         assert landed == (LandedState.IN_AIR if h_m > 0.0 else LandedState.ON_GROUND)
         assert await first(tel.subscribe_flight_mode(), "flight_mode") == flight_mode
         health = await first(tel.subscribe_health(), "health")
-        assert health.is_global_position_ok and health.is_home_position_ok
-        assert health.is_armable
+        # MAVSDK's health flags come from SYS_STATUS's sensor bits: without that stream (an
+        # ArduCopter's shipped rates are 0 and MAVSDK's set_rate_health is refused) they stay
+        # false, as a MAVSDK user on a real ArduCopter sees until SRx_EXT_STAT is set.
+        assert health.is_global_position_ok is sys_status
+        assert health.is_armable is sys_status
+        assert health.is_home_position_ok
 
     def target(self, north_m: float, h_m: float) -> tuple[float, float, float]:
         lat, lon, alt = ORIGIN.to_geodetic(0.0, north_m, h_m)
@@ -264,7 +268,7 @@ async def test_ardupilot_copter(tmp_path: Path) -> None:
         f = Flows(system)
         await _ardupilot_rates(f)
         # ArduCopter boots in LOITER, which MAVSDK shows as HOLD
-        await f.telemetry_on_the_ground(flight_mode=FlightMode.HOLD)
+        await f.telemetry_on_the_ground(flight_mode=FlightMode.HOLD, sys_status=False)
         assert await f.param.get_param_float("GUID_TIMEOUT") == pytest.approx(3.0)
         await f.param.set_param_int("DISARM_DELAY", 8)
         assert await f.param.get_param_int("DISARM_DELAY") == 8
