@@ -452,8 +452,8 @@ async def test_ardupilot_plane_parameter_names_by_firmware(
 
 @pytest.mark.parametrize(("airframe", "streamed"), [
     ("multicopter", {"HEARTBEAT"}),
-    ("fixed-wing", {"HEARTBEAT", "SYS_STATUS", "GLOBAL_POSITION_INT", "LOCAL_POSITION_NED",
-                    "ATTITUDE", "VFR_HUD", "SYSTEM_TIME", "BATTERY_STATUS"}),
+    ("fixed-wing", {"HEARTBEAT", "SYS_STATUS", "GPS_RAW_INT", "GLOBAL_POSITION_INT",
+                    "LOCAL_POSITION_NED", "ATTITUDE", "VFR_HUD", "SYSTEM_TIME", "BATTERY_STATUS"}),
 ])
 async def test_ardupilot_default_streams_as_shipped(
         stub_factory: StubFactory, client: MavClient, airframe: str, streamed: set[str]) -> None:
