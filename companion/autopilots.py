@@ -110,3 +110,11 @@ ARDUCOPTER_GUIDED = AutopilotProfile(
 ARDUPLANE_GUIDED = AutopilotProfile(
     "ardupilot", int(MavAutopilot.ARDUPILOTMEGA), 15, "GUIDED", 12, None,
     ("ARSPD_FBW_MIN", "ARSPD_FBW_MAX", "TRIM_ARSPD_CM"))
+
+FENCE_PARAMS: dict[str, tuple[str, ...]] = {
+    "px4": ("GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"),
+    "ardupilot": ("FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_RADIUS",
+                  "FENCE_ALT_MAX")}
+"""The autopilot's own geofence, read at pre-flight: on a command path the autopilot holds
+without a stream (Guided Course, ArduPlane GUIDED) it is what bounds a fly-away when the
+companion dies."""

@@ -14,15 +14,31 @@ from dataclasses import dataclass, field
 from companion.adapters import AirspeedLimits, SetpointAdapter
 from companion.adapters.course import COURSE_CHANNELS
 from companion.guidance import GuidanceParams
+from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import MavAutopilot
 
 MAV_TYPE_FIXED_WING = 1
+VELOCITY_ADAPTERS = ("px4-multicopter", "ardupilot-copter")
+"""Adapters that fly velocity setpoints: a multicopter's command path (a real PX4 fixed-wing
+ignores velocity-only offboard setpoints, ArduPlane ignores SET_POSITION_TARGET_*)."""
+COURSE_ADAPTERS = ("px4-fw-course", "px4-fw-offboard", "ardupilot-plane")
+"""Adapters that fly a fixed-wing's course / carrot command paths."""
+FIXED_WING_TYPES = frozenset({mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_TYPE_FLAPPING_WING})
+ROTORCRAFT_TYPES = frozenset({
+    mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_TYPE_COAXIAL, mavlink2.MAV_TYPE_HELICOPTER,
+    mavlink2.MAV_TYPE_HEXAROTOR, mavlink2.MAV_TYPE_OCTOROTOR, mavlink2.MAV_TYPE_TRICOPTER,
+    mavlink2.MAV_TYPE_DODECAROTOR, mavlink2.MAV_TYPE_DECAROTOR,
+    mavlink2.MAV_TYPE_GENERIC_MULTIROTOR})
+"""HEARTBEAT types of multicopters and helicopters (MAV_TYPE_GENERIC, e.g. the stub's
+``unicycle``, is neither: no airframe rule applies to it)."""
 
 
 @dataclass
 class PreflightReport:
     problems: list[str] = field(default_factory=list)
     fatal: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    """Risks the user accepted in the config: logged at every start, never refused."""
     airspeed_limits: AirspeedLimits = field(default_factory=AirspeedLimits)
 
 
@@ -42,8 +58,8 @@ def autopilot_airspeed_limits(params: dict[str, float]) -> AirspeedLimits:
 
 
 def check(adapter: SetpointAdapter, params: dict[str, float], guidance: GuidanceParams, *,
-          autopilot: int | None, vehicle_type: int | None, guidance_hz: float
-          ) -> PreflightReport:
+          autopilot: int | None, vehicle_type: int | None, guidance_hz: float,
+          accept_flyaway_risk: bool = False) -> PreflightReport:
     """The pre-flight report for one vehicle (``params``: what could be read)."""
     report = PreflightReport()
     prof = adapter.profile
@@ -55,6 +71,22 @@ def check(adapter: SetpointAdapter, params: dict[str, float], guidance: Guidance
         report.fatal.append(f"adapter {adapter.name} is for {prof.family}, but the HEARTBEAT "
                             f"says autopilot {heard}: not commanding this vehicle")
         return report
+    airframe = airframe_mismatch(adapter.name, vehicle_type)
+    if airframe is not None:
+        report.fatal.append(airframe)
+        return report
+    if adapter.profile.loss_timeout_param is None:
+        # Nothing on the autopilot times out on this path: its own fence must end a flight
+        # the companion can no longer steer.
+        flyaway = fence_problem(adapter.profile.family, params)
+        if flyaway is not None:
+            text = (f"adapter {adapter.name}: the autopilot flies its last course for good "
+                    f"if the companion dies, and {flyaway}")
+            if accept_flyaway_risk:
+                report.warnings.append(f"{text} (accepted: preflight.accept_flyaway_risk)")
+            else:
+                report.fatal.append(f"{text}; enable it, or set "
+                                    "preflight.accept_flyaway_risk: true")
     # Unreadable matters only where the companion relies on the value: the autopilot's loss
     # timeout, and the airspeed limits that command paths clamp to.
     needed = [n for n in (prof.loss_timeout_param,) if n is not None]
@@ -94,6 +126,65 @@ def check(adapter: SetpointAdapter, params: dict[str, float], guidance: Guidance
         else:
             _airspeed_range(limits, guidance, report.problems)
     return report
+
+
+def airframe_mismatch(adapter_name: str, vehicle_type: int | None) -> str | None:
+    """Why this adapter cannot fly this airframe (HEARTBEAT type), or None."""
+    if vehicle_type is None:
+        return None
+    try:
+        heard = mavlink2.enums["MAV_TYPE"][vehicle_type].name
+    except KeyError:
+        heard = str(vehicle_type)
+    if adapter_name in VELOCITY_ADAPTERS and vehicle_type in FIXED_WING_TYPES:
+        return (f"adapter {adapter_name} flies velocity setpoints, but the HEARTBEAT says "
+                f"{heard}: a fixed-wing autopilot does not fly them (use px4-fw-course, "
+                "px4-fw-offboard or ardupilot-plane)")
+    if adapter_name in COURSE_ADAPTERS and vehicle_type in ROTORCRAFT_TYPES:
+        return (f"adapter {adapter_name} flies fixed-wing course commands, but the HEARTBEAT "
+                f"says {heard}: a multicopter's autopilot has no such path (use "
+                "px4-multicopter or ardupilot-copter)")
+    return None
+
+
+PX4_SAFE_GF_ACTIONS = {2: "Hold", 3: "Return", 5: "Land"}
+"""PX4 GF_ACTION values that end a flight safely (not 0 none, 1 warning, 4 terminate)."""
+ARDUPLANE_SAFE_FENCE_ACTIONS = {1: "RTL", 6: "GUIDED to the return point",
+                                8: "AUTOLAND or RTL"}
+"""ArduPlane FENCE_ACTION values that bring the aircraft back (not 0 report only, nor 7,
+which leaves the throttle to a pilot)."""
+ARDUPILOT_FENCE_CIRCLE = 2
+
+
+def fence_problem(family: str, params: dict[str, float]) -> str | None:
+    """Why the autopilot's own fence does not bound a fly-away (None: it does): a circle
+    about home with an action that ends the flight safely."""
+    def whole(name: str) -> int | None:
+        value = params.get(name)
+        return None if value is None else round(value)
+
+    if family == "px4":
+        action, radius = whole("GF_ACTION"), params.get("GF_MAX_HOR_DIST")
+        if action is None or radius is None:
+            return "its geofence (GF_ACTION, GF_MAX_HOR_DIST) is unreadable"
+        if radius <= 0:
+            return "its geofence is off (GF_MAX_HOR_DIST = 0)"
+        if action not in PX4_SAFE_GF_ACTIONS:
+            return (f"its geofence action GF_ACTION = {action} does not end the flight "
+                    "(need 2 Hold, 3 Return or 5 Land)")
+        return None
+    enable, kind, action = whole("FENCE_ENABLE"), whole("FENCE_TYPE"), whole("FENCE_ACTION")
+    if enable is None or kind is None or action is None:
+        return "its fence (FENCE_ENABLE, FENCE_TYPE, FENCE_ACTION) is unreadable"
+    if enable != 1:
+        return "its fence is off (FENCE_ENABLE = 0)"
+    if not kind & ARDUPILOT_FENCE_CIRCLE:
+        return (f"its fence has no circle about home (FENCE_TYPE = {kind}, needs bit 2; "
+                "a polygon cannot be checked from here)")
+    if action not in ARDUPLANE_SAFE_FENCE_ACTIONS:
+        return (f"its fence action FENCE_ACTION = {action} does not bring it back "
+                "(need 1 RTL, 6 GUIDED or 8 AUTOLAND)")
+    return None
 
 
 def _px4_offboard(params: dict[str, float], problems: list[str]) -> None:

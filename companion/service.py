@@ -21,6 +21,7 @@ from typing import Any
 
 from companion import preflight
 from companion.adapters import fleet_params, make_adapter
+from companion.autopilots import FENCE_PARAMS
 from companion.bus.messages import VehicleState
 from companion.clock import MissionClock, parse_epoch
 from companion.config.companion import CompanionConfig
@@ -370,17 +371,22 @@ class FleetService:
         results = await s.request_rates(rates)
         if results:
             self._on_event(s, "message rates requested", {"results": results})
-        params = await s.read_params(list(s.adapter.profile.preflight_params))
+        prof = s.adapter.profile
+        names = [*prof.preflight_params, *FENCE_PARAMS.get(prof.family, ())]
+        params = await s.read_params(list(dict.fromkeys(names)))
         s.apply_preflight(params)
         report = preflight.check(s.adapter, params, self.params,
                                  autopilot=s.telemetry.autopilot,
                                  vehicle_type=s.telemetry.vehicle_type,
-                                 guidance_hz=self.config.rates.guidance_hz)
+                                 guidance_hz=self.config.rates.guidance_hz,
+                                 accept_flyaway_risk=self.config.preflight.accept_flyaway_risk)
+        for warning in report.warnings:
+            log.warning("preflight: %s: %s", s.name, warning)
         s.adapter.airspeed_limits = report.airspeed_limits
         limits = report.airspeed_limits
         self._on_event(s, "preflight", {
             "adapter": s.adapter.name, "params": params,
-            "problems": report.fatal + report.problems,
+            "problems": report.fatal + report.problems, "warnings": report.warnings,
             "airspeed_commands_m_s": [limits.min_m_s, limits.max_m_s]})
         if report.fatal:
             raise PreflightRefusedError(f"{s.name}: preflight refused: "

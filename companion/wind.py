@@ -16,6 +16,10 @@ from dataclasses import dataclass, field
 from companion.vehicle.telemetry import TelemetryState
 
 MAV_TYPE_FIXED_WING = 1
+MAV_TYPE_GENERIC = 0
+WIND_VEHICLE_TYPES = (MAV_TYPE_FIXED_WING, MAV_TYPE_GENERIC)
+"""Vehicles whose air velocity points along the heading: fixed-wings, and the stub's paper
+``unicycle`` (which reports MAV_TYPE_GENERIC, being no real airframe)."""
 
 
 @dataclass
@@ -50,7 +54,7 @@ class WindEstimator:
         """Take vehicle i's newest sample (does nothing until a new position sample)."""
         p = tel.position
         if (p is None or tel.heading_rad is None or tel.airspeed_m_s is None
-                or tel.vehicle_type != MAV_TYPE_FIXED_WING):
+                or tel.vehicle_type not in WIND_VEHICLE_TYPES):
             return
         st = self._vehicles.setdefault(i, _VehicleWind())
         if st.last_boot_s is not None and p.boot_s <= st.last_boot_s:

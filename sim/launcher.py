@@ -156,6 +156,38 @@ def stub_params(autopilot: str, airframe: str, v: VehicleSpec, scn: Scenario
     raise LaunchError(f"no stub personality {autopilot}/{airframe}")
 
 
+FENCE_AREA_MARGIN_M = 500.0
+"""How far the launcher's fence reaches beyond the mission area (the target's track over the
+scenario's duration plus the standoff radius): the approach's detours and loiter turns."""
+FENCE_CEILING_MARGIN_M = 50.0
+"""The max-altitude fence above the highest altitude the vehicle is given."""
+FENCE_SAMPLE_S = 1.0
+
+
+def fence_radius_m(v: VehicleSpec, scn: Scenario) -> float:
+    """A circle about the vehicle's home (its start) covering the whole mission area."""
+    far = 0.0
+    steps = max(1, math.ceil(scn.duration_s / FENCE_SAMPLE_S))
+    for k in range(steps + 1):
+        t = scn.target.state_at(k * scn.duration_s / steps)
+        far = max(far, math.hypot(t.x_m - v.start_x_m, t.y_m - v.start_y_m))
+    return math.ceil(far + float(scn.guidance.standoff_radius_m) + FENCE_AREA_MARGIN_M)
+
+
+def fence_params(autopilot: str, v: VehicleSpec, scn: Scenario
+                 ) -> tuple[tuple[str, float], ...]:
+    """The autopilot's own fence, set as an operator would before flying the mission: a
+    circle about home over the mission area and a ceiling, breach action Return (PX4
+    GF_ACTION 3) / RTL (ArduPilot FENCE_ACTION 1, FENCE_TYPE 3 = max altitude + circle). On a
+    course path it is what ends the flight if the companion dies (companion.preflight)."""
+    radius = float(fence_radius_m(v, scn))
+    ceiling = float(math.ceil(max(v.altitude_m, v.start_h_m) + FENCE_CEILING_MARGIN_M))
+    if autopilot == "px4":
+        return (("GF_ACTION", 3.0), ("GF_MAX_HOR_DIST", radius), ("GF_MAX_VER_DIST", ceiling))
+    return (("FENCE_ENABLE", 1.0), ("FENCE_TYPE", 3.0), ("FENCE_ACTION", 1.0),
+            ("FENCE_RADIUS", radius), ("FENCE_ALT_MAX", ceiling))
+
+
 def _stub_param_specs(autopilot: str, airframe: str, sysid: int,
                       firmware: str | None = None) -> dict[str, ParamSpec]:
     personality = make_personality(autopilot, airframe, firmware)
@@ -252,7 +284,8 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
             gcs_remote=ports.gcs_remote_port if ports.gcs else None,
             start=(v.start_x_m, v.start_y_m, v.start_h_m, float(headings[k])),
             log_dir=out_dir / f"stub-{sysid}",
-            params=stub_params(stub.autopilot, frame, v, scn), adapter=name)
+            params=(*stub_params(stub.autopilot, frame, v, scn),
+                    *fence_params(stub.autopilot, v, scn)), adapter=name)
         check_stub_params(plan)
         plans.append(plan)
     return plans

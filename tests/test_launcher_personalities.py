@@ -26,6 +26,7 @@ from sim.launcher import (
     LaunchError,
     PortScheme,
     companion_config_mapping,
+    fence_params,
     plan_stubs,
     stub_argv,
     widen_for_time_scale,
@@ -42,7 +43,8 @@ PORTS = PortScheme(30000, 30100, 30200, 30300)
 
 PX4, ARDUPILOT = mavlink2.MAV_AUTOPILOT_PX4, mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
 FIXED_WING, QUADROTOR = mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_TYPE_QUADROTOR
-MIXED = {"uav1": ("px4-multicopter", "px4", "unicycle", PX4, FIXED_WING),
+GENERIC = mavlink2.MAV_TYPE_GENERIC  # the paper's unicycle: a stub-only vehicle
+MIXED = {"uav1": ("px4-multicopter", "px4", "unicycle", PX4, GENERIC),
          "uav2": ("px4-fw-course", "px4", "fixed-wing", PX4, FIXED_WING),
          "uav3": ("ardupilot-copter", "ardupilot", "multicopter", ARDUPILOT, QUADROTOR),
          "uav4": ("ardupilot-plane", "ardupilot", "fixed-wing", ARDUPILOT, FIXED_WING)}
@@ -104,8 +106,11 @@ def test_each_adapter_starts_its_personality_with_the_scenario_limits(adapter: s
                             "TRIM_ARSPD_CM": 2000.0,                          # cm/s
                             "SIM_FW_TURN_RMAX": 0.25, "TECS_CLMB_MAX": 4.0},
     }
-    assert params == expected["px4" if stub.autopilot == "px4" else adapter]
+    fence = {k: v for k, v in params.items() if k.startswith(("GF_", "FENCE_"))}
+    limits = {k: v for k, v in params.items() if k not in fence}
+    assert limits == expected["px4" if stub.autopilot == "px4" else adapter]
     assert plan.params == tuple(params.items())
+    assert fence == dict(fence_params(stub.autopilot, scn.vehicles[0], scn))
 
 
 def test_px4_multicopter_keeps_the_multicopter_airframe_with_its_own_parameters() -> None:
@@ -114,7 +119,8 @@ def test_px4_multicopter_keeps_the_multicopter_airframe_with_its_own_parameters(
     plans = _plans(mapping, airframe="multicopter")
     for p in plans.values():
         assert (p.adapter, p.autopilot, p.airframe) == ("px4-multicopter", "px4", "multicopter")
-        assert dict(p.params) == pytest.approx({
+        limits = {k: v for k, v in p.params if not k.startswith("GF_")}
+        assert limits == pytest.approx({
             "MPC_XY_VEL_MAX": 30.0 + 5.0,  # the guidance's top airspeed plus the wind
             "MPC_XY_CRUISE": 20.0, "MPC_Z_VEL_MAX_UP": 5.0, "MPC_Z_VEL_MAX_DN": 5.0,
             "MPC_YAWRAUTO_MAX": math.degrees(0.2)})  # deg/s

@@ -141,7 +141,8 @@ async def test_unicycle_hold_loiters_within_the_turn_limit(stub_factory: StubFac
     assert (await client.command(s, MavCmd.COMPONENT_ARM_DISARM, 1)).result == MavResult.ACCEPTED
     await client.command(s, MavCmd.DO_SET_MODE, 1, 4, 3)
     hb = await client.wait_for("HEARTBEAT")
-    assert hb.custom_mode == HOLD.custom_mode and hb.type == mavlink2.MAV_TYPE_FIXED_WING
+    assert hb.custom_mode == HOLD.custom_mode
+    assert hb.type == mavlink2.MAV_TYPE_GENERIC  # the paper's unicycle: no real airframe
     await asyncio.sleep(8.0)  # 80 mission s: out to the circle
     pts = []
     t_end = time.monotonic() + 6.0  # 60 mission s, most of a lap

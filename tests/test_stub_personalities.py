@@ -114,22 +114,28 @@ async def test_px4_fixed_wing_offboard_and_guided_course(
     assert (hb.type, hb.autopilot) == (mavlink2.MAV_TYPE_FIXED_WING, mavlink2.MAV_AUTOPILOT_PX4)
     assert (await client.command(s, MavCmd.COMPONENT_ARM_DISARM, 1)).result == R.ACCEPTED
 
-    # 1. velocity-only setpoints are ignored: no proof of life, OFFBOARD refused
+    # 1. velocity-only setpoints (north at 15 m/s) are proof of life, so OFFBOARD is entered
+    # and held, but they guide nothing: the aircraft keeps the loiter turn it had in Hold
+    # (PX4 FixedWingModeManager: no valid position setpoint, no new setpoint published)
     stop = asyncio.Event()
     task = asyncio.create_task(stream_setpoints(
         client, s, 0.05, stop, type_mask=TYPE_MASK_VELOCITY_YAW_RATE, vx=15.0))
-    await asyncio.sleep(0.5)
-    ack = await client.command(s, MavCmd.DO_SET_MODE, 1, 6, 0)
-    assert ack.result == R.TEMPORARILY_REJECTED
+    await asyncio.sleep(1.0)  # 5 mission s of Hold: established on its loiter turn
+    turning = (await client.wait_for("ATTITUDE")).yawspeed
+    assert abs(turning) > 0.05
+    assert (await client.command(s, MavCmd.DO_SET_MODE, 1, 6, 0)).result == R.ACCEPTED
+    await mode_is(client, OFFBOARD.custom_mode)
+    await asyncio.sleep(1.0)  # 5 mission s, beyond COM_OF_LOSS_T = 3: still OFFBOARD
+    assert int(client.messages["HEARTBEAT"][-1].custom_mode) == OFFBOARD.custom_mode
+    att = await client.wait_for("ATTITUDE")
+    assert att.yawspeed == pytest.approx(turning, abs=1e-3)  # the same turn, not north
     stop.set()
     await task
 
-    # 2. a position carrot 1 km north: OFFBOARD, turns north, flies there at trim airspeed
+    # 2. a position carrot 1 km north: turns north, flies there at trim airspeed
     stop = asyncio.Event()
     task = asyncio.create_task(stream_setpoints(
         client, s, 0.05, stop, type_mask=TYPE_MASK_POSITION, x=1000.0, y=0.0, z=-100.0))
-    await asyncio.sleep(0.5)
-    assert (await client.command(s, MavCmd.DO_SET_MODE, 1, 6, 0)).result == R.ACCEPTED
     await mode_is(client, OFFBOARD.custom_mode)
     await steady(client, lambda m: m.x > 100.0 and angle_error_deg(
         course_deg(m), bearing_deg(m, 1000.0, 0.0)) < 1.0)
@@ -137,13 +143,18 @@ async def test_px4_fixed_wing_offboard_and_guided_course(
     stop.set()
     await task
 
-    # 3. in OFFBOARD, velocity-only again: ignored, so the offboard signal is lost -> Hold
+    # 3. in OFFBOARD, velocity-only east: OFFBOARD holds and the aircraft flies on north
+    # (its last course) instead; the stream stops -> offboard loss -> Hold
     stop = asyncio.Event()
     task = asyncio.create_task(stream_setpoints(
-        client, s, 0.05, stop, type_mask=TYPE_MASK_VELOCITY_YAW_RATE, vx=15.0))
-    await mode_is(client, HOLD.custom_mode, timeout_s=10.0)
+        client, s, 0.05, stop, type_mask=TYPE_MASK_VELOCITY_YAW_RATE, vy=15.0))
+    await asyncio.sleep(1.0)
+    assert int(client.messages["HEARTBEAT"][-1].custom_mode) == OFFBOARD.custom_mode
+    # (the carrot's last small steering correction stays in: within 10 deg of north)
+    await steady(client, lambda m: angle_error_deg(course_deg(m), 0.0) < 10.0, seconds=0.5)
     stop.set()
     await task
+    await mode_is(client, HOLD.custom_mode, timeout_s=10.0)
 
     # 4. Guided Course: implicit entry by the first CHANGE_HEADING, course east, 18 m/s
     assert (await client.command(s, CHANGE_HEADING, 1, 90.0)).result == R.DENIED  # heading

@@ -191,6 +191,10 @@ class PreflightConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     on_mismatch: Literal["warn", "refuse"] = "warn"
+    accept_flyaway_risk: bool = Field(
+        False, description="fly a course path (px4-fw-course, ardupilot-plane) although the "
+                           "autopilot's own fence would not end a flight the companion can no "
+                           "longer steer (warned at every start)")
 
 
 class LoggingConfig(BaseModel):

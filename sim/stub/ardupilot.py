@@ -145,6 +145,63 @@ COPTER_PARAMS = (
 )
 
 
+FENCE_TYPE_ALT_MAX = 1
+FENCE_TYPE_CIRCLE = 2
+FENCE_TYPE_POLYGON = 4
+
+
+def fence_params(plane: bool) -> tuple[ParamSpec, ...]:
+    """libraries/AC_Fence/AC_Fence.cpp var_info (Plane's FENCE_TYPE default: polygon only)."""
+    return (
+        ParamSpec("FENCE_ENABLE", INT, 0, 0, 1, "fence on"),
+        ParamSpec("FENCE_TYPE", INT, FENCE_TYPE_POLYGON if plane else 7, 0, 15,
+                  "bits: 1 max altitude, 2 circle about home, 4 polygons (not modelled)"),
+        ParamSpec("FENCE_ACTION", INT, 1, 0, 8,
+                  "Plane: 0 report, 1 RTL, 6/7 guided to home, 8 autoland else RTL; Copter: "
+                  "0 report, 1 RTL or land, 2 land, 3/5 SmartRTL (RTL), 4 brake (hold)"),
+        ParamSpec("FENCE_RADIUS", FLT, 300.0, 30.0, 10000.0, "circle radius about home (m)"),
+        ParamSpec("FENCE_ALT_MAX", FLT, 100.0, 10.0, 1000.0, "max altitude above home (m)"),
+        ParamSpec("FENCE_MARGIN", FLT, 2.0, 1.0, 10.0, "distance inside the fence (m)"),
+    )
+
+
+def gcs_failsafe_params(plane: bool, firmware: FirmwareVersion) -> tuple[ParamSpec, ...]:
+    """The GCS failsafe (not modelled: see docs/autopilots.md) and the sysid it watches."""
+    # ArduPilot PR #29617 (4.7): SYSID_MYGCS moved into the GCS library as MAV_GCS_SYSID.
+    sysid = "MAV_GCS_SYSID" if firmware.at_least(4, 7) else "SYSID_MYGCS"
+    enable = (ParamSpec("FS_GCS_ENABL", INT, 0, 0, 3, "GCS failsafe (Plane; not modelled)")
+              if plane else
+              ParamSpec("FS_GCS_ENABLE", INT, 0, 0, 7, "GCS failsafe (Copter; not modelled)"))
+    return (enable, ParamSpec(sysid, INT, 255, 1, 255, "the ground station's sysid"))
+
+
+def _fence_on(store: ParamStore, bit: int) -> bool:
+    return store.get_int("FENCE_ENABLE") == 1 and bool(store.get_int("FENCE_TYPE") & bit)
+
+
+def fence_horizontal_m(store: ParamStore) -> float:
+    """The circle fence as the core reads it (GF_MAX_HOR_DIST: m from home, 0 off)."""
+    return store.get("FENCE_RADIUS") if _fence_on(store, FENCE_TYPE_CIRCLE) else 0.0
+
+
+def fence_vertical_m(store: ParamStore) -> float:
+    """The max-altitude fence as the core reads it (GF_MAX_VER_DIST: m above home, 0 off)."""
+    return store.get("FENCE_ALT_MAX") if _fence_on(store, FENCE_TYPE_ALT_MAX) else 0.0
+
+
+FENCE_VIEW: dict[str, Alias | Derived | float] = {
+    "GF_MAX_HOR_DIST": Derived(fence_horizontal_m),
+    "GF_MAX_VER_DIST": Derived(fence_vertical_m)}
+# ArduPlane/fence.cpp Plane::fence_check (a new breach switches even GUIDED to RTL);
+# ArduCopter/fence.cpp Copter::fence_check.
+PLANE_FENCE_ACTIONS = {0: FailsafeAction.WARN, 1: FailsafeAction.RETURN,
+                       6: FailsafeAction.GUIDED, 7: FailsafeAction.GUIDED,
+                       8: FailsafeAction.RETURN}
+COPTER_FENCE_ACTIONS = {0: FailsafeAction.WARN, 1: FailsafeAction.RETURN,
+                        2: FailsafeAction.LAND, 3: FailsafeAction.RETURN,
+                        4: FailsafeAction.HOLD, 5: FailsafeAction.RETURN}
+
+
 def copter_yaw_rate_max_deg_s(store: ParamStore) -> float:
     """ArduCopter's yaw-rate limit (``AC_AttitudeControl::get_slew_yaw_max_degs``):
     ATC_SLEW_YAW (cdeg/s), or ATC_RATE_Y_MAX (deg/s) when positive and lower."""
@@ -234,10 +291,11 @@ class ArduPilotPersonality:
 
     def param_specs(self, airframe_kind: str, sysid: int) -> list[ParamSpec]:
         own = [ParamSpec("SYSID_THISMAV", INT, sysid, 1, 255, "system id (after restart)")]
-        return [*own, *(PLANE_PARAMS if self.plane else COPTER_PARAMS)]
+        return [*own, *(PLANE_PARAMS if self.plane else COPTER_PARAMS),
+                *fence_params(self.plane), *gcs_failsafe_params(self.plane, self.firmware)]
 
     def vehicle_params(self, store: ParamStore) -> ParamReader:
-        return ParamView(store, PLANE_VIEW if self.plane else COPTER_VIEW)
+        return ParamView(store, {**(PLANE_VIEW if self.plane else COPTER_VIEW), **FENCE_VIEW})
 
     def filter_setpoint(self, setpoint: Setpoint,
                         vehicle: VehicleCore) -> tuple[Setpoint | None, str | None]:
@@ -252,6 +310,12 @@ class ArduPilotPersonality:
 
     def datalink_loss_action(self, params: ParamReader) -> FailsafeAction | None:
         return None  # FS_GCS_ENABLE not modelled
+
+    def fence_action(self, params: ParamReader) -> FailsafeAction | None:
+        if params.get_int("FENCE_ENABLE") != 1:
+            return None
+        table = PLANE_FENCE_ACTIONS if self.plane else COPTER_FENCE_ACTIONS
+        return table.get(params.get_int("FENCE_ACTION"), FailsafeAction.WARN)
 
     def flight_sw_version(self) -> int:
         return self.firmware.word

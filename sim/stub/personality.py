@@ -46,13 +46,17 @@ class NavMode(Enum):
 
 
 class FailsafeAction(Enum):
-    """What a failsafe (offboard loss, data-link loss) does."""
+    """What a failsafe (offboard loss, data-link loss, geofence breach) does."""
 
     HOLD = "hold"
     RETURN = "return"
     LAND = "land"
     DISARM = "disarm"
     TERMINATE = "terminate"
+    WARN = "warn"
+    """Report only (a STATUSTEXT), no mode change."""
+    GUIDED = "guided"
+    """ArduPlane's fence return: GUIDED, loitering about home at the return altitude."""
 
 
 @dataclass(frozen=True)
@@ -132,7 +136,8 @@ class Personality(Protocol):
     def filter_setpoint(self, setpoint: Setpoint,
                         vehicle: VehicleCore) -> tuple[Setpoint | None, str | None]:
         """A parsed SET_POSITION_TARGET_LOCAL_NED as this autopilot uses it, or (None,
-        reason) when it ignores it (then it is no proof of life either)."""
+        reason) when it ignores it (then it is no proof of life either); (setpoint, reason):
+        its content is ignored but it still counts as proof of life."""
         ...
 
     def offboard_loss_action(self, params: ParamReader) -> FailsafeAction:
@@ -140,6 +145,11 @@ class Personality(Protocol):
 
     def datalink_loss_action(self, params: ParamReader) -> FailsafeAction | None:
         """None: data-link loss failsafe disabled."""
+        ...
+
+    def fence_action(self, params: ParamReader) -> FailsafeAction | None:
+        """What a breach of the autopilot's own fence does (None: no fence). The fence itself
+        is read by the core as GF_MAX_HOR_DIST / GF_MAX_VER_DIST (m from home, 0 off)."""
         ...
 
     def handle_command(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult | None:

@@ -10,12 +10,13 @@ paths, mavlink-notes 1.7 and peers 0.2):
 
 - OFFBOARD takes position setpoints only (type_mask 3576, and the FW types of 1.7: 292 glide,
   4096 takeoff, 8192 land, 12288 loiter = circle about the point, 16384 idle). A setpoint
-  without a finite x/y (velocity-only, altitude-only) is ignored: not applied and, by the
-  stub's choice, *no proof of life* (PX4 publishes offboard_control_mode for it, but with the
-  position NaN the fixed-wing mode selection is skipped, so the vehicle behaves as if nothing
-  came; modelled as no signal: OFFBOARD is refused, or lost after COM_OF_LOSS_T). Counted in
-  summary.json ``rejected_by_reason`` as ``setpoint_fw_velocity_ignored`` /
-  ``setpoint_fw_no_position``. Velocity, acceleration and yaw fields of accepted setpoints are
+  without a finite x/y (velocity-only, altitude-only) is proof of life (PX4 publishes
+  offboard_control_mode for it, so OFFBOARD is entered and held) but guides nothing:
+  FixedWingModeManager finds no valid position setpoint and publishes no new one, so the
+  aircraft keeps the turn rate, airspeed and altitude it had (straight on, or circling).
+  Counted in summary.json ``rejected_by_reason`` as ``setpoint_fw_velocity_ignored`` /
+  ``setpoint_fw_no_position`` (the setpoint's content was ignored, not its arrival).
+  Velocity, acceleration and yaw fields of accepted setpoints are
   dropped; the aircraft flies towards the point at FW_AIRSPD_TRIM (course to the point, wind
   corrected, turn rate saturated at SIM_FW_TURN_RMAX) and loiters about it once within the
   loiter radius; loiter (12288) circles it. Takeoff, land, idle and glide are flown as that
@@ -61,7 +62,7 @@ from sim.stub.personality import (
     custom_mode_base_mode,
     finite_int,
 )
-from sim.stub.setpoint import Setpoint
+from sim.stub.setpoint import FW_NO_GUIDANCE, Setpoint
 
 if TYPE_CHECKING:
     from sim.stub.vehicle import VehicleCore
@@ -129,6 +130,18 @@ COMMON_PARAMS = (
     ParamSpec("RTL_RETURN_ALT", FLT, 30.0, 0.0, 500.0, "return altitude above home (m)"),
     ParamSpec("NAV_LOITER_RAD", FLT, 80.0, 5.0, 1000.0, "fixed-wing loiter radius floor (m)"),
 )
+GEOFENCE_PARAMS = (
+    # PX4 src/modules/navigator/geofence_params.c (GF_ACTION default Hold since v1.14).
+    ParamSpec("GF_ACTION", INT, 2, 0, 5,
+              "geofence breach action: 0 none, 1 warn, 2 Hold, 3 Return, 4 Terminate, 5 Land"),
+    ParamSpec("GF_MAX_HOR_DIST", FLT, 0.0, 0.0, 10000.0,
+              "max horizontal distance from home (m, 0 = off)"),
+    ParamSpec("GF_MAX_VER_DIST", FLT, 0.0, 0.0, 10000.0,
+              "max altitude above home (m, 0 = off)"),
+)
+# PX4 src/modules/commander/failsafe/failsafe.cpp Failsafe::fromGfActParam.
+_GF_ACTIONS = {1: FailsafeAction.WARN, 2: FailsafeAction.HOLD, 3: FailsafeAction.RETURN,
+               4: FailsafeAction.TERMINATE, 5: FailsafeAction.LAND}
 FIXED_WING_PARAMS = (
     ParamSpec("FW_AIRSPD_MIN", FLT, 10.0, 0.5, 100.0, "min airspeed (m/s)"),
     ParamSpec("FW_AIRSPD_MAX", FLT, 30.0, 0.5, 100.0, "max airspeed (m/s)"),
@@ -151,7 +164,12 @@ MULTICOPTER_PARAMS = (
 def fixed_wing_setpoint(setpoint: Setpoint) -> tuple[Setpoint | None, str | None]:
     """PX4 fixed-wing offboard: position only, the type from the type_mask's high bits."""
     if not setpoint.has_position:
-        return None, ("fw_velocity_ignored" if setpoint.has_velocity else "fw_no_position")
+        # PX4 src/modules/fw_mode_manager/FixedWingModeManager.cpp set_control_mode_current:
+        # no valid position setpoint -> FW_POSCTRL_MODE_OTHER, no setpoint published.
+        reason = "fw_velocity_ignored" if setpoint.has_velocity else "fw_no_position"
+        return dataclasses.replace(setpoint, east_m_s=None, north_m_s=None, up_m_s=None,
+                                   heading_rad=None, turn_rate_rad_s=None,
+                                   fw_type=FW_NO_GUIDANCE), reason
     mask = setpoint.type_mask
     if mask & FW_TYPE_LOITER == FW_TYPE_LOITER:
         kind = "loiter"
@@ -188,6 +206,10 @@ class Px4Personality:
         return self.airframe_kind in FIXED_WING_KINDS
 
     def vehicle_type(self, airframe_kind: str) -> MavType:
+        if airframe_kind == "unicycle":
+            # The paper's model flying velocity setpoints: no real PX4 airframe does that (a
+            # fixed-wing ignores velocity-only setpoints), so it does not claim to be one.
+            return MavType.GENERIC
         return MavType.FIXED_WING if airframe_kind in FIXED_WING_KINDS else MavType.QUADROTOR
 
     def custom_mode(self, mode: NavMode) -> int:
@@ -216,7 +238,7 @@ class Px4Personality:
     def param_specs(self, airframe_kind: str, sysid: int) -> list[ParamSpec]:
         own = [ParamSpec("MAV_SYS_ID", INT, sysid, 1, 254, "system id (applies after restart)")]
         frame = FIXED_WING_PARAMS if airframe_kind in FIXED_WING_KINDS else MULTICOPTER_PARAMS
-        return [*own, *COMMON_PARAMS, *frame]
+        return [*own, *COMMON_PARAMS, *frame, *GEOFENCE_PARAMS]
 
     def vehicle_params(self, store: ParamStore) -> ParamReader:
         return store
@@ -232,6 +254,9 @@ class Px4Personality:
 
     def datalink_loss_action(self, params: ParamReader) -> FailsafeAction | None:
         return _DLL_ACTIONS.get(params.get_int("NAV_DLL_ACT"))
+
+    def fence_action(self, params: ParamReader) -> FailsafeAction | None:
+        return _GF_ACTIONS.get(params.get_int("GF_ACTION"))
 
     def flight_sw_version(self) -> int:
         return self.firmware.word

@@ -267,6 +267,7 @@ class StubServer:
             "offboard_loss_events": [f.__dict__ for f in v.failsafes
                                      if f.kind == "offboard_loss"],
             "failsafe_events": [f.__dict__ for f in v.failsafes],
+            "fence_breach_t_s": list(v.fence_breaches),
             "guided_timeouts": len(v.guided_timeouts),
             "guided_timeout_t_s": list(v.guided_timeouts),
             "final_state": {"x_m": s.x_m, "y_m": s.y_m, "h_m": s.h_m, "psi_rad": s.psi_rad,
@@ -444,11 +445,11 @@ class StubServer:
                 v.statustext_warning(exc.text)
             return
         used, reason = self.personality.filter_setpoint(setpoint, v)
-        if used is None:
-            # ignored by this autopilot: not applied and no proof of life
+        if reason is not None:
+            # ignored by this autopilot (used None: not even proof of life)
             self._reject(f"setpoint_{reason}")
-            return
-        v.on_setpoint(used)
+        if used is not None:
+            v.on_setpoint(used)
 
     # -- parameters --------------------------------------------------------------------------
 

@@ -32,6 +32,10 @@ _VELOCITY_BITS = Mask.VX | Mask.VY | Mask.VZ
 _ACCEL_BITS = Mask.AX | Mask.AY | Mask.AZ
 
 
+FW_NO_GUIDANCE = "none"
+"""``Setpoint.fw_type`` of a PX4 fixed-wing setpoint with no position: proof of life only."""
+
+
 class SetpointRejectedError(ValueError):
     """A setpoint message that must be dropped; ``reason`` is a short counter key."""
 
@@ -60,7 +64,8 @@ class Setpoint:
     turn_rate_rad_s: float | None
     fw_type: str | None = None
     """PX4 fixed-wing setpoint type (``position``, ``glide``, ``takeoff``, ``land``, ``loiter``,
-    ``idle``; from type_mask, mavlink-notes 1.7) when the personality reads it that way."""
+    ``idle``; from type_mask, mavlink-notes 1.7; ``none``: no position, nothing to fly) when
+    the personality reads it that way."""
 
     @property
     def has_position(self) -> bool:

@@ -31,7 +31,7 @@ from sim.stub.airframes import (
 )
 from sim.stub.params import ParamReader
 from sim.stub.personality import FailsafeAction, NavMode, Personality
-from sim.stub.setpoint import Setpoint
+from sim.stub.setpoint import FW_NO_GUIDANCE, Setpoint
 
 MAX_CATCH_UP_STEPS = 100_000
 """Beyond this many steps behind (a stalled process) the core skips ahead instead."""
@@ -114,6 +114,11 @@ class VehicleCore:
         self._guided_stop: tuple[float, float, float] | None = None
         self.guided_timeouts: list[float] = []
         """Mission times at which a GUIDED velocity setpoint timed out (GUID_TIMEOUT)."""
+        self._fence_breached = False
+        self.fence_breaches: list[float] = []
+        """Mission times of each new breach of the autopilot's own fence."""
+        self._fw_coast: tuple[float, float, float] | None = None
+        """PX4 fixed-wing OFFBOARD without a position: (turn rate, airspeed, altitude) kept."""
         self._apply_params()
         self._set_anchor_here()
 
@@ -165,6 +170,7 @@ class VehicleCore:
             return
         old = self.mode
         self.mode = mode
+        self._fw_coast = None
         if mode is NavMode.OFFBOARD or mode is NavMode.GUIDED:
             self.frozen = False
         if mode is NavMode.HOLD or mode is NavMode.LAND:
@@ -348,6 +354,8 @@ class VehicleCore:
         """An accepted offboard setpoint (proof of life in any mode; applied in OFFBOARD)."""
         self.setpoint = setpoint
         self.setpoint_t_s = self.t_s
+        if setpoint.fw_type != FW_NO_GUIDANCE:
+            self._fw_coast = None
         self._guided_timed_out = False
         self._guided_stop = None
         if setpoint.h_m is None and setpoint.up_m_s is None:
@@ -406,10 +414,41 @@ class VehicleCore:
         elif action is FailsafeAction.TERMINATE:
             self._set_mode(NavMode.TERMINATION, kind)
             self._set_armed(False, f"termination ({kind})")
-        else:
+        elif action is FailsafeAction.GUIDED:
+            self._set_mode(NavMode.GUIDED, kind)
+            self._anchor = (self.home_x_m, self.home_y_m,
+                            max(self.params.get("RTL_RETURN_ALT"), 10.0))
+            self.guided_h_m = self._anchor[2]
+        elif action is not FailsafeAction.WARN:
             mode = {FailsafeAction.HOLD: NavMode.HOLD, FailsafeAction.RETURN: NavMode.RETURN,
                     FailsafeAction.LAND: NavMode.LAND}[action]
             self._set_mode(mode, kind)
+
+    def fence_excess_m(self) -> float:
+        """How far the vehicle is past the autopilot's circle / max-altitude fence (m; <= 0
+        inside, -inf with no fence)."""
+        s = self.state()
+        excess = -math.inf
+        radius = self.params.get("GF_MAX_HOR_DIST")
+        if radius > 0.0:
+            excess = math.hypot(s.x_m - self.home_x_m, s.y_m - self.home_y_m) - radius
+        ceiling = self.params.get("GF_MAX_VER_DIST")
+        if ceiling > 0.0:
+            excess = max(excess, s.h_m - ceiling)
+        return excess
+
+    def _check_fence(self) -> None:
+        """A new breach of the fence, armed and airborne, triggers the fence action once; it
+        re-arms when the vehicle is back inside (no polygons: the stub has no fence upload)."""
+        action = self.personality.fence_action(self.params)
+        if action is None or not self.armed or self.landed:
+            self._fence_breached = False
+            return
+        outside = self.fence_excess_m() > 0.0
+        if outside and not self._fence_breached:
+            self.fence_breaches.append(self.t_s)
+            self._failsafe("geofence", action, "Geofence breached")
+        self._fence_breached = outside
 
     def _check_failsafes(self) -> None:
         p = self.params
@@ -466,6 +505,7 @@ class VehicleCore:
         self._check_auto_disarm()
         demand = self._demand()
         self.airframe.step(demand, self.wind_m_s, self.step_s)
+        self._check_fence()
         if self.mode is NavMode.TAKEOFF and self.state().h_m >= self._takeoff_h_m - TAKEOFF_DONE_M:
             self._set_mode(NavMode.HOLD, "takeoff complete")
         if (self._guided_takeoff_h_m is not None
@@ -567,6 +607,15 @@ class VehicleCore:
     def _offboard_demand(self, sp: Setpoint) -> Demand:
         s = self.airframe.state()
         hold_h = self._setpoint_hold_h_m if sp.h_m is None else sp.h_m
+        if sp.fw_type == FW_NO_GUIDANCE:
+            # PX4 FixedWingModeManager::set_control_mode_current: FW_POSCTRL_MODE_OTHER, no
+            # new setpoint, so the controllers keep the last one: same turn, speed, altitude.
+            if self._fw_coast is None:
+                self._fw_coast = (s.turn_rate_rad_s, s.airspeed_m_s, s.h_m)
+            turn, speed, h = self._fw_coast
+            return Demand(DemandKind.VELOCITY, east_m_s=speed * math.cos(s.psi_rad)
+                          + self.wind_m_s[0], north_m_s=speed * math.sin(s.psi_rad)
+                          + self.wind_m_s[1], h_m=h, turn_rate_rad_s=turn)
         if sp.fw_type is not None and sp.x_m is not None and sp.y_m is not None:
             # PX4 fixed-wing position setpoint: fly to the point (carrot), or circle it.
             kind = DemandKind.POSITION if sp.fw_type == "loiter" else DemandKind.CARROT
