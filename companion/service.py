@@ -34,7 +34,7 @@ from companion.mavlink.tlog import TlogWriter, write_sidecar
 from companion.run_state import STATE_FILE, AlreadyRunningError, RunLock, RunState
 from companion.targets import TargetState
 from companion.vehicle.factory import make_session
-from companion.vehicle.lifecycle import NOT_COMMANDABLE
+from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
 from companion.vehicle.session import VehicleSession, VehicleUnreachableError
 from companion.wind import WindSource
 
@@ -368,6 +368,8 @@ class FleetService:
 
     async def _set_up(self, s: VehicleSession) -> None:
         rates = {**self.config.rates.telemetry_hz, **s.adapter.message_rates_hz}
+        if not rates.get("EXTENDED_SYS_STATE", 0.0) > 0.0:
+            rates["EXTENDED_SYS_STATE"] = 1.0  # the landed state decides engagement
         results = await s.request_rates(rates)
         if results:
             self._on_event(s, "message rates requested", {"results": results})
@@ -463,7 +465,10 @@ class FleetService:
             self._log_fence(result)
         for i, s in enumerate(self.sessions):
             setpoint = result.setpoints[i]
-            decision = s.lifecycle.decide(t_s, setpoint is not None)
+            blocked = s.telemetry.engage_blocker()
+            decision = s.lifecycle.decide(t_s, setpoint is not None, blocked)
+            if blocked == "disarmed" and s.lifecycle.phase == Phase.READY:
+                s.request_arm()  # a stub frozen in the air (never one on the ground)
             if decision.event is not None:
                 self._on_event(s, decision.event, {})
             sent: Any = None

@@ -164,23 +164,25 @@ FENCE_CEILING_MARGIN_M = 50.0
 FENCE_SAMPLE_S = 1.0
 
 
-def fence_radius_m(v: VehicleSpec, scn: Scenario) -> float:
-    """A circle about the vehicle's home (its start) covering the whole mission area."""
+def fence_radius_m(v: VehicleSpec, scn: Scenario, mission_s: float | None = None) -> float:
+    """A circle about the vehicle's home (its start) covering the whole mission area: the
+    target's track over the scenario's duration, or ``mission_s`` when the run is longer."""
     far = 0.0
-    steps = max(1, math.ceil(scn.duration_s / FENCE_SAMPLE_S))
+    duration = max(scn.duration_s, mission_s or 0.0)
+    steps = max(1, math.ceil(duration / FENCE_SAMPLE_S))
     for k in range(steps + 1):
-        t = scn.target.state_at(k * scn.duration_s / steps)
+        t = scn.target.state_at(k * duration / steps)
         far = max(far, math.hypot(t.x_m - v.start_x_m, t.y_m - v.start_y_m))
     return math.ceil(far + float(scn.guidance.standoff_radius_m) + FENCE_AREA_MARGIN_M)
 
 
-def fence_params(autopilot: str, v: VehicleSpec, scn: Scenario
+def fence_params(autopilot: str, v: VehicleSpec, scn: Scenario, mission_s: float | None = None
                  ) -> tuple[tuple[str, float], ...]:
     """The autopilot's own fence, set as an operator would before flying the mission: a
     circle about home over the mission area and a ceiling, breach action Return (PX4
     GF_ACTION 3) / RTL (ArduPilot FENCE_ACTION 1, FENCE_TYPE 3 = max altitude + circle). On a
     course path it is what ends the flight if the companion dies (companion.preflight)."""
-    radius = float(fence_radius_m(v, scn))
+    radius = float(fence_radius_m(v, scn, mission_s))
     ceiling = float(math.ceil(max(v.altitude_m, v.start_h_m) + FENCE_CEILING_MARGIN_M))
     if autopilot == "px4":
         return (("GF_ACTION", 3.0), ("GF_MAX_HOR_DIST", radius), ("GF_MAX_VER_DIST", ceiling))
@@ -255,7 +257,8 @@ class StubPlan:
 def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *,
                adapter: str | None = None, adapters: Mapping[str, str] | None = None,
                airframe: str | None = None, first_instance: int = 0,
-               sysids: Sequence[int] | None = None) -> list[StubPlan]:
+               sysids: Sequence[int] | None = None,
+               mission_s: float | None = None) -> list[StubPlan]:
     """One stub per scenario vehicle, instance ``first_instance + i``, with the personality of
     the vehicle's adapter (``vehicle_adapters``: ``adapters`` per vehicle name > the scenario's
     key > ``adapter`` > px4-multicopter). ``airframe`` (unicycle or multicopter) is the stub
@@ -285,7 +288,7 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
             start=(v.start_x_m, v.start_y_m, v.start_h_m, float(headings[k])),
             log_dir=out_dir / f"stub-{sysid}",
             params=(*stub_params(stub.autopilot, frame, v, scn),
-                    *fence_params(stub.autopilot, v, scn)), adapter=name)
+                    *fence_params(stub.autopilot, v, scn, mission_s)), adapter=name)
         check_stub_params(plan)
         plans.append(plan)
     return plans
@@ -591,7 +594,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
     Adapters and ``airframe`` as ``plan_stubs``; ``impair``: vehicle -> ``sim impair``
     options of a proxy between its stub and the companion."""
     plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
-                                            adapters=adapters, airframe=airframe), time_scale)
+                                            adapters=adapters, airframe=airframe,
+                                            mission_s=duration_s), time_scale)
     run = FleetRun(scn, out_dir, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
                    frozen=frozen, impair={v: list(o) for v, o in (impair or {}).items()})
     if distributed:

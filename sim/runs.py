@@ -76,20 +76,24 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                 adapter: str | dict[str, str] | None = None, gcs: bool = False,
                 stub_extra_by_vehicle: dict[str, list[str]] | None = None,
                 airframe: str | None = None,
-                impair: dict[str, list[str]] | None = None) -> FleetRun:
+                impair: dict[str, list[str]] | None = None,
+                duration_s: float | None = None) -> FleetRun:
     """The scenario's stubs planned on free ports (not started).
 
     ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
     ``plan_stubs`` takes them: a name is the default (a vehicle's own ``adapter`` key in the
     scenario wins over it), a dict maps vehicle names to adapters (wins over the scenario);
     None: the scenario's keys, else px4-multicopter. ``impair``: vehicle name -> ``sim impair``
-    options (an impairment proxy between that stub and the companion)."""
+    options (an impairment proxy between that stub and the companion). ``duration_s``: the
+    run's length, when longer than the scenario's (the stubs' fences cover the target's track
+    that long: ``sim.launcher.fence_params``)."""
     scn = scenario_from_mapping(mapping, "test")
     bases = free_port_bases(len(scn.vehicles))
     default, per_vehicle = (adapter, None) if not isinstance(adapter, dict) else (None, adapter)
     plans = widen_for_time_scale(
         plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs),
-                   adapter=default, adapters=per_vehicle, airframe=airframe),
+                   adapter=default, adapters=per_vehicle, airframe=airframe,
+                   mission_s=duration_s),
         time_scale)
     out.mkdir(parents=True, exist_ok=True)
     return FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
@@ -124,7 +128,7 @@ async def fleet_with_companion(
     finished run."""
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
                       gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe,
-                      impair=impair)
+                      impair=impair, duration_s=duration_s)
     if companion:
         cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
                                        time_scale=time_scale, duration_s=duration_s + 1.0,
@@ -156,7 +160,7 @@ async def distributed_fleet(
     from sim.distributed import TargetPublisher, add_distributed  # noqa: PLC0415
 
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
-                      impair=impair)
+                      impair=impair, duration_s=duration_s)
     publisher = TargetPublisher() if target == "default" else target
     run.broker = add_distributed(  # type: ignore[attr-defined]
         run, run.plans, scenario_source=mapping, duration_s=duration_s, target=publisher,

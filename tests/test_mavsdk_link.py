@@ -114,7 +114,10 @@ class Rig:
         """One service tick for this vehicle; True when a setpoint was handed over."""
         s = self.session
         t = self.clock.mission_time_s()
-        decision = s.lifecycle.decide(t, setpoint is not None)
+        blocked = s.telemetry.engage_blocker()  # as the service: armed and airborne only
+        decision = s.lifecycle.decide(t, setpoint is not None, blocked)
+        if blocked == "disarmed" and s.lifecycle.phase == Phase.READY:
+            s.request_arm()  # the stub starts frozen in the air, disarmed
         sending = decision.send_setpoint and setpoint is not None
         if sending and setpoint is not None:
             assert s.send_setpoint(setpoint) is not None

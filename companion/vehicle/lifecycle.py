@@ -99,6 +99,8 @@ class OffboardLifecycle:
     """The autopilot's mode from its latest HEARTBEAT (None before one, or not known)."""
     restored_commanding: bool = False
     """Restarted: the previous companion process was commanding this vehicle."""
+    blocked: str | None = None
+    """Why the vehicle may not be engaged (disarmed, on the ground), as last told."""
 
     # -- inputs -------------------------------------------------------------------------------
 
@@ -193,11 +195,18 @@ class OffboardLifecycle:
 
     # -- the tick -----------------------------------------------------------------------------
 
-    def decide(self, now_s: float, setpoint_fresh: bool) -> Decision:
-        """Whether to send this tick's setpoint and whether to ask for OFFBOARD now."""
+    def decide(self, now_s: float, setpoint_fresh: bool,
+               blocked: str | None = None) -> Decision:
+        """Whether to send this tick's setpoint and whether to ask for OFFBOARD now.
+        ``blocked``: why the vehicle may not be commanded (disarmed, landed; None: armed and
+        in the air): nothing is streamed nor requested, and a vehicle that was commanded is
+        given up for good (a disarm or a landing is not the companion's to undo)."""
         if self.phase in (Phase.WAITING, Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD,
                           Phase.OPERATOR_HOLD):
             return Decision(False, False)
+        if blocked is not None:
+            return self._blocked(blocked)
+        self.blocked = None
         event = None
         if setpoint_fresh and self.restored_commanding and self.phase == Phase.READY:
             event = self._pick_up()
@@ -238,6 +247,19 @@ class OffboardLifecycle:
             self.stale_pause = False
         self.last_sent_s = now_s
         return Decision(True, request, event)
+
+    def _blocked(self, reason: str) -> Decision:
+        changed = reason != self.blocked
+        self.blocked = reason
+        if self.phase in (Phase.OFFBOARD, Phase.PAUSED) or (
+                self.phase == Phase.STREAMING and self.in_offboard):
+            self.phase = Phase.TAKEN_OVER
+            return Decision(False, False, f"vehicle {reason}: no longer commanding")
+        if self.phase == Phase.STREAMING:
+            self.phase = Phase.READY
+            self.stream_started_s = None
+            return Decision(False, False, f"vehicle {reason}: setpoints stopped")
+        return Decision(False, False, f"not engaging: vehicle {reason}" if changed else None)
 
     def _own_gap_explains(self, now_s: float, mode: tuple[int, int] | None) -> bool:
         if self.own_gap_end_s is None or now_s - self.own_gap_end_s > self.heartbeat_lag_s:

@@ -90,7 +90,13 @@ from companion.clock import MissionClock
 from companion.config.companion import LinkUrl, OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
 from companion.frames import enu_to_ned, heading_enu_to_yaw_ned
-from companion.mavlink.enums import MavAutopilot, MavModeFlag, MavSeverity, MavType
+from companion.mavlink.enums import (
+    MavAutopilot,
+    MavLandedState,
+    MavModeFlag,
+    MavSeverity,
+    MavType,
+)
 from companion.mavlink.links import LinkError
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, pack_custom_mode
 from companion.mavlink.tlog import TlogWriter
@@ -140,6 +146,10 @@ RATE_SETTERS: dict[str, str] = {
 """MAVLink message -> the ``Telemetry.set_rate_<name>`` that sets its interval (MAVSDK 4.1)."""
 
 _AUTOPILOTS = {"PX4": int(MavAutopilot.PX4), "ARDUPILOT": int(MavAutopilot.ARDUPILOTMEGA)}
+LANDED_IN_AIR = int(MavLandedState.IN_AIR)
+_LANDED_STATES = {"ON_GROUND": int(MavLandedState.ON_GROUND), "IN_AIR": LANDED_IN_AIR,
+                  "TAKING_OFF": int(MavLandedState.TAKEOFF),
+                  "LANDING": int(MavLandedState.LANDING)}
 _VEHICLE_TYPES = {"FIXED_WING": int(MavType.FIXED_WING), "MULTICOPTER": int(MavType.QUADROTOR),
                   "ROVER": 10, "SUBMARINE": 12}  # MAV_TYPE_GROUND_ROVER, MAV_TYPE_SUBMARINE
 
@@ -387,6 +397,7 @@ class MavsdkSession(SessionCommon):
         sync = tel._plugin  # the wrapped mavsdk.plugins.telemetry.Telemetry
         handlers: dict[str, Callable[[Any, float], bool | None]] = {
             "armed": self._on_armed, "flight_mode": on_flight_mode,
+            "landed_state": self._on_landed_state,
             "position": self._on_position, "velocity_ned": self._on_velocity,
             "attitude_euler": self._on_attitude, "fixedwing_metrics": self._on_fixedwing}
         for name, handler in handlers.items():
@@ -418,6 +429,11 @@ class MavsdkSession(SessionCommon):
 
     def _on_armed(self, armed: bool, arrival_s: float) -> None:
         self._armed = bool(armed)
+
+    def _on_landed_state(self, state: Any, arrival_s: float) -> bool:
+        """MAVSDK's LandedState (EXTENDED_SYS_STATE) by name: UNKNOWN is not recorded."""
+        value = _LANDED_STATES.get(state.name)
+        return value is not None and self.telemetry.record_landed_state(value)
 
     def _on_heartbeat(self, mode: FlightMode, arrival_s: float) -> None:
         """One autopilot HEARTBEAT (on the loop, in arrival order), as
@@ -590,19 +606,28 @@ class MavsdkSession(SessionCommon):
         await self._retire(self._detach(), phase)
 
     def request_offboard(self) -> None:
-        """Ask for OFFBOARD in the background (arming a stub first when configured)."""
+        """Ask for OFFBOARD in the background (the vehicle is armed and airborne: the
+        lifecycle streams and requests only then)."""
         if self.dry_run or (self._mode_task is not None and not self._mode_task.done()):
             return
         self._mode_task = asyncio.create_task(self._enter_offboard(),
                                               name=f"{self.name}-offboard")
 
+    def request_arm(self) -> None:
+        """Arm a stub in the air but disarmed (as VehicleSession.request_arm)."""
+        if (self.dry_run or not self.config.stub or not self.offboard.auto_arm
+                or self._action is None or self.telemetry.landed_state != LANDED_IN_AIR
+                or (self._mode_task is not None and not self._mode_task.done())):
+            return
+        self._mode_task = asyncio.create_task(self._arm(), name=f"{self.name}-arm")
+
+    async def _arm(self) -> None:
+        assert self._action is not None
+        result = await self._call(self._action.arm())
+        self._event("arm", result=result)
+        await self.clock.sleep(self.offboard.retry_interval_s)  # no faster retries
+
     async def _enter_offboard(self) -> None:
-        if (self.config.stub and self.offboard.auto_arm and not self.telemetry.armed
-                and self._action is not None):
-            result = await self._call(self._action.arm())
-            self._event("arm", result=result)
-            if result != "SUCCESS":
-                return
         stream = self._stream
         result = "no setpoint stream" if stream is None else await stream.call("start")
         self._event(f"{self.profile.control_mode_name} requested", result=result,

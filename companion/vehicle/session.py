@@ -30,7 +30,14 @@ from companion.config.companion import OffboardConfig, VehicleLinkConfig, Watchd
 from companion.config.geo import GeoOrigin
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
-from companion.mavlink.enums import MavAutopilot, MavCmd, MavResult, MavSeverity, MavState
+from companion.mavlink.enums import (
+    MavAutopilot,
+    MavCmd,
+    MavLandedState,
+    MavResult,
+    MavSeverity,
+    MavState,
+)
 from companion.mavlink.links import LinkError, MavlinkLink, open_link
 from companion.mavlink.params import (
     decode_param_value,
@@ -360,18 +367,29 @@ class VehicleSession(SessionCommon):
         return await self.commands.command_long(cmd.command, *cmd.params)
 
     def request_offboard(self) -> None:
-        """Ask for OFFBOARD in the background (arming a stub first when configured)."""
+        """Ask for the control mode in the background (the vehicle is armed and airborne:
+        the lifecycle streams and requests only then)."""
         if self.dry_run or (self._mode_task is not None and not self._mode_task.done()):
             return
         self._mode_task = asyncio.create_task(self._enter_offboard(),
                                               name=f"{self.name}-offboard")
 
+    def request_arm(self) -> None:
+        """Arm a stub that is in the air but disarmed (a frozen air start), in the
+        background. Only for ``stub: true`` with ``offboard.auto_arm``; never on the ground
+        (the launcher's ground operator arms and takes off: sim/ground.py)."""
+        if (self.dry_run or not self.config.stub or not self.offboard.auto_arm
+                or self.telemetry.landed_state != MavLandedState.IN_AIR
+                or (self._mode_task is not None and not self._mode_task.done())):
+            return
+        self._mode_task = asyncio.create_task(self._arm(), name=f"{self.name}-arm")
+
+    async def _arm(self) -> None:
+        res = await self.commands.command_long(MavCmd.COMPONENT_ARM_DISARM, 1)
+        self._event("arm", result=_result_name(res.result))
+        await self.clock.sleep(self.offboard.retry_interval_s)  # no faster retries
+
     async def _enter_offboard(self) -> None:
-        if self.config.stub and self.offboard.auto_arm and not self.telemetry.armed:
-            res = await self.commands.command_long(MavCmd.COMPONENT_ARM_DISARM, 1)
-            self._event("arm", result=_result_name(res.result))
-            if not res.accepted:
-                return
         res = await self._set_mode(self.profile.control_mode)
         self._event(f"{self.profile.control_mode_name} requested",
                     result=_result_name(res.result), attempt=self.lifecycle.requests)

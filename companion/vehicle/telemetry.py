@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from companion.config.geo import GeoOrigin
 from companion.frames import ned_to_enu, yaw_ned_to_heading_enu
 from companion.mavlink.dialect import MAVLinkMessage
-from companion.mavlink.enums import MavAutopilot, MavModeFlag
+from companion.mavlink.enums import MavAutopilot, MavLandedState, MavModeFlag
 from companion.mavlink.px4_modes import Px4MainMode, unpack_custom_mode
 
 AUTOPILOT_COMPID = 1
@@ -69,6 +69,8 @@ class TelemetryState:
     local_arrival_s: float | None = None
     home_alt_amsl_m: float | None = None
     """HOME_POSITION altitude, when the autopilot sent one."""
+    landed_state: int | None = None
+    """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE; None: never reported)."""
     wrong_sysids: Counter[int] = field(default_factory=Counter)
     rejects: Counter[str] = field(default_factory=Counter)
     counts: Counter[str] = field(default_factory=Counter)
@@ -150,7 +152,16 @@ class TelemetryState:
         self.home_alt_amsl_m = alt
         return True
 
+    def _extended_sys_state(self, msg: MAVLinkMessage, arrival_s: float) -> bool:
+        return self.record_landed_state(int(msg.landed_state))
+
     # -- ingest without MAVLink messages (links that decode for us: MAVSDK) ------------------
+
+    def record_landed_state(self, landed_state: int) -> bool:
+        if landed_state not in tuple(MavLandedState):
+            return False
+        self.landed_state = landed_state
+        return True
 
     def record_heartbeat(self, arrival_s: float, *, autopilot: int, vehicle_type: int,
                          base_mode: int, custom_mode: int, system_status: int) -> None:
@@ -199,6 +210,17 @@ class TelemetryState:
     def armed(self) -> bool:
         return bool(self.base_mode & MavModeFlag.SAFETY_ARMED)
 
+    def engage_blocker(self) -> str | None:
+        """Why the companion must not take control of this vehicle now (None: it is armed and
+        in the air): it never commands a disarmed or landed vehicle."""
+        if self.landed_state is None:
+            return "landed state unknown (no EXTENDED_SYS_STATE)"
+        if self.landed_state != MavLandedState.IN_AIR:
+            return f"landed state {MavLandedState(self.landed_state).name}"
+        if not self.armed:
+            return "disarmed"
+        return None
+
     @property
     def px4_mode(self) -> tuple[int, int]:
         return unpack_custom_mode(self.custom_mode)
@@ -227,4 +249,5 @@ _HANDLERS = {
     "VFR_HUD": TelemetryState._vfr_hud,
     "LOCAL_POSITION_NED": TelemetryState._local_position,
     "HOME_POSITION": TelemetryState._home_position,
+    "EXTENDED_SYS_STATE": TelemetryState._extended_sys_state,
 }
