@@ -48,6 +48,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs-bind-base", type=int, default=18570)
     p.add_argument("--gcs-remote-port", type=int, default=14550)
     p.add_argument("--no-gcs", action="store_true", help="no GCS links")
+    p.add_argument("--ground-start", action="store_true",
+                   help="stubs start on the ground, disarmed; the launcher arms and takes off "
+                        "each over its GCS link (as a ground operator), then starts the "
+                        "companion; mission time 0 is chosen after the last takeoff")
     p.add_argument("--companion", action="store_true",
                    help="also run one companion guiding the whole fleet (the demo)")
     p.add_argument("--distributed", action="store_true",
@@ -145,7 +149,8 @@ def run(args: argparse.Namespace) -> int:
                                   figures=not args.no_figures, quiet=args.quiet,
                                   companion=args.companion, scenario_source=source,
                                   distributed=args.distributed,
-                                  adapter=adapter, adapters=adapters, impair=impair))
+                                  adapter=adapter, adapters=adapters, impair=impair,
+                                  ground_start=args.ground_start))
     except LaunchError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
         return 2

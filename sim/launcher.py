@@ -294,6 +294,46 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
     return plans
 
 
+def climb_out_m(plan: StubPlan, altitude_m: float) -> float:
+    """How far a fixed-wing's takeoff carries it along its heading to ``altitude_m``: cruise
+    airspeed over the climb rate (PX4 FW_AIRSPD_TRIM / FW_T_CLMB_MAX, ArduPlane TRIM_ARSPD_CM
+    / TECS_CLMB_MAX); 0 for a multicopter, which climbs in place."""
+    if plan.airframe == "multicopter":
+        return 0.0
+    params = dict(plan.params)
+    if plan.autopilot == "px4":
+        speed, climb = params.get("FW_AIRSPD_TRIM", 15.0), params.get("FW_T_CLMB_MAX", 5.0)
+    else:
+        speed = params.get("TRIM_ARSPD_CM", 1200.0) * 0.01
+        climb = params.get("TECS_CLMB_MAX", 5.0)
+    return speed * altitude_m / max(climb, 0.1)
+
+
+def for_ground_start(plans: list[StubPlan], scn: Scenario,
+                     mission_s: float | None = None) -> list[StubPlan]:
+    """The plans of a ground-start run: every stub on the ground, disarmed, at its home; a
+    fixed-wing's home (its runway) lies behind its scenario start by its climb-out, so that
+    the takeoff ends at the start; its fence is centred on that home (``fence_params``); an
+    ArduPlane's takeoff altitude (TKOFF_ALT) is the vehicle's altitude."""
+    specs = {v.name: v for v in scn.vehicles}
+    out = []
+    for p in plans:
+        v = specs[p.vehicle]
+        x, y, _h, psi = p.start
+        back = climb_out_m(p, v.altitude_m)
+        home = replace(v, start_x_m=x - back * math.cos(psi), start_y_m=y - back * math.sin(psi),
+                       start_h_m=0.0)
+        fence = dict(fence_params(p.autopilot, v, scn))
+        params = (*(kv for kv in p.params if kv[0] not in fence),
+                  *fence_params(p.autopilot, home, scn, mission_s))
+        if p.autopilot == "ardupilot" and p.airframe == "fixed-wing":
+            params = (*params, ("TKOFF_ALT", float(round(v.altitude_m))))
+        plan = replace(p, start=(home.start_x_m, home.start_y_m, 0.0, psi), params=params)
+        check_stub_params(plan)
+        out.append(plan)
+    return out
+
+
 def widen_for_time_scale(plans: list[StubPlan], time_scale: float) -> list[StubPlan]:
     """The PX4 stubs' offboard-loss timeout (COM_OF_LOSS_T, default 1 s) widened for a run at
     ``time_scale`` (see WALL_JITTER_ALLOWANCE_S); unchanged at time scale 1. ArduPilot stubs
@@ -386,6 +426,13 @@ class FleetRun:
     proxy_ports: dict[str, int] = field(default_factory=dict)
     restarts: list[tuple[str, float, float]] = field(default_factory=list)
     """(process name, mission time it went down, mission time its successor was up)."""
+    ground_start: bool = False
+    """The stubs start on the ground (``for_ground_start``): once they are up, the launcher
+    arms and takes off each over its GCS link (sim.ground) before it starts the others."""
+    airborne_t_s: dict[str, float] = field(default_factory=dict)
+    """Ground start: the mission time each vehicle was airborne at its altitude."""
+    report: Any = None
+    """Where a ground start says what it did (``print``; None: nowhere)."""
 
     def mission_time_s(self) -> float:
         return (time.time() - self.epoch_utc) * self.time_scale
@@ -410,9 +457,26 @@ class FleetRun:
                     await proc.wait_ready(ready_timeout_s))
             stubs = [ManagedProcess(f"stub-{p.sysid} ({p.vehicle})", self.stub_argv(p),
                                     p.log_dir, ready_prefix="READY") for p in self.plans]
+            others = self.processes[len(proxies):]
             self.processes[len(proxies):len(proxies)] = stubs
-            for proc in self.processes[len(proxies):]:
+            for proc in stubs if self.ground_start else stubs + others:
                 await proc.start()
+            if self.ground_start:
+                from sim.ground import (  # noqa: PLC0415 (imports this module)
+                    ENGAGE_LEAD_WALL_S,
+                    take_off_fleet,
+                )
+
+                await asyncio.gather(*(p.wait_ready(ready_timeout_s) for p in stubs))
+                self.airborne_t_s = await take_off_fleet(
+                    self.plans, self.scenario, self.mission_time_s, self.time_scale,
+                    self.report)
+                # Airborne, holding: the companion starts just in time to engage before
+                # mission time 0, so that the guidance starts about where the scenario does.
+                await asyncio.sleep(max(0.0, -self.mission_time_s() / self.time_scale
+                                        - ENGAGE_LEAD_WALL_S))
+                for proc in others:
+                    await proc.start()
             await asyncio.gather(*(p.wait_ready(ready_timeout_s) for p in self.processes))
         except BaseException:
             await self.stop()
@@ -587,17 +651,33 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                  figures: bool, quiet: bool = False, companion: bool = False,
                  scenario_source: dict[str, Any] | None = None, adapter: str | None = None,
                  adapters: Mapping[str, str] | None = None, distributed: bool = False,
-                 impair: Mapping[str, Sequence[str]] | None = None) -> int:
+                 impair: Mapping[str, Sequence[str]] | None = None,
+                 ground_start: bool = False) -> int:
     """Start the fleet (and with ``companion`` one companion guiding it; with
     ``distributed`` a broker, one companion per vehicle and the target publisher instead),
     run until ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs.
     Adapters and ``airframe`` as ``plan_stubs``; ``impair``: vehicle -> ``sim impair``
-    options of a proxy between its stub and the companion."""
+    options of a proxy between its stub and the companion; ``ground_start``: the stubs start
+    on the ground and the launcher arms and takes them off first (sim.ground)."""
     plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
                                             adapters=adapters, airframe=airframe,
                                             mission_s=duration_s), time_scale)
+    if ground_start:
+        from sim.ground import ground_start_lead_s  # noqa: PLC0415 (imports this module)
+
+        if not ports.gcs:
+            raise LaunchError("--ground-start: the launcher takes off each vehicle over its "
+                              "GCS link; drop --no-gcs")
+        plans = for_ground_start(plans, scn, duration_s)
+        ground_lead_s = ground_start_lead_s(plans, scn, time_scale)
+        lead_s, frozen = max(lead_s, ground_lead_s), False
+        if not quiet:
+            print(f"ground start: mission time 0 (the target starts moving) is {lead_s:.1f} s "
+                  "(wall) from now, after the slowest takeoff and the companion's "
+                  "engagement", flush=True)
     run = FleetRun(scn, out_dir, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
-                   frozen=frozen, impair={v: list(o) for v, o in (impair or {}).items()})
+                   frozen=frozen, impair={v: list(o) for v, o in (impair or {}).items()},
+                   ground_start=ground_start, report=None if quiet else print)
     if distributed:
         from sim.distributed import add_distributed  # noqa: PLC0415 (imports this module)
 
@@ -634,6 +714,11 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                           f" -> {p.api_remote} ({' '.join(run.impair[p.vehicle])}), counters "
                           f"in {p.log_dir.parent / f'impair-{p.sysid}' / 'stats.json'}",
                           flush=True)
+            if ground_start:
+                last = max(run.airborne_t_s.values())
+                print(f"ground start: the last vehicle was airborne at mission time "
+                      f"{last:.1f} s; mission time 0 is epoch {run.epoch_utc:.3f} UTC",
+                      flush=True)
             print(f"fleet up: {len(plans)} stubs, epoch {run.epoch_utc:.3f} UTC, "
                   f"time scale {time_scale:g}" + ("" if duration_s is None else
                                                   f", {duration_s:g} mission s"), flush=True)

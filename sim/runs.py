@@ -15,11 +15,13 @@ from typing import Any
 import yaml
 
 from companion.analysis.metrics import compute_metrics, metrics_pass
+from sim.ground import ground_start_lead_s
 from sim.launcher import (
     FleetRun,
     PortScheme,
     companion_config_mapping,
     companion_process,
+    for_ground_start,
     plan_stubs,
     widen_for_time_scale,
 )
@@ -77,7 +79,7 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                 stub_extra_by_vehicle: dict[str, list[str]] | None = None,
                 airframe: str | None = None,
                 impair: dict[str, list[str]] | None = None,
-                duration_s: float | None = None) -> FleetRun:
+                duration_s: float | None = None, ground_start: bool = False) -> FleetRun:
     """The scenario's stubs planned on free ports (not started).
 
     ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
@@ -86,17 +88,24 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
     None: the scenario's keys, else px4-multicopter. ``impair``: vehicle name -> ``sim impair``
     options (an impairment proxy between that stub and the companion). ``duration_s``: the
     run's length, when longer than the scenario's (the stubs' fences cover the target's track
-    that long: ``sim.launcher.fence_params``)."""
+    that long: ``sim.launcher.fence_params``). ``ground_start``: the stubs start on the ground
+    and the launcher takes them off before the companion starts (sim.ground; GCS links on, the
+    epoch far enough ahead for the takeoffs: ``lead_s`` is raised to it)."""
     scn = scenario_from_mapping(mapping, "test")
     bases = free_port_bases(len(scn.vehicles))
     default, per_vehicle = (adapter, None) if not isinstance(adapter, dict) else (None, adapter)
     plans = widen_for_time_scale(
-        plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs),
+        plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3],
+                                        gcs=gcs or ground_start),
                    adapter=default, adapters=per_vehicle, airframe=airframe,
                    mission_s=duration_s),
         time_scale)
+    if ground_start:
+        plans = for_ground_start(plans, scn, duration_s)
+        lead_s = max(lead_s, ground_start_lead_s(plans, scn, time_scale))
     out.mkdir(parents=True, exist_ok=True)
     return FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
+                    frozen=not ground_start, ground_start=ground_start,
                     stub_extra_by_vehicle=stub_extra_by_vehicle or {}, impair=impair or {})
 
 
@@ -122,13 +131,13 @@ async def fleet_with_companion(
         stub_extra_by_vehicle: dict[str, list[str]] | None = None,
         during: Callable[[FleetRun], Any] | None = None, gcs: bool = False,
         adapter: str | dict[str, str] | None = None, airframe: str | None = None,
-        impair: dict[str, list[str]] | None = None) -> FleetRun:
+        impair: dict[str, list[str]] | None = None, ground_start: bool = False) -> FleetRun:
     """The scenario's stubs (+ one companion guiding them all) for ``duration_s`` mission
-    seconds; see ``planned_run`` for ``adapter``, ``airframe`` and ``impair``. Returns the
-    finished run."""
+    seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair`` and
+    ``ground_start``. Returns the finished run."""
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
                       gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe,
-                      impair=impair, duration_s=duration_s)
+                      impair=impair, duration_s=duration_s, ground_start=ground_start)
     if companion:
         cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
                                        time_scale=time_scale, duration_s=duration_s + 1.0,

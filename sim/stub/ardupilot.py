@@ -165,6 +165,13 @@ def fence_params(plane: bool) -> tuple[ParamSpec, ...]:
     )
 
 
+PLANE_TAKEOFF_PARAMS = (
+    # ArduPlane/mode_takeoff.cpp ModeTakeoff::var_info: the TAKEOFF mode's target altitude.
+    ParamSpec("TKOFF_ALT", INT, 50, 0, 200, "TAKEOFF mode climb-out altitude (m)"),
+)
+PLANE_TAKEOFF_VIEW: dict[str, Alias | Derived | float] = {"MIS_TAKEOFF_ALT": Alias("TKOFF_ALT")}
+
+
 def gcs_failsafe_params(plane: bool, firmware: FirmwareVersion) -> tuple[ParamSpec, ...]:
     """The GCS failsafe (not modelled: see docs/autopilots.md) and the sysid it watches."""
     # ArduPilot PR #29617 (4.7): SYSID_MYGCS moved into the GCS library as MAV_GCS_SYSID.
@@ -292,10 +299,13 @@ class ArduPilotPersonality:
     def param_specs(self, airframe_kind: str, sysid: int) -> list[ParamSpec]:
         own = [ParamSpec("SYSID_THISMAV", INT, sysid, 1, 255, "system id (after restart)")]
         return [*own, *(PLANE_PARAMS if self.plane else COPTER_PARAMS),
+                *(PLANE_TAKEOFF_PARAMS if self.plane else ()),
                 *fence_params(self.plane), *gcs_failsafe_params(self.plane, self.firmware)]
 
     def vehicle_params(self, store: ParamStore) -> ParamReader:
-        return ParamView(store, {**(PLANE_VIEW if self.plane else COPTER_VIEW), **FENCE_VIEW})
+        view = PLANE_VIEW if self.plane else COPTER_VIEW
+        takeoff = PLANE_TAKEOFF_VIEW if self.plane else {}
+        return ParamView(store, {**view, **takeoff, **FENCE_VIEW})
 
     def filter_setpoint(self, setpoint: Setpoint,
                         vehicle: VehicleCore) -> tuple[Setpoint | None, str | None]:
