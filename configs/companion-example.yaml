@@ -45,6 +45,11 @@ offboard:
   resume: never              # after the companion's own loss: never / after-own-loss
 preflight:
   on_mismatch: warn          # warn / refuse (COM_OF_LOSS_T, COM_OBL_RC_ACT, speed limits)
+  # Course paths (px4-fw-course, ardupilot-plane) need the autopilot's own fence with an action
+  # that ends the flight (PX4 GF_ACTION 2/3/5 + GF_MAX_HOR_DIST; ArduPlane FENCE_ENABLE, circle,
+  # FENCE_ACTION 1/6/8): nothing else stops a fly-away if the companion dies. true = fly anyway
+  # (warned at every start).
+  accept_flyaway_risk: false
 end_of_mission: hold         # hold / return / none
 # Logs rotate by size: ticks.jsonl -> ticks.1.jsonl ... (tlogs alike), files_kept per log.
 logging: {jsonl: true, tlog: true, level: info, max_file_mb: 100, files_kept: 5}
