@@ -465,7 +465,8 @@ class FleetService:
             self._log_fence(result)
         for i, s in enumerate(self.sessions):
             setpoint = result.setpoints[i]
-            blocked = s.telemetry.engage_blocker()
+            # A dry run sends nothing: it logs what it would send were the vehicle airborne.
+            blocked = None if self.dry_run else s.telemetry.engage_blocker()
             decision = s.lifecycle.decide(t_s, setpoint is not None, blocked)
             if blocked == "disarmed" and s.lifecycle.phase == Phase.READY:
                 s.request_arm()  # a stub frozen in the air (never one on the ground)
