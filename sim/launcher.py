@@ -162,18 +162,22 @@ scenario's duration plus the standoff radius): the approach's detours and loiter
 FENCE_CEILING_MARGIN_M = 50.0
 """The max-altitude fence above the highest altitude the vehicle is given."""
 FENCE_SAMPLE_S = 1.0
+FENCE_RADIUS_MAX_M = 10000.0
+"""The largest circle either firmware takes (PX4 GF_MAX_HOR_DIST, ArduPilot FENCE_RADIUS)."""
 
 
 def fence_radius_m(v: VehicleSpec, scn: Scenario, mission_s: float | None = None) -> float:
     """A circle about the vehicle's home (its start) covering the whole mission area: the
-    target's track over the scenario's duration, or ``mission_s`` when the run is longer."""
+    target's track over the scenario's duration, or ``mission_s`` when the run is longer.
+    At most FENCE_RADIUS_MAX_M: a mission reaching further is ended there by the fence."""
     far = 0.0
     duration = max(scn.duration_s, mission_s or 0.0)
     steps = max(1, math.ceil(duration / FENCE_SAMPLE_S))
     for k in range(steps + 1):
         t = scn.target.state_at(k * duration / steps)
         far = max(far, math.hypot(t.x_m - v.start_x_m, t.y_m - v.start_y_m))
-    return math.ceil(far + float(scn.guidance.standoff_radius_m) + FENCE_AREA_MARGIN_M)
+    return min(math.ceil(far + float(scn.guidance.standoff_radius_m) + FENCE_AREA_MARGIN_M),
+               FENCE_RADIUS_MAX_M)
 
 
 def fence_params(autopilot: str, v: VehicleSpec, scn: Scenario, mission_s: float | None = None
