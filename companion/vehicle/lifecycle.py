@@ -6,6 +6,8 @@ request is retried while streaming. Safety rules of this product:
 
 * Leaving OFFBOARD while the companion was streaming fresh setpoints is a takeover (pilot,
   ground station or an autopilot failsafe): stop commanding that vehicle, for good.
+* Only an armed vehicle in the air (EXTENDED_SYS_STATE IN_AIR) is engaged: before that
+  nothing is streamed or requested; one that lands or is disarmed is given up for good.
 * When the companion's own watchdog stops the stream (stale telemetry), the autopilot's
   offboard-loss failsafe acts. The companion re-enters OFFBOARD afterwards only if the resume
   policy allows it. A gap in its own stream at least as long as the autopilot's loss timeout

@@ -131,7 +131,7 @@ COMMON_PARAMS = (
     ParamSpec("NAV_LOITER_RAD", FLT, 80.0, 5.0, 1000.0, "fixed-wing loiter radius floor (m)"),
 )
 GEOFENCE_PARAMS = (
-    # PX4 src/modules/navigator/geofence_params.c (GF_ACTION default Hold since v1.14).
+    # PX4 src/modules/navigator/geofence_params.c (GF_ACTION 2 Hold; older releases: 1).
     ParamSpec("GF_ACTION", INT, 2, 0, 5,
               "geofence breach action: 0 none, 1 warn, 2 Hold, 3 Return, 4 Terminate, 5 Land"),
     ParamSpec("GF_MAX_HOR_DIST", FLT, 0.0, 0.0, 10000.0,
