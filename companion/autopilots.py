@@ -225,3 +225,11 @@ ARDUPLANE_GUIDED = AutopilotProfile(
     "ardupilot", int(MavAutopilot.ARDUPILOTMEGA), 15, "GUIDED", 12, None,
     ("AIRSPEED_MIN", "AIRSPEED_MAX", "AIRSPEED_CRUISE"),
     legacy_params=ARDUPLANE_AIRSPEED_RENAMES)
+
+FENCE_PARAMS: dict[str, tuple[str, ...]] = {
+    "px4": ("GF_ACTION", "GF_MAX_HOR_DIST", "GF_MAX_VER_DIST"),
+    "ardupilot": ("FENCE_ENABLE", "FENCE_TYPE", "FENCE_ACTION", "FENCE_RADIUS",
+                  "FENCE_ALT_MAX")}
+"""The autopilot's own geofence, read at pre-flight: on a command path the autopilot holds
+without a stream (Guided Course, ArduPlane GUIDED) it is what bounds a fly-away when the
+companion dies."""

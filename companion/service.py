@@ -21,7 +21,7 @@ from typing import Any
 
 from companion import preflight
 from companion.adapters import fleet_params, make_adapter
-from companion.autopilots import resolve_modes
+from companion.autopilots import FENCE_PARAMS, resolve_modes
 from companion.bus.messages import VehicleState
 from companion.clock import MissionClock, parse_epoch
 from companion.config.companion import CompanionConfig
@@ -35,7 +35,7 @@ from companion.mavlink.tlog import TlogWriter, write_sidecar
 from companion.run_state import STATE_FILE, AlreadyRunningError, RunLock, RunState
 from companion.targets import TargetState
 from companion.vehicle.factory import make_session
-from companion.vehicle.lifecycle import NOT_COMMANDABLE
+from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
 from companion.vehicle.session import VehicleSession, VehicleUnreachableError
 from companion.wind import WindSource
 
@@ -369,6 +369,8 @@ class FleetService:
 
     async def _set_up(self, s: VehicleSession) -> None:
         rates = {**self.config.rates.telemetry_hz, **s.adapter.message_rates_hz}
+        if not rates.get("EXTENDED_SYS_STATE", 0.0) > 0.0:
+            rates["EXTENDED_SYS_STATE"] = 1.0  # the landed state decides engagement
         results = await s.request_rates(rates)
         if results:
             self._on_event(s, "message rates requested", {"results": results})
@@ -378,7 +380,9 @@ class FleetService:
         resolution = resolve_modes(s.adapter.profile, discovery,
                                    firmware if isinstance(firmware, FirmwareVersion) else None)
         s.use_modes(resolution)
-        params = await s.read_params(list(s.adapter.profile.preflight_params))
+        prof = s.adapter.profile
+        names = [*prof.preflight_params, *FENCE_PARAMS.get(prof.family, ())]
+        params = await s.read_params(list(dict.fromkeys(names)))
         legacy = s.adapter.profile.fallback_params(params)  # older firmware's names
         if legacy:
             params.update(await s.read_params(legacy))
@@ -389,7 +393,10 @@ class FleetService:
                                  guidance_hz=self.config.rates.guidance_hz,
                                  firmware=firmware, modes=resolution,
                                  # a MAVSDK session flies no command path
-                                 unsupported=getattr(s, "unsupported_channels", ()))
+                                 unsupported=getattr(s, "unsupported_channels", ()),
+                                 accept_flyaway_risk=self.config.preflight.accept_flyaway_risk)
+        for warning in report.warnings:
+            log.warning("preflight: %s: %s", s.name, warning)
         s.adapter.airspeed_limits = report.airspeed_limits
         limits = report.airspeed_limits
         prof = s.adapter.profile
@@ -400,7 +407,7 @@ class FleetService:
             "modes": None if discovery is None else discovery.summary(),
             "control_mode": list(prof.mode_word(prof.control_mode)),
             "hold_mode": list(prof.mode_word(prof.hold_mode)),
-            "problems": report.fatal + report.problems,
+            "problems": report.fatal + report.problems, "warnings": report.warnings,
             "airspeed_params": report.airspeed_params,
             "airspeed_commands_m_s": [limits.min_m_s, limits.max_m_s]})
         if report.fatal:
@@ -478,7 +485,11 @@ class FleetService:
             self._log_fence(result)
         for i, s in enumerate(self.sessions):
             setpoint = result.setpoints[i]
-            decision = s.lifecycle.decide(t_s, setpoint is not None)
+            # A dry run sends nothing: it logs what it would send were the vehicle airborne.
+            blocked = None if self.dry_run else s.telemetry.engage_blocker()
+            decision = s.lifecycle.decide(t_s, setpoint is not None, blocked)
+            if blocked == "disarmed" and s.lifecycle.phase == Phase.READY:
+                s.request_arm()  # a stub frozen in the air (never one on the ground)
             if decision.event is not None:
                 self._on_event(s, decision.event, {})
             sent: Any = None

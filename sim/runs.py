@@ -15,11 +15,13 @@ from typing import Any
 import yaml
 
 from companion.analysis.metrics import compute_metrics, metrics_pass
+from sim.ground import ground_start_lead_s
 from sim.launcher import (
     FleetRun,
     PortScheme,
     companion_config_mapping,
     companion_process,
+    for_ground_start,
     plan_stubs,
     widen_for_time_scale,
 )
@@ -77,7 +79,8 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                 stub_extra_by_vehicle: dict[str, list[str]] | None = None,
                 airframe: str | None = None,
                 impair: dict[str, list[str]] | None = None,
-                firmwares: dict[str, str] | None = None) -> FleetRun:
+                firmwares: dict[str, str] | None = None,
+                duration_s: float | None = None, ground_start: bool = False) -> FleetRun:
     """The scenario's stubs planned on free ports (not started).
 
     ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
@@ -85,17 +88,26 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
     scenario wins over it), a dict maps vehicle names to adapters (wins over the scenario);
     None: the scenario's keys, else px4-multicopter. ``impair``: vehicle name -> ``sim impair``
     options (an impairment proxy between that stub and the companion). ``firmwares``:
-    autopilot -> the release its stubs model (None: the stubs' defaults)."""
+    autopilot -> the release its stubs model (None: the stubs' defaults). ``duration_s``: the
+    run's length, when longer than the scenario's (the stubs' fences cover the target's track
+    that long: ``sim.launcher.fence_params``). ``ground_start``: the stubs start on the ground
+    and the launcher takes them off before the companion starts (sim.ground; GCS links on, the
+    epoch far enough ahead for the takeoffs: ``lead_s`` is raised to it)."""
     scn = scenario_from_mapping(mapping, "test")
     bases = free_port_bases(len(scn.vehicles))
     default, per_vehicle = (adapter, None) if not isinstance(adapter, dict) else (None, adapter)
     plans = widen_for_time_scale(
-        plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3], gcs=gcs),
+        plan_stubs(scn, out, PortScheme(bases[0], bases[1], bases[2], bases[3],
+                                        gcs=gcs or ground_start),
                    adapter=default, adapters=per_vehicle, airframe=airframe,
-                   firmwares=firmwares),
+                   firmwares=firmwares, mission_s=duration_s),
         time_scale)
+    if ground_start:
+        plans = for_ground_start(plans, scn, duration_s)
+        lead_s = max(lead_s, ground_start_lead_s(plans, scn, time_scale))
     out.mkdir(parents=True, exist_ok=True)
     return FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
+                    frozen=not ground_start, ground_start=ground_start,
                     stub_extra_by_vehicle=stub_extra_by_vehicle or {}, impair=impair or {})
 
 
@@ -122,13 +134,14 @@ async def fleet_with_companion(
         during: Callable[[FleetRun], Any] | None = None, gcs: bool = False,
         adapter: str | dict[str, str] | None = None, airframe: str | None = None,
         impair: dict[str, list[str]] | None = None,
-        firmwares: dict[str, str] | None = None) -> FleetRun:
+        firmwares: dict[str, str] | None = None, ground_start: bool = False) -> FleetRun:
     """The scenario's stubs (+ one companion guiding them all) for ``duration_s`` mission
-    seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair`` and
-    ``firmwares``. Returns the finished run."""
+    seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair``, ``firmwares`` and
+    ``ground_start``. Returns the finished run."""
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
                       gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe,
-                      impair=impair, firmwares=firmwares)
+                      impair=impair, firmwares=firmwares, duration_s=duration_s,
+                      ground_start=ground_start)
     if companion:
         cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
                                        time_scale=time_scale, duration_s=duration_s + 1.0,
@@ -160,7 +173,7 @@ async def distributed_fleet(
     from sim.distributed import TargetPublisher, add_distributed  # noqa: PLC0415
 
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
-                      impair=impair)
+                      impair=impair, duration_s=duration_s)
     publisher = TargetPublisher() if target == "default" else target
     run.broker = add_distributed(  # type: ignore[attr-defined]
         run, run.plans, scenario_source=mapping, duration_s=duration_s, target=publisher,
