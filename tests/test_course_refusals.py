@@ -123,7 +123,8 @@ GUIDANCE = GuidanceParams()
 
 def preflight(params: dict[str, float], unsupported: tuple[str, ...] = ()) -> object:
     return check(ardupilot_plane(), params, GUIDANCE, autopilot=int(MavAutopilot.ARDUPILOTMEGA),
-                 vehicle_type=1, guidance_hz=20.0, unsupported=unsupported)
+                 vehicle_type=1, guidance_hz=20.0, unsupported=unsupported,
+                 accept_flyaway_risk=True)  # the fence rule: test_preflight_safety
 
 
 def test_preflight_reads_either_firmwares_airspeed_names() -> None:

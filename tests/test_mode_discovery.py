@@ -86,7 +86,8 @@ def _report(adapter_name: str, firmware: FirmwareVersion | str | None,
     res = resolve_modes(adapter.profile, discovery, version)
     report = check(adapter, {"FW_AIRSPD_MIN": 10.0, "FW_AIRSPD_MAX": 30.0}, GuidanceParams(),
                    autopilot=int(MavAutopilot.PX4), vehicle_type=1, guidance_hz=20.0,
-                   firmware=firmware, modes=res)
+                   firmware=firmware, modes=res,
+                   accept_flyaway_risk=True)  # the fence rule: test_preflight_safety
     return report.fatal, report.problems
 
 
