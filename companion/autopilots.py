@@ -23,8 +23,13 @@ from dataclasses import dataclass, field
 
 from companion.mavlink.enums import MavAutopilot, MavCmd, MavModeFlag
 from companion.mavlink.firmware import FirmwareVersion
-from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, unpack_custom_mode
-from companion.mavlink.standard_modes import ModeDiscovery
+from companion.mavlink.px4_modes import (
+    EXTERNAL_SUB_MODES,
+    Px4AutoSubMode,
+    Px4MainMode,
+    unpack_custom_mode,
+)
+from companion.mavlink.standard_modes import AvailableMode, ModeDiscovery
 
 PX4_GUIDED_COURSE_SUB_MODE = int(Px4AutoSubMode.GUIDED_COURSE)
 
@@ -131,13 +136,16 @@ class AutopilotProfile:
             return ModeCommand(int(MavCmd.DO_SET_MODE), (float(base), float(main), float(sub)))
         return ModeCommand(int(MavCmd.DO_SET_MODE), (float(base), float(custom_mode)))
 
-    def loss_modes(self, params: dict[str, float]) -> tuple[tuple[int, int], ...] | None:
+    def loss_modes(self, params: dict[str, float], *, delay_hold: bool = True
+                   ) -> tuple[tuple[int, int], ...] | None:
         """Modes (as mode_word) the autopilot's loss failsafe switches to (None: unknown).
 
         PX4's offboard loss is a mode fallback (failsafe.cpp checkStateAndMode: user takeover
         ``Always``), which FailsafeBase::checkFailsafe never delays; but while another
         failsafe's COM_FAIL_ACT_T delay runs, getSelectedAction shows any action as Hold
-        first. So with COM_FAIL_ACT_T > 0.1 s Hold counts as the loss failsafe's too."""
+        first. So with COM_FAIL_ACT_T > 0.1 s Hold counts as the loss failsafe's too, unless
+        ``delay_hold`` is False (a restart's judgement, which has no time window to narrow
+        that edge case: there a Hold is a pilot's)."""
         if self.family != "px4":
             return None
         action = params.get("COM_OBL_RC_ACT")
@@ -146,7 +154,8 @@ class AutopilotProfile:
             return None
         hold = self.mode_word(self.hold_mode)
         delay = params.get("COM_FAIL_ACT_T")
-        if delay is not None and delay > FAIL_ACT_DELAY_MIN_S and hold not in modes:
+        if (delay_hold and delay is not None and delay > FAIL_ACT_DELAY_MIN_S
+                and hold not in modes):
             modes = (hold, *modes)
         return modes
 
@@ -171,14 +180,34 @@ class ModeResolution:
     """Why the control mode is not available on this vehicle (None: it is)."""
 
 
+def _plausible(profile: AutopilotProfile, mode: AvailableMode | None,
+               table_word: int) -> AvailableMode | None:
+    """A discovered mode, unless its word cannot be the mode of that name: on PX4 the main
+    mode is fixed (OFFBOARD 6, AUTO 4 for Hold and Guided Course) and only the sub mode may
+    move, and an external mode's slot (AUTO 11-18, a ROS 2 mode registered under the same
+    name) is not the built-in mode."""
+    if mode is None:
+        return None
+    if profile.family == "px4":
+        main, sub = unpack_custom_mode(mode.custom_mode)
+        external = main == Px4MainMode.AUTO and sub in EXTERNAL_SUB_MODES
+        if main != unpack_custom_mode(table_word)[0] or external:
+            return None
+    return mode
+
+
 def resolve_modes(profile: AutopilotProfile, discovery: ModeDiscovery | None,
                   firmware: FirmwareVersion | None) -> ModeResolution:
     """The control and hold mode words from the vehicle's mode list when it gave a complete
     one, else from the per-firmware table (this module's words, and the release the control
     mode first appeared in)."""
     if discovery is not None and discovery.complete and profile.control_mode_key:
-        control = discovery.by_name(profile.control_mode_key)
-        hold = discovery.by_name(profile.hold_mode_key) if profile.hold_mode_key else None
+        control = _plausible(profile, discovery.by_name(profile.control_mode_key),
+                             profile.control_mode)
+        hold = _plausible(profile, discovery.by_name(profile.hold_mode_key),
+                          profile.hold_mode) if profile.hold_mode_key else None
+        if hold is not None and not hold.selectable:
+            hold = None  # the table's hold word: a hold the vehicle refuses helps nobody
         resolved = dataclasses.replace(
             profile, control_mode=profile.control_mode if control is None
             else control.custom_mode,

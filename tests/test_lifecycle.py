@@ -180,3 +180,25 @@ def test_px4_loss_modes_with_com_fail_act_t_count_the_hold_as_own_loss() -> None
     assert lc.phase == Phase.PAUSED
     assert own_gap_then(rtl, delayed).phase == Phase.PAUSED
     assert own_gap_then(hold, (rtl,)).phase == Phase.TAKEN_OVER
+
+
+def test_a_restart_that_finds_hold_takes_it_for_a_pilot_even_with_com_fail_act_t() -> None:
+    """The Hold that COM_FAIL_ACT_T adds to the loss modes is judged only just after an own
+    gap; a restarted companion has no such window, so a Hold it finds (say, a pilot who
+    stopped the Return) is a takeover and never re-taken, while the failsafe's own Return is
+    an own loss. Failed before: the restart used the widened set and resumed the Hold."""
+    params = {"COM_OBL_RC_ACT": 3, "COM_FAIL_ACT_T": 5.0}
+    hold, rtl = (HOLD.main, HOLD.sub), (RTL.main, RTL.sub)
+
+    def restarted_in(mode: tuple[int, int]) -> OffboardLifecycle:
+        lc = OffboardLifecycle(resume_after_own_loss=True,
+                               loss_modes=PX4_OFFBOARD_MC.loss_modes(params),
+                               restart_loss_modes=PX4_OFFBOARD_MC.loss_modes(
+                                   params, delay_hold=False))
+        lc.restore(Phase.OFFBOARD)
+        lc.on_heartbeat(0.0, False, mode)
+        lc.decide(0.1, setpoint_fresh=True)
+        return lc
+
+    assert restarted_in(hold).phase == Phase.TAKEN_OVER
+    assert restarted_in(rtl).phase == Phase.STREAMING  # own loss, resumed by the policy

@@ -145,16 +145,16 @@ class RatesConfig(BaseModel):
     guidance_hz: float = Field(20.0, gt=0, le=100)
     heartbeat_hz: float = Field(1.0, gt=0, le=10)
     telemetry_hz: dict[str, float] = Field(
-        # What the guidance needs, a little faster than its loop; streams it does not use
-        # are turned off (0) so that a busy link or CPU carries only what matters (PX4's
-        # ONBOARD link, the companion's, streams ATTITUDE_QUATERNION at 50 Hz and GPS_RAW_INT
-        # on every GPS update by default).
+        # What the guidance needs, a little faster than its loop; high-rate streams it does
+        # not use are turned off (0) so that a busy link or CPU carries only what matters
+        # (PX4's ONBOARD link, the companion's, streams ATTITUDE_QUATERNION at 50 Hz).
+        # GPS_RAW_INT and BATTERY_STATUS keep the autopilot's rate: a ground station that
+        # shares the link through a router shows fix and battery from them.
         default_factory=lambda: {"GLOBAL_POSITION_INT": 25.0, "ATTITUDE": 25.0,
                                  "VFR_HUD": 4.0, "SYS_STATUS": 1.0,
                                  "EXTENDED_SYS_STATE": 1.0, "LOCAL_POSITION_NED": 0.0,
                                  "POSITION_TARGET_LOCAL_NED": 0.0,
-                                 "ATTITUDE_QUATERNION": 0.0, "GPS_RAW_INT": 0.0,
-                                 "SYSTEM_TIME": 0.0, "BATTERY_STATUS": 0.0},
+                                 "ATTITUDE_QUATERNION": 0.0, "SYSTEM_TIME": 0.0},
         description="message name -> rate (Hz) requested with SET_MESSAGE_INTERVAL; "
                     "0 turns the stream off")
 

@@ -52,6 +52,10 @@ class Px4AutoSubMode(IntEnum):
     """Guided Course (PX4 PR #27156, v1.18; moved to 19 when 11-18 became EXTERNAL1-8)."""
 
 
+EXTERNAL_SUB_MODES = range(int(Px4AutoSubMode.EXTERNAL1), int(Px4AutoSubMode.EXTERNAL8) + 1)
+"""AUTO sub modes PX4 keeps for modes registered by ROS 2 apps (px4_custom_mode.h)."""
+
+
 def pack_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
     """(main, sub) -> HEARTBEAT custom_mode word."""
     if not (0 <= main_mode <= 0xFF and 0 <= sub_mode <= 0xFF):

@@ -50,6 +50,7 @@ def apply_preflight(lifecycle: OffboardLifecycle, adapter: SetpointAdapter,
         lifecycle.loss_timeout_s = loss
     if adapter.stale_action == "stop-stream":
         lifecycle.loss_modes = adapter.profile.loss_modes(params)
+        lifecycle.restart_loss_modes = adapter.profile.loss_modes(params, delay_hold=False)
     else:  # the hold the session commands, in the vehicle's own word (mode discovery)
         prof = adapter.profile
         lifecycle.loss_modes = (prof.mode_word(prof.hold_mode),)

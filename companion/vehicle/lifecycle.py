@@ -82,6 +82,9 @@ class OffboardLifecycle:
     """The autopilot's offboard-loss timeout (PX4 COM_OF_LOSS_T), read at pre-flight."""
     loss_modes: tuple[tuple[int, int], ...] | None = None
     """Modes the autopilot's loss failsafe switches to (None: not known, any)."""
+    restart_loss_modes: tuple[tuple[int, int], ...] | None = None
+    """The loss failsafe's modes as a restart judges them (no Hold of a concurrent failsafe
+    delay: without a time window a Hold found at restart is a pilot's); None: loss_modes."""
     heartbeat_lag_s: float = 1.5
     """How late a HEARTBEAT may show a mode change (1 Hz heartbeats plus transit and the
     telemetry watchdog's jitter allowance: ``new_lifecycle``)."""
@@ -180,7 +183,8 @@ class OffboardLifecycle:
         self.restored_commanding = False
         if self.in_offboard:
             return "restarted: still in OFFBOARD, streaming again (no mode request)"
-        if not (self.loss_modes is None or self.mode is None or self.mode in self.loss_modes):
+        modes = self.loss_modes if self.restart_loss_modes is None else self.restart_loss_modes
+        if not (modes is None or self.mode is None or self.mode in modes):
             self.phase = Phase.TAKEN_OVER
             return (f"restarted: mode {list(self.mode)} is not the loss failsafe's: "
                     "a takeover, no longer commanding")

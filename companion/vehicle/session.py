@@ -23,6 +23,7 @@ import asyncio
 import contextlib
 import functools
 import logging
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -62,7 +63,11 @@ from companion.mavlink.tlog import TlogWriter
 from companion.vehicle.commands import CommandClient, CommandResult
 from companion.vehicle.common import SessionCommon, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
-from companion.vehicle.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
+from companion.vehicle.telemetry import (
+    AUTOPILOT_COMPID,
+    HEARTBEAT_REORDER_WINDOW_S,
+    TelemetryState,
+)
 
 COMMAND_ACK_TIMEOUT_S = 1.0
 """Mission seconds a held-value command may wait for its ACK before it is sent again."""
@@ -70,6 +75,8 @@ COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 
 IDENTIFY_TIMEOUT_S = 2.0
+REDISCOVER_MIN_S = 5.0
+"""Mission seconds between two requests for the mode list after AVAILABLE_MODES_MONITOR."""
 """Mission seconds to wait for AUTOPILOT_VERSION, and for the mode list, after the request's
 ACK (PX4 sends AVAILABLE_MODES at once; ArduPilot at its PARAMS stream rate)."""
 
@@ -117,6 +124,9 @@ class VehicleSession(SessionCommon):
     command_refusals: int = 0
     holds_commanded: int = 0
     discovery: ModeDiscovery = field(default_factory=ModeDiscovery)
+    _rediscovering: bool = False
+    _modes_task: asyncio.Task[Any] | None = None
+    _rediscovered_s: float = -math.inf
     firmware: FirmwareVersion | None = None
     """The AUTOPILOT_VERSION release (None: not heard)."""
     _identified: asyncio.Event = field(default_factory=asyncio.Event)
@@ -153,6 +163,8 @@ class VehicleSession(SessionCommon):
     async def close(self) -> None:
         for _spec, _t, fut in self._in_flight.values():
             fut.cancel()
+        if self._modes_task is not None:
+            self._tasks.append(self._modes_task)
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:
@@ -196,8 +208,9 @@ class VehicleSession(SessionCommon):
             self.commands.on_message(msg)
         elif mtype == "PARAM_VALUE" and msg.get_srcSystem() == self.config.sysid:
             self._on_param(msg)
-        elif msg.get_srcSystem() == self.config.sysid and mtype in (
-                "AUTOPILOT_VERSION", "AVAILABLE_MODES", "AVAILABLE_MODES_MONITOR"):
+        elif (msg.get_srcSystem() == self.config.sysid
+              and msg.get_srcComponent() == AUTOPILOT_COMPID  # not a gimbal's or camera's
+              and mtype in ("AUTOPILOT_VERSION", "AVAILABLE_MODES", "AVAILABLE_MODES_MONITOR")):
             self._on_identity(msg, mtype)
         if kind == "HEARTBEAT":
             self._connected.set()
@@ -225,14 +238,18 @@ class VehicleSession(SessionCommon):
                 self._rediscovering = False
                 self._modes_changed()
         elif self.discovery.on_monitor(int(msg.seq)) and not self.dry_run:
-            # the vehicle's mode list changed (PX4: an external mode registered): ask again
+            # the vehicle's mode list changed (PX4: an external mode registered): ask again,
+            # one request at a time and at most every REDISCOVER_MIN_S (a flood of monitor
+            # messages must not become a flood of requests)
             self._rediscovering = True
             self._event("mode list changed", seq=int(msg.seq))
-            self._tasks.append(asyncio.create_task(self._request_modes(0),
-                                                   name=f"{self.name}-modes"))
+            now_s = self.clock.mission_time_s()
+            if ((self._modes_task is None or self._modes_task.done())
+                    and now_s - self._rediscovered_s >= REDISCOVER_MIN_S):
+                self._rediscovered_s = now_s
+                self._modes_task = asyncio.create_task(self._request_modes(REQUEST_ALL_MODES),
+                                                       name=f"{self.name}-modes")
         self._identified.set()
-
-    _rediscovering = False
 
     def _modes_changed(self) -> None:
         resolution = resolve_modes(self.profile, self.discovery, self.firmware)
@@ -272,10 +289,12 @@ class VehicleSession(SessionCommon):
         res = await self._request_modes(REQUEST_ALL_MODES)
         if not res.accepted:
             return firmware, None
-        if not await self._wait_identity(lambda: self.discovery.complete):
-            for index in range(1, (self.discovery.number_modes or 0) + 1):
-                if index not in self.discovery.modes:  # lost on the way: once more each
-                    await self._request_modes(index)
+        if (not await self._wait_identity(lambda: self.discovery.complete)
+                and self.discovery.number_modes is not None):
+            # part of the list was lost on the way: ask for all once more (asking for each
+            # missing index would cost a round trip each, and ArduPilot answers only the last
+            # of several single-index requests)
+            await self._request_modes(REQUEST_ALL_MODES)
             await self._wait_identity(lambda: self.discovery.complete)
         return firmware, (self.discovery if self.discovery.complete else None)
 

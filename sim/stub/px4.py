@@ -60,6 +60,7 @@ import dataclasses
 import math
 from typing import TYPE_CHECKING
 
+from companion.autopilots import FAIL_ACT_DELAY_MIN_S
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import (
     MavAutopilot,
@@ -71,7 +72,7 @@ from companion.mavlink.enums import (
 )
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.params import CAP_PARAM_ENCODE_BYTEWISE, CAP_PARAM_FLOAT, ParamEncoding
-from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, Px4Mode
+from companion.mavlink.px4_modes import EXTERNAL_SUB_MODES, Px4AutoSubMode, Px4MainMode, Px4Mode
 from sim.stub.airframes import FIXED_WING_KINDS
 from sim.stub.params import ParamReader, ParamSpec, ParamStore
 from sim.stub.personality import (
@@ -94,7 +95,6 @@ if TYPE_CHECKING:
 GUIDED_COURSE_SUB_MODE = int(Px4AutoSubMode.GUIDED_COURSE)
 GUIDED_COURSE_NAME = "GUIDED_COURSE"
 GUIDED_COURSE_SINCE = FirmwareVersion(1, 18, 0)
-EXTERNAL_SUB_MODES = range(int(Px4AutoSubMode.EXTERNAL1), int(Px4AutoSubMode.EXTERNAL8) + 1)
 CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING    # 43002
 CMD_DO_CHANGE_SPEED = mavlink2.MAV_CMD_DO_CHANGE_SPEED                # 178
 CMD_DO_CHANGE_ALTITUDE = mavlink2.MAV_CMD_DO_CHANGE_ALTITUDE          # 186
@@ -135,8 +135,6 @@ _DLL_ACTIONS = {1: FailsafeAction.HOLD, 2: FailsafeAction.RETURN, 3: FailsafeAct
                 5: FailsafeAction.TERMINATE, 6: FailsafeAction.DISARM}
 
 INT, FLT = MavParamType.INT32, MavParamType.REAL32
-FAIL_ACT_DELAY_MIN_S = 0.1
-"""PX4 framework.cpp FailsafeBase::checkFailsafe: the delay is armed only above 0.1 s."""
 
 # MAV_STANDARD_MODE and MAV_MODE_PROPERTY (src/lib/modes/standard_modes.hpp)
 STD_NON_STANDARD, STD_POSITION_HOLD, STD_ORBIT, STD_CRUISE, STD_ALTITUDE_HOLD = 0, 1, 2, 3, 4

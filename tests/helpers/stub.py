@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from sim.launcher import PX4_FLEET_PARAMS as LAUNCHER_PX4_FLEET_PARAMS
 from tests.helpers.ports import free_udp_port
 from tests.helpers.processes import ChildProcess, python_module
 
@@ -35,7 +36,8 @@ class StubHandle:
         return data
 
 
-PX4_FLEET_PARAMS = ("--param", "COM_OBL_RC_ACT=5")
+PX4_FLEET_PARAMS = tuple(arg for name, value in LAUNCHER_PX4_FLEET_PARAMS
+                         for arg in ("--param", f"{name}={value:g}"))
 """A companion-only fleet's offboard-loss setting, as the launcher sets it (PX4's shipped
 COM_OBL_RC_ACT 0 is Position, a stick mode)."""
 
