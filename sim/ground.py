@@ -39,6 +39,8 @@ GROUND_SYSID = 255
 """The ground station's sysid (QGroundControl's, and ArduPilot's MAV_GCS_SYSID default)."""
 GROUND_COMPID = 190  # MAV_COMP_ID_MISSIONPLANNER
 ALTITUDE_TOL_M = 2.0
+GCS_STREAM_HZ = 4.0
+"""The rate the operator asks for position and landed state (mission Hz)."""
 COMMAND_TIMEOUT_S = 1.0
 """Mission seconds an ACK may take before the command is sent again (5 tries)."""
 COMMAND_TRIES = 5
@@ -174,10 +176,17 @@ class GroundOperator:
         """Arm and take off one vehicle; returns the mission time it was airborne."""
         sysid = plan.sysid
         limit_s = 3.0 * takeoff_estimate_s(plan, altitude_m)
-        await self.wait_until(f"{plan.vehicle} telemetry",
+        await self.wait_until(f"{plan.vehicle} heartbeat",
                               lambda: sysid in self.vehicles
-                              and self.vehicles[sysid].position is not None
                               and self.vehicles[sysid].heartbeat is not None, 30.0)
+        # As a ground station does: ask for what it shows (ArduCopter streams nothing but
+        # HEARTBEAT by default, ArduPlane 1 Hz and no EXTENDED_SYS_STATE)
+        for msg_id in (mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                       mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE):
+            await self.command(sysid, MavCmd.SET_MESSAGE_INTERVAL, float(msg_id),
+                               1e6 / GCS_STREAM_HZ)
+        await self.wait_until(f"{plan.vehicle} telemetry",
+                              lambda: self.vehicles[sysid].position is not None, 30.0)
         v = self.vehicles[sysid]
         mode_cmd = MavCmd.DO_SET_MODE
         custom = float(MavModeFlag.CUSTOM_MODE_ENABLED)
