@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark the stub autopilot; prints figures, asserts nothing.
 
-1. CPU used by one stub (default rates, API and GCS links) at time scale 1 and 10: the child's
+1. CPU used by one stub (PX4's default rates per link, LOCAL_POSITION_NED at 50 Hz) at time scale 1 and 10: the child's
    utime + stime from /proc over a fixed wall window.
 2. How many stubs this machine runs at time scale 1 while every one holds its 50 Hz
    LOCAL_POSITION_NED within 10 %: N stubs, one raw UDP listener per API link (msg ids read
@@ -81,7 +81,11 @@ def start_stubs(sink: Sink, n: int, gcs_sink_port: int, time_scale: float) -> li
         child = ChildProcess(python_module(
             "sim.stub", "--instance", str(i), "--api-bind", "127.0.0.1:0",
             "--api-remote", f"127.0.0.1:{sink.port(i)}", "--gcs-bind", "127.0.0.1:0",
-            "--gcs-remote", f"127.0.0.1:{gcs_sink_port}", "--time-scale", str(time_scale)))
+            "--gcs-remote", f"127.0.0.1:{gcs_sink_port}", "--time-scale", str(time_scale),
+            # the firmware's other default streams as shipped (PX4 ONBOARD on the API link,
+            # NORMAL on the GCS link); LOCAL_POSITION_NED at the earlier baseline's 50 Hz
+            # (ONBOARD's is 30) so that the count of stubs stays comparable
+            "--rate", "LOCAL_POSITION_NED=50"))
         stubs.append(child)
     for child in stubs:
         child.wait_for_line("READY", 60.0)
