@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Benchmark the stub autopilot; prints figures, asserts nothing.
 
-1. CPU used by one stub (PX4's default rates per link, LOCAL_POSITION_NED at 50 Hz) at time scale 1 and 10: the child's
-   utime + stime from /proc over a fixed wall window.
+1. CPU used by one stub (PX4's default rates per link, LOCAL_POSITION_NED at 50 Hz) at time
+   scale 1 and 10: the child's utime + stime from /proc over a fixed wall window.
 2. How many stubs this machine runs at time scale 1 while every one holds its 50 Hz
    LOCAL_POSITION_NED within 10 %: N stubs, one raw UDP listener per API link (msg ids read
    from the MAVLink 2 header, no decoding), N grows until one stub falls below 45 Hz.
