@@ -9,6 +9,7 @@ refuse the vehicle whatever ``preflight.on_mismatch`` says; the others refuse on
 
 from __future__ import annotations
 
+import math
 from collections.abc import Collection
 from dataclasses import dataclass, field
 
@@ -202,10 +203,12 @@ def airframe_mismatch(adapter_name: str, vehicle_type: int | None) -> str | None
 
 PX4_SAFE_GF_ACTIONS = {2: "Hold", 3: "Return", 5: "Land"}
 """PX4 GF_ACTION values that end a flight safely (not 0 none, 1 warning, 4 terminate)."""
-ARDUPLANE_SAFE_FENCE_ACTIONS = {1: "RTL", 6: "GUIDED to the return point",
-                                8: "AUTOLAND or RTL"}
-"""ArduPlane FENCE_ACTION values that bring the aircraft back (not 0 report only, nor 7,
-which leaves the throttle to a pilot)."""
+ARDUPLANE_SAFE_FENCE_ACTIONS = {1: "RTL", 8: "AUTOLAND or RTL"}
+"""ArduPlane FENCE_ACTION values that bring a GUIDED aircraft back. Not 0 (report only), 7
+(throttle left to a pilot), nor 6: ArduPlane/fence.cpp Plane::fence_check sets GUIDED, which a
+GUIDED aircraft is already in, so Plane::set_mode returns early and the companion's last
+GUIDED_CHANGE_HEADING stays in force (ModeGuided::update flies it while target_heading_type is
+set): the aircraft keeps its course past the fence."""
 ARDUPILOT_FENCE_CIRCLE = 2
 
 
@@ -214,11 +217,11 @@ def fence_problem(family: str, params: dict[str, float]) -> str | None:
     about home with an action that ends the flight safely."""
     def whole(name: str) -> int | None:
         value = params.get(name)
-        return None if value is None else round(value)
+        return None if value is None or not math.isfinite(value) else round(value)
 
     if family == "px4":
         action, radius = whole("GF_ACTION"), params.get("GF_MAX_HOR_DIST")
-        if action is None or radius is None:
+        if action is None or radius is None or not math.isfinite(radius):
             return "its geofence (GF_ACTION, GF_MAX_HOR_DIST) is unreadable"
         if radius <= 0:
             return "its geofence is off (GF_MAX_HOR_DIST = 0)"
@@ -232,11 +235,11 @@ def fence_problem(family: str, params: dict[str, float]) -> str | None:
     if enable != 1:
         return "its fence is off (FENCE_ENABLE = 0)"
     if not kind & ARDUPILOT_FENCE_CIRCLE:
-        return (f"its fence has no circle about home (FENCE_TYPE = {kind}, needs bit 2; "
+        return (f"its fence has no circle about home (FENCE_TYPE = {kind}, needs its value 2; "
                 "a polygon cannot be checked from here)")
     if action not in ARDUPLANE_SAFE_FENCE_ACTIONS:
         return (f"its fence action FENCE_ACTION = {action} does not bring it back "
-                "(need 1 RTL, 6 GUIDED or 8 AUTOLAND)")
+                "(need 1 RTL or 8 AUTOLAND; 6 GUIDED leaves a GUIDED aircraft on its course)")
     return None
 
 

@@ -470,7 +470,9 @@ class FleetService:
         if bus is not None:
             self._apply_bus(bus)
         target = self._target_estimate(t_s)
-        commandable = [s.lifecycle.phase not in NOT_COMMANDABLE for s in self.sessions]
+        # (a vehicle kept from engaging, on the ground say, holds no slot in the spacing)
+        commandable = [s.lifecycle.phase not in NOT_COMMANDABLE and s.lifecycle.blocked is None
+                       for s in self.sessions]
         telemetry = [s.telemetry for s in self.sessions]
         wind = self.wind.update(telemetry)
         if bus is not None:
@@ -486,8 +488,11 @@ class FleetService:
         for i, s in enumerate(self.sessions):
             setpoint = result.setpoints[i]
             # A dry run sends nothing: it logs what it would send were the vehicle airborne.
-            blocked = None if self.dry_run else s.telemetry.engage_blocker()
-            decision = s.lifecycle.decide(t_s, setpoint is not None, blocked)
+            blocker = (None if self.dry_run
+                       else s.telemetry.engage_blocker(time.monotonic(), self.clock.time_scale))
+            blocked = None if blocker is None else blocker.reason
+            decision = s.lifecycle.decide(t_s, setpoint is not None, blocked,
+                                          blocker is not None and blocker.final)
             if blocked == "disarmed" and s.lifecycle.phase == Phase.READY:
                 s.request_arm()  # a stub frozen in the air (never one on the ground)
             if decision.event is not None:

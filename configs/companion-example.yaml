@@ -47,7 +47,7 @@ preflight:
   on_mismatch: warn          # warn / refuse (COM_OF_LOSS_T, COM_OBL_RC_ACT, speed limits)
   # Course paths (px4-fw-course, ardupilot-plane) need the autopilot's own fence with an action
   # that ends the flight (PX4 GF_ACTION 2/3/5 + GF_MAX_HOR_DIST; ArduPlane FENCE_ENABLE, circle,
-  # FENCE_ACTION 1/6/8): nothing else stops a fly-away if the companion dies. true = fly anyway
+  # FENCE_ACTION 1/8): nothing else stops a fly-away if the companion dies. true = fly anyway
   # (warned at every start).
   accept_flyaway_risk: false
 end_of_mission: hold         # hold / return / none

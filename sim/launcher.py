@@ -38,6 +38,7 @@ import yaml
 from companion.analysis.outputs import RunOutputs, summary_lines, write_run_outputs
 from companion.analysis.trajectory import Trajectory
 from companion.guidance import ObstacleSet
+from companion.preflight import autopilot_cruise_m_s
 from sim.processes import ManagedProcess, ProcessFailedError
 from sim.scenario import Scenario, VehicleSpec
 from sim.simulator import initial_headings
@@ -315,16 +316,16 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
 
 def climb_out_m(plan: StubPlan, altitude_m: float) -> float:
     """How far a fixed-wing's takeoff carries it along its heading to ``altitude_m``: cruise
-    airspeed over the climb rate (PX4 FW_AIRSPD_TRIM / FW_T_CLMB_MAX, ArduPlane TRIM_ARSPD_CM
-    / TECS_CLMB_MAX); 0 for a multicopter, which climbs in place."""
+    airspeed over the climb rate (PX4 FW_AIRSPD_TRIM / FW_T_CLMB_MAX, ArduPlane AIRSPEED_CRUISE
+    or TRIM_ARSPD_CM / TECS_CLMB_MAX); 0 for a multicopter, which climbs in place."""
     if plan.airframe == "multicopter":
         return 0.0
     params = dict(plan.params)
-    if plan.autopilot == "px4":
-        speed, climb = params.get("FW_AIRSPD_TRIM", 15.0), params.get("FW_T_CLMB_MAX", 5.0)
-    else:
-        speed = params.get("TRIM_ARSPD_CM", 1200.0) * 0.01
-        climb = params.get("TECS_CLMB_MAX", 5.0)
+    px4 = plan.autopilot == "px4"
+    cruise = autopilot_cruise_m_s(params)  # any release's name (ArduPlane renamed it in 4.5)
+    # the stubs' defaults: PX4 FW_AIRSPD_TRIM 15 m/s, ArduPlane AIRSPEED_CRUISE 12 m/s
+    speed = cruise[1] if cruise is not None else (15.0 if px4 else 12.0)
+    climb = params.get("FW_T_CLMB_MAX" if px4 else "TECS_CLMB_MAX", 5.0)
     return speed * altitude_m / max(climb, 0.1)
 
 

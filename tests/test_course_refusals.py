@@ -187,3 +187,16 @@ def test_session_ends_commanding_on_unsupported_and_logs_changes_once() -> None:
         await session.close()
 
     asyncio.run(scenario())
+
+
+def test_unsupported_after_accepted_is_a_refusal_not_a_missing_channel() -> None:
+    """ACKs carry only the command id: an UNSUPPORTED for a channel the autopilot accepted
+    before is a late or duplicated ACK, and must not end commanding the vehicle."""
+    adapter = ardupilot_plane()
+    spec = CommandSpec("course", 43002, (0.0, 90.0, 6.0))
+    assert adapter.command_result(spec, int(MavResult.ACCEPTED)) is None
+    note = adapter.command_result(spec, int(MavResult.UNSUPPORTED))
+    assert note is not None and "refusal" in note and "course" not in adapter.unsupported
+    fresh = ardupilot_plane()
+    fresh.command_result(spec, int(MavResult.UNSUPPORTED))
+    assert "course" in fresh.unsupported

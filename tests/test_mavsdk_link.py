@@ -114,8 +114,11 @@ class Rig:
         """One service tick for this vehicle; True when a setpoint was handed over."""
         s = self.session
         t = self.clock.mission_time_s()
-        blocked = s.telemetry.engage_blocker()  # as the service: armed and airborne only
-        decision = s.lifecycle.decide(t, setpoint is not None, blocked)
+        # as the service: armed and airborne only
+        blocker = s.telemetry.engage_blocker(time.monotonic(), self.clock.time_scale)
+        blocked = None if blocker is None else blocker.reason
+        decision = s.lifecycle.decide(t, setpoint is not None, blocked,
+                                      blocker is not None and blocker.final)
         if blocked == "disarmed" and s.lifecycle.phase == Phase.READY:
             s.request_arm()  # the stub starts frozen in the air, disarmed
         sending = decision.send_setpoint and setpoint is not None

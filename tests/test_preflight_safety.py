@@ -64,6 +64,10 @@ def test_the_stubs_unicycle_is_no_airframe_the_rule_knows() -> None:
     ("ardupilot-plane", {"FENCE_ENABLE": 0.0}, "FENCE_ENABLE = 0"),
     ("ardupilot-plane", {"FENCE_TYPE": 4.0}, "FENCE_TYPE = 4"),  # Plane's default: polygon
     ("ardupilot-plane", {"FENCE_ACTION": 0.0}, "FENCE_ACTION = 0"),  # report only
+    # GUIDED return: a GUIDED aircraft stays GUIDED on the companion's last course
+    ("ardupilot-plane", {"FENCE_ACTION": 6.0}, "FENCE_ACTION = 6"),
+    ("ardupilot-plane", {"FENCE_ACTION": 7.0}, "FENCE_ACTION = 7"),  # throttle to a pilot
+    ("px4-fw-course", {"GF_MAX_HOR_DIST": float("nan")}, "unreadable"),
 ])
 def test_a_course_path_needs_the_autopilots_fence(adapter: str, params: dict[str, float],
                                                   why: str) -> None:

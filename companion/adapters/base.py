@@ -125,7 +125,7 @@ class SetpointAdapter(Protocol):
 
     def command_result(self, spec: CommandSpec, result: int | None) -> str | None:
         """The ACK's MAV_RESULT of a command this adapter asked for (None: no ACK within the
-        timeout). A refused value is never re-sent (refusal policy in
+        timeout). A refused value is not re-sent in a loop (refusal policy in
         companion.adapters.course); returns a note for the log, or None."""
         ...
 

@@ -5,7 +5,7 @@ so the adapter sends a command only when its value moved (deadband) and not more
 a minimum interval, re-sending each now and then in case one was lost. Commands are sent only
 while the vehicle is in the control mode (the session enters it with DO_SET_MODE first).
 
-Refusal policy (``command_result``): a value the vehicle refused is never re-sent. No ACK
+Refusal policy (``command_result``): a refused value is never re-sent in a loop. No ACK
 within the timeout (a lost command or ACK): sent again at once. DENIED / FAILED /
 TEMPORARILY_REJECTED: that channel's next command goes out on its next occasion (the value
 moved past the deadband after the minimum interval, or the refresh), which also retries a
@@ -98,6 +98,9 @@ class CourseCommands:
     lead: CourseLead = field(default_factory=CourseLead)
     unsupported: set[str] = field(default_factory=set)
     """Channels the autopilot answered UNSUPPORTED: never commanded again."""
+    accepted: set[str] = field(default_factory=set)
+    """Channels the autopilot accepted a command on (an UNSUPPORTED there is no missing
+    channel)."""
 
     @property
     def ardupilot(self) -> bool:
@@ -164,8 +167,13 @@ class CourseCommands:
             self._limiter(spec.key).forget()
             return None
         if result == MavResult.ACCEPTED:
+            self.accepted.add(spec.key)
             return None
         if result == MavResult.UNSUPPORTED:
+            if spec.key in self.accepted:
+                # it took this command before: a late or duplicated ACK (ACKs carry only the
+                # command id), not a missing channel; a refusal like the others
+                return "UNSUPPORTED after ACCEPTED before: taken as a refusal, channel kept"
             self.unsupported.add(spec.key)
             return f"the autopilot has no {spec.key} command {spec.command}: channel dropped"
         # Refused: keep the limiter's record of the refused value, so that it goes out again

@@ -202,15 +202,18 @@ class OffboardLifecycle:
     # -- the tick -----------------------------------------------------------------------------
 
     def decide(self, now_s: float, setpoint_fresh: bool,
-               blocked: str | None = None) -> Decision:
+               blocked: str | None = None, blocked_final: bool = True) -> Decision:
         """Whether to send this tick's setpoint and whether to ask for OFFBOARD now.
-        ``blocked``: why the vehicle may not be commanded (disarmed, landed; None: armed and
-        in the air): nothing is streamed nor requested, and a vehicle that was commanded is
-        given up for good (a disarm or a landing is not the companion's to undo)."""
+        ``blocked``: why the vehicle may not be engaged (disarmed, landed; None: armed and
+        in the air): nothing is streamed nor requested. A vehicle that was commanded is given
+        up for good when ``blocked_final`` (a disarm or a landing is not the companion's to
+        undo); a passing block (a stale landed state, a moment on the ground) leaves it be."""
         if self.phase in (Phase.WAITING, Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD,
                           Phase.OPERATOR_HOLD):
             return Decision(False, False)
-        if blocked is not None:
+        commanded = self.phase in (Phase.OFFBOARD, Phase.PAUSED) or (
+            self.phase == Phase.STREAMING and self.in_offboard)
+        if blocked is not None and (blocked_final or not commanded):
             return self._blocked(blocked)
         self.blocked = None
         event = None

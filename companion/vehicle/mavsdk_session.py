@@ -433,7 +433,7 @@ class MavsdkSession(SessionCommon):
     def _on_landed_state(self, state: Any, arrival_s: float) -> bool:
         """MAVSDK's LandedState (EXTENDED_SYS_STATE) by name: UNKNOWN is not recorded."""
         value = _LANDED_STATES.get(state.name)
-        return value is not None and self.telemetry.record_landed_state(value)
+        return value is not None and self.telemetry.record_landed_state(value, arrival_s)
 
     def _on_heartbeat(self, mode: FlightMode, arrival_s: float) -> None:
         """One autopilot HEARTBEAT (on the loop, in arrival order), as

@@ -75,10 +75,10 @@ COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 
 IDENTIFY_TIMEOUT_S = 2.0
-REDISCOVER_MIN_S = 5.0
-"""Mission seconds between two requests for the mode list after AVAILABLE_MODES_MONITOR."""
 """Mission seconds to wait for AUTOPILOT_VERSION, and for the mode list, after the request's
 ACK (PX4 sends AVAILABLE_MODES at once; ArduPilot at its PARAMS stream rate)."""
+REDISCOVER_MIN_S = 5.0
+"""Mission seconds between two requests for the mode list after AVAILABLE_MODES_MONITOR."""
 
 log = logging.getLogger("companion.vehicle")
 MAX_PARAMS = 4096
@@ -436,7 +436,8 @@ class VehicleSession(SessionCommon):
         code = fut.result()
         note = self.adapter.command_result(spec, code)
         self._note_result(spec, _result_name(code), note)
-        if code == MavResult.UNSUPPORTED:
+        if code == MavResult.UNSUPPORTED and spec.key in getattr(self.adapter, "unsupported",
+                                                                 {spec.key}):
             self._channel_unsupported(spec)
 
     def _note_result(self, spec: CommandSpec, name: str, note: str | None = None) -> None:

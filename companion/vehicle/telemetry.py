@@ -21,6 +21,19 @@ from companion.mavlink.enums import MavAutopilot, MavLandedState, MavModeFlag
 from companion.mavlink.px4_modes import Px4MainMode, unpack_custom_mode
 
 AUTOPILOT_COMPID = 1
+LANDED_FOR_S = 2.0
+"""Mission seconds on the ground (EXTENDED_SYS_STATE ON_GROUND) before a commanded vehicle is
+given up: a single ON_GROUND in flight is a land detector's hiccup, not a landing."""
+LANDED_STATE_MAX_AGE_S = 3.0
+"""An EXTENDED_SYS_STATE older than this (mission s; the companion asks for 1 Hz) is stale."""
+
+
+@dataclass(frozen=True)
+class Blocker:
+    """Why a vehicle may not be engaged now; ``final``: give up one being commanded."""
+
+    reason: str
+    final: bool = False
 HEARTBEAT_REORDER_WINDOW_S = 0.5
 """Mission seconds after a HEARTBEAT within which one whose MAVLink sequence number is 1..127
 behind it is taken for an older one that was overtaken on the way (a reordering link): its
@@ -71,6 +84,10 @@ class TelemetryState:
     """HOME_POSITION altitude, when the autopilot sent one."""
     landed_state: int | None = None
     """EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE; None: never reported)."""
+    landed_arrival_s: float | None = None
+    """Monotonic arrival of the latest landed state."""
+    landed_since_s: float | None = None
+    """Monotonic arrival of the first of the current run of not-IN_AIR landed states."""
     wrong_sysids: Counter[int] = field(default_factory=Counter)
     rejects: Counter[str] = field(default_factory=Counter)
     counts: Counter[str] = field(default_factory=Counter)
@@ -153,14 +170,19 @@ class TelemetryState:
         return True
 
     def _extended_sys_state(self, msg: MAVLinkMessage, arrival_s: float) -> bool:
-        return self.record_landed_state(int(msg.landed_state))
+        return self.record_landed_state(int(msg.landed_state), arrival_s)
 
     # -- ingest without MAVLink messages (links that decode for us: MAVSDK) ------------------
 
-    def record_landed_state(self, landed_state: int) -> bool:
+    def record_landed_state(self, landed_state: int, arrival_s: float) -> bool:
         if landed_state not in tuple(MavLandedState):
             return False
+        if landed_state == MavLandedState.IN_AIR:
+            self.landed_since_s = None
+        elif self.landed_since_s is None or self.landed_state == MavLandedState.IN_AIR:
+            self.landed_since_s = arrival_s
         self.landed_state = landed_state
+        self.landed_arrival_s = arrival_s
         return True
 
     def record_heartbeat(self, arrival_s: float, *, autopilot: int, vehicle_type: int,
@@ -210,15 +232,25 @@ class TelemetryState:
     def armed(self) -> bool:
         return bool(self.base_mode & MavModeFlag.SAFETY_ARMED)
 
-    def engage_blocker(self) -> str | None:
+    def engage_blocker(self, now_s: float, time_scale: float) -> Blocker | None:
         """Why the companion must not take control of this vehicle now (None: it is armed and
-        in the air): it never commands a disarmed or landed vehicle."""
-        if self.landed_state is None:
-            return "landed state unknown (no EXTENDED_SYS_STATE)"
-        if self.landed_state != MavLandedState.IN_AIR:
-            return f"landed state {MavLandedState(self.landed_state).name}"
+        in the air): it never commands a disarmed or landed vehicle. ``final``: a vehicle the
+        companion commands is given up (disarmed, or on the ground for LANDED_FOR_S); the
+        rest (unknown or stale landed state, TAKEOFF / LANDING, a moment on the ground, which
+        ArduPlane's is_flying() and PX4's land detector report in flight now and then) only
+        keep it from being engaged."""
         if not self.armed:
-            return "disarmed"
+            return Blocker("disarmed", final=True)
+        if self.landed_state is None or self.landed_arrival_s is None:
+            return Blocker("landed state unknown (no EXTENDED_SYS_STATE)")
+        if (now_s - self.landed_arrival_s) * time_scale > LANDED_STATE_MAX_AGE_S:
+            return Blocker("landed state stale (EXTENDED_SYS_STATE stopped)")
+        if self.landed_state != MavLandedState.IN_AIR:
+            since = self.landed_since_s if self.landed_since_s is not None else now_s
+            on_ground = (self.landed_state == MavLandedState.ON_GROUND
+                         and (now_s - since) * time_scale >= LANDED_FOR_S)
+            return Blocker(f"landed state {MavLandedState(self.landed_state).name}",
+                           final=on_ground)
         return None
 
     @property
