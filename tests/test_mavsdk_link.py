@@ -29,6 +29,7 @@ from companion.config.geo import GeoOrigin
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.enums import MavCmd, MavResult
+from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import Phase
@@ -212,6 +213,8 @@ async def test_mavsdk_session_flies_the_stub_and_stale_data_ends_its_stream(
                                       "NO_SUCH_PARAM"], timeout_s=1.0)
         assert params == {"COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5.0, "MPC_XY_VEL_MAX": 12.0}
         s.apply_preflight(params)
+        # the release from MAVSDK's Info plugin (the stub's AUTOPILOT_VERSION), no mode list
+        assert await s.identify() == (FirmwareVersion(1, 18, 0), None)
         assert s.lifecycle.loss_timeout_s == 1.0
         assert s.lifecycle.loss_modes == ((Px4MainMode.AUTO, Px4AutoSubMode.LOITER),)
 

@@ -17,6 +17,10 @@ from companion.config.companion import OffboardConfig, VehicleLinkConfig, Watchd
 from companion.vehicle.lifecycle import OffboardLifecycle
 from companion.vehicle.telemetry import TelemetryState
 
+IDENTIFY_TIMEOUT_S = 2.0
+"""Mission seconds to wait for AUTOPILOT_VERSION, and for the mode list, after the request's
+ACK (PX4 sends AVAILABLE_MODES at once; ArduPilot at its PARAMS stream rate)."""
+
 
 def new_lifecycle(adapter: SetpointAdapter, offboard: OffboardConfig,
                   watchdogs: WatchdogConfig) -> OffboardLifecycle:

@@ -80,6 +80,7 @@ from typing import Any
 import mavsdk
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk, MavsdkError
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.info import InfoAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.param import ParamAsync, ParamResult
 from mavsdk.asyncio.plugins.server_utility import ServerUtilityAsync, StatusTextType
@@ -97,10 +98,11 @@ from companion.mavlink.enums import (
     MavSeverity,
     MavType,
 )
+from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, pack_custom_mode
 from companion.mavlink.tlog import TlogWriter
-from companion.vehicle.common import SessionCommon, new_lifecycle
+from companion.vehicle.common import IDENTIFY_TIMEOUT_S, SessionCommon, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 from companion.vehicle.session import COMPANION_COMPID, VehicleUnreachableError
 from companion.vehicle.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
@@ -531,13 +533,30 @@ class MavsdkSession(SessionCommon):
                 self._event("rate request not accepted", message=name, result=results[name])
         return results
 
-    async def identify(self) -> tuple[str | None, None]:
-        """The release and the mode list, as the pymavlink session's ``identify``: MAVSDK 4.1
-        exposes neither AVAILABLE_MODES nor a cheap version read here, so the release is
-        reported unknown and the modes come from the fallback table (None in dry-run)."""
+    async def identify(self) -> tuple[FirmwareVersion | str | None, None]:
+        """The release and the mode list, as the pymavlink session's ``identify``: the release
+        from MAVSDK's Info plugin (its AUTOPILOT_VERSION, flight_sw major.minor.patch), polled
+        until it arrives for IDENTIFY_TIMEOUT_S; MAVSDK 4.1 exposes no AVAILABLE_MODES, so the
+        modes come from the fallback table (None, None in dry-run)."""
         if self.dry_run:
             return None, None
-        return "unknown: not read through MAVSDK", None
+        if self.system is None:
+            return "unknown: no MAVSDK system", None
+        info = InfoAsync(self.system)
+        deadline = time.monotonic() + self.clock.wall_duration_s(IDENTIFY_TIMEOUT_S)
+        why = "no answer"
+        while time.monotonic() < deadline:
+            try:
+                v = await info.get_version()
+            except MavsdkError as exc:  # INFORMATION_NOT_RECEIVED_YET until it came
+                why = str(exc).split(";")[0]
+                await asyncio.sleep(0.05)
+                continue
+            if v.flight_sw_major or v.flight_sw_minor or v.flight_sw_patch:
+                return FirmwareVersion(int(v.flight_sw_major), int(v.flight_sw_minor),
+                                       int(v.flight_sw_patch)), None
+            await asyncio.sleep(0.05)
+        return f"unknown: MAVSDK's get_version gave {why}", None
 
     async def read_params(self, names: list[str], timeout_s: float = 1.0) -> dict[str, float]:
         """``Param.get_param_float`` (``get_param_int`` on WRONG_TYPE) per name, at most

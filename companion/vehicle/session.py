@@ -61,7 +61,7 @@ from companion.mavlink.standard_modes import (
 )
 from companion.mavlink.tlog import TlogWriter
 from companion.vehicle.commands import CommandClient, CommandResult
-from companion.vehicle.common import SessionCommon, new_lifecycle
+from companion.vehicle.common import IDENTIFY_TIMEOUT_S, SessionCommon, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 from companion.vehicle.telemetry import (
     AUTOPILOT_COMPID,
@@ -74,9 +74,6 @@ COMMAND_ACK_TIMEOUT_S = 1.0
 COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 
-IDENTIFY_TIMEOUT_S = 2.0
-"""Mission seconds to wait for AUTOPILOT_VERSION, and for the mode list, after the request's
-ACK (PX4 sends AVAILABLE_MODES at once; ArduPilot at its PARAMS stream rate)."""
 REDISCOVER_MIN_S = 5.0
 """Mission seconds between two requests for the mode list after AVAILABLE_MODES_MONITOR."""
 
