@@ -62,7 +62,8 @@ def _ticks(path: Path) -> tuple[list[tuple[float, float]], set[tuple[float, str]
             sp = rec.get("setpoint")
             if sp and not sp.get("dry_run"):
                 sent.add((rec["t_s"], rec["vehicle"]))
-            if rec.get("lifecycle") in NOT_COMMANDABLE:
+            # what the live tick fed the guidance; logs before that field: the phase
+            if not rec.get("commandable", rec.get("lifecycle") not in NOT_COMMANDABLE):
                 idle.add((rec["t_s"], rec["vehicle"]))
     return sorted(seen.items()), sent, idle
 

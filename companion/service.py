@@ -510,7 +510,8 @@ class FleetService:
                     "t_s": round(t_s, 4), "wall_s": wall, "sysid": s.config.sysid,
                     "setpoint": sent,
                     "lifecycle": s.lifecycle.phase.value, "mode": list(s.mode_word),
-                    "armed": s.telemetry.armed,
+                    "armed": s.telemetry.armed, "commandable": commandable[i],
+                    "blocked": s.lifecycle.blocked,
                     "watchdog": {"telemetry_stale": not result.fresh[i],
                                  "target_stale": result.target_stale},
                     "wind": self.wind.record()})

@@ -103,10 +103,10 @@ async def test_both_directions_recorded_and_readable_by_pymavlink(
 
     # pymavlink's own reader (MAVLink 2 semantics) sees the same records and stamps
     monkeypatch.setenv("MAVLINK20", "1")
-    monkeypatch.setenv("MAVLINK_DIALECT", "ardupilotmega")
+    monkeypatch.setenv("MAVLINK_DIALECT", "all")  # the project's (CURRENT_MODE is in it)
     from pymavlink import mavutil  # noqa: PLC0415 (env first: mavutil reads it on import)
 
-    conn = mavutil.mavlink_connection(str(path), dialect="ardupilotmega")
+    conn = mavutil.mavlink_connection(str(path), dialect="all")
     theirs = []
     while (msg := conn.recv_match()) is not None:
         theirs.append((msg._timestamp, msg.get_type(), msg.get_srcComponent()))
@@ -116,7 +116,8 @@ async def test_both_directions_recorded_and_readable_by_pymavlink(
     assert all(abs(a - b) < 1e-5 for (a, _, _), b in zip(theirs, stamps, strict=True))
 
     # and the command-line tool
-    dump = subprocess.run([sys.executable, str(MAVLOGDUMP), "--format", "json", str(path)],
+    dump = subprocess.run([sys.executable, str(MAVLOGDUMP), "--dialect", "all", "--format",
+                           "json", str(path)],
                           capture_output=True, text=True, timeout=60, check=True)
     rows = [json.loads(line) for line in dump.stdout.splitlines() if line.startswith("{")]
     assert [r["meta"]["type"] for r in rows] == kinds
