@@ -6,6 +6,8 @@ t_s=12.30 mode=[6, 0]`` so a journal (systemd) keeps them greppable.
 
 from __future__ import annotations
 
+import contextlib
+import errno
 import json
 import logging
 import math
@@ -74,34 +76,52 @@ def rotated_set(path: Path) -> list[Path]:
     return [*reversed(older), *([path] if path.exists() else [])]
 
 
-def remove_rotated(path: Path) -> None:
-    """Delete the older files of ``path``'s set (a writer that truncates its file starts a
-    new set, and stale older files would read as its past)."""
-    for old in rotated_set(path):
-        if old != path:
-            old.unlink()
+def shift_set(path: Path, files: int, own_older: int | None = None,
+              live_own: bool = True) -> list[Path]:
+    """Rename ``path`` -> ``.1``, ``.1`` -> ``.2`` ... keeping ``files`` files of this
+    writer's own; returns the files deleted. ``path`` must be closed.
 
-
-def shift_set(path: Path, files: int) -> list[Path]:
-    """Rename ``path`` -> ``.1``, ``.1`` -> ``.2`` ... keeping ``files`` files in all; returns
-    the files deleted (the oldest beyond the bound). ``path`` must be closed."""
+    ``own_older``: how many of the older files (the newest ones, ``.1`` up) this writer made
+    (None: all of them); the files above are an earlier run's and are never deleted, so once
+    the own files reach the bound the oldest own one goes and the earlier ones keep their
+    numbers. ``live_own`` False: ``path`` holds an earlier run's records too (appended to),
+    so it moves up with the rest and nothing is deleted.
+    """
+    n = 0
+    while rotated_path(path, n + 1).exists():
+        n += 1
+    own = n if own_older is None else own_older
+    if not live_own or own < files - 1:  # room: everything moves up one
+        for i in range(n, 0, -1):  # highest first, so nothing is overwritten
+            rotated_path(path, i).rename(rotated_path(path, i + 1))
+        path.rename(rotated_path(path, 1))
+        return []
     deleted: list[Path] = []
-    index = 1
-    while rotated_path(path, index).exists():
-        index += 1
-    for i in range(index - 1, 0, -1):  # highest first, so nothing is overwritten
-        src = rotated_path(path, i)
-        if i + 1 >= files:
-            src.unlink()
-            deleted.append(src)
-        else:
-            src.rename(rotated_path(path, i + 1))
-    if files == 1:
-        path.unlink()
-        deleted.append(path)
-    else:
+    for i in range(own, files - 2, -1):  # the own files beyond the bound (path too if 1)
+        rotated_path(path, i).unlink()
+        deleted.append(rotated_path(path, i))
+    for i in range(files - 2, 0, -1):
+        rotated_path(path, i).rename(rotated_path(path, i + 1))
+    if files >= 2:
         path.rename(rotated_path(path, 1))
     return deleted
+
+
+def start_new_file(path: Path) -> None:
+    """Make room for a fresh ``path``: an earlier run's non-empty file and its older files
+    move one number up (``uav1.tlog`` -> ``uav1.1.tlog``), nothing is deleted or truncated."""
+    if path.exists() and path.stat().st_size > 0:
+        shift_set(path, 0, live_own=False)
+
+
+ErrorHook = Callable[[dict[str, Any]], None]
+
+
+def failure_info(path: Path, op: str, exc: OSError) -> dict[str, Any]:
+    """What a log writer reports when the OS refused it (a full disk: ENOSPC)."""
+    return {"log": path.name, "op": op,
+            "errno": errno.errorcode.get(exc.errno or 0, exc.errno),
+            "problem": exc.strerror or str(exc)}
 
 
 def jsonl_lines(path: Path) -> Iterator[str]:
@@ -117,23 +137,41 @@ RotateHook = Callable[[dict[str, Any]], None]
 class JsonlLog:
     """Append-only JSONL file, flushed at least once a second (wall) and on close, rotated by
     size (``rotation``; None: never). ``on_rotate(info)`` is called after each rotation, with
-    the new file open, so it may write (an event into this very log included)."""
+    the new file open, so it may write (an event into this very log included).
+
+    An existing file is appended to (a restart continues the mission's record; a line torn by
+    a crash is ended first), and its rotated older files are never deleted by this writer's
+    rotations. An OSError (a full disk) stops the log: the file is closed, ``failed`` says
+    why and ``on_error(info)`` is called once; later writes are dropped, never raised.
+    """
 
     def __init__(self, path: Path, flush_every_s: float = 1.0, *,
-                 rotation: Rotation | None = None, on_rotate: RotateHook | None = None
-                 ) -> None:
-        path.parent.mkdir(parents=True, exist_ok=True)
+                 rotation: Rotation | None = None, on_rotate: RotateHook | None = None,
+                 on_error: ErrorHook | None = None) -> None:
         self.path = path
         self.rotation = rotation
         self.on_rotate = on_rotate
-        self._file: TextIO | None = path.open("a", encoding="utf-8")
-        self._size = self._file.tell()
+        self.on_error = on_error
+        self.failed: str | None = None
         self._flush_every_s = flush_every_s
         self._last_flush = time.monotonic()
         self.records = 0
         self.bytes_written = 0
         self.rotations = 0
         self.files_deleted = 0
+        self._own_older = 0
+        self._file: TextIO | None = None
+        self._size = 0
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            self._live_own = not (path.exists() and path.stat().st_size > 0)
+            self._file = path.open("a", encoding="utf-8")
+            self._size = self._file.tell()
+            if self._size > 0 and not _ends_with_newline(path):
+                self._file.write("\n")  # a line torn by a crash: the next record starts clean
+                self._size += 1
+        except OSError as exc:
+            self._fail("open", exc)
 
     def write(self, record: dict[str, Any]) -> None:
         if self._file is None:
@@ -141,24 +179,31 @@ class JsonlLog:
         line = json.dumps(_clean(record), separators=(",", ":")) + "\n"
         size = len(line.encode("utf-8"))
         rot = self.rotation
-        if rot is not None and self._size > 0 and self._size + size > rot.max_bytes:
-            self._rotate(rot)
-            if self._file is None:
-                return
-        self._file.write(line)
-        self._size += size
-        self.bytes_written += size
-        self.records += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self._flush_every_s:
-            self._file.flush()
-            self._last_flush = now
+        try:
+            if rot is not None and self._size > 0 and self._size + size > rot.max_bytes:
+                self._rotate(rot)
+                if self._file is None:
+                    return
+            self._file.write(line)
+            self._size += size
+            self.bytes_written += size
+            self.records += 1
+            now = time.monotonic()
+            if now - self._last_flush >= self._flush_every_s:
+                self._file.flush()
+                self._last_flush = now
+        except OSError as exc:
+            self._fail("write", exc)
 
     def _rotate(self, rot: Rotation) -> None:
         assert self._file is not None
         closed_bytes = self._size
         self._file.close()
-        deleted = shift_set(self.path, rot.files)
+        self._file = None
+        deleted = shift_set(self.path, rot.files, self._own_older, self._live_own)
+        if self._live_own:
+            self._own_older = min(self._own_older + 1, rot.files - 1)
+        self._live_own = True
         self._file = self.path.open("a", encoding="utf-8")
         self._size = 0
         self._last_flush = time.monotonic()
@@ -169,15 +214,34 @@ class JsonlLog:
                             "rotations": self.rotations,
                             "deleted": [p.name for p in deleted]})
 
+    def _fail(self, op: str, exc: OSError) -> None:
+        f, self._file = self._file, None
+        if f is not None:
+            with contextlib.suppress(OSError):  # its buffered rest cannot be written either
+                f.close()
+        self.failed = f"{op}: {exc}"
+        if self.on_error is not None:
+            self.on_error(failure_info(self.path, op, exc))
+
     def stats(self) -> dict[str, Any]:
         return {"records": self.records, "bytes": self.bytes_written,
-                "rotations": self.rotations, "files_deleted": self.files_deleted}
+                "rotations": self.rotations, "files_deleted": self.files_deleted,
+                "failed": self.failed}
 
     def close(self) -> None:
-        if self._file is not None:
-            self._file.flush()
-            self._file.close()
-            self._file = None
+        if self._file is None:
+            return
+        try:
+            self._file.close()  # (flushes)
+        except OSError as exc:
+            self._fail("close", exc)
+        self._file = None
+
+
+def _ends_with_newline(path: Path) -> bool:
+    with path.open("rb") as f:
+        f.seek(-1, 2)
+        return f.read(1) == b"\n"
 
 
 class _OneLine(logging.Formatter):

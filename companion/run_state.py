@@ -56,17 +56,19 @@ class RunLock:
             raise AlreadyRunningError(
                 f"{self.path}: another companion (pid {holder}) runs on this log folder; "
                 "two would command the same vehicles") from None
-        f.seek(0)
-        f.truncate()
-        f.write(f"{os.getpid()}\n")
-        f.flush()
+        with contextlib.suppress(OSError):  # the pid is for the message above (a full disk)
+            f.seek(0)
+            f.truncate()
+            f.write(f"{os.getpid()}\n")
+            f.flush()
         self._file = f
 
     def release(self) -> None:
         if self._file is not None:
             with contextlib.suppress(OSError):
                 fcntl.flock(self._file.fileno(), fcntl.LOCK_UN)
-            self._file.close()
+            with contextlib.suppress(OSError):
+                self._file.close()
             self._file = None
 
 

@@ -28,7 +28,7 @@ from companion.config.companion import CompanionConfig
 from companion.distributed import FleetBus
 from companion.fleet_guidance import FleetGuidance, TargetEstimate, TickResult, tick_record
 from companion.guidance import ObstacleSet
-from companion.logs import JsonlLog
+from companion.logs import JsonlLog, failure_info
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
 from companion.mavlink.tlog import TlogWriter, write_sidecar
@@ -91,17 +91,11 @@ class FleetService:
         self.tlogs: list[TlogWriter] = []
         self.sessions: list[VehicleSession] = []
         for i, (v, adapter) in enumerate(zip(config.vehicles, adapters, strict=True)):
-            tlog = None
-            if log_dir is not None and config.logging.tlog and v.driver == "pymavlink":
-                # (MAVSDK owns its port: the companion never sees its frames)
-                tlog = TlogWriter(log_dir / f"{v.name}.tlog",
-                                  rotation=config.logging.rotation(),
-                                  on_rotate=self._on_log_rotated)
-                self.tlogs.append(tlog)
+            # (the tlogs are opened with the other logs, once the log folder is ours)
             self.sessions.append(make_session(
                 v.driver, config=v, index=i, origin=config.origin, clock=self.clock,
                 adapter=adapter, offboard=config.offboard,
-                watchdogs=config.watchdogs, dry_run=dry_run, tlog=tlog,
+                watchdogs=config.watchdogs, dry_run=dry_run,
                 on_event=self._on_event))
         self.bus: FleetBus | None = None
         self._tasks: set[asyncio.Task[None]] = set()
@@ -125,6 +119,7 @@ class FleetService:
         self.wind = WindSource(config.wind_m_s)
         self._lock: RunLock | None = None
         self._state: RunState | None = None
+        self._state_failed = False
 
     # -- logging -----------------------------------------------------------------------------
 
@@ -147,25 +142,50 @@ class FleetService:
         if self.events is not None:
             self.events.write({"t_s": t_s, "vehicle": None, "event": "log rotated", **info})
 
+    def _on_log_failed(self, info: dict[str, Any]) -> None:
+        """A log the OS refused (a full disk) is stopped; the guidance goes on. One event
+        (to stderr alone when the events log is the one that failed)."""
+        t_s = round(self.clock.mission_time_s(), 3)
+        log.error("log stopped: %s", info["log"], extra={"fields": {"t_s": t_s, **info}})
+        if self.events is not None:
+            self.events.write({"t_s": t_s, "vehicle": None, "event": "log stopped", **info})
+
     def _open_logs(self) -> None:
+        """Every log, only once the folder's lock is held (a second companion refused by it
+        must not touch the first one's files); earlier runs' files are kept
+        (``companion.logs``: JSONL appends, a tlog starts a new file)."""
         if self.log_dir is None:
             return
-        self.log_dir.mkdir(parents=True, exist_ok=True)
         rotation = self.config.logging.rotation()
+        # events first, so that a log that fails to open is reported in it
+        # (events are few and are what a crash must not lose: each is flushed when written)
+        self.events = JsonlLog(self.log_dir / "events.jsonl", flush_every_s=0.0,
+                               rotation=rotation, on_rotate=self._on_log_rotated,
+                               on_error=self._on_log_failed)
         if self.config.logging.jsonl:
             self.jsonl = JsonlLog(self.log_dir / "ticks.jsonl", rotation=rotation,
-                                  on_rotate=self._on_log_rotated)
-        # events are few and are what a crash must not lose: each is flushed when written
-        self.events = JsonlLog(self.log_dir / "events.jsonl", flush_every_s=0.0,
-                               rotation=rotation,
-                               on_rotate=self._on_log_rotated)
-        write_sidecar(self.log_dir / "companion.json", {
+                                  on_rotate=self._on_log_rotated, on_error=self._on_log_failed)
+        for s in self.sessions:
+            if self.config.logging.tlog and isinstance(s, VehicleSession):
+                # (MAVSDK owns its port: the companion never sees its frames)
+                tlog = TlogWriter(self.log_dir / f"{s.name}.tlog", rotation=rotation,
+                                  on_rotate=self._on_log_rotated, on_error=self._on_log_failed)
+                self.tlogs.append(tlog)
+                s.tlog = tlog
+        sidecar = self.log_dir / "companion.json"
+        try:
+            self._write_sidecar(sidecar)
+        except OSError as exc:
+            self._on_log_failed(failure_info(sidecar, "write", exc))
+
+    def _write_sidecar(self, path: Path) -> None:
+        write_sidecar(path, {
             "epoch_utc": self.clock.epoch_utc, "time_scale": self.clock.time_scale,
             "dry_run": self.dry_run, "source": self.source,
             "config": json.loads(self.config.model_dump_json()),
             "vehicles": [{"name": s.name, "sysid": s.config.sysid, "link": s.config.link,
-                          "tlog": f"{s.name}.tlog" if self.config.logging.tlog
-                          and s.config.driver == "pymavlink" else None}
+                          "tlog": s.tlog.path.name if isinstance(s, VehicleSession)
+                          and s.tlog is not None else None}
                          for s in self.sessions]})
 
     def _close_logs(self) -> None:
@@ -176,7 +196,8 @@ class FleetService:
                                    if lg is not None} | {
                                    t.path.name: {"frames": t.frames_written,
                                                  "bytes": t.bytes_written,
-                                                 "rotations": t.rotations} for t in self.tlogs},
+                                                 "rotations": t.rotations,
+                                                 "failed": t.failed} for t in self.tlogs},
                                # (a MAVSDK session's commands are MAVSDK's own)
                                "commands": {s.name: vars(s.commands.stats)
                                             for s in self.sessions
@@ -238,9 +259,13 @@ class FleetService:
 
     def _save_state(self) -> None:
         if self._state is not None:
-            with contextlib.suppress(OSError):  # a full disk must not stop the guidance
+            try:
                 self._state.save({s.name: (s.config.sysid, s.lifecycle.phase)
                                   for s in self.sessions}, self.clock.mission_time_s())
+            except OSError as exc:  # a full disk must not stop the guidance: said once
+                if not self._state_failed:
+                    self._state_failed = True
+                    self._on_log_failed(failure_info(self._state.path, "write", exc))
 
     async def _run(self, stop: asyncio.Event) -> int:
         try:

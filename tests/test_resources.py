@@ -144,7 +144,11 @@ def test_rotated_names() -> None:
 def test_tlog_rotation_every_file_a_valid_tlog_and_the_set_in_order(tmp_path: Path) -> None:
     codec = MavlinkCodec(1, 1)
     path = tmp_path / "uav1.tlog"
-    (tmp_path / "uav1.1.tlog").write_bytes(b"stale: an earlier run's set")
+    with TlogWriter(path) as earlier:  # an earlier run's tlog: kept, the oldest of the set
+        for i in range(-5, 0):
+            earlier.write(codec.pack(codec.encoder.named_value_int_encode(0, b"seq", i)),
+                          unix_s=1.8e9 + i)
+    earlier_bytes = path.read_bytes()
     rotations: list[dict[str, Any]] = []
     writer = TlogWriter(path, rotation=Rotation(max_bytes=4000, files=1000),
                         on_rotate=rotations.append)
@@ -153,12 +157,13 @@ def test_tlog_rotation_every_file_a_valid_tlog_and_the_set_in_order(tmp_path: Pa
         writer.write(codec.pack(msg), unix_s=1.8e9 + i * 0.01)
     writer.close()
     files = rotated_set(path)
-    assert len(files) == writer.rotations + 1 == len(rotations) + 1 > 10
+    assert len(files) == writer.rotations + 2 == len(rotations) + 2 > 10
+    assert files[0].read_bytes() == earlier_bytes
     seqs: list[int] = []
     for part in files:
         assert part.stat().st_size <= 4000
         seqs += [int(m.value) for _, m in read_tlog(part)]  # each file parses on its own
-    assert seqs == list(range(2000))  # the stale file was removed at open, nothing lost
+    assert seqs == list(range(-5, 2000))  # the earlier run first, nothing lost
     assert [int(m.value) for _, m in read_tlog_set(path)] == seqs
 
 

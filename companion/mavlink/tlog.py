@@ -11,7 +11,8 @@ are never written and signatures are stripped from signed frames.
 record walk as ``mavutil.mavlogfile``); the files are also read by ``mavlogdump.py``.
 With a :class:`~companion.logs.Rotation` the writer rotates by size like the JSONL logs
 (``uav1.tlog`` -> ``uav1.1.tlog`` ..., between records, so every file is a valid tlog on its
-own); :func:`read_tlog_set` reads a rotated set back in order.
+own); a restart starts a new file the same way; :func:`read_tlog_set` reads a set back in
+order.
 The sidecar (``<name>.tlog.json``) holds what the frames cannot: the mission epoch, the time
 scale and the resolved configuration, as the caller provides them.
 """
@@ -19,6 +20,7 @@ scale and the resolved configuration, as the caller provides them.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import os
 import struct
@@ -27,7 +29,15 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
-from companion.logs import RotateHook, Rotation, remove_rotated, rotated_set, shift_set
+from companion.logs import (
+    ErrorHook,
+    RotateHook,
+    Rotation,
+    failure_info,
+    rotated_set,
+    shift_set,
+    start_new_file,
+)
 from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
 
 FLUSH_PERIOD_WALL_S = 1.0
@@ -81,23 +91,26 @@ class TlogWriter:
 
     Writes are buffered and flushed at least once a second (on the next write, and by a timer
     when an event loop is running) and on :meth:`close`; the page-cache writes of a buffered
-    file are short enough for the event loop. The file is truncated at open (and the older
-    files of an earlier rotated set removed); ``rotation`` rotates it by size, calling
-    ``on_rotate(info)`` after each rotation.
+    file are short enough for the event loop. Each writer starts a fresh file: an earlier
+    run's file and its rotated set move one number up (``uav1.tlog`` -> ``uav1.1.tlog``) and
+    are never deleted or truncated, so a set read oldest first holds every run in order;
+    ``rotation`` rotates by size (deleting only this writer's oldest files), calling
+    ``on_rotate(info)`` after each rotation. An OSError (a full disk) stops the log: the
+    file is closed, ``failed`` says why and ``on_error(info)`` is called once.
     """
 
     def __init__(self, path: str | os.PathLike[str], *,
                  wall_clock_s: Callable[[], float] = time.time,
                  monotonic_s: Callable[[], float] = time.monotonic,
-                 rotation: Rotation | None = None, on_rotate: RotateHook | None = None
-                 ) -> None:
+                 rotation: Rotation | None = None, on_rotate: RotateHook | None = None,
+                 on_error: ErrorHook | None = None) -> None:
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        remove_rotated(self.path)
-        self._file: IO[bytes] | None = open(self.path, "wb")  # noqa: SIM115 (closed in close())
         self.rotation = rotation
         self.on_rotate = on_rotate
+        self.on_error = on_error
+        self.failed: str | None = None
         self._size = 0
+        self._own_older = 0
         self.bytes_written = 0
         self.rotations = 0
         self.files_deleted = 0
@@ -110,6 +123,13 @@ class TlogWriter:
         self.frames_out = 0
         self.frames_skipped = 0
         """SETUP_SIGNING frames and anything that is not a frame."""
+        self._file: IO[bytes] | None = None
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            start_new_file(self.path)
+            self._file = open(self.path, "ab")  # noqa: SIM115 (closed in close())
+        except OSError as exc:
+            self._fail("open", exc)
 
     @property
     def closed(self) -> bool:
@@ -132,9 +152,13 @@ class TlogWriter:
         stamp = tlog_timestamp_us(self._wall_clock_s() if unix_s is None else unix_s)
         record = _STAMP.pack(stamp) + strip_signature(bytes(frame))
         rot = self.rotation
-        if rot is not None and self._size > 0 and self._size + len(record) > rot.max_bytes:
-            f = self._rotate(rot)
-        f.write(record)
+        try:
+            if rot is not None and self._size > 0 and self._size + len(record) > rot.max_bytes:
+                f = self._rotate(rot)
+            f.write(record)
+        except OSError as exc:
+            self._fail("write", exc)
+            return False
         self._size += len(record)
         self.bytes_written += len(record)
         self.frames_written += 1
@@ -152,8 +176,10 @@ class TlogWriter:
         assert self._file is not None
         closed_bytes = self._size
         self._file.close()
-        deleted = shift_set(self.path, rot.files)
-        f: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in close())
+        self._file = None
+        deleted = shift_set(self.path, rot.files, self._own_older)
+        self._own_older = min(self._own_older + 1, rot.files - 1)
+        f: IO[bytes] = open(self.path, "ab")  # noqa: SIM115 (closed in close())
         self._file = f
         self._size = 0
         self.rotations += 1
@@ -163,6 +189,18 @@ class TlogWriter:
                             "rotations": self.rotations,
                             "deleted": [p.name for p in deleted]})
         return f
+
+    def _fail(self, op: str, exc: OSError) -> None:
+        if self._flush_timer is not None:
+            self._flush_timer.cancel()
+            self._flush_timer = None
+        f, self._file = self._file, None
+        if f is not None:
+            with contextlib.suppress(OSError):  # its buffered rest cannot be written either
+                f.close()
+        self.failed = f"{op}: {exc}"
+        if self.on_error is not None:
+            self.on_error(failure_info(self.path, op, exc))
 
     def _arm_timer(self) -> None:
         try:
@@ -176,14 +214,22 @@ class TlogWriter:
             self._flush_timer.cancel()
             self._flush_timer = None
         if self._file is not None:
-            self._file.flush()
+            try:
+                self._file.flush()
+            except OSError as exc:
+                self._fail("flush", exc)
         self._last_flush_s = self._monotonic_s()
 
     def close(self) -> None:
         if self._file is None:
             return
         self.flush()
-        self._file.close()
+        if self._file is None:
+            return
+        try:
+            self._file.close()
+        except OSError as exc:
+            self._fail("close", exc)
         self._file = None
 
     def __enter__(self) -> TlogWriter:
