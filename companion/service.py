@@ -28,7 +28,7 @@ from companion.config.companion import CompanionConfig
 from companion.distributed import FleetBus
 from companion.fleet_guidance import FleetGuidance, TargetEstimate, TickResult, tick_record
 from companion.guidance import ObstacleSet
-from companion.logs import JsonlLog, failure_info
+from companion.logs import JsonlLog, failure_info, start_new_file
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
 from companion.mavlink.tlog import TlogWriter, write_sidecar
@@ -174,6 +174,7 @@ class FleetService:
                 s.tlog = tlog
         sidecar = self.log_dir / "companion.json"
         try:
+            start_new_file(sidecar)  # an earlier start's becomes companion.1.json
             self._write_sidecar(sidecar)
         except OSError as exc:
             self._on_log_failed(failure_info(sidecar, "write", exc))
