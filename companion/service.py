@@ -142,13 +142,13 @@ class FleetService:
         if self.events is not None:
             self.events.write({"t_s": t_s, "vehicle": None, "event": "log rotated", **info})
 
-    def _on_log_failed(self, info: dict[str, Any]) -> None:
+    def _on_log_failed(self, info: dict[str, Any], event: str = "log stopped") -> None:
         """A log the OS refused (a full disk) is stopped; the guidance goes on. One event
         (to stderr alone when the events log is the one that failed)."""
         t_s = round(self.clock.mission_time_s(), 3)
-        log.error("log stopped: %s", info["log"], extra={"fields": {"t_s": t_s, **info}})
+        log.error("%s: %s", event, info["log"], extra={"fields": {"t_s": t_s, **info}})
         if self.events is not None:
-            self.events.write({"t_s": t_s, "vehicle": None, "event": "log stopped", **info})
+            self.events.write({"t_s": t_s, "vehicle": None, "event": event, **info})
 
     def _open_logs(self) -> None:
         """Every log, only once the folder's lock is held (a second companion refused by it
@@ -264,9 +264,10 @@ class FleetService:
                 self._state.save({s.name: (s.config.sysid, s.lifecycle.phase)
                                   for s in self.sessions}, self.clock.mission_time_s())
             except OSError as exc:  # a full disk must not stop the guidance: said once
-                if not self._state_failed:
+                if not self._state_failed:  # (and tried again at the next change)
                     self._state_failed = True
-                    self._on_log_failed(failure_info(self._state.path, "write", exc))
+                    self._on_log_failed(failure_info(self._state.path, "write", exc),
+                                        "state not saved")
 
     async def _run(self, stop: asyncio.Event) -> int:
         try:

@@ -223,12 +223,13 @@ def test_the_tick_goes_on_when_a_log_fails(tmp_path: Path, failing: str,
         logging.getLogger("companion").removeHandler(handler)
         assert service._lock is not None
         service._lock.release()
-    stopped = [line for line in handler.lines if line.startswith("log stopped")]
+    event = "state not saved" if failing == "state" else "log stopped"
+    stopped = [line for line in handler.lines if line.startswith(event)]
     assert len(stopped) == 1, handler.lines  # said once, on stderr
     expected = {"ticks": "ticks.jsonl", "tlog": "uav1.tlog", "events": "events.jsonl",
                 "state": "state.json"}[failing]
-    assert stopped[0] == f"log stopped: {expected}"
-    events = [e for e in _events(folder) if e["event"] == "log stopped"]
+    assert stopped[0] == f"{event}: {expected}"
+    events = [e for e in _events(folder) if e["event"] == event]
     if failing == "events":
         assert events == []  # (the events log itself: stderr only)
     else:
