@@ -40,7 +40,8 @@ DEFAULT_FILES_KEPT = 5
 class Rotation:
     """Size-based rotation: ``ticks.jsonl`` fills up to ``max_bytes``, then becomes
     ``ticks.1.jsonl`` (the older ones shift to ``.2``, ``.3``, ...) and a fresh ``ticks.jsonl``
-    starts; ``files`` files in all are kept (the active one included), the oldest deleted.
+    starts; ``files`` files in all are kept (the active one included), the oldest deleted
+    (only a writer's own: an earlier run's files are never deleted, see :func:`shift_set`).
 
     A record is never split: rotation happens between records, before the one that would
     overflow (a single record larger than ``max_bytes`` gets a file of its own).
