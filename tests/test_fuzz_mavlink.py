@@ -96,7 +96,9 @@ CONSUMED = ("HEARTBEAT", "GLOBAL_POSITION_INT", "ATTITUDE", "VFR_HUD", "LOCAL_PO
             "HOME_POSITION", "COMMAND_ACK", "PARAM_VALUE", "STATUSTEXT", "SYS_STATUS",
             "EXTENDED_SYS_STATE", "TIMESYNC", "AUTOPILOT_VERSION", "GPS_RAW_INT", "WIND",
             "POSITION_TARGET_LOCAL_NED", "COMMAND_LONG", "ALTITUDE")
-WEIGHTS = (6, 8, 8, 4, 2, 1, 3, 2, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1)
+WEIGHTS = (6, 8, 8, 4, 2, 1, 3, 2, 1, 1, 3, 1, 1, 1, 1, 1, 1, 1)
+"""EXTENDED_SYS_STATE often enough that vehicles count as airborne (the engagement gate needs
+an IN_AIR landed state younger than 3 s), so the fuzz reaches the guidance and the sends."""
 PARAM_NAMES = (b"COM_OF_LOSS_T", b"COM_OBL_RC_ACT", b"GUID_TIMEOUT", b"FW_AIRSPD_MIN",
                b"FW_AIRSPD_MAX", b"ARSPD_FBW_MIN", b"ARSPD_FBW_MAX", b"TRIM_ARSPD_CM",
                b"MPC_XY_VEL_MAX", b"WPNAV_SPEED")
@@ -144,6 +146,8 @@ def _plausible(rng: random.Random, msg: str, name: str, ctype: str, boot_ms: int
         return {"airspeed": rng.uniform(0, 35), "groundspeed": rng.uniform(0, 40),
                 "heading": rng.randint(0, 359), "throttle": rng.randint(0, 100),
                 "alt": rng.uniform(400, 700), "climb": rng.uniform(-5, 5)}[name]
+    if msg == "EXTENDED_SYS_STATE":
+        return {"vtol_state": 0, "landed_state": rng.choice((2, 2, 2, 2, 2, 1, 3, 4))}[name]
     if msg == "HEARTBEAT":
         return {"type": rng.choice(VEHICLE_TYPES), "autopilot": rng.choice(AUTOPILOTS),
                 "base_mode": rng.choice((1 | 128, 1, 0, 1 | 128 | 64, 255)),
