@@ -103,7 +103,7 @@ class FleetBus:
             username=cfg.username or "", password=read_password(cfg.password_file),
             client_id=f"companion-{cfg.fleet}-{'-'.join(map(str, sorted(self.own)))}",
             sysid=sysid, subscriptions=self.topics.companion_filters(),
-            tls_ca_file=Path(cfg.ca_file) if cfg.ca_file else None,
+            tls=cfg.tls, tls_ca_file=Path(cfg.ca_file) if cfg.ca_file else None,
             # Backoff in mission time (0.1 s doubling to 2 s at time scale 1), so that a run
             # at time scale K is back as soon, in mission seconds, as a real one.
             backoff_initial_s=BACKOFF_INITIAL_S / max(self.clock.time_scale, 1.0),

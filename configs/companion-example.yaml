@@ -55,5 +55,7 @@ end_of_mission: hold         # hold / return / none
 logging: {jsonl: true, tlog: true, level: info, max_file_mb: 100, files_kept: 5}
 # Distributed mode (one companion per aircraft; README: Distributed mode): list only this
 # companion's own vehicle above and share the fleet over an MQTT broker.
-# bus: {url: "mqtt://10.0.0.1:1883", fleet: alpha, username: uav1,
+# mqtts:// is TLS verified against the system CA store (ca_file: pin a CA); mqtt:// (plain
+# text) only to a loopback broker unless insecure: true; never credentials in the URL.
+# bus: {url: "mqtts://10.0.0.1:8883", fleet: alpha, username: uav1,
 #       password_file: /etc/uav-companion/bus.pw, target_from_bus: true}

@@ -53,9 +53,10 @@ def parse_broker(text: str) -> BrokerAddress:
     url = urlsplit(text)
     if url.scheme not in ("mqtt", "mqtts") or not url.hostname:
         raise ValueError(f"broker must be mqtt://HOST:PORT or mqtts://HOST:PORT, got {text!r}")
-    if url.path not in ("", "/") or url.query or url.username or url.password:
-        raise ValueError(f"broker URL takes no path, query or credentials: {text!r} "
-                         "(use --username / --password-file)")
+    if url.username is not None or url.password is not None:  # never echoed: a password
+        raise ValueError("broker URL takes no credentials (use --username / --password-file)")
+    if url.path not in ("", "/") or url.query:
+        raise ValueError(f"broker URL takes no path or query: {text!r}")
     try:
         port = url.port
     except ValueError:
@@ -198,7 +199,7 @@ async def _main(args: argparse.Namespace, generator: DetectionGenerator, clock: 
         assert password is not None
         client = BusClient(topics, host=b.host, port=b.port, username=args.username,
                            password=password, client_id=f"{args.username}-{secrets.token_hex(3)}",
-                           tls_ca_file=args.tls_ca if b.tls else None,
+                           tls=b.tls, tls_ca_file=args.tls_ca if b.tls else None,
                            time_scale=float(args.time_scale),
                            mission_time_s=clock.mission_time_s)
         await client.start()

@@ -9,6 +9,7 @@ import json
 import logging
 import os
 import signal
+import ssl
 import sys
 import time
 from collections.abc import Callable
@@ -757,11 +758,24 @@ async def test_tls_listener_round_trip(broker_factory: BrokerFactory, tmp_path: 
     finally:
         await uav1.close()
         await uav2.close()
-    # without the CA the client cannot connect (and does not raise)
-    plain = bus_client(broker, "uav1", sysid=1, tls_ca_file=None)
-    await plain.start()
-    assert not await plain.wait_connected(1.0)
-    await plain.close()
+    # TLS without the pinned CA verifies against the system store: a self-signed broker is
+    # refused (and nothing raises); plain text to the TLS listener never connects either
+    for kwargs in ({"tls": True, "tls_ca_file": None}, {"tls": False, "tls_ca_file": None}):
+        other = bus_client(broker, "uav1", sysid=1, **kwargs)
+        await other.start()
+        assert not await other.wait_connected(1.0), kwargs
+        assert other.stats.connects == 0
+        await other.close()
+
+
+async def test_tls_client_verifies_with_the_system_store_without_a_ca_file() -> None:
+    # mqtts:// without ca_file: TLS all the same (it used to be plain text), verified
+    client = BusClient(TOPICS, host=LOOPBACK, port=1, username="u", password="p", tls=True)
+    ctx = client._make_client()._client._ssl_context
+    assert isinstance(ctx, ssl.SSLContext) and ctx.verify_mode == ssl.CERT_REQUIRED
+    assert ctx.check_hostname
+    plain = BusClient(TOPICS, host=LOOPBACK, port=1, username="u", password="p")
+    assert plain._make_client()._client._ssl_context is None
 
 
 def test_broker_cli_prints_its_address(tmp_path: Any) -> None:

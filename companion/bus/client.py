@@ -213,12 +213,15 @@ class BusClient:
     publisher): it gets a last will and an ``online`` status on its status topic.
     ``subscriptions`` are topic filters (``Topics.companion_filters()`` for a companion).
     ``mission_time_s`` stamps the status messages (None: ``t_s`` is null).
+    ``tls``: verified TLS, trusting ``tls_ca_file`` (which implies ``tls``) or else the
+    system CA store; there is no unverified mode.
     Use ``await start()`` (or ``async with``), read ``messages()``, ``await close()``.
     """
 
     def __init__(self, topics: Topics, *, host: str, port: int, username: str,
                  password: str, client_id: str | None = None, sysid: int | None = None,
-                 subscriptions: Sequence[str] = (), tls_ca_file: Path | None = None,
+                 subscriptions: Sequence[str] = (), tls: bool = False,
+                 tls_ca_file: Path | None = None,
                  keepalive_s: int = 5, connect_timeout_s: float = 3.0,
                  publish_timeout_s: float = 2.0, backoff_initial_s: float = BACKOFF_INITIAL_S,
                  backoff_max_s: float = BACKOFF_MAX_S, queue_size: int = 10000,
@@ -234,6 +237,7 @@ class BusClient:
         self.client_id = client_id or username
         self.sysid = sysid
         self.subscriptions = tuple(check_filter(f) for f in subscriptions)
+        self.tls = tls or tls_ca_file is not None
         self.tls_ca_file = tls_ca_file
         self.keepalive_s = int(keepalive_s)
         self.connect_timeout_s = connect_timeout_s
@@ -388,8 +392,10 @@ class BusClient:
             will = aiomqtt.Will(self.topics.status(self.sysid), offline.to_payload(), qos=1,
                                 retain=True)
         tls_context = None
-        if self.tls_ca_file is not None:
-            tls_context = ssl.create_default_context(cafile=str(self.tls_ca_file))
+        if self.tls:
+            # Verified TLS: the pinned CA, else the system store (never unverified).
+            tls_context = ssl.create_default_context(
+                cafile=None if self.tls_ca_file is None else str(self.tls_ca_file))
         if self._protocol == aiomqtt.ProtocolVersion.V5:
             session: dict[str, Any] = {"clean_start": True}
         else:

@@ -22,6 +22,7 @@ Link URLs: ``udpin://HOST:PORT`` (bind and answer whoever sends: PX4 SITL's API 
 
 from __future__ import annotations
 
+import ipaddress
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -132,6 +133,10 @@ class VehicleLinkConfig(BaseModel):
         if self.driver == "mavsdk" and self.adapter != "px4-multicopter":
             raise ValueError(f"driver mavsdk supports adapter px4-multicopter only, "
                              f"not {self.adapter}")
+        # The MAVSDK link has no signing: accepting the key would fly unsigned.
+        if self.driver == "mavsdk" and self.signing is not None:
+            raise ValueError("signing is not supported with driver mavsdk (its link would "
+                             "run unsigned): use driver pymavlink or remove signing")
         return self
 
     @property
@@ -223,12 +228,16 @@ class BusConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    url: str = Field(description="mqtt://HOST:PORT (mqtts://HOST:PORT with ca_file for TLS)")
+    url: str = Field(description="mqtts://HOST:PORT (TLS, the system CA store or ca_file); "
+                                 "mqtt://HOST:PORT plain text, loopback only unless insecure")
     fleet: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
     prefix: str = Field("uavc/v1", description="topic prefix; v1 = the topic layout version")
     username: str | None = None
     password_file: str | None = Field(None, description="file holding the password (one line)")
-    ca_file: str | None = None
+    ca_file: str | None = Field(None, description="mqtts:// only: trust this CA (pinned) "
+                                                  "instead of the system store")
+    insecure: bool = Field(False, description="allow mqtt:// (plain text: the password crosses "
+                                              "the network in clear) to a non-loopback host")
     state_hz: float = Field(10.0, gt=0, le=50, description="own state publish rate")
     neighbour_timeout_s: float = Field(
         2.0, gt=0, description="older neighbour state: excluded from the phase spacing")
@@ -245,10 +254,47 @@ class BusConfig(BaseModel):
     @classmethod
     def _url(cls, value: str) -> str:
         parts = urlsplit(value)
-        if parts.scheme not in ("mqtt", "mqtts") or not parts.hostname or parts.port is None:
+        # Checked first, and never echoed: the URL holds a password.
+        if "@" in parts.netloc:
+            raise ValueError("credentials in the URL are refused; put the user in "
+                             "bus.username and the password in the file bus.password_file")
+        try:
+            port = parts.port
+        except ValueError:
+            port = None
+        if parts.scheme not in ("mqtt", "mqtts") or not parts.hostname or port is None \
+                or parts.path not in ("", "/") or parts.query or parts.fragment:
             raise ValueError(f"broker URL must be mqtt://HOST:PORT or mqtts://HOST:PORT, "
                              f"got {value!r}")
         return value
+
+    @model_validator(mode="after")
+    def _tls(self) -> BusConfig:
+        parts = urlsplit(self.url)
+        if parts.scheme == "mqtt" and self.ca_file is not None:
+            raise ValueError("bus.ca_file needs an mqtts:// url (mqtt:// is plain text)")
+        if parts.scheme == "mqtt" and not self.insecure and not is_loopback(parts.hostname):
+            raise ValueError(f"bus.url mqtt://{parts.hostname} is plain text to a non-loopback "
+                             f"host (the password would cross the network in clear): use "
+                             f"mqtts:// or set bus.insecure: true")
+        return self
+
+    @property
+    def tls(self) -> bool:
+        """The scheme decides: mqtts:// is TLS (verified), mqtt:// is not."""
+        return urlsplit(self.url).scheme == "mqtts"
+
+
+def is_loopback(host: str | None) -> bool:
+    """``localhost`` or a loopback IP address (127.0.0.0/8, ::1)."""
+    if host is None:
+        return False
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
 
 
 class CompanionConfig(BaseModel):

@@ -29,6 +29,7 @@ BrokerFactory = Callable[..., Mosquitto]
 
 def bus_client(broker: Mosquitto, username: str, **kwargs: Any) -> BusClient:
     """A client of ``broker`` as ``username`` (not started)."""
+    kwargs.setdefault("tls", broker.tls is not None)
     kwargs.setdefault("tls_ca_file", None if broker.tls is None else broker.tls.ca_file)
     return BusClient(broker.topics, host=broker.host, port=broker.port, username=username,
                      password=broker.password(username), **kwargs)
