@@ -31,6 +31,7 @@ from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
+from companion.mavlink.signing import SIGNING_STATE_SUFFIX
 from companion.mavlink.tlog import TlogWriter, write_sidecar
 from companion.run_state import STATE_FILE, AlreadyRunningError, RunLock, RunState
 from companion.targets import TargetState
@@ -221,6 +222,9 @@ class FleetService:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self._lock = RunLock(self.log_dir)
         self._lock.acquire()
+        for s in self.sessions:  # under the lock: one writer per reservation file
+            if isinstance(s, VehicleSession):
+                s.signing_state = self.log_dir / f"{s.name}{SIGNING_STATE_SUFFIX}"
         if not self.dry_run:  # a dry run's phases are not the vehicles'
             self._state = RunState(self.log_dir / STATE_FILE, self.clock.epoch_utc)
 

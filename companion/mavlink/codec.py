@@ -150,7 +150,7 @@ class MavlinkCodec:
     def pack(self, msg: MAVLinkMessage) -> bytes:
         """Serialise one message as a MAVLink 2 frame; raises EncodeError on bad field values."""
         if self.signing is not None:
-            Signing.bump_timestamp(self.encoder)
+            self.signing.advance(self.encoder)
         try:
             buf = msg.pack(self.encoder)
         except (struct.error, TypeError, ValueError, OverflowError) as exc:

@@ -7,8 +7,12 @@ refusal is a one-line :class:`SigningKeyError` naming the file and never holding
 The key lives only in :class:`Signing` (whose ``repr`` hides it) and pymavlink's state.
 
 Timestamps are MAVLink's: 10 µs units since 2015-01-01 00:00 UTC, from the wall clock, and
-never decreasing (:meth:`Signing.bump_timestamp` before each packed frame), so a restarted
-sender is not taken for a replay.
+never decreasing (:meth:`Signing.advance` before each packed frame). A receiver
+rejects a timestamp not above the last it accepted from the link, so a sender restarted with
+its clock behind (no RTC, before NTP) would be taken for a replay: with a
+:class:`TimestampStore` the signer keeps a reservation on disk, a timestamp
+:data:`RESERVE_S` ahead of the newest it has used (renewed when half of it is gone), and
+starts at ``max(now, reservation + 1)``.
 
 Incoming: with ``require`` only signed frames whose signature and timestamp check out are
 accepted; unsigned frames are dropped except RADIO_STATUS, the one message the MAVLink
@@ -22,6 +26,8 @@ accepted (pymavlink still counts bad signatures in ``signing.badsig_count``).
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import stat
 import string
@@ -34,6 +40,15 @@ KEY_BYTES = 32
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
 ALLOWED_UNSIGNED_MSG_IDS = frozenset({109})  # RADIO_STATUS
 _HEX = frozenset(string.hexdigits)
+TICKS_PER_S = 100_000  # signing timestamp units (10 µs) per second
+RESERVE_S = 60.0
+"""How far ahead of the newest outgoing timestamp the persisted reservation reaches: a write
+(with fsync) every RESERVE_S / 2 at most, and a restart at most this far ahead of the clock."""
+
+SIGNING_STATE_SUFFIX = ".signing-timestamp"
+"""LOGDIR/<vehicle><suffix>: the vehicle link's reservation (written by the service)."""
+
+LOG = logging.getLogger(__name__)
 
 
 class SigningKeyError(ValueError):
@@ -43,7 +58,62 @@ class SigningKeyError(ValueError):
 def signing_timestamp(unix_s: float | None = None) -> int:
     """MAVLink signing timestamp (10 µs units since 2015-01-01 UTC) of a UNIX time (now)."""
     now = time.time() if unix_s is None else unix_s
-    return int(max(0.0, now - SIGNING_EPOCH_UNIX_S) * 100_000)
+    return int(max(0.0, now - SIGNING_EPOCH_UNIX_S) * TICKS_PER_S)
+
+
+class TimestampStore:
+    """The persisted reservation of one signer: a file holding one decimal timestamp,
+    replaced atomically (temporary file, fsync, rename, fsync of the folder). It must live
+    where the service can write (its log folder), not next to the read-only key."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self.write_failed = False
+
+    def load(self) -> int | None:
+        """The reservation, or None (no file yet, or unreadable: logged)."""
+        try:
+            text = self.path.read_text(encoding="ascii").strip()
+        except FileNotFoundError:
+            return None
+        except (OSError, UnicodeDecodeError) as exc:
+            LOG.warning("signing timestamp file %s: cannot read it (%s); starting from the "
+                        "clock", self.path, type(exc).__name__)
+            return None
+        if not text.isdigit() or len(text) > 20:
+            LOG.warning("signing timestamp file %s: not a timestamp; starting from the clock",
+                        self.path)
+            return None
+        return int(text)
+
+    def save(self, timestamp: int) -> bool:
+        """Write ``timestamp``; False (logged once) when the disk refuses: signing goes on,
+        a restart then relies on the clock alone."""
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+            try:
+                os.write(fd, f"{timestamp}\n".encode("ascii"))
+                os.fsync(fd)
+            finally:
+                os.close(fd)
+            os.replace(tmp, self.path)
+            dir_fd = os.open(self.path.parent, os.O_RDONLY)
+            try:
+                os.fsync(dir_fd)
+            finally:
+                os.close(dir_fd)
+        except OSError as exc:
+            if not self.write_failed:
+                LOG.warning("signing timestamp file %s: cannot write it (%s); a restart with "
+                            "the clock behind may be taken for a replay", self.path,
+                            exc.strerror or type(exc).__name__)
+            self.write_failed = True
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            return False
+        self.write_failed = False
+        return True
 
 
 def load_key(path: str | os.PathLike[str]) -> bytes:
@@ -77,10 +147,10 @@ def load_key(path: str | os.PathLike[str]) -> bytes:
 class Signing:
     """A secret key with the link id and policy it is used with; applied to pymavlink."""
 
-    __slots__ = ("_key", "link_id", "require", "source")
+    __slots__ = ("_key", "_reserved", "link_id", "require", "source", "store")
 
     def __init__(self, key: bytes, *, link_id: int = 0, require: bool = True,
-                 source: str = "") -> None:
+                 source: str = "", store: TimestampStore | None = None) -> None:
         if len(key) != KEY_BYTES:
             raise SigningKeyError(f"signing key{' ' + source if source else ''}: "
                                   f"{len(key)} bytes, expected {KEY_BYTES}")
@@ -90,6 +160,8 @@ class Signing:
         self.link_id = link_id
         self.require = require
         self.source = source
+        self.store = store
+        self._reserved = store.load() if store is not None else None
 
     @classmethod
     def from_file(cls, path: str | os.PathLike[str], *, link_id: int = 0,
@@ -97,10 +169,15 @@ class Signing:
         return cls(load_key(path), link_id=link_id, require=require, source=str(path))
 
     @classmethod
-    def from_config(cls, config: Any) -> Signing:
+    def from_config(cls, config: Any, store: TimestampStore | None = None) -> Signing:
         """From a :class:`companion.config.signing.SigningConfig`."""
-        return cls.from_file(config.key_file, link_id=int(config.link_id),
-                             require=bool(config.require))
+        return cls(load_key(config.key_file), link_id=int(config.link_id),
+                   require=bool(config.require), source=str(config.key_file), store=store)
+
+    def start_timestamp(self) -> int:
+        """The first outgoing timestamp: the clock's, or past the persisted reservation."""
+        now = signing_timestamp()
+        return now if self._reserved is None else max(now, self._reserved + 1)
 
     def __repr__(self) -> str:
         return (f"Signing(key_file={self.source!r}, link_id={self.link_id}, "
@@ -119,11 +196,29 @@ class Signing:
         s.secret_key = self._key
         s.sign_outgoing = sign_outgoing
         s.link_id = self.link_id
-        s.timestamp = signing_timestamp()
+        s.timestamp = self.start_timestamp()
         s.allow_unsigned_callback = self.allow_unsigned()
+        if sign_outgoing:
+            self._reserve(int(s.timestamp))
 
     @staticmethod
     def bump_timestamp(mav: Any) -> None:
         """Outgoing timestamps follow the wall clock and never go backwards."""
         s = mav.signing
         s.timestamp = max(int(s.timestamp), signing_timestamp())
+
+    def advance(self, mav: Any) -> None:
+        """Before each signed frame: :meth:`bump_timestamp`, and renew the persisted
+        reservation before the timestamps reach it."""
+        self.bump_timestamp(mav)
+        self._reserve(int(mav.signing.timestamp))
+
+    def _reserve(self, timestamp: int) -> None:
+        if self.store is None:
+            return
+        half = int(RESERVE_S / 2 * TICKS_PER_S)
+        if self._reserved is not None and timestamp + half <= self._reserved:
+            return
+        reservation = timestamp + int(RESERVE_S * TICKS_PER_S)
+        self.store.save(reservation)  # on failure too: retried half a reservation later
+        self._reserved = reservation

@@ -27,6 +27,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from companion.adapters import CommandSpec, Setpoint, SetpointAdapter, VehicleContext
@@ -53,7 +54,7 @@ from companion.mavlink.params import (
     param_id_to_bytes,
     param_id_to_str,
 )
-from companion.mavlink.signing import Signing, SigningKeyError
+from companion.mavlink.signing import Signing, SigningKeyError, TimestampStore
 from companion.mavlink.standard_modes import (
     MSG_ID_AVAILABLE_MODES,
     REQUEST_ALL_MODES,
@@ -99,6 +100,8 @@ class VehicleSession(SessionCommon):
     watchdogs: WatchdogConfig
     dry_run: bool = False
     tlog: TlogWriter | None = None
+    signing_state: Path | None = None
+    """The signing timestamp reservation's file (companion.mavlink.signing.TimestampStore)."""
     on_event: Callable[[VehicleSession, str, dict[str, Any]], None] | None = None
     link: MavlinkLink | None = None
     telemetry: TelemetryState = field(init=False)
@@ -144,7 +147,9 @@ class VehicleSession(SessionCommon):
     async def open(self) -> None:
         if self.config.signing is not None:  # MAVLink 2 signing (companion.mavlink.signing)
             try:
-                self.codec.set_signing(Signing.from_config(self.config.signing))
+                store = (None if self.signing_state is None
+                         else TimestampStore(self.signing_state))
+                self.codec.set_signing(Signing.from_config(self.config.signing, store))
             except SigningKeyError as exc:
                 raise LinkError(self.name, self.config.link_url, "signing", str(exc)) from None
         self.link = await open_link(self.config.link_url, self.codec, name=self.name)
