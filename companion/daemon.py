@@ -10,7 +10,7 @@ from pathlib import Path
 
 from companion.config.companion import CompanionConfig
 from companion.logs import setup_stderr_logging
-from companion.service import EXIT_FAILED, FleetService
+from companion.service import EXIT_CONFIG, EXIT_FAILED, FleetService
 
 log = logging.getLogger("companion")
 
@@ -40,6 +40,10 @@ def run_daemon(config: CompanionConfig, *, source: str, dry_run: bool, log_dir: 
         return replay_logs(config, replay, log_dir_out=log_dir)
     try:
         service = FleetService(config, dry_run=dry_run, log_dir=log_dir, source=source)
+    except ValueError as exc:  # a setting that fails only when used (bus.password_file)
+        log.error("%s: %s", source, exc)
+        return EXIT_CONFIG  # not restarted by systemd (RestartPreventExitStatus)
+    try:
         return asyncio.run(_main(service))
     except Exception:
         log.exception("companion failed")

@@ -34,6 +34,7 @@ from companion.mavlink.links import LinkError
 from companion.mavlink.signing import SIGNING_STATE_SUFFIX
 from companion.mavlink.tlog import TlogWriter, write_sidecar
 from companion.run_state import STATE_FILE, AlreadyRunningError, RunLock, RunState
+from companion.sd_notify import Notifier
 from companion.targets import TargetState
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
@@ -105,6 +106,7 @@ class FleetService:
                 watchdogs=config.watchdogs, dry_run=dry_run, tlog=tlog,
                 on_event=self._on_event))
         self.bus: FleetBus | None = None
+        self.notifier = Notifier()  # systemd's READY / WATCHDOG (scripts/companion.service)
         self._tasks: set[asyncio.Task[None]] = set()
         altitudes = [v.altitude_m for v in config.vehicles]
         self.timeouts_s = [config.watchdogs.telemetry_timeout_s] * len(altitudes)
@@ -247,6 +249,25 @@ class FleetService:
                                   for s in self.sessions}, self.clock.mission_time_s())
 
     async def _run(self, stop: asyncio.Event) -> int:
+        # Until the loop runs, the watchdog is fed by a task: connecting and the pre-flight
+        # checks have timeouts of their own.
+        keepalive = asyncio.create_task(self._watchdog_until_loop(), name="sd-watchdog")
+        try:
+            return await self._run_mission(stop, keepalive)
+        finally:
+            keepalive.cancel()
+            self.notifier.stopping()
+            self.notifier.close()
+
+    async def _watchdog_until_loop(self) -> None:
+        interval = self.notifier.watchdog_interval_s
+        if interval is None:
+            return
+        while True:
+            self.notifier.watchdog()
+            await asyncio.sleep(interval)
+
+    async def _run_mission(self, stop: asyncio.Event, keepalive: asyncio.Task[None]) -> int:
         try:
             for s in self.sessions:
                 await s.open()
@@ -263,6 +284,8 @@ class FleetService:
         except PreflightRefusedError as exc:
             log.error("%s", exc)
             return EXIT_PREFLIGHT
+        keepalive.cancel()  # from now on the guidance loop feeds the watchdog
+        self.notifier.ready()
         if self.formulation_note is not None:
             log.warning("%s", self.formulation_note)
         log.info("mission running", extra={"fields": {
@@ -270,6 +293,7 @@ class FleetService:
             "t_s": round(self.clock.mission_time_s(), 3),
             "guidance_hz": self.config.rates.guidance_hz}})
         await self._loop(stop)
+        self.notifier.stopping()  # the end-of-mission action runs under TimeoutStopSec
         if stop.is_set():  # stopped, not finished: a successor picks the vehicles up
             self._save_state()
             self._state = None
@@ -445,6 +469,7 @@ class FleetService:
             # data that had not arrived by its stamp.
             self._tick(self.clock.mission_time_s())
             self.stats.ticks += 1
+            self.notifier.watchdog()  # a stalled loop stops these: systemd restarts us
             elapsed_mission = (time.monotonic() - started) * self.clock.time_scale
             if elapsed_mission > period:
                 self.stats.overruns += 1
