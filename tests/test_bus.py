@@ -744,8 +744,8 @@ async def test_own_password_hash_format_is_accepted_by_mosquitto(
 async def test_tls_listener_round_trip(broker_factory: BrokerFactory, tmp_path: Any) -> None:
     try:
         tls = make_self_signed_tls(tmp_path / "tls")
-    except RuntimeError as exc:
-        pytest.skip(str(exc))
+    except RuntimeError as exc:  # scripts/setup installs openssl: never a silent skip
+        pytest.fail(str(exc))
     broker = broker_factory(sysids=[1, 2], tls=tls)
     clock = MissionClock.starting_now()
     uav1 = bus_client(broker, "uav1", sysid=1)
