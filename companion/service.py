@@ -31,8 +31,10 @@ from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog, failure_info, start_new_file
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
+from companion.mavlink.signing import SIGNING_STATE_SUFFIX
 from companion.mavlink.tlog import TlogWriter, write_sidecar
 from companion.run_state import STATE_FILE, AlreadyRunningError, RunLock, RunState
+from companion.sd_notify import Notifier
 from companion.targets import TargetState
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
@@ -98,6 +100,7 @@ class FleetService:
                 watchdogs=config.watchdogs, dry_run=dry_run,
                 on_event=self._on_event))
         self.bus: FleetBus | None = None
+        self.notifier = Notifier()  # systemd's READY / WATCHDOG (scripts/companion.service)
         self._tasks: set[asyncio.Task[None]] = set()
         altitudes = [v.altitude_m for v in config.vehicles]
         self.timeouts_s = [config.watchdogs.telemetry_timeout_s] * len(altitudes)
@@ -243,6 +246,9 @@ class FleetService:
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self._lock = RunLock(self.log_dir)
         self._lock.acquire()
+        for s in self.sessions:  # under the lock: one writer per reservation file
+            if isinstance(s, VehicleSession):
+                s.signing_state = self.log_dir / f"{s.name}{SIGNING_STATE_SUFFIX}"
         if not self.dry_run:  # a dry run's phases are not the vehicles'
             self._state = RunState(self.log_dir / STATE_FILE, self.clock.epoch_utc)
 
@@ -270,6 +276,25 @@ class FleetService:
                                         "state not saved")
 
     async def _run(self, stop: asyncio.Event) -> int:
+        # Until the loop runs, the watchdog is fed by a task: connecting and the pre-flight
+        # checks have timeouts of their own.
+        keepalive = asyncio.create_task(self._watchdog_until_loop(), name="sd-watchdog")
+        try:
+            return await self._run_mission(stop, keepalive)
+        finally:
+            keepalive.cancel()
+            self.notifier.stopping()
+            self.notifier.close()
+
+    async def _watchdog_until_loop(self) -> None:
+        interval = self.notifier.watchdog_interval_s
+        if interval is None:
+            return
+        while True:
+            self.notifier.watchdog()
+            await asyncio.sleep(interval)
+
+    async def _run_mission(self, stop: asyncio.Event, keepalive: asyncio.Task[None]) -> int:
         try:
             for s in self.sessions:
                 await s.open()
@@ -286,6 +311,8 @@ class FleetService:
         except PreflightRefusedError as exc:
             log.error("%s", exc)
             return EXIT_PREFLIGHT
+        keepalive.cancel()  # from now on the guidance loop feeds the watchdog
+        self.notifier.ready()
         if self.formulation_note is not None:
             log.warning("%s", self.formulation_note)
         log.info("mission running", extra={"fields": {
@@ -293,6 +320,7 @@ class FleetService:
             "t_s": round(self.clock.mission_time_s(), 3),
             "guidance_hz": self.config.rates.guidance_hz}})
         await self._loop(stop)
+        self.notifier.stopping()  # the end-of-mission action runs under TimeoutStopSec
         if stop.is_set():  # stopped, not finished: a successor picks the vehicles up
             self._save_state()
             self._state = None
@@ -468,6 +496,7 @@ class FleetService:
             # data that had not arrived by its stamp.
             self._tick(self.clock.mission_time_s())
             self.stats.ticks += 1
+            self.notifier.watchdog()  # a stalled loop stops these: systemd restarts us
             elapsed_mission = (time.monotonic() - started) * self.clock.time_scale
             if elapsed_mission > period:
                 self.stats.overruns += 1
