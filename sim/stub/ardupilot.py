@@ -73,6 +73,10 @@ from companion.mavlink.enums import (
 )
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.params import CAP_PARAM_FLOAT, ParamEncoding
+from companion.mavlink.standard_modes import (
+    MODE_PROPERTY_NOT_USER_SELECTABLE,
+    STANDARD_MODE_NON_STANDARD,
+)
 from sim.stub.params import Alias, Derived, ParamReader, ParamSpec, ParamStore, ParamView
 from sim.stub.personality import (
     ARM_FORCE_MAGIC,
@@ -452,7 +456,9 @@ class ArduPilotPersonality:
         if self.firmware < AVAILABLE_MODES_SINCE:
             return None
         listed = PLANE_MODE_LIST if self.plane else COPTER_MODE_LIST
-        return tuple(ModeEntry(0, number, 2 if name == "INITIALISING" else 0, name)
+        return tuple(ModeEntry(STANDARD_MODE_NON_STANDARD, number,
+                               MODE_PROPERTY_NOT_USER_SELECTABLE if name == "INITIALISING"
+                               else 0, name)
                      for number, name in listed)
 
     def failsafe_delay_s(self, params: ParamReader) -> float:

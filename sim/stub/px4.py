@@ -73,6 +73,11 @@ from companion.mavlink.enums import (
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.params import CAP_PARAM_ENCODE_BYTEWISE, CAP_PARAM_FLOAT, ParamEncoding
 from companion.mavlink.px4_modes import EXTERNAL_SUB_MODES, Px4AutoSubMode, Px4MainMode, Px4Mode
+from companion.mavlink.standard_modes import (
+    MODE_PROPERTY_ADVANCED,
+    MODE_PROPERTY_NOT_USER_SELECTABLE,
+    STANDARD_MODE_NON_STANDARD,
+)
 from sim.stub.airframes import FIXED_WING_KINDS
 from sim.stub.params import ParamReader, ParamSpec, ParamStore
 from sim.stub.personality import (
@@ -137,9 +142,11 @@ _DLL_ACTIONS = {1: FailsafeAction.HOLD, 2: FailsafeAction.RETURN, 3: FailsafeAct
 INT, FLT = MavParamType.INT32, MavParamType.REAL32
 
 # MAV_STANDARD_MODE and MAV_MODE_PROPERTY (src/lib/modes/standard_modes.hpp)
-STD_NON_STANDARD, STD_POSITION_HOLD, STD_ORBIT, STD_CRUISE, STD_ALTITUDE_HOLD = 0, 1, 2, 3, 4
+# MAV_STANDARD_MODE (the current numbering, RETURN_HOME removed) and MAV_MODE_PROPERTY
+STD_NON_STANDARD = STANDARD_MODE_NON_STANDARD
+STD_POSITION_HOLD, STD_ORBIT, STD_CRUISE, STD_ALTITUDE_HOLD = 1, 2, 3, 4
 STD_SAFE_RECOVERY, STD_MISSION, STD_LAND, STD_TAKEOFF = 5, 6, 7, 8
-PROP_ADVANCED, PROP_NOT_USER_SELECTABLE = 1, 2
+PROP_ADVANCED, PROP_NOT_USER_SELECTABLE = MODE_PROPERTY_ADVANCED, MODE_PROPERTY_NOT_USER_SELECTABLE
 _P, _M = Px4MainMode, Px4AutoSubMode
 # (nav_state name, main, sub, standard mode on a multicopter, on a fixed-wing) in nav_state
 # order: src/lib/modes/ui.hpp getValidNavStates / nav_state_names.

@@ -64,7 +64,7 @@ class Setpoint:
     turn_rate_rad_s: float | None
     fw_type: str | None = None
     """PX4 fixed-wing setpoint type (``position``, ``glide``, ``takeoff``, ``land``, ``loiter``,
-    ``idle``; from type_mask, mavlink-notes 1.7; ``none``: no position, nothing to fly) when
+    ``idle``; from type_mask, docs/autopilots.md; ``none``: no position, nothing to fly) when
     the personality reads it that way."""
 
     @property
