@@ -504,6 +504,8 @@ class VehicleCore:
             self._fence_breached = False
             return
         outside = self.fence_excess_m() > 0.0
+        # ArduPlane/fence.cpp Plane::fence_check and PX4 Failsafe::fromGfActParam (per
+        # personality's fence_action): a new breach while armed acts once, not every check
         if outside and not self._fence_breached:
             self.fence_breaches.append(self.t_s)
             self._failsafe("geofence", action, "Geofence breached")
