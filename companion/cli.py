@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
@@ -109,8 +110,30 @@ def _run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
         return 2
+    names = [v.name for v in cfg.vehicles]
+    engage: list[str] = []
+    for item in args.engage or []:
+        wanted = names if item == "all" else [n for n in item.split(",") if n]
+        unknown = [n for n in wanted if n not in names]
+        if unknown:
+            print(f"--engage: no vehicle {', '.join(unknown)} in {args.config} "
+                  f"(vehicles: {', '.join(names)}, or all)", file=sys.stderr)
+            return 2
+        engage += wanted
     return run_daemon(cfg, source=str(args.config), dry_run=args.dry_run, log_dir=args.log,
-                      replay=args.replay)
+                      replay=args.replay, engage=engage)
+
+
+def _engage(args: argparse.Namespace) -> int:
+    from companion.run_state import LOCK_FILE, write_engage_request  # noqa: PLC0415
+
+    if not (args.log / LOCK_FILE).exists():
+        print(f"{args.log}: no companion has run on this log folder", file=sys.stderr)
+        return 2
+    names = None if args.vehicles == ["all"] else args.vehicles
+    path = write_engage_request(args.log, names, time.time())
+    print(f"{path}: written; the companion takes it within a second (see events.jsonl)")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -130,7 +153,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="JSONL, events and tlogs (with a JSON sidecar) in DIR")
     r.add_argument("--replay", type=Path, default=None, metavar="LOGDIR",
                    help="feed a recorded log folder's tlogs through the guidance instead")
+    r.add_argument("--engage", action="append", metavar="all|NAME[,NAME]",
+                   help="an operator's engagement: the companion may take these vehicles "
+                        "whatever LOGDIR/state.json says (without it, only vehicles with a "
+                        "valid restart record, or already in the control mode); never put "
+                        "it in a service unit")
     r.set_defaults(run=_run)
+    e = sub.add_parser("engage", help="ask the companion running on LOGDIR to engage "
+                                      "vehicles (lifts a takeover, hold or end)")
+    e.add_argument("--log", type=Path, required=True, metavar="LOGDIR")
+    e.add_argument("vehicles", nargs="+", metavar="all|NAME")
+    e.set_defaults(run=_engage)
     pl = sub.add_parser("plot", help="metrics and the three figures from a companion log")
     pl.add_argument("log_dir", type=Path, metavar="LOGDIR")
     pl.add_argument("--out", type=Path, default=None, help="default: LOGDIR")

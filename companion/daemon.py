@@ -6,6 +6,7 @@ import asyncio
 import gc
 import logging
 import signal
+from collections.abc import Sequence
 from pathlib import Path
 
 from companion.config.companion import CompanionConfig
@@ -32,14 +33,15 @@ async def _main(service: FleetService) -> int:
 
 
 def run_daemon(config: CompanionConfig, *, source: str, dry_run: bool, log_dir: Path | None,
-               replay: Path | None = None) -> int:
+               replay: Path | None = None, engage: Sequence[str] = ()) -> int:
     setup_stderr_logging(config.logging.level)
     if replay is not None:
         from companion.replay import replay_logs  # noqa: PLC0415
 
         return replay_logs(config, replay, log_dir_out=log_dir)
     try:
-        service = FleetService(config, dry_run=dry_run, log_dir=log_dir, source=source)
+        service = FleetService(config, dry_run=dry_run, log_dir=log_dir, source=source,
+                               engage=engage)
     except ValueError as exc:  # a setting that fails only when used (bus.password_file)
         log.error("%s: %s", source, exc)
         return EXIT_CONFIG  # not restarted by systemd (RestartPreventExitStatus)

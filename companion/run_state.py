@@ -1,16 +1,23 @@
 """What a restarted companion needs from its previous process, and one process per log folder.
 
-LOGDIR/state.json holds the mission epoch and, per vehicle, its sysid and offboard lifecycle
-phase; it is rewritten (atomically: a temporary file renamed over it) whenever a phase changes,
-so a crash loses at most the last tick's change. On start, a record of the same mission (same
-epoch, same vehicle name and sysid) is handed to the lifecycle (``OffboardLifecycle.restore``):
-a takeover stays a takeover across restarts, and a vehicle the old process was commanding is
-picked up from telemetry without repeating commands that are already in effect. Everything
-else (guidance state, target track, wind estimate, neighbours) is rebuilt from telemetry and
-the bus, as at a first start. With ``epoch: now`` every start is a new mission and the record
-is ignored (logged). A companion stopped by a signal (systemctl restart) records the phases
-from before its end-of-mission hold, so that its successor picks the vehicles up again; a
-mission that ran its duration records "ended". A dry run keeps no state.
+LOGDIR/state.json holds, per vehicle (its name and sysid), the offboard lifecycle phase and
+whether an operator engaged it. It is rewritten atomically (a temporary file, fsynced, renamed
+over it, the folder fsynced) whenever a record changes and every ``REFRESH_S`` while a vehicle
+is engaged, so a crash loses at most the last tick's change. A start reads it whatever the
+mission epoch (``epoch: now`` makes every start a new mission, not a new aircraft):
+
+* a takeover, a hold (own loss, operator) or an ended mission is kept as it was, however old;
+  only an operator's ``companion run --engage`` lifts it;
+* an engaged vehicle whose record is fresh (saved at most ``PICKUP_WINDOW_S`` ago: a crash and
+  a systemd restart) is engaged again, and one that was being commanded is picked up from
+  telemetry (``OffboardLifecycle.restore``);
+* anything else (no file, an unreadable one, no record of the vehicle, an old record, a clock
+  that went backwards) is no valid record: the vehicle waits for an operator's engagement and
+  is never put into the control mode by the companion on its own.
+
+An unreadable file is kept aside as ``state.json.unreadable`` for the record. A dry run keeps
+no state. LOGDIR/engage.json is an operator's ``companion engage`` request to the running
+companion (taken within a second, then deleted).
 
 LOGDIR/companion.lock is held (``flock``) for the life of the process: a second companion on
 the same log folder, which would command the same vehicles twice, refuses to start.
@@ -23,15 +30,22 @@ import fcntl
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
-from companion.vehicle.lifecycle import Phase
+from companion.vehicle.lifecycle import COMMANDING, NOT_COMMANDABLE, Phase
 
 STATE_FILE = "state.json"
 LOCK_FILE = "companion.lock"
-STATE_VERSION = 1
+STATE_VERSION = 2
+PICKUP_WINDOW_S = 30.0
+"""Wall seconds: an engaged vehicle's record saved this recently is a crash's (systemd restarts
+5 s after one); an older one is no valid record, since who flies the vehicle now is unknown."""
+REFRESH_S = 5.0
+"""Wall seconds between rewrites that only refresh an engaged vehicle's record's age."""
+CLOCK_SLACK_S = 1.0
+"""A record this far in the future still counts (clock steps of a time synchronisation)."""
 
 
 class AlreadyRunningError(RuntimeError):
@@ -72,55 +86,148 @@ class RunLock:
             self._file = None
 
 
-@dataclass
+@dataclass(frozen=True)
+class Record:
+    """One vehicle's line of state.json."""
+
+    sysid: int
+    phase: Phase
+    engaged: bool
+
+
+@dataclass(frozen=True)
+class Restored:
+    """What a start makes of one vehicle's record."""
+
+    phase: Phase | None
+    """A phase to restore (kept as it was, or one to pick up from telemetry); None: none."""
+    engaged: bool
+    """The operator's engagement carries over."""
+    why: str
+    """For the log: what the record said and what is made of it."""
+
+
+def restored(rec: Record, age_s: float) -> Restored:
+    """The rule of the module docstring for one record ``age_s`` wall seconds old."""
+    if rec.phase in NOT_COMMANDABLE:
+        return Restored(rec.phase, rec.engaged, f"{rec.phase.value} before the restart")
+    if not rec.engaged:
+        return Restored(None, False, "not engaged before the restart")
+    if not -CLOCK_SLACK_S <= age_s <= PICKUP_WINDOW_S:
+        return Restored(None, False, f"engaged, but the record is {age_s:.0f} s old (at most "
+                                     f"{PICKUP_WINDOW_S:g} s is a restart)")
+    return Restored(rec.phase if rec.phase in COMMANDING else None, True,
+                    f"engaged, {rec.phase.value} before the restart")
+
+
 class RunState:
-    """LOGDIR/state.json of one mission (``epoch_utc``)."""
+    """LOGDIR/state.json."""
 
-    path: Path
-    epoch_utc: float
-    _written: dict[str, Any] = field(default_factory=dict)
+    def __init__(self, path: Path, epoch_utc: float) -> None:
+        self.path = path
+        self.epoch_utc = epoch_utc
+        self._written: dict[str, Any] = {}
+        self._written_utc = -math.inf
 
-    def load(self, vehicles: dict[str, int]) -> tuple[dict[str, Phase], str | None]:
-        """The previous process's phases of ``vehicles`` (name -> sysid) in this mission,
-        and a note when a file was there but not used (another mission, unreadable)."""
+    def load(self, vehicles: dict[str, int], now_utc: float
+             ) -> tuple[dict[str, Restored], str | None]:
+        """What the previous process recorded of ``vehicles`` (name -> sysid), and a note when
+        a file was there but could not be used (then kept aside as .unreadable)."""
         if not self.path.exists():
             return {}, None
         try:
             data = json.loads(self.path.read_text(encoding="utf-8"))
             if not isinstance(data, dict) or data.get("v") != STATE_VERSION:
-                return {}, f"{self.path}: not a version-{STATE_VERSION} state file: ignored"
-            epoch = float(data["epoch_utc"])
+                raise ValueError(f"not a version-{STATE_VERSION} state file")
+            saved_utc = float(data["saved_utc"])
             records = data["vehicles"]
-            if not isinstance(records, dict):
-                raise TypeError("vehicles is not an object")
+            if not isinstance(records, dict) or not math.isfinite(saved_utc):
+                raise TypeError("vehicles is not an object, or saved_utc not a number")
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            return {}, f"{self.path}: unreadable ({exc}): ignored"
-        if not (math.isfinite(epoch) and abs(epoch - self.epoch_utc) < 1e-3):
-            return {}, (f"{self.path}: from another mission (epoch {epoch!r}, this one "
-                        f"{self.epoch_utc!r}): a fresh start")
-        phases: dict[str, Phase] = {}
+            with contextlib.suppress(OSError):
+                self.path.replace(self.path.with_name(self.path.name + ".unreadable"))
+            return {}, (f"{self.path}: unreadable ({exc}): no valid record of any vehicle "
+                        "(kept as state.json.unreadable)")
+        out: dict[str, Restored] = {}
         for name, sysid in vehicles.items():
             rec = records.get(name)
             if not isinstance(rec, dict) or rec.get("sysid") != sysid:
-                continue
+                continue  # (another sysid under the same name is another vehicle)
             phase = rec.get("phase")
             if isinstance(phase, str) and phase in {p.value for p in Phase}:
-                phases[name] = Phase(phase)
-        return phases, None
+                out[name] = restored(Record(sysid, Phase(phase), rec.get("engaged") is True),
+                                     now_utc - saved_utc)
+        return out, None
 
-    def save(self, phases: dict[str, tuple[int, Phase]], t_s: float) -> bool:
-        """Write the phases (name -> (sysid, phase)) if they changed; True if written."""
-        vehicles = {name: {"sysid": sysid, "phase": phase.value}
-                    for name, (sysid, phase) in phases.items()}
-        if vehicles == self._written:
+    def save(self, records: dict[str, Record], t_s: float, now_utc: float) -> bool:
+        """Write the records if they changed, or to refresh an engaged vehicle's age; True if
+        written. Atomic: a reader (or a crash) sees the old file or the new one, never a mix."""
+        vehicles = {name: {"sysid": r.sysid, "phase": r.phase.value, "engaged": r.engaged}
+                    for name, r in records.items()}
+        refresh = any(r.engaged and r.phase not in NOT_COMMANDABLE for r in records.values())
+        if vehicles == self._written and not (
+                refresh and now_utc - self._written_utc >= REFRESH_S):
             return False
         tmp = self.path.with_name(self.path.name + ".tmp")
-        tmp.write_text(json.dumps({"v": STATE_VERSION, "epoch_utc": self.epoch_utc,
-                                   "t_s": round(t_s, 3), "vehicles": vehicles}) + "\n",
-                       encoding="utf-8")
+        text = json.dumps({"v": STATE_VERSION, "epoch_utc": self.epoch_utc,
+                           "saved_utc": round(now_utc, 3), "t_s": round(t_s, 3),
+                           "vehicles": vehicles}) + "\n"
+        with tmp.open("w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())  # the data on disk before the name points at it
         tmp.replace(self.path)
+        fd = os.open(self.path.parent, os.O_RDONLY | os.O_DIRECTORY)
+        try:
+            os.fsync(fd)  # the rename itself on disk
+        finally:
+            os.close(fd)
         self._written = vehicles
+        self._written_utc = now_utc
         return True
 
 
-__all__ = ["LOCK_FILE", "STATE_FILE", "AlreadyRunningError", "RunLock", "RunState"]
+
+
+ENGAGE_FILE = "engage.json"
+ENGAGE_MAX_AGE_S = 60.0
+"""Wall seconds: an engage request older than this (left while no companion ran) is dropped."""
+
+
+def write_engage_request(log_dir: Path, names: list[str] | None, now_utc: float) -> Path:
+    """``companion engage``: ask the companion on ``log_dir`` to engage ``names`` (None: all).
+    Written atomically; the companion takes it (and deletes it) within a second."""
+    path = log_dir / ENGAGE_FILE
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps({"vehicles": names, "utc": now_utc}) + "\n", encoding="utf-8")
+    tmp.replace(path)
+    return path
+
+
+def take_engage_request(log_dir: Path, now_utc: float) -> tuple[list[str] | None, str] | None:
+    """The pending engage request (names, None: all) and a description, removing it; None
+    when there is none. A malformed or old request is removed and returned with no names
+    and a description that says why (``[]``)."""
+    path = log_dir / ENGAGE_FILE
+    try:
+        text = path.read_text(encoding="utf-8")
+        path.unlink()
+    except FileNotFoundError:
+        return None
+    try:
+        data = json.loads(text)
+        names = data["vehicles"]
+        utc = float(data["utc"])
+        if names is not None and not (isinstance(names, list)
+                                      and all(isinstance(n, str) for n in names)):
+            raise TypeError("vehicles is not a list of names")
+    except (ValueError, KeyError, TypeError) as exc:
+        return [], f"{path}: malformed ({exc}): ignored"
+    if not -CLOCK_SLACK_S <= now_utc - utc <= ENGAGE_MAX_AGE_S:
+        return [], f"{path}: written {now_utc - utc:.0f} s ago: too old, ignored"
+    return names, f"{path}: engage {'all' if names is None else ', '.join(names)}"
+
+
+__all__ = ["ENGAGE_FILE", "LOCK_FILE", "PICKUP_WINDOW_S", "REFRESH_S", "STATE_FILE",
+           "AlreadyRunningError", "Record", "Restored", "RunLock", "RunState", "restored",
+           "take_engage_request", "write_engage_request"]

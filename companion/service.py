@@ -15,6 +15,7 @@ import json
 import logging
 import math
 import time
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,7 +34,15 @@ from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
 from companion.mavlink.signing import SIGNING_STATE_SUFFIX
 from companion.mavlink.tlog import TlogWriter, write_sidecar
-from companion.run_state import STATE_FILE, AlreadyRunningError, RunLock, RunState
+from companion.run_state import (
+    STATE_FILE,
+    AlreadyRunningError,
+    Record,
+    Restored,
+    RunLock,
+    RunState,
+    take_engage_request,
+)
 from companion.sd_notify import Notifier
 from companion.targets import TargetState
 from companion.vehicle.factory import make_session
@@ -54,6 +63,7 @@ EXIT_RUNNING = 6
 STALL_WALL_S = 0.05
 """A tick this late (wall s) means the process was stalled (see ``_loop``)."""
 DRAIN_PASSES = 64
+ENGAGE_POLL_S = 1.0  # wall seconds between looks for a `companion engage` request
 """Event-loop passes given to queued input after a stall (a datagram per socket each)."""
 
 class PreflightRefusedError(RuntimeError):
@@ -72,8 +82,11 @@ class FleetService:
 
     def __init__(self, config: CompanionConfig, *, dry_run: bool = False,
                  log_dir: Path | None = None, source: str = "<config>",
-                 clock: MissionClock | None = None) -> None:
+                 clock: MissionClock | None = None,
+                 engage: Collection[str] = ()) -> None:
         self.config = config
+        self.engage = frozenset(engage)
+        """Vehicles an operator engages at this start (``companion run --engage``)."""
         self.dry_run = dry_run
         self.log_dir = log_dir
         self.source = source
@@ -123,6 +136,7 @@ class FleetService:
         self._lock: RunLock | None = None
         self._state: RunState | None = None
         self._state_failed = False
+        self._engage_polled_s = -math.inf
 
     # -- logging -----------------------------------------------------------------------------
 
@@ -253,27 +267,67 @@ class FleetService:
             self._state = RunState(self.log_dir / STATE_FILE, self.clock.epoch_utc)
 
     def _restore_state(self) -> None:
-        if self._state is None:
+        """Which vehicles this start may take (companion/run_state.py): the operator's
+        ``--engage``, else a valid record; a dry run commands nothing and takes them all."""
+        if self.dry_run:
             return
-        phases, note = self._state.load({s.name: s.config.sysid for s in self.sessions})
-        if note is not None:
-            log.info("%s", note)
+        records: dict[str, Restored] = {}
+        if self._state is not None:
+            records, note = self._state.load({s.name: s.config.sysid for s in self.sessions},
+                                             time.time())
+            if note is not None:
+                log.warning("%s", note)
         for s in self.sessions:
-            if s.name in phases:
-                event = s.lifecycle.restore(phases[s.name])
-                if event is not None:
-                    self._on_event(s, event, {"previous": phases[s.name].value})
+            rec = records.get(s.name)
+            if s.name in self.engage:
+                s.lifecycle.engaged = True
+                self._on_event(s, "engaged by the operator at start", {
+                    "record": None if rec is None else rec.why})
+                continue
+            s.lifecycle.engaged = rec is not None and rec.engaged
+            event = None if rec is None or rec.phase is None else s.lifecycle.restore(rec.phase)
+            if event is not None:
+                self._on_event(s, event, {"record": rec.why if rec else None})
+            elif rec is not None and not s.lifecycle.engaged:
+                self._on_event(s, "restarted: the record gives no engagement", {
+                    "record": rec.why})
 
     def _save_state(self) -> None:
         if self._state is not None:
             try:
-                self._state.save({s.name: (s.config.sysid, s.lifecycle.phase)
-                                  for s in self.sessions}, self.clock.mission_time_s())
+                self._state.save({s.name: Record(s.config.sysid, s.lifecycle.phase,
+                                                 s.lifecycle.engaged)
+                                  for s in self.sessions}, self.clock.mission_time_s(),
+                                 time.time())
             except OSError as exc:  # a full disk must not stop the guidance: said once
                 if not self._state_failed:  # (and tried again at the next change)
                     self._state_failed = True
                     self._on_log_failed(failure_info(self._state.path, "write", exc),
                                         "state not saved")
+
+    def _take_engage_request(self) -> None:
+        """``companion engage`` on this log folder: engage (and lift) the named vehicles."""
+        if self.log_dir is None or self.dry_run:
+            return
+        try:
+            request = take_engage_request(self.log_dir, time.time())
+        except OSError as exc:
+            request = [], f"engage request unreadable: {exc}"
+        if request is None:
+            return
+        names, what = request
+        known = {s.name for s in self.sessions}
+        unknown = [] if names is None else [n for n in names if n not in known]
+        if names == [] or unknown:
+            self._on_bus_event("engage request refused", {
+                "request": what, "unknown": unknown})
+            return
+        self._on_bus_event("engage request", {"request": what})
+        for s in self.sessions:
+            if names is None or s.name in names:
+                event = s.lifecycle.engage(lift=True)
+                if event is not None:
+                    self._on_event(s, event, {"by": "companion engage"})
 
     async def _run(self, stop: asyncio.Event) -> int:
         # Until the loop runs, the watchdog is fed by a task: connecting and the pre-flight
@@ -525,6 +579,9 @@ class FleetService:
         bus = self.bus
         if bus is not None:
             self._apply_bus(bus)
+        if now - self._engage_polled_s >= ENGAGE_POLL_S:
+            self._engage_polled_s = now
+            self._take_engage_request()
         target = self._target_estimate(t_s)
         # (a vehicle kept from engaging, on the ground say, holds no slot in the spacing)
         commandable = [s.lifecycle.phase not in NOT_COMMANDABLE and s.lifecycle.blocked is None
@@ -549,7 +606,8 @@ class FleetService:
             blocked = None if blocker is None else blocker.reason
             decision = s.lifecycle.decide(t_s, setpoint is not None, blocked,
                                           blocker is not None and blocker.final)
-            if blocked == "disarmed" and s.lifecycle.phase == Phase.READY:
+            if (blocked == "disarmed" and s.lifecycle.phase == Phase.READY
+                    and s.lifecycle.engaged):
                 s.request_arm()  # a stub frozen in the air (never one on the ground)
             if decision.event is not None:
                 self._on_event(s, decision.event, {})

@@ -27,7 +27,7 @@ import signal
 import socket
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -544,13 +544,15 @@ class FleetRun:
         await proc.stop()
 
     async def restart_process(self, name_prefix: str, *, crash: bool = False,
-                              down_s: float = 0.0, ready_timeout_s: float = 30.0
+                              down_s: float = 0.0, ready_timeout_s: float = 30.0,
+                              while_down: Callable[[], None] | None = None
                               ) -> ManagedProcess:
         """End one process by pid (SIGTERM; SIGKILL with ``crash``), keep it down for
         ``down_s`` mission seconds, start a new one with the same command line (a stub: the
-        same sysid and ports, resuming its flight where the old one left it) and wait until it
-        is up. The new process logs to <its log folder>-restart-<k>; a stub's summary.json is
-        kept as summary-<k>.json first (its truth.csv goes on)."""
+        same sysid and ports, resuming its flight where the old one left it; a companion:
+        without its ``--engage``, as systemd restarts it; ``while_down`` runs before the start)
+        and wait until it is up. The new process logs to <its log folder>-restart-<k>; a
+        stub's summary.json is kept as summary-<k>.json first (its truth.csv goes on)."""
         index, proc = next((k, p) for k, p in enumerate(self.processes)
                            if p.name.startswith(name_prefix))
         self.ended_on_purpose.add(proc.name)
@@ -564,8 +566,12 @@ class FleetRun:
             if summary.exists():
                 summary.rename(plan.log_dir / f"summary-{k}.json")
             argv = self.stub_argv(plan, resume_flight=True)
+        elif proc.name == "companion" or proc.name.startswith("companion-"):
+            argv = without_engage(proc.argv)
         while self.mission_time_s() < down_at + down_s:
             await asyncio.sleep(0.01)
+        if while_down is not None:  # (an operator's or a disk's doing while it was down)
+            while_down()
         new = proc.again(proc.log_dir.parent / f"{proc.log_dir.name}-restart-{k}", argv)
         self.processes[index] = new
         await new.start()
@@ -657,13 +663,35 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
     }
 
 
-def companion_process(config_path: Path, log_dir: Path, *, dry_run: bool = False
-                      ) -> ManagedProcess:
+def companion_process(config_path: Path, log_dir: Path, *, dry_run: bool = False,
+                      engage: bool = True) -> ManagedProcess:
+    """``companion run`` on the launched fleet; ``engage``: as an operator who starts a
+    fleet, engage every vehicle (a restart by ``FleetRun.restart_process`` does not: it
+    plays systemd, which restarts the unit's command line)."""
     argv = [sys.executable, "-m", "companion.cli", "run", "--config", str(config_path),
             "--log", str(log_dir)]
     if dry_run:
         argv.append("--dry-run")
+    if engage:
+        argv += [ENGAGE_ARG, "all"]
     return ManagedProcess("companion", argv, log_dir / "process")
+
+
+ENGAGE_ARG = "--engage"
+
+
+def without_engage(argv: Sequence[str]) -> list[str]:
+    """A command line without its ``--engage X`` options (what a service unit restarts)."""
+    out: list[str] = []
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == ENGAGE_ARG:
+            skip = True
+        else:
+            out.append(arg)
+    return out
 
 
 async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: float,

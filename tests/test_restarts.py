@@ -4,14 +4,25 @@ the single-instance lock (a real companion process), the stub's --resume-flight.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from companion.run_state import STATE_FILE, AlreadyRunningError, RunLock, RunState
-from companion.vehicle.lifecycle import OffboardLifecycle, Phase
+from companion.run_state import (
+    PICKUP_WINDOW_S,
+    REFRESH_S,
+    STATE_FILE,
+    AlreadyRunningError,
+    Record,
+    RunLock,
+    RunState,
+    take_engage_request,
+    write_engage_request,
+)
+from companion.vehicle.lifecycle import AWAITING_ENGAGEMENT, OffboardLifecycle, Phase
 from sim.stub.airframes import AirframeState
 from sim.stub.groundtruth import TRUTH_FILE, TruthWriter, last_truth_row
 from tests.scenarios import ROOT
@@ -83,20 +94,86 @@ def test_a_takeover_or_hold_survives_the_restart(previous: Phase) -> None:
     assert lc.phase == previous
 
 
-def test_run_state_round_trip_and_other_missions_ignored(tmp_path: Path) -> None:
+def test_run_state_round_trip_whatever_the_epoch(tmp_path: Path) -> None:
+    """Old code: a state file of another epoch (``epoch: now``: every start) was ignored, so a
+    restart took every vehicle again, a pilot's too."""
     path = tmp_path / STATE_FILE
     state = RunState(path, epoch_utc=1000.0)
-    assert state.save({"uav1": (1, Phase.OFFBOARD), "uav2": (2, Phase.TAKEN_OVER)}, 12.0)
-    assert not state.save({"uav1": (1, Phase.OFFBOARD), "uav2": (2, Phase.TAKEN_OVER)}, 12.5)
-    phases, note = RunState(path, 1000.0).load({"uav1": 1, "uav2": 2, "uav3": 3})
-    assert phases == {"uav1": Phase.OFFBOARD, "uav2": Phase.TAKEN_OVER} and note is None
+    records = {"uav1": Record(1, Phase.OFFBOARD, True), "uav2": Record(2, Phase.TAKEN_OVER, True)}
+    assert state.save(records, 12.0, now_utc=5000.0)
+    assert not state.save(records, 12.5, now_utc=5001.0)  # unchanged, refreshed recently
+    assert state.save(records, 20.0, now_utc=5000.0 + REFRESH_S)  # an engaged one's age
+    loaded, note = RunState(path, 2000.0).load({"uav1": 1, "uav2": 2, "uav3": 3},
+                                               now_utc=5010.0)
+    assert note is None and set(loaded) == {"uav1", "uav2"}
+    assert loaded["uav1"].phase == Phase.OFFBOARD and loaded["uav1"].engaged
+    assert loaded["uav2"].phase == Phase.TAKEN_OVER
     # another sysid under the same name is another vehicle
-    assert RunState(path, 1000.0).load({"uav1": 7})[0] == {}
-    phases, note = RunState(path, 2000.0).load({"uav1": 1})
-    assert phases == {} and note is not None and "another mission" in note
+    assert RunState(path, 1000.0).load({"uav1": 7}, now_utc=5010.0)[0] == {}
+
+
+def test_an_old_record_is_no_engagement_but_a_takeover_never_expires(tmp_path: Path) -> None:
+    path = tmp_path / STATE_FILE
+    RunState(path, 1000.0).save({"uav1": Record(1, Phase.OFFBOARD, True),
+                                 "uav2": Record(2, Phase.TAKEN_OVER, True),
+                                 "uav3": Record(3, Phase.READY, False)}, 1.0, now_utc=5000.0)
+    for now_utc in (5000.0 + PICKUP_WINDOW_S + 1.0, 4990.0):  # old; a clock that went back
+        loaded, _ = RunState(path, 1000.0).load({"uav1": 1, "uav2": 2, "uav3": 3}, now_utc)
+        assert loaded["uav1"].phase is None and not loaded["uav1"].engaged
+        assert loaded["uav2"].phase == Phase.TAKEN_OVER
+        assert loaded["uav3"].phase is None and not loaded["uav3"].engaged
+
+
+def test_the_state_file_is_fsynced_and_an_unreadable_one_kept_aside(tmp_path: Path) -> None:
+    path = tmp_path / STATE_FILE
     path.write_text("{not json", encoding="utf-8")
-    phases, note = RunState(path, 1000.0).load({"uav1": 1})
-    assert phases == {} and note is not None and "unreadable" in note
+    loaded, note = RunState(path, 1000.0).load({"uav1": 1}, now_utc=1.0)
+    assert loaded == {} and note is not None and "unreadable" in note
+    assert (tmp_path / "state.json.unreadable").read_text(encoding="utf-8") == "{not json"
+    assert not path.exists()
+    synced: list[int] = []
+    real = os.fsync
+    try:
+        os.fsync = lambda fd: synced.append(fd) or real(fd)  # type: ignore[assignment,func-returns-value]
+        RunState(path, 1000.0).save({"uav1": Record(1, Phase.READY, True)}, 0.0, 1.0)
+    finally:
+        os.fsync = real
+    assert len(synced) == 2  # the file, then its folder
+    assert json.loads(path.read_text(encoding="utf-8"))["vehicles"]["uav1"]["engaged"] is True
+
+
+def test_engage_without_a_record_only_streams_a_vehicle_already_in_the_mode() -> None:
+    lc = OffboardLifecycle(engaged=False)
+    lc.on_heartbeat(0.0, False, LOITER)
+    sent, requests, events = _ticks(lc, 0.0, 3.0)
+    assert (sent, requests) == (0, 0) and events == [AWAITING_ENGAGEMENT]
+    assert lc.engage() == "engaged by an operator"
+    sent, requests, _ = _ticks(lc, 3.0, 5.0)
+    assert sent == 40 and requests == 1
+    # not engaged, but found in OFFBOARD (no record of who put it there): streamed, no request
+    lc = OffboardLifecycle(engaged=False)
+    lc.on_heartbeat(0.0, True, OFFBOARD)
+    sent, requests, _ = _ticks(lc, 0.0, 3.0)
+    assert sent == 60 and requests == 0
+
+
+def test_bus_engage_does_not_lift_a_takeover_but_companion_engage_does() -> None:
+    lc = _restored(Phase.TAKEN_OVER)
+    assert lc.engage() is None and lc.phase == Phase.TAKEN_OVER
+    assert lc.engage(lift=True) == "engaged by an operator (taken-over lifted)"
+    lc.on_heartbeat(0.0, False, LOITER)
+    sent, requests, _ = _ticks(lc, 0.0, 2.0)
+    assert sent == 40 and requests == 1
+
+
+def test_an_engage_request_is_taken_once_and_an_old_one_dropped(tmp_path: Path) -> None:
+    write_engage_request(tmp_path, ["uav2"], now_utc=100.0)
+    taken = take_engage_request(tmp_path, now_utc=101.0)
+    assert taken is not None and taken[0] == ["uav2"]
+    assert take_engage_request(tmp_path, now_utc=101.0) is None
+    write_engage_request(tmp_path, None, now_utc=100.0)
+    taken = take_engage_request(tmp_path, now_utc=100.0 + 3600.0)
+    assert taken is not None and taken[0] == [] and "too old" in taken[1]
 
 
 def test_the_lock_refuses_a_second_holder(tmp_path: Path) -> None:

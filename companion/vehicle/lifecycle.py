@@ -21,11 +21,13 @@ Phases::
     any -> ended (end of mission)
     commanded -> operator-hold -> ready ... (an operator's hold / resume over the bus)
 
-A restarted companion (same mission, LOGDIR/state.json: companion/run_state.py) restores each
-vehicle: a takeover, a hold or the end stay as they were; a vehicle it was commanding is
-picked up again from telemetry. Still in OFFBOARD: streamed again with no mode request (no
-duplicate command). Out of OFFBOARD in the loss failsafe's mode: an own loss (the companion
-was down), resumed only under the resume policy. In any other mode: a takeover.
+A vehicle is engaged (``engaged``) by an operator, or by a valid record of a restart
+(LOGDIR/state.json: companion/run_state.py); one that is not waits, and is streamed only if it
+is already in the control mode (never put into it). A restart restores each vehicle: a
+takeover, a hold or the end stay as they were; a vehicle it was commanding is picked up again
+from telemetry. Still in OFFBOARD: streamed again with no mode request (no duplicate command).
+Out of OFFBOARD in the loss failsafe's mode: an own loss (the companion was down), resumed
+only under the resume policy. In any other mode: a takeover.
 """
 
 from __future__ import annotations
@@ -106,6 +108,10 @@ class OffboardLifecycle:
     """Restarted: the previous companion process was commanding this vehicle."""
     blocked: str | None = None
     """Why the vehicle may not be engaged (disarmed, on the ground), as last told."""
+    engaged: bool = True
+    """An operator (or a valid restart record) lets the companion take this vehicle; False:
+    it waits for one, and is streamed only if already in the control mode."""
+    _awaiting_said: bool = False
 
     # -- inputs -------------------------------------------------------------------------------
 
@@ -166,13 +172,30 @@ class OffboardLifecycle:
         self.phase = Phase.READY
         return "operator resume"
 
+    def engage(self, lift: bool = False) -> str | None:
+        """An operator engages a vehicle that waits for one. ``lift``: an operator at the
+        companion itself (``companion engage``) also lifts a takeover, a hold or an ended
+        mission; the vehicle then starts again as from connected (pre-stream, mode request)."""
+        if lift and self.phase in NOT_COMMANDABLE:
+            was = self.phase
+            self.phase = Phase.WAITING  # (READY again at the next HEARTBEAT)
+            self.stream_started_s = None
+            self.restored_commanding = False
+            self.engaged = True
+            return f"engaged by an operator ({was.value} lifted)"
+        if self.engaged or self.phase in NOT_COMMANDABLE:
+            return None
+        self.engaged = True
+        self._awaiting_said = False
+        return "engaged by an operator"
+
     def restore(self, previous: Phase) -> str | None:
         """A restarted companion's record of this vehicle from its previous process (same
         mission). Returns an event to log, if any."""
         if previous in NOT_COMMANDABLE:
             self.phase = previous
             return f"restarted: {previous.value} before the restart, stays so"
-        if previous in (Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED):
+        if previous in COMMANDING:
             self.restored_commanding = True
             return f"restarted: was {previous.value}; picking the vehicle up from telemetry"
         return None
@@ -217,6 +240,12 @@ class OffboardLifecycle:
             return self._blocked(blocked)
         self.blocked = None
         event = None
+        if not self.engaged:
+            if not (setpoint_fresh and self.in_offboard and self.phase == Phase.READY):
+                said, self._awaiting_said = self._awaiting_said, True
+                return Decision(False, False, None if said else AWAITING_ENGAGEMENT)
+            self.engaged = True  # nobody else's to take: it is in the control mode already
+            event = "not engaged, but already in the control mode: streaming (no mode request)"
         if setpoint_fresh and self.restored_commanding and self.phase == Phase.READY:
             event = self._pick_up()
             if self.phase in NOT_COMMANDABLE:
@@ -283,6 +312,12 @@ OWN_GAP_FRACTION = 0.8
 """A gap in the companion's own stream this close to the autopilot's loss timeout may have
 tripped it: the companion's tick times and the autopilot's receive times differ by transit
 and scheduling (a stalled companion process resumes on a late tick)."""
+
+AWAITING_ENGAGEMENT = ("awaiting an operator's engagement (no valid record of this vehicle: "
+                       "companion run --engage, or the bus's engage command)")
+
+COMMANDING = frozenset({Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED})
+"""Phases in which the companion streams (or just stopped streaming) to the vehicle."""
 
 NOT_COMMANDABLE = frozenset({Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD, Phase.OPERATOR_HOLD})
 """Phases in which the companion does not guide the vehicle (nor count it for spacing)."""
