@@ -585,7 +585,7 @@ class FleetService:
         target = self._target_estimate(t_s)
         # (a vehicle kept from engaging, on the ground say, holds no slot in the spacing)
         commandable = [s.lifecycle.phase not in NOT_COMMANDABLE and s.lifecycle.blocked is None
-                       for s in self.sessions]
+                       and s.lifecycle.engaged for s in self.sessions]
         telemetry = [s.telemetry for s in self.sessions]
         wind = self.wind.update(telemetry)
         if bus is not None:
