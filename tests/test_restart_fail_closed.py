@@ -102,7 +102,7 @@ def test_a_restart_never_retakes_a_vehicle_a_pilot_took(tmp_path: Path, state_fi
     run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
                                            duration_s=END_S, gcs=True, during=during,
                                            edit_companion=systemd_like))
-    _, down_at, up_at = run.restarts[-1]
+    _, down_at, _ = run.restarts[-1]
     ticks = read_jsonl(log_dir / "ticks.jsonl")
     events = read_jsonl(log_dir / "events.jsonl")
     after = [r for r in ticks if r["wall_s"] >= marks["up_wall"]]
