@@ -5,8 +5,11 @@
 tlog), ``stats``, ``is_open`` and ``await close()``. Nothing blocks the event loop and bad
 bytes never take a link down: they are counted per reason in ``stats.rejects``.
 
-* ``udpin://HOST:PORT`` binds and answers whoever sends; ``udpout://HOST:PORT`` sends to a
-  fixed address from an ephemeral port. Both wrap :class:`companion.mavlink.udp.UdpLink`.
+* ``udpin://HOST:PORT`` binds and answers whoever sends (with ``pin``: only the peer pinned
+  from the expected system and component, :class:`companion.mavlink.udp.PeerPin`);
+  ``udpout://HOST:PORT`` sends to a fixed address from an ephemeral port (with ``pin``: the
+  expected identity is taken from that address only). Both wrap
+  :class:`companion.mavlink.udp.UdpLink`. TCP and serial have one fixed far end: no peers.
 * ``tcp://HOST:PORT`` is a stream client that reconnects with a 0.5-5 s (wall) backoff.
 * ``serial:///dev/ttyX:BAUD`` opens the device with pyserial (non-blocking, exclusive lock),
   reads it with ``loop.add_reader`` and reopens it with the same backoff after an error.
@@ -43,7 +46,7 @@ from companion.mavlink.codec import (
     _bad_data_reason,
 )
 from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
-from companion.mavlink.udp import Address, LinkStats, UdpLink
+from companion.mavlink.udp import Address, LinkStats, PeerPin, UdpLink
 
 log = logging.getLogger(__name__)
 
@@ -243,7 +246,8 @@ class UdpMavlinkLink(MavlinkLink):
         udp.on_message = self._on_udp_message
 
     @classmethod
-    async def open(cls, url: LinkUrl, codec: MavlinkCodec, name: str) -> UdpMavlinkLink:
+    async def open(cls, url: LinkUrl, codec: MavlinkCodec, name: str,
+                   pin: PeerPin | None = None) -> UdpMavlinkLink:
         remote: Address | None = None
         if url.scheme == "udpin":
             local: Address = (url.host, url.port)
@@ -255,7 +259,7 @@ class UdpMavlinkLink(MavlinkLink):
                 # resolve now: a bad name fails here, and sendto never resolves per datagram
                 remote = await _resolve_udp((url.host, url.port))
                 local = ("::" if ":" in remote[0] else "0.0.0.0", 0)
-            udp = await UdpLink.open(codec, local, remote=remote, name=name)
+            udp = await UdpLink.open(codec, local, remote=remote, name=name, pin=pin)
         except OSError as exc:
             raise LinkError(name, url, action, os_reason(exc)) from exc
         return cls(url, codec, name, udp)
@@ -638,15 +642,19 @@ class SerialMavlinkLink(_StreamLink):
 
 async def open_link(url: LinkUrl, codec: MavlinkCodec, *, name: str,
                     on_message: MessageCallback | None = None,
-                    on_frame: FrameCallback | None = None) -> MavlinkLink:
+                    on_frame: FrameCallback | None = None,
+                    pin: PeerPin | None = None) -> MavlinkLink:
     """Open the link ``url`` describes; raises :class:`LinkError` if it cannot be opened.
+
+    ``pin``: a UDP link sends only to the peer pinned from that identity (ignored by TCP and
+    serial, whose far end is fixed).
 
     ``on_message`` / ``on_frame`` may also be set on the link afterwards (nothing is received
     before the caller next yields to the event loop).
     """
     link: MavlinkLink
     if url.scheme in ("udpin", "udpout"):
-        link = await UdpMavlinkLink.open(url, codec, name)
+        link = await UdpMavlinkLink.open(url, codec, name, pin)
     elif url.scheme == "tcp":
         link = await TcpMavlinkLink.open(url, codec, name)
     elif url.scheme == "serial":

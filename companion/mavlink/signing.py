@@ -15,13 +15,15 @@ its clock behind (no RTC, before NTP) would be taken for a replay: with a
 starts at ``max(now, reservation + 1)``.
 
 Incoming: with ``require`` only signed frames whose signature and timestamp check out are
-accepted; unsigned frames are dropped except RADIO_STATUS, the one message the MAVLink
-signing guide says a system may accept unsigned (a radio modem cannot sign its own link
-reports). An unsigned HEARTBEAT is dropped too: a GCS that cannot sign cannot command this
-vehicle, and its heartbeat must not keep a GCS-loss failsafe quiet either. Rejected frames are
-counted by the codec as ``unsigned`` or ``bad_signature`` (wrong key, or a timestamp that went
-backwards: a replay). Without ``require`` outgoing frames are signed and everything incoming is
-accepted (pymavlink still counts bad signatures in ``signing.badsig_count``).
+accepted; unsigned frames are dropped except those of ``unsigned_msg_ids``: by default
+RADIO_STATUS, the one message the MAVLink signing guide says a system may accept unsigned (a
+radio modem cannot sign its own link reports; the stub keeps that firmware rule), none on the
+companion's vehicle links (companion.vehicle.session). An unsigned HEARTBEAT is dropped too:
+a GCS that cannot sign cannot command this vehicle, and its heartbeat must not keep a
+GCS-loss failsafe quiet either. Rejected frames are counted by the codec as ``unsigned`` or
+``bad_signature`` (wrong key, or a timestamp that went backwards: a replay). Without
+``require`` outgoing frames are signed and everything incoming is accepted (pymavlink still
+counts bad signatures in ``signing.badsig_count``).
 """
 
 from __future__ import annotations
@@ -147,10 +149,12 @@ def load_key(path: str | os.PathLike[str]) -> bytes:
 class Signing:
     """A secret key with the link id and policy it is used with; applied to pymavlink."""
 
-    __slots__ = ("_key", "_reserved", "link_id", "require", "source", "store")
+    __slots__ = ("_key", "_reserved", "link_id", "require", "source", "store",
+                 "unsigned_msg_ids")
 
     def __init__(self, key: bytes, *, link_id: int = 0, require: bool = True,
-                 source: str = "", store: TimestampStore | None = None) -> None:
+                 source: str = "", store: TimestampStore | None = None,
+                 unsigned_msg_ids: frozenset[int] = ALLOWED_UNSIGNED_MSG_IDS) -> None:
         if len(key) != KEY_BYTES:
             raise SigningKeyError(f"signing key{' ' + source if source else ''}: "
                                   f"{len(key)} bytes, expected {KEY_BYTES}")
@@ -161,6 +165,8 @@ class Signing:
         self.require = require
         self.source = source
         self.store = store
+        self.unsigned_msg_ids = unsigned_msg_ids
+        """Message ids accepted unsigned under ``require``."""
         self._reserved = store.load() if store is not None else None
 
     @classmethod
@@ -169,10 +175,12 @@ class Signing:
         return cls(load_key(path), link_id=link_id, require=require, source=str(path))
 
     @classmethod
-    def from_config(cls, config: Any, store: TimestampStore | None = None) -> Signing:
+    def from_config(cls, config: Any, store: TimestampStore | None = None, *,
+                    unsigned_msg_ids: frozenset[int] = ALLOWED_UNSIGNED_MSG_IDS) -> Signing:
         """From a :class:`companion.config.signing.SigningConfig`."""
         return cls(load_key(config.key_file), link_id=int(config.link_id),
-                   require=bool(config.require), source=str(config.key_file), store=store)
+                   require=bool(config.require), source=str(config.key_file), store=store,
+                   unsigned_msg_ids=unsigned_msg_ids)
 
     def start_timestamp(self) -> int:
         """The first outgoing timestamp: the clock's, or past the persisted reservation."""
@@ -187,7 +195,8 @@ class Signing:
 
     def allow_unsigned(self) -> Callable[[Any, int], bool]:
         if self.require:
-            return lambda _mav, msg_id: msg_id in ALLOWED_UNSIGNED_MSG_IDS
+            allowed = self.unsigned_msg_ids
+            return lambda _mav, msg_id: msg_id in allowed
         return lambda _mav, _msg_id: True
 
     def apply(self, mav: Any, *, sign_outgoing: bool) -> None:

@@ -1,6 +1,10 @@
 """An asyncio UDP MAVLink endpoint: binds a local port, sends to a fixed remote *and* to every
 peer that has sent it valid MAVLink (PX4 SITL's link behaviour; docs/mavlink-notes.md 5.3).
 
+With ``pin=PeerPin(...)`` (the companion's vehicle links) it sends to one peer only, pinned from
+frames of the expected system and component (signed ones when ``pin.signed``): see
+:class:`PeerPin`. Without it (the stub, the ground operator) any sender becomes a peer.
+
 Built on ``DatagramProtocol``: nothing blocks, nothing raises out of the callbacks. Bad bytes
 are counted per reason and dropped. A later issue adds TCP and serial links with the same
 ``send``/``on_message`` surface.
@@ -10,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 from collections import Counter, OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -36,20 +41,63 @@ class LinkStats:
     rejects: Counter[str] = field(default_factory=Counter)
     send_errors: int = 0
     handler_errors: int = 0
+    foreign_frames: int = 0
+    """Pinned links: frames not of the expected identity (or unsigned where signing is
+    required) from another address than the peer; delivered for the session to filter (and
+    the tlog), never pinned."""
+    peer_contended: int = 0
+    """Pinned links: frames of the expected identity from another address while the pinned
+    peer is alive (a spoof on an unsigned link, or a second path): dropped."""
+    peer_repins: int = 0
+    """Pinned links: times the peer moved to a new address (the first pin not counted)."""
+
+
+@dataclass(frozen=True)
+class PeerPin:
+    """Who may become the peer of a link: MAVLink system ``sysid``, component ``compid``.
+
+    Only a frame from that identity (and, with ``signed``, whose signature verified: a replay
+    fails the timestamp check) pins the address :meth:`UdpLink.send` goes to. Frames of other
+    identities never move or evict it. A valid frame from a new address re-pins at once when
+    ``signed`` (only a key holder can make one); on an unsigned link only once the pinned peer
+    has been silent for ``hold_wall_s`` (an autopilot restarted on a new port), so a spoofer
+    cannot take the slot while the autopilot talks. With a fixed remote (udpout) nothing is
+    learned: the remote is the peer, and the expected identity is taken from it only.
+    """
+
+    sysid: int
+    compid: int
+    signed: bool = False
+    hold_wall_s: float = 3.0
+
+    def admits(self, msg: MAVLinkMessage) -> bool:
+        return (msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid
+                and (not self.signed or bool(msg.get_signed())))
+
+
+PEER_LOG_INTERVAL_WALL_S = 10.0
+"""At most one log line (and event) per kind per link this often; the counters count all."""
 
 
 class UdpLink(asyncio.DatagramProtocol):
     """One MAVLink link over UDP. Create with :meth:`open`."""
 
     def __init__(self, codec: MavlinkCodec, on_message: MessageHandler | None = None, *,
-                 remote: Address | None = None, max_peers: int = 8, name: str = "udp") -> None:
+                 remote: Address | None = None, max_peers: int = 8, name: str = "udp",
+                 pin: PeerPin | None = None) -> None:
         self.codec = codec
         self.on_message = on_message
         self.remote = remote
         self.name = name
         self.stats = LinkStats()
-        self._max_peers = max_peers
+        self.pin = pin
+        self.on_peer_event: Callable[[str, dict[str, object]], None] | None = None
+        """Pinned links: called (rate limited) with "peer pinned" / "peer re-pinned" /
+        "foreign frames ignored" and their fields."""
+        self._max_peers = 1 if pin is not None else max_peers
         self._peers: OrderedDict[Address, None] = OrderedDict()
+        self._pinned_heard_s = -float("inf")
+        self._logged_s: dict[str, float] = {}
         self._transport: asyncio.DatagramTransport | None = None
         self.local_address: Address | None = None
 
@@ -57,10 +105,10 @@ class UdpLink(asyncio.DatagramProtocol):
     async def open(cls, codec: MavlinkCodec, local: Address,
                    on_message: MessageHandler | None = None, *,
                    remote: Address | None = None, max_peers: int = 8,
-                   name: str = "udp") -> UdpLink:
+                   name: str = "udp", pin: PeerPin | None = None) -> UdpLink:
         """Bind ``local`` (port 0 picks a free one) and start receiving."""
         loop = asyncio.get_running_loop()
-        link = cls(codec, on_message, remote=remote, max_peers=max_peers, name=name)
+        link = cls(codec, on_message, remote=remote, max_peers=max_peers, name=name, pin=pin)
         await loop.create_datagram_endpoint(lambda: link, local_addr=local)
         return link
 
@@ -81,9 +129,12 @@ class UdpLink(asyncio.DatagramProtocol):
             stats.rejects[reason] += 1
         if not decoded.messages:
             return
-        self._remember(peer)
+        if self.pin is None:
+            self._remember(peer)
         for msg in decoded.messages:
             stats.messages_in += 1
+            if self.pin is not None and not self._pinned_admits(msg, peer):
+                continue
             if self.on_message is None:
                 continue
             try:
@@ -98,6 +149,68 @@ class UdpLink(asyncio.DatagramProtocol):
 
     def connection_lost(self, exc: Exception | None) -> None:
         self._transport = None
+
+    # -- the pinned peer ---------------------------------------------------------------------
+
+    def _pinned_admits(self, msg: MAVLinkMessage, source: Address) -> bool:
+        """Pinned links: update the peer from ``msg``; False when it is to be dropped."""
+        pin = self.pin
+        assert pin is not None
+        stats = self.stats
+        current = self.remote if self.remote is not None else self.pinned
+        if not pin.admits(msg):
+            # another system, a gimbal, a GCS, an unsigned frame on a signed link: the session
+            # filters it (telemetry takes only the expected identity), the peer stays put;
+            # counted when it comes from elsewhere than the peer (a vehicle's own gimbal is not)
+            if source != current:
+                stats.foreign_frames += 1
+                self._report("foreign frames ignored", source=f"{source[0]}:{source[1]}",
+                             sysid=int(msg.get_srcSystem()), compid=int(msg.get_srcComponent()),
+                             type=str(msg.get_type()), foreign_frames=stats.foreign_frames)
+            return True
+        now_s = time.monotonic()
+        if current is None or source == current:
+            if current is None:
+                self._peers[source] = None
+                self._report("peer pinned", peer=f"{source[0]}:{source[1]}", every=True,
+                             level=logging.INFO)
+            self._pinned_heard_s = now_s
+            return True
+        if self.remote is None and (pin.signed
+                                    or now_s - self._pinned_heard_s >= pin.hold_wall_s):
+            self._peers.clear()
+            self._peers[source] = None
+            self._pinned_heard_s = now_s
+            stats.peer_repins += 1
+            self._report("peer re-pinned", peer=f"{source[0]}:{source[1]}",
+                         previous=f"{current[0]}:{current[1]}", peer_repins=stats.peer_repins)
+            return True
+        stats.peer_contended += 1  # the pinned peer (or the fixed remote) is the vehicle
+        self._report("foreign frames ignored", source=f"{source[0]}:{source[1]}",
+                     sysid=int(msg.get_srcSystem()), compid=int(msg.get_srcComponent()),
+                     type=str(msg.get_type()), peer_contended=stats.peer_contended)
+        return False
+
+    def _report(self, event: str, *, every: bool = False, level: int = logging.WARNING,
+                **fields: object) -> None:
+        now_s = time.monotonic()
+        if not every and now_s - self._logged_s.get(event, -float("inf")) < \
+                PEER_LOG_INTERVAL_WALL_S:
+            return
+        self._logged_s[event] = now_s
+        log.log(level, "%s: %s %s", self.name, event,
+                " ".join(f"{k}={v}" for k, v in fields.items()))
+        if self.on_peer_event is not None:
+            try:
+                self.on_peer_event(event, fields)
+            except Exception:
+                self.stats.handler_errors += 1
+                log.exception("%s: peer event handler failed", self.name)
+
+    @property
+    def pinned(self) -> Address | None:
+        """Pinned links: the peer sends go to (None until a valid frame came; udpout: None)."""
+        return next(iter(self._peers), None) if self.pin is not None else None
 
     # -- sending -----------------------------------------------------------------------------
 

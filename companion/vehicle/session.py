@@ -47,7 +47,7 @@ from companion.mavlink.enums import (
     MsgId,
 )
 from companion.mavlink.firmware import FirmwareVersion
-from companion.mavlink.links import LinkError, MavlinkLink, open_link
+from companion.mavlink.links import LinkError, MavlinkLink, UdpMavlinkLink, open_link
 from companion.mavlink.params import (
     decode_param_value,
     param_encoding_for,
@@ -61,6 +61,7 @@ from companion.mavlink.standard_modes import (
     ModeDiscovery,
 )
 from companion.mavlink.tlog import TlogWriter
+from companion.mavlink.udp import PeerPin
 from companion.vehicle.commands import CommandClient, CommandResult
 from companion.vehicle.common import IDENTIFY_TIMEOUT_S, SessionCommon, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
@@ -149,10 +150,21 @@ class VehicleSession(SessionCommon):
             try:
                 store = (None if self.signing_state is None
                          else TimestampStore(self.signing_state))
-                self.codec.set_signing(Signing.from_config(self.config.signing, store))
+                # No unsigned exception here: ArduPilot and PX4 take unsigned RADIO_STATUS
+                # from their radio, but the companion uses nothing a radio reports, and any
+                # unsigned frame on a signed link is input anyone on the network can forge.
+                self.codec.set_signing(Signing.from_config(self.config.signing, store,
+                                                           unsigned_msg_ids=frozenset()))
             except SigningKeyError as exc:
                 raise LinkError(self.name, self.config.link_url, "signing", str(exc)) from None
-        self.link = await open_link(self.config.link_url, self.codec, name=self.name)
+        # send only to the autopilot: the peer is pinned from its sysid and compid 1 (signed
+        # frames when signing is required); a silent peer may move after heartbeat_timeout_s
+        pin = PeerPin(self.config.sysid, AUTOPILOT_COMPID,
+                      signed=self.config.signing is not None and self.config.signing.require,
+                      hold_wall_s=self.clock.wall_duration_s(self.watchdogs.heartbeat_timeout_s))
+        self.link = await open_link(self.config.link_url, self.codec, name=self.name, pin=pin)
+        if isinstance(self.link, UdpMavlinkLink):
+            self.link.udp.on_peer_event = lambda event, fields: self._event(event, **fields)
         stream_parser = getattr(self.link, "parser", None)  # TCP/serial parse on their own
         if stream_parser is not None:
             self.codec.configure_parser(getattr(stream_parser, "_parser", None))
@@ -174,6 +186,10 @@ class VehicleSession(SessionCommon):
                 await task
         if self.link is not None:
             await self.link.close()
+            st = self.link.stats
+            self._event("link summary", messages_in=st.messages_in, messages_out=st.messages_out,
+                        rejects=dict(st.rejects), foreign_frames=st.foreign_frames,
+                        peer_contended=st.peer_contended, peer_repins=st.peer_repins)
 
     def _send(self, msg: MAVLinkMessage) -> bool:
         return self.link is not None and self.link.send(msg)
@@ -208,7 +224,8 @@ class VehicleSession(SessionCommon):
         mtype = msg.get_type()
         if mtype == "COMMAND_ACK":
             self.commands.on_message(msg)
-        elif mtype == "PARAM_VALUE" and msg.get_srcSystem() == self.config.sysid:
+        elif (mtype == "PARAM_VALUE" and msg.get_srcSystem() == self.config.sysid
+              and msg.get_srcComponent() == AUTOPILOT_COMPID):  # asked of (sysid, 1) only
             self._on_param(msg)
         elif (msg.get_srcSystem() == self.config.sysid
               and msg.get_srcComponent() == AUTOPILOT_COMPID  # not a gimbal's or camera's
@@ -347,6 +364,10 @@ class VehicleSession(SessionCommon):
             if any(dropped.values()):
                 hint += (f"; dropped {dropped['unsigned']} unsigned and "
                          f"{dropped['bad_signature']} badly signed frames")
+            contended = self.link.stats.peer_contended if self.link is not None else 0
+            if contended:
+                hint += (f"; ignored {contended} frames of sysid {self.config.sysid} from "
+                         "another address than the link's peer")
             raise VehicleUnreachableError(
                 f"{self.name} at {self.config.link}: no HEARTBEAT from sysid "
                 f"{self.config.sysid} within {self.watchdogs.connect_timeout_s:g} s{hint}"
