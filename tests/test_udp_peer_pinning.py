@@ -28,6 +28,7 @@ from companion.config.signing import SigningConfig
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavAutopilot
+from companion.mavlink.links import UdpMavlinkLink
 from companion.mavlink.signing import Signing
 from companion.mavlink.udp import Address, PeerPin, UdpLink
 from companion.vehicle.session import VehicleSession
@@ -121,7 +122,7 @@ async def _session(tmp_path: Path, *, signed: bool) -> VehicleSession:
 async def test_a_flood_from_other_ports_never_moves_the_peer(tmp_path: Path,
                                                              signed: bool) -> None:
     session = await _session(tmp_path, signed=signed)
-    assert session.link is not None
+    assert isinstance(session.link, UdpMavlinkLink)
     local = session.link.local_address
     assert local is not None
     autopilot = _socket()
