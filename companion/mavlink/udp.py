@@ -68,7 +68,9 @@ class PeerPin:
     sysid: int
     compid: int
     signed: bool = False
-    hold_wall_s: float = 3.0
+    hold_wall_s: float = float("inf")
+    """Unsigned links: how long the pinned peer must be silent before another address of the
+    same identity may take its place (default: never)."""
 
     def admits(self, msg: MAVLinkMessage) -> bool:
         return (msg.get_srcSystem() == self.sysid and msg.get_srcComponent() == self.compid
