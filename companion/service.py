@@ -295,7 +295,7 @@ class FleetService:
     def _save_state(self) -> None:
         if self._state is not None:
             try:
-                self._state.save({s.name: Record(s.config.sysid, s.lifecycle.phase,
+                self._state.save({s.name: Record(s.config.sysid, s.lifecycle.recorded_phase,
                                                  s.lifecycle.engaged)
                                   for s in self.sessions}, self.clock.mission_time_s(),
                                  time.time())

@@ -142,7 +142,7 @@ def test_the_state_file_is_fsynced_and_an_unreadable_one_kept_aside(tmp_path: Pa
     assert json.loads(path.read_text(encoding="utf-8"))["vehicles"]["uav1"]["engaged"] is True
 
 
-def test_engage_without_a_record_only_streams_a_vehicle_already_in_the_mode() -> None:
+def test_without_a_record_nothing_is_commanded_until_an_operator_engages() -> None:
     lc = OffboardLifecycle(engaged=False)
     lc.on_heartbeat(0.0, False, LOITER)
     sent, requests, events = _ticks(lc, 0.0, 3.0)
@@ -150,11 +150,55 @@ def test_engage_without_a_record_only_streams_a_vehicle_already_in_the_mode() ->
     assert lc.engage() == "engaged by an operator"
     sent, requests, _ = _ticks(lc, 3.0, 5.0)
     assert sent == 40 and requests == 1
-    # not engaged, but found in OFFBOARD (no record of who put it there): streamed, no request
+    # not even one found in the control mode: OFFBOARD is somebody else's setpoints, and
+    # ArduPilot's GUIDED a ground station's fly-to-here
     lc = OffboardLifecycle(engaged=False)
     lc.on_heartbeat(0.0, True, OFFBOARD)
-    sent, requests, _ = _ticks(lc, 0.0, 3.0)
-    assert sent == 60 and requests == 0
+    assert _ticks(lc, 0.0, 3.0)[:2] == (0, 0)
+    assert not lc.engaged
+
+
+def test_a_second_crash_before_the_pick_up_is_judged_like_the_first() -> None:
+    """Review finding: the record of a restored vehicle said "ready, engaged" until the pick-up,
+    so a crash in the first ticks made the next start stream and request OFFBOARD on a vehicle
+    a pilot had taken (the pick-up's takeover check skipped)."""
+    lc = _restored(Phase.OFFBOARD)
+    lc.on_heartbeat(0.0, False, POSCTL)  # the first HEARTBEAT, data not yet fresh
+    lc.decide(0.0, setpoint_fresh=False)
+    assert lc.phase == Phase.READY and lc.recorded_phase == Phase.OFFBOARD
+    again = OffboardLifecycle(resume_after_own_loss=True, loss_modes=(LOITER,))
+    again.restore(lc.recorded_phase)
+    again.on_heartbeat(0.0, False, POSCTL)
+    assert _ticks(again, 0.0, 3.0)[:2] == (0, 0) and again.phase == Phase.TAKEN_OVER
+
+
+def test_unknown_loss_modes_make_any_other_mode_at_restart_a_takeover() -> None:
+    """Review finding: ArduPilot (no loss mode: its guided loss keeps the mode) and PX4 with
+    COM_OBL_RC_ACT unread counted any mode as the companion's own loss, so a vehicle a pilot
+    flew in LOITER while the companion was down was taken back."""
+    lc = OffboardLifecycle(resume_after_own_loss=True, loss_modes=None)
+    lc.restore(Phase.OFFBOARD)
+    lc.on_heartbeat(0.0, False, (5, 0))
+    assert _ticks(lc, 0.0, 3.0)[:2] == (0, 0) and lc.phase == Phase.TAKEN_OVER
+    still = OffboardLifecycle(resume_after_own_loss=True, loss_modes=None)
+    still.restore(Phase.OFFBOARD)
+    still.on_heartbeat(0.0, True, OFFBOARD)  # still in the control mode: carried on
+    assert _ticks(still, 0.0, 1.0)[:2] == (20, 0)
+
+
+def test_a_restored_vehicle_that_landed_meanwhile_is_given_up() -> None:
+    """Review finding: a landing or disarm found at restart left the pick-up pending, so the
+    vehicle's next flight in the loss mode was resumed."""
+    lc = _restored(Phase.OFFBOARD)
+    lc.on_heartbeat(0.0, False, LOITER)
+    d = lc.decide(0.0, True, blocked="disarmed", blocked_final=True)
+    assert not d.send_setpoint and lc.phase == Phase.TAKEN_OVER
+    assert _ticks(lc, 100.0, 103.0)[:2] == (0, 0)
+    # a passing block (the landed state not yet known) leaves the pick-up pending
+    lc = _restored(Phase.OFFBOARD)
+    lc.on_heartbeat(0.0, False, LOITER)
+    lc.decide(0.0, True, blocked="landed state unknown", blocked_final=False)
+    assert lc.restored_commanding and lc.phase == Phase.READY
 
 
 def test_bus_engage_does_not_lift_a_takeover_but_companion_engage_does() -> None:

@@ -22,12 +22,13 @@ Phases::
     commanded -> operator-hold -> ready ... (an operator's hold / resume over the bus)
 
 A vehicle is engaged (``engaged``) by an operator, or by a valid record of a restart
-(LOGDIR/state.json: companion/run_state.py); one that is not waits, and is streamed only if it
-is already in the control mode (never put into it). A restart restores each vehicle: a
+(LOGDIR/state.json: companion/run_state.py); one that is not waits and is not commanded at
+all (even one found in the control mode: that is somebody else's). A restart restores each
+vehicle: a
 takeover, a hold or the end stay as they were; a vehicle it was commanding is picked up again
 from telemetry. Still in OFFBOARD: streamed again with no mode request (no duplicate command).
 Out of OFFBOARD in the loss failsafe's mode: an own loss (the companion was down), resumed
-only under the resume policy. In any other mode: a takeover.
+only under the resume policy. In any other mode, or the loss modes unknown: a takeover.
 """
 
 from __future__ import annotations
@@ -105,7 +106,9 @@ class OffboardLifecycle:
     mode: tuple[int, int] | None = None
     """The autopilot's mode from its latest HEARTBEAT (None before one, or not known)."""
     restored_commanding: bool = False
-    """Restarted: the previous companion process was commanding this vehicle."""
+    """Restarted: the previous companion process was commanding this vehicle (until picked
+    up: the record keeps ``restored_phase`` meanwhile, so a second crash judges it again)."""
+    restored_phase: Phase | None = None
     blocked: str | None = None
     """Why the vehicle may not be engaged (disarmed, on the ground), as last told."""
     engaged: bool = True
@@ -197,6 +200,7 @@ class OffboardLifecycle:
             return f"restarted: {previous.value} before the restart, stays so"
         if previous in COMMANDING:
             self.restored_commanding = True
+            self.restored_phase = previous
             return f"restarted: was {previous.value}; picking the vehicle up from telemetry"
         return None
 
@@ -207,9 +211,12 @@ class OffboardLifecycle:
         if self.in_offboard:
             return "restarted: still in OFFBOARD, streaming again (no mode request)"
         modes = self.loss_modes if self.restart_loss_modes is None else self.restart_loss_modes
-        if not (modes is None or self.mode is None or self.mode in modes):
+        if modes is None or self.mode is None or self.mode not in modes:
+            # (unknown loss modes, ArduPilot's among them, whose guided loss keeps the mode:
+            # any other mode is someone else's)
             self.phase = Phase.TAKEN_OVER
-            return (f"restarted: mode {list(self.mode)} is not the loss failsafe's: "
+            mode = "unknown" if self.mode is None else list(self.mode)
+            return (f"restarted: mode {mode} is not known to be the loss failsafe's: "
                     "a takeover, no longer commanding")
         if not self.resume_after_own_loss:
             self.phase = Phase.HELD
@@ -234,18 +241,15 @@ class OffboardLifecycle:
         if self.phase in (Phase.WAITING, Phase.TAKEN_OVER, Phase.ENDED, Phase.HELD,
                           Phase.OPERATOR_HOLD):
             return Decision(False, False)
-        commanded = self.phase in (Phase.OFFBOARD, Phase.PAUSED) or (
-            self.phase == Phase.STREAMING and self.in_offboard)
-        if blocked is not None and (blocked_final or not commanded):
-            return self._blocked(blocked)
+        if blocked is not None and (blocked_final or not self.commanded):
+            return self._blocked(blocked, blocked_final)
         self.blocked = None
         event = None
         if not self.engaged:
-            if not (setpoint_fresh and self.in_offboard and self.phase == Phase.READY):
-                said, self._awaiting_said = self._awaiting_said, True
-                return Decision(False, False, None if said else AWAITING_ENGAGEMENT)
-            self.engaged = True  # nobody else's to take: it is in the control mode already
-            event = "not engaged, but already in the control mode: streaming (no mode request)"
+            # (not even one already in the control mode: on ArduPilot GUIDED is a ground
+            # station's mode too, and OFFBOARD means somebody else's setpoints)
+            said, self._awaiting_said = self._awaiting_said, True
+            return Decision(False, False, None if said else AWAITING_ENGAGEMENT)
         if setpoint_fresh and self.restored_commanding and self.phase == Phase.READY:
             event = self._pick_up()
             if self.phase in NOT_COMMANDABLE:
@@ -286,12 +290,28 @@ class OffboardLifecycle:
         self.last_sent_s = now_s
         return Decision(True, request, event)
 
-    def _blocked(self, reason: str) -> Decision:
+    @property
+    def recorded_phase(self) -> Phase:
+        """The phase a restart record keeps: a restored vehicle not yet picked up keeps its
+        previous process's, so that a crash before the pick-up is judged the same way."""
+        if self.restored_commanding and self.restored_phase is not None:
+            return self.restored_phase
+        return self.phase
+
+    @property
+    def commanded(self) -> bool:
+        """The vehicle is in the companion's hands: OFFBOARD (or just lost it to the
+        companion's own pause), or streamed to while in the control mode."""
+        return self.phase in (Phase.OFFBOARD, Phase.PAUSED) or (
+            self.phase == Phase.STREAMING and self.in_offboard)
+
+    def _blocked(self, reason: str, final: bool = True) -> Decision:
         changed = reason != self.blocked
         self.blocked = reason
-        if self.phase in (Phase.OFFBOARD, Phase.PAUSED) or (
-                self.phase == Phase.STREAMING and self.in_offboard):
+        if self.commanded or (final and self.restored_commanding):
+            # (a restart's vehicle that landed or was disarmed meanwhile is given up too)
             self.phase = Phase.TAKEN_OVER
+            self.restored_commanding = False
             return Decision(False, False, f"vehicle {reason}: no longer commanding")
         if self.phase == Phase.STREAMING:
             self.phase = Phase.READY

@@ -103,7 +103,7 @@ from companion.mavlink.links import LinkError
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, pack_custom_mode
 from companion.mavlink.tlog import TlogWriter
 from companion.vehicle.common import IDENTIFY_TIMEOUT_S, SessionCommon, new_lifecycle
-from companion.vehicle.lifecycle import OffboardLifecycle, Phase
+from companion.vehicle.lifecycle import OffboardLifecycle
 from companion.vehicle.session import COMPANION_COMPID, VehicleUnreachableError
 from companion.vehicle.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 
@@ -660,9 +660,38 @@ class MavsdkSession(SessionCommon):
         self._event(f"{self.profile.control_mode_name} requested", result=result,
                     attempt=self.lifecycle.requests)
 
+    async def operator_hold(self) -> None:
+        """An operator's hold over the bus: stop the stream and command Hold (as
+        ``end_of_mission``'s hold), then wait for a resume."""
+        commanded = self.lifecycle.commanded  # (never one a pilot flies)
+        event = self.lifecycle.operator_hold()
+        if event is None:
+            return
+        stream = self._stream
+        if self.dry_run or not commanded:
+            await self._stop_stream(None)
+            self._event(event, result="not commanded")
+            return
+        if stream is not None:
+            result = await stream.call("stop")  # stream off, then Hold
+            await self._stop_stream(None)
+        elif self._action is not None:
+            result = await self._call(self._action.hold())
+        else:
+            result = "no action plugin"
+        self._event(event, result=result)
+        self.announce("operator hold")
+
+    def operator_resume(self) -> None:
+        event = self.lifecycle.operator_resume()
+        if event is not None:
+            self.adapter.reset()
+            self._event(event)
+            self.announce("operator resume")
+
     async def end_of_mission(self, action: str) -> None:
         """Stop streaming and carry out the end-of-mission action on commanded vehicles."""
-        commanded = self.lifecycle.phase in (Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED)
+        commanded = self.lifecycle.commanded  # (never one a pilot flies)
         self.lifecycle.end()
         if self.dry_run or not commanded or action == "none" or self._action is None:
             await self._stop_stream(None)

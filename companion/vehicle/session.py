@@ -482,7 +482,7 @@ class VehicleSession(SessionCommon):
         self.unsupported_channels.add(spec.key)
         if not first or self.lifecycle.phase in (Phase.ENDED, Phase.TAKEN_OVER):
             return
-        commanded = self.lifecycle.phase in (Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED)
+        commanded = self.lifecycle.commanded  # (never one a pilot flies)
         self.lifecycle.end()
         self._event("command path unsupported: no longer commanding", channel=spec.key,
                     command=spec.command, mode=self.profile.hold_mode)
@@ -556,7 +556,7 @@ class VehicleSession(SessionCommon):
 
     async def operator_hold(self) -> None:
         """An operator's hold: stop guiding, command the hold mode, wait for resume."""
-        commanded = self.lifecycle.phase in (Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED)
+        commanded = self.lifecycle.commanded  # (never one a pilot flies)
         event = self.lifecycle.operator_hold()
         if event is None:
             return
@@ -576,7 +576,7 @@ class VehicleSession(SessionCommon):
 
     async def end_of_mission(self, action: str) -> None:
         """Stop streaming and carry out the end-of-mission action on commanded vehicles."""
-        commanded = self.lifecycle.phase in (Phase.STREAMING, Phase.OFFBOARD, Phase.PAUSED)
+        commanded = self.lifecycle.commanded  # (never one a pilot flies)
         self.lifecycle.end()
         if self.dry_run or not commanded or action == "none":
             self._event("end of mission", action="none" if not commanded else action)
