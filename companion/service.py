@@ -235,6 +235,9 @@ class FleetService:
         except AlreadyRunningError as exc:
             log.error("%s", exc)
             return EXIT_RUNNING
+        except OSError as exc:  # a folder it may not create or write: a deployment error
+            log.error("%s: cannot use the log folder: %s", self.log_dir, exc.strerror or exc)
+            return EXIT_CONFIG
         self._open_logs()
         self._restore_state()
         try:

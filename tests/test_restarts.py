@@ -286,3 +286,18 @@ def test_resume_flight_without_a_truth_file_is_one_line_exit_2(tmp_path: Path) -
     assert len(lines) == 1 and "truth.csv" in lines[0] and "--resume-flight" in lines[0]
     summary = tmp_path / "empty" / "summary.json"
     assert not summary.exists() or json.loads(summary.read_text()) is not None
+
+
+def test_a_log_folder_that_cannot_be_made_is_one_line_exit_2(tmp_path: Path) -> None:
+    """Review finding: an unusable log folder raised out of run() (a traceback, exit 1), so
+    systemd restarted it until its start limit; it is a deployment error, like a bad config."""
+    cfg = tmp_path / "companion.yaml"
+    cfg.write_text((ROOT / "configs" / "companion-example.yaml").read_text(), encoding="utf-8")
+    (tmp_path / "file").write_text("", encoding="utf-8")
+    log_dir = tmp_path / "file" / "log"  # under a regular file: ENOTDIR, even for root
+    proc = subprocess.run([sys.executable, "-m", "companion.cli", "run", "--config", str(cfg),
+                           "--log", str(log_dir)], cwd=ROOT, capture_output=True, check=False,
+                          text=True, timeout=60)
+    assert proc.returncode == 2, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and str(log_dir) in lines[0] and "log folder" in lines[0]
