@@ -8,7 +8,10 @@ module joins the bus to the fleet service:
   treats them like its own vehicles, never commands them, and drops them from the spacing
   when stale or offline); target detections into a constant-velocity
   :class:`~companion.target_track.TargetTracker`; obstacle sets; operator commands (hold,
-  resume, set standoff radius, set orbit sense) queued for the service's next tick;
+  resume, engage, set standoff radius, set orbit sense) queued for the service's next tick.
+  Operator input is signed with the operator key (companion.bus.auth) and refused without
+  it; every source is rate-limited before its messages are queued
+  (companion.bus.ratelimit);
 * outgoing: the own vehicles' states at ``bus.state_hz`` (mission time), with a sequence
   number per vehicle; ``online`` / last-will ``offline`` status is the client's.
 
@@ -31,6 +34,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
+from companion.bus.auth import SIGNED_KINDS, read_operator_key
 from companion.bus.client import BACKOFF_INITIAL_S, BACKOFF_MAX_S, BusClient
 from companion.bus.inbox import Accepted, Drop, Inbox
 from companion.bus.messages import (
@@ -40,6 +44,7 @@ from companion.bus.messages import (
     VehicleState,
     VehicleStatus,
 )
+from companion.bus.ratelimit import SourceLimiter
 from companion.bus.topics import Topics
 from companion.clock import MissionClock
 from companion.config.companion import BusConfig
@@ -48,6 +53,9 @@ from companion.neighbours import Neighbours
 from companion.target_track import TargetTracker, TrackerParams
 
 EventFn = Callable[[str, dict[str, Any]], None]
+REFUSAL_REPORT_S = 10.0
+"""Wall seconds between two events of the same refusal of operator input (the first at
+once; the counters carry every one)."""
 
 
 def read_password(path: str | None) -> str:
@@ -81,19 +89,30 @@ class FleetBus:
     """The newest obstacle set from the bus (None: the config's); the service takes it."""
     obstacles_changed: bool = False
     offline: set[int] = field(default_factory=set)
+    limiter: SourceLimiter = field(init=False)
+    operator_key: bool = field(init=False)
+    """Whether an operator key is configured (without one, operator input is refused)."""
     _seq: dict[int, int] = field(default_factory=dict)
     _next_publish_s: float = -math.inf
     _reader: asyncio.Task[None] | None = None
     _publishing: set[asyncio.Task[bool]] = field(default_factory=set)
     _reported: set[tuple[str, str]] = field(default_factory=set)
+    _refusals_reported: dict[tuple[str, str], tuple[float, int]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         cfg = self.config
         self.topics = Topics(prefix=cfg.prefix, fleet=cfg.fleet)
+        key = (None if cfg.operator_key_file is None
+               else read_operator_key(cfg.operator_key_file))  # ValueError: exit 2
+        self.operator_key = key is not None
         self.inbox = Inbox(self.topics, max_age_s={"state": cfg.neighbour_timeout_s,
-                                                   "target": cfg.target_max_age_s},
-                           drift_warn_s=cfg.drift_warn_s, on_drop=self._on_drop,
-                           on_drift=self._on_drift)
+                                                   "target": cfg.target_max_age_s,
+                                                   "obstacles": cfg.obstacles_max_age_s},
+                           drift_warn_s=cfg.drift_warn_s, operator_key=key,
+                           on_drop=self._on_drop, on_drift=self._on_drift)
+        self.limiter = SourceLimiter(self.topics, cfg.source_rate_hz,
+                                     time_scale=self.clock.time_scale,
+                                     on_limited=self._on_limited)
         self.neighbours = Neighbours(self.origin, frozenset(self.own), cfg.max_neighbours)
         self.tracker = TargetTracker(TrackerParams(max_age_s=cfg.target_max_age_s))
         url = urlsplit(cfg.url)
@@ -101,8 +120,10 @@ class FleetBus:
         self.client = BusClient(
             self.topics, host=url.hostname or "", port=url.port or 1883,
             username=cfg.username or "", password=read_password(cfg.password_file),
-            client_id=f"companion-{cfg.fleet}-{'-'.join(map(str, sorted(self.own)))}",
-            sysid=sysid, subscriptions=self.topics.companion_filters(),
+            # the client id is the username, as the broker enforces it
+            # (use_username_as_clientid): no other credential can take this id over
+            client_id=None, admit=self.limiter.admit, sysid=sysid,
+            subscriptions=self.topics.companion_filters(),
             tls=cfg.tls, tls_ca_file=Path(cfg.ca_file) if cfg.ca_file else None,
             # Backoff in mission time (0.1 s doubling to 2 s at time scale 1), so that a run
             # at time scale K is back as soon, in mission seconds, as a real one.
@@ -113,6 +134,10 @@ class FleetBus:
     # -- lifecycle ---------------------------------------------------------------------------
 
     async def start(self) -> None:
+        if not self.operator_key:
+            self.on_event("no operator key", {
+                "effect": "operator commands and bus obstacle sets are refused",
+                "setting": "bus.operator_key_file"})
         await self.client.start()
         self._reader = asyncio.create_task(self._read(), name="bus-reader")
 
@@ -131,6 +156,7 @@ class FleetBus:
                 "tracker": self.tracker.record(self.clock.mission_time_s()),
                 "neighbours": {n.name: n.messages for n in self.neighbours.slots},
                 "neighbours_ignored_full": self.neighbours.ignored_full,
+                "rate_limited": dict(self.limiter.limited),
                 "commands_dropped": self.commands_dropped}
 
     # -- incoming ----------------------------------------------------------------------------
@@ -180,6 +206,23 @@ class FleetBus:
             self.on_event("bus message dropped", {"kind": drop.kind,
                                                   "category": drop.category,
                                                   "reason": drop.reason})
+            self._refusals_reported[key] = (drop.arrival_s, self.inbox.drops[key])
+        elif drop.kind in SIGNED_KINDS:
+            # Refused operator input is what an attack looks like: said again (with the count
+            # since) at most every REFUSAL_REPORT_S, so a later one is not hidden by the first.
+            when, count = self._refusals_reported[key]
+            if drop.arrival_s - when >= REFUSAL_REPORT_S:
+                total = self.inbox.drops[key]
+                self._refusals_reported[key] = (drop.arrival_s, total)
+                self.on_event("bus message dropped", {"kind": drop.kind,
+                                                      "category": drop.category,
+                                                      "reason": drop.reason,
+                                                      "since_last": total - count})
+
+    def _on_limited(self, source: str, count: int) -> None:
+        self.on_event("bus source rate-limited", {
+            "source": source, "dropped": count,
+            "limit_hz": self.config.source_rate_hz})
 
     def _on_drift(self, source: str, offset_s: float) -> None:
         key = ("drift", source)

@@ -92,6 +92,8 @@ def add_distributed(run: FleetRun, plans: list[StubPlan], *, scenario_source: di
             "url": f"mqtt://{broker.host}:{broker.port}", "fleet": fleet, "username": user,
             "password_file": str(_secret(secrets_dir / f"{user}.password",
                                          broker.password(user))),
+            # the operator's tools sign with the same key (broker.operator_key)
+            "operator_key_file": str(broker.operator_key_path),
             # covers the machine's wall-clock stalls at this time scale, as the others
             "neighbour_timeout_s": widened_s(2.0, run.time_scale),
             "target_max_age_s": widened_s(5.0, run.time_scale, 2 * WALL_JITTER_ALLOWANCE_S),

@@ -19,6 +19,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from companion.bus.auth import sign_payload
 from companion.bus.client import BusClient, RawMessage
 from companion.bus.inbox import Accepted, Inbox
 from companion.bus.messages import (
@@ -44,6 +45,12 @@ from tests.helpers.processes import ChildProcess, python_module
 __all__ = ["broker_factory", "mosquitto"]  # fixtures used by name below
 
 TOPICS = Topics(fleet=TEST_FLEET)
+KEY = bytes(range(32))
+"""The operator key of the tests without a broker."""
+
+
+def signed(msg: BusMessage, key: bytes = KEY) -> bytes:
+    return sign_payload(msg.to_payload(), key)
 
 
 def state(sysid: int = 1, seq: int = 0, t_s: float = 0.0, **kw: Any) -> VehicleState:
@@ -60,12 +67,13 @@ SAMPLES: dict[Kind, BusMessage] = {
     "status": VehicleStatus(sysid=1, state="online", t_s=3.5),
     "target": TargetTrack(seq=4, t_s=2.0, x_m=10.0, y_m=20.0, vx_m_s=1.0, vy_m_s=-1.0,
                           sigma_m=5.0),
-    "obstacles": ObstacleList(obstacles=[
+    "obstacles": ObstacleList(fleet=TEST_FLEET, seq=1, t_s=0.0, obstacles=[
         ObstacleConfig(id="hill", kind="circle", center_m=(600.0, 950.0), radius_m=60.0),
         ObstacleConfig(id="ridge", kind="wall", points_m=[(250.0, 500.0), (250.0, 800.0)]),
         ObstacleConfig(id="convoy", kind="polygon", velocity_m_s=(0.0, 5.0),
                        points_m=[(0.0, 0.0), (10.0, 0.0), (10.0, 10.0)])]),
-    "cmd": OperatorCommand(seq=1, t_s=0.0, cmd="set_standoff_radius", value=350.0),
+    "cmd": OperatorCommand(fleet=TEST_FLEET, to="fleet", seq=1, t_s=0.0,
+                           cmd="set_standoff_radius", value=350.0),
 }
 
 
@@ -155,9 +163,21 @@ def test_target_position_only_detection() -> None:
     ({"cmd": "set_orbit_sense", "value": True}, False),
     ({"cmd": "set_orbit_sense", "value": "1"}, False),
     ({"cmd": "land"}, False),
+    # addressed: a vehicle's sysid or the fleet, explicitly
+    ({"cmd": "engage"}, True), ({"cmd": "hold", "to": 2}, True),
+    ({"cmd": "resume", "to": 254}, True), ({"cmd": "engage", "value": 1}, False),
+    ({"cmd": "hold", "to": None}, False), ({"cmd": "hold", "to": 0}, False),
+    ({"cmd": "hold", "to": 255}, False), ({"cmd": "hold", "to": "uav2"}, False),
+    ({"cmd": "hold", "to": True}, False), ({"cmd": "hold", "to": "2"}, False),
+    ({"cmd": "set_standoff_radius", "value": 400, "to": 2}, False),
+    ({"cmd": "set_orbit_sense", "value": 1, "to": 1}, False),
+    ({"cmd": "hold", "fleet": ""}, False), ({"cmd": "hold", "fleet": "a/b"}, False),
 ])
 def test_operator_commands_are_range_checked(body: dict[str, Any], ok: bool) -> None:
-    payload = json.dumps({"v": 1, "seq": 1, "t_s": 0.0, **body}).encode()
+    data = {"v": 1, "fleet": TEST_FLEET, "to": "fleet", "seq": 1, "t_s": 0.0, **body}
+    if "to" in body and body["to"] is None:
+        del data["to"]  # no address at all
+    payload = json.dumps(data).encode()
     if ok:
         assert isinstance(parse("cmd", payload), OperatorCommand)
     else:
@@ -207,7 +227,8 @@ def test_malformed_payloads_are_refused_with_a_one_line_reason(
 
 def test_obstacle_lists_are_validated_by_the_obstacle_schema() -> None:
     def payload(obstacles: list[dict[str, Any]]) -> bytes:
-        return json.dumps({"v": 1, "obstacles": obstacles}).encode()
+        return json.dumps({"v": 1, "fleet": TEST_FLEET, "seq": 1, "t_s": 0.0,
+                           "obstacles": obstacles}).encode()
 
     circle = {"id": "c", "kind": "circle", "center_m": [1, 2], "radius_m": 5}
     assert len(parse("obstacles", payload([circle])).obstacles) == 1  # type: ignore[union-attr]
@@ -309,16 +330,16 @@ def test_inbox_drops_duplicate_and_out_of_order_seq_per_vehicle() -> None:
 
 
 def test_inbox_orders_target_and_cmd_globally() -> None:
-    inbox = Inbox(TOPICS)
+    inbox = Inbox(TOPICS, operator_key=KEY)
     track = SAMPLES["target"]
     assert isinstance(track, TargetTrack)
     topic = TOPICS.target_track()
     assert inbox.accept(topic, track.to_payload(), 0.0, 2.0) is not None
     older = track.model_copy(update={"seq": 3, "t_s": 1.9})
     assert inbox.accept(topic, older.to_payload(), 0.0, 2.0) is None
-    hold = OperatorCommand(seq=7, t_s=1.0, cmd="hold")
-    assert inbox.accept(TOPICS.cmd(), hold.to_payload(), 0.0, 1.0) is not None
-    assert inbox.accept(TOPICS.cmd(), hold.to_payload(), 0.0, 1.0) is None
+    hold = OperatorCommand(fleet=TEST_FLEET, to=1, seq=7, t_s=1.0, cmd="hold")
+    assert inbox.accept(TOPICS.cmd(), signed(hold), 0.0, 1.0) is not None
+    assert inbox.accept(TOPICS.cmd(), signed(hold), 0.0, 1.0) is None
     assert inbox.drops[("target", "out-of-order")] == 1
     assert inbox.drops[("cmd", "duplicate")] == 1
 
@@ -333,7 +354,7 @@ def test_inbox_accepts_a_restarted_publisher_with_a_fresh_counter() -> None:
 
 
 def test_inbox_drops_stale_and_future_messages_per_kind() -> None:
-    inbox = Inbox(TOPICS)
+    inbox = Inbox(TOPICS, operator_key=KEY)
     now = 100.0
     assert inbox.accept(TOPICS.state(1), state(seq=1, t_s=now - 1.9).to_payload(), 0, now)
     assert not inbox.accept(TOPICS.state(1), state(seq=2, t_s=now - 2.1).to_payload(), 0, now)
@@ -342,18 +363,18 @@ def test_inbox_drops_stale_and_future_messages_per_kind() -> None:
     assert inbox.accept(TOPICS.target_track(), target.to_payload(), 0, now)
     target = TargetTrack(seq=2, t_s=now - 5.5, x_m=0, y_m=0)
     assert not inbox.accept(TOPICS.target_track(), target.to_payload(), 0, now)
-    cmd = OperatorCommand(seq=1, t_s=now - 9.0, cmd="resume")
-    assert inbox.accept(TOPICS.cmd(), cmd.to_payload(), 0, now)
-    cmd = OperatorCommand(seq=2, t_s=now - 11.0, cmd="hold")
-    assert not inbox.accept(TOPICS.cmd(), cmd.to_payload(), 0, now)
+    cmd = OperatorCommand(fleet=TEST_FLEET, to="fleet", seq=1, t_s=now - 9.0, cmd="resume")
+    assert inbox.accept(TOPICS.cmd(), signed(cmd), 0, now)
+    cmd = OperatorCommand(fleet=TEST_FLEET, to="fleet", seq=2, t_s=now - 11.0, cmd="hold")
+    assert not inbox.accept(TOPICS.cmd(), signed(cmd), 0, now)
     assert inbox.drops[("state", "stale")] == 1
     assert inbox.drops[("state", "future")] == 1
     assert inbox.drops[("target", "stale")] == 1
     assert inbox.drops[("cmd", "stale")] == 1
     assert "old" in (inbox.last_drop.reason if inbox.last_drop else "")
     # a stale message does not advance the sequence: a fresh seq 2 is still taken
-    assert inbox.accept(TOPICS.cmd(), OperatorCommand(seq=2, t_s=now, cmd="hold")
-                        .to_payload(), 0, now)
+    assert inbox.accept(TOPICS.cmd(), signed(OperatorCommand(
+        fleet=TEST_FLEET, to="fleet", seq=2, t_s=now, cmd="hold")), 0, now)
     # limits are configurable
     strict = Inbox(TOPICS, max_age_s={"state": 0.5})
     assert not strict.accept(TOPICS.state(1), state(seq=1, t_s=now - 0.6).to_payload(), 0, now)
@@ -388,13 +409,16 @@ def test_inbox_drops_topic_payload_sysid_mismatch_and_unknown_topics() -> None:
                                 "unknown/unknown topic": 1}
 
 
-def test_inbox_passes_retained_status_and_obstacles_without_time_bounds() -> None:
-    inbox = Inbox(TOPICS)
+def test_inbox_passes_retained_status_without_time_bounds_and_obstacles_within_age() -> None:
+    inbox = Inbox(TOPICS, operator_key=KEY)
     offline = VehicleStatus(sysid=3, state="offline", t_s=None)
     a = inbox.accept(TOPICS.status(3), offline.to_payload(), 1.0, 1e6)
     assert a is not None and a.sysid == 3 and a.message == offline
-    a = inbox.accept(TOPICS.obstacles(), SAMPLES["obstacles"].to_payload(), 1.0, 1e6)
+    # a retained set is published once: 500 s old is within the 600 s, and no clock drift
+    obstacles = SAMPLES["obstacles"].model_copy(update={"t_s": 1e6 - 500.0})
+    a = inbox.accept(TOPICS.obstacles(), signed(obstacles), 1.0, 1e6)
     assert a is not None and a.kind == "obstacles"
+    assert not inbox.drift_warnings
 
 
 # --- against mosquitto -------------------------------------------------------------------
@@ -403,10 +427,11 @@ def test_inbox_passes_retained_status_and_obstacles_without_time_bounds() -> Non
 class Collector:
     """Reads a client's messages through an Inbox on mission time."""
 
-    def __init__(self, client: BusClient, clock: MissionClock) -> None:
+    def __init__(self, client: BusClient, clock: MissionClock,
+                 operator_key: bytes | None = None) -> None:
         self.client = client
         self.clock = clock
-        self.inbox = Inbox(client.topics)
+        self.inbox = Inbox(client.topics, operator_key=operator_key)
         self.raw: list[RawMessage] = []
         self.accepted: list[Accepted] = []
         self.task = asyncio.create_task(self._run())
@@ -460,17 +485,18 @@ async def test_every_kind_crosses_the_broker_and_is_accepted(mosquitto: Mosquitt
     target = bus_client(mosquitto, "target")
     uav2 = bus_client(mosquitto, "uav2", sysid=2, subscriptions=TOPICS.companion_filters())
     await _started(uav1, operator, target, uav2)
-    got = Collector(uav2, clock)
+    got = Collector(uav2, clock, mosquitto.operator_key)
     try:
         now = clock.mission_time_s()
         sent: list[BusMessage] = [state(1, 1, now)]
         assert await uav1.publish_state(state(1, 1, now))
         track = TargetTrack(seq=1, t_s=now, x_m=5.0, y_m=6.0, vx_m_s=1.0, vy_m_s=2.0)
         assert await target.publish_target(track)
-        obstacles = SAMPLES["obstacles"]
+        obstacles = SAMPLES["obstacles"].model_copy(update={"t_s": now})
         assert isinstance(obstacles, ObstacleList)
         assert await operator.publish_obstacles(obstacles)
-        cmd = OperatorCommand(seq=1, t_s=now, cmd="set_orbit_sense", value=-1)
+        cmd = OperatorCommand(fleet=TEST_FLEET, to="fleet", seq=1, t_s=now,
+                              cmd="set_orbit_sense", value=-1)
         assert await operator.publish_cmd(cmd)
         sent += [track, obstacles, cmd]
         for msg in sent:
@@ -489,7 +515,7 @@ async def test_every_kind_crosses_the_broker_and_is_accepted(mosquitto: Mosquitt
     late = bus_client(mosquitto, "monitor", subscriptions=[TOPICS.obstacles(),
                                                             TOPICS.all_status()])
     await _started(late)
-    seen = Collector(late, clock)
+    seen = Collector(late, clock, mosquitto.operator_key)
     try:
         await seen.wait_for(lambda a: a.message == obstacles)
         status = await seen.wait_for(lambda a: a.kind == "status" and a.sysid == 1)
@@ -514,10 +540,12 @@ async def test_acl_refuses_publishing_into_another_vehicles_topics(mosquitto: Mo
         assert not await uav1.publish_raw(TOPICS.state(2), forged, qos=1)
         assert not await uav1.publish_raw(TOPICS.status(2), b'{"v":1,"sysid":2,"state":"offline"}',
                                           qos=1, retain=True)
-        assert not await uav1.publish_cmd(OperatorCommand(seq=1, t_s=now, cmd="hold"))
+        assert not await uav1.publish_raw(TOPICS.cmd(), signed(OperatorCommand(
+            fleet=TEST_FLEET, to=1, seq=1, t_s=now, cmd="hold"), mosquitto.operator_key),
+            qos=1)
         assert not await uav1.publish_raw(TOPICS.target_track(), b"{}", qos=1)
         assert not await uav1.publish_raw(TOPICS.obstacles(), b"{}", qos=1)
-        assert uav1.stats.refused == {"raw": 4, "cmd": 1}
+        assert uav1.stats.refused == {"raw": 5}
         assert uav1.stats.last_refusal is not None and "135" in uav1.stats.last_refusal
         # its own topic works; messages of one client arrive in order, so once this one is
         # here, anything forged before it would have been too
@@ -533,19 +561,23 @@ async def test_acl_refuses_publishing_into_another_vehicles_topics(mosquitto: Mo
 
 async def test_cmd_from_an_unauthorised_user_has_no_effect(mosquitto: Mosquitto) -> None:
     clock = MissionClock.starting_now()
-    impostor = bus_client(mosquitto, "target")
+    # (even with the operator key: the broker's ACL still decides who may publish)
+    impostor = bus_client(mosquitto, "target", operator_key=mosquitto.operator_key)
     operator = bus_client(mosquitto, "operator")
     companion = bus_client(mosquitto, "uav1", sysid=1, subscriptions=TOPICS.companion_filters())
     await _started(impostor, operator, companion)
-    got = Collector(companion, clock)
+    got = Collector(companion, clock, mosquitto.operator_key)
     try:
         now = clock.mission_time_s()
-        assert not await impostor.publish_cmd(OperatorCommand(seq=50, t_s=now, cmd="hold"))
+        assert not await impostor.publish_cmd(OperatorCommand(
+            fleet=TEST_FLEET, to="fleet", seq=50, t_s=now, cmd="hold"))
         # QoS 0 has no acknowledgement: "sent", and silently dropped by the broker
-        assert await impostor.publish_raw(TOPICS.cmd(), OperatorCommand(
-            seq=51, t_s=now, cmd="hold").to_payload(), qos=0)
+        assert await impostor.publish_raw(TOPICS.cmd(), signed(OperatorCommand(
+            fleet=TEST_FLEET, to="fleet", seq=51, t_s=now, cmd="hold"),
+            mosquitto.operator_key), qos=0)
         assert impostor.stats.refused["cmd"] == 1
-        assert await operator.publish_cmd(OperatorCommand(seq=1, t_s=now, cmd="resume"))
+        assert await operator.publish_cmd(OperatorCommand(
+            fleet=TEST_FLEET, to="fleet", seq=1, t_s=now, cmd="resume"))
         resume = await got.wait_for(lambda a: a.kind == "cmd")
         await asyncio.sleep(0.2)
         cmds = [a.message for a in got.accepted if a.kind == "cmd"]

@@ -66,6 +66,7 @@ from paho.mqtt.properties import Properties
 from paho.mqtt.reasoncodes import ReasonCode
 from paho.mqtt.subscribeoptions import SubscribeOptions
 
+from companion.bus.auth import SIGNED_KINDS, sign_payload
 from companion.bus.inbox import DEFAULT_MAX_AGE_S
 from companion.bus.messages import (
     BusMessage,
@@ -104,6 +105,7 @@ class BusStats:
     publish_errors: Counter[str] = field(default_factory=Counter)
     refused: Counter[str] = field(default_factory=Counter)
     received: int = 0
+    rate_limited: int = 0
     echoes: int = 0
     queue_overflow: int = 0
     last_error: str | None = None
@@ -213,6 +215,10 @@ class BusClient:
     publisher): it gets a last will and an ``online`` status on its status topic.
     ``subscriptions`` are topic filters (``Topics.companion_filters()`` for a companion).
     ``mission_time_s`` stamps the status messages (None: ``t_s`` is null).
+    ``admit(topic, monotonic_s)`` (a :class:`~companion.bus.ratelimit.SourceLimiter`) may
+    refuse an incoming message before it is queued (counted in ``stats.rate_limited``).
+    ``operator_key`` signs what ``publish_cmd`` and ``publish_obstacles`` send
+    (companion.bus.auth); without it they refuse to publish.
     ``tls``: verified TLS, trusting ``tls_ca_file`` (which implies ``tls``) or else the
     system CA store; there is no unverified mode.
     Use ``await start()`` (or ``async with``), read ``messages()``, ``await close()``.
@@ -226,7 +232,9 @@ class BusClient:
                  publish_timeout_s: float = 2.0, backoff_initial_s: float = BACKOFF_INITIAL_S,
                  backoff_max_s: float = BACKOFF_MAX_S, queue_size: int = 10000,
                  time_scale: float = 1.0, protocol: Literal["5", "3.1.1"] = "5",
-                 mission_time_s: Callable[[], float] | None = None) -> None:
+                 mission_time_s: Callable[[], float] | None = None,
+                 admit: Callable[[str, float], bool] | None = None,
+                 operator_key: bytes | None = None) -> None:
         if sysid is not None:
             topics.status(sysid)  # validates the sysid
         if not (math.isfinite(time_scale) and time_scale > 0):
@@ -245,6 +253,8 @@ class BusClient:
         self.backoff_initial_s = backoff_initial_s
         self.backoff_max_s = backoff_max_s
         self.mission_time_s = mission_time_s
+        self.admit = admit
+        self._operator_key = operator_key
         self.stats = BusStats()
         if protocol not in PROTOCOLS:
             raise ValueError(f"protocol must be one of {sorted(PROTOCOLS)}, got {protocol!r}")
@@ -350,6 +360,11 @@ class BusClient:
     async def _publish(self, kind: Kind, topic: str, msg: BusMessage) -> bool:
         policy = POLICY[kind]
         payload = msg.to_payload()
+        if kind in SIGNED_KINDS:
+            if self._operator_key is None:
+                raise ValueError(f"bus {self.client_id}: publishing {kind} needs an operator "
+                                 "key (operator input is signed: companion.bus.auth)")
+            payload = sign_payload(payload, self._operator_key)
         if policy.retain:
             self._owned_retained[topic] = (kind, payload)
         return await self._send(kind, topic, payload, policy.qos, policy.retain,
@@ -438,8 +453,12 @@ class BusClient:
         if self._echo_prefix is not None and topic.startswith(self._echo_prefix):
             self.stats.echoes += 1  # MQTT 3.1.1 has no "no local": our own publishes
             return
+        now = time.monotonic()
+        if self.admit is not None and not self.admit(topic, now):
+            self.stats.rate_limited += 1
+            return
         self.stats.received += 1
-        self._put(RawMessage(topic, payload, time.monotonic()))
+        self._put(RawMessage(topic, payload, now))
 
     async def _run(self) -> None:
         delay = self.backoff_initial_s

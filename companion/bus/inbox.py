@@ -4,22 +4,28 @@
 :class:`Accepted` or None. In order, a message is dropped when:
 
 1. its topic is not one of the fleet's (``unknown topic``);
-2. its payload does not parse (``bad json``, ``schema``, ``non-finite``, ``oversize``,
+2. (operator input: ``cmd``, ``obstacles``) it is not signed (``unsigned``), this companion
+   has no operator key (``no operator key``: fail closed), its MAC is not the key's
+   (``bad mac``; companion.bus.auth), or, once parsed, it names another fleet
+   (``wrong fleet``). The MAC is checked before anything of the message is used;
+3. its payload does not parse (``bad json``, ``schema``, ``non-finite``, ``oversize``,
    ``version``: see :func:`companion.bus.messages.parse`);
-3. a vehicle topic's sysid differs from the payload's (``sysid mismatch``);
-4. its sequence number is not new for its source (``duplicate``: the same seq again;
+4. a vehicle topic's sysid differs from the payload's (``sysid mismatch``);
+5. its sequence number is not new for its source (``duplicate``: the same seq again;
    ``out-of-order``: a lower one). Sources: each vehicle (state), the target track, the
-   operator (cmd). A *lower* seq with a strictly *later* time stamp is a publisher that
-   restarted with a fresh counter: accepted, counted in ``seq_resets``;
-5. its time stamp is older than ``now - max_age_s`` (``stale``) or later than
+   operator's commands (cmd) and obstacle sets (obstacles). A *lower* seq with a strictly
+   *later* time stamp is a publisher that restarted with a fresh counter: accepted, counted
+   in ``seq_resets`` (operator input is signed, so only the key's holder can do that);
+6. its time stamp is older than ``now - max_age_s`` (``stale``) or later than
    ``now + max_age_s`` (``future``: a clock that far off would make the message look fresh
-   forever). Defaults: state 2 s, target 5 s, cmd 10 s (mission time). Status and
-   obstacles are retained messages without a time bound.
+   forever). Defaults: state 2 s, target 5 s, cmd 10 s, obstacles 600 s (mission time; a
+   retained set must be re-published by the operator within that). Status is retained
+   without a time bound.
 
-Before the staleness check, a message whose time stamp differs from local mission time by
-more than ``drift_warn_s`` (default 0.5 s) raises a drift warning: ``drift_warnings`` counts
-them per source and ``last_drift_s`` keeps the last offset (message time minus local time,
-so delivery delay makes it slightly negative).
+Before the staleness check, a (non-retained) message whose time stamp differs from local
+mission time by more than ``drift_warn_s`` (default 0.5 s) raises a drift warning:
+``drift_warnings`` counts them per source and ``last_drift_s`` keeps the last offset
+(message time minus local time, so delivery delay makes it slightly negative).
 
 Each drop is counted by ``(kind, category)`` in ``drops``; ``last_drop`` keeps the one-line
 reason for a log, and the optional ``on_drop`` / ``on_drift`` callbacks let the caller log
@@ -33,24 +39,30 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from companion.bus.auth import SIGNED_KINDS, split_signed, verify
 from companion.bus.messages import (
     BadMessageError,
     Message,
+    ObstacleList,
     OperatorCommand,
     TargetTrack,
     VehicleState,
     VehicleStatus,
+    max_payload_bytes,
     parse,
 )
 from companion.bus.topics import Kind, Topics
 
-DEFAULT_MAX_AGE_S: dict[Kind, float] = {"state": 2.0, "target": 5.0, "cmd": 10.0}
+DEFAULT_MAX_AGE_S: dict[Kind, float] = {"state": 2.0, "target": 5.0, "cmd": 10.0,
+                                         "obstacles": 600.0}
 DEFAULT_DRIFT_WARN_S = 0.5
-MAX_SOURCES = 254 + 2
-"""Sequence sources: a state per sysid, the target track, the operator."""
+MAX_SOURCES = 254 + 3
+"""Sequence sources: a state per sysid, the target track, the operator's cmd and obstacles."""
 
-DROP_CATEGORIES = ("unknown topic", "bad json", "schema", "non-finite", "oversize", "version",
-                   "sysid mismatch", "duplicate", "out-of-order", "stale", "future")
+AUTH_CATEGORIES = ("unsigned", "no operator key", "bad mac", "wrong fleet")
+DROP_CATEGORIES = ("unknown topic", *AUTH_CATEGORIES, "bad json", "schema", "non-finite",
+                   "oversize", "version", "sysid mismatch", "duplicate", "out-of-order",
+                   "stale", "future")
 
 
 @dataclass(frozen=True)
@@ -87,6 +99,7 @@ class Inbox:
 
     def __init__(self, topics: Topics, *, max_age_s: Mapping[Kind, float] | None = None,
                  drift_warn_s: float = DEFAULT_DRIFT_WARN_S,
+                 operator_key: bytes | None = None,
                  on_drop: Callable[[Drop], None] | None = None,
                  on_drift: Callable[[str, float], None] | None = None) -> None:
         self.topics = topics
@@ -97,6 +110,7 @@ class Inbox:
         if not drift_warn_s > 0.0:
             raise ValueError(f"drift_warn_s must be > 0, got {drift_warn_s}")
         self.drift_warn_s = float(drift_warn_s)
+        self._operator_key = operator_key
         self.on_drop = on_drop
         self.on_drift = on_drift
         # Bounded by construction, whatever arrives: the counters are keyed by kind and drop
@@ -135,18 +149,27 @@ class Inbox:
                        f"{self.topics.root!r}: {topic[:120]!r}", topic, arrival_monotonic_s)
             return None
         kind = ref.kind
+        if kind in SIGNED_KINDS and len(payload) <= max_payload_bytes(kind):
+            refusal = self._authenticate(kind, bytes(payload))
+            if refusal is not None:
+                self._drop(kind, refusal[0], f"{kind}: {refusal[1]}", topic, arrival_monotonic_s)
+                return None
         try:
             msg = parse(kind, payload)
         except BadMessageError as exc:
             self._drop(kind, exc.category, exc.reason, topic, arrival_monotonic_s)
+            return None
+        if isinstance(msg, OperatorCommand | ObstacleList) and msg.fleet != self.topics.fleet:
+            self._drop(kind, "wrong fleet", f"{kind}: signed for fleet {msg.fleet!r}, this is "
+                       f"{self.topics.fleet!r}", topic, arrival_monotonic_s)
             return None
         if isinstance(msg, VehicleState | VehicleStatus) and msg.sysid != ref.sysid:
             self._drop(kind, "sysid mismatch", f"{kind}: topic sysid {ref.sysid} but payload "
                        f"sysid {msg.sysid} (topic/payload sysid mismatch)", topic,
                        arrival_monotonic_s)
             return None
-        if not isinstance(msg, VehicleState | TargetTrack | OperatorCommand):
-            # status, obstacles: retained, no sequence, no age bound
+        if not isinstance(msg, VehicleState | TargetTrack | OperatorCommand | ObstacleList):
+            # status: retained, no sequence, no age bound
             self.accepted[kind] += 1
             return Accepted(kind, msg, topic, ref.sysid, arrival_monotonic_s, None)
 
@@ -163,7 +186,8 @@ class Inbox:
                 return None
 
         offset_s = msg.t_s - now_mission_s
-        if abs(offset_s) > self.drift_warn_s:
+        # (a retained set's age is how long ago it was published, not a clock's drift)
+        if abs(offset_s) > self.drift_warn_s and kind != "obstacles":
             self.drift_warnings[source] += 1
             self.last_drift_s[source] = offset_s
             if self.on_drift is not None:
@@ -184,6 +208,18 @@ class Inbox:
         self._last[source] = _Last(msg.seq, msg.t_s)
         self.accepted[kind] += 1
         return Accepted(kind, msg, topic, ref.sysid, arrival_monotonic_s, offset_s)
+
+    def _authenticate(self, kind: Kind, payload: bytes) -> tuple[str, str] | None:
+        """None if ``payload`` carries the operator key's MAC, else (category, reason)."""
+        signed = split_signed(payload)
+        if signed is None:
+            return "unsigned", "no MAC (operator input must be signed: bus.operator_key_file)"
+        if self._operator_key is None:
+            return "no operator key", ("refused: this companion has no operator key "
+                                       "(bus.operator_key_file)")
+        if not verify(signed[0], signed[1], self._operator_key):
+            return "bad mac", "MAC does not match the operator key (forged or altered)"
+        return None
 
     def stats(self) -> dict[str, Any]:
         """Counters as plain JSON-able data (for a log line or a run summary)."""

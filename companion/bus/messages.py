@@ -18,7 +18,7 @@ reason naming the field.
 from __future__ import annotations
 
 import math
-from typing import Literal, Self, cast
+from typing import Annotated, Literal, Self, cast
 
 from pydantic import (
     BaseModel,
@@ -31,6 +31,7 @@ from pydantic import (
 )
 from pydantic_core import ErrorDetails, PydanticCustomError
 
+from companion.bus.auth import SIGNED_KINDS, split_signed
 from companion.bus.topics import Kind
 from companion.config.obstacles import ObstacleConfig
 
@@ -145,9 +146,18 @@ class TargetTrack(BusMessage):
         return self.vx_m_s is not None
 
 
-class ObstacleList(BusMessage):
-    """The operator's obstacle set (retained): replaces the previous one as a whole."""
+FleetName = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.-]+$")
 
+
+class ObstacleList(BusMessage):
+    """The operator's obstacle set (retained, signed: companion.bus.auth): replaces the
+    previous bus set as a whole; the configured obstacles stay (the service merges them).
+    ``fleet``, ``seq`` and ``t_s`` let a receiver refuse a set of another fleet, a replayed or
+    older one, and one older than ``bus.obstacles_max_age_s``."""
+
+    fleet: str = FleetName
+    seq: int = Seq
+    t_s: float = Time
     obstacles: list[ObstacleConfig] = Field(max_length=MAX_OBSTACLES)
 
     @model_validator(mode="after")
@@ -175,23 +185,36 @@ class ObstacleList(BusMessage):
         return self
 
 
-class OperatorCommand(BusMessage):
-    """An operator command (``<root>/cmd``): hold, resume, set standoff radius (metres,
-    50..5000) or set orbit sense (+1 counter-clockwise, -1 clockwise, seen from above)."""
+Address = Annotated[int, Field(ge=1, le=254)] | Literal["fleet"]
+VEHICLE_COMMANDS = ("hold", "resume", "engage")
+"""Commands addressed to one vehicle (its sysid) or to ``"fleet"``; the others set fleet-wide
+guidance parameters and must be addressed to ``"fleet"`` (the spacing needs them equal)."""
 
+
+class OperatorCommand(BusMessage):
+    """An operator command (``<root>/cmd``, signed: companion.bus.auth) for ``to``: a
+    vehicle's sysid or ``"fleet"``. hold, resume, engage (no value), set standoff radius
+    (metres, 50..5000) or set orbit sense (+1 counter-clockwise, -1 clockwise, seen from
+    above), both for the fleet only."""
+
+    fleet: str = FleetName
+    to: Address
     seq: int = Seq
     t_s: float = Time
-    cmd: Literal["hold", "resume", "set_standoff_radius", "set_orbit_sense"]
+    cmd: Literal["hold", "resume", "engage", "set_standoff_radius", "set_orbit_sense"]
     value: float | int | None = Field(None, ge=-MAX_COMMAND_VALUE, le=MAX_COMMAND_VALUE)
     """Bounded on the wire: a 400-digit integer cannot become a float (OverflowError)."""
 
     @model_validator(mode="after")
     def _value(self) -> Self:
         value = self.value
-        if self.cmd in ("hold", "resume"):
+        if self.cmd in VEHICLE_COMMANDS:
             if value is not None:
                 raise ValueError(f"value: {self.cmd} takes no value")
             return self
+        if self.to != "fleet":
+            raise ValueError(f"to: {self.cmd} sets a fleet-wide parameter: address it to "
+                             "'fleet', not one vehicle")
         if value is None or isinstance(value, bool):
             raise ValueError(f"value: {self.cmd} needs a number")
         if self.cmd == "set_standoff_radius":
@@ -251,7 +274,9 @@ def _explain(kind: Kind, exc: ValidationError) -> BadMessageError:
 
 
 def parse(kind: Kind, payload: bytes | bytearray) -> Message:
-    """Validate a wire payload of ``kind``; raises :class:`BadMessageError` with a reason."""
+    """Validate a wire payload of ``kind``; raises :class:`BadMessageError` with a reason.
+    A signed kind's ``mac`` member is cut off first (its check is the Inbox's, which has
+    the key): this validates the format only."""
     if not isinstance(payload, bytes | bytearray):
         raise BadMessageError("schema", f"{kind}: payload is {type(payload).__name__}, "
                                         "not bytes")
@@ -259,6 +284,10 @@ def parse(kind: Kind, payload: bytes | bytearray) -> Message:
     if len(payload) > limit:
         raise BadMessageError("oversize", f"{kind}: payload of {len(payload)} bytes exceeds "
                                           f"{limit}")
+    if kind in SIGNED_KINDS:
+        signed = split_signed(bytes(payload))
+        if signed is not None:
+            payload = signed[0]
     model = MODELS[kind]
     try:
         return cast(Message, model.model_validate_json(payload, strict=True, context=_WIRE))

@@ -234,6 +234,15 @@ class BusConfig(BaseModel):
     prefix: str = Field("uavc/v1", description="topic prefix; v1 = the topic layout version")
     username: str | None = None
     password_file: str | None = Field(None, description="file holding the password (one line)")
+    operator_key_file: str | None = Field(
+        None, description="file holding the operator key (32 raw bytes or 64 hex digits, mode "
+                          "0600) that signs operator commands and obstacle sets; absent: "
+                          "both are refused")
+    obstacles_max_age_s: float = Field(
+        600.0, gt=0, description="a bus obstacle set older than this (its t_s) is refused")
+    source_rate_hz: float = Field(
+        50.0, gt=0, description="messages per second taken from one source (a vehicle's "
+                                "topics, the target, cmd, obstacles); the excess is dropped")
     ca_file: str | None = Field(None, description="mqtts:// only: trust this CA (pinned) "
                                                   "instead of the system store")
     insecure: bool = Field(False, description="allow mqtt:// (plain text: the password crosses "

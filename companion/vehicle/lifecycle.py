@@ -158,13 +158,19 @@ class OffboardLifecycle:
         return "operator hold"
 
     def operator_resume(self) -> str | None:
-        """The operator asked to resume: start again as from connected (pre-stream, mode
-        request). A takeover stays final; a vehicle held after its own loss resumes too,
-        since a person decided it."""
-        if self.phase not in (Phase.OPERATOR_HOLD, Phase.HELD):
+        """The operator asked to resume (over the bus): start again as from connected
+        (pre-stream, mode request). A takeover stays final. A vehicle held after its own loss
+        resumes only under ``resume: after-own-loss``: the bus never lifts ``resume: never``
+        (it lifts an operator's hold alone)."""
+        if not (self.phase == Phase.OPERATOR_HOLD
+                or (self.phase == Phase.HELD and self.resume_after_own_loss)):
             return None
         self.phase = Phase.READY
         return "operator resume"
+
+    def engage(self) -> str | None:
+        """Placeholder (the engage command lands with the restart work on main)."""
+        return None
 
     def restore(self, previous: Phase) -> str | None:
         """A restarted companion's record of this vehicle from its previous process (same

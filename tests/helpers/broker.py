@@ -8,7 +8,8 @@ Import the fixtures into a test module by name::
 ``mosquitto`` is a broker for fleet ``test`` with users uav1..uav3, operator, target and
 monitor on a free 127.0.0.1 port; ``broker_factory(**kw)`` makes more (``sim.broker.Mosquitto``
 keywords: ``sysids``, ``topics``, ``tls``, ...). Every broker is ended by its pid after the test.
-``bus_client(broker, username, **kw)`` builds a ``BusClient`` with that user's password.
+``bus_client(broker, username, **kw)`` builds a ``BusClient`` with that user's password (and,
+for ``operator``, the broker's operator key to sign commands and obstacle sets).
 """
 
 from __future__ import annotations
@@ -31,6 +32,8 @@ def bus_client(broker: Mosquitto, username: str, **kwargs: Any) -> BusClient:
     """A client of ``broker`` as ``username`` (not started)."""
     kwargs.setdefault("tls", broker.tls is not None)
     kwargs.setdefault("tls_ca_file", None if broker.tls is None else broker.tls.ca_file)
+    if username == "operator":
+        kwargs.setdefault("operator_key", broker.operator_key)
     return BusClient(broker.topics, host=broker.host, port=broker.port, username=username,
                      password=broker.password(username), **kwargs)
 
