@@ -53,6 +53,10 @@ from companion.neighbours import Neighbours
 from companion.target_track import TargetTracker, TrackerParams
 
 EventFn = Callable[[str, dict[str, Any]], None]
+QUARANTINE_S = 10.0
+"""Mission seconds a vehicle whose topics flood past the rate limit is unsubscribed from (the
+broker stops sending them; its vehicle drops out of the spacing as stale) before the
+companion subscribes to it again."""
 REFUSAL_REPORT_S = 10.0
 """Wall seconds between two events of the same refusal of operator input (the first at
 once; the counters carry every one)."""
@@ -97,6 +101,8 @@ class FleetBus:
     _reader: asyncio.Task[None] | None = None
     _publishing: set[asyncio.Task[bool]] = field(default_factory=set)
     _reported: set[tuple[str, str]] = field(default_factory=set)
+    quarantined: set[int] = field(default_factory=set)
+    _quarantines: set[asyncio.Task[None]] = field(default_factory=set)
     _refusals_reported: dict[tuple[str, str], tuple[float, int]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -112,7 +118,8 @@ class FleetBus:
                            on_drop=self._on_drop, on_drift=self._on_drift)
         self.limiter = SourceLimiter(self.topics, cfg.source_rate_hz,
                                      time_scale=self.clock.time_scale,
-                                     on_limited=self._on_limited)
+                                     on_limited=self._on_limited,
+                                     on_drop=self._on_limit_drop)
         self.neighbours = Neighbours(self.origin, frozenset(self.own), cfg.max_neighbours)
         self.tracker = TargetTracker(TrackerParams(max_age_s=cfg.target_max_age_s))
         url = urlsplit(cfg.url)
@@ -123,7 +130,7 @@ class FleetBus:
             # the client id is the username, as the broker enforces it
             # (use_username_as_clientid): no other credential can take this id over
             client_id=None, admit=self.limiter.admit, sysid=sysid,
-            subscriptions=self.topics.companion_filters(),
+            subscriptions=self.topics.companion_filters_per_vehicle(frozenset(self.own)),
             tls=cfg.tls, tls_ca_file=Path(cfg.ca_file) if cfg.ca_file else None,
             # Backoff in mission time (0.1 s doubling to 2 s at time scale 1), so that a run
             # at time scale K is back as soon, in mission seconds, as a real one.
@@ -142,6 +149,8 @@ class FleetBus:
         self._reader = asyncio.create_task(self._read(), name="bus-reader")
 
     async def close(self) -> None:
+        for q in list(self._quarantines):
+            q.cancel()
         for task in list(self._publishing):
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(task, 1.0)
@@ -223,6 +232,33 @@ class FleetBus:
         self.on_event("bus source rate-limited", {
             "source": source, "dropped": count,
             "limit_hz": self.config.source_rate_hz})
+
+    def _on_limit_drop(self, source: str) -> None:
+        """A vehicle's topics past the rate limit: a flood (a vehicle publishes its state at
+        bus.state_hz), so unsubscribe from them for QUARANTINE_S. Dropping them here alone
+        would still let the flood fill this connection ahead of everyone else's states."""
+        if not source.startswith("vehicle/"):
+            return  # the operator's and the target's: dropped at arrival only
+        sysid = int(source.removeprefix("vehicle/"))
+        if sysid in self.quarantined or sysid in self.own:
+            return
+        self.quarantined.add(sysid)
+        task = asyncio.get_running_loop().create_task(self._quarantine(sysid))
+        self._quarantines.add(task)
+        task.add_done_callback(self._quarantines.discard)
+
+    async def _quarantine(self, sysid: int) -> None:
+        filters = (self.topics.state(sysid), self.topics.status(sysid))
+        self.on_event("bus source quarantined", {
+            "sysid": sysid, "for_s": QUARANTINE_S, "limit_hz": self.config.source_rate_hz})
+        try:
+            for f in filters:
+                await self.client.unsubscribe(f)
+            await asyncio.sleep(QUARANTINE_S / self.clock.time_scale)
+            for f in filters:
+                await self.client.subscribe(f)
+        finally:
+            self.quarantined.discard(sysid)
 
     def _on_drift(self, source: str, offset_s: float) -> None:
         key = ("drift", source)

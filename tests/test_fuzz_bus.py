@@ -11,6 +11,10 @@ guidance parameters changed, neighbours and the tracked target in the fleet guid
 the one own vehicle flying plausible telemetry. Nothing there may raise on an accepted message,
 however extreme its values, and the own vehicle's setpoints stay finite.
 
+Operator input (cmd, obstacles) is signed with the harness's operator key after it is
+mutated, most of the time, so that the mutations reach the parser and the consumers behind the
+MAC check; the rest is unsigned or carries a wrong MAC and must be refused by the inbox.
+
 Inputs are structure-aware: valid payloads of every kind (time stamps about the local mission
 time, increasing sequence numbers, so that many get past the inbox), whose values are replaced
 by hostile JSON tokens (``NaN``, ``Infinity``, ``1e999``, 400-digit numbers, wrong types,
@@ -21,6 +25,7 @@ then some are damaged byte by byte, some are random bytes or oversize.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
 import random
@@ -31,6 +36,7 @@ from typing import Any
 
 import pytest
 
+from companion.bus.auth import SIGNED_KINDS, sign_payload
 from companion.bus.messages import (
     MAX_POSITION_M,
     MAX_SEQ,
@@ -62,6 +68,8 @@ KIND_WEIGHTS = (5, 1, 4, 2, 2)
 OWN_SYSID = 1
 CONSUME_EVERY = 4
 """A service tick (bus applied, guidance run) after every 4th payload."""
+FLEET = "fz"
+OPERATOR_KEY = bytes(range(100, 132))
 
 
 class Raw(str):
@@ -157,13 +165,18 @@ class BusGenerator:
                 out["sigma_m"] = rng.choice((5.0, 1e-9, MAX_POSITION_M, 0.5))
             return out
         if kind == "cmd":
-            cmd = rng.choice(("hold", "resume", "set_standoff_radius", "set_orbit_sense"))
+            cmd = rng.choice(("hold", "resume", "engage", "set_standoff_radius",
+                              "set_orbit_sense"))
             value: Any = None
+            to: Any = rng.choice(("fleet", OWN_SYSID, 2, 254))
             if cmd == "set_standoff_radius":
                 value = rng.choice((50, 5000, 300.0, 49.9))
             elif cmd == "set_orbit_sense":
                 value = rng.choice((1, -1, 1.0, 0))
-            return {"v": 1, "seq": self._seq(rng, "cmd"), "t_s": self._t(rng), "cmd": cmd,
+            if value is not None and rng.random() < 0.9:
+                to = "fleet"
+            return {"v": 1, "fleet": FLEET if rng.random() < 0.95 else "other", "to": to,
+                    "seq": self._seq(rng, "cmd"), "t_s": self._t(rng), "cmd": cmd,
                     "value": value}
         obstacles = []
         for k in range(rng.choice((0, 1, 2, 3, 5))):
@@ -193,7 +206,8 @@ class BusGenerator:
             if rng.random() < 0.3:
                 ob["velocity_m_s"] = self._point(rng, MAX_SPEED_M_S)
             obstacles.append(ob)
-        return {"v": 1, "obstacles": obstacles}
+        return {"v": 1, "fleet": FLEET, "seq": self._seq(rng, "obstacles"),
+                "t_s": self._t(rng), "obstacles": obstacles}
 
     def _mutate_tree(self, rng: random.Random, value: Any, depth: int = 0) -> Any:
         """Replace a few leaves by hostile tokens; drop, add or repeat keys."""
@@ -233,6 +247,11 @@ class BusGenerator:
             payload = _dumps(tree).encode()
             if rng.random() < 0.15:
                 payload = mutate_bytes(rng, payload, self.corpus)
+        if kind in SIGNED_KINDS:
+            roll = rng.random()
+            if roll < 0.92:  # the operator's key, or a wrong one
+                with contextlib.suppress(ValueError):  # (not an object: sent unsigned)
+                    payload = sign_payload(payload, OPERATOR_KEY if roll < 0.85 else bytes(32))
         topic = self._topic(rng, kind, data)
         if len(self.corpus) < 64:
             self.corpus.append(payload)
@@ -279,22 +298,26 @@ def check_parse(kind: Kind, payload: bytes) -> BusMessage | None:
     return msg
 
 
-def bus_config() -> CompanionConfig:
+def bus_config(key_file: Path) -> CompanionConfig:
     return CompanionConfig.model_validate({
         "origin": {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0},
         "vehicles": [{"name": "uav1", "link": "udpin://127.0.0.1:14541", "sysid": OWN_SYSID,
                       "adapter": "px4-multicopter", "altitude_m": 100}],
         "target": {"start_m": [-400, 0], "velocity_m_s": [0, 10]},
-        "bus": {"url": "mqtt://127.0.0.1:1", "fleet": "fz", "target_from_bus": True,
-                "max_neighbours": 4},
+        "bus": {"url": "mqtt://127.0.0.1:1", "fleet": FLEET, "target_from_bus": True,
+                "max_neighbours": 4, "operator_key_file": str(key_file)},
     })
 
 
 class BusHarness:
     """A distributed FleetService (never started: no broker) whose bus gets the payloads."""
 
-    def __init__(self) -> None:
-        self.service = FleetService(bus_config(), dry_run=False, log_dir=None, source="fuzz")
+    def __init__(self, key_dir: Path) -> None:
+        key_file = key_dir / "operator.key"
+        key_file.write_bytes(OPERATOR_KEY)
+        key_file.chmod(0o600)
+        self.service = FleetService(bus_config(key_file), dry_run=False, log_dir=None,
+                                    source="fuzz")
         bus = self.service.bus
         assert bus is not None
         self.bus = bus
@@ -373,8 +396,8 @@ class BusHarness:
             await s.close()
 
 
-async def _fuzz(count: int) -> None:
-    harness = BusHarness()
+async def _fuzz(count: int, key_dir: Path) -> None:
+    harness = BusHarness(key_dir)
     generate = BusGenerator(harness.bus.topics.root, harness.clock.mission_time_s)
 
     root = harness.bus.topics.root + "/"
@@ -392,14 +415,14 @@ async def _fuzz(count: int) -> None:
     assert harness.setpoints > harness.ticks // 2, (harness.setpoints, harness.ticks)
 
 
-async def test_fuzz_bus_payloads() -> None:
+async def test_fuzz_bus_payloads(tmp_path: Path) -> None:
     """Default tier: 100 000 payloads (FUZZ_INPUTS overrides) through parse and consumers."""
-    await _fuzz(input_count(DEFAULT_INPUTS))
+    await _fuzz(input_count(DEFAULT_INPUTS), tmp_path)
 
 
 @pytest.mark.slow
-async def test_fuzz_bus_payloads_slow() -> None:
-    await _fuzz(input_count(SLOW_INPUTS))
+async def test_fuzz_bus_payloads_slow(tmp_path: Path) -> None:
+    await _fuzz(input_count(SLOW_INPUTS), tmp_path)
 
 
 # -- the regression corpus ---------------------------------------------------------------------
@@ -408,16 +431,19 @@ CORPUS = corpus_files("bus")
 
 
 @pytest.mark.parametrize("path", CORPUS, ids=[p.stem for p in CORPUS])
-async def test_bus_corpus(path: Path) -> None:
+async def test_bus_corpus(path: Path, tmp_path: Path) -> None:
     """Each kept payload (file: kind on line 1, topic suffix on line 2, then the payload) goes
     through parse and the consumers; ``@NOW@`` in the payload becomes the local mission
     time, so that a kept message can be fresh enough to pass the inbox."""
     kind_line, topic_line, payload = path.read_bytes().split(b"\n", 2)
     kind = kind_line.decode()
     assert kind in KINDS
-    harness = BusHarness()
+    harness = BusHarness(tmp_path)
     topic = f"{harness.bus.topics.root}/{topic_line.decode()}"
     for _ in range(CONSUME_EVERY):
         now = f"{harness.clock.mission_time_s():.3f}".encode()
-        harness.feed(BusCase(kind, topic, payload.replace(b"@NOW@", now)))
+        kept = payload.replace(b"@NOW@", now)
+        if kind in SIGNED_KINDS:  # operator input: signed, as the operator's tool would
+            kept = sign_payload(kept, OPERATOR_KEY)
+        harness.feed(BusCase(kind, topic, kept))
     await harness.drain()

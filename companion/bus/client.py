@@ -119,6 +119,8 @@ class BusStats:
                 for f in fields(self)}
 
 
+SUBSCRIBE_BATCH = 64
+"""Topic filters per SUBSCRIBE packet."""
 MAX_QUEUED_OUTGOING = 1000
 """Messages paho may queue for a slow or absent broker before publishes fail (counted)."""
 
@@ -427,17 +429,7 @@ class BusClient:
 
     async def _session(self, client: _Client) -> None:
         """Subscribe, announce, re-publish owned retained messages, then pump messages."""
-        v5 = self._protocol == aiomqtt.ProtocolVersion.V5
-        for topic_filter in self.subscriptions:
-            if v5:
-                codes = await client.subscribe(topic_filter,
-                                               options=SubscribeOptions(qos=1, noLocal=True))
-            else:
-                codes = await client.subscribe(topic_filter, qos=1)
-            for code in codes:
-                if isinstance(code, ReasonCode) and code.is_failure:
-                    LOG.warning("bus %s: subscription %s refused: %s", self.client_id,
-                                topic_filter, code)
+        await self._subscribe(client, self.subscriptions)
         if self.sysid is not None:
             online = VehicleStatus(sysid=self.sysid, state="online", t_s=self._now())
             self._owned_retained[self.topics.status(self.sysid)] = ("status",
@@ -448,6 +440,42 @@ class BusClient:
         self._connected.set()
         async for _ in client.messages:  # messages go to _on_raw; this ends in MqttError
             pass
+
+    async def _subscribe(self, client: _Client, filters: Sequence[str]) -> None:
+        """Subscribe in batches (a companion has a filter per possible neighbour)."""
+        v5 = self._protocol == aiomqtt.ProtocolVersion.V5
+        for i in range(0, len(filters), SUBSCRIBE_BATCH):
+            batch = list(filters[i:i + SUBSCRIBE_BATCH])
+            codes: Sequence[Any]
+            if v5:
+                opts = SubscribeOptions(qos=1, noLocal=True)
+                codes = await client.subscribe([(f, opts) for f in batch])
+            else:
+                codes = await client.subscribe([(f, 1) for f in batch])
+            for topic_filter, code in zip(batch, codes, strict=False):
+                if isinstance(code, ReasonCode) and code.is_failure:
+                    LOG.warning("bus %s: subscription %s refused: %s", self.client_id,
+                                topic_filter, code)
+
+    async def subscribe(self, topic_filter: str) -> None:
+        """Receive ``topic_filter`` too, now if connected and after every reconnect."""
+        check_filter(topic_filter)
+        if topic_filter in self.subscriptions:
+            return
+        self.subscriptions = (*self.subscriptions, topic_filter)
+        client = self._client
+        if client is not None and self.connected:
+            with contextlib.suppress(aiomqtt.MqttError):
+                await self._subscribe(client, [topic_filter])
+
+    async def unsubscribe(self, topic_filter: str) -> None:
+        """Stop receiving ``topic_filter`` (the broker stops sending it), also after
+        reconnects."""
+        self.subscriptions = tuple(f for f in self.subscriptions if f != topic_filter)
+        client = self._client
+        if client is not None and self.connected:
+            with contextlib.suppress(aiomqtt.MqttError):
+                await client.unsubscribe(topic_filter, timeout=self.publish_timeout_s)
 
     def _on_raw(self, topic: str, payload: bytes) -> None:
         if self._echo_prefix is not None and topic.startswith(self._echo_prefix):

@@ -27,13 +27,17 @@ class SourceLimiter:
 
     def __init__(self, topics: Topics, rate_hz: float, *, burst: float | None = None,
                  time_scale: float = 1.0,
-                 on_limited: Callable[[str, int], None] | None = None) -> None:
+                 on_limited: Callable[[str, int], None] | None = None,
+                 on_drop: Callable[[str], None] | None = None) -> None:
         if not (math.isfinite(rate_hz) and rate_hz > 0):
             raise ValueError(f"rate must be finite and > 0 Hz, got {rate_hz}")
         self.root = topics.root + "/"
         self.rate_per_wall_s = rate_hz * time_scale
         self.burst = float(burst if burst is not None else max(rate_hz, 1.0))
         self.on_limited = on_limited
+        """Called with (source, drops since the last report) at most every REPORT_EVERY_S."""
+        self.on_drop = on_drop
+        """Called with the source of every message refused."""
         self.limited: Counter[str] = Counter()
         self._buckets: dict[str, list[float]] = {}     # source -> [tokens, last wall s]
         self._reported: dict[str, tuple[float, int]] = {}  # source -> (when, count then)
@@ -63,6 +67,8 @@ class SourceLimiter:
             return True
         bucket[0] = tokens
         self.limited[source] += 1
+        if self.on_drop is not None:
+            self.on_drop(source)
         last = self._reported.get(source)
         if last is None or now_s - last[0] >= REPORT_EVERY_S:
             count = self.limited[source]

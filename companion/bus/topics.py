@@ -119,6 +119,15 @@ class Topics:
         return (self.all_states(), self.all_status(), self.target_track(), self.obstacles(),
                 self.cmd())
 
+    def companion_filters_per_vehicle(self, own: frozenset[int] = frozenset()
+                                      ) -> tuple[str, ...]:
+        """What a companion subscribes to, with a state and a status filter per other
+        sysid instead of the wildcards, so that it can stop one vehicle's topics alone (a
+        flood: companion.distributed) and the broker then stops sending them."""
+        vehicles = [f for s in range(1, 255) if s not in own
+                    for f in (self.state(s), self.status(s))]
+        return (*vehicles, self.target_track(), self.obstacles(), self.cmd())
+
     def parse(self, topic: str) -> TopicRef | None:
         """The kind (and sysid) of a concrete topic of this fleet; None if it is not one."""
         root = self.root + "/"

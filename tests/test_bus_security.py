@@ -1,0 +1,464 @@
+"""The bus does not trust its broker's ACL for everything (issue 13, defect 7).
+
+Operator input (cmd, obstacles) is signed with the operator key and checked before use;
+commands are addressed to a vehicle or the fleet; a bus obstacle set is merged with the
+configured obstacles and stamped with a sequence and a time; ``resume`` over the bus never
+lifts ``offboard.resume: never``; a flood from one vehicle's credential cannot starve a
+companion's loop; and a read-only credential cannot take a companion's client id. The service
+tests run a FleetService that is never started (no vehicles, no broker) whose bus gets the
+payloads; the broker tests run a real mosquitto.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.bus.auth import (
+    OperatorKeyError,
+    read_operator_key,
+    sign_payload,
+    split_signed,
+)
+from companion.bus.messages import ObstacleList, OperatorCommand, VehicleState
+from companion.bus.ratelimit import SourceLimiter
+from companion.bus.topics import Topics
+from companion.config.companion import CompanionConfig
+from companion.config.obstacles import ObstacleConfig
+from companion.daemon import run_daemon
+from companion.service import EXIT_CONFIG, FleetService
+from companion.vehicle.lifecycle import OffboardLifecycle, Phase
+from sim.broker import Mosquitto
+from tests.helpers.broker import TEST_FLEET, broker_factory, bus_client, mosquitto
+from tests.helpers.processes import ChildProcess
+
+__all__ = ["broker_factory", "mosquitto"]  # fixtures used by name below
+
+KEY = bytes(range(7, 39))
+TOPICS = Topics(fleet=TEST_FLEET)
+
+
+def _key_file(folder: Path, key: bytes = KEY) -> Path:
+    path = folder / "operator.key"
+    path.write_text(key.hex() + "\n", encoding="ascii")
+    path.chmod(0o600)
+    return path
+
+
+def _config(folder: Path, *, key: bool = True, resume: str = "never",
+            bus: dict[str, Any] | None = None) -> CompanionConfig:
+    return CompanionConfig.model_validate({
+        "mission": {"epoch": "now"},
+        "vehicles": [{"name": "uav1", "link": "udpin://127.0.0.1:14541", "sysid": 1},
+                     {"name": "uav2", "link": "udpin://127.0.0.1:14542", "sysid": 2}],
+        "target": {"start_m": [-400, 0], "velocity_m_s": [0, 10]},
+        "obstacles": [{"id": "hill", "kind": "circle", "center_m": [600, 950],
+                       "radius_m": 60}],
+        "offboard": {"resume": resume},
+        "bus": {"url": "mqtt://127.0.0.1:1", "fleet": TEST_FLEET,
+                **({"operator_key_file": str(_key_file(folder))} if key else {}),
+                **(bus or {})}})
+
+
+class Harness:
+    """A FleetService (never started) and what its bus said."""
+
+    def __init__(self, folder: Path, **kwargs: Any) -> None:
+        self.service = FleetService(_config(folder, **kwargs), dry_run=True, log_dir=None)
+        bus = self.service.bus
+        assert bus is not None
+        self.bus = bus
+        self.events: list[tuple[str, dict[str, Any]]] = []
+        bus.on_event = lambda text, fields: self.events.append((text, fields))
+        self.service._on_bus_event = bus.on_event  # type: ignore[method-assign]
+        self.seq = 0
+
+    def now(self) -> float:
+        return self.service.clock.mission_time_s()
+
+    def cmd(self, cmd: str, to: int | str, **kw: Any) -> OperatorCommand:
+        self.seq += 1
+        fields: dict[str, Any] = {"fleet": TEST_FLEET, "to": to, "seq": self.seq,
+                                  "t_s": self.now(), "cmd": cmd, **kw}
+        return OperatorCommand(**fields)
+
+    def feed(self, topic: str, payload: bytes) -> bool:
+        acc = self.bus.inbox.accept(topic, payload, time.monotonic(), self.now())
+        if acc is not None:
+            self.bus._take(acc)
+        self.service._apply_bus(self.bus)
+        return acc is not None
+
+    async def settle(self) -> None:
+        await asyncio.gather(*self.service._tasks)
+
+    def phases(self) -> dict[str, Phase]:
+        return {s.name: s.lifecycle.phase for s in self.service.sessions}
+
+    def commanding(self) -> None:
+        for s in self.service.sessions:
+            s.lifecycle.phase = Phase.OFFBOARD
+
+    def drops(self) -> list[str]:
+        return [f["category"] for text, f in self.events if text == "bus message dropped"]
+
+
+def signed(msg: OperatorCommand | ObstacleList, key: bytes = KEY) -> bytes:
+    return sign_payload(msg.to_payload(), key)
+
+
+# -- the MAC -----------------------------------------------------------------------------------
+
+
+def test_the_signed_payload_format_is_the_body_plus_a_last_mac_member() -> None:
+    body = b'{"v":1,"a":2}'
+    wire = sign_payload(body, KEY)
+    assert wire.startswith(b'{"v":1,"a":2,"mac":"') and wire.endswith(b'"}')
+    assert split_signed(wire) == (body, json.loads(wire)["mac"])
+    assert split_signed(body) is None
+    with pytest.raises(ValueError, match="non-empty JSON object"):
+        sign_payload(b"{}", KEY)
+
+
+def test_operator_key_files_are_checked_like_signing_keys(tmp_path: Path) -> None:
+    assert read_operator_key(_key_file(tmp_path)) == KEY
+    raw = tmp_path / "raw.key"
+    raw.write_bytes(KEY)
+    raw.chmod(0o600)
+    assert read_operator_key(raw) == KEY
+    (tmp_path / "open").mkdir()
+    open_key = _key_file(tmp_path / "open")
+    open_key.chmod(0o644)
+    with pytest.raises(OperatorKeyError, match="chmod 600") as info:
+        read_operator_key(open_key)
+    assert KEY.hex() not in str(info.value)
+    with pytest.raises(OperatorKeyError, match="cannot read it"):
+        read_operator_key(tmp_path / "missing.key")
+    short = tmp_path / "short.key"
+    short.write_text("abcd\n")
+    short.chmod(0o600)
+    with pytest.raises(OperatorKeyError, match="expected 32 raw bytes or 64 hex"):
+        read_operator_key(short)
+
+
+def test_an_unreadable_operator_key_file_is_a_config_error_exit_2(tmp_path: Path) -> None:
+    config = _config(tmp_path, bus={"operator_key_file": str(tmp_path / "none.key")})
+    assert run_daemon(config, source="test.yaml", dry_run=True, log_dir=None) == EXIT_CONFIG
+
+
+async def test_operator_commands_must_carry_the_operator_keys_mac(tmp_path: Path) -> None:
+    """Unsigned, forged (another key), altered after signing, replayed, older, stale, future
+    and another fleet's commands are refused before use, each counted and logged; a valid
+    one is applied."""
+    h = Harness(tmp_path)
+    h.commanding()
+    topic = TOPICS.cmd()
+    hold = h.cmd("hold", "fleet")
+    assert not h.feed(topic, hold.to_payload())                        # unsigned
+    assert not h.feed(topic, signed(hold, bytes(32)))                  # forged: another key
+    altered = signed(hold).replace(b'"to":"fleet"', b'"to":2      ')
+    assert not h.feed(topic, altered)                                  # altered after signing
+    other = hold.model_copy(update={"fleet": "other"})
+    assert not h.feed(topic, signed(other))                            # another fleet's
+    stale = h.cmd("hold", "fleet", t_s=h.now() - 11.0)
+    assert not h.feed(topic, signed(stale))                            # older than 10 s
+    future = h.cmd("hold", "fleet", t_s=h.now() + 11.0)
+    assert not h.feed(topic, signed(future))                           # 11 s ahead
+    await h.settle()
+    assert set(h.phases().values()) == {Phase.OFFBOARD}, "nothing refused may act"
+    assert h.drops() == ["unsigned", "bad mac", "wrong fleet", "stale", "future"]
+    assert h.bus.inbox.drops[("cmd", "bad mac")] == 2
+    # the forged ones did not advance the sequence: the operator's next one is taken
+    valid = h.cmd("hold", "fleet")
+    assert h.feed(topic, signed(valid))
+    await h.settle()
+    assert set(h.phases().values()) == {Phase.OPERATOR_HOLD}
+    assert not h.feed(topic, signed(valid))                            # replayed
+    assert not h.feed(topic, signed(hold))                             # an older seq
+    assert h.drops()[-2:] == ["duplicate", "out-of-order"]
+    assert [f["cmd"] for text, f in h.events if text == "operator command"] == ["hold"]
+
+
+async def test_without_an_operator_key_operator_input_is_refused(tmp_path: Path) -> None:
+    h = Harness(tmp_path, key=False)
+    h.commanding()
+    await h.bus.client.close()  # (never connects: the start only says it once)
+    assert not h.bus.operator_key
+    assert not h.feed(TOPICS.cmd(), signed(h.cmd("hold", "fleet")))
+    obstacles = ObstacleList(fleet=TEST_FLEET, seq=1, t_s=h.now(), obstacles=[])
+    assert not h.feed(TOPICS.obstacles(), signed(obstacles))
+    assert h.drops() == ["no operator key", "no operator key"]
+    assert set(h.phases().values()) == {Phase.OFFBOARD}
+
+
+async def test_refusals_of_operator_input_are_logged_rate_limited(tmp_path: Path) -> None:
+    h = Harness(tmp_path)
+    hold = h.cmd("hold", "fleet")
+    for _ in range(50):
+        h.feed(TOPICS.cmd(), hold.to_payload())
+    assert h.drops() == ["unsigned"] and h.bus.inbox.drops[("cmd", "unsigned")] == 50
+
+
+# -- addressing --------------------------------------------------------------------------------
+
+
+async def test_a_command_for_one_vehicle_leaves_the_others_alone(tmp_path: Path) -> None:
+    h = Harness(tmp_path)
+    h.commanding()
+    assert h.feed(TOPICS.cmd(), signed(h.cmd("hold", 2)))
+    await h.settle()
+    assert h.phases() == {"uav1": Phase.OFFBOARD, "uav2": Phase.OPERATOR_HOLD}
+    assert h.feed(TOPICS.cmd(), signed(h.cmd("hold", 7)))  # another companion's vehicle
+    await h.settle()
+    assert h.phases() == {"uav1": Phase.OFFBOARD, "uav2": Phase.OPERATOR_HOLD}
+    assert h.feed(TOPICS.cmd(), signed(h.cmd("resume", 2)))
+    assert h.phases() == {"uav1": Phase.OFFBOARD, "uav2": Phase.READY}
+    assert h.feed(TOPICS.cmd(), signed(h.cmd("hold", "fleet")))
+    await h.settle()
+    assert set(h.phases().values()) == {Phase.OPERATOR_HOLD}
+    applied = [(f["cmd"], f["to"]) for text, f in h.events if text == "operator command"]
+    assert applied == [("hold", 2), ("resume", 2), ("hold", "fleet")]
+    # engage is addressed like the others (its effect is the lifecycle's)
+    assert h.feed(TOPICS.cmd(), signed(h.cmd("engage", 1)))
+
+
+async def test_a_command_without_an_address_is_refused_with_a_reason(tmp_path: Path) -> None:
+    h = Harness(tmp_path)
+    h.commanding()
+    body = json.dumps({"v": 1, "fleet": TEST_FLEET, "seq": 1, "t_s": h.now(),
+                       "cmd": "hold"}).encode()
+    assert not h.feed(TOPICS.cmd(), sign_payload(body, KEY))
+    await h.settle()
+    assert set(h.phases().values()) == {Phase.OFFBOARD}
+    (_text, fields), = [(t, f) for t, f in h.events if t == "bus message dropped"]
+    assert fields["category"] == "schema" and "to" in fields["reason"]
+    assert "\n" not in fields["reason"]
+    radius = json.dumps({"v": 1, "fleet": TEST_FLEET, "to": 1, "seq": 2, "t_s": h.now(),
+                         "cmd": "set_standoff_radius", "value": 400}).encode()
+    assert not h.feed(TOPICS.cmd(), sign_payload(radius, KEY))  # a fleet-wide parameter
+
+
+# -- resume never ------------------------------------------------------------------------------
+
+
+def test_bus_resume_lifts_an_operator_hold_but_never_resume_never() -> None:
+    never = OffboardLifecycle(resume_after_own_loss=False)
+    never.phase = Phase.HELD  # held after its own loss, under resume: never
+    assert never.operator_resume() is None and never.phase == Phase.HELD
+    never.phase = Phase.OPERATOR_HOLD
+    assert never.operator_resume() == "operator resume" and never.phase == Phase.READY
+    after = OffboardLifecycle(resume_after_own_loss=True)
+    after.phase = Phase.HELD
+    assert after.operator_resume() == "operator resume" and after.phase == Phase.READY
+    taken = OffboardLifecycle(resume_after_own_loss=True)
+    taken.phase = Phase.TAKEN_OVER
+    assert taken.operator_resume() is None and taken.phase == Phase.TAKEN_OVER
+
+
+async def test_bus_resume_does_not_lift_held_in_the_service(tmp_path: Path) -> None:
+    h = Harness(tmp_path, resume="never")
+    uav1, uav2 = h.service.sessions
+    uav1.lifecycle.phase = Phase.HELD
+    uav2.lifecycle.phase = Phase.OPERATOR_HOLD
+    assert h.feed(TOPICS.cmd(), signed(h.cmd("resume", "fleet")))
+    assert h.phases() == {"uav1": Phase.HELD, "uav2": Phase.READY}
+
+
+# -- obstacles ---------------------------------------------------------------------------------
+
+
+def _obstacles(h: Harness, seq: int, *ids: str, t_s: float | None = None) -> ObstacleList:
+    return ObstacleList(fleet=TEST_FLEET, seq=seq, t_s=h.now() if t_s is None else t_s,
+                        obstacles=[ObstacleConfig(id=i, kind="circle",
+                                                  center_m=(100.0 * k, 0.0), radius_m=30.0)
+                                   for k, i in enumerate(ids)])
+
+
+def test_bus_obstacles_are_added_to_the_configured_ones(tmp_path: Path) -> None:
+    h = Harness(tmp_path)
+    topic = TOPICS.obstacles()
+    assert h.service.obstacles.count == 1
+    assert h.feed(topic, signed(_obstacles(h, 1, "convoy", "tower")))
+    assert h.service.obstacles.count == 3 and h.service.guidance.obstacles.count == 3
+    # an empty set removes the bus's, never the configured hill
+    assert h.feed(topic, signed(_obstacles(h, 2)))
+    assert h.service.obstacles.count == 1
+    # a set that would replace the configured hill is refused as a whole
+    assert h.feed(topic, signed(_obstacles(h, 3, "hill", "tower")))
+    assert h.service.obstacles.count == 1
+    refused = [f for text, f in h.events if text == "obstacles refused"]
+    assert len(refused) == 1 and "hill" in refused[0]["problem"]
+
+
+def test_stale_replayed_and_unstamped_obstacle_sets_are_refused(tmp_path: Path) -> None:
+    h = Harness(tmp_path, bus={"obstacles_max_age_s": 600.0})
+    topic = TOPICS.obstacles()
+    assert not h.feed(topic, signed(_obstacles(h, 1, "old", t_s=h.now() - 601.0)))
+    current = signed(_obstacles(h, 5, "a"))
+    assert h.feed(topic, current)
+    assert h.service.obstacles.count == 2
+    assert not h.feed(topic, current)                                 # replayed
+    assert not h.feed(topic, signed(_obstacles(h, 4, "b", t_s=h.now() - 1.0)))  # older seq
+    unstamped = json.dumps({"v": 1, "fleet": TEST_FLEET, "obstacles": []}).encode()
+    assert not h.feed(topic, sign_payload(unstamped, KEY))           # no time, no sequence
+    assert not h.feed(topic, b'{"v":1,"obstacles":[]}')               # the old retained form
+    assert h.drops() == ["stale", "duplicate", "out-of-order", "schema", "unsigned"]
+    assert h.service.obstacles.count == 2
+
+
+# -- rate limits -------------------------------------------------------------------------------
+
+
+def test_the_limiter_keys_a_vehicles_whole_subtree_as_one_source() -> None:
+    limiter = SourceLimiter(TOPICS, rate_hz=10.0)
+    for topic, source in [(TOPICS.state(3), "vehicle/3"), (TOPICS.status(3), "vehicle/3"),
+                          (TOPICS.vehicle(3) + "/junk/1", "vehicle/3"),
+                          (TOPICS.cmd(), "cmd"), (TOPICS.obstacles(), "obstacles"),
+                          (TOPICS.target_track(), "target/track"),
+                          (TOPICS.root + "/vehicle/0999/state", "other"),
+                          (TOPICS.root + "/vehicle/255/state", "other"), ("x/y", "other")]:
+        assert limiter.source_of(topic) == source, topic
+    admitted = sum(limiter.admit(TOPICS.vehicle(3) + f"/junk/{i}", 0.0) for i in range(100))
+    assert admitted == 10  # the burst: one second's worth
+    assert limiter.admit(TOPICS.state(2), 0.0)  # another source is not affected
+    assert limiter.admit(TOPICS.state(3), 0.1)  # refilled at 10 per second
+    assert not limiter.admit(TOPICS.state(3), 0.1)
+
+
+FLOODER = """
+import json, sys, time
+import paho.mqtt.client as mqtt
+host, port, password, topic, epoch, seconds = sys.argv[1:7]
+c = mqtt.Client(mqtt.CallbackAPIVersion.VERSION2, client_id="uav3",
+                protocol=mqtt.MQTTv5)
+c.username_pw_set("uav3", password)
+c.max_queued_messages_set(0)
+c.connect(host, int(port))
+c.loop_start()
+print("ready", flush=True)
+end = time.time() + float(seconds)
+seq = 0
+while time.time() < end:
+    seq += 1
+    t = time.time() - float(epoch)
+    c.publish(topic, json.dumps({"v": 1, "sysid": 3, "name": "uav3", "seq": seq, "t_s": t,
+        "x_m": 50.0, "y_m": 50.0, "h_m": 100.0, "vx_m_s": 1.0, "vy_m_s": 0.0,
+        "psi_rad": 0.0, "lifecycle": "offboard", "fresh": True}), qos=0)
+print("sent", seq, flush=True)
+"""
+
+
+async def _flooded_loop(tmp_path: Path, broker: Mosquitto, *, rate_hz: float,
+                        seconds: float) -> dict[str, Any]:
+    """A companion's loop (uav1, 20 Hz) for ``seconds`` while uav3's credential floods its
+    state topic and uav2 publishes 10 Hz states: ticks, and uav2's states received."""
+    epoch = float(int(time.time()))
+    password = tmp_path / "uav1.password"
+    password.write_text(broker.password("uav1") + "\n")
+    config = CompanionConfig.model_validate({
+        "mission": {"epoch": str(epoch)},
+        "vehicles": [{"name": "uav1", "link": "udpin://127.0.0.1:14541", "sysid": 1}],
+        "target": {"start_m": [-400, 0], "velocity_m_s": [0, 10]},
+        "rates": {"guidance_hz": 20},
+        "bus": {"url": f"mqtt://{broker.host}:{broker.port}", "fleet": TEST_FLEET,
+                "username": "uav1", "password_file": str(password),
+                "source_rate_hz": rate_hz}})
+    service = FleetService(config, dry_run=True, log_dir=None)
+    bus = service.bus
+    assert bus is not None
+    await bus.start()
+    uav2 = bus_client(broker, "uav2", sysid=2)
+    await uav2.start()
+    assert await bus.client.wait_connected(5.0) and await uav2.wait_connected(5.0)
+    flooder = ChildProcess([sys.executable, "-c", FLOODER, broker.host, str(broker.port),
+                            broker.password("uav3"), TOPICS.state(3), repr(epoch),
+                            str(seconds + 2.0)], env=dict(os.environ))
+    stop = asyncio.Event()
+    sent2 = 0
+
+    async def neighbour() -> None:
+        nonlocal sent2
+        while not stop.is_set():
+            sent2 += 1
+            await uav2.publish_state(VehicleState(
+                sysid=2, name="uav2", seq=sent2, t_s=service.clock.mission_time_s(),
+                x_m=0.0, y_m=300.0, h_m=100.0, vx_m_s=10.0, vy_m_s=0.0, psi_rad=0.0,
+                lifecycle="offboard", fresh=True))
+            await asyncio.sleep(0.1)
+
+    try:
+        assert flooder.wait_for_line("ready", 20.0) == "ready"
+        await asyncio.sleep(1.0)  # the flood is on
+        task = asyncio.create_task(neighbour())
+        ticks0 = service.stats.ticks
+        loop = asyncio.create_task(service._loop(stop))
+        await asyncio.sleep(seconds)
+        stop.set()
+        await loop
+        await task
+        ticks = service.stats.ticks - ticks0
+    finally:
+        stop.set()
+        flooder.stop()
+        await uav2.close()
+        await bus.close()
+        for s in service.sessions:
+            await s.close()
+    got2 = next((n.messages for n in bus.neighbours.slots if n.sysid == 2), 0)
+    return {"ticks": ticks, "expected": seconds * 20.0, "sent2": sent2, "got2": got2,
+            "flood_taken": next((n.messages for n in bus.neighbours.slots if n.sysid == 3), 0),
+            "rate_limited": bus.client.stats.rate_limited, "overflow":
+            bus.client.stats.queue_overflow, "overruns": service.stats.overruns}
+
+
+async def test_a_state_flood_from_one_credential_does_not_starve_the_loop(
+        tmp_path: Path, mosquitto: Mosquitto) -> None:
+    """uav3's credential publishes its state topic as fast as it can: uav1's companion keeps
+    ticking at >= 90 % of 20 Hz and still hears uav2's every 10 Hz state (>= 90 %), because
+    the flood is cut to 50 messages per second at arrival."""
+    seen = await _flooded_loop(tmp_path, mosquitto, rate_hz=50.0, seconds=5.0)
+    assert seen["ticks"] >= 0.9 * seen["expected"], seen
+    assert seen["got2"] >= 0.9 * seen["sent2"], seen
+    assert seen["rate_limited"] > 0, seen
+
+
+# -- client ids --------------------------------------------------------------------------------
+
+
+async def test_a_read_only_credential_cannot_kick_a_companion_off(tmp_path: Path,
+                                                                  mosquitto: Mosquitto) -> None:
+    """The broker makes every client id its username (use_username_as_clientid), and the
+    companion's id is its username: ``monitor`` connecting with the companion's id gets its own
+    and the companion stays connected."""
+    password = tmp_path / "uav1.password"
+    password.write_text(mosquitto.password("uav1") + "\n")
+    config = _config(tmp_path, bus={"url": f"mqtt://{mosquitto.host}:{mosquitto.port}",
+                                    "username": "uav1", "password_file": str(password)})
+    service = FleetService(config, dry_run=True, log_dir=None)
+    bus = service.bus
+    assert bus is not None
+    assert bus.client.client_id == "uav1"
+    await bus.start()
+    try:
+        assert await bus.client.wait_connected(5.0)
+        intruder = bus_client(mosquitto, "monitor", client_id=bus.client.client_id)
+        await intruder.start()
+        assert await intruder.wait_connected(5.0)
+        await asyncio.sleep(1.0)
+        assert bus.client.connected and bus.client.stats.disconnects == 0, \
+            bus.client.stats.as_dict()
+        assert intruder.connected and intruder.stats.disconnects == 0
+        await intruder.close()
+        # (a listener setting: given too early it would open a default listener on 1883)
+        assert "port 1883" not in mosquitto.log_text()
+    finally:
+        await bus.close()
+        for s in service.sessions:
+            await s.close()
