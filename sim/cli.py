@@ -15,6 +15,7 @@ SUBCOMMAND_MODULES = (
     "sim.stub.cli",
     "sim.launch_cli",
     "sim.target_cli",
+    "sim.operator_cli",
     "sim.impair_cli",
     "sim.faults_cli",
 )

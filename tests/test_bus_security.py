@@ -462,3 +462,49 @@ async def test_a_read_only_credential_cannot_kick_a_companion_off(tmp_path: Path
         await bus.close()
         for s in service.sessions:
             await s.close()
+
+
+# -- the operator's tool -----------------------------------------------------------------------
+
+
+async def test_sim_operator_signs_and_addresses_what_it_sends(tmp_path: Path,
+                                                              mosquitto: Mosquitto) -> None:
+    """`sim operator` publishes a signed, addressed command and a stamped obstacle set that a
+    companion's inbox (with the operator key) accepts; without --to it refuses to run."""
+    from companion.bus.inbox import Inbox  # noqa: PLC0415
+
+    epoch = time.time()
+    listener = bus_client(mosquitto, "monitor", subscriptions=[TOPICS.cmd(),
+                                                                TOPICS.obstacles()])
+    await listener.start()
+    assert await listener.wait_connected(5.0)
+    obstacles = tmp_path / "obstacles.yaml"
+    obstacles.write_text("- {id: tower, kind: circle, center_m: [10, 20], radius_m: 30}\n")
+    common = ["--broker", f"mqtt://{mosquitto.host}:{mosquitto.port}", "--fleet", TEST_FLEET,
+              "--password-file", str(mosquitto.credentials_path),
+              "--key-file", str(mosquitto.operator_key_path), f"--epoch={epoch!r}"]
+
+    def sim(*argv: str) -> tuple[int, str]:
+        child = ChildProcess([sys.executable, "-m", "sim.cli", "operator", *argv])
+        child.proc.wait(timeout=30.0)
+        return child.stop(), child.stderr_text
+
+    try:
+        assert (await asyncio.to_thread(sim, "cmd", "hold", "--to", "2", *common))[0] == 0
+        assert (await asyncio.to_thread(sim, "obstacles", str(obstacles), *common))[0] == 0
+        rc, err = await asyncio.to_thread(sim, "cmd", "hold", *common)
+        assert rc == 2 and "--to" in err
+        inbox = Inbox(TOPICS, operator_key=mosquitto.operator_key)
+        got: list[Any] = []
+        async with asyncio.timeout(5.0):
+            async for raw in listener.messages():
+                acc = inbox.accept(raw.topic, raw.payload, raw.arrival_s, time.time() - epoch)
+                assert acc is not None, inbox.stats()
+                got.append(acc.message)
+                if len(got) == 2:
+                    break
+    finally:
+        await listener.close()
+    cmd, obs = got
+    assert isinstance(cmd, OperatorCommand) and (cmd.cmd, cmd.to) == ("hold", 2)
+    assert isinstance(obs, ObstacleList) and [o.id for o in obs.obstacles] == ["tower"]

@@ -40,6 +40,8 @@ def _events(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
 
 def _client(run: FleetRun, user: str, **kwargs: Any) -> BusClient:
     broker = run.broker  # type: ignore[attr-defined]
+    if user == OPERATOR:  # signs with the run's operator key (the companions' key file)
+        kwargs.setdefault("operator_key", broker.operator_key)
     return BusClient(broker.topics, host=broker.host, port=broker.port, username=user,
                      password=broker.password(user), time_scale=TIME_SCALE,
                      mission_time_s=run.mission_time_s, **kwargs)
@@ -189,15 +191,19 @@ def test_operator_commands_change_the_radius_and_the_orbit_sense(tmp_path: Path)
     mapping["duration_s"] = 600
 
     async def operate(run: FleetRun) -> None:
+        # signed with the run's operator key (the companions' bus.operator_key_file)
         op = _client(run, OPERATOR)
         await op.start()
         assert await op.wait_connected(10.0)
         await _at(run, 200.0)
+        fleet = run.broker.topics.fleet  # type: ignore[attr-defined]
         assert await op.publish_cmd(OperatorCommand(
-            v=1, seq=1, t_s=run.mission_time_s(), cmd="set_standoff_radius", value=400.0))
+            v=1, fleet=fleet, to="fleet", seq=1, t_s=run.mission_time_s(),
+            cmd="set_standoff_radius", value=400.0))
         await _at(run, 350.0)
         assert await op.publish_cmd(OperatorCommand(
-            v=1, seq=2, t_s=run.mission_time_s(), cmd="set_orbit_sense", value=-1))
+            v=1, fleet=fleet, to="fleet", seq=2, t_s=run.mission_time_s(),
+            cmd="set_orbit_sense", value=-1))
         await op.close()
 
     run = asyncio.run(distributed_fleet(mapping, tmp_path, time_scale=TIME_SCALE,
