@@ -49,6 +49,7 @@ def test_a_bus_and_signing_run_leaks_no_secret_and_notifies_systemd(
     secrets.mkdir(mode=0o700)
     (secrets / "uav1.key").write_text(key.hex() + "\n")
     (secrets / "bus.pw").write_text(password + "\n")
+    (secrets / "operator.key").write_text(broker.operator_key.hex() + "\n")
     for f in secrets.iterdir():
         f.chmod(0o600)
     port = free_udp_port()
@@ -62,7 +63,8 @@ def test_a_bus_and_signing_run_leaks_no_secret_and_notifies_systemd(
         "target": {"start_m": [-400, 0], "velocity_m_s": [0, 10]},
         "bus": {"url": f"mqtts://{broker.host}:{broker.port}", "ca_file": str(tls.ca_file),
                 "fleet": broker.topics.fleet, "username": "uav1",
-                "password_file": str(secrets / "bus.pw")}}
+                "password_file": str(secrets / "bus.pw"),
+                "operator_key_file": str(secrets / "operator.key")}}
     out.mkdir()
     (out / "companion.yaml").write_text(yaml.safe_dump(config))
     folder = tempfile.mkdtemp(prefix="sdn", dir="/tmp")  # AF_UNIX paths: 108 bytes at most
@@ -113,7 +115,7 @@ def test_a_bus_and_signing_run_leaks_no_secret_and_notifies_systemd(
     assert int((out / "log" / "uav1.signing-timestamp").read_text()) > 0
 
     # and neither secret is anywhere it could be read
-    spellings = _spellings(password, key)
+    spellings = _spellings(password, key) + _spellings(password, broker.operator_key)[1:]
     outputs = [p for p in (out / "log").rglob("*") if p.is_file()]
     assert {p.name for p in outputs} >= {"companion.json", "events.jsonl", "uav1.tlog"}
     for path in outputs:

@@ -5,8 +5,9 @@
     <prefix>/<fleet>/vehicle/<sysid>/state    VehicleState    QoS 0, not retained, expiry 2 s
     <prefix>/<fleet>/vehicle/<sysid>/status   VehicleStatus   QoS 1, retained (last will: offline)
     <prefix>/<fleet>/target/track             TargetTrack     QoS 0, not retained, expiry 5 s
-    <prefix>/<fleet>/obstacles                ObstacleList    QoS 1, retained
-    <prefix>/<fleet>/cmd                      OperatorCommand QoS 1, not retained, expiry 10 s
+    <prefix>/<fleet>/obstacles                ObstacleList    QoS 1, retained, signed
+    <prefix>/<fleet>/cmd                      OperatorCommand QoS 1, not retained, expiry 10 s,
+                                                              signed, addressed in the payload
 
 The layout version is part of the prefix (default ``uavc/v1``): a future layout gets a new
 prefix and both can share one broker. ``<sysid>`` is the vehicle's MAVLink system id in decimal
