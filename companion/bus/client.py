@@ -215,7 +215,7 @@ class BusClient:
 
     ``sysid`` is the companion's own vehicle (None for an operator tool or a target
     publisher): it gets a last will and an ``online`` status on its status topic.
-    ``subscriptions`` are topic filters (``Topics.companion_filters()`` for a companion).
+    ``subscriptions`` are topic filters (a companion: ``Topics.companion_filters_per_vehicle``).
     ``mission_time_s`` stamps the status messages (None: ``t_s`` is null).
     ``admit(topic, monotonic_s)`` (a :class:`~companion.bus.ratelimit.SourceLimiter`) may
     refuse an incoming message before it is queued (counted in ``stats.rate_limited``).
