@@ -400,6 +400,9 @@ class FleetService:
                     task.add_done_callback(self._tasks.discard)
             elif cmd.cmd == "resume":
                 for s in targets:
+                    if s.lifecycle.phase == Phase.HELD and self.config.offboard.resume == "never":
+                        self._on_event(s, "operator resume refused: offboard.resume is never",
+                                       {"phase": s.lifecycle.phase.value})
                     s.operator_resume()
             elif cmd.cmd == "engage":
                 for s in targets:

@@ -267,8 +267,11 @@ async def test_bus_resume_does_not_lift_held_in_the_service(tmp_path: Path) -> N
     uav1, uav2 = h.service.sessions
     uav1.lifecycle.phase = Phase.HELD
     uav2.lifecycle.phase = Phase.OPERATOR_HOLD
+    events: list[tuple[str, str]] = []
+    h.service._on_event = lambda s, text, fields: events.append((s.name, text))  # type: ignore[method-assign]
     assert h.feed(TOPICS.cmd(), signed(h.cmd("resume", "fleet")))
     assert h.phases() == {"uav1": Phase.HELD, "uav2": Phase.READY}
+    assert ("uav1", "operator resume refused: offboard.resume is never") in events
 
 
 # -- obstacles ---------------------------------------------------------------------------------
