@@ -23,7 +23,7 @@ from typing import Any
 from companion import preflight
 from companion.adapters import fleet_params, make_adapter
 from companion.autopilots import FENCE_PARAMS, resolve_modes
-from companion.bus.messages import VehicleState
+from companion.bus.messages import OperatorCommand, VehicleState
 from companion.clock import MissionClock, parse_epoch
 from companion.config.companion import CompanionConfig
 from companion.distributed import FleetBus
@@ -440,34 +440,65 @@ class FleetService:
             return None
 
     def _apply_bus(self, bus: FleetBus) -> None:
-        """Operator commands and obstacle sets that arrived since the last tick."""
+        """Operator commands and obstacle sets that arrived since the last tick (signed and
+        checked by the Inbox). A command applies to the sessions it is addressed to (a
+        sysid, or "fleet"); a bus obstacle set is added to the configured obstacles, which
+        the bus can never remove."""
         while bus.commands:
             cmd = bus.commands.popleft()
-            fields = {"cmd": cmd.cmd, "value": cmd.value, "seq": cmd.seq}
-            if cmd.cmd == "hold":
-                for s in self.sessions:
-                    task = asyncio.create_task(s.operator_hold())
-                    self._tasks.add(task)
-                    task.add_done_callback(self._tasks.discard)
-            elif cmd.cmd == "resume":
-                for s in self.sessions:
-                    s.operator_resume()
-            elif cmd.cmd == "set_standoff_radius" and cmd.value is not None:
-                self._set_params(standoff_radius_m=float(cmd.value))
-            elif cmd.cmd == "set_orbit_sense" and cmd.value is not None:
-                self._set_params(orbit_sense=int(cmd.value))
+            targets = [s for s in self.sessions if cmd.to in ("fleet", s.config.sysid)]
+            if not targets:  # another companion's vehicle
+                continue
+            fields = {"cmd": cmd.cmd, "value": cmd.value, "seq": cmd.seq, "to": cmd.to}
+            try:
+                self._apply_command(cmd, targets)
+            except Exception as exc:  # a bug here must not end the flight's guidance
+                log.exception("operator command failed")
+                self._on_bus_event("operator command failed", {**fields, "problem": repr(exc)})
+                continue
             self._on_bus_event("operator command", fields)
         if bus.obstacles_changed and bus.obstacles is not None:
             bus.obstacles_changed = False
+            configured = {o.id for o in self.config.obstacles}
+            clash = sorted(o.id for o in bus.obstacles.obstacles if o.id in configured)
             try:
-                obstacles = ObstacleSet.compile([o.to_obstacle(self.config.origin)
-                                                 for o in bus.obstacles.obstacles])
+                if clash:
+                    raise ValueError(f"ids {', '.join(clash)[:200]} are configured obstacles: "
+                                     "the bus cannot replace them")
+                obstacles = ObstacleSet.compile(
+                    [o.to_obstacle(self.config.origin)
+                     for o in [*self.config.obstacles, *bus.obstacles.obstacles]])
             except ValueError as exc:  # geometry the schema let through: keep the old set
-                self._on_bus_event("obstacles refused", {"problem": str(exc)})
+                self._on_bus_event("obstacles refused", {"problem": str(exc),
+                                                         "seq": bus.obstacles.seq})
             else:
                 self.obstacles = obstacles
                 self.guidance.set_obstacles(obstacles)
-                self._on_bus_event("obstacles replaced", {"count": obstacles.count})
+                self._on_bus_event("obstacles replaced", {
+                    "count": obstacles.count, "configured": len(self.config.obstacles),
+                    "from_bus": len(bus.obstacles.obstacles), "seq": bus.obstacles.seq})
+
+    def _apply_command(self, cmd: OperatorCommand, targets: list[VehicleSession]) -> None:
+        if cmd.cmd == "hold":
+            for s in targets:
+                task = asyncio.create_task(s.operator_hold())
+                self._tasks.add(task)
+                task.add_done_callback(self._tasks.discard)
+        elif cmd.cmd == "resume":
+            for s in targets:
+                if s.lifecycle.phase == Phase.HELD and self.config.offboard.resume == "never":
+                    self._on_event(s, "operator resume refused: offboard.resume is never",
+                                   {"phase": s.lifecycle.phase.value})
+                s.operator_resume()
+        elif cmd.cmd == "engage":
+            for s in targets:
+                event = s.lifecycle.engage()
+                if event is not None:
+                    self._on_event(s, event, {"source": "bus"})
+        elif cmd.cmd == "set_standoff_radius" and cmd.value is not None:
+            self._set_params(standoff_radius_m=float(cmd.value))
+        elif cmd.cmd == "set_orbit_sense" and cmd.value is not None:
+            self._set_params(orbit_sense=int(cmd.value))
 
     def _set_params(self, **changes: Any) -> None:
         try:

@@ -12,7 +12,14 @@
   status, its last will included); ``operator`` may write ``<root>/cmd`` and
   ``<root>/obstacles``; ``target`` may write ``<root>/target/track``; ``monitor`` only reads;
   every user may read ``<root>/#``. Anything else is refused by the broker;
-- ``credentials.json``: the users' passwords (mode 0600), for other processes of the run.
+- ``credentials.json``: the users' passwords (mode 0600), for other processes of the run;
+- ``operator.key``: a random operator key (64 hex digits, mode 0600) for the companions'
+  ``bus.operator_key_file`` and the operator's tools, which sign commands and obstacle sets
+  with it (companion.bus.auth): the ACL decides who may publish, the key what is obeyed.
+
+Clients are known by their username alone (``use_username_as_clientid``): a credential that
+connects with another client's id gets its own username as id instead, so it cannot kick that
+client off (a second connection with the same credential still replaces the first).
 
 The broker runs as a child process, ended by its pid only (``stop``: SIGTERM then SIGKILL;
 ``kill``: SIGKILL, a crash); ``restart`` brings it back on the same port. ``python -m
@@ -147,6 +154,8 @@ class Mosquitto:
         self.passwd_path = self.workdir / "passwd"
         self.acl_path = self.workdir / "acl"
         self.credentials_path = self.workdir / "credentials.json"
+        self.operator_key = secrets.token_bytes(32)
+        self.operator_key_path = self.workdir / "operator.key"
         self.proc: subprocess.Popen[bytes] | None = None
         self.starts = 0
         self._written = False
@@ -186,6 +195,10 @@ class Mosquitto:
         if self.verbose:
             lines.append("log_type debug")
         lines.append(f"listener {self.port} {self.host}")
+        # A listener's setting (given before any listener it would open the default one, on
+        # port 1883 of every interface): the client id is the username, so no credential can
+        # take another client's id and kick it off.
+        lines.append("use_username_as_clientid true")
         if self.tls is not None:
             lines += [f"cafile {self.tls.ca_file}", f"certfile {self.tls.cert_file}",
                       f"keyfile {self.tls.key_file}"]
@@ -201,6 +214,9 @@ class Mosquitto:
              "prefix": self.topics.prefix, "tls_ca_file": None if self.tls is None
              else str(self.tls.ca_file), "users": self.users}, indent=1))
         self.credentials_path.chmod(0o600)
+        self.operator_key_path.touch(mode=0o600)
+        self.operator_key_path.chmod(0o600)
+        self.operator_key_path.write_text(self.operator_key.hex() + "\n", encoding="ascii")
         self._written = True
 
     # Process.

@@ -5,8 +5,9 @@
     <prefix>/<fleet>/vehicle/<sysid>/state    VehicleState    QoS 0, not retained, expiry 2 s
     <prefix>/<fleet>/vehicle/<sysid>/status   VehicleStatus   QoS 1, retained (last will: offline)
     <prefix>/<fleet>/target/track             TargetTrack     QoS 0, not retained, expiry 5 s
-    <prefix>/<fleet>/obstacles                ObstacleList    QoS 1, retained
-    <prefix>/<fleet>/cmd                      OperatorCommand QoS 1, not retained, expiry 10 s
+    <prefix>/<fleet>/obstacles                ObstacleList    QoS 1, retained, signed
+    <prefix>/<fleet>/cmd                      OperatorCommand QoS 1, not retained, expiry 10 s,
+                                                              signed, addressed in the payload
 
 The layout version is part of the prefix (default ``uavc/v1``): a future layout gets a new
 prefix and both can share one broker. ``<sysid>`` is the vehicle's MAVLink system id in decimal
@@ -118,6 +119,15 @@ class Topics:
         track, the obstacles and operator commands."""
         return (self.all_states(), self.all_status(), self.target_track(), self.obstacles(),
                 self.cmd())
+
+    def companion_filters_per_vehicle(self, own: frozenset[int] = frozenset()
+                                      ) -> tuple[str, ...]:
+        """What a companion subscribes to, with a state and a status filter per other
+        sysid instead of the wildcards, so that it can stop one vehicle's topics alone (a
+        flood: companion.distributed) and the broker then stops sending them."""
+        vehicles = [f for s in range(1, 255) if s not in own
+                    for f in (self.state(s), self.status(s))]
+        return (*vehicles, self.target_track(), self.obstacles(), self.cmd())
 
     def parse(self, topic: str) -> TopicRef | None:
         """The kind (and sysid) of a concrete topic of this fleet; None if it is not one."""
