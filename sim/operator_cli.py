@@ -25,7 +25,7 @@ import yaml
 
 from companion.clock import MissionClock, parse_epoch
 from sim.cli_args import argtype as _arg
-from sim.target_cli import BrokerAddress, parse_broker, read_password
+from sim.target_cli import BrokerAddress, check_plaintext, parse_broker, read_password
 
 DEFAULT_USERNAME = "operator"
 
@@ -60,6 +60,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         q.add_argument("--key-file", type=Path, required=True, metavar="FILE",
                        help="the operator key (32 raw bytes or 64 hex digits, mode 0600)")
         q.add_argument("--tls-ca", type=Path, default=None, metavar="FILE")
+        q.add_argument("--insecure", action="store_true",
+                       help="allow mqtt:// (plain text) to a non-loopback broker")
         q.add_argument("--epoch", type=_arg(parse_epoch, "epoch"), required=True,
                        help="the mission epoch (the companions' mission.epoch as UTC)")
         q.add_argument("--time-scale", type=float, default=1.0)
@@ -84,6 +86,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         topics = Topics(fleet=args.fleet, prefix=args.prefix or DEFAULT_PREFIX)
         key = read_operator_key(args.key_file)
+        check_plaintext(args.broker, args.insecure)
         password = read_password(args.password_file, args.username)
         stamp = {"fleet": args.fleet, "seq": time.time_ns() // 1_000_000,
                  "t_s": clock.mission_time_s()}

@@ -52,17 +52,30 @@ def parse_broker(text: str) -> BrokerAddress:
     """``mqtt://HOST:PORT`` (default port 1883) or ``mqtts://HOST:PORT`` (TLS, 8883)."""
     url = urlsplit(text)
     if url.scheme not in ("mqtt", "mqtts") or not url.hostname:
-        raise ValueError(f"broker must be mqtt://HOST:PORT or mqtts://HOST:PORT, got {text!r}")
+        raise ValueError(f"broker must be mqtt://HOST:PORT or mqtts://HOST:PORT, got "
+                         f"{url.scheme or 'no scheme'}://{url.hostname or 'no host'}")
     if url.username is not None or url.password is not None:  # never echoed: a password
         raise ValueError("broker URL takes no credentials (use --username / --password-file)")
     if url.path not in ("", "/") or url.query:
-        raise ValueError(f"broker URL takes no path or query: {text!r}")
+        raise ValueError(f"broker URL {url.scheme}://{url.hostname} takes no path or query "
+                         "(not shown: it may hold a secret)")
     try:
         port = url.port
     except ValueError:
-        raise ValueError(f"bad port in {text!r}") from None
+        raise ValueError(f"bad port in the broker URL {url.scheme}://{url.hostname}") from None
     tls = url.scheme == "mqtts"
     return BrokerAddress(url.hostname, port or (8883 if tls else 1883), tls)
+
+
+def check_plaintext(b: BrokerAddress, insecure: bool) -> None:
+    """The companion's rule (bus.insecure): mqtt:// sends the password in clear, so only to a
+    loopback host unless the operator says ``--insecure``."""
+    from companion.config.companion import is_loopback  # noqa: PLC0415
+
+    if not b.tls and not insecure and not is_loopback(b.host):
+        raise ValueError(f"--broker mqtt://{b.host} is plain text to a non-loopback host (the "
+                         "password would cross the network in clear): use mqtts:// or "
+                         "--insecure")
 
 
 def read_password(path: Path, username: str) -> str:
@@ -127,6 +140,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the user's password: first line, or the broker's credentials.json")
     p.add_argument("--tls-ca", type=Path, default=None, metavar="FILE",
                    help="CA certificate for mqtts://")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow mqtt:// (plain text) to a non-loopback broker")
     p.add_argument("--connect-timeout", type=float, default=10.0, metavar="WALL_S",
                    help="give up (exit 3) if the broker is not reachable this long at start")
 
@@ -167,6 +182,7 @@ def run(args: argparse.Namespace) -> int:
         if args.broker is not None:
             if args.password_file is None:
                 raise ValueError("--broker needs --password-file")
+            check_plaintext(args.broker, args.insecure)
             password = read_password(args.password_file, args.username)
         from companion.bus.topics import DEFAULT_PREFIX, Topics  # noqa: PLC0415
 

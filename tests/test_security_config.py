@@ -67,6 +67,50 @@ def test_credentials_in_the_url_are_refused_without_echoing_them(url: str) -> No
     assert SECRET not in str(err.value)
 
 
+@pytest.mark.parametrize("url", [f"mqtts://10.0.0.1:8883/?password={SECRET}",
+                                 f"mqtts://10.0.0.1:8883/{SECRET}",
+                                 f"mqtt://127.0.0.1:1883#{SECRET}"])
+def test_a_malformed_url_is_refused_without_echoing_its_query(url: str) -> None:
+    """Review finding: any other malformed URL was echoed whole (a ?password= with it)."""
+    with pytest.raises(ConfigError) as err:
+        validate(CompanionConfig, _companion({"url": url}), "c.yaml")
+    [problem] = err.value.problems
+    assert "not shown" in problem and SECRET not in str(err.value)
+
+
+def test_insecure_with_mqtts_is_refused_not_ignored() -> None:
+    with pytest.raises(ConfigError) as err:
+        validate(CompanionConfig, _companion({"url": "mqtts://10.0.0.1:8883",
+                                              "insecure": True}), "c.yaml")
+    [problem] = err.value.problems
+    assert "bus.insecure applies to mqtt:// only" in problem
+
+
+@pytest.mark.parametrize("tool", ["target", "operator"])
+def test_the_sim_bus_tools_refuse_plain_text_to_another_host(tool: str, tmp_path: Any) -> None:
+    """Review finding: `sim target` (and the new `sim operator`) sent the password in clear to
+    any host over mqtt://, with no switch; now the companion's rule, with --insecure."""
+    import subprocess  # noqa: PLC0415
+    import sys  # noqa: PLC0415
+
+    from tests.scenarios import ROOT  # noqa: PLC0415
+
+    pw = tmp_path / "pw"
+    pw.write_text(SECRET + "\n", encoding="utf-8")
+    key = tmp_path / "key"
+    key.write_text("ab" * 32 + "\n", encoding="utf-8")
+    key.chmod(0o600)
+    common = ["--broker", "mqtt://10.255.255.1:1883", "--password-file", str(pw),
+              "--connect-timeout", "0.5"]
+    argv = (["target", str(ROOT / "configs" / "paper.yaml"), *common] if tool == "target"
+            else ["operator", "cmd", "hold", "--to", "fleet", *common, "--key-file", str(key),
+                  "--epoch", "now"])
+    proc = subprocess.run([sys.executable, "-m", "sim.cli", *argv], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 2, proc.stderr
+    assert "plain text to a non-loopback host" in proc.stderr and SECRET not in proc.stderr
+
+
 def test_the_config_dump_holds_paths_never_secrets() -> None:
     cfg = validate(CompanionConfig, _companion({"url": "mqtts://10.0.0.1:8883",
                                                 "password_file": "/etc/uav/bus.pw"}), "c")

@@ -273,8 +273,11 @@ class BusConfig(BaseModel):
             port = None
         if parts.scheme not in ("mqtt", "mqtts") or not parts.hostname or port is None \
                 or parts.path not in ("", "/") or parts.query or parts.fragment:
-            raise ValueError(f"broker URL must be mqtt://HOST:PORT or mqtts://HOST:PORT, "
-                             f"got {value!r}")
+            extra = " and a path, query or fragment (not shown)" if (
+                parts.path not in ("", "/") or parts.query or parts.fragment) else ""
+            raise ValueError(f"broker URL must be mqtt://HOST:PORT or mqtts://HOST:PORT, got "
+                             f"{parts.scheme or 'no scheme'}://{parts.hostname or 'no host'}"
+                             f"{'' if port is None else f':{port}'}{extra}")
         return value
 
     @model_validator(mode="after")
@@ -282,6 +285,9 @@ class BusConfig(BaseModel):
         parts = urlsplit(self.url)
         if parts.scheme == "mqtt" and self.ca_file is not None:
             raise ValueError("bus.ca_file needs an mqtts:// url (mqtt:// is plain text)")
+        if parts.scheme == "mqtts" and self.insecure:
+            raise ValueError("bus.insecure applies to mqtt:// only (mqtts:// is always "
+                             "verified TLS): drop it")
         if parts.scheme == "mqtt" and not self.insecure and not is_loopback(parts.hostname):
             raise ValueError(f"bus.url mqtt://{parts.hostname} is plain text to a non-loopback "
                              f"host (the password would cross the network in clear): use "
