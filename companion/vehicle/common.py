@@ -14,6 +14,7 @@ from typing import Any
 from companion.adapters import SetpointAdapter
 from companion.autopilots import ModeResolution
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
+from companion.mavlink.enums import MavSeverity
 from companion.vehicle.lifecycle import OffboardLifecycle
 from companion.vehicle.telemetry import TelemetryState
 
@@ -102,3 +103,15 @@ class SessionCommon:
     def _event(self, text: str, **fields: Any) -> None:
         if self.on_event is not None:
             self.on_event(self, text, fields)
+
+    def announce(self, text: str, severity: int = MavSeverity.INFO) -> None:
+        """STATUSTEXT to the ground station (each session class sends it its own way)."""
+        raise NotImplementedError
+
+    def operator_resume(self) -> None:
+        """An operator's resume over the bus (the lifecycle decides whether it applies)."""
+        event = self.lifecycle.operator_resume()
+        if event is not None:
+            self.adapter.reset()
+            self._event(event)
+            self.announce("operator resume")

@@ -682,13 +682,6 @@ class MavsdkSession(SessionCommon):
         self._event(event, result=result)
         self.announce("operator hold")
 
-    def operator_resume(self) -> None:
-        event = self.lifecycle.operator_resume()
-        if event is not None:
-            self.adapter.reset()
-            self._event(event)
-            self.announce("operator resume")
-
     async def end_of_mission(self, action: str) -> None:
         """Stop streaming and carry out the end-of-mission action on commanded vehicles."""
         commanded = self.lifecycle.commanded  # (never one a pilot flies)
