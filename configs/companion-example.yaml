@@ -40,6 +40,9 @@ watchdogs:
   heartbeat_timeout_s: 3.0
   target_timeout_s: 2.0
   connect_timeout_s: 15.0
+# Engagement is not a config key: the companion takes a vehicle only when an operator engages
+# it (`companion run --engage all|uav1,...`, `companion engage --log LOGDIR uav1` on a running
+# one, the bus's signed engage) or a valid restart record says so (docs/operations.md).
 offboard:
   auto_enter: true           # stream 1 s, then request OFFBOARD; confirmed from HEARTBEAT
   resume: never              # after the companion's own loss: never / after-own-loss
