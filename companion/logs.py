@@ -16,7 +16,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TextIO
+from typing import IO, Any, TextIO
 
 
 def _clean(value: Any) -> Any:
@@ -125,6 +125,18 @@ def failure_info(path: Path, op: str, exc: OSError) -> dict[str, Any]:
             "problem": exc.strerror or str(exc)}
 
 
+def abandon_log(f: IO[Any] | None, path: Path, op: str, exc: OSError,
+                on_error: ErrorHook | None) -> str:
+    """A log writer the OS refused (``op`` on ``path``): close its file (the buffered rest
+    cannot be written either), report once through ``on_error``; returns the failure text."""
+    if f is not None:
+        with contextlib.suppress(OSError):
+            f.close()
+    if on_error is not None:
+        on_error(failure_info(path, op, exc))
+    return f"{op}: {exc}"
+
+
 def jsonl_lines(path: Path) -> Iterator[str]:
     """Every line of ``path``'s rotation set, oldest file first."""
     for part in rotated_set(path):
@@ -217,12 +229,7 @@ class JsonlLog:
 
     def _fail(self, op: str, exc: OSError) -> None:
         f, self._file = self._file, None
-        if f is not None:
-            with contextlib.suppress(OSError):  # its buffered rest cannot be written either
-                f.close()
-        self.failed = f"{op}: {exc}"
-        if self.on_error is not None:
-            self.on_error(failure_info(self.path, op, exc))
+        self.failed = abandon_log(f, self.path, op, exc, self.on_error)
 
     def stats(self) -> dict[str, Any]:
         return {"records": self.records, "bytes": self.bytes_written,

@@ -20,7 +20,6 @@ scale and the resolved configuration, as the caller provides them.
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import os
 import struct
@@ -33,7 +32,7 @@ from companion.logs import (
     ErrorHook,
     RotateHook,
     Rotation,
-    failure_info,
+    abandon_log,
     rotated_set,
     shift_set,
     start_new_file,
@@ -195,12 +194,7 @@ class TlogWriter:
             self._flush_timer.cancel()
             self._flush_timer = None
         f, self._file = self._file, None
-        if f is not None:
-            with contextlib.suppress(OSError):  # its buffered rest cannot be written either
-                f.close()
-        self.failed = f"{op}: {exc}"
-        if self.on_error is not None:
-            self.on_error(failure_info(self.path, op, exc))
+        self.failed = abandon_log(f, self.path, op, exc, self.on_error)
 
     def _arm_timer(self) -> None:
         try:
