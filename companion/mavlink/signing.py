@@ -40,6 +40,9 @@ from typing import Any
 
 KEY_BYTES = 32
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
+# ArduPilot libraries/GCS_MAVLink/GCS_Signing.cpp accept_unsigned_callback (stored copy
+# 006b972): RADIO_STATUS and the legacy RADIO (166, not modelled) pass unsigned, and all of
+# the USB channel 0 (no USB link here)
 ALLOWED_UNSIGNED_MSG_IDS = frozenset({109})  # RADIO_STATUS
 _HEX = frozenset(string.hexdigits)
 TICKS_PER_S = 100_000  # signing timestamp units (10 µs) per second
