@@ -15,11 +15,12 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
 
+from companion import lockstep
+from companion.clock import wall_s
 from companion.config import ConfigError, GuidanceConfig, load_yaml_mapping, validate
 from companion.config.companion import CompanionConfig
 from companion.guidance.params import PRESETS, GuidanceParams
@@ -131,7 +132,7 @@ def _engage(args: argparse.Namespace) -> int:
         print(f"{args.log}: no companion has run on this log folder", file=sys.stderr)
         return 2
     names = None if args.vehicles == ["all"] else args.vehicles
-    path = write_engage_request(args.log, names, time.time())
+    path = write_engage_request(args.log, names, wall_s())
     print(f"{path}: written; the companion takes it within a second (see events.jsonl)")
     return 0
 
@@ -176,6 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    lockstep.join_from_env()  # before any clock is read (a lockstep run's virtual time)
     rc: int = args.run(args)
     return rc
 

@@ -9,6 +9,7 @@ import signal
 from collections.abc import Sequence
 from pathlib import Path
 
+from companion import lockstep
 from companion.config.companion import CompanionConfig
 from companion.logs import setup_stderr_logging
 from companion.service import EXIT_CONFIG, EXIT_FAILED, FleetService
@@ -46,7 +47,7 @@ def run_daemon(config: CompanionConfig, *, source: str, dry_run: bool, log_dir: 
         log.error("%s: %s", source, exc)
         return EXIT_CONFIG  # not restarted by systemd (RestartPreventExitStatus)
     try:
-        return asyncio.run(_main(service))
+        return lockstep.run(_main(service))
     except Exception:
         log.exception("companion failed")
         return EXIT_FAILED

@@ -18,6 +18,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, TextIO
 
+from companion.clock import monotonic_s
+
 
 def _clean(value: Any) -> Any:
     """JSON-safe: non-finite floats become null (JSON has no NaN)."""
@@ -167,7 +169,7 @@ class JsonlLog:
         self.on_error = on_error
         self.failed: str | None = None
         self._flush_every_s = flush_every_s
-        self._last_flush = time.monotonic()
+        self._last_flush = monotonic_s()
         self.records = 0
         self.bytes_written = 0
         self.rotations = 0
@@ -201,7 +203,7 @@ class JsonlLog:
             self._size += size
             self.bytes_written += size
             self.records += 1
-            now = time.monotonic()
+            now = monotonic_s()
             if now - self._last_flush >= self._flush_every_s:
                 self._file.flush()
                 self._last_flush = now
@@ -219,7 +221,7 @@ class JsonlLog:
         self._live_own = True
         self._file = self.path.open("a", encoding="utf-8")
         self._size = 0
-        self._last_flush = time.monotonic()
+        self._last_flush = monotonic_s()
         self.rotations += 1
         self.files_deleted += len(deleted)
         if self.on_rotate is not None:

@@ -10,8 +10,9 @@ from __future__ import annotations
 import logging
 import os
 import socket
-import time
 from collections.abc import Mapping
+
+from companion.clock import monotonic_s
 
 LOG = logging.getLogger(__name__)
 
@@ -71,7 +72,7 @@ class Notifier:
         """``WATCHDOG=1`` if one is due (call it as often as you like)."""
         if self.watchdog_interval_s is None:
             return False
-        now = time.monotonic() if now_s is None else now_s
+        now = monotonic_s() if now_s is None else now_s
         if now - self._last_ping_s < self.watchdog_interval_s:
             return False
         self._last_ping_s = now

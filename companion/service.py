@@ -24,7 +24,7 @@ from companion import preflight
 from companion.adapters import fleet_params, make_adapter
 from companion.autopilots import FENCE_PARAMS, resolve_modes
 from companion.bus.messages import OperatorCommand, VehicleState
-from companion.clock import MissionClock, parse_epoch
+from companion.clock import MissionClock, monotonic_s, parse_epoch, wall_s
 from companion.config.companion import CompanionConfig
 from companion.distributed import FleetBus
 from companion.fleet_guidance import FleetGuidance, TargetEstimate, TickResult, tick_record
@@ -277,7 +277,7 @@ class FleetService:
         records: dict[str, Restored] = {}
         if self._state is not None:
             records, note = self._state.load({s.name: s.config.sysid for s in self.sessions},
-                                             time.time())
+                                             wall_s())
             if note is not None:
                 log.warning("%s", note)
         for s in self.sessions:
@@ -301,7 +301,7 @@ class FleetService:
                 self._state.save({s.name: Record(s.config.sysid, s.lifecycle.recorded_phase,
                                                  s.lifecycle.engaged)
                                   for s in self.sessions}, self.clock.mission_time_s(),
-                                 time.time())
+                                 wall_s())
             except OSError as exc:  # a full disk must not stop the guidance: said once
                 if not self._state_failed:  # (and tried again at the next change)
                     self._state_failed = True
@@ -313,7 +313,7 @@ class FleetService:
         if self.log_dir is None or self.dry_run:
             return
         try:
-            request = take_engage_request(self.log_dir, time.time())
+            request = take_engage_request(self.log_dir, wall_s())
         except OSError as exc:
             request = [], f"engage request unreadable: {exc}"
         if request is None:
@@ -422,7 +422,7 @@ class FleetService:
         tel = s.telemetry.position
         if tel is None or s.telemetry.heading_rad is None:
             return None
-        lead = max((time.monotonic() - tel.arrival_s) * self.clock.time_scale, 0.0)
+        lead = max((monotonic_s() - tel.arrival_s) * self.clock.time_scale, 0.0)
         c = result.commands
 
         def opt(x: float) -> float | None:
@@ -577,7 +577,7 @@ class FleetService:
                 # data's age, or a stall of ours would look like stale telemetry.
                 for _ in range(DRAIN_PASSES):
                     await asyncio.sleep(0)
-            started = time.monotonic()
+            started = monotonic_s()
             cpu_started = time.process_time()
             # The tick is stamped with when it runs, not when it was due: a late tick judges
             # the data's age now, so a record stamped earlier would show a decision made on
@@ -585,7 +585,7 @@ class FleetService:
             self._tick(self.clock.mission_time_s())
             self.stats.ticks += 1
             self.notifier.watchdog()  # a stalled loop stops these: systemd restarts us
-            elapsed_mission = (time.monotonic() - started) * self.clock.time_scale
+            elapsed_mission = (monotonic_s() - started) * self.clock.time_scale
             if elapsed_mission > period:
                 self.stats.overruns += 1
                 cpu_mission = (time.process_time() - cpu_started) * self.clock.time_scale
@@ -608,8 +608,8 @@ class FleetService:
     def _tick(self, t_s: float) -> None:
         for s in self.sessions:
             s.poll_input()  # modes queued by a link's own thread, before positions are used
-        now = time.monotonic()
-        wall = time.time()  # logged so that a replay can use the same "now" as this tick
+        now = monotonic_s()
+        wall = wall_s()  # logged so that a replay can use the same "now" as this tick
         bus = self.bus
         if bus is not None:
             self._apply_bus(bus)
@@ -636,7 +636,7 @@ class FleetService:
             setpoint = result.setpoints[i]
             # A dry run sends nothing: it logs what it would send were the vehicle airborne.
             blocker = (None if self.dry_run
-                       else s.telemetry.engage_blocker(time.monotonic(), self.clock.time_scale))
+                       else s.telemetry.engage_blocker(monotonic_s(), self.clock.time_scale))
             blocked = None if blocker is None else blocker.reason
             decision = s.lifecycle.decide(t_s, setpoint is not None, blocked,
                                           blocker is not None and blocker.final)

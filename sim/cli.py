@@ -8,6 +8,8 @@ import sys
 from collections.abc import Sequence
 from importlib import import_module
 
+from companion import lockstep
+
 # module path -> registers one or more subcommands; imported lazily so that one broken optional
 # part does not take the others down.
 SUBCOMMAND_MODULES = (
@@ -38,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    lockstep.join_from_env()  # before any clock is read (a lockstep run's virtual time)
     rc: int = args.run(args)
     return rc
 

@@ -69,7 +69,7 @@ def broker_process(broker: Mosquitto) -> ManagedProcess:
     if broker.executable is None:
         raise FileNotFoundError("mosquitto not found (Debian: apt-get install mosquitto)")
     return ManagedProcess("broker", [str(broker.executable), "-c", str(broker.conf_path)],
-                          broker.workdir / "process")
+                          broker.workdir / "process", participant=False)
 
 
 def add_distributed(run: FleetRun, plans: list[StubPlan], *, scenario_source: dict[str, Any],

@@ -51,13 +51,12 @@ from __future__ import annotations
 import asyncio
 import math
 import random
-import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from types import TracebackType
 from typing import Literal, cast
 
-from companion.clock import MissionClock
+from companion.clock import MissionClock, wall_s
 
 Address = tuple[str, int]
 Direction = Literal["down", "up"]
@@ -304,7 +303,7 @@ class ImpairmentProxy:
         self.seed = seed
         self.impairments: dict[Direction, Impairment] = {"down": down or Impairment(),
                                                           "up": up or Impairment()}
-        self.clock = MissionClock(time.time() if epoch_utc is None else epoch_utc, time_scale)
+        self.clock = MissionClock(wall_s() if epoch_utc is None else epoch_utc, time_scale)
         self._vehicle: _Endpoint | None = None
         self._companion: _Endpoint | None = None
         self._lanes: dict[Direction, _Lane] = {}

@@ -27,12 +27,12 @@ import math
 import secrets
 import signal
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from companion.clock import parse_epoch
+from companion import lockstep
+from companion.clock import parse_epoch, wall_s
 from sim.cli_args import argtype as _arg
 from sim.impair import DIRECTIONS, Impairment, ImpairmentProxy, parse_hostport, parse_outage
 
@@ -139,12 +139,12 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"sim impair: {exc}", file=sys.stderr)
         return 2
-    epoch = time.time() if args.epoch is None else float(args.epoch)
+    epoch = wall_s() if args.epoch is None else float(args.epoch)
     proxy = ImpairmentProxy(args.listen, args.forward, down=imps["down"], up=imps["up"],
                             epoch_utc=epoch, time_scale=float(args.time_scale), seed=seed,
                             companion_bind=args.bind, vehicle_peer=args.vehicle_peer)
     try:
-        return asyncio.run(_main(args, proxy))
+        return lockstep.run(_main(args, proxy))
     except KeyboardInterrupt:
         return 0
 

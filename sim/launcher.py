@@ -23,6 +23,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
+import os
 import signal
 import socket
 import sys
@@ -39,6 +40,7 @@ from companion.analysis.outputs import RunOutputs, summary_lines, write_run_outp
 from companion.analysis.trajectory import Trajectory
 from companion.guidance import ObstacleSet
 from companion.preflight import autopilot_cruise_m_s
+from sim.lockstep import STEP_MISSION_S, Authority
 from sim.processes import ManagedProcess, ProcessFailedError
 from sim.scenario import Scenario, VehicleSpec
 from sim.simulator import initial_headings
@@ -453,9 +455,51 @@ class FleetRun:
     """Ground start: the mission time each vehicle was airborne at its altitude."""
     report: Any = None
     """Where a ground start says what it did (``print``; None: nowhere)."""
+    lockstep: bool = False
+    """Run on virtual time (sim/lockstep.py): every participant advances one step at a time
+    with the others, as fast as the CPU allows; identical every time."""
+    step_mission_s: float = STEP_MISSION_S
+    lead_wall_s: float = 2.0
+    """Lockstep: virtual wall seconds from the start to the epoch (start-up's lead)."""
+    authority: Authority | None = None
 
     def mission_time_s(self) -> float:
+        if self.authority is not None:
+            return self.authority.mission_time_s()
         return (time.time() - self.epoch_utc) * self.time_scale
+
+    async def _start(self, proc: ManagedProcess) -> None:
+        """Start one child (in lockstep: as a participant of the run's authority)."""
+        if self.lockstep and proc.participant:
+            if self.authority is None:
+                self.authority = Authority(
+                    epoch_utc=self.epoch_utc, time_scale=self.time_scale,
+                    wall_at_start_s=self.epoch_utc - self.lead_wall_s,
+                    step_mission_s=self.step_mission_s)
+                self.authority.alive = self._alive
+                await self.authority.open()
+            proc.env = {**os.environ, **self.authority.env_for(proc.name)}
+        await proc.start()
+
+    def _alive(self, name: str) -> bool:
+        proc = next((p for p in self.processes if p.name == name), None)
+        return proc is None or proc.proc is None or proc.running \
+            or name in self.ended_on_purpose
+
+    async def at_mission_s(self, mission_s: float) -> None:
+        """Until mission time ``mission_s``: in lockstep the run is held there (between two
+        steps) until ``release`` or the next ``at_mission_s``, so that an action taken now
+        happens at that time exactly; in real time a sleep."""
+        if self.authority is not None:
+            await self.authority.pause_at(mission_s)
+            return
+        while (left := mission_s - self.mission_time_s()) > 0:
+            await asyncio.sleep(min(left / self.time_scale, 0.05))
+
+    def release(self) -> None:
+        """Lockstep: let a run held by ``at_mission_s`` go on (real time: nothing)."""
+        if self.authority is not None:
+            self.authority.release()
 
     def add_process(self, process: ManagedProcess) -> None:
         """Another child of the run (a companion, a broker, a target publisher)."""
@@ -466,11 +510,14 @@ class FleetRun:
         where it has one) and the other processes, and wait until all are up; on failure end
         what was started and raise."""
         check_plans(self.plans)
+        if self.lockstep and self.ground_start:
+            raise LaunchError("a ground start does not run in lockstep yet (its take-off "
+                              "runs over the launcher's own GCS link, on real time)")
         proxies = [self._proxy_process(p) for p in self.plans if p.vehicle in self.impair]
         self.processes[:0] = proxies
         try:
             for proc in proxies:
-                await proc.start()
+                await self._start(proc)
             for plan, proc in zip([p for p in self.plans if p.vehicle in self.impair], proxies,
                                   strict=True):
                 self.proxy_ports[plan.vehicle] = _listen_port(
@@ -480,7 +527,7 @@ class FleetRun:
             others = self.processes[len(proxies):]
             self.processes[len(proxies):len(proxies)] = stubs
             for proc in stubs if self.ground_start else stubs + others:
-                await proc.start()
+                await self._start(proc)
             if self.ground_start:
                 from sim.ground import (  # noqa: PLC0415 (imports this module)
                     ENGAGE_LEAD_WALL_S,
@@ -496,7 +543,7 @@ class FleetRun:
                 await asyncio.sleep(max(0.0, -self.mission_time_s() / self.time_scale
                                         - ENGAGE_LEAD_WALL_S))
                 for proc in others:
-                    await proc.start()
+                    await self._start(proc)
             await asyncio.gather(*(p.wait_ready(ready_timeout_s) for p in self.processes))
         except BaseException:
             await self.stop()
@@ -527,10 +574,14 @@ class FleetRun:
     async def stop(self) -> None:
         """End every process this run started, by pid: the later ones (companions) first, then
         all stubs together so that their ground truth ends at about the same time."""
+        if self.authority is not None:
+            self.authority.detach_all()  # on real time from here: they shut down on their own
         others = [p for p in self.processes if not p.name.startswith("stub-")]
         for proc in reversed(others):
             await proc.stop()
         await asyncio.gather(*(p.stop() for p in self.processes if p.name.startswith("stub-")))
+        if self.authority is not None:
+            self.authority.close()
 
     def process(self, name_prefix: str) -> ManagedProcess:
         """The process whose name starts with ``name_prefix`` (e.g. "stub-2", "companion")."""
@@ -541,6 +592,8 @@ class FleetRun:
         from); the run goes on without it."""
         proc = self.process(name_prefix)
         self.ended_on_purpose.add(proc.name)
+        if self.authority is not None:
+            self.authority.leave(proc.name)
         await proc.stop()
 
     async def restart_process(self, name_prefix: str, *, crash: bool = False,
@@ -557,6 +610,10 @@ class FleetRun:
                            if p.name.startswith(name_prefix))
         self.ended_on_purpose.add(proc.name)
         down_at = self.mission_time_s()
+        if self.authority is not None:
+            self.authority.leave(proc.name)
+            # a clean stop shuts down on real time (the run is held: the kill is at down_at)
+            self.authority.detach(proc.name)
         await (proc.kill() if crash else proc.stop())
         k = 1 + sum(1 for name, _, _ in self.restarts if name == proc.name)
         plan = next((p for p in self.plans if proc.name.startswith(f"stub-{p.sysid} ")), None)
@@ -568,19 +625,26 @@ class FleetRun:
             argv = self.stub_argv(plan, resume_flight=True)
         elif proc.name == "companion" or proc.name.startswith("companion-"):
             argv = without_engage(proc.argv)
+        if self.authority is not None and down_s > 0:
+            self.authority.release()
+            await self.at_mission_s(down_at + down_s)
         while self.mission_time_s() < down_at + down_s:
             await asyncio.sleep(0.01)
         if while_down is not None:  # (an operator's or a disk's doing while it was down)
             while_down()
         new = proc.again(proc.log_dir.parent / f"{proc.log_dir.name}-restart-{k}", argv)
         self.processes[index] = new
-        await new.start()
+        await self._start(new)
         await new.wait_ready(ready_timeout_s)
+        self.release()  # (lockstep: the next step waits for the new process to join)
         self.ended_on_purpose.discard(proc.name)
         self.restarts.append((proc.name, down_at, self.mission_time_s()))
         return new
 
     async def run_until(self, mission_time_s: float) -> None:
+        if self.authority is not None:
+            await self.authority.run_until(mission_time_s)
+            return
         while (left := mission_time_s - self.mission_time_s()) > 0:
             failed = [p.name for p in self.processes if p.proc is not None and not p.running
                       and p.name not in self.ended_on_purpose]

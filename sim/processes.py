@@ -30,6 +30,8 @@ class ManagedProcess:
     ready_prefix: str | None = None
     env: dict[str, str] | None = None
     ready_line: str | None = None
+    participant: bool = True
+    """Runs our code, so it can join a lockstep run (a broker cannot)."""
     proc: asyncio.subprocess.Process | None = None
     _pump: asyncio.Task[None] | None = field(default=None, repr=False)
     _ready: asyncio.Event = field(default_factory=asyncio.Event, repr=False)
@@ -101,7 +103,8 @@ class ManagedProcess:
     def again(self, log_dir: Path, argv: Sequence[str] | None = None) -> ManagedProcess:
         """A new, not yet started process like this one (a restart), logging to ``log_dir``."""
         return ManagedProcess(self.name, list(self.argv if argv is None else argv), log_dir,
-                              ready_prefix=self.ready_prefix, env=self.env)
+                              ready_prefix=self.ready_prefix, env=self.env,
+                              participant=self.participant)
 
     async def stop(self, grace_s: float = 10.0) -> int | None:
         """End the child by its pid: SIGTERM (clean shutdown), then SIGKILL."""

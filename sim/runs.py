@@ -25,6 +25,7 @@ from sim.launcher import (
     plan_stubs,
     widen_for_time_scale,
 )
+from sim.lockstep import LOCKSTEP_EPOCH_UTC
 from sim.ports import free_port_bases
 from sim.scenario import scenario_from_mapping
 
@@ -80,7 +81,8 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                 airframe: str | None = None,
                 impair: dict[str, list[str]] | None = None,
                 firmwares: dict[str, str] | None = None,
-                duration_s: float | None = None, ground_start: bool = False) -> FleetRun:
+                duration_s: float | None = None, ground_start: bool = False,
+                lockstep: bool = False) -> FleetRun:
     """The scenario's stubs planned on free ports (not started).
 
     ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
@@ -106,9 +108,11 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
         plans = for_ground_start(plans, scn, duration_s)
         lead_s = max(lead_s, ground_start_lead_s(plans, scn, time_scale))
     out.mkdir(parents=True, exist_ok=True)
-    return FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
+    epoch = LOCKSTEP_EPOCH_UTC if lockstep else time.time() + lead_s
+    return FleetRun(scn, out, plans, epoch_utc=epoch, time_scale=time_scale, lead_wall_s=lead_s,
                     frozen=not ground_start, ground_start=ground_start,
-                    stub_extra_by_vehicle=stub_extra_by_vehicle or {}, impair=impair or {})
+                    stub_extra_by_vehicle=stub_extra_by_vehicle or {}, impair=impair or {},
+                    lockstep=lockstep)
 
 
 async def fly(run: FleetRun, duration_s: float,
@@ -118,7 +122,12 @@ async def fly(run: FleetRun, duration_s: float,
     await run.start(ready_timeout_s=60)
     try:
         if during is not None:
-            await asyncio.gather(run.run_until(duration_s), during(run))
+            async def hook() -> None:
+                try:
+                    await during(run)
+                finally:
+                    run.release()  # (a hook's hold ends with it)
+            await asyncio.gather(run.run_until(duration_s), hook())
         else:
             await run.run_until(duration_s)
     finally:
@@ -134,14 +143,15 @@ async def fleet_with_companion(
         during: Callable[[FleetRun], Any] | None = None, gcs: bool = False,
         adapter: str | dict[str, str] | None = None, airframe: str | None = None,
         impair: dict[str, list[str]] | None = None,
-        firmwares: dict[str, str] | None = None, ground_start: bool = False) -> FleetRun:
+        firmwares: dict[str, str] | None = None, ground_start: bool = False,
+        lockstep: bool = False) -> FleetRun:
     """The scenario's stubs (+ one companion guiding them all) for ``duration_s`` mission
     seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair``, ``firmwares`` and
     ``ground_start``. Returns the finished run."""
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
                       gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe,
                       impair=impair, firmwares=firmwares, duration_s=duration_s,
-                      ground_start=ground_start)
+                      ground_start=ground_start, lockstep=lockstep)
     if companion:
         cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
                                        time_scale=time_scale, duration_s=duration_s + 1.0,
@@ -166,14 +176,14 @@ async def distributed_fleet(
         edit_companion: Callable[[dict[str, Any]], None] | None = None,
         during: Callable[[FleetRun], Any] | None = None,
         adapter: str | dict[str, str] | None = None,
-        impair: dict[str, list[str]] | None = None) -> FleetRun:
+        impair: dict[str, list[str]] | None = None, lockstep: bool = False) -> FleetRun:
     """The scenario in distributed mode: stubs, a mosquitto broker (``run.broker``), one
     companion per vehicle and (``target``: a sim.distributed.TargetPublisher, "default", or
     None for the scripted target) the target publisher."""
     from sim.distributed import TargetPublisher, add_distributed  # noqa: PLC0415
 
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
-                      impair=impair, duration_s=duration_s)
+                      impair=impair, duration_s=duration_s, lockstep=lockstep)
     publisher = TargetPublisher() if target == "default" else target
     run.broker = add_distributed(  # type: ignore[attr-defined]
         run, run.plans, scenario_source=mapping, duration_s=duration_s, target=publisher,

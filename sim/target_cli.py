@@ -24,14 +24,14 @@ import math
 import secrets
 import signal
 import sys
-import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit
 
-from companion.clock import MissionClock, parse_epoch
+from companion import lockstep
+from companion.clock import MissionClock, parse_epoch, wall_s
 from companion.config import ConfigError
 from sim.cli_args import argtype as _arg
 from sim.target_publisher import DetectionGenerator, parse_dropout
@@ -190,10 +190,10 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, ValueError, OSError) as exc:
         print(f"sim target: {exc}", file=sys.stderr)
         return 2
-    epoch = time.time() if args.epoch is None else float(args.epoch)
+    epoch = wall_s() if args.epoch is None else float(args.epoch)
     clock = MissionClock(epoch, float(args.time_scale))
     try:
-        return asyncio.run(_main(args, generator, clock, topics, password))
+        return lockstep.run(_main(args, generator, clock, topics, password))
     except KeyboardInterrupt:
         return 0
 
@@ -217,7 +217,7 @@ async def _main(args: argparse.Namespace, generator: DetectionGenerator, clock: 
                            password=password, client_id=f"{args.username}-{secrets.token_hex(3)}",
                            tls=b.tls, tls_ca_file=args.tls_ca if b.tls else None,
                            time_scale=float(args.time_scale),
-                           mission_time_s=clock.mission_time_s)
+                           mission_time_s=clock.mission_time_s, lockstep_member=True)
         await client.start()
         waiter = asyncio.create_task(client.wait_connected(float(args.connect_timeout)))
         stopper = asyncio.create_task(stop.wait())

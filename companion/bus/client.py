@@ -53,7 +53,6 @@ import contextlib
 import logging
 import math
 import ssl
-import time
 from collections import Counter
 from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field, fields
@@ -66,8 +65,15 @@ from paho.mqtt.properties import Properties
 from paho.mqtt.reasoncodes import ReasonCode
 from paho.mqtt.subscribeoptions import SubscribeOptions
 
+from companion import lockstep
 from companion.bus.auth import SIGNED_KINDS, sign_payload
 from companion.bus.inbox import DEFAULT_MAX_AGE_S
+from companion.bus.lockstep_gate import (
+    BusGate,
+    barrier_filters,
+    barrier_topic,
+    publish_barrier_task,
+)
 from companion.bus.messages import (
     BusMessage,
     ObstacleList,
@@ -77,6 +83,7 @@ from companion.bus.messages import (
     VehicleStatus,
 )
 from companion.bus.topics import Kind, Topics, check_filter
+from companion.clock import monotonic_s
 
 LOG = logging.getLogger("companion.bus")
 
@@ -236,7 +243,8 @@ class BusClient:
                  time_scale: float = 1.0, protocol: Literal["5", "3.1.1"] = "5",
                  mission_time_s: Callable[[], float] | None = None,
                  admit: Callable[[str, float], bool] | None = None,
-                 operator_key: bytes | None = None) -> None:
+                 operator_key: bytes | None = None,
+                 lockstep_member: bool | None = None) -> None:
         if sysid is not None:
             topics.status(sysid)  # validates the sysid
         if not (math.isfinite(time_scale) and time_scale > 0):
@@ -278,6 +286,21 @@ class BusClient:
         self._wake = asyncio.Event()
         self._task: asyncio.Task[None] | None = None
         self._owned_retained: dict[str, tuple[Kind, bytes]] = {}
+        self._connecting = False
+        self._gate: BusGate | None = None
+        participant = lockstep.current()
+        # In a lockstep run a companion or the target publisher takes part in the step rule
+        # (companion/bus/lockstep_gate.py); an operator's tool stays outside, as a person.
+        if participant is not None and (sysid is not None if lockstep_member is None
+                                        else lockstep_member):
+            self._gate = BusGate(
+                barrier_topic(topics, sysid), connected=self._connected.is_set,
+                connecting=lambda: self._connecting,
+                publish=publish_barrier_task(
+                    self.publish_raw),
+                release=self._accept)
+            self.subscriptions = (*self.subscriptions, *barrier_filters(topics))
+            participant.add_gate(self._gate)
 
     # Lifecycle.
     @property
@@ -438,6 +461,7 @@ class BusClient:
             policy = POLICY[kind]
             await self._send_on(client, kind, topic, payload, policy.qos, policy.retain, None)
         self._connected.set()
+        self._connecting = False
         async for _ in client.messages:  # messages go to _on_raw; this ends in MqttError
             pass
 
@@ -481,7 +505,12 @@ class BusClient:
         if self._echo_prefix is not None and topic.startswith(self._echo_prefix):
             self.stats.echoes += 1  # MQTT 3.1.1 has no "no local": our own publishes
             return
-        now = time.monotonic()
+        if self._gate is not None and self._gate.take(topic, payload):
+            return  # (lockstep: handed over at the next step's start)
+        self._accept(topic, payload)
+
+    def _accept(self, topic: str, payload: bytes) -> None:
+        now = monotonic_s()
         if self.admit is not None and not self.admit(topic, now):
             self.stats.rate_limited += 1
             return
@@ -493,12 +522,13 @@ class BusClient:
         failures = 0
         while not self._closing:
             was_connected = False
+            self._connecting = True
             try:
                 client = self._make_client()
                 async with client:
                     self._client = client
                     was_connected = True
-                    now = time.monotonic()
+                    now = monotonic_s()
                     self.stats.connects += 1
                     self.stats.connected_at_s = now
                     lost_at = self.stats.disconnected_at_s
@@ -515,7 +545,7 @@ class BusClient:
                 if not isinstance(exc, aiomqtt.MqttError | OSError):
                     LOG.exception("bus %s: unexpected error in the connection", self.client_id)
                 if was_connected:
-                    now = time.monotonic()
+                    now = monotonic_s()
                     self.stats.disconnects += 1
                     self.stats.disconnected_at_s = now
                     # Back off from the start only after a connection that held: a session
@@ -533,6 +563,7 @@ class BusClient:
                             "up to %.1f s)", self.client_id, self.host, self.port,
                             self.stats.last_error, self.backoff_max_s)
             finally:
+                self._connecting = False
                 self._connected.clear()
                 self._client = None
             if self._closing:

@@ -33,10 +33,11 @@ import logging
 import os
 import stat
 import string
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
+
+from companion.clock import wall_s
 
 KEY_BYTES = 32
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
@@ -62,7 +63,7 @@ class SigningKeyError(ValueError):
 
 def signing_timestamp(unix_s: float | None = None) -> int:
     """MAVLink signing timestamp (10 µs units since 2015-01-01 UTC) of a UNIX time (now)."""
-    now = time.time() if unix_s is None else unix_s
+    now = wall_s() if unix_s is None else unix_s
     return int(max(0.0, now - SIGNING_EPOCH_UNIX_S) * TICKS_PER_S)
 
 

@@ -14,12 +14,12 @@ from __future__ import annotations
 
 import asyncio
 import logging
-import time
 from collections import Counter, OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import cast
 
+from companion.clock import monotonic_s
 from companion.mavlink.codec import EncodeError, MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 
@@ -170,7 +170,7 @@ class UdpLink(asyncio.DatagramProtocol):
                              sysid=int(msg.get_srcSystem()), compid=int(msg.get_srcComponent()),
                              type=str(msg.get_type()), foreign_frames=stats.foreign_frames)
             return True
-        now_s = time.monotonic()
+        now_s = monotonic_s()
         if current is None or source == current:
             if current is None:
                 self._peers[source] = None
@@ -195,7 +195,7 @@ class UdpLink(asyncio.DatagramProtocol):
 
     def _report(self, event: str, *, every: bool = False, level: int = logging.WARNING,
                 **fields: object) -> None:
-        now_s = time.monotonic()
+        now_s = monotonic_s()
         if not every and now_s - self._logged_s.get(event, -float("inf")) < \
                 PEER_LOG_INTERVAL_WALL_S:
             return

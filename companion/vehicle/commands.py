@@ -25,12 +25,11 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from companion.clock import MissionClock
+from companion.clock import MissionClock, monotonic_s
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.enums import MavCmd, MavModeFlag, MavResult
 
@@ -164,7 +163,7 @@ class CommandClient:
     def _mission_now_s(self) -> float:
         if self._clock is not None:
             return self._clock.mission_time_s()
-        return time.monotonic() * self.time_scale
+        return monotonic_s() * self.time_scale
 
     def wall_timeout_s(self, mission_timeout_s: float) -> float:
         """Wall seconds a mission-time timeout lasts (floored at ``min_wall_timeout_s``)."""

@@ -11,7 +11,7 @@ the telemetry and sends the commands. What is used, and why:
   ``udpin://`` and ``udpout://`` as configured, ``tcp://`` as MAVSDK's ``tcpout://``,
   ``serial://`` as is. The system is the autopilot that reports the configured sysid.
 * Telemetry (``Telemetry`` subscriptions; the callbacks run on MAVSDK's callback thread and
-  record into TelemetryState there, stamped with ``time.monotonic()``: ``_attach`` says why):
+  record into TelemetryState there, stamped with ``monotonic_s()``: ``_attach`` says why):
   ``position`` and ``velocity_ned`` (MAVSDK decodes both from one GLOBAL_POSITION_INT and calls
   back position first: the pair is recorded when the velocity arrives), ``attitude_euler``
   (ATTITUDE yaw, as the pymavlink session uses), ``fixedwing_metrics`` (VFR_HUD airspeed),
@@ -71,7 +71,6 @@ import asyncio
 import contextlib
 import logging
 import math
-import time
 from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass, field
@@ -87,7 +86,7 @@ from mavsdk.asyncio.plugins.server_utility import ServerUtilityAsync, StatusText
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from companion.adapters import Setpoint, SetpointAdapter
-from companion.clock import MissionClock
+from companion.clock import MissionClock, monotonic_s
 from companion.config.companion import LinkUrl, OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
 from companion.frames import enu_to_ned, heading_enu_to_yaw_ned
@@ -420,7 +419,7 @@ class MavsdkSession(SessionCommon):
 
         def callback(sample: Any, _user_data: Any) -> None:  # MAVSDK's callback thread
             try:
-                ok = handler(sample, time.monotonic())
+                ok = handler(sample, monotonic_s())
             except (TypeError, ValueError, OverflowError):
                 ok = False
             if ok is False:
@@ -494,7 +493,7 @@ class MavsdkSession(SessionCommon):
     async def _heartbeat_watchdog(self) -> None:
         """Heartbeat loss in mission time (MAVSDK's own timeout is 3 s wall)."""
         while True:
-            age = self.telemetry.heartbeat_age_s(time.monotonic(), self.clock.time_scale)
+            age = self.telemetry.heartbeat_age_s(monotonic_s(), self.clock.time_scale)
             if (self._connected.is_set() and not self._lost
                     and age > self.watchdogs.heartbeat_timeout_s):
                 self._lost = True
@@ -543,9 +542,9 @@ class MavsdkSession(SessionCommon):
         if self.system is None:
             return "unknown: no MAVSDK system", None
         info = InfoAsync(self.system)
-        deadline = time.monotonic() + self.clock.wall_duration_s(IDENTIFY_TIMEOUT_S)
+        deadline = monotonic_s() + self.clock.wall_duration_s(IDENTIFY_TIMEOUT_S)
         why = "no answer"
-        while time.monotonic() < deadline:
+        while monotonic_s() < deadline:
             try:
                 v = await info.get_version()
             except MavsdkError as exc:  # INFORMATION_NOT_RECEIVED_YET until it came

@@ -24,7 +24,6 @@ import contextlib
 import functools
 import logging
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,7 +31,7 @@ from typing import Any
 
 from companion.adapters import CommandSpec, Setpoint, SetpointAdapter, VehicleContext
 from companion.autopilots import resolve_modes
-from companion.clock import MissionClock
+from companion.clock import MissionClock, monotonic_s, wall_s
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
 from companion.mavlink.codec import MavlinkCodec
@@ -214,11 +213,11 @@ class VehicleSession(SessionCommon):
         if outgoing:
             self.tlog.write(frame, outgoing=True)
             return
-        self._arrival_s = time.monotonic()
-        self.tlog.write(frame, unix_s=time.time())
+        self._arrival_s = monotonic_s()
+        self.tlog.write(frame, unix_s=wall_s())
 
     def _on_message(self, msg: MAVLinkMessage) -> None:
-        now = self._arrival_s if self._arrival_s is not None else time.monotonic()
+        now = self._arrival_s if self._arrival_s is not None else monotonic_s()
         self._arrival_s = None
         kind = self.telemetry.update(msg, now)
         mtype = msg.get_type()
@@ -283,9 +282,9 @@ class VehicleSession(SessionCommon):
                                                 float(MSG_ID_AVAILABLE_MODES), float(index))
 
     async def _wait_identity(self, done: Callable[[], bool]) -> bool:
-        deadline = time.monotonic() + self.clock.wall_duration_s(IDENTIFY_TIMEOUT_S)
+        deadline = monotonic_s() + self.clock.wall_duration_s(IDENTIFY_TIMEOUT_S)
         while not done():
-            left = deadline - time.monotonic()
+            left = deadline - monotonic_s()
             if left <= 0:
                 return False
             self._identified.clear()
@@ -342,7 +341,7 @@ class VehicleSession(SessionCommon):
         while True:
             self._send(self.codec.encoder.heartbeat_encode(
                 MAV_TYPE_ONBOARD_CONTROLLER, MavAutopilot.INVALID, 0, 0, MavState.ACTIVE))
-            age = self.telemetry.heartbeat_age_s(time.monotonic(), self.clock.time_scale)
+            age = self.telemetry.heartbeat_age_s(monotonic_s(), self.clock.time_scale)
             if (self._connected.is_set() and not self._lost
                     and age > self.watchdogs.heartbeat_timeout_s):
                 self._lost = True

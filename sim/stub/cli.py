@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from companion.clock import parse_epoch
+from companion import lockstep
+from companion.clock import parse_epoch, wall_s
 from sim.cli_args import argtype as _arg
 from sim.stub.config import (
     AIRFRAMES,
@@ -135,7 +135,7 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
         gcs_bind=None if no_gcs else (args.gcs_bind or (LOOPBACK, GCS_BIND_BASE + i)),
         gcs_remote=None if no_gcs else (args.gcs_remote or (LOOPBACK, GCS_REMOTE_PORT)),
         start=args.start or StartState(), origin=args.origin or DEFAULT_ORIGIN,
-        epoch_utc=time.time() if args.epoch is None else args.epoch,
+        epoch_utc=wall_s() if args.epoch is None else args.epoch,
         time_scale=float(args.time_scale), wind_m_s=(float(args.wind[0]), float(args.wind[1])),
         frozen_until_offboard=bool(args.frozen_until_offboard),
         refuse_offboard=max(0, int(args.refuse_offboard)), arm_delay_s=float(args.arm_delay),
@@ -177,4 +177,6 @@ def register(subparsers: Any) -> None:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim.stub", description=__doc__)
     add_arguments(parser)
-    return run(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    lockstep.join_from_env()  # before any clock is read (a lockstep run's virtual time)
+    return run(args)

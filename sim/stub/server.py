@@ -17,6 +17,7 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
+from companion import lockstep
 from companion.clock import MissionClock
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
@@ -601,6 +602,6 @@ async def _main(config: StubConfig) -> int:
 def serve(config: StubConfig) -> int:
     """Run one stub until SIGINT/SIGTERM; returns the exit code."""
     try:
-        return asyncio.run(_main(config))
+        return lockstep.run(_main(config))
     except KeyboardInterrupt:
         return 0

@@ -9,10 +9,10 @@ EKF origin is where it booted; GLOBAL_POSITION_INT places it in the fleet frame.
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from companion.clock import wall_s
 from companion.config.geo import GeoOrigin
 from companion.frames import enu_to_ned, heading_enu_to_yaw_ned, turn_rate_enu_to_yaw_rate_ned
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
@@ -185,7 +185,7 @@ class TelemetryBuilder:
                                     0, 0, 0, 0, 0, 0)
 
     def system_time(self) -> MAVLinkMessage:
-        return _B.system_time_encode(int(time.time() * 1e6), self.time_boot_ms())
+        return _B.system_time_encode(int(wall_s() * 1e6), self.time_boot_ms())
 
     def local_position_ned(self) -> MAVLinkMessage:
         s = self.vehicle.state()
@@ -272,7 +272,7 @@ class TelemetryBuilder:
             _clip_int(self.home_lat_deg * 1e7, -900_000_000, 900_000_000),
             _clip_int(self.home_lon_deg * 1e7, -1_800_000_000, 1_800_000_000),
             _clip_int(self.home_alt_m * 1000.0, -(2**31), 2**31 - 1),
-            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(time.time() * 1e6))
+            0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(wall_s() * 1e6))
 
     def extended_sys_state(self) -> MAVLinkMessage:
         return _B.extended_sys_state_encode(MavVtolState.UNDEFINED, self.vehicle.landed_state)
