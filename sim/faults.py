@@ -30,7 +30,6 @@ and the fault's own checks (it happened; no duplicate commands after a companion
 
 from __future__ import annotations
 
-import asyncio
 import json
 import math
 import time
@@ -166,8 +165,7 @@ def _action(fault: Fault) -> Action | None:
     at_s = fault.at_s
 
     async def act(run: FleetRun) -> None:
-        while run.mission_time_s() < at_s:
-            await asyncio.sleep(0.02)
+        await run.at_mission_s(at_s)  # (lockstep: held there, so it strikes at at_s exactly)
         if verb == "end":
             await run.end_process(target)
         else:
@@ -177,10 +175,10 @@ def _action(fault: Fault) -> Action | None:
 
 
 async def run_fault(fault: Fault, mapping: dict[str, Any], out: Path, *,
-                    duration_s: float | None = None, time_scale: float | None = None
-                    ) -> FaultResult:
+                    duration_s: float | None = None, time_scale: float | None = None,
+                    lockstep: bool = True) -> FaultResult:
     """Fly ``mapping`` (the paper scenario) under ``fault`` (its own duration and time scale
-    unless given); the row, from ground truth."""
+    unless given; in lockstep unless ``lockstep`` is False); the row, from ground truth."""
     ts = fault.time_scale if time_scale is None else time_scale
     duration_s = fault.run_s if duration_s is None else duration_s
     names = [str(v["name"]) for v in mapping["vehicles"]]
@@ -188,11 +186,12 @@ async def run_fault(fault: Fault, mapping: dict[str, Any], out: Path, *,
     started = time.monotonic()
     if fault.distributed:
         run = await distributed_fleet(mapping, out, time_scale=ts, duration_s=duration_s,
-                                      during=_action(fault), impair=impair)
+                                      during=_action(fault), impair=impair, lockstep=lockstep)
         logs = {n: out / f"companion-{n}" for n in names}
     else:
         run = await fleet_with_companion(mapping, out, time_scale=ts, duration_s=duration_s,
-                                         during=_action(fault), impair=impair)
+                                         during=_action(fault), impair=impair,
+                                         lockstep=lockstep)
         logs = {n: out / "companion" for n in names}
     wall_s = time.monotonic() - started
     return judge(fault, run, logs, duration_s, wall_s)

@@ -34,6 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="mission seconds per run (default: the fault's own, 600 or 900)")
     p.add_argument("--time-scale", type=float, default=None,
                    help="override every fault's time scale (default: its own, 10 or 5)")
+    p.add_argument("--real-time", action="store_true",
+                   help="run on the wall clock at the time scale, not in lockstep (the default: "
+                        "every process advances one step at a time, as fast as the CPU allows, "
+                        "and a stall of the machine cannot fail a row)")
     p.add_argument("--list", action="store_true", help="list the faults and exit")
 
 
@@ -73,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
         try:
             result = asyncio.run(run_fault(fault, mapping, args.out / fault.name,
                                            duration_s=args.duration,
-                                           time_scale=args.time_scale))
+                                           time_scale=args.time_scale,
+                                           lockstep=not args.real_time))
         except ProcessFailedError as exc:
             print(f"| {fault.name} | FAIL | {exc} |", flush=True)
             continue

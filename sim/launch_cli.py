@@ -61,6 +61,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="put an impairment proxy (sim impair) between a vehicle's stub and the "
                         "companion, e.g. --impair 'uav2=--loss 0.3 --outage 300,3' (all "
                         "vehicles without VEHICLE=; mission-time durations; repeatable)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="run on virtual time: every process advances one step at a time with "
+                        "the others, as fast as the CPU allows, the same every time (needs "
+                        "--duration and --companion or --distributed)")
     p.add_argument("--no-figures", action="store_true")
     p.add_argument("--quiet", action="store_true")
 
@@ -150,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
                                   companion=args.companion, scenario_source=source,
                                   distributed=args.distributed,
                                   adapter=adapter, adapters=adapters, impair=impair,
-                                  ground_start=args.ground_start))
+                                  ground_start=args.ground_start, lockstep=args.lockstep))
     except LaunchError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
         return 2

@@ -40,7 +40,7 @@ from companion.analysis.outputs import RunOutputs, summary_lines, write_run_outp
 from companion.analysis.trajectory import Trajectory
 from companion.guidance import ObstacleSet
 from companion.preflight import autopilot_cruise_m_s
-from sim.lockstep import STEP_MISSION_S, Authority
+from sim.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S, Authority
 from sim.processes import ManagedProcess, ProcessFailedError
 from sim.scenario import Scenario, VehicleSpec
 from sim.simulator import initial_headings
@@ -764,13 +764,17 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                  scenario_source: dict[str, Any] | None = None, adapter: str | None = None,
                  adapters: Mapping[str, str] | None = None, distributed: bool = False,
                  impair: Mapping[str, Sequence[str]] | None = None,
-                 ground_start: bool = False) -> int:
+                 ground_start: bool = False, lockstep: bool = False) -> int:
     """Start the fleet (and with ``companion`` one companion guiding it; with
     ``distributed`` a broker, one companion per vehicle and the target publisher instead),
     run until ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs.
     Adapters and ``airframe`` as ``plan_stubs``; ``impair``: vehicle -> ``sim impair``
     options of a proxy between its stub and the companion; ``ground_start``: the stubs start
-    on the ground and the launcher arms and takes them off first (sim.ground)."""
+    on the ground and the launcher arms and takes them off first (sim.ground); ``lockstep``:
+    on virtual time (sim/lockstep.py), as fast as the CPU allows, identical every time."""
+    if lockstep and (duration_s is None or not (companion or distributed) or ground_start):
+        raise LaunchError("--lockstep needs --duration and --companion or --distributed (every "
+                          "process of a lockstep run is the launcher's), and no --ground-start")
     plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
                                             adapters=adapters, airframe=airframe,
                                             mission_s=duration_s), time_scale)
@@ -787,9 +791,12 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
             print(f"ground start: mission time 0 (the target starts moving) is {lead_s:.1f} s "
                   "(wall) from now, after the slowest takeoff and the companion's "
                   "engagement", flush=True)
-    run = FleetRun(scn, out_dir, plans, epoch_utc=time.time() + lead_s, time_scale=time_scale,
+    run = FleetRun(scn, out_dir, plans,
+                   epoch_utc=LOCKSTEP_EPOCH_UTC if lockstep else time.time() + lead_s,
+                   time_scale=time_scale, lead_wall_s=lead_s,
                    frozen=frozen, impair={v: list(o) for v, o in (impair or {}).items()},
-                   ground_start=ground_start, report=None if quiet else print)
+                   ground_start=ground_start, report=None if quiet else print,
+                   lockstep=lockstep)
     if distributed:
         from sim.distributed import add_distributed  # noqa: PLC0415 (imports this module)
 
@@ -832,8 +839,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                       f"{last:.1f} s; mission time 0 is epoch {run.epoch_utc:.3f} UTC",
                       flush=True)
             print(f"fleet up: {len(plans)} stubs, epoch {run.epoch_utc:.3f} UTC, "
-                  f"time scale {time_scale:g}" + ("" if duration_s is None else
-                                                  f", {duration_s:g} mission s"), flush=True)
+                  + ("lockstep" if lockstep else f"time scale {time_scale:g}")
+                  + ("" if duration_s is None else f", {duration_s:g} mission s"), flush=True)
         until = math.inf if duration_s is None else duration_s
         runner = asyncio.create_task(run.run_until(until))
         waiter = asyncio.create_task(stop.wait())

@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any, cast
 
 from companion.lockstep import ENV_ADDRESS, ENV_NAME, TIMER_SLACK_S, Address, addr_key
+from sim.processes import ProcessFailedError
 
 log = logging.getLogger(__name__)
 
@@ -37,7 +38,7 @@ STALL_WALL_S = 10.0
 JOIN_WALL_S = 60.0
 
 
-class LockstepStallError(RuntimeError):
+class LockstepStallError(ProcessFailedError):
     """A step did not end in time, or a participant exited while the run needed it."""
 
 
