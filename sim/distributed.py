@@ -83,7 +83,7 @@ def add_distributed(run: FleetRun, plans: list[StubPlan], *, scenario_source: di
     base = companion_config_mapping(
         run.scenario, plans, epoch_utc=run.epoch_utc, time_scale=run.time_scale,
         duration_s=None if duration_s is None else duration_s + 1.0,
-        scenario_source=scenario_source)
+        scenario_source=scenario_source, jitter_scale=run.jitter_scale)
     for vehicle, plan in zip(base["vehicles"], plans, strict=True):
         mapping = copy.deepcopy(base)
         mapping["vehicles"] = [vehicle]
@@ -95,10 +95,10 @@ def add_distributed(run: FleetRun, plans: list[StubPlan], *, scenario_source: di
             # the operator's tools sign with the same key (broker.operator_key)
             "operator_key_file": str(broker.operator_key_path),
             # covers the machine's wall-clock stalls at this time scale, as the others
-            "neighbour_timeout_s": widened_s(2.0, run.time_scale),
-            "target_max_age_s": widened_s(5.0, run.time_scale, 2 * WALL_JITTER_ALLOWANCE_S),
+            "neighbour_timeout_s": widened_s(2.0, run.jitter_scale),
+            "target_max_age_s": widened_s(5.0, run.jitter_scale, 2 * WALL_JITTER_ALLOWANCE_S),
             "target_from_bus": target is not None,
-            "drift_warn_s": widened_s(0.5, run.time_scale),
+            "drift_warn_s": widened_s(0.5, run.jitter_scale),
         }
         if target is not None:
             mapping.pop("target", None)

@@ -463,6 +463,11 @@ class FleetRun:
     """Lockstep: virtual wall seconds from the start to the epoch (start-up's lead)."""
     authority: Authority | None = None
 
+    @property
+    def jitter_scale(self) -> float:
+        """The time scale wall-clock jitter is widened for (1 in lockstep: none to cover)."""
+        return 1.0 if self.lockstep else self.time_scale
+
     def mission_time_s(self) -> float:
         if self.authority is not None:
             return self.authority.mission_time_s()
@@ -692,7 +697,8 @@ def _listen_port(ready_line: str) -> int:
 
 def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_utc: float,
                              time_scale: float, duration_s: float | None,
-                             scenario_source: dict[str, Any] | None = None) -> dict[str, Any]:
+                             scenario_source: dict[str, Any] | None = None,
+                             jitter_scale: float | None = None) -> dict[str, Any]:
     """A companion config that guides the planned stubs through the scenario (one process for
     the whole fleet): links on each stub's API remote port, the scenario's target, obstacles,
     wind and guidance overrides on the 20 Hz companion preset."""
@@ -716,12 +722,14 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
         "wind_m_s": list(scn.wind_m_s),  # known; drop the key to have it estimated
         "offboard": {"resume": "after-own-loss"},
         # Mission-time watchdogs that still cover the machine's wall-clock jitter at this
-        # time scale (the defaults, 0.5 s and 3 s, at time scale 1).
-        "watchdogs": {"telemetry_timeout_s": widened_s(0.5, time_scale),
-                      "heartbeat_timeout_s": widened_s(3.0, time_scale, 2.0),
-                      "target_timeout_s": widened_s(2.0, time_scale),
+        # time scale (the defaults, 0.5 s and 3 s, at time scale 1 and in lockstep, where a
+        # stall of the machine stops virtual time too: jitter_scale 1).
+        "watchdogs": {"telemetry_timeout_s": widened_s(0.5, jitter := (
+                          time_scale if jitter_scale is None else jitter_scale)),
+                      "heartbeat_timeout_s": widened_s(3.0, jitter, 2.0),
+                      "target_timeout_s": widened_s(2.0, jitter),
                       # the course paths' hold watchdog plays COM_OF_LOSS_T's part
-                      "command_hold_s": widened_s(1.0, time_scale,
+                      "command_hold_s": widened_s(1.0, jitter,
                                                   1.2 * WALL_JITTER_ALLOWANCE_S)},
         "end_of_mission": "hold",
     }
@@ -777,7 +785,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                           "process of a lockstep run is the launcher's), and no --ground-start")
     plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
                                             adapters=adapters, airframe=airframe,
-                                            mission_s=duration_s), time_scale)
+                                            mission_s=duration_s),
+                                 1.0 if lockstep else time_scale)
     if ground_start:
         from sim.ground import ground_start_lead_s  # noqa: PLC0415 (imports this module)
 
@@ -810,7 +819,7 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
         mapping = companion_config_mapping(
             scn, plans, epoch_utc=run.epoch_utc, time_scale=time_scale,
             duration_s=None if duration_s is None else duration_s + 1.0,
-            scenario_source=scenario_source)
+            scenario_source=scenario_source, jitter_scale=run.jitter_scale)
         cfg_path.write_text(yaml.safe_dump(mapping, sort_keys=False), encoding="utf-8")
         run.add_process(companion_process(cfg_path, out_dir / "companion"))
     stop = asyncio.Event()

@@ -25,7 +25,7 @@ from sim.launcher import (
     plan_stubs,
     widen_for_time_scale,
 )
-from sim.lockstep import LOCKSTEP_EPOCH_UTC
+from sim.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S
 from sim.ports import free_port_bases
 from sim.scenario import scenario_from_mapping
 
@@ -82,7 +82,7 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                 impair: dict[str, list[str]] | None = None,
                 firmwares: dict[str, str] | None = None,
                 duration_s: float | None = None, ground_start: bool = False,
-                lockstep: bool = False) -> FleetRun:
+                lockstep: bool = False, step_mission_s: float = STEP_MISSION_S) -> FleetRun:
     """The scenario's stubs planned on free ports (not started).
 
     ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
@@ -103,7 +103,7 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                                         gcs=gcs or ground_start),
                    adapter=default, adapters=per_vehicle, airframe=airframe,
                    firmwares=firmwares, mission_s=duration_s),
-        time_scale)
+        1.0 if lockstep else time_scale)  # (lockstep: no wall-clock jitter to cover)
     if ground_start:
         plans = for_ground_start(plans, scn, duration_s)
         lead_s = max(lead_s, ground_start_lead_s(plans, scn, time_scale))
@@ -112,7 +112,7 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
     return FleetRun(scn, out, plans, epoch_utc=epoch, time_scale=time_scale, lead_wall_s=lead_s,
                     frozen=not ground_start, ground_start=ground_start,
                     stub_extra_by_vehicle=stub_extra_by_vehicle or {}, impair=impair or {},
-                    lockstep=lockstep)
+                    lockstep=lockstep, step_mission_s=step_mission_s)
 
 
 async def fly(run: FleetRun, duration_s: float,
@@ -121,18 +121,33 @@ async def fly(run: FleetRun, duration_s: float,
     ``during(run)`` awaited concurrently), end everything by pid."""
     await run.start(ready_timeout_s=60)
     try:
-        if during is not None:
-            async def hook() -> None:
-                try:
-                    await during(run)
-                finally:
-                    run.release()  # (a hook's hold ends with it)
-            await asyncio.gather(run.run_until(duration_s), hook())
-        else:
-            await run.run_until(duration_s)
+        await _fly_for(run, duration_s, during)
+        if run.authority is not None and any(
+                p.running and p.name.startswith("companion") for p in run.processes):
+            # Lockstep: let the companions end their missions (1 s after the run's) on virtual
+            # time too, so that their logs are whole and the same in every run.
+            await run.run_until(duration_s + COMPANION_TAIL_S)
     finally:
         await run.stop()
     return run
+
+
+COMPANION_TAIL_S = 1.5
+"""Lockstep: mission seconds run past the end for the companions' own end (theirs is 1 s on)."""
+
+
+async def _fly_for(run: FleetRun, duration_s: float,
+                   during: Callable[[FleetRun], Any] | None) -> None:
+    if during is None:
+        await run.run_until(duration_s)
+        return
+
+    async def hook() -> None:
+        try:
+            await during(run)
+        finally:
+            run.release()  # (a hook's hold ends with it)
+    await asyncio.gather(run.run_until(duration_s), hook())
 
 
 async def fleet_with_companion(
@@ -144,18 +159,19 @@ async def fleet_with_companion(
         adapter: str | dict[str, str] | None = None, airframe: str | None = None,
         impair: dict[str, list[str]] | None = None,
         firmwares: dict[str, str] | None = None, ground_start: bool = False,
-        lockstep: bool = False) -> FleetRun:
+        lockstep: bool = False, step_mission_s: float = STEP_MISSION_S) -> FleetRun:
     """The scenario's stubs (+ one companion guiding them all) for ``duration_s`` mission
     seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair``, ``firmwares`` and
     ``ground_start``. Returns the finished run."""
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
                       gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe,
                       impair=impair, firmwares=firmwares, duration_s=duration_s,
-                      ground_start=ground_start, lockstep=lockstep)
+                      ground_start=ground_start, lockstep=lockstep,
+                      step_mission_s=step_mission_s)
     if companion:
         cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
                                        time_scale=time_scale, duration_s=duration_s + 1.0,
-                                       scenario_source=mapping)
+                                       scenario_source=mapping, jitter_scale=run.jitter_scale)
         if edit_companion is not None:
             edit_companion(cfg)
         (out / "companion.yaml").write_text(yaml.safe_dump(cfg), encoding="utf-8")
