@@ -28,6 +28,7 @@ source>destination, sockets, next timer), ``waiting`` (P->A: what a receiver sti
 from __future__ import annotations
 
 import asyncio
+import atexit
 import json
 import logging
 import math
@@ -527,6 +528,8 @@ class Participant:
             gate.detached()
 
     def close(self) -> None:
+        if self._ctl.fileno() < 0:
+            return
         self._send({"op": "bye"})
         self._ctl.close()
 
@@ -584,6 +587,7 @@ def join_from_env() -> Participant | None:
         return None
     participant = Participant(*found)
     participant.join()
+    atexit.register(participant.close)  # (a command that never runs a loop leaves too)
     clock.install_time_source(participant.time)
     _stamp_log_records(participant.time)
     _current = participant

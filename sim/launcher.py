@@ -601,6 +601,22 @@ class FleetRun:
             self.authority.leave(proc.name)
         await proc.stop()
 
+    async def kill_process(self, name_prefix: str) -> None:
+        """A crash of one process (SIGKILL by pid: no clean shutdown); the run goes on
+        without it."""
+        proc = self.process(name_prefix)
+        self.ended_on_purpose.add(proc.name)
+        if self.authority is not None:
+            self.authority.leave(proc.name)
+        await proc.kill()
+
+    def child_env(self, name: str) -> dict[str, str] | None:
+        """The environment for a short command run against this run (``companion engage``):
+        in lockstep it joins the run for its life (so it reads virtual time); None: inherit."""
+        if self.authority is None:
+            return None
+        return {**os.environ, **self.authority.env_for(name)}
+
     async def restart_process(self, name_prefix: str, *, crash: bool = False,
                               down_s: float = 0.0, ready_timeout_s: float = 30.0,
                               while_down: Callable[[], None] | None = None
@@ -616,9 +632,7 @@ class FleetRun:
         self.ended_on_purpose.add(proc.name)
         down_at = self.mission_time_s()
         if self.authority is not None:
-            self.authority.leave(proc.name)
-            # a clean stop shuts down on real time (the run is held: the kill is at down_at)
-            self.authority.detach(proc.name)
+            self.authority.leave(proc.name)  # (and detached: a clean stop runs on real time)
         await (proc.kill() if crash else proc.stop())
         k = 1 + sum(1 for name, _, _ in self.restarts if name == proc.name)
         plan = next((p for p in self.plans if proc.name.startswith(f"stub-{p.sysid} ")), None)
