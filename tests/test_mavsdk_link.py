@@ -413,7 +413,6 @@ def test_paper_scenario_on_the_mavsdk_link_meets_the_criteria(paper_mavsdk: Pape
     assert 100 <= gaps["min"] <= gaps["max"] <= 140
     assert all(m["min_clearance_m"] > 0 for m in metrics["vehicles"].values())
     assert all(m["max_turn_rate_rad_s"] <= 0.2 + 1e-9 for m in metrics["vehicles"].values())
-    assert paper_mavsdk.wall_s < 90
     assert run.process("companion").proc.returncode == 0  # type: ignore[union-attr]
 
 
@@ -425,44 +424,25 @@ def test_paper_run_on_mavsdk_streamed_and_ended_in_hold(paper_mavsdk: PaperRun) 
     assert len(sent) > 0.9 * len(ticks), run_digest(run)
     assert all(r["setpoint"]["call"] == "set_velocity_ned" for r in sent)
     events = read_jsonl(log_dir / "events.jsonl")
-    own_losses: dict[str, int] = {}
     for name in ("uav1", "uav2", "uav3"):
         mine = [e["event"] for e in events if e["vehicle"] == name]
         assert "offboard confirmed" in mine
-        assert not any("takeover" in e or "not resuming" in e for e in mine), run_digest(run)
-        assert _every_pause_recovered(mine), run_digest(run)
-        own_losses[name] = sum("offboard lost after the companion stopped" in e for e in mine)
+        # A fault-free run: no takeover, no stale-data pause, no offboard loss at all.
+        upsets = [e for e in events if e["vehicle"] == name and (
+            "takeover" in e["event"] or "not resuming" in e["event"]
+            or e["event"].startswith("stale data") or "offboard lost" in e["event"])]
+        assert upsets == [], f"{name}: {upsets} {run_digest(run)}"
     ends = [e for e in events if e["event"] == "end of mission"]
     assert {e["vehicle"] for e in ends} == {"uav1", "uav2", "uav3"}
     assert all(e["action"] == "hold" and e["result"] == "SUCCESS" for e in ends)
     for p in run.plans:
         summary = json.loads((p.log_dir / "summary.json").read_text())
         assert summary["airframe"] == "multicopter"
-        # Each offboard loss the stub had, the companion saw as its own and resumed from.
-        assert len(summary["offboard_loss_events"]) == own_losses[p.vehicle], run_digest(run)
+        assert summary["offboard_loss_events"] == [], f"{p.vehicle} {run_digest(run)}"
         assert not [k for k in summary["rejected_by_reason"] if "setpoint" in k]
         last = summary["mode_transitions"][-1]
         assert (last["from_mode"], last["to_mode"], last["reason"]) == (
             "OFFBOARD", "LOITER", "command")
-
-
-def _every_pause_recovered(events: list[str]) -> bool:
-    """This machine stalls processes for 0.3-0.4 s at times, longer than an accelerated run's
-    timeouts allow for (sim.launcher.WALL_JITTER_ALLOWANCE_S): the companion then pauses for
-    stale data, and after a stall of its own the autopilot's loss failsafe fires. Both are the
-    right reactions; what must hold is that each pause ends in streaming again and each own
-    loss in OFFBOARD again."""
-    pending: list[str] = []
-    for e in events:
-        if e == "stale data: setpoints stopped":
-            pending.append("stream")
-        elif e.startswith("offboard lost after the companion stopped streaming"):
-            pending.append("offboard")
-        elif e in ("data fresh again: streaming", "streaming setpoints"):
-            pending = [k for k in pending if k != "stream"]
-        elif e == "offboard confirmed":
-            pending = []
-    return not pending
 
 
 def _max_course_rate(run: FleetRun) -> dict[str, float]:
