@@ -6,16 +6,23 @@
 2. How many stubs this machine runs at time scale 1 while every one holds its 50 Hz
    LOCAL_POSITION_NED within 10 %: N stubs, one raw UDP listener per API link (msg ids read
    from the MAVLink 2 header, no decoding), N grows until one stub falls below 45 Hz.
+3. COMMAND_ACK round trip of one stub at time scale 1 (GET_MESSAGE_INTERVAL, one at a time,
+   while it streams its default telemetry), p50/p99/max, against a baseline in the same run:
+   the round trip of a bare Python UDP echo process (the machine's floor for a datagram to
+   another Python process and back). The tests check that the ACK comes with the right result,
+   not how fast; this is where the time is measured.
 
-Usage: .venv/bin/python scripts/bench_stub.py [--window S] [--max-stubs N]
+Usage: .venv/bin/python scripts/bench_stub.py [--window S] [--max-stubs N] [--acks-only]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import platform
 import selectors
 import socket
+import subprocess
 import sys
 import threading
 import time
@@ -24,9 +31,21 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from companion.mavlink.dialect import mavlink2  # noqa: E402
 from tests.helpers.processes import ChildProcess, python_module  # noqa: E402
 
 LPN_MSG_ID = 32
+COMMAND_ACK_MSG_ID = 77
+GET_MESSAGE_INTERVAL = 510
+ECHO_SOURCE = """
+import socket, sys
+s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+s.bind(("127.0.0.1", 0))
+print("READY", s.getsockname()[1], flush=True)
+while True:
+    data, addr = s.recvfrom(4096)
+    s.sendto(data, addr)
+"""
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 
 
@@ -133,12 +152,96 @@ def bench_fleet(n: int, window_s: float) -> tuple[float, float, float]:
     return min(rates), sum(rates) / n, 100.0 * (cpu1 - cpu0) / (t1 - t0)
 
 
+def _msg_id(data: bytes) -> int:
+    return data[7] | data[8] << 8 | data[9] << 16 if len(data) >= 10 and data[0] == 0xFD else -1
+
+
+def _percentiles_ms(rtts_s: list[float]) -> tuple[float, float, float]:
+    ordered = sorted(rtts_s)
+    def at(q: float) -> float:
+        return 1e3 * ordered[min(len(ordered) - 1, int(q * len(ordered)))]
+    return at(0.5), at(0.99), 1e3 * ordered[-1]
+
+
+def bench_echo(count: int) -> list[float]:
+    """Round trips to a bare Python UDP echo process: the floor an ACK cannot beat."""
+    proc = subprocess.Popen([sys.executable, "-c", ECHO_SOURCE], stdout=subprocess.PIPE,
+                            text=True)
+    try:
+        assert proc.stdout is not None
+        port = int(proc.stdout.readline().split()[1])
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.settimeout(2.0)
+        rtts = []
+        for i in range(count):
+            t0 = time.perf_counter()
+            sock.sendto(i.to_bytes(4, "little") * 10, ("127.0.0.1", port))
+            sock.recvfrom(4096)
+            rtts.append(time.perf_counter() - t0)
+        sock.close()
+        return rtts
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def bench_acks(count: int) -> list[float]:
+    """COMMAND_ACK round trips of one stub at time scale 1, one command in flight at a time."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(2.0)
+    sink = Sink(1)  # the GCS link's stream goes nowhere we read
+    stub = ChildProcess(python_module(
+        "sim.stub", "--instance", "0", "--api-bind", "127.0.0.1:0",
+        "--api-remote", f"127.0.0.1:{sock.getsockname()[1]}", "--gcs-bind", "127.0.0.1:0",
+        "--gcs-remote", f"127.0.0.1:{sink.port(0)}", "--time-scale", "1"))
+    try:
+        stub.wait_for_line("READY", 60.0)
+        data, stub_addr = sock.recvfrom(4096)  # its first telemetry names its address
+        sysid = data[5]
+        mav = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
+        time.sleep(2.0)
+        rtts = []
+        for _ in range(count):
+            frame = mav.command_long_encode(sysid, 1, GET_MESSAGE_INTERVAL, 0,
+                                            LPN_MSG_ID, 0, 0, 0, 0, 0, 0).pack(mav)
+            t0 = time.perf_counter()
+            sock.sendto(frame, stub_addr)
+            while True:
+                data, _ = sock.recvfrom(4096)
+                if _msg_id(data) == COMMAND_ACK_MSG_ID:
+                    ack = mav.decode(bytearray(data))
+                    if ack.command == GET_MESSAGE_INTERVAL and ack.result == 0:  # ACCEPTED
+                        break
+            rtts.append(time.perf_counter() - t0)
+        return rtts
+    finally:
+        stub.stop()
+        sink.close()
+        sock.close()
+
+
+def print_acks(count: int) -> None:
+    print(f"COMMAND_ACK round trip, {count} GET_MESSAGE_INTERVAL one at a time, stub at time "
+          f"scale 1 streaming its defaults; {platform.machine()}, Python "
+          f"{platform.python_version()}, load average {os.getloadavg()[0]:.2f}")
+    for label, rtts in (("baseline: bare Python UDP echo", bench_echo(count)),
+                        ("stub COMMAND_ACK", bench_acks(count))):
+        p50, p99, worst = _percentiles_ms(rtts)
+        print(f"  {label:<32} p50 {p50:6.2f} ms  p99 {p99:6.2f} ms  max {worst:7.2f} ms")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--window", type=float, default=10.0, help="wall seconds per measure")
     parser.add_argument("--max-stubs", type=int, default=64)
+    parser.add_argument("--acks", type=int, default=500, help="commands in the ACK figure")
+    parser.add_argument("--acks-only", action="store_true", help="only the ACK round trip")
     args = parser.parse_args()
+    print_acks(args.acks)
+    if args.acks_only:
+        return 0
     print(f"machine: {os.cpu_count()} CPUs; default rates, API + GCS links per stub")
     for scale in (1.0, 10.0):
         cpu_pct, lpn_hz = bench_cpu(scale, args.window)

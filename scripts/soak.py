@@ -50,7 +50,8 @@ def main() -> int:
     load_start = os.getloadavg()
     result = asyncio.run(soak(out, duration_s=args.duration, time_scale=args.time_scale,
                               max_file_mb=args.max_file_mb, files_kept=args.files_kept))
-    print(f"wall time {result['wall_s']:.0f} s; load average (1, 5, 15 min) at the start "
+    print(f"wall time {result['wall_s']:.0f} s (the mission at its time scale: "
+          f"{args.duration / args.time_scale:.0f} s); load average (1, 5, 15 min) at the start "
           f"{load_start}, at the end {os.getloadavg()}")
     print(f"{'process':<18} {'RSS@120s':>9} {'RSS end':>9} {'max':>9} {'growth':>8} "
           f"{'120-600s':>9} {'600s-end':>9}  (kB)")

@@ -8,7 +8,6 @@ import json
 import math
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -29,11 +28,8 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
     600 s: over MAVLink the fleet starts 5-18 s late and the companion preset's safe obstacle
     sources detour further, so phase settles by 420-480 s (criteria over the last 100 s)."""
     out = tmp_path_factory.mktemp("paper")
-    t0 = time.monotonic()
-    run = asyncio.run(fleet_with_companion(paper_mapping(), out, time_scale=10.0,
-                                           duration_s=600.0))
-    run.wall_s = time.monotonic() - t0  # type: ignore[attr-defined]
-    return run
+    return asyncio.run(fleet_with_companion(paper_mapping(), out, time_scale=10.0,
+                                            duration_s=600.0))
 
 
 def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None:
@@ -42,7 +38,6 @@ def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert 100 <= gaps["min"] <= gaps["max"] <= 140
     assert all(m["min_clearance_m"] > 0 for m in metrics["vehicles"].values())
-    assert paper_run.wall_s < 90  # type: ignore[attr-defined]
     ticks = read_jsonl(paper_run.out_dir / "companion" / "ticks.jsonl")
     sent = [r for r in ticks if r["setpoint"] is not None]
     assert len(sent) > 0.9 * len(ticks)

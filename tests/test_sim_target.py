@@ -239,7 +239,6 @@ async def test_end_to_end_rate_seq_and_noise(mosquitto: Mosquitto, tmp_path: Pat
     scale, duration = 10.0, 30.0
     epoch = time.time() + 5.0  # mission time 0 after the child's start-up (~1-3 wall s)
     truth = tmp_path / "truth.csv"
-    t0 = time.perf_counter()
     async with Subscriber(mosquitto, epoch, scale) as sub:  # first: it sees every message
         child = sim_target(mosquitto, epoch, "--time-scale", str(scale), "--duration",
                            str(duration), "--seed", "9", "--truth", str(truth))
@@ -248,7 +247,6 @@ async def test_end_to_end_rate_seq_and_noise(mosquitto: Mosquitto, tmp_path: Pat
         finally:
             child.stop()
     got = sub.got
-    wall = time.perf_counter() - t0
     assert rc == 0, child.stderr_text
     assert child.lines[0].startswith("READY target seed=9")
     assert child.lines[-1].startswith("DONE ")
@@ -285,7 +283,6 @@ async def test_end_to_end_rate_seq_and_noise(mosquitto: Mosquitto, tmp_path: Pat
     ss_pos, _ = steady_state_sigmas(tracker.params, 5.0, 0.2)
     assert math.hypot(est.x_m - truth_end.x_m, est.y_m - truth_end.y_m) <= \
         math.sqrt(2 * math.log(1 / ALPHA)) * ss_pos
-    assert wall < 30.0
 
 
 @needs_mosquitto

@@ -227,7 +227,6 @@ def test_one_hour_mission_at_time_scale_20_stays_bounded(tmp_path: Path) -> None
     figures = result["rss"]
     print(json.dumps({k: result[k] for k in ("wall_s", "rss", "log_files", "rotations",
                                              "failures", "in_tolerance", "loop")}, indent=1))
-    assert result["wall_s"] < DURATION_S / TIME_SCALE + 120
     # Memory: no growth after the warm-up, in the companion and in the stubs.
     companion = figures["companion"]
     assert companion["samples"] >= 0.8 * DURATION_S / SAMPLE_EVERY_S

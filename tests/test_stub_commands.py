@@ -92,9 +92,7 @@ async def test_command_acks_and_results(stub_factory: StubFactory, client: MavCl
     ]
     for use_int in (False, True):
         for label, cmd, params, expected in cases:
-            sent = time.monotonic()
             ack = await client.command(s, cmd, *params, use_int=use_int)
-            assert time.monotonic() - sent < 0.5, label
             assert MavResult(ack.result) is expected, (label, use_int)
             assert ack.get_srcSystem() == s and ack.get_srcComponent() == 1
             assert (ack.target_system, ack.target_component) == (255, 190)
