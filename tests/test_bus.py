@@ -777,7 +777,7 @@ async def test_tls_listener_round_trip(broker_factory: BrokerFactory, tmp_path: 
     try:
         tls = make_self_signed_tls(tmp_path / "tls")
     except RuntimeError as exc:  # scripts/setup installs openssl: never a silent skip
-        pytest.fail(str(exc))
+        pytest.fail(f"{exc}: run scripts/setup (it installs openssl)")
     broker = broker_factory(sysids=[1, 2], tls=tls)
     clock = MissionClock.starting_now()
     uav1 = bus_client(broker, "uav1", sysid=1)

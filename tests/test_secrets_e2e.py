@@ -41,7 +41,7 @@ def test_a_bus_and_signing_run_leaks_no_secret_and_notifies_systemd(
     try:
         tls = make_self_signed_tls(tmp_path / "tls")
     except RuntimeError as exc:  # scripts/setup installs openssl with mosquitto
-        pytest.fail(str(exc))
+        pytest.fail(f"{exc}: run scripts/setup (it installs openssl)")
     broker = broker_factory(sysids=[1], tls=tls)
     password = broker.password("uav1")
     key = os.urandom(32)

@@ -20,7 +20,7 @@ import pytest
 from companion.bus.messages import TargetTrack, parse
 from companion.target_track import TargetTracker, chi2_quantile_even, steady_state_sigmas
 from companion.targets import ConstantVelocityTarget, WaypointTarget
-from sim.broker import TARGET, Mosquitto, find_executable
+from sim.broker import TARGET, Mosquitto
 from sim.target_cli import main as target_main
 from sim.target_cli import parse_broker, read_password
 from sim.target_publisher import TRUTH_COLUMNS, DetectionGenerator, parse_dropout
@@ -32,8 +32,6 @@ __all__ = ["broker_factory", "mosquitto"]  # fixtures used by name
 ALPHA = 1e-3
 PAPER = REPO_ROOT / "configs" / "paper.yaml"
 PAPER_TARGET = ConstantVelocityTarget((-400.0, 0.0), (0.0, 10.0))
-needs_mosquitto = pytest.mark.skipif(find_executable("mosquitto") is None,
-                                     reason="mosquitto is not installed")
 
 
 def variance_bounds(n: int, alpha: float = ALPHA) -> tuple[float, float]:
@@ -234,7 +232,6 @@ class Subscriber:
         return [m for m, _ in self.got]
 
 
-@needs_mosquitto
 async def test_end_to_end_rate_seq_and_noise(mosquitto: Mosquitto, tmp_path: Path) -> None:
     scale, duration = 10.0, 30.0
     epoch = time.time() + 5.0  # mission time 0 after the child's start-up (~1-3 wall s)
@@ -285,7 +282,6 @@ async def test_end_to_end_rate_seq_and_noise(mosquitto: Mosquitto, tmp_path: Pat
         math.sqrt(2 * math.log(1 / ALPHA)) * ss_pos
 
 
-@needs_mosquitto
 async def test_end_to_end_dropout_loss_and_sigterm(mosquitto: Mosquitto, tmp_path: Path
                                                    ) -> None:
     scale = 10.0
@@ -321,7 +317,6 @@ async def test_end_to_end_dropout_loss_and_sigterm(mosquitto: Mosquitto, tmp_pat
                                                              if seqs[0] < s < seqs[-1]}
 
 
-@needs_mosquitto
 def test_wrong_password_exits_3(mosquitto: Mosquitto, tmp_path: Path) -> None:
     pw = tmp_path / "wrong.pw"
     pw.write_text("not-the-password\n")

@@ -123,7 +123,7 @@ def _analyzable_copy(tmp_path: Path) -> Path:
     (verify checks that ExecStart exists)."""
     exe = Path(sys.executable).with_name("companion")
     if not exe.exists():
-        pytest.skip(f"{exe} is not installed (bash scripts/setup)")
+        pytest.fail(f"{exe} is not installed: run scripts/setup")
     opt = tmp_path / "opt"
     (opt / ".venv" / "bin").mkdir(parents=True)
     (opt / ".venv" / "bin" / "companion").symlink_to(exe)
@@ -135,7 +135,8 @@ def _analyzable_copy(tmp_path: Path) -> Path:
 def _systemd_analyze() -> str:
     tool = shutil.which("systemd-analyze")
     if tool is None:
-        pytest.skip("systemd-analyze is not installed (Debian package systemd)")
+        pytest.fail("systemd-analyze is not installed: run scripts/setup (it installs Debian's "
+                    "systemd)")
     return tool
 
 
