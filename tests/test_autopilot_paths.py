@@ -15,6 +15,7 @@ from typing import Any
 
 import pytest
 
+from companion.analysis.metrics import RANGE_TOLERANCE_M
 from sim.launcher import FleetRun
 from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from tests.scenarios import ROOT, paper_mapping
@@ -185,15 +186,20 @@ def test_ardupilot_copter_guid_timeout_never_fires_while_fresh(tmp_path: Path) -
     mapping["obstacles"] = []
     run = _run(mapping, tmp_path, "ardupilot-copter", duration_s=300.0)
     ticks = _ticks(run)
-    stale = [r for r in ticks if r["watchdog"]["telemetry_stale"] and r["t_s"] > 0]
+    # A fault-free run: the companion's data is fresh throughout, so GUID_TIMEOUT never fires.
+    stale = [(r["vehicle"], r["t_s"]) for r in ticks
+             if r["watchdog"]["telemetry_stale"] and r["t_s"] > 0]
+    assert stale == [], stale[:20]
     for p in run.plans:
         summary = _summary(run, p.vehicle)
-        if not any(r["vehicle"] == p.vehicle for r in stale):
-            assert summary["guided_timeouts"] == 0, (p.vehicle, summary)
+        assert summary["guided_timeouts"] == 0, (p.vehicle, summary["guided_timeout_t_s"])
     assert {tuple(r["mode"]) for r in ticks if r["lifecycle"] == "offboard"} == {(4, 0)}
-    metrics, _ = ground_truth_metrics(run, 300.0)
+    metrics, failures = ground_truth_metrics(run, 300.0)
+    # Every vehicle's criteria (settle time, clearance, turn rate) and final range error; the
+    # fleet's phase gaps are not claimed at 300 s (the paper's phase settles at 420-480 s).
+    assert [f for f in failures if not f.startswith("fleet:")] == [], (failures, metrics)
     for name, m in metrics["vehicles"].items():
-        assert m["settle_time_s"] is not None and m["final_range_error_m"] < 15.0, (name, m)
+        assert m["final_range_error_m"] <= RANGE_TOLERANCE_M, (name, m)
 
 
 def test_mixed_fleet_converges(tmp_path: Path) -> None:

@@ -14,6 +14,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from companion.analysis.metrics import RANGE_TOLERANCE_M, metrics_pass
 from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
 from sim.launcher import FleetRun
@@ -201,6 +202,12 @@ def test_a_lost_vehicle_drops_out_and_the_others_re_space(tmp_path: Path) -> Non
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert sorted(metrics["fleet"]["phase_gap_desired_deg"]) == [180.0, 180.0]
     assert 160 <= gaps["min"] <= gaps["max"] <= 200, metrics["fleet"]
+    # uav2 was lost on purpose: the remaining vehicles are judged by the paper's criteria
+    # (settle time, clearance, turn rate, the fleet's gaps) and their final range error.
+    left = {n: m for n, m in metrics["vehicles"].items() if n != "uav2"}
+    assert sorted(left) == ["uav1", "uav3"]
+    assert metrics_pass({"vehicles": left, "fleet": metrics["fleet"]}) == [], metrics
+    assert all(m["final_range_error_m"] <= RANGE_TOLERANCE_M for m in left.values()), left
 
 
 def test_wind_unknown_to_the_companion_is_estimated_from_telemetry(tmp_path: Path) -> None:

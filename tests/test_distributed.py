@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.analysis.metrics import compute_metrics
+from companion.analysis.metrics import RANGE_TOLERANCE_M, compute_metrics, metrics_pass
 from companion.bus.client import BusClient
 from companion.bus.messages import OperatorCommand
 from companion.bus.topics import Topics
@@ -123,6 +123,12 @@ def test_a_killed_companion_goes_offline_and_the_others_re_space(tmp_path: Path)
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert sorted(metrics["fleet"]["phase_gap_desired_deg"]) == [180.0, 180.0]
     assert 160.0 <= gaps["min"] <= gaps["max"] <= 200.0, metrics["fleet"]
+    # The remaining vehicles meet the paper's criteria (settle time, clearance, turn rate,
+    # gaps) and end within the range tolerance.
+    assert sorted(metrics["vehicles"]) == ["uav1", "uav3"]
+    assert metrics_pass(metrics) == [], metrics
+    assert all(m["final_range_error_m"] <= RANGE_TOLERANCE_M
+               for m in metrics["vehicles"].values()), metrics["vehicles"]
 
 
 async def _collect_status(run: FleetRun, client: BusClient,
