@@ -28,6 +28,11 @@ from tests.fleet_runs import distributed_fleet, ground_truth_metrics, read_jsonl
 from tests.scenarios import paper_mapping
 
 TIME_SCALE = 5.0
+# The broker is local, QoS 0, no impairment: no state is lost (a paper run: every neighbour
+# heard 6000 +- 1 of the 6000-6001 states each published). EDGE_STATES ~3x that +-1: states in
+# flight when a companion started or ended.
+BUS_LOSS = 0.0
+EDGE_STATES = 3
 
 
 def _ticks(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
@@ -70,6 +75,8 @@ def test_paper_scenario_distributed_with_the_target_from_sim_target(tmp_path: Pa
     metrics, failures = ground_truth_metrics(run, 600.0)
     assert failures == [], (failures, metrics)
     truth = run.scenario.target
+    summaries = {p.vehicle: next(e for e in _events(run, p.vehicle) if e["event"] == "bus summary")
+                 for p in run.plans}
     for p in run.plans:
         ticks = [r for r in _ticks(run, p.vehicle) if r["vehicle"] == p.vehicle]
         late = [r for r in ticks if r["t_s"] >= 20.0]
@@ -81,10 +88,15 @@ def test_paper_scenario_distributed_with_the_target_from_sim_target(tmp_path: Pa
         assert float(np.percentile(errors, 95)) < 10.0, (p.vehicle, max(errors))
         sent = sum(r["setpoint"] is not None for r in late)
         assert sent > 0.95 * len(late), (p.vehicle, sent, len(late))
-        summary = next(e for e in _events(run, p.vehicle) if e["event"] == "bus summary")
-        heard = summary["neighbours"]
+        heard = summaries[p.vehicle]["neighbours"]
         assert sorted(heard) == sorted(q.vehicle for q in run.plans if q is not p)
-        assert all(n > 1000 for n in heard.values()), heard  # ~10 Hz for 600 s
+        for name, n in heard.items():
+            # Every state a neighbour published, less the binomial share of BUS_LOSS (4
+            # sigma) and the few in flight when a companion started or ended.
+            published = summaries[name]["client"]["published"]["state"]
+            sigma = math.sqrt(published * BUS_LOSS * (1.0 - BUS_LOSS))
+            low = published * (1.0 - BUS_LOSS) - 4.0 * sigma - EDGE_STATES
+            assert low <= n <= published + EDGE_STATES, (p.vehicle, name, n, published)
 
 
 def test_a_killed_companion_goes_offline_and_the_others_re_space(tmp_path: Path) -> None:
