@@ -19,8 +19,10 @@ import numpy as np
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M, compute_metrics, metrics_pass
 from companion.bus.client import BusClient
+from companion.bus.inbox import DEFAULT_MAX_AGE_S
 from companion.bus.messages import OperatorCommand
 from companion.bus.topics import Topics
+from companion.config.companion import BusConfig
 from sim.broker import MONITOR, OPERATOR
 from sim.launcher import FleetRun
 from sim.processes import ManagedProcess
@@ -28,11 +30,12 @@ from tests.fleet_runs import distributed_fleet, ground_truth_metrics, read_jsonl
 from tests.scenarios import paper_mapping
 
 TIME_SCALE = 5.0
-# The broker is local, QoS 0, no impairment: no state is lost (a paper run: every neighbour
-# heard 6000 +- 1 of the 6000-6001 states each published). EDGE_STATES ~3x that +-1: states in
-# flight when a companion started or ended.
+# The broker is local, QoS 0, no impairment: no state is lost. At the end of a run a few
+# states are still in flight when a companion writes its count (measured: 0-1 of ~6000, up to
+# 8 with the machine saturated); more than the state age limit's worth (10 Hz x 2 s) would
+# have been stale anyway.
 BUS_LOSS = 0.0
-EDGE_STATES = 3
+EDGE_STATES = round(BusConfig.model_fields["state_hz"].default * DEFAULT_MAX_AGE_S["state"])
 
 
 def _ticks(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
@@ -92,7 +95,7 @@ def test_paper_scenario_distributed_with_the_target_from_sim_target(tmp_path: Pa
         assert sorted(heard) == sorted(q.vehicle for q in run.plans if q is not p)
         for name, n in heard.items():
             # Every state a neighbour published, less the binomial share of BUS_LOSS (4
-            # sigma) and the few in flight when a companion started or ended.
+            # sigma) and those in flight when a companion ended.
             published = summaries[name]["client"]["published"]["state"]
             sigma = math.sqrt(published * BUS_LOSS * (1.0 - BUS_LOSS))
             low = published * (1.0 - BUS_LOSS) - 4.0 * sigma - EDGE_STATES
