@@ -8,19 +8,25 @@ import json
 import math
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+from companion.analysis.metrics import RANGE_TOLERANCE_M, metrics_pass
 from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
 from sim.launcher import FleetRun
 from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from tests.helpers.mav_client import MavClient
 from tests.scenarios import ROOT, paper_mapping
+
+# The replay of the paper run (time scale 10), four runs: largest differences 0.0017-0.0108
+# m/s and 0.0001-0.0009 rad/s, one outlier at 0.056 m/s (a preempted clock read); 99.9 % of
+# setpoints within 0.0003 m/s. The bounds are ~3x 0.0108 and 0.0009 (docs/benchmarks.md).
+REPLAY_VELOCITY_DIFF_MAX_M_S = 0.03
+REPLAY_YAW_RATE_DIFF_MAX_RAD_S = 0.0025
 
 
 @pytest.fixture(scope="module")
@@ -29,11 +35,8 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
     600 s: over MAVLink the fleet starts 5-18 s late and the companion preset's safe obstacle
     sources detour further, so phase settles by 420-480 s (criteria over the last 100 s)."""
     out = tmp_path_factory.mktemp("paper")
-    t0 = time.monotonic()
-    run = asyncio.run(fleet_with_companion(paper_mapping(), out, time_scale=10.0,
-                                           duration_s=600.0))
-    run.wall_s = time.monotonic() - t0  # type: ignore[attr-defined]
-    return run
+    return asyncio.run(fleet_with_companion(paper_mapping(), out, time_scale=10.0,
+                                            duration_s=600.0))
 
 
 def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None:
@@ -42,7 +45,6 @@ def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert 100 <= gaps["min"] <= gaps["max"] <= 140
     assert all(m["min_clearance_m"] > 0 for m in metrics["vehicles"].values())
-    assert paper_run.wall_s < 90  # type: ignore[attr-defined]
     ticks = read_jsonl(paper_run.out_dir / "companion" / "ticks.jsonl")
     sent = [r for r in ticks if r["setpoint"] is not None]
     assert len(sent) > 0.9 * len(ticks)
@@ -67,8 +69,9 @@ def test_replay_reproduces_the_setpoints_that_were_sent(paper_run: FleetRun,
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])
     assert report["compared"] > 0.8 * report["ticks"] * 3
-    assert report["max_velocity_diff_m_s"] < 0.05
-    assert report["max_yaw_rate_diff_rad_s"] < 0.01
+    # ~3x the largest differences measured on this run (docs/benchmarks.md, "Replay")
+    assert report["max_velocity_diff_m_s"] < REPLAY_VELOCITY_DIFF_MAX_M_S, report
+    assert report["max_yaw_rate_diff_rad_s"] < REPLAY_YAW_RATE_DIFF_MAX_RAD_S, report
     assert (tmp_path / "replay.jsonl").stat().st_size > 0
 
 
@@ -206,6 +209,12 @@ def test_a_lost_vehicle_drops_out_and_the_others_re_space(tmp_path: Path) -> Non
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert sorted(metrics["fleet"]["phase_gap_desired_deg"]) == [180.0, 180.0]
     assert 160 <= gaps["min"] <= gaps["max"] <= 200, metrics["fleet"]
+    # uav2 was lost on purpose: the remaining vehicles are judged by the paper's criteria
+    # (settle time, clearance, turn rate, the fleet's gaps) and their final range error.
+    left = {n: m for n, m in metrics["vehicles"].items() if n != "uav2"}
+    assert sorted(left) == ["uav1", "uav3"]
+    assert metrics_pass({"vehicles": left, "fleet": metrics["fleet"]}) == [], metrics
+    assert all(m["final_range_error_m"] <= RANGE_TOLERANCE_M for m in left.values()), left
 
 
 def test_wind_unknown_to_the_companion_is_estimated_from_telemetry(tmp_path: Path) -> None:

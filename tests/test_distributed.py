@@ -17,10 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from companion.analysis.metrics import compute_metrics
+from companion.analysis.metrics import RANGE_TOLERANCE_M, compute_metrics, metrics_pass
 from companion.bus.client import BusClient
+from companion.bus.inbox import DEFAULT_MAX_AGE_S
 from companion.bus.messages import OperatorCommand
 from companion.bus.topics import Topics
+from companion.config.companion import BusConfig
 from sim.broker import MONITOR, OPERATOR
 from sim.launcher import FleetRun
 from sim.processes import ManagedProcess
@@ -28,6 +30,12 @@ from tests.fleet_runs import distributed_fleet, ground_truth_metrics, read_jsonl
 from tests.scenarios import paper_mapping
 
 TIME_SCALE = 5.0
+# The broker is local, QoS 0, no impairment: no state is lost. At the end of a run a few
+# states are still in flight when a companion writes its count (measured: 0-1 of ~6000, up to
+# 8 with the machine saturated); more than the state age limit's worth (10 Hz x 2 s) would
+# have been stale anyway.
+BUS_LOSS = 0.0
+EDGE_STATES = round(BusConfig.model_fields["state_hz"].default * DEFAULT_MAX_AGE_S["state"])
 
 
 def _ticks(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
@@ -70,6 +78,8 @@ def test_paper_scenario_distributed_with_the_target_from_sim_target(tmp_path: Pa
     metrics, failures = ground_truth_metrics(run, 600.0)
     assert failures == [], (failures, metrics)
     truth = run.scenario.target
+    summaries = {p.vehicle: next(e for e in _events(run, p.vehicle) if e["event"] == "bus summary")
+                 for p in run.plans}
     for p in run.plans:
         ticks = [r for r in _ticks(run, p.vehicle) if r["vehicle"] == p.vehicle]
         late = [r for r in ticks if r["t_s"] >= 20.0]
@@ -81,10 +91,15 @@ def test_paper_scenario_distributed_with_the_target_from_sim_target(tmp_path: Pa
         assert float(np.percentile(errors, 95)) < 10.0, (p.vehicle, max(errors))
         sent = sum(r["setpoint"] is not None for r in late)
         assert sent > 0.95 * len(late), (p.vehicle, sent, len(late))
-        summary = next(e for e in _events(run, p.vehicle) if e["event"] == "bus summary")
-        heard = summary["neighbours"]
+        heard = summaries[p.vehicle]["neighbours"]
         assert sorted(heard) == sorted(q.vehicle for q in run.plans if q is not p)
-        assert all(n > 1000 for n in heard.values()), heard  # ~10 Hz for 600 s
+        for name, n in heard.items():
+            # Every state a neighbour published, less the binomial share of BUS_LOSS (4
+            # sigma) and those in flight when a companion ended.
+            published = summaries[name]["client"]["published"]["state"]
+            sigma = math.sqrt(published * BUS_LOSS * (1.0 - BUS_LOSS))
+            low = published * (1.0 - BUS_LOSS) - 4.0 * sigma - EDGE_STATES
+            assert low <= n <= published + EDGE_STATES, (p.vehicle, name, n, published)
 
 
 def test_a_killed_companion_goes_offline_and_the_others_re_space(tmp_path: Path) -> None:
@@ -123,6 +138,12 @@ def test_a_killed_companion_goes_offline_and_the_others_re_space(tmp_path: Path)
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert sorted(metrics["fleet"]["phase_gap_desired_deg"]) == [180.0, 180.0]
     assert 160.0 <= gaps["min"] <= gaps["max"] <= 200.0, metrics["fleet"]
+    # The remaining vehicles meet the paper's criteria (settle time, clearance, turn rate,
+    # gaps) and end within the range tolerance.
+    assert sorted(metrics["vehicles"]) == ["uav1", "uav3"]
+    assert metrics_pass(metrics) == [], metrics
+    assert all(m["final_range_error_m"] <= RANGE_TOLERANCE_M
+               for m in metrics["vehicles"].values()), metrics["vehicles"]
 
 
 async def _collect_status(run: FleetRun, client: BusClient,

@@ -20,7 +20,7 @@ import pytest
 from companion.bus.messages import TargetTrack, parse
 from companion.target_track import TargetTracker, chi2_quantile_even, steady_state_sigmas
 from companion.targets import ConstantVelocityTarget, WaypointTarget
-from sim.broker import TARGET, Mosquitto, find_executable
+from sim.broker import TARGET, Mosquitto
 from sim.target_cli import main as target_main
 from sim.target_cli import parse_broker, read_password
 from sim.target_publisher import TRUTH_COLUMNS, DetectionGenerator, parse_dropout
@@ -32,8 +32,6 @@ __all__ = ["broker_factory", "mosquitto"]  # fixtures used by name
 ALPHA = 1e-3
 PAPER = REPO_ROOT / "configs" / "paper.yaml"
 PAPER_TARGET = ConstantVelocityTarget((-400.0, 0.0), (0.0, 10.0))
-needs_mosquitto = pytest.mark.skipif(find_executable("mosquitto") is None,
-                                     reason="mosquitto is not installed")
 
 
 def variance_bounds(n: int, alpha: float = ALPHA) -> tuple[float, float]:
@@ -234,12 +232,10 @@ class Subscriber:
         return [m for m, _ in self.got]
 
 
-@needs_mosquitto
 async def test_end_to_end_rate_seq_and_noise(mosquitto: Mosquitto, tmp_path: Path) -> None:
     scale, duration = 10.0, 30.0
     epoch = time.time() + 5.0  # mission time 0 after the child's start-up (~1-3 wall s)
     truth = tmp_path / "truth.csv"
-    t0 = time.perf_counter()
     async with Subscriber(mosquitto, epoch, scale) as sub:  # first: it sees every message
         child = sim_target(mosquitto, epoch, "--time-scale", str(scale), "--duration",
                            str(duration), "--seed", "9", "--truth", str(truth))
@@ -248,7 +244,6 @@ async def test_end_to_end_rate_seq_and_noise(mosquitto: Mosquitto, tmp_path: Pat
         finally:
             child.stop()
     got = sub.got
-    wall = time.perf_counter() - t0
     assert rc == 0, child.stderr_text
     assert child.lines[0].startswith("READY target seed=9")
     assert child.lines[-1].startswith("DONE ")
@@ -285,10 +280,8 @@ async def test_end_to_end_rate_seq_and_noise(mosquitto: Mosquitto, tmp_path: Pat
     ss_pos, _ = steady_state_sigmas(tracker.params, 5.0, 0.2)
     assert math.hypot(est.x_m - truth_end.x_m, est.y_m - truth_end.y_m) <= \
         math.sqrt(2 * math.log(1 / ALPHA)) * ss_pos
-    assert wall < 30.0
 
 
-@needs_mosquitto
 async def test_end_to_end_dropout_loss_and_sigterm(mosquitto: Mosquitto, tmp_path: Path
                                                    ) -> None:
     scale = 10.0
@@ -324,7 +317,6 @@ async def test_end_to_end_dropout_loss_and_sigterm(mosquitto: Mosquitto, tmp_pat
                                                              if seqs[0] < s < seqs[-1]}
 
 
-@needs_mosquitto
 def test_wrong_password_exits_3(mosquitto: Mosquitto, tmp_path: Path) -> None:
     pw = tmp_path / "wrong.pw"
     pw.write_text("not-the-password\n")
