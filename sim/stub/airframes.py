@@ -139,8 +139,11 @@ class UnicycleAirframe:
         self._on_ground = h_m <= 0.0
         self._wind = np.zeros(2)
         self._orbit_sense = 1
+        self._state: AirframeState | None = None
+        """state() until the next step or reset (read several times per step)."""
 
     def reset_to(self, x_m: float, y_m: float, h_m: float, psi_rad: float) -> None:
+        self._state = None
         f = self._fleet
         f.x_m[0], f.y_m[0], f.h_m[0], f.psi_rad[0] = x_m, y_m, h_m, psi_rad
 
@@ -156,16 +159,19 @@ class UnicycleAirframe:
         return max(lim.loiter_radius_min_m, LOITER_MARGIN * tightest)
 
     def state(self) -> AirframeState:
+        if self._state is not None:
+            return self._state
         f = self._fleet
         on_ground = self._on_ground
         airspeed = 0.0 if on_ground else float(f.airspeed_m_s[0])
         psi = float(f.psi_rad[0])
         wind_e, wind_n = (0.0, 0.0) if on_ground else (float(self._wind[0]), float(self._wind[1]))
-        return AirframeState(
+        self._state = AirframeState(
             x_m=float(f.x_m[0]), y_m=float(f.y_m[0]), h_m=float(f.h_m[0]), psi_rad=psi,
             east_m_s=airspeed * math.cos(psi) + wind_e, north_m_s=airspeed * math.sin(psi) + wind_n,
             up_m_s=0.0 if on_ground else float(f.climb_rate_m_s[0]), airspeed_m_s=airspeed,
             turn_rate_rad_s=0.0 if on_ground else float(f.turn_rate_rad_s[0]), on_ground=on_ground)
+        return self._state
 
     def _steer(self, heading_rad: float, feedforward_rad_s: float = 0.0) -> float:
         error = float(wrap_pi(heading_rad - float(self._fleet.psi_rad[0])))
@@ -175,6 +181,7 @@ class UnicycleAirframe:
         return ALTITUDE_GAIN_1_S * (h_m - float(self._fleet.h_m[0]))
 
     def step(self, demand: Demand, wind_m_s: tuple[float, float], dt_s: float) -> None:
+        self._state = None
         self._wind = np.array(wind_m_s, dtype=float)
         if demand.kind is DemandKind.FROZEN:
             return
