@@ -35,6 +35,10 @@ _BAD_DATA_REASONS = (
     ("signature", "bad_signature"),
 )
 _IFLAG_SIGNED = 0x01
+_V2_MARKER = 0xFD
+_V2_MIN_LEN = 12
+"""A MAVLink 2 frame's header (10) and CRC (2) around its payload."""
+_SIGNATURE_LEN = 13
 
 
 _NEW_STREAM_SLACK = 6000 * 1000
@@ -162,6 +166,28 @@ class MavlinkCodec:
         """All frames in one datagram; never raises."""
         out = DecodedDatagram()
         parser = self._parser
+        n = len(datagram)
+        if (n >= _V2_MIN_LEN and datagram[0] == _V2_MARKER and datagram[2] & ~_IFLAG_SIGNED == 0
+                and n == datagram[1] + _V2_MIN_LEN + (_SIGNATURE_LEN if datagram[2] else 0)):
+            # The usual datagram, one whole MAVLink 2 frame: what parse_buffer does for it
+            # (same decode, same counters) without its byte-stream state machine.
+            parser.total_bytes_received += n
+            try:
+                item = parser.decode(bytearray(datagram))
+            except MAVLinkError as exc:
+                item = MAVLinkBadData(bytearray(datagram), exc.message)
+                parser.total_receive_errors += 1
+            except (struct.error, IndexError, ValueError, TypeError, UnicodeDecodeError) as exc:
+                out.rejects.append(f"decode_error:{type(exc).__name__}")
+                return out
+            parser.total_packets_received += 1
+            self._classify(item, out)
+            return out
+        return self._decode_stream(datagram, out)
+
+    def _decode_stream(self, datagram: bytes, out: DecodedDatagram) -> DecodedDatagram:
+        """Any datagram, through pymavlink's byte-stream parser."""
+        parser = self._parser
         parser.buf = bytearray()
         parser.buf_index = 0
         parser.expected_length = self._idle_expected_length
@@ -173,12 +199,16 @@ class MavlinkCodec:
             out.rejects.append(f"decode_error:{type(exc).__name__}")
             return out
         for item in items:
-            if isinstance(item, MAVLinkBadData):
-                out.rejects.append(_bad_data_reason(item))
-            elif isinstance(item, mavlink2.MAVLink_unknown):
-                out.rejects.append("unknown_msg")
-            else:
-                out.messages.append(item)
+            self._classify(item, out)
         if parser.buf_len() > 0:
             out.rejects.append("truncated")
         return out
+
+    @staticmethod
+    def _classify(item: MAVLinkMessage, out: DecodedDatagram) -> None:
+        if isinstance(item, MAVLinkBadData):
+            out.rejects.append(_bad_data_reason(item))
+        elif isinstance(item, mavlink2.MAVLink_unknown):
+            out.rejects.append("unknown_msg")
+        else:
+            out.messages.append(item)
