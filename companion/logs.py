@@ -30,6 +30,19 @@ def _clean(value: Any) -> Any:
     return value
 
 
+_STRICT = json.JSONEncoder(separators=(",", ":"), allow_nan=False)
+_LENIENT = json.JSONEncoder(separators=(",", ":"))
+
+
+def json_line(record: dict[str, Any]) -> str:
+    """``json.dumps(_clean(record), separators=(",", ":"))``: a record is encoded as it is
+    and walked by ``_clean`` only when it holds a non-finite float (the encoder refuses it)."""
+    try:
+        return _STRICT.encode(record)
+    except ValueError:
+        return _LENIENT.encode(_clean(record))
+
+
 DEFAULT_MAX_FILE_BYTES = 100 * 1000 * 1000
 """100 MB: a 3-vehicle mission at 20 Hz logs ~50 kB of ticks a mission second, so one file
 holds about half an hour and the default set of 5 a couple of hours (today's missions whole)."""
@@ -189,8 +202,8 @@ class JsonlLog:
     def write(self, record: dict[str, Any]) -> None:
         if self._file is None:
             return
-        line = json.dumps(_clean(record), separators=(",", ":")) + "\n"
-        size = len(line.encode("utf-8"))
+        line = json_line(record) + "\n"
+        size = len(line)  # ASCII: the encoder escapes everything else
         rot = self.rotation
         try:
             if rot is not None and self._size > 0 and self._size + size > rot.max_bytes:
