@@ -3,11 +3,13 @@
 
 1. CPU used by one stub (PX4's default rates per link, LOCAL_POSITION_NED at 50 Hz) at time
    scale 1 and 10: the child's utime + stime from /proc over a fixed wall window.
+   Also CPU microseconds per message sent (all frames on both links), the per-message cost
+   a lockstep run pays in wall time.
 2. How many stubs this machine runs at time scale 1 while every one holds its 50 Hz
    LOCAL_POSITION_NED within 10 %: N stubs, one raw UDP listener per API link (msg ids read
    from the MAVLink 2 header, no decoding), N grows until one stub falls below 45 Hz.
 
-Usage: .venv/bin/python scripts/bench_stub.py [--window S] [--max-stubs N]
+Usage: .venv/bin/python scripts/bench_stub.py [--window S] [--max-stubs N] (0: no fleet part)
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ class Sink:
         self.sel = selectors.DefaultSelector()
         self.socks: list[socket.socket] = []
         self.counts = [0] * count
+        self.frames = 0  # every MAVLink 2 frame on every socket
         for i in range(count):
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.bind(("127.0.0.1", 0))
@@ -64,9 +67,10 @@ class Sink:
                         data = sock.recv(2048)
                     except BlockingIOError:
                         break
-                    if len(data) >= 10 and data[0] == 0xFD and (
-                            data[7] | data[8] << 8 | data[9] << 16) == LPN_MSG_ID:
-                        self.counts[key.data] += 1
+                    if len(data) >= 10 and data[0] == 0xFD:
+                        self.frames += 1
+                        if (data[7] | data[8] << 8 | data[9] << 16) == LPN_MSG_ID:
+                            self.counts[key.data] += 1
 
     def close(self) -> None:
         self._stop = True
@@ -97,21 +101,22 @@ def stop_all(stubs: list[ChildProcess]) -> None:
         child.stop()
 
 
-def bench_cpu(time_scale: float, window_s: float) -> tuple[float, float]:
+def bench_cpu(time_scale: float, window_s: float) -> tuple[float, float, float]:
     sink = Sink(2)
     try:
         stubs = start_stubs(sink, 1, sink.port(1), time_scale)
         try:
             time.sleep(2.0)
             pid = stubs[0].pid
-            c0, n0, t0 = cpu_s(pid), sink.counts[0], time.monotonic()
+            c0, n0, f0, t0 = cpu_s(pid), sink.counts[0], sink.frames, time.monotonic()
             time.sleep(window_s)
-            c1, n1, t1 = cpu_s(pid), sink.counts[0], time.monotonic()
+            c1, n1, f1, t1 = cpu_s(pid), sink.counts[0], sink.frames, time.monotonic()
         finally:
             stop_all(stubs)
     finally:
         sink.close()
-    return 100.0 * (c1 - c0) / (t1 - t0), (n1 - n0) / (t1 - t0)
+    return (100.0 * (c1 - c0) / (t1 - t0), (n1 - n0) / (t1 - t0),
+            1e6 * (c1 - c0) / max(f1 - f0, 1))
 
 
 def bench_fleet(n: int, window_s: float) -> tuple[float, float, float]:
@@ -141,9 +146,10 @@ def main() -> int:
     args = parser.parse_args()
     print(f"machine: {os.cpu_count()} CPUs; default rates, API + GCS links per stub")
     for scale in (1.0, 10.0):
-        cpu_pct, lpn_hz = bench_cpu(scale, args.window)
+        cpu_pct, lpn_hz, us_msg = bench_cpu(scale, args.window)
         print(f"one stub, time scale {scale:g}: CPU {cpu_pct:.1f} % of one core, "
-              f"LOCAL_POSITION_NED {lpn_hz:.1f} Hz wall on the API link")
+              f"LOCAL_POSITION_NED {lpn_hz:.1f} Hz wall on the API link, "
+              f"{us_msg:.0f} us CPU per message sent ({us_msg:.0f} ms per 1000)")
     best = 0
     n = 4
     while n <= args.max_stubs:
