@@ -103,11 +103,16 @@ FAULTS: tuple[Fault, ...] = (
     Fault("outage-3s", "3 s outage on uav2's link", {"uav2": ["--outage", "300,3"]},
           at_s=300.0, lasts_s=3.0, affected=("uav2",), recovery_bound_s=10.0, range_bound_s=60.0,
           time_scale=5.0),
+    # Down for 5 s: a PX4 SITL reboot takes longer than that, and a real-time run's process
+    # start alone takes 1-2 wall s (10-20 mission s at time scale 10); a lockstep start takes
+    # no mission time, so the down time is stated.
     Fault("stub-restart", "uav2's stub restarted (new process, same sysid)", at_s=300.0,
-          action="restart stub-2", affected=("uav2",), recovery_bound_s=30.0,
+          action="restart stub-2", down_s=5.0, affected=("uav2",), recovery_bound_s=30.0,
           range_bound_s=120.0),
+    # Down for 5 s: systemd's RestartSec (scripts/companion.service) after the crash.
     Fault("companion-restart", "companion killed and restarted", at_s=300.0,
-          action="crash-restart companion", recovery_bound_s=45.0, range_bound_s=180.0),
+          action="crash-restart companion", down_s=5.0, recovery_bound_s=45.0,
+          range_bound_s=180.0),
     Fault("broker-restart", "broker down 5 s and restarted (distributed)", at_s=300.0,
           action="restart broker", down_s=5.0, recovery_bound_s=30.0, range_bound_s=120.0,
           distributed=True,
