@@ -31,9 +31,12 @@ code that starts its "last done" stamps at 0 behaves as on a real machine)."""
 LOCKSTEP_EPOCH_UTC = 1_767_225_600.0
 """The mission epoch of a lockstep run (2026-01-01T00:00:00Z): virtual wall time is the same in
 every run, so are the logs that carry it."""
-STEP_MISSION_S = 0.02
+STEP_MISSION_S = 0.05
 """The default step, and so the link latency of a lockstep run (a datagram sent in a step
-arrives at the next one's start; timers run at their own times within a step)."""
+arrives at the next one's start, 0-50 ms later; timers run at their own times within a step):
+the companion's 20 Hz tick period. A step costs every participant a wake-up and a report
+whatever its length (measured: 20 ms steps take 1.5x the CPU of 50 ms steps for the paper
+run), and latencies of tens of ms are those of a telemetry radio."""
 STALL_WALL_S = 10.0
 JOIN_WALL_S = 60.0
 
