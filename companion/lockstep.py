@@ -58,8 +58,14 @@ ORPHAN_WALL_S = 60.0
 BLOCK_WALL_S = 1.0
 _DEBUG = bool(os.environ.get("UAV_LOCKSTEP_DEBUG"))
 TIMER_SLACK_S = 1e-6
-"""A timer due this little after a step's time runs in that step: mission-time arithmetic on
-1e9-sized wall seconds lands a timer meant for a step up to ~2e-7 s either side of it."""
+"""A timer due this little before a step's end runs at the next step's start (mission-time
+arithmetic on 1e9-sized wall seconds lands a timer meant for a step up to ~2e-7 s either side
+of it)."""
+TIME_EPS_S = 1e-7
+"""Virtual time is set this far past the time a step starts or a timer is due, never onto it:
+code that computes "now" in mission time and finds its deadline a rounding error ahead would
+otherwise wait for it again at the same virtual instant, forever (on the wall clock, time
+passes meanwhile)."""
 
 Address = tuple[str, int]
 T = TypeVar("T")
@@ -213,8 +219,8 @@ class _Selector(selectors.BaseSelector):
 
     def select(self, timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
         runtime = self._runtime
-        if runtime.detached or (timeout is not None and timeout <= TIMER_SLACK_S):
-            return self._inner.select(0 if not runtime.detached else timeout)
+        if runtime.detached or timeout == 0:
+            return self._inner.select(timeout)
         events = self._inner.select(0)
         if events:
             return events
@@ -241,7 +247,7 @@ class LockstepLoop(asyncio.SelectorEventLoop):
     def __init__(self, runtime: Participant) -> None:
         super().__init__(_Selector(runtime))
         self._runtime = runtime
-        self._clock_resolution = TIMER_SLACK_S  # (asyncio runs handles due within this)
+        self._clock_resolution = 1e-9  # (a timer in the future is run by moving time to it)
 
     def time(self) -> float:
         return self._runtime.time.monotonic_s()
@@ -420,7 +426,7 @@ class Participant:
         self._pending = None
         previous = self.step
         self.step = int(msg["k"])
-        self.time.now_s = float(msg["t"])
+        self.time.now_s = float(msg["t"]) + TIME_EPS_S
         self.step_end_s = float(msg["end"])
         self._reported = False
         self._blocked_since = None
@@ -457,7 +463,7 @@ class Participant:
         loop = self.loop
         next_deadline_s = None if loop is None else _next_timer(loop)
         if next_deadline_s is not None and next_deadline_s < self.step_end_s - TIMER_SLACK_S:
-            self.time.now_s = max(self.time.now_s, next_deadline_s)
+            self.time.now_s = max(self.time.now_s, next_deadline_s + TIME_EPS_S)
             return True
         for gate in self._gates:
             if not gate.ready(self.step):

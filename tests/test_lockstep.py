@@ -16,6 +16,7 @@ from pathlib import Path
 
 import pytest
 
+from companion.lockstep import TIME_EPS_S
 from sim.lockstep import VIRTUAL_ORIGIN_S, Authority, LockstepStallError
 from sim.processes import ManagedProcess
 from tests.helpers.ports import free_udp_port
@@ -63,7 +64,7 @@ async def _exchange(folder: Path, n: int, period_s: float) -> list[tuple[float, 
 
 def _on_grid(t: float) -> bool:
     k = (t - VIRTUAL_ORIGIN_S) / STEP_S
-    return abs(k - round(k)) < 1e-6
+    return abs(k - round(k)) < 1e-4  # (on the grid plus TIME_EPS_S)
 
 
 async def test_a_datagram_arrives_at_the_start_of_the_next_step(tmp_path: Path) -> None:
@@ -76,7 +77,9 @@ async def test_a_datagram_arrives_at_the_start_of_the_next_step(tmp_path: Path) 
         assert 0 < arrived - sent <= STEP_S + 1e-9
         assert answered - arrived == pytest.approx(STEP_S, abs=1e-9)
     sends = [s for s, _, _ in rows]
-    assert all(b - a == pytest.approx(0.025, abs=1e-9) for a, b in itertools.pairwise(sends))
+    # each sleep starts TIME_EPS_S after the timer that ran it was due
+    assert all(b - a == pytest.approx(0.025 + TIME_EPS_S, abs=1e-9)
+               for a, b in itertools.pairwise(sends))
     assert not all(_on_grid(s) for s in sends)  # timers ran off the grid, at their own times
 
 

@@ -1,0 +1,44 @@
+"""Which tests may run two at a time (scripts/test runs them with pytest-xdist, then the rest
+one at a time).
+
+A test may share the machine when nothing it asserts depends on the wall clock: pure
+computation, and the end-to-end runs in lockstep (docs/lockstep.md), whose virtual time a
+busy CPU slows but never shifts. Everything on the wall clock (real-time runs, MAVSDK, the
+stub's and the broker's own timing) runs alone. A test in a shared module that runs on the
+wall clock carries ``@pytest.mark.realtime``.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+SHARED_MODULES = frozenset({
+    # pure computation
+    "test_codec_fast_path", "test_companion_config", "test_course_refusals",
+    "test_engage_gate", "test_fleet_guidance", "test_frames", "test_fuzz_config",
+    "test_fuzz_mavlink", "test_geo", "test_geofence", "test_guidance_field",
+    "test_guidance_properties", "test_guidance_step", "test_lifecycle", "test_log_survival",
+    "test_logs_json", "test_metrics", "test_mode_discovery", "test_paper_scenario",
+    "test_phase_keeping", "test_preflight_safety", "test_scenario_config",
+    "test_signing_timestamps", "test_target_track", "test_telemetry", "test_telemetry_order",
+    "test_wind",
+    # end-to-end runs in lockstep
+    "test_autopilot_paths", "test_companion_e2e", "test_companion_loss", "test_distributed",
+    "test_faults", "test_lockstep", "test_lockstep_runs", "test_restart_fail_closed",
+    "test_udp_flood_e2e",
+})
+ONE_WORKER_MODULES = frozenset({"test_companion_e2e", "test_lockstep_runs"})
+"""Modules whose tests share a module fixture (one run): kept on one worker."""
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", "shared: may run beside another test (conftest.py)")
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        module = item.module.__name__.rsplit(".", 1)[-1] if item.module else ""
+        if module in SHARED_MODULES and item.get_closest_marker("realtime") is None:
+            item.add_marker(pytest.mark.shared)
+            if module in ONE_WORKER_MODULES:
+                item.add_marker(pytest.mark.xdist_group(module))
