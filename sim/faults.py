@@ -71,9 +71,18 @@ class Fault:
     """Vehicles whose recovery is measured (empty: every vehicle)."""
     recovery_bound_s: float | None = None
     """The stated time (mission s, README) until the affected vehicles are commanded in
-    OFFBOARD again (a lost vehicle: until the others' phase gaps settle); slower fails."""
+    OFFBOARD again (a lost vehicle: until the others' phase gaps settle); slower fails. In
+    lockstep, where a row gives the same figures every time: 2-3x the measured figure."""
     range_bound_s: float | None = None
-    """The stated time until they are back within the range tolerance for good."""
+    """The stated time until they are back within the range tolerance for good (lockstep)."""
+    real_time_bounds_s: tuple[float | None, float | None] = (None, None)
+    """``recovery_bound_s`` and ``range_bound_s`` for a run on the wall clock (--real-time):
+    wider, since there a restarted process's start (1-2 wall s of Python imports) costs
+    mission time and the machine's stalls shift every figure."""
+
+    def bounds_s(self, lockstep: bool) -> tuple[float | None, float | None]:
+        return ((self.recovery_bound_s, self.range_bound_s) if lockstep
+                else self.real_time_bounds_s)
     distributed: bool = False
     time_scale: float = 10.0
     duration_s: float | None = None
@@ -101,24 +110,25 @@ FAULTS: tuple[Fault, ...] = (
     # At time scale 5 the run's widened watchdogs (telemetry 1.5 s, COM_OF_LOSS_T 1.8 s) are
     # shorter than the outage, so it does stop the stream and trip the failsafe.
     Fault("outage-3s", "3 s outage on uav2's link", {"uav2": ["--outage", "300,3"]},
-          at_s=300.0, lasts_s=3.0, affected=("uav2",), recovery_bound_s=10.0, range_bound_s=60.0,
-          time_scale=5.0),
+          at_s=300.0, lasts_s=3.0, affected=("uav2",), recovery_bound_s=5.5, range_bound_s=45.0,
+          real_time_bounds_s=(10.0, 60.0), time_scale=5.0),
     # Down for 5 s: a PX4 SITL reboot takes longer than that, and a real-time run's process
     # start alone takes 1-2 wall s (10-20 mission s at time scale 10); a lockstep start takes
     # no mission time, so the down time is stated.
     Fault("stub-restart", "uav2's stub restarted (new process, same sysid)", at_s=300.0,
-          action="restart stub-2", down_s=5.0, affected=("uav2",), recovery_bound_s=30.0,
-          range_bound_s=120.0),
+          action="restart stub-2", down_s=5.0, affected=("uav2",), recovery_bound_s=3.0,
+          range_bound_s=5.0, real_time_bounds_s=(30.0, 120.0)),
     # Down for 5 s: systemd's RestartSec (scripts/companion.service) after the crash.
     Fault("companion-restart", "companion killed and restarted", at_s=300.0,
-          action="crash-restart companion", down_s=5.0, recovery_bound_s=45.0,
-          range_bound_s=180.0),
+          action="crash-restart companion", down_s=5.0, recovery_bound_s=15.0,
+          range_bound_s=135.0, real_time_bounds_s=(45.0, 180.0)),
     Fault("broker-restart", "broker down 5 s and restarted (distributed)", at_s=300.0,
-          action="restart broker", down_s=5.0, recovery_bound_s=30.0, range_bound_s=120.0,
-          distributed=True,
-          time_scale=5.0),
+          action="restart broker", down_s=5.0, recovery_bound_s=2.0, range_bound_s=120.0,
+          real_time_bounds_s=(30.0, 120.0), distributed=True, time_scale=5.0),
+    # (1.6x the measured 160 s: 2x would pass a run that never re-spaced before its end)
     Fault("vehicle-lost", "uav2 lost for good", at_s=250.0, action="end stub-2",
-          affected=("uav2",), recovery_bound_s=250.0, duration_s=600.0),
+          affected=("uav2",), recovery_bound_s=250.0, real_time_bounds_s=(250.0, None),
+          duration_s=600.0),
 )
 FAULT_NAMES = tuple(f.name for f in FAULTS)
 
@@ -289,6 +299,7 @@ def _opt_round(value: float | None, digits: int = 1) -> float | None:
 def judge(fault: Fault, run: FleetRun, logs: dict[str, Path], duration_s: float,
           wall_s: float) -> FaultResult:
     metrics, _ = ground_truth_metrics(run, duration_s)
+    recovery_bound, range_bound = fault.bounds_s(run.lockstep)
     # A one-off fault knocks vehicles off the circle after they settled: the time to settle
     # again is its recovery (bounded below), not the guidance issue's first settle time.
     failures = metrics_pass(metrics, settle_time_max_s=300.0 if fault.at_s is None
@@ -329,10 +340,9 @@ def judge(fault: Fault, run: FleetRun, logs: dict[str, Path], duration_s: float,
                                    else _opt_round(max(0.0, settle - fault.at_s)))
         if result.recovery_phase_s is None:
             failures.append("recovery: the remaining vehicles' phase never settled")
-        elif (fault.recovery_bound_s is not None
-              and result.recovery_phase_s > fault.recovery_bound_s):
+        elif (recovery_bound is not None and result.recovery_phase_s > recovery_bound):
             failures.append(f"recovery: phase settled {result.recovery_phase_s:.0f} s after "
-                            f"the loss > {fault.recovery_bound_s:g} s")
+                            f"the loss > {recovery_bound:g} s")
     elif end_s is not None:
         if fault.action is not None and not run.restarts:
             failures.append(f"{fault.action}: did not happen")
@@ -351,9 +361,8 @@ def judge(fault: Fault, run: FleetRun, logs: dict[str, Path], duration_s: float,
         result.recovery_range_s = (None if None in in_range
                                    else _opt_round(max(r for r in in_range if r is not None)))
         for label, value, bound in (
-                ("commanded in OFFBOARD", result.recovery_commanded_s, fault.recovery_bound_s),
-                ("back within the range tolerance", result.recovery_range_s,
-                 fault.range_bound_s)):
+                ("commanded in OFFBOARD", result.recovery_commanded_s, recovery_bound),
+                ("back within the range tolerance", result.recovery_range_s, range_bound)):
             if value is None:
                 failures.append(f"recovery: never {label} after the fault")
             elif bound is not None and value > bound:

@@ -53,7 +53,8 @@ def register(subparsers: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     if args.list:
         for f in FAULTS:
-            bound = "" if f.recovery_bound_s is None else f", recovery <= {f.recovery_bound_s:g} s"
+            rec = f.recovery_bound_s if not args.real_time else f.real_time_bounds_s[0]
+            bound = "" if rec is None else f", recovery <= {rec:g} s"
             print(f"{f.name}: {f.what} ({f.run_s:g} s at time scale {f.time_scale:g}{bound})")
         return 0
     try:

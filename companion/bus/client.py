@@ -52,6 +52,7 @@ import asyncio
 import contextlib
 import logging
 import math
+import socket
 import ssl
 from collections import Counter
 from collections.abc import AsyncIterator, Callable, Sequence
@@ -162,6 +163,15 @@ class _Client(aiomqtt.Client):
             return info
 
         self._client.publish = publish  # type: ignore[method-assign]
+
+    def _on_socket_open(self, client: Any, userdata: Any, sock: Any) -> None:
+        # paho leaves Nagle's algorithm on: a small publish right after another (a barrier
+        # after a state, a status after a state) then waits for the first one's ACK, up to
+        # the peer's delayed-ACK time (tens of ms), where the broker already sends at once.
+        if isinstance(sock, socket.socket) and sock.family in (socket.AF_INET, socket.AF_INET6):
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        super()._on_socket_open(client, userdata, sock)
 
     def _on_message(self, client: Any, userdata: Any, message: Any) -> None:
         try:
