@@ -24,7 +24,7 @@ from companion import preflight
 from companion.adapters import fleet_params, make_adapter
 from companion.autopilots import FENCE_PARAMS, resolve_modes
 from companion.bus.messages import OperatorCommand, VehicleState
-from companion.clock import MissionClock, monotonic_s, parse_epoch, wall_s
+from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch, wall_s
 from companion.config.companion import CompanionConfig
 from companion.distributed import FleetBus
 from companion.fleet_guidance import FleetGuidance, TargetEstimate, TickResult, tick_record
@@ -608,8 +608,7 @@ class FleetService:
     def _tick(self, t_s: float) -> None:
         for s in self.sessions:
             s.poll_input()  # modes queued by a link's own thread, before positions are used
-        now = monotonic_s()
-        wall = wall_s()  # logged so that a replay can use the same "now" as this tick
+        now, wall = instant_s()  # logged so that a replay can use the same "now" as this tick
         bus = self.bus
         if bus is not None:
             self._apply_bus(bus)

@@ -31,7 +31,7 @@ from typing import Any
 
 from companion.adapters import CommandSpec, Setpoint, SetpointAdapter, VehicleContext
 from companion.autopilots import resolve_modes
-from companion.clock import MissionClock, monotonic_s, wall_s
+from companion.clock import MissionClock, instant_s, monotonic_s
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
 from companion.mavlink.codec import MavlinkCodec
@@ -213,8 +213,8 @@ class VehicleSession(SessionCommon):
         if outgoing:
             self.tlog.write(frame, outgoing=True)
             return
-        self._arrival_s = monotonic_s()
-        self.tlog.write(frame, unix_s=wall_s())
+        self._arrival_s, unix_s = instant_s()
+        self.tlog.write(frame, unix_s=unix_s)
 
     def _on_message(self, msg: MAVLinkMessage) -> None:
         now = self._arrival_s if self._arrival_s is not None else monotonic_s()
