@@ -18,7 +18,7 @@ Gates (``Participant.add_gate``) let another channel join the rule: the MQTT bus
 step until every companion's barrier for it has come back through the broker
 (companion/bus/lockstep_gate.py).
 
-Control messages are one JSON object per datagram on loopback:
+Control messages are one marshalled dict per datagram on loopback:
 ``hello`` (P->A), ``advance`` (A->P: step, virtual time, expected counts, participants'
 sockets and bus members when they changed), ``done`` (P->A: step, datagrams sent per
 source>destination, sockets, next timer), ``waiting`` (P->A: what a receiver still waits for),
@@ -29,8 +29,8 @@ from __future__ import annotations
 
 import asyncio
 import atexit
-import json
 import logging
+import marshal
 import math
 import os
 import selectors
@@ -69,6 +69,19 @@ passes meanwhile)."""
 
 Address = tuple[str, int]
 T = TypeVar("T")
+
+
+def encode(msg: dict[str, Any]) -> bytes:
+    """A control message on the wire: marshal (both ends are this interpreter; 5x cheaper
+    than JSON, and a step costs every participant two of them)."""
+    return marshal.dumps(msg)
+
+
+def decode(data: bytes) -> dict[str, Any]:
+    msg = marshal.loads(data)
+    if not isinstance(msg, dict):
+        raise ValueError("not a control message")
+    return msg
 
 
 def addr_key(addr: Address) -> str:
@@ -322,7 +335,7 @@ class Participant:
         try:
             while True:
                 data, _ = self._ctl.recvfrom(65536)
-                msg = json.loads(data)
+                msg = decode(data)
                 if msg.get("op") == "advance":
                     break
         except TimeoutError:
@@ -381,9 +394,9 @@ class Participant:
             except (BlockingIOError, InterruptedError):
                 return
             try:
-                msg = json.loads(data)
+                msg = decode(data)
                 op = msg["op"]
-            except (ValueError, KeyError, TypeError):
+            except (ValueError, EOFError, KeyError, TypeError):
                 log.error("lockstep: bad control message %r", data[:80])
                 continue
             self._pinged_at = None
@@ -541,7 +554,7 @@ class Participant:
 
     def _send(self, msg: dict[str, Any]) -> None:
         try:
-            self._ctl.sendto(json.dumps(msg, separators=(",", ":")).encode(), self.authority)
+            self._ctl.sendto(encode(msg), self.authority)
         except OSError as exc:
             log.warning("lockstep: cannot reach the authority: %s", exc)
 

@@ -12,7 +12,6 @@ datagram lost on the way) fails the run, naming the step and the processes.
 from __future__ import annotations
 
 import asyncio
-import json
 import logging
 import math
 import time
@@ -20,7 +19,15 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, cast
 
-from companion.lockstep import ENV_ADDRESS, ENV_NAME, TIMER_SLACK_S, Address, addr_key
+from companion.lockstep import (
+    ENV_ADDRESS,
+    ENV_NAME,
+    TIMER_SLACK_S,
+    Address,
+    addr_key,
+    decode,
+    encode,
+)
 from sim.processes import ProcessFailedError
 
 log = logging.getLogger(__name__)
@@ -186,9 +193,9 @@ class Authority(asyncio.DatagramProtocol):
     def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
         source = (str(addr[0]), int(addr[1]))
         try:
-            msg = json.loads(data)
+            msg = decode(data)
             op = msg["op"]
-        except (ValueError, KeyError, TypeError):
+        except (ValueError, EOFError, KeyError, TypeError):
             log.error("lockstep: bad control message from %s: %r", source, data[:80])
             return
         member = self.members.get(source)
@@ -314,7 +321,7 @@ class Authority(asyncio.DatagramProtocol):
 
     def _send_to(self, addr: Address, msg: dict[str, Any]) -> None:
         if self._transport is not None:
-            self._transport.sendto(json.dumps(msg, separators=(",", ":")).encode(), addr)
+            self._transport.sendto(encode(msg), addr)
 
     # -- failure -----------------------------------------------------------------------------
 
