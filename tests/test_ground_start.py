@@ -57,7 +57,8 @@ def test_ground_start_every_personality_takes_off_and_is_engaged(tmp_path: Path)
     GUIDED + NAV_TAKEOFF then LOITER, ArduPlane TAKEOFF mode with TKOFF_ALT."""
     mapping = load_scenario_mapping(ROOT / "configs" / "mixed-fleet.yaml")
     run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=TIME_SCALE,
-                                           duration_s=20.0, ground_start=True))
+                                           duration_s=20.0, ground_start=True,
+                                           lockstep=False))  # (refused in lockstep)
     _check_ground_start(run)
     assert {p.adapter for p in run.plans} == {"px4-multicopter", "px4-fw-course",
                                               "ardupilot-copter", "ardupilot-plane"}
@@ -68,7 +69,8 @@ def test_ground_start_paper_scenario_meets_the_criteria(tmp_path: Path) -> None:
     from the stubs' ground truth over the mission (mission time >= 0; the climb-outs before
     it fly the operator's takeoff, not the guidance)."""
     run = asyncio.run(fleet_with_companion(paper_mapping(), tmp_path, time_scale=TIME_SCALE,
-                                           duration_s=PAPER_RUN_S, ground_start=True))
+                                           duration_s=PAPER_RUN_S, ground_start=True,
+                                           lockstep=False))  # (refused in lockstep)
     _check_ground_start(run)
     traj = run.merged_trajectory(PAPER_RUN_S)
     traj = traj.take(traj.t_s >= 0.0)

@@ -398,7 +398,8 @@ async def _paper_on_mavsdk(out: Path, *, time_scale: float, duration_s: float) -
 
     return await fleet_with_companion(paper_mapping(), out, time_scale=time_scale,
                                       duration_s=duration_s, adapter="px4-multicopter",
-                                      airframe="multicopter", edit_companion=on_mavsdk)
+                                      airframe="multicopter", edit_companion=on_mavsdk,
+                                      lockstep=False)  # MAVSDK keeps its own clock
 
 
 def test_paper_scenario_on_the_mavsdk_link_meets_the_criteria(paper_mavsdk: PaperRun) -> None:

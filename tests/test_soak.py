@@ -202,7 +202,7 @@ async def soak(out: Path, *, duration_s: float = DURATION_S, time_scale: float =
     t0 = time.monotonic()
     run = await fleet_with_companion(mapping, out, time_scale=time_scale,
                                      duration_s=duration_s, edit_companion=small_logs,
-                                     during=samples.sample)
+                                     during=samples.sample, lockstep=False)
     wall_s = time.monotonic() - t0
     metrics, failures = ground_truth_metrics(run, duration_s)
     log_dir = out / "companion"
