@@ -23,11 +23,11 @@ import asyncio
 import json
 import os
 import struct
-import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Any
 
+from companion import clock
 from companion.logs import (
     ErrorHook,
     RotateHook,
@@ -99,8 +99,8 @@ class TlogWriter:
     """
 
     def __init__(self, path: str | os.PathLike[str], *,
-                 wall_clock_s: Callable[[], float] = time.time,
-                 monotonic_s: Callable[[], float] = time.monotonic,
+                 wall_clock_s: Callable[[], float] = clock.wall_s,
+                 monotonic_s: Callable[[], float] = clock.monotonic_s,
                  rotation: Rotation | None = None, on_rotate: RotateHook | None = None,
                  on_error: ErrorHook | None = None) -> None:
         self.path = Path(path)
