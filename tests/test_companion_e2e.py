@@ -22,24 +22,45 @@ from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_js
 from tests.helpers.mav_client import MavClient
 from tests.scenarios import ROOT, paper_mapping
 
-# The replay of the paper run (time scale 10), four runs: largest differences 0.0017-0.0108
-# m/s and 0.0001-0.0009 rad/s, one outlier at 0.056 m/s (a preempted clock read); 99.9 % of
-# setpoints within 0.0003 m/s. The bounds are ~3x 0.0108 and 0.0009 (docs/benchmarks.md).
-REPLAY_VELOCITY_DIFF_MAX_M_S = 0.03
-REPLAY_YAW_RATE_DIFF_MAX_RAD_S = 0.0025
+# The replay of the lockstep paper run (time scale 10): largest differences 8.6e-5 m/s and
+# 2.8e-5 rad/s (the logs' rounding; one clock, read once), every sent setpoint compared. The
+# bounds are ~3x those (docs/benchmarks.md; real-time runs reached 0.0017-0.056 m/s, the
+# difference being preemption between two clock reads).
+REPLAY_VELOCITY_DIFF_MAX_M_S = 2.5e-4
+REPLAY_YAW_RATE_DIFF_MAX_RAD_S = 8e-5
+UNSENT_TICKS_MAX_FRACTION = 0.0005
+"""Lockstep paper run: the ticks that sent no setpoint (6 of 36,993, the first two ticks of
+each vehicle, before its first setpoint went out), about 3x."""
 
 
 @pytest.fixture(scope="module")
 def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
-    """The paper scenario, 3 stubs + 1 companion at time scale 10 (one run shared by tests),
-    600 s: over MAVLink the fleet starts 5-18 s late and the companion preset's safe obstacle
-    sources detour further, so phase settles by 420-480 s (criteria over the last 100 s)."""
+    """The paper scenario, 3 stubs + 1 companion at time scale 10 in lockstep (one run shared
+    by tests), 600 s: over MAVLink the fleet starts 5-18 s late and the companion preset's safe
+    obstacle sources detour further, so phase settles by 420-480 s (criteria over the last
+    100 s)."""
     out = tmp_path_factory.mktemp("paper")
     return asyncio.run(fleet_with_companion(paper_mapping(), out, time_scale=10.0,
                                             duration_s=600.0))
 
 
 def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None:
+    _assert_paper_criteria(paper_run)
+    ticks = read_jsonl(paper_run.out_dir / "companion" / "ticks.jsonl")
+    unsent = [r for r in ticks if r["setpoint"] is None]
+    assert len(unsent) <= UNSENT_TICKS_MAX_FRACTION * len(ticks), unsent[:10]
+
+
+def test_paper_scenario_in_real_time_meets_the_criteria(tmp_path: Path) -> None:
+    """The real-time loop (the one paper run of the default tier on the wall clock, at time
+    scale 10, with the timeouts widened for wall-clock jitter): the same criteria."""
+    run = asyncio.run(fleet_with_companion(paper_mapping(), tmp_path, time_scale=10.0,
+                                           duration_s=600.0, lockstep=False))
+    assert run.authority is None
+    _assert_paper_criteria(run)
+
+
+def _assert_paper_criteria(paper_run: FleetRun) -> None:
     metrics, failures = ground_truth_metrics(paper_run, 600.0)
     assert failures == [], (failures, json.dumps(metrics["fleet"]))
     gaps = metrics["fleet"]["phase_gap_deg"]
@@ -47,7 +68,7 @@ def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None
     assert all(m["min_clearance_m"] > 0 for m in metrics["vehicles"].values())
     ticks = read_jsonl(paper_run.out_dir / "companion" / "ticks.jsonl")
     sent = [r for r in ticks if r["setpoint"] is not None]
-    assert len(sent) > 0.9 * len(ticks)
+    assert len(sent) > 0.9 * len(ticks)  # (real time: a stalled machine pauses the stream)
     # The launcher ended the companion with SIGTERM: end-of-mission Hold, logs flushed, exit 0.
     assert paper_run.process("companion").proc.returncode == 0  # type: ignore[union-attr]
     ends = [e for e in _events(paper_run) if e["event"] == "end of mission"]
@@ -68,7 +89,8 @@ def test_replay_reproduces_the_setpoints_that_were_sent(paper_run: FleetRun,
         check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])
-    assert report["compared"] > 0.8 * report["ticks"] * 3
+    # every tick's setpoint of every vehicle, but the first ticks before one was sent
+    assert report["compared"] >= (1 - UNSENT_TICKS_MAX_FRACTION) * report["ticks"] * 3, report
     # ~3x the largest differences measured on this run (docs/benchmarks.md, "Replay")
     assert report["max_velocity_diff_m_s"] < REPLAY_VELOCITY_DIFF_MAX_M_S, report
     assert report["max_yaw_rate_diff_rad_s"] < REPLAY_YAW_RATE_DIFF_MAX_RAD_S, report
@@ -105,7 +127,8 @@ def test_dry_run_commands_nothing_and_logs_a_setpoint_every_tick(tmp_path: Path)
         by_vehicle.setdefault(r["vehicle"], []).append(r)
     assert set(by_vehicle) == {"uav1", "uav2", "uav3"}
     for recs in by_vehicle.values():
-        assert len(recs) > 0.9 * 30 * 20 * 0.9
+        # lockstep: every tick of the 20 Hz loop over the 30 s, none skipped
+        assert len([r for r in recs if 0.0 <= r["t_s"] < 30.0]) == 30 * 20
         live = [r for r in recs if r["state"] is not None]
         assert live and all(r["setpoint"] and r["setpoint"]["dry_run"] for r in live)
 
@@ -123,8 +146,9 @@ def _transitions(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
 @pytest.mark.parametrize("resume", ["after-own-loss", "never"])
 def test_telemetry_watchdog_stops_setpoints_and_the_resume_policy(tmp_path: Path,
                                                                   resume: str) -> None:
-    """At time scale 1, with the default timeouts (0.5 s telemetry, COM_OF_LOSS_T 1 s):
-    accelerated runs widen them for wall-clock jitter, which would blur what is measured."""
+    """On the wall clock at time scale 1 (the real-time set: the watchdogs on wall time), with
+    the default timeouts (0.5 s telemetry, COM_OF_LOSS_T 1 s): accelerated real-time runs
+    widen them for wall-clock jitter, which would blur what is measured."""
     mapping = paper_mapping()
     mapping["vehicles"] = mapping["vehicles"][:2]
 
@@ -134,7 +158,7 @@ def test_telemetry_watchdog_stops_setpoints_and_the_resume_policy(tmp_path: Path
 
     run = asyncio.run(fleet_with_companion(
         mapping, tmp_path, time_scale=1.0, duration_s=36.0, lead_s=4.0, edit_companion=edit,
-        stub_extra_by_vehicle={"uav2": ["--telemetry-outage", "30,2"]}))
+        stub_extra_by_vehicle={"uav2": ["--telemetry-outage", "30,2"]}, lockstep=False))
     ticks = [r for r in read_jsonl(tmp_path / "companion" / "ticks.jsonl")
              if r["vehicle"] == "uav2"]
     sent_times = [r["t_s"] for r in ticks if r["setpoint"] is not None]
@@ -169,10 +193,12 @@ def test_offboard_refusals_are_retried_and_a_takeover_is_final(tmp_path: Path) -
         client = await MavClient.open(remote=("127.0.0.1", plan.gcs_bind or 0),
                                       local_port=plan.gcs_remote or 0)
         try:
-            while run.mission_time_s() < 40.0:
-                await asyncio.sleep(0.05)
-            ack = await client.command(plan.sysid, MavCmd.DO_SET_MODE, 1, Px4MainMode.AUTO,
-                                       Px4AutoSubMode.LOITER)
+            await run.at_mission_s(40.0)
+            task = asyncio.create_task(client.command(
+                plan.sysid, MavCmd.DO_SET_MODE, 1, Px4MainMode.AUTO, Px4AutoSubMode.LOITER))
+            await asyncio.sleep(0)  # (sent while the run is held at 40 s)
+            run.release()
+            ack = await task
             assert ack.result == MavResult.ACCEPTED
         finally:
             client.close()
@@ -188,7 +214,9 @@ def test_offboard_refusals_are_retried_and_a_takeover_is_final(tmp_path: Path) -
     assert any(e["event"] == "offboard confirmed" for e in uav2)
     uav1 = [r for r in read_jsonl(tmp_path / "companion" / "ticks.jsonl")
             if r["vehicle"] == "uav1"]
-    after = [r for r in uav1 if r["t_s"] > 41.0]
+    # Lockstep: the last setpoint at 40.01 s, "taken-over" from the tick at 40.06 s (the Hold
+    # at 40.0 s reaches the stub at the next step); 0.2 s is ~3x that.
+    after = [r for r in uav1 if r["t_s"] > 40.2]
     assert after and all(r["setpoint"] is None for r in after)
     assert after[-1]["lifecycle"] == "taken-over"
     assert any("takeover" in e["event"] for e in events if e["vehicle"] == "uav1")
@@ -199,8 +227,7 @@ def test_a_lost_vehicle_drops_out_and_the_others_re_space(tmp_path: Path) -> Non
     mapping["duration_s"] = 600
 
     async def kill_uav2(run: FleetRun) -> None:
-        while run.mission_time_s() < 250.0:
-            await asyncio.sleep(0.1)
+        await run.at_mission_s(250.0)
         await run.end_process("stub-2")
 
     run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
