@@ -1,8 +1,8 @@
 """Issue 5's acceptance: the same guidance through real autopilots' command paths, end to end
 over UDP against the stub personalities, criteria measured from the stubs' ground truth.
 
-Each run is the paper scenario (or a stated variant) at time scale 10: three stubs with the
-adapter's personality (sim.launcher.ADAPTER_STUBS) and one companion guiding them.
+Each run is the paper scenario (or a stated variant) at time scale 10 in lockstep: three stubs
+with the adapter's personality (sim.launcher.ADAPTER_STUBS) and one companion guiding them.
 """
 
 from __future__ import annotations
@@ -21,7 +21,6 @@ from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_js
 from tests.scenarios import ROOT, paper_mapping
 
 TIME_SCALE = 10.0
-MIXED_LEAD_WALL_S = 6.0  # start-up time before the mission epoch
 
 
 PAPER_RUN_S = 600.0
@@ -209,11 +208,10 @@ def test_mixed_fleet_converges(tmp_path: Path) -> None:
 
     mapping = load_scenario_mapping(ROOT / "configs" / "mixed-fleet.yaml")
     duration = float(mapping["duration_s"])
-    # Guided from mission time 0, as the scenario says: with the default 2 s (wall) lead, a
-    # loaded machine's process start-up engaged the fleet at 2-3.5 s instead, the copters
-    # hovering meanwhile. That start alone moved the last window's worst gap from 18 to 22
-    # degrees (four vehicles' ring law settles slowly: tau = 1/K_v = 200 s).
-    run = _run(mapping, tmp_path, None, duration_s=duration, lead_s=MIXED_LEAD_WALL_S)
+    # Guided from mission time 0, as the scenario says (in real time a loaded machine's process
+    # start-up used to engage the fleet at 2-3.5 s instead; in lockstep start-up takes no
+    # mission time, so the default lead covers the pre-flight).
+    run = _run(mapping, tmp_path, None, duration_s=duration)
     assert sorted(p.adapter for p in run.plans) == sorted(
         ["px4-multicopter", "px4-fw-course", "ardupilot-copter", "ardupilot-plane"])
     engaged = {e["vehicle"]: e["t_s"] for e in reversed(_events(run))
