@@ -214,6 +214,11 @@ class _Selector(selectors.BaseSelector):
     def select(self, timeout: float | None = None) -> list[tuple[selectors.SelectorKey, int]]:
         runtime = self._runtime
         if runtime.detached or (timeout is not None and timeout <= TIMER_SLACK_S):
+            if not runtime.detached and timeout:
+                # asyncio runs a timer due within its clock resolution (TIMER_SLACK_S) now:
+                # virtual time moves to it, else code that reads the clock again finds its
+                # deadline not reached and sets the same timer again, for ever.
+                runtime.time.now_s += timeout
             return self._inner.select(0 if not runtime.detached else timeout)
         events = self._inner.select(0)
         if events:
