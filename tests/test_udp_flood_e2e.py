@@ -22,6 +22,8 @@ from tests.scenarios import paper_mapping
 FLOOD_SOCKETS = 12
 FLOOD_FROM_S = 15.0
 FLOOD_UNTIL_S = 70.0
+FLOOD_PERIOD_S = 1.0
+"""A burst from every flood socket each mission second (the run, in lockstep, held for it)."""
 DURATION_S = 80.0
 
 
@@ -52,14 +54,14 @@ def test_a_flood_from_many_ports_and_sysids_never_gets_a_setpoint(tmp_path: Path
             s.bind(("127.0.0.1", 0))
             s.setblocking(False)
             socks.append(s)
-        while run.mission_time_s() < FLOOD_FROM_S:
-            await asyncio.sleep(0.05)
-        while run.mission_time_s() < FLOOD_UNTIL_S:
+        t_s = FLOOD_FROM_S
+        while t_s < FLOOD_UNTIL_S:
+            await run.at_mission_s(t_s)
             for s in socks:
                 for addr, frames in targets:
                     for frame in frames:
                         s.sendto(frame, addr)
-            await asyncio.sleep(0.1)
+            t_s += FLOOD_PERIOD_S
 
     try:
         run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
@@ -83,7 +85,7 @@ def test_a_flood_from_many_ports_and_sysids_never_gets_a_setpoint(tmp_path: Path
     assert not [e for e in events if "takeover" in e["event"]], "the spoofed mode was believed"
     for p in run.plans:
         mine = [r for r in ticks if r["vehicle"] == p.vehicle]
-        flooded = [r for r in mine if FLOOD_FROM_S + 2 <= r["t_s"] <= FLOOD_UNTIL_S]
+        flooded = [r for r in mine if FLOOD_FROM_S <= r["t_s"] <= FLOOD_UNTIL_S]
         assert flooded and all(r["setpoint"] is not None for r in flooded), p.vehicle
         assert all(r["lifecycle"] == "offboard" for r in flooded), {
             r["lifecycle"] for r in flooded}
