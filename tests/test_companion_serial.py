@@ -1,5 +1,11 @@
 """A vehicle on a serial link (a pseudo-terminal bridged to a UDP stub) is guided like one on
-UDP (issue 4's acceptance)."""
+UDP (issue 4's acceptance).
+
+Real time (in the default tier's real-time set): lockstep counts datagrams on the run's UDP
+sockets, and a serial link has none. The bridge (`sim.serial_bridge`) is not a participant and
+the companion's end of the pseudo-terminal is no socket of the step rule, so in lockstep the
+companion would report a step done before the bytes of that step had crossed the bridge, and
+read them at some later step: neither deterministic nor a model of a serial link."""
 
 from __future__ import annotations
 
