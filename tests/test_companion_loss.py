@@ -1,5 +1,6 @@
 """When the companion dies (issue 12 defect 3): the companion process is SIGKILLed (by its pid)
-in flight on every adapter, and each stub does what its firmware does.
+in flight on every adapter, and each stub does what its firmware does (runs in lockstep: the
+kill at mission time 10 s exactly).
 
 - Course paths (px4-fw-course: PX4 Guided Course; ardupilot-plane: GUIDED heading): nothing
   times out on the autopilot, the aircraft flies its last course until the autopilot's own
@@ -62,18 +63,12 @@ def _tight_fence(autopilot: str) -> list[str]:
 
 
 async def _kill_companion_at(run: FleetRun, t_s: float) -> None:
+    await run.at_mission_s(t_s)
     events = run.out_dir / "companion" / "events.jsonl"
-    names = {p.vehicle for p in run.plans}
-    while True:
-        engaged = {e["vehicle"] for e in (read_jsonl(events) if events.exists() else [])
-                   if e.get("event") == "offboard confirmed"}
-        if run.mission_time_s() >= t_s and engaged >= names:
-            break
-        assert run.mission_time_s() < t_s + 30.0, f"not all engaged: {engaged}"
-        await asyncio.sleep(0.05)
-    proc = run.process("companion")
-    run.ended_on_purpose.add(proc.name)
-    await proc.kill()  # SIGKILL by pid: no clean shutdown, no end-of-mission hold
+    engaged = {e["vehicle"] for e in (read_jsonl(events) if events.exists() else [])
+               if e.get("event") == "offboard confirmed"}
+    assert engaged == {p.vehicle for p in run.plans}, f"not all engaged at {t_s} s: {engaged}"
+    await run.kill_process("companion")  # SIGKILL by pid: no clean shutdown, no end-of-mission hold
 
 
 def _fly(mapping: dict[str, Any], out: Path) -> FleetRun:
@@ -86,7 +81,7 @@ def _fly(mapping: dict[str, Any], out: Path) -> FleetRun:
             args += _tight_fence(autopilot)
         extra[name] = args
     return asyncio.run(fleet_with_companion(
-        mapping, out, time_scale=TIME_SCALE, duration_s=RUN_S, lead_s=3.0,
+        mapping, out, time_scale=TIME_SCALE, duration_s=RUN_S,
         stub_extra_by_vehicle=extra, during=lambda run: _kill_companion_at(run, KILL_S)))
 
 
