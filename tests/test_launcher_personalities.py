@@ -253,7 +253,8 @@ def test_cli_adapter_errors_are_one_line_with_exit_2(
 
 def test_cli_starts_each_vehicle_on_its_personality(tmp_path: Path) -> None:
     """`sim fleet` (scripts/launch_fleet.py) with --adapter and --airframe multicopter: the
-    stubs start (unknown or out-of-range parameters would end them) and record what they are."""
+    stubs start (unknown or out-of-range parameters would end them) and record what they are.
+    (Real time, 3 mission s: `sim fleet --lockstep` needs a companion.)"""
     bases = free_port_bases(3)
     out = tmp_path / "run"
     proc = subprocess.run(
@@ -302,11 +303,20 @@ async def _heartbeat_and_params(run: FleetRun, seen: dict[str, dict[str, Any]]) 
         finally:
             client.close()
 
-    await asyncio.gather(*(one(p) for p in run.plans))
+    # The run (lockstep) steps on 0.1 mission s at a time while the answers come: the stubs
+    # answer on virtual time, this client is not a member of the run.
+    task = asyncio.ensure_future(asyncio.gather(*(one(p) for p in run.plans)))
+    t_s = 0.0
+    while not task.done():
+        t_s += 0.1
+        assert t_s < 30.0, "the stubs did not answer within the run"
+        await run.at_mission_s(t_s)
+    task.result()
 
 
 def test_mixed_fleet_stubs_start_with_their_personalities(tmp_path: Path) -> None:
-    """configs/mixed-fleet.yaml for a few mission seconds at time scale 10, no companion."""
+    """configs/mixed-fleet.yaml for a few mission seconds at time scale 10 in lockstep, no
+    companion."""
     seen: dict[str, dict[str, Any]] = {}
     run = asyncio.run(fleet_with_companion(
         _mixed(), tmp_path, time_scale=10.0, duration_s=30.0, companion=False,
