@@ -1,7 +1,7 @@
 """A crashed companion restarted as systemd restarts it (same command line, no --engage, same
 config with ``epoch: now``) never commands a vehicle a pilot took over: with its state file
-kept, deleted or corrupted (issue 13, defect 1). Real processes: two stubs, a ground station on
-uav1's GCS link, the companion SIGKILLed and started again by the launcher."""
+kept, deleted or corrupted (issue 13, defect 1). Real processes in lockstep: two stubs, a ground
+station on uav1's GCS link, the companion SIGKILLed and started again by the launcher."""
 
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ import asyncio
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -25,7 +24,8 @@ from tests.scenarios import ROOT, paper_mapping
 TAKEOVER_S = 30.0
 CRASH_S = 36.0
 ENGAGE_S = 42.0
-END_S = 75.0  # (`companion engage` starts a Python: seconds of wall, tens of mission)
+END_S = 55.0
+"""The run is held while `companion engage` runs (lockstep), so it takes no mission time."""
 
 
 def _summary(run: FleetRun, vehicle: str) -> dict[str, Any]:
@@ -77,35 +77,43 @@ def test_a_restart_never_retakes_a_vehicle_a_pilot_took(tmp_path: Path, state_fi
         client = await MavClient.open(remote=("127.0.0.1", plan.gcs_bind or 0),
                                       local_port=plan.gcs_remote or 0)
         try:
-            while run.mission_time_s() < TAKEOVER_S:
-                await asyncio.sleep(0.05)
-            ack = await client.command(plan.sysid, MavCmd.DO_SET_MODE, 1, Px4MainMode.AUTO,
-                                       Px4AutoSubMode.LOITER)  # the pilot's ground station
+            await run.at_mission_s(TAKEOVER_S)
+            task = asyncio.create_task(client.command(  # the pilot's ground station
+                plan.sysid, MavCmd.DO_SET_MODE, 1, Px4MainMode.AUTO, Px4AutoSubMode.LOITER))
+            await asyncio.sleep(0)  # (sent while the run is held)
+            run.release()
+            ack = await task
             assert ack.result == MavResult.ACCEPTED
         finally:
             client.close()
-        while run.mission_time_s() < CRASH_S:
-            await asyncio.sleep(0.05)
+        await run.at_mission_s(CRASH_S)
         await run.restart_process("companion", crash=True, down_s=2.0, while_down=while_down)
-        marks["up_wall"] = time.time()
         if state_file != "kept":  # an operator engages uav2 on the running companion
-            while run.mission_time_s() < ENGAGE_S or not any(
-                    e["event"].startswith("awaiting") and e["vehicle"] == "uav2"
-                    for e in read_jsonl(log_dir / "events.jsonl")):
-                await asyncio.sleep(0.1)
+            # from ENGAGE_S, once the restarted companion awaits the operator (its pre-flight
+            # ends ~4.5 mission s after its start), held there
+            t_s = ENGAGE_S
+            await run.at_mission_s(t_s)
+            while not any(e["event"].startswith("awaiting") and e["vehicle"] == "uav2"
+                          for e in read_jsonl(log_dir / "events.jsonl")):
+                t_s += 0.5
+                assert t_s < ENGAGE_S + 10.0, "the restarted companion never awaited uav2"
+                await run.at_mission_s(t_s)
             marks["engage_s"] = run.mission_time_s()
-            proc = await asyncio.create_subprocess_exec(
+            proc = await asyncio.create_subprocess_exec(  # (the run held meanwhile)
                 sys.executable, "-m", "companion.cli", "engage", "--log", str(log_dir),
-                "uav2", cwd=ROOT, stdout=subprocess.DEVNULL)
+                "uav2", cwd=ROOT, stdout=subprocess.DEVNULL, env=run.child_env("engage-cli"))
             assert await proc.wait() == 0
 
     run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
                                            duration_s=END_S, gcs=True, during=during,
                                            edit_companion=systemd_like))
-    _, down_at, _ = run.restarts[-1]
+    _, down_at, up_s = run.restarts[-1]
     ticks = read_jsonl(log_dir / "ticks.jsonl")
     events = read_jsonl(log_dir / "events.jsonl")
-    after = [r for r in ticks if r["wall_s"] >= marks["up_wall"]]
+    # The restarted companion's ticks: by wall time (each companion's mission starts at its
+    # own start, ``epoch: now``), in lockstep the run's virtual wall time.
+    up_wall_s = run.epoch_utc + up_s / run.time_scale
+    after = [r for r in ticks if r["wall_s"] >= up_wall_s]
     assert after, "the restarted companion logged no tick"
 
     # uav1: never commanded again, whatever the state file
