@@ -51,6 +51,7 @@ def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None
     assert len(unsent) <= UNSENT_TICKS_MAX_FRACTION * len(ticks), unsent[:10]
 
 
+@pytest.mark.realtime
 def test_paper_scenario_in_real_time_meets_the_criteria(tmp_path: Path) -> None:
     """The real-time loop (the one paper run of the default tier on the wall clock, at time
     scale 10, with the timeouts widened for wall-clock jitter): the same criteria."""
@@ -143,6 +144,7 @@ def _transitions(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
     return summary["mode_transitions"]
 
 
+@pytest.mark.realtime
 @pytest.mark.parametrize("resume", ["after-own-loss", "never"])
 def test_telemetry_watchdog_stops_setpoints_and_the_resume_policy(tmp_path: Path,
                                                                   resume: str) -> None:

@@ -61,6 +61,7 @@ TOLERANCE = {"settle_time_s": 10.0, "final_range_error_m": 1.0, "deg": 5.0}
 
 
 @pytest.mark.slow
+@pytest.mark.realtime
 def test_a_lockstep_run_agrees_with_real_time_runs(
         lockstep_pair: tuple[FleetRun, FleetRun], tmp_path: Path) -> None:
     lock = _figures(ground_truth_metrics(lockstep_pair[0], DURATION_S)[0])
