@@ -53,6 +53,8 @@ class BusGate:
         self._barriers: dict[int, set[str]] = {}
         self._members: set[str] = set()
         self._published_k = -1
+        self._up_k: int | None = None
+        """The step this client's connection came up in (None: down)."""
         self._passing = False
 
     def is_barrier(self, topic: str) -> bool:
@@ -89,11 +91,18 @@ class BusGate:
         if self._connecting():
             return False
         if not self._connected():
+            self._up_k = None
             return True  # nothing of ours to deliver, nothing to wait for
+        if self._up_k is None:
+            self._up_k = step
         if self._published_k < step:
             self._published_k = step
             self._publish(self.own_topic, str(step).encode())
             return False
+        if step == self._up_k:
+            # (Re)connected in this step: the others' barriers of it may have gone before our
+            # subscription did (they do not wait for ours until the authority lists us).
+            return True
         waiting = self._members - {self.own_topic} - self._barriers.get(step, set())
         return not waiting
 
