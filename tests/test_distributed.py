@@ -1,17 +1,17 @@
 """Issue 6's acceptance: the paper scenario in distributed mode, one companion per aircraft,
 states over a real mosquitto (password file, per-vehicle ACL), criteria from ground truth.
 
-Runs at time scale 5 (eight processes share two cores: 3 stubs, 3 companions, the broker
-and the target publisher); durations are mission time.
+Runs in lockstep at time scale 5 (3 stubs, 3 companions and the target publisher step
+together; the broker is real and the bus ends each step with barriers: docs/lockstep.md);
+durations are mission time. The test's own bus clients (monitor, operator) are not members of
+the run: what they send or see is timed by holding the run (``at_mission_s``).
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
 import math
-import os
-import signal
-import time
 from pathlib import Path
 from typing import Any
 
@@ -19,10 +19,8 @@ import numpy as np
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M, compute_metrics, metrics_pass
 from companion.bus.client import BusClient
-from companion.bus.inbox import DEFAULT_MAX_AGE_S
 from companion.bus.messages import OperatorCommand
 from companion.bus.topics import Topics
-from companion.config.companion import BusConfig
 from sim.broker import MONITOR, OPERATOR
 from sim.launcher import FleetRun
 from sim.processes import ManagedProcess
@@ -30,12 +28,6 @@ from tests.fleet_runs import distributed_fleet, ground_truth_metrics, read_jsonl
 from tests.scenarios import paper_mapping
 
 TIME_SCALE = 5.0
-# The broker is local, QoS 0, no impairment: no state is lost. At the end of a run a few
-# states are still in flight when a companion writes its count (measured: 0-1 of ~6000, up to
-# 8 with the machine saturated); more than the state age limit's worth (10 Hz x 2 s) would
-# have been stale anyway.
-BUS_LOSS = 0.0
-EDGE_STATES = round(BusConfig.model_fields["state_hz"].default * DEFAULT_MAX_AGE_S["state"])
 
 
 def _ticks(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
@@ -53,11 +45,6 @@ def _client(run: FleetRun, user: str, **kwargs: Any) -> BusClient:
     return BusClient(broker.topics, host=broker.host, port=broker.port, username=user,
                      password=broker.password(user), time_scale=TIME_SCALE,
                      mission_time_s=run.mission_time_s, **kwargs)
-
-
-async def _at(run: FleetRun, mission_s: float) -> None:
-    while run.mission_time_s() < mission_s:
-        await asyncio.sleep(0.05)
 
 
 def test_paper_scenario_distributed_with_the_target_from_sim_target(tmp_path: Path) -> None:
@@ -94,12 +81,11 @@ def test_paper_scenario_distributed_with_the_target_from_sim_target(tmp_path: Pa
         heard = summaries[p.vehicle]["neighbours"]
         assert sorted(heard) == sorted(q.vehicle for q in run.plans if q is not p)
         for name, n in heard.items():
-            # Every state a neighbour published, less the binomial share of BUS_LOSS (4
-            # sigma) and those in flight when a companion ended.
+            # Every state a neighbour published (a local broker, QoS 0, no impairment; in
+            # lockstep a step ends once its bus messages are delivered, so none is in flight
+            # at the end: measured 6115 of 6115 for each of the six pairs).
             published = summaries[name]["client"]["published"]["state"]
-            sigma = math.sqrt(published * BUS_LOSS * (1.0 - BUS_LOSS))
-            low = published * (1.0 - BUS_LOSS) - 4.0 * sigma - EDGE_STATES
-            assert low <= n <= published + EDGE_STATES, (p.vehicle, name, n, published)
+            assert n == published, (p.vehicle, name, n, published)
 
 
 def test_a_killed_companion_goes_offline_and_the_others_re_space(tmp_path: Path) -> None:
@@ -115,22 +101,24 @@ def test_a_killed_companion_goes_offline_and_the_others_re_space(tmp_path: Path)
         monitor = _client(run, MONITOR, subscriptions=[Topics(fleet="fleet").status(2)])
         await monitor.start()
         reader = asyncio.create_task(_collect_status(run, monitor, statuses))
-        await _at(run, 250.0)
-        proc = run.process("companion-uav2")
-        run.ended_on_purpose.add(proc.name)
-        assert proc.pid is not None
-        os.kill(proc.pid, signal.SIGKILL)
-        await _at(run, 300.0)
+        await run.at_mission_s(250.0)
+        await run.kill_process("companion-uav2")
+        # Held at 250 s: the broker (not a member of the run) sends the last will meanwhile.
+        async with asyncio.timeout(10.0):
+            while not any(s == "offline" for _, s in statuses):
+                await asyncio.sleep(0.01)
+        await run.at_mission_s(300.0)
         reader.cancel()
         await monitor.close()
 
     run = asyncio.run(distributed_fleet(mapping, tmp_path, time_scale=TIME_SCALE,
                                         duration_s=600.0, target=None, during=kill_uav2))
     offline = [t for t, s in statuses if s == "offline"]
-    assert offline and 250.0 <= offline[0] < 255.0, statuses
+    assert offline and offline[0] == 250.0, statuses  # (the run held at the kill)
     for name in ("uav1", "uav3"):
         ev = [e for e in _events(run, name) if e["event"] == "neighbour offline"]
-        assert ev and ev[0]["sysid"] == 2 and ev[0]["t_s"] < 255.0, (name, ev)
+        # measured 250.04 s (the will is handed over at a step start after the kill): ~2.5x
+        assert ev and ev[0]["sysid"] == 2 and 250.0 <= ev[0]["t_s"] < 250.1, (name, ev)
     traj = run.merged_trajectory(600.0)
     traj = traj.take(traj.vehicle != "uav2")
     resolved = run.scenario.resolved([p.start[3] for p in run.plans])
@@ -157,29 +145,30 @@ async def _collect_status(run: FleetRun, client: BusClient,
 def test_the_broker_restarting_mid_flight(tmp_path: Path) -> None:
     """The broker stopped for 3 s (mission) at 200 s and started again on its port: every
     companion flies on while its data is fresh (the target predicted from its track),
-    reconnects and resumes publishing within 5 s of the broker's return, and the run still
+    reconnects and resumes publishing within 0.6 s of the broker's return, and the run still
     meets the criteria."""
-    back_wall: list[float] = []
+    back_s = 203.0
     first_after: dict[int, float] = {}
 
     async def restart_broker(run: FleetRun) -> None:
-        await _at(run, 200.0)
+        await run.at_mission_s(200.0)
         old = run.process("broker")
-        run.ended_on_purpose.add(old.name)
-        await old.stop()
-        await _at(run, 203.0)
+        await run.end_process("broker")
+        await run.at_mission_s(back_s)
         new = ManagedProcess("broker", list(old.argv), old.log_dir)
         await new.start()
         run.processes[run.processes.index(old)] = new
-        back_wall.append(time.monotonic())
         broker = run.broker  # type: ignore[attr-defined]
         monitor = _client(run, MONITOR, subscriptions=[broker.topics.all_states()])
         await monitor.start()
+        assert await monitor.wait_connected(10.0)
+        run.release()
         try:
-            async with asyncio.timeout(30.0 / TIME_SCALE):
+            async with asyncio.timeout(30.0):  # (wall: a bound that only prevents a hang)
                 async for raw in monitor.messages():
                     sysid = int(raw.topic.split("/")[-2])
-                    first_after.setdefault(sysid, raw.arrival_s)
+                    # the state's own mission time (its companion's lockstep clock)
+                    first_after.setdefault(sysid, float(json.loads(raw.payload)["t_s"]))
                     if len(first_after) == len(run.plans):
                         break
         except TimeoutError:
@@ -191,8 +180,9 @@ def test_the_broker_restarting_mid_flight(tmp_path: Path) -> None:
     run = asyncio.run(distributed_fleet(mapping, tmp_path, time_scale=TIME_SCALE,
                                         duration_s=600.0, during=restart_broker))
     assert sorted(first_after) == [p.sysid for p in run.plans], first_after
-    recover_s = {s: (t - back_wall[0]) * TIME_SCALE for s, t in first_after.items()}
-    assert max(recover_s.values()) < 5.0, recover_s  # mission seconds
+    recover_s = {s: t - back_s for s, t in first_after.items()}
+    # measured 0.16-0.21 mission s (each companion's reconnect backoff): ~3x
+    assert max(recover_s.values()) < 0.6, recover_s
     metrics, failures = ground_truth_metrics(run, 600.0)
     assert failures == [], (failures, metrics)
     for p in run.plans:
@@ -216,12 +206,12 @@ def test_operator_commands_change_the_radius_and_the_orbit_sense(tmp_path: Path)
         op = _client(run, OPERATOR)
         await op.start()
         assert await op.wait_connected(10.0)
-        await _at(run, 200.0)
+        await run.at_mission_s(200.0)
         fleet = run.broker.topics.fleet  # type: ignore[attr-defined]
         assert await op.publish_cmd(OperatorCommand(
             v=1, fleet=fleet, to="fleet", seq=1, t_s=run.mission_time_s(),
             cmd="set_standoff_radius", value=400.0))
-        await _at(run, 350.0)
+        await run.at_mission_s(350.0)
         assert await op.publish_cmd(OperatorCommand(
             v=1, fleet=fleet, to="fleet", seq=2, t_s=run.mission_time_s(),
             cmd="set_orbit_sense", value=-1))
