@@ -78,14 +78,14 @@ def test_impair_options_are_checked_before_anything_starts() -> None:
 
 
 def test_sim_fleet_puts_a_proxy_between_stub_and_companion(tmp_path: Path) -> None:
-    """`sim fleet --companion --impair 'uav2=--loss 0.3'`: uav2's datagrams pass its proxy
-    (30 % lost, counted both ways), the others go direct, and the run completes."""
+    """`sim fleet --companion --lockstep --impair 'uav2=--loss 0.3'`: uav2's datagrams pass
+    its proxy (30 % lost, counted both ways), the others go direct, and the run completes."""
     bases = free_port_bases(3)
     proc = subprocess.run(
         [sys.executable, "-m", "sim.cli", "fleet", str(ROOT / "configs" / "paper.yaml"),
          "--out", str(tmp_path), "--companion", "--duration", "40", "--time-scale", "10",
          "--lead", "1", "--no-figures", "--no-gcs", "--api-bind-base", str(bases[0]),
-         "--api-remote-base", str(bases[1]), "--impair", "uav2=--loss 0.3"],
+         "--api-remote-base", str(bases[1]), "--impair", "uav2=--loss 0.3", "--lockstep"],
         cwd=ROOT, capture_output=True, check=False, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr[-2000:]
     assert "uav2: impairment proxy" in proc.stdout
