@@ -1,10 +1,10 @@
 """The fault matrix (sim/faults.py), row by row: the paper scenario end to end under a fault,
 judged from the stubs' ground truth (issue 7's acceptance).
 
-The default tier runs the rows the acceptance names first (30 % loss, 100 +- 50 ms delay, an
-outage, both restarts); the slow tier the rest (10 % loss, duplication with reordering, the
-broker restart, a vehicle lost for good). `sim faults --out DIR` runs them all and prints the
-table the README quotes.
+In lockstep a row takes about as long as any other (60-130 s wall here) except the
+distributed broker restart (~400 s: seven processes and the broker's round trips each step):
+the default tier runs every row but that one, the slow tier that one. `sim faults --out DIR`
+runs them all and prints the table the README quotes.
 """
 
 from __future__ import annotations
@@ -23,7 +23,8 @@ from sim.launcher import LaunchError
 from tests.helpers.ports import free_port_bases
 from tests.scenarios import ROOT, paper_mapping
 
-DEFAULT_TIER = ("loss-30", "delay-100ms", "outage-3s", "stub-restart", "companion-restart")
+DEFAULT_TIER = ("loss-10", "loss-30", "delay-100ms", "dup-reorder", "outage-3s", "stub-restart",
+                "companion-restart", "vehicle-lost")
 SLOW_TIER = tuple(n for n in FAULT_NAMES if n not in DEFAULT_TIER)
 
 
