@@ -276,6 +276,13 @@ class LockstepLoop(asyncio.SelectorEventLoop):
         def sendto(data: bytes, addr: Any = None) -> None:
             # Counted on the transport itself: the protocol and whoever holds the transport
             # create_datagram_endpoint returned send through it.
+            runtime = self._runtime
+            if runtime.joining:
+                # The step a process joins in is run by every joiner at once: a datagram sent
+                # now may beat the receiver's bind or not. It goes at the next step's start,
+                # when every participant has joined and bound.
+                runtime.held_sends.append((send, proxy, data, addr if addr is not None else peer))
+                return
             send(data, addr)
             proxy.sent(addr if addr is not None else peer)
         transport.sendto = sendto
@@ -307,6 +314,9 @@ class Participant:
         """Virtual time the step ends at: timers before it run in it, at their own times."""
         self.detached = False
         self.jobs = 0
+        self.joining = True
+        """In the step this process joined in (its sends wait for the next step)."""
+        self.held_sends: list[tuple[Any, _DatagramProxy, bytes, Any]] = []
         self.loop: LockstepLoop | None = None
         self._ctl = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._ctl.bind((authority[0], 0))
@@ -441,6 +451,12 @@ class Participant:
         self.step = int(msg["k"])
         self.time.now_s = float(msg["t"]) + TIME_EPS_S
         self.step_end_s = float(msg["end"])
+        if self.joining and previous >= 0:
+            self.joining = False
+            held, self.held_sends = self.held_sends, []
+            for send, proxy, data, addr in held:
+                send(data, addr)
+                proxy.sent(addr)
         self._reported = False
         self._blocked_since = None
         self._wait_reported = False
@@ -541,6 +557,10 @@ class Participant:
             return
         self.detached = True
         self.time.detach()
+        self.joining = False
+        held, self.held_sends = self.held_sends, []
+        for send, _, data, addr in held:
+            send(data, addr)
         for proxy in list(self._proxies):
             proxy.flush_all()
         for gate in self._gates:

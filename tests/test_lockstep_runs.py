@@ -37,7 +37,12 @@ def test_two_lockstep_runs_give_identical_trajectories_and_tick_logs(
     for name in ("trajectory.csv", "companion/ticks.jsonl"):
         first, second = (a.out_dir / name).read_bytes(), (b.out_dir / name).read_bytes()
         assert len(first) > 100_000, name
-        assert first == second, f"{name} differs between two lockstep runs"
+        if first != second:  # (say where: a diff of megabytes would take pytest minutes)
+            pairs = zip(first.splitlines(), second.splitlines(), strict=False)
+            k, x, y = next(((k, x, y) for k, (x, y) in enumerate(pairs) if x != y),
+                           (-1, b"", b""))
+            pytest.fail(f"{name} differs between two lockstep runs at line {k + 1}: "
+                        f"{x[:300]!r} vs {y[:300]!r} (lengths {len(first)}, {len(second)})")
     ticks = [json.loads(line) for line in
              (a.out_dir / "companion" / "ticks.jsonl").read_text().splitlines()]
     # the companion ran its whole mission in virtual time (its own end, 1 s after the run's)
