@@ -148,7 +148,9 @@ class _DatagramProxy(asyncio.DatagramProtocol):
         self.inner = inner
         self.local: Address | None = None
         self.fifos: dict[Address, deque[bytes]] = {}
-        self.opened_step = runtime.step
+        # (-1 in a join step: nobody sends in one, so datagrams to it are counted from the
+        # next step on like any other socket's)
+        self.opened_step = -1 if runtime.joining else runtime.step
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         name = transport.get_extra_info("sockname")

@@ -67,6 +67,7 @@ class Member:
     """Datagrams it sent in this step, per source>destination."""
     waiting: dict[str, int] | None = None
     bus: dict[str, Any] | None = None
+    joined_k: int = -1
 
 
 class Authority(asyncio.DatagramProtocol):
@@ -202,7 +203,7 @@ class Authority(asyncio.DatagramProtocol):
         if op == "hello":
             name = str(msg.get("name"))
             self.expected.discard(name)
-            member = Member(name, source, int(msg.get("pid", 0)))
+            member = Member(name, source, int(msg.get("pid", 0)), joined_k=self.k)
             self.members[source] = member
             self._socks_version += 1
             self._send(member, self._advance_msg(member, welcome=True))
@@ -251,8 +252,9 @@ class Authority(asyncio.DatagramProtocol):
         for m in self.members.values():
             for pair, n in m.sent.items():
                 found = owner.get(pair.split(">", 1)[1])
-                # (nobody's, or opened in this very step: a send may have gone before the bind)
-                if found is None or found[1] >= self.k:
+                # (nobody's, opened in this very step or its owner joined in it: a send may
+                # have gone before the bind)
+                if found is None or found[1] >= self.k or found[0].joined_k >= self.k:
                     continue
                 found[0].expect[pair] = found[0].expect.get(pair, 0) + n
             m.sent = {}
