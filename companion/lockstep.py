@@ -56,7 +56,6 @@ naming the step and the process)."""
 ORPHAN_WALL_S = 60.0
 """No word from the authority for this long (a ping unanswered): it is gone; exit."""
 BLOCK_WALL_S = 1.0
-_DEBUG = bool(os.environ.get("UAV_LOCKSTEP_DEBUG"))
 TIMER_SLACK_S = 1e-6
 """A timer due this little before a step's end runs at the next step's start (mission-time
 arithmetic on 1e9-sized wall seconds lands a timer meant for a step up to ~2e-7 s either side
@@ -430,16 +429,7 @@ class Participant:
             self._wait_reported = False
 
     def _expected_arrived(self, msg: dict[str, Any]) -> bool:
-        expect: dict[str, int] = msg.get("expect") or {}
-        for key, n in expect.items():
-            src, dst = key.split(">")
-            proxy = self._proxy_at(dst)
-            if proxy is None:
-                continue  # closed since: nothing to deliver
-            fifo = proxy.fifos.get(_parse(src))
-            if n > 0 and (fifo is None or len(fifo) < n):
-                return False
-        return True
+        return not self._missing(msg)
 
     def _proxy_at(self, key: str) -> _DatagramProxy | None:
         for proxy in self._proxies:
@@ -484,10 +474,6 @@ class Participant:
         """Nothing is ready in the loop. True: virtual time moved to the loop's next timer,
         within this step (run it); else the step is reported done once jobs and gates allow,
         and the loop waits for I/O."""
-        if _DEBUG:
-            sys.stderr.write(f"lockstep idle k={self.step} rep={self._reported} "
-                             f"pend={self._pending is not None} jobs={self.jobs} "
-                             f"gates={[g.waiting_for() for g in self._gates]}\n")
         if self._reported or self._pending is not None or self.jobs:
             self._note_blocked()
             return False
@@ -543,6 +529,8 @@ class Participant:
                 os._exit(3)
 
     def _missing(self, msg: dict[str, Any]) -> dict[str, int]:
+        """Expected datagrams not here yet, per source>destination (a socket closed since
+        has nothing to deliver)."""
         out = {}
         for key, n in (msg.get("expect") or {}).items():
             src, dst = key.split(">")
@@ -675,7 +663,3 @@ def _cancel_all(loop: asyncio.AbstractEventLoop) -> None:
     if tasks:
         loop.run_until_complete(asyncio.gather(*tasks, return_exceptions=True))
 
-
-def step_of(t_s: float, origin_s: float, step_s: float) -> int:
-    """The first step index whose time ``origin_s + k * step_s`` is at or after ``t_s``."""
-    return max(0, math.ceil((t_s - origin_s) / step_s - 1e-9))
