@@ -42,7 +42,7 @@ def test_a_restart_with_the_clock_behind_is_not_a_replay(tmp_path: Path,
                                                          monkeypatch: pytest.MonkeyPatch) -> None:
     state = tmp_path / "uav1.signing-timestamp"
     now = [1_800_000_000.0]
-    monkeypatch.setattr(signing_mod.time, "time", lambda: now[0])
+    monkeypatch.setattr(signing_mod, "wall_s", lambda: now[0])
     autopilot = _verifier()
     first = MavlinkCodec(191, 191, signing=Signing(KEY, store=TimestampStore(state)))
     sent = []
@@ -70,7 +70,7 @@ def test_the_clock_wins_when_it_is_ahead_and_the_reservation_is_renewed(
     state = tmp_path / "s"
     state.write_text("5\n")
     now = [1_800_000_000.0]
-    monkeypatch.setattr(signing_mod.time, "time", lambda: now[0])
+    monkeypatch.setattr(signing_mod, "wall_s", lambda: now[0])
     codec = MavlinkCodec(191, 191, signing=Signing(KEY, store=TimestampStore(state)))
     assert abs(_stamp(_frame(codec)) - signing_timestamp()) < 100
     writes = []
