@@ -31,6 +31,10 @@ async def _main(service: FleetService) -> int:
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
+            # The service has stopped: a stop asked for from here on (a launcher's or
+            # systemd's SIGTERM racing the mission's own end) is already done, and must not
+            # kill the last flushes of the logs.
+            signal.signal(sig, signal.SIG_IGN)
 
 
 def run_daemon(config: CompanionConfig, *, source: str, dry_run: bool, log_dir: Path | None,

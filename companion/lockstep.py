@@ -60,6 +60,8 @@ TIMER_SLACK_S = 1e-6
 """A timer due this little before a step's end runs at the next step's start (mission-time
 arithmetic on 1e9-sized wall seconds lands a timer meant for a step up to ~2e-7 s either side
 of it)."""
+CLOCK_RESOLUTION_S = 1e-9
+"""The loop's clock resolution: asyncio runs a timer due within this of "now"."""
 TIME_EPS_S = 1e-7
 """Virtual time is set this far past the time a step starts or a timer is due, never onto it:
 code that computes "now" in mission time and finds its deadline a rounding error ahead would
@@ -261,7 +263,7 @@ class LockstepLoop(asyncio.SelectorEventLoop):
     def __init__(self, runtime: Participant) -> None:
         super().__init__(_Selector(runtime))
         self._runtime = runtime
-        self._clock_resolution = 1e-9  # (a timer in the future is run by moving time to it)
+        self._clock_resolution = CLOCK_RESOLUTION_S  # (a timer in the future: time moves to it)
 
     def time(self) -> float:
         return self._runtime.time.monotonic_s()
@@ -479,6 +481,12 @@ class Participant:
             return False
         loop = self.loop
         next_deadline_s = None if loop is None else _next_timer(loop)
+        if next_deadline_s is not None and next_deadline_s < self.time.now_s + CLOCK_RESOLUTION_S:
+            # Due already (asyncio asked to wait a rounding error for it): run it at "now".
+            # Moving time past it would make its time depend on whether the loop had other
+            # work in that pass (then it is run at once): on how the datagrams and the step's
+            # advance happened to arrive, which two runs do not share.
+            return True
         if next_deadline_s is not None and next_deadline_s < self.step_end_s - TIMER_SLACK_S:
             self.time.now_s = max(self.time.now_s, next_deadline_s + TIME_EPS_S)
             return True

@@ -89,6 +89,26 @@ async def test_two_runs_are_the_same(tmp_path: Path) -> None:
     assert first == second and len(first) == 30
 
 
+async def test_a_timer_due_within_the_clock_resolution_runs_at_now(tmp_path: Path) -> None:
+    """asyncio waits a rounding error for such a timer when its pass has nothing else to do,
+    and runs it at once when it has: either way it runs at the same virtual time (two runs of
+    the paper scenario differed from 243 s on when time was moved past one instead)."""
+    authority = _authority()
+    await authority.open()
+    proc = await _start(authority, "due", [*PEER, "due"], tmp_path)
+    authority.alive = lambda name: proc.running
+    try:
+        await authority.run_until(0.5)
+    finally:
+        authority.close()
+        await proc.stop()
+    rows = [tuple(float(w.split("=")[1]) for w in line.split())
+            for line in (tmp_path / "due" / "out.log").read_text().splitlines()
+            if line.startswith("scheduled=")]
+    assert len(rows) == 4
+    assert all(ran == scheduled for scheduled, ran in rows), rows
+
+
 async def test_a_hung_participant_fails_the_run_naming_it_and_the_step(tmp_path: Path) -> None:
     authority = _authority(stall_wall_s=3.0)
     await authority.open()

@@ -1,7 +1,9 @@
 """A tiny lockstep participant for tests/test_lockstep.py: ``echo PORT`` answers every datagram
 on PORT with its arrival time; ``talk PORT N PERIOD_S`` sends N datagrams (their send times) to
 PORT, one every PERIOD_S virtual seconds, and prints each answer as
-``sent=<t> arrived=<t> answered=<t>``; ``hang`` joins and then never returns to its loop."""
+``sent=<t> arrived=<t> answered=<t>``; ``due`` schedules timers a rounding error ahead of "now",
+alone and behind other work, and prints ``scheduled=<t> ran=<t>`` for each; ``hang`` joins and
+then never returns to its loop."""
 
 from __future__ import annotations
 
@@ -49,6 +51,20 @@ async def talk(port: int, n: int, period_s: float) -> None:
     print("DONE", flush=True)
 
 
+async def due() -> None:
+    loop = asyncio.get_running_loop()
+    print("READY", flush=True)
+    await asyncio.sleep(0.05)
+    for busy in (False, True, False, True):
+        now = loop.time()
+        ran = loop.create_future()
+        if busy:  # (other work in the loop's pass: asyncio runs a due timer without waiting)
+            loop.call_soon(lambda: None)
+        loop.call_at(now + 2e-11, lambda f=ran: f.set_result(loop.time()))
+        print(f"scheduled={now!r} ran={await ran!r}", flush=True)
+        await asyncio.sleep(0.013)
+
+
 async def hang() -> None:
     print("READY", flush=True)
     await asyncio.sleep(0.5)
@@ -62,5 +78,7 @@ if __name__ == "__main__":
         lockstep.run(echo(int(sys.argv[2])))
     elif mode == "talk":
         lockstep.run(talk(int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])))
+    elif mode == "due":
+        lockstep.run(due())
     else:
         lockstep.run(hang())
