@@ -38,12 +38,13 @@ code that starts its "last done" stamps at 0 behaves as on a real machine)."""
 LOCKSTEP_EPOCH_UTC = 1_767_225_600.0
 """The mission epoch of a lockstep run (2026-01-01T00:00:00Z): virtual wall time is the same in
 every run, so are the logs that carry it."""
-STEP_MISSION_S = 0.05
+STEP_MISSION_S = 0.025
 """The default step, and so the link latency of a lockstep run (a datagram sent in a step
-arrives at the next one's start, 0-50 ms later; timers run at their own times within a step):
-the companion's 20 Hz tick period. A step costs every participant a wake-up and a report
-whatever its length (measured: 20 ms steps take 1.5x the CPU of 50 ms steps for the paper
-run), and latencies of tens of ms are those of a telemetry radio."""
+arrives at the next one's start, 0-25 ms later; timers run at their own times within a step):
+half the companion's 20 Hz tick period. The latency shapes the guidance: with 50 ms steps the
+mixed fleet's phase gaps ended 73.6-110.4 degrees (fail, tolerance 20), with 25 ms 74.4-108.7,
+real-time runs 74.5-107.7. A step costs every participant a wake-up and a report whatever its
+length (the 600 s paper run: 25 s wall with 50 ms steps, 32 s with 25 ms, 36 s with 20 ms)."""
 STALL_WALL_S = 10.0
 JOIN_WALL_S = 60.0
 
