@@ -100,12 +100,19 @@ class LockstepError(RuntimeError):
 class Gate(Protocol):
     """Another channel taking part in the step rule (see the module docstring)."""
 
+    def arrived(self, previous_step: int, info: dict[str, Any]) -> bool:
+        """May the step ``info`` announces start: is what this channel owes the process from
+        ``previous_step`` here?"""
+
     def step_started(self, step: int, info: dict[str, Any]) -> None:
         """A new step began (``info``: the advance message); release what belongs to it."""
 
     def ready(self, step: int) -> bool:
         """May the process report step ``step`` done? (called when the loop is idle; it may
-        start I/O, e.g. publish a barrier, and return False until that came back)."""
+        start I/O, e.g. publish a barrier, and return False until that went out)."""
+
+    def sent_barrier(self, step: int) -> bool:
+        """Did this channel send something in ``step`` that others must wait for?"""
 
     def report(self) -> dict[str, Any]:
         """What the authority should know of this channel (the bus: its id, connected)."""
@@ -395,7 +402,7 @@ class Participant:
         self._sent[key] = self._sent.get(key, 0) + 1
 
     def datagram_buffered(self) -> None:
-        if self._pending is not None and self._expected_arrived(self._pending):
+        if self._pending is not None and self._may_start(self._pending):
             self._start_step(self._pending)
 
     # -- the step ----------------------------------------------------------------------------
@@ -424,14 +431,15 @@ class Participant:
         socks = msg.get("socks")
         if socks is not None:
             self._participant_socks = set(socks)
-        if self._expected_arrived(msg):
+        if self._may_start(msg):
             self._start_step(msg)
         else:
             self._pending = msg
             self._wait_reported = False
 
-    def _expected_arrived(self, msg: dict[str, Any]) -> bool:
-        return not self._missing(msg)
+    def _may_start(self, msg: dict[str, Any]) -> bool:
+        """Has everything the step owes this process arrived (datagrams, gates)?"""
+        return not self._missing(msg) and all(g.arrived(self.step, msg) for g in self._gates)
 
     def _proxy_at(self, key: str) -> _DatagramProxy | None:
         for proxy in self._proxies:
@@ -476,6 +484,9 @@ class Participant:
         """Nothing is ready in the loop. True: virtual time moved to the loop's next timer,
         within this step (run it); else the step is reported done once jobs and gates allow,
         and the loop waits for I/O."""
+        if self._pending is not None and self._may_start(self._pending):
+            self._start_step(self._pending)  # (a gate's wait ended: its connection went down)
+            return True
         if self._reported or self._pending is not None or self.jobs:
             self._note_blocked()
             return False
@@ -499,6 +510,8 @@ class Participant:
                                   "next": next_deadline_s}
         for gate in self._gates:
             report["bus"] = gate.report()
+            if gate.sent_barrier(self.step):
+                report["bus_pub"] = True
         if self._socks_changed:
             report["socks"] = [[addr_key(p.local), p.opened_step] for p in self._proxies
                                if p.local is not None]

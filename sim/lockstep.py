@@ -68,6 +68,8 @@ class Member:
     """Datagrams it sent in this step, per source>destination."""
     waiting: dict[str, int] | None = None
     bus: dict[str, Any] | None = None
+    bus_pub: bool = False
+    """It published on the bus in this step (and a barrier after it)."""
     joined_k: int = -1
 
 
@@ -236,6 +238,7 @@ class Authority(asyncio.DatagramProtocol):
         for pair, n in (msg.get("sent") or {}).items():
             member.sent[pair] = member.sent.get(pair, 0) + int(n)
         member.next_s = msg.get("next")
+        member.bus_pub = bool(msg.get("bus_pub"))
         bus = msg.get("bus")
         if bus != member.bus:
             member.bus = bus
@@ -284,7 +287,8 @@ class Authority(asyncio.DatagramProtocol):
                 return False  # held for an action between steps
             horizon = min(horizon, self._pause_s)
         self._settle_expectations()
-        in_flight = any(m.expect for m in members)
+        bus_from = sorted(str(m.bus["id"]) for m in members if m.bus_pub and m.bus is not None)
+        in_flight = bool(bus_from) or any(m.expect for m in members)
         k_horizon = max(self.k + 1, self._step_of_mission(horizon))
         k_next = self.k + 1
         if not in_flight:
@@ -296,8 +300,12 @@ class Authority(asyncio.DatagramProtocol):
         self.steps_run += 1
         self._step_wall_s = time.monotonic()
         for m in members:
-            self._send(m, self._advance_msg(m))
+            msg = self._advance_msg(m)
+            if bus_from:
+                msg["bus_from"] = bus_from
+            self._send(m, msg)
             m.expect = {}
+            m.bus_pub = False
         return True
 
     def _step_at(self, t_s: float) -> int:

@@ -10,12 +10,20 @@ wall clock carries ``@pytest.mark.realtime``.
 
 from __future__ import annotations
 
+import asyncio
+from typing import TYPE_CHECKING
+
 import pytest
+
+if TYPE_CHECKING:
+    from sim.launcher import FleetRun
+
 
 SHARED_MODULES = frozenset({
     # pure computation
-    "test_codec_fast_path", "test_companion_config", "test_course_refusals",
-    "test_engage_gate", "test_fleet_guidance", "test_frames", "test_fuzz_config",
+    "test_bus_lockstep_gate", "test_codec_fast_path", "test_companion_config",
+    "test_course_refusals", "test_engage_gate", "test_fleet_guidance", "test_frames",
+    "test_fuzz_config",
     "test_fuzz_mavlink", "test_geo", "test_geofence", "test_guidance_field",
     "test_guidance_properties", "test_guidance_step", "test_lifecycle", "test_log_survival",
     "test_logs_json", "test_metrics", "test_mode_discovery", "test_paper_scenario",
@@ -27,8 +35,9 @@ SHARED_MODULES = frozenset({
     "test_faults", "test_lockstep", "test_lockstep_runs", "test_restart_fail_closed",
     "test_udp_flood_e2e",
 })
-ONE_WORKER_MODULES = frozenset({"test_companion_e2e", "test_lockstep_runs"})
-"""Modules whose tests share a module fixture (one run): kept on one worker."""
+PAPER_RUN_MODULES = frozenset({"test_companion_e2e", "test_lockstep_runs"})
+"""Modules whose tests share the session's lockstep paper run (``paper_run`` below): kept on one
+worker, so that it is flown once."""
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -40,5 +49,22 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
         module = item.module.__name__.rsplit(".", 1)[-1] if item.module else ""
         if module in SHARED_MODULES and item.get_closest_marker("realtime") is None:
             item.add_marker(pytest.mark.shared)
-            if module in ONE_WORKER_MODULES:
-                item.add_marker(pytest.mark.xdist_group(module))
+            if module in PAPER_RUN_MODULES:
+                item.add_marker(pytest.mark.xdist_group("paper-run"))
+
+
+@pytest.fixture(scope="session")
+def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
+    """The paper scenario, 3 stubs + 1 companion at time scale 10 in lockstep, 600 s, its
+    outputs written (no figures): one run shared by the end-to-end criteria tests and the
+    determinism test, which flies a second one to compare. Over MAVLink the fleet starts 5-18 s
+    late and the companion preset's safe obstacle sources detour further, so phase settles by
+    420-480 s (criteria over the last 100 s)."""
+    from tests.fleet_runs import fleet_with_companion  # noqa: PLC0415 (only where used)
+    from tests.scenarios import PAPER_RUN_S, paper_mapping  # noqa: PLC0415
+
+    out = tmp_path_factory.mktemp("paper")
+    run = asyncio.run(fleet_with_companion(paper_mapping(), out, time_scale=10.0,
+                                           duration_s=PAPER_RUN_S, lockstep=True))
+    run.write_outputs(figures=False, until_s=PAPER_RUN_S)
+    return run

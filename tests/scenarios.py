@@ -20,6 +20,10 @@ def _paper_mapping() -> dict[str, Any]:
     return load_scenario_mapping(PAPER_YAML)
 
 
+PAPER_RUN_S = 600.0
+"""Mission seconds of the end-to-end paper runs (phase settles by 420-480 s over MAVLink)."""
+
+
 def paper_mapping() -> dict[str, Any]:
     """A fresh, editable copy of configs/paper.yaml as a mapping."""
     return copy.deepcopy(_paper_mapping())

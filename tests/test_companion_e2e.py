@@ -33,15 +33,7 @@ UNSENT_TICKS_MAX_FRACTION = 0.0005
 each vehicle, before its first setpoint went out), about 3x."""
 
 
-@pytest.fixture(scope="module")
-def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
-    """The paper scenario, 3 stubs + 1 companion at time scale 10 in lockstep (one run shared
-    by tests), 600 s: over MAVLink the fleet starts 5-18 s late and the companion preset's safe
-    obstacle sources detour further, so phase settles by 420-480 s (criteria over the last
-    100 s)."""
-    out = tmp_path_factory.mktemp("paper")
-    return asyncio.run(fleet_with_companion(paper_mapping(), out, time_scale=10.0,
-                                            duration_s=600.0))
+# ``paper_run``: the session's lockstep paper run (tests/conftest.py).
 
 
 def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None:

@@ -13,9 +13,9 @@ import pytest
 
 from sim.launcher import FleetRun
 from tests.fleet_runs import fleet_with_companion, ground_truth_metrics
-from tests.scenarios import paper_mapping
+from tests.scenarios import PAPER_RUN_S, paper_mapping
 
-DURATION_S = 600.0
+DURATION_S = PAPER_RUN_S
 
 
 def _lockstep_run(out: Path) -> FleetRun:
@@ -26,9 +26,10 @@ def _lockstep_run(out: Path) -> FleetRun:
 
 
 @pytest.fixture(scope="module")
-def lockstep_pair(tmp_path_factory: pytest.TempPathFactory) -> tuple[FleetRun, FleetRun]:
-    return (_lockstep_run(tmp_path_factory.mktemp("lockstep-a")),
-            _lockstep_run(tmp_path_factory.mktemp("lockstep-b")))
+def lockstep_pair(paper_run: FleetRun, tmp_path_factory: pytest.TempPathFactory
+                  ) -> tuple[FleetRun, FleetRun]:
+    """The session's paper run (tests/conftest.py) and a second one like it."""
+    return paper_run, _lockstep_run(tmp_path_factory.mktemp("lockstep-b"))
 
 
 def test_two_lockstep_runs_give_identical_trajectories_and_tick_logs(

@@ -415,6 +415,8 @@ class BusClient:
 
     async def _send_on(self, client: _Client, kind: str, topic: str, payload: bytes, qos: int,
                        retain: bool, props: Properties | None) -> bool:
+        if self._gate is not None:
+            self._gate.published(topic)  # (its step's barrier goes after it)
         try:
             reason = await client.publish_checked(topic, payload, qos, retain, props,
                                                   self.publish_timeout_s)

@@ -1,21 +1,26 @@
-"""The MQTT bus in a lockstep run (companion/lockstep.py): a step ends only when every bus
-member's traffic of that step has been delivered through the (real) broker.
+"""The MQTT bus in a lockstep run (companion/lockstep.py): the next step sees exactly the
+previous step's bus traffic, through the (real) broker, whatever the interleaving on the wire.
 
-Each member (a companion, the target publisher) ends its step by publishing a barrier, the
-step number, on its own barrier topic (below the topics its ACL lets it write), after
-everything else it published in the step; it reports the step done once it holds the barrier
-of every other member the authority listed as connected. The broker forwards one client's
-messages in order, so by then it has all of their step's messages. What arrives is held and
-handed to the client's queue at the next step's start, sorted by topic (each topic's messages
-in arrival order): the next step sees exactly the previous step's traffic, whatever the
-interleaving on the wire. While the client connects and subscribes the step does not end either,
-so a connection takes no virtual time.
+A member (a companion, the target publisher) that published anything in a step ends it by
+publishing a barrier, the step number, on its own barrier topic (below the topics its ACL lets
+it write, so a topic names its publisher), and says so in its report; a step without traffic
+costs the bus nothing. The authority lists, with the next step's advance, the members that
+published (``bus_from``). A receiver starts that step once it holds the barrier of each of
+them: the broker forwards one client's messages in order, so by then it has all of their
+step's messages. Each member's messages are kept in the order they came, cut into steps by its
+barriers; at a step's start everything of earlier steps (and whatever came from outside the
+run, an operator's command say) is handed to the client's queue, sorted by topic (each topic's
+messages in arrival order). A member's messages after its last barrier belong to a step that
+is not over and stay. While the client connects and subscribes the step does not end, so a
+connection takes no virtual time; a receiver that is not connected, or came up in the step the
+barriers belong to (they may have gone before its subscription), does not wait for them.
 """
 
 from __future__ import annotations
 
 import asyncio
 import logging
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
@@ -24,6 +29,7 @@ from companion.bus.topics import Topics
 LOG = logging.getLogger(__name__)
 
 BARRIER_LEVEL = "lockstep"
+_SUFFIX = "/" + BARRIER_LEVEL
 
 
 def barrier_topic(topics: Topics, sysid: int | None) -> str:
@@ -35,6 +41,9 @@ def barrier_topic(topics: Topics, sysid: int | None) -> str:
 
 def barrier_filters(topics: Topics) -> tuple[str, ...]:
     return (f"{topics.root}/vehicle/+/{BARRIER_LEVEL}", f"{topics.root}/target/{BARRIER_LEVEL}")
+
+
+Held = tuple[str, bytes]
 
 
 class BusGate:
@@ -49,43 +58,108 @@ class BusGate:
         self._connecting = connecting
         self._publish = publish
         self._release = release
-        self._held: list[tuple[str, bytes]] = []
-        self._barriers: dict[int, set[str]] = {}
+        self._step = -1
         self._members: set[str] = set()
-        self._published_k = -1
+        """Barrier topics of the members the authority lists as connected."""
+        self._queues: dict[str, deque[Held | int]] = {}
+        """Per member publisher (its barrier topic's prefix): messages and barrier steps."""
+        self._barriers: dict[str, set[int]] = {}
+        """Per member barrier topic: the steps of its barriers still queued."""
+        self._outside: list[Held] = []
+        self._data_k = -1
+        """The step this client last published data in."""
+        self._barrier_k = -1
         self._up_k: int | None = None
         """The step this client's connection came up in (None: down)."""
+        self._missing: set[str] = set()
         self._passing = False
 
-    def is_barrier(self, topic: str) -> bool:
-        return topic.endswith("/" + BARRIER_LEVEL)
+    # -- the client's side -------------------------------------------------------------------
+
+    def published(self, topic: str) -> None:
+        """The client hands ``topic`` to the broker now (before its barrier of this step)."""
+        if topic != self.own_topic:
+            self._data_k = self._step
 
     def take(self, topic: str, payload: bytes) -> bool:
-        """An arrival: True if the gate keeps it (a barrier, or data for the next step)."""
-        if self.is_barrier(topic):
+        """An arrival: True if the gate keeps it (a barrier, or data for a later step)."""
+        if self._passing:
+            return False
+        if topic.endswith(_SUFFIX):
             try:
                 k = int(payload)
             except ValueError:
                 return True
-            self._barriers.setdefault(k, set()).add(topic)
+            self._barriers.setdefault(topic, set()).add(k)
+            self._queues.setdefault(topic[:-len(_SUFFIX)], deque()).append(k)
             return True
-        if self._passing:
-            return False
-        self._held.append((topic, payload))
+        queue = self._publisher_queue(topic)
+        if queue is None:
+            self._outside.append((topic, payload))
+        else:
+            queue.append((topic, payload))
         return True
+
+    def _publisher_queue(self, topic: str) -> deque[Held | int] | None:
+        prefix = topic
+        while "/" in prefix:
+            prefix = prefix.rsplit("/", 1)[0]
+            queue = self._queues.get(prefix)
+            if queue is not None:
+                return queue
+            if prefix + _SUFFIX in self._members:
+                return self._queues.setdefault(prefix, deque())
+        return None
 
     # -- companion.lockstep.Gate -------------------------------------------------------------
 
+    def arrived(self, previous_step: int, info: dict[str, Any]) -> bool:
+        """Are the barriers of ``previous_step`` of every member that published in it here?"""
+        self._missing = set()
+        if (self._passing or not self._connected() or self._up_k is None
+                or self._up_k >= previous_step):
+            return True
+        members = set(info["bus"]) if "bus" in info else self._members
+        senders = (set(info.get("bus_from") or ()) & members) - {self.own_topic}
+        self._missing = {b for b in senders
+                         if previous_step not in self._barriers.get(b, ())}
+        return not self._missing
+
     def step_started(self, step: int, info: dict[str, Any]) -> None:
+        self._step = step
         bus = info.get("bus")
         if bus is not None:
             self._members = set(bus)
-        held, self._held = self._held, []
-        held.sort(key=lambda item: item[0])  # (stable: each topic keeps its order)
-        for topic, payload in held:
+        self._missing = set()
+        everything = not self._connected()  # (nothing more comes over a lost connection)
+        out, self._outside = self._outside, []
+        for prefix, queue in self._queues.items():
+            # (a member gone from the list sends no more barriers: what it sent is whole)
+            flush = everything or prefix + _SUFFIX not in self._members
+            barriers = self._barriers.get(prefix + _SUFFIX, set())
+            while queue:
+                item = queue[0]
+                if isinstance(item, int):
+                    if item >= step and not flush:
+                        break  # (a barrier of this step or later: what follows waits)
+                    queue.popleft()
+                    barriers.discard(item)
+                    continue
+                if not flush and not self._closed_before(queue, step):
+                    break  # its step is not over
+                queue.popleft()
+                out.append(item)
+        out.sort(key=lambda item: item[0])  # (stable: each topic keeps its order)
+        for topic, payload in out:
             self._release(topic, payload)
-        for k in [k for k in self._barriers if k < step]:
-            del self._barriers[k]
+
+    @staticmethod
+    def _closed_before(queue: deque[Held | int], step: int) -> bool:
+        """Is the message at the head of ``queue`` followed by a barrier of a step < step?"""
+        for item in queue:
+            if isinstance(item, int):
+                return item < step
+        return False
 
     def ready(self, step: int) -> bool:
         if self._connecting():
@@ -95,30 +169,31 @@ class BusGate:
             return True  # nothing of ours to deliver, nothing to wait for
         if self._up_k is None:
             self._up_k = step
-        if self._published_k < step:
-            self._published_k = step
+        if self._data_k == step and self._barrier_k < step:
+            # (a member that goes down after this reports it: receivers then stop waiting)
+            self._barrier_k = step
             self._publish(self.own_topic, str(step).encode())
-            return False
-        if step == self._up_k:
-            # (Re)connected in this step: the others' barriers of it may have gone before our
-            # subscription did (they do not wait for ours until the authority lists us).
-            return True
-        waiting = self._members - {self.own_topic} - self._barriers.get(step, set())
-        return not waiting
+            return False  # (once more round the loop: the barrier goes out before the report)
+        return True
+
+    def sent_barrier(self, step: int) -> bool:
+        return self._barrier_k == step
 
     def waiting_for(self) -> dict[str, Any]:
         if self._connecting():
             return {"bus": "connecting"}
-        missing = self._members - {self.own_topic} - self._barriers.get(self._published_k, set())
-        return {"bus_barriers": sorted(missing)} if missing and self._connected() else {}
+        return {"bus_barriers": sorted(self._missing)} if self._missing else {}
 
     def report(self) -> dict[str, Any]:
         return {"id": self.own_topic, "up": self._connected()}
 
     def detached(self) -> None:
         self._passing = True
-        held, self._held = self._held, []
-        for topic, payload in held:
+        out, self._outside = self._outside, []
+        for queue in self._queues.values():
+            out.extend(item for item in queue if not isinstance(item, int))
+            queue.clear()
+        for topic, payload in out:
             self._release(topic, payload)
 
 
