@@ -14,14 +14,15 @@ UDP datagram it sends or receives is accounted for. The rule that makes a run de
   has reported what it sent; the authority then tells each receiver how many datagrams to expect
   from each participating source, and the receiver waits for exactly those before it delivers.
 
-Gates (``Participant.add_gate``) let another channel join the rule: the MQTT bus holds the
-step until every companion's barrier for it has come back through the broker
+Gates (``Participant.add_gate``) let another channel join the rule: a bus member that
+published in a step sends a barrier after it, and the next step starts at a receiver once the
+barriers of everyone who published have come through the broker
 (companion/bus/lockstep_gate.py).
 
 Control messages are one marshalled dict per datagram on loopback:
 ``hello`` (P->A), ``advance`` (A->P: step, virtual time, expected counts, participants'
-sockets and bus members when they changed), ``done`` (P->A: step, datagrams sent per
-source>destination, sockets, next timer), ``waiting`` (P->A: what a receiver still waits for),
+sockets and bus members when they changed, who published on the bus last step), ``done`` (P->A:
+step, datagrams sent per source>destination, sockets, next timer, whether it published), ``waiting`` (P->A: what a receiver still waits for),
 ``detach`` (A->P: run freely on real time from now, the run is ending), ``ping``/``pong``, ``bye``.
 """
 
