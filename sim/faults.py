@@ -122,8 +122,9 @@ FAULTS: tuple[Fault, ...] = (
     Fault("companion-restart", "companion killed and restarted", at_s=300.0,
           action="crash-restart companion", down_s=5.0, recovery_bound_s=15.0,
           range_bound_s=135.0, real_time_bounds_s=(45.0, 180.0)),
+    # (back in range 15.1 s after the broker's return with 25 ms steps, 47.1 s with 50 ms)
     Fault("broker-restart", "broker down 5 s and restarted (distributed)", at_s=300.0,
-          action="restart broker", down_s=5.0, recovery_bound_s=2.0, range_bound_s=120.0,
+          action="restart broker", down_s=5.0, recovery_bound_s=2.0, range_bound_s=45.0,
           real_time_bounds_s=(30.0, 120.0), distributed=True, time_scale=5.0),
     # (1.6x the measured 160 s: 2x would pass a run that never re-spaced before its end)
     Fault("vehicle-lost", "uav2 lost for good", at_s=250.0, action="end stub-2",
