@@ -78,6 +78,7 @@ def test_a_lockstep_run_agrees_with_real_time_runs(
                                                lockstep=False))
         real.append(_figures(ground_truth_metrics(run, DURATION_S)[0]))
     report = {key: (lock[key], [r[key] for r in real]) for key in lock}
+    print(json.dumps(report))  # (the figures, with -s: docs/benchmarks.md)
     for key, value in lock.items():
         tol = next(t for suffix, t in TOLERANCE.items() if key.endswith(suffix))
         spread = [r[key] for r in real]
