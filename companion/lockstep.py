@@ -22,8 +22,9 @@ barriers of everyone who published have come through the broker
 Control messages are one marshalled dict per datagram on loopback:
 ``hello`` (P->A), ``advance`` (A->P: step, virtual time, expected counts, participants'
 sockets and bus members when they changed, who published on the bus last step), ``done`` (P->A:
-step, datagrams sent per source>destination, sockets, next timer, whether it published), ``waiting`` (P->A: what a receiver still waits for),
-``detach`` (A->P: run freely on real time from now, the run is ending), ``ping``/``pong``, ``bye``.
+step, datagrams sent per source>destination, sockets, next timer, whether it published),
+``waiting`` (P->A: what a receiver still waits for), ``detach`` (A->P: run freely on real
+time from now, the run is ending), ``ping``/``pong``, ``bye``.
 """
 
 from __future__ import annotations
