@@ -21,7 +21,7 @@ if TYPE_CHECKING:
 
 SHARED_MODULES = frozenset({
     # pure computation
-    "test_bus_lockstep_gate", "test_codec_fast_path", "test_companion_config",
+    "test_bus_lockstep_gate", "test_codec_fast_path", "test_companion_config", "test_compatibility",
     "test_course_refusals", "test_engage_gate", "test_fleet_guidance", "test_frames",
     "test_fuzz_config",
     "test_fuzz_mavlink", "test_geo", "test_geofence", "test_guidance_field",
