@@ -456,11 +456,7 @@ class Participant:
         self.time.now_s = float(msg["t"]) + TIME_EPS_S
         self.step_end_s = float(msg["end"])
         if self.joining and previous >= 0:
-            self.joining = False
-            held, self.held_sends = self.held_sends, []
-            for send, proxy, data, addr in held:
-                send(data, addr)
-                proxy.sent(addr)
+            self._send_held(counted=True)
         self._reported = False
         self._blocked_since = None
         self._wait_reported = False
@@ -570,14 +566,20 @@ class Participant:
             return
         self.detached = True
         self.time.detach()
-        self.joining = False
-        held, self.held_sends = self.held_sends, []
-        for send, _, data, addr in held:
-            send(data, addr)
+        self._send_held(counted=False)
         for proxy in list(self._proxies):
             proxy.flush_all()
         for gate in self._gates:
             gate.detached()
+
+    def _send_held(self, *, counted: bool) -> None:
+        """The sends of the join step, now (``counted``: for the authority, unless detached)."""
+        self.joining = False
+        held, self.held_sends = self.held_sends, []
+        for send, proxy, data, addr in held:
+            send(data, addr)
+            if counted:
+                proxy.sent(addr)
 
     def close(self) -> None:
         if self._ctl.fileno() < 0:

@@ -44,7 +44,8 @@ arrives at the next one's start, 0-25 ms later; timers run at their own times wi
 half the companion's 20 Hz tick period. The latency shapes the guidance: with 50 ms steps the
 mixed fleet's phase gaps ended 73.6-110.4 degrees (fail, tolerance 20), with 25 ms 74.4-108.7,
 real-time runs 74.5-107.7. A step costs every participant a wake-up and a report whatever its
-length (the 600 s paper run: 25 s wall with 50 ms steps, 32 s with 25 ms, 36 s with 20 ms)."""
+length (the 600 s paper run: 24.9 s wall with 50 ms steps, 35.5 s with 20 ms; 34.6 s with
+25 ms in scripts/bench_lockstep.py)."""
 STALL_WALL_S = 10.0
 JOIN_WALL_S = 60.0
 

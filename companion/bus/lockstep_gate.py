@@ -134,32 +134,26 @@ class BusGate:
         everything = not self._connected()  # (nothing more comes over a lost connection)
         out, self._outside = self._outside, []
         for prefix, queue in self._queues.items():
+            # Up to its last barrier of an earlier step: the rest belongs to a step not over.
             # (a member gone from the list sends no more barriers: what it sent is whole)
-            flush = everything or prefix + _SUFFIX not in self._members
+            cut = len(queue)
+            if not everything and prefix + _SUFFIX in self._members:
+                cut = 0
+                for i, item in enumerate(queue):
+                    if isinstance(item, int):
+                        if item >= step:
+                            break
+                        cut = i + 1
             barriers = self._barriers.get(prefix + _SUFFIX, set())
-            while queue:
-                item = queue[0]
+            for _ in range(cut):
+                item = queue.popleft()
                 if isinstance(item, int):
-                    if item >= step and not flush:
-                        break  # (a barrier of this step or later: what follows waits)
-                    queue.popleft()
                     barriers.discard(item)
-                    continue
-                if not flush and not self._closed_before(queue, step):
-                    break  # its step is not over
-                queue.popleft()
-                out.append(item)
+                else:
+                    out.append(item)
         out.sort(key=lambda item: item[0])  # (stable: each topic keeps its order)
         for topic, payload in out:
             self._release(topic, payload)
-
-    @staticmethod
-    def _closed_before(queue: deque[Held | int], step: int) -> bool:
-        """Is the message at the head of ``queue`` followed by a barrier of a step < step?"""
-        for item in queue:
-            if isinstance(item, int):
-                return item < step
-        return False
 
     def ready(self, step: int) -> bool:
         if self._connecting():
