@@ -1,5 +1,5 @@
 """What the companion must know of each autopilot family: modes, mode commands, failsafes and
-the parameters its pre-flight check reads (mavlink-notes 0.3, 1, 2.4; peers 0 and 1.6-1.7).
+the parameters its pre-flight check reads (docs/mavlink-notes.md 0.3, 1, 2.4).
 
 One profile per family, as Skybrush keeps one adapter per autopilot. A profile is pure data
 and small functions; the setpoint adapters (companion/adapters) pick one, the vehicle session

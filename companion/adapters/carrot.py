@@ -1,7 +1,7 @@
 """PX4 fixed-wing OFFBOARD by a position "carrot" (``px4-fw-offboard``).
 
 A real PX4 fixed-wing ignores velocity setpoints in OFFBOARD: it flies to position setpoints
-(mavlink-notes 1.7, peers 0.2). So the desired course becomes a point ahead of the aircraft:
+(docs/mavlink-notes.md 1.7). So the desired course becomes a point ahead of the aircraft:
 SET_POSITION_TARGET_LOCAL_NED, position only (type_mask 3576; never the loiter mask 12288,
 which would circle the point), at a distance
 

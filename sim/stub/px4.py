@@ -6,7 +6,7 @@ NAV_TAKEOFF param7 AMSL altitude, refusals as TEMPORARILY_REJECTED.
 
 Airframes: ``multicopter``; ``unicycle`` (the paper's model: flies velocity + yaw-rate
 setpoints, the stub's historical behaviour); ``fixed-wing`` (PX4's real fixed-wing command
-paths, mavlink-notes 1.7 and peers 0.2):
+paths, docs/mavlink-notes.md 1.7):
 
 - OFFBOARD takes position setpoints only (type_mask 3576, and the FW types of 1.7: 292 glide,
   4096 takeoff, 8192 land, 12288 loiter = circle about the point, 16384 idle). A setpoint
