@@ -19,21 +19,48 @@ companion is started ENGAGE_LEAD_WALL_S before mission time 0.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
+import json
 import math
-from collections.abc import Callable, Sequence
+import sys
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from pathlib import Path
+from typing import Protocol
 
+from companion import clock, lockstep
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavLandedState, MavModeFlag, MavResult
 from companion.mavlink.px4_modes import HOLD
 from companion.mavlink.udp import Address, UdpLink
 
-if TYPE_CHECKING:
-    from sim.launcher import StubPlan
-    from sim.scenario import Scenario
+
+class TakeoffPlan(Protocol):
+    """What the operator needs of a vehicle (sim.launcher.StubPlan has it)."""
+
+    @property
+    def vehicle(self) -> str: ...
+    @property
+    def sysid(self) -> int: ...
+    @property
+    def autopilot(self) -> str: ...
+    @property
+    def airframe(self) -> str: ...
+    @property
+    def params(self) -> tuple[tuple[str, float], ...]: ...
+
+
+@dataclass(frozen=True)
+class GroundVehicle:
+    """A TakeoffPlan on its own (the lockstep operator process reads these from its spec)."""
+
+    vehicle: str
+    sysid: int
+    autopilot: str
+    airframe: str
+    params: tuple[tuple[str, float], ...]
 
 GROUND_SYSID = 255
 """The ground station's sysid (QGroundControl's, and ArduPilot's MAV_GCS_SYSID default)."""
@@ -61,7 +88,7 @@ ARDUCOPTER_GUIDED, ARDUCOPTER_LOITER = 4, 5
 ARDUPLANE_TAKEOFF, ARDUPLANE_LOITER = 13, 12
 
 
-def takeoff_climb_m_s(plan: StubPlan) -> float:
+def takeoff_climb_m_s(plan: TakeoffPlan) -> float:
     """The climb rate of the vehicle's takeoff, from its start parameters."""
     params = dict(plan.params)
     if plan.autopilot == "px4":
@@ -73,15 +100,15 @@ def takeoff_climb_m_s(plan: StubPlan) -> float:
     return params.get("TECS_CLMB_MAX", 5.0)
 
 
-def takeoff_estimate_s(plan: StubPlan, altitude_m: float) -> float:
+def takeoff_estimate_s(plan: TakeoffPlan, altitude_m: float) -> float:
     """Mission seconds from the first command to airborne at ``altitude_m``."""
     return TAKEOFF_SLACK * altitude_m / max(takeoff_climb_m_s(plan), 0.1) + TAKEOFF_FIXED_S
 
 
-def ground_start_lead_s(plans: Sequence[StubPlan], scn: Scenario, time_scale: float) -> float:
+def ground_start_lead_s(plans: Sequence[TakeoffPlan], altitudes: Mapping[str, float],
+                        time_scale: float) -> float:
     """Wall seconds from now to the run's epoch (mission time 0, when the target starts): the
     stubs' start-up, the slowest takeoff and the companion's engagement."""
-    altitudes = {v.name: v.altitude_m for v in scn.vehicles}
     slowest = max(takeoff_estimate_s(p, altitudes[p.vehicle]) for p in plans)
     return STUB_START_WALL_S + slowest / time_scale + ENGAGE_LEAD_WALL_S
 
@@ -172,7 +199,7 @@ class GroundOperator:
             return
         raise TimeoutError(f"ground start: sysid {sysid}: no answer to command {command}")
 
-    async def take_off(self, plan: StubPlan, altitude_m: float) -> float:
+    async def take_off(self, plan: TakeoffPlan, altitude_m: float) -> float:
         """Arm and take off one vehicle; returns the mission time it was airborne."""
         sysid = plan.sysid
         limit_s = 3.0 * takeoff_estimate_s(plan, altitude_m)
@@ -219,17 +246,13 @@ class GroundOperator:
         return self.mission_time_s()
 
 
-async def take_off_fleet(plans: Sequence[StubPlan], scn: Scenario,
-                         mission_time_s: Callable[[], float], time_scale: float,
+async def take_off_fleet(plans: Sequence[TakeoffPlan], altitudes: Mapping[str, float],
+                         gcs_port: int, mission_time_s: Callable[[], float], time_scale: float,
                          report: Callable[[str], None] | None = None) -> dict[str, float]:
-    """Arm and take off every planned stub over its GCS link (all at once); returns each
-    vehicle's airborne mission time."""
-    ports = {p.gcs_remote for p in plans}
-    if None in ports or len(ports) != 1:
-        raise ValueError("ground start needs every stub's GCS link on one ground-station port")
+    """Arm and take off every vehicle over its GCS link (all at once, one ground station on
+    ``gcs_port``); returns each vehicle's airborne mission time."""
     operator = GroundOperator(mission_time_s, time_scale)
-    await operator.open(int(next(iter(ports))))  # type: ignore[arg-type]
-    altitudes = {v.name: v.altitude_m for v in scn.vehicles}
+    await operator.open(gcs_port)
     try:
         times = await asyncio.gather(*(operator.take_off(p, altitudes[p.vehicle])
                                        for p in plans))
@@ -240,3 +263,59 @@ async def take_off_fleet(plans: Sequence[StubPlan], scn: Scenario,
         for name, t in airborne.items():
             report(f"{name}: airborne at {altitudes[name]:g} m, mission time {t:.1f} s")
     return airborne
+
+
+# -- the operator as a process of a lockstep run ------------------------------------------------
+
+def write_spec(path: Path, plans: Sequence[TakeoffPlan], altitudes: Mapping[str, float],
+               gcs_port: int, epoch_utc: float, time_scale: float) -> None:
+    """The spec ``python -m sim.ground`` flies (the launcher writes it)."""
+    path.write_text(json.dumps({
+        "gcs_port": gcs_port, "epoch_utc": epoch_utc, "time_scale": time_scale,
+        "vehicles": [{"vehicle": p.vehicle, "sysid": p.sysid, "autopilot": p.autopilot,
+                      "airframe": p.airframe, "params": [list(kv) for kv in p.params],
+                      "altitude_m": altitudes[p.vehicle]} for p in plans]}), encoding="utf-8")
+
+
+async def _fly_spec(spec: dict[str, object], out: Path) -> int:
+    vehicles = spec["vehicles"]
+    assert isinstance(vehicles, list)
+    plans = [GroundVehicle(str(v["vehicle"]), int(v["sysid"]), str(v["autopilot"]),
+                           str(v["airframe"]), tuple((str(k), float(x)) for k, x in v["params"]))
+             for v in vehicles]
+    altitudes = {str(v["vehicle"]): float(v["altitude_m"]) for v in vehicles}
+    epoch_utc = float(spec["epoch_utc"])  # type: ignore[arg-type]
+    time_scale = float(spec["time_scale"])  # type: ignore[arg-type]
+
+    def mission_time_s() -> float:
+        return (clock.wall_s() - epoch_utc) * time_scale
+
+    try:
+        airborne = await take_off_fleet(plans, altitudes, int(spec["gcs_port"]),  # type: ignore[call-overload]
+                                        mission_time_s, time_scale, print)
+    except (TimeoutError, RuntimeError) as exc:
+        print(f"sim.ground: {exc}", file=sys.stderr, flush=True)
+        return 1
+    out.write_text(json.dumps(airborne), encoding="utf-8")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m sim.ground --spec FILE --out FILE``: the ground operator of a lockstep
+    ground start, a participant of the run (its takeoffs on the run's virtual time, so the
+    same every time); writes each vehicle's airborne mission time to ``--out``."""
+    lockstep.join_from_env()  # before any clock is read
+    parser = argparse.ArgumentParser(prog="python -m sim.ground")
+    parser.add_argument("--spec", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    args = parser.parse_args(argv)
+    try:
+        spec = json.loads(args.spec.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        print(f"sim.ground: {args.spec}: {exc}", file=sys.stderr)
+        return 2
+    return lockstep.run(_fly_spec(spec, args.out))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import math
 import os
 import signal
@@ -331,6 +332,11 @@ def climb_out_m(plan: StubPlan, altitude_m: float) -> float:
     return speed * altitude_m / max(climb, 0.1)
 
 
+def vehicle_altitudes(scn: Scenario) -> dict[str, float]:
+    """Each vehicle's altitude (m above home): where a ground start takes it."""
+    return {v.name: v.altitude_m for v in scn.vehicles}
+
+
 def for_ground_start(plans: list[StubPlan], scn: Scenario,
                      mission_s: float | None = None) -> list[StubPlan]:
     """The plans of a ground-start run: every stub on the ground, disarmed, at its home; a
@@ -515,9 +521,6 @@ class FleetRun:
         where it has one) and the other processes, and wait until all are up; on failure end
         what was started and raise."""
         check_plans(self.plans)
-        if self.lockstep and self.ground_start:
-            raise LaunchError("a ground start does not run in lockstep yet (its take-off "
-                              "runs over the launcher's own GCS link, on real time)")
         proxies = [self._proxy_process(p) for p in self.plans if p.vehicle in self.impair]
         self.processes[:0] = proxies
         try:
@@ -534,25 +537,68 @@ class FleetRun:
             for proc in stubs if self.ground_start else stubs + others:
                 await self._start(proc)
             if self.ground_start:
-                from sim.ground import (  # noqa: PLC0415 (imports this module)
-                    ENGAGE_LEAD_WALL_S,
-                    take_off_fleet,
-                )
-
                 await asyncio.gather(*(p.wait_ready(ready_timeout_s) for p in stubs))
-                self.airborne_t_s = await take_off_fleet(
-                    self.plans, self.scenario, self.mission_time_s, self.time_scale,
-                    self.report)
-                # Airborne, holding: the companion starts just in time to engage before
-                # mission time 0, so that the guidance starts about where the scenario does.
-                await asyncio.sleep(max(0.0, -self.mission_time_s() / self.time_scale
-                                        - ENGAGE_LEAD_WALL_S))
-                for proc in others:
-                    await self._start(proc)
+                await self._ground_start(others)
             await asyncio.gather(*(p.wait_ready(ready_timeout_s) for p in self.processes))
         except BaseException:
             await self.stop()
             raise
+
+    async def _ground_start(self, others: list[ManagedProcess]) -> None:
+        """Take off every stub as a ground operator (sim.ground), then start ``others`` (the
+        companions) just in time to engage before mission time 0, so that the guidance starts
+        about where the scenario does; the vehicles hold meanwhile."""
+        from sim.ground import (  # noqa: PLC0415 (only a ground start needs it)
+            ENGAGE_LEAD_WALL_S,
+            take_off_fleet,
+            write_spec,
+        )
+
+        ports = {p.gcs_remote for p in self.plans}
+        if None in ports or len(ports) != 1:
+            raise LaunchError("ground start needs every stub's GCS link on one ground-station "
+                              "port")
+        gcs_port = int(next(iter(ports)))  # type: ignore[arg-type]
+        altitudes = vehicle_altitudes(self.scenario)
+        engage_at_s = -ENGAGE_LEAD_WALL_S * self.time_scale
+        if self.authority is None:
+            self.airborne_t_s = await take_off_fleet(
+                self.plans, altitudes, gcs_port, self.mission_time_s, self.time_scale,
+                self.report)
+            await asyncio.sleep(max(0.0, (engage_at_s - self.mission_time_s())
+                                    / self.time_scale))
+        else:
+            # Lockstep: the operator is a participant of its own (its commands and the stubs'
+            # answers counted like every other datagram), held to until mission time
+            # engage_at_s; the run is held there while the companions start.
+            folder = self.out_dir / "ground"
+            folder.mkdir(parents=True, exist_ok=True)
+            write_spec(folder / "spec.json", self.plans, altitudes, gcs_port, self.epoch_utc,
+                       self.time_scale)
+            result = folder / "airborne.json"
+            operator = ManagedProcess(
+                "ground operator", [sys.executable, "-m", "sim.ground", "--spec",
+                                    str(folder / "spec.json"), "--out", str(result)], folder)
+            self.processes.append(operator)
+            await self._start(operator)
+            at_s = engage_at_s
+            await self.authority.pause_at(at_s)
+            while self.authority.has_member(operator.name):  # (a slower takeoff than planned)
+                at_s += 1.0
+                await self.authority.pause_at(at_s)
+            self.ended_on_purpose.add(operator.name)
+            rc = await operator.stop()
+            if rc != 0:
+                raise ProcessFailedError(f"ground start failed (code {rc}): "
+                                         f"{operator.stderr_tail() or folder}")
+            self.airborne_t_s = {str(k): float(v) for k, v in
+                                 json.loads(result.read_text(encoding="utf-8")).items()}
+            if self.report is not None:
+                for line in (folder / "out.log").read_text(encoding="utf-8").splitlines():
+                    self.report(line)
+        for proc in others:
+            await self._start(proc)
+        self.release()  # (lockstep: the next step waits for the companions to join)
 
     def stub_argv(self, plan: StubPlan, *, resume_flight: bool = False) -> list[str]:
         """The stub's command line in this run (to its proxy's port when it has one; with
@@ -794,21 +840,21 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
     options of a proxy between its stub and the companion; ``ground_start``: the stubs start
     on the ground and the launcher arms and takes them off first (sim.ground); ``lockstep``:
     on virtual time (sim/lockstep.py), as fast as the CPU allows, identical every time."""
-    if lockstep and (duration_s is None or not (companion or distributed) or ground_start):
+    if lockstep and (duration_s is None or not (companion or distributed)):
         raise LaunchError("--lockstep needs --duration and --companion or --distributed (every "
-                          "process of a lockstep run is the launcher's), and no --ground-start")
+                          "process of a lockstep run is the launcher's)")
     plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
                                             adapters=adapters, airframe=airframe,
                                             mission_s=duration_s),
                                  1.0 if lockstep else time_scale)
     if ground_start:
-        from sim.ground import ground_start_lead_s  # noqa: PLC0415 (imports this module)
+        from sim.ground import ground_start_lead_s  # noqa: PLC0415 (only a ground start)
 
         if not ports.gcs:
             raise LaunchError("--ground-start: the launcher takes off each vehicle over its "
                               "GCS link; drop --no-gcs")
         plans = for_ground_start(plans, scn, duration_s)
-        ground_lead_s = ground_start_lead_s(plans, scn, time_scale)
+        ground_lead_s = ground_start_lead_s(plans, vehicle_altitudes(scn), time_scale)
         lead_s, frozen = max(lead_s, ground_lead_s), False
         if not quiet:
             print(f"ground start: mission time 0 (the target starts moving) is {lead_s:.1f} s "

@@ -140,6 +140,10 @@ class Authority(asyncio.DatagramProtocol):
                 self._socks_version += 1
         self._maybe_advance()
 
+    def has_member(self, name: str) -> bool:
+        """``name`` has joined and not left (a participant that ends says so at a step)."""
+        return any(m.name == name for m in self.members.values()) or name in self.expected
+
     def mission_time_s(self) -> float:
         return self._mission_at_start_s + self.k * self.step_mission_s
 

@@ -23,6 +23,7 @@ from sim.launcher import (
     companion_process,
     for_ground_start,
     plan_stubs,
+    vehicle_altitudes,
     widen_for_time_scale,
 )
 from sim.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S
@@ -106,7 +107,7 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
         1.0 if lockstep else time_scale)  # (lockstep: no wall-clock jitter to cover)
     if ground_start:
         plans = for_ground_start(plans, scn, duration_s)
-        lead_s = max(lead_s, ground_start_lead_s(plans, scn, time_scale))
+        lead_s = max(lead_s, ground_start_lead_s(plans, vehicle_altitudes(scn), time_scale))
     out.mkdir(parents=True, exist_ok=True)
     epoch = LOCKSTEP_EPOCH_UTC if lockstep else time.time() + lead_s
     return FleetRun(scn, out, plans, epoch_utc=epoch, time_scale=time_scale, lead_wall_s=lead_s,

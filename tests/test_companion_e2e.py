@@ -47,9 +47,8 @@ def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None
 @pytest.mark.realtime
 def test_paper_scenario_in_real_time_meets_the_criteria(tmp_path: Path) -> None:
     """The real-time loop over UDP at time scale 10, with the timeouts widened for wall-clock
-    jitter: the same criteria. (slow: the default tier keeps the real-time paper runs that
-    cannot be lockstep, the MAVSDK link's and the ground start's, and the watchdog runs at
-    time scale 1.)"""
+    jitter: the same criteria. (slow: the default tier keeps the real-time paper run that
+    cannot be lockstep, the MAVSDK link's, and the watchdog runs at time scale 1.)"""
     run = asyncio.run(fleet_with_companion(paper_mapping(), tmp_path, time_scale=10.0,
                                            duration_s=600.0, lockstep=False))
     assert run.authority is None
