@@ -3,15 +3,17 @@ fault, one table row per fault with the guidance metrics, the recovery times and
 
 Runs one fault at a time (each starts its own stubs, proxies, companion or broker on free
 loopback ports and ends them by pid), writes every run under --out DIR/<fault>/ and the rows to
-DIR/faults.json. Exit 0 when every row passes, 1 when one fails, 2 for bad arguments.
+DIR/faults.json. Exit 0 when every row passes, 1 when one fails, 2 for bad arguments, 130
+when interrupted (SIGINT or SIGTERM: the running row's processes are ended by pid first).
 """
 
 from __future__ import annotations
 
 import argparse
 import asyncio
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Coroutine, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +24,33 @@ from sim.processes import ProcessFailedError
 from sim.scenario import load_scenario_mapping
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
+
+
+class RowInterruptedError(Exception):
+    """SIGINT or SIGTERM during a row: its processes were ended by pid."""
+
+
+async def _until_signalled(row: Coroutine[Any, Any, Any]) -> Any:
+    """``row``, cancelled by SIGINT or SIGTERM, so that its run ends every process it started
+    (by pid, as at its end) before ``sim faults`` exits."""
+    task = asyncio.ensure_future(row)
+    loop = asyncio.get_running_loop()
+    signalled: list[int] = []
+
+    def cancel(sig: int) -> None:
+        signalled.append(sig)
+        task.cancel()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, cancel, sig)
+    try:
+        return await task
+    except asyncio.CancelledError:
+        if signalled:
+            raise RowInterruptedError from None
+        raise
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -76,10 +105,13 @@ def run(args: argparse.Namespace) -> int:
     results = []
     for fault in faults:
         try:
-            result = asyncio.run(run_fault(fault, mapping, args.out / fault.name,
-                                           duration_s=args.duration,
-                                           time_scale=args.time_scale,
-                                           lockstep=not args.real_time))
+            result = asyncio.run(_until_signalled(run_fault(
+                fault, mapping, args.out / fault.name, duration_s=args.duration,
+                time_scale=args.time_scale, lockstep=not args.real_time)))
+        except RowInterruptedError:
+            print(f"sim faults: interrupted during {fault.name}; its processes were ended",
+                  file=sys.stderr)
+            return 130
         except ProcessFailedError as exc:
             print(f"| {fault.name} | FAIL | {exc} |", flush=True)
             continue

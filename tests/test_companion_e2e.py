@@ -14,7 +14,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from companion.analysis.metrics import RANGE_TOLERANCE_M, metrics_pass
 from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
 from sim.launcher import FleetRun
@@ -218,26 +217,8 @@ def test_offboard_refusals_are_retried_and_a_takeover_is_final(tmp_path: Path) -
     assert any("takeover" in e["event"] for e in events if e["vehicle"] == "uav1")
 
 
-def test_a_lost_vehicle_drops_out_and_the_others_re_space(tmp_path: Path) -> None:
-    mapping = paper_mapping()
-    mapping["duration_s"] = 600
-
-    async def kill_uav2(run: FleetRun) -> None:
-        await run.at_mission_s(250.0)
-        await run.end_process("stub-2")
-
-    run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
-                                           duration_s=600.0, during=kill_uav2))
-    metrics, _ = ground_truth_metrics(run, 600.0)
-    gaps = metrics["fleet"]["phase_gap_deg"]
-    assert sorted(metrics["fleet"]["phase_gap_desired_deg"]) == [180.0, 180.0]
-    assert 160 <= gaps["min"] <= gaps["max"] <= 200, metrics["fleet"]
-    # uav2 was lost on purpose: the remaining vehicles are judged by the paper's criteria
-    # (settle time, clearance, turn rate, the fleet's gaps) and their final range error.
-    left = {n: m for n, m in metrics["vehicles"].items() if n != "uav2"}
-    assert sorted(left) == ["uav1", "uav3"]
-    assert metrics_pass({"vehicles": left, "fleet": metrics["fleet"]}) == [], metrics
-    assert all(m["final_range_error_m"] <= RANGE_TOLERANCE_M for m in left.values()), left
+# A lost vehicle dropping out and the others re-spacing: the fault matrix's vehicle-lost row
+# (tests/test_faults.py), the same lockstep run, flown once.
 
 
 def test_wind_unknown_to_the_companion_is_estimated_from_telemetry(tmp_path: Path) -> None:

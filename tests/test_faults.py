@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import asyncio
 import json
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 
+from companion.analysis.metrics import RANGE_TOLERANCE_M
 from sim.faults import FAULT_NAMES, fault_by_name, run_fault
 from sim.launch_cli import parse_impair_args
 from sim.launcher import LaunchError
@@ -26,6 +29,8 @@ from tests.scenarios import ROOT, paper_mapping
 DEFAULT_TIER = ("loss-10", "loss-30", "delay-100ms", "dup-reorder", "outage-3s", "stub-restart",
                 "companion-restart", "vehicle-lost")
 SLOW_TIER = tuple(n for n in FAULT_NAMES if n not in DEFAULT_TIER)
+SETTLE_TIME_MAX_S = 300.0
+"""The paper's settle criterion (companion.analysis.metrics.metrics_pass's default)."""
 
 
 def _row(name: str, out: Path) -> None:
@@ -51,6 +56,19 @@ def _row(name: str, out: Path) -> None:
     if fault.at_s is not None and fault.action != "end stub-2":
         assert result.recovery_commanded_s is not None
         assert result.recovery_range_s is not None
+    if fault.action == "end stub-2":
+        # A lost vehicle drops out and the others re-space (this row is also the companion's
+        # lost-vehicle test: in lockstep the same run every time, so it is flown once): the
+        # remaining two at 180 deg, judged by the paper's criteria (settled within 300 s) and
+        # their final range error.
+        assert sorted(result.phase_gap_desired_deg or []) == [180.0, 180.0]
+        low, high = result.phase_gap_deg
+        assert low is not None and high is not None and 160 <= low <= high <= 200, result
+        left = {n: e for n, e in result.final_range_error_m.items() if n != "uav2"}
+        assert sorted(left) == ["uav1", "uav3"]
+        assert all(e is not None and e <= RANGE_TOLERANCE_M for e in left.values()), left
+        settle = [result.settle_s[n] for n in left]
+        assert all(t is not None and t <= SETTLE_TIME_MAX_S for t in settle), result.settle_s
 
 
 @pytest.mark.parametrize("name", DEFAULT_TIER)
@@ -95,3 +113,42 @@ def test_sim_fleet_puts_a_proxy_between_stub_and_companion(tmp_path: Path) -> No
         s = stats[direction]
         assert s["received"] > 100 and 0.2 < s["lost"] / s["received"] < 0.4, stats
     assert not (tmp_path / "impair-1").exists()
+
+
+def _children(pid: int) -> list[int]:
+    path = Path(f"/proc/{pid}/task/{pid}/children")
+    return [int(p) for p in path.read_text().split()] if path.exists() else []
+
+
+def _gone(pid: int) -> bool:
+    try:
+        status = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return True
+    return status == "Z"
+
+
+def test_sim_faults_ends_its_processes_on_sigterm(tmp_path: Path) -> None:
+    """SIGTERM to `sim faults` mid-row: the row's stubs, proxies and companion are ended by pid
+    before it exits (code 130); none is left to run on (they were, before)."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim.cli", "faults", "--out", str(tmp_path), "loss-10"],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60.0
+        while len(children := _children(proc.pid)) < 7:  # 3 proxies, 3 stubs, the companion
+            assert proc.poll() is None and time.monotonic() < deadline, children
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, err
+    assert "interrupted during loss-10" in err
+    for _ in range(50):
+        if all(_gone(c) for c in children):
+            break
+        time.sleep(0.1)
+    assert [c for c in children if not _gone(c)] == []
