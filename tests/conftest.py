@@ -2,10 +2,11 @@
 one at a time).
 
 A test may share the machine when nothing it asserts depends on the wall clock: pure
-computation, and the end-to-end runs in lockstep (docs/lockstep.md), whose virtual time a
-busy CPU slows but never shifts. Everything on the wall clock (real-time runs, MAVSDK, the
-stub's and the broker's own timing) runs alone. A test in a shared module that runs on the
-wall clock carries ``@pytest.mark.realtime``.
+computation, the end-to-end runs in lockstep (docs/lockstep.md), whose virtual time a busy CPU
+slows but never shifts, and wall-clock tests whose every time limit only bounds a wait by
+seconds (a busy neighbour makes them slower, not wrong). Everything timed tighter (real-time
+runs, MAVSDK, rates and latencies, the stub's and the broker's own timing) runs alone. A test
+in a shared module that runs on the wall clock carries ``@pytest.mark.realtime``.
 """
 
 from __future__ import annotations
@@ -24,12 +25,17 @@ SHARED_MODULES = frozenset({
     "test_bus_lockstep_gate", "test_codec_fast_path", "test_companion_config", "test_compatibility",
     "test_course_refusals", "test_docs_references", "test_engage_gate", "test_fleet_guidance",
     "test_frames", "test_fuzz_bus", "test_fuzz_config", "test_fuzz_mavlink", "test_geo",
-    "test_geofence",
-    "test_guidance_field", "test_guidance_properties", "test_guidance_step", "test_lifecycle",
-    "test_log_survival", "test_logs_json", "test_metrics", "test_mode_discovery",
+    "test_geofence", "test_guidance_field", "test_guidance_properties", "test_guidance_step",
+    "test_lifecycle", "test_log_survival", "test_logs_json", "test_metrics", "test_mode_discovery",
     "test_paper_scenario", "test_phase_keeping", "test_preflight_safety", "test_scenario_config",
     "test_signing_timestamps", "test_target_track", "test_telemetry", "test_telemetry_order",
     "test_wind",
+    # on the wall clock, but with nothing timed tighter than seconds of slack that only bound a
+    # wait (exit codes, messages, files, protocol content)
+    "test_companion_cli", "test_launcher", "test_launcher_personalities", "test_links",
+    "test_resources", "test_restarts", "test_security_config", "test_stub_codec",
+    "test_stub_fuzz", "test_stub_params_cli", "test_systemd", "test_tlog",
+    "test_udp_peer_pinning",
     # end-to-end runs in lockstep
     "test_autopilot_paths", "test_companion_e2e", "test_companion_loss", "test_distributed",
     "test_faults", "test_ground_start", "test_lockstep", "test_lockstep_runs",
