@@ -14,6 +14,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from companion.analysis.metrics import compute_metrics, metrics_pass
 from sim.launcher import FleetRun
 from sim.scenario import load_scenario_mapping
@@ -70,6 +72,17 @@ def test_ground_start_every_personality_takes_off_and_is_engaged(tmp_path: Path)
         assert _truth_rows(a.log_dir, 20.0) == _truth_rows(b.log_dir, 20.0)
     ticks = [(r.out_dir / "companion" / "ticks.jsonl").read_bytes() for r in runs]
     assert ticks[0] and ticks[0] == ticks[1]
+
+
+@pytest.mark.realtime
+def test_ground_start_on_the_wall_clock(tmp_path: Path) -> None:
+    """The same takeoffs without lockstep (`sim fleet --ground-start`): the launcher is the
+    ground operator itself, on real time."""
+    mapping = load_scenario_mapping(ROOT / "configs" / "mixed-fleet.yaml")
+    run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=TIME_SCALE,
+                                           duration_s=20.0, ground_start=True, lockstep=False))
+    assert run.authority is None
+    _check_ground_start(run)
 
 
 def test_ground_start_paper_scenario_meets_the_criteria(tmp_path: Path) -> None:
