@@ -11,7 +11,7 @@ vehicles:
   - name: uav1
     link: "serial:///dev/ttyAMA0:921600"
     sysid: 1
-    # Command path (README: Setpoint adapters): px4-multicopter | px4-fw-offboard |
+    # Command path (docs/autopilots.md: Setpoint adapters): px4-multicopter | px4-fw-offboard |
     # px4-fw-course | ardupilot-copter | ardupilot-plane
     adapter: px4-multicopter
     driver: pymavlink    # or mavsdk (px4-multicopter only): MAVSDK drives the link
@@ -56,7 +56,7 @@ preflight:
 end_of_mission: hold         # hold / return / none
 # Logs rotate by size: ticks.jsonl -> ticks.1.jsonl ... (tlogs alike), files_kept per log.
 logging: {jsonl: true, tlog: true, level: info, max_file_mb: 100, files_kept: 5}
-# Distributed mode (one companion per aircraft; README: Distributed mode): list only this
+# Distributed mode (one companion per aircraft; docs/distributed.md): list only this
 # companion's own vehicle above and share the fleet over an MQTT broker.
 # mqtts:// is TLS verified against the system CA store (ca_file: pin a CA); mqtt:// (plain
 # text) only to a loopback broker unless insecure: true; never credentials in the URL.

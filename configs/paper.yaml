@@ -1,4 +1,4 @@
-# The paper's scenario (reference/paper.txt, section 4), as its text describes it.
+# The paper's scenario (the paper, section 4), as its text describes it.
 #
 # From the paper: three UAVs start at [1400, 1000], [30, -200] and [30, -300]; the target starts
 # at [-400, 0] and moves at 10 m/s along +y; loiter radius 300 m; commanded speed 20 m/s; turn
@@ -41,10 +41,10 @@ guidance:
   phase_spacing_deg: auto  # 360 / 3 = 120 degrees
   # The paper solves the potential field's singular points with the "modified potential
   # approach" of its reference [2] (Li et al. 2011, local minima). Here that is the
-  # anti-stagnation vortex (guidance-math 2.6): 0.3 x Q_source at the inflated boundary, its
+  # anti-stagnation vortex (guidance.md 2.6): 0.3 x Q_source at the inflated boundary, its
   # sense latched per obstacle. Without it, a vehicle that meets a square head-on (uav2 and
   # square_a) flies into it: at the stagnation point the target's 10 m/s adds to the field's
-  # 20 m/s against the 20.4 m/s source (guidance-math 3.2).
+  # 20 m/s against the 20.4 m/s source (guidance.md 3.2).
   vortex_gain: 0.3
 output:
   sample_period_s: 0.1

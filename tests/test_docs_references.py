@@ -1,5 +1,5 @@
 """Every reference to the project's documentation points into the repository: a ``docs/x.md``
-path names a file that exists, and the short forms the code uses (``guidance-math 3.2``,
+path names a file that exists, and the short forms the code uses (``guidance.md 3.2``,
 ``mavlink-notes 1.7``, ``architecture: Time contract``) name a section that file has."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ SCANNED = ("companion", "sim", "tests", "scripts", "configs", "docs")
 SUFFIXES = {".py", ".md", ".yaml", ".service", ".toml"}
 
 DOC_PATH = re.compile(r"docs/([A-Za-z0-9_-]+\.md)")
-SHORT_FORM = re.compile(r"(guidance-math|mavlink-notes)(?:\.md)?,? (?:sections? )?(\d+(?:\.\d+)*)")
+SHORT_FORM = re.compile(r"(guidance\.md|mavlink-notes)(?:\.md)?,? (?:sections? )?(\d+(?:\.\d+)*)")
 ARCHITECTURE = re.compile(r"architecture: ([A-Z][a-z]+(?: [a-z]+)*)")
 
 
@@ -45,7 +45,7 @@ def test_every_docs_reference_names_an_existing_file_and_section() -> None:
             if not (ROOT / "docs" / name).exists():
                 missing.append(f"{where}: docs/{name}")
         for doc, number in SHORT_FORM.findall(text):
-            if not _section_exists(_headings(f"{doc}.md"), number):
+            if not _section_exists(_headings(f"{doc.removesuffix('.md')}.md"), number):
                 missing.append(f"{where}: {doc} {number}")
         for heading in ARCHITECTURE.findall(text):
             if not any(heading in h for h in _headings("architecture.md")):
@@ -54,6 +54,6 @@ def test_every_docs_reference_names_an_existing_file_and_section() -> None:
 
 
 def test_the_check_finds_a_reference_that_is_not_there() -> None:
-    assert not _section_exists(_headings("guidance-math.md"), "9.9")
-    assert _section_exists(_headings("guidance-math.md"), "3.3.3")
+    assert not _section_exists(_headings("guidance.md"), "9.9")
+    assert _section_exists(_headings("guidance.md"), "3.3.3")
     assert DOC_PATH.findall("see docs/nowhere.md") == ["nowhere.md"]

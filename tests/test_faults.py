@@ -4,7 +4,7 @@ judged from the stubs' ground truth (issue 7's acceptance).
 In lockstep a row takes about as long as any other (60-130 s wall here) except the
 distributed broker restart (~400 s: seven processes and the broker's round trips each step):
 the default tier runs every row but that one, the slow tier that one. `sim faults --out DIR`
-runs them all and prints the table the README quotes.
+runs them all and prints the table docs/simulation.md quotes.
 """
 
 from __future__ import annotations

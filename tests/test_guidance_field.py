@@ -1,4 +1,4 @@
-"""Analytic checks of the Lyapunov field and the line source (guidance-math 5.2)."""
+"""Analytic checks of the Lyapunov field and the line source (guidance.md 5.2)."""
 
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ def test_field_direction_closed_form(sense: int) -> None:
 
 
 def test_turn_rate_along_the_field_table() -> None:
-    """guidance-math 5.2: psi_f_dot = 4 v0 r_d^3 / (r^2 + r_d^2)^2 at v0 = 20, r_d = 300."""
+    """guidance.md 5.2: psi_f_dot = 4 v0 r_d^3 / (r^2 + r_d^2)^2 at v0 = 20, r_d = 300."""
     table = {30: 0.2614, 120: 0.1982, 200: 0.1278, 300: 0.0667, 600: 0.01067, 1000: 0.00182}
     r = np.array(list(table), dtype=float)
     got = lgvf.turn_rate_along_field_rad_s(r, RD, V0, 1)
@@ -84,7 +84,7 @@ def test_field_rate_formulas_match_finite_differences(sense: int) -> None:
 
 
 def test_convergence_time_reference_numbers() -> None:
-    """guidance-math 5.2 ideal convergence times (eq. 1.3)."""
+    """guidance.md 5.2 ideal convergence times (eq. 1.3)."""
     for r0, t15, t3 in ((2059, 138.5, 163.0), (474, 41.3, 65.7), (524, 46.6, 71.1)):
         assert lgvf.convergence_time_s(r0, 15, RD, V0) == pytest.approx(t15, abs=0.06)
         assert lgvf.convergence_time_s(r0, 3, RD, V0) == pytest.approx(t3, abs=0.06)
@@ -115,7 +115,7 @@ def test_polygon_source_matches_a_circle_far_away() -> None:
     p = np.array([5000 + 3000j, -7000 + 100j])
     infl = evaluate(obs, p, np.ones(2, dtype=bool), 0.0, 0.0, 1e6)
     assert np.allclose(infl.source_per_q[:, 0], infl.source_per_q[:, 1], rtol=1e-3)
-    # At mid-edge the normal speed is about Q (guidance-math 2.3: ~1.0 Q with the scaled sigma).
+    # At mid-edge the normal speed is about Q (guidance.md 2.3: ~1.0 Q with the scaled sigma).
     mid = evaluate(obs, np.array([40.01 + 0j]), np.ones(1, dtype=bool), 0.0, 0.0, 1e6)
     assert mid.source_per_q[0, 0].real == pytest.approx(1.0, abs=0.15)
 

@@ -62,7 +62,7 @@ def _fly(params, obstacles: list[Obstacle], start: list[tuple[float, float]],
 
 
 def test_single_vehicle_converges_as_the_ideal_field_predicts() -> None:
-    """guidance-math 6, acceptance 2: |r - r_d| <= 15 m within eq. 1.3 + 10 s, and < 0.5 m after
+    """guidance.md 6, acceptance 2: |r - r_d| <= 15 m within eq. 1.3 + 10 s, and < 0.5 m after
     5 r_d / v0 more (stationary target, heading initially along the field)."""
     params = PAPER.with_changes(phase_gain_1_s=0.0)
     r0 = 1500.0
@@ -117,7 +117,7 @@ def test_inside_an_inflated_obstacle_steers_out_along_the_normal() -> None:
 @pytest.mark.parametrize("kind", ["circle", "polygon", "wall"])
 def test_head_on_approach_does_not_enter_the_obstacle(kind: str) -> None:
     """A stationary target 1.2 km behind an obstacle, the vehicle flying straight at it: with the
-    anti-stagnation vortex the flow goes around (guidance-math 2.6)."""
+    anti-stagnation vortex the flow goes around (guidance.md 2.6)."""
     if kind == "circle":
         ob = Obstacle("o", "circle", ((0.0, 0.0),), radius_m=60.0)
     elif kind == "polygon":

@@ -58,7 +58,7 @@ def test_paper_scenario_without_obstacles_matches_reference_numbers() -> None:
     _, _, metrics, failures = run(mapping)
     _assert_criteria(metrics, failures, 120.0)
     settle = {n: m["settle_time_s"] for n, m in metrics["vehicles"].items()}
-    # guidance-math 5.3 (same settings, headings along the field here): UAV1 ~136 s, UAV2/3
+    # guidance.md 5.3 (same settings, headings along the field here): UAV1 ~136 s, UAV2/3
     # well under 60 s; |r - r_d| < 2 m over 400-500 s.
     assert 120 <= settle["uav1"] <= 165
     assert settle["uav2"] <= 60 and settle["uav3"] <= 60
@@ -103,7 +103,7 @@ def test_two_vehicles_at_90_degrees_use_the_leader_follower_law() -> None:
 
 @pytest.mark.parametrize("bounds", [(15.0, 25.0)])
 def test_narrow_airspeed_envelope_degrades_standoff(bounds: tuple[float, float]) -> None:
-    """Negative test (guidance-math 5.3): formulation A needs 10-30 m/s with a 10 m/s target;
+    """Negative test (guidance.md 5.3): formulation A needs 10-30 m/s with a 10 m/s target;
     with 15-25 m/s the orbit ripples by several metres."""
     mapping = paper_mapping()
     mapping["obstacles"] = []
@@ -116,7 +116,7 @@ def test_narrow_airspeed_envelope_degrades_standoff(bounds: tuple[float, float])
 
 def test_companion_rate_guidance_meets_the_criteria() -> None:
     """The companion's loop: guidance at 20 Hz (commands held in between, dt 0.01 s) with the
-    companion-20hz preset (K_psi = 1/s with feed-forward; guidance-math 1.5)."""
+    companion-20hz preset (K_psi = 1/s with feed-forward; guidance.md 1.5)."""
     mapping = paper_mapping()
     mapping.update(dt_s=0.01, guidance_period_s=0.05)
     mapping["guidance"]["preset"] = "companion-20hz"
@@ -140,7 +140,7 @@ def test_constant_airspeed_formulation_with_a_slow_target_keeps_phase() -> None:
 def test_constant_airspeed_formulation_with_the_papers_target_speed() -> None:
     """Formulation B with the paper's 10 m/s target: the standoff holds (radius authority
     limited to 10 m) but phase cannot be kept within +- 20 degrees: the relative speed swings
-    10-30 m/s around the orbit (guidance-math 1.4 B). Documents why formulation A is the
+    10-30 m/s around the orbit (guidance.md 1.4 B). Documents why formulation A is the
     default."""
     mapping = paper_mapping()
     mapping["obstacles"] = []

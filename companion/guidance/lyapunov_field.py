@@ -1,7 +1,7 @@
 """Lyapunov guidance vector field for standoff tracking (Frew, Lawrence & Morris 2008).
 
 Reference: E. W. Frew, D. A. Lawrence, S. Morris, "Coordinated standoff tracking of moving
-targets using Lyapunov guidance vector fields", JGCD 31(2), 2008; docs/guidance-math.md 1.1-1.4.
+targets using Lyapunov guidance vector fields", JGCD 31(2), 2008; docs/guidance.md 1.1-1.4.
 
 Vectors in the plane are complex numbers here (x + i y, ENU metres): one numpy call handles
 both components. With z_r = p - p_t the position relative to the target, r = |z_r|, the

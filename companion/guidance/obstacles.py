@@ -1,7 +1,7 @@
 """Potential-flow sources that push vehicles around static and moving obstacles.
 
 References: S. Waydo, R. M. Murray, "Vehicle motion planning using stream functions", ICRA 2003;
-Milne-Thomson circle theorem; docs/guidance-math.md 2.1-2.4 and 3.2.
+Milne-Thomson circle theorem; docs/guidance.md 2.1-2.4 and 3.2.
 
 Vectors are complex numbers (x + i y, ENU metres). Obstacles are circles, walls (open
 polylines) and polygons; each is inflated by a margin m and moves rigidly with a constant

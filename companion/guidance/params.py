@@ -2,7 +2,7 @@
 
 Every number of the paper (K_r, K_v, Q_sink, Q_source, standoff radius, speed, turn-rate limit,
 spacing) is a field here. What each one *means in this implementation* is stated on the field:
-the paper gives only its numbers, so the readings follow docs/guidance-math.md section 2.7
+the paper gives only its numbers, so the readings follow docs/guidance.md section 2.7
 (the reading that reproduces the paper's "120 +- 20 degrees by 500 s").
 
 Units are in the names (SI; angles in radians). ``GuidanceParams`` is a frozen dataclass with
@@ -43,7 +43,7 @@ class SeparationParams:
 
 @dataclass(frozen=True)
 class GuidanceParams:
-    """Parameters of the combined guidance (guidance-math section 6).
+    """Parameters of the combined guidance (guidance.md section 6).
 
     Symbols in brackets are those of the maths notes and of the paper.
     """
@@ -81,7 +81,7 @@ class GuidanceParams:
     (e_1 = 0, e_i = wrap(theta_{i-1} - theta_i - spacing)), or "auto": ring when the spacing
     is 2 pi / n, chain otherwise (for example two vehicles at 90 degrees)."""
     formulation: Formulation = "A"
-    """How the moving target and the wind enter (guidance-math 1.4). "A": velocity addition,
+    """How the moving target and the wind enter (guidance.md 1.4). "A": velocity addition,
     g = v_t + v_i f_hat, with the airspeed |g - W| varying around the orbit (10-30 m/s here) and
     phase kept by the speed demand v_i. "B": constant airspeed (the aircraft's cruise speed
     ``field_speed_m_s``; for command paths without an airspeed channel): the air velocity is
@@ -95,7 +95,7 @@ class GuidanceParams:
     source_mode: SourceMode = "paper"
     """"paper": every obstacle uses Q_source. "safe": Q_j = safe_source_gain *
     (max v_i + |v_t - V_oj| + |W|), which keeps the boundary impenetrable in the ground frame
-    for moving targets and obstacles (guidance-math 3.2), at the cost of larger detours."""
+    for moving targets and obstacles (guidance.md 3.2), at the cost of larger detours."""
     safe_source_gain: float = 1.02
     """[k_Q] Multiplier of the closing speed in "safe" source mode."""
     inflation_margin_m: float = 50.0
@@ -111,7 +111,7 @@ class GuidanceParams:
     window. 0 in the paper preset; 0.3-0.5 for robustness."""
     stagnation_ratio: float = 0.05
     """If |desired air velocity| < ratio * commanded airspeed, keep the previous desired
-    heading (stagnation guard, guidance-math 3.3.3)."""
+    heading (stagnation guard, guidance.md 3.3.3)."""
     target_guard_radius_m: float = 1.0
     """Within this range of the target the field is undefined: keep the previous heading."""
     feedforward: bool = True
@@ -170,8 +170,8 @@ Q_source 20.4, spacing auto (120 degrees for three), airspeed 10-30 m/s. For a g
 
 COMPANION_20HZ = replace(PAPER, heading_gain_1_s=1.0, source_mode="safe")
 """What the companion flies: the paper's numbers for a 10-20 Hz loop, K_psi = 1/s with
-feed-forward (K_r = 20 needs dt <= 0.05 s; guidance-math 1.5), and obstacle sources sized to
-the closing speed ("safe", guidance-math 3.2). With the paper's Q_source = 20.4 the target's
+feed-forward (K_r = 20 needs dt <= 0.05 s; guidance.md 1.5), and obstacle sources sized to
+the closing speed ("safe", guidance.md 3.2). With the paper's Q_source = 20.4 the target's
 10 m/s can carry a vehicle through a boundary: the paper scenario with the fleet starting
 5-18 s late (as over MAVLink, while the companion reads parameters and pre-streams) crossed
 wall_b in 5 of 16 runs; with "safe" sources in none (clearance >= 100 m, phase 112-132 deg)."""

@@ -1,6 +1,6 @@
 """Phase keeping: space the vehicles around the loiter circle by modulating their speed.
 
-References: Frew, Lawrence & Morris 2008 (two-vehicle speed law); docs/guidance-math.md 1.6.
+References: Frew, Lawrence & Morris 2008 (two-vehicle speed law); docs/guidance.md 1.6.
 
 Phases theta_i = atan2(y_r, x_r) are measured about the target. They are mirrored by the orbit
 sense lambda (theta' = lambda theta) so that "ahead" always means "in the direction of travel".

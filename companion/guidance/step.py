@@ -1,6 +1,6 @@
 """The combined guidance step, batched over vehicles: (state, inputs) -> (commands, state').
 
-Reference: docs/guidance-math.md section 6 (per-step algorithm), after Frew et al. 2008 (the
+Reference: docs/guidance.md section 6 (per-step algorithm), after Frew et al. 2008 (the
 Lyapunov field, formulation A: velocity addition) and Waydo & Murray 2003 (sources). Per
 vehicle i, with the target p_t, v_t, the wind W and phases theta_k of the live vehicles:
 
