@@ -104,7 +104,7 @@ def _plot(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from companion.daemon import run_daemon  # noqa: PLC0415 (keeps the light commands light)
+    from companion.fleet.daemon import run_daemon  # noqa: PLC0415 (keeps the light commands light)
 
     try:
         cfg = _load_config(args.config)
@@ -126,7 +126,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _engage(args: argparse.Namespace) -> int:
-    from companion.run_state import LOCK_FILE, write_engage_request  # noqa: PLC0415
+    from companion.fleet.run_state import LOCK_FILE, write_engage_request  # noqa: PLC0415
 
     if not (args.log / LOCK_FILE).exists():
         print(f"{args.log}: no companion has run on this log folder", file=sys.stderr)

@@ -39,8 +39,8 @@ import yaml
 
 from companion.analysis.outputs import RunOutputs, summary_lines, write_run_outputs
 from companion.analysis.trajectory import Trajectory
+from companion.fleet.preflight import autopilot_cruise_m_s
 from companion.guidance import ObstacleSet
-from companion.preflight import autopilot_cruise_m_s
 from sim.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S, Authority
 from sim.processes import ManagedProcess, ProcessFailedError
 from sim.scenario import Scenario, VehicleSpec
@@ -200,7 +200,7 @@ def fence_params(autopilot: str, v: VehicleSpec, scn: Scenario, mission_s: float
     """The autopilot's own fence, set as an operator would before flying the mission: a
     circle about home over the mission area and a ceiling, breach action Return (PX4
     GF_ACTION 3) / RTL (ArduPilot FENCE_ACTION 1, FENCE_TYPE 3 = max altitude + circle). On a
-    course path it is what ends the flight if the companion dies (companion.preflight)."""
+    course path it is what ends the flight if the companion dies (companion.fleet.preflight)."""
     radius = float(fence_radius_m(v, scn, mission_s))
     ceiling = float(math.ceil(max(v.altitude_m, v.start_h_m) + FENCE_CEILING_MARGIN_M))
     if autopilot == "px4":

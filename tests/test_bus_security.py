@@ -32,8 +32,8 @@ from companion.bus.ratelimit import SourceLimiter
 from companion.bus.topics import Topics
 from companion.config.companion import CompanionConfig
 from companion.config.obstacles import ObstacleConfig
-from companion.daemon import run_daemon
-from companion.service import EXIT_CONFIG, FleetService
+from companion.fleet.daemon import run_daemon
+from companion.fleet.service import EXIT_CONFIG, FleetService
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 from sim.broker import Mosquitto
 from tests.helpers.broker import TEST_FLEET, broker_factory, bus_client, mosquitto

@@ -13,18 +13,18 @@ import itertools
 import math
 
 from companion.adapters import Setpoint, VehicleContext
+from companion.adapters.autopilots import ARDUPLANE_GUIDED
 from companion.adapters.base import AirspeedLimits, CommandSpec
 from companion.adapters.course import CourseCommands, ardupilot_plane, px4_fw_course
-from companion.autopilots import ARDUPLANE_GUIDED
 from companion.clock import MissionClock
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
+from companion.fleet.preflight import autopilot_airspeed_limits, autopilot_cruise_m_s, check
 from companion.guidance import GuidanceParams
 from companion.mavlink.enums import MavAutopilot, MavResult
-from companion.preflight import autopilot_airspeed_limits, autopilot_cruise_m_s, check
+from companion.telemetry import TelemetryState
 from companion.vehicle.lifecycle import Phase
 from companion.vehicle.session import VehicleSession
-from companion.vehicle.telemetry import TelemetryState
 
 ORIGIN = GeoOrigin.model_validate({})
 TICK_S = 0.05  # 20 Hz guidance

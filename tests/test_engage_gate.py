@@ -6,8 +6,8 @@ from __future__ import annotations
 
 from companion.config.geo import GeoOrigin
 from companion.mavlink.enums import MavLandedState, MavModeFlag
+from companion.telemetry import LANDED_FOR_S, LANDED_STATE_MAX_AGE_S, TelemetryState
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
-from companion.vehicle.telemetry import LANDED_FOR_S, LANDED_STATE_MAX_AGE_S, TelemetryState
 
 ARMED = int(MavModeFlag.CUSTOM_MODE_ENABLED | MavModeFlag.SAFETY_ARMED)
 

@@ -8,10 +8,10 @@ import math
 import pytest
 
 from companion.config.geo import GeoOrigin
-from companion.fleet_guidance import FleetGuidance, TargetEstimate
+from companion.fleet.fleet_guidance import FleetGuidance, TargetEstimate
 from companion.guidance import COMPANION_20HZ, ObstacleSet
 from companion.targets import TargetState
-from companion.vehicle.telemetry import PositionSample, TelemetryState
+from companion.telemetry import PositionSample, TelemetryState
 
 
 def _vehicle(sysid: int, x: float, y: float, arrival_s: float) -> TelemetryState:

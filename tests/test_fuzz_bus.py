@@ -51,8 +51,8 @@ from companion.bus.messages import (
 )
 from companion.bus.topics import Kind
 from companion.config.companion import CompanionConfig
-from companion.fleet_guidance import TickResult
-from companion.service import FleetService
+from companion.fleet.fleet_guidance import TickResult
+from companion.fleet.service import FleetService
 from tests.helpers.fuzz import (
     DEFAULT_INPUTS,
     SLOW_INPUTS,

@@ -46,7 +46,7 @@ from pydantic import BaseModel
 from companion.cli import _load_config
 from companion.config import ConfigError, load_yaml_mapping, validate
 from companion.config.companion import CompanionConfig
-from companion.service import FleetService
+from companion.fleet.service import FleetService
 from sim.scenario import load_scenario, scenario_from_mapping
 from tests.helpers.fuzz import (
     DEFAULT_INPUTS,

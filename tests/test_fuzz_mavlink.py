@@ -4,7 +4,8 @@ Surface: what the companion does with a datagram from an autopilot. Each input i
 handed to the real :class:`companion.mavlink.udp.UdpLink` (``datagram_received``: the codec's
 decode, the per-reason reject counters) wrapped by the real
 :class:`companion.mavlink.links.UdpMavlinkLink` (``_deliver``), into a real
-:class:`companion.vehicle.session.VehicleSession` built by :class:`companion.service.FleetService`
+:class:`companion.vehicle.session.VehicleSession` built by
+:class:`companion.fleet.service.FleetService`
 (telemetry, COMMAND_ACK, PARAM_VALUE, HEARTBEAT -> lifecycle; one vehicle writes a tlog),
 and after every third datagram a service tick (``FleetService._tick``: wind estimate, fleet
 guidance, geofence, lifecycle, the setpoint adapters, the frames packed and "sent" to a fake
@@ -49,14 +50,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.config.companion import CompanionConfig
-from companion.fleet_guidance import TickResult
+from companion.fleet.fleet_guidance import TickResult
+from companion.fleet.service import FleetService
 from companion.mavlink.codec import MavlinkCodec, non_finite_field
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.links import StreamParser, UdpMavlinkLink
 from companion.mavlink.signing import Signing
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.udp import UdpLink
-from companion.service import FleetService
 from tests.helpers.fuzz import (
     DEFAULT_INPUTS,
     SLOW_INPUTS,

@@ -15,11 +15,11 @@ from companion.config import ConfigError, load_yaml_mapping, validate
 from companion.config.companion import CompanionConfig
 from companion.config.geo import GeoOrigin
 from companion.config.geofence import GeofenceConfig
-from companion.fleet_guidance import FleetGuidance, TargetEstimate, tick_record
+from companion.fleet.fleet_guidance import FleetGuidance, TargetEstimate, tick_record
 from companion.geofence import Geofence
 from companion.guidance import COMPANION_20HZ, ObstacleSet
 from companion.targets import TargetState
-from companion.vehicle.telemetry import PositionSample, TelemetryState
+from companion.telemetry import PositionSample, TelemetryState
 from tests.scenarios import ROOT
 
 SQUARE = [(0.0, 0.0), (1000.0, 0.0), (1000.0, 1000.0), (0.0, 1000.0)]

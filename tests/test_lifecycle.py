@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from companion.autopilots import PX4_OFFBOARD_MC
+from companion.adapters.autopilots import PX4_OFFBOARD_MC
 from companion.mavlink.px4_modes import HOLD, RTL
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 

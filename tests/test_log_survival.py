@@ -15,11 +15,11 @@ from typing import Any
 import pytest
 
 from companion.config.companion import CompanionConfig
+from companion.fleet.run_state import LOCK_FILE, RunLock
+from companion.fleet.service import EXIT_RUNNING, FleetService
 from companion.logs import JsonlLog, Rotation, rotated_set, shift_set
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.tlog import TlogWriter, read_tlog_set
-from companion.run_state import LOCK_FILE, RunLock
-from companion.service import EXIT_RUNNING, FleetService
 from tests.helpers.ports import free_udp_port
 
 CODEC = MavlinkCodec(1, 1)

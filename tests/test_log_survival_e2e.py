@@ -15,8 +15,8 @@ from pathlib import Path
 
 import pytest
 
+from companion.fleet.run_state import LOCK_FILE
 from companion.logs import rotated_set
-from companion.run_state import LOCK_FILE
 from tests.helpers.ports import free_udp_port
 from tests.helpers.processes import ChildProcess, python_module
 from tests.helpers.stub import StubHandle, start_stub

@@ -4,16 +4,21 @@ pre-flight's firmware gating (pure logic), and a session's identify at connect (
 from __future__ import annotations
 
 from companion.adapters import make_adapter
-from companion.autopilots import PX4_COURSE_FW, PX4_OFFBOARD_MC, ModeResolution, resolve_modes
+from companion.adapters.autopilots import (
+    PX4_COURSE_FW,
+    PX4_OFFBOARD_MC,
+    ModeResolution,
+    resolve_modes,
+)
 from companion.clock import MissionClock
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
+from companion.fleet.preflight import check
 from companion.guidance import GuidanceParams
 from companion.mavlink.enums import MavAutopilot
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.px4_modes import GUIDED_COURSE, HOLD, Px4Mode
 from companion.mavlink.standard_modes import ModeDiscovery
-from companion.preflight import check
 from companion.vehicle.session import VehicleSession
 from sim.stub.px4 import px4_available_modes
 from tests.helpers.ports import free_udp_port

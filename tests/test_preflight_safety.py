@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import pytest
 
-from companion import preflight
 from companion.adapters import make_adapter
+from companion.fleet import preflight
 from companion.guidance import GuidanceParams
 from companion.mavlink.dialect import mavlink2
 

@@ -19,6 +19,7 @@ import pytest
 
 from companion.analysis.companion_log import trajectory_from_ticks
 from companion.bus.inbox import MAX_SOURCES, Inbox
+from companion.bus.neighbours import Neighbours
 from companion.bus.topics import Topics
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig, LoggingConfig
@@ -38,7 +39,6 @@ from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.links import StreamParser
 from companion.mavlink.tlog import TlogWriter, read_tlog, read_tlog_set
 from companion.mavlink.udp import Address, UdpLink
-from companion.neighbours import Neighbours
 from companion.vehicle.commands import MAX_QUEUED_ACKS, CommandClient
 from tests.helpers.ports import LOOPBACK
 

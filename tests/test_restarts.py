@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from companion.run_state import (
+from companion.fleet.run_state import (
     PICKUP_WINDOW_S,
     REFRESH_S,
     STATE_FILE,

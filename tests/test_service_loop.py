@@ -1,4 +1,4 @@
-"""The guidance loop's schedule (companion/service.py): what a tick is stamped with."""
+"""The guidance loop's schedule (companion/fleet/service.py): what a tick is stamped with."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import asyncio
 import pytest
 
 from companion.config.companion import CompanionConfig
-from companion.service import FleetService
+from companion.fleet.service import FleetService
 from tests.helpers.ports import free_udp_port
 
 LATE_WALL_S = 0.03  # each wake-up this late: a busy machine, under a tick (50 ms) behind

@@ -237,7 +237,7 @@ async def test_companion_drops_unsigned_telemetry(tmp_path: Path,
 async def test_session_refuses_a_bad_key_file_as_a_link_error(tmp_path: Path) -> None:
     from companion.clock import MissionClock  # noqa: PLC0415
     from companion.config.companion import CompanionConfig  # noqa: PLC0415
-    from companion.service import FleetService  # noqa: PLC0415
+    from companion.fleet.service import FleetService  # noqa: PLC0415
 
     loose = key_file(tmp_path, mode=0o644)
     config = CompanionConfig.model_validate({
@@ -260,7 +260,7 @@ async def test_session_with_unsigned_vehicle_never_connects(tmp_path: Path,
     """A vehicle whose telemetry is unsigned stays unreachable (never commanded), and the
     error says why; the same session set-up with a signing stub connects."""
     from companion.config.companion import CompanionConfig  # noqa: PLC0415
-    from companion.service import FleetService  # noqa: PLC0415
+    from companion.fleet.service import FleetService  # noqa: PLC0415
     from companion.vehicle.session import VehicleUnreachableError  # noqa: PLC0415
 
     path = key_file(tmp_path)

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from companion.config.companion import CompanionConfig
+from companion.fleet.service import FleetService
 from companion.mavlink import signing as signing_mod
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import mavlink2
@@ -21,7 +22,6 @@ from companion.mavlink.signing import (
     TimestampStore,
     signing_timestamp,
 )
-from companion.service import FleetService
 
 KEY = bytes(range(32))
 

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from companion.bus.messages import TargetTrack, parse
-from companion.target_track import TargetTracker, chi2_quantile_even, steady_state_sigmas
+from companion.estimation.target_track import TargetTracker, chi2_quantile_even, steady_state_sigmas
 from companion.targets import ConstantVelocityTarget, WaypointTarget
 from sim.broker import TARGET, Mosquitto
 from sim.target_cli import main as target_main

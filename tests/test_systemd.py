@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from companion.sd_notify import WATCHDOG_PINGS_PER_TIMEOUT, Notifier
-from companion.service import EXIT_CONFIG
+from companion.fleet.sd_notify import WATCHDOG_PINGS_PER_TIMEOUT, Notifier
+from companion.fleet.service import EXIT_CONFIG
 from tests.scenarios import ROOT
 
 UNIT = ROOT / "scripts" / "companion.service"

@@ -1,4 +1,4 @@
-"""The target tracker (companion/target_track.py): a constant-velocity Kalman filter.
+"""The target tracker (companion/estimation/target_track.py): a constant-velocity Kalman filter.
 
 Bounds come from the filter's steady-state covariance (its discrete Riccati recursion, checked
 against the closed form (5) of the module docstring) and chi-square / Rayleigh tails, not from
@@ -16,8 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.fleet_guidance import TargetEstimate
-from companion.target_track import (
+from companion.estimation.target_track import (
     TargetTracker,
     TrackerParams,
     UpdateOutcome,
@@ -25,6 +24,7 @@ from companion.target_track import (
     chi2_sf_even,
     steady_state_sigmas,
 )
+from companion.fleet.fleet_guidance import TargetEstimate
 from companion.targets import ConstantVelocityTarget, TargetState, WaypointTarget
 
 SIGMA_M = 5.0

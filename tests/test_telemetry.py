@@ -9,7 +9,7 @@ import pytest
 from companion.config.geo import GeoOrigin
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.px4_modes import Px4MainMode, pack_custom_mode
-from companion.vehicle.telemetry import TelemetryState
+from companion.telemetry import TelemetryState
 
 ORIGIN = GeoOrigin()
 

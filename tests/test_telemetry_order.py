@@ -7,7 +7,7 @@ from __future__ import annotations
 from companion.config.geo import GeoOrigin
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
-from companion.vehicle.telemetry import TelemetryState
+from companion.telemetry import TelemetryState
 
 ORIGIN = GeoOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
 OFFBOARD = int(Px4MainMode.OFFBOARD) << 16

@@ -7,8 +7,8 @@ import math
 import numpy as np
 
 from companion.config.geo import GeoOrigin
-from companion.vehicle.telemetry import PositionSample, TelemetryState
-from companion.wind import WindEstimator
+from companion.estimation.wind import WindEstimator
+from companion.telemetry import PositionSample, TelemetryState
 
 
 def _sample(tel: TelemetryState, t_s: float, psi: float, airspeed: float,

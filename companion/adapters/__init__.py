@@ -1,7 +1,8 @@
 """Setpoint adapters: how one vehicle's guidance output becomes MAVLink for its autopilot.
 
 Autopilot and airframe differences live behind one interface (base.SetpointAdapter; the
-autopilot families' modes in companion.autopilots). Chosen per vehicle (``vehicles[i].adapter``):
+autopilot families' modes in companion.adapters.autopilots). Chosen per vehicle
+(``vehicles[i].adapter``):
 
 =================  ==========================  ===========  ===============================
 name               command path                formulation  proof of life / on stale data

@@ -14,9 +14,9 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
-from companion.autopilots import AutopilotProfile
+from companion.adapters.autopilots import AutopilotProfile
 from companion.mavlink.dialect import MAVLinkMessage
-from companion.vehicle.telemetry import TelemetryState
+from companion.telemetry import TelemetryState
 
 AUTOPILOT_COMPID = 1
 

@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from companion.adapters.autopilots import PX4_OFFBOARD_FW, AutopilotProfile
 from companion.adapters.base import (
     AUTOPILOT_COMPID,
     AdapterOutput,
@@ -38,7 +39,6 @@ from companion.adapters.base import (
     StaleAction,
     VehicleContext,
 )
-from companion.autopilots import PX4_OFFBOARD_FW, AutopilotProfile
 from companion.mavlink.enums import MavFrame
 
 # Ignore velocity, acceleration, yaw and yaw rate; use x, y, z (mavlink-notes 1.7).

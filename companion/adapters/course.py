@@ -44,6 +44,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal
 
+from companion.adapters.autopilots import ARDUPLANE_GUIDED, PX4_COURSE_FW, AutopilotProfile
 from companion.adapters.base import (
     AdapterOutput,
     AirspeedLimits,
@@ -55,7 +56,6 @@ from companion.adapters.base import (
     StaleAction,
     VehicleContext,
 )
-from companion.autopilots import ARDUPLANE_GUIDED, PX4_COURSE_FW, AutopilotProfile
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import MavResult
 

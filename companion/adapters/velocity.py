@@ -20,6 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
+from companion.adapters.autopilots import ARDUCOPTER_GUIDED, PX4_OFFBOARD_MC, AutopilotProfile
 from companion.adapters.base import (
     AUTOPILOT_COMPID,
     AdapterOutput,
@@ -30,7 +31,6 @@ from companion.adapters.base import (
     StaleAction,
     VehicleContext,
 )
-from companion.autopilots import ARDUCOPTER_GUIDED, PX4_OFFBOARD_MC, AutopilotProfile
 from companion.frames import enu_to_ned, turn_rate_enu_to_yaw_rate_ned
 from companion.mavlink.enums import MavFrame
 

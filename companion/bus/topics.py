@@ -124,7 +124,7 @@ class Topics:
                                       ) -> tuple[str, ...]:
         """What a companion subscribes to, with a state and a status filter per other
         sysid instead of the wildcards, so that it can stop one vehicle's topics alone (a
-        flood: companion.distributed) and the broker then stops sending them."""
+        flood: companion.bus.fleet_bus) and the broker then stops sending them."""
         vehicles = [f for s in range(1, 255) if s not in own
                     for f in (self.state(s), self.status(s))]
         return (*vehicles, self.target_track(), self.obstacles(), self.cmd())

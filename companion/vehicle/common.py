@@ -12,11 +12,11 @@ from collections.abc import Callable
 from typing import Any
 
 from companion.adapters import SetpointAdapter
-from companion.autopilots import ModeResolution
+from companion.adapters.autopilots import ModeResolution
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.mavlink.enums import MavSeverity
+from companion.telemetry import TelemetryState
 from companion.vehicle.lifecycle import OffboardLifecycle
-from companion.vehicle.telemetry import TelemetryState
 
 IDENTIFY_TIMEOUT_S = 2.0
 """Mission seconds to wait for AUTOPILOT_VERSION, and for the mode list, after the request's

@@ -22,7 +22,7 @@ Phases::
     commanded -> operator-hold -> ready ... (an operator's hold / resume over the bus)
 
 A vehicle is engaged (``engaged``) by an operator, or by a valid record of a restart
-(LOGDIR/state.json: companion/run_state.py); one that is not waits and is not commanded at
+(LOGDIR/state.json: companion/fleet/run_state.py); one that is not waits and is not commanded at
 all (even one found in the control mode: that is somebody else's). A restart restores each
 vehicle: a
 takeover, a hold or the end stay as they were; a vehicle it was commanding is picked up again

@@ -101,10 +101,10 @@ from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, pack_custom_mode
 from companion.mavlink.tlog import TlogWriter
+from companion.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 from companion.vehicle.common import IDENTIFY_TIMEOUT_S, SessionCommon, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle
 from companion.vehicle.session import COMPANION_COMPID, VehicleUnreachableError
-from companion.vehicle.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 
 log = logging.getLogger("companion.vehicle")
 mavsdk_log = logging.getLogger("companion.mavsdk")

@@ -1,7 +1,7 @@
 """One vehicle's session: its link, telemetry, commands, offboard lifecycle and heartbeat.
 
 The session owns the I/O for one vehicle; the fleet service decides what to send each tick.
-The autopilot family's modes come from the adapter's profile (companion.autopilots): "in
+The autopilot family's modes come from the adapter's profile (companion.adapters.autopilots): "in
 control" means the HEARTBEAT shows the mode the companion commands in (PX4 OFFBOARD or Guided
 Course, ArduPilot GUIDED), and the lifecycle's offboard rules apply to that mode. Commands an
 adapter asks for (course, speed, altitude) run in the background, one in flight per kind,
@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.adapters import CommandSpec, Setpoint, SetpointAdapter, VehicleContext
-from companion.autopilots import resolve_modes
+from companion.adapters.autopilots import resolve_modes
 from companion.clock import MissionClock, instant_s, monotonic_s
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
@@ -61,14 +61,14 @@ from companion.mavlink.standard_modes import (
 )
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.udp import PeerPin
-from companion.vehicle.commands import CommandClient, CommandResult
-from companion.vehicle.common import IDENTIFY_TIMEOUT_S, SessionCommon, new_lifecycle
-from companion.vehicle.lifecycle import OffboardLifecycle, Phase
-from companion.vehicle.telemetry import (
+from companion.telemetry import (
     AUTOPILOT_COMPID,
     HEARTBEAT_REORDER_WINDOW_S,
     TelemetryState,
 )
+from companion.vehicle.commands import CommandClient, CommandResult
+from companion.vehicle.common import IDENTIFY_TIMEOUT_S, SessionCommon, new_lifecycle
+from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 
 COMMAND_ACK_TIMEOUT_S = 1.0
 """Mission seconds a held-value command may wait for its ACK before it is sent again."""

@@ -60,7 +60,7 @@ import dataclasses
 import math
 from typing import TYPE_CHECKING
 
-from companion.autopilots import FAIL_ACT_DELAY_MIN_S
+from companion.adapters.autopilots import FAIL_ACT_DELAY_MIN_S
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import (
     MavAutopilot,

@@ -11,8 +11,8 @@ from pathlib import Path
 
 from companion import lockstep
 from companion.config.companion import CompanionConfig
+from companion.fleet.service import EXIT_CONFIG, EXIT_FAILED, FleetService
 from companion.logs import setup_stderr_logging
-from companion.service import EXIT_CONFIG, EXIT_FAILED, FleetService
 
 log = logging.getLogger("companion")
 
@@ -41,7 +41,7 @@ def run_daemon(config: CompanionConfig, *, source: str, dry_run: bool, log_dir: 
                replay: Path | None = None, engage: Sequence[str] = ()) -> int:
     setup_stderr_logging(config.logging.level)
     if replay is not None:
-        from companion.replay import replay_logs  # noqa: PLC0415
+        from companion.fleet.replay import replay_logs  # noqa: PLC0415
 
         return replay_logs(config, replay, log_dir_out=log_dir)
     try:

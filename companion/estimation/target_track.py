@@ -88,7 +88,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 if TYPE_CHECKING:
-    from companion.fleet_guidance import TargetEstimate
+    from companion.fleet.fleet_guidance import TargetEstimate
 
 FloatArray = NDArray[np.float64]
 
@@ -468,7 +468,7 @@ class TargetTracker:
         its time (None before the track is confirmed). The guidance extrapolates it at
         constant velocity, which is exactly the filter's prediction (1), and its target
         watchdog (``target_timeout_s``) sees the real age of the track."""
-        from companion.fleet_guidance import TargetEstimate  # noqa: PLC0415 (keeps this light)
+        from companion.fleet.fleet_guidance import TargetEstimate  # noqa: PLC0415 (keeps this light)
         from companion.targets import TargetState  # noqa: PLC0415
 
         if self.t_update_s is None or not self.confirmed:

@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from companion.vehicle.telemetry import TelemetryState
+from companion.telemetry import TelemetryState
 
 MAV_TYPE_FIXED_WING = 1
 MAV_TYPE_GENERIC = 0

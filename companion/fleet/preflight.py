@@ -14,8 +14,8 @@ from collections.abc import Collection
 from dataclasses import dataclass, field
 
 from companion.adapters import AirspeedLimits, SetpointAdapter
+from companion.adapters.autopilots import ModeResolution
 from companion.adapters.course import COURSE_CHANNELS
-from companion.autopilots import ModeResolution
 from companion.guidance import GuidanceParams
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import MavAutopilot

@@ -20,21 +20,16 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion import preflight
 from companion.adapters import fleet_params, make_adapter
-from companion.autopilots import FENCE_PARAMS, resolve_modes
+from companion.adapters.autopilots import FENCE_PARAMS, resolve_modes
+from companion.bus.fleet_bus import FleetBus
 from companion.bus.messages import OperatorCommand, VehicleState
 from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch, wall_s
 from companion.config.companion import CompanionConfig
-from companion.distributed import FleetBus
-from companion.fleet_guidance import FleetGuidance, TargetEstimate, TickResult, tick_record
-from companion.guidance import ObstacleSet
-from companion.logs import JsonlLog, failure_info, start_new_file
-from companion.mavlink.firmware import FirmwareVersion
-from companion.mavlink.links import LinkError
-from companion.mavlink.signing import SIGNING_STATE_SUFFIX
-from companion.mavlink.tlog import TlogWriter, write_sidecar
-from companion.run_state import (
+from companion.estimation.wind import WindSource
+from companion.fleet import preflight
+from companion.fleet.fleet_guidance import FleetGuidance, TargetEstimate, TickResult, tick_record
+from companion.fleet.run_state import (
     STATE_FILE,
     AlreadyRunningError,
     Record,
@@ -43,12 +38,17 @@ from companion.run_state import (
     RunState,
     take_engage_request,
 )
-from companion.sd_notify import Notifier
+from companion.fleet.sd_notify import Notifier
+from companion.guidance import ObstacleSet
+from companion.logs import JsonlLog, failure_info, start_new_file
+from companion.mavlink.firmware import FirmwareVersion
+from companion.mavlink.links import LinkError
+from companion.mavlink.signing import SIGNING_STATE_SUFFIX
+from companion.mavlink.tlog import TlogWriter, write_sidecar
 from companion.targets import TargetState
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
 from companion.vehicle.session import VehicleSession, VehicleUnreachableError
-from companion.wind import WindSource
 
 log = logging.getLogger("companion")
 
@@ -255,7 +255,7 @@ class FleetService:
             if self._lock is not None:
                 self._lock.release()
 
-    # -- restarts (companion/run_state.py) ---------------------------------------------------
+    # -- restarts (companion/fleet/run_state.py) ---------------------------------------------------
 
     def _claim_log_dir(self) -> None:
         if self.log_dir is None:
@@ -270,7 +270,7 @@ class FleetService:
             self._state = RunState(self.log_dir / STATE_FILE, self.clock.epoch_utc)
 
     def _restore_state(self) -> None:
-        """Which vehicles this start may take (companion/run_state.py): the operator's
+        """Which vehicles this start may take (companion/fleet/run_state.py): the operator's
         ``--engage``, else a valid record; a dry run commands nothing and takes them all."""
         if self.dry_run:
             return

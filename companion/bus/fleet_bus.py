@@ -4,10 +4,10 @@ One companion per aircraft; each guides its own vehicle(s) and learns the rest o
 over MQTT (companion.bus: topic layout v1, validated payloads, a reconnecting client). This
 module joins the bus to the fleet service:
 
-* incoming: neighbour states into :class:`~companion.neighbours.Neighbours` (the guidance
+* incoming: neighbour states into :class:`~companion.bus.neighbours.Neighbours` (the guidance
   treats them like its own vehicles, never commands them, and drops them from the spacing
   when stale or offline); target detections into a constant-velocity
-  :class:`~companion.target_track.TargetTracker`; obstacle sets; operator commands (hold,
+  :class:`~companion.estimation.target_track.TargetTracker`; obstacle sets; operator commands (hold,
   resume, engage, set standoff radius, set orbit sense) queued for the service's next tick.
   Operator input is signed with the operator key (companion.bus.auth) and refused without
   it; every source is rate-limited before its messages are queued
@@ -44,13 +44,13 @@ from companion.bus.messages import (
     VehicleState,
     VehicleStatus,
 )
+from companion.bus.neighbours import Neighbours
 from companion.bus.ratelimit import SourceLimiter
 from companion.bus.topics import Topics
 from companion.clock import MissionClock
 from companion.config.companion import BusConfig
 from companion.config.geo import GeoOrigin
-from companion.neighbours import Neighbours
-from companion.target_track import TargetTracker, TrackerParams
+from companion.estimation.target_track import TargetTracker, TrackerParams
 
 EventFn = Callable[[str, dict[str, Any]], None]
 QUARANTINE_S = 10.0

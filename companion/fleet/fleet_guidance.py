@@ -37,7 +37,7 @@ from companion.guidance import (
     guidance_step,
 )
 from companion.targets import TargetState
-from companion.vehicle.telemetry import TelemetryState
+from companion.telemetry import TelemetryState
 
 
 @dataclass(frozen=True)

@@ -3,7 +3,7 @@
 In the single-process fleet every vehicle has its own session and telemetry. In distributed
 mode (one companion per aircraft) the others arrive as published states (companion.bus
 VehicleState, fleet frame, mission time). Each neighbour is kept as a
-:class:`~companion.vehicle.telemetry.TelemetryState` filled from its messages, so the fleet's
+:class:`~companion.telemetry.TelemetryState` filled from its messages, so the fleet's
 guidance tick treats it exactly like a vehicle of its own: extrapolated to the tick with its
 velocity, excluded when older than the neighbour timeout (its state then is stale and, with
 spacing auto, the others re-space), and never commanded.
@@ -19,8 +19,8 @@ from dataclasses import dataclass, field
 
 from companion.bus.messages import VehicleState
 from companion.config.geo import GeoOrigin
+from companion.telemetry import PositionSample, TelemetryState
 from companion.vehicle.lifecycle import NOT_COMMANDABLE
-from companion.vehicle.telemetry import PositionSample, TelemetryState
 
 
 @dataclass
