@@ -1,4 +1,5 @@
-"""Scripted target motion on mission time: constant velocity, or waypoints at a constant speed.
+"""The target's value types (its state, and an estimate with the time it refers to) and scripted
+target motion on mission time: constant velocity, or waypoints at a constant speed.
 
 Pure functions of mission time (no clock), shared by the simulator (the true target) and the
 companion (a scripted target source).
@@ -19,6 +20,19 @@ class TargetState:
     y_m: float
     vx_m_s: float
     vy_m_s: float
+
+
+@dataclass(frozen=True)
+class TargetEstimate:
+    """A target estimate and the mission time it refers to."""
+
+    state: TargetState
+    t_s: float
+
+    def predicted(self, t_s: float) -> TargetState:
+        dt = t_s - self.t_s
+        s = self.state
+        return TargetState(s.x_m + s.vx_m_s * dt, s.y_m + s.vy_m_s * dt, s.vx_m_s, s.vy_m_s)
 
 
 @dataclass(frozen=True)

@@ -13,13 +13,13 @@ from dataclasses import dataclass, field
 import pytest
 
 from companion.clock import MissionClock
-from companion.config.companion import parse_link_url
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavModeFlag, MavResult, MsgId
 from companion.mavlink.links import MavlinkLink, open_link
 from companion.mavlink.px4_modes import HOLD, OFFBOARD
 from companion.mavlink.udp import Address, UdpLink
+from companion.mavlink.url import parse_link_url
 from companion.vehicle.commands import CommandClient
 from tests.helpers.fixtures import StubFactory, stub_factory
 from tests.helpers.ports import LOOPBACK, free_udp_port

@@ -10,7 +10,8 @@ import pytest
 import yaml
 
 from companion.config import ConfigError, load_yaml_mapping, validate
-from companion.config.companion import CompanionConfig, parse_link_url
+from companion.config.companion import CompanionConfig
+from companion.mavlink.url import parse_link_url
 from tests.scenarios import ROOT
 
 EXAMPLE = ROOT / "configs" / "companion-example.yaml"

@@ -8,9 +8,9 @@ import math
 import pytest
 
 from companion.config.geo import GeoOrigin
-from companion.fleet.fleet_guidance import FleetGuidance, TargetEstimate
+from companion.fleet.fleet_guidance import FleetGuidance
 from companion.guidance import COMPANION_20HZ, ObstacleSet
-from companion.targets import TargetState
+from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import PositionSample, TelemetryState
 
 

@@ -15,10 +15,10 @@ from companion.config import ConfigError, load_yaml_mapping, validate
 from companion.config.companion import CompanionConfig
 from companion.config.geo import GeoOrigin
 from companion.config.geofence import GeofenceConfig
-from companion.fleet.fleet_guidance import FleetGuidance, TargetEstimate, tick_record
+from companion.fleet.fleet_guidance import FleetGuidance, tick_record
 from companion.geofence import Geofence
 from companion.guidance import COMPANION_20HZ, ObstacleSet
-from companion.targets import TargetState
+from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import PositionSample, TelemetryState
 from tests.scenarios import ROOT
 

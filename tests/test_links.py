@@ -17,7 +17,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.config.companion import parse_link_url
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavResult
@@ -30,6 +29,7 @@ from companion.mavlink.links import (
     UdpMavlinkLink,
     open_link,
 )
+from companion.mavlink.url import parse_link_url
 from tests.helpers.fixtures import StubFactory, stub_factory
 from tests.helpers.ports import LOOPBACK, free_udp_port
 from tests.helpers.processes import ChildProcess, python_module

@@ -24,8 +24,7 @@ from companion.estimation.target_track import (
     chi2_sf_even,
     steady_state_sigmas,
 )
-from companion.fleet.fleet_guidance import TargetEstimate
-from companion.targets import ConstantVelocityTarget, TargetState, WaypointTarget
+from companion.targets import ConstantVelocityTarget, TargetEstimate, TargetState, WaypointTarget
 
 SIGMA_M = 5.0
 RATE_HZ = 5.0

@@ -15,7 +15,6 @@ from pathlib import Path
 
 import pytest
 
-from companion.config.companion import parse_link_url
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.enums import MavCmd
 from companion.mavlink.links import open_link
@@ -29,6 +28,7 @@ from companion.mavlink.tlog import (
     tlog_timestamp_us,
     write_sidecar,
 )
+from companion.mavlink.url import parse_link_url
 from tests.helpers.fixtures import StubFactory, stub_factory
 from tests.helpers.ports import LOOPBACK, free_udp_port
 from tests.test_links import FAST, Inbox, companion_heartbeat, is_autopilot

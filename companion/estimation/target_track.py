@@ -82,13 +82,12 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
-if TYPE_CHECKING:
-    from companion.fleet.fleet_guidance import TargetEstimate
+from companion.targets import TargetEstimate, TargetState
 
 FloatArray = NDArray[np.float64]
 
@@ -468,9 +467,6 @@ class TargetTracker:
         its time (None before the track is confirmed). The guidance extrapolates it at
         constant velocity, which is exactly the filter's prediction (1), and its target
         watchdog (``target_timeout_s``) sees the real age of the track."""
-        from companion.fleet.fleet_guidance import TargetEstimate  # noqa: PLC0415 (keeps this light)
-        from companion.targets import TargetState  # noqa: PLC0415
-
         if self.t_update_s is None or not self.confirmed:
             return None
         x = self.x

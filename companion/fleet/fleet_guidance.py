@@ -36,21 +36,8 @@ from companion.guidance import (
     ObstacleSet,
     guidance_step,
 )
-from companion.targets import TargetState
+from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import TelemetryState
-
-
-@dataclass(frozen=True)
-class TargetEstimate:
-    """A target estimate and the mission time it refers to."""
-
-    state: TargetState
-    t_s: float
-
-    def predicted(self, t_s: float) -> TargetState:
-        dt = t_s - self.t_s
-        s = self.state
-        return TargetState(s.x_m + s.vx_m_s * dt, s.y_m + s.vy_m_s * dt, s.vx_m_s, s.vy_m_s)
 
 
 @dataclass(frozen=True)

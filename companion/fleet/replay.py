@@ -21,12 +21,13 @@ from companion.analysis.companion_log import SIDECAR, TICKS
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
 from companion.estimation.wind import WindSource
-from companion.fleet.fleet_guidance import FleetGuidance, TargetEstimate, tick_record
+from companion.fleet.fleet_guidance import FleetGuidance, tick_record
 from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog, jsonl_lines
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.tlog import read_tlog_set
+from companion.targets import TargetEstimate
 from companion.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 from companion.vehicle.lifecycle import NOT_COMMANDABLE
 

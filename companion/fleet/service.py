@@ -28,7 +28,7 @@ from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch, w
 from companion.config.companion import CompanionConfig
 from companion.estimation.wind import WindSource
 from companion.fleet import preflight
-from companion.fleet.fleet_guidance import FleetGuidance, TargetEstimate, TickResult, tick_record
+from companion.fleet.fleet_guidance import FleetGuidance, TickResult, tick_record
 from companion.fleet.run_state import (
     STATE_FILE,
     AlreadyRunningError,
@@ -45,7 +45,7 @@ from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
 from companion.mavlink.signing import SIGNING_STATE_SUFFIX
 from companion.mavlink.tlog import TlogWriter, write_sidecar
-from companion.targets import TargetState
+from companion.targets import TargetEstimate, TargetState
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
 from companion.vehicle.session import VehicleSession, VehicleUnreachableError

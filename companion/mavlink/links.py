@@ -38,7 +38,6 @@ from typing import Any
 
 import serial
 
-from companion.config.companion import LinkUrl
 from companion.mavlink.codec import (
     DecodedDatagram,
     EncodeError,
@@ -47,6 +46,7 @@ from companion.mavlink.codec import (
 )
 from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
 from companion.mavlink.udp import Address, LinkStats, PeerPin, UdpLink
+from companion.mavlink.url import LinkUrl
 
 log = logging.getLogger(__name__)
 

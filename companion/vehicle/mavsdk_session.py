@@ -87,7 +87,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
 from companion.adapters import Setpoint, SetpointAdapter
 from companion.clock import MissionClock, monotonic_s
-from companion.config.companion import LinkUrl, OffboardConfig, VehicleLinkConfig, WatchdogConfig
+from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
 from companion.frames import enu_to_ned, heading_enu_to_yaw_ned
 from companion.mavlink.enums import (
@@ -101,6 +101,7 @@ from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, pack_custom_mode
 from companion.mavlink.tlog import TlogWriter
+from companion.mavlink.url import LinkUrl
 from companion.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 from companion.vehicle.common import IDENTIFY_TIMEOUT_S, SessionCommon, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle
