@@ -7,7 +7,7 @@ Durations and rates elsewhere are mission time unless a name says ``wall``.
 
 Every read of the wall or monotonic clock in the project goes through :func:`wall_s` and
 :func:`monotonic_s`: the one injected time source. By default they are the system's clocks; a
-lockstep run (companion/lockstep.py) installs virtual ones, advanced by the run's time
+lockstep run (companion/lockstep/) installs virtual ones, advanced by the run's time
 authority, so that "wall" time in such a run (a tick record's ``wall_s``, a tlog's stamps) is
 the lockstep's virtual wall time.
 """

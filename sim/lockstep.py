@@ -1,6 +1,6 @@
 """The time authority of a lockstep run: advances every participant (stubs, proxies, companions,
 the target publisher) through fixed steps of virtual time together; the participants' side and
-the step rule are in companion/lockstep.py.
+the step rule are in companion/lockstep/.
 
 Steps are ``step_mission_s`` of mission time apart on a fixed grid; a step where nothing is due
 anywhere and nothing is in flight is skipped (time jumps to the next grid step where some

@@ -1,4 +1,4 @@
-"""The lockstep protocol (companion/lockstep.py, sim/lockstep.py) with two small participant
+"""The lockstep protocol (companion/lockstep/, sim/lockstep.py) with two small participant
 processes over real UDP (tests/helpers/lockstep_peer.py): when datagrams arrive, that two runs
 are the same, and that a hung or dead participant fails the run naming it and the step."""
 

@@ -1,4 +1,4 @@
-"""The MQTT bus in a lockstep run (companion/lockstep.py): the next step sees exactly the
+"""The MQTT bus in a lockstep run (companion/lockstep/): the next step sees exactly the
 previous step's bus traffic, through the (real) broker, whatever the interleaving on the wire.
 
 A member (a companion, the target publisher) that published anything in a step ends it by
