@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import math
 import time
@@ -23,28 +22,24 @@ from typing import Any
 from companion.adapters import fleet_params, make_adapter
 from companion.adapters.autopilots import FENCE_PARAMS, resolve_modes
 from companion.bus.fleet_bus import FleetBus
-from companion.bus.messages import OperatorCommand, VehicleState
-from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch, wall_s
+from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch
 from companion.config.companion import CompanionConfig
 from companion.estimation.wind import WindSource
 from companion.fleet import preflight
 from companion.fleet.fleet_guidance import FleetGuidance, TickResult, tick_record
 from companion.fleet.run_state import (
-    STATE_FILE,
     AlreadyRunningError,
-    Record,
-    Restored,
     RunLock,
     RunState,
-    take_engage_request,
 )
 from companion.fleet.sd_notify import Notifier
+from companion.fleet.service_bus import ServiceBus
+from companion.fleet.service_restarts import ServiceRestarts
 from companion.guidance import ObstacleSet
-from companion.logs import JsonlLog, failure_info, start_new_file
+from companion.logs import JsonlLog
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.links import LinkError
-from companion.mavlink.signing import SIGNING_STATE_SUFFIX
-from companion.mavlink.tlog import TlogWriter, write_sidecar
+from companion.mavlink.tlog import TlogWriter
 from companion.targets import TargetEstimate, TargetState
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
@@ -77,7 +72,7 @@ class RunStats:
     skipped_ticks: int = 0
 
 
-class FleetService:
+class FleetService(ServiceRestarts, ServiceBus):
     """Runs the mission for every configured vehicle until stopped or its duration ends."""
 
     def __init__(self, config: CompanionConfig, *, dry_run: bool = False,
@@ -138,94 +133,6 @@ class FleetService:
         self._state_failed = False
         self._engage_polled_s = -math.inf
 
-    # -- logging -----------------------------------------------------------------------------
-
-    def _on_event(self, session: VehicleSession, text: str, fields: dict[str, Any]) -> None:
-        t_s = round(self.clock.mission_time_s(), 3)
-        log.info("%s: %s", session.name, text, extra={"fields": {"t_s": t_s, **fields}})
-        if self.events is not None:
-            self.events.write({"t_s": t_s, "vehicle": session.name, "event": text, **fields})
-
-    def _on_bus_event(self, text: str, fields: dict[str, Any]) -> None:
-        t_s = round(self.clock.mission_time_s(), 3)
-        log.info("bus: %s", text, extra={"fields": {"t_s": t_s, **fields}})
-        if self.events is not None:
-            self.events.write({"t_s": t_s, "vehicle": None, "event": text, **fields})
-
-    def _on_log_rotated(self, info: dict[str, Any]) -> None:
-        """An event per rotation (written to the fresh events file when it rotates itself)."""
-        t_s = round(self.clock.mission_time_s(), 3)
-        log.info("log rotated", extra={"fields": {"t_s": t_s, **info}})
-        if self.events is not None:
-            self.events.write({"t_s": t_s, "vehicle": None, "event": "log rotated", **info})
-
-    def _on_log_failed(self, info: dict[str, Any], event: str = "log stopped") -> None:
-        """A log the OS refused (a full disk) is stopped; the guidance goes on. One event
-        (to stderr alone when the events log is the one that failed)."""
-        t_s = round(self.clock.mission_time_s(), 3)
-        log.error("%s: %s", event, info["log"], extra={"fields": {"t_s": t_s, **info}})
-        if self.events is not None:
-            self.events.write({"t_s": t_s, "vehicle": None, "event": event, **info})
-
-    def _open_logs(self) -> None:
-        """Every log, only once the folder's lock is held (a second companion refused by it
-        must not touch the first one's files); earlier runs' files are kept
-        (``companion.logs``: JSONL appends, a tlog starts a new file)."""
-        if self.log_dir is None:
-            return
-        rotation = self.config.logging.rotation()
-        # events first, so that a log that fails to open is reported in it
-        # (events are few and are what a crash must not lose: each is flushed when written)
-        self.events = JsonlLog(self.log_dir / "events.jsonl", flush_every_s=0.0,
-                               rotation=rotation, on_rotate=self._on_log_rotated,
-                               on_error=self._on_log_failed)
-        if self.config.logging.jsonl:
-            self.jsonl = JsonlLog(self.log_dir / "ticks.jsonl", rotation=rotation,
-                                  on_rotate=self._on_log_rotated, on_error=self._on_log_failed)
-        for s in self.sessions:
-            if self.config.logging.tlog and isinstance(s, VehicleSession):
-                # (MAVSDK owns its port: the companion never sees its frames)
-                tlog = TlogWriter(self.log_dir / f"{s.name}.tlog", rotation=rotation,
-                                  on_rotate=self._on_log_rotated, on_error=self._on_log_failed)
-                self.tlogs.append(tlog)
-                s.tlog = tlog
-        sidecar = self.log_dir / "companion.json"
-        try:
-            start_new_file(sidecar)  # an earlier start's becomes companion.1.json
-            self._write_sidecar(sidecar)
-        except OSError as exc:
-            self._on_log_failed(failure_info(sidecar, "write", exc))
-
-    def _write_sidecar(self, path: Path) -> None:
-        write_sidecar(path, {
-            "epoch_utc": self.clock.epoch_utc, "time_scale": self.clock.time_scale,
-            "dry_run": self.dry_run, "source": self.source,
-            "config": json.loads(self.config.model_dump_json()),
-            "vehicles": [{"name": s.name, "sysid": s.config.sysid, "link": s.config.link,
-                          "tlog": s.tlog.path.name if isinstance(s, VehicleSession)
-                          and s.tlog is not None else None}
-                         for s in self.sessions]})
-
-    def _close_logs(self) -> None:
-        if self.events is not None:  # what the bounded logs and queues did (the soak reads it)
-            self.events.write({"t_s": round(self.clock.mission_time_s(), 3), "vehicle": None,
-                               "event": "resources", "logs": {
-                                   lg.path.name: lg.stats() for lg in (self.jsonl, self.events)
-                                   if lg is not None} | {
-                                   t.path.name: {"frames": t.frames_written,
-                                                 "bytes": t.bytes_written,
-                                                 "rotations": t.rotations,
-                                                 "failed": t.failed} for t in self.tlogs},
-                               # (a MAVSDK session's commands are MAVSDK's own)
-                               "commands": {s.name: vars(s.commands.stats)
-                                            for s in self.sessions
-                                            if isinstance(s, VehicleSession)}})
-        for lg in (self.jsonl, self.events):
-            if lg is not None:
-                lg.close()
-        for tlog in self.tlogs:
-            tlog.close()
-
     # -- the run -----------------------------------------------------------------------------
 
     async def run(self, stop: asyncio.Event | None = None) -> int:
@@ -254,83 +161,6 @@ class FleetService:
             self._close_logs()
             if self._lock is not None:
                 self._lock.release()
-
-    # -- restarts (companion/fleet/run_state.py) ---------------------------------------------------
-
-    def _claim_log_dir(self) -> None:
-        if self.log_dir is None:
-            return
-        self.log_dir.mkdir(parents=True, exist_ok=True)
-        self._lock = RunLock(self.log_dir)
-        self._lock.acquire()
-        for s in self.sessions:  # under the lock: one writer per reservation file
-            if isinstance(s, VehicleSession):
-                s.signing_state = self.log_dir / f"{s.name}{SIGNING_STATE_SUFFIX}"
-        if not self.dry_run:  # a dry run's phases are not the vehicles'
-            self._state = RunState(self.log_dir / STATE_FILE, self.clock.epoch_utc)
-
-    def _restore_state(self) -> None:
-        """Which vehicles this start may take (companion/fleet/run_state.py): the operator's
-        ``--engage``, else a valid record; a dry run commands nothing and takes them all."""
-        if self.dry_run:
-            return
-        records: dict[str, Restored] = {}
-        if self._state is not None:
-            records, note = self._state.load({s.name: s.config.sysid for s in self.sessions},
-                                             wall_s())
-            if note is not None:
-                log.warning("%s", note)
-        for s in self.sessions:
-            rec = records.get(s.name)
-            if s.name in self.engage:
-                s.lifecycle.engaged = True
-                self._on_event(s, "engaged by the operator at start", {
-                    "record": None if rec is None else rec.why})
-                continue
-            s.lifecycle.engaged = rec is not None and rec.engaged
-            event = None if rec is None or rec.phase is None else s.lifecycle.restore(rec.phase)
-            if event is not None:
-                self._on_event(s, event, {"record": rec.why if rec else None})
-            elif rec is not None and not s.lifecycle.engaged:
-                self._on_event(s, "restarted: the record gives no engagement", {
-                    "record": rec.why})
-
-    def _save_state(self) -> None:
-        if self._state is not None:
-            try:
-                self._state.save({s.name: Record(s.config.sysid, s.lifecycle.recorded_phase,
-                                                 s.lifecycle.engaged)
-                                  for s in self.sessions}, self.clock.mission_time_s(),
-                                 wall_s())
-            except OSError as exc:  # a full disk must not stop the guidance: said once
-                if not self._state_failed:  # (and tried again at the next change)
-                    self._state_failed = True
-                    self._on_log_failed(failure_info(self._state.path, "write", exc),
-                                        "state not saved")
-
-    def _take_engage_request(self) -> None:
-        """``companion engage`` on this log folder: engage (and lift) the named vehicles."""
-        if self.log_dir is None or self.dry_run:
-            return
-        try:
-            request = take_engage_request(self.log_dir, wall_s())
-        except OSError as exc:
-            request = [], f"engage request unreadable: {exc}"
-        if request is None:
-            return
-        names, what = request
-        known = {s.name for s in self.sessions}
-        unknown = [] if names is None else [n for n in names if n not in known]
-        if names == [] or unknown:
-            self._on_bus_event("engage request refused", {
-                "request": what, "unknown": unknown})
-            return
-        self._on_bus_event("engage request", {"request": what})
-        for s in self.sessions:
-            if names is None or s.name in names:
-                event = s.lifecycle.engage(lift=True)
-                if event is not None:
-                    self._on_event(s, event, {"by": "companion engage"})
 
     async def _run(self, stop: asyncio.Event) -> int:
         # Until the loop runs, the watchdog is fed by a task: connecting and the pre-flight
@@ -416,99 +246,6 @@ class FleetService:
             return TargetEstimate(TargetState(0.0, 0.0, 0.0, 0.0), -math.inf)
         assert self.target is not None
         return TargetEstimate(self.target.state_at(t_s), t_s)
-
-    def _bus_state(self, bus: FleetBus, result: TickResult, i: int, s: VehicleSession,
-                   t_s: float) -> VehicleState | None:
-        tel = s.telemetry.position
-        if tel is None or s.telemetry.heading_rad is None:
-            return None
-        lead = max((monotonic_s() - tel.arrival_s) * self.clock.time_scale, 0.0)
-        c = result.commands
-
-        def opt(x: float) -> float | None:
-            return float(x) if math.isfinite(float(x)) else None
-
-        try:
-            return VehicleState(
-                v=1, sysid=s.config.sysid, name=s.name, seq=bus.next_seq(s.config.sysid),
-                t_s=t_s, x_m=tel.x_m + tel.vx_m_s * lead, y_m=tel.y_m + tel.vy_m_s * lead,
-                h_m=tel.h_m, vx_m_s=tel.vx_m_s, vy_m_s=tel.vy_m_s,
-                psi_rad=s.telemetry.heading_rad, phase_rad=opt(c.phase_rad[i]),
-                range_m=opt(c.range_m[i]), lifecycle=s.lifecycle.phase.value,
-                fresh=bool(result.fresh[i]))
-        except ValueError:  # out of the schema's ranges: say nothing rather than garbage
-            return None
-
-    def _apply_bus(self, bus: FleetBus) -> None:
-        """Operator commands and obstacle sets that arrived since the last tick (signed and
-        checked by the Inbox). A command applies to the sessions it is addressed to (a
-        sysid, or "fleet"); a bus obstacle set is added to the configured obstacles, which
-        the bus can never remove."""
-        while bus.commands:
-            cmd = bus.commands.popleft()
-            targets = [s for s in self.sessions if cmd.to in ("fleet", s.config.sysid)]
-            if not targets:  # another companion's vehicle
-                continue
-            fields = {"cmd": cmd.cmd, "value": cmd.value, "seq": cmd.seq, "to": cmd.to}
-            try:
-                self._apply_command(cmd, targets)
-            except Exception as exc:  # a bug here must not end the flight's guidance
-                log.exception("operator command failed")
-                self._on_bus_event("operator command failed", {**fields, "problem": repr(exc)})
-                continue
-            self._on_bus_event("operator command", fields)
-        if bus.obstacles_changed and bus.obstacles is not None:
-            bus.obstacles_changed = False
-            configured = {o.id for o in self.config.obstacles}
-            clash = sorted(o.id for o in bus.obstacles.obstacles if o.id in configured)
-            try:
-                if clash:
-                    raise ValueError(f"ids {', '.join(clash)[:200]} are configured obstacles: "
-                                     "the bus cannot replace them")
-                obstacles = ObstacleSet.compile(
-                    [o.to_obstacle(self.config.origin)
-                     for o in [*self.config.obstacles, *bus.obstacles.obstacles]])
-            except ValueError as exc:  # geometry the schema let through: keep the old set
-                self._on_bus_event("obstacles refused", {"problem": str(exc),
-                                                         "seq": bus.obstacles.seq})
-            else:
-                self.obstacles = obstacles
-                self.guidance.set_obstacles(obstacles)
-                self._on_bus_event("obstacles replaced", {
-                    "count": obstacles.count, "configured": len(self.config.obstacles),
-                    "from_bus": len(bus.obstacles.obstacles), "seq": bus.obstacles.seq})
-
-    def _apply_command(self, cmd: OperatorCommand, targets: list[VehicleSession]) -> None:
-        if cmd.cmd == "hold":
-            for s in targets:
-                task = asyncio.create_task(s.operator_hold())
-                self._tasks.add(task)
-                task.add_done_callback(self._tasks.discard)
-        elif cmd.cmd == "resume":
-            for s in targets:
-                if s.lifecycle.phase == Phase.HELD and self.config.offboard.resume == "never":
-                    self._on_event(s, "operator resume refused: offboard.resume is never",
-                                   {"phase": s.lifecycle.phase.value})
-                s.operator_resume()
-        elif cmd.cmd == "engage":
-            for s in targets:
-                event = s.lifecycle.engage()
-                if event is not None:
-                    self._on_event(s, event, {"source": "bus"})
-        elif cmd.cmd == "set_standoff_radius" and cmd.value is not None:
-            self._set_params(standoff_radius_m=float(cmd.value))
-        elif cmd.cmd == "set_orbit_sense" and cmd.value is not None:
-            self._set_params(orbit_sense=int(cmd.value))
-
-    def _set_params(self, **changes: Any) -> None:
-        try:
-            params = self.params.with_changes(**changes)  # validated again
-        except (ValueError, TypeError) as exc:
-            self._on_bus_event("operator command refused", {"changes": changes,
-                                                            "problem": str(exc)})
-            return
-        self.params = params
-        self.guidance.params = params
 
     async def _set_up(self, s: VehicleSession) -> None:
         rates = {**self.config.rates.telemetry_hz, **s.adapter.message_rates_hz}

@@ -1,0 +1,108 @@
+"""The fleet service across restarts (a part of companion.fleet.service.FleetService): the log
+folder's lock, the run state restored at a start and saved on every change
+(companion/fleet/run_state.py), and ``companion engage`` requests."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Set
+
+from companion.clock import wall_s
+from companion.fleet.run_state import (
+    STATE_FILE,
+    Record,
+    Restored,
+    RunLock,
+    RunState,
+    take_engage_request,
+)
+from companion.fleet.service_logs import ServiceLogs
+from companion.logs import failure_info
+from companion.mavlink.signing import SIGNING_STATE_SUFFIX
+from companion.vehicle.session import VehicleSession
+
+log = logging.getLogger("companion")
+
+
+class ServiceRestarts(ServiceLogs):
+    """The run state of a FleetService (its fields)."""
+
+    engage: Set[str]
+    _lock: RunLock | None
+    _state: RunState | None
+    _state_failed: bool
+
+    def _claim_log_dir(self) -> None:
+        if self.log_dir is None:
+            return
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self._lock = RunLock(self.log_dir)
+        self._lock.acquire()
+        for s in self.sessions:  # under the lock: one writer per reservation file
+            if isinstance(s, VehicleSession):
+                s.signing_state = self.log_dir / f"{s.name}{SIGNING_STATE_SUFFIX}"
+        if not self.dry_run:  # a dry run's phases are not the vehicles'
+            self._state = RunState(self.log_dir / STATE_FILE, self.clock.epoch_utc)
+
+    def _restore_state(self) -> None:
+        """Which vehicles this start may take (companion/fleet/run_state.py): the operator's
+        ``--engage``, else a valid record; a dry run commands nothing and takes them all."""
+        if self.dry_run:
+            return
+        records: dict[str, Restored] = {}
+        if self._state is not None:
+            records, note = self._state.load({s.name: s.config.sysid for s in self.sessions},
+                                             wall_s())
+            if note is not None:
+                log.warning("%s", note)
+        for s in self.sessions:
+            rec = records.get(s.name)
+            if s.name in self.engage:
+                s.lifecycle.engaged = True
+                self._on_event(s, "engaged by the operator at start", {
+                    "record": None if rec is None else rec.why})
+                continue
+            s.lifecycle.engaged = rec is not None and rec.engaged
+            event = None if rec is None or rec.phase is None else s.lifecycle.restore(rec.phase)
+            if event is not None:
+                self._on_event(s, event, {"record": rec.why if rec else None})
+            elif rec is not None and not s.lifecycle.engaged:
+                self._on_event(s, "restarted: the record gives no engagement", {
+                    "record": rec.why})
+
+    def _save_state(self) -> None:
+        if self._state is not None:
+            try:
+                self._state.save({s.name: Record(s.config.sysid, s.lifecycle.recorded_phase,
+                                                 s.lifecycle.engaged)
+                                  for s in self.sessions}, self.clock.mission_time_s(),
+                                 wall_s())
+            except OSError as exc:  # a full disk must not stop the guidance: said once
+                if not self._state_failed:  # (and tried again at the next change)
+                    self._state_failed = True
+                    self._on_log_failed(failure_info(self._state.path, "write", exc),
+                                        "state not saved")
+
+    def _take_engage_request(self) -> None:
+        """``companion engage`` on this log folder: engage (and lift) the named vehicles."""
+        if self.log_dir is None or self.dry_run:
+            return
+        try:
+            request = take_engage_request(self.log_dir, wall_s())
+        except OSError as exc:
+            request = [], f"engage request unreadable: {exc}"
+        if request is None:
+            return
+        names, what = request
+        known = {s.name for s in self.sessions}
+        unknown = [] if names is None else [n for n in names if n not in known]
+        if names == [] or unknown:
+            self._on_bus_event("engage request refused", {
+                "request": what, "unknown": unknown})
+            return
+        self._on_bus_event("engage request", {"request": what})
+        for s in self.sessions:
+            if names is None or s.name in names:
+                event = s.lifecycle.engage(lift=True)
+                if event is not None:
+                    self._on_event(s, event, {"by": "companion engage"})
