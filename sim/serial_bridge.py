@@ -28,7 +28,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import cast
 
-from companion.mavlink.links import FdWriter, StreamParser
+from companion.mavlink.serial_link import FdWriter
+from companion.mavlink.stream import StreamParser
 from companion.mavlink.udp import Address
 from sim.stub.config import API_REMOTE_BASE, LOOPBACK, parse_address
 

@@ -16,7 +16,8 @@ from companion.clock import MissionClock
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavModeFlag, MavResult, MsgId
-from companion.mavlink.links import MavlinkLink, open_link
+from companion.mavlink.link import MavlinkLink
+from companion.mavlink.links import open_link
 from companion.mavlink.px4_modes import HOLD, OFFBOARD
 from companion.mavlink.udp import Address, UdpLink
 from companion.mavlink.url import parse_link_url

@@ -10,7 +10,7 @@ decode, the per-reason reject counters) wrapped by the real
 and after every third datagram a service tick (``FleetService._tick``: wind estimate, fleet
 guidance, geofence, lifecycle, the setpoint adapters, the frames packed and "sent" to a fake
 datagram transport). The same bytes also go,
-in random chunks, through the stream links' :class:`~companion.mavlink.links.StreamParser`.
+in random chunks, through the stream links' :class:`~companion.mavlink.stream.StreamParser`.
 
 Random bytes almost never pass MAVLink's CRC, so most inputs are valid MAVLink 2 frames with a
 correct CRC (pymavlink's own packer) of the messages the companion consumes, with hostile
@@ -54,8 +54,9 @@ from companion.fleet.fleet_guidance import TickResult
 from companion.fleet.service import FleetService
 from companion.mavlink.codec import MavlinkCodec, non_finite_field
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
-from companion.mavlink.links import StreamParser, UdpMavlinkLink
+from companion.mavlink.links import UdpMavlinkLink
 from companion.mavlink.signing import Signing
+from companion.mavlink.stream import StreamParser
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.udp import UdpLink
 from tests.helpers.fuzz import (

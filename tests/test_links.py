@@ -20,15 +20,10 @@ from hypothesis import strategies as st
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavResult
-from companion.mavlink.links import (
-    LinkError,
-    MavlinkLink,
-    SerialMavlinkLink,
-    StreamParser,
-    TcpMavlinkLink,
-    UdpMavlinkLink,
-    open_link,
-)
+from companion.mavlink.link import LinkError, MavlinkLink
+from companion.mavlink.links import UdpMavlinkLink, open_link
+from companion.mavlink.serial_link import SerialMavlinkLink
+from companion.mavlink.stream import StreamParser, TcpMavlinkLink
 from companion.mavlink.url import parse_link_url
 from tests.helpers.fixtures import StubFactory, stub_factory
 from tests.helpers.ports import LOOPBACK, free_udp_port

@@ -36,7 +36,7 @@ from companion.logs import (
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.enums import MavCmd, MavResult
-from companion.mavlink.links import StreamParser
+from companion.mavlink.stream import StreamParser
 from companion.mavlink.tlog import TlogWriter, read_tlog, read_tlog_set
 from companion.mavlink.udp import Address, UdpLink
 from companion.vehicle.commands import MAX_QUEUED_ACKS, CommandClient

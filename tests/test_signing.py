@@ -16,7 +16,8 @@ from companion.config.companion import VehicleLinkConfig
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavResult
-from companion.mavlink.links import LinkError, open_link
+from companion.mavlink.link import LinkError
+from companion.mavlink.links import open_link
 from companion.mavlink.signing import Signing, SigningKeyError, load_key, signing_timestamp
 from companion.mavlink.tlog import SETUP_SIGNING_MSG_ID, TlogWriter, frame_msg_id, read_tlog
 from companion.mavlink.url import parse_link_url

@@ -38,7 +38,7 @@ from companion.fleet.service_restarts import ServiceRestarts
 from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog
 from companion.mavlink.firmware import FirmwareVersion
-from companion.mavlink.links import LinkError
+from companion.mavlink.link import LinkError
 from companion.mavlink.tlog import TlogWriter
 from companion.targets import TargetEstimate, TargetState
 from companion.vehicle.factory import make_session

@@ -29,11 +29,9 @@ from companion.clock import MissionClock, monotonic_s
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
 from companion.frames import enu_to_ned, heading_enu_to_yaw_ned
-from companion.mavlink.enums import (
-    MavSeverity,
-)
+from companion.mavlink.enums import MavSeverity
 from companion.mavlink.firmware import FirmwareVersion
-from companion.mavlink.links import LinkError
+from companion.mavlink.link import LinkError
 from companion.mavlink.tlog import TlogWriter
 from companion.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 from companion.vehicle.common import IDENTIFY_TIMEOUT_S, new_lifecycle

@@ -46,7 +46,8 @@ from companion.mavlink.enums import (
     MsgId,
 )
 from companion.mavlink.firmware import FirmwareVersion
-from companion.mavlink.links import LinkError, MavlinkLink, UdpMavlinkLink, open_link
+from companion.mavlink.link import LinkError, MavlinkLink
+from companion.mavlink.links import UdpMavlinkLink, open_link
 from companion.mavlink.params import (
     decode_param_value,
     param_encoding_for,
