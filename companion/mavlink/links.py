@@ -28,7 +28,6 @@ and ``send`` returns False meanwhile.
 from __future__ import annotations
 
 import asyncio
-import logging
 import socket
 
 from companion.mavlink.codec import MavlinkCodec
@@ -38,8 +37,6 @@ from companion.mavlink.serial_link import SerialMavlinkLink
 from companion.mavlink.stream import TcpMavlinkLink
 from companion.mavlink.udp import Address, PeerPin, UdpLink
 from companion.mavlink.url import LinkUrl
-
-log = logging.getLogger("companion.mavlink.links")
 
 
 class UdpMavlinkLink(MavlinkLink):

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import logging
 import os
 from collections.abc import Callable
 from typing import Any
@@ -18,7 +17,6 @@ from companion.mavlink.link import os_reason
 from companion.mavlink.stream import MAX_OUT_BUFFER_BYTES, READ_CHUNK_BYTES, StreamLink
 from companion.mavlink.url import LinkUrl
 
-log = logging.getLogger("companion.mavlink.links")
 
 def _open_serial(device: str, baud: int) -> Any:
     # timeout=0: non-blocking reads; exclusive: a second opener fails instead of stealing bytes

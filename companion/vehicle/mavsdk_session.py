@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import logging
 import math
 from collections import deque
 from collections.abc import Awaitable, Callable
@@ -47,8 +46,6 @@ from companion.vehicle.mavsdk_terms import (
     route_mavsdk_logs,
 )
 from companion.vehicle.session import COMPANION_COMPID, VehicleUnreachableError
-
-log = logging.getLogger("companion.vehicle")
 
 DISCOVERY_POLL_WALL_S = 0.05
 
