@@ -16,11 +16,12 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
+from companion.bus.mqtt import RawMessage
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from companion.bus.auth import sign_payload
-from companion.bus.client import BusClient, RawMessage
+from companion.bus.client import BusClient
 from companion.bus.inbox import Accepted, Inbox
 from companion.bus.messages import (
     MAX_OBSTACLES,

@@ -1,49 +1,11 @@
 """The MQTT connection of one bus participant (companion, operator tool, target publisher).
 
-:class:`BusClient` wraps ``aiomqtt.Client`` (MQTT v5, which mosquitto 2 and paho 2 support)
-and keeps it connected: a reconnect loop with exponential backoff (0.1 s doubling to 2 s,
-wall time, back to 0.1 s once a connection has held for 2 s, so a session that fails at once
-cannot spin), so a client is back at most ~2 s after the broker returns. A broker that dies
-without closing the TCP connection is noticed by the keepalive (5 s: after ~7.5 s).
-``protocol="3.1.1"`` is available: no *no local* (own echoes are dropped on arrival), no
-expiry, no PUBACK reason codes, but about a third less CPU per received message (paho builds
-a properties object for every v5 PUBLISH; see docs/benchmarks.md).
-
-On every (re)connect it subscribes to its filters again (clean start: the broker keeps no
-session, so nothing stale is replayed), publishes its retained ``online`` status and
-re-publishes the retained messages it owns (the broker runs without persistence, so a
-restarted broker has forgotten them). It never raises into the caller on a broker outage: a
-publish while disconnected returns False and is counted in ``stats``.
-
-Per topic (see :mod:`companion.bus.topics` for the layout):
-
-==========================  ===  ======  ===========  =========================================
-topic                       QoS  retain  expiry       why
-==========================  ===  ======  ===========  =========================================
-vehicle/<sysid>/state       0    no      2 s          10 Hz stream: the next one supersedes a
-                                                      lost one, a retransmitted or retained old
-                                                      state is worse than none; the expiry
-                                                      matches the receivers' 2 s staleness
-vehicle/<sysid>/status      1    yes     none         liveness must arrive and late joiners
-                                                      must see it; the last will (QoS 1,
-                                                      retained) says ``offline`` when the
-                                                      connection dies without a DISCONNECT
-target/track                0    no      5 s          a stream like state; 5 s = target age
-obstacles                   1    yes     none         rare, must arrive, late joiners need it
-cmd                         1    no      10 s         must arrive once seen; not retained so a
-                                                      restarting companion does not re-run an
-                                                      old hold; expiry = the 10 s cmd age
-==========================  ===  ======  ===========  =========================================
-
-Expiry is the MQTT v5 message expiry interval, wall seconds at the broker (an integer >= 1);
-with a mission time scale K it is ``ceil(age / K)``. It only bounds what the broker may still
-hand out (queued for a slow subscriber); the receivers' :class:`~companion.bus.inbox.Inbox`
-checks the mission-time age of every message itself. Subscriptions are made at QoS 1 with
-MQTT v5 *no local*, so a client never receives its own publishes.
-
-A refusal by the broker's ACL is silent for QoS 0 (MQTT has no acknowledgement); for QoS 1 a
-v5 broker answers with a PUBACK reason code (135, not authorised), which ``stats.refused``
-counts and which makes the publish return False.
+:class:`BusClient` keeps its connection to the fleet's broker (MQTT v5, which mosquitto 2 and
+paho 2 support, or 3.1.1) across outages: it reconnects with a backoff, and on every
+(re)connect subscribes again and re-publishes its retained messages (clean start, a broker
+without persistence). It never raises into the caller on a broker outage: a publish while
+disconnected returns False and is counted in ``stats``. QoS, retain and expiry per topic:
+POLICY. The wire-level client is companion.bus.mqtt.
 """
 
 from __future__ import annotations
@@ -52,13 +14,11 @@ import asyncio
 import contextlib
 import logging
 import math
-import socket
 import ssl
-from collections import Counter
 from collections.abc import AsyncIterator, Callable, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, NamedTuple
+from typing import Any, Literal
 
 import aiomqtt
 from paho.mqtt.packettypes import PacketTypes
@@ -83,132 +43,22 @@ from companion.bus.messages import (
     VehicleState,
     VehicleStatus,
 )
+from companion.bus.mqtt import (
+    MAX_QUEUED_OUTGOING,
+    PROTOCOLS,
+    SUBSCRIBE_BATCH,
+    BusStats,
+    MqttClient,
+    RawMessage,
+)
 from companion.bus.topics import Kind, Topics, check_filter
 from companion.clock import monotonic_s
 
 LOG = logging.getLogger("companion.bus")
 
-PROTOCOLS = {"5": aiomqtt.ProtocolVersion.V5, "3.1.1": aiomqtt.ProtocolVersion.V311}
 BACKOFF_INITIAL_S = 0.1
 BACKOFF_MAX_S = 2.0
 
-
-class RawMessage(NamedTuple):
-    """A message as it came off the wire: topic, payload, monotonic arrival stamp."""
-
-    topic: str
-    payload: bytes
-    arrival_s: float
-
-
-@dataclass
-class BusStats:
-    """What the connection did (counters by message kind where it matters)."""
-
-    connects: int = 0
-    disconnects: int = 0
-    connect_failures: int = 0
-    published: Counter[str] = field(default_factory=Counter)
-    dropped_disconnected: Counter[str] = field(default_factory=Counter)
-    publish_errors: Counter[str] = field(default_factory=Counter)
-    refused: Counter[str] = field(default_factory=Counter)
-    received: int = 0
-    rate_limited: int = 0
-    echoes: int = 0
-    queue_overflow: int = 0
-    last_error: str | None = None
-    last_refusal: str | None = None
-    connected_at_s: float | None = None      # monotonic, last successful connect
-    disconnected_at_s: float | None = None   # monotonic, last loss of the connection
-
-    def as_dict(self) -> dict[str, Any]:
-        """Plain JSON-able data (counters as dicts)."""
-        return {f.name: dict(v) if isinstance(v := getattr(self, f.name), Counter) else v
-                for f in fields(self)}
-
-
-SUBSCRIBE_BATCH = 64
-"""Topic filters per SUBSCRIBE packet."""
-MAX_QUEUED_OUTGOING = 1000
-"""Messages paho may queue for a slow or absent broker before publishes fail (counted)."""
-
-
-class _Client(aiomqtt.Client):
-    """aiomqtt's client with two changes, both on aiomqtt 2.x's paho callbacks:
-
-    - incoming messages go straight to ``sink(topic, payload)`` from paho's ``on_message``
-      (aiomqtt's own path builds a ``Message`` and a validated ``Topic`` and runs a task per
-      message in its iterator: about 30 % of the receive cost in ``scripts/bench_bus.py``);
-      ``messages`` then only serves to notice the disconnection;
-    - the PUBACK reason code of each QoS 1 publish is kept (aiomqtt drops it). This relies on
-      aiomqtt calling paho's ``publish`` synchronously inside its own ``publish``; without it
-      reasons stay unknown (None), never wrong.
-    """
-
-    def __init__(self, *args: Any, sink: Callable[[str, bytes], None], **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._sink = sink
-        self._mid_sink: list[int] | None = None
-        self._awaited: set[int] = set()          # mids of checked publishes in flight
-        self._reasons: dict[int, ReasonCode] = {}
-        paho_publish = self._client.publish
-
-        def publish(*a: Any, **kw: Any) -> Any:
-            info = paho_publish(*a, **kw)
-            sink = self._mid_sink
-            if sink is not None:  # the checked publish that set it, and only that one
-                self._mid_sink = None
-                sink.append(info.mid)
-                self._awaited.add(info.mid)
-            return info
-
-        self._client.publish = publish  # type: ignore[method-assign]
-
-    def _on_socket_open(self, client: Any, userdata: Any, sock: Any) -> None:
-        # paho leaves Nagle's algorithm on: a small publish right after another (a barrier
-        # after a state, a status after a state) then waits for the first one's ACK, up to
-        # the peer's delayed-ACK time (tens of ms), where the broker already sends at once.
-        if isinstance(sock, socket.socket) and sock.family in (socket.AF_INET, socket.AF_INET6):
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        super()._on_socket_open(client, userdata, sock)
-
-    def _on_message(self, client: Any, userdata: Any, message: Any) -> None:
-        try:
-            topic = message.topic  # paho decodes UTF-8 (mosquitto has validated it)
-        except UnicodeDecodeError:
-            return
-        self._sink(topic, message.payload)
-
-    def _on_publish(self, client: Any, userdata: Any, mid: int,
-                    reason_code: ReasonCode, properties: Any) -> None:
-        if mid in self._awaited:
-            self._reasons[mid] = reason_code
-        super()._on_publish(client, userdata, mid, reason_code, properties)
-
-    async def publish_checked(self, topic: str, payload: bytes, qos: int, retain: bool,
-                              properties: Properties | None, timeout_s: float
-                              ) -> ReasonCode | None:
-        """Publish; for QoS 1 the broker's PUBACK reason code (None if unknown)."""
-        if qos == 0:
-            await self.publish(topic, payload, qos=0, retain=retain, properties=properties,
-                               timeout=timeout_s)
-            return None
-        sink: list[int] = []
-        # Awaited directly, aiomqtt's publish calls paho's synchronously, before its first
-        # suspension, so the mid the wrapper above records is this publish's.
-        self._mid_sink = sink
-        reason: ReasonCode | None = None
-        try:
-            await self.publish(topic, payload, qos=qos, retain=retain, properties=properties,
-                               timeout=timeout_s)
-        finally:
-            if self._mid_sink is sink:
-                self._mid_sink = None
-            for mid in sink:
-                self._awaited.discard(mid)
-                reason = self._reasons.pop(mid, None)
-        return reason
 
 
 @dataclass(frozen=True)
@@ -290,7 +140,7 @@ class BusClient:
                 props.MessageExpiryInterval = max(1, math.ceil(policy.expiry_s / time_scale))
                 self._expiry[kind] = props
         self._queue: asyncio.Queue[RawMessage | None] = asyncio.Queue(maxsize=queue_size)
-        self._client: _Client | None = None
+        self._client: MqttClient | None = None
         self._connected = asyncio.Event()
         self._closing = False
         self._wake = asyncio.Event()
@@ -413,7 +263,7 @@ class BusClient:
             return False
         return await self._send_on(client, kind, topic, payload, qos, retain, props)
 
-    async def _send_on(self, client: _Client, kind: str, topic: str, payload: bytes, qos: int,
+    async def _send_on(self, client: MqttClient, kind: str, topic: str, payload: bytes, qos: int,
                        retain: bool, props: Properties | None) -> bool:
         if self._gate is not None:
             self._gate.published(topic)  # (its step's barrier goes after it)
@@ -424,6 +274,7 @@ class BusClient:
             self.stats.publish_errors[kind] += 1
             self.stats.last_error = f"publish {topic}: {exc}"
             return False
+        # (an ACL refusal: a v5 broker's PUBACK reason 135, not authorised; silent for QoS 0)
         if reason is not None and reason.is_failure:
             self.stats.refused[kind] += 1
             self.stats.last_refusal = f"{topic}: {reason} ({reason.value})"
@@ -437,7 +288,7 @@ class BusClient:
     def _now(self) -> float | None:
         return None if self.mission_time_s is None else float(self.mission_time_s())
 
-    def _make_client(self) -> _Client:
+    def _make_client(self) -> MqttClient:
         will = None
         if self.sysid is not None:
             offline = VehicleStatus(sysid=self.sysid, state="offline", t_s=None)
@@ -452,7 +303,7 @@ class BusClient:
             session: dict[str, Any] = {"clean_start": True}
         else:
             session = {"clean_session": True}
-        return _Client(self.host, self.port, username=self.username,
+        return MqttClient(self.host, self.port, username=self.username,
                        password=self._password, identifier=self.client_id,
                        protocol=self._protocol, will=will, sink=self._on_raw,
                        keepalive=self.keepalive_s, timeout=self.connect_timeout_s,
@@ -462,7 +313,7 @@ class BusClient:
                        max_queued_outgoing_messages=MAX_QUEUED_OUTGOING,
                        logger=logging.getLogger(f"companion.bus.mqtt.{self.client_id}"))
 
-    async def _session(self, client: _Client) -> None:
+    async def _session(self, client: MqttClient) -> None:
         """Subscribe, announce, re-publish owned retained messages, then pump messages."""
         await self._subscribe(client, self.subscriptions)
         if self.sysid is not None:
@@ -477,7 +328,7 @@ class BusClient:
         async for _ in client.messages:  # messages go to _on_raw; this ends in MqttError
             pass
 
-    async def _subscribe(self, client: _Client, filters: Sequence[str]) -> None:
+    async def _subscribe(self, client: MqttClient, filters: Sequence[str]) -> None:
         """Subscribe in batches (a companion has a filter per possible neighbour)."""
         v5 = self._protocol == aiomqtt.ProtocolVersion.V5
         for i in range(0, len(filters), SUBSCRIBE_BATCH):
