@@ -2,79 +2,14 @@
 
 Turns detections of the target (position only, or position and velocity when an upstream
 tracker sends it) that arrive at a few Hz into the position and velocity the guidance needs,
-predicts through gaps, gates outliers, and reports the track's age and uncertainty. Pure numpy:
-no I/O, no clock; every time is mission seconds (companion/clock.py) passed in by the caller.
+predicts through gaps, gates outliers (a chi-square test of the normalised innovation), and
+reports the track's age and uncertainty. Pure numpy: no I/O, no clock; every time is mission
+seconds (companion/clock.py) passed in by the caller.
 
 Reference: Y. Bar-Shalom, X. R. Li, T. Kirubarajan, *Estimation with Applications to Tracking
-and Navigation*, Wiley 2001: the Kalman filter (5.2), its consistency tests (5.4) and the
-continuous white-noise acceleration model (6.2.2); the gate is the usual chi-square test of
-the normalised innovation squared.
-
-State and model (fleet frame, ENU metres; x east, y north)::
-
-    x = [p_x, p_y, v_x, v_y]^T                          (m, m, m/s, m/s)
-    a(t) = white noise, E[a(t) a(s)^T] = q I_2 delta(t - s),  q = sigma_a^2 (m^2/s^3)
-
-Discretised over dt = t_k - t_{k-1} (any dt >= 0: detections arrive asynchronously)::
-
-    x_k|k-1 = F x_k-1,   F = [[I, dt I], [0, I]]                                       (1)
-    P_k|k-1 = F P F^T + Q,   Q = q [[dt^3/3 I, dt^2/2 I], [dt^2/2 I, dt I]]            (2)
-
-Measurement z = H x + w, w ~ N(0, R): position only, H = [I 0], R = sigma^2 I_2 (sigma from
-the detection, else ``default_sigma_m``); or position and velocity, H = I_4,
-R = diag(sigma^2, sigma^2, sigma_v^2, sigma_v^2). Update (Joseph form, which keeps P symmetric
-positive definite in floating point)::
-
-    nu = z - H x_k|k-1,   S = H P_k|k-1 H^T + R,   K = P_k|k-1 H^T S^-1               (3)
-    x_k = x_k|k-1 + K nu,   P_k = (I - K H) P_k|k-1 (I - K H)^T + K R K^T             (4)
-
-Gate: a detection whose normalised innovation d^2 = nu^T S^-1 nu exceeds the chi-square
-quantile g(m, p) (m = 2 or 4 measured components, p = ``gate_false_reject_p``: the chance of
-rejecting a correct detection) is an outlier: counted, not used. After
-``reinit_after_rejections`` outliers in a row the track is deemed lost (the target manoeuvred
-or jumped) and restarts from the latest one.
-
-Initialisation from the first detection: position = the detection (P = R), velocity = the
-measured one or 0 with standard deviation ``init_velocity_sigma_m_s`` (unknown: large). The
-second detection then fixes the velocity as a two-point difference would, weighted by the
-variances; the track is *confirmed* (``valid``) after ``confirm_updates`` detections (one
-suffices when it carries velocity). A detection more than ``reinit_age_s`` after the last one
-also restarts the track (a prediction that old is not worth gating against). Detections older
-than the last update (out of order) and non-finite or out-of-range ones are dropped and
-counted; every detection lands in exactly one of ``updates``, ``rejected``, ``out_of_order``,
-``invalid``.
-
-Steady state (the basis of the default ``accel_noise_m_s2`` and of the tests' bounds). For
-detections every T seconds with noise sigma, the filter approaches the continuous-time filter
-with measurement noise density r = sigma^2 T (m^2 s) when T is short against its response
-time. Per axis the continuous Riccati equation of the double integrator has the closed-form
-solution (with omega = (q / r)^(1/4), rad/s)::
-
-    P_pp = sqrt(2) q^(1/4) r^(3/4),   P_pv = sqrt(q r),   P_vv = sqrt(2) q^(3/4) r^(1/4)  (5)
-
-i.e. a second-order loop of natural frequency omega and damping 1/sqrt(2). A step dv of the
-target's velocity (a waypoint turn) leaves a position lag e(t) = sqrt(2) dv/omega
-exp(-omega t/sqrt(2)) sin(omega t/sqrt(2)), whose peak is exp(-pi/4) dv / omega = 0.456 dv/omega
-at t = pi/(2 sqrt(2) omega).                                                           (6)
-
-Default ``accel_noise_m_s2`` = 0.5 (q = 0.25 m^2/s^3). The paper's target moves at a constant
-10 m/s; the companion's scripted targets are waypoint paths with instant turns. With the
-issue's 5 m, 5 Hz detections (r = 5 m^2 s): omega = 0.47 rad/s, steady-state 1-sigma 1.8 m in
-position and 0.85 m/s in velocity per axis (5; the discrete recursion gives 1.77 m, 0.85 m/s):
-three sigma is 5.3 m, a third of the guidance's 15 m standoff tolerance, and the velocity error
-is 4 % of the fleet's 20 m/s airspeed. A 90 degree turn at 10 m/s (dv = 14.1 m/s) peaks at a
-13.6 m lag 2.3 s after the turn (6; 12.8 m in the discrete filter) and is below 1 m 8 s after
-it. By Bar-Shalom's rule of thumb for the model (6.2.2: the velocity changes by about sqrt(q T)
-between detections, so q ~ a_max^2 T) it suits a target accelerating by up to 1.1 m/s^2. Halving
-sigma_a gives a 19 m turn lag for 1.5 m / 0.5 m/s; doubling it 9.6 m for 2.1 m / 1.4 m/s.
-Waypoint turns are where a constant-velocity model is wrong, and even a perfect estimate could
-not make the 20 m/s fleet follow an instant turn faster.
-
-Default gate p = 1e-6 (d^2 > 27.6 for a position: 5.3 sigma). The gate must pass what the model
-lets the target do: through that turn the noise-free d^2 alone reaches 7.4, and with 5 m noise
-on top a p = 1e-4 gate (18.4) rejected 1.4 detections per turn (and sometimes restarted the
-track, 30 m errors), p = 1e-6 one per 30 turns (200 seeded runs). The outliers it is for are
-gross: a detection 200 m off has d^2 of about 1400.
+and Navigation*, Wiley 2001 (5.2, 5.4, 6.2.2). The equation numbers (1)-(6) cited below, the
+model and the reasons for the defaults are in the module's design notes (MOVED-DOCSTRINGS.md,
+to be folded into docs/).
 """
 
 from __future__ import annotations
