@@ -14,15 +14,13 @@ from typing import Any
 import numpy as np
 import pytest
 
+from companion.analysis.fleet_grid import desired_gaps_deg, fleet_grid, phase_gaps
 from companion.analysis.metrics import (
     clearance_m,
     compute_metrics,
-    desired_gaps_deg,
-    fleet_grid,
     metrics_pass,
     min_clearance_m,
     obstacles_from_resolved,
-    phase_gaps,
     write_metrics_json,
 )
 from companion.analysis.plots import write_figures
