@@ -1,1 +1,2 @@
-"""Per-vehicle parts of the companion: telemetry state, offboard lifecycle, commands."""
+"""Per-vehicle parts of the companion: the vehicle sessions (pymavlink and MAVSDK), offboard
+lifecycle, commands."""
