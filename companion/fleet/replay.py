@@ -31,7 +31,7 @@ from companion.targets import TargetEstimate
 from companion.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 from companion.vehicle.lifecycle import NOT_COMMANDABLE
 
-log = logging.getLogger("companion.fleet.replay")
+log = logging.getLogger("companion.replay")  # (its name before the move: logs unchanged)
 
 COMPANION_COMPID = 191
 

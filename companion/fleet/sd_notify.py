@@ -14,7 +14,7 @@ from collections.abc import Mapping
 
 from companion.clock import monotonic_s
 
-LOG = logging.getLogger(__name__)
+LOG = logging.getLogger("companion.sd_notify")  # (its name before the move: logs unchanged)
 
 WATCHDOG_PINGS_PER_TIMEOUT = 4
 """WATCHDOG=1 this many times per WatchdogSec: a ping never more than half of it apart even
