@@ -25,6 +25,10 @@ sockets and bus members when they changed, who published on the bus last step), 
 step, datagrams sent per source>destination, sockets, next timer, whether it published),
 ``waiting`` (P->A: what a receiver still waits for), ``detach`` (A->P: run freely on real
 time from now, the run is ending), ``ping``/``pong``, ``bye``.
+
+The parts: ``protocol`` (constants, the wire, Gate), ``loop`` (virtual time and the loop that
+runs on it), ``participant`` (this process's side of the protocol); this module is the
+process's entry (``run``, ``join_from_env``, ``current``) and exports the names others use.
 """
 
 from __future__ import annotations
