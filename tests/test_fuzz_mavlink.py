@@ -4,12 +4,13 @@ Surface: what the companion does with a datagram from an autopilot. Each input i
 handed to the real :class:`companion.mavlink.udp.UdpLink` (``datagram_received``: the codec's
 decode, the per-reason reject counters) wrapped by the real
 :class:`companion.mavlink.links.UdpMavlinkLink` (``_deliver``), into a real
-:class:`companion.vehicle.session.VehicleSession` built by :class:`companion.service.FleetService`
+:class:`companion.vehicle.session.VehicleSession` built by
+:class:`companion.fleet.service.FleetService`
 (telemetry, COMMAND_ACK, PARAM_VALUE, HEARTBEAT -> lifecycle; one vehicle writes a tlog),
 and after every third datagram a service tick (``FleetService._tick``: wind estimate, fleet
 guidance, geofence, lifecycle, the setpoint adapters, the frames packed and "sent" to a fake
 datagram transport). The same bytes also go,
-in random chunks, through the stream links' :class:`~companion.mavlink.links.StreamParser`.
+in random chunks, through the stream links' :class:`~companion.mavlink.stream.StreamParser`.
 
 Random bytes almost never pass MAVLink's CRC, so most inputs are valid MAVLink 2 frames with a
 correct CRC (pymavlink's own packer) of the messages the companion consumes, with hostile
@@ -49,14 +50,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from companion.config.companion import CompanionConfig
-from companion.fleet_guidance import TickResult
+from companion.fleet.fleet_guidance import TickResult
+from companion.fleet.service import FleetService
 from companion.mavlink.codec import MavlinkCodec, non_finite_field
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
-from companion.mavlink.links import StreamParser, UdpMavlinkLink
+from companion.mavlink.links import UdpMavlinkLink
 from companion.mavlink.signing import Signing
+from companion.mavlink.stream import StreamParser
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.udp import UdpLink
-from companion.service import FleetService
 from tests.helpers.fuzz import (
     DEFAULT_INPUTS,
     SLOW_INPUTS,

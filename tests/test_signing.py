@@ -12,13 +12,15 @@ from pathlib import Path
 
 import pytest
 
-from companion.config.companion import VehicleLinkConfig, parse_link_url
+from companion.config.companion import VehicleLinkConfig
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavResult
-from companion.mavlink.links import LinkError, open_link
+from companion.mavlink.link import LinkError
+from companion.mavlink.links import open_link
 from companion.mavlink.signing import Signing, SigningKeyError, load_key, signing_timestamp
 from companion.mavlink.tlog import SETUP_SIGNING_MSG_ID, TlogWriter, frame_msg_id, read_tlog
+from companion.mavlink.url import parse_link_url
 from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient
 from tests.helpers.ports import free_udp_port
@@ -237,7 +239,7 @@ async def test_companion_drops_unsigned_telemetry(tmp_path: Path,
 async def test_session_refuses_a_bad_key_file_as_a_link_error(tmp_path: Path) -> None:
     from companion.clock import MissionClock  # noqa: PLC0415
     from companion.config.companion import CompanionConfig  # noqa: PLC0415
-    from companion.service import FleetService  # noqa: PLC0415
+    from companion.fleet.service import FleetService  # noqa: PLC0415
 
     loose = key_file(tmp_path, mode=0o644)
     config = CompanionConfig.model_validate({
@@ -260,7 +262,7 @@ async def test_session_with_unsigned_vehicle_never_connects(tmp_path: Path,
     """A vehicle whose telemetry is unsigned stays unreachable (never commanded), and the
     error says why; the same session set-up with a signing stub connects."""
     from companion.config.companion import CompanionConfig  # noqa: PLC0415
-    from companion.service import FleetService  # noqa: PLC0415
+    from companion.fleet.service import FleetService  # noqa: PLC0415
     from companion.vehicle.session import VehicleUnreachableError  # noqa: PLC0415
 
     path = key_file(tmp_path)
