@@ -52,7 +52,7 @@ from companion.bus.inbox import Inbox  # noqa: E402
 from companion.bus.messages import VehicleState  # noqa: E402
 from companion.bus.topics import Topics  # noqa: E402
 from companion.clock import MissionClock  # noqa: E402
-from sim.broker import Mosquitto, find_executable, vehicle_user  # noqa: E402
+from sim.fleet.broker import Mosquitto, find_executable, vehicle_user  # noqa: E402
 
 RATE_HZ = 10.0
 DRAIN_MAX_S = 30.0

@@ -36,8 +36,8 @@ from companion.guidance import (  # noqa: E402
     ObstacleSet,
     guidance_step,
 )
-from sim.scenario import load_scenario  # noqa: E402
-from sim.simulator import simulate  # noqa: E402
+from sim.world.scenario import load_scenario  # noqa: E402
+from sim.world.simulator import simulate  # noqa: E402
 
 
 def make_obstacles(elements: int, side_m: float, rng: np.random.Generator) -> list[Obstacle]:

@@ -3,7 +3,7 @@
 asserts nothing.
 
 The paper scenario (configs/paper.yaml), 3 stubs and one companion over real UDP, DURATION
-mission seconds: (1) in lockstep (sim/lockstep.py), (2) the baseline, the same run on the
+mission seconds: (1) in lockstep (sim/fleet/lockstep.py), (2) the baseline, the same run on the
 wall clock at time scale 10. For each: wall seconds, the CPU seconds of every process of the run
 (the children's utime + stime, and the launcher's own), the CPU floor (CPU / cores: the
 shortest a run could take if no process ever waited) and wall / floor, plus the number of
@@ -27,8 +27,8 @@ from tempfile import TemporaryDirectory
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from sim.lockstep import STEP_MISSION_S  # noqa: E402
-from sim.runs import fleet_with_companion  # noqa: E402
+from sim.fleet.lockstep import STEP_MISSION_S  # noqa: E402
+from sim.fleet.runs import fleet_with_companion  # noqa: E402
 from tests.scenarios import paper_mapping  # noqa: E402
 
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Fleet launcher (thin wrapper): see sim/launch_cli.py and sim/launcher.py.
+"""Fleet launcher (thin wrapper): see sim/fleet/launch_cli.py and sim/fleet/launcher.py.
 
     .venv/bin/python scripts/launch_fleet.py configs/paper.yaml --out out/fleet --duration 60
 """
@@ -9,7 +9,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from sim.launch_cli import main
+from sim.fleet.launch_cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

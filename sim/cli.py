@@ -13,13 +13,13 @@ from companion import lockstep
 # module path -> registers one or more subcommands; imported lazily so that one broken optional
 # part does not take the others down.
 SUBCOMMAND_MODULES = (
-    "sim.scenario_cli",
+    "sim.world.scenario_cli",
     "sim.stub.cli",
-    "sim.launch_cli",
-    "sim.target_cli",
-    "sim.operator_cli",
-    "sim.impair_cli",
-    "sim.faults_cli",
+    "sim.fleet.launch_cli",
+    "sim.tools.target_cli",
+    "sim.tools.operator_cli",
+    "sim.impair.cli",
+    "sim.faults.cli",
 )
 
 

@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 if TYPE_CHECKING:
-    from sim.launcher import FleetRun
+    from sim.fleet.launcher import FleetRun
 
 
 SHARED_MODULES = frozenset({

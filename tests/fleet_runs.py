@@ -1,4 +1,4 @@
-"""Running stubs and a companion together in a test: sim.runs (shared with the fault matrix).
+"""Running stubs and a companion together in a test: sim.fleet.runs (shared with the fault matrix).
 
 The run helpers here default to lockstep (docs/lockstep.md): a test's run is on virtual time,
 the same every time and independent of the machine's load. ``lockstep=False`` runs on the wall
@@ -10,25 +10,25 @@ from pathlib import Path
 from typing import Any
 
 from sim import runs
-from sim.launcher import FleetRun
-from sim.runs import fly, ground_truth_metrics, read_jsonl, run_digest
+from sim.fleet.launcher import FleetRun
+from sim.fleet.runs import fly, ground_truth_metrics, read_jsonl, run_digest
 
 
 async def fleet_with_companion(mapping: dict[str, Any], out: Path, *, lockstep: bool = True,
                                **kwargs: Any) -> FleetRun:
-    """``sim.runs.fleet_with_companion``, in lockstep unless ``lockstep=False``."""
+    """``sim.fleet.runs.fleet_with_companion``, in lockstep unless ``lockstep=False``."""
     return await runs.fleet_with_companion(mapping, out, lockstep=lockstep, **kwargs)
 
 
 async def distributed_fleet(mapping: dict[str, Any], out: Path, *, lockstep: bool = True,
                             **kwargs: Any) -> FleetRun:
-    """``sim.runs.distributed_fleet``, in lockstep unless ``lockstep=False``."""
+    """``sim.fleet.runs.distributed_fleet``, in lockstep unless ``lockstep=False``."""
     return await runs.distributed_fleet(mapping, out, lockstep=lockstep, **kwargs)
 
 
 def planned_run(mapping: dict[str, Any], out: Path, *, lockstep: bool = True,
                 **kwargs: Any) -> FleetRun:
-    """``sim.runs.planned_run``, in lockstep unless ``lockstep=False``."""
+    """``sim.fleet.runs.planned_run``, in lockstep unless ``lockstep=False``."""
     return runs.planned_run(mapping, out, lockstep=lockstep, **kwargs)
 
 

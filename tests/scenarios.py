@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from companion.analysis.metrics import compute_metrics, metrics_pass
-from sim.scenario import Scenario, load_scenario_mapping, scenario_from_mapping
-from sim.simulator import SimulationResult, simulate
+from sim.world.scenario import Scenario, load_scenario_mapping, scenario_from_mapping
+from sim.world.simulator import SimulationResult, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_YAML = ROOT / "configs" / "paper.yaml"

@@ -2,7 +2,7 @@
 over UDP against the stub personalities, criteria measured from the stubs' ground truth.
 
 Each run is the paper scenario (or a stated variant) at time scale 10 in lockstep: three stubs
-with the adapter's personality (sim.launcher.ADAPTER_STUBS) and one companion guiding them.
+with the adapter's personality (sim.fleet.launcher.ADAPTER_STUBS) and one companion guiding them.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M
-from sim.launcher import FleetRun
+from sim.fleet.launcher import FleetRun
 from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from tests.scenarios import ROOT, paper_mapping
 
@@ -204,7 +204,7 @@ def test_ardupilot_copter_guid_timeout_never_fires_while_fresh(tmp_path: Path) -
 def test_mixed_fleet_converges(tmp_path: Path) -> None:
     """configs/mixed-fleet.yaml: PX4 multicopter, PX4 Guided Course, ArduCopter GUIDED and
     ArduPlane GUIDED in one fleet, 90 degrees apart, meet the criteria."""
-    from sim.scenario import load_scenario_mapping  # noqa: PLC0415
+    from sim.world.scenario import load_scenario_mapping  # noqa: PLC0415
 
     mapping = load_scenario_mapping(ROOT / "configs" / "mixed-fleet.yaml")
     duration = float(mapping["duration_s"])

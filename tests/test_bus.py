@@ -38,7 +38,8 @@ from companion.bus.messages import (
 from companion.bus.topics import KINDS, Kind, TopicRef, Topics, check_filter
 from companion.clock import MissionClock
 from companion.config.obstacles import ObstacleConfig
-from sim.broker import LOOPBACK, Mosquitto, hash_password, make_self_signed_tls
+from sim.fleet.broker import Mosquitto, hash_password, make_self_signed_tls
+from sim.net import LOOPBACK
 from tests.helpers.broker import TEST_FLEET, BrokerFactory, broker_factory, bus_client, mosquitto
 from tests.helpers.processes import ChildProcess, python_module
 

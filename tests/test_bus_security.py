@@ -35,7 +35,7 @@ from companion.config.obstacles import ObstacleConfig
 from companion.daemon import run_daemon
 from companion.service import EXIT_CONFIG, FleetService
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
-from sim.broker import Mosquitto
+from sim.fleet.broker import Mosquitto
 from tests.helpers.broker import TEST_FLEET, broker_factory, bus_client, mosquitto
 from tests.helpers.processes import ChildProcess
 

@@ -32,10 +32,10 @@ from typing import Any
 import numpy as np
 
 from companion.analysis.trajectory import Trajectory
-from sim.launcher import FleetRun
-from sim.scenario import load_scenario_mapping
+from sim.fleet.launcher import FleetRun
 from sim.stub.personality import NavMode
 from sim.stub.server import make_personality
+from sim.world.scenario import load_scenario_mapping
 from tests.fleet_runs import fleet_with_companion, read_jsonl
 from tests.scenarios import ROOT, paper_mapping
 

@@ -17,8 +17,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from sim.launcher import (
-    LOOPBACK,
+from sim.fleet.launcher import (
     FleetRun,
     PortScheme,
     companion_config_mapping,
@@ -26,8 +25,9 @@ from sim.launcher import (
     plan_stubs,
     widen_for_time_scale,
 )
-from sim.processes import ManagedProcess
-from sim.scenario import scenario_from_mapping
+from sim.fleet.processes import ManagedProcess
+from sim.net import LOOPBACK
+from sim.world.scenario import scenario_from_mapping
 from tests.fleet_runs import read_jsonl
 from tests.helpers.ports import free_port_bases
 from tests.scenarios import paper_mapping

@@ -70,7 +70,7 @@ def surface() -> dict[str, Any]:
     from companion.cli import build_parser as companion_parser  # noqa: PLC0415
     from companion.config.companion import CompanionConfig  # noqa: PLC0415
     from sim.cli import build_parser as sim_parser  # noqa: PLC0415
-    from sim.scenario import ScenarioConfig  # noqa: PLC0415
+    from sim.world.scenario import ScenarioConfig  # noqa: PLC0415
 
     unit = (ROOT / "scripts" / "companion.service").read_text(encoding="utf-8")
     return {

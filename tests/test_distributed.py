@@ -21,9 +21,9 @@ from companion.analysis.metrics import RANGE_TOLERANCE_M, compute_metrics, metri
 from companion.bus.client import BusClient
 from companion.bus.messages import OperatorCommand
 from companion.bus.topics import Topics
-from sim.broker import MONITOR, OPERATOR
-from sim.launcher import FleetRun
-from sim.processes import ManagedProcess
+from sim.fleet.broker import MONITOR, OPERATOR
+from sim.fleet.launcher import FleetRun
+from sim.fleet.processes import ManagedProcess
 from tests.fleet_runs import distributed_fleet, ground_truth_metrics, read_jsonl
 from tests.scenarios import paper_mapping
 

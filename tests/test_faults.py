@@ -1,4 +1,4 @@
-"""The fault matrix (sim/faults.py), row by row: the paper scenario end to end under a fault,
+"""The fault matrix (sim/faults/matrix.py), row by row: the paper scenario end to end under a fault,
 judged from the stubs' ground truth (issue 7's acceptance).
 
 In lockstep a row takes about as long as any other (60-130 s wall here) except the
@@ -20,9 +20,9 @@ from pathlib import Path
 import pytest
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M
-from sim.faults import FAULT_NAMES, fault_by_name, run_fault
-from sim.launch_cli import parse_impair_args
-from sim.launcher import LaunchError
+from sim.faults.matrix import FAULT_NAMES, fault_by_name, run_fault
+from sim.fleet.launch_cli import parse_impair_args
+from sim.fleet.launcher import LaunchError
 from tests.helpers.ports import free_port_bases
 from tests.scenarios import ROOT, paper_mapping
 

@@ -3,7 +3,7 @@
 Surface: a file a user (or an attacker with write access to /etc) hands the companion. The
 loaders are ``companion.cli._load_config`` (``load_yaml_mapping`` + ``validate`` against
 ``CompanionConfig``; what ``companion run`` and ``check-config`` use), then the service built
-from it (``FleetService``, what ``run`` does next), and ``sim.scenario.load_scenario`` for the
+from it (``FleetService``, what ``run`` does next), and ``sim.world.scenario.load_scenario`` for the
 scenario files. The contract: a valid config (holding only finite numbers, and from which the
 service can be built) or a :class:`companion.config.ConfigError` whose every line starts with
 the file's name and is one problem naming the key (or the YAML line); never another exception.
@@ -47,7 +47,7 @@ from companion.cli import _load_config
 from companion.config import ConfigError, load_yaml_mapping, validate
 from companion.config.companion import CompanionConfig
 from companion.service import FleetService
-from sim.scenario import load_scenario, scenario_from_mapping
+from sim.world.scenario import load_scenario, scenario_from_mapping
 from tests.helpers.fuzz import (
     DEFAULT_INPUTS,
     REPO,

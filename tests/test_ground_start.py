@@ -1,11 +1,11 @@
 """Ground start (issue 12 defect 5): the stubs start on the ground, disarmed; the launcher,
-as a ground operator over each stub's GCS link, arms and takes off every vehicle (sim.ground)
+as a ground operator over each stub's GCS link, arms and takes off every vehicle (sim.fleet.ground)
 and only then starts the companion, which engages only armed, airborne vehicles and never
 arms one itself. The run's epoch puts mission time 0 (the target starts) after the last
 vehicle is airborne and engaged.
 
 In lockstep (docs/lockstep.md): the ground operator is a participant of the run (a process of
-its own, ``python -m sim.ground``), so the takeoffs too are on virtual time."""
+its own, ``python -m sim.fleet.ground``), so the takeoffs too are on virtual time."""
 
 from __future__ import annotations
 
@@ -17,8 +17,8 @@ from typing import Any
 import pytest
 
 from companion.analysis.metrics import compute_metrics, metrics_pass
-from sim.launcher import FleetRun
-from sim.scenario import load_scenario_mapping
+from sim.fleet.launcher import FleetRun
+from sim.world.scenario import load_scenario_mapping
 from tests.fleet_runs import fleet_with_companion, read_jsonl
 from tests.scenarios import ROOT, paper_mapping
 

@@ -17,7 +17,7 @@ from companion.guidance import (
     guidance_step,
 )
 from companion.guidance.lyapunov_field import convergence_time_s
-from sim.kinematics import AirframeLimits, UnicycleFleet
+from sim.world.kinematics import AirframeLimits, UnicycleFleet
 
 
 def _inputs(pos: list[tuple[float, float]], psi: list[float], *, target=(0.0, 0.0),

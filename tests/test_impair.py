@@ -1,4 +1,4 @@
-"""The link impairment proxy (sim/impair.py) over real loopback UDP sockets.
+"""The link impairment proxy (sim/impair/proxy.py) over real loopback UDP sockets.
 
 Timing assertions use medians and tens of milliseconds at time scale 1: this 2-core VM stalls
 processes for 30-190 ms now and then, which moves maxima, not medians.
@@ -22,7 +22,7 @@ from typing import cast
 
 import pytest
 
-from sim.impair import Impairment, ImpairmentProxy, parse_hostport, parse_outage
+from sim.impair.proxy import Impairment, ImpairmentProxy, parse_hostport, parse_outage
 from tests.helpers.fixtures import StubFactory, stub_factory  # noqa: F401 (fixture)
 from tests.helpers.mav_client import MavClient
 from tests.helpers.processes import ChildProcess, python_module

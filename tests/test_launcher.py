@@ -15,8 +15,8 @@ from pathlib import Path
 import pytest
 
 from companion.mavlink.codec import MavlinkCodec
-from sim.launcher import LaunchError, PortScheme, check_plans, plan_stubs
-from sim.scenario import load_scenario
+from sim.fleet.launcher import LaunchError, PortScheme, check_plans, plan_stubs
+from sim.world.scenario import load_scenario
 from tests.helpers.ports import free_port_bases
 from tests.scenarios import PAPER_YAML, ROOT
 

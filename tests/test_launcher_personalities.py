@@ -19,8 +19,8 @@ from companion.adapters import ADAPTER_NAMES
 from companion.config.companion import AdapterName
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.params import decode_param_value, param_encoding_for
-from sim.launch_cli import main as launch_main
-from sim.launcher import (
+from sim.fleet.launch_cli import main as launch_main
+from sim.fleet.launcher import (
     ADAPTER_STUBS,
     FleetRun,
     LaunchError,
@@ -31,7 +31,7 @@ from sim.launcher import (
     stub_argv,
     widen_for_time_scale,
 )
-from sim.scenario import load_scenario_mapping, scenario_from_mapping
+from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 from tests.fleet_runs import fleet_with_companion
 from tests.helpers.mav_client import MavClient
 from tests.helpers.ports import free_port_bases

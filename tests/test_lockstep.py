@@ -1,4 +1,4 @@
-"""The lockstep protocol (companion/lockstep.py, sim/lockstep.py) with two small participant
+"""The lockstep protocol (companion/lockstep.py, sim/fleet/lockstep.py) with two small participant
 processes over real UDP (tests/helpers/lockstep_peer.py): when datagrams arrive, that two runs
 are the same, and that a hung or dead participant fails the run naming it and the step."""
 
@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 
 from companion.lockstep import TIME_EPS_S
-from sim.lockstep import VIRTUAL_ORIGIN_S, Authority, LockstepStallError
-from sim.processes import ManagedProcess
+from sim.fleet.lockstep import VIRTUAL_ORIGIN_S, Authority, LockstepStallError
+from sim.fleet.processes import ManagedProcess
 from tests.helpers.ports import free_udp_port
 
 PEER = [sys.executable, "-m", "tests.helpers.lockstep_peer"]

@@ -1,5 +1,5 @@
-"""Whole runs in lockstep (sim/lockstep.py): the paper scenario, 3 stubs and one companion over
-real UDP. Two lockstep runs give byte-identical outputs; a lockstep run agrees with real-time
+"""Whole runs in lockstep (sim/fleet/lockstep.py): the paper scenario, 3 stubs and one companion
+over real UDP. Two lockstep runs give byte-identical outputs; a lockstep run agrees with real-time
 runs of the same scenario (slow: three real-time runs take ~4 minutes here)."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from sim.launcher import FleetRun
+from sim.fleet.launcher import FleetRun
 from tests.fleet_runs import fleet_with_companion, ground_truth_metrics
 from tests.scenarios import PAPER_RUN_S, paper_mapping
 

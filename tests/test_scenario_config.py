@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from companion.config import ConfigError
-from sim.scenario import load_scenario, scenario_from_mapping
+from sim.world.scenario import load_scenario, scenario_from_mapping
 from tests.scenarios import PAPER_YAML, ROOT, paper_mapping
 
 

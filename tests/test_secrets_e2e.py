@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from sim.broker import make_self_signed_tls
+from sim.fleet.broker import make_self_signed_tls
 from tests.helpers.broker import BrokerFactory, broker_factory
 from tests.helpers.fixtures import StubFactory, stub_factory
 from tests.helpers.ports import free_udp_port

@@ -20,10 +20,10 @@ import pytest
 from companion.bus.messages import TargetTrack, parse
 from companion.target_track import TargetTracker, chi2_quantile_even, steady_state_sigmas
 from companion.targets import ConstantVelocityTarget, WaypointTarget
-from sim.broker import TARGET, Mosquitto
-from sim.target_cli import main as target_main
-from sim.target_cli import parse_broker, read_password
-from sim.target_publisher import TRUTH_COLUMNS, DetectionGenerator, parse_dropout
+from sim.fleet.broker import TARGET, Mosquitto
+from sim.tools.target_cli import main as target_main
+from sim.tools.target_cli import parse_broker, read_password
+from sim.tools.target_publisher import TRUTH_COLUMNS, DetectionGenerator, parse_dropout
 from tests.helpers.broker import broker_factory, bus_client, mosquitto
 from tests.helpers.processes import REPO_ROOT, ChildProcess, python_module
 

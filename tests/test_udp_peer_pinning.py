@@ -32,8 +32,8 @@ from companion.mavlink.links import UdpMavlinkLink
 from companion.mavlink.signing import Signing
 from companion.mavlink.udp import Address, PeerPin, UdpLink
 from companion.vehicle.session import VehicleSession
+from sim.net import LOOPBACK
 
-LOOPBACK = "127.0.0.1"
 SYSID = 3
 KEY = bytes(range(0x40, 0x60))
 WRONG_KEY = bytes(range(0xA0, 0xC0))

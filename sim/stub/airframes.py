@@ -1,6 +1,6 @@
 """Airframe models of the stub: what the vehicle does with a navigator demand, in fleet ENU.
 
-- ``unicycle``: the paper's fixed-wing kinematic model (``sim.kinematics.UnicycleFleet`` with
+- ``unicycle``: the paper's fixed-wing kinematic model (``sim.world.kinematics.UnicycleFleet`` with
   one vehicle). Velocity demand -> airspeed u1 = |v_ground - wind| (clipped), heading rate from
   the yaw-rate demand (clipped), or steered towards a heading. Loiter = the Lyapunov guidance
   field about a centre (radius >= v / omega_max), the same field the companion uses. Course
@@ -25,7 +25,7 @@ import numpy as np
 
 from companion.frames import wrap_pi
 from companion.guidance.lyapunov_field import turn_rate_along_field_rad_s, unit_field
-from sim.kinematics import AirframeLimits, UnicycleFleet
+from sim.world.kinematics import AirframeLimits, UnicycleFleet
 
 HEADING_GAIN_1_S = 1.0
 """Heading error -> turn rate (fixed-wing steering)."""
@@ -127,7 +127,7 @@ class UnicycleLimits:
 
 
 class UnicycleAirframe:
-    """The paper's unicycle (sim.kinematics) for one vehicle."""
+    """The paper's unicycle (sim.world.kinematics) for one vehicle."""
 
     kind = "unicycle"
 

@@ -18,6 +18,7 @@ from typing import Any
 from companion import lockstep
 from companion.clock import parse_epoch, wall_s
 from sim.cli_args import argtype as _arg
+from sim.net import LOOPBACK
 from sim.stub.config import (
     AIRFRAMES,
     API_BIND_BASE,
@@ -27,7 +28,6 @@ from sim.stub.config import (
     DEFAULT_ORIGIN,
     GCS_BIND_BASE,
     GCS_REMOTE_PORT,
-    LOOPBACK,
     StartState,
     StubConfig,
     parse_address,

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from companion.config.geo import GeoOrigin
+from sim.net import LOOPBACK
 from sim.stub.telemetry import STREAM_NAMES
 
 Address = tuple[str, int]
@@ -20,7 +21,6 @@ API_BIND_BASE = 14580
 API_REMOTE_BASE = 14540
 GCS_BIND_BASE = 18570
 GCS_REMOTE_PORT = 14550
-LOOPBACK = "127.0.0.1"
 AIRFRAMES = ("unicycle", "multicopter", "fixed-wing")
 DEFAULT_ORIGIN = GeoOrigin.model_validate({})
 """PX4 SITL's default home (GeoOrigin's defaults)."""

@@ -1,4 +1,4 @@
-"""pytest fixtures for a real Mosquitto broker (a thin layer over ``sim.broker``).
+"""pytest fixtures for a real Mosquitto broker (a thin layer over ``sim.fleet.broker``).
 
 Import the fixtures into a test module by name::
 
@@ -6,8 +6,9 @@ Import the fixtures into a test module by name::
     __all__ = ["broker_factory", "mosquitto"]  # fixtures used by name
 
 ``mosquitto`` is a broker for fleet ``test`` with users uav1..uav3, operator, target and
-monitor on a free 127.0.0.1 port; ``broker_factory(**kw)`` makes more (``sim.broker.Mosquitto``
-keywords: ``sysids``, ``topics``, ``tls``, ...). Every broker is ended by its pid after the test.
+monitor on a free 127.0.0.1 port; ``broker_factory(**kw)`` makes more
+(``sim.fleet.broker.Mosquitto`` keywords: ``sysids``, ``topics``, ``tls``, ...). Every broker is
+ended by its pid after the test.
 ``bus_client(broker, username, **kw)`` builds a ``BusClient`` with that user's password (and,
 for ``operator``, the broker's operator key to sign commands and obstacle sets).
 """
@@ -22,7 +23,7 @@ import pytest
 
 from companion.bus.client import BusClient
 from companion.bus.topics import Topics
-from sim.broker import Mosquitto
+from sim.fleet.broker import Mosquitto
 
 TEST_FLEET = "test"
 BrokerFactory = Callable[..., Mosquitto]

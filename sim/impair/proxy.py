@@ -43,7 +43,7 @@ stages, so a run with the same seed and the same datagram sequence makes the sam
 Datagrams still delayed or held when the proxy closes are not sent (nor counted as forwarded).
 
 In process: ``async with ImpairmentProxy(listen, forward, down=Impairment(loss=0.3)) as p:``
-(``p.listen_port``, ``p.stats()``). Command line: ``sim impair`` (sim/impair_cli.py).
+(``p.listen_port``, ``p.stats()``). Command line: ``sim impair`` (sim/impair/cli.py).
 """
 
 from __future__ import annotations

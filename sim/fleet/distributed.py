@@ -1,10 +1,10 @@
 """A distributed run: one companion per aircraft, a Mosquitto broker, a target publisher.
 
 Used by the fleet launcher (``sim fleet --distributed``, ``scripts/demo --distributed``) and
-by the tests. To a :class:`~sim.launcher.FleetRun` of stubs it adds, in start order:
+by the tests. To a :class:`~sim.fleet.launcher.FleetRun` of stubs it adds, in start order:
 
 1. ``broker``: Debian's mosquitto on a free 127.0.0.1 port, with a password per user and the
-   fleet's ACL (sim.broker: ``uav<sysid>`` writes only its own vehicle's topics, ``operator``
+   fleet's ACL (sim.fleet.broker: ``uav<sysid>`` writes only its own vehicle's topics, ``operator``
    the commands, ``target`` the track);
 2. ``companion-<name>`` per vehicle: the same generated config as the single-process
    companion (``companion_config_mapping``) cut to that one vehicle, plus a ``bus`` section
@@ -27,8 +27,8 @@ from typing import Any
 import yaml
 
 from companion.bus.topics import Topics
-from sim.broker import TARGET, Mosquitto, vehicle_user
-from sim.launcher import (
+from sim.fleet.broker import TARGET, Mosquitto, vehicle_user
+from sim.fleet.launcher import (
     LOOPBACK,
     WALL_JITTER_ALLOWANCE_S,
     FleetRun,
@@ -37,7 +37,7 @@ from sim.launcher import (
     companion_process,
     widened_s,
 )
-from sim.processes import ManagedProcess
+from sim.fleet.processes import ManagedProcess
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""`sim faults`: the fault matrix (sim/faults.py): the paper scenario end to end under each
+"""`sim faults`: the fault matrix (sim/faults/matrix.py): the paper scenario end to end under each
 fault, one table row per fault with the guidance metrics, the recovery times and PASS/FAIL.
 
 Runs one fault at a time (each starts its own stubs, proxies, companion or broker on free
@@ -18,10 +18,17 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError
-from sim.faults import FAULT_NAMES, FAULTS, TABLE_HEADER, fault_by_name, run_fault, table_row
-from sim.faults import write_results as write_fault_results
-from sim.processes import ProcessFailedError
-from sim.scenario import load_scenario_mapping
+from sim.faults.matrix.matrix import (
+    FAULT_NAMES,
+    FAULTS,
+    TABLE_HEADER,
+    fault_by_name,
+    run_fault,
+    table_row,
+)
+from sim.faults.matrix.matrix import write_results as write_fault_results
+from sim.fleet.processes import ProcessFailedError
+from sim.world.scenario import load_scenario_mapping
 
 DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
 

@@ -25,7 +25,7 @@ import yaml
 
 from companion.clock import MissionClock, parse_epoch
 from sim.cli_args import argtype as _arg
-from sim.target_cli import BrokerAddress, check_plaintext, parse_broker, read_password
+from sim.tools.target_cli import BrokerAddress, check_plaintext, parse_broker, read_password
 
 DEFAULT_USERNAME = "operator"
 

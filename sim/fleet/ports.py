@@ -8,7 +8,7 @@ import socket
 import time
 from pathlib import Path
 
-LOOPBACK = "127.0.0.1"
+from sim.net import LOOPBACK
 
 
 def free_udp_ports(count: int) -> list[int]:

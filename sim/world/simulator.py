@@ -1,7 +1,7 @@
 """Fixed-step simulation of a scenario: the paper's kinematics driven by the guidance core.
 
 Each step of ``dt_s`` (default 0.02 s): the true target state at t, one batched guidance step
-for the whole fleet, then one Euler step of the kinematics (sim.kinematics) with the airframe
+for the whole fleet, then one Euler step of the kinematics (sim.world.kinematics) with the airframe
 limits and the constant wind. The guidance sees the true states (no sensor model here; the
 MAVLink stubs and the companion add the real links).
 """
@@ -16,8 +16,8 @@ import numpy as np
 
 from companion.analysis.trajectory import Trajectory
 from companion.guidance import GuidanceInputs, GuidanceState, ObstacleSet, guidance_step
-from sim.kinematics import AirframeLimits, UnicycleFleet
-from sim.scenario import Scenario, start_arrays
+from sim.world.kinematics import AirframeLimits, UnicycleFleet
+from sim.world.scenario import Scenario, start_arrays
 
 ProgressCallback = Callable[[float], None]
 

@@ -34,7 +34,7 @@ from companion import lockstep
 from companion.clock import MissionClock, parse_epoch, wall_s
 from companion.config import ConfigError
 from sim.cli_args import argtype as _arg
-from sim.target_publisher import DetectionGenerator, parse_dropout
+from sim.tools.target_publisher import DetectionGenerator, parse_dropout
 
 DEFAULT_RATE_HZ = 5.0
 DEFAULT_NOISE_M = 5.0
@@ -80,7 +80,7 @@ def check_plaintext(b: BrokerAddress, insecure: bool) -> None:
 
 def read_password(path: Path, username: str) -> str:
     """A password file: its first line, or a JSON object with ``users`` (the broker's
-    credentials.json, sim/broker.py): that user's entry."""
+    credentials.json, sim/fleet/broker.py): that user's entry."""
     text = path.read_text(encoding="utf-8")
     try:
         data = json.loads(text)
@@ -156,8 +156,8 @@ def register(subparsers: Any) -> None:
 
 
 def _generator(args: argparse.Namespace, seed: int) -> DetectionGenerator:
-    from sim.scenario import load_scenario_mapping, scenario_from_mapping  # noqa: PLC0415
-    from sim.scenario_cli import apply_override  # noqa: PLC0415
+    from sim.world.scenario import load_scenario_mapping, scenario_from_mapping  # noqa: PLC0415
+    from sim.world.scenario_cli import apply_override  # noqa: PLC0415
 
     data = load_scenario_mapping(args.config)
     for assignment in args.overrides:
@@ -202,7 +202,7 @@ async def _main(args: argparse.Namespace, generator: DetectionGenerator, clock: 
                 topics: Any, password: str | None) -> int:
     from companion.bus.client import BusClient  # noqa: PLC0415 (lazy: keeps `sim --help` light)
     from companion.bus.messages import TargetTrack  # noqa: PLC0415
-    from sim.target_publisher import TargetPublisher, TruthWriter  # noqa: PLC0415
+    from sim.tools.target_publisher import TargetPublisher, TruthWriter  # noqa: PLC0415
 
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()

@@ -11,7 +11,7 @@ sets one direction only and wins over the common one (``--loss 0.1 --up-loss 0.5
 50 % up). ``--outage`` windows add up: common ones apply to both directions, ``--up-outage`` /
 ``--down-outage`` ones to that direction as well. All durations are mission seconds and rates
 per mission second (mission time from --epoch and --time-scale, as in `sim stub`); order of the
-stages and their meaning: sim/impair.py.
+stages and their meaning: sim/impair/proxy.py.
 
 Prints ``READY impair listen=HOST:PORT forward=HOST:PORT bind=HOST:PORT seed=N t_s=T`` once
 bound; on SIGINT/SIGTERM prints ``DONE <counters as JSON>``, writes them to ``--stats FILE``
@@ -34,7 +34,13 @@ from typing import Any
 from companion import lockstep
 from companion.clock import parse_epoch, wall_s
 from sim.cli_args import argtype as _arg
-from sim.impair import DIRECTIONS, Impairment, ImpairmentProxy, parse_hostport, parse_outage
+from sim.impair.proxy.proxy import (
+    DIRECTIONS,
+    Impairment,
+    ImpairmentProxy,
+    parse_hostport,
+    parse_outage,
+)
 
 
 def _probability(text: str) -> float:

@@ -15,8 +15,8 @@ import yaml
 
 from companion.analysis.outputs import summary_lines, write_run_outputs
 from companion.config import ConfigError
-from sim.scenario import load_scenario_mapping, scenario_from_mapping
-from sim.simulator import simulate
+from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
+from sim.world.simulator import simulate
 
 
 def register(sub: Any) -> None:

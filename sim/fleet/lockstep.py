@@ -28,7 +28,7 @@ from companion.lockstep import (
     decode,
     encode,
 )
-from sim.processes import ProcessFailedError
+from sim.fleet.processes import ProcessFailedError
 
 log = logging.getLogger(__name__)
 

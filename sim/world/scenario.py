@@ -31,7 +31,7 @@ from companion.config.companion import AdapterName
 from companion.guidance import GuidanceParams, Obstacle
 from companion.guidance.phase_keeping import resolve_spacing_rad
 from companion.targets import TargetMotion, WaypointTarget
-from sim.kinematics import AirframeLimits
+from sim.world.kinematics import AirframeLimits
 
 Point = tuple[float, float]
 

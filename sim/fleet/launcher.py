@@ -41,16 +41,15 @@ from companion.analysis.outputs import RunOutputs, summary_lines, write_run_outp
 from companion.analysis.trajectory import Trajectory
 from companion.guidance import ObstacleSet
 from companion.preflight import autopilot_cruise_m_s
-from sim.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S, Authority
-from sim.processes import ManagedProcess, ProcessFailedError
-from sim.scenario import Scenario, VehicleSpec
-from sim.simulator import initial_headings
+from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S, Authority
+from sim.fleet.processes import ManagedProcess, ProcessFailedError
+from sim.net import LOOPBACK
 from sim.stub.ardupilot import plane_airspeed_param_names
 from sim.stub.config import API_BIND_BASE, API_REMOTE_BASE, GCS_BIND_BASE, GCS_REMOTE_PORT
 from sim.stub.params import ParamSpec
 from sim.stub.server import make_personality
-
-LOOPBACK = "127.0.0.1"
+from sim.world.scenario import Scenario, VehicleSpec
+from sim.world.simulator import initial_headings
 
 WALL_JITTER_ALLOWANCE_S = 0.3
 """Wall-clock hiccups an accelerated run must ride through. This 2-core VM stalls every
@@ -456,13 +455,13 @@ class FleetRun:
     """(process name, mission time it went down, mission time its successor was up)."""
     ground_start: bool = False
     """The stubs start on the ground (``for_ground_start``): once they are up, the launcher
-    arms and takes off each over its GCS link (sim.ground) before it starts the others."""
+    arms and takes off each over its GCS link (sim.fleet.ground) before it starts the others."""
     airborne_t_s: dict[str, float] = field(default_factory=dict)
     """Ground start: the mission time each vehicle was airborne at its altitude."""
     report: Any = None
     """Where a ground start says what it did (``print``; None: nowhere)."""
     lockstep: bool = False
-    """Run on virtual time (sim/lockstep.py): every participant advances one step at a time
+    """Run on virtual time (sim/fleet/lockstep.py): every participant advances one step at a time
     with the others, as fast as the CPU allows; identical every time."""
     step_mission_s: float = STEP_MISSION_S
     lead_wall_s: float = 2.0
@@ -545,10 +544,10 @@ class FleetRun:
             raise
 
     async def _ground_start(self, others: list[ManagedProcess]) -> None:
-        """Take off every stub as a ground operator (sim.ground), then start ``others`` (the
+        """Take off every stub as a ground operator (sim.fleet.ground), then start ``others`` (the
         companions) just in time to engage before mission time 0, so that the guidance starts
         about where the scenario does; the vehicles hold meanwhile."""
-        from sim.ground import (  # noqa: PLC0415 (only a ground start needs it)
+        from sim.fleet.ground import (  # noqa: PLC0415 (only a ground start needs it)
             ENGAGE_LEAD_WALL_S,
             take_off_fleet,
             write_spec,
@@ -577,7 +576,7 @@ class FleetRun:
                        self.time_scale)
             result = folder / "airborne.json"
             operator = ManagedProcess(
-                "ground operator", [sys.executable, "-m", "sim.ground", "--spec",
+                "ground operator", [sys.executable, "-m", "sim.fleet.ground", "--spec",
                                     str(folder / "spec.json"), "--out", str(result)], folder)
             self.processes.append(operator)
             await self._start(operator)
@@ -838,8 +837,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
     run until ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs.
     Adapters and ``airframe`` as ``plan_stubs``; ``impair``: vehicle -> ``sim impair``
     options of a proxy between its stub and the companion; ``ground_start``: the stubs start
-    on the ground and the launcher arms and takes them off first (sim.ground); ``lockstep``:
-    on virtual time (sim/lockstep.py), as fast as the CPU allows, identical every time."""
+    on the ground and the launcher arms and takes them off first (sim.fleet.ground); ``lockstep``:
+    on virtual time (sim/fleet/lockstep.py), as fast as the CPU allows, identical every time."""
     if lockstep and (duration_s is None or not (companion or distributed)):
         raise LaunchError("--lockstep needs --duration and --companion or --distributed (every "
                           "process of a lockstep run is the launcher's)")
@@ -848,7 +847,7 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                                             mission_s=duration_s),
                                  1.0 if lockstep else time_scale)
     if ground_start:
-        from sim.ground import ground_start_lead_s  # noqa: PLC0415 (only a ground start)
+        from sim.fleet.ground import ground_start_lead_s  # noqa: PLC0415 (only a ground start)
 
         if not ports.gcs:
             raise LaunchError("--ground-start: the launcher takes off each vehicle over its "
@@ -867,7 +866,7 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                    ground_start=ground_start, report=None if quiet else print,
                    lockstep=lockstep)
     if distributed:
-        from sim.distributed import add_distributed  # noqa: PLC0415 (imports this module)
+        from sim.fleet.distributed import add_distributed  # noqa: PLC0415 (imports this module)
 
         out_dir.mkdir(parents=True, exist_ok=True)
         add_distributed(run, plans, scenario_source=scenario_source or {},

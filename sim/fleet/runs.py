@@ -1,6 +1,6 @@
 """Whole runs in process: a scenario's stubs on free loopback ports, with one companion guiding
 them all or (distributed) a broker, a companion per vehicle and the target publisher, each
-vehicle optionally behind an impairment proxy. Used by the fault matrix (sim/faults.py) and
+vehicle optionally behind an impairment proxy. Used by the fault matrix (sim/faults/matrix.py) and
 the tests; every process is ended by its pid."""
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from typing import Any
 import yaml
 
 from companion.analysis.metrics import compute_metrics, metrics_pass
-from sim.ground import ground_start_lead_s
-from sim.launcher import (
+from sim.fleet.ground import ground_start_lead_s
+from sim.fleet.launcher import (
     FleetRun,
     PortScheme,
     companion_config_mapping,
@@ -26,9 +26,9 @@ from sim.launcher import (
     vehicle_altitudes,
     widen_for_time_scale,
 )
-from sim.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S
-from sim.ports import free_port_bases
-from sim.scenario import scenario_from_mapping
+from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S
+from sim.fleet.ports import free_port_bases
+from sim.world.scenario import scenario_from_mapping
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
@@ -93,8 +93,8 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
     options (an impairment proxy between that stub and the companion). ``firmwares``:
     autopilot -> the release its stubs model (None: the stubs' defaults). ``duration_s``: the
     run's length, when longer than the scenario's (the stubs' fences cover the target's track
-    that long: ``sim.launcher.fence_params``). ``ground_start``: the stubs start on the ground
-    and the launcher takes them off before the companion starts (sim.ground; GCS links on, the
+    that long: ``sim.fleet.launcher.fence_params``). ``ground_start``: the stubs start on the ground
+    and the launcher takes them off before the companion starts (sim.fleet.ground; GCS links on, the
     epoch far enough ahead for the takeoffs: ``lead_s`` is raised to it)."""
     scn = scenario_from_mapping(mapping, "test")
     bases = free_port_bases(len(scn.vehicles))
@@ -195,9 +195,9 @@ async def distributed_fleet(
         adapter: str | dict[str, str] | None = None,
         impair: dict[str, list[str]] | None = None, lockstep: bool = False) -> FleetRun:
     """The scenario in distributed mode: stubs, a mosquitto broker (``run.broker``), one
-    companion per vehicle and (``target``: a sim.distributed.TargetPublisher, "default", or
+    companion per vehicle and (``target``: a sim.fleet.distributed.TargetPublisher, "default", or
     None for the scripted target) the target publisher."""
-    from sim.distributed import TargetPublisher, add_distributed  # noqa: PLC0415
+    from sim.fleet.distributed import TargetPublisher, add_distributed  # noqa: PLC0415
 
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
                       impair=impair, duration_s=duration_s, lockstep=lockstep)

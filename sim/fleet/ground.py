@@ -38,7 +38,7 @@ from companion.mavlink.udp import Address, UdpLink
 
 
 class TakeoffPlan(Protocol):
-    """What the operator needs of a vehicle (sim.launcher.StubPlan has it)."""
+    """What the operator needs of a vehicle (sim.fleet.launcher.StubPlan has it)."""
 
     @property
     def vehicle(self) -> str: ...
@@ -269,7 +269,7 @@ async def take_off_fleet(plans: Sequence[TakeoffPlan], altitudes: Mapping[str, f
 
 def write_spec(path: Path, plans: Sequence[TakeoffPlan], altitudes: Mapping[str, float],
                gcs_port: int, epoch_utc: float, time_scale: float) -> None:
-    """The spec ``python -m sim.ground`` flies (the launcher writes it)."""
+    """The spec ``python -m sim.fleet.ground`` flies (the launcher writes it)."""
     path.write_text(json.dumps({
         "gcs_port": gcs_port, "epoch_utc": epoch_utc, "time_scale": time_scale,
         "vehicles": [{"vehicle": p.vehicle, "sysid": p.sysid, "autopilot": p.autopilot,
@@ -294,25 +294,25 @@ async def _fly_spec(spec: dict[str, object], out: Path) -> int:
         airborne = await take_off_fleet(plans, altitudes, int(spec["gcs_port"]),  # type: ignore[call-overload]
                                         mission_time_s, time_scale, print)
     except (TimeoutError, RuntimeError) as exc:
-        print(f"sim.ground: {exc}", file=sys.stderr, flush=True)
+        print(f"sim.fleet.ground: {exc}", file=sys.stderr, flush=True)
         return 1
     out.write_text(json.dumps(airborne), encoding="utf-8")
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m sim.ground --spec FILE --out FILE``: the ground operator of a lockstep
+    """``python -m sim.fleet.ground --spec FILE --out FILE``: the ground operator of a lockstep
     ground start, a participant of the run (its takeoffs on the run's virtual time, so the
     same every time); writes each vehicle's airborne mission time to ``--out``."""
     lockstep.join_from_env()  # before any clock is read
-    parser = argparse.ArgumentParser(prog="python -m sim.ground")
+    parser = argparse.ArgumentParser(prog="python -m sim.fleet.ground")
     parser.add_argument("--spec", type=Path, required=True)
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     try:
         spec = json.loads(args.spec.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
-        print(f"sim.ground: {args.spec}: {exc}", file=sys.stderr)
+        print(f"sim.fleet.ground: {args.spec}: {exc}", file=sys.stderr)
         return 2
     return lockstep.run(_fly_spec(spec, args.out))
 
