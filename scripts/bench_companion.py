@@ -31,13 +31,9 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from companion.mavlink.tlog import read_tlog  # noqa: E402
-from sim.fleet.launcher import (  # noqa: E402
-    FleetRun,
-    PortScheme,
-    companion_config_mapping,
-    companion_process,
-    plan_stubs,
-)
+from sim.fleet.companion_config import companion_config_mapping, companion_process  # noqa: E402
+from sim.fleet.plans import PortScheme, plan_stubs  # noqa: E402
+from sim.fleet.run import FleetRun  # noqa: E402
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping  # noqa: E402
 from tests.helpers.ports import free_port_bases  # noqa: E402
 

@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Fleet launcher (thin wrapper): see sim/fleet/launch_cli.py and sim/fleet/launcher.py.
+"""Fleet launcher (thin wrapper): see sim/fleet/launch_cli.py and sim/fleet/launch.py.
 
     .venv/bin/python scripts/launch_fleet.py configs/paper.yaml --out out/fleet --duration 60
 """

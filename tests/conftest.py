@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 import pytest
 
 if TYPE_CHECKING:
-    from sim.fleet.launcher import FleetRun
+    from sim.fleet.run import FleetRun
 
 
 SHARED_MODULES = frozenset({

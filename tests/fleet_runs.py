@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from sim import runs
-from sim.fleet.launcher import FleetRun
+from sim.fleet.run import FleetRun
 from sim.fleet.runs import fly, ground_truth_metrics, read_jsonl, run_digest
 
 

@@ -2,7 +2,7 @@
 over UDP against the stub personalities, criteria measured from the stubs' ground truth.
 
 Each run is the paper scenario (or a stated variant) at time scale 10 in lockstep: three stubs
-with the adapter's personality (sim.fleet.launcher.ADAPTER_STUBS) and one companion guiding them.
+with the adapter's personality (sim.fleet.adapters.ADAPTER_STUBS) and one companion guiding them.
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M
-from sim.fleet.launcher import FleetRun
+from sim.fleet.run import FleetRun
 from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from tests.scenarios import ROOT, paper_mapping
 

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 
 from companion.analysis.trajectory import Trajectory
-from sim.fleet.launcher import FleetRun
+from sim.fleet.run import FleetRun
 from sim.stub.personality import NavMode
 from sim.stub.server import make_personality
 from sim.world.scenario import load_scenario_mapping

@@ -17,15 +17,10 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from sim.fleet.launcher import (
-    FleetRun,
-    PortScheme,
-    companion_config_mapping,
-    companion_process,
-    plan_stubs,
-    widen_for_time_scale,
-)
+from sim.fleet.companion_config import companion_config_mapping, companion_process
+from sim.fleet.plans import PortScheme, plan_stubs, widen_for_time_scale
 from sim.fleet.processes import ManagedProcess
+from sim.fleet.run import FleetRun
 from sim.net import LOOPBACK
 from sim.world.scenario import scenario_from_mapping
 from tests.fleet_runs import read_jsonl

@@ -22,8 +22,8 @@ from companion.bus.client import BusClient
 from companion.bus.messages import OperatorCommand
 from companion.bus.topics import Topics
 from sim.fleet.broker import MONITOR, OPERATOR
-from sim.fleet.launcher import FleetRun
 from sim.fleet.processes import ManagedProcess
+from sim.fleet.run import FleetRun
 from tests.fleet_runs import distributed_fleet, ground_truth_metrics, read_jsonl
 from tests.scenarios import paper_mapping
 

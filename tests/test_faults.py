@@ -21,8 +21,8 @@ import pytest
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M
 from sim.faults.matrix import FAULT_NAMES, fault_by_name, run_fault
+from sim.fleet.errors import LaunchError
 from sim.fleet.launch_cli import parse_impair_args
-from sim.fleet.launcher import LaunchError
 from tests.helpers.ports import free_port_bases
 from tests.scenarios import ROOT, paper_mapping
 

@@ -17,7 +17,7 @@ from typing import Any
 import pytest
 
 from companion.analysis.metrics import compute_metrics, metrics_pass
-from sim.fleet.launcher import FleetRun
+from sim.fleet.run import FleetRun
 from sim.world.scenario import load_scenario_mapping
 from tests.fleet_runs import fleet_with_companion, read_jsonl
 from tests.scenarios import ROOT, paper_mapping

@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 from companion.mavlink.codec import MavlinkCodec
-from sim.fleet.launcher import LaunchError, PortScheme, check_plans, plan_stubs
+from sim.fleet.errors import LaunchError
+from sim.fleet.plans import PortScheme, check_plans, plan_stubs
 from sim.world.scenario import load_scenario
 from tests.helpers.ports import free_port_bases
 from tests.scenarios import PAPER_YAML, ROOT

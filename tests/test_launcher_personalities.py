@@ -19,18 +19,13 @@ from companion.adapters import ADAPTER_NAMES
 from companion.config.companion import AdapterName
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.params import decode_param_value, param_encoding_for
+from sim.fleet.adapters import ADAPTER_STUBS
+from sim.fleet.companion_config import companion_config_mapping
+from sim.fleet.errors import LaunchError
 from sim.fleet.launch_cli import main as launch_main
-from sim.fleet.launcher import (
-    ADAPTER_STUBS,
-    FleetRun,
-    LaunchError,
-    PortScheme,
-    companion_config_mapping,
-    fence_params,
-    plan_stubs,
-    stub_argv,
-    widen_for_time_scale,
-)
+from sim.fleet.plans import PortScheme, plan_stubs, stub_argv, widen_for_time_scale
+from sim.fleet.run import FleetRun
+from sim.fleet.stub_params import fence_params
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 from tests.fleet_runs import fleet_with_companion
 from tests.helpers.mav_client import MavClient
@@ -97,7 +92,7 @@ def test_each_adapter_starts_its_personality_with_the_scenario_limits(adapter: s
     assert (opts["--autopilot"], opts["--airframe"]) == (stub.autopilot, stub.airframe)
     assert opts["--name"] == "uav1"
     expected = {
-        "px4": {"COM_OBL_RC_ACT": 5.0,  # the operator's Hold (launcher.PX4_FLEET_PARAMS)
+        "px4": {"COM_OBL_RC_ACT": 5.0,  # the operator's Hold (stub_params.PX4_FLEET_PARAMS)
                 "FW_AIRSPD_MIN": 11.0, "FW_AIRSPD_MAX": 28.0, "FW_AIRSPD_TRIM": 20.0,
                 "SIM_FW_TURN_RMAX": 0.25, "FW_T_CLMB_MAX": 4.0},
         "ardupilot-copter": {"SIM_MC_VEL_MAX": 30.0,  # m/s: the guidance's top speed
@@ -140,7 +135,7 @@ def test_px4_multicopter_keeps_the_multicopter_airframe_with_its_own_parameters(
         assert (p.adapter, p.autopilot, p.airframe) == ("px4-multicopter", "px4", "multicopter")
         limits = {k: v for k, v in p.params if not k.startswith("GF_")}
         assert limits == pytest.approx({
-            "COM_OBL_RC_ACT": 5.0,  # the operator's Hold (launcher.PX4_FLEET_PARAMS)
+            "COM_OBL_RC_ACT": 5.0,  # the operator's Hold (stub_params.PX4_FLEET_PARAMS)
             "MPC_XY_VEL_MAX": 30.0 + 5.0,  # the guidance's top airspeed plus the wind
             "MPC_XY_CRUISE": 20.0, "MPC_Z_VEL_MAX_UP": 5.0, "MPC_Z_VEL_MAX_DN": 5.0,
             "MPC_YAWRAUTO_MAX": math.degrees(0.2)})  # deg/s

@@ -35,7 +35,7 @@ from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import Phase
 from companion.vehicle.mavsdk_session import TYPE_MASK_VELOCITY_YAW, MavsdkSession
 from companion.vehicle.session import VehicleUnreachableError
-from sim.fleet.launcher import FleetRun
+from sim.fleet.run import FleetRun
 from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl, run_digest
 from tests.helpers.mav_client import MavClient
 from tests.helpers.ports import free_udp_port

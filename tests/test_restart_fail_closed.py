@@ -16,7 +16,7 @@ import pytest
 
 from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
-from sim.fleet.launcher import FleetRun
+from sim.fleet.run import FleetRun
 from tests.fleet_runs import fleet_with_companion, read_jsonl
 from tests.helpers.mav_client import MavClient
 from tests.scenarios import ROOT, paper_mapping

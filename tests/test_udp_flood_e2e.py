@@ -15,7 +15,7 @@ from typing import Any
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.enums import MavAutopilot, MavModeFlag
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, pack_custom_mode
-from sim.fleet.launcher import FleetRun
+from sim.fleet.run import FleetRun
 from tests.fleet_runs import fleet_with_companion, read_jsonl
 from tests.scenarios import paper_mapping
 

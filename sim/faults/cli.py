@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError
-from sim.faults.matrix.matrix import (
+from sim.faults.matrix import (
     FAULT_NAMES,
     FAULTS,
     TABLE_HEADER,
@@ -26,7 +26,7 @@ from sim.faults.matrix.matrix import (
     run_fault,
     table_row,
 )
-from sim.faults.matrix.matrix import write_results as write_fault_results
+from sim.faults.matrix import write_results as write_fault_results
 from sim.fleet.processes import ProcessFailedError
 from sim.world.scenario import load_scenario_mapping
 

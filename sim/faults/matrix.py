@@ -42,7 +42,7 @@ import numpy as np
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M, metrics_pass
 from companion.analysis.trajectory import Trajectory
-from sim.fleet.launcher import FleetRun
+from sim.fleet.run import FleetRun
 from sim.fleet.runs import distributed_fleet, fleet_with_companion, ground_truth_metrics, read_jsonl
 
 Action = Callable[[FleetRun], Awaitable[None]]

@@ -1,7 +1,7 @@
 """A distributed run: one companion per aircraft, a Mosquitto broker, a target publisher.
 
 Used by the fleet launcher (``sim fleet --distributed``, ``scripts/demo --distributed``) and
-by the tests. To a :class:`~sim.fleet.launcher.FleetRun` of stubs it adds, in start order:
+by the tests. To a :class:`~sim.fleet.run.FleetRun` of stubs it adds, in start order:
 
 1. ``broker``: Debian's mosquitto on a free 127.0.0.1 port, with a password per user and the
    fleet's ACL (sim.fleet.broker: ``uav<sysid>`` writes only its own vehicle's topics, ``operator``
@@ -28,16 +28,11 @@ import yaml
 
 from companion.bus.topics import Topics
 from sim.fleet.broker import TARGET, Mosquitto, vehicle_user
-from sim.fleet.launcher import (
-    LOOPBACK,
-    WALL_JITTER_ALLOWANCE_S,
-    FleetRun,
-    StubPlan,
-    companion_config_mapping,
-    companion_process,
-    widened_s,
-)
+from sim.fleet.companion_config import companion_config_mapping, companion_process
+from sim.fleet.jitter import WALL_JITTER_ALLOWANCE_S, widened_s
+from sim.fleet.plans import StubPlan
 from sim.fleet.processes import ManagedProcess
+from sim.fleet.run import FleetRun
 
 
 @dataclass(frozen=True)
@@ -129,4 +124,4 @@ def add_distributed(run: FleetRun, plans: list[StubPlan], *, scenario_source: di
     return broker
 
 
-__all__ = ["LOOPBACK", "TargetPublisher", "add_distributed", "broker_for", "broker_process"]
+__all__ = ["TargetPublisher", "add_distributed", "broker_for", "broker_process"]

@@ -38,7 +38,7 @@ from companion.mavlink.udp import Address, UdpLink
 
 
 class TakeoffPlan(Protocol):
-    """What the operator needs of a vehicle (sim.fleet.launcher.StubPlan has it)."""
+    """What the operator needs of a vehicle (sim.fleet.plans.StubPlan has it)."""
 
     @property
     def vehicle(self) -> str: ...

@@ -21,7 +21,10 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from companion.config import ConfigError
-from sim.fleet.launcher import ADAPTER_STUBS, LaunchError, PortScheme, launch
+from sim.fleet.adapters import ADAPTER_STUBS
+from sim.fleet.errors import LaunchError
+from sim.fleet.launch import launch
+from sim.fleet.plans import PortScheme
 from sim.fleet.processes import ProcessFailedError
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 
@@ -95,8 +98,8 @@ def parse_adapter_args(values: list[str]) -> tuple[str | None, dict[str, str]]:
 def parse_impair_args(values: list[str], vehicles: list[str]) -> dict[str, list[str]]:
     """``--impair`` values -> {vehicle: sim impair options}; a vehicle's own entry wins over
     the one for all. Bad options or unknown vehicles are LaunchErrors naming them."""
-    from sim.impair.proxy.cli import add_arguments as impair_arguments  # noqa: PLC0415
-    from sim.impair.proxy.cli import impairments  # noqa: PLC0415
+    from sim.impair.cli import add_arguments as impair_arguments  # noqa: PLC0415
+    from sim.impair.cli import impairments  # noqa: PLC0415
 
     common: list[str] | None = None
     own: dict[str, list[str]] = {}

@@ -15,19 +15,13 @@ from typing import Any
 import yaml
 
 from companion.analysis.metrics import compute_metrics, metrics_pass
+from sim.fleet.companion_config import companion_config_mapping, companion_process
 from sim.fleet.ground import ground_start_lead_s
-from sim.fleet.launcher import (
-    FleetRun,
-    PortScheme,
-    companion_config_mapping,
-    companion_process,
-    for_ground_start,
-    plan_stubs,
-    vehicle_altitudes,
-    widen_for_time_scale,
-)
+from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
 from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S
+from sim.fleet.plans import PortScheme, plan_stubs, widen_for_time_scale
 from sim.fleet.ports import free_port_bases
+from sim.fleet.run import FleetRun
 from sim.world.scenario import scenario_from_mapping
 
 
@@ -93,9 +87,9 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
     options (an impairment proxy between that stub and the companion). ``firmwares``:
     autopilot -> the release its stubs model (None: the stubs' defaults). ``duration_s``: the
     run's length, when longer than the scenario's (the stubs' fences cover the target's track
-    that long: ``sim.fleet.launcher.fence_params``). ``ground_start``: the stubs start on the ground
-    and the launcher takes them off before the companion starts (sim.fleet.ground; GCS links on, the
-    epoch far enough ahead for the takeoffs: ``lead_s`` is raised to it)."""
+    that long: ``sim.fleet.stub_params.fence_params``). ``ground_start``: the stubs start on
+    the ground and the launcher takes them off before the companion starts (sim.fleet.ground;
+    GCS links on, the epoch far enough ahead for the takeoffs: ``lead_s`` is raised to it)."""
     scn = scenario_from_mapping(mapping, "test")
     bases = free_port_bases(len(scn.vehicles))
     default, per_vehicle = (adapter, None) if not isinstance(adapter, dict) else (None, adapter)
@@ -202,7 +196,7 @@ async def distributed_fleet(
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
                       impair=impair, duration_s=duration_s, lockstep=lockstep)
     publisher = TargetPublisher() if target == "default" else target
-    run.broker = add_distributed(  # type: ignore[attr-defined]
+    run.broker = add_distributed(
         run, run.plans, scenario_source=mapping, duration_s=duration_s, target=publisher,
         edit_companion=edit_companion)
     return await fly(run, duration_s, during)

@@ -34,7 +34,7 @@ from typing import Any
 from companion import lockstep
 from companion.clock import parse_epoch, wall_s
 from sim.cli_args import argtype as _arg
-from sim.impair.proxy.proxy import (
+from sim.impair.proxy import (
     DIRECTIONS,
     Impairment,
     ImpairmentProxy,

@@ -1,0 +1,88 @@
+"""The companion of a launched fleet: its generated config (links on each stub's API remote
+port, the scenario's target, obstacles, wind, guidance and watchdogs widened for the time
+scale) and its process, with ``--engage`` as an operator starts it and without it as systemd
+restarts it."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from sim.fleet.jitter import WALL_JITTER_ALLOWANCE_S, widened_s
+from sim.fleet.plans import StubPlan
+from sim.fleet.processes import ManagedProcess
+from sim.net import LOOPBACK
+from sim.world.scenario import Scenario
+
+
+def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_utc: float,
+                             time_scale: float, duration_s: float | None,
+                             scenario_source: dict[str, Any] | None = None,
+                             jitter_scale: float | None = None) -> dict[str, Any]:
+    """A companion config that guides the planned stubs through the scenario (one process for
+    the whole fleet): links on each stub's API remote port, the scenario's target, obstacles,
+    wind and guidance overrides on the 20 Hz companion preset."""
+    guidance = dict((scenario_source or {}).get("guidance", {}))
+    guidance["preset"] = "companion-20hz"
+    raw = scenario_source or {}
+    return {
+        "mission": {"epoch": repr(epoch_utc), "time_scale": time_scale,
+                    **({} if duration_s is None else {"duration_s": duration_s})},
+        "origin": scn.origin.model_dump(),
+        "vehicles": [{"name": p.vehicle, "link": f"udpin://{LOOPBACK}:{p.api_remote}",
+                      "sysid": p.sysid, "adapter": p.adapter, "altitude_m": v.altitude_m,
+                      "stub": True}
+                     for p, v in zip(plans, scn.vehicles, strict=True)],
+        "guidance": guidance,
+        "target": raw.get("target", {"start_m": [scn.target.start_state.x_m,
+                                                 scn.target.start_state.y_m],
+                                     "velocity_m_s": [scn.target.start_state.vx_m_s,
+                                                      scn.target.start_state.vy_m_s]}),
+        "obstacles": raw.get("obstacles", []),
+        "wind_m_s": list(scn.wind_m_s),  # known; drop the key to have it estimated
+        "offboard": {"resume": "after-own-loss"},
+        # Mission-time watchdogs that still cover the machine's wall-clock jitter at this
+        # time scale (the defaults, 0.5 s and 3 s, at time scale 1 and in lockstep, where a
+        # stall of the machine stops virtual time too: jitter_scale 1).
+        "watchdogs": {"telemetry_timeout_s": widened_s(0.5, jitter := (
+                          time_scale if jitter_scale is None else jitter_scale)),
+                      "heartbeat_timeout_s": widened_s(3.0, jitter, 2.0),
+                      "target_timeout_s": widened_s(2.0, jitter),
+                      # the course paths' hold watchdog plays COM_OF_LOSS_T's part
+                      "command_hold_s": widened_s(1.0, jitter,
+                                                  1.2 * WALL_JITTER_ALLOWANCE_S)},
+        "end_of_mission": "hold",
+    }
+
+
+def companion_process(config_path: Path, log_dir: Path, *, dry_run: bool = False,
+                      engage: bool = True) -> ManagedProcess:
+    """``companion run`` on the launched fleet; ``engage``: as an operator who starts a
+    fleet, engage every vehicle (a restart by ``FleetRun.restart_process`` does not: it
+    plays systemd, which restarts the unit's command line)."""
+    argv = [sys.executable, "-m", "companion.cli", "run", "--config", str(config_path),
+            "--log", str(log_dir)]
+    if dry_run:
+        argv.append("--dry-run")
+    if engage:
+        argv += [ENGAGE_ARG, "all"]
+    return ManagedProcess("companion", argv, log_dir / "process")
+
+
+ENGAGE_ARG = "--engage"
+
+
+def without_engage(argv: Sequence[str]) -> list[str]:
+    """A command line without its ``--engage X`` options (what a service unit restarts)."""
+    out: list[str] = []
+    skip = False
+    for arg in argv:
+        if skip:
+            skip = False
+        elif arg == ENGAGE_ARG:
+            skip = True
+        else:
+            out.append(arg)
+    return out

@@ -1,0 +1,7 @@
+"""The fleet's planning error: a run that cannot start as planned (nothing was started)."""
+
+from __future__ import annotations
+
+
+class LaunchError(ValueError):
+    """The fleet cannot be started as planned (nothing was started)."""

@@ -1,0 +1,133 @@
+"""The launch of ``sim fleet``: plan the stubs, add the companion (or the distributed
+processes), start everything, say what runs where, run until the duration or Ctrl-C, end every
+process and write the outputs."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+import signal
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from companion.analysis.outputs import summary_lines
+from sim.fleet.companion_config import companion_config_mapping, companion_process
+from sim.fleet.distributed import add_distributed
+from sim.fleet.errors import LaunchError
+from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
+from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC
+from sim.fleet.plans import PortScheme, plan_stubs, widen_for_time_scale
+from sim.fleet.run import FleetRun
+from sim.net import LOOPBACK
+from sim.world.scenario import Scenario
+
+
+async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: float,
+                 duration_s: float | None, frozen: bool, airframe: str | None, lead_s: float,
+                 figures: bool, quiet: bool = False, companion: bool = False,
+                 scenario_source: dict[str, Any] | None = None, adapter: str | None = None,
+                 adapters: Mapping[str, str] | None = None, distributed: bool = False,
+                 impair: Mapping[str, Sequence[str]] | None = None,
+                 ground_start: bool = False, lockstep: bool = False) -> int:
+    """Start the fleet (and with ``companion`` one companion guiding it; with
+    ``distributed`` a broker, one companion per vehicle and the target publisher instead),
+    run until ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs.
+    Adapters and ``airframe`` as ``plan_stubs``; ``impair``: vehicle -> ``sim impair``
+    options of a proxy between its stub and the companion; ``ground_start``: the stubs start
+    on the ground and the launcher arms and takes them off first (sim.fleet.ground); ``lockstep``:
+    on virtual time (sim/fleet/lockstep.py), as fast as the CPU allows, identical every time."""
+    if lockstep and (duration_s is None or not (companion or distributed)):
+        raise LaunchError("--lockstep needs --duration and --companion or --distributed (every "
+                          "process of a lockstep run is the launcher's)")
+    plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
+                                            adapters=adapters, airframe=airframe,
+                                            mission_s=duration_s),
+                                 1.0 if lockstep else time_scale)
+    if ground_start:
+        from sim.fleet.ground import ground_start_lead_s  # noqa: PLC0415 (only a ground start)
+
+        if not ports.gcs:
+            raise LaunchError("--ground-start: the launcher takes off each vehicle over its "
+                              "GCS link; drop --no-gcs")
+        plans = for_ground_start(plans, scn, duration_s)
+        ground_lead_s = ground_start_lead_s(plans, vehicle_altitudes(scn), time_scale)
+        lead_s, frozen = max(lead_s, ground_lead_s), False
+        if not quiet:
+            print(f"ground start: mission time 0 (the target starts moving) is {lead_s:.1f} s "
+                  "(wall) from now, after the slowest takeoff and the companion's "
+                  "engagement", flush=True)
+    run = FleetRun(scn, out_dir, plans,
+                   epoch_utc=LOCKSTEP_EPOCH_UTC if lockstep else time.time() + lead_s,
+                   time_scale=time_scale, lead_wall_s=lead_s,
+                   frozen=frozen, impair={v: list(o) for v, o in (impair or {}).items()},
+                   ground_start=ground_start, report=None if quiet else print,
+                   lockstep=lockstep)
+    if distributed:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        add_distributed(run, plans, scenario_source=scenario_source or {},
+                        duration_s=duration_s)
+    elif companion:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        cfg_path = out_dir / "companion.yaml"
+        # The companion ends its own mission a little after the stubs' last sample is due.
+        mapping = companion_config_mapping(
+            scn, plans, epoch_utc=run.epoch_utc, time_scale=time_scale,
+            duration_s=None if duration_s is None else duration_s + 1.0,
+            scenario_source=scenario_source, jitter_scale=run.jitter_scale)
+        cfg_path.write_text(yaml.safe_dump(mapping, sort_keys=False), encoding="utf-8")
+        run.add_process(companion_process(cfg_path, out_dir / "companion"))
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    interrupted = False
+    try:
+        await run.start()
+        if not quiet:
+            stubs = [proc for proc in run.processes if proc.name.startswith("stub-")]
+            for p, proc in zip(plans, stubs, strict=False):
+                gcs = (f", GCS {p.gcs_bind}->{p.gcs_remote}" if p.gcs_bind is not None else "")
+                print(f"{p.vehicle}: sysid {p.sysid}, {p.adapter} ({p.autopilot} {p.airframe}), "
+                      f"API {p.api_bind}->{p.api_remote}{gcs}, pid {proc.pid}, logs {p.log_dir}",
+                      flush=True)
+            for p in plans:
+                if p.vehicle in run.proxy_ports:
+                    print(f"{p.vehicle}: impairment proxy {LOOPBACK}:{run.proxy_ports[p.vehicle]}"
+                          f" -> {p.api_remote} ({' '.join(run.impair[p.vehicle])}), counters "
+                          f"in {p.log_dir.parent / f'impair-{p.sysid}' / 'stats.json'}",
+                          flush=True)
+            if ground_start:
+                last = max(run.airborne_t_s.values())
+                print(f"ground start: the last vehicle was airborne at mission time "
+                      f"{last:.1f} s; mission time 0 is epoch {run.epoch_utc:.3f} UTC",
+                      flush=True)
+            print(f"fleet up: {len(plans)} stubs, epoch {run.epoch_utc:.3f} UTC, "
+                  + ("lockstep" if lockstep else f"time scale {time_scale:g}")
+                  + ("" if duration_s is None else f", {duration_s:g} mission s"), flush=True)
+        until = math.inf if duration_s is None else duration_s
+        runner = asyncio.create_task(run.run_until(until))
+        waiter = asyncio.create_task(stop.wait())
+        done, _ = await asyncio.wait({runner, waiter}, return_when=asyncio.FIRST_COMPLETED)
+        interrupted = waiter in done
+        runner.cancel()
+        waiter.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await runner
+        if runner in done and runner.exception() is not None:
+            raise runner.exception()  # type: ignore[misc]
+    finally:
+        await run.stop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+    if duration_s is not None or interrupted:
+        outputs = run.write_outputs(figures=figures, until_s=duration_s)
+        if not quiet:
+            print(f"wrote {out_dir}/: trajectory.csv (stubs' ground truth), "
+                  "scenario.resolved.json, metrics.json" + (", figures" if figures else ""))
+            print("\n".join(summary_lines(outputs.metrics, outputs.failures)))
+    return 130 if interrupted and duration_s is not None else 0
