@@ -33,7 +33,7 @@ import numpy as np
 
 from companion.analysis.trajectory import Trajectory
 from sim.fleet.run import FleetRun
-from sim.stub.personality import NavMode
+from sim.stub.modes import NavMode
 from sim.stub.server import make_personality
 from sim.world.scenario import load_scenario_mapping
 from tests.fleet_runs import fleet_with_companion, read_jsonl

@@ -77,14 +77,13 @@ from companion.mavlink.standard_modes import (
     MODE_PROPERTY_NOT_USER_SELECTABLE,
     STANDARD_MODE_NON_STANDARD,
 )
+from sim.stub.modes import FailsafeAction, NavMode
 from sim.stub.params import Alias, Derived, ParamReader, ParamSpec, ParamStore, ParamView
 from sim.stub.personality import (
     ARM_FORCE_MAGIC,
     REPOSITION_FLAG_CHANGE_MODE,
     CommandRequest,
-    FailsafeAction,
     ModeEntry,
-    NavMode,
     command_lat_lon,
     custom_mode_base_mode,
     finite_int,

@@ -10,59 +10,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum
-from typing import TYPE_CHECKING, Protocol
+from typing import Protocol
 
 from companion.mavlink.enums import MavAutopilot, MavModeFlag, MavResult, MavType
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.params import ParamEncoding
+from sim.stub.modes import NavMode
 from sim.stub.params import ParamReader, ParamSpec, ParamStore
 from sim.stub.setpoint import Setpoint
-
-if TYPE_CHECKING:
-    from sim.stub.vehicle import VehicleCore
-
-
-class NavMode(Enum):
-    """Autopilot-neutral flight modes of the vehicle core."""
-
-    HOLD = "hold"
-    BRAKE = "brake"
-    """ArduCopter BRAKE (mode_brake.cpp): stop and hold where it stopped (MAVSDK's hold)."""
-    OFFBOARD = "offboard"
-    TAKEOFF = "takeoff"
-    LAND = "land"
-    RETURN = "return"
-    MISSION = "mission"
-    READY = "ready"
-    POSITION = "position"
-    ALTITUDE = "altitude"
-    MANUAL = "manual"
-    STABILIZED = "stabilized"
-    ACRO = "acro"
-    TERMINATION = "termination"
-    GUIDED = "guided"
-    """Commands without a stream: PX4 Guided Course (fixed-wing course / speed / altitude) and
-    ArduPilot GUIDED (Copter: velocity setpoints with GUID_TIMEOUT, positions, takeoff;
-    Plane: GUIDED_CHANGE_HEADING / SPEED / ALTITUDE, else a loiter about the entry point)."""
-
-
-class FailsafeAction(Enum):
-    """What a failsafe (offboard loss, data-link loss, geofence breach) does."""
-
-    HOLD = "hold"
-    RETURN = "return"
-    LAND = "land"
-    DISARM = "disarm"
-    TERMINATE = "terminate"
-    POSITION = "position"
-    """PX4's fallbacks into manual modes (COM_OBL_RC_ACT 0-2): flown without stick input."""
-    ALTITUDE = "altitude"
-    STABILIZED = "stabilized"
-    WARN = "warn"
-    """Report only (a STATUSTEXT), no mode change."""
-    GUIDED = "guided"
-    """ArduPlane's fence return: GUIDED, loitering about home at the return altitude."""
+from sim.stub.vehicle import CorePersonality, VehicleCore
 
 
 @dataclass(frozen=True)
@@ -122,8 +78,9 @@ def custom_mode_base_mode(armed: bool) -> int:
     return int(flags | MavModeFlag.SAFETY_ARMED) if armed else int(flags)
 
 
-class Personality(Protocol):
-    """An autopilot's MAVLink face."""
+class Personality(CorePersonality, Protocol):
+    """An autopilot's MAVLink face (beside what the vehicle core asks of it:
+    ``CorePersonality``, ``FailsafePolicy``)."""
 
     name: str
     autopilot: MavAutopilot
@@ -131,9 +88,6 @@ class Personality(Protocol):
     firmware: FirmwareVersion
     """The firmware release this personality models (AUTOPILOT_VERSION, and what depends on
     the release: parameter names, modes, the standard modes protocol)."""
-    guided_resets_targets: bool
-    """True: entering GUIDED clears the speed and altitude targets (ArduPilot); False: they
-    persist until overridden (PX4's cruise speed / altitude commands)."""
     param_encoding: ParamEncoding
     """How integer parameters ride in PARAM_VALUE / PARAM_SET: PX4 byte-wise, ArduPilot
     C-cast."""
@@ -158,10 +112,6 @@ class Personality(Protocol):
         """HEARTBEAT.base_mode flags."""
         ...
 
-    def mode_name(self, mode: NavMode) -> str:
-        """The autopilot's own name of a mode (for logs and STATUSTEXT)."""
-        ...
-
     def mode_from_set_mode(self, base_mode: int, custom_mode: int) -> NavMode | None:
         """The SET_MODE message's mode, or None if unknown."""
         ...
@@ -179,28 +129,6 @@ class Personality(Protocol):
         """A parsed SET_POSITION_TARGET_LOCAL_NED as this autopilot uses it, or (None,
         reason) when it ignores it (then it is no proof of life either); (setpoint, reason):
         its content is ignored but it still counts as proof of life."""
-        ...
-
-    def offboard_loss_action(self, params: ParamReader) -> FailsafeAction:
-        ...
-
-    def datalink_loss_action(self, params: ParamReader) -> FailsafeAction | None:
-        """None: data-link loss failsafe disabled."""
-        ...
-
-    def failsafe_delay_s(self, params: ParamReader) -> float:
-        """Seconds a delayable failsafe (data-link loss) holds before its action (PX4
-        COM_FAIL_ACT_T; 0: none)."""
-        ...
-
-    def on_guided_entry(self, vehicle: VehicleCore) -> None:
-        """What entering GUIDED sets (PX4 Guided Course: the course, altitude and speed of
-        Course::on_activation; ArduPilot: nothing beyond ``guided_resets_targets``)."""
-        ...
-
-    def fence_action(self, params: ParamReader) -> FailsafeAction | None:
-        """What a breach of the autopilot's own fence does (None: no fence). The fence itself
-        is read by the core as GF_MAX_HOR_DIST / GF_MAX_VER_DIST (m from home, 0 off)."""
         ...
 
     def handle_command(self, request: CommandRequest, vehicle: VehicleCore) -> MavResult | None:

@@ -79,14 +79,13 @@ from companion.mavlink.standard_modes import (
     STANDARD_MODE_NON_STANDARD,
 )
 from sim.stub.airframes import FIXED_WING_KINDS
+from sim.stub.modes import FailsafeAction, NavMode
 from sim.stub.params import ParamReader, ParamSpec, ParamStore
 from sim.stub.personality import (
     ARM_FORCE_MAGIC,
     REPOSITION_FLAG_CHANGE_MODE,
     CommandRequest,
-    FailsafeAction,
     ModeEntry,
-    NavMode,
     command_lat_lon,
     custom_mode_base_mode,
     finite_int,

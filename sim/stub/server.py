@@ -44,8 +44,9 @@ from sim.stub.groundtruth import (
     last_truth_row,
     write_summary,
 )
+from sim.stub.modes import NavMode
 from sim.stub.params import ParamReader, ParamStore
-from sim.stub.personality import CommandRequest, NavMode, Personality
+from sim.stub.personality import CommandRequest, Personality
 from sim.stub.px4 import PX4_FIRMWARES, Px4Personality
 from sim.stub.setpoint import SetpointRejectedError, parse_local_ned_setpoint
 from sim.stub.telemetry import StreamTable, TelemetryBuilder
@@ -136,8 +137,8 @@ class StubServer:
             step_s=config.physics_step_s, start_t_s=start_t,
             frozen_until_offboard=config.frozen_until_offboard,
             refuse_offboard=config.refuse_offboard, arm_delay_s=config.arm_delay_s)
-        self.telemetry = TelemetryBuilder(self.vehicle, config.origin, config.airframe,
-                                          config.sysid)
+        self.telemetry = TelemetryBuilder(self.vehicle, self.personality, config.origin,
+                                          config.airframe, config.sysid)
         self.vehicle.home_alt_amsl_m = self.telemetry.home_alt_m
         self.vehicle.origin = config.origin
         self.summary = RunSummary()

@@ -25,7 +25,8 @@ from companion.mavlink.enums import (
 )
 from companion.mavlink.enums import PositionTargetMask as Mask
 from sim.stub.airframes import FIXED_WING_KINDS, AirframeState
-from sim.stub.personality import NavMode
+from sim.stub.modes import NavMode
+from sim.stub.personality import Personality
 from sim.stub.vehicle import VehicleCore
 
 GRAVITY_M_S2 = 9.80665
@@ -112,9 +113,10 @@ def _clip_int(value: float, lo: int, hi: int) -> int:
 class TelemetryBuilder:
     """Builds each periodic message from the current state (cached per physics time)."""
 
-    def __init__(self, vehicle: VehicleCore, origin: GeoOrigin, airframe_kind: str,
-                 sysid: int) -> None:
+    def __init__(self, vehicle: VehicleCore, personality: Personality, origin: GeoOrigin,
+                 airframe_kind: str, sysid: int) -> None:
         self.vehicle = vehicle
+        self.personality = personality
         self.origin = origin
         self.sysid = sysid
         self.airframe_kind = airframe_kind
@@ -165,7 +167,7 @@ class TelemetryBuilder:
 
     def heartbeat(self) -> MAVLinkMessage:
         v = self.vehicle
-        p = v.personality
+        p = self.personality
         if v.mode is NavMode.TERMINATION:
             status = MavState.FLIGHT_TERMINATION
         else:
@@ -295,7 +297,7 @@ class TelemetryBuilder:
     def current_mode(self) -> MAVLinkMessage | None:
         """PX4 streams/CURRENT_MODE.hpp: custom_mode, its standard mode; the intended mode is
         the same (the stub keeps no separate user intention). None: not sent (ArduPilot)."""
-        p = self.vehicle.personality
+        p = self.personality
         if not p.sends_current_mode:
             return None
         word = p.custom_mode(self.vehicle.mode)
@@ -305,7 +307,7 @@ class TelemetryBuilder:
         return _B.current_mode_encode(standard, word, word)
 
     def autopilot_version(self) -> MAVLinkMessage:
-        p = self.vehicle.personality
+        p = self.personality
         caps = BASE_CAPABILITIES | p.param_capabilities
         return _B.autopilot_version_encode(caps, p.flight_sw_version(), 0, 0, 0,
                                            [0] * 8, [0] * 8, [0] * 8, 0, 0,
