@@ -33,8 +33,8 @@ import numpy as np
 
 from companion.analysis.trajectory import Trajectory
 from sim.fleet.run import FleetRun
+from sim.stub.build import make_personality
 from sim.stub.modes import NavMode
-from sim.stub.server import make_personality
 from sim.world.scenario import load_scenario_mapping
 from tests.fleet_runs import fleet_with_companion, read_jsonl
 from tests.scenarios import ROOT, paper_mapping

@@ -9,8 +9,8 @@ import math
 
 from sim.fleet.errors import LaunchError
 from sim.stub.ardupilot import plane_airspeed_param_names
+from sim.stub.build import make_personality
 from sim.stub.params import ParamSpec
-from sim.stub.server import make_personality
 from sim.world.scenario import Scenario, VehicleSpec
 
 

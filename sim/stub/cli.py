@@ -147,12 +147,10 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    # (lazy: keeps `sim --help` light)
+    from sim.stub.build import make_params, make_signing  # noqa: PLC0415
     from sim.stub.groundtruth import TRUTH_FILE, last_truth_row  # noqa: PLC0415
-    from sim.stub.server import (  # noqa: PLC0415 (lazy: keeps `sim --help` light)
-        make_params,
-        make_signing,
-        serve,
-    )
+    from sim.stub.process import serve  # noqa: PLC0415
 
     try:
         config = config_from_args(args)

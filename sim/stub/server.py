@@ -1,5 +1,6 @@
-"""The stub process: links, message dispatch, the command/parameter/mission/time protocols,
-the mission-clock loop that advances physics and emits telemetry, and clean shutdown.
+"""The stub server: links, message dispatch, the command protocol and offboard setpoints, the
+mission-clock loop that advances physics and emits telemetry, and its close. The other small
+protocols: ``sim.stub.services``; the process around it: ``sim.stub.process``.
 
 Everything runs on one asyncio loop. Incoming input is checked before it reaches the vehicle
 core; whatever is wrong is counted by reason in summary.json and dropped, never raised.
@@ -9,32 +10,16 @@ from __future__ import annotations
 
 import asyncio
 import math
-import signal
-import sys
-import time
-import traceback
 from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
-from companion import lockstep
 from companion.clock import MissionClock
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavResult, MavSeverity, MavType, MsgId
-from companion.mavlink.firmware import FirmwareVersion
-from companion.mavlink.params import param_id_to_bytes, param_id_to_str
-from companion.mavlink.signing import Signing
 from companion.mavlink.udp import Address, UdpLink
-from sim.stub.airframes import (
-    FIXED_WING_KINDS,
-    Airframe,
-    MulticopterAirframe,
-    MulticopterLimits,
-    UnicycleAirframe,
-    UnicycleLimits,
-)
-from sim.stub.ardupilot import ARDUPILOT_FIRMWARES, ArduPilotPersonality
+from sim.stub.build import make_airframe, make_params, make_personality, make_signing
 from sim.stub.config import StartState, StubConfig
 from sim.stub.groundtruth import (
     SUMMARY_FILE,
@@ -45,9 +30,8 @@ from sim.stub.groundtruth import (
     write_summary,
 )
 from sim.stub.modes import NavMode
-from sim.stub.params import ParamReader, ParamStore
-from sim.stub.personality import CommandRequest, Personality
-from sim.stub.px4 import PX4_FIRMWARES, Px4Personality
+from sim.stub.personality import CommandRequest
+from sim.stub.services import ProtocolServices
 from sim.stub.setpoint import SetpointRejectedError, parse_local_ned_setpoint
 from sim.stub.telemetry import StreamTable, TelemetryBuilder
 from sim.stub.vehicle import ModeTransition, VehicleCore
@@ -61,61 +45,10 @@ DRAIN_PASSES = 64
 """Event-loop passes given to queued input after a stall (one datagram each, at most)."""
 STATUSTEXT_MIN_GAP_S = 1.0
 """Mission seconds between two STATUSTEXTs of the same text (bad input must not flood)."""
-FTP_OPCODE_NAK = 129
-FTP_ERROR_UNKNOWN_COMMAND = 9
 MAX_INTERVAL_US = 100_000_000
 
 
-def make_personality(name: str, airframe: str = "multicopter",
-                     firmware: str | None = None) -> Personality:
-    """The personality for ``sim stub --autopilot NAME --airframe A --firmware X.Y.Z`` (a
-    release it models; None: its default); ValueError naming what is wrong."""
-    if name not in ("px4", "ardupilot"):
-        raise ValueError(f"unknown autopilot personality {name!r}")
-    known = PX4_FIRMWARES if name == "px4" else ARDUPILOT_FIRMWARES
-    version = None
-    if firmware is not None:
-        version = FirmwareVersion.parse(firmware)
-        if version not in known:
-            raise ValueError(f"--firmware {firmware}: the {name} stub models "
-                             f"{', '.join(str(v) for v in known)}")
-    if name == "px4":
-        return Px4Personality(airframe, version)
-    return ArduPilotPersonality(airframe, version)
-
-
-def make_params(config: StubConfig, personality: Personality | None = None) -> ParamStore:
-    """The parameter table with the ``--param`` overrides applied; ValueError with a one-line
-    reason (unknown on this autopilot / airframe, out of range) for the first bad one."""
-    personality = personality or make_personality(config.autopilot, config.airframe,
-                                                  config.firmware)
-    store = ParamStore(personality.param_specs(config.airframe, config.sysid),
-                       personality.param_encoding)
-    store.apply_overrides(config.param_overrides, f"{config.autopilot} {config.airframe}")
-    return store
-
-
-def make_signing(config: StubConfig) -> Signing | None:
-    """The stub's signing from its key file (None without one); SigningKeyError if unusable."""
-    if config.signing_key is None:
-        return None
-    return Signing.from_file(config.signing_key, require=config.require_signing)
-
-
-def make_airframe(config: StubConfig, params: ParamReader) -> Airframe:
-    s = config.start
-    if config.airframe in FIXED_WING_KINDS:
-        # Start at the configured trim airspeed (the vehicle core re-reads the limits from
-        # the parameters every step; this only sets the initial state).
-        lo, hi = params.get("FW_AIRSPD_MIN"), params.get("FW_AIRSPD_MAX")
-        trim = min(max(params.get("FW_AIRSPD_TRIM"), lo), hi)
-        return UnicycleAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad,
-                                UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi,
-                                               airspeed_trim_m_s=trim))
-    return MulticopterAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, MulticopterLimits())
-
-
-class StubServer:
+class StubServer(ProtocolServices):
     """One stub vehicle on its links."""
 
     def __init__(self, config: StubConfig) -> None:
@@ -484,125 +417,7 @@ class StubServer:
         if used is not None:
             v.on_setpoint(used)
 
-    # -- parameters --------------------------------------------------------------------------
-
-    def _param_value(self, name: str) -> MAVLinkMessage:
-        p = self.params
-        return mavlink2.MAVLink_param_value_message(
-            param_id_to_bytes(name), p.wire_value(name), int(p.spec(name).param_type), len(p),
-            p.index_of(name))
-
-    def _on_param_request_list(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
-        if not self._targets_us(msg):
-            return
-        for name in self.params.names():
-            link.send_to(self._param_value(name), addr)
-
-    def _on_param_request_read(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
-        if not self._targets_us(msg):
-            return
-        index = int(msg.param_index)
-        name = self.params.name_at(index) if index >= 0 else param_id_to_str(msg.param_id)
-        if not name or name not in self.params:
-            self._reject("param_unknown")
-            return
-        link.send_to(self._param_value(name), addr)
-
-    def _on_param_set(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
-        if not self._targets_us(msg):
-            return
-        name = param_id_to_str(msg.param_id)
-        if name not in self.params:
-            self._reject("param_unknown")
-            return
-        reason = self.params.set_wire(name, float(msg.param_value))
-        if reason is not None:
-            self._reject(f"param_{reason}")
-        # Echo the (possibly unchanged) value on every link, as PX4 does after a set.
-        self._broadcast(self._param_value(name))
-
-    # -- missions, time, ping, ftp -----------------------------------------------------------
-
-    def _on_mission_request_list(self, msg: MAVLinkMessage, addr: Address, link: UdpLink
-                                 ) -> None:
-        if not self._targets_us(msg):
-            return
-        link.send_to(mavlink2.MAVLink_mission_count_message(
-            msg.get_srcSystem(), msg.get_srcComponent(), 0, int(msg.mission_type)), addr)
-
-    def _on_mission_clear_all(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
-        if not self._targets_us(msg):
-            return
-        link.send_to(mavlink2.MAVLink_mission_ack_message(
-            msg.get_srcSystem(), msg.get_srcComponent(), mavlink2.MAV_MISSION_ACCEPTED,
-            int(msg.mission_type)), addr)
-
-    def _on_timesync(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
-        if int(msg.tc1) != 0:
-            return  # a reply to someone's request, not for us
-        link.send_to(mavlink2.MAVLink_timesync_message(time.monotonic_ns(), int(msg.ts1)), addr)
-
-    def _on_ping(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
-        if int(msg.target_system) != 0:
-            return  # a response (or for someone else)
-        link.send_to(mavlink2.MAVLink_ping_message(int(msg.time_usec), int(msg.seq),
-                                                   msg.get_srcSystem(), msg.get_srcComponent()),
-                     addr)
-
-    def _on_ftp(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:
-        if not self._targets_us(msg):
-            return
-        req = bytes(msg.payload)
-        seq = int.from_bytes(req[0:2], "little")
-        payload = bytearray(251)
-        payload[0:2] = ((seq + 1) & 0xFFFF).to_bytes(2, "little")
-        payload[2] = req[2]                       # session
-        payload[3] = FTP_OPCODE_NAK
-        payload[4] = 1                            # size of data: one error code
-        payload[5] = req[3]                       # req_opcode
-        payload[12] = FTP_ERROR_UNKNOWN_COMMAND   # data[0]
-        link.send_to(mavlink2.MAVLink_file_transfer_protocol_message(
-            0, msg.get_srcSystem(), msg.get_srcComponent(), list(payload)), addr)
-
-
 def _as_int(value: float) -> int | None:
     if not math.isfinite(value) or abs(value) > 2**31:
         return None
     return round(value)
-
-
-async def _main(config: StubConfig) -> int:
-    server = StubServer(config)
-    try:
-        await server.open()
-    except OSError as exc:
-        print(f"sim stub: cannot bind: {exc}", file=sys.stderr)
-        return 3
-    stop = asyncio.Event()
-    loop = asyncio.get_running_loop()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        loop.add_signal_handler(sig, stop.set)
-    print(server.ready_line(), flush=True)
-    runner = asyncio.create_task(server.run(stop))
-    stop_wait = asyncio.create_task(stop.wait())
-    await asyncio.wait({runner, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
-    stop.set()
-    runner.cancel()
-    rc = 0
-    try:
-        await runner
-    except asyncio.CancelledError:
-        pass
-    except Exception:  # a bug in the loop: still shut down cleanly, but say so
-        traceback.print_exc()
-        rc = 1
-    server.close()
-    return rc
-
-
-def serve(config: StubConfig) -> int:
-    """Run one stub until SIGINT/SIGTERM; returns the exit code."""
-    try:
-        return lockstep.run(_main(config))
-    except KeyboardInterrupt:
-        return 0

@@ -1,0 +1,50 @@
+"""The stub process: one ``StubServer`` on the (lockstep-aware) asyncio loop until SIGINT or
+SIGTERM, shut down cleanly even after a bug in its loop; exit code 3 when it cannot bind."""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import sys
+import traceback
+
+from companion import lockstep
+from sim.stub.config import StubConfig
+from sim.stub.server import StubServer
+
+
+async def _main(config: StubConfig) -> int:
+    server = StubServer(config)
+    try:
+        await server.open()
+    except OSError as exc:
+        print(f"sim stub: cannot bind: {exc}", file=sys.stderr)
+        return 3
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    print(server.ready_line(), flush=True)
+    runner = asyncio.create_task(server.run(stop))
+    stop_wait = asyncio.create_task(stop.wait())
+    await asyncio.wait({runner, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
+    stop.set()
+    runner.cancel()
+    rc = 0
+    try:
+        await runner
+    except asyncio.CancelledError:
+        pass
+    except Exception:  # a bug in the loop: still shut down cleanly, but say so
+        traceback.print_exc()
+        rc = 1
+    server.close()
+    return rc
+
+
+def serve(config: StubConfig) -> int:
+    """Run one stub until SIGINT/SIGTERM; returns the exit code."""
+    try:
+        return lockstep.run(_main(config))
+    except KeyboardInterrupt:
+        return 0
