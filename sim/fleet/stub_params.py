@@ -8,7 +8,7 @@ from __future__ import annotations
 import math
 
 from sim.fleet.errors import LaunchError
-from sim.stub.ardupilot import plane_airspeed_param_names
+from sim.stub.ardupilot_params import plane_airspeed_param_names
 from sim.stub.build import make_personality
 from sim.stub.params import ParamSpec
 from sim.world.scenario import Scenario, VehicleSpec

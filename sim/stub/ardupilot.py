@@ -1,60 +1,8 @@
 """The ArduPilot personality: ArduCopter (``--airframe multicopter``) and ArduPlane
 (``--airframe fixed-wing``) as seen over MAVLink, after docs/mavlink-notes.md 2.4 and the
-ArduPilot sources' command handlers.
-
-- HEARTBEAT: autopilot MAV_AUTOPILOT_ARDUPILOTMEGA (3), type QUADROTOR / FIXED_WING,
-  base_mode CUSTOM_MODE_ENABLED (+ SAFETY_ARMED), custom_mode the plain mode number
-  (pymavlink's ``mode_mapping_acm`` / ``mode_mapping_apm`` names). Copter: 0 STABILIZE,
-  1 ACRO, 2 ALT_HOLD, 3 AUTO, 4 GUIDED, 5 LOITER, 6 RTL, 9 LAND, 16 POSHOLD, 17 BRAKE.
-  Plane: 0 MANUAL, 2 STABILIZE, 4 ACRO, 10 AUTO, 11 RTL, 12 LOITER, 13 TAKEOFF, 15 GUIDED.
-  The stub boots in LOITER (the core's Hold). Modes that need a pilot or a mission are
-  refused (FAILED).
-- Mode change: MAV_CMD_DO_SET_MODE param1 = 1 (CUSTOM_MODE_ENABLED, else DENIED), param2 = the
-  mode number (unknown or refused: FAILED), or the SET_MODE message (custom_mode = number).
-- ARM_DISARM as ArduPilot: param1 1/0, param2 21196 forces; refusals FAILED.
-- Copter GUIDED: SET_POSITION_TARGET_LOCAL_NED (frames as the stub's parser) is used only in
-  GUIDED (otherwise ignored, counted ``setpoint_not_guided``). Velocity (+ yaw / yaw rate)
-  targets are followed; with no update for GUID_TIMEOUT (default 3 s) the vehicle stops
-  (velocity 0, altitude held) and stays in GUIDED; each such stop is counted
-  (summary.json ``guided_timeouts``). Position targets do not time out. MAV_CMD_NAV_TAKEOFF
-  (param7 = altitude above home) in GUIDED, armed and landed climbs and hovers, staying in
-  GUIDED. NAV_LAND -> LAND, NAV_RETURN_TO_LAUNCH -> RTL.
-- Plane GUIDED: loiters about the point where GUIDED was entered, at the altitude it had,
-  until a course arrives. MAV_CMD_GUIDED_CHANGE_HEADING (43002: param1 HEADING_TYPE 0 course
-  over ground / 1 heading, param2 degrees from north in [0, 360), param3 the lateral
-  acceleration limit in m/s^2, at least 0.05: it caps the turn rate at param3 / airspeed,
-  the airspeed at the time of the command; send param3 >= V * SIM_FW_TURN_RMAX),
-  MAV_CMD_GUIDED_CHANGE_SPEED (43000: param1 0 = airspeed only, else DENIED; param2 m/s;
-  outside AIRSPEED_MIN..AIRSPEED_MAX FAILED, as ArduPlane's ``handle_change_airspeed``),
-  MAV_CMD_GUIDED_CHANGE_ALTITUDE (43001: altitude in param7 / z; 0 and -1 DENIED; COMMAND_INT
-  frame 0/5 AMSL, 3/6 above home, 10/11 terrain = above home on the stub's flat world, others
-  DENIED; COMMAND_LONG carries no frame and is read as above home). All three only in GUIDED
-  (else FAILED), accepted as COMMAND_INT and COMMAND_LONG, held without a stream; entering
-  GUIDED clears them. ArduPlane ignores SET_POSITION_TARGET_LOCAL_NED here (counted
-  ``setpoint_plane_ignored``).
-- Copter speed and yaw-rate limits, as ArduCopter 4.5's GUIDED: a velocity target goes
-  straight to the position controller (``ModeGuided::set_velaccel`` ->
-  ``AC_PosControl::input_vel_accel_NE_cm``), which shapes it by acceleration and jerk only.
-  Neither WPNAV_SPEED nor any PSC_* parameter caps it (WPNAV_SPEED is the speed limit of
-  *position* targets, ``pva_control_start``, and of AUTO; the stub uses it as the cruise cap of
-  every position demand). What stops a real copter is its airframe: ANGLE_MAX against drag.
-  The stub has no drag model, so that top speed is its own parameter SIM_MC_VEL_MAX (m/s,
-  default 15, 1..50; SITL-style ``SIM_`` name because ArduCopter has no such parameter): every
-  horizontal demand, GUIDED velocity included, is capped there. The yaw rate of every demand
-  (a GUIDED yaw-rate target included) is capped like ``AC_AttitudeControl::
-  get_slew_yaw_max_degs``: ATC_SLEW_YAW (cdeg/s, default 6000 = 60 deg/s, 500..18000), and
-  ATC_RATE_Y_MAX (deg/s, default 0 = no limit, 0..1080) when it is set and lower.
-- Parameters: PARAM_VALUE / PARAM_SET carry integers C-cast (``AP_Param::cast_to_float`` /
-  ``set_float``: DISARM_DELAY 10 travels as 10.0), not byte-wise as PX4. AUTOPILOT_VERSION
-  announces it as ArduPilot 4.5 does, with the deprecated MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-  bit only: 4.5 sets neither PARAM_ENCODE_C_CAST nor PARAM_ENCODE_BYTEWISE
-  (``companion.mavlink.params.param_encoding_for`` reads PARAM_FLOAT alone as C-cast).
-- No offboard mode, so no offboard proof of life; the GCS-loss failsafe (FS_GCS_ENABLE) is not
-  modelled. Parameters in ArduPilot's names, units and types in the release modelled (4.5
-  renamed the Plane airspeed and RTL parameters, 4.7 SYSID_THISMAV), mapped onto the core's
-  internal names by a :class:`ParamView`; a name the release lacks is not answered. Default
-  streams as shipped: ArduCopter HEARTBEAT only, ArduPlane 1 Hz per stream group.
-"""
+ArduPilot sources' command handlers: modes by plain number, GUIDED (Copter velocity / position
+targets with GUID_TIMEOUT; Plane GUIDED_CHANGE_* commands), C-cast parameters, the fence. Its
+parameter tables (names per release): ``sim.stub.ardupilot_params``."""
 
 from __future__ import annotations
 
@@ -66,7 +14,6 @@ from companion.mavlink.enums import (
     MavAutopilot,
     MavCmd,
     MavModeFlag,
-    MavParamType,
     MavResult,
     MavType,
     MsgId,
@@ -77,8 +24,27 @@ from companion.mavlink.standard_modes import (
     MODE_PROPERTY_NOT_USER_SELECTABLE,
     STANDARD_MODE_NON_STANDARD,
 )
+from sim.stub.ardupilot_params import (
+    AIRSPEED_RENAME,
+    COPTER_FENCE_ACTIONS,
+    COPTER_PARAMS,
+    COPTER_VIEW,
+    FENCE_VIEW,
+    INT16,
+    MAV_SYSID_RENAME,
+    PLANE_FENCE_ACTIONS,
+    PLANE_PARAMS,
+    PLANE_PARAMS_4_4,
+    PLANE_PARAMS_4_5,
+    PLANE_TAKEOFF_PARAMS,
+    PLANE_TAKEOFF_VIEW,
+    PLANE_VIEW_4_4,
+    PLANE_VIEW_4_5,
+    fence_params,
+    gcs_failsafe_params,
+)
 from sim.stub.modes import FailsafeAction, NavMode
-from sim.stub.params import Alias, Derived, ParamReader, ParamSpec, ParamStore, ParamView
+from sim.stub.params import ParamReader, ParamSpec, ParamStore, ParamView
 from sim.stub.personality import (
     ARM_FORCE_MAGIC,
     REPOSITION_FLAG_CHANGE_MODE,
@@ -146,9 +112,6 @@ COPTER_MODE_LIST = ((0, "STABILIZE"), (1, "ACRO"), (2, "ALT_HOLD"), (3, "AUTO"),
                     (17, "BRAKE"), (21, "SMART_RTL"))
 """ArduCopter's list: not read in its source; modelled as Plane's (non-standard, numbers)."""
 
-INT, FLT = MavParamType.INT32, MavParamType.REAL32
-INT16, INT8 = MavParamType.INT16, MavParamType.INT8
-
 ARDUPILOT_DEFAULT_FIRMWARE = FirmwareVersion(4, 7, 0)
 """The release the ArduPilot stub reports unless told (``sim stub --firmware``)."""
 ARDUPILOT_FIRMWARES = (FirmwareVersion(4, 4, 4), FirmwareVersion(4, 5, 7),
@@ -156,180 +119,6 @@ ARDUPILOT_FIRMWARES = (FirmwareVersion(4, 4, 4), FirmwareVersion(4, 5, 7),
 """Releases the ArduPilot stub can stand in for: before the 4.5 airspeed parameter rename
 (ArduPilot PR #26025), after it, and 4.7 with AVAILABLE_MODES (PR #28566) and MAV_GCS_SYSID
 (PR #29617)."""
-
-COPTER_PARAMS = (
-    # ArduCopter/Parameters.cpp ParametersG2 GUID_TIMEOUT: default 3 s
-    ParamSpec("GUID_TIMEOUT", FLT, 3.0, 0.1, 5.0, "GUIDED velocity target timeout (s)"),
-    # ArduCopter/Parameters.cpp DISARM_DELAY: AUTO_DISARMING_DELAY 10 s
-    ParamSpec("DISARM_DELAY", INT8, 10, 0, 127, "auto-disarm on the ground (s, 0 off)"),
-    # ArduCopter/config.h RTL_ALT 1500 cm
-    ParamSpec("RTL_ALT", INT, 1500, 200, 300000, "return altitude (cm)"),
-    # libraries/AC_WPNav/AC_WPNav.cpp WPNAV_WP_SPEED 1000 cm/s
-    ParamSpec("WPNAV_SPEED", FLT, 1000.0, 20.0, 2000.0, "horizontal auto speed (cm/s)"),
-    # libraries/AC_WPNav/AC_WPNav.cpp WPNAV_WP_SPEED_UP 250 cm/s
-    ParamSpec("WPNAV_SPEED_UP", FLT, 250.0, 10.0, 1000.0, "climb speed (cm/s)"),
-    # libraries/AC_WPNav/AC_WPNav.cpp WPNAV_WP_SPEED_DOWN 150 cm/s
-    ParamSpec("WPNAV_SPEED_DN", FLT, 150.0, 10.0, 500.0, "descent speed (cm/s)"),
-    # ArduCopter/config.h LAND_SPEED 50 cm/s
-    ParamSpec("LAND_SPEED", INT16, 50, 30, 200, "final landing descent (cm/s)"),
-    # libraries/AC_AttitudeControl/AC_AttitudeControl.h AC_ATTITUDE_CONTROL_SLEW_YAW_DEFAULT_CDS
-    ParamSpec("ATC_SLEW_YAW", FLT, 6000.0, 500.0, 18000.0, "yaw target slew rate (cdeg/s)"),
-    # libraries/AC_AttitudeControl/AC_AttitudeControl.cpp ATC_RATE_Y_MAX: 0 = no limit
-    ParamSpec("ATC_RATE_Y_MAX", FLT, 0.0, 0.0, 1080.0, "max yaw rate (deg/s, 0 = no limit)"),
-    # stub only (SITL-style SIM_ names): no ArduCopter parameter
-    ParamSpec("SIM_MC_TAU", FLT, 0.3, 0.01, 0.5, "stub: velocity lag time constant (s)"),
-    ParamSpec("SIM_MC_VEL_MAX", FLT, 15.0, 1.0, 50.0,
-              "stub: airframe top horizontal speed (m/s), caps GUIDED velocity targets"),
-)
-
-
-FENCE_TYPE_ALT_MAX = 1
-FENCE_TYPE_CIRCLE = 2
-FENCE_TYPE_POLYGON = 4
-
-
-def fence_params(plane: bool) -> tuple[ParamSpec, ...]:
-    """libraries/AC_Fence/AC_Fence.cpp var_info (Plane's FENCE_TYPE default: polygon only)."""
-    return (
-        ParamSpec("FENCE_ENABLE", INT, 0, 0, 1, "fence on"),
-        ParamSpec("FENCE_TYPE", INT, FENCE_TYPE_POLYGON if plane else 7, 0, 15,
-                  "bits: 1 max altitude, 2 circle about home, 4 polygons (not modelled)"),
-        ParamSpec("FENCE_ACTION", INT, 1, 0, 8,
-                  "Plane: 0 report, 1 RTL, 6/7 guided to home, 8 autoland else RTL; Copter: "
-                  "0 report, 1 RTL or land, 2 land, 3/5 SmartRTL (RTL), 4 brake (hold)"),
-        ParamSpec("FENCE_RADIUS", FLT, 300.0, 30.0, 10000.0, "circle radius about home (m)"),
-        ParamSpec("FENCE_ALT_MAX", FLT, 100.0, 10.0, 1000.0, "max altitude above home (m)"),
-        ParamSpec("FENCE_MARGIN", FLT, 2.0, 1.0, 10.0, "distance inside the fence (m)"),
-    )
-
-
-PLANE_TAKEOFF_PARAMS = (
-    # ArduPlane/mode_takeoff.cpp ModeTakeoff::var_info: the TAKEOFF mode's target altitude.
-    ParamSpec("TKOFF_ALT", INT, 50, 0, 200, "TAKEOFF mode climb-out altitude (m)"),
-)
-PLANE_TAKEOFF_VIEW: dict[str, Alias | Derived | float] = {"MIS_TAKEOFF_ALT": Alias("TKOFF_ALT")}
-
-
-def gcs_failsafe_params(plane: bool, firmware: FirmwareVersion) -> tuple[ParamSpec, ...]:
-    """The GCS failsafe (not modelled: see docs/autopilots.md) and the sysid it watches."""
-    # ArduPilot PR #29617 (4.7): SYSID_MYGCS moved into the GCS library as MAV_GCS_SYSID.
-    sysid = "MAV_GCS_SYSID" if firmware.at_least(4, 7) else "SYSID_MYGCS"
-    enable = (ParamSpec("FS_GCS_ENABL", INT, 0, 0, 3, "GCS failsafe (Plane; not modelled)")
-              if plane else
-              ParamSpec("FS_GCS_ENABLE", INT, 0, 0, 7, "GCS failsafe (Copter; not modelled)"))
-    return (enable, ParamSpec(sysid, INT, 255, 1, 255, "the ground station's sysid"))
-
-
-def _fence_on(store: ParamStore, bit: int) -> bool:
-    return store.get_int("FENCE_ENABLE") == 1 and bool(store.get_int("FENCE_TYPE") & bit)
-
-
-def fence_horizontal_m(store: ParamStore) -> float:
-    """The circle fence as the core reads it (GF_MAX_HOR_DIST: m from home, 0 off)."""
-    return store.get("FENCE_RADIUS") if _fence_on(store, FENCE_TYPE_CIRCLE) else 0.0
-
-
-def fence_vertical_m(store: ParamStore) -> float:
-    """The max-altitude fence as the core reads it (GF_MAX_VER_DIST: m above home, 0 off)."""
-    return store.get("FENCE_ALT_MAX") if _fence_on(store, FENCE_TYPE_ALT_MAX) else 0.0
-
-
-FENCE_VIEW: dict[str, Alias | Derived | float] = {
-    "GF_MAX_HOR_DIST": Derived(fence_horizontal_m),
-    "GF_MAX_VER_DIST": Derived(fence_vertical_m)}
-# ArduPlane/fence.cpp Plane::fence_check (a new breach switches even GUIDED to RTL);
-# ArduCopter/fence.cpp Copter::fence_check.
-PLANE_FENCE_ACTIONS = {0: FailsafeAction.WARN, 1: FailsafeAction.RETURN,
-                       6: FailsafeAction.GUIDED, 7: FailsafeAction.GUIDED,
-                       8: FailsafeAction.RETURN}
-COPTER_FENCE_ACTIONS = {0: FailsafeAction.WARN, 1: FailsafeAction.RETURN,
-                        2: FailsafeAction.LAND, 3: FailsafeAction.RETURN,
-                        4: FailsafeAction.HOLD, 5: FailsafeAction.RETURN}
-
-
-def copter_yaw_rate_max_deg_s(store: ParamStore) -> float:
-    """ArduCopter's yaw-rate limit (``AC_AttitudeControl::get_slew_yaw_max_degs``):
-    ATC_SLEW_YAW (cdeg/s), or ATC_RATE_Y_MAX (deg/s) when positive and lower."""
-    slew = store.get("ATC_SLEW_YAW") * 0.01
-    rate_max = store.get("ATC_RATE_Y_MAX")
-    return min(rate_max, slew) if rate_max > 0.0 else slew
-
-
-COPTER_VIEW: dict[str, Alias | Derived | float] = {
-    "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RC_IN_MODE": 4, "NAV_DLL_ACT": 0,
-    "COM_DL_LOSS_T": 10.0, "COM_DISARM_PRFLT": Alias("DISARM_DELAY"),
-    "COM_DISARM_LAND": 1.0, "MIS_TAKEOFF_ALT": 2.5, "RTL_RETURN_ALT": Alias("RTL_ALT", 0.01),
-    "NAV_LOITER_RAD": 80.0, "MPC_XY_VEL_MAX": Alias("SIM_MC_VEL_MAX"),
-    "MPC_XY_CRUISE": Alias("WPNAV_SPEED", 0.01),
-    "MPC_Z_VEL_MAX_UP": Alias("WPNAV_SPEED_UP", 0.01),
-    "MPC_Z_VEL_MAX_DN": Alias("WPNAV_SPEED_DN", 0.01),
-    "MPC_TKO_SPEED": Alias("WPNAV_SPEED_UP", 0.01),
-    "MPC_LAND_SPEED": Alias("LAND_SPEED", 0.01),
-    "MPC_YAWRAUTO_MAX": Derived(copter_yaw_rate_max_deg_s),
-}
-AIRSPEED_RENAME = FirmwareVersion(4, 5, 0)
-"""ArduPilot PR #26025 (4.5): ARSPD_FBW_MIN/MAX -> AIRSPEED_MIN/MAX, TRIM_ARSPD_CM (cm/s) ->
-AIRSPEED_CRUISE (m/s), ALT_HOLD_RTL (cm) -> RTL_ALTITUDE (m); the old names are gone."""
-MAV_SYSID_RENAME = FirmwareVersion(4, 7, 0)
-"""ArduPilot PR #29617 (4.7): SYSID_THISMAV -> MAV_SYSID (libraries/GCS_MAVLink/GCS.cpp)."""
-
-PLANE_PARAMS_4_5 = (
-    # ArduPlane/Parameters.cpp ASCALAR(airspeed_min): AIRSPEED_FBW_MIN 9 m/s (AP_Int16)
-    ParamSpec("AIRSPEED_MIN", INT16, 9, 5, 100, "min airspeed (m/s)"),
-    # ArduPlane/Parameters.cpp ASCALAR(airspeed_max): AIRSPEED_FBW_MAX 22 m/s (AP_Int16)
-    ParamSpec("AIRSPEED_MAX", INT16, 22, 5, 100, "max airspeed (m/s)"),
-    # ArduPlane/config.h AIRSPEED_CRUISE 12 m/s (AP_Float since PR #26025)
-    ParamSpec("AIRSPEED_CRUISE", FLT, 12.0, 5.0, 100.0, "cruise airspeed (m/s)"),
-    # ArduPlane/Parameters.cpp RTL_ALTITUDE: 100 m (ALT_HOLD_HOME), -1 = current
-    ParamSpec("RTL_ALTITUDE", FLT, 100.0, -1.0, 10000.0, "return altitude (m)"),
-)
-PLANE_PARAMS_4_4 = (
-    # ArduPlane/Parameters.cpp ARSPD_FBW_MIN: AIRSPEED_FBW_MIN 9 m/s (AP_Int16)
-    ParamSpec("ARSPD_FBW_MIN", INT16, 9, 5, 100, "min airspeed (m/s)"),
-    # ArduPlane/Parameters.cpp ARSPD_FBW_MAX: AIRSPEED_FBW_MAX 22 m/s (AP_Int16)
-    ParamSpec("ARSPD_FBW_MAX", INT16, 22, 5, 100, "max airspeed (m/s)"),
-    # ArduPlane/config.h AIRSPEED_CRUISE_CM 1200 cm/s (AP_Int32)
-    ParamSpec("TRIM_ARSPD_CM", INT, 1200, 500, 10000, "cruise airspeed (cm/s)"),
-    # ArduPlane/config.h ALT_HOLD_HOME_CM 10000 cm (AP_Int32), -1 = current
-    ParamSpec("ALT_HOLD_RTL", INT, 10000, -1, 1000000, "return altitude (cm)"),
-)
-PLANE_PARAMS = (
-    # libraries/AP_TECS/AP_TECS.cpp TECS_CLMB_MAX: 5 m/s
-    ParamSpec("TECS_CLMB_MAX", FLT, 5.0, 0.1, 20.0, "max climb rate (m/s)"),
-    # ArduPlane/config.h LOITER_RADIUS_DEFAULT 60 m (AP_Int16)
-    ParamSpec("WP_LOITER_RAD", INT16, 60, 1, 32767, "loiter radius floor (m)"),
-    # ArduPlane/Parameters.cpp LAND_DISARMDELAY: 20 s (AP_Int8)
-    ParamSpec("LAND_DISARMDELAY", INT8, 20, 0, 127, "auto-disarm after landing (s)"),
-    # ArduPlane/Parameters.cpp GUIDED_TIMEOUT: 3 s
-    ParamSpec("GUIDED_TIMEOUT", FLT, 3.0, 0.1, 5.0,
-              "forced roll/pitch/throttle timeout (s; not modelled)"),
-    # stub only (SITL-style SIM_ name): no ArduPlane parameter
-    ParamSpec("SIM_FW_TURN_RMAX", FLT, 0.2, 0.01, 3.0, "stub: max turn rate (rad/s)"),
-)
-_PLANE_VIEW_COMMON: dict[str, Alias | Derived | float] = {
-    "COM_OF_LOSS_T": 1.0, "COM_OBL_RC_ACT": 5, "COM_RC_IN_MODE": 4, "NAV_DLL_ACT": 0,
-    "COM_DL_LOSS_T": 10.0, "COM_DISARM_PRFLT": 0.0,
-    "COM_DISARM_LAND": Alias("LAND_DISARMDELAY"), "MIS_TAKEOFF_ALT": 50.0,
-    "NAV_LOITER_RAD": Alias("WP_LOITER_RAD"), "FW_T_CLMB_MAX": Alias("TECS_CLMB_MAX"),
-}
-PLANE_VIEW_4_5: dict[str, Alias | Derived | float] = {
-    **_PLANE_VIEW_COMMON, "RTL_RETURN_ALT": Alias("RTL_ALTITUDE"),
-    "FW_AIRSPD_MIN": Alias("AIRSPEED_MIN"), "FW_AIRSPD_MAX": Alias("AIRSPEED_MAX"),
-    "FW_AIRSPD_TRIM": Alias("AIRSPEED_CRUISE"),
-}
-PLANE_VIEW_4_4: dict[str, Alias | Derived | float] = {
-    **_PLANE_VIEW_COMMON, "RTL_RETURN_ALT": Alias("ALT_HOLD_RTL", 0.01),
-    "FW_AIRSPD_MIN": Alias("ARSPD_FBW_MIN"), "FW_AIRSPD_MAX": Alias("ARSPD_FBW_MAX"),
-    "FW_AIRSPD_TRIM": Alias("TRIM_ARSPD_CM", 0.01),
-}
-
-
-def plane_airspeed_param_names(firmware: FirmwareVersion) -> tuple[str, str, str]:
-    """ArduPlane's (min, max, cruise) airspeed parameter names in a release."""
-    if firmware >= AIRSPEED_RENAME:
-        return ("AIRSPEED_MIN", "AIRSPEED_MAX", "AIRSPEED_CRUISE")
-    return ("ARSPD_FBW_MIN", "ARSPD_FBW_MAX", "TRIM_ARSPD_CM")
-
 
 # libraries/GCS_MAVLink/GCS_MAVLink_Parameters.cpp AP_MAV_DEFAULT_STREAM_RATE_*: Copter all 0
 ARDUCOPTER_RATES_HZ: dict[int, float] = {

@@ -2,57 +2,10 @@
 
 Behaviour follows docs/mavlink-notes.md sections 1 and 7: DO_SET_MODE takes main/sub mode
 unpacked (param1 must carry CUSTOM_MODE_ENABLED), ARM_DISARM param1 1/0 with 21196 = force,
-NAV_TAKEOFF param7 AMSL altitude, refusals as TEMPORARILY_REJECTED.
-
-Airframes: ``multicopter``; ``unicycle`` (the paper's model: flies velocity + yaw-rate
-setpoints, the stub's historical behaviour); ``fixed-wing`` (PX4's real fixed-wing command
-paths, docs/mavlink-notes.md 1.7):
-
-- OFFBOARD takes position setpoints only (type_mask 3576, and the FW types of 1.7: 292 glide,
-  4096 takeoff, 8192 land, 12288 loiter = circle about the point, 16384 idle). A setpoint
-  without a finite x/y (velocity-only, altitude-only) is proof of life (PX4 publishes
-  offboard_control_mode for it, so OFFBOARD is entered and held) but guides nothing:
-  FixedWingModeManager finds no valid position setpoint and publishes no new one, so the
-  aircraft keeps the turn rate, airspeed and altitude it had (straight on, or circling).
-  Counted in summary.json ``rejected_by_reason`` as ``setpoint_fw_velocity_ignored`` /
-  ``setpoint_fw_no_position`` (the setpoint's content was ignored, not its arrival).
-  Velocity, acceleration and yaw fields of accepted setpoints are
-  dropped; the aircraft flies towards the point at FW_AIRSPD_TRIM (course to the point, wind
-  corrected, turn rate saturated at SIM_FW_TURN_RMAX) and loiters about it once within the
-  loiter radius; loiter (12288) circles it. Takeoff, land, idle and glide are flown as that
-  same position setpoint (a simplification).
-- Guided Course (PX4 PR #27156, PX4 >= 1.18): AUTO (4) sub 19 (custom_mode 0x13040000;
-  ``px4_custom_mode.h``: 11-18 are EXTERNAL1..8). Entered only by DO_SET_MODE(1, 4, 19) (or
-  SET_MODE), armed and airborne. On activation it keeps the current ground-track course and
-  altitude and resets the speed to FW_AIRSPD_TRIM (Course::on_activation). DO_SET_MODE to
-  an EXTERNAL slot (no ROS 2 mode is ever registered) or an unknown AUTO sub mode is
-  TEMPORARILY_REJECTED, armed or not (PX4 accepts an unregistered external mode while
-  disarmed and then blocks arming; the stub refuses it at once: not modelled).
-  GUIDED_CHANGE_HEADING (navigator_main.cpp): DENIED unless fixed-wing, armed, in Guided
-  Course, param1 HEADING_TYPE 0 and a finite param2 (degrees from north) and a valid
-  velocity estimate (the stub's estimator is valid once the boot delay ``--arm-delay`` is
-  over, the condition that also gates arming); UNSUPPORTED before 1.18 (no handler).
-  DO_CHANGE_SPEED: always ACCEPTED (the navigator); param2 > 0 is the navigator's cruising
-  speed, and in Guided Course an airspeed (param1 0) applies at once, clamped to
-  FW_AIRSPD_MIN..MAX (FixedWingModeManager::vehicle_command_poll); param2 <= 0 resets the
-  navigator's speed to the default, which (like a ground speed, param1 1) takes effect when
-  the course setpoint is next republished: the next accepted heading or altitude command,
-  or the next activation. DO_CHANGE_ALTITUDE: param1 altitude m, param2 MAV_FRAME (0/5
-  AMSL, 3/6 above home). Course, speed and altitude are held without a stream, with no
-  timeout (Course::on_active is empty).
-- Standard modes: REQUEST_MESSAGE(435, index) answers AVAILABLE_MODES as
-  ``streams/AVAILABLE_MODES.hpp`` does (``px4_available_modes``); CURRENT_MODE streams at
-  0.5 Hz (mavlink_main.cpp default); AVAILABLE_MODES_MONITOR is sent only after a dynamic
-  update of the list (an external mode registering), which never happens in the stub, so
-  it is never sent.
-- Failsafes (commander_params.c defaults; failsafe.cpp / framework.cpp): offboard loss after
-  COM_OF_LOSS_T (1 s) is a mode fallback, never delayed by COM_FAIL_ACT_T: COM_OBL_RC_ACT
-  0 Position (default), 1 Altitude, 2 Stabilized, 3 Return, 4 Land, 5 Hold, 6 Terminate,
-  7 Disarm. The manual fallbacks can run without RC (modeCanRun ignores manual control) and
-  RC loss is ignored when there was none at arming, so the stub flies them stick-less:
-  position and altitude hold at where the fallback began. Data-link loss (NAV_DLL_ACT,
-  COM_DL_LOSS_T) is delayed: Hold for COM_FAIL_ACT_T (5 s), then Return or Land.
-"""
+NAV_TAKEOFF param7 AMSL altitude, refusals as TEMPORARILY_REJECTED. Airframes ``multicopter``,
+``unicycle`` (the paper's model) and ``fixed-wing`` (PX4's real fixed-wing command paths,
+docs/mavlink-notes.md 1.7, with Guided Course since 1.18); the standard modes protocol; PX4's
+failsafes. Its parameter tables: ``sim.stub.px4_params``."""
 
 from __future__ import annotations
 
@@ -89,6 +42,12 @@ from sim.stub.personality import (
     command_lat_lon,
     custom_mode_base_mode,
     finite_int,
+)
+from sim.stub.px4_params import (
+    COMMON_PARAMS,
+    FIXED_WING_PARAMS,
+    GEOFENCE_PARAMS,
+    MULTICOPTER_PARAMS,
 )
 from sim.stub.setpoint import FW_NO_GUIDANCE, Setpoint
 from sim.stub.telemetry import PX4_NORMAL_RATES_HZ, PX4_ONBOARD_RATES_HZ
@@ -203,61 +162,9 @@ Guided Course (PX4 PR #27156; AUTO sub mode 19 since the EXTERNAL1..8 slots took
 PX4_FIRMWARES = (FirmwareVersion(1, 15, 4), FirmwareVersion(1, 16, 0), PX4_DEFAULT_FIRMWARE)
 """Releases the PX4 stub can stand in for."""
 
-COMMON_PARAMS = (
-    # PX4 src/modules/commander/commander_params.c: the shipped defaults
-    ParamSpec("COM_OF_LOSS_T", FLT, 1.0, 0.0, 60.0, "offboard loss timeout (mission s)"),
-    ParamSpec("COM_OBL_RC_ACT", INT, 0, 0, 7, "offboard loss action (0 Position ... 5 Hold)"),
-    ParamSpec("COM_FAIL_ACT_T", FLT, 5.0, 0.0, 25.0,
-              "Hold this long before a delayable failsafe's action (mission s)"),
-    ParamSpec("COM_RC_IN_MODE", INT, 3, 0, 6, "manual input source; 0 = RC only: not armable"),
-    ParamSpec("NAV_DLL_ACT", INT, 0, 0, 6, "GCS link loss action (0 disabled)"),
-    ParamSpec("COM_DL_LOSS_T", INT, 10, 5, 300, "GCS link loss timeout (mission s)"),
-    # PX4 src/modules/commander/commander_params.c: COM_DISARM_PRFLT 10 s, COM_DISARM_LAND 2 s
-    ParamSpec("COM_DISARM_PRFLT", FLT, 10.0, -1.0, 20.0, "auto-disarm before takeoff (s, <=0 off)"),
-    ParamSpec("COM_DISARM_LAND", FLT, 2.0, -1.0, 20.0, "auto-disarm after landing (s, <=0 off)"),
-    # PX4 src/modules/navigator/mission_params.c MIS_TAKEOFF_ALT 2.5 m
-    ParamSpec("MIS_TAKEOFF_ALT", FLT, 2.5, 0.0, 200.0, "default takeoff altitude (m)"),
-    # PX4 src/modules/navigator/navigator_params.c NAV_LOITER_RAD 80 m
-    ParamSpec("NAV_LOITER_RAD", FLT, 80.0, 5.0, 1000.0, "fixed-wing loiter radius floor (m)"),
-)
-GEOFENCE_PARAMS = (
-    # PX4 src/modules/navigator/geofence_params.c (GF_ACTION 2 Hold; older releases: 1).
-    ParamSpec("GF_ACTION", INT, 2, 0, 5,
-              "geofence breach action: 0 none, 1 warn, 2 Hold, 3 Return, 4 Terminate, 5 Land"),
-    ParamSpec("GF_MAX_HOR_DIST", FLT, 0.0, 0.0, 10000.0,
-              "max horizontal distance from home (m, 0 = off)"),
-    ParamSpec("GF_MAX_VER_DIST", FLT, 0.0, 0.0, 10000.0,
-              "max altitude above home (m, 0 = off)"),
-)
 # PX4 src/modules/commander/failsafe/failsafe.cpp Failsafe::fromGfActParam.
 _GF_ACTIONS = {1: FailsafeAction.WARN, 2: FailsafeAction.HOLD, 3: FailsafeAction.RETURN,
                4: FailsafeAction.TERMINATE, 5: FailsafeAction.LAND}
-FIXED_WING_PARAMS = (
-    # PX4 fw_pos_control / fw_path_navigation params (FW TECS / FW Performance): 10, 20, 15
-    # m/s (the stub had FW_AIRSPD_MAX 30), FW_T_CLMB_MAX 5 m/s
-    ParamSpec("FW_AIRSPD_MIN", FLT, 10.0, 0.5, 100.0, "min airspeed (m/s)"),
-    ParamSpec("FW_AIRSPD_MAX", FLT, 20.0, 0.5, 100.0, "max airspeed (m/s)"),
-    ParamSpec("FW_AIRSPD_TRIM", FLT, 15.0, 0.5, 100.0, "cruise airspeed (m/s)"),
-    ParamSpec("FW_T_CLMB_MAX", FLT, 5.0, 0.1, 50.0, "max climb/sink rate (m/s)"),
-    # PX4 src/modules/navigator/rtl_params.c RTL_RETURN_ALT 60 m (the module's default)
-    ParamSpec("RTL_RETURN_ALT", FLT, 60.0, 0.0, 500.0, "return altitude above home (m)"),
-    ParamSpec("SIM_FW_TURN_RMAX", FLT, 0.2, 0.01, 3.0, "stub: max turn rate (rad/s)"),
-)
-# PX4 src/modules/mc_pos_control/multicopter_*_params.c: MPC_XY_VEL_MAX 12, MPC_XY_CRUISE 5,
-# MPC_Z_VEL_MAX_UP 3, MPC_Z_VEL_MAX_DN 1.5, MPC_TKO_SPEED 1.5, MPC_LAND_SPEED 0.7 m/s,
-# MPC_YAWRAUTO_MAX 45 deg/s (all as shipped; SIM_* are the stub's own)
-MULTICOPTER_PARAMS = (
-    ParamSpec("MPC_XY_VEL_MAX", FLT, 12.0, 0.1, 50.0, "max horizontal speed (m/s)"),
-    ParamSpec("MPC_XY_CRUISE", FLT, 5.0, 0.1, 50.0, "auto-mode cruise speed (m/s)"),
-    ParamSpec("MPC_Z_VEL_MAX_UP", FLT, 3.0, 0.1, 20.0, "max climb rate (m/s)"),
-    ParamSpec("MPC_Z_VEL_MAX_DN", FLT, 1.5, 0.1, 20.0, "max descent rate (m/s)"),
-    ParamSpec("MPC_TKO_SPEED", FLT, 1.5, 0.1, 10.0, "takeoff climb rate (m/s)"),
-    ParamSpec("MPC_LAND_SPEED", FLT, 0.7, 0.1, 10.0, "landing descent rate (m/s)"),
-    ParamSpec("MPC_YAWRAUTO_MAX", FLT, 45.0, 1.0, 360.0, "max yaw rate (deg/s, as PX4)"),
-    # PX4 ROMFS/px4fmu_common/init.d/rc.mc_defaults: RTL_RETURN_ALT 30 m on every multicopter
-    ParamSpec("RTL_RETURN_ALT", FLT, 30.0, 0.0, 500.0, "return altitude above home (m)"),
-    ParamSpec("SIM_MC_TAU", FLT, 0.3, 0.01, 0.5, "stub: velocity lag time constant (s)"),
-)
 
 
 def fixed_wing_setpoint(setpoint: Setpoint) -> tuple[Setpoint | None, str | None]:
