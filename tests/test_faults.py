@@ -20,7 +20,8 @@ from pathlib import Path
 import pytest
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M
-from sim.faults.matrix import FAULT_NAMES, fault_by_name, run_fault
+from sim.faults.catalog import FAULT_NAMES, fault_by_name
+from sim.faults.matrix import run_fault
 from sim.fleet.errors import LaunchError
 from sim.fleet.launch_cli import parse_impair_args
 from tests.helpers.ports import free_port_bases

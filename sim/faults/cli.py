@@ -18,15 +18,10 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError
-from sim.faults.matrix import (
-    FAULT_NAMES,
-    FAULTS,
-    TABLE_HEADER,
-    fault_by_name,
-    run_fault,
-    table_row,
-)
-from sim.faults.matrix import write_results as write_fault_results
+from sim.faults.catalog import FAULT_NAMES, FAULTS, fault_by_name
+from sim.faults.matrix import run_fault
+from sim.faults.results import TABLE_HEADER, table_row
+from sim.faults.results import write_results as write_fault_results
 from sim.fleet.processes import ProcessFailedError
 from sim.world.scenario import load_scenario_mapping
 
