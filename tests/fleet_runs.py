@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from sim import runs
+from sim.fleet import runs
 from sim.fleet.run import FleetRun
 from sim.fleet.runs import fly, ground_truth_metrics, read_jsonl, run_digest
 
