@@ -25,7 +25,7 @@ from sim.faults.results import write_results as write_fault_results
 from sim.fleet.processes import ProcessFailedError
 from sim.world.scenario import load_scenario_mapping
 
-DEFAULT_SCENARIO = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
+DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
 
 class RowInterruptedError(Exception):
