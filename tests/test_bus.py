@@ -16,7 +16,6 @@ from collections.abc import Callable
 from typing import Any
 
 import pytest
-from companion.bus.mqtt import RawMessage
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -36,10 +35,12 @@ from companion.bus.messages import (
     VehicleStatus,
     parse,
 )
+from companion.bus.mqtt import RawMessage
 from companion.bus.topics import KINDS, Kind, TopicRef, Topics, check_filter
 from companion.clock import MissionClock
 from companion.config.obstacles import ObstacleConfig
-from sim.broker import LOOPBACK, Mosquitto, hash_password, make_self_signed_tls
+from sim.fleet.broker import Mosquitto, hash_password, make_self_signed_tls
+from sim.net import LOOPBACK
 from tests.helpers.broker import TEST_FLEET, BrokerFactory, broker_factory, bus_client, mosquitto
 from tests.helpers.processes import ChildProcess, python_module
 

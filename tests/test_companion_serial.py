@@ -17,17 +17,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from sim.launcher import (
-    LOOPBACK,
-    FleetRun,
-    PortScheme,
-    companion_config_mapping,
-    companion_process,
-    plan_stubs,
-    widen_for_time_scale,
-)
-from sim.processes import ManagedProcess
-from sim.scenario import scenario_from_mapping
+from sim.fleet.companion_config import companion_config_mapping, companion_process
+from sim.fleet.plans import PortScheme, plan_stubs, widen_for_time_scale
+from sim.fleet.processes import ManagedProcess
+from sim.fleet.run import FleetRun
+from sim.net import LOOPBACK
+from sim.world.scenario import scenario_from_mapping
 from tests.fleet_runs import read_jsonl
 from tests.helpers.ports import free_port_bases
 from tests.scenarios import paper_mapping

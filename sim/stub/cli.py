@@ -18,6 +18,7 @@ from typing import Any
 from companion import lockstep
 from companion.clock import parse_epoch, wall_s
 from sim.cli_args import argtype as _arg
+from sim.net import LOOPBACK
 from sim.stub.config import (
     AIRFRAMES,
     API_BIND_BASE,
@@ -27,7 +28,6 @@ from sim.stub.config import (
     DEFAULT_ORIGIN,
     GCS_BIND_BASE,
     GCS_REMOTE_PORT,
-    LOOPBACK,
     StartState,
     StubConfig,
     parse_address,
@@ -147,12 +147,10 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
 
 
 def run(args: argparse.Namespace) -> int:
+    # (lazy: keeps `sim --help` light)
+    from sim.stub.build import make_params, make_signing  # noqa: PLC0415
     from sim.stub.groundtruth import TRUTH_FILE, last_truth_row  # noqa: PLC0415
-    from sim.stub.server import (  # noqa: PLC0415 (lazy: keeps `sim --help` light)
-        make_params,
-        make_signing,
-        serve,
-    )
+    from sim.stub.process import serve  # noqa: PLC0415
 
     try:
         config = config_from_args(args)
