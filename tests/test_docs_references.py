@@ -57,3 +57,50 @@ def test_the_check_finds_a_reference_that_is_not_there() -> None:
     assert not _section_exists(_headings("guidance.md"), "9.9")
     assert _section_exists(_headings("guidance.md"), "3.3.3")
     assert DOC_PATH.findall("see docs/nowhere.md") == ["nowhere.md"]
+
+
+SOURCE_PATH = re.compile(
+    r"(?<![\w./-])((?:companion|sim|tests|scripts|configs|docs)/[A-Za-z0-9_./-]*[A-Za-z0-9_])")
+README_SECTION = re.compile(r"README: ([A-Z][a-z]+(?: [a-z]+)*)")
+OUTSIDE = re.compile(r"\.\./shared|reference/paper\.txt")
+NOT_REPOSITORY_PATHS = frozenset({
+    "configs/bad.yaml",  # an example of a user's wrong file name in an error message
+    "companion/ticks.jsonl",  # a path inside a run's output folder, not in the repository
+    "docs/en/flight_modes/offboard.md",  # a path in PX4's documentation repository
+})
+
+
+def _source_path_exists(path: str) -> bool:
+    return (ROOT / path).exists() or (ROOT / f"{path}.py").exists() or any(
+        ROOT.glob(f"{path}*"))  # a prefix such as tests/test_fuzz_ names a family of files
+
+
+def test_every_source_path_and_readme_section_named_exists() -> None:
+    """A file path of the repository named in code, docs or README exists (after a move, the
+    old name is stale); a "README: Heading" names a README heading; nothing points outside."""
+    readme = _readme_headings()
+    missing: list[str] = []
+    for path in _files():
+        text = path.read_text(encoding="utf-8", errors="replace")
+        where = path.relative_to(ROOT)
+        for found in SOURCE_PATH.findall(text):
+            name = found.rstrip(".")
+            if name not in NOT_REPOSITORY_PATHS and not _source_path_exists(name):
+                missing.append(f"{where}: {name}")
+        for heading in README_SECTION.findall(text):
+            if not any(heading in h for h in readme):
+                missing.append(f"{where}: README: {heading}")
+        missing += [f"{where}: {m}" for m in OUTSIDE.findall(text)]
+    assert missing == [], missing
+
+
+def _readme_headings() -> list[str]:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    return [line.lstrip("#").strip() for line in text.splitlines() if line.startswith("#")]
+
+
+def test_the_source_path_check_finds_a_stale_path() -> None:
+    assert SOURCE_PATH.findall("see sim/launcher.py and `companion/fleet/`") == [
+        "sim/launcher.py", "companion/fleet"]
+    assert not _source_path_exists("sim/nowhere.py")
+    assert _source_path_exists("sim/cli.py")

@@ -68,7 +68,7 @@ class VehicleLinkConfig(BaseModel):
     link: str
     sysid: int = Field(ge=1, le=254, description="expected autopilot system id")
     adapter: AdapterName = Field(
-        "px4-multicopter", description="command path (README: Setpoint adapters)")
+        "px4-multicopter", description="command path (docs/autopilots.md: Setpoint adapters)")
     driver: Literal["pymavlink", "mavsdk"] = Field(
         "pymavlink", description="MAVLink library of the link; mavsdk for PX4 adapters only")
     altitude_m: float = Field(100.0, description="this vehicle's desired altitude (m)")

@@ -1,5 +1,5 @@
 """Lockstep: this process's asyncio loop runs on virtual time, advanced one fixed step at a time
-by a run's time authority (sim/lockstep.py), over the same real UDP sockets and messages as a
+by a run's time authority (sim/fleet/lockstep.py), over the same real UDP sockets and messages as a
 real-time run. PX4 SITL does the same with its simulator; here the authority is the launcher.
 
 A process joins when ``UAV_LOCKSTEP=HOST:PORT`` (the authority's control socket) is set: its

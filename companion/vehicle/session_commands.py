@@ -176,7 +176,7 @@ class SessionCommanding(SessionCommon):
     def request_arm(self) -> None:
         """Arm a stub that is in the air but disarmed (a frozen air start), in the
         background. Only for ``stub: true`` with ``offboard.auto_arm``; never on the ground
-        (the launcher's ground operator arms and takes off: sim/ground.py)."""
+        (the launcher's ground operator arms and takes off: sim/fleet/ground.py)."""
         if (self.dry_run or not self.config.stub or not self.offboard.auto_arm
                 or self.telemetry.landed_state != MavLandedState.IN_AIR
                 or (self._mode_task is not None and not self._mode_task.done())):

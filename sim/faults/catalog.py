@@ -8,8 +8,8 @@ and the stubs run on mission time):
 * ``stub-restart``: uav2's stub ended (SIGTERM) at 300 s and a new process started with the
   same sysid and ports, picking the vehicle up where the old one left it (``--resume-flight``);
 * ``companion-restart``: the companion killed (SIGKILL: a crash) at 300 s and started again on
-  the same config and log folder: it rebuilds its state from telemetry (companion/run_state.py)
-  and must not repeat an arm or a mode request already in effect;
+  the same config and log folder: it rebuilds its state from telemetry
+  (companion/fleet/run_state.py) and must not repeat an arm or a mode request already in effect;
 * ``broker-restart``: distributed mode (a companion per vehicle, the target from the bus); the
   broker ended at 300 s and started again 5 s later on the same port;
 * ``vehicle-lost``: uav2's stub ended for good at 250 s; the other two re-space to 180 deg.
