@@ -12,8 +12,8 @@
 The layout version is part of the prefix (default ``uavc/v1``): a future layout gets a new
 prefix and both can share one broker. ``<sysid>`` is the vehicle's MAVLink system id in decimal
 (1..254), so a broker ACL can give user ``uav<sysid>`` write access to exactly
-``<prefix>/<fleet>/vehicle/<sysid>/#``. Why each topic has its QoS, retain and expiry is
-documented in :mod:`companion.bus.client`.
+``<prefix>/<fleet>/vehicle/<sysid>/#``. Why each topic has its QoS, retain and expiry:
+docs/distributed.md ("Topics", "The client's connection").
 """
 
 from __future__ import annotations

@@ -8,8 +8,7 @@ seconds (companion/clock.py) passed in by the caller.
 
 Reference: Y. Bar-Shalom, X. R. Li, T. Kirubarajan, *Estimation with Applications to Tracking
 and Navigation*, Wiley 2001 (5.2, 5.4, 6.2.2). The equation numbers (1)-(6) cited below, the
-model and the reasons for the defaults are in the module's design notes (MOVED-DOCSTRINGS.md,
-to be folded into docs/).
+model and the reasons for the defaults are in docs/guidance.md 11.
 """
 
 from __future__ import annotations
