@@ -40,13 +40,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from companion.guidance.arrays import BoolArray, ComplexArray, FloatArray
 from companion.guidance.geometry import crosses_ray, nearest_on_segment, polygon_area_m2
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
-ComplexArray = NDArray[np.complex128]
 
 _TOL = 1e-12
 _ON_EDGE_M = 1e-6

@@ -15,14 +15,10 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from companion.analysis.trajectory import Trajectory
+from companion.guidance.arrays import BoolArray, FloatArray, IntArray
 from companion.guidance.phase_keeping import neighbour_gaps_rad
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
-IntArray = NDArray[np.intp]
 
 HOLD_S = 1.0
 """A vehicle counts as present at a grid time within this long of one of its samples."""

@@ -34,11 +34,9 @@ from companion.analysis.fleet_grid import (
     phase_spacing_deg,
 )
 from companion.analysis.trajectory import Trajectory
+from companion.guidance.arrays import BoolArray, FloatArray
 from companion.guidance.geometry import circle_polygon
 from companion.guidance.obstacles import Obstacle
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 RANGE_TOLERANCE_M = 15.0
 PHASE_TOLERANCE_DEG = 20.0

@@ -16,9 +16,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-FloatArray = NDArray[np.float64]
-StrArray = NDArray[np.str_]
-BoolArray = NDArray[np.bool_]
+from companion.guidance.arrays import BoolArray, FloatArray, StrArray
 
 COLUMNS: tuple[str, ...] = (
     "t_s", "vehicle", "x_m", "y_m", "h_m", "psi_rad", "airspeed_m_s", "turn_rate_rad_s",

@@ -20,11 +20,9 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
-from numpy.typing import NDArray
 
+from companion.guidance.arrays import FloatArray
 from companion.targets import TargetEstimate, TargetState
-
-FloatArray = NDArray[np.float64]
 
 MAX_ABS_POSITION_M = 1.0e7
 """Detections farther than this from the fleet origin are invalid (a local ENU frame)."""

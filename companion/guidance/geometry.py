@@ -7,11 +7,8 @@ so that both measure the same thing.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
-ComplexArray = NDArray[np.complex128]
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
+from companion.guidance.arrays import BoolArray, ComplexArray, FloatArray
 
 
 def nearest_on_segment(p: ComplexArray, a: ComplexArray, b: ComplexArray) -> ComplexArray:

@@ -18,10 +18,8 @@ V = (r^2 - r_d^2)^2 decreases along the field, so the relative motion converges 
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
-ComplexArray = NDArray[np.complex128]
-FloatArray = NDArray[np.float64]
+from companion.guidance.arrays import ComplexArray, FloatArray
 
 _TINY = 1e-300  # keeps 0/0 at the field's centre finite without a branch
 

@@ -31,17 +31,13 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from companion.guidance.arrays import BoolArray, ComplexArray, FloatArray, IntArray
 from companion.guidance.geometry import (
     polygon_area_m2,
     polygon_centroid,
     polygon_signed_distance,
     polyline_distance,
 )
-
-ComplexArray = NDArray[np.complex128]
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.intp]
-BoolArray = NDArray[np.bool_]
 
 ObstacleKind = Literal["circle", "wall", "polygon"]
 _ON_BOUNDARY_M = 1e-9

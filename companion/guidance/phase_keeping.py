@@ -30,12 +30,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numpy.typing import NDArray
 
+from companion.guidance.arrays import BoolArray, FloatArray
 from companion.guidance.params import PhaseLaw
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 
 TWO_PI = 2.0 * math.pi
 

@@ -28,14 +28,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.guidance import lyapunov_field as lgvf
+from companion.guidance.arrays import BoolArray, ComplexArray, FloatArray, Int8Array
 from companion.guidance.obstacles import ObstacleSet, evaluate, window_weight
 from companion.guidance.params import GuidanceParams
 from companion.guidance.phase_keeping import phase_errors
 
-FloatArray = NDArray[np.float64]
-ComplexArray = NDArray[np.complex128]
-BoolArray = NDArray[np.bool_]
-Int8Array = NDArray[np.int8]
 Vec2 = tuple[float, float] | FloatArray
 """A plane vector (x, y): a pair of floats or a (2,) array."""
 
