@@ -17,10 +17,9 @@ from dataclasses import dataclass, field
 from companion.config.geo import GeoOrigin
 from companion.frames import ned_to_enu, yaw_ned_to_heading_enu
 from companion.mavlink.dialect import MAVLinkMessage
-from companion.mavlink.enums import MavAutopilot, MavLandedState, MavModeFlag
+from companion.mavlink.enums import AUTOPILOT_COMPID, MavAutopilot, MavLandedState, MavModeFlag
 from companion.mavlink.px4_modes import Px4MainMode, unpack_custom_mode
 
-AUTOPILOT_COMPID = 1
 LANDED_FOR_S = 2.0
 """Mission seconds on the ground (EXTENDED_SYS_STATE ON_GROUND) before a commanded vehicle is
 given up: a single ON_GROUND in flight is a land detector's hiccup, not a landing."""

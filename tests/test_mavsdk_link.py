@@ -28,13 +28,12 @@ from companion.config.companion import OffboardConfig, VehicleLinkConfig, Watchd
 from companion.config.geo import GeoOrigin
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
-from companion.mavlink.enums import MavCmd, MavResult
+from companion.mavlink.enums import TYPE_MASK_VELOCITY_YAW, MavCmd, MavResult
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import Phase
 from companion.vehicle.mavsdk_session import MavsdkSession
-from companion.vehicle.mavsdk_terms import TYPE_MASK_VELOCITY_YAW
 from companion.vehicle.session import VehicleUnreachableError
 from sim.fleet.run import FleetRun
 from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl, run_digest

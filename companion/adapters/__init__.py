@@ -29,15 +29,15 @@ from companion.adapters.base import (
     SetpointAdapter,
     VehicleContext,
 )
-from companion.adapters.carrot import TYPE_MASK_POSITION, PositionCarrot
+from companion.adapters.carrot import PositionCarrot
 from companion.adapters.course import CourseCommands, ardupilot_plane, px4_fw_course
 from companion.adapters.velocity import (
-    TYPE_MASK_VELOCITY_YAW_RATE,
     VelocityYawRate,
     ardupilot_copter,
     px4_multicopter,
 )
 from companion.guidance import GuidanceParams
+from companion.mavlink.enums import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY_YAW_RATE
 
 ADAPTERS: dict[str, Callable[[float], SetpointAdapter]] = {
     "px4-multicopter": lambda _w: px4_multicopter(),

@@ -18,8 +18,6 @@ from companion.adapters.autopilots import AutopilotProfile
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.telemetry import TelemetryState
 
-AUTOPILOT_COMPID = 1
-
 StaleAction = Literal["stop-stream", "hold-after-timeout"]
 
 

@@ -29,7 +29,6 @@ from typing import Literal
 
 from companion.adapters.autopilots import PX4_OFFBOARD_FW, AutopilotProfile
 from companion.adapters.base import (
-    AUTOPILOT_COMPID,
     AdapterOutput,
     AirspeedLimits,
     Channels,
@@ -39,10 +38,10 @@ from companion.adapters.base import (
     StaleAction,
     VehicleContext,
 )
-from companion.mavlink.enums import MavFrame
 
-# Ignore velocity, acceleration, yaw and yaw rate; use x, y, z (mavlink-notes 1.7).
-TYPE_MASK_POSITION = 3576
+# TYPE_MASK_POSITION: ignore velocity, acceleration, yaw and yaw rate; use x, y, z
+# (mavlink-notes 1.7).
+from companion.mavlink.enums import AUTOPILOT_COMPID, TYPE_MASK_POSITION, MavFrame
 
 CARROT_CHANNELS = Channels(
     course="position carrot ahead on the course", airspeed="none (cruise FW_AIRSPD_TRIM)",

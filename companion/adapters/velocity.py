@@ -22,7 +22,6 @@ from typing import Literal
 
 from companion.adapters.autopilots import ARDUCOPTER_GUIDED, PX4_OFFBOARD_MC, AutopilotProfile
 from companion.adapters.base import (
-    AUTOPILOT_COMPID,
     AdapterOutput,
     AirspeedLimits,
     Channels,
@@ -32,11 +31,10 @@ from companion.adapters.base import (
     VehicleContext,
 )
 from companion.frames import enu_to_ned, turn_rate_enu_to_yaw_rate_ned
-from companion.mavlink.enums import MavFrame
 
-# POSITION_TARGET_TYPEMASK: a set bit means "ignore". 1479 = ignore position, acceleration and
-# yaw; use vx, vy, vz and yaw_rate (mavlink-notes 2.1).
-TYPE_MASK_VELOCITY_YAW_RATE = 1479
+# POSITION_TARGET_TYPEMASK: a set bit means "ignore". TYPE_MASK_VELOCITY_YAW_RATE (1479) =
+# ignore position, acceleration and yaw; use vx, vy, vz and yaw_rate (mavlink-notes 2.1).
+from companion.mavlink.enums import AUTOPILOT_COMPID, TYPE_MASK_VELOCITY_YAW_RATE, MavFrame
 
 VELOCITY_CHANNELS = Channels(
     course="ground velocity (NED vx, vy)", airspeed="implied by the ground velocity",

@@ -13,11 +13,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
+from companion.mavlink.enums import MavType
 from companion.telemetry import TelemetryState
 
-MAV_TYPE_FIXED_WING = 1
-MAV_TYPE_GENERIC = 0
-WIND_VEHICLE_TYPES = (MAV_TYPE_FIXED_WING, MAV_TYPE_GENERIC)
+WIND_VEHICLE_TYPES = (int(MavType.FIXED_WING), int(MavType.GENERIC))
 """Vehicles whose air velocity points along the heading: fixed-wings, and the stub's paper
 ``unicycle`` (which reports MAV_TYPE_GENERIC, being no real airframe)."""
 

@@ -18,10 +18,9 @@ from companion.adapters.autopilots import ModeResolution
 from companion.adapters.course import COURSE_CHANNELS
 from companion.guidance import GuidanceParams
 from companion.mavlink.dialect import mavlink2
-from companion.mavlink.enums import MavAutopilot
+from companion.mavlink.enums import MavAutopilot, MavType
 from companion.mavlink.firmware import FirmwareVersion
 
-MAV_TYPE_FIXED_WING = 1
 VELOCITY_ADAPTERS = ("px4-multicopter", "ardupilot-copter")
 """Adapters that fly velocity setpoints: a multicopter's command path (a real PX4 fixed-wing
 ignores velocity-only offboard setpoints, ArduPlane ignores SET_POSITION_TARGET_*)."""
@@ -163,7 +162,7 @@ def check(adapter: SetpointAdapter, params: dict[str, float], guidance: Guidance
             report.problems.append(
                 f"MPC_XY_VEL_MAX = {vmax:g} m/s < guidance maximum "
                 f"{guidance.airspeed_max_m_s:g} m/s: PX4 caps the fast legs")
-    fixed_wing = vehicle_type == MAV_TYPE_FIXED_WING or adapter.name in (
+    fixed_wing = vehicle_type == MavType.FIXED_WING or adapter.name in (
         "px4-fw-course", "px4-fw-offboard", "ardupilot-plane")
     if fixed_wing:
         limits = autopilot_airspeed_limits(params)

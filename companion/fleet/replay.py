@@ -26,6 +26,7 @@ from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog, jsonl_lines
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.enums import COMPANION_COMPID
 from companion.mavlink.tlog import read_tlog_set
 from companion.targets import TargetEstimate
 from companion.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
@@ -33,7 +34,6 @@ from companion.vehicle.lifecycle import NOT_COMMANDABLE
 
 log = logging.getLogger("companion.replay")  # (its name before the move: logs unchanged)
 
-COMPANION_COMPID = 191
 
 
 @dataclass

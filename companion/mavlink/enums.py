@@ -9,6 +9,11 @@ from enum import IntEnum, IntFlag
 
 from companion.mavlink.dialect import mavlink2 as m
 
+AUTOPILOT_COMPID = m.MAV_COMP_ID_AUTOPILOT1  # 1
+"""The autopilot's MAVLink component id."""
+COMPANION_COMPID = m.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+"""The companion computer's MAVLink component id."""
+
 
 class MavResult(IntEnum):
     """COMMAND_ACK.result."""
@@ -63,6 +68,8 @@ class MavType(IntEnum):
     GENERIC = m.MAV_TYPE_GENERIC
     FIXED_WING = m.MAV_TYPE_FIXED_WING
     QUADROTOR = m.MAV_TYPE_QUADROTOR
+    GROUND_ROVER = m.MAV_TYPE_GROUND_ROVER
+    SUBMARINE = m.MAV_TYPE_SUBMARINE
     GCS = m.MAV_TYPE_GCS
     ONBOARD_CONTROLLER = m.MAV_TYPE_ONBOARD_CONTROLLER
 

@@ -28,7 +28,7 @@ from companion.clock import MissionClock, monotonic_s
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
 from companion.frames import enu_to_ned, heading_enu_to_yaw_ned
-from companion.mavlink.enums import MavSeverity
+from companion.mavlink.enums import COMPANION_COMPID, TYPE_MASK_VELOCITY_YAW, MavSeverity
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.link import LinkError
 from companion.mavlink.tlog import TlogWriter
@@ -39,13 +39,12 @@ from companion.vehicle.mavsdk_telemetry import MavsdkTelemetry
 from companion.vehicle.mavsdk_terms import (
     LANDED_IN_AIR,
     RATE_SETTERS,
-    TYPE_MASK_VELOCITY_YAW,
     SetpointStream,
     mavsdk_call,
     mavsdk_url,
     route_mavsdk_logs,
 )
-from companion.vehicle.session import COMPANION_COMPID, VehicleUnreachableError
+from companion.vehicle.session import VehicleUnreachableError
 
 DISCOVERY_POLL_WALL_S = 0.05
 

@@ -21,9 +21,6 @@ from companion.mavlink.url import LinkUrl
 
 mavsdk_log = logging.getLogger("companion.mavsdk")
 
-TYPE_MASK_VELOCITY_YAW = 2503
-"""What ``set_velocity_ned`` sends (ignore position, acceleration and yaw rate)."""
-
 _A, _LOITER = int(Px4MainMode.AUTO), int(Px4AutoSubMode.LOITER)
 PX4_MODES: dict[FlightMode, tuple[int, int]] = {
     FlightMode.READY: (_A, int(Px4AutoSubMode.READY)),
@@ -63,7 +60,7 @@ LANDED_STATES = {"ON_GROUND": int(MavLandedState.ON_GROUND), "IN_AIR": LANDED_IN
                   "TAKING_OFF": int(MavLandedState.TAKEOFF),
                   "LANDING": int(MavLandedState.LANDING)}
 VEHICLE_TYPES = {"FIXED_WING": int(MavType.FIXED_WING), "MULTICOPTER": int(MavType.QUADROTOR),
-                  "ROVER": 10, "SUBMARINE": 12}  # MAV_TYPE_GROUND_ROVER, MAV_TYPE_SUBMARINE
+                  "ROVER": int(MavType.GROUND_ROVER), "SUBMARINE": int(MavType.SUBMARINE)}
 
 _logs_routed = False
 

@@ -36,11 +36,14 @@ from companion.config.geo import GeoOrigin
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import (
+    AUTOPILOT_COMPID,
+    COMPANION_COMPID,
     MavAutopilot,
     MavCmd,
     MavResult,
     MavSeverity,
     MavState,
+    MavType,
     MsgId,
 )
 from companion.mavlink.firmware import FirmwareVersion
@@ -60,18 +63,11 @@ from companion.mavlink.standard_modes import (
 )
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.udp import PeerPin
-from companion.telemetry import (
-    AUTOPILOT_COMPID,
-    HEARTBEAT_REORDER_WINDOW_S,
-    TelemetryState,
-)
+from companion.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
 from companion.vehicle.commands import CommandClient, CommandResult
 from companion.vehicle.common import IDENTIFY_TIMEOUT_S, new_lifecycle
 from companion.vehicle.lifecycle import OffboardLifecycle
 from companion.vehicle.session_commands import SessionCommanding
-
-COMPANION_COMPID = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
-MAV_TYPE_ONBOARD_CONTROLLER = 18
 
 REDISCOVER_MIN_S = 5.0
 """Mission seconds between two requests for the mode list after AVAILABLE_MODES_MONITOR."""
@@ -338,7 +334,7 @@ class VehicleSession(SessionCommanding):
         period_s = 1.0  # mission seconds
         while True:
             self._send(self.codec.encoder.heartbeat_encode(
-                MAV_TYPE_ONBOARD_CONTROLLER, MavAutopilot.INVALID, 0, 0, MavState.ACTIVE))
+                MavType.ONBOARD_CONTROLLER, MavAutopilot.INVALID, 0, 0, MavState.ACTIVE))
             age = self.telemetry.heartbeat_age_s(monotonic_s(), self.clock.time_scale)
             if (self._connected.is_set() and not self._lost
                     and age > self.watchdogs.heartbeat_timeout_s):

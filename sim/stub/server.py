@@ -17,7 +17,13 @@ from typing import Any
 from companion.clock import MissionClock
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
-from companion.mavlink.enums import MavCmd, MavResult, MavSeverity, MavType, MsgId
+from companion.mavlink.enums import (
+    MavCmd,
+    MavResult,
+    MavSeverity,
+    MavType,
+    MsgId,
+)
 from companion.mavlink.udp import Address, UdpLink
 from sim.stub.build import make_airframe, make_params, make_personality, make_signing
 from sim.stub.config import StartState, StubConfig
@@ -36,7 +42,6 @@ from sim.stub.setpoint import SetpointRejectedError, parse_local_ned_setpoint
 from sim.stub.telemetry import StreamTable, TelemetryBuilder
 from sim.stub.vehicle import ModeTransition, VehicleCore
 
-AUTOPILOT_COMPID = 1
 HOUSEKEEPING_S = 0.1
 """Longest mission time between two wake-ups (failsafe timers, with every stream off)."""
 STALL_WALL_S = 0.05
