@@ -23,6 +23,7 @@ import stat
 from pathlib import Path
 
 from companion.bus.topics import Kind
+from companion.errors import CompanionError
 
 SIGNED_KINDS: frozenset[Kind] = frozenset({"cmd", "obstacles"})
 KEY_BYTES = 32
@@ -30,7 +31,7 @@ MAC_HEX_DIGITS = 64
 _SUFFIX_RE = re.compile(rb',\s*"mac"\s*:\s*"([0-9a-f]{64})"\s*}\s*\Z')
 
 
-class OperatorKeyError(ValueError):
+class OperatorKeyError(CompanionError, ValueError):
     """The operator key file cannot be used (one line, never the key bytes)."""
 
 

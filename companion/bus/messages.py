@@ -34,6 +34,7 @@ from pydantic_core import ErrorDetails, PydanticCustomError
 from companion.bus.auth import SIGNED_KINDS, split_signed
 from companion.bus.topics import Kind
 from companion.config.obstacles import ObstacleConfig
+from companion.errors import CompanionError
 
 SCHEMA_VERSION = 1
 MAX_PAYLOAD_BYTES = 4096
@@ -57,7 +58,7 @@ Seq = Field(ge=0, le=MAX_SEQ)
 Sysid = Field(ge=1, le=254)
 
 
-class BadMessageError(ValueError):
+class BadMessageError(CompanionError, ValueError):
     """A payload that is not a valid message. ``category`` is a short fixed key for counting,
     ``reason`` (also ``str(error)``) one line for a log."""
 

@@ -20,13 +20,15 @@ from typing import Any, TypeVar
 import yaml
 from pydantic import BaseModel, ValidationError
 
+from companion.errors import CompanionError
+
 M = TypeVar("M", bound=BaseModel)
 
 MAX_PROBLEMS = 20
 """Problems listed per file; the rest are counted in one more line."""
 
 
-class ConfigError(ValueError):
+class ConfigError(CompanionError, ValueError):
     """A configuration file is unreadable or invalid. ``problems`` holds one line each."""
 
     def __init__(self, source: str, problems: list[str]) -> None:

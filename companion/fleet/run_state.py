@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
 
+from companion.errors import CompanionError
 from companion.vehicle.lifecycle import COMMANDING, NOT_COMMANDABLE, Phase
 
 STATE_FILE = "state.json"
@@ -48,7 +49,7 @@ CLOCK_SLACK_S = 1.0
 """A record this far in the future still counts (clock steps of a time synchronisation)."""
 
 
-class AlreadyRunningError(RuntimeError):
+class AlreadyRunningError(CompanionError, RuntimeError):
     """Another companion process holds this log folder."""
 
 

@@ -24,6 +24,7 @@ from companion.adapters.autopilots import FENCE_PARAMS, resolve_modes
 from companion.bus.fleet_bus import FleetBus
 from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch
 from companion.config.companion import CompanionConfig
+from companion.errors import CompanionError
 from companion.estimation.wind import WindSource
 from companion.fleet import preflight
 from companion.fleet.fleet_guidance import FleetGuidance, TickResult, tick_record
@@ -61,7 +62,7 @@ DRAIN_PASSES = 64
 ENGAGE_POLL_S = 1.0  # wall seconds between looks for a `companion engage` request
 """Event-loop passes given to queued input after a stall (a datagram per socket each)."""
 
-class PreflightRefusedError(RuntimeError):
+class PreflightRefusedError(CompanionError, RuntimeError):
     pass
 
 

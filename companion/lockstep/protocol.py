@@ -7,6 +7,8 @@ from __future__ import annotations
 import marshal
 from typing import Any, Protocol
 
+from companion.errors import CompanionError
+
 ENV_ADDRESS = "UAV_LOCKSTEP"
 """HOST:PORT of the time authority's control socket: set, the process runs in lockstep."""
 ENV_NAME = "UAV_LOCKSTEP_NAME"
@@ -61,7 +63,7 @@ def parse_key(key: str) -> Address:
 
 
 
-class LockstepError(RuntimeError):
+class LockstepError(CompanionError, RuntimeError):
     """The lockstep protocol cannot go on (the authority is gone, a bad control message)."""
 
 

@@ -23,6 +23,7 @@ import struct
 from dataclasses import dataclass, field
 from typing import Any
 
+from companion.errors import CompanionError
 from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
 from companion.mavlink.signing import Signing
 
@@ -74,7 +75,7 @@ def verify_before_recording(mav: Any) -> None:
     mav.check_signature = check_signature
 
 
-class EncodeError(ValueError):
+class EncodeError(CompanionError, ValueError):
     """A message could not be packed (a field out of its wire type's range)."""
 
 

@@ -10,6 +10,7 @@ import os
 from abc import ABC, abstractmethod
 from collections.abc import Callable
 
+from companion.errors import CompanionError
 from companion.mavlink.codec import (
     EncodeError,
     MavlinkCodec,
@@ -25,7 +26,7 @@ FrameCallback = Callable[[bytes, bool], None]
 """``on_frame(frame, outgoing)``: one raw MAVLink frame, ``outgoing`` False for received."""
 
 
-class LinkError(Exception):
+class LinkError(CompanionError):
     """A link could not be opened; ``str()`` is one line naming the link, URL and OS reason."""
 
     def __init__(self, name: str, url: LinkUrl, action: str, reason: str) -> None:

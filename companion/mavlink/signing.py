@@ -38,6 +38,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.clock import wall_s
+from companion.errors import CompanionError
 
 KEY_BYTES = 32
 SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01 00:00:00 UTC
@@ -57,7 +58,7 @@ SIGNING_STATE_SUFFIX = ".signing-timestamp"
 LOG = logging.getLogger(__name__)
 
 
-class SigningKeyError(ValueError):
+class SigningKeyError(CompanionError, ValueError):
     """A key file that cannot be used; the message is one line naming the file."""
 
 

@@ -33,6 +33,7 @@ from companion.adapters.autopilots import resolve_modes
 from companion.clock import MissionClock, instant_s, monotonic_s
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.config.geo import GeoOrigin
+from companion.errors import CompanionError
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import (
@@ -77,7 +78,7 @@ MAX_PARAMS = 4096
 """Parameter values kept per vehicle (PX4 has about 1500, ArduPilot about 1200)."""
 
 
-class VehicleUnreachableError(RuntimeError):
+class VehicleUnreachableError(CompanionError, RuntimeError):
     """No HEARTBEAT from the expected autopilot within the connect timeout."""
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError
+from sim.errors import SimError
 from sim.faults.catalog import FAULT_NAMES, FAULTS, fault_by_name
 from sim.faults.matrix import run_fault
 from sim.faults.results import TABLE_HEADER, table_row
@@ -28,7 +29,7 @@ from sim.world.scenario import load_scenario_mapping
 DEFAULT_SCENARIO = Path(__file__).resolve().parents[2] / "configs" / "paper.yaml"
 
 
-class RowInterruptedError(Exception):
+class RowInterruptedError(SimError):
     """SIGINT or SIGTERM during a row: its processes were ended by pid."""
 
 

@@ -50,6 +50,7 @@ from types import TracebackType
 
 from companion.bus.lockstep_gate import barrier_topic
 from companion.bus.topics import Topics
+from sim.errors import SimError
 from sim.net import LOOPBACK
 
 MAX_PACKET_BYTES = 131072
@@ -127,7 +128,7 @@ def make_self_signed_tls(directory: Path, host: str = LOOPBACK) -> TlsFiles:
     return TlsFiles(ca_file=cert, cert_file=cert, key_file=key)
 
 
-class BrokerError(RuntimeError):
+class BrokerError(SimError, RuntimeError):
     """The broker could not be started (missing binary, bad config, port not accepting)."""
 
 

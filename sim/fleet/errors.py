@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from sim.errors import SimError
 
-class LaunchError(ValueError):
+
+class LaunchError(SimError, ValueError):
     """The fleet cannot be started as planned (nothing was started)."""

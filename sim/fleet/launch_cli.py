@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from companion.config import ConfigError
+from sim.errors import SimError
 from sim.fleet.adapters import ADAPTER_STUBS
 from sim.fleet.errors import LaunchError
 from sim.fleet.launch import launch
@@ -126,7 +127,7 @@ def parse_impair_args(values: list[str], vehicles: list[str]) -> dict[str, list[
     return {v: own.get(v, common or []) for v in vehicles if v in own or common is not None}
 
 
-class _BadOptionsError(Exception):
+class _BadOptionsError(SimError):
     pass
 
 

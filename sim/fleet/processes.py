@@ -15,8 +15,10 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sim.errors import SimError
 
-class ProcessFailedError(RuntimeError):
+
+class ProcessFailedError(SimError, RuntimeError):
     """A child exited or stayed silent before it was ready."""
 
 

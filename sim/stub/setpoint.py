@@ -21,6 +21,7 @@ from companion.frames import (
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.enums import MavFrame
 from companion.mavlink.enums import PositionTargetMask as Mask
+from sim.errors import SimError
 
 MAX_POSITION_M = 1.0e6
 MAX_SPEED_M_S = 500.0
@@ -36,7 +37,7 @@ FW_NO_GUIDANCE = "none"
 """``Setpoint.fw_type`` of a PX4 fixed-wing setpoint with no position: proof of life only."""
 
 
-class SetpointRejectedError(ValueError):
+class SetpointRejectedError(SimError, ValueError):
     """A setpoint message that must be dropped; ``reason`` is a short counter key."""
 
     def __init__(self, reason: str, text: str = "") -> None:
