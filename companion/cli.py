@@ -23,6 +23,7 @@ from companion import lockstep
 from companion.clock import wall_s
 from companion.config import ConfigError, GuidanceConfig, load_yaml_mapping, validate
 from companion.config.companion import CompanionConfig
+from companion.exit_codes import ExitCode
 from companion.guidance.params import PRESETS, GuidanceParams
 
 
@@ -59,9 +60,9 @@ def _params(args: argparse.Namespace) -> int:
             params = PRESETS[args.preset]
     except ConfigError as exc:
         print(f"companion params: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     print("\n".join(_describe(params)))
-    return 0
+    return ExitCode.OK
 
 
 def _load_config(path: Path) -> CompanionConfig:
@@ -73,10 +74,10 @@ def _check_config(args: argparse.Namespace) -> int:
         cfg = _load_config(args.file)
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     print(f"{args.file}: ok ({len(cfg.vehicles)} vehicles, guidance preset "
           f"{cfg.guidance.preset}, {cfg.rates.guidance_hz:g} Hz)")
-    return 0
+    return ExitCode.OK
 
 
 def _plot(args: argparse.Namespace) -> int:
@@ -89,10 +90,10 @@ def _plot(args: argparse.Namespace) -> int:
         traj, resolved = load_companion_log(args.log_dir)
     except (ConfigError, ValueError, OSError) as exc:
         print(f"companion plot: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     if len(traj) == 0:
         print(f"companion plot: {args.log_dir}: no ticks with vehicle state", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     out = args.out or args.log_dir
     out.mkdir(parents=True, exist_ok=True)
     metrics = compute_metrics(traj, resolved)
@@ -100,7 +101,7 @@ def _plot(args: argparse.Namespace) -> int:
     write_figures(traj, resolved, out)
     print(f"{args.log_dir}: metrics.json and figures in {out}/ (the companion's own view)")
     print("\n".join(summary_lines(metrics, metrics_pass(metrics))))
-    return 0
+    return ExitCode.OK
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -110,7 +111,7 @@ def _run(args: argparse.Namespace) -> int:
         cfg = _load_config(args.config)
     except ConfigError as exc:
         print(str(exc), file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     names = [v.name for v in cfg.vehicles]
     engage: list[str] = []
     for item in args.engage or []:
@@ -119,7 +120,7 @@ def _run(args: argparse.Namespace) -> int:
         if unknown:
             print(f"--engage: no vehicle {', '.join(unknown)} in {args.config} "
                   f"(vehicles: {', '.join(names)}, or all)", file=sys.stderr)
-            return 2
+            return ExitCode.USAGE
         engage += wanted
     return run_daemon(cfg, source=str(args.config), dry_run=args.dry_run, log_dir=args.log,
                       replay=args.replay, engage=engage)
@@ -130,11 +131,11 @@ def _engage(args: argparse.Namespace) -> int:
 
     if not (args.log / LOCK_FILE).exists():
         print(f"{args.log}: no companion has run on this log folder", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     names = None if args.vehicles == ["all"] else args.vehicles
     path = write_engage_request(args.log, names, wall_s())
     print(f"{path}: written; the companion takes it within a second (see events.jsonl)")
-    return 0
+    return ExitCode.OK
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -52,6 +52,7 @@ from companion.bus.inbox import Inbox  # noqa: E402
 from companion.bus.messages import VehicleState  # noqa: E402
 from companion.bus.topics import Topics  # noqa: E402
 from companion.clock import MissionClock  # noqa: E402
+from companion.exit_codes import ExitCode  # noqa: E402
 from sim.fleet.broker import Mosquitto, find_executable, vehicle_user  # noqa: E402
 
 RATE_HZ = 10.0
@@ -246,7 +247,7 @@ def main() -> int:
                 r = asyncio.run(run_fleet(n, args.seconds, args.warmup, Path(tmp), protocol,
                                           subs))
                 _row(k == 0 and len(runs) > 1, r)
-    return 0
+    return ExitCode.OK
 
 
 def _row(baseline: bool, r: Result) -> None:

@@ -30,6 +30,7 @@ import yaml
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from companion.exit_codes import ExitCode  # noqa: E402
 from companion.mavlink.tlog import read_tlog  # noqa: E402
 from sim.fleet.companion_config import companion_config_mapping, companion_process  # noqa: E402
 from sim.fleet.plans import PortScheme, plan_stubs  # noqa: E402
@@ -148,7 +149,7 @@ def main() -> int:
               f"{r['within_10ms']:>7.1%} {r['cpu_total_pct']:>12.1f}% "
               f"{r['cpu_per_vehicle_pct']:>10.2f}%{'' if ok else '   (over the criterion)'}")
     print(f"largest fleet within the criterion: {largest} vehicles")
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

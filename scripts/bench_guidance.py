@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from companion.analysis.outputs import write_run_outputs  # noqa: E402
+from companion.exit_codes import ExitCode  # noqa: E402
 from companion.guidance import (  # noqa: E402
     PAPER,
     GuidanceInputs,
@@ -196,7 +197,7 @@ def main() -> int:
     if not args.skip_sim:
         ok &= bench_simulation(max(3, args.repeats // 2))
     print("\nall floors met" if ok else "\nsome floors NOT met")
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

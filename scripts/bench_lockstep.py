@@ -27,6 +27,7 @@ from tempfile import TemporaryDirectory
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from companion.exit_codes import ExitCode  # noqa: E402
 from sim.fleet.lockstep import STEP_MISSION_S  # noqa: E402
 from sim.fleet.runs import fleet_with_companion  # noqa: E402
 from tests.scenarios import paper_mapping  # noqa: E402
@@ -70,7 +71,7 @@ def main() -> int:
             r = one_run(Path(tmp), args.duration, lockstep, args.step)
         print(f"{label:<26}{r['wall_s']:>9.1f}{r['cpu_s']:>9.1f}{r['floor_s']:>9.1f}"
               f"{r['wall_s'] / r['floor_s']:>12.2f}{int(r['steps']):>8}", flush=True)
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

@@ -34,6 +34,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from companion.exit_codes import ExitCode  # noqa: E402
 from companion.mavlink.dialect import mavlink2  # noqa: E402
 from tests.helpers.processes import ChildProcess, python_module  # noqa: E402
 
@@ -247,7 +248,7 @@ def main() -> int:
     args = parser.parse_args()
     print_acks(args.acks)
     if args.acks_only:
-        return 0
+        return ExitCode.OK
     print(f"machine: {os.cpu_count()} CPUs; default rates, API + GCS links per stub")
     for scale in (1.0, 10.0):
         cpu_pct, lpn_hz, us_msg = bench_cpu(scale, args.window)
@@ -268,7 +269,7 @@ def main() -> int:
         n = n + 4 if n < 16 else n + 8
     print(f"stubs holding 50 Hz within 10 %: {best}" + ("" if n <= args.max_stubs else
                                                        " (stopped at --max-stubs)"))
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

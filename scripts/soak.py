@@ -26,6 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from companion.exit_codes import ExitCode  # noqa: E402
 from tests.test_soak import (  # noqa: E402
     DURATION_S,
     FILES_KEPT,
@@ -94,7 +95,7 @@ def main() -> int:
     fleet = result["metrics"]["fleet"]
     print(f"metrics: {'PASS' if not result['failures'] else 'FAIL ' + str(result['failures'])}; "
           f"phase gap {json.dumps(fleet.get('phase_gap_deg'))}")
-    return 0 if not result["failures"] else 1
+    return ExitCode.OK if not result["failures"] else ExitCode.FAILED
 
 
 if __name__ == "__main__":

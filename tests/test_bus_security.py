@@ -32,8 +32,9 @@ from companion.bus.ratelimit import SourceLimiter
 from companion.bus.topics import Topics
 from companion.config.companion import CompanionConfig
 from companion.config.obstacles import ObstacleConfig
+from companion.exit_codes import ExitCode
 from companion.fleet.daemon import run_daemon
-from companion.fleet.service import EXIT_CONFIG, FleetService
+from companion.fleet.service import FleetService
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 from sim.fleet.broker import Mosquitto
 from tests.helpers.broker import TEST_FLEET, broker_factory, bus_client, mosquitto
@@ -150,7 +151,7 @@ def test_operator_key_files_are_checked_like_signing_keys(tmp_path: Path) -> Non
 
 def test_an_unreadable_operator_key_file_is_a_config_error_exit_2(tmp_path: Path) -> None:
     config = _config(tmp_path, bus={"operator_key_file": str(tmp_path / "none.key")})
-    assert run_daemon(config, source="test.yaml", dry_run=True, log_dir=None) == EXIT_CONFIG
+    assert run_daemon(config, source="test.yaml", dry_run=True, log_dir=None) == ExitCode.USAGE
 
 
 async def test_operator_commands_must_carry_the_operator_keys_mac(tmp_path: Path) -> None:

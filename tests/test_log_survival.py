@@ -15,8 +15,9 @@ from typing import Any
 import pytest
 
 from companion.config.companion import CompanionConfig
+from companion.exit_codes import ExitCode
 from companion.fleet.run_state import LOCK_FILE, RunLock
-from companion.fleet.service import EXIT_RUNNING, FleetService
+from companion.fleet.service import FleetService
 from companion.logs import JsonlLog, Rotation, rotated_set, shift_set
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.tlog import TlogWriter, read_tlog_set
@@ -81,7 +82,7 @@ async def test_a_second_companion_refused_by_the_lock_leaves_every_byte(tmp_path
     live.acquire()
     try:
         second = FleetService(_config(), dry_run=True, log_dir=folder, source="test")
-        assert await second.run() == EXIT_RUNNING
+        assert await second.run() == ExitCode.RUNNING
     finally:
         live.release()
     assert _digests(folder) == before

@@ -17,8 +17,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from companion.exit_codes import ExitCode
 from companion.fleet.sd_notify import WATCHDOG_PINGS_PER_TIMEOUT, Notifier
-from companion.fleet.service import EXIT_CONFIG
 from tests.scenarios import ROOT
 
 UNIT = ROOT / "scripts" / "companion.service"
@@ -111,7 +111,7 @@ def test_the_unit_carries_the_hardening_and_restart_policy() -> None:
     assert svc["SupplementaryGroups"] == "dialout"
     assert svc["RestrictAddressFamilies"].split() == ["AF_INET", "AF_INET6", "AF_UNIX"]
     assert svc["UMask"] == "0027" and svc["MemoryMax"]
-    assert str(EXIT_CONFIG) in svc["RestartPreventExitStatus"].split()
+    assert str(ExitCode.USAGE) in svc["RestartPreventExitStatus"].split()
     assert "ExecStartPre" not in svc  # a failed ExecStartPre would be restarted
     assert int(head["StartLimitBurst"]) > 0 and int(head["StartLimitIntervalSec"]) > 0
     assert "time-sync.target" in head["After"].split()
@@ -180,7 +180,7 @@ BASE = {"vehicles": [{"name": "uav1", "link": "udpin://127.0.0.1:1", "sysid": 1}
 def test_a_config_error_exits_2(tmp_path: Path) -> None:
     bad = {**BASE, "bus": {"url": "mqtt://10.0.0.1:1883", "fleet": "f"}}
     proc = _run_companion(bad, tmp_path)
-    assert proc.returncode == EXIT_CONFIG, proc.stderr
+    assert proc.returncode == ExitCode.USAGE, proc.stderr
     assert "bus.insecure: true" in proc.stderr
 
 
@@ -189,5 +189,5 @@ def test_an_unreadable_password_file_exits_2_not_1(tmp_path: Path) -> None:
     missing = {**BASE, "bus": {"url": "mqtt://127.0.0.1:1883", "fleet": "f", "username": "u",
                                "password_file": str(tmp_path / "no-such.pw")}}
     proc = _run_companion(missing, tmp_path)
-    assert proc.returncode == EXIT_CONFIG, proc.stderr
+    assert proc.returncode == ExitCode.USAGE, proc.stderr
     assert "bus.password_file" in proc.stderr and "Traceback" not in proc.stderr

@@ -11,7 +11,8 @@ from pathlib import Path
 
 from companion import lockstep
 from companion.config.companion import CompanionConfig
-from companion.fleet.service import EXIT_CONFIG, EXIT_FAILED, FleetService
+from companion.exit_codes import ExitCode
+from companion.fleet.service import FleetService
 from companion.logs import setup_stderr_logging
 
 log = logging.getLogger("companion")
@@ -49,9 +50,9 @@ def run_daemon(config: CompanionConfig, *, source: str, dry_run: bool, log_dir: 
                                engage=engage)
     except ValueError as exc:  # a setting that fails only when used (bus.password_file)
         log.error("%s: %s", source, exc)
-        return EXIT_CONFIG  # not restarted by systemd (RestartPreventExitStatus)
+        return ExitCode.USAGE  # not restarted by systemd (RestartPreventExitStatus)
     try:
         return lockstep.run(_main(service))
     except Exception:
         log.exception("companion failed")
-        return EXIT_FAILED
+        return ExitCode.FAILED

@@ -21,6 +21,7 @@ from companion.analysis.companion_log import SIDECAR, TICKS
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
 from companion.estimation.wind import WindSource
+from companion.exit_codes import ExitCode
 from companion.fleet.fleet_guidance import FleetGuidance, tick_record
 from companion.guidance import ObstacleSet
 from companion.logs import JsonlLog, jsonl_lines
@@ -158,10 +159,10 @@ def replay_logs(config: CompanionConfig, log_dir: Path, *, log_dir_out: Path | N
         recorded = validate(CompanionConfig, sidecar.get("config"), str(log_dir / SIDECAR))
     except (OSError, json.JSONDecodeError) as exc:
         log.error("%s: cannot read the recording: %s", log_dir, exc)
-        return 2
+        return ExitCode.USAGE
     except ConfigError as exc:
         log.error("%s", exc)
-        return 2
+        return ExitCode.USAGE
     if [v.name for v in config.vehicles] != [v.name for v in recorded.vehicles]:
         log.warning("the config's vehicles differ from the recording's; replaying the "
                     "recording's", extra={"fields": {"recording": str(log_dir)}})
@@ -170,9 +171,9 @@ def replay_logs(config: CompanionConfig, log_dir: Path, *, log_dir_out: Path | N
         report = replay(recorded, log_dir, out)
     except ValueError as exc:
         log.error("%s: %s", log_dir, exc)
-        return 2
+        return ExitCode.USAGE
     finally:
         out.close()
     log.info("replay done", extra={"fields": vars(report)})
     print(json.dumps(vars(report)))
-    return 0
+    return ExitCode.OK

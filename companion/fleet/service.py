@@ -26,6 +26,7 @@ from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch
 from companion.config.companion import CompanionConfig
 from companion.errors import CompanionError
 from companion.estimation.wind import WindSource
+from companion.exit_codes import ExitCode
 from companion.fleet import preflight
 from companion.fleet.fleet_guidance import FleetGuidance, TickResult, tick_record
 from companion.fleet.run_state import (
@@ -47,14 +48,6 @@ from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
 from companion.vehicle.session import VehicleSession, VehicleUnreachableError
 
 log = logging.getLogger("companion")
-
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_CONFIG = 2
-EXIT_LINK = 3
-EXIT_UNREACHABLE = 4
-EXIT_PREFLIGHT = 5
-EXIT_RUNNING = 6
 
 STALL_WALL_S = 0.05
 """A tick this late (wall s) means the process was stalled (see ``_loop``)."""
@@ -142,10 +135,10 @@ class FleetService(ServiceRestarts, ServiceBus):
             self._claim_log_dir()
         except AlreadyRunningError as exc:
             log.error("%s", exc)
-            return EXIT_RUNNING
+            return ExitCode.RUNNING
         except OSError as exc:  # a folder it may not create or write: a deployment error
             log.error("%s: cannot use the log folder: %s", self.log_dir, exc.strerror or exc)
-            return EXIT_CONFIG
+            return ExitCode.USAGE
         self._open_logs()
         self._restore_state()
         try:
@@ -188,17 +181,17 @@ class FleetService(ServiceRestarts, ServiceBus):
                 await s.open()
         except LinkError as exc:
             log.error("%s", exc)
-            return EXIT_LINK
+            return ExitCode.LINK
         try:
             await asyncio.gather(*(s.wait_connected() for s in self.sessions))
         except VehicleUnreachableError as exc:
             log.error("%s", exc)
-            return EXIT_UNREACHABLE
+            return ExitCode.UNREACHABLE
         try:
             await asyncio.gather(*(self._set_up(s) for s in self.sessions))
         except PreflightRefusedError as exc:
             log.error("%s", exc)
-            return EXIT_PREFLIGHT
+            return ExitCode.PREFLIGHT
         keepalive.cancel()  # from now on the guidance loop feeds the watchdog
         self.notifier.ready()
         if self.formulation_note is not None:
@@ -217,7 +210,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         log.info("mission ended", extra={"fields": {
             "ticks": self.stats.ticks, "overruns": self.stats.overruns,
             "skipped_ticks": self.stats.skipped_ticks}})
-        return EXIT_OK
+        return ExitCode.OK
 
     def _log_fence(self, result: TickResult) -> None:
         """A geofence event per vehicle when its state changes (not every tick)."""

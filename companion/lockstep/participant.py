@@ -12,6 +12,7 @@ import sys
 import time
 from typing import Any
 
+from companion.exit_codes import ExitCode
 from companion.lockstep.loop import (
     DatagramProxy,
     LockstepLoop,
@@ -269,7 +270,7 @@ class Participant:
             elif now - self._pinged_at > ORPHAN_WALL_S / 2:
                 sys.stderr.write(f"lockstep: the authority at {addr_key(self.authority)} "
                                  f"is gone (no answer for {ORPHAN_WALL_S:.0f} s): exiting\n")
-                os._exit(3)
+                os._exit(ExitCode.LINK)
 
     def _missing(self, msg: dict[str, Any]) -> dict[str, int]:
         """Expected datagrams not here yet, per source>destination (a socket closed since

@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.config import ConfigError
+from companion.exit_codes import ExitCode
 from sim.errors import SimError
 from sim.faults.catalog import FAULT_NAMES, FAULTS, fault_by_name
 from sim.faults.matrix import run_fault
@@ -88,20 +89,20 @@ def run(args: argparse.Namespace) -> int:
             rec = f.recovery_bound_s if not args.real_time else f.real_time_bounds_s[0]
             bound = "" if rec is None else f", recovery <= {rec:g} s"
             print(f"{f.name}: {f.what} ({f.run_s:g} s at time scale {f.time_scale:g}{bound})")
-        return 0
+        return ExitCode.OK
     try:
         faults = [fault_by_name(n) for n in args.faults] or list(FAULTS)
         mapping = load_scenario_mapping(args.scenario)
     except KeyError as exc:
         print(f"sim faults: {exc.args[0]}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     except ConfigError as exc:
         print(f"sim faults: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     if not ((args.duration is None or args.duration > 0)
             and (args.time_scale is None or args.time_scale > 0)):
         print("sim faults: --duration and --time-scale must be > 0", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     args.out.mkdir(parents=True, exist_ok=True)
     print(TABLE_HEADER)
     print("|" + "---|" * (TABLE_HEADER.count("|") - 1), flush=True)
@@ -114,7 +115,7 @@ def run(args: argparse.Namespace) -> int:
         except RowInterruptedError:
             print(f"sim faults: interrupted during {fault.name}; its processes were ended",
                   file=sys.stderr)
-            return 130
+            return ExitCode.INTERRUPTED
         except ProcessFailedError as exc:
             print(f"| {fault.name} | FAIL | {exc} |", flush=True)
             continue
@@ -126,7 +127,7 @@ def run(args: argparse.Namespace) -> int:
     for r in failed:
         print(f"{r.fault}: " + "; ".join(r.failures), file=sys.stderr)
     print(f"{ran - len(failed)}/{len(faults)} faults passed; rows in {args.out / 'faults.json'}")
-    return 0 if ran == len(faults) and not failed else 1
+    return ExitCode.OK if ran == len(faults) and not failed else ExitCode.FAILED
 
 
 def main(argv: Sequence[str] | None = None) -> int:

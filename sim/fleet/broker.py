@@ -50,6 +50,7 @@ from types import TracebackType
 
 from companion.bus.lockstep_gate import barrier_topic
 from companion.bus.topics import Topics
+from companion.exit_codes import ExitCode
 from sim.errors import SimError
 from sim.net import LOOPBACK
 
@@ -338,7 +339,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         broker.start()
     except BrokerError as exc:
         print(f"broker: {exc}", file=sys.stderr)
-        return 1
+        return ExitCode.FAILED
     print(f"broker ready {broker.host}:{broker.port} credentials {broker.credentials_path}",
           flush=True)
     try:
@@ -346,7 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             time.sleep(0.2)
     finally:
         broker.stop()
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":

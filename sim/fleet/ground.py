@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Protocol
 
 from companion import clock, lockstep
+from companion.exit_codes import ExitCode
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavLandedState, MavModeFlag, MavResult
@@ -295,9 +296,9 @@ async def _fly_spec(spec: dict[str, object], out: Path) -> int:
                                         mission_time_s, time_scale, print)
     except (TimeoutError, RuntimeError) as exc:
         print(f"sim.fleet.ground: {exc}", file=sys.stderr, flush=True)
-        return 1
+        return ExitCode.FAILED
     out.write_text(json.dumps(airborne), encoding="utf-8")
-    return 0
+    return ExitCode.OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -313,7 +314,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         spec = json.loads(args.spec.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         print(f"sim.fleet.ground: {args.spec}: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     return lockstep.run(_fly_spec(spec, args.out))
 
 

@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from companion.analysis.outputs import summary_lines
+from companion.exit_codes import ExitCode
 from sim.fleet.companion_config import companion_config_mapping, companion_process
 from sim.fleet.distributed import add_distributed
 from sim.fleet.errors import LaunchError
@@ -130,4 +131,4 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
             print(f"wrote {out_dir}/: trajectory.csv (stubs' ground truth), "
                   "scenario.resolved.json, metrics.json" + (", figures" if figures else ""))
             print("\n".join(summary_lines(outputs.metrics, outputs.failures)))
-    return 130 if interrupted and duration_s is not None else 0
+    return ExitCode.INTERRUPTED if interrupted and duration_s is not None else ExitCode.OK

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 from companion.config import ConfigError
+from companion.exit_codes import ExitCode
 from sim.errors import SimError
 from sim.fleet.adapters import ADAPTER_STUBS
 from sim.fleet.errors import LaunchError
@@ -139,13 +140,13 @@ class _QuietParser(argparse.ArgumentParser):
 def run(args: argparse.Namespace) -> int:
     if not args.time_scale > 0:
         print("sim fleet: --time-scale must be > 0", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     try:
         source = load_scenario_mapping(args.config)
         scn = scenario_from_mapping(source, str(args.config))
     except ConfigError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     ports = PortScheme(args.api_bind_base, args.api_remote_base, args.gcs_bind_base,
                        args.gcs_remote_port, gcs=not args.no_gcs)
     try:
@@ -161,10 +162,10 @@ def run(args: argparse.Namespace) -> int:
                                   ground_start=args.ground_start, lockstep=args.lockstep))
     except LaunchError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     except ProcessFailedError as exc:
         print(f"sim fleet: {exc}", file=sys.stderr)
-        return 1
+        return ExitCode.FAILED
 
 
 def register(sub: Any) -> None:

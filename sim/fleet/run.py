@@ -22,6 +22,7 @@ import numpy as np
 
 from companion.analysis.outputs import RunOutputs, write_run_outputs
 from companion.analysis.trajectory import Trajectory
+from companion.exit_codes import ExitCode
 from sim.fleet.companion_config import without_engage
 from sim.fleet.errors import LaunchError
 from sim.fleet.ground_start import vehicle_altitudes
@@ -192,7 +193,7 @@ class FleetRun:
                 await self.authority.pause_at(at_s)
             self.ended_on_purpose.add(operator.name)
             rc = await operator.stop()
-            if rc != 0:
+            if rc != ExitCode.OK:
                 raise ProcessFailedError(f"ground start failed (code {rc}): "
                                          f"{operator.stderr_tail() or folder}")
             self.airborne_t_s = {str(k): float(v) for k, v in

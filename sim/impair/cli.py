@@ -33,6 +33,7 @@ from typing import Any
 
 from companion import lockstep
 from companion.clock import parse_epoch, wall_s
+from companion.exit_codes import ExitCode
 from sim.cli_args import argtype as _arg
 from sim.impair.proxy import (
     DIRECTIONS,
@@ -144,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
         imps = impairments(args)
     except ValueError as exc:
         print(f"sim impair: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     epoch = wall_s() if args.epoch is None else float(args.epoch)
     proxy = ImpairmentProxy(args.listen, args.forward, down=imps["down"], up=imps["up"],
                             epoch_utc=epoch, time_scale=float(args.time_scale), seed=seed,
@@ -152,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         return lockstep.run(_main(args, proxy))
     except KeyboardInterrupt:
-        return 0
+        return ExitCode.OK
 
 
 def _host_port(a: tuple[str, int]) -> str:
@@ -168,7 +169,7 @@ async def _main(args: argparse.Namespace, proxy: ImpairmentProxy) -> int:
         await proxy.start()
     except OSError as exc:
         print(f"sim impair: cannot bind: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     try:
         print(f"READY impair listen={_host_port(proxy.listen_address)} "
               f"forward={_host_port(proxy.forward)} "
@@ -182,7 +183,7 @@ async def _main(args: argparse.Namespace, proxy: ImpairmentProxy) -> int:
     if args.stats is not None:
         args.stats.write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     print(f"DONE {json.dumps(proxy.stats(), separators=(',', ':'))}", flush=True)
-    return 0
+    return ExitCode.OK
 
 
 def main(argv: Sequence[str] | None = None) -> int:

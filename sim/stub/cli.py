@@ -17,6 +17,7 @@ from typing import Any
 
 from companion import lockstep
 from companion.clock import parse_epoch, wall_s
+from companion.exit_codes import ExitCode
 from sim.cli_args import argtype as _arg
 from sim.net import LOOPBACK
 from sim.stub.config import (
@@ -160,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
             last_truth_row(config.log_dir / TRUTH_FILE)  # nothing to resume from: exit 2
     except ValueError as exc:
         print(f"sim stub: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     return serve(config)
 
 

@@ -9,6 +9,7 @@ import sys
 import traceback
 
 from companion import lockstep
+from companion.exit_codes import ExitCode
 from sim.stub.config import StubConfig
 from sim.stub.server import StubServer
 
@@ -19,7 +20,7 @@ async def _main(config: StubConfig) -> int:
         await server.open()
     except OSError as exc:
         print(f"sim stub: cannot bind: {exc}", file=sys.stderr)
-        return 3
+        return ExitCode.LINK
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -30,14 +31,14 @@ async def _main(config: StubConfig) -> int:
     await asyncio.wait({runner, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
     stop.set()
     runner.cancel()
-    rc = 0
+    rc = ExitCode.OK
     try:
         await runner
     except asyncio.CancelledError:
         pass
     except Exception:  # a bug in the loop: still shut down cleanly, but say so
         traceback.print_exc()
-        rc = 1
+        rc = ExitCode.FAILED
     server.close()
     return rc
 
@@ -47,4 +48,4 @@ def serve(config: StubConfig) -> int:
     try:
         return lockstep.run(_main(config))
     except KeyboardInterrupt:
-        return 0
+        return ExitCode.OK

@@ -24,6 +24,7 @@ from typing import Any
 import yaml
 
 from companion.clock import MissionClock, parse_epoch
+from companion.exit_codes import ExitCode
 from sim.cli_args import argtype as _arg
 from sim.tools.target_cli import BrokerAddress, check_plaintext, parse_broker, read_password
 
@@ -101,7 +102,7 @@ def run(args: argparse.Namespace) -> int:
             msg = ObstacleList(**stamp, obstacles=obstacles or [])
     except (ValueError, OSError, yaml.YAMLError) as exc:
         print(f"sim operator: {' '.join(str(exc).split())[:300]}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     return asyncio.run(_publish(args.broker, args, topics, password, key, msg, clock))
 
 
@@ -119,7 +120,7 @@ async def _publish(b: BrokerAddress, args: argparse.Namespace, topics: Any, pass
         if not await client.wait_connected(float(args.connect_timeout)):
             print(f"sim operator: cannot connect to {b.host}:{b.port}: "
                   f"{client.stats.last_error}", file=sys.stderr)
-            return 3
+            return ExitCode.LINK
         ok = await (client.publish_obstacles(msg) if isinstance(msg, ObstacleList)
                     else client.publish_cmd(msg))
     finally:
@@ -127,6 +128,6 @@ async def _publish(b: BrokerAddress, args: argparse.Namespace, topics: Any, pass
     if not ok:
         why = client.stats.last_refusal or client.stats.last_error
         print(f"sim operator: not published: {why}", file=sys.stderr)
-        return 3
+        return ExitCode.LINK
     print(f"published {args.what} seq={msg.seq} t_s={msg.t_s:.3f}", flush=True)
-    return 0
+    return ExitCode.OK

@@ -28,6 +28,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import cast
 
+from companion.exit_codes import ExitCode
 from companion.mavlink.serial_link import FdWriter
 from companion.mavlink.stream import StreamParser
 from companion.mavlink.udp import Address
@@ -148,7 +149,7 @@ async def _main(remote: Address, bind: Address) -> int:
     except OSError as exc:
         print(f"serial_bridge: cannot bind {bind[0]}:{bind[1]}: {exc.strerror or exc}",
               file=sys.stderr)
-        return 3
+        return ExitCode.LINK
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -163,7 +164,7 @@ async def _main(remote: Address, bind: Address) -> int:
     finally:
         bridge.close()
         print(bridge.stats.line(), file=sys.stderr, flush=True)
-    return 0
+    return ExitCode.OK
 
 
 def _address(text: str) -> Address:
@@ -186,7 +187,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return asyncio.run(_main(args.udp_remote, args.udp_bind))
     except KeyboardInterrupt:
-        return 0
+        return ExitCode.OK
 
 
 if __name__ == "__main__":

@@ -33,6 +33,7 @@ from urllib.parse import urlsplit
 from companion import lockstep
 from companion.clock import MissionClock, parse_epoch, wall_s
 from companion.config import ConfigError
+from companion.exit_codes import ExitCode
 from sim.cli_args import argtype as _arg
 from sim.tools.target_publisher import DetectionGenerator, parse_dropout
 
@@ -189,13 +190,13 @@ def run(args: argparse.Namespace) -> int:
         topics = Topics(fleet=args.fleet, prefix=args.prefix or DEFAULT_PREFIX)
     except (ConfigError, ValueError, OSError) as exc:
         print(f"sim target: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     epoch = wall_s() if args.epoch is None else float(args.epoch)
     clock = MissionClock(epoch, float(args.time_scale))
     try:
         return lockstep.run(_main(args, generator, clock, topics, password))
     except KeyboardInterrupt:
-        return 0
+        return ExitCode.OK
 
 
 async def _main(args: argparse.Namespace, generator: DetectionGenerator, clock: MissionClock,
@@ -226,12 +227,12 @@ async def _main(args: argparse.Namespace, generator: DetectionGenerator, clock: 
         if stop.is_set():
             waiter.cancel()
             await client.close()
-            return 0
+            return ExitCode.OK
         if not waiter.result():
             print(f"sim target: cannot connect to {b.host}:{b.port} within "
                   f"{args.connect_timeout:g} s: {client.stats.last_error}", file=sys.stderr)
             await client.close()
-            return 3
+            return ExitCode.LINK
         sink_name = f"{'mqtts' if b.tls else 'mqtt'}://{b.host}:{b.port}/{topics.target_track()}"
         sink = client.publish_target
     else:
@@ -245,12 +246,12 @@ async def _main(args: argparse.Namespace, generator: DetectionGenerator, clock: 
     print(f"READY target seed={generator.seed} rate={generator.rate_hz:g} "
           f"noise_m={generator.noise_m:g} t_s={clock.mission_time_s():.3f} sink={sink_name}",
           flush=True)
-    rc = 0
+    rc = ExitCode.OK
     try:
         await publisher.run(stop)
     except Exception as exc:  # a bug: still close cleanly, but say so
         print(f"sim target: {type(exc).__name__}: {exc}", file=sys.stderr)
-        rc = 1
+        rc = ExitCode.FAILED
     finally:
         if truth is not None:
             truth.close()

@@ -15,6 +15,7 @@ import yaml
 
 from companion.analysis.outputs import summary_lines, write_run_outputs
 from companion.config import ConfigError
+from companion.exit_codes import ExitCode
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 from sim.world.simulator import simulate
 
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         scn = scenario_from_mapping(data, source)
     except (ConfigError, ValueError) as exc:
         print(f"sim scenario: {exc}", file=sys.stderr)
-        return 2
+        return ExitCode.USAGE
     progress = ProgressBar(f"{scn.name}: {scn.duration_s:.0f} s", not args.quiet)
     t0 = time.perf_counter()
     result = simulate(scn, progress)
@@ -103,4 +104,4 @@ def run(args: argparse.Namespace) -> int:
         print(f"{scn.name}: {result.steps} steps of {scn.dt_s} s simulated in {t_sim:.2f} s "
               f"({scn.duration_s / t_sim:.0f}x real time); files in {outputs.out_dir}/")
         print("\n".join(summary_lines(outputs.metrics, outputs.failures)))
-    return 0
+    return ExitCode.OK
