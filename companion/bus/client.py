@@ -1,11 +1,11 @@
 """The MQTT connection of one bus participant (companion, operator tool, target publisher).
 
 :class:`BusClient` keeps its connection to the fleet's broker (MQTT v5, which mosquitto 2 and
-paho 2 support, or 3.1.1) across outages: it reconnects with a backoff, and on every
-(re)connect subscribes again and re-publishes its retained messages (clean start, a broker
-without persistence). It never raises into the caller on a broker outage: a publish while
-disconnected returns False and is counted in ``stats``. QoS, retain and expiry per topic:
-POLICY. The wire-level client is companion.bus.mqtt.
+paho 2 support, or 3.1.1) across outages: it reconnects with a jittered backoff
+(companion.backoff), and on every (re)connect subscribes again and re-publishes its retained
+messages (clean start, a broker without persistence). It never raises into the caller on a
+broker outage: a publish while disconnected returns False and is counted in ``stats``. QoS,
+retain and expiry per topic: POLICY. The wire-level client is companion.bus.mqtt.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from paho.mqtt.reasoncodes import ReasonCode
 from paho.mqtt.subscribeoptions import SubscribeOptions
 
 from companion import lockstep
+from companion.backoff import Backoff
 from companion.bus.auth import SIGNED_KINDS, sign_payload
 from companion.bus.inbox import DEFAULT_MAX_AGE_S
 from companion.bus.lockstep_gate import (
@@ -381,7 +382,10 @@ class BusClient:
         self._put(RawMessage(topic, payload, now))
 
     async def _run(self) -> None:
-        delay = self.backoff_initial_s
+        # Jitter seeded from this client's identity: deterministic per client, distinct per
+        # vehicle (companion.backoff).
+        backoff = Backoff(self.backoff_initial_s, self.backoff_max_s,
+                          seed=f"{self.client_id}@{self.host}:{self.port}")
         failures = 0
         while not self._closing:
             was_connected = False
@@ -415,7 +419,7 @@ class BusClient:
                     # that fails at once (ACL, bad filter) must not reconnect in a tight loop.
                     assert self.stats.connected_at_s is not None
                     if now - self.stats.connected_at_s >= self.backoff_max_s:
-                        delay = self.backoff_initial_s
+                        backoff.reset()
                     LOG.warning("bus %s: connection lost: %s; reconnecting", self.client_id,
                                 self.stats.last_error)
                 else:
@@ -432,5 +436,4 @@ class BusClient:
             if self._closing:
                 break
             with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(self._wake.wait(), delay)
-            delay = min(delay * 2.0, self.backoff_max_s)
+                await asyncio.wait_for(self._wake.wait(), backoff.next_delay_s())

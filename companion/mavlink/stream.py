@@ -1,6 +1,7 @@
 """Stream links (TCP, and the serial link's base): streams carry no frame boundaries, so they
 share StreamParser, an incremental parser that keeps state across reads and resynchronises
-after a corrupt frame, and StreamLink, which reconnects with a 0.5-5 s (wall) backoff."""
+after a corrupt frame, and StreamLink, which reconnects with a 0.5-5 s (wall) backoff, jittered
+per link (companion.backoff, seeded from the link's URL)."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ import struct
 from abc import abstractmethod
 from dataclasses import dataclass
 
+from companion.backoff import Backoff
 from companion.mavlink.codec import (
     DecodedDatagram,
     MavlinkCodec,
@@ -124,6 +126,7 @@ class StreamLink(MavlinkLink):
         self.parser = StreamParser()
         self._closing = False
         self._supervisor: asyncio.Task[None] | None = None
+        self._backoff = Backoff(RECONNECT_MIN_WALL_S, RECONNECT_MAX_WALL_S, seed=str(url))
 
     # transport-specific parts
     @abstractmethod
@@ -156,7 +159,6 @@ class StreamLink(MavlinkLink):
         self._supervisor = asyncio.create_task(self._supervise(), name=f"link-{self.name}")
 
     async def _supervise(self) -> None:
-        delay_s = RECONNECT_MIN_WALL_S
         while not self._closing:
             try:
                 reason = await self._serve()
@@ -168,16 +170,16 @@ class StreamLink(MavlinkLink):
             if self._closing:
                 return
             log.warning("%s: %s lost (%s); reconnecting", self.name, self.url, reason)
-            delay_s = RECONNECT_MIN_WALL_S
+            self._backoff.reset()
             while not self._closing:
-                await asyncio.sleep(delay_s)  # wall backoff: never a hot loop on a dead peer
+                # wall backoff: never a hot loop on a dead peer
+                await asyncio.sleep(self._backoff.next_delay_s())
                 try:
                     await self._connect_once()
                 except Exception as exc:  # OSError mostly; anything else: keep trying too
                     self._disconnect()
                     self.stats.connect_failures += 1
                     log.debug("%s: %s reconnect failed: %s", self.name, self.url, os_reason(exc))
-                    delay_s = min(2.0 * delay_s, RECONNECT_MAX_WALL_S)
                     continue
                 self.stats.connects += 1
                 log.info("%s: %s reconnected", self.name, self.url)
