@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import IO, Any, TextIO
 
 from companion.clock import monotonic_s
+from companion.errors import CompanionError
 
 
 def _clean(value: Any) -> Any:
@@ -157,6 +158,34 @@ def jsonl_lines(path: Path) -> Iterator[str]:
     for part in rotated_set(path):
         with part.open(encoding="utf-8") as f:
             yield from f
+
+
+class JsonlError(CompanionError, ValueError):
+    """A line of a JSONL file is not JSON (``skip_bad=False``)."""
+
+
+def read_jsonl(path: Path, *, rotated: bool = True,
+               skip_bad: bool = False) -> Iterator[dict[str, Any]]:
+    """The project's one JSONL reader: every record of ``path``, lazily.
+
+    ``rotated``: ``path``'s whole rotation set, oldest file first (``ticks.2.jsonl``,
+    ``ticks.1.jsonl``, ``ticks.jsonl``); with no file at all, opening ``path`` raises
+    FileNotFoundError. Otherwise ``path`` alone.
+    ``skip_bad``: a line that is not JSON (blank, or torn by a killed writer, which a restarted
+    JsonlLog ends with a newline, so it may be mid-file) is skipped; otherwise it raises
+    :class:`JsonlError` (a ValueError) naming the file and the line number.
+    """
+    parts = (rotated_set(path) or [path]) if rotated else [path]
+    for part in parts:
+        with part.open(encoding="utf-8") as f:
+            for lineno, line in enumerate(f, 1):
+                try:
+                    rec = json.loads(line)
+                except json.JSONDecodeError:
+                    if skip_bad:
+                        continue
+                    raise JsonlError(f"{part}: line {lineno}: not JSON") from None
+                yield rec
 
 
 RotateHook = Callable[[dict[str, Any]], None]

@@ -20,7 +20,7 @@ from companion.analysis.metrics import obstacle_resolved
 from companion.analysis.trajectory import Trajectory
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
-from companion.logs import rotated_set
+from companion.logs import read_jsonl
 
 SIDECAR = "companion.json"
 TICKS = "ticks.jsonl"
@@ -40,28 +40,23 @@ def trajectory_from_ticks(path: Path) -> Trajectory:
     cols: dict[str, list[Any]] = {k: [] for k in (
         "t_s", "vehicle", "x_m", "y_m", "h_m", "psi_rad", "airspeed_m_s", "turn_rate_rad_s",
         "target_x_m", "target_y_m")}
-    # a rotated log: ticks.N.jsonl ... ticks.jsonl, oldest first (none: open fails as before)
-    for part in rotated_set(path) or [path]:
-        with part.open(encoding="utf-8") as f:
-            for lineno, line in enumerate(f, 1):
-                try:
-                    rec = json.loads(line)
-                except json.JSONDecodeError:
-                    raise ValueError(f"{part}: line {lineno}: not JSON") from None
-                state = rec.get("state")
-                if not state:
-                    continue
-                target = rec.get("target") or {}
-                cols["t_s"].append(rec["t_s"])
-                cols["vehicle"].append(rec["vehicle"])
-                cols["x_m"].append(state["x_m"])
-                cols["y_m"].append(state["y_m"])
-                cols["h_m"].append(math.nan if state.get("h_m") is None else state["h_m"])
-                cols["psi_rad"].append(state["psi_rad"])
-                cols["airspeed_m_s"].append(rec.get("airspeed_m_s") or 0.0)
-                cols["turn_rate_rad_s"].append(rec.get("turn_rate_rad_s") or 0.0)
-                cols["target_x_m"].append(target.get("x_m", math.nan))
-                cols["target_y_m"].append(target.get("y_m", math.nan))
+    # a rotated log: ticks.N.jsonl ... ticks.jsonl, oldest first (none: open fails as before);
+    # a line that is not JSON is a ValueError naming the file and the line
+    for rec in read_jsonl(path):
+        state = rec.get("state")
+        if not state:
+            continue
+        target = rec.get("target") or {}
+        cols["t_s"].append(rec["t_s"])
+        cols["vehicle"].append(rec["vehicle"])
+        cols["x_m"].append(state["x_m"])
+        cols["y_m"].append(state["y_m"])
+        cols["h_m"].append(math.nan if state.get("h_m") is None else state["h_m"])
+        cols["psi_rad"].append(state["psi_rad"])
+        cols["airspeed_m_s"].append(rec.get("airspeed_m_s") or 0.0)
+        cols["turn_rate_rad_s"].append(rec.get("turn_rate_rad_s") or 0.0)
+        cols["target_x_m"].append(target.get("x_m", math.nan))
+        cols["target_y_m"].append(target.get("y_m", math.nan))
     h = np.array(cols.pop("h_m"), dtype=float)
     return Trajectory.from_columns(h_m=np.nan_to_num(h, nan=0.0), **cols)
 

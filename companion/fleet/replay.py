@@ -24,7 +24,7 @@ from companion.estimation.wind import WindSource
 from companion.exit_codes import ExitCode
 from companion.fleet.fleet_guidance import FleetGuidance, tick_record
 from companion.guidance import ObstacleSet
-from companion.logs import JsonlLog, jsonl_lines
+from companion.logs import JsonlLog, read_jsonl
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.enums import COMPANION_COMPID
@@ -57,8 +57,7 @@ def _ticks(path: Path) -> tuple[list[tuple[float, float]], set[tuple[float, str]
     idle: set[tuple[float, str]] = set()
     if not path.exists():
         raise FileNotFoundError(path)
-    for line in jsonl_lines(path):  # a rotated set in order
-        rec = json.loads(line)
+    for rec in read_jsonl(path):  # a rotated set in order; a line not JSON: ValueError
         if "wall_s" in rec:
             seen.setdefault(rec["t_s"], rec["wall_s"])
             sp = rec.get("setpoint")

@@ -14,6 +14,7 @@ from typing import Any
 
 import yaml
 
+from companion import logs as companion_logs
 from companion.analysis.metrics import compute_metrics, metrics_pass
 from sim.fleet.companion_config import companion_config_mapping, companion_process
 from sim.fleet.ground import ground_start_lead_s
@@ -26,15 +27,10 @@ from sim.world.scenario import scenario_from_mapping
 
 
 def read_jsonl(path: Path) -> list[dict[str, Any]]:
-    """Every record of a JSONL file (a torn last line, from a killed writer, is skipped)."""
-    out = []
-    for line in path.read_text(encoding="utf-8").splitlines():
-        if line:
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                continue
-    return out
+    """Every record of one JSONL file (companion.logs.read_jsonl, this file only): a line that
+    is not JSON (blank, or torn by a killed process, possibly mid-file after a restart) is
+    skipped, as the fault matrix's killed companions and stubs leave them."""
+    return list(companion_logs.read_jsonl(path, rotated=False, skip_bad=True))
 
 
 ROUTINE_EVENTS = frozenset({
