@@ -45,7 +45,8 @@ from companion.mavlink.tlog import TlogWriter
 from companion.targets import TargetEstimate, TargetState
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
-from companion.vehicle.session import VehicleSession, VehicleUnreachableError
+from companion.vehicle.protocol import Session
+from companion.vehicle.session import VehicleUnreachableError
 
 log = logging.getLogger("companion")
 
@@ -93,7 +94,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         self.jsonl: JsonlLog | None = None
         self.events: JsonlLog | None = None
         self.tlogs: list[TlogWriter] = []
-        self.sessions: list[VehicleSession] = []
+        self.sessions: list[Session] = []
         for i, (v, adapter) in enumerate(zip(config.vehicles, adapters, strict=True)):
             # (the tlogs are opened with the other logs, once the log folder is ours)
             self.sessions.append(make_session(
@@ -241,7 +242,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         assert self.target is not None
         return TargetEstimate(self.target.state_at(t_s), t_s)
 
-    async def _set_up(self, s: VehicleSession) -> None:
+    async def _set_up(self, s: Session) -> None:
         rates = {**self.config.rates.telemetry_hz, **s.adapter.message_rates_hz}
         if not rates.get("EXTENDED_SYS_STATE", 0.0) > 0.0:
             rates["EXTENDED_SYS_STATE"] = 1.0  # the landed state decides engagement

@@ -16,7 +16,7 @@ from companion.fleet.fleet_guidance import FleetGuidance, TickResult
 from companion.fleet.service_logs import ServiceLogs
 from companion.guidance import GuidanceParams, ObstacleSet
 from companion.vehicle.lifecycle import Phase
-from companion.vehicle.session import VehicleSession
+from companion.vehicle.protocol import Session
 
 log = logging.getLogger("companion")
 
@@ -29,7 +29,7 @@ class ServiceBus(ServiceLogs):
     guidance: FleetGuidance
     _tasks: set[asyncio.Task[None]]
 
-    def _bus_state(self, bus: FleetBus, result: TickResult, i: int, s: VehicleSession,
+    def _bus_state(self, bus: FleetBus, result: TickResult, i: int, s: Session,
                    t_s: float) -> VehicleState | None:
         tel = s.telemetry.position
         if tel is None or s.telemetry.heading_rad is None:
@@ -90,7 +90,7 @@ class ServiceBus(ServiceLogs):
                     "count": obstacles.count, "configured": len(self.config.obstacles),
                     "from_bus": len(bus.obstacles.obstacles), "seq": bus.obstacles.seq})
 
-    def _apply_command(self, cmd: OperatorCommand, targets: list[VehicleSession]) -> None:
+    def _apply_command(self, cmd: OperatorCommand, targets: list[Session]) -> None:
         if cmd.cmd == "hold":
             for s in targets:
                 task = asyncio.create_task(s.operator_hold())

@@ -13,6 +13,7 @@ from companion.clock import MissionClock
 from companion.config.companion import CompanionConfig
 from companion.logs import JsonlLog, failure_info, start_new_file
 from companion.mavlink.tlog import TlogWriter, write_sidecar
+from companion.vehicle.protocol import Session
 from companion.vehicle.session import VehicleSession
 
 log = logging.getLogger("companion")
@@ -26,12 +27,12 @@ class ServiceLogs:
     dry_run: bool
     log_dir: Path | None
     source: str
-    sessions: list[VehicleSession]
+    sessions: list[Session]
     jsonl: JsonlLog | None
     events: JsonlLog | None
     tlogs: list[TlogWriter]
 
-    def _on_event(self, session: VehicleSession, text: str, fields: dict[str, Any]) -> None:
+    def _on_event(self, session: Session, text: str, fields: dict[str, Any]) -> None:
         t_s = round(self.clock.mission_time_s(), 3)
         log.info("%s: %s", session.name, text, extra={"fields": {"t_s": t_s, **fields}})
         if self.events is not None:

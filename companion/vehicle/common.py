@@ -12,7 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 from companion.adapters import SetpointAdapter
-from companion.adapters.autopilots import ModeResolution
+from companion.adapters.autopilots import AutopilotProfile, ModeResolution
 from companion.config.companion import OffboardConfig, VehicleLinkConfig, WatchdogConfig
 from companion.mavlink.enums import MavSeverity
 from companion.telemetry import TelemetryState
@@ -79,7 +79,7 @@ class SessionCommon:
         links that read on the event loop have none."""
 
     @property
-    def profile(self) -> Any:
+    def profile(self) -> AutopilotProfile:
         return self.adapter.profile
 
     @property
@@ -90,7 +90,7 @@ class SessionCommon:
 
     @property
     def mode_word(self) -> tuple[int, int]:
-        return self.profile.mode_word(self.telemetry.custom_mode)  # type: ignore[no-any-return]
+        return self.profile.mode_word(self.telemetry.custom_mode)
 
     def apply_preflight(self, params: dict[str, float]) -> None:
         apply_preflight(self.lifecycle, self.adapter, params)
