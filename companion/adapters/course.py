@@ -57,15 +57,13 @@ from companion.adapters.base import (
     VehicleContext,
 )
 from companion.mavlink.dialect import mavlink2
-from companion.mavlink.enums import MavResult
+from companion.mavlink.enums import (
+    HEADING_TYPE_COURSE_OVER_GROUND,
+    SPEED_TYPE_AIRSPEED,
+    MavCmd,
+    MavResult,
+)
 
-CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING  # 43002
-CMD_GUIDED_CHANGE_SPEED = mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED      # 43000
-CMD_GUIDED_CHANGE_ALTITUDE = mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE  # 43001
-CMD_DO_CHANGE_SPEED = mavlink2.MAV_CMD_DO_CHANGE_SPEED              # 178
-CMD_DO_CHANGE_ALTITUDE = mavlink2.MAV_CMD_DO_CHANGE_ALTITUDE        # 186
-HEADING_TYPE_COURSE_OVER_GROUND = 0
-SPEED_TYPE_AIRSPEED = 0
 FRAME_GLOBAL_AMSL = mavlink2.MAV_FRAME_GLOBAL                       # 0
 MIN_LATERAL_ACCEL_M_S2 = 0.05
 MAX_AIRSPEED_UNKNOWN_M_S = 40.0
@@ -143,22 +141,22 @@ class CourseCommands:
                           MAX_AIRSPEED_UNKNOWN_M_S if self.airspeed_limits.max_m_s is None
                           else 0.0)
             accel = max(fastest * self.turn_rate_max_rad_s, MIN_LATERAL_ACCEL_M_S2)
-        return CommandSpec("course", CMD_GUIDED_CHANGE_HEADING,
+        return CommandSpec("course", MavCmd.GUIDED_CHANGE_HEADING,
                            (HEADING_TYPE_COURSE_OVER_GROUND, course_deg, accel))
 
     def _airspeed(self, airspeed_m_s: float) -> CommandSpec:
         if self.ardupilot:
-            return CommandSpec("airspeed", CMD_GUIDED_CHANGE_SPEED,
+            return CommandSpec("airspeed", MavCmd.GUIDED_CHANGE_SPEED,
                                (SPEED_TYPE_AIRSPEED, airspeed_m_s))
-        return CommandSpec("airspeed", CMD_DO_CHANGE_SPEED,
+        return CommandSpec("airspeed", MavCmd.DO_CHANGE_SPEED,
                            (SPEED_TYPE_AIRSPEED, airspeed_m_s, -1.0))
 
     def _altitude(self, alt_amsl_m: float) -> CommandSpec:
         if self.ardupilot:
-            return CommandSpec("altitude", CMD_GUIDED_CHANGE_ALTITUDE,
+            return CommandSpec("altitude", MavCmd.GUIDED_CHANGE_ALTITUDE,
                                (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, alt_amsl_m),
                                frame=FRAME_GLOBAL_AMSL)
-        return CommandSpec("altitude", CMD_DO_CHANGE_ALTITUDE,
+        return CommandSpec("altitude", MavCmd.DO_CHANGE_ALTITUDE,
                            (alt_amsl_m, float(FRAME_GLOBAL_AMSL)))
 
     def command_result(self, spec: CommandSpec, result: int | None) -> str | None:

@@ -11,6 +11,10 @@ from typing import TYPE_CHECKING
 
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import (
+    HEADING_TYPE_COURSE_OVER_GROUND,
+    HEADING_TYPE_HEADING,
+    SPEED_TYPE_AIRSPEED,
+    SPEED_TYPE_GROUNDSPEED,
     MavAutopilot,
     MavCmd,
     MavModeFlag,
@@ -59,14 +63,6 @@ from sim.stub.setpoint import Setpoint
 if TYPE_CHECKING:
     from sim.stub.vehicle import VehicleCore
 
-CMD_GUIDED_CHANGE_SPEED = mavlink2.MAV_CMD_GUIDED_CHANGE_SPEED        # 43000
-CMD_GUIDED_CHANGE_ALTITUDE = mavlink2.MAV_CMD_GUIDED_CHANGE_ALTITUDE  # 43001
-CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING    # 43002
-CMD_DO_CHANGE_SPEED = mavlink2.MAV_CMD_DO_CHANGE_SPEED                # 178
-HEADING_TYPE_COG = mavlink2.HEADING_TYPE_COURSE_OVER_GROUND
-HEADING_TYPE_HEADING = mavlink2.HEADING_TYPE_HEADING
-SPEED_TYPE_AIRSPEED = mavlink2.SPEED_TYPE_AIRSPEED        # 0
-SPEED_TYPE_GROUNDSPEED = mavlink2.SPEED_TYPE_GROUNDSPEED  # 1
 SPEED_RESET_TO_CRUISE = -2.0
 """ArduPlane ``do_change_speed``: airspeed -2 returns to AIRSPEED_CRUISE."""
 MIN_HEADING_ACCEL_M_S2 = 0.05
@@ -287,10 +283,10 @@ class ArduPilotPersonality:
             return _refusal(vehicle.request_mode(NavMode.RETURN))
         if cmd == MavCmd.DO_REPOSITION:
             return self._reposition(request, vehicle)
-        if self.plane and cmd in (CMD_GUIDED_CHANGE_SPEED, CMD_GUIDED_CHANGE_ALTITUDE,
-                                  CMD_GUIDED_CHANGE_HEADING):
+        if self.plane and cmd in (MavCmd.GUIDED_CHANGE_SPEED, MavCmd.GUIDED_CHANGE_ALTITUDE,
+                                  MavCmd.GUIDED_CHANGE_HEADING):
             return self._guided_slew(request, vehicle)
-        if self.plane and cmd == CMD_DO_CHANGE_SPEED:
+        if self.plane and cmd == MavCmd.DO_CHANGE_SPEED:
             return self._plane_change_speed(p, vehicle)
         return None
 
@@ -345,7 +341,7 @@ class ArduPilotPersonality:
             return MavResult.FAILED
         p = request.params
         cmd = request.command
-        if cmd == CMD_GUIDED_CHANGE_SPEED:
+        if cmd == MavCmd.GUIDED_CHANGE_SPEED:
             if finite_int(p[0]) != SPEED_TYPE_AIRSPEED:  # airspeed only
                 return MavResult.DENIED
             lo = vehicle.params.get("FW_AIRSPD_MIN")
@@ -354,7 +350,7 @@ class ArduPilotPersonality:
             if not (math.isfinite(p[1]) and lo <= p[1] <= hi):
                 return MavResult.FAILED
             return vehicle.guided_set_airspeed(p[1])
-        if cmd == CMD_GUIDED_CHANGE_ALTITUDE:
+        if cmd == MavCmd.GUIDED_CHANGE_ALTITUDE:
             alt = p[6]
             if not math.isfinite(alt) or alt in (0.0, -1.0):
                 return MavResult.DENIED
@@ -371,7 +367,7 @@ class ArduPilotPersonality:
         kind = finite_int(p[0])
         if not math.isfinite(heading_deg) or not 0.0 <= heading_deg < 360.0:
             return MavResult.DENIED
-        if kind not in (HEADING_TYPE_COG, HEADING_TYPE_HEADING):
+        if kind not in (HEADING_TYPE_COURSE_OVER_GROUND, HEADING_TYPE_HEADING):
             return MavResult.DENIED
         accel = max(p[2], MIN_HEADING_ACCEL_M_S2) if math.isfinite(p[2]) else \
             MIN_HEADING_ACCEL_M_S2

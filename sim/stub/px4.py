@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING
 from companion.adapters.autopilots import FAIL_ACT_DELAY_MIN_S
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import (
+    HEADING_TYPE_COURSE_OVER_GROUND,
+    SPEED_TYPE_AIRSPEED,
     MavAutopilot,
     MavCmd,
     MavModeFlag,
@@ -58,11 +60,6 @@ if TYPE_CHECKING:
 GUIDED_COURSE_SUB_MODE = int(Px4AutoSubMode.GUIDED_COURSE)
 GUIDED_COURSE_NAME = "GUIDED_COURSE"
 GUIDED_COURSE_SINCE = FirmwareVersion(1, 18, 0)
-CMD_GUIDED_CHANGE_HEADING = mavlink2.MAV_CMD_GUIDED_CHANGE_HEADING    # 43002
-CMD_DO_CHANGE_SPEED = mavlink2.MAV_CMD_DO_CHANGE_SPEED                # 178
-CMD_DO_CHANGE_ALTITUDE = mavlink2.MAV_CMD_DO_CHANGE_ALTITUDE          # 186
-HEADING_TYPE_COURSE_OVER_GROUND = mavlink2.HEADING_TYPE_COURSE_OVER_GROUND  # 0
-SPEED_TYPE_AIRSPEED = mavlink2.SPEED_TYPE_AIRSPEED                    # 0
 FRAMES_AMSL = (mavlink2.MAV_FRAME_GLOBAL, mavlink2.MAV_FRAME_GLOBAL_INT)
 FRAMES_ABOVE_HOME = (mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT,
                      mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
@@ -342,11 +339,11 @@ class Px4Personality:
             return vehicle.request_mode(NavMode.RETURN)
         if cmd == MavCmd.DO_REPOSITION:
             return self._reposition(request, vehicle)
-        if cmd == CMD_DO_CHANGE_SPEED:
+        if cmd == MavCmd.DO_CHANGE_SPEED:
             return self._change_speed(request, vehicle)
-        if cmd == CMD_GUIDED_CHANGE_HEADING and self.firmware >= GUIDED_COURSE_SINCE:
+        if cmd == MavCmd.GUIDED_CHANGE_HEADING and self.firmware >= GUIDED_COURSE_SINCE:
             return self._change_heading(request, vehicle)
-        if self.fixed_wing and cmd == CMD_DO_CHANGE_ALTITUDE:
+        if self.fixed_wing and cmd == MavCmd.DO_CHANGE_ALTITUDE:
             return self._change_altitude(request, vehicle)
         return None
 
