@@ -21,11 +21,13 @@ from companion.analysis.companion_log import SIDECAR, TICKS
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
 from companion.estimation.wind import WindSource
+from companion.exit_codes import ExitCode
 from companion.fleet.fleet_guidance import FleetGuidance, tick_record
 from companion.guidance import ObstacleSet
-from companion.logs import JsonlLog, jsonl_lines
+from companion.logs import JsonlLog, read_jsonl
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.enums import COMPANION_COMPID
 from companion.mavlink.tlog import read_tlog_set
 from companion.targets import TargetEstimate
 from companion.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
@@ -33,7 +35,6 @@ from companion.vehicle.lifecycle import NOT_COMMANDABLE
 
 log = logging.getLogger("companion.replay")  # (its name before the move: logs unchanged)
 
-COMPANION_COMPID = 191
 
 
 @dataclass
@@ -56,8 +57,7 @@ def _ticks(path: Path) -> tuple[list[tuple[float, float]], set[tuple[float, str]
     idle: set[tuple[float, str]] = set()
     if not path.exists():
         raise FileNotFoundError(path)
-    for line in jsonl_lines(path):  # a rotated set in order
-        rec = json.loads(line)
+    for rec in read_jsonl(path):  # a rotated set in order; a line not JSON: ValueError
         if "wall_s" in rec:
             seen.setdefault(rec["t_s"], rec["wall_s"])
             sp = rec.get("setpoint")
@@ -158,10 +158,10 @@ def replay_logs(config: CompanionConfig, log_dir: Path, *, log_dir_out: Path | N
         recorded = validate(CompanionConfig, sidecar.get("config"), str(log_dir / SIDECAR))
     except (OSError, json.JSONDecodeError) as exc:
         log.error("%s: cannot read the recording: %s", log_dir, exc)
-        return 2
+        return ExitCode.USAGE
     except ConfigError as exc:
         log.error("%s", exc)
-        return 2
+        return ExitCode.USAGE
     if [v.name for v in config.vehicles] != [v.name for v in recorded.vehicles]:
         log.warning("the config's vehicles differ from the recording's; replaying the "
                     "recording's", extra={"fields": {"recording": str(log_dir)}})
@@ -170,9 +170,9 @@ def replay_logs(config: CompanionConfig, log_dir: Path, *, log_dir_out: Path | N
         report = replay(recorded, log_dir, out)
     except ValueError as exc:
         log.error("%s: %s", log_dir, exc)
-        return 2
+        return ExitCode.USAGE
     finally:
         out.close()
     log.info("replay done", extra={"fields": vars(report)})
     print(json.dumps(vars(report)))
-    return 0
+    return ExitCode.OK

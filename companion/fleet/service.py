@@ -24,7 +24,9 @@ from companion.adapters.autopilots import FENCE_PARAMS, resolve_modes
 from companion.bus.fleet_bus import FleetBus
 from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch
 from companion.config.companion import CompanionConfig
+from companion.errors import CompanionError
 from companion.estimation.wind import WindSource
+from companion.exit_codes import ExitCode
 from companion.fleet import preflight
 from companion.fleet.fleet_guidance import FleetGuidance, TickResult, tick_record
 from companion.fleet.run_state import (
@@ -43,17 +45,10 @@ from companion.mavlink.tlog import TlogWriter
 from companion.targets import TargetEstimate, TargetState
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
-from companion.vehicle.session import VehicleSession, VehicleUnreachableError
+from companion.vehicle.protocol import Session
+from companion.vehicle.session import VehicleUnreachableError
 
 log = logging.getLogger("companion")
-
-EXIT_OK = 0
-EXIT_FAILED = 1
-EXIT_CONFIG = 2
-EXIT_LINK = 3
-EXIT_UNREACHABLE = 4
-EXIT_PREFLIGHT = 5
-EXIT_RUNNING = 6
 
 STALL_WALL_S = 0.05
 """A tick this late (wall s) means the process was stalled (see ``_loop``)."""
@@ -61,7 +56,7 @@ DRAIN_PASSES = 64
 ENGAGE_POLL_S = 1.0  # wall seconds between looks for a `companion engage` request
 """Event-loop passes given to queued input after a stall (a datagram per socket each)."""
 
-class PreflightRefusedError(RuntimeError):
+class PreflightRefusedError(CompanionError, RuntimeError):
     pass
 
 
@@ -99,7 +94,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         self.jsonl: JsonlLog | None = None
         self.events: JsonlLog | None = None
         self.tlogs: list[TlogWriter] = []
-        self.sessions: list[VehicleSession] = []
+        self.sessions: list[Session] = []
         for i, (v, adapter) in enumerate(zip(config.vehicles, adapters, strict=True)):
             # (the tlogs are opened with the other logs, once the log folder is ours)
             self.sessions.append(make_session(
@@ -141,10 +136,10 @@ class FleetService(ServiceRestarts, ServiceBus):
             self._claim_log_dir()
         except AlreadyRunningError as exc:
             log.error("%s", exc)
-            return EXIT_RUNNING
+            return ExitCode.RUNNING
         except OSError as exc:  # a folder it may not create or write: a deployment error
             log.error("%s: cannot use the log folder: %s", self.log_dir, exc.strerror or exc)
-            return EXIT_CONFIG
+            return ExitCode.USAGE
         self._open_logs()
         self._restore_state()
         try:
@@ -187,17 +182,17 @@ class FleetService(ServiceRestarts, ServiceBus):
                 await s.open()
         except LinkError as exc:
             log.error("%s", exc)
-            return EXIT_LINK
+            return ExitCode.LINK
         try:
             await asyncio.gather(*(s.wait_connected() for s in self.sessions))
         except VehicleUnreachableError as exc:
             log.error("%s", exc)
-            return EXIT_UNREACHABLE
+            return ExitCode.UNREACHABLE
         try:
             await asyncio.gather(*(self._set_up(s) for s in self.sessions))
         except PreflightRefusedError as exc:
             log.error("%s", exc)
-            return EXIT_PREFLIGHT
+            return ExitCode.PREFLIGHT
         keepalive.cancel()  # from now on the guidance loop feeds the watchdog
         self.notifier.ready()
         if self.formulation_note is not None:
@@ -216,7 +211,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         log.info("mission ended", extra={"fields": {
             "ticks": self.stats.ticks, "overruns": self.stats.overruns,
             "skipped_ticks": self.stats.skipped_ticks}})
-        return EXIT_OK
+        return ExitCode.OK
 
     def _log_fence(self, result: TickResult) -> None:
         """A geofence event per vehicle when its state changes (not every tick)."""
@@ -247,7 +242,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         assert self.target is not None
         return TargetEstimate(self.target.state_at(t_s), t_s)
 
-    async def _set_up(self, s: VehicleSession) -> None:
+    async def _set_up(self, s: Session) -> None:
         rates = {**self.config.rates.telemetry_hz, **s.adapter.message_rates_hz}
         if not rates.get("EXTENDED_SYS_STATE", 0.0) > 0.0:
             rates["EXTENDED_SYS_STATE"] = 1.0  # the landed state decides engagement

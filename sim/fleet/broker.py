@@ -50,6 +50,8 @@ from types import TracebackType
 
 from companion.bus.lockstep_gate import barrier_topic
 from companion.bus.topics import Topics
+from companion.exit_codes import ExitCode
+from sim.errors import SimError
 from sim.net import LOOPBACK
 
 MAX_PACKET_BYTES = 131072
@@ -127,7 +129,7 @@ def make_self_signed_tls(directory: Path, host: str = LOOPBACK) -> TlsFiles:
     return TlsFiles(ca_file=cert, cert_file=cert, key_file=key)
 
 
-class BrokerError(RuntimeError):
+class BrokerError(SimError, RuntimeError):
     """The broker could not be started (missing binary, bad config, port not accepting)."""
 
 
@@ -337,7 +339,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         broker.start()
     except BrokerError as exc:
         print(f"broker: {exc}", file=sys.stderr)
-        return 1
+        return ExitCode.FAILED
     print(f"broker ready {broker.host}:{broker.port} credentials {broker.credentials_path}",
           flush=True)
     try:
@@ -345,7 +347,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             time.sleep(0.2)
     finally:
         broker.stop()
-    return 0
+    return ExitCode.OK
 
 
 if __name__ == "__main__":
