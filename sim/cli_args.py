@@ -16,3 +16,16 @@ def argtype(parse: Callable[[str], Any], name: str) -> Callable[[str], Any]:
             raise argparse.ArgumentTypeError(str(exc)) from exc
     convert.__name__ = name
     return convert
+
+
+def add_subcommand(subparsers: Any, name: str, *, help: str, description: str | None,
+                   add_arguments: Callable[[argparse.ArgumentParser], None],
+                   run: Callable[[argparse.Namespace], int], raw: bool = True) -> None:
+    """Register one ``sim`` subcommand: its parser (the module docstring as its description, kept
+    as written when ``raw``), its arguments and the function that runs it."""
+    kwargs: dict[str, Any] = {"help": help, "description": description}
+    if raw:
+        kwargs["formatter_class"] = argparse.RawDescriptionHelpFormatter
+    parser = subparsers.add_parser(name, **kwargs)
+    add_arguments(parser)
+    parser.set_defaults(run=run)

@@ -19,6 +19,7 @@ from typing import Any
 
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
+from sim.cli_args import add_subcommand
 from sim.errors import SimError
 from sim.faults.catalog import FAULT_NAMES, FAULTS, fault_by_name
 from sim.faults.matrix import run_fault
@@ -76,11 +77,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def register(subparsers: Any) -> None:
     """Add the ``faults`` subcommand to ``sim``'s subparsers."""
-    p = subparsers.add_parser("faults", help="the fault matrix (paper scenario under faults)",
-                              description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(p)
-    p.set_defaults(run=run)
+    add_subcommand(subparsers, "faults",
+                   help="the fault matrix (paper scenario under faults)",
+                   description=__doc__, add_arguments=add_arguments, run=run)
 
 
 def run(args: argparse.Namespace) -> int:

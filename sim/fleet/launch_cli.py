@@ -22,6 +22,7 @@ from typing import Any, NoReturn
 
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
+from sim.cli_args import add_subcommand
 from sim.errors import SimError
 from sim.fleet.adapters import ADAPTER_STUBS
 from sim.fleet.errors import LaunchError
@@ -169,11 +170,10 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(sub: Any) -> None:
-    p = sub.add_parser("fleet", help="start a scenario's vehicles as stubs on SITL ports",
-                       description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(p)
-    p.set_defaults(run=run)
+    """Add the ``fleet`` subcommand to ``sim``'s subparsers."""
+    add_subcommand(sub, "fleet",
+                   help="start a scenario's vehicles as stubs on SITL ports",
+                   description=__doc__, add_arguments=add_arguments, run=run)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -34,6 +34,7 @@ from typing import Any
 from companion import lockstep
 from companion.clock import parse_epoch, wall_s
 from companion.exit_codes import ExitCode
+from sim.cli_args import add_subcommand
 from sim.cli_args import argtype as _arg
 from sim.impair.proxy import (
     DIRECTIONS,
@@ -115,11 +116,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def register(subparsers: Any) -> None:
     """Add the ``impair`` subcommand to ``sim``'s subparsers."""
-    p = subparsers.add_parser("impair", help="UDP link impairment proxy (loss, delay, ...)",
-                              description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(p)
-    p.set_defaults(run=run)
+    add_subcommand(subparsers, "impair",
+                   help="UDP link impairment proxy (loss, delay, ...)",
+                   description=__doc__, add_arguments=add_arguments, run=run)
 
 
 def impairments(args: argparse.Namespace) -> dict[str, Impairment]:

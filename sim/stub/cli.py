@@ -18,6 +18,7 @@ from typing import Any
 from companion import lockstep
 from companion.clock import parse_epoch, wall_s
 from companion.exit_codes import ExitCode
+from sim.cli_args import add_subcommand
 from sim.cli_args import argtype as _arg
 from sim.net import LOOPBACK
 from sim.stub.config import (
@@ -167,10 +168,9 @@ def run(args: argparse.Namespace) -> int:
 
 def register(subparsers: Any) -> None:
     """Add the ``stub`` subcommand to ``sim``'s subparsers."""
-    p = subparsers.add_parser("stub", help="PX4-like MAVLink stub autopilot (one vehicle)",
-                              description=__doc__)
-    add_arguments(p)
-    p.set_defaults(run=run)
+    add_subcommand(subparsers, "stub",
+                   help="PX4-like MAVLink stub autopilot (one vehicle)",
+                   description=__doc__, add_arguments=add_arguments, run=run, raw=False)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

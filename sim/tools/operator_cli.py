@@ -25,6 +25,7 @@ import yaml
 
 from companion.clock import MissionClock, parse_epoch
 from companion.exit_codes import ExitCode
+from sim.cli_args import add_subcommand
 from sim.cli_args import argtype as _arg
 from sim.tools.target_cli import BrokerAddress, check_plaintext, parse_broker, read_password
 
@@ -71,11 +72,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def register(subparsers: Any) -> None:
     """Add the ``operator`` subcommand to ``sim``'s subparsers."""
-    p = subparsers.add_parser("operator", help="send a signed operator command or obstacle set",
-                              description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(p)
-    p.set_defaults(run=run)
+    add_subcommand(subparsers, "operator",
+                   help="send a signed operator command or obstacle set",
+                   description=__doc__, add_arguments=add_arguments, run=run)
 
 
 def run(args: argparse.Namespace) -> int:

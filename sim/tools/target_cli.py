@@ -34,6 +34,7 @@ from companion import lockstep
 from companion.clock import MissionClock, parse_epoch, wall_s
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
+from sim.cli_args import add_subcommand
 from sim.cli_args import argtype as _arg
 from sim.tools.target_publisher import DetectionGenerator, parse_dropout
 
@@ -149,11 +150,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def register(subparsers: Any) -> None:
     """Add the ``target`` subcommand to ``sim``'s subparsers."""
-    p = subparsers.add_parser("target", help="publish noisy detections of a scenario's target",
-                              description=__doc__,
-                              formatter_class=argparse.RawDescriptionHelpFormatter)
-    add_arguments(p)
-    p.set_defaults(run=run)
+    add_subcommand(subparsers, "target",
+                   help="publish noisy detections of a scenario's target",
+                   description=__doc__, add_arguments=add_arguments, run=run)
 
 
 def _generator(args: argparse.Namespace, seed: int) -> DetectionGenerator:
