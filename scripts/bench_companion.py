@@ -33,9 +33,9 @@ sys.path.insert(0, str(ROOT))
 from companion.mavlink.tlog import read_tlog  # noqa: E402
 from sim.fleet.companion_config import companion_config_mapping, companion_process  # noqa: E402
 from sim.fleet.plans import PortScheme, plan_stubs  # noqa: E402
+from sim.fleet.ports import free_port_bases  # noqa: E402
 from sim.fleet.run import FleetRun  # noqa: E402
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping  # noqa: E402
-from tests.helpers.ports import free_port_bases  # noqa: E402
 
 
 def fleet_mapping(n: int) -> dict:  # type: ignore[type-arg]

@@ -66,7 +66,7 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
     determinism test, which flies a second one to compare. Over MAVLink the fleet starts 5-18 s
     late and the companion preset's safe obstacle sources detour further, so phase settles by
     420-480 s (criteria over the last 100 s)."""
-    from tests.fleet_runs import fleet_with_companion  # noqa: PLC0415 (only where used)
+    from sim.fleet.runs import fleet_with_companion  # noqa: PLC0415 (only where used)
     from tests.scenarios import PAPER_RUN_S, paper_mapping  # noqa: PLC0415
 
     out = tmp_path_factory.mktemp("paper")

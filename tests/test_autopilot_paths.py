@@ -17,7 +17,7 @@ import pytest
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M
 from sim.fleet.run import FleetRun
-from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from tests.scenarios import ROOT, paper_mapping
 
 TIME_SCALE = 10.0
@@ -31,7 +31,7 @@ keeping settles by 420-480 s; the criteria window is the last 100 s."""
 
 def _run(mapping: dict[str, Any], out: Path, adapter: str | dict[str, str] | None,
          duration_s: float = 500.0, **kwargs: Any) -> FleetRun:
-    return asyncio.run(fleet_with_companion(mapping, out, time_scale=TIME_SCALE,
+    return asyncio.run(fleet_with_companion(mapping, out, lockstep=True, time_scale=TIME_SCALE,
                                             duration_s=duration_s, adapter=adapter, **kwargs))
 
 

@@ -22,8 +22,9 @@ from companion.mavlink.px4_modes import HOLD, OFFBOARD
 from companion.mavlink.udp import Address, UdpLink
 from companion.mavlink.url import parse_link_url
 from companion.vehicle.commands import CommandClient
+from sim.fleet.ports import free_udp_port
+from sim.net import LOOPBACK
 from tests.helpers.fixtures import StubFactory, stub_factory
-from tests.helpers.ports import LOOPBACK, free_udp_port
 from tests.test_links import wait_until
 
 __all__ = ["stub_factory"]  # fixture used by name below

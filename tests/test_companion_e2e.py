@@ -17,7 +17,7 @@ import pytest
 from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
 from sim.fleet.run import FleetRun
-from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from tests.helpers.mav_client import MavClient
 from tests.scenarios import ROOT, paper_mapping
 
@@ -105,7 +105,7 @@ def test_companion_plot_draws_from_its_own_log(paper_run: FleetRun, tmp_path: Pa
 
 def test_dry_run_commands_nothing_and_logs_a_setpoint_every_tick(tmp_path: Path) -> None:
     mapping = paper_mapping()
-    run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
+    run = asyncio.run(fleet_with_companion(mapping, tmp_path, lockstep=True, time_scale=10.0,
                                            duration_s=30.0, dry_run=True))
     for p in run.plans:
         summary = json.loads((p.log_dir / "summary.json").read_text())
@@ -199,7 +199,8 @@ def test_offboard_refusals_are_retried_and_a_takeover_is_final(tmp_path: Path) -
             client.close()
 
     run = asyncio.run(fleet_with_companion(
-        mapping, tmp_path, time_scale=10.0, duration_s=60.0, gcs=True, during=take_over,
+        mapping, tmp_path, lockstep=True, time_scale=10.0, duration_s=60.0, gcs=True,
+        during=take_over,
         stub_extra_by_vehicle={"uav2": ["--refuse-offboard", "2"]}))
     events = _events(run)
     uav2 = [e for e in events if e["vehicle"] == "uav2"]
@@ -233,7 +234,7 @@ def test_wind_unknown_to_the_companion_is_estimated_from_telemetry(tmp_path: Pat
     def edit(cfg: dict[str, Any]) -> None:
         del cfg["wind_m_s"]
 
-    run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
+    run = asyncio.run(fleet_with_companion(mapping, tmp_path, lockstep=True, time_scale=10.0,
                                            duration_s=150.0, edit_companion=edit))
     ticks = read_jsonl(tmp_path / "companion" / "ticks.jsonl")
     late = [r["wind"] for r in ticks if r["t_s"] >= 60.0]
@@ -253,8 +254,9 @@ def test_geofence_brings_an_outside_vehicle_in_and_logs_it(tmp_path: Path) -> No
     def edit(cfg: dict[str, Any]) -> None:
         cfg["geofence"] = {"polygon_m": fence, "alt_min_m": 50.0, "alt_max_m": 200.0}
 
-    run = asyncio.run(fleet_with_companion(paper_mapping(), tmp_path, time_scale=10.0,
-                                           duration_s=60.0, edit_companion=edit))
+    run = asyncio.run(fleet_with_companion(paper_mapping(), tmp_path, lockstep=True,
+                                           time_scale=10.0, duration_s=60.0,
+                                           edit_companion=edit))
     states = [e["state"] for e in _events(run) if e["event"] == "geofence"
               and e["vehicle"] == "uav1"]
     assert states and states[0] == "outside" and states[-1] in ("inside", "clamped"), states

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import yaml
 
-from tests.helpers.ports import free_udp_port
+from sim.fleet.ports import free_udp_port
 from tests.helpers.stub import start_stub
 from tests.scenarios import ROOT
 

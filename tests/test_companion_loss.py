@@ -33,10 +33,10 @@ import numpy as np
 
 from companion.analysis.trajectory import Trajectory
 from sim.fleet.run import FleetRun
+from sim.fleet.runs import fleet_with_companion, read_jsonl
 from sim.stub.build import make_personality
 from sim.stub.modes import NavMode
 from sim.world.scenario import load_scenario_mapping
-from tests.fleet_runs import fleet_with_companion, read_jsonl
 from tests.scenarios import ROOT, paper_mapping
 
 TIME_SCALE = 10.0
@@ -81,7 +81,7 @@ def _fly(mapping: dict[str, Any], out: Path) -> FleetRun:
             args += _tight_fence(autopilot)
         extra[name] = args
     return asyncio.run(fleet_with_companion(
-        mapping, out, time_scale=TIME_SCALE, duration_s=RUN_S,
+        mapping, out, lockstep=True, time_scale=TIME_SCALE, duration_s=RUN_S,
         stub_extra_by_vehicle=extra, during=lambda run: _kill_companion_at(run, KILL_S)))
 
 

@@ -19,12 +19,12 @@ import yaml
 
 from sim.fleet.companion_config import companion_config_mapping, companion_process
 from sim.fleet.plans import PortScheme, plan_stubs, widen_for_time_scale
+from sim.fleet.ports import free_port_bases
 from sim.fleet.processes import ManagedProcess
 from sim.fleet.run import FleetRun
+from sim.fleet.runs import read_jsonl
 from sim.net import LOOPBACK
 from sim.world.scenario import scenario_from_mapping
-from tests.fleet_runs import read_jsonl
-from tests.helpers.ports import free_port_bases
 from tests.scenarios import paper_mapping
 
 TIME_SCALE = 10.0

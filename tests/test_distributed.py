@@ -24,7 +24,7 @@ from companion.bus.topics import Topics
 from sim.fleet.broker import MONITOR, OPERATOR
 from sim.fleet.processes import ManagedProcess
 from sim.fleet.run import FleetRun
-from tests.fleet_runs import distributed_fleet, ground_truth_metrics, read_jsonl
+from sim.fleet.runs import distributed_fleet, ground_truth_metrics, read_jsonl
 from tests.scenarios import paper_mapping
 
 TIME_SCALE = 5.0
@@ -60,7 +60,7 @@ def test_paper_scenario_distributed_with_the_target_from_sim_target(tmp_path: Pa
     while all 10 meet it over 500-600 s."""
     mapping = paper_mapping()
     mapping["duration_s"] = 600
-    run = asyncio.run(distributed_fleet(mapping, tmp_path, time_scale=TIME_SCALE,
+    run = asyncio.run(distributed_fleet(mapping, tmp_path, lockstep=True, time_scale=TIME_SCALE,
                                         duration_s=600.0))
     metrics, failures = ground_truth_metrics(run, 600.0)
     assert failures == [], (failures, metrics)
@@ -111,7 +111,7 @@ def test_a_killed_companion_goes_offline_and_the_others_re_space(tmp_path: Path)
         reader.cancel()
         await monitor.close()
 
-    run = asyncio.run(distributed_fleet(mapping, tmp_path, time_scale=TIME_SCALE,
+    run = asyncio.run(distributed_fleet(mapping, tmp_path, lockstep=True, time_scale=TIME_SCALE,
                                         duration_s=600.0, target=None, during=kill_uav2))
     offline = [t for t, s in statuses if s == "offline"]
     assert offline and offline[0] == 250.0, statuses  # (the run held at the kill)
@@ -177,7 +177,7 @@ def test_the_broker_restarting_mid_flight(tmp_path: Path) -> None:
 
     mapping = paper_mapping()
     mapping["duration_s"] = 600  # as the test above: the target is tracked from the bus
-    run = asyncio.run(distributed_fleet(mapping, tmp_path, time_scale=TIME_SCALE,
+    run = asyncio.run(distributed_fleet(mapping, tmp_path, lockstep=True, time_scale=TIME_SCALE,
                                         duration_s=600.0, during=restart_broker))
     assert sorted(first_after) == [p.sysid for p in run.plans], first_after
     recover_s = {s: t - back_s for s, t in first_after.items()}
@@ -217,7 +217,7 @@ def test_operator_commands_change_the_radius_and_the_orbit_sense(tmp_path: Path)
             cmd="set_orbit_sense", value=-1))
         await op.close()
 
-    run = asyncio.run(distributed_fleet(mapping, tmp_path, time_scale=TIME_SCALE,
+    run = asyncio.run(distributed_fleet(mapping, tmp_path, lockstep=True, time_scale=TIME_SCALE,
                                         duration_s=600.0, target=None, during=operate))
     for p in run.plans:
         applied = [e for e in _events(run, p.vehicle) if e["event"] == "operator command"]

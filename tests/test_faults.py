@@ -24,7 +24,7 @@ from sim.faults.catalog import FAULT_NAMES, fault_by_name
 from sim.faults.matrix import run_fault
 from sim.fleet.errors import LaunchError
 from sim.fleet.launch_cli import parse_impair_args
-from tests.helpers.ports import free_port_bases
+from sim.fleet.ports import free_port_bases
 from tests.scenarios import ROOT, paper_mapping
 
 DEFAULT_TIER = ("loss-10", "loss-30", "delay-100ms", "dup-reorder", "outage-3s", "stub-restart",

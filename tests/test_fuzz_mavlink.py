@@ -59,6 +59,7 @@ from companion.mavlink.signing import Signing
 from companion.mavlink.stream import StreamParser
 from companion.mavlink.tlog import TlogWriter
 from companion.mavlink.udp import UdpLink
+from sim.fleet.ports import free_udp_port
 from tests.helpers.fuzz import (
     DEFAULT_INPUTS,
     SLOW_INPUTS,
@@ -71,7 +72,6 @@ from tests.helpers.fuzz import (
     mutate_bytes,
     run_fuzz,
 )
-from tests.helpers.ports import free_udp_port
 
 ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_m": 488.0}
 ADAPTERS_B = ["px4-multicopter", "px4-fw-offboard", "px4-fw-course", "ardupilot-copter",

@@ -18,8 +18,8 @@ import pytest
 
 from companion.analysis.metrics import compute_metrics, metrics_pass
 from sim.fleet.run import FleetRun
+from sim.fleet.runs import fleet_with_companion, read_jsonl
 from sim.world.scenario import load_scenario_mapping
-from tests.fleet_runs import fleet_with_companion, read_jsonl
 from tests.scenarios import ROOT, paper_mapping
 
 TIME_SCALE = 10.0
@@ -60,8 +60,9 @@ def test_ground_start_every_personality_takes_off_and_is_engaged(tmp_path: Path)
     GUIDED + NAV_TAKEOFF then LOITER, ArduPlane TAKEOFF mode with TKOFF_ALT. Flown twice: the
     takeoffs are on the run's virtual time, so both give the same bytes."""
     mapping = load_scenario_mapping(ROOT / "configs" / "mixed-fleet.yaml")
-    runs = [asyncio.run(fleet_with_companion(mapping, tmp_path / name, time_scale=TIME_SCALE,
-                                             duration_s=20.0, ground_start=True))
+    runs = [asyncio.run(fleet_with_companion(mapping, tmp_path / name, lockstep=True,
+                                             time_scale=TIME_SCALE, duration_s=20.0,
+                                             ground_start=True))
             for name in ("a", "b")]
     run = runs[0]
     _check_ground_start(run)
@@ -89,8 +90,9 @@ def test_ground_start_paper_scenario_meets_the_criteria(tmp_path: Path) -> None:
     """The paper scenario from the ground: the usual criteria (standoff, phase, clearance)
     from the stubs' ground truth over the mission (mission time >= 0; the climb-outs before
     it fly the operator's takeoff, not the guidance)."""
-    run = asyncio.run(fleet_with_companion(paper_mapping(), tmp_path, time_scale=TIME_SCALE,
-                                           duration_s=PAPER_RUN_S, ground_start=True))
+    run = asyncio.run(fleet_with_companion(paper_mapping(), tmp_path, lockstep=True,
+                                           time_scale=TIME_SCALE, duration_s=PAPER_RUN_S,
+                                           ground_start=True))
     _check_ground_start(run)
     traj = run.merged_trajectory(PAPER_RUN_S)
     traj = traj.take(traj.t_s >= 0.0)

@@ -17,8 +17,8 @@ import pytest
 from companion.mavlink.codec import MavlinkCodec
 from sim.fleet.errors import LaunchError
 from sim.fleet.plans import PortScheme, check_plans, plan_stubs
+from sim.fleet.ports import free_port_bases
 from sim.world.scenario import load_scenario
-from tests.helpers.ports import free_port_bases
 from tests.scenarios import PAPER_YAML, ROOT
 
 

@@ -24,12 +24,12 @@ from sim.fleet.companion_config import companion_config_mapping
 from sim.fleet.errors import LaunchError
 from sim.fleet.launch_cli import main as launch_main
 from sim.fleet.plans import PortScheme, plan_stubs, stub_argv, widen_for_time_scale
+from sim.fleet.ports import free_port_bases
 from sim.fleet.run import FleetRun
+from sim.fleet.runs import fleet_with_companion
 from sim.fleet.stub_params import fence_params
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
-from tests.fleet_runs import fleet_with_companion
 from tests.helpers.mav_client import MavClient
-from tests.helpers.ports import free_port_bases
 from tests.scenarios import PAPER_YAML, ROOT, paper_mapping
 
 MIXED_YAML = ROOT / "configs" / "mixed-fleet.yaml"
@@ -314,7 +314,7 @@ def test_mixed_fleet_stubs_start_with_their_personalities(tmp_path: Path) -> Non
     companion."""
     seen: dict[str, dict[str, Any]] = {}
     run = asyncio.run(fleet_with_companion(
-        _mixed(), tmp_path, time_scale=10.0, duration_s=30.0, companion=False,
+        _mixed(), tmp_path, lockstep=True, time_scale=10.0, duration_s=30.0, companion=False,
         during=lambda r: _heartbeat_and_params(r, seen)))
     assert {v: (s["autopilot"], s["type"]) for v, s in seen.items()} == {
         v: m[3:] for v, m in MIXED.items()}

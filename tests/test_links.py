@@ -25,8 +25,9 @@ from companion.mavlink.links import UdpMavlinkLink, open_link
 from companion.mavlink.serial_link import SerialMavlinkLink
 from companion.mavlink.stream import StreamParser, TcpMavlinkLink
 from companion.mavlink.url import parse_link_url
+from sim.fleet.ports import free_udp_port
+from sim.net import LOOPBACK
 from tests.helpers.fixtures import StubFactory, stub_factory
-from tests.helpers.ports import LOOPBACK, free_udp_port
 from tests.helpers.processes import ChildProcess, python_module
 
 __all__ = ["stub_factory"]  # fixture used by name below

@@ -18,8 +18,8 @@ import pytest
 
 from companion.lockstep import TIME_EPS_S
 from sim.fleet.lockstep import VIRTUAL_ORIGIN_S, Authority, LockstepStallError
+from sim.fleet.ports import free_udp_port
 from sim.fleet.processes import ManagedProcess
-from tests.helpers.ports import free_udp_port
 
 PEER = [sys.executable, "-m", "tests.helpers.lockstep_peer"]
 STEP_S = 0.01

@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from sim.fleet.run import FleetRun
-from tests.fleet_runs import fleet_with_companion, ground_truth_metrics
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics
 from tests.scenarios import PAPER_RUN_S, paper_mapping
 
 DURATION_S = PAPER_RUN_S

@@ -20,7 +20,7 @@ from companion.fleet.service import EXIT_RUNNING, FleetService
 from companion.logs import JsonlLog, Rotation, rotated_set, shift_set
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.tlog import TlogWriter, read_tlog_set
-from tests.helpers.ports import free_udp_port
+from sim.fleet.ports import free_udp_port
 
 CODEC = MavlinkCodec(1, 1)
 

@@ -17,7 +17,7 @@ import pytest
 
 from companion.fleet.run_state import LOCK_FILE
 from companion.logs import rotated_set
-from tests.helpers.ports import free_udp_port
+from sim.fleet.ports import free_udp_port
 from tests.helpers.processes import ChildProcess, python_module
 from tests.helpers.stub import StubHandle, start_stub
 from tests.scenarios import ROOT

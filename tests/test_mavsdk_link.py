@@ -36,10 +36,10 @@ from companion.vehicle.lifecycle import Phase
 from companion.vehicle.mavsdk_session import MavsdkSession
 from companion.vehicle.mavsdk_terms import TYPE_MASK_VELOCITY_YAW
 from companion.vehicle.session import VehicleUnreachableError
+from sim.fleet.ports import free_udp_port
 from sim.fleet.run import FleetRun
-from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl, run_digest
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl, run_digest
 from tests.helpers.mav_client import MavClient
-from tests.helpers.ports import free_udp_port
 from tests.helpers.stub import PX4_FLEET_PARAMS, StubHandle, start_stub
 from tests.scenarios import paper_mapping
 

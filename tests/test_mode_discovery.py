@@ -20,8 +20,8 @@ from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.px4_modes import GUIDED_COURSE, HOLD, Px4Mode
 from companion.mavlink.standard_modes import ModeDiscovery
 from companion.vehicle.session import VehicleSession
+from sim.fleet.ports import free_udp_port
 from sim.stub.px4 import px4_available_modes
-from tests.helpers.ports import free_udp_port
 from tests.helpers.stub import start_stub
 
 V118, V116 = FirmwareVersion(1, 18, 0), FirmwareVersion(1, 16, 0)

@@ -40,7 +40,7 @@ from companion.mavlink.stream import StreamParser
 from companion.mavlink.tlog import TlogWriter, read_tlog, read_tlog_set
 from companion.mavlink.udp import Address, UdpLink
 from companion.vehicle.commands import MAX_QUEUED_ACKS, CommandClient
-from tests.helpers.ports import LOOPBACK
+from sim.net import LOOPBACK
 
 COMPANION = (1, 191)
 

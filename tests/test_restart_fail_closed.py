@@ -17,7 +17,7 @@ import pytest
 from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
 from sim.fleet.run import FleetRun
-from tests.fleet_runs import fleet_with_companion, read_jsonl
+from sim.fleet.runs import fleet_with_companion, read_jsonl
 from tests.helpers.mav_client import MavClient
 from tests.scenarios import ROOT, paper_mapping
 
@@ -104,7 +104,7 @@ def test_a_restart_never_retakes_a_vehicle_a_pilot_took(tmp_path: Path, state_fi
                 "uav2", cwd=ROOT, stdout=subprocess.DEVNULL, env=run.child_env("engage-cli"))
             assert await proc.wait() == 0
 
-    run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
+    run = asyncio.run(fleet_with_companion(mapping, tmp_path, lockstep=True, time_scale=10.0,
                                            duration_s=END_S, gcs=True, during=during,
                                            edit_companion=systemd_like))
     _, down_at, up_s = run.restarts[-1]

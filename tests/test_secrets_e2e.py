@@ -20,9 +20,9 @@ import pytest
 import yaml
 
 from sim.fleet.broker import make_self_signed_tls
+from sim.fleet.ports import free_udp_port
 from tests.helpers.broker import BrokerFactory, broker_factory
 from tests.helpers.fixtures import StubFactory, stub_factory
-from tests.helpers.ports import free_udp_port
 from tests.helpers.processes import ChildProcess, python_module
 
 __all__ = ["broker_factory", "stub_factory"]  # fixtures used by name

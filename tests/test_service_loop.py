@@ -8,7 +8,7 @@ import pytest
 
 from companion.config.companion import CompanionConfig
 from companion.fleet.service import FleetService
-from tests.helpers.ports import free_udp_port
+from sim.fleet.ports import free_udp_port
 
 LATE_WALL_S = 0.03  # each wake-up this late: a busy machine, under a tick (50 ms) behind
 

@@ -21,9 +21,9 @@ from companion.mavlink.links import open_link
 from companion.mavlink.signing import Signing, SigningKeyError, load_key, signing_timestamp
 from companion.mavlink.tlog import SETUP_SIGNING_MSG_ID, TlogWriter, frame_msg_id, read_tlog
 from companion.mavlink.url import parse_link_url
+from sim.fleet.ports import free_udp_port
 from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient
-from tests.helpers.ports import free_udp_port
 from tests.helpers.processes import REPO_ROOT
 
 __all__ = ["client", "stub_factory"]  # fixtures used by name below

@@ -24,7 +24,7 @@ import pytest
 from companion.analysis.metrics import RANGE_TOLERANCE_M
 from companion.logs import rotated_set
 from sim.fleet.run import FleetRun
-from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from tests.scenarios import paper_mapping
 
 DURATION_S = 3600.0

@@ -12,7 +12,7 @@ from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
-from tests.helpers.ports import free_udp_ports
+from sim.fleet.ports import free_udp_ports
 from tests.helpers.stub import StubHandle, start_stub
 
 FLY_S = 4.0

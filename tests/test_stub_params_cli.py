@@ -20,9 +20,9 @@ from companion.mavlink.params import (
     encode_param_value,
     param_encoding_for,
 )
+from sim.fleet.ports import free_udp_port
 from sim.stub.ardupilot import ArduPilotPersonality
 from sim.stub.params import ParamStore
-from tests.helpers.ports import free_udp_port
 from tests.helpers.processes import REPO_ROOT, python_module
 from tests.helpers.stub import start_stub
 

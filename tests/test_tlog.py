@@ -29,8 +29,9 @@ from companion.mavlink.tlog import (
     write_sidecar,
 )
 from companion.mavlink.url import parse_link_url
+from sim.fleet.ports import free_udp_port
+from sim.net import LOOPBACK
 from tests.helpers.fixtures import StubFactory, stub_factory
-from tests.helpers.ports import LOOPBACK, free_udp_port
 from tests.test_links import FAST, Inbox, companion_heartbeat, is_autopilot
 
 __all__ = ["stub_factory"]  # fixture used by name below

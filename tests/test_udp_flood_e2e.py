@@ -16,7 +16,7 @@ from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.enums import MavAutopilot, MavModeFlag
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, pack_custom_mode
 from sim.fleet.run import FleetRun
-from tests.fleet_runs import fleet_with_companion, read_jsonl
+from sim.fleet.runs import fleet_with_companion, read_jsonl
 from tests.scenarios import paper_mapping
 
 FLOOD_SOCKETS = 12
@@ -64,7 +64,7 @@ def test_a_flood_from_many_ports_and_sysids_never_gets_a_setpoint(tmp_path: Path
             t_s += FLOOD_PERIOD_S
 
     try:
-        run = asyncio.run(fleet_with_companion(mapping, tmp_path, time_scale=10.0,
+        run = asyncio.run(fleet_with_companion(mapping, tmp_path, lockstep=True, time_scale=10.0,
                                                duration_s=DURATION_S, during=flood))
         received = []
         for s in socks:

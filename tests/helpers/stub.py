@@ -8,8 +8,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from sim.fleet.ports import free_udp_port
 from sim.fleet.stub_params import PX4_FLEET_PARAMS as LAUNCHER_PX4_FLEET_PARAMS
-from tests.helpers.ports import free_udp_port
 from tests.helpers.processes import ChildProcess, python_module
 
 READY_RE = re.compile(r"READY (\d+) api=(\d+) gcs=(\d+)")
