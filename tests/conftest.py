@@ -7,14 +7,26 @@ slows but never shifts, and wall-clock tests whose every time limit only bounds 
 seconds (a busy neighbour makes them slower, not wrong). Everything timed tighter (real-time
 runs, MAVSDK, rates and latencies, the stub's and the broker's own timing) runs alone. A test
 in a shared module that runs on the wall clock carries ``@pytest.mark.realtime``.
+
+The fixtures more than one module uses are here too: ``stub_factory`` and ``client`` (a stub and
+a MAVLink peer, tests/helpers/stub.py and mav_client.py), ``broker_factory`` and ``mosquitto``
+(tests/helpers/broker.py), and the session's ``paper_run``.
 """
 
 from __future__ import annotations
 
 import asyncio
-from typing import TYPE_CHECKING
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import pytest
+
+from companion.bus.topics import Topics
+from sim.fleet.broker import Mosquitto
+from tests.helpers.broker import TEST_FLEET, BrokerFactory
+from tests.helpers.mav_client import MavClient
+from tests.helpers.stub import StubFactory, StubHandle, start_stub
 
 if TYPE_CHECKING:
     from sim.fleet.run import FleetRun
@@ -74,3 +86,50 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
                                            duration_s=PAPER_RUN_S, lockstep=True))
     run.write_outputs(figures=False, until_s=PAPER_RUN_S)
     return run
+
+
+@pytest.fixture
+def stub_factory(tmp_path: Path) -> Iterator[StubFactory]:
+    """Start stubs (``start_stub`` keywords); every one is ended by pid after the test."""
+    started: list[StubHandle] = []
+
+    def make(**kwargs: object) -> StubHandle:
+        kwargs.setdefault("log_dir", tmp_path / f"stub{len(started)}")
+        handle = start_stub(**kwargs)  # type: ignore[arg-type]
+        started.append(handle)
+        return handle
+
+    yield make
+    for handle in started:
+        handle.stop()
+
+
+@pytest.fixture
+async def client() -> AsyncIterator[MavClient]:
+    """A MAVLink peer (GCS ids 255/190) on a free port."""
+    peer = await MavClient.open()
+    yield peer
+    peer.close()
+
+
+@pytest.fixture
+def broker_factory(tmp_path: Path) -> Iterator[BrokerFactory]:
+    """Start brokers (``Mosquitto`` keywords); each is stopped by pid after the test."""
+    started: list[Mosquitto] = []
+
+    def make(**kwargs: Any) -> Mosquitto:
+        kwargs.setdefault("topics", Topics(fleet=TEST_FLEET))
+        broker = Mosquitto(tmp_path / f"broker{len(started)}", **kwargs)
+        started.append(broker)
+        broker.start()
+        return broker
+
+    yield make
+    for broker in started:
+        broker.stop()
+
+
+@pytest.fixture
+def mosquitto(broker_factory: BrokerFactory) -> Mosquitto:
+    """A broker for fleet ``test`` with users uav1..uav3, operator, target, monitor."""
+    return broker_factory(sysids=range(1, 4))

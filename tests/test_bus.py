@@ -41,10 +41,8 @@ from companion.clock import MissionClock
 from companion.config.obstacles import ObstacleConfig
 from sim.fleet.broker import Mosquitto, hash_password, make_self_signed_tls
 from sim.net import LOOPBACK
-from tests.helpers.broker import TEST_FLEET, BrokerFactory, broker_factory, bus_client, mosquitto
+from tests.helpers.broker import TEST_FLEET, BrokerFactory, bus_client
 from tests.helpers.processes import ChildProcess, python_module
-
-__all__ = ["broker_factory", "mosquitto"]  # fixtures used by name below
 
 TOPICS = Topics(fleet=TEST_FLEET)
 KEY = bytes(range(32))

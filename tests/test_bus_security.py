@@ -36,10 +36,8 @@ from companion.fleet.daemon import run_daemon
 from companion.fleet.service import EXIT_CONFIG, FleetService
 from companion.vehicle.lifecycle import OffboardLifecycle, Phase
 from sim.fleet.broker import Mosquitto
-from tests.helpers.broker import TEST_FLEET, broker_factory, bus_client, mosquitto
+from tests.helpers.broker import TEST_FLEET, bus_client
 from tests.helpers.processes import ChildProcess
-
-__all__ = ["broker_factory", "mosquitto"]  # fixtures used by name below
 
 KEY = bytes(range(7, 39))
 TOPICS = Topics(fleet=TEST_FLEET)

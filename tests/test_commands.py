@@ -24,10 +24,8 @@ from companion.mavlink.url import parse_link_url
 from companion.vehicle.commands import CommandClient
 from sim.fleet.ports import free_udp_port
 from sim.net import LOOPBACK
-from tests.helpers.fixtures import StubFactory, stub_factory
+from tests.helpers.stub import StubFactory
 from tests.test_links import wait_until
-
-__all__ = ["stub_factory"]  # fixture used by name below
 
 COMPANION = (1, 191)
 R = MavResult

@@ -23,9 +23,9 @@ from typing import cast
 import pytest
 
 from sim.impair.proxy import Impairment, ImpairmentProxy, parse_hostport, parse_outage
-from tests.helpers.fixtures import StubFactory, stub_factory  # noqa: F401 (fixture)
 from tests.helpers.mav_client import MavClient
 from tests.helpers.processes import ChildProcess, python_module
+from tests.helpers.stub import StubFactory
 
 LOOP = "127.0.0.1"
 STAMP = struct.Struct("!Id")  # seq, monotonic send time
@@ -339,7 +339,7 @@ def test_cli_port_in_use_exit_2() -> None:
 
 
 async def test_stub_heartbeats_survive_30_percent_loss(
-        stub_factory: StubFactory) -> None:  # noqa: F811 (fixture)
+        stub_factory: StubFactory) -> None:
     client = await MavClient.open()
     try:
         async with ImpairmentProxy((LOOP, 0), (LOOP, client.port),

@@ -27,10 +27,8 @@ from companion.mavlink.stream import StreamParser, TcpMavlinkLink
 from companion.mavlink.url import parse_link_url
 from sim.fleet.ports import free_udp_port
 from sim.net import LOOPBACK
-from tests.helpers.fixtures import StubFactory, stub_factory
 from tests.helpers.processes import ChildProcess, python_module
-
-__all__ = ["stub_factory"]  # fixture used by name below
+from tests.helpers.stub import StubFactory
 
 COMPANION_COMPID = 191
 FAST = ("--time-scale", "10")  # stub heartbeats at 10 Hz wall: quicker waits

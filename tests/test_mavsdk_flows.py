@@ -29,11 +29,8 @@ from mavsdk.asyncio.plugins.telemetry import FixType, FlightMode, LandedState, T
 from companion.config.geo import GeoOrigin
 from companion.mavlink.enums import MavCmd, MavResult
 from sim.fleet.ports import free_udp_ports
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient
-from tests.helpers.stub import StubHandle, start_stub
-
-__all__ = ["client", "stub_factory"]  # fixtures used by name below
+from tests.helpers.stub import StubFactory, StubHandle, connect, start_stub
 
 T = TypeVar("T")
 ORIGIN = GeoOrigin()  # the stub's default home

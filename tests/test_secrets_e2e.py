@@ -21,11 +21,9 @@ import yaml
 
 from sim.fleet.broker import make_self_signed_tls
 from sim.fleet.ports import free_udp_port
-from tests.helpers.broker import BrokerFactory, broker_factory
-from tests.helpers.fixtures import StubFactory, stub_factory
+from tests.helpers.broker import BrokerFactory
 from tests.helpers.processes import ChildProcess, python_module
-
-__all__ = ["broker_factory", "stub_factory"]  # fixtures used by name
+from tests.helpers.stub import StubFactory
 
 MISSION_S = 12.0
 WATCHDOG_S = 4.0

@@ -22,11 +22,9 @@ from companion.mavlink.signing import Signing, SigningKeyError, load_key, signin
 from companion.mavlink.tlog import SETUP_SIGNING_MSG_ID, TlogWriter, frame_msg_id, read_tlog
 from companion.mavlink.url import parse_link_url
 from sim.fleet.ports import free_udp_port
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient
 from tests.helpers.processes import REPO_ROOT
-
-__all__ = ["client", "stub_factory"]  # fixtures used by name below
+from tests.helpers.stub import StubFactory, connect
 
 KEY = bytes(range(0x40, 0x60))
 WRONG_KEY = bytes(range(0xA0, 0xC0))

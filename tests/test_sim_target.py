@@ -24,10 +24,8 @@ from sim.fleet.broker import TARGET, Mosquitto
 from sim.tools.target_cli import main as target_main
 from sim.tools.target_cli import parse_broker, read_password
 from sim.tools.target_publisher import TRUTH_COLUMNS, DetectionGenerator, parse_dropout
-from tests.helpers.broker import broker_factory, bus_client, mosquitto
+from tests.helpers.broker import bus_client
 from tests.helpers.processes import REPO_ROOT, ChildProcess, python_module
-
-__all__ = ["broker_factory", "mosquitto"]  # fixtures used by name
 
 ALPHA = 1e-3
 PAPER = REPO_ROOT / "configs" / "paper.yaml"

@@ -21,10 +21,8 @@ from companion.mavlink.enums import (
 )
 from companion.mavlink.params import decode_param_value, encode_param_value
 from companion.mavlink.px4_modes import HOLD, LAND, OFFBOARD, POSCTL, RTL, Px4Mode
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, velocity_stream
-
-__all__ = ["client", "stub_factory"]  # fixtures used by name below
+from tests.helpers.stub import StubFactory, connect
 
 CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 R = MavResult

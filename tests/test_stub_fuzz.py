@@ -8,10 +8,8 @@ import random
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavResult
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient
-
-__all__ = ["client", "stub_factory"]
+from tests.helpers.stub import StubFactory, connect
 
 TOTAL = 100_000
 BATCH = 120  # fits a default socket buffer; an ACK round trip after each drains it

@@ -14,10 +14,8 @@ import asyncio
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import TYPE_MASK_VELOCITY_YAW_RATE, MavCmd, MavResult
 from companion.mavlink.px4_modes import OFFBOARD
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, stream_setpoints
-
-__all__ = ["client", "stub_factory"]
+from tests.helpers.stub import StubFactory, connect
 
 K = 10.0  # time scale
 LIGHT = ("--time-scale", str(K), "--rate", "LOCAL_POSITION_NED=10",

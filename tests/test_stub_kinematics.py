@@ -16,11 +16,8 @@ from companion.analysis.trajectory import COLUMNS, Trajectory
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import TYPE_MASK_VELOCITY_YAW_RATE, MavCmd, MavResult
 from companion.mavlink.px4_modes import HOLD, OFFBOARD
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, stream_setpoints
-from tests.helpers.stub import StubHandle
-
-__all__ = ["client", "stub_factory"]
+from tests.helpers.stub import StubFactory, StubHandle, connect
 
 SPEED_M_S = 15.0
 TURN_RATE_RAD_S = 0.1  # ENU, counter-clockwise: radius 150 m

@@ -36,10 +36,8 @@ from companion.mavlink.params import (
     param_encoding_for,
 )
 from companion.mavlink.px4_modes import HOLD, OFFBOARD, Px4Mode
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, stream_setpoints
-
-__all__ = ["client", "stub_factory"]
+from tests.helpers.stub import StubFactory, connect
 
 R = MavResult
 K = 5.0  # time scale

@@ -14,10 +14,8 @@ import pytest
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import TYPE_MASK_VELOCITY_YAW_RATE, MavCmd, MavResult
 from companion.mavlink.px4_modes import HOLD, OFFBOARD, RTL, Px4Mode
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, stream_setpoints
-
-__all__ = ["client", "stub_factory"]
+from tests.helpers.stub import StubFactory, connect
 
 R = MavResult
 K = 5.0

@@ -16,11 +16,8 @@ import signal
 
 from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import HOLD, OFFBOARD
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, velocity_stream
-from tests.helpers.stub import PX4_FLEET_PARAMS, StubHandle
-
-__all__ = ["client", "stub_factory"]  # fixtures used by name below
+from tests.helpers.stub import PX4_FLEET_PARAMS, StubFactory, StubHandle, connect
 
 CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 STALL_S = 2.5

@@ -31,10 +31,8 @@ from companion.mavlink.tlog import (
 from companion.mavlink.url import parse_link_url
 from sim.fleet.ports import free_udp_port
 from sim.net import LOOPBACK
-from tests.helpers.fixtures import StubFactory, stub_factory
+from tests.helpers.stub import StubFactory
 from tests.test_links import FAST, Inbox, companion_heartbeat, is_autopilot
-
-__all__ = ["stub_factory"]  # fixture used by name below
 
 MAVLOGDUMP = Path(sys.executable).parent / "mavlogdump.py"
 

@@ -1,15 +1,20 @@
-"""Start a stub autopilot (``python -m sim.stub``) on OS-chosen loopback ports for a test."""
+"""Start a stub autopilot (``python -m sim.stub``) on OS-chosen loopback ports for a test.
+
+The ``stub_factory`` fixture (tests/conftest.py) starts them and ends each by pid after the test;
+``StubFactory`` is its type and ``connect`` points a ``MavClient`` at a started stub."""
 
 from __future__ import annotations
 
 import json
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from sim.fleet.ports import free_udp_port
 from sim.fleet.stub_params import PX4_FLEET_PARAMS as LAUNCHER_PX4_FLEET_PARAMS
+from tests.helpers.mav_client import MavClient
 from tests.helpers.processes import ChildProcess, python_module
 
 READY_RE = re.compile(r"READY (\d+) api=(\d+) gcs=(\d+)")
@@ -68,3 +73,14 @@ def start_stub(*, api_remote_port: int, instance: int = 0, airframe: str = "mult
     assert match, line
     return StubHandle(child, int(match.group(1)), int(match.group(2)), int(match.group(3)),
                       log_dir)
+
+
+StubFactory = Callable[..., StubHandle]
+"""The ``stub_factory`` fixture: ``start_stub`` keywords in, a started stub out."""
+
+
+async def connect(client: MavClient, stub: StubHandle) -> None:
+    """Point the client at the stub and wait for its first HEARTBEAT."""
+    assert client.link is not None
+    client.link.remote = stub.api_address
+    await client.wait_for("HEARTBEAT", timeout_s=15.0)
