@@ -20,6 +20,8 @@ from sim.fleet.run import FleetRun
 from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from tests.scenarios import ROOT, paper_mapping
 
+pytestmark = pytest.mark.process
+
 TIME_SCALE = 10.0
 
 

@@ -478,6 +478,7 @@ def _is_state(sysid: int, seq: int | None = None) -> Callable[[Accepted], bool]:
     return pred
 
 
+@pytest.mark.process
 async def test_every_kind_crosses_the_broker_and_is_accepted(mosquitto: Mosquitto) -> None:
     clock = MissionClock.starting_now()
     uav1 = bus_client(mosquitto, "uav1", sysid=1, mission_time_s=clock.mission_time_s)
@@ -524,6 +525,7 @@ async def test_every_kind_crosses_the_broker_and_is_accepted(mosquitto: Mosquitt
         await late.close()
 
 
+@pytest.mark.process
 async def test_acl_refuses_publishing_into_another_vehicles_topics(mosquitto: Mosquitto
                                                                    ) -> None:
     clock = MissionClock.starting_now()
@@ -559,6 +561,7 @@ async def test_acl_refuses_publishing_into_another_vehicles_topics(mosquitto: Mo
         await watcher.close()
 
 
+@pytest.mark.process
 async def test_cmd_from_an_unauthorised_user_has_no_effect(mosquitto: Mosquitto) -> None:
     clock = MissionClock.starting_now()
     # (even with the operator key: the broker's ACL still decides who may publish)
@@ -591,6 +594,7 @@ async def test_cmd_from_an_unauthorised_user_has_no_effect(mosquitto: Mosquitto)
             await c.close()
 
 
+@pytest.mark.process
 async def test_malformed_payloads_through_the_broker_are_counted_and_dropped(
         mosquitto: Mosquitto) -> None:
     clock = MissionClock.starting_now()
@@ -619,6 +623,7 @@ async def test_malformed_payloads_through_the_broker_are_counted_and_dropped(
         await uav2.close()
 
 
+@pytest.mark.process
 async def test_last_will_marks_a_killed_companion_offline(mosquitto: Mosquitto) -> None:
     clock = MissionClock.starting_now()
     code = ("import asyncio, os, sys\n"
@@ -659,6 +664,7 @@ async def test_last_will_marks_a_killed_companion_offline(mosquitto: Mosquitto) 
         await late.close()
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("how", ["stop", "kill"])
 async def test_broker_restart_mid_flight_recovers_within_5_s(
         broker_factory: BrokerFactory, how: str, caplog: pytest.LogCaptureFixture) -> None:
@@ -707,6 +713,7 @@ async def test_broker_restart_mid_flight_recovers_within_5_s(
     assert "connection lost" in text and "after an outage of" in text
 
 
+@pytest.mark.process
 async def test_mqtt_311_works_too_and_drops_its_own_echoes(mosquitto: Mosquitto) -> None:
     clock = MissionClock.starting_now()
     uav1 = bus_client(mosquitto, "uav1", sysid=1, subscriptions=[TOPICS.all_states()],
@@ -740,6 +747,7 @@ async def test_mqtt_311_works_too_and_drops_its_own_echoes(mosquitto: Mosquitto)
         await uav2.close()
 
 
+@pytest.mark.process
 async def test_no_broker_publishes_are_dropped_and_counted_without_raising(
         mosquitto: Mosquitto) -> None:
     mosquitto.stop()
@@ -753,6 +761,7 @@ async def test_no_broker_publishes_are_dropped_and_counted_without_raising(
     assert [m async for m in client.messages()] == []
 
 
+@pytest.mark.process
 async def test_wrong_password_never_connects_and_never_raises(mosquitto: Mosquitto) -> None:
     client = BusClient(TOPICS, host=mosquitto.host, port=mosquitto.port, username="uav1",
                        password="wrong", sysid=1)
@@ -763,6 +772,7 @@ async def test_wrong_password_never_connects_and_never_raises(mosquitto: Mosquit
     await client.close()
 
 
+@pytest.mark.process
 async def test_own_password_hash_format_is_accepted_by_mosquitto(
         broker_factory: BrokerFactory) -> None:
     broker = broker_factory(sysids=[1], hash_with_tool=False)
@@ -773,6 +783,7 @@ async def test_own_password_hash_format_is_accepted_by_mosquitto(
     assert hash_password("x", salt=b"\0" * 12) == hash_password("x", salt=b"\0" * 12)
 
 
+@pytest.mark.process
 async def test_tls_listener_round_trip(broker_factory: BrokerFactory, tmp_path: Any) -> None:
     try:
         tls = make_self_signed_tls(tmp_path / "tls")
@@ -810,6 +821,7 @@ async def test_tls_client_verifies_with_the_system_store_without_a_ca_file() -> 
     assert plain._make_client()._client._ssl_context is None
 
 
+@pytest.mark.process
 def test_broker_cli_prints_its_address(tmp_path: Any) -> None:
     child = ChildProcess(python_module("sim.broker", "--dir", str(tmp_path / "b"),
                                        "--fleet", "cli", "--vehicles", "2"))

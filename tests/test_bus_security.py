@@ -439,6 +439,7 @@ async def _flooded_loop(tmp_path: Path, broker: Mosquitto, *, rate_hz: float,
             bus.client.stats.queue_overflow, "overruns": service.stats.overruns}
 
 
+@pytest.mark.process
 async def test_a_state_flood_from_one_credential_does_not_starve_the_loop(
         tmp_path: Path, mosquitto: Mosquitto) -> None:
     """uav3's credential publishes its state topic as fast as it can: uav1's companion keeps
@@ -453,6 +454,7 @@ async def test_a_state_flood_from_one_credential_does_not_starve_the_loop(
 # -- client ids --------------------------------------------------------------------------------
 
 
+@pytest.mark.process
 async def test_a_read_only_credential_cannot_kick_a_companion_off(tmp_path: Path,
                                                                   mosquitto: Mosquitto) -> None:
     """The broker makes every client id its username (use_username_as_clientid), and the
@@ -488,6 +490,7 @@ async def test_a_read_only_credential_cannot_kick_a_companion_off(tmp_path: Path
 # -- the operator's tool -----------------------------------------------------------------------
 
 
+@pytest.mark.process
 async def test_sim_operator_signs_and_addresses_what_it_sends(tmp_path: Path,
                                                               mosquitto: Mosquitto) -> None:
     """`sim operator` publishes a signed, addressed command and a stamped obstacle set that a

@@ -140,6 +140,7 @@ async def stub_rig(stub_factory: StubFactory, *extra: str) -> Rig:
 
 # -- against the stub --------------------------------------------------------------------------
 
+@pytest.mark.process
 async def test_result_codes_from_the_stub(stub_factory: StubFactory) -> None:
     rig = await stub_rig(stub_factory)
     client = rig.client()
@@ -162,6 +163,7 @@ async def test_result_codes_from_the_stub(stub_factory: StubFactory) -> None:
         await rig.link.close()
 
 
+@pytest.mark.process
 async def test_arm_refused_is_surfaced_not_retried(stub_factory: StubFactory) -> None:
     rig = await stub_rig(stub_factory, "--arm-delay", "1000")
     client = rig.client()
@@ -173,6 +175,7 @@ async def test_arm_refused_is_surfaced_not_retried(stub_factory: StubFactory) ->
         await rig.link.close()
 
 
+@pytest.mark.process
 async def test_concurrent_commands_against_the_stub(stub_factory: StubFactory) -> None:
     rig = await stub_rig(stub_factory)
     client = rig.client()

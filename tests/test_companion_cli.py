@@ -6,7 +6,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.scenarios import PAPER_YAML, ROOT
+
+pytestmark = pytest.mark.process
 
 
 def _companion(*args: str) -> subprocess.CompletedProcess[str]:

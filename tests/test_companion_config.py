@@ -50,6 +50,7 @@ def _check(tmp_path: Path, data: dict) -> subprocess.CompletedProcess[str]:  # t
                           cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
 
 
+@pytest.mark.process
 def test_check_config_names_every_bad_key(tmp_path: Path) -> None:
     data = load_yaml_mapping(EXAMPLE)
     assert _check(tmp_path, data).returncode == 0

@@ -21,6 +21,8 @@ from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_json
 from tests.helpers.mav_client import MavClient
 from tests.scenarios import ROOT, paper_mapping
 
+pytestmark = pytest.mark.process
+
 # The replay of the lockstep paper run (time scale 10): largest differences 8.6e-5 m/s and
 # 2.8e-5 rad/s (the logs' rounding; one clock, read once), every sent setpoint compared. The
 # bounds are ~3x those (docs/benchmarks.md; real-time runs reached 0.0017-0.056 m/s, the

@@ -7,11 +7,14 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 import yaml
 
 from sim.fleet.ports import free_udp_port
 from tests.helpers.stub import start_stub
 from tests.scenarios import ROOT
+
+pytestmark = pytest.mark.process
 
 
 def _config(tmp_path: Path, link: str, sysid: int = 1) -> Path:

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from companion.analysis.trajectory import Trajectory
 from sim.fleet.run import FleetRun
@@ -38,6 +39,8 @@ from sim.stub.build import make_personality
 from sim.stub.modes import NavMode
 from sim.world.scenario import load_scenario_mapping
 from tests.scenarios import ROOT, paper_mapping
+
+pytestmark = pytest.mark.process
 
 TIME_SCALE = 10.0
 KILL_S = 10.0

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 
 from sim.fleet.companion_config import companion_config_mapping, companion_process
@@ -26,6 +27,8 @@ from sim.fleet.runs import read_jsonl
 from sim.net import LOOPBACK
 from sim.world.scenario import scenario_from_mapping
 from tests.scenarios import paper_mapping
+
+pytestmark = pytest.mark.process
 
 TIME_SCALE = 10.0
 DURATION_S = 150.0

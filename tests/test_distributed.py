@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M, compute_metrics, metrics_pass
 from companion.bus.client import BusClient
@@ -26,6 +27,8 @@ from sim.fleet.processes import ManagedProcess
 from sim.fleet.run import FleetRun
 from sim.fleet.runs import distributed_fleet, ground_truth_metrics, read_jsonl
 from tests.scenarios import paper_mapping
+
+pytestmark = pytest.mark.process
 
 TIME_SCALE = 5.0
 

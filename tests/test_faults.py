@@ -72,11 +72,13 @@ def _row(name: str, out: Path) -> None:
         assert all(t is not None and t <= SETTLE_TIME_MAX_S for t in settle), result.settle_s
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("name", DEFAULT_TIER)
 def test_fault_matrix_row(name: str, tmp_path: Path) -> None:
     _row(name, tmp_path)
 
 
+@pytest.mark.process
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SLOW_TIER)
 def test_fault_matrix_row_slow(name: str, tmp_path: Path) -> None:
@@ -97,6 +99,7 @@ def test_impair_options_are_checked_before_anything_starts() -> None:
         parse_impair_args(["--lose 0.1"], vehicles)
 
 
+@pytest.mark.process
 def test_sim_fleet_puts_a_proxy_between_stub_and_companion(tmp_path: Path) -> None:
     """`sim fleet --companion --lockstep --impair 'uav2=--loss 0.3'`: uav2's datagrams pass
     its proxy (30 % lost, counted both ways), the others go direct, and the run completes."""
@@ -129,6 +132,7 @@ def _gone(pid: int) -> bool:
     return status == "Z"
 
 
+@pytest.mark.process
 def test_sim_faults_ends_its_processes_on_sigterm(tmp_path: Path) -> None:
     """SIGTERM to `sim faults` mid-row: the row's stubs, proxies and companion are ended by pid
     before it exits (code 130); none is left to run on (they were, before)."""

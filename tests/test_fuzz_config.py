@@ -399,6 +399,7 @@ HOSTILE_CLI_FILES = {
 }
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("name", sorted(HOSTILE_CLI_FILES))
 @pytest.mark.parametrize("command", ["check-config", "run"])
 def test_cli_refuses_hostile_config_in_one_line(name: str, command: str,

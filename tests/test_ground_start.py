@@ -22,6 +22,8 @@ from sim.fleet.runs import fleet_with_companion, read_jsonl
 from sim.world.scenario import load_scenario_mapping
 from tests.scenarios import ROOT, paper_mapping
 
+pytestmark = pytest.mark.process
+
 TIME_SCALE = 10.0
 PAPER_RUN_S = 600.0
 """As tests/test_autopilot_paths.py: over MAVLink phase keeping settles by 420-480 s."""

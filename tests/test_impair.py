@@ -283,6 +283,7 @@ async def test_directions_are_independent(sink: Sink, vehicle: Sink) -> None:
 # -- command line --------------------------------------------------------------------------
 
 
+@pytest.mark.process
 async def test_cli_ready_forwards_and_writes_stats_on_sigterm(
         sink: Sink, vehicle: Sink, tmp_path: Path) -> None:
     stats = tmp_path / "impair.json"
@@ -312,6 +313,7 @@ async def test_cli_ready_forwards_and_writes_stats_on_sigterm(
     assert not vehicle.got
 
 
+@pytest.mark.process
 def test_cli_bad_arguments_exit_2(tmp_path: Path) -> None:
     child = ChildProcess(python_module("sim.cli", "impair", "--listen", f"{LOOP}:0",
                                        "--forward", f"{LOOP}:9", "--burst", "0.5"))
@@ -322,6 +324,7 @@ def test_cli_bad_arguments_exit_2(tmp_path: Path) -> None:
     assert rc == 2 and "burst" in child.stderr_text
 
 
+@pytest.mark.process
 def test_cli_port_in_use_exit_2() -> None:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((LOOP, 0))
@@ -338,6 +341,7 @@ def test_cli_port_in_use_exit_2() -> None:
 # -- a real stub through the proxy ---------------------------------------------------------
 
 
+@pytest.mark.process
 async def test_stub_heartbeats_survive_30_percent_loss(
         stub_factory: StubFactory) -> None:
     client = await MavClient.open()

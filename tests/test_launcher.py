@@ -46,6 +46,7 @@ def _alive(pid: int) -> bool:
     return stat.exists() and stat.read_text().split()[2] != "Z"
 
 
+@pytest.mark.process
 def test_three_stubs_up_on_their_ports_then_a_clean_shutdown(tmp_path: Path) -> None:
     bases = free_port_bases(3)
     listeners = []
@@ -94,6 +95,7 @@ def test_three_stubs_up_on_their_ports_then_a_clean_shutdown(tmp_path: Path) -> 
         assert summary  # written at the stub's clean shutdown
 
 
+@pytest.mark.process
 def test_port_clash_is_refused_before_anything_starts(tmp_path: Path) -> None:
     bases = free_port_bases(3)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as squatter:
@@ -120,6 +122,7 @@ def test_duplicate_sysids_and_planned_clashes_are_refused(tmp_path: Path) -> Non
         check_plans(clash)
 
 
+@pytest.mark.process
 def test_ctrl_c_is_forwarded_and_every_stub_ends(tmp_path: Path) -> None:
     bases = free_port_bases(3)
     proc = _launcher(tmp_path / "run", bases)  # no duration: runs until interrupted

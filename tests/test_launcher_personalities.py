@@ -246,6 +246,7 @@ def test_cli_adapter_errors_are_one_line_with_exit_2(
     assert not (tmp_path / "run").exists()
 
 
+@pytest.mark.process
 def test_cli_starts_each_vehicle_on_its_personality(tmp_path: Path) -> None:
     """`sim fleet` (scripts/launch_fleet.py) with --adapter and --airframe multicopter: the
     stubs start (unknown or out-of-range parameters would end them) and record what they are.
@@ -309,6 +310,7 @@ async def _heartbeat_and_params(run: FleetRun, seen: dict[str, dict[str, Any]]) 
     task.result()
 
 
+@pytest.mark.process
 def test_mixed_fleet_stubs_start_with_their_personalities(tmp_path: Path) -> None:
     """configs/mixed-fleet.yaml for a few mission seconds at time scale 10 in lockstep, no
     companion."""

@@ -104,6 +104,7 @@ async def exchange_with_stub(link: MavlinkLink, inbox: Inbox, codec: MavlinkCode
 
 # -- UDP ---------------------------------------------------------------------------------------
 
+@pytest.mark.process
 async def test_udpin_exchanges_heartbeats_with_stub(stub_factory: StubFactory) -> None:
     port = free_udp_port()
     codec = MavlinkCodec(1, COMPANION_COMPID)
@@ -126,6 +127,7 @@ async def test_udpin_exchanges_heartbeats_with_stub(stub_factory: StubFactory) -
     assert stub.summary()["received_by_type"]["HEARTBEAT"] >= 1
 
 
+@pytest.mark.process
 async def test_udpout_reaches_stub_at_a_fixed_address(stub_factory: StubFactory) -> None:
     # the stub's configured remote is a dead port: it answers us because we sent to it
     stub = stub_factory(api_remote_port=free_udp_port(), extra=FAST)
@@ -257,6 +259,7 @@ async def test_tcp_stream_split_frames_noise_and_reconnect(tcp_server: MavTcpSer
 
 # -- serial (pty bridge) -----------------------------------------------------------------------
 
+@pytest.mark.process
 async def test_serial_link_through_pty_bridge_to_stub(stub_factory: StubFactory) -> None:
     bridge_port = free_udp_port()
     stub = stub_factory(api_remote_port=bridge_port, extra=FAST)

@@ -21,6 +21,8 @@ from sim.fleet.lockstep import VIRTUAL_ORIGIN_S, Authority, LockstepStallError
 from sim.fleet.ports import free_udp_port
 from sim.fleet.processes import ManagedProcess
 
+pytestmark = pytest.mark.process
+
 PEER = [sys.executable, "-m", "tests.helpers.lockstep_peer"]
 STEP_S = 0.01
 EPOCH = 1_767_225_600.0

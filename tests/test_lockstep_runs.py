@@ -15,6 +15,8 @@ from sim.fleet.run import FleetRun
 from sim.fleet.runs import fleet_with_companion, ground_truth_metrics
 from tests.scenarios import PAPER_RUN_S, paper_mapping
 
+pytestmark = pytest.mark.process
+
 DURATION_S = PAPER_RUN_S
 
 

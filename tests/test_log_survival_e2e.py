@@ -22,6 +22,8 @@ from tests.helpers.processes import ChildProcess, python_module
 from tests.helpers.stub import StubHandle, start_stub
 from tests.scenarios import ROOT
 
+pytestmark = pytest.mark.process
+
 TIME_SCALE = 5.0
 LOGS = ("uav1.tlog", "ticks.jsonl", "events.jsonl", "companion.json")
 

@@ -32,6 +32,8 @@ from sim.fleet.ports import free_udp_ports
 from tests.helpers.mav_client import MavClient
 from tests.helpers.stub import StubFactory, StubHandle, connect, start_stub
 
+pytestmark = pytest.mark.process
+
 T = TypeVar("T")
 ORIGIN = GeoOrigin()  # the stub's default home
 HOME_AMSL_M = ORIGIN.alt_m

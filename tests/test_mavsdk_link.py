@@ -43,6 +43,8 @@ from tests.helpers.mav_client import MavClient
 from tests.helpers.stub import PX4_FLEET_PARAMS, StubHandle, start_stub
 from tests.scenarios import paper_mapping
 
+pytestmark = pytest.mark.process
+
 TICK_S = 0.05
 """The service's tick at its default 20 Hz (mission s; the session tests run at time scale 1)."""
 

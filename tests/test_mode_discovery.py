@@ -3,6 +3,8 @@ pre-flight's firmware gating (pure logic), and a session's identify at connect (
 
 from __future__ import annotations
 
+import pytest
+
 from companion.adapters import make_adapter
 from companion.adapters.autopilots import (
     PX4_COURSE_FW,
@@ -136,6 +138,7 @@ async def _identify(autopilot: str, firmware: str
         stub.stop()
 
 
+@pytest.mark.process
 async def test_session_discovers_px4_and_falls_back_to_the_table_for_an_old_ardupilot() -> None:
     """At connect the session reads AUTOPILOT_VERSION and AVAILABLE_MODES: PX4 1.18 lists
     Guided Course (sub 19); ArduPlane 4.5 answers REQUEST_MESSAGE(435) FAILED (no handler

@@ -21,6 +21,8 @@ from sim.fleet.runs import fleet_with_companion, read_jsonl
 from tests.helpers.mav_client import MavClient
 from tests.scenarios import ROOT, paper_mapping
 
+pytestmark = pytest.mark.process
+
 TAKEOVER_S = 30.0
 CRASH_S = 36.0
 ENGAGE_S = 42.0

@@ -231,6 +231,7 @@ def test_the_lock_refuses_a_second_holder(tmp_path: Path) -> None:
     again.release()
 
 
+@pytest.mark.process
 def test_a_second_companion_on_the_same_log_folder_exits_6(tmp_path: Path) -> None:
     """A real `companion run` while the folder's lock is held: exit 6, one stderr line, and
     it never opened a link (nothing was commanded twice)."""
@@ -277,6 +278,7 @@ def test_last_truth_row_skips_a_torn_row_and_append_cuts_it(tmp_path: Path) -> N
                                                       "4.0000", "6.0000"]
 
 
+@pytest.mark.process
 def test_resume_flight_without_a_truth_file_is_one_line_exit_2(tmp_path: Path) -> None:
     proc = subprocess.run([sys.executable, "-m", "sim.cli", "stub", "--resume-flight",
                            "--log", str(tmp_path / "empty")], cwd=ROOT,
@@ -288,6 +290,7 @@ def test_resume_flight_without_a_truth_file_is_one_line_exit_2(tmp_path: Path) -
     assert not summary.exists() or json.loads(summary.read_text()) is not None
 
 
+@pytest.mark.process
 def test_a_log_folder_that_cannot_be_made_is_one_line_exit_2(tmp_path: Path) -> None:
     """Review finding: an unusable log folder raised out of run() (a traceback, exit 1), so
     systemd restarted it until its start limit; it is a deployment error, like a bad config."""

@@ -92,6 +92,7 @@ def _sim(*args: str) -> subprocess.CompletedProcess[str]:
                           capture_output=True, text=True, timeout=120, check=False)
 
 
+@pytest.mark.process
 def test_cli_writes_the_run_files(tmp_path: Path) -> None:
     out = tmp_path / "run"
     proc = _sim("scenario", str(PAPER_YAML), "--out", str(out), "--set", "duration_s=60",
@@ -111,6 +112,7 @@ def test_cli_writes_the_run_files(tmp_path: Path) -> None:
     assert len(rows) == 1 + 3 * (600 + 1)  # 0.1 s samples over 60 s, three vehicles
 
 
+@pytest.mark.process
 def test_cli_resolved_obstacles_follow_the_contract(tmp_path: Path) -> None:
     out = tmp_path / "run"
     mapping = paper_mapping()
@@ -128,6 +130,7 @@ def test_cli_resolved_obstacles_follow_the_contract(tmp_path: Path) -> None:
     assert mover["velocity_m_s"] == [0, 5] and mover["kind"] == "polygon"
 
 
+@pytest.mark.process
 def test_cli_bad_config_is_one_clear_line_and_exit_2(tmp_path: Path) -> None:
     mapping = paper_mapping()
     mapping["vehicles"][0]["start"]["x_m"] = "east"

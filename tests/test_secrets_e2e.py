@@ -25,6 +25,8 @@ from tests.helpers.broker import BrokerFactory
 from tests.helpers.processes import ChildProcess, python_module
 from tests.helpers.stub import StubFactory
 
+pytestmark = pytest.mark.process
+
 MISSION_S = 12.0
 WATCHDOG_S = 4.0
 

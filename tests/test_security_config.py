@@ -86,6 +86,7 @@ def test_insecure_with_mqtts_is_refused_not_ignored() -> None:
     assert "bus.insecure applies to mqtt:// only" in problem
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("tool", ["target", "operator"])
 def test_the_sim_bus_tools_refuse_plain_text_to_another_host(tool: str, tmp_path: Any) -> None:
     """Review finding: `sim target` (and the new `sim operator`) sent the password in clear to

@@ -136,6 +136,7 @@ async def no_ack(peer: MavClient, sysid: int, command: int, *params: float) -> b
     return False
 
 
+@pytest.mark.process
 async def test_stub_requiring_signatures(tmp_path: Path, stub_factory: StubFactory,
                                          client: MavClient) -> None:
     path = key_file(tmp_path)
@@ -188,6 +189,7 @@ def run_stub_cli(*args: str) -> subprocess.CompletedProcess[str]:
                           timeout=15, check=False)
 
 
+@pytest.mark.process
 def test_stub_cli_key_errors(tmp_path: Path) -> None:
     loose = key_file(tmp_path, name="loose.key", mode=0o644)
     res = run_stub_cli("--signing-key", str(loose), "--require-signing")
@@ -218,6 +220,7 @@ async def companion_link_receives(stub_factory: StubFactory, codec: MavlinkCodec
         await link.close()
 
 
+@pytest.mark.process
 async def test_companion_drops_unsigned_telemetry(tmp_path: Path,
                                                   stub_factory: StubFactory) -> None:
     path = key_file(tmp_path)
@@ -255,6 +258,7 @@ async def test_session_refuses_a_bad_key_file_as_a_link_error(tmp_path: Path) ->
     await session.close()
 
 
+@pytest.mark.process
 async def test_session_with_unsigned_vehicle_never_connects(tmp_path: Path,
                                                              stub_factory: StubFactory) -> None:
     """A vehicle whose telemetry is unsigned stays unreachable (never commanded), and the

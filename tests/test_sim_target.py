@@ -230,6 +230,7 @@ class Subscriber:
         return [m for m, _ in self.got]
 
 
+@pytest.mark.process
 async def test_end_to_end_rate_seq_and_noise(mosquitto: Mosquitto, tmp_path: Path) -> None:
     scale, duration = 10.0, 30.0
     epoch = time.time() + 5.0  # mission time 0 after the child's start-up (~1-3 wall s)
@@ -280,6 +281,7 @@ async def test_end_to_end_rate_seq_and_noise(mosquitto: Mosquitto, tmp_path: Pat
         math.sqrt(2 * math.log(1 / ALPHA)) * ss_pos
 
 
+@pytest.mark.process
 async def test_end_to_end_dropout_loss_and_sigterm(mosquitto: Mosquitto, tmp_path: Path
                                                    ) -> None:
     scale = 10.0
@@ -315,6 +317,7 @@ async def test_end_to_end_dropout_loss_and_sigterm(mosquitto: Mosquitto, tmp_pat
                                                              if seqs[0] < s < seqs[-1]}
 
 
+@pytest.mark.process
 def test_wrong_password_exits_3(mosquitto: Mosquitto, tmp_path: Path) -> None:
     pw = tmp_path / "wrong.pw"
     pw.write_text("not-the-password\n")

@@ -27,6 +27,8 @@ from sim.fleet.run import FleetRun
 from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from tests.scenarios import paper_mapping
 
+pytestmark = pytest.mark.process
+
 DURATION_S = 3600.0
 TIME_SCALE = 20.0
 SETTLE_TIME_MAX_S = 300.0

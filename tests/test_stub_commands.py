@@ -24,6 +24,8 @@ from companion.mavlink.px4_modes import HOLD, LAND, OFFBOARD, POSCTL, RTL, Px4Mo
 from tests.helpers.mav_client import MavClient, velocity_stream
 from tests.helpers.stub import StubFactory, connect
 
+pytestmark = pytest.mark.process
+
 CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 R = MavResult
 

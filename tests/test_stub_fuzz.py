@@ -5,11 +5,15 @@ from __future__ import annotations
 
 import random
 
+import pytest
+
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import MavCmd, MavResult
 from tests.helpers.mav_client import MavClient
 from tests.helpers.stub import StubFactory, connect
+
+pytestmark = pytest.mark.process
 
 TOTAL = 100_000
 BATCH = 120  # fits a default socket buffer; an ACK round trip after each drains it

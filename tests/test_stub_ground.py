@@ -11,11 +11,15 @@ from __future__ import annotations
 
 import asyncio
 
+import pytest
+
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import TYPE_MASK_VELOCITY_YAW_RATE, MavCmd, MavResult
 from companion.mavlink.px4_modes import OFFBOARD
 from tests.helpers.mav_client import MavClient, stream_setpoints
 from tests.helpers.stub import StubFactory, connect
+
+pytestmark = pytest.mark.process
 
 K = 10.0  # time scale
 LIGHT = ("--time-scale", str(K), "--rate", "LOCAL_POSITION_NED=10",

@@ -19,6 +19,8 @@ from companion.mavlink.px4_modes import HOLD, OFFBOARD
 from tests.helpers.mav_client import MavClient, stream_setpoints
 from tests.helpers.stub import StubFactory, StubHandle, connect
 
+pytestmark = pytest.mark.process
+
 SPEED_M_S = 15.0
 TURN_RATE_RAD_S = 0.1  # ENU, counter-clockwise: radius 150 m
 UNICYCLE = ("--start", "0,0,100,0", "--frozen-until-offboard", "--param", "COM_OF_LOSS_T=5")

@@ -15,6 +15,8 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 from sim.fleet.ports import free_udp_ports
 from tests.helpers.stub import StubHandle, start_stub
 
+pytestmark = pytest.mark.process
+
 FLY_S = 4.0
 NORTH_M_S = 5.0
 

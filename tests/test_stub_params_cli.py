@@ -38,6 +38,7 @@ def run_stub(*args: str) -> subprocess.CompletedProcess[str]:
                           check=False)
 
 
+@pytest.mark.process
 @pytest.mark.parametrize(("args", "words"), [
     (("--autopilot", "ardupilot", "--airframe", "multicopter", "--param", "BOGUS=1"),
      ("--param BOGUS=1", "unknown parameter", "ardupilot multicopter")),
@@ -65,6 +66,7 @@ def test_bad_param_override_is_one_line_and_exit_2(args: tuple[str, ...],
         assert word in lines[0], (word, lines[0])
 
 
+@pytest.mark.process
 def test_good_param_override_still_starts(tmp_path: Path) -> None:
     """The check is not stricter than the table: values on the range's edges start the stub."""
     stub = start_stub(api_remote_port=free_udp_port(), log_dir=tmp_path / "stub",

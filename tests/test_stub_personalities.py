@@ -39,6 +39,8 @@ from companion.mavlink.px4_modes import HOLD, OFFBOARD, Px4Mode
 from tests.helpers.mav_client import MavClient, stream_setpoints
 from tests.helpers.stub import StubFactory, connect
 
+pytestmark = pytest.mark.process
+
 R = MavResult
 K = 5.0  # time scale
 LIGHT = ("--time-scale", str(K), "--rate", "LOCAL_POSITION_NED=10", "--rate", "ATTITUDE=5",

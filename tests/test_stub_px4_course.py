@@ -17,6 +17,8 @@ from companion.mavlink.px4_modes import HOLD, OFFBOARD, RTL, Px4Mode
 from tests.helpers.mav_client import MavClient, stream_setpoints
 from tests.helpers.stub import StubFactory, connect
 
+pytestmark = pytest.mark.process
+
 R = MavResult
 K = 5.0
 LIGHT = ("--time-scale", str(K), "--rate", "LOCAL_POSITION_NED=10", "--rate", "ATTITUDE=2",

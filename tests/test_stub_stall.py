@@ -14,10 +14,14 @@ import asyncio
 import os
 import signal
 
+import pytest
+
 from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import HOLD, OFFBOARD
 from tests.helpers.mav_client import MavClient, velocity_stream
 from tests.helpers.stub import PX4_FLEET_PARAMS, StubFactory, StubHandle, connect
+
+pytestmark = pytest.mark.process
 
 CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 STALL_S = 2.5

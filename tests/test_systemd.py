@@ -140,6 +140,7 @@ def _systemd_analyze() -> str:
     return tool
 
 
+@pytest.mark.process
 def test_systemd_analyze_verify_accepts_the_unit(tmp_path: Path) -> None:
     tool = _systemd_analyze()
     proc = subprocess.run([tool, "verify", str(_analyzable_copy(tmp_path))],
@@ -148,6 +149,7 @@ def test_systemd_analyze_verify_accepts_the_unit(tmp_path: Path) -> None:
     assert proc.stderr.strip() == "", proc.stderr  # no warning either
 
 
+@pytest.mark.process
 def test_systemd_analyze_security_score(tmp_path: Path) -> None:
     tool = _systemd_analyze()
     help_text = subprocess.run([tool, "security", "--help"], capture_output=True, text=True,
@@ -177,6 +179,7 @@ BASE = {"vehicles": [{"name": "uav1", "link": "udpin://127.0.0.1:1", "sysid": 1}
         "target": {"start_m": [0, 0], "velocity_m_s": [0, 1]}}
 
 
+@pytest.mark.process
 def test_a_config_error_exits_2(tmp_path: Path) -> None:
     bad = {**BASE, "bus": {"url": "mqtt://10.0.0.1:1883", "fleet": "f"}}
     proc = _run_companion(bad, tmp_path)
@@ -184,6 +187,7 @@ def test_a_config_error_exits_2(tmp_path: Path) -> None:
     assert "bus.insecure: true" in proc.stderr
 
 
+@pytest.mark.process
 def test_an_unreadable_password_file_exits_2_not_1(tmp_path: Path) -> None:
     # it used to exit 1 (a crash), which systemd restarts every 5 s
     missing = {**BASE, "bus": {"url": "mqtt://127.0.0.1:1883", "fleet": "f", "username": "u",

@@ -53,6 +53,7 @@ def raw_records(path: Path) -> list[tuple[int, bytes]]:
     return out
 
 
+@pytest.mark.process
 async def test_both_directions_recorded_and_readable_by_pymavlink(
         stub_factory: StubFactory, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = tmp_path / "run.tlog"

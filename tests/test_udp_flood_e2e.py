@@ -12,12 +12,16 @@ import socket
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.enums import MavAutopilot, MavModeFlag
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, pack_custom_mode
 from sim.fleet.run import FleetRun
 from sim.fleet.runs import fleet_with_companion, read_jsonl
 from tests.scenarios import paper_mapping
+
+pytestmark = pytest.mark.process
 
 FLOOD_SOCKETS = 12
 FLOOD_FROM_S = 15.0
