@@ -11,6 +11,12 @@ in a shared module that runs on the wall clock carries ``@pytest.mark.realtime``
 The fixtures more than one module uses are here too: ``stub_factory`` and ``client`` (a stub and
 a MAVLink peer, tests/helpers/stub.py and mav_client.py), ``broker_factory`` and ``mosquitto``
 (tests/helpers/broker.py), and the session's ``paper_run``.
+
+A test that starts processes (a stub, a companion, mosquitto, a fleet run, a CLI in a
+subprocess) carries ``@pytest.mark.process`` (a module's ``pytestmark`` when all its tests do),
+so that ``-m "not process"`` runs the in-process ones. Collection fails for a test that uses one
+of ``PROCESS_FIXTURES`` without the mark; tests/test_process_marks.py checks that a module that
+imports a way to start processes marks at least one test.
 """
 
 from __future__ import annotations
@@ -39,7 +45,8 @@ SHARED_MODULES = frozenset({
     "test_frames", "test_fuzz_bus", "test_fuzz_config", "test_fuzz_mavlink", "test_geo",
     "test_geofence", "test_guidance_field", "test_guidance_properties", "test_guidance_step",
     "test_lifecycle", "test_log_survival", "test_logs_json", "test_metrics", "test_mode_discovery",
-    "test_paper_scenario", "test_phase_keeping", "test_preflight_safety", "test_scenario_config",
+    "test_paper_scenario", "test_phase_keeping", "test_preflight_safety", "test_process_marks",
+    "test_scenario_config",
     "test_signing_timestamps", "test_target_track", "test_telemetry", "test_telemetry_order",
     "test_wind",
     # on the wall clock, but with nothing timed tighter than seconds of slack that only bound a
@@ -56,6 +63,13 @@ SHARED_MODULES = frozenset({
 PAPER_RUN_MODULES = frozenset({"test_companion_e2e", "test_lockstep_runs"})
 """Modules whose tests share the session's lockstep paper run (``paper_run`` below): kept on one
 worker, so that it is flown once."""
+PROCESS_FIXTURES = frozenset({
+    # here
+    "stub_factory", "broker_factory", "mosquitto", "paper_run",
+    # a module's own
+    "stubs", "stub_and_port", "paper_mavsdk", "lockstep_pair",
+})
+"""Fixtures that start processes: a test using one must carry ``@pytest.mark.process``."""
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -63,6 +77,14 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    unmarked = [f"{item.nodeid} (uses {', '.join(sorted(PROCESS_FIXTURES & set(used)))})"
+                for item in items
+                if (used := getattr(item, "fixturenames", ()))
+                and PROCESS_FIXTURES & set(used) and item.get_closest_marker("process") is None]
+    if unmarked:
+        raise pytest.UsageError(
+            "tests that start processes (a fixture in PROCESS_FIXTURES, tests/conftest.py) must "
+            "carry @pytest.mark.process (or the module's pytestmark):\n  " + "\n  ".join(unmarked))
     for item in items:
         module = item.module.__name__.rsplit(".", 1)[-1] if item.module else ""
         if module in SHARED_MODULES and item.get_closest_marker("realtime") is None:
