@@ -7,14 +7,32 @@ slows but never shifts, and wall-clock tests whose every time limit only bounds 
 seconds (a busy neighbour makes them slower, not wrong). Everything timed tighter (real-time
 runs, MAVSDK, rates and latencies, the stub's and the broker's own timing) runs alone. A test
 in a shared module that runs on the wall clock carries ``@pytest.mark.realtime``.
+
+The fixtures more than one module uses are here too: ``stub_factory`` and ``client`` (a stub and
+a MAVLink peer, tests/helpers/stub.py and mav_client.py), ``broker_factory`` and ``mosquitto``
+(tests/helpers/broker.py), and the session's ``paper_run``.
+
+A test that starts processes (a stub, a companion, mosquitto, a fleet run, a CLI in a
+subprocess) carries ``@pytest.mark.process`` (a module's ``pytestmark`` when all its tests do),
+so that ``-m "not process"`` runs the in-process ones. Collection fails for a test that uses one
+of ``PROCESS_FIXTURES`` without the mark; tests/test_process_marks.py checks that a module that
+imports a way to start processes marks at least one test.
 """
 
 from __future__ import annotations
 
 import asyncio
-from typing import TYPE_CHECKING
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import pytest
+
+from companion.bus.topics import Topics
+from sim.fleet.broker import Mosquitto
+from tests.helpers.broker import TEST_FLEET, BrokerFactory
+from tests.helpers.mav_client import MavClient
+from tests.helpers.stub import StubFactory, StubHandle, start_stub
 
 if TYPE_CHECKING:
     from sim.fleet.run import FleetRun
@@ -27,7 +45,8 @@ SHARED_MODULES = frozenset({
     "test_frames", "test_fuzz_bus", "test_fuzz_config", "test_fuzz_mavlink", "test_geo",
     "test_geofence", "test_guidance_field", "test_guidance_properties", "test_guidance_step",
     "test_lifecycle", "test_log_survival", "test_logs_json", "test_metrics", "test_mode_discovery",
-    "test_paper_scenario", "test_phase_keeping", "test_preflight_safety", "test_scenario_config",
+    "test_paper_scenario", "test_phase_keeping", "test_preflight_safety", "test_process_marks",
+    "test_scenario_config",
     "test_signing_timestamps", "test_target_track", "test_telemetry", "test_telemetry_order",
     "test_wind",
     # on the wall clock, but with nothing timed tighter than seconds of slack that only bound a
@@ -44,6 +63,13 @@ SHARED_MODULES = frozenset({
 PAPER_RUN_MODULES = frozenset({"test_companion_e2e", "test_lockstep_runs"})
 """Modules whose tests share the session's lockstep paper run (``paper_run`` below): kept on one
 worker, so that it is flown once."""
+PROCESS_FIXTURES = frozenset({
+    # here
+    "stub_factory", "broker_factory", "mosquitto", "paper_run",
+    # a module's own
+    "stubs", "stub_and_port", "paper_mavsdk", "lockstep_pair",
+})
+"""Fixtures that start processes: a test using one must carry ``@pytest.mark.process``."""
 
 
 def pytest_configure(config: pytest.Config) -> None:
@@ -51,6 +77,14 @@ def pytest_configure(config: pytest.Config) -> None:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    unmarked = [f"{item.nodeid} (uses {', '.join(sorted(PROCESS_FIXTURES & set(used)))})"
+                for item in items
+                if (used := getattr(item, "fixturenames", ()))
+                and PROCESS_FIXTURES & set(used) and item.get_closest_marker("process") is None]
+    if unmarked:
+        raise pytest.UsageError(
+            "tests that start processes (a fixture in PROCESS_FIXTURES, tests/conftest.py) must "
+            "carry @pytest.mark.process (or the module's pytestmark):\n  " + "\n  ".join(unmarked))
     for item in items:
         module = item.module.__name__.rsplit(".", 1)[-1] if item.module else ""
         if module in SHARED_MODULES and item.get_closest_marker("realtime") is None:
@@ -66,7 +100,7 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
     determinism test, which flies a second one to compare. Over MAVLink the fleet starts 5-18 s
     late and the companion preset's safe obstacle sources detour further, so phase settles by
     420-480 s (criteria over the last 100 s)."""
-    from tests.fleet_runs import fleet_with_companion  # noqa: PLC0415 (only where used)
+    from sim.fleet.runs import fleet_with_companion  # noqa: PLC0415 (only where used)
     from tests.scenarios import PAPER_RUN_S, paper_mapping  # noqa: PLC0415
 
     out = tmp_path_factory.mktemp("paper")
@@ -74,3 +108,50 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
                                            duration_s=PAPER_RUN_S, lockstep=True))
     run.write_outputs(figures=False, until_s=PAPER_RUN_S)
     return run
+
+
+@pytest.fixture
+def stub_factory(tmp_path: Path) -> Iterator[StubFactory]:
+    """Start stubs (``start_stub`` keywords); every one is ended by pid after the test."""
+    started: list[StubHandle] = []
+
+    def make(**kwargs: object) -> StubHandle:
+        kwargs.setdefault("log_dir", tmp_path / f"stub{len(started)}")
+        handle = start_stub(**kwargs)  # type: ignore[arg-type]
+        started.append(handle)
+        return handle
+
+    yield make
+    for handle in started:
+        handle.stop()
+
+
+@pytest.fixture
+async def client() -> AsyncIterator[MavClient]:
+    """A MAVLink peer (GCS ids 255/190) on a free port."""
+    peer = await MavClient.open()
+    yield peer
+    peer.close()
+
+
+@pytest.fixture
+def broker_factory(tmp_path: Path) -> Iterator[BrokerFactory]:
+    """Start brokers (``Mosquitto`` keywords); each is stopped by pid after the test."""
+    started: list[Mosquitto] = []
+
+    def make(**kwargs: Any) -> Mosquitto:
+        kwargs.setdefault("topics", Topics(fleet=TEST_FLEET))
+        broker = Mosquitto(tmp_path / f"broker{len(started)}", **kwargs)
+        started.append(broker)
+        broker.start()
+        return broker
+
+    yield make
+    for broker in started:
+        broker.stop()
+
+
+@pytest.fixture
+def mosquitto(broker_factory: BrokerFactory) -> Mosquitto:
+    """A broker for fleet ``test`` with users uav1..uav3, operator, target, monitor."""
+    return broker_factory(sysids=range(1, 4))

@@ -22,11 +22,10 @@ from companion.mavlink.px4_modes import HOLD, OFFBOARD
 from companion.mavlink.udp import Address, UdpLink
 from companion.mavlink.url import parse_link_url
 from companion.vehicle.commands import CommandClient
-from tests.helpers.fixtures import StubFactory, stub_factory
-from tests.helpers.ports import LOOPBACK, free_udp_port
+from sim.fleet.ports import free_udp_port
+from sim.net import LOOPBACK
+from tests.helpers.stub import StubFactory
 from tests.test_links import wait_until
-
-__all__ = ["stub_factory"]  # fixture used by name below
 
 COMPANION = (1, 191)
 R = MavResult
@@ -141,6 +140,7 @@ async def stub_rig(stub_factory: StubFactory, *extra: str) -> Rig:
 
 # -- against the stub --------------------------------------------------------------------------
 
+@pytest.mark.process
 async def test_result_codes_from_the_stub(stub_factory: StubFactory) -> None:
     rig = await stub_rig(stub_factory)
     client = rig.client()
@@ -163,6 +163,7 @@ async def test_result_codes_from_the_stub(stub_factory: StubFactory) -> None:
         await rig.link.close()
 
 
+@pytest.mark.process
 async def test_arm_refused_is_surfaced_not_retried(stub_factory: StubFactory) -> None:
     rig = await stub_rig(stub_factory, "--arm-delay", "1000")
     client = rig.client()
@@ -174,6 +175,7 @@ async def test_arm_refused_is_surfaced_not_retried(stub_factory: StubFactory) ->
         await rig.link.close()
 
 
+@pytest.mark.process
 async def test_concurrent_commands_against_the_stub(stub_factory: StubFactory) -> None:
     rig = await stub_rig(stub_factory)
     client = rig.client()

@@ -25,11 +25,10 @@ from companion.mavlink.links import UdpMavlinkLink, open_link
 from companion.mavlink.serial_link import SerialMavlinkLink
 from companion.mavlink.stream import StreamParser, TcpMavlinkLink
 from companion.mavlink.url import parse_link_url
-from tests.helpers.fixtures import StubFactory, stub_factory
-from tests.helpers.ports import LOOPBACK, free_udp_port
+from sim.fleet.ports import free_udp_port
+from sim.net import LOOPBACK
 from tests.helpers.processes import ChildProcess, python_module
-
-__all__ = ["stub_factory"]  # fixture used by name below
+from tests.helpers.stub import StubFactory
 
 COMPANION_COMPID = 191
 FAST = ("--time-scale", "10")  # stub heartbeats at 10 Hz wall: quicker waits
@@ -105,6 +104,7 @@ async def exchange_with_stub(link: MavlinkLink, inbox: Inbox, codec: MavlinkCode
 
 # -- UDP ---------------------------------------------------------------------------------------
 
+@pytest.mark.process
 async def test_udpin_exchanges_heartbeats_with_stub(stub_factory: StubFactory) -> None:
     port = free_udp_port()
     codec = MavlinkCodec(1, COMPANION_COMPID)
@@ -127,6 +127,7 @@ async def test_udpin_exchanges_heartbeats_with_stub(stub_factory: StubFactory) -
     assert stub.summary()["received_by_type"]["HEARTBEAT"] >= 1
 
 
+@pytest.mark.process
 async def test_udpout_reaches_stub_at_a_fixed_address(stub_factory: StubFactory) -> None:
     # the stub's configured remote is a dead port: it answers us because we sent to it
     stub = stub_factory(api_remote_port=free_udp_port(), extra=FAST)
@@ -258,6 +259,7 @@ async def test_tcp_stream_split_frames_noise_and_reconnect(tcp_server: MavTcpSer
 
 # -- serial (pty bridge) -----------------------------------------------------------------------
 
+@pytest.mark.process
 async def test_serial_link_through_pty_bridge_to_stub(stub_factory: StubFactory) -> None:
     bridge_port = free_udp_port()
     stub = stub_factory(api_remote_port=bridge_port, extra=FAST)

@@ -12,8 +12,10 @@ from typing import Any
 import pytest
 
 from sim.fleet.run import FleetRun
-from tests.fleet_runs import fleet_with_companion, ground_truth_metrics
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics
 from tests.scenarios import PAPER_RUN_S, paper_mapping
+
+pytestmark = pytest.mark.process
 
 DURATION_S = PAPER_RUN_S
 

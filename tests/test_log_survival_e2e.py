@@ -17,10 +17,12 @@ import pytest
 
 from companion.fleet.run_state import LOCK_FILE
 from companion.logs import rotated_set
-from tests.helpers.ports import free_udp_port
+from sim.fleet.ports import free_udp_port
 from tests.helpers.processes import ChildProcess, python_module
 from tests.helpers.stub import StubHandle, start_stub
 from tests.scenarios import ROOT
+
+pytestmark = pytest.mark.process
 
 TIME_SCALE = 5.0
 LOGS = ("uav1.tlog", "ticks.jsonl", "events.jsonl", "companion.json")

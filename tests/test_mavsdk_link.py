@@ -35,12 +35,14 @@ from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import Phase
 from companion.vehicle.mavsdk_session import MavsdkSession
 from companion.vehicle.session import VehicleUnreachableError
+from sim.fleet.ports import free_udp_port
 from sim.fleet.run import FleetRun
-from tests.fleet_runs import fleet_with_companion, ground_truth_metrics, read_jsonl, run_digest
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl, run_digest
 from tests.helpers.mav_client import MavClient
-from tests.helpers.ports import free_udp_port
 from tests.helpers.stub import PX4_FLEET_PARAMS, StubHandle, start_stub
 from tests.scenarios import paper_mapping
+
+pytestmark = pytest.mark.process
 
 TICK_S = 0.05
 """The service's tick at its default 20 Hz (mission s; the session tests run at time scale 1)."""

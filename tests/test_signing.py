@@ -21,12 +21,10 @@ from companion.mavlink.links import open_link
 from companion.mavlink.signing import Signing, SigningKeyError, load_key, signing_timestamp
 from companion.mavlink.tlog import SETUP_SIGNING_MSG_ID, TlogWriter, frame_msg_id, read_tlog
 from companion.mavlink.url import parse_link_url
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
+from sim.fleet.ports import free_udp_port
 from tests.helpers.mav_client import MavClient
-from tests.helpers.ports import free_udp_port
 from tests.helpers.processes import REPO_ROOT
-
-__all__ = ["client", "stub_factory"]  # fixtures used by name below
+from tests.helpers.stub import StubFactory, connect
 
 KEY = bytes(range(0x40, 0x60))
 WRONG_KEY = bytes(range(0xA0, 0xC0))
@@ -138,6 +136,7 @@ async def no_ack(peer: MavClient, sysid: int, command: int, *params: float) -> b
     return False
 
 
+@pytest.mark.process
 async def test_stub_requiring_signatures(tmp_path: Path, stub_factory: StubFactory,
                                          client: MavClient) -> None:
     path = key_file(tmp_path)
@@ -190,6 +189,7 @@ def run_stub_cli(*args: str) -> subprocess.CompletedProcess[str]:
                           timeout=15, check=False)
 
 
+@pytest.mark.process
 def test_stub_cli_key_errors(tmp_path: Path) -> None:
     loose = key_file(tmp_path, name="loose.key", mode=0o644)
     res = run_stub_cli("--signing-key", str(loose), "--require-signing")
@@ -220,6 +220,7 @@ async def companion_link_receives(stub_factory: StubFactory, codec: MavlinkCodec
         await link.close()
 
 
+@pytest.mark.process
 async def test_companion_drops_unsigned_telemetry(tmp_path: Path,
                                                   stub_factory: StubFactory) -> None:
     path = key_file(tmp_path)
@@ -257,6 +258,7 @@ async def test_session_refuses_a_bad_key_file_as_a_link_error(tmp_path: Path) ->
     await session.close()
 
 
+@pytest.mark.process
 async def test_session_with_unsigned_vehicle_never_connects(tmp_path: Path,
                                                              stub_factory: StubFactory) -> None:
     """A vehicle whose telemetry is unsigned stays unreachable (never commanded), and the

@@ -20,9 +20,9 @@ from companion.mavlink.params import (
     encode_param_value,
     param_encoding_for,
 )
+from sim.fleet.ports import free_udp_port
 from sim.stub.ardupilot import ArduPilotPersonality
 from sim.stub.params import ParamStore
-from tests.helpers.ports import free_udp_port
 from tests.helpers.processes import REPO_ROOT, python_module
 from tests.helpers.stub import start_stub
 
@@ -38,6 +38,7 @@ def run_stub(*args: str) -> subprocess.CompletedProcess[str]:
                           check=False)
 
 
+@pytest.mark.process
 @pytest.mark.parametrize(("args", "words"), [
     (("--autopilot", "ardupilot", "--airframe", "multicopter", "--param", "BOGUS=1"),
      ("--param BOGUS=1", "unknown parameter", "ardupilot multicopter")),
@@ -65,6 +66,7 @@ def test_bad_param_override_is_one_line_and_exit_2(args: tuple[str, ...],
         assert word in lines[0], (word, lines[0])
 
 
+@pytest.mark.process
 def test_good_param_override_still_starts(tmp_path: Path) -> None:
     """The check is not stricter than the table: values on the range's edges start the stub."""
     stub = start_stub(api_remote_port=free_udp_port(), log_dir=tmp_path / "stub",

@@ -36,10 +36,10 @@ from companion.mavlink.params import (
     param_encoding_for,
 )
 from companion.mavlink.px4_modes import HOLD, OFFBOARD, Px4Mode
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, stream_setpoints
+from tests.helpers.stub import StubFactory, connect
 
-__all__ = ["client", "stub_factory"]
+pytestmark = pytest.mark.process
 
 R = MavResult
 K = 5.0  # time scale

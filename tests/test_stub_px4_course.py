@@ -14,10 +14,10 @@ import pytest
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import TYPE_MASK_VELOCITY_YAW_RATE, MavCmd, MavResult
 from companion.mavlink.px4_modes import HOLD, OFFBOARD, RTL, Px4Mode
-from tests.helpers.fixtures import StubFactory, client, connect, stub_factory
 from tests.helpers.mav_client import MavClient, stream_setpoints
+from tests.helpers.stub import StubFactory, connect
 
-__all__ = ["client", "stub_factory"]
+pytestmark = pytest.mark.process
 
 R = MavResult
 K = 5.0

@@ -29,11 +29,10 @@ from companion.mavlink.tlog import (
     write_sidecar,
 )
 from companion.mavlink.url import parse_link_url
-from tests.helpers.fixtures import StubFactory, stub_factory
-from tests.helpers.ports import LOOPBACK, free_udp_port
+from sim.fleet.ports import free_udp_port
+from sim.net import LOOPBACK
+from tests.helpers.stub import StubFactory
 from tests.test_links import FAST, Inbox, companion_heartbeat, is_autopilot
-
-__all__ = ["stub_factory"]  # fixture used by name below
 
 MAVLOGDUMP = Path(sys.executable).parent / "mavlogdump.py"
 
@@ -54,6 +53,7 @@ def raw_records(path: Path) -> list[tuple[int, bytes]]:
     return out
 
 
+@pytest.mark.process
 async def test_both_directions_recorded_and_readable_by_pymavlink(
         stub_factory: StubFactory, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     path = tmp_path / "run.tlog"
