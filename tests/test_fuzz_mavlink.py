@@ -45,7 +45,8 @@ from pathlib import Path
 import pytest
 
 from tests.helpers.fuzz import DEFAULT_INPUTS, SLOW_INPUTS, fuzz_seed, input_count, run_fuzz
-from tests.helpers.fuzz_mavlink import _TMP, ADAPTERS_B, MavGenerator, MavHarness
+from tests.helpers.fuzz_mavlink import _TMP, ADAPTERS_B, MavGenerator
+from tests.helpers.fuzz_mavlink_harness import MavHarness
 
 
 async def _fuzz(count: int) -> None:

@@ -14,7 +14,8 @@ from companion.config.companion import CompanionConfig
 from companion.fleet.service import FleetService
 from sim.fleet.ports import free_udp_port
 from tests.helpers.fuzz import corpus_files
-from tests.helpers.fuzz_mavlink import ORIGIN, TICK_EVERY, MavCase, MavGenerator, MavHarness
+from tests.helpers.fuzz_mavlink import ORIGIN, TICK_EVERY, MavCase, MavGenerator
+from tests.helpers.fuzz_mavlink_harness import MavHarness
 
 # -- the regression corpus ---------------------------------------------------------------------
 
