@@ -1,4 +1,4 @@
-"""Every reference to the project's documentation points into the repository: a ``docs/x.md``
+"""Every reference to the project's documentation points into the repository: a ``docs/<name>.md``
 path names a file that exists, and the short forms the code uses (``guidance.md 3.2``,
 ``mavlink-notes 1.7``, ``architecture: Time contract``) name a section that file has."""
 
@@ -56,7 +56,8 @@ def test_every_docs_reference_names_an_existing_file_and_section() -> None:
 def test_the_check_finds_a_reference_that_is_not_there() -> None:
     assert not _section_exists(_headings("guidance.md"), "9.9")
     assert _section_exists(_headings("guidance.md"), "3.3.3")
-    assert DOC_PATH.findall("see docs/nowhere.md") == ["nowhere.md"]
+    missing = "nowhere" + ".md"  # (built, so this line is not itself a reference)
+    assert DOC_PATH.findall(f"see docs/{missing}") == [missing]
 
 
 SOURCE_PATH = re.compile(
@@ -66,7 +67,6 @@ OUTSIDE = re.compile(r"\.\./shared|reference/paper\.txt")
 NOT_REPOSITORY_PATHS = frozenset({
     "configs/bad.yaml",  # an example of a user's wrong file name in an error message
     "companion/ticks.jsonl",  # a path inside a run's output folder, not in the repository
-    "docs/en/flight_modes/offboard.md",  # a path in PX4's documentation repository
 })
 
 
