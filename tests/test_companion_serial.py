@@ -77,7 +77,17 @@ def test_serial_vehicle_is_guided_like_the_udp_one(tmp_path: Path) -> None:
             for v in ("uav2", "uav3")}
     assert sent["uav3"] > 0.9 * DURATION_S * 20 * 0.9
     assert abs(sent["uav3"] - sent["uav2"]) < 0.05 * sent["uav2"]
-    phases = {v: {r["lifecycle"] for r in ticks if r["vehicle"] == v and r["t_s"] > 5}
+    # From its offboard confirmation on, each vehicle stays in offboard. (The confirmation's
+    # mission time is not a fixed number: at time scale 10 the pre-flight parameter reads take
+    # a few mission seconds of wall-clock round trips, more on a loaded machine.)
+    events = read_jsonl(tmp_path / "companion" / "events.jsonl")
+    confirmed: dict[str, float] = {}
+    for e in events:  # the first confirmation: a later one would mean it had dropped out
+        if e["event"] == "offboard confirmed":
+            confirmed.setdefault(e["vehicle"], e["t_s"])
+    assert set(confirmed) == {"uav2", "uav3"}, confirmed
+    phases = {v: {r["lifecycle"] for r in ticks
+                  if r["vehicle"] == v and confirmed[v] < r["t_s"] <= DURATION_S}
               for v in ("uav2", "uav3")}
     assert phases["uav3"] == phases["uav2"] == {"offboard"}
     # Ground truth: both on the circle (300 +- 15 m) over the last 50 s.

@@ -55,7 +55,11 @@ def test_three_stubs_up_on_their_ports_then_a_clean_shutdown(tmp_path: Path) -> 
         s.bind(("127.0.0.1", bases[1] + i))
         s.settimeout(0.2)
         listeners.append(s)
-    proc = _launcher(tmp_path / "run", bases, "--duration", "6", "--time-scale", "3")
+    # A lead of 5 wall s: three stubs starting at once on a loaded 2-core machine took over
+    # 3 s to come up, after a 6 s mission at time scale 3 had ended (the launcher says so
+    # now: test_a_stub_up_after_mission_time_0_is_reported).
+    proc = _launcher(tmp_path / "run", bases, "--duration", "6", "--time-scale", "3",
+                     "--lead", "5")
     try:
         seen: dict[int, int] = {}
         codec = MavlinkCodec(255, 190)
@@ -93,6 +97,29 @@ def test_three_stubs_up_on_their_ports_then_a_clean_shutdown(tmp_path: Path) -> 
     for sysid in (1, 2, 3):
         summary = json.loads((run / f"stub-{sysid}" / "summary.json").read_text())
         assert summary  # written at the stub's clean shutdown
+
+
+@pytest.mark.process
+def test_a_stub_up_after_mission_time_0_is_reported(tmp_path: Path) -> None:
+    """With no lead the epoch is the launch itself, so every stub comes up after mission time
+    0: the launcher names each on stderr with how late it was, keeps it in
+    scenario.resolved.json, and the run still ends cleanly."""
+    bases = free_port_bases(3)
+    proc = _launcher(tmp_path / "run", bases, "--duration", "4", "--time-scale", "2",
+                     "--lead", "0")
+    try:
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err
+    warned = [line for line in err.splitlines() if line.startswith("launcher: warning: stub-")]
+    assert len(warned) == 3, err
+    assert all("after mission time 0" in line and "--lead" in line for line in warned)
+    resolved = json.loads((tmp_path / "run" / "scenario.resolved.json").read_text())
+    late = resolved["launch"]["late_start_wall_s"]
+    assert sorted(late) == ["uav1", "uav2", "uav3"]
+    assert all(0.0 < v < 30.0 for v in late.values()), late
 
 
 @pytest.mark.process

@@ -11,6 +11,7 @@ import asyncio
 import contextlib
 import os
 import signal
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,8 @@ class ManagedProcess:
     ready_prefix: str | None = None
     env: dict[str, str] | None = None
     ready_line: str | None = None
+    ready_utc: float | None = None
+    """Wall time (UTC s) its ready line was read."""
     participant: bool = True
     """Runs our code, so it can join a lockstep run (a broker cannot)."""
     proc: asyncio.subprocess.Process | None = None
@@ -68,6 +71,7 @@ class ManagedProcess:
                 if (self.ready_prefix is not None and self.ready_line is None
                         and line.startswith(self.ready_prefix)):
                     self.ready_line = line
+                    self.ready_utc = time.time()
                     self._ready.set()
         self._ready.set()  # EOF: wake waiters; wait_ready checks whether it was a real line
 

@@ -61,6 +61,9 @@ class FleetRun:
     """The stubs start on the ground (``for_ground_start``): once they are up, the launcher
     arms and takes off each over its GCS link (sim.fleet.ground) before it starts the others."""
     airborne_t_s: dict[str, float] = field(default_factory=dict)
+    late_start_wall_s: dict[str, float] = field(default_factory=dict)
+    """Real time: stubs whose ready line came after mission time 0, and by how many wall
+    seconds (their ground truth starts that late); empty when the lead was long enough."""
     """Ground start: the mission time each vehicle was airborne at its altitude."""
     report: Any = None
     """Where a ground start says what it did (``print``; None: nowhere)."""
@@ -148,6 +151,21 @@ class FleetRun:
         except BaseException:
             await self.stop()
             raise
+        if self.authority is None and not self.ground_start:
+            self._note_late_stubs(stubs)
+
+    def _note_late_stubs(self, stubs: list[ManagedProcess]) -> None:
+        """A real-time run's epoch is fixed before its processes start: a stub that came up
+        after it has no ground truth for the mission time it missed. Said on stderr (and kept
+        in scenario.resolved.json), since a run on a loaded machine may need a longer lead."""
+        for plan, proc in zip(self.plans, stubs, strict=True):
+            if proc.ready_utc is not None and proc.ready_utc > self.epoch_utc:
+                late_s = proc.ready_utc - self.epoch_utc
+                self.late_start_wall_s[plan.vehicle] = round(late_s, 3)
+                print(f"launcher: warning: {proc.name} was up {late_s:.2f} s (wall) after "
+                      f"mission time 0, so its ground truth starts at mission time "
+                      f"{late_s * self.time_scale:.1f} s; give the fleet a longer --lead",
+                      file=sys.stderr, flush=True)
 
     async def _ground_start(self, others: list[ManagedProcess]) -> None:
         """Take off every stub as a ground operator (sim.fleet.ground), then start ``others`` (the
@@ -343,6 +361,7 @@ class FleetRun:
         resolved = self.scenario.resolved([p.start[3] for p in self.plans])
         resolved["launch"] = {
             "epoch_utc": self.epoch_utc, "time_scale": self.time_scale, "frozen": self.frozen,
+            "late_start_wall_s": dict(self.late_start_wall_s),
             "stubs": [{"vehicle": p.vehicle, "sysid": p.sysid, "instance": p.instance,
                        "adapter": p.adapter, "airframe": p.airframe, "autopilot": p.autopilot,
                        "api_bind": p.api_bind, "api_remote": p.api_remote,
