@@ -108,7 +108,7 @@ def test_a_stub_up_after_mission_time_0_is_reported(tmp_path: Path) -> None:
     proc = _launcher(tmp_path / "run", bases, "--duration", "4", "--time-scale", "2",
                      "--lead", "0")
     try:
-        out, err = proc.communicate(timeout=60)
+        _out, err = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
