@@ -19,10 +19,11 @@ import numpy as np
 import pytest
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M, compute_metrics, metrics_pass
-from companion.bus.client import BusClient
+from companion.bus.client import BACKOFF_MAX_S, BusClient
 from companion.bus.messages import OperatorCommand
 from companion.bus.topics import Topics
 from sim.fleet.broker import MONITOR, OPERATOR
+from sim.fleet.lockstep import STEP_MISSION_S
 from sim.fleet.processes import ManagedProcess
 from sim.fleet.run import FleetRun
 from sim.fleet.runs import distributed_fleet, ground_truth_metrics, read_jsonl
@@ -148,8 +149,8 @@ async def _collect_status(run: FleetRun, client: BusClient,
 def test_the_broker_restarting_mid_flight(tmp_path: Path) -> None:
     """The broker stopped for 3 s (mission) at 200 s and started again on its port: every
     companion flies on while its data is fresh (the target predicted from its track),
-    reconnects and resumes publishing within 0.6 s of the broker's return, and the run still
-    meets the criteria."""
+    reconnects and resumes publishing within one capped reconnect delay of the broker's
+    return, and the run still meets the criteria."""
     back_s = 203.0
     first_after: dict[int, float] = {}
 
@@ -184,8 +185,14 @@ def test_the_broker_restarting_mid_flight(tmp_path: Path) -> None:
                                         duration_s=600.0, during=restart_broker))
     assert sorted(first_after) == [p.sysid for p in run.plans], first_after
     recover_s = {s: t - back_s for s, t in first_after.items()}
-    # measured 0.16-0.21 mission s (each companion's reconnect backoff): ~3x
-    assert max(recover_s.values()) < 0.6, recover_s
+    # A companion retries at most BACKOFF_MAX_S apart (the jittered backoff: each delay in
+    # [0.75, 1] of its base, companion/backoff.py), so its first attempt after the return comes
+    # within one capped delay, and its next state within one publish period (state_hz 10) and
+    # a lockstep step after that. Both are virtual (wall) seconds, TIME_SCALE mission s each.
+    # Measured 1.4-1.8 mission s: the jittered schedule puts the last failed attempt just
+    # before 203 s, and the next comes one doubled delay later (0.16-0.21 s before the jitter).
+    bound_s = TIME_SCALE * (BACKOFF_MAX_S + 0.1) + STEP_MISSION_S
+    assert all(0.0 < r <= bound_s for r in recover_s.values()), (recover_s, bound_s)
     metrics, failures = ground_truth_metrics(run, 600.0)
     assert failures == [], (failures, metrics)
     for p in run.plans:
