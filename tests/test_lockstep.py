@@ -5,11 +5,13 @@ are the same, and that a hung or dead participant fails the run naming it and th
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import itertools
 import math
 import os
 import re
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
@@ -155,3 +157,41 @@ async def test_a_participant_that_dies_fails_the_run_at_once(tmp_path: Path) -> 
         for p in procs:
             await p.stop(grace_s=1.0)
     assert "echo exited" in str(err.value), err.value
+
+
+async def _sent_after_leaving(folder: Path, *, mute: bool) -> int:
+    """Datagrams a talker sends to a plain socket in the second after it left the run."""
+    authority = _authority()
+    await authority.open()
+    sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sink.bind(("127.0.0.1", 0))
+    sink.setblocking(False)
+    talk = await _start(authority, "talk", [*PEER, "talk", str(sink.getsockname()[1]),
+                                            "100000", "0.01"], folder)
+    authority.alive = lambda name: talk.running
+    try:
+        await talk.wait_ready(30.0)
+        await authority.pause_at(0.5)  # held: the talker waits for the next advance
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                sink.recv(64)
+        authority.leave("talk", mute=mute)
+        await asyncio.sleep(1.0)  # (wall: detached, it would send about 100 in this second)
+        after = 0
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                sink.recv(64)
+                after += 1
+    finally:
+        authority.close()
+        await talk.stop(grace_s=2.0)
+        sink.close()
+    return after
+
+
+async def test_a_process_that_leaves_muted_sends_nothing_more(tmp_path: Path) -> None:
+    """A process ended for good mid-run (FleetRun.end_process, kill_process) leaves muted:
+    what it sends while it shuts down on real time would land at wall-clock steps. Left
+    without muting (a restart's clean stop) it runs on and sends in real time."""
+    assert await _sent_after_leaving(tmp_path / "muted", mute=True) == 0
+    assert await _sent_after_leaving(tmp_path / "detached", mute=False) > 10

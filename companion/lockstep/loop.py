@@ -46,6 +46,7 @@ class Runtime(Protocol):
     time: VirtualTime
     step: int
     detached: bool
+    muted: bool
     joining: bool
     jobs: int
     held_sends: list[tuple[Any, DatagramProxy, bytes, Any]]
@@ -208,6 +209,10 @@ class LockstepLoop(asyncio.SelectorEventLoop):
             # Counted on the transport itself: the protocol and whoever holds the transport
             # create_datagram_endpoint returned send through it.
             runtime = self._runtime
+            if runtime.muted:
+                # Ended mid-run: the run was held at the step it left in, and what it would
+                # send while it shuts down (on real time) must not reach a step of the run.
+                return
             if runtime.joining:
                 # The step a process joins in is run by every joiner at once: a datagram sent
                 # now may beat the receiver's bind or not. It goes at the next step's start,

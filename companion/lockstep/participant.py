@@ -50,6 +50,8 @@ class Participant:
         self.step_end_s = -math.inf
         """Virtual time the step ends at: timers before it run in it, at their own times."""
         self.detached = False
+        self.muted = False
+        """Left the run mid-way (ended or killed on purpose): its datagrams go nowhere."""
         self.jobs = 0
         self.joining = True
         """In the step this process joined in (its sends wait for the next step)."""
@@ -150,6 +152,8 @@ class Participant:
             if op == "advance":
                 self._advance(msg)
             elif op == "detach":
+                if msg.get("mute"):
+                    self.muted = True
                 self.detach()
             elif op == "ping":
                 self._send({"op": "pong"})
@@ -301,6 +305,8 @@ class Participant:
         """The sends of the join step, now (``counted``: for the authority, unless detached)."""
         self.joining = False
         held, self.held_sends = self.held_sends, []
+        if self.muted:
+            return
         for send, proxy, data, addr in held:
             send(data, addr)
             if counted:

@@ -130,12 +130,15 @@ class Authority(asyncio.DatagramProtocol):
         self.expected.add(name)
         return {ENV_ADDRESS: addr_key(self.address), ENV_NAME: name}
 
-    def leave(self, name: str) -> None:
-        """``name`` is ended on purpose (or never started): the run goes on without it."""
+    def leave(self, name: str, *, mute: bool = False) -> None:
+        """``name`` is ended on purpose (or never started): the run goes on without it.
+        ``mute``: it is gone at this step (a vehicle lost, a crash), so nothing it sends while
+        it shuts down on real time is delivered, which would land at a step that depends on
+        the wall clock."""
         self.expected.discard(name)
         for addr, m in list(self.members.items()):
             if m.name == name:
-                self._send(m, {"op": "detach"})
+                self._send(m, {"op": "detach", "mute": True} if mute else {"op": "detach"})
                 del self.members[addr]
                 self._socks_version += 1
         self._maybe_advance()

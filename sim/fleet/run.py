@@ -267,7 +267,7 @@ class FleetRun:
         proc = self.process(name_prefix)
         self.ended_on_purpose.add(proc.name)
         if self.authority is not None:
-            self.authority.leave(proc.name)
+            self.authority.leave(proc.name, mute=True)  # (silent from this step: lockstep.md)
         await proc.stop()
 
     async def kill_process(self, name_prefix: str) -> None:
@@ -276,7 +276,7 @@ class FleetRun:
         proc = self.process(name_prefix)
         self.ended_on_purpose.add(proc.name)
         if self.authority is not None:
-            self.authority.leave(proc.name)
+            self.authority.leave(proc.name, mute=True)  # (a crash sends nothing after it)
         await proc.kill()
 
     def child_env(self, name: str) -> dict[str, str] | None:
