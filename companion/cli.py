@@ -82,7 +82,7 @@ def _check_config(args: argparse.Namespace) -> int:
 
 def _plot(args: argparse.Namespace) -> int:
     from companion.analysis.companion_log import load_companion_log  # noqa: PLC0415
-    from companion.analysis.metrics import compute_metrics, metrics_pass, write_metrics_json  # noqa: PLC0415
+    from companion.analysis.metrics import compute_metrics, write_metrics_json  # noqa: PLC0415
     from companion.analysis.outputs import summary_lines  # noqa: PLC0415
     from companion.analysis.plots import write_figures  # noqa: PLC0415
 
@@ -100,7 +100,7 @@ def _plot(args: argparse.Namespace) -> int:
     write_metrics_json(metrics, out / "metrics.json")
     write_figures(traj, resolved, out)
     print(f"{args.log_dir}: metrics.json and figures in {out}/ (the companion's own view)")
-    print("\n".join(summary_lines(metrics, metrics_pass(metrics))))
+    print("\n".join(summary_lines(metrics)))
     return ExitCode.OK
 
 

@@ -90,10 +90,11 @@ def main() -> int:
         print(f"  {name}: {len(spans)} range excursions beyond 15 m after 300 s (worst "
               f"{worst:.1f} m), {100 * result['in_tolerance'][name]:.2f} % of the time within")
     for name, m in result["metrics"]["vehicles"].items():
-        print(f"  {name}: settle {m['settle_time_s']} s, final range error "
-              f"{m['final_range_error_m']:.1f} m, min clearance {m['min_clearance_m']}")
+        print(f"  {name}: settle {m['settle_time_s']} s, range error final "
+              f"{m['range_error_final_m']:.1f} m, max over the last 100 s "
+              f"{m['range_error_max_m']:.1f} m, min clearance {m['min_clearance_m']}")
     fleet = result["metrics"]["fleet"]
-    print(f"metrics: {'PASS' if not result['failures'] else 'FAIL ' + str(result['failures'])}; "
+    print(f"metrics: {result['metrics']['verdict']} {result['failures'] or ''}; "
           f"phase gap {json.dumps(fleet.get('phase_gap_deg'))}")
     return ExitCode.OK if not result["failures"] else ExitCode.FAILED
 

@@ -123,7 +123,7 @@ def test_px4_fixed_wing_offboard_carrot_holds_the_standoff(tmp_path: Path) -> No
     metrics, _ = ground_truth_metrics(run, PAPER_RUN_S)
     for name, m in metrics["vehicles"].items():
         assert m["settle_time_s"] is not None, (name, m)
-        assert m["final_range_error_m"] < 15.0, (name, m)
+        assert m["range_error_max_m"] < 15.0, (name, m)
         assert m["min_clearance_m"] > 0, (name, m)
     gaps = metrics["fleet"]["phase_gap_deg"]
     print(f"px4-fw-offboard, paper scenario: phase gaps {gaps['min']:.0f}-{gaps['max']:.0f} "
@@ -200,7 +200,7 @@ def test_ardupilot_copter_guid_timeout_never_fires_while_fresh(tmp_path: Path) -
     # fleet's phase gaps are not claimed at 300 s (the paper's phase settles at 420-480 s).
     assert [f for f in failures if not f.startswith("fleet:")] == [], (failures, metrics)
     for name, m in metrics["vehicles"].items():
-        assert m["final_range_error_m"] <= RANGE_TOLERANCE_M, (name, m)
+        assert m["range_error_max_m"] <= RANGE_TOLERANCE_M, (name, m)
 
 
 def test_mixed_fleet_converges(tmp_path: Path) -> None:

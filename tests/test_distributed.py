@@ -133,7 +133,7 @@ def test_a_killed_companion_goes_offline_and_the_others_re_space(tmp_path: Path)
     # gaps) and end within the range tolerance.
     assert sorted(metrics["vehicles"]) == ["uav1", "uav3"]
     assert metrics_pass(metrics) == [], metrics
-    assert all(m["final_range_error_m"] <= RANGE_TOLERANCE_M
+    assert all(m["range_error_max_m"] <= RANGE_TOLERANCE_M
                for m in metrics["vehicles"].values()), metrics["vehicles"]
 
 

@@ -65,7 +65,7 @@ def _row(name: str, out: Path) -> None:
         assert sorted(result.phase_gap_desired_deg or []) == [180.0, 180.0]
         low, high = result.phase_gap_deg
         assert low is not None and high is not None and 160 <= low <= high <= 200, result
-        left = {n: e for n, e in result.final_range_error_m.items() if n != "uav2"}
+        left = {n: e for n, e in result.range_error_max_m.items() if n != "uav2"}
         assert sorted(left) == ["uav1", "uav3"]
         assert all(e is not None and e <= RANGE_TOLERANCE_M for e in left.values()), left
         settle = [result.settle_s[n] for n in left]

@@ -59,13 +59,13 @@ def _figures(metrics: dict[str, Any]) -> dict[str, float]:
     out = {}
     for name, m in metrics["vehicles"].items():
         out[f"{name} settle_time_s"] = m["settle_time_s"]
-        out[f"{name} final_range_error_m"] = m["final_range_error_m"]
+        out[f"{name} range_error_max_m"] = m["range_error_max_m"]
     gaps = metrics["fleet"]["phase_gap_deg"]
     out["phase_gap_min_deg"], out["phase_gap_max_deg"] = gaps["min"], gaps["max"]
     return out
 
 
-TOLERANCE = {"settle_time_s": 10.0, "final_range_error_m": 1.0, "deg": 5.0}
+TOLERANCE = {"settle_time_s": 10.0, "range_error_max_m": 1.0, "deg": 5.0}
 
 
 @pytest.mark.slow

@@ -185,14 +185,18 @@ def test_vehicles_for_vehicle_concat_and_decimate() -> None:
 def test_range_and_phase_metrics_match_the_construction() -> None:
     traj = orbit_run(even_phases())
     m = compute_metrics(traj, resolved())
-    assert set(m) == {"vehicles", "fleet", "criteria"}
+    assert set(m) == {"vehicles", "fleet", "window", "scenario", "criteria", "verdict",
+                      "failing", "failures"}
     assert list(m["vehicles"]) == ["a", "b", "c"]
     for v in m["vehicles"].values():
         # Sampled every 0.1 s: the first sample at or after the analytic crossing.
         assert SETTLE_S <= v["settle_time_s"] <= SETTLE_S + 0.1 + 1e-9
         # Largest error in the last 100 s is at its start, t = 300 s (within a sample).
-        assert v["final_range_error_m"] == pytest.approx(
+        assert v["range_error_max_m"] == pytest.approx(
             START_ERROR_M * math.exp(-300.0 / TAU_S), rel=3e-3)
+        # The final value is at the last sample, t = 400 s (within a sample).
+        assert v["range_error_final_m"] == pytest.approx(
+            START_ERROR_M * math.exp(-400.0 / TAU_S), rel=3e-3)
         assert v["max_turn_rate_rad_s"] == pytest.approx(OMEGA_RAD_S)
         assert v["min_clearance_m"] is None  # no obstacles
     fleet = m["fleet"]
@@ -211,10 +215,12 @@ def test_range_and_phase_metrics_match_the_construction() -> None:
     chord = [2 * r * np.abs(np.sin((th[p] - th[q]) / 2)) for p, q in
              (("a", "b"), ("b", "c"), ("a", "c"))]
     assert fleet["min_vehicle_separation_m"] == pytest.approx(float(np.min(chord)), abs=0.05)
-    assert m["criteria"]["range_tolerance_m"] == 15.0
-    assert m["criteria"]["phase_tolerance_deg"] == 20.0
-    assert m["criteria"]["window_s"] == 100.0
+    assert m["criteria"]["range"]["limit"] == 15.0
+    assert m["criteria"]["phase"]["limit"] == 20.0
+    assert m["window"]["requested_s"] == 100.0
+    assert m["window"]["window_s"] == pytest.approx(100.0)
     assert metrics_pass(m) == []
+    assert m["verdict"] == "PASS"
 
 
 def test_range_tolerance_and_never_settling_are_reported() -> None:
@@ -222,7 +228,7 @@ def test_range_tolerance_and_never_settling_are_reported() -> None:
     m = compute_metrics(traj, resolved(), range_tol_m=1.0)
     expected = TAU_S * math.log(START_ERROR_M / 1.0)
     assert expected <= m["vehicles"]["a"]["settle_time_s"] <= expected + 0.1 + 1e-9
-    assert m["criteria"]["range_tolerance_m"] == 1.0
+    assert m["criteria"]["range"]["limit"] == 1.0
     m = compute_metrics(traj, resolved(), range_tol_m=0.001)  # 200 exp(-10) = 9 mm at the end
     assert m["vehicles"]["a"]["settle_time_s"] is None
     failures = metrics_pass(m)
@@ -269,7 +275,8 @@ def test_vehicle_lost_mid_run_others_judged_against_auto_spacing() -> None:
     # After c is gone the gaps are 120 + 60 s and 240 - 60 s against 180: within 20 deg once
     # the ramp s reaches 2/3, at 240 s.
     assert fleet["phase_settle_time_s"] == pytest.approx(240.0, abs=0.11)
-    assert m["vehicles"]["c"]["final_range_error_m"] is None  # no samples in the window
+    assert m["vehicles"]["c"]["range_error_max_m"] is None  # no samples in the window
+    assert m["criteria"]["range"]["vehicles"]["c"]["pass"] is None  # not judged
     assert m["vehicles"]["c"]["settle_time_s"] == pytest.approx(SETTLE_S, abs=0.11)
     assert metrics_pass(m) == []
 

@@ -26,7 +26,7 @@ def test_paper_scenario_with_obstacles_meets_the_criteria() -> None:
     _assert_criteria(metrics, failures, 120.0)
     for name, m in metrics["vehicles"].items():
         assert m["min_clearance_m"] > 0, f"{name} entered an obstacle"
-        assert m["final_range_error_m"] < 2.0, name
+        assert m["range_error_max_m"] < 2.0, name
 
 
 def test_obstacles_lie_across_the_obstacle_free_paths() -> None:
@@ -62,7 +62,7 @@ def test_paper_scenario_without_obstacles_matches_reference_numbers() -> None:
     # well under 60 s; |r - r_d| < 2 m over 400-500 s.
     assert 120 <= settle["uav1"] <= 165
     assert settle["uav2"] <= 60 and settle["uav3"] <= 60
-    assert all(m["final_range_error_m"] < 2.0 for m in metrics["vehicles"].values())
+    assert all(m["range_error_max_m"] < 2.0 for m in metrics["vehicles"].values())
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert gaps["min"] >= 105 and gaps["max"] <= 135
 
@@ -109,7 +109,7 @@ def test_narrow_airspeed_envelope_degrades_standoff(bounds: tuple[float, float])
     mapping["obstacles"] = []
     mapping["guidance"]["airspeed_min_m_s"], mapping["guidance"]["airspeed_max_m_s"] = bounds
     _, result, metrics, _ = run(mapping)
-    worst = max(m["final_range_error_m"] for m in metrics["vehicles"].values())
+    worst = max(m["range_error_max_m"] for m in metrics["vehicles"].values())
     assert worst >= 5.0
     assert np.all(result.trajectory.airspeed_m_s <= bounds[1] + 1e-9)
 
@@ -148,6 +148,6 @@ def test_constant_airspeed_formulation_with_the_papers_target_speed() -> None:
     _, _, metrics, _ = run(mapping)
     for name, m in metrics["vehicles"].items():
         assert m["settle_time_s"] is not None and m["settle_time_s"] <= 300, name
-        assert m["final_range_error_m"] < 15.0, name
+        assert m["range_error_max_m"] < 15.0, name
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert gaps["min"] < 100 or gaps["max"] > 140  # the spread B reaches (56-244 deg)

@@ -256,9 +256,9 @@ def test_one_hour_mission_at_time_scale_20_stays_bounded(tmp_path: Path) -> None
     # The whole-hour settle time is reported, not asserted: one CPU stall of this shared VM
     # (at time scale 20 a 0.3 s stall is 6 mission s without guidance) moves it to the end.
     problems = [f for f in result["failures"] if "settle time" not in f] + [
-        f"{name}: final range error {m['final_range_error_m']:.1f} m"
+        f"{name}: max range error over the last 100 s {m['range_error_max_m']:.1f} m"
         for name, m in result["metrics"]["vehicles"].items()
-        if not m["final_range_error_m"] <= RANGE_TOLERANCE_M]
+        if not m["range_error_max_m"] <= RANGE_TOLERANCE_M]
     if not problems:
         return
     # A miss while the loop could not keep up is the VM's, not the hour's: with other runs

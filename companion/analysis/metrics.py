@@ -1,15 +1,25 @@
-"""Run metrics (the ``metrics.json`` contract).
+"""Run metrics and their verdict (the ``metrics.json`` contract).
 
 Contract (docs/architecture.md, "Files a run writes"). Layout::
 
-    {"vehicles": {name: {"settle_time_s", "final_range_error_m", "min_clearance_m",
-                         "max_turn_rate_rad_s"}},
+    {"vehicles": {name: {"settle_time_s", "range_error_final_m", "range_error_max_m",
+                         "min_clearance_m", "max_turn_rate_rad_s"}},
      "fleet": {"phase_gap_deg": {"min", "max"}, "phase_gap_error_deg_max",
-               "phase_gap_desired_deg", "phase_settle_time_s", "min_vehicle_separation_m"},
-     "criteria": {"range_tolerance_m", "phase_tolerance_deg", "window_s",
-                  "standoff_radius_m", "phase_spacing_deg", "window_start_s", "window_end_s"}}
+               "phase_gap_final_deg", "phase_gap_error_deg_final", "phase_gap_desired_deg",
+               "phase_settle_time_s", "min_vehicle_separation_m"},
+     "window": {"window_s", "requested_s", "start_s", "end_s", "run_start_s", "run_s"},
+     "scenario": {"standoff_radius_m", "phase_spacing_deg"},
+     "criteria": {"length" | "settle" | "range" | "clearance" | "turn_rate" | "phase":
+                  {"what", "limit", "value", "pass", ["worst", "vehicles", "note"]}},
+     "verdict": "PASS" | "FAIL" | "TOO SHORT", "failing": [criterion], "failures": [str]}
 
-Values that do not exist (never settled, no obstacles, fewer than two vehicles) are ``None``.
+"final" figures are the value at the last sample (grid time); "max" (and the phase gaps'
+min/max) are over the window: the last ``requested_s`` seconds of the run, clipped to the run
+(``window_s`` is the length used). A run shorter than the window is "TOO SHORT" whatever its
+other criteria say. ``pass`` is None where a criterion does not apply (no obstacles, one
+vehicle, a vehicle that left before the window); per-vehicle criteria give each vehicle's
+value and pass, and the worst vehicle's value. Values that do not exist (never settled, no
+obstacles, fewer than two vehicles) are ``None``.
 
 Per-vehicle metrics use that vehicle's own samples; fleet metrics use the common time grid
 of companion.analysis.fleet_grid.
@@ -20,7 +30,8 @@ from __future__ import annotations
 import itertools
 import json
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +52,9 @@ from companion.guidance.obstacles import Obstacle
 RANGE_TOLERANCE_M = 15.0
 PHASE_TOLERANCE_DEG = 20.0
 WINDOW_S = 100.0
+SETTLE_TIME_MAX_S = 300.0
+TURN_RATE_MAX_RAD_S = 0.2
+VERDICTS = ("PASS", "FAIL", "TOO SHORT")
 _CHUNK_POINTS = 16384
 """Points per signed-distance call: bounds the (points x vertices) temporaries."""
 
@@ -184,17 +198,40 @@ def _opt(value: float) -> float | None:
     return float(value) if math.isfinite(value) else None
 
 
+def _window(t_s: FloatArray, window_s: float) -> dict[str, float | None]:
+    """The window the "last N s" figures and criteria use: the last ``window_s`` of the run,
+    clipped to the run (``window_s`` is the length actually used)."""
+    if t_s.shape[0] == 0:
+        return {"window_s": 0.0, "requested_s": window_s, "start_s": None, "end_s": None,
+                "run_start_s": None, "run_s": 0.0}
+    t0, t1 = float(t_s.min()), float(t_s.max())
+    start = max(t0, t1 - window_s)
+    return {"window_s": t1 - start, "requested_s": window_s, "start_s": start, "end_s": t1,
+            "run_start_s": t0, "run_s": t1 - t0}
+
+
 def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
                     range_tol_m: float = RANGE_TOLERANCE_M,
                     phase_tol_deg: float = PHASE_TOLERANCE_DEG,
                     window_s: float = WINDOW_S,
-                    grid_period_s: float | None = None) -> dict[str, Any]:
-    """The metrics.json content for a run (layout in the module docstring)."""
+                    grid_period_s: float | None = None,
+                    settle_time_max_s: float = SETTLE_TIME_MAX_S,
+                    turn_rate_max: float = TURN_RATE_MAX_RAD_S) -> dict[str, Any]:
+    """The metrics.json content for a run, judged (layout in the module docstring).
+
+    ``range_tol_m`` defines the settle time and bounds the range error over the window;
+    ``phase_tol_deg`` defines the phase settle time and bounds the phase gap error over the
+    window; ``settle_time_max_s`` and ``turn_rate_max`` (rad/s) bound the settle time and the
+    turn rate. ``judge_metrics`` judges the same figures again against other bounds.
+    """
+    if not window_s > 0:
+        raise ValueError(f"window must be > 0 s, got {window_s}")
     standoff_m = float(resolved["standoff_radius_m"])
     spacing_deg = phase_spacing_deg(resolved)
     obstacles = obstacles_from_resolved(resolved)
-    t_end = float(traj.t_s.max()) if len(traj) else 0.0
-    window_start = t_end - window_s
+    window = _window(traj.t_s, window_s)
+    # Every sample is at or after the run's start: clipping changes no window's contents.
+    window_start = window["start_s"] if window["start_s"] is not None else 0.0
 
     names, code = traj.vehicle_codes()
     range_err = np.abs(np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
@@ -209,7 +246,9 @@ def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
         in_window = has_range & (t >= window_start)
         vehicles[name] = {
             "settle_time_s": _settle_time_s(t[has_range], err[has_range] <= range_tol_m),
-            "final_range_error_m": _opt(float(np.max(err[in_window]))) if in_window.any()
+            "range_error_final_m": _opt(float(err[has_range][-1])) if has_range.any()
+            else None,
+            "range_error_max_m": _opt(float(np.max(err[in_window]))) if in_window.any()
             else None,
             "min_clearance_m": _opt(min_clearance_m(obstacles, traj.x_m[idx], traj.y_m[idx],
                                                     traj.t_s[idx])) if obstacles else None,
@@ -223,8 +262,9 @@ def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
     last = spaced & (gaps.t_s >= window_start)
     # With fewer than two vehicles there is nothing to space: such times do not unsettle.
     phase_ok = ~spaced | (gaps.error_deg <= phase_tol_deg)
+    spaced_at_end = bool(spaced.any() and spaced[-1])
     end_desired = (gaps.desired_deg[-1][np.isfinite(gaps.desired_deg[-1])].tolist()
-                   if spaced.any() and spaced[-1] else None)
+                   if spaced_at_end else None)
     fleet: dict[str, Any] = {
         "phase_gap_deg": {
             "min": float(np.nanmin(gaps.gaps_deg[last])) if last.any() else None,
@@ -232,20 +272,23 @@ def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
         },
         "phase_gap_error_deg_max": float(np.max(gaps.error_deg[last])) if last.any()
         else None,
+        "phase_gap_final_deg": (gaps.gaps_deg[-1][np.isfinite(gaps.gaps_deg[-1])].tolist()
+                                if spaced_at_end else None),
+        "phase_gap_error_deg_final": float(gaps.error_deg[-1]) if spaced_at_end else None,
         "phase_gap_desired_deg": end_desired,
         "phase_settle_time_s": _settle_time_s(gaps.t_s, phase_ok) if spaced.any() else None,
         "min_vehicle_separation_m": _min_separation_m(grid),
     }
-    criteria = {
-        "range_tolerance_m": range_tol_m,
-        "phase_tolerance_deg": phase_tol_deg,
-        "window_s": window_s,
-        "window_start_s": window_start,
-        "window_end_s": t_end,
-        "standoff_radius_m": standoff_m,
-        "phase_spacing_deg": "auto" if spacing_deg is None else spacing_deg,
+    metrics: dict[str, Any] = {
+        "vehicles": vehicles,
+        "fleet": fleet,
+        "window": window,
+        "scenario": {"standoff_radius_m": standoff_m,
+                     "phase_spacing_deg": "auto" if spacing_deg is None else spacing_deg},
     }
-    return {"vehicles": vehicles, "fleet": fleet, "criteria": criteria}
+    return _judged(metrics, _Limits(range_tol_m=range_tol_m, phase_tol_deg=phase_tol_deg,
+                                    settle_time_max_s=settle_time_max_s,
+                                    turn_rate_max=turn_rate_max))
 
 
 def _min_separation_m(grid: FleetGrid) -> float | None:
@@ -262,44 +305,183 @@ def _min_separation_m(grid: FleetGrid) -> float | None:
     return _opt(best)
 
 
-def metrics_pass(metrics: Mapping[str, Any], *, settle_time_max_s: float = 300.0,
-                 phase_tol_deg: float = PHASE_TOLERANCE_DEG,
-                 turn_rate_max: float = 0.2) -> list[str]:
-    """Failures of the acceptance criteria, human-readable; empty when the run passes.
+# -- the verdict -----------------------------------------------------------------------------
 
-    Every vehicle settles within ``settle_time_max_s``, neighbour gaps stay within the desired
-    spacing +- ``phase_tol_deg`` over the metrics window, clearance stays > 0 and the turn rate
-    within ``turn_rate_max`` (rad/s). A fleet of two or more with fewer than two vehicles
-    left in the window fails: it no longer shows phase keeping.
-    """
-    failures: list[str] = []
+@dataclass(frozen=True)
+class _Limits:
+    range_tol_m: float
+    phase_tol_deg: float
+    settle_time_max_s: float
+    turn_rate_max: float
+
+
+def _recorded_limit(metrics: Mapping[str, Any], criterion: str, default: float,
+                    none_means: float | None = None) -> float:
+    record = (metrics.get("criteria") or {}).get(criterion)
+    if not isinstance(record, Mapping) or "limit" not in record:
+        return default
+    limit = record["limit"]
+    if limit is None:
+        return default if none_means is None else none_means
+    return float(limit)
+
+
+def _aggregate(passes: list[bool | None]) -> bool | None:
+    """False if any failed, True if any passed (and none failed), None if none was judged."""
+    if any(p is False for p in passes):
+        return False
+    return True if any(p is True for p in passes) else None
+
+
+def _vehicle_record(what: str, limit: float | None, values: Mapping[str, float | None],
+                    judge: Callable[[float | None], bool | None], worse: Callable[[float], float],
+                    note: str) -> dict[str, Any]:
+    """A per-vehicle criterion: each vehicle's value and pass, the worst vehicle's value.
+
+    ``worse`` orders values (larger is worse); a failing None (never settled) is the worst.
+    ``note`` says why a vehicle with a None value that is not failed was not judged."""
+    per: dict[str, dict[str, Any]] = {}
+    for name, value in values.items():
+        ok = judge(value)
+        per[name] = {"value": value, "pass": ok}
+        if ok is None:
+            per[name]["note"] = note
+    judged = [n for n, r in per.items() if r["pass"] is not None]
+    worst: str | None = None
+    if judged:
+        worst = max(judged, key=lambda n: (per[n]["value"] is None and per[n]["pass"] is False,
+                                           -math.inf if per[n]["value"] is None
+                                           else worse(per[n]["value"])))
+    record: dict[str, Any] = {
+        "what": what, "limit": limit,
+        "value": None if worst is None else per[worst]["value"], "worst": worst,
+        "pass": _aggregate([r["pass"] for r in per.values()]), "vehicles": per}
+    if record["pass"] is None:
+        record["note"] = note
+    return record
+
+
+def _judged(metrics: Mapping[str, Any], limits: _Limits) -> dict[str, Any]:
+    """``metrics`` with its ``criteria``, ``verdict``, ``failing`` and ``failures`` (re)set."""
     vehicles: Mapping[str, Mapping[str, Any]] = metrics["vehicles"]
+    fleet: Mapping[str, Any] = metrics["fleet"]
+    window: Mapping[str, Any] = metrics["window"]
+    used, requested = float(window["window_s"]), float(window["requested_s"])
+    run_s = float(window["run_s"])
+    last = f"over the last {used:g} s"
+    settle_limit = limits.settle_time_max_s
+    turn_limit, range_limit = limits.turn_rate_max, limits.range_tol_m
+    phase_limit = limits.phase_tol_deg
+
+    criteria: dict[str, dict[str, Any]] = {}
+    criteria["length"] = {
+        "what": f"run length, first to last sample (s): at least the {requested:g} s window",
+        "limit": requested, "value": run_s if vehicles else None,
+        "pass": bool(vehicles) and run_s >= requested - 1e-6}
+    criteria["settle"] = _vehicle_record(
+        f"time from which |r - r_d| stays within {range_limit:g} m to the end of the run (s)",
+        _opt(settle_limit), {n: m.get("settle_time_s") for n, m in vehicles.items()},
+        lambda v: False if v is None else v <= settle_limit, lambda v: v, "no samples")
+    criteria["range"] = _vehicle_record(
+        f"max |r - r_d| {last} (m)", range_limit,
+        {n: m.get("range_error_max_m") for n, m in vehicles.items()},
+        lambda v: None if v is None else v <= range_limit, lambda v: v,
+        "no samples in the window (the vehicle left the run before it)")
+    criteria["clearance"] = _vehicle_record(
+        "min signed distance to any obstacle over the run (m): must exceed the limit", 0.0,
+        {n: m.get("min_clearance_m") for n, m in vehicles.items()},
+        lambda v: None if v is None else v > 0.0, lambda v: -v, "no obstacles")
+    criteria["turn_rate"] = _vehicle_record(
+        "max |turn rate| over the run (rad/s)", turn_limit,
+        {n: m.get("max_turn_rate_rad_s") for n, m in vehicles.items()},
+        lambda v: None if v is None else v <= turn_limit + 1e-9, lambda v: v, "no turn rate")
+    phase_error = fleet.get("phase_gap_error_deg_max")
+    phase: dict[str, Any] = {
+        "what": f"max |neighbour phase gap - desired gap| {last} (deg)",
+        "limit": phase_limit, "value": phase_error}
+    if len(vehicles) >= 2:
+        phase["pass"] = phase_error is not None and phase_error <= phase_limit
+    else:
+        phase["pass"] = None
+        phase["note"] = "fewer than two vehicles: nothing to space"
+    criteria["phase"] = phase
+
+    failures: list[str] = []
     if not vehicles:
         failures.append("run: no vehicle samples")
+    elif criteria["length"]["pass"] is False:
+        failures.append(f"run: {run_s:.1f} s long, shorter than the {requested:g} s window: "
+                        "too short to judge")
     for name, m in vehicles.items():
         settle = m.get("settle_time_s")
         if settle is None:
             failures.append(f"{name}: range never settled within tolerance")
-        elif settle > settle_time_max_s:
-            failures.append(f"{name}: settle time {settle:.1f} s > {settle_time_max_s:g} s")
+        elif settle > settle_limit:
+            failures.append(f"{name}: settle time {settle:.1f} s > {settle_limit:g} s")
+        err = criteria["range"]["vehicles"][name]
+        if err["pass"] is False:
+            failures.append(f"{name}: max |r - r_d| {last} {err['value']:.2f} m > "
+                            f"{range_limit:g} m")
         clearance = m.get("min_clearance_m")
         if clearance is not None and not clearance > 0:
             failures.append(f"{name}: min clearance {clearance:.2f} m <= 0 (hit an obstacle)")
         turn = m.get("max_turn_rate_rad_s")
-        if turn is not None and turn > turn_rate_max + 1e-9:
-            failures.append(f"{name}: max turn rate {turn:.4f} rad/s > {turn_rate_max:g}")
-    fleet: Mapping[str, Any] = metrics["fleet"]
-    error = fleet.get("phase_gap_error_deg_max")
-    if len(vehicles) >= 2:
+        if turn is not None and turn > turn_limit + 1e-9:
+            failures.append(f"{name}: max turn rate {turn:.4f} rad/s > {turn_limit:g}")
+    if phase["pass"] is False:
         gap = fleet.get("phase_gap_deg") or {}
-        if error is None:
+        if phase_error is None:
             failures.append("fleet: no phase gaps in the final window")
-        elif error > phase_tol_deg:
+        else:
             failures.append(
                 f"fleet: phase gaps {gap.get('min', float('nan')):.1f}-"
-                f"{gap.get('max', float('nan')):.1f} deg, up to {error:.1f} deg from the "
-                f"desired {fleet.get('phase_gap_desired_deg')} (tolerance {phase_tol_deg:g})")
-    return failures
+                f"{gap.get('max', float('nan')):.1f} deg {last}, up to {phase_error:.1f} deg "
+                f"from the desired {fleet.get('phase_gap_desired_deg')} "
+                f"(tolerance {phase_limit:g})")
+
+    failing = [k for k, c in criteria.items() if c["pass"] is False]
+    if not vehicles:
+        verdict = "FAIL"
+    elif criteria["length"]["pass"] is False:
+        verdict = "TOO SHORT"
+    else:
+        verdict = "FAIL" if failing else "PASS"
+    return {**metrics, "criteria": criteria, "verdict": verdict, "failing": failing,
+            "failures": failures}
+
+
+def judge_metrics(metrics: Mapping[str, Any], *, settle_time_max_s: float | None = None,
+                  phase_tol_deg: float | None = None,
+                  turn_rate_max: float | None = None) -> dict[str, Any]:
+    """``metrics`` judged again: the bounds given replace those it was judged against (the
+    range tolerance stays: it defines the settle time). Returns a new mapping."""
+    limits = _Limits(
+        range_tol_m=_recorded_limit(metrics, "range", RANGE_TOLERANCE_M),
+        phase_tol_deg=(phase_tol_deg if phase_tol_deg is not None
+                       else _recorded_limit(metrics, "phase", PHASE_TOLERANCE_DEG)),
+        settle_time_max_s=(settle_time_max_s if settle_time_max_s is not None
+                           else _recorded_limit(metrics, "settle", SETTLE_TIME_MAX_S,
+                                                none_means=math.inf)),
+        turn_rate_max=(turn_rate_max if turn_rate_max is not None
+                       else _recorded_limit(metrics, "turn_rate", TURN_RATE_MAX_RAD_S)))
+    return _judged(metrics, limits)
+
+
+def metrics_pass(metrics: Mapping[str, Any], *, settle_time_max_s: float | None = None,
+                 phase_tol_deg: float | None = None,
+                 turn_rate_max: float | None = None) -> list[str]:
+    """Failures of the acceptance criteria, human-readable; empty only when the run passes.
+
+    The bounds default to those ``metrics`` was judged against (compute_metrics: every
+    vehicle settles within 300 s and stays within 15 m of the standoff over the window,
+    neighbour gaps within the desired spacing +- 20 deg over the window, clearance > 0, turn
+    rate within 0.2 rad/s, the run at least as long as the window). A fleet of two or more
+    with fewer than two vehicles left in the window fails: it no longer shows phase keeping.
+    A run shorter than the window is never empty: its first failure says it is too short.
+    """
+    return list(judge_metrics(metrics, settle_time_max_s=settle_time_max_s,
+                              phase_tol_deg=phase_tol_deg,
+                              turn_rate_max=turn_rate_max)["failures"])
 
 
 def write_metrics_json(metrics: Mapping[str, Any], path: str | Path) -> Path:

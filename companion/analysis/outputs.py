@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.analysis.metrics import compute_metrics, metrics_pass, write_metrics_json
+from companion.analysis.metrics import compute_metrics, write_metrics_json
 from companion.analysis.plots import write_figures
 from companion.analysis.trajectory import Trajectory
 
@@ -23,6 +23,11 @@ class RunOutputs:
     metrics: dict[str, Any]
     failures: list[str]
     files: list[Path]
+
+    @property
+    def verdict(self) -> str:
+        """"PASS", "FAIL" or "TOO SHORT" (metrics.json's ``verdict``)."""
+        return str(self.metrics["verdict"])
 
 
 def write_resolved_json(resolved: Mapping[str, Any], path: Path) -> Path:
@@ -45,30 +50,79 @@ def write_run_outputs(out_dir: str | Path, trajectory: Trajectory, resolved: Map
     ]
     if figures:
         written += write_figures(trajectory, resolved, out)
-    return RunOutputs(out, metrics, metrics_pass(metrics), written)
+    return RunOutputs(out, metrics, list(metrics["failures"]), written)
 
 
-def summary_lines(metrics: Mapping[str, Any], failures: list[str]) -> list[str]:
-    """A short human summary of a run's metrics and its pass/fail against the criteria."""
+def _fmt(value: float | None, spec: str, unit: str = "", none: str = "n/a") -> str:
+    return none if value is None else f"{value:{spec}}{unit}"
+
+
+def _criterion_line(name: str, c: Mapping[str, Any]) -> str:
+    mark = {True: "PASS", False: "FAIL", None: "n/a "}[c.get("pass")]
+    limit = c.get("limit")
+    value = c.get("value")
+    if c.get("pass") is None:
+        shown = c.get("note", "not judged")
+    elif name == "length":
+        shown = f"{_fmt(value, '.1f', ' s')} (needs {limit:g} s)"
+    else:
+        worst = f" ({c['worst']})" if c.get("worst") and "vehicles" in c and \
+            len(c["vehicles"]) > 1 else ""
+        none = "never" if name == "settle" else "none"
+        shown = (f"{'worst ' if worst else ''}{_fmt(value, '.4g', none=none)}{worst}, "
+                 f"limit {'none' if limit is None else f'{limit:g}'}")
+    return f"    {mark}  {name}: {c.get('what', '')}: {shown}"
+
+
+def summary_lines(metrics: Mapping[str, Any]) -> list[str]:
+    """A short human summary of a run's metrics, each criterion and the verdict.
+
+    Every figure is named for what it is: final (at the last sample) or over the window (the
+    last N s of the run, N clipped to the run). The failures recorded in ``metrics`` (by
+    compute_metrics or judge_metrics) are listed under the verdict.
+    """
+    window = metrics["window"]
+    used = window["window_s"]
+    last = f"last {used:.0f} s"
     lines = []
     for name, m in metrics["vehicles"].items():
         settle = m["settle_time_s"]
         clear = m["min_clearance_m"]
         lines.append(
-            f"  {name}: settle {'never' if settle is None else f'{settle:.1f} s'}, "
-            f"final |r - r_d| {m['final_range_error_m']:.2f} m, "
-            f"min clearance {'n/a' if clear is None else f'{clear:.1f} m'}, "
-            f"max turn rate {m['max_turn_rate_rad_s']:.3f} rad/s")
+            f"  {name}: {'never settled' if settle is None else f'settled at {settle:.1f} s'}, "
+            f"|r - r_d| final {_fmt(m['range_error_final_m'], '.2f', ' m')}, "
+            f"max over the {last} {_fmt(m['range_error_max_m'], '.2f', ' m')}, "
+            f"min clearance {_fmt(clear, '.1f', ' m')}, "
+            f"max turn rate {_fmt(m['max_turn_rate_rad_s'], '.3f', ' rad/s')}")
     fleet = metrics["fleet"]
     gap = fleet["phase_gap_deg"]
     settle = fleet["phase_settle_time_s"]
     if gap["min"] is not None:
-        lines.append(f"  phase gaps over the last {metrics['criteria']['window_s']:.0f} s: "
-                     f"{gap['min']:.1f}-{gap['max']:.1f} deg "
-                     f"(phase settled {'never' if settle is None else f'at {settle:.1f} s'})")
+        final = fleet.get("phase_gap_final_deg")
+        final_text = ("n/a" if not final else f"{min(final):.1f}-{max(final):.1f} deg")
+        lines.append(f"  phase gaps over the {last}: {gap['min']:.1f}-{gap['max']:.1f} deg "
+                     f"(at most {fleet['phase_gap_error_deg_max']:.1f} deg from the desired), "
+                     f"final {final_text}; phase settled "
+                     f"{'never' if settle is None else f'at {settle:.1f} s'}")
     sep = fleet["min_vehicle_separation_m"]
     if sep is not None:
         lines.append(f"  min vehicle separation {sep:.1f} m")
-    lines.append("  criteria: " + ("PASS" if not failures else "FAIL"))
-    lines += [f"    - {f}" for f in failures]
+    clipped = used < window["requested_s"] - 1e-9
+    lines.append(f"  criteria: judged over the {last} of the {window['run_s']:.1f} s run"
+                 + (f" (the window is {window['requested_s']:g} s: clipped to the run)"
+                    if clipped else ""))
+    criteria: Mapping[str, Mapping[str, Any]] = metrics["criteria"]
+    lines += [_criterion_line(name, c) for name, c in criteria.items()]
+    verdict = metrics["verdict"]
+    failing = [n for n in metrics["failing"] if n != "length"]
+    if verdict == "TOO SHORT":
+        lines.append(f"  verdict: TOO SHORT to judge: the run is {window['run_s']:.1f} s, the "
+                     f"criteria need {window['requested_s']:g} s"
+                     + (f"; failing over the {used:.0f} s it has: {', '.join(failing)}"
+                        if failing else ""))
+    elif verdict == "FAIL":
+        lines.append("  verdict: FAIL" + (f" ({', '.join(failing)})" if failing else ""))
+    else:
+        lines.append(f"  verdict: {verdict}")
+    lines += [f"    - {f}" for f in metrics["failures"]]
     return lines

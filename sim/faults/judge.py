@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.analysis.metrics import RANGE_TOLERANCE_M, metrics_pass
+from companion.analysis.metrics import RANGE_TOLERANCE_M, judge_metrics
 from companion.analysis.trajectory import Trajectory
 from sim.faults.catalog import Fault, impair_for
 from sim.faults.results import FaultResult
@@ -113,8 +113,9 @@ def judge(fault: Fault, run: FleetRun, logs: dict[str, Path], duration_s: float,
     recovery_bound, range_bound = fault.bounds_s(run.lockstep)
     # A one-off fault knocks vehicles off the circle after they settled: the time to settle
     # again is its recovery (bounded below), not the guidance issue's first settle time.
-    failures = metrics_pass(metrics, settle_time_max_s=300.0 if fault.at_s is None
+    metrics = judge_metrics(metrics, settle_time_max_s=300.0 if fault.at_s is None
                             else math.inf)
+    failures = list(metrics["failures"])
     vehicles = metrics["vehicles"]
     gaps = metrics["fleet"]["phase_gap_deg"]
     clearances = [m["min_clearance_m"] for m in vehicles.values()
@@ -122,8 +123,10 @@ def judge(fault: Fault, run: FleetRun, logs: dict[str, Path], duration_s: float,
     result = FaultResult(
         fault=fault.name, what=fault.what, passed=False, failures=failures,
         settle_s={n: _opt_round(m["settle_time_s"]) for n, m in vehicles.items()},
-        final_range_error_m={n: _opt_round(m["final_range_error_m"])
+        range_error_max_m={n: _opt_round(m["range_error_max_m"]) for n, m in vehicles.items()},
+        range_error_final_m={n: _opt_round(m["range_error_final_m"])
                              for n, m in vehicles.items()},
+        metrics_verdict=metrics["verdict"],
         phase_gap_deg=(_opt_round(gaps["min"]), _opt_round(gaps["max"])),
         phase_gap_desired_deg=metrics["fleet"]["phase_gap_desired_deg"],
         min_clearance_m=_opt_round(min(clearances)) if clearances else None,

@@ -18,8 +18,12 @@ class FaultResult:
     passed: bool
     failures: list[str]
     settle_s: dict[str, float | None]
-    final_range_error_m: dict[str, float | None]
+    range_error_max_m: dict[str, float | None]
+    """max |r - r_d| over the metrics window (the run's last 100 s), per vehicle."""
+    range_error_final_m: dict[str, float | None]
+    """|r - r_d| at the vehicle's last sample."""
     phase_gap_deg: tuple[float | None, float | None]
+    """min and max neighbour phase gap over the metrics window."""
     phase_gap_desired_deg: list[float] | None
     min_clearance_m: float | None
     recovery_commanded_s: float | None = None
@@ -31,6 +35,15 @@ class FaultResult:
     checks: dict[str, Any] = field(default_factory=dict)
     wall_s: float = 0.0
     out_dir: str = ""
+    metrics_verdict: str = ""
+    """The guidance metrics' own verdict (metrics.json's): PASS, FAIL or TOO SHORT."""
+
+    @property
+    def verdict(self) -> str:
+        """The row's: TOO SHORT when the run could not be judged, else PASS or FAIL."""
+        if self.metrics_verdict == "TOO SHORT":
+            return "TOO SHORT"
+        return "PASS" if self.passed else "FAIL"
 
 
 def _fmt(value: float | None, unit: str = "") -> str:
@@ -45,7 +58,8 @@ def _span(values: Sequence[float | None]) -> str:
     return f"{lo:g}" if lo == hi else f"{lo:g}-{hi:g}"
 
 
-TABLE_HEADER = ("| fault | result | settle (s) | final range error (m) | final phase gaps (deg) "
+TABLE_HEADER = ("| fault | result | settle (s) | max range error, last 100 s (m) "
+                "| final range error (m) | phase gaps, last 100 s (deg) "
                 "| phase settled at (s) | min clearance (m) | recovery: commanded / in range / "
                 "re-spaced (s) | wall (s) |")
 
@@ -54,12 +68,13 @@ def table_row(r: FaultResult) -> str:
     gaps = r.phase_gap_deg
     recovery = " / ".join(_fmt(v) for v in (r.recovery_commanded_s, r.recovery_range_s,
                                             r.recovery_phase_s))
-    return (f"| {r.fault} | {'PASS' if r.passed else 'FAIL'} | {_span(list(r.settle_s.values()))}"
-            f" | {_span(list(r.final_range_error_m.values()))} | {_fmt(gaps[0])}-{_fmt(gaps[1])}"
+    return (f"| {r.fault} | {r.verdict} | {_span(list(r.settle_s.values()))}"
+            f" | {_span(list(r.range_error_max_m.values()))}"
+            f" | {_span(list(r.range_error_final_m.values()))} | {_fmt(gaps[0])}-{_fmt(gaps[1])}"
             f" | {_fmt(r.phase_settle_s)} | {_fmt(r.min_clearance_m)} | {recovery}"
             f" | {r.wall_s:g} |")
 
 
 def write_results(results: Sequence[FaultResult], path: Path) -> None:
-    path.write_text(json.dumps([asdict(r) for r in results], indent=2) + "\n",
-                    encoding="utf-8")
+    rows = [{**asdict(r), "verdict": r.verdict} for r in results]
+    path.write_text(json.dumps(rows, indent=2) + "\n", encoding="utf-8")

@@ -130,5 +130,5 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
         if not quiet:
             print(f"wrote {out_dir}/: trajectory.csv (stubs' ground truth), "
                   "scenario.resolved.json, metrics.json" + (", figures" if figures else ""))
-            print("\n".join(summary_lines(outputs.metrics, outputs.failures)))
+            print("\n".join(summary_lines(outputs.metrics)))
     return ExitCode.INTERRUPTED if interrupted and duration_s is not None else ExitCode.OK

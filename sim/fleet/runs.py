@@ -15,7 +15,7 @@ from typing import Any
 import yaml
 
 from companion import logs as companion_logs
-from companion.analysis.metrics import compute_metrics, metrics_pass
+from companion.analysis.metrics import compute_metrics
 from sim.fleet.companion_config import companion_config_mapping, companion_process
 from sim.fleet.ground import ground_start_lead_s
 from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
@@ -174,7 +174,7 @@ async def fleet_with_companion(
 def ground_truth_metrics(run: FleetRun, until_s: float) -> tuple[dict[str, Any], list[str]]:
     resolved = run.scenario.resolved([p.start[3] for p in run.plans])
     metrics = compute_metrics(run.merged_trajectory(until_s), resolved)
-    return metrics, metrics_pass(metrics)
+    return metrics, list(metrics["failures"])
 
 
 async def distributed_fleet(

@@ -103,5 +103,5 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"{scn.name}: {result.steps} steps of {scn.dt_s} s simulated in {t_sim:.2f} s "
               f"({scn.duration_s / t_sim:.0f}x real time); files in {outputs.out_dir}/")
-        print("\n".join(summary_lines(outputs.metrics, outputs.failures)))
+        print("\n".join(summary_lines(outputs.metrics)))
     return ExitCode.OK
