@@ -1,6 +1,8 @@
 """`companion`: the companion computer's command line.
 
-    companion run --config FILE [--dry-run] [--log DIR] [--replay LOGDIR]
+    companion run --config FILE [--dry-run] [--log DIR] [--replay LOGDIR] [--engage all]
+    companion engage --log LOGDIR all|NAME...
+    companion plot LOGDIR [--out DIR]
     companion check-config FILE
     companion params [--preset NAME | --config FILE]
 
@@ -24,30 +26,98 @@ from companion.clock import wall_s
 from companion.config import ConfigError, GuidanceConfig, load_yaml_mapping, validate
 from companion.config.companion import CompanionConfig
 from companion.exit_codes import ExitCode
-from companion.guidance.params import PRESETS, GuidanceParams
+from companion.guidance.params import PRESETS, GuidanceParams, SeparationParams
 
 
-def _describe(params: GuidanceParams) -> list[str]:
-    """One line per field: name, value, and the first sentence of its documentation."""
+class HelpFormatter(argparse.HelpFormatter):
+    """``--help`` of every ``companion`` and ``sim`` command: an option's default appended as
+    ``(default: X)`` unless its help already names its default (or it has none worth showing:
+    None, False, an empty list)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        default = action.default
+        if ("default" in text.lower() or default is None or default is False
+                or default is argparse.SUPPRESS or default == []
+                or not (action.option_strings or action.nargs in ("?", "*"))):
+            return text
+        return text + " (default: %(default)s)"
+
+
+class RawHelpFormatter(HelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """``HelpFormatter`` with the description kept as written (a module docstring's lines)."""
+
+
+def plain(doc: str | None) -> str | None:
+    """A module docstring as a ``--help`` description: no reST backticks."""
+    return None if doc is None else doc.replace("``", "").replace("`", "")
+
+
+def _unit(key: str) -> str:
+    """A config key's unit, read from its name (SI names: ``_m_s``, ``_rad_s``, ...)."""
+    for suffix, unit in (("_m_s", "m/s"), ("_rad_s", "rad/s"), ("_1_s", "1/s"), ("_deg", "deg"),
+                         ("_m", "m"), ("_s", "s")):
+        if key.endswith(suffix):
+            return unit
+    return ""
+
+
+def _attribute_docs(cls: type) -> dict[str, str]:
+    """A dataclass's attribute docstrings (the string under each field), whitespace folded."""
     import ast  # noqa: PLC0415 (only for reading the attribute docstrings)
     import inspect  # noqa: PLC0415
 
-    source = inspect.getsource(GuidanceParams)
-    docs: dict[str, str] = {}
-    body = ast.parse(source).body[0]
+    body = ast.parse(inspect.getsource(cls)).body[0]
     assert isinstance(body, ast.ClassDef)
+    docs: dict[str, str] = {}
     for node, nxt in zip(body.body, body.body[1:], strict=False):
         if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
                 and isinstance(nxt, ast.Expr) and isinstance(nxt.value, ast.Constant)):
-            docs[node.target.id] = " ".join(str(nxt.value.value).split()).split(". ")[0]
-    lines = []
+            docs[node.target.id] = " ".join(str(nxt.value.value).split())
+    return docs
+
+
+def _shown(value: object) -> str:
+    if isinstance(value, bool):
+        return "true" if value else "false"  # as written in YAML
+    return str(value)
+
+
+def _describe(params: GuidanceParams, preset: str) -> list[str]:
+    """One entry per key of a config's ``guidance:`` section (its own names: the preset's
+    ``phase_spacing_rad`` is ``phase_spacing_deg``, ``orbit_sense`` 1 is ``ccw``; the
+    ``separation`` section key by key): key, value, unit and the whole description, wrapped."""
+    import textwrap  # noqa: PLC0415
+
+    docs = _attribute_docs(GuidanceParams)
+    config_docs = {name: f.description for name, f in GuidanceConfig.model_fields.items()
+                   if f.description}
+    rows: list[tuple[str, str, str, str]] = [("preset", preset, "", config_docs["preset"])]
     for f in fields(params):
         value = getattr(params, f.name)
+        if f.name == "separation":
+            sep_docs = _attribute_docs(SeparationParams)
+            rows += [(f"separation.{s.name}", _shown(getattr(value, s.name)), _unit(s.name),
+                      sep_docs.get(s.name, config_docs["separation"] if s.name == "enabled"
+                                   else ""))
+                     for s in fields(value)]
+            continue
         if f.name == "phase_spacing_rad":
-            shown = "auto" if value is None else f"{value:.6g} ({math.degrees(value):g} deg)"
+            key, shown = "phase_spacing_deg", ("auto" if value is None
+                                               else f"{math.degrees(value):g}")
+        elif f.name == "orbit_sense":
+            key, shown = "orbit_sense", "ccw" if value == 1 else "cw"
         else:
-            shown = str(value)
-        lines.append(f"{f.name:24s} {shown:28s} {docs.get(f.name, '')}")
+            key, shown = f.name, _shown(value)
+        rows.append((key, shown, _unit(key), config_docs.get(key) or docs.get(f.name, "")))
+    width = max(len(r[0]) for r in rows)
+    lines = []
+    for key, shown, unit, doc in rows:
+        numeric = shown[:1].isdigit() or shown[:1] == "-"
+        head = f"{key:{width}s}  {shown:>8s} {unit if numeric else '':5s}  "
+        lines += textwrap.wrap(plain(doc) or "", 100, initial_indent=head,
+                               subsequent_indent=" " * len(head),
+                               break_on_hyphens=False) or [head.rstrip()]
     return lines
 
 
@@ -55,13 +125,14 @@ def _params(args: argparse.Namespace) -> int:
     try:
         if args.config is not None:
             section = load_yaml_mapping(args.config).get("guidance", {})
-            params = validate(GuidanceConfig, section, f"{args.config}: guidance").to_params()
+            guidance = validate(GuidanceConfig, section, f"{args.config}: guidance")
+            params, preset = guidance.to_params(), guidance.preset
         else:
-            params = PRESETS[args.preset]
+            params, preset = PRESETS[args.preset], args.preset
     except ConfigError as exc:
         print(f"companion params: {exc}", file=sys.stderr)
         return ExitCode.USAGE
-    print("\n".join(_describe(params)))
+    print("\n".join(_describe(params, preset)))
     return ExitCode.OK
 
 
@@ -139,39 +210,62 @@ def _engage(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="companion", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="companion", description=plain(__doc__),
+                                     formatter_class=RawHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    p = sub.add_parser("params", help="print resolved guidance parameters and their meaning")
+
+    def command(name: str, help: str, description: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=help, description=description,
+                              formatter_class=HelpFormatter)
+
+    p = command("params", "print resolved guidance parameters and their meaning",
+                "Print the guidance parameters a config's guidance: section resolves to, one "
+                "key per line under the config's own names, with its value, unit and meaning.")
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--preset", choices=sorted(PRESETS), default="paper")
-    group.add_argument("--config", type=Path, help="a YAML file with a guidance: section")
+    group.add_argument("--preset", choices=sorted(PRESETS), default="paper",
+                       help="a named preset as it is")
+    group.add_argument("--config", type=Path, metavar="FILE",
+                       help="a YAML file with a guidance: section (its preset and overrides)")
     p.set_defaults(run=_params)
-    r = sub.add_parser("run", help="run the mission: telemetry -> guidance -> setpoints")
-    r.add_argument("--config", type=Path, required=True)
+    r = command("run", "run the mission: telemetry -> guidance -> setpoints",
+                "Run the mission: read every vehicle's MAVLink telemetry, compute the fleet's "
+                "guidance and send the setpoints, until the mission ends or SIGINT/SIGTERM. "
+                "Exit codes as listed by companion --help.")
+    r.add_argument("--config", type=Path, required=True, metavar="FILE",
+                   help="the companion config (YAML; see companion check-config)")
     r.add_argument("--dry-run", action="store_true",
                    help="compute and log guidance, command nothing")
     r.add_argument("--log", type=Path, default=None, metavar="DIR",
-                   help="JSONL, events and tlogs (with a JSON sidecar) in DIR")
+                   help="JSONL, events and tlogs (with a JSON sidecar) in DIR (default: no logs)")
     r.add_argument("--replay", type=Path, default=None, metavar="LOGDIR",
-                   help="feed a recorded log folder's tlogs through the guidance instead")
+                   help="feed a recorded log folder's tlogs through the guidance instead and "
+                        "print how its setpoints compare with those sent")
     r.add_argument("--engage", action="append", metavar="all|NAME[,NAME]",
                    help="an operator's engagement: the companion may take these vehicles "
                         "whatever LOGDIR/state.json says (without it, only vehicles with a "
                         "valid restart record, or already in the control mode); never put "
                         "it in a service unit")
     r.set_defaults(run=_run)
-    e = sub.add_parser("engage", help="ask the companion running on LOGDIR to engage "
-                                      "vehicles (lifts a takeover, hold or end)")
-    e.add_argument("--log", type=Path, required=True, metavar="LOGDIR")
-    e.add_argument("vehicles", nargs="+", metavar="all|NAME")
+    e = command("engage", "ask the companion running on LOGDIR to engage vehicles (lifts a "
+                          "takeover, hold or end)",
+                "Ask the companion running on LOGDIR to engage vehicles: it takes the request "
+                "within a second (see LOGDIR/events.jsonl).")
+    e.add_argument("--log", type=Path, required=True, metavar="LOGDIR",
+                   help="the running companion's log folder (its --log DIR)")
+    e.add_argument("vehicles", nargs="+", metavar="all|NAME",
+                   help="the vehicles to engage, by name, or all")
     e.set_defaults(run=_engage)
-    pl = sub.add_parser("plot", help="metrics and the three figures from a companion log")
-    pl.add_argument("log_dir", type=Path, metavar="LOGDIR")
-    pl.add_argument("--out", type=Path, default=None, help="default: LOGDIR")
+    pl = command("plot", "metrics and the three figures from a companion log",
+                 "Compute metrics.json and draw the three figures from a companion log folder "
+                 "(the companion's own view of the run), and print the summary.")
+    pl.add_argument("log_dir", type=Path, metavar="LOGDIR", help="a companion run's --log DIR")
+    pl.add_argument("--out", type=Path, default=None, metavar="DIR",
+                    help="where to write them (default: LOGDIR)")
     pl.set_defaults(run=_plot)
-    c = sub.add_parser("check-config", help="validate a companion config; name every bad key")
-    c.add_argument("file", type=Path)
+    c = command("check-config", "validate a companion config; name every bad key",
+                "Validate a companion config and name every bad key (exit 2), or print a "
+                "one-line summary of it (exit 0).")
+    c.add_argument("file", type=Path, metavar="FILE", help="the companion config (YAML)")
     c.set_defaults(run=_check_config)
     return parser
 

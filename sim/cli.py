@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from importlib import import_module
 
 from companion import lockstep
+from companion.cli import HelpFormatter
 
 # module path -> registers one or more subcommands; imported lazily so that one broken optional
 # part does not take the others down.
@@ -22,9 +23,15 @@ SUBCOMMAND_MODULES = (
     "sim.faults.cli",
 )
 
+DESCRIPTION = ("sim: the stand-ins for the world around the companion: the paper's kinematic "
+               "simulator, stub autopilots, the fleet launcher, a target publisher, an operator, "
+               "a link impairment proxy and the fault matrix. sim COMMAND --help describes "
+               "each command.")
+
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sim", description=__doc__)
+    parser = argparse.ArgumentParser(prog="sim", description=DESCRIPTION,
+                                     formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
         try:

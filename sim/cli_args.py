@@ -6,6 +6,8 @@ import argparse
 from collections.abc import Callable
 from typing import Any
 
+from companion.cli import HelpFormatter, RawHelpFormatter, plain
+
 
 def argtype(parse: Callable[[str], Any], name: str) -> Callable[[str], Any]:
     """Wrap a parser so argparse reports its ValueError as a usage error."""
@@ -21,11 +23,10 @@ def argtype(parse: Callable[[str], Any], name: str) -> Callable[[str], Any]:
 def add_subcommand(subparsers: Any, name: str, *, help: str, description: str | None,
                    add_arguments: Callable[[argparse.ArgumentParser], None],
                    run: Callable[[argparse.Namespace], int], raw: bool = True) -> None:
-    """Register one ``sim`` subcommand: its parser (the module docstring as its description, kept
-    as written when ``raw``), its arguments and the function that runs it."""
-    kwargs: dict[str, Any] = {"help": help, "description": description}
-    if raw:
-        kwargs["formatter_class"] = argparse.RawDescriptionHelpFormatter
-    parser = subparsers.add_parser(name, **kwargs)
+    """Register one ``sim`` subcommand: its parser (the module docstring as its description,
+    without reST backticks, kept as written when ``raw``; every option's default shown), its
+    arguments and the function that runs it."""
+    parser = subparsers.add_parser(name, help=help, description=plain(description),
+                                   formatter_class=RawHelpFormatter if raw else HelpFormatter)
     add_arguments(parser)
     parser.set_defaults(run=run)

@@ -152,7 +152,7 @@ def test_duplicate_sysids_and_planned_clashes_are_refused(tmp_path: Path) -> Non
 @pytest.mark.process
 def test_ctrl_c_is_forwarded_and_every_stub_ends(tmp_path: Path) -> None:
     bases = free_port_bases(3)
-    proc = _launcher(tmp_path / "run", bases)  # no duration: runs until interrupted
+    proc = _launcher(tmp_path / "run", bases, "--duration", "none")  # until interrupted
     lines: list[str] = []
     try:
         assert proc.stdout is not None

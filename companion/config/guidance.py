@@ -37,9 +37,15 @@ class GuidanceConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    preset: Literal["paper", "companion-20hz"] = "paper"
+    preset: Literal["paper", "companion-20hz"] = Field(
+        "paper", description="The named parameter set the other keys override: paper (the "
+                             "paper's numbers, for a 0.02 s guidance step) or companion-20hz "
+                             "(heading gain 1/s and safe obstacle sources, for a 10-20 Hz "
+                             "companion loop).")
     standoff_radius_m: float | None = Field(None, gt=0)
-    orbit_sense: Literal["ccw", "cw", 1, -1] | None = None
+    orbit_sense: Literal["ccw", "cw", 1, -1] | None = Field(
+        None, description="[lambda] Direction of the orbit, seen from above: ccw "
+                          "(counter-clockwise, +1) or cw (clockwise, -1).")
     field_speed_m_s: float | None = Field(None, gt=0)
     airspeed_min_m_s: float | None = Field(None, ge=0)
     airspeed_max_m_s: float | None = Field(None, gt=0)
@@ -48,7 +54,10 @@ class GuidanceConfig(BaseModel):
     heading_gain_1_s: float | None = Field(None, ge=0)
     altitude_gain_1_s: float | None = Field(None, ge=0)
     phase_gain_1_s: float | None = Field(None, ge=0)
-    phase_spacing_deg: Literal["auto"] | float | None = None
+    phase_spacing_deg: Literal["auto"] | float | None = Field(
+        None, description="[Delta theta_d] Desired spacing between neighbours on the circle "
+                          "(degrees). auto = 360 / (number of live vehicles), so that the "
+                          "others re-space when one drops out. Paper: 120 degrees.")
     phase_law: Literal["auto", "ring", "chain"] | None = None
     formulation: Literal["A", "B"] | None = None
     radius_phase_max_m: float | None = Field(None, ge=0)
@@ -62,7 +71,9 @@ class GuidanceConfig(BaseModel):
     stagnation_ratio: float | None = Field(None, ge=0)
     target_guard_radius_m: float | None = Field(None, ge=0)
     feedforward: bool | None = None
-    separation: SeparationConfig | None = None
+    separation: SeparationConfig | None = Field(
+        None, description="Other fleet members as short-range potential-flow sources (off "
+                          "in both presets).")
 
     @model_validator(mode="after")
     def _consistent(self) -> GuidanceConfig:

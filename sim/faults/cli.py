@@ -1,5 +1,6 @@
-"""`sim faults`: the fault matrix (sim/faults/matrix.py): the paper scenario end to end under each
-fault, one table row per fault with the guidance metrics, the recovery times and PASS/FAIL.
+"""`sim faults`: the fault matrix (docs/simulation.md, "The fault matrix"): the paper scenario end
+to end under each fault, one table row per fault with the guidance metrics, the recovery times
+and PASS/FAIL.
 
 Runs one fault at a time (each starts its own stubs, proxies, companion or broker on free
 loopback ports and ends them by pid), writes every run under --out DIR/<fault>/ and the rows to

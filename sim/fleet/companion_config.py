@@ -16,6 +16,21 @@ from sim.fleet.processes import ManagedProcess
 from sim.net import LOOPBACK
 from sim.world.scenario import Scenario
 
+COMPANION_PRESET = "companion-20hz"
+"""The guidance preset of a launched companion, whatever the scenario's (its 20 Hz loop)."""
+
+
+def preset_switch(scenario_source: dict[str, Any] | None) -> str | None:
+    """What the launcher says when the companion flies another preset than the scenario's."""
+    section = (scenario_source or {}).get("guidance") or {}
+    preset = section.get("preset", "paper") if isinstance(section, dict) else "paper"
+    if preset == COMPANION_PRESET:
+        return None
+    return (f"companion: guidance preset {COMPANION_PRESET} instead of the scenario's {preset} "
+            "(the companion's 20 Hz loop: heading gain 1/s, obstacle sources sized to the "
+            "closing speed); the scenario's other guidance keys still apply "
+            f"(companion params --preset {COMPANION_PRESET})")
+
 
 def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_utc: float,
                              time_scale: float, duration_s: float | None,
@@ -25,7 +40,7 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
     the whole fleet): links on each stub's API remote port, the scenario's target, obstacles,
     wind and guidance overrides on the 20 Hz companion preset."""
     guidance = dict((scenario_source or {}).get("guidance", {}))
-    guidance["preset"] = "companion-20hz"
+    guidance["preset"] = COMPANION_PRESET
     raw = scenario_source or {}
     return {
         "mission": {"epoch": repr(epoch_utc), "time_scale": time_scale,

@@ -17,12 +17,17 @@ import yaml
 
 from companion.analysis.outputs import summary_lines
 from companion.exit_codes import ExitCode
-from sim.fleet.companion_config import companion_config_mapping, companion_process
+from sim.fleet.companion_config import (
+    companion_config_mapping,
+    companion_process,
+    preset_switch,
+)
 from sim.fleet.distributed import add_distributed
 from sim.fleet.errors import LaunchError
 from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
 from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC
 from sim.fleet.plans import PortScheme, plan_stubs, widen_for_time_scale
+from sim.fleet.report import Progress, end_lines
 from sim.fleet.run import FleetRun
 from sim.net import LOOPBACK
 from sim.world.scenario import Scenario
@@ -68,6 +73,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                    frozen=frozen, impair={v: list(o) for v, o in (impair or {}).items()},
                    ground_start=ground_start, report=None if quiet else print,
                    lockstep=lockstep)
+    if (companion or distributed) and not quiet and (note := preset_switch(scenario_source)):
+        print(note, flush=True)
     if distributed:
         out_dir.mkdir(parents=True, exist_ok=True)
         add_distributed(run, plans, scenario_source=scenario_source or {},
@@ -87,6 +94,7 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     interrupted = False
+    progress = None if quiet else Progress(run, duration_s)
     try:
         await run.start()
         if not quiet:
@@ -111,6 +119,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                   + ("lockstep" if lockstep else f"time scale {time_scale:g}")
                   + ("" if duration_s is None else f", {duration_s:g} mission s"), flush=True)
         until = math.inf if duration_s is None else duration_s
+        if progress is not None:
+            progress.start()
         runner = asyncio.create_task(run.run_until(until))
         waiter = asyncio.create_task(stop.wait())
         done, _ = await asyncio.wait({runner, waiter}, return_when=asyncio.FIRST_COMPLETED)
@@ -122,6 +132,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
         if runner in done and runner.exception() is not None:
             raise runner.exception()  # type: ignore[misc]
     finally:
+        if progress is not None:
+            await progress.stop()
         await run.stop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.remove_signal_handler(sig)
@@ -131,4 +143,5 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
             print(f"wrote {out_dir}/: trajectory.csv (stubs' ground truth), "
                   "scenario.resolved.json, metrics.json" + (", figures" if figures else ""))
             print("\n".join(summary_lines(outputs.metrics, outputs.failures)))
+            print("\n".join(end_lines(run, out_dir, figures=figures)))
     return ExitCode.INTERRUPTED if interrupted and duration_s is not None else ExitCode.OK

@@ -1,5 +1,8 @@
 """`sim fleet` / scripts/launch_fleet.py: start a scenario's vehicles as stub autopilots on
-PX4 SITL's ports and run them until --duration mission seconds or Ctrl-C.
+PX4 SITL's ports and run them until --duration mission seconds (the scenario's duration_s
+unless given; none: until Ctrl-C). While it flies it shows the mission time, the vehicles a
+companion has engaged and the worst range and phase error (one line rewritten on a terminal,
+plain lines in a log); at the end the criteria, the output folders and the next commands.
 
 Each vehicle's stub gets the autopilot personality of its setpoint adapter:
 px4-multicopter -> px4 unicycle (--airframe multicopter: px4 multicopter), px4-fw-course and
@@ -15,44 +18,55 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import math
 import shlex
 import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
+from companion.cli import RawHelpFormatter, plain
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
-from sim.cli_args import add_subcommand
+from sim.cli_args import add_subcommand, argtype
 from sim.errors import SimError
 from sim.fleet.adapters import ADAPTER_STUBS
 from sim.fleet.errors import LaunchError
 from sim.fleet.launch import launch
 from sim.fleet.plans import PortScheme
 from sim.fleet.processes import ProcessFailedError
+from sim.stub.config import AIRFRAMES
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
     p.add_argument("--out", type=Path, required=True, help="run folder (stub logs, outputs)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="end after S mission seconds and write the merged outputs")
+    p.add_argument("--duration", type=argtype(_duration, "duration"), default=None,
+                   metavar="S|none",
+                   help="end after S mission seconds and write the merged outputs (default: "
+                        "the scenario's duration_s; none: run until Ctrl-C)")
     p.add_argument("--time-scale", type=float, default=1.0, help="mission s per wall s")
     p.add_argument("--adapter", action="append", default=[], metavar="[VEHICLE=]NAME",
                    help="setpoint adapter (and so stub personality) of every vehicle, or with "
                         f"VEHICLE= of one (repeatable): {', '.join(ADAPTER_STUBS)}; default "
-                        "the scenario vehicle's `adapter` key, else px4-multicopter")
-    p.add_argument("--airframe", default=None, choices=("unicycle", "multicopter"),
-                   help="stub airframe of the px4-multicopter vehicles (default unicycle, the "
-                        "paper's model)")
+                        "the scenario vehicle's adapter key, else px4-multicopter")
+    p.add_argument("--airframe", default=None, choices=AIRFRAMES,
+                   help="stub airframe of the px4-multicopter vehicles: unicycle or "
+                        "multicopter (default unicycle, the paper's model; the other adapters' "
+                        "stubs fly the airframe of their adapter, fixed-wing for px4-fw-* and "
+                        "ardupilot-plane)")
     p.add_argument("--no-freeze", action="store_true",
                    help="do not hold stubs at their start state until first in OFFBOARD")
     p.add_argument("--lead", type=float, default=3.0, metavar="WALL_S",
                    help="mission time 0 this many wall seconds after launch")
-    p.add_argument("--api-bind-base", type=int, default=14580)
-    p.add_argument("--api-remote-base", type=int, default=14540)
-    p.add_argument("--gcs-bind-base", type=int, default=18570)
-    p.add_argument("--gcs-remote-port", type=int, default=14550)
+    p.add_argument("--api-bind-base", type=int, default=14580, metavar="PORT",
+                   help="vehicle i's stub binds its API link (to the companion) on PORT+i")
+    p.add_argument("--api-remote-base", type=int, default=14540, metavar="PORT",
+                   help="vehicle i's stub sends its API link to PORT+i (the companion's)")
+    p.add_argument("--gcs-bind-base", type=int, default=18570, metavar="PORT",
+                   help="vehicle i's stub binds its GCS link on PORT+i")
+    p.add_argument("--gcs-remote-port", type=int, default=14550, metavar="PORT",
+                   help="every stub sends its GCS link to PORT (the ground station's)")
     p.add_argument("--no-gcs", action="store_true", help="no GCS links")
     p.add_argument("--ground-start", action="store_true",
                    help="stubs start on the ground, disarmed; the launcher arms and takes off "
@@ -62,7 +76,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="also run one companion guiding the whole fleet (the demo)")
     p.add_argument("--distributed", action="store_true",
                    help="instead: a mosquitto broker, one companion per vehicle sharing "
-                        "states over it, and `sim target` publishing the target's track")
+                        "states over it, and sim target publishing the target's track")
     p.add_argument("--impair", action="append", default=[], metavar="[VEHICLE=]OPTIONS",
                    help="put an impairment proxy (sim impair) between a vehicle's stub and the "
                         "companion, e.g. --impair 'uav2=--loss 0.3 --outage 300,3' (all "
@@ -71,8 +85,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run on virtual time: every process advances one step at a time with "
                         "the others, as fast as the CPU allows, the same every time (needs "
                         "--duration and --companion or --distributed)")
-    p.add_argument("--no-figures", action="store_true")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--no-figures", action="store_true",
+                   help="write no PNG figures (the metrics and CSV files still)")
+    p.add_argument("--quiet", action="store_true",
+                   help="print nothing but errors: no plan, progress or summary")
+
+
+def _duration(text: str) -> float:
+    """``--duration``: mission seconds > 0, or none (infinity: until Ctrl-C)."""
+    if text.strip().lower() == "none":
+        return math.inf
+    value = float(text)
+    if not (value > 0 and math.isfinite(value)):
+        raise ValueError(f"must be > 0 mission seconds or none, got {text!r}")
+    return value
 
 
 def parse_adapter_args(values: list[str]) -> tuple[str | None, dict[str, str]]:
@@ -153,8 +179,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         adapter, adapters = parse_adapter_args(args.adapter)
         impair = parse_impair_args(args.impair, [v.name for v in scn.vehicles])
+        duration_s = (scn.duration_s if args.duration is None
+                      else None if math.isinf(args.duration) else args.duration)
         return asyncio.run(launch(scn, args.out, ports=ports, time_scale=args.time_scale,
-                                  duration_s=args.duration, frozen=not args.no_freeze,
+                                  duration_s=duration_s, frozen=not args.no_freeze,
                                   airframe=args.airframe, lead_s=args.lead,
                                   figures=not args.no_figures, quiet=args.quiet,
                                   companion=args.companion, scenario_source=source,
@@ -177,7 +205,7 @@ def register(sub: Any) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="launch_fleet.py", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(prog="launch_fleet.py", description=plain(__doc__),
+                                     formatter_class=RawHelpFormatter)
     add_arguments(parser)
     return run(parser.parse_args(argv))

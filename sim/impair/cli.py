@@ -10,8 +10,8 @@ Every impairment option applies to both directions; its ``--down-...`` / ``--up-
 sets one direction only and wins over the common one (``--loss 0.1 --up-loss 0.5``: 10 % down,
 50 % up). ``--outage`` windows add up: common ones apply to both directions, ``--up-outage`` /
 ``--down-outage`` ones to that direction as well. All durations are mission seconds and rates
-per mission second (mission time from --epoch and --time-scale, as in `sim stub`); order of the
-stages and their meaning: sim/impair/proxy.py.
+per mission second (mission time from --epoch and --time-scale, as in `sim stub`); more in
+docs/simulation.md, "Link impairment".
 
 Prints ``READY impair listen=HOST:PORT forward=HOST:PORT bind=HOST:PORT seed=N t_s=T`` once
 bound; on SIGINT/SIGTERM prints ``DONE <counters as JSON>``, writes them to ``--stats FILE``

@@ -44,7 +44,8 @@ from sim.stub.telemetry import STREAM_NAMES
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--instance", type=int, default=0, help="SITL instance i (sysid i+1)")
-    p.add_argument("--sysid", type=int, default=None, help="override the system id")
+    p.add_argument("--sysid", type=int, default=None,
+                   help="override the system id (default: instance + 1)")
     p.add_argument("--autopilot", choices=AUTOPILOTS, default="px4",
                    help="personality: px4 (packed modes, offboard) or ardupilot (Copter / "
                         "Plane: plain mode numbers, GUIDED)")
@@ -67,9 +68,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"HOST:PORT (default {LOOPBACK}:{GCS_REMOTE_PORT})")
     p.add_argument("--no-gcs", action="store_true", help="no GCS link")
     p.add_argument("--start", type=_arg(parse_start, "start"), default=None,
-                   help="X,Y,H,PSI start state (fleet ENU m, rad)")
+                   help="X,Y,H,PSI start state (fleet ENU m, rad; default 0,0,0,0)")
     p.add_argument("--origin", type=_arg(parse_origin, "origin"), default=None,
-                   help="LAT,LON,ALT fleet origin (deg, deg, m AMSL)")
+                   help="LAT,LON,ALT fleet origin (deg, deg, m AMSL; default PX4 SITL's home, "
+                        f"{DEFAULT_ORIGIN.lat_deg},{DEFAULT_ORIGIN.lon_deg},"
+                        f"{DEFAULT_ORIGIN.alt_m:g})")
     p.add_argument("--epoch", type=_arg(parse_epoch, "epoch"), default=None,
                    help="mission epoch: 'now', unix seconds or ISO-8601 UTC (default now)")
     p.add_argument("--time-scale", type=float, default=1.0, help="mission s per wall s")
@@ -84,7 +87,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log", type=Path, default=None, metavar="DIR",
                    help="write DIR/truth.csv and DIR/summary.json")
     p.add_argument("--rate", type=_arg(parse_rate, "rate"), action="append", default=[],
-                   metavar="MSG=HZ", help=f"stream rate override on every link (mission Hz; "
+                   metavar="STREAM=HZ", help=f"stream rate override on every link, by stream "
+                   f"name (mission Hz, 0 turns it off; "
                    f"the defaults are the firmware's: PX4 its ONBOARD table on the API link and "
                    f"NORMAL on the GCS link, ArduCopter HEARTBEAT only, ArduPlane 1 Hz); "
                    f"streams: {', '.join(STREAM_NAMES)}")

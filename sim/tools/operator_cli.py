@@ -23,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from companion.cli import HelpFormatter
 from companion.clock import MissionClock, parse_epoch
 from companion.exit_codes import ExitCode
 from sim.cli_args import add_subcommand
@@ -42,32 +43,43 @@ def _address(text: str) -> int | str:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    sub = p.add_subparsers(dest="what", required=True)
-    c = sub.add_parser("cmd", help="one operator command")
+    sub = p.add_subparsers(dest="what", required=True, metavar="WHAT")
+    c = sub.add_parser("cmd", help="one operator command", formatter_class=HelpFormatter,
+                       description="Send one signed operator command to a vehicle or the "
+                                   "fleet.")
     c.add_argument("cmd", choices=("hold", "resume", "engage", "set_standoff_radius",
-                                   "set_orbit_sense"))
+                                   "set_orbit_sense"),
+                   help="hold, resume or engage (a vehicle or the fleet); set_standoff_radius "
+                        "or set_orbit_sense with --value (the fleet only)")
     c.add_argument("--to", type=_arg(_address, "address"), required=True,
                    help="the vehicle's sysid, or 'fleet' (required: no command is unaddressed)")
     c.add_argument("--value", type=float, default=None, help="radius (m) or sense (+1/-1)")
-    o = sub.add_parser("obstacles", help="the retained obstacle set (added to the configured)")
+    o = sub.add_parser("obstacles", help="the retained obstacle set (added to the configured)",
+                       formatter_class=HelpFormatter,
+                       description="Publish the retained obstacle set of the bus, added to "
+                                   "each companion's configured obstacles ([] clears it).")
     o.add_argument("file", type=Path, help="YAML or JSON list of obstacles")
     for q in (c, o):
         q.add_argument("--broker", type=_arg(parse_broker, "broker"), required=True,
-                       metavar="mqtt://HOST:PORT")
-        q.add_argument("--fleet", default="fleet")
+                       metavar="mqtt://HOST:PORT",
+                       help="the fleet's broker (mqtts:// for TLS)")
+        q.add_argument("--fleet", default="fleet", help="the fleet's name in the bus topics")
         q.add_argument("--prefix", default=None, help="topic prefix (default uavc/v1)")
-        q.add_argument("--username", default=DEFAULT_USERNAME)
+        q.add_argument("--username", default=DEFAULT_USERNAME, help="the broker user")
         q.add_argument("--password-file", type=Path, required=True, metavar="FILE",
                        help="the user's password: first line, or the broker's credentials.json")
         q.add_argument("--key-file", type=Path, required=True, metavar="FILE",
                        help="the operator key (32 raw bytes or 64 hex digits, mode 0600)")
-        q.add_argument("--tls-ca", type=Path, default=None, metavar="FILE")
+        q.add_argument("--tls-ca", type=Path, default=None, metavar="FILE",
+                       help="CA certificate of an mqtts:// broker (default: the system's)")
         q.add_argument("--insecure", action="store_true",
                        help="allow mqtt:// (plain text) to a non-loopback broker")
         q.add_argument("--epoch", type=_arg(parse_epoch, "epoch"), required=True,
                        help="the mission epoch (the companions' mission.epoch as UTC)")
-        q.add_argument("--time-scale", type=float, default=1.0)
-        q.add_argument("--connect-timeout", type=float, default=10.0, metavar="WALL_S")
+        q.add_argument("--time-scale", type=float, default=1.0,
+                       help="mission s per wall s (the companions' mission.time_scale)")
+        q.add_argument("--connect-timeout", type=float, default=10.0, metavar="WALL_S",
+                       help="give up (exit 3) without a broker connection after WALL_S")
 
 
 def register(subparsers: Any) -> None:

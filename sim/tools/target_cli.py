@@ -109,7 +109,7 @@ def _probability(text: str) -> float:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, help="scenario YAML (its target section is published)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a scenario key as in `sim scenario` (e.g. "
+                   help="override a scenario key as in sim scenario (e.g. "
                         "--set target.velocity_m_s=[0,5]); repeatable")
     p.add_argument("--rate", type=float, default=DEFAULT_RATE_HZ, metavar="HZ",
                    help=f"detections per mission second (default {DEFAULT_RATE_HZ:g})")

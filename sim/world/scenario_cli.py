@@ -14,6 +14,7 @@ from typing import Any
 import yaml
 
 from companion.analysis.outputs import summary_lines, write_run_outputs
+from companion.cli import RawHelpFormatter, plain
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
@@ -22,15 +23,15 @@ from sim.world.simulator import simulate
 
 def register(sub: Any) -> None:
     p = sub.add_parser("scenario", help="run a scenario YAML in the kinematic simulator",
-                       description=__doc__,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)
+                       description=plain(__doc__), formatter_class=RawHelpFormatter)
     p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key (dotted path, YAML value), e.g. "
                         "--set wind_m_s=[5,0] --set 'vehicles[0].start.x_m=900' "
                         "--set obstacles=[]; repeatable")
-    p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar (shown on a terminal only) or summary")
     p.add_argument("--no-figures", action="store_true", help="skip the three PNG figures")
     p.set_defaults(run=run)
 
@@ -63,10 +64,12 @@ def apply_override(data: dict[str, Any], assignment: str) -> None:
 
 
 class ProgressBar:
-    """A one-line progress bar on stderr (only when it is a terminal or forced)."""
+    """A one-line progress bar on stderr, only when it is a terminal (its carriage returns
+    would litter a log) or ``terminal`` says so."""
 
-    def __init__(self, label: str, enabled: bool) -> None:
-        self.label, self.enabled, self.last = label, enabled, -1
+    def __init__(self, label: str, enabled: bool, *, terminal: bool | None = None) -> None:
+        self.label, self.last = label, -1
+        self.enabled = enabled and (sys.stderr.isatty() if terminal is None else terminal)
 
     def __call__(self, fraction: float) -> None:
         if not self.enabled:
