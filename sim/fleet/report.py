@@ -155,7 +155,8 @@ class Progress:
         if self._task is None:
             return
         self._task.cancel()
-        with contextlib.suppress(asyncio.CancelledError):
+        # (a progress line that failed to be read is no reason to fail the run's shutdown)
+        with contextlib.suppress(asyncio.CancelledError, Exception):
             await self._task
         self._task = None
         if self.terminal and self._width:
