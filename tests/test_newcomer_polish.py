@@ -267,11 +267,13 @@ def test_the_end_names_the_folders_and_the_next_commands(tmp_path: Path) -> None
 @pytest.mark.process
 def test_sim_fleet_in_a_pipe_shows_plain_progress_lines(tmp_path: Path) -> None:
     """A short real-time run of the stubs alone, stdout a pipe: progress lines without a
-    carriage return, then the summary and the folders."""
+    carriage return, then the summary and the folders. (A 6 s lead: three stubs starting at
+    once on a loaded 2-core machine took 5.5-6 s to come up, and a fleet up after its mission
+    end prints no progress at all; the launcher warns about such a start.)"""
     bases = free_port_bases(3)
     proc = subprocess.run(
         [sys.executable, "-m", "sim.cli", "fleet", str(PAPER_YAML), "--out", str(tmp_path / "r"),
-         "--duration", "4", "--time-scale", "2", "--lead", "3", "--no-figures",
+         "--duration", "4", "--time-scale", "2", "--lead", "6", "--no-figures",
          "--api-bind-base", str(bases[0]), "--api-remote-base", str(bases[1]),
          "--gcs-bind-base", str(bases[2]), "--gcs-remote-port", str(bases[3])],
         cwd=ROOT, capture_output=True, text=True, timeout=60, check=False)
