@@ -22,7 +22,7 @@ from pathlib import Path
 from companion import lockstep
 from companion.clock import wall_s
 from companion.config import ConfigError, GuidanceConfig, load_yaml_mapping, validate
-from companion.config.companion import CompanionConfig
+from companion.config.companion import CompanionConfig, scenario_file_hint
 from companion.exit_codes import ExitCode
 from companion.guidance.params import PRESETS, GuidanceParams
 
@@ -66,7 +66,16 @@ def _params(args: argparse.Namespace) -> int:
 
 
 def _load_config(path: Path) -> CompanionConfig:
-    return validate(CompanionConfig, load_yaml_mapping(path), str(path))
+    """The validated config, or a ConfigError naming the file (a simulator scenario given by
+    mistake is said to be one, in one line)."""
+    data = load_yaml_mapping(path)
+    try:
+        return validate(CompanionConfig, data, str(path))
+    except ConfigError:
+        hint = scenario_file_hint(data)
+        if hint is None:
+            raise
+        raise ConfigError(str(path), [hint]) from None
 
 
 def _check_config(args: argparse.Namespace) -> int:

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from importlib import import_module
 
 from companion import lockstep
+from sim.cli_args import OneLineParser
 
 # module path -> registers one or more subcommands; imported lazily so that one broken optional
 # part does not take the others down.
@@ -24,7 +25,7 @@ SUBCOMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sim", description=__doc__)
+    parser = OneLineParser(prog="sim", description=__doc__)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
         try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NoReturn
 
 
 def argtype(parse: Callable[[str], Any], name: str) -> Callable[[str], Any]:
@@ -29,3 +29,13 @@ def add_subcommand(subparsers: Any, name: str, *, help: str, description: str | 
     parser = subparsers.add_parser(name, **kwargs)
     add_arguments(parser)
     parser.set_defaults(run=run)
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose usage errors are one line (``sim fleet: argument --duration:
+    invalid float value: 'x' (see sim fleet --help)``) and exit 2, like every other bad
+    argument of the ``sim`` commands; subparsers made from it are OneLineParsers too."""
+
+    def error(self, message: str) -> NoReturn:
+        text = " ".join(message.split())
+        self.exit(2, f"{self.prog}: {text} (see {self.prog} --help)\n")

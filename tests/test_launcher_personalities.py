@@ -56,7 +56,8 @@ def _plans(mapping: dict[str, Any], **kwargs: Any) -> dict[str, Any]:
 
 
 def _argv_options(argv: list[str]) -> tuple[dict[str, str], dict[str, float]]:
-    """``--opt value`` pairs and ``--param=NAME=VALUE`` of a stub command line."""
+    """``--opt value`` (or ``--opt=value``) pairs and ``--param=NAME=VALUE`` of a stub command
+    line."""
     opts: dict[str, str] = {}
     params: dict[str, float] = {}
     for k, arg in enumerate(argv):
@@ -65,6 +66,8 @@ def _argv_options(argv: list[str]) -> tuple[dict[str, str], dict[str, float]]:
             params[name] = float(value)
         elif arg in ("--autopilot", "--airframe", "--name"):
             opts[arg] = argv[k + 1]
+        elif arg.startswith("--name="):  # (a name may start with "-")
+            opts["--name"] = arg.removeprefix("--name=")
     return opts, params
 
 

@@ -40,7 +40,8 @@ def test_paper_config_loads_with_the_papers_numbers() -> None:
 @pytest.mark.parametrize(("edit", "expected"), [
     (lambda m: m["vehicles"][1]["start"].update(x_m="far"),
      "cfg.yaml: vehicles[1].start.x_m: Input should be a valid number"),
-    (lambda m: m.update(duraton_s=10), "cfg.yaml: duraton_s: Extra inputs are not permitted"),
+    (lambda m: m.update(duraton_s=10),
+     "cfg.yaml: duraton_s: unknown key (did you mean duration_s?)"),
     (lambda m: m["guidance"].update(airspeed_min_m_s=40),
      "cfg.yaml: guidance: need 0 <= airspeed_min_m_s <= airspeed_max_m_s"),
     (lambda m: m["obstacles"][1].update(points_m=[[0, 0]]),

@@ -33,6 +33,7 @@ from companion.clock import parse_epoch
 from companion.config.geo import GeoOrigin
 from companion.config.geofence import GeofenceConfig
 from companion.config.guidance import GuidanceConfig
+from companion.config.names import VEHICLE_NAME_RULE, VehicleName, rotated_log_clashes
 from companion.config.obstacles import ObstacleConfig
 from companion.config.signing import SigningConfig
 from companion.config.target import TargetConfig
@@ -61,10 +62,9 @@ class MissionConfig(BaseModel):
 class VehicleLinkConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    # The name is a file name (LOGDIR/<name>.tlog) and goes into STATUSTEXT: no path parts,
-    # no control characters.
-    name: str = Field(min_length=1, max_length=32, pattern=r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$",
-                      description="vehicle name: letters, digits, _ - . (not first)")
+    # The name is a file name (LOGDIR/<name>.tlog) and goes into STATUSTEXT: the one rule of
+    # companion.config.names, shared with the scenarios.
+    name: VehicleName = Field(description="vehicle name: " + VEHICLE_NAME_RULE)
     link: str
     sysid: int = Field(ge=1, le=254, description="expected autopilot system id")
     adapter: AdapterName = Field(
@@ -313,10 +313,31 @@ class CompanionConfig(BaseModel):
             if dup:
                 raise ValueError(f"{what} must be unique, repeated: {', '.join(dup)}")
         # A rotated log of vehicle "uav" is uav.1.tlog: the live tlog of a vehicle "uav.1".
-        names = {v.name for v in self.vehicles}
-        clash = sorted(n for n in names if "." in n and n.rsplit(".", 1)[1].isdigit()
-                       and n.rsplit(".", 1)[0] in names)
+        clash = rotated_log_clashes(v.name for v in self.vehicles)
         if clash:
             raise ValueError(f"vehicles: names {', '.join(clash)} would clash with the rotated "
                              f"logs of another vehicle (name.N.tlog): rename them")
         return self
+
+
+SCENARIO_ONLY_KEYS = ("duration_s", "dt_s", "guidance_period_s", "output")
+"""Top-level keys of a simulator scenario (sim/world/scenario.py) that no companion config has."""
+
+
+def scenario_file_hint(data: object) -> str | None:
+    """When ``data`` (a file that is not a valid companion config) is a simulator scenario,
+    the one line saying so; else None. A scenario has ``duration_s``/``dt_s``/``output`` at the
+    top, or vehicles with a ``start`` and no ``link``."""
+    if not isinstance(data, dict):
+        return None
+    keys = sorted(k for k in SCENARIO_ONLY_KEYS if k in data)
+    vehicles = data.get("vehicles")
+    starts = isinstance(vehicles, list) and bool(vehicles) and all(
+        isinstance(v, dict) and "start" in v and "link" not in v for v in vehicles)
+    if not keys and not starts:
+        return None
+    why = ", ".join([*keys, *(["vehicles with a start and no link"] if starts else [])])
+    return (f"this is a scenario file of the simulator ({why}), not a companion config: run "
+            "it with `sim scenario` or `sim fleet --companion` (which writes the companion "
+            "config for it); a companion config is documented in "
+            "configs/companion-example.yaml")

@@ -116,7 +116,8 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
             return ExitCode.INTERRUPTED
         except ProcessFailedError as exc:
-            print(f"| {fault.name} | FAIL | {exc} |", flush=True)
+            why = "; ".join(line.strip() for line in str(exc).splitlines())  # one table row
+            print(f"| {fault.name} | FAIL | {why} |", flush=True)
             continue
         results.append(result)
         print(table_row(result), flush=True)

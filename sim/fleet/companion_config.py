@@ -10,6 +10,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from companion.config import ConfigError, validate
+from companion.config.companion import CompanionConfig
+from sim.fleet.errors import LaunchError
 from sim.fleet.jitter import WALL_JITTER_ALLOWANCE_S, widened_s
 from sim.fleet.plans import StubPlan
 from sim.fleet.processes import ManagedProcess
@@ -55,6 +58,17 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
                                                   1.2 * WALL_JITTER_ALLOWANCE_S)},
         "end_of_mission": "hold",
     }
+
+
+def check_companion_config(mapping: dict[str, Any], where: str) -> None:
+    """Validate a generated companion config with the companion's own loader before anything
+    starts: a LaunchError naming ``where`` (the file it would be written to), one line per
+    problem, when the companion would refuse it."""
+    try:
+        validate(CompanionConfig, mapping, where)
+    except ConfigError as exc:
+        raise LaunchError("\n".join(
+            f"the companion would refuse {line}" for line in exc.lines())) from None
 
 
 def companion_process(config_path: Path, log_dir: Path, *, dry_run: bool = False,

@@ -27,8 +27,13 @@ from typing import Any
 import yaml
 
 from companion.bus.topics import Topics
-from sim.fleet.broker import TARGET, Mosquitto, vehicle_user
-from sim.fleet.companion_config import companion_config_mapping, companion_process
+from sim.fleet.broker import TARGET, Mosquitto, find_executable, vehicle_user
+from sim.fleet.companion_config import (
+    check_companion_config,
+    companion_config_mapping,
+    companion_process,
+)
+from sim.fleet.errors import LaunchError
 from sim.fleet.jitter import WALL_JITTER_ALLOWANCE_S, widened_s
 from sim.fleet.plans import StubPlan
 from sim.fleet.processes import ManagedProcess
@@ -67,11 +72,54 @@ def broker_process(broker: Mosquitto) -> ManagedProcess:
                           broker.workdir / "process", participant=False)
 
 
+def vehicle_mapping(base: dict[str, Any], vehicle: dict[str, Any], *, url: str, fleet: str,
+                    user: str, password_file: str, operator_key_file: str,
+                    jitter_scale: float, target_from_bus: bool) -> dict[str, Any]:
+    """One vehicle's companion config of a distributed run: ``base`` (the fleet's generated
+    config) cut to ``vehicle``, with its ``bus`` section."""
+    mapping = copy.deepcopy(base)
+    mapping["vehicles"] = [vehicle]
+    mapping["bus"] = {
+        "url": url, "fleet": fleet, "username": user, "password_file": password_file,
+        # the operator's tools sign with the same key (broker.operator_key)
+        "operator_key_file": operator_key_file,
+        # covers the machine's wall-clock stalls at this time scale, as the others
+        "neighbour_timeout_s": widened_s(2.0, jitter_scale),
+        "target_max_age_s": widened_s(5.0, jitter_scale, 2 * WALL_JITTER_ALLOWANCE_S),
+        "target_from_bus": target_from_bus,
+        "drift_warn_s": widened_s(0.5, jitter_scale),
+    }
+    if target_from_bus:
+        mapping.pop("target", None)
+    return mapping
+
+
+def check_distributed(base: dict[str, Any], plans: list[StubPlan], out_dir: Path, *,
+                      jitter_scale: float, fleet: str = "fleet",
+                      target: TargetPublisher | None = TargetPublisher()) -> None:
+    """What ``add_distributed`` will need, checked before anything is written or started:
+    mosquitto installed, and each vehicle's companion config valid (with a stand-in broker
+    port; the real one is drawn at start). Raises LaunchError."""
+    if find_executable("mosquitto") is None:
+        raise LaunchError("--distributed needs mosquitto, which is not installed (Debian: "
+                          "apt-get install mosquitto)")
+    for vehicle, plan in zip(base["vehicles"], plans, strict=True):
+        user = vehicle_user(plan.sysid)
+        mapping = vehicle_mapping(
+            base, vehicle, url="mqtt://127.0.0.1:1883", fleet=fleet, user=user,
+            password_file=str(out_dir / "credentials" / f"{user}.password"),
+            operator_key_file=str(out_dir / "broker" / "operator.key"),
+            jitter_scale=jitter_scale, target_from_bus=target is not None)
+        check_companion_config(mapping, str(out_dir / f"companion-{plan.vehicle}" /
+                                            "companion.yaml"))
+
+
 def add_distributed(run: FleetRun, plans: list[StubPlan], *, scenario_source: dict[str, Any],
                     duration_s: float | None, fleet: str = "fleet",
                     target: TargetPublisher | None = TargetPublisher(),
                     edit_companion: Any = None) -> Mosquitto:
-    """Add the broker, one companion per vehicle and the target publisher to ``run``."""
+    """Add the broker, one companion per vehicle and the target publisher to ``run``; each
+    companion's config is validated before it is written (LaunchError: nothing started)."""
     broker = broker_for(run, fleet)
     run.add_process(broker_process(broker))
     secrets_dir = run.out_dir / "credentials"
@@ -80,28 +128,19 @@ def add_distributed(run: FleetRun, plans: list[StubPlan], *, scenario_source: di
         duration_s=None if duration_s is None else duration_s + 1.0,
         scenario_source=scenario_source, jitter_scale=run.jitter_scale)
     for vehicle, plan in zip(base["vehicles"], plans, strict=True):
-        mapping = copy.deepcopy(base)
-        mapping["vehicles"] = [vehicle]
         user = vehicle_user(plan.sysid)
-        mapping["bus"] = {
-            "url": f"mqtt://{broker.host}:{broker.port}", "fleet": fleet, "username": user,
-            "password_file": str(_secret(secrets_dir / f"{user}.password",
-                                         broker.password(user))),
-            # the operator's tools sign with the same key (broker.operator_key)
-            "operator_key_file": str(broker.operator_key_path),
-            # covers the machine's wall-clock stalls at this time scale, as the others
-            "neighbour_timeout_s": widened_s(2.0, run.jitter_scale),
-            "target_max_age_s": widened_s(5.0, run.jitter_scale, 2 * WALL_JITTER_ALLOWANCE_S),
-            "target_from_bus": target is not None,
-            "drift_warn_s": widened_s(0.5, run.jitter_scale),
-        }
-        if target is not None:
-            mapping.pop("target", None)
+        mapping = vehicle_mapping(
+            base, vehicle, url=f"mqtt://{broker.host}:{broker.port}", fleet=fleet, user=user,
+            password_file=str(_secret(secrets_dir / f"{user}.password",
+                                      broker.password(user))),
+            operator_key_file=str(broker.operator_key_path), jitter_scale=run.jitter_scale,
+            target_from_bus=target is not None)
         if edit_companion is not None:
             edit_companion(mapping)
         folder = run.out_dir / f"companion-{plan.vehicle}"
-        folder.mkdir(parents=True, exist_ok=True)
         cfg = folder / "companion.yaml"
+        check_companion_config(mapping, str(cfg))
+        folder.mkdir(parents=True, exist_ok=True)
         cfg.write_text(yaml.safe_dump(mapping, sort_keys=False), encoding="utf-8")
         proc = companion_process(cfg, folder)
         proc.name = f"companion-{plan.vehicle}"
@@ -124,4 +163,7 @@ def add_distributed(run: FleetRun, plans: list[StubPlan], *, scenario_source: di
     return broker
 
 
-__all__ = ["TargetPublisher", "add_distributed", "broker_for", "broker_process"]
+
+
+__all__ = ["TargetPublisher", "add_distributed", "broker_for", "broker_process",
+           "check_distributed", "vehicle_mapping"]

@@ -17,15 +17,74 @@ import yaml
 
 from companion.analysis.outputs import summary_lines
 from companion.exit_codes import ExitCode
-from sim.fleet.companion_config import companion_config_mapping, companion_process
-from sim.fleet.distributed import add_distributed
+from sim.fleet.companion_config import (
+    check_companion_config,
+    companion_config_mapping,
+    companion_process,
+)
+from sim.fleet.distributed import add_distributed, check_distributed
 from sim.fleet.errors import LaunchError
 from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
 from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC
-from sim.fleet.plans import PortScheme, plan_stubs, widen_for_time_scale
+from sim.fleet.plans import (
+    PortScheme,
+    StubPlan,
+    check_plans,
+    plan_stubs,
+    widen_for_time_scale,
+)
 from sim.fleet.run import FleetRun
 from sim.net import LOOPBACK
 from sim.world.scenario import Scenario
+
+
+def plan_launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: float,
+                duration_s: float | None, airframe: str | None, lead_s: float = 3.0,
+                companion: bool = False, scenario_source: dict[str, Any] | None = None,
+                adapter: str | None = None, adapters: Mapping[str, str] | None = None,
+                distributed: bool = False, ground_start: bool = False,
+                lockstep: bool = False) -> list[StubPlan]:
+    """Everything about a launch that can be known before a process starts, checked whole:
+    the numbers (time scale, duration, lead), the stub plans (adapters, airframes, the stubs'
+    parameters, sysids, ports, the companion's ports), and the companion config(s) the run
+    will write, validated by the companion's own loader. Writes nothing, starts nothing; a
+    LaunchError (one problem a line) when the run could not start or the companion would
+    refuse its config. Returns the stub plans (``launch`` widens them for a ground start)."""
+    problems = []
+    if not (math.isfinite(time_scale) and time_scale > 0):
+        problems.append(f"--time-scale {time_scale:g}: must be a finite number > 0 (mission "
+                        "seconds per wall second)")
+    if duration_s is not None and not (math.isfinite(duration_s) and duration_s > 0):
+        problems.append(f"--duration {duration_s:g}: must be a finite number > 0 (mission "
+                        "seconds)")
+    if not (math.isfinite(lead_s) and lead_s >= 0):
+        problems.append(f"--lead {lead_s:g}: must be a finite number >= 0 (wall seconds)")
+    if problems:
+        raise LaunchError("\n".join(problems))
+    if lockstep and (duration_s is None or not (companion or distributed)):
+        raise LaunchError("--lockstep needs --duration and --companion or --distributed (every "
+                          "process of a lockstep run is the launcher's)")
+    if ground_start and not ports.gcs:
+        raise LaunchError("--ground-start: the launcher takes off each vehicle over its "
+                          "GCS link; drop --no-gcs")
+    plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
+                                            adapters=adapters, airframe=airframe,
+                                            mission_s=duration_s),
+                                 1.0 if lockstep else time_scale)
+    if ground_start:
+        plans = for_ground_start(plans, scn, duration_s)
+    check_plans(plans, companion_binds=companion or distributed)
+    if companion or distributed:
+        jitter_scale = 1.0 if lockstep else time_scale
+        mapping = companion_config_mapping(
+            scn, plans, epoch_utc=LOCKSTEP_EPOCH_UTC if lockstep else time.time() + lead_s,
+            time_scale=time_scale, duration_s=None if duration_s is None else duration_s + 1.0,
+            scenario_source=scenario_source, jitter_scale=jitter_scale)
+        if distributed:
+            check_distributed(mapping, plans, out_dir, jitter_scale=jitter_scale)
+        else:
+            check_companion_config(mapping, str(out_dir / "companion.yaml"))
+    return plans
 
 
 async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: float,
@@ -41,21 +100,16 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
     Adapters and ``airframe`` as ``plan_stubs``; ``impair``: vehicle -> ``sim impair``
     options of a proxy between its stub and the companion; ``ground_start``: the stubs start
     on the ground and the launcher arms and takes them off first (sim.fleet.ground); ``lockstep``:
-    on virtual time (sim/fleet/lockstep.py), as fast as the CPU allows, identical every time."""
-    if lockstep and (duration_s is None or not (companion or distributed)):
-        raise LaunchError("--lockstep needs --duration and --companion or --distributed (every "
-                          "process of a lockstep run is the launcher's)")
-    plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
-                                            adapters=adapters, airframe=airframe,
-                                            mission_s=duration_s),
-                                 1.0 if lockstep else time_scale)
+    on virtual time (sim/fleet/lockstep.py), as fast as the CPU allows, identical every time.
+    The whole plan is checked first (``plan_launch``): a LaunchError before any process."""
+    plans = plan_launch(scn, out_dir, ports=ports, time_scale=time_scale,
+                        duration_s=duration_s, airframe=airframe, lead_s=lead_s,
+                        companion=companion, scenario_source=scenario_source,
+                        adapter=adapter, adapters=adapters, distributed=distributed,
+                        ground_start=ground_start, lockstep=lockstep)
     if ground_start:
         from sim.fleet.ground import ground_start_lead_s  # noqa: PLC0415 (only a ground start)
 
-        if not ports.gcs:
-            raise LaunchError("--ground-start: the launcher takes off each vehicle over its "
-                              "GCS link; drop --no-gcs")
-        plans = for_ground_start(plans, scn, duration_s)
         ground_lead_s = ground_start_lead_s(plans, vehicle_altitudes(scn), time_scale)
         lead_s, frozen = max(lead_s, ground_lead_s), False
         if not quiet:
@@ -80,6 +134,7 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
             scn, plans, epoch_utc=run.epoch_utc, time_scale=time_scale,
             duration_s=None if duration_s is None else duration_s + 1.0,
             scenario_source=scenario_source, jitter_scale=run.jitter_scale)
+        check_companion_config(mapping, str(cfg_path))
         cfg_path.write_text(yaml.safe_dump(mapping, sort_keys=False), encoding="utf-8")
         run.add_process(companion_process(cfg_path, out_dir / "companion"))
     stop = asyncio.Event()

@@ -7,8 +7,13 @@ px4-fw-offboard -> px4 fixed-wing, ardupilot-copter -> ardupilot multicopter, ar
 -> ardupilot fixed-wing. --adapter NAME sets the default, --adapter VEHICLE=NAME one vehicle
 (repeatable); a vehicle's own `adapter` key in the scenario comes between the two.
 
-Exit codes: 0 done, 2 bad config or a plan that cannot start (nothing was started),
-1 a process failed, 130 interrupted before the duration.
+The whole plan is checked before the first process starts: the scenario, the numbers
+(--duration, --time-scale, --lead), the ports, the stubs' parameters and the companion config(s)
+the run will write (validated by the companion's own loader). --check does only that.
+
+Exit codes: 0 done (or --check passed), 2 bad config or a plan that cannot start (nothing was
+started; one line per problem), 1 a process failed (with the last lines of its err.log),
+130 interrupted before the duration.
 """
 
 from __future__ import annotations
@@ -22,11 +27,11 @@ from typing import Any, NoReturn
 
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
-from sim.cli_args import add_subcommand
+from sim.cli_args import OneLineParser, add_subcommand
 from sim.errors import SimError
 from sim.fleet.adapters import ADAPTER_STUBS
 from sim.fleet.errors import LaunchError
-from sim.fleet.launch import launch
+from sim.fleet.launch import launch, plan_launch
 from sim.fleet.plans import PortScheme
 from sim.fleet.processes import ProcessFailedError
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
@@ -34,7 +39,12 @@ from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
-    p.add_argument("--out", type=Path, required=True, help="run folder (stub logs, outputs)")
+    p.add_argument("--out", type=Path, default=None,
+                   help="run folder (stub logs, outputs); required unless --check")
+    p.add_argument("--check", action="store_true",
+                   help="check the whole plan (scenario, numbers, ports, the companion "
+                        "config it would write) and exit: 0 ok, 2 not; nothing is started "
+                        "or written")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="end after S mission seconds and write the merged outputs")
     p.add_argument("--time-scale", type=float, default=1.0, help="mission s per wall s")
@@ -138,34 +148,56 @@ class _QuietParser(argparse.ArgumentParser):
         raise _BadOptionsError(message)
 
 
+PREFIX = "sim fleet"
+
+
+def _fail(exc: BaseException | str) -> None:
+    """Every line of the error, with the command's prefix."""
+    lines = exc.lines() if isinstance(exc, ConfigError) else str(exc).splitlines()
+    print("\n".join(f"{PREFIX}: {line}" for line in lines or ["failed"]), file=sys.stderr)
+
+
 def run(args: argparse.Namespace) -> int:
-    if not args.time_scale > 0:
-        print("sim fleet: --time-scale must be > 0", file=sys.stderr)
+    if args.out is None and not args.check:
+        _fail("--out DIR is required (or --check to validate only)")
         return ExitCode.USAGE
     try:
         source = load_scenario_mapping(args.config)
         scn = scenario_from_mapping(source, str(args.config))
     except ConfigError as exc:
-        print(f"sim fleet: {exc}", file=sys.stderr)
+        _fail(exc)
         return ExitCode.USAGE
+    out = args.out if args.out is not None else Path("out") / "fleet"
     ports = PortScheme(args.api_bind_base, args.api_remote_base, args.gcs_bind_base,
                        args.gcs_remote_port, gcs=not args.no_gcs)
+    common: dict[str, Any] = {
+        "ports": ports, "time_scale": args.time_scale, "duration_s": args.duration,
+        "airframe": args.airframe, "lead_s": args.lead, "companion": args.companion,
+        "scenario_source": source, "distributed": args.distributed,
+        "ground_start": args.ground_start, "lockstep": args.lockstep}
     try:
         adapter, adapters = parse_adapter_args(args.adapter)
         impair = parse_impair_args(args.impair, [v.name for v in scn.vehicles])
-        return asyncio.run(launch(scn, args.out, ports=ports, time_scale=args.time_scale,
-                                  duration_s=args.duration, frozen=not args.no_freeze,
-                                  airframe=args.airframe, lead_s=args.lead,
+        if args.check:
+            plans = plan_launch(scn, out, adapter=adapter, adapters=adapters, **common)
+            what = ("one companion per vehicle and a broker" if args.distributed
+                    else "a companion" if args.companion else "no companion")
+            print(f"{PREFIX}: {args.config}: ok ({len(plans)} stubs, sysids "
+                  f"{', '.join(str(p.sysid) for p in plans)}, API ports "
+                  f"{', '.join(str(p.api_bind) for p in plans)} free, {what}"
+                  + (", its config valid" if args.companion else "")
+                  + (", their configs valid" if args.distributed else "")
+                  + "); nothing started")
+            return ExitCode.OK
+        return asyncio.run(launch(scn, out, frozen=not args.no_freeze,
                                   figures=not args.no_figures, quiet=args.quiet,
-                                  companion=args.companion, scenario_source=source,
-                                  distributed=args.distributed,
                                   adapter=adapter, adapters=adapters, impair=impair,
-                                  ground_start=args.ground_start, lockstep=args.lockstep))
+                                  **common))
     except LaunchError as exc:
-        print(f"sim fleet: {exc}", file=sys.stderr)
+        _fail(exc)
         return ExitCode.USAGE
     except ProcessFailedError as exc:
-        print(f"sim fleet: {exc}", file=sys.stderr)
+        _fail(exc)
         return ExitCode.FAILED
 
 
@@ -177,7 +209,7 @@ def register(sub: Any) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="launch_fleet.py", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OneLineParser(prog="launch_fleet.py", description=__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
     add_arguments(parser)
     return run(parser.parse_args(argv))

@@ -145,8 +145,11 @@ def widen_for_time_scale(plans: list[StubPlan], time_scale: float) -> list[StubP
             if p.autopilot == "px4" else p for p in plans]
 
 
-def check_plans(plans: Sequence[StubPlan]) -> None:
-    """Refuse duplicate sysids and clashing or occupied ports, before anything starts."""
+def check_plans(plans: Sequence[StubPlan], *, companion_binds: bool = False) -> None:
+    """Refuse duplicate sysids and clashing, out-of-range or occupied ports, before anything
+    starts; every problem is one line of the LaunchError. ``companion_binds``: a companion of
+    the run binds each stub's API remote port (its ``udpin://`` link), so those are checked
+    too."""
     problems: list[str] = []
     seen: dict[int, str] = {}
     for p in plans:
@@ -157,13 +160,21 @@ def check_plans(plans: Sequence[StubPlan]) -> None:
         seen.setdefault(p.sysid, p.vehicle)
     claimed: dict[int, str] = {}
     for p in plans:
-        for port, what in p.bind_ports():
+        ports = p.bind_ports()
+        if companion_binds:
+            ports.append((p.api_remote, f"the companion's {p.vehicle} link"))
+        for port, what in ports:
             if not 1 <= port <= 65535:
-                problems.append(f"{what}: port {port} is out of range")
+                problems.append(f"{what}: port {port} is out of range (1..65535)")
             elif port in claimed:
                 problems.append(f"{what}: port {port} is also planned for {claimed[port]}")
             else:
                 claimed[port] = what
+        remotes = [] if companion_binds else [(p.api_remote, f"{p.vehicle} API link")]
+        if p.gcs_remote is not None:
+            remotes.append((p.gcs_remote, f"{p.vehicle} GCS link"))
+        problems += [f"{what}: remote port {port} is out of range (1..65535)"
+                     for port, what in remotes if not 1 <= port <= 65535]
     for port, what in claimed.items():
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             try:
@@ -172,7 +183,7 @@ def check_plans(plans: Sequence[StubPlan]) -> None:
                 problems.append(f"{what}: UDP port {LOOPBACK}:{port} is in use "
                                 f"({exc.strerror or exc})")
     if problems:
-        raise LaunchError("; ".join(problems))
+        raise LaunchError("\n".join(dict.fromkeys(problems)))
 
 
 def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: float,
@@ -181,7 +192,7 @@ def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: fl
     x, y, h, psi = plan.start
     argv = [sys.executable, "-m", "sim.stub", "--instance", str(plan.instance),
             "--sysid", str(plan.sysid), "--autopilot", plan.autopilot,
-            "--airframe", plan.airframe, "--name", plan.vehicle,
+            "--airframe", plan.airframe, f"--name={plan.vehicle}",
             "--api-bind", f"{LOOPBACK}:{plan.api_bind}",
             "--api-remote", f"{LOOPBACK}:{plan.api_remote}",
             # "--opt=value": a value may start with "-" (a negative coordinate)

@@ -16,7 +16,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from companion.config.errors import one_line
 from sim.errors import SimError
+
+ERR_TAIL_LINES = 10
+"""Lines of a dead child's err.log that the launcher prints."""
 
 
 class ProcessFailedError(SimError, RuntimeError):
@@ -91,11 +95,36 @@ class ManagedProcess:
         return self.ready_line
 
     def stderr_tail(self, lines: int = 1) -> str:
+        """The last ``lines`` lines of its err.log on one line (joined by `` | ``)."""
+        return " | ".join(self.stderr_lines(lines))
+
+    def stderr_lines(self, lines: int = ERR_TAIL_LINES) -> list[str]:
+        """The last ``lines`` non-empty lines of its err.log (read from the file's last
+        64 kB), each cut to one printable line; [] when there are none."""
         path = self.log_dir / "err.log"
-        if not path.exists():
-            return ""
-        text = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
-        return " | ".join(text[-lines:])
+        try:
+            with path.open("rb") as f:
+                f.seek(0, os.SEEK_END)
+                size = f.tell()
+                f.seek(max(0, size - 65536))
+                data = f.read()
+        except OSError:
+            return []
+        text = data.decode("utf-8", "replace").splitlines()
+        if size > 65536:
+            text = text[1:]  # (the first line read may be cut)
+        return [one_line(line.rstrip()) for line in text if line.strip()][-lines:]
+
+    def died(self) -> str:
+        """Why it ended, for a run that did not end it: its exit code and its err.log's last
+        lines (one per line, indented), or where its logs are."""
+        rc = None if self.proc is None else self.proc.returncode
+        head = f"{self.name} exited during the run (code {rc})"
+        tail = self.stderr_lines()
+        if not tail:
+            return f"{head}, nothing on its stderr (logs in {self.log_dir})"
+        return "\n".join([f"{head}; the last lines of {self.log_dir / 'err.log'}:",
+                          *(f"  {line}" for line in tail)])
 
     async def kill(self) -> int | None:
         """A crash: SIGKILL by pid (no clean shutdown), then reap."""

@@ -329,15 +329,27 @@ class FleetRun:
         self.restarts.append((proc.name, down_at, self.mission_time_s()))
         return new
 
+    def _dead(self) -> list[ManagedProcess]:
+        """The children that ended without the run ending them."""
+        return [p for p in self.processes if p.proc is not None and not p.running
+                and p.name not in self.ended_on_purpose]
+
     async def run_until(self, mission_time_s: float) -> None:
+        """Run until ``mission_time_s``; a child that dies on its own ends it with a
+        ProcessFailedError naming each dead child, its exit code and its err.log's last lines."""
         if self.authority is not None:
-            await self.authority.run_until(mission_time_s)
+            try:
+                await self.authority.run_until(mission_time_s)
+            except ProcessFailedError as exc:
+                dead = self._dead()
+                if not dead:
+                    raise
+                raise type(exc)("\n".join([str(exc), *(p.died() for p in dead)])) from None
             return
         while (left := mission_time_s - self.mission_time_s()) > 0:
-            failed = [p.name for p in self.processes if p.proc is not None and not p.running
-                      and p.name not in self.ended_on_purpose]
+            failed = self._dead()
             if failed:
-                raise ProcessFailedError(f"{', '.join(failed)} exited during the run")
+                raise ProcessFailedError("\n".join(p.died() for p in failed))
             await asyncio.sleep(min(left / self.time_scale, 0.5))
 
     def merged_trajectory(self, until_s: float | None = None) -> Trajectory:

@@ -156,13 +156,9 @@ def register(subparsers: Any) -> None:
 
 
 def _generator(args: argparse.Namespace, seed: int) -> DetectionGenerator:
-    from sim.world.scenario import load_scenario_mapping, scenario_from_mapping  # noqa: PLC0415
-    from sim.world.scenario_cli import apply_override  # noqa: PLC0415
+    from sim.world.scenario import load_scenario_with_overrides  # noqa: PLC0415
 
-    data = load_scenario_mapping(args.config)
-    for assignment in args.overrides:
-        apply_override(data, assignment)
-    scn = scenario_from_mapping(data, str(args.config))
+    _, scn = load_scenario_with_overrides(args.config, args.overrides)
     return DetectionGenerator(scn.target, rate_hz=float(args.rate), noise_m=float(args.noise_m),
                               seed=seed, dropouts=tuple(args.dropout), loss_p=float(args.loss))
 

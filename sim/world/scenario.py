@@ -11,15 +11,18 @@ See configs/paper.yaml for a complete, commented example.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from companion.analysis.metrics import obstacle_resolved
 from companion.config import (
+    ConfigError,
     GeoOrigin,
     GuidanceConfig,
     ObstacleConfig,
@@ -28,6 +31,8 @@ from companion.config import (
     validate,
 )
 from companion.config.companion import AdapterName
+from companion.config.errors import key_path
+from companion.config.names import VehicleName, rotated_log_clashes
 from companion.guidance import GuidanceParams, Obstacle
 from companion.guidance.phase_keeping import resolve_spacing_rad
 from companion.targets import TargetMotion, WaypointTarget
@@ -46,6 +51,26 @@ class StartConfig(BaseModel):
     h_m: float | None = Field(None, description="Start altitude; default the vehicle's altitude_m")
     heading: Literal["field"] | float = Field(
         "field", description='"field": along the guidance field at t = 0; or degrees ENU')
+
+    @field_validator("heading", mode="before")
+    @classmethod
+    def _heading(cls, value: object) -> object:
+        """One of the two forms, or one line saying which they are (not pydantic's two
+        lines, one per member of the union)."""
+        if value == "field":
+            return value
+        if isinstance(value, int | float | str) and not isinstance(value, bool):
+            try:
+                return float(value)
+            except OverflowError:
+                raise ValueError("heading must be a finite number of degrees (or field), not "
+                                 "an integer this large") from None
+            except ValueError:
+                pass
+        shown = (repr(value) if isinstance(value, str) else "empty" if value is None
+                 else f"a {type(value).__name__}")
+        raise ValueError(f"heading must be field (along the guidance field at t = 0) or a "
+                         f"number of degrees (ENU, 0 = east, 90 = north), not {shown}")
 
     @model_validator(mode="after")
     def _where(self) -> StartConfig:
@@ -76,7 +101,8 @@ class LimitsConfig(BaseModel):
 class VehicleConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    name: str = Field(min_length=1)
+    name: VehicleName = Field(description="the vehicle name rule (companion.config.names), "
+                                          "shared with the companion's config")
     start: StartConfig
     altitude_m: float = Field(100.0, description="The vehicle's own desired altitude (m)")
     limits: LimitsConfig = Field(default_factory=LimitsConfig)
@@ -118,6 +144,10 @@ class ScenarioConfig(BaseModel):
             dup = sorted({n for n in names if names.count(n) > 1})
             if dup:
                 raise ValueError(f"{what}: duplicate names {dup}")
+        clash = rotated_log_clashes(v.name for v in self.vehicles)
+        if clash:
+            raise ValueError(f"vehicles: names {', '.join(clash)} would clash with the rotated "
+                             f"logs of another vehicle (name.N.tlog): rename them")
         if not all(math.isfinite(c) for c in self.wind_m_s):
             raise ValueError("wind_m_s must be finite")
         if self.guidance_period_s is not None:
@@ -241,6 +271,86 @@ def load_scenario_mapping(path: str | Path) -> dict[str, Any]:
 def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario YAML; raises ConfigError naming file, key and reason."""
     return scenario_from_mapping(load_yaml_mapping(path), str(path))
+
+
+def _override_parts(assignment: str) -> tuple[str, list[str | int], Any]:
+    """``a.b[2].c=VALUE`` -> (the key as written, its parts, VALUE parsed as YAML); a bad
+    assignment is a ConfigError naming the ``--set``."""
+    where = f"--set {assignment!r}"
+    key, sep, raw = assignment.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(where, ["expected KEY=VALUE (a dotted key path, a YAML value)"])
+    parts: list[str | int] = []
+    for token in key.strip().replace("]", "").split("."):
+        name, *indices = token.split("[")
+        if name:
+            parts.append(name)
+        for index in indices:
+            try:
+                parts.append(int(index))
+            except ValueError:
+                raise ConfigError(where, [f"{key}: the index {index!r} is not a whole "
+                                          "number"]) from None
+    if not parts:
+        raise ConfigError(where, ["expected KEY=VALUE (a dotted key path, a YAML value)"])
+    try:
+        value = yaml.safe_load(raw)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        at = f" at column {mark.column + 1}" if mark is not None else ""
+        reason = getattr(exc, "problem", None) or str(exc)
+        raise ConfigError(where, [f"the value is not valid YAML{at}: {reason}"]) from None
+    except (RecursionError, ValueError, TypeError, OverflowError) as exc:
+        reason = "nested too deeply" if isinstance(exc, RecursionError) else str(exc)
+        raise ConfigError(where, [f"the value is not valid YAML: {reason}"]) from None
+    return key.strip(), parts, value
+
+
+def apply_override(data: dict[str, Any], assignment: str) -> tuple[int | str, ...]:
+    """Set ``a.b[2].c=VALUE`` (VALUE parsed as YAML) in a nested mapping; ``vehicles[3]=...``
+    on a list of three adds a fourth. Returns the key path set. A bad assignment (no ``=``,
+    bad YAML, a path that is not in ``data``) is a ConfigError naming the ``--set``."""
+    key, parts, value = _override_parts(assignment)
+    where = f"--set {assignment!r}"
+    node: Any = data
+    for part in parts[:-1]:
+        try:
+            node = node[part]
+        except (KeyError, IndexError, TypeError):
+            raise ConfigError(where, [f"{key}: no such key {part!r}"]) from None
+    try:
+        if isinstance(node, list) and parts[-1] == len(node):
+            node.append(value)  # vehicles[3]=... adds a fourth vehicle
+        else:
+            node[parts[-1]] = value
+    except (IndexError, TypeError):
+        raise ConfigError(where, [f"{key}: cannot set {parts[-1]!r}"]) from None
+    return tuple(parts)
+
+
+def load_scenario_with_overrides(path: str | Path, overrides: Sequence[str] = ()
+                                 ) -> tuple[dict[str, Any], Scenario]:
+    """The scenario file with each ``--set KEY=VALUE`` applied (in order), validated: the
+    mapping as edited and the scenario. A problem at or under a key that a ``--set`` set
+    names that ``--set`` (the last one to set it), not the file."""
+    data = load_yaml_mapping(path)
+    keys: list[tuple[tuple[int | str, ...], str]] = []
+    for assignment in overrides:
+        keys.append((apply_override(data, assignment), f"--set {assignment!r}"))
+    try:
+        return data, scenario_from_mapping(data, str(path))
+    except ConfigError as exc:
+        if not keys:
+            raise
+        paths = [(key_path(k), where) for k, where in keys]
+        sources = []
+        for problem in exc.problems:
+            owner = exc.source
+            for written, where in paths:
+                if problem.startswith((f"{written}:", f"{written}.", f"{written}[")):
+                    owner = where
+            sources.append(owner)
+        raise ConfigError(exc.source, exc.problems, sources=sources) from None
 
 
 def start_arrays(scn: Scenario) -> dict[str, np.ndarray]:

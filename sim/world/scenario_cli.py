@@ -1,6 +1,8 @@
 """`sim scenario CONFIG --out DIR`: run a scenario in the kinematic simulator and write its files.
+`sim scenario CONFIG --check`: validate it (with its --set edits) and run nothing.
 
-Exit codes: 0 run written (criteria printed, pass or fail), 2 bad config or arguments.
+Exit codes: 0 run written (criteria printed, pass or fail) or the check passed, 2 bad config or
+arguments (one line each, every line starting with "sim scenario: ").
 """
 
 from __future__ import annotations
@@ -11,13 +13,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-import yaml
-
 from companion.analysis.outputs import summary_lines, write_run_outputs
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
-from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
+from sim.world.scenario import apply_override, load_scenario_with_overrides
 from sim.world.simulator import simulate
+
+__all__ = ["apply_override", "register", "run"]
 
 
 def register(sub: Any) -> None:
@@ -25,7 +27,11 @@ def register(sub: Any) -> None:
                        description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--out", type=Path, default=None,
+                   help="output folder (required unless --check)")
+    p.add_argument("--check", action="store_true",
+                   help="validate the scenario (and its --set edits) and exit: 0 valid, "
+                        "2 not; nothing is run or written")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key (dotted path, YAML value), e.g. "
                         "--set wind_m_s=[5,0] --set 'vehicles[0].start.x_m=900' "
@@ -33,33 +39,6 @@ def register(sub: Any) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar or summary")
     p.add_argument("--no-figures", action="store_true", help="skip the three PNG figures")
     p.set_defaults(run=run)
-
-
-def apply_override(data: dict[str, Any], assignment: str) -> None:
-    """Set ``a.b[2].c=VALUE`` (VALUE parsed as YAML) in a nested mapping."""
-    key, sep, raw = assignment.partition("=")
-    if not sep or not key:
-        raise ValueError(f"--set {assignment!r}: expected KEY=VALUE")
-    value = yaml.safe_load(raw)
-    parts: list[str | int] = []
-    for token in key.replace("]", "").split("."):
-        name, *indices = token.split("[")
-        if name:
-            parts.append(name)
-        parts += [int(i) for i in indices]
-    node: Any = data
-    for part in parts[:-1]:
-        try:
-            node = node[part]
-        except (KeyError, IndexError, TypeError):
-            raise ValueError(f"--set {key}: no such key {part!r}") from None
-    try:
-        if isinstance(node, list) and parts[-1] == len(node):
-            node.append(value)  # vehicles[3]=... adds a fourth vehicle
-        else:
-            node[parts[-1]] = value
-    except (IndexError, TypeError):
-        raise ValueError(f"--set {key}: cannot set {parts[-1]!r}") from None
 
 
 class ProgressBar:
@@ -82,16 +61,23 @@ class ProgressBar:
         sys.stderr.flush()
 
 
+PREFIX = "sim scenario"
+
+
 def run(args: argparse.Namespace) -> int:
-    source = str(args.config)
-    try:
-        data = load_scenario_mapping(args.config)
-        for assignment in args.overrides:
-            apply_override(data, assignment)
-        scn = scenario_from_mapping(data, source)
-    except (ConfigError, ValueError) as exc:
-        print(f"sim scenario: {exc}", file=sys.stderr)
+    if args.out is None and not args.check:
+        print(f"{PREFIX}: --out DIR is required (or --check to validate only)",
+              file=sys.stderr)
         return ExitCode.USAGE
+    try:
+        _, scn = load_scenario_with_overrides(args.config, args.overrides)
+    except ConfigError as exc:
+        print(exc.report(PREFIX), file=sys.stderr)
+        return ExitCode.USAGE
+    if args.check:
+        print(f"{PREFIX}: {args.config}: ok ({len(scn.vehicles)} vehicles, "
+              f"{scn.duration_s:g} s at dt {scn.dt_s:g} s, {len(scn.obstacles)} obstacles)")
+        return ExitCode.OK
     progress = ProgressBar(f"{scn.name}: {scn.duration_s:.0f} s", not args.quiet)
     t0 = time.perf_counter()
     result = simulate(scn, progress)
