@@ -10,6 +10,7 @@ from importlib import import_module
 
 from companion import lockstep
 from companion.cli import HelpFormatter
+from sim.cli_args import OneLineParser
 
 # module path -> registers one or more subcommands; imported lazily so that one broken optional
 # part does not take the others down.
@@ -30,8 +31,7 @@ DESCRIPTION = ("sim: the stand-ins for the world around the companion: the paper
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="sim", description=DESCRIPTION,
-                                     formatter_class=HelpFormatter)
+    parser = OneLineParser(prog="sim", description=DESCRIPTION, formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for name in SUBCOMMAND_MODULES:
         try:
