@@ -1,5 +1,6 @@
 """The target's value types (its state, and an estimate with the time it refers to) and scripted
-target motion on mission time: constant velocity, or waypoints at a constant speed.
+target motion on mission time: constant velocity, waypoints at a constant speed, or a
+sequence of legs (constant turn rate and speed each: a target that turns, stops and restarts).
 
 Pure functions of mission time (no clock), shared by the simulator (the true target) and the
 companion (a scripted target source).
@@ -88,4 +89,82 @@ class WaypointTarget:
         return self.state_at(0.0)
 
 
-TargetMotion = ConstantVelocityTarget | WaypointTarget
+@dataclass(frozen=True)
+class TargetLeg:
+    """One leg of a ``ManeuverTarget``: ``duration_s`` at ``speed_m_s`` (None = the previous
+    leg's speed) turning at ``turn_rate_rad_s`` (+ CCW; ignored while the speed is 0)."""
+
+    duration_s: float
+    speed_m_s: float | None = None
+    turn_rate_rad_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class ManeuverTarget:
+    """Starts at ``start_m`` with ``velocity_m_s`` and flies ``legs`` in turn from t = 0.
+
+    Within a leg the speed s and turn rate w are constant: the course is chi(t) = chi_0 + w t
+    and the target moves along a circular arc of radius s / w (a straight line for w = 0).
+    A leg at speed 0 holds the target still and keeps its course; a later leg with a speed
+    restarts it along that course. After the last leg the last leg's motion continues. Speed
+    changes are instantaneous (a step disturbance for the guidance).
+    """
+
+    start_m: tuple[float, float]
+    velocity_m_s: tuple[float, float]
+    legs: tuple[TargetLeg, ...] = ()
+
+    def __post_init__(self) -> None:
+        if any(not leg.duration_s > 0 or (leg.speed_m_s is not None and leg.speed_m_s < 0)
+               or not math.isfinite(leg.turn_rate_rad_s) for leg in self.legs):
+            raise ValueError("target legs need duration_s > 0, speed_m_s >= 0 and a finite "
+                             "turn rate")
+
+    def state_at(self, t_s: float) -> TargetState:
+        x, y = self.start_m
+        vx, vy = self.velocity_m_s
+        speed = math.hypot(vx, vy)
+        course = math.atan2(vy, vx)
+        t = max(t_s, 0.0)
+        w = 0.0
+        for i, leg in enumerate(self.legs):
+            speed = speed if leg.speed_m_s is None else leg.speed_m_s
+            w = leg.turn_rate_rad_s
+            last = i == len(self.legs) - 1
+            tau = t if last else min(t, leg.duration_s)
+            x, y, course = _arc(x, y, course, speed, w, tau)
+            t -= tau
+            if t <= 0:
+                break
+        else:  # no legs: constant velocity
+            x, y, course = _arc(x, y, course, speed, 0.0, t)
+        return TargetState(x, y, speed * math.cos(course), speed * math.sin(course))
+
+    @property
+    def start_state(self) -> TargetState:
+        return self.state_at(0.0)
+
+    @property
+    def change_times_s(self) -> tuple[float, ...]:
+        """Mission times at which a leg begins (after the first): the step disturbances."""
+        out, t = [], 0.0
+        for leg in self.legs[:-1]:
+            t += leg.duration_s
+            out.append(t)
+        return tuple(out)
+
+
+def _arc(x: float, y: float, course: float, speed: float, w: float,
+         tau: float) -> tuple[float, float, float]:
+    """Position and course after ``tau`` s at constant speed and turn rate."""
+    if speed == 0.0 or tau <= 0.0:
+        return x, y, course
+    if abs(w) < 1e-12:
+        return x + speed * tau * math.cos(course), y + speed * tau * math.sin(course), course
+    end = course + w * tau
+    radius = speed / w
+    return (x + radius * (math.sin(end) - math.sin(course)),
+            y - radius * (math.cos(end) - math.cos(course)), end)
+
+
+TargetMotion = ConstantVelocityTarget | WaypointTarget | ManeuverTarget

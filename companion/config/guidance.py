@@ -37,7 +37,7 @@ class GuidanceConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    preset: Literal["paper", "companion-20hz"] = "paper"
+    preset: Literal["paper", "companion-20hz", "phase-pi"] = "paper"
     standoff_radius_m: float | None = Field(None, gt=0)
     orbit_sense: Literal["ccw", "cw", 1, -1] | None = None
     field_speed_m_s: float | None = Field(None, gt=0)
@@ -52,6 +52,14 @@ class GuidanceConfig(BaseModel):
     phase_law: Literal["auto", "ring", "chain"] | None = None
     formulation: Literal["A", "B"] | None = None
     radius_phase_max_m: float | None = Field(None, ge=0)
+    phase_controller: Literal["p", "pi"] | None = None
+    phase_integral_gain_1_s2: float | None = Field(None, ge=0)
+    phase_integral_max_rad_s: float | None = Field(None, ge=0)
+    phase_rate_max_rad_s: float | None = Field(None, ge=0)
+    phase_reset_gap_s: float | None = Field(None, ge=0)
+    speed_margin_m_s: float | None = Field(None, ge=0)
+    radius_assist_max_m: float | None = Field(None, ge=0)
+    radius_assist_rate_m_s: float | None = Field(None, ge=0)
     source_strength_m_s: float | None = Field(None, ge=0)
     source_mode: Literal["paper", "safe"] | None = None
     safe_source_gain: float | None = Field(None, ge=0)

@@ -19,6 +19,7 @@ from typing import Literal
 SourceMode = Literal["paper", "safe"]
 PhaseLaw = Literal["auto", "ring", "chain"]
 Formulation = Literal["A", "B"]
+PhaseController = Literal["p", "pi"]
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,35 @@ class GuidanceParams:
     each vehicle's orbit radius instead (as Paparazzi's distributed circular formation does)."""
     radius_phase_max_m: float = 45.0
     """Formulation B: the largest change of a vehicle's orbit radius for phase keeping (m)."""
+    phase_controller: PhaseController = "p"
+    """"p": the paper's law (1.10), v_i = clip(v0 + K_v r_d e_i, v_min, v_max). "pi"
+    (formulation A only; guidance.md 12): a saturated PI rate demand with the ring gain
+    normalised by n, integral anti-windup and resets, the speed demand clipped to what the
+    airspeed envelope allows at each point of the orbit, and the orbit radius for the rest
+    while the phase is off. K_p is ``phase_gain_1_s``."""
+    phase_integral_gain_1_s2: float = 1.0e-4
+    """[K_I] "pi": integral gain (1/s^2); K_p^2 / 4 is critically damped for K_p = 0.02."""
+    phase_integral_max_rad_s: float = 0.003
+    """[xi_max] "pi": clamp of the integral term (rad/s of orbit rate)."""
+    phase_integral_zone_rad: float = math.radians(15.0)
+    """[e_int] "pi": the integral runs only while |e_i| is within this (rad)."""
+    phase_integral_range_zone_m: float = 20.0
+    """[dr_int] "pi": ... and while the range is within this of the vehicle's orbit (m)."""
+    phase_rate_max_rad_s: float = 0.03
+    """[U] "pi": saturation of the orbit-rate correction (rad/s); (v_max - v0) / r_d = 0.033."""
+    phase_reset_gap_s: float = 1.0
+    """"pi": a vehicle step longer than this (hold, takeover, restart) resets the integrals."""
+    speed_margin_m_s: float = 0.5
+    """[m] "pi": the speed demand keeps the airspeed this far inside [v_min, v_max] (m/s)."""
+    radius_assist_max_m: float = 30.0
+    """[dr] "pi": largest orbit-radius change for the rate the speed channel cannot give (m);
+    0 = speed channel only."""
+    radius_assist_phase_off_rad: float = math.radians(3.0)
+    """"pi": radius assist off while |e_i| is below this (rad)."""
+    radius_assist_phase_on_rad: float = math.radians(8.0)
+    """"pi": radius assist fully on above this |e_i| (rad)."""
+    radius_assist_rate_m_s: float = 2.0
+    """"pi": slew limit of the assisted radius (m/s)."""
     source_strength_m_s: float = 20.4
     """[Q_source] Source speed at an obstacle's inflated boundary (m/s): a circle of inflated
     radius a induces Q a / d at distance d from its centre. Paper: 20.4 (= 1.02 Q_sink)."""
@@ -141,6 +171,19 @@ class GuidanceParams:
             problems.append("need 0 <= window_on_m < window_off_m")
         if self.formulation not in ("A", "B"):
             problems.append("formulation must be A or B")
+        if self.phase_controller not in ("p", "pi"):
+            problems.append("phase_controller must be p or pi")
+        for name in ("phase_integral_gain_1_s2", "phase_integral_max_rad_s",
+                     "phase_integral_zone_rad", "phase_integral_range_zone_m",
+                     "phase_rate_max_rad_s", "phase_reset_gap_s", "speed_margin_m_s",
+                     "radius_assist_max_m", "radius_assist_phase_off_rad",
+                     "radius_assist_rate_m_s"):
+            if not getattr(self, name) >= 0:
+                problems.append(f"{name} must be >= 0")
+        if not self.radius_assist_phase_on_rad > self.radius_assist_phase_off_rad:
+            problems.append("need radius_assist_phase_on_rad > radius_assist_phase_off_rad")
+        if not self.radius_assist_max_m < self.standoff_radius_m:
+            problems.append("need radius_assist_max_m < standoff_radius_m")
         if not 0 <= self.radius_phase_max_m < self.standoff_radius_m:
             problems.append("need 0 <= radius_phase_max_m < standoff_radius_m")
         if self.phase_spacing_rad is not None and not 0 < self.phase_spacing_rad <= 2 * math.pi:
@@ -176,4 +219,11 @@ the closing speed ("safe", guidance.md 3.2). With the paper's Q_source = 20.4 th
 5-18 s late (as over MAVLink, while the companion reads parameters and pre-streams) crossed
 wall_b in 5 of 16 runs; with "safe" sources in none (clearance >= 100 m, phase 112-132 deg)."""
 
-PRESETS: dict[str, GuidanceParams] = {"paper": PAPER, "companion-20hz": COMPANION_20HZ}
+PHASE_PI = replace(COMPANION_20HZ, phase_controller="pi", phase_gain_1_s=0.02)
+"""Issue 17 (guidance.md 12): ``companion-20hz`` with the "pi" phase controller: K_p 0.02 1/s
+(slowest phase mode, ring gain normalised by n), K_I 1e-4 1/s^2 with anti-windup and resets,
+the speed demand kept feasible around the orbit, and up to 30 m of orbit radius while the
+phase is more than 3-8 deg off. Feed-forward by finite difference of the desired heading."""
+
+PRESETS: dict[str, GuidanceParams] = {"paper": PAPER, "companion-20hz": COMPANION_20HZ,
+                                      "phase-pi": PHASE_PI}

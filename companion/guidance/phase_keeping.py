@@ -75,6 +75,12 @@ def resolve_spacing_rad(spacing_rad: float | None, live_count: int) -> float:
     return TWO_PI / max(live_count, 1)
 
 
+def uses_ring(spacing_rad: float | None, live_count: int, law: PhaseLaw) -> bool:
+    """Whether ``phase_errors`` applies the ring law for this spacing, live count and law."""
+    spacing = resolve_spacing_rad(spacing_rad, live_count)
+    return law == "ring" or (law == "auto" and abs(spacing * live_count - TWO_PI) < 1e-6)
+
+
 def phase_errors(phase_rad: FloatArray, live: BoolArray, orbit_sense: int,
                  spacing_rad: float | None, law: PhaseLaw) -> FloatArray:
     """Phase error of every vehicle (0 for vehicles that are not live).

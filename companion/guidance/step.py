@@ -6,7 +6,9 @@ vehicle i, with the target p_t, v_t, the wind W and phases theta_k of the live v
 
 1. z_r = p_i - p_t, r = |z_r|, theta_i = arg z_r (within the target guard: hold psi_d).
 2. Unit field f_hat (eq. 1.1).
-3. Phase keeping: v_i = clip(v0 + K_v r_d e_i, v_min, v_max) (ring or chain law).
+3. Phase keeping: v_i = clip(v0 + K_v r_d e_i, v_min, v_max) (ring or chain law); or, with
+   ``phase_controller="pi"``, the saturated PI rate demand of phase_control.py (guidance.md
+   12): v_i within the speeds the airspeed envelope allows there, and the orbit radius r_i.
 4. Obstacle-free demand: g0 = v_t + v_i f_hat, a0 = g0 - W, u1 = clip(|a0|, v_min, v_max).
 5. Sources: a = a0 + sum_j w_j Q_j S_j (+ vortex; + fleet members if enabled); inside an
    inflated boundary, psi_d = the outward normal (emergency).
@@ -28,10 +30,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.guidance import lyapunov_field as lgvf
+from companion.guidance import phase_control as pic
 from companion.guidance.arrays import BoolArray, ComplexArray, FloatArray, Int8Array
 from companion.guidance.obstacles import ObstacleSet, evaluate, window_weight
 from companion.guidance.params import GuidanceParams
-from companion.guidance.phase_keeping import phase_errors
+from companion.guidance.phase_keeping import phase_errors, uses_ring
 
 Vec2 = tuple[float, float] | FloatArray
 """A plane vector (x, y): a pair of floats or a (2,) array."""
@@ -82,6 +85,12 @@ class GuidanceState:
     has_heading_demand: BoolArray
     vortex_sense: Int8Array
     """(n, obstacles) latched vortex sense (+1/-1, 0 = unlatched)."""
+    phase_integral_rad_s: FloatArray | None = None
+    """"pi" phase controller: integral term xi_i (rad/s); None = zeros (guidance.md 12)."""
+    valid_prev: BoolArray | None = None
+    """"pi": the vehicles valid at the previous step (a change resets the integrals)."""
+    radius_m: FloatArray | None = None
+    """"pi": the previous orbit radius r_i per vehicle (None = r_d)."""
 
     @classmethod
     def initial(cls, vehicles: int, obstacles: int) -> GuidanceState:
@@ -185,9 +194,27 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
     # each vehicle's orbit radius).
     e = phase_errors(theta, valid, lam, params.phase_spacing_rad, params.phase_law)
     v0 = params.field_speed_m_s
-    if params.formulation == "A":
+    use_pi = params.formulation == "A" and params.phase_controller == "pi"
+    if use_pi:
+        gains = _pi_gains(params)
+        n_live = int(np.count_nonzero(valid))
+        k_n = pic.ring_gain(n_live, uses_ring(params.phase_spacing_rad, n_live,
+                                              params.phase_law))
+        xi = (state.phase_integral_rad_s if state.phase_integral_rad_s is not None
+              else np.zeros(n))
+        rate, rate_raw = pic.rate_demand(gains, k_n, e, xi)
+        w0 = v0 / rd
+        c_air = v_t - wind
+        lo, hi = pic.speed_bounds(lgvf.unit_field(z_r, rd, lam), c_air, v_min, v_max,
+                                  params.speed_margin_m_s)
+        v_i = pic.speed_demand(rd, w0, rate, lo, hi)
+        r_prev = np.where(state.has_heading_demand & valid,
+                          state.radius_m if state.radius_m is not None else rd, rd)
+        radius: float | FloatArray = np.where(
+            valid, pic.radius_demand(gains, rd, w0, rate, v_i, e, r_prev, dt), rd)
+    elif params.formulation == "A":
         v_i = _clip(v0 + params.phase_gain_1_s * rd * e, v_min, v_max)
-        radius: float | FloatArray = rd
+        radius = rd
     else:
         # Angular rate v0 / r_i = v0 / r_d + K_v e  ->  r_i = r_d v0 / (v0 + K_v r_d e).
         v_i = np.full(n, v0)
@@ -197,6 +224,9 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
 
     # 2. Unit field about each vehicle's orbit radius.
     f_hat = lgvf.unit_field(z_r, radius, lam)
+    if use_pi:  # the bounds of (12.3) along the field actually flown
+        lo, hi = pic.speed_bounds(f_hat, c_air, v_min, v_max, params.speed_margin_m_s)
+        v_i = pic.speed_demand(rd, w0, rate, lo, hi)
 
     # 4. Obstacle-free demand.
     if params.formulation == "A":  # velocity addition: g0 = v_t + v_i f_hat
@@ -261,12 +291,12 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         any_active = bool(active_count.any())
         # Eq. 1.7 holds for velocity addition without obstacles; otherwise (obstacles near,
         # or formulation B) a wrap-aware finite difference of the desired heading.
-        use_fd = any_active or params.formulation == "B"
+        use_fd = any_active or params.formulation == "B" or use_pi
         if use_fd:
             safe_dt = np.where(dt > 0, dt, 1.0)
             finite_diff = np.where(state.has_heading_demand & (dt > 0),
                                    _wrap(psi_d - prev_psi_d) / safe_dt, 0.0)
-        if params.formulation == "B" or (any_active and active_count.all()):
+        if params.formulation == "B" or use_pi or (any_active and active_count.all()):
             ff = finite_diff
         else:
             field_rate = lgvf.field_direction_rate_rad_s(z_r, v_ground - v_t, radius, lam)
@@ -298,12 +328,40 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         ground_velocity_m_s=ground_velocity, range_m=r, phase_rad=theta, phase_error_rad=e,
         speed_demand_m_s=v_i, emergency=emergency, stagnation=stagnation, target_guard=guard,
         obstacles_active=active_count)
+    if use_pi:  # (12.2): integrate, clamp, reset; frozen while an obstacle acts
+        off_orbit = np.abs(r - radius) > params.phase_integral_range_zone_m
+        freeze = (active_count > 0) | emergency | stagnation | guard | off_orbit
+        reset = pic.reset_mask(gains, valid, state.valid_prev, state.has_heading_demand, dt)
+        xi_next = pic.integral_update(gains, xi, e, rate_raw, dt, freeze, reset)
+        radius_next = np.where(valid, radius, rd)
+        valid_next: BoolArray | None = valid.copy()
+    else:
+        xi_next, radius_next, valid_next = None, None, None
     new_state = GuidanceState(
         heading_demand_rad=np.where(valid, psi_d, state.heading_demand_rad),
         has_heading_demand=state.has_heading_demand | valid,
         vortex_sense=vortex,
+        phase_integral_rad_s=xi_next,
+        valid_prev=valid_next,
+        radius_m=radius_next,
     )
     return commands, new_state
+
+
+def _pi_gains(params: GuidanceParams) -> pic.PhaseControlGains:
+    return pic.PhaseControlGains(
+        proportional_1_s=params.phase_gain_1_s,
+        integral_1_s2=params.phase_integral_gain_1_s2,
+        integral_max_rad_s=params.phase_integral_max_rad_s,
+        rate_max_rad_s=params.phase_rate_max_rad_s,
+        integral_zone_rad=params.phase_integral_zone_rad,
+        integral_range_zone_m=params.phase_integral_range_zone_m,
+        reset_gap_s=params.phase_reset_gap_s,
+        speed_margin_m_s=params.speed_margin_m_s,
+        radius_max_m=params.radius_assist_max_m,
+        radius_phase_off_rad=params.radius_assist_phase_off_rad,
+        radius_phase_on_rad=params.radius_assist_phase_on_rad,
+        radius_rate_max_m_s=params.radius_assist_rate_m_s)
 
 
 def _separation_push(params: GuidanceParams, p: ComplexArray, valid: BoolArray) -> ComplexArray:

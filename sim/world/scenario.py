@@ -30,7 +30,7 @@ from companion.config import (
 from companion.config.companion import AdapterName
 from companion.guidance import GuidanceParams, Obstacle
 from companion.guidance.phase_keeping import resolve_spacing_rad
-from companion.targets import TargetMotion, WaypointTarget
+from companion.targets import ManeuverTarget, TargetMotion, WaypointTarget
 from sim.world.kinematics import AirframeLimits
 
 Point = tuple[float, float]
@@ -189,7 +189,9 @@ class Scenario:
                        "motion": type(self.target).__name__,
                        **({"waypoints_m": [list(p) for p in self.target.waypoints_m],
                            "speed_m_s": self.target.speed_m_s}
-                          if isinstance(self.target, WaypointTarget) else {})},
+                          if isinstance(self.target, WaypointTarget) else {}),
+                       **({"legs": [vars(leg).copy() for leg in self.target.legs]}
+                          if isinstance(self.target, ManeuverTarget) else {})},
             "obstacles": [obstacle_resolved(o) for o in self.obstacles],
             "standoff_radius_m": self.guidance.standoff_radius_m,
             "orbit_sense": self.guidance.orbit_sense,

@@ -1,0 +1,28 @@
+# Suite scenario (issue 17, docs/guidance.md section 12): 2 vehicles, ring spacing 180 deg, the paper's 10 m/s target.
+#
+# Common to the suite: r_d 300 m, v0 20 m/s, airspeed 10-30 m/s, 0.2 rad/s, guidance at 20 Hz
+# (guidance_period_s 0.05, the companion's loop) over a 0.025 s kinematic step. No preset is
+# named: scripts/suite_study.py flies each file with the preset it is given. Pass criteria:
+# every neighbour gap within +-5 deg of the spacing within 300 s of the start or of the last
+# disturbance (a target leg change, or the last time an obstacle was within any vehicle's
+# source window), and range error within 2 m once phase is within 5 deg and no obstacle is active.
+#
+# 2 vehicles start bunched (12 deg apart, 700 m south-east of the target) and must
+# spread to 180 deg. No wind, no obstacles; |v_t| = 10 m/s (the speed channel has no
+# margin: it has authority on part of the orbit only).
+name: suite-2-vehicles
+duration_s: 600
+dt_s: 0.025
+guidance_period_s: 0.05
+origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
+wind_m_s: [0, 0]
+target:
+  start_m: [-400, 0]
+  velocity_m_s: [0, 10]
+vehicles:
+  - {name: uav1, start: {x_m: -50, y_m: -606, heading: field}, altitude_m: 100}
+  - {name: uav2, start: {x_m: 68, y_m: -520, heading: field}, altitude_m: 110}
+guidance:
+  phase_spacing_deg: auto
+output:
+  sample_period_s: 0.1

@@ -1,0 +1,33 @@
+# Suite scenario (issue 17, docs/guidance.md section 12): a target that stops at 200 s and restarts at 350 s.
+#
+# Common to the suite: r_d 300 m, v0 20 m/s, airspeed 10-30 m/s, 0.2 rad/s, guidance at 20 Hz
+# (guidance_period_s 0.05, the companion's loop) over a 0.025 s kinematic step. No preset is
+# named: scripts/suite_study.py flies each file with the preset it is given. Pass criteria:
+# every neighbour gap within +-5 deg of the spacing within 300 s of the start or of the last
+# disturbance (a target leg change, or the last time an obstacle was within any vehicle's
+# source window), and range error within 2 m once phase is within 5 deg and no obstacle is active.
+#
+# Target 10 m/s along +y; stops dead at 200 s (|v_t| 10 -> 0: the airspeed needed around the
+# orbit jumps), waits 150 s, restarts at 10 m/s at 350 s. The last disturbance is at 350 s,
+# so the gaps must be within 5 deg by 650 s.
+name: suite-target-stops
+duration_s: 800
+dt_s: 0.025
+guidance_period_s: 0.05
+origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
+wind_m_s: [0, 0]
+target:
+  start_m: [-400, 0]
+  velocity_m_s: [0, 10]
+  legs:
+    - {duration_s: 200}
+    - {duration_s: 150, speed_m_s: 0}
+    - {duration_s: 450, speed_m_s: 10}
+vehicles:
+  - {name: uav1, start: {x_m: -50, y_m: -606, heading: field}, altitude_m: 100}
+  - {name: uav2, start: {x_m: 68, y_m: -520, heading: field}, altitude_m: 110}
+  - {name: uav3, start: {x_m: 166, y_m: -411, heading: field}, altitude_m: 120}
+guidance:
+  phase_spacing_deg: auto
+output:
+  sample_period_s: 0.1
