@@ -50,7 +50,7 @@ def test_paper_config_loads_with_the_papers_numbers() -> None:
      "cfg.yaml: (top level): obstacles: duplicate names ['square_a']"),
     (lambda m: m.update(dt_s=-1), "cfg.yaml: dt_s: Input should be greater than 0"),
     (lambda m: m["guidance"].update(preset="fast"),
-     "cfg.yaml: guidance.preset: Input should be 'paper' or 'companion-20hz'"),
+     "cfg.yaml: guidance.preset: Input should be 'paper', 'companion-20hz' or 'phase-pi'"),
 ])
 def test_bad_keys_are_named_with_their_reason(edit, expected: str) -> None:  # type: ignore[no-untyped-def]
     mapping = paper_mapping()

@@ -25,7 +25,7 @@ vehicles:
   - {name: uav2, start: {x_m: 468, y_m: -520, heading: field}, altitude_m: 110}
   - {name: uav3, start: {x_m: 566, y_m: -411, heading: field}, altitude_m: 120}
 obstacles:
-  - {id: mover15, kind: circle, points_m: [[3000, 100]], radius_m: 40, velocity_m_s: [-15, 0]}
+  - {id: mover15, kind: circle, center_m: [3000, 100], radius_m: 40, velocity_m_s: [-15, 0]}
 guidance:
   phase_spacing_deg: auto
 output:
