@@ -1,6 +1,7 @@
 """`companion`: the companion computer's command line.
 
-    companion run --config FILE [--dry-run] [--log DIR] [--replay LOGDIR]
+    companion run --config FILE [--dry-run] [--log DIR [--resume | --force]] [--engage ...]
+    companion run --replay LOGDIR --out DIR [--config FILE] [--force]
     companion check-config FILE
     companion params [--preset NAME | --config FILE]
 
@@ -8,6 +9,11 @@ Exit codes of ``run``: 0 mission ended (also after SIGINT/SIGTERM: the end-of-mi
 is carried out and the logs flushed), 1 unexpected failure, 2 bad config, 3 a link could not
 be opened (port in use, no such device), 4 a vehicle unreachable or with a wrong sysid,
 5 refused by the pre-flight check, 6 another companion holds the log folder (LOGDIR/companion.lock).
+
+One run, one folder: a ``--log`` folder that holds an earlier run's files is refused (exit 2)
+unless ``--resume`` (a restart of that run: its logs are appended to, its state.json read; the
+systemd unit passes it) or ``--force`` (cleared first). A replay reads the recording's own
+config and writes to its own ``--out``; a ``--config`` may change only the guidance (a what-if).
 """
 
 from __future__ import annotations
@@ -18,6 +24,7 @@ import sys
 from collections.abc import Sequence
 from dataclasses import fields
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from companion import lockstep
 from companion.clock import wall_s
@@ -25,6 +32,9 @@ from companion.config import ConfigError, GuidanceConfig, load_yaml_mapping, val
 from companion.config.companion import CompanionConfig
 from companion.exit_codes import ExitCode
 from companion.guidance.params import PRESETS, GuidanceParams
+
+if TYPE_CHECKING:
+    from companion.fleet.service_restarts import ExistingLogs
 
 
 def _describe(params: GuidanceParams) -> list[str]:
@@ -104,9 +114,48 @@ def _plot(args: argparse.Namespace) -> int:
     return ExitCode.OK
 
 
+def _usage(message: str) -> int:
+    print(f"companion run: {message}", file=sys.stderr)
+    return ExitCode.USAGE
+
+
+def _replay(args: argparse.Namespace) -> int:
+    """``--replay LOGDIR --out DIR [--config FILE] [--force]`` (companion.fleet.replay)."""
+    from companion.fleet.replay import replay_logs  # noqa: PLC0415
+    from companion.logs import setup_stderr_logging  # noqa: PLC0415
+
+    for given, option in ((args.log, "--log"), (args.resume, "--resume"),
+                          (args.engage, "--engage")):
+        if given:
+            return _usage(f"--replay takes no {option} (it writes to --out DIR and commands "
+                          "nothing)")
+    if args.out is None:
+        return _usage("--replay LOGDIR needs --out DIR (a new folder for replay.jsonl and "
+                      "replay.json; never the recording)")
+    cfg = None
+    if args.config is not None:
+        try:
+            cfg = _load_config(args.config)
+        except ConfigError as exc:
+            print(str(exc), file=sys.stderr)
+            return ExitCode.USAGE
+    setup_stderr_logging("info")
+    return replay_logs(args.replay, args.out, config=cfg,
+                       config_source=None if args.config is None else str(args.config),
+                       force=args.force)
+
+
 def _run(args: argparse.Namespace) -> int:
     from companion.fleet.daemon import run_daemon  # noqa: PLC0415 (keeps the light commands light)
 
+    if args.replay is not None:
+        return _replay(args)
+    if args.config is None:
+        return _usage("--config FILE is required (but with --replay)")
+    if args.out is not None:
+        return _usage("--out is the folder of a --replay; a run logs to --log DIR")
+    if args.log is None and (args.resume or args.force):
+        return _usage(f"{'--resume' if args.resume else '--force'} needs --log DIR")
     try:
         cfg = _load_config(args.config)
     except ConfigError as exc:
@@ -122,8 +171,9 @@ def _run(args: argparse.Namespace) -> int:
                   f"(vehicles: {', '.join(names)}, or all)", file=sys.stderr)
             return ExitCode.USAGE
         engage += wanted
+    existing: ExistingLogs = "resume" if args.resume else "clear" if args.force else "refuse"
     return run_daemon(cfg, source=str(args.config), dry_run=args.dry_run, log_dir=args.log,
-                      replay=args.replay, engage=engage)
+                      engage=engage, existing_logs=existing)
 
 
 def _engage(args: argparse.Namespace) -> int:
@@ -148,13 +198,28 @@ def build_parser() -> argparse.ArgumentParser:
     group.add_argument("--config", type=Path, help="a YAML file with a guidance: section")
     p.set_defaults(run=_params)
     r = sub.add_parser("run", help="run the mission: telemetry -> guidance -> setpoints")
-    r.add_argument("--config", type=Path, required=True)
+    r.add_argument("--config", type=Path, default=None,
+                   help="the companion config (required, but with --replay: there a what-if "
+                        "that may change only the guidance: section)")
     r.add_argument("--dry-run", action="store_true",
                    help="compute and log guidance, command nothing")
     r.add_argument("--log", type=Path, default=None, metavar="DIR",
-                   help="JSONL, events and tlogs (with a JSON sidecar) in DIR")
+                   help="JSONL, events and tlogs (with a JSON sidecar) in DIR; one run, one "
+                        "folder: a DIR holding an earlier run's files is refused (exit 2) "
+                        "without --resume or --force")
+    folder = r.add_mutually_exclusive_group()
+    folder.add_argument("--resume", action="store_true",
+                        help="a restart of the run in --log DIR: append to its logs and read "
+                             "its state.json (the systemd unit passes it; fine on an empty DIR)")
+    folder.add_argument("--force", action="store_true",
+                        help="clear the --log DIR (or the replay's --out DIR) of an earlier "
+                             "run's files first (the signing-timestamp reservations are kept)")
     r.add_argument("--replay", type=Path, default=None, metavar="LOGDIR",
-                   help="feed a recorded log folder's tlogs through the guidance instead")
+                   help="feed a recorded log folder's tlogs through the guidance instead, "
+                        "with the recording's own config; needs --out")
+    r.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="--replay: the folder for replay.jsonl and replay.json (new or empty, "
+                        "never inside the recording)")
     r.add_argument("--engage", action="append", metavar="all|NAME[,NAME]",
                    help="an operator's engagement: the companion may take these vehicles "
                         "whatever LOGDIR/state.json says (without it, only vehicles with a "

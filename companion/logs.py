@@ -11,9 +11,10 @@ import errno
 import json
 import logging
 import math
+import shutil
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Collection, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, TextIO
@@ -129,6 +130,75 @@ def start_new_file(path: Path) -> None:
     move one number up (``uav1.tlog`` -> ``uav1.1.tlog``), nothing is deleted or truncated."""
     if path.exists() and path.stat().st_size > 0:
         shift_set(path, 0, live_own=False)
+
+
+class FolderInUseError(CompanionError, ValueError):
+    """An output folder that holds an earlier run's files (refused without ``--force`` or
+    ``--resume``), or that is not a folder, or that ``--force`` may not clear."""
+
+
+def folder_entries(path: Path, ignore: Collection[str] = ()) -> list[str]:
+    """The names in folder ``path`` (sorted; none when it does not exist), but ``ignore``."""
+    if not path.exists():
+        return []
+    if not path.is_dir():
+        raise FolderInUseError(f"{path}: not a folder")
+    return sorted(p.name for p in path.iterdir() if p.name not in ignore)
+
+
+def _named(names: list[str], shown: int = 4) -> str:
+    more = len(names) - shown
+    return ", ".join(names[:shown]) + (f" and {more} more" if more > 0 else "")
+
+
+def refuse_used_folder(path: Path, names: list[str], *, option: str,
+                       resume: str | None = None) -> FolderInUseError:
+    """The one-line refusal of a folder that holds ``names`` (an earlier run's files): it
+    names the folder and what to do (``--force``, and ``resume`` when a run can go on)."""
+    choices = "--force clears it first"
+    if resume is not None:
+        choices = f"--resume {resume}, {choices}"
+    return FolderInUseError(f"{option} {path}: not empty ({_named(names)}): one run, one "
+                            f"folder; {choices}, or give a new folder")
+
+
+def clear_folder(path: Path, *, keep: Collection[str] = ()) -> list[str]:
+    """``--force``: delete everything in folder ``path`` but the names in ``keep`` (the
+    folder itself stays, with its owner and mode); returns what was deleted. Refused (a
+    FolderInUseError) for the file system's root, the home folder and a folder that holds
+    the working directory: those are never a run's folder."""
+    resolved = path.resolve()
+    cwd = Path.cwd().resolve()
+    if (resolved == Path(resolved.anchor) or resolved == Path.home().resolve()
+            or cwd == resolved or resolved in cwd.parents):
+        raise FolderInUseError(f"{path}: --force will not clear the root, the home folder "
+                               "or a folder that holds the working directory")
+    deleted = []
+    for entry in sorted(resolved.iterdir()):
+        if entry.name in keep:
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+        deleted.append(entry.name)
+    return deleted
+
+
+def prepare_output_folder(path: Path, *, force: bool = False, option: str = "--out",
+                          keep: Collection[str] = ()) -> list[str]:
+    """One run, one folder: a missing or empty ``path`` is created; one that holds an earlier
+    run's files is refused (FolderInUseError, one line naming the folder and ``--force``)
+    unless ``force``, which clears it first (everything but ``keep``). Returns the names
+    cleared."""
+    names = folder_entries(path, keep)
+    cleared: list[str] = []
+    if names:
+        if not force:
+            raise refuse_used_folder(path, names, option=option)
+        cleared = clear_folder(path, keep=keep)
+    path.mkdir(parents=True, exist_ok=True)
+    return cleared
 
 
 ErrorHook = Callable[[dict[str, Any]], None]

@@ -134,7 +134,7 @@ def test_px4_fixed_wing_offboard_carrot_holds_the_standoff(tmp_path: Path) -> No
     assert sent and all(s["type_mask"] == 3576 for s in sent)
     assert all(s["carrot_m"] >= 2 * 20.0 / 0.2 - 1e-6 for s in sent)  # >= 2 R_min
     assert any("formulation B" in line for line in
-               (run.out_dir / "companion" / "process" / "err.log").read_text().splitlines())
+               (run.process("companion").log_dir / "err.log").read_text().splitlines())
     for p in run.plans:  # the stub took position setpoints, never the loiter type
         counts = _summary(run, p.vehicle).get("rejected_by_reason", {})
         assert not any("fw" in k for k in counts), counts

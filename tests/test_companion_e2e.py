@@ -78,10 +78,12 @@ def _assert_paper_criteria(paper_run: FleetRun) -> None:
 def test_replay_reproduces_the_setpoints_that_were_sent(paper_run: FleetRun,
                                                         tmp_path: Path) -> None:
     log_dir = paper_run.out_dir / "companion"
+    recording = sorted(p.name for p in log_dir.iterdir())
+    # (the config the run had: no what-if; the replay writes to its own --out)
     proc = subprocess.run(
         [sys.executable, "-m", "companion.cli", "run", "--config",
          str(paper_run.out_dir / "companion.yaml"), "--replay", str(log_dir),
-         "--log", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300,
+         "--out", str(tmp_path)], cwd=ROOT, capture_output=True, text=True, timeout=300,
         check=False)
     assert proc.returncode == 0, proc.stderr[-2000:]
     report = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -91,6 +93,8 @@ def test_replay_reproduces_the_setpoints_that_were_sent(paper_run: FleetRun,
     assert report["max_velocity_diff_m_s"] < REPLAY_VELOCITY_DIFF_MAX_M_S, report
     assert report["max_yaw_rate_diff_rad_s"] < REPLAY_YAW_RATE_DIFF_MAX_RAD_S, report
     assert (tmp_path / "replay.jsonl").stat().st_size > 0
+    assert json.loads((tmp_path / "replay.json").read_text())["what_if"] == {}
+    assert sorted(p.name for p in log_dir.iterdir()) == recording  # nothing written into it
 
 
 def test_companion_plot_draws_from_its_own_log(paper_run: FleetRun, tmp_path: Path) -> None:

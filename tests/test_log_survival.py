@@ -56,7 +56,8 @@ def _events(folder: Path) -> list[dict[str, Any]]:
 
 def _one_run(folder: Path, frames: range, ticks: int) -> None:
     """What a companion process does to its folder: lock, open, tick, write frames, close."""
-    service = FleetService(_config(), dry_run=True, log_dir=folder, source="test")
+    service = FleetService(_config(), dry_run=True, log_dir=folder, source="test",
+                           existing_logs="resume")  # (a restart, as systemd's unit starts it)
     service._claim_log_dir()
     service._open_logs()
     for k in range(ticks):

@@ -38,9 +38,9 @@ def _config(tmp_path: Path, port: int, duration_s: float) -> Path:
     return cfg
 
 
-def _run_args(cfg: Path, log_dir: Path) -> list[str]:
+def _run_args(cfg: Path, log_dir: Path, *extra: str) -> list[str]:
     return python_module("companion.cli", "run", "--config", str(cfg), "--dry-run",
-                         "--log", str(log_dir))
+                         "--log", str(log_dir), *extra)
 
 
 @pytest.fixture
@@ -87,8 +87,9 @@ def test_a_second_instance_and_a_restart_keep_every_byte(
         first.stop()
     earlier = {name: b"".join(p.read_bytes() for p in rotated_set(log_dir / name))
                for name in LOGS}
-    restart = subprocess.run(_run_args(_config(tmp_path, port, 10.0), log_dir), cwd=ROOT,
-                             capture_output=True, text=True, timeout=90, check=False)
+    # a restart: --resume carries on the run in the folder (as the systemd unit does)
+    restart = subprocess.run(_run_args(_config(tmp_path, port, 10.0), log_dir, "--resume"),
+                             cwd=ROOT, capture_output=True, text=True, timeout=90, check=False)
     assert restart.returncode == 0, restart.stderr
     for name in LOGS[:3]:
         data = b"".join(p.read_bytes() for p in rotated_set(log_dir / name))

@@ -211,8 +211,8 @@ async def soak(out: Path, *, duration_s: float = DURATION_S, time_scale: float =
     events = [e for part in rotated_set(log_dir / "events.jsonl") for e in read_jsonl(part)]
     resources = next((e for e in reversed(events) if e["event"] == "resources"), None)
     excursions = range_excursions(run, duration_s, SETTLE_TIME_MAX_S)
-    ended = [line for line in (log_dir / "process" / "err.log").read_text().splitlines()
-             if " mission ended " in line]
+    stderr = (run.process("companion").log_dir / "err.log").read_text()
+    ended = [line for line in stderr.splitlines() if " mission ended " in line]
     return {"run": run, "wall_s": wall_s, "rss": samples.figures(), "metrics": metrics,
             "failures": failures, "log_files": log_files(log_dir),
             "excursions": excursions,

@@ -107,6 +107,8 @@ def test_the_unit_carries_the_hardening_and_restart_policy() -> None:
     assert svc["ProtectSystem"] == "strict"
     assert svc["ReadWritePaths"] == "/var/log/uav-companion"
     assert "--log /var/log/uav-companion/" in svc["ExecStart"]
+    # a restart carries on the run in its log folder (one run, one folder: without it, exit 2)
+    assert svc["ExecStart"].split()[-1] == "--resume"
     assert svc["CapabilityBoundingSet"] == ""
     assert svc["SupplementaryGroups"] == "dialout"
     assert svc["RestrictAddressFamilies"].split() == ["AF_INET", "AF_INET6", "AF_UNIX"]

@@ -13,6 +13,7 @@ from companion import lockstep
 from companion.config.companion import CompanionConfig
 from companion.exit_codes import ExitCode
 from companion.fleet.service import FleetService
+from companion.fleet.service_restarts import ExistingLogs
 from companion.logs import setup_stderr_logging
 
 log = logging.getLogger("companion")
@@ -39,15 +40,13 @@ async def _main(service: FleetService) -> int:
 
 
 def run_daemon(config: CompanionConfig, *, source: str, dry_run: bool, log_dir: Path | None,
-               replay: Path | None = None, engage: Sequence[str] = ()) -> int:
+               engage: Sequence[str] = (), existing_logs: ExistingLogs = "refuse") -> int:
+    """``companion run``; ``existing_logs``: what to do with an earlier run's files in
+    ``log_dir`` (refuse, ``--resume`` or ``--force``: companion.fleet.service_restarts)."""
     setup_stderr_logging(config.logging.level)
-    if replay is not None:
-        from companion.fleet.replay import replay_logs  # noqa: PLC0415
-
-        return replay_logs(config, replay, log_dir_out=log_dir)
     try:
         service = FleetService(config, dry_run=dry_run, log_dir=log_dir, source=source,
-                               engage=engage)
+                               engage=engage, existing_logs=existing_logs)
     except ValueError as exc:  # a setting that fails only when used (bus.password_file)
         log.error("%s: %s", source, exc)
         return ExitCode.USAGE  # not restarted by systemd (RestartPreventExitStatus)

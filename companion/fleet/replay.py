@@ -24,7 +24,7 @@ from companion.estimation.wind import WindSource
 from companion.exit_codes import ExitCode
 from companion.fleet.fleet_guidance import FleetGuidance, tick_record
 from companion.guidance import ObstacleSet
-from companion.logs import JsonlLog, read_jsonl
+from companion.logs import FolderInUseError, JsonlLog, prepare_output_folder, read_jsonl
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.enums import COMPANION_COMPID
@@ -149,10 +149,53 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
     return report
 
 
-def replay_logs(config: CompanionConfig, log_dir: Path, *, log_dir_out: Path | None = None
-                ) -> int:
-    """``companion run --replay LOGDIR [--log OUT]``: returns an exit code. The recording's
-    own config (from its sidecar) decides what is replayed; ``config`` is only checked."""
+WHAT_IF_SECTION = "guidance"
+"""The one config section a replay's ``--config`` may change (a what-if of the guidance)."""
+
+REPLAY_RECORD = "replay.json"
+"""In the replay's ``--out``: which recording, which config, what it changed, the report."""
+
+
+def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
+    """A config dump as {dotted key path: leaf value} (list items as ``key[i]``)."""
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for k, v in value.items():
+            out |= _flatten(v, f"{prefix}.{k}" if prefix else str(k))
+        return out or {prefix: {}}
+    if isinstance(value, list):
+        out = {}
+        for k, v in enumerate(value):
+            out |= _flatten(v, f"{prefix}[{k}]")
+        return out or {prefix: []}
+    return {prefix: value}
+
+
+def config_differences(recorded: CompanionConfig, given: CompanionConfig
+                       ) -> dict[str, dict[str, Any]]:
+    """Every key whose value differs between the two configs: {path: {recorded, given}}
+    (a key only one of them has: None on the other side)."""
+    a = _flatten(json.loads(recorded.model_dump_json()))
+    b = _flatten(json.loads(given.model_dump_json()))
+    return {k: {"recorded": a.get(k), "given": b.get(k)}
+            for k in sorted(a.keys() | b.keys()) if a.get(k) != b.get(k)}
+
+
+def _inside(path: Path, folder: Path) -> bool:
+    p, f = path.resolve(), folder.resolve()
+    return p == f or f in p.parents
+
+
+def replay_logs(log_dir: Path, out_dir: Path, *, config: CompanionConfig | None = None,
+                config_source: str | None = None, force: bool = False) -> int:
+    """``companion run --replay LOGDIR --out DIR [--config FILE] [--force]``: returns an exit
+    code. The recording's own config (its sidecar's) is replayed; a ``config`` that differs
+    from it only in its ``guidance:`` section is a what-if (that guidance, on the recorded
+    vehicles, links and ticks); one that differs anywhere else is refused. Everything goes to
+    ``out_dir`` (one run, one folder: never inside the recording, refused when it holds an
+    earlier run's files unless ``force``): replay.jsonl (what the guidance would have
+    commanded, per tick and vehicle) and replay.json (the recording, the config used, the
+    what-if differences and the report). The recording is only read."""
     try:
         sidecar = json.loads((log_dir / SIDECAR).read_text(encoding="utf-8"))
         recorded = validate(CompanionConfig, sidecar.get("config"), str(log_dir / SIDECAR))
@@ -162,17 +205,47 @@ def replay_logs(config: CompanionConfig, log_dir: Path, *, log_dir_out: Path | N
     except ConfigError as exc:
         log.error("%s", exc)
         return ExitCode.USAGE
-    if [v.name for v in config.vehicles] != [v.name for v in recorded.vehicles]:
-        log.warning("the config's vehicles differ from the recording's; replaying the "
-                    "recording's", extra={"fields": {"recording": str(log_dir)}})
-    out = JsonlLog((log_dir_out or log_dir) / "replay.jsonl", rotation=config.logging.rotation())
+    used, what_if = recorded, {}
+    if config is not None:
+        differences = config_differences(recorded, config)
+        refused = [k for k in differences if k.split(".")[0] != WHAT_IF_SECTION]
+        if refused:
+            more = f" and {len(refused) - 4} more" if len(refused) > 4 else ""
+            log.error("%s: differs from the recording's config (%s) in %s%s; a replay's "
+                      "--config may change only its %s: section (a what-if); leave --config "
+                      "out to replay the recording as it was", config_source or "--config",
+                      log_dir / SIDECAR, ", ".join(refused[:4]), more, WHAT_IF_SECTION)
+            return ExitCode.USAGE
+        what_if = differences
+        used = recorded.model_copy(update={WHAT_IF_SECTION: config.guidance})
+    if _inside(out_dir, log_dir):
+        log.error("--out %s: inside the recording %s; a replay never writes into it",
+                  out_dir, log_dir)
+        return ExitCode.USAGE
     try:
-        report = replay(recorded, log_dir, out)
-    except ValueError as exc:
+        prepare_output_folder(out_dir, force=force, option="--out")
+    except FolderInUseError as exc:
+        log.error("%s", exc)
+        return ExitCode.USAGE
+    except OSError as exc:
+        log.error("--out %s: cannot use the folder: %s", out_dir, exc.strerror or exc)
+        return ExitCode.USAGE
+    if what_if:
+        log.info("what-if replay", extra={"fields": {"config": config_source,
+                                                     "changed": ",".join(what_if)}})
+    out = JsonlLog(out_dir / "replay.jsonl", rotation=used.logging.rotation())
+    try:
+        report = replay(used, log_dir, out)
+    except (ValueError, OSError) as exc:
         log.error("%s: %s", log_dir, exc)
         return ExitCode.USAGE
     finally:
         out.close()
+    (out_dir / REPLAY_RECORD).write_text(json.dumps({
+        "recording": str(log_dir),
+        "config": (f"{log_dir / SIDECAR} (the recording's)" if config is None
+                   else config_source),
+        "what_if": what_if, "report": vars(report)}, indent=1) + "\n", encoding="utf-8")
     log.info("replay done", extra={"fields": vars(report)})
     print(json.dumps(vars(report)))
     return ExitCode.OK

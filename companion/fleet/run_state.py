@@ -78,6 +78,21 @@ class RunLock:
             f.flush()
         self._file = f
 
+    def check_free(self) -> None:
+        """AlreadyRunningError when another process holds the lock; otherwise nothing is
+        taken or written (a start that refuses the folder leaves its lock file as it was)."""
+        if not self.path.exists():
+            return
+        with self.path.open("r", encoding="utf-8") as f:
+            try:
+                fcntl.flock(f.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = f.read().strip() or "?"
+                raise AlreadyRunningError(
+                    f"{self.path}: another companion (pid {holder}) runs on this log folder; "
+                    "two would command the same vehicles") from None
+            fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
     def release(self) -> None:
         if self._file is not None:
             with contextlib.suppress(OSError):

@@ -36,9 +36,9 @@ from companion.fleet.run_state import (
 )
 from companion.fleet.sd_notify import Notifier
 from companion.fleet.service_bus import ServiceBus
-from companion.fleet.service_restarts import ServiceRestarts
+from companion.fleet.service_restarts import ExistingLogs, ServiceRestarts
 from companion.guidance import ObstacleSet
-from companion.logs import JsonlLog
+from companion.logs import FolderInUseError, JsonlLog
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.link import LinkError
 from companion.mavlink.tlog import TlogWriter
@@ -73,8 +73,11 @@ class FleetService(ServiceRestarts, ServiceBus):
     def __init__(self, config: CompanionConfig, *, dry_run: bool = False,
                  log_dir: Path | None = None, source: str = "<config>",
                  clock: MissionClock | None = None,
-                 engage: Collection[str] = ()) -> None:
+                 engage: Collection[str] = (),
+                 existing_logs: ExistingLogs = "refuse") -> None:
         self.config = config
+        self.existing_logs: ExistingLogs = existing_logs
+        """An earlier run's files in ``log_dir``: refused, resumed or cleared (_claim_log_dir)."""
         self.engage = frozenset(engage)
         """Vehicles an operator engages at this start (``companion run --engage``)."""
         self.dry_run = dry_run
@@ -137,6 +140,9 @@ class FleetService(ServiceRestarts, ServiceBus):
         except AlreadyRunningError as exc:
             log.error("%s", exc)
             return ExitCode.RUNNING
+        except FolderInUseError as exc:  # one run, one folder (--resume or --force)
+            log.error("%s", exc)
+            return ExitCode.USAGE
         except OSError as exc:  # a folder it may not create or write: a deployment error
             log.error("%s: cannot use the log folder: %s", self.log_dir, exc.strerror or exc)
             return ExitCode.USAGE

@@ -6,9 +6,11 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Set
+from typing import Literal
 
 from companion.clock import wall_s
 from companion.fleet.run_state import (
+    LOCK_FILE,
     STATE_FILE,
     Record,
     Restored,
@@ -17,27 +19,49 @@ from companion.fleet.run_state import (
     take_engage_request,
 )
 from companion.fleet.service_logs import ServiceLogs
-from companion.logs import failure_info
+from companion.logs import clear_folder, failure_info, folder_entries, refuse_used_folder
 from companion.mavlink.signing import SIGNING_STATE_SUFFIX
 from companion.vehicle.session import VehicleSession
 
 log = logging.getLogger("companion")
+
+ExistingLogs = Literal["refuse", "resume", "clear"]
+"""What a start does with a log folder that holds an earlier run's files: refuse it (exit 2),
+resume that run (``--resume``: a restart, as systemd's unit does) or clear it (``--force``)."""
+
+RESUME_HINT = "continues that run (a restart; the systemd unit passes it)"
 
 
 class ServiceRestarts(ServiceLogs):
     """The run state of a FleetService (its fields)."""
 
     engage: Set[str]
+    existing_logs: ExistingLogs
     _lock: RunLock | None
     _state: RunState | None
     _state_failed: bool
 
     def _claim_log_dir(self) -> None:
+        """Take the log folder: its lock first (another companion on it: AlreadyRunningError,
+        whatever the folder holds), then one run, one folder (``existing_logs``): an earlier
+        run's files are refused (FolderInUseError) unless this start resumes that run (a
+        restart) or clears them (``--force``: all but the lock and the signing-timestamp
+        reservations, which protect the autopilots' replay check, not a run's record)."""
         if self.log_dir is None:
             return
+        earlier = folder_entries(self.log_dir, (LOCK_FILE,))
+        if earlier and self.existing_logs == "refuse":
+            RunLock(self.log_dir).check_free()  # (a live companion's folder: exit 6 first)
+            raise refuse_used_folder(self.log_dir, earlier, option="--log",
+                                     resume=RESUME_HINT)  # (not a byte written)
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self._lock = RunLock(self.log_dir)
         self._lock.acquire()
+        if earlier and self.existing_logs == "clear":
+            kept = [n for n in earlier if n.endswith(SIGNING_STATE_SUFFIX)]
+            cleared = clear_folder(self.log_dir, keep=(LOCK_FILE, *kept))
+            log.warning("%s: --force: cleared an earlier run's files", self.log_dir,
+                        extra={"fields": {"cleared": len(cleared), "kept": kept}})
         for s in self.sessions:  # under the lock: one writer per reservation file
             if isinstance(s, VehicleSession):
                 s.signing_state = self.log_dir / f"{s.name}{SIGNING_STATE_SUFFIX}"

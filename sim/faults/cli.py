@@ -3,8 +3,9 @@ fault, one table row per fault with the guidance metrics, the recovery times and
 
 Runs one fault at a time (each starts its own stubs, proxies, companion or broker on free
 loopback ports and ends them by pid), writes every run under --out DIR/<fault>/ and the rows to
-DIR/faults.json. Exit 0 when every row passes, 1 when one fails, 2 for bad arguments, 130
-when interrupted (SIGINT or SIGTERM: the running row's processes are ended by pid first).
+DIR/faults.json (DIR new or empty; --force clears it first). Exit 0 when every row passes,
+1 when one fails, 2 for bad arguments (or a used --out), 130 when interrupted (SIGINT or
+SIGTERM: the running row's processes are ended by pid first).
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from typing import Any
 
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
+from companion.logs import FolderInUseError, prepare_output_folder
 from sim.cli_args import add_subcommand
 from sim.errors import SimError
 from sim.faults.catalog import FAULT_NAMES, FAULTS, fault_by_name
@@ -61,7 +63,11 @@ async def _until_signalled(row: Coroutine[Any, Any, Any]) -> Any:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("faults", nargs="*", metavar="FAULT",
                    help=f"faults to run (default all): {', '.join(FAULT_NAMES)}")
-    p.add_argument("--out", type=Path, required=True, help="folder for the runs and faults.json")
+    p.add_argument("--out", type=Path, required=True,
+                   help="folder for the runs and faults.json: new or empty (one run, one "
+                        "folder)")
+    p.add_argument("--force", action="store_true",
+                   help="clear the --out folder of an earlier matrix's files first")
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
                    help="scenario YAML (default configs/paper.yaml)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -102,7 +108,14 @@ def run(args: argparse.Namespace) -> int:
             and (args.time_scale is None or args.time_scale > 0)):
         print("sim faults: --duration and --time-scale must be > 0", file=sys.stderr)
         return ExitCode.USAGE
-    args.out.mkdir(parents=True, exist_ok=True)
+    try:
+        prepare_output_folder(args.out, force=args.force)
+    except FolderInUseError as exc:
+        print(f"sim faults: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
+    except OSError as exc:
+        print(f"sim faults: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return ExitCode.USAGE
     print(TABLE_HEADER)
     print("|" + "---|" * (TABLE_HEADER.count("|") - 1), flush=True)
     results = []

@@ -68,10 +68,25 @@ def companion_process(config_path: Path, log_dir: Path, *, dry_run: bool = False
         argv.append("--dry-run")
     if engage:
         argv += [ENGAGE_ARG, "all"]
-    return ManagedProcess("companion", argv, log_dir / "process")
+    # (its stdout and stderr beside its log folder, not in it: the companion takes only an
+    # empty or new --log folder)
+    return ManagedProcess("companion", argv, process_log_dir(log_dir))
+
+
+def process_log_dir(log_dir: Path) -> Path:
+    """Where a companion process's stdout and stderr go: ``<log folder>-process``."""
+    return log_dir.parent / f"{log_dir.name}-process"
 
 
 ENGAGE_ARG = "--engage"
+RESUME_ARG = "--resume"
+
+
+def as_restarted(argv: Sequence[str]) -> list[str]:
+    """The command line a service unit restarts: without ``--engage X``, with ``--resume``
+    (the restarted process carries on the run in the same log folder)."""
+    out = without_engage(argv)
+    return out if RESUME_ARG in out else [*out, RESUME_ARG]
 
 
 def without_engage(argv: Sequence[str]) -> list[str]:

@@ -99,9 +99,8 @@ def add_distributed(run: FleetRun, plans: list[StubPlan], *, scenario_source: di
             mapping.pop("target", None)
         if edit_companion is not None:
             edit_companion(mapping)
-        folder = run.out_dir / f"companion-{plan.vehicle}"
-        folder.mkdir(parents=True, exist_ok=True)
-        cfg = folder / "companion.yaml"
+        folder = run.out_dir / f"companion-{plan.vehicle}"  # its log folder (new: one run)
+        cfg = run.out_dir / f"companion-{plan.vehicle}.yaml"
         cfg.write_text(yaml.safe_dump(mapping, sort_keys=False), encoding="utf-8")
         proc = companion_process(cfg, folder)
         proc.name = f"companion-{plan.vehicle}"

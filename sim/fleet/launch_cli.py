@@ -7,7 +7,10 @@ px4-fw-offboard -> px4 fixed-wing, ardupilot-copter -> ardupilot multicopter, ar
 -> ardupilot fixed-wing. --adapter NAME sets the default, --adapter VEHICLE=NAME one vehicle
 (repeatable); a vehicle's own `adapter` key in the scenario comes between the two.
 
-Exit codes: 0 done, 2 bad config or a plan that cannot start (nothing was started),
+One run, one folder: an --out folder that holds an earlier run's files is refused unless
+--force (which clears it first).
+
+Exit codes: 0 done, 2 bad config, a used --out or a plan that cannot start (nothing was started),
 1 a process failed, 130 interrupted before the duration.
 """
 
@@ -22,6 +25,7 @@ from typing import Any, NoReturn
 
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
+from companion.logs import FolderInUseError, prepare_output_folder
 from sim.cli_args import add_subcommand
 from sim.errors import SimError
 from sim.fleet.adapters import ADAPTER_STUBS
@@ -34,7 +38,10 @@ from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
-    p.add_argument("--out", type=Path, required=True, help="run folder (stub logs, outputs)")
+    p.add_argument("--out", type=Path, required=True,
+                   help="run folder (stub logs, outputs): new or empty (one run, one folder)")
+    p.add_argument("--force", action="store_true",
+                   help="clear the --out folder of an earlier run's files first")
     p.add_argument("--duration", type=float, default=None, metavar="S",
                    help="end after S mission seconds and write the merged outputs")
     p.add_argument("--time-scale", type=float, default=1.0, help="mission s per wall s")
@@ -153,6 +160,14 @@ def run(args: argparse.Namespace) -> int:
     try:
         adapter, adapters = parse_adapter_args(args.adapter)
         impair = parse_impair_args(args.impair, [v.name for v in scn.vehicles])
+        prepare_output_folder(args.out, force=args.force)  # (the last check before a start)
+    except (LaunchError, FolderInUseError) as exc:
+        print(f"sim fleet: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
+    except OSError as exc:
+        print(f"sim fleet: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return ExitCode.USAGE
+    try:
         return asyncio.run(launch(scn, args.out, ports=ports, time_scale=args.time_scale,
                                   duration_s=args.duration, frozen=not args.no_freeze,
                                   airframe=args.airframe, lead_s=args.lead,

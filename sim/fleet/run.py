@@ -23,7 +23,7 @@ import numpy as np
 from companion.analysis.outputs import RunOutputs, write_run_outputs
 from companion.analysis.trajectory import Trajectory
 from companion.exit_codes import ExitCode
-from sim.fleet.companion_config import without_engage
+from sim.fleet.companion_config import as_restarted
 from sim.fleet.errors import LaunchError
 from sim.fleet.ground_start import vehicle_altitudes
 from sim.fleet.lockstep import STEP_MISSION_S, Authority
@@ -293,7 +293,8 @@ class FleetRun:
         """End one process by pid (SIGTERM; SIGKILL with ``crash``), keep it down for
         ``down_s`` mission seconds, start a new one with the same command line (a stub: the
         same sysid and ports, resuming its flight where the old one left it; a companion:
-        without its ``--engage``, as systemd restarts it; ``while_down`` runs before the start)
+        without its ``--engage`` and with ``--resume``, as systemd's unit restarts it;
+        ``while_down`` runs before the start)
         and wait until it is up. The new process logs to <its log folder>-restart-<k>; a
         stub's summary.json is kept as summary-<k>.json first (its truth.csv goes on)."""
         index, proc = next((k, p) for k, p in enumerate(self.processes)
@@ -312,7 +313,7 @@ class FleetRun:
                 summary.rename(plan.log_dir / f"summary-{k}.json")
             argv = self.stub_argv(plan, resume_flight=True)
         elif proc.name == "companion" or proc.name.startswith("companion-"):
-            argv = without_engage(proc.argv)
+            argv = as_restarted(proc.argv)  # (--resume: the same log folder, carried on)
         if self.authority is not None and down_s > 0:
             self.authority.release()
             await self.at_mission_s(down_at + down_s)

@@ -1,6 +1,10 @@
 """`sim scenario CONFIG --out DIR`: run a scenario in the kinematic simulator and write its files.
 
-Exit codes: 0 run written (criteria printed, pass or fail), 2 bad config or arguments.
+One run, one folder: an --out folder that holds an earlier run's files is refused unless
+--force (which clears it first).
+
+Exit codes: 0 run written (criteria printed, pass or fail), 2 bad config or arguments (or a
+used --out).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import yaml
 from companion.analysis.outputs import summary_lines, write_run_outputs
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
+from companion.logs import prepare_output_folder
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 from sim.world.simulator import simulate
 
@@ -25,7 +30,10 @@ def register(sub: Any) -> None:
                        description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
-    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.add_argument("--out", type=Path, required=True,
+                   help="output folder: new or empty (one run, one folder)")
+    p.add_argument("--force", action="store_true",
+                   help="clear the --out folder of an earlier run's files first")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a config key (dotted path, YAML value), e.g. "
                         "--set wind_m_s=[5,0] --set 'vehicles[0].start.x_m=900' "
@@ -89,8 +97,12 @@ def run(args: argparse.Namespace) -> int:
         for assignment in args.overrides:
             apply_override(data, assignment)
         scn = scenario_from_mapping(data, source)
-    except (ConfigError, ValueError) as exc:
+        prepare_output_folder(args.out, force=args.force)
+    except (ConfigError, ValueError) as exc:  # (a FolderInUseError is a ValueError)
         print(f"sim scenario: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
+    except OSError as exc:
+        print(f"sim scenario: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
         return ExitCode.USAGE
     progress = ProgressBar(f"{scn.name}: {scn.duration_s:.0f} s", not args.quiet)
     t0 = time.perf_counter()
