@@ -8,7 +8,7 @@ the baseline comparison in the same run (growth in the first 10 minutes, 120-600
 the rest, 600-3600 s); the log files left and their rotations; the companion's counters (its
 final ``resources`` event); the guidance metrics from the stubs' ground truth.
 
-Usage: .venv/bin/python scripts/soak.py [--duration 3600] [--time-scale 20] [--out DIR]
+Usage: .venv/bin/python scripts/soak.py [--duration 3600] [--time-scale 20] [--out DIR [--force]]
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from companion.exit_codes import ExitCode  # noqa: E402
+from companion.logs import FolderInUseError, prepare_output_folder  # noqa: E402
 from tests.test_soak import (  # noqa: E402
     DURATION_S,
     FILES_KEPT,
@@ -42,9 +43,16 @@ def main() -> int:
     ap.add_argument("--time-scale", type=float, default=TIME_SCALE)
     ap.add_argument("--max-file-mb", type=float, default=MAX_FILE_MB)
     ap.add_argument("--files-kept", type=int, default=FILES_KEPT)
-    ap.add_argument("--out", type=Path, default=None, help="run folder (default: a temp dir)")
+    ap.add_argument("--out", type=Path, default=None,
+                    help="run folder, new or empty (default: a temp dir)")
+    ap.add_argument("--force", action="store_true", help="clear --out of an earlier run first")
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="soak-"))
+    try:  # one run, one folder
+        prepare_output_folder(out, force=args.force)
+    except (FolderInUseError, OSError) as exc:
+        print(f"soak: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
     print(f"soak: {args.duration:g} mission s at time scale {args.time_scale:g}, logs rotated "
           f"at {args.max_file_mb:g} MB x {args.files_kept} files; {platform.python_version()}, "
           f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}; out {out}")
