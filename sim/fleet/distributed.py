@@ -137,10 +137,9 @@ def add_distributed(run: FleetRun, plans: list[StubPlan], *, scenario_source: di
             target_from_bus=target is not None)
         if edit_companion is not None:
             edit_companion(mapping)
-        folder = run.out_dir / f"companion-{plan.vehicle}"
-        cfg = folder / "companion.yaml"
+        folder = run.out_dir / f"companion-{plan.vehicle}"  # its log folder (new: one run)
+        cfg = run.out_dir / f"companion-{plan.vehicle}.yaml"
         check_companion_config(mapping, str(cfg))
-        folder.mkdir(parents=True, exist_ok=True)
         cfg.write_text(yaml.safe_dump(mapping, sort_keys=False), encoding="utf-8")
         proc = companion_process(cfg, folder)
         proc.name = f"companion-{plan.vehicle}"

@@ -14,9 +14,12 @@ The whole plan is checked before the first process starts: the scenario, the num
 (--duration, --time-scale, --lead), the ports, the stubs' parameters and the companion config(s)
 the run will write (validated by the companion's own loader). --check does only that.
 
-Exit codes: 0 done (or --check passed), 2 bad config or a plan that cannot start (nothing was
-started; one line per problem), 1 a process failed (with the last lines of its err.log),
-130 interrupted before the duration.
+One run, one folder: an --out folder that holds an earlier run's files is refused unless
+--force (which clears it first).
+
+Exit codes: 0 done (or --check passed), 2 bad config, a used --out or a plan that cannot start
+(nothing was started; one line per problem), 1 a process failed (with the last lines of its
+err.log), 130 interrupted before the duration.
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ from typing import Any, NoReturn
 from companion.cli import RawHelpFormatter, plain
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
+from companion.logs import FolderInUseError, prepare_output_folder
 from sim.cli_args import OneLineParser, add_subcommand, argtype
 from sim.errors import SimError
 from sim.fleet.adapters import ADAPTER_STUBS
@@ -46,7 +50,10 @@ from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
     p.add_argument("--out", type=Path, default=None,
-                   help="run folder (stub logs, outputs); required unless --check")
+                   help="run folder (stub logs, outputs): new or empty (one run, one folder); "
+                        "required unless --check")
+    p.add_argument("--force", action="store_true",
+                   help="clear the --out folder of an earlier run's files first")
     p.add_argument("--check", action="store_true",
                    help="check the whole plan (scenario, numbers, ports, the companion "
                         "config it would write) and exit: 0 ok, 2 not; nothing is started "
@@ -218,6 +225,19 @@ def run(args: argparse.Namespace) -> int:
                   + (", their configs valid" if args.distributed else "")
                   + "); nothing started")
             return ExitCode.OK
+        # The plan first, so that --force never clears a folder for a run that cannot start.
+        plan_launch(scn, out, adapter=adapter, adapters=adapters, **common)
+        prepare_output_folder(out, force=args.force)  # (the last check before a start)
+    except LaunchError as exc:
+        _fail(exc)
+        return ExitCode.USAGE
+    except FolderInUseError as exc:
+        _fail(exc)
+        return ExitCode.USAGE
+    except OSError as exc:
+        _fail(f"--out {out}: {exc.strerror or exc}")
+        return ExitCode.USAGE
+    try:
         return asyncio.run(launch(scn, out, frozen=not args.no_freeze,
                                   figures=not args.no_figures, quiet=args.quiet,
                                   adapter=adapter, adapters=adapters, impair=impair,

@@ -1,8 +1,11 @@
 """`sim scenario CONFIG --out DIR`: run a scenario in the kinematic simulator and write its files.
 `sim scenario CONFIG --check`: validate it (with its --set edits) and run nothing.
 
-Exit codes: 0 run written (criteria printed, pass or fail) or the check passed, 2 bad config or
-arguments (one line each, every line starting with "sim scenario: ").
+One run, one folder: an --out folder that holds an earlier run's files is refused unless
+--force (which clears it first).
+
+Exit codes: 0 run written (criteria printed, pass or fail) or the check passed, 2 bad config,
+arguments or a used --out (one line each, every line starting with "sim scenario: ").
 """
 
 from __future__ import annotations
@@ -17,6 +20,7 @@ from companion.analysis.outputs import summary_lines, write_run_outputs
 from companion.cli import RawHelpFormatter, plain
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
+from companion.logs import prepare_output_folder
 from sim.world.scenario import apply_override, load_scenario_with_overrides
 from sim.world.simulator import simulate
 
@@ -28,7 +32,10 @@ def register(sub: Any) -> None:
                        description=plain(__doc__), formatter_class=RawHelpFormatter)
     p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
     p.add_argument("--out", type=Path, default=None,
-                   help="output folder (required unless --check)")
+                   help="output folder: new or empty (one run, one folder); required unless "
+                        "--check")
+    p.add_argument("--force", action="store_true",
+                   help="clear the --out folder of an earlier run's files first")
     p.add_argument("--check", action="store_true",
                    help="validate the scenario (and its --set edits) and exit: 0 valid, "
                         "2 not; nothing is run or written")
@@ -81,6 +88,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"{PREFIX}: {args.config}: ok ({len(scn.vehicles)} vehicles, "
               f"{scn.duration_s:g} s at dt {scn.dt_s:g} s, {len(scn.obstacles)} obstacles)")
         return ExitCode.OK
+    try:
+        prepare_output_folder(args.out, force=args.force)
+    except ValueError as exc:  # (a FolderInUseError is a ValueError)
+        print(f"{PREFIX}: {exc}", file=sys.stderr)
+        return ExitCode.USAGE
+    except OSError as exc:
+        print(f"{PREFIX}: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+        return ExitCode.USAGE
     progress = ProgressBar(f"{scn.name}: {scn.duration_s:.0f} s", not args.quiet)
     t0 = time.perf_counter()
     result = simulate(scn, progress)
