@@ -260,7 +260,7 @@ def test_the_end_names_the_folders_and_the_next_commands(tmp_path: Path) -> None
     assert f"folders: {tmp_path}/ (trajectory.csv, metrics.json" in text
     assert "stub logs stub-1/, stub-2/, stub-3/" in text
     assert f"companion plot {tmp_path}/companion" in text
-    assert (f"companion run --config {tmp_path}/companion.yaml --replay {tmp_path}/companion"
+    assert (f"companion run --replay {tmp_path}/companion --out {tmp_path}/replay-companion"
             in text)
 
 

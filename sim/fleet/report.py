@@ -174,11 +174,10 @@ def end_lines(run: FleetRun, out_dir: Path, *, figures: bool) -> list[str]:
     if logs:
         lines.append("companion logs: " + ", ".join(f"{d}/" for d in logs))
         first = logs[0]
-        config = (first / "companion.yaml" if (first / "companion.yaml").exists()
-                  else out_dir / "companion.yaml")
         lines += ["next:",
                   f"  companion plot {first}    (metrics and figures from the companion's own "
                   "view)",
-                  f"  companion run --config {config} --replay {first}    (its recorded "
-                  "telemetry through the guidance again, compared with what it sent)"]
+                  f"  companion run --replay {first} --out {out_dir}/replay-{first.name}    "
+                  "(its recorded telemetry through the guidance again, with its own config, "
+                  "compared with what it sent)"]
     return lines
