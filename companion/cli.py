@@ -163,7 +163,7 @@ def _check_config(args: argparse.Namespace) -> int:
     try:
         cfg = _load_config(args.file)
     except ConfigError as exc:
-        print(str(exc), file=sys.stderr)
+        print(exc.report("companion check-config"), file=sys.stderr)
         return ExitCode.USAGE
     print(f"{args.file}: ok ({len(cfg.vehicles)} vehicles, guidance preset "
           f"{cfg.guidance.preset}, {cfg.rates.guidance_hz:g} Hz)")
@@ -217,7 +217,7 @@ def _replay(args: argparse.Namespace) -> int:
         try:
             cfg = _load_config(args.config)
         except ConfigError as exc:
-            print(str(exc), file=sys.stderr)
+            print(exc.report("companion run"), file=sys.stderr)
             return ExitCode.USAGE
     setup_stderr_logging("info")
     return replay_logs(args.replay, args.out, config=cfg,
@@ -239,7 +239,7 @@ def _run(args: argparse.Namespace) -> int:
     try:
         cfg = _load_config(args.config)
     except ConfigError as exc:
-        print(str(exc), file=sys.stderr)
+        print(exc.report("companion run"), file=sys.stderr)
         return ExitCode.USAGE
     names = [v.name for v in cfg.vehicles]
     engage: list[str] = []

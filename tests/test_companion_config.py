@@ -63,10 +63,12 @@ def test_check_config_names_every_bad_key(tmp_path: Path) -> None:
     proc = _check(tmp_path, data)
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
-    keys = [line.split(": ")[1] for line in lines]
+    keys = [line.split(": ")[2] for line in lines]
     assert keys == ["vehicles[0].link", "vehicles[1].sysid", "rates.guidance_hz",
                     "watchdogs.telemetry_timeout_s", "offboard.resume", "colour"], lines
-    assert all(line.startswith(str(tmp_path / "c.yaml")) for line in lines)
+    # every line keeps the command's prefix, then names the file
+    assert all(line.startswith(f"companion check-config: {tmp_path / 'c.yaml'}: ")
+               for line in lines)
 
 
 def test_duplicate_vehicles_are_refused() -> None:

@@ -405,7 +405,7 @@ HOSTILE_CLI_FILES = {
 def test_cli_refuses_hostile_config_in_one_line(name: str, command: str,
                                                  tmp_path: Path) -> None:
     """``companion check-config FILE`` / ``companion run --config FILE`` on a hostile file:
-    exit 2, one stderr line naming the file, no traceback."""
+    exit 2, one stderr line with the command's prefix naming the file, no traceback."""
     path = tmp_path / f"{name}.yaml"
     path.write_bytes(HOSTILE_CLI_FILES[name].encode("utf-8", "surrogateescape"))
     args = [command, str(path)] if command == "check-config" else [command, "--config",
@@ -415,5 +415,5 @@ def test_cli_refuses_hostile_config_in_one_line(name: str, command: str,
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2, (proc.returncode, proc.stderr[-2000:])
     assert len(lines) == 1, proc.stderr[-2000:]
-    assert lines[0].startswith(f"{path}: "), lines[0]
+    assert lines[0].startswith(f"companion {command}: {path}: "), lines[0]
     assert "Traceback" not in proc.stderr

@@ -287,7 +287,8 @@ def test_the_heading_forms_are_stated(heading: object) -> None:
 @pytest.mark.process
 def test_check_config_on_a_scenario_file_says_it_is_one() -> None:
     proc = _cli("companion.cli", "check-config", str(PAPER_YAML))
-    line = _one_line(proc, f"{PAPER_YAML}: this is a scenario file of the simulator")
+    line = _one_line(proc, f"companion check-config: {PAPER_YAML}: this is a scenario file of "
+                           "the simulator")
     assert "not a companion config" in line and "sim fleet --companion" in line
     ok = _cli("companion.cli", "check-config", str(EXAMPLE))
     assert ok.returncode == 0, ok.stderr
