@@ -16,6 +16,7 @@ from sim.cli_args import OneLineParser
 # part does not take the others down.
 SUBCOMMAND_MODULES = (
     "sim.world.scenario_cli",
+    "sim.suite.cli",
     "sim.stub.cli",
     "sim.fleet.launch_cli",
     "sim.tools.target_cli",
@@ -25,9 +26,9 @@ SUBCOMMAND_MODULES = (
 )
 
 DESCRIPTION = ("sim: the stand-ins for the world around the companion: the paper's kinematic "
-               "simulator, stub autopilots, the fleet launcher, a target publisher, an operator, "
-               "a link impairment proxy and the fault matrix. sim COMMAND --help describes "
-               "each command.")
+               "simulator, the scenario suite, stub autopilots, the fleet launcher, a target "
+               "publisher, an operator, a link impairment proxy and the fault matrix. "
+               "sim COMMAND --help describes each command.")
 
 
 def build_parser() -> argparse.ArgumentParser:

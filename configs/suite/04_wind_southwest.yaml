@@ -2,10 +2,11 @@
 #
 # Common to the suite: r_d 300 m, v0 20 m/s, airspeed 10-30 m/s, 0.2 rad/s, guidance at 20 Hz
 # (guidance_period_s 0.05, the companion's loop) over a 0.025 s kinematic step. No preset is
-# named: scripts/suite_study.py flies each file with the preset it is given. Pass criteria:
-# every neighbour gap within +-5 deg of the spacing within 300 s of the start or of the last
-# disturbance (a target leg change, or the last time an obstacle was within any vehicle's
-# source window), and range error within 2 m once phase is within 5 deg and no obstacle is active.
+# named: `sim suite configs/suite --out OUT` flies each file with the presets it is given.
+# Tight criteria: every neighbour gap within +-5 deg of the spacing within 300 s of the start
+# or of the last disturbance (a target leg change, or the last time a vehicle was within an
+# obstacle's source window), and range error within 2 m from the later of that phase settle
+# time and the last disturbance + 150 s, outside every source window.
 #
 # Wind 8 m/s from the south-west (blowing towards north-east).
 # Target slowed to 2 m/s along +y so the orbit is feasible for formulation A:

@@ -1,0 +1,182 @@
+"""One suite row: a scenario flown with one guidance preset, its run files and its measurements.
+
+The tight criteria (docs/guidance.md section 12.4), besides the paper's (metrics.json's verdict):
+
+- **last disturbance** ``dist_s``: the last target leg change (a ``legs`` target), or the last
+  time any vehicle was within an obstacle's source window (its inflated edge plus
+  ``window_off_m``: clearance < ``inflation_margin_m + window_off_m``); 0 when there is none
+  (the start, with the vehicles off the orbit, is the disturbance);
+- **phase**: ``phase5_s``, the first time from which every neighbour gap stays within
+  +-5 deg of its desired value to the end, must be <= ``dist_s + 300 s``;
+- **range**: the largest |r - r_d| (m) over the samples from ``max(phase5_s, dist_s +
+  RANGE_TRANSIENT_S)`` on at which the vehicle is in no obstacle's source window, must be
+  <= 2 m. A phase that never settles judges the range from ``max(end - 100 s, dist_s +
+  RANGE_TRANSIENT_S)``, for the figure only (the phase criterion fails the row);
+- ``range_last_out_s`` (a figure, not a criterion): the last time a vehicle outside every source
+  window was more than 2 m off r_d (None: never), which shows the range transients.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from companion.analysis.fleet_grid import fleet_grid, phase_gaps, phase_spacing_deg
+from companion.analysis.metrics import clearance_m, obstacles_from_resolved
+from companion.analysis.outputs import write_run_outputs
+from companion.analysis.trajectory import Trajectory
+from companion.guidance.arrays import BoolArray, FloatArray
+from companion.targets import ManeuverTarget
+from sim.world.scenario import Scenario, load_scenario_mapping, scenario_from_mapping
+from sim.world.simulator import simulate
+
+PHASE_TOL_DEG = 5.0
+"""Tight phase criterion: every gap within this of its desired value."""
+RANGE_TOL_M = 2.0
+"""Tight range criterion: |r - r_d| at most this once judged."""
+SETTLE_BUDGET_S = 300.0
+"""The phase must settle within this of the last disturbance."""
+RANGE_TRANSIENT_S = 150.0
+"""Range is judged no earlier than this after the last disturbance: the field's own transient
+after a step in the target's motion or the end of an obstacle's push (docs/guidance.md 12.4)."""
+NEVER_SETTLED_WINDOW_S = 100.0
+"""With a phase that never settles, the range figure is over the run's last this many seconds."""
+
+
+@dataclass(frozen=True)
+class Task:
+    """One row to fly (picklable: it crosses into a worker process)."""
+
+    scenario: str
+    """The scenario's file stem, the row's name and its folder under OUT."""
+    path: str
+    preset: str
+    out_dir: str
+    figures: bool = False
+
+
+def scenario_for(path: str | Path, preset: str) -> Scenario:
+    """The scenario file with its ``guidance.preset`` set to ``preset`` (its other guidance keys
+    kept as overrides); raises ConfigError for a bad file."""
+    data = load_scenario_mapping(path)
+    guidance = dict(data.get("guidance") or {})
+    guidance["preset"] = preset
+    data["guidance"] = guidance
+    return scenario_from_mapping(data, str(path))
+
+
+def obstacle_active(scn: Scenario, traj: Trajectory, resolved: Mapping[str, Any]) -> BoolArray:
+    """Per trajectory sample: its vehicle is within an obstacle's source window (clearance
+    below ``inflation_margin_m + window_off_m``)."""
+    obstacles = obstacles_from_resolved(resolved)
+    if not obstacles:
+        return np.zeros(len(traj), dtype=bool)
+    reach = scn.guidance.inflation_margin_m + scn.guidance.window_off_m
+    active: BoolArray = clearance_m(obstacles, traj.x_m, traj.y_m, traj.t_s) < reach
+    return active
+
+
+def last_disturbance_s(scn: Scenario, traj: Trajectory, active: BoolArray) -> float:
+    """The last target leg change or the last time a vehicle was in an obstacle's source
+    window; 0 when there is neither."""
+    dist = 0.0
+    if isinstance(scn.target, ManeuverTarget) and scn.target.change_times_s:
+        dist = max(scn.target.change_times_s)
+    if active.any():
+        dist = max(dist, float(traj.t_s[active].max()))
+    return dist
+
+
+def _settle_s(t_s: FloatArray, ok: BoolArray) -> float | None:
+    """First time from which ``ok`` holds to the end; None if it does not hold at the end."""
+    if t_s.shape[0] == 0 or not ok[-1]:
+        return None
+    bad = np.flatnonzero(~ok)
+    return float(t_s[0] if bad.size == 0 else t_s[bad[-1] + 1])
+
+
+def _ms(t_s: float) -> float:
+    """A mission time to the millisecond (the trajectory's times are multiples of dt)."""
+    return round(t_s, 3)
+
+
+def tight_measures(scn: Scenario, traj: Trajectory, resolved: Mapping[str, Any]
+                   ) -> dict[str, Any]:
+    """The tight criteria's figures and verdict for a run (module docstring)."""
+    active = obstacle_active(scn, traj, resolved)
+    dist = last_disturbance_s(scn, traj, active)
+    gaps = phase_gaps(fleet_grid(traj), phase_spacing_deg(resolved))
+    spaced = gaps.count >= 2
+    if spaced.any():
+        phase5 = _settle_s(gaps.t_s, ~spaced | (gaps.error_deg <= PHASE_TOL_DEG))
+        phase_ok: bool | None = phase5 is not None and phase5 <= dist + SETTLE_BUDGET_S
+    else:  # fewer than two vehicles: no phase to keep
+        phase5, phase_ok = None, None
+    t_end = float(traj.t_s.max())
+    if phase5 is not None:
+        since = max(phase5, dist + RANGE_TRANSIENT_S)
+    elif phase_ok is None:
+        since = dist + RANGE_TRANSIENT_S
+    else:
+        since = max(t_end - NEVER_SETTLED_WINDOW_S, dist + RANGE_TRANSIENT_S)
+    err = np.abs(np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
+                 - scn.guidance.standoff_radius_m)
+    judged = (traj.t_s >= since) & ~active & np.isfinite(err)
+    range_err = float(err[judged].max()) if judged.any() else None
+    range_ok = range_err is not None and range_err <= RANGE_TOL_M
+    outside = ~active & np.isfinite(err) & (err > RANGE_TOL_M)
+    range2 = float(traj.t_s[outside].max()) if outside.any() else None
+    failing = []
+    if phase_ok is False:
+        failing.append("phase" if phase5 is not None else "phase (never within 5 deg)")
+    if not range_ok:
+        failing.append("range" if range_err is not None else "range (no sample to judge)")
+    return {"dist_s": _ms(dist), "phase5_s": None if phase5 is None else _ms(phase5),
+            "phase_ok": phase_ok, "range_from_s": _ms(since), "range_err_m": range_err,
+            "range_ok": range_ok,
+            "range_last_out_s": None if range2 is None else _ms(range2),
+            "tight": "FAIL" if failing else "PASS", "tight_failing": failing}
+
+
+def _max(values: list[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return max(known) if known else None
+
+
+def run_task(task: Task) -> dict[str, Any]:
+    """Fly one row and write its files (OUT/<scenario>/<preset>/: trajectory.csv at the
+    scenario's sample period, scenario.resolved.json, metrics.json, the figures when asked);
+    returns the row (what suite.json holds)."""
+    scn = scenario_for(task.path, task.preset)
+    t0 = time.perf_counter()
+    result = simulate(scn)
+    resolved = scn.resolved(result.start_headings_rad)
+    outputs = write_run_outputs(task.out_dir, result.trajectory, resolved,
+                                sample_period_s=scn.sample_period_s, figures=task.figures)
+    tight = tight_measures(scn, result.trajectory, resolved)
+    wall = time.perf_counter() - t0
+    metrics = outputs.metrics
+    vehicles = metrics["vehicles"].values()
+    settles = [v["settle_time_s"] for v in vehicles]
+    fleet = metrics["fleet"]
+    clear = [v["min_clearance_m"] for v in vehicles if v["min_clearance_m"] is not None]
+    return {
+        "scenario": task.scenario, "preset": task.preset, "source": task.path,
+        "out_dir": task.out_dir, "duration_s": scn.duration_s, "dt_s": scn.dt_s,
+        "vehicles": len(scn.vehicles), "wall_s": round(wall, 2),
+        "settle_s": None if None in settles else _max(settles),
+        "final_gaps_deg": fleet["phase_gap_final_deg"],
+        "gap_error_last_deg": fleet["phase_gap_error_deg_max"],
+        "final_range_err_m": _max([v["range_error_final_m"] for v in vehicles]),
+        "min_clearance_m": min(clear) if clear else None,
+        "min_separation_m": fleet["min_vehicle_separation_m"],
+        "max_turn_rate_rad_s": _max([v["max_turn_rate_rad_s"] for v in vehicles]),
+        "paper": outputs.verdict, "paper_failing": list(metrics["failing"]),
+        **tight,
+    }
+
