@@ -1,37 +1,10 @@
 """A geofence: a polygon and an altitude band per fleet, and the clamp of guidance demands to it.
 
-Units and frames: positions are fleet-frame ENU metres (x east, y north); altitudes are fleet
-frame (metres above the origin's altitude, up positive); velocities are ENU ground velocity
-demands (m/s); climb rates m/s, up positive. Pure numpy, batched over vehicles, no I/O.
-
-The rule, per vehicle (``Geofence.clamp``):
-
-* Horizontal, inside the polygon. Every edge closer than ``margin_m`` is *active*; its
-  constraint direction ``u_j`` is the unit vector from the vehicle to the nearest point of that
-  edge (the edge's outward normal when the nearest point is inside the edge, the direction to a
-  vertex near a reflex corner; the outward normal closer than 1 micrometre to the edge). A demand is
-  allowed when ``v . u_j <= 0`` for every active edge (it approaches no nearby edge, so near a
-  convex corner it cannot slide along one edge into the other). An allowed demand is unchanged;
-  otherwise it is replaced by the allowed direction closest in angle to it, **at the same
-  speed** (for one active edge: the projection onto the edge tangent, rescaled to the demand's
-  speed; a demand exactly along the outward normal turns along the edge's counter-clockwise
-  direction). If no direction is allowed (a fence narrower than the margin all round), only the
-  nearest edge is enforced. A minimum airspeed is left to the caller: the ground speed is kept.
-  Deeper inside than ``margin_m`` from every edge: unchanged.
-* Horizontal, outside the polygon (or on its boundary, where the inside test is ambiguous):
-  the demand is replaced by one pointing at the nearest point on the boundary (within 1 um of it:
-  along the nearest edge's inward normal) at the demand's speed. A zero demand stays zero.
-* Vertical, inside the band ``[alt_min_m, alt_max_m]``: the climb rate is limited to
-  ``(alt_max_m - h) / alt_tau_s`` upwards and ``(h - alt_min_m) / alt_tau_s`` downwards, so the
-  altitude approaches a limit at most exponentially and never crosses it; far from the limits
-  (``|climb| * alt_tau_s`` less than the room left) it is unchanged.
-* Vertical, outside the band: the climb rate keeps its magnitude and points towards the band.
-
-Flags per vehicle: ``clamped`` (the ground velocity demand was changed inside the polygon),
-``outside`` (outside the polygon: commanded back), ``alt_clamped`` (the climb rate was limited
-inside the band), ``alt_outside`` (outside the band: commanded back); ``distance_m`` is the
-signed distance to the polygon's boundary, positive inside.
-"""
+Positions are fleet-frame ENU metres, altitudes fleet frame (above the origin), velocities ENU
+ground-velocity demands and climb rates in m/s. Pure numpy, batched over vehicles, no I/O.
+Near an edge a demand that would approach it is turned along it at the same speed; a vehicle
+outside is sent back towards the nearest boundary point; the climb rate is capped by the room
+left in the band. The exact rule and the flags: docs/operations.md, "The clamp, exactly"."""
 
 from __future__ import annotations
 

@@ -1,25 +1,11 @@
 """PX4 fixed-wing OFFBOARD by a position "carrot" (``px4-fw-offboard``).
 
-A real PX4 fixed-wing ignores velocity setpoints in OFFBOARD: it flies to position setpoints
-(docs/mavlink-notes.md 1.7). So the desired course becomes a point ahead of the aircraft:
-SET_POSITION_TARGET_LOCAL_NED, position only (type_mask 3576; never the loiter mask 12288,
-which would circle the point), at a distance
-
-    L = carrot_turn_radii * R_min,   R_min = V / omega_max
-
-along the desired course (led by its rate, as base.CourseLead explains) from the aircraft's
-own LOCAL_POSITION_NED (its EKF origin, not the
-fleet's: the offset is what matters, so the fleet frame and the vehicle frame need not
-agree). Two minimum turn radii keep the point outside the circle the aircraft cannot turn
-inside, so PX4 flies towards it rather than loitering about it. The altitude is the vehicle's
-desired altitude, placed by the same offset (z_local + h - h_desired, NED down).
-
-Channels: course (the carrot's bearing), altitude (the carrot's z). No airspeed channel: the
-aircraft flies its cruise airspeed (FW_AIRSPD_TRIM), so the guidance runs formulation B
-(constant airspeed) and keeps phase by each vehicle's orbit radius. No rate channel: PX4's
-path controller turns at its own limits. Proof of life: the stream, every tick (> 2 Hz);
-stale data stops it and COM_OF_LOSS_T hands the aircraft to PX4's failsafe.
-"""
+A real PX4 fixed-wing ignores velocity setpoints in OFFBOARD and flies to position setpoints,
+so the desired course (led by its rate: base.CourseLead) becomes a point
+``L = carrot_turn_radii * V / omega_max`` ahead of the aircraft's own LOCAL_POSITION_NED, sent
+position-only at the vehicle's desired altitude on every tick. No airspeed channel (formulation
+B: guidance.md 8.3) and no rate channel; stale data stops the stream and PX4's COM_OF_LOSS_T
+failsafe acts. The mask, the offset and the altitude: mavlink-notes 1.7."""
 
 from __future__ import annotations
 

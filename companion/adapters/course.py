@@ -1,42 +1,12 @@
 """Course, airspeed and altitude commands: PX4 Guided Course and ArduPlane GUIDED.
 
 Both autopilots hold a commanded course over ground, airspeed and altitude without a stream,
-so the adapter sends a command only when its value moved (deadband) and not more often than
-a minimum interval, re-sending each now and then in case one was lost. Commands are sent only
-while the vehicle is in the control mode (the session enters it with DO_SET_MODE first).
-
-Refusal policy (``command_result``): a refused value is never re-sent in a loop. No ACK
-within the timeout (a lost command or ACK): sent again at once. DENIED / FAILED /
-TEMPORARILY_REJECTED: that channel's next command goes out on its next occasion (the value
-moved past the deadband after the minimum interval, or the refresh), which also retries a
-refusal for a passing reason (PX4 denies a course before it has a velocity estimate). An
-airspeed is always sent clamped to the limits read at pre-flight; if they could not be read,
-an out-of-range refusal is logged as such and nothing is guessed. UNSUPPORTED: the autopilot
-lacks the channel; it is never used again on that vehicle (the session then ends commanding
-it with a hold, and its pre-flight refuses the adapter).
-
-* ``px4-fw-course`` (PX4-Autopilot PR #27156, Guided Course): MAV_CMD_GUIDED_CHANGE_HEADING
-  (param1 HEADING_TYPE 0 = course over ground, param2 degrees from north),
-  MAV_CMD_DO_CHANGE_SPEED (param1 0 = airspeed, param2 m/s, param3 -1 = throttle unchanged),
-  MAV_CMD_DO_CHANGE_ALTITUDE (param1 metres, param2 MAV_FRAME 0 = AMSL).
-* ``ardupilot-plane`` (GUIDED, mode 15): MAV_CMD_GUIDED_CHANGE_HEADING (param1 0, param2
-  degrees, param3 lateral-acceleration limit = V_max * omega_max, so that ArduPlane turns as
-  fast as the guidance asks at any airspeed it may have), MAV_CMD_GUIDED_CHANGE_SPEED
-  (param1 0 = airspeed, param2 m/s; sent clamped to AIRSPEED_MIN..MAX, ARSPD_FBW_MIN..MAX
-  before ArduPilot 4.5, outside which ArduPlane's ``handle_change_airspeed`` FAILS it) and
-  MAV_CMD_GUIDED_CHANGE_ALTITUDE as COMMAND_INT in MAV_FRAME_GLOBAL (AMSL, z = altitude).
-
-Channels: course, airspeed (clamped to the autopilot's limits read at pre-flight), altitude;
-no rate channel: the autopilot's own course loop turns, at its limits, and lags a course that
-keeps turning by about rate / gain. On the orbit that lag is a steady heading error, which the
-Lyapunov field balances with a range error of about r_d * lag (24 m for the stub's 1/s loop at
-the paper's 0.07-0.1 rad/s). So the commanded course *leads* the desired one by its rate
-times the autopilot's course time constant (base.CourseLead).
-
-Proof of life: none (the autopilot holds the last commands), so on stale data the companion's
-watchdog commands the profile's hold mode (PX4 Hold, ArduPlane LOITER) after
-``watchdogs.command_hold_s``.
-"""
+so the adapter sends a command only when its value moved (deadband), not more often than a
+minimum interval, re-sends each now and then, never re-sends a refused value in a loop, and
+sends only while the vehicle is in the control mode. There is no rate channel, so the commanded
+course leads the desired one (base.CourseLead). On stale data the companion's watchdog commands
+the hold mode. Messages and parameters: docs/autopilots.md, "The course paths' commands"; the
+refusal policy: docs/autopilots.md, "ArduPilot GUIDED (Copter and Plane)"."""
 
 from __future__ import annotations
 
@@ -107,6 +77,7 @@ class CourseCommands:
     def output(self, setpoint: Setpoint, ctx: VehicleContext) -> AdapterOutput:
         desired_deg = setpoint.course_deg
         course_deg = self.lead.led_course_deg(desired_deg, ctx.t_s)
+        # clamped: ArduPlane's handle_change_airspeed FAILS a value outside AIRSPEED_MIN..MAX
         airspeed = self.airspeed_limits.clamp(setpoint.airspeed_m_s)
         alt_amsl = ctx.origin_alt_amsl_m + setpoint.altitude_m
         record: dict[str, object] = {"course_deg": round(course_deg, 2),
@@ -148,7 +119,7 @@ class CourseCommands:
         if self.ardupilot:
             return CommandSpec("airspeed", MavCmd.GUIDED_CHANGE_SPEED,
                                (SPEED_TYPE_AIRSPEED, airspeed_m_s))
-        return CommandSpec("airspeed", MavCmd.DO_CHANGE_SPEED,
+        return CommandSpec("airspeed", MavCmd.DO_CHANGE_SPEED,  # param3 -1: throttle unchanged
                            (SPEED_TYPE_AIRSPEED, airspeed_m_s, -1.0))
 
     def _altitude(self, alt_amsl_m: float) -> CommandSpec:

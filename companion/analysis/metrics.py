@@ -1,29 +1,10 @@
 """Run metrics and their verdict (the ``metrics.json`` contract).
 
-Contract (docs/architecture.md, "Files a run writes"). Layout::
-
-    {"vehicles": {name: {"settle_time_s", "range_error_final_m", "range_error_max_m",
-                         "min_clearance_m", "max_turn_rate_rad_s"}},
-     "fleet": {"phase_gap_deg": {"min", "max"}, "phase_gap_error_deg_max",
-               "phase_gap_final_deg", "phase_gap_error_deg_final", "phase_gap_desired_deg",
-               "phase_settle_time_s", "min_vehicle_separation_m"},
-     "window": {"window_s", "requested_s", "start_s", "end_s", "run_start_s", "run_s"},
-     "scenario": {"standoff_radius_m", "phase_spacing_deg"},
-     "criteria": {"length" | "settle" | "range" | "clearance" | "turn_rate" | "phase":
-                  {"what", "limit", "value", "pass", ["worst", "vehicles", "note"]}},
-     "verdict": "PASS" | "FAIL" | "TOO SHORT", "failing": [criterion], "failures": [str]}
-
-"final" figures are the value at the last sample (grid time); "max" (and the phase gaps'
-min/max) are over the window: the last ``requested_s`` seconds of the run, clipped to the run
-(``window_s`` is the length used). A run shorter than the window is "TOO SHORT" whatever its
-other criteria say. ``pass`` is None where a criterion does not apply (no obstacles, one
-vehicle, a vehicle that left before the window); per-vehicle criteria give each vehicle's
-value and pass, and the worst vehicle's value. Values that do not exist (never settled, no
-obstacles, fewer than two vehicles) are ``None``.
-
-Per-vehicle metrics use that vehicle's own samples; fleet metrics use the common time grid
-of companion.analysis.fleet_grid.
-"""
+Per-vehicle figures (settle time, range errors, clearance, turn rate) from each vehicle's own
+samples, fleet figures (phase gaps, separation) on the common grid of
+companion.analysis.fleet_grid, each criterion's value and pass over the window (the last
+``requested_s`` of the run, clipped to it), and the verdict: PASS, FAIL or TOO SHORT. The
+layout and every key's meaning: docs/architecture.md, "Files a run writes"."""
 
 from __future__ import annotations
 

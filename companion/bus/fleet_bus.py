@@ -1,26 +1,12 @@
 """Distributed mode: this companion's side of the fleet bus (issue 6).
 
-One companion per aircraft; each guides its own vehicle(s) and learns the rest of the fleet
-over MQTT (companion.bus: topic layout v1, validated payloads, a reconnecting client). This
-module joins the bus to the fleet service:
-
-* incoming: neighbour states into :class:`~companion.bus.neighbours.Neighbours` (the guidance
-  treats them like its own vehicles, never commands them, and drops them from the spacing
-  when stale or offline); target detections into a constant-velocity
-  :class:`~companion.estimation.target_track.TargetTracker`; obstacle sets; operator commands (hold,
-  resume, engage, set standoff radius, set orbit sense) queued for the service's next tick.
-  Operator input is signed with the operator key (companion.bus.auth) and refused without
-  it; every source is rate-limited before its messages are queued
-  (companion.bus.ratelimit);
-* outgoing: the own vehicles' states at ``bus.state_hz`` (mission time), with a sequence
-  number per vehicle; ``online`` / last-will ``offline`` status is the client's.
-
-Malformed, stale, out-of-order and drifting messages are counted by the Inbox; the first of
-each kind and reason is logged as an event, and the counters go to the end-of-run log. A broker
-outage never stops the service: the guidance goes on with what is fresh (neighbour states
-for ``bus.neighbour_timeout_s``, the target predicted from its track for
-``bus.target_max_age_s``) while the client reconnects with backoff.
-"""
+One companion per aircraft; each guides its own vehicle(s) and learns the rest of the fleet over
+MQTT (companion.bus). This module joins the bus to the fleet service: incoming neighbour states
+(into :class:`~companion.bus.neighbours.Neighbours`, never commanded), target detections (into
+a :class:`~companion.estimation.target_track.TargetTracker`), signed obstacle sets and operator
+commands, rate-limited per source and queued for the service's next tick; outgoing, the own
+vehicles' states at ``bus.state_hz``. A broker outage never stops the service. What is done with
+each message: docs/distributed.md, "What a companion does with what it receives"."""
 
 from __future__ import annotations
 

@@ -1,36 +1,11 @@
 """What a companion accepts from the bus: pure logic, no I/O, no clock (times come in).
 
 ``Inbox.accept(topic, payload, arrival_monotonic_s, now_mission_s)`` returns an
-:class:`Accepted` or None. In order, a message is dropped when:
-
-1. its topic is not one of the fleet's (``unknown topic``);
-2. (operator input: ``cmd``, ``obstacles``) it is not signed (``unsigned``), this companion
-   has no operator key (``no operator key``: fail closed), its MAC is not the key's
-   (``bad mac``; companion.bus.auth), or, once parsed, it names another fleet
-   (``wrong fleet``). The MAC is checked before anything of the message is used;
-3. its payload does not parse (``bad json``, ``schema``, ``non-finite``, ``oversize``,
-   ``version``: see :func:`companion.bus.messages.parse`);
-4. a vehicle topic's sysid differs from the payload's (``sysid mismatch``);
-5. its sequence number is not new for its source (``duplicate``: the same seq again;
-   ``out-of-order``: a lower one). Sources: each vehicle (state), the target track, the
-   operator's commands (cmd) and obstacle sets (obstacles). A *lower* seq with a strictly
-   *later* time stamp is a publisher that restarted with a fresh counter: accepted, counted
-   in ``seq_resets`` (operator input is signed, so only the key's holder can do that);
-6. its time stamp is older than ``now - max_age_s`` (``stale``) or later than
-   ``now + max_age_s`` (``future``: a clock that far off would make the message look fresh
-   forever). Defaults: state 2 s, target 5 s, cmd 10 s, obstacles 600 s (mission time; a
-   retained set must be re-published by the operator within that). Status is retained
-   without a time bound.
-
-Before the staleness check, a (non-retained) message whose time stamp differs from local
-mission time by more than ``drift_warn_s`` (default 0.5 s) raises a drift warning:
-``drift_warnings`` counts them per source and ``last_drift_s`` keeps the last offset
-(message time minus local time, so delivery delay makes it slightly negative).
-
-Each drop is counted by ``(kind, category)`` in ``drops``; ``last_drop`` keeps the one-line
-reason for a log, and the optional ``on_drop`` / ``on_drift`` callbacks let the caller log
-(rate-limited, say) as it happens.
-"""
+:class:`Accepted` or None. It drops, in order: unknown topics, unsigned or badly signed
+operator input, payloads that do not parse (:func:`companion.bus.messages.parse`), sysid
+mismatches, repeated or out-of-order sequence numbers, and stale or future time stamps; it
+warns of clock drift and counts every drop by kind and category. The checks, their categories
+and the default ages: docs/distributed.md, "The inbox's checks, in order"."""
 
 from __future__ import annotations
 

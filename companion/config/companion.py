@@ -1,24 +1,11 @@
 """The companion daemon's configuration (``companion run --config FILE``).
 
-Example (YAML; every key but ``vehicles`` and ``target`` has a default)::
-
-    mission: {epoch: now, time_scale: 1.0}
-    origin: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
-    vehicles:
-      - {name: uav1, link: "udpin://127.0.0.1:14540", sysid: 1, altitude_m: 100, stub: true}
-      - {name: uav2, link: "serial:///dev/ttyAMA0:921600", sysid: 2, altitude_m: 110}
-    guidance: {preset: companion-20hz}
-    target: {start_m: [-400, 0], velocity_m_s: [0, 10]}
-    obstacles: []
-    rates: {guidance_hz: 20}
-    watchdogs: {telemetry_timeout_s: 0.5}
-    offboard: {auto_enter: true, resume: after-own-loss}
-    end_of_mission: hold
-
-Link URLs: ``udpin://HOST:PORT`` (bind and answer whoever sends: PX4 SITL's API link sends from
-14580+i to 14540+i), ``udpout://HOST:PORT`` (send to a fixed address), ``tcp://HOST:PORT``
-(connect), ``serial:///dev/ttyX[:BAUD]``. All durations and rates are mission time.
-"""
+A YAML file with ``mission``, ``origin``, ``vehicles`` (each with its link URL: ``udpin://``,
+``udpout://``, ``tcp://`` or ``serial:///dev/ttyX[:BAUD]``), ``guidance``, ``target``,
+``obstacles``, ``rates``, ``watchdogs``, ``offboard``, ``end_of_mission`` and the optional
+sections; every key but ``vehicles`` and ``target`` has a default, and all durations and rates
+are mission time. Every key, with an example: configs/companion-example.yaml; the sections and
+the link URLs: docs/operations.md, "The config file"."""
 
 from __future__ import annotations
 

@@ -1,27 +1,11 @@
 """What a restarted companion needs from its previous process, and one process per log folder.
 
-LOGDIR/state.json holds, per vehicle (its name and sysid), the offboard lifecycle phase and
-whether an operator engaged it. It is rewritten atomically (a temporary file, fsynced, renamed
-over it, the folder fsynced) whenever a record changes and every ``REFRESH_S`` while a vehicle
-is engaged, so a crash loses at most the last tick's change. A start reads it whatever the
-mission epoch (``epoch: now`` makes every start a new mission, not a new aircraft):
-
-* a takeover, a hold (own loss, operator) or an ended mission is kept as it was, however old;
-  only an operator's ``companion run --engage`` lifts it;
-* an engaged vehicle whose record is fresh (saved at most ``PICKUP_WINDOW_S`` ago: a crash and
-  a systemd restart) is engaged again, and one that was being commanded is picked up from
-  telemetry (``OffboardLifecycle.restore``);
-* anything else (no file, an unreadable one, no record of the vehicle, an old record, a clock
-  that went backwards) is no valid record: the vehicle waits for an operator's engagement and
-  is never put into the control mode by the companion on its own.
-
-An unreadable file is kept aside as ``state.json.unreadable`` for the record. A dry run keeps
-no state. LOGDIR/engage.json is an operator's ``companion engage`` request to the running
-companion (taken within a second, then deleted).
-
-LOGDIR/companion.lock is held (``flock``) for the life of the process: a second companion on
-the same log folder, which would command the same vehicles twice, refuses to start.
-"""
+LOGDIR/state.json holds, per vehicle, its offboard lifecycle phase and whether an operator
+engaged it, rewritten atomically on every change and every ``REFRESH_S`` while a vehicle is
+engaged. A start keeps a takeover, hold or end however old, re-engages a vehicle whose record
+is fresh (``PICKUP_WINDOW_S``), and otherwise waits for an operator. LOGDIR/engage.json is a
+``companion engage`` request; LOGDIR/companion.lock (``flock``) refuses a second companion on
+the folder. The rules: docs/operations.md, "What a restart does"."""
 
 from __future__ import annotations
 

@@ -1,26 +1,14 @@
 """Potential-flow sources that push vehicles around static and moving obstacles.
 
 References: S. Waydo, R. M. Murray, "Vehicle motion planning using stream functions", ICRA 2003;
-Milne-Thomson circle theorem; docs/guidance.md 2.1-2.4 and 3.2.
+Milne-Thomson circle theorem; docs/guidance.md 2.1-2.4 and 3.2 (strengths, windows, the line
+source's derivation). Vectors are complex (x + i y, ENU metres); each obstacle (circle, wall,
+polygon) is inflated by a margin and moves rigidly at a constant velocity::
 
-Vectors are complex numbers (x + i y, ENU metres). Obstacles are circles, walls (open
-polylines) and polygons; each is inflated by a margin m and moves rigidly with a constant
-velocity (its geometry is advanced to the current time every step: quasi-static sources).
-For a source strength Q_j (m/s, the induced speed at the inflated boundary):
+    circle:  S = Q_j (a / d) n_hat                                           (eq. 2.1)
+    segment: u - i v = (sigma / 2 pi) ln( zeta / (zeta - L) ) e^{-i beta}    (eq. 2.2)
 
-* circle, inflated radius a, centre c:   S = Q_j (a / d) n_hat,  d = |p - c|
-* segment A->B (length L, direction e^{i beta}), line-source density sigma (m/s)::
-
-      u - i v = (sigma / 2 pi) ln( zeta / (zeta - L) ) e^{-i beta},  zeta = (p - A) e^{-i beta}
-                                                                                   (eq. 2.2)
-  just off the middle of a face the normal speed is sigma / 2, so walls use sigma = 2 Q_j;
-* polygon: one line source per edge with sigma = 2 pi a_circ Q_j / perimeter (a_circ the
-  inflated circumradius), so that far away it acts like a circle of that radius.
-
-Clearance s_j is the signed distance to the inflated boundary (< 0 inside). Only obstacles whose
-bounding circle comes within the influence window of a vehicle are evaluated, so a step's cost
-grows with the (vehicle, nearby obstacle) pairs, not with vehicles x obstacles.
-"""
+Only obstacles whose bounding circle comes within a vehicle's influence window are evaluated."""
 
 from __future__ import annotations
 

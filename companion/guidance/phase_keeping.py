@@ -1,29 +1,13 @@
 """Phase keeping: space the vehicles around the loiter circle by modulating their speed.
 
-References: Frew, Lawrence & Morris 2008 (two-vehicle speed law); docs/guidance.md 1.6.
+References: Frew, Lawrence & Morris 2008 (two-vehicle speed law); docs/guidance.md 1.6 (the
+laws, their time constants and the reading of K_v). With phases mirrored by the orbit sense::
 
-Phases theta_i = atan2(y_r, x_r) are measured about the target. They are mirrored by the orbit
-sense lambda (theta' = lambda theta) so that "ahead" always means "in the direction of travel".
-Speed law (angular-rate form, eq. 1.10)::
+    v_i = v0 + K_v r_d e_i                                                   (eq. 1.10)
+    ring:  e_i = 1/2 [ mod2pi(theta'_ahead - theta'_i) - mod2pi(theta'_i - theta'_behind) ]
+    chain: e_1 = 0,  e_i = wrap(theta'_{i-1} - theta'_i - spacing)
 
-    v_i = v0 + K_v r_d e_i
-
-Phase errors e_i (radians):
-
-* ring gap-balancing, even spacing 2 pi / n for any n (permutation invariant, continuous when
-  two vehicles swap order)::
-
-      e_i = 1/2 [ mod2pi(theta'_ahead - theta'_i) - mod2pi(theta'_i - theta'_behind) ]
-
-  linearised, e decays with rate 3 K_v / 2 for n = 3 (tau = 133 s at K_v = 0.005);
-* chain leader-follower in vehicle order, for spacings other than 2 pi / n (two vehicles at
-  90 degrees)::
-
-      e_1 = 0,   e_i = wrap(theta'_{i-1} - theta'_i - spacing)
-
-Only live vehicles take part: with spacing auto (2 pi / n_live) the rest re-space when one
-drops out.
-"""
+Ring spaces any n evenly (2 pi / n); chain keeps other spacings. Only live vehicles take part."""
 
 from __future__ import annotations
 

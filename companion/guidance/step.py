@@ -1,25 +1,14 @@
 """The combined guidance step, batched over vehicles: (state, inputs) -> (commands, state').
 
-Reference: docs/guidance.md section 6 (per-step algorithm), after Frew et al. 2008 (the
+Reference: docs/guidance.md section 6 (the per-step algorithm), after Frew et al. 2008 (the
 Lyapunov field, formulation A: velocity addition) and Waydo & Murray 2003 (sources). Per
-vehicle i, with the target p_t, v_t, the wind W and phases theta_k of the live vehicles:
+vehicle: relative state, phase keeping (eq. 1.10, or with ``phase_controller="pi"`` the PI
+law of guidance.md 12), the unit field, the obstacle-free demand, the windowed sources, the
+desired heading psi_d = arg a (with its guards), feed-forward, then the saturated commands
+u2 = sat(psi_dot_ff + K_psi wrap(psi_d - psi)) and u3 = sat(K_h (h_d - h)).
 
-1. z_r = p_i - p_t, r = |z_r|, theta_i = arg z_r (within the target guard: hold psi_d).
-2. Unit field f_hat (eq. 1.1).
-3. Phase keeping: v_i = clip(v0 + K_v r_d e_i, v_min, v_max) (ring or chain law); or, with
-   ``phase_controller="pi"``, the saturated PI rate demand of phase_control.py (guidance.md
-   12): v_i within the speeds the airspeed envelope allows there, and the orbit radius r_i.
-4. Obstacle-free demand: g0 = v_t + v_i f_hat, a0 = g0 - W, u1 = clip(|a0|, v_min, v_max).
-5. Sources: a = a0 + sum_j w_j Q_j S_j (+ vortex; + fleet members if enabled); inside an
-   inflated boundary, psi_d = the outward normal (emergency).
-6. psi_d = arg a (stagnation guard: hold psi_d when |a| < ratio u1).
-7. Feed-forward: eq. 1.7 with no obstacle active, else wrap(psi_d - psi_d_prev) / dt.
-8. u2 = sat(psi_dot_ff + K_psi wrap(psi_d - psi)), u3 = sat(K_h (h_d - h)).
-
-There is no Python loop over vehicles or obstacles; a vehicle's memory (previous desired
-heading, vortex latches) travels in ``GuidanceState``. The step has no clock: mission time and
-each vehicle's dt come in ``GuidanceInputs``.
-"""
+There is no Python loop over vehicles or obstacles; a vehicle's memory travels in
+``GuidanceState``. The step has no clock: mission time and each dt come in ``GuidanceInputs``."""
 
 from __future__ import annotations
 

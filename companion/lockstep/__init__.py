@@ -1,35 +1,14 @@
 """Lockstep: this process's asyncio loop runs on virtual time, advanced one fixed step at a time
-by a run's time authority (sim/fleet/lockstep.py), over the same real UDP sockets and messages as a
-real-time run. PX4 SITL does the same with its simulator; here the authority is the launcher.
-
-A process joins when ``UAV_LOCKSTEP=HOST:PORT`` (the authority's control socket) is set: its
-loop's ``time()`` and the project's time source (companion.clock) read virtual time, and every
-UDP datagram it sends or receives is accounted for. The rule that makes a run deterministic:
-
-* a datagram sent during step k is delivered at the start of step k+1 (one step of link
-  latency), in a fixed order (this process's sockets in the order they were opened, then the
-  sources in address order, each source's datagrams in the order sent); then the timers due by
-  the new time run;
-* a step ends when every process is idle (nothing ready, no executor job, no gate holding) and
-  has reported what it sent; the authority then tells each receiver how many datagrams to expect
-  from each participating source, and the receiver waits for exactly those before it delivers.
-
-Gates (``Participant.add_gate``) let another channel join the rule: a bus member that
-published in a step sends a barrier after it, and the next step starts at a receiver once the
-barriers of everyone who published have come through the broker
-(companion/bus/lockstep_gate.py).
-
-Control messages are one marshalled dict per datagram on loopback:
-``hello`` (P->A), ``advance`` (A->P: step, virtual time, expected counts, participants'
-sockets and bus members when they changed, who published on the bus last step), ``done`` (P->A:
-step, datagrams sent per source>destination, sockets, next timer, whether it published),
-``waiting`` (P->A: what a receiver still waits for), ``detach`` (A->P: run freely on real
-time from now, the run is ending), ``ping``/``pong``, ``bye``.
+by a run's time authority (sim/fleet/lockstep.py), over the same real UDP sockets and messages as
+a real-time run. A process joins when ``UAV_LOCKSTEP=HOST:PORT`` is set: its loop's ``time()``
+and companion.clock then read virtual time, and every UDP datagram it sends or receives is
+accounted for, so that a datagram sent in step k is delivered at the start of step k+1.
 
 The parts: ``protocol`` (constants, the wire, Gate), ``loop`` (virtual time and the loop that
 runs on it), ``participant`` (this process's side of the protocol); this module is the
 process's entry (``run``, ``join_from_env``, ``current``) and exports the names others use.
-"""
+The step rule and the control messages: docs/lockstep.md, "The step rule" and "The control
+protocol"."""
 
 from __future__ import annotations
 

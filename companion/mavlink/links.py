@@ -1,29 +1,11 @@
 """One asyncio MAVLink link interface over UDP (in/out), TCP and serial, chosen by a link URL.
 
-``open_link(url, codec, name=...)`` returns a :class:`MavlinkLink`: ``send(msg) -> bool``,
-``on_message`` (every decoded message), ``on_frame`` (every raw frame in and out, for the
-tlog), ``stats``, ``is_open`` and ``await close()``. Nothing blocks the event loop and bad
-bytes never take a link down: they are counted per reason in ``stats.rejects``.
-
-* ``udpin://HOST:PORT`` binds and answers whoever sends (with ``pin``: only the peer pinned
-  from the expected system and component, :class:`companion.mavlink.udp.PeerPin`);
-  ``udpout://HOST:PORT`` sends to a fixed address from an ephemeral port (with ``pin``: the
-  expected identity is taken from that address only). Both wrap
-  :class:`companion.mavlink.udp.UdpLink`. TCP and serial have one fixed far end: no peers.
-* ``tcp://HOST:PORT`` is a stream client that reconnects with a 0.5-5 s (wall) backoff.
-* ``serial:///dev/ttyX:BAUD`` opens the device with pyserial (non-blocking, exclusive lock),
-  reads it with ``loop.add_reader`` and reopens it with the same backoff after an error.
-
-Streams carry no frame boundaries, so TCP and serial share :class:`StreamParser`
-(companion.mavlink.stream), an incremental parser that keeps state across reads and
-resynchronises after a corrupt frame. This module holds the UDP link and ``open_link``; the
-interface is companion.mavlink.link, TCP companion.mavlink.stream, serial
-companion.mavlink.serial_link.
-
-``open_link`` raises :class:`LinkError` (one line: link name, URL, OS reason) when the link
-cannot be opened at all; once open, a TCP or serial link that drops keeps trying to come back
-and ``send`` returns False meanwhile.
-"""
+``open_link(url, codec, name=...)`` returns a :class:`MavlinkLink` (``send``, ``on_message``,
+``on_frame``, ``stats``, ``close``). Nothing blocks the event loop and bad bytes never take a
+link down: they are counted per reason in ``stats.rejects``. This module holds the UDP link and
+``open_link``; the interface is companion.mavlink.link, TCP companion.mavlink.stream, serial
+companion.mavlink.serial_link. The URLs, peers and reconnection: mavlink-notes 5.3 and
+docs/operations.md, "UDP vehicle links: who the companion answers"."""
 
 from __future__ import annotations
 

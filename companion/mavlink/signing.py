@@ -1,30 +1,10 @@
 """MAVLink 2 message signing: key files and pymavlink's signing state.
 
-Key file: exactly 32 raw bytes, or 64 hexadecimal digits (an optional trailing newline is
-allowed: ``openssl rand -hex 32 > uav1.key``). The file must be a regular file that neither
-group nor others can read, write or execute (``mode & 0o077 == 0``, e.g. ``chmod 600``). Every
-refusal is a one-line :class:`SigningKeyError` naming the file and never holding key bytes.
-The key lives only in :class:`Signing` (whose ``repr`` hides it) and pymavlink's state.
-
-Timestamps are MAVLink's: 10 µs units since 2015-01-01 00:00 UTC, from the wall clock, and
-never decreasing (:meth:`Signing.advance` before each packed frame). A receiver
-rejects a timestamp not above the last it accepted from the link, so a sender restarted with
-its clock behind (no RTC, before NTP) would be taken for a replay: with a
-:class:`TimestampStore` the signer keeps a reservation on disk, a timestamp
-:data:`RESERVE_S` ahead of the newest it has used (renewed when half of it is gone), and
-starts at ``max(now, reservation + 1)``.
-
-Incoming: with ``require`` only signed frames whose signature and timestamp check out are
-accepted; unsigned frames are dropped except those of ``unsigned_msg_ids``: by default
-RADIO_STATUS, the one message the MAVLink signing guide says a system may accept unsigned (a
-radio modem cannot sign its own link reports; the stub keeps that firmware rule), none on the
-companion's vehicle links (companion.vehicle.session). An unsigned HEARTBEAT is dropped too:
-a GCS that cannot sign cannot command this vehicle, and its heartbeat must not keep a
-GCS-loss failsafe quiet either. Rejected frames are counted by the codec as ``unsigned`` or
-``bad_signature`` (wrong key, or a timestamp that went backwards: a replay). Without
-``require`` outgoing frames are signed and everything incoming is accepted (pymavlink still
-counts bad signatures in ``signing.badsig_count``).
-"""
+A key file (32 raw bytes or 64 hex digits, readable by its owner only) is refused in one line
+that never holds key bytes; the key lives only in :class:`Signing` and pymavlink's state.
+Outgoing timestamps never decrease, and a :class:`TimestampStore` reservation on disk keeps
+them above those of a previous process. With ``require``, unsigned frames are dropped except
+``unsigned_msg_ids``. Key files, timestamps and the incoming rules: mavlink-notes 5.6."""
 
 from __future__ import annotations
 

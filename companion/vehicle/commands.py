@@ -1,24 +1,11 @@
 """The MAVLink command protocol from the companion's side: COMMAND_LONG -> COMMAND_ACK.
 
-:class:`CommandClient` sends a COMMAND_LONG to (target_system, target_component) and waits for
-the matching COMMAND_ACK the way MAVSDK does (mavlink-notes 1.6): same command id, sent *by*
-the target, and with target_system/target_component either 0 or our own ids. No answer within
-0.5 s of mission time -> resend, up to 3 retries, ``confirmation`` counting the resends;
-IN_PROGRESS extends the wait to 3 s of mission time (without resending: the autopilot is
-working on it). The answer comes back as a :class:`CommandResult`.
-
-Timeouts are mission time: at time scale 10 the 0.5 s timeout is 0.05 s of wall time (never
-below ``min_wall_timeout_s``, 20 ms, so a loaded machine does not turn every command into a
-timeout).
-
-Concurrency: commands with different ids run concurrently; calls with the *same* id are
-serialized (one at a time, in call order), because a COMMAND_ACK names only the command id,
-so two pending SET_MESSAGE_INTERVALs for different messages could not be told apart.
-
-The client does not own a link: it takes a ``send(msg) -> bool`` callable and the codec's
-``encoder`` (to build messages), and the link's owner feeds it every message with
-:meth:`CommandClient.on_message` (it only looks at COMMAND_ACK).
-"""
+:class:`CommandClient` sends a COMMAND_LONG and matches its COMMAND_ACK the way MAVSDK does:
+same command id, sent by the target, target fields 0 or ours. It resends after 0.5 s of mission
+time (up to 3 retries, never below ``min_wall_timeout_s`` of wall time), waits up to 3 s after
+IN_PROGRESS, and serializes calls with the same command id (an ACK names only the id). It owns
+no link: it takes a ``send(msg) -> bool`` callable and the codec's ``encoder``, and the link's
+owner feeds it every message with :meth:`CommandClient.on_message`. The rules: mavlink-notes 1.6."""
 
 from __future__ import annotations
 

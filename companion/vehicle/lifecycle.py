@@ -1,35 +1,12 @@
 """The offboard lifecycle of one vehicle, as pure logic (no I/O, no clock: times come in).
 
-PX4's offboard rules (mavlink-notes 1, 8): stream setpoints for at least a second before asking
-for OFFBOARD; confirm OFFBOARD from the HEARTBEAT, not from the ACK; a TEMPORARILY_REJECTED
-request is retried while streaming. Safety rules of this product:
-
-* Leaving OFFBOARD while the companion was streaming fresh setpoints is a takeover (pilot,
-  ground station or an autopilot failsafe): stop commanding that vehicle, for good.
-* Only an armed vehicle in the air (EXTENDED_SYS_STATE IN_AIR) is engaged: before that
-  nothing is streamed or requested; one that lands or is disarmed is given up for good.
-* When the companion's own watchdog stops the stream (stale telemetry), the autopilot's
-  offboard-loss failsafe acts. The companion re-enters OFFBOARD afterwards only if the resume
-  policy allows it. A gap in its own stream at least as long as the autopilot's loss timeout
-  (COM_OF_LOSS_T), followed by the failsafe's mode, is such an own loss too, even when the
-  stream resumed before the HEARTBEAT showed the mode change; any other exit is a takeover.
-
-Phases::
-
-    waiting -> ready -> streaming -> offboard -> paused (own loss) -> streaming ... (resume)
-                                         \\-> taken-over (terminal)        \\-> held (no resume)
-    any -> ended (end of mission)
-    commanded -> operator-hold -> ready ... (an operator's hold / resume over the bus)
-
-A vehicle is engaged (``engaged``) by an operator, or by a valid record of a restart
-(LOGDIR/state.json: companion/fleet/run_state.py); one that is not waits and is not commanded at
-all (even one found in the control mode: that is somebody else's). A restart restores each
-vehicle: a
-takeover, a hold or the end stay as they were; a vehicle it was commanding is picked up again
-from telemetry. Still in OFFBOARD: streamed again with no mode request (no duplicate command).
-Out of OFFBOARD in the loss failsafe's mode: an own loss (the companion was down), resumed
-only under the resume policy. In any other mode, or the loss modes unknown: a takeover.
-"""
+It follows PX4's offboard rules (mavlink-notes 1, 8: stream first, confirm the mode from the
+HEARTBEAT, retry TEMPORARILY_REJECTED) and the product's safety rules: only an engaged, armed,
+airborne vehicle is commanded; leaving the control mode while fresh setpoints were streamed is
+a takeover, for good; after the companion's own loss it re-enters only under the resume
+policy; a restart restores each vehicle from its record (companion/fleet/run_state.py). The
+phases and rules: docs/operations.md, "The offboard lifecycle", "Engagement: who lets the
+companion take a vehicle" and "What a restart does"."""
 
 from __future__ import annotations
 

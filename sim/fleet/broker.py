@@ -1,31 +1,11 @@
 """A Mosquitto broker for a fleet: tests, the demo, the benchmark (Debian's ``mosquitto``).
 
-``Mosquitto(workdir, topics=Topics(fleet=...), sysids=range(1, 4))`` writes into ``workdir``:
-
-- ``mosquitto.conf``: one listener on 127.0.0.1 and a free port (or the given one), no
-  anonymous access, the password file and ACL below, no persistence (a restarted broker has
-  forgotten retained messages: clients re-publish what they own on reconnect), TCP_NODELAY,
-  ``max_packet_size`` 128 kB, log to ``mosquitto.log``; optionally TLS on that listener;
-- ``passwd``: a random password per user, hashed by ``mosquitto_passwd -U`` (or, when that
-  tool is missing, hashed here in the same PBKDF2-SHA512 ``$7$`` format);
-- ``acl``: user ``uav<sysid>`` may write only ``<root>/vehicle/<sysid>/#`` (its state and
-  status, its last will included); ``operator`` may write ``<root>/cmd`` and
-  ``<root>/obstacles``; ``target`` may write ``<root>/target/track``; ``monitor`` only reads;
-  every user may read ``<root>/#``. Anything else is refused by the broker;
-- ``credentials.json``: the users' passwords (mode 0600), for other processes of the run;
-- ``operator.key``: a random operator key (64 hex digits, mode 0600) for the companions'
-  ``bus.operator_key_file`` and the operator's tools, which sign commands and obstacle sets
-  with it (companion.bus.auth): the ACL decides who may publish, the key what is obeyed.
-
-Clients are known by their username alone (``use_username_as_clientid``): a credential that
-connects with another client's id gets its own username as id instead, so it cannot kick that
-client off (a second connection with the same credential still replaces the first).
-
-The broker runs as a child process, ended by its pid only (``stop``: SIGTERM then SIGKILL;
-``kill``: SIGKILL, a crash); ``restart`` brings it back on the same port. ``python -m
-sim.broker --fleet NAME --vehicles N --dir DIR`` runs one in the foreground and prints
-``broker ready <host>:<port>``.
-"""
+``Mosquitto(workdir, topics=Topics(fleet=...), sysids=range(1, 4))`` writes the broker's
+config, password file, ACL, the users' credentials and an operator key into ``workdir``, runs
+the broker as a child process (ended by its pid only) and can restart it on the same port.
+Clients are known by their username alone (``use_username_as_clientid``). ``python -m
+sim.broker --fleet NAME --vehicles N --dir DIR`` runs one in the foreground. The files, the ACL
+and why: docs/distributed.md, "What the test broker writes" and "The broker"."""
 
 from __future__ import annotations
 
