@@ -14,15 +14,9 @@ from typing import Any
 import numpy as np
 import pytest
 
+from companion.analysis.clearance import clearance_m, min_clearance_m, obstacles_from_resolved
 from companion.analysis.fleet_grid import desired_gaps_deg, fleet_grid, phase_gaps
-from companion.analysis.metrics import (
-    clearance_m,
-    compute_metrics,
-    metrics_pass,
-    min_clearance_m,
-    obstacles_from_resolved,
-    write_metrics_json,
-)
+from companion.analysis.metrics import compute_metrics, metrics_pass, write_metrics_json
 from companion.analysis.plots import write_figures
 from companion.analysis.trajectory import HEADER, Trajectory
 from companion.guidance.geometry import circle_polygon

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.analysis.metrics import obstacle_resolved
+from companion.analysis.clearance import obstacle_resolved
 from companion.analysis.trajectory import Trajectory
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig

@@ -26,8 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.analysis.clearance import clearance_m, obstacles_from_resolved
 from companion.analysis.fleet_grid import fleet_grid, phase_gaps, phase_spacing_deg
-from companion.analysis.metrics import clearance_m, obstacles_from_resolved
 from companion.analysis.outputs import write_run_outputs
 from companion.analysis.trajectory import Trajectory
 from companion.guidance.arrays import BoolArray, FloatArray

@@ -20,7 +20,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-from companion.analysis.metrics import obstacle_resolved
+from companion.analysis.clearance import obstacle_resolved
 from companion.config import (
     ConfigError,
     GeoOrigin,
