@@ -30,9 +30,10 @@ import pytest
 
 from companion.bus.topics import Topics
 from sim.fleet.broker import Mosquitto
+from sim.fleet.ports import free_udp_port
 from tests.helpers.broker import TEST_FLEET, BrokerFactory
 from tests.helpers.mav_client import MavClient
-from tests.helpers.stub import StubFactory, StubHandle, start_stub
+from tests.helpers.stub import STUB_AND_PORT_TIME_SCALE, StubFactory, StubHandle, start_stub
 
 if TYPE_CHECKING:
     from sim.fleet.run import FleetRun
@@ -67,9 +68,9 @@ PAPER_RUN_MODULES = frozenset({"test_companion_e2e", "test_lockstep_runs"})
 worker, so that it is flown once."""
 PROCESS_FIXTURES = frozenset({
     # here
-    "stub_factory", "broker_factory", "mosquitto", "paper_run",
+    "stub_factory", "stub_and_port", "broker_factory", "mosquitto", "paper_run",
     # a module's own
-    "stubs", "stub_and_port", "paper_mavsdk", "lockstep_pair",
+    "stubs", "paper_mavsdk", "lockstep_pair",
 })
 """Fixtures that start processes: a test using one must carry ``@pytest.mark.process``."""
 
@@ -110,6 +111,19 @@ def paper_run(tmp_path_factory: pytest.TempPathFactory) -> FleetRun:
                                            duration_s=PAPER_RUN_S, lockstep=True))
     run.write_outputs(figures=False, until_s=PAPER_RUN_S)
     return run
+
+
+@pytest.fixture
+def stub_and_port() -> Iterator[tuple[StubHandle, int]]:
+    """One stub at STUB_AND_PORT_TIME_SCALE whose API link sends to a free port, for a test
+    that starts its own companion on that port; ended by pid after the test."""
+    port = free_udp_port()
+    stub = start_stub(api_remote_port=port,
+                      extra=("--time-scale", f"{STUB_AND_PORT_TIME_SCALE:g}"))
+    try:
+        yield stub, port
+    finally:
+        stub.stop()
 
 
 @pytest.fixture

@@ -10,21 +10,19 @@ import re
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from companion.fleet.run_state import LOCK_FILE
 from companion.logs import rotated_set
-from sim.fleet.ports import free_udp_port
 from tests.helpers.processes import ChildProcess, python_module
-from tests.helpers.stub import StubHandle, start_stub
+from tests.helpers.stub import STUB_AND_PORT_TIME_SCALE, StubHandle
 from tests.scenarios import ROOT
 
 pytestmark = pytest.mark.process
 
-TIME_SCALE = 5.0
+TIME_SCALE = STUB_AND_PORT_TIME_SCALE
 LOGS = ("uav1.tlog", "ticks.jsonl", "events.jsonl", "companion.json")
 
 
@@ -43,16 +41,6 @@ def _run_args(cfg: Path, log_dir: Path, *extra: str) -> list[str]:
                          "--log", str(log_dir), *extra)
 
 
-@pytest.fixture
-def stub_and_port() -> Iterator[tuple[StubHandle, int]]:
-    port = free_udp_port()
-    stub = start_stub(api_remote_port=port, extra=("--time-scale", f"{TIME_SCALE:g}"))
-    try:
-        yield stub, port
-    finally:
-        stub.stop()
-
-
 def _snapshot(folder: Path) -> dict[str, bytes]:
     return {p.name: p.read_bytes() for p in folder.iterdir() if p.name != LOCK_FILE}
 
@@ -68,7 +56,9 @@ def test_a_second_instance_and_a_restart_keep_every_byte(
         tmp_path: Path, stub_and_port: tuple[StubHandle, int]) -> None:
     _, port = stub_and_port
     log_dir = tmp_path / "log"
-    first = ChildProcess(_run_args(_config(tmp_path, port, 20.0), log_dir))
+    # 60 mission s (12 s wall): still running when the second instance tries, on a loaded
+    # machine too (at 20 s it had sometimes ended, and the second found the lock free)
+    first = ChildProcess(_run_args(_config(tmp_path, port, 60.0), log_dir))
     try:
         tlog = log_dir / "uav1.tlog"
         _wait_for(lambda: tlog.exists() and tlog.stat().st_size > 2000

@@ -21,6 +21,7 @@ from companion.analysis.plots import write_figures
 from companion.analysis.trajectory import HEADER, Trajectory
 from companion.guidance.geometry import circle_polygon
 from companion.guidance.obstacles import Obstacle
+from tests.helpers.orbits import orbit_samples
 
 RD_M = 300.0
 TAU_S = 40.0
@@ -53,11 +54,7 @@ def orbit_run(phases: dict[str, PhaseFn], *, duration_s: float = 400.0, dt_s: fl
         tx, ty = target_xy(t)
         th = phase(t)
         r = radius_m(t)
-        parts.append(Trajectory.from_columns(
-            t_s=t, vehicle=[name] * t.size, x_m=tx + r * np.cos(th), y_m=ty + r * np.sin(th),
-            h_m=np.full(t.size, 100.0), psi_rad=np.mod(th + math.pi / 2, 2 * math.pi),
-            airspeed_m_s=np.full(t.size, 20.0), turn_rate_rad_s=np.full(t.size, OMEGA_RAD_S),
-            target_x_m=tx, target_y_m=ty))
+        parts.append(orbit_samples(name, t, tx, ty, th, r, OMEGA_RAD_S))
     return Trajectory.concat(parts)
 
 

@@ -31,10 +31,10 @@ from companion.logs import FolderInUseError, clear_folder, prepare_output_folder
 from sim.cli import main as sim_main
 from sim.fleet.companion_config import as_restarted, process_log_dir
 from sim.fleet.ports import free_port_bases, free_udp_port
-from tests.helpers.stub import StubHandle, start_stub
+from tests.helpers.stub import STUB_AND_PORT_TIME_SCALE, StubHandle, start_stub
 from tests.scenarios import PAPER_YAML, ROOT
 
-TIME_SCALE = 5.0
+TIME_SCALE = STUB_AND_PORT_TIME_SCALE
 
 
 def _cli(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
@@ -109,16 +109,6 @@ def _used_log_folder(tmp_path: Path) -> Path:
                                           encoding="utf-8")
     (log_dir / "uav1.signing-timestamp").write_text("123\n", encoding="utf-8")
     return log_dir
-
-
-@pytest.fixture
-def stub_and_port() -> Iterator[tuple[StubHandle, int]]:
-    port = free_udp_port()
-    stub = start_stub(api_remote_port=port, extra=("--time-scale", f"{TIME_SCALE:g}"))
-    try:
-        yield stub, port
-    finally:
-        stub.stop()
 
 
 # -- the helper --------------------------------------------------------------------------------

@@ -34,6 +34,7 @@ from companion.analysis.outputs import summary_lines, write_run_outputs
 from companion.analysis.trajectory import Trajectory
 from sim.faults.results import TABLE_HEADER, FaultResult, table_row
 from sim.fleet.ports import free_port_bases
+from tests.helpers.orbits import orbit_samples
 from tests.scenarios import PAPER_YAML, ROOT
 
 RD_M = 300.0
@@ -54,11 +55,7 @@ def decaying_run(error_m: Any, *, duration_s: float, names: tuple[str, ...] = ("
         tx, ty = 5.0 * t, 2.0 * t
         th = OMEGA_RAD_S * t + 2 * math.pi * i / len(names)
         r = RD_M + error_m(t)
-        parts.append(Trajectory.from_columns(
-            t_s=t, vehicle=[name] * t.size, x_m=tx + r * np.cos(th), y_m=ty + r * np.sin(th),
-            h_m=np.full(t.size, 100.0), psi_rad=np.mod(th + math.pi / 2, 2 * math.pi),
-            airspeed_m_s=np.full(t.size, 20.0), turn_rate_rad_s=np.full(t.size, OMEGA_RAD_S),
-            target_x_m=tx, target_y_m=ty))
+        parts.append(orbit_samples(name, t, tx, ty, th, r, OMEGA_RAD_S))
     return Trajectory.concat(parts)
 
 

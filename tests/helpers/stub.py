@@ -17,6 +17,8 @@ from sim.fleet.stub_params import PX4_FLEET_PARAMS as LAUNCHER_PX4_FLEET_PARAMS
 from tests.helpers.mav_client import MavClient
 from tests.helpers.processes import ChildProcess, python_module
 
+STUB_AND_PORT_TIME_SCALE = 5.0
+"""The time scale of the ``stub_and_port`` fixture's stub (tests/conftest.py)."""
 READY_RE = re.compile(r"READY (\d+) api=(\d+) gcs=(\d+)")
 
 
