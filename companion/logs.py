@@ -125,6 +125,14 @@ def shift_set(path: Path, files: int, own_older: int | None = None,
     return deleted
 
 
+def rotation_event(path: Path, closed_bytes: int, rotations: int, deleted: list[Path]
+                   ) -> dict[str, Any]:
+    """What a log reports when it rotates (the ``on_rotate`` callback's argument): its name,
+    the bytes of the file it closed, its rotations so far and the oldest files it deleted."""
+    return {"log": path.name, "bytes": closed_bytes, "rotations": rotations,
+            "deleted": [p.name for p in deleted]}
+
+
 def start_new_file(path: Path) -> None:
     """Make room for a fresh ``path``: an earlier run's non-empty file and its older files
     move one number up (``uav1.tlog`` -> ``uav1.1.tlog``), nothing is deleted or truncated."""
@@ -337,9 +345,7 @@ class JsonlLog:
         self.rotations += 1
         self.files_deleted += len(deleted)
         if self.on_rotate is not None:
-            self.on_rotate({"log": self.path.name, "bytes": closed_bytes,
-                            "rotations": self.rotations,
-                            "deleted": [p.name for p in deleted]})
+            self.on_rotate(rotation_event(self.path, closed_bytes, self.rotations, deleted))
 
     def _fail(self, op: str, exc: OSError) -> None:
         f, self._file = self._file, None

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M
+from companion.analysis.trajectory import Trajectory
 from companion.logs import rotated_set
 from sim.fleet.run import FleetRun
 from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
@@ -134,15 +135,20 @@ class Samples:
         return out
 
 
+def _range_errors(run: FleetRun, until_s: float) -> tuple[Trajectory, np.ndarray]:
+    """The merged ground truth and each sample's |r - r_d| (m)."""
+    traj = run.merged_trajectory(until_s)
+    standoff_m = float(run.scenario.resolved([p.start[3] for p in run.plans])
+                       ["standoff_radius_m"])
+    return traj, np.abs(np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
+                        - standoff_m)
+
+
 def range_excursions(run: FleetRun, until_s: float, after_s: float
                      ) -> dict[str, list[tuple[float, float, float]]]:
     """Per vehicle, the stretches after ``after_s`` where the ground-truth range error is
     beyond the metrics' tolerance: (start s, end s, largest error m)."""
-    traj = run.merged_trajectory(until_s)
-    standoff_m = float(run.scenario.resolved([p.start[3] for p in run.plans])
-                       ["standoff_radius_m"])
-    err = np.abs(np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
-                 - standoff_m)
+    traj, err = _range_errors(run, until_s)
     names, code = traj.vehicle_codes()
     out: dict[str, list[tuple[float, float, float]]] = {}
     for i, name in enumerate(names):
@@ -162,11 +168,7 @@ def range_excursions(run: FleetRun, until_s: float, after_s: float
 def in_tolerance_share(run: FleetRun, until_s: float, after_s: float) -> dict[str, float]:
     """Per vehicle, the share of ground-truth samples after ``after_s`` within the range
     tolerance (the whole-hour picture behind the settle time)."""
-    traj = run.merged_trajectory(until_s)
-    standoff_m = float(run.scenario.resolved([p.start[3] for p in run.plans])
-                       ["standoff_radius_m"])
-    err = np.abs(np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
-                 - standoff_m)
+    traj, err = _range_errors(run, until_s)
     names, code = traj.vehicle_codes()
     out: dict[str, float] = {}
     for i, name in enumerate(names):

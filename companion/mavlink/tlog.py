@@ -34,6 +34,7 @@ from companion.logs import (
     Rotation,
     abandon_log,
     rotated_set,
+    rotation_event,
     shift_set,
     start_new_file,
 )
@@ -184,9 +185,7 @@ class TlogWriter:
         self.rotations += 1
         self.files_deleted += len(deleted)
         if self.on_rotate is not None:
-            self.on_rotate({"log": self.path.name, "bytes": closed_bytes,
-                            "rotations": self.rotations,
-                            "deleted": [p.name for p in deleted]})
+            self.on_rotate(rotation_event(self.path, closed_bytes, self.rotations, deleted))
         return f
 
     def _fail(self, op: str, exc: OSError) -> None:
