@@ -77,7 +77,8 @@ class CourseCommands:
     def output(self, setpoint: Setpoint, ctx: VehicleContext) -> AdapterOutput:
         desired_deg = setpoint.course_deg
         course_deg = self.lead.led_course_deg(desired_deg, ctx.t_s)
-        # clamped: ArduPlane's handle_change_airspeed FAILS a value outside AIRSPEED_MIN..MAX
+        # clamped: ArduPlane/mode_guided.cpp ModeGuided::handle_change_airspeed refuses a value
+        # outside AIRSPEED_MIN..MAX (GUIDED_CHANGE_SPEED answers FAILED)
         airspeed = self.airspeed_limits.clamp(setpoint.airspeed_m_s)
         alt_amsl = ctx.origin_alt_amsl_m + setpoint.altitude_m
         record: dict[str, object] = {"course_deg": round(course_deg, 2),
