@@ -170,17 +170,48 @@ def refuse_used_folder(path: Path, names: list[str], *, option: str,
                             f"folder; {choices}, or give a new folder")
 
 
+RUN_FILES = frozenset({
+    "metrics.json", "scenario.resolved.json", "trajectory.csv", "companion.json",
+    "companion.yaml", "events.jsonl", "ticks.jsonl", "state.json", "replay.json",
+    "replay.jsonl", "faults.json", "suite.json", "truth.csv", "summary.json",
+})
+"""Files that only a run of this project writes: ``--force`` clears a folder holding one of
+them (at its top or one folder down), never a folder of something else."""
+
+
+def _is_run_entry(entry: Path) -> bool:
+    name = entry.name
+    return name in RUN_FILES or name.endswith(".tlog") or name.startswith("stub-")
+
+
+def looks_like_a_run(path: Path) -> bool:
+    """``path`` holds what a run of this project wrote (RUN_FILES, a tlog, a stub's folder),
+    at its top or in one of its folders (a fault matrix's rows, a suite's scenarios)."""
+    for entry in path.iterdir():
+        if _is_run_entry(entry):
+            return True
+        if entry.is_dir() and not entry.is_symlink() and any(
+                _is_run_entry(inner) for inner in entry.iterdir()):
+            return True
+    return False
+
+
 def clear_folder(path: Path, *, keep: Collection[str] = ()) -> list[str]:
     """``--force``: delete everything in folder ``path`` but the names in ``keep`` (the
     folder itself stays, with its owner and mode); returns what was deleted. Refused (a
-    FolderInUseError) for the file system's root, the home folder and a folder that holds
-    the working directory: those are never a run's folder."""
+    FolderInUseError) for the file system's root, the home folder, a folder that holds the
+    working directory and a folder with nothing a run writes (``looks_like_a_run``): a
+    mistyped ``--out configs --force`` must not delete the configs."""
     resolved = path.resolve()
     cwd = Path.cwd().resolve()
     if (resolved == Path(resolved.anchor) or resolved == Path.home().resolve()
             or cwd == resolved or resolved in cwd.parents):
         raise FolderInUseError(f"{path}: --force will not clear the root, the home folder "
                                "or a folder that holds the working directory")
+    if not looks_like_a_run(resolved):
+        raise FolderInUseError(f"{path}: --force clears only a folder an earlier run wrote, "
+                               "and this one holds none of a run's files (metrics.json, "
+                               "ticks.jsonl, a tlog, stub-N/, ...); give a new folder")
     deleted = []
     for entry in sorted(resolved.iterdir()):
         if entry.name in keep:

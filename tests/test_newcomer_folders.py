@@ -126,6 +126,11 @@ def test_an_output_folder_is_created_refused_or_cleared(tmp_path: Path) -> None:
     assert "\n" not in message and str(new) in message and "--force" in message
     assert (new / "old.csv").exists()
     (new / "keep.me").write_text("z", encoding="utf-8")
+    # --force clears only what looks like a run's folder (a mistyped --out configs --force)
+    with pytest.raises(FolderInUseError, match="holds none of a run's files"):
+        prepare_output_folder(new, force=True, keep=("keep.me",))
+    assert sorted(p.name for p in new.iterdir()) == ["keep.me", "old.csv", "sub"]
+    (new / "sub" / "metrics.json").write_text("{}", encoding="utf-8")  # (one folder down)
     assert prepare_output_folder(new, force=True, keep=("keep.me",)) == ["old.csv", "sub"]
     assert sorted(p.name for p in new.iterdir()) == ["keep.me"]
     (tmp_path / "file").write_text("", encoding="utf-8")
@@ -372,3 +377,17 @@ def test_sim_faults_refuses_a_used_out(tmp_path: Path, cli: Callable[..., Ran]) 
     lines = _lines(ran.stderr)
     assert len(lines) == 1 and str(tmp_path) in lines[0] and "--force" in lines[0], lines
     assert sorted(p.name for p in tmp_path.iterdir()) == ["faults.json"]
+
+
+def test_force_refuses_a_folder_no_run_wrote(tmp_path: Path, cli: Callable[..., Ran]) -> None:
+    """A mistyped ``--out configs --force`` deletes nothing: --force clears only a folder that
+    holds a run's files."""
+    out = tmp_path / "configs"
+    out.mkdir()
+    (out / "paper.yaml").write_text("name: mine\n", encoding="utf-8")
+    ran = cli("sim", "scenario", str(PAPER_YAML), "--out", str(out), "--force",
+              "--set", "duration_s=5", "--quiet", "--no-figures")
+    assert ran.returncode == ExitCode.USAGE
+    lines = _lines(ran.stderr)
+    assert len(lines) == 1 and "holds none of a run's files" in lines[0], lines
+    assert sorted(p.name for p in out.iterdir()) == ["paper.yaml"]

@@ -160,6 +160,20 @@ def test_bad_arguments_are_one_line_and_exit_2(suite_dir: Path, tmp_path: Path,
     assert not (tmp_path / "o").exists()
 
 
+def test_a_used_out_is_refused_before_any_run(suite_dir: Path, tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """One run, one folder: an OUT holding an earlier suite's files is refused (one line,
+    exit 2, nothing touched) unless --force."""
+    out = tmp_path / "o"
+    out.mkdir()
+    (out / "suite.json").write_text("{}\n", encoding="utf-8")
+    assert sim_main(["suite", str(suite_dir), "--out", str(out)]) == 2
+    lines = capsys.readouterr().err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"sim suite: --out {out}: not empty")
+    assert "--force" in lines[0]
+    assert sorted(p.name for p in out.iterdir()) == ["suite.json"]
+
+
 @pytest.mark.process
 def test_a_bad_scenario_file_is_reported_before_any_run(tmp_path: Path) -> None:
     folder = tmp_path / "bad"
