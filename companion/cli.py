@@ -39,6 +39,16 @@ if TYPE_CHECKING:
     from companion.fleet.service_restarts import ExistingLogs
 
 
+def add_out_arguments(p: argparse.ArgumentParser, *, holds: str, required: bool = True) -> None:
+    """``--out DIR`` (what it ``holds``; one run, one folder) and ``--force`` (clear it), as
+    the sim commands that write a run take them."""
+    p.add_argument("--out", type=Path, required=required, default=None,
+                   help=f"{holds}: new or empty (one run, one folder)"
+                        + ("" if required else "; required unless --check"))
+    p.add_argument("--force", action="store_true",
+                   help="clear the --out folder of an earlier run's files first")
+
+
 class HelpFormatter(argparse.HelpFormatter):
     """``--help`` of every ``companion`` and ``sim`` command: an option's default appended as
     ``(default: X)`` unless its help already names its default (or it has none worth showing:

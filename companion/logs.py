@@ -240,6 +240,18 @@ def prepare_output_folder(path: Path, *, force: bool = False, option: str = "--o
     return cleared
 
 
+def out_folder_problem(out: Path, *, force: bool) -> str | None:
+    """``prepare_output_folder`` for a command's ``--out``: the one-line problem (without the
+    command's prefix) when the folder cannot take the run, else None."""
+    try:
+        prepare_output_folder(out, force=force)
+    except FolderInUseError as exc:
+        return str(exc)
+    except OSError as exc:
+        return f"--out {out}: {exc.strerror or exc}"
+    return None
+
+
 ErrorHook = Callable[[dict[str, Any]], None]
 
 

@@ -19,9 +19,10 @@ from collections.abc import Coroutine, Sequence
 from pathlib import Path
 from typing import Any
 
+from companion.cli import add_out_arguments
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
-from companion.logs import FolderInUseError, prepare_output_folder
+from companion.logs import out_folder_problem
 from sim.cli_args import add_subcommand
 from sim.errors import SimError
 from sim.faults.catalog import FAULT_NAMES, FAULTS, fault_by_name
@@ -64,11 +65,7 @@ async def _until_signalled(row: Coroutine[Any, Any, Any]) -> Any:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("faults", nargs="*", metavar="FAULT",
                    help=f"faults to run (default all): {', '.join(FAULT_NAMES)}")
-    p.add_argument("--out", type=Path, required=True,
-                   help="folder for the runs and faults.json: new or empty (one run, one "
-                        "folder)")
-    p.add_argument("--force", action="store_true",
-                   help="clear the --out folder of an earlier matrix's files first")
+    add_out_arguments(p, holds="folder for the runs and faults.json")
     p.add_argument("--scenario", type=Path, default=DEFAULT_SCENARIO,
                    help="scenario YAML (default configs/paper.yaml)")
     p.add_argument("--duration", type=float, default=None, metavar="S",
@@ -109,13 +106,8 @@ def run(args: argparse.Namespace) -> int:
             and (args.time_scale is None or args.time_scale > 0)):
         print("sim faults: --duration and --time-scale must be > 0", file=sys.stderr)
         return ExitCode.USAGE
-    try:
-        prepare_output_folder(args.out, force=args.force)
-    except FolderInUseError as exc:
-        print(f"sim faults: {exc}", file=sys.stderr)
-        return ExitCode.USAGE
-    except OSError as exc:
-        print(f"sim faults: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+    if (problem := out_folder_problem(args.out, force=args.force)) is not None:
+        print(f"sim faults: {problem}", file=sys.stderr)
         return ExitCode.USAGE
     print(TABLE_HEADER)
     print("|" + "---|" * (TABLE_HEADER.count("|") - 1), flush=True)

@@ -17,6 +17,7 @@ import yaml
 
 from companion.analysis.outputs import summary_lines
 from companion.exit_codes import ExitCode
+from companion.logs import out_folder_problem
 from sim.fleet.companion_config import (
     check_companion_config,
     companion_config_mapping,
@@ -95,7 +96,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                  scenario_source: dict[str, Any] | None = None, adapter: str | None = None,
                  adapters: Mapping[str, str] | None = None, distributed: bool = False,
                  impair: Mapping[str, Sequence[str]] | None = None,
-                 ground_start: bool = False, lockstep: bool = False) -> int:
+                 ground_start: bool = False, lockstep: bool = False,
+                 force: bool = False) -> int:
     """Start the fleet (and with ``companion`` one companion guiding it; with
     ``distributed`` a broker, one companion per vehicle and the target publisher instead),
     run until ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs.
@@ -103,12 +105,16 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
     options of a proxy between its stub and the companion; ``ground_start``: the stubs start
     on the ground and the launcher arms and takes them off first (sim.fleet.ground); ``lockstep``:
     on virtual time (sim/fleet/lockstep.py), as fast as the CPU allows, identical every time.
-    The whole plan is checked first (``plan_launch``): a LaunchError before any process."""
+    The whole plan is checked first (``plan_launch``): a LaunchError before any process.
+    Then ``out_dir`` must be new or empty (``force``: cleared), so that ``--force`` never
+    clears a folder for a run that cannot start: a LaunchError too."""
     plans = plan_launch(scn, out_dir, ports=ports, time_scale=time_scale,
                         duration_s=duration_s, airframe=airframe, lead_s=lead_s,
                         companion=companion, scenario_source=scenario_source,
                         adapter=adapter, adapters=adapters, distributed=distributed,
                         ground_start=ground_start, lockstep=lockstep)
+    if (problem := out_folder_problem(out_dir, force=force)) is not None:
+        raise LaunchError(problem)
     if ground_start:
         from sim.fleet.ground import ground_start_lead_s  # noqa: PLC0415 (only a ground start)
 
@@ -127,11 +133,9 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
     if (companion or distributed) and not quiet and (note := preset_switch(scenario_source)):
         print(note, flush=True)
     if distributed:
-        out_dir.mkdir(parents=True, exist_ok=True)
         add_distributed(run, plans, scenario_source=scenario_source or {},
                         duration_s=duration_s)
     elif companion:
-        out_dir.mkdir(parents=True, exist_ok=True)
         cfg_path = out_dir / "companion.yaml"
         # The companion ends its own mission a little after the stubs' last sample is due.
         mapping = companion_config_mapping(

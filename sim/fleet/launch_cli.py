@@ -32,10 +32,9 @@ import sys
 from pathlib import Path
 from typing import Any, NoReturn
 
-from companion.cli import RawHelpFormatter, plain
+from companion.cli import RawHelpFormatter, add_out_arguments, plain
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
-from companion.logs import FolderInUseError, prepare_output_folder
 from sim.cli_args import OneLineParser, add_subcommand, argtype
 from sim.errors import SimError
 from sim.fleet.adapters import ADAPTER_STUBS
@@ -49,11 +48,7 @@ from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
-    p.add_argument("--out", type=Path, default=None,
-                   help="run folder (stub logs, outputs): new or empty (one run, one folder); "
-                        "required unless --check")
-    p.add_argument("--force", action="store_true",
-                   help="clear the --out folder of an earlier run's files first")
+    add_out_arguments(p, holds="run folder (stub logs, outputs)", required=False)
     p.add_argument("--check", action="store_true",
                    help="check the whole plan (scenario, numbers, ports, the companion "
                         "config it would write) and exit: 0 ok, 2 not; nothing is started "
@@ -225,23 +220,10 @@ def run(args: argparse.Namespace) -> int:
                   + (", their configs valid" if args.distributed else "")
                   + "); nothing started")
             return ExitCode.OK
-        # The plan first, so that --force never clears a folder for a run that cannot start.
-        plan_launch(scn, out, adapter=adapter, adapters=adapters, **common)
-        prepare_output_folder(out, force=args.force)  # (the last check before a start)
-    except LaunchError as exc:
-        _fail(exc)
-        return ExitCode.USAGE
-    except FolderInUseError as exc:
-        _fail(exc)
-        return ExitCode.USAGE
-    except OSError as exc:
-        _fail(f"--out {out}: {exc.strerror or exc}")
-        return ExitCode.USAGE
-    try:
         return asyncio.run(launch(scn, out, frozen=not args.no_freeze,
                                   figures=not args.no_figures, quiet=args.quiet,
                                   adapter=adapter, adapters=adapters, impair=impair,
-                                  **common))
+                                  force=args.force, **common))
     except LaunchError as exc:
         _fail(exc)
         return ExitCode.USAGE

@@ -29,10 +29,11 @@ from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+from companion.cli import add_out_arguments
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
 from companion.guidance.params import PRESETS
-from companion.logs import FolderInUseError, prepare_output_folder
+from companion.logs import out_folder_problem
 from sim.cli_args import add_subcommand
 from sim.cli_args import argtype as _arg
 from sim.suite.measure import (
@@ -64,11 +65,7 @@ def _jobs(text: str) -> int:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", type=Path, metavar="DIR",
                    help="folder of scenario YAML files (e.g. configs/suite)")
-    p.add_argument("--out", type=Path, required=True,
-                   help="folder for the runs (OUT/SCENARIO/PRESET/) and suite.json: new or "
-                        "empty (one run, one folder)")
-    p.add_argument("--force", action="store_true",
-                   help="clear the --out folder of an earlier suite's files first")
+    add_out_arguments(p, holds="folder for the runs (OUT/SCENARIO/PRESET/) and suite.json")
     p.add_argument("--preset", action="append", choices=sorted(PRESETS), default=None,
                    help="guidance preset to fly every scenario with, repeatable (default: "
                         f"{' and '.join(DEFAULT_PRESETS)}); the scenario's other guidance keys "
@@ -176,12 +173,8 @@ def run(args: argparse.Namespace) -> int:
         return ExitCode.USAGE
     jobs = args.jobs or os.cpu_count() or 1
     out: Path = args.out
-    try:
-        prepare_output_folder(out, force=args.force)
-    except FolderInUseError as exc:
-        return _usage(str(exc))
-    except OSError as exc:
-        return _usage(f"--out {out}: {exc.strerror or exc}")
+    if (problem := out_folder_problem(out, force=args.force)) is not None:
+        return _usage(problem)
     order = {p.stem: i for i, p in enumerate(paths)}
     tasks = [Task(p.stem, str(p), preset, str(out / p.stem / preset), args.figures)
              for p in sorted(paths, key=_cost, reverse=True) for preset in presets]

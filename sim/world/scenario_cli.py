@@ -17,10 +17,10 @@ from pathlib import Path
 from typing import Any
 
 from companion.analysis.outputs import summary_lines, write_run_outputs
-from companion.cli import RawHelpFormatter, plain
+from companion.cli import RawHelpFormatter, add_out_arguments, plain
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
-from companion.logs import prepare_output_folder
+from companion.logs import out_folder_problem
 from sim.world.scenario import apply_override, load_scenario_with_overrides
 from sim.world.simulator import simulate
 
@@ -31,11 +31,7 @@ def register(sub: Any) -> None:
     p = sub.add_parser("scenario", help="run a scenario YAML in the kinematic simulator",
                        description=plain(__doc__), formatter_class=RawHelpFormatter)
     p.add_argument("config", type=Path, help="scenario YAML (e.g. configs/paper.yaml)")
-    p.add_argument("--out", type=Path, default=None,
-                   help="output folder: new or empty (one run, one folder); required unless "
-                        "--check")
-    p.add_argument("--force", action="store_true",
-                   help="clear the --out folder of an earlier run's files first")
+    add_out_arguments(p, holds="output folder", required=False)
     p.add_argument("--check", action="store_true",
                    help="validate the scenario (and its --set edits) and exit: 0 valid, "
                         "2 not; nothing is run or written")
@@ -88,13 +84,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"{PREFIX}: {args.config}: ok ({len(scn.vehicles)} vehicles, "
               f"{scn.duration_s:g} s at dt {scn.dt_s:g} s, {len(scn.obstacles)} obstacles)")
         return ExitCode.OK
-    try:
-        prepare_output_folder(args.out, force=args.force)
-    except ValueError as exc:  # (a FolderInUseError is a ValueError)
-        print(f"{PREFIX}: {exc}", file=sys.stderr)
-        return ExitCode.USAGE
-    except OSError as exc:
-        print(f"{PREFIX}: --out {args.out}: {exc.strerror or exc}", file=sys.stderr)
+    if (problem := out_folder_problem(args.out, force=args.force)) is not None:
+        print(f"{PREFIX}: {problem}", file=sys.stderr)
         return ExitCode.USAGE
     progress = ProgressBar(f"{scn.name}: {scn.duration_s:.0f} s", not args.quiet)
     t0 = time.perf_counter()
