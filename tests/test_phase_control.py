@@ -35,7 +35,7 @@ def test_rate_demand_saturates() -> None:
 
 def test_integral_does_not_wind_up_while_saturated_outward() -> None:
     xi = np.zeros(3)
-    e = np.array([0.1, 0.1, -0.1])
+    e = np.array([0.05, 0.05, -0.05])  # within e_int
     raw = np.array([1.0, -1.0, 1.0])  # saturated: outward, inward, inward
     no = np.zeros(3, dtype=bool)
     out = pic.integral_update(GAINS, xi, e, raw, np.full(3, 0.05), no, no)
@@ -46,7 +46,7 @@ def test_integral_does_not_wind_up_while_saturated_outward() -> None:
 def test_integral_clamp_zone_and_freeze() -> None:
     no = np.zeros(2, dtype=bool)
     xi = np.zeros(2)
-    e = np.array([math.radians(5.0), math.radians(40.0)])  # inside / outside e_int
+    e = np.array([math.radians(3.0), math.radians(40.0)])  # inside / outside e_int
     for _ in range(100):
         xi = pic.integral_update(GAINS, xi, e, np.zeros(2), np.full(2, 100.0), no, no)
     assert xi[0] == pytest.approx(GAINS.integral_max_rad_s)  # clamped, never beyond

@@ -100,8 +100,9 @@ class GuidanceParams:
     """[K_I] "pi": integral gain (1/s^2); K_p^2 / 4 is critically damped for K_p = 0.02."""
     phase_integral_max_rad_s: float = 0.003
     """[xi_max] "pi": clamp of the integral term (rad/s of orbit rate)."""
-    phase_integral_zone_rad: float = math.radians(15.0)
-    """[e_int] "pi": the integral runs only while |e_i| is within this (rad)."""
+    phase_integral_zone_rad: float = math.radians(5.0)
+    """[e_int] "pi": the integral runs only while |e_i| is within this (rad). 15 deg let the
+    join's transient load xi: eight vehicles then overshot to 6 deg and settled at 367 s."""
     phase_integral_range_zone_m: float = 20.0
     """[dr_int] "pi": ... and while the range is within this of the vehicle's orbit (m)."""
     phase_rate_max_rad_s: float = 0.03
