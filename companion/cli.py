@@ -33,7 +33,12 @@ from companion.clock import wall_s
 from companion.config import ConfigError, GuidanceConfig, load_yaml_mapping, validate
 from companion.config.companion import CompanionConfig, scenario_file_hint
 from companion.exit_codes import ExitCode
-from companion.guidance.params import PRESETS, GuidanceParams, SeparationParams
+from companion.guidance.params import (
+    DEFAULT_PRESET,
+    PRESETS,
+    GuidanceParams,
+    SeparationParams,
+)
 
 if TYPE_CHECKING:
     from companion.fleet.service_restarts import ExistingLogs
@@ -291,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
                 "Print the guidance parameters a config's guidance: section resolves to, one "
                 "key per line under the config's own names, with its value, unit and meaning.")
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--preset", choices=sorted(PRESETS), default="paper",
+    group.add_argument("--preset", choices=sorted(PRESETS), default=DEFAULT_PRESET,
                        help="a named preset as it is")
     group.add_argument("--config", type=Path, metavar="FILE",
                        help="a YAML file with a guidance: section (its preset and overrides)")

@@ -24,10 +24,14 @@ def _value(stdout: str, name: str) -> str:
 
 
 def test_presets_and_config_overrides() -> None:
-    paper = _companion("params")
-    assert paper.returncode == 0
+    default = _companion("params")  # phase-pi
+    assert default.returncode == 0
+    assert _value(default.stdout, "phase_controller") == "pi"
+    assert _value(default.stdout, "heading_gain_1_s") == "1.0"
+    paper = _companion("params", "--preset", "paper")
     assert _value(paper.stdout, "heading_gain_1_s") == "20.0"
     assert _value(paper.stdout, "source_strength_m_s") == "20.4"
+    assert _value(paper.stdout, "phase_controller") == "p"
     fast = _companion("params", "--preset", "companion-20hz")
     assert _value(fast.stdout, "heading_gain_1_s") == "1.0"
     cfg = _companion("params", "--config", str(PAPER_YAML))

@@ -145,11 +145,13 @@ def test_fleet_refuses_a_duration_that_is_not_positive(capsys: pytest.CaptureFix
 
 
 def test_the_launcher_says_when_it_switches_the_guidance_preset() -> None:
-    for source in ({}, {"guidance": {"preset": "paper", "vortex_gain": 0.3}}):
-        note = preset_switch(source)
-        assert note is not None
-        assert f"guidance preset {COMPANION_PRESET} instead of the scenario's paper" in note
-    assert preset_switch({"guidance": {"preset": COMPANION_PRESET}}) is None
+    note = preset_switch({"guidance": {"preset": "paper", "vortex_gain": 0.3}})
+    assert note is not None
+    assert f"guidance preset {COMPANION_PRESET} instead of the scenario's paper" in note
+    # A loop preset, named or the default, is flown as it is: nothing to say.
+    for source in ({}, {"guidance": {}}, {"guidance": {"preset": "companion-20hz"}},
+                   {"guidance": {"preset": COMPANION_PRESET}}):
+        assert preset_switch(source) is None, source
     source = (ROOT / "sim/fleet/launch.py").read_text(encoding="utf-8")
     assert "preset_switch(scenario_source)" in source  # said before the companion starts
 
@@ -163,7 +165,7 @@ def test_companion_params_prints_the_configs_own_keys(capsys: pytest.CaptureFixt
     assert "phase_spacing_rad" not in keys
     assert keys["phase_spacing_deg"][0] == "auto"
     assert keys["orbit_sense"][0] == "ccw"
-    assert keys["preset"][0] == "paper"
+    assert keys["preset"][0] == "phase-pi"  # the default
     assert keys["standoff_radius_m"][:2] == ["300.0", "m"]
     assert keys["turn_rate_max_rad_s"][:2] == ["0.2", "rad/s"]
     assert keys["separation.radius_m"][:2] == ["60.0", "m"]

@@ -262,8 +262,7 @@ class CompanionConfig(BaseModel):
     mission: MissionConfig = Field(default_factory=MissionConfig)
     origin: GeoOrigin = Field(default_factory=GeoOrigin)
     vehicles: list[VehicleLinkConfig] = Field(min_length=1)
-    guidance: GuidanceConfig = Field(default_factory=lambda: GuidanceConfig(
-        preset="companion-20hz"))
+    guidance: GuidanceConfig = Field(default_factory=GuidanceConfig)
     target: TargetConfig | None = Field(
         None, description="scripted target (required unless bus.target_from_bus)")
     bus: BusConfig | None = Field(None, description="distributed mode (absent: one process "

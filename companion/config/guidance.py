@@ -3,7 +3,7 @@
 Example (YAML)::
 
     guidance:
-      preset: paper              # or companion-20hz
+      preset: phase-pi           # the default; or paper, companion-20hz
       standoff_radius_m: 300
       phase_spacing_deg: auto    # 360 / live vehicles
       orbit_sense: ccw           # ccw (+1) or cw (-1), seen from above
@@ -17,7 +17,13 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from companion.guidance.params import PRESETS, GuidanceParams, SeparationParams
+from companion.guidance.params import (
+    DEFAULT_PRESET,
+    PRESETS,
+    GuidanceParams,
+    PresetName,
+    SeparationParams,
+)
 
 
 class SeparationConfig(BaseModel):
@@ -37,12 +43,14 @@ class GuidanceConfig(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    preset: Literal["paper", "companion-20hz", "phase-pi"] = Field(
-        "paper", description="The named parameter set the other keys override: paper (the "
-                             "paper's numbers, for a 0.02 s guidance step), companion-20hz "
-                             "(heading gain 1/s and safe obstacle sources, for a 10-20 Hz "
-                             "companion loop) or phase-pi (companion-20hz with a saturated "
-                             "PI phase law using the speed and orbit-radius channels).")
+    preset: PresetName = Field(
+        DEFAULT_PRESET, description="The named parameter set the other keys override: "
+                                    "phase-pi (the default: heading gain 1/s, safe obstacle "
+                                    "sources and a saturated PI phase law using the speed and "
+                                    "orbit-radius channels, for a 10-20 Hz loop), paper (the "
+                                    "paper's numbers and law, for a 0.02 s guidance step) or "
+                                    "companion-20hz (the paper's phase law with heading gain "
+                                    "1/s and safe obstacle sources).")
     standoff_radius_m: float | None = Field(None, gt=0)
     orbit_sense: Literal["ccw", "cw", 1, -1] | None = Field(
         None, description="[lambda] Direction of the orbit, seen from above: ccw "

@@ -20,6 +20,7 @@ SourceMode = Literal["paper", "safe"]
 PhaseLaw = Literal["auto", "ring", "chain"]
 Formulation = Literal["A", "B"]
 PhaseController = Literal["p", "pi"]
+PresetName = Literal["paper", "companion-20hz", "phase-pi"]
 
 
 @dataclass(frozen=True)
@@ -226,5 +227,11 @@ PHASE_PI = replace(COMPANION_20HZ, phase_controller="pi", phase_gain_1_s=0.02)
 the speed demand kept feasible around the orbit, and up to 30 m of orbit radius while the
 phase is more than 3-8 deg off. Feed-forward by finite difference of the desired heading."""
 
-PRESETS: dict[str, GuidanceParams] = {"paper": PAPER, "companion-20hz": COMPANION_20HZ,
+PRESETS: dict[PresetName, GuidanceParams] = {"paper": PAPER, "companion-20hz": COMPANION_20HZ,
                                       "phase-pi": PHASE_PI}
+
+DEFAULT_PRESET: PresetName = "phase-pi"
+"""The preset of a config whose guidance: section names none (guidance.md 12)."""
+
+LOOP_PRESETS: tuple[PresetName, ...] = ("companion-20hz", "phase-pi")
+"""The presets made for a 10-20 Hz companion loop; ``paper`` needs a 0.02 s step (K_r = 20)."""

@@ -12,6 +12,7 @@ from typing import Any
 
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
+from companion.guidance.params import DEFAULT_PRESET, LOOP_PRESETS
 from sim.fleet.errors import LaunchError
 from sim.fleet.jitter import WALL_JITTER_ALLOWANCE_S, widened_s
 from sim.fleet.plans import StubPlan
@@ -19,20 +20,34 @@ from sim.fleet.processes import ManagedProcess
 from sim.net import LOOPBACK
 from sim.world.scenario import Scenario
 
-COMPANION_PRESET = "companion-20hz"
-"""The guidance preset of a launched companion, whatever the scenario's (its 20 Hz loop)."""
+COMPANION_PRESET = DEFAULT_PRESET
+"""The guidance preset of a launched companion when the scenario's is not made for its 20 Hz
+loop (``paper``, whose K_r = 20 needs a 0.02 s step)."""
+
+
+def scenario_preset(scenario_source: dict[str, Any] | None) -> str:
+    """The preset a scenario's guidance: section names (the default when it names none)."""
+    section = (scenario_source or {}).get("guidance") or {}
+    preset = section.get("preset", DEFAULT_PRESET) if isinstance(section, dict) else None
+    return preset if isinstance(preset, str) else DEFAULT_PRESET
+
+
+def companion_preset(scenario_source: dict[str, Any] | None) -> str:
+    """The preset a launched companion flies: the scenario's when it is a loop preset."""
+    preset = scenario_preset(scenario_source)
+    return preset if preset in LOOP_PRESETS else COMPANION_PRESET
 
 
 def preset_switch(scenario_source: dict[str, Any] | None) -> str | None:
     """What the launcher says when the companion flies another preset than the scenario's."""
-    section = (scenario_source or {}).get("guidance") or {}
-    preset = section.get("preset", "paper") if isinstance(section, dict) else "paper"
-    if preset == COMPANION_PRESET:
+    preset = scenario_preset(scenario_source)
+    flown = companion_preset(scenario_source)
+    if preset == flown:
         return None
-    return (f"companion: guidance preset {COMPANION_PRESET} instead of the scenario's {preset} "
+    return (f"companion: guidance preset {flown} instead of the scenario's {preset} "
             "(the companion's 20 Hz loop: heading gain 1/s, obstacle sources sized to the "
             "closing speed); the scenario's other guidance keys still apply "
-            f"(companion params --preset {COMPANION_PRESET})")
+            f"(companion params --preset {flown})")
 
 
 def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_utc: float,
@@ -43,7 +58,7 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
     the whole fleet): links on each stub's API remote port, the scenario's target, obstacles,
     wind and guidance overrides on the 20 Hz companion preset."""
     guidance = dict((scenario_source or {}).get("guidance", {}))
-    guidance["preset"] = COMPANION_PRESET
+    guidance["preset"] = companion_preset(scenario_source)
     raw = scenario_source or {}
     return {
         "mission": {"epoch": repr(epoch_utc), "time_scale": time_scale,

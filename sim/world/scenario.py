@@ -34,6 +34,7 @@ from companion.config.companion import AdapterName
 from companion.config.errors import key_path
 from companion.config.names import VehicleName, rotated_log_clashes
 from companion.guidance import GuidanceParams, Obstacle
+from companion.guidance.params import DEFAULT_PRESET
 from companion.guidance.phase_keeping import resolve_spacing_rad
 from companion.targets import ManeuverTarget, TargetMotion, WaypointTarget
 from sim.world.kinematics import AirframeLimits
@@ -189,6 +190,8 @@ class Scenario:
     sample_period_s: float
     source: str = "<memory>"
     extra: dict[str, Any] = field(default_factory=dict)
+    guidance_preset: str = DEFAULT_PRESET
+    """The preset the guidance: section named (its keys override it into ``guidance``)."""
 
     def resolved(self, start_headings_rad: list[float] | None = None) -> dict[str, Any]:
         """The scenario as run (the ``scenario.resolved.json`` contract)."""
@@ -258,7 +261,7 @@ def scenario_from_config(cfg: ScenarioConfig, source: str = "<memory>") -> Scena
         target=cfg.target.to_motion(origin), vehicles=tuple(vehicles),
         obstacles=tuple(o.to_obstacle(origin) for o in cfg.obstacles),
         guidance=cfg.guidance.to_params(), sample_period_s=cfg.output.sample_period_s,
-        source=source)
+        source=source, guidance_preset=cfg.guidance.preset)
 
 
 def scenario_from_mapping(data: dict[str, Any], source: str = "<memory>") -> Scenario:

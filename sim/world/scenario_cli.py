@@ -21,6 +21,7 @@ from companion.cli import RawHelpFormatter, add_out_arguments, plain
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
 from companion.logs import out_folder_problem
+from sim.world.paper_conditions import paper_preset_warning
 from sim.world.scenario import apply_override, load_scenario_with_overrides
 from sim.world.simulator import simulate
 
@@ -80,6 +81,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(exc.report(PREFIX), file=sys.stderr)
         return ExitCode.USAGE
+    if (warning := paper_preset_warning(scn, PREFIX)) is not None:
+        print(warning, file=sys.stderr)
     if args.check:
         print(f"{PREFIX}: {args.config}: ok ({len(scn.vehicles)} vehicles, "
               f"{scn.duration_s:g} s at dt {scn.dt_s:g} s, {len(scn.obstacles)} obstacles)")
