@@ -70,6 +70,7 @@ class GuidanceConfig(BaseModel):
     phase_law: Literal["auto", "ring", "chain"] | None = None
     formulation: Literal["A", "B"] | None = None
     radius_phase_max_m: float | None = Field(None, ge=0)
+    radius_phase_gain_1_s: float | None = Field(None, ge=0)
     phase_controller: Literal["p", "pi"] | None = None
     phase_integral_gain_1_s2: float | None = Field(None, ge=0)
     phase_integral_max_rad_s: float | None = Field(None, ge=0)

@@ -91,6 +91,10 @@ class GuidanceParams:
     each vehicle's orbit radius instead (as Paparazzi's distributed circular formation does)."""
     radius_phase_max_m: float = 45.0
     """Formulation B: the largest change of a vehicle's orbit radius for phase keeping (m)."""
+    radius_phase_gain_1_s: float = 0.005
+    """[K_v of formulation B] Phase gain of the radius law (1/s): v0 / r_i = v0 / r_d + K e_i.
+    Its own key, not ``phase_gain_1_s``: phase-pi's K_p (0.02) on the radius ripples the range
+    by the whole +-45 m (paper criteria failed on a 3 m/s target; 0.005 passes)."""
     phase_controller: PhaseController = "p"
     """"p": the paper's law (1.10), v_i = clip(v0 + K_v r_d e_i, v_min, v_max). "pi"
     (formulation A only; guidance.md 12): a saturated PI rate demand with the ring gain
@@ -165,6 +169,7 @@ class GuidanceParams:
             if not getattr(self, name) > 0:
                 problems.append(f"{name} must be > 0")
         for name in ("heading_gain_1_s", "altitude_gain_1_s", "phase_gain_1_s",
+                     "radius_phase_gain_1_s",
                      "source_strength_m_s", "safe_source_gain", "inflation_margin_m",
                      "vortex_gain", "stagnation_ratio", "target_guard_radius_m"):
             if not getattr(self, name) >= 0:

@@ -208,7 +208,7 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         # Angular rate v0 / r_i = v0 / r_d + K_v e  ->  r_i = r_d v0 / (v0 + K_v r_d e).
         v_i = np.full(n, v0)
         dr = params.radius_phase_max_m
-        radius = _clip(rd * v0 / np.maximum(v0 + params.phase_gain_1_s * rd * e, 1e-6),
+        radius = _clip(rd * v0 / np.maximum(v0 + params.radius_phase_gain_1_s * rd * e, 1e-6),
                        rd - dr, rd + dr)
 
     # 2. Unit field about each vehicle's orbit radius.
