@@ -29,6 +29,7 @@ from concurrent.futures import Future, ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
+from companion.adapters import ADAPTER_NAMES
 from companion.cli import add_out_arguments
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
@@ -36,6 +37,9 @@ from companion.guidance.params import PRESETS
 from companion.logs import out_folder_problem
 from sim.cli_args import add_subcommand
 from sim.cli_args import argtype as _arg
+from sim.fleet.adapters import DEFAULT_ADAPTER
+from sim.fleet.broker import find_executable
+from sim.suite.mavlink import run_mavlink_task
 from sim.suite.measure import (
     PHASE_TOL_DEG,
     RANGE_TOL_M,
@@ -48,11 +52,16 @@ from sim.suite.measure import (
 
 PREFIX = "sim suite"
 DEFAULT_PRESETS = ("companion-20hz", "phase-pi")
+MAVLINK_DEFAULT_PRESETS = ("phase-pi",)
+"""Over MAVLink (a run costs 30-90 s of wall time, not 10-40): the PI law only, by default."""
 REQUIRE = ("none", "paper", "tight")
 COLUMNS = ("scenario", "preset", "settle s", "phase5 s", "dist s", "final gaps deg",
            "final range err m", "range err m", "min clear m", "min sep m", "max turn rad/s",
            "paper", "tight")
 """The printed table's columns, in order."""
+MAVLINK_COLUMNS = (*COLUMNS[:2], "adapter", *COLUMNS[2:], "wall s")
+"""The table's columns over MAVLink: the command path after the preset, the run's wall time
+last."""
 
 
 def _jobs(text: str) -> int:
@@ -81,6 +90,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "tight (the 5 deg / 2 m criteria pass) or none (every row ran)")
     p.add_argument("--figures", action="store_true",
                    help="also write each run's three PNG figures (slower)")
+    p.add_argument("--mavlink", action="append", choices=ADAPTER_NAMES, default=None,
+                   metavar="ADAPTER",
+                   help="fly over MAVLink instead: the scenario's stubs, every vehicle on this "
+                        "command path, and a companion, in lockstep, judged from the stubs' "
+                        "ground truth; repeatable (a row per path). One of "
+                        f"{', '.join(ADAPTER_NAMES)}. Default preset then: "
+                        f"{' and '.join(MAVLINK_DEFAULT_PRESETS)}")
+    p.add_argument("--distributed", action="store_true",
+                   help="over MAVLink, one companion per vehicle over an MQTT bus (mosquitto) "
+                        "with the target's track from the bus; without --mavlink: "
+                        f"--mavlink {DEFAULT_ADAPTER}")
 
 
 def register(subparsers: Any) -> None:
@@ -108,10 +128,19 @@ def _f(value: float | None, spec: str) -> str:
     return "-" if value is None else f"{value:{spec}}"
 
 
+def adapter_cell(row: dict[str, Any]) -> str:
+    """The adapter column: the path, ``+ bus`` for a distributed run."""
+    return str(row["adapter"]) + (" + bus" if row.get("distributed") else "")
+
+
 def table_row(row: dict[str, Any]) -> str:
-    """One printed row (COLUMNS) as a Markdown table row."""
+    """One printed row (COLUMNS; MAVLINK_COLUMNS for a row with an adapter) as a Markdown
+    table row."""
+    mavlink = row.get("adapter") is not None
+    head = [row["scenario"], row["preset"], *([adapter_cell(row)] if mavlink else [])]
     if row.get("error"):
-        cells = [row["scenario"], row["preset"], *["-"] * (len(COLUMNS) - 4), "ERROR", "ERROR"]
+        cells = [*head, *["-"] * (len(COLUMNS) - 4), "ERROR", "ERROR",
+                 *([_f(row.get("wall_s"), ".0f")] if mavlink else [])]
         return "| " + " | ".join(cells) + " |"
     gaps = row["final_gaps_deg"]
     tight = row["tight"] if row["tight"] == "PASS" else \
@@ -119,12 +148,13 @@ def table_row(row: dict[str, Any]) -> str:
     paper = row["paper"] if row["paper"] != "FAIL" else \
         f"FAIL ({', '.join(row['paper_failing'])})"
     cells = [
-        row["scenario"], row["preset"], _f(row["settle_s"], ".0f"),
+        *head, _f(row["settle_s"], ".0f"),
         _f(row["phase5_s"], ".0f"), _f(row["dist_s"], ".0f"),
         "-" if not gaps else "/".join(f"{g:.0f}" for g in gaps),
         _f(row["final_range_err_m"], ".2f"), _f(row["range_err_m"], ".2f"),
         _f(row["min_clearance_m"], ".0f"), _f(row["min_separation_m"], ".0f"),
         _f(row["max_turn_rate_rad_s"], ".3f"), paper, tight,
+        *([_f(row["wall_s"], ".0f")] if mavlink else []),
     ]
     return "| " + " | ".join(cells) + " |"
 
@@ -138,8 +168,19 @@ def meets(row: dict[str, Any], require: str) -> bool:
 
 def _error_row(task: Task, exc: BaseException) -> dict[str, Any]:
     why = " ".join(f"{type(exc).__name__}: {exc}".split())
-    return {"scenario": task.scenario, "preset": task.preset, "source": task.path,
+    where = {} if task.adapter is None else {"adapter": task.adapter,
+                                             "distributed": task.distributed}
+    return {"scenario": task.scenario, "preset": task.preset, **where, "source": task.path,
             "out_dir": task.out_dir, "error": why, "paper": "ERROR", "tight": "ERROR"}
+
+
+def row_folder(out: Path, scenario: str, preset: str, adapter: str | None,
+               distributed: bool) -> Path:
+    """A row's folder: OUT/SCENARIO/PRESET, over MAVLink OUT/SCENARIO/PRESET-ADAPTER (with
+    -distributed)."""
+    if adapter is None:
+        return out / scenario / preset
+    return out / scenario / (f"{preset}-{adapter}" + ("-distributed" if distributed else ""))
 
 
 def _cost(path: Path) -> float:
@@ -159,7 +200,17 @@ def run(args: argparse.Namespace) -> int:
     if not paths:
         what = f" matching --only {','.join(args.only)}" if args.only else ""
         return _usage(f"{folder}: no scenario (*.yaml){what}")
-    presets = list(dict.fromkeys(args.preset or DEFAULT_PRESETS))
+    adapters: list[str | None] = list(dict.fromkeys(args.mavlink or []))
+    if args.distributed and not adapters:
+        adapters = [DEFAULT_ADAPTER]
+    if not adapters:
+        adapters = [None]
+    mavlink = adapters != [None]
+    if args.distributed and find_executable("mosquitto") is None:
+        return _usage("--distributed needs mosquitto, which is not installed (Debian: "
+                      "apt-get install mosquitto)")
+    presets = list(dict.fromkeys(args.preset or (MAVLINK_DEFAULT_PRESETS if mavlink
+                                                 else DEFAULT_PRESETS)))
     problems = []
     for path in paths:  # every file valid with every preset before any run starts
         for preset in presets:
@@ -176,16 +227,23 @@ def run(args: argparse.Namespace) -> int:
     if (problem := out_folder_problem(out, force=args.force)) is not None:
         return _usage(problem)
     order = {p.stem: i for i, p in enumerate(paths)}
-    tasks = [Task(p.stem, str(p), preset, str(out / p.stem / preset), args.figures)
-             for p in sorted(paths, key=_cost, reverse=True) for preset in presets]
+    tasks = [Task(p.stem, str(p), preset,
+                  str(row_folder(out, p.stem, preset, adapter, args.distributed)),
+                  args.figures, adapter, args.distributed and mavlink)
+             for p in sorted(paths, key=_cost, reverse=True) for preset in presets
+             for adapter in adapters]
+    where = "" if not mavlink else \
+        f" x {len(adapters)} paths over MAVLink ({', '.join(map(str, adapters))}" + \
+        (", distributed" if args.distributed else "") + ", lockstep)"
     print(f"{PREFIX}: {len(paths)} scenarios x {len(presets)} presets "
-          f"({', '.join(presets)}), {min(jobs, len(tasks))} at a time", file=sys.stderr)
+          f"({', '.join(presets)}){where}, {min(jobs, len(tasks))} at a time", file=sys.stderr)
     t0 = time.perf_counter()
     rows = []
     pool = ProcessPoolExecutor(max_workers=min(jobs, len(tasks)))
     try:
-        futures: dict[Future[dict[str, Any]], Task] = {pool.submit(run_task, t): t
-                                                       for t in tasks}
+        futures: dict[Future[dict[str, Any]], Task] = {
+            pool.submit(run_task if t.adapter is None else run_mavlink_task, t): t
+            for t in tasks}
         for done, future in enumerate(as_completed(futures), 1):
             task = futures[future]
             try:
@@ -195,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
             rows.append(row)
             state = row.get("error") or f"paper {row['paper']}, tight {row['tight']}, " \
                 f"{row['wall_s']:.0f} s"
-            print(f"{PREFIX}: [{done}/{len(tasks)}] {task.scenario} {task.preset}: {state}",
+            print(f"{PREFIX}: [{done}/{len(tasks)}] {task.label}: {state}",
                   file=sys.stderr, flush=True)
     except KeyboardInterrupt:
         pool.shutdown(wait=False, cancel_futures=True)
@@ -203,26 +261,31 @@ def run(args: argparse.Namespace) -> int:
         return ExitCode.INTERRUPTED
     pool.shutdown()
     wall = time.perf_counter() - t0
-    rows.sort(key=lambda r: (order[r["scenario"]], presets.index(r["preset"])))
+    rows.sort(key=lambda r: (order[r["scenario"]], presets.index(r["preset"]),
+                             adapters.index(r.get("adapter"))))
     passed = all(meets(r, args.require) for r in rows)
     summary = {
         "dir": str(folder), "presets": presets, "jobs": min(jobs, len(tasks)),
+        **({} if not mavlink else {"mavlink": adapters, "distributed": args.distributed,
+                                   "lockstep": True}),
         "wall_s": round(wall, 1), "require": args.require, "passed": passed,
         "criteria": {"phase_tol_deg": PHASE_TOL_DEG, "range_tol_m": RANGE_TOL_M,
                      "settle_budget_s": SETTLE_BUDGET_S,
                      "range_transient_s": RANGE_TRANSIENT_S},
-        "columns": list(COLUMNS), "rows": rows,
+        "columns": list(MAVLINK_COLUMNS if mavlink else COLUMNS), "rows": rows,
     }
     (out / "suite.json").write_text(json.dumps(summary, indent=1, allow_nan=False) + "\n",
                                     encoding="utf-8")
-    print("| " + " | ".join(COLUMNS) + " |")
-    print("|" + "---|" * len(COLUMNS))
+    columns = MAVLINK_COLUMNS if mavlink else COLUMNS
+    print("| " + " | ".join(columns) + " |")
+    print("|" + "---|" * len(columns))
     for row in rows:
         print(table_row(row))
     for row in rows:
         if row.get("error"):
-            print(f"{PREFIX}: {row['scenario']} {row['preset']}: {row['error']}",
-                  file=sys.stderr)
+            label = " ".join([row["scenario"], row["preset"],
+                              *([adapter_cell(row)] if row.get("adapter") else [])])
+            print(f"{PREFIX}: {label}: {row['error']}", file=sys.stderr)
     print(f"{PREFIX}: {len(rows)} rows in {wall:.0f} s with {summary['jobs']} processes; "
           f"paper PASS {sum(r['paper'] == 'PASS' for r in rows)}/{len(rows)}, tight PASS "
           f"{sum(r['tight'] == 'PASS' for r in rows)}/{len(rows)}; files in {out}/")

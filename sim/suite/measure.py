@@ -28,7 +28,7 @@ import numpy as np
 
 from companion.analysis.clearance import clearance_m, obstacles_from_resolved
 from companion.analysis.fleet_grid import fleet_grid, phase_gaps, phase_spacing_deg
-from companion.analysis.outputs import write_run_outputs
+from companion.analysis.outputs import RunOutputs, write_run_outputs
 from companion.analysis.trajectory import Trajectory
 from companion.guidance.arrays import BoolArray, FloatArray
 from companion.targets import ManeuverTarget
@@ -58,6 +58,19 @@ class Task:
     preset: str
     out_dir: str
     figures: bool = False
+    adapter: str | None = None
+    """None: the kinematic simulator; else over MAVLink, every vehicle on this command path
+    (sim.suite.mavlink)."""
+    distributed: bool = False
+    """Over MAVLink: one companion per vehicle over the MQTT bus."""
+
+    @property
+    def label(self) -> str:
+        """The row's name: scenario, preset and (over MAVLink) the path."""
+        if self.adapter is None:
+            return f"{self.scenario} {self.preset}"
+        return f"{self.scenario} {self.preset} {self.adapter}" + \
+            (" distributed" if self.distributed else "")
 
 
 def scenario_for(path: str | Path, preset: str) -> Scenario:
@@ -158,17 +171,25 @@ def run_task(task: Task) -> dict[str, Any]:
     resolved = scn.resolved(result.start_headings_rad)
     outputs = write_run_outputs(task.out_dir, result.trajectory, resolved,
                                 sample_period_s=scn.sample_period_s, figures=task.figures)
-    tight = tight_measures(scn, result.trajectory, resolved)
-    wall = time.perf_counter() - t0
+    return row_from(task, scn, result.trajectory, resolved, outputs,
+                    time.perf_counter() - t0)
+
+
+def row_from(task: Task, scn: Scenario, traj: Trajectory, resolved: Mapping[str, Any],
+             outputs: RunOutputs, wall_s: float) -> dict[str, Any]:
+    """A flown row's figures: metrics.json's, the tight criteria's, and what ran where."""
+    tight = tight_measures(scn, traj, resolved)
     metrics = outputs.metrics
     vehicles = metrics["vehicles"].values()
     settles = [v["settle_time_s"] for v in vehicles]
     fleet = metrics["fleet"]
     clear = [v["min_clearance_m"] for v in vehicles if v["min_clearance_m"] is not None]
+    where = {} if task.adapter is None else {"adapter": task.adapter,
+                                             "distributed": task.distributed}
     return {
-        "scenario": task.scenario, "preset": task.preset, "source": task.path,
+        "scenario": task.scenario, "preset": task.preset, **where, "source": task.path,
         "out_dir": task.out_dir, "duration_s": scn.duration_s, "dt_s": scn.dt_s,
-        "vehicles": len(scn.vehicles), "wall_s": round(wall, 2),
+        "vehicles": len(scn.vehicles), "wall_s": round(wall_s, 2),
         "settle_s": None if None in settles else _max(settles),
         "final_gaps_deg": fleet["phase_gap_final_deg"],
         "gap_error_last_deg": fleet["phase_gap_error_deg_max"],
@@ -179,4 +200,3 @@ def run_task(task: Task) -> dict[str, Any]:
         "paper": outputs.verdict, "paper_failing": list(metrics["failing"]),
         **tight,
     }
-
