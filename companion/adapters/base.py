@@ -164,6 +164,11 @@ class CommandLimiter:
             delta = (delta + 180.0) % 360.0 - 180.0
         return abs(delta) > self.deadband or age >= self.refresh_s
 
+    @property
+    def last_sent_t_s(self) -> float | None:
+        """When the held value was sent (None: nothing held)."""
+        return None if self._last is None else self._last.t_s
+
     def sent(self, value: float, t_s: float) -> None:
         self._last = _Sent(value, t_s)
 
@@ -191,6 +196,24 @@ class CourseLead:
     """Low-pass time constant of the desired course's rate (mission s)."""
     _prev: tuple[float, float] | None = None
     _rate_deg_s: float = 0.0
+
+    hold_max_s: float = 1.0
+    """``held_course_deg``: holds longer than this are not anticipated (a course that hardly
+    turns, the refresh)."""
+
+    def held_course_deg(self, led_deg: float, hold_s: float) -> float:
+        """The value to send for a course that the autopilot will hold ``hold_s`` (the time
+        between this command and the next, taken as the last one's): the led course moved on
+        by half the hold, so that the held step is on average where the led course is.
+
+        A held command only moves when the led course has left it by the limiter's deadband
+        (1 deg at 5 Hz at most: a step every 0.3 s at the orbit's 3.8 deg/s), so without this
+        it lags the led course by half a step (0.57 deg); the Lyapunov field balances that
+        steady heading error with r_d x 0.01 rad = 3 m outside the circle (measured 3.6 m
+        on px4-fw-course and ardupilot-plane, docs/guidance.md section 12.4)."""
+        ahead = self._rate_deg_s * min(max(hold_s, 0.0), self.hold_max_s) / 2.0
+        ahead = min(max(ahead, -self.max_deg), self.max_deg)
+        return (led_deg + ahead) % 360.0
 
     def led_course_deg(self, course_deg: float, t_s: float) -> float:
         prev = self._prev

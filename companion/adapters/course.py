@@ -91,8 +91,13 @@ class CourseCommands:
             return AdapterOutput(record=record)
         commands: list[CommandSpec] = []
         if "course" not in self.unsupported and self.course.due(course_deg, ctx.t_s):
+            # (the deadband compares led courses; the command anticipates its own hold)
+            last_s = self.course.last_sent_t_s
+            held_deg = self.lead.held_course_deg(
+                course_deg, 0.0 if last_s is None else ctx.t_s - last_s)
             self.course.sent(course_deg, ctx.t_s)
-            commands.append(self._course(course_deg, airspeed))
+            record["held_course_deg"] = round(held_deg, 2)
+            commands.append(self._course(held_deg, airspeed))
         if "airspeed" not in self.unsupported and self.airspeed.due(airspeed, ctx.t_s):
             self.airspeed.sent(airspeed, ctx.t_s)
             commands.append(self._airspeed(airspeed))
