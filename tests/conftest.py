@@ -61,7 +61,7 @@ SHARED_MODULES = frozenset({
     # end-to-end runs in lockstep
     "test_autopilot_paths", "test_companion_e2e", "test_companion_loss", "test_distributed",
     "test_faults", "test_ground_start", "test_lockstep", "test_lockstep_runs",
-    "test_restart_fail_closed", "test_udp_flood_e2e",
+    "test_restart_fail_closed", "test_suite_mavlink", "test_udp_flood_e2e",
 })
 PAPER_RUN_MODULES = frozenset({"test_companion_e2e", "test_lockstep_runs"})
 """Modules whose tests share the session's lockstep paper run (``paper_run`` below): kept on one
