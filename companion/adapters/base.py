@@ -200,11 +200,43 @@ class CourseLead:
     hold_max_s: float = 1.0
     """``held_course_deg``: holds longer than this are not anticipated (a course that hardly
     turns, the refresh)."""
+    _led: tuple[float, float, float, float] | None = None
+    """``setpoint_course_deg``'s last led heading (ENU deg), airspeed and wind (east, north)."""
 
-    def held_course_deg(self, led_deg: float, hold_s: float) -> float:
+    def setpoint_course_deg(self, setpoint: Setpoint, t_s: float) -> float:
+        """The course to command for ``setpoint``: its air-relative heading led by the
+        heading's rate times the time constant, as the ground course that heading gives at
+        the setpoint's airspeed in its wind (the setpoint's ground velocity less its airspeed
+        along its heading).
+
+        The autopilot steers the heading that holds the commanded course at the commanded
+        airspeed in the wind it knows (the crab angle), and its heading loop is what lags, by
+        the heading's rate x time constant. In wind the heading's rate is not the course's
+        (the crab changes with the airspeed, 11-29 m/s around the orbit in 8 m/s of wind), so
+        a lead by the course's rate overshot there: measured 0.55 deg ahead on average, 2.3 m
+        inside the circle (02_wind_north, px4-fw-course); without wind both are the same."""
+        wind_e = setpoint.east_m_s - setpoint.airspeed_m_s * math.cos(setpoint.heading_rad)
+        wind_n = setpoint.north_m_s - setpoint.airspeed_m_s * math.sin(setpoint.heading_rad)
+        if not all(math.isfinite(v) for v in (wind_e, wind_n, setpoint.heading_rad)):
+            return self.led_course_deg(setpoint.course_deg, t_s)
+        # (ENU heading in degrees, counter-clockwise: the course's rate has the other sign)
+        led = self.led_course_deg(math.degrees(setpoint.heading_rad), t_s)
+        self._led = (led, setpoint.airspeed_m_s, wind_e, wind_n)
+        return self._ground_course_deg(led)
+
+    def _ground_course_deg(self, heading_deg: float) -> float:
+        assert self._led is not None
+        _, airspeed, wind_e, wind_n = self._led
+        h = math.radians(heading_deg)
+        east = airspeed * math.cos(h) + wind_e
+        north = airspeed * math.sin(h) + wind_n
+        return math.degrees(math.atan2(east, north)) % 360.0
+
+    def held_course_deg(self, led_course_deg: float, hold_s: float) -> float:
         """The value to send for a course that the autopilot will hold ``hold_s`` (the time
-        between this command and the next, taken as the last one's): the led course moved on
-        by half the hold, so that the held step is on average where the led course is.
+        between this command and the next, taken as the last one's): the led heading moved on
+        by half the hold, so that the held step is on average where the led course is
+        (``led_course_deg`` itself when the last lead was not a setpoint's).
 
         A held command only moves when the led course has left it by the limiter's deadband
         (1 deg at 5 Hz at most: a step every 0.3 s at the orbit's 3.8 deg/s), so without this
@@ -213,7 +245,9 @@ class CourseLead:
         on px4-fw-course and ardupilot-plane, docs/guidance.md section 12.4)."""
         ahead = self._rate_deg_s * min(max(hold_s, 0.0), self.hold_max_s) / 2.0
         ahead = min(max(ahead, -self.max_deg), self.max_deg)
-        return (led_deg + ahead) % 360.0
+        if self._led is None:
+            return (led_course_deg + ahead) % 360.0
+        return self._ground_course_deg(self._led[0] + ahead)
 
     def led_course_deg(self, course_deg: float, t_s: float) -> float:
         prev = self._prev

@@ -76,7 +76,7 @@ class CourseCommands:
 
     def output(self, setpoint: Setpoint, ctx: VehicleContext) -> AdapterOutput:
         desired_deg = setpoint.course_deg
-        course_deg = self.lead.led_course_deg(desired_deg, ctx.t_s)
+        course_deg = self.lead.setpoint_course_deg(setpoint, ctx.t_s)
         # clamped: ArduPlane/mode_guided.cpp ModeGuided::handle_change_airspeed refuses a value
         # outside AIRSPEED_MIN..MAX (GUIDED_CHANGE_SPEED answers FAILED)
         airspeed = self.airspeed_limits.clamp(setpoint.airspeed_m_s)

@@ -65,6 +65,12 @@ class GuidanceInputs:
         return int(self.heading_rad.shape[0])
 
 
+FEEDFORWARD_FILTER_S = 0.5
+""""pi": time constant (s) of the first-order low-pass on the finite-difference feed-forward
+(guidance.md 12.2, (12.5)); a constant turn rate passes unchanged, the heading loop (1 s) takes
+what the filter delays in a transient."""
+
+
 @dataclass(frozen=True)
 class GuidanceState:
     """A fleet's guidance memory between steps."""
@@ -80,6 +86,8 @@ class GuidanceState:
     """"pi": the vehicles valid at the previous step (a change resets the integrals)."""
     radius_m: FloatArray | None = None
     """"pi": the previous orbit radius r_i per vehicle (None = r_d)."""
+    feedforward_rad_s: FloatArray | None = None
+    """"pi": the low-passed finite-difference feed-forward per vehicle (None = none yet)."""
 
     @classmethod
     def initial(cls, vehicles: int, obstacles: int) -> GuidanceState:
@@ -276,6 +284,7 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
     psi_d = np.where(emergency, _angle(escape), psi_d)
 
     # 7. Feed-forward.
+    ff_pi: FloatArray | None = None
     if params.feedforward:
         any_active = bool(active_count.any())
         # Eq. 1.7 holds for velocity addition without obstacles; otherwise (obstacles near,
@@ -285,7 +294,18 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
             safe_dt = np.where(dt > 0, dt, 1.0)
             finite_diff = np.where(state.has_heading_demand & (dt > 0),
                                    _wrap(psi_d - prev_psi_d) / safe_dt, 0.0)
-        if params.formulation == "B" or use_pi or (any_active and active_count.all()):
+        if use_pi:
+            # (12.5) low-passed: psi_d carries the target estimate's noise (a tracked target:
+            # 0.4-0.85 m/s of velocity noise), which the difference amplifies 20-fold at 20 Hz;
+            # clipped at omega_max that noise biases the mean turn rate low, and the field
+            # balances the heading lag outside the circle (4 m, distributed runs).
+            prev_ff = state.feedforward_rad_s
+            alpha = np.where(dt > 0, dt / (FEEDFORWARD_FILTER_S + np.maximum(dt, 0.0)), 1.0)
+            ff_pi = finite_diff if prev_ff is None else np.where(
+                state.has_heading_demand & (dt > 0) & (dt <= 1.0),
+                prev_ff + alpha * (finite_diff - prev_ff), finite_diff)
+            ff = ff_pi
+        elif params.formulation == "B" or (any_active and active_count.all()):
             ff = finite_diff
         else:
             field_rate = lgvf.field_direction_rate_rad_s(z_r, v_ground - v_t, radius, lam)
@@ -333,6 +353,7 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         phase_integral_rad_s=xi_next,
         valid_prev=valid_next,
         radius_m=radius_next,
+        feedforward_rad_s=None if ff_pi is None else np.where(valid, ff_pi, 0.0),
     )
     return commands, new_state
 
