@@ -42,7 +42,8 @@ if TYPE_CHECKING:
 SHARED_MODULES = frozenset({
     # pure computation
     "test_bus_lockstep_gate", "test_codec_fast_path", "test_companion_config", "test_compatibility",
-    "test_course_refusals", "test_docs_references", "test_engage_gate", "test_fleet_guidance",
+    "test_course_lead", "test_course_refusals", "test_docs_references", "test_engage_gate",
+    "test_fleet_guidance",
     "test_frames", "test_fuzz_bus", "test_fuzz_config", "test_fuzz_mavlink",
     "test_fuzz_mavlink_corpus", "test_fuzz_mavlink_framing", "test_geo",
     "test_geofence", "test_guidance_field", "test_guidance_properties", "test_guidance_step",

@@ -3,6 +3,7 @@ assist, the target legs the suite uses, and that the paper preset is untouched."
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -122,6 +123,21 @@ def test_step_resets_the_integrals_when_the_live_set_changes() -> None:
     assert state.phase_integral_rad_s[1] == 0.0  # not the held one
 
 
+def test_pi_feedforward_is_low_passed() -> None:
+    """(12.5): a target estimate whose velocity jumps +-1 m/s every tick swings psi_d by about
+    0.1 rad a tick, +-2 rad/s differenced at 20 Hz; the 0.5 s low-pass keeps the feed-forward
+    within about +-0.1 rad/s (clipped at omega_max, the raw one biased the mean turn rate)."""
+    obstacles = ObstacleSet.compile(())
+    state = GuidanceState.initial(3, 0)
+    for k in range(60):
+        inputs = dataclasses.replace(_inputs([0.0, 120.0, 240.0], [True] * 3, 0.05),
+                                     target_velocity_m_s=(0.0, 1.0 if k % 2 else -1.0))
+        _, state = guidance_step(PI, obstacles, state, inputs)
+    assert state.feedforward_rad_s is not None
+    assert np.all(np.abs(state.feedforward_rad_s) < 0.15)
+    assert np.any(np.abs(state.feedforward_rad_s) > 0.02)  # (it does see the swings)
+
+
 def test_paper_preset_keeps_the_p_law_and_no_extra_state() -> None:
     assert PAPER.phase_controller == "p"
     cmds, state = guidance_step(PAPER, ObstacleSet.compile(()), GuidanceState.initial(3, 0),
@@ -129,6 +145,7 @@ def test_paper_preset_keeps_the_p_law_and_no_extra_state() -> None:
     e = cmds.phase_error_rad
     assert np.allclose(cmds.speed_demand_m_s, 20.0 + 0.005 * 300.0 * e)
     assert state.phase_integral_rad_s is None and state.radius_m is None
+    assert state.feedforward_rad_s is None
 
 
 def test_maneuver_target_turns_stops_and_restarts() -> None:
