@@ -121,7 +121,10 @@ def test_acceptance_over_mavlink(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.process
 def test_acceptance_distributed(tmp_path: Path) -> None:
-    suite = _acceptance(tmp_path / "distributed", "--distributed", "--require", "tight")
+    """Each companion flies the target script: the tracked target's noise (5 m at 5 Hz, 2 m
+    of position error) alone exceeds the 2 m criterion (docs/guidance.md 12.4)."""
+    suite = _acceptance(tmp_path / "distributed", "--distributed", "--scripted-target",
+                        "--require", "tight")
     assert len(suite["rows"]) == 3
     assert all(r["distributed"] for r in suite["rows"])
     assert not _failing(suite), _failing(suite)

@@ -101,6 +101,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="over MAVLink, one companion per vehicle over an MQTT bus (mosquitto) "
                         "with the target's track from the bus; without --mavlink: "
                         f"--mavlink {DEFAULT_ADAPTER}")
+    p.add_argument("--scripted-target", action="store_true",
+                   help="with --distributed: each companion flies the scenario's target script "
+                        "instead of tracking sim target's noisy detections from the bus")
 
 
 def register(subparsers: Any) -> None:
@@ -130,7 +133,10 @@ def _f(value: float | None, spec: str) -> str:
 
 def adapter_cell(row: dict[str, Any]) -> str:
     """The adapter column: the path, ``+ bus`` for a distributed run."""
-    return str(row["adapter"]) + (" + bus" if row.get("distributed") else "")
+    if not row.get("distributed"):
+        return str(row["adapter"])
+    return f"{row['adapter']} + bus" + (" (scripted target)" if row.get("scripted_target")
+                                        else "")
 
 
 def table_row(row: dict[str, Any]) -> str:
@@ -206,6 +212,8 @@ def run(args: argparse.Namespace) -> int:
     if not adapters:
         adapters = [None]
     mavlink = adapters != [None]
+    if args.scripted_target and not args.distributed:
+        return _usage("--scripted-target needs --distributed")
     if args.distributed and find_executable("mosquitto") is None:
         return _usage("--distributed needs mosquitto, which is not installed (Debian: "
                       "apt-get install mosquitto)")
@@ -229,12 +237,14 @@ def run(args: argparse.Namespace) -> int:
     order = {p.stem: i for i, p in enumerate(paths)}
     tasks = [Task(p.stem, str(p), preset,
                   str(row_folder(out, p.stem, preset, adapter, args.distributed)),
-                  args.figures, adapter, args.distributed and mavlink)
+                  args.figures, adapter, args.distributed and mavlink,
+                  args.scripted_target)
              for p in sorted(paths, key=_cost, reverse=True) for preset in presets
              for adapter in adapters]
     where = "" if not mavlink else \
         f" x {len(adapters)} paths over MAVLink ({', '.join(map(str, adapters))}" + \
-        (", distributed" if args.distributed else "") + ", lockstep)"
+        (", distributed" if args.distributed else "") + \
+        (", scripted target" if args.scripted_target else "") + ", lockstep)"
     print(f"{PREFIX}: {len(paths)} scenarios x {len(presets)} presets "
           f"({', '.join(presets)}){where}, {min(jobs, len(tasks))} at a time", file=sys.stderr)
     t0 = time.perf_counter()
@@ -267,6 +277,7 @@ def run(args: argparse.Namespace) -> int:
     summary = {
         "dir": str(folder), "presets": presets, "jobs": min(jobs, len(tasks)),
         **({} if not mavlink else {"mavlink": adapters, "distributed": args.distributed,
+                                   "scripted_target": args.scripted_target,
                                    "lockstep": True}),
         "wall_s": round(wall, 1), "require": args.require, "passed": passed,
         "criteria": {"phase_tol_deg": PHASE_TOL_DEG, "range_tol_m": RANGE_TOL_M,

@@ -52,7 +52,8 @@ async def fly_mavlink(task: Task) -> dict[str, Any]:
     if task.distributed:
         run = await distributed_fleet(
             mapping, out, time_scale=MAVLINK_TIME_SCALE, duration_s=scn.duration_s,
-            adapter=every, lockstep=True, edit_companion=_set_preset(task.preset))
+            adapter=every, lockstep=True, edit_companion=_set_preset(task.preset),
+            target=None if task.scripted_target else "default")
     else:
         run = await fleet_with_companion(
             mapping, out, time_scale=MAVLINK_TIME_SCALE, duration_s=scn.duration_s,
@@ -61,7 +62,8 @@ async def fly_mavlink(task: Task) -> dict[str, Any]:
     traj = run.merged_trajectory(scn.duration_s)
     resolved = run.scenario.resolved([p.start[3] for p in run.plans])
     resolved["launch"] = {"lockstep": True, "adapter": task.adapter,
-                          "distributed": task.distributed, "preset": task.preset}
+                          "distributed": task.distributed, "preset": task.preset,
+                          "target_from_bus": task.distributed and not task.scripted_target}
     outputs = write_run_outputs(out, traj, resolved, sample_period_s=scn.sample_period_s,
                                 figures=task.figures)
     return row_from(task, scn, traj, resolved, outputs, wall)

@@ -63,6 +63,9 @@ class Task:
     (sim.suite.mavlink)."""
     distributed: bool = False
     """Over MAVLink: one companion per vehicle over the MQTT bus."""
+    scripted_target: bool = False
+    """Distributed: each companion flies the scenario's target script (else the track of
+    ``sim target``'s detections from the bus)."""
 
     @property
     def label(self) -> str:
@@ -70,7 +73,8 @@ class Task:
         if self.adapter is None:
             return f"{self.scenario} {self.preset}"
         return f"{self.scenario} {self.preset} {self.adapter}" + \
-            (" distributed" if self.distributed else "")
+            (" distributed" if self.distributed else "") + \
+            (" (scripted target)" if self.distributed and self.scripted_target else "")
 
 
 def scenario_for(path: str | Path, preset: str) -> Scenario:
@@ -185,7 +189,8 @@ def row_from(task: Task, scn: Scenario, traj: Trajectory, resolved: Mapping[str,
     fleet = metrics["fleet"]
     clear = [v["min_clearance_m"] for v in vehicles if v["min_clearance_m"] is not None]
     where = {} if task.adapter is None else {"adapter": task.adapter,
-                                             "distributed": task.distributed}
+                                             "distributed": task.distributed,
+                                             "scripted_target": task.scripted_target}
     return {
         "scenario": task.scenario, "preset": task.preset, **where, "source": task.path,
         "out_dir": task.out_dir, "duration_s": scn.duration_s, "dt_s": scn.dt_s,
