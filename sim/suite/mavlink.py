@@ -24,6 +24,13 @@ from sim.world.scenario import load_scenario_mapping
 
 MAVLINK_TIME_SCALE = 1.0
 """Lockstep: the time scale only maps mission to virtual seconds (docs/lockstep.md)."""
+MAVLINK_LEAD_S = 8.0
+"""Virtual seconds from the start to mission time 0: enough for the companion's pre-flight
+(parameter reads, arming, PX4 offboard's 1 s pre-stream: 2.75 s after the start on
+px4-multicopter), so that every path starts at mission time 0 from the scenario's initial
+conditions, as the kinematic rows do (the stubs hold their start states until then). With the
+launcher's 2 s the px4-multicopter fleet set off 2.75 s late, and 06_five_vehicles' approach
+then ended 1.2 s after its phase settled (range 2.11 m at 163.7 s, 0.4 m from 200 s on)."""
 
 
 def scenario_mapping_for(path: str | Path, preset: str) -> dict[str, Any]:
@@ -52,12 +59,14 @@ async def fly_mavlink(task: Task) -> dict[str, Any]:
     if task.distributed:
         run = await distributed_fleet(
             mapping, out, time_scale=MAVLINK_TIME_SCALE, duration_s=scn.duration_s,
-            adapter=every, lockstep=True, edit_companion=_set_preset(task.preset),
+            lead_s=MAVLINK_LEAD_S, adapter=every, lockstep=True,
+            edit_companion=_set_preset(task.preset),
             target=None if task.scripted_target else "default")
     else:
         run = await fleet_with_companion(
             mapping, out, time_scale=MAVLINK_TIME_SCALE, duration_s=scn.duration_s,
-            adapter=every, lockstep=True, edit_companion=_set_preset(task.preset))
+            lead_s=MAVLINK_LEAD_S, adapter=every, lockstep=True,
+            edit_companion=_set_preset(task.preset))
     wall = time.perf_counter() - t0
     traj = run.merged_trajectory(scn.duration_s)
     resolved = run.scenario.resolved([p.start[3] for p in run.plans])
