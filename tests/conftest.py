@@ -42,7 +42,8 @@ if TYPE_CHECKING:
 SHARED_MODULES = frozenset({
     # pure computation
     "test_bus_lockstep_gate", "test_codec_fast_path", "test_companion_config", "test_compatibility",
-    "test_course_refusals", "test_docs_references", "test_engage_gate", "test_fleet_guidance",
+    "test_course_lead", "test_course_refusals", "test_docs_references", "test_engage_gate",
+    "test_fleet_guidance",
     "test_frames", "test_fuzz_bus", "test_fuzz_config", "test_fuzz_mavlink",
     "test_fuzz_mavlink_corpus", "test_fuzz_mavlink_framing", "test_geo",
     "test_geofence", "test_guidance_field", "test_guidance_properties", "test_guidance_step",
@@ -61,7 +62,7 @@ SHARED_MODULES = frozenset({
     # end-to-end runs in lockstep
     "test_autopilot_paths", "test_companion_e2e", "test_companion_loss", "test_distributed",
     "test_faults", "test_ground_start", "test_lockstep", "test_lockstep_runs",
-    "test_restart_fail_closed", "test_udp_flood_e2e",
+    "test_restart_fail_closed", "test_suite_mavlink", "test_udp_flood_e2e",
 })
 PAPER_RUN_MODULES = frozenset({"test_companion_e2e", "test_lockstep_runs"})
 """Modules whose tests share the session's lockstep paper run (``paper_run`` below): kept on one
