@@ -36,12 +36,16 @@ def write_resolved_json(resolved: Mapping[str, Any], path: Path) -> Path:
 
 
 def write_run_outputs(out_dir: str | Path, trajectory: Trajectory, resolved: Mapping[str, Any],
-                      *, sample_period_s: float | None = None, figures: bool = True
-                      ) -> RunOutputs:
-    """Metrics from the full trajectory; the CSV decimated to ``sample_period_s`` (None: all)."""
+                      *, sample_period_s: float | None = None, figures: bool = True,
+                      guidance: Mapping[str, Any] | None = None) -> RunOutputs:
+    """Metrics from the full trajectory; the CSV decimated to ``sample_period_s`` (None: all).
+    ``guidance`` (what the guidance reported: infeasibility, safety overrides; the kinematic
+    simulator's ``SimulationResult.guidance_report()``) goes into metrics.json as is."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics = compute_metrics(trajectory, resolved)
+    if guidance:
+        metrics["guidance"] = dict(guidance)
     written = [
         (trajectory.decimate(sample_period_s) if sample_period_s else trajectory)
         .write_csv(out / "trajectory.csv"),

@@ -36,6 +36,7 @@ from companion.guidance import (
     ObstacleSet,
     guidance_step,
 )
+from companion.guidance.safety import reason_names
 from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import TelemetryState
 
@@ -195,7 +196,11 @@ def tick_record(result: TickResult, i: int, name: str) -> dict[str, Any]:
         "turn_rate_rad_s": f(c.turn_rate_rad_s[i]), "climb_rate_m_s": f(c.climb_rate_m_s[i]),
         "flags": {"emergency": bool(c.emergency[i]), "stagnation": bool(c.stagnation[i]),
                   "target_guard": bool(c.target_guard[i]),
-                  "obstacles_active": int(c.obstacles_active[i])},
+                  "obstacles_active": int(c.obstacles_active[i]),
+                  "safety_override": bool(c.safety_override[i]),
+                  "infeasible": bool(c.infeasible[i]),
+                  "infeasible_reasons": reason_names(int(c.infeasible_reason[i]))},
+        "field_speed_m_s": f(c.field_speed_m_s[i]),
         "vehicle": name,
     }
     fence = result.fence

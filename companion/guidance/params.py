@@ -148,6 +148,33 @@ class GuidanceParams:
     """Add the desired-heading rate as feed-forward to the heading loop: analytic (eq. 1.7)
     with no obstacle active, a wrap-aware finite difference otherwise."""
     separation: SeparationParams = field(default_factory=SeparationParams)
+    safety_filter: bool = False
+    """Last-line, turn-radius-aware filter on the heading demand (guidance.md 13): when no
+    escape turn from the state the nominal command reaches after ``safety_reaction_s`` keeps
+    out of every inflated obstacle over ``safety_horizon_s``, fly the escape turn that does.
+    Off in the paper preset."""
+    safety_horizon_s: float = 40.0
+    """[T_h] How far ahead an escape manoeuvre is checked (s); >= 2 pi / omega_max + a few s
+    (a full reversal at 0.2 rad/s is 31 s)."""
+    safety_sample_s: float = 1.0
+    """[dt_h] Sample spacing along a predicted escape (s); the relative distance flown in it
+    must stay below twice the inflation margin (30 + 15 m/s x 1 s = 45 m < 100 m here)."""
+    safety_reaction_s: float = 1.0
+    """[T_r] The nominal command is held this long before an escape is checked (s): the
+    filter acts before the last escape is lost, not after."""
+    safety_buffer_m: float = 5.0
+    """[b] Clearance from the inflated boundary an escape must keep (m)."""
+    safety_release_m: float = 20.0
+    """[b_rel] Hysteresis: an override ends once the nominal command keeps an escape this much
+    beyond ``safety_buffer_m`` (m)."""
+    orbit_speed_adapt: bool = False
+    """Formulation A, when the orbit is infeasible with v0 (|v_t - W| > v_max - v0 or
+    v0 - |v_t - W| < v_min): fly the field speed v0' nearest v0 that the airspeed limits allow,
+    or (v_min + v_max) / 2 when none does (guidance.md 13.3). Off in the paper preset (which
+    reports the infeasibility but flies v0)."""
+    separation_min_m: float = 50.0
+    """[d_sep] The minimum distance between fleet members (m) that the non-paper presets keep
+    (their ``separation`` keep-out radius) and that the suite's tight verdict requires."""
 
     def __post_init__(self) -> None:
         problems: list[str] = []
@@ -188,6 +215,15 @@ class GuidanceParams:
             problems.append("need 0 <= radius_phase_max_m < standoff_radius_m")
         if self.phase_spacing_rad is not None and not 0 < self.phase_spacing_rad <= 2 * math.pi:
             problems.append("phase_spacing_rad must be in (0, 2 pi] or None (auto)")
+        for name in ("safety_horizon_s", "safety_sample_s"):
+            if not getattr(self, name) > 0:
+                problems.append(f"{name} must be > 0")
+        for name in ("safety_reaction_s", "safety_buffer_m", "safety_release_m",
+                     "separation_min_m"):
+            if not getattr(self, name) >= 0:
+                problems.append(f"{name} must be >= 0")
+        if self.safety_sample_s > self.safety_horizon_s:
+            problems.append("need safety_sample_s <= safety_horizon_s")
         sep = self.separation
         if not (sep.radius_m >= 0 and sep.strength_m_s >= 0
                 and 0 <= sep.window_on_m < sep.window_off_m):
@@ -211,12 +247,17 @@ PAPER = GuidanceParams()
 Q_source 20.4, spacing auto (120 degrees for three), airspeed 10-30 m/s. For a guidance step of
 0.02 s (the simulator's default)."""
 
-COMPANION_20HZ = replace(PAPER, heading_gain_1_s=1.0, source_mode="safe")
+COMPANION_20HZ = replace(
+    PAPER, heading_gain_1_s=1.0, source_mode="safe", safety_filter=True, orbit_speed_adapt=True,
+    separation=SeparationParams(enabled=True, radius_m=PAPER.separation_min_m,
+                                window_off_m=PAPER.separation_min_m))
 """What the companion flies: the paper's numbers for a 10-20 Hz loop, K_psi = 1/s with
 feed-forward (K_r = 20 needs dt <= 0.05 s; guidance.md 1.5), and obstacle sources sized to
-the closing speed ("safe", guidance.md 3.2). With the paper's Q_source = 20.4 the target's
-10 m/s can carry a vehicle through a boundary: the paper scenario with the fleet starting
-5-18 s late (as over MAVLink, while the companion reads parameters and pre-streams) crossed
+the closing speed ("safe", guidance.md 3.2); the safety filter, the orbit speed adapted to an
+infeasible orbit and fleet separation (sources about each member with the keep-out radius
+``separation_min_m`` = 50 m, window 50 m; guidance.md 13). With the paper's Q_source = 20.4
+the target's 10 m/s can carry a vehicle through a boundary: the paper scenario with the fleet
+starting 5-18 s late (as over MAVLink, while the companion reads parameters and pre-streams) crossed
 wall_b in 5 of 16 runs; with "safe" sources in none (clearance >= 100 m, phase 112-132 deg)."""
 
 PHASE_PI = replace(COMPANION_20HZ, phase_controller="pi", phase_gain_1_s=0.02)

@@ -20,8 +20,9 @@ from numpy.typing import NDArray
 
 from companion.guidance import lyapunov_field as lgvf
 from companion.guidance import phase_control as pic
+from companion.guidance import safety as sf
 from companion.guidance.arrays import BoolArray, ComplexArray, FloatArray, Int8Array
-from companion.guidance.obstacles import ObstacleSet, evaluate, window_weight
+from companion.guidance.obstacles import ObstacleInfluence, ObstacleSet, evaluate, window_weight
 from companion.guidance.params import GuidanceParams
 from companion.guidance.phase_keeping import phase_errors, uses_ring
 
@@ -80,6 +81,9 @@ class GuidanceState:
     """"pi": the vehicles valid at the previous step (a change resets the integrals)."""
     radius_m: FloatArray | None = None
     """"pi": the previous orbit radius r_i per vehicle (None = r_d)."""
+    safety_side: Int8Array | None = None
+    """Safety filter: the latched escape side per vehicle (+1 left, -1 right, 0 none; None =
+    zeros; guidance.md 13)."""
 
     @classmethod
     def initial(cls, vehicles: int, obstacles: int) -> GuidanceState:
@@ -117,6 +121,16 @@ class GuidanceCommands:
     target_guard: BoolArray
     obstacles_active: NDArray[np.intp]
     """Number of obstacles with a non-zero window weight."""
+    safety_override: BoolArray
+    """The safety filter replaced the heading demand by an escape turn (guidance.md 13)."""
+    infeasible: BoolArray
+    """The limits make the orbit or the avoidance impossible (``infeasible_reason`` says
+    which); the commands are the best achievable (guidance.md 13.3)."""
+    infeasible_reason: Int8Array
+    """Bits of companion.guidance.safety: ORBIT_SPEED 1 (v0 infeasible, v0' flown),
+    ORBIT_NONE 2 (no field speed is feasible), AVOIDANCE 4 (no escape keeps out)."""
+    field_speed_m_s: FloatArray
+    """The field speed v0 flown (v0' when the orbit was infeasible and adapted)."""
 
 
 def _as_complex(xy: FloatArray) -> ComplexArray:
@@ -180,9 +194,11 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
     guard = r < params.target_guard_radius_m
 
     # 3. Phase keeping among the valid vehicles (before the field: in formulation B it sets
-    # each vehicle's orbit radius).
+    # each vehicle's orbit radius). The orbit's feasibility decides the field speed flown.
     e = phase_errors(theta, valid, lam, params.phase_spacing_rad, params.phase_law)
-    v0 = params.field_speed_m_s
+    v0_adapted, orbit_code = sf.orbit_field_speed(
+        params.field_speed_m_s, abs(v_t - wind), v_min, v_max, params.formulation)
+    v0 = v0_adapted if params.orbit_speed_adapt else params.field_speed_m_s
     use_pi = params.formulation == "A" and params.phase_controller == "pi"
     if use_pi:
         gains = _pi_gains(params)
@@ -235,7 +251,12 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
     escape = np.zeros(n, dtype=np.complex128)
     active_count: NDArray[np.intp] = np.zeros(n, dtype=np.intp)
     vortex = state.vortex_sense
-    infl = evaluate(obstacles, p, valid, t_s, params.inflation_margin_m, params.window_off_m)
+    # The safety filter needs every obstacle it can meet within its horizon: a wider prefilter
+    # (pairs beyond window_off_m get zero weight, so the sources are the same).
+    reach = (_filter_reach(params, obstacles, abs(wind))
+             if params.safety_filter and obstacles.count > 0 else params.window_off_m)
+    infl = evaluate(obstacles, p, valid, t_s, params.inflation_margin_m,
+                    max(reach, params.window_off_m))
     if infl.any_in_reach:
         w = window_weight(infl.clearance_m, params.window_on_m, params.window_off_m)
         if params.source_mode == "paper":
@@ -297,6 +318,22 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
 
     # 8. Commands.
     u2 = _clip(ff + params.heading_gain_1_s * _wrap(psi_d - psi), -w_max, w_max)
+    override: BoolArray = np.zeros(n, dtype=bool)
+    avoid_infeasible: BoolArray = np.zeros(n, dtype=bool)
+    side_next: Int8Array | None = None
+    if params.safety_filter:
+        latched = (state.safety_side if state.safety_side is not None
+                   else np.zeros(n, dtype=np.int8))
+        side_next = np.zeros(n, dtype=np.int8)
+        if obstacles.count > 0:
+            filt = _safety(params, obstacles, infl, reach, t_s, p, psi, v_ground, wind,
+                           valid & ~emergency, u1, u2, latched)
+            override, avoid_infeasible, side_next = filt.override, filt.infeasible, filt.side
+            if override.any():
+                psi_d = np.where(override, filt.heading_rad, psi_d)
+                u1 = np.where(override, filt.airspeed_m_s, u1)
+                u2 = np.where(override, _clip(params.heading_gain_1_s * _wrap(psi_d - psi),
+                                              -w_max, w_max), u2)
     u3 = _clip(params.altitude_gain_1_s * (h_d - h), -params.climb_rate_max_m_s,
                  params.climb_rate_max_m_s)
     g = u1 * np.exp(1j * psi_d) + wind
@@ -312,14 +349,19 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         ground_velocity[~valid] = 0.0
         emergency, stagnation, guard = emergency & valid, stagnation & valid, guard & valid
         active_count = np.where(valid, active_count, 0)
+        override, avoid_infeasible = override & valid, avoid_infeasible & valid
+    reason = np.where(valid, orbit_code, 0).astype(np.int8)
+    if avoid_infeasible.any():
+        reason = (reason | np.where(avoid_infeasible, sf.AVOIDANCE, 0)).astype(np.int8)
     commands = GuidanceCommands(
         valid=valid, heading_rad=psi_d, airspeed_m_s=u1, turn_rate_rad_s=u2, climb_rate_m_s=u3,
         ground_velocity_m_s=ground_velocity, range_m=r, phase_rad=theta, phase_error_rad=e,
         speed_demand_m_s=v_i, emergency=emergency, stagnation=stagnation, target_guard=guard,
-        obstacles_active=active_count)
+        obstacles_active=active_count, safety_override=override, infeasible=reason != 0,
+        infeasible_reason=reason, field_speed_m_s=np.where(valid, v0, 0.0))
     if use_pi:  # (12.2): integrate, clamp, reset; frozen while an obstacle acts
         off_orbit = np.abs(r - radius) > params.phase_integral_range_zone_m
-        freeze = (active_count > 0) | emergency | stagnation | guard | off_orbit
+        freeze = (active_count > 0) | emergency | stagnation | guard | off_orbit | override
         reset = pic.reset_mask(gains, valid, state.valid_prev, state.has_heading_demand, dt)
         xi_next = pic.integral_update(gains, xi, e, rate_raw, dt, freeze, reset)
         radius_next = np.where(valid, radius, rd)
@@ -333,8 +375,44 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         phase_integral_rad_s=xi_next,
         valid_prev=valid_next,
         radius_m=radius_next,
+        safety_side=side_next,
     )
     return commands, new_state
+
+
+def _filter_setup(params: GuidanceParams) -> sf.FilterSetup:
+    return sf.FilterSetup(
+        horizon_s=params.safety_horizon_s, sample_s=params.safety_sample_s,
+        reaction_s=params.safety_reaction_s, buffer_m=params.safety_buffer_m,
+        release_m=params.safety_release_m, margin_m=params.inflation_margin_m,
+        turn_rate_max_rad_s=params.turn_rate_max_rad_s,
+        airspeed_min_m_s=params.airspeed_min_m_s, airspeed_max_m_s=params.airspeed_max_m_s,
+        orbit_sense=params.orbit_sense)
+
+
+def _filter_reach(params: GuidanceParams, obstacles: ObstacleSet, wind_m_s: float) -> float:
+    speed_max = float(np.max(np.abs(obstacles.velocity), initial=0.0))
+    return sf.horizon_reach_m(_filter_setup(params), speed_max, wind_m_s)
+
+
+def _safety(params: GuidanceParams, obstacles: ObstacleSet, near: ObstacleInfluence,
+            reach: float, t_s: float, p: ComplexArray, psi: FloatArray, v_ground: ComplexArray,
+            wind: complex, eligible: BoolArray, u1: FloatArray, u2: FloatArray,
+            latched: Int8Array) -> sf.FilterResult:
+    """The safety filter (guidance.md 13) for the vehicles that an obstacle can reach within
+    the horizon; the nearest obstacle's outward normal sets each one's escape heading."""
+    setup = _filter_setup(params)
+    n = p.shape[0]
+    if not near.any_in_reach:
+        return sf.safety_filter(setup, obstacles, t_s, p, psi, v_ground, wind,
+                                np.zeros(n, dtype=bool), np.zeros(n, dtype=np.complex128),
+                                np.zeros(n, dtype=np.complex128), u1, u2, latched)
+    j = np.argmin(near.clearance_m, axis=1)
+    rows = np.arange(n)
+    nearest = near.clearance_m[rows, j]
+    check = eligible & (nearest < reach)
+    return sf.safety_filter(setup, obstacles, t_s, p, psi, v_ground, wind, check,
+                            near.normal[rows, j], obstacles.velocity[j], u1, u2, latched)
 
 
 def _pi_gains(params: GuidanceParams) -> pic.PhaseControlGains:

@@ -51,7 +51,7 @@ DEFAULT_PRESETS = ("companion-20hz", "phase-pi")
 REQUIRE = ("none", "paper", "tight")
 COLUMNS = ("scenario", "preset", "settle s", "phase5 s", "dist s", "final gaps deg",
            "final range err m", "range err m", "min clear m", "min sep m", "max turn rad/s",
-           "paper", "tight")
+           "infeasible", "paper", "tight", "expect")
 """The printed table's columns, in order."""
 
 
@@ -111,29 +111,41 @@ def _f(value: float | None, spec: str) -> str:
 def table_row(row: dict[str, Any]) -> str:
     """One printed row (COLUMNS) as a Markdown table row."""
     if row.get("error"):
-        cells = [row["scenario"], row["preset"], *["-"] * (len(COLUMNS) - 4), "ERROR", "ERROR"]
+        cells = [row["scenario"], row["preset"], *["-"] * (len(COLUMNS) - 5), "ERROR", "ERROR",
+                 "-"]
         return "| " + " | ".join(cells) + " |"
     gaps = row["final_gaps_deg"]
     tight = row["tight"] if row["tight"] == "PASS" else \
         f"FAIL ({', '.join(row['tight_failing'])})"
     paper = row["paper"] if row["paper"] != "FAIL" else \
         f"FAIL ({', '.join(row['paper_failing'])})"
+    expect = row.get("expect")
+    expect_cell = "-" if expect is None else expect if expect == "PASS" else \
+        f"FAIL ({', '.join(row['expect_failing'])})"
+    infeasible = "-" if not row.get("infeasible") else \
+        f"from {row['infeasible_first_s']:.0f} s ({', '.join(row['infeasible_reasons'])})"
     cells = [
         row["scenario"], row["preset"], _f(row["settle_s"], ".0f"),
         _f(row["phase5_s"], ".0f"), _f(row["dist_s"], ".0f"),
         "-" if not gaps else "/".join(f"{g:.0f}" for g in gaps),
         _f(row["final_range_err_m"], ".2f"), _f(row["range_err_m"], ".2f"),
         _f(row["min_clearance_m"], ".0f"), _f(row["min_separation_m"], ".0f"),
-        _f(row["max_turn_rate_rad_s"], ".3f"), paper, tight,
+        _f(row["max_turn_rate_rad_s"], ".3f"), infeasible, paper, tight, expect_cell,
     ]
     return "| " + " | ".join(cells) + " |"
 
 
 def meets(row: dict[str, Any], require: str) -> bool:
-    """Whether a row meets ``--require``: it ran, and passed what is required."""
+    """Whether a row meets ``--require``: it ran, and passed what is required. A scenario
+    with an ``expect:`` mapping (a degraded case) passes paper and tight when its expected
+    figures are met and its infeasibility reported as expected ("expect" PASS)."""
     if row.get("error"):
         return False
-    return require == "none" or row[require] == "PASS"
+    if require == "none":
+        return True
+    if row.get("expect") is not None:
+        return bool(row["expect"] == "PASS")
+    return bool(row[require] == "PASS")
 
 
 def _error_row(task: Task, exc: BaseException) -> dict[str, Any]:
@@ -225,5 +237,7 @@ def run(args: argparse.Namespace) -> int:
                   file=sys.stderr)
     print(f"{PREFIX}: {len(rows)} rows in {wall:.0f} s with {summary['jobs']} processes; "
           f"paper PASS {sum(r['paper'] == 'PASS' for r in rows)}/{len(rows)}, tight PASS "
-          f"{sum(r['tight'] == 'PASS' for r in rows)}/{len(rows)}; files in {out}/")
+          f"{sum(r['tight'] == 'PASS' for r in rows)}/{len(rows)}, expected figures PASS "
+          f"{sum(r.get('expect') == 'PASS' for r in rows)}/"
+          f"{sum(r.get('expect') is not None for r in rows)}; files in {out}/")
     return ExitCode.OK if passed else ExitCode.FAILED

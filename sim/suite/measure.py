@@ -156,11 +156,17 @@ def run_task(task: Task) -> dict[str, Any]:
     t0 = time.perf_counter()
     result = simulate(scn)
     resolved = scn.resolved(result.start_headings_rad)
+    report = result.guidance_report()
     outputs = write_run_outputs(task.out_dir, result.trajectory, resolved,
-                                sample_period_s=scn.sample_period_s, figures=task.figures)
-    tight = tight_measures(scn, result.trajectory, resolved)
-    wall = time.perf_counter() - t0
+                                sample_period_s=scn.sample_period_s, figures=task.figures,
+                                guidance=report)
     metrics = outputs.metrics
+    tight = tight_measures(scn, result.trajectory, resolved)
+    tight = separation_verdict(tight, metrics["fleet"]["min_vehicle_separation_m"],
+                               scn.guidance.separation_min_m, len(scn.vehicles))
+    expect = expectations_verdict(load_scenario_mapping(task.path).get("expect"), metrics,
+                                  report, tight)
+    wall = time.perf_counter() - t0
     vehicles = metrics["vehicles"].values()
     settles = [v["settle_time_s"] for v in vehicles]
     fleet = metrics["fleet"]
@@ -176,7 +182,89 @@ def run_task(task: Task) -> dict[str, Any]:
         "min_clearance_m": min(clear) if clear else None,
         "min_separation_m": fleet["min_vehicle_separation_m"],
         "max_turn_rate_rad_s": _max([v["max_turn_rate_rad_s"] for v in vehicles]),
+        "separation_min_m": scn.guidance.separation_min_m,
+        "infeasible": bool(report.get("infeasible")),
+        "infeasible_first_s": report.get("infeasible_first_s"),
+        "infeasible_s": report.get("infeasible_s_max"),
+        "infeasible_reasons": list(report.get("infeasible_reasons", [])),
+        "safety_override_s": report.get("safety_override_s_max"),
+        "field_speed_m_s": _field_speed_range(report),
         "paper": outputs.verdict, "paper_failing": list(metrics["failing"]),
-        **tight,
+        **tight, **expect,
     }
+
+
+def _field_speed_range(report: Mapping[str, Any]) -> list[float] | None:
+    """The smallest and largest field speed any vehicle flew (m/s)."""
+    speeds = [v["field_speed_m_s"] for v in report.get("vehicles", {}).values()]
+    if not speeds:
+        return None
+    return [min(s["min"] for s in speeds), max(s["max"] for s in speeds)]
+
+
+def separation_verdict(tight: dict[str, Any], min_separation_m: float | None,
+                       required_m: float, vehicles: int) -> dict[str, Any]:
+    """The tight verdict with the separation criterion: with two or more vehicles the
+    smallest distance between two of them must be at least ``required_m``
+    (``guidance.separation_min_m``)."""
+    if vehicles < 2:
+        return {**tight, "separation_ok": None}
+    ok = min_separation_m is not None and min_separation_m >= required_m
+    failing = list(tight["tight_failing"]) + ([] if ok else ["separation"])
+    return {**tight, "separation_ok": ok, "tight_failing": failing,
+            "tight": "FAIL" if failing else "PASS"}
+
+
+EXPECT_KEYS = ("infeasible", "infeasible_reasons", "infeasible_first_s_max",
+               "field_speed_m_s", "range_err_m_max", "min_separation_m_min",
+               "min_clearance_m_min", "tight")
+"""What a scenario file's ``expect:`` mapping may state (sim suite checks each):
+``infeasible`` (bool: reported or not), ``infeasible_reasons`` (the list, exactly),
+``infeasible_first_s_max`` (reported by then, s), ``field_speed_m_s`` ([value, tolerance]:
+every field speed flown within it), ``range_err_m_max`` (the largest |r - r_d| over the
+tight range window, m), ``min_separation_m_min``, ``min_clearance_m_min`` (m) and ``tight``
+(PASS or FAIL: the tight verdict expected)."""
+
+
+def expectations_verdict(expect: object, metrics: Mapping[str, Any],
+                         report: Mapping[str, Any], tight: Mapping[str, Any]
+                         ) -> dict[str, Any]:
+    """The ``expect`` column: PASS when every figure that the scenario's ``expect:`` states is
+    as stated, FAIL with the ones that are not; None (no column entry) without ``expect:``."""
+    if not isinstance(expect, Mapping) or not expect:
+        return {"expect": None, "expect_failing": []}
+    failing: list[str] = []
+    unknown = sorted(set(map(str, expect)) - set(EXPECT_KEYS))
+    failing += [f"unknown expect key {k}" for k in unknown]
+    if "infeasible" in expect and bool(report.get("infeasible")) != bool(expect["infeasible"]):
+        failing.append("infeasible")
+    if "infeasible_reasons" in expect and \
+            list(report.get("infeasible_reasons", [])) != list(expect["infeasible_reasons"]):
+        failing.append("infeasible_reasons")
+    if "infeasible_first_s_max" in expect:
+        first = report.get("infeasible_first_s")
+        if first is None or first > float(expect["infeasible_first_s_max"]):
+            failing.append("infeasible_first_s")
+    if "field_speed_m_s" in expect:
+        want, tol = (float(x) for x in expect["field_speed_m_s"])
+        flown = _field_speed_range(report)
+        if flown is None or not all(abs(v - want) <= tol for v in flown):
+            failing.append("field_speed")
+    bounds = (("range_err_m_max", tight.get("range_err_m"), "max"),
+              ("min_separation_m_min", metrics["fleet"]["min_vehicle_separation_m"], "min"),
+              ("min_clearance_m_min", _min_clearance(metrics), "min"))
+    for key, value, kind in bounds:
+        if key in expect:
+            limit = float(expect[key])
+            if value is None or (value > limit if kind == "max" else value < limit):
+                failing.append(key.rsplit("_", 1)[0])
+    if "tight" in expect and tight.get("tight") != expect["tight"]:
+        failing.append("tight")
+    return {"expect": "FAIL" if failing else "PASS", "expect_failing": failing}
+
+
+def _min_clearance(metrics: Mapping[str, Any]) -> float | None:
+    clear = [v["min_clearance_m"] for v in metrics["vehicles"].values()
+             if v["min_clearance_m"] is not None]
+    return min(clear) if clear else None
 

@@ -118,6 +118,25 @@ class OutputConfig(BaseModel):
     sample_period_s: float = Field(0.1, gt=0, description="trajectory.csv sample period")
 
 
+class ExpectConfig(BaseModel):
+    """Figures a scenario is expected to produce, checked by ``sim suite`` (its "expect"
+    column; sim.suite.measure.expectations_verdict); ``sim scenario`` ignores them."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    infeasible: bool | None = Field(None, description="the guidance reports infeasible")
+    infeasible_reasons: list[Literal["orbit-speed", "orbit-none", "avoidance"]] | None = Field(
+        None, description="exactly these reasons reported (companion.guidance.safety.REASONS)")
+    infeasible_first_s_max: float | None = Field(None, ge=0,
+                                                 description="reported by this time (s)")
+    field_speed_m_s: tuple[float, float] | None = Field(
+        None, description="[v0', tolerance]: every field speed flown within tolerance of v0'")
+    range_err_m_max: float | None = Field(None, ge=0, description="tight range error at most")
+    min_separation_m_min: float | None = Field(None, ge=0)
+    min_clearance_m_min: float | None = None
+    tight: Literal["PASS", "FAIL"] | None = None
+
+
 class ScenarioConfig(BaseModel):
     """The whole scenario file."""
 
@@ -136,6 +155,8 @@ class ScenarioConfig(BaseModel):
     obstacles: list[ObstacleConfig] = Field(default_factory=list)
     guidance: GuidanceConfig = Field(default_factory=GuidanceConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
+    expect: ExpectConfig | None = Field(
+        None, description="figures sim suite checks (a degraded scenario's expected result)")
 
     @model_validator(mode="after")
     def _unique(self) -> ScenarioConfig:

@@ -94,9 +94,15 @@ def run(args: argparse.Namespace) -> int:
     outputs = write_run_outputs(args.out, result.trajectory,
                                 scn.resolved(result.start_headings_rad),
                                 sample_period_s=scn.sample_period_s,
-                                figures=not args.no_figures)
+                                figures=not args.no_figures,
+                                guidance=result.guidance_report())
     if not args.quiet:
         print(f"{scn.name}: {result.steps} steps of {scn.dt_s} s simulated in {t_sim:.2f} s "
               f"({scn.duration_s / t_sim:.0f}x real time); files in {outputs.out_dir}/")
         print("\n".join(summary_lines(outputs.metrics)))
+        report = outputs.metrics.get("guidance") or {}
+        if report.get("infeasible"):
+            print(f"guidance reported INFEASIBLE from {report['infeasible_first_s']:g} s "
+                  f"(up to {report['infeasible_s_max']:g} s per vehicle): "
+                  f"{', '.join(report['infeasible_reasons'])}")
     return ExitCode.OK

@@ -11,11 +11,13 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from companion.analysis.trajectory import Trajectory
 from companion.guidance import GuidanceInputs, GuidanceState, ObstacleSet, guidance_step
+from companion.guidance.safety import REASONS, reason_names
 from sim.world.kinematics import AirframeLimits, UnicycleFleet
 from sim.world.scenario import Scenario, start_arrays
 
@@ -24,11 +26,56 @@ ProgressCallback = Callable[[float], None]
 
 @dataclass(frozen=True)
 class SimulationResult:
-    """Full-rate trajectory plus what the run resolved (start headings)."""
+    """Full-rate trajectory plus what the run resolved (start headings) and what the guidance
+    reported at each row (the commands in force over [t, t + dt))."""
 
     trajectory: Trajectory
     start_headings_rad: list[float]
     steps: int
+    infeasible_reason: np.ndarray | None = None
+    """(rows, n) int8: GuidanceCommands.infeasible_reason in force at each row."""
+    safety_override: np.ndarray | None = None
+    """(rows, n) bool: the safety filter overrode the heading demand."""
+    field_speed_m_s: np.ndarray | None = None
+    """(rows, n): the field speed flown (v0, or v0' on an infeasible orbit)."""
+    vehicle_names: tuple[str, ...] = ()
+    dt_s: float = 0.0
+
+    def guidance_report(self) -> dict[str, Any]:
+        """metrics.json's ``guidance`` block (docs/simulation.md): per vehicle the time the
+        guidance reported infeasible, the first such time, the reasons, the time under the
+        safety filter's override and the field speeds flown; and the fleet's totals."""
+        if self.infeasible_reason is None or self.safety_override is None \
+                or self.field_speed_m_s is None:
+            return {}
+        rows = self.infeasible_reason.shape[0]
+        dt = self.dt_s
+        t = np.arange(rows) * dt
+        vehicles: dict[str, Any] = {}
+        for i, name in enumerate(self.vehicle_names):
+            code = self.infeasible_reason[:, i]
+            bad = code != 0
+            seen = int(np.bitwise_or.reduce(code.astype(np.int64))) if rows else 0
+            speeds = self.field_speed_m_s[:, i]
+            vehicles[name] = {
+                "infeasible_s": round(float(np.count_nonzero(bad[:-1]) * dt), 3),
+                "infeasible_first_s": round(float(t[bad][0]), 3) if bad.any() else None,
+                "infeasible_reasons": reason_names(seen),
+                "safety_override_s": round(float(np.count_nonzero(
+                    self.safety_override[:-1, i]) * dt), 3),
+                "field_speed_m_s": {"min": float(speeds.min()), "max": float(speeds.max())},
+            }
+        firsts = [v["infeasible_first_s"] for v in vehicles.values()
+                  if v["infeasible_first_s"] is not None]
+        reasons = sorted({r for v in vehicles.values() for r in v["infeasible_reasons"]},
+                         key=list(REASONS.values()).index)
+        return {"infeasible": bool(firsts), "infeasible_first_s": min(firsts) if firsts else None,
+                "infeasible_s_max": max((v["infeasible_s"] for v in vehicles.values()),
+                                        default=0.0),
+                "infeasible_reasons": reasons,
+                "safety_override_s_max": max((v["safety_override_s"]
+                                              for v in vehicles.values()), default=0.0),
+                "vehicles": vehicles}
 
 
 def initial_headings(scn: Scenario, obstacles: ObstacleSet) -> np.ndarray:
@@ -94,6 +141,9 @@ def simulate(scn: Scenario, progress: ProgressCallback | None = None) -> Simulat
     airspeed = np.empty((rows, n))
     turn_rate = np.empty((rows, n))
     target_xy = np.empty((rows, 2))
+    reason = np.empty((rows, n), dtype=np.int8)
+    override = np.empty((rows, n), dtype=bool)
+    v0_flown = np.empty((rows, n))
     report_every = max(rows // 50, 1)
     for k in range(rows):
         t = k * dt
@@ -105,6 +155,9 @@ def simulate(scn: Scenario, progress: ProgressCallback | None = None) -> Simulat
         h[k] = fleet.h_m
         psi[k] = fleet.psi_rad
         target_xy[k] = inputs.target_position_m
+        reason[k] = cmds.infeasible_reason
+        override[k] = cmds.safety_override
+        v0_flown[k] = cmds.field_speed_m_s
         if k < steps:
             fleet.step(cmds.airspeed_m_s, cmds.turn_rate_rad_s, cmds.climb_rate_m_s, wind,
                        limits, dt)
@@ -122,4 +175,6 @@ def simulate(scn: Scenario, progress: ProgressCallback | None = None) -> Simulat
         x_m=x.ravel(), y_m=y.ravel(), h_m=h.ravel(), psi_rad=psi.ravel(),
         airspeed_m_s=airspeed.ravel(), turn_rate_rad_s=turn_rate.ravel(),
         target_x_m=np.repeat(target_xy[:, 0], n), target_y_m=np.repeat(target_xy[:, 1], n))
-    return SimulationResult(traj, [float(math.remainder(p, 2 * math.pi)) for p in psi0], steps)
+    return SimulationResult(traj, [float(math.remainder(p, 2 * math.pi)) for p in psi0], steps,
+                            reason, override, v0_flown, tuple(str(v.name) for v in scn.vehicles),
+                            dt)
