@@ -82,7 +82,24 @@ class GuidanceConfig(BaseModel):
     feedforward: bool | None = None
     separation: SeparationConfig | None = Field(
         None, description="Other fleet members as short-range potential-flow sources (off "
-                          "in both presets).")
+                          "in paper; on in companion-20hz and phase-pi with radius_m = "
+                          "separation_min_m and window_off_m 50). The keys given replace the "
+                          "preset's; the others stay.")
+    safety_filter: bool | None = Field(
+        None, description="The last-line safety filter on the heading demand (guidance.md "
+                          "13): off in paper, on in companion-20hz and phase-pi.")
+    safety_horizon_s: float | None = Field(None, gt=0)
+    safety_sample_s: float | None = Field(None, gt=0)
+    safety_reaction_s: float | None = Field(None, ge=0)
+    safety_buffer_m: float | None = Field(None, ge=0)
+    safety_release_m: float | None = Field(None, ge=0)
+    orbit_speed_adapt: bool | None = Field(
+        None, description="Formulation A: fly the field speed the airspeed limits allow when "
+                          "the orbit is infeasible with field_speed_m_s (guidance.md 13.3); "
+                          "off in paper.")
+    separation_min_m: float | None = Field(
+        None, ge=0, description="[d_sep] Minimum distance between fleet members (m) that the "
+                                "suite's tight verdict requires; 50.")
 
     @model_validator(mode="after")
     def _consistent(self) -> GuidanceConfig:
@@ -103,5 +120,6 @@ class GuidanceConfig(BaseModel):
             changes["phase_spacing_rad"] = (None if self.phase_spacing_deg == "auto"
                                             else math.radians(float(self.phase_spacing_deg)))
         if self.separation is not None:
-            changes["separation"] = SeparationParams(**self.separation.model_dump())
+            changes["separation"] = SeparationParams(**{
+                **vars(base.separation), **self.separation.model_dump(exclude_unset=True)})
         return replace(base, **changes)  # type: ignore[arg-type]
