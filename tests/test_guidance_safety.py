@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from companion.analysis.clearance import min_clearance_m
-from companion.guidance import PRESETS, ObstacleSet
+from companion.guidance import PRESETS, Obstacle, ObstacleSet
 from companion.guidance import safety as sf
 from sim.world.scenario import scenario_from_mapping
 from sim.world.simulator import SimulationResult, simulate
@@ -175,7 +175,7 @@ def test_orbit_field_speed_raises_v0_when_the_envelope_needs_it() -> None:
 
 
 def test_clearance_at_follows_moving_obstacles_in_time() -> None:
-    from companion.guidance import Obstacle
+
     obs = ObstacleSet.compile([
         Obstacle("c", "circle", ((0.0, 0.0),), radius_m=10.0, velocity_m_s=(10.0, 0.0)),
         Obstacle("sq", "polygon", ((500.0, -10.0), (520.0, -10.0), (520.0, 10.0),

@@ -89,6 +89,7 @@ class GuidanceConfig(BaseModel):
         None, description="The last-line safety filter on the heading demand (guidance.md "
                           "13): off in paper, on in companion-20hz and phase-pi.")
     safety_horizon_s: float | None = Field(None, gt=0)
+    safety_straight_s: float | None = Field(None, ge=0)
     safety_sample_s: float | None = Field(None, gt=0)
     safety_reaction_s: float | None = Field(None, ge=0)
     safety_buffer_m: float | None = Field(None, ge=0)

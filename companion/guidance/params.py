@@ -156,6 +156,10 @@ class GuidanceParams:
     safety_horizon_s: float = 40.0
     """[T_h] How far ahead an escape manoeuvre is checked (s); >= 2 pi / omega_max + a few s
     (a full reversal at 0.2 rad/s is 31 s)."""
+    safety_straight_s: float = 10.0
+    """[T_s] An escape is checked until this long after its turn ends (s): long enough to
+    leave the obstacle, short enough that a straight line across a cluttered scene does not
+    count against it (the vehicle can turn again after it)."""
     safety_sample_s: float = 1.0
     """[dt_h] Sample spacing along a predicted escape (s); the relative distance flown in it
     must stay below twice the inflation margin (30 + 15 m/s x 1 s = 45 m < 100 m here)."""
@@ -219,6 +223,7 @@ class GuidanceParams:
             if not getattr(self, name) > 0:
                 problems.append(f"{name} must be > 0")
         for name in ("safety_reaction_s", "safety_buffer_m", "safety_release_m",
+                     "safety_straight_s",
                      "separation_min_m"):
             if not getattr(self, name) >= 0:
                 problems.append(f"{name} must be >= 0")

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.guidance.arrays import BoolArray, ComplexArray, FloatArray, Int8Array
+from companion.guidance.arrays import BoolArray, ComplexArray, FloatArray, Int8Array, IntArray
 from companion.guidance.obstacles import ObstacleSet
 
 ORBIT_SPEED = 1
@@ -118,16 +118,19 @@ def turn_to(psi: FloatArray, target: FloatArray, side: FloatArray) -> FloatArray
 
 
 def escape_points(p0: ComplexArray, psi0: FloatArray, psi_esc: FloatArray, side: FloatArray,
-                  speed: FloatArray, wind: complex, turn_rate: float, tau: FloatArray
-                  ) -> ComplexArray:
-    """(k, K) positions along E_side from (p0, psi0) at the offsets ``tau`` (s)."""
+                  speed: FloatArray, wind: complex, turn_rate: float, tau: FloatArray,
+                  straight_s: float = np.inf) -> ComplexArray:
+    """(k, K) positions along E_side from (p0, psi0) at the offsets ``tau`` (s); an escape
+    ends ``straight_s`` after its turn (later offsets repeat its last point)."""
     alpha = np.maximum(turn_to(psi0, psi_esc, side), 0.0)
-    tt = np.minimum(tau[None, :], (alpha / turn_rate)[:, None])
+    t_turn = (alpha / turn_rate)[:, None]
+    tau = np.minimum(tau[None, :], t_turn + straight_s)
+    tt = np.minimum(tau, t_turn)
     psi_t = psi0[:, None] + side[:, None] * turn_rate * tt
     radius = (speed / turn_rate)[:, None]
     arc = -1j * side[:, None] * radius * (np.exp(1j * psi_t) - np.exp(1j * psi0)[:, None])
-    straight = (speed[:, None] * np.exp(1j * psi_esc)[:, None]) * (tau[None, :] - tt)
-    out: ComplexArray = p0[:, None] + arc + straight + wind * tau[None, :]
+    straight = (speed[:, None] * np.exp(1j * psi_esc)[:, None]) * (tau - tt)
+    out: ComplexArray = p0[:, None] + arc + straight + wind * tau
     return out
 
 
@@ -150,6 +153,7 @@ class FilterSetup:
     """What the filter needs of the step (all per vehicle, shape (n,), unless noted)."""
 
     horizon_s: float
+    straight_s: float
     sample_s: float
     reaction_s: float
     buffer_m: float
@@ -164,11 +168,15 @@ class FilterSetup:
 def safety_filter(setup: FilterSetup, obs: ObstacleSet, t_s: float, p: ComplexArray,
                   psi: FloatArray, v_ground: ComplexArray, wind: complex, check: BoolArray,
                   threat: ComplexArray, threat_velocity: ComplexArray, u1_nominal: FloatArray,
-                  u2_nominal: FloatArray, latched: Int8Array) -> FilterResult:
+                  u2_nominal: FloatArray, psi_nominal: FloatArray, latched: Int8Array
+                  ) -> FilterResult:
     """The filter for the vehicles in ``check`` (others: no override, unlatched).
 
     ``threat`` is the outward normal of each vehicle's nearest obstacle and
-    ``threat_velocity`` that obstacle's velocity.
+    ``threat_velocity`` that obstacle's velocity; ``psi_nominal`` the nominal heading demand.
+    The escapes are four: turn left or right to the nominal demand's heading, or to psi_esc,
+    then hold it. The nominal command stands while one of them, from the state it reaches
+    after the reaction time, keeps the buffer; otherwise the best of them from now is flown.
     """
     n = p.shape[0]
     w = setup.turn_rate_max_rad_s
@@ -181,24 +189,26 @@ def safety_filter(setup: FilterSetup, obs: ObstacleSet, t_s: float, p: ComplexAr
     idx = np.flatnonzero(check)
     if idx.size == 0:
         return FilterResult(override, heading, airspeed, side_out, infeasible, best_out)
-    k = idx.size
     tau = np.arange(0.0, setup.horizon_s + 0.5 * setup.sample_s, setup.sample_s)
     drift = wind - threat_velocity[idx]
     v_air = np.abs(v_ground[idx] - wind)
     speed = np.minimum(np.maximum(np.maximum(v_air, np.abs(drift) + 5.0),
                                   setup.airspeed_min_m_s), setup.airspeed_max_m_s)
-    normal = threat[idx]
-    psi_esc = escape_heading(normal, drift, speed)
+    # Candidate final headings: the nominal demand's, and away from the nearest obstacle.
+    targets = np.stack([psi_nominal[idx], escape_heading(threat[idx], drift, speed)], axis=1)
     sides = np.array([1.0, -1.0])
 
-    def clearances(p0: ComplexArray, psi0: FloatArray, t0: float) -> FloatArray:
-        """(k, 2) the smallest clearance along E_left and E_right."""
-        pts = np.stack([escape_points(p0, psi0, psi_esc, np.full(k, s), speed, wind, w, tau)
-                        for s in sides], axis=1)  # (k, 2, K)
+    def clearances(rows: IntArray, p0: ComplexArray, psi0: FloatArray, t0: float,
+                   which: list[int]) -> FloatArray:
+        """(len(rows), 2 len(which)) the smallest clearance along each escape: for each
+        candidate heading in ``which``, turning left then right."""
+        pts = np.stack([escape_points(p0, psi0, targets[rows, c], np.full(rows.size, s),
+                                      speed[rows], wind, w, tau, setup.straight_s)
+                        for c in which for s in sides], axis=1)
         times = np.broadcast_to(t0 + tau, pts.shape)
-        c = clearance_at(obs, pts.ravel(), np.ascontiguousarray(times).ravel(),
-                         setup.margin_m)
-        out: FloatArray = c.reshape(pts.shape).min(axis=2)
+        cl = clearance_at(obs, pts.ravel(), np.ascontiguousarray(times).ravel(),
+                          setup.margin_m)
+        out: FloatArray = cl.reshape(pts.shape).min(axis=2)
         return out
 
     # The nominal command held for the reaction time (a constant-rate arc), then escapes.
@@ -214,30 +224,40 @@ def safety_filter(setup: FilterSetup, obs: ObstacleSet, t_s: float, p: ComplexAr
         p_r = p[idx] + arc + wind * tr
     else:
         psi_r, p_r = psi_i, p[idx]
-    after = clearances(p_r, psi_r, t_s + tr)
     lat = latched[idx]
     need = setup.buffer_m + np.where(lat != 0, setup.release_m, 0.0)
-    nominal_ok = after.max(axis=1) >= need
-    best_out[idx] = after.max(axis=1)
-    act = ~nominal_ok
-    if act.any():
-        now = clearances(p[idx], psi_i, t_s)
-        left_better = now[:, 0] > now[:, 1]
-        tie = now[:, 0] == now[:, 1]
-        choice = np.where(tie, float(setup.orbit_sense), np.where(left_better, 1.0, -1.0))
-        # Keep a latched side while it still clears the buffer (no chatter between sides).
-        keep = (lat != 0) & (np.where(lat > 0, now[:, 0], now[:, 1]) >= setup.buffer_m)
-        side = np.where(keep, lat.astype(float), choice)
-        best_now = now.max(axis=1)
-        remaining = turn_to(psi_i, psi_esc, side)
-        demand = psi_i + side * np.minimum(remaining, 0.5 * np.pi)
+    every = np.arange(idx.size)
+    best_after = clearances(every, p_r, psi_r, t_s + tr, [0]).max(axis=1)
+    more = np.flatnonzero(best_after < need)  # only these need the other candidates
+    if more.size:
+        best_after[more] = np.maximum(best_after[more], clearances(
+            more, p_r[more], psi_r[more], t_s + tr, [1]).max(axis=1))
+    best_out[idx] = best_after
+    act = np.flatnonzero(best_after < need)
+    if act.size:
+        now = clearances(act, p[idx][act], psi_i[act], t_s, [0, 1])  # (a, 4)
+        cand = np.argmax(now, axis=1)
+        best_now = now[np.arange(act.size), cand]
+        side = np.where(cand % 2 == 0, 1.0, -1.0)
+        target = targets[act, cand // 2]
+        # Keep a latched side while one of its escapes still clears the buffer (no chatter).
+        lat_a = lat[act]
+        lat_best = np.where(lat_a > 0, np.maximum(now[:, 0], now[:, 2]),
+                            np.maximum(now[:, 1], now[:, 3]))
+        lat_cand = np.where(lat_a > 0, np.where(now[:, 0] >= now[:, 2], 0, 2),
+                            np.where(now[:, 1] >= now[:, 3], 1, 3))
+        keep = (lat_a != 0) & (lat_best >= setup.buffer_m)
+        side = np.where(keep, lat_a.astype(float), side)
+        target = np.where(keep, targets[act, lat_cand // 2], target)
+        remaining = turn_to(psi_i[act], target, side)
+        demand = psi_i[act] + side * np.minimum(remaining, 0.5 * np.pi)
         sel = idx[act]
         override[sel] = True
-        heading[sel] = np.arctan2(np.sin(demand[act]), np.cos(demand[act]))
+        heading[sel] = np.arctan2(np.sin(demand), np.cos(demand))
         airspeed[sel] = speed[act]
-        side_out[sel] = side[act].astype(np.int8)
-        infeasible[sel] = best_now[act] < 0.0
-        best_out[sel] = best_now[act]
+        side_out[sel] = side.astype(np.int8)
+        infeasible[sel] = best_now < 0.0
+        best_out[sel] = best_now
     return FilterResult(override, heading, airspeed, side_out, infeasible, best_out)
 
 

@@ -327,7 +327,7 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         side_next = np.zeros(n, dtype=np.int8)
         if obstacles.count > 0:
             filt = _safety(params, obstacles, infl, reach, t_s, p, psi, v_ground, wind,
-                           valid & ~emergency, u1, u2, latched)
+                           valid & ~emergency, u1, u2, psi_d, latched)
             override, avoid_infeasible, side_next = filt.override, filt.infeasible, filt.side
             if override.any():
                 psi_d = np.where(override, filt.heading_rad, psi_d)
@@ -382,7 +382,8 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
 
 def _filter_setup(params: GuidanceParams) -> sf.FilterSetup:
     return sf.FilterSetup(
-        horizon_s=params.safety_horizon_s, sample_s=params.safety_sample_s,
+        horizon_s=params.safety_horizon_s, straight_s=params.safety_straight_s,
+        sample_s=params.safety_sample_s,
         reaction_s=params.safety_reaction_s, buffer_m=params.safety_buffer_m,
         release_m=params.safety_release_m, margin_m=params.inflation_margin_m,
         turn_rate_max_rad_s=params.turn_rate_max_rad_s,
@@ -398,7 +399,7 @@ def _filter_reach(params: GuidanceParams, obstacles: ObstacleSet, wind_m_s: floa
 def _safety(params: GuidanceParams, obstacles: ObstacleSet, near: ObstacleInfluence,
             reach: float, t_s: float, p: ComplexArray, psi: FloatArray, v_ground: ComplexArray,
             wind: complex, eligible: BoolArray, u1: FloatArray, u2: FloatArray,
-            latched: Int8Array) -> sf.FilterResult:
+            psi_d: FloatArray, latched: Int8Array) -> sf.FilterResult:
     """The safety filter (guidance.md 13) for the vehicles that an obstacle can reach within
     the horizon; the nearest obstacle's outward normal sets each one's escape heading."""
     setup = _filter_setup(params)
@@ -406,13 +407,14 @@ def _safety(params: GuidanceParams, obstacles: ObstacleSet, near: ObstacleInflue
     if not near.any_in_reach:
         return sf.safety_filter(setup, obstacles, t_s, p, psi, v_ground, wind,
                                 np.zeros(n, dtype=bool), np.zeros(n, dtype=np.complex128),
-                                np.zeros(n, dtype=np.complex128), u1, u2, latched)
+                                np.zeros(n, dtype=np.complex128), u1, u2, psi_d, latched)
     j = np.argmin(near.clearance_m, axis=1)
     rows = np.arange(n)
     nearest = near.clearance_m[rows, j]
     check = eligible & (nearest < reach)
     return sf.safety_filter(setup, obstacles, t_s, p, psi, v_ground, wind, check,
-                            near.normal[rows, j], obstacles.velocity[j], u1, u2, latched)
+                            near.normal[rows, j], obstacles.velocity[j], u1, u2, psi_d,
+                            latched)
 
 
 def _pi_gains(params: GuidanceParams) -> pic.PhaseControlGains:
