@@ -20,8 +20,17 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from companion.analysis.clearance import min_clearance_m
-from companion.guidance import PRESETS, Obstacle, ObstacleSet
+from companion.fleet.fleet_guidance import TickResult, tick_record
+from companion.guidance import (
+    PRESETS,
+    GuidanceInputs,
+    GuidanceState,
+    Obstacle,
+    ObstacleSet,
+    guidance_step,
+)
 from companion.guidance import safety as sf
+from companion.targets import TargetState
 from sim.world.scenario import scenario_from_mapping
 from sim.world.simulator import SimulationResult, simulate
 
@@ -143,8 +152,9 @@ def test_the_filter_alone_keeps_out(obstacle: dict[str, Any], start: tuple[float
 
 
 def test_no_escape_is_reported_as_avoidance_infeasible() -> None:
-    """An obstacle faster than the vehicle can fly, closing from near: reported, not silent."""
-    obstacle = {"id": "fast", "kind": "circle", "center_m": [-300, 0], "radius_m": 80,
+    """A wide obstacle faster than the vehicle can fly, closing from near (150 m from its
+    inflated edge at 60 m/s, 450 m to dodge sideways): reported, not silent."""
+    obstacle = {"id": "fast", "kind": "circle", "center_m": [-300, 0], "radius_m": 400,
                 "velocity_m_s": [-40, 0]}
     _, result = _fly(_mapping([obstacle], (-900, 0), 0.0, (0, 0), 20.0, NO_SOURCES))
     report = result.guidance_report()
@@ -195,3 +205,51 @@ def test_paper_preset_has_everything_off() -> None:
         p = PRESETS[name]
         assert p.safety_filter and p.orbit_speed_adapt and p.separation.enabled
         assert p.separation.radius_m == p.separation_min_m == 50.0
+
+
+def _one_step(params: Any, wind: tuple[float, float], target_v: tuple[float, float]) -> Any:
+    n = 2
+    inputs = GuidanceInputs(
+        t_s=0.0, position_m=np.array([[400.0, 0.0], [-400.0, 50.0]]),
+        ground_velocity_m_s=np.array([[0.0, 20.0], [0.0, -20.0]]),
+        heading_rad=np.array([math.pi / 2, -math.pi / 2]), altitude_m=np.full(n, 100.0),
+        altitude_target_m=np.full(n, 100.0), dt_s=np.zeros(n), live=np.ones(n, dtype=bool),
+        target_position_m=(0.0, 0.0), target_velocity_m_s=target_v, wind_m_s=wind)
+    cmds, _ = guidance_step(params, ObstacleSet.empty(), GuidanceState.initial(n, 0), inputs)
+    return cmds
+
+
+def test_the_step_reports_an_infeasible_orbit_and_flies_the_feasible_speed() -> None:
+    pi = PRESETS["phase-pi"]
+    ok = _one_step(pi, (0.0, -8.0), (0.0, 2.0))  # |c| = 10: exactly feasible
+    assert not ok.infeasible.any() and np.all(ok.field_speed_m_s == 20.0)
+    none = _one_step(pi, (0.0, -8.0), (0.0, 10.0))  # |c| = 18
+    assert none.infeasible.all() and np.all(none.infeasible_reason == sf.ORBIT_NONE)
+    # A faster configured v0 (25 m/s) with |c| = 8: v0' = v_max - |c| = 22 m/s is flown.
+    fast = pi.with_changes(field_speed_m_s=25.0)
+    slow = _one_step(fast, (0.0, -4.0), (0.0, 4.0))
+    assert np.all(slow.infeasible_reason == sf.ORBIT_SPEED)
+    assert slow.field_speed_m_s == pytest.approx([22.0, 22.0])
+    kept = _one_step(fast.with_changes(orbit_speed_adapt=False), (0.0, -4.0), (0.0, 4.0))
+    assert np.all(kept.infeasible_reason == sf.ORBIT_SPEED)  # reported, but v0 flown
+    assert kept.field_speed_m_s == pytest.approx([25.0, 25.0])
+    assert not np.allclose(kept.airspeed_m_s, slow.airspeed_m_s)
+
+
+def test_the_paper_preset_reports_but_does_not_change_its_commands() -> None:
+    paper = PRESETS["paper"]
+    reported = _one_step(paper, (0.0, -8.0), (0.0, 10.0))
+    assert reported.infeasible.all() and np.all(reported.field_speed_m_s == 20.0)
+    assert not reported.safety_override.any()
+
+
+def test_the_tick_log_record_carries_the_flags() -> None:
+    cmds = _one_step(PRESETS["phase-pi"], (0.0, -8.0), (0.0, 10.0))
+    result = TickResult(0.0, cmds, [None, None], [True, True], [0.0, 0.0],
+                        TargetState(0.0, 0.0, 0.0, 10.0), False, np.zeros((2, 2)),
+                        np.zeros(2), np.full(2, 100.0))
+    record = tick_record(result, 0, "uav1")
+    assert record["flags"]["infeasible"] is True
+    assert record["flags"]["infeasible_reasons"] == ["orbit-none"]
+    assert record["flags"]["safety_override"] is False
+    assert record["field_speed_m_s"] == 20.0

@@ -20,9 +20,11 @@ from sim.cli import main as sim_main
 from sim.suite.cli import COLUMNS
 from sim.suite.measure import (
     RANGE_TRANSIENT_S,
+    expectations_verdict,
     last_disturbance_s,
     obstacle_active,
     scenario_for,
+    separation_verdict,
     tight_measures,
 )
 from tests.scenarios import ROOT
@@ -82,9 +84,12 @@ def test_the_table_has_a_row_per_scenario_and_preset(
         ("a_steady", "companion-20hz"), ("a_steady", "phase-pi"),
         ("b_short", "companion-20hz"), ("b_short", "phase-pi")]
     assert all(len(r) == len(COLUMNS) for r in rows)
-    assert [r[-2] for r in rows] == ["PASS", "PASS", "TOO SHORT", "TOO SHORT"]
-    assert [r[-1] for r in rows[:2]] == ["PASS", "PASS"]
-    assert all(r[-1] == "FAIL (range (no sample to judge))" for r in rows[2:])
+    paper, tight, expect = (COLUMNS.index(c) for c in ("paper", "tight", "expect"))
+    assert [r[paper] for r in rows] == ["PASS", "PASS", "TOO SHORT", "TOO SHORT"]
+    assert [r[tight] for r in rows[:2]] == ["PASS", "PASS"]
+    assert all(r[tight] == "FAIL (range (no sample to judge))" for r in rows[2:])
+    assert [r[expect] for r in rows] == ["-"] * 4  # no expect: mapping
+    assert [r[COLUMNS.index("infeasible")] for r in rows] == ["-"] * 4
     assert rows[0][5] == "120/120/120"  # final gaps
     assert "4 rows in" in lines[-1] and "2 processes" in lines[-1]
     assert "[4/4]" in proc.stderr
@@ -244,3 +249,38 @@ def test_range_is_judged_from_the_later_of_phase_settle_and_disturbance_plus_tra
     got = tight_measures(scn, _circle_traj(t, radius), scn.resolved())
     assert got["range_err_m"] == pytest.approx(10.0)
     assert got["tight"] == "FAIL" and got["tight_failing"] == ["range"]
+
+
+def test_the_tight_verdict_needs_the_minimum_separation() -> None:
+    tight = {"tight": "PASS", "tight_failing": []}
+    assert separation_verdict(tight, 50.0, 50.0, 3)["tight"] == "PASS"
+    closer = separation_verdict(tight, 49.9, 50.0, 3)
+    assert closer["tight"] == "FAIL" and closer["tight_failing"] == ["separation"]
+    assert separation_verdict(tight, None, 50.0, 1) == {**tight, "separation_ok": None}
+    failing = separation_verdict({"tight": "FAIL", "tight_failing": ["phase"]}, 10.0, 50.0, 2)
+    assert failing["tight_failing"] == ["phase", "separation"]
+
+
+def test_expected_figures_are_checked_one_by_one() -> None:
+    metrics = {"fleet": {"min_vehicle_separation_m": 80.0},
+               "vehicles": {"uav1": {"min_clearance_m": None}}}
+    report = {"infeasible": True, "infeasible_first_s": 0.0,
+              "infeasible_reasons": ["orbit-none"],
+              "vehicles": {"uav1": {"field_speed_m_s": {"min": 20.0, "max": 20.0}}}}
+    tight = {"tight": "FAIL", "range_err_m": 58.0}
+    expect = {"infeasible": True, "infeasible_reasons": ["orbit-none"],
+              "infeasible_first_s_max": 0.0, "field_speed_m_s": [20.0, 0.001],
+              "range_err_m_max": 100, "min_separation_m_min": 50, "tight": "FAIL"}
+    assert expectations_verdict(expect, metrics, report, tight) == {
+        "expect": "PASS", "expect_failing": []}
+    assert expectations_verdict(None, metrics, report, tight)["expect"] is None
+    wrong = {**expect, "infeasible_reasons": ["orbit-speed"], "field_speed_m_s": [18.0, 0.5],
+             "range_err_m_max": 50, "min_separation_m_min": 90, "tight": "PASS"}
+    got = expectations_verdict(wrong, metrics, report, tight)
+    assert got["expect"] == "FAIL"
+    assert got["expect_failing"] == ["infeasible_reasons", "field_speed", "range_err_m",
+                                     "min_separation_m", "tight"]
+    silent = {**report, "infeasible": False, "infeasible_first_s": None}
+    assert expectations_verdict(expect, metrics, silent, tight)["expect_failing"] == [
+        "infeasible", "infeasible_first_s"]
+
