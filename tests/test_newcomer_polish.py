@@ -168,8 +168,8 @@ def test_companion_params_prints_the_configs_own_keys(capsys: pytest.CaptureFixt
     assert keys["preset"][0] == "phase-pi"  # the default
     assert keys["standoff_radius_m"][:2] == ["300.0", "m"]
     assert keys["turn_rate_max_rad_s"][:2] == ["0.2", "rad/s"]
-    assert keys["separation.radius_m"][:2] == ["60.0", "m"]
-    assert keys["separation.enabled"][0] == "false"
+    assert keys["separation.radius_m"][:2] == ["50.0", "m"]  # separation_min_m
+    assert keys["separation.enabled"][0] == "true"  # on outside the paper preset
     assert "SeparationParams(" not in out and "`" not in out
     assert "133 s for 3 vehicles" in " ".join(out.split())  # whole descriptions, not cut
     assert companion_main(["params", "--config", str(PAPER_YAML)]) == 0

@@ -119,9 +119,11 @@ class GuidanceParams:
     radius_assist_max_m: float = 30.0
     """[dr] "pi": largest orbit-radius change for the rate the speed channel cannot give (m);
     0 = speed channel only."""
-    radius_assist_phase_off_rad: float = math.radians(3.0)
-    """"pi": radius assist off while |e_i| is below this (rad)."""
-    radius_assist_phase_on_rad: float = math.radians(8.0)
+    radius_assist_phase_off_rad: float = math.radians(8.0)
+    """"pi": radius assist off while |e_i| is below this (rad). Above the 5 deg criterion, so
+    that the orbit is back at r_d (the field converges in r_d / v0 = 15 s) by the time the
+    phase is within it: with 3 deg five vehicles over MAVLink ended their join 2.1 m off."""
+    radius_assist_phase_on_rad: float = math.radians(15.0)
     """"pi": radius assist fully on above this |e_i| (rad)."""
     radius_assist_rate_m_s: float = 2.0
     """"pi": slew limit of the assisted radius (m/s)."""
