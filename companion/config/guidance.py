@@ -101,6 +101,7 @@ class GuidanceConfig(BaseModel):
     safety_straight_s: float | None = Field(None, ge=0)
     safety_sample_s: float | None = Field(None, gt=0)
     safety_reaction_s: float | None = Field(None, ge=0)
+    safety_check_period_s: float | None = Field(None, ge=0)
     safety_buffer_m: float | None = Field(None, ge=0)
     safety_release_m: float | None = Field(None, ge=0)
     orbit_speed_adapt: bool | None = Field(

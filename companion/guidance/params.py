@@ -174,6 +174,10 @@ class GuidanceParams:
     safety_reaction_s: float = 1.0
     """[T_r] The nominal command is held this long before an escape is checked (s): the
     filter acts before the last escape is lost, not after."""
+    safety_check_period_s: float = 0.25
+    """[T_c] A vehicle with no escape latched is checked at most this often (s; 0 = every step).
+    Below T_r, so an escape still exists when the next check runs; it cuts the filter's cost
+    (3-4x the step, every step) by the steps per period. A latched vehicle is checked every step."""
     safety_buffer_m: float = 5.0
     """[b] Clearance from the inflated boundary an escape must keep (m)."""
     safety_release_m: float = 20.0
@@ -231,6 +235,8 @@ class GuidanceParams:
         for name in ("safety_horizon_s", "safety_sample_s"):
             if not getattr(self, name) > 0:
                 problems.append(f"{name} must be > 0")
+        if not 0 <= self.safety_check_period_s < max(self.safety_reaction_s, 1e-9):
+            problems.append("need 0 <= safety_check_period_s < safety_reaction_s")
         for name in ("safety_reaction_s", "safety_buffer_m", "safety_release_m",
                      "safety_straight_s",
                      "separation_min_m"):

@@ -89,6 +89,8 @@ class GuidanceState:
     """"pi": the previous orbit radius r_i per vehicle (None = r_d)."""
     feedforward_rad_s: FloatArray | None = None
     """"pi": the low-passed finite-difference feed-forward per vehicle (None = none yet)."""
+    safety_checked_s: FloatArray | None = None
+    """Safety filter: mission time of each vehicle's last check (None = never; guidance.md 13)."""
     safety_side: Int8Array | None = None
     """Safety filter: the latched escape side per vehicle (+1 left, -1 right, 0 none; None =
     zeros; guidance.md 13)."""
@@ -341,13 +343,21 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
     override: BoolArray = np.zeros(n, dtype=bool)
     avoid_infeasible: BoolArray = np.zeros(n, dtype=bool)
     side_next: Int8Array | None = None
+    checked_next: FloatArray | None = None
     if params.safety_filter:
         latched = (state.safety_side if state.safety_side is not None
                    else np.zeros(n, dtype=np.int8))
         side_next = np.zeros(n, dtype=np.int8)
+        checked = (state.safety_checked_s if state.safety_checked_s is not None
+                   else np.full(n, -np.inf))
+        # Due: latched (checked every step while an escape may be flown), or the period is
+        # over (or time went back: a restart of the mission clock).
+        age = t_s - checked
+        due = (latched != 0) | ~(age < params.safety_check_period_s) | (age < 0)
+        checked_next = np.where(valid & due, t_s, checked)
         if obstacles.count > 0:
             filt = _safety(params, obstacles, infl, reach, t_s, p, psi, v_ground, wind,
-                           valid & ~emergency, u1, u2, psi_d, latched)
+                           valid & ~emergency & due, u1, u2, psi_d, latched)
             override, avoid_infeasible, side_next = filt.override, filt.infeasible, filt.side
             if override.any():
                 psi_d = np.where(override, filt.heading_rad, psi_d)
@@ -397,6 +407,7 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         radius_m=radius_next,
         feedforward_rad_s=None if ff_pi is None else np.where(valid, ff_pi, 0.0),
         safety_side=side_next,
+        safety_checked_s=checked_next,
     )
     return commands, new_state
 
