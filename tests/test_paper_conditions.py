@@ -7,6 +7,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from companion.config import validate
 from companion.config.companion import CompanionConfig
 from companion.config.guidance import GuidanceConfig
@@ -51,6 +53,7 @@ def test_each_difference_is_named() -> None:
     assert paper_preset_warning(scenario_from_mapping(mapping), "sim scenario") is None
 
 
+@pytest.mark.process
 def test_sim_scenario_warns_on_stderr_and_still_runs() -> None:
     def check(*extra: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run([sys.executable, "-m", "sim.cli", "scenario", str(PAPER_YAML),
