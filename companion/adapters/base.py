@@ -214,7 +214,10 @@ class CourseLead:
         the heading's rate x time constant. In wind the heading's rate is not the course's
         (the crab changes with the airspeed, 11-29 m/s around the orbit in 8 m/s of wind), so
         a lead by the course's rate overshot there: measured 0.55 deg ahead on average, 2.3 m
-        inside the circle (02_wind_north, px4-fw-course); without wind both are the same."""
+        inside the circle (02_wind_north, px4-fw-course); without wind both are the same.
+        The lag is the stub's model (sim/stub/airframes.py, ``crab_heading_rad`` steered by
+        a P heading loop); the firmware functions it stands for were not read for this
+        compensation (docs/autopilots.md)."""
         wind_e = setpoint.east_m_s - setpoint.airspeed_m_s * math.cos(setpoint.heading_rad)
         wind_n = setpoint.north_m_s - setpoint.airspeed_m_s * math.sin(setpoint.heading_rad)
         if not all(math.isfinite(v) for v in (wind_e, wind_n, setpoint.heading_rad)):
