@@ -10,6 +10,7 @@ import pytest
 from companion.config.geo import GeoOrigin
 from companion.fleet.fleet_guidance import FleetGuidance
 from companion.guidance import COMPANION_20HZ, ObstacleSet
+from companion.guidance.params import PHASE_PI
 from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import PositionSample, TelemetryState
 
@@ -60,3 +61,24 @@ def test_stale_target_is_frozen_where_it_was_predicted() -> None:
     assert (res.target.y_m, res.target.vy_m_s) == (20.0, 0.0)  # at its timeout (2 s), at rest
     res = g.tick(9.0, 9.0, 1.0, [_vehicle(1, 300, 0, 9.0)], estimate, [True])
     assert res.target.y_m == 20.0  # loiters about that point, not a drifting prediction
+
+
+def test_a_tick_without_a_new_sample_keeps_the_feed_forward() -> None:
+    """A lossy link: one tick in three brings no new position. The state guided still moves
+    (extrapolated to the tick), so (12.5)'s feed-forward stays at the orbit's turn rate
+    v / r_d; taking dt between samples (0 on those ticks) zeroed it, and the fleet orbited
+    13-15 m outside under 30 % loss."""
+    g = FleetGuidance(PHASE_PI, ObstacleSet.empty(), [100.0], 0.5, 2.0)
+    tel = TelemetryState(1, GeoOrigin())
+    rate = 20.0 / 300.0
+    for k in range(200):
+        t = 0.05 * k
+        if k % 3 != 2:  # a new sample, on the circle, counter-clockwise
+            th = rate * t
+            tel.position = PositionSample(300 * math.cos(th), 300 * math.sin(th), 100.0,
+                                          -20 * math.sin(th), 20 * math.cos(th), 0.0, t, t)
+            tel.heading_rad = th + math.pi / 2
+            tel.heading_arrival_s = t
+        g.tick(t, t, 1.0, [tel], TargetEstimate(TargetState(0.0, 0.0, 0.0, 0.0), t), [True])
+    ff = g.state.feedforward_rad_s
+    assert ff is not None and ff[0] == pytest.approx(rate, rel=0.05)

@@ -152,3 +152,22 @@ def test_dense_and_sparse_obstacle_paths_agree(data: tuple) -> None:  # type: ig
     assert np.allclose(dense.heading_rad, sparse.heading_rad, atol=1e-9)
     assert np.allclose(dense.turn_rate_rad_s, sparse.turn_rate_rad_s, atol=1e-9)
     assert np.array_equal(dense.emergency, sparse.emergency)
+
+
+def test_a_vertex_within_rounding_of_the_ray_is_counted_once() -> None:
+    """Found by the property above: a polygon 600 m east with a vertex 5e-97 m north of the
+    vehicle's line. p.y - A.y < B.y - A.y rounds that vertex onto the line and counted the far
+    polygon as "inside" (a false emergency on the dense path only)."""
+    far = Obstacle(id="far", kind="polygon", radius_m=0.0, velocity_m_s=(0.0, 0.0),
+                   points_m=((602.0, 5.443401383471771e-97), (602.0806046117362, 1.682941969615793),
+                             (600.5838531634529, 0.9092974268256817)))
+    obstacle_set = ObstacleSet.compile([far])
+    limit = obstacles_module.DENSE_LIMIT_ELEMENTS
+    try:
+        for dense_limit in (10**9, 0):
+            obstacles_module.DENSE_LIMIT_ELEMENTS = dense_limit
+            infl = obstacles_module.evaluate(obstacle_set, np.array([0j]), np.array([True]),
+                                             0.0, 0.0, 700.0)
+            assert infl.clearance_m[0, 0] > 600.0, dense_limit
+    finally:
+        obstacles_module.DENSE_LIMIT_ELEMENTS = limit

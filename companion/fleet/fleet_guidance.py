@@ -71,13 +71,13 @@ class FleetGuidance:
     wind_m_s: tuple[float, float] = (0.0, 0.0)
     geofence: Geofence | None = None
     state: GuidanceState = field(init=False)
-    _last_boot_s: list[float | None] = field(init=False)
+    _last_state_s: list[float | None] = field(init=False)
     _stale_target: TargetState | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
         n = len(self.altitudes_m)
         self.state = GuidanceState.initial(n, self.obstacles.count)
-        self._last_boot_s = [None] * n
+        self._last_state_s = [None] * n
 
     def set_obstacles(self, obstacles: ObstacleSet) -> None:
         """A new obstacle set (from the bus): per-obstacle memory starts afresh."""
@@ -120,9 +120,14 @@ class FleetGuidance:
             vel[i] = (p.vx_m_s, p.vy_m_s)
             psi[i] = tel.heading_rad
             h[i] = p.h_m + p.vz_m_s * lead
-            last = self._last_boot_s[i]
-            dt[i] = 0.0 if last is None else max(p.boot_s - last, 0.0)
-            self._last_boot_s[i] = p.boot_s
+            # dt: between the vehicle times of the states guided (sample time + the lead it
+            # was extrapolated by), not between samples: a tick without a new sample (loss,
+            # jitter) still moves the state and the demand, and dt 0 there zeroed (12.5)'s
+            # feed-forward, orbiting 13-17 m outside under 30 % loss or 100 ms delay.
+            state_time = p.boot_s + lead
+            last = self._last_state_s[i]
+            dt[i] = 0.0 if last is None else max(state_time - last, 0.0)
+            self._last_state_s[i] = state_time
         target_age = t_s - target.t_s
         target_stale = target_age > self.target_timeout_s
         if target_stale:

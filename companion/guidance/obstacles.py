@@ -249,12 +249,24 @@ class ObstacleInfluence:
 DENSE_LIMIT_ELEMENTS = 4096
 
 
-def _segment_terms(pa: ComplexArray, ab: ComplexArray, inv_len2: FloatArray,
+def ray_crosses(pa: ComplexArray, pb_y: FloatArray, ab: ComplexArray) -> BoolArray:
+    """Whether the +x ray from p crosses segment AB (the crossing-number inside test), with
+    pa = p - A and pb_y = p.y - B.y, each differenced from absolute coordinates: the sign of
+    a floating-point difference is exact, so a vertex on the ray's line is counted once.
+    (Testing p.y - A.y < B.y - A.y instead loses a vertex within rounding of p.y: a far
+    polygon then counted as "inside", a false emergency.)"""
+    y = pa.imag
+    side = pa.real * ab.imag - y * ab.real  # < 0 with ab.y > 0: the crossing lies right of p
+    out: BoolArray = ((y < 0) != (pb_y < 0)) & ((side < 0) == (ab.imag > 0))
+    return out
+
+
+def _segment_terms(pa: ComplexArray, pb_y: FloatArray, ab: ComplexArray, inv_len2: FloatArray,
                    rotation: ComplexArray, length: FloatArray, coef: ComplexArray
                    ) -> tuple[ComplexArray, FloatArray, ComplexArray, NDArray[np.intp]]:
-    """Per (point, segment) element, with pa = p - A: the vector from the nearest point to p,
-    its length, the line-source complex velocity u - i v (eq. 2.2, for Q_j = 1) and whether
-    the +x ray from p crosses the segment (0/1, for the crossing-number inside test)."""
+    """Per (point, segment) element, with pa = p - A and pb_y = p.y - B.y: the vector from the
+    nearest point to p, its length, the line-source complex velocity u - i v (eq. 2.2, for
+    Q_j = 1) and whether the +x ray from p crosses the segment (0/1, ray_crosses)."""
     t = np.minimum(np.maximum((pa * np.conj(ab)).real * inv_len2, 0.0), 1.0)
     from_near = pa - t * ab
     dist = np.abs(from_near)
@@ -262,10 +274,7 @@ def _segment_terms(pa: ComplexArray, ab: ComplexArray, inv_len2: FloatArray,
     # inside the inflated boundary anyway (emergency path).
     zeta = pa * rotation + 1e-9j
     w = coef * np.log(zeta / (zeta - length))
-    y = pa.imag
-    side = pa.real * ab.imag - y * ab.real  # < 0 with ab.y > 0: the crossing lies right of p
-    crosses = ((y < 0) != (y < ab.imag)) & ((side < 0) == (ab.imag > 0))
-    return from_near, dist, w, crosses.astype(np.intp)
+    return from_near, dist, w, ray_crosses(pa, pb_y, ab).astype(np.intp)
 
 
 def evaluate(obs: ObstacleSet, position: ComplexArray, live: BoolArray, t_s: float,
@@ -309,14 +318,16 @@ def _segment_pairs(obs: ObstacleSet, position: ComplexArray, reach: BoolArray,
     """Fill the (n, m) outputs for the walls and polygons (in place)."""
     coef = obs.source_coefficient(margin_m)
     seg_a = obs.seg_a0 + offset[obs.seg_obstacle]
+    seg_b_y = (obs.seg_b0 + offset[obs.seg_obstacle]).imag
     polys = obs.segment_obstacles
     rows: tuple[slice | IntArray, IntArray]
     if position.shape[0] * obs.seg_a0.shape[0] <= DENSE_LIMIT_ELEMENTS:
         # Dense: every vehicle against every segment, reduced per obstacle along axis 1.
         starts = obs.seg_start[polys]
         pa = position[:, None] - seg_a[None, :]
+        pb_y = position.imag[:, None] - seg_b_y[None, :]
         from_near, dist, w, crosses = _segment_terms(
-            pa, obs.seg_ab, obs.seg_inv_len2, obs.seg_rotation, obs.seg_length_m, coef)
+            pa, pb_y, obs.seg_ab, obs.seg_inv_len2, obs.seg_rotation, obs.seg_length_m, coef)
         dmin = np.minimum.reduceat(dist, starts, axis=1)
         # First segment attaining each obstacle's minimum (reverse index trick, one reduceat).
         size = dist.shape[1]
@@ -337,10 +348,11 @@ def _segment_pairs(obs: ObstacleSet, position: ComplexArray, reach: BoolArray,
         ends = np.cumsum(counts)
         starts = ends - counts
         seg = np.arange(int(ends[-1])) - np.repeat(starts - obs.seg_start[o], counts)
-        pa = np.repeat(position[vi], counts) - seg_a[seg]
+        p_seg = np.repeat(position[vi], counts)
+        pa = p_seg - seg_a[seg]
         from_near, dist, w, crosses = _segment_terms(
-            pa, obs.seg_ab[seg], obs.seg_inv_len2[seg], obs.seg_rotation[seg],
-            obs.seg_length_m[seg], coef[seg])
+            pa, p_seg.imag - seg_b_y[seg], obs.seg_ab[seg], obs.seg_inv_len2[seg],
+            obs.seg_rotation[seg], obs.seg_length_m[seg], coef[seg])
         dmin = np.minimum.reduceat(dist, starts)
         nearest_local = _first_min(dist, dmin, starts)
         from_nearest = from_near[nearest_local]

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion.guidance.arrays import BoolArray, ComplexArray, FloatArray, Int8Array, IntArray
-from companion.guidance.obstacles import ObstacleSet
+from companion.guidance.obstacles import ObstacleSet, ray_crosses
 
 ORBIT_SPEED = 1
 """The orbit is infeasible with v0 under the airspeed limits: a field speed v0' that they
@@ -77,8 +77,10 @@ def clearance_at(obs: ObstacleSet, points: ComplexArray, t_s: FloatArray,
         d = np.abs(points[:, None] - centers) - (obs.circle_radius_m[c] + margin_m)[None, :]
         out = np.minimum(out, d.min(axis=1))
     if obs.has_segments:
-        seg_a = obs.seg_a0[None, :] + obs.velocity[obs.seg_obstacle][None, :] * t_s[:, None]
+        moved = obs.velocity[obs.seg_obstacle][None, :] * t_s[:, None]
+        seg_a = obs.seg_a0[None, :] + moved
         pa = points[:, None] - seg_a
+        pb_y = points.imag[:, None] - (obs.seg_b0[None, :] + moved).imag
         ab = obs.seg_ab[None, :]
         t = np.minimum(np.maximum((pa * np.conj(ab)).real * obs.seg_inv_len2[None, :], 0.0),
                        1.0)
@@ -86,9 +88,7 @@ def clearance_at(obs: ObstacleSet, points: ComplexArray, t_s: FloatArray,
         polys = obs.segment_obstacles
         starts = obs.seg_start[polys]
         dmin = np.minimum.reduceat(dist, starts, axis=1)
-        y = pa.imag
-        side = pa.real * ab.imag - y * ab.real
-        crosses = ((y < 0) != (y < ab.imag)) & ((side < 0) == (ab.imag > 0))
+        crosses = ray_crosses(pa, pb_y, ab)
         odd = np.add.reduceat(crosses.astype(np.intp), starts, axis=1) % 2 == 1
         inside = obs.closed[polys][None, :] & odd
         signed = np.where(inside, -dmin, dmin) - margin_m

@@ -324,9 +324,12 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
             # balances the heading lag outside the circle (4 m, distributed runs).
             prev_ff = state.feedforward_rad_s
             alpha = np.where(dt > 0, dt / (FEEDFORWARD_FILTER_S + np.maximum(dt, 0.0)), 1.0)
+            # No time since the last demand (a step without a new sample, a jittery link):
+            # hold, since restarting from that step's zero difference biased the turn low.
             ff_pi = finite_diff if prev_ff is None else np.where(
                 state.has_heading_demand & (dt > 0) & (dt <= 1.0),
-                prev_ff + alpha * (finite_diff - prev_ff), finite_diff)
+                prev_ff + alpha * (finite_diff - prev_ff),
+                np.where(state.has_heading_demand & (dt <= 0), prev_ff, finite_diff))
             ff = ff_pi
         elif params.formulation == "B" or (any_active and active_count.all()):
             ff = finite_diff
@@ -405,7 +408,8 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         phase_integral_rad_s=xi_next,
         valid_prev=valid_next,
         radius_m=radius_next,
-        feedforward_rad_s=None if ff_pi is None else np.where(valid, ff_pi, 0.0),
+        feedforward_rad_s=None if ff_pi is None else np.where(
+            valid, ff_pi, 0.0 if state.feedforward_rad_s is None else state.feedforward_rad_s),
         safety_side=side_next,
         safety_checked_s=checked_next,
     )
