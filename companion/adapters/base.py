@@ -216,8 +216,13 @@ class CourseLead:
         a lead by the course's rate overshot there: measured 0.55 deg ahead on average, 2.3 m
         inside the circle (02_wind_north, px4-fw-course); without wind both are the same.
         The lag is the stub's model (sim/stub/airframes.py, ``crab_heading_rad`` steered by
-        a P heading loop); the firmware functions it stands for were not read for this
-        compensation (docs/autopilots.md)."""
+        a 1 s P heading loop), and not yet ArduPlane's: its ModeGuided::update
+        (ArduPlane/mode_guided.cpp, stored copies of master) feeds the course-over-ground
+        error through AC_PID g2.guidedHeading (Parameters.h: P 5000 cd/rad, I 0, D 0) to
+        nav_roll_cd, limited to atan(accel_limit / g) and ROLL_LIMIT_DEG, so a steady turn at
+        omega lags the course by atan(omega V / g) / K_P: a course time constant of V / (g K_P),
+        2.3 s at 20 m/s with the default GUIDED_P. PX4's Guided Course (FixedWingModeManager)
+        was not read (docs/autopilots.md)."""
         wind_e = setpoint.east_m_s - setpoint.airspeed_m_s * math.cos(setpoint.heading_rad)
         wind_n = setpoint.north_m_s - setpoint.airspeed_m_s * math.sin(setpoint.heading_rad)
         if not all(math.isfinite(v) for v in (wind_e, wind_n, setpoint.heading_rad)):
