@@ -84,10 +84,15 @@ FAULTS: tuple[Fault, ...] = (
           real_time_bounds_s=(10.0, 60.0), time_scale=5.0),
     # Down for 5 s: a PX4 SITL reboot takes longer than that, and a real-time run's process
     # start alone takes 1-2 wall s (10-20 mission s at time scale 10); a lockstep start takes
-    # no mission time, so the down time is stated.
+    # no mission time, so the down time is stated. The new process picks the vehicle up where
+    # the old one left it, 5 s later: the target has moved 50 m, so how far off the circle it
+    # comes back depends on where on the orbit it was. With phase-pi (the default since the
+    # guidance issue) uav2 is then south-east of the target (which flies north) and comes back
+    # 37 m out and 25 deg behind, and the field closes at 2.3 m/s there: in range 8.6 s after
+    # the fault (1.6 s with the paper's law, back about on the circle); the bound is 2.3x that.
     Fault("stub-restart", "uav2's stub restarted (new process, same sysid)", at_s=300.0,
           action="restart stub-2", down_s=5.0, affected=("uav2",), recovery_bound_s=3.0,
-          range_bound_s=5.0, real_time_bounds_s=(30.0, 120.0)),
+          range_bound_s=20.0, real_time_bounds_s=(30.0, 120.0)),
     # Down for 5 s: systemd's RestartSec (scripts/companion.service) after the crash.
     Fault("companion-restart", "companion killed and restarted", at_s=300.0,
           action="crash-restart companion", down_s=5.0, recovery_bound_s=15.0,
