@@ -159,15 +159,19 @@ def phase_gaps(grid: FleetGrid, spacing_deg: float | None) -> PhaseGaps:
     if m == 0 or n == 0:
         return PhaseGaps(grid.t_s, count, gaps, desired, error)
     # Grid times share few presence patterns: handle each pattern's times as one block.
-    patterns, which = np.unique(valid.T, axis=0, return_inverse=True)
-    which = which.reshape(-1)
+    if valid.all():  # the usual case: one pattern (np.unique's sort costs more than the rest)
+        patterns, which = np.ones((1, n), dtype=bool), np.zeros(m, dtype=np.intp)
+    else:
+        patterns, which = np.unique(valid.T, axis=0, return_inverse=True)
+        which = which.reshape(-1)
     for p_idx, pattern in enumerate(patterns):
         k = int(pattern.sum())
         if k < 2:
             continue
         cols = np.flatnonzero(which == p_idx)
         block = phase[pattern][:, cols].T  # (times, k)
-        g = np.degrees(np.sort(np.array([neighbour_gaps_rad(row) for row in block]), axis=1))
+        # neighbour_gaps_rad works along the last axis: every time of the block in one call.
+        g = np.degrees(np.sort(neighbour_gaps_rad(block), axis=1))
         d = desired_gaps_deg(spacing_deg, k)
         gaps[cols, :k] = g
         desired[cols, :k] = d

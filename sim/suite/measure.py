@@ -187,17 +187,6 @@ def row_from(task: Task, scn: Scenario, traj: Trajectory, resolved: Mapping[str,
     """A flown row's figures: metrics.json's, the tight criteria's, and what ran where.
     ``report`` is the simulator's guidance report (infeasibility, overrides); over MAVLink
     there is none (the companion's tick log carries those flags)."""
-    report = report or {}
-    metrics = outputs.metrics
-    tight = tight_measures(scn, traj, resolved)
-    tight = separation_verdict(tight, metrics["fleet"]["min_vehicle_separation_m"],
-                               scn.guidance.separation_min_m, len(scn.vehicles))
-    expect = expectations_verdict(load_scenario_mapping(task.path).get("expect"), metrics,
-                                  report, tight)
-    vehicles = metrics["vehicles"].values()
-    settles = [v["settle_time_s"] for v in vehicles]
-    fleet = metrics["fleet"]
-    clear = [v["min_clearance_m"] for v in vehicles if v["min_clearance_m"] is not None]
     where = {} if task.adapter is None else {"adapter": task.adapter,
                                              "distributed": task.distributed,
                                              "scripted_target": task.scripted_target}
@@ -205,6 +194,27 @@ def row_from(task: Task, scn: Scenario, traj: Trajectory, resolved: Mapping[str,
         "scenario": task.scenario, "preset": task.preset, **where, "source": task.path,
         "out_dir": task.out_dir, "duration_s": scn.duration_s, "dt_s": scn.dt_s,
         "vehicles": len(scn.vehicles), "wall_s": round(wall_s, 2),
+        **run_measures(scn, traj, resolved, outputs.metrics, report,
+                       load_scenario_mapping(task.path).get("expect")),
+    }
+
+
+def run_measures(scn: Scenario, traj: Trajectory, resolved: Mapping[str, Any],
+                 metrics: Mapping[str, Any], report: Mapping[str, Any] | None = None,
+                 expect: object = None) -> dict[str, Any]:
+    """The measured columns of a row (the suite's and ``sim sweep``'s): from the run's
+    metrics.json content (``compute_metrics``), the tight criteria and the guidance report;
+    ``expect`` is the scenario file's ``expect:`` mapping (None: none)."""
+    report = report or {}
+    tight = tight_measures(scn, traj, resolved)
+    tight = separation_verdict(tight, metrics["fleet"]["min_vehicle_separation_m"],
+                               scn.guidance.separation_min_m, len(scn.vehicles))
+    expected = expectations_verdict(expect, metrics, report, tight)
+    vehicles = metrics["vehicles"].values()
+    settles = [v["settle_time_s"] for v in vehicles]
+    fleet = metrics["fleet"]
+    clear = [v["min_clearance_m"] for v in vehicles if v["min_clearance_m"] is not None]
+    return {
         "settle_s": None if None in settles else _max(settles),
         "final_gaps_deg": fleet["phase_gap_final_deg"],
         "gap_error_last_deg": fleet["phase_gap_error_deg_max"],
@@ -219,8 +229,8 @@ def row_from(task: Task, scn: Scenario, traj: Trajectory, resolved: Mapping[str,
         "infeasible_reasons": list(report.get("infeasible_reasons", [])),
         "safety_override_s": report.get("safety_override_s_max"),
         "field_speed_m_s": _field_speed_range(report),
-        "paper": outputs.verdict, "paper_failing": list(metrics["failing"]),
-        **tight, **expect,
+        "paper": str(metrics["verdict"]), "paper_failing": list(metrics["failing"]),
+        **tight, **expected,
     }
 
 
