@@ -17,6 +17,7 @@ from sim.cli_args import OneLineParser
 SUBCOMMAND_MODULES = (
     "sim.world.scenario_cli",
     "sim.suite.cli",
+    "sim.sweep.cli",
     "sim.stub.cli",
     "sim.fleet.launch_cli",
     "sim.tools.target_cli",
@@ -26,7 +27,7 @@ SUBCOMMAND_MODULES = (
 )
 
 DESCRIPTION = ("sim: the stand-ins for the world around the companion: the paper's kinematic "
-               "simulator, the scenario suite, stub autopilots, the fleet launcher, a target "
+               "simulator, the scenario suite, Monte Carlo sweeps, stub autopilots, the fleet launcher, a target "
                "publisher, an operator, a link impairment proxy and the fault matrix. "
                "sim COMMAND --help describes each command.")
 
