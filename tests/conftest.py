@@ -52,7 +52,7 @@ SHARED_MODULES = frozenset({
     "test_scenario_config",
     "test_signing_timestamps", "test_target_track", "test_telemetry", "test_telemetry_order",
     "test_wind", "test_errors", "test_backoff", "test_exit_codes", "test_jsonl_reader",
-    "test_newcomer_results",
+    "test_newcomer_results", "test_sweep",
     # on the wall clock, but with nothing timed tighter than seconds of slack that only bound a
     # wait (exit codes, messages, files, protocol content)
     "test_companion_cli", "test_launcher", "test_launcher_personalities", "test_links",
