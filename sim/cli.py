@@ -27,8 +27,9 @@ SUBCOMMAND_MODULES = (
 )
 
 DESCRIPTION = ("sim: the stand-ins for the world around the companion: the paper's kinematic "
-               "simulator, the scenario suite, Monte Carlo sweeps, stub autopilots, the fleet launcher, a target "
-               "publisher, an operator, a link impairment proxy and the fault matrix. "
+               "simulator, the scenario suite, Monte Carlo sweeps, stub autopilots, the fleet "
+               "launcher, a target publisher, an operator, a link impairment proxy and the "
+               "fault matrix. "
                "sim COMMAND --help describes each command.")
 
 

@@ -15,7 +15,7 @@ import yaml
 from companion.analysis.metrics import compute_metrics
 from companion.config import ConfigError
 from sim.cli import main as sim_main
-from sim.sweep.runner import SweepRefused, chunk_path, code_version, read_rows, run_local
+from sim.sweep.runner import SweepRefusedError, chunk_path, code_version, read_rows, run_local
 from sim.sweep.spec import load_sweep
 from sim.world.batch import numpy_backend
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
@@ -116,7 +116,7 @@ def test_obstacle_shift_moves_the_points(tmp_path: Path) -> None:
     base = scenario_from_mapping(load_scenario_mapping(PAPER))
     for ob, ob0 in zip(scn.obstacles, base.obstacles, strict=True):
         dy = -5.0 if ob.id == "wall_a" else 0.0
-        assert np.allclose(np.array(ob.points_m), np.array(ob0.points_m) + [10.0, dy])
+        assert np.allclose(np.array(ob.points_m), np.array(ob0.points_m) + np.array([10.0, dy]))
 
 
 def _paper(duration_s: float, **guidance: float) -> dict[str, object]:
@@ -181,19 +181,19 @@ def test_resumable_and_refuses_a_changed_sweep(tmp_path: Path) -> None:
     manifest = json.loads((out / "sweep.json").read_text())
     assert manifest["code_version"] == code_version()
     path.write_text(path.read_text() + "# edited\n")
-    with pytest.raises(SweepRefused, match="another SWEEP.yaml"):
+    with pytest.raises(SweepRefusedError, match=r"another SWEEP\.yaml"):
         run_local(load_sweep(path), out)
     manifest["sweep_sha256"] = load_sweep(path).sha256
     manifest["code_version"] = "0" * 12
     (out / "sweep.json").write_text(json.dumps(manifest))
-    with pytest.raises(SweepRefused, match="code version 000000000000"):
+    with pytest.raises(SweepRefusedError, match="code version 000000000000"):
         run_local(load_sweep(path), out)
     forced = run_local(load_sweep(path), out, force=True)
     assert forced["flown_chunks"] == 2
     other = tmp_path / "other"
     other.mkdir()
     (other / "x.txt").write_text("x")
-    with pytest.raises(SweepRefused, match="holds other files"):
+    with pytest.raises(SweepRefusedError, match="holds other files"):
         run_local(load_sweep(path), other)
 
 

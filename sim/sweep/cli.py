@@ -23,7 +23,7 @@ from typing import Any
 from companion.cli import RawHelpFormatter, plain
 from companion.config import ConfigError
 from companion.exit_codes import ExitCode
-from sim.sweep.runner import BACKENDS, SweepRefused, load_backend, run_dask, run_local
+from sim.sweep.runner import BACKENDS, SweepRefusedError, load_backend, run_dask, run_local
 from sim.sweep.spec import load_sweep
 from sim.world.scenario_cli import ProgressBar
 
@@ -77,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
         else:
             summary = run_local(sweep, args.out, backend=args.backend, force=args.force,
                                 progress=progress, chunk_runs=args.chunk_runs)
-    except SweepRefused as exc:
+    except SweepRefusedError as exc:
         print(f"{PREFIX}: {exc}", file=sys.stderr)
         return ExitCode.USAGE
     except KeyboardInterrupt:
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
         return 130
     rows = summary["rows"]
     if not args.no_figures:
-        from sim.sweep.figures import write_figures
+        from sim.sweep.figures import write_figures  # noqa: PLC0415 (matplotlib)
         duration = float(sweep.scenario(sweep.runs()[0]).duration_s) if rows else 0.0
         write_figures(rows, args.out / "figures", duration)
     if not args.quiet:

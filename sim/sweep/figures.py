@@ -7,6 +7,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 WORST = 10
 """Runs marked on the scatter: the failing ones first, then the slowest to settle."""
@@ -30,10 +32,6 @@ def _settle(r: dict[str, Any], duration: float) -> float:
 
 
 def write_figures(rows: list[dict[str, Any]], out: Path, duration_s: float) -> list[Path]:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []
     axes = _axis_columns(rows)
@@ -53,7 +51,9 @@ def write_figures(rows: list[dict[str, Any]], out: Path, duration_s: float) -> l
                          for i in range(len(centres))])
         med = np.array([np.median(settle[idx == i]) if (idx == i).any() else np.nan
                         for i in range(len(centres))])
-        fig, ax1 = plt.subplots(figsize=(6, 4))
+        fig = Figure(figsize=(6, 4))
+        FigureCanvasAgg(fig)
+        ax1 = fig.subplots()
         ax1.plot(centres, 100 * rate, "o-", color="tab:green", label="success (paper verdict)")
         ax1.set_ylabel("success rate (%)")
         ax1.set_ylim(-5, 105)
@@ -66,14 +66,15 @@ def write_figures(rows: list[dict[str, Any]], out: Path, duration_s: float) -> l
         name = "axis-" + col.removeprefix("param:").replace("[", "_").replace("]", "") + ".png"
         written.append(out / name)
         fig.savefig(written[-1], dpi=100)
-        plt.close(fig)
     if len(axes) >= 2:
         cx, cy = axes[0], axes[1]
         xs = np.array([float(r[cx]) for r in rows])
         ys = np.array([float(r[cy]) for r in rows])
         ux, uy = np.unique(xs), np.unique(ys)
         if ux.size <= 40 and uy.size <= 40:
-            fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+            fig = Figure(figsize=(11, 4.2))
+            FigureCanvasAgg(fig)
+            a1, a2 = fig.subplots(1, 2)
             for ax, values, title, cmap in ((a1, ok.astype(float) * 100, "success rate (%)",
                                              "RdYlGn"),
                                             (a2, settle, "median phase settle time (s)",
@@ -96,16 +97,17 @@ def write_figures(rows: list[dict[str, Any]], out: Path, duration_s: float) -> l
             fig.tight_layout()
             written.append(out / "grid.png")
             fig.savefig(written[-1], dpi=100)
-            plt.close(fig)
     if axes:
         cx = axes[0]
-        cy = axes[1] if len(axes) > 1 else None
+        second = axes[1] if len(axes) > 1 else None
         xs = np.array([float(r[cx]) for r in rows])
-        ys = (np.array([float(r[cy]) for r in rows]) if cy is not None
+        ys = (np.array([float(r[second]) for r in rows]) if second is not None
               else np.array([(r["min_clearance_m"] if r["min_clearance_m"] is not None
                               else np.nan) for r in rows], dtype=float))
         order = sorted(range(len(rows)), key=lambda i: (bool(ok[i]), -settle[i]))[:WORST]
-        fig, ax = plt.subplots(figsize=(6.5, 4.5))
+        fig = Figure(figsize=(6.5, 4.5))
+        FigureCanvasAgg(fig)
+        ax = fig.subplots()
         sc = ax.scatter(xs, ys, c=settle, cmap="viridis_r", s=14)
         ax.scatter(xs[~ok], ys[~ok], marker="x", color="red", s=24, label="fails")
         for i in order:
@@ -113,11 +115,10 @@ def write_figures(rows: list[dict[str, Any]], out: Path, duration_s: float) -> l
         ax.scatter(xs[order], ys[order], facecolors="none", edgecolors="darkred", s=80,
                    label=f"worst {len(order)} (run numbers)")
         ax.set_xlabel(cx.removeprefix("param:"))
-        ax.set_ylabel(cy.removeprefix("param:") if cy else "min clearance (m)")
+        ax.set_ylabel(second.removeprefix("param:") if second else "min clearance (m)")
         fig.colorbar(sc, ax=ax, label="phase settle time (s)")
         ax.legend(fontsize=8)
         fig.tight_layout()
         written.append(out / "worst.png")
         fig.savefig(written[-1], dpi=100)
-        plt.close(fig)
     return written

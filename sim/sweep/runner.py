@@ -34,7 +34,7 @@ TABLE = "runs.parquet"
 _ROOT = Path(__file__).resolve().parent.parent.parent
 
 
-class SweepRefused(Exception):
+class SweepRefusedError(Exception):
     """OUT holds another sweep (or other files): one line saying which."""
 
 
@@ -98,7 +98,7 @@ def chunk_path(out: Path, index: int) -> Path:
 
 def prepare_out(out: Path, sweep: Sweep, code: str, chunks: int, runs: int, *,
                 force: bool) -> list[int]:
-    """Check or write OUT/sweep.json; the chunk indices still to fly. Raises SweepRefused."""
+    """Check or write OUT/sweep.json; the chunk indices still to fly. Raises SweepRefusedError."""
     manifest = {"sweep": sweep.name, "source": sweep.source, "sweep_sha256": sweep.sha256,
                 "code_version": code, "runs": runs, "chunks": chunks,
                 "chunk_runs": sweep.config.chunk_runs}
@@ -112,14 +112,14 @@ def prepare_out(out: Path, sweep: Sweep, code: str, chunks: int, runs: int, *,
     if path.is_file():
         held = json.loads(path.read_text(encoding="utf-8"))
         if held.get("sweep_sha256") != sweep.sha256:
-            raise SweepRefused(f"{out} holds a sweep of another SWEEP.yaml or base scenario "
+            raise SweepRefusedError(f"{out} holds a sweep of another SWEEP.yaml or base scenario "
                                f"({held.get('source')}): they changed since; use a new --out "
                                "or --force to start over")
         if held.get("code_version") != code:
-            raise SweepRefused(f"{out} was swept by code version {held.get('code_version')}, "
+            raise SweepRefusedError(f"{out} was swept by code version {held.get('code_version')}, "
                                f"this is {code}: use a new --out or --force to start over")
     elif out.exists() and any(out.iterdir()):
-        raise SweepRefused(f"{out} holds other files (no {MANIFEST}): use a new --out or "
+        raise SweepRefusedError(f"{out} holds other files (no {MANIFEST}): use a new --out or "
                            "--force to clear it")
     (out / "chunks").mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
@@ -127,8 +127,8 @@ def prepare_out(out: Path, sweep: Sweep, code: str, chunks: int, runs: int, *,
 
 
 def write_chunk(out: Path, index: int, rows: list[dict[str, Any]]) -> Path:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # noqa: PLC0415 (the sweep extra: only when a sweep writes)
+    import pyarrow.parquet as pq  # noqa: PLC0415
     path = chunk_path(out, index)
     tmp = path.with_suffix(f".tmp{os.getpid()}")
     pq.write_table(pa.Table.from_pylist(rows), tmp)
@@ -137,7 +137,7 @@ def write_chunk(out: Path, index: int, rows: list[dict[str, Any]]) -> Path:
 
 
 def read_rows(paths: Iterable[Path]) -> list[dict[str, Any]]:
-    import pyarrow.parquet as pq
+    import pyarrow.parquet as pq  # noqa: PLC0415
     rows: list[dict[str, Any]] = []
     for p in paths:
         rows.extend(pq.read_table(p).to_pylist())
@@ -146,8 +146,8 @@ def read_rows(paths: Iterable[Path]) -> list[dict[str, Any]]:
 
 def write_table(out: Path, chunks: int) -> tuple[Path, list[dict[str, Any]]]:
     """OUT/runs.parquet from the chunk files, in run order."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # noqa: PLC0415 (the sweep extra: only when a sweep writes)
+    import pyarrow.parquet as pq  # noqa: PLC0415
     rows = read_rows(chunk_path(out, i) for i in range(chunks))
     rows.sort(key=lambda r: r["run"])
     path = out / TABLE
@@ -190,7 +190,7 @@ def run_dask(sweep: Sweep, out: Path, *, scheduler: str | None = None, workers: 
     written as each chunk completes (so a chunk is written once however often a lost worker
     made the scheduler run it). ``scheduler``: tcp://HOST:PORT, or None for a LocalCluster of
     ``workers`` processes; ``client``: an existing dask.distributed Client (tests)."""
-    from dask.distributed import Client, LocalCluster, as_completed
+    from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
 
     t0 = time.perf_counter()
     code = code_version()
@@ -204,17 +204,18 @@ def run_dask(sweep: Sweep, out: Path, *, scheduler: str | None = None, workers: 
     own = client is None
     if own:
         if scheduler is None:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)
-            client = Client(cluster)
+            cluster = LocalCluster(  # type: ignore[no-untyped-call]
+                n_workers=workers, threads_per_worker=1, processes=True,
+                dashboard_address=None)
+            client = Client(cluster)  # type: ignore[no-untyped-call]
         else:
-            client = Client(scheduler)
+            client = Client(scheduler)  # type: ignore[no-untyped-call]
     try:
         futures = {client.submit(chunk_rows, sweep, chunks[i], code, backend,
                                  key=f"sweep-{sweep.sha256[:10]}-{code}-chunk-{i}",
                                  retries=2): i for i in todo}
         written: set[int] = set()
-        for future in as_completed(futures):
+        for future in as_completed(futures):  # type: ignore[no-untyped-call]
             i = futures[future]
             rows = future.result()
             if i in written:

@@ -162,9 +162,9 @@ class Sweep:
             offsets = {a.key: a.offset for a in cfg.axes}
             for key, value in edits:
                 axis_key = next(a.key for a in cfg.axes if key in self._expand(a.key))
-                value = _plain(value)
-                params[key] = value
-                sets.extend(self._assignments(key, value, offsets[axis_key], params))
+                plain_value = _plain(value)
+                params[key] = plain_value
+                sets.extend(self._assignments(key, plain_value, offsets[axis_key], params))
             out.append(Run(index, seed, params, tuple(sets)))
         return out
 
