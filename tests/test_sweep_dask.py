@@ -55,16 +55,19 @@ def test_sweep_survives_a_killed_worker(tmp_path: Path) -> None:
         pids_before = set(client.run(os.getpid).values())
         assert len(pids_before) == 2
         summary = run_dask(sweep, tmp_path / "out", client=client, on_chunk=kill_one)
-        # The nanny restarts the killed worker: the cluster has two live workers again.
+        # The nanny restarts the killed worker: two live workers again, one a new process.
         deadline = time.monotonic() + 60
-        while len(client.scheduler_info()["workers"]) < 2 and time.monotonic() < deadline:
-            time.sleep(0.2)
-        pids_after = set(client.run(os.getpid).values())
+        pids_after: set[int] = set()
+        while time.monotonic() < deadline:
+            pids_after = set(client.run(os.getpid, on_error="ignore").values())
+            if len(pids_after) == 2 and killed[0] not in pids_after:
+                break
+            time.sleep(0.5)
     finally:
         client.close()
         cluster.close()
     assert killed and killed[0] in pids_before
-    assert killed[0] not in pids_after
+    assert killed[0] not in pids_after and len(pids_after) == 2
     rows = summary["rows"]
     assert [r["run"] for r in rows] == list(range(RUNS))  # every run exactly once
     assert all(chunk_path(tmp_path / "out", i).is_file() for i in range(RUNS))
