@@ -249,3 +249,18 @@ def test_table_agrees_with_sim_scenario(tmp_path: Path) -> None:
         }
         for key, value in want.items():
             _close(row[key], value, key)
+
+
+def test_groups_the_batch_cannot_fly_run_one_by_one() -> None:
+    """The PI phase controller (not in the batched step) and runs whose obstacles differ go
+    through ``simulate``; the result order is the input order."""
+    pi = _paper(8.0)
+    pi["guidance"] = {"preset": "phase-pi"}
+    moved = _paper(8.0)
+    moved["obstacles"] = [dict(o) for o in moved["obstacles"]]  # type: ignore[union-attr]
+    moved["obstacles"][1]["points_m"] = [[-160, 360], [40, 360]]  # type: ignore[index]
+    scenarios = [scenario_from_mapping(v) for v in (pi, _paper(8.0), pi, moved)]
+    for scn, got in zip(scenarios, numpy_backend(scenarios), strict=True):
+        want = simulate(scn)
+        assert np.array_equal(got.trajectory.x_m, want.trajectory.x_m)
+        assert np.array_equal(got.trajectory.psi_rad, want.trajectory.psi_rad)

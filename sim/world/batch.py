@@ -75,9 +75,13 @@ def numpy_backend(scenarios: Sequence[Scenario]) -> list[SimulationResult]:
         groups.setdefault(_group_key(scn), []).append(i)
     for idx in groups.values():
         runs = [scenarios[i] for i in idx]
+        results: list[SimulationResult] | None = None
         if len(runs) > 1 and batch_supported(runs[0].guidance):
-            results = _simulate_group(runs)
-        else:
+            try:
+                results = _simulate_group(runs)
+            except FloatingPointError:  # a run went non-finite: the reference handles it
+                results = None
+        if results is None:
             results = [simulate(s) for s in runs]
         for i, res in zip(idx, results, strict=True):
             out[i] = res
