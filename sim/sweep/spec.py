@@ -21,7 +21,7 @@ obstacle's shift). ``[*]`` expands to every element of the list (each drawn on i
 order given, the last fastest) times ``repeats``; run i's seed is drawn from (seed, i), and
 its random axes from that seed, so a run is reproducible alone.
 
-Errors are one line each, naming the file and the key: ``configs/sweeps/x.yaml: axes[1].linspace:
+Errors are one line each, naming the file and the key: ``my-sweep.yaml: axes[1].linspace:
 ...``.
 """
 
