@@ -264,3 +264,23 @@ def test_groups_the_batch_cannot_fly_run_one_by_one() -> None:
         want = simulate(scn)
         assert np.array_equal(got.trajectory.x_m, want.trajectory.x_m)
         assert np.array_equal(got.trajectory.psi_rad, want.trajectory.psi_rad)
+
+
+def test_cli_refusals_are_one_line_and_exit_2(tmp_path: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    bad = write_sweep(tmp_path, axes=[{"key": "guidance.phase_gain_1_s"}])
+    assert sim_main(["sweep", str(bad), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith(f"sim sweep: {bad}: axes[0]: "), err
+    good = write_sweep(tmp_path)
+    out = tmp_path / "held"
+    out.mkdir()
+    (out / "sweep.json").write_text(json.dumps({"sweep_sha256": "0" * 64, "source": "x.yaml",
+                                                "code_version": code_version()}))
+    assert sim_main(["sweep", str(good), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and "holds a sweep of another SWEEP.yaml" in err[0], err
+    assert sim_main(["sweep", str(good), "--out", str(out), "--quiet",
+                     "--backend", "nowhere"]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("sim sweep: --backend nowhere: "), err
