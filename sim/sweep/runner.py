@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from companion.analysis.metrics import compute_metrics
+from sim.errors import SimError
 from sim.suite.measure import run_measures
 from sim.sweep.spec import Run, Sweep
 from sim.world.batch import BatchBackend
@@ -34,7 +35,7 @@ TABLE = "runs.parquet"
 _ROOT = Path(__file__).resolve().parent.parent.parent
 
 
-class SweepRefusedError(Exception):
+class SweepRefusedError(SimError):
     """OUT holds another sweep (or other files): one line saying which."""
 
 
