@@ -10,6 +10,7 @@ complete chunks; it refuses when SWEEP.yaml, the base scenario or the code versi
 from __future__ import annotations
 
 import hashlib
+import inspect
 import json
 import os
 import time
@@ -30,6 +31,7 @@ BACKENDS = {"numpy": "sim.world.batch:numpy_backend"}
 """Backend name -> ``module:function`` (a ``BatchBackend``); ``--backend`` also takes a
 ``module:function`` path, so a compiled backend plugs in without a change here."""
 
+Progress = Callable[[float], None]
 MANIFEST = "sweep.json"
 TABLE = "runs.parquet"
 _ROOT = Path(__file__).resolve().parent.parent.parent
@@ -79,14 +81,23 @@ def run_row(sweep: Sweep, run: Run, scn: Scenario, result: SimulationResult, cod
     }
 
 
-def chunk_rows(sweep: Sweep, runs: Sequence[Run], code: str, backend: str = "numpy"
-               ) -> list[dict[str, Any]]:
+def chunk_rows(sweep: Sweep, runs: Sequence[Run], code: str, backend: str = "numpy",
+               progress: Progress | None = None) -> list[dict[str, Any]]:
     """Fly one chunk of runs as one batch and measure them (a Dask task: picklable
-    arguments, rows out)."""
+    arguments, rows out). ``progress`` gets the chunk's fraction done: the flying as its
+    first half (when the backend takes a ``progress`` argument), the measuring as the second."""
     scenarios = [sweep.scenario(r) for r in runs]
-    results = load_backend(backend)(scenarios)
-    return [run_row(sweep, r, s, res, code, backend)
-            for r, s, res in zip(runs, scenarios, results, strict=True)]
+    fly = load_backend(backend)
+    if progress is not None and "progress" in inspect.signature(fly).parameters:
+        results = fly(scenarios, progress=lambda f: progress(0.5 * f))  # type: ignore[call-arg]
+    else:
+        results = fly(scenarios)
+    rows = []
+    for i, (r, s, res) in enumerate(zip(runs, scenarios, results, strict=True)):
+        rows.append(run_row(sweep, r, s, res, code, backend))
+        if progress is not None:
+            progress(0.5 + 0.5 * (i + 1) / len(runs))
+    return rows
 
 
 def chunks_of(runs: Sequence[Run], size: int) -> list[list[Run]]:
@@ -158,7 +169,12 @@ def write_table(out: Path, chunks: int) -> tuple[Path, list[dict[str, Any]]]:
     return path, rows
 
 
-Progress = Callable[[float], None]
+def _scaled(progress: Progress | None, start: int, size: int, total: int) -> Progress | None:
+    """A chunk's progress (0-1) as the sweep's: runs start..start + size of total."""
+    if progress is None:
+        return None
+    report = progress
+    return lambda f: report((start + f * size) / max(total, 1))
 
 
 def run_local(sweep: Sweep, out: Path, *, backend: str = "numpy", force: bool = False,
@@ -174,7 +190,8 @@ def run_local(sweep: Sweep, out: Path, *, backend: str = "numpy", force: bool = 
     if progress is not None:
         progress(done / len(runs))
     for i in todo:
-        write_chunk(out, i, chunk_rows(sweep, chunks[i], code, backend))
+        within = _scaled(progress, done, len(chunks[i]), len(runs))
+        write_chunk(out, i, chunk_rows(sweep, chunks[i], code, backend, within))
         done += len(chunks[i])
         if progress is not None:
             progress(done / len(runs))

@@ -39,7 +39,7 @@ from companion.guidance.safety import ORBIT_NONE, ORBIT_SPEED
 from companion.targets import ConstantVelocityTarget
 from sim.world.kinematics import AirframeLimits
 from sim.world.scenario import Scenario, start_arrays
-from sim.world.simulator import SimulationResult, simulate
+from sim.world.simulator import ProgressCallback, SimulationResult, simulate
 
 BatchBackend = Callable[[Sequence[Scenario]], list[SimulationResult]]
 """Scenarios in, their results out (same order): the plug-in point of ``sim sweep``."""
@@ -67,22 +67,36 @@ def _group_key(scn: Scenario) -> tuple[Any, ...]:
             fixed, g.vortex_gain > 0)
 
 
-def numpy_backend(scenarios: Sequence[Scenario]) -> list[SimulationResult]:
-    """Every scenario's result, the compatible ones flown together (module docstring)."""
+def numpy_backend(scenarios: Sequence[Scenario], progress: ProgressCallback | None = None
+                  ) -> list[SimulationResult]:
+    """Every scenario's result, the compatible ones flown together (module docstring);
+    ``progress`` (optional, as for ``simulate``) gets the fraction of the runs flown."""
     out: list[SimulationResult | None] = [None] * len(scenarios)
     groups: dict[tuple[Any, ...], list[int]] = {}
     for i, scn in enumerate(scenarios):
         groups.setdefault(_group_key(scn), []).append(i)
+    done = 0
+    total = max(len(scenarios), 1)
+
+    def part(size: int) -> ProgressCallback | None:
+        if progress is None:
+            return None
+        start = done
+        return lambda f: progress((start + f * size) / total)
     for idx in groups.values():
         runs = [scenarios[i] for i in idx]
         results: list[SimulationResult] | None = None
         if len(runs) > 1 and batch_supported(runs[0].guidance):
             try:
-                results = _simulate_group(runs)
+                results = _simulate_group(runs, part(len(runs)))
             except FloatingPointError:  # a run went non-finite: the reference handles it
                 results = None
+            done += len(runs) if results is not None else 0
         if results is None:
-            results = [simulate(s) for s in runs]
+            results = []
+            for s in runs:
+                results.append(simulate(s, part(1)))
+                done += 1
         for i, res in zip(idx, results, strict=True):
             out[i] = res
     return [r for r in out if r is not None]
@@ -313,7 +327,8 @@ def _targets(runs: Sequence[Scenario], per_run: int) -> Callable[[float], tuple[
     return general
 
 
-def _simulate_group(runs: Sequence[Scenario]) -> list[SimulationResult]:
+def _simulate_group(runs: Sequence[Scenario], progress: ProgressCallback | None = None
+                    ) -> list[SimulationResult]:
     """sim.world.simulator.simulate for runs that share a group key, flown together."""
     first = runs[0]
     nv = len(first.vehicles)
@@ -367,8 +382,11 @@ def _simulate_group(runs: Sequence[Scenario]) -> list[SimulationResult]:
     override = np.zeros((rows, n), dtype=bool)
     v0_flown = np.empty((rows, n))
     cmds = cmds0
+    report_every = max(rows // 50, 1)
     for k in range(rows):
         t = k * dt
+        if progress is not None and k % report_every == 0:
+            progress(k / rows)
         p_t, v_t = target_at(t)
         if k % every == 0:
             cmds, state = _batch_step(prm, obstacles, state, px + 1j * py, gx + 1j * gy, psi,
