@@ -284,3 +284,13 @@ def test_cli_refusals_are_one_line_and_exit_2(tmp_path: Path,
                      "--backend", "nowhere"]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 1 and err[0].startswith("sim sweep: --backend nowhere: "), err
+
+
+def test_offset_needs_a_number_in_the_base(tmp_path: Path) -> None:
+    path = write_sweep(tmp_path, axes=[{"key": "guidance.phase_gain_1_s", "values": [0.1],
+                                        "offset": True}])
+    with pytest.raises(ConfigError) as info:
+        load_sweep(path)
+    assert info.value.report("sim sweep") == (
+        f"sim sweep: {path}: axes: guidance.phase_gain_1_s: offset needs a number in the base "
+        "scenario")

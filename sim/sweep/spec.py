@@ -198,7 +198,7 @@ class Sweep:
             c = math.radians(course)
             return [f"target.velocity_m_s=[{speed * math.cos(c)!r}, {speed * math.sin(c)!r}]"]
         if key in ("wind.speed_m_s", "wind.heading_deg"):
-            wx, wy = _get(base, "wind_m_s")
+            wx, wy = base.get("wind_m_s") or (0.0, 0.0)
             speed, course = math.hypot(wx, wy), math.degrees(math.atan2(wy, wx))
             if key == "wind.speed_m_s":
                 speed = speed + value if offset else value
@@ -227,8 +227,9 @@ class Sweep:
                 out.append(f"{head}.{name}={moved!r}")
             return out
         if offset:
-            current = _get(base, key)
-            if isinstance(current, int | float) and isinstance(value, int | float):
+            current = _safe_get(base, key)
+            if isinstance(current, int | float) and not isinstance(current, bool) \
+                    and isinstance(value, int | float):
                 value = current + value
             else:
                 raise ConfigError(self.source, [f"axes: {key}: offset needs a number in the "
