@@ -1,0 +1,672 @@
+"""Numba kernels of the guidance step and of the simulator's loop (issue 18).
+
+A scalar transcription of companion.guidance.step.guidance_step (the reference): the same
+formulas in the same order, with loops over vehicles and obstacles instead of numpy calls.
+Everything comes in as packed float/int arrays (see ``_pack.py``); outputs are written into
+preallocated arrays. Only this module imports numba; it is imported lazily by the package.
+
+Supported: formulation A with the "p" (paper) or "pi" phase controller, ring/chain/auto phase
+laws, "paper"/"safe" source modes, the vortex, fleet separation, feed-forward, the target
+guard, emergency, stagnation, orbit-speed adaptation, invalid vehicles. Not here (the wrapper
+falls back to the numpy reference): formulation B and the safety filter.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+
+import numpy as np
+from numba import njit, prange
+
+# Float parameters (prm[...]).
+P_RD = 0
+P_LAM = 1
+P_V0 = 2
+P_VMIN = 3
+P_VMAX = 4
+P_WMAX = 5
+P_CLIMB = 6
+P_KPSI = 7
+P_KH = 8
+P_KV = 9
+P_SPACING = 10  # NaN = auto
+P_GUARD = 11
+P_STAG = 12
+P_Q = 13
+P_SAFE_GAIN = 14
+P_MARGIN = 15
+P_WON = 16
+P_WOFF = 17
+P_KG = 18
+P_SEP_R = 19
+P_SEP_S = 20
+P_SEP_ON = 21
+P_SEP_OFF = 22
+P_KI = 23
+P_XIMAX = 24
+P_EZONE = 25
+P_RZONE = 26
+P_UMAX = 27
+P_GAP = 28
+P_SMARGIN = 29
+P_RMAX = 30
+P_ROFF = 31
+P_RON = 32
+P_RRATE = 33
+P_COUNT = 34
+# Integer parameters (iprm[...]).
+I_LAW = 0  # 0 auto, 1 ring, 2 chain
+I_PI = 1
+I_SAFE = 2
+I_FF = 3
+I_SEP = 4
+I_ADAPT = 5
+I_COUNT = 6
+
+TWO_PI = 2.0 * math.pi
+_TINY = 1e-300
+_ON_BOUNDARY_M = 1e-9
+_TOL = 1e-9
+DENSE_LIMIT_ELEMENTS = 4096
+FEEDFORWARD_FILTER_S = 0.5
+ORBIT_SPEED = 1
+ORBIT_NONE = 2
+
+
+@njit(cache=True, inline="always")
+def _clip(x, lo, hi):  # type: ignore[no-untyped-def]
+    return min(max(x, lo), hi)
+
+
+@njit(cache=True, inline="always")
+def _wrap(a):  # type: ignore[no-untyped-def]
+    return math.atan2(math.sin(a), math.cos(a))
+
+
+@njit(cache=True, inline="always")
+def _window(c, on, off):  # type: ignore[no-untyped-def]
+    x = min(max((c - on) * (math.pi / (off - on)), 0.0), math.pi)
+    return 0.5 + 0.5 * math.cos(x)
+
+
+@njit(cache=True, inline="always")
+def _unit_field(z, radius, lam):  # type: ignore[no-untyped-def]
+    r = abs(z)
+    q = complex(r, -(lam * radius))
+    return (z * q) / ((r + _TINY) * -q.conjugate())
+
+
+@njit(cache=True)
+def _orbit_field_speed(v0, c_abs, v_min, v_max):  # type: ignore[no-untyped-def]
+    lo = v_min + c_abs
+    hi = v_max - c_abs
+    if lo - _TOL <= v0 <= hi + _TOL:
+        return v0, 0
+    if lo <= hi + _TOL:
+        return min(max(v0, lo), max(hi, lo)), ORBIT_SPEED
+    return 0.5 * (v_min + v_max), ORBIT_NONE
+
+
+@njit(cache=True)
+def _uses_ring(spacing_cfg, n_live, law):  # type: ignore[no-untyped-def]
+    spacing = TWO_PI / max(n_live, 1) if math.isnan(spacing_cfg) else spacing_cfg
+    return law == 1 or (law == 0 and abs(spacing * n_live - TWO_PI) < 1e-6)
+
+
+@njit(cache=True)
+def _phase_errors(theta, valid, lam, spacing_cfg, law, e):  # type: ignore[no-untyped-def]
+    n = theta.shape[0]
+    for i in range(n):
+        e[i] = 0.0
+    idx = np.empty(n, dtype=np.int64)
+    k = 0
+    for i in range(n):
+        if valid[i]:
+            idx[k] = i
+            k += 1
+    if k < 2:
+        return
+    mirrored = np.empty(k)
+    for j in range(k):
+        mirrored[j] = theta[idx[j]] * lam
+    if _uses_ring(spacing_cfg, k, law):
+        order = np.argsort(mirrored, kind="mergesort")
+        gap_ahead = np.empty(k)
+        for j in range(k - 1):
+            gap_ahead[j] = mirrored[order[j + 1]] - mirrored[order[j]]
+        gap_ahead[k - 1] = mirrored[order[0]] + TWO_PI - mirrored[order[k - 1]]
+        for j in range(k):
+            behind = gap_ahead[k - 1] if j == 0 else gap_ahead[j - 1]
+            e[idx[order[j]]] = 0.5 * (gap_ahead[j] - behind)
+    else:
+        spacing = TWO_PI / max(k, 1) if math.isnan(spacing_cfg) else spacing_cfg
+        for j in range(1, k):
+            diff = mirrored[j - 1] - mirrored[j] - spacing
+            e[idx[j]] = math.atan2(math.sin(diff), math.cos(diff))
+
+
+@njit(cache=True)
+def _pair(i, j, p, t_s, margin, center0, ovel, is_circle, circ_r, closed, seg_start,
+          seg_count, seg_a0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef,
+          seg_away):  # type: ignore[no-untyped-def]
+    """(clearance, normal, source per unit Q) of vehicle position p and obstacle j."""
+    offset = ovel[j] * t_s
+    if is_circle[j]:
+        rel = p - (center0[j] + offset)
+        d = abs(rel)
+        a = circ_r[j] + margin
+        dm = max(d, _ON_BOUNDARY_M)
+        n_hat = rel / dm if d > _ON_BOUNDARY_M else complex(1.0, 0.0)
+        return d - a, n_hat, (a / dm) * n_hat
+    s0 = seg_start[j]
+    dmin = math.inf
+    near = complex(0.0, 0.0)
+    away = complex(0.0, 0.0)
+    crossings = 0
+    total_w = complex(0.0, 0.0)
+    for s in range(s0, s0 + seg_count[j]):
+        pa = p - (seg_a0[s] + offset)
+        ab = seg_ab[s]
+        t = min(max((pa * ab.conjugate()).real * seg_inv_len2[s], 0.0), 1.0)
+        from_near = pa - t * ab
+        dist = abs(from_near)
+        zeta = pa * seg_rot[s] + 1e-9j
+        total_w += seg_coef[s] * cmath.log(zeta / (zeta - seg_len[s]))
+        y = pa.imag
+        side = pa.real * ab.imag - y * ab.real
+        if ((y < 0) != (y < ab.imag)) and ((side < 0) == (ab.imag > 0)):
+            crossings += 1
+        if dist < dmin or s == s0:
+            dmin = dist
+            near = from_near
+            away = seg_away[s]
+    inside = closed[j] and (crossings % 2 == 1)
+    n_hat = near / max(dmin, 1e-300) if dmin > _ON_BOUNDARY_M else away
+    sign = -1.0 if inside else 1.0
+    return sign * dmin - margin, sign * n_hat, total_w.conjugate()
+
+
+@njit(cache=True)
+def _vehicle(i, prm, iprm, t_s, p_all, valid, psi, vg, v_t, wind, z_r_all, f_hat_all,
+             a0_all, u1_all, v_i_all, radius_all, reach_row, any_in_reach, dense, v_max_valid,
+             center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start, seg_count, seg_a0,
+             seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
+             hd_prev, has_hd, vortex_in, dt, ff_prev, has_ff_prev,
+             psi_d_out, u1_out, u2_out, emergency_out, stag_out, active_out, vortex_out,
+             ff_state_out):  # type: ignore[no-untyped-def]
+    """Steps 5-8 of the reference for vehicle i (everything per vehicle)."""
+    m = center0.shape[0]
+    lam = prm[P_LAM]
+    p = p_all[i]
+    a0 = a0_all[i]
+    u1 = u1_all[i]
+    a = a0
+    prev_psi_d = hd_prev[i] if has_hd[i] else psi[i]
+    emergency = False
+    escape = complex(0.0, 0.0)
+    active = 0
+    margin = prm[P_MARGIN]
+    won, woff = prm[P_WON], prm[P_WOFF]
+    kg = prm[P_KG]
+    if any_in_reach:
+        deepest_c = math.inf
+        deepest_n = complex(0.0, 0.0)
+        first = True
+        for j in range(m):
+            if is_circle[j] or dense or reach_row[j]:
+                c, nrm, src = _pair(i, j, p, t_s, margin, center0, ovel, is_circle, circ_r,
+                                    closed, seg_start, seg_count, seg_a0, seg_ab,
+                                    seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away)
+            else:
+                c, nrm, src = math.inf, complex(0.0, 0.0), complex(0.0, 0.0)
+            w = _window(c, won, woff)
+            if iprm[I_SAFE]:
+                q = prm[P_SAFE_GAIN] * (v_max_valid + abs(v_t - ovel[j]) + abs(wind))
+            else:
+                q = prm[P_Q]
+            weight = w * q
+            push = weight * src
+            if kg > 0:
+                tangent = 1j * nrm
+                dot = (a0 * tangent.conjugate()).real
+                along = 1 if dot > 0 else (-1 if dot < 0 else 0)
+                if along == 0:
+                    along = int(lam)
+                latched = vortex_in[i, j]
+                sense = along if latched == 0 else latched
+                if not w > 0:
+                    sense = 0
+                vortex_out[i, j] = sense
+                a_eq = eqr[j] + margin
+                decay = a_eq / (a_eq + max(c, 0.0))
+                push = push + (weight * kg * decay * sense) * tangent
+            else:
+                vortex_out[i, j] = vortex_in[i, j]
+            a += push
+            if w > 0:
+                active += 1
+            if c <= 0.0:
+                emergency = True
+            if c < deepest_c or first:
+                deepest_c = c
+                deepest_n = nrm
+                first = False
+        escape = deepest_n
+    else:
+        for j in range(m):
+            vortex_out[i, j] = 0 if kg > 0 else vortex_in[i, j]
+    n = p_all.shape[0]
+    if iprm[I_SEP] and n > 1:
+        sep_r, sep_s = prm[P_SEP_R], prm[P_SEP_S]
+        acc = complex(0.0, 0.0)
+        for k in range(n):
+            if k == i or not (valid[i] and valid[k]):
+                continue
+            rel = p - p_all[k]
+            d = abs(rel)
+            w = _window(d - sep_r, prm[P_SEP_ON], prm[P_SEP_OFF])
+            n_hat = rel / d if d > 1e-9 else complex(0.0, 0.0)
+            mag = sep_s * sep_r / max(d, sep_r * 0.1 + 1e-9)
+            acc += w * mag * n_hat
+        a += acc
+
+    # 6. Desired heading.
+    guard = abs(z_r_all[i]) < prm[P_GUARD]
+    stagnation = abs(a) < prm[P_STAG] * u1
+    if stagnation or guard:
+        psi_d = prev_psi_d
+    else:
+        psi_d = math.atan2(a.imag, a.real)
+    if emergency:
+        psi_d = math.atan2(escape.imag, escape.real)
+
+    # 7. Feed-forward.
+    wmax = prm[P_WMAX]
+    ff = 0.0
+    if iprm[I_FF]:
+        dti = dt[i]
+        safe_dt = dti if dti > 0 else 1.0
+        if has_hd[i] and dti > 0:
+            finite_diff = _wrap(psi_d - prev_psi_d) / safe_dt
+        else:
+            finite_diff = 0.0
+        if iprm[I_PI]:
+            alpha = dti / (FEEDFORWARD_FILTER_S + max(dti, 0.0)) if dti > 0 else 1.0
+            if has_ff_prev and has_hd[i] and dti > 0 and dti <= 1.0:
+                ffv = ff_prev[i] + alpha * (finite_diff - ff_prev[i])
+            else:
+                ffv = finite_diff
+            ff_state_out[i] = ffv
+            ff = ffv
+        elif active > 0:
+            ff = finite_diff
+        else:
+            z = z_r_all[i]
+            rel_v = vg[i] - v_t
+            radius = radius_all[i]
+            r2 = (z * z.conjugate()).real + _TINY
+            cross = z.conjugate() * rel_v
+            field_rate = cross.imag / r2 + lam * 2.0 * radius * (cross.real / math.sqrt(r2)) / (
+                r2 + radius ** 2)
+            f_hat = f_hat_all[i]
+            a2 = (a0 * a0.conjugate()).real + _TINY
+            dot = (a0 * f_hat.conjugate()).real
+            ff = v_i_all[i] * field_rate * dot / a2
+        if emergency or stagnation or guard:
+            ff = 0.0
+        else:
+            ff = _clip(ff, -wmax, wmax)
+    u2 = _clip(ff + prm[P_KPSI] * _wrap(psi_d - psi[i]), -wmax, wmax)
+    psi_d_out[i] = psi_d
+    u1_out[i] = u1
+    u2_out[i] = u2
+    emergency_out[i] = emergency
+    stag_out[i] = stagnation
+    active_out[i] = active
+
+
+@njit(cache=True)
+def _rows_serial(prm, iprm, t_s, p_all, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1, v_i,
+                 radius, reach, any_in_reach, dense, v_max_valid, center0, ovel, bound, eqr,
+                 is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab, seg_inv_len2,
+                 seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd, vortex_in, dt, ff_prev,
+                 has_ff_prev, psi_d_out, u1_out, u2_out, emergency_out, stag_out, active_out,
+                 vortex_out, ff_state_out):  # type: ignore[no-untyped-def]
+    for i in range(p_all.shape[0]):
+        _vehicle(i, prm, iprm, t_s, p_all, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1, v_i,
+                 radius, reach[i], any_in_reach, dense, v_max_valid, center0, ovel, bound, eqr,
+                 is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab, seg_inv_len2,
+                 seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd, vortex_in, dt, ff_prev,
+                 has_ff_prev, psi_d_out, u1_out, u2_out, emergency_out, stag_out, active_out,
+                 vortex_out, ff_state_out)
+
+
+@njit(cache=True, parallel=True)
+def _rows_parallel(prm, iprm, t_s, p_all, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1, v_i,
+                   radius, reach, any_in_reach, dense, v_max_valid, center0, ovel, bound, eqr,
+                   is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab,
+                   seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd,
+                   vortex_in, dt, ff_prev, has_ff_prev, psi_d_out, u1_out, u2_out,
+                   emergency_out, stag_out, active_out, vortex_out,
+                   ff_state_out):  # type: ignore[no-untyped-def]
+    for i in prange(p_all.shape[0]):
+        _vehicle(i, prm, iprm, t_s, p_all, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1, v_i,
+                 radius, reach[i], any_in_reach, dense, v_max_valid, center0, ovel, bound, eqr,
+                 is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab, seg_inv_len2,
+                 seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd, vortex_in, dt, ff_prev,
+                 has_ff_prev, psi_d_out, u1_out, u2_out, emergency_out, stag_out, active_out,
+                 vortex_out, ff_state_out)
+
+
+@njit(cache=True)
+def guidance_kernel(parallel, prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
+                    dt_in, live,
+                    center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start, seg_count,
+                    seg_a0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
+                    hd_prev, has_hd, vortex_in, xi_in, valid_prev, has_valid_prev, radius_prev,
+                    has_radius_prev, ff_prev, has_ff_prev,
+                    valid, psi_d, u1, u2, u3, gvel, r_out, theta, e, v_i, emergency, stagnation,
+                    guard, active, reason, field_speed,
+                    hd_next, has_hd_next, vortex_out, xi_next, radius_next,
+                    ff_next):  # type: ignore[no-untyped-def]
+    """One guidance step (see the module docstring); every output array is overwritten."""
+    n = psi_in.shape[0]
+    m = center0.shape[0]
+    rd = prm[P_RD]
+    lam = prm[P_LAM]
+    v_min, v_max = prm[P_VMIN], prm[P_VMAX]
+    use_pi = iprm[I_PI] != 0
+
+    # Sanitise.
+    shared_sum = 0.0 + target[0] + target[1] + target[2] + target[3] + wind_xy[0] + wind_xy[1]
+    shared_sum += t_s
+    shared_ok = math.isfinite(shared_sum)
+    if shared_ok:
+        p_t = complex(target[0], target[1])
+        v_t = complex(target[2], target[3])
+        wind = complex(wind_xy[0], wind_xy[1])
+        t = t_s
+    else:
+        p_t = complex(0.0, 0.0)
+        v_t = complex(0.0, 0.0)
+        wind = complex(0.0, 0.0)
+        t = 0.0
+    p = np.empty(n, dtype=np.complex128)
+    vg = np.empty(n, dtype=np.complex128)
+    psi = np.empty(n)
+    h = np.empty(n)
+    hd = np.empty(n)
+    dt = np.empty(n)
+    n_live = 0
+    for i in range(n):
+        s = (pos[i, 0] + pos[i, 1] + vel[i, 0] + vel[i, 1] + psi_in[i] + h_in[i] + hd_in[i]
+             + dt_in[i])
+        fin = shared_ok and math.isfinite(s)
+        if fin:
+            p[i] = complex(pos[i, 0], pos[i, 1])
+            vg[i] = complex(vel[i, 0], vel[i, 1])
+            psi[i] = psi_in[i]
+            h[i] = h_in[i]
+            hd[i] = hd_in[i]
+            dt[i] = dt_in[i]
+        else:
+            p[i] = 0.0
+            vg[i] = 0.0
+            psi[i] = 0.0
+            h[i] = 0.0
+            hd[i] = 0.0
+            dt[i] = 0.0
+        valid[i] = live[i] and fin
+        if valid[i]:
+            n_live += 1
+
+    z_r = np.empty(n, dtype=np.complex128)
+    for i in range(n):
+        z_r[i] = p[i] - p_t
+        r_out[i] = abs(z_r[i])
+        theta[i] = math.atan2(z_r[i].imag, z_r[i].real)
+        guard[i] = r_out[i] < prm[P_GUARD]
+
+    _phase_errors(theta, valid, lam, prm[P_SPACING], iprm[I_LAW], e)
+    c_air = v_t - wind
+    v0_adapted, orbit_code = _orbit_field_speed(prm[P_V0], abs(c_air), v_min, v_max)
+    v0 = v0_adapted if iprm[I_ADAPT] else prm[P_V0]
+
+    # Phase control, field, obstacle-free demand.
+    f_hat = np.empty(n, dtype=np.complex128)
+    radius = np.empty(n)
+    a0 = np.empty(n, dtype=np.complex128)
+    rate_raw = np.zeros(n)
+    if use_pi:
+        k_n = 1.0
+        if _uses_ring(prm[P_SPACING], n_live, iprm[I_LAW]) and n_live >= 2:
+            k_n = 0.5 if n_live == 2 else 1.0 / (1.0 - math.cos(TWO_PI / n_live))
+        w0 = v0 / rd
+        u_max = prm[P_UMAX]
+        vlo2 = (v_min + prm[P_SMARGIN]) ** 2
+        vhi2 = (v_max - prm[P_SMARGIN]) ** 2
+        c2 = abs(c_air) ** 2
+        for i in range(n):
+            raw = k_n * (prm[P_KV] * e[i] + xi_in[i])
+            rate_raw[i] = raw
+            rate = min(max(raw, -u_max), u_max)
+            fh = _unit_field(z_r[i], rd, lam)
+            fc = (fh * c_air.conjugate()).real
+            q = max(c2 - fc * fc, 0.0)
+            lo = -fc + math.sqrt(max(vlo2 - q, 0.0))
+            hi = max(-fc + math.sqrt(max(vhi2 - q, 0.0)), 0.0)
+            vi = min(max(rd * (w0 + rate), lo), hi)
+            if valid[i]:
+                r_prev = radius_prev[i] if (has_hd[i] and has_radius_prev) else rd
+                if prm[P_RMAX] <= 0:
+                    rad = rd
+                else:
+                    want = vi / max(w0 + rate, 1e-6 * w0)
+                    span = max(prm[P_RON] - prm[P_ROFF], 1e-9)
+                    sigma = min(max((abs(e[i]) - prm[P_ROFF]) / span, 0.0), 1.0)
+                    target_r = rd + sigma * min(max(want - rd, -prm[P_RMAX]), prm[P_RMAX])
+                    step = prm[P_RRATE] * max(dt[i], 0.0)
+                    rad = min(max(target_r, r_prev - step), r_prev + step)
+            else:
+                rad = rd
+            radius[i] = rad
+            fh = _unit_field(z_r[i], rad, lam)
+            f_hat[i] = fh
+            fc = (fh * c_air.conjugate()).real
+            q = max(c2 - fc * fc, 0.0)
+            lo = -fc + math.sqrt(max(vlo2 - q, 0.0))
+            hi = max(-fc + math.sqrt(max(vhi2 - q, 0.0)), 0.0)
+            v_i[i] = min(max(rd * (w0 + rate), lo), hi)
+    else:
+        for i in range(n):
+            v_i[i] = _clip(v0 + prm[P_KV] * rd * e[i], v_min, v_max)
+            radius[i] = rd
+            f_hat[i] = _unit_field(z_r[i], rd, lam)
+    u1_nom = np.empty(n)
+    for i in range(n):
+        a0[i] = v_t + v_i[i] * f_hat[i] - wind
+        u1_nom[i] = _clip(abs(a0[i]), v_min, v_max)
+
+    # Obstacles: which pairs are in reach (bounding circles), the fleet-wide flags.
+    reach = np.zeros((n, m), dtype=np.bool_)
+    any_in_reach = False
+    reach_m = prm[P_WOFF]  # (the safety filter's wider reach is not in the kernel)
+    for j in range(m):
+        cj = center0[j] + ovel[j] * t
+        lim = bound[j] + (prm[P_MARGIN] + reach_m)
+        for i in range(n):
+            if valid[i] and abs(p[i] - cj) < lim:
+                reach[i, j] = True
+                any_in_reach = True
+    dense = n * seg_a0.shape[0] <= DENSE_LIMIT_ELEMENTS
+    v_max_valid = prm[P_V0]
+    for i in range(n):
+        if valid[i] and v_i[i] > v_max_valid:
+            v_max_valid = v_i[i]
+    if parallel:
+        _rows_parallel(prm, iprm, t, p, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1_nom, v_i,
+                       radius, reach, any_in_reach, dense, v_max_valid, center0, ovel, bound,
+                       eqr, is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab,
+                       seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd,
+                       vortex_in, dt, ff_prev, has_ff_prev, psi_d, u1, u2, emergency,
+                       stagnation, active, vortex_out, ff_next)
+    else:
+        _rows_serial(prm, iprm, t, p, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1_nom, v_i,
+                     radius, reach, any_in_reach, dense, v_max_valid, center0, ovel, bound,
+                     eqr, is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab,
+                     seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd,
+                     vortex_in, dt, ff_prev, has_ff_prev, psi_d, u1, u2, emergency,
+                     stagnation, active, vortex_out, ff_next)
+
+    # 8. Commands, placeholders, the new state.
+    live_changed = not has_valid_prev
+    if use_pi and has_valid_prev:
+        for i in range(n):
+            if valid[i] != valid_prev[i]:
+                live_changed = True
+                break
+    climb = prm[P_CLIMB]
+    for i in range(n):
+        u3[i] = _clip(prm[P_KH] * (hd[i] - h[i]), -climb, climb)
+        if valid[i]:
+            g = u1[i] * cmath.exp(1j * psi_d[i]) + wind
+            gvel[i, 0] = g.real
+            gvel[i, 1] = g.imag
+            reason[i] = orbit_code
+            field_speed[i] = v0
+            hd_next[i] = psi_d[i]
+        else:
+            psi_d[i] = psi[i]
+            u1[i] = v_min
+            u2[i] = 0.0
+            u3[i] = 0.0
+            gvel[i, 0] = 0.0
+            gvel[i, 1] = 0.0
+            emergency[i] = False
+            stagnation[i] = False
+            guard[i] = False
+            active[i] = 0
+            reason[i] = 0
+            field_speed[i] = 0.0
+            hd_next[i] = hd_prev[i]
+            ff_next[i] = 0.0
+        has_hd_next[i] = has_hd[i] or valid[i]
+        if use_pi:
+            off_orbit = abs(r_out[i] - radius[i]) > prm[P_RZONE]
+            freeze = active[i] > 0 or emergency[i] or stagnation[i] or guard[i] or off_orbit
+            dti = dt[i]
+            reset = (live_changed or dti <= 0 or dti > prm[P_GAP] or not has_hd[i]
+                     or not valid[i])
+            if reset:
+                xi_next[i] = 0.0
+            else:
+                raw = rate_raw[i]
+                sgn_e = 1 if e[i] > 0 else (-1 if e[i] < 0 else 0)
+                sgn_r = 1 if raw > 0 else (-1 if raw < 0 else 0)
+                sat_out = abs(raw) >= prm[P_UMAX] and sgn_e == sgn_r
+                grow = (not sat_out) and (not freeze) and dti > 0 and abs(e[i]) <= prm[P_EZONE]
+                step = prm[P_KI] * e[i] * max(dti, 0.0) if grow else 0.0
+                lim = prm[P_XIMAX]
+                xi_next[i] = min(max(xi_in[i] + step, -lim), lim)
+            radius_next[i] = radius[i] if valid[i] else rd
+
+
+@njit(cache=True)
+def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, airspeed,
+                    h_target, lim_vmin, lim_vmax, lim_wmax, lim_climb,
+                    center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start, seg_count,
+                    seg_a0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
+                    record_every,
+                    x_out, y_out, h_out, psi_out, airspeed_out, turn_out, reason_out,
+                    override_out, v0_out):  # type: ignore[no-untyped-def]
+    """The simulator's loop (sim.world.simulator.simulate) with the guidance kernel: row k of
+    the outputs is step k * record_every. ``pos``, ``psi``, ``h``, ``airspeed`` are the fleet's
+    state (updated in place); ``targets`` (rows, 4) the target state at every step."""
+    n = psi.shape[0]
+    m = center0.shape[0]
+    vel = np.empty((n, 2))
+    for i in range(n):
+        vel[i, 0] = airspeed[i] * math.cos(psi[i]) + wind_xy[0]
+        vel[i, 1] = airspeed[i] * math.sin(psi[i]) + wind_xy[1]
+    live = np.ones(n, dtype=np.bool_)
+    dt_first = np.zeros(n)
+    dt_next = np.full(n, dt * every)
+    # Guidance state (double-buffered) and outputs.
+    hd_a, hd_b = np.zeros(n), np.zeros(n)
+    has_a, has_b = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
+    vx_a = np.zeros((n, m), dtype=np.int8)
+    vx_b = np.zeros((n, m), dtype=np.int8)
+    xi_a, xi_b = np.zeros(n), np.zeros(n)
+    vp_a, vp_b = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
+    rad_a, rad_b = np.zeros(n), np.zeros(n)
+    ff_a, ff_b = np.zeros(n), np.zeros(n)
+    has_prev = False
+    valid = np.zeros(n, dtype=np.bool_)
+    psi_d, u1, u2, u3 = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    gvel = np.zeros((n, 2))
+    r_o, th, e, v_i = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+    emergency = np.zeros(n, dtype=np.bool_)
+    stagnation = np.zeros(n, dtype=np.bool_)
+    guard = np.zeros(n, dtype=np.bool_)
+    active = np.zeros(n, dtype=np.int64)
+    reason = np.zeros(n, dtype=np.int8)
+    fs = np.zeros(n)
+    turn = np.zeros(n)
+    rows = steps + 1
+    for k in range(rows):
+        t = k * dt
+        if k % every == 0:
+            guidance_kernel(False, prm, iprm, t, targets[k], wind_xy, pos, vel, psi, h,
+                            h_target, dt_first if k == 0 else dt_next, live,
+                            center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start,
+                            seg_count, seg_a0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef,
+                            seg_away, hd_a, has_a, vx_a, xi_a, vp_a, has_prev, rad_a, has_prev,
+                            ff_a, has_prev,
+                            valid, psi_d, u1, u2, u3, gvel, r_o, th, e, v_i, emergency,
+                            stagnation, guard, active, reason, fs,
+                            hd_b, has_b, vx_b, xi_b, rad_b, ff_b)
+            hd_a, hd_b = hd_b, hd_a
+            has_a, has_b = has_b, has_a
+            vx_a, vx_b = vx_b, vx_a
+            xi_a, xi_b = xi_b, xi_a
+            rad_a, rad_b = rad_b, rad_a
+            ff_a, ff_b = ff_b, ff_a
+            vp_a[:] = valid
+            has_prev = True
+        rec = k % record_every == 0
+        row = k // record_every
+        if rec:
+            for i in range(n):
+                x_out[row, i] = pos[i, 0]
+                y_out[row, i] = pos[i, 1]
+                h_out[row, i] = h[i]
+                psi_out[row, i] = psi[i]
+                reason_out[row, i] = reason[i]
+                override_out[row, i] = False
+                v0_out[row, i] = fs[i]
+        if k < steps:
+            wrap = False
+            for i in range(n):
+                a = min(max(u1[i], lim_vmin[i]), lim_vmax[i])
+                w = min(max(u2[i], -lim_wmax[i]), lim_wmax[i])
+                c = min(max(u3[i], -lim_climb[i]), lim_climb[i])
+                airspeed[i] = a
+                turn[i] = w
+                gx = a * math.cos(psi[i]) + wind_xy[0]
+                gy = a * math.sin(psi[i]) + wind_xy[1]
+                pos[i, 0] += gx * dt
+                pos[i, 1] += gy * dt
+                h[i] += c * dt
+                psi[i] = psi[i] + w * dt
+                if abs(psi[i]) > math.pi:
+                    wrap = True
+            for i in range(n):
+                if wrap:
+                    psi[i] = math.atan2(math.sin(psi[i]), math.cos(psi[i]))
+                vel[i, 0] = airspeed[i] * math.cos(psi[i]) + wind_xy[0]
+                vel[i, 1] = airspeed[i] * math.sin(psi[i]) + wind_xy[1]
+        if rec:
+            for i in range(n):
+                airspeed_out[row, i] = airspeed[i]
+                turn_out[row, i] = turn[i]
