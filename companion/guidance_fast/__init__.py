@@ -186,8 +186,9 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
     has_next = np.empty(n, dtype=np.bool_)
     vortex_next = np.empty((n, m), dtype=np.int8)
     xi_next, radius_next, ff_next = np.zeros(n), np.zeros(n), np.zeros(n)
-    k.guidance_kernel(
-        parallel, prm, iprm, float(inputs.t_s), target, wind, _f64(inputs.position_m),
+    kernel = k.guidance_kernel_parallel if parallel else k.guidance_kernel
+    kernel(
+        prm, iprm, float(inputs.t_s), target, wind, _f64(inputs.position_m),
         _f64(inputs.ground_velocity_m_s), _f64(inputs.heading_rad), _f64(inputs.altitude_m),
         _f64(inputs.altitude_target_m), _f64(inputs.dt_s),
         np.ascontiguousarray(inputs.live, dtype=np.bool_), *obs,

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import cmath
 import math
+import types
 
 import numpy as np
 from numba import njit, prange
@@ -146,221 +147,7 @@ def _phase_errors(theta, valid, lam, spacing_cfg, law, e):  # type: ignore[no-un
             e[idx[j]] = math.atan2(math.sin(diff), math.cos(diff))
 
 
-@njit(cache=True)
-def _pair(i, j, p, t_s, margin, center0, ovel, is_circle, circ_r, closed, seg_start,
-          seg_count, seg_a0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef,
-          seg_away):  # type: ignore[no-untyped-def]
-    """(clearance, normal, source per unit Q) of vehicle position p and obstacle j."""
-    offset = ovel[j] * t_s
-    if is_circle[j]:
-        rel = p - (center0[j] + offset)
-        d = abs(rel)
-        a = circ_r[j] + margin
-        dm = max(d, _ON_BOUNDARY_M)
-        n_hat = rel / dm if d > _ON_BOUNDARY_M else complex(1.0, 0.0)
-        return d - a, n_hat, (a / dm) * n_hat
-    s0 = seg_start[j]
-    dmin = math.inf
-    near = complex(0.0, 0.0)
-    away = complex(0.0, 0.0)
-    crossings = 0
-    total_w = complex(0.0, 0.0)
-    for s in range(s0, s0 + seg_count[j]):
-        pa = p - (seg_a0[s] + offset)
-        ab = seg_ab[s]
-        t = min(max((pa * ab.conjugate()).real * seg_inv_len2[s], 0.0), 1.0)
-        from_near = pa - t * ab
-        dist = abs(from_near)
-        zeta = pa * seg_rot[s] + 1e-9j
-        total_w += seg_coef[s] * cmath.log(zeta / (zeta - seg_len[s]))
-        y = pa.imag
-        side = pa.real * ab.imag - y * ab.real
-        if ((y < 0) != (y < ab.imag)) and ((side < 0) == (ab.imag > 0)):
-            crossings += 1
-        if dist < dmin or s == s0:
-            dmin = dist
-            near = from_near
-            away = seg_away[s]
-    inside = closed[j] and (crossings % 2 == 1)
-    n_hat = near / max(dmin, 1e-300) if dmin > _ON_BOUNDARY_M else away
-    sign = -1.0 if inside else 1.0
-    return sign * dmin - margin, sign * n_hat, total_w.conjugate()
-
-
-@njit(cache=True)
-def _vehicle(i, prm, iprm, t_s, p_all, valid, psi, vg, v_t, wind, z_r_all, f_hat_all,
-             a0_all, u1_all, v_i_all, radius_all, reach_row, any_in_reach, dense, v_max_valid,
-             center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start, seg_count, seg_a0,
-             seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
-             hd_prev, has_hd, vortex_in, dt, ff_prev, has_ff_prev,
-             psi_d_out, u1_out, u2_out, emergency_out, stag_out, active_out, vortex_out,
-             ff_state_out):  # type: ignore[no-untyped-def]
-    """Steps 5-8 of the reference for vehicle i (everything per vehicle)."""
-    m = center0.shape[0]
-    lam = prm[P_LAM]
-    p = p_all[i]
-    a0 = a0_all[i]
-    u1 = u1_all[i]
-    a = a0
-    prev_psi_d = hd_prev[i] if has_hd[i] else psi[i]
-    emergency = False
-    escape = complex(0.0, 0.0)
-    active = 0
-    margin = prm[P_MARGIN]
-    won, woff = prm[P_WON], prm[P_WOFF]
-    kg = prm[P_KG]
-    if any_in_reach:
-        deepest_c = math.inf
-        deepest_n = complex(0.0, 0.0)
-        first = True
-        for j in range(m):
-            if is_circle[j] or dense or reach_row[j]:
-                c, nrm, src = _pair(i, j, p, t_s, margin, center0, ovel, is_circle, circ_r,
-                                    closed, seg_start, seg_count, seg_a0, seg_ab,
-                                    seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away)
-            else:
-                c, nrm, src = math.inf, complex(0.0, 0.0), complex(0.0, 0.0)
-            w = _window(c, won, woff)
-            if iprm[I_SAFE]:
-                q = prm[P_SAFE_GAIN] * (v_max_valid + abs(v_t - ovel[j]) + abs(wind))
-            else:
-                q = prm[P_Q]
-            weight = w * q
-            push = weight * src
-            if kg > 0:
-                tangent = 1j * nrm
-                dot = (a0 * tangent.conjugate()).real
-                along = 1 if dot > 0 else (-1 if dot < 0 else 0)
-                if along == 0:
-                    along = int(lam)
-                latched = vortex_in[i, j]
-                sense = along if latched == 0 else latched
-                if not w > 0:
-                    sense = 0
-                vortex_out[i, j] = sense
-                a_eq = eqr[j] + margin
-                decay = a_eq / (a_eq + max(c, 0.0))
-                push = push + (weight * kg * decay * sense) * tangent
-            else:
-                vortex_out[i, j] = vortex_in[i, j]
-            a += push
-            if w > 0:
-                active += 1
-            if c <= 0.0:
-                emergency = True
-            if c < deepest_c or first:
-                deepest_c = c
-                deepest_n = nrm
-                first = False
-        escape = deepest_n
-    else:
-        for j in range(m):
-            vortex_out[i, j] = 0 if kg > 0 else vortex_in[i, j]
-    n = p_all.shape[0]
-    if iprm[I_SEP] and n > 1:
-        sep_r, sep_s = prm[P_SEP_R], prm[P_SEP_S]
-        acc = complex(0.0, 0.0)
-        for k in range(n):
-            if k == i or not (valid[i] and valid[k]):
-                continue
-            rel = p - p_all[k]
-            d = abs(rel)
-            w = _window(d - sep_r, prm[P_SEP_ON], prm[P_SEP_OFF])
-            n_hat = rel / d if d > 1e-9 else complex(0.0, 0.0)
-            mag = sep_s * sep_r / max(d, sep_r * 0.1 + 1e-9)
-            acc += w * mag * n_hat
-        a += acc
-
-    # 6. Desired heading.
-    guard = abs(z_r_all[i]) < prm[P_GUARD]
-    stagnation = abs(a) < prm[P_STAG] * u1
-    if stagnation or guard:
-        psi_d = prev_psi_d
-    else:
-        psi_d = math.atan2(a.imag, a.real)
-    if emergency:
-        psi_d = math.atan2(escape.imag, escape.real)
-
-    # 7. Feed-forward.
-    wmax = prm[P_WMAX]
-    ff = 0.0
-    if iprm[I_FF]:
-        dti = dt[i]
-        safe_dt = dti if dti > 0 else 1.0
-        if has_hd[i] and dti > 0:
-            finite_diff = _wrap(psi_d - prev_psi_d) / safe_dt
-        else:
-            finite_diff = 0.0
-        if iprm[I_PI]:
-            alpha = dti / (FEEDFORWARD_FILTER_S + max(dti, 0.0)) if dti > 0 else 1.0
-            if has_ff_prev and has_hd[i] and dti > 0 and dti <= 1.0:
-                ffv = ff_prev[i] + alpha * (finite_diff - ff_prev[i])
-            else:
-                ffv = finite_diff
-            ff_state_out[i] = ffv
-            ff = ffv
-        elif active > 0:
-            ff = finite_diff
-        else:
-            z = z_r_all[i]
-            rel_v = vg[i] - v_t
-            radius = radius_all[i]
-            r2 = (z * z.conjugate()).real + _TINY
-            cross = z.conjugate() * rel_v
-            field_rate = cross.imag / r2 + lam * 2.0 * radius * (cross.real / math.sqrt(r2)) / (
-                r2 + radius ** 2)
-            f_hat = f_hat_all[i]
-            a2 = (a0 * a0.conjugate()).real + _TINY
-            dot = (a0 * f_hat.conjugate()).real
-            ff = v_i_all[i] * field_rate * dot / a2
-        if emergency or stagnation or guard:
-            ff = 0.0
-        else:
-            ff = _clip(ff, -wmax, wmax)
-    u2 = _clip(ff + prm[P_KPSI] * _wrap(psi_d - psi[i]), -wmax, wmax)
-    psi_d_out[i] = psi_d
-    u1_out[i] = u1
-    u2_out[i] = u2
-    emergency_out[i] = emergency
-    stag_out[i] = stagnation
-    active_out[i] = active
-
-
-@njit(cache=True)
-def _rows_serial(prm, iprm, t_s, p_all, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1, v_i,
-                 radius, reach, any_in_reach, dense, v_max_valid, center0, ovel, bound, eqr,
-                 is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab, seg_inv_len2,
-                 seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd, vortex_in, dt, ff_prev,
-                 has_ff_prev, psi_d_out, u1_out, u2_out, emergency_out, stag_out, active_out,
-                 vortex_out, ff_state_out):  # type: ignore[no-untyped-def]
-    for i in range(p_all.shape[0]):
-        _vehicle(i, prm, iprm, t_s, p_all, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1, v_i,
-                 radius, reach[i], any_in_reach, dense, v_max_valid, center0, ovel, bound, eqr,
-                 is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab, seg_inv_len2,
-                 seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd, vortex_in, dt, ff_prev,
-                 has_ff_prev, psi_d_out, u1_out, u2_out, emergency_out, stag_out, active_out,
-                 vortex_out, ff_state_out)
-
-
-@njit(cache=True, parallel=True)
-def _rows_parallel(prm, iprm, t_s, p_all, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1, v_i,
-                   radius, reach, any_in_reach, dense, v_max_valid, center0, ovel, bound, eqr,
-                   is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab,
-                   seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd,
-                   vortex_in, dt, ff_prev, has_ff_prev, psi_d_out, u1_out, u2_out,
-                   emergency_out, stag_out, active_out, vortex_out,
-                   ff_state_out):  # type: ignore[no-untyped-def]
-    for i in prange(p_all.shape[0]):
-        _vehicle(i, prm, iprm, t_s, p_all, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1, v_i,
-                 radius, reach[i], any_in_reach, dense, v_max_valid, center0, ovel, bound, eqr,
-                 is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab, seg_inv_len2,
-                 seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd, vortex_in, dt, ff_prev,
-                 has_ff_prev, psi_d_out, u1_out, u2_out, emergency_out, stag_out, active_out,
-                 vortex_out, ff_state_out)
-
-
-@njit(cache=True)
-def guidance_kernel(parallel, prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
+def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                     dt_in, live,
                     center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start, seg_count,
                     seg_a0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
@@ -504,20 +291,169 @@ def guidance_kernel(parallel, prm, iprm, t_s, target, wind_xy, pos, vel, psi_in,
     for i in range(n):
         if valid[i] and v_i[i] > v_max_valid:
             v_max_valid = v_i[i]
-    if parallel:
-        _rows_parallel(prm, iprm, t, p, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1_nom, v_i,
-                       radius, reach, any_in_reach, dense, v_max_valid, center0, ovel, bound,
-                       eqr, is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab,
-                       seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd,
-                       vortex_in, dt, ff_prev, has_ff_prev, psi_d, u1, u2, emergency,
-                       stagnation, active, vortex_out, ff_next)
-    else:
-        _rows_serial(prm, iprm, t, p, valid, psi, vg, v_t, wind, z_r, f_hat, a0, u1_nom, v_i,
-                     radius, reach, any_in_reach, dense, v_max_valid, center0, ovel, bound,
-                     eqr, is_circle, circ_r, closed, seg_start, seg_count, seg_a0, seg_ab,
-                     seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away, hd_prev, has_hd,
-                     vortex_in, dt, ff_prev, has_ff_prev, psi_d, u1, u2, emergency,
-                     stagnation, active, vortex_out, ff_next)
+    # Steps 5-7 per vehicle (independent: a prange loop in the parallel variant).
+    b_margin = prm[P_MARGIN]
+    b_won = prm[P_WON]
+    b_woff = prm[P_WOFF]
+    b_kg = prm[P_KG]
+    b_wmax = prm[P_WMAX]
+    b_safe = iprm[I_SAFE] != 0
+    b_sep = iprm[I_SEP] != 0 and n > 1
+    b_ff = iprm[I_FF] != 0
+    b_wind_abs = abs(wind)
+    for i in prange(n):
+        bp = p[i]
+        ba0 = a0[i]
+        bu1 = u1_nom[i]
+        ba = ba0
+        b_prev = hd_prev[i] if has_hd[i] else psi[i]
+        b_em = False
+        b_escape = complex(0.0, 0.0)
+        b_active = 0
+        if any_in_reach:
+            b_deep_c = math.inf
+            b_deep_n = complex(0.0, 0.0)
+            for j in range(m):
+                bc = math.inf
+                bn = complex(0.0, 0.0)
+                bs = complex(0.0, 0.0)
+                b_off = ovel[j] * t
+                if is_circle[j]:
+                    b_rel = bp - (center0[j] + b_off)
+                    b_d = abs(b_rel)
+                    b_ar = circ_r[j] + b_margin
+                    b_dm = max(b_d, _ON_BOUNDARY_M)
+                    bn = b_rel / b_dm if b_d > _ON_BOUNDARY_M else complex(1.0, 0.0)
+                    bc = b_d - b_ar
+                    bs = (b_ar / b_dm) * bn
+                elif dense or reach[i, j]:
+                    s0 = seg_start[j]
+                    b_dmin = math.inf
+                    b_near = complex(0.0, 0.0)
+                    b_away = complex(0.0, 0.0)
+                    b_cross = 0
+                    b_tw = complex(0.0, 0.0)
+                    for s in range(s0, s0 + seg_count[j]):
+                        pa = bp - (seg_a0[s] + b_off)
+                        ab = seg_ab[s]
+                        tt = min(max((pa * ab.conjugate()).real * seg_inv_len2[s], 0.0), 1.0)
+                        fn = pa - tt * ab
+                        dist = abs(fn)
+                        zeta = pa * seg_rot[s] + 1e-9j
+                        b_tw += seg_coef[s] * cmath.log(zeta / (zeta - seg_len[s]))
+                        yy = pa.imag
+                        side = pa.real * ab.imag - yy * ab.real
+                        if ((yy < 0) != (yy < ab.imag)) and ((side < 0) == (ab.imag > 0)):
+                            b_cross += 1
+                        if dist < b_dmin or s == s0:
+                            b_dmin = dist
+                            b_near = fn
+                            b_away = seg_away[s]
+                    b_sign = -1.0 if (closed[j] and b_cross % 2 == 1) else 1.0
+                    b_nh = b_near / max(b_dmin, 1e-300) if b_dmin > _ON_BOUNDARY_M else b_away
+                    bc = b_sign * b_dmin - b_margin
+                    bn = b_sign * b_nh
+                    bs = b_tw.conjugate()
+                bw = _window(bc, b_won, b_woff)
+                if b_safe:
+                    bq = prm[P_SAFE_GAIN] * (v_max_valid + abs(v_t - ovel[j]) + b_wind_abs)
+                else:
+                    bq = prm[P_Q]
+                b_weight = bw * bq
+                b_push = b_weight * bs
+                if b_kg > 0:
+                    b_tan = 1j * bn
+                    b_dot = (ba0 * b_tan.conjugate()).real
+                    b_along = 1 if b_dot > 0 else (-1 if b_dot < 0 else 0)
+                    if b_along == 0:
+                        b_along = int(lam)
+                    b_lat = vortex_in[i, j]
+                    b_sense = b_along if b_lat == 0 else int(b_lat)
+                    if not bw > 0:
+                        b_sense = 0
+                    vortex_out[i, j] = b_sense
+                    b_aeq = eqr[j] + b_margin
+                    b_decay = b_aeq / (b_aeq + max(bc, 0.0))
+                    b_push = b_push + (b_weight * b_kg * b_decay * b_sense) * b_tan
+                else:
+                    vortex_out[i, j] = vortex_in[i, j]
+                ba += b_push
+                if bw > 0:
+                    b_active += 1
+                if bc <= 0.0:
+                    b_em = True
+                if bc < b_deep_c or j == 0:
+                    b_deep_c = bc
+                    b_deep_n = bn
+            b_escape = b_deep_n
+        else:
+            for j in range(m):
+                vortex_out[i, j] = 0 if b_kg > 0 else vortex_in[i, j]
+        if b_sep:
+            sep_r = prm[P_SEP_R]
+            sep_s = prm[P_SEP_S]
+            b_acc = complex(0.0, 0.0)
+            for kk in range(n):
+                if kk == i or not (valid[i] and valid[kk]):
+                    continue
+                b_rel2 = bp - p[kk]
+                b_d2 = abs(b_rel2)
+                b_w2 = _window(b_d2 - sep_r, prm[P_SEP_ON], prm[P_SEP_OFF])
+                b_n2 = b_rel2 / b_d2 if b_d2 > 1e-9 else complex(0.0, 0.0)
+                b_mag = sep_s * sep_r / max(b_d2, sep_r * 0.1 + 1e-9)
+                b_acc += b_w2 * b_mag * b_n2
+            ba += b_acc
+
+        # 6. Desired heading.
+        b_stag = abs(ba) < prm[P_STAG] * bu1
+        if b_stag or guard[i]:
+            b_psi_d = b_prev
+        else:
+            b_psi_d = math.atan2(ba.imag, ba.real)
+        if b_em:
+            b_psi_d = math.atan2(b_escape.imag, b_escape.real)
+
+        # 7. Feed-forward.
+        b_ffv = 0.0
+        if b_ff:
+            b_dt = dt[i]
+            b_sdt = b_dt if b_dt > 0 else 1.0
+            if has_hd[i] and b_dt > 0:
+                b_fd = _wrap(b_psi_d - b_prev) / b_sdt
+            else:
+                b_fd = 0.0
+            if use_pi:
+                b_alpha = b_dt / (FEEDFORWARD_FILTER_S + max(b_dt, 0.0)) if b_dt > 0 else 1.0
+                if has_ff_prev and has_hd[i] and b_dt > 0 and b_dt <= 1.0:
+                    b_pi = ff_prev[i] + b_alpha * (b_fd - ff_prev[i])
+                else:
+                    b_pi = b_fd
+                ff_next[i] = b_pi
+                b_ffv = b_pi
+            elif b_active > 0:
+                b_ffv = b_fd
+            else:
+                bz = z_r[i]
+                b_rv = vg[i] - v_t
+                b_rad = radius[i]
+                b_r2 = (bz * bz.conjugate()).real + _TINY
+                b_cr = bz.conjugate() * b_rv
+                b_rate = b_cr.imag / b_r2 + lam * 2.0 * b_rad * (b_cr.real / math.sqrt(b_r2)) / (
+                    b_r2 + b_rad ** 2)
+                b_fh = f_hat[i]
+                b_a2 = (ba0 * ba0.conjugate()).real + _TINY
+                b_d3 = (ba0 * b_fh.conjugate()).real
+                b_ffv = v_i[i] * b_rate * b_d3 / b_a2
+            if b_em or b_stag or guard[i]:
+                b_ffv = 0.0
+            else:
+                b_ffv = _clip(b_ffv, -b_wmax, b_wmax)
+        psi_d[i] = b_psi_d
+        u1[i] = bu1
+        u2[i] = _clip(b_ffv + prm[P_KPSI] * _wrap(b_psi_d - psi[i]), -b_wmax, b_wmax)
+        emergency[i] = b_em
+        stagnation[i] = b_stag
+        active[i] = b_active
 
     # 8. Commands, placeholders, the new state.
     live_changed = not has_valid_prev
@@ -572,6 +508,22 @@ def guidance_kernel(parallel, prm, iprm, t_s, target, wind_xy, pos, vel, psi_in,
             radius_next[i] = radius[i] if valid[i] else rd
 
 
+def _variant(fn, name, **flags):  # type: ignore[no-untyped-def]
+    """A compiled copy of ``fn`` under its own name (its own entry in numba's cache)."""
+    clone = types.FunctionType(fn.__code__, fn.__globals__, name, fn.__defaults__,
+                               fn.__closure__)
+    clone.__qualname__ = name
+    clone.__module__ = fn.__module__
+    clone.__doc__ = fn.__doc__
+    return njit(cache=True, **flags)(clone)
+
+
+guidance_kernel = _variant(_guidance, "guidance_kernel")
+"""The step, one core (the simulator's loop, small fleets)."""
+guidance_kernel_parallel = _variant(_guidance, "guidance_kernel_parallel", parallel=True)
+"""The step with its vehicles spread over the cores (large fleets)."""
+
+
 @njit(cache=True)
 def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, airspeed,
                     h_target, lim_vmin, lim_vmax, lim_wmax, lim_climb,
@@ -617,8 +569,10 @@ def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, 
     for k in range(rows):
         t = k * dt
         if k % every == 0:
-            guidance_kernel(False, prm, iprm, t, targets[k], wind_xy, pos, vel, psi, h,
-                            h_target, dt_first if k == 0 else dt_next, live,
+            dt_k = dt_first if k == 0 else dt_next
+            tgt_k = targets[k]
+            guidance_kernel(prm, iprm, t, tgt_k, wind_xy, pos, vel, psi, h,
+                            h_target, dt_k, live,
                             center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start,
                             seg_count, seg_a0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef,
                             seg_away, hd_a, has_a, vx_a, xi_a, vp_a, has_prev, rad_a, has_prev,

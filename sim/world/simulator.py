@@ -16,8 +16,11 @@ from typing import Any
 import numpy as np
 
 from companion.analysis.trajectory import Trajectory
-from companion.guidance import GuidanceInputs, GuidanceState, ObstacleSet, guidance_step
+from companion import guidance_fast
+from companion.guidance import GuidanceInputs, GuidanceState, ObstacleSet
+from companion.guidance import guidance_step as reference_step
 from companion.guidance.safety import REASONS, reason_names
+from companion.targets import ConstantVelocityTarget
 from sim.world.kinematics import AirframeLimits, UnicycleFleet
 from sim.world.scenario import Scenario, start_arrays
 
@@ -87,8 +90,8 @@ def initial_headings(scn: Scenario, obstacles: ObstacleSet) -> np.ndarray:
                              np.full(n, scn.guidance.field_speed_m_s), wind)
     inputs = _inputs(scn, fleet, 0.0, np.zeros(n), np.ones(n, dtype=bool), start["altitude_m"],
                      wind)
-    cmds, _ = guidance_step(scn.guidance, obstacles, GuidanceState.initial(n, obstacles.count),
-                            inputs)
+    cmds, _ = guidance_fast.guidance_step(scn.guidance, obstacles,
+                                          GuidanceState.initial(n, obstacles.count), inputs)
     configured = start["heading_rad"]
     out: np.ndarray = np.where(np.isnan(configured), cmds.heading_rad, configured)
     return out
@@ -114,8 +117,24 @@ def _inputs(scn: Scenario, fleet: UnicycleFleet, t_s: float, dt_s: np.ndarray,
     )
 
 
-def simulate(scn: Scenario, progress: ProgressCallback | None = None) -> SimulationResult:
-    """Run the scenario; the trajectory holds every step (decimate it for files)."""
+def simulate(scn: Scenario, progress: ProgressCallback | None = None, *,
+             backend: str | None = None, record_period_s: float | None = None
+             ) -> SimulationResult:
+    """Run the scenario; the trajectory holds every step (decimate it for files), or every
+    ``record_period_s`` (a whole multiple of dt_s; large fleets: memory).
+
+    ``backend``: "numba" (the compiled loop of companion.guidance_fast: kinematics and
+    guidance in one kernel), "numpy" (the reference loop below), or None: numba when
+    ``guidance_fast.backend_for(scn.guidance)`` says it runs these parameters.
+    """
+    if backend is None:
+        backend = guidance_fast.backend_for(scn.guidance)
+    if backend == "numba" and guidance_fast.backend_for(scn.guidance) != "numba":
+        raise ValueError(f"the numba backend cannot run this scenario "
+                         f"({guidance_fast.unsupported_reason(scn.guidance) or 'numba missing'})")
+    record_every = 1 if record_period_s is None else max(round(record_period_s / scn.dt_s), 1)
+    if backend == "numba":
+        return _simulate_compiled(scn, progress, record_every)
     n = len(scn.vehicles)
     obstacles = ObstacleSet.compile(scn.obstacles)
     start = start_arrays(scn)
@@ -134,40 +153,56 @@ def simulate(scn: Scenario, progress: ProgressCallback | None = None) -> Simulat
     state = GuidanceState.initial(n, obstacles.count)
 
     rows = steps + 1
-    x = np.empty((rows, n))
-    y = np.empty((rows, n))
-    h = np.empty((rows, n))
-    psi = np.empty((rows, n))
-    airspeed = np.empty((rows, n))
-    turn_rate = np.empty((rows, n))
-    target_xy = np.empty((rows, 2))
-    reason = np.empty((rows, n), dtype=np.int8)
-    override = np.empty((rows, n), dtype=bool)
-    v0_flown = np.empty((rows, n))
+    out_rows = (rows - 1) // record_every + 1
+    x = np.empty((out_rows, n))
+    y = np.empty((out_rows, n))
+    h = np.empty((out_rows, n))
+    psi = np.empty((out_rows, n))
+    airspeed = np.empty((out_rows, n))
+    turn_rate = np.empty((out_rows, n))
+    target_xy = np.empty((out_rows, 2))
+    reason = np.empty((out_rows, n), dtype=np.int8)
+    override = np.empty((out_rows, n), dtype=bool)
+    v0_flown = np.empty((out_rows, n))
     report_every = max(rows // 50, 1)
     for k in range(rows):
         t = k * dt
         inputs = _inputs(scn, fleet, t, dt_first if k == 0 else dt_next, live, h_target, wind)
         if k % every == 0:
-            cmds, state = guidance_step(scn.guidance, obstacles, state, inputs)
-        x[k] = fleet.position_m[:, 0]
-        y[k] = fleet.position_m[:, 1]
-        h[k] = fleet.h_m
-        psi[k] = fleet.psi_rad
-        target_xy[k] = inputs.target_position_m
-        reason[k] = cmds.infeasible_reason
-        override[k] = cmds.safety_override
-        v0_flown[k] = cmds.field_speed_m_s
+            cmds, state = reference_step(scn.guidance, obstacles, state, inputs)
+        row = k // record_every
+        rec = k % record_every == 0
+        if rec:
+            x[row] = fleet.position_m[:, 0]
+            y[row] = fleet.position_m[:, 1]
+            h[row] = fleet.h_m
+            psi[row] = fleet.psi_rad
+            target_xy[row] = inputs.target_position_m
+            reason[row] = cmds.infeasible_reason
+            override[row] = cmds.safety_override
+            v0_flown[row] = cmds.field_speed_m_s
         if k < steps:
             fleet.step(cmds.airspeed_m_s, cmds.turn_rate_rad_s, cmds.climb_rate_m_s, wind,
                        limits, dt)
             if progress is not None and k % report_every == 0:
                 progress(k / steps)
         # What was flown over [t, t + dt): the clipped commands (the last row repeats them).
-        airspeed[k] = fleet.airspeed_m_s
-        turn_rate[k] = fleet.turn_rate_rad_s
+        if rec:
+            airspeed[row] = fleet.airspeed_m_s
+            turn_rate[row] = fleet.turn_rate_rad_s
     if progress is not None:
         progress(1.0)
+    return _result(scn, psi0, steps, record_every, x, y, h, psi, airspeed, turn_rate,
+                   target_xy, reason, override, v0_flown)
+
+
+def _result(scn: Scenario, psi0: np.ndarray, steps: int, record_every: int, x: np.ndarray,
+            y: np.ndarray, h: np.ndarray, psi: np.ndarray, airspeed: np.ndarray,
+            turn_rate: np.ndarray, target_xy: np.ndarray, reason: np.ndarray,
+            override: np.ndarray, v0_flown: np.ndarray) -> SimulationResult:
+    n = len(scn.vehicles)
+    rows = x.shape[0]
+    dt = scn.dt_s * record_every
     t_s = np.arange(rows) * dt
     names = np.array([v.name for v in scn.vehicles], dtype=object)
     traj = Trajectory.from_columns(
@@ -178,3 +213,67 @@ def simulate(scn: Scenario, progress: ProgressCallback | None = None) -> Simulat
     return SimulationResult(traj, [float(math.remainder(p, 2 * math.pi)) for p in psi0], steps,
                             reason, override, v0_flown, tuple(str(v.name) for v in scn.vehicles),
                             dt)
+
+
+def _target_rows(scn: Scenario, rows: int) -> np.ndarray:
+    """(rows, 4) the true target state (x, y, vx, vy) at every step."""
+    t = np.arange(rows) * scn.dt_s
+    tgt = scn.target
+    out = np.empty((rows, 4))
+    if isinstance(tgt, ConstantVelocityTarget):
+        vx, vy = tgt.velocity_m_s
+        tc = np.maximum(t, 0.0)
+        out[:, 0] = tgt.start_m[0] + vx * tc
+        out[:, 1] = tgt.start_m[1] + vy * tc
+        out[:, 2] = vx
+        out[:, 3] = vy
+        return out
+    for k in range(rows):
+        s = tgt.state_at(float(t[k]))
+        out[k] = (s.x_m, s.y_m, s.vx_m_s, s.vy_m_s)
+    return out
+
+
+def _simulate_compiled(scn: Scenario, progress: ProgressCallback | None,
+                       record_every: int) -> SimulationResult:
+    """simulate() with the loop in companion.guidance_fast's kernel (same results)."""
+    from companion.guidance_fast import _kernels
+
+    n = len(scn.vehicles)
+    obstacles = ObstacleSet.compile(scn.obstacles)
+    start = start_arrays(scn)
+    psi0 = initial_headings(scn, obstacles)
+    limits = AirframeLimits.stacked([v.limits for v in scn.vehicles])
+    steps = round(scn.duration_s / scn.dt_s)
+    every = max(round(scn.guidance_period_s / scn.dt_s), 1)
+    rows = steps + 1
+    out_rows = (rows - 1) // record_every + 1
+    targets = _target_rows(scn, rows)
+    prm, iprm = guidance_fast.pack_params(scn.guidance)
+    packed = guidance_fast.pack_obstacles(obstacles, scn.guidance.inflation_margin_m)
+    pos = np.column_stack([start["x_m"], start["y_m"]]).astype(np.float64)
+    psi_state = np.asarray(psi0, dtype=np.float64).copy()
+    h_state = np.asarray(start["h_m"], dtype=np.float64).copy()
+    airspeed_state = np.full(n, scn.guidance.field_speed_m_s)
+    x, y, h, psi = (np.empty((out_rows, n)) for _ in range(4))
+    airspeed, turn_rate, v0_flown = (np.empty((out_rows, n)) for _ in range(3))
+    reason = np.empty((out_rows, n), dtype=np.int8)
+    override = np.empty((out_rows, n), dtype=np.bool_)
+
+    def lim(a: object) -> np.ndarray:
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (n,)))
+
+    if progress is not None:
+        progress(0.0)
+    _kernels.simulate_kernel(
+        prm, iprm, every, float(scn.dt_s), steps, targets,
+        np.asarray(scn.wind_m_s, dtype=np.float64), pos, psi_state, h_state, airspeed_state,
+        np.asarray(start["altitude_m"], dtype=np.float64), lim(limits.airspeed_min_m_s),
+        lim(limits.airspeed_max_m_s), lim(limits.turn_rate_max_rad_s),
+        lim(limits.climb_rate_max_m_s), *packed, record_every,
+        x, y, h, psi, airspeed, turn_rate, reason, override, v0_flown)
+    if progress is not None:
+        progress(1.0)
+    target_xy = np.ascontiguousarray(targets[::record_every, :2])
+    return _result(scn, psi0, steps, record_every, x, y, h, psi, airspeed, turn_rate,
+                   target_xy, reason, override, v0_flown)
