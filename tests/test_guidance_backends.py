@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import fields, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -26,11 +27,12 @@ import pytest
 
 pytest.importorskip("numba")
 
-from hypothesis import HealthCheck, given, settings  # noqa: E402
-from hypothesis import strategies as st  # noqa: E402
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
-import companion.guidance_fast as gf  # noqa: E402
-from companion.guidance import (  # noqa: E402
+import companion.guidance_fast as gf
+from companion.analysis.metrics import compute_metrics
+from companion.guidance import (
     PAPER,
     PRESETS,
     GuidanceInputs,
@@ -40,6 +42,8 @@ from companion.guidance import (  # noqa: E402
     ObstacleSet,
     guidance_step,
 )
+from sim.world.scenario import load_scenario
+from sim.world.simulator import simulate
 
 TOL = 1e-9
 ANGLE_FIELDS = {"heading_rad", "phase_rad", "heading_demand_rad"}
@@ -281,18 +285,11 @@ def test_fallbacks_and_switch(monkeypatch: pytest.MonkeyPatch) -> None:
 
 
 def _short_paper(duration_s: float) -> Any:
-    from pathlib import Path
-
-    from sim.world.scenario import load_scenario
-
     scn = load_scenario(Path(__file__).resolve().parent.parent / "configs" / "paper.yaml")
     return replace(scn, duration_s=duration_s)
 
 
 def _compare_runs(scn: Any) -> None:
-    from companion.analysis.metrics import compute_metrics
-    from sim.world.simulator import simulate
-
     fast = simulate(scn, backend="numba")
     ref = simulate(scn, backend="numpy")
     for col in ("x_m", "y_m", "h_m", "psi_rad", "airspeed_m_s", "turn_rate_rad_s"):

@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 
 from companion.guidance import step as ref
-from companion.guidance.obstacles import ObstacleSet
-from companion.guidance.params import GuidanceParams
+from companion.guidance.obstacles import Obstacle, ObstacleSet
+from companion.guidance.params import PAPER, PHASE_PI, GuidanceParams
 
 BACKEND_ENV = "UAV_GUIDANCE_BACKEND"
 """Set to "numpy" to force the reference implementation everywhere."""
@@ -36,10 +36,10 @@ _import_error: str | None = None
 
 
 def _load() -> Any:
-    global _K, _import_error
+    global _K, _import_error  # noqa: PLW0603 (a lazy import: numba is optional)
     if _K is None and _import_error is None:
         try:
-            from companion.guidance_fast import _kernels as k
+            from companion.guidance_fast import _kernels as k  # noqa: PLC0415
             _K = k
         except ImportError as exc:  # numba not installed
             _import_error = str(exc)
@@ -224,8 +224,6 @@ def warm_up() -> bool:
     no compile happens later inside a control loop. Returns whether the backend is in use."""
     if not available():
         return False
-    from companion.guidance.obstacles import Obstacle
-    from companion.guidance.params import PAPER, PHASE_PI
 
     obs = ObstacleSet.compile([Obstacle("c", "circle", ((0.0, 0.0),), radius_m=10.0),
                                Obstacle("w", "wall", ((0.0, 50.0), (50.0, 50.0)))])

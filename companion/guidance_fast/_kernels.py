@@ -282,8 +282,12 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
     for j in range(m):
         cj = center0[j] + ovel[j] * t
         lim = bound[j] + (prm[P_MARGIN] + reach_m)
+        lim2 = lim * lim
         for i in range(n):
-            if valid[i] and abs(p[i] - cj) < lim:
+            dx = p[i].real - cj.real
+            dy = p[i].imag - cj.imag
+            # Squared distances (no hypot); a pair on the boundary has zero weight either way.
+            if valid[i] and dx * dx + dy * dy < lim2:
                 reach[i, j] = True
                 any_in_reach = True
     dense = n * seg_a0.shape[0] <= DENSE_LIMIT_ELEMENTS
@@ -314,6 +318,13 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
             b_deep_c = math.inf
             b_deep_n = complex(0.0, 0.0)
             for j in range(m):
+                if not reach[i, j] and (valid[i] or not (is_circle[j] or dense)):
+                    # Out of reach: the reference skips the pair or gives it zero weight.
+                    vortex_out[i, j] = 0 if b_kg > 0 else vortex_in[i, j]
+                    if j == 0:
+                        b_deep_c = math.inf
+                        b_deep_n = complex(0.0, 0.0)
+                    continue
                 bc = math.inf
                 bn = complex(0.0, 0.0)
                 bs = complex(0.0, 0.0)
@@ -406,7 +417,7 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
 
         # 6. Desired heading.
         b_stag = abs(ba) < prm[P_STAG] * bu1
-        if b_stag or guard[i]:
+        if b_stag or guard[i]:  # noqa: SIM108
             b_psi_d = b_prev
         else:
             b_psi_d = math.atan2(ba.imag, ba.real)
@@ -418,7 +429,7 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
         if b_ff:
             b_dt = dt[i]
             b_sdt = b_dt if b_dt > 0 else 1.0
-            if has_hd[i] and b_dt > 0:
+            if has_hd[i] and b_dt > 0:  # noqa: SIM108
                 b_fd = _wrap(b_psi_d - b_prev) / b_sdt
             else:
                 b_fd = 0.0
@@ -444,7 +455,7 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                 b_a2 = (ba0 * ba0.conjugate()).real + _TINY
                 b_d3 = (ba0 * b_fh.conjugate()).real
                 b_ffv = v_i[i] * b_rate * b_d3 / b_a2
-            if b_em or b_stag or guard[i]:
+            if b_em or b_stag or guard[i]:  # noqa: SIM108
                 b_ffv = 0.0
             else:
                 b_ffv = _clip(b_ffv, -b_wmax, b_wmax)
@@ -550,7 +561,7 @@ def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, 
     vx_a = np.zeros((n, m), dtype=np.int8)
     vx_b = np.zeros((n, m), dtype=np.int8)
     xi_a, xi_b = np.zeros(n), np.zeros(n)
-    vp_a, vp_b = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
+    vp_a = np.zeros(n, dtype=np.bool_)
     rad_a, rad_b = np.zeros(n), np.zeros(n)
     ff_a, ff_b = np.zeros(n), np.zeros(n)
     has_prev = False

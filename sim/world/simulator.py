@@ -15,8 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from companion.analysis.trajectory import Trajectory
 from companion import guidance_fast
+from companion.analysis.trajectory import Trajectory
 from companion.guidance import GuidanceInputs, GuidanceState, ObstacleSet
 from companion.guidance import guidance_step as reference_step
 from companion.guidance.safety import REASONS, reason_names
@@ -237,7 +237,7 @@ def _target_rows(scn: Scenario, rows: int) -> np.ndarray:
 def _simulate_compiled(scn: Scenario, progress: ProgressCallback | None,
                        record_every: int) -> SimulationResult:
     """simulate() with the loop in companion.guidance_fast's kernel (same results)."""
-    from companion.guidance_fast import _kernels
+    from companion.guidance_fast import _kernels  # noqa: PLC0415 (numba is optional)
 
     n = len(scn.vehicles)
     obstacles = ObstacleSet.compile(scn.obstacles)
