@@ -265,7 +265,7 @@ def _simulate_compiled(scn: Scenario, progress: ProgressCallback | None,
 
     if progress is not None:
         progress(0.0)
-    _kernels.simulate_kernel(
+    _kernels.simulate_kernel(  # type: ignore[call-arg]
         prm, iprm, every, float(scn.dt_s), steps, targets,
         np.asarray(scn.wind_m_s, dtype=np.float64), pos, psi_state, h_state, airspeed_state,
         np.asarray(start["altitude_m"], dtype=np.float64), lim(limits.airspeed_min_m_s),
