@@ -6,7 +6,7 @@ guidance states, both give the same commands and the same next state to 1e-9 (re
 inside obstacles (emergency), a stagnation ratio that always trips, non-finite and not-live
 vehicles, coincident vehicles.
 
-Near a branch threshold (saturation, window edges, the emergency boundary, atan2's cut at
+Near a branch threshold (saturation, the emergency boundary, atan2's cut at
 +-pi) the two may take different branches. Such inputs are FOUND, not listed: when the two
 disagree, the reference is re-run on the inputs perturbed by 1e-9 (relative, and absolute
 below 1) in several random directions; if the reference itself then moves by more than the
@@ -329,3 +329,36 @@ def test_simulate_matches_reference_short() -> None:
 @pytest.mark.slow
 def test_simulate_matches_reference_paper() -> None:
     _compare_runs(_short_paper(500.0))
+
+
+def test_near_threshold_probe_finds_the_emergency_boundary() -> None:
+    """The probe of the near-threshold rule: a vehicle exactly on an inflated boundary
+    (clearance 0: emergency, heading along the normal) leaves the emergency when moved 1e-9
+    outwards, so the reference jumps and the probe says so; 100 m outside it does not. (The
+    window's outer edge is no such threshold: the cosine window is flat there, so a 1e-9 move
+    gives a weight that rounds to 0.)"""
+    params = PAPER
+    obs = ObstacleSet.compile([Obstacle("c", "circle", ((0.0, 0.0),), radius_m=100.0)])
+    edge = 100.0 + params.inflation_margin_m
+
+    def at(x_m: float) -> tuple[GuidanceState, GuidanceInputs]:
+        state = GuidanceState(heading_demand_rad=np.array([1.0]),
+                              has_heading_demand=np.array([True]),
+                              vortex_sense=np.zeros((1, 1), dtype=np.int8))
+        inputs = GuidanceInputs(
+            t_s=0.0, position_m=np.array([[x_m, 0.0]]),
+            ground_velocity_m_s=np.array([[0.0, 20.0]]), heading_rad=np.array([math.pi / 2]),
+            altitude_m=np.array([100.0]), altitude_target_m=np.array([100.0]),
+            dt_s=np.array([0.02]), live=np.array([True]), target_position_m=(-1000.0, 0.0),
+            target_velocity_m_s=(0.0, 0.0), wind_m_s=(0.0, 0.0))
+        return state, inputs
+
+    state, inputs = at(edge)
+    ref, _ = guidance_step(params, obs, state, inputs)
+    assert ref.emergency[0]
+    assert near_threshold(params, obs, state, inputs, ref)
+    check_step(params, obs, state, inputs)
+    state, inputs = at(edge + 100.0)
+    ref, _ = guidance_step(params, obs, state, inputs)
+    assert not near_threshold(params, obs, state, inputs, ref)
+    check_step(params, obs, state, inputs)
