@@ -46,11 +46,17 @@ def _load() -> Any:
     return _K
 
 
+_env_seen: tuple[str | None, bool] | None = None
+
+
 def available() -> bool:
     """Whether the compiled backend can run (numba importable, not forced off)."""
-    if os.environ.get(BACKEND_ENV, "").lower() == "numpy":
-        return False
-    return _load() is not None
+    global _env_seen  # noqa: PLW0603 (the answer for the environment last seen)
+    value = os.environ.get(BACKEND_ENV)
+    if _env_seen is None or _env_seen[0] != value:
+        forced_off = (value or "").lower() == "numpy"
+        _env_seen = (value, not forced_off and _load() is not None)
+    return _env_seen[1]
 
 
 def unsupported_reason(params: GuidanceParams) -> str | None:
@@ -161,9 +167,10 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
     k = _K
     prm, iprm = pack_params(params)
     obs = pack_obstacles(obstacles, params.inflation_margin_m)
-    m = obstacles.count
+    m = obs[0].shape[0]
     if parallel is None:
-        parallel = n * max(obstacles.element_count, 1) >= PARALLEL_MIN_PAIRS
+        # (obstacles + segments: an upper bound of the element count, without its numpy call)
+        parallel = n * max(obs[0].shape[0] + obs[9].shape[0], 1) >= PARALLEL_MIN_PAIRS
     tp, tv, wd = inputs.target_position_m, inputs.target_velocity_m_s, inputs.wind_m_s
     target = np.array([tp[0], tp[1], tv[0], tv[1]], dtype=np.float64)
     wind = np.array([wd[0], wd[1]], dtype=np.float64)
