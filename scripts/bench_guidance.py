@@ -352,12 +352,14 @@ def bench_simulation(repeats: int, cold: bool, memory: bool) -> bool:
     frac = in_reach(params, pobs, pin)
     pstate = GuidanceState.initial(1000, pobs.count)
     p_ref = time_call(lambda: guidance_step(params, pobs, pstate, pin), repeats=3)
-    p_fast = time_call(lambda: gf.guidance_step(params, pobs, pstate, pin), repeats=5)
+    p_par = time_call(lambda: gf.guidance_step(params, pobs, pstate, pin, parallel=True),
+                      repeats=3)
     p_one = time_call(lambda: gf.guidance_step(params, pobs, pstate, pin, parallel=False),
                       repeats=3)
+    p_fast = min(p_par, p_one)
     print(f"  one step (1000, 200) packed ({frac:.0%} of pairs in reach): numpy "
-          f"{p_ref * 1e3:.2f} ms, compiled {p_fast * 1e3:.2f} ms on {os.cpu_count()} cores "
-          f"({p_one * 1e3:.2f} ms on one)")
+          f"{p_ref * 1e3:.2f} ms, compiled {p_one * 1e3:.2f} ms on one core, "
+          f"{p_par * 1e3:.2f} ms parallel on {os.cpu_count()} cores")
     ok &= target("one step at (1000, 200) packed <= 8 ms", p_fast <= 8e-3,
                  f"{p_fast * 1e3:.2f} ms")
 

@@ -28,8 +28,11 @@ from companion.guidance.params import PAPER, PHASE_PI, GuidanceParams
 BACKEND_ENV = "UAV_GUIDANCE_BACKEND"
 """Set to "numpy" to force the reference implementation everywhere."""
 
-PARALLEL_MIN_PAIRS = 20000
-"""(vehicles x obstacle elements) from which the kernel runs its vehicles in parallel."""
+PARALLEL_MIN_PAIRS: int | None = None
+"""(vehicles x obstacle elements) from which the kernel runs its vehicles in parallel by
+default; None = never. Measured on the 2-core VM (docs/benchmarks.md, issue 18) the prange
+variant lost to the serial one at every size (packed (1000, 200): 50 ms on 2 cores, 34 ms on
+one), so it is opt-in: ``guidance_step(..., parallel=True)``."""
 
 _K: Any = None
 _import_error: str | None = None
@@ -160,7 +163,7 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
                   ) -> tuple[ref.GuidanceCommands, ref.GuidanceState]:
     """companion.guidance.guidance_step on the compiled backend when it can run these
     parameters (``backend_for``), else the reference itself. ``parallel``: run the vehicles
-    on all cores (default: from ``PARALLEL_MIN_PAIRS`` vehicle-element pairs)."""
+    on all cores (default: from ``PARALLEL_MIN_PAIRS`` vehicle-element pairs; off)."""
     n = inputs.count
     if n == 0 or backend_for(params) != "numba":
         return ref.guidance_step(params, obstacles, state, inputs)
@@ -170,7 +173,8 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
     m = obs[0].shape[0]
     if parallel is None:
         # (obstacles + segments: an upper bound of the element count, without its numpy call)
-        parallel = n * max(obs[0].shape[0] + obs[9].shape[0], 1) >= PARALLEL_MIN_PAIRS
+        parallel = (PARALLEL_MIN_PAIRS is not None
+                    and n * max(obs[0].shape[0] + obs[9].shape[0], 1) >= PARALLEL_MIN_PAIRS)
     tp, tv, wd = inputs.target_position_m, inputs.target_velocity_m_s, inputs.wind_m_s
     target = np.array([tp[0], tp[1], tv[0], tv[1]], dtype=np.float64)
     wind = np.array([wd[0], wd[1]], dtype=np.float64)
