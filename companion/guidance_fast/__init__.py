@@ -141,6 +141,7 @@ def pack_obstacles(obs: ObstacleSet, margin_m: float) -> tuple[Any, ...]:
         np.ascontiguousarray(obs.seg_start, dtype=np.int64),
         np.ascontiguousarray(obs.seg_count, dtype=np.int64),
         np.ascontiguousarray(obs.seg_a0, dtype=c128),
+        np.ascontiguousarray(obs.seg_b0, dtype=c128),
         np.ascontiguousarray(obs.seg_ab, dtype=c128),
         np.ascontiguousarray(obs.seg_inv_len2, dtype=f64),
         np.ascontiguousarray(obs.seg_length_m, dtype=f64),

@@ -20,6 +20,12 @@ import types
 import numpy as np
 from numba import njit, prange
 
+# The reference's constants (one definition each); numba freezes them at compile time.
+from companion.guidance.obstacles import _ON_BOUNDARY_M, DENSE_LIMIT_ELEMENTS
+from companion.guidance.phase_keeping import TWO_PI
+from companion.guidance.safety import ORBIT_NONE, ORBIT_SPEED
+from companion.guidance.step import FEEDFORWARD_FILTER_S
+
 # Float parameters (prm[...]).
 P_RD = 0
 P_LAM = 1
@@ -65,14 +71,8 @@ I_SEP = 4
 I_ADAPT = 5
 I_COUNT = 6
 
-TWO_PI = 2.0 * math.pi
 _TINY = 1e-300
-_ON_BOUNDARY_M = 1e-9
 _TOL = 1e-9
-DENSE_LIMIT_ELEMENTS = 4096
-FEEDFORWARD_FILTER_S = 0.5
-ORBIT_SPEED = 1
-ORBIT_NONE = 2
 
 
 @njit(cache=True, inline="always")
@@ -150,7 +150,7 @@ def _phase_errors(theta, valid, lam, spacing_cfg, law, e):  # type: ignore[no-un
 def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                     dt_in, live,
                     center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start, seg_count,
-                    seg_a0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
+                    seg_a0, seg_b0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
                     hd_prev, has_hd, vortex_in, xi_in, valid_prev, has_valid_prev, radius_prev,
                     has_radius_prev, ff_prev, has_ff_prev,
                     valid, psi_d, u1, u2, u3, gvel, r_out, theta, e, v_i, emergency, stagnation,
@@ -352,9 +352,11 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                         dist = abs(fn)
                         zeta = pa * seg_rot[s] + 1e-9j
                         b_tw += seg_coef[s] * cmath.log(zeta / (zeta - seg_len[s]))
+                        # obstacles.ray_crosses: p.y - B.y from absolute coordinates
                         yy = pa.imag
+                        yb = bp.imag - (seg_b0[s] + b_off).imag
                         side = pa.real * ab.imag - yy * ab.real
-                        if ((yy < 0) != (yy < ab.imag)) and ((side < 0) == (ab.imag > 0)):
+                        if ((yy < 0) != (yb < 0)) and ((side < 0) == (ab.imag > 0)):
                             b_cross += 1
                         if dist < b_dmin or s == s0:
                             b_dmin = dist
@@ -437,6 +439,8 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                 b_alpha = b_dt / (FEEDFORWARD_FILTER_S + max(b_dt, 0.0)) if b_dt > 0 else 1.0
                 if has_ff_prev and has_hd[i] and b_dt > 0 and b_dt <= 1.0:
                     b_pi = ff_prev[i] + b_alpha * (b_fd - ff_prev[i])
+                elif has_ff_prev and has_hd[i] and b_dt <= 0:
+                    b_pi = ff_prev[i]  # no time since the last demand: held (guidance.md 12.5)
                 else:
                     b_pi = b_fd
                 ff_next[i] = b_pi
@@ -497,7 +501,7 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
             reason[i] = 0
             field_speed[i] = 0.0
             hd_next[i] = hd_prev[i]
-            ff_next[i] = 0.0
+            ff_next[i] = ff_prev[i] if has_ff_prev else 0.0
         has_hd_next[i] = has_hd[i] or valid[i]
         if use_pi:
             off_orbit = abs(r_out[i] - radius[i]) > prm[P_RZONE]
@@ -539,7 +543,7 @@ guidance_kernel_parallel = _variant(_guidance, "guidance_kernel_parallel", paral
 def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, airspeed,
                     h_target, lim_vmin, lim_vmax, lim_wmax, lim_climb,
                     center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start, seg_count,
-                    seg_a0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
+                    seg_a0, seg_b0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
                     record_every,
                     x_out, y_out, h_out, psi_out, airspeed_out, turn_out, reason_out,
                     override_out, v0_out):  # type: ignore[no-untyped-def]
@@ -585,9 +589,9 @@ def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, 
             guidance_kernel(prm, iprm, t, tgt_k, wind_xy, pos, vel, psi, h,
                             h_target, dt_k, live,
                             center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start,
-                            seg_count, seg_a0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef,
-                            seg_away, hd_a, has_a, vx_a, xi_a, vp_a, has_prev, rad_a, has_prev,
-                            ff_a, has_prev,
+                            seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2, seg_len, seg_rot,
+                            seg_coef, seg_away, hd_a, has_a, vx_a, xi_a, vp_a, has_prev, rad_a,
+                            has_prev, ff_a, has_prev,
                             valid, psi_d, u1, u2, u3, gvel, r_o, th, e, v_i, emergency,
                             stagnation, guard, active, reason, fs,
                             hd_b, has_b, vx_b, xi_b, rad_b, ff_b)
