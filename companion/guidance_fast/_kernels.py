@@ -440,7 +440,7 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                 if has_ff_prev and has_hd[i] and b_dt > 0 and b_dt <= 1.0:
                     b_pi = ff_prev[i] + b_alpha * (b_fd - ff_prev[i])
                 elif has_ff_prev and has_hd[i] and b_dt <= 0:
-                    b_pi = ff_prev[i]  # no time since the last demand: held (guidance.md 12.5)
+                    b_pi = ff_prev[i]  # no time since the last demand: held (guidance.md 12.2)
                 else:
                     b_pi = b_fd
                 ff_next[i] = b_pi
