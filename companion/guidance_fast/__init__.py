@@ -4,9 +4,10 @@
 numpy reference, which stays the specification): it runs the numba kernel of ``_kernels``
 when numba is installed and the parameters are supported, and the reference otherwise.
 
-Falls back to the numpy reference (same commands, reference speed) for: formulation B, the
-safety filter (``safety_filter=True``: the companion-20hz and phase-pi presets), an empty
-fleet; and everywhere when numba is missing or ``UAV_GUIDANCE_BACKEND=numpy`` is set.
+The kernel includes the safety filter (``safety_filter=True``: the companion-20hz and
+phase-pi presets). Falls back to the numpy reference (same commands, reference speed) for:
+formulation B, an empty fleet; and everywhere when numba is missing or
+``UAV_GUIDANCE_BACKEND=numpy`` is set.
 
 The kernels are compiled with ``cache=True``: the first call of a fresh install compiles them
 (tens of seconds) and stores them in numba's cache, so ``warm_up()`` belongs in start-up,
@@ -66,8 +67,6 @@ def unsupported_reason(params: GuidanceParams) -> str | None:
     """Why these parameters run on the numpy reference (None: the kernel supports them)."""
     if params.formulation != "A":
         return "formulation B"
-    if params.safety_filter:
-        return "safety filter"
     return None
 
 
@@ -107,6 +106,10 @@ def pack_params(params: GuidanceParams) -> tuple[Any, Any]:
         k.P_GAP: params.phase_reset_gap_s, k.P_SMARGIN: params.speed_margin_m_s,
         k.P_RMAX: params.radius_assist_max_m, k.P_ROFF: params.radius_assist_phase_off_rad,
         k.P_RON: params.radius_assist_phase_on_rad, k.P_RRATE: params.radius_assist_rate_m_s,
+        k.P_SF_HORIZON: params.safety_horizon_s, k.P_SF_STRAIGHT: params.safety_straight_s,
+        k.P_SF_SAMPLE: params.safety_sample_s, k.P_SF_REACTION: params.safety_reaction_s,
+        k.P_SF_BUFFER: params.safety_buffer_m, k.P_SF_RELEASE: params.safety_release_m,
+        k.P_SF_PERIOD: params.safety_check_period_s,
     }
     for idx, v in values.items():
         prm[idx] = v
@@ -117,6 +120,7 @@ def pack_params(params: GuidanceParams) -> tuple[Any, Any]:
     iprm[k.I_FF] = int(params.feedforward)
     iprm[k.I_SEP] = int(sep.enabled)
     iprm[k.I_ADAPT] = int(params.orbit_speed_adapt)
+    iprm[k.I_SF] = int(params.safety_filter)
     if len(_param_cache) > 64:
         _param_cache.clear()
     _param_cache[id(params)] = (params, prm, iprm)
@@ -183,6 +187,8 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
     valid_prev = state.valid_prev
     radius_prev = state.radius_m
     ff_prev = state.feedforward_rad_s
+    side_prev = state.safety_side
+    checked_prev = state.safety_checked_s
     zeros = np.zeros(n)
     valid = np.empty(n, dtype=np.bool_)
     psi_d, u1, u2, u3 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
@@ -198,6 +204,9 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
     has_next = np.empty(n, dtype=np.bool_)
     vortex_next = np.empty((n, m), dtype=np.int8)
     xi_next, radius_next, ff_next = np.zeros(n), np.zeros(n), np.zeros(n)
+    override = np.empty(n, dtype=np.bool_)
+    side_next = np.empty(n, dtype=np.int8)
+    checked_next = np.empty(n)
     kernel = k.guidance_kernel_parallel if parallel else k.guidance_kernel
     kernel(
         prm, iprm, float(inputs.t_s), target, wind, _f64(inputs.position_m),
@@ -212,14 +221,17 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
         valid_prev is not None, zeros if radius_prev is None else _f64(radius_prev),
         radius_prev is not None, zeros if ff_prev is None else _f64(ff_prev),
         ff_prev is not None,
+        np.zeros(n, dtype=np.int8) if side_prev is None
+        else np.ascontiguousarray(side_prev, dtype=np.int8),
+        np.full(n, -np.inf) if checked_prev is None else _f64(checked_prev),
         valid, psi_d, u1, u2, u3, gvel, r, theta, e, v_i, emergency, stagnation, guard, active,
-        reason, field_speed, hd_next, has_next, vortex_next, xi_next, radius_next, ff_next)
-    no = np.zeros(n, dtype=np.bool_)
+        reason, field_speed, hd_next, has_next, vortex_next, xi_next, radius_next, ff_next,
+        override, side_next, checked_next)
     commands = ref.GuidanceCommands(
         valid=valid, heading_rad=psi_d, airspeed_m_s=u1, turn_rate_rad_s=u2,
         climb_rate_m_s=u3, ground_velocity_m_s=gvel, range_m=r, phase_rad=theta,
         phase_error_rad=e, speed_demand_m_s=v_i, emergency=emergency, stagnation=stagnation,
-        target_guard=guard, obstacles_active=active, safety_override=no,
+        target_guard=guard, obstacles_active=active, safety_override=override,
         infeasible=reason != 0, infeasible_reason=reason, field_speed_m_s=field_speed)
     use_pi = params.phase_controller == "pi"
     new_state = ref.GuidanceState(
@@ -227,7 +239,9 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
         phase_integral_rad_s=xi_next if use_pi else None,
         valid_prev=valid.copy() if use_pi else None,
         radius_m=radius_next if use_pi else None,
-        feedforward_rad_s=ff_next if (use_pi and params.feedforward) else None)
+        feedforward_rad_s=ff_next if (use_pi and params.feedforward) else None,
+        safety_side=side_next if params.safety_filter else None,
+        safety_checked_s=checked_next if params.safety_filter else None)
     return commands, new_state
 
 
@@ -246,7 +260,7 @@ def warm_up() -> bool:
         altitude_m=np.zeros(n), altitude_target_m=np.zeros(n), dt_s=np.zeros(n),
         live=np.ones(n, dtype=bool), target_position_m=(0.0, 0.0),
         target_velocity_m_s=(0.0, 0.0), wind_m_s=(0.0, 0.0))
-    for params in (PAPER, PHASE_PI.with_changes(safety_filter=False)):
+    for params in (PAPER, PHASE_PI):
         for par in (False, True):
             guidance_step(params, obs, ref.GuidanceState.initial(n, obs.count), inputs,
                           parallel=par)

@@ -7,8 +7,11 @@ preallocated arrays. Only this module imports numba; it is imported lazily by th
 
 Supported: formulation A with the "p" (paper) or "pi" phase controller, ring/chain/auto phase
 laws, "paper"/"safe" source modes, the vortex, fleet separation, feed-forward, the target
-guard, emergency, stagnation, orbit-speed adaptation, invalid vehicles. Not here (the wrapper
-falls back to the numpy reference): formulation B and the safety filter.
+guard, emergency, stagnation, orbit-speed adaptation, invalid vehicles, and the safety filter
+(companion.guidance.safety, guidance.md 13: its due rule, reach prefilter, escapes, latching and
+the AVOIDANCE bit; where the reference is vectorised over (vehicle, escape, sample, obstacle
+element) the kernel loops). Not here (the wrapper falls back to the numpy reference):
+formulation B.
 """
 
 from __future__ import annotations
@@ -23,7 +26,7 @@ from numba import njit, prange
 # The reference's constants (one definition each); numba freezes them at compile time.
 from companion.guidance.obstacles import _ON_BOUNDARY_M, DENSE_LIMIT_ELEMENTS
 from companion.guidance.phase_keeping import TWO_PI
-from companion.guidance.safety import ORBIT_NONE, ORBIT_SPEED
+from companion.guidance.safety import _OVERSHOOT_RAD, AVOIDANCE, ORBIT_NONE, ORBIT_SPEED
 from companion.guidance.step import FEEDFORWARD_FILTER_S
 
 # Float parameters (prm[...]).
@@ -61,7 +64,14 @@ P_RMAX = 30
 P_ROFF = 31
 P_RON = 32
 P_RRATE = 33
-P_COUNT = 34
+P_SF_HORIZON = 34
+P_SF_STRAIGHT = 35
+P_SF_SAMPLE = 36
+P_SF_REACTION = 37
+P_SF_BUFFER = 38
+P_SF_RELEASE = 39
+P_SF_PERIOD = 40
+P_COUNT = 41
 # Integer parameters (iprm[...]).
 I_LAW = 0  # 0 auto, 1 ring, 2 chain
 I_PI = 1
@@ -69,7 +79,8 @@ I_SAFE = 2
 I_FF = 3
 I_SEP = 4
 I_ADAPT = 5
-I_COUNT = 6
+I_SF = 6  # the safety filter
+I_COUNT = 7
 
 _TINY = 1e-300
 _TOL = 1e-9
@@ -147,16 +158,155 @@ def _phase_errors(theta, valid, lam, spacing_cfg, law, e):  # type: ignore[no-un
             e[idx[j]] = math.atan2(math.sin(diff), math.cos(diff))
 
 
+@njit(cache=True, inline="always")
+def _turn_to(psi, target, side):  # type: ignore[no-untyped-def]
+    """safety.turn_to: the angle to turn on ``side``; a heading just past is reached."""
+    alpha = (side * (target - psi)) % TWO_PI  # float %: Python's, the same as np.mod's
+    if alpha > TWO_PI - _OVERSHOOT_RAD:
+        alpha -= TWO_PI
+    return alpha
+
+
+@njit(cache=True)
+def _clearance_at(x, t_s, margin, center0, ovel, is_circle, circ_r, closed, seg_start,
+                  seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2):  # type: ignore[no-untyped-def]
+    """safety.clearance_at for one point at its own mission time (+inf without obstacles)."""
+    out = math.inf
+    for j in range(center0.shape[0]):
+        off = ovel[j] * t_s
+        if is_circle[j]:
+            d = abs(x - (center0[j] + off)) - (circ_r[j] + margin)
+        else:
+            s0 = seg_start[j]
+            dmin = math.inf
+            cross = 0
+            for s in range(s0, s0 + seg_count[j]):
+                pa = x - (seg_a0[s] + off)
+                ab = seg_ab[s]
+                tt = min(max((pa * ab.conjugate()).real * seg_inv_len2[s], 0.0), 1.0)
+                dist = abs(pa - tt * ab)
+                if dist < dmin or s == s0:
+                    dmin = dist
+                yy = pa.imag
+                yb = x.imag - (seg_b0[s] + off).imag
+                side = pa.real * ab.imag - yy * ab.real
+                if ((yy < 0) != (yb < 0)) and ((side < 0) == (ab.imag > 0)):
+                    cross += 1
+            d = (-dmin if (closed[j] and cross % 2 == 1) else dmin) - margin
+        if d < out:
+            out = d
+    return out
+
+
+@njit(cache=True)
+def _escape_clearance(p0, psi0, target, side, speed, wind, turn_rate, tau, straight_s, t0,
+                      margin, center0, ovel, is_circle, circ_r, closed, seg_start, seg_count,
+                      seg_a0, seg_b0, seg_ab, seg_inv_len2):  # type: ignore[no-untyped-def]
+    """The smallest clearance along the escape E_side to ``target`` from (p0, psi0) at t0
+    (safety.escape_points then clearance_at, at the offsets ``tau``)."""
+    alpha = max(_turn_to(psi0, target, side), 0.0)
+    t_turn = alpha / turn_rate
+    radius = speed / turn_rate
+    e0 = cmath.exp(1j * psi0)
+    head = speed * cmath.exp(1j * target)
+    best = math.inf
+    for k in range(tau.shape[0]):
+        tk = min(tau[k], t_turn + straight_s)
+        tt = min(tk, t_turn)
+        psi_t = psi0 + side * turn_rate * tt
+        arc = -1j * side * radius * (cmath.exp(1j * psi_t) - e0)
+        pt = p0 + arc + head * (tk - tt) + wind * tk
+        c = _clearance_at(pt, t0 + tau[k], margin, center0, ovel, is_circle, circ_r, closed,
+                          seg_start, seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2)
+        if c < best or k == 0:
+            best = c
+    return best
+
+
+@njit(cache=True)
+def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, psi_nom, tau,
+                   center0, ovel, is_circle, circ_r, closed, seg_start, seg_count, seg_a0,
+                   seg_b0, seg_ab, seg_inv_len2):  # type: ignore[no-untyped-def]
+    """safety.safety_filter for one checked vehicle: (override, heading, airspeed, side,
+    infeasible)."""
+    w = prm[P_WMAX]
+    margin = prm[P_MARGIN]
+    straight = prm[P_SF_STRAIGHT]
+    drift = wind - threat_v
+    v_air = abs(vg - wind)
+    speed = min(max(max(v_air, abs(drift) + 5.0), prm[P_VMIN]), prm[P_VMAX])
+    # safety.escape_heading
+    nc = (normal * drift.conjugate()).real
+    disc = nc * nc - (drift * drift.conjugate()).real + speed * speed
+    kk = nc + math.sqrt(max(disc, 0.0))
+    air = kk * normal - drift if disc >= 0.0 else normal
+    target0 = psi_nom
+    target1 = math.atan2(air.imag, air.real)
+    tr = prm[P_SF_REACTION]
+    if tr > 0:
+        psi_r = psi + u2n * tr
+        if abs(u2n) < 1e-9:
+            arc = u1n * tr * cmath.exp(1j * psi)
+        else:
+            arc = -1j * (u1n / u2n) * (cmath.exp(1j * psi_r) - cmath.exp(1j * psi))
+        p_r = p + arc + wind * tr
+    else:
+        psi_r = psi
+        p_r = p
+    need = prm[P_SF_BUFFER] + (prm[P_SF_RELEASE] if lat != 0 else 0.0)
+    t_r = t + tr
+    best_after = -math.inf
+    for c in range(2):
+        tgt = target0 if c == 0 else target1
+        for s in (1.0, -1.0):
+            v = _escape_clearance(p_r, psi_r, tgt, s, speed, wind, w, tau, straight, t_r,
+                                  margin, center0, ovel, is_circle, circ_r, closed, seg_start,
+                                  seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2)
+            if v > best_after or (c == 0 and s > 0):
+                best_after = v
+        if not best_after < need:  # the reference checks psi_esc only when psi_d fails
+            return False, psi, u1n, 0, False
+    # Act: the best escape from now; columns (psi_d, L), (psi_d, R), (psi_esc, L), (psi_esc, R).
+    now = np.empty(4)
+    for col in range(4):
+        tgt = target0 if col < 2 else target1
+        s = 1.0 if col % 2 == 0 else -1.0
+        now[col] = _escape_clearance(p, psi, tgt, s, speed, wind, w, tau, straight, t, margin,
+                                     center0, ovel, is_circle, circ_r, closed, seg_start,
+                                     seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2)
+    cand = 0
+    for col in range(1, 4):
+        if now[col] > now[cand]:
+            cand = col
+    best_now = now[cand]
+    side = 1.0 if cand % 2 == 0 else -1.0
+    target = target0 if cand // 2 == 0 else target1
+    # Keep a latched side while one of its escapes still clears the buffer (no chatter).
+    if lat > 0:
+        lat_best = max(now[0], now[2])
+        lat_cand = 0 if now[0] >= now[2] else 2
+    else:
+        lat_best = max(now[1], now[3])
+        lat_cand = 1 if now[1] >= now[3] else 3
+    if lat != 0 and lat_best >= prm[P_SF_BUFFER]:
+        side = float(lat)
+        target = target0 if lat_cand // 2 == 0 else target1
+    remaining = _turn_to(psi, target, side)
+    demand = psi + side * min(remaining, 0.5 * math.pi)
+    heading = math.atan2(math.sin(demand), math.cos(demand))
+    return True, heading, speed, int(side), best_now < 0.0
+
+
 def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                     dt_in, live,
                     center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start, seg_count,
                     seg_a0, seg_b0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
                     hd_prev, has_hd, vortex_in, xi_in, valid_prev, has_valid_prev, radius_prev,
-                    has_radius_prev, ff_prev, has_ff_prev,
+                    has_radius_prev, ff_prev, has_ff_prev, side_in, checked_in,
                     valid, psi_d, u1, u2, u3, gvel, r_out, theta, e, v_i, emergency, stagnation,
                     guard, active, reason, field_speed,
                     hd_next, has_hd_next, vortex_out, xi_next, radius_next,
-                    ff_next):  # type: ignore[no-untyped-def]
+                    ff_next, override, side_next, checked_next):  # type: ignore[no-untyped-def]
     """One guidance step (see the module docstring); every output array is overwritten."""
     n = psi_in.shape[0]
     m = center0.shape[0]
@@ -278,7 +428,21 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
     # Obstacles: which pairs are in reach (bounding circles), the fleet-wide flags.
     reach = np.zeros((n, m), dtype=np.bool_)
     any_in_reach = False
-    reach_m = prm[P_WOFF]  # (the safety filter's wider reach is not in the kernel)
+    # The safety filter needs every obstacle it can meet within its horizon: a wider prefilter
+    # (pairs beyond window_off_m get zero weight, so the sources are the same).
+    b_sf = iprm[I_SF] != 0
+    sf_reach = prm[P_WOFF]
+    if b_sf and m > 0:
+        o_speed = 0.0
+        for j in range(m):
+            o_speed = max(o_speed, abs(ovel[j]))
+        sf_reach = (v_max + o_speed + abs(wind)) * (prm[P_SF_HORIZON] + prm[P_SF_REACTION])
+    reach_m = max(sf_reach, prm[P_WOFF])
+    if b_sf:
+        sf_tau = np.arange(0.0, prm[P_SF_HORIZON] + 0.5 * prm[P_SF_SAMPLE], prm[P_SF_SAMPLE])
+    else:
+        sf_tau = np.zeros(0)
+    avoid = np.zeros(n, dtype=np.bool_)
     for j in range(m):
         cj = center0[j] + ovel[j] * t
         lim = bound[j] + (prm[P_MARGIN] + reach_m)
@@ -314,9 +478,10 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
         b_em = False
         b_escape = complex(0.0, 0.0)
         b_active = 0
+        b_deep_c = math.inf
+        b_deep_n = complex(0.0, 0.0)
+        b_deep_j = 0
         if any_in_reach:
-            b_deep_c = math.inf
-            b_deep_n = complex(0.0, 0.0)
             for j in range(m):
                 if not reach[i, j] and (valid[i] or not (is_circle[j] or dense)):
                     # Out of reach: the reference skips the pair or gives it zero weight.
@@ -398,6 +563,7 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                 if bc < b_deep_c or j == 0:
                     b_deep_c = bc
                     b_deep_n = bn
+                    b_deep_j = j
             b_escape = b_deep_n
         else:
             for j in range(m):
@@ -463,9 +629,36 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                 b_ffv = 0.0
             else:
                 b_ffv = _clip(b_ffv, -b_wmax, b_wmax)
+        b_u2 = _clip(b_ffv + prm[P_KPSI] * _wrap(b_psi_d - psi[i]), -b_wmax, b_wmax)
+        # 8. The safety filter (guidance.md 13) on the nominal command.
+        b_over = False
+        if b_sf:
+            b_lat = side_in[i]
+            b_chk = checked_in[i]
+            b_age = t - b_chk
+            # Due: latched, or the check period is over (or time went back).
+            b_due = b_lat != 0 or not (b_age < prm[P_SF_PERIOD]) or b_age < 0
+            checked_next[i] = t if (valid[i] and b_due) else b_chk
+            b_side = 0
+            if (m > 0 and valid[i] and not b_em and b_due and any_in_reach
+                    and b_deep_c < sf_reach):
+                b_over, b_head, b_speed, b_side, b_inf = _safety_filter(
+                    prm, t, bp, psi[i], vg[i], wind, b_lat, b_deep_n, ovel[b_deep_j], bu1,
+                    b_u2, b_psi_d, sf_tau, center0, ovel, is_circle, circ_r, closed,
+                    seg_start, seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2)
+                if b_over:
+                    avoid[i] = b_inf
+                    b_psi_d = b_head
+                    bu1 = b_speed
+                    b_u2 = _clip(prm[P_KPSI] * _wrap(b_psi_d - psi[i]), -b_wmax, b_wmax)
+            side_next[i] = b_side
+        else:
+            side_next[i] = 0
+            checked_next[i] = checked_in[i]
+        override[i] = b_over
         psi_d[i] = b_psi_d
         u1[i] = bu1
-        u2[i] = _clip(b_ffv + prm[P_KPSI] * _wrap(b_psi_d - psi[i]), -b_wmax, b_wmax)
+        u2[i] = b_u2
         emergency[i] = b_em
         stagnation[i] = b_stag
         active[i] = b_active
@@ -484,7 +677,7 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
             g = u1[i] * cmath.exp(1j * psi_d[i]) + wind
             gvel[i, 0] = g.real
             gvel[i, 1] = g.imag
-            reason[i] = orbit_code
+            reason[i] = (orbit_code | AVOIDANCE) if avoid[i] else orbit_code
             field_speed[i] = v0
             hd_next[i] = psi_d[i]
         else:
@@ -505,7 +698,8 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
         has_hd_next[i] = has_hd[i] or valid[i]
         if use_pi:
             off_orbit = abs(r_out[i] - radius[i]) > prm[P_RZONE]
-            freeze = active[i] > 0 or emergency[i] or stagnation[i] or guard[i] or off_orbit
+            freeze = (active[i] > 0 or emergency[i] or stagnation[i] or guard[i] or off_orbit
+                      or override[i])
             dti = dt[i]
             reset = (live_changed or dti <= 0 or dti > prm[P_GAP] or not has_hd[i]
                      or not valid[i])
@@ -568,6 +762,10 @@ def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, 
     vp_a = np.zeros(n, dtype=np.bool_)
     rad_a, rad_b = np.zeros(n), np.zeros(n)
     ff_a, ff_b = np.zeros(n), np.zeros(n)
+    side_a = np.zeros(n, dtype=np.int8)
+    side_b = np.zeros(n, dtype=np.int8)
+    chk_a, chk_b = np.full(n, -np.inf), np.full(n, -np.inf)
+    override = np.zeros(n, dtype=np.bool_)
     has_prev = False
     valid = np.zeros(n, dtype=np.bool_)
     psi_d, u1, u2, u3 = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
@@ -591,16 +789,18 @@ def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, 
                             center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start,
                             seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2, seg_len, seg_rot,
                             seg_coef, seg_away, hd_a, has_a, vx_a, xi_a, vp_a, has_prev, rad_a,
-                            has_prev, ff_a, has_prev,
+                            has_prev, ff_a, has_prev, side_a, chk_a,
                             valid, psi_d, u1, u2, u3, gvel, r_o, th, e, v_i, emergency,
                             stagnation, guard, active, reason, fs,
-                            hd_b, has_b, vx_b, xi_b, rad_b, ff_b)
+                            hd_b, has_b, vx_b, xi_b, rad_b, ff_b, override, side_b, chk_b)
             hd_a, hd_b = hd_b, hd_a
             has_a, has_b = has_b, has_a
             vx_a, vx_b = vx_b, vx_a
             xi_a, xi_b = xi_b, xi_a
             rad_a, rad_b = rad_b, rad_a
             ff_a, ff_b = ff_b, ff_a
+            side_a, side_b = side_b, side_a
+            chk_a, chk_b = chk_b, chk_a
             vp_a[:] = valid
             has_prev = True
         rec = k % record_every == 0
@@ -612,7 +812,7 @@ def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, 
                 h_out[row, i] = h[i]
                 psi_out[row, i] = psi[i]
                 reason_out[row, i] = reason[i]
-                override_out[row, i] = False
+                override_out[row, i] = override[i]
                 v0_out[row, i] = fs[i]
         if k < steps:
             wrap = False
