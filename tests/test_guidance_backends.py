@@ -4,7 +4,10 @@ Property: on random fleets, obstacles (circles, walls, polygons, moving or not),
 guidance states, both give the same commands and the same next state to 1e-9 (relative above
 1), including the edge cases the strategies force: vehicles at the target (target guard),
 inside obstacles (emergency), a stagnation ratio that always trips, non-finite and not-live
-vehicles, coincident vehicles.
+vehicles, coincident vehicles. With the safety filter on (``safety_scene``): obstacles (some
+moving) placed near the vehicles, latched sides and check times in the state, and several steps
+in a row from the reference's state, so that due and not-due checks, latching and release and
+the AVOIDANCE bit all occur.
 
 Near a branch threshold (saturation, the emergency boundary, atan2's cut at
 +-pi) the two may take different branches. Such inputs are FOUND, not listed: when the two
@@ -42,7 +45,7 @@ from companion.guidance import (
     ObstacleSet,
     guidance_step,
 )
-from sim.world.scenario import load_scenario
+from sim.world.scenario import load_scenario, load_scenario_mapping, scenario_from_mapping
 from sim.world.simulator import simulate
 
 TOL = 1e-9
@@ -57,6 +60,20 @@ PARAM_CHOICES: list[GuidanceParams] = [
     PAPER.with_changes(phase_law="chain", phase_spacing_rad=math.radians(90)),
     PAPER.with_changes(feedforward=False, stagnation_ratio=1.5),  # stagnation everywhere
     PRESETS["phase-pi"].with_changes(safety_filter=False, target_guard_radius_m=400.0),
+    PRESETS["phase-pi"],
+    PRESETS["companion-20hz"],
+]
+
+SAFETY_CHOICES: list[GuidanceParams] = [
+    PRESETS["phase-pi"],
+    PRESETS["companion-20hz"],
+    PRESETS["phase-pi"].with_changes(safety_check_period_s=0.0),
+    # No reaction arc (tr = 0), the filter checked every step.
+    PRESETS["companion-20hz"].with_changes(safety_reaction_s=0.0, safety_check_period_s=0.0),
+    PRESETS["phase-pi"].with_changes(vortex_gain=0.3, safety_buffer_m=40.0,
+                                     safety_horizon_s=20.0, safety_sample_s=0.5),
+    # The filter alone (no sources): it overrides far more often.
+    PRESETS["companion-20hz"].with_changes(source_strength_m_s=0.0, safe_source_gain=0.0),
 ]
 
 
@@ -146,7 +163,79 @@ def scene(draw: Any) -> tuple[GuidanceParams, ObstacleSet, GuidanceState, Guidan
             phase_integral_rad_s=np.array([draw(st.floats(-0.003, 0.003)) for _ in range(n)]),
             valid_prev=np.array([draw(st.booleans()) for _ in range(n)]),
             radius_m=np.array([draw(st.floats(270.0, 330.0)) for _ in range(n)]),
-            feedforward_rad_s=np.array([draw(st.floats(-0.2, 0.2)) for _ in range(n)]))
+            feedforward_rad_s=np.array([draw(st.floats(-0.2, 0.2)) for _ in range(n)]),
+            **safety_memory(draw, n, inputs.t_s))
+    return params, obs, state, inputs
+
+
+def safety_memory(draw: Any, n: int, t_s: float) -> dict[str, Any]:
+    """The filter's state: none yet, or latched sides and check times (due or not, in the
+    future: a restarted clock)."""
+    if not draw(st.booleans()):
+        return {}
+    side = np.array([draw(st.sampled_from([-1, 0, 0, 1])) for _ in range(n)], dtype=np.int8)
+    checked = np.array([t_s - draw(st.sampled_from([math.inf, 0.0, 0.05, 0.1, 0.24, 0.25, 0.3,
+                                                    5.0, -1.0])) for _ in range(n)])
+    return {"safety_side": None if draw(st.integers(0, 5)) == 0 else side,
+            "safety_checked_s": None if draw(st.integers(0, 5)) == 0 else checked}
+
+
+@st.composite
+def safety_scene(draw: Any) -> tuple[GuidanceParams, ObstacleSet, GuidanceState,
+                                     GuidanceInputs]:
+    """Obstacles within a few hundred metres of the vehicles, vehicles flying at them or past
+    them, the filter's memory drawn (latched sides, check times)."""
+    params = draw(st.sampled_from(SAFETY_CHOICES))
+    n = draw(st.integers(1, 4))
+    m = draw(st.integers(1, 4))
+    centre = np.array([draw(st.floats(-300.0, 300.0)), draw(st.floats(-300.0, 300.0))])
+    obstacles = []
+    for j in range(m):
+        kind = draw(st.sampled_from(["circle", "wall", "polygon", "triangle"]))
+        cx, cy = centre + np.array([draw(st.floats(-250.0, 250.0)),
+                                    draw(st.floats(-250.0, 250.0))])
+        vel = draw(st.sampled_from([(0.0, 0.0), (0.0, 5.0), (-3.0, 2.0), (12.0, -6.0)]))
+        size = draw(st.floats(10.0, 150.0))
+        name = f"o{j}"
+        if kind == "circle":
+            ob = Obstacle(name, "circle", ((cx, cy),), radius_m=size, velocity_m_s=vel)
+        elif kind == "wall":
+            a = draw(st.floats(0.0, math.pi))
+            ob = Obstacle(name, "wall", ((cx, cy), (cx + size * math.cos(a),
+                                                    cy + size * math.sin(a))), velocity_m_s=vel)
+        elif kind == "triangle":
+            ob = Obstacle(name, "polygon", ((cx, cy), (cx + size, cy), (cx, cy + size)),
+                          velocity_m_s=vel)
+        else:
+            h = size / 2
+            ob = Obstacle(name, "polygon", ((cx - h, cy - h), (cx + h, cy - h),
+                                            (cx + h, cy + h), (cx - h, cy + h)),
+                          velocity_m_s=vel)
+        obstacles.append(ob)
+    obs = ObstacleSet.compile(obstacles)
+    t_s = draw(st.floats(0.0, 60.0))
+    pos = np.empty((n, 2))
+    psi = np.empty(n)
+    for i in range(n):
+        # Somewhere around an obstacle (at its position at t_s), heading roughly at it or not.
+        o = obstacles[draw(st.integers(0, m - 1))]
+        here = np.array(o.points_m[0]) + t_s * np.array(o.velocity_m_s)
+        dist = draw(st.floats(60.0, 700.0))
+        bearing = draw(st.floats(-math.pi, math.pi))
+        pos[i] = here + dist * np.array([math.cos(bearing), math.sin(bearing)])
+        psi[i] = math.remainder(bearing + math.pi + draw(st.floats(-1.2, 1.2)), 2 * math.pi)
+    speed = draw(st.floats(12.0, 30.0))
+    vel_xy = speed * np.column_stack([np.cos(psi), np.sin(psi)])
+    wind = np.array([draw(st.floats(-8.0, 8.0)), draw(st.floats(-8.0, 8.0))])
+    live = np.array([draw(st.integers(0, 7)) > 0 for _ in range(n)])
+    target = centre + np.array([draw(st.floats(-600.0, 600.0)), draw(st.floats(-600.0, 600.0))])
+    inputs = GuidanceInputs(
+        t_s=t_s, position_m=pos, ground_velocity_m_s=vel_xy, heading_rad=psi,
+        altitude_m=np.full(n, 100.0), altitude_target_m=np.full(n, 100.0),
+        dt_s=np.full(n, draw(st.sampled_from([0.0, 0.05]))), live=live,
+        target_position_m=target, target_velocity_m_s=(0.0, draw(st.floats(-10.0, 10.0))),
+        wind_m_s=wind)
+    state = replace(GuidanceState.initial(n, obs.count), **safety_memory(draw, n, t_s))
     return params, obs, state, inputs
 
 
@@ -159,7 +248,8 @@ def _diff(name: str, a: Any, b: Any) -> float:
         return math.inf
     if x.size == 0:
         return 0.0
-    d = np.abs(x - y)
+    with np.errstate(invalid="ignore"):  # (equal infinities: a check time never set)
+        d = np.where(x == y, 0.0, np.abs(x - y))
     if name in ANGLE_FIELDS:
         d = np.abs(np.arctan2(np.sin(x - y), np.cos(x - y)))
     scale = np.maximum(np.abs(x), 1.0)
@@ -218,6 +308,13 @@ NEAR_THRESHOLD_SEEN: list[int] = []
 
 def check_step(params: GuidanceParams, obs: ObstacleSet, state: GuidanceState,
                inputs: GuidanceInputs) -> tuple[GuidanceState, GuidanceState]:
+    _, ref_state, fast_state = check_step_commands(params, obs, state, inputs)
+    return ref_state, fast_state
+
+
+def check_step_commands(params: GuidanceParams, obs: ObstacleSet, state: GuidanceState,
+                        inputs: GuidanceInputs) -> tuple[Any, GuidanceState, GuidanceState]:
+    """check_step, also returning the reference's commands."""
     assert gf.backend_for(params) == "numba"
     ref_cmds, ref_state = guidance_step(params, obs, state, inputs)
     fast_cmds, fast_state = gf.guidance_step(params, obs, state, inputs)
@@ -228,7 +325,7 @@ def check_step(params: GuidanceParams, obs: ObstacleSet, state: GuidanceState,
         NEAR_THRESHOLD_SEEN.append(1)
         assert_valid(params, ref_cmds)
         assert_valid(params, fast_cmds)
-    return ref_state, fast_state
+    return ref_cmds, ref_state, fast_state
 
 
 def _run(data: tuple[GuidanceParams, ObstacleSet, GuidanceState, GuidanceInputs]) -> None:
@@ -238,6 +335,80 @@ def _run(data: tuple[GuidanceParams, ObstacleSet, GuidanceState, GuidanceInputs]
     moved = replace(inputs, t_s=inputs.t_s + 0.05,
                     position_m=inputs.position_m + 0.05 * inputs.ground_velocity_m_s)
     check_step(params, obs, ref_state, moved)
+
+
+SAFETY_STEPS = 6
+"""Steps in a row of a safety scene (0.05 s apart: the 0.25 s check period comes due)."""
+SAFETY_SEEN: dict[str, int] = {"override": 0, "latched": 0, "not_due": 0, "avoidance": 0}
+
+
+def _run_safety(data: tuple[GuidanceParams, ObstacleSet, GuidanceState, GuidanceInputs]
+                ) -> None:
+    params, obs, state, inputs = data
+    dt = 0.05
+    for _ in range(SAFETY_STEPS):
+        ref_cmds, ref_state, _ = check_step_commands(params, obs, state, inputs)
+        # What the multi-step paths went through (the report of the last run, not asserted).
+        SAFETY_SEEN["override"] += int(ref_cmds.safety_override.any())
+        SAFETY_SEEN["latched"] += int(state.safety_side is not None
+                                      and bool(state.safety_side.any()))
+        SAFETY_SEEN["avoidance"] += int(bool(np.any(ref_cmds.infeasible_reason & 4)))
+        assert ref_state.safety_checked_s is not None
+        SAFETY_SEEN["not_due"] += int(bool(np.any(
+            ref_cmds.valid & (ref_state.safety_checked_s != inputs.t_s))))
+        # Fly the commands for dt (the kinematics of sim.world, without their limits).
+        psi = inputs.heading_rad + ref_cmds.turn_rate_rad_s * dt
+        air = ref_cmds.airspeed_m_s[:, None] * np.column_stack([np.cos(psi), np.sin(psi)])
+        vel = air + np.asarray(inputs.wind_m_s)
+        inputs = replace(inputs, t_s=inputs.t_s + dt, position_m=inputs.position_m + vel * dt,
+                         ground_velocity_m_s=vel, heading_rad=psi, dt_s=np.full(psi.shape, dt))
+        state = ref_state
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(safety_scene())
+def test_backends_agree_safety_filter(data: tuple[GuidanceParams, ObstacleSet, GuidanceState,
+                                                  GuidanceInputs]) -> None:
+    _run_safety(data)
+
+
+@pytest.mark.slow
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(safety_scene())
+def test_backends_agree_safety_filter_many(data: tuple[GuidanceParams, ObstacleSet,
+                                                       GuidanceState, GuidanceInputs]) -> None:
+    _run_safety(data)
+
+
+def test_safety_filter_state_round_trip() -> None:
+    """The filter's state: None in, arrays out (as the reference returns them); a latched
+    vehicle is checked at every step, an unlatched one once per check period; off: None."""
+    params = PRESETS["phase-pi"]
+    obs = ObstacleSet.compile([Obstacle("c", "circle", ((0.0, 0.0),), radius_m=100.0)])
+    n = 3
+    inputs = GuidanceInputs(
+        t_s=10.0, position_m=np.array([[-400.0, 0.0], [-400.0, 40.0], [3000.0, 3000.0]]),
+        ground_velocity_m_s=np.array([[25.0, 0.0], [25.0, 0.0], [0.0, 25.0]]),
+        heading_rad=np.array([0.0, 0.0, math.pi / 2]), altitude_m=np.full(n, 100.0),
+        altitude_target_m=np.full(n, 100.0), dt_s=np.full(n, 0.05),
+        live=np.array([True, True, False]), target_position_m=(-2000.0, 0.0),
+        target_velocity_m_s=(0.0, 0.0), wind_m_s=(0.0, 0.0))
+    state = GuidanceState.initial(n, obs.count)
+    assert state.safety_side is None and state.safety_checked_s is None
+    ref_state, fast_state = check_step(params, obs, state, inputs)
+    assert fast_state.safety_side is not None and fast_state.safety_checked_s is not None
+    assert fast_state.safety_side.dtype == np.int8
+    assert np.array_equal(fast_state.safety_side, ref_state.safety_side)
+    assert np.array_equal(fast_state.safety_checked_s, ref_state.safety_checked_s)
+    assert fast_state.safety_checked_s[2] == -np.inf  # not live: never checked
+    later = replace(inputs, t_s=10.1)
+    latched = replace(ref_state, safety_side=np.array([1, 0, 0], dtype=np.int8))
+    _, fast2 = check_step(params, obs, latched, later)
+    assert fast2.safety_checked_s is not None
+    assert list(fast2.safety_checked_s[:2]) == [10.1, 10.0]  # latched: due; unlatched: not
+    off = params.with_changes(safety_filter=False)
+    _, fast_off = check_step(off, obs, latched, later)
+    assert fast_off.safety_side is None and fast_off.safety_checked_s is None
 
 
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -277,16 +448,30 @@ def test_parallel_variant_agrees() -> None:
 
 
 def test_fallbacks_and_switch(monkeypatch: pytest.MonkeyPatch) -> None:
-    assert gf.backend_for(PRESETS["phase-pi"]) == "numpy"  # safety filter: reference
+    assert gf.backend_for(PRESETS["phase-pi"]) == "numba"  # the safety filter is compiled
+    assert gf.unsupported_reason(PRESETS["companion-20hz"]) is None
     assert gf.unsupported_reason(PAPER.with_changes(formulation="B")) == "formulation B"
+    assert gf.backend_for(PRESETS["phase-pi"].with_changes(formulation="B")) == "numpy"
     assert gf.backend_for(PAPER) == "numba"
     monkeypatch.setenv(gf.BACKEND_ENV, "numpy")
     assert gf.backend_for(PAPER) == "numpy"
 
 
+PAPER_YAML = Path(__file__).resolve().parent.parent / "configs" / "paper.yaml"
+
+
 def _short_paper(duration_s: float) -> Any:
-    scn = load_scenario(Path(__file__).resolve().parent.parent / "configs" / "paper.yaml")
+    scn = load_scenario(PAPER_YAML)
     return replace(scn, duration_s=duration_s)
+
+
+def _paper_phase_pi(duration_s: float) -> Any:
+    """configs/paper.yaml with ``guidance: {preset: phase-pi}`` (the default preset: the
+    safety filter on)."""
+    data = load_scenario_mapping(PAPER_YAML)
+    data["guidance"] = {"preset": "phase-pi"}
+    data["duration_s"] = duration_s
+    return scenario_from_mapping(data, str(PAPER_YAML))
 
 
 def _compare_runs(scn: Any) -> None:
@@ -329,6 +514,18 @@ def test_simulate_matches_reference_short() -> None:
 @pytest.mark.slow
 def test_simulate_matches_reference_paper() -> None:
     _compare_runs(_short_paper(500.0))
+
+
+def test_simulate_phase_pi_compiled_short() -> None:
+    scn = _paper_phase_pi(20.0)
+    assert scn.guidance.safety_filter
+    assert gf.backend_for(scn.guidance) == "numba"
+    _compare_runs(scn)
+
+
+@pytest.mark.slow
+def test_simulate_phase_pi_compiled_paper() -> None:
+    _compare_runs(_paper_phase_pi(500.0))
 
 
 def test_near_threshold_probe_finds_the_emergency_boundary() -> None:

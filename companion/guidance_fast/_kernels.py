@@ -193,8 +193,7 @@ def _clearance_at(x, t_s, margin, center0, ovel, is_circle, circ_r, closed, seg_
                 if ((yy < 0) != (yb < 0)) and ((side < 0) == (ab.imag > 0)):
                     cross += 1
             d = (-dmin if (closed[j] and cross % 2 == 1) else dmin) - margin
-        if d < out:
-            out = d
+        out = min(out, d)
     return out
 
 
@@ -234,7 +233,7 @@ def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, ps
     straight = prm[P_SF_STRAIGHT]
     drift = wind - threat_v
     v_air = abs(vg - wind)
-    speed = min(max(max(v_air, abs(drift) + 5.0), prm[P_VMIN]), prm[P_VMAX])
+    speed = min(max(v_air, abs(drift) + 5.0, prm[P_VMIN]), prm[P_VMAX])
     # safety.escape_heading
     nc = (normal * drift.conjugate()).real
     disc = nc * nc - (drift * drift.conjugate()).real + speed * speed
