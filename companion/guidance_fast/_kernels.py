@@ -200,9 +200,10 @@ def _clearance_at(x, t_s, margin, center0, ovel, is_circle, circ_r, closed, seg_
 @njit(cache=True)
 def _escape_clearance(p0, psi0, target, side, speed, wind, turn_rate, tau, straight_s, t0,
                       margin, center0, ovel, is_circle, circ_r, closed, seg_start, seg_count,
-                      seg_a0, seg_b0, seg_ab, seg_inv_len2):  # type: ignore[no-untyped-def]
+                      seg_a0, seg_b0, seg_ab, seg_inv_len2, stop_below):  # type: ignore[no-untyped-def]
     """The smallest clearance along the escape E_side to ``target`` from (p0, psi0) at t0
-    (safety.escape_points then clearance_at, at the offsets ``tau``)."""
+    (safety.escape_points then clearance_at, at the offsets ``tau``); it stops at the first
+    sample below ``stop_below`` (then only "below" is exact: all a pass/fail check needs)."""
     alpha = max(_turn_to(psi0, target, side), 0.0)
     t_turn = alpha / turn_rate
     radius = speed / turn_rate
@@ -219,6 +220,8 @@ def _escape_clearance(p0, psi0, target, side, speed, wind, turn_rate, tau, strai
                           seg_start, seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2)
         if c < best or k == 0:
             best = c
+        if best < stop_below:
+            break
     return best
 
 
@@ -254,17 +257,17 @@ def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, ps
         p_r = p
     need = prm[P_SF_BUFFER] + (prm[P_SF_RELEASE] if lat != 0 else 0.0)
     t_r = t + tr
-    best_after = -math.inf
+    # The nominal command stands as soon as one escape after the reaction keeps ``need``
+    # (the reference takes the best of the psi_d pair, then of the psi_esc pair: the same
+    # decision; only the decision is used).
     for c in range(2):
         tgt = target0 if c == 0 else target1
         for s in (1.0, -1.0):
             v = _escape_clearance(p_r, psi_r, tgt, s, speed, wind, w, tau, straight, t_r,
                                   margin, center0, ovel, is_circle, circ_r, closed, seg_start,
-                                  seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2)
-            if v > best_after or (c == 0 and s > 0):
-                best_after = v
-        if not best_after < need:  # the reference checks psi_esc only when psi_d fails
-            return False, psi, u1n, 0, False
+                                  seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2, need)
+            if not v < need:
+                return False, psi, u1n, 0, False
     # Act: the best escape from now; columns (psi_d, L), (psi_d, R), (psi_esc, L), (psi_esc, R).
     now = np.empty(4)
     for col in range(4):
@@ -272,7 +275,8 @@ def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, ps
         s = 1.0 if col % 2 == 0 else -1.0
         now[col] = _escape_clearance(p, psi, tgt, s, speed, wind, w, tau, straight, t, margin,
                                      center0, ovel, is_circle, circ_r, closed, seg_start,
-                                     seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2)
+                                     seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2,
+                                     -math.inf)
     cand = 0
     for col in range(1, 4):
         if now[col] > now[cand]:
