@@ -365,7 +365,7 @@ def _run_safety(data: tuple[GuidanceParams, ObstacleSet, GuidanceState, Guidance
         state = ref_state
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(safety_scene())
 def test_backends_agree_safety_filter(data: tuple[GuidanceParams, ObstacleSet, GuidanceState,
                                                   GuidanceInputs]) -> None:
