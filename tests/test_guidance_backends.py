@@ -426,7 +426,9 @@ def test_backends_agree_many(data: tuple[GuidanceParams, ObstacleSet, GuidanceSt
     _run(data)
 
 
-def test_parallel_variant_agrees() -> None:
+@pytest.mark.parametrize("params", [PAPER.with_changes(vortex_gain=0.3), PRESETS["phase-pi"]],
+                         ids=["paper-vortex", "phase-pi"])
+def test_parallel_variant_agrees(params: GuidanceParams) -> None:
     rng = np.random.default_rng(7)
     n = 300
     obs = ObstacleSet.compile([Obstacle(f"c{j}", "circle", ((float(x), float(y)),),
@@ -439,12 +441,12 @@ def test_parallel_variant_agrees() -> None:
         heading_rad=psi, altitude_m=np.full(n, 100.0), altitude_target_m=np.full(n, 100.0),
         dt_s=np.full(n, 0.05), live=np.ones(n, dtype=bool), target_position_m=(0.0, 0.0),
         target_velocity_m_s=(0.0, 5.0), wind_m_s=(1.0, 0.0))
-    params = PAPER.with_changes(vortex_gain=0.3)
     state = GuidanceState.initial(n, obs.count)
-    ref, _ = guidance_step(params, obs, state, inputs)
+    ref, ref_state = guidance_step(params, obs, state, inputs)
     for par in (False, True):
-        fast, _ = gf.guidance_step(params, obs, state, inputs, parallel=par)
+        fast, fast_state = gf.guidance_step(params, obs, state, inputs, parallel=par)
         assert not mismatches(ref, fast)
+        assert not mismatches(ref_state, fast_state)
 
 
 def test_fallbacks_and_switch(monkeypatch: pytest.MonkeyPatch) -> None:
