@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from companion import guidance_fast
 from companion.adapters import Setpoint
 from companion.geofence import FenceResult, Geofence
 from companion.guidance import (
@@ -72,12 +73,20 @@ class FleetGuidance:
     geofence: Geofence | None = None
     state: GuidanceState = field(init=False)
     _last_state_s: list[float | None] = field(init=False)
+    backend: str = field(init=False)
+    """"numba" or "numpy": the guidance step this fleet runs (guidance_fast.backend_for)."""
     _stale_target: TargetState | None = field(default=None, init=False)
 
     def __post_init__(self) -> None:
         n = len(self.altitudes_m)
         self.state = GuidanceState.initial(n, self.obstacles.count)
         self._last_state_s = [None] * n
+        # The compiled step where it runs these parameters (the same commands to 1e-9,
+        # tests/test_guidance_backends.py; about a tenth of the numpy step's CPU for a few
+        # vehicles), loaded from numba's cache here, before any control loop runs.
+        self.backend = guidance_fast.backend_for(self.params)
+        if self.backend == "numba":
+            guidance_fast.warm_up()
 
     def set_obstacles(self, obstacles: ObstacleSet) -> None:
         """A new obstacle set (from the bus): per-obstacle memory starts afresh."""
@@ -145,7 +154,8 @@ class FleetGuidance:
             altitude_target_m=np.array(self.altitudes_m, dtype=float), dt_s=dt, live=live,
             target_position_m=(tgt.x_m, tgt.y_m), target_velocity_m_s=(tgt.vx_m_s, tgt.vy_m_s),
             wind_m_s=self.wind_m_s if wind_m_s is None else wind_m_s)
-        cmds, self.state = guidance_step(self.params, self.obstacles, self.state, inputs)
+        step = guidance_fast.guidance_step if self.backend == "numba" else guidance_step
+        cmds, self.state = step(self.params, self.obstacles, self.state, inputs)
         ground_v = np.asarray(cmds.ground_velocity_m_s, dtype=float)
         climb = np.asarray(cmds.climb_rate_m_s, dtype=float)
         heading = np.asarray(cmds.heading_rad, dtype=float)
