@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from companion import guidance_fast
 from companion.adapters import fleet_params, make_adapter
 from companion.adapters.autopilots import FENCE_PARAMS, resolve_modes
 from companion.bus.fleet_bus import FleetBus
@@ -83,6 +84,9 @@ class FleetService(ServiceRestarts, ServiceBus):
         self.dry_run = dry_run
         self.log_dir = log_dir
         self.source = source
+        # Load the compiled guidance before the mission clock starts: "epoch: now" is this
+        # instant, and at time scale 10 the second it takes would be 10 mission s without ticks.
+        guidance_fast.warm_up()
         self.clock = clock or MissionClock(parse_epoch(config.mission.epoch),
                                            config.mission.time_scale)
         params = config.guidance.to_params()
