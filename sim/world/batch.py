@@ -36,6 +36,7 @@ from companion.guidance.arrays import BoolArray, ComplexArray, FloatArray, Int8A
 from companion.guidance.obstacles import evaluate, window_weight
 from companion.guidance.phase_keeping import TWO_PI, uses_ring
 from companion.guidance.safety import ORBIT_NONE, ORBIT_SPEED
+from companion.guidance.step import _angle, _clip, _wrap
 from companion.targets import ConstantVelocityTarget
 from sim.world.kinematics import AirframeLimits
 from sim.world.scenario import Scenario, start_arrays
@@ -137,21 +138,6 @@ class _Commands:
     infeasible_reason: Int8Array
     field_speed_m_s: FloatArray
     safety_override: BoolArray
-
-
-def _clip(x: FloatArray, lo: float | FloatArray, hi: float | FloatArray) -> FloatArray:
-    out: FloatArray = np.minimum(np.maximum(x, lo), hi)
-    return out
-
-
-def _angle(z: ComplexArray) -> FloatArray:
-    out: FloatArray = np.arctan2(z.imag, z.real)
-    return out
-
-
-def _wrap(angle: FloatArray) -> FloatArray:
-    out: FloatArray = np.arctan2(np.sin(angle), np.cos(angle))
-    return out
 
 
 def _phase_errors(theta: FloatArray, lam: int, spacing_rad: float | None, law: str,
