@@ -177,11 +177,10 @@ def _scaled(progress: Progress | None, start: int, size: int, total: int) -> Pro
     return lambda f: report((start + f * size) / max(total, 1))
 
 
-def run_local(sweep: Sweep, out: Path, *, backend: str = "numpy", force: bool = False,
-              progress: Progress | None = None, chunk_runs: int | None = None
-              ) -> dict[str, Any]:
-    """The sweep in this process, chunk after chunk; returns a summary."""
-    t0 = time.perf_counter()
+def _plan(sweep: Sweep, out: Path, chunk_runs: int | None, force: bool,
+          progress: Progress | None) -> tuple[str, list[Run], list[list[Run]], list[int], int]:
+    """Both runners' start: the code version, the runs and their chunks, the chunks still to
+    fly (prepare_out: resume or refuse) and the runs already done (reported as progress)."""
     code = code_version()
     runs = sweep.runs()
     chunks = chunks_of(runs, chunk_runs or sweep.config.chunk_runs)
@@ -189,6 +188,15 @@ def run_local(sweep: Sweep, out: Path, *, backend: str = "numpy", force: bool = 
     done = len(runs) - sum(len(chunks[i]) for i in todo)
     if progress is not None:
         progress(done / len(runs))
+    return code, runs, chunks, todo, done
+
+
+def run_local(sweep: Sweep, out: Path, *, backend: str = "numpy", force: bool = False,
+              progress: Progress | None = None, chunk_runs: int | None = None
+              ) -> dict[str, Any]:
+    """The sweep in this process, chunk after chunk; returns a summary."""
+    t0 = time.perf_counter()
+    code, runs, chunks, todo, done = _plan(sweep, out, chunk_runs, force, progress)
     for i in todo:
         within = _scaled(progress, done, len(chunks[i]), len(runs))
         write_chunk(out, i, chunk_rows(sweep, chunks[i], code, backend, within))
@@ -211,13 +219,7 @@ def run_dask(sweep: Sweep, out: Path, *, scheduler: str | None = None, workers: 
     from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
 
     t0 = time.perf_counter()
-    code = code_version()
-    runs = sweep.runs()
-    chunks = chunks_of(runs, chunk_runs or sweep.config.chunk_runs)
-    todo = prepare_out(out, sweep, code, len(chunks), len(runs), force=force)
-    done = len(runs) - sum(len(chunks[i]) for i in todo)
-    if progress is not None:
-        progress(done / len(runs))
+    code, runs, chunks, todo, done = _plan(sweep, out, chunk_runs, force, progress)
     cluster = None
     own = client is None
     if own:
