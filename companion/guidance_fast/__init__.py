@@ -128,30 +128,30 @@ def pack_params(params: GuidanceParams) -> tuple[Any, Any]:
 
 
 def pack_obstacles(obs: ObstacleSet, margin_m: float) -> tuple[Any, ...]:
-    """The kernel's obstacle arrays, in its argument order (cached per set and margin)."""
+    """The kernel's six obstacle arrays (per obstacle: complex centre and velocity, float
+    radii, bool shape flags, int segment ranges; per segment: complex and float rows), cached
+    per set and margin."""
     key = (id(obs), margin_m)
     hit = _obstacle_cache.get(key)
     if hit is not None and hit[0] is obs:
         return hit[1]
+
+    def rows(dtype: Any, *columns: Any) -> Any:
+        m = len(columns[0])
+        out = np.empty((len(columns), m), dtype=dtype)
+        for i, c in enumerate(columns):
+            out[i] = c
+        return out
+
     c128, f64 = np.complex128, np.float64
     packed = (
-        np.ascontiguousarray(obs.center0, dtype=c128),
-        np.ascontiguousarray(obs.velocity, dtype=c128),
-        np.ascontiguousarray(obs.bound_radius_m, dtype=f64),
-        np.ascontiguousarray(obs.equivalent_radius_m, dtype=f64),
-        np.ascontiguousarray(obs.is_circle, dtype=np.bool_),
-        np.ascontiguousarray(obs.circle_radius_m, dtype=f64),
-        np.ascontiguousarray(obs.closed, dtype=np.bool_),
-        np.ascontiguousarray(obs.seg_start, dtype=np.int64),
-        np.ascontiguousarray(obs.seg_count, dtype=np.int64),
-        np.ascontiguousarray(obs.seg_a0, dtype=c128),
-        np.ascontiguousarray(obs.seg_b0, dtype=c128),
-        np.ascontiguousarray(obs.seg_ab, dtype=c128),
-        np.ascontiguousarray(obs.seg_inv_len2, dtype=f64),
-        np.ascontiguousarray(obs.seg_length_m, dtype=f64),
-        np.ascontiguousarray(obs.seg_rotation, dtype=c128),
-        np.ascontiguousarray(obs.source_coefficient(margin_m), dtype=c128),
-        np.ascontiguousarray(obs.seg_away, dtype=c128),
+        rows(c128, obs.center0, obs.velocity),
+        rows(f64, obs.bound_radius_m, obs.equivalent_radius_m, obs.circle_radius_m),
+        rows(np.bool_, obs.is_circle, obs.closed),
+        rows(np.int64, obs.seg_start, obs.seg_count),
+        rows(c128, obs.seg_a0, obs.seg_b0, obs.seg_ab, obs.seg_rotation,
+             obs.source_coefficient(margin_m), obs.seg_away),
+        rows(f64, obs.seg_inv_len2, obs.seg_length_m),
     )
     if len(_obstacle_cache) > 64:
         _obstacle_cache.clear()
@@ -159,8 +159,53 @@ def pack_obstacles(obs: ObstacleSet, margin_m: float) -> tuple[Any, ...]:
     return packed
 
 
-def _f64(a: Any) -> Any:
-    return np.ascontiguousarray(a, dtype=np.float64)
+class Stepper:
+    """The compiled step for one fleet size, parameters and obstacle set, with its buffers
+    allocated once: the fast path for a loop that calls the step from Python (a simulator of
+    its own, a sweep). ``guidance_step`` is the same kernel behind the reference's dataclasses.
+
+    Write the vehicles' inputs into ``vehicles`` (rows ``V_X, V_Y, V_VX, V_VY, V_PSI, V_H,
+    V_HT`` (altitude target), ``V_DT`` of ``companion.guidance_fast``; one column per vehicle)
+    and ``live``, then call ``step``. Its outputs are rows of ``commands_f`` (``O_*``: heading,
+    airspeed, turn and climb rate, ...), ``commands_b`` (``B_*``) and ``commands_i`` (``N_*``),
+    valid until the next ``step`` (two buffer sets, swapped: a step reads the last one's
+    outputs as its state). ``reset()`` forgets the state (as ``GuidanceState.initial``)."""
+
+    def __init__(self, params: GuidanceParams, obstacles: ObstacleSet, n: int, *,
+                 parallel: bool = False) -> None:
+        reason = unsupported_reason(params)
+        if not available() or reason is not None:
+            raise ValueError(f"the compiled step cannot run these parameters "
+                             f"({reason or 'numba missing or UAV_GUIDANCE_BACKEND=numpy'})")
+        k = _load()
+        self.params = params
+        self._prm, self._iprm = pack_params(params)
+        self._obs = pack_obstacles(obstacles, params.inflation_margin_m)
+        self._kernel = k.guidance_kernel_parallel if parallel else k.guidance_kernel
+        self.vehicles = np.zeros((k.V_COUNT, n))
+        self.live = np.ones(n, dtype=np.bool_)
+        self._scal = np.zeros(k.S_COUNT)
+        m = self._obs[0].shape[1]
+        self._bufs = [k.new_buffers(n, m), k.new_buffers(n, m)]
+        self._has_prev = False
+        self.commands_f, self.commands_b, self.commands_i, self.vortex = self._bufs[0]
+
+    def reset(self) -> None:
+        self._has_prev = False
+
+    def step(self, t_s: float, target_position_m: tuple[float, float],
+             target_velocity_m_s: tuple[float, float], wind_m_s: tuple[float, float]) -> None:
+        scal = self._scal
+        scal[0] = t_s
+        scal[1], scal[2] = target_position_m
+        scal[3], scal[4] = target_velocity_m_s
+        scal[5], scal[6] = wind_m_s
+        prev, out = self._bufs
+        self._kernel(self._prm, self._iprm, scal, self.vehicles, self.live, *prev,
+                     self._has_prev, *self._obs, *out)
+        self._bufs = [out, prev]
+        self._has_prev = True
+        self.commands_f, self.commands_b, self.commands_i, self.vortex = out
 
 
 def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.GuidanceState,
@@ -175,72 +220,67 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
     k = _K
     prm, iprm = pack_params(params)
     obs = pack_obstacles(obstacles, params.inflation_margin_m)
-    m = obs[0].shape[0]
+    m = obs[0].shape[1]
     if parallel is None:
         # (obstacles + segments: an upper bound of the element count, without its numpy call)
         parallel = (PARALLEL_MIN_PAIRS is not None
-                    and n * max(obs[0].shape[0] + obs[9].shape[0], 1) >= PARALLEL_MIN_PAIRS)
+                    and n * max(m + obs[4].shape[1], 1) >= PARALLEL_MIN_PAIRS)
     tp, tv, wd = inputs.target_position_m, inputs.target_velocity_m_s, inputs.wind_m_s
-    target = np.array([tp[0], tp[1], tv[0], tv[1]], dtype=np.float64)
-    wind = np.array([wd[0], wd[1]], dtype=np.float64)
-    xi = state.phase_integral_rad_s
-    valid_prev = state.valid_prev
-    radius_prev = state.radius_m
-    ff_prev = state.feedforward_rad_s
-    side_prev = state.safety_side
-    checked_prev = state.safety_checked_s
-    zeros = np.zeros(n)
-    valid = np.empty(n, dtype=np.bool_)
-    psi_d, u1, u2, u3 = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    gvel = np.empty((n, 2))
-    r, theta, e, v_i = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    emergency = np.empty(n, dtype=np.bool_)
-    stagnation = np.empty(n, dtype=np.bool_)
-    guard = np.empty(n, dtype=np.bool_)
-    active = np.empty(n, dtype=np.intp)
-    reason = np.empty(n, dtype=np.int8)
-    field_speed = np.empty(n)
-    hd_next = np.empty(n)
-    has_next = np.empty(n, dtype=np.bool_)
-    vortex_next = np.empty((n, m), dtype=np.int8)
-    xi_next, radius_next, ff_next = np.zeros(n), np.zeros(n), np.zeros(n)
-    override = np.empty(n, dtype=np.bool_)
-    side_next = np.empty(n, dtype=np.int8)
-    checked_next = np.empty(n)
+    scal = np.array([inputs.t_s, tp[0], tp[1], tv[0], tv[1], wd[0], wd[1]], dtype=np.float64)
+    vin = np.empty((k.V_COUNT, n))
+    vin[k.V_X:k.V_VX] = inputs.position_m.T
+    vin[k.V_VX:k.V_PSI] = inputs.ground_velocity_m_s.T
+    vin[k.V_PSI] = inputs.heading_rad
+    vin[k.V_H] = inputs.altitude_m
+    vin[k.V_HT] = inputs.altitude_target_m
+    vin[k.V_DT] = inputs.dt_s
+    # The state as the previous step's outputs would hold it.
+    prev_f = np.zeros((k.O_COUNT, n))
+    prev_f[k.O_HD_NEXT] = state.heading_demand_rad
+    has_prev = state.valid_prev is not None
+    if state.phase_integral_rad_s is not None:
+        prev_f[k.O_XI_NEXT] = state.phase_integral_rad_s
+    if state.radius_m is not None:
+        prev_f[k.O_RAD_NEXT] = state.radius_m
+    if state.feedforward_rad_s is not None:
+        prev_f[k.O_FF_NEXT] = state.feedforward_rad_s
+    prev_f[k.O_CHK_NEXT] = (-np.inf if state.safety_checked_s is None
+                            else state.safety_checked_s)
+    prev_b = np.zeros((k.B_COUNT, n), dtype=np.bool_)
+    prev_b[k.B_HAS_NEXT] = state.has_heading_demand
+    if state.valid_prev is not None:
+        prev_b[k.B_VALID] = state.valid_prev
+    prev_i = np.zeros((k.N_COUNT, n), dtype=np.int64)
+    if state.safety_side is not None:
+        prev_i[k.N_SIDE_NEXT] = state.safety_side
+    vortex_in = np.ascontiguousarray(state.vortex_sense, dtype=np.int8)
+    out_f = np.empty((k.O_COUNT, n))
+    out_b = np.empty((k.B_COUNT, n), dtype=np.bool_)
+    out_i = np.empty((k.N_COUNT, n), dtype=np.int64)
+    vortex_out = np.empty((n, m), dtype=np.int8)
     kernel = k.guidance_kernel_parallel if parallel else k.guidance_kernel
-    kernel(
-        prm, iprm, float(inputs.t_s), target, wind, _f64(inputs.position_m),
-        _f64(inputs.ground_velocity_m_s), _f64(inputs.heading_rad), _f64(inputs.altitude_m),
-        _f64(inputs.altitude_target_m), _f64(inputs.dt_s),
-        np.ascontiguousarray(inputs.live, dtype=np.bool_), *obs,
-        _f64(state.heading_demand_rad), np.ascontiguousarray(state.has_heading_demand,
-                                                             dtype=np.bool_),
-        np.ascontiguousarray(state.vortex_sense, dtype=np.int8),
-        zeros if xi is None else _f64(xi),
-        np.ascontiguousarray(valid if valid_prev is None else valid_prev, dtype=np.bool_),
-        valid_prev is not None, zeros if radius_prev is None else _f64(radius_prev),
-        radius_prev is not None, zeros if ff_prev is None else _f64(ff_prev),
-        ff_prev is not None,
-        np.zeros(n, dtype=np.int8) if side_prev is None
-        else np.ascontiguousarray(side_prev, dtype=np.int8),
-        np.full(n, -np.inf) if checked_prev is None else _f64(checked_prev),
-        valid, psi_d, u1, u2, u3, gvel, r, theta, e, v_i, emergency, stagnation, guard, active,
-        reason, field_speed, hd_next, has_next, vortex_next, xi_next, radius_next, ff_next,
-        override, side_next, checked_next)
+    kernel(prm, iprm, scal, vin, np.ascontiguousarray(inputs.live, dtype=np.bool_), prev_f,
+           prev_b, prev_i, vortex_in, has_prev, *obs, out_f, out_b, out_i, vortex_out)
+    (psi_d, u1, u2, u3, _gvx, _gvy, r, theta, e, v_i, field_speed, hd_next, xi_next,
+     radius_next, ff_next, checked_next) = out_f
+    valid, emergency, stagnation, guard, has_next, override = out_b
+    active, reason, side_next = out_i
     commands = ref.GuidanceCommands(
         valid=valid, heading_rad=psi_d, airspeed_m_s=u1, turn_rate_rad_s=u2,
-        climb_rate_m_s=u3, ground_velocity_m_s=gvel, range_m=r, phase_rad=theta,
-        phase_error_rad=e, speed_demand_m_s=v_i, emergency=emergency, stagnation=stagnation,
-        target_guard=guard, obstacles_active=active, safety_override=override,
-        infeasible=reason != 0, infeasible_reason=reason, field_speed_m_s=field_speed)
+        climb_rate_m_s=u3, ground_velocity_m_s=out_f[k.O_GVX:k.O_R].T, range_m=r,
+        phase_rad=theta, phase_error_rad=e, speed_demand_m_s=v_i, emergency=emergency,
+        stagnation=stagnation, target_guard=guard,
+        obstacles_active=active.astype(np.intp, copy=False),
+        safety_override=override, infeasible=reason != 0,
+        infeasible_reason=reason.astype(np.int8), field_speed_m_s=field_speed)
     use_pi = params.phase_controller == "pi"
     new_state = ref.GuidanceState(
-        heading_demand_rad=hd_next, has_heading_demand=has_next, vortex_sense=vortex_next,
+        heading_demand_rad=hd_next, has_heading_demand=has_next, vortex_sense=vortex_out,
         phase_integral_rad_s=xi_next if use_pi else None,
         valid_prev=valid.copy() if use_pi else None,
         radius_m=radius_next if use_pi else None,
         feedforward_rad_s=ff_next if (use_pi and params.feedforward) else None,
-        safety_side=side_next if params.safety_filter else None,
+        safety_side=side_next.astype(np.int8) if params.safety_filter else None,
         safety_checked_s=checked_next if params.safety_filter else None)
     return commands, new_state
 
@@ -267,5 +307,5 @@ def warm_up() -> bool:
     return True
 
 
-__all__ = ["BACKEND_ENV", "available", "backend_for", "guidance_step", "pack_obstacles",
-           "pack_params", "unsupported_reason", "warm_up"]
+__all__ = ["BACKEND_ENV", "Stepper", "available", "backend_for", "guidance_step",
+           "pack_obstacles", "pack_params", "unsupported_reason", "warm_up"]

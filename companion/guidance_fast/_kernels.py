@@ -2,8 +2,8 @@
 
 A scalar transcription of companion.guidance.step.guidance_step (the reference): the same
 formulas in the same order, with loops over vehicles and obstacles instead of numpy calls.
-Everything comes in as packed float/int arrays (see ``_pack.py``); outputs are written into
-preallocated arrays. Only this module imports numba; it is imported lazily by the package.
+Everything comes in as a few packed 2-D arrays (the row constants below); outputs are written
+into preallocated arrays. Only this module imports numba; the package imports it lazily.
 
 Supported: formulation A with the "p" (paper) or "pi" phase controller, ring/chain/auto phase
 laws, "paper"/"safe" source modes, the vortex, fleet separation, feed-forward, the target
@@ -82,6 +82,29 @@ I_ADAPT = 5
 I_SF = 6  # the safety filter
 I_COUNT = 7
 
+# The step's packed arrays (rows of 2-D arrays, one column per vehicle): few arguments, because
+# each array argument of a call costs (marshalling and reference counts), in Python and in the
+# compiled loop alike.
+# scal: the shared inputs.
+S_T, S_TX, S_TY, S_TVX, S_TVY, S_WX, S_WY, S_COUNT = 0, 1, 2, 3, 4, 5, 6, 7
+# vin (V_COUNT, n) float: the vehicles' inputs.
+V_X, V_Y, V_VX, V_VY, V_PSI, V_H, V_HT, V_DT, V_COUNT = 0, 1, 2, 3, 4, 5, 6, 7, 8
+# out_f (O_COUNT, n) float: commands, diagnostics and the float state.
+(O_PSI, O_U1, O_U2, O_U3, O_GVX, O_GVY, O_R, O_THETA, O_E, O_VI, O_FS, O_HD_NEXT, O_XI_NEXT,
+ O_RAD_NEXT, O_FF_NEXT, O_CHK_NEXT, O_COUNT) = range(17)
+# out_b (B_COUNT, n) bool.
+B_VALID, B_EMERGENCY, B_STAGNATION, B_GUARD, B_HAS_NEXT, B_OVERRIDE, B_COUNT = range(7)
+# out_i (N_COUNT, n) int64.
+N_ACTIVE, N_REASON, N_SIDE_NEXT, N_COUNT = range(4)
+# The step's temporaries, rows of one complex and one float array (tmp_c, tmp_f): the
+# sanitised inputs (position, ground velocity, heading, altitude and its target, dt), the
+# relative position, the unit field, the obstacle-free demand, the orbit radius flown, the raw
+# PI rate, the nominal airspeed. Rows of two arrays, indexed in place, because every separate
+# array or view costs a pair of atomic reference counts per step (half of a small fleet's step
+# went to them).
+C_P, C_VG, C_ZR, C_FHAT, C_A0, C_COUNT = range(6)
+F_PSI, F_H, F_HD, F_DT, F_RADIUS, F_RATE_RAW, F_U1_NOM, F_COUNT = range(8)
+
 _TINY = 1e-300
 _TOL = 1e-9
 
@@ -103,8 +126,15 @@ def _window(c, on, off):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, inline="always")
+def _mag(z):  # type: ignore[no-untyped-def]
+    """|z| without libm's hypot (the kernel's hot spot at 28 %): metres and m/s here are far
+    from overflow, and the result is within an ulp or two of abs(z)."""
+    return math.sqrt(z.real * z.real + z.imag * z.imag)
+
+
+@njit(cache=True, inline="always")
 def _unit_field(z, radius, lam):  # type: ignore[no-untyped-def]
-    r = abs(z)
+    r = _mag(z)
     q = complex(r, -(lam * radius))
     return (z * q) / ((r + _TINY) * -q.conjugate())
 
@@ -127,21 +157,21 @@ def _uses_ring(spacing_cfg, n_live, law):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _phase_errors(theta, valid, lam, spacing_cfg, law, e):  # type: ignore[no-untyped-def]
-    n = theta.shape[0]
+def _phase_errors(out_f, out_b, lam, spacing_cfg, law):  # type: ignore[no-untyped-def]
+    n = out_f.shape[1]
     for i in range(n):
-        e[i] = 0.0
+        out_f[O_E, i] = 0.0
     idx = np.empty(n, dtype=np.int64)
     k = 0
     for i in range(n):
-        if valid[i]:
+        if out_b[B_VALID, i]:
             idx[k] = i
             k += 1
     if k < 2:
         return
     mirrored = np.empty(k)
     for j in range(k):
-        mirrored[j] = theta[idx[j]] * lam
+        mirrored[j] = out_f[O_THETA, idx[j]] * lam
     if _uses_ring(spacing_cfg, k, law):
         order = np.argsort(mirrored, kind="mergesort")
         gap_ahead = np.empty(k)
@@ -150,12 +180,12 @@ def _phase_errors(theta, valid, lam, spacing_cfg, law, e):  # type: ignore[no-un
         gap_ahead[k - 1] = mirrored[order[0]] + TWO_PI - mirrored[order[k - 1]]
         for j in range(k):
             behind = gap_ahead[k - 1] if j == 0 else gap_ahead[j - 1]
-            e[idx[order[j]]] = 0.5 * (gap_ahead[j] - behind)
+            out_f[O_E, idx[order[j]]] = 0.5 * (gap_ahead[j] - behind)
     else:
         spacing = TWO_PI / max(k, 1) if math.isnan(spacing_cfg) else spacing_cfg
         for j in range(1, k):
             diff = mirrored[j - 1] - mirrored[j] - spacing
-            e[idx[j]] = math.atan2(math.sin(diff), math.cos(diff))
+            out_f[O_E, idx[j]] = math.atan2(math.sin(diff), math.cos(diff))
 
 
 @njit(cache=True, inline="always")
@@ -168,39 +198,40 @@ def _turn_to(psi, target, side):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _clearance_at(x, t_s, margin, center0, ovel, is_circle, circ_r, closed, seg_start,
-                  seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2):  # type: ignore[no-untyped-def]
+def _clearance_at(x, t_s, margin, ocx, ofl, obo, oin, scx, sfl):  # type: ignore[no-untyped-def]
     """safety.clearance_at for one point at its own mission time (+inf without obstacles)."""
     out = math.inf
-    for j in range(center0.shape[0]):
-        off = ovel[j] * t_s
-        if is_circle[j]:
-            d = abs(x - (center0[j] + off)) - (circ_r[j] + margin)
+    for j in range(ocx.shape[1]):
+        off = ocx[1, j] * t_s
+        if obo[0, j]:
+            rel = x - (ocx[0, j] + off)
+            d = math.sqrt(rel.real * rel.real + rel.imag * rel.imag) - (ofl[2, j] + margin)
         else:
-            s0 = seg_start[j]
+            s0 = oin[0, j]
             dmin = math.inf
             cross = 0
-            for s in range(s0, s0 + seg_count[j]):
-                pa = x - (seg_a0[s] + off)
-                ab = seg_ab[s]
-                tt = min(max((pa * ab.conjugate()).real * seg_inv_len2[s], 0.0), 1.0)
-                dist = abs(pa - tt * ab)
-                if dist < dmin or s == s0:
-                    dmin = dist
+            for s in range(s0, s0 + oin[1, j]):
+                pa = x - (scx[0, s] + off)
+                ab = scx[2, s]
+                tt = min(max((pa * ab.conjugate()).real * sfl[0, s], 0.0), 1.0)
+                fn = pa - tt * ab
+                dist2 = fn.real * fn.real + fn.imag * fn.imag
+                if dist2 < dmin or s == s0:
+                    dmin = dist2  # squared until the end (no hypot per segment)
                 yy = pa.imag
-                yb = x.imag - (seg_b0[s] + off).imag
+                yb = x.imag - (scx[1, s] + off).imag
                 side = pa.real * ab.imag - yy * ab.real
                 if ((yy < 0) != (yb < 0)) and ((side < 0) == (ab.imag > 0)):
                     cross += 1
-            d = (-dmin if (closed[j] and cross % 2 == 1) else dmin) - margin
+            dmin = math.sqrt(dmin)
+            d = (-dmin if (obo[1, j] and cross % 2 == 1) else dmin) - margin
         out = min(out, d)
     return out
 
 
 @njit(cache=True)
 def _escape_clearance(p0, psi0, target, side, speed, wind, turn_rate, tau, straight_s, t0,
-                      margin, center0, ovel, is_circle, circ_r, closed, seg_start, seg_count,
-                      seg_a0, seg_b0, seg_ab, seg_inv_len2, stop_below):  # type: ignore[no-untyped-def]
+                      margin, ocx, ofl, obo, oin, scx, sfl, stop_below):  # type: ignore[no-untyped-def]
     """The smallest clearance along the escape E_side to ``target`` from (p0, psi0) at t0
     (safety.escape_points then clearance_at, at the offsets ``tau``); it stops at the first
     sample below ``stop_below`` (then only "below" is exact: all a pass/fail check needs)."""
@@ -216,8 +247,7 @@ def _escape_clearance(p0, psi0, target, side, speed, wind, turn_rate, tau, strai
         psi_t = psi0 + side * turn_rate * tt
         arc = -1j * side * radius * (cmath.exp(1j * psi_t) - e0)
         pt = p0 + arc + head * (tk - tt) + wind * tk
-        c = _clearance_at(pt, t0 + tau[k], margin, center0, ovel, is_circle, circ_r, closed,
-                          seg_start, seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2)
+        c = _clearance_at(pt, t0 + tau[k], margin, ocx, ofl, obo, oin, scx, sfl)
         if c < best or k == 0:
             best = c
         if best < stop_below:
@@ -227,8 +257,7 @@ def _escape_clearance(p0, psi0, target, side, speed, wind, turn_rate, tau, strai
 
 @njit(cache=True)
 def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, psi_nom, tau,
-                   center0, ovel, is_circle, circ_r, closed, seg_start, seg_count, seg_a0,
-                   seg_b0, seg_ab, seg_inv_len2):  # type: ignore[no-untyped-def]
+                   ocx, ofl, obo, oin, scx, sfl):  # type: ignore[no-untyped-def]
     """safety.safety_filter for one checked vehicle: (override, heading, airspeed, side,
     infeasible)."""
     w = prm[P_WMAX]
@@ -264,8 +293,7 @@ def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, ps
         tgt = target0 if c == 0 else target1
         for s in (1.0, -1.0):
             v = _escape_clearance(p_r, psi_r, tgt, s, speed, wind, w, tau, straight, t_r,
-                                  margin, center0, ovel, is_circle, circ_r, closed, seg_start,
-                                  seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2, need)
+                                  margin, ocx, ofl, obo, oin, scx, sfl, need)
             if not v < need:
                 return False, psi, u1n, 0, False
     # Act: the best escape from now; columns (psi_d, L), (psi_d, R), (psi_esc, L), (psi_esc, R).
@@ -274,8 +302,7 @@ def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, ps
         tgt = target0 if col < 2 else target1
         s = 1.0 if col % 2 == 0 else -1.0
         now[col] = _escape_clearance(p, psi, tgt, s, speed, wind, w, tau, straight, t, margin,
-                                     center0, ovel, is_circle, circ_r, closed, seg_start,
-                                     seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2,
+                                     ocx, ofl, obo, oin, scx, sfl,
                                      -math.inf)
     cand = 0
     for col in range(1, 4):
@@ -300,84 +327,73 @@ def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, ps
     return True, heading, speed, int(side), best_now < 0.0
 
 
-def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
-                    dt_in, live,
-                    center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start, seg_count,
-                    seg_a0, seg_b0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
-                    hd_prev, has_hd, vortex_in, xi_in, valid_prev, has_valid_prev, radius_prev,
-                    has_radius_prev, ff_prev, has_ff_prev, side_in, checked_in,
-                    valid, psi_d, u1, u2, u3, gvel, r_out, theta, e, v_i, emergency, stagnation,
-                    guard, active, reason, field_speed,
-                    hd_next, has_hd_next, vortex_out, xi_next, radius_next,
-                    ff_next, override, side_next, checked_next):  # type: ignore[no-untyped-def]
-    """One guidance step (see the module docstring); every output array is overwritten."""
-    n = psi_in.shape[0]
-    m = center0.shape[0]
+def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has_prev,
+              ocx, ofl, obo, oin, scx, sfl, out_f, out_b, out_i, vortex_out):  # type: ignore[no-untyped-def]
+    """One guidance step (see the module docstring and the row constants); every output row
+    is overwritten. The state comes in as the previous step's outputs (``prev_*``, read only
+    where ``has_prev``): a caller double-buffers two output sets and swaps them."""
+    t_s = scal[S_T]
+    has_valid_prev = has_radius_prev = has_ff_prev = has_prev
+    n = vin.shape[1]
+    m = ocx.shape[1]
     rd = prm[P_RD]
     lam = prm[P_LAM]
     v_min, v_max = prm[P_VMIN], prm[P_VMAX]
     use_pi = iprm[I_PI] != 0
 
     # Sanitise.
-    shared_sum = 0.0 + target[0] + target[1] + target[2] + target[3] + wind_xy[0] + wind_xy[1]
-    shared_sum += t_s
+    shared_sum = 0.0
+    for k in range(S_COUNT):
+        shared_sum += scal[k]
     shared_ok = math.isfinite(shared_sum)
     if shared_ok:
-        p_t = complex(target[0], target[1])
-        v_t = complex(target[2], target[3])
-        wind = complex(wind_xy[0], wind_xy[1])
+        p_t = complex(scal[S_TX], scal[S_TY])
+        v_t = complex(scal[S_TVX], scal[S_TVY])
+        wind = complex(scal[S_WX], scal[S_WY])
         t = t_s
     else:
         p_t = complex(0.0, 0.0)
         v_t = complex(0.0, 0.0)
         wind = complex(0.0, 0.0)
         t = 0.0
-    p = np.empty(n, dtype=np.complex128)
-    vg = np.empty(n, dtype=np.complex128)
-    psi = np.empty(n)
-    h = np.empty(n)
-    hd = np.empty(n)
-    dt = np.empty(n)
+    tmp_c = np.empty((C_COUNT, n), dtype=np.complex128)
+    tmp_f = np.empty((F_COUNT, n))
+    tmp_f[F_RATE_RAW, :] = 0.0
     n_live = 0
     for i in range(n):
-        s = (pos[i, 0] + pos[i, 1] + vel[i, 0] + vel[i, 1] + psi_in[i] + h_in[i] + hd_in[i]
-             + dt_in[i])
+        s = (vin[V_X, i] + vin[V_Y, i] + vin[V_VX, i] + vin[V_VY, i] + vin[V_PSI, i] + vin[V_H, i]
+             + vin[V_HT, i] + vin[V_DT, i])
         fin = shared_ok and math.isfinite(s)
         if fin:
-            p[i] = complex(pos[i, 0], pos[i, 1])
-            vg[i] = complex(vel[i, 0], vel[i, 1])
-            psi[i] = psi_in[i]
-            h[i] = h_in[i]
-            hd[i] = hd_in[i]
-            dt[i] = dt_in[i]
+            tmp_c[C_P, i] = complex(vin[V_X, i], vin[V_Y, i])
+            tmp_c[C_VG, i] = complex(vin[V_VX, i], vin[V_VY, i])
+            tmp_f[F_PSI, i] = vin[V_PSI, i]
+            tmp_f[F_H, i] = vin[V_H, i]
+            tmp_f[F_HD, i] = vin[V_HT, i]
+            tmp_f[F_DT, i] = vin[V_DT, i]
         else:
-            p[i] = 0.0
-            vg[i] = 0.0
-            psi[i] = 0.0
-            h[i] = 0.0
-            hd[i] = 0.0
-            dt[i] = 0.0
-        valid[i] = live[i] and fin
-        if valid[i]:
+            tmp_c[C_P, i] = 0.0
+            tmp_c[C_VG, i] = 0.0
+            tmp_f[F_PSI, i] = 0.0
+            tmp_f[F_H, i] = 0.0
+            tmp_f[F_HD, i] = 0.0
+            tmp_f[F_DT, i] = 0.0
+        out_b[B_VALID, i] = live[i] and fin
+        if out_b[B_VALID, i]:
             n_live += 1
 
-    z_r = np.empty(n, dtype=np.complex128)
     for i in range(n):
-        z_r[i] = p[i] - p_t
-        r_out[i] = abs(z_r[i])
-        theta[i] = math.atan2(z_r[i].imag, z_r[i].real)
-        guard[i] = r_out[i] < prm[P_GUARD]
+        tmp_c[C_ZR, i] = tmp_c[C_P, i] - p_t
+        out_f[O_R, i] = _mag(tmp_c[C_ZR, i])
+        out_f[O_THETA, i] = math.atan2(tmp_c[C_ZR, i].imag, tmp_c[C_ZR, i].real)
+        out_b[B_GUARD, i] = out_f[O_R, i] < prm[P_GUARD]
 
-    _phase_errors(theta, valid, lam, prm[P_SPACING], iprm[I_LAW], e)
+    _phase_errors(out_f, out_b, lam, prm[P_SPACING], iprm[I_LAW])
     c_air = v_t - wind
     v0_adapted, orbit_code = _orbit_field_speed(prm[P_V0], abs(c_air), v_min, v_max)
     v0 = v0_adapted if iprm[I_ADAPT] else prm[P_V0]
 
     # Phase control, field, obstacle-free demand.
-    f_hat = np.empty(n, dtype=np.complex128)
-    radius = np.empty(n)
-    a0 = np.empty(n, dtype=np.complex128)
-    rate_raw = np.zeros(n)
     if use_pi:
         k_n = 1.0
         if _uses_ring(prm[P_SPACING], n_live, iprm[I_LAW]) and n_live >= 2:
@@ -388,45 +404,45 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
         vhi2 = (v_max - prm[P_SMARGIN]) ** 2
         c2 = abs(c_air) ** 2
         for i in range(n):
-            raw = k_n * (prm[P_KV] * e[i] + xi_in[i])
-            rate_raw[i] = raw
+            raw = k_n * (prm[P_KV] * out_f[O_E, i] + prev_f[O_XI_NEXT, i])
+            tmp_f[F_RATE_RAW, i] = raw
             rate = min(max(raw, -u_max), u_max)
-            fh = _unit_field(z_r[i], rd, lam)
+            fh = _unit_field(tmp_c[C_ZR, i], rd, lam)
             fc = (fh * c_air.conjugate()).real
             q = max(c2 - fc * fc, 0.0)
             lo = -fc + math.sqrt(max(vlo2 - q, 0.0))
             hi = max(-fc + math.sqrt(max(vhi2 - q, 0.0)), 0.0)
             vi = min(max(rd * (w0 + rate), lo), hi)
-            if valid[i]:
-                r_prev = radius_prev[i] if (has_hd[i] and has_radius_prev) else rd
+            if out_b[B_VALID, i]:
+                r_prev = (prev_f[O_RAD_NEXT, i] if (prev_b[B_HAS_NEXT, i] and has_radius_prev)
+                          else rd)
                 if prm[P_RMAX] <= 0:
                     rad = rd
                 else:
                     want = vi / max(w0 + rate, 1e-6 * w0)
                     span = max(prm[P_RON] - prm[P_ROFF], 1e-9)
-                    sigma = min(max((abs(e[i]) - prm[P_ROFF]) / span, 0.0), 1.0)
+                    sigma = min(max((abs(out_f[O_E, i]) - prm[P_ROFF]) / span, 0.0), 1.0)
                     target_r = rd + sigma * min(max(want - rd, -prm[P_RMAX]), prm[P_RMAX])
-                    step = prm[P_RRATE] * max(dt[i], 0.0)
+                    step = prm[P_RRATE] * max(tmp_f[F_DT, i], 0.0)
                     rad = min(max(target_r, r_prev - step), r_prev + step)
             else:
                 rad = rd
-            radius[i] = rad
-            fh = _unit_field(z_r[i], rad, lam)
-            f_hat[i] = fh
+            tmp_f[F_RADIUS, i] = rad
+            fh = _unit_field(tmp_c[C_ZR, i], rad, lam)
+            tmp_c[C_FHAT, i] = fh
             fc = (fh * c_air.conjugate()).real
             q = max(c2 - fc * fc, 0.0)
             lo = -fc + math.sqrt(max(vlo2 - q, 0.0))
             hi = max(-fc + math.sqrt(max(vhi2 - q, 0.0)), 0.0)
-            v_i[i] = min(max(rd * (w0 + rate), lo), hi)
+            out_f[O_VI, i] = min(max(rd * (w0 + rate), lo), hi)
     else:
         for i in range(n):
-            v_i[i] = _clip(v0 + prm[P_KV] * rd * e[i], v_min, v_max)
-            radius[i] = rd
-            f_hat[i] = _unit_field(z_r[i], rd, lam)
-    u1_nom = np.empty(n)
+            out_f[O_VI, i] = _clip(v0 + prm[P_KV] * rd * out_f[O_E, i], v_min, v_max)
+            tmp_f[F_RADIUS, i] = rd
+            tmp_c[C_FHAT, i] = _unit_field(tmp_c[C_ZR, i], rd, lam)
     for i in range(n):
-        a0[i] = v_t + v_i[i] * f_hat[i] - wind
-        u1_nom[i] = _clip(abs(a0[i]), v_min, v_max)
+        tmp_c[C_A0, i] = v_t + out_f[O_VI, i] * tmp_c[C_FHAT, i] - wind
+        tmp_f[F_U1_NOM, i] = _clip(_mag(tmp_c[C_A0, i]), v_min, v_max)
 
     # Obstacles: which pairs are in reach (bounding circles), the fleet-wide flags.
     reach = np.zeros((n, m), dtype=np.bool_)
@@ -438,7 +454,7 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
     if b_sf and m > 0:
         o_speed = 0.0
         for j in range(m):
-            o_speed = max(o_speed, abs(ovel[j]))
+            o_speed = max(o_speed, abs(ocx[1, j]))
         sf_reach = (v_max + o_speed + abs(wind)) * (prm[P_SF_HORIZON] + prm[P_SF_REACTION])
     reach_m = max(sf_reach, prm[P_WOFF])
     if b_sf:
@@ -447,21 +463,21 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
         sf_tau = np.zeros(0)
     avoid = np.zeros(n, dtype=np.bool_)
     for j in range(m):
-        cj = center0[j] + ovel[j] * t
-        lim = bound[j] + (prm[P_MARGIN] + reach_m)
+        cj = ocx[0, j] + ocx[1, j] * t
+        lim = ofl[0, j] + (prm[P_MARGIN] + reach_m)
         lim2 = lim * lim
         for i in range(n):
-            dx = p[i].real - cj.real
-            dy = p[i].imag - cj.imag
+            dx = tmp_c[C_P, i].real - cj.real
+            dy = tmp_c[C_P, i].imag - cj.imag
             # Squared distances (no hypot); a pair on the boundary has zero weight either way.
-            if valid[i] and dx * dx + dy * dy < lim2:
+            if out_b[B_VALID, i] and dx * dx + dy * dy < lim2:
                 reach[i, j] = True
                 any_in_reach = True
-    dense = n * seg_a0.shape[0] <= DENSE_LIMIT_ELEMENTS
+    dense = n * scx.shape[1] <= DENSE_LIMIT_ELEMENTS
     v_max_valid = prm[P_V0]
     for i in range(n):
-        if valid[i] and v_i[i] > v_max_valid:
-            v_max_valid = v_i[i]
+        if out_b[B_VALID, i] and out_f[O_VI, i] > v_max_valid:
+            v_max_valid = out_f[O_VI, i]
     # Steps 5-7 per vehicle (independent: a prange loop in the parallel variant).
     b_margin = prm[P_MARGIN]
     b_won = prm[P_WON]
@@ -473,11 +489,11 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
     b_ff = iprm[I_FF] != 0
     b_wind_abs = abs(wind)
     for i in prange(n):
-        bp = p[i]
-        ba0 = a0[i]
-        bu1 = u1_nom[i]
+        bp = tmp_c[C_P, i]
+        ba0 = tmp_c[C_A0, i]
+        bu1 = tmp_f[F_U1_NOM, i]
         ba = ba0
-        b_prev = hd_prev[i] if has_hd[i] else psi[i]
+        b_prev = prev_f[O_HD_NEXT, i] if prev_b[B_HAS_NEXT, i] else tmp_f[F_PSI, i]
         b_em = False
         b_escape = complex(0.0, 0.0)
         b_active = 0
@@ -486,7 +502,7 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
         b_deep_j = 0
         if any_in_reach:
             for j in range(m):
-                if not reach[i, j] and (valid[i] or not (is_circle[j] or dense)):
+                if not reach[i, j] and (out_b[B_VALID, i] or not (obo[0, j] or dense)):
                     # Out of reach: the reference skips the pair or gives it zero weight.
                     vortex_out[i, j] = 0 if b_kg > 0 else vortex_in[i, j]
                     if j == 0:
@@ -496,48 +512,58 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                 bc = math.inf
                 bn = complex(0.0, 0.0)
                 bs = complex(0.0, 0.0)
-                b_off = ovel[j] * t
-                if is_circle[j]:
-                    b_rel = bp - (center0[j] + b_off)
-                    b_d = abs(b_rel)
-                    b_ar = circ_r[j] + b_margin
+                b_off = ocx[1, j] * t
+                if obo[0, j]:
+                    b_rel = bp - (ocx[0, j] + b_off)
+                    b_d = math.sqrt(b_rel.real * b_rel.real + b_rel.imag * b_rel.imag)
+                    b_ar = ofl[2, j] + b_margin
                     b_dm = max(b_d, _ON_BOUNDARY_M)
                     bn = b_rel / b_dm if b_d > _ON_BOUNDARY_M else complex(1.0, 0.0)
                     bc = b_d - b_ar
                     bs = (b_ar / b_dm) * bn
                 elif dense or reach[i, j]:
-                    s0 = seg_start[j]
+                    s0 = oin[0, j]
                     b_dmin = math.inf
                     b_near = complex(0.0, 0.0)
                     b_away = complex(0.0, 0.0)
                     b_cross = 0
                     b_tw = complex(0.0, 0.0)
-                    for s in range(s0, s0 + seg_count[j]):
-                        pa = bp - (seg_a0[s] + b_off)
-                        ab = seg_ab[s]
-                        tt = min(max((pa * ab.conjugate()).real * seg_inv_len2[s], 0.0), 1.0)
+                    for s in range(s0, s0 + oin[1, j]):
+                        pa = bp - (scx[0, s] + b_off)
+                        ab = scx[2, s]
+                        tt = min(max((pa * ab.conjugate()).real * sfl[0, s], 0.0), 1.0)
                         fn = pa - tt * ab
-                        dist = abs(fn)
-                        zeta = pa * seg_rot[s] + 1e-9j
-                        b_tw += seg_coef[s] * cmath.log(zeta / (zeta - seg_len[s]))
+                        dist = fn.real * fn.real + fn.imag * fn.imag  # squared (see below)
+                        zeta = pa * scx[3, s] + 1e-9j
+                        # log(zeta / (zeta - L)) without the division and the hypots of
+                        # cmath.log: 0.5 log(|zeta|^2 / |zeta - L|^2) + i arg(zeta conj(zeta - L))
+                        zl = zeta - sfl[1, s]
+                        w = zeta * zl.conjugate()
+                        b_tw += scx[4, s] * complex(
+                            0.5 * math.log((zeta.real * zeta.real + zeta.imag * zeta.imag)
+                                           / (zl.real * zl.real + zl.imag * zl.imag)),
+                            math.atan2(w.imag, w.real))
                         # obstacles.ray_crosses: p.y - B.y from absolute coordinates
                         yy = pa.imag
-                        yb = bp.imag - (seg_b0[s] + b_off).imag
+                        yb = bp.imag - (scx[1, s] + b_off).imag
                         side = pa.real * ab.imag - yy * ab.real
                         if ((yy < 0) != (yb < 0)) and ((side < 0) == (ab.imag > 0)):
                             b_cross += 1
                         if dist < b_dmin or s == s0:
                             b_dmin = dist
                             b_near = fn
-                            b_away = seg_away[s]
-                    b_sign = -1.0 if (closed[j] and b_cross % 2 == 1) else 1.0
+                            b_away = scx[5, s]
+                    b_dmin = math.sqrt(b_dmin)
+                    b_sign = -1.0 if (obo[1, j] and b_cross % 2 == 1) else 1.0
                     b_nh = b_near / max(b_dmin, 1e-300) if b_dmin > _ON_BOUNDARY_M else b_away
                     bc = b_sign * b_dmin - b_margin
                     bn = b_sign * b_nh
                     bs = b_tw.conjugate()
                 bw = _window(bc, b_won, b_woff)
                 if b_safe:
-                    bq = prm[P_SAFE_GAIN] * (v_max_valid + abs(v_t - ovel[j]) + b_wind_abs)
+                    b_cv = v_t - ocx[1, j]
+                    bq = prm[P_SAFE_GAIN] * (v_max_valid + b_wind_abs + math.sqrt(
+                        b_cv.real * b_cv.real + b_cv.imag * b_cv.imag))
                 else:
                     bq = prm[P_Q]
                 b_weight = bw * bq
@@ -553,7 +579,7 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
                     if not bw > 0:
                         b_sense = 0
                     vortex_out[i, j] = b_sense
-                    b_aeq = eqr[j] + b_margin
+                    b_aeq = ofl[1, j] + b_margin
                     b_decay = b_aeq / (b_aeq + max(bc, 0.0))
                     b_push = b_push + (b_weight * b_kg * b_decay * b_sense) * b_tan
                 else:
@@ -576,10 +602,10 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
             sep_s = prm[P_SEP_S]
             b_acc = complex(0.0, 0.0)
             for kk in range(n):
-                if kk == i or not (valid[i] and valid[kk]):
+                if kk == i or not (out_b[B_VALID, i] and out_b[B_VALID, kk]):
                     continue
-                b_rel2 = bp - p[kk]
-                b_d2 = abs(b_rel2)
+                b_rel2 = bp - tmp_c[C_P, kk]
+                b_d2 = _mag(b_rel2)
                 b_w2 = _window(b_d2 - sep_r, prm[P_SEP_ON], prm[P_SEP_OFF])
                 b_n2 = b_rel2 / b_d2 if b_d2 > 1e-9 else complex(0.0, 0.0)
                 b_mag = sep_s * sep_r / max(b_d2, sep_r * 0.1 + 1e-9)
@@ -587,8 +613,8 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
             ba += b_acc
 
         # 6. Desired heading.
-        b_stag = abs(ba) < prm[P_STAG] * bu1
-        if b_stag or guard[i]:  # noqa: SIM108
+        b_stag = _mag(ba) < prm[P_STAG] * bu1
+        if b_stag or out_b[B_GUARD, i]:  # noqa: SIM108
             b_psi_d = b_prev
         else:
             b_psi_d = math.atan2(ba.imag, ba.real)
@@ -598,126 +624,129 @@ def _guidance(prm, iprm, t_s, target, wind_xy, pos, vel, psi_in, h_in, hd_in,
         # 7. Feed-forward.
         b_ffv = 0.0
         if b_ff:
-            b_dt = dt[i]
+            b_dt = tmp_f[F_DT, i]
             b_sdt = b_dt if b_dt > 0 else 1.0
-            if has_hd[i] and b_dt > 0:  # noqa: SIM108
+            if prev_b[B_HAS_NEXT, i] and b_dt > 0:  # noqa: SIM108
                 b_fd = _wrap(b_psi_d - b_prev) / b_sdt
             else:
                 b_fd = 0.0
             if use_pi:
                 b_alpha = b_dt / (FEEDFORWARD_FILTER_S + max(b_dt, 0.0)) if b_dt > 0 else 1.0
-                if has_ff_prev and has_hd[i] and b_dt > 0 and b_dt <= 1.0:
-                    b_pi = ff_prev[i] + b_alpha * (b_fd - ff_prev[i])
-                elif has_ff_prev and has_hd[i] and b_dt <= 0:
-                    b_pi = ff_prev[i]  # no time since the last demand: held (guidance.md 12.2)
+                if has_ff_prev and prev_b[B_HAS_NEXT, i] and b_dt > 0 and b_dt <= 1.0:
+                    b_pi = prev_f[O_FF_NEXT, i] + b_alpha * (b_fd - prev_f[O_FF_NEXT, i])
+                elif has_ff_prev and prev_b[B_HAS_NEXT, i] and b_dt <= 0:
+                    # no time since the last demand: held (guidance.md 12.2)
+                    b_pi = prev_f[O_FF_NEXT, i]
                 else:
                     b_pi = b_fd
-                ff_next[i] = b_pi
+                out_f[O_FF_NEXT, i] = b_pi
                 b_ffv = b_pi
             elif b_active > 0:
                 b_ffv = b_fd
             else:
-                bz = z_r[i]
-                b_rv = vg[i] - v_t
-                b_rad = radius[i]
+                bz = tmp_c[C_ZR, i]
+                b_rv = tmp_c[C_VG, i] - v_t
+                b_rad = tmp_f[F_RADIUS, i]
                 b_r2 = (bz * bz.conjugate()).real + _TINY
                 b_cr = bz.conjugate() * b_rv
                 b_rate = b_cr.imag / b_r2 + lam * 2.0 * b_rad * (b_cr.real / math.sqrt(b_r2)) / (
                     b_r2 + b_rad ** 2)
-                b_fh = f_hat[i]
+                b_fh = tmp_c[C_FHAT, i]
                 b_a2 = (ba0 * ba0.conjugate()).real + _TINY
                 b_d3 = (ba0 * b_fh.conjugate()).real
-                b_ffv = v_i[i] * b_rate * b_d3 / b_a2
-            if b_em or b_stag or guard[i]:  # noqa: SIM108
+                b_ffv = out_f[O_VI, i] * b_rate * b_d3 / b_a2
+            if b_em or b_stag or out_b[B_GUARD, i]:  # noqa: SIM108
                 b_ffv = 0.0
             else:
                 b_ffv = _clip(b_ffv, -b_wmax, b_wmax)
-        b_u2 = _clip(b_ffv + prm[P_KPSI] * _wrap(b_psi_d - psi[i]), -b_wmax, b_wmax)
+        b_u2 = _clip(b_ffv + prm[P_KPSI] * _wrap(b_psi_d - tmp_f[F_PSI, i]), -b_wmax, b_wmax)
         # 8. The safety filter (guidance.md 13) on the nominal command.
         b_over = False
         if b_sf:
-            b_lat = side_in[i]
-            b_chk = checked_in[i]
+            b_lat = prev_i[N_SIDE_NEXT, i]
+            b_chk = prev_f[O_CHK_NEXT, i]
             b_age = t - b_chk
             # Due: latched, or the check period is over (or time went back).
             b_due = b_lat != 0 or not (b_age < prm[P_SF_PERIOD]) or b_age < 0
-            checked_next[i] = t if (valid[i] and b_due) else b_chk
+            out_f[O_CHK_NEXT, i] = t if (out_b[B_VALID, i] and b_due) else b_chk
             b_side = 0
-            if (m > 0 and valid[i] and not b_em and b_due and any_in_reach
+            if (m > 0 and out_b[B_VALID, i] and not b_em and b_due and any_in_reach
                     and b_deep_c < sf_reach):
                 b_over, b_head, b_speed, b_side, b_inf = _safety_filter(
-                    prm, t, bp, psi[i], vg[i], wind, b_lat, b_deep_n, ovel[b_deep_j], bu1,
-                    b_u2, b_psi_d, sf_tau, center0, ovel, is_circle, circ_r, closed,
-                    seg_start, seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2)
+                    prm, t, bp, tmp_f[F_PSI, i], tmp_c[C_VG, i], wind, b_lat, b_deep_n,
+                    ocx[1, b_deep_j], bu1,
+                    b_u2, b_psi_d, sf_tau, ocx, ofl, obo, oin, scx, sfl)
                 if b_over:
                     avoid[i] = b_inf
                     b_psi_d = b_head
                     bu1 = b_speed
-                    b_u2 = _clip(prm[P_KPSI] * _wrap(b_psi_d - psi[i]), -b_wmax, b_wmax)
-            side_next[i] = b_side
+                    b_u2 = _clip(prm[P_KPSI] * _wrap(b_psi_d - tmp_f[F_PSI, i]), -b_wmax, b_wmax)
+            out_i[N_SIDE_NEXT, i] = b_side
         else:
-            side_next[i] = 0
-            checked_next[i] = checked_in[i]
-        override[i] = b_over
-        psi_d[i] = b_psi_d
-        u1[i] = bu1
-        u2[i] = b_u2
-        emergency[i] = b_em
-        stagnation[i] = b_stag
-        active[i] = b_active
+            out_i[N_SIDE_NEXT, i] = 0
+            out_f[O_CHK_NEXT, i] = prev_f[O_CHK_NEXT, i]
+        out_b[B_OVERRIDE, i] = b_over
+        out_f[O_PSI, i] = b_psi_d
+        out_f[O_U1, i] = bu1
+        out_f[O_U2, i] = b_u2
+        out_b[B_EMERGENCY, i] = b_em
+        out_b[B_STAGNATION, i] = b_stag
+        out_i[N_ACTIVE, i] = b_active
 
     # 8. Commands, placeholders, the new state.
     live_changed = not has_valid_prev
     if use_pi and has_valid_prev:
         for i in range(n):
-            if valid[i] != valid_prev[i]:
+            if out_b[B_VALID, i] != prev_b[B_VALID, i]:
                 live_changed = True
                 break
     climb = prm[P_CLIMB]
     for i in range(n):
-        u3[i] = _clip(prm[P_KH] * (hd[i] - h[i]), -climb, climb)
-        if valid[i]:
-            g = u1[i] * cmath.exp(1j * psi_d[i]) + wind
-            gvel[i, 0] = g.real
-            gvel[i, 1] = g.imag
-            reason[i] = (orbit_code | AVOIDANCE) if avoid[i] else orbit_code
-            field_speed[i] = v0
-            hd_next[i] = psi_d[i]
+        out_f[O_U3, i] = _clip(prm[P_KH] * (tmp_f[F_HD, i] - tmp_f[F_H, i]), -climb, climb)
+        if out_b[B_VALID, i]:
+            g = out_f[O_U1, i] * cmath.exp(1j * out_f[O_PSI, i]) + wind
+            out_f[O_GVX, i] = g.real
+            out_f[O_GVY, i] = g.imag
+            out_i[N_REASON, i] = (orbit_code | AVOIDANCE) if avoid[i] else orbit_code
+            out_f[O_FS, i] = v0
+            out_f[O_HD_NEXT, i] = out_f[O_PSI, i]
         else:
-            psi_d[i] = psi[i]
-            u1[i] = v_min
-            u2[i] = 0.0
-            u3[i] = 0.0
-            gvel[i, 0] = 0.0
-            gvel[i, 1] = 0.0
-            emergency[i] = False
-            stagnation[i] = False
-            guard[i] = False
-            active[i] = 0
-            reason[i] = 0
-            field_speed[i] = 0.0
-            hd_next[i] = hd_prev[i]
-            ff_next[i] = ff_prev[i] if has_ff_prev else 0.0
-        has_hd_next[i] = has_hd[i] or valid[i]
+            out_f[O_PSI, i] = tmp_f[F_PSI, i]
+            out_f[O_U1, i] = v_min
+            out_f[O_U2, i] = 0.0
+            out_f[O_U3, i] = 0.0
+            out_f[O_GVX, i] = 0.0
+            out_f[O_GVY, i] = 0.0
+            out_b[B_EMERGENCY, i] = False
+            out_b[B_STAGNATION, i] = False
+            out_b[B_GUARD, i] = False
+            out_i[N_ACTIVE, i] = 0
+            out_i[N_REASON, i] = 0
+            out_f[O_FS, i] = 0.0
+            out_f[O_HD_NEXT, i] = prev_f[O_HD_NEXT, i]
+            out_f[O_FF_NEXT, i] = prev_f[O_FF_NEXT, i] if has_ff_prev else 0.0
+        out_b[B_HAS_NEXT, i] = prev_b[B_HAS_NEXT, i] or out_b[B_VALID, i]
         if use_pi:
-            off_orbit = abs(r_out[i] - radius[i]) > prm[P_RZONE]
-            freeze = (active[i] > 0 or emergency[i] or stagnation[i] or guard[i] or off_orbit
-                      or override[i])
-            dti = dt[i]
-            reset = (live_changed or dti <= 0 or dti > prm[P_GAP] or not has_hd[i]
-                     or not valid[i])
+            off_orbit = abs(out_f[O_R, i] - tmp_f[F_RADIUS, i]) > prm[P_RZONE]
+            freeze = (out_i[N_ACTIVE, i] > 0 or out_b[B_EMERGENCY, i] or out_b[B_STAGNATION, i]
+                      or out_b[B_GUARD, i] or off_orbit
+                      or out_b[B_OVERRIDE, i])
+            dti = tmp_f[F_DT, i]
+            reset = (live_changed or dti <= 0 or dti > prm[P_GAP] or not prev_b[B_HAS_NEXT, i]
+                     or not out_b[B_VALID, i])
             if reset:
-                xi_next[i] = 0.0
+                out_f[O_XI_NEXT, i] = 0.0
             else:
-                raw = rate_raw[i]
-                sgn_e = 1 if e[i] > 0 else (-1 if e[i] < 0 else 0)
+                raw = tmp_f[F_RATE_RAW, i]
+                sgn_e = 1 if out_f[O_E, i] > 0 else (-1 if out_f[O_E, i] < 0 else 0)
                 sgn_r = 1 if raw > 0 else (-1 if raw < 0 else 0)
                 sat_out = abs(raw) >= prm[P_UMAX] and sgn_e == sgn_r
-                grow = (not sat_out) and (not freeze) and dti > 0 and abs(e[i]) <= prm[P_EZONE]
-                step = prm[P_KI] * e[i] * max(dti, 0.0) if grow else 0.0
+                grow = ((not sat_out) and (not freeze) and dti > 0
+                        and abs(out_f[O_E, i]) <= prm[P_EZONE])
+                step = prm[P_KI] * out_f[O_E, i] * max(dti, 0.0) if grow else 0.0
                 lim = prm[P_XIMAX]
-                xi_next[i] = min(max(xi_in[i] + step, -lim), lim)
-            radius_next[i] = radius[i] if valid[i] else rd
+                out_f[O_XI_NEXT, i] = min(max(prev_f[O_XI_NEXT, i] + step, -lim), lim)
+            out_f[O_RAD_NEXT, i] = tmp_f[F_RADIUS, i] if out_b[B_VALID, i] else rd
 
 
 def _variant(fn, name, **flags):  # type: ignore[no-untyped-def]
@@ -737,75 +766,62 @@ guidance_kernel_parallel = _variant(_guidance, "guidance_kernel_parallel", paral
 
 
 @njit(cache=True)
+def new_buffers(n, m):  # type: ignore[no-untyped-def]
+    """One set of the step's outputs (the state a next step reads): zeros, except the safety
+    check time at -inf (never checked)."""
+    out_f = np.zeros((O_COUNT, n))
+    for i in range(n):
+        out_f[O_CHK_NEXT, i] = -np.inf
+    return (out_f, np.zeros((B_COUNT, n), dtype=np.bool_), np.zeros((N_COUNT, n), dtype=np.int64),
+            np.zeros((n, m), dtype=np.int8))
+
+
+@njit(cache=True)
 def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, airspeed,
                     h_target, lim_vmin, lim_vmax, lim_wmax, lim_climb,
-                    center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start, seg_count,
-                    seg_a0, seg_b0, seg_ab, seg_inv_len2, seg_len, seg_rot, seg_coef, seg_away,
-                    record_every,
+                    ocx, ofl, obo, oin, scx, sfl, record_every,
                     x_out, y_out, h_out, psi_out, airspeed_out, turn_out, reason_out,
                     override_out, v0_out):  # type: ignore[no-untyped-def]
     """The simulator's loop (sim.world.simulator.simulate) with the guidance kernel: row k of
-    the outputs is step k * record_every. ``pos``, ``psi``, ``h``, ``airspeed`` are the fleet's
-    state (updated in place); ``targets`` (rows, 4) the target state at every step."""
+    the outputs is step k * record_every. ``pos`` (n, 2), ``psi``, ``h``, ``airspeed`` are the
+    fleet's state (updated in place); ``targets`` (rows, 4) the target state at every step."""
     n = psi.shape[0]
-    m = center0.shape[0]
-    vel = np.empty((n, 2))
+    m = ocx.shape[1]
+    vin = np.zeros((V_COUNT, n))
+    scal = np.zeros(S_COUNT)
+    scal[S_WX] = wind_xy[0]
+    scal[S_WY] = wind_xy[1]
     for i in range(n):
-        vel[i, 0] = airspeed[i] * math.cos(psi[i]) + wind_xy[0]
-        vel[i, 1] = airspeed[i] * math.sin(psi[i]) + wind_xy[1]
+        vin[V_HT, i] = h_target[i]
     live = np.ones(n, dtype=np.bool_)
-    dt_first = np.zeros(n)
-    dt_next = np.full(n, dt * every)
-    # Guidance state (double-buffered) and outputs.
-    hd_a, hd_b = np.zeros(n), np.zeros(n)
-    has_a, has_b = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
-    vx_a = np.zeros((n, m), dtype=np.int8)
-    vx_b = np.zeros((n, m), dtype=np.int8)
-    xi_a, xi_b = np.zeros(n), np.zeros(n)
-    vp_a = np.zeros(n, dtype=np.bool_)
-    rad_a, rad_b = np.zeros(n), np.zeros(n)
-    ff_a, ff_b = np.zeros(n), np.zeros(n)
-    side_a = np.zeros(n, dtype=np.int8)
-    side_b = np.zeros(n, dtype=np.int8)
-    chk_a, chk_b = np.full(n, -np.inf), np.full(n, -np.inf)
-    override = np.zeros(n, dtype=np.bool_)
+    # Two output sets, swapped every step: the last one is the next step's state.
+    fa, ba, ia, va = new_buffers(n, m)
+    fb, bb, ib, vb = new_buffers(n, m)
     has_prev = False
-    valid = np.zeros(n, dtype=np.bool_)
-    psi_d, u1, u2, u3 = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
-    gvel = np.zeros((n, 2))
-    r_o, th, e, v_i = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
-    emergency = np.zeros(n, dtype=np.bool_)
-    stagnation = np.zeros(n, dtype=np.bool_)
-    guard = np.zeros(n, dtype=np.bool_)
-    active = np.zeros(n, dtype=np.int64)
-    reason = np.zeros(n, dtype=np.int8)
-    fs = np.zeros(n)
     turn = np.zeros(n)
     rows = steps + 1
     for k in range(rows):
         t = k * dt
         if k % every == 0:
-            dt_k = dt_first if k == 0 else dt_next
-            tgt_k = targets[k]
-            guidance_kernel(prm, iprm, t, tgt_k, wind_xy, pos, vel, psi, h,
-                            h_target, dt_k, live,
-                            center0, ovel, bound, eqr, is_circle, circ_r, closed, seg_start,
-                            seg_count, seg_a0, seg_b0, seg_ab, seg_inv_len2, seg_len, seg_rot,
-                            seg_coef, seg_away, hd_a, has_a, vx_a, xi_a, vp_a, has_prev, rad_a,
-                            has_prev, ff_a, has_prev, side_a, chk_a,
-                            valid, psi_d, u1, u2, u3, gvel, r_o, th, e, v_i, emergency,
-                            stagnation, guard, active, reason, fs,
-                            hd_b, has_b, vx_b, xi_b, rad_b, ff_b, override, side_b, chk_b)
-            hd_a, hd_b = hd_b, hd_a
-            has_a, has_b = has_b, has_a
-            vx_a, vx_b = vx_b, vx_a
-            xi_a, xi_b = xi_b, xi_a
-            rad_a, rad_b = rad_b, rad_a
-            ff_a, ff_b = ff_b, ff_a
-            side_a, side_b = side_b, side_a
-            chk_a, chk_b = chk_b, chk_a
-            vp_a[:] = valid
+            scal[S_T] = t
+            for c in range(4):
+                scal[S_TX + c] = targets[k, c]
+            for i in range(n):
+                vin[V_X, i] = pos[i, 0]
+                vin[V_Y, i] = pos[i, 1]
+                vin[V_VX, i] = airspeed[i] * math.cos(psi[i]) + wind_xy[0]
+                vin[V_VY, i] = airspeed[i] * math.sin(psi[i]) + wind_xy[1]
+                vin[V_PSI, i] = psi[i]
+                vin[V_H, i] = h[i]
+                vin[V_DT, i] = 0.0 if k == 0 else dt * every
+            guidance_kernel(prm, iprm, scal, vin, live, fa, ba, ia, va, has_prev,
+                            ocx, ofl, obo, oin, scx, sfl, fb, bb, ib, vb)
+            fa, fb = fb, fa
+            ba, bb = bb, ba
+            ia, ib = ib, ia
+            va, vb = vb, va
             has_prev = True
+        # fa, ba, ia: the commands in force (the last step's outputs).
         rec = k % record_every == 0
         row = k // record_every
         if rec:
@@ -814,15 +830,15 @@ def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, 
                 y_out[row, i] = pos[i, 1]
                 h_out[row, i] = h[i]
                 psi_out[row, i] = psi[i]
-                reason_out[row, i] = reason[i]
-                override_out[row, i] = override[i]
-                v0_out[row, i] = fs[i]
+                reason_out[row, i] = ia[N_REASON, i]
+                override_out[row, i] = ba[B_OVERRIDE, i]
+                v0_out[row, i] = fa[O_FS, i]
         if k < steps:
             wrap = False
             for i in range(n):
-                a = min(max(u1[i], lim_vmin[i]), lim_vmax[i])
-                w = min(max(u2[i], -lim_wmax[i]), lim_wmax[i])
-                c = min(max(u3[i], -lim_climb[i]), lim_climb[i])
+                a = min(max(fa[O_U1, i], lim_vmin[i]), lim_vmax[i])
+                w = min(max(fa[O_U2, i], -lim_wmax[i]), lim_wmax[i])
+                c = min(max(fa[O_U3, i], -lim_climb[i]), lim_climb[i])
                 airspeed[i] = a
                 turn[i] = w
                 gx = a * math.cos(psi[i]) + wind_xy[0]
@@ -833,11 +849,9 @@ def simulate_kernel(prm, iprm, every, dt, steps, targets, wind_xy, pos, psi, h, 
                 psi[i] = psi[i] + w * dt
                 if abs(psi[i]) > math.pi:
                     wrap = True
-            for i in range(n):
-                if wrap:
+            if wrap:
+                for i in range(n):
                     psi[i] = math.atan2(math.sin(psi[i]), math.cos(psi[i]))
-                vel[i, 0] = airspeed[i] * math.cos(psi[i]) + wind_xy[0]
-                vel[i, 1] = airspeed[i] * math.sin(psi[i]) + wind_xy[1]
         if rec:
             for i in range(n):
                 airspeed_out[row, i] = airspeed[i]
