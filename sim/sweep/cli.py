@@ -39,9 +39,11 @@ def register(sub: Any) -> None:
                    help="output folder: new, or an earlier run of the same sweep to resume")
     p.add_argument("--force", action="store_true",
                    help="clear --out first (start over)")
-    p.add_argument("--backend", default="numpy",
-                   help=f"batch backend: {', '.join(BACKENDS)} or module:function "
-                        "(default: numpy)")
+    p.add_argument("--backend", default="auto",
+                   help=f"batch backend: auto, {', '.join(BACKENDS)} or module:function "
+                        "(default: auto, numba where it is installed)")
+    p.add_argument("--jobs", type=int, default=None, metavar="N",
+                   help="worker processes without --dask (default: one per core)")
     p.add_argument("--chunk-runs", type=int, default=None, metavar="N",
                    help="runs per batched chunk (default: the file's chunk_runs)")
     p.add_argument("--dask", action="store_true", help="fly the chunks on a Dask cluster")
@@ -63,6 +65,9 @@ def run(args: argparse.Namespace) -> int:
     if args.chunk_runs is not None and args.chunk_runs < 1:
         print(f"{PREFIX}: --chunk-runs must be at least 1", file=sys.stderr)
         return ExitCode.USAGE
+    if args.jobs is not None and args.jobs < 1:
+        print(f"{PREFIX}: --jobs must be at least 1", file=sys.stderr)
+        return ExitCode.USAGE
     try:
         load_backend(args.backend)
     except (ValueError, ImportError, AttributeError) as exc:
@@ -76,7 +81,7 @@ def run(args: argparse.Namespace) -> int:
                                progress=progress, chunk_runs=args.chunk_runs)
         else:
             summary = run_local(sweep, args.out, backend=args.backend, force=args.force,
-                                progress=progress, chunk_runs=args.chunk_runs)
+                                progress=progress, chunk_runs=args.chunk_runs, jobs=args.jobs)
     except SweepRefusedError as exc:
         print(f"{PREFIX}: {exc}", file=sys.stderr)
         return ExitCode.USAGE

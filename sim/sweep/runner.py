@@ -12,9 +12,11 @@ from __future__ import annotations
 import hashlib
 import inspect
 import json
+import multiprocessing
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
+from concurrent import futures as cf
 from importlib import import_module
 from pathlib import Path
 from typing import Any
@@ -27,9 +29,19 @@ from sim.world.batch import BatchBackend
 from sim.world.scenario import Scenario
 from sim.world.simulator import SimulationResult
 
-BACKENDS = {"numpy": "sim.world.batch:numpy_backend"}
+BACKENDS = {"numpy": "sim.world.batch:numpy_backend", "numba": "sim.world.batch:numba_backend"}
 """Backend name -> ``module:function`` (a ``BatchBackend``); ``--backend`` also takes a
-``module:function`` path, so a compiled backend plugs in without a change here."""
+``module:function`` path, so another backend plugs in without a change here. "auto" (the
+default) is "numba" where the compiled kernel is available, else "numpy"."""
+
+
+def resolve_backend(name: str) -> str:
+    """"auto" -> "numba" or "numpy" (what this machine runs); any other name as given."""
+    if name != "auto":
+        return name
+    from companion import guidance_fast  # noqa: PLC0415
+
+    return "numba" if guidance_fast.available() else "numpy"
 
 Progress = Callable[[float], None]
 MANIFEST = "sweep.json"
@@ -52,6 +64,7 @@ def code_version() -> str:
 
 
 def load_backend(name: str) -> BatchBackend:
+    name = resolve_backend(name)
     target = BACKENDS.get(name, name)
     module, sep, attr = target.partition(":")
     if not sep:
@@ -81,7 +94,7 @@ def run_row(sweep: Sweep, run: Run, scn: Scenario, result: SimulationResult, cod
     }
 
 
-def chunk_rows(sweep: Sweep, runs: Sequence[Run], code: str, backend: str = "numpy",
+def chunk_rows(sweep: Sweep, runs: Sequence[Run], code: str, backend: str = "auto",
                progress: Progress | None = None) -> list[dict[str, Any]]:
     """Fly one chunk of runs as one batch and measure them (a Dask task: picklable
     arguments, rows out). ``progress`` gets the chunk's fraction done: the flying as its
@@ -191,25 +204,46 @@ def _plan(sweep: Sweep, out: Path, chunk_runs: int | None, force: bool,
     return code, runs, chunks, todo, done
 
 
-def run_local(sweep: Sweep, out: Path, *, backend: str = "numpy", force: bool = False,
-              progress: Progress | None = None, chunk_runs: int | None = None
-              ) -> dict[str, Any]:
-    """The sweep in this process, chunk after chunk; returns a summary."""
+def run_local(sweep: Sweep, out: Path, *, backend: str = "auto", force: bool = False,
+              progress: Progress | None = None, chunk_runs: int | None = None,
+              jobs: int | None = None) -> dict[str, Any]:
+    """The sweep on this machine: chunk after chunk in this process (``jobs`` 1), or spread
+    over ``jobs`` worker processes (default: one per core), forked after the kernels are
+    loaded so that no worker compiles or loads them again; returns a summary."""
     t0 = time.perf_counter()
+    backend = resolve_backend(backend)
     code, runs, chunks, todo, done = _plan(sweep, out, chunk_runs, force, progress)
-    for i in todo:
-        within = _scaled(progress, done, len(chunks[i]), len(runs))
-        write_chunk(out, i, chunk_rows(sweep, chunks[i], code, backend, within))
-        done += len(chunks[i])
-        if progress is not None:
-            progress(done / len(runs))
+    jobs = max(1, min(jobs or os.cpu_count() or 1, len(todo)))
+    if jobs == 1:
+        for i in todo:
+            within = _scaled(progress, done, len(chunks[i]), len(runs))
+            write_chunk(out, i, chunk_rows(sweep, chunks[i], code, backend, within))
+            done += len(chunks[i])
+            if progress is not None:
+                progress(done / len(runs))
+    else:
+        if backend == "numba":
+            from sim.world.warm import warm  # noqa: PLC0415 (numba only here)
+
+            warm()
+        ctx = multiprocessing.get_context("fork")
+        with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+            pending = {pool.submit(chunk_rows, sweep, chunks[i], code, backend): i
+                       for i in todo}
+            for future in cf.as_completed(pending):
+                i = pending[future]
+                write_chunk(out, i, future.result())
+                done += len(chunks[i])
+                if progress is not None:
+                    progress(done / len(runs))
     path, rows = write_table(out, len(chunks))
     return {"table": path, "rows": rows, "runs": len(runs), "chunks": len(chunks),
-            "flown_chunks": len(todo), "wall_s": time.perf_counter() - t0, "code": code}
+            "flown_chunks": len(todo), "wall_s": time.perf_counter() - t0, "code": code,
+            "backend": backend, "jobs": jobs}
 
 
 def run_dask(sweep: Sweep, out: Path, *, scheduler: str | None = None, workers: int = 2,
-             backend: str = "numpy", force: bool = False, progress: Progress | None = None,
+             backend: str = "auto", force: bool = False, progress: Progress | None = None,
              chunk_runs: int | None = None, client: Any = None,
              on_chunk: Callable[[int], None] | None = None) -> dict[str, Any]:
     """The sweep on a Dask cluster: each chunk one task; the rows come back here and are
@@ -219,6 +253,7 @@ def run_dask(sweep: Sweep, out: Path, *, scheduler: str | None = None, workers: 
     from dask.distributed import Client, LocalCluster, as_completed  # noqa: PLC0415
 
     t0 = time.perf_counter()
+    backend = resolve_backend(backend)  # here: the workers run what this machine chose
     code, runs, chunks, todo, done = _plan(sweep, out, chunk_runs, force, progress)
     cluster = None
     own = client is None

@@ -17,7 +17,8 @@ kinematics) are taken per run. A group outside that (another formulation, the PI
 controller, the safety filter, separation) is flown run by run with ``simulate``.
 
 A backend is any ``BatchBackend``: a function from a list of scenarios to their results in
-order (``numpy_backend`` here; a compiled one can take its place in ``sim sweep``).
+order: ``numpy_backend`` (the batched reference above) and ``numba_backend`` (the compiled
+loop, run by run) here; ``sim sweep --backend`` takes either or a ``module:function``.
 """
 
 from __future__ import annotations
@@ -104,6 +105,21 @@ def numpy_backend(scenarios: Sequence[Scenario], progress: ProgressCallback | No
 
 
 simulate_batch: BatchBackend = numpy_backend
+
+
+def numba_backend(scenarios: Sequence[Scenario], progress: ProgressCallback | None = None
+                  ) -> list[SimulationResult]:
+    """Every scenario flown run by run by the compiled loop (``simulate(backend="numba")``,
+    the kernel of companion.guidance_fast), or by the reference where the kernel does not
+    run its parameters. Batching runs buys the kernel nothing (it has no per-call numpy
+    overhead to share); a sweep spreads its chunks over processes instead."""
+    out = []
+    total = max(len(scenarios), 1)
+    for i, scn in enumerate(scenarios):
+        out.append(simulate(scn))
+        if progress is not None:
+            progress((i + 1) / total)
+    return out
 
 
 @dataclass(frozen=True)

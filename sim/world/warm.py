@@ -23,14 +23,21 @@ _TINY = {
 }
 
 
-def main() -> int:
-    t0 = time.monotonic()
+def warm() -> bool:
+    """Load (or compile) the step and simulator kernels; False when numba is not in use."""
     if not guidance_fast.warm_up():
-        print("warm: numba is not installed: the numpy reference runs", file=sys.stderr)
-        return 0
+        return False
     scn = scenario_from_mapping(_TINY, "warm")
     if guidance_fast.backend_for(scn.guidance) == "numba":
         simulate(scn, backend="numba")
+    return True
+
+
+def main() -> int:
+    t0 = time.monotonic()
+    if not warm():
+        print("warm: numba is not installed: the numpy reference runs", file=sys.stderr)
+        return 0
     print(f"warm: numba kernels ready ({time.monotonic() - t0:.1f} s)", file=sys.stderr)
     return 0
 
