@@ -71,6 +71,11 @@ class GuidanceConfig(BaseModel):
     formulation: Literal["A", "B"] | None = None
     radius_phase_max_m: float | None = Field(None, ge=0)
     radius_phase_gain_1_s: float | None = Field(None, ge=0)
+    orbit_shift_gain: float | None = Field(
+        None, ge=0, description="Formulation B: the rate-matched orbit's shift of the circle "
+                                "towards the orbit's fast side, as a fraction of r_d |v_t - W| "
+                                "/ v0 (guidance.md 8.4): 1 in companion-20hz and phase-pi, 0 "
+                                "(the circle about the target) in paper.")
     phase_controller: Literal["p", "pi"] | None = None
     phase_integral_gain_1_s2: float | None = Field(None, ge=0)
     phase_integral_max_rad_s: float | None = Field(None, ge=0)

@@ -93,8 +93,29 @@ class GuidanceParams:
     """Formulation B: the largest change of a vehicle's orbit radius for phase keeping (m)."""
     radius_phase_gain_1_s: float = 0.005
     """[K_v of formulation B] Phase gain of the radius law (1/s): v0 / r_i = v0 / r_d + K e_i.
-    Its own key, not ``phase_gain_1_s``: phase-pi's K_p (0.02) on the radius ripples the range
-    by the whole +-45 m (paper criteria failed on a 3 m/s target; 0.005 passes)."""
+    Its own key, not ``phase_gain_1_s``. 0.005 in paper: on the circle about the target 0.02
+    ripples the range by the whole +-45 m (paper criteria failed on a 3 m/s target). 0.02 in
+    companion-20hz and phase-pi, whose rate-matched orbit (``orbit_shift_gain``) swings the
+    range by +- r_d q anyway: there 0.005 left gap errors of 9-28 deg over the last 100 s of
+    01, 02 and 06 (guidance.md 8.4)."""
+    orbit_shift_gain: float = 0.0
+    """[g] Formulation B, the rate-matched orbit (guidance.md 8.4): the field's circle is
+    centred ``g r_d q (1 + orbit_shift_q2 q^2) / kappa`` from the target towards the orbit's
+    fast side (i lambda (v_t - W) / |v_t - W|), q = |v_t - W| / v0, so that the range is
+    short where the constant airspeed makes the relative speed slow and long where it makes
+    it fast: the angular rate about the target, and so the gaps, stay even. 0 = the circle
+    about the target (the paper preset: the law of 8.3); 1 in companion-20hz and phase-pi. The
+    range then swings +- about r_d q (125 m at q = 0.5): the price of equal gaps at constant
+    airspeed (8.4)."""
+    orbit_shift_q2: float = -0.25
+    """[g_2] Rate-matched orbit: second-order correction of the shift, g (1 + g_2 q^2)."""
+    orbit_shape_q2: float = -0.5
+    """[a_2] Rate-matched orbit: its radius about the shifted centre is
+    r_i (1 + a_2 q^2 cos 2 alpha') / kappa, alpha' the angle from the direction of v_t - W and
+    kappa = 1 - a_2 q^2 (which puts the nearest and farthest points equally far from r_d)."""
+    orbit_shift_ratio_max: float = 0.6
+    """[q_max] Rate-matched orbit: q is clipped to this (|v_t - W| / v0 beyond 0.5 leaves gap
+    errors above 10 degrees anyway; guidance.md 8.4)."""
     phase_controller: PhaseController = "p"
     """"p": the paper's law (1.10), v_i = clip(v0 + K_v r_d e_i, v_min, v_max). "pi"
     (formulation A only; guidance.md 12): a saturated PI rate demand with the ring gain
@@ -228,6 +249,13 @@ class GuidanceParams:
             problems.append("need radius_assist_phase_on_rad > radius_assist_phase_off_rad")
         if not self.radius_assist_max_m < self.standoff_radius_m:
             problems.append("need radius_assist_max_m < standoff_radius_m")
+        if not self.orbit_shift_gain >= 0:
+            problems.append("orbit_shift_gain must be >= 0")
+        if not 0 <= self.orbit_shift_ratio_max < 1:
+            problems.append("need 0 <= orbit_shift_ratio_max < 1")
+        q2_max = self.orbit_shift_ratio_max ** 2
+        if not (abs(self.orbit_shape_q2) * q2_max < 1 and self.orbit_shift_q2 * q2_max > -1):
+            problems.append("need |orbit_shape_q2| q_max^2 < 1 and orbit_shift_q2 q_max^2 > -1")
         if not 0 <= self.radius_phase_max_m < self.standoff_radius_m:
             problems.append("need 0 <= radius_phase_max_m < standoff_radius_m")
         if self.phase_spacing_rad is not None and not 0 < self.phase_spacing_rad <= 2 * math.pi:
@@ -269,16 +297,19 @@ Q_source 20.4, spacing auto (120 degrees for three), airspeed 10-30 m/s. For a g
 
 COMPANION_20HZ = replace(
     PAPER, heading_gain_1_s=1.0, source_mode="safe", safety_filter=True, orbit_speed_adapt=True,
+    orbit_shift_gain=1.0, radius_phase_gain_1_s=0.02,
     separation=SeparationParams(enabled=True, radius_m=PAPER.separation_min_m,
                                 window_off_m=PAPER.separation_min_m))
 """What the companion flies: the paper's numbers for a 10-20 Hz loop, K_psi = 1/s with
 feed-forward (K_r = 20 needs dt <= 0.05 s; guidance.md 1.5), and obstacle sources sized to
 the closing speed ("safe", guidance.md 3.2); the safety filter, the orbit speed adapted to an
 infeasible orbit and fleet separation (sources about each member with the keep-out radius
-``separation_min_m`` = 50 m, window 50 m; guidance.md 13). With the paper's Q_source = 20.4
-the target's 10 m/s can carry a vehicle through a boundary: the paper scenario with the fleet
-starting 5-18 s late (as over MAVLink, while the companion reads parameters and pre-streams) crossed
-wall_b in 5 of 16 runs; with "safe" sources in none (clearance >= 100 m, phase 112-132 deg)."""
+``separation_min_m`` = 50 m, window 50 m; guidance.md 13); in formulation B (a path with no
+airspeed channel) the rate-matched orbit with the radius gain 0.02 (guidance.md 8.4). With
+the paper's Q_source = 20.4 the target's 10 m/s can carry a vehicle through a boundary: the
+paper scenario with the fleet starting 5-18 s late (as over MAVLink, while the companion reads
+parameters and pre-streams) crossed wall_b in 5 of 16 runs; with "safe" sources in none
+(clearance >= 100 m, phase 112-132 deg)."""
 
 PHASE_PI = replace(COMPANION_20HZ, phase_controller="pi", phase_gain_1_s=0.02)
 """guidance.md 12: ``companion-20hz`` with the "pi" phase controller: K_p 0.02 1/s

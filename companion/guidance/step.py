@@ -237,8 +237,14 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         radius = _clip(rd * v0 / np.maximum(v0 + params.radius_phase_gain_1_s * rd * e, 1e-6),
                        rd - dr, rd + dr)
 
-    # 2. Unit field about each vehicle's orbit radius.
-    f_hat = lgvf.unit_field(z_r, radius, lam)
+    # 2. Unit field about each vehicle's orbit radius (formulation B with the rate-matched
+    # orbit: about the shifted centre, the radius shaped, the field turned along the shape).
+    if params.formulation == "B" and params.orbit_shift_gain > 0:
+        z_f, radius, tilt = rate_matched_orbit(params, v_t - wind, min(max(v0, v_min), v_max),
+                                               z_r, radius)
+        f_hat = lgvf.unit_field(z_f, radius, lam) * tilt
+    else:
+        f_hat = lgvf.unit_field(z_r, radius, lam)
     if use_pi:  # the bounds of (12.3) along the field actually flown
         lo, hi = pic.speed_bounds(f_hat, c_air, v_min, v_max, params.speed_margin_m_s)
         v_i = pic.speed_demand(rd, w0, rate, lo, hi)
@@ -414,6 +420,40 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: Guidanc
         safety_checked_s=checked_next,
     )
     return commands, new_state
+
+
+def rate_matched_orbit(params: GuidanceParams, c_air: complex, airspeed_m_s: float,
+                       z_r: ComplexArray, radius: float | FloatArray
+                       ) -> tuple[ComplexArray, FloatArray, ComplexArray]:
+    """Formulation B's rate-matched orbit (guidance.md 8.4): the positions relative to its
+    shifted centre, each vehicle's shaped radius and the unit rotation that turns the circle's
+    field along the shape.
+
+    With c = v_t - W and q = |c| / v0 (clipped to ``orbit_shift_ratio_max``) the centre is
+    o = i lambda c_hat r_d g q (1 + g_2 q^2) / kappa and the radius about it
+    R = r_i (1 + a_2 q^2 cos 2 alpha') / kappa, with alpha' = arg((z - o) / c_hat) and
+    kappa = 1 - a_2 q^2: the range is r_d (1 -+ g q ...) at the slow and the fast point, where
+    the relative speed is v0 -+ |c|, so that the angular rate about the target is about the
+    same all round (exactly at those two points for a_2 = 0, g = 1)."""
+    rd, lam = params.standoff_radius_m, params.orbit_sense
+    size = abs(c_air)
+    q = min(size / max(airspeed_m_s, 1e-9), params.orbit_shift_ratio_max)
+    c_hat = c_air / size if size > 1e-9 else 1.0 + 0j
+    q2 = q * q
+    a2 = params.orbit_shape_q2 * q2
+    kappa = 1.0 - a2
+    centre = 1j * lam * c_hat * (rd * params.orbit_shift_gain * q
+                                 * (1.0 + params.orbit_shift_q2 * q2) / kappa)
+    z_f: ComplexArray = z_r - centre
+    two_alpha = 2.0 * _angle(z_f * np.conj(c_hat))
+    shape = (1.0 + a2 * np.cos(two_alpha)) / kappa
+    slope = -2.0 * a2 * np.sin(two_alpha) / kappa  # d shape / d alpha'
+    # The circle's field is tangent to the circle; the shaped orbit's tangent is turned from
+    # it by atan(R' / R) towards the outside, for either orbit sense.
+    turn: ComplexArray = shape - 1j * slope
+    tilt: ComplexArray = turn / np.abs(turn)
+    shaped: FloatArray = radius * shape
+    return z_f, shaped, tilt
 
 
 def _filter_setup(params: GuidanceParams) -> sf.FilterSetup:
