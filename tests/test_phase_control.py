@@ -150,17 +150,19 @@ def test_paper_preset_keeps_the_p_law_and_no_extra_state() -> None:
 
 def test_formulation_b_keeps_its_own_radius_gain_under_phase_pi() -> None:
     """A path without an airspeed channel turns the fleet to formulation B, whose radius law
-    has its own gain: phase-pi's K_p (0.02) on the radius would swing the range by +-45 m."""
+    has its own gain, not phase-pi's K_p: 0.02 in companion-20hz and phase-pi (about the
+    rate-matched orbit, guidance.md 8.4), 0.005 in paper (about the circle)."""
     inputs = _inputs([0.0, 100.0, 220.0], [True] * 3, 0.05)
     obstacles = ObstacleSet.compile(())
     pi_b, _ = guidance_step(PI.with_changes(formulation="B"), obstacles,
                             GuidanceState.initial(3, 0), inputs)
     p_b, _ = guidance_step(PRESETS["companion-20hz"].with_changes(formulation="B"), obstacles,
                            GuidanceState.initial(3, 0), inputs)
-    assert PI.phase_gain_1_s == 0.02 and PI.radius_phase_gain_1_s == 0.005
+    assert PI.phase_gain_1_s == 0.02 and PI.radius_phase_gain_1_s == 0.02
+    assert PAPER.radius_phase_gain_1_s == 0.005
     for name in ("heading_rad", "turn_rate_rad_s", "ground_velocity_m_s"):
         assert np.array_equal(getattr(pi_b, name), getattr(p_b, name)), name
-    steeper, _ = guidance_step(PI.with_changes(formulation="B", radius_phase_gain_1_s=0.02),
+    steeper, _ = guidance_step(PI.with_changes(formulation="B", radius_phase_gain_1_s=0.005),
                                obstacles, GuidanceState.initial(3, 0), inputs)
     assert not np.array_equal(steeper.heading_rad, pi_b.heading_rad)  # the key is the gain
 

@@ -8,8 +8,8 @@ companion's explicit preset. Slow tier: the acceptance set of issue 17 (docs/gui
 12.4, "Over MAVLink"): 01_paper, 02_wind_north and 06_five_vehicles meet the tight criteria
 (+-5 deg within 300 s of the last disturbance, 2 m) on px4-multicopter, px4-fw-course and
 ardupilot-plane and in distributed mode (the target script in every companion); px4-fw-offboard
-(formulation B) is asked to keep its gaps within 10 deg over the last 100 s, which it does not
-yet (a strict xfail).
+(formulation B, the rate-matched orbit of docs/guidance.md 8.4) keeps its gaps within 10 deg over
+the last 100 s (3.2-4.7 deg measured) with a range error of about 125 m.
 """
 
 from __future__ import annotations
@@ -133,14 +133,12 @@ def test_acceptance_distributed(tmp_path: Path) -> None:
 
 @pytest.mark.slow
 @pytest.mark.process
-@pytest.mark.xfail(strict=True, reason="formulation B cannot keep the phase with |v_t - W| = 10 "
-                   "m/s (docs/guidance.md 8.3 and 12.4, Over MAVLink): gaps 85/86/189 deg "
-                   "measured on 02_wind_north; the issue's +-10 deg is not met yet")
 def test_px4_fw_offboard_keeps_its_gaps_within_10_deg(tmp_path: Path) -> None:
-    """No airspeed channel: formulation B for the fleet (docs/guidance.md 8.3); the issue asks
-    at least +-10 deg over the last 100 s. Strict xfail: a law that meets it makes this XPASS,
-    which fails, so that the mark goes with the fix."""
+    """No airspeed channel: formulation B for the fleet (docs/guidance.md 8.3), about the
+    rate-matched orbit (8.4); the issue asks at least +-10 deg over the last 100 s."""
     suite = _acceptance(tmp_path / "offboard", "--mavlink", "px4-fw-offboard")
     assert len(suite["rows"]) == 3
     worst = {r["scenario"]: r["gap_error_last_deg"] for r in suite["rows"]}
     assert all(v is not None and v <= 10.0 for v in worst.values()), worst
+    ranges = {r["scenario"]: r["range_err_m"] for r in suite["rows"]}
+    assert all(v is not None and v < 140.0 for v in ranges.values()), ranges  # 127-129 m
