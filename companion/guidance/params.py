@@ -88,7 +88,8 @@ class GuidanceParams:
     phase kept by the speed demand v_i. "B": constant airspeed (the aircraft's cruise speed
     ``field_speed_m_s``; for command paths without an airspeed channel): the air velocity is
     steered so that the relative velocity points along f_hat (eq. 1.8), and phase is kept by
-    each vehicle's orbit radius instead (as Paparazzi's distributed circular formation does)."""
+    each vehicle's orbit radius instead (as Paparazzi's distributed circular formation does),
+    about the rate-matched orbit where ``orbit_shift_gain`` > 0 (guidance.md 8.4)."""
     radius_phase_max_m: float = 45.0
     """Formulation B: the largest change of a vehicle's orbit radius for phase keeping (m)."""
     radius_phase_gain_1_s: float = 0.005

@@ -3,7 +3,8 @@
 Reference: docs/guidance.md section 6 (the per-step algorithm), after Frew et al. 2008 (the
 Lyapunov field, formulation A: velocity addition) and Waydo & Murray 2003 (sources). Per
 vehicle: relative state, phase keeping (eq. 1.10, or with ``phase_controller="pi"`` the PI
-law of guidance.md 12), the unit field, the obstacle-free demand, the windowed sources, the
+law of guidance.md 12), the unit field (in formulation B with ``orbit_shift_gain`` > 0 about
+the rate-matched orbit of guidance.md 8.4), the obstacle-free demand, the windowed sources, the
 desired heading psi_d = arg a (with its guards), feed-forward, then the saturated commands
 u2 = sat(psi_dot_ff + K_psi wrap(psi_d - psi)) and u3 = sat(K_h (h_d - h)).
 
