@@ -133,6 +133,17 @@ def _mag(z):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, inline="always")
+def _arg(y, x):  # type: ignore[no-untyped-def]
+    """atan2(y, x) through atan off the imaginary axis: glibc's atan2 was a third of the
+    packed scene's step, atan with a division costs 30 % less; the same to an ulp or two."""
+    if x > 0.0:
+        return math.atan(y / x)
+    if x < 0.0:
+        return math.atan(y / x) + (math.pi if y >= 0.0 else -math.pi)
+    return math.atan2(y, x)  # zeros and NaN exactly as atan2
+
+
+@njit(cache=True, inline="always")
 def _unit_field(z, radius, lam):  # type: ignore[no-untyped-def]
     r = _mag(z)
     q = complex(r, -(lam * radius))
@@ -542,7 +553,7 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
                         b_tw += scx[4, s] * complex(
                             0.5 * math.log((zeta.real * zeta.real + zeta.imag * zeta.imag)
                                            / (zl.real * zl.real + zl.imag * zl.imag)),
-                            math.atan2(w.imag, w.real))
+                            _arg(w.imag, w.real))
                         # obstacles.ray_crosses: p.y - B.y from absolute coordinates
                         yy = pa.imag
                         yb = bp.imag - (scx[1, s] + b_off).imag

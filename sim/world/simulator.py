@@ -204,7 +204,7 @@ def _result(scn: Scenario, psi0: np.ndarray, steps: int, record_every: int, x: n
     rows = x.shape[0]
     dt = scn.dt_s * record_every
     t_s = np.arange(rows) * dt
-    names = np.array([v.name for v in scn.vehicles], dtype=object)
+    names = np.array([v.name for v in scn.vehicles], dtype=np.str_)  # as Trajectory keeps them
     traj = Trajectory.from_columns(
         t_s=np.repeat(t_s, n), vehicle=np.tile(names, rows),
         x_m=x.ravel(), y_m=y.ravel(), h_m=h.ravel(), psi_rad=psi.ravel(),
