@@ -294,3 +294,19 @@ def test_offset_needs_a_number_in_the_base(tmp_path: Path) -> None:
     assert info.value.report("sim sweep") == (
         f"sim sweep: {path}: axes: guidance.phase_gain_1_s: offset needs a number in the base "
         "scenario")
+
+
+def test_worker_processes_and_backends_give_the_same_table(tmp_path: Path) -> None:
+    """--jobs 2 (forked workers) writes the table one process writes; the compiled backend
+    (the default where numba is installed) and the numpy one agree on the metrics to 1e-6."""
+    gf = pytest.importorskip("companion.guidance_fast")
+    path = write_sweep(tmp_path, chunk_runs=1, set={"duration_s": 20})
+    one = run_local(load_sweep(path), tmp_path / "one", jobs=1)
+    two = run_local(load_sweep(path), tmp_path / "two", jobs=2)
+    assert (one["jobs"], two["jobs"]) == (1, 2)
+    assert one["backend"] == two["backend"] == ("numba" if gf.available() else "numpy")
+    assert one["rows"] == two["rows"]
+    ref = run_local(load_sweep(path), tmp_path / "ref", jobs=1, backend="numpy")
+    for a, b in zip(one["rows"], ref["rows"], strict=True):
+        for key in METRIC_COLUMNS:
+            _close(a[key], b[key], key)
