@@ -12,19 +12,22 @@ from companion import lockstep
 from companion.cli import HelpFormatter
 from sim.cli_args import OneLineParser
 
-# module path -> registers one or more subcommands; imported lazily so that one broken optional
-# part does not take the others down.
-SUBCOMMAND_MODULES = (
-    "sim.world.scenario_cli",
-    "sim.suite.cli",
-    "sim.sweep.cli",
-    "sim.stub.cli",
-    "sim.fleet.launch_cli",
-    "sim.tools.target_cli",
-    "sim.tools.operator_cli",
-    "sim.impair.cli",
-    "sim.faults.cli",
-)
+# command -> the module that registers it; imported lazily so that one broken optional part
+# does not take the others down, and so that a command imports only its own module: each pulls
+# in heavy dependencies (asyncio, MAVLink, Dask, ...) that the others do not need
+# (tests/test_sim_cli.py checks that the names match what the modules register).
+SUBCOMMANDS = {
+    "scenario": "sim.world.scenario_cli",
+    "suite": "sim.suite.cli",
+    "sweep": "sim.sweep.cli",
+    "stub": "sim.stub.cli",
+    "fleet": "sim.fleet.launch_cli",
+    "target": "sim.tools.target_cli",
+    "operator": "sim.tools.operator_cli",
+    "impair": "sim.impair.cli",
+    "faults": "sim.faults.cli",
+}
+SUBCOMMAND_MODULES = tuple(SUBCOMMANDS.values())
 
 DESCRIPTION = ("sim: the stand-ins for the world around the companion: the paper's kinematic "
                "simulator, the scenario suite, Monte Carlo sweeps, stub autopilots, the fleet "
@@ -33,10 +36,12 @@ DESCRIPTION = ("sim: the stand-ins for the world around the companion: the paper
                "sim COMMAND --help describes each command.")
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The ``sim`` parser with every subcommand, or only ``command``'s (a known name)."""
     parser = OneLineParser(prog="sim", description=DESCRIPTION, formatter_class=HelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for name in SUBCOMMAND_MODULES:
+    modules = SUBCOMMAND_MODULES if command is None else (SUBCOMMANDS[command],)
+    for name in modules:
         try:
             module = import_module(name)
         except ModuleNotFoundError as exc:
@@ -48,8 +53,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = sys.argv[1:] if argv is None else list(argv)
+    # The top-level parser has no options but --help: a known first word is the command, and
+    # only its module is imported. Anything else (--help, a typo) gets the full parser, so
+    # that the listing and "invalid choice" name every command.
+    first = words[0] if words else None
+    parser = build_parser(first if first in SUBCOMMANDS else None)
+    args = parser.parse_args(words)
     lockstep.join_from_env()  # before any clock is read (a lockstep run's virtual time)
     rc: int = args.run(args)
     return rc

@@ -13,7 +13,6 @@ from pathlib import Path
 from typing import Any
 
 from companion.analysis.metrics import compute_metrics, write_metrics_json
-from companion.analysis.plots import write_figures
 from companion.analysis.trajectory import Trajectory
 
 
@@ -53,6 +52,10 @@ def write_run_outputs(out_dir: str | Path, trajectory: Trajectory, resolved: Map
         write_metrics_json(metrics, out / "metrics.json"),
     ]
     if figures:
+        # matplotlib is imported here, not at module level: it is most of the start-up time
+        # of a command that writes no figures (--no-figures, sweeps, tests).
+        from companion.analysis.plots import write_figures  # noqa: PLC0415
+
         written += write_figures(trajectory, resolved, out)
     return RunOutputs(out, metrics, list(metrics["failures"]), written)
 
