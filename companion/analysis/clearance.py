@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from companion.guidance.arrays import FloatArray
+from companion.guidance.arrays import BoolArray, FloatArray
 from companion.guidance.geometry import circle_polygon
 from companion.guidance.obstacles import Obstacle
 
@@ -74,6 +74,28 @@ def clearance_m(obstacles: list[Obstacle], x_m: FloatArray, y_m: FloatArray,
     return best
 
 
+_BOUND_SLACK_M = 1e-6
+"""Added to the bounding-disc tests below: the lower bound |p - c| - R and the exact distance
+are computed differently, so a point whose two values tie may round either way."""
+
+
+def clearance_below(obstacles: list[Obstacle], x_m: FloatArray, y_m: FloatArray,
+                    t_s: FloatArray, threshold_m: float) -> BoolArray:
+    """``clearance_m(...) < threshold_m``, computing exact distances only for the points within
+    ``threshold_m`` of an obstacle's bounding disc: the signed distance to an obstacle is at
+    least |p - c| - R (c, R its bounding disc), so the others are not below the threshold."""
+    p = x_m + 1j * y_m
+    below = np.zeros(p.shape[0], dtype=bool)
+    for ob in obstacles:
+        q = p - ob.velocity * t_s if ob.velocity != 0 else p
+        center, bound_m = _bound_circle(ob)
+        near = np.flatnonzero(np.abs(q - center) - bound_m < threshold_m + _BOUND_SLACK_M)
+        if near.size:
+            below[near] |= clearance_m([ob], q[near].real, q[near].imag,
+                                       np.zeros(near.shape[0])) < threshold_m
+    return below
+
+
 def _bound_circle(ob: Obstacle) -> tuple[complex, float]:
     """A centre and radius whose disc contains the obstacle at t = 0."""
     v = ob.vertices(0.0)
@@ -101,7 +123,7 @@ def min_clearance_m(obstacles: list[Obstacle], x_m: FloatArray, y_m: FloatArray,
         lower = np.abs(q - center) - bound_m
         k = int(np.argmin(lower))
         cap = min(best, float(ob.signed_distance_m(q[k:k + 1], 0.0)[0]))
-        candidates = q[lower <= cap]
+        candidates = q[lower <= cap + _BOUND_SLACK_M]
         if candidates.size:
             cap = min(cap, float(clearance_m([ob], candidates.real, candidates.imag,
                                              np.zeros(candidates.shape[0])).min()))

@@ -10,6 +10,7 @@ when spacing is "auto").
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -63,13 +64,38 @@ class FleetGrid:
         return np.where(valid, out, np.nan)
 
 
+# One grid per (trajectory, period, hold) and one set of gaps per (grid, spacing): the run's
+# metrics and the sweep's measures ask for the same ones (their arrays are read-only).
+_grids: weakref.WeakKeyDictionary[Trajectory, dict[tuple[float | None, float], FleetGrid]] = (
+    weakref.WeakKeyDictionary())
+_gaps: weakref.WeakKeyDictionary[FleetGrid, dict[float | None, PhaseGaps]] = (
+    weakref.WeakKeyDictionary())
+
+
+def _read_only(*arrays: np.ndarray) -> None:
+    for a in arrays:
+        a.setflags(write=False)
+
+
 def fleet_grid(traj: Trajectory, period_s: float | None = None,
                hold_s: float = HOLD_S) -> FleetGrid:
-    """Interpolate every vehicle onto a common grid.
+    """Interpolate every vehicle onto a common grid (computed once per trajectory, period and
+    hold: later calls return the same read-only grid).
 
     The grid spans the union of the vehicles' time spans at ``period_s`` (default: the median
     sample period). Angles are not interpolated: the phase comes from interpolated x, y.
     """
+    cache = _grids.setdefault(traj, {})
+    key = (period_s, hold_s)
+    grid = cache.get(key)
+    if grid is None:
+        grid = cache[key] = _fleet_grid(traj, period_s, hold_s)
+        _read_only(grid.t_s, grid.x_m, grid.y_m, grid.target_x_m, grid.target_y_m,
+                   grid.present)
+    return grid
+
+
+def _fleet_grid(traj: Trajectory, period_s: float | None, hold_s: float) -> FleetGrid:
     names = traj.vehicles()
     per_vehicle = [traj.for_vehicle(name) for name in names]
     if len(traj) == 0:
@@ -148,7 +174,17 @@ class PhaseGaps:
 
 
 def phase_gaps(grid: FleetGrid, spacing_deg: float | None) -> PhaseGaps:
-    """Gaps between neighbouring phases sorted around the circle, at every grid time."""
+    """Gaps between neighbouring phases sorted around the circle, at every grid time
+    (computed once per grid and spacing: later calls return the same read-only arrays)."""
+    cache = _gaps.setdefault(grid, {})
+    gaps = cache.get(spacing_deg)
+    if gaps is None:
+        gaps = cache[spacing_deg] = _phase_gaps(grid, spacing_deg)
+        _read_only(gaps.t_s, gaps.count, gaps.gaps_deg, gaps.desired_deg, gaps.error_deg)
+    return gaps
+
+
+def _phase_gaps(grid: FleetGrid, spacing_deg: float | None) -> PhaseGaps:
     phase = grid.phase_rad  # (n, m)
     n, m = phase.shape
     valid = np.isfinite(phase)

@@ -83,13 +83,11 @@ def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
     # Every sample is at or after the run's start: clipping changes no window's contents.
     window_start = window["start_s"] if window["start_s"] is not None else 0.0
 
-    names, code = traj.vehicle_codes()
     range_err = np.abs(np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
                        - standoff_m)
     vehicles: dict[str, dict[str, float | None]] = {}
-    for i, name in enumerate(names):
-        idx = np.flatnonzero(code == i)
-        idx = idx[np.argsort(traj.t_s[idx], kind="stable")]
+    for i, name in enumerate(traj.vehicles()):
+        idx = traj.vehicle_rows(i)  # sorted by time
         t = traj.t_s[idx]
         err = range_err[idx]
         has_range = np.isfinite(err)

@@ -10,10 +10,13 @@ import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from companion.analysis.metrics import compute_metrics, write_metrics_json
 from companion.analysis.trajectory import Trajectory
+
+if TYPE_CHECKING:
+    from companion.analysis.figure_worker import FigureWorker
 
 
 @dataclass(frozen=True)
@@ -36,12 +39,17 @@ def write_resolved_json(resolved: Mapping[str, Any], path: Path) -> Path:
 
 def write_run_outputs(out_dir: str | Path, trajectory: Trajectory, resolved: Mapping[str, Any],
                       *, sample_period_s: float | None = None, figures: bool = True,
-                      guidance: Mapping[str, Any] | None = None) -> RunOutputs:
+                      guidance: Mapping[str, Any] | None = None,
+                      figure_worker: FigureWorker | None = None) -> RunOutputs:
     """Metrics from the full trajectory; the CSV decimated to ``sample_period_s`` (None: all).
     ``guidance`` (what the guidance reported: infeasibility, safety overrides; the kinematic
-    simulator's ``SimulationResult.guidance_report()``) goes into metrics.json as is."""
+    simulator's ``SimulationResult.guidance_report()``) goes into metrics.json as is.
+    ``figure_worker`` (started before the run) draws the figures while the other files are
+    written."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    if figures and figure_worker is not None:
+        figure_worker.submit(trajectory, resolved, out)
     metrics = compute_metrics(trajectory, resolved)
     if guidance:
         metrics["guidance"] = dict(guidance)
@@ -51,7 +59,9 @@ def write_run_outputs(out_dir: str | Path, trajectory: Trajectory, resolved: Map
         write_resolved_json(resolved, out / "scenario.resolved.json"),
         write_metrics_json(metrics, out / "metrics.json"),
     ]
-    if figures:
+    if figures and figure_worker is not None:
+        written += figure_worker.finish()
+    elif figures:
         # matplotlib is imported here, not at module level: it is most of the start-up time
         # of a command that writes no figures (--no-figures, sweeps, tests).
         from companion.analysis.plots import write_figures  # noqa: PLC0415

@@ -28,16 +28,35 @@ from companion.analysis.trajectory import Trajectory
 from companion.guidance.geometry import polygon_centroid
 from companion.guidance.obstacles import Obstacle
 
+FIGURE_FILES = ("fig_trajectories.png", "fig_range.png", "fig_phase.png")
+"""What ``write_figures`` writes, in its order."""
 PLOT_POINTS = 2000
 """Samples per vehicle drawn at most: more adds time, not information, at figure size."""
 _DPI = 120
 _OBSTACLE_COLOUR = "0.45"
 
 
+# Fixed margins (inches) about the one axes: room for the tick labels, axis labels and title.
+# A layout engine ("constrained", tight_layout) measures every text of the figure again before
+# it draws (a third of the drawing time); every figure here has the same furniture.
+_MARGIN_IN = {"left": 0.8, "right": 0.15, "bottom": 0.55, "top": 0.35}
+_PNG = {"compress_level": 1}
+"""zlib level of the PNG files: level 6 (PIL's default) spends a fifth of the drawing time for
+files about a third smaller."""
+
+
 def _new_figure(width_in: float = 8.0, height_in: float = 5.0) -> tuple[Figure, Axes]:
-    fig = Figure(figsize=(width_in, height_in), dpi=_DPI, layout="constrained")
+    fig = Figure(figsize=(width_in, height_in), dpi=_DPI)
     FigureCanvasAgg(fig)
+    m = _MARGIN_IN
+    fig.subplots_adjust(left=m["left"] / width_in, right=1 - m["right"] / width_in,
+                        bottom=m["bottom"] / height_in, top=1 - m["top"] / height_in)
     return fig, fig.add_subplot()
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    fig.savefig(path, pil_kwargs=_PNG)
+    return path
 
 
 def _plot_period_s(traj: Trajectory) -> float | None:
@@ -116,8 +135,7 @@ def _fig_trajectories(traj: Trajectory, resolved: Mapping[str, Any], path: Path)
     ax.set_title("Trajectories (o start, > end), target track and obstacles")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    fig.savefig(path)
-    return path
+    return _save(fig, path)
 
 
 def _fig_range(traj: Trajectory, resolved: Mapping[str, Any], path: Path) -> Path:
@@ -136,8 +154,7 @@ def _fig_range(traj: Trajectory, resolved: Mapping[str, Any], path: Path) -> Pat
     ax.set_title("Range to target")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    fig.savefig(path)
-    return path
+    return _save(fig, path)
 
 
 def _fig_phase(traj: Trajectory, resolved: Mapping[str, Any], path: Path,
@@ -168,8 +185,7 @@ def _fig_phase(traj: Trajectory, resolved: Mapping[str, Any], path: Path,
     ax.set_title("Phase gaps between neighbours around the circle (sorted)")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    fig.savefig(path)
-    return path
+    return _save(fig, path)
 
 
 def write_figures(traj: Trajectory, resolved: Mapping[str, Any],
@@ -179,8 +195,9 @@ def write_figures(traj: Trajectory, resolved: Mapping[str, Any],
     out.mkdir(parents=True, exist_ok=True)
     period_s = _plot_period_s(traj)
     small = traj.decimate(period_s) if period_s is not None else traj
+    trajectories, range_, phase = (out / name for name in FIGURE_FILES)
     return [
-        _fig_trajectories(small, resolved, out / "fig_trajectories.png"),
-        _fig_range(small, resolved, out / "fig_range.png"),
-        _fig_phase(traj, resolved, out / "fig_phase.png", period_s),
+        _fig_trajectories(small, resolved, trajectories),
+        _fig_range(small, resolved, range_),
+        _fig_phase(traj, resolved, phase, period_s),
     ]

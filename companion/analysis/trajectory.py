@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, fields
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -109,30 +110,80 @@ class Trajectory:
         out: NDArray[np.float64] | StrArray = getattr(self, name)
         return out
 
-    def take(self, index: NDArray[np.intp] | BoolArray) -> Trajectory:
+    def take(self, index: NDArray[np.intp] | BoolArray | slice) -> Trajectory:
         """The rows selected by an index array or boolean mask, in that order."""
         return Trajectory(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
     # -- vehicles ---------------------------------------------------------------------------
 
-    def vehicles(self) -> list[str]:
-        """Vehicle names in order of first appearance."""
-        names, first = np.unique(self.vehicle, return_index=True)
-        return [str(names[i]) for i in np.argsort(first)]
+    # The per-vehicle views below are cached on the instance (its columns are read-only):
+    # the metrics, the sweep's measures and the figures each split the same trajectory.
 
-    def vehicle_codes(self) -> tuple[list[str], NDArray[np.intp]]:
-        """(names in first-seen order, per-row index into those names)."""
-        names, first, inverse = np.unique(self.vehicle, return_index=True,
-                                          return_inverse=True)
+    @cached_property
+    def _interleaved(self) -> int | None:
+        """n when the rows are n vehicles interleaved in time order (row k of vehicle i at
+        k n + i, each vehicle's times non-decreasing): the simulator's layout, whose
+        per-vehicle rows are strided slices (no sort). None otherwise."""
+        total = len(self)
+        if total == 0:
+            return None
+        first = self.vehicle[0]
+        again = np.flatnonzero(self.vehicle[1:] == first)
+        n = int(again[0]) + 1 if again.size else total
+        if total % n or len(set(self.vehicle[:n].tolist())) != n:
+            return None
+        if not np.array_equal(self.vehicle.reshape(-1, n), np.broadcast_to(
+                self.vehicle[:n], (total // n, n))):
+            return None
+        if n < total and not np.all(np.diff(self.t_s.reshape(-1, n), axis=0) >= 0):
+            return None
+        return n
+
+    @cached_property
+    def _codes(self) -> tuple[tuple[str, ...], NDArray[np.intp]]:
+        n = self._interleaved
+        if n is not None:
+            names = tuple(str(v) for v in self.vehicle[:n].tolist())
+            return names, np.tile(np.arange(n, dtype=np.intp), len(self) // n)
+        uniq, first, inverse = np.unique(self.vehicle, return_index=True, return_inverse=True)
         order = np.argsort(first)
         rank = np.empty_like(order)
         rank[order] = np.arange(order.shape[0])
-        return [str(names[i]) for i in order], rank[inverse.reshape(-1)].astype(np.intp)
+        return (tuple(str(uniq[i]) for i in order),
+                rank[inverse.reshape(-1)].astype(np.intp))
+
+    @cached_property
+    def _rows(self) -> tuple[slice | NDArray[np.intp], ...]:
+        n = self._interleaved
+        if n is not None:
+            return tuple(slice(i, None, n) for i in range(n))
+        names, code = self._codes
+        # One stable sort by (vehicle, time) for all vehicles: within a vehicle the order of
+        # a stable sort by time of its rows (ties in row order).
+        order = np.lexsort((self.t_s, code))
+        bounds = np.searchsorted(code[order], np.arange(len(names) + 1))
+        return tuple(order[bounds[i]:bounds[i + 1]] for i in range(len(names)))
+
+    def vehicles(self) -> list[str]:
+        """Vehicle names in order of first appearance."""
+        return list(self._codes[0])
+
+    def vehicle_codes(self) -> tuple[list[str], NDArray[np.intp]]:
+        """(names in first-seen order, per-row index into those names)."""
+        names, code = self._codes
+        return list(names), code.copy()
+
+    def vehicle_rows(self, index: int) -> slice | NDArray[np.intp]:
+        """The rows of vehicle ``index`` (of ``vehicles()``), sorted by time (stable for
+        equal times): a slice or an index array."""
+        return self._rows[index]
 
     def for_vehicle(self, name: str) -> Trajectory:
         """The rows of one vehicle, sorted by time (stable for equal times)."""
-        idx = np.flatnonzero(self.vehicle == name)
-        return self.take(idx[np.argsort(self.t_s[idx], kind="stable")])
+        names = self._codes[0]
+        if name not in names:
+            return self.take(np.zeros(0, dtype=np.intp))
+        return self.take(self._rows[names.index(name)])
 
     @staticmethod
     def concat(parts: Iterable[Trajectory]) -> Trajectory:

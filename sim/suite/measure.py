@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.analysis.clearance import clearance_m, obstacles_from_resolved
+from companion.analysis.clearance import clearance_below, obstacles_from_resolved
 from companion.analysis.fleet_grid import fleet_grid, phase_gaps, phase_spacing_deg
 from companion.analysis.outputs import RunOutputs, write_run_outputs
 from companion.analysis.trajectory import Trajectory
@@ -94,7 +94,7 @@ def obstacle_active(scn: Scenario, traj: Trajectory, resolved: Mapping[str, Any]
     if not obstacles:
         return np.zeros(len(traj), dtype=bool)
     reach = scn.guidance.inflation_margin_m + scn.guidance.window_off_m
-    active: BoolArray = clearance_m(obstacles, traj.x_m, traj.y_m, traj.t_s) < reach
+    active: BoolArray = clearance_below(obstacles, traj.x_m, traj.y_m, traj.t_s, reach)
     return active
 
 

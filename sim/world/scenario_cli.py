@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from companion.analysis.figure_worker import FigureWorker
 from companion.analysis.outputs import summary_lines, write_run_outputs
 from companion.cli import RawHelpFormatter, add_out_arguments, plain
 from companion.config import ConfigError
@@ -90,15 +91,22 @@ def run(args: argparse.Namespace) -> int:
     if (problem := out_folder_problem(args.out, force=args.force)) is not None:
         print(f"{PREFIX}: {problem}", file=sys.stderr)
         return ExitCode.USAGE
-    progress = ProgressBar(f"{scn.name}: {scn.duration_s:.0f} s", not args.quiet)
-    t0 = time.perf_counter()
-    result = simulate(scn, progress)
-    t_sim = time.perf_counter() - t0
-    outputs = write_run_outputs(args.out, result.trajectory,
-                                scn.resolved(result.start_headings_rad),
-                                sample_period_s=scn.sample_period_s,
-                                figures=not args.no_figures,
-                                guidance=result.guidance_report())
+    # The figures' child process imports matplotlib while this one simulates (about half of
+    # the command's CPU is matplotlib's: companion/analysis/figure_worker.py).
+    worker = None if args.no_figures else FigureWorker()
+    try:
+        progress = ProgressBar(f"{scn.name}: {scn.duration_s:.0f} s", not args.quiet)
+        t0 = time.perf_counter()
+        result = simulate(scn, progress)
+        t_sim = time.perf_counter() - t0
+        outputs = write_run_outputs(args.out, result.trajectory,
+                                    scn.resolved(result.start_headings_rad),
+                                    sample_period_s=scn.sample_period_s,
+                                    figures=not args.no_figures,
+                                    guidance=result.guidance_report(), figure_worker=worker)
+    finally:
+        if worker is not None:
+            worker.close()
     if not args.quiet:
         print(f"{scn.name}: {result.steps} steps of {scn.dt_s} s simulated in {t_sim:.2f} s "
               f"({scn.duration_s / t_sim:.0f}x real time); files in {outputs.out_dir}/")

@@ -1,0 +1,119 @@
+"""Drawing a run's figures in a child interpreter, started before the run.
+
+Importing matplotlib and drawing the three figures costs a command like ``sim scenario`` about
+as much CPU as everything else it does (imports, the compiled kernel, the simulation, metrics,
+CSV). A ``FigureWorker`` started first imports matplotlib in a second process while this one
+simulates; the trajectory is handed over when it exists (pickled to a temporary file, whose
+name goes down the child's stdin: a 6 MB pickle would block on the pipe while the child is
+still importing) and the child draws while this process writes the CSV and JSON files.
+
+Same figures as ``plots.write_figures`` in-process (the child calls it). If the child cannot
+be started or fails, ``finish`` draws them in this process: the same files, or the real error.
+
+Run as ``python -m companion.analysis.figure_worker`` only by ``FigureWorker``.
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import subprocess
+import sys
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from companion.analysis.trajectory import Trajectory
+
+
+class FigureWorker:
+    """One child that draws one run's figures (``submit`` then ``finish``; ``close`` if
+    unused)."""
+
+    def __init__(self) -> None:
+        self._job: tuple[Trajectory, Mapping[str, Any], Path] | None = None
+        self._pickle: Path | None = None
+        # The child imports this package the way this process did (PYTHONPATH, -m from a
+        # checkout, an installed package): this process's sys.path goes along.
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
+        try:
+            self._proc: subprocess.Popen[bytes] | None = subprocess.Popen(
+                [sys.executable, "-m", "companion.analysis.figure_worker"],
+                stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                env=env)
+        except OSError:
+            self._proc = None
+
+    def submit(self, traj: Trajectory, resolved: Mapping[str, Any], out_dir: Path) -> None:
+        """Hand the run over; the child draws while the caller goes on."""
+        self._job = (traj, resolved, out_dir)
+        if self._proc is None:
+            return
+        fd, name = tempfile.mkstemp(prefix="figures-", suffix=".pickle")
+        self._pickle = Path(name)
+        with os.fdopen(fd, "wb") as f:
+            pickle.dump((traj, dict(resolved), str(out_dir)), f,
+                        protocol=pickle.HIGHEST_PROTOCOL)
+        try:
+            assert self._proc.stdin is not None
+            self._proc.stdin.write(name.encode() + b"\n")  # (communicate() closes it)
+            self._proc.stdin.flush()
+        except OSError:  # the child is gone: finish() draws in-process
+            pass
+
+    def finish(self) -> list[Path]:
+        """Wait for the child; the figure paths (drawn here if the child failed)."""
+        if self._job is None:
+            raise RuntimeError("FigureWorker.finish() before submit()")
+        traj, resolved, out = self._job
+        ok = False
+        if self._proc is not None:
+            _, err = self._proc.communicate()
+            ok = self._proc.returncode == 0
+            self._proc = None
+            if not ok and err:
+                sys.stderr.write(f"figure worker failed (drawing here instead): "
+                                 f"{err.decode(errors='replace').strip().splitlines()[-1]}\n")
+        self._remove_pickle()
+        from companion.analysis.plots import FIGURE_FILES, write_figures  # noqa: PLC0415
+
+        if ok:
+            return [out / name for name in FIGURE_FILES]
+        return write_figures(traj, resolved, out)
+
+    def close(self) -> None:
+        """Stop an unused child (nothing submitted, or an error before finish)."""
+        if self._proc is not None:
+            self._proc.kill()
+            self._proc.communicate()
+            self._proc = None
+        self._remove_pickle()
+
+    def _remove_pickle(self) -> None:
+        if self._pickle is not None:
+            self._pickle.unlink(missing_ok=True)
+            self._pickle = None
+
+    def __enter__(self) -> FigureWorker:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _child() -> int:
+    # The import is the point: it runs while the parent simulates.
+    from companion.analysis.plots import write_figures  # noqa: PLC0415
+
+    name = sys.stdin.readline().strip()
+    if not name:  # the parent closed us unused
+        return 0
+    with open(name, "rb") as f:
+        traj, resolved, out = pickle.load(f)  # (a file our own parent wrote)
+    write_figures(traj, resolved, out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(_child())
