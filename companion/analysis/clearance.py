@@ -75,24 +75,99 @@ def clearance_m(obstacles: list[Obstacle], x_m: FloatArray, y_m: FloatArray,
 
 
 _BOUND_SLACK_M = 1e-6
-"""Added to the bounding-disc tests below: the lower bound |p - c| - R and the exact distance
-are computed differently, so a point whose two values tie may round either way."""
+"""Added to the bounding-disc tests below: a bound and the exact distance are computed
+differently, so a point whose two values tie may round either way. Only exact distances (the
+same calls on the same values as ``clearance_m``) decide a result; the bounds only skip points
+that cannot matter."""
+
+_BLOCK = 64
+"""Consecutive samples per block of a path (``_Blocks``)."""
+
+
+class _Blocks:
+    """A sampled path cut into runs of ``_BLOCK`` consecutive samples, each run bounded by a
+    disc (the run's middle sample, the largest distance from it) and a time span. For an
+    obstacle moving at v, q = p - v t stays within radius + |v| (half span) of the run's
+    middle q, so one |q_mid - c| per run bounds |q - c| for all of its samples: runs that
+    cannot matter are skipped whole, without touching their samples."""
+
+    def __init__(self, x_m: FloatArray, y_m: FloatArray, t_s: FloatArray) -> None:
+        self.count = n = x_m.shape[0]
+        blocks = -(-n // _BLOCK)
+        pad = blocks * _BLOCK - n  # padded with the last sample: a real point of the path
+
+        def runs(a: FloatArray) -> FloatArray:
+            out: FloatArray = np.concatenate([a, np.full(pad, a[-1])]).reshape(blocks, _BLOCK)
+            return out
+
+        xx, yy, tt = runs(x_m), runs(y_m), runs(t_s)
+        mid = _BLOCK // 2
+        self.p_mid = xx[:, mid] + 1j * yy[:, mid]
+        self.t_mid = tt[:, mid]
+        # (real arithmetic, squared: cheaper than |complex|; the slack covers the rounding)
+        dx, dy = xx - xx[:, mid:mid + 1], yy - yy[:, mid:mid + 1]
+        self.p_radius = np.sqrt((dx * dx + dy * dy).max(axis=1))
+        self.t_radius = np.abs(tt - tt[:, mid:mid + 1]).max(axis=1)
+
+    def distance_bounds(self, center: complex, velocity: complex
+                        ) -> tuple[FloatArray, FloatArray]:
+        """Per run, bounds (low, high) of |q - center| over its samples (q = p - v t)."""
+        if velocity != 0:
+            mid = self.p_mid - velocity * self.t_mid
+            radius = self.p_radius + abs(velocity) * self.t_radius
+        else:
+            mid, radius = self.p_mid, self.p_radius
+        d = np.abs(mid - center)
+        radius = radius + _BOUND_SLACK_M
+        return d - radius, d + radius
+
+    def samples(self, runs: BoolArray) -> NDArray[np.intp]:
+        """The sample indices of the selected runs, ascending."""
+        first = np.flatnonzero(runs) * _BLOCK
+        idx = (first[:, None] + np.arange(_BLOCK)).reshape(-1)
+        out: NDArray[np.intp] = idx[idx < self.count]
+        return out
+
+
+def _moved(p: NDArray[np.complex128], t_s: FloatArray, idx: NDArray[np.intp],
+           ob: Obstacle) -> NDArray[np.complex128]:
+    """p - v t at the samples ``idx``: the values clearance_m computes there."""
+    return p[idx] - ob.velocity * t_s[idx] if ob.velocity != 0 else p[idx]
+
+
+def _exact(ob: Obstacle, q: NDArray[np.complex128]) -> FloatArray:
+    return clearance_m([ob], q.real, q.imag, np.zeros(q.shape[0]))
 
 
 def clearance_below(obstacles: list[Obstacle], x_m: FloatArray, y_m: FloatArray,
                     t_s: FloatArray, threshold_m: float) -> BoolArray:
-    """``clearance_m(...) < threshold_m``, computing exact distances only for the points within
-    ``threshold_m`` of an obstacle's bounding disc: the signed distance to an obstacle is at
-    least |p - c| - R (c, R its bounding disc), so the others are not below the threshold."""
+    """``clearance_m(...) < threshold_m``, computing exact distances only where the bounding
+    disc (c, R) of an obstacle cannot decide: with d = |p - c| the signed distance lies in
+    [d - R, d + R], so a point with d - R >= threshold is not below it for that obstacle and
+    one with d + R < threshold is (a band of width 2 R about the threshold is left). Whole
+    runs of samples are decided at once where their bounds allow (``_Blocks``: give one
+    vehicle's path in time order, or several one after the other, not interleaved)."""
+    n = x_m.shape[0]
+    below = np.zeros(n, dtype=bool)
+    if n == 0:
+        return below
     p = x_m + 1j * y_m
-    below = np.zeros(p.shape[0], dtype=bool)
+    blocks = _Blocks(x_m, y_m, t_s)
     for ob in obstacles:
-        q = p - ob.velocity * t_s if ob.velocity != 0 else p
         center, bound_m = _bound_circle(ob)
-        near = np.flatnonzero(np.abs(q - center) - bound_m < threshold_m + _BOUND_SLACK_M)
-        if near.size:
-            below[near] |= clearance_m([ob], q[near].real, q[near].imag,
-                                       np.zeros(near.shape[0])) < threshold_m
+        low, high = blocks.distance_bounds(center, ob.velocity)
+        inside = high + bound_m < threshold_m  # every sample: d + R < threshold
+        below[blocks.samples(inside)] = True
+        idx = blocks.samples(~inside & (low - bound_m < threshold_m))
+        idx = idx[~below[idx]]
+        if idx.size:
+            q = _moved(p, t_s, idx, ob)
+            d = np.abs(q - center)
+            below[idx[d + bound_m < threshold_m - _BOUND_SLACK_M]] = True
+            band = (d - bound_m < threshold_m + _BOUND_SLACK_M) & \
+                (d + bound_m >= threshold_m - _BOUND_SLACK_M)
+            if band.any():
+                below[idx[band]] = _exact(ob, q[band]) < threshold_m
     return below
 
 
@@ -111,25 +186,39 @@ def min_clearance_m(obstacles: list[Obstacle], x_m: FloatArray, y_m: FloatArray,
 
     With c, R the obstacle's bounding disc and d = |p - c|, the signed distance lies in
     [d - R, d + R]; points whose lower bound exceeds a known exact value cannot hold the
-    minimum, so most of an orbit is skipped for obstacles it never comes near.
+    minimum, so most of an orbit is skipped for obstacles it never comes near (whole runs of
+    samples at once: ``_Blocks``).
     """
     best = math.inf
-    if x_m.shape[0] == 0:
+    n = x_m.shape[0]
+    if n == 0:
         return best
     p = x_m + 1j * y_m
+    blocks = _Blocks(x_m, y_m, t_s)
+    steps: tuple[float, float] | None = None  # largest |p[i + 1] - p[i]|, t step (walls)
     for ob in obstacles:
-        q = p - ob.velocity * t_s if ob.velocity != 0 else p
         center, bound_m = _bound_circle(ob)
-        lower = np.abs(q - center) - bound_m
-        k = int(np.argmin(lower))
-        cap = min(best, float(ob.signed_distance_m(q[k:k + 1], 0.0)[0]))
-        candidates = q[lower <= cap + _BOUND_SLACK_M]
+        low, _ = blocks.distance_bounds(center, ob.velocity)
+        # A first exact value: the middle sample of the run that may come nearest.
+        k = min(int(np.argmin(low)) * _BLOCK + _BLOCK // 2, n - 1)
+        cap = min(best, float(_exact(ob, _moved(p, t_s, np.array([k]), ob))[0]))
+        idx = blocks.samples(low - bound_m <= cap + _BOUND_SLACK_M)
+        q = _moved(p, t_s, idx, ob)
+        candidates = q[np.abs(q - center) - bound_m <= cap + _BOUND_SLACK_M]
         if candidates.size:
-            cap = min(cap, float(clearance_m([ob], candidates.real, candidates.imag,
-                                             np.zeros(candidates.shape[0])).min()))
+            cap = min(cap, float(_exact(ob, candidates).min()))
         best = min(best, cap)
-        if ob.kind == "wall":
-            best = min(best, _wall_crossing_m(ob, q))
+        if ob.kind == "wall" and n >= 2:
+            if steps is None:
+                steps = float(np.abs(np.diff(p)).max()), float(np.diff(t_s).max())
+            # A crossing pair (i, i + 1) has a sample within R + |q[i + 1] - q[i]| of c, and
+            # that step is at most the path's largest plus what the wall moved meanwhile.
+            reach = bound_m + steps[0] + abs(ob.velocity) * steps[1] + _BOUND_SLACK_M
+            near = blocks.samples(low <= reach)
+            pairs = np.union1d(near, near - 1)
+            pairs = pairs[(pairs >= 0) & (pairs < n - 1)]
+            best = min(best, _wall_crossing_m(ob, _moved(p, t_s, pairs, ob),
+                                              _moved(p, t_s, pairs + 1, ob)))
     return best
 
 
@@ -137,13 +226,15 @@ def _cross(a: NDArray[np.complex128], b: NDArray[np.complex128]) -> FloatArray:
     return (a.real * b.imag - a.imag * b.real).astype(np.float64)
 
 
-def _wall_crossing_m(ob: Obstacle, q: NDArray[np.complex128]) -> float:
+def _wall_crossing_m(ob: Obstacle, a: NDArray[np.complex128],
+                     b: NDArray[np.complex128]) -> float:
     """A wall has no inside: a path that goes through it between two samples never comes
     near it at a sample (at 10 Hz and 20 m/s the samples are 2 m apart). Such a crossing is a
-    hit: minus the nearer sample's distance to the wall (inf when the path never crosses)."""
-    if q.shape[0] < 2:
+    hit: minus the nearer sample's distance to the wall (inf when the path never crosses).
+    ``a``, ``b``: the path's steps a -> b (q = p - v t at consecutive samples; the caller
+    may leave out steps that cannot come near the wall)."""
+    if a.shape[0] == 0:
         return math.inf
-    a, b = q[:-1], q[1:]
     v = ob.vertices(0.0)
     center, bound_m = _bound_circle(ob)
     near = np.minimum(np.abs(a - center), np.abs(b - center)) - bound_m <= np.abs(b - a)

@@ -19,7 +19,7 @@ import numpy as np
 
 from companion.analysis.trajectory import Trajectory
 from companion.guidance.arrays import BoolArray, FloatArray, IntArray
-from companion.guidance.phase_keeping import neighbour_gaps_rad
+from companion.guidance.phase_keeping import neighbour_gaps_rad, sort_rows
 
 HOLD_S = 1.0
 """A vehicle counts as present at a grid time within this long of one of its samples."""
@@ -102,7 +102,8 @@ def _fleet_grid(traj: Trajectory, period_s: float | None, hold_s: float) -> Flee
         empty = np.zeros((0, 0))
         return FleetGrid(np.zeros(0), (), empty, empty, empty, empty,
                          np.zeros((0, 0), dtype=bool))
-    periods = [p for p in (_median_period_s(v.t_s) for v in per_vehicle) if p is not None]
+    own_periods = [_median_period_s(v.t_s) for v in per_vehicle]
+    periods = [p for p in own_periods if p is not None]
     if period_s is None:
         period_s = float(np.median(periods)) if periods else 1.0
     if not period_s > 0:
@@ -116,19 +117,30 @@ def _fleet_grid(traj: Trajectory, period_s: float | None, hold_s: float) -> Flee
     tx = np.full((n, count), np.nan)
     ty = np.full((n, count), np.nan)
     present = np.zeros((n, count), dtype=bool)
+    last_t: FloatArray | None = None
     for i, v in enumerate(per_vehicle):
         t = v.t_s
-        # A vehicle sampled slower than the hold time must not look absent between samples.
-        own = _median_period_s(t)
-        hold = max(hold_s, 1.5 * own) if own is not None else hold_s
-        k = np.searchsorted(t, t_grid)
-        before = np.abs(t_grid - t[np.clip(k - 1, 0, t.shape[0] - 1)])
-        after = np.abs(t[np.clip(k, 0, t.shape[0] - 1)] - t_grid)
-        present[i] = np.minimum(before, after) <= hold
+        if last_t is not None and np.array_equal(t, last_t):
+            # The same sample times as the vehicle before (the simulator's vehicles all
+            # sample at every step): the same presence.
+            present[i] = present[i - 1]
+        else:
+            # A vehicle sampled slower than the hold time must not look absent between
+            # samples.
+            own = own_periods[i]
+            hold = max(hold_s, 1.5 * own) if own is not None else hold_s
+            k = np.searchsorted(t, t_grid)
+            before = np.abs(t_grid - t[np.clip(k - 1, 0, t.shape[0] - 1)])
+            after = np.abs(t[np.clip(k, 0, t.shape[0] - 1)] - t_grid)
+            present[i] = np.minimum(before, after) <= hold
+        last_t = t
         x[i] = _interp_linear(t_grid, t, v.x_m)
         y[i] = _interp_linear(t_grid, t, v.y_m)
         has_target = np.isfinite(v.target_x_m) & np.isfinite(v.target_y_m)
-        if np.any(has_target):
+        if has_target.all():  # (no copies)
+            tx[i] = _interp_linear(t_grid, t, v.target_x_m)
+            ty[i] = _interp_linear(t_grid, t, v.target_y_m)
+        elif np.any(has_target):
             tt = t[has_target]
             tx[i] = _interp_linear(t_grid, tt, v.target_x_m[has_target])
             ty[i] = _interp_linear(t_grid, tt, v.target_y_m[has_target])
@@ -204,10 +216,11 @@ def _phase_gaps(grid: FleetGrid, spacing_deg: float | None) -> PhaseGaps:
         k = int(pattern.sum())
         if k < 2:
             continue
-        cols = np.flatnonzero(which == p_idx)
+        # (one pattern: every time, as a slice rather than an index array: no copies)
+        cols = slice(None) if len(patterns) == 1 else np.flatnonzero(which == p_idx)
         block = phase[pattern][:, cols].T  # (times, k)
         # neighbour_gaps_rad works along the last axis: every time of the block in one call.
-        g = np.degrees(np.sort(neighbour_gaps_rad(block), axis=1))
+        g = np.degrees(sort_rows(neighbour_gaps_rad(block)))
         d = desired_gaps_deg(spacing_deg, k)
         gaps[cols, :k] = g
         desired[cols, :k] = d

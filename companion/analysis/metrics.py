@@ -146,7 +146,10 @@ def _min_separation_m(grid: FleetGrid) -> float | None:
     for i in range(n):
         for j in range(i + 1, n):
             both = grid.present[i] & grid.present[j]
-            if both.any():
+            if both.all():  # (no copies)
+                d = np.hypot(grid.x_m[i] - grid.x_m[j], grid.y_m[i] - grid.y_m[j])
+                best = min(best, float(d.min()))
+            elif both.any():
                 d = np.hypot(grid.x_m[i, both] - grid.x_m[j, both],
                              grid.y_m[i, both] - grid.y_m[j, both])
                 best = min(best, float(d.min()))

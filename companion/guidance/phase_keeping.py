@@ -92,6 +92,30 @@ def phase_errors(phase_rad: FloatArray, live: BoolArray, orbit_sense: int,
     return errors
 
 
+_NETWORK_MAX = 8
+"""Up to this many values per row, ``sort_rows`` sorts with a compare-exchange network."""
+
+
+def sort_rows(a: FloatArray) -> FloatArray:
+    """``np.sort(a, axis=-1)``, faster for many short rows without NaN (a fleet's phases at
+    every grid time: numpy sorts each row of 3 as a separate call, a few ms per 25 000 rows).
+
+    Odd-even transposition network of np.minimum / np.maximum over whole columns: each output
+    is one of the inputs, so the values are those of np.sort (NaN would not sort last: such
+    arrays go to np.sort)."""
+    n = a.shape[-1]
+    if a.ndim != 2 or n < 2 or n > _NETWORK_MAX or a.shape[0] < 64 or np.isnan(a).any():
+        out: FloatArray = np.sort(a, axis=-1)
+        return out
+    cols = [a[:, i] for i in range(n)]
+    for sweep in range(n):
+        for i in range(sweep % 2, n - 1, 2):
+            lo, hi = np.minimum(cols[i], cols[i + 1]), np.maximum(cols[i], cols[i + 1])
+            cols[i], cols[i + 1] = lo, hi
+    stacked: FloatArray = np.stack(cols, axis=-1)
+    return stacked
+
+
 def neighbour_gaps_rad(phase_rad: FloatArray) -> FloatArray:
     """Gaps between neighbouring phases sorted around the circle (sum 2 pi; 2 pi / n if even).
 
@@ -100,6 +124,6 @@ def neighbour_gaps_rad(phase_rad: FloatArray) -> FloatArray:
     """
     if phase_rad.shape[-1] == 0:
         return np.zeros(phase_rad.shape)
-    s = np.sort(np.mod(phase_rad, TWO_PI), axis=-1)
+    s = sort_rows(np.mod(phase_rad, TWO_PI))
     gaps: FloatArray = np.diff(np.concatenate([s, s[..., :1] + TWO_PI], axis=-1), axis=-1)
     return gaps

@@ -94,7 +94,13 @@ def obstacle_active(scn: Scenario, traj: Trajectory, resolved: Mapping[str, Any]
     if not obstacles:
         return np.zeros(len(traj), dtype=bool)
     reach = scn.guidance.inflation_margin_m + scn.guidance.window_off_m
-    active: BoolArray = clearance_below(obstacles, traj.x_m, traj.y_m, traj.t_s, reach)
+    active = np.zeros(len(traj), dtype=bool)
+    for i in range(len(traj.vehicles())):
+        # One vehicle's path at a time, in time order: clearance_below skips whole runs of a
+        # path far from every obstacle (the rows of a run are one vehicle's, close together).
+        rows = traj.vehicle_rows(i)
+        active[rows] = clearance_below(obstacles, traj.x_m[rows], traj.y_m[rows],
+                                       traj.t_s[rows], reach)
     return active
 
 
