@@ -24,6 +24,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+from companion.analysis.outputs import FIGURE_FILES
 from companion.analysis.trajectory import Trajectory
 
 
@@ -76,10 +77,10 @@ class FigureWorker:
                 sys.stderr.write(f"figure worker failed (drawing here instead): "
                                  f"{err.decode(errors='replace').strip().splitlines()[-1]}\n")
         self._remove_pickle()
-        from companion.analysis.plots import FIGURE_FILES, write_figures  # noqa: PLC0415
-
         if ok:
             return [out / name for name in FIGURE_FILES]
+        from companion.analysis.plots import write_figures  # noqa: PLC0415 (matplotlib)
+
         return write_figures(traj, resolved, out)
 
     def close(self) -> None:
@@ -103,16 +104,46 @@ class FigureWorker:
 
 
 def _child() -> int:
-    # The import is the point: it runs while the parent simulates.
-    from companion.analysis.plots import write_figures  # noqa: PLC0415
+    # The imports and a first small draw (fonts, caches) are the point: they run while the
+    # parent simulates.
+    from companion.analysis.plots import figure_jobs, warm_up  # noqa: PLC0415
 
+    warm_up()
     name = sys.stdin.readline().strip()
     if not name:  # the parent closed us unused
         return 0
     with open(name, "rb") as f:
         traj, resolved, out = pickle.load(f)  # (a file our own parent wrote)
-    write_figures(traj, resolved, out)
+    jobs = figure_jobs(traj, resolved, out)
+    # The parent has little left to do: a fork (matplotlib already imported, copy-on-write)
+    # draws the range and phase figures on the second core while this process draws the
+    # trajectories (the three take about 0.27, 0.19 and 0.22 s of CPU on the 2-core VM).
+    mine, theirs = jobs[:1], jobs[1:]
+    pid = _fork()
+    if pid == 0:  # the fork: its figures, then out without this process's exit handlers
+        code = 0
+        try:
+            for draw in theirs:
+                draw()
+        except BaseException:  # (reported by the exit status)
+            code = 1
+        os._exit(code)
+    for draw in mine:
+        draw()
+    if pid is None or os.waitpid(pid, 0)[1] != 0:  # no fork, or it failed: draw them here
+        for draw in theirs:
+            draw()
     return 0
+
+
+def _fork() -> int | None:
+    """os.fork(), or None where there is none (Windows) or it fails."""
+    if not hasattr(os, "fork"):
+        return None
+    try:
+        return os.fork()
+    except OSError:
+        return None
 
 
 if __name__ == "__main__":

@@ -11,7 +11,7 @@ backend switch), so it is safe in tests, headless runs and threads.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,12 +24,11 @@ from matplotlib.patches import Circle, Polygon
 from companion.analysis.clearance import obstacles_from_resolved
 from companion.analysis.fleet_grid import fleet_grid, phase_gaps, phase_spacing_deg
 from companion.analysis.metrics import PHASE_TOLERANCE_DEG, RANGE_TOLERANCE_M
+from companion.analysis.outputs import FIGURE_FILES
 from companion.analysis.trajectory import Trajectory
 from companion.guidance.geometry import polygon_centroid
 from companion.guidance.obstacles import Obstacle
 
-FIGURE_FILES = ("fig_trajectories.png", "fig_range.png", "fig_phase.png")
-"""What ``write_figures`` writes, in its order."""
 PLOT_POINTS = 2000
 """Samples per vehicle drawn at most: more adds time, not information, at figure size."""
 _DPI = 120
@@ -188,16 +187,40 @@ def _fig_phase(traj: Trajectory, resolved: Mapping[str, Any], path: Path,
     return _save(fig, path)
 
 
-def write_figures(traj: Trajectory, resolved: Mapping[str, Any],
-                  out_dir: str | Path) -> list[Path]:
-    """Write fig_trajectories.png, fig_range.png and fig_phase.png into ``out_dir``."""
+def warm_up() -> None:
+    """Draw a small figure with the furniture of the real ones (title, labels, ticks, legend,
+    a patch) into memory: the first draw of a process loads the font and fills matplotlib's
+    caches (text layout, tick formatting), which the figure worker does while it waits for
+    the run instead of after it."""
+    fig, ax = _new_figure(2.0, 2.0)
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="x")
+    ax.add_patch(Circle((0.5, 0.5), 0.2, fill=False, linestyle=":"))
+    ax.fill_between([0.0, 1.0], [0.0, 0.1], [0.2, 0.3], alpha=0.15)
+    ax.set_title("warm-up (°)")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    fig.canvas.draw()
+
+
+def figure_jobs(traj: Trajectory, resolved: Mapping[str, Any],
+                out_dir: str | Path) -> list[Callable[[], Path]]:
+    """One callable per figure of ``FIGURE_FILES`` (in that order), each drawing and writing
+    its file: ``write_figures`` runs them in turn, the figure worker on two processes."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     period_s = _plot_period_s(traj)
     small = traj.decimate(period_s) if period_s is not None else traj
     trajectories, range_, phase = (out / name for name in FIGURE_FILES)
     return [
-        _fig_trajectories(small, resolved, trajectories),
-        _fig_range(small, resolved, range_),
-        _fig_phase(traj, resolved, phase, period_s),
+        lambda: _fig_trajectories(small, resolved, trajectories),
+        lambda: _fig_range(small, resolved, range_),
+        lambda: _fig_phase(traj, resolved, phase, period_s),
     ]
+
+
+def write_figures(traj: Trajectory, resolved: Mapping[str, Any],
+                  out_dir: str | Path) -> list[Path]:
+    """Write fig_trajectories.png, fig_range.png and fig_phase.png into ``out_dir``."""
+    return [draw() for draw in figure_jobs(traj, resolved, out_dir)]
