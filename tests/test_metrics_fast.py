@@ -208,3 +208,15 @@ def test_paper_scenario_measures_equal_the_grouped_rows() -> None:
         metrics = compute_metrics(traj, resolved)
         rows.append((metrics, run_measures(scn, traj, resolved, metrics, report)))
     assert rows[0] == rows[1]
+
+
+@pytest.mark.parametrize("length", [1, 2, 63, 64, 65, 129])
+def test_clearance_of_short_paths(length: int) -> None:
+    """Paths shorter than a run, exactly one, one and a sample: the runs' edges."""
+    traj = interleaved_run(10, vehicles=1, steps=length, dt_s=0.5)
+    obstacles = obstacles_from_resolved(resolved_for(OBSTACLES))
+    x, y, t = traj.x_m, traj.y_m, traj.t_s
+    assert min_clearance_m(obstacles, x, y, t) == reference_min_clearance_m(obstacles, x, y, t)
+    for threshold in (0.0, 100.0, 650.0):
+        assert np.array_equal(clearance_below(obstacles, x, y, t, threshold),
+                              clearance_m(obstacles, x, y, t) < threshold)

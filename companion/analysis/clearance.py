@@ -93,21 +93,28 @@ class _Blocks:
 
     def __init__(self, x_m: FloatArray, y_m: FloatArray, t_s: FloatArray) -> None:
         self.count = n = x_m.shape[0]
-        blocks = -(-n // _BLOCK)
-        pad = blocks * _BLOCK - n  # padded with the last sample: a real point of the path
-
-        def runs(a: FloatArray) -> FloatArray:
-            out: FloatArray = np.concatenate([a, np.full(pad, a[-1])]).reshape(blocks, _BLOCK)
-            return out
-
-        xx, yy, tt = runs(x_m), runs(y_m), runs(t_s)
-        mid = _BLOCK // 2
-        self.p_mid = xx[:, mid] + 1j * yy[:, mid]
-        self.t_mid = tt[:, mid]
-        # (real arithmetic, squared: cheaper than |complex|; the slack covers the rounding)
-        dx, dy = xx - xx[:, mid:mid + 1], yy - yy[:, mid:mid + 1]
-        self.p_radius = np.sqrt((dx * dx + dy * dy).max(axis=1))
-        self.t_radius = np.abs(tt - tt[:, mid:mid + 1]).max(axis=1)
+        full = n // _BLOCK
+        mids, p_radius, t_radius = [], [], []
+        # Whole runs as (runs, _BLOCK) views of the columns (no copies), then the short tail.
+        parts = [(full * _BLOCK, _BLOCK, full)] if full else []
+        if n > full * _BLOCK:
+            parts.append((n - full * _BLOCK, n - full * _BLOCK, 1))
+        start = 0
+        for length, width, rows in parts:
+            sl = slice(start, start + length)
+            xx, yy, tt = (a[sl].reshape(rows, width) for a in (x_m, y_m, t_s))
+            mid = min(_BLOCK // 2, width - 1)
+            # (real arithmetic, squared: cheaper than |complex|; the slack covers rounding)
+            dx, dy = xx - xx[:, mid:mid + 1], yy - yy[:, mid:mid + 1]
+            mids.append(start + mid + width * np.arange(rows))
+            p_radius.append(np.sqrt((dx * dx + dy * dy).max(axis=1)))
+            t_radius.append(np.abs(tt - tt[:, mid:mid + 1]).max(axis=1))
+            start += length
+        mid_idx = np.concatenate(mids)
+        self.p_mid = x_m[mid_idx] + 1j * y_m[mid_idx]
+        self.t_mid = t_s[mid_idx]
+        self.p_radius = np.concatenate(p_radius)
+        self.t_radius = np.concatenate(t_radius)
 
     def distance_bounds(self, center: complex, velocity: complex
                         ) -> tuple[FloatArray, FloatArray]:
