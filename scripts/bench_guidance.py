@@ -61,6 +61,14 @@ from sim.world.scenario import Scenario, load_scenario  # noqa: E402
 from sim.world.simulator import initial_headings, simulate  # noqa: E402
 
 
+def _children_cpu_s() -> float:
+    """User + system CPU of the waited-for child processes so far (theirs included)."""
+    import resource  # noqa: PLC0415 (POSIX only, like the rest of this benchmark)
+
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
 def make_obstacles(elements: int, side_m: float, rng: np.random.Generator) -> list[Obstacle]:
     """About 1/4 circles, 1/4 walls, 1/2 polygon edges (80-150 m squares), moving or not."""
     obstacles: list[Obstacle] = []
@@ -367,16 +375,19 @@ def bench_simulation(repeats: int, cold: bool, memory: bool) -> bool:
     cmd = [sys.executable, "-m", "sim.cli", "scenario", str(ROOT / "configs" / "paper.yaml"),
            "--quiet"]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    walls = []
+    walls, cpus = [], []
     for _ in range(3):
         with tempfile.TemporaryDirectory() as tmp:
+            c0 = _children_cpu_s()
             t0 = time.perf_counter()
             subprocess.run([*cmd, "--out", tmp], env=env, check=False,
                            stdout=subprocess.DEVNULL)
             walls.append(time.perf_counter() - t0)
+            cpus.append(_children_cpu_s() - c0)
     whole = statistics.median(walls)
     ok &= target("`sim scenario` paper, figures included, warm kernel cache < 2 s",
-                 whole < 2.0, f"{whole:.2f} s wall (median of 3)")
+                 whole < 2.0, f"{whole:.2f} s wall (median of 3; CPU "
+                 f"{statistics.median(cpus):.2f} s, the figure worker's included)")
     if cold:
         with tempfile.TemporaryDirectory() as tmp, tempfile.TemporaryDirectory() as cache:
             t0 = time.perf_counter()
