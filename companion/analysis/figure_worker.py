@@ -20,7 +20,7 @@ import pickle
 import subprocess
 import sys
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -115,25 +115,28 @@ def _child() -> int:
     with open(name, "rb") as f:
         traj, resolved, out = pickle.load(f)  # (a file our own parent wrote)
     jobs = figure_jobs(traj, resolved, out)
-    # The parent has little left to do: a fork (matplotlib already imported, copy-on-write)
-    # draws the range and phase figures on the second core while this process draws the
-    # trajectories (the three take about 0.27, 0.19 and 0.22 s of CPU on the 2-core VM).
-    mine, theirs = jobs[:1], jobs[1:]
-    pid = _fork()
-    if pid == 0:  # the fork: its figures, then out without this process's exit handlers
-        code = 0
-        try:
-            for draw in theirs:
-                draw()
-        except BaseException:  # (reported by the exit status)
-            code = 1
-        os._exit(code)
-    for draw in mine:
-        draw()
-    if pid is None or os.waitpid(pid, 0)[1] != 0:  # no fork, or it failed: draw them here
-        for draw in theirs:
+    # The parent has little left to do (metrics, CSV): forks (matplotlib already imported,
+    # copy-on-write) draw the range and the phase figures beside this process's trajectories
+    # (about 0.27, 0.19 and 0.22 s of CPU each on the 2-core VM).
+    forks = [(_fork_and_draw(draw), draw) for draw in jobs[1:]]
+    jobs[0]()
+    for pid, draw in forks:
+        if pid is None or os.waitpid(pid, 0)[1] != 0:  # no fork, or it failed: draw it here
             draw()
     return 0
+
+
+def _fork_and_draw(draw: Callable[[], Path]) -> int | None:
+    """Run ``draw`` in a fork; its pid (None: no fork, the caller draws)."""
+    pid = _fork()
+    if pid != 0:
+        return pid
+    code = 0  # the fork: its figure, then out without this process's exit handlers
+    try:
+        draw()
+    except BaseException:  # (reported by the exit status)
+        code = 1
+    os._exit(code)
 
 
 def _fork() -> int | None:
