@@ -3,7 +3,8 @@ parent draws them itself when the child cannot."""
 
 from __future__ import annotations
 
-import subprocess
+import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -43,12 +44,19 @@ def test_the_child_draws_the_three_figures(tmp_path: Path) -> None:
     assert not handed_over.exists()  # the hand-over file is removed
 
 
+def _kill_child(worker: FigureWorker) -> None:
+    if worker._pid is not None:  # the fork (Linux): finish() reaps it
+        os.kill(worker._pid, signal.SIGKILL)
+    else:
+        assert worker._proc is not None
+        worker._proc.kill()
+        worker._proc.wait()
+
+
 def test_a_failed_child_leaves_the_drawing_to_the_parent(tmp_path: Path) -> None:
     traj, resolved = small_run()
     worker = FigureWorker()
-    assert worker._proc is not None
-    worker._proc.kill()  # the child is gone before the run is handed over
-    worker._proc.wait()
+    _kill_child(worker)  # the child is gone before the run is handed over
     worker.submit(traj, resolved, tmp_path)
     paths = worker.finish()
     assert [p.name for p in paths] == list(FIGURE_FILES)
@@ -57,10 +65,15 @@ def test_a_failed_child_leaves_the_drawing_to_the_parent(tmp_path: Path) -> None
 
 def test_an_unused_worker_is_stopped() -> None:
     worker = FigureWorker()
-    proc = worker._proc
+    pid, proc = worker._pid, worker._proc
     worker.close()
-    assert proc is not None and proc.poll() is not None
-    try:
-        worker.close()  # (twice is fine)
-    except subprocess.SubprocessError as exc:  # pragma: no cover
-        raise AssertionError(exc) from exc
+    if pid is not None:  # the fork (Linux): reaped
+        try:
+            os.waitpid(pid, os.WNOHANG)
+        except ChildProcessError:
+            pass
+        else:  # pragma: no cover
+            raise AssertionError("the fork was not reaped")
+    else:
+        assert proc is not None and proc.poll() is not None
+    worker.close()  # (twice is fine)

@@ -1,28 +1,32 @@
-"""Drawing a run's figures in a child interpreter, started before the run.
+"""Drawing a run's figures in a child process, started before the run.
 
 Importing matplotlib and drawing the three figures costs a command like ``sim scenario`` about
 as much CPU as everything else it does (imports, the compiled kernel, the simulation, metrics,
 CSV). A ``FigureWorker`` started first imports matplotlib in a second process while this one
 simulates; the trajectory is handed over when it exists (pickled to a temporary file, whose
-name goes down the child's stdin: a 6 MB pickle would block on the pipe while the child is
-still importing) and the child draws while this process writes the CSV and JSON files.
+name goes down a pipe: a 6 MB pickle would block on it while the child is still importing)
+and the child draws while this process writes the CSV and JSON files.
 
-Same figures as ``plots.write_figures`` in-process (the child calls it). If the child cannot
-be started or fails, ``finish`` draws them in this process: the same files, or the real error.
+Same figures as ``plots.write_figures`` in-process (the child runs its ``figure_jobs``). If
+the child cannot be started or fails, ``finish`` draws them in this process: the same files,
+or the real error.
 
-Run as ``python -m companion.analysis.figure_worker`` only by ``FigureWorker``.
+Run as ``python -m companion.analysis.figure_worker`` only by ``FigureWorker`` (where it does
+not fork).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
+import signal
 import subprocess
 import sys
 import tempfile
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 from companion.analysis.outputs import FIGURE_FILES
 from companion.analysis.trajectory import Trajectory
@@ -30,26 +34,62 @@ from companion.analysis.trajectory import Trajectory
 
 class FigureWorker:
     """One child that draws one run's figures (``submit`` then ``finish``; ``close`` if
-    unused)."""
+    unused).
+
+    On Linux the child is a fork of this process (it has numpy and the project's modules
+    already: 0.4 s of CPU less than a fresh interpreter's imports on the 2-core VM); its
+    inherited handles are left alone and it leaves with ``os._exit`` (no exit handlers).
+    Elsewhere (no fork, or a fork that is unsafe with system frameworks: macOS) it is a fresh
+    ``python -m companion.analysis.figure_worker``."""
 
     def __init__(self) -> None:
         self._job: tuple[Trajectory, Mapping[str, Any], Path] | None = None
         self._pickle: Path | None = None
+        self._proc: subprocess.Popen[bytes] | None = None
+        self._pid: int | None = None  # the fork
+        self._line: int | None = None  # the write end of the fork's pipe
+        if sys.platform.startswith("linux") and self._start_fork():
+            return
         # The child imports this package the way this process did (PYTHONPATH, -m from a
         # checkout, an installed package): this process's sys.path goes along.
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in sys.path if p)}
         try:
-            self._proc: subprocess.Popen[bytes] | None = subprocess.Popen(
+            self._proc = subprocess.Popen(
                 [sys.executable, "-m", "companion.analysis.figure_worker"],
                 stdin=subprocess.PIPE, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                 env=env)
         except OSError:
             self._proc = None
 
+    def _start_fork(self) -> bool:
+        try:
+            read, write = os.pipe()
+        except OSError:
+            return False
+        try:
+            pid = os.fork()
+        except OSError:
+            os.close(read)
+            os.close(write)
+            return False
+        if pid == 0:  # the child: never returns into the caller's code
+            code = 1
+            try:
+                os.close(write)
+                with os.fdopen(read, "rb") as line:
+                    code = _serve(line)
+            except BaseException:  # (reported by the exit status: the parent draws)
+                code = 1
+            finally:
+                os._exit(code)
+        os.close(read)
+        self._pid, self._line = pid, write
+        return True
+
     def submit(self, traj: Trajectory, resolved: Mapping[str, Any], out_dir: Path) -> None:
         """Hand the run over; the child draws while the caller goes on."""
         self._job = (traj, resolved, out_dir)
-        if self._proc is None:
+        if self._proc is None and self._line is None:
             return
         fd, name = tempfile.mkstemp(prefix="figures-", suffix=".pickle")
         self._pickle = Path(name)
@@ -57,9 +97,11 @@ class FigureWorker:
             pickle.dump((traj, dict(resolved), str(out_dir)), f,
                         protocol=pickle.HIGHEST_PROTOCOL)
         try:
-            assert self._proc.stdin is not None
-            self._proc.stdin.write(name.encode() + b"\n")  # (communicate() closes it)
-            self._proc.stdin.flush()
+            if self._line is not None:
+                os.write(self._line, name.encode() + b"\n")  # (a line: never blocks)
+            elif self._proc is not None and self._proc.stdin is not None:
+                self._proc.stdin.write(name.encode() + b"\n")  # (communicate() closes it)
+                self._proc.stdin.flush()
         except OSError:  # the child is gone: finish() draws in-process
             pass
 
@@ -69,7 +111,11 @@ class FigureWorker:
             raise RuntimeError("FigureWorker.finish() before submit()")
         traj, resolved, out = self._job
         ok = False
-        if self._proc is not None:
+        if self._pid is not None:
+            self._close_line()
+            ok = os.waitpid(self._pid, 0)[1] == 0
+            self._pid = None
+        elif self._proc is not None:
             _, err = self._proc.communicate()
             ok = self._proc.returncode == 0
             self._proc = None
@@ -85,11 +131,22 @@ class FigureWorker:
 
     def close(self) -> None:
         """Stop an unused child (nothing submitted, or an error before finish)."""
+        if self._pid is not None:
+            self._close_line()
+            with contextlib.suppress(ProcessLookupError):  # (already gone)
+                os.kill(self._pid, signal.SIGKILL)
+            os.waitpid(self._pid, 0)
+            self._pid = None
         if self._proc is not None:
             self._proc.kill()
             self._proc.communicate()
             self._proc = None
         self._remove_pickle()
+
+    def _close_line(self) -> None:
+        if self._line is not None:
+            os.close(self._line)
+            self._line = None
 
     def _remove_pickle(self) -> None:
         if self._pickle is not None:
@@ -103,13 +160,13 @@ class FigureWorker:
         self.close()
 
 
-def _child() -> int:
-    # The imports and a first small draw (fonts, caches) are the point: they run while the
-    # parent simulates.
+def _serve(line: IO[bytes]) -> int:
+    """The child's work: import matplotlib and warm it up (while the parent simulates), read
+    the hand-over file's name from ``line``, draw."""
     from companion.analysis.plots import figure_jobs, warm_up  # noqa: PLC0415
 
     warm_up()
-    name = sys.stdin.readline().strip()
+    name = line.readline().decode().strip()
     if not name:  # the parent closed us unused
         return 0
     with open(name, "rb") as f:
@@ -150,4 +207,4 @@ def _fork() -> int | None:
 
 
 if __name__ == "__main__":
-    sys.exit(_child())
+    sys.exit(_serve(sys.stdin.buffer))
