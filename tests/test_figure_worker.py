@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import os
 import signal
+import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from companion.analysis.figure_worker import FigureWorker
 from companion.analysis.outputs import FIGURE_FILES
@@ -31,9 +33,14 @@ def small_run() -> tuple[Trajectory, dict[str, object]]:
     return traj, resolved
 
 
-def test_the_child_draws_the_three_figures(tmp_path: Path) -> None:
+@pytest.mark.parametrize("platform", ["linux", "darwin"])
+def test_the_child_draws_the_three_figures(tmp_path: Path, platform: str,
+                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    """A fork on Linux, a fresh interpreter elsewhere."""
+    monkeypatch.setattr(sys, "platform", platform)
     traj, resolved = small_run()
     with FigureWorker() as worker:
+        assert (worker._pid is not None) == (platform == "linux")
         worker.submit(traj, resolved, tmp_path)
         handed_over = worker._pickle
         assert handed_over is not None and handed_over.exists()
