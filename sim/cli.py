@@ -4,6 +4,7 @@ itself here (``register(subparsers)``), so this file only lists them."""
 from __future__ import annotations
 
 import argparse
+import gc
 import sys
 from collections.abc import Sequence
 from importlib import import_module
@@ -61,7 +62,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser(first if first in SUBCOMMANDS else None)
     args = parser.parse_args(words)
     lockstep.join_from_env()  # before any clock is read (a lockstep run's virtual time)
+    as_program = argv is None  # (the `sim` command itself, not a caller in-process)
+    if as_program:
+        # Everything imported lives to the end: the collector need not walk it again.
+        gc.freeze()
     rc: int = args.run(args)
+    if as_program:
+        # The process ends next: the interpreter's last collection would walk every object
+        # numba's compiler made (0.3 s after `sim scenario` on the 2-core VM), to free memory
+        # the exit frees anyway. Frozen objects are skipped; files are closed by then.
+        gc.freeze()
     return rc
 
 

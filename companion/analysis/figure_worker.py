@@ -18,6 +18,7 @@ not fork).
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import pickle
 import signal
@@ -75,6 +76,9 @@ class FigureWorker:
         if pid == 0:  # the child: never returns into the caller's code
             code = 1
             try:
+                # A short-lived process: the collector's passes over matplotlib's import
+                # and the drawing would only free memory that the exit frees anyway.
+                gc.disable()
                 os.close(write)
                 with os.fdopen(read, "rb") as line:
                     code = _serve(line)
