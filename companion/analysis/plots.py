@@ -11,7 +11,7 @@ backend switch), so it is safe in tests, headless runs and threads.
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +24,7 @@ from matplotlib.patches import Circle, Polygon
 from companion.analysis.clearance import obstacles_from_resolved
 from companion.analysis.fleet_grid import fleet_grid, phase_gaps, phase_spacing_deg
 from companion.analysis.metrics import PHASE_TOLERANCE_DEG, RANGE_TOLERANCE_M
+from companion.analysis.outputs import FIGURE_FILES
 from companion.analysis.trajectory import Trajectory
 from companion.guidance.geometry import polygon_centroid
 from companion.guidance.obstacles import Obstacle
@@ -34,10 +35,27 @@ _DPI = 120
 _OBSTACLE_COLOUR = "0.45"
 
 
+# Fixed margins (inches) about the one axes: room for the tick labels, axis labels and title.
+# A layout engine ("constrained", tight_layout) measures every text of the figure again before
+# it draws (a third of the drawing time); every figure here has the same furniture.
+_MARGIN_IN = {"left": 0.8, "right": 0.15, "bottom": 0.55, "top": 0.35}
+_PNG = {"compress_level": 1}
+"""zlib level of the PNG files: level 6 (PIL's default) spends a fifth of the drawing time for
+files about a third smaller."""
+
+
 def _new_figure(width_in: float = 8.0, height_in: float = 5.0) -> tuple[Figure, Axes]:
-    fig = Figure(figsize=(width_in, height_in), dpi=_DPI, layout="constrained")
+    fig = Figure(figsize=(width_in, height_in), dpi=_DPI)
     FigureCanvasAgg(fig)
+    m = _MARGIN_IN
+    fig.subplots_adjust(left=m["left"] / width_in, right=1 - m["right"] / width_in,
+                        bottom=m["bottom"] / height_in, top=1 - m["top"] / height_in)
     return fig, fig.add_subplot()
+
+
+def _save(fig: Figure, path: Path) -> Path:
+    fig.savefig(path, pil_kwargs=_PNG)
+    return path
 
 
 def _plot_period_s(traj: Trajectory) -> float | None:
@@ -116,8 +134,7 @@ def _fig_trajectories(traj: Trajectory, resolved: Mapping[str, Any], path: Path)
     ax.set_title("Trajectories (o start, > end), target track and obstacles")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    fig.savefig(path)
-    return path
+    return _save(fig, path)
 
 
 def _fig_range(traj: Trajectory, resolved: Mapping[str, Any], path: Path) -> Path:
@@ -136,8 +153,7 @@ def _fig_range(traj: Trajectory, resolved: Mapping[str, Any], path: Path) -> Pat
     ax.set_title("Range to target")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    fig.savefig(path)
-    return path
+    return _save(fig, path)
 
 
 def _fig_phase(traj: Trajectory, resolved: Mapping[str, Any], path: Path,
@@ -168,19 +184,43 @@ def _fig_phase(traj: Trajectory, resolved: Mapping[str, Any], path: Path,
     ax.set_title("Phase gaps between neighbours around the circle (sorted)")
     ax.grid(True, alpha=0.3)
     ax.legend(loc="best", fontsize="small")
-    fig.savefig(path)
-    return path
+    return _save(fig, path)
+
+
+def warm_up() -> None:
+    """Draw a small figure with the furniture of the real ones (title, labels, ticks, legend,
+    a patch) into memory: the first draw of a process loads the font and fills matplotlib's
+    caches (text layout, tick formatting), which the figure worker does while it waits for
+    the run instead of after it."""
+    fig, ax = _new_figure(2.0, 2.0)
+    ax.plot([0.0, 1.0], [0.0, 1.0], label="x")
+    ax.add_patch(Circle((0.5, 0.5), 0.2, fill=False, linestyle=":"))
+    ax.fill_between([0.0, 1.0], [0.0, 0.1], [0.2, 0.3], alpha=0.15)
+    ax.set_title("warm-up (°)")
+    ax.set_xlabel("x")
+    ax.set_ylabel("y")
+    ax.grid(True, alpha=0.3)
+    ax.legend(loc="best", fontsize="small")
+    fig.canvas.draw()
+
+
+def figure_jobs(traj: Trajectory, resolved: Mapping[str, Any],
+                out_dir: str | Path) -> list[Callable[[], Path]]:
+    """One callable per figure of ``FIGURE_FILES`` (in that order), each drawing and writing
+    its file: ``write_figures`` runs them in turn, the figure worker on two processes."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    period_s = _plot_period_s(traj)
+    small = traj.decimate(period_s) if period_s is not None else traj
+    trajectories, range_, phase = (out / name for name in FIGURE_FILES)
+    return [
+        lambda: _fig_trajectories(small, resolved, trajectories),
+        lambda: _fig_range(small, resolved, range_),
+        lambda: _fig_phase(traj, resolved, phase, period_s),
+    ]
 
 
 def write_figures(traj: Trajectory, resolved: Mapping[str, Any],
                   out_dir: str | Path) -> list[Path]:
     """Write fig_trajectories.png, fig_range.png and fig_phase.png into ``out_dir``."""
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    period_s = _plot_period_s(traj)
-    small = traj.decimate(period_s) if period_s is not None else traj
-    return [
-        _fig_trajectories(small, resolved, out / "fig_trajectories.png"),
-        _fig_range(small, resolved, out / "fig_range.png"),
-        _fig_phase(traj, resolved, out / "fig_phase.png", period_s),
-    ]
+    return [draw() for draw in figure_jobs(traj, resolved, out_dir)]
