@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.analysis.figure_files import FIGURE_FILES
 from companion.analysis.figure_worker import FigureWorker
-from companion.analysis.outputs import FIGURE_FILES
 from companion.analysis.trajectory import Trajectory
 
 

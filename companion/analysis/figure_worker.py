@@ -29,7 +29,7 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import IO, Any
 
-from companion.analysis.outputs import FIGURE_FILES
+from companion.analysis.figure_files import FIGURE_FILES
 from companion.analysis.trajectory import Trajectory
 
 

@@ -18,8 +18,6 @@ from companion.analysis.trajectory import Trajectory
 if TYPE_CHECKING:
     from companion.analysis.figure_worker import FigureWorker
 
-FIGURE_FILES = ("fig_trajectories.png", "fig_range.png", "fig_phase.png")
-"""The figures a run writes (``plots.write_figures``), in its order."""
 
 
 @dataclass(frozen=True)

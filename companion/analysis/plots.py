@@ -22,9 +22,9 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon
 
 from companion.analysis.clearance import obstacles_from_resolved
+from companion.analysis.figure_files import FIGURE_FILES
 from companion.analysis.fleet_grid import fleet_grid, phase_gaps, phase_spacing_deg
 from companion.analysis.metrics import PHASE_TOLERANCE_DEG, RANGE_TOLERANCE_M
-from companion.analysis.outputs import FIGURE_FILES
 from companion.analysis.trajectory import Trajectory
 from companion.guidance.geometry import polygon_centroid
 from companion.guidance.obstacles import Obstacle
