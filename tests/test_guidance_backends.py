@@ -561,3 +561,26 @@ def test_near_threshold_probe_finds_the_emergency_boundary() -> None:
     ref, _ = guidance_step(params, obs, state, inputs)
     assert not near_threshold(params, obs, state, inputs, ref)
     check_step(params, obs, state, inputs)
+
+
+@pytest.mark.parametrize("n", [40, 120])
+def test_a_fleet_past_the_in_place_sort_agrees(n: int) -> None:
+    """The kernel sorts up to 32 phases in place and hands larger fleets to numpy's argsort:
+    both paths give the reference's phase errors and commands (ring law, PI, three steps)."""
+    rng = np.random.default_rng(n)
+    obs = ObstacleSet.compile([Obstacle("c", "circle", ((200.0, 0.0),), radius_m=60.0)])
+    angle = rng.uniform(-math.pi, math.pi, n)
+    radius = rng.uniform(250.0, 450.0, n)
+    psi = rng.uniform(-math.pi, math.pi, n)
+    inputs = GuidanceInputs(
+        t_s=0.0, position_m=np.column_stack([radius * np.cos(angle), radius * np.sin(angle)]),
+        ground_velocity_m_s=20.0 * np.column_stack([np.cos(psi), np.sin(psi)]),
+        heading_rad=psi, altitude_m=np.full(n, 100.0), altitude_target_m=np.full(n, 100.0),
+        dt_s=np.full(n, 0.05), live=rng.uniform(size=n) > 0.1, target_position_m=(0.0, 0.0),
+        target_velocity_m_s=(0.0, 3.0), wind_m_s=(1.0, -2.0))
+    for params in (PAPER, PRESETS["phase-pi"]):
+        state = GuidanceState.initial(n, obs.count)
+        for step in range(3):
+            ref_cmds, state, _ = check_step_commands(
+                params, obs, state, replace(inputs, t_s=0.05 * step))
+            assert np.count_nonzero(ref_cmds.valid) > 32  # the argsort path

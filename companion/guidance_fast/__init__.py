@@ -262,9 +262,9 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
     kernel(prm, iprm, scal, vin, np.ascontiguousarray(inputs.live, dtype=np.bool_), prev_f,
            prev_b, prev_i, vortex_in, has_prev, *obs, out_f, out_b, out_i, vortex_out)
     (psi_d, u1, u2, u3, _gvx, _gvy, r, theta, e, v_i, field_speed, hd_next, xi_next,
-     radius_next, ff_next, checked_next) = out_f
-    valid, emergency, stagnation, guard, has_next, override = out_b
-    active, reason, side_next = out_i
+     radius_next, ff_next, checked_next) = out_f[:k.O_PUBLIC]
+    valid, emergency, stagnation, guard, has_next, override = out_b[:k.B_PUBLIC]
+    active, reason, side_next = out_i[:k.N_PUBLIC]
     commands = ref.GuidanceCommands(
         valid=valid, heading_rad=psi_d, airspeed_m_s=u1, turn_rate_rad_s=u2,
         climb_rate_m_s=u3, ground_velocity_m_s=out_f[k.O_GVX:k.O_R].T, range_m=r,

@@ -89,21 +89,25 @@ I_COUNT = 7
 S_T, S_TX, S_TY, S_TVX, S_TVY, S_WX, S_WY, S_COUNT = 0, 1, 2, 3, 4, 5, 6, 7
 # vin (V_COUNT, n) float: the vehicles' inputs.
 V_X, V_Y, V_VX, V_VY, V_PSI, V_H, V_HT, V_DT, V_COUNT = 0, 1, 2, 3, 4, 5, 6, 7, 8
-# out_f (O_COUNT, n) float: commands, diagnostics and the float state.
+# out_f (O_COUNT, n) float: commands, diagnostics and the float state (rows up to O_PUBLIC),
+# then the step's float temporaries (F_*).
 (O_PSI, O_U1, O_U2, O_U3, O_GVX, O_GVY, O_R, O_THETA, O_E, O_VI, O_FS, O_HD_NEXT, O_XI_NEXT,
- O_RAD_NEXT, O_FF_NEXT, O_CHK_NEXT, O_COUNT) = range(17)
-# out_b (B_COUNT, n) bool.
-B_VALID, B_EMERGENCY, B_STAGNATION, B_GUARD, B_HAS_NEXT, B_OVERRIDE, B_COUNT = range(7)
-# out_i (N_COUNT, n) int64.
-N_ACTIVE, N_REASON, N_SIDE_NEXT, N_COUNT = range(4)
-# The step's temporaries, rows of one complex and one float array (tmp_c, tmp_f): the
-# sanitised inputs (position, ground velocity, heading, altitude and its target, dt), the
+ O_RAD_NEXT, O_FF_NEXT, O_CHK_NEXT, O_PUBLIC) = range(17)
+# out_b (B_COUNT, n) bool (rows up to B_PUBLIC; then a temporary).
+(B_VALID, B_EMERGENCY, B_STAGNATION, B_GUARD, B_HAS_NEXT, B_OVERRIDE, B_PUBLIC, B_AVOID,
+ B_COUNT) = (0, 1, 2, 3, 4, 5, 6, 6, 7)
+# out_i (N_COUNT, n) int64 (rows up to N_PUBLIC; then the phase sort's temporaries).
+N_ACTIVE, N_REASON, N_SIDE_NEXT, N_PUBLIC, N_IDX, N_ORDER, N_COUNT = 0, 1, 2, 3, 3, 4, 5
+# The step's temporaries: rows of the output arrays above and of one complex array (tmp_c):
+# the sanitised inputs (position, ground velocity, heading, altitude and its target, dt), the
 # relative position, the unit field, the obstacle-free demand, the orbit radius flown, the raw
-# PI rate, the nominal airspeed. Rows of two arrays, indexed in place, because every separate
-# array or view costs a pair of atomic reference counts per step (half of a small fleet's step
-# went to them).
+# PI rate, the nominal airspeed, the phase sort's rows. Rows indexed in place rather than
+# arrays of their own, because every array allocated or viewed costs atomic reference counts
+# and an allocation per step (half of a small fleet's step went to them).
 C_P, C_VG, C_ZR, C_FHAT, C_A0, C_COUNT = range(6)
-F_PSI, F_H, F_HD, F_DT, F_RADIUS, F_RATE_RAW, F_U1_NOM, F_COUNT = range(8)
+(F_PSI, F_H, F_HD, F_DT, F_RADIUS, F_RATE_RAW, F_U1_NOM, F_MIRROR, F_GAP,
+ O_COUNT) = range(O_PUBLIC, O_PUBLIC + 10)
+_SORT_INSERTION_MAX = 32  # a fleet up to this size sorts its phases in place
 
 _TINY = 1e-300
 _TOL = 1e-9
@@ -144,6 +148,18 @@ def _arg(y, x):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True, inline="always")
+def _reaches(p, ocx, ofl, j, t, extra_m, valid):  # type: ignore[no-untyped-def]
+    """Obstacle j's bounding circle grown by extra_m holds p (a valid vehicle's position):
+    the pair is in reach. Squared distances (no hypot); a pair on the boundary has zero
+    weight either way."""
+    cj = ocx[0, j] + ocx[1, j] * t
+    lim = ofl[0, j] + extra_m
+    dx = p.real - cj.real
+    dy = p.imag - cj.imag
+    return valid and dx * dx + dy * dy < lim * lim
+
+
+@njit(cache=True, inline="always")
 def _unit_field(z, radius, lam):  # type: ignore[no-untyped-def]
     r = _mag(z)
     q = complex(r, -(lam * radius))
@@ -168,35 +184,48 @@ def _uses_ring(spacing_cfg, n_live, law):  # type: ignore[no-untyped-def]
 
 
 @njit(cache=True)
-def _phase_errors(out_f, out_b, lam, spacing_cfg, law):  # type: ignore[no-untyped-def]
+def _phase_errors(out_f, out_b, out_i, lam, spacing_cfg, law):  # type: ignore[no-untyped-def]
+    """phase_keeping.phase_errors into row O_E (rows O_THETA, B_VALID in; F_MIRROR, F_GAP,
+    N_IDX, N_ORDER as scratch)."""
     n = out_f.shape[1]
     for i in range(n):
         out_f[O_E, i] = 0.0
-    idx = np.empty(n, dtype=np.int64)
     k = 0
     for i in range(n):
         if out_b[B_VALID, i]:
-            idx[k] = i
+            out_i[N_IDX, k] = i
             k += 1
     if k < 2:
         return
-    mirrored = np.empty(k)
     for j in range(k):
-        mirrored[j] = out_f[O_THETA, idx[j]] * lam
+        out_f[F_MIRROR, j] = out_f[O_THETA, out_i[N_IDX, j]] * lam
     if _uses_ring(spacing_cfg, k, law):
-        order = np.argsort(mirrored, kind="mergesort")
-        gap_ahead = np.empty(k)
+        # A stable argsort of the mirrored phases (numpy's mergesort, the reference's order).
+        if k <= _SORT_INSERTION_MAX:
+            for j in range(k):
+                o = j
+                v = out_f[F_MIRROR, j]
+                while o > 0 and out_f[F_MIRROR, out_i[N_ORDER, o - 1]] > v:
+                    out_i[N_ORDER, o] = out_i[N_ORDER, o - 1]
+                    o -= 1
+                out_i[N_ORDER, o] = j
+        else:
+            order = np.argsort(out_f[F_MIRROR, :k], kind="mergesort")
+            for j in range(k):
+                out_i[N_ORDER, j] = order[j]
         for j in range(k - 1):
-            gap_ahead[j] = mirrored[order[j + 1]] - mirrored[order[j]]
-        gap_ahead[k - 1] = mirrored[order[0]] + TWO_PI - mirrored[order[k - 1]]
+            out_f[F_GAP, j] = (out_f[F_MIRROR, out_i[N_ORDER, j + 1]]
+                               - out_f[F_MIRROR, out_i[N_ORDER, j]])
+        out_f[F_GAP, k - 1] = (out_f[F_MIRROR, out_i[N_ORDER, 0]] + TWO_PI
+                               - out_f[F_MIRROR, out_i[N_ORDER, k - 1]])
         for j in range(k):
-            behind = gap_ahead[k - 1] if j == 0 else gap_ahead[j - 1]
-            out_f[O_E, idx[order[j]]] = 0.5 * (gap_ahead[j] - behind)
+            behind = out_f[F_GAP, k - 1] if j == 0 else out_f[F_GAP, j - 1]
+            out_f[O_E, out_i[N_IDX, out_i[N_ORDER, j]]] = 0.5 * (out_f[F_GAP, j] - behind)
     else:
         spacing = TWO_PI / max(k, 1) if math.isnan(spacing_cfg) else spacing_cfg
         for j in range(1, k):
-            diff = mirrored[j - 1] - mirrored[j] - spacing
-            out_f[O_E, idx[j]] = math.atan2(math.sin(diff), math.cos(diff))
+            diff = out_f[F_MIRROR, j - 1] - out_f[F_MIRROR, j] - spacing
+            out_f[O_E, out_i[N_IDX, j]] = math.atan2(math.sin(diff), math.cos(diff))
 
 
 @njit(cache=True, inline="always")
@@ -241,7 +270,8 @@ def _clearance_at(x, t_s, margin, ocx, ofl, obo, oin, scx, sfl):  # type: ignore
 
 
 @njit(cache=True)
-def _escape_clearance(p0, psi0, target, side, speed, wind, turn_rate, tau, straight_s, t0,
+def _escape_clearance(p0, psi0, target, side, speed, wind, turn_rate, n_tau, tau_step,
+                      straight_s, t0,
                       margin, ocx, ofl, obo, oin, scx, sfl, stop_below):  # type: ignore[no-untyped-def]
     """The smallest clearance along the escape E_side to ``target`` from (p0, psi0) at t0
     (safety.escape_points then clearance_at, at the offsets ``tau``); it stops at the first
@@ -252,13 +282,14 @@ def _escape_clearance(p0, psi0, target, side, speed, wind, turn_rate, tau, strai
     e0 = cmath.exp(1j * psi0)
     head = speed * cmath.exp(1j * target)
     best = math.inf
-    for k in range(tau.shape[0]):
-        tk = min(tau[k], t_turn + straight_s)
+    for k in range(n_tau):
+        tau_k = k * tau_step
+        tk = min(tau_k, t_turn + straight_s)
         tt = min(tk, t_turn)
         psi_t = psi0 + side * turn_rate * tt
         arc = -1j * side * radius * (cmath.exp(1j * psi_t) - e0)
         pt = p0 + arc + head * (tk - tt) + wind * tk
-        c = _clearance_at(pt, t0 + tau[k], margin, ocx, ofl, obo, oin, scx, sfl)
+        c = _clearance_at(pt, t0 + tau_k, margin, ocx, ofl, obo, oin, scx, sfl)
         if c < best or k == 0:
             best = c
         if best < stop_below:
@@ -267,7 +298,8 @@ def _escape_clearance(p0, psi0, target, side, speed, wind, turn_rate, tau, strai
 
 
 @njit(cache=True)
-def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, psi_nom, tau,
+def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, psi_nom, n_tau,
+                   tau_step,
                    ocx, ofl, obo, oin, scx, sfl):  # type: ignore[no-untyped-def]
     """safety.safety_filter for one checked vehicle: (override, heading, airspeed, side,
     infeasible)."""
@@ -303,7 +335,8 @@ def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, ps
     for c in range(2):
         tgt = target0 if c == 0 else target1
         for s in (1.0, -1.0):
-            v = _escape_clearance(p_r, psi_r, tgt, s, speed, wind, w, tau, straight, t_r,
+            v = _escape_clearance(p_r, psi_r, tgt, s, speed, wind, w, n_tau, tau_step, straight,
+                                  t_r,
                                   margin, ocx, ofl, obo, oin, scx, sfl, need)
             if not v < need:
                 return False, psi, u1n, 0, False
@@ -312,7 +345,8 @@ def _safety_filter(prm, t, p, psi, vg, wind, lat, normal, threat_v, u1n, u2n, ps
     for col in range(4):
         tgt = target0 if col < 2 else target1
         s = 1.0 if col % 2 == 0 else -1.0
-        now[col] = _escape_clearance(p, psi, tgt, s, speed, wind, w, tau, straight, t, margin,
+        now[col] = _escape_clearance(p, psi, tgt, s, speed, wind, w, n_tau, tau_step, straight, t,
+                                     margin,
                                      ocx, ofl, obo, oin, scx, sfl,
                                      -math.inf)
     cand = 0
@@ -368,8 +402,7 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
         wind = complex(0.0, 0.0)
         t = 0.0
     tmp_c = np.empty((C_COUNT, n), dtype=np.complex128)
-    tmp_f = np.empty((F_COUNT, n))
-    tmp_f[F_RATE_RAW, :] = 0.0
+    out_f[F_RATE_RAW, :] = 0.0
     n_live = 0
     for i in range(n):
         s = (vin[V_X, i] + vin[V_Y, i] + vin[V_VX, i] + vin[V_VY, i] + vin[V_PSI, i] + vin[V_H, i]
@@ -378,17 +411,17 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
         if fin:
             tmp_c[C_P, i] = complex(vin[V_X, i], vin[V_Y, i])
             tmp_c[C_VG, i] = complex(vin[V_VX, i], vin[V_VY, i])
-            tmp_f[F_PSI, i] = vin[V_PSI, i]
-            tmp_f[F_H, i] = vin[V_H, i]
-            tmp_f[F_HD, i] = vin[V_HT, i]
-            tmp_f[F_DT, i] = vin[V_DT, i]
+            out_f[F_PSI, i] = vin[V_PSI, i]
+            out_f[F_H, i] = vin[V_H, i]
+            out_f[F_HD, i] = vin[V_HT, i]
+            out_f[F_DT, i] = vin[V_DT, i]
         else:
             tmp_c[C_P, i] = 0.0
             tmp_c[C_VG, i] = 0.0
-            tmp_f[F_PSI, i] = 0.0
-            tmp_f[F_H, i] = 0.0
-            tmp_f[F_HD, i] = 0.0
-            tmp_f[F_DT, i] = 0.0
+            out_f[F_PSI, i] = 0.0
+            out_f[F_H, i] = 0.0
+            out_f[F_HD, i] = 0.0
+            out_f[F_DT, i] = 0.0
         out_b[B_VALID, i] = live[i] and fin
         if out_b[B_VALID, i]:
             n_live += 1
@@ -399,7 +432,7 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
         out_f[O_THETA, i] = math.atan2(tmp_c[C_ZR, i].imag, tmp_c[C_ZR, i].real)
         out_b[B_GUARD, i] = out_f[O_R, i] < prm[P_GUARD]
 
-    _phase_errors(out_f, out_b, lam, prm[P_SPACING], iprm[I_LAW])
+    _phase_errors(out_f, out_b, out_i, lam, prm[P_SPACING], iprm[I_LAW])
     c_air = v_t - wind
     v0_adapted, orbit_code = _orbit_field_speed(prm[P_V0], abs(c_air), v_min, v_max)
     v0 = v0_adapted if iprm[I_ADAPT] else prm[P_V0]
@@ -416,7 +449,7 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
         c2 = abs(c_air) ** 2
         for i in range(n):
             raw = k_n * (prm[P_KV] * out_f[O_E, i] + prev_f[O_XI_NEXT, i])
-            tmp_f[F_RATE_RAW, i] = raw
+            out_f[F_RATE_RAW, i] = raw
             rate = min(max(raw, -u_max), u_max)
             fh = _unit_field(tmp_c[C_ZR, i], rd, lam)
             fc = (fh * c_air.conjugate()).real
@@ -434,11 +467,11 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
                     span = max(prm[P_RON] - prm[P_ROFF], 1e-9)
                     sigma = min(max((abs(out_f[O_E, i]) - prm[P_ROFF]) / span, 0.0), 1.0)
                     target_r = rd + sigma * min(max(want - rd, -prm[P_RMAX]), prm[P_RMAX])
-                    step = prm[P_RRATE] * max(tmp_f[F_DT, i], 0.0)
+                    step = prm[P_RRATE] * max(out_f[F_DT, i], 0.0)
                     rad = min(max(target_r, r_prev - step), r_prev + step)
             else:
                 rad = rd
-            tmp_f[F_RADIUS, i] = rad
+            out_f[F_RADIUS, i] = rad
             fh = _unit_field(tmp_c[C_ZR, i], rad, lam)
             tmp_c[C_FHAT, i] = fh
             fc = (fh * c_air.conjugate()).real
@@ -449,14 +482,13 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
     else:
         for i in range(n):
             out_f[O_VI, i] = _clip(v0 + prm[P_KV] * rd * out_f[O_E, i], v_min, v_max)
-            tmp_f[F_RADIUS, i] = rd
+            out_f[F_RADIUS, i] = rd
             tmp_c[C_FHAT, i] = _unit_field(tmp_c[C_ZR, i], rd, lam)
     for i in range(n):
         tmp_c[C_A0, i] = v_t + out_f[O_VI, i] * tmp_c[C_FHAT, i] - wind
-        tmp_f[F_U1_NOM, i] = _clip(_mag(tmp_c[C_A0, i]), v_min, v_max)
+        out_f[F_U1_NOM, i] = _clip(_mag(tmp_c[C_A0, i]), v_min, v_max)
 
     # Obstacles: which pairs are in reach (bounding circles), the fleet-wide flags.
-    reach = np.zeros((n, m), dtype=np.bool_)
     any_in_reach = False
     # The safety filter needs every obstacle it can meet within its horizon: a wider prefilter
     # (pairs beyond window_off_m get zero weight, so the sources are the same).
@@ -468,22 +500,20 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
             o_speed = max(o_speed, abs(ocx[1, j]))
         sf_reach = (v_max + o_speed + abs(wind)) * (prm[P_SF_HORIZON] + prm[P_SF_REACTION])
     reach_m = max(sf_reach, prm[P_WOFF])
-    if b_sf:
-        sf_tau = np.arange(0.0, prm[P_SF_HORIZON] + 0.5 * prm[P_SF_SAMPLE], prm[P_SF_SAMPLE])
-    else:
-        sf_tau = np.zeros(0)
-    avoid = np.zeros(n, dtype=np.bool_)
+    # The escape samples k * dt_s, k < n_tau: np.arange(0, horizon + dt_s / 2, dt_s) of the
+    # reference without its allocation.
+    tau_step = prm[P_SF_SAMPLE]
+    n_tau = math.ceil((prm[P_SF_HORIZON] + 0.5 * tau_step) / tau_step) if b_sf else 0
+    for i in range(n):
+        out_b[B_AVOID, i] = False
     for j in range(m):
-        cj = ocx[0, j] + ocx[1, j] * t
-        lim = ofl[0, j] + (prm[P_MARGIN] + reach_m)
-        lim2 = lim * lim
         for i in range(n):
-            dx = tmp_c[C_P, i].real - cj.real
-            dy = tmp_c[C_P, i].imag - cj.imag
-            # Squared distances (no hypot); a pair on the boundary has zero weight either way.
-            if out_b[B_VALID, i] and dx * dx + dy * dy < lim2:
-                reach[i, j] = True
+            if _reaches(tmp_c[C_P, i], ocx, ofl, j, t, prm[P_MARGIN] + reach_m,
+                        out_b[B_VALID, i]):
                 any_in_reach = True
+                break
+        if any_in_reach:
+            break
     dense = n * scx.shape[1] <= DENSE_LIMIT_ELEMENTS
     v_max_valid = prm[P_V0]
     for i in range(n):
@@ -502,9 +532,9 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
     for i in prange(n):
         bp = tmp_c[C_P, i]
         ba0 = tmp_c[C_A0, i]
-        bu1 = tmp_f[F_U1_NOM, i]
+        bu1 = out_f[F_U1_NOM, i]
         ba = ba0
-        b_prev = prev_f[O_HD_NEXT, i] if prev_b[B_HAS_NEXT, i] else tmp_f[F_PSI, i]
+        b_prev = prev_f[O_HD_NEXT, i] if prev_b[B_HAS_NEXT, i] else out_f[F_PSI, i]
         b_em = False
         b_escape = complex(0.0, 0.0)
         b_active = 0
@@ -513,7 +543,9 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
         b_deep_j = 0
         if any_in_reach:
             for j in range(m):
-                if not reach[i, j] and (out_b[B_VALID, i] or not (obo[0, j] or dense)):
+                b_reach = _reaches(bp, ocx, ofl, j, t, prm[P_MARGIN] + reach_m,
+                                   out_b[B_VALID, i])
+                if not b_reach and (out_b[B_VALID, i] or not (obo[0, j] or dense)):
                     # Out of reach: the reference skips the pair or gives it zero weight.
                     vortex_out[i, j] = 0 if b_kg > 0 else vortex_in[i, j]
                     if j == 0:
@@ -532,7 +564,7 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
                     bn = b_rel / b_dm if b_d > _ON_BOUNDARY_M else complex(1.0, 0.0)
                     bc = b_d - b_ar
                     bs = (b_ar / b_dm) * bn
-                elif dense or reach[i, j]:
+                elif dense or b_reach:
                     s0 = oin[0, j]
                     b_dmin = math.inf
                     b_near = complex(0.0, 0.0)
@@ -635,7 +667,7 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
         # 7. Feed-forward.
         b_ffv = 0.0
         if b_ff:
-            b_dt = tmp_f[F_DT, i]
+            b_dt = out_f[F_DT, i]
             b_sdt = b_dt if b_dt > 0 else 1.0
             if prev_b[B_HAS_NEXT, i] and b_dt > 0:  # noqa: SIM108
                 b_fd = _wrap(b_psi_d - b_prev) / b_sdt
@@ -657,7 +689,7 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
             else:
                 bz = tmp_c[C_ZR, i]
                 b_rv = tmp_c[C_VG, i] - v_t
-                b_rad = tmp_f[F_RADIUS, i]
+                b_rad = out_f[F_RADIUS, i]
                 b_r2 = (bz * bz.conjugate()).real + _TINY
                 b_cr = bz.conjugate() * b_rv
                 b_rate = b_cr.imag / b_r2 + lam * 2.0 * b_rad * (b_cr.real / math.sqrt(b_r2)) / (
@@ -670,7 +702,7 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
                 b_ffv = 0.0
             else:
                 b_ffv = _clip(b_ffv, -b_wmax, b_wmax)
-        b_u2 = _clip(b_ffv + prm[P_KPSI] * _wrap(b_psi_d - tmp_f[F_PSI, i]), -b_wmax, b_wmax)
+        b_u2 = _clip(b_ffv + prm[P_KPSI] * _wrap(b_psi_d - out_f[F_PSI, i]), -b_wmax, b_wmax)
         # 8. The safety filter (guidance.md 13) on the nominal command.
         b_over = False
         if b_sf:
@@ -684,14 +716,14 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
             if (m > 0 and out_b[B_VALID, i] and not b_em and b_due and any_in_reach
                     and b_deep_c < sf_reach):
                 b_over, b_head, b_speed, b_side, b_inf = _safety_filter(
-                    prm, t, bp, tmp_f[F_PSI, i], tmp_c[C_VG, i], wind, b_lat, b_deep_n,
+                    prm, t, bp, out_f[F_PSI, i], tmp_c[C_VG, i], wind, b_lat, b_deep_n,
                     ocx[1, b_deep_j], bu1,
-                    b_u2, b_psi_d, sf_tau, ocx, ofl, obo, oin, scx, sfl)
+                    b_u2, b_psi_d, n_tau, tau_step, ocx, ofl, obo, oin, scx, sfl)
                 if b_over:
-                    avoid[i] = b_inf
+                    out_b[B_AVOID, i] = b_inf
                     b_psi_d = b_head
                     bu1 = b_speed
-                    b_u2 = _clip(prm[P_KPSI] * _wrap(b_psi_d - tmp_f[F_PSI, i]), -b_wmax, b_wmax)
+                    b_u2 = _clip(prm[P_KPSI] * _wrap(b_psi_d - out_f[F_PSI, i]), -b_wmax, b_wmax)
             out_i[N_SIDE_NEXT, i] = b_side
         else:
             out_i[N_SIDE_NEXT, i] = 0
@@ -713,16 +745,16 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
                 break
     climb = prm[P_CLIMB]
     for i in range(n):
-        out_f[O_U3, i] = _clip(prm[P_KH] * (tmp_f[F_HD, i] - tmp_f[F_H, i]), -climb, climb)
+        out_f[O_U3, i] = _clip(prm[P_KH] * (out_f[F_HD, i] - out_f[F_H, i]), -climb, climb)
         if out_b[B_VALID, i]:
             g = out_f[O_U1, i] * cmath.exp(1j * out_f[O_PSI, i]) + wind
             out_f[O_GVX, i] = g.real
             out_f[O_GVY, i] = g.imag
-            out_i[N_REASON, i] = (orbit_code | AVOIDANCE) if avoid[i] else orbit_code
+            out_i[N_REASON, i] = (orbit_code | AVOIDANCE) if out_b[B_AVOID, i] else orbit_code
             out_f[O_FS, i] = v0
             out_f[O_HD_NEXT, i] = out_f[O_PSI, i]
         else:
-            out_f[O_PSI, i] = tmp_f[F_PSI, i]
+            out_f[O_PSI, i] = out_f[F_PSI, i]
             out_f[O_U1, i] = v_min
             out_f[O_U2, i] = 0.0
             out_f[O_U3, i] = 0.0
@@ -738,17 +770,17 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
             out_f[O_FF_NEXT, i] = prev_f[O_FF_NEXT, i] if has_ff_prev else 0.0
         out_b[B_HAS_NEXT, i] = prev_b[B_HAS_NEXT, i] or out_b[B_VALID, i]
         if use_pi:
-            off_orbit = abs(out_f[O_R, i] - tmp_f[F_RADIUS, i]) > prm[P_RZONE]
+            off_orbit = abs(out_f[O_R, i] - out_f[F_RADIUS, i]) > prm[P_RZONE]
             freeze = (out_i[N_ACTIVE, i] > 0 or out_b[B_EMERGENCY, i] or out_b[B_STAGNATION, i]
                       or out_b[B_GUARD, i] or off_orbit
                       or out_b[B_OVERRIDE, i])
-            dti = tmp_f[F_DT, i]
+            dti = out_f[F_DT, i]
             reset = (live_changed or dti <= 0 or dti > prm[P_GAP] or not prev_b[B_HAS_NEXT, i]
                      or not out_b[B_VALID, i])
             if reset:
                 out_f[O_XI_NEXT, i] = 0.0
             else:
-                raw = tmp_f[F_RATE_RAW, i]
+                raw = out_f[F_RATE_RAW, i]
                 sgn_e = 1 if out_f[O_E, i] > 0 else (-1 if out_f[O_E, i] < 0 else 0)
                 sgn_r = 1 if raw > 0 else (-1 if raw < 0 else 0)
                 sat_out = abs(raw) >= prm[P_UMAX] and sgn_e == sgn_r
@@ -757,7 +789,7 @@ def _guidance(prm, iprm, scal, vin, live, prev_f, prev_b, prev_i, vortex_in, has
                 step = prm[P_KI] * out_f[O_E, i] * max(dti, 0.0) if grow else 0.0
                 lim = prm[P_XIMAX]
                 out_f[O_XI_NEXT, i] = min(max(prev_f[O_XI_NEXT, i] + step, -lim), lim)
-            out_f[O_RAD_NEXT, i] = tmp_f[F_RADIUS, i] if out_b[B_VALID, i] else rd
+            out_f[O_RAD_NEXT, i] = out_f[F_RADIUS, i] if out_b[B_VALID, i] else rd
 
 
 def _variant(fn, name, **flags):  # type: ignore[no-untyped-def]
