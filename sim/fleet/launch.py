@@ -119,10 +119,10 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
         # The companions load the compiled guidance from numba's cache at start; on a fresh
         # install the first load compiles it (about a minute), which would outlast the lead
         # and a lockstep run's stall limit. Compile it here, before any clock starts.
-        from sim.world.warm import warm  # noqa: PLC0415 (numba only with a companion)
+        from companion import guidance_fast  # noqa: PLC0415 (numba only with a companion)
 
         t0 = time.monotonic()
-        warm()
+        guidance_fast.warm_up()
         if not quiet and time.monotonic() - t0 > 5.0:
             print(f"compiled the guidance kernels (first run after an install or a change): "
                   f"{time.monotonic() - t0:.0f} s", flush=True)
