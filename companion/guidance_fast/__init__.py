@@ -285,9 +285,11 @@ def guidance_step(params: GuidanceParams, obstacles: ObstacleSet, state: ref.Gui
     return commands, new_state
 
 
-def warm_up() -> bool:
+def warm_up(*, parallel: bool = True) -> bool:
     """Compile (or load from numba's cache) every kernel variant with a tiny scene, so that
-    no compile happens later inside a control loop. Returns whether the backend is in use."""
+    no compile happens later inside a control loop. Returns whether the backend is in use.
+    ``parallel=False`` leaves the prange variant alone (it starts numba's thread pool, which a
+    process about to fork should not have)."""
     if not available():
         return False
 
@@ -301,7 +303,7 @@ def warm_up() -> bool:
         live=np.ones(n, dtype=bool), target_position_m=(0.0, 0.0),
         target_velocity_m_s=(0.0, 0.0), wind_m_s=(0.0, 0.0))
     for params in (PAPER, PHASE_PI):
-        for par in (False, True):
+        for par in ((False, True) if parallel else (False,)):
             guidance_step(params, obs, ref.GuidanceState.initial(n, obs.count), inputs,
                           parallel=par)
     return True

@@ -225,7 +225,7 @@ def run_local(sweep: Sweep, out: Path, *, backend: str = "auto", force: bool = F
         if backend == "numba":
             from sim.world.warm import warm  # noqa: PLC0415 (numba only here)
 
-            warm()
+            warm(parallel=False)  # (no thread pool in a process about to fork)
         ctx = multiprocessing.get_context("fork")
         with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
             pending = {pool.submit(chunk_rows, sweep, chunks[i], code, backend): i

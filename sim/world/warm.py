@@ -23,9 +23,10 @@ _TINY = {
 }
 
 
-def warm() -> bool:
-    """Load (or compile) the step and simulator kernels; False when numba is not in use."""
-    if not guidance_fast.warm_up():
+def warm(*, parallel: bool = True) -> bool:
+    """Load (or compile) the step and simulator kernels; False when numba is not in use.
+    ``parallel=False``: not the prange variant (see ``guidance_fast.warm_up``)."""
+    if not guidance_fast.warm_up(parallel=parallel):
         return False
     scn = scenario_from_mapping(_TINY, "warm")
     if guidance_fast.backend_for(scn.guidance) == "numba":
