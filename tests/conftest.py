@@ -33,7 +33,13 @@ from sim.fleet.broker import Mosquitto
 from sim.fleet.ports import free_udp_port
 from tests.helpers.broker import TEST_FLEET, BrokerFactory
 from tests.helpers.mav_client import MavClient
-from tests.helpers.stub import STUB_AND_PORT_TIME_SCALE, StubFactory, StubHandle, start_stub
+from tests.helpers.stub import (
+    HOST_KIND_COUNT,
+    STUB_AND_PORT_TIME_SCALE,
+    StubFactory,
+    StubHandle,
+    start_stub,
+)
 
 if TYPE_CHECKING:
     from sim.fleet.run import FleetRun
@@ -128,12 +134,22 @@ def stub_and_port() -> Iterator[tuple[StubHandle, int]]:
 
 
 @pytest.fixture
-def stub_factory(tmp_path: Path) -> Iterator[StubFactory]:
+def stub_kind() -> str:
+    """What ``stub_factory`` starts: "single" (one ``sim stub`` process) or "host" (vehicle 0 of
+    a ``sim stub --count 2`` host). A module runs its tests against both with
+    ``pytestmark = pytest.mark.parametrize("stub_kind", STUB_KINDS)``."""
+    return "single"
+
+
+@pytest.fixture
+def stub_factory(tmp_path: Path, stub_kind: str) -> Iterator[StubFactory]:
     """Start stubs (``start_stub`` keywords); every one is ended by pid after the test."""
     started: list[StubHandle] = []
 
     def make(**kwargs: object) -> StubHandle:
         kwargs.setdefault("log_dir", tmp_path / f"stub{len(started)}")
+        if stub_kind == "host":
+            kwargs.setdefault("host_count", HOST_KIND_COUNT)
         handle = start_stub(**kwargs)  # type: ignore[arg-type]
         started.append(handle)
         return handle

@@ -22,9 +22,10 @@ from companion.mavlink.enums import (
 from companion.mavlink.params import decode_param_value, encode_param_value
 from companion.mavlink.px4_modes import HOLD, LAND, OFFBOARD, POSCTL, RTL, Px4Mode
 from tests.helpers.mav_client import MavClient, velocity_stream
-from tests.helpers.stub import StubFactory, connect
+from tests.helpers.stub import STUB_KINDS, StubFactory, connect
 
-pytestmark = pytest.mark.process
+pytestmark = [pytest.mark.process, pytest.mark.parametrize("stub_kind", STUB_KINDS)]
+"""Every test against a single stub and against vehicle 0 of a host (``sim stub --count 2``)."""
 
 CUSTOM = 1  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 R = MavResult

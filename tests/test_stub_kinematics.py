@@ -17,9 +17,10 @@ from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import TYPE_MASK_VELOCITY_YAW_RATE, MavCmd, MavResult
 from companion.mavlink.px4_modes import HOLD, OFFBOARD
 from tests.helpers.mav_client import MavClient, stream_setpoints
-from tests.helpers.stub import StubFactory, StubHandle, connect
+from tests.helpers.stub import STUB_KINDS, StubFactory, StubHandle, connect
 
-pytestmark = pytest.mark.process
+pytestmark = [pytest.mark.process, pytest.mark.parametrize("stub_kind", STUB_KINDS)]
+"""Every test against a single stub and against vehicle 0 of a host (``sim stub --count 2``)."""
 
 SPEED_M_S = 15.0
 TURN_RATE_RAD_S = 0.1  # ENU, counter-clockwise: radius 150 m

@@ -23,9 +23,10 @@ from companion.mavlink.enums import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY_YAW_R
 from companion.mavlink.px4_modes import HOLD, OFFBOARD, Px4Mode
 from tests.helpers.mav_client import MavClient, stream_setpoints
 from tests.helpers.personalities import ARDUPILOT, LIGHT, R, read_param
-from tests.helpers.stub import StubFactory, connect
+from tests.helpers.stub import STUB_KINDS, StubFactory, connect
 
-pytestmark = pytest.mark.process
+pytestmark = [pytest.mark.process, pytest.mark.parametrize("stub_kind", STUB_KINDS)]
+"""Every test against a single stub and against vehicle 0 of a host (``sim stub --count 2``)."""
 
 ARDUPILOT_READS = {"LOCAL_POSITION_NED": 10.0, "ATTITUDE": 5.0, "VFR_HUD": 2.0}
 GUIDED_COURSE = Px4Mode(4, 19).custom_mode  # px4_custom_mode.h: 11-18 are EXTERNAL1..8

@@ -100,6 +100,12 @@ class Airframe(Protocol):
     def reset_to(self, x_m: float, y_m: float, h_m: float, psi_rad: float) -> None: ...
 
 
+McCommand = tuple[float, float, float, float]
+"""Multicopter command: east, north, up velocity (m/s), yaw rate (rad/s), clipped."""
+UniCommand = tuple[float, float, float, bool]
+"""Unicycle command: airspeed, turn rate, climb rate (before the limits), was on the ground."""
+
+
 def _finite_or(value: float, fallback: float) -> float:
     return value if math.isfinite(value) else fallback
 
@@ -181,15 +187,22 @@ class UnicycleAirframe:
         return ALTITUDE_GAIN_1_S * (h_m - float(self._fleet.h_m[0]))
 
     def step(self, demand: Demand, wind_m_s: tuple[float, float], dt_s: float) -> None:
+        command = self.command(demand, wind_m_s)
+        if command is not None:
+            self.integrate(command, dt_s)
+
+    def command(self, demand: Demand, wind_m_s: tuple[float, float]) -> UniCommand | None:
+        """The demand as an (airspeed, turn rate, climb rate) command before the kinematic
+        limits; None when the state does not move this step (frozen, on the ground)."""
         self._state = None
         self._wind = np.array(wind_m_s, dtype=float)
         if demand.kind is DemandKind.FROZEN:
-            return
+            return None
         if demand.kind is DemandKind.IDLE:
             self._on_ground = self._fleet.h_m[0] <= 0.0 or self._on_ground
             if self._on_ground:
                 self._fleet.h_m[0] = max(0.0, float(self._fleet.h_m[0]))
-                return
+                return None
         f = self._fleet
         lim = self.limits
         wind_e, wind_n = wind_m_s
@@ -246,12 +259,21 @@ class UnicycleAirframe:
         turn = _finite_or(turn, 0.0)
         climb = _finite_or(climb, 0.0)
         airspeed = _finite_or(airspeed, lim.airspeed_trim_m_s)
-        was_on_ground = self._on_ground
-        if was_on_ground and climb <= 0.0:
-            return  # stays on the runway
+        if self._on_ground and climb <= 0.0:
+            return None  # stays on the runway
+        return (airspeed, turn, climb, self._on_ground)
+
+    def integrate(self, command: UniCommand, dt_s: float) -> None:
+        """Advance by ``dt_s`` under a :meth:`command` (the fleet kinematics, one vehicle)."""
+        airspeed, turn, climb, was_on_ground = command
+        f = self._fleet
         self._on_ground = False
         f.step(np.array([airspeed]), np.array([turn]), np.array([climb]), self._wind,
                self._kin_limits(), dt_s)
+        self.touchdown(was_on_ground, climb)
+
+    def touchdown(self, was_on_ground: bool, climb: float) -> None:
+        f = self._fleet
         if f.h_m[0] <= 0.0 and not was_on_ground and climb < 0.0:
             f.h_m[0] = 0.0  # touchdown
             self._on_ground = True
@@ -300,9 +322,16 @@ class MulticopterAirframe:
             turn_rate_rad_s=self._turn_rate, on_ground=self._on_ground)
 
     def step(self, demand: Demand, wind_m_s: tuple[float, float], dt_s: float) -> None:
+        command = self.command(demand, wind_m_s)
+        if command is not None:
+            self.integrate(command, dt_s)
+
+    def command(self, demand: Demand, wind_m_s: tuple[float, float]) -> McCommand | None:
+        """The demand as a clipped (east, north, up velocity, yaw rate) command; None when
+        the state does not move this step (frozen, parked on the ground)."""
         self._wind = wind_m_s
         if demand.kind is DemandKind.FROZEN:
-            return
+            return None
         lim = self.limits
         x, y, h = self._pos
         if demand.kind is DemandKind.IDLE:
@@ -340,9 +369,18 @@ class MulticopterAirframe:
             if vu_d <= 0.0:  # no sliding on the ground
                 self._vel = [0.0, 0.0, 0.0]
                 self._turn_rate = 0.0
-                return
+                return None
             self._on_ground = False
-        alpha = 1.0 - math.exp(-dt_s / max(lim.tau_s, 1e-3))
+        return (ve_d, vn_d, vu_d, turn_d)
+
+    def lag_alpha(self, dt_s: float) -> float:
+        return 1.0 - math.exp(-dt_s / max(self.limits.tau_s, 1e-3))
+
+    def integrate(self, command: McCommand, dt_s: float) -> None:
+        """Advance by ``dt_s`` under a :meth:`command` (the first-order lag, Euler)."""
+        ve_d, vn_d, vu_d, turn_d = command
+        x, y, h = self._pos
+        alpha = self.lag_alpha(dt_s)
         ve, vn, vu = self._vel
         ve += (ve_d - ve) * alpha
         vn += (vn_d - vn) * alpha

@@ -5,6 +5,9 @@ link), ends cleanly on SIGINT/SIGTERM (writing DIR/summary.json with ``--log DIR
 ``--signing-key FILE`` signs every frame sent (MAVLink 2 signing; FILE: 32 raw bytes or 64 hex
 digits, chmod 600); with ``--require-signing`` unsigned or badly signed input is dropped and
 counted, never answered.
+
+``--count N`` runs N stubs in this process (``sim.stub.host``): one READY line per vehicle, then
+``HOST READY N``.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -110,6 +114,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a restart mid-flight: pick the vehicle up where the previous process "
                         "left it (the last row of --log DIR/truth.csv), armed and airborne in "
                         "the hold mode, and append to that truth.csv (--start stays home)")
+    p.add_argument("--count", type=int, default=1, metavar="N",
+                   help="run N stub autopilots in this process (a host): vehicle i has "
+                        "instance --instance+i and sysid --sysid+i (default instance+1+i), "
+                        "the port plan of its instance (sim.stub.ports; --api-bind, "
+                        "--api-remote and --gcs-bind PORTs become bases + i, 0 stays any), "
+                        "truth.csv and summary.json in --log DIR/<name>/")
+    p.add_argument("--starts", type=Path, default=None, metavar="FILE",
+                   help="with --count: the start state of each vehicle, a YAML or JSON list "
+                        "of N entries 'X,Y,H,PSI' or [X, Y, H, PSI] (default: --start, each "
+                        f"vehicle {HOST_SPACING_M:g} m east of the one before)")
+    p.add_argument("--shared-link", action="store_true",
+                   help="with --count: all vehicles on one API (and one GCS) socket, --api-bind"
+                        " / --api-remote as given, input routed by target_system (0: all)")
     p.add_argument("--require-signing", action="store_true",
                    help="drop unsigned / badly signed input (RADIO_STATUS excepted), counted "
                         "in summary.json as <link>:unsigned and <link>:bad_signature")
@@ -152,22 +169,106 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
         resume_flight=bool(args.resume_flight))
 
 
+HOST_SPACING_M = 5.0
+"""Default start spacing of a host's vehicles (east of --start)."""
+
+
+def parse_starts(path: Path, count: int) -> list[StartState]:
+    """``--starts FILE``: N start states; ValueError naming the file and the bad entry."""
+    import yaml  # noqa: PLC0415
+
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f"--starts {path}: cannot read: {exc}".splitlines()[0]) from None
+    if not isinstance(data, list):
+        raise ValueError(f"--starts {path}: expected a list of {count} start states")
+    if len(data) != count:
+        raise ValueError(f"--starts {path}: {len(data)} entries for --count {count}")
+    out = []
+    for k, entry in enumerate(data):
+        text = (",".join(str(v) for v in entry) if isinstance(entry, list)
+                else str(entry))
+        try:
+            out.append(parse_start(text))
+        except ValueError as exc:
+            raise ValueError(f"--starts {path}: entry {k} ({entry!r}): {exc}") from None
+    return out
+
+
+def _shift(address: tuple[str, int] | None, i: int) -> tuple[str, int] | None:
+    if address is None or address[1] == 0:
+        return address
+    return (address[0], address[1] + i)
+
+
+def host_configs_from_args(args: argparse.Namespace) -> list[StubConfig]:
+    """``--count N``: the config of each vehicle of the host (see ``--count``)."""
+    from sim.stub.ports import port_plan  # noqa: PLC0415
+
+    n = int(args.count)
+    if n < 1:
+        raise ValueError(f"--count must be >= 1, got {n}")
+    if args.name is not None:
+        raise ValueError("--name names one vehicle: a host names vehicle i uav<sysid>")
+    if args.shared_link and args.signing_key is not None:
+        raise ValueError("--shared-link: signing is per vehicle link (not on a shared one)")
+    base = replace_ns(args, count=1)
+    first = config_from_args(base)
+    if first.sysid + n - 1 > 254:
+        raise ValueError(f"--count {n} from sysid {first.sysid}: sysids must be 1..254")
+    start = first.start
+    starts = (parse_starts(args.starts, n) if args.starts is not None else
+              [replace(start, x_m=start.x_m + HOST_SPACING_M * i) for i in range(n)])
+    configs = []
+    for i in range(n):
+        inst = first.instance + i
+        plan = port_plan(inst)
+        if args.shared_link:
+            api_bind, api_remote = first.api_bind, first.api_remote
+            gcs_bind, gcs_remote = first.gcs_bind, first.gcs_remote
+        else:
+            api_bind = (_shift(args.api_bind, i) if args.api_bind
+                        else (LOOPBACK, plan.api_bind))
+            api_remote = (_shift(args.api_remote, i) if args.api_remote
+                          else (LOOPBACK, plan.api_remote))
+            gcs_bind = None if args.no_gcs else (
+                _shift(args.gcs_bind, i) if args.gcs_bind else (LOOPBACK, plan.gcs_bind))
+            gcs_remote = first.gcs_remote
+        sysid = first.sysid + i
+        name = f"uav{sysid}"
+        configs.append(replace(
+            first, instance=inst, sysid=sysid, name=name, api_bind=api_bind,
+            api_remote=api_remote, gcs_bind=gcs_bind, gcs_remote=gcs_remote, start=starts[i],
+            log_dir=None if first.log_dir is None else first.log_dir / name))
+    return configs
+
+
+def replace_ns(args: argparse.Namespace, **changes: Any) -> argparse.Namespace:
+    return argparse.Namespace(**{**vars(args), **changes})
+
+
 def run(args: argparse.Namespace) -> int:
     # (lazy: keeps `sim --help` light)
     from sim.stub.build import make_params, make_signing  # noqa: PLC0415
     from sim.stub.groundtruth import TRUTH_FILE, last_truth_row  # noqa: PLC0415
-    from sim.stub.process import serve  # noqa: PLC0415
+    from sim.stub.process import serve, serve_host  # noqa: PLC0415
 
+    host = int(getattr(args, "count", 1)) != 1 or getattr(args, "starts", None) is not None \
+        or bool(getattr(args, "shared_link", False))
     try:
-        config = config_from_args(args)
-        make_params(config)  # an unknown or out-of-range --param: one line, exit 2
-        make_signing(config)  # a bad key file: one line naming it, exit 2
-        if config.resume_flight and config.log_dir is not None:
-            last_truth_row(config.log_dir / TRUTH_FILE)  # nothing to resume from: exit 2
+        configs = host_configs_from_args(args) if host else [config_from_args(args)]
+        for config in configs:
+            make_params(config)  # an unknown or out-of-range --param: one line, exit 2
+            make_signing(config)  # a bad key file: one line naming it, exit 2
+            if config.resume_flight and config.log_dir is not None:
+                last_truth_row(config.log_dir / TRUTH_FILE)  # nothing to resume from: exit 2
     except ValueError as exc:
         print(f"sim stub: {exc}", file=sys.stderr)
         return ExitCode.USAGE
-    return serve(config)
+    if host:
+        return serve_host(configs, shared=bool(args.shared_link))
+    return serve(configs[0])
 
 
 def register(subparsers: Any) -> None:

@@ -43,6 +43,48 @@ async def _main(config: StubConfig) -> int:
     return rc
 
 
+async def _main_host(configs: list[StubConfig], shared: bool) -> int:
+    from sim.stub.host import StubHost  # noqa: PLC0415
+
+    host = StubHost(configs, shared=shared)
+    try:
+        await host.open()
+    except OSError as exc:
+        print(f"sim stub: cannot bind: {exc}", file=sys.stderr)
+        host.close()
+        return ExitCode.LINK
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    for line in host.ready_lines():
+        print(line)
+    print(f"HOST READY {len(configs)}", flush=True)
+    runner = asyncio.create_task(host.run(stop))
+    stop_wait = asyncio.create_task(stop.wait())
+    await asyncio.wait({runner, stop_wait}, return_when=asyncio.FIRST_COMPLETED)
+    stop.set()
+    runner.cancel()
+    rc = ExitCode.OK
+    try:
+        await runner
+    except asyncio.CancelledError:
+        pass
+    except Exception:  # a bug in the loop: still shut down cleanly, but say so
+        traceback.print_exc()
+        rc = ExitCode.FAILED
+    host.close()
+    return rc
+
+
+def serve_host(configs: list[StubConfig], shared: bool = False) -> int:
+    """Run N stubs in this process until SIGINT/SIGTERM (``sim.stub.host``)."""
+    try:
+        return lockstep.run(_main_host(configs, shared))
+    except KeyboardInterrupt:
+        return ExitCode.OK
+
+
 def serve(config: StubConfig) -> int:
     """Run one stub until SIGINT/SIGTERM; returns the exit code."""
     try:

@@ -128,6 +128,11 @@ class StubServer(ProtocolServices):
                                      c.gcs_bind, self._dispatch,
                                      remote=c.gcs_remote, name="gcs")
             self.links.append(gcs)
+        self.setup_streams()
+
+    def setup_streams(self) -> None:
+        """Each link's boot-time streams (once its links are in ``self.links``)."""
+        c = self.config
         for link in self.links:
             rates = {**self.personality.default_rates_hz(link.name), **c.rates_hz}
             self.default_rates_hz[id(link)] = rates
@@ -150,34 +155,8 @@ class StubServer(ProtocolServices):
                     await asyncio.sleep(0)
             self._catching_up = False
             now = self.clock.mission_time_s()
-            self.vehicle.advance_to(now)
-            t = self.vehicle.t_s
-            next_t = t + HOUSEKEEPING_S
-            silent = any(a <= t < a + d for a, d in self.config.telemetry_outages)
-            for link in self.links:
-                table = self.streams[id(link)]
-                built: dict[int, MAVLinkMessage | None] = {}
-                mute = silent and link is self.links[0]  # outages are on the API link
-                # Due on mission time, not on the physics grid: a stream faster than the
-                # physics step (PX4 ONBOARD ATTITUDE 100 Hz) repeats the latest state.
-                for msg_id in table.due(now):
-                    if mute:
-                        continue
-                    if msg_id not in built:
-                        builder = self.telemetry.builders.get(msg_id)
-                        built[msg_id] = builder() if builder is not None else None
-                    msg = built[msg_id]
-                    if msg is not None:
-                        link.send(msg)
-                due = table.next_time_s()
-                if due is not None:
-                    next_t = min(next_t, due)
-            if self.vehicle.mode is NavMode.OFFBOARD and self.vehicle.setpoint_t_s is not None:
-                # wake exactly when the offboard signal would time out
-                deadline = (self.vehicle.setpoint_t_s + self.vehicle.params.get("COM_OF_LOSS_T")
-                            + 1e-6)
-                if deadline > t:
-                    next_t = min(next_t, deadline + self.config.physics_step_s)
+            self.advance(now, True)
+            next_t = self.tick(now)
             self._wake.clear()
             delay = self.clock.wall_delay_s(next_t)
             # A timer that sets the event, not asyncio.wait_for: no task per pass (PX4's
@@ -185,6 +164,45 @@ class StubServer(ProtocolServices):
             timer = asyncio.get_running_loop().call_later(max(delay, 0.0), self._wake.set)
             await self._wake.wait()
             timer.cancel()
+
+    def advance(self, t_s: float, judge: bool) -> None:
+        """Bring the physics up to mission time ``t_s`` (a host of many vehicles replaces
+        this with one batched step of all of them: ``sim.stub.host``)."""
+        self.vehicle.advance_to(t_s, judge=judge)
+
+    def tick(self, now: float) -> float:
+        """One pass of the loop once the physics is at ``now``: send the streams that are due;
+        returns the mission time of the next thing due (stream, offboard timeout, or
+        HOUSEKEEPING_S at the latest)."""
+        t = self.vehicle.t_s
+        next_t = t + HOUSEKEEPING_S
+        silent = any(a <= t < a + d for a, d in self.config.telemetry_outages)
+        builders = self.telemetry.builders
+        for link in self.links:
+            table = self.streams[id(link)]
+            built: dict[int, MAVLinkMessage | None] = {}
+            mute = silent and link is self.links[0]  # outages are on the API link
+            # Due on mission time, not on the physics grid: a stream faster than the
+            # physics step (PX4 ONBOARD ATTITUDE 100 Hz) repeats the latest state.
+            for msg_id in table.due(now):
+                if mute:
+                    continue
+                if msg_id not in built:
+                    builder = builders.get(msg_id)
+                    built[msg_id] = builder() if builder is not None else None
+                msg = built[msg_id]
+                if msg is not None:
+                    link.send(msg)
+            due = table.next_time_s()
+            if due is not None:
+                next_t = min(next_t, due)
+        if self.vehicle.mode is NavMode.OFFBOARD and self.vehicle.setpoint_t_s is not None:
+            # wake exactly when the offboard signal would time out
+            deadline = (self.vehicle.setpoint_t_s + self.vehicle.params.get("COM_OF_LOSS_T")
+                        + 1e-6)
+            if deadline > t:
+                next_t = min(next_t, deadline + self.config.physics_step_s)
+        return next_t
 
     def _stalled(self) -> bool:
         """The physics lags mission time by more than a loop pass explains (it sleeps at most
@@ -195,7 +213,7 @@ class StubServer(ProtocolServices):
                         + STALL_WALL_S * self.clock.time_scale)
 
     def close(self) -> None:
-        self.vehicle.advance_to(self.clock.mission_time_s())
+        self.advance(self.clock.mission_time_s(), True)
         for link in self.links:
             link.close()
         if self.truth is not None:
@@ -283,7 +301,7 @@ class StubServer(ProtocolServices):
         # setpoints that waited in the socket meanwhile are read before the loop judges.
         if self._stalled():
             self._catching_up = True
-        self.vehicle.advance_to(self.clock.mission_time_s(), judge=not self._catching_up)
+        self.advance(self.clock.mission_time_s(), not self._catching_up)
         handler(msg, addr, link)
 
     def _on_heartbeat(self, msg: MAVLinkMessage, addr: Address, link: UdpLink) -> None:

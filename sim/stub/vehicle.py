@@ -19,7 +19,13 @@ from typing import Protocol
 
 from companion.config.geo import GeoOrigin
 from companion.mavlink.enums import MavLandedState, MavResult, MavSeverity
-from sim.stub.airframes import Airframe, AirframeState, MulticopterAirframe, UnicycleAirframe
+from sim.stub.airframes import (
+    Airframe,
+    AirframeState,
+    Demand,
+    MulticopterAirframe,
+    UnicycleAirframe,
+)
 from sim.stub.failsafes import FailsafeEvent, FailsafePolicy, Failsafes
 from sim.stub.guided import GuidedTargets
 from sim.stub.modes import FailsafeAction, NavMode
@@ -384,6 +390,31 @@ class VehicleCore(Failsafes, GuidedTargets, Navigator):
             mc.tau_s = p.get("SIM_MC_TAU")
 
     def _step(self, judge: bool = True) -> None:
+        demand = self.pre_step(judge)
+        self.airframe.step(demand, self.wind_m_s, self.step_s)
+        self.post_step()
+
+    def next_grid_k(self, t_s: float) -> int:
+        """The grid index :meth:`advance_to` would reach for ``t_s`` (skipping ahead past
+        MAX_CATCH_UP_STEPS); a batched physics steps while ``self.k`` is below it."""
+        target_k = math.floor(t_s / self.step_s)
+        if target_k - self._k > MAX_CATCH_UP_STEPS:
+            self._k = target_k - MAX_CATCH_UP_STEPS
+        return target_k
+
+    @property
+    def k(self) -> int:
+        """The grid index of the state (``t_s = k * step_s``)."""
+        return self._k
+
+    def begin_step(self, judge: bool = True) -> Demand:
+        """A batched physics' step, first half: on to the next grid time, the checks and
+        the navigator's demand (then the airframe moves, then :meth:`post_step`)."""
+        self._k += 1
+        self.t_s = self._k * self.step_s
+        return self.pre_step(judge)
+
+    def pre_step(self, judge: bool = True) -> Demand:
         self._apply_params()
         if judge:
             self._check_failsafes()
@@ -391,8 +422,9 @@ class VehicleCore(Failsafes, GuidedTargets, Navigator):
         if judge:
             self._check_guided_timeout()
         self._check_auto_disarm()
-        demand = self._demand()
-        self.airframe.step(demand, self.wind_m_s, self.step_s)
+        return self._demand()
+
+    def post_step(self) -> None:
         self._check_fence()
         if self.mode is NavMode.TAKEOFF and self.state().h_m >= self._takeoff_h_m - TAKEOFF_DONE_M:
             self._set_mode(NavMode.HOLD, "takeoff complete")

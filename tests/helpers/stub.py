@@ -19,6 +19,10 @@ from tests.helpers.processes import ChildProcess, python_module
 
 STUB_AND_PORT_TIME_SCALE = 5.0
 """The time scale of the ``stub_and_port`` fixture's stub (tests/conftest.py)."""
+STUB_KINDS = ("single", "host")
+"""The ``stub_kind`` values (tests/conftest.py): one stub process, or vehicle 0 of a host."""
+HOST_KIND_COUNT = 2
+"""Vehicles of the host a "host" ``stub_kind`` test talks to the first of."""
 READY_RE = re.compile(r"READY (\d+) api=(\d+) gcs=(\d+)")
 
 
@@ -51,10 +55,14 @@ COM_OBL_RC_ACT 0 is Position, a stick mode)."""
 
 def start_stub(*, api_remote_port: int, instance: int = 0, airframe: str = "multicopter",
                log_dir: Path | None = None, gcs_remote_port: int | None = None,
-               extra: tuple[str, ...] = (), ready_timeout_s: float = 30.0) -> StubHandle:
+               extra: tuple[str, ...] = (), ready_timeout_s: float = 30.0,
+               host_count: int = 0) -> StubHandle:
     """Stub bound to free ports (``api`` on port 0), sending API traffic to ``api_remote_port``.
 
     Without ``gcs_remote_port`` the GCS link is off (one link costs less on a loaded machine).
+    With ``host_count`` N > 0 a ``sim stub --count N`` host, the handle being its vehicle 0
+    (the others send to ``api_remote_port`` + i; ``log_dir`` of the handle: its
+    ``uav<sysid>`` directory).
     """
     args = ["--instance", str(instance), "--airframe", airframe,
             "--api-bind", "127.0.0.1:0", "--api-remote", f"127.0.0.1:{api_remote_port}"]
@@ -65,6 +73,8 @@ def start_stub(*, api_remote_port: int, instance: int = 0, airframe: str = "mult
                  "--gcs-remote", f"127.0.0.1:{gcs_remote_port}"]
     if log_dir is not None:
         args += ["--log", str(log_dir)]
+    if host_count > 0:
+        args += ["--count", str(host_count)]
     child = ChildProcess(python_module("sim.stub", *args, *extra))
     try:
         line = child.wait_for_line("READY", ready_timeout_s)
@@ -73,8 +83,12 @@ def start_stub(*, api_remote_port: int, instance: int = 0, airframe: str = "mult
         raise
     match = READY_RE.match(line)
     assert match, line
-    return StubHandle(child, int(match.group(1)), int(match.group(2)), int(match.group(3)),
-                      log_dir)
+    sysid = int(match.group(1))
+    if host_count > 0:
+        child.wait_for_line("HOST READY", ready_timeout_s)
+        if log_dir is not None:
+            log_dir = log_dir / f"uav{sysid}"
+    return StubHandle(child, sysid, int(match.group(2)), int(match.group(3)), log_dir)
 
 
 StubFactory = Callable[..., StubHandle]
