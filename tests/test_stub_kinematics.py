@@ -95,7 +95,8 @@ async def test_unicycle_circle_and_time_scale(stub_factory: StubFactory, client:
     stop_with_sigterm(fast)
     summary = fast.summary()
     assert summary["final_state"]["finite"] and summary["time_scale"] == 10.0
-    truth_path = tmp_path / "k10" / "truth.csv"
+    assert fast.log_dir is not None
+    truth_path = fast.log_dir / "truth.csv"
     assert truth_path.read_text().splitlines()[0] == ",".join(COLUMNS)
     truth = Trajectory.read_csv(truth_path)
     assert set(truth.vehicles()) == {"uav1"} and np.isnan(truth.target_x_m).all()
@@ -122,7 +123,8 @@ async def test_unicycle_circle_and_time_scale(stub_factory: StubFactory, client:
     finally:
         client2.close()
     stop_with_sigterm(slow)
-    slow_truth = Trajectory.read_csv(tmp_path / "k1" / "truth.csv")
+    assert slow.log_dir is not None
+    slow_truth = Trajectory.read_csv(slow.log_dir / "truth.csv")
     t_slow = offboard_entry_t_s(slow.summary())
     after = (slow_truth.t_s > t_slow) & (slow_truth.t_s < t_slow + 10.0)
     since = slow_truth.t_s[after] - t_slow

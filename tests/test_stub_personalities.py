@@ -181,7 +181,8 @@ async def test_px4_fixed_wing_offboard_and_guided_course(
     modes = [t["to_mode"] for t in summary["mode_transitions"]]
     assert modes[:3] == ["OFFBOARD", "LOITER", "GUIDED_COURSE"], modes
     assert [e["kind"] for e in summary["offboard_loss_events"]] == ["offboard_loss"]
-    truth = Trajectory.read_csv(tmp_path / "fw" / "truth.csv")
+    assert stub.log_dir is not None
+    truth = Trajectory.read_csv(stub.log_dir / "truth.csv")
     # ground truth: the course at 18 m/s airspeed was east
     t18 = truth.t_s[np.abs(truth.airspeed_m_s - 18.0) < 1e-6]
     assert t18.size > 20
