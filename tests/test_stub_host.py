@@ -26,8 +26,8 @@ from sim.stub.airframes import (
     UnicycleAirframe,
     UnicycleLimits,
 )
-from sim.stub.modes import NavMode
 from sim.stub.config import GCS_REMOTE_PORT, StartState, StubConfig
+from sim.stub.modes import NavMode
 from sim.stub.physics import BatchedKinematics, ScalarPhysics, advance_all
 from sim.stub.ports import port_plan
 from sim.stub.server import StubServer

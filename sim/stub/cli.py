@@ -196,8 +196,8 @@ def parse_starts(path: Path, count: int) -> list[StartState]:
     return out
 
 
-def _shift(address: tuple[str, int] | None, i: int) -> tuple[str, int] | None:
-    if address is None or address[1] == 0:
+def _shift(address: tuple[str, int], i: int) -> tuple[str, int]:
+    if address[1] == 0:
         return address
     return (address[0], address[1] + i)
 
