@@ -2,8 +2,9 @@
 
 Starts a host of each N (default 50 and 200) with its API links sending to this process,
 which asks every vehicle for the companion's telemetry rates (``telemetry_hz``, the
-SET_MESSAGE_INTERVALs a companion sends at connect; ``--default-rates``: the stub's, PX4's
-ONBOARD table) and counts what comes back without decoding it. After a warm-up it reads the
+SET_MESSAGE_INTERVALs a companion sends at connect: as the host's ``--rate`` overrides, or sent
+by this listener with ``--rates request``; ``--rates default``: the stub's, PX4's ONBOARD
+table) and counts the datagrams and MAVLink frames that come back without decoding them. After a warm-up it reads the
 host's CPU time (/proc/PID/stat) over ``--seconds`` of wall time and prints
 CPU / wall / N against the target of 0.25 % of a core per vehicle.
 
@@ -25,7 +26,7 @@ from typing import cast
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from companion.config.companion import CompanionConfig  # noqa: E402
+from companion.config.companion import RatesConfig  # noqa: E402
 from companion.mavlink.dialect import mavlink2  # noqa: E402
 from sim.fleet.ports import free_port_bases  # noqa: E402
 
@@ -36,9 +37,7 @@ WARMUP_S = 4.0
 
 def companion_rates() -> dict[int, float]:
     """msg id -> Hz the companion requests (its default ``telemetry_hz``)."""
-    field = CompanionConfig.model_fields["telemetry_hz"]
-    factory = cast("object", field.default_factory)
-    rates = factory() if callable(factory) else {}
+    rates = RatesConfig().telemetry_hz
     return {int(getattr(mavlink2, f"MAVLINK_MSG_ID_{name}")): float(hz)
             for name, hz in rates.items()}
 
@@ -51,6 +50,7 @@ def cpu_s(pid: int) -> float:
 class Counter(asyncio.DatagramProtocol):
     def __init__(self) -> None:
         self.datagrams = 0
+        self.frames = 0
         self.transport: asyncio.DatagramTransport | None = None
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
@@ -58,10 +58,16 @@ class Counter(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
         self.datagrams += 1
+        i = 0
+        while i + 2 <= len(data):  # MAVLink 2 frames: 12 + payload (+ 13 when signed)
+            if data[i] != 0xFD:
+                break
+            self.frames += 1
+            i += 12 + data[i + 1] + (13 if i + 2 < len(data) and data[i + 2] & 1 else 0)
 
 
-async def bench(n: int, seconds: float, shared: bool, default_rates: bool,
-                profile: Path | None) -> dict[str, float]:
+async def bench(n: int, seconds: float, shared: bool, mode: str,
+                profile: Path | None, coalesce: bool) -> dict[str, float]:
     loop = asyncio.get_running_loop()
     sockets = 1 if shared else n
     base = free_port_bases(sockets, bases=1)[0]
@@ -78,6 +84,11 @@ async def bench(n: int, seconds: float, shared: bool, default_rates: bool,
              "--api-remote", f"127.0.0.1:{base}"]
     if shared:
         argv.append("--shared-link")
+    if coalesce:
+        argv.append("--coalesce")
+    if mode == "flags":
+        for msg_id, hz in companion_rates().items():
+            argv += ["--rate", f"{msg_id}={hz:g}"]
     env = {**os.environ, "PYTHONPATH": str(REPO)}
     proc = subprocess.Popen(argv, cwd=REPO, env=env, stdout=subprocess.PIPE, text=True)
     try:
@@ -91,7 +102,7 @@ async def bench(n: int, seconds: float, shared: bool, default_rates: bool,
                 break
             if line.startswith("READY"):
                 ready.append((int(line.split()[1]), int(line.split()[2].removeprefix("api="))))
-        if not default_rates:
+        if mode == "request":
             enc = mavlink2.MAVLink(None, srcSystem=255, srcComponent=190)
             for i, (sysid, port) in enumerate(ready):
                 counter = counters[0 if shared else i]
@@ -101,11 +112,13 @@ async def bench(n: int, seconds: float, shared: bool, default_rates: bool,
                     msg = enc.command_long_encode(sysid, 1, 511, 0, float(msg_id), interval,
                                                   0, 0, 0, 0, 0)
                     counter.transport.sendto(msg.pack(enc), ("127.0.0.1", port))
-                await asyncio.sleep(0)
+                await asyncio.sleep(0.01)  # a shared socket's buffer holds a burst, not all
         await asyncio.sleep(WARMUP_S)
-        c0, w0, d0 = cpu_s(proc.pid), time.monotonic(), sum(c.datagrams for c in counters)
+        c0, w0 = cpu_s(proc.pid), time.monotonic()
+        d0, f0 = sum(c.datagrams for c in counters), sum(c.frames for c in counters)
         await asyncio.sleep(seconds)
-        c1, w1, d1 = cpu_s(proc.pid), time.monotonic(), sum(c.datagrams for c in counters)
+        c1, w1 = cpu_s(proc.pid), time.monotonic()
+        d1, f1 = sum(c.datagrams for c in counters), sum(c.frames for c in counters)
     finally:
         proc.terminate()
         proc.wait(timeout=30)
@@ -114,7 +127,8 @@ async def bench(n: int, seconds: float, shared: bool, default_rates: bool,
                 c.transport.close()
     wall = w1 - w0
     return {"n": n, "cpu_pct_per_vehicle": 100.0 * (c1 - c0) / wall / n,
-            "cpu_pct": 100.0 * (c1 - c0) / wall, "msgs_per_s_per_vehicle": (d1 - d0) / wall / n}
+            "cpu_pct": 100.0 * (c1 - c0) / wall, "datagrams_per_s_per_vehicle": (d1 - d0) / wall / n,
+            "msgs_per_s_per_vehicle": (f1 - f0) / wall / n}
 
 
 def main() -> int:
@@ -122,21 +136,28 @@ def main() -> int:
     ap.add_argument("--counts", type=int, nargs="+", default=[50, 200])
     ap.add_argument("--seconds", type=float, default=20.0)
     ap.add_argument("--shared-link", action="store_true")
-    ap.add_argument("--default-rates", action="store_true",
-                    help="no SET_MESSAGE_INTERVAL: the stub's own (PX4 ONBOARD) rates")
+    ap.add_argument("--coalesce", action="store_true",
+                    help="the host packs each pass's frames per link into one datagram")
+    ap.add_argument("--rates", choices=("flags", "request", "default"), default="flags",
+                    help="flags: the companion's rates as the host's --rate overrides (what "
+                         "its SET_MESSAGE_INTERVALs leave on the wire); request: this listener "
+                         "sends them (unchecked: a saturated host may miss some); default: the "
+                         "stub's own (PX4 ONBOARD)")
     ap.add_argument("--profile", type=Path, default=None, metavar="OUT.prof",
                     help="run the host under cProfile (OUT.<N>.prof; slower)")
     args = ap.parse_args()
     print(f"machine: {os.cpu_count()} cores; target <= {TARGET_PCT} % of a core per vehicle; "
           f"{'shared link' if args.shared_link else 'a port pair per vehicle'}, "
-          f"{'stub default' if args.default_rates else 'companion'} rates")
+          f"{'coalesced datagrams, ' if args.coalesce else ''}"
+          f"rates: {args.rates}")
     worst = 0.0
     for n in args.counts:
-        r = asyncio.run(bench(n, args.seconds, args.shared_link, args.default_rates,
-                              args.profile))
+        r = asyncio.run(bench(n, args.seconds, args.shared_link, args.rates,
+                              args.profile, args.coalesce))
         worst = max(worst, r["cpu_pct_per_vehicle"])
         print(f"N={n:4d}: {r['cpu_pct']:6.1f} % of a core, {r['cpu_pct_per_vehicle']:.3f} % "
-              f"per vehicle, {r['msgs_per_s_per_vehicle']:.1f} datagrams/s per vehicle "
+              f"per vehicle; per vehicle {r['msgs_per_s_per_vehicle']:.1f} messages/s in "
+              f"{r['datagrams_per_s_per_vehicle']:.1f} datagrams/s "
               f"({'ok' if r['cpu_pct_per_vehicle'] <= TARGET_PCT else 'over'})", flush=True)
     return 0 if worst <= TARGET_PCT else 1
 

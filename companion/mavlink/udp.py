@@ -77,6 +77,9 @@ class PeerPin:
                 and (not self.signed or bool(msg.get_signed())))
 
 
+MAX_BATCH_DATAGRAM = 1400
+"""Bytes of MAVLink frames :meth:`UdpLink.send_batch` packs into one datagram at most (below an
+Ethernet MTU)."""
 PEER_LOG_INTERVAL_WALL_S = 10.0
 """At most one log line (and event) per kind per link this often; the counters count all."""
 
@@ -262,6 +265,38 @@ class UdpLink(asyncio.DatagramProtocol):
             self.stats.datagrams_out += 1
         self.stats.messages_out += 1
         return True
+
+    def send_batch(self, msgs: list[MAVLinkMessage]) -> bool:
+        """Pack each message and send them to every destination packed together, as few
+        datagrams of at most MAX_BATCH_DATAGRAM bytes as hold them (as PX4's mavlink module
+        sends one buffer per loop pass: a receiver parses every frame of a datagram)."""
+        transport = self._transport
+        targets = self.destinations()
+        if transport is None or transport.is_closing() or not targets or not msgs:
+            return False
+        chunks: list[bytes] = []
+        parts: list[bytes] = []
+        size = 0
+        for msg in msgs:
+            try:
+                frame = self.codec.pack(msg)
+            except EncodeError:
+                self.stats.send_errors += 1
+                log.exception("%s: cannot encode %s", self.name, msg.get_type())
+                continue
+            if parts and size + len(frame) > MAX_BATCH_DATAGRAM:
+                chunks.append(b"".join(parts))
+                parts, size = [], 0
+            parts.append(frame)
+            size += len(frame)
+            self.stats.messages_out += 1
+        if parts:
+            chunks.append(b"".join(parts))
+        for target in targets:
+            for chunk in chunks:
+                transport.sendto(chunk, target)
+                self.stats.datagrams_out += 1
+        return bool(chunks)
 
     def close(self) -> None:
         if self._transport is not None:

@@ -305,8 +305,11 @@ class MulticopterAirframe:
         self._turn_rate = 0.0
         self._on_ground = h_m <= 0.0
         self._wind = (0.0, 0.0)
+        self._state: AirframeState | None = None
+        """state() until the state changes (read several times per step)."""
 
     def reset_to(self, x_m: float, y_m: float, h_m: float, psi_rad: float) -> None:
+        self._state = None
         self._pos = [x_m, y_m, h_m]
         self._psi = psi_rad
 
@@ -314,12 +317,15 @@ class MulticopterAirframe:
         return 0.0
 
     def state(self) -> AirframeState:
+        if self._state is not None:
+            return self._state
         ve, vn, vu = self._vel
-        return AirframeState(
+        self._state = AirframeState(
             x_m=self._pos[0], y_m=self._pos[1], h_m=self._pos[2], psi_rad=self._psi,
             east_m_s=ve, north_m_s=vn, up_m_s=vu,
             airspeed_m_s=math.hypot(ve - self._wind[0], vn - self._wind[1]),
             turn_rate_rad_s=self._turn_rate, on_ground=self._on_ground)
+        return self._state
 
     def step(self, demand: Demand, wind_m_s: tuple[float, float], dt_s: float) -> None:
         command = self.command(demand, wind_m_s)
@@ -329,6 +335,7 @@ class MulticopterAirframe:
     def command(self, demand: Demand, wind_m_s: tuple[float, float]) -> McCommand | None:
         """The demand as a clipped (east, north, up velocity, yaw rate) command; None when
         the state does not move this step (frozen, parked on the ground)."""
+        self._state = None
         self._wind = wind_m_s
         if demand.kind is DemandKind.FROZEN:
             return None
@@ -379,6 +386,7 @@ class MulticopterAirframe:
     def integrate(self, command: McCommand, dt_s: float) -> None:
         """Advance by ``dt_s`` under a :meth:`command` (the first-order lag, Euler)."""
         ve_d, vn_d, vu_d, turn_d = command
+        self._state = None
         x, y, h = self._pos
         alpha = self.lag_alpha(dt_s)
         ve, vn, vu = self._vel

@@ -127,6 +127,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--shared-link", action="store_true",
                    help="with --count: all vehicles on one API (and one GCS) socket, --api-bind"
                         " / --api-remote as given, input routed by target_system (0: all)")
+    p.add_argument("--coalesce", action="store_true",
+                   help="pack the streams due together into one datagram per link (as PX4's "
+                        "mavlink module sends a buffer per pass; fewer datagrams for hosts of "
+                        "many vehicles) instead of a datagram per message")
     p.add_argument("--require-signing", action="store_true",
                    help="drop unsigned / badly signed input (RADIO_STATUS excepted), counted "
                         "in summary.json as <link>:unsigned and <link>:bad_signature")
@@ -166,7 +170,8 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
         physics_step_s=float(args.physics_step), param_overrides=dict(args.param),
         telemetry_outages=tuple((float(a), float(b)) for a, b in args.telemetry_outage),
         signing_key=args.signing_key, require_signing=bool(args.require_signing),
-        resume_flight=bool(args.resume_flight))
+        resume_flight=bool(args.resume_flight),
+        coalesce=bool(getattr(args, "coalesce", False)))
 
 
 HOST_SPACING_M = 5.0

@@ -18,15 +18,17 @@ What the host shares instead of repeating per vehicle:
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import heapq
 import logging
+import socket
 from collections import Counter
 from collections.abc import Sequence
 from typing import cast
 
-from companion.mavlink.codec import MavlinkCodec
+from companion.mavlink.codec import EncodeError, MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
-from companion.mavlink.udp import Address, UdpLink
+from companion.mavlink.udp import MAX_BATCH_DATAGRAM, Address, UdpLink
 from sim.stub.config import StubConfig
 from sim.stub.physics import BatchedKinematics, Physics, advance_all
 from sim.stub.server import DRAIN_PASSES, StubServer
@@ -37,6 +39,8 @@ PASS_GAP_WALL_S = 0.002
 """Hosts of LARGE_HOST vehicles or more: wall seconds between two passes at least (the
 streams due meanwhile go out together, at most this late)."""
 LARGE_HOST = 16
+SHARED_RCVBUF_BYTES = 4 * 1024 * 1024
+"""Receive buffer asked for a shared socket (the kernel caps it at net.core.rmem_max)."""
 
 
 class _Wake:
@@ -57,6 +61,7 @@ class RoutedLink(UdpLink):
     def __init__(self, codec: MavlinkCodec, shared: SharedSocket, server: StubServer,
                  name: str) -> None:
         super().__init__(codec, server._dispatch, remote=shared.remote, name=name)
+        self._shared = shared
         self._transport = shared.transport
         self.local_address = shared.local_address
 
@@ -74,6 +79,31 @@ class RoutedLink(UdpLink):
             stats.handler_errors += 1
             log.exception("%s: handler failed on %s", self.name, msg.get_type())
 
+    def _send(self, msg: MAVLinkMessage, targets: list[Address]) -> bool:
+        if not self._shared.coalesce:
+            return super()._send(msg, targets)
+        if not targets:
+            return False
+        try:
+            frame = self.codec.pack(msg)
+        except EncodeError:
+            self.stats.send_errors += 1
+            log.exception("%s: cannot encode %s", self.name, msg.get_type())
+            return False
+        for target in targets:
+            self._shared.queue(frame, target)
+        self.stats.messages_out += 1
+        return True
+
+    def send_batch(self, msgs: list[MAVLinkMessage]) -> bool:
+        if not self._shared.coalesce:
+            return super().send_batch(msgs)
+        targets = self.destinations()
+        sent = False
+        for msg in msgs:
+            sent = self._send(msg, targets) or sent
+        return sent
+
     def close(self) -> None:
         """The socket is the host's (closed once, by :class:`SharedSocket`)."""
 
@@ -81,8 +111,13 @@ class RoutedLink(UdpLink):
 class SharedSocket(asyncio.DatagramProtocol):
     """One UDP socket for many vehicles' links of one kind (api or gcs)."""
 
-    def __init__(self, remote: Address | None) -> None:
+    def __init__(self, remote: Address | None, coalesce: bool = False) -> None:
         self.remote = remote
+        self.coalesce = coalesce
+        """Every vehicle's frames of one loop pass in as few datagrams per destination as
+        hold them (``--coalesce``), flushed once the pass is over."""
+        self._outbox: dict[Address, list[bytes]] = {}
+        self.datagrams_out = 0
         self.codec = MavlinkCodec(0, 0)  # decoding only
         self.transport: asyncio.DatagramTransport | None = None
         self.local_address: Address | None = None
@@ -91,14 +126,19 @@ class SharedSocket(asyncio.DatagramProtocol):
         self.rejects: Counter[str] = Counter()
 
     @classmethod
-    async def open(cls, local: Address, remote: Address | None) -> SharedSocket:
-        sock = cls(remote)
+    async def open(cls, local: Address, remote: Address | None,
+                   coalesce: bool = False) -> SharedSocket:
+        sock = cls(remote, coalesce)
         await asyncio.get_running_loop().create_datagram_endpoint(lambda: sock,
                                                                   local_addr=local)
         return sock
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
+        sock = self.transport.get_extra_info("socket")
+        if sock is not None:  # one socket takes the input of every vehicle: a larger buffer
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SHARED_RCVBUF_BYTES)
         name = self.transport.get_extra_info("sockname")
         self.local_address = (str(name[0]), int(name[1]))
 
@@ -126,10 +166,36 @@ class SharedSocket(asyncio.DatagramProtocol):
             routed.deliver(msg, peer, id(routed) not in seen)
             seen.add(id(routed))
 
+    def queue(self, frame: bytes, target: Address) -> None:
+        """A frame for ``target``, sent with the others of this loop pass (``flush``)."""
+        if not self._outbox:
+            asyncio.get_running_loop().call_soon(self.flush)
+        self._outbox.setdefault(target, []).append(frame)
+
+    def flush(self) -> None:
+        outbox, self._outbox = self._outbox, {}
+        transport = self.transport
+        if transport is None or transport.is_closing():
+            return
+        for target, frames in outbox.items():
+            parts: list[bytes] = []
+            size = 0
+            for frame in frames:
+                if parts and size + len(frame) > MAX_BATCH_DATAGRAM:
+                    transport.sendto(b"".join(parts), target)
+                    self.datagrams_out += 1
+                    parts, size = [], 0
+                parts.append(frame)
+                size += len(frame)
+            if parts:
+                transport.sendto(b"".join(parts), target)
+                self.datagrams_out += 1
+
     def error_received(self, exc: Exception) -> None:
         self.rejects["send_error"] += 1
 
     def close(self) -> None:
+        self.flush()
         if self.transport is not None:
             self.transport.close()
 
@@ -184,7 +250,7 @@ class StubHost:
         if first.gcs_bind is not None:
             kinds.append(("gcs", first.gcs_bind, first.gcs_remote))
         for name, bind, remote in kinds:
-            sock = await SharedSocket.open(bind, remote)
+            sock = await SharedSocket.open(bind, remote, coalesce=first.coalesce)
             self.sockets.append(sock)
             for server in self.servers:
                 c = server.config

@@ -91,6 +91,7 @@ def _multicopters(batch: list[tuple[MulticopterAirframe, McCommand]], dt_s: floa
     pos_l = pos.tolist()
     turn_l = turn.tolist()
     for j, f in enumerate(frames):
+        f._state = None
         f._turn_rate = turn_l[j]
         f._psi = wrapped[j]
         if landed[j]:

@@ -96,6 +96,7 @@ class StubServer(ProtocolServices):
         self.vehicle.on_statustext = self._on_statustext
         self._last_text_t: dict[str, float] = {}
         self._wake = asyncio.Event()
+        self.coalesce = config.coalesce
         self._catching_up = False
         """After a stall of this process, until the input that waited meanwhile is read: the
         physics catches up without judging the input's age (``_dispatch``)."""
@@ -182,6 +183,7 @@ class StubServer(ProtocolServices):
             table = self.streams[id(link)]
             built: dict[int, MAVLinkMessage | None] = {}
             mute = silent and link is self.links[0]  # outages are on the API link
+            batch: list[MAVLinkMessage] | None = [] if self.coalesce else None
             # Due on mission time, not on the physics grid: a stream faster than the
             # physics step (PX4 ONBOARD ATTITUDE 100 Hz) repeats the latest state.
             for msg_id in table.due(now):
@@ -191,8 +193,14 @@ class StubServer(ProtocolServices):
                     builder = builders.get(msg_id)
                     built[msg_id] = builder() if builder is not None else None
                 msg = built[msg_id]
-                if msg is not None:
+                if msg is None:
+                    continue
+                if batch is None:
                     link.send(msg)
+                else:
+                    batch.append(msg)
+            if batch:
+                link.send_batch(batch)
             due = table.next_time_s()
             if due is not None:
                 next_t = min(next_t, due)

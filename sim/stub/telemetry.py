@@ -105,6 +105,8 @@ _B = mavlink2.MAVLink(None)  # only for its *_encode builders (they hold no link
 
 
 def _clip_int(value: float, lo: int, hi: int) -> int:
+    if lo <= value <= hi:  # the usual case (NaN is not): what the clip would give
+        return round(value)
     if not math.isfinite(value):
         return 0
     return int(min(max(round(value), lo), hi))
@@ -350,5 +352,5 @@ class StreamTable:
         return out
 
     def next_time_s(self) -> float | None:
-        times = [t for k, t in self.next_due_s.items() if self.intervals_s.get(k) is not None]
-        return min(times) if times else None
+        # next_due_s holds the streams that are on (set_interval drops a stream turned off)
+        return min(self.next_due_s.values(), default=None)
