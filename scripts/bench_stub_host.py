@@ -4,9 +4,9 @@ Starts a host of each N (default 50 and 200) with its API links sending to this 
 which asks every vehicle for the companion's telemetry rates (``telemetry_hz``, the
 SET_MESSAGE_INTERVALs a companion sends at connect: as the host's ``--rate`` overrides, or sent
 by this listener with ``--rates request``; ``--rates default``: the stub's, PX4's ONBOARD
-table) and counts the datagrams and MAVLink frames that come back without decoding them. After a warm-up it reads the
-host's CPU time (/proc/PID/stat) over ``--seconds`` of wall time and prints
-CPU / wall / N against the target of 0.25 % of a core per vehicle.
+table) and counts the datagrams and MAVLink frames that come back without decoding them.
+After a warm-up it reads the host's CPU time (/proc/PID/stat) over ``--seconds`` of wall
+time and prints CPU / wall / N against the target of 0.25 % of a core per vehicle.
 
     python scripts/bench_stub_host.py [--counts 50 200] [--seconds 20] [--shared-link]
                                       [--profile OUT.prof]
@@ -127,7 +127,8 @@ async def bench(n: int, seconds: float, shared: bool, mode: str,
                 c.transport.close()
     wall = w1 - w0
     return {"n": n, "cpu_pct_per_vehicle": 100.0 * (c1 - c0) / wall / n,
-            "cpu_pct": 100.0 * (c1 - c0) / wall, "datagrams_per_s_per_vehicle": (d1 - d0) / wall / n,
+            "cpu_pct": 100.0 * (c1 - c0) / wall,
+            "datagrams_per_s_per_vehicle": (d1 - d0) / wall / n,
             "msgs_per_s_per_vehicle": (f1 - f0) / wall / n}
 
 
