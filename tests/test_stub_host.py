@@ -180,10 +180,13 @@ async def test_vehicles_answer_on_their_own_ports_with_their_own_sysids(tmp_path
 
 
 @pytest.mark.process
-async def test_shared_link_routes_by_target_system(tmp_path: Path) -> None:
+@pytest.mark.parametrize("coalesce", [False, True])
+async def test_shared_link_routes_by_target_system(tmp_path: Path, coalesce: bool) -> None:
+    """One socket for all; with --coalesce every vehicle's frames of a pass in one datagram."""
     n = 4
     client = await MavClient.open()
     child, ready = _start_host("--count", str(n), "--shared-link", "--no-gcs",
+                               *(("--coalesce",) if coalesce else ()),
                                "--api-bind", "127.0.0.1:0",
                                "--api-remote", f"127.0.0.1:{client.port}",
                                "--log", str(tmp_path))
@@ -210,6 +213,11 @@ async def test_shared_link_routes_by_target_system(tmp_path: Path) -> None:
         assert sorted(m.get_srcSystem() for m in acks[1:]) == list(range(1, n + 1))
         # one source address for every vehicle's frames
         assert len(client.link.peers) == 1
+        stats = client.link.stats
+        if coalesce:  # several frames (of several vehicles) per datagram
+            assert stats.messages_in > 2 * stats.datagrams_in
+        else:
+            assert stats.messages_in == stats.datagrams_in
     finally:
         assert child.stop() == 0
         client.close()

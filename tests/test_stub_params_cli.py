@@ -53,9 +53,11 @@ def run_stub(*args: str) -> subprocess.CompletedProcess[str]:
     (("--autopilot", "px4", "--param", "MPC_XY_VEL_MAX=0.01"),
      ("MPC_XY_VEL_MAX=0.01", "out of range", "0.1..50")),
 ])
+@pytest.mark.parametrize("count", [1, 3])
 def test_bad_param_override_is_one_line_and_exit_2(args: tuple[str, ...],
-                                                    words: tuple[str, ...]) -> None:
-    done = run_stub(*args)
+                                                    words: tuple[str, ...], count: int) -> None:
+    """A single stub and a host of 3 (``--count 3``) refuse it alike."""
+    done = run_stub(*args, "--count", str(count))
     assert done.returncode == 2, done
     assert done.stdout == ""  # no READY line
     lines = done.stderr.splitlines()
@@ -67,11 +69,14 @@ def test_bad_param_override_is_one_line_and_exit_2(args: tuple[str, ...],
 
 
 @pytest.mark.process
-def test_good_param_override_still_starts(tmp_path: Path) -> None:
-    """The check is not stricter than the table: values on the range's edges start the stub."""
+@pytest.mark.parametrize("host_count", [0, 3])
+def test_good_param_override_still_starts(tmp_path: Path, host_count: int) -> None:
+    """The check is not stricter than the table: values on the range's edges start the stub
+    (and every vehicle of a host)."""
     stub = start_stub(api_remote_port=free_udp_port(), log_dir=tmp_path / "stub",
                       extra=("--autopilot", "ardupilot", "--param", "WPNAV_SPEED=2000",
-                             "--param", "SIM_MC_VEL_MAX=50", "--param", "ATC_RATE_Y_MAX=0"))
+                             "--param", "SIM_MC_VEL_MAX=50", "--param", "ATC_RATE_Y_MAX=0"),
+                      host_count=host_count)
     try:
         assert stub.sysid == 1
     finally:

@@ -21,6 +21,7 @@ import asyncio
 import contextlib
 import heapq
 import logging
+import math
 import socket
 from collections import Counter
 from collections.abc import Sequence
@@ -229,7 +230,7 @@ class StubHost:
     def advance(self, t_s: float, judge: bool = True) -> None:
         """Every vehicle to the last grid time <= t_s, one batched physics step per grid
         time (a no-op within a step)."""
-        k = int(t_s // self._step_s)
+        k = math.floor(t_s / self._step_s)  # as VehicleCore.advance_to reckons its grid
         if k <= self._grid_k:
             return
         self._grid_k = k
