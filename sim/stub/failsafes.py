@@ -146,8 +146,11 @@ class Failsafes:
     def _check_fence(self) -> None:
         """A new breach of the fence, armed and airborne, triggers the fence action once; it
         re-arms when the vehicle is back inside (no polygons: the stub has no fence upload)."""
+        if not self.armed:  # (first: the cheapest test; the action lookup has no effect)
+            self._fence_breached = False
+            return
         action = self.personality.fence_action(self.params)
-        if action is None or not self.armed or self.landed:
+        if action is None or self.landed:
             self._fence_breached = False
             return
         outside = self.fence_excess_m() > 0.0
@@ -163,6 +166,8 @@ class Failsafes:
         if self.mode is NavMode.OFFBOARD and not self.offboard_signal():
             self._failsafe("offboard_loss", self.personality.offboard_loss_action(p),
                            "Offboard connection lost")
+        if not self.armed or self._datalink_lost or self._gcs_heartbeat_t_s is None:
+            return
         dll = self.personality.datalink_loss_action(p)
         if (dll is not None and self.armed and not self._datalink_lost
                 and self._gcs_heartbeat_t_s is not None
