@@ -23,9 +23,10 @@ from companion.mavlink.enums import TYPE_MASK_POSITION, TYPE_MASK_VELOCITY_YAW_R
 from companion.mavlink.px4_modes import HOLD, OFFBOARD, Px4Mode
 from tests.helpers.mav_client import MavClient, stream_setpoints
 from tests.helpers.personalities import ARDUPILOT, LIGHT, R, read_param
-from tests.helpers.stub import StubFactory, connect
+from tests.helpers.stub import STUB_KINDS, StubFactory, connect
 
-pytestmark = pytest.mark.process
+pytestmark = [pytest.mark.process, pytest.mark.parametrize("stub_kind", STUB_KINDS)]
+"""Every test against a single stub and against vehicle 0 of a host (``sim stub --count 2``)."""
 
 ARDUPILOT_READS = {"LOCAL_POSITION_NED": 10.0, "ATTITUDE": 5.0, "VFR_HUD": 2.0}
 GUIDED_COURSE = Px4Mode(4, 19).custom_mode  # px4_custom_mode.h: 11-18 are EXTERNAL1..8
@@ -180,7 +181,8 @@ async def test_px4_fixed_wing_offboard_and_guided_course(
     modes = [t["to_mode"] for t in summary["mode_transitions"]]
     assert modes[:3] == ["OFFBOARD", "LOITER", "GUIDED_COURSE"], modes
     assert [e["kind"] for e in summary["offboard_loss_events"]] == ["offboard_loss"]
-    truth = Trajectory.read_csv(tmp_path / "fw" / "truth.csv")
+    assert stub.log_dir is not None
+    truth = Trajectory.read_csv(stub.log_dir / "truth.csv")
     # ground truth: the course at 18 m/s airspeed was east
     t18 = truth.t_s[np.abs(truth.airspeed_m_s - 18.0) < 1e-6]
     assert t18.size > 20
