@@ -19,6 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 from companion.clock import parse_epoch
 from companion.config.geo import GeoOrigin
 from companion.config.geofence import GeofenceConfig
+from companion.config.groups import GroupConfig, GroupPlan, group_plans, group_problems
 from companion.config.guidance import GuidanceConfig
 from companion.config.names import VEHICLE_NAME_RULE, VehicleName, rotated_log_clashes
 from companion.config.obstacles import ObstacleConfig
@@ -264,7 +265,10 @@ class CompanionConfig(BaseModel):
     vehicles: list[VehicleLinkConfig] = Field(min_length=1)
     guidance: GuidanceConfig = Field(default_factory=GuidanceConfig)
     target: TargetConfig | None = Field(
-        None, description="scripted target (required unless bus.target_from_bus)")
+        None, description="scripted target (required unless bus.target_from_bus or groups)")
+    groups: list[GroupConfig] | None = Field(
+        None, min_length=1, description="several target groups, each with its target and "
+                                        "vehicles (companion.config.groups); absent: one group")
     bus: BusConfig | None = Field(None, description="distributed mode (absent: one process "
                                                     "for the whole fleet)")
     obstacles: list[ObstacleConfig] = Field(default_factory=list)
@@ -283,6 +287,17 @@ class CompanionConfig(BaseModel):
 
     @model_validator(mode="after")
     def _target(self) -> CompanionConfig:
+        if self.groups is not None:
+            if self.target is not None:
+                raise ValueError("target: with groups, each group names its own target "
+                                 "(groups[i].target): remove the top-level target")
+            if self.bus is not None:
+                raise ValueError("groups: not supported in distributed mode (bus): one "
+                                 "companion per aircraft flies one group")
+            problems = group_problems(self.groups, [v.name for v in self.vehicles])
+            if problems:
+                raise ValueError("; ".join(problems))
+            return self
         if self.target is None and not (self.bus is not None and self.bus.target_from_bus):
             raise ValueError("target: required unless bus.target_from_bus is true")
         return self
@@ -304,6 +319,12 @@ class CompanionConfig(BaseModel):
             raise ValueError(f"vehicles: names {', '.join(clash)} would clash with the rotated "
                              f"logs of another vehicle (name.N.tlog): rename them")
         return self
+
+
+    def group_plans(self) -> list[GroupPlan]:
+        """The target groups (one of every vehicle without ``groups``)."""
+        return group_plans(self.groups, [v.name for v in self.vehicles], self.guidance,
+                           self.target)
 
 
 SCENARIO_ONLY_KEYS = ("duration_s", "dt_s", "guidance_period_s", "output")

@@ -21,7 +21,7 @@ The airspeed is left as is (the clamp keeps the ground speed).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -58,6 +58,17 @@ class TickResult:
     altitudes_m: np.ndarray
     fence: FenceResult | None = None
     """The geofence clamp over all vehicles (None: no fence); meaningful where valid."""
+    vehicle_targets: tuple[TargetState, ...] | None = None
+    """Several groups: each vehicle's group target (``target`` is then the first group's)."""
+    vehicle_target_stale: tuple[bool, ...] | None = None
+
+    def target_of(self, i: int) -> TargetState:
+        """The target vehicle ``i`` was guided about (its group's)."""
+        return self.target if self.vehicle_targets is None else self.vehicle_targets[i]
+
+    def target_stale_of(self, i: int) -> bool:
+        return (self.target_stale if self.vehicle_target_stale is None
+                else self.vehicle_target_stale[i])
 
 
 @dataclass
@@ -190,9 +201,118 @@ class FleetGuidance:
                           fence)
 
 
+@dataclass(frozen=True)
+class GuidanceGroup:
+    """One target group's guidance: its vehicles' indices in the fleet and its memory."""
+
+    name: str
+    indices: tuple[int, ...]
+    guidance: FleetGuidance
+
+
+class GroupedGuidance:
+    """The fleet's guidance as several target groups, one FleetGuidance each (phase keeping
+    within a group; obstacles shared). ``tick`` takes one target per group and merges the
+    groups' results into one TickResult in the fleet's vehicle order. One group is the plain
+    FleetGuidance tick (the vehicles after the group's, a bus's neighbours, pass through)."""
+
+    def __init__(self, groups: list[GuidanceGroup]) -> None:
+        if not groups:
+            raise ValueError("no guidance groups")
+        self.groups = groups
+        self._n = sum(len(g.indices) for g in groups)
+        self._index = [np.asarray(g.indices, dtype=np.intp) for g in groups]
+        self._owner = np.empty(self._n, dtype=np.intp)
+        for k, idx in enumerate(self._index):
+            self._owner[idx] = k
+
+    @property
+    def params(self) -> GuidanceParams:
+        return self.groups[0].guidance.params
+
+    @params.setter
+    def params(self, value: GuidanceParams) -> None:
+        for g in self.groups:
+            g.guidance.params = value
+
+    @property
+    def backend(self) -> str:
+        return self.groups[0].guidance.backend
+
+    @property
+    def obstacles(self) -> ObstacleSet:
+        """The obstacles every group shares."""
+        return self.groups[0].guidance.obstacles
+
+    def set_obstacles(self, obstacles: ObstacleSet) -> None:
+        for g in self.groups:
+            g.guidance.set_obstacles(obstacles)
+
+    def group_of(self, i: int) -> str:
+        return self.groups[int(self._owner[i])].name
+
+    def tick(self, t_s: float, now_s: float, time_scale: float,
+             telemetry: list[TelemetryState], targets: list[TargetEstimate],
+             commandable: list[bool], wind_m_s: tuple[float, float] | None = None,
+             timeouts_s: list[float] | None = None) -> TickResult:
+        if len(targets) != len(self.groups):
+            raise ValueError(f"{len(targets)} targets for {len(self.groups)} groups")
+        if len(self.groups) == 1:
+            return self.groups[0].guidance.tick(t_s, now_s, time_scale, telemetry, targets[0],
+                                                commandable, wind_m_s, timeouts_s)
+        n = len(telemetry)
+        if n != self._n:
+            raise ValueError(f"tick for {n} vehicles, but the groups have {self._n}")
+        parts = []
+        for g, idx, target in zip(self.groups, self._index, targets, strict=True):
+            parts.append(g.guidance.tick(
+                t_s, now_s, time_scale, [telemetry[i] for i in idx], target,
+                [commandable[i] for i in idx], wind_m_s,
+                None if timeouts_s is None else [timeouts_s[i] for i in idx]))
+        return _merged(t_s, n, self._index, parts)
+
+
+def _scatter(n: int, index: list[np.ndarray], arrays: list[np.ndarray]) -> np.ndarray:
+    first = np.asarray(arrays[0])
+    out = np.empty((n, *first.shape[1:]), dtype=first.dtype)
+    for idx, a in zip(index, arrays, strict=True):
+        out[idx] = a
+    return out
+
+
+def _merged(t_s: float, n: int, index: list[np.ndarray], parts: list[TickResult]
+            ) -> TickResult:
+    """The groups' results as one, in the fleet's vehicle order."""
+    cmds = type(parts[0].commands)(**{
+        f.name: _scatter(n, index, [getattr(p.commands, f.name) for p in parts])
+        for f in fields(parts[0].commands)})
+
+    def each(get: Any) -> list[Any]:
+        out: list[Any] = [None] * n
+        for idx, p in zip(index, parts, strict=True):
+            values = get(p)
+            for k, i in enumerate(idx):
+                out[i] = values[k] if isinstance(values, list | tuple) else values
+        return out
+
+    fence: FenceResult | None = None
+    if parts[0].fence is not None:
+        fence = type(parts[0].fence)(**{
+            f.name: _scatter(n, index, [getattr(p.fence, f.name) for p in parts])
+            for f in fields(parts[0].fence)})
+    return TickResult(
+        t_s, cmds, each(lambda p: p.setpoints), each(lambda p: p.fresh),
+        each(lambda p: p.state_age_s), parts[0].target, any(p.target_stale for p in parts),
+        _scatter(n, index, [p.positions_m for p in parts]),
+        _scatter(n, index, [p.headings_rad for p in parts]),
+        _scatter(n, index, [p.altitudes_m for p in parts]), fence,
+        tuple(each(lambda p: p.target)), tuple(each(lambda p: p.target_stale)))
+
+
 def tick_record(result: TickResult, i: int, name: str) -> dict[str, Any]:
     """The JSONL fields of one vehicle at one tick that the guidance determines."""
     c = result.commands
+    tgt = result.target_of(i)
     r = 4
 
     def f(x: float) -> float | None:
@@ -203,8 +323,8 @@ def tick_record(result: TickResult, i: int, name: str) -> dict[str, Any]:
             "x_m": f(result.positions_m[i, 0]), "y_m": f(result.positions_m[i, 1]),
             "h_m": f(result.altitudes_m[i]), "psi_rad": f(result.headings_rad[i])},
         "state_age_s": f(result.state_age_s[i]),
-        "target": {"x_m": f(result.target.x_m), "y_m": f(result.target.y_m),
-                   "vx_m_s": f(result.target.vx_m_s), "vy_m_s": f(result.target.vy_m_s)},
+        "target": {"x_m": f(tgt.x_m), "y_m": f(tgt.y_m),
+                   "vx_m_s": f(tgt.vx_m_s), "vy_m_s": f(tgt.vy_m_s)},
         "phase_rad": f(c.phase_rad[i]), "range_m": f(c.range_m[i]),
         "phase_error_rad": f(c.phase_error_rad[i]),
         "desired_heading_rad": f(c.heading_rad[i]), "airspeed_m_s": f(c.airspeed_m_s[i]),

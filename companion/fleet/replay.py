@@ -16,13 +16,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from companion.adapters import VehicleContext, VelocityYawRate, fleet_params, make_adapter
+from companion.adapters import VehicleContext, VelocityYawRate
 from companion.analysis.companion_log import SIDECAR, TICKS
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
 from companion.estimation.wind import WindSource
 from companion.exit_codes import ExitCode
-from companion.fleet.fleet_guidance import FleetGuidance, tick_record
+from companion.fleet.fleet_guidance import tick_record
+from companion.fleet.groups import fleet_groups, group_target_states
 from companion.guidance import ObstacleSet
 from companion.logs import FolderInUseError, JsonlLog, prepare_output_folder, read_jsonl
 from companion.mavlink.codec import MavlinkCodec
@@ -81,21 +82,16 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
     telemetry = [TelemetryState(v.sysid, config.origin) for v in config.vehicles]
     for t in telemetry:  # as the live sessions had it
         t.reorder_window_s = HEARTBEAT_REORDER_WINDOW_S / config.mission.time_scale
-    params0 = config.guidance.to_params()
-    adapters = [make_adapter(v.adapter, params0.turn_rate_max_rad_s) for v in config.vehicles]
+    groups = fleet_groups(config)
+    adapters = groups.adapters
     encoder = MavlinkCodec(1, COMPANION_COMPID).encoder
-    guidance = FleetGuidance(
-        fleet_params(params0, adapters)[0],
-        ObstacleSet.compile([o.to_obstacle(config.origin) for o in config.obstacles]),
-        [v.altitude_m for v in config.vehicles], config.watchdogs.telemetry_timeout_s,
-        config.watchdogs.target_timeout_s,
-        geofence=None if config.geofence is None else config.geofence.to_geofence(
-            config.origin))
+    guidance = groups.guidance(
+        config, ObstacleSet.compile([o.to_obstacle(config.origin) for o in config.obstacles]),
+        config.watchdogs.target_timeout_s, [v.altitude_m for v in config.vehicles])
     wind = WindSource(config.wind_m_s)
-    if config.target is None:
+    if any(target is None for target in groups.targets):
         raise ValueError("the recording tracked its target from the bus; replay needs a "
                          "scripted target")
-    target = config.target.to_motion(config.origin)
     cursor = [0] * len(streams)
     # The setpoints that were sent, per vehicle: (wall time, vx, vy, vz, yaw_rate).
     sent: list[list[tuple[float, float, float, float, float]]] = [[] for _ in streams]
@@ -117,7 +113,8 @@ def replay(config: CompanionConfig, log_dir: Path, out: JsonlLog | None = None
                     telemetry[i].update(msg, stamp)
                 cursor[i] += 1
         result = guidance.tick(t_s, wall_s, time_scale, telemetry,
-                               TargetEstimate(target.state_at(t_s), t_s),
+                               [TargetEstimate(state, t_s) for state in
+                                group_target_states(groups.targets, t_s)],
                                [(t_s, name) not in idle_at for name in names],
                                wind.update(telemetry))
         report.ticks += 1

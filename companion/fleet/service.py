@@ -20,7 +20,6 @@ from pathlib import Path
 from typing import Any
 
 from companion import guidance_fast
-from companion.adapters import fleet_params, make_adapter
 from companion.adapters.autopilots import FENCE_PARAMS, resolve_modes
 from companion.bus.fleet_bus import FleetBus
 from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch
@@ -29,7 +28,8 @@ from companion.errors import CompanionError
 from companion.estimation.wind import WindSource
 from companion.exit_codes import ExitCode
 from companion.fleet import preflight
-from companion.fleet.fleet_guidance import FleetGuidance, TickResult, tick_record
+from companion.fleet.fleet_guidance import TickResult, tick_record
+from companion.fleet.groups import fleet_groups, group_target_states
 from companion.fleet.run_state import (
     AlreadyRunningError,
     RunLock,
@@ -89,14 +89,15 @@ class FleetService(ServiceRestarts, ServiceBus):
         guidance_fast.warm_up()
         self.clock = clock or MissionClock(parse_epoch(config.mission.epoch),
                                            config.mission.time_scale)
-        params = config.guidance.to_params()
-        adapters = [make_adapter(v.adapter, params.turn_rate_max_rad_s)
-                    for v in config.vehicles]
-        self.params, self.formulation_note = fleet_params(params, adapters)
+        # Target groups (one without ``groups``): each its guidance, target and vehicles.
+        self.groups = fleet_groups(config)
+        adapters = self.groups.adapters
+        self.params = self.groups.params[0]
+        self.formulation_note = self.groups.formulation_note
+        self.vehicle_params = self.groups.vehicle_params
         self.obstacles = ObstacleSet.compile([o.to_obstacle(config.origin)
                                               for o in config.obstacles])
-        self.target = (None if config.target is None
-                       else config.target.to_motion(config.origin))
+        self.target = self.groups.targets[0]
         self.stats = RunStats()
         self.jsonl: JsonlLog | None = None
         self.events: JsonlLog | None = None
@@ -124,10 +125,11 @@ class FleetService(ServiceRestarts, ServiceBus):
             self.timeouts_s += [config.bus.neighbour_timeout_s] * config.bus.max_neighbours
             if config.bus.target_from_bus:  # the track is predicted through gaps
                 target_timeout_s = max(target_timeout_s, config.bus.target_max_age_s)
-        self.guidance = FleetGuidance(self.params, self.obstacles, altitudes,
-                                      config.watchdogs.telemetry_timeout_s, target_timeout_s,
-                                      geofence=None if config.geofence is None
-                                      else config.geofence.to_geofence(config.origin))
+        self.guidance = self.groups.guidance(config, self.obstacles, target_timeout_s,
+                                             altitudes)
+        self._group_names: list[str | None] = (
+            [None] * len(self.sessions) if not self.groups.grouped
+            else [self.guidance.group_of(i) for i in range(len(self.sessions))])
         self._fence_state: list[str] = ["inside"] * len(self.sessions)
         self.wind = WindSource(config.wind_m_s)
         self._lock: RunLock | None = None
@@ -240,6 +242,13 @@ class FleetService(ServiceRestarts, ServiceBus):
                     "state": state, "distance_m": round(float(fence.distance_m[i]), 1),
                     "alt_m": round(float(result.altitudes_m[i]), 1)})
 
+    def _target_estimates(self, t_s: float) -> list[TargetEstimate]:
+        """One target per group: each group's scripted target (or the bus's track)."""
+        if not self.groups.grouped:
+            return [self._target_estimate(t_s)]
+        return [TargetEstimate(state, t_s)
+                for state in group_target_states(self.groups.targets, t_s)]
+
     def _target_estimate(self, t_s: float) -> TargetEstimate:
         """The scripted target, or the bus's track (a never-seen track counts as stale from
         mission time -inf, so the fleet loiters where it is until the first detection)."""
@@ -272,7 +281,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         if legacy:
             params.update(await s.read_params(legacy))
         s.apply_preflight(params)
-        report = preflight.check(s.adapter, params, self.params,
+        report = preflight.check(s.adapter, params, self.vehicle_params[self.sessions.index(s)],
                                  autopilot=s.telemetry.autopilot,
                                  vehicle_type=s.telemetry.vehicle_type,
                                  guidance_hz=self.config.rates.guidance_hz,
@@ -357,7 +366,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         if now - self._engage_polled_s >= ENGAGE_POLL_S:
             self._engage_polled_s = now
             self._take_engage_request()
-        target = self._target_estimate(t_s)
+        targets = self._target_estimates(t_s)
         # (a vehicle kept from engaging, on the ground say, holds no slot in the spacing)
         commandable = [s.lifecycle.phase not in NOT_COMMANDABLE and s.lifecycle.blocked is None
                        and s.lifecycle.engaged for s in self.sessions]
@@ -366,7 +375,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         if bus is not None:
             telemetry = telemetry + bus.neighbours.telemetry()
             commandable = commandable + bus.neighbours.commandable()
-        result = self.guidance.tick(t_s, now, self.clock.time_scale, telemetry, target,
+        result = self.guidance.tick(t_s, now, self.clock.time_scale, telemetry, targets,
                                     commandable, wind, self.timeouts_s)
         if bus is not None:
             bus.publish_states(t_s, [self._bus_state(bus, result, i, s, t_s)
@@ -402,8 +411,10 @@ class FleetService(ServiceRestarts, ServiceBus):
                     "armed": s.telemetry.armed, "commandable": commandable[i],
                     "blocked": s.lifecycle.blocked,
                     "watchdog": {"telemetry_stale": not result.fresh[i],
-                                 "target_stale": result.target_stale},
+                                 "target_stale": result.target_stale_of(i)},
                     "wind": self.wind.record()})
+                if self._group_names[i] is not None:
+                    record["group"] = self._group_names[i]
                 if bus is not None and bus.config.target_from_bus:
                     record["track"] = bus.tracker.record(t_s)
                 self.jsonl.write(record)

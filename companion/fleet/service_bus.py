@@ -12,7 +12,7 @@ from typing import Any
 from companion.bus.fleet_bus import FleetBus
 from companion.bus.messages import OperatorCommand, VehicleState
 from companion.clock import monotonic_s
-from companion.fleet.fleet_guidance import FleetGuidance, TickResult
+from companion.fleet.fleet_guidance import GroupedGuidance, TickResult
 from companion.fleet.service_logs import ServiceLogs
 from companion.guidance import GuidanceParams, ObstacleSet
 from companion.vehicle.lifecycle import Phase
@@ -26,7 +26,7 @@ class ServiceBus(ServiceLogs):
 
     params: GuidanceParams
     obstacles: ObstacleSet
-    guidance: FleetGuidance
+    guidance: GroupedGuidance
     _tasks: set[asyncio.Task[None]]
 
     def _bus_state(self, bus: FleetBus, result: TickResult, i: int, s: Session,
