@@ -83,13 +83,17 @@ def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
     # Every sample is at or after the run's start: clipping changes no window's contents.
     window_start = window["start_s"] if window["start_s"] is not None else 0.0
 
-    range_err = np.abs(np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
-                       - standoff_m)
+    # Target groups (resolved "groups"): each vehicle's standoff is its group's, and the
+    # phase gaps are taken within each group.
+    groups: list[Mapping[str, Any]] = list(resolved.get("groups") or [])
+    standoff_of = {str(v): float(g["standoff_radius_m"]) for g in groups
+                   for v in g["vehicles"]}
+    distance = np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
     vehicles: dict[str, dict[str, float | None]] = {}
     for i, name in enumerate(traj.vehicles()):
         idx = traj.vehicle_rows(i)  # sorted by time
         t = traj.t_s[idx]
-        err = range_err[idx]
+        err = np.abs(distance[idx] - standoff_of.get(name, standoff_m))
         has_range = np.isfinite(err)
         in_window = has_range & (t >= window_start)
         vehicles[name] = {
@@ -105,6 +109,29 @@ def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
         }
 
     grid = fleet_grid(traj, grid_period_s)
+    if not groups:
+        fleet: dict[str, Any] = _phase_fields(grid, spacing_deg, window_start, phase_tol_deg)
+    else:
+        per = {str(g["name"]): _phase_fields(
+            _sub_grid(grid, [str(v) for v in g["vehicles"]]),
+            phase_spacing_deg(g), window_start, phase_tol_deg) for g in groups}
+        fleet = {**_phase_aggregate(list(per.values())), "groups": per}
+    fleet["min_vehicle_separation_m"] = _min_separation_m(grid)
+    metrics: dict[str, Any] = {
+        "vehicles": vehicles,
+        "fleet": fleet,
+        "window": window,
+        "scenario": {"standoff_radius_m": standoff_m,
+                     "phase_spacing_deg": "auto" if spacing_deg is None else spacing_deg},
+    }
+    return _judged(metrics, _Limits(range_tol_m=range_tol_m, phase_tol_deg=phase_tol_deg,
+                                    settle_time_max_s=settle_time_max_s,
+                                    turn_rate_max=turn_rate_max))
+
+
+def _phase_fields(grid: FleetGrid, spacing_deg: float | None, window_start: float,
+                  phase_tol_deg: float) -> dict[str, Any]:
+    """The fleet's phase figures (metrics.json ``fleet``) from the gaps on ``grid``."""
     gaps = phase_gaps(grid, spacing_deg)
     spaced = gaps.count >= 2
     last = spaced & (gaps.t_s >= window_start)
@@ -113,7 +140,7 @@ def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
     spaced_at_end = bool(spaced.any() and spaced[-1])
     end_desired = (gaps.desired_deg[-1][np.isfinite(gaps.desired_deg[-1])].tolist()
                    if spaced_at_end else None)
-    fleet: dict[str, Any] = {
+    return {
         "phase_gap_deg": {
             "min": float(np.nanmin(gaps.gaps_deg[last])) if last.any() else None,
             "max": float(np.nanmax(gaps.gaps_deg[last])) if last.any() else None,
@@ -125,18 +152,39 @@ def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
         "phase_gap_error_deg_final": float(gaps.error_deg[-1]) if spaced_at_end else None,
         "phase_gap_desired_deg": end_desired,
         "phase_settle_time_s": _settle_time_s(gaps.t_s, phase_ok) if spaced.any() else None,
-        "min_vehicle_separation_m": _min_separation_m(grid),
     }
-    metrics: dict[str, Any] = {
-        "vehicles": vehicles,
-        "fleet": fleet,
-        "window": window,
-        "scenario": {"standoff_radius_m": standoff_m,
-                     "phase_spacing_deg": "auto" if spacing_deg is None else spacing_deg},
+
+
+def _sub_grid(grid: FleetGrid, names: list[str]) -> FleetGrid:
+    """The rows of ``grid`` of these vehicles (a group's)."""
+    rows = [grid.vehicles.index(n) for n in names if n in grid.vehicles]
+    return FleetGrid(grid.t_s, tuple(grid.vehicles[i] for i in rows), grid.x_m[rows],
+                     grid.y_m[rows], grid.target_x_m[rows], grid.target_y_m[rows],
+                     grid.present[rows])
+
+
+def _phase_aggregate(parts: list[dict[str, Any]]) -> dict[str, Any]:
+    """The groups' phase figures as the fleet's: the worst group (None when any group has
+    none: a group without gaps is not judged as spaced)."""
+    def worst(key: str, pick: Callable[[list[float]], float]) -> float | None:
+        values = [p[key] for p in parts]
+        return None if any(v is None for v in values) else pick(values)
+
+    def joined(key: str) -> list[float] | None:
+        values = [p[key] for p in parts]
+        return None if any(v is None for v in values) else [x for v in values for x in v]
+
+    mins = [p["phase_gap_deg"]["min"] for p in parts]
+    maxs = [p["phase_gap_deg"]["max"] for p in parts]
+    return {
+        "phase_gap_deg": {"min": None if None in mins else min(mins),
+                          "max": None if None in maxs else max(maxs)},
+        "phase_gap_error_deg_max": worst("phase_gap_error_deg_max", max),
+        "phase_gap_final_deg": joined("phase_gap_final_deg"),
+        "phase_gap_error_deg_final": worst("phase_gap_error_deg_final", max),
+        "phase_gap_desired_deg": joined("phase_gap_desired_deg"),
+        "phase_settle_time_s": worst("phase_settle_time_s", max),
     }
-    return _judged(metrics, _Limits(range_tol_m=range_tol_m, phase_tol_deg=phase_tol_deg,
-                                    settle_time_max_s=settle_time_max_s,
-                                    turn_rate_max=turn_rate_max))
 
 
 def _min_separation_m(grid: FleetGrid) -> float | None:
@@ -279,7 +327,20 @@ def _judged(metrics: Mapping[str, Any], limits: _Limits) -> dict[str, Any]:
         turn = m.get("max_turn_rate_rad_s")
         if turn is not None and turn > turn_limit + 1e-9:
             failures.append(f"{name}: max turn rate {turn:.4f} rad/s > {turn_limit:g}")
-    if phase["pass"] is False:
+    group_phase: Mapping[str, Mapping[str, Any]] = fleet.get("groups") or {}
+    if group_phase:
+        phase["groups"] = {name: g.get("phase_gap_error_deg_max")
+                           for name, g in group_phase.items()}
+    if phase["pass"] is False and group_phase:
+        for name, g in group_phase.items():
+            error = g.get("phase_gap_error_deg_max")
+            if error is None:
+                failures.append(f"group {name}: no phase gaps in the final window")
+            elif error > phase_limit:
+                failures.append(f"group {name}: phase gaps up to {error:.1f} deg {last} from "
+                                f"the desired {g.get('phase_gap_desired_deg')} "
+                                f"(tolerance {phase_limit:g})")
+    elif phase["pass"] is False:
         gap = fleet.get("phase_gap_deg") or {}
         if phase_error is None:
             failures.append("fleet: no phase gaps in the final window")

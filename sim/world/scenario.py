@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -32,6 +32,7 @@ from companion.config import (
 )
 from companion.config.companion import AdapterName
 from companion.config.errors import key_path
+from companion.config.groups import GroupConfig, group_plans, group_problems
 from companion.config.names import VehicleName, rotated_log_clashes
 from companion.guidance import GuidanceParams, Obstacle
 from companion.guidance.params import DEFAULT_PRESET
@@ -151,13 +152,31 @@ class ScenarioConfig(BaseModel):
                                          "companion loop does); default every dt_s")
     origin: GeoOrigin = Field(default_factory=GeoOrigin)
     wind_m_s: Point = (0.0, 0.0)
-    target: TargetConfig
+    target: TargetConfig | None = Field(
+        None, description="the target (required unless groups give one each)")
+    groups: list[GroupConfig] | None = Field(
+        None, min_length=1, description="several target groups (companion.config.groups): "
+                                        "each its target, vehicles and guidance overrides")
     vehicles: list[VehicleConfig] = Field(min_length=1)
     obstacles: list[ObstacleConfig] = Field(default_factory=list)
     guidance: GuidanceConfig = Field(default_factory=GuidanceConfig)
     output: OutputConfig = Field(default_factory=OutputConfig)
     expect: ExpectConfig | None = Field(
         None, description="figures sim suite checks (a degraded scenario's expected result)")
+
+    @model_validator(mode="after")
+    def _groups(self) -> ScenarioConfig:
+        if self.groups is None:
+            if self.target is None:
+                raise ValueError("target: required (or groups, each with its target)")
+            return self
+        if self.target is not None:
+            raise ValueError("target: with groups, each group names its own target "
+                             "(groups[i].target): remove the top-level target")
+        problems = group_problems(self.groups, [v.name for v in self.vehicles])
+        if problems:
+            raise ValueError("; ".join(problems))
+        return self
 
     @model_validator(mode="after")
     def _unique(self) -> ScenarioConfig:
@@ -195,6 +214,17 @@ class VehicleSpec:
 
 
 @dataclass(frozen=True)
+class ScenarioGroup:
+    """One target group of a scenario: its vehicles (indices into Scenario.vehicles), its
+    target and its guidance (the file's with the group's overrides)."""
+
+    name: str
+    indices: tuple[int, ...]
+    target: TargetMotion
+    guidance: GuidanceParams
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario in the fleet frame (ENU metres, mission seconds)."""
 
@@ -213,6 +243,21 @@ class Scenario:
     extra: dict[str, Any] = field(default_factory=dict)
     guidance_preset: str = DEFAULT_PRESET
     """The preset the guidance: section named (its keys override it into ``guidance``)."""
+    groups: tuple[ScenarioGroup, ...] = ()
+    """Several target groups (empty: one, ``target`` and every vehicle); with groups,
+    ``target`` and ``guidance`` are the first group's."""
+
+    def group_scenarios(self) -> list[tuple[ScenarioGroup, Scenario]]:
+        """Each group as a scenario of its own (its vehicles, target and guidance; the
+        obstacles, wind and timing shared); one group of everything without groups."""
+        if not self.groups:
+            whole = ScenarioGroup("fleet", tuple(range(len(self.vehicles))), self.target,
+                                  self.guidance)
+            return [(whole, self)]
+        return [(g, replace(self, name=f"{self.name}/{g.name}", target=g.target,
+                            guidance=g.guidance, groups=(),
+                            vehicles=tuple(self.vehicles[i] for i in g.indices)))
+                for g in self.groups]
 
     def resolved(self, start_headings_rad: list[float] | None = None) -> dict[str, Any]:
         """The scenario as run (the ``scenario.resolved.json`` contract)."""
@@ -229,7 +274,19 @@ class Scenario:
                 "altitude_m": v.altitude_m,
                 "limits": vars(v.limits).copy(),
             })
-        t0 = self.target.start_state
+        groups = {}
+        if self.groups:
+            groups = {"groups": [{
+                "name": g.name, "vehicles": [self.vehicles[i].name for i in g.indices],
+                **_target_resolved(g.target),
+                "standoff_radius_m": g.guidance.standoff_radius_m,
+                "orbit_sense": g.guidance.orbit_sense,
+                "phase_spacing_deg": ("auto" if g.guidance.phase_spacing_rad is None
+                                      else math.degrees(g.guidance.phase_spacing_rad)),
+                "phase_spacing_resolved_deg": math.degrees(
+                    resolve_spacing_rad(g.guidance.phase_spacing_rad, len(g.indices)))}
+                for g in self.groups]}
+        first = self.groups[0].indices if self.groups else range(len(self.vehicles))
         return {
             "name": self.name,
             "source": self.source,
@@ -239,24 +296,30 @@ class Scenario:
             "origin": self.origin.model_dump(),
             "wind_m_s": list(self.wind_m_s),
             "vehicles": vehicles,
-            "target": {"start_m": [t0.x_m, t0.y_m], "velocity_m_s": [t0.vx_m_s, t0.vy_m_s],
-                       "motion": type(self.target).__name__,
-                       **({"waypoints_m": [list(p) for p in self.target.waypoints_m],
-                           "speed_m_s": self.target.speed_m_s}
-                          if isinstance(self.target, WaypointTarget) else {}),
-                       **({"legs": [vars(leg).copy() for leg in self.target.legs]}
-                          if isinstance(self.target, ManeuverTarget) else {})},
+            **_target_resolved(self.target),
             "obstacles": [obstacle_resolved(o) for o in self.obstacles],
             "standoff_radius_m": self.guidance.standoff_radius_m,
             "orbit_sense": self.guidance.orbit_sense,
             "phase_spacing_deg": "auto" if spacing is None else math.degrees(spacing),
             "phase_spacing_resolved_deg": math.degrees(
-                resolve_spacing_rad(spacing, len(self.vehicles))),
+                resolve_spacing_rad(spacing, len(first))),
             "guidance": {k: (vars(v) if hasattr(v, "__dataclass_fields__") else v)
                          for k, v in vars(self.guidance).items()},
             "sample_period_s": self.sample_period_s,
+            **groups,
             **self.extra,
         }
+
+
+def _target_resolved(target: TargetMotion) -> dict[str, Any]:
+    t0 = target.start_state
+    return {"target": {
+        "start_m": [t0.x_m, t0.y_m], "velocity_m_s": [t0.vx_m_s, t0.vy_m_s],
+        "motion": type(target).__name__,
+        **({"waypoints_m": [list(p) for p in target.waypoints_m],
+            "speed_m_s": target.speed_m_s} if isinstance(target, WaypointTarget) else {}),
+        **({"legs": [vars(leg).copy() for leg in target.legs]}
+           if isinstance(target, ManeuverTarget) else {})}}
 
 
 def scenario_from_config(cfg: ScenarioConfig, source: str = "<memory>") -> Scenario:
@@ -275,14 +338,25 @@ def scenario_from_config(cfg: ScenarioConfig, source: str = "<memory>") -> Scena
             start_h_m=float(v.altitude_m if s.h_m is None else s.h_m),
             start_heading_rad=heading, altitude_m=v.altitude_m,
             limits=AirframeLimits(**v.limits.model_dump()), adapter=v.adapter))
+    groups = tuple(
+        ScenarioGroup(plan.name, plan.indices, plan.target.to_motion(origin),
+                      plan.guidance.to_params())
+        for plan in group_plans(cfg.groups, [v.name for v in cfg.vehicles], cfg.guidance,
+                                cfg.target)
+        if plan.target is not None) if cfg.groups else ()
+    target = groups[0].target if groups else None
+    if target is None:
+        assert cfg.target is not None  # validated: a target or groups
+        target = cfg.target.to_motion(origin)
     return Scenario(
         name=cfg.name, duration_s=cfg.duration_s, dt_s=cfg.dt_s,
         guidance_period_s=cfg.guidance_period_s or cfg.dt_s, origin=origin,
         wind_m_s=(float(cfg.wind_m_s[0]), float(cfg.wind_m_s[1])),
-        target=cfg.target.to_motion(origin), vehicles=tuple(vehicles),
+        target=target, vehicles=tuple(vehicles),
         obstacles=tuple(o.to_obstacle(origin) for o in cfg.obstacles),
-        guidance=cfg.guidance.to_params(), sample_period_s=cfg.output.sample_period_s,
-        source=source, guidance_preset=cfg.guidance.preset)
+        guidance=groups[0].guidance if groups else cfg.guidance.to_params(),
+        sample_period_s=cfg.output.sample_period_s,
+        source=source, guidance_preset=cfg.guidance.preset, groups=groups)
 
 
 def scenario_from_mapping(data: dict[str, Any], source: str = "<memory>") -> Scenario:

@@ -133,6 +133,43 @@ def simulate(scn: Scenario, progress: ProgressCallback | None = None, *,
         raise ValueError(f"the numba backend cannot run this scenario "
                          f"({guidance_fast.unsupported_reason(scn.guidance) or 'numba missing'})")
     record_every = 1 if record_period_s is None else max(round(record_period_s / scn.dt_s), 1)
+    if scn.groups:
+        return _simulate_groups(scn, progress, backend, record_every)
+    return _result(scn, _simulate_arrays(scn, progress, backend, record_every))
+
+
+def _simulate_groups(scn: Scenario, progress: ProgressCallback | None, backend: str,
+                     record_every: int) -> SimulationResult:
+    """Several target groups: each flown as a scenario of its own (its target, guidance and
+    phase keeping; the obstacles and wind shared), the arrays merged in the file's vehicle
+    order. Vehicles of different groups do not see each other (groups far apart)."""
+    parts = scn.group_scenarios()
+    runs = []
+    for k, (_, sub) in enumerate(parts):
+        report = None if progress is None else (
+            lambda f, k=k: progress((k + f) / len(parts)))  # type: ignore[misc]
+        runs.append(_simulate_arrays(sub, report, backend, record_every))
+    n = len(scn.vehicles)
+    first = runs[0]
+    merged: list[Any] = [np.zeros(n), first[1], first[2]]
+    for column in range(3, len(first)):
+        a = first[column]
+        out = np.empty((a.shape[0], n), dtype=a.dtype)
+        for (group, _), run in zip(parts, runs, strict=True):
+            out[:, list(group.indices)] = run[column]
+        merged.append(out)
+    for (group, _), run in zip(parts, runs, strict=True):
+        merged[0][list(group.indices)] = run[0]
+    return _result(scn, tuple(merged))
+
+
+_Arrays = tuple[Any, ...]
+"""psi0, steps, record_every, then (rows, n): x, y, h, psi, airspeed, turn_rate, target_x,
+target_y, reason, override, v0_flown."""
+
+
+def _simulate_arrays(scn: Scenario, progress: ProgressCallback | None, backend: str,
+                     record_every: int) -> _Arrays:
     if backend == "numba":
         return _simulate_compiled(scn, progress, record_every)
     n = len(scn.vehicles)
@@ -192,14 +229,24 @@ def simulate(scn: Scenario, progress: ProgressCallback | None = None, *,
             turn_rate[row] = fleet.turn_rate_rad_s
     if progress is not None:
         progress(1.0)
-    return _result(scn, psi0, steps, record_every, x, y, h, psi, airspeed, turn_rate,
+    return _arrays(psi0, steps, record_every, x, y, h, psi, airspeed, turn_rate,
                    target_xy, reason, override, v0_flown)
 
 
-def _result(scn: Scenario, psi0: np.ndarray, steps: int, record_every: int, x: np.ndarray,
+def _arrays(psi0: np.ndarray, steps: int, record_every: int, x: np.ndarray,
             y: np.ndarray, h: np.ndarray, psi: np.ndarray, airspeed: np.ndarray,
             turn_rate: np.ndarray, target_xy: np.ndarray, reason: np.ndarray,
-            override: np.ndarray, v0_flown: np.ndarray) -> SimulationResult:
+            override: np.ndarray, v0_flown: np.ndarray) -> _Arrays:
+    n = x.shape[1]
+    target_x = np.repeat(target_xy[:, :1], n, axis=1)
+    target_y = np.repeat(target_xy[:, 1:2], n, axis=1)
+    return (psi0, steps, record_every, x, y, h, psi, airspeed, turn_rate, target_x, target_y,
+            reason, override, v0_flown)
+
+
+def _result(scn: Scenario, arrays: _Arrays) -> SimulationResult:
+    (psi0, steps, record_every, x, y, h, psi, airspeed, turn_rate, target_x, target_y,
+     reason, override, v0_flown) = arrays
     n = len(scn.vehicles)
     rows = x.shape[0]
     dt = scn.dt_s * record_every
@@ -209,7 +256,7 @@ def _result(scn: Scenario, psi0: np.ndarray, steps: int, record_every: int, x: n
         t_s=np.repeat(t_s, n), vehicle=np.tile(names, rows),
         x_m=x.ravel(), y_m=y.ravel(), h_m=h.ravel(), psi_rad=psi.ravel(),
         airspeed_m_s=airspeed.ravel(), turn_rate_rad_s=turn_rate.ravel(),
-        target_x_m=np.repeat(target_xy[:, 0], n), target_y_m=np.repeat(target_xy[:, 1], n))
+        target_x_m=target_x.ravel(), target_y_m=target_y.ravel())
     return SimulationResult(traj, [float(math.remainder(p, 2 * math.pi)) for p in psi0], steps,
                             reason, override, v0_flown, tuple(str(v.name) for v in scn.vehicles),
                             dt)
@@ -235,7 +282,7 @@ def _target_rows(scn: Scenario, rows: int) -> np.ndarray:
 
 
 def _simulate_compiled(scn: Scenario, progress: ProgressCallback | None,
-                       record_every: int) -> SimulationResult:
+                       record_every: int) -> _Arrays:
     """simulate() with the loop in companion.guidance_fast's kernel (same results)."""
     from companion.guidance_fast import _kernels  # noqa: PLC0415 (numba is optional)
 
@@ -275,5 +322,5 @@ def _simulate_compiled(scn: Scenario, progress: ProgressCallback | None,
     if progress is not None:
         progress(1.0)
     target_xy = np.ascontiguousarray(targets[::record_every, :2])
-    return _result(scn, psi0, steps, record_every, x, y, h, psi, airspeed, turn_rate,
+    return _arrays(psi0, steps, record_every, x, y, h, psi, airspeed, turn_rate,
                    target_xy, reason, override, v0_flown)
