@@ -143,6 +143,14 @@ class PreflightConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     on_mismatch: Literal["warn", "refuse"] = "warn"
+    concurrency: int = Field(
+        32, ge=1, le=1024, description="vehicles started at once (connect, rates, parameter "
+                                       "reads, checks); the others wait their turn")
+    vehicle_timeout_s: float = Field(
+        60.0, gt=0, description="one vehicle's whole start-up (from its turn: heartbeat "
+                                "within watchdogs.connect_timeout_s, then rates, parameters "
+                                "and checks): beyond it the vehicle is failed, the others go "
+                                "on")
     accept_flyaway_risk: bool = Field(
         False, description="fly a course path (px4-fw-course, ardupilot-plane) although the "
                            "autopilot's own fence would not end a flight the companion can no "

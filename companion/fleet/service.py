@@ -38,6 +38,7 @@ from companion.fleet.run_state import (
 from companion.fleet.sd_notify import Notifier
 from companion.fleet.service_bus import ServiceBus
 from companion.fleet.service_restarts import ExistingLogs, ServiceRestarts
+from companion.fleet.startup import StartupProgress, start_all
 from companion.guidance import ObstacleSet
 from companion.logs import FolderInUseError, JsonlLog
 from companion.mavlink.firmware import FirmwareVersion
@@ -195,16 +196,9 @@ class FleetService(ServiceRestarts, ServiceBus):
         except LinkError as exc:
             log.error("%s", exc)
             return ExitCode.LINK
-        try:
-            await asyncio.gather(*(s.wait_connected() for s in self.sessions))
-        except VehicleUnreachableError as exc:
-            log.error("%s", exc)
-            return ExitCode.UNREACHABLE
-        try:
-            await asyncio.gather(*(self._set_up(s) for s in self.sessions))
-        except PreflightRefusedError as exc:
-            log.error("%s", exc)
-            return ExitCode.PREFLIGHT
+        code = await self._start_vehicles()
+        if code is not None:
+            return code
         keepalive.cancel()  # from now on the guidance loop feeds the watchdog
         self.notifier.ready()
         if self.formulation_note is not None:
@@ -224,6 +218,41 @@ class FleetService(ServiceRestarts, ServiceBus):
             "ticks": self.stats.ticks, "overruns": self.stats.overruns,
             "skipped_ticks": self.stats.skipped_ticks}})
         return ExitCode.OK
+
+    async def _start_vehicles(self) -> int | None:
+        """Every vehicle's start-up (heartbeat, then ``_set_up``) concurrently, bounded and
+        each within its own timeout (companion.fleet.startup); None when all are ready, else
+        the exit code: UNREACHABLE when any vehicle did not answer (or ran out of time),
+        PREFLIGHT when any refused. Every failed vehicle is logged, not only the first."""
+        pre = self.config.preflight
+
+        async def start(s: Session) -> None:
+            await s.wait_connected()
+            await self._set_up(s)
+
+        progress = StartupProgress(len(self.sessions), enabled=len(self.sessions) > 1)
+        failures = await start_all(
+            self.sessions, lambda s: s.name, start, concurrency=pre.concurrency,
+            timeout_s=self.clock.wall_duration_s(pre.vehicle_timeout_s), progress=progress)
+        if len(self.sessions) > 1:
+            log.info("vehicles started", extra={"fields": {
+                "vehicles": len(self.sessions), "failed": len(failures),
+                "concurrency": pre.concurrency, "wall_s": round(progress.elapsed_s(), 3)}})
+        unreachable = False
+        for failure in failures:
+            exc = failure.error
+            if isinstance(exc, TimeoutError):
+                unreachable = True
+                log.error("%s: start-up took longer than preflight.vehicle_timeout_s "
+                          "(%g s): failed", failure.name, pre.vehicle_timeout_s)
+            elif isinstance(exc, VehicleUnreachableError | PreflightRefusedError):
+                unreachable = unreachable or isinstance(exc, VehicleUnreachableError)
+                log.error("%s", exc)
+            else:
+                raise exc
+        if not failures:
+            return None
+        return ExitCode.UNREACHABLE if unreachable else ExitCode.PREFLIGHT
 
     def _log_fence(self, result: TickResult) -> None:
         """A geofence event per vehicle when its state changes (not every tick)."""
