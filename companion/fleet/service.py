@@ -14,13 +14,18 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Collection
+from collections.abc import Awaitable, Collection
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from companion import guidance_fast
-from companion.adapters.autopilots import FENCE_PARAMS, resolve_modes
+from companion.adapters.autopilots import (
+    FENCE_PARAMS,
+    AutopilotProfile,
+    ModeResolution,
+    resolve_modes,
+)
 from companion.bus.fleet_bus import FleetBus
 from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch
 from companion.config.companion import CompanionConfig
@@ -43,6 +48,7 @@ from companion.guidance import ObstacleSet
 from companion.logs import FolderInUseError, JsonlLog
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.link import LinkError
+from companion.mavlink.standard_modes import ModeDiscovery
 from companion.mavlink.tlog import TlogWriter
 from companion.targets import TargetEstimate, TargetState
 from companion.vehicle.factory import make_session
@@ -51,6 +57,7 @@ from companion.vehicle.protocol import Session
 from companion.vehicle.session import VehicleUnreachableError
 
 log = logging.getLogger("companion")
+T = TypeVar("T")
 
 STALL_WALL_S = 0.05
 """A tick this late (wall s) means the process was stalled (see ``_loop``)."""
@@ -137,6 +144,8 @@ class FleetService(ServiceRestarts, ServiceBus):
         self._state: RunState | None = None
         self._state_failed = False
         self._engage_polled_s = -math.inf
+        self._startup_wall_s: dict[str, dict[str, float]] = {}
+        """Per vehicle: wall seconds of its start-up's steps (the "started" event)."""
 
     # -- the run -----------------------------------------------------------------------------
 
@@ -227,8 +236,13 @@ class FleetService(ServiceRestarts, ServiceBus):
         pre = self.config.preflight
 
         async def start(s: Session) -> None:
+            t0 = monotonic_s()
             await s.wait_connected()
+            t1 = monotonic_s()
             await self._set_up(s)
+            self._on_event(s, "started", {"connect_wall_s": round(t1 - t0, 3),
+                                          "setup_wall_s": round(monotonic_s() - t1, 3),
+                                          **self._startup_wall_s.get(s.name, {})})
 
         progress = StartupProgress(len(self.sessions), enabled=len(self.sessions) > 1)
         failures = await start_all(
@@ -294,18 +308,46 @@ class FleetService(ServiceRestarts, ServiceBus):
         rates = {**self.config.rates.telemetry_hz, **s.adapter.message_rates_hz}
         if not rates.get("EXTENDED_SYS_STATE", 0.0) > 0.0:
             rates["EXTENDED_SYS_STATE"] = 1.0  # the landed state decides engagement
-        results = await s.request_rates(rates)
+        times = self._startup_wall_s.setdefault(s.name, {})
+
+        def names_of(prof: AutopilotProfile) -> list[str]:
+            return list(dict.fromkeys([*prof.preflight_params,
+                                       *FENCE_PARAMS.get(prof.family, ())]))
+
+        async def timed(key: str, step: Awaitable[T]) -> T:
+            t0 = monotonic_s()
+            try:
+                return await step
+            finally:
+                times[key] = round(monotonic_s() - t0, 3)
+
+        async def identified() -> tuple[FirmwareVersion | str | None, ModeDiscovery | None,
+                                        ModeResolution]:
+            # The release and the vehicle's own mode words first: the control mode the
+            # lifecycle asks for and the loss modes it classifies are the vehicle's.
+            firmware, discovery = await s.identify()
+            resolution = resolve_modes(
+                s.adapter.profile, discovery,
+                firmware if isinstance(firmware, FirmwareVersion) else None)
+            s.use_modes(resolution)
+            return firmware, discovery, resolution
+
+        # Rates (SET_MESSAGE_INTERVAL), identification (REQUEST_MESSAGE) and the parameter
+        # reads are independent exchanges (an ACK names its command id; the command client
+        # serializes each id): all three at once, not one after another.
+        asked = names_of(s.adapter.profile)
+        async with asyncio.TaskGroup() as group:
+            rates_task = group.create_task(timed("rates_wall_s", s.request_rates(rates)))
+            ident_task = group.create_task(timed("identify_wall_s", identified()))
+            params_task = group.create_task(timed("params_wall_s", s.read_params(asked)))
+        results = rates_task.result()
         if results:
             self._on_event(s, "message rates requested", {"results": results})
-        # The release and the vehicle's own mode words first: the control mode the
-        # lifecycle asks for and the loss modes it classifies are the vehicle's.
-        firmware, discovery = await s.identify()
-        resolution = resolve_modes(s.adapter.profile, discovery,
-                                   firmware if isinstance(firmware, FirmwareVersion) else None)
-        s.use_modes(resolution)
-        prof = s.adapter.profile
-        names = [*prof.preflight_params, *FENCE_PARAMS.get(prof.family, ())]
-        params = await s.read_params(list(dict.fromkeys(names)))
+        firmware, discovery, resolution = ident_task.result()
+        params = params_task.result()
+        more = [n for n in names_of(s.adapter.profile) if n not in asked]  # the resolved
+        if more:                                                             # profile's own
+            params.update(await s.read_params(more))
         legacy = s.adapter.profile.fallback_params(params)  # older firmware's names
         if legacy:
             params.update(await s.read_params(legacy))

@@ -13,6 +13,7 @@ from typing import Any
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
 from companion.guidance.params import DEFAULT_PRESET, LOOP_PRESETS
+from companion.targets import TargetMotion
 from sim.fleet.errors import LaunchError
 from sim.fleet.jitter import WALL_JITTER_ALLOWANCE_S, widened_s
 from sim.fleet.plans import StubPlan
@@ -69,10 +70,7 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
                       "stub": True}
                      for p, v in zip(plans, scn.vehicles, strict=True)],
         "guidance": guidance,
-        "target": raw.get("target", {"start_m": [scn.target.start_state.x_m,
-                                                 scn.target.start_state.y_m],
-                                     "velocity_m_s": [scn.target.start_state.vx_m_s,
-                                                      scn.target.start_state.vy_m_s]}),
+        **_targets(scn, raw),
         "obstacles": raw.get("obstacles", []),
         "wind_m_s": list(scn.wind_m_s),  # known; drop the key to have it estimated
         "offboard": {"resume": "after-own-loss"},
@@ -88,6 +86,24 @@ def companion_config_mapping(scn: Scenario, plans: Sequence[StubPlan], *, epoch_
                                                   1.2 * WALL_JITTER_ALLOWANCE_S)},
         "end_of_mission": "hold",
     }
+
+
+def _target_of(motion: TargetMotion) -> dict[str, Any]:
+    start = motion.start_state
+    return {"start_m": [start.x_m, start.y_m], "velocity_m_s": [start.vx_m_s, start.vy_m_s]}
+
+
+def _targets(scn: Scenario, raw: dict[str, Any]) -> dict[str, Any]:
+    """The scenario's ``target``, or its ``groups`` (the same keys in both files)."""
+    if scn.groups:
+        if "groups" in raw:
+            return {"groups": raw["groups"]}
+        return {"groups": [{"name": g.name, "target": _target_of(g.target),
+                            "vehicles": [scn.vehicles[i].name for i in g.indices],
+                            "standoff_radius_m": g.guidance.standoff_radius_m,
+                            "orbit_sense": "ccw" if g.guidance.orbit_sense > 0 else "cw"}
+                           for g in scn.groups]}
+    return {"target": raw.get("target", _target_of(scn.target))}
 
 
 def check_companion_config(mapping: dict[str, Any], where: str) -> None:

@@ -75,25 +75,29 @@ class Snapshot:
 def snapshot(run: FleetRun) -> Snapshot:
     """The run as its files show it now."""
     scn = run.scenario
-    standoff_m = scn.guidance.standoff_radius_m
-    phases: list[float] = []
     range_errors: list[float] = []
-    for plan in run.plans:
-        row = last_truth_xy(plan.log_dir / "truth.csv")
-        if row is None:
-            continue
-        t_s, x_m, y_m = row
-        target = scn.target.state_at(t_s)
-        dx, dy = x_m - target.x_m, y_m - target.y_m
-        range_errors.append(abs(math.hypot(dx, dy) - standoff_m))
-        phases.append(math.atan2(dy, dx))
-    phase_error = None
-    if len(phases) >= 2:
-        spacing = scn.guidance.phase_spacing_rad
-        gaps = np.sort(np.degrees(neighbour_gaps_rad(np.array(phases))))
-        desired = desired_gaps_deg(None if spacing is None else math.degrees(spacing),
-                                   len(phases))
-        phase_error = float(np.max(np.abs(gaps - desired)))
+    phase_errors: list[float] = []
+    plans = {p.vehicle: p for p in run.plans}
+    for group, _ in scn.group_scenarios():  # (one without groups: every vehicle)
+        standoff_m = group.guidance.standoff_radius_m
+        phases: list[float] = []
+        for i in group.indices:
+            plan = plans.get(scn.vehicles[i].name)
+            row = None if plan is None else last_truth_xy(plan.log_dir / "truth.csv")
+            if row is None:
+                continue
+            t_s, x_m, y_m = row
+            target = group.target.state_at(t_s)
+            dx, dy = x_m - target.x_m, y_m - target.y_m
+            range_errors.append(abs(math.hypot(dx, dy) - standoff_m))
+            phases.append(math.atan2(dy, dx))
+        if len(phases) >= 2:
+            spacing = group.guidance.phase_spacing_rad
+            gaps = np.sort(np.degrees(neighbour_gaps_rad(np.array(phases))))
+            desired = desired_gaps_deg(None if spacing is None else math.degrees(spacing),
+                                       len(phases))
+            phase_errors.append(float(np.max(np.abs(gaps - desired))))
+    phase_error = max(phase_errors) if phase_errors else None
     engaged: int | None = None
     for state in sorted(run.out_dir.glob("companion*/state.json")):
         with contextlib.suppress(OSError, ValueError, AttributeError):

@@ -361,7 +361,11 @@ class FleetRun:
         merged = Trajectory.concat(parts)
         if until_s is not None:
             merged = merged.take(merged.t_s <= until_s + 1e-9)
-        target = [self.scenario.target.state_at(float(t)) for t in merged.t_s]
+        # Each vehicle's target is its group's (the scenario's only one without groups).
+        motion = {self.scenario.vehicles[i].name: g.target
+                  for g, _ in self.scenario.group_scenarios() for i in g.indices}
+        target = [motion.get(str(v), self.scenario.target).state_at(float(t))
+                  for t, v in zip(merged.t_s, merged.vehicle, strict=True)]
         return Trajectory.from_columns(
             t_s=merged.t_s, vehicle=merged.vehicle, x_m=merged.x_m, y_m=merged.y_m,
             h_m=merged.h_m, psi_rad=merged.psi_rad, airspeed_m_s=merged.airspeed_m_s,
