@@ -31,6 +31,12 @@ guidance:
 target:
   start_m: [-400, 0]
   velocity_m_s: [0, 10]
+# Several target groups instead of `target` (docs/operations.md, "Target groups"): each its
+# target, its vehicles (each vehicle in one group) and optional standoff_radius_m, orbit_sense
+# and guidance overrides; phase keeping within each group, obstacles shared.
+# groups:
+#   - {name: north, target: {start_m: [0, 1500]}, vehicles: [uav1]}
+#   - {name: south, target: {start_m: [0, -1500]}, vehicles: [uav2], standoff_radius_m: 250}
 obstacles:
   - {id: mast, kind: circle, center_deg: [47.3985, 8.5461], radius_m: 40}
 rates:
@@ -53,6 +59,8 @@ preflight:
   # FENCE_ACTION 1/8): nothing else stops a fly-away if the companion dies. true = fly anyway
   # (warned at every start).
   accept_flyaway_risk: false
+  concurrency: 32            # vehicles started at once (connect, rates, parameters, checks)
+  vehicle_timeout_s: 60      # one vehicle's whole start-up; beyond it the vehicle is failed
 end_of_mission: hold         # hold / return / none
 # Logs rotate by size: ticks.jsonl -> ticks.1.jsonl ... (tlogs alike), files_kept per log.
 logging: {jsonl: true, tlog: true, level: info, max_file_mb: 100, files_kept: 5}

@@ -10,7 +10,12 @@ import time
 
 import pytest
 
+from companion.config import validate
+from companion.config.companion import CompanionConfig
+from companion.exit_codes import ExitCode
+from companion.fleet.service import FleetService, PreflightRefusedError
 from companion.fleet.startup import StartupProgress, start_all
+from companion.vehicle.protocol import Session
 
 
 def test_start_all_is_bounded_and_a_stuck_vehicle_does_not_hold_the_others() -> None:
@@ -75,3 +80,66 @@ def test_concurrency_must_be_positive() -> None:
 
     with pytest.raises(ValueError, match="concurrency"):
         asyncio.run(start_all(["a"], str, start, concurrency=0, timeout_s=None))
+
+
+def _fleet_config(n: int, **preflight: object) -> CompanionConfig:
+    return validate(CompanionConfig, {
+        "vehicles": [{"name": f"uav{k}", "link": f"udpin://127.0.0.1:{16000 + k}",
+                      "sysid": k + 1} for k in range(n)],
+        "target": {"start_m": [0, 0]}, "preflight": preflight}, "x")
+
+
+def test_the_service_starts_every_vehicle_and_names_every_failure(
+        caplog: pytest.LogCaptureFixture) -> None:
+    """12 vehicles, 4 at a time: uav3 never answers (its own timeout fails it), uav8 is
+    refused by its pre-flight check; the other ten are set up meanwhile, and the run's exit
+    code is UNREACHABLE (one did not answer) with both failures logged."""
+    service = FleetService(_fleet_config(12, concurrency=4, vehicle_timeout_s=0.3),
+                           dry_run=True)
+    set_up: list[str] = []
+    peak = running = 0
+
+    async def connected(name: str) -> None:
+        nonlocal peak, running
+        running += 1
+        peak = max(peak, running)
+        try:
+            await asyncio.sleep(3600 if name == "uav3" else 0.02)
+        finally:
+            running -= 1
+
+    async def fake_set_up(s: Session) -> None:
+        name = s.name
+        if name == "uav8":
+            raise PreflightRefusedError(f"{name}: preflight refused: COM_OF_LOSS_T")
+        set_up.append(name)
+
+    for s in service.sessions:
+        s.wait_connected = (lambda name=s.name: connected(name))  # type: ignore[method-assign]
+    service._set_up = fake_set_up  # type: ignore[method-assign]
+    with caplog.at_level(logging.INFO, logger="companion"):
+        code = asyncio.run(service._start_vehicles())
+    assert code == ExitCode.UNREACHABLE
+    assert peak <= 4
+    assert sorted(set_up) == sorted(f"uav{k}" for k in range(12) if k not in (3, 8))
+    errors = [r.getMessage() for r in caplog.records if r.levelno >= logging.ERROR]
+    assert any(m.startswith("uav3: start-up took longer") for m in errors)
+    assert any("uav8: preflight refused" in m for m in errors)
+    started = [r for r in caplog.records if r.getMessage().endswith(": started")]
+    assert len(started) == 10
+
+
+def test_a_refusal_alone_is_the_preflight_exit_code() -> None:
+    service = FleetService(_fleet_config(3), dry_run=True)
+
+    async def ok() -> None:
+        return None
+
+    async def refuse(s: Session) -> None:
+        if s.name == "uav1":
+            raise PreflightRefusedError("uav1: preflight refused: x")
+
+    for s in service.sessions:
+        s.wait_connected = ok  # type: ignore[method-assign]
+    service._set_up = refuse  # type: ignore[method-assign]
+    assert asyncio.run(service._start_vehicles()) == ExitCode.PREFLIGHT
