@@ -23,7 +23,7 @@ from companion.guidance.params import PHASE_PI
 from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import PositionSample, TelemetryState
 from sim.world.scenario import scenario_from_mapping
-from sim.world.simulator import simulate
+from sim.world.simulator import initial_headings, simulate
 
 ROOT = Path(__file__).resolve().parents[1]
 SWARM = ROOT / "configs" / "swarm-200.yaml"
@@ -232,3 +232,13 @@ def test_swarm_200_holds_every_group_on_its_circle_and_spaced() -> None:
     for g in per_group.values():
         assert g["phase_gap_desired_deg"] == pytest.approx([36.0] * 10)
     assert m["fleet"]["min_vehicle_separation_m"] > 100.0
+
+
+def test_field_start_headings_are_along_each_groups_own_field() -> None:
+    """A vehicle starting on its group's circle (far from the first group's target) heads
+    along its own circle (ccw: phase + 90 degrees), not towards the first group's target."""
+    scn = scenario_from_mapping(_scenario())
+    psi = initial_headings(scn, ObstacleSet.compile(scn.obstacles))
+    for i in (3, 4, 5):  # the second group's vehicles, at phases 0, 20, 40 degrees
+        phase = math.atan2(scn.vehicles[i].start_y_m, scn.vehicles[i].start_x_m - 3000.0)
+        assert abs(math.remainder(psi[i] - (phase + math.pi / 2), 2 * math.pi)) < 0.3

@@ -77,12 +77,12 @@ def snapshot(run: FleetRun) -> Snapshot:
     scn = run.scenario
     range_errors: list[float] = []
     phase_errors: list[float] = []
-    plans = {p.vehicle: p for p in run.plans}
+    plans = run.plans  # (one per vehicle, in the scenario's order)
     for group, _ in scn.group_scenarios():  # (one without groups: every vehicle)
         standoff_m = group.guidance.standoff_radius_m
         phases: list[float] = []
         for i in group.indices:
-            plan = plans.get(scn.vehicles[i].name)
+            plan = plans[i] if i < len(plans) else None
             row = None if plan is None else last_truth_xy(plan.log_dir / "truth.csv")
             if row is None:
                 continue

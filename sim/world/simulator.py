@@ -82,7 +82,13 @@ class SimulationResult:
 
 
 def initial_headings(scn: Scenario, obstacles: ObstacleSet) -> np.ndarray:
-    """Start headings: the configured ones, or along the combined guidance field at t = 0."""
+    """Start headings: the configured ones, or along the combined guidance field at t = 0
+    (with groups, each group's field about its own target)."""
+    if scn.groups:
+        out_groups = np.empty(len(scn.vehicles))
+        for group, sub in scn.group_scenarios():
+            out_groups[list(group.indices)] = initial_headings(sub, obstacles)
+        return out_groups
     start = start_arrays(scn)
     n = len(scn.vehicles)
     wind = np.array(scn.wind_m_s)
