@@ -287,13 +287,23 @@ def _merged(t_s: float, n: int, index: list[np.ndarray], parts: list[TickResult]
         f.name: _scatter(n, index, [getattr(p.commands, f.name) for p in parts])
         for f in fields(parts[0].commands)})
 
+    order = [int(i) for idx in index for i in idx]
+
     def each(get: Any) -> list[Any]:
+        """Per-vehicle lists of the groups, in the fleet's order."""
+        out: list[Any] = [None] * n
+        for i, v in zip(order, (v for p in parts for v in get(p)), strict=True):
+            out[i] = v
+        return out
+
+    def per_group(get: Any) -> tuple[Any, ...]:
+        """One value per group, repeated for each of its vehicles."""
         out: list[Any] = [None] * n
         for idx, p in zip(index, parts, strict=True):
-            values = get(p)
-            for k, i in enumerate(idx):
-                out[i] = values[k] if isinstance(values, list | tuple) else values
-        return out
+            value = get(p)
+            for i in idx:
+                out[int(i)] = value
+        return tuple(out)
 
     fence: FenceResult | None = None
     if parts[0].fence is not None:
@@ -306,7 +316,7 @@ def _merged(t_s: float, n: int, index: list[np.ndarray], parts: list[TickResult]
         _scatter(n, index, [p.positions_m for p in parts]),
         _scatter(n, index, [p.headings_rad for p in parts]),
         _scatter(n, index, [p.altitudes_m for p in parts]), fence,
-        tuple(each(lambda p: p.target)), tuple(each(lambda p: p.target_stale)))
+        per_group(lambda p: p.target), per_group(lambda p: p.target_stale))
 
 
 def tick_record(result: TickResult, i: int, name: str) -> dict[str, Any]:

@@ -152,8 +152,10 @@ def _simulate_groups(scn: Scenario, progress: ProgressCallback | None, backend: 
     parts = scn.group_scenarios()
     runs = []
     for k, (_, sub) in enumerate(parts):
-        report = None if progress is None else (
-            lambda f, k=k: progress((k + f) / len(parts)))  # type: ignore[misc]
+        report: ProgressCallback | None = None
+        if progress is not None:
+            def report(f: float, k: int = k, outer: ProgressCallback = progress) -> None:
+                outer((k + f) / len(parts))
         runs.append(_simulate_arrays(sub, report, backend, record_every))
     n = len(scn.vehicles)
     first = runs[0]
