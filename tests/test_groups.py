@@ -4,6 +4,7 @@ simulator's scenario groups and their metrics), and the 200-vehicle swarm scenar
 
 from __future__ import annotations
 
+import asyncio
 import math
 from pathlib import Path
 from typing import Any
@@ -22,6 +23,7 @@ from companion.guidance import ObstacleSet
 from companion.guidance.params import PHASE_PI
 from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import PositionSample, TelemetryState
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from sim.world.scenario import scenario_from_mapping
 from sim.world.simulator import initial_headings, simulate
 
@@ -242,3 +244,36 @@ def test_field_start_headings_are_along_each_groups_own_field() -> None:
     for i in (3, 4, 5):  # the second group's vehicles, at phases 0, 20, 40 degrees
         phase = math.atan2(scn.vehicles[i].start_y_m, scn.vehicles[i].start_x_m - 3000.0)
         assert abs(math.remainder(psi[i] - (phase + math.pi / 2), 2 * math.pi)) < 0.3
+
+
+def test_the_companion_guides_two_groups_of_stubs_about_their_own_targets(
+        tmp_path: Path) -> None:
+    """`sim fleet --companion` on a 2 x 3 grouped scenario (lockstep, 80 s): the companion
+    config it writes has the groups; the companion's records name each vehicle's group and
+    its group's target; every stub holds its own group's circle (the second group's is 250 m,
+    clockwise) and each group its 120-degree gaps."""
+    data = _scenario(duration_s=80, dt_s=0.02)
+    for v in data["vehicles"]:
+        v["start"]["heading"] = "field"
+    data["groups"][1]["vehicles"] = ["g1v0", "g1v1", "g1v2"]
+    data["groups"][1]["standoff_radius_m"] = 250
+    data["groups"][1]["orbit_sense"] = "cw"
+    for k, v in enumerate(data["vehicles"][3:]):  # the second group spaced on its 250 m circle
+        phase = math.radians(120 * k)
+        v["start"].update(x_m=3000 + 250 * math.cos(phase), y_m=250 * math.sin(phase))
+    run = asyncio.run(fleet_with_companion(data, tmp_path, lockstep=True, time_scale=10.0,
+                                           duration_s=80.0))
+    config = yaml.safe_load((tmp_path / "companion.yaml").read_text(encoding="utf-8"))
+    assert [g["name"] for g in config["groups"]] == ["spaced", "bunched"] and \
+        "target" not in config
+    ticks = read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+    last = {r["vehicle"]: r for r in ticks}
+    assert {n: r["group"] for n, r in last.items()} == {
+        **{f"g0v{k}": "spaced" for k in range(3)}, **{f"g1v{k}": "bunched" for k in range(3)}}
+    assert last["g1v0"]["target"]["x_m"] == pytest.approx(3000.0)
+    assert last["g0v0"]["target"]["x_m"] == pytest.approx(0.0)
+    metrics, _ = ground_truth_metrics(run, 80.0)
+    for name, m in metrics["vehicles"].items():
+        assert m["range_error_max_m"] < 15.0, (name, m)
+    for name, g in metrics["fleet"]["groups"].items():
+        assert g["phase_gap_error_deg_max"] < 20.0, (name, g)
