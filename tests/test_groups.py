@@ -24,6 +24,7 @@ from companion.guidance.params import PHASE_PI
 from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import PositionSample, TelemetryState
 from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
+from sim.suite.measure import tight_measures
 from sim.world.scenario import scenario_from_mapping
 from sim.world.simulator import initial_headings, simulate
 
@@ -183,6 +184,16 @@ def test_scenario_groups_fly_about_their_own_targets_and_are_judged_per_group() 
     assert not any(f.startswith("group spaced") for f in m["failures"])
     # Standoff about each vehicle's own group's target: the spaced group holds its circle.
     assert max(m["vehicles"][f"g0v{k}"]["range_error_max_m"] for k in range(3)) < 5.0
+    # The suite's tight measures take the gaps within each group too: the bunched group
+    # never comes within 5 degrees in 40 s.
+    assert tight_measures(scn, traj, resolved)["phase_ok"] is False
+    alone = _scenario()
+    alone["vehicles"] = alone["vehicles"][:3]
+    alone["groups"] = alone["groups"][:1]
+    scn1 = scenario_from_mapping(alone)
+    res1 = simulate(scn1)
+    assert tight_measures(scn1, res1.trajectory,
+                          scn1.resolved(res1.start_headings_rad))["phase_ok"] is True
 
 
 def test_one_group_flies_as_the_scenario_without_groups() -> None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import weakref
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -147,6 +147,15 @@ def _fleet_grid(traj: Trajectory, period_s: float | None, hold_s: float) -> Flee
     x[~present] = np.nan
     y[~present] = np.nan
     return FleetGrid(t_grid, tuple(names), x, y, tx, ty, present)
+
+
+def sub_grid(grid: FleetGrid, names: Sequence[str]) -> FleetGrid:
+    """The rows of ``grid`` of these vehicles (a target group's), in the grid's order."""
+    wanted = set(names)
+    rows = [i for i, v in enumerate(grid.vehicles) if v in wanted]
+    return FleetGrid(grid.t_s, tuple(grid.vehicles[i] for i in rows), grid.x_m[rows],
+                     grid.y_m[rows], grid.target_x_m[rows], grid.target_y_m[rows],
+                     grid.present[rows])
 
 
 def phase_spacing_deg(resolved: Mapping[str, Any]) -> float | None:

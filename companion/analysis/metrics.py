@@ -23,6 +23,7 @@ from companion.analysis.fleet_grid import (
     fleet_grid,
     phase_gaps,
     phase_spacing_deg,
+    sub_grid,
 )
 from companion.analysis.trajectory import Trajectory
 from companion.guidance.arrays import BoolArray, FloatArray
@@ -113,7 +114,7 @@ def compute_metrics(traj: Trajectory, resolved: Mapping[str, Any], *,
         fleet: dict[str, Any] = _phase_fields(grid, spacing_deg, window_start, phase_tol_deg)
     else:
         per = {str(g["name"]): _phase_fields(
-            _sub_grid(grid, [str(v) for v in g["vehicles"]]),
+            sub_grid(grid, [str(v) for v in g["vehicles"]]),
             phase_spacing_deg(g), window_start, phase_tol_deg) for g in groups}
         fleet = {**_phase_aggregate(list(per.values())), "groups": per}
     fleet["min_vehicle_separation_m"] = _min_separation_m(grid)
@@ -153,14 +154,6 @@ def _phase_fields(grid: FleetGrid, spacing_deg: float | None, window_start: floa
         "phase_gap_desired_deg": end_desired,
         "phase_settle_time_s": _settle_time_s(gaps.t_s, phase_ok) if spaced.any() else None,
     }
-
-
-def _sub_grid(grid: FleetGrid, names: list[str]) -> FleetGrid:
-    """The rows of ``grid`` of these vehicles (a group's)."""
-    rows = [grid.vehicles.index(n) for n in names if n in grid.vehicles]
-    return FleetGrid(grid.t_s, tuple(grid.vehicles[i] for i in rows), grid.x_m[rows],
-                     grid.y_m[rows], grid.target_x_m[rows], grid.target_y_m[rows],
-                     grid.present[rows])
 
 
 def _phase_aggregate(parts: list[dict[str, Any]]) -> dict[str, Any]:

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from companion.analysis.clearance import clearance_below, obstacles_from_resolved
-from companion.analysis.fleet_grid import fleet_grid, phase_gaps, phase_spacing_deg
+from companion.analysis.fleet_grid import fleet_grid, phase_gaps, phase_spacing_deg, sub_grid
 from companion.analysis.outputs import RunOutputs, write_run_outputs
 from companion.analysis.trajectory import Trajectory
 from companion.guidance.arrays import BoolArray, FloatArray
@@ -133,10 +133,19 @@ def tight_measures(scn: Scenario, traj: Trajectory, resolved: Mapping[str, Any]
     """The tight criteria's figures and verdict for a run (module docstring)."""
     active = obstacle_active(scn, traj, resolved)
     dist = last_disturbance_s(scn, traj, active)
-    gaps = phase_gaps(fleet_grid(traj), phase_spacing_deg(resolved))
-    spaced = gaps.count >= 2
-    if spaced.any():
-        phase5 = _settle_s(gaps.t_s, ~spaced | (gaps.error_deg <= PHASE_TOL_DEG))
+    # Target groups: phase gaps within each group, the latest group's settle time.
+    groups: list[Mapping[str, Any]] = list(resolved.get("groups") or [])
+    grid = fleet_grid(traj)
+    parts = ([phase_gaps(sub_grid(grid, [str(v) for v in g["vehicles"]]),
+                         phase_spacing_deg(g)) for g in groups] if groups
+             else [phase_gaps(grid, phase_spacing_deg(resolved))])
+    settles: list[float | None] = []
+    for gaps in parts:
+        spaced = gaps.count >= 2
+        if spaced.any():
+            settles.append(_settle_s(gaps.t_s, ~spaced | (gaps.error_deg <= PHASE_TOL_DEG)))
+    if settles:
+        phase5 = None if None in settles else max(s for s in settles if s is not None)
         phase_ok: bool | None = phase5 is not None and phase5 <= dist + SETTLE_BUDGET_S
     else:  # fewer than two vehicles: no phase to keep
         phase5, phase_ok = None, None
@@ -147,8 +156,13 @@ def tight_measures(scn: Scenario, traj: Trajectory, resolved: Mapping[str, Any]
         since = dist + RANGE_TRANSIENT_S
     else:
         since = max(t_end - NEVER_SETTLED_WINDOW_S, dist + RANGE_TRANSIENT_S)
-    err = np.abs(np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m)
-                 - scn.guidance.standoff_radius_m)
+    standoff = np.full(len(traj), scn.guidance.standoff_radius_m)
+    if groups:
+        names, codes = traj.vehicle_codes()
+        radius = {str(v): float(g["standoff_radius_m"]) for g in groups for v in g["vehicles"]}
+        standoff = np.array([radius.get(n, scn.guidance.standoff_radius_m)
+                             for n in names])[codes]
+    err = np.abs(np.hypot(traj.x_m - traj.target_x_m, traj.y_m - traj.target_y_m) - standoff)
     judged = (traj.t_s >= since) & ~active & np.isfinite(err)
     range_err = float(err[judged].max()) if judged.any() else None
     range_ok = range_err is not None and range_err <= RANGE_TOL_M
