@@ -23,6 +23,8 @@ from companion.guidance import ObstacleSet
 from companion.guidance.params import PHASE_PI
 from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import PositionSample, TelemetryState
+from sim.fleet.errors import LaunchError
+from sim.fleet.plans import PortScheme, check_plans, plan_stubs
 from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
 from sim.suite.measure import tight_measures
 from sim.world.scenario import scenario_from_mapping
@@ -288,3 +290,18 @@ def test_the_companion_guides_two_groups_of_stubs_about_their_own_targets(
         assert m["range_error_max_m"] < 15.0, (name, m)
     for name, g in metrics["fleet"]["groups"].items():
         assert g["phase_gap_error_deg_max"] < 20.0, (name, g)
+
+
+def test_a_launch_whose_api_port_is_the_gcs_port_is_refused(tmp_path: Path) -> None:
+    """PX4's port scheme puts the 11th vehicle's API remote port (14540 + 10) on the GCS port
+    14550: that link would take every stub's ground-station traffic (a 24-vehicle swarm run
+    lost g01u2 to it). The plan check refuses it, naming the vehicle and the ways out."""
+    data = yaml.safe_load(SWARM.read_text(encoding="utf-8"))
+    data["vehicles"] = data["vehicles"][:20]
+    data["groups"] = data["groups"][:2]
+    scn = scenario_from_mapping(data)
+    with pytest.raises(LaunchError, match=r"g01u0 API link: remote port 14550 is also the "
+                                          r"stubs' GCS remote port: use --no-gcs"):
+        check_plans(plan_stubs(scn, tmp_path), companion_binds=True)
+    check_plans(plan_stubs(scn, tmp_path, PortScheme(api_bind_base=30000, api_remote_base=31000,
+                                                     gcs=False)), companion_binds=True)

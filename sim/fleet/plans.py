@@ -175,6 +175,14 @@ def check_plans(plans: Sequence[StubPlan], *, companion_binds: bool = False) -> 
             remotes.append((p.gcs_remote, f"{p.vehicle} GCS link"))
         problems += [f"{what}: remote port {port} is out of range (1..65535)"
                      for port, what in remotes if not 1 <= port <= 65535]
+    # PX4's scheme puts vehicle 11's API remote (14540 + 10) on the GCS port (14550): that
+    # vehicle's link would receive every stub's ground-station traffic.
+    gcs_remotes = {p.gcs_remote for p in plans if p.gcs_remote is not None}
+    for p in plans:
+        if p.api_remote in gcs_remotes:
+            problems.append(f"{p.vehicle} API link: remote port {p.api_remote} is also the "
+                            f"stubs' GCS remote port: use --no-gcs, --gcs-remote-port or "
+                            f"--api-remote-base")
     for port, what in claimed.items():
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
             try:
