@@ -180,7 +180,8 @@ def _check_config(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(exc.report("companion check-config"), file=sys.stderr)
         return ExitCode.USAGE
-    print(f"{args.file}: ok ({len(cfg.vehicles)} vehicles, guidance preset "
+    groups = f" in {len(cfg.groups)} target groups" if cfg.groups else ""
+    print(f"{args.file}: ok ({len(cfg.vehicles)} vehicles{groups}, guidance preset "
           f"{cfg.guidance.preset}, {cfg.rates.guidance_hz:g} Hz)")
     return ExitCode.OK
 

@@ -305,3 +305,11 @@ def test_a_launch_whose_api_port_is_the_gcs_port_is_refused(tmp_path: Path) -> N
         check_plans(plan_stubs(scn, tmp_path), companion_binds=True)
     check_plans(plan_stubs(scn, tmp_path, PortScheme(api_bind_base=30000, api_remote_base=31000,
                                                      gcs=False)), companion_binds=True)
+
+
+def test_a_groups_guidance_must_go_with_the_files() -> None:
+    """Each section alone is valid; the group's airspeed floor above the file's ceiling is
+    not, and is refused when the file is checked (not when the companion starts)."""
+    data = _companion(guidance={"airspeed_max_m_s": 22})
+    data["groups"][1]["guidance"] = {"airspeed_min_m_s": 25}
+    assert "groups[1]: its guidance over the file's guidance section:" in _problem(data)

@@ -302,7 +302,8 @@ class CompanionConfig(BaseModel):
             if self.bus is not None:
                 raise ValueError("groups: not supported in distributed mode (bus): one "
                                  "companion per aircraft flies one group")
-            problems = group_problems(self.groups, [v.name for v in self.vehicles])
+            problems = group_problems(self.groups, [v.name for v in self.vehicles],
+                                      self.guidance)
             if problems:
                 raise ValueError("; ".join(problems))
             return self

@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from companion.config.guidance import GuidanceConfig
 from companion.config.names import VEHICLE_NAME_RULE, VehicleName
@@ -74,11 +74,13 @@ class GroupConfig(BaseModel):
         return self
 
 
-def group_problems(groups: Sequence[GroupConfig], vehicle_names: Sequence[str], *,
+def group_problems(groups: Sequence[GroupConfig], vehicle_names: Sequence[str],
+                   guidance: GuidanceConfig | None = None, *,
                    target_required: bool = True) -> list[str]:
     """Why ``groups`` do not partition the file's vehicles (one line each, naming the key):
     a repeated group name, an unknown vehicle, a vehicle in two groups, a vehicle in none, a
-    group without a target (when ``target_required``)."""
+    group without a target (when ``target_required``), a group whose guidance keys do not go
+    with the file's ``guidance`` section."""
     problems: list[str] = []
     names = [g.name for g in groups]
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -87,6 +89,14 @@ def group_problems(groups: Sequence[GroupConfig], vehicle_names: Sequence[str], 
     known = set(vehicle_names)
     owner: dict[str, int] = {}
     for i, g in enumerate(groups):
+        if guidance is not None:
+            try:  # the group's keys over the file's: consistent together too
+                g.guidance_config(guidance)
+            except ValidationError as exc:
+                reasons = "; ".join(e["msg"].removeprefix("Value error, ")
+                                    for e in exc.errors())
+                problems.append(f"groups[{i}]: its guidance over the file's guidance section: "
+                                f"{reasons}")
         if target_required and g.target is None:
             problems.append(f"groups[{i}].target: required (group {g.name} has no target)")
         for v in g.vehicles:

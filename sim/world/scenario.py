@@ -173,7 +173,8 @@ class ScenarioConfig(BaseModel):
         if self.target is not None:
             raise ValueError("target: with groups, each group names its own target "
                              "(groups[i].target): remove the top-level target")
-        problems = group_problems(self.groups, [v.name for v in self.vehicles])
+        problems = group_problems(self.groups, [v.name for v in self.vehicles],
+                                      self.guidance)
         if problems:
             raise ValueError("; ".join(problems))
         return self
