@@ -336,10 +336,13 @@ class FleetService(ServiceRestarts, ServiceBus):
         # reads are independent exchanges (an ACK names its command id; the command client
         # serializes each id): all three at once, not one after another.
         asked = names_of(s.adapter.profile)
-        async with asyncio.TaskGroup() as group:
-            rates_task = group.create_task(timed("rates_wall_s", s.request_rates(rates)))
-            ident_task = group.create_task(timed("identify_wall_s", identified()))
-            params_task = group.create_task(timed("params_wall_s", s.read_params(asked)))
+        try:
+            async with asyncio.TaskGroup() as group:
+                rates_task = group.create_task(timed("rates_wall_s", s.request_rates(rates)))
+                ident_task = group.create_task(timed("identify_wall_s", identified()))
+                params_task = group.create_task(timed("params_wall_s", s.read_params(asked)))
+        except ExceptionGroup as failed:  # (the first step's error, as one after another)
+            raise failed.exceptions[0] from None
         results = rates_task.result()
         if results:
             self._on_event(s, "message rates requested", {"results": results})
