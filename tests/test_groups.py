@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
+from companion.analysis.companion_log import load_companion_log
 from companion.analysis.metrics import compute_metrics
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
@@ -290,6 +291,13 @@ def test_the_companion_guides_two_groups_of_stubs_about_their_own_targets(
         assert m["range_error_max_m"] < 15.0, (name, m)
     for name, g in metrics["fleet"]["groups"].items():
         assert g["phase_gap_error_deg_max"] < 20.0, (name, g)
+    # The companion's own view (`companion plot`): each group judged about its own target.
+    traj, resolved = load_companion_log(tmp_path / "companion")
+    assert [g["standoff_radius_m"] for g in resolved["groups"]] == [300.0, 250.0]
+    own = compute_metrics(traj, resolved, window_s=40.0)
+    assert set(own["fleet"]["groups"]) == {"spaced", "bunched"}
+    for name, m in own["vehicles"].items():
+        assert m["range_error_max_m"] < 15.0, (name, m)
 
 
 def test_a_launch_whose_api_port_is_the_gcs_port_is_refused(tmp_path: Path) -> None:

@@ -20,6 +20,7 @@ from companion.analysis.clearance import obstacle_resolved
 from companion.analysis.trajectory import Trajectory
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
+from companion.config.groups import GroupPlan
 from companion.logs import read_jsonl
 
 SIDECAR = "companion.json"
@@ -79,7 +80,18 @@ def resolved_from_config(config: CompanionConfig) -> dict[str, Any]:
         "standoff_radius_m": params.standoff_radius_m,
         "orbit_sense": params.orbit_sense,
         "phase_spacing_deg": "auto" if spacing is None else math.degrees(spacing),
+        **({"groups": [_group_resolved(config, plan) for plan in config.group_plans()]}
+           if config.groups else {}),
     }
+
+
+def _group_resolved(config: CompanionConfig, plan: GroupPlan) -> dict[str, Any]:
+    """A target group as scenario.resolved.json lists it (what the metrics judge per group)."""
+    params = plan.guidance.to_params()
+    spacing = params.phase_spacing_rad
+    return {"name": plan.name, "vehicles": [config.vehicles[i].name for i in plan.indices],
+            "standoff_radius_m": params.standoff_radius_m, "orbit_sense": params.orbit_sense,
+            "phase_spacing_deg": "auto" if spacing is None else math.degrees(spacing)}
 
 
 def load_companion_log(log_dir: Path) -> tuple[Trajectory, dict[str, Any]]:
