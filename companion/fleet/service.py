@@ -14,14 +14,18 @@ import contextlib
 import logging
 import math
 import time
-from collections.abc import Collection
+from collections.abc import Awaitable, Collection
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from companion import guidance_fast
-from companion.adapters import fleet_params, make_adapter
-from companion.adapters.autopilots import FENCE_PARAMS, resolve_modes
+from companion.adapters.autopilots import (
+    FENCE_PARAMS,
+    AutopilotProfile,
+    ModeResolution,
+    resolve_modes,
+)
 from companion.bus.fleet_bus import FleetBus
 from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch
 from companion.config.companion import CompanionConfig
@@ -29,7 +33,8 @@ from companion.errors import CompanionError
 from companion.estimation.wind import WindSource
 from companion.exit_codes import ExitCode
 from companion.fleet import preflight
-from companion.fleet.fleet_guidance import FleetGuidance, TickResult, tick_record
+from companion.fleet.fleet_guidance import TickResult, tick_record
+from companion.fleet.groups import fleet_groups, group_target_states
 from companion.fleet.run_state import (
     AlreadyRunningError,
     RunLock,
@@ -38,10 +43,12 @@ from companion.fleet.run_state import (
 from companion.fleet.sd_notify import Notifier
 from companion.fleet.service_bus import ServiceBus
 from companion.fleet.service_restarts import ExistingLogs, ServiceRestarts
+from companion.fleet.startup import StartupProgress, start_all
 from companion.guidance import ObstacleSet
 from companion.logs import FolderInUseError, JsonlLog
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.link import LinkError
+from companion.mavlink.standard_modes import ModeDiscovery
 from companion.mavlink.tlog import TlogWriter
 from companion.targets import TargetEstimate, TargetState
 from companion.vehicle.factory import make_session
@@ -50,6 +57,7 @@ from companion.vehicle.protocol import Session
 from companion.vehicle.session import VehicleUnreachableError
 
 log = logging.getLogger("companion")
+T = TypeVar("T")
 
 STALL_WALL_S = 0.05
 """A tick this late (wall s) means the process was stalled (see ``_loop``)."""
@@ -89,14 +97,15 @@ class FleetService(ServiceRestarts, ServiceBus):
         guidance_fast.warm_up()
         self.clock = clock or MissionClock(parse_epoch(config.mission.epoch),
                                            config.mission.time_scale)
-        params = config.guidance.to_params()
-        adapters = [make_adapter(v.adapter, params.turn_rate_max_rad_s)
-                    for v in config.vehicles]
-        self.params, self.formulation_note = fleet_params(params, adapters)
+        # Target groups (one without ``groups``): each its guidance, target and vehicles.
+        self.groups = fleet_groups(config)
+        adapters = self.groups.adapters
+        self.params = self.groups.params[0]
+        self.formulation_note = self.groups.formulation_note
+        self.vehicle_params = self.groups.vehicle_params
         self.obstacles = ObstacleSet.compile([o.to_obstacle(config.origin)
                                               for o in config.obstacles])
-        self.target = (None if config.target is None
-                       else config.target.to_motion(config.origin))
+        self.target = self.groups.targets[0]
         self.stats = RunStats()
         self.jsonl: JsonlLog | None = None
         self.events: JsonlLog | None = None
@@ -124,16 +133,19 @@ class FleetService(ServiceRestarts, ServiceBus):
             self.timeouts_s += [config.bus.neighbour_timeout_s] * config.bus.max_neighbours
             if config.bus.target_from_bus:  # the track is predicted through gaps
                 target_timeout_s = max(target_timeout_s, config.bus.target_max_age_s)
-        self.guidance = FleetGuidance(self.params, self.obstacles, altitudes,
-                                      config.watchdogs.telemetry_timeout_s, target_timeout_s,
-                                      geofence=None if config.geofence is None
-                                      else config.geofence.to_geofence(config.origin))
+        self.guidance = self.groups.guidance(config, self.obstacles, target_timeout_s,
+                                             altitudes)
+        self._group_names: list[str | None] = (
+            [None] * len(self.sessions) if not self.groups.grouped
+            else [self.guidance.group_of(i) for i in range(len(self.sessions))])
         self._fence_state: list[str] = ["inside"] * len(self.sessions)
         self.wind = WindSource(config.wind_m_s)
         self._lock: RunLock | None = None
         self._state: RunState | None = None
         self._state_failed = False
         self._engage_polled_s = -math.inf
+        self._startup_wall_s: dict[str, dict[str, float]] = {}
+        """Per vehicle: wall seconds of its start-up's steps (the "started" event)."""
 
     # -- the run -----------------------------------------------------------------------------
 
@@ -193,16 +205,9 @@ class FleetService(ServiceRestarts, ServiceBus):
         except LinkError as exc:
             log.error("%s", exc)
             return ExitCode.LINK
-        try:
-            await asyncio.gather(*(s.wait_connected() for s in self.sessions))
-        except VehicleUnreachableError as exc:
-            log.error("%s", exc)
-            return ExitCode.UNREACHABLE
-        try:
-            await asyncio.gather(*(self._set_up(s) for s in self.sessions))
-        except PreflightRefusedError as exc:
-            log.error("%s", exc)
-            return ExitCode.PREFLIGHT
+        code = await self._start_vehicles()
+        if code is not None:
+            return code
         keepalive.cancel()  # from now on the guidance loop feeds the watchdog
         self.notifier.ready()
         if self.formulation_note is not None:
@@ -223,6 +228,46 @@ class FleetService(ServiceRestarts, ServiceBus):
             "skipped_ticks": self.stats.skipped_ticks}})
         return ExitCode.OK
 
+    async def _start_vehicles(self) -> int | None:
+        """Every vehicle's start-up (heartbeat, then ``_set_up``) concurrently, bounded and
+        each within its own timeout (companion.fleet.startup); None when all are ready, else
+        the exit code: UNREACHABLE when any vehicle did not answer (or ran out of time),
+        PREFLIGHT when any refused. Every failed vehicle is logged, not only the first."""
+        pre = self.config.preflight
+
+        async def start(s: Session) -> None:
+            t0 = monotonic_s()
+            await s.wait_connected()
+            t1 = monotonic_s()
+            await self._set_up(s)
+            self._on_event(s, "started", {"connect_wall_s": round(t1 - t0, 3),
+                                          "setup_wall_s": round(monotonic_s() - t1, 3),
+                                          **self._startup_wall_s.get(s.name, {})})
+
+        progress = StartupProgress(len(self.sessions), enabled=len(self.sessions) > 1)
+        failures = await start_all(
+            self.sessions, lambda s: s.name, start, concurrency=pre.concurrency,
+            timeout_s=self.clock.wall_duration_s(pre.vehicle_timeout_s), progress=progress)
+        if len(self.sessions) > 1:
+            log.info("vehicles started", extra={"fields": {
+                "vehicles": len(self.sessions), "failed": len(failures),
+                "concurrency": pre.concurrency, "wall_s": round(progress.elapsed_s(), 3)}})
+        unreachable = False
+        for failure in failures:
+            exc = failure.error
+            if isinstance(exc, TimeoutError):
+                unreachable = True
+                log.error("%s: start-up took longer than preflight.vehicle_timeout_s "
+                          "(%g s): failed", failure.name, pre.vehicle_timeout_s)
+            elif isinstance(exc, VehicleUnreachableError | PreflightRefusedError):
+                unreachable = unreachable or isinstance(exc, VehicleUnreachableError)
+                log.error("%s", exc)
+            else:
+                raise exc
+        if not failures:
+            return None
+        return ExitCode.UNREACHABLE if unreachable else ExitCode.PREFLIGHT
+
     def _log_fence(self, result: TickResult) -> None:
         """A geofence event per vehicle when its state changes (not every tick)."""
         fence = result.fence
@@ -240,6 +285,13 @@ class FleetService(ServiceRestarts, ServiceBus):
                     "state": state, "distance_m": round(float(fence.distance_m[i]), 1),
                     "alt_m": round(float(result.altitudes_m[i]), 1)})
 
+    def _target_estimates(self, t_s: float) -> list[TargetEstimate]:
+        """One target per group: each group's scripted target (or the bus's track)."""
+        if not self.groups.grouped:
+            return [self._target_estimate(t_s)]
+        return [TargetEstimate(state, t_s)
+                for state in group_target_states(self.groups.targets, t_s)]
+
     def _target_estimate(self, t_s: float) -> TargetEstimate:
         """The scripted target, or the bus's track (a never-seen track counts as stale from
         mission time -inf, so the fleet loiters where it is until the first detection)."""
@@ -256,23 +308,54 @@ class FleetService(ServiceRestarts, ServiceBus):
         rates = {**self.config.rates.telemetry_hz, **s.adapter.message_rates_hz}
         if not rates.get("EXTENDED_SYS_STATE", 0.0) > 0.0:
             rates["EXTENDED_SYS_STATE"] = 1.0  # the landed state decides engagement
-        results = await s.request_rates(rates)
+        times = self._startup_wall_s.setdefault(s.name, {})
+
+        def names_of(prof: AutopilotProfile) -> list[str]:
+            return list(dict.fromkeys([*prof.preflight_params,
+                                       *FENCE_PARAMS.get(prof.family, ())]))
+
+        async def timed(key: str, step: Awaitable[T]) -> T:
+            t0 = monotonic_s()
+            try:
+                return await step
+            finally:
+                times[key] = round(monotonic_s() - t0, 3)
+
+        async def identified() -> tuple[FirmwareVersion | str | None, ModeDiscovery | None,
+                                        ModeResolution]:
+            # The release and the vehicle's own mode words first: the control mode the
+            # lifecycle asks for and the loss modes it classifies are the vehicle's.
+            firmware, discovery = await s.identify()
+            resolution = resolve_modes(
+                s.adapter.profile, discovery,
+                firmware if isinstance(firmware, FirmwareVersion) else None)
+            s.use_modes(resolution)
+            return firmware, discovery, resolution
+
+        # Rates (SET_MESSAGE_INTERVAL), identification (REQUEST_MESSAGE) and the parameter
+        # reads are independent exchanges (an ACK names its command id; the command client
+        # serializes each id): all three at once, not one after another.
+        asked = names_of(s.adapter.profile)
+        try:
+            async with asyncio.TaskGroup() as group:
+                rates_task = group.create_task(timed("rates_wall_s", s.request_rates(rates)))
+                ident_task = group.create_task(timed("identify_wall_s", identified()))
+                params_task = group.create_task(timed("params_wall_s", s.read_params(asked)))
+        except ExceptionGroup as failed:  # (the first step's error, as one after another)
+            raise failed.exceptions[0] from None
+        results = rates_task.result()
         if results:
             self._on_event(s, "message rates requested", {"results": results})
-        # The release and the vehicle's own mode words first: the control mode the
-        # lifecycle asks for and the loss modes it classifies are the vehicle's.
-        firmware, discovery = await s.identify()
-        resolution = resolve_modes(s.adapter.profile, discovery,
-                                   firmware if isinstance(firmware, FirmwareVersion) else None)
-        s.use_modes(resolution)
-        prof = s.adapter.profile
-        names = [*prof.preflight_params, *FENCE_PARAMS.get(prof.family, ())]
-        params = await s.read_params(list(dict.fromkeys(names)))
+        firmware, discovery, resolution = ident_task.result()
+        params = params_task.result()
+        more = [n for n in names_of(s.adapter.profile) if n not in asked]  # the resolved
+        if more:                                                             # profile's own
+            params.update(await s.read_params(more))
         legacy = s.adapter.profile.fallback_params(params)  # older firmware's names
         if legacy:
             params.update(await s.read_params(legacy))
         s.apply_preflight(params)
-        report = preflight.check(s.adapter, params, self.params,
+        report = preflight.check(s.adapter, params, self.vehicle_params[self.sessions.index(s)],
                                  autopilot=s.telemetry.autopilot,
                                  vehicle_type=s.telemetry.vehicle_type,
                                  guidance_hz=self.config.rates.guidance_hz,
@@ -357,7 +440,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         if now - self._engage_polled_s >= ENGAGE_POLL_S:
             self._engage_polled_s = now
             self._take_engage_request()
-        target = self._target_estimate(t_s)
+        targets = self._target_estimates(t_s)
         # (a vehicle kept from engaging, on the ground say, holds no slot in the spacing)
         commandable = [s.lifecycle.phase not in NOT_COMMANDABLE and s.lifecycle.blocked is None
                        and s.lifecycle.engaged for s in self.sessions]
@@ -366,7 +449,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         if bus is not None:
             telemetry = telemetry + bus.neighbours.telemetry()
             commandable = commandable + bus.neighbours.commandable()
-        result = self.guidance.tick(t_s, now, self.clock.time_scale, telemetry, target,
+        result = self.guidance.tick(t_s, now, self.clock.time_scale, telemetry, targets,
                                     commandable, wind, self.timeouts_s)
         if bus is not None:
             bus.publish_states(t_s, [self._bus_state(bus, result, i, s, t_s)
@@ -402,8 +485,10 @@ class FleetService(ServiceRestarts, ServiceBus):
                     "armed": s.telemetry.armed, "commandable": commandable[i],
                     "blocked": s.lifecycle.blocked,
                     "watchdog": {"telemetry_stale": not result.fresh[i],
-                                 "target_stale": result.target_stale},
+                                 "target_stale": result.target_stale_of(i)},
                     "wind": self.wind.record()})
+                if self._group_names[i] is not None:
+                    record["group"] = self._group_names[i]
                 if bus is not None and bus.config.target_from_bus:
                     record["track"] = bus.tracker.record(t_s)
                 self.jsonl.write(record)
