@@ -5,7 +5,7 @@
 name: paper-gains
 scenario: ../paper.yaml
 seed: 18
-chunk_runs: 50
+chunk_runs: 20
 axes:
   - {key: guidance.phase_gain_1_s, linspace: [0.002, 0.014, 25]}
   - {key: guidance.source_strength_m_s, linspace: [16.0, 31.6, 40]}
