@@ -113,12 +113,15 @@ def test_ardupilot_plane_airspeed_clamped_below_the_guidance_maximum(
 
 
 def test_px4_fixed_wing_offboard_carrot_holds_the_standoff(tmp_path: Path) -> None:
-    """Position-only offboard (type_mask 3576), constant airspeed (formulation B). With the
-    paper's 10 m/s target the relative speed swings 10-30 m/s around the orbit, so phase
-    cannot be held by the radius alone: radius authority 10 m keeps every vehicle within 15 m
-    of 300 m, and the phase spread reached is printed (docs/benchmarks.md records it)."""
+    """Position-only offboard (type_mask 3576), constant airspeed (formulation B) on the
+    circle (``orbit_shift_gain: 0``; the default rate-matched orbit trades the standoff for the
+    gaps and is flown by tests/test_suite_mavlink.py). With the paper's 10 m/s target the
+    relative speed swings 10-30 m/s around the orbit, so phase cannot be held by the radius
+    alone: radius authority 10 m keeps every vehicle within 15 m of 300 m, and the phase
+    spread reached is printed (docs/benchmarks.md records it)."""
     mapping = paper_mapping()
     mapping["guidance"]["radius_phase_max_m"] = 10
+    mapping["guidance"]["orbit_shift_gain"] = 0.0
     run = _run(mapping, tmp_path, "px4-fw-offboard", duration_s=PAPER_RUN_S)
     metrics, _ = ground_truth_metrics(run, PAPER_RUN_S)
     for name, m in metrics["vehicles"].items():
@@ -141,13 +144,19 @@ def test_px4_fixed_wing_offboard_carrot_holds_the_standoff(tmp_path: Path) -> No
 
 
 def test_px4_fixed_wing_offboard_keeps_phase_with_a_slow_target(tmp_path: Path) -> None:
-    """The carrot path with the target at 3 m/s meets the 120 +- 20 degree criterion. Without
-    the paper's obstacles: a 3 m/s target stays among them for the whole run (it reaches
-    y = 1500 m by 500 s), so the circle keeps crossing them and even the kinematic
-    simulator's formulation A misses the criteria there (final range errors 100-340 m)."""
+    """The carrot path on the circle with the paper's radius gain (``orbit_shift_gain: 0``,
+    ``radius_phase_gain_1_s: 0.005``: formulation B as it was before the rate-matched orbit)
+    with the target at 3 m/s meets the paper's criteria, the 15 m standoff among them (the
+    companion presets' gain 0.02 moves the radius 20 m here; their rate-matched orbit would
+    sit up to r_d |v_t| / v0 = 45 m off it by design, guidance.md 8.4). Without the paper's
+    obstacles: a 3 m/s target stays among them for the whole run (it reaches y = 1500 m by
+    500 s), so the circle keeps crossing them and even the kinematic simulator's formulation
+    A misses the criteria there (final range errors 100-340 m)."""
     mapping = paper_mapping()
     mapping["obstacles"] = []
     mapping["target"]["velocity_m_s"] = [0, 3]
+    mapping["guidance"]["orbit_shift_gain"] = 0.0
+    mapping["guidance"]["radius_phase_gain_1_s"] = 0.005
     run = _run(mapping, tmp_path, "px4-fw-offboard")
     metrics, failures = ground_truth_metrics(run, 500.0)
     assert failures == [], (failures, metrics)
