@@ -260,6 +260,7 @@ def test_field_start_headings_are_along_each_groups_own_field() -> None:
         assert abs(math.remainder(psi[i] - (phase + math.pi / 2), 2 * math.pi)) < 0.3
 
 
+@pytest.mark.process
 def test_the_companion_guides_two_groups_of_stubs_about_their_own_targets(
         tmp_path: Path) -> None:
     """`sim fleet --companion` on a 2 x 3 grouped scenario (lockstep, 80 s): the companion
