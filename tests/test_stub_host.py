@@ -138,6 +138,46 @@ def test_host_advance_equals_single_vehicles() -> None:
                          [(0.0, 0.0)])
 
 
+class _TickingClock:
+    """A mission clock a second further on at every reading: the time passes a physics step
+    between any two calls, as on a loaded machine between closing two vehicles."""
+
+    def __init__(self, clock: object, t_s: float) -> None:
+        self._clock, self._t_s = clock, t_s
+
+    def mission_time_s(self) -> float:
+        self._t_s += 1.0
+        return self._t_s
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._clock, name)
+
+
+def test_closing_a_host_writes_every_truth_file_to_one_time(tmp_path: Path) -> None:
+    """Closing vehicle 1 once stepped the whole batch, vehicle 0's truth file already closed
+    (ValueError: I/O operation on closed file, exit code 1 at SIGINT): the host advances
+    once, then closes each server without advancing."""
+    from sim.stub.host import StubHost  # noqa: PLC0415
+
+    epoch = time.time()
+    configs = [StubConfig(instance=i, sysid=i + 1, name=f"uav{i + 1}", airframe="unicycle",
+                          start=StartState(10.0 * i, 0.0, 100.0, 0.0),
+                          epoch_utc=epoch, log_dir=tmp_path / f"uav{i + 1}") for i in range(3)]
+    host = StubHost(configs)
+    host.advance(5.0)
+    clock = _TickingClock(host.clock, 5.0)
+    host.clock = clock  # type: ignore[assignment]
+    for server in host.servers:
+        server.clock = clock  # type: ignore[assignment]
+    host.close()
+    last = []
+    for c in configs:
+        assert c.log_dir is not None
+        with (c.log_dir / "truth.csv").open(encoding="utf-8") as fh:
+            last.append(list(csv.DictReader(fh))[-1]["t_s"])
+    assert len(set(last)) == 1 and float(last[0]) == pytest.approx(6.0, abs=0.05), last
+
+
 # -- processes ------------------------------------------------------------------------------
 
 def _start_host(*args: str) -> tuple[ChildProcess, list[str]]:
@@ -241,7 +281,8 @@ def test_one_truth_file_each_at_its_start(tmp_path: Path) -> None:
     try:
         time.sleep(1.5)
     finally:
-        assert child.stop() == 0
+        rc = child.stop()
+    assert rc == 0, child.stderr_text
     expected = [(0.0, 0.0, 0.0), (100.0, 50.0, 1.5), (-20.0, 30.0, -1.0)]
     for i, (x, y, psi) in enumerate(expected):
         with (tmp_path / "log" / f"uav{i + 1}" / "truth.csv").open(encoding="utf-8") as fh:

@@ -301,7 +301,11 @@ class StubHost:
             timer.cancel()
 
     def close(self) -> None:
+        # One batched advance to one time for all, then each server closes without advancing:
+        # a server's own advance would step the whole batch, whose earlier vehicles' truth
+        # files are already closed.
+        self.advance(self.clock.mission_time_s(), True)
         for server in self.servers:
-            server.close()
+            server.close(advance=False)
         for sock in self.sockets:
             sock.close()

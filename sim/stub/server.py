@@ -220,8 +220,11 @@ class StubServer(ProtocolServices):
         return lag_s > (HOUSEKEEPING_S + self.config.physics_step_s
                         + STALL_WALL_S * self.clock.time_scale)
 
-    def close(self) -> None:
-        self.advance(self.clock.mission_time_s(), True)
+    def close(self, *, advance: bool = True) -> None:
+        """Bring the physics to now (unless the caller did: a host advances all its vehicles
+        once, then closes each), close the links and the truth file, write the summary."""
+        if advance:
+            self.advance(self.clock.mission_time_s(), True)
         for link in self.links:
             link.close()
         if self.truth is not None:
