@@ -40,6 +40,12 @@ mode is older than what is known, so it is dropped (``out_of_order``). Heartbeat
 1 Hz; within half a period the sequence has moved by far less than 128 frames, so the
 comparison is safe from wrap-around and losses. Later, or further back, a HEARTBEAT is taken
 (a reboot starts the sequence again)."""
+HEARTBEAT_STALE_FACTOR = 3.0
+"""The link counts as lost when no frame of the autopilot came for the heartbeat timeout, or
+no HEARTBEAT for this many heartbeat timeouts. Liveness by the newest frame: at 1 Hz a
+heartbeat timeout of 3 s is three lost datagrams, so a link losing 30 % of them was declared
+lost about once a minute while its 10-50 Hz telemetry kept coming (the fault matrix's loss-30
+row); the heartbeat alone still bounds how old the known mode may grow."""
 REBOOT_BACKSTEP_S = 10.0
 """A position whose time_boot_ms is less than this far behind the stored one is an overtaken
 datagram (dropped); further back is a reboot (taken)."""
@@ -71,6 +77,8 @@ class TelemetryState:
     heading_arrival_s: float | None = None
     airspeed_m_s: float | None = None
     heartbeat_arrival_s: float | None = None
+    frame_arrival_s: float | None = None
+    """Monotonic arrival of the newest frame of this autopilot, of any message."""
     autopilot: int | None = None
     vehicle_type: int | None = None
     base_mode: int = 0
@@ -108,6 +116,7 @@ class TelemetryState:
             if kind == "HEARTBEAT":
                 self.wrong_sysids[msg.get_srcSystem()] += 1
             return None
+        self.frame_arrival_s = arrival_s
         if kind == "HEARTBEAT" and self._overtaken(int(msg.get_seq()), arrival_s):
             self.out_of_order[kind] += 1  # a mode older than the one known: never act on it
             self.rejects[kind] += 1
@@ -265,6 +274,18 @@ class TelemetryState:
         if self.heartbeat_arrival_s is None:
             return math.inf
         return (now_s - self.heartbeat_arrival_s) * time_scale
+
+    def link_age_s(self, now_s: float, time_scale: float) -> float:
+        """Mission seconds since the newest frame of the autopilot (inf if none)."""
+        if self.frame_arrival_s is None:
+            return math.inf
+        return (now_s - self.frame_arrival_s) * time_scale
+
+    def link_lost(self, now_s: float, time_scale: float, timeout_s: float) -> bool:
+        """No frame of the autopilot for ``timeout_s`` mission seconds, or no HEARTBEAT for
+        HEARTBEAT_STALE_FACTOR times that (see the constant)."""
+        return (self.link_age_s(now_s, time_scale) > timeout_s
+                or self.heartbeat_age_s(now_s, time_scale) > HEARTBEAT_STALE_FACTOR * timeout_s)
 
     def state_age_s(self, now_s: float, time_scale: float) -> float:
         """Mission seconds since the older of position and heading arrived (inf if none)."""

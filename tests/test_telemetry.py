@@ -52,6 +52,25 @@ def test_heading_mode_and_staleness() -> None:
     assert tel.heartbeat_age_s(5.3, 10.0) == pytest.approx(3.0)  # mission seconds at K = 10
 
 
+def test_the_link_lives_by_its_newest_frame_and_the_heartbeat_bounds_it() -> None:
+    """Lost: no frame of the autopilot for the timeout, or no HEARTBEAT for three timeouts;
+    frames of other systems or components keep nothing alive."""
+    enc, rt = _msgs()
+    tel = TelemetryState(3, ORIGIN)
+    assert tel.link_lost(0.0, 1.0, 3.0)  # nothing heard
+    tel.update(rt(enc.heartbeat_encode(2, 12, 1, 0, 4)), 0.0)
+    for t in range(1, 9):  # attitude at 1 Hz, no heartbeat after t = 0
+        tel.update(rt(enc.attitude_encode(1000 * t, 0.0, 0.0, 0.0, 0, 0, 0)), float(t))
+        assert not tel.link_lost(t + 0.5, 1.0, 3.0), t
+    assert tel.link_lost(9.01, 1.0, 3.0)  # heartbeat 9.01 s old: past 3 x 3 s
+    assert tel.link_age_s(8.2, 10.0) == pytest.approx(2.0)  # mission seconds at K = 10
+    assert tel.link_age_s(10.0, 1.0) == pytest.approx(2.0)
+    assert tel.link_lost(11.01, 1.0, 3.0)  # silent for 3.01 s
+    other, rt_other = _msgs(sysid=7)
+    tel.update(rt_other(other.attitude_encode(0, 0.0, 0.0, 0.0, 0, 0, 0)), 11.0)
+    assert tel.link_age_s(11.0, 1.0) == pytest.approx(3.0)  # another system's frame: no
+
+
 def test_other_systems_components_and_bad_fields_are_not_used() -> None:
     enc, rt = _msgs(sysid=7)
     tel = TelemetryState(3, ORIGIN)

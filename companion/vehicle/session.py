@@ -336,12 +336,16 @@ class VehicleSession(SessionCommanding):
         while True:
             self._send(self.codec.encoder.heartbeat_encode(
                 MavType.ONBOARD_CONTROLLER, MavAutopilot.INVALID, 0, 0, MavState.ACTIVE))
-            age = self.telemetry.heartbeat_age_s(monotonic_s(), self.clock.time_scale)
+            now = monotonic_s()
             if (self._connected.is_set() and not self._lost
-                    and age > self.watchdogs.heartbeat_timeout_s):
+                    and self.telemetry.link_lost(now, self.clock.time_scale,
+                                                 self.watchdogs.heartbeat_timeout_s)):
+                age = self.telemetry.heartbeat_age_s(now, self.clock.time_scale)
+                link_age = self.telemetry.link_age_s(now, self.clock.time_scale)
                 self._lost = True
                 event = self.lifecycle.on_link_lost()
-                self._event(event or "heartbeat lost", age_s=round(age, 2))
+                self._event(event or "heartbeat lost", age_s=round(age, 2),
+                            link_age_s=round(link_age, 2))
             await self.clock.sleep(period_s)
 
     # -- connection and set-up ---------------------------------------------------------------
