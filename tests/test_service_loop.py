@@ -3,11 +3,15 @@
 from __future__ import annotations
 
 import asyncio
+import json
+import time
+from pathlib import Path
 
 import pytest
 
 from companion.config.companion import CompanionConfig
 from companion.fleet.service import FleetService
+from companion.logs import JsonlLog
 from sim.fleet.ports import free_udp_port
 
 LATE_WALL_S = 0.03  # each wake-up this late: a busy machine, under a tick (50 ms) behind
@@ -44,3 +48,37 @@ async def test_a_late_tick_is_stamped_with_when_it_ran(monkeypatch: pytest.Monke
     # still one tick per period on average: late wake-ups are not a slower schedule
     span_s = stamps[-1][0] - stamps[0][0]
     assert span_s < 19 * 0.05 + 0.1, span_s
+
+
+async def test_an_overrun_skips_ticks_and_logs_one_event(monkeypatch: pytest.MonkeyPatch,
+                                                         tmp_path: Path) -> None:
+    """A tick that takes six periods: the ticks it missed are skipped (no burst of catch-up
+    ticks) and events.jsonl says so once, with the counts."""
+    cfg = CompanionConfig.model_validate({
+        "target": {"start_m": [0, 0], "velocity_m_s": [0, 0]},
+        "vehicles": [{"name": "uav1", "link": f"udpin://127.0.0.1:{free_udp_port()}",
+                      "sysid": 1}]})
+    service = FleetService(cfg, dry_run=True, log_dir=None, source="test")
+    service.events = JsonlLog(tmp_path / "events.jsonl", flush_every_s=0.0)
+    walls: list[float] = []
+    stop = asyncio.Event()
+
+    def tick(t_s: float) -> None:
+        walls.append(time.monotonic())
+        if len(walls) == 5:
+            time.sleep(0.3)  # six periods of 50 ms
+        if len(walls) >= 15:
+            stop.set()
+
+    monkeypatch.setattr(service, "_tick", tick)
+    await asyncio.wait_for(service._loop(stop), 10.0)
+    service.events.close()
+    # a burst would run the six missed ticks at once: within 100 ms of the stall's end the
+    # schedule has room for two ticks (three with the one due at once)
+    stall_end = walls[4] + 0.3
+    assert sum(stall_end <= w < stall_end + 0.1 for w in walls) <= 3, walls
+    assert service.stats.overruns >= 1 and service.stats.skipped_ticks >= 4, service.stats
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    overruns = [e for e in events if e["event"] == "loop overrun"]
+    assert len(overruns) == 1, events  # the run is shorter than OVERRUN_EVENT_EVERY_S
+    assert overruns[0]["took_s"] >= 0.3 and overruns[0]["skipped_ticks"] >= 4, overruns

@@ -62,6 +62,8 @@ T = TypeVar("T")
 STALL_WALL_S = 0.05
 """A tick this late (wall s) means the process was stalled (see ``_loop``)."""
 DRAIN_PASSES = 64
+OVERRUN_EVENT_EVERY_S = 5.0
+"""Mission seconds between two ``loop overrun`` events (each counts what came between)."""
 ENGAGE_POLL_S = 1.0  # wall seconds between looks for a `companion engage` request
 """Event-loop passes given to queued input after a stall (a datagram per socket each)."""
 
@@ -107,6 +109,8 @@ class FleetService(ServiceRestarts, ServiceBus):
                                               for o in config.obstacles])
         self.target = self.groups.targets[0]
         self.stats = RunStats()
+        self._overruns_unreported = self._skipped_unreported = 0
+        self._next_overrun_event_s = -math.inf
         self.jsonl: JsonlLog | None = None
         self.events: JsonlLog | None = None
         self.tlogs: list[TlogWriter] = []
@@ -411,7 +415,8 @@ class FleetService(ServiceRestarts, ServiceBus):
             self.stats.ticks += 1
             self.notifier.watchdog()  # a stalled loop stops these: systemd restarts us
             elapsed_mission = (monotonic_s() - started) * self.clock.time_scale
-            if elapsed_mission > period:
+            overran = elapsed_mission > period
+            if overran:
                 self.stats.overruns += 1
                 cpu_mission = (time.process_time() - cpu_started) * self.clock.time_scale
                 log.warning("loop overrun", extra={"fields": {
@@ -419,10 +424,31 @@ class FleetService(ServiceRestarts, ServiceBus):
                     "cpu_s": round(cpu_mission, 4)}})
             t_next += period
             now = self.clock.mission_time_s()
+            skipped = 0
             if now > t_next + period:  # fell behind: skip, never burst
                 skipped = int((now - t_next) / period)
                 self.stats.skipped_ticks += skipped
                 t_next += skipped * period
+            if overran or skipped:
+                self._overrun_event(now, elapsed_mission, skipped)
+
+    def _overrun_event(self, t_s: float, took_s: float, skipped: int) -> None:
+        """A ``loop overrun`` event in events.jsonl: at most one per OVERRUN_EVENT_EVERY_S
+        (mission), with the overruns and skipped ticks since the last one, so that a machine
+        that cannot keep up is on record without an event per tick."""
+        self._overruns_unreported += 1
+        self._skipped_unreported += skipped
+        if t_s < self._next_overrun_event_s:
+            return
+        self._next_overrun_event_s = t_s + OVERRUN_EVENT_EVERY_S
+        if self.events is not None:
+            self.events.write({
+                "t_s": round(t_s, 3), "vehicle": None, "event": "loop overrun",
+                "took_s": round(took_s, 4), "overruns": self._overruns_unreported,
+                "skipped_ticks": self._skipped_unreported,
+                "overruns_total": self.stats.overruns,
+                "skipped_total": self.stats.skipped_ticks})
+        self._overruns_unreported = self._skipped_unreported = 0
 
     async def _sleep_until(self, t_s: float, stop: asyncio.Event) -> None:
         delay = self.clock.wall_delay_s(t_s)
