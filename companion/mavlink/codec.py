@@ -25,6 +25,7 @@ from typing import Any
 
 from companion.errors import CompanionError
 from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
+from companion.mavlink.fastpath import DECODERS, ENCODERS
 from companion.mavlink.signing import Signing
 
 # pymavlink's MAVLink_bad_data reasons -> short keys for counters.
@@ -40,6 +41,8 @@ _V2_MARKER = 0xFD
 _V2_MIN_LEN = 12
 """A MAVLink 2 frame's header (10) and CRC (2) around its payload."""
 _SIGNATURE_LEN = 13
+_FAST_OK = not getattr(mavlink2, "MAVLINK_IGNORE_CRC", 0)
+"""The fast paths check CRCs; a pymavlink told to ignore them keeps its own path."""
 
 
 _NEW_STREAM_SLACK = 6000 * 1000
@@ -154,6 +157,15 @@ class MavlinkCodec:
 
     def pack(self, msg: MAVLinkMessage) -> bytes:
         """Serialise one message as a MAVLink 2 frame; raises EncodeError on bad field values."""
+        encoder = self.encoder
+        fast = ENCODERS.get(type(msg)) if self.signing is None and _FAST_OK else None
+        if fast is not None:
+            try:
+                frame = fast(msg, encoder.seq, encoder.srcSystem, encoder.srcComponent)
+            except (struct.error, TypeError, ValueError, OverflowError) as exc:
+                raise EncodeError(f"cannot pack {msg.get_type()}: {exc}") from exc
+            encoder.seq = (encoder.seq + 1) % 256
+            return frame
         if self.signing is not None:
             self.signing.advance(self.encoder)
         try:
@@ -173,6 +185,20 @@ class MavlinkCodec:
             # The usual datagram, one whole MAVLink 2 frame: what parse_buffer does for it
             # (same decode, same counters) without its byte-stream state machine.
             parser.total_bytes_received += n
+            fast = (DECODERS.get(datagram[7] | (datagram[8] << 8) | (datagram[9] << 16))
+                    if not datagram[2] and parser.signing.secret_key is None and _FAST_OK
+                    else None)
+            if fast is not None:
+                # A hot message's unsigned frame (no signing to check): fastpath's decode,
+                # the same message and counters as pymavlink's.
+                msg = fast(datagram)
+                parser.total_packets_received += 1
+                if msg is None:
+                    parser.total_receive_errors += 1
+                    out.rejects.append("bad_crc")
+                else:
+                    out.messages.append(msg)
+                return out
             try:
                 item = parser.decode(bytearray(datagram))
             except MAVLinkError as exc:
