@@ -7,8 +7,8 @@ decode: ``codec`` is ``MavlinkCodec.decode`` on one datagram (what udp.py calls 
 companion.mavlink.fastpath), both with the parser counters kept. Signed frames are packed
 with rising timestamps and each decoded once (a signed frame cannot be replayed).
 encode: ``codec`` is ``MavlinkCodec.pack``, ``pymavlink`` is ``msg.pack(encoder)``.
-Best of ``--repeat`` runs of ``--loops`` calls each, so other load on the machine inflates
-figures less.
+Best of ``--repeat`` short runs of ``--loops`` calls each, timed in process CPU time, so
+other load on the machine (preemption) inflates the figures less.
 """
 
 from __future__ import annotations
@@ -59,9 +59,9 @@ def setpoints(enc: Any) -> list[MAVLinkMessage]:
 def best_us(fn: Callable[[], None], loops: int, repeat: int) -> float:
     best = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter_ns()
+        t0 = time.process_time_ns()
         fn()
-        best = min(best, (time.perf_counter_ns() - t0) / loops / 1000.0)
+        best = min(best, (time.process_time_ns() - t0) / loops / 1000.0)
     return best
 
 
@@ -125,8 +125,8 @@ def encode_row(msg: MAVLinkMessage, loops: int, repeat: int) -> tuple[float, flo
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--loops", type=int, default=5000)
-    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--loops", type=int, default=500)
+    ap.add_argument("--repeat", type=int, default=60)
     args = ap.parse_args(argv)
     loops, repeat = args.loops, args.repeat
     print(f"python {sys.version.split()[0]}, load average {os.getloadavg()[0]:.2f}, "
