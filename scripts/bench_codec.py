@@ -20,9 +20,11 @@ import time
 from collections.abc import Callable
 from typing import Any
 
+from companion.config.geo import GeoOrigin
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.signing import Signing
+from companion.telemetry import TelemetryState
 
 KEY = bytes(range(32))
 
@@ -123,6 +125,23 @@ def encode_row(msg: MAVLinkMessage, loops: int, repeat: int) -> tuple[float, flo
     return best_us(via_codec, loops, repeat), best_us(via_pymavlink, loops, repeat)
 
 
+def receive_row(frames: list[bytes], loops: int, repeat: int) -> float:
+    """One datagram through decode and TelemetryState.update (what a session does per
+    frame), averaged over a mix of the telemetry frames."""
+    codec = MavlinkCodec(255, 190)
+    state = TelemetryState(sysid=1, origin=GeoOrigin())
+    rounds = max(1, loops // len(frames))
+
+    def receive() -> None:
+        decode, update = codec.decode, state.update
+        for i in range(rounds):
+            for frame in frames:
+                for msg in decode(frame).messages:
+                    update(msg, float(i))
+
+    return best_us(receive, rounds * len(frames), repeat)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--loops", type=int, default=500)
@@ -148,6 +167,9 @@ def main(argv: list[str] | None = None) -> int:
         ours, theirs = encode_row(msg, loops, repeat)
         print(f"{msg.get_type():<34} {ours:8.2f} {theirs:10.2f}")
     print(f"mean unsigned decode (codec): {sum(rates) / len(rates):.2f} us/msg")
+    frames = [sender.pack(msg) for msg in telemetry(enc)]
+    print(f"receive (decode + TelemetryState.update), mix of the above: "
+          f"{receive_row(frames, loops, repeat):.2f} us/msg")
     return 0
 
 

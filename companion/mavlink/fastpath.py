@@ -1,13 +1,15 @@
 """Decode and encode of the hot MAVLink 2 messages without pymavlink's generic per-frame work.
 
-pymavlink's ``MAVLink.decode`` costs tens of microseconds a frame (header struct, slices, a CRC
-object, the field reorder loop, an ``__init__`` chain); at 200 vehicles of 15-30 frames/s
-that alone was a large part of a core. Here one unsigned MAVLink 2 frame of a known hot
-message is checked and unpacked with everything precomputed per message id, and the result
-is a real instance of pymavlink's message class whose attributes equal what
+pymavlink's ``MAVLink.decode`` does generic work per frame (header struct, slices, a CRC
+object, the field reorder loop, an ``__init__`` chain of keyword-rich constructors; many small
+calls, which a profiler inflates further); the companion pays it for every frame of every
+vehicle. Here one unsigned MAVLink 2 frame of a known hot message goes through straight-line
+code generated once per message id (CRC, ``struct.Struct`` unpack, attribute stores), and the
+result is a real instance of pymavlink's message class whose attributes equal what
 ``MAVLink.decode`` would have set (same ``__dict__``, same order), so ``isinstance``, tlog,
-``get_msgbuf`` and ``to_dict`` keep working. tests/test_codec_fast.py holds the two paths to
-identical results for random fields and random corruptions.
+``get_msgbuf`` and ``to_dict`` keep working. The setpoint messages are packed the same way.
+tests/test_codec_fast.py holds both paths to pymavlink's results for random fields and random
+corruptions; scripts/bench_codec.py measures them (docs/benchmarks.md).
 
 Anything this module does not cover (signed frames, unknown ids, other messages) stays on
 pymavlink's path in :class:`companion.mavlink.codec.MavlinkCodec`.
@@ -15,6 +17,7 @@ pymavlink's path in :class:`companion.mavlink.codec.MavlinkCodec`.
 
 from __future__ import annotations
 
+import keyword
 import struct
 from collections.abc import Callable
 from typing import Any
@@ -93,7 +96,9 @@ def _compile(src: str, name: str, env: dict[str, Any]) -> Any:
 
 
 def _names_ok(cls: type[MAVLinkMessage]) -> bool:
-    return all(str(n).isidentifier() for n in (*cls.fieldnames, *cls.ordered_fieldnames))
+    # Field names become attribute names in generated source: no keyword, nothing else.
+    return all(str(n).isidentifier() and not keyword.iskeyword(str(n))
+               for n in (*cls.fieldnames, *cls.ordered_fieldnames))
 
 
 def _header_lines(obj: str, mlen: str, seq: str, sysid: str, compid: str, msg_id: int,
