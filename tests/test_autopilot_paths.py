@@ -17,7 +17,7 @@ import pytest
 
 from companion.analysis.metrics import RANGE_TOLERANCE_M
 from sim.fleet.run import FleetRun
-from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl, read_ticks
 from tests.scenarios import ROOT, paper_mapping
 
 pytestmark = pytest.mark.process
@@ -42,7 +42,7 @@ def _events(run: FleetRun) -> list[dict[str, Any]]:
 
 
 def _ticks(run: FleetRun) -> list[dict[str, Any]]:
-    return read_jsonl(run.out_dir / "companion" / "ticks.jsonl")
+    return read_ticks(run.out_dir / "companion" / "ticks.jsonl")
 
 
 def _summary(run: FleetRun, vehicle: str) -> dict[str, Any]:

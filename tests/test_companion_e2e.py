@@ -17,7 +17,7 @@ import pytest
 from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
 from sim.fleet.run import FleetRun
-from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl, read_ticks
 from tests.helpers.mav_client import MavClient
 from tests.scenarios import ROOT, paper_mapping
 
@@ -39,7 +39,7 @@ each vehicle, before its first setpoint went out), about 3x."""
 
 def test_paper_scenario_over_udp_meets_the_criteria(paper_run: FleetRun) -> None:
     _assert_paper_criteria(paper_run)
-    ticks = read_jsonl(paper_run.out_dir / "companion" / "ticks.jsonl")
+    ticks = read_ticks(paper_run.out_dir / "companion" / "ticks.jsonl")
     unsent = [r for r in ticks if r["setpoint"] is None]
     assert len(unsent) <= UNSENT_TICKS_MAX_FRACTION * len(ticks), unsent[:10]
 
@@ -62,7 +62,7 @@ def _assert_paper_criteria(paper_run: FleetRun) -> None:
     gaps = metrics["fleet"]["phase_gap_deg"]
     assert 100 <= gaps["min"] <= gaps["max"] <= 140
     assert all(m["min_clearance_m"] > 0 for m in metrics["vehicles"].values())
-    ticks = read_jsonl(paper_run.out_dir / "companion" / "ticks.jsonl")
+    ticks = read_ticks(paper_run.out_dir / "companion" / "ticks.jsonl")
     sent = [r for r in ticks if r["setpoint"] is not None]
     assert len(sent) > 0.9 * len(ticks)  # (real time: a stalled machine pauses the stream)
     # The launcher ended the companion with SIGTERM: end-of-mission Hold, logs flushed, exit 0.
@@ -121,7 +121,7 @@ def test_dry_run_commands_nothing_and_logs_a_setpoint_every_tick(tmp_path: Path)
         assert not summary["commands_by_id"]
         assert "SET_MODE" not in received
         assert received.get("HEARTBEAT", 0) > 0  # the companion was there, read-only
-    ticks = read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+    ticks = read_ticks(tmp_path / "companion" / "ticks.jsonl")
     by_vehicle: dict[str, list[dict[str, Any]]] = {}
     for r in ticks:
         by_vehicle.setdefault(r["vehicle"], []).append(r)
@@ -160,7 +160,7 @@ def test_telemetry_watchdog_stops_setpoints_and_the_resume_policy(tmp_path: Path
     run = asyncio.run(fleet_with_companion(
         mapping, tmp_path, time_scale=1.0, duration_s=36.0, lead_s=4.0, edit_companion=edit,
         stub_extra_by_vehicle={"uav2": ["--telemetry-outage", "30,2"]}, lockstep=False))
-    ticks = [r for r in read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+    ticks = [r for r in read_ticks(tmp_path / "companion" / "ticks.jsonl")
              if r["vehicle"] == "uav2"]
     sent_times = [r["t_s"] for r in ticks if r["setpoint"] is not None]
     before = [t for t in sent_times if t < 32.0]
@@ -214,7 +214,7 @@ def test_offboard_refusals_are_retried_and_a_takeover_is_final(tmp_path: Path) -
     assert len(requests) >= 3
     assert [r["result"] for r in requests[:2]] == ["TEMPORARILY_REJECTED"] * 2
     assert any(e["event"] == "offboard confirmed" for e in uav2)
-    uav1 = [r for r in read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+    uav1 = [r for r in read_ticks(tmp_path / "companion" / "ticks.jsonl")
             if r["vehicle"] == "uav1"]
     # Lockstep: the last setpoint at 40.01 s, "taken-over" from the tick at 40.06 s (the Hold
     # at 40.0 s reaches the stub at the next step); 0.2 s is ~3x that.
@@ -242,7 +242,7 @@ def test_wind_unknown_to_the_companion_is_estimated_from_telemetry(tmp_path: Pat
 
     run = asyncio.run(fleet_with_companion(mapping, tmp_path, lockstep=True, time_scale=10.0,
                                            duration_s=150.0, edit_companion=edit))
-    ticks = read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+    ticks = read_ticks(tmp_path / "companion" / "ticks.jsonl")
     late = [r["wind"] for r in ticks if r["t_s"] >= 60.0]
     assert late and all(w["source"] == "estimate" for w in late)
     assert all(math.dist((w["x_m_s"], w["y_m_s"]), (-5.0, 0.0)) < 1.0 for w in late)

@@ -23,7 +23,7 @@ from sim.fleet.plans import PortScheme, plan_stubs, widen_for_time_scale
 from sim.fleet.ports import free_port_bases
 from sim.fleet.processes import ManagedProcess
 from sim.fleet.run import FleetRun
-from sim.fleet.runs import read_jsonl
+from sim.fleet.runs import read_jsonl, read_ticks
 from sim.net import LOOPBACK
 from sim.world.scenario import scenario_from_mapping
 from tests.scenarios import paper_mapping
@@ -72,7 +72,7 @@ def test_serial_vehicle_is_guided_like_the_udp_one(tmp_path: Path) -> None:
     run = asyncio.run(_run(tmp_path))
     cfg = yaml.safe_load((tmp_path / "companion.yaml").read_text())
     assert cfg["vehicles"][1]["link"].startswith("serial:///dev/pts/")
-    ticks = read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+    ticks = read_ticks(tmp_path / "companion" / "ticks.jsonl")
     sent = {v: sum(1 for r in ticks if r["vehicle"] == v and r["setpoint"] is not None)
             for v in ("uav2", "uav3")}
     assert sent["uav3"] > 0.9 * DURATION_S * 20 * 0.9

@@ -26,7 +26,7 @@ from sim.fleet.broker import MONITOR, OPERATOR
 from sim.fleet.lockstep import STEP_MISSION_S
 from sim.fleet.processes import ManagedProcess
 from sim.fleet.run import FleetRun
-from sim.fleet.runs import distributed_fleet, ground_truth_metrics, read_jsonl
+from sim.fleet.runs import distributed_fleet, ground_truth_metrics, read_jsonl, read_ticks
 from tests.scenarios import paper_mapping
 
 pytestmark = pytest.mark.process
@@ -35,7 +35,7 @@ TIME_SCALE = 5.0
 
 
 def _ticks(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:
-    return read_jsonl(run.out_dir / f"companion-{vehicle}" / "ticks.jsonl")
+    return read_ticks(run.out_dir / f"companion-{vehicle}" / "ticks.jsonl")
 
 
 def _events(run: FleetRun, vehicle: str) -> list[dict[str, Any]]:

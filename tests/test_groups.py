@@ -26,7 +26,7 @@ from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import PositionSample, TelemetryState
 from sim.fleet.errors import LaunchError
 from sim.fleet.plans import PortScheme, check_plans, plan_stubs
-from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_ticks
 from sim.suite.measure import tight_measures
 from sim.world.scenario import scenario_from_mapping
 from sim.world.simulator import initial_headings, simulate
@@ -281,7 +281,7 @@ def test_the_companion_guides_two_groups_of_stubs_about_their_own_targets(
     config = yaml.safe_load((tmp_path / "companion.yaml").read_text(encoding="utf-8"))
     assert [g["name"] for g in config["groups"]] == ["spaced", "bunched"] and \
         "target" not in config
-    ticks = read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+    ticks = read_ticks(tmp_path / "companion" / "ticks.jsonl")
     last = {r["vehicle"]: r for r in ticks}
     assert {n: r["group"] for n, r in last.items()} == {
         **{f"g0v{k}": "spaced" for k in range(3)}, **{f"g1v{k}": "bunched" for k in range(3)}}

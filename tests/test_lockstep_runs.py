@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 
 from sim.fleet.run import FleetRun
-from sim.fleet.runs import fleet_with_companion, ground_truth_metrics
+from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_ticks
 from tests.scenarios import PAPER_RUN_S, paper_mapping
 
 pytestmark = pytest.mark.process
@@ -46,8 +46,7 @@ def test_two_lockstep_runs_give_identical_trajectories_and_tick_logs(
                            (-1, b"", b""))
             pytest.fail(f"{name} differs between two lockstep runs at line {k + 1}: "
                         f"{x[:300]!r} vs {y[:300]!r} (lengths {len(first)}, {len(second)})")
-    ticks = [json.loads(line) for line in
-             (a.out_dir / "companion" / "ticks.jsonl").read_text().splitlines()]
+    ticks = read_ticks(a.out_dir / "companion" / "ticks.jsonl")
     # the companion ran its whole mission in virtual time (its own end, 1 s after the run's)
     assert ticks[-1]["t_s"] >= DURATION_S
     assert sum(r["setpoint"] is not None for r in ticks) > 0.9 * len(ticks)

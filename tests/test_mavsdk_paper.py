@@ -15,7 +15,13 @@ import numpy as np
 import pytest
 
 from sim.fleet.run import FleetRun
-from sim.fleet.runs import fleet_with_companion, ground_truth_metrics, read_jsonl, run_digest
+from sim.fleet.runs import (
+    fleet_with_companion,
+    ground_truth_metrics,
+    read_jsonl,
+    read_ticks,
+    run_digest,
+)
 from tests.scenarios import paper_mapping
 
 pytestmark = pytest.mark.process
@@ -68,7 +74,7 @@ def test_paper_scenario_on_the_mavsdk_link_meets_the_criteria(paper_mavsdk: Pape
 def test_paper_run_on_mavsdk_streamed_and_ended_in_hold(paper_mavsdk: PaperRun) -> None:
     run = paper_mavsdk.run
     log_dir = run.out_dir / "companion"
-    ticks = read_jsonl(log_dir / "ticks.jsonl")
+    ticks = read_ticks(log_dir / "ticks.jsonl")
     sent = [r for r in ticks if r["setpoint"] is not None]
     assert len(sent) > 0.9 * len(ticks), run_digest(run)
     assert all(r["setpoint"]["call"] == "set_velocity_ned" for r in sent)

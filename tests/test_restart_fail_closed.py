@@ -17,7 +17,7 @@ import pytest
 from companion.mavlink.enums import MavCmd, MavResult
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode
 from sim.fleet.run import FleetRun
-from sim.fleet.runs import fleet_with_companion, read_jsonl
+from sim.fleet.runs import fleet_with_companion, read_jsonl, read_ticks
 from tests.helpers.mav_client import MavClient
 from tests.scenarios import ROOT, paper_mapping
 
@@ -110,7 +110,7 @@ def test_a_restart_never_retakes_a_vehicle_a_pilot_took(tmp_path: Path, state_fi
                                            duration_s=END_S, gcs=True, during=during,
                                            edit_companion=systemd_like))
     _, down_at, up_s = run.restarts[-1]
-    ticks = read_jsonl(log_dir / "ticks.jsonl")
+    ticks = read_ticks(log_dir / "ticks.jsonl")
     events = read_jsonl(log_dir / "events.jsonl")
     # The restarted companion's ticks: by wall time (each companion's mission starts at its
     # own start, ``epoch: now``), in lockstep the run's virtual wall time.

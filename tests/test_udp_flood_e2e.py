@@ -18,7 +18,7 @@ from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.enums import MavAutopilot, MavModeFlag
 from companion.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, pack_custom_mode
 from sim.fleet.run import FleetRun
-from sim.fleet.runs import fleet_with_companion, read_jsonl
+from sim.fleet.runs import fleet_with_companion, read_jsonl, read_ticks
 from tests.scenarios import paper_mapping
 
 pytestmark = pytest.mark.process
@@ -84,7 +84,7 @@ def test_a_flood_from_many_ports_and_sysids_never_gets_a_setpoint(tmp_path: Path
         for s in socks:
             s.close()
     assert received == [0] * FLOOD_SOCKETS, "flood sockets were answered"
-    ticks = read_jsonl(tmp_path / "companion" / "ticks.jsonl")
+    ticks = read_ticks(tmp_path / "companion" / "ticks.jsonl")
     events: list[dict[str, Any]] = read_jsonl(tmp_path / "companion" / "events.jsonl")
     assert not [e for e in events if "takeover" in e["event"]], "the spoofed mode was believed"
     for p in run.plans:

@@ -1,7 +1,8 @@
 """Reading a companion's log folder (``companion run --log DIR``) for analysis.
 
 ``ticks.jsonl`` (with its rotated older files ``ticks.1.jsonl`` ..., read oldest first) holds
-one record per vehicle per guidance tick: the companion's own view (its
+a record per vehicle per guidance tick (``companion.tick_log``: either format, read in the
+per-vehicle shape): the companion's own view (its
 telemetry, extrapolated to the tick, and its target estimate), dry-run or live. This turns it
 into the trajectory table and a resolved scenario, so that the same metrics and figures as for
 simulated and stub runs can be drawn from it (``companion plot``).
@@ -21,7 +22,7 @@ from companion.analysis.trajectory import Trajectory
 from companion.config import ConfigError, validate
 from companion.config.companion import CompanionConfig
 from companion.config.groups import GroupPlan
-from companion.logs import read_jsonl
+from companion.tick_log import read_ticks
 
 SIDECAR = "companion.json"
 TICKS = "ticks.jsonl"
@@ -42,8 +43,8 @@ def trajectory_from_ticks(path: Path) -> Trajectory:
         "t_s", "vehicle", "x_m", "y_m", "h_m", "psi_rad", "airspeed_m_s", "turn_rate_rad_s",
         "target_x_m", "target_y_m")}
     # a rotated log: ticks.N.jsonl ... ticks.jsonl, oldest first (none: open fails as before);
-    # a line that is not JSON is a ValueError naming the file and the line
-    for rec in read_jsonl(path):
+    # a line that is not JSON is a ValueError naming the file and the line; either format
+    for rec in read_ticks(path):
         state = rec.get("state")
         if not state:
             continue

@@ -163,6 +163,9 @@ class LoggingConfig(BaseModel):
     jsonl: bool = True
     tlog: bool = True
     level: Literal["debug", "info", "warning", "error"] = "info"
+    tick_format: Literal[1, 2] = Field(2, description="ticks.jsonl's format: 2 one columnar "
+                                                      "line per tick, 1 one line per vehicle "
+                                                      "per tick (docs/operations.md)")
     # Size-based rotation of the JSONL logs and tlogs (companion.logs.Rotation): the defaults
     # (100 MB x 5 files per log) hold a couple of hours of a 3-vehicle mission at 20 Hz.
     max_file_mb: float = Field(100.0, gt=0, description="rotate a log file beyond this size "

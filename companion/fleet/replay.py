@@ -25,13 +25,14 @@ from companion.exit_codes import ExitCode
 from companion.fleet.fleet_guidance import tick_record
 from companion.fleet.groups import fleet_groups, group_target_states
 from companion.guidance import ObstacleSet
-from companion.logs import FolderInUseError, JsonlLog, prepare_output_folder, read_jsonl
+from companion.logs import FolderInUseError, JsonlLog, prepare_output_folder
 from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.enums import COMPANION_COMPID
 from companion.mavlink.tlog import read_tlog_set
 from companion.targets import TargetEstimate
 from companion.telemetry import HEARTBEAT_REORDER_WINDOW_S, TelemetryState
+from companion.tick_log import read_ticks
 from companion.vehicle.lifecycle import NOT_COMMANDABLE
 
 log = logging.getLogger("companion.replay")  # (its name before the move: logs unchanged)
@@ -58,7 +59,7 @@ def _ticks(path: Path) -> tuple[list[tuple[float, float]], set[tuple[float, str]
     idle: set[tuple[float, str]] = set()
     if not path.exists():
         raise FileNotFoundError(path)
-    for rec in read_jsonl(path):  # a rotated set in order; a line not JSON: ValueError
+    for rec in read_ticks(path):  # a rotated set in order, either format; not JSON: ValueError
         if "wall_s" in rec:
             seen.setdefault(rec["t_s"], rec["wall_s"])
             sp = rec.get("setpoint")

@@ -456,6 +456,7 @@ class FleetService(ServiceRestarts, ServiceBus):
                                      for i, s in enumerate(self.sessions)])
         if result.fence is not None:
             self._log_fence(result)
+        records: list[dict[str, Any]] = []
         for i, s in enumerate(self.sessions):
             setpoint = result.setpoints[i]
             # A dry run sends nothing: it logs what it would send were the vehicle airborne.
@@ -491,5 +492,7 @@ class FleetService(ServiceRestarts, ServiceBus):
                     record["group"] = self._group_names[i]
                 if bus is not None and bus.config.target_from_bus:
                     record["track"] = bus.tracker.record(t_s)
-                self.jsonl.write(record)
+                records.append(record)
+        if self.jsonl is not None and records:
+            self._write_ticks(records)
         self._save_state()

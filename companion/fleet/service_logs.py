@@ -13,6 +13,7 @@ from companion.clock import MissionClock
 from companion.config.companion import CompanionConfig
 from companion.logs import JsonlLog, failure_info, start_new_file
 from companion.mavlink.tlog import TlogWriter, write_sidecar
+from companion.tick_log import tick_line
 from companion.vehicle.protocol import Session
 from companion.vehicle.session import VehicleSession
 
@@ -59,6 +60,15 @@ class ServiceLogs:
         if self.events is not None:
             self.events.write({"t_s": t_s, "vehicle": None, "event": event, **info})
 
+    def _write_ticks(self, records: list[dict[str, Any]]) -> None:
+        """One tick's per-vehicle records: one columnar line (format 2), or a line each (1)."""
+        assert self.jsonl is not None
+        if self.config.logging.tick_format == 1:
+            for record in records:
+                self.jsonl.write(record)
+        else:
+            self.jsonl.write(tick_line(records))
+
     def _open_logs(self) -> None:
         """Every log, only once the folder's lock is held (a second companion refused by it
         must not touch the first one's files); earlier runs' files are kept
@@ -92,6 +102,8 @@ class ServiceLogs:
         write_sidecar(path, {
             "epoch_utc": self.clock.epoch_utc, "time_scale": self.clock.time_scale,
             "dry_run": self.dry_run, "source": self.source,
+            # (what this start writes; each line says its own, the reader goes by the line)
+            "tick_format": self.config.logging.tick_format,
             "config": json.loads(self.config.model_dump_json()),
             "vehicles": [{"name": s.name, "sysid": s.config.sysid, "link": s.config.link,
                           "tlog": s.tlog.path.name if isinstance(s, VehicleSession)

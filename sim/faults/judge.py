@@ -18,7 +18,7 @@ from companion.analysis.trajectory import Trajectory
 from sim.faults.catalog import Fault, impair_for
 from sim.faults.results import FaultResult
 from sim.fleet.run import FleetRun
-from sim.fleet.runs import ground_truth_metrics, read_jsonl
+from sim.fleet.runs import ground_truth_metrics, read_jsonl, read_ticks
 
 ARM_COMMAND = "400"        # MAV_CMD_COMPONENT_ARM_DISARM
 SET_MODE_COMMAND = "176"   # MAV_CMD_DO_SET_MODE
@@ -38,7 +38,7 @@ def _ticks(logs: dict[str, Path], vehicle: str) -> list[dict[str, Any]]:
     path = logs[vehicle] / "ticks.jsonl"
     if not path.exists():
         return []
-    return [r for r in read_jsonl(path) if r.get("vehicle") == vehicle]
+    return [r for r in read_ticks(path) if r.get("vehicle") == vehicle]
 
 
 def _events(logs: dict[str, Path]) -> list[dict[str, Any]]:

@@ -15,6 +15,7 @@ from typing import Any
 import yaml
 
 from companion import logs as companion_logs
+from companion import tick_log
 from companion.analysis.metrics import compute_metrics
 from sim.fleet.companion_config import companion_config_mapping, companion_process
 from sim.fleet.ground import ground_start_lead_s
@@ -33,6 +34,12 @@ def read_jsonl(path: Path) -> list[dict[str, Any]]:
     return list(companion_logs.read_jsonl(path, rotated=False, skip_bad=True))
 
 
+def read_ticks(path: Path) -> list[dict[str, Any]]:
+    """Every per-vehicle record of one ``ticks.jsonl`` file, whichever its format
+    (companion.tick_log.read_ticks, this file only, bad lines skipped as by read_jsonl)."""
+    return list(tick_log.read_ticks(path, rotated=False, skip_bad=True))
+
+
 ROUTINE_EVENTS = frozenset({
     "connected", "message rates requested", "preflight", "streaming setpoints", "arm",
     "offboard confirmed", "OFFBOARD requested", "end of mission", "resources"})
@@ -46,7 +53,7 @@ def run_digest(run: FleetRun, *, events_kept: int = 30) -> str:
     log_dir = run.out_dir / "companion"
     unsent: dict[str, dict[str, int]] = {}
     ticks = log_dir / "ticks.jsonl"
-    for r in read_jsonl(ticks) if ticks.exists() else []:
+    for r in read_ticks(ticks) if ticks.exists() else []:
         if r.get("setpoint") is None:
             per = unsent.setdefault(str(r.get("vehicle")), {})
             per[str(r.get("lifecycle"))] = per.get(str(r.get("lifecycle")), 0) + 1

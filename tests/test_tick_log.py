@@ -1,0 +1,129 @@
+"""companion.tick_log: the v2 columnar tick line holds every v1 record exactly, and the one
+reader gives the same per-vehicle records from v1, v2, mixed and rotated files."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from companion.analysis.companion_log import trajectory_from_ticks
+from companion.logs import JsonlError, JsonlLog, Rotation, json_line, rotated_set
+from companion.tick_log import expand, read_ticks, tick_line
+
+# a record as FleetService._tick writes it (from a lockstep paper run)
+REAL = json.loads(
+    '{"state":{"x_m":969.9106,"y_m":1079.2359,"h_m":99.9999,"psi_rad":2.8354},'
+    '"state_age_s":0.025,"target":{"x_m":-400.0,"y_m":167.0,"vx_m_s":0.0,"vy_m_s":10.0},'
+    '"phase_rad":0.5875,"range_m":1645.8522,"phase_error_rad":2.1533,'
+    '"desired_heading_rad":2.836,"airspeed_m_s":28.1067,"turn_rate_rad_s":-0.0235,'
+    '"climb_rate_m_s":0.0,"flags":{"emergency":false,"stagnation":false,"target_guard":false,'
+    '"obstacles_active":1,"safety_override":false,"infeasible":false,'
+    '"infeasible_reasons":[]},"field_speed_m_s":20.0,"vehicle":"uav1","t_s":16.7,'
+    '"wall_s":1767225616.7,"sysid":1,"setpoint":{"type_mask":1479,"frame":"LOCAL_NED",'
+    '"vx_north_m_s":8.4561,"vy_east_m_s":-26.8045,"vz_down_m_s":-0.0,'
+    '"yaw_rate_rad_s":0.02352},"lifecycle":"offboard","mode":[6,0],"armed":true,'
+    '"commandable":true,"blocked":null,"watchdog":{"telemetry_stale":false,'
+    '"target_stale":false},"wind":{"x_m_s":0.0,"y_m_s":0.0,"source":"config"}}')
+
+
+def _tick(t_s: float, n: int) -> list[dict[str, Any]]:
+    """n vehicles at one tick, with what varies between vehicles in a real fleet."""
+    out = []
+    for i in range(n):
+        r = copy.deepcopy(REAL)
+        r.update(vehicle=f"uav{i + 1}", sysid=i + 1, t_s=t_s, wall_s=1767225600.0 + t_s)
+        r["state"]["x_m"] += 10.0 * i + t_s
+        r["flags"]["obstacles_active"] = i % 3
+        r["fence"] = {"clamped": i == 1, "outside": False, "distance_m": 12.5 * i}
+        r["track"] = {"x_m": 1.0, "cov": [[1.0, 0.0], [0.0, 1.0]], "age_s": None}
+        if i % 2:
+            r["group"] = "north"  # (outside a group the key is absent)
+        if i == 1:
+            r["state"] = None  # stale telemetry
+            r["setpoint"] = None
+            r["flags"]["infeasible_reasons"] = ["orbit_speed"]
+        if i == 2:
+            r["setpoint"] = {"dry_run": True, "x.y": 1}  # another adapter's keys, a dotted key
+            r["blocked"] = "disarmed"
+            del r["watchdog"]["target_stale"]  # a key one vehicle lacks
+            r["wind"] = {}
+        out.append(r)
+    return out
+
+
+def _ticks(count: int, n: int) -> list[list[dict[str, Any]]]:
+    return [_tick(round(0.05 * k, 4), n) for k in range(count)]
+
+
+def _as_logged(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [json.loads(json_line(r)) for r in records]
+
+
+@pytest.mark.parametrize("n", [1, 2, 3, 7])
+def test_a_v2_line_expands_to_the_v1_records(n: int) -> None:
+    records = _tick(1.25, n)
+    line = json.loads(json_line(tick_line(records)))
+    assert line["v"] == 2 and line["t_s"] == 1.25 and line["vehicles"][0] == "uav1"
+    assert expand(line) == _as_logged(records)
+
+
+def test_non_finite_values_are_null_in_both_versions() -> None:
+    records = _tick(0.0, 3)
+    records[0]["range_m"] = math.nan
+    records[2]["state"]["h_m"] = math.inf
+    assert expand(json.loads(json_line(tick_line(records)))) == _as_logged(records)
+
+
+def _write(path: Path, ticks: list[list[dict[str, Any]]], version: int,
+           rotation: Rotation | None = None) -> None:
+    log = JsonlLog(path, rotation=rotation)
+    for records in ticks:
+        if version == 1:
+            for r in records:
+                log.write(r)
+        else:
+            log.write(tick_line(records))
+    log.close()
+
+
+def test_v1_v2_mixed_and_rotated_files_read_to_the_same_records(tmp_path: Path) -> None:
+    ticks = _ticks(60, 3)
+    expected = _as_logged([r for records in ticks for r in records])
+    _write(tmp_path / "v1" / "ticks.jsonl", ticks, 1)
+    _write(tmp_path / "v2" / "ticks.jsonl", ticks, 2)
+    # a restart that upgraded the companion: the same file, v1 lines then v2 lines
+    _write(tmp_path / "mixed" / "ticks.jsonl", ticks[:25], 1)
+    _write(tmp_path / "mixed" / "ticks.jsonl", ticks[25:], 2)
+    # rotated: ticks.N.jsonl ... ticks.jsonl, read oldest first (mixed versions too)
+    rotated = tmp_path / "rotated" / "ticks.jsonl"
+    _write(rotated, ticks[:20], 1, Rotation(max_bytes=4000, files=100))
+    _write(rotated, ticks[20:], 2, Rotation(max_bytes=4000, files=100))
+    assert len(rotated_set(rotated)) > 5
+    for kind in ("v1", "v2", "mixed", "rotated"):
+        assert list(read_ticks(tmp_path / kind / "ticks.jsonl")) == expected, kind
+    plain = trajectory_from_ticks(tmp_path / "v1" / "ticks.jsonl")
+    for kind in ("v2", "mixed", "rotated"):
+        other = trajectory_from_ticks(tmp_path / kind / "ticks.jsonl")
+        assert other.t_s.tolist() == plain.t_s.tolist(), kind
+        assert other.x_m.tolist() == plain.x_m.tolist(), kind
+    v1_bytes = (tmp_path / "v1" / "ticks.jsonl").stat().st_size
+    assert (tmp_path / "v2" / "ticks.jsonl").stat().st_size < 0.8 * v1_bytes
+
+
+def test_a_torn_line_and_an_unknown_version(tmp_path: Path) -> None:
+    path = tmp_path / "ticks.jsonl"
+    _write(path, _ticks(3, 2), 2)
+    with path.open("a", encoding="utf-8") as f:
+        f.write('{"v": 2, "vehic\n')  # a killed writer's last line
+    assert len(list(read_ticks(path, skip_bad=True))) == 6
+    with pytest.raises(JsonlError, match="line 4"):
+        list(read_ticks(path))
+    with path.open("a", encoding="utf-8") as f:
+        f.write('{"v": 9, "vehicles": []}\n')
+    with pytest.raises(JsonlError, match="format 9 unknown"):
+        list(read_ticks(path, skip_bad=True))
