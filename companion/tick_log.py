@@ -33,29 +33,45 @@ TICK_FORMAT = 2
 """The version this companion writes by default (``logging.tick_format``)."""
 FORMATS = (1, 2)
 
-_MISSING: Any = object()  # a record without the key (v1 leaves it out)
-_UNDER_NULL: Any = object()  # a key under a dict that is null or absent: nothing to record
+class _Mark:
+    """A place in a column that holds no value (see ABSENT, UNDER_NULL)."""
+
+
+ABSENT: Any = _Mark()
+"""In a column given to :func:`columns_line`: this vehicle's record lacks the key."""
+UNDER_NULL: Any = _Mark()
+"""In a column given to :func:`columns_line`: the dict above this key is null for this
+vehicle (listed in ``none``), so the place holds nothing to read."""
 
 
 def tick_line(records: list[dict[str, Any]]) -> dict[str, Any]:
     """One tick's v1 records (each with ``vehicle``) as one v2 line."""
-    same: dict[str, Any] = {}
-    cols: dict[str, list[Any]] = {}
-    none: dict[str, list[int]] = {}
-    absent: dict[str, list[int]] = {}
     keys = dict.fromkeys(k for r in records for k in r)
     keys.pop("vehicle", None)
-    for key in keys:
-        _column(key, [r.get(key, _MISSING) for r in records], same, cols, none, absent)
+    return columns_line([r["vehicle"] for r in records],
+                        {k: [r.get(k, ABSENT) for r in records] for k in keys})
+
+
+def columns_line(vehicles: list[str], columns: dict[str, list[Any]],
+                 none: dict[str, list[int]] | None = None) -> dict[str, Any]:
+    """One tick as a v2 line from its columns: {path: a value per vehicle}, a path a top-level
+    key or already dotted (``state.x_m``), a value ABSENT or UNDER_NULL or any JSON value, a
+    dict value flattened here; ``none``: the dotted dicts already null per vehicle."""
+    same: dict[str, Any] = {}
+    cols: dict[str, list[Any]] = {}
+    nulls: dict[str, list[int]] = dict(none or {})
+    absent: dict[str, list[int]] = {}
+    for path, values in columns.items():
+        _column(path, values, same, cols, nulls, absent)
     line: dict[str, Any] = {"v": 2}
     for key in ("t_s", "wall_s"):  # (for a reader of raw lines; expand uses same/cols)
         if key in same:
             line[key] = same[key]
-    line["vehicles"] = [r["vehicle"] for r in records]
+    line["vehicles"] = vehicles
     line["same"] = same
     line["cols"] = cols
-    if none:
-        line["none"] = none
+    if nulls:
+        line["none"] = nulls
     if absent:
         line["absent"] = absent
     return line
@@ -63,12 +79,13 @@ def tick_line(records: list[dict[str, Any]]) -> dict[str, Any]:
 
 def _column(path: str, values: list[Any], same: dict[str, Any], cols: dict[str, list[Any]],
             none: dict[str, list[int]], absent: dict[str, list[int]]) -> None:
-    gone = [i for i, v in enumerate(values) if v is _MISSING]
+    kinds = set(map(type, values))  # (one pass in C: the common column is of one kind)
+    marked = _Mark in kinds
+    gone = [i for i, v in enumerate(values) if v is ABSENT] if marked else []
     if gone:
         absent[path] = gone
-    dicts = [v for v in values if type(v) is dict]
-    if dicts and all(type(v) is dict or v is None or v is _MISSING or v is _UNDER_NULL
-                     for v in values):
+    if dict in kinds and kinds <= {dict, type(None), _Mark}:
+        dicts = [v for v in values if type(v) is dict]
         subkeys = dict.fromkeys(k for d in dicts for k in d)
         # (a key with a dot, or only empty dicts, would not round-trip: kept as a value)
         if subkeys and not any("." in k for k in subkeys):
@@ -76,17 +93,18 @@ def _column(path: str, values: list[Any], same: dict[str, Any], cols: dict[str, 
             if nulls:
                 none[path] = nulls
             for k in subkeys:
-                _column(f"{path}.{k}", [v.get(k, _MISSING) if type(v) is dict else _UNDER_NULL
+                _column(f"{path}.{k}", [v.get(k, ABSENT) if type(v) is dict else UNDER_NULL
                                         for v in values], same, cols, none, absent)
             return
     # (under a null dict the value is never read: it does not keep a column from being same)
-    known = [v for v in values if v is not _UNDER_NULL]
-    first = known[0] if known else None
-    kind = type(first)
-    if not gone and all(type(v) is kind and v == first for v in known):
-        same[path] = first
+    known = [v for v in values if v is not UNDER_NULL] if marked else values
+    if not gone and known and len(set(map(type, known)) if marked else kinds) == 1 \
+            and known.count(known[0]) == len(known):
+        same[path] = known[0]
+    elif not known:
+        same[path] = None
     else:
-        cols[path] = [None if v is _MISSING or v is _UNDER_NULL else v for v in values]
+        cols[path] = [None if type(v) is _Mark else v for v in values] if marked else values
 
 
 def expand(line: dict[str, Any]) -> list[dict[str, Any]]:

@@ -6,14 +6,25 @@ from __future__ import annotations
 import copy
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from companion.analysis.companion_log import trajectory_from_ticks
+from companion.config.companion import CompanionConfig
+from companion.config.geo import GeoOrigin
+from companion.fleet.fleet_guidance import FleetGuidance, TickResult, tick_columns, tick_record
+from companion.fleet.service import FleetService
+from companion.geofence import FenceResult
+from companion.guidance import COMPANION_20HZ, ObstacleSet
 from companion.logs import JsonlError, JsonlLog, Rotation, json_line, rotated_set
-from companion.tick_log import expand, read_ticks, tick_line
+from companion.targets import TargetEstimate, TargetState
+from companion.telemetry import PositionSample, TelemetryState
+from companion.tick_log import columns_line, expand, read_ticks, tick_line
+from sim.fleet.ports import free_udp_port
 
 # a record as FleetService._tick writes it (from a lockstep paper run)
 REAL = json.loads(
@@ -127,3 +138,73 @@ def test_a_torn_line_and_an_unknown_version(tmp_path: Path) -> None:
         f.write('{"v": 9, "vehicles": []}\n')
     with pytest.raises(JsonlError, match="format 9 unknown"):
         list(read_ticks(path, skip_bad=True))
+
+
+def _vehicle(sysid: int, x: float, y: float, arrival_s: float) -> TelemetryState:
+    tel = TelemetryState(sysid, GeoOrigin())
+    tel.position = PositionSample(x, y, 100.0 + sysid, 0.0, 20.0, 0.0, arrival_s, arrival_s)
+    tel.heading_rad = math.pi / 2 - 0.1 * sysid
+    tel.heading_arrival_s = arrival_s
+    return tel
+
+
+def _results() -> list[TickResult]:
+    target = TargetEstimate(TargetState(5.0, -3.0, 1.0, 2.0), 10.0)
+    guidance = FleetGuidance(COMPANION_20HZ, ObstacleSet.empty(), [100.0] * 4, 0.5, 2.0)
+    fleet = [_vehicle(1, 300, 0, 9.99), _vehicle(2, -300, 0, 9.99), _vehicle(3, 0, 300, 9.0),
+             _vehicle(4, 1e6, 1e6, 9.99)]
+    live = guidance.tick(10.0, 10.0, 1.0, fleet, target, [True] * 4)
+    stale = guidance.tick(20.0, 20.0, 1.0, fleet, target, [True] * 4)
+    assert not any(stale.fresh)  # (every state null)
+    n = 4
+    fence = FenceResult(np.zeros((n, 2)), np.zeros(n), np.array([True, False, False, True]),
+                        np.zeros(n, bool), np.zeros(n, bool), np.array([False, True] * 2),
+                        np.array([12.34567, -1.0, math.nan, 3.0]))
+    groups = replace(live, fence=fence, vehicle_targets=tuple(
+        TargetState(float(i), 0.0, 0.0, 0.0) for i in range(n)),
+        vehicle_target_stale=(False, True, False, False))
+    return [live, stale, groups]
+
+
+@pytest.mark.parametrize("k", [0, 1, 2])
+def test_the_columns_of_a_tick_are_its_tick_records(k: int) -> None:
+    """What the service writes (tick_columns, no dict per vehicle) reads back as tick_record."""
+    result = _results()[k]
+    names = [f"uav{i + 1}" for i in range(4)]
+    columns, none = tick_columns(result, 4)
+    line = json.loads(json_line(columns_line(names, columns, none)))
+    assert expand(line) == _as_logged([tick_record(result, i, names[i]) for i in range(4)])
+    if k == 0:
+        assert not result.fresh[2] and result.fresh[0]  # (one stale vehicle: state null)
+    # a bus's neighbours come after the own vehicles: only the first n are logged
+    assert expand(json.loads(json_line(columns_line(names[:2], *tick_columns(result, 2))))) \
+        == _as_logged([tick_record(result, i, names[i]) for i in range(2)])
+
+
+def _service_ticks(folder: Path, tick_format: int) -> list[dict[str, Any]]:
+    config = CompanionConfig.model_validate({
+        "target": {"start_m": [0, 0], "velocity_m_s": [0, 0]},
+        "vehicles": [{"name": f"uav{i}", "link": f"udpin://127.0.0.1:{free_udp_port()}",
+                      "sysid": i} for i in (1, 2, 3)],
+        "logging": {"tick_format": tick_format}})
+    service = FleetService(config, dry_run=False, log_dir=folder, source="test")
+    service._claim_log_dir()
+    service._open_logs()
+    try:
+        for k in range(20):
+            service._tick(k * 0.05)
+        service._close_logs()
+    finally:
+        assert service._lock is not None
+        service._lock.release()
+    assert json.loads((folder / "companion.json").read_text())["tick_format"] == tick_format
+    lines = (folder / "ticks.jsonl").read_text(encoding="utf-8").splitlines()
+    assert len(lines) == 20 * (3 if tick_format == 1 else 1)
+    return [{k: v for k, v in r.items() if k != "wall_s"}
+            for r in read_ticks(folder / "ticks.jsonl")]
+
+
+def test_the_service_writes_one_line_per_tick_and_format_1_on_request(tmp_path: Path) -> None:
+    v1 = _service_ticks(tmp_path / "v1", 1)
+    v2 = _service_ticks(tmp_path / "v2", 2)
+    assert len(v2) == 60 and v2 == v1

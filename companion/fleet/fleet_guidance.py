@@ -40,6 +40,7 @@ from companion.guidance import (
 from companion.guidance.safety import reason_names
 from companion.targets import TargetEstimate, TargetState
 from companion.telemetry import TelemetryState
+from companion.tick_log import UNDER_NULL
 
 
 @dataclass(frozen=True)
@@ -355,3 +356,64 @@ def tick_record(result: TickResult, i: int, name: str) -> dict[str, Any]:
                         "alt_outside": bool(fence.alt_outside[i]),
                         "distance_m": f(fence.distance_m[i])}
     return out
+
+
+def _rounded(values: Any, n: int) -> list[float | None]:
+    """tick_record's rounding of the first n values of an array (a list of Python floats)."""
+    return [round(x, 4) if math.isfinite(x) else None
+            for x in np.asarray(values, float)[:n].tolist()]
+
+
+def tick_columns(result: TickResult, n: int) -> tuple[dict[str, list[Any]], dict[str, list[int]]]:
+    """:func:`tick_record`'s fields of the first ``n`` vehicles as columns (for
+    ``companion.tick_log.columns_line``: what a v2 line holds, without a dict per vehicle)
+    and the vehicles whose ``state`` is null. ``tests/test_tick_log.py`` holds them equal."""
+    c = result.commands
+    fresh = result.fresh[:n]
+    stale = [i for i, ok in enumerate(fresh) if not ok]
+
+    def state(values: Any) -> list[Any]:
+        col: list[Any] = _rounded(values, n)
+        for i in stale:
+            col[i] = UNDER_NULL
+        return col
+
+    if result.vehicle_targets is None:
+        targets = [result.target] * n
+    else:
+        targets = list(result.vehicle_targets[:n])
+    reasons: dict[int, list[str]] = {}
+    cols: dict[str, list[Any]] = {
+        "state.x_m": state(result.positions_m[:n, 0]),
+        "state.y_m": state(result.positions_m[:n, 1]),
+        "state.h_m": state(result.altitudes_m), "state.psi_rad": state(result.headings_rad),
+        "state_age_s": _rounded(result.state_age_s, n),
+        "target.x_m": _rounded([t.x_m for t in targets], n),
+        "target.y_m": _rounded([t.y_m for t in targets], n),
+        "target.vx_m_s": _rounded([t.vx_m_s for t in targets], n),
+        "target.vy_m_s": _rounded([t.vy_m_s for t in targets], n),
+        "phase_rad": _rounded(c.phase_rad, n), "range_m": _rounded(c.range_m, n),
+        "phase_error_rad": _rounded(c.phase_error_rad, n),
+        "desired_heading_rad": _rounded(c.heading_rad, n),
+        "airspeed_m_s": _rounded(c.airspeed_m_s, n),
+        "turn_rate_rad_s": _rounded(c.turn_rate_rad_s, n),
+        "climb_rate_m_s": _rounded(c.climb_rate_m_s, n),
+        "flags.emergency": np.asarray(c.emergency[:n], bool).tolist(),
+        "flags.stagnation": np.asarray(c.stagnation[:n], bool).tolist(),
+        "flags.target_guard": np.asarray(c.target_guard[:n], bool).tolist(),
+        "flags.obstacles_active": np.asarray(c.obstacles_active[:n], int).tolist(),
+        "flags.safety_override": np.asarray(c.safety_override[:n], bool).tolist(),
+        "flags.infeasible": np.asarray(c.infeasible[:n], bool).tolist(),
+        "flags.infeasible_reasons": [
+            reasons[code] if code in reasons else reasons.setdefault(code, reason_names(code))
+            for code in np.asarray(c.infeasible_reason[:n], int).tolist()],
+        "field_speed_m_s": _rounded(c.field_speed_m_s, n),
+    }
+    fence = result.fence
+    if fence is not None:
+        cols |= {"fence.clamped": np.asarray(fence.clamped[:n], bool).tolist(),
+                 "fence.outside": np.asarray(fence.outside[:n], bool).tolist(),
+                 "fence.alt_clamped": np.asarray(fence.alt_clamped[:n], bool).tolist(),
+                 "fence.alt_outside": np.asarray(fence.alt_outside[:n], bool).tolist(),
+                 "fence.distance_m": _rounded(fence.distance_m, n)}
+    return cols, ({"state": stale} if stale else {})

@@ -33,7 +33,7 @@ from companion.errors import CompanionError
 from companion.estimation.wind import WindSource
 from companion.exit_codes import ExitCode
 from companion.fleet import preflight
-from companion.fleet.fleet_guidance import TickResult, tick_record
+from companion.fleet.fleet_guidance import TickResult, tick_columns, tick_record
 from companion.fleet.groups import fleet_groups, group_target_states
 from companion.fleet.run_state import (
     AlreadyRunningError,
@@ -51,6 +51,7 @@ from companion.mavlink.link import LinkError
 from companion.mavlink.standard_modes import ModeDiscovery
 from companion.mavlink.tlog import TlogWriter
 from companion.targets import TargetEstimate, TargetState
+from companion.tick_log import ABSENT, columns_line
 from companion.vehicle.factory import make_session
 from companion.vehicle.lifecycle import NOT_COMMANDABLE, Phase
 from companion.vehicle.protocol import Session
@@ -430,6 +431,49 @@ class FleetService(ServiceRestarts, ServiceBus):
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), delay)
 
+    def _log_tick(self, t_s: float, wall: float, result: TickResult, commandable: list[bool],
+                  logged: list[tuple[Any, str, list[int], bool, str | None]]) -> None:
+        """The tick's line of ``ticks.jsonl`` (format 2, ``companion.tick_log``: columns built
+        from the tick's arrays, no dict per vehicle), or format 1's record per vehicle."""
+        assert self.jsonl is not None
+        bus = self.bus
+        wind = self.wind.record()
+        track = (bus.tracker.record(t_s) if bus is not None and bus.config.target_from_bus
+                 else None)
+        n = len(logged)
+        if self.config.logging.tick_format == 1:
+            for i, (s, (sent, phase, mode, armed, blocked)) in enumerate(
+                    zip(self.sessions, logged, strict=True)):
+                record = tick_record(result, i, s.name)
+                record.update({
+                    "t_s": round(t_s, 4), "wall_s": wall, "sysid": s.config.sysid,
+                    "setpoint": sent, "lifecycle": phase, "mode": mode, "armed": armed,
+                    "commandable": commandable[i], "blocked": blocked,
+                    "watchdog": {"telemetry_stale": not result.fresh[i],
+                                 "target_stale": result.target_stale_of(i)},
+                    "wind": wind})
+                if self._group_names[i] is not None:
+                    record["group"] = self._group_names[i]
+                if track is not None:
+                    record["track"] = track
+                self.jsonl.write(record)
+            return
+        columns, none = tick_columns(result, n)
+        columns |= {
+            "t_s": [round(t_s, 4)] * n, "wall_s": [wall] * n,
+            "sysid": [s.config.sysid for s in self.sessions],
+            "setpoint": [row[0] for row in logged], "lifecycle": [row[1] for row in logged],
+            "mode": [row[2] for row in logged], "armed": [row[3] for row in logged],
+            "commandable": commandable[:n], "blocked": [row[4] for row in logged],
+            "watchdog.telemetry_stale": [not fresh for fresh in result.fresh[:n]],
+            "watchdog.target_stale": [result.target_stale_of(i) for i in range(n)],
+            "wind": [wind] * n}
+        if any(g is not None for g in self._group_names):
+            columns["group"] = [ABSENT if g is None else g for g in self._group_names]
+        if track is not None:
+            columns["track"] = [track] * n
+        self.jsonl.write(columns_line([s.name for s in self.sessions], columns, none))
+
     def _tick(self, t_s: float) -> None:
         for s in self.sessions:
             s.poll_input()  # modes queued by a link's own thread, before positions are used
@@ -456,7 +500,7 @@ class FleetService(ServiceRestarts, ServiceBus):
                                      for i, s in enumerate(self.sessions)])
         if result.fence is not None:
             self._log_fence(result)
-        records: list[dict[str, Any]] = []
+        logged: list[tuple[Any, str, list[int], bool, str | None]] = []
         for i, s in enumerate(self.sessions):
             setpoint = result.setpoints[i]
             # A dry run sends nothing: it logs what it would send were the vehicle airborne.
@@ -477,22 +521,9 @@ class FleetService(ServiceRestarts, ServiceBus):
             s.on_tick(t_s, sending)
             if decision.request_offboard:
                 s.request_offboard()
-            if self.jsonl is not None:
-                record = tick_record(result, i, s.name)
-                record.update({
-                    "t_s": round(t_s, 4), "wall_s": wall, "sysid": s.config.sysid,
-                    "setpoint": sent,
-                    "lifecycle": s.lifecycle.phase.value, "mode": list(s.mode_word),
-                    "armed": s.telemetry.armed, "commandable": commandable[i],
-                    "blocked": s.lifecycle.blocked,
-                    "watchdog": {"telemetry_stale": not result.fresh[i],
-                                 "target_stale": result.target_stale_of(i)},
-                    "wind": self.wind.record()})
-                if self._group_names[i] is not None:
-                    record["group"] = self._group_names[i]
-                if bus is not None and bus.config.target_from_bus:
-                    record["track"] = bus.tracker.record(t_s)
-                records.append(record)
-        if self.jsonl is not None and records:
-            self._write_ticks(records)
+            if self.jsonl is not None:  # (as it is now: the phase after this tick's decision)
+                logged.append((sent, s.lifecycle.phase.value, list(s.mode_word),
+                               s.telemetry.armed, s.lifecycle.blocked))
+        if self.jsonl is not None and logged:
+            self._log_tick(t_s, wall, result, commandable, logged)
         self._save_state()

@@ -13,7 +13,6 @@ from companion.clock import MissionClock
 from companion.config.companion import CompanionConfig
 from companion.logs import JsonlLog, failure_info, start_new_file
 from companion.mavlink.tlog import TlogWriter, write_sidecar
-from companion.tick_log import tick_line
 from companion.vehicle.protocol import Session
 from companion.vehicle.session import VehicleSession
 
@@ -59,15 +58,6 @@ class ServiceLogs:
         log.error("%s: %s", event, info["log"], extra={"fields": {"t_s": t_s, **info}})
         if self.events is not None:
             self.events.write({"t_s": t_s, "vehicle": None, "event": event, **info})
-
-    def _write_ticks(self, records: list[dict[str, Any]]) -> None:
-        """One tick's per-vehicle records: one columnar line (format 2), or a line each (1)."""
-        assert self.jsonl is not None
-        if self.config.logging.tick_format == 1:
-            for record in records:
-                self.jsonl.write(record)
-        else:
-            self.jsonl.write(tick_line(records))
 
     def _open_logs(self) -> None:
         """Every log, only once the folder's lock is held (a second companion refused by it
