@@ -53,14 +53,19 @@ def tick_line(records: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def columns_line(vehicles: list[str], columns: dict[str, list[Any]],
-                 none: dict[str, list[int]] | None = None) -> dict[str, Any]:
+                 none: dict[str, list[int]] | None = None,
+                 shared: dict[str, Any] | None = None) -> dict[str, Any]:
     """One tick as a v2 line from its columns: {path: a value per vehicle}, a path a top-level
     key or already dotted (``state.x_m``), a value ABSENT or UNDER_NULL or any JSON value, a
-    dict value flattened here; ``none``: the dotted dicts already null per vehicle."""
+    dict value flattened here; ``none``: the dotted dicts already null per vehicle;
+    ``shared``: {path: the one value every vehicle has} (the tick's time, the wind)."""
     same: dict[str, Any] = {}
     cols: dict[str, list[Any]] = {}
     nulls: dict[str, list[int]] = dict(none or {})
     absent: dict[str, list[int]] = {}
+    for path, value in (shared or {}).items():
+        # (a column of one: all of it goes to same, flattened, and never null or absent)
+        _column(path, [value], same, cols, nulls, absent)
     for path, values in columns.items():
         _column(path, values, same, cols, nulls, absent)
     line: dict[str, Any] = {"v": 2}

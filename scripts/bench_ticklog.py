@@ -6,8 +6,11 @@ made here with ``sim fleet``): each recorded tick's vehicles are cycled to N veh
 each tick is built exactly as FleetService._tick builds it (``tick_record`` from a TickResult
 of those values, then the service's own fields), then written through a JsonlLog to a
 temporary file: v1 one line per vehicle, v2 (``companion.tick_log``) one columnar line per
-tick. Reported per vehicle-tick (µs) and as a share of a core per vehicle at 20 Hz, with the
-bytes per minute at 20 Hz.
+tick. Reported per vehicle-tick (µs: ``build`` the records or columns, ``total`` with
+serialising and writing) and as a share of a core per vehicle at 20 Hz, with the bytes per
+minute at 20 Hz.
+Formats: ``v1`` a line per vehicle; ``v2r`` v2 made from v1 records (``tick_line``); ``v2`` as
+the service writes it (``tick_columns`` from the tick's arrays, ``columns_line``).
 
 Usage: .venv/bin/python scripts/bench_ticklog.py [--sizes 3,50,200] [--ticks PATH] [--seconds 5]
 """
@@ -32,11 +35,11 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from companion.fleet.fleet_guidance import tick_record  # noqa: E402
+from companion.fleet.fleet_guidance import tick_columns, tick_record  # noqa: E402
 from companion.guidance.safety import REASONS  # noqa: E402
 from companion.logs import JsonlLog  # noqa: E402
 from companion.targets import TargetState  # noqa: E402
-from companion.tick_log import read_ticks, tick_line  # noqa: E402
+from companion.tick_log import columns_line, read_ticks, tick_line  # noqa: E402
 
 RATE_HZ = 20.0
 SERVICE_FIELDS = ("t_s", "wall_s", "sysid", "setpoint", "lifecycle", "mode", "armed",
@@ -79,15 +82,17 @@ def tick_input(records: list[dict[str, Any]], n: int) -> tuple[Any, list[dict[st
         state_age_s=col("state_age_s"),
         positions_m=np.array([[_nan(s.get("x_m")), _nan(s.get("y_m"))] for s in states]),
         altitudes_m=col("h_m", states), headings_rad=col("psi_rad", states),
-        fence=None, target_of=lambda i: TargetState(t["x_m"], t["y_m"], t["vx_m_s"],
-                                                    t["vy_m_s"]))
+        fence=None, vehicle_targets=None,
+        target=TargetState(t["x_m"], t["y_m"], t["vx_m_s"], t["vy_m_s"]))
+    result.target_of = lambda i: result.target
+    result.target_stale_of = lambda i: False
     service = [{k: r.get(k) for k in SERVICE_FIELDS} | {"sysid": i + 1}
                for i, r in enumerate(rows)]
     return result, service
 
 
 def build(result: Any, service: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The records as FleetService._tick builds them."""
+    """The records as FleetService._tick builds them for format 1."""
     out = []
     for i, fields in enumerate(service):
         record = tick_record(result, i, f"uav{i + 1}")
@@ -96,23 +101,46 @@ def build(result: Any, service: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def build_columns(result: Any, service: list[dict[str, Any]]) -> dict[str, Any]:
+    """The line as FleetService._log_tick builds it for format 2."""
+    n = len(service)
+    columns, none = tick_columns(result, n)
+    first = service[0]
+    columns |= {
+        "sysid": [f["sysid"] for f in service], "setpoint": [f["setpoint"] for f in service],
+        "lifecycle": [f["lifecycle"] for f in service], "mode": [f["mode"] for f in service],
+        "armed": [f["armed"] for f in service],
+        "commandable": [f["commandable"] for f in service],
+        "blocked": [f["blocked"] for f in service],
+        "watchdog.telemetry_stale": [not x for x in result.fresh[:n]],
+        "watchdog.target_stale": [result.target_stale_of(i) for i in range(n)]}
+    return columns_line([f"uav{i + 1}" for i in range(n)], columns, none,
+                        {k: first[k] for k in ("t_s", "wall_s", "wind")})
+
+
 def measure(ticks: list[list[dict[str, Any]]], n: int, version: int, seconds: float,
             folder: Path) -> dict[str, float]:
     inputs = [tick_input(g, n) for g in ticks]
-    path = folder / f"ticks-{n}-v{version}.jsonl"
+    path = folder / f"ticks-{n}-{version}.jsonl"
     log = JsonlLog(path)
     built = 0
     t_build = t_all = 0.0
     deadline = time.perf_counter() + seconds
     for result, service in itertools.cycle(inputs):
         t0 = time.perf_counter()
-        records = build(result, service)
-        t1 = time.perf_counter()
         if version == 1:
+            records = build(result, service)
+            t1 = time.perf_counter()
             for r in records:
                 log.write(r)
-        else:
+        elif version == 0:  # v2 from v1 records (tick_line): the records' cost stays
+            records = build(result, service)
+            t1 = time.perf_counter()
             log.write(tick_line(records))
+        else:
+            line = build_columns(result, service)
+            t1 = time.perf_counter()
+            log.write(line)
         t2 = time.perf_counter()
         t_build += t1 - t0
         t_all += t2 - t0
@@ -148,14 +176,15 @@ def main() -> None:
         ticks = recorded_ticks(args.ticks or make_run(folder))
         print(f"python {platform.python_version()}, {platform.processor() or platform.machine()}"
               f", load average {os.getloadavg()[0]:.2f}, {len(ticks)} recorded ticks")
-        print(f"{'N':>4} {'v':>2} {'build us':>9} {'total us':>9} {'core %/veh':>10} "
+        print(f"{'N':>4} {'fmt':>3} {'build us':>9} {'total us':>9} {'core %/veh':>10} "
               f"{'MB/min':>8}")
         results = {}
         for n in (int(s) for s in args.sizes.split(",")):
-            for version in (1, 2):
+            for version in (1, 0, 2):
                 r = measure(ticks, n, version, args.seconds, folder)
-                results[f"{n}/v{version}"] = r
-                print(f"{n:>4} {version:>2} {r['build_us']:>9.1f} {r['total_us']:>9.1f} "
+                label = {1: "v1", 0: "v2r", 2: "v2"}[version]
+                results[f"{n}/{label}"] = r
+                print(f"{n:>4} {label:>3} {r['build_us']:>9.1f} {r['total_us']:>9.1f} "
                       f"{r['core_pct_per_vehicle']:>10.3f} {r['mb_per_min']:>8.2f}")
         print(json.dumps(results))
 

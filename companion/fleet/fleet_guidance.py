@@ -359,9 +359,22 @@ def tick_record(result: TickResult, i: int, name: str) -> dict[str, Any]:
 
 
 def _rounded(values: Any, n: int) -> list[float | None]:
-    """tick_record's rounding of the first n values of an array (a list of Python floats)."""
-    return [round(x, 4) if math.isfinite(x) else None
-            for x in np.asarray(values, float)[:n].tolist()]
+    """tick_record's ``round(x, 4)`` (None if not finite) of the first n values, vectorised:
+    Python's round costs ~1.5 us a value, 17 columns of them most of a v2 line's cost.
+
+    rint(x 1e4) / 1e4 is Python's result wherever x 1e4 is not within rounding error of a
+    half (the division is correctly rounded, as is Python's decimal round trip); those few
+    values, and the non-finite ones, take Python's round itself, so the two are equal."""
+    a = np.asarray(values, float)[:n]
+    y = a * 1e4
+    with np.errstate(invalid="ignore"):
+        frac = y - np.floor(y)
+        odd = ~np.isfinite(y) | (np.abs(frac - 0.5) <= 1e-9 * np.maximum(1.0, np.abs(y)))
+    out: list[float | None] = (np.rint(y) / 1e4).tolist()
+    for i in np.flatnonzero(odd).tolist():
+        x = float(a[i])
+        out[i] = round(x, 4) if math.isfinite(x) else None
+    return out
 
 
 def tick_columns(result: TickResult, n: int) -> tuple[dict[str, list[Any]], dict[str, list[int]]]:

@@ -460,19 +460,18 @@ class FleetService(ServiceRestarts, ServiceBus):
             return
         columns, none = tick_columns(result, n)
         columns |= {
-            "t_s": [round(t_s, 4)] * n, "wall_s": [wall] * n,
             "sysid": [s.config.sysid for s in self.sessions],
             "setpoint": [row[0] for row in logged], "lifecycle": [row[1] for row in logged],
             "mode": [row[2] for row in logged], "armed": [row[3] for row in logged],
             "commandable": commandable[:n], "blocked": [row[4] for row in logged],
             "watchdog.telemetry_stale": [not fresh for fresh in result.fresh[:n]],
-            "watchdog.target_stale": [result.target_stale_of(i) for i in range(n)],
-            "wind": [wind] * n}
+            "watchdog.target_stale": [result.target_stale_of(i) for i in range(n)]}
         if any(g is not None for g in self._group_names):
             columns["group"] = [ABSENT if g is None else g for g in self._group_names]
+        shared = {"t_s": round(t_s, 4), "wall_s": wall, "wind": wind}
         if track is not None:
-            columns["track"] = [track] * n
-        self.jsonl.write(columns_line([s.name for s in self.sessions], columns, none))
+            shared["track"] = track
+        self.jsonl.write(columns_line([s.name for s in self.sessions], columns, none, shared))
 
     def _tick(self, t_s: float) -> None:
         for s in self.sessions:
