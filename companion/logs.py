@@ -48,8 +48,8 @@ def json_line(record: dict[str, Any]) -> str:
 
 
 DEFAULT_MAX_FILE_BYTES = 100 * 1000 * 1000
-"""100 MB: a 3-vehicle mission at 20 Hz logs ~50 kB of ticks a mission second, so one file
-holds about half an hour and the default set of 5 a couple of hours (today's missions whole)."""
+"""100 MB: a 3-vehicle mission at 20 Hz logs ~27 kB of ticks a mission second (tick format 2;
+54 kB in format 1), so one file holds about an hour and the default set of 5 about 5 hours."""
 DEFAULT_FILES_KEPT = 5
 
 

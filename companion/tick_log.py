@@ -23,6 +23,7 @@ also across an upgrade): :func:`read_ticks` reads either, line by line.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -104,12 +105,19 @@ def _column(path: str, values: list[Any], same: dict[str, Any], cols: dict[str, 
     # (under a null dict the value is never read: it does not keep a column from being same)
     known = [v for v in values if v is not UNDER_NULL] if marked else values
     if not gone and known and len(set(map(type, known)) if marked else kinds) == 1 \
-            and known.count(known[0]) == len(known):
+            and known.count(known[0]) == len(known) and not _signed_zeros(known):
         same[path] = known[0]
     elif not known:
         same[path] = None
     else:
         cols[path] = [None if type(v) is _Mark else v for v in values] if marked else values
+
+
+def _signed_zeros(values: list[Any]) -> bool:
+    """Both 0.0 and -0.0 among equal values (== holds them one; the log keeps the sign)."""
+    first = values[0]
+    return (type(first) is float and first == 0.0
+            and len({math.copysign(1.0, v) for v in values}) > 1)
 
 
 def expand(line: dict[str, Any]) -> list[dict[str, Any]]:

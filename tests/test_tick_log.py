@@ -16,7 +16,13 @@ import pytest
 from companion.analysis.companion_log import trajectory_from_ticks
 from companion.config.companion import CompanionConfig
 from companion.config.geo import GeoOrigin
-from companion.fleet.fleet_guidance import FleetGuidance, TickResult, tick_columns, tick_record
+from companion.fleet.fleet_guidance import (
+    FleetGuidance,
+    TickResult,
+    _rounded,
+    tick_columns,
+    tick_record,
+)
 from companion.fleet.service import FleetService
 from companion.geofence import FenceResult
 from companion.guidance import COMPANION_20HZ, ObstacleSet
@@ -81,6 +87,18 @@ def test_a_v2_line_expands_to_the_v1_records(n: int) -> None:
     line = json.loads(json_line(tick_line(records)))
     assert line["v"] == 2 and line["t_s"] == 1.25 and line["vehicles"][0] == "uav1"
     assert expand(line) == _as_logged(records)
+    # byte for byte (the sign of a zero too), keys sorted
+    assert [json.dumps(r, sort_keys=True) for r in expand(line)] \
+        == [json.dumps(r, sort_keys=True) for r in _as_logged(records)]
+
+
+def test_signed_zeros_keep_their_sign() -> None:
+    records = _tick(0.0, 2)
+    records[1]["setpoint"] = dict(records[0]["setpoint"], vz_down_m_s=0.0)
+    line = json.loads(json_line(tick_line(records)))
+    assert "setpoint.vz_down_m_s" in line["cols"]
+    assert [json.dumps(r, sort_keys=True) for r in expand(line)] \
+        == [json.dumps(r, sort_keys=True) for r in _as_logged(records)]
 
 
 def test_non_finite_values_are_null_in_both_versions() -> None:
@@ -208,3 +226,15 @@ def test_the_service_writes_one_line_per_tick_and_format_1_on_request(tmp_path: 
     v1 = _service_ticks(tmp_path / "v1", 1)
     v2 = _service_ticks(tmp_path / "v2", 2)
     assert len(v2) == 60 and v2 == v1
+
+
+def test_the_vectorised_rounding_is_pythons_round() -> None:
+    rng = np.random.default_rng(7)
+    values = np.concatenate([
+        rng.normal(0.0, scale, 20_000) for scale in (1e-3, 1.0, 1e3, 1e6)] + [
+        (rng.integers(-10**6, 10**6, 2_000) + 0.5) / 1e4,  # halves at the 5th decimal
+        np.array([math.nan, math.inf, -math.inf, 0.0, -0.0, 1e300, 0.03125, 5e-5, -5e-5])])
+    got = _rounded(values, values.size)
+    expected = [round(float(x), 4) if math.isfinite(x) else None for x in values]
+    assert [None if x is None else (x, math.copysign(1.0, x)) for x in got] \
+        == [None if x is None else (x, math.copysign(1.0, x)) for x in expected]

@@ -167,7 +167,7 @@ class LoggingConfig(BaseModel):
                                                       "line per tick, 1 one line per vehicle "
                                                       "per tick (docs/operations.md)")
     # Size-based rotation of the JSONL logs and tlogs (companion.logs.Rotation): the defaults
-    # (100 MB x 5 files per log) hold a couple of hours of a 3-vehicle mission at 20 Hz.
+    # (100 MB x 5 files per log) hold about 5 hours of a 3-vehicle mission at 20 Hz.
     max_file_mb: float = Field(100.0, gt=0, description="rotate a log file beyond this size "
                                                           "(MB, 10^6 bytes)")
     files_kept: int = Field(5, ge=1, le=1000, description="files kept per log, the active "
