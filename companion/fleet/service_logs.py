@@ -92,6 +92,8 @@ class ServiceLogs:
         write_sidecar(path, {
             "epoch_utc": self.clock.epoch_utc, "time_scale": self.clock.time_scale,
             "dry_run": self.dry_run, "source": self.source,
+            # (what this start writes; each line says its own, the reader goes by the line)
+            "tick_format": self.config.logging.tick_format,
             "config": json.loads(self.config.model_dump_json()),
             "vehicles": [{"name": s.name, "sysid": s.config.sysid, "link": s.config.link,
                           "tlog": s.tlog.path.name if isinstance(s, VehicleSession)
