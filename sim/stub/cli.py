@@ -7,7 +7,8 @@ digits, chmod 600); with ``--require-signing`` unsigned or badly signed input is
 counted, never answered.
 
 ``--count N`` runs N stubs in this process (``sim.stub.host``): one READY line per vehicle, then
-``HOST READY N``.
+``HOST READY N``. ``--vehicles FILE`` runs a host of the vehicles FILE lists, each with its own
+stub options (what ``sim fleet --host-stubs`` gives it).
 """
 
 from __future__ import annotations
@@ -124,6 +125,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --count: the start state of each vehicle, a YAML or JSON list "
                         "of N entries 'X,Y,H,PSI' or [X, Y, H, PSI] (default: --start, each "
                         f"vehicle {HOST_SPACING_M:g} m east of the one before)")
+    p.add_argument("--vehicles", type=Path, default=None, metavar="FILE",
+                   help="run a host of the vehicles FILE lists (YAML or JSON): a list of "
+                        "mappings of this command's options without '--' (e.g. sysid: 2, "
+                        "autopilot: ardupilot, api-bind: 127.0.0.1:14581, start: '1,2,0,0', "
+                        "log: DIR (its own truth.csv), param: {NAME: VALUE}; true for a "
+                        "flag, a list for a repeatable option); options not given come from "
+                        "the command line; not with --count, --starts or --shared-link")
     p.add_argument("--shared-link", action="store_true",
                    help="with --count: all vehicles on one API (and one GCS) socket, --api-bind"
                         " / --api-remote as given, input routed by target_system (0: all)")
@@ -249,6 +257,92 @@ def host_configs_from_args(args: argparse.Namespace) -> list[StubConfig]:
     return configs
 
 
+HOST_ONLY_OPTIONS = ("count", "starts", "vehicles", "shared_link", "coalesce")
+"""Options of the whole host, never of one vehicle of a ``--vehicles`` file."""
+
+
+class _EntryError(ValueError):
+    pass
+
+
+class _EntryParser(argparse.ArgumentParser):
+    """Parses one ``--vehicles`` entry's options: an error is a ValueError, not an exit."""
+
+    def error(self, message: str) -> Any:
+        raise _EntryError(message)
+
+
+def entry_argv(entry: dict[str, Any]) -> list[str]:
+    """A ``--vehicles`` entry as stub options ("--key=value" each: a value may start with
+    "-"); ValueError for a key of the whole host or a value of the wrong kind."""
+    argv: list[str] = []
+    for key, value in entry.items():
+        dest = str(key).replace("-", "_")
+        if dest in HOST_ONLY_OPTIONS:
+            raise ValueError(f"{key}: an option of the whole host, not of one vehicle")
+        opt = "--" + dest.replace("_", "-")
+        if value is True:
+            argv.append(opt)
+        elif value is False or value is None:
+            continue
+        elif isinstance(value, dict):
+            argv += [f"{opt}={k}={v!r}" if isinstance(v, float) else f"{opt}={k}={v}"
+                     for k, v in value.items()]
+        elif isinstance(value, list) and dest != "start":
+            argv += [f"{opt}={_scalar(v)}" for v in value]
+        else:
+            argv.append(f"{opt}={_scalar(value)}")
+    return argv
+
+
+def _scalar(value: Any) -> str:
+    if isinstance(value, list):  # [X, Y, H, PSI] for start
+        return ",".join(_scalar(v) for v in value)
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def vehicle_configs_from_file(args: argparse.Namespace) -> list[StubConfig]:
+    """``--vehicles FILE``: one config per entry, its options over the command line's;
+    ValueError naming the file and the entry."""
+    import yaml  # noqa: PLC0415
+
+    path = args.vehicles
+    if int(args.count) != 1 or args.starts is not None or args.shared_link:
+        raise ValueError("--vehicles lists every vehicle: not with --count, --starts or "
+                         "--shared-link")
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except (OSError, yaml.YAMLError) as exc:
+        raise ValueError(f"--vehicles {path}: cannot read: {exc}".splitlines()[0]) from None
+    if not isinstance(data, list) or not data:
+        raise ValueError(f"--vehicles {path}: expected a list of vehicles (mappings of stub "
+                         "options)")
+    parser = _EntryParser(prog="sim stub", add_help=False)
+    add_arguments(parser)
+    # One epoch for all when none is given (each config would otherwise read the clock).
+    common = replace_ns(args, epoch=wall_s() if args.epoch is None else args.epoch)
+    configs = []
+    for k, entry in enumerate(data):
+        label = f"entry {k}"
+        try:
+            if not isinstance(entry, dict):
+                raise ValueError("expected a mapping of stub options")
+            label += (f" ({entry['name']})" if entry.get("name")
+                      else f" (sysid {entry['sysid']})" if entry.get("sysid") else "")
+            ns = parser.parse_args(entry_argv(entry), namespace=replace_ns(common))
+            config = config_from_args(ns)
+            if "log" not in entry and args.log is not None:  # as --count: DIR/<name>/
+                config = replace(config, log_dir=args.log / config.name)
+            configs.append(config)
+        except ValueError as exc:
+            raise ValueError(f"--vehicles {path}: {label}: {exc}") from None
+    try:
+        _check_distinct(configs)
+    except ValueError as exc:
+        raise ValueError(f"--vehicles {path}: {exc}") from None
+    return configs
+
+
 def replace_ns(args: argparse.Namespace, **changes: Any) -> argparse.Namespace:
     return argparse.Namespace(**{**vars(args), **changes})
 
@@ -259,21 +353,47 @@ def run(args: argparse.Namespace) -> int:
     from sim.stub.groundtruth import TRUTH_FILE, last_truth_row  # noqa: PLC0415
     from sim.stub.process import serve, serve_host  # noqa: PLC0415
 
-    host = int(getattr(args, "count", 1)) != 1 or getattr(args, "starts", None) is not None \
-        or bool(getattr(args, "shared_link", False))
+    vehicles = getattr(args, "vehicles", None) is not None
+    host = vehicles or int(getattr(args, "count", 1)) != 1 \
+        or getattr(args, "starts", None) is not None or bool(getattr(args, "shared_link", False))
     try:
-        configs = host_configs_from_args(args) if host else [config_from_args(args)]
-        for config in configs:
-            make_params(config)  # an unknown or out-of-range --param: one line, exit 2
-            make_signing(config)  # a bad key file: one line naming it, exit 2
-            if config.resume_flight and config.log_dir is not None:
-                last_truth_row(config.log_dir / TRUTH_FILE)  # nothing to resume from: exit 2
+        configs = (vehicle_configs_from_file(args) if vehicles
+                   else host_configs_from_args(args) if host else [config_from_args(args)])
+        for k, config in enumerate(configs):
+            try:
+                make_params(config)  # an unknown or out-of-range --param: one line, exit 2
+                make_signing(config)  # a bad key file: one line naming it, exit 2
+                if config.resume_flight and config.log_dir is not None:
+                    last_truth_row(config.log_dir / TRUTH_FILE)  # nothing to resume: exit 2
+            except ValueError as exc:
+                if not vehicles:
+                    raise
+                raise ValueError(f"--vehicles {args.vehicles}: entry {k} ({config.name}): "
+                                 f"{exc}") from None
     except ValueError as exc:
         print(f"sim stub: {exc}", file=sys.stderr)
         return ExitCode.USAGE
     if host:
         return serve_host(configs, shared=bool(args.shared_link))
     return serve(configs[0])
+
+
+def _check_distinct(configs: list[StubConfig]) -> None:
+    """The vehicles of a ``--vehicles`` host: distinct sysids, bind ports and log folders."""
+    seen: dict[object, str] = {}
+    for c in configs:
+        owned = [(("sysid", c.sysid), f"sysid {c.sysid}"),
+                 *((("bind", a), f"bind address {a[0]}:{a[1]}")
+                   for a in (c.api_bind, c.gcs_bind) if a is not None and a[1] != 0),
+                 *([(("log", c.log_dir), f"log folder {c.log_dir}")] if c.log_dir else [])]
+        for key, what in owned:
+            if key in seen:
+                raise ValueError(f"{c.name}: {what} is also {seen[key]}'s (one host, "
+                                 "distinct vehicles)")
+            seen[key] = c.name
+    if len({(c.physics_step_s, c.epoch_utc, c.time_scale) for c in configs}) != 1:
+        raise ValueError("the vehicles of a host share --epoch, --time-scale and "
+                         "--physics-step (one clock, one physics grid)")
 
 
 def register(subparsers: Any) -> None:
