@@ -29,6 +29,7 @@ from sim.fleet.errors import LaunchError
 from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
 from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC
 from sim.fleet.plans import (
+    HOST_DIR,
     PortScheme,
     StubPlan,
     check_plans,
@@ -97,14 +98,15 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                  adapters: Mapping[str, str] | None = None, distributed: bool = False,
                  impair: Mapping[str, Sequence[str]] | None = None,
                  ground_start: bool = False, lockstep: bool = False,
-                 force: bool = False) -> int:
+                 force: bool = False, host_stubs: bool = False) -> int:
     """Start the fleet (and with ``companion`` one companion guiding it; with
     ``distributed`` a broker, one companion per vehicle and the target publisher instead),
     run until ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs.
     Adapters and ``airframe`` as ``plan_stubs``; ``impair``: vehicle -> ``sim impair``
     options of a proxy between its stub and the companion; ``ground_start``: the stubs start
     on the ground and the launcher arms and takes them off first (sim.fleet.ground); ``lockstep``:
-    on virtual time (sim/fleet/lockstep.py), as fast as the CPU allows, identical every time.
+    on virtual time (sim/fleet/lockstep.py), as fast as the CPU allows, identical every time;
+    ``host_stubs``: every stub in one ``sim stub --vehicles`` process (``FleetRun.host_stubs``).
     The whole plan is checked first (``plan_launch``): a LaunchError before any process.
     Then ``out_dir`` must be new or empty (``force``: cleared), so that ``--force`` never
     clears a folder for a run that cannot start: a LaunchError too."""
@@ -140,7 +142,7 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                    time_scale=time_scale, lead_wall_s=lead_s,
                    frozen=frozen, impair={v: list(o) for v, o in (impair or {}).items()},
                    ground_start=ground_start, report=None if quiet else print,
-                   lockstep=lockstep)
+                   lockstep=lockstep, host_stubs=host_stubs)
     if (companion or distributed) and not quiet and (note := preset_switch(scenario_source)):
         print(note, flush=True)
     if distributed:
@@ -166,6 +168,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
         await run.start()
         if not quiet:
             stubs = [proc for proc in run.processes if proc.name.startswith("stub-")]
+            if host_stubs:  # (one process for all)
+                stubs *= len(plans)
             for p, proc in zip(plans, stubs, strict=False):
                 gcs = (f", GCS {p.gcs_bind}->{p.gcs_remote}" if p.gcs_bind is not None else "")
                 print(f"{p.vehicle}: sysid {p.sysid}, {p.adapter} ({p.autopilot} {p.airframe}), "
@@ -182,7 +186,9 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                 print(f"ground start: the last vehicle was airborne at mission time "
                       f"{last:.1f} s; mission time 0 is epoch {run.epoch_utc:.3f} UTC",
                       flush=True)
-            print(f"fleet up: {len(plans)} stubs, epoch {run.epoch_utc:.3f} UTC, "
+            print(f"fleet up: {len(plans)} stubs"
+                  + (f" in one host process (logs in {out_dir / HOST_DIR})" if host_stubs
+                     else "") + f", epoch {run.epoch_utc:.3f} UTC, "
                   + ("lockstep" if lockstep else f"time scale {time_scale:g}")
                   + ("" if duration_s is None else f", {duration_s:g} mission s"), flush=True)
         until = math.inf if duration_s is None else duration_s

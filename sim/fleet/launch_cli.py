@@ -97,6 +97,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run on virtual time: every process advances one step at a time with "
                         "the others, as fast as the CPU allows, the same every time (needs "
                         "--duration and --companion or --distributed)")
+    p.add_argument("--host-stubs", action="store_true",
+                   help="run every stub in one process (sim stub --vehicles, logs in "
+                        "DIR/stub-host/) with the same ports, sysids, parameters, start states "
+                        "and truth files as one process each; in real time and in lockstep")
     p.add_argument("--no-figures", action="store_true",
                    help="write no PNG figures (the metrics and CSV files still)")
     p.add_argument("--quiet", action="store_true",
@@ -223,7 +227,8 @@ def run(args: argparse.Namespace) -> int:
         return asyncio.run(launch(scn, out, frozen=not args.no_freeze,
                                   figures=not args.no_figures, quiet=args.quiet,
                                   adapter=adapter, adapters=adapters, impair=impair,
-                                  force=args.force, **common))
+                                  force=args.force, host_stubs=args.host_stubs,
+                                  **common))
     except LaunchError as exc:
         _fail(exc)
         return ExitCode.USAGE

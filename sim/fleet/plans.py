@@ -8,12 +8,14 @@ already in use, parameters the stub would refuse)."""
 
 from __future__ import annotations
 
+import argparse
 import math
 import socket
 import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from companion.guidance import ObstacleSet
 from sim.fleet.adapters import (
@@ -221,3 +223,40 @@ def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: fl
     for name, value in plan.params:
         argv.append(f"--param={name}={value!r}")
     return argv + list(extra)
+
+
+HOST_DIR = "stub-host"
+"""A ``--host-stubs`` run's host process: its out.log, err.log and vehicles.json."""
+
+
+def host_entry(argv: Sequence[str]) -> dict[str, Any]:
+    """One stub's options (its command line after ``-m sim.stub``) as an entry of a host's
+    ``--vehicles`` file (``sim stub --vehicles``), values as text: the host parses them as
+    the stub would, so each vehicle's config is the one its own process would have had."""
+    from sim.stub.cli import add_arguments  # noqa: PLC0415 (only a host run needs it)
+
+    parser = argparse.ArgumentParser(add_help=False)
+    add_arguments(parser)
+    actions = {opt: a for a in parser._actions for opt in a.option_strings}
+    entry: dict[str, Any] = {}
+    k = 0
+    while k < len(argv):
+        token = argv[k]
+        opt, sep, value = token.partition("=")
+        action = actions.get(opt)
+        if action is None:
+            raise LaunchError(f"--host-stubs: the host cannot take the stub option {token!r}")
+        key = opt[2:]
+        if action.nargs == 0:
+            entry[key] = True
+            k += 1
+            continue
+        if not sep:
+            value = argv[k + 1]
+            k += 1
+        k += 1
+        if isinstance(action, argparse._AppendAction):
+            entry.setdefault(key, []).append(value)
+        else:
+            entry[key] = value
+    return entry

@@ -27,7 +27,7 @@ from sim.fleet.companion_config import as_restarted
 from sim.fleet.errors import LaunchError
 from sim.fleet.ground_start import vehicle_altitudes
 from sim.fleet.lockstep import STEP_MISSION_S, Authority
-from sim.fleet.plans import StubPlan, check_plans, stub_argv
+from sim.fleet.plans import HOST_DIR, StubPlan, check_plans, host_entry, stub_argv
 from sim.fleet.processes import ManagedProcess, ProcessFailedError
 from sim.net import LOOPBACK
 from sim.world.scenario import Scenario
@@ -76,6 +76,9 @@ class FleetRun:
     authority: Authority | None = None
     broker: Mosquitto | None = None
     """A distributed run's broker (``sim.fleet.runs.distributed_fleet`` sets it)."""
+    host_stubs: bool = False
+    """Every stub in one ``sim stub --vehicles`` process (DIR/stub-host/), each vehicle with
+    the options, ports and log folder its own process would have had."""
 
     @property
     def jitter_scale(self) -> float:
@@ -138,8 +141,9 @@ class FleetRun:
                                   strict=True):
                 self.proxy_ports[plan.vehicle] = _listen_port(
                     await proc.wait_ready(ready_timeout_s))
-            stubs = [ManagedProcess(f"stub-{p.sysid} ({p.vehicle})", self.stub_argv(p),
-                                    p.log_dir, ready_prefix="READY") for p in self.plans]
+            stubs = ([self._host_process()] if self.host_stubs else
+                     [ManagedProcess(f"stub-{p.sysid} ({p.vehicle})", self.stub_argv(p),
+                                     p.log_dir, ready_prefix="READY") for p in self.plans])
             others = self.processes[len(proxies):]
             self.processes[len(proxies):len(proxies)] = stubs
             for proc in stubs if self.ground_start else stubs + others:
@@ -158,7 +162,8 @@ class FleetRun:
         """A real-time run's epoch is fixed before its processes start: a stub that came up
         after it has no ground truth for the mission time it missed. Said on stderr (and kept
         in scenario.resolved.json), since a run on a loaded machine may need a longer lead."""
-        for plan, proc in zip(self.plans, stubs, strict=True):
+        for plan, proc in zip(self.plans, stubs * len(self.plans) if self.host_stubs
+                              else stubs, strict=False):
             if proc.ready_utc is not None and proc.ready_utc > self.epoch_utc:
                 late_s = proc.ready_utc - self.epoch_utc
                 self.late_start_wall_s[plan.vehicle] = round(late_s, 3)
@@ -235,6 +240,26 @@ class FleetRun:
                          time_scale=self.time_scale, frozen=self.frozen and not resume_flight,
                          extra=extra)
 
+    def _host_process(self) -> ManagedProcess:
+        """``sim stub --vehicles``: every stub's own command line as an entry of the host's
+        vehicles.json (so sysids, ports, parameters, start states and truth files are the
+        single stubs'); the host is one lockstep participant, as a single stub is."""
+        folder = self.out_dir / HOST_DIR
+        folder.mkdir(parents=True, exist_ok=True)
+        entries = [host_entry(self.stub_argv(p)[3:]) for p in self.plans]  # (after -m sim.stub)
+        path = folder / "vehicles.json"
+        path.write_text(json.dumps(entries, indent=1) + "\n", encoding="utf-8")
+        return ManagedProcess(f"{HOST_DIR} ({len(self.plans)} vehicles)",
+                              [sys.executable, "-m", "sim.stub", "--vehicles", str(path)],
+                              folder, ready_prefix="HOST READY")
+
+    def _refuse_in_host(self, name_prefix: str, what: str) -> None:
+        """A fault on one stub of a host would take the others with it: refused."""
+        if self.host_stubs and name_prefix.startswith("stub-"):
+            raise LaunchError(f"--host-stubs: cannot {what} {name_prefix} alone: every stub "
+                              "runs in one host process (drop --host-stubs for faults on one "
+                              "stub)")
+
     def _proxy_process(self, plan: StubPlan) -> ManagedProcess:
         """``sim impair`` between this vehicle's stub and the companion's port (api_remote)."""
         folder = plan.log_dir.parent / f"impair-{plan.sysid}"
@@ -264,6 +289,7 @@ class FleetRun:
     async def end_process(self, name_prefix: str) -> None:
         """End one process of the run by pid (a vehicle lost for good, a crash to recover
         from); the run goes on without it."""
+        self._refuse_in_host(name_prefix, "end")
         proc = self.process(name_prefix)
         self.ended_on_purpose.add(proc.name)
         if self.authority is not None:
@@ -273,6 +299,7 @@ class FleetRun:
     async def kill_process(self, name_prefix: str) -> None:
         """A crash of one process (SIGKILL by pid: no clean shutdown); the run goes on
         without it."""
+        self._refuse_in_host(name_prefix, "kill")
         proc = self.process(name_prefix)
         self.ended_on_purpose.add(proc.name)
         if self.authority is not None:
@@ -297,6 +324,7 @@ class FleetRun:
         ``while_down`` runs before the start)
         and wait until it is up. The new process logs to <its log folder>-restart-<k>; a
         stub's summary.json is kept as summary-<k>.json first (its truth.csv goes on)."""
+        self._refuse_in_host(name_prefix, "restart")
         index, proc = next((k, p) for k, p in enumerate(self.processes)
                            if p.name.startswith(name_prefix))
         self.ended_on_purpose.add(proc.name)

@@ -73,8 +73,10 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                 impair: dict[str, list[str]] | None = None,
                 firmwares: dict[str, str] | None = None,
                 duration_s: float | None = None, ground_start: bool = False,
-                lockstep: bool = False, step_mission_s: float = STEP_MISSION_S) -> FleetRun:
-    """The scenario's stubs planned on free ports (not started).
+                lockstep: bool = False, step_mission_s: float = STEP_MISSION_S,
+                host_stubs: bool = False) -> FleetRun:
+    """The scenario's stubs planned on free ports (not started); ``host_stubs``: all in one
+    host process (``FleetRun.host_stubs``).
 
     ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
     ``plan_stubs`` takes them: a name is the default (a vehicle's own ``adapter`` key in the
@@ -103,7 +105,7 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
     return FleetRun(scn, out, plans, epoch_utc=epoch, time_scale=time_scale, lead_wall_s=lead_s,
                     frozen=not ground_start, ground_start=ground_start,
                     stub_extra_by_vehicle=stub_extra_by_vehicle or {}, impair=impair or {},
-                    lockstep=lockstep, step_mission_s=step_mission_s)
+                    lockstep=lockstep, step_mission_s=step_mission_s, host_stubs=host_stubs)
 
 
 async def fly(run: FleetRun, duration_s: float,
@@ -150,15 +152,16 @@ async def fleet_with_companion(
         adapter: str | dict[str, str] | None = None, airframe: str | None = None,
         impair: dict[str, list[str]] | None = None,
         firmwares: dict[str, str] | None = None, ground_start: bool = False,
-        lockstep: bool = False, step_mission_s: float = STEP_MISSION_S) -> FleetRun:
+        lockstep: bool = False, step_mission_s: float = STEP_MISSION_S,
+        host_stubs: bool = False) -> FleetRun:
     """The scenario's stubs (+ one companion guiding them all) for ``duration_s`` mission
-    seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair``, ``firmwares`` and
-    ``ground_start``. Returns the finished run."""
+    seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair``, ``firmwares``,
+    ``ground_start`` and ``host_stubs``. Returns the finished run."""
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
                       gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe,
                       impair=impair, firmwares=firmwares, duration_s=duration_s,
                       ground_start=ground_start, lockstep=lockstep,
-                      step_mission_s=step_mission_s)
+                      step_mission_s=step_mission_s, host_stubs=host_stubs)
     if companion:
         cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
                                        time_scale=time_scale, duration_s=duration_s + 1.0,

@@ -219,7 +219,9 @@ class StubHost:
         self.vehicles = [s.vehicle for s in self.servers]
         self.clock = self.servers[0].clock
         self._step_s = configs[0].physics_step_s
-        self._grid_k = -1
+        self._grid_k: int | None = None
+        """The last grid index advanced to (None: none yet; before the epoch, as a fleet's
+        lead has it, indexes are negative)."""
         self._marked: set[int] = set()
         self._wake = asyncio.Event()
         self.sockets: list[SharedSocket] = []
@@ -231,7 +233,7 @@ class StubHost:
         """Every vehicle to the last grid time <= t_s, one batched physics step per grid
         time (a no-op within a step)."""
         k = math.floor(t_s / self._step_s)  # as VehicleCore.advance_to reckons its grid
-        if k <= self._grid_k:
+        if self._grid_k is not None and k <= self._grid_k:
             return
         self._grid_k = k
         advance_all(self.vehicles, t_s, self.physics, judge)
