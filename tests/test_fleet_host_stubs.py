@@ -4,7 +4,7 @@ In process: a vehicles entry is the stub's own command line (the same config), b
 are one line naming the entry, the host advances before the epoch (a fleet's lead), faults on
 one stub of a host are refused. One pair of lockstep paper runs (with and without the host,
 on the same ports): the same verdict, truth files where the report reads them, the same
-trajectories (~2 x 40 s)."""
+trajectories and companion ticks (2 x 40-130 s on a loaded 2-core machine)."""
 
 from __future__ import annotations
 
@@ -121,11 +121,11 @@ def test_the_paper_run_in_one_host_is_the_per_process_run(tmp_path: Path) -> Non
         assert (host / f"stub-{k}" / "summary.json").exists()
     metrics = {m: json.loads((tmp_path / m / "metrics.json").read_text(encoding="utf-8"))
                for m in done}
-    assert metrics["host"]["pass"] is True
-    assert metrics["host"]["pass"] == metrics["per"]["pass"]
+    assert metrics["host"]["verdict"] == metrics["per"]["verdict"] == "PASS", \
+        (metrics["host"]["failures"], metrics["per"]["failures"])
     for k in (1, 2, 3):
         per = (tmp_path / "per" / f"stub-{k}" / "truth.csv").read_text(encoding="utf-8")
         hosted = (host / f"stub-{k}" / "truth.csv").read_text(encoding="utf-8")
         assert hosted == per, f"stub-{k}: truth.csv differs between the host and its own process"
-    assert (host / "trajectory.csv").read_bytes() == (tmp_path / "per" /
-                                                      "trajectory.csv").read_bytes()
+    for name in ("trajectory.csv", "companion/ticks.jsonl"):  # (the companion's view too)
+        assert (host / name).read_bytes() == (tmp_path / "per" / name).read_bytes(), name
