@@ -20,7 +20,7 @@ from sim.fleet.companion_config import companion_config_mapping, companion_proce
 from sim.fleet.ground import ground_start_lead_s
 from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
 from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S
-from sim.fleet.plans import PortScheme, plan_stubs, widen_for_time_scale
+from sim.fleet.plans import HOST_DIR, PortScheme, plan_stubs, widen_for_time_scale
 from sim.fleet.ports import free_port_bases
 from sim.fleet.run import FleetRun
 from sim.world.scenario import scenario_from_mapping
@@ -54,12 +54,15 @@ def run_digest(run: FleetRun, *, events_kept: int = 30) -> str:
     events = [e for e in (read_jsonl(events_path) if events_path.exists() else [])
               if e.get("event") not in ROUTINE_EVENTS]
     stderr = {}
-    for p in run.plans:
-        err = p.log_dir / "err.log"
+    logs = [(p.vehicle, p.log_dir) for p in run.plans]
+    if run.host_stubs:  # (the host's stderr is every hosted stub's)
+        logs.append((HOST_DIR, run.out_dir / HOST_DIR))
+    for who, folder in logs:
+        err = folder / "err.log"
         lines = err.read_text(encoding="utf-8", errors="replace").splitlines() \
             if err.exists() else []
         if lines:
-            stderr[p.vehicle] = lines[-1][:300]
+            stderr[who] = lines[-1][:300]
     codes = {p.name: (None if p.proc is None else p.proc.returncode) for p in run.processes}
     return json.dumps({"unsent_ticks": unsent, "events": events[:events_kept],
                        "events_total": len(events), "exit_codes": codes, "stub_stderr": stderr},
