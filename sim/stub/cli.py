@@ -257,7 +257,7 @@ def host_configs_from_args(args: argparse.Namespace) -> list[StubConfig]:
     return configs
 
 
-HOST_ONLY_OPTIONS = ("count", "starts", "vehicles", "shared_link", "coalesce")
+HOST_ONLY_OPTIONS = ("count", "starts", "vehicles", "shared_link")
 """Options of the whole host, never of one vehicle of a ``--vehicles`` file."""
 
 
@@ -274,7 +274,7 @@ class _EntryParser(argparse.ArgumentParser):
 
 def entry_argv(entry: dict[str, Any]) -> list[str]:
     """A ``--vehicles`` entry as stub options ("--key=value" each: a value may start with
-    "-"); ValueError for a key of the whole host or a value of the wrong kind."""
+    "-"); ValueError for an option of the whole host (the parser judges the rest)."""
     argv: list[str] = []
     for key, value in entry.items():
         dest = str(key).replace("-", "_")
