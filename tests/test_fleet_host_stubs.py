@@ -124,8 +124,22 @@ def test_the_paper_run_in_one_host_is_the_per_process_run(tmp_path: Path) -> Non
     assert metrics["host"]["verdict"] == metrics["per"]["verdict"] == "PASS", \
         (metrics["host"]["failures"], metrics["per"]["failures"])
     for k in (1, 2, 3):
-        per = (tmp_path / "per" / f"stub-{k}" / "truth.csv").read_text(encoding="utf-8")
-        hosted = (host / f"stub-{k}" / "truth.csv").read_text(encoding="utf-8")
-        assert hosted == per, f"stub-{k}: truth.csv differs between the host and its own process"
-    for name in ("trajectory.csv", "companion/ticks.jsonl"):  # (the companion's view too)
-        assert (host / name).read_bytes() == (tmp_path / "per" / name).read_bytes(), name
+        rows = [_truth_rows(tmp_path / m / f"stub-{k}" / "truth.csv") for m in ("per", "host")]
+        assert rows[0] == rows[1], f"stub-{k}: truth.csv differs between the host and its process"
+    ticks = [_ticks(tmp_path / m / "companion" / "ticks.jsonl") for m in ("per", "host")]
+    assert ticks[0] == ticks[1], "the companion's ticks differ"
+    assert (host / "trajectory.csv").read_bytes() == (tmp_path / "per" /
+                                                      "trajectory.csv").read_bytes()
+
+
+# (Up to the run's end: what a process writes after the launcher detached it, while it shuts
+# down on real time, depends on the wall clock.)
+
+def _truth_rows(path: Path) -> list[str]:
+    lines = path.read_text(encoding="utf-8").splitlines()
+    return [lines[0], *(r for r in lines[1:] if float(r.split(",", 1)[0]) <= PAPER_RUN_S)]
+
+
+def _ticks(path: Path) -> list[str]:
+    return [line for line in path.read_text(encoding="utf-8").splitlines()
+            if json.loads(line).get("t_s", 0.0) <= PAPER_RUN_S]
