@@ -21,7 +21,7 @@ from sim.fleet.companion_config import companion_config_mapping, companion_proce
 from sim.fleet.ground import ground_start_lead_s
 from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
 from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S
-from sim.fleet.plans import PortScheme, plan_stubs, widen_for_time_scale
+from sim.fleet.plans import HOST_DIR, PortScheme, plan_stubs, widen_for_time_scale
 from sim.fleet.ports import free_port_bases
 from sim.fleet.run import FleetRun
 from sim.world.scenario import scenario_from_mapping
@@ -61,12 +61,15 @@ def run_digest(run: FleetRun, *, events_kept: int = 30) -> str:
     events = [e for e in (read_jsonl(events_path) if events_path.exists() else [])
               if e.get("event") not in ROUTINE_EVENTS]
     stderr = {}
-    for p in run.plans:
-        err = p.log_dir / "err.log"
+    logs = [(p.vehicle, p.log_dir) for p in run.plans]
+    if run.host_stubs:  # (the host's stderr is every hosted stub's)
+        logs.append((HOST_DIR, run.out_dir / HOST_DIR))
+    for who, folder in logs:
+        err = folder / "err.log"
         lines = err.read_text(encoding="utf-8", errors="replace").splitlines() \
             if err.exists() else []
         if lines:
-            stderr[p.vehicle] = lines[-1][:300]
+            stderr[who] = lines[-1][:300]
     codes = {p.name: (None if p.proc is None else p.proc.returncode) for p in run.processes}
     return json.dumps({"unsent_ticks": unsent, "events": events[:events_kept],
                        "events_total": len(events), "exit_codes": codes, "stub_stderr": stderr},
@@ -80,8 +83,10 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                 impair: dict[str, list[str]] | None = None,
                 firmwares: dict[str, str] | None = None,
                 duration_s: float | None = None, ground_start: bool = False,
-                lockstep: bool = False, step_mission_s: float = STEP_MISSION_S) -> FleetRun:
-    """The scenario's stubs planned on free ports (not started).
+                lockstep: bool = False, step_mission_s: float = STEP_MISSION_S,
+                host_stubs: bool = False) -> FleetRun:
+    """The scenario's stubs planned on free ports (not started); ``host_stubs``: all in one
+    host process (``FleetRun.host_stubs``).
 
     ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
     ``plan_stubs`` takes them: a name is the default (a vehicle's own ``adapter`` key in the
@@ -110,7 +115,7 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
     return FleetRun(scn, out, plans, epoch_utc=epoch, time_scale=time_scale, lead_wall_s=lead_s,
                     frozen=not ground_start, ground_start=ground_start,
                     stub_extra_by_vehicle=stub_extra_by_vehicle or {}, impair=impair or {},
-                    lockstep=lockstep, step_mission_s=step_mission_s)
+                    lockstep=lockstep, step_mission_s=step_mission_s, host_stubs=host_stubs)
 
 
 async def fly(run: FleetRun, duration_s: float,
@@ -157,15 +162,16 @@ async def fleet_with_companion(
         adapter: str | dict[str, str] | None = None, airframe: str | None = None,
         impair: dict[str, list[str]] | None = None,
         firmwares: dict[str, str] | None = None, ground_start: bool = False,
-        lockstep: bool = False, step_mission_s: float = STEP_MISSION_S) -> FleetRun:
+        lockstep: bool = False, step_mission_s: float = STEP_MISSION_S,
+        host_stubs: bool = False) -> FleetRun:
     """The scenario's stubs (+ one companion guiding them all) for ``duration_s`` mission
-    seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair``, ``firmwares`` and
-    ``ground_start``. Returns the finished run."""
+    seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair``, ``firmwares``,
+    ``ground_start`` and ``host_stubs``. Returns the finished run."""
     run = planned_run(mapping, out, time_scale=time_scale, lead_s=lead_s, adapter=adapter,
                       gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe,
                       impair=impair, firmwares=firmwares, duration_s=duration_s,
                       ground_start=ground_start, lockstep=lockstep,
-                      step_mission_s=step_mission_s)
+                      step_mission_s=step_mission_s, host_stubs=host_stubs)
     if companion:
         cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
                                        time_scale=time_scale, duration_s=duration_s + 1.0,
