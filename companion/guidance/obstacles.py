@@ -370,7 +370,8 @@ def _segment_pairs(obs: ObstacleSet, position: ComplexArray, reach: BoolArray,
 def _first_min(values: FloatArray, group_min: FloatArray, starts: IntArray) -> IntArray:
     """Index of the first element attaining each contiguous group's minimum."""
     size = values.shape[0]
-    counts = np.diff(np.append(starts, size))
+    ends: IntArray = np.concatenate((starts[1:], np.array([size], dtype=np.intp)))
+    counts: IntArray = ends - starts
     rev = np.where(values <= np.repeat(group_min, counts), size - np.arange(size), 0)
     out: IntArray = size - np.maximum.reduceat(rev, starts)
     return out
