@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from sim.fleet.errors import LaunchError
 from sim.fleet.plans import PortScheme, host_entry, plan_stubs, stub_argv
@@ -143,3 +144,40 @@ def _truth_rows(path: Path) -> list[str]:
 def _ticks(path: Path) -> list[str]:
     return [line for line in path.read_text(encoding="utf-8").splitlines()
             if json.loads(line).get("t_s", 0.0) <= PAPER_RUN_S]
+
+
+@pytest.mark.process
+def test_the_paper_run_on_one_shared_link_meets_the_criteria(tmp_path: Path) -> None:
+    """``--host-stubs --shared-link``: one API socket of the host for the three vehicles and
+    one udpin link of the companion, routed by sysid; the lockstep paper run passes, every
+    vehicle's link hears only its own autopilot."""
+    bases = free_port_bases(3)
+    proc = _fleet(tmp_path, bases, "--host-stubs", "--shared-link")
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    cfg = yaml.safe_load((tmp_path / "companion.yaml").read_text(encoding="utf-8"))
+    assert {v["link"] for v in cfg["vehicles"]} == {f"udpin://127.0.0.1:{bases[1]}"}
+    host_argv = json.loads((tmp_path / "stub-host" / "vehicles.json").read_text("utf-8"))
+    assert len({(e["api-bind"], e["api-remote"]) for e in host_argv}) == 1
+    metrics = json.loads((tmp_path / "metrics.json").read_text(encoding="utf-8"))
+    assert metrics["verdict"] == "PASS", metrics["failures"]
+    summaries = [json.loads(line) for line in
+                 (tmp_path / "companion" / "events.jsonl").read_text("utf-8").splitlines()
+                 if '"link summary"' in line]
+    assert sorted(s["vehicle"] for s in summaries) == ["uav1", "uav2", "uav3"]
+    for s in summaries:
+        assert s["messages_in"] > 0 and s["foreign_frames"] == 0 and s["rejects"] == {}, s
+
+
+@pytest.mark.parametrize("extra", [(), ("--host-stubs", "--distributed"),
+                                   ("--host-stubs", "--impair", "--loss 0.1")])
+def test_a_shared_link_it_cannot_hold_is_refused(tmp_path: Path, extra: tuple[str, ...]) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "sim.cli", "fleet", str(PAPER_YAML), "--out", str(tmp_path),
+         "--check", "--shared-link", *extra, *(("--companion",) if "--distributed" not in extra
+                                                else ())],
+        cwd=ROOT, capture_output=True, text=True, timeout=120, check=False)
+    assert proc.returncode == 2, proc.stdout
+    assert proc.stderr.strip().splitlines() == [
+        "sim fleet: --shared-link: every vehicle on one socket needs --host-stubs (one process "
+        "holds it), and takes no --distributed (one companion per vehicle binds its own link), "
+        "--ground-start or --impair"], proc.stderr

@@ -319,12 +319,24 @@ class CompanionConfig(BaseModel):
         checks: list[tuple[str, list[object]]] = [
             ("vehicles: names", [v.name for v in self.vehicles]),
             ("vehicles: sysids", [v.sysid for v in self.vehicles]),
-            ("vehicles: links", [v.link for v in self.vehicles]),
             ("obstacles: ids", [o.id for o in self.obstacles])]
         for what, values in checks:
             dup = sorted({str(x) for x in values if values.count(x) > 1})
             if dup:
                 raise ValueError(f"{what} must be unique, repeated: {', '.join(dup)}")
+        # A UDP link several vehicles name is one socket shared by their sysids (a radio
+        # mesh, a MAVLink router: companion.mavlink.shared); a stream has one far end.
+        for url in self.shared_link_urls():
+            users = [v for v in self.vehicles if v.link_url == url]
+            if url.scheme not in ("udpin", "udpout"):
+                raise ValueError(f"vehicles: link {url} is named by "
+                                 f"{', '.join(v.name for v in users)}: only a UDP link "
+                                 f"(udpin/udpout) can be shared by several vehicles")
+            mavsdk = [v.name for v in users if v.driver == "mavsdk"]
+            if mavsdk:
+                raise ValueError(f"vehicles: link {url} is shared, but {', '.join(mavsdk)} "
+                                 f"use driver mavsdk, which opens a link of its own: use "
+                                 f"driver pymavlink on a shared link")
         # A rotated log of vehicle "uav" is uav.1.tlog: the live tlog of a vehicle "uav.1".
         clash = rotated_log_clashes(v.name for v in self.vehicles)
         if clash:
@@ -332,6 +344,11 @@ class CompanionConfig(BaseModel):
                              f"logs of another vehicle (name.N.tlog): rename them")
         return self
 
+
+    def shared_link_urls(self) -> set[LinkUrl]:
+        """The link URLs more than one vehicle names (one socket each, shared)."""
+        urls = [v.link_url for v in self.vehicles]
+        return {u for u in urls if urls.count(u) > 1}
 
     def group_plans(self) -> list[GroupPlan]:
         """The target groups (one of every vehicle without ``groups``)."""

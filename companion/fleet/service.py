@@ -48,6 +48,7 @@ from companion.guidance import ObstacleSet
 from companion.logs import FolderInUseError, JsonlLog
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.link import LinkError
+from companion.mavlink.shared import SharedLinks
 from companion.mavlink.standard_modes import ModeDiscovery
 from companion.mavlink.tlog import TlogWriter
 from companion.targets import TargetEstimate, TargetState
@@ -116,13 +117,18 @@ class FleetService(ServiceRestarts, ServiceBus):
         self.events: JsonlLog | None = None
         self.tlogs: list[TlogWriter] = []
         self.sessions: list[Session] = []
+        # One socket per UDP link several vehicles name (config refuses it for mavsdk).
+        shared = config.shared_link_urls()
+        self.shared_links = SharedLinks(shared) if shared else None
         for i, (v, adapter) in enumerate(zip(config.vehicles, adapters, strict=True)):
             # (the tlogs are opened with the other logs, once the log folder is ours)
+            extra = ({"shared_links": self.shared_links}
+                     if v.link_url in shared else {})
             self.sessions.append(make_session(
                 v.driver, config=v, index=i, origin=config.origin, clock=self.clock,
                 adapter=adapter, offboard=config.offboard,
                 watchdogs=config.watchdogs, dry_run=dry_run,
-                on_event=self._on_event))
+                on_event=self._on_event, **extra))
         self.bus: FleetBus | None = None
         self.notifier = Notifier()  # systemd's READY / WATCHDOG (scripts/companion.service)
         self._tasks: set[asyncio.Task[None]] = set()

@@ -16,6 +16,7 @@ from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.link import FrameCallback, LinkError, MavlinkLink, MessageCallback, os_reason
 from companion.mavlink.serial_link import SerialMavlinkLink
+from companion.mavlink.shared import SharedLinks
 from companion.mavlink.stream import TcpMavlinkLink
 from companion.mavlink.udp import Address, PeerPin, UdpLink
 from companion.mavlink.url import LinkUrl
@@ -45,6 +46,18 @@ class UdpMavlinkLink(MavlinkLink):
                 local = ("::" if ":" in remote[0] else "0.0.0.0", 0)
             udp = await UdpLink.open(codec, local, remote=remote, name=name, pin=pin)
         except OSError as exc:
+            raise LinkError(name, url, action, os_reason(exc)) from exc
+        return cls(url, codec, name, udp)
+
+    @classmethod
+    async def open_shared(cls, url: LinkUrl, codec: MavlinkCodec, name: str, pin: PeerPin,
+                          shared: SharedLinks) -> UdpMavlinkLink:
+        """Vehicle ``pin.sysid``'s link on the socket ``url`` shares with other vehicles."""
+        try:
+            udp = await shared.member(url, codec, pin.sysid, name=name, pin=pin)
+        except OSError as exc:
+            action = (f"cannot bind {url.host}:{url.port}" if url.scheme == "udpin"
+                      else "cannot open")
             raise LinkError(name, url, action, os_reason(exc)) from exc
         return cls(url, codec, name, udp)
 
@@ -83,17 +96,25 @@ async def _resolve_udp(addr: Address) -> Address:
 async def open_link(url: LinkUrl, codec: MavlinkCodec, *, name: str,
                     on_message: MessageCallback | None = None,
                     on_frame: FrameCallback | None = None,
-                    pin: PeerPin | None = None) -> MavlinkLink:
+                    pin: PeerPin | None = None,
+                    shared: SharedLinks | None = None) -> MavlinkLink:
     """Open the link ``url`` describes; raises :class:`LinkError` if it cannot be opened.
 
     ``pin``: a UDP link sends only to the peer pinned from that identity (ignored by TCP and
     serial, whose far end is fixed).
 
+    ``shared``: the URLs several vehicles name; a UDP link of one of them is a member of
+    that URL's one socket (companion.mavlink.shared), routed by ``pin.sysid``.
+
     ``on_message`` / ``on_frame`` may also be set on the link afterwards (nothing is received
     before the caller next yields to the event loop).
     """
     link: MavlinkLink
-    if url.scheme in ("udpin", "udpout"):
+    if url.scheme in ("udpin", "udpout") and shared is not None and url in shared:
+        if pin is None:
+            raise LinkError(name, url, "cannot open", "a shared link needs the vehicle's sysid")
+        link = await UdpMavlinkLink.open_shared(url, codec, name, pin, shared)
+    elif url.scheme in ("udpin", "udpout"):
         link = await UdpMavlinkLink.open(url, codec, name, pin)
     elif url.scheme == "tcp":
         link = await TcpMavlinkLink.open(url, codec, name)

@@ -56,6 +56,7 @@ from companion.mavlink.params import (
     param_id_to_bytes,
     param_id_to_str,
 )
+from companion.mavlink.shared import SharedLinks
 from companion.mavlink.signing import Signing, SigningKeyError, TimestampStore
 from companion.mavlink.standard_modes import (
     MSG_ID_AVAILABLE_MODES,
@@ -99,6 +100,8 @@ class VehicleSession(SessionCommanding):
     """The signing timestamp reservation's file (companion.mavlink.signing.TimestampStore)."""
     on_event: Callable[[VehicleSession, str, dict[str, Any]], None] | None = None
     link: MavlinkLink | None = None
+    shared_links: SharedLinks | None = None
+    """The UDP links this vehicle shares with others (companion.mavlink.shared)."""
     telemetry: TelemetryState = field(init=False)
     lifecycle: OffboardLifecycle = field(init=False)
     commands: CommandClient = field(init=False)
@@ -156,7 +159,8 @@ class VehicleSession(SessionCommanding):
         pin = PeerPin(self.config.sysid, AUTOPILOT_COMPID,
                       signed=self.config.signing is not None and self.config.signing.require,
                       hold_wall_s=self.clock.wall_duration_s(self.watchdogs.heartbeat_timeout_s))
-        self.link = await open_link(self.config.link_url, self.codec, name=self.name, pin=pin)
+        self.link = await open_link(self.config.link_url, self.codec, name=self.name, pin=pin,
+                                    shared=self.shared_links)
         if isinstance(self.link, UdpMavlinkLink):
             self.link.udp.on_peer_event = lambda event, fields: self._event(event, **fields)
         stream_parser = getattr(self.link, "parser", None)  # TCP/serial parse on their own

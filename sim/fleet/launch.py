@@ -34,6 +34,7 @@ from sim.fleet.plans import (
     StubPlan,
     check_plans,
     plan_stubs,
+    share_links,
     widen_for_time_scale,
 )
 from sim.fleet.report import Progress, end_lines
@@ -47,7 +48,8 @@ def plan_launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: 
                 companion: bool = False, scenario_source: dict[str, Any] | None = None,
                 adapter: str | None = None, adapters: Mapping[str, str] | None = None,
                 distributed: bool = False, ground_start: bool = False,
-                lockstep: bool = False) -> list[StubPlan]:
+                lockstep: bool = False, shared_link: bool = False,
+                host_stubs: bool = False, impair: bool = False) -> list[StubPlan]:
     """Everything about a launch that can be known before a process starts, checked whole:
     the numbers (time scale, duration, lead), the stub plans (adapters, airframes, the stubs'
     parameters, sysids, ports, the companion's ports), and the companion config(s) the run
@@ -68,6 +70,10 @@ def plan_launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: 
     if lockstep and (duration_s is None or not (companion or distributed)):
         raise LaunchError("--lockstep needs --duration and --companion or --distributed (every "
                           "process of a lockstep run is the launcher's)")
+    if shared_link and (not host_stubs or distributed or ground_start or impair):
+        raise LaunchError("--shared-link: every vehicle on one socket needs --host-stubs (one "
+                          "process holds it), and takes no --distributed (one companion per "
+                          "vehicle binds its own link), --ground-start or --impair")
     if ground_start and not ports.gcs:
         raise LaunchError("--ground-start: the launcher takes off each vehicle over its "
                           "GCS link; drop --no-gcs")
@@ -77,6 +83,8 @@ def plan_launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: 
                                  1.0 if lockstep else time_scale)
     if ground_start:
         plans = for_ground_start(plans, scn, duration_s)
+    if shared_link:
+        plans = share_links(plans)
     check_plans(plans, companion_binds=companion or distributed)
     if companion or distributed:
         jitter_scale = 1.0 if lockstep else time_scale
@@ -98,7 +106,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                  adapters: Mapping[str, str] | None = None, distributed: bool = False,
                  impair: Mapping[str, Sequence[str]] | None = None,
                  ground_start: bool = False, lockstep: bool = False,
-                 force: bool = False, host_stubs: bool = False) -> int:
+                 force: bool = False, host_stubs: bool = False,
+                 shared_link: bool = False) -> int:
     """Start the fleet (and with ``companion`` one companion guiding it; with
     ``distributed`` a broker, one companion per vehicle and the target publisher instead),
     run until ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs.
@@ -106,7 +115,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
     options of a proxy between its stub and the companion; ``ground_start``: the stubs start
     on the ground and the launcher arms and takes them off first (sim.fleet.ground); ``lockstep``:
     on virtual time (sim/fleet/lockstep.py), as fast as the CPU allows, identical every time;
-    ``host_stubs``: every stub in one ``sim stub --vehicles`` process (``FleetRun.host_stubs``).
+    ``host_stubs``: every stub in one ``sim stub --vehicles`` process (``FleetRun.host_stubs``);
+    ``shared_link``: with it, every vehicle on one socket of the host and one companion link.
     The whole plan is checked first (``plan_launch``): a LaunchError before any process.
     Then ``out_dir`` must be new or empty (``force``: cleared), so that ``--force`` never
     clears a folder for a run that cannot start: a LaunchError too."""
@@ -114,7 +124,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                         duration_s=duration_s, airframe=airframe, lead_s=lead_s,
                         companion=companion, scenario_source=scenario_source,
                         adapter=adapter, adapters=adapters, distributed=distributed,
-                        ground_start=ground_start, lockstep=lockstep)
+                        ground_start=ground_start, lockstep=lockstep,
+                        shared_link=shared_link, host_stubs=host_stubs, impair=bool(impair))
     if (problem := out_folder_problem(out_dir, force=force)) is not None:
         raise LaunchError(problem)
     if companion or distributed:

@@ -101,6 +101,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run every stub in one process (sim stub --vehicles, logs in "
                         "DIR/stub-host/) with the same ports, sysids, parameters, start states "
                         "and truth files as one process each; in real time and in lockstep")
+    p.add_argument("--shared-link", action="store_true",
+                   help="with --host-stubs: every vehicle on one API socket (and one GCS "
+                        "socket) of the host, as a radio mesh or a MAVLink router gives it, and "
+                        "the companion's vehicles on one udpin link, routed by sysid")
     p.add_argument("--no-figures", action="store_true",
                    help="write no PNG figures (the metrics and CSV files still)")
     p.add_argument("--quiet", action="store_true",
@@ -214,7 +218,9 @@ def run(args: argparse.Namespace) -> int:
         adapter, adapters = parse_adapter_args(args.adapter)
         impair = parse_impair_args(args.impair, [v.name for v in scn.vehicles])
         if args.check:
-            plans = plan_launch(scn, out, adapter=adapter, adapters=adapters, **common)
+            plans = plan_launch(scn, out, adapter=adapter, adapters=adapters,
+                                shared_link=args.shared_link, host_stubs=args.host_stubs,
+                                impair=bool(impair), **common)
             what = ("one companion per vehicle and a broker" if args.distributed
                     else "a companion" if args.companion else "no companion")
             print(f"{PREFIX}: {args.config}: ok ({len(plans)} stubs, sysids "
@@ -228,6 +234,7 @@ def run(args: argparse.Namespace) -> int:
                                   figures=not args.no_figures, quiet=args.quiet,
                                   adapter=adapter, adapters=adapters, impair=impair,
                                   force=args.force, host_stubs=args.host_stubs,
+                                  shared_link=args.shared_link,
                                   **common))
     except LaunchError as exc:
         _fail(exc)

@@ -91,6 +91,20 @@ class StubPlan:
         return ports
 
 
+def share_links(plans: Sequence[StubPlan]) -> list[StubPlan]:
+    """The plans on one shared link (``sim fleet --shared-link``): every vehicle binds the
+    first one's API and GCS ports and sends to its API remote, so that the stub host holds one
+    socket of each kind and the companion one ``udpin`` link for all (routed by sysid)."""
+    first = plans[0]
+    return [replace(p, api_bind=first.api_bind, api_remote=first.api_remote,
+                    gcs_bind=first.gcs_bind) for p in plans]
+
+
+def links_shared(plans: Sequence[StubPlan]) -> bool:
+    """Whether the plans are on one shared link (``share_links``), with two vehicles or more."""
+    return len(plans) > 1 and len({(p.api_bind, p.api_remote, p.gcs_bind) for p in plans}) == 1
+
+
 def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *,
                adapter: str | None = None, adapters: Mapping[str, str] | None = None,
                airframe: str | None = None, first_instance: int = 0,
@@ -161,7 +175,10 @@ def check_plans(plans: Sequence[StubPlan], *, companion_binds: bool = False) -> 
             problems.append(f"{p.vehicle}: sysid {p.sysid} is already used by {seen[p.sysid]}")
         seen.setdefault(p.sysid, p.vehicle)
     claimed: dict[int, str] = {}
-    for p in plans:
+    shared = links_shared(plans)
+    for k, p in enumerate(plans):
+        if shared and k > 0:
+            continue  # (one socket of each kind for all: the first plan's)
         ports = p.bind_ports()
         if companion_binds:
             ports.append((p.api_remote, f"the companion's {p.vehicle} link"))

@@ -27,7 +27,14 @@ from sim.fleet.companion_config import as_restarted
 from sim.fleet.errors import LaunchError
 from sim.fleet.ground_start import vehicle_altitudes
 from sim.fleet.lockstep import STEP_MISSION_S, Authority
-from sim.fleet.plans import HOST_DIR, StubPlan, check_plans, host_entry, stub_argv
+from sim.fleet.plans import (
+    HOST_DIR,
+    StubPlan,
+    check_plans,
+    host_entry,
+    links_shared,
+    stub_argv,
+)
 from sim.fleet.processes import ManagedProcess, ProcessFailedError
 from sim.net import LOOPBACK
 from sim.world.scenario import Scenario
@@ -132,6 +139,11 @@ class FleetRun:
         where it has one) and the other processes, and wait until all are up; on failure end
         what was started and raise."""
         check_plans(self.plans)
+        if links_shared(self.plans) and (not self.host_stubs or self.impair
+                                         or self.ground_start):
+            raise LaunchError("--shared-link: every vehicle on one socket needs --host-stubs "
+                              "(one process holds it), and takes no --impair (a proxy is one "
+                              "vehicle's link) and no --ground-start")
         proxies = [self._proxy_process(p) for p in self.plans if p.vehicle in self.impair]
         self.processes[:0] = proxies
         try:
@@ -249,8 +261,10 @@ class FleetRun:
         entries = [host_entry(self.stub_argv(p)[3:]) for p in self.plans]  # (after -m sim.stub)
         path = folder / "vehicles.json"
         path.write_text(json.dumps(entries, indent=1) + "\n", encoding="utf-8")
+        shared = ["--shared-link"] if links_shared(self.plans) else []
         return ManagedProcess(f"{HOST_DIR} ({len(self.plans)} vehicles)",
-                              [sys.executable, "-m", "sim.stub", "--vehicles", str(path)],
+                              [sys.executable, "-m", "sim.stub", "--vehicles", str(path),
+                               *shared],
                               folder, ready_prefix="HOST READY")
 
     def _refuse_in_host(self, name_prefix: str, what: str) -> None:

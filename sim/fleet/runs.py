@@ -21,7 +21,13 @@ from sim.fleet.companion_config import companion_config_mapping, companion_proce
 from sim.fleet.ground import ground_start_lead_s
 from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
 from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC, STEP_MISSION_S
-from sim.fleet.plans import HOST_DIR, PortScheme, plan_stubs, widen_for_time_scale
+from sim.fleet.plans import (
+    HOST_DIR,
+    PortScheme,
+    plan_stubs,
+    share_links,
+    widen_for_time_scale,
+)
 from sim.fleet.ports import free_port_bases
 from sim.fleet.run import FleetRun
 from sim.world.scenario import scenario_from_mapping
@@ -84,9 +90,9 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                 firmwares: dict[str, str] | None = None,
                 duration_s: float | None = None, ground_start: bool = False,
                 lockstep: bool = False, step_mission_s: float = STEP_MISSION_S,
-                host_stubs: bool = False) -> FleetRun:
+                host_stubs: bool = False, shared_link: bool = False) -> FleetRun:
     """The scenario's stubs planned on free ports (not started); ``host_stubs``: all in one
-    host process (``FleetRun.host_stubs``).
+    host process (``FleetRun.host_stubs``), with ``shared_link`` on one socket (``share_links``).
 
     ``adapter``: the vehicles' setpoint adapters, and so their stubs' personalities, as
     ``plan_stubs`` takes them: a name is the default (a vehicle's own ``adapter`` key in the
@@ -107,6 +113,8 @@ def planned_run(mapping: dict[str, Any], out: Path, *, time_scale: float, lead_s
                    adapter=default, adapters=per_vehicle, airframe=airframe,
                    firmwares=firmwares, mission_s=duration_s),
         1.0 if lockstep else time_scale)  # (lockstep: no wall-clock jitter to cover)
+    if shared_link:
+        plans = share_links(plans)
     if ground_start:
         plans = for_ground_start(plans, scn, duration_s)
         lead_s = max(lead_s, ground_start_lead_s(plans, vehicle_altitudes(scn), time_scale))
@@ -163,7 +171,7 @@ async def fleet_with_companion(
         impair: dict[str, list[str]] | None = None,
         firmwares: dict[str, str] | None = None, ground_start: bool = False,
         lockstep: bool = False, step_mission_s: float = STEP_MISSION_S,
-        host_stubs: bool = False) -> FleetRun:
+        host_stubs: bool = False, shared_link: bool = False) -> FleetRun:
     """The scenario's stubs (+ one companion guiding them all) for ``duration_s`` mission
     seconds; see ``planned_run`` for ``adapter``, ``airframe``, ``impair``, ``firmwares``,
     ``ground_start`` and ``host_stubs``. Returns the finished run."""
@@ -171,7 +179,8 @@ async def fleet_with_companion(
                       gcs=gcs, stub_extra_by_vehicle=stub_extra_by_vehicle, airframe=airframe,
                       impair=impair, firmwares=firmwares, duration_s=duration_s,
                       ground_start=ground_start, lockstep=lockstep,
-                      step_mission_s=step_mission_s, host_stubs=host_stubs)
+                      step_mission_s=step_mission_s, host_stubs=host_stubs,
+                      shared_link=shared_link)
     if companion:
         cfg = companion_config_mapping(run.scenario, run.plans, epoch_utc=run.epoch_utc,
                                        time_scale=time_scale, duration_s=duration_s + 1.0,

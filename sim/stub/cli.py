@@ -131,9 +131,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "autopilot: ardupilot, api-bind: 127.0.0.1:14581, start: '1,2,0,0', "
                         "log: DIR (its own truth.csv), param: {NAME: VALUE}; true for a "
                         "flag, a list for a repeatable option); options not given come from "
-                        "the command line; not with --count, --starts or --shared-link")
+                        "the command line; not with --count or --starts (with --shared-link: "
+                        "every entry on the same ports)")
     p.add_argument("--shared-link", action="store_true",
-                   help="with --count: all vehicles on one API (and one GCS) socket, --api-bind"
+                   help="with --count or --vehicles: all vehicles on one API (and one GCS) "
+                        "socket, --api-bind"
                         " / --api-remote as given, input routed by target_system (0: all)")
     p.add_argument("--coalesce", action="store_true",
                    help="pack the streams due together into one datagram per link (as PX4's "
@@ -307,9 +309,8 @@ def vehicle_configs_from_file(args: argparse.Namespace) -> list[StubConfig]:
     import yaml  # noqa: PLC0415
 
     path = args.vehicles
-    if int(args.count) != 1 or args.starts is not None or args.shared_link:
-        raise ValueError("--vehicles lists every vehicle: not with --count, --starts or "
-                         "--shared-link")
+    if int(args.count) != 1 or args.starts is not None:
+        raise ValueError("--vehicles lists every vehicle: not with --count or --starts")
     try:
         data = yaml.safe_load(path.read_text(encoding="utf-8"))
     except (OSError, yaml.YAMLError) as exc:
@@ -337,10 +338,27 @@ def vehicle_configs_from_file(args: argparse.Namespace) -> list[StubConfig]:
         except ValueError as exc:
             raise ValueError(f"--vehicles {path}: {label}: {exc}") from None
     try:
-        _check_distinct(configs)
+        if args.shared_link:
+            _check_shared(configs)
+        _check_distinct(configs, binds=not args.shared_link)
     except ValueError as exc:
         raise ValueError(f"--vehicles {path}: {exc}") from None
     return configs
+
+
+def _check_shared(configs: list[StubConfig]) -> None:
+    """--shared-link: one socket of each kind, so every entry names the same binds and
+    remotes (the first entry's); sysids distinct."""
+    first = configs[0]
+    links = ("api_bind", "api_remote", "gcs_bind", "gcs_remote")
+    for k, c in enumerate(configs[1:], 1):
+        differ = [name for name in links if getattr(c, name) != getattr(first, name)]
+        if differ:
+            raise ValueError(f"entry {k} ({c.name}): --shared-link puts every vehicle on one "
+                             f"socket, but its {', '.join(d.replace('_', '-') for d in differ)}"
+                             f" differ from entry 0's")
+    if any(c.signing_key is not None for c in configs):
+        raise ValueError("--shared-link: signing is per vehicle link (not on a shared one)")
 
 
 def replace_ns(args: argparse.Namespace, **changes: Any) -> argparse.Namespace:
@@ -378,13 +396,14 @@ def run(args: argparse.Namespace) -> int:
     return serve(configs[0])
 
 
-def _check_distinct(configs: list[StubConfig]) -> None:
-    """The vehicles of a ``--vehicles`` host: distinct sysids, bind ports and log folders."""
+def _check_distinct(configs: list[StubConfig], *, binds: bool = True) -> None:
+    """The vehicles of a ``--vehicles`` host: distinct sysids, bind ports (unless shared:
+    ``binds`` False) and log folders."""
     seen: dict[object, str] = {}
     for c in configs:
         owned = [(("sysid", c.sysid), f"sysid {c.sysid}"),
                  *((("bind", a), f"bind address {a[0]}:{a[1]}")
-                   for a in (c.api_bind, c.gcs_bind) if a is not None and a[1] != 0),
+                   for a in (c.api_bind, c.gcs_bind) if binds and a is not None and a[1] != 0),
                  *([(("log", c.log_dir), f"log folder {c.log_dir}")] if c.log_dir else [])]
         for key, what in owned:
             if key in seen:
