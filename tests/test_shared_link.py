@@ -6,6 +6,7 @@ over one shared socket of a stub host is in tests/test_fleet_host_stubs.py."""
 from __future__ import annotations
 
 import asyncio
+import itertools
 import socket
 
 import pytest
@@ -59,7 +60,7 @@ def test_a_datagram_is_cut_into_runs_of_one_sysid(frames: list[tuple[int, bool, 
     data = b"".join(f for _, f in parts) + junk
     runs = list(split_by_sysid(data))
     assert b"".join(r for _, r in runs) == data
-    assert all(a[0] != b[0] for a, b in zip(runs, runs[1:], strict=False))
+    assert all(a[0] != b[0] for a, b in itertools.pairwise(runs))
     expected: list[tuple[int, bytes]] = []
     for sysid, frame in parts:
         if expected and expected[-1][0] == sysid:
