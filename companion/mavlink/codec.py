@@ -158,7 +158,10 @@ class MavlinkCodec:
     def pack(self, msg: MAVLinkMessage) -> bytes:
         """Serialise one message as a MAVLink 2 frame; raises EncodeError on bad field values."""
         encoder = self.encoder
-        fast = ENCODERS.get(type(msg)) if self.signing is None and _FAST_OK else None
+        # (signing set on pymavlink's encoder directly, as tlog tests do, keeps its path too)
+        fast = (ENCODERS.get(type(msg))
+                if self.signing is None and not encoder.signing.sign_outgoing and _FAST_OK
+                else None)
         if fast is not None:
             try:
                 frame = fast(msg, encoder.seq, encoder.srcSystem, encoder.srcComponent)

@@ -25,6 +25,7 @@ from companion.clock import parse_epoch, wall_s
 from companion.exit_codes import ExitCode
 from sim.cli_args import add_subcommand
 from sim.cli_args import argtype as _arg
+from sim.errors import SimError
 from sim.net import LOOPBACK
 from sim.stub.config import (
     AIRFRAMES,
@@ -263,7 +264,7 @@ HOST_ONLY_OPTIONS = ("count", "starts", "vehicles", "shared_link")
 """Options of the whole host, never of one vehicle of a ``--vehicles`` file."""
 
 
-class _EntryError(ValueError):
+class _EntryError(SimError, ValueError):
     pass
 
 
