@@ -37,6 +37,15 @@ from tests.helpers.processes import REPO_ROOT, ChildProcess, python_module
 # -- the port plan --------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("count", [3, 99, 100, 200, 450])
+def test_free_port_bases_give_disjoint_ranges_for_any_fleet(count: int) -> None:
+    """Bases 100 apart overlapped from 100 vehicles on (every try failed: 'no free port
+    range' for the 200-vehicle benchmark)."""
+    bases = free_port_bases(count)
+    ranges = [set(range(b, b + count)) for b in bases]
+    assert len(set().union(*ranges)) == 4 * count
+
+
 def test_port_plan_has_no_collision_in_1000_vehicles() -> None:
     seen: dict[int, str] = {}
     for i in range(1000):

@@ -73,10 +73,16 @@ def free_port_bases(count: int, bases: int = 4) -> list[int]:
     for port schemes like PX4 SITL's (base + instance)."""
     rng = random.Random(os.getpid() ^ time.time_ns())
     low, high = planned_range()
-    span = 100 * (bases - 1) + count + 10
+    # Bases 100 apart for PX4-sized fleets; a larger fleet's ranges would overlap (at 100
+    # vehicles and more every try failed): the next multiple of 100 above count.
+    stride = 100 * (1 + count // 100)
+    span = stride * (bases - 1) + count + 10
+    if span >= high - low:
+        raise RuntimeError(f"no free port range: {bases} ranges of {count} ports do not fit "
+                           f"in {low}..{high}")
     for _ in range(200):
         base = rng.randrange(low, high - span, 10)
-        starts = [base + 100 * k for k in range(bases)]
+        starts = [base + stride * k for k in range(bases)]
         socks: list[socket.socket] = []
         try:
             for s in starts:
