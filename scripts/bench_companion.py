@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
+import math
 import os
 import platform
 import re
@@ -63,8 +64,8 @@ HOST_CPU_TARGET_PCT = 0.25
 JITTER_ALLOWANCE_MS = 5.0
 """Over the idle loop's p99."""
 STARTUP_TARGET_S = 30.0
-SETTLE_S = 8.0
-"""Mission seconds after the last vehicle's start-up before the window opens."""
+SETTLE_S = 5.0
+"""Mission seconds after the last vehicle's start-up (and mission time 0) before the window."""
 SETPOINT_MSG_ID = 84  # SET_POSITION_TARGET_LOCAL_NED
 POSITION_MSG_ID = 33  # GLOBAL_POSITION_INT
 COMPANION_COMPID = 191
@@ -142,9 +143,9 @@ def _startup_s(err_log: Path) -> float:
     return float("nan")
 
 
-async def run_fleet(n: int, seconds: float, out: Path, shared: bool) -> Row:
+async def run_fleet(n: int, seconds: float, out: Path, shared: bool, coalesce: bool) -> Row:
     lead_s = 4.0 + 0.03 * n
-    total_s = SETTLE_S + seconds
+    total_s = SETTLE_S + seconds + STARTUP_TARGET_S  # (the mission outlasts the window)
     mapping = swarm_mapping(n, total_s)
     scn = scenario_from_mapping(mapping, "bench")
     bases = free_port_bases(n)
@@ -153,7 +154,8 @@ async def run_fleet(n: int, seconds: float, out: Path, shared: bool) -> Row:
     if shared:
         plans = share_links(plans)
     run = FleetRun(scn, out, plans, epoch_utc=time.time() + lead_s, time_scale=1.0,
-                   lead_wall_s=lead_s, host_stubs=True)
+                   lead_wall_s=lead_s, host_stubs=True,
+                   stub_extra=["--coalesce"] if coalesce else [])
     cfg = companion_config_mapping(scn, plans, epoch_utc=run.epoch_utc, time_scale=1.0,
                                    duration_s=total_s + 1.0, scenario_source=mapping)
     out.mkdir(parents=True, exist_ok=True)
@@ -163,13 +165,17 @@ async def run_fleet(n: int, seconds: float, out: Path, shared: bool) -> Row:
     run.add_process(companion)
     await run.start(ready_timeout_s=180)
     host = run.process(HOST_DIR)
+    err_log = process_log_dir(log_dir) / "err.log"
     try:
-        await run.run_until(SETTLE_S)
+        # the window opens SETTLE_S after the last vehicle's start-up (and mission time 0)
+        while math.isnan(_startup_s(err_log)) and companion.running:
+            await asyncio.sleep(0.2)
+        await run.run_until(max(run.mission_time_s(), 0.0) + SETTLE_S)
         assert companion.pid is not None and host.pid is not None
         t0_mission = run.mission_time_s()
         c0, h0, w0 = _cpu_s(companion.pid), _cpu_s(host.pid), time.monotonic()
         b0 = _tree_bytes(log_dir)
-        await run.run_until(total_s)
+        await run.run_until(t0_mission + seconds)
         c1, h1, w1 = _cpu_s(companion.pid), _cpu_s(host.pid), time.monotonic()
         b1 = _tree_bytes(log_dir)
         t1_mission = run.mission_time_s()
@@ -204,7 +210,7 @@ async def run_fleet(n: int, seconds: float, out: Path, shared: bool) -> Row:
         jitter_p99_all_ms=float(np.percentile(jit, 99)),
         latency_p50_ms=float(np.percentile(lat, 50)),
         latency_p99_ms=float(np.percentile(lat, 99)),
-        startup_s=_startup_s(process_log_dir(log_dir) / "err.log"),
+        startup_s=_startup_s(err_log),
         log_mb_min=(b1 - b0) / 1e6 / (wall_s / 60.0),
         companion_rss_mib=rss_c, host_rss_mib=rss_h,
         setpoint_share=sent / (n * (t1_mission - t0_mission) / PERIOD_S))
@@ -248,11 +254,16 @@ def main() -> int:
     parser.add_argument("--seconds", type=float, default=30.0)
     parser.add_argument("--shared-link", action="store_true",
                         help="every vehicle on one socket of the host and one companion link")
+    parser.add_argument("--coalesce", action="store_true",
+                        help="the host packs the frames due in one pass per link (as PX4's "
+                             "mavlink module sends a buffer per pass; default: a datagram per "
+                             "frame, as sim fleet runs the stubs)")
     parser.add_argument("--repeat", type=int, default=1, help="runs of each size")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = parser.parse_args()
     load = os.getloadavg()[0]
-    links = "one shared link" if args.shared_link else "a port pair per vehicle"
+    links = ("one shared link" if args.shared_link else "a port pair per vehicle") + (
+        ", frames of a pass coalesced" if args.coalesce else ", a datagram per frame")
     print(f"Machine: {platform.machine()}, {os.cpu_count()} cores, Python "
           f"{platform.python_version()}, load {load:.2f}; one stub host + one companion at time "
           f"scale 1, 20 Hz guidance, {links}, {args.seconds:g} s windows")
@@ -267,7 +278,8 @@ def main() -> int:
     for n in (int(s) for s in args.sizes.split(",")):
         for _ in range(args.repeat):
             with tempfile.TemporaryDirectory() as tmp:
-                r = asyncio.run(run_fleet(n, args.seconds, Path(tmp), args.shared_link))
+                r = asyncio.run(run_fleet(n, args.seconds, Path(tmp), args.shared_link,
+                                          args.coalesce))
             checks = verdicts(r, idle99)
             bad = [what for what, ok in checks if not ok]
             failed = failed or bool(bad)

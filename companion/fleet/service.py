@@ -10,7 +10,7 @@ keep up are counted as overruns; missed ticks are skipped, never sent in a burst
 from __future__ import annotations
 
 import asyncio
-import contextlib
+import gc
 import logging
 import math
 import time
@@ -220,6 +220,11 @@ class FleetService(ServiceRestarts, ServiceBus):
         if code is not None:
             return code
         keepalive.cancel()  # from now on the guidance loop feeds the watchdog
+        # What the start-up made (the sessions' state, the parameters) lives for the mission:
+        # frozen, as the daemon froze what came before, so that the collector's full passes
+        # never walk it (a pass over 200 vehicles' objects is a late tick).
+        gc.collect()
+        gc.freeze()
         self.notifier.ready()
         if self.formulation_note is not None:
             log.warning("%s", self.formulation_note)
@@ -458,10 +463,13 @@ class FleetService(ServiceRestarts, ServiceBus):
         self._overruns_unreported = self._skipped_unreported = 0
 
     async def _sleep_until(self, t_s: float, stop: asyncio.Event) -> None:
+        # A plain sleep, not wait_for(stop.wait()): each layer of futures is another pass of
+        # the event loop before the tick runs, and every pass first reads a datagram from
+        # each ready socket (200 vehicles: several ms of late tick each). The loop checks
+        # ``stop`` after the sleep, at most a period later.
         delay = self.clock.wall_delay_s(t_s)
-        if delay > 0:
-            with contextlib.suppress(TimeoutError):
-                await asyncio.wait_for(stop.wait(), delay)
+        if delay > 0 and not stop.is_set():
+            await asyncio.sleep(delay)
 
     def _log_tick(self, t_s: float, wall: float, result: TickResult, commandable: list[bool],
                   logged: list[tuple[Any, str, list[int], bool, str | None]]) -> None:

@@ -73,8 +73,13 @@ HOT_DECODE: tuple[str, ...] = (
 HOT_ENCODE: tuple[str, ...] = (
     "HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", "SET_POSITION_TARGET_LOCAL_NED",
     "SET_POSITION_TARGET_GLOBAL_INT",
+    # the stub's streams (a host of 200 stubs packs ~14,000 a second)
+    "ATTITUDE", "GLOBAL_POSITION_INT", "GPS_RAW_INT", "VFR_HUD", "SYS_STATUS",
+    "EXTENDED_SYS_STATE", "LOCAL_POSITION_NED", "COMMAND_ACK", "SYSTEM_TIME", "ALTITUDE",
+    "POSITION_TARGET_LOCAL_NED",
 )
-"""What the companion sends at its setpoint rate."""
+"""What the companion sends at its setpoint rate and what the stub streams (messages without
+arrays or strings: the others keep pymavlink's pack)."""
 
 _HEADER = mavlink2.MAVLink_header
 _V2_HEADER = struct.Struct("<BBBBBBBHB")

@@ -28,9 +28,14 @@ MAX_SPEED_M_S = 500.0
 MAX_YAW_RATE_RAD_S = 50.0
 MAX_ANGLE_RAD = 4.0 * math.pi
 
-_POSITION_BITS = Mask.X | Mask.Y | Mask.Z
-_VELOCITY_BITS = Mask.VX | Mask.VY | Mask.VZ
-_ACCEL_BITS = Mask.AX | Mask.AY | Mask.AZ
+_POSITION_BITS = int(Mask.X | Mask.Y | Mask.Z)
+_VELOCITY_BITS = int(Mask.VX | Mask.VY | Mask.VZ)
+_ACCEL_BITS = int(Mask.AX | Mask.AY | Mask.AZ)
+# Plain ints: an int & IntFlag builds a flag member (enum's machinery, ~1 us), and a host of
+# 200 stubs parses 4000 setpoints a second.
+_X, _Y, _Z, _VX, _VY, _VZ, _YAW, _YAW_RATE, _FORCE_SET = (
+    int(Mask.X), int(Mask.Y), int(Mask.Z), int(Mask.VX), int(Mask.VY), int(Mask.VZ),
+    int(Mask.YAW), int(Mask.YAW_RATE), int(Mask.FORCE_SET))
 
 
 FW_NO_GUIDANCE = "none"
@@ -115,7 +120,7 @@ def parse_local_ned_setpoint(msg: MAVLinkMessage, yaw_ned_rad: float, home_x_m: 
         raise SetpointRejectedError("unsupported_frame",
                                "setpoint: coordinate frame "
                                     f"{frame} unsupported")
-    if mask & Mask.FORCE_SET:
+    if mask & _FORCE_SET:
         raise SetpointRejectedError("unsupported_force",
                                "setpoint: force not supported")
     accel_only = (mask & _ACCEL_BITS) != _ACCEL_BITS and (mask & _VELOCITY_BITS) == \
@@ -123,14 +128,14 @@ def parse_local_ned_setpoint(msg: MAVLinkMessage, yaw_ned_rad: float, home_x_m: 
     if accel_only:  # accelerations alongside position/velocity are ignored (feed-forward)
         raise SetpointRejectedError("unsupported_acceleration",
                                "setpoint: acceleration only, unsupported")
-    north = _used(msg, "x", Mask.X, mask, MAX_POSITION_M)
-    east = _used(msg, "y", Mask.Y, mask, MAX_POSITION_M)
-    down = _used(msg, "z", Mask.Z, mask, MAX_POSITION_M)
-    vn = _used(msg, "vx", Mask.VX, mask, MAX_SPEED_M_S)
-    ve = _used(msg, "vy", Mask.VY, mask, MAX_SPEED_M_S)
-    vd = _used(msg, "vz", Mask.VZ, mask, MAX_SPEED_M_S)
-    yaw = _used(msg, "yaw", Mask.YAW, mask, MAX_ANGLE_RAD)
-    yaw_rate = _used(msg, "yaw_rate", Mask.YAW_RATE, mask, MAX_YAW_RATE_RAD_S)
+    north = _used(msg, "x", _X, mask, MAX_POSITION_M)
+    east = _used(msg, "y", _Y, mask, MAX_POSITION_M)
+    down = _used(msg, "z", _Z, mask, MAX_POSITION_M)
+    vn = _used(msg, "vx", _VX, mask, MAX_SPEED_M_S)
+    ve = _used(msg, "vy", _VY, mask, MAX_SPEED_M_S)
+    vd = _used(msg, "vz", _VZ, mask, MAX_SPEED_M_S)
+    yaw = _used(msg, "yaw", _YAW, mask, MAX_ANGLE_RAD)
+    yaw_rate = _used(msg, "yaw_rate", _YAW_RATE, mask, MAX_YAW_RATE_RAD_S)
     has_pos = north is not None and east is not None
     has_vel = vn is not None and ve is not None
     if frame == MavFrame.BODY_NED:
