@@ -60,7 +60,7 @@ class Runtime(Protocol):
 
     def count_sent(self, src: Address, dst: Address) -> None: ...
 
-    def datagram_buffered(self) -> None: ...
+    def datagram_buffered(self, proxy: DatagramProxy, src: Address) -> None: ...
 
     def idle(self) -> bool: ...
 
@@ -102,7 +102,7 @@ class DatagramProxy(asyncio.DatagramProtocol):
         if fifo is None:
             fifo = self.fifos[src] = deque()
         fifo.append(data)
-        self.runtime.datagram_buffered()
+        self.runtime.datagram_buffered(self, src)
 
     def _deliver(self, data: bytes, addr: Any) -> None:
         inner = self.inner

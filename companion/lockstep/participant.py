@@ -64,6 +64,12 @@ class Participant:
         self._sent: dict[str, int] = {}
         self._pending: dict[str, Any] | None = None
         """An advance whose expected datagrams have not all arrived yet."""
+        self._outstanding: dict[str, int] = {}
+        """While an advance is pending: its datagrams still to come, per source>destination,
+        counted down as they arrive (a check of every expectation per datagram is quadratic
+        in the sockets: a 200-vehicle companion spent its steps in it)."""
+        self._by_local: dict[str, DatagramProxy] | None = None
+        """The proxies by local address (the first of each), rebuilt when one opens or closes."""
         self._reported = True
         """Step ``self.step`` reported done (True until the first advance)."""
         self._participant_socks: set[str] = set()
@@ -120,18 +126,33 @@ class Participant:
     def socket_opened(self, proxy: DatagramProxy) -> None:
         self._proxies.append(proxy)
         self._socks_changed = True
+        self._by_local = None
 
     def socket_closed(self, proxy: DatagramProxy) -> None:
         if proxy in self._proxies:
             self._proxies.remove(proxy)
             self._socks_changed = True
+            self._by_local = None
+            if self._pending is not None:  # (a closed socket has nothing more to deliver)
+                self._outstanding = self._missing(self._pending)
 
     def count_sent(self, src: Address, dst: Address) -> None:
         key = pair_key(src, dst)
         self._sent[key] = self._sent.get(key, 0) + 1
 
-    def datagram_buffered(self) -> None:
-        if self._pending is not None and self._may_start(self._pending):
+    def datagram_buffered(self, proxy: DatagramProxy, src: Address) -> None:
+        if self._pending is None:
+            return
+        outstanding = self._outstanding
+        if outstanding and proxy.local is not None:
+            key = f"{addr_key(src)}>{addr_key(proxy.local)}"
+            left = outstanding.get(key)
+            if left is not None:
+                if left > 1:
+                    outstanding[key] = left - 1
+                else:
+                    del outstanding[key]
+        if self._may_start(self._pending):
             self._start_step(self._pending)
 
     # -- the step ----------------------------------------------------------------------------
@@ -162,6 +183,7 @@ class Participant:
         socks = msg.get("socks")
         if socks is not None:
             self._participant_socks = set(socks)
+        self._outstanding = self._missing(msg)
         if self._may_start(msg):
             self._start_step(msg)
         else:
@@ -169,17 +191,23 @@ class Participant:
             self._wait_reported = False
 
     def _may_start(self, msg: dict[str, Any]) -> bool:
-        """Has everything the step owes this process arrived (datagrams, gates)?"""
-        return not self._missing(msg) and all(g.arrived(self.step, msg) for g in self._gates)
+        """Has everything the step owes this process arrived (datagrams, gates)? (The
+        datagrams from ``_outstanding``, which ``_advance`` set for ``msg``.)"""
+        return not self._outstanding and all(g.arrived(self.step, msg) for g in self._gates)
 
     def _proxy_at(self, key: str) -> DatagramProxy | None:
-        for proxy in self._proxies:
-            if proxy.local is not None and addr_key(proxy.local) == key:
-                return proxy
-        return None
+        index = self._by_local
+        if index is None:
+            index = {}
+            for proxy in self._proxies:
+                if proxy.local is not None:
+                    index.setdefault(addr_key(proxy.local), proxy)
+            self._by_local = index
+        return index.get(key)
 
     def _start_step(self, msg: dict[str, Any]) -> None:
         self._pending = None
+        self._outstanding = {}
         previous = self.step
         self.step = int(msg["k"])
         self.time.now_s = float(msg["t"]) + TIME_EPS_S
