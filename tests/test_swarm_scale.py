@@ -17,6 +17,7 @@ import socket
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -56,10 +57,19 @@ def _assert_swarm_holds(run: FleetRun) -> None:
                                                               key=lambda kv: kv[1])[:5]
 
 
+def _all_at_once(cfg: dict[str, Any]) -> None:
+    # Every vehicle's start-up at once (the default 32 at a time takes seven rounds of about
+    # 3 s here: the unicycle stub lacks MPC_XY_VEL_MAX, read in three 1 s rounds), so that the
+    # vehicles are guided before the targets have moved far from where the scenario spaced
+    # them (this checks holding, not acquiring).
+    cfg.setdefault("preflight", {})["concurrency"] = len(cfg["vehicles"])
+
+
 def test_200_vehicles_in_20_groups_hold_in_lockstep(tmp_path: Path) -> None:
     data = yaml.safe_load(SWARM.read_text(encoding="utf-8"))
     run = asyncio.run(fleet_with_companion(data, tmp_path, lockstep=True, time_scale=1.0,
-                                           duration_s=SWARM_RUN_S, host_stubs=True))
+                                           duration_s=SWARM_RUN_S, host_stubs=True,
+                                           lead_s=8.0, edit_companion=_all_at_once))
     _assert_swarm_holds(run)
     assert json.loads((tmp_path / "stub-host" / "vehicles.json").read_text("utf-8"))
 
@@ -70,7 +80,7 @@ def test_200_vehicles_in_20_groups_hold_in_real_time(tmp_path: Path) -> None:
     data = yaml.safe_load(SWARM.read_text(encoding="utf-8"))
     run = asyncio.run(fleet_with_companion(data, tmp_path, lockstep=False, time_scale=1.0,
                                            duration_s=SWARM_RUN_S, host_stubs=True,
-                                           lead_s=12.0))
+                                           lead_s=12.0, edit_companion=_all_at_once))
     _assert_swarm_holds(run)
 
 
@@ -124,7 +134,8 @@ def test_a_flooded_link_does_not_delay_the_other_vehicles(tmp_path: Path) -> Non
 
     run = asyncio.run(fleet_with_companion(data, tmp_path, lockstep=False, time_scale=1.0,
                                            duration_s=FLOOD_RUN_S, host_stubs=True,
-                                           lead_s=6.0, during=during))
+                                           lead_s=6.0, during=during,
+                                           edit_companion=_all_at_once))
     assert sent_count[0] > 0.8 * FLOOD_RATE_HZ * (FLOOD_UNTIL_S - FLOOD_FROM_S)
     log = tmp_path / "companion"
     summaries = {e["vehicle"]: e for e in read_jsonl(log / "events.jsonl")
