@@ -168,6 +168,7 @@ def test_the_paper_run_on_one_shared_link_meets_the_criteria(tmp_path: Path) -> 
         assert s["messages_in"] > 0 and s["foreign_frames"] == 0 and s["rejects"] == {}, s
 
 
+@pytest.mark.process
 @pytest.mark.parametrize("extra", [(), ("--host-stubs", "--distributed"),
                                    ("--host-stubs", "--impair", "--loss 0.1")])
 def test_a_shared_link_it_cannot_hold_is_refused(tmp_path: Path, extra: tuple[str, ...]) -> None:
