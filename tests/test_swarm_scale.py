@@ -65,23 +65,22 @@ def _all_at_once(cfg: dict[str, Any]) -> None:
     cfg.setdefault("preflight", {})["concurrency"] = len(cfg["vehicles"])
 
 
-def test_200_vehicles_in_20_groups_hold_in_lockstep(tmp_path: Path) -> None:
+def _swarm_run(out: Path, *, lockstep: bool, lead_s: float) -> FleetRun:
     data = yaml.safe_load(SWARM.read_text(encoding="utf-8"))
-    run = asyncio.run(fleet_with_companion(data, tmp_path, lockstep=True, time_scale=1.0,
-                                           duration_s=SWARM_RUN_S, host_stubs=True,
-                                           lead_s=8.0, edit_companion=_all_at_once))
-    _assert_swarm_holds(run)
+    return asyncio.run(fleet_with_companion(data, out, lockstep=lockstep, time_scale=1.0,
+                                            duration_s=SWARM_RUN_S, host_stubs=True,
+                                            lead_s=lead_s, edit_companion=_all_at_once))
+
+
+def test_200_vehicles_in_20_groups_hold_in_lockstep(tmp_path: Path) -> None:
+    _assert_swarm_holds(_swarm_run(tmp_path, lockstep=True, lead_s=8.0))
     assert json.loads((tmp_path / "stub-host" / "vehicles.json").read_text("utf-8"))
 
 
 @pytest.mark.slow
 @pytest.mark.realtime
 def test_200_vehicles_in_20_groups_hold_in_real_time(tmp_path: Path) -> None:
-    data = yaml.safe_load(SWARM.read_text(encoding="utf-8"))
-    run = asyncio.run(fleet_with_companion(data, tmp_path, lockstep=False, time_scale=1.0,
-                                           duration_s=SWARM_RUN_S, host_stubs=True,
-                                           lead_s=12.0, edit_companion=_all_at_once))
-    _assert_swarm_holds(run)
+    _assert_swarm_holds(_swarm_run(tmp_path, lockstep=False, lead_s=12.0))
 
 
 FLOOD_N = 50

@@ -39,6 +39,15 @@ caps it at net.core.rmem_max)."""
 UNKNOWN_LOG_INTERVAL_WALL_S = 10.0
 
 
+def widen_receive_buffer(transport: asyncio.BaseTransport) -> None:
+    """Ask for SHARED_RCVBUF_BYTES on a shared socket (one socket takes every vehicle's
+    input); the kernel caps it, a refusal leaves the default."""
+    raw = transport.get_extra_info("socket")
+    if raw is not None:
+        with contextlib.suppress(OSError):
+            raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SHARED_RCVBUF_BYTES)
+
+
 def split_by_sysid(data: bytes) -> Iterator[tuple[int, bytes]]:
     """(sysid, bytes) runs of a datagram: consecutive frames of one system stay together.
 
@@ -112,10 +121,7 @@ class SharedSocket(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
-        raw = self.transport.get_extra_info("socket")
-        if raw is not None:
-            with contextlib.suppress(OSError):
-                raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SHARED_RCVBUF_BYTES)
+        widen_receive_buffer(transport)
         name = self.transport.get_extra_info("sockname")
         self.local_address = (str(name[0]), int(name[1]))
 

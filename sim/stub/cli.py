@@ -228,7 +228,7 @@ def host_configs_from_args(args: argparse.Namespace) -> list[StubConfig]:
     if args.name is not None:
         raise ValueError("--name names one vehicle: a host names vehicle i uav<sysid>")
     if args.shared_link and args.signing_key is not None:
-        raise ValueError("--shared-link: signing is per vehicle link (not on a shared one)")
+        raise ValueError(SHARED_SIGNING_REFUSAL)
     base = replace_ns(args, count=1)
     first = config_from_args(base)
     if first.sysid + n - 1 > 254:
@@ -260,6 +260,8 @@ def host_configs_from_args(args: argparse.Namespace) -> list[StubConfig]:
     return configs
 
 
+SHARED_SIGNING_REFUSAL = "--shared-link: signing is per vehicle link (not on a shared one)"
+"""The host decodes a shared socket's input with one codec, before it knows the vehicle."""
 HOST_ONLY_OPTIONS = ("count", "starts", "vehicles", "shared_link")
 """Options of the whole host, never of one vehicle of a ``--vehicles`` file."""
 
@@ -359,7 +361,7 @@ def _check_shared(configs: list[StubConfig]) -> None:
                              f"socket, but its {', '.join(d.replace('_', '-') for d in differ)}"
                              f" differ from entry 0's")
     if any(c.signing_key is not None for c in configs):
-        raise ValueError("--shared-link: signing is per vehicle link (not on a shared one)")
+        raise ValueError(SHARED_SIGNING_REFUSAL)
 
 
 def replace_ns(args: argparse.Namespace, **changes: Any) -> argparse.Namespace:

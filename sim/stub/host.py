@@ -18,17 +18,16 @@ What the host shares instead of repeating per vehicle:
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import heapq
 import logging
 import math
-import socket
 from collections import Counter
 from collections.abc import Sequence
 from typing import cast
 
 from companion.mavlink.codec import EncodeError, MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
+from companion.mavlink.shared import widen_receive_buffer
 from companion.mavlink.udp import MAX_BATCH_DATAGRAM, Address, UdpLink
 from sim.stub.config import StubConfig
 from sim.stub.physics import BatchedKinematics, Physics, advance_all
@@ -40,8 +39,6 @@ PASS_GAP_WALL_S = 0.002
 """Hosts of LARGE_HOST vehicles or more: wall seconds between two passes at least (the
 streams due meanwhile go out together, at most this late)."""
 LARGE_HOST = 16
-SHARED_RCVBUF_BYTES = 4 * 1024 * 1024
-"""Receive buffer asked for a shared socket (the kernel caps it at net.core.rmem_max)."""
 
 
 class _Wake:
@@ -136,10 +133,7 @@ class SharedSocket(asyncio.DatagramProtocol):
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.DatagramTransport, transport)
-        sock = self.transport.get_extra_info("socket")
-        if sock is not None:  # one socket takes the input of every vehicle: a larger buffer
-            with contextlib.suppress(OSError):
-                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SHARED_RCVBUF_BYTES)
+        widen_receive_buffer(transport)
         name = self.transport.get_extra_info("sockname")
         self.local_address = (str(name[0]), int(name[1]))
 
