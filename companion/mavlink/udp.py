@@ -92,7 +92,9 @@ class UdpLink(asyncio.DatagramProtocol):
                  pin: PeerPin | None = None) -> None:
         self.codec = codec
         self.on_message = on_message
-        self.remote = remote
+        self._destinations: list[Address] | None = None
+        """destinations() until the remote or the peers change (a send asks every time)."""
+        self._remote = remote
         self.name = name
         self.stats = LinkStats()
         self.pin = pin
@@ -177,6 +179,7 @@ class UdpLink(asyncio.DatagramProtocol):
         if current is None or source == current:
             if current is None:
                 self._peers[source] = None
+                self._destinations = None
                 self._report("peer pinned", peer=f"{source[0]}:{source[1]}", every=True,
                              level=logging.INFO)
             self._pinned_heard_s = now_s
@@ -185,6 +188,7 @@ class UdpLink(asyncio.DatagramProtocol):
                                     or now_s - self._pinned_heard_s >= pin.hold_wall_s):
             self._peers.clear()
             self._peers[source] = None
+            self._destinations = None
             self._pinned_heard_s = now_s
             stats.peer_repins += 1
             self._report("peer re-pinned", peer=f"{source[0]}:{source[1]}",
@@ -219,13 +223,27 @@ class UdpLink(asyncio.DatagramProtocol):
 
     # -- sending -----------------------------------------------------------------------------
 
+    @property
+    def remote(self) -> Address | None:
+        """The fixed destination (udpout), None for a listening link."""
+        return self._remote
+
+    @remote.setter
+    def remote(self, value: Address | None) -> None:
+        self._remote = value
+        self._destinations = None
+
     def _remember(self, peer: Address) -> None:
-        if peer in self._peers:
-            self._peers.move_to_end(peer)
+        peers = self._peers
+        if peer in peers:
+            if next(reversed(peers)) != peer:
+                peers.move_to_end(peer)
+                self._destinations = None
             return
-        self._peers[peer] = None
-        while len(self._peers) > self._max_peers:
-            self._peers.popitem(last=False)
+        peers[peer] = None
+        while len(peers) > self._max_peers:
+            peers.popitem(last=False)
+        self._destinations = None
 
     @property
     def peers(self) -> list[Address]:
@@ -234,9 +252,12 @@ class UdpLink(asyncio.DatagramProtocol):
 
     def destinations(self) -> list[Address]:
         """Where :meth:`send` goes: the fixed remote, then every peer (no duplicates)."""
-        out: list[Address] = [] if self.remote is None else [self.remote]
-        out.extend(p for p in self._peers if p != self.remote)
-        return out
+        if self._destinations is None:
+            remote = self._remote
+            out: list[Address] = [] if remote is None else [remote]
+            out.extend(p for p in self._peers if p != remote)
+            self._destinations = out
+        return list(self._destinations)
 
     @property
     def is_open(self) -> bool:

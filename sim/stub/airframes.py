@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
-from typing import Protocol
+from typing import NamedTuple, Protocol
 
 import numpy as np
 
@@ -51,9 +51,9 @@ class DemandKind(Enum):
     FROZEN = "frozen"       # hold the state exactly (frozen start, disarmed in the air)
 
 
-@dataclass(frozen=True)
-class Demand:
-    """What the navigator asks of the airframe this step (fleet ENU, SI)."""
+class Demand(NamedTuple):
+    """What the navigator asks of the airframe this step (fleet ENU, SI). A named tuple: a
+    host builds one per vehicle per physics step (a frozen dataclass costs 3x to build)."""
 
     kind: DemandKind
     east_m_s: float = 0.0
@@ -70,9 +70,8 @@ class Demand:
     turn_rate_max_rad_s: float | None = None  # extra turn-rate limit (e.g. a lateral-accel cap)
 
 
-@dataclass(frozen=True)
-class AirframeState:
-    """Ground truth of one vehicle (fleet ENU)."""
+class AirframeState(NamedTuple):
+    """Ground truth of one vehicle (fleet ENU); a named tuple, as :class:`Demand`."""
 
     x_m: float
     y_m: float

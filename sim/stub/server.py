@@ -177,11 +177,12 @@ class StubServer(ProtocolServices):
         HOUSEKEEPING_S at the latest)."""
         t = self.vehicle.t_s
         next_t = t + HOUSEKEEPING_S
-        silent = any(a <= t < a + d for a, d in self.config.telemetry_outages)
+        outages = self.config.telemetry_outages
+        silent = bool(outages) and any(a <= t < a + d for a, d in outages)
         builders = self.telemetry.builders
+        built: dict[int, MAVLinkMessage | None] = {}  # one state: one message for every link
         for link in self.links:
             table = self.streams[id(link)]
-            built: dict[int, MAVLinkMessage | None] = {}
             mute = silent and link is self.links[0]  # outages are on the API link
             batch: list[MAVLinkMessage] | None = [] if self.coalesce else None
             # Due on mission time, not on the physics grid: a stream faster than the

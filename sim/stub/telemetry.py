@@ -322,35 +322,57 @@ class StreamTable:
 
     intervals_s: dict[int, float | None]
     next_due_s: dict[int, float] = field(default_factory=dict)
+    _on: list[tuple[int, float]] = field(default_factory=list, init=False, repr=False,
+                                         compare=False)
+    """(msg id, interval) of the streams that are on, in table order."""
+    _earliest_s: float | None = field(default=None, init=False, repr=False, compare=False)
+    """min(next_due_s) as of the last :meth:`due`: a host asks ~13,000 times a second."""
+    _started: bool = field(default=False, init=False, repr=False, compare=False)
+    """A first :meth:`due` gave every stream that is on its next time (from then on
+    next_due_s holds all of them: set_interval keeps it so)."""
+
+    def __post_init__(self) -> None:
+        self.intervals_s = {int(k): v for k, v in self.intervals_s.items()}
+        self._streams_changed()
 
     @classmethod
     def from_rates(cls, rates_hz: dict[int, float]) -> StreamTable:
         return cls({k: (1.0 / hz if hz > 0 else None) for k, hz in rates_hz.items()})
 
+    def _streams_changed(self) -> None:
+        self._on = [(k, v) for k, v in self.intervals_s.items() if v is not None]
+        self._earliest_s = min(self.next_due_s.values(), default=None)
+
     def set_interval(self, msg_id: int, interval_s: float | None, now_s: float) -> None:
+        msg_id = int(msg_id)
         self.intervals_s[msg_id] = interval_s
         if interval_s is None:
             self.next_due_s.pop(msg_id, None)
         else:
             self.next_due_s[msg_id] = now_s  # start the new rate at once
+        self._streams_changed()
 
     def due(self, now_s: float) -> list[int]:
         """Message ids due at ``now_s``; advances their schedules (phase-locked, no bursts)."""
+        earliest = self._earliest_s
+        if self._started and earliest is not None and earliest > now_s + 1e-9:
+            return []  # nothing due
         out: list[int] = []
-        for msg_id, interval in self.intervals_s.items():
-            if interval is None:
-                continue
-            due = self.next_due_s.get(msg_id)
-            if due is None:
-                due = now_s
+        next_due = self.next_due_s
+        soonest = math.inf
+        for msg_id, interval in self._on:
+            due = next_due.get(msg_id, now_s)
             if due <= now_s + 1e-9:
                 out.append(msg_id)
                 due += interval
                 if due <= now_s:  # fell behind (stall): restart from now
                     due = now_s + interval
-            self.next_due_s[msg_id] = due
+                next_due[msg_id] = due
+            soonest = min(soonest, due)
+        self._earliest_s = soonest if soonest < math.inf else None
+        self._started = True
         return out
 
     def next_time_s(self) -> float | None:
         # next_due_s holds the streams that are on (set_interval drops a stream turned off)
-        return min(self.next_due_s.values(), default=None)
+        return self._earliest_s
