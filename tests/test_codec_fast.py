@@ -5,11 +5,13 @@ over-long payloads) of every fast-path message, framed with a right CRC, then co
 random (bit flips, truncation, a wrong length byte, a wrong CRC, trailing bytes): the codec's
 decode and pymavlink's stream parser agree on the messages (class, every attribute in order,
 floats bit for bit, header, frame bytes), the rejects and the parser counters.
-Encode: the setpoint messages packed by the codec are pymavlink's bytes, state and errors.
+Encode: the setpoint messages packed by the codec are pymavlink's bytes, state and errors;
+packed from their field values (``pack_values``, the stub's streams) the same bytes.
 """
 
 from __future__ import annotations
 
+import inspect
 import math
 import struct
 from typing import Any
@@ -25,6 +27,7 @@ from companion.mavlink.fastpath import (
     ENCODERS,
     HOT_DECODE,
     HOT_ENCODE,
+    VALUE_PACKERS,
     crc16_table,
     frame_crc,
 )
@@ -242,3 +245,39 @@ def test_pack_keeps_non_finite_floats_as_pymavlink() -> None:
     ours = encoder.set_position_target_local_ned_encode(*args)
     theirs = encoder.set_position_target_local_ned_encode(*args)
     assert codec.pack(ours) == theirs.pack(encoder)
+
+
+@SETTINGS
+@given(outgoing())
+def test_pack_values_is_the_message_s_pack(
+        case: tuple[type[MAVLinkMessage], bytes, int, int, int]) -> None:
+    """Every field (the extensions too) from its value, or the trailing ones left out as
+    ``*_encode`` fills them in: pymavlink's frame of the same message."""
+    cls, payload, seq, sysid, compid = case
+    msg = _message(cls, payload)
+    values = tuple(getattr(msg, name) for name in cls.fieldnames)
+    encoder = mavlink2.MAVLink(None, sysid, compid)
+    encoder.seq = seq
+    codec = MavlinkCodec(sysid, compid)
+    codec.encoder.seq = seq
+    assert codec.pack_values(int(cls.id), values) == msg.pack(encoder)
+    assert codec.encoder.seq == (seq + 1) % 256
+    encode = getattr(encoder, f"{cls.msgname.lower()}_encode")
+    short = values[:len(cls.fieldnames) - sum(
+        1 for p in inspect.signature(encode).parameters.values()
+        if p.default is not inspect.Parameter.empty)]
+    codec.encoder.seq = seq
+    assert codec.pack_values(int(cls.id), short) == encode(*short).pack(encoder)
+
+
+def test_pack_values_covers_the_fast_encoders_and_refuses_bad_values() -> None:
+    assert set(VALUE_PACKERS) == {int(cls.id) for cls in ENCODERS}
+    codec = MavlinkCodec(1, 1)
+    with pytest.raises(EncodeError, match="message id 33"):
+        codec.pack_values(33, (0, 2**40, 0, 0, 0, 0, 0, 0, 0))  # lat is an int32
+    with pytest.raises(EncodeError, match="not in the dialect"):
+        codec.pack_values(65000, ())
+    signed = MavlinkCodec(1, 1, signing=Signing(b"k" * 32, link_id=1))
+    for msg_id, values in ((30, (1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0)), (0, (1, 12, 81, 4, 3))):
+        frame = signed.pack_values(msg_id, values)  # HEARTBEAT: mavlink_version filled in
+        assert frame[2] & 1 and len(frame) == 12 + frame[1] + 13  # signed: pymavlink's path

@@ -25,7 +25,7 @@ from typing import Any
 
 from companion.errors import CompanionError
 from companion.mavlink.dialect import MAVLinkBadData, MAVLinkError, MAVLinkMessage, mavlink2
-from companion.mavlink.fastpath import DECODERS, ENCODERS
+from companion.mavlink.fastpath import DECODERS, ENCODERS, VALUE_PACKERS
 from companion.mavlink.signing import Signing
 
 # pymavlink's MAVLink_bad_data reasons -> short keys for counters.
@@ -177,6 +177,30 @@ class MavlinkCodec:
             raise EncodeError(f"cannot pack {msg.get_type()}: {exc}") from exc
         self.encoder.seq = (self.encoder.seq + 1) % 256
         return bytes(buf)
+
+    def pack_values(self, msg_id: int, values: tuple[Any, ...]) -> bytes:
+        """:meth:`pack` of the message ``*_encode(*values)`` would build (field values in its
+        argument order), without building it where the fast path allows; raises EncodeError
+        on bad field values or an unknown id."""
+        encoder = self.encoder
+        fast = (VALUE_PACKERS.get(msg_id)
+                if self.signing is None and not encoder.signing.sign_outgoing and _FAST_OK
+                else None)
+        if fast is None:
+            cls = mavlink2.mavlink_map.get(msg_id)
+            if cls is None:
+                raise EncodeError(f"cannot pack message id {msg_id}: not in the dialect")
+            try:  # *_encode: it fills in what trailing fields ``values`` leaves out
+                msg = getattr(encoder, f"{str(cls.msgname).lower()}_encode")(*values)
+            except (TypeError, ValueError) as exc:
+                raise EncodeError(f"cannot pack {cls.msgname}: {exc}") from exc
+            return self.pack(msg)
+        try:
+            frame = fast(values, encoder.seq, encoder.srcSystem, encoder.srcComponent)
+        except (struct.error, TypeError, ValueError, OverflowError) as exc:
+            raise EncodeError(f"cannot pack message id {msg_id}: {exc}") from exc
+        encoder.seq = (encoder.seq + 1) % 256
+        return frame
 
     def decode(self, datagram: bytes) -> DecodedDatagram:
         """All frames in one datagram; never raises."""

@@ -17,6 +17,7 @@ pymavlink's path in :class:`companion.mavlink.codec.MavlinkCodec`.
 
 from __future__ import annotations
 
+import inspect
 import keyword
 import struct
 from collections.abc import Callable
@@ -91,6 +92,9 @@ Decoder = Callable[[bytes], "MAVLinkMessage | None"]
 -> its message, or None if its CRC is wrong."""
 Encoder = Callable[[MAVLinkMessage, int, int, int], bytes]
 """(message, seq, src_system, src_component) -> its unsigned frame; ``msg.pack``'s state set."""
+ValuePacker = Callable[[tuple[Any, ...], int, int, int], bytes]
+"""(field values in ``*_encode``'s argument order, seq, src_system, src_component) -> the
+unsigned frame ``*_encode(*values).pack(mav)`` gives, without a message object."""
 
 
 def _compile(src: str, name: str, env: dict[str, Any]) -> Any:
@@ -211,6 +215,39 @@ def _encoder(cls: type[MAVLinkMessage]) -> Encoder | None:
     return fn
 
 
+def _value_packer(cls: type[MAVLinkMessage]) -> ValuePacker | None:
+    """:func:`_encoder` from the field values (a stub host streams ~13,000 messages a second:
+    the message object and the state ``pack`` leaves on it cost as much as the frame)."""
+    if (not _names_ok(cls) or sum(cls.lengths) != len(cls.lengths)
+            or "char" in cls.fieldtypes):
+        return None
+    names = list(cls.fieldnames)
+    # what ``*_encode`` fills in for trailing arguments left out (extensions, HEARTBEAT's
+    # mavlink_version)
+    encode = getattr(mavlink2.MAVLink, f"{str(cls.msgname).lower()}_encode", cls.__init__)
+    defaults = tuple(p.default for p in inspect.signature(encode).parameters.values()
+                     if p.default is not inspect.Parameter.empty)
+    required = len(names) - len(defaults)
+    args = ", ".join(cls.ordered_fieldnames)
+    body = [
+        f"if len(values) < {len(names)}:",
+        f"    values = values + DEFAULTS[len(values) - {required}:]",
+        f"({', '.join(names)},) = values",
+        f"payload = pack({args})",
+        "payload = payload.rstrip(b'\\x00') or payload[:1]",
+        f"body = pack_header(253, len(payload), 0, 0, seq, sysid, compid, {cls.id & 0xFFFF}, "
+        f"{cls.id >> 16}) + payload",
+        "c = crc16(body[1:], 0xFFFF)",
+        f"return body + pack_crc((c >> 8) ^ TABLE[(c ^ {cls.crc_extra}) & 0xFF])",
+    ]
+    src = ("def pack_values(values, seq, sysid, compid):\n"
+           + "".join(f"    {line}\n" for line in body))
+    env = {"crc16": crc16, "TABLE": _CRC_TABLE, "pack": cls.unpacker.pack,
+           "pack_header": _V2_HEADER.pack, "pack_crc": _CRC.pack, "DEFAULTS": defaults}
+    fn: ValuePacker = _compile(src, "pack_values", env)
+    return fn
+
+
 def _by_name() -> dict[str, type[MAVLinkMessage]]:
     return {cls.msgname: cls for cls in mavlink2.mavlink_map.values()}
 
@@ -233,7 +270,18 @@ def _encoders() -> dict[type[MAVLinkMessage], Encoder]:
     return out
 
 
+def _value_packers() -> dict[int, ValuePacker]:
+    out = {}
+    for name, cls in _by_name().items():
+        fn = _value_packer(cls) if name in HOT_ENCODE else None
+        if fn is not None:
+            out[int(cls.id)] = fn
+    return out
+
+
 DECODERS: dict[int, Decoder] = _decoders()
 """Message id -> its fast decode."""
 ENCODERS: dict[type[MAVLinkMessage], Encoder] = _encoders()
 """Message class -> its fast unsigned pack."""
+VALUE_PACKERS: dict[int, ValuePacker] = _value_packers()
+"""Message id -> its fast unsigned pack from field values."""

@@ -17,7 +17,7 @@ import logging
 from collections import Counter, OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import cast
+from typing import Any, cast
 
 from companion.clock import monotonic_s
 from companion.mavlink.codec import EncodeError, MavlinkCodec
@@ -271,6 +271,21 @@ class UdpLink(asyncio.DatagramProtocol):
         """Pack and send to one address only."""
         return self._send(msg, [addr])
 
+    def send_values(self, msg_id: int, values: tuple[Any, ...]) -> bool:
+        """:meth:`send` of the message ``*_encode(*values)`` would build, packed straight
+        from the values where the codec can (``MavlinkCodec.pack_values``)."""
+        targets = self.destinations()
+        transport = self._transport
+        if transport is None or transport.is_closing() or not targets:
+            return False
+        try:
+            frame = self.codec.pack_values(msg_id, values)
+        except EncodeError:
+            self.stats.send_errors += 1
+            log.exception("%s: cannot encode message id %d", self.name, msg_id)
+            return False
+        return self._send_frame(frame, targets)
+
     def _send(self, msg: MAVLinkMessage, targets: list[Address]) -> bool:
         transport = self._transport
         if transport is None or transport.is_closing() or not targets:
@@ -281,6 +296,11 @@ class UdpLink(asyncio.DatagramProtocol):
             self.stats.send_errors += 1
             log.exception("%s: cannot encode %s", self.name, msg.get_type())
             return False
+        return self._send_frame(frame, targets)
+
+    def _send_frame(self, frame: bytes, targets: list[Address]) -> bool:
+        """One packed frame to each target (the transport is open), counted."""
+        transport = cast(asyncio.DatagramTransport, self._transport)
         for target in targets:
             transport.sendto(frame, target)
             self.stats.datagrams_out += 1
@@ -289,8 +309,10 @@ class UdpLink(asyncio.DatagramProtocol):
 
     def send_batch(self, msgs: list[MAVLinkMessage]) -> bool:
         """Pack each message and send them to every destination packed together, as few
-        datagrams of at most MAX_BATCH_DATAGRAM bytes as hold them (as PX4's mavlink module
-        sends one buffer per loop pass: a receiver parses every frame of a datagram)."""
+        datagrams of at most MAX_BATCH_DATAGRAM bytes as hold them, as a router or a radio that
+        packs frames does (a receiver parses every frame of a datagram). PX4's mavlink module
+        sends one datagram per message: mavlink_main.cpp, mavlink_end_uart_send ->
+        Mavlink::send_finish, one sendto per finalised message."""
         transport = self._transport
         targets = self.destinations()
         if transport is None or transport.is_closing() or not targets or not msgs:

@@ -25,7 +25,7 @@ from collections import Counter
 from collections.abc import Sequence
 from typing import cast
 
-from companion.mavlink.codec import EncodeError, MavlinkCodec
+from companion.mavlink.codec import MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
 from companion.mavlink.shared import widen_receive_buffer
 from companion.mavlink.udp import MAX_BATCH_DATAGRAM, Address, UdpLink
@@ -77,17 +77,9 @@ class RoutedLink(UdpLink):
             stats.handler_errors += 1
             log.exception("%s: handler failed on %s", self.name, msg.get_type())
 
-    def _send(self, msg: MAVLinkMessage, targets: list[Address]) -> bool:
+    def _send_frame(self, frame: bytes, targets: list[Address]) -> bool:
         if not self._shared.coalesce:
-            return super()._send(msg, targets)
-        if not targets:
-            return False
-        try:
-            frame = self.codec.pack(msg)
-        except EncodeError:
-            self.stats.send_errors += 1
-            log.exception("%s: cannot encode %s", self.name, msg.get_type())
-            return False
+            return super()._send_frame(frame, targets)
         for target in targets:
             self._shared.queue(frame, target)
         self.stats.messages_out += 1

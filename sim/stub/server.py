@@ -180,7 +180,9 @@ class StubServer(ProtocolServices):
         outages = self.config.telemetry_outages
         silent = bool(outages) and any(a <= t < a + d for a, d in outages)
         builders = self.telemetry.builders
+        values_of = self.telemetry.values
         built: dict[int, MAVLinkMessage | None] = {}  # one state: one message for every link
+        values: dict[int, tuple[Any, ...]] = {}
         for link in self.links:
             table = self.streams[id(link)]
             mute = silent and link is self.links[0]  # outages are on the API link
@@ -189,6 +191,12 @@ class StubServer(ProtocolServices):
             # physics step (PX4 ONBOARD ATTITUDE 100 Hz) repeats the latest state.
             for msg_id in table.due(now):
                 if mute:
+                    continue
+                if batch is None and msg_id in values_of:
+                    # the hot streams packed from their values: no message object
+                    if msg_id not in values:
+                        values[msg_id] = values_of[msg_id]()
+                    link.send_values(msg_id, values[msg_id])
                     continue
                 if msg_id not in built:
                     builder = builders.get(msg_id)

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 from companion.clock import wall_s
 from companion.config.geo import GeoOrigin
@@ -142,6 +143,18 @@ class TelemetryBuilder:
             MsgId.AUTOPILOT_VERSION: self.autopilot_version,
             MsgId.CURRENT_MODE: self.current_mode,
         }
+        self.values: dict[int, Callable[[], tuple[Any, ...]]] = {
+            MsgId.HEARTBEAT: self.heartbeat_values,
+            MsgId.SYS_STATUS: self.sys_status_values,
+            MsgId.LOCAL_POSITION_NED: self.local_position_ned_values,
+            MsgId.ATTITUDE: self.attitude_values,
+            MsgId.GPS_RAW_INT: self.gps_raw_int_values,
+            MsgId.GLOBAL_POSITION_INT: self.global_position_int_values,
+            MsgId.EXTENDED_SYS_STATE: self.extended_sys_state_values,
+            MsgId.VFR_HUD: self.vfr_hud_values,
+        }
+        """The streams' field values (``*_encode``'s argument order) for a link's
+        ``send_values``: the builder's message without building it (the hot streams)."""
 
     # -- helpers ---------------------------------------------------------------------------
 
@@ -168,16 +181,22 @@ class TelemetryBuilder:
     # -- builders --------------------------------------------------------------------------
 
     def heartbeat(self) -> MAVLinkMessage:
+        return _B.heartbeat_encode(*self.heartbeat_values())
+
+    def heartbeat_values(self) -> tuple[Any, ...]:
         v = self.vehicle
         p = self.personality
         if v.mode is NavMode.TERMINATION:
             status = MavState.FLIGHT_TERMINATION
         else:
             status = MavState.ACTIVE if v.armed else MavState.STANDBY
-        return _B.heartbeat_encode(p.vehicle_type(self.airframe_kind), p.autopilot,
-                                   p.base_mode(v.armed), p.custom_mode(v.mode), status)
+        return (int(p.vehicle_type(self.airframe_kind)), int(p.autopilot),
+                int(p.base_mode(v.armed)), int(p.custom_mode(v.mode)), int(status))
 
     def sys_status(self) -> MAVLinkMessage:
+        return _B.sys_status_encode(*self.sys_status_values())
+
+    def sys_status_values(self) -> tuple[Any, ...]:
         v = self.vehicle
         present = int(_SENSORS | SysStatusSensor.PREARM_CHECK)
         health = int(_SENSORS)
@@ -185,17 +204,21 @@ class TelemetryBuilder:
             health |= int(SysStatusSensor.PREARM_CHECK)
         remaining = self.battery_remaining_pct()
         voltage_mv = int(12000 + 6 * remaining * 10)
-        return _B.sys_status_encode(present, present, health, 100, voltage_mv, -1, remaining,
-                                    0, 0, 0, 0, 0, 0)
+        return (present, present, health, 100, voltage_mv, -1, remaining, 0, 0, 0, 0, 0, 0)
 
     def system_time(self) -> MAVLinkMessage:
         return _B.system_time_encode(int(wall_s() * 1e6), self.time_boot_ms())
 
     def local_position_ned(self) -> MAVLinkMessage:
-        s = self.vehicle.state()
-        return _B.local_position_ned_encode(self.time_boot_ms(), *self._local(s))
+        return _B.local_position_ned_encode(*self.local_position_ned_values())
+
+    def local_position_ned_values(self) -> tuple[Any, ...]:
+        return (self.time_boot_ms(), *self._local(self.vehicle.state()))
 
     def attitude(self) -> MAVLinkMessage:
+        return _B.attitude_encode(*self.attitude_values())
+
+    def attitude_values(self) -> tuple[Any, ...]:
         s = self.vehicle.state()
         yaw = float(heading_enu_to_yaw_ned(s.psi_rad))
         yaw_rate = float(turn_rate_enu_to_yaw_rate_ned(s.turn_rate_rad_s))
@@ -204,7 +227,7 @@ class TelemetryBuilder:
             pitch = math.atan2(s.up_m_s, max(s.airspeed_m_s, 1.0))
         else:
             roll = pitch = 0.0
-        return _B.attitude_encode(self.time_boot_ms(), roll, pitch, yaw, 0.0, 0.0, yaw_rate)
+        return (self.time_boot_ms(), roll, pitch, yaw, 0.0, 0.0, yaw_rate)
 
     def attitude_quaternion(self) -> MAVLinkMessage:
         """The attitude of :meth:`attitude` as PX4 streams it to MAVSDK (Hamilton, w first,
@@ -219,6 +242,9 @@ class TelemetryBuilder:
                                              a.yawspeed, [0.0, 0.0, 0.0, 0.0])
 
     def gps_raw_int(self) -> MAVLinkMessage:
+        return _B.gps_raw_int_encode(*self.gps_raw_int_values())
+
+    def gps_raw_int_values(self) -> tuple[Any, ...]:
         """A healthy 3D fix at the true position, with the accuracies PX4 SITL's simulated GPS
         reports (src/modules/simulation/sensor_gps_sim SensorGpsSim::Run: eph 0.9 m, epv
         1.78 m, hdop 0.7, vdop 1.1, speed variance 0.5, SIM_GPS_USED satellites), in
@@ -228,7 +254,7 @@ class TelemetryBuilder:
         ground_m_s = math.hypot(s.east_m_s, s.north_m_s)
         cog_deg = math.degrees(math.atan2(s.east_m_s, s.north_m_s)) % 360.0
         alt_mm = _clip_int(alt * 1000.0, -(2**31), 2**31 - 1)
-        return _B.gps_raw_int_encode(
+        return (
             int((self.vehicle.t_s - self.vehicle.boot_t_s) * 1e6),
             mavlink2.GPS_FIX_TYPE_3D_FIX, _clip_int(lat * 1e7, -900_000_000, 900_000_000),
             _clip_int(lon * 1e7, -1_800_000_000, 1_800_000_000), alt_mm, 70, 110,
@@ -237,11 +263,14 @@ class TelemetryBuilder:
             GPS_SATELLITES_USED, alt_mm, 900, 1780, 500, 0, 0)
 
     def global_position_int(self) -> MAVLinkMessage:
+        return _B.global_position_int_encode(*self.global_position_int_values())
+
+    def global_position_int_values(self) -> tuple[Any, ...]:
         s = self.vehicle.state()
         lat, lon, alt = self._geodetic(s)
         _, _, _, vn, ve, vd = self._local(s)
         hdg_deg = math.degrees(float(heading_enu_to_yaw_ned(s.psi_rad))) % 360.0
-        return _B.global_position_int_encode(
+        return (
             self.time_boot_ms(), _clip_int(lat * 1e7, -900_000_000, 900_000_000),
             _clip_int(lon * 1e7, -1_800_000_000, 1_800_000_000),
             _clip_int(alt * 1000.0, -(2**31), 2**31 - 1),
@@ -279,15 +308,21 @@ class TelemetryBuilder:
             0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, int(wall_s() * 1e6))
 
     def extended_sys_state(self) -> MAVLinkMessage:
-        return _B.extended_sys_state_encode(MavVtolState.UNDEFINED, self.vehicle.landed_state)
+        return _B.extended_sys_state_encode(*self.extended_sys_state_values())
+
+    def extended_sys_state_values(self) -> tuple[Any, ...]:
+        return (int(MavVtolState.UNDEFINED), int(self.vehicle.landed_state))
 
     def vfr_hud(self) -> MAVLinkMessage:
+        return _B.vfr_hud_encode(*self.vfr_hud_values())
+
+    def vfr_hud_values(self) -> tuple[Any, ...]:
         s = self.vehicle.state()
         _, _, alt = self._geodetic(s)
         heading = int(math.degrees(float(heading_enu_to_yaw_ned(s.psi_rad))) % 360.0)
         throttle = 0 if s.on_ground or not self.vehicle.armed else 50
-        return _B.vfr_hud_encode(s.airspeed_m_s, math.hypot(s.east_m_s, s.north_m_s), heading,
-                                 throttle, alt, s.up_m_s)
+        return (s.airspeed_m_s, math.hypot(s.east_m_s, s.north_m_s), heading, throttle, alt,
+                s.up_m_s)
 
     def battery_status(self) -> MAVLinkMessage:
         remaining = self.battery_remaining_pct()
