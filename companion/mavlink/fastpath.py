@@ -68,8 +68,12 @@ HOT_DECODE: tuple[str, ...] = (
     "HEARTBEAT", "SYS_STATUS", "SYSTEM_TIME", "PARAM_VALUE", "GPS_RAW_INT", "ATTITUDE",
     "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "VFR_HUD", "COMMAND_ACK", "BATTERY_STATUS",
     "HOME_POSITION", "EXTENDED_SYS_STATE", "STATUSTEXT", "CURRENT_MODE",
+    # what the stub receives at the companion's setpoint rate (200 vehicles: 4,000 a second)
+    "SET_POSITION_TARGET_LOCAL_NED", "SET_POSITION_TARGET_GLOBAL_INT", "COMMAND_LONG",
+    "COMMAND_INT",
 )
-"""What autopilots stream every second or the companion waits on; the rest stays generic."""
+"""What autopilots stream every second or the companion waits on, and what a companion sends
+an autopilot every tick; the rest stays generic."""
 
 HOT_ENCODE: tuple[str, ...] = (
     "HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", "SET_POSITION_TARGET_LOCAL_NED",

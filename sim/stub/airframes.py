@@ -142,7 +142,7 @@ class UnicycleAirframe:
         self._fleet = UnicycleFleet.at(np.array([x_m]), np.array([y_m]), np.array([h_m]),
                                        np.array([psi_rad]), np.array([limits.airspeed_trim_m_s]))
         self._on_ground = h_m <= 0.0
-        self._wind = np.zeros(2)
+        self._wind: tuple[float, float] = (0.0, 0.0)
         self._orbit_sense = 1
         self._state: AirframeState | None = None
         """state() until the next step or reset (read several times per step)."""
@@ -159,7 +159,7 @@ class UnicycleAirframe:
 
     def loiter_radius_m(self) -> float:
         lim = self.limits
-        speed = lim.airspeed_trim_m_s + float(np.hypot(*self._wind))
+        speed = lim.airspeed_trim_m_s + math.hypot(*self._wind)
         tightest = speed / max(lim.turn_rate_max_rad_s, 1e-3)
         return max(lim.loiter_radius_min_m, LOITER_MARGIN * tightest)
 
@@ -170,7 +170,7 @@ class UnicycleAirframe:
         on_ground = self._on_ground
         airspeed = 0.0 if on_ground else float(f.airspeed_m_s[0])
         psi = float(f.psi_rad[0])
-        wind_e, wind_n = (0.0, 0.0) if on_ground else (float(self._wind[0]), float(self._wind[1]))
+        wind_e, wind_n = (0.0, 0.0) if on_ground else self._wind
         self._state = AirframeState(
             x_m=float(f.x_m[0]), y_m=float(f.y_m[0]), h_m=float(f.h_m[0]), psi_rad=psi,
             east_m_s=airspeed * math.cos(psi) + wind_e, north_m_s=airspeed * math.sin(psi) + wind_n,
@@ -194,7 +194,7 @@ class UnicycleAirframe:
         """The demand as an (airspeed, turn rate, climb rate) command before the kinematic
         limits; None when the state does not move this step (frozen, on the ground)."""
         self._state = None
-        self._wind = np.array(wind_m_s, dtype=float)
+        self._wind = (float(wind_m_s[0]), float(wind_m_s[1]))
         if demand.kind is DemandKind.FROZEN:
             return None
         if demand.kind is DemandKind.IDLE:
@@ -267,7 +267,7 @@ class UnicycleAirframe:
         airspeed, turn, climb, was_on_ground = command
         f = self._fleet
         self._on_ground = False
-        f.step(np.array([airspeed]), np.array([turn]), np.array([climb]), self._wind,
+        f.step(np.array([airspeed]), np.array([turn]), np.array([climb]), np.array(self._wind),
                self._kin_limits(), dt_s)
         self.touchdown(was_on_ground, climb)
 

@@ -75,6 +75,9 @@ class Failsafes:
     _flew_since_arming: bool
     _landed_since_t_s: float | None
     _armed_t_s: float
+    _fence_version = -1
+    """The parameter version _fence_params holds (read per physics step: cached)."""
+    _fence_params: tuple[FailsafeAction | None, float, float] = (None, 0.0, 0.0)
 
     if TYPE_CHECKING:
         def state(self) -> AirframeState: ...
@@ -135,13 +138,21 @@ class Failsafes:
         inside, -inf with no fence)."""
         s = self.state()
         excess = -math.inf
-        radius = self.params.get("GF_MAX_HOR_DIST")
+        _, radius, ceiling = self._fence()
         if radius > 0.0:
             excess = math.hypot(s.x_m - self.home_x_m, s.y_m - self.home_y_m) - radius
-        ceiling = self.params.get("GF_MAX_VER_DIST")
         if ceiling > 0.0:
             excess = max(excess, s.h_m - ceiling)
         return excess
+
+    def _fence(self) -> tuple[FailsafeAction | None, float, float]:
+        """(fence action, GF_MAX_HOR_DIST, GF_MAX_VER_DIST) as of the current parameters."""
+        p = self.params
+        if self._fence_version != p.version:
+            self._fence_params = (self.personality.fence_action(p), p.get("GF_MAX_HOR_DIST"),
+                                  p.get("GF_MAX_VER_DIST"))
+            self._fence_version = p.version
+        return self._fence_params
 
     def _check_fence(self) -> None:
         """A new breach of the fence, armed and airborne, triggers the fence action once; it
@@ -149,7 +160,7 @@ class Failsafes:
         if not self.armed:  # (first: the cheapest test; the action lookup has no effect)
             self._fence_breached = False
             return
-        action = self.personality.fence_action(self.params)
+        action = self._fence()[0]
         if action is None or self.landed:
             self._fence_breached = False
             return

@@ -128,18 +128,22 @@ def _unicycles(batch: list[tuple[UnicycleAirframe, UniCommand]], dt_s: float) ->
     if out.any():
         psi = np.where(out, np.arctan2(np.sin(psi), np.cos(psi)), psi)
     ground = np.column_stack([u1 * np.cos(psi) + wind[:, 0], u1 * np.sin(psi) + wind[:, 1]])
-    for j, f in enumerate(frames):
-        fl = f._fleet
-        fl.airspeed_m_s = u1[j:j + 1].copy()
-        fl.position_m[0] = pos[j]
-        fl.h_m = h[j:j + 1].copy()
-        fl.psi_rad = psi[j:j + 1].copy()
-        fl.turn_rate_rad_s = u2[j:j + 1].copy()
-        fl.climb_rate_m_s = u3[j:j + 1].copy()
-        fl.ground_velocity_m_s[0] = ground[j]
-        f._on_ground = False
-        _, _, climb, was_on_ground = batch[j][1]
-        f.touchdown(was_on_ground, climb)
+    # written back in place, element by element from Python floats (a slice copy per array
+    # per vehicle cost more than the step)
+    rows = zip(u1.tolist(), pos.tolist(), h.tolist(), psi.tolist(), u2.tolist(), u3.tolist(),
+               ground.tolist(), strict=True)
+    for (frame, (_, _, climb, was_on_ground)), (a, p, z, yaw, turn, up, g) in zip(
+            batch, rows, strict=True):
+        fl = frame._fleet
+        fl.airspeed_m_s[0] = a
+        fl.position_m[0] = p
+        fl.h_m[0] = z
+        fl.psi_rad[0] = yaw
+        fl.turn_rate_rad_s[0] = turn
+        fl.climb_rate_m_s[0] = up
+        fl.ground_velocity_m_s[0] = g
+        frame._on_ground = False
+        frame.touchdown(was_on_ground, climb)
 
 
 def advance_all(vehicles: Sequence[VehicleCore], t_s: float, physics: Physics,
