@@ -16,6 +16,7 @@ import pytest
 
 from companion.config.companion import CompanionConfig
 from companion.exit_codes import ExitCode
+from companion.fleet import service_restarts
 from companion.fleet.run_state import LOCK_FILE, RunLock
 from companion.fleet.service import FleetService
 from companion.logs import JsonlLog, Rotation, rotated_set, shift_set
@@ -214,6 +215,8 @@ def test_the_tick_goes_on_when_a_log_fails(tmp_path: Path, failing: str,
                 raise OSError(errno.ENOSPC, "No space left on device")
             assert service._state is not None
             monkeypatch.setattr(service._state, "save", full)
+            # every tick hands the unchanged state on (as a refresh would): each one fails
+            monkeypatch.setattr(service_restarts, "STATE_CHECK_WALL_S", 0.0)
         for k in range(1, 40):
             service._tick(k * 0.05)
             if failing == "tlog":
@@ -239,3 +242,32 @@ def test_the_tick_goes_on_when_a_log_fails(tmp_path: Path, failing: str,
     if failing != "ticks":
         ticks = (folder / "ticks.jsonl").read_text(encoding="utf-8").splitlines()
         assert len(ticks) == 40  # every tick ran and was logged
+
+
+def test_the_run_state_goes_to_save_on_a_change_and_not_every_tick(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The tick of 200 vehicles built 200 records every tick for a save that found nothing
+    new: an unchanged state goes at most every STATE_CHECK_WALL_S, a change at once."""
+    service = FleetService(_config(small_files=False), dry_run=False, log_dir=tmp_path / "log",
+                           source="test")
+    service._claim_log_dir()
+    service._open_logs()
+    calls: list[dict[str, Any]] = []
+    try:
+        assert service._state is not None
+        monkeypatch.setattr(service._state, "save",
+                            lambda records, *_: calls.append(records) or True)
+        for k in range(10):
+            service._tick(k * 0.05)
+        assert len(calls) == 1
+        session = service.sessions[0]
+        session.lifecycle.engaged = not session.lifecycle.engaged
+        service._tick(0.5)
+        assert len(calls) == 2
+        assert calls[1][session.name].engaged == session.lifecycle.engaged
+        service._save_state(force=True)
+        assert len(calls) == 3
+        service._close_logs()
+    finally:
+        assert service._lock is not None
+        service._lock.release()

@@ -185,7 +185,7 @@ class FleetService(ServiceRestarts, ServiceBus):
             if self.bus is not None:
                 await self.bus.close()
                 self._on_bus_event("bus summary", self.bus.stats())
-            self._save_state()
+            self._save_state(force=True)
             self._close_logs()
             if self._lock is not None:
                 self._lock.release()
@@ -235,7 +235,7 @@ class FleetService(ServiceRestarts, ServiceBus):
         await self._loop(stop)
         self.notifier.stopping()  # the end-of-mission action runs under TimeoutStopSec
         if stop.is_set():  # stopped, not finished: a successor picks the vehicles up
-            self._save_state()
+            self._save_state(force=True)
             self._state = None
         await asyncio.gather(*(s.end_of_mission(self.config.end_of_mission)
                                for s in self.sessions), return_exceptions=True)

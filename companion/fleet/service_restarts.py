@@ -8,7 +8,7 @@ import logging
 from collections.abc import Set
 from typing import Literal
 
-from companion.clock import wall_s
+from companion.clock import monotonic_s, wall_s
 from companion.fleet.run_state import (
     LOCK_FILE,
     STATE_FILE,
@@ -30,6 +30,10 @@ ExistingLogs = Literal["refuse", "resume", "clear"]
 resume that run (``--resume``: a restart, as systemd's unit does) or clear it (``--force``)."""
 
 RESUME_HINT = "continues that run (a restart; the systemd unit passes it)"
+STATE_CHECK_WALL_S = 1.0
+"""An unchanged run state is handed to RunState.save (its refresh of an engaged vehicle's age,
+every REFRESH_S) at most this often; a change goes at once (the tick of 200 vehicles built
+200 records every tick to find nothing new)."""
 
 
 class ServiceRestarts(ServiceLogs):
@@ -40,6 +44,8 @@ class ServiceRestarts(ServiceLogs):
     _lock: RunLock | None
     _state: RunState | None
     _state_failed: bool
+    _saved_key: tuple[tuple[object, bool], ...] | None = None
+    _saved_check_s = -float("inf")
 
     def _claim_log_dir(self) -> None:
         """Take the log folder: its lock first (another companion on it: AlreadyRunningError,
@@ -94,8 +100,14 @@ class ServiceRestarts(ServiceLogs):
                 self._on_event(s, "restarted: the record gives no engagement", {
                     "record": rec.why})
 
-    def _save_state(self) -> None:
+    def _save_state(self, *, force: bool = False) -> None:
         if self._state is not None:
+            key = tuple((s.lifecycle.recorded_phase, s.lifecycle.engaged) for s in self.sessions)
+            now_s = monotonic_s()
+            if (not force and key == self._saved_key
+                    and now_s - self._saved_check_s < STATE_CHECK_WALL_S):
+                return
+            self._saved_key, self._saved_check_s = key, now_s
             try:
                 self._state.save({s.name: Record(s.config.sysid, s.lifecycle.recorded_phase,
                                                  s.lifecycle.engaged)
