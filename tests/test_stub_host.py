@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.mavlink.dialect import mavlink2
@@ -31,6 +32,7 @@ from sim.stub.modes import NavMode
 from sim.stub.physics import BatchedKinematics, ScalarPhysics, advance_all
 from sim.stub.ports import port_plan
 from sim.stub.server import StubServer
+from sim.world.kinematics import AirframeLimits, UnicycleFleet
 from tests.helpers.mav_client import MavClient
 from tests.helpers.processes import REPO_ROOT, ChildProcess, python_module
 
@@ -103,6 +105,32 @@ def test_batched_step_gives_the_states_of_single_steps() -> None:
         physics.step(0.02, batched, demands, winds)
         for j, (a, b) in enumerate(zip(single, batched, strict=True)):
             assert a.state() == b.state(), (step, j, a.state(), b.state())
+
+
+def test_the_stub_unicycle_steps_as_the_simulator_s_fleet() -> None:
+    """UnicycleAirframe keeps its state as floats and integrates with integrate_unicycles:
+    bit for bit sim.world.kinematics.UnicycleFleet.step (the paper's model) on one vehicle,
+    through heading wraps, limits and wind."""
+    rng = np.random.default_rng(7)
+    limits = UnicycleLimits()
+    frame = UnicycleAirframe(10.0, -20.0, 100.0, 3.1, limits)
+    fleet = UnicycleFleet.at(np.array([10.0]), np.array([-20.0]), np.array([100.0]),
+                             np.array([3.1]), np.array([limits.airspeed_trim_m_s]))
+    kin = AirframeLimits(limits.airspeed_min_m_s, limits.airspeed_max_m_s,
+                         limits.turn_rate_max_rad_s, limits.climb_rate_max_m_s)
+    for _ in range(2000):
+        airspeed, turn, climb = rng.uniform(0.0, 40.0), rng.uniform(-1.0, 1.0), rng.uniform(-8, 8)
+        wind = (float(rng.uniform(-6, 6)), float(rng.uniform(-6, 6)))
+        frame._wind = wind
+        frame.integrate((airspeed, turn, climb, False), 0.05)
+        fleet.step(np.array([airspeed]), np.array([turn]), np.array([climb]), np.array(wind),
+                   kin, 0.05)
+        s = frame.state()
+        assert (s.x_m, s.y_m, s.h_m, s.psi_rad, s.airspeed_m_s, s.turn_rate_rad_s, s.up_m_s) == (
+            fleet.x_m[0], fleet.y_m[0], fleet.h_m[0], fleet.psi_rad[0], fleet.airspeed_m_s[0],
+            fleet.turn_rate_rad_s[0], fleet.climb_rate_m_s[0])
+        assert (s.east_m_s, s.north_m_s) == pytest.approx(tuple(fleet.ground_velocity_m_s[0]),
+                                                          abs=1e-12)
 
 
 def _servers(n: int) -> list[StubServer]:

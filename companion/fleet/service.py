@@ -64,10 +64,10 @@ T = TypeVar("T")
 STALL_WALL_S = 0.05
 """A tick this late (wall s) means the process was stalled (see ``_loop``)."""
 DRAIN_PASSES = 64
+"""Event-loop passes given to queued input after a stall (a datagram per socket each)."""
 OVERRUN_EVENT_EVERY_S = 5.0
 """Mission seconds between two ``loop overrun`` events (each counts what came between)."""
 ENGAGE_POLL_S = 1.0  # wall seconds between looks for a `companion engage` request
-"""Event-loop passes given to queued input after a stall (a datagram per socket each)."""
 
 class PreflightRefusedError(CompanionError, RuntimeError):
     pass

@@ -25,7 +25,6 @@ import numpy as np
 
 from companion.frames import wrap_pi
 from companion.guidance.lyapunov_field import turn_rate_along_field_rad_s, unit_field
-from sim.world.kinematics import AirframeLimits, UnicycleFleet
 
 HEADING_GAIN_1_S = 1.0
 """Heading error -> turn rate (fixed-wing steering)."""
@@ -132,15 +131,20 @@ class UnicycleLimits:
 
 
 class UnicycleAirframe:
-    """The paper's unicycle (sim.world.kinematics) for one vehicle."""
+    """The paper's unicycle for one vehicle: ``sim.world.kinematics.UnicycleFleet.step``'s
+    equations (:func:`integrate_unicycles`, tests/test_stub_host.py holds them equal), its
+    state as Python floats (a host reads and writes 200 of them 50 times a second)."""
 
     kind = "unicycle"
 
     def __init__(self, x_m: float, y_m: float, h_m: float, psi_rad: float,
                  limits: UnicycleLimits) -> None:
         self.limits = limits
-        self._fleet = UnicycleFleet.at(np.array([x_m]), np.array([y_m]), np.array([h_m]),
-                                       np.array([psi_rad]), np.array([limits.airspeed_trim_m_s]))
+        self._x, self._y, self._h = float(x_m), float(y_m), float(h_m)
+        self._psi = float(psi_rad)
+        self._airspeed = float(limits.airspeed_trim_m_s)
+        self._turn = 0.0
+        self._climb = 0.0
         self._on_ground = h_m <= 0.0
         self._wind: tuple[float, float] = (0.0, 0.0)
         self._orbit_sense = 1
@@ -149,13 +153,7 @@ class UnicycleAirframe:
 
     def reset_to(self, x_m: float, y_m: float, h_m: float, psi_rad: float) -> None:
         self._state = None
-        f = self._fleet
-        f.x_m[0], f.y_m[0], f.h_m[0], f.psi_rad[0] = x_m, y_m, h_m, psi_rad
-
-    def _kin_limits(self) -> AirframeLimits:
-        lim = self.limits
-        return AirframeLimits(lim.airspeed_min_m_s, lim.airspeed_max_m_s,
-                              lim.turn_rate_max_rad_s, lim.climb_rate_max_m_s)
+        self._x, self._y, self._h, self._psi = float(x_m), float(y_m), float(h_m), float(psi_rad)
 
     def loiter_radius_m(self) -> float:
         lim = self.limits
@@ -166,24 +164,23 @@ class UnicycleAirframe:
     def state(self) -> AirframeState:
         if self._state is not None:
             return self._state
-        f = self._fleet
         on_ground = self._on_ground
-        airspeed = 0.0 if on_ground else float(f.airspeed_m_s[0])
-        psi = float(f.psi_rad[0])
+        airspeed = 0.0 if on_ground else self._airspeed
+        psi = self._psi
         wind_e, wind_n = (0.0, 0.0) if on_ground else self._wind
         self._state = AirframeState(
-            x_m=float(f.x_m[0]), y_m=float(f.y_m[0]), h_m=float(f.h_m[0]), psi_rad=psi,
+            x_m=self._x, y_m=self._y, h_m=self._h, psi_rad=psi,
             east_m_s=airspeed * math.cos(psi) + wind_e, north_m_s=airspeed * math.sin(psi) + wind_n,
-            up_m_s=0.0 if on_ground else float(f.climb_rate_m_s[0]), airspeed_m_s=airspeed,
-            turn_rate_rad_s=0.0 if on_ground else float(f.turn_rate_rad_s[0]), on_ground=on_ground)
+            up_m_s=0.0 if on_ground else self._climb, airspeed_m_s=airspeed,
+            turn_rate_rad_s=0.0 if on_ground else self._turn, on_ground=on_ground)
         return self._state
 
     def _steer(self, heading_rad: float, feedforward_rad_s: float = 0.0) -> float:
-        error = float(wrap_pi(heading_rad - float(self._fleet.psi_rad[0])))
+        error = float(wrap_pi(heading_rad - self._psi))
         return HEADING_GAIN_1_S * error + feedforward_rad_s
 
     def _climb_to(self, h_m: float) -> float:
-        return ALTITUDE_GAIN_1_S * (h_m - float(self._fleet.h_m[0]))
+        return ALTITUDE_GAIN_1_S * (h_m - self._h)
 
     def step(self, demand: Demand, wind_m_s: tuple[float, float], dt_s: float) -> None:
         command = self.command(demand, wind_m_s)
@@ -198,11 +195,11 @@ class UnicycleAirframe:
         if demand.kind is DemandKind.FROZEN:
             return None
         if demand.kind is DemandKind.IDLE:
-            self._on_ground = self._fleet.h_m[0] <= 0.0 or self._on_ground
+            self._on_ground = self._h <= 0.0 or self._on_ground
             if self._on_ground:
-                self._fleet.h_m[0] = max(0.0, float(self._fleet.h_m[0]))
+                self._h = max(0.0, self._h)
                 return None
-        f = self._fleet
+        x, y = self._x, self._y
         lim = self.limits
         wind_e, wind_n = wind_m_s
         if demand.kind is DemandKind.VELOCITY:
@@ -219,14 +216,14 @@ class UnicycleAirframe:
             climb = (self._climb_to(demand.h_m) if demand.up_m_s is None else demand.up_m_s)
         elif demand.kind is DemandKind.COURSE or (
                 demand.kind is DemandKind.CARROT
-                and math.hypot(demand.x_m - float(f.x_m[0]), demand.y_m - float(f.y_m[0]))
+                and math.hypot(demand.x_m - x, demand.y_m - y)
                 > self.loiter_radius_m()):
             # Course over ground held by steering the wind-corrected (crab) heading; the
             # carrot is a course towards the point. Turn rate saturates in the kinematics.
             airspeed = lim.airspeed_trim_m_s if demand.speed_m_s is None else demand.speed_m_s
             airspeed = min(max(airspeed, lim.airspeed_min_m_s), lim.airspeed_max_m_s)
             if demand.kind is DemandKind.CARROT:
-                course = math.atan2(demand.y_m - float(f.y_m[0]), demand.x_m - float(f.x_m[0]))
+                course = math.atan2(demand.y_m - y, demand.x_m - x)
             else:
                 course = 0.0 if demand.course_rad is None else demand.course_rad
             heading = (course if demand.course_is_heading
@@ -241,10 +238,10 @@ class UnicycleAirframe:
             speed = lim.airspeed_trim_m_s if demand.speed_m_s is None else demand.speed_m_s
             radius = self.loiter_radius_m()
             if demand.kind is DemandKind.IDLE:
-                cx, cy, h_target = float(f.x_m[0]), float(f.y_m[0]), 0.0
+                cx, cy, h_target = x, y, 0.0
             else:
                 cx, cy, h_target = demand.x_m, demand.y_m, demand.h_m
-            rel = np.array([complex(float(f.x_m[0]) - cx, float(f.y_m[0]) - cy)])
+            rel = np.array([complex(x - cx, y - cy)])
             field = unit_field(rel, radius, self._orbit_sense)[0]
             air = speed * field - complex(wind_e, wind_n)
             airspeed = speed
@@ -263,19 +260,46 @@ class UnicycleAirframe:
         return (airspeed, turn, climb, self._on_ground)
 
     def integrate(self, command: UniCommand, dt_s: float) -> None:
-        """Advance by ``dt_s`` under a :meth:`command` (the fleet kinematics, one vehicle)."""
-        airspeed, turn, climb, was_on_ground = command
-        f = self._fleet
-        self._on_ground = False
-        f.step(np.array([airspeed]), np.array([turn]), np.array([climb]), np.array(self._wind),
-               self._kin_limits(), dt_s)
-        self.touchdown(was_on_ground, climb)
+        """Advance by ``dt_s`` under a :meth:`command` (a batch of one)."""
+        integrate_unicycles([(self, command)], dt_s)
 
     def touchdown(self, was_on_ground: bool, climb: float) -> None:
-        f = self._fleet
-        if f.h_m[0] <= 0.0 and not was_on_ground and climb < 0.0:
-            f.h_m[0] = 0.0  # touchdown
+        if self._h <= 0.0 and not was_on_ground and climb < 0.0:
+            self._h = 0.0  # touchdown
             self._on_ground = True
+
+
+def integrate_unicycles(batch: list[tuple[UnicycleAirframe, UniCommand]], dt_s: float) -> None:
+    """UnicycleFleet.step (sim.world.kinematics) of each vehicle under its command, as one
+    numpy batch: each keeps its own limits and wind, and wraps its own heading."""
+    frames = [f for f, _ in batch]
+    n = len(frames)
+    cmd = np.array([c[:3] for _, c in batch], dtype=float)            # (n, 3)
+    lim = np.array([(f.limits.airspeed_min_m_s, f.limits.airspeed_max_m_s,
+                     f.limits.turn_rate_max_rad_s, f.limits.climb_rate_max_m_s)
+                    for f in frames], dtype=float)
+    wind = np.array([f._wind for f in frames], dtype=float).reshape(n, 2)
+    state = np.array([(f._x, f._y, f._h, f._psi) for f in frames], dtype=float)
+    pos, h, psi = state[:, :2], state[:, 2], state[:, 3]
+    u1 = np.minimum(np.maximum(cmd[:, 0], lim[:, 0]), lim[:, 1])
+    u2 = np.minimum(np.maximum(cmd[:, 1], -lim[:, 2]), lim[:, 2])
+    u3 = np.minimum(np.maximum(cmd[:, 2], -lim[:, 3]), lim[:, 3])
+    ground = np.column_stack([u1 * np.cos(psi) + wind[:, 0], u1 * np.sin(psi) + wind[:, 1]])
+    pos = pos + ground * dt_s
+    h = h + u3 * dt_s
+    psi = psi + u2 * dt_s
+    out = np.abs(psi) > np.pi
+    if out.any():  # wrap to (-pi, pi] only when needed, as UnicycleFleet.step
+        psi = np.where(out, np.arctan2(np.sin(psi), np.cos(psi)), psi)
+    rows = zip(pos.tolist(), h.tolist(), psi.tolist(), u1.tolist(), u2.tolist(), u3.tolist(),
+               strict=True)
+    for (frame, (_, _, climb, was_on_ground)), ((x, y), z, yaw, a, turn, up) in zip(
+            batch, rows, strict=True):
+        frame._state = None
+        frame._x, frame._y, frame._h, frame._psi = x, y, z, yaw
+        frame._airspeed, frame._turn, frame._climb = a, turn, up
+        frame._on_ground = False
+        frame.touchdown(was_on_ground, climb)
 
 
 @dataclass

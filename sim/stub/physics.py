@@ -26,6 +26,7 @@ from sim.stub.airframes import (
     MulticopterAirframe,
     UniCommand,
     UnicycleAirframe,
+    integrate_unicycles,
 )
 from sim.stub.vehicle import VehicleCore
 
@@ -69,7 +70,7 @@ class BatchedKinematics:
         if mc:
             _multicopters(mc, dt_s)
         if uni:
-            _unicycles(uni, dt_s)
+            integrate_unicycles(uni, dt_s)
 
 
 def _multicopters(batch: list[tuple[MulticopterAirframe, McCommand]], dt_s: float) -> None:
@@ -102,48 +103,6 @@ def _multicopters(batch: list[tuple[MulticopterAirframe, McCommand]], dt_s: floa
         else:
             f._pos = pos_l[j]
             f._vel = vel_l[j]
-
-
-def _unicycles(batch: list[tuple[UnicycleAirframe, UniCommand]], dt_s: float) -> None:
-    """UnicycleAirframe.integrate (UnicycleFleet.step on one vehicle), vectorised; each
-    vehicle keeps its own limits and wind, and wraps its own heading."""
-    frames = [f for f, _ in batch]
-    n = len(frames)
-    cmd = np.array([c[:3] for _, c in batch], dtype=float)            # (n, 3)
-    lim = np.array([(f.limits.airspeed_min_m_s, f.limits.airspeed_max_m_s,
-                     f.limits.turn_rate_max_rad_s, f.limits.climb_rate_max_m_s)
-                    for f in frames], dtype=float)
-    wind = np.array([f._wind for f in frames], dtype=float).reshape(n, 2)
-    pos = np.array([f._fleet.position_m[0] for f in frames], dtype=float)
-    h = np.array([f._fleet.h_m[0] for f in frames], dtype=float)
-    psi = np.array([f._fleet.psi_rad[0] for f in frames], dtype=float)
-    u1 = np.minimum(np.maximum(cmd[:, 0], lim[:, 0]), lim[:, 1])
-    u2 = np.minimum(np.maximum(cmd[:, 1], -lim[:, 2]), lim[:, 2])
-    u3 = np.minimum(np.maximum(cmd[:, 2], -lim[:, 3]), lim[:, 3])
-    ground = np.column_stack([u1 * np.cos(psi) + wind[:, 0], u1 * np.sin(psi) + wind[:, 1]])
-    pos = pos + ground * dt_s
-    h = h + u3 * dt_s
-    psi = psi + u2 * dt_s
-    out = np.abs(psi) > np.pi
-    if out.any():
-        psi = np.where(out, np.arctan2(np.sin(psi), np.cos(psi)), psi)
-    ground = np.column_stack([u1 * np.cos(psi) + wind[:, 0], u1 * np.sin(psi) + wind[:, 1]])
-    # written back in place, element by element from Python floats (a slice copy per array
-    # per vehicle cost more than the step)
-    rows = zip(u1.tolist(), pos.tolist(), h.tolist(), psi.tolist(), u2.tolist(), u3.tolist(),
-               ground.tolist(), strict=True)
-    for (frame, (_, _, climb, was_on_ground)), (a, p, z, yaw, turn, up, g) in zip(
-            batch, rows, strict=True):
-        fl = frame._fleet
-        fl.airspeed_m_s[0] = a
-        fl.position_m[0] = p
-        fl.h_m[0] = z
-        fl.psi_rad[0] = yaw
-        fl.turn_rate_rad_s[0] = turn
-        fl.climb_rate_m_s[0] = up
-        fl.ground_velocity_m_s[0] = g
-        frame._on_ground = False
-        frame.touchdown(was_on_ground, climb)
 
 
 def advance_all(vehicles: Sequence[VehicleCore], t_s: float, physics: Physics,
