@@ -172,3 +172,41 @@ def test_what_cannot_be_shared_is_refused_in_one_line(links: tuple[str, ...], dr
         CompanionConfig.model_validate(_config(*links, driver=driver))
     text = str(err.value)
     assert needle in text, text
+
+
+async def test_a_busy_shared_socket_is_read_many_datagrams_a_wake_up() -> None:
+    """asyncio hands a protocol one datagram per socket and loop pass; a DrainingProtocol
+    reads what else is queued in the same wake-up (the 200-vehicle shared link fell behind
+    without it), and loses none."""
+    from companion.mavlink.udp import MAX_DRAIN, DrainingProtocol  # noqa: PLC0415
+
+    class Counting(DrainingProtocol):
+        def __init__(self) -> None:
+            self.wakeups = 0
+            self.got: list[bytes] = []
+
+        def connection_made(self, transport: asyncio.BaseTransport) -> None:
+            self.drain_from(transport)
+
+        def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+            self.wakeups += 1
+            super().datagram_received(data, addr)
+
+        def handle_datagram(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+            self.got.append(data)
+
+    loop = asyncio.get_running_loop()
+    transport, proto = await loop.create_datagram_endpoint(Counting, local_addr=("127.0.0.1", 0))
+    port = transport.get_extra_info("sockname")[1]
+    n = 200  # (what the kernel's default receive buffer holds of small datagrams: ~256)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sender:
+        sender.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
+        for k in range(n):  # queued before the loop runs again
+            sender.sendto(k.to_bytes(4, "big"), ("127.0.0.1", port))
+    for _ in range(200):
+        if len(proto.got) >= n:
+            break
+        await asyncio.sleep(0.01)
+    transport.close()
+    assert [int.from_bytes(d, "big") for d in proto.got] == list(range(n))
+    assert proto.wakeups <= n // (MAX_DRAIN // 2), proto.wakeups

@@ -25,7 +25,7 @@ from typing import cast
 
 from companion.clock import monotonic_s
 from companion.mavlink.codec import MavlinkCodec
-from companion.mavlink.udp import Address, PeerPin, UdpLink
+from companion.mavlink.udp import Address, DrainingProtocol, PeerPin, UdpLink
 from companion.mavlink.url import LinkUrl
 
 log = logging.getLogger(__name__)
@@ -89,7 +89,7 @@ class SharedMember(UdpLink):
         self._transport = None
 
 
-class SharedSocket(asyncio.DatagramProtocol):
+class SharedSocket(DrainingProtocol):
     """One UDP socket for the links of several vehicles (distinct system ids)."""
 
     def __init__(self, url: LinkUrl, remote: Address | None) -> None:
@@ -118,8 +118,10 @@ class SharedSocket(asyncio.DatagramProtocol):
                 raw.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SHARED_RCVBUF_BYTES)
         name = self.transport.get_extra_info("sockname")
         self.local_address = (str(name[0]), int(name[1]))
+        self.drain_from(transport)
 
     def connection_lost(self, exc: Exception | None) -> None:
+        super().connection_lost(exc)
         self.transport = None
 
     def error_received(self, exc: Exception) -> None:
@@ -137,7 +139,7 @@ class SharedSocket(asyncio.DatagramProtocol):
         if not self.members and self.transport is not None:
             self.transport.close()
 
-    def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+    def handle_datagram(self, data: bytes, addr: tuple[str | object, ...]) -> None:
         members = self.members
         for sysid, part in split_by_sysid(data):
             member = members.get(sysid)

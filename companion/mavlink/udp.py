@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import os
+import socket
 from collections import Counter, OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -82,6 +84,57 @@ MAX_BATCH_DATAGRAM = 1400
 Ethernet MTU)."""
 PEER_LOG_INTERVAL_WALL_S = 10.0
 """At most one log line (and event) per kind per link this often; the counters count all."""
+
+
+MAX_DRAIN = 64
+"""Datagrams a :class:`DrainingProtocol` reads per wake-up beyond the one asyncio hands it."""
+
+
+class DrainingProtocol(asyncio.DatagramProtocol):
+    """A datagram protocol for one busy socket (many vehicles' traffic on one port): each
+    wake-up also reads what else is queued, up to MAX_DRAIN datagrams. asyncio reads one
+    datagram per socket and loop pass; a socket carrying 200 vehicles' telemetry (13,600
+    datagrams a second) then fell behind until the kernel dropped (docs/benchmarks.md).
+
+    Subclasses implement :meth:`handle_datagram`. In a lockstep run the transport's protocol is
+    the run's proxy, which buffers datagrams per step: then nothing is read past it."""
+
+    _raw: socket.socket | None = None
+
+    def drain_from(self, transport: asyncio.BaseTransport) -> None:
+        """Call from ``connection_made``: read directly only when this is the transport's
+        own protocol (no lockstep proxy between)."""
+        self._raw = None
+        get_protocol = getattr(transport, "get_protocol", None)
+        sock = transport.get_extra_info("socket")
+        if sock is None or get_protocol is None or get_protocol() is not self:
+            return
+        raw = socket.socket(fileno=os.dup(sock.fileno()))
+        raw.setblocking(False)
+        self._raw = raw
+
+    def handle_datagram(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+        raise NotImplementedError
+
+    def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+        self.handle_datagram(data, addr)
+        raw = self._raw
+        if raw is None:
+            return
+        for _ in range(MAX_DRAIN):
+            try:
+                more, src = raw.recvfrom(65536)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # (an ICMP error: as asyncio hands it over)
+                self.error_received(exc)
+                return
+            self.handle_datagram(more, src)
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        if self._raw is not None:
+            self._raw.close()
+            self._raw = None
 
 
 class UdpLink(asyncio.DatagramProtocol):

@@ -29,7 +29,7 @@ from typing import cast
 
 from companion.mavlink.codec import EncodeError, MavlinkCodec
 from companion.mavlink.dialect import MAVLinkMessage
-from companion.mavlink.udp import MAX_BATCH_DATAGRAM, Address, UdpLink
+from companion.mavlink.udp import MAX_BATCH_DATAGRAM, Address, DrainingProtocol, UdpLink
 from sim.stub.config import StubConfig
 from sim.stub.physics import BatchedKinematics, Physics, advance_all
 from sim.stub.server import DRAIN_PASSES, StubServer
@@ -109,7 +109,7 @@ class RoutedLink(UdpLink):
         """The socket is the host's (closed once, by :class:`SharedSocket`)."""
 
 
-class SharedSocket(asyncio.DatagramProtocol):
+class SharedSocket(DrainingProtocol):
     """One UDP socket for many vehicles' links of one kind (api or gcs)."""
 
     def __init__(self, remote: Address | None, coalesce: bool = False) -> None:
@@ -142,12 +142,13 @@ class SharedSocket(asyncio.DatagramProtocol):
                 sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, SHARED_RCVBUF_BYTES)
         name = self.transport.get_extra_info("sockname")
         self.local_address = (str(name[0]), int(name[1]))
+        self.drain_from(transport)
 
     def attach(self, sysid: int, link: RoutedLink) -> None:
         self.by_sysid[sysid] = link
         self.links.append(link)
 
-    def datagram_received(self, data: bytes, addr: tuple[str | object, ...]) -> None:
+    def handle_datagram(self, data: bytes, addr: tuple[str | object, ...]) -> None:
         peer: Address = (str(addr[0]), int(cast(int, addr[1])))
         decoded = self.codec.decode(data)
         for reason in decoded.rejects:
