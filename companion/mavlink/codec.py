@@ -20,6 +20,7 @@ from __future__ import annotations
 import hashlib
 import math
 import struct
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -157,18 +158,9 @@ class MavlinkCodec:
 
     def pack(self, msg: MAVLinkMessage) -> bytes:
         """Serialise one message as a MAVLink 2 frame; raises EncodeError on bad field values."""
-        encoder = self.encoder
-        # (signing set on pymavlink's encoder directly, as tlog tests do, keeps its path too)
-        fast = (ENCODERS.get(type(msg))
-                if self.signing is None and not encoder.signing.sign_outgoing and _FAST_OK
-                else None)
+        fast = ENCODERS.get(type(msg)) if self._unsigned_fast() else None
         if fast is not None:
-            try:
-                frame = fast(msg, encoder.seq, encoder.srcSystem, encoder.srcComponent)
-            except (struct.error, TypeError, ValueError, OverflowError) as exc:
-                raise EncodeError(f"cannot pack {msg.get_type()}: {exc}") from exc
-            encoder.seq = (encoder.seq + 1) % 256
-            return frame
+            return self._fast_frame(fast, msg, msg.get_type())
         if self.signing is not None:
             self.signing.advance(self.encoder)
         try:
@@ -182,23 +174,30 @@ class MavlinkCodec:
         """:meth:`pack` of the message ``*_encode(*values)`` would build (field values in its
         argument order), without building it where the fast path allows; raises EncodeError
         on bad field values or an unknown id."""
+        fast = VALUE_PACKERS.get(msg_id) if self._unsigned_fast() else None
+        if fast is not None:
+            return self._fast_frame(fast, values, f"message id {msg_id}")
+        cls = mavlink2.mavlink_map.get(msg_id)
+        if cls is None:
+            raise EncodeError(f"cannot pack message id {msg_id}: not in the dialect")
+        try:  # *_encode: it fills in what trailing fields ``values`` leaves out
+            msg = getattr(self.encoder, f"{str(cls.msgname).lower()}_encode")(*values)
+        except (TypeError, ValueError) as exc:
+            raise EncodeError(f"cannot pack {cls.msgname}: {exc}") from exc
+        return self.pack(msg)
+
+    def _unsigned_fast(self) -> bool:
+        # (signing set on pymavlink's encoder directly, as tlog tests do, keeps its path too)
+        return self.signing is None and not self.encoder.signing.sign_outgoing and _FAST_OK
+
+    def _fast_frame(self, fast: Callable[[Any, int, int, int], bytes], what: Any,
+                    name: str) -> bytes:
+        """A fastpath packer's frame of ``what`` with this codec's sequence and ids."""
         encoder = self.encoder
-        fast = (VALUE_PACKERS.get(msg_id)
-                if self.signing is None and not encoder.signing.sign_outgoing and _FAST_OK
-                else None)
-        if fast is None:
-            cls = mavlink2.mavlink_map.get(msg_id)
-            if cls is None:
-                raise EncodeError(f"cannot pack message id {msg_id}: not in the dialect")
-            try:  # *_encode: it fills in what trailing fields ``values`` leaves out
-                msg = getattr(encoder, f"{str(cls.msgname).lower()}_encode")(*values)
-            except (TypeError, ValueError) as exc:
-                raise EncodeError(f"cannot pack {cls.msgname}: {exc}") from exc
-            return self.pack(msg)
         try:
-            frame = fast(values, encoder.seq, encoder.srcSystem, encoder.srcComponent)
+            frame = fast(what, encoder.seq, encoder.srcSystem, encoder.srcComponent)
         except (struct.error, TypeError, ValueError, OverflowError) as exc:
-            raise EncodeError(f"cannot pack message id {msg_id}: {exc}") from exc
+            raise EncodeError(f"cannot pack {name}: {exc}") from exc
         encoder.seq = (encoder.seq + 1) % 256
         return frame
 

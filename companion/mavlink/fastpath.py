@@ -187,24 +187,34 @@ def _decoder(cls: type[MAVLinkMessage]) -> Decoder | None:
     return fn
 
 
-def _encoder(cls: type[MAVLinkMessage]) -> Encoder | None:
-    """``msg.pack(mav)`` for an unsigned MAVLink 2 link, for a message without arrays or
-    strings (others keep pymavlink's pack)."""
-    if (not _names_ok(cls) or sum(cls.lengths) != len(cls.lengths)
-            or "char" in cls.fieldtypes):
-        return None
-    args = ", ".join(f"msg.{name}" for name in cls.ordered_fieldnames)
-    body = [
+def _packable(cls: type[MAVLinkMessage]) -> bool:
+    """A message without arrays or strings (the others keep pymavlink's pack)."""
+    return (_names_ok(cls) and sum(cls.lengths) == len(cls.lengths)
+            and "char" not in cls.fieldtypes)
+
+
+def _frame_lines(cls: type[MAVLinkMessage], args: str) -> list[str]:
+    """``payload``, ``plen``, ``crc`` and ``frame`` of an unsigned MAVLink 2 frame of ``cls``
+    from the field expressions ``args`` (in wire order), as pymavlink's ``_pack`` makes it."""
+    return [
         f"payload = pack({args})",
         # _pack strips trailing zeros but keeps one byte.
         "payload = payload.rstrip(b'\\x00') or payload[:1]",
         "plen = len(payload)",
-        f"head = pack_header(253, plen, 0, 0, seq, sysid, compid, {cls.id & 0xFFFF}, "
-        f"{cls.id >> 16})",
-        "body = head + payload",
+        f"body = pack_header(253, plen, 0, 0, seq, sysid, compid, {cls.id & 0xFFFF}, "
+        f"{cls.id >> 16}) + payload",
         "c = crc16(body[1:], 0xFFFF)",
         f"crc = (c >> 8) ^ TABLE[(c ^ {cls.crc_extra}) & 0xFF]",
         "frame = body + pack_crc(crc)",
+    ]
+
+
+def _encoder(cls: type[MAVLinkMessage]) -> Encoder | None:
+    """``msg.pack(mav)`` for an unsigned MAVLink 2 link (messages :func:`_packable` takes)."""
+    if not _packable(cls):
+        return None
+    body = [
+        *_frame_lines(cls, ", ".join(f"msg.{name}" for name in cls.ordered_fieldnames)),
         "msg._payload = payload",
         *_header_lines("h", "plen", "seq", "sysid", "compid", cls.id, "0"),
         "msg._header = h",
@@ -222,8 +232,7 @@ def _encoder(cls: type[MAVLinkMessage]) -> Encoder | None:
 def _value_packer(cls: type[MAVLinkMessage]) -> ValuePacker | None:
     """:func:`_encoder` from the field values (a stub host streams ~13,000 messages a second:
     the message object and the state ``pack`` leaves on it cost as much as the frame)."""
-    if (not _names_ok(cls) or sum(cls.lengths) != len(cls.lengths)
-            or "char" in cls.fieldtypes):
+    if not _packable(cls):
         return None
     names = list(cls.fieldnames)
     # what ``*_encode`` fills in for trailing arguments left out (extensions, HEARTBEAT's
@@ -232,17 +241,12 @@ def _value_packer(cls: type[MAVLinkMessage]) -> ValuePacker | None:
     defaults = tuple(p.default for p in inspect.signature(encode).parameters.values()
                      if p.default is not inspect.Parameter.empty)
     required = len(names) - len(defaults)
-    args = ", ".join(cls.ordered_fieldnames)
     body = [
         f"if len(values) < {len(names)}:",
         f"    values = values + DEFAULTS[len(values) - {required}:]",
         f"({', '.join(names)},) = values",
-        f"payload = pack({args})",
-        "payload = payload.rstrip(b'\\x00') or payload[:1]",
-        f"body = pack_header(253, len(payload), 0, 0, seq, sysid, compid, {cls.id & 0xFFFF}, "
-        f"{cls.id >> 16}) + payload",
-        "c = crc16(body[1:], 0xFFFF)",
-        f"return body + pack_crc((c >> 8) ^ TABLE[(c ^ {cls.crc_extra}) & 0xFF])",
+        *_frame_lines(cls, ", ".join(cls.ordered_fieldnames)),
+        "return frame",
     ]
     src = ("def pack_values(values, seq, sysid, compid):\n"
            + "".join(f"    {line}\n" for line in body))
@@ -256,36 +260,21 @@ def _by_name() -> dict[str, type[MAVLinkMessage]]:
     return {cls.msgname: cls for cls in mavlink2.mavlink_map.values()}
 
 
-def _decoders() -> dict[int, Decoder]:
+def _table(names: tuple[str, ...], make: Callable[[type[MAVLinkMessage]], Any | None]
+           ) -> dict[type[MAVLinkMessage], Any]:
+    """Message class -> ``make(cls)`` for the messages ``names`` lists that it can serve."""
     out = {}
     for name, cls in _by_name().items():
-        fn = _decoder(cls) if name in HOT_DECODE else None
-        if fn is not None:
-            out[int(cls.id)] = fn
-    return out
-
-
-def _encoders() -> dict[type[MAVLinkMessage], Encoder]:
-    out = {}
-    for name, cls in _by_name().items():
-        fn = _encoder(cls) if name in HOT_ENCODE else None
+        fn = make(cls) if name in names else None
         if fn is not None:
             out[cls] = fn
     return out
 
 
-def _value_packers() -> dict[int, ValuePacker]:
-    out = {}
-    for name, cls in _by_name().items():
-        fn = _value_packer(cls) if name in HOT_ENCODE else None
-        if fn is not None:
-            out[int(cls.id)] = fn
-    return out
-
-
-DECODERS: dict[int, Decoder] = _decoders()
+DECODERS: dict[int, Decoder] = {int(c.id): f for c, f in _table(HOT_DECODE, _decoder).items()}
 """Message id -> its fast decode."""
-ENCODERS: dict[type[MAVLinkMessage], Encoder] = _encoders()
+ENCODERS: dict[type[MAVLinkMessage], Encoder] = _table(HOT_ENCODE, _encoder)
 """Message class -> its fast unsigned pack."""
-VALUE_PACKERS: dict[int, ValuePacker] = _value_packers()
+VALUE_PACKERS: dict[int, ValuePacker] = {
+    int(c.id): f for c, f in _table(HOT_ENCODE, _value_packer).items()}
 """Message id -> its fast unsigned pack from field values."""
