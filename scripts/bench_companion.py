@@ -255,9 +255,9 @@ def main() -> int:
     parser.add_argument("--shared-link", action="store_true",
                         help="every vehicle on one socket of the host and one companion link")
     parser.add_argument("--coalesce", action="store_true",
-                        help="the host packs the frames due in one pass per link (as PX4's "
-                             "mavlink module sends a buffer per pass; default: a datagram per "
-                             "frame, as sim fleet runs the stubs)")
+                        help="the host packs the frames due in one pass per link into one "
+                             "datagram (default: a datagram per frame, as PX4's mavlink module "
+                             "and sim fleet's stubs send them)")
     parser.add_argument("--repeat", type=int, default=1, help="runs of each size")
     parser.add_argument("--json", type=Path, default=None, help="also write the rows here")
     args = parser.parse_args()

@@ -139,9 +139,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "socket, --api-bind"
                         " / --api-remote as given, input routed by target_system (0: all)")
     p.add_argument("--coalesce", action="store_true",
-                   help="pack the streams due together into one datagram per link (as PX4's "
-                        "mavlink module sends a buffer per pass; fewer datagrams for hosts of "
-                        "many vehicles) instead of a datagram per message")
+                   help="pack the streams due together into one datagram per link (fewer "
+                        "datagrams for hosts of many vehicles; PX4's mavlink module sends a "
+                        "datagram per message, the default) instead of a datagram per message")
     p.add_argument("--require-signing", action="store_true",
                    help="drop unsigned / badly signed input (RADIO_STATUS excepted), counted "
                         "in summary.json as <link>:unsigned and <link>:bad_signature")

@@ -75,8 +75,9 @@ class StubConfig:
     """MAVLink 2 signing key file (companion.mavlink.signing): every link signs its output."""
     require_signing: bool = False
     coalesce: bool = False
-    """Send the streams due in one pass of the loop packed in one datagram per link (as PX4's
-    mavlink module sends a buffer per pass; ``--coalesce``), not a datagram per message."""
+    """Send the streams due in one pass of the loop packed in one datagram per link
+    (``--coalesce``), not a datagram per message (what PX4's mavlink module does: one
+    sendto per message, mavlink_main.cpp Mavlink::send_finish)."""
     resume_flight: bool = False
     """Start where the previous process of this vehicle left it (log_dir/truth.csv), armed
     and airborne in the hold mode: a stub restarted mid-flight."""
