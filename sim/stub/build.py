@@ -15,7 +15,9 @@ from sim.stub.airframes import (
     UnicycleLimits,
 )
 from sim.stub.ardupilot import ARDUPILOT_FIRMWARES, ArduPilotPersonality
+from sim.stub.ardupilot_params import plane_airspeed_param_names
 from sim.stub.config import StubConfig
+from sim.stub.jsbsim_airframe import MODEL_AIRSPEEDS_M_S, MODEL_CLIMB_MAX_M_S
 from sim.stub.params import ParamReader, ParamStore
 from sim.stub.personality import Personality
 from sim.stub.px4 import PX4_FIRMWARES, Px4Personality
@@ -46,8 +48,30 @@ def make_params(config: StubConfig, personality: Personality | None = None) -> P
                                                   config.firmware)
     store = ParamStore(personality.param_specs(config.airframe, config.sysid),
                        personality.param_encoding)
+    if config.dynamics == "jsbsim":  # the aircraft's airspeeds, as its airframe file sets them
+        store.apply_overrides(_model_airspeeds(config, personality),
+                              f"--model {config.fdm_model}")
     store.apply_overrides(config.param_overrides, f"{config.autopilot} {config.airframe}")
     return store
+
+
+def _model_airspeeds(config: StubConfig, personality: Personality) -> dict[str, float]:
+    """The JSBSim aircraft's (min, cruise, max) airspeeds by the personality's native names."""
+    speeds = MODEL_AIRSPEEDS_M_S.get(config.fdm_model)
+    climb = MODEL_CLIMB_MAX_M_S.get(config.fdm_model)
+    out: dict[str, float] = {}
+    ardupilot = isinstance(personality, ArduPilotPersonality)
+    if speeds is not None:
+        lo, trim, hi = speeds
+        if isinstance(personality, ArduPilotPersonality):
+            n_min, n_max, n_cruise = plane_airspeed_param_names(personality.firmware)
+            scale = 100.0 if n_cruise.endswith("_CM") else 1.0
+            out.update({n_min: lo, n_max: hi, n_cruise: trim * scale})
+        else:
+            out.update({"FW_AIRSPD_MIN": lo, "FW_AIRSPD_TRIM": trim, "FW_AIRSPD_MAX": hi})
+    if climb is not None:
+        out["TECS_CLMB_MAX" if ardupilot else "FW_T_CLMB_MAX"] = climb
+    return out
 
 
 def make_signing(config: StubConfig) -> Signing | None:
@@ -64,6 +88,17 @@ def make_airframe(config: StubConfig, params: ParamReader) -> Airframe:
         # the parameters every step; this only sets the initial state).
         lo, hi = params.get("FW_AIRSPD_MIN"), params.get("FW_AIRSPD_MAX")
         trim = min(max(params.get("FW_AIRSPD_TRIM"), lo), hi)
+        limits = UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi,
+                                airspeed_trim_m_s=trim)
+        if config.dynamics == "jsbsim":
+            from sim.stub.jsbsim_airframe import (  # noqa: PLC0415 (jsbsim is optional)
+                ROLL_LIMIT_RAD,
+                JsbsimAirframe,
+            )
+            return JsbsimAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, limits, config.origin,
+                                  model=config.fdm_model, step_s=config.physics_step_s,
+                                  wind_m_s=config.wind_m_s,
+                                  roll_limit_rad=ROLL_LIMIT_RAD[config.autopilot])
         return UnicycleAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad,
                                 UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi,
                                                airspeed_trim_m_s=trim))

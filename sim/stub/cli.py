@@ -28,11 +28,11 @@ from sim.cli_args import argtype as _arg
 from sim.errors import SimError
 from sim.net import LOOPBACK
 from sim.stub.config import (
-    AIRFRAMES,
     API_BIND_BASE,
     API_REMOTE_BASE,
     ARDUPILOT_AIRFRAMES,
     AUTOPILOTS,
+    CLI_AIRFRAMES,
     DEFAULT_ORIGIN,
     GCS_BIND_BASE,
     GCS_REMOTE_PORT,
@@ -45,6 +45,7 @@ from sim.stub.config import (
     parse_rate,
     parse_start,
 )
+from sim.stub.jsbsim_airframe import check_jsbsim
 from sim.stub.telemetry import STREAM_NAMES
 
 
@@ -55,10 +56,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--autopilot", choices=AUTOPILOTS, default="px4",
                    help="personality: px4 (packed modes, offboard) or ardupilot (Copter / "
                         "Plane: plain mode numbers, GUIDED)")
-    p.add_argument("--airframe", choices=AIRFRAMES, default="multicopter",
-                   help="unicycle (paper model, PX4 velocity setpoints), multicopter, or "
+    p.add_argument("--airframe", choices=CLI_AIRFRAMES, default="multicopter",
+                   help="unicycle (paper model, PX4 velocity setpoints), multicopter, "
                         "fixed-wing (the unicycle model with the autopilot's real fixed-wing "
-                        "command paths)")
+                        "command paths), or jsbsim (a fixed-wing flown by a JSBSim aircraft, "
+                        "--model)")
+    p.add_argument("--model", default="J3Cub", metavar="NAME",
+                   help="with --airframe jsbsim: the aircraft, by the name of one the jsbsim "
+                        "package ships (default J3Cub)")
     p.add_argument("--firmware", default=None, metavar="X.Y.Z",
                    help="firmware release to model (AUTOPILOT_VERSION, parameter names, modes):"
                         " px4 1.15.4, 1.16.0 or 1.18.0 (default); ardupilot 4.4.4, 4.5.7, "
@@ -152,7 +157,9 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
     sysid = i + 1 if args.sysid is None else int(args.sysid)
     if not 1 <= sysid <= 254:
         raise ValueError(f"sysid must be 1..254, got {sysid}")
-    if args.autopilot == "ardupilot" and args.airframe not in ARDUPILOT_AIRFRAMES:
+    jsbsim = args.airframe == "jsbsim"
+    airframe = "fixed-wing" if jsbsim else args.airframe
+    if args.autopilot == "ardupilot" and airframe not in ARDUPILOT_AIRFRAMES:
         raise ValueError(f"--autopilot ardupilot needs --airframe "
                          f"{' or '.join(ARDUPILOT_AIRFRAMES)}, got {args.airframe!r}")
     if not (args.time_scale > 0 and args.physics_step > 0 and args.truth_rate > 0):
@@ -162,10 +169,13 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
     if args.resume_flight and (args.log is None or args.frozen_until_offboard):
         raise ValueError("--resume-flight needs --log DIR (its truth.csv) and no "
                          "--frozen-until-offboard")
+    if jsbsim:
+        check_jsbsim(args.model, (args.start or StartState()).h_m)
     rates = dict(args.rate)  # over the personality's defaults (``default_rates_hz``)
     no_gcs = bool(args.no_gcs)
     return StubConfig(
-        instance=i, sysid=sysid, autopilot=args.autopilot, airframe=args.airframe,
+        instance=i, sysid=sysid, autopilot=args.autopilot, airframe=airframe,
+        dynamics="jsbsim" if jsbsim else "kinematic", fdm_model=args.model,
         firmware=args.firmware,
         name=args.name or f"uav{sysid}",
         api_bind=args.api_bind or (LOOPBACK, API_BIND_BASE + i),

@@ -22,6 +22,10 @@ API_REMOTE_BASE = 14540
 GCS_BIND_BASE = 18570
 GCS_REMOTE_PORT = 14550
 AIRFRAMES = ("unicycle", "multicopter", "fixed-wing")
+CLI_AIRFRAMES = (*AIRFRAMES, "jsbsim")
+"""``--airframe`` choices: ``jsbsim`` is a fixed-wing whose dynamics is a JSBSim aircraft
+(``StubConfig.dynamics``), flown through the autopilot's fixed-wing command paths."""
+DYNAMICS = ("kinematic", "jsbsim")
 DEFAULT_ORIGIN = GeoOrigin.model_validate({})
 """PX4 SITL's default home (GeoOrigin's defaults)."""
 AUTOPILOTS = ("px4", "ardupilot")
@@ -46,6 +50,11 @@ class StubConfig:
     compid: int = 1
     autopilot: str = "px4"
     airframe: str = "multicopter"
+    dynamics: str = "kinematic"
+    """``kinematic`` (the airframe's model in sim.stub.airframes) or ``jsbsim`` (fixed-wing only:
+    sim.stub.jsbsim_airframe)."""
+    fdm_model: str = "J3Cub"
+    """The JSBSim aircraft (``--model``) when ``dynamics`` is ``jsbsim``."""
     firmware: str | None = None
     """The firmware release to stand in for (``--firmware``; None: the personality's default)."""
     name: str = "uav1"

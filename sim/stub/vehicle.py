@@ -24,7 +24,7 @@ from sim.stub.airframes import (
     AirframeState,
     Demand,
     MulticopterAirframe,
-    UnicycleAirframe,
+    UnicycleLimits,
 )
 from sim.stub.failsafes import FailsafeEvent, FailsafePolicy, Failsafes
 from sim.stub.guided import GuidedTargets
@@ -298,7 +298,7 @@ class VehicleCore(Failsafes, GuidedTargets, Navigator):
 
     @property
     def fixed_wing(self) -> bool:
-        return isinstance(self.airframe, UnicycleAirframe)
+        return isinstance(getattr(self.airframe, "limits", None), UnicycleLimits)
 
     def request_takeoff(self, altitude_amsl_m: float | None) -> MavResult:
         if not self.armed:
@@ -371,8 +371,8 @@ class VehicleCore(Failsafes, GuidedTargets, Navigator):
         self._params_version = self.params.version
         p = self.params
         frame = self.airframe
-        if isinstance(frame, UnicycleAirframe):
-            lim = frame.limits
+        lim = getattr(frame, "limits", None)
+        if isinstance(lim, UnicycleLimits):  # the unicycle and the JSBSim aircraft
             lim.airspeed_min_m_s = p.get("FW_AIRSPD_MIN")
             lim.airspeed_max_m_s = max(p.get("FW_AIRSPD_MAX"), lim.airspeed_min_m_s)
             lim.airspeed_trim_m_s = min(max(p.get("FW_AIRSPD_TRIM"), lim.airspeed_min_m_s),

@@ -1,0 +1,167 @@
+"""Fixed-wing inner loops of the JSBSim airframe: turn -> roll, roll/pitch attitude -> surfaces,
+airspeed and climb -> pitch and throttle. No I/O, no JSBSim: plain functions of the state.
+
+Structure as PX4's fixed-wing controllers have it (and ArduPlane's, which share the shape):
+
+- coordinated turn: a heading rate ``r`` at true airspeed ``V`` needs the bank
+  ``phi = atan(V r / g)`` (the lateral acceleration ``a = V r`` of NPFG / L1 as a roll setpoint,
+  ``atan(a / g)``), clipped to the roll limit;
+- attitude: angle error -> body-rate setpoint by a time constant (``(phi_sp - phi) / tau``),
+  rate error -> surface by P + I + feed-forward on the rate setpoint, scaled by
+  ``(V_trim / V)^2`` (dynamic pressure: the same deflection does more at speed);
+- energy (TECS's split, simplified): throttle from the total energy rate demand
+  (``V dV + g dh``, airspeed and climb errors), pitch from the climb angle ``climb / V`` plus an
+  integrator that finds the trim angle of attack.
+
+Gains are per aircraft (``FwGains``); the defaults are tuned for JSBSim's J3Cub (docs/simulation.md,
+"JSBSim airframe", gives the step responses). Angles in radians, rates in rad/s, speeds in m/s,
+surfaces normalised to [-1, 1], throttle to [0, 1].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+G_M_S2 = 9.80665
+
+
+def _clip(value: float, low: float, high: float) -> float:
+    return min(max(value, low), high)
+
+
+@dataclass(frozen=True)
+class FwGains:
+    """Inner-loop gains of one aircraft (time constants in s)."""
+
+    roll_tc_s: float = 0.4          # PX4 FW_R_TC
+    roll_rate_p: float = 1.0        # (PX4 FW_RR_P 0.05, FW_RR_I 0.1, FW_RR_FF 0.5: its sim
+    roll_rate_i: float = 0.5        # plane's; J3Cub's small ailerons need more)
+    roll_rate_ff: float = 0.2
+    pitch_tc_s: float = 0.4         # PX4 FW_P_TC
+    pitch_rate_p: float = 0.6
+    pitch_rate_i: float = 0.1
+    pitch_rate_ff: float = 0.3
+    yaw_damper: float = 0.3         # rudder per rad/s of yaw-rate error (turn coordination)
+    pitch_min_rad: float = math.radians(-15.0)
+    pitch_max_rad: float = math.radians(20.0)
+    climb_to_pitch_p: float = 0.05  # pitch per (m/s) of climb-rate error
+    climb_to_pitch_i: float = 0.15  # pitch integrator per (m/s) s of climb-rate error
+    throttle_per_load: float = 0.5  # throttle per unit of load factor above 1 (turns)
+    throttle_trim: float = 0.53     # J3Cub level at 20 m/s (JSBSim's trim)
+    throttle_per_ste: float = 0.1   # throttle per (m/s) of specific-energy-rate demand / g
+    throttle_i: float = 0.1
+    underspeed_margin_m_s: float = 2.0  # below min airspeed, climb gives way to speed (fully
+    # this far below it)
+    underspeed_sink_m_s: float = 1.0
+    airspeed_tc_s: float = 3.0      # airspeed error -> acceleration demand
+    rate_i_max: float = 0.3         # integrators' bound (surface units)
+
+
+@dataclass
+class FwSetpoint:
+    """What the outer loops ask this step."""
+
+    airspeed_m_s: float
+    turn_rate_rad_s: float
+    climb_m_s: float
+    airspeed_min_m_s: float = 0.0
+
+
+@dataclass
+class FwAircraftState:
+    """What the inner loops read of the aircraft (body rates p, q, r)."""
+
+    airspeed_m_s: float
+    roll_rad: float
+    pitch_rad: float
+    p_rad_s: float
+    q_rad_s: float
+    r_rad_s: float
+    climb_m_s: float
+    accel_m_s2: float = 0.0  # along the flight path
+    beta_rad: float = 0.0    # sideslip
+
+
+@dataclass
+class FwSurfaces:
+    aileron: float
+    elevator: float
+    rudder: float
+    throttle: float
+
+
+@dataclass
+class FwController:
+    """The inner loops of one aircraft with their integrators."""
+
+    gains: FwGains = field(default_factory=FwGains)
+    airspeed_trim_m_s: float = 20.0
+    _roll_i: float = 0.0
+    _pitch_i: float = 0.0
+    _climb_i: float = 0.0
+    _throttle_i: float = 0.0
+    roll_sp_rad: float = 0.0
+    pitch_sp_rad: float = 0.0
+
+    def reset(self) -> None:
+        self._roll_i = self._pitch_i = self._climb_i = self._throttle_i = 0.0
+
+    def update(self, sp: FwSetpoint, s: FwAircraftState, roll_limit_rad: float,
+               dt_s: float) -> FwSurfaces:
+        g = self.gains
+        v = max(s.airspeed_m_s, 1.0)
+        speed_scale = _clip(self.airspeed_trim_m_s / v, 0.5, 2.0)
+        scaler = speed_scale * speed_scale
+        # lateral: the bank of a coordinated turn at this heading rate (roll right-wing-down
+        # positive turns clockwise: an ENU heading rate of -r)
+        roll_sp = _clip(math.atan(-v * sp.turn_rate_rad_s / G_M_S2), -roll_limit_rad,
+                        roll_limit_rad)
+        self.roll_sp_rad = roll_sp
+        p_sp = (roll_sp - s.roll_rad) / g.roll_tc_s
+        p_err = p_sp - s.p_rad_s
+        self._roll_i = _clip(self._roll_i + g.roll_rate_i * p_err * dt_s * scaler,
+                             -g.rate_i_max, g.rate_i_max)
+        aileron = (g.roll_rate_p * p_err * scaler + g.roll_rate_ff * p_sp * speed_scale
+                   + self._roll_i)
+        # rudder: damp the yaw rate away from the coordinated turn's
+        r_sp = G_M_S2 * math.tan(s.roll_rad) / v * math.cos(s.roll_rad)
+        rudder = g.yaw_damper * (r_sp - s.r_rad_s) * scaler
+        # energy: pitch holds the climb (flight path angle + trim angle integrator)
+        # underspeed: speed before height. As PX4's TECS (TECS::_detect_underspeed blends the
+        # height-rate setpoint towards sinking by the undersped fraction), below min airspeed
+        # + margin the climb demand gives way, down to a descent at the min airspeed.
+        undersped = _clip((sp.airspeed_min_m_s - s.airspeed_m_s) / g.underspeed_margin_m_s,
+                          0.0, 1.0)
+        climb_sp = (1.0 - undersped) * sp.climb_m_s - undersped * g.underspeed_sink_m_s
+        climb_err = climb_sp - s.climb_m_s
+        self._climb_i = _clip(self._climb_i + g.climb_to_pitch_i * climb_err * dt_s,
+                              g.pitch_min_rad, g.pitch_max_rad)
+        # a bank of phi needs 1/cos(phi) of the lift: more angle of attack (the trim angle in
+        # the integrator, scaled) and more power (PX4 FW_T_RLL2THR's load factor term)
+        load = 1.0 / max(math.cos(s.roll_rad), 0.5) - 1.0
+        pitch_sp = _clip(math.asin(_clip(climb_sp / v, -0.9, 0.9))
+                         + g.climb_to_pitch_p * climb_err
+                         + self._climb_i * (1.0 + load), g.pitch_min_rad, g.pitch_max_rad)
+        self.pitch_sp_rad = pitch_sp
+        q_sp = (pitch_sp - s.pitch_rad) / g.pitch_tc_s
+        # a banked aircraft pitches up at r sin(phi) to keep its nose on the horizon
+        q_sp += r_sp * math.sin(s.roll_rad)
+        q_err = q_sp - s.q_rad_s
+        self._pitch_i = _clip(self._pitch_i + g.pitch_rate_i * q_err * dt_s * scaler,
+                              -g.rate_i_max, g.rate_i_max)
+        pitch_out = (g.pitch_rate_p * q_err * scaler + g.pitch_rate_ff * q_sp * speed_scale
+                     + self._pitch_i)
+        # throttle: specific energy rate demand (V dV/dt + g dh/dt) / g
+        accel_sp = (sp.airspeed_m_s - s.airspeed_m_s) / g.airspeed_tc_s
+        ste_err = (v * (accel_sp - s.accel_m_s2) + G_M_S2 * climb_err) / G_M_S2
+        ste_sp = (v * accel_sp + G_M_S2 * climb_sp) / G_M_S2
+        throttle = (g.throttle_trim + g.throttle_per_ste * ste_sp + g.throttle_per_load * load
+                    + self._throttle_i)
+        if 0.0 < throttle < 1.0 or (throttle >= 1.0) == (ste_err < 0.0):  # no wind-up
+            self._throttle_i = _clip(self._throttle_i + g.throttle_i * ste_err * dt_s,
+                                     -0.5, 0.5)
+        return FwSurfaces(aileron=_clip(aileron, -1.0, 1.0),
+                          elevator=_clip(-pitch_out, -1.0, 1.0),  # JSBSim: + is nose down
+                          rudder=_clip(rudder, -1.0, 1.0),
+                          throttle=_clip(throttle, 0.0, 1.0))

@@ -1,0 +1,267 @@
+"""A JSBSim aircraft as a stub airframe (``sim stub --airframe jsbsim --model NAME``).
+
+The FDM is stepped at its own rate (``FDM_RATE_HZ`` or faster: a whole number of FDM steps per
+stub physics step) in mission time. The navigator's demand becomes an (airspeed, heading rate,
+climb rate) setpoint by the same outer logic as the kinematic fixed-wing
+(:meth:`UnicycleAirframe.command`: course, carrot, loiter on the guidance field), then the inner
+loops of :mod:`sim.stub.fw_control` turn it into surface and throttle commands. After
+initialisation JSBSim is driven only through its flight-control inputs (``FCS_INPUTS``): every
+property write goes through :class:`_GuardedFdm`, which records the writes made in flight
+(tests/test_jsbsim_airframe.py asserts they are FCS inputs only).
+
+Frames: JSBSim flies in geodetic coordinates; the fleet frame is ENU metres about the stub's
+geodetic origin (the terrain elevation is the origin's altitude, so h = 0 is the ground).
+Heading ENU = pi/2 - JSBSim's true heading (NED). ``jsbsim`` is an optional dependency
+(``pip install .[jsbsim]``): this module imports it when an aircraft is built.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import sys
+from collections.abc import Iterator
+from typing import Any
+
+from companion.config.geo import GeoOrigin
+from companion.frames import wrap_pi
+from sim.stub.airframes import AirframeState, Demand, UnicycleAirframe, UnicycleLimits
+from sim.stub.fw_control import FwAircraftState, FwController, FwGains, FwSetpoint
+
+FT_M = 0.3048
+KT_M_S = 0.514444
+FDM_RATE_HZ = 120.0
+"""The FDM's rate at least (JSBSim's aircraft are validated at 120 Hz)."""
+DEFAULT_MODEL = "J3Cub"
+FCS_INPUTS = frozenset({"fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm",
+                        "fcs/rudder-cmd-norm", "fcs/throttle-cmd-norm"})
+"""The only properties written once the aircraft flies."""
+ON_GROUND_M = 0.3
+PREFERRED_MODELS = ("J3Cub", "c172p", "c172x", "c310", "f16")
+MODEL_AIRSPEEDS_M_S: dict[str, tuple[float, float, float]] = {
+    # J3Cub: stall 16.1 m/s at the default origin's 488 m + 100 m (stall_speed_m_s: W 902 lbf,
+    # S 178.5 ft^2, CLmax 1.62 of J3Cub.xml's lift table at Re 1.67e6); min = 1.3 x stall,
+    # max below the Cub's ~29 m/s cruise
+    "J3Cub": (22.0, 24.0, 28.0),
+}
+"""(min, cruise, max) airspeeds the stub serves for an aircraft (FW_AIRSPD_* / AIRSPEED_*),
+over the autopilot's defaults (PX4's 10/15/20 m/s are below a Cub's stall)."""
+MODEL_CLIMB_MAX_M_S = {"J3Cub": 2.0}
+"""Climb rate at cruise the stub serves (FW_T_CLMB_MAX / TECS_CLMB_MAX: the airframe's own,
+what its power allows; the autopilots' 5 m/s default is beyond a Cub)."""
+CL_MAX = {"J3Cub": 1.62}
+"""Maximum lift coefficient of an aircraft's lift table (J3Cub.xml aero/force/Lift_alpha)."""
+ROLL_LIMIT_RAD = {"px4": math.radians(50.0), "ardupilot": math.radians(45.0)}
+"""The autopilots' default roll limits: PX4 FW_R_LIM 50 deg (fw_att_control_params.c),
+ArduPlane ROLL_LIMIT_DEG 45 deg (ArduPlane/config.h); not yet served as parameters."""
+
+
+def _jsbsim() -> Any:
+    try:
+        import jsbsim  # noqa: PLC0415 (an optional dependency)
+    except ImportError as exc:  # pragma: no cover - depends on the installation
+        raise ValueError("--airframe jsbsim needs the jsbsim package: "
+                         "pip install '.[jsbsim]'") from exc
+    module: Any = jsbsim
+    module.FGJSBBase().debug_lvl = 0  # no start-up banner on stdout (the ready line's)
+    return module
+
+
+def shipped_models() -> list[str]:
+    """The aircraft the installed ``jsbsim`` package ships (folder names)."""
+    root = os.path.join(os.path.dirname(_jsbsim().__file__), "aircraft")
+    return sorted(d for d in os.listdir(root)
+                  if os.path.isfile(os.path.join(root, d, f"{d}.xml")))
+
+
+@contextlib.contextmanager
+def _quiet_stdout() -> Iterator[None]:
+    """JSBSim's C++ prints (trim reports) kept off file descriptor 1: the stub's ready line."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def check_jsbsim(model: str, start_h_m: float) -> None:
+    """Refuse, before any socket opens, what :class:`JsbsimAirframe` cannot fly: jsbsim not
+    installed, an aircraft it does not ship, a start on the ground."""
+    models = shipped_models()
+    if model not in models:
+        raise ValueError(f"--model {model}: not an aircraft the jsbsim package ships "
+                         f"(e.g. {', '.join(m for m in models if m in PREFERRED_MODELS)})")
+    if start_h_m <= ON_GROUND_M:
+        raise ValueError(f"--airframe jsbsim: start altitude {start_h_m:g} m; it starts in the "
+                         "air (--start X,Y,H,PSI with H > 0): no runway take-off is modelled")
+
+
+class _GuardedFdm:
+    """The FDM's property access; records every write made after :meth:`fly`."""
+
+    def __init__(self, fdm: Any) -> None:
+        self.fdm = fdm
+        self.flying = False
+        self.writes_in_flight: set[str] = set()
+
+    def __getitem__(self, name: str) -> float:
+        return float(self.fdm[name])
+
+    def __setitem__(self, name: str, value: float) -> None:
+        if self.flying:
+            self.writes_in_flight.add(name)
+        self.fdm[name] = value
+
+    def fly(self) -> None:
+        self.flying = True
+
+
+class JsbsimAirframe:
+    """One JSBSim aircraft; state and demands in the fleet frame (see the module docstring)."""
+
+    kind = "jsbsim"
+
+    def __init__(self, x_m: float, y_m: float, h_m: float, psi_rad: float,
+                 limits: UnicycleLimits, origin: GeoOrigin, *, model: str = DEFAULT_MODEL,
+                 step_s: float = 0.02, wind_m_s: tuple[float, float] = (0.0, 0.0),
+                 roll_limit_rad: float = math.radians(45.0), gains: FwGains | None = None
+                 ) -> None:
+        if h_m <= ON_GROUND_M:
+            raise ValueError("--airframe jsbsim starts in the air (start altitude > 0): "
+                             "the stub has no runway take-off for it")
+        jsbsim = _jsbsim()
+        self.limits = limits
+        self.origin = origin
+        self.model = model
+        self.roll_limit_rad = roll_limit_rad
+        self.substeps = max(1, math.ceil(step_s * FDM_RATE_HZ - 1e-9))
+        self.step_s = step_s
+        fdm = jsbsim.FGFDMExec(None)
+        fdm.set_debug_level(0)
+        if not fdm.load_model(model):
+            raise ValueError(f"--model {model}: JSBSim could not load it "
+                             f"(shipped: {', '.join(shipped_models())})")
+        fdm.set_dt(step_s / self.substeps)
+        self._fdm = _GuardedFdm(fdm)
+        f = self._fdm
+        lat, lon, alt = origin.to_geodetic(x_m, y_m, h_m)
+        f["ic/lat-geod-deg"] = lat
+        f["ic/long-gc-deg"] = lon
+        f["ic/terrain-elevation-ft"] = origin.alt_m / FT_M
+        f["ic/h-sl-ft"] = alt / FT_M
+        f["ic/psi-true-deg"] = math.degrees(math.pi / 2 - psi_rad) % 360.0
+        f["ic/vt-kts"] = limits.airspeed_trim_m_s / KT_M_S
+        self._set_wind(wind_m_s)
+        if not fdm.run_ic():
+            raise ValueError(f"--model {model}: JSBSim's initial conditions failed")
+        f["propulsion/set-running"] = -1
+        with _quiet_stdout(), contextlib.suppress(RuntimeError):  # (a model that does not
+            f["simulation/do_simple_trim"] = 1  # trim starts from the IC): level at trim speed
+        self.controller = FwController(gains or FwGains(),
+                                       airspeed_trim_m_s=limits.airspeed_trim_m_s)
+        self._guide = UnicycleAirframe(x_m, y_m, h_m, psi_rad, limits)
+        self._guide._on_ground = False
+        self._last_vt_m_s = f["velocities/vt-fps"] * FT_M
+        self._accel_m_s2 = 0.0
+        self._state: AirframeState | None = None
+        f.fly()
+
+    # -- the Airframe protocol ------------------------------------------------------------
+
+    def reset_to(self, x_m: float, y_m: float, h_m: float, psi_rad: float) -> None:
+        raise ValueError("a JSBSim aircraft cannot be moved: only its controls are driven")
+
+    def loiter_radius_m(self) -> float:
+        return self._guide.loiter_radius_m()
+
+    @property
+    def writes_in_flight(self) -> set[str]:
+        return set(self._fdm.writes_in_flight)
+
+    def state(self) -> AirframeState:
+        if self._state is not None:
+            return self._state
+        f = self._fdm
+        x, y, h = self.origin.to_enu_m(f["position/lat-geod-deg"], f["position/long-gc-deg"],
+                                       f["position/h-sl-ft"] * FT_M)
+        psi = float(wrap_pi(math.pi / 2 - f["attitude/psi-rad"]))
+        self._state = AirframeState(
+            x_m=x, y_m=y, h_m=h, psi_rad=psi,
+            east_m_s=f["velocities/v-east-fps"] * FT_M,
+            north_m_s=f["velocities/v-north-fps"] * FT_M,
+            up_m_s=-f["velocities/v-down-fps"] * FT_M,
+            airspeed_m_s=f["velocities/vt-fps"] * FT_M,
+            turn_rate_rad_s=-f["velocities/psidot-rad_sec"],
+            on_ground=h <= ON_GROUND_M and f["velocities/vt-fps"] * FT_M < 1.0)
+        return self._state
+
+    def stall_speed_m_s(self) -> float | None:
+        """1 g stall speed (TAS) at the present air density: sqrt(2 W / (rho S CLmax));
+        None for an aircraft without a CL_MAX entry."""
+        cl_max = CL_MAX.get(self.model)
+        if cl_max is None:
+            return None
+        f = self._fdm
+        weight_n = f["inertia/weight-lbs"] * 4.448222
+        area_m2 = f["metrics/Sw-sqft"] * FT_M * FT_M
+        rho = f["atmosphere/rho-slugs_ft3"] * 515.3788
+        return math.sqrt(2.0 * weight_n / (rho * area_m2 * cl_max))
+
+    def attitude(self) -> tuple[float, float, float]:
+        """(roll, pitch, ENU heading) in radians, from the FDM."""
+        f = self._fdm
+        return (f["attitude/phi-rad"], f["attitude/theta-rad"],
+                float(wrap_pi(math.pi / 2 - f["attitude/psi-rad"])))
+
+    def step(self, demand: Demand, wind_m_s: tuple[float, float], dt_s: float) -> None:
+        s = self.state()
+        guide = self._guide
+        guide._state = None
+        guide._x, guide._y, guide._h, guide._psi = s.x_m, s.y_m, s.h_m, s.psi_rad
+        command = guide.command(demand, wind_m_s)
+        lim = self.limits
+        if command is None:  # frozen or idle: hold level flight at the trim airspeed
+            airspeed, turn, climb = lim.airspeed_trim_m_s, 0.0, 0.0
+        else:
+            airspeed, turn, climb, _ = command
+        sp = FwSetpoint(
+            airspeed_m_s=min(max(airspeed, lim.airspeed_min_m_s), lim.airspeed_max_m_s),
+            turn_rate_rad_s=min(max(turn, -lim.turn_rate_max_rad_s), lim.turn_rate_max_rad_s),
+            climb_m_s=min(max(climb, -lim.climb_rate_max_m_s), lim.climb_rate_max_m_s),
+            airspeed_min_m_s=lim.airspeed_min_m_s)
+        self.fly(sp, dt_s)
+
+    def fly(self, sp: FwSetpoint, dt_s: float) -> None:
+        """The inner loops and the FDM for ``dt_s`` under an (airspeed, turn, climb) setpoint."""
+        f = self._fdm
+        if abs(dt_s - self.step_s) > 1e-9:
+            self.step_s = dt_s
+            self.substeps = max(1, math.ceil(dt_s * FDM_RATE_HZ - 1e-9))
+            f.fdm.set_dt(dt_s / self.substeps)
+        vt = f["velocities/vt-fps"] * FT_M
+        aircraft = FwAircraftState(
+            airspeed_m_s=vt, roll_rad=f["attitude/phi-rad"], pitch_rad=f["attitude/theta-rad"],
+            p_rad_s=f["velocities/p-rad_sec"], q_rad_s=f["velocities/q-rad_sec"],
+            r_rad_s=f["velocities/r-rad_sec"], climb_m_s=-f["velocities/v-down-fps"] * FT_M,
+            accel_m_s2=self._accel_m_s2, beta_rad=f["aero/beta-rad"])
+        out = self.controller.update(sp, aircraft, self.roll_limit_rad, dt_s)
+        f["fcs/aileron-cmd-norm"] = out.aileron
+        f["fcs/elevator-cmd-norm"] = out.elevator
+        f["fcs/rudder-cmd-norm"] = out.rudder
+        f["fcs/throttle-cmd-norm"] = out.throttle
+        for _ in range(self.substeps):
+            f.fdm.run()
+        self._state = None
+        vt_now = f["velocities/vt-fps"] * FT_M
+        self._accel_m_s2 = (vt_now - self._last_vt_m_s) / dt_s
+        self._last_vt_m_s = vt_now
+
+    def _set_wind(self, wind_m_s: tuple[float, float]) -> None:
+        # wind is the atmosphere's, set before the flight (steady: the scenario's wind_m_s)
+        self._fdm["atmosphere/wind-north-fps"] = wind_m_s[1] / FT_M
+        self._fdm["atmosphere/wind-east-fps"] = wind_m_s[0] / FT_M

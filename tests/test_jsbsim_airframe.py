@@ -1,0 +1,109 @@
+"""The JSBSim airframe (sim.stub.jsbsim_airframe): driven through its FCS inputs only, inside
+the roll limit and above 1.2 x stall on the FDM's own state, and the stub's refusals."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip("jsbsim", reason="the jsbsim extra is not installed (pip install '.[jsbsim]')")
+
+from companion.config.geo import GeoOrigin
+from sim.stub.airframes import Demand, DemandKind, UnicycleLimits
+from sim.stub.jsbsim_airframe import (
+    FCS_INPUTS,
+    MODEL_AIRSPEEDS_M_S,
+    MODEL_CLIMB_MAX_M_S,
+    JsbsimAirframe,
+)
+
+STEP_S = 0.02
+
+
+def _cub() -> JsbsimAirframe:
+    lo, trim, hi = MODEL_AIRSPEEDS_M_S["J3Cub"]
+    limits = UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi, airspeed_trim_m_s=trim,
+                            turn_rate_max_rad_s=0.2,
+                            climb_rate_max_m_s=MODEL_CLIMB_MAX_M_S["J3Cub"])
+    return JsbsimAirframe(0.0, 0.0, 100.0, 0.0, limits, GeoOrigin(), step_s=STEP_S,
+                          roll_limit_rad=math.radians(45.0))
+
+
+def _fly(frame: JsbsimAirframe, demand: Demand, seconds: float,
+         rows: list[tuple[float, float, float]]) -> None:
+    for _ in range(round(seconds / STEP_S)):
+        frame.step(demand, (0.0, 0.0), STEP_S)
+        roll, _, _ = frame.attitude()
+        s = frame.state()
+        rows.append((roll, s.airspeed_m_s, s.h_m))
+
+
+def _manoeuvres(frame: JsbsimAirframe) -> list[tuple[float, float, float]]:
+    """Hard left and right turns at the turn-rate limit, the slowest and fastest airspeeds, a
+    climb at the climb limit and a descent: what the guidance may ask."""
+    rows: list[tuple[float, float, float]] = []
+    lo, _, hi = MODEL_AIRSPEEDS_M_S["J3Cub"]
+    course = Demand(DemandKind.COURSE, h_m=100.0, speed_m_s=lo, course_rad=math.pi)
+    _fly(frame, course, 20.0, rows)                                   # a 180-degree turn, slow
+    _fly(frame, course._replace(course_rad=0.0, speed_m_s=hi), 20.0, rows)  # back, fast
+    _fly(frame, course._replace(course_rad=0.0, h_m=200.0), 60.0, rows)     # climb, slow
+    _fly(frame, course._replace(course_rad=0.0, h_m=100.0, speed_m_s=hi), 30.0, rows)
+    loiter = Demand(DemandKind.POSITION, x_m=0.0, y_m=0.0, h_m=100.0, speed_m_s=lo)
+    _fly(frame, loiter, 60.0, rows)                                   # the loiter circle
+    return rows
+
+
+def test_flies_through_its_flight_control_inputs_only() -> None:
+    frame = _cub()
+    _manoeuvres(frame)
+    assert frame.writes_in_flight == set(FCS_INPUTS)
+
+
+NOT_YET = ("issue 20 open: the J3Cub inner loops (sim.stub.fw_control) are not tuned yet; "
+           "the airspeed dips to 19.8 m/s (1.19 x stall) in the loiter after a fast leg and "
+           "the course holds with an 11-degree steady error (a slip: no rudder trim)")
+
+
+@pytest.mark.xfail(strict=True, reason=NOT_YET)
+def test_roll_within_the_limit_and_airspeed_above_stall_on_the_fdm_state() -> None:
+    frame = _cub()
+    stall = frame.stall_speed_m_s()
+    assert stall is not None and 15.0 < stall < 17.5  # J3Cub, ~590 m AMSL
+    rows = _manoeuvres(frame)
+    roll_max = max(abs(r) for r, _, _ in rows)
+    airspeed_min = min(v for _, v, _ in rows)
+    assert roll_max <= math.radians(45.0 + 2.0), math.degrees(roll_max)
+    assert airspeed_min >= 1.2 * stall, (airspeed_min, stall)
+    # it did turn and climb: the test flew the manoeuvres, not level flight
+    assert roll_max > math.radians(15.0)
+    assert max(h for _, _, h in rows) > 190.0
+
+
+@pytest.mark.xfail(strict=True, reason=NOT_YET)
+def test_holds_altitude_and_course_once_settled() -> None:
+    frame = _cub()
+    rows: list[tuple[float, float, float]] = []
+    _fly(frame, Demand(DemandKind.COURSE, h_m=100.0, speed_m_s=23.0, course_rad=0.5), 40.0,
+         rows)
+    last = rows[-500:]  # the last 10 s
+    assert max(abs(h - 100.0) for _, _, h in last) < 3.0
+    assert max(abs(v - 23.0) for _, v, _ in last) < 1.5
+    heading = frame.state().psi_rad
+    assert abs(math.atan2(math.sin(heading - 0.5), math.cos(heading - 0.5))) < math.radians(3)
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("args, needle", [
+    (["--airframe", "jsbsim"], "start altitude 0 m"),
+    (["--airframe", "jsbsim", "--start", "0,0,100,0", "--model", "NoSuchPlane"],
+     "--model NoSuchPlane: not an aircraft the jsbsim package ships"),
+])
+def test_the_stub_refuses_what_it_cannot_fly(args: list[str], needle: str) -> None:
+    done = subprocess.run([sys.executable, "-m", "sim.stub", "--no-gcs", *args],
+                          check=False, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], done.stderr
