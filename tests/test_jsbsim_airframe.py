@@ -62,12 +62,6 @@ def test_flies_through_its_flight_control_inputs_only() -> None:
     assert frame.writes_in_flight == set(FCS_INPUTS)
 
 
-NOT_YET = ("issue 20 open: the J3Cub inner loops (sim.stub.fw_control) are not tuned yet; "
-           "the airspeed dips to 19.8 m/s (1.19 x stall) in the loiter after a fast leg and "
-           "the course holds with an 11-degree steady error (a slip: no rudder trim)")
-
-
-@pytest.mark.xfail(strict=True, reason=NOT_YET)
 def test_roll_within_the_limit_and_airspeed_above_stall_on_the_fdm_state() -> None:
     frame = _cub()
     stall = frame.stall_speed_m_s()
@@ -82,7 +76,6 @@ def test_roll_within_the_limit_and_airspeed_above_stall_on_the_fdm_state() -> No
     assert max(h for _, _, h in rows) > 190.0
 
 
-@pytest.mark.xfail(strict=True, reason=NOT_YET)
 def test_holds_altitude_and_course_once_settled() -> None:
     frame = _cub()
     rows: list[tuple[float, float, float]] = []

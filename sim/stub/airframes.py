@@ -175,9 +175,12 @@ class UnicycleAirframe:
             turn_rate_rad_s=0.0 if on_ground else self._turn, on_ground=on_ground)
         return self._state
 
+    heading_gain_1_s = HEADING_GAIN_1_S
+    """Heading error -> turn rate (an aircraft that banks to turn needs a lower gain)."""
+
     def _steer(self, heading_rad: float, feedforward_rad_s: float = 0.0) -> float:
         error = float(wrap_pi(heading_rad - self._psi))
-        return HEADING_GAIN_1_S * error + feedforward_rad_s
+        return self.heading_gain_1_s * error + feedforward_rad_s
 
     def _climb_to(self, h_m: float) -> float:
         return ALTITUDE_GAIN_1_S * (h_m - self._h)

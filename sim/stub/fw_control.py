@@ -126,7 +126,7 @@ class FwController:
                    + self._roll_i)
         # rudder: damp the yaw rate away from the coordinated turn's
         r_sp = G_M_S2 * math.tan(s.roll_rad) / v * math.cos(s.roll_rad)
-        rudder = g.yaw_damper * (r_sp - s.r_rad_s) * scaler
+        rudder = -g.yaw_damper * (r_sp - s.r_rad_s) * scaler  # JSBSim: + rudder yaws left
         # energy: pitch holds the climb (flight path angle + trim angle integrator)
         # underspeed: speed before height. As PX4's TECS (TECS::_detect_underspeed blends the
         # height-rate setpoint towards sinking by the undersped fraction), below min airspeed

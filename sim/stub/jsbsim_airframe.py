@@ -38,6 +38,9 @@ FCS_INPUTS = frozenset({"fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm",
                         "fcs/rudder-cmd-norm", "fcs/throttle-cmd-norm"})
 """The only properties written once the aircraft flies."""
 ON_GROUND_M = 0.3
+HEADING_GAIN_1_S = 0.5
+"""Heading error -> heading-rate demand (the kinematic model's 1/s rings against the roll
+dynamics: the bank lags the demand by the roll loop's time constant and more)."""
 PREFERRED_MODELS = ("J3Cub", "c172p", "c172x", "c310", "f16")
 MODEL_AIRSPEEDS_M_S: dict[str, tuple[float, float, float]] = {
     # J3Cub: stall 16.1 m/s at the default origin's 488 m + 100 m (stall_speed_m_s: W 902 lbf,
@@ -166,6 +169,7 @@ class JsbsimAirframe:
                                        airspeed_trim_m_s=limits.airspeed_trim_m_s)
         self._guide = UnicycleAirframe(x_m, y_m, h_m, psi_rad, limits)
         self._guide._on_ground = False
+        self._guide.heading_gain_1_s = HEADING_GAIN_1_S
         self._last_vt_m_s = f["velocities/vt-fps"] * FT_M
         self._accel_m_s2 = 0.0
         self._state: AirframeState | None = None
