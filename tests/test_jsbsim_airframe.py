@@ -3,15 +3,19 @@ the roll limit and above 1.2 x stall on the FDM's own state, and the stub's refu
 
 from __future__ import annotations
 
+import csv
+import json
 import math
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 pytest.importorskip("jsbsim", reason="the jsbsim extra is not installed (pip install '.[jsbsim]')")
 
 from companion.config.geo import GeoOrigin
+from sim.fleet.ports import free_port_bases
 from sim.stub.airframes import Demand, DemandKind, UnicycleLimits
 from sim.stub.jsbsim_airframe import (
     FCS_INPUTS,
@@ -100,3 +104,49 @@ def test_the_stub_refuses_what_it_cannot_fly(args: list[str], needle: str) -> No
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], done.stderr
+
+
+ROOT = Path(__file__).resolve().parent.parent
+PAPER_JSBSIM = ROOT / "configs" / "paper-jsbsim.yaml"
+
+
+@pytest.mark.process
+def test_the_launcher_refuses_a_jsbsim_fleet_it_cannot_fly() -> None:
+    # configs/paper.yaml: px4-multicopter vehicles, airspeed limits 10..30 m/s (below stall)
+    done = subprocess.run([sys.executable, "scripts/launch_fleet.py", "configs/paper.yaml",
+                           "--airframe", "jsbsim", "--check"], cwd=ROOT, check=False,
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 2, done.stderr
+    err = done.stderr
+    for name in ("uav1", "uav2", "uav3"):
+        assert f"{name}: adapter px4-multicopter flies no fixed-wing" in err
+        assert f"{name}: limits.airspeed 10..30 m/s is outside J3Cub's 22..28" in err
+
+
+@pytest.mark.process
+def test_the_paper_scenario_flown_by_jsbsim_aircraft_in_lockstep(tmp_path: Path) -> None:
+    """Three J3Cubs on px4-fw-course, 500 s in lockstep: every one engaged in Guided Course,
+    on the circle over the last 100 s (the figures are docs/simulation.md's), never below
+    1.2 x stall in the truth."""
+    bases = free_port_bases(3)
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "scripts/launch_fleet.py", str(PAPER_JSBSIM), "--airframe", "jsbsim",
+         "--companion", "--lockstep", "--out", str(out), "--quiet", "--no-figures",
+         "--api-bind-base", str(bases[0]), "--api-remote-base", str(bases[1]),
+         "--gcs-bind-base", str(bases[2]), "--gcs-remote-port", str(bases[3])],
+        cwd=ROOT, check=False, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    ranges = metrics["criteria"]["range"]["vehicles"]
+    assert set(ranges) == {"uav1", "uav2", "uav3"}
+    for name, row in ranges.items():
+        # measured 28-43 m (the kinematic fixed-wing: 25 m); the issue's 5 m needs NPFG/TECS
+        assert row["value"] < 60.0, (name, row)
+    for sysid in (1, 2, 3):
+        summary = json.loads((out / f"stub-{sysid}" / "summary.json").read_text())
+        assert any(t["to_mode"] == "GUIDED_COURSE" for t in summary["mode_transitions"])
+        with (out / f"stub-{sysid}" / "truth.csv").open() as f:
+            speeds = [float(row["airspeed_m_s"]) for row in csv.DictReader(f)]
+        assert len(speeds) > 4000
+        assert min(speeds) >= 1.2 * 16.6, min(speeds)

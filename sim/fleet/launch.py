@@ -30,6 +30,7 @@ from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
 from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC
 from sim.fleet.plans import (
     HOST_DIR,
+    JSBSIM,
     PortScheme,
     StubPlan,
     check_plans,
@@ -40,6 +41,7 @@ from sim.fleet.plans import (
 from sim.fleet.report import Progress, end_lines
 from sim.fleet.run import FleetRun
 from sim.net import LOOPBACK
+from sim.stub.jsbsim_airframe import DEFAULT_MODEL
 from sim.world.scenario import Scenario
 
 
@@ -49,7 +51,8 @@ def plan_launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: 
                 adapter: str | None = None, adapters: Mapping[str, str] | None = None,
                 distributed: bool = False, ground_start: bool = False,
                 lockstep: bool = False, shared_link: bool = False,
-                host_stubs: bool = False, impair: bool = False) -> list[StubPlan]:
+                host_stubs: bool = False, impair: bool = False,
+                jsbsim_model: str = DEFAULT_MODEL) -> list[StubPlan]:
     """Everything about a launch that can be known before a process starts, checked whole:
     the numbers (time scale, duration, lead), the stub plans (adapters, airframes, the stubs'
     parameters, sysids, ports, the companion's ports), and the companion config(s) the run
@@ -74,12 +77,15 @@ def plan_launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale: 
         raise LaunchError("--shared-link: every vehicle on one socket needs --host-stubs (one "
                           "process holds it), and takes no --distributed (one companion per "
                           "vehicle binds its own link), --ground-start or --impair")
+    if ground_start and airframe == JSBSIM:
+        raise LaunchError("--ground-start: a JSBSim aircraft starts in the air (no runway "
+                          "take-off is modelled); drop --ground-start or --airframe jsbsim")
     if ground_start and not ports.gcs:
         raise LaunchError("--ground-start: the launcher takes off each vehicle over its "
                           "GCS link; drop --no-gcs")
     plans = widen_for_time_scale(plan_stubs(scn, out_dir, ports, adapter=adapter,
                                             adapters=adapters, airframe=airframe,
-                                            mission_s=duration_s),
+                                            mission_s=duration_s, jsbsim_model=jsbsim_model),
                                  1.0 if lockstep else time_scale)
     if ground_start:
         plans = for_ground_start(plans, scn, duration_s)
@@ -107,7 +113,7 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                  impair: Mapping[str, Sequence[str]] | None = None,
                  ground_start: bool = False, lockstep: bool = False,
                  force: bool = False, host_stubs: bool = False,
-                 shared_link: bool = False) -> int:
+                 shared_link: bool = False, jsbsim_model: str = DEFAULT_MODEL) -> int:
     """Start the fleet (and with ``companion`` one companion guiding it; with
     ``distributed`` a broker, one companion per vehicle and the target publisher instead),
     run until ``duration_s`` mission seconds or Ctrl-C, end every process, write the outputs.
@@ -125,7 +131,8 @@ async def launch(scn: Scenario, out_dir: Path, *, ports: PortScheme, time_scale:
                         companion=companion, scenario_source=scenario_source,
                         adapter=adapter, adapters=adapters, distributed=distributed,
                         ground_start=ground_start, lockstep=lockstep,
-                        shared_link=shared_link, host_stubs=host_stubs, impair=bool(impair))
+                        shared_link=shared_link, host_stubs=host_stubs, impair=bool(impair),
+                        jsbsim_model=jsbsim_model)
     if (problem := out_folder_problem(out_dir, force=force)) is not None:
         raise LaunchError(problem)
     if companion or distributed:

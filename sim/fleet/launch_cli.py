@@ -40,9 +40,10 @@ from sim.errors import SimError
 from sim.fleet.adapters import ADAPTER_STUBS
 from sim.fleet.errors import LaunchError
 from sim.fleet.launch import launch, plan_launch
-from sim.fleet.plans import PortScheme
+from sim.fleet.plans import JSBSIM, PortScheme
 from sim.fleet.processes import ProcessFailedError
 from sim.stub.config import AIRFRAMES
+from sim.stub.jsbsim_airframe import DEFAULT_MODEL
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 
 
@@ -62,11 +63,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="setpoint adapter (and so stub personality) of every vehicle, or with "
                         f"VEHICLE= of one (repeatable): {', '.join(ADAPTER_STUBS)}; default "
                         "the scenario vehicle's adapter key, else px4-multicopter")
-    p.add_argument("--airframe", default=None, choices=AIRFRAMES,
+    p.add_argument("--airframe", default=None, choices=(*AIRFRAMES, JSBSIM),
                    help="stub airframe of the px4-multicopter vehicles: unicycle or "
                         "multicopter (default unicycle, the paper's model; the other adapters' "
                         "stubs fly the airframe of their adapter, fixed-wing for px4-fw-* and "
-                        "ardupilot-plane)")
+                        "ardupilot-plane); jsbsim: every vehicle (all fixed-wing adapters) "
+                        "flies a JSBSim aircraft, --model")
+    p.add_argument("--model", default=DEFAULT_MODEL, metavar="NAME",
+                   help="with --airframe jsbsim: the aircraft the jsbsim package ships "
+                        f"(default {DEFAULT_MODEL})")
     p.add_argument("--no-freeze", action="store_true",
                    help="do not hold stubs at their start state until first in OFFBOARD")
     p.add_argument("--lead", type=float, default=3.0, metavar="WALL_S",
@@ -211,7 +216,8 @@ def run(args: argparse.Namespace) -> int:
                   else None if math.isinf(args.duration) else args.duration)
     common: dict[str, Any] = {
         "ports": ports, "time_scale": args.time_scale, "duration_s": duration_s,
-        "airframe": args.airframe, "lead_s": args.lead, "companion": args.companion,
+        "airframe": args.airframe, "jsbsim_model": args.model, "lead_s": args.lead,
+        "companion": args.companion,
         "scenario_source": source, "distributed": args.distributed,
         "ground_start": args.ground_start, "lockstep": args.lockstep}
     try:

@@ -29,6 +29,7 @@ from sim.fleet.jitter import WALL_JITTER_ALLOWANCE_S, widened_s
 from sim.fleet.stub_params import fence_params, stub_param_specs, stub_params
 from sim.net import LOOPBACK
 from sim.stub.config import API_BIND_BASE, API_REMOTE_BASE, GCS_BIND_BASE, GCS_REMOTE_PORT
+from sim.stub.jsbsim_airframe import DEFAULT_MODEL, MODEL_AIRSPEEDS_M_S, shipped_models
 from sim.world.scenario import Scenario
 from sim.world.simulator import initial_headings
 
@@ -83,6 +84,8 @@ class StubPlan:
     """The companion's setpoint adapter for this vehicle (``ADAPTER_STUBS``)."""
     firmware: str | None = None
     """The firmware release the stub models (``sim stub --firmware``; None: its default)."""
+    model: str | None = None
+    """A JSBSim aircraft flies this fixed-wing (``sim stub --airframe jsbsim --model``)."""
 
     def bind_ports(self) -> list[tuple[int, str]]:
         ports = [(self.api_bind, f"{self.vehicle} API link")]
@@ -110,14 +113,21 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
                airframe: str | None = None, first_instance: int = 0,
                sysids: Sequence[int] | None = None,
                firmwares: Mapping[str, str] | None = None,
-               mission_s: float | None = None) -> list[StubPlan]:
+               mission_s: float | None = None,
+               jsbsim_model: str = DEFAULT_MODEL) -> list[StubPlan]:
     """One stub per scenario vehicle, instance ``first_instance + i``, with the personality of
     the vehicle's adapter (``vehicle_adapters``: ``adapters`` per vehicle name > the scenario's
     key > ``adapter`` > px4-multicopter). ``airframe`` (unicycle or multicopter) is the stub
-    airframe of px4-multicopter vehicles; ``firmwares`` (autopilot -> release) the releases
+    airframe of px4-multicopter vehicles (``jsbsim``: every vehicle, all fixed-wing, flies the
+    JSBSim aircraft ``jsbsim_model``); ``firmwares`` (autopilot -> release) the releases
     the stubs model (parameter names follow them). Raises LaunchError for unknown names and
     for limits the stub would refuse."""
     chosen = vehicle_adapters(scn, adapter, adapters)
+    model = None
+    if airframe == JSBSIM:
+        model = jsbsim_model
+        check_jsbsim_fleet(scn, chosen, model)
+        airframe = None
     if airframe is not None:
         if airframe not in PX4_MULTICOPTER_AIRFRAMES:
             raise LaunchError(f"--airframe {airframe}: the px4-multicopter stub flies "
@@ -143,10 +153,42 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
             log_dir=out_dir / f"stub-{sysid}",
             params=(*stub_params(stub.autopilot, frame, v, scn, firmware),
                     *fence_params(stub.autopilot, v, scn, mission_s)), adapter=name,
-            firmware=firmware)
+            firmware=firmware, model=model)
         check_stub_params(plan)
         plans.append(plan)
     return plans
+
+
+JSBSIM = "jsbsim"
+"""``sim fleet --airframe jsbsim``: every vehicle's stub flies a JSBSim aircraft."""
+
+
+def check_jsbsim_fleet(scn: Scenario, adapters: Sequence[str], model: str) -> None:
+    """Refuse a JSBSim fleet the aircraft cannot fly: a vehicle whose adapter is no
+    fixed-wing's, a start on the ground, airspeed limits outside the aircraft's (its stall
+    margin: MODEL_AIRSPEEDS_M_S); every problem one line of the LaunchError."""
+    try:
+        shipped = shipped_models()
+    except ValueError as exc:
+        raise LaunchError(f"--airframe jsbsim: {exc}") from exc
+    if model not in shipped:
+        raise LaunchError(f"--model {model}: not an aircraft the jsbsim package ships")
+    problems = []
+    speeds = MODEL_AIRSPEEDS_M_S.get(model)
+    for v, name in zip(scn.vehicles, adapters, strict=True):
+        if ADAPTER_STUBS[name].airframe != "fixed-wing":
+            problems.append(f"{v.name}: adapter {name} flies no fixed-wing; --airframe jsbsim "
+                            "needs px4-fw-course, px4-fw-offboard or ardupilot-plane")
+        if v.start_h_m <= 0.0:
+            problems.append(f"{v.name}: starts on the ground (altitude_m {v.start_h_m:g}); a "
+                            "JSBSim aircraft starts in the air")
+        if speeds is not None and not (speeds[0] <= v.limits.airspeed_min_m_s
+                                       and v.limits.airspeed_max_m_s <= speeds[2]):
+            problems.append(f"{v.name}: limits.airspeed {v.limits.airspeed_min_m_s:g}.."
+                            f"{v.limits.airspeed_max_m_s:g} m/s is outside {model}'s "
+                            f"{speeds[0]:g}..{speeds[2]:g} (e.g. configs/paper-jsbsim.yaml)")
+    if problems:
+        raise LaunchError("\n".join(problems))
 
 
 def widen_for_time_scale(plans: list[StubPlan], time_scale: float) -> list[StubPlan]:
@@ -219,7 +261,8 @@ def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: fl
     x, y, h, psi = plan.start
     argv = [sys.executable, "-m", "sim.stub", "--instance", str(plan.instance),
             "--sysid", str(plan.sysid), "--autopilot", plan.autopilot,
-            "--airframe", plan.airframe, f"--name={plan.vehicle}",
+            "--airframe", plan.airframe if plan.model is None else JSBSIM,
+            f"--name={plan.vehicle}",
             "--api-bind", f"{LOOPBACK}:{plan.api_bind}",
             "--api-remote", f"{LOOPBACK}:{plan.api_remote}",
             # "--opt=value": a value may start with "-" (a negative coordinate)
@@ -235,6 +278,8 @@ def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: fl
                  "--gcs-remote", f"{LOOPBACK}:{plan.gcs_remote}"]
     if plan.firmware is not None:
         argv.append(f"--firmware={plan.firmware}")
+    if plan.model is not None:
+        argv.append(f"--model={plan.model}")
     if frozen:
         argv.append("--frozen-until-offboard")
     for name, value in plan.params:

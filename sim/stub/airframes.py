@@ -104,6 +104,12 @@ UniCommand = tuple[float, float, float, bool]
 """Unicycle command: airspeed, turn rate, climb rate (before the limits), was on the ground."""
 
 
+def flies_fixed_wing(frame: Airframe) -> bool:
+    """Whether the airframe flies as a fixed-wing (the unicycle, the JSBSim aircraft: both
+    keep fixed-wing limits), so that the navigator gives it the fixed-wing demands."""
+    return isinstance(getattr(frame, "limits", None), UnicycleLimits)
+
+
 def _finite_or(value: float, fallback: float) -> float:
     return value if math.isfinite(value) else fallback
 

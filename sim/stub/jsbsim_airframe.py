@@ -26,7 +26,13 @@ from typing import Any
 
 from companion.config.geo import GeoOrigin
 from companion.frames import wrap_pi
-from sim.stub.airframes import AirframeState, Demand, UnicycleAirframe, UnicycleLimits
+from sim.stub.airframes import (
+    AirframeState,
+    Demand,
+    DemandKind,
+    UnicycleAirframe,
+    UnicycleLimits,
+)
 from sim.stub.fw_control import FwAircraftState, FwController, FwGains, FwSetpoint
 
 FT_M = 0.3048
@@ -223,13 +229,15 @@ class JsbsimAirframe:
                 float(wrap_pi(math.pi / 2 - f["attitude/psi-rad"])))
 
     def step(self, demand: Demand, wind_m_s: tuple[float, float], dt_s: float) -> None:
+        if demand.kind is DemandKind.FROZEN:
+            return  # held at the start (--frozen-until-offboard): the FDM's time stands still
         s = self.state()
         guide = self._guide
         guide._state = None
         guide._x, guide._y, guide._h, guide._psi = s.x_m, s.y_m, s.h_m, s.psi_rad
         command = guide.command(demand, wind_m_s)
         lim = self.limits
-        if command is None:  # frozen or idle: hold level flight at the trim airspeed
+        if command is None:  # idle in the air: level flight at the trim airspeed
             airspeed, turn, climb = lim.airspeed_trim_m_s, 0.0, 0.0
         else:
             airspeed, turn, climb, _ = command

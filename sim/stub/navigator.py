@@ -6,7 +6,13 @@ from __future__ import annotations
 
 import math
 
-from sim.stub.airframes import Airframe, AirframeState, Demand, DemandKind, UnicycleAirframe
+from sim.stub.airframes import (
+    Airframe,
+    AirframeState,
+    Demand,
+    DemandKind,
+    flies_fixed_wing,
+)
 from sim.stub.modes import NavMode
 from sim.stub.params import ParamReader
 from sim.stub.setpoint import FW_NO_GUIDANCE, Setpoint
@@ -54,7 +60,7 @@ class Navigator:
             return Demand(DemandKind.FROZEN)
         if not self.armed:
             return Demand(DemandKind.IDLE if s.on_ground else DemandKind.FROZEN)
-        fixed_wing = isinstance(self.airframe, UnicycleAirframe)
+        fixed_wing = flies_fixed_wing(self.airframe)
         ax, ay, ah = self._anchor
         mode = self.mode
         if mode is NavMode.OFFBOARD and self.setpoint is not None:

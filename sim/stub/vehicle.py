@@ -25,6 +25,7 @@ from sim.stub.airframes import (
     Demand,
     MulticopterAirframe,
     UnicycleLimits,
+    flies_fixed_wing,
 )
 from sim.stub.failsafes import FailsafeEvent, FailsafePolicy, Failsafes
 from sim.stub.guided import GuidedTargets
@@ -298,7 +299,7 @@ class VehicleCore(Failsafes, GuidedTargets, Navigator):
 
     @property
     def fixed_wing(self) -> bool:
-        return isinstance(getattr(self.airframe, "limits", None), UnicycleLimits)
+        return flies_fixed_wing(self.airframe)
 
     def request_takeoff(self, altitude_amsl_m: float | None) -> MavResult:
         if not self.armed:
