@@ -17,12 +17,15 @@ pytest.importorskip("jsbsim", reason="the jsbsim extra is not installed (pip ins
 from companion.config.geo import GeoOrigin
 from sim.fleet.ports import free_port_bases
 from sim.stub.airframes import Demand, DemandKind, UnicycleLimits
+from sim.stub.config import StartState, StubConfig
+from sim.stub.host import StubHost
 from sim.stub.jsbsim_airframe import (
     FCS_INPUTS,
     MODEL_AIRSPEEDS_M_S,
     MODEL_CLIMB_MAX_M_S,
     JsbsimAirframe,
 )
+from sim.stub.server import StubServer
 
 STEP_S = 0.02
 
@@ -150,3 +153,47 @@ def test_the_paper_scenario_flown_by_jsbsim_aircraft_in_lockstep(tmp_path: Path)
             speeds = [float(row["airspeed_m_s"]) for row in csv.DictReader(f)]
         assert len(speeds) > 4000
         assert min(speeds) >= 1.2 * 16.6, min(speeds)
+
+
+def _jsbsim_server(sysid: int = 1) -> StubServer:
+    return StubServer(StubConfig(sysid=sysid, name=f"uav{sysid}", airframe="fixed-wing",
+                                 dynamics="jsbsim", start=StartState(0.0, 0.0, 100.0, 0.0),
+                                 gcs_bind=None, gcs_remote=None))
+
+
+def test_attitude_telemetry_is_the_fdm_attitude() -> None:
+    server = _jsbsim_server()
+    frame = server.vehicle.airframe
+    assert isinstance(frame, JsbsimAirframe)
+    assert server.vehicle.fixed_wing
+    server.vehicle.advance_to(2.0)
+    _, roll, pitch, yaw, p, q, r = server.telemetry.attitude_values()
+    assert (roll, pitch, p, q, r) == frame.body_attitude()[:2] + frame.body_attitude()[3:]
+    # trimmed level flight holds a nose-up angle of attack: pitch > 0 with no climb (the
+    # kinematic models derive pitch from the climb angle: 0 here)
+    assert pitch > math.radians(1.0)
+    assert abs(server.vehicle.state().up_m_s) < 1.0
+    assert math.isfinite(yaw)
+    # the personality serves the aircraft's airspeeds (22..28 m/s, cruise 24)
+    assert server.vehicle.params.get("FW_AIRSPD_MIN") == MODEL_AIRSPEEDS_M_S["J3Cub"][0]
+    assert server.vehicle.params.get("FW_AIRSPD_TRIM") == MODEL_AIRSPEEDS_M_S["J3Cub"][1]
+
+
+def test_a_host_mixes_jsbsim_and_batched_kinematic_vehicles() -> None:
+    host = StubHost([
+        StubConfig(sysid=1, name="uav1", airframe="fixed-wing", dynamics="jsbsim",
+                   start=StartState(0.0, 0.0, 100.0, 0.0), gcs_bind=None, gcs_remote=None),
+        StubConfig(sysid=2, name="uav2", airframe="fixed-wing",
+                   start=StartState(500.0, 0.0, 100.0, 0.0), gcs_bind=None, gcs_remote=None),
+    ])
+    for v in host.vehicles:
+        v.request_arm(force=True)
+    k0 = [v.k for v in host.vehicles]
+    host.advance((max(k0) + 500) * host.vehicles[0].step_s + 1e-6)
+    jsb, kin = (v.state() for v in host.vehicles)
+    assert isinstance(host.vehicles[0].airframe, JsbsimAirframe)
+    assert host.vehicles[0].k == host.vehicles[1].k == max(k0) + 500  # one grid for both
+    # both hold level flight in Hold (loiter about where they started), the Cub at 24 m/s
+    assert jsb.airspeed_m_s == pytest.approx(24.0, abs=1.5)
+    assert jsb.h_m == pytest.approx(100.0, abs=5.0)
+    assert math.hypot(jsb.x_m, jsb.y_m) > 50.0 and math.hypot(kin.x_m - 500.0, kin.y_m) > 50.0

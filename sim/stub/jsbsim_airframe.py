@@ -222,6 +222,13 @@ class JsbsimAirframe:
         rho = f["atmosphere/rho-slugs_ft3"] * 515.3788
         return math.sqrt(2.0 * weight_n / (rho * area_m2 * cl_max))
 
+    def body_attitude(self) -> tuple[float, float, float, float, float, float]:
+        """ATTITUDE's fields from the FDM: roll, pitch, yaw (NED, rad), body rates p, q, r."""
+        f = self._fdm
+        return (f["attitude/phi-rad"], f["attitude/theta-rad"],
+                float(wrap_pi(f["attitude/psi-rad"])), f["velocities/p-rad_sec"],
+                f["velocities/q-rad_sec"], f["velocities/r-rad_sec"])
+
     def attitude(self) -> tuple[float, float, float]:
         """(roll, pitch, ENU heading) in radians, from the FDM."""
         f = self._fdm

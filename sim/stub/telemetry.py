@@ -123,6 +123,8 @@ class TelemetryBuilder:
         self.origin = origin
         self.sysid = sysid
         self.airframe_kind = airframe_kind
+        self._body_attitude = getattr(vehicle.airframe, "body_attitude", None)
+        """An FDM's own attitude and body rates (the JSBSim aircraft), else None: derived."""
         home = origin.to_geodetic(vehicle.home_x_m, vehicle.home_y_m, 0.0)
         self.home_lat_deg, self.home_lon_deg, self.home_alt_m = home
         self._geo_cache: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
@@ -219,6 +221,8 @@ class TelemetryBuilder:
         return _B.attitude_encode(*self.attitude_values())
 
     def attitude_values(self) -> tuple[Any, ...]:
+        if self._body_attitude is not None:
+            return (self.time_boot_ms(), *self._body_attitude())
         s = self.vehicle.state()
         yaw = float(heading_enu_to_yaw_ned(s.psi_rad))
         yaw_rate = float(turn_rate_enu_to_yaw_rate_ned(s.turn_rate_rad_s))
