@@ -197,3 +197,53 @@ def test_a_host_mixes_jsbsim_and_batched_kinematic_vehicles() -> None:
     assert jsb.airspeed_m_s == pytest.approx(24.0, abs=1.5)
     assert jsb.h_m == pytest.approx(100.0, abs=5.0)
     assert math.hypot(jsb.x_m, jsb.y_m) > 50.0 and math.hypot(kin.x_m - 500.0, kin.y_m) > 50.0
+
+
+def _level_airspeeds(turbulence: tuple[str, int] | None, seconds: float = 30.0) -> list[float]:
+    lo, trim, hi = MODEL_AIRSPEEDS_M_S["J3Cub"]
+    limits = UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi, airspeed_trim_m_s=trim)
+    frame = JsbsimAirframe(0.0, 0.0, 100.0, 0.0, limits, GeoOrigin(), step_s=STEP_S,
+                           wind_m_s=(6.0, 0.0), turbulence=turbulence)
+    rows: list[tuple[float, float, float]] = []
+    _fly(frame, Demand(DemandKind.COURSE, h_m=100.0, speed_m_s=trim, course_rad=0.0), seconds,
+         rows)
+    assert frame.writes_in_flight == set(FCS_INPUTS)  # turbulence is set before the flight
+    return [v for _, v, _ in rows]
+
+
+def test_turbulence_is_seeded_and_felt() -> None:
+    calm = _level_airspeeds(None)
+    light = _level_airspeeds(("light", 1))
+    again = _level_airspeeds(("light", 1))
+    other = _level_airspeeds(("light", 2))
+    assert light == again  # the seed makes the run
+    assert light != other
+    spread = [max(v[500:]) - min(v[500:]) for v in (calm, light, other)]
+    assert spread[0] < 0.5  # steady wind alone: the airspeed held
+    assert spread[1] > 1.0 and spread[2] > 1.0
+
+
+@pytest.mark.process
+def test_turbulence_is_refused_where_nothing_flies_it(tmp_path: Path) -> None:
+    stub = subprocess.run([sys.executable, "-m", "sim.stub", "--no-gcs", "--airframe",
+                           "fixed-wing", "--turbulence", "light"], check=False,
+                          capture_output=True, text=True, timeout=60)
+    assert stub.returncode == 2
+    assert "--turbulence needs --airframe jsbsim" in stub.stderr
+    scenario = tmp_path / "turbulent.yaml"
+    scenario.write_text(PAPER_JSBSIM.read_text().replace(
+        "wind_m_s: [0, 0]\n", "wind_m_s: [6, 0]\nturbulence: {severity: light, seed: 3}\n"))
+    fleet = subprocess.run([sys.executable, "scripts/launch_fleet.py", str(scenario),
+                            "--check"], cwd=ROOT, check=False, capture_output=True, text=True,
+                           timeout=60)
+    assert fleet.returncode == 2
+    assert "turbulence: only JSBSim aircraft fly it (--airframe jsbsim)" in fleet.stderr
+    jsbsim = subprocess.run([sys.executable, "scripts/launch_fleet.py", str(scenario),
+                             "--airframe", "jsbsim", "--check"], cwd=ROOT, check=False,
+                            capture_output=True, text=True, timeout=60)
+    assert jsbsim.returncode == 0, jsbsim.stderr
+    kinematic = subprocess.run([sys.executable, "-m", "sim.cli", "scenario", str(scenario),
+                                "--out", str(tmp_path / "out"), "--no-figures"], cwd=ROOT,
+                               check=False, capture_output=True, text=True, timeout=120)
+    assert kinematic.returncode == 2, kinematic.stderr
+    assert "turbulence: the kinematic simulator has no turbulence model" in kinematic.stderr

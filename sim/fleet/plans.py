@@ -124,6 +124,9 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
     for limits the stub would refuse."""
     chosen = vehicle_adapters(scn, adapter, adapters)
     model = None
+    if scn.turbulence is not None and airframe != JSBSIM:
+        raise LaunchError("turbulence: only JSBSim aircraft fly it (--airframe jsbsim); the "
+                          "kinematic stubs have no turbulence model")
     if airframe == JSBSIM:
         model = jsbsim_model
         check_jsbsim_fleet(scn, chosen, model)
@@ -280,6 +283,8 @@ def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: fl
         argv.append(f"--firmware={plan.firmware}")
     if plan.model is not None:
         argv.append(f"--model={plan.model}")
+        if scn.turbulence is not None:
+            argv.append(f"--turbulence={scn.turbulence[0]}:{scn.turbulence[1]}")
     if frozen:
         argv.append("--frozen-until-offboard")
     for name, value in plan.params:

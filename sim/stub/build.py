@@ -97,7 +97,7 @@ def make_airframe(config: StubConfig, params: ParamReader) -> Airframe:
             )
             return JsbsimAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, limits, config.origin,
                                   model=config.fdm_model, step_s=config.physics_step_s,
-                                  wind_m_s=config.wind_m_s,
+                                  wind_m_s=config.wind_m_s, turbulence=config.turbulence,
                                   roll_limit_rad=ROLL_LIMIT_RAD[config.autopilot])
         return UnicycleAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad,
                                 UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi,

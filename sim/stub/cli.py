@@ -45,7 +45,7 @@ from sim.stub.config import (
     parse_rate,
     parse_start,
 )
-from sim.stub.jsbsim_airframe import check_jsbsim
+from sim.stub.jsbsim_airframe import check_jsbsim, parse_turbulence
 from sim.stub.telemetry import STREAM_NAMES
 
 
@@ -61,6 +61,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "fixed-wing (the unicycle model with the autopilot's real fixed-wing "
                         "command paths), or jsbsim (a fixed-wing flown by a JSBSim aircraft, "
                         "--model)")
+    p.add_argument("--turbulence", type=_arg(parse_turbulence, "turbulence"), default=None,
+                   metavar="SEVERITY[:SEED]",
+                   help="with --airframe jsbsim: JSBSim's MIL-F-8785C turbulence, light, "
+                        "moderate or severe, with a random seed (default 0)")
     p.add_argument("--model", default="J3Cub", metavar="NAME",
                    help="with --airframe jsbsim: the aircraft, by the name of one the jsbsim "
                         "package ships (default J3Cub)")
@@ -171,11 +175,15 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
                          "--frozen-until-offboard")
     if jsbsim:
         check_jsbsim(args.model, (args.start or StartState()).h_m)
+    elif args.turbulence is not None:
+        raise ValueError("--turbulence needs --airframe jsbsim (the kinematic models have "
+                         "no turbulence)")
     rates = dict(args.rate)  # over the personality's defaults (``default_rates_hz``)
     no_gcs = bool(args.no_gcs)
     return StubConfig(
         instance=i, sysid=sysid, autopilot=args.autopilot, airframe=airframe,
         dynamics="jsbsim" if jsbsim else "kinematic", fdm_model=args.model,
+        turbulence=args.turbulence,
         firmware=args.firmware,
         name=args.name or f"uav{sysid}",
         api_bind=args.api_bind or (LOOPBACK, API_BIND_BASE + i),

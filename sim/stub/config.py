@@ -55,6 +55,8 @@ class StubConfig:
     sim.stub.jsbsim_airframe)."""
     fdm_model: str = "J3Cub"
     """The JSBSim aircraft (``--model``) when ``dynamics`` is ``jsbsim``."""
+    turbulence: tuple[str, int] | None = None
+    """(severity, seed): JSBSim's turbulence (``--turbulence``; jsbsim dynamics only)."""
     firmware: str | None = None
     """The firmware release to stand in for (``--firmware``; None: the personality's default)."""
     name: str = "uav1"

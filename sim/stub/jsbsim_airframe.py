@@ -98,6 +98,28 @@ def _quiet_stdout() -> Iterator[None]:
         os.close(saved)
 
 
+TURBULENCE = {"light": (15.0, 3), "moderate": (30.0, 4), "severe": (45.0, 6)}
+"""Severity -> (wind speed at 20 ft, kt; JSBSim's probability-of-exceedance row): MIL-F-8785C's
+low-altitude W20 of 15 / 30 / 45 kt and its 1e-2 / 1e-3 / 1e-5 rows (JSBSim FGWinds, turbulence
+type ttMilspec)."""
+TURB_MILSPEC = 3
+KT_FPS = 1.687810
+
+
+def parse_turbulence(text: str) -> tuple[str, int]:
+    """``SEVERITY[:SEED]`` -> (severity, seed); ValueError naming what is wrong."""
+    severity, _, seed = text.partition(":")
+    if severity not in TURBULENCE:
+        raise ValueError(f"severity {severity!r}: one of {', '.join(TURBULENCE)}")
+    try:
+        value = int(seed) if seed else 0
+    except ValueError:
+        raise ValueError(f"seed {seed!r}: a whole number") from None
+    if not 0 <= value < 2**31:
+        raise ValueError(f"seed {value}: must be 0..2^31-1")
+    return severity, value
+
+
 def check_jsbsim(model: str, start_h_m: float) -> None:
     """Refuse, before any socket opens, what :class:`JsbsimAirframe` cannot fly: jsbsim not
     installed, an aircraft it does not ship, a start on the ground."""
@@ -138,8 +160,8 @@ class JsbsimAirframe:
     def __init__(self, x_m: float, y_m: float, h_m: float, psi_rad: float,
                  limits: UnicycleLimits, origin: GeoOrigin, *, model: str = DEFAULT_MODEL,
                  step_s: float = 0.02, wind_m_s: tuple[float, float] = (0.0, 0.0),
-                 roll_limit_rad: float = math.radians(45.0), gains: FwGains | None = None
-                 ) -> None:
+                 roll_limit_rad: float = math.radians(45.0), gains: FwGains | None = None,
+                 turbulence: tuple[str, int] | None = None) -> None:
         if h_m <= ON_GROUND_M:
             raise ValueError("--airframe jsbsim starts in the air (start altitude > 0): "
                              "the stub has no runway take-off for it")
@@ -166,6 +188,12 @@ class JsbsimAirframe:
         f["ic/psi-true-deg"] = math.degrees(math.pi / 2 - psi_rad) % 360.0
         f["ic/vt-kts"] = limits.airspeed_trim_m_s / KT_M_S
         self._set_wind(wind_m_s)
+        if turbulence is not None:
+            w20_kt, row = TURBULENCE[turbulence[0]]
+            f["simulation/randomseed"] = turbulence[1]
+            f["atmosphere/turb-type"] = TURB_MILSPEC
+            f["atmosphere/turbulence/milspec/windspeed_at_20ft_AGL-fps"] = w20_kt * KT_FPS
+            f["atmosphere/turbulence/milspec/severity"] = row
         if not fdm.run_ic():
             raise ValueError(f"--model {model}: JSBSim's initial conditions failed")
         f["propulsion/set-running"] = -1

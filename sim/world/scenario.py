@@ -120,6 +120,16 @@ class OutputConfig(BaseModel):
     sample_period_s: float = Field(0.1, gt=0, description="trajectory.csv sample period")
 
 
+class TurbulenceConfig(BaseModel):
+    """Atmospheric turbulence (flown by JSBSim aircraft only: ``sim fleet --airframe jsbsim``;
+    the kinematic simulator refuses it)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    severity: Literal["light", "moderate", "severe"] = "light"
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="the turbulence's random seed")
+
+
 class ExpectConfig(BaseModel):
     """Figures a scenario is expected to produce, checked by ``sim suite`` (its "expect"
     column; sim.suite.measure.expectations_verdict); ``sim scenario`` ignores them."""
@@ -152,6 +162,8 @@ class ScenarioConfig(BaseModel):
                                          "companion loop does); default every dt_s")
     origin: GeoOrigin = Field(default_factory=GeoOrigin)
     wind_m_s: Point = (0.0, 0.0)
+    turbulence: TurbulenceConfig | None = Field(
+        None, description="turbulence over the steady wind (JSBSim aircraft only)")
     target: TargetConfig | None = Field(
         None, description="the target (required unless groups give one each)")
     groups: list[GroupConfig] | None = Field(
@@ -247,6 +259,8 @@ class Scenario:
     groups: tuple[ScenarioGroup, ...] = ()
     """Several target groups (empty: one, ``target`` and every vehicle); with groups,
     ``target`` and ``guidance`` are the first group's."""
+    turbulence: tuple[str, int] | None = None
+    """(severity, seed) of the scenario's ``turbulence:`` (JSBSim aircraft only)."""
 
     def group_scenarios(self) -> list[tuple[ScenarioGroup, Scenario]]:
         """Each group as a scenario of its own (its vehicles, target and guidance; the
@@ -296,6 +310,8 @@ class Scenario:
             "guidance_period_s": self.guidance_period_s,
             "origin": self.origin.model_dump(),
             "wind_m_s": list(self.wind_m_s),
+            **({} if self.turbulence is None else {"turbulence": {
+                "severity": self.turbulence[0], "seed": self.turbulence[1]}}),
             "vehicles": vehicles,
             **_target_resolved(self.target),
             "obstacles": [obstacle_resolved(o) for o in self.obstacles],
@@ -357,7 +373,9 @@ def scenario_from_config(cfg: ScenarioConfig, source: str = "<memory>") -> Scena
         obstacles=tuple(o.to_obstacle(origin) for o in cfg.obstacles),
         guidance=groups[0].guidance if groups else cfg.guidance.to_params(),
         sample_period_s=cfg.output.sample_period_s,
-        source=source, guidance_preset=cfg.guidance.preset, groups=groups)
+        source=source, guidance_preset=cfg.guidance.preset, groups=groups,
+        turbulence=(None if cfg.turbulence is None
+                    else (cfg.turbulence.severity, cfg.turbulence.seed)))
 
 
 def scenario_from_mapping(data: dict[str, Any], source: str = "<memory>") -> Scenario:
