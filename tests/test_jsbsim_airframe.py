@@ -123,14 +123,15 @@ def test_the_launcher_refuses_a_jsbsim_fleet_it_cannot_fly() -> None:
     err = done.stderr
     for name in ("uav1", "uav2", "uav3"):
         assert f"{name}: adapter px4-multicopter flies no fixed-wing" in err
-        assert f"{name}: limits.airspeed 10..30 m/s is outside J3Cub's 22..28" in err
+        assert f"{name}: limits.airspeed 10..30 m/s is outside J3Cub's 22..34" in err
 
 
 @pytest.mark.process
 def test_the_paper_scenario_flown_by_jsbsim_aircraft_in_lockstep(tmp_path: Path) -> None:
     """Three J3Cubs on px4-fw-course, 500 s in lockstep: every one engaged in Guided Course,
-    on the circle over the last 100 s (the figures are docs/simulation.md's), never below
-    1.2 x stall in the truth."""
+    on the circle over the last 100 s (the figures are docs/simulation.md's), and on the FDM's
+    own state (fdm.csv) never banked past PX4's 50-degree FW_R_LIM + 2 nor slower than
+    1.2 x stall (16.6 m/s: JsbsimAirframe.stall_speed_m_s at 588 m AMSL)."""
     bases = free_port_bases(3)
     out = tmp_path / "run"
     done = subprocess.run(
@@ -144,15 +145,17 @@ def test_the_paper_scenario_flown_by_jsbsim_aircraft_in_lockstep(tmp_path: Path)
     ranges = metrics["criteria"]["range"]["vehicles"]
     assert set(ranges) == {"uav1", "uav2", "uav3"}
     for name, row in ranges.items():
-        # measured 28-43 m (the kinematic fixed-wing: 25 m); the issue's 5 m needs NPFG/TECS
-        assert row["value"] < 60.0, (name, row)
+        # measured 22-23 m (the kinematic fixed-wing: 4.5 m): docs/simulation.md
+        assert row["value"] < 40.0, (name, row)
     for sysid in (1, 2, 3):
         summary = json.loads((out / f"stub-{sysid}" / "summary.json").read_text())
         assert any(t["to_mode"] == "GUIDED_COURSE" for t in summary["mode_transitions"])
-        with (out / f"stub-{sysid}" / "truth.csv").open() as f:
-            speeds = [float(row["airspeed_m_s"]) for row in csv.DictReader(f)]
-        assert len(speeds) > 4000
-        assert min(speeds) >= 1.2 * 16.6, min(speeds)
+        with (out / f"stub-{sysid}" / "fdm.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        assert len(rows) > 4000
+        roll_max = max(abs(float(r["roll_rad"])) for r in rows)
+        assert math.radians(15.0) < roll_max <= math.radians(50.0 + 2.0), roll_max
+        assert min(float(r["true_airspeed_m_s"]) for r in rows) >= 1.2 * 16.6
 
 
 def _jsbsim_server(sysid: int = 1) -> StubServer:
@@ -169,10 +172,10 @@ def test_attitude_telemetry_is_the_fdm_attitude() -> None:
     server.vehicle.advance_to(2.0)
     _, roll, pitch, yaw, p, q, r = server.telemetry.attitude_values()
     assert (roll, pitch, p, q, r) == frame.body_attitude()[:2] + frame.body_attitude()[3:]
-    # trimmed level flight holds a nose-up angle of attack: pitch > 0 with no climb (the
-    # kinematic models derive pitch from the climb angle: 0 here)
-    assert pitch > math.radians(1.0)
-    assert abs(server.vehicle.state().up_m_s) < 1.0
+    # level flight holds a nose-up angle of attack: the pitch is above the flight path (the
+    # kinematic models derive the pitch from the climb angle: equal to it)
+    s = server.vehicle.state()
+    assert pitch - math.atan2(s.up_m_s, s.airspeed_m_s) > math.radians(0.5)
     assert math.isfinite(yaw)
     # the personality serves the aircraft's airspeeds (22..28 m/s, cruise 24)
     assert server.vehicle.params.get("FW_AIRSPD_MIN") == MODEL_AIRSPEEDS_M_S["J3Cub"][0]
@@ -193,8 +196,8 @@ def test_a_host_mixes_jsbsim_and_batched_kinematic_vehicles() -> None:
     jsb, kin = (v.state() for v in host.vehicles)
     assert isinstance(host.vehicles[0].airframe, JsbsimAirframe)
     assert host.vehicles[0].k == host.vehicles[1].k == max(k0) + 500  # one grid for both
-    # both hold level flight in Hold (loiter about where they started), the Cub at 24 m/s
-    assert jsb.airspeed_m_s == pytest.approx(24.0, abs=1.5)
+    # both hold level flight in Hold (loiter about where they started), the Cub at cruise
+    assert jsb.airspeed_m_s == pytest.approx(MODEL_AIRSPEEDS_M_S["J3Cub"][1], abs=1.5)
     assert jsb.h_m == pytest.approx(100.0, abs=5.0)
     assert math.hypot(jsb.x_m, jsb.y_m) > 50.0 and math.hypot(kin.x_m - 500.0, kin.y_m) > 50.0
 

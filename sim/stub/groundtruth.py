@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import math
 from collections import Counter, defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any
@@ -15,6 +16,10 @@ from companion.analysis.trajectory import HEADER
 from sim.stub.airframes import AirframeState
 
 TRUTH_FILE = "truth.csv"
+FDM_FILE = "fdm.csv"
+FDM_HEADER = "t_s,vehicle,roll_rad,pitch_rad,true_airspeed_m_s,alpha_rad,beta_rad"
+"""An FDM's own state beside truth.csv (a JSBSim aircraft), at the truth's sample times:
+truth.csv keeps trajectory.csv's columns, which replay, analysis and plots read."""
 SUMMARY_FILE = "summary.json"
 _FLUSH_EVERY_ROWS = 50
 MAX_COMMAND_TIMES = 256
@@ -25,7 +30,8 @@ class TruthWriter:
     """Appends one row per sample period (mission time) as physics steps arrive."""
 
     def __init__(self, path: Path, vehicle: str, period_s: float, *,
-                 append: bool = False) -> None:
+                 append: bool = False,
+                 fdm_state: Callable[[], tuple[float, ...]] | None = None) -> None:
         """``append``: carry on an existing file (a stub restarted mid-flight): a torn last
         row (the old process killed mid-write) is cut off first, no second header."""
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -36,6 +42,16 @@ class TruthWriter:
             self._file = path.open("w", encoding="ascii", newline="")
             self._file.write(HEADER + "\n")
         self._vehicle = vehicle
+        self._fdm_state = fdm_state
+        self._fdm_file: IO[str] | None = None
+        if fdm_state is not None:
+            fdm_path = path.with_name(FDM_FILE)
+            fresh = not (append and fdm_path.exists())
+            if not fresh:
+                _cut_torn_row(fdm_path)
+            self._fdm_file = fdm_path.open("w" if fresh else "a", encoding="ascii", newline="")
+            if fresh:
+                self._fdm_file.write(FDM_HEADER + "\n")
         self._period_s = period_s
         self._next_t_s: float | None = None
         self._rows = 0
@@ -52,13 +68,20 @@ class TruthWriter:
             self._next_t_s = t_s + self._period_s
         self._file.write(f"{t_s:.3f},{self._vehicle},{s.x_m:.4f},{s.y_m:.4f},{s.h_m:.4f},"
                          f"{s.psi_rad:.6f},{s.airspeed_m_s:.4f},{s.turn_rate_rad_s:.6f},,\n")
+        if self._fdm_file is not None and self._fdm_state is not None:
+            values = ",".join(f"{v:.6f}" for v in self._fdm_state())
+            self._fdm_file.write(f"{t_s:.3f},{self._vehicle},{values}\n")
         self._rows += 1
         if self._rows % _FLUSH_EVERY_ROWS == 0:
             self._file.flush()
+            if self._fdm_file is not None:
+                self._fdm_file.flush()
 
     def close(self) -> None:
         if not self._file.closed:
             self._file.close()
+        if self._fdm_file is not None and not self._fdm_file.closed:
+            self._fdm_file.close()
 
 
 def _cut_torn_row(path: Path) -> None:

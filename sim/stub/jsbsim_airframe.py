@@ -44,15 +44,16 @@ FCS_INPUTS = frozenset({"fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm",
                         "fcs/rudder-cmd-norm", "fcs/throttle-cmd-norm"})
 """The only properties written once the aircraft flies."""
 ON_GROUND_M = 0.3
-HEADING_GAIN_1_S = 0.5
+HEADING_GAIN_1_S = 0.65
 """Heading error -> heading-rate demand (the kinematic model's 1/s rings against the roll
-dynamics: the bank lags the demand by the roll loop's time constant and more)."""
+dynamics: the bank lags the demand; 0.5 settles a course step without overshoot but lags a
+circle by ~10 deg, 0.8 rings: scripts/jsbsim_steps.py)."""
 PREFERRED_MODELS = ("J3Cub", "c172p", "c172x", "c310", "f16")
 MODEL_AIRSPEEDS_M_S: dict[str, tuple[float, float, float]] = {
     # J3Cub: stall 16.1 m/s at the default origin's 488 m + 100 m (stall_speed_m_s: W 902 lbf,
     # S 178.5 ft^2, CLmax 1.62 of J3Cub.xml's lift table at Re 1.67e6); min = 1.3 x stall,
-    # max below the Cub's ~29 m/s cruise
-    "J3Cub": (22.0, 24.0, 28.0),
+    # max about a Cub's 75 mph cruise (JSBSim's J3Cub trims level at 35 m/s on 0.67 throttle)
+    "J3Cub": (22.0, 26.0, 34.0),
 }
 """(min, cruise, max) airspeeds the stub serves for an aircraft (FW_AIRSPD_* / AIRSPEED_*),
 over the autopilot's defaults (PX4's 10/15/20 m/s are below a Cub's stall)."""
@@ -249,6 +250,13 @@ class JsbsimAirframe:
         area_m2 = f["metrics/Sw-sqft"] * FT_M * FT_M
         rho = f["atmosphere/rho-slugs_ft3"] * 515.3788
         return math.sqrt(2.0 * weight_n / (rho * area_m2 * cl_max))
+
+    def fdm_state(self) -> tuple[float, float, float, float, float]:
+        """fdm.csv's row (sim.stub.groundtruth.FDM_HEADER): roll, pitch (rad), true airspeed
+        (m/s), angle of attack and sideslip (rad), from the FDM."""
+        f = self._fdm
+        return (f["attitude/phi-rad"], f["attitude/theta-rad"], f["velocities/vt-fps"] * FT_M,
+                f["aero/alpha-rad"], f["aero/beta-rad"])
 
     def body_attitude(self) -> tuple[float, float, float, float, float, float]:
         """ATTITUDE's fields from the FDM: roll, pitch, yaw (NED, rad), body rates p, q, r."""

@@ -88,7 +88,9 @@ class StubServer(ProtocolServices):
         if config.log_dir is not None:
             self.truth = TruthWriter(config.log_dir / TRUTH_FILE, config.name,
                                      1.0 / config.truth_rate_hz,
-                                     append=config.resume_flight)
+                                     append=config.resume_flight,
+                                     fdm_state=getattr(self.vehicle.airframe, "fdm_state",
+                                                       None))
             self.vehicle.on_step = self.truth.on_step
         self.vehicle.on_mode_change = self._on_mode_change
         if config.resume_flight:
