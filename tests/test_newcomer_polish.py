@@ -39,7 +39,7 @@ from sim.fleet import launch_cli
 from sim.fleet.companion_config import COMPANION_PRESET, preset_switch
 from sim.fleet.ports import free_port_bases
 from sim.fleet.report import Progress, end_lines, progress_line, snapshot
-from sim.stub.config import AIRFRAMES
+from sim.stub.config import CLI_AIRFRAMES
 from sim.stub.telemetry import STREAM_NAMES
 from sim.world.scenario import ScenarioConfig, load_scenario
 from sim.world.scenario_cli import ProgressBar
@@ -110,7 +110,7 @@ def test_fleet_and_stub_offer_the_same_airframes_and_rate_takes_stream_names() -
         parser = next(p for name, p, _ in PARSERS if name == path)
         action = next(a for a in parser._actions if flag in a.option_strings)
         return tuple(action.choices or ())
-    assert choices("sim fleet", "--airframe") == choices("sim stub", "--airframe") == AIRFRAMES
+    assert choices("sim fleet", "--airframe") == choices("sim stub", "--airframe") == CLI_AIRFRAMES
     stub = next(p for name, p, _ in PARSERS if name == "sim stub")
     text = " ".join(stub.format_help().split())
     assert "--rate STREAM=HZ" in text and "by stream name" in text

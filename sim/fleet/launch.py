@@ -30,7 +30,6 @@ from sim.fleet.ground_start import for_ground_start, vehicle_altitudes
 from sim.fleet.lockstep import LOCKSTEP_EPOCH_UTC
 from sim.fleet.plans import (
     HOST_DIR,
-    JSBSIM,
     PortScheme,
     StubPlan,
     check_plans,
@@ -41,6 +40,7 @@ from sim.fleet.plans import (
 from sim.fleet.report import Progress, end_lines
 from sim.fleet.run import FleetRun
 from sim.net import LOOPBACK
+from sim.stub.config import JSBSIM
 from sim.stub.jsbsim_airframe import DEFAULT_MODEL
 from sim.world.scenario import Scenario
 

@@ -40,9 +40,9 @@ from sim.errors import SimError
 from sim.fleet.adapters import ADAPTER_STUBS
 from sim.fleet.errors import LaunchError
 from sim.fleet.launch import launch, plan_launch
-from sim.fleet.plans import JSBSIM, PortScheme
+from sim.fleet.plans import PortScheme
 from sim.fleet.processes import ProcessFailedError
-from sim.stub.config import AIRFRAMES
+from sim.stub.config import CLI_AIRFRAMES
 from sim.stub.jsbsim_airframe import DEFAULT_MODEL
 from sim.world.scenario import load_scenario_mapping, scenario_from_mapping
 
@@ -63,7 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="setpoint adapter (and so stub personality) of every vehicle, or with "
                         f"VEHICLE= of one (repeatable): {', '.join(ADAPTER_STUBS)}; default "
                         "the scenario vehicle's adapter key, else px4-multicopter")
-    p.add_argument("--airframe", default=None, choices=(*AIRFRAMES, JSBSIM),
+    p.add_argument("--airframe", default=None, choices=CLI_AIRFRAMES,
                    help="stub airframe of the px4-multicopter vehicles: unicycle or "
                         "multicopter (default unicycle, the paper's model; the other adapters' "
                         "stubs fly the airframe of their adapter, fixed-wing for px4-fw-* and "

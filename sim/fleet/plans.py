@@ -28,7 +28,13 @@ from sim.fleet.errors import LaunchError
 from sim.fleet.jitter import WALL_JITTER_ALLOWANCE_S, widened_s
 from sim.fleet.stub_params import fence_params, stub_param_specs, stub_params
 from sim.net import LOOPBACK
-from sim.stub.config import API_BIND_BASE, API_REMOTE_BASE, GCS_BIND_BASE, GCS_REMOTE_PORT
+from sim.stub.config import (
+    API_BIND_BASE,
+    API_REMOTE_BASE,
+    GCS_BIND_BASE,
+    GCS_REMOTE_PORT,
+    JSBSIM,
+)
 from sim.stub.jsbsim_airframe import DEFAULT_MODEL, MODEL_AIRSPEEDS_M_S, shipped_models
 from sim.world.scenario import Scenario
 from sim.world.simulator import initial_headings
@@ -160,10 +166,6 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
         check_stub_params(plan)
         plans.append(plan)
     return plans
-
-
-JSBSIM = "jsbsim"
-"""``sim fleet --airframe jsbsim``: every vehicle's stub flies a JSBSim aircraft."""
 
 
 def check_jsbsim_fleet(scn: Scenario, adapters: Sequence[str], model: str) -> None:

@@ -16,7 +16,7 @@ from sim.stub.airframes import (
 )
 from sim.stub.ardupilot import ARDUPILOT_FIRMWARES, ArduPilotPersonality
 from sim.stub.ardupilot_params import plane_airspeed_param_names
-from sim.stub.config import StubConfig
+from sim.stub.config import JSBSIM, StubConfig
 from sim.stub.jsbsim_airframe import MODEL_AIRSPEEDS_M_S, MODEL_CLIMB_MAX_M_S
 from sim.stub.params import ParamReader, ParamStore
 from sim.stub.personality import Personality
@@ -48,7 +48,7 @@ def make_params(config: StubConfig, personality: Personality | None = None) -> P
                                                   config.firmware)
     store = ParamStore(personality.param_specs(config.airframe, config.sysid),
                        personality.param_encoding)
-    if config.dynamics == "jsbsim":  # the aircraft's airspeeds, as its airframe file sets them
+    if config.dynamics == JSBSIM:  # the aircraft's airspeeds, as its airframe file sets them
         store.apply_overrides(_model_airspeeds(config, personality),
                               f"--model {config.fdm_model}")
     store.apply_overrides(config.param_overrides, f"{config.autopilot} {config.airframe}")
@@ -90,7 +90,7 @@ def make_airframe(config: StubConfig, params: ParamReader) -> Airframe:
         trim = min(max(params.get("FW_AIRSPD_TRIM"), lo), hi)
         limits = UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi,
                                 airspeed_trim_m_s=trim)
-        if config.dynamics == "jsbsim":
+        if config.dynamics == JSBSIM:
             from sim.stub.jsbsim_airframe import (  # noqa: PLC0415 (jsbsim is optional)
                 ROLL_LIMIT_RAD,
                 JsbsimAirframe,

@@ -36,6 +36,7 @@ from sim.stub.config import (
     DEFAULT_ORIGIN,
     GCS_BIND_BASE,
     GCS_REMOTE_PORT,
+    JSBSIM,
     StartState,
     StubConfig,
     parse_address,
@@ -161,7 +162,7 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
     sysid = i + 1 if args.sysid is None else int(args.sysid)
     if not 1 <= sysid <= 254:
         raise ValueError(f"sysid must be 1..254, got {sysid}")
-    jsbsim = args.airframe == "jsbsim"
+    jsbsim = args.airframe == JSBSIM
     airframe = "fixed-wing" if jsbsim else args.airframe
     if args.autopilot == "ardupilot" and airframe not in ARDUPILOT_AIRFRAMES:
         raise ValueError(f"--autopilot ardupilot needs --airframe "
@@ -182,7 +183,7 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
     no_gcs = bool(args.no_gcs)
     return StubConfig(
         instance=i, sysid=sysid, autopilot=args.autopilot, airframe=airframe,
-        dynamics="jsbsim" if jsbsim else "kinematic", fdm_model=args.model,
+        dynamics=JSBSIM if jsbsim else "kinematic", fdm_model=args.model,
         turbulence=args.turbulence,
         firmware=args.firmware,
         name=args.name or f"uav{sysid}",

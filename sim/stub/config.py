@@ -22,10 +22,11 @@ API_REMOTE_BASE = 14540
 GCS_BIND_BASE = 18570
 GCS_REMOTE_PORT = 14550
 AIRFRAMES = ("unicycle", "multicopter", "fixed-wing")
-CLI_AIRFRAMES = (*AIRFRAMES, "jsbsim")
+JSBSIM = "jsbsim"
+"""``--airframe jsbsim`` (sim stub and sim fleet): a fixed-wing flown by a JSBSim aircraft."""
+CLI_AIRFRAMES = (*AIRFRAMES, JSBSIM)
 """``--airframe`` choices: ``jsbsim`` is a fixed-wing whose dynamics is a JSBSim aircraft
 (``StubConfig.dynamics``), flown through the autopilot's fixed-wing command paths."""
-DYNAMICS = ("kinematic", "jsbsim")
 DEFAULT_ORIGIN = GeoOrigin.model_validate({})
 """PX4 SITL's default home (GeoOrigin's defaults)."""
 AUTOPILOTS = ("px4", "ardupilot")
