@@ -40,9 +40,10 @@ def _cub() -> JsbsimAirframe:
 
 
 def _fly(frame: JsbsimAirframe, demand: Demand, seconds: float,
-         rows: list[tuple[float, float, float]]) -> None:
+         rows: list[tuple[float, float, float]],
+         wind_m_s: tuple[float, float] = (0.0, 0.0)) -> None:
     for _ in range(round(seconds / STEP_S)):
-        frame.step(demand, (0.0, 0.0), STEP_S)
+        frame.step(demand, wind_m_s, STEP_S)  # (the wind the stub's vehicle knows)
         roll, _, _ = frame.attitude()
         s = frame.state()
         rows.append((roll, s.airspeed_m_s, s.h_m))
@@ -100,8 +101,16 @@ def test_holds_altitude_and_course_once_settled() -> None:
     (["--airframe", "jsbsim"], "start altitude 0 m"),
     (["--airframe", "jsbsim", "--start", "0,0,100,0", "--model", "NoSuchPlane"],
      "--model NoSuchPlane: not an aircraft the jsbsim package ships"),
+    (["--airframe", "jsbsim", "--start", "0,0,100,0", "--model", "c172p"],
+     "--model c172p: no airspeeds and climb limit for it yet"),
+    (["--airframe", "fixed-wing", "--model", "J3Cub"], "--model needs --airframe jsbsim"),
+    (["--airframe", "jsbsim", "--count", "2", "--starts", "STARTS"], "start altitude 0 m"),
 ])
-def test_the_stub_refuses_what_it_cannot_fly(args: list[str], needle: str) -> None:
+def test_the_stub_refuses_what_it_cannot_fly(args: list[str], needle: str,
+                                            tmp_path: Path) -> None:
+    starts = tmp_path / "starts.csv"  # the second vehicle of a host on the ground
+    starts.write_text("- [0, 0, 100, 0]\n- [50, 0, 0, 0]\n")
+    args = [str(starts) if a == "STARTS" else a for a in args]
     done = subprocess.run([sys.executable, "-m", "sim.stub", "--no-gcs", *args],
                           check=False, capture_output=True, text=True, timeout=60)
     assert done.returncode == 2
@@ -124,6 +133,7 @@ def test_the_launcher_refuses_a_jsbsim_fleet_it_cannot_fly() -> None:
     for name in ("uav1", "uav2", "uav3"):
         assert f"{name}: adapter px4-multicopter flies no fixed-wing" in err
         assert f"{name}: limits.airspeed 10..30 m/s is outside J3Cub's 22..34" in err
+        assert f"{name}: limits.climb_rate_max_m_s 5 is more than J3Cub climbs (2 m/s)" in err
 
 
 @pytest.mark.process
@@ -209,9 +219,28 @@ def _level_airspeeds(turbulence: tuple[str, int] | None, seconds: float = 30.0) 
                            wind_m_s=(6.0, 0.0), turbulence=turbulence)
     rows: list[tuple[float, float, float]] = []
     _fly(frame, Demand(DemandKind.COURSE, h_m=100.0, speed_m_s=trim, course_rad=0.0), seconds,
-         rows)
+         rows, (6.0, 0.0))
     assert frame.writes_in_flight == set(FCS_INPUTS)  # turbulence is set before the flight
     return [v for _, v, _ in rows]
+
+
+def test_the_steady_wind_carries_the_aircraft() -> None:
+    """Ground velocity = air velocity + the wind (JSBSim's atmosphere, set after run_ic)."""
+    lo, trim, hi = MODEL_AIRSPEEDS_M_S["J3Cub"]
+    limits = UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi, airspeed_trim_m_s=trim)
+    frame = JsbsimAirframe(0.0, 0.0, 100.0, 0.0, limits, GeoOrigin(), step_s=STEP_S,
+                           wind_m_s=(6.0, -3.0))
+    rows: list[tuple[float, float, float]] = []
+    _fly(frame, Demand(DemandKind.COURSE, h_m=100.0, speed_m_s=trim, course_rad=0.0), 40.0,
+         rows, (6.0, -3.0))
+    s = frame.state()
+    air_e = s.airspeed_m_s * math.cos(s.psi_rad)  # (level flight, small sideslip)
+    air_n = s.airspeed_m_s * math.sin(s.psi_rad)
+    assert s.east_m_s == pytest.approx(air_e + 6.0, abs=0.5)
+    assert s.north_m_s == pytest.approx(air_n - 3.0, abs=0.5)
+    # the course over ground is the demanded one (east): the crab holds it in the crosswind
+    assert abs(math.atan2(s.north_m_s, s.east_m_s)) < math.radians(2.0)
+    assert s.psi_rad > math.radians(4.0)  # crabbed north, into the wind blowing south
 
 
 def test_turbulence_is_seeded_and_felt() -> None:

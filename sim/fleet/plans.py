@@ -35,7 +35,13 @@ from sim.stub.config import (
     GCS_REMOTE_PORT,
     JSBSIM,
 )
-from sim.stub.jsbsim_airframe import DEFAULT_MODEL, MODEL_AIRSPEEDS_M_S, shipped_models
+from sim.stub.jsbsim_airframe import (
+    DEFAULT_MODEL,
+    MODEL_AIRSPEEDS_M_S,
+    MODEL_CLIMB_MAX_M_S,
+    ON_GROUND_M,
+    shipped_models,
+)
 from sim.world.scenario import Scenario
 from sim.world.simulator import initial_headings
 
@@ -178,17 +184,24 @@ def check_jsbsim_fleet(scn: Scenario, adapters: Sequence[str], model: str) -> No
         raise LaunchError(f"--airframe jsbsim: {exc}") from exc
     if model not in shipped:
         raise LaunchError(f"--model {model}: not an aircraft the jsbsim package ships")
-    problems = []
     speeds = MODEL_AIRSPEEDS_M_S.get(model)
+    if speeds is None:
+        raise LaunchError(f"--model {model}: no airspeeds and climb limit for it yet (flown: "
+                          f"{', '.join(MODEL_AIRSPEEDS_M_S)})")
+    climb_max = MODEL_CLIMB_MAX_M_S[model]
+    problems = []
     for v, name in zip(scn.vehicles, adapters, strict=True):
         if ADAPTER_STUBS[name].airframe != "fixed-wing":
             problems.append(f"{v.name}: adapter {name} flies no fixed-wing; --airframe jsbsim "
                             "needs px4-fw-course, px4-fw-offboard or ardupilot-plane")
-        if v.start_h_m <= 0.0:
+        if v.start_h_m <= ON_GROUND_M:
             problems.append(f"{v.name}: starts on the ground (altitude_m {v.start_h_m:g}); a "
                             "JSBSim aircraft starts in the air")
-        if speeds is not None and not (speeds[0] <= v.limits.airspeed_min_m_s
-                                       and v.limits.airspeed_max_m_s <= speeds[2]):
+        if v.limits.climb_rate_max_m_s > climb_max:
+            problems.append(f"{v.name}: limits.climb_rate_max_m_s {v.limits.climb_rate_max_m_s:g}"
+                            f" is more than {model} climbs ({climb_max:g} m/s)")
+        if not (speeds[0] <= v.limits.airspeed_min_m_s
+                and v.limits.airspeed_max_m_s <= speeds[2]):
             problems.append(f"{v.name}: limits.airspeed {v.limits.airspeed_min_m_s:g}.."
                             f"{v.limits.airspeed_max_m_s:g} m/s is outside {model}'s "
                             f"{speeds[0]:g}..{speeds[2]:g} (e.g. configs/paper-jsbsim.yaml)")
@@ -285,8 +298,9 @@ def stub_argv(plan: StubPlan, scn: Scenario, *, epoch_utc: float, time_scale: fl
         argv.append(f"--firmware={plan.firmware}")
     if plan.model is not None:
         argv.append(f"--model={plan.model}")
-        if scn.turbulence is not None:
-            argv.append(f"--turbulence={scn.turbulence[0]}:{scn.turbulence[1]}")
+        if scn.turbulence is not None:  # each aircraft its own gusts: seed + instance
+            seed = (scn.turbulence[1] + plan.instance) % 2**31
+            argv.append(f"--turbulence={scn.turbulence[0]}:{seed}")
     if frozen:
         argv.append("--frozen-until-offboard")
     for name, value in plan.params:

@@ -46,7 +46,7 @@ from sim.stub.config import (
     parse_rate,
     parse_start,
 )
-from sim.stub.jsbsim_airframe import check_jsbsim, parse_turbulence
+from sim.stub.jsbsim_airframe import DEFAULT_MODEL, check_jsbsim, parse_turbulence
 from sim.stub.telemetry import STREAM_NAMES
 
 
@@ -66,7 +66,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    metavar="SEVERITY[:SEED]",
                    help="with --airframe jsbsim: JSBSim's MIL-F-8785C turbulence, light, "
                         "moderate or severe, with a random seed (default 0)")
-    p.add_argument("--model", default="J3Cub", metavar="NAME",
+    p.add_argument("--model", default=None, metavar="NAME",
                    help="with --airframe jsbsim: the aircraft, by the name of one the jsbsim "
                         "package ships (default J3Cub)")
     p.add_argument("--firmware", default=None, metavar="X.Y.Z",
@@ -175,15 +175,15 @@ def config_from_args(args: argparse.Namespace) -> StubConfig:
         raise ValueError("--resume-flight needs --log DIR (its truth.csv) and no "
                          "--frozen-until-offboard")
     if jsbsim:
-        check_jsbsim(args.model, (args.start or StartState()).h_m)
-    elif args.turbulence is not None:
-        raise ValueError("--turbulence needs --airframe jsbsim (the kinematic models have "
-                         "no turbulence)")
+        check_jsbsim(args.model or DEFAULT_MODEL, (args.start or StartState()).h_m)
+    elif args.turbulence is not None or args.model is not None:
+        raise ValueError(f"{'--turbulence' if args.turbulence is not None else '--model'} "
+                         "needs --airframe jsbsim (the kinematic models have no FDM)")
     rates = dict(args.rate)  # over the personality's defaults (``default_rates_hz``)
     no_gcs = bool(args.no_gcs)
     return StubConfig(
         instance=i, sysid=sysid, autopilot=args.autopilot, airframe=airframe,
-        dynamics=JSBSIM if jsbsim else "kinematic", fdm_model=args.model,
+        dynamics=JSBSIM if jsbsim else "kinematic", fdm_model=args.model or DEFAULT_MODEL,
         turbulence=args.turbulence,
         firmware=args.firmware,
         name=args.name or f"uav{sysid}",
@@ -403,8 +403,11 @@ def run(args: argparse.Namespace) -> int:
             try:
                 make_params(config)  # an unknown or out-of-range --param: one line, exit 2
                 make_signing(config)  # a bad key file: one line naming it, exit 2
+                start_h_m = config.start.h_m
                 if config.resume_flight and config.log_dir is not None:
-                    last_truth_row(config.log_dir / TRUTH_FILE)  # nothing to resume: exit 2
+                    start_h_m = last_truth_row(config.log_dir / TRUTH_FILE).h_m  # none: exit 2
+                if config.dynamics == JSBSIM:  # every vehicle's start (--starts, a resume)
+                    check_jsbsim(config.fdm_model, start_h_m)
             except ValueError as exc:
                 if not vehicles:
                     raise

@@ -48,6 +48,9 @@ HEADING_GAIN_1_S = 0.65
 """Heading error -> heading-rate demand (the kinematic model's 1/s rings against the roll
 dynamics: the bank lags the demand; 0.5 settles a course step without overshoot but lags a
 circle by ~10 deg, 0.8 rings: scripts/jsbsim_steps.py)."""
+TRIMMED_CONTROLS = ("fcs/throttle-cmd-norm", "fcs/elevator-cmd-norm", "fcs/pitch-trim-cmd-norm",
+                    "fcs/aileron-cmd-norm", "fcs/rudder-cmd-norm")
+"""The controls JSBSim's trim sets (kept when the aircraft is restarted in the wind)."""
 PREFERRED_MODELS = ("J3Cub", "c172p", "c172x", "c310", "f16")
 MODEL_AIRSPEEDS_M_S: dict[str, tuple[float, float, float]] = {
     # J3Cub: stall 16.1 m/s at the default origin's 488 m + 100 m (stall_speed_m_s: W 902 lbf,
@@ -128,6 +131,10 @@ def check_jsbsim(model: str, start_h_m: float) -> None:
     if model not in models:
         raise ValueError(f"--model {model}: not an aircraft the jsbsim package ships "
                          f"(e.g. {', '.join(m for m in models if m in PREFERRED_MODELS)})")
+    if model not in MODEL_AIRSPEEDS_M_S:
+        raise ValueError(f"--model {model}: no airspeeds and climb limit for it yet (flown: "
+                         f"{', '.join(MODEL_AIRSPEEDS_M_S)}; the autopilot's defaults would "
+                         "stall or overspeed another aircraft)")
     if start_h_m <= ON_GROUND_M:
         raise ValueError(f"--airframe jsbsim: start altitude {start_h_m:g} m; it starts in the "
                          "air (--start X,Y,H,PSI with H > 0): no runway take-off is modelled")
@@ -188,7 +195,6 @@ class JsbsimAirframe:
         f["ic/h-sl-ft"] = alt / FT_M
         f["ic/psi-true-deg"] = math.degrees(math.pi / 2 - psi_rad) % 360.0
         f["ic/vt-kts"] = limits.airspeed_trim_m_s / KT_M_S
-        self._set_wind(wind_m_s)
         if turbulence is not None:
             w20_kt, row = TURBULENCE[turbulence[0]]
             f["simulation/randomseed"] = turbulence[1]
@@ -198,8 +204,14 @@ class JsbsimAirframe:
         if not fdm.run_ic():
             raise ValueError(f"--model {model}: JSBSim's initial conditions failed")
         f["propulsion/set-running"] = -1
-        with _quiet_stdout(), contextlib.suppress(RuntimeError):  # (a model that does not
-            f["simulation/do_simple_trim"] = 1  # trim starts from the IC): level at trim speed
+        try:
+            with _quiet_stdout():
+                f["simulation/do_simple_trim"] = 1  # level flight at the cruise airspeed
+        except RuntimeError as exc:
+            raise ValueError(f"--model {model}: JSBSim cannot trim it for level flight at "
+                             f"{limits.airspeed_trim_m_s:g} m/s ({exc})") from None
+        if wind_m_s != (0.0, 0.0):
+            self._start_in_wind(psi_rad, wind_m_s)
         self.controller = FwController(gains or FwGains(),
                                        airspeed_trim_m_s=limits.airspeed_trim_m_s)
         self._guide = UnicycleAirframe(x_m, y_m, h_m, psi_rad, limits)
@@ -316,7 +328,24 @@ class JsbsimAirframe:
         self._accel_m_s2 = (vt_now - self._last_vt_m_s) / dt_s
         self._last_vt_m_s = vt_now
 
-    def _set_wind(self, wind_m_s: tuple[float, float]) -> None:
-        # wind is the atmosphere's, set before the flight (steady: the scenario's wind_m_s)
-        self._fdm["atmosphere/wind-north-fps"] = wind_m_s[1] / FT_M
-        self._fdm["atmosphere/wind-east-fps"] = wind_m_s[0] / FT_M
+    def _start_in_wind(self, psi_rad: float, wind_m_s: tuple[float, float]) -> None:
+        """The calm trim carried into the wind: JSBSim's trim and run_ic reset the wind, so the
+        trimmed attitude and controls are kept, the aircraft restarted with the ground velocity
+        its air velocity plus the wind makes, and the wind set after (steady: the
+        scenario's wind_m_s). Initialisation: before the first :meth:`fly`."""
+        f = self._fdm
+        controls = {k: f[k] for k in TRIMMED_CONTROLS}
+        theta_deg = math.degrees(f["attitude/theta-rad"])
+        vt_fps = f["velocities/vt-fps"]
+        f["ic/theta-deg"] = theta_deg
+        f["ic/phi-deg"] = 0.0
+        f["ic/vn-fps"] = vt_fps * math.sin(psi_rad) + wind_m_s[1] / FT_M
+        f["ic/ve-fps"] = vt_fps * math.cos(psi_rad) + wind_m_s[0] / FT_M
+        f["ic/vd-fps"] = 0.0
+        if not f.fdm.run_ic():
+            raise ValueError(f"--model {self.model}: JSBSim's initial conditions failed")
+        f["atmosphere/wind-north-fps"] = wind_m_s[1] / FT_M
+        f["atmosphere/wind-east-fps"] = wind_m_s[0] / FT_M
+        f["propulsion/set-running"] = -1
+        for name, value in controls.items():
+            f[name] = value

@@ -290,10 +290,13 @@ def load_sweep(path: str | Path) -> Sweep:
     digest = hashlib.sha256(path.read_bytes() + b"\0" + base_path.read_bytes()).hexdigest()
     sweep = Sweep(cfg, source, base_path, base, digest)
     try:
-        scenario_from_mapping(copy.deepcopy(base), str(base_path))
+        scn = scenario_from_mapping(copy.deepcopy(base), str(base_path))
     except ConfigError as exc:
         raise ConfigError(source, [f"scenario ({base_path}): {p}" for p in exc.problems]) \
             from None
+    if scn.turbulence is not None:  # (the batched step would fly it without)
+        raise ConfigError(source, [f"scenario ({base_path}): turbulence: the kinematic "
+                                   "simulator has no turbulence model"])
     for i, axis in enumerate(cfg.axes):
         _check_axis(sweep, i, axis)
     return sweep
