@@ -68,7 +68,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "moderate or severe, with a random seed (default 0)")
     p.add_argument("--model", default=None, metavar="NAME",
                    help="with --airframe jsbsim: the aircraft, by the name of one the jsbsim "
-                        "package ships (default J3Cub)")
+                        "package ships and the stub has airspeeds for (default and today: J3Cub)")
     p.add_argument("--firmware", default=None, metavar="X.Y.Z",
                    help="firmware release to model (AUTOPILOT_VERSION, parameter names, modes):"
                         " px4 1.15.4, 1.16.0 or 1.18.0 (default); ardupilot 4.4.4, 4.5.7, "
