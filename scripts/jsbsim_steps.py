@@ -21,10 +21,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from companion.config.geo import GeoOrigin  # noqa: E402
-from sim.stub.airframes import Demand, DemandKind, UnicycleLimits  # noqa: E402
+from sim.stub.airframes import Demand, DemandKind  # noqa: E402
 from sim.stub.jsbsim_airframe import (  # noqa: E402
-    MODEL_AIRSPEEDS_M_S,
-    MODEL_CLIMB_MAX_M_S,
+    AIRCRAFT,
     ROLL_LIMIT_RAD,
     JsbsimAirframe,
 )
@@ -34,11 +33,7 @@ SETTLE_BAND = 0.02
 
 
 def _frame(model: str) -> JsbsimAirframe:
-    lo, trim, hi = MODEL_AIRSPEEDS_M_S.get(model, (10.0, 15.0, 20.0))
-    limits = UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi, airspeed_trim_m_s=trim,
-                            turn_rate_max_rad_s=0.2,
-                            climb_rate_max_m_s=MODEL_CLIMB_MAX_M_S.get(model, 5.0))
-    return JsbsimAirframe(0.0, 0.0, 100.0, 0.0, limits, GeoOrigin(), model=model,
+    return JsbsimAirframe(0.0, 0.0, 100.0, 0.0, AIRCRAFT[model].limits(), GeoOrigin(), model=model,
                           step_s=STEP_S, roll_limit_rad=ROLL_LIMIT_RAD["px4"])
 
 
@@ -56,7 +51,7 @@ def _metrics(t: list[float], y: list[float], y0: float, y1: float) -> dict[str, 
 
 def run(model: str) -> list[tuple[str, str, list[float], list[float], float, float,
                                   dict[str, float], list[float]]]:
-    _, trim, hi = MODEL_AIRSPEEDS_M_S.get(model, (10.0, 15.0, 20.0))
+    trim, hi = AIRCRAFT[model].airspeed_cruise_m_s, AIRCRAFT[model].airspeed_max_m_s
     base = Demand(DemandKind.COURSE, h_m=100.0, speed_m_s=trim, course_rad=0.0)
     cases = [
         ("course", "deg", base._replace(course_rad=math.radians(-45.0)), 0.0, -45.0,

@@ -16,26 +16,22 @@ pytest.importorskip("jsbsim", reason="the jsbsim extra is not installed (pip ins
 
 from companion.config.geo import GeoOrigin
 from sim.fleet.ports import free_port_bases
-from sim.stub.airframes import Demand, DemandKind, UnicycleLimits
+from sim.stub.airframes import Demand, DemandKind
 from sim.stub.config import StartState, StubConfig
 from sim.stub.host import StubHost
 from sim.stub.jsbsim_airframe import (
+    AIRCRAFT,
     FCS_INPUTS,
-    MODEL_AIRSPEEDS_M_S,
-    MODEL_CLIMB_MAX_M_S,
     JsbsimAirframe,
 )
 from sim.stub.server import StubServer
 
 STEP_S = 0.02
+CUB = AIRCRAFT["J3Cub"]
 
 
 def _cub() -> JsbsimAirframe:
-    lo, trim, hi = MODEL_AIRSPEEDS_M_S["J3Cub"]
-    limits = UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi, airspeed_trim_m_s=trim,
-                            turn_rate_max_rad_s=0.2,
-                            climb_rate_max_m_s=MODEL_CLIMB_MAX_M_S["J3Cub"])
-    return JsbsimAirframe(0.0, 0.0, 100.0, 0.0, limits, GeoOrigin(), step_s=STEP_S,
+    return JsbsimAirframe(0.0, 0.0, 100.0, 0.0, CUB.limits(), GeoOrigin(), step_s=STEP_S,
                           roll_limit_rad=math.radians(45.0))
 
 
@@ -53,7 +49,7 @@ def _manoeuvres(frame: JsbsimAirframe) -> list[tuple[float, float, float]]:
     """Hard left and right turns at the turn-rate limit, the slowest and fastest airspeeds, a
     climb at the climb limit and a descent: what the guidance may ask."""
     rows: list[tuple[float, float, float]] = []
-    lo, _, hi = MODEL_AIRSPEEDS_M_S["J3Cub"]
+    lo, hi = CUB.airspeed_min_m_s, CUB.airspeed_max_m_s
     course = Demand(DemandKind.COURSE, h_m=100.0, speed_m_s=lo, course_rad=math.pi)
     _fly(frame, course, 20.0, rows)                                   # a 180-degree turn, slow
     _fly(frame, course._replace(course_rad=0.0, speed_m_s=hi), 20.0, rows)  # back, fast
@@ -188,8 +184,8 @@ def test_attitude_telemetry_is_the_fdm_attitude() -> None:
     assert pitch - math.atan2(s.up_m_s, s.airspeed_m_s) > math.radians(0.5)
     assert math.isfinite(yaw)
     # the personality serves the aircraft's airspeeds (22..28 m/s, cruise 24)
-    assert server.vehicle.params.get("FW_AIRSPD_MIN") == MODEL_AIRSPEEDS_M_S["J3Cub"][0]
-    assert server.vehicle.params.get("FW_AIRSPD_TRIM") == MODEL_AIRSPEEDS_M_S["J3Cub"][1]
+    assert server.vehicle.params.get("FW_AIRSPD_MIN") == CUB.airspeed_min_m_s
+    assert server.vehicle.params.get("FW_AIRSPD_TRIM") == CUB.airspeed_cruise_m_s
 
 
 def test_a_host_mixes_jsbsim_and_batched_kinematic_vehicles() -> None:
@@ -207,14 +203,13 @@ def test_a_host_mixes_jsbsim_and_batched_kinematic_vehicles() -> None:
     assert isinstance(host.vehicles[0].airframe, JsbsimAirframe)
     assert host.vehicles[0].k == host.vehicles[1].k == max(k0) + 500  # one grid for both
     # both hold level flight in Hold (loiter about where they started), the Cub at cruise
-    assert jsb.airspeed_m_s == pytest.approx(MODEL_AIRSPEEDS_M_S["J3Cub"][1], abs=1.5)
+    assert jsb.airspeed_m_s == pytest.approx(CUB.airspeed_cruise_m_s, abs=1.5)
     assert jsb.h_m == pytest.approx(100.0, abs=5.0)
     assert math.hypot(jsb.x_m, jsb.y_m) > 50.0 and math.hypot(kin.x_m - 500.0, kin.y_m) > 50.0
 
 
 def _level_airspeeds(turbulence: tuple[str, int] | None, seconds: float = 30.0) -> list[float]:
-    lo, trim, hi = MODEL_AIRSPEEDS_M_S["J3Cub"]
-    limits = UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi, airspeed_trim_m_s=trim)
+    limits, trim = CUB.limits(), CUB.airspeed_cruise_m_s
     frame = JsbsimAirframe(0.0, 0.0, 100.0, 0.0, limits, GeoOrigin(), step_s=STEP_S,
                            wind_m_s=(6.0, 0.0), turbulence=turbulence)
     rows: list[tuple[float, float, float]] = []
@@ -226,8 +221,7 @@ def _level_airspeeds(turbulence: tuple[str, int] | None, seconds: float = 30.0) 
 
 def test_the_steady_wind_carries_the_aircraft() -> None:
     """Ground velocity = air velocity + the wind (JSBSim's atmosphere, set after run_ic)."""
-    lo, trim, hi = MODEL_AIRSPEEDS_M_S["J3Cub"]
-    limits = UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi, airspeed_trim_m_s=trim)
+    limits, trim = CUB.limits(), CUB.airspeed_cruise_m_s
     frame = JsbsimAirframe(0.0, 0.0, 100.0, 0.0, limits, GeoOrigin(), step_s=STEP_S,
                            wind_m_s=(6.0, -3.0))
     rows: list[tuple[float, float, float]] = []

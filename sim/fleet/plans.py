@@ -36,9 +36,8 @@ from sim.stub.config import (
     JSBSIM,
 )
 from sim.stub.jsbsim_airframe import (
+    AIRCRAFT,
     DEFAULT_MODEL,
-    MODEL_AIRSPEEDS_M_S,
-    MODEL_CLIMB_MAX_M_S,
     ON_GROUND_M,
     shipped_models,
 )
@@ -177,18 +176,17 @@ def plan_stubs(scn: Scenario, out_dir: Path, ports: PortScheme = PortScheme(), *
 def check_jsbsim_fleet(scn: Scenario, adapters: Sequence[str], model: str) -> None:
     """Refuse a JSBSim fleet the aircraft cannot fly: a vehicle whose adapter is no
     fixed-wing's, a start on the ground, airspeed limits outside the aircraft's (its stall
-    margin: MODEL_AIRSPEEDS_M_S); every problem one line of the LaunchError."""
+    margin: AIRCRAFT); every problem one line of the LaunchError."""
     try:
         shipped = shipped_models()
     except ValueError as exc:
         raise LaunchError(f"--airframe jsbsim: {exc}") from exc
     if model not in shipped:
         raise LaunchError(f"--model {model}: not an aircraft the jsbsim package ships")
-    speeds = MODEL_AIRSPEEDS_M_S.get(model)
-    if speeds is None:
+    spec = AIRCRAFT.get(model)
+    if spec is None:
         raise LaunchError(f"--model {model}: no airspeeds and climb limit for it yet (flown: "
-                          f"{', '.join(MODEL_AIRSPEEDS_M_S)})")
-    climb_max = MODEL_CLIMB_MAX_M_S[model]
+                          f"{', '.join(AIRCRAFT)})")
     problems = []
     for v, name in zip(scn.vehicles, adapters, strict=True):
         if ADAPTER_STUBS[name].airframe != "fixed-wing":
@@ -197,14 +195,15 @@ def check_jsbsim_fleet(scn: Scenario, adapters: Sequence[str], model: str) -> No
         if v.start_h_m <= ON_GROUND_M:
             problems.append(f"{v.name}: starts on the ground (altitude_m {v.start_h_m:g}); a "
                             "JSBSim aircraft starts in the air")
-        if v.limits.climb_rate_max_m_s > climb_max:
+        if v.limits.climb_rate_max_m_s > spec.climb_max_m_s:
             problems.append(f"{v.name}: limits.climb_rate_max_m_s {v.limits.climb_rate_max_m_s:g}"
-                            f" is more than {model} climbs ({climb_max:g} m/s)")
-        if not (speeds[0] <= v.limits.airspeed_min_m_s
-                and v.limits.airspeed_max_m_s <= speeds[2]):
+                            f" is more than {model} climbs ({spec.climb_max_m_s:g} m/s)")
+        if not (spec.airspeed_min_m_s <= v.limits.airspeed_min_m_s
+                and v.limits.airspeed_max_m_s <= spec.airspeed_max_m_s):
             problems.append(f"{v.name}: limits.airspeed {v.limits.airspeed_min_m_s:g}.."
                             f"{v.limits.airspeed_max_m_s:g} m/s is outside {model}'s "
-                            f"{speeds[0]:g}..{speeds[2]:g} (e.g. configs/paper-jsbsim.yaml)")
+                            f"{spec.airspeed_min_m_s:g}..{spec.airspeed_max_m_s:g} "
+                            "(e.g. configs/paper-jsbsim.yaml)")
     if problems:
         raise LaunchError("\n".join(problems))
 

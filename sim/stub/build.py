@@ -17,7 +17,7 @@ from sim.stub.airframes import (
 from sim.stub.ardupilot import ARDUPILOT_FIRMWARES, ArduPilotPersonality
 from sim.stub.ardupilot_params import plane_airspeed_param_names
 from sim.stub.config import JSBSIM, StubConfig
-from sim.stub.jsbsim_airframe import MODEL_AIRSPEEDS_M_S, MODEL_CLIMB_MAX_M_S
+from sim.stub.jsbsim_airframe import AIRCRAFT
 from sim.stub.params import ParamReader, ParamStore
 from sim.stub.personality import Personality
 from sim.stub.px4 import PX4_FIRMWARES, Px4Personality
@@ -56,22 +56,18 @@ def make_params(config: StubConfig, personality: Personality | None = None) -> P
 
 
 def _model_airspeeds(config: StubConfig, personality: Personality) -> dict[str, float]:
-    """The JSBSim aircraft's (min, cruise, max) airspeeds by the personality's native names."""
-    speeds = MODEL_AIRSPEEDS_M_S.get(config.fdm_model)
-    climb = MODEL_CLIMB_MAX_M_S.get(config.fdm_model)
-    out: dict[str, float] = {}
-    ardupilot = isinstance(personality, ArduPilotPersonality)
-    if speeds is not None:
-        lo, trim, hi = speeds
-        if isinstance(personality, ArduPilotPersonality):
-            n_min, n_max, n_cruise = plane_airspeed_param_names(personality.firmware)
-            scale = 100.0 if n_cruise.endswith("_CM") else 1.0
-            out.update({n_min: lo, n_max: hi, n_cruise: trim * scale})
-        else:
-            out.update({"FW_AIRSPD_MIN": lo, "FW_AIRSPD_TRIM": trim, "FW_AIRSPD_MAX": hi})
-    if climb is not None:
-        out["TECS_CLMB_MAX" if ardupilot else "FW_T_CLMB_MAX"] = climb
-    return out
+    """The JSBSim aircraft's (min, cruise, max) airspeeds and climb limit by the personality's
+    native names."""
+    spec = AIRCRAFT.get(config.fdm_model)
+    if spec is None:  # (refused before: check_jsbsim)
+        return {}
+    lo, trim, hi = spec.airspeed_min_m_s, spec.airspeed_cruise_m_s, spec.airspeed_max_m_s
+    if isinstance(personality, ArduPilotPersonality):
+        n_min, n_max, n_cruise = plane_airspeed_param_names(personality.firmware)
+        scale = 100.0 if n_cruise.endswith("_CM") else 1.0
+        return {n_min: lo, n_max: hi, n_cruise: trim * scale, "TECS_CLMB_MAX": spec.climb_max_m_s}
+    return {"FW_AIRSPD_MIN": lo, "FW_AIRSPD_TRIM": trim, "FW_AIRSPD_MAX": hi,
+            "FW_T_CLMB_MAX": spec.climb_max_m_s}
 
 
 def make_signing(config: StubConfig) -> Signing | None:
@@ -99,7 +95,5 @@ def make_airframe(config: StubConfig, params: ParamReader) -> Airframe:
                                   model=config.fdm_model, step_s=config.physics_step_s,
                                   wind_m_s=config.wind_m_s, turbulence=config.turbulence,
                                   roll_limit_rad=ROLL_LIMIT_RAD[config.autopilot])
-        return UnicycleAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad,
-                                UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi,
-                                               airspeed_trim_m_s=trim))
+        return UnicycleAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, limits)
     return MulticopterAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, MulticopterLimits())

@@ -1,17 +1,23 @@
 """Fixed-wing inner loops of the JSBSim airframe: turn -> roll, roll/pitch attitude -> surfaces,
 airspeed and climb -> pitch and throttle. No I/O, no JSBSim: plain functions of the state.
 
-Structure as PX4's fixed-wing controllers have it (and ArduPlane's, which share the shape):
+Structure as PX4's fixed-wing controllers have it (and ArduPlane's, which share the shape);
+PX4-Autopilot stored copies read through the code search (commits as stored, not the newest):
 
 - coordinated turn: a heading rate ``r`` at true airspeed ``V`` needs the bank
-  ``phi = atan(V r / g)`` (the lateral acceleration ``a = V r`` of NPFG / L1 as a roll setpoint,
-  ``atan(a / g)``), clipped to the roll limit;
-- attitude: angle error -> body-rate setpoint by a time constant (``(phi_sp - phi) / tau``),
-  rate error -> surface by P + I + feed-forward on the rate setpoint, scaled by
-  ``(V_trim / V)^2`` (dynamic pressure: the same deflection does more at speed);
-- energy (TECS's split, simplified): throttle from the total energy rate demand
-  (``V dV + g dh``, airspeed and climb errors), pitch from the climb angle ``climb / V`` plus an
-  integrator that finds the trim angle of attack.
+  ``phi = atan(V r / g)``: the lateral acceleration ``a = V r`` as a roll setpoint
+  ``atan(a / g)``, clipped to the roll limit, as src/lib/npfg/npfg.cpp NPFG::updateRollSetpoint
+  (@0b405868) and ArduPilot libraries/AP_L1_Control/AP_L1_Control.cpp nav_roll_cd do;
+- attitude: angle error -> body-rate setpoint by a time constant (``(phi_sp - phi) / tau``,
+  FW_R_TC / FW_P_TC), rate error -> surface by P + I + feed-forward on the rate setpoint, the
+  feed-forward scaled by ``s = V_trim / V`` and P and I by ``s^2``:
+  src/modules/fw_att_control/ecl_roll_controller.cpp ECL_RollController::control_attitude and
+  control_bodyrate, ecl_pitch_controller.cpp (@06da6161); the yaw damper's coordinated-turn
+  rate ``g tan(phi) / V`` as ecl_yaw_controller.cpp ECL_YawController::control_attitude;
+- energy (TECS's split, simplified; src/lib/tecs/TECS.cpp, ArduPilot AP_TECS.cpp): throttle
+  from the specific energy rate demand (``V dV + g dh``), pitch from the climb angle
+  ``climb / V`` plus an integrator that finds the trim angle of attack, the climb giving way
+  below the minimum airspeed (TECS's underspeed handling, blended, not ported).
 
 Gains are per aircraft (``FwGains``); the defaults are tuned for JSBSim's J3Cub (docs/simulation.md,
 "JSBSim airframe", gives the step responses). Angles in radians, rates in rad/s, speeds in m/s,
@@ -23,7 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-G_M_S2 = 9.80665
+GRAVITY_M_S2 = 9.80665
 
 
 def _clip(value: float, low: float, high: float) -> float:
@@ -115,7 +121,7 @@ class FwController:
         scaler = speed_scale * speed_scale
         # lateral: the bank of a coordinated turn at this heading rate (roll right-wing-down
         # positive turns clockwise: an ENU heading rate of -r)
-        roll_sp = _clip(math.atan(-v * sp.turn_rate_rad_s / G_M_S2), -roll_limit_rad,
+        roll_sp = _clip(math.atan(-v * sp.turn_rate_rad_s / GRAVITY_M_S2), -roll_limit_rad,
                         roll_limit_rad)
         self.roll_sp_rad = roll_sp
         p_sp = (roll_sp - s.roll_rad) / g.roll_tc_s
@@ -125,12 +131,12 @@ class FwController:
         aileron = (g.roll_rate_p * p_err * scaler + g.roll_rate_ff * p_sp * speed_scale
                    + self._roll_i)
         # rudder: damp the yaw rate away from the coordinated turn's
-        r_sp = G_M_S2 * math.tan(s.roll_rad) / v * math.cos(s.roll_rad)
+        r_sp = GRAVITY_M_S2 * math.tan(s.roll_rad) / v * math.cos(s.roll_rad)
         rudder = -g.yaw_damper * (r_sp - s.r_rad_s) * scaler  # JSBSim: + rudder yaws left
         # energy: pitch holds the climb (flight path angle + trim angle integrator)
-        # underspeed: speed before height. As PX4's TECS (TECS::_detect_underspeed blends the
-        # height-rate setpoint towards sinking by the undersped fraction), below min airspeed
-        # + margin the climb demand gives way, down to a descent at the min airspeed.
+        # underspeed: speed before height, as PX4's TECS blends its height-rate setpoint by
+        # the undersped fraction (src/lib/tecs/TECS.cpp; the blend here is the stub's own):
+        # below the min airspeed the climb demand gives way, to a sink at min - margin.
         undersped = _clip((sp.airspeed_min_m_s - s.airspeed_m_s) / g.underspeed_margin_m_s,
                           0.0, 1.0)
         climb_sp = (1.0 - undersped) * sp.climb_m_s - undersped * g.underspeed_sink_m_s
@@ -154,8 +160,8 @@ class FwController:
                      + self._pitch_i)
         # throttle: specific energy rate demand (V dV/dt + g dh/dt) / g
         accel_sp = (sp.airspeed_m_s - s.airspeed_m_s) / g.airspeed_tc_s
-        ste_err = (v * (accel_sp - s.accel_m_s2) + G_M_S2 * climb_err) / G_M_S2
-        ste_sp = (v * accel_sp + G_M_S2 * climb_sp) / G_M_S2
+        ste_err = (v * (accel_sp - s.accel_m_s2) + GRAVITY_M_S2 * climb_err) / GRAVITY_M_S2
+        ste_sp = (v * accel_sp + GRAVITY_M_S2 * climb_sp) / GRAVITY_M_S2
         throttle = (g.throttle_trim + g.throttle_per_ste * ste_sp + g.throttle_per_load * load
                     + self._throttle_i)
         if 0.0 < throttle < 1.0 or (throttle >= 1.0) == (ste_err < 0.0):  # no wind-up

@@ -22,6 +22,7 @@ import math
 import os
 import sys
 from collections.abc import Iterator
+from dataclasses import dataclass
 from typing import Any
 
 from companion.config.geo import GeoOrigin
@@ -52,19 +53,37 @@ TRIMMED_CONTROLS = ("fcs/throttle-cmd-norm", "fcs/elevator-cmd-norm", "fcs/pitch
                     "fcs/aileron-cmd-norm", "fcs/rudder-cmd-norm")
 """The controls JSBSim's trim sets (kept when the aircraft is restarted in the wind)."""
 PREFERRED_MODELS = ("J3Cub", "c172p", "c172x", "c310", "f16")
-MODEL_AIRSPEEDS_M_S: dict[str, tuple[float, float, float]] = {
-    # J3Cub: stall 16.1 m/s at the default origin's 488 m + 100 m (stall_speed_m_s: W 902 lbf,
-    # S 178.5 ft^2, CLmax 1.62 of J3Cub.xml's lift table at Re 1.67e6); min = 1.3 x stall,
+
+
+@dataclass(frozen=True)
+class AircraftSpec:
+    """What the stub serves for one JSBSim aircraft over the autopilot's defaults (as the
+    aircraft's airframe file would set them: PX4's 10/15/20 m/s are below a Cub's stall), and
+    what its stall speed is computed from."""
+
+    airspeed_min_m_s: float
+    airspeed_cruise_m_s: float
+    airspeed_max_m_s: float
+    climb_max_m_s: float
+    """FW_T_CLMB_MAX / TECS_CLMB_MAX: what its power allows (the autopilots' 5 m/s is not)."""
+    cl_max: float
+    """Maximum lift coefficient of its lift table (aero/force/Lift_alpha)."""
+
+    def limits(self, turn_rate_max_rad_s: float = 0.2) -> UnicycleLimits:
+        return UnicycleLimits(airspeed_min_m_s=self.airspeed_min_m_s,
+                              airspeed_max_m_s=self.airspeed_max_m_s,
+                              airspeed_trim_m_s=self.airspeed_cruise_m_s,
+                              turn_rate_max_rad_s=turn_rate_max_rad_s,
+                              climb_rate_max_m_s=self.climb_max_m_s)
+
+
+AIRCRAFT: dict[str, AircraftSpec] = {
+    # J3Cub: stall 16.6 m/s TAS at the default origin's 488 m + 100 m (stall_speed_m_s: W 902
+    # lbf, S 178.5 ft^2, CLmax 1.62 of J3Cub.xml's lift table at Re 1.67e6); min = 1.3 x stall,
     # max about a Cub's 75 mph cruise (JSBSim's J3Cub trims level at 35 m/s on 0.67 throttle)
-    "J3Cub": (22.0, 26.0, 34.0),
+    "J3Cub": AircraftSpec(22.0, 26.0, 34.0, climb_max_m_s=2.0, cl_max=1.62),
 }
-"""(min, cruise, max) airspeeds the stub serves for an aircraft (FW_AIRSPD_* / AIRSPEED_*),
-over the autopilot's defaults (PX4's 10/15/20 m/s are below a Cub's stall)."""
-MODEL_CLIMB_MAX_M_S = {"J3Cub": 2.0}
-"""Climb rate at cruise the stub serves (FW_T_CLMB_MAX / TECS_CLMB_MAX: the airframe's own,
-what its power allows; the autopilots' 5 m/s default is beyond a Cub)."""
-CL_MAX = {"J3Cub": 1.62}
-"""Maximum lift coefficient of an aircraft's lift table (J3Cub.xml aero/force/Lift_alpha)."""
+"""The aircraft the stub flies (others the jsbsim package ships are refused)."""
 ROLL_LIMIT_RAD = {"px4": math.radians(50.0), "ardupilot": math.radians(45.0)}
 """The autopilots' default roll limits: PX4 FW_R_LIM 50 deg (fw_att_control_params.c),
 ArduPlane ROLL_LIMIT_DEG 45 deg (ArduPlane/config.h); not yet served as parameters."""
@@ -131,9 +150,9 @@ def check_jsbsim(model: str, start_h_m: float) -> None:
     if model not in models:
         raise ValueError(f"--model {model}: not an aircraft the jsbsim package ships "
                          f"(e.g. {', '.join(m for m in models if m in PREFERRED_MODELS)})")
-    if model not in MODEL_AIRSPEEDS_M_S:
+    if model not in AIRCRAFT:
         raise ValueError(f"--model {model}: no airspeeds and climb limit for it yet (flown: "
-                         f"{', '.join(MODEL_AIRSPEEDS_M_S)}; the autopilot's defaults would "
+                         f"{', '.join(AIRCRAFT)}; the autopilot's defaults would "
                          "stall or overspeed another aircraft)")
     if start_h_m <= ON_GROUND_M:
         raise ValueError(f"--airframe jsbsim: start altitude {start_h_m:g} m; it starts in the "
@@ -141,7 +160,7 @@ def check_jsbsim(model: str, start_h_m: float) -> None:
 
 
 class _GuardedFdm:
-    """The FDM's property access; records every write made after :meth:`fly`."""
+    """The FDM's property access; records every write made after :meth:`start_flight`."""
 
     def __init__(self, fdm: Any) -> None:
         self.fdm = fdm
@@ -156,7 +175,7 @@ class _GuardedFdm:
             self.writes_in_flight.add(name)
         self.fdm[name] = value
 
-    def fly(self) -> None:
+    def start_flight(self) -> None:
         self.flying = True
 
 
@@ -220,7 +239,7 @@ class JsbsimAirframe:
         self._last_vt_m_s = f["velocities/vt-fps"] * FT_M
         self._accel_m_s2 = 0.0
         self._state: AirframeState | None = None
-        f.fly()
+        f.start_flight()
 
     # -- the Airframe protocol ------------------------------------------------------------
 
@@ -253,10 +272,11 @@ class JsbsimAirframe:
 
     def stall_speed_m_s(self) -> float | None:
         """1 g stall speed (TAS) at the present air density: sqrt(2 W / (rho S CLmax));
-        None for an aircraft without a CL_MAX entry."""
-        cl_max = CL_MAX.get(self.model)
-        if cl_max is None:
+        None for an aircraft without an AIRCRAFT entry."""
+        spec = AIRCRAFT.get(self.model)
+        if spec is None:
             return None
+        cl_max = spec.cl_max
         f = self._fdm
         weight_n = f["inertia/weight-lbs"] * 4.448222
         area_m2 = f["metrics/Sw-sqft"] * FT_M * FT_M

@@ -26,11 +26,11 @@ from companion.mavlink.enums import (
 )
 from companion.mavlink.enums import PositionTargetMask as Mask
 from sim.stub.airframes import FIXED_WING_KINDS, AirframeState
+from sim.stub.fw_control import GRAVITY_M_S2
 from sim.stub.modes import NavMode
 from sim.stub.personality import Personality
 from sim.stub.vehicle import VehicleCore
 
-GRAVITY_M_S2 = 9.80665
 UINT16_MAX = 0xFFFF
 INT16_MAX = 0x7FFF
 GPS_SATELLITES_USED = 10

@@ -294,9 +294,8 @@ def load_sweep(path: str | Path) -> Sweep:
     except ConfigError as exc:
         raise ConfigError(source, [f"scenario ({base_path}): {p}" for p in exc.problems]) \
             from None
-    if scn.turbulence is not None:  # (the batched step would fly it without)
-        raise ConfigError(source, [f"scenario ({base_path}): turbulence: the kinematic "
-                                   "simulator has no turbulence model"])
+    if (refusal := scn.kinematic_refusal()) is not None:  # (a batched step would fly it
+        raise ConfigError(source, [f"scenario ({base_path}): {refusal}"])  # without)
     for i, axis in enumerate(cfg.axes):
         _check_axis(sweep, i, axis)
     return sweep

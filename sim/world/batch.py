@@ -76,9 +76,8 @@ def numpy_backend(scenarios: Sequence[Scenario], progress: ProgressCallback | No
     out: list[SimulationResult | None] = [None] * len(scenarios)
     groups: dict[tuple[Any, ...], list[int]] = {}
     for i, scn in enumerate(scenarios):
-        if scn.turbulence is not None:
-            raise ValueError(f"{scn.source}: turbulence: the kinematic simulator has no "
-                             "turbulence model")
+        if (refusal := scn.kinematic_refusal()) is not None:
+            raise ValueError(f"{scn.source}: {refusal}")
         groups.setdefault(_group_key(scn), []).append(i)
     done = 0
     total = max(len(scenarios), 1)

@@ -262,6 +262,13 @@ class Scenario:
     turbulence: tuple[str, int] | None = None
     """(severity, seed) of the scenario's ``turbulence:`` (JSBSim aircraft only)."""
 
+    def kinematic_refusal(self) -> str | None:
+        """Why the kinematic simulator cannot fly this scenario (None: it can)."""
+        if self.turbulence is None:
+            return None
+        return ("turbulence: the kinematic simulator has no turbulence model; fly it with "
+                "sim fleet --airframe jsbsim")
+
     def group_scenarios(self) -> list[tuple[ScenarioGroup, Scenario]]:
         """Each group as a scenario of its own (its vehicles, target and guidance; the
         obstacles, wind and timing shared); one group of everything without groups."""

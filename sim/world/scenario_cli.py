@@ -82,9 +82,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(exc.report(PREFIX), file=sys.stderr)
         return ExitCode.USAGE
-    if scn.turbulence is not None:
-        print(f"{PREFIX}: {args.config}: turbulence: the kinematic simulator has no turbulence "
-              "model; fly it with sim fleet --airframe jsbsim", file=sys.stderr)
+    if (refusal := scn.kinematic_refusal()) is not None:
+        print(f"{PREFIX}: {args.config}: {refusal}", file=sys.stderr)
         return ExitCode.USAGE
     if (warning := paper_preset_warning(scn, PREFIX)) is not None:
         print(warning, file=sys.stderr)

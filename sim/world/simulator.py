@@ -133,9 +133,8 @@ def simulate(scn: Scenario, progress: ProgressCallback | None = None, *,
     guidance in one kernel), "numpy" (the reference loop below), or None: numba when
     ``guidance_fast.backend_for(scn.guidance)`` says it runs these parameters.
     """
-    if scn.turbulence is not None:
-        raise ValueError(f"{scn.source}: turbulence: the kinematic simulator has no turbulence "
-                         "model; fly it with sim fleet --airframe jsbsim")  # (sweeps, suite)
+    if (refusal := scn.kinematic_refusal()) is not None:  # (the suite; the CLIs refuse first)
+        raise ValueError(f"{scn.source}: {refusal}")
     if backend is None:
         backend = guidance_fast.backend_for(scn.guidance)
     if backend == "numba" and guidance_fast.backend_for(scn.guidance) != "numba":
