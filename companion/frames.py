@@ -17,6 +17,8 @@ from typing import TypeVar, cast
 import numpy as np
 from numpy.typing import NDArray
 
+GRAVITY_M_S2 = 9.80665
+"""Standard gravity (m/s^2)."""
 Scalar = TypeVar("Scalar", float, NDArray[np.float64])
 
 

@@ -6,7 +6,7 @@
 #     16.6 m/s stall at 588 m AMSL; 22 is 1.3 x stall, 34 about a Cub's cruise). The phase
 #     keeping slows down and speeds up about the field speed: with 22..28 about 24 it ran out
 #     of room (the kinematic fixed-wing on px4-fw-course: 25 m, 47 deg; with 22..34 about 26:
-#     4.5 m, 13 deg);
+#     4-5 m, 13 deg);
 #   - climb limit 2 m/s (what its 65 hp gives at these speeds; the autopilots' 5 m/s is not);
 #   - turn-rate limit 0.2 rad/s as the paper: a 28-degree bank at 26 m/s, within the 45-50
 #     degree roll limits of ArduPlane and PX4. The loiter radius floor 26 / 0.2 = 130 m is

@@ -24,7 +24,6 @@ from companion.config.geo import GeoOrigin  # noqa: E402
 from sim.stub.airframes import Demand, DemandKind  # noqa: E402
 from sim.stub.jsbsim_airframe import (  # noqa: E402
     AIRCRAFT,
-    ROLL_LIMIT_RAD,
     JsbsimAirframe,
 )
 
@@ -34,7 +33,7 @@ SETTLE_BAND = 0.02
 
 def _frame(model: str) -> JsbsimAirframe:
     return JsbsimAirframe(0.0, 0.0, 100.0, 0.0, AIRCRAFT[model].limits(), GeoOrigin(), model=model,
-                          step_s=STEP_S, roll_limit_rad=ROLL_LIMIT_RAD["px4"])
+                          step_s=STEP_S, roll_limit_rad=math.radians(50.0))  # PX4 FW_R_LIM
 
 
 def _metrics(t: list[float], y: list[float], y0: float, y1: float) -> dict[str, float]:
@@ -89,10 +88,11 @@ def main() -> int:
     print(f"{args.model}: steps from trimmed level flight at 100 m (stub demand path, "
           f"{STEP_S * 1000:.0f} ms steps)")
     print(f"{'step':<9} {'from':>7} {'to':>7} {'rise s':>7} {'overshoot %':>12} "
-          f"{'settle s':>9} {'final err':>10}")
+          f"{'settle s':>9} {'final err':>10} {'bank max':>9}")
     for i, (name, unit, t, y, y0, y1, m, roll) in enumerate(rows):
         print(f"{name:<9} {y0:>7.1f} {y1:>7.1f} {m['rise_s']:>7.2f} {m['overshoot_pct']:>12.1f} "
-              f"{m['settle_s']:>9.1f} {m['final_error']:>10.2f}  {unit}")
+              f"{m['settle_s']:>9.1f} {m['final_error']:>10.2f} {max(map(abs, roll)):>9.1f}"
+              f"  ({unit}; bank deg)")
         ax = fig.add_subplot(1, 3, i + 1)
         ax.plot(t, y, label=name)
         ax.axhline(y1, color="grey", lw=0.8, ls="--", label="demand")

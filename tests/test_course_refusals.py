@@ -140,7 +140,7 @@ def test_preflight_reads_either_firmwares_airspeed_names() -> None:
         assert not any("unreadable" in p for p in report.problems)  # type: ignore[attr-defined]
     # the profile asks for the current names, and for the old ones only if those are missing
     assert ARDUPLANE_GUIDED.preflight_params == ("AIRSPEED_MIN", "AIRSPEED_MAX",
-                                                 "AIRSPEED_CRUISE")
+                                                 "AIRSPEED_CRUISE", "GUIDED_P")
     assert ARDUPLANE_GUIDED.fallback_params(current) == []
     assert ARDUPLANE_GUIDED.fallback_params({}) == ["ARSPD_FBW_MIN", "ARSPD_FBW_MAX",
                                                     "TRIM_ARSPD_CM"]

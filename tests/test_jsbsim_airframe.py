@@ -151,8 +151,8 @@ def test_the_paper_scenario_flown_by_jsbsim_aircraft_in_lockstep(tmp_path: Path)
     ranges = metrics["criteria"]["range"]["vehicles"]
     assert set(ranges) == {"uav1", "uav2", "uav3"}
     for name, row in ranges.items():
-        # measured 22-23 m (the kinematic fixed-wing: 4.5 m): docs/simulation.md
-        assert row["value"] < 40.0, (name, row)
+        # measured 14.7-15.5 m (the kinematic fixed-wing: 3.6-4.8 m): docs/simulation.md
+        assert row["value"] < 20.0, (name, row)
     for sysid in (1, 2, 3):
         summary = json.loads((out / f"stub-{sysid}" / "summary.json").read_text())
         assert any(t["to_mode"] == "GUIDED_COURSE" for t in summary["mode_transitions"])

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 
+from companion.adapters.course_loop import COURSE_LOOP_PARAMS
 from companion.mavlink.enums import MavAutopilot, MavCmd, MavModeFlag
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.px4_modes import (
@@ -240,7 +241,7 @@ PX4_OFFBOARD_FW = AutopilotProfile(
     (*PX4_COMMON_PARAMS, "FW_AIRSPD_MIN", "FW_AIRSPD_MAX", "FW_AIRSPD_TRIM"))
 PX4_COURSE_FW = AutopilotProfile(
     "px4", int(MavAutopilot.PX4), PX4_GUIDED_COURSE, "GUIDED_COURSE", PX4_HOLD, None,
-    ("FW_AIRSPD_MIN", "FW_AIRSPD_MAX", "FW_AIRSPD_TRIM"),
+    ("FW_AIRSPD_MIN", "FW_AIRSPD_MAX", "FW_AIRSPD_TRIM", *COURSE_LOOP_PARAMS["px4"]),
     firmware_range=(PX4_GUIDED_COURSE_SINCE, SUPPORTED_RELEASES["px4"][1]),
     control_mode_since=PX4_GUIDED_COURSE_SINCE)
 ARDUCOPTER_GUIDED = AutopilotProfile(
@@ -252,7 +253,7 @@ ARDUPLANE_AIRSPEED_RENAMES = (("AIRSPEED_MIN", "ARSPD_FBW_MIN"),
 """ArduPilot PR #26025 (4.5): the old names (TRIM_ARSPD_CM in cm/s) are gone from 4.5 on."""
 ARDUPLANE_GUIDED = AutopilotProfile(
     "ardupilot", int(MavAutopilot.ARDUPILOTMEGA), 15, "GUIDED", 12, None,
-    ("AIRSPEED_MIN", "AIRSPEED_MAX", "AIRSPEED_CRUISE"),
+    ("AIRSPEED_MIN", "AIRSPEED_MAX", "AIRSPEED_CRUISE", *COURSE_LOOP_PARAMS["ardupilot"]),
     legacy_params=ARDUPLANE_AIRSPEED_RENAMES)
 
 FENCE_PARAMS: dict[str, tuple[str, ...]] = {

@@ -176,6 +176,11 @@ class CommandLimiter:
         self._last = None
 
 
+LEAD_MAX_DEG = 10.0
+"""The course lead's cap (deg) at least: a sudden swing of the desired course is not
+overshot; the course adapter raises it to what a steady turn at the rate limit needs."""
+
+
 @dataclass
 class CourseLead:
     """A course command that leads the desired course by its rate times the autopilot's
@@ -190,8 +195,9 @@ class CourseLead:
     """
 
     time_constant_s: float = 1.0
-    """The autopilot's course time constant (1 / its course gain), mission s."""
-    max_deg: float = 10.0
+    """The autopilot's course time constant (its course loop's lag and its roll's; the
+    course adapter sets it each tick from course_loop.CourseLoop), mission s."""
+    max_deg: float = LEAD_MAX_DEG
     rate_tau_s: float = 0.2
     """Low-pass time constant of the desired course's rate (mission s)."""
     _prev: tuple[float, float] | None = None
@@ -215,14 +221,9 @@ class CourseLead:
         (the crab changes with the airspeed, 11-29 m/s around the orbit in 8 m/s of wind), so
         a lead by the course's rate overshot there: measured 0.55 deg ahead on average, 2.3 m
         inside the circle (02_wind_north, px4-fw-course); without wind both are the same.
-        The lag is the stub's model (sim/stub/airframes.py, ``crab_heading_rad`` steered by
-        a 1 s P heading loop), and not yet ArduPlane's: its ModeGuided::update
-        (ArduPlane/mode_guided.cpp, stored copies of master) feeds the course-over-ground
-        error through AC_PID g2.guidedHeading (Parameters.h: P 5000 cd/rad, I 0, D 0) to
-        nav_roll_cd, limited to atan(accel_limit / g) and ROLL_LIMIT_DEG, so a steady turn at
-        omega lags the course by atan(omega V / g) / K_P: a course time constant of V / (g K_P),
-        2.3 s at 20 m/s with the default GUIDED_P. PX4's Guided Course (FixedWingModeManager)
-        was not read (docs/autopilots.md)."""
+        The lag is the autopilot's course loop and its roll loop in series
+        (companion.adapters.course_loop: PX4's heading-rate law, ArduPlane's GUIDED_P bank
+        law), which the stub's airframes fly too."""
         wind_e = setpoint.east_m_s - setpoint.airspeed_m_s * math.cos(setpoint.heading_rad)
         wind_n = setpoint.north_m_s - setpoint.airspeed_m_s * math.sin(setpoint.heading_rad)
         if not all(math.isfinite(v) for v in (wind_e, wind_n, setpoint.heading_rad)):

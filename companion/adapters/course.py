@@ -4,9 +4,11 @@ Both autopilots hold a commanded course over ground, airspeed and altitude witho
 so the adapter sends a command only when its value moved (deadband), not more often than a
 minimum interval, re-sends each now and then, never re-sends a refused value in a loop, and
 sends only while the vehicle is in the control mode. There is no rate channel, so the commanded
-course leads the desired one (base.CourseLead). On stale data the companion's watchdog commands
-the hold mode. Messages and parameters: docs/autopilots.md, "The course paths' commands"; the
-refusal policy: docs/autopilots.md, "ArduPilot GUIDED (Copter and Plane)"."""
+course leads the desired one (base.CourseLead) by the autopilot's course-loop lag
+(course_loop.CourseLoop, from the parameters read at pre-flight). On stale data the
+companion's watchdog commands the hold mode. Messages and parameters: docs/autopilots.md,
+"The course paths' commands"; the refusal policy: docs/autopilots.md, "ArduPilot GUIDED
+(Copter and Plane)"."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from typing import Literal
 
 from companion.adapters.autopilots import ARDUPLANE_GUIDED, PX4_COURSE_FW, AutopilotProfile
 from companion.adapters.base import (
+    LEAD_MAX_DEG,
     AdapterOutput,
     AirspeedLimits,
     Channels,
@@ -26,6 +29,7 @@ from companion.adapters.base import (
     StaleAction,
     VehicleContext,
 )
+from companion.adapters.course_loop import CourseLoop, default_course_loop
 from companion.mavlink.dialect import mavlink2
 from companion.mavlink.enums import (
     HEADING_TYPE_COURSE_OVER_GROUND,
@@ -64,6 +68,9 @@ class CourseCommands:
     airspeed: CommandLimiter = field(default_factory=lambda: CommandLimiter(0.25, 0.5))
     altitude: CommandLimiter = field(default_factory=lambda: CommandLimiter(1.0, 1.0))
     lead: CourseLead = field(default_factory=CourseLead)
+    course_loop: CourseLoop | None = None
+    """The autopilot's course loop (read at pre-flight; None: the family's defaults): the
+    lead's time constant, at the commanded airspeed, every tick."""
     unsupported: set[str] = field(default_factory=set)
     """Channels the autopilot answered UNSUPPORTED: never commanded again."""
     accepted: set[str] = field(default_factory=set)
@@ -76,10 +83,16 @@ class CourseCommands:
 
     def output(self, setpoint: Setpoint, ctx: VehicleContext) -> AdapterOutput:
         desired_deg = setpoint.course_deg
-        course_deg = self.lead.setpoint_course_deg(setpoint, ctx.t_s)
         # clamped: ArduPlane/mode_guided.cpp ModeGuided::handle_change_airspeed refuses a value
         # outside AIRSPEED_MIN..MAX (GUIDED_CHANGE_SPEED answers FAILED)
         airspeed = self.airspeed_limits.clamp(setpoint.airspeed_m_s)
+        loop = self.course_loop or default_course_loop(self.profile.family)
+        lag_s = loop.time_constant_s(airspeed) if math.isfinite(airspeed) else \
+            self.lead.time_constant_s
+        self.lead.time_constant_s = lag_s
+        # a steady turn at the guidance's rate limit needs omega_max x lag of lead
+        self.lead.max_deg = max(LEAD_MAX_DEG, math.degrees(self.turn_rate_max_rad_s * lag_s))
+        course_deg = self.lead.setpoint_course_deg(setpoint, ctx.t_s)
         alt_amsl = ctx.origin_alt_amsl_m + setpoint.altitude_m
         record: dict[str, object] = {"course_deg": round(course_deg, 2),
                                      "desired_course_deg": round(desired_deg, 2),

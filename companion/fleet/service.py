@@ -26,6 +26,8 @@ from companion.adapters.autopilots import (
     ModeResolution,
     resolve_modes,
 )
+from companion.adapters.course import CourseCommands
+from companion.adapters.course_loop import course_loop_from_params
 from companion.bus.fleet_bus import FleetBus
 from companion.clock import MissionClock, instant_s, monotonic_s, parse_epoch
 from companion.config.companion import CompanionConfig
@@ -382,6 +384,8 @@ class FleetService(ServiceRestarts, ServiceBus):
         for warning in report.warnings:
             log.warning("preflight: %s: %s", s.name, warning)
         s.adapter.airspeed_limits = report.airspeed_limits
+        if isinstance(s.adapter, CourseCommands):  # its lead: the autopilot's course loop
+            s.adapter.course_loop = course_loop_from_params(s.adapter.profile.family, params)
         limits = report.airspeed_limits
         prof = s.adapter.profile
         self._on_event(s, "preflight", {

@@ -23,8 +23,10 @@ from typing import NamedTuple, Protocol
 
 import numpy as np
 
-from companion.frames import wrap_pi
+from companion.frames import GRAVITY_M_S2, wrap_pi
 from companion.guidance.lyapunov_field import turn_rate_along_field_rad_s, unit_field
+from sim.stub.fw_control import ardupilot_guided_roll_rad, px4_course_turn_rate_rad_s
+from sim.stub.params import ParamReader
 
 HEADING_GAIN_1_S = 1.0
 """Heading error -> turn rate (fixed-wing steering)."""
@@ -156,9 +158,29 @@ class UnicycleAirframe:
         self._orbit_sense = 1
         self._state: AirframeState | None = None
         """state() until the next step or reset (read several times per step)."""
+        self.course_law: str | None = None
+        """Whose course law flies COURSE demands ("px4", "ardupilot": sim.stub.fw_control;
+        set for the fixed-wing command paths), None: the heading P loop."""
+        self.step_s = 0.02
+        """The physics step (s): the bank's lag is integrated once per :meth:`command`."""
+        self.roll_limit_rad = math.radians(50.0)
+        self.roll_tc_s = 0.0
+        self.guided_p = 0.0
+        self._course_turn: float | None = None
+
+    def apply_params(self, params: ParamReader) -> None:
+        """The course law's parameters (FW_R_LIM, FW_R_TC, ArduPlane GUIDED_P), read again
+        whenever a parameter changes."""
+        if self.course_law is None:
+            return
+        self.roll_limit_rad = math.radians(params.get("FW_R_LIM"))
+        self.roll_tc_s = params.get("FW_R_TC")
+        if self.course_law == "ardupilot":
+            self.guided_p = params.get("GUIDED_P")
 
     def reset_to(self, x_m: float, y_m: float, h_m: float, psi_rad: float) -> None:
         self._state = None
+        self._course_turn = None
         self._x, self._y, self._h, self._psi = float(x_m), float(y_m), float(h_m), float(psi_rad)
 
     def loiter_radius_m(self) -> float:
@@ -187,6 +209,37 @@ class UnicycleAirframe:
     def _steer(self, heading_rad: float, feedforward_rad_s: float = 0.0) -> float:
         error = float(wrap_pi(heading_rad - self._psi))
         return self.heading_gain_1_s * error + feedforward_rad_s
+
+    def _course_turn_rate(self, demand: Demand, course_rad: float, airspeed_m_s: float,
+                          wind_m_s: tuple[float, float]) -> float:
+        """The firmware's course law (PX4 Guided Course: a heading rate; ArduPlane GUIDED: a
+        bank, as the turn rate it flies) through a first-order lag of the bank's time
+        constant (FW_R_TC / RLL2SRV_TCONST): the kinematic model of a banking aircraft."""
+        cap = demand.turn_rate_max_rad_s
+        if self.course_law == "ardupilot":
+            v = max(airspeed_m_s, 1.0)
+            ground_e = v * math.cos(self._psi) + wind_m_s[0]
+            ground_n = v * math.sin(self._psi) + wind_m_s[1]
+            current = (self._psi if demand.course_is_heading or math.hypot(ground_e, ground_n) < 1.0
+                       else math.atan2(ground_n, ground_e))
+            bank_limit = self.roll_limit_rad
+            if cap is not None:
+                bank_limit = min(bank_limit, math.atan(max(cap, 0.0) * v / GRAVITY_M_S2))
+            roll = ardupilot_guided_roll_rad(course_rad, current, self.guided_p, bank_limit)
+            turn = -GRAVITY_M_S2 * math.tan(roll) / v
+        else:
+            heading_sp = (course_rad if demand.course_is_heading
+                          else crab_heading_rad(course_rad, airspeed_m_s, wind_m_s))
+            turn = px4_course_turn_rate_rad_s(heading_sp, self._psi)
+            if cap is not None:
+                turn = min(max(turn, -cap), cap)
+        if self._course_turn is None:
+            self._course_turn = self._turn
+        if self.roll_tc_s > 0.0:
+            turn = self._course_turn + (turn - self._course_turn) * (
+                1.0 - math.exp(-self.step_s / self.roll_tc_s))
+        self._course_turn = turn
+        return turn
 
     def _climb_to(self, h_m: float) -> float:
         return ALTITUDE_GAIN_1_S * (h_m - self._h)
@@ -235,12 +288,16 @@ class UnicycleAirframe:
                 course = math.atan2(demand.y_m - y, demand.x_m - x)
             else:
                 course = 0.0 if demand.course_rad is None else demand.course_rad
-            heading = (course if demand.course_is_heading
-                       else crab_heading_rad(course, airspeed, (wind_e, wind_n)))
-            turn = self._steer(heading)
-            if demand.turn_rate_max_rad_s is not None:
-                cap = max(demand.turn_rate_max_rad_s, 0.0)
-                turn = min(max(turn, -cap), cap)
+            if demand.kind is DemandKind.COURSE and self.course_law is not None:
+                turn = self._course_turn_rate(demand, course, airspeed, (wind_e, wind_n))
+            else:
+                self._course_turn = None
+                heading = (course if demand.course_is_heading
+                           else crab_heading_rad(course, airspeed, (wind_e, wind_n)))
+                turn = self._steer(heading)
+                if demand.turn_rate_max_rad_s is not None:
+                    cap = max(demand.turn_rate_max_rad_s, 0.0)
+                    turn = min(max(turn, -cap), cap)
             climb = self._climb_to(demand.h_m) if demand.up_m_s is None else demand.up_m_s
         else:  # POSITION, CARROT within the loiter radius, or IDLE while airborne: loiter
             # about the point on the guidance field

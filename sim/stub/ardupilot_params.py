@@ -4,6 +4,7 @@ failsafe parameters, and the views that map them onto the vehicle core's interna
 
 from __future__ import annotations
 
+from companion.adapters.course_loop import ARDUPLANE_GUIDED_P, ARDUPLANE_ROLL_TC_S
 from companion.mavlink.enums import MavParamType
 from companion.mavlink.firmware import FirmwareVersion
 from sim.stub.modes import FailsafeAction
@@ -138,6 +139,8 @@ PLANE_PARAMS_4_5 = (
     ParamSpec("AIRSPEED_CRUISE", FLT, 12.0, 5.0, 100.0, "cruise airspeed (m/s)"),
     # ArduPlane/Parameters.cpp RTL_ALTITUDE: 100 m (ALT_HOLD_HOME), -1 = current
     ParamSpec("RTL_ALTITUDE", FLT, 100.0, -1.0, 10000.0, "return altitude (m)"),
+    # ArduPlane/Parameters.cpp ASCALAR(roll_limit, "ROLL_LIMIT_DEG"): 45 deg (config.h)
+    ParamSpec("ROLL_LIMIT_DEG", FLT, 45.0, 0.0, 90.0, "max bank angle (deg)"),
 )
 PLANE_PARAMS_4_4 = (
     # ArduPlane/Parameters.cpp ARSPD_FBW_MIN: AIRSPEED_FBW_MIN 9 m/s (AP_Int16)
@@ -148,6 +151,10 @@ PLANE_PARAMS_4_4 = (
     ParamSpec("TRIM_ARSPD_CM", INT, 1200, 500, 10000, "cruise airspeed (cm/s)"),
     # ArduPlane/config.h ALT_HOLD_HOME_CM 10000 cm (AP_Int32), -1 = current
     ParamSpec("ALT_HOLD_RTL", INT, 10000, -1, 1000000, "return altitude (cm)"),
+    # ArduPlane/Parameters.cpp ASCALAR(roll_limit_cd, "LIM_ROLL_CD"): HEAD_MAX_CENTIDEGREE 4500
+    # (renamed ROLL_LIMIT_DEG, in degrees, among the parameter renames this table's split
+    # follows; that both came in the same release is taken, not read)
+    ParamSpec("LIM_ROLL_CD", INT16, 4500, 0, 9000, "max bank angle (cdeg)"),
 )
 PLANE_PARAMS = (
     # libraries/AP_TECS/AP_TECS.cpp TECS_CLMB_MAX: 5 m/s
@@ -159,6 +166,14 @@ PLANE_PARAMS = (
     # ArduPlane/Parameters.cpp GUIDED_TIMEOUT: 3 s
     ParamSpec("GUIDED_TIMEOUT", FLT, 3.0, 0.1, 5.0,
               "forced roll/pitch/throttle timeout (s; not modelled)"),
+    # ArduPlane/Parameters.cpp AP_SUBGROUPINFO(guidedHeading, "GUIDED_"): the course-error
+    # PID of GUIDED_CHANGE_HEADING, P 5000 cdeg/rad (Parameters.h); I and D are 0 there and
+    # not modelled
+    ParamSpec("GUIDED_P", FLT, ARDUPLANE_GUIDED_P, 0.0, 100000.0,
+              "GUIDED course error -> bank gain (cdeg/rad)"),
+    # libraries/APM_Control/AP_RollController.cpp TCONST in the RLL2SRV_ group: 0.5 s
+    ParamSpec("RLL2SRV_TCONST", FLT, ARDUPLANE_ROLL_TC_S, 0.4, 1.0,
+              "roll time constant (s)"),
     # stub only (SITL-style SIM_ name): no ArduPlane parameter
     ParamSpec("SIM_FW_TURN_RMAX", FLT, 0.2, 0.01, 3.0, "stub: max turn rate (rad/s)"),
 )
@@ -167,16 +182,17 @@ _PLANE_VIEW_COMMON: dict[str, Alias | Derived | float] = {
     "COM_DL_LOSS_T": 10.0, "COM_DISARM_PRFLT": 0.0,
     "COM_DISARM_LAND": Alias("LAND_DISARMDELAY"), "MIS_TAKEOFF_ALT": 50.0,
     "NAV_LOITER_RAD": Alias("WP_LOITER_RAD"), "FW_T_CLMB_MAX": Alias("TECS_CLMB_MAX"),
+    "FW_R_TC": Alias("RLL2SRV_TCONST"),
 }
 PLANE_VIEW_4_5: dict[str, Alias | Derived | float] = {
     **_PLANE_VIEW_COMMON, "RTL_RETURN_ALT": Alias("RTL_ALTITUDE"),
     "FW_AIRSPD_MIN": Alias("AIRSPEED_MIN"), "FW_AIRSPD_MAX": Alias("AIRSPEED_MAX"),
-    "FW_AIRSPD_TRIM": Alias("AIRSPEED_CRUISE"),
+    "FW_AIRSPD_TRIM": Alias("AIRSPEED_CRUISE"), "FW_R_LIM": Alias("ROLL_LIMIT_DEG"),
 }
 PLANE_VIEW_4_4: dict[str, Alias | Derived | float] = {
     **_PLANE_VIEW_COMMON, "RTL_RETURN_ALT": Alias("ALT_HOLD_RTL", 0.01),
     "FW_AIRSPD_MIN": Alias("ARSPD_FBW_MIN"), "FW_AIRSPD_MAX": Alias("ARSPD_FBW_MAX"),
-    "FW_AIRSPD_TRIM": Alias("TRIM_ARSPD_CM", 0.01),
+    "FW_AIRSPD_TRIM": Alias("TRIM_ARSPD_CM", 0.01), "FW_R_LIM": Alias("LIM_ROLL_CD", 0.01),
 }
 
 

@@ -4,6 +4,8 @@ airframe at its start state."""
 
 from __future__ import annotations
 
+import math
+
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.signing import Signing
 from sim.stub.airframes import (
@@ -88,12 +90,17 @@ def make_airframe(config: StubConfig, params: ParamReader) -> Airframe:
                                 airspeed_trim_m_s=trim)
         if config.dynamics == JSBSIM:
             from sim.stub.jsbsim_airframe import (  # noqa: PLC0415 (jsbsim is optional)
-                ROLL_LIMIT_RAD,
                 JsbsimAirframe,
             )
             return JsbsimAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, limits, config.origin,
                                   model=config.fdm_model, step_s=config.physics_step_s,
                                   wind_m_s=config.wind_m_s, turbulence=config.turbulence,
-                                  roll_limit_rad=ROLL_LIMIT_RAD[config.autopilot])
-        return UnicycleAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, limits)
+                                  roll_limit_rad=math.radians(params.get("FW_R_LIM")),
+                                  autopilot=config.autopilot,
+                                  guided_p=(params.get("GUIDED_P")
+                                            if config.autopilot == "ardupilot" else None))
+        frame = UnicycleAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, limits)
+        frame.course_law = config.autopilot  # the firmware's course law on COURSE demands
+        frame.step_s = config.physics_step_s
+        return frame
     return MulticopterAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, MulticopterLimits())

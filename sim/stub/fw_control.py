@@ -4,6 +4,18 @@ airspeed and climb -> pitch and throttle. No I/O, no JSBSim: plain functions of 
 Structure as PX4's fixed-wing controllers have it (and ArduPlane's, which share the shape);
 PX4-Autopilot stored copies read through the code search (commits as stored, not the newest):
 
+- course (Guided Course, PX4 >= 1.16): the heading that makes good the course in the wind
+  (CourseToAirspeedRefMapper::mapCourseSetpointToHeadingSetpoint), then a lateral
+  acceleration ``a = p V sin(e)`` from the error ``e`` between it and the direction of the air
+  velocity (ground velocity less the wind), held at ``p V`` beyond 90 degrees, ``p`` 0.8885
+  rad/s: src/lib/npfg/AirspeedDirectionController.cpp
+  AirspeedDirectionController::controlHeading and its header's ``p_gain_`` (stored copies of
+  PX4 main), called from src/modules/fw_lateral_longitudinal_control/
+  FwLateralLongitudinalControl.cpp FwLateralLongitudinalControl::Run;
+- course (ArduPlane GUIDED, GUIDED_CHANGE_HEADING): the bank ``GUIDED_P e`` (centidegrees per
+  radian of course-over-ground error, the ground velocity's direction), clipped to
+  ``min(atan(a_max / g), ROLL_LIMIT_DEG)``: ArduPlane/mode_guided.cpp ModeGuided::update
+  (g2.guidedHeading, an AC_PID with P 5000, I 0, D 0 by default: Parameters.h);
 - coordinated turn: a heading rate ``r`` at true airspeed ``V`` needs the bank
   ``phi = atan(V r / g)``: the lateral acceleration ``a = V r`` as a roll setpoint
   ``atan(a / g)``, clipped to the roll limit, as src/lib/npfg/npfg.cpp NPFG::updateRollSetpoint
@@ -29,7 +41,28 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-GRAVITY_M_S2 = 9.80665
+from companion.adapters.course_loop import PX4_COURSE_GAIN_1_S, PX4_ROLL_TC_S
+from companion.frames import GRAVITY_M_S2, wrap_pi
+
+
+def px4_course_turn_rate_rad_s(heading_sp_rad: float, heading_rad: float,
+                               p_gain_rad_s: float = PX4_COURSE_GAIN_1_S) -> float:
+    """PX4's heading -> lateral acceleration law as an ENU heading rate (``a / V``): ``p sin(e)``,
+    ``+-p`` beyond 90 degrees of error (the sense of the shorter turn; at exactly 180 degrees
+    PX4 turns right, clockwise). Headings ENU, counter-clockwise positive."""
+    err = float(wrap_pi(heading_sp_rad - heading_rad))
+    if math.cos(err) < 0.0:
+        return p_gain_rad_s if math.sin(err) > 0.0 else -p_gain_rad_s
+    return p_gain_rad_s * math.sin(err)
+
+
+def ardupilot_guided_roll_rad(course_sp_rad: float, course_rad: float, guided_p: float,
+                              bank_limit_rad: float) -> float:
+    """ArduPlane GUIDED's bank for a course error (right wing down positive; ENU courses,
+    counter-clockwise positive, so a clockwise error banks right)."""
+    err = float(wrap_pi(course_sp_rad - course_rad))
+    roll = -math.radians(guided_p / 100.0) * err
+    return _clip(roll, -bank_limit_rad, bank_limit_rad)
 
 
 def _clip(value: float, low: float, high: float) -> float:
@@ -40,15 +73,16 @@ def _clip(value: float, low: float, high: float) -> float:
 class FwGains:
     """Inner-loop gains of one aircraft (time constants in s)."""
 
-    roll_tc_s: float = 0.4          # PX4 FW_R_TC
-    roll_rate_p: float = 1.0        # (PX4 FW_RR_P 0.05, FW_RR_I 0.1, FW_RR_FF 0.5: its sim
+    roll_tc_s: float = PX4_ROLL_TC_S  # FW_R_TC (served: JsbsimAirframe.apply_params)
+    roll_rate_p: float = 2.5        # (PX4 FW_RR_P 0.05, FW_RR_I 0.1, FW_RR_FF 0.5: its sim
     roll_rate_i: float = 0.5        # plane's; J3Cub's small ailerons need more)
-    roll_rate_ff: float = 0.2
+    roll_rate_ff: float = 0.4
+    roll_rate_max_rad_s: float = math.radians(70.0)  # PX4 FW_R_RMAX
     pitch_tc_s: float = 0.4         # PX4 FW_P_TC
     pitch_rate_p: float = 0.6
     pitch_rate_i: float = 0.1
     pitch_rate_ff: float = 0.3
-    yaw_damper: float = 0.3         # rudder per rad/s of yaw-rate error (turn coordination)
+    yaw_damper: float = 1.0         # rudder per rad/s of yaw-rate error (turn coordination)
     pitch_min_rad: float = math.radians(-15.0)
     pitch_max_rad: float = math.radians(20.0)
     climb_to_pitch_p: float = 0.05  # pitch per (m/s) of climb-rate error
@@ -72,6 +106,8 @@ class FwSetpoint:
     turn_rate_rad_s: float
     climb_m_s: float
     airspeed_min_m_s: float = 0.0
+    roll_rad: float | None = None
+    """A bank asked directly (ArduPlane GUIDED's course law) in place of ``turn_rate_rad_s``."""
 
 
 @dataclass
@@ -121,10 +157,16 @@ class FwController:
         scaler = speed_scale * speed_scale
         # lateral: the bank of a coordinated turn at this heading rate (roll right-wing-down
         # positive turns clockwise: an ENU heading rate of -r)
-        roll_sp = _clip(math.atan(-v * sp.turn_rate_rad_s / GRAVITY_M_S2), -roll_limit_rad,
-                        roll_limit_rad)
+        bank = (math.atan(-v * sp.turn_rate_rad_s / GRAVITY_M_S2) if sp.roll_rad is None
+                else sp.roll_rad)
+        roll_sp = _clip(bank, -roll_limit_rad, roll_limit_rad)
         self.roll_sp_rad = roll_sp
-        p_sp = (roll_sp - s.roll_rad) / g.roll_tc_s
+        # the Euler roll rate as a body rate: minus sin(pitch) x the turn's yaw rate (PX4
+        # ECL_RollController::control_attitude's Jacobian), or a steep turn's body roll rate
+        # reads as a roll error the integrator then fights
+        yaw_rate = GRAVITY_M_S2 * math.tan(s.roll_rad) / v
+        p_sp = _clip((roll_sp - s.roll_rad) / g.roll_tc_s - math.sin(s.pitch_rad) * yaw_rate,
+                     -g.roll_rate_max_rad_s, g.roll_rate_max_rad_s)
         p_err = p_sp - s.p_rad_s
         self._roll_i = _clip(self._roll_i + g.roll_rate_i * p_err * dt_s * scaler,
                              -g.rate_i_max, g.rate_i_max)

@@ -3,11 +3,13 @@
 The FDM is stepped at its own rate (``FDM_RATE_HZ`` or faster: a whole number of FDM steps per
 stub physics step) in mission time. The navigator's demand becomes an (airspeed, heading rate,
 climb rate) setpoint by the same outer logic as the kinematic fixed-wing
-(:meth:`UnicycleAirframe.command`: course, carrot, loiter on the guidance field), then the inner
-loops of :mod:`sim.stub.fw_control` turn it into surface and throttle commands. After
-initialisation JSBSim is driven only through its flight-control inputs (``FCS_INPUTS``): every
-property write goes through :class:`_GuardedFdm`, which records the writes made in flight
-(tests/test_jsbsim_airframe.py asserts they are FCS inputs only).
+(:meth:`UnicycleAirframe.command`: carrot, loiter on the guidance field), except a COURSE
+demand (PX4 Guided Course, ArduPlane GUIDED), which the personality's own course law turns
+into a heading rate or a bank; then the inner loops of :mod:`sim.stub.fw_control` turn it
+into surface and throttle commands. After initialisation JSBSim is driven only through its
+flight-control inputs (``FCS_INPUTS``): every property write goes through
+:class:`_GuardedFdm`, which records the writes made in flight (tests/test_jsbsim_airframe.py
+asserts they are FCS inputs only).
 
 Frames: JSBSim flies in geodetic coordinates; the fleet frame is ENU metres about the stub's
 geodetic origin (the terrain elevation is the origin's altitude, so h = 0 is the ground).
@@ -18,6 +20,7 @@ Heading ENU = pi/2 - JSBSim's true heading (NED). ``jsbsim`` is an optional depe
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import sys
@@ -26,15 +29,24 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.config.geo import GeoOrigin
-from companion.frames import wrap_pi
+from companion.frames import GRAVITY_M_S2, wrap_pi
 from sim.stub.airframes import (
     AirframeState,
     Demand,
     DemandKind,
     UnicycleAirframe,
     UnicycleLimits,
+    crab_heading_rad,
 )
-from sim.stub.fw_control import FwAircraftState, FwController, FwGains, FwSetpoint
+from sim.stub.fw_control import (
+    FwAircraftState,
+    FwController,
+    FwGains,
+    FwSetpoint,
+    ardupilot_guided_roll_rad,
+    px4_course_turn_rate_rad_s,
+)
+from sim.stub.params import ParamReader
 
 FT_M = 0.3048
 KT_M_S = 0.514444
@@ -84,9 +96,6 @@ AIRCRAFT: dict[str, AircraftSpec] = {
     "J3Cub": AircraftSpec(22.0, 26.0, 34.0, climb_max_m_s=2.0, cl_max=1.62),
 }
 """The aircraft the stub flies (others the jsbsim package ships are refused)."""
-ROLL_LIMIT_RAD = {"px4": math.radians(50.0), "ardupilot": math.radians(45.0)}
-"""The autopilots' default roll limits: PX4 FW_R_LIM 50 deg (fw_att_control_params.c),
-ArduPlane ROLL_LIMIT_DEG 45 deg (ArduPlane/config.h); not yet served as parameters."""
 
 
 def _jsbsim() -> Any:
@@ -188,7 +197,8 @@ class JsbsimAirframe:
                  limits: UnicycleLimits, origin: GeoOrigin, *, model: str = DEFAULT_MODEL,
                  step_s: float = 0.02, wind_m_s: tuple[float, float] = (0.0, 0.0),
                  roll_limit_rad: float = math.radians(45.0), gains: FwGains | None = None,
-                 turbulence: tuple[str, int] | None = None) -> None:
+                 turbulence: tuple[str, int] | None = None, autopilot: str = "px4",
+                 guided_p: float | None = None) -> None:
         if h_m <= ON_GROUND_M:
             raise ValueError("--airframe jsbsim starts in the air (start altitude > 0): "
                              "the stub has no runway take-off for it")
@@ -197,6 +207,13 @@ class JsbsimAirframe:
         self.origin = origin
         self.model = model
         self.roll_limit_rad = roll_limit_rad
+        """FW_R_LIM / ROLL_LIMIT_DEG (:meth:`apply_params`)."""
+        self.autopilot = autopilot
+        """Whose course law flies COURSE demands: "px4" or "ardupilot" (fw_control)."""
+        if autopilot == "ardupilot" and guided_p is None:
+            raise ValueError("an ArduPlane JSBSim aircraft needs GUIDED_P (its course gain)")
+        self.guided_p = 0.0 if guided_p is None else guided_p
+        """ArduPlane GUIDED_P (cdeg of bank per rad of course error)."""
         self.substeps = max(1, math.ceil(step_s * FDM_RATE_HZ - 1e-9))
         self.step_s = step_s
         fdm = jsbsim.FGFDMExec(None)
@@ -316,12 +333,54 @@ class JsbsimAirframe:
             airspeed, turn, climb = lim.airspeed_trim_m_s, 0.0, 0.0
         else:
             airspeed, turn, climb, _ = command
-        sp = FwSetpoint(
-            airspeed_m_s=min(max(airspeed, lim.airspeed_min_m_s), lim.airspeed_max_m_s),
-            turn_rate_rad_s=min(max(turn, -lim.turn_rate_max_rad_s), lim.turn_rate_max_rad_s),
-            climb_m_s=min(max(climb, -lim.climb_rate_max_m_s), lim.climb_rate_max_m_s),
-            airspeed_min_m_s=lim.airspeed_min_m_s)
-        self.fly(sp, dt_s)
+        airspeed = min(max(airspeed, lim.airspeed_min_m_s), lim.airspeed_max_m_s)
+        climb = min(max(climb, -lim.climb_rate_max_m_s), lim.climb_rate_max_m_s)
+        roll: float | None = None
+        if demand.kind is DemandKind.COURSE and command is not None:
+            # the autopilot's own course law, limited by its roll limit (not the kinematic
+            # model's turn-rate limit SIM_FW_TURN_RMAX)
+            turn, roll = self._course_law(demand, airspeed, wind_m_s, s)
+        else:
+            turn = min(max(turn, -lim.turn_rate_max_rad_s), lim.turn_rate_max_rad_s)
+        self.fly(FwSetpoint(airspeed_m_s=airspeed, turn_rate_rad_s=turn, climb_m_s=climb,
+                            airspeed_min_m_s=lim.airspeed_min_m_s, roll_rad=roll), dt_s)
+
+    def _course_law(self, demand: Demand, airspeed_m_s: float, wind_m_s: tuple[float, float],
+                    s: AirframeState) -> tuple[float, float | None]:
+        """(heading rate, bank or None) for a COURSE demand, as the personality's firmware
+        computes it (fw_control: PX4 Guided Course, ArduPlane GUIDED)."""
+        course = 0.0 if demand.course_rad is None else demand.course_rad
+        cap = demand.turn_rate_max_rad_s  # ArduPlane: param3's lateral acceleration / V
+        if self.autopilot == "ardupilot":
+            # error against the ground velocity's direction (the yaw for a HEADING command)
+            moving = math.hypot(s.east_m_s, s.north_m_s) > 1.0
+            current = (math.atan2(s.north_m_s, s.east_m_s)
+                       if moving and not demand.course_is_heading else s.psi_rad)
+            bank_limit = self.roll_limit_rad
+            if cap is not None:
+                bank_limit = min(bank_limit, math.atan(max(cap, 0.0) * s.airspeed_m_s
+                                                       / GRAVITY_M_S2))
+            return 0.0, ardupilot_guided_roll_rad(course, current, self.guided_p, bank_limit)
+        heading_sp = (course if demand.course_is_heading
+                      else crab_heading_rad(course, airspeed_m_s, wind_m_s))
+        air_e, air_n = s.east_m_s - wind_m_s[0], s.north_m_s - wind_m_s[1]
+        heading = math.atan2(air_n, air_e) if math.hypot(air_e, air_n) > 1.0 else s.psi_rad
+        turn = px4_course_turn_rate_rad_s(heading_sp, heading)
+        if cap is not None:
+            turn = min(max(turn, -cap), cap)
+        return turn, None
+
+    def apply_params(self, params: ParamReader) -> None:
+        """The served roll limit (PX4 FW_R_LIM; ArduPlane ROLL_LIMIT_DEG or, before 4.5,
+        LIM_ROLL_CD), the roll time constant (FW_R_TC; RLL2SRV_TCONST) and ArduPlane's
+        GUIDED_P, read again whenever a parameter changes."""
+        self.roll_limit_rad = math.radians(params.get("FW_R_LIM"))
+        roll_tc_s = params.get("FW_R_TC")
+        if roll_tc_s != self.controller.gains.roll_tc_s:
+            self.controller.gains = dataclasses.replace(self.controller.gains,
+                                                        roll_tc_s=roll_tc_s)
+        if self.autopilot == "ardupilot":
+            self.guided_p = params.get("GUIDED_P")
 
     def fly(self, sp: FwSetpoint, dt_s: float) -> None:
         """The inner loops and the FDM for ``dt_s`` under an (airspeed, turn, climb) setpoint."""

@@ -3,6 +3,7 @@ multicopter tables with PX4's shipped defaults (and the source each comes from).
 
 from __future__ import annotations
 
+from companion.adapters.course_loop import PX4_ROLL_TC_S
 from companion.mavlink.enums import MavParamType
 from sim.stub.params import ParamSpec
 
@@ -41,6 +42,10 @@ FIXED_WING_PARAMS = (
     ParamSpec("FW_AIRSPD_MAX", FLT, 20.0, 0.5, 100.0, "max airspeed (m/s)"),
     ParamSpec("FW_AIRSPD_TRIM", FLT, 15.0, 0.5, 100.0, "cruise airspeed (m/s)"),
     ParamSpec("FW_T_CLMB_MAX", FLT, 5.0, 0.1, 50.0, "max climb/sink rate (m/s)"),
+    # PX4 src/modules/fw_att_control/fw_att_control_params.c FW_R_LIM: 50 deg (35..65)
+    ParamSpec("FW_R_LIM", FLT, 50.0, 35.0, 65.0, "max roll angle (deg)"),
+    # the same file's FW_R_TC: 0.4 s (0.2..1), the roll attitude loop's time constant
+    ParamSpec("FW_R_TC", FLT, PX4_ROLL_TC_S, 0.2, 1.0, "roll time constant (s)"),
     # PX4 src/modules/navigator/rtl_params.c RTL_RETURN_ALT 60 m (the module's default)
     ParamSpec("RTL_RETURN_ALT", FLT, 60.0, 0.0, 500.0, "return altitude above home (m)"),
     ParamSpec("SIM_FW_TURN_RMAX", FLT, 0.2, 0.01, 3.0, "stub: max turn rate (rad/s)"),

@@ -15,7 +15,12 @@ from typing import Any
 
 from companion.clock import wall_s
 from companion.config.geo import GeoOrigin
-from companion.frames import enu_to_ned, heading_enu_to_yaw_ned, turn_rate_enu_to_yaw_rate_ned
+from companion.frames import (
+    GRAVITY_M_S2,
+    enu_to_ned,
+    heading_enu_to_yaw_ned,
+    turn_rate_enu_to_yaw_rate_ned,
+)
 from companion.mavlink.dialect import MAVLinkMessage, mavlink2
 from companion.mavlink.enums import (
     MavState,
@@ -26,7 +31,6 @@ from companion.mavlink.enums import (
 )
 from companion.mavlink.enums import PositionTargetMask as Mask
 from sim.stub.airframes import FIXED_WING_KINDS, AirframeState
-from sim.stub.fw_control import GRAVITY_M_S2
 from sim.stub.modes import NavMode
 from sim.stub.personality import Personality
 from sim.stub.vehicle import VehicleCore

@@ -381,6 +381,9 @@ class VehicleCore(Failsafes, GuidedTargets, Navigator):
             lim.turn_rate_max_rad_s = p.get("SIM_FW_TURN_RMAX")
             lim.climb_rate_max_m_s = p.get("FW_T_CLMB_MAX")
             lim.loiter_radius_min_m = p.get("NAV_LOITER_RAD")
+            apply = getattr(frame, "apply_params", None)
+            if apply is not None:  # the JSBSim aircraft: roll limit, course gains
+                apply(p)
         elif isinstance(frame, MulticopterAirframe):
             mc = frame.limits
             mc.horizontal_speed_max_m_s = p.get("MPC_XY_VEL_MAX")
