@@ -140,6 +140,13 @@ def test_the_autopilots_serve_the_course_loops_parameters() -> None:
     view = plane.personality.vehicle_params(plane.params)
     assert view.get("FW_R_LIM") == 45.0 and view.get("FW_R_TC") == pytest.approx(0.5)
     assert "FW_R_LIM" not in plane.params  # ArduPlane has no PX4 names on the wire
+    old = StubServer(StubConfig(sysid=1, name="uav1", autopilot="ardupilot", airframe="fixed-wing",
+                                start=StartState(0.0, 0.0, 100.0, 0.0), firmware="4.4.4",
+                                param_overrides={"LIM_ROLL_CD": 3000}))
+    assert "ROLL_LIMIT_DEG" not in old.params  # before 4.5: centidegrees
+    frame = old.vehicle.airframe
+    assert isinstance(frame, UnicycleAirframe)
+    assert math.degrees(frame.roll_limit_rad) == pytest.approx(30.0)
 
 
 def test_the_course_adapters_lead_is_the_autopilots_loop() -> None:
@@ -163,3 +170,25 @@ def test_the_course_adapters_lead_is_the_autopilots_loop() -> None:
     assert plane.lead.time_constant_s == pytest.approx(slow)
     # the lead's cap lets a steady turn at the rate limit be led in full
     assert plane.lead.max_deg == pytest.approx(math.degrees(0.2 * slow))
+
+
+def test_a_course_error_loop_is_led_on_the_ground_course() -> None:
+    """ArduPlane banks on the ground course's error: in 8 m/s of wind the command is the
+    desired ground course plus atan(omega V / g) / K for the heading's rate omega, not the led
+    heading's ground course (which also carries the crab's turning)."""
+    origin = GeoOrigin.model_validate({})
+    plane = ardupilot_plane()
+    wind, airspeed, rate = (0.0, -8.0), 20.0, 0.066
+    for k in range(200):
+        t = k * 0.05
+        ctx = VehicleContext(t_s=t, encoder=None, target_system=1, time_boot_ms=0,
+                             telemetry=TelemetryState(1, origin), origin_alt_amsl_m=0.0,
+                             in_control_mode=True)
+        h = math.radians(90.0) + rate * t  # counter-clockwise
+        sp = Setpoint(airspeed * math.cos(h) + wind[0], airspeed * math.sin(h) + wind[1], 0.0,
+                      0.0, h, airspeed)
+        out = plane.output(sp, ctx)
+    lead_deg = math.degrees(ARDUPLANE_COURSE_LOOP.course_error_rad(rate, airspeed))
+    led = float(out.record["course_deg"])
+    desired = float(out.record["desired_course_deg"])
+    assert (led - desired + 180.0) % 360.0 - 180.0 == pytest.approx(-lead_deg, abs=0.05)

@@ -11,6 +11,7 @@ decisions as the link.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal, Protocol
 
@@ -208,6 +209,14 @@ class CourseLead:
     turns, the refresh)."""
     _led: tuple[float, float, float, float] | None = None
     """``setpoint_course_deg``'s last led heading (ENU deg), airspeed and wind (east, north)."""
+    course_error: Callable[[float], float] | None = None
+    """Set when the autopilot's loop banks on the ground course's error (ArduPlane GUIDED),
+    not on the heading's (PX4's crab heading): the heading's rate (rad/s) -> the steady course
+    error its law needs (rad), which is added to the ground course itself (the heading's lead,
+    converted through the wind, would carry the crab's own turning: 13 m of range in 8 m/s of
+    wind, 02_wind_north)."""
+    _heading: tuple[float, float] | None = None
+    _heading_rate_deg_s: float = 0.0
 
     def setpoint_course_deg(self, setpoint: Setpoint, t_s: float) -> float:
         """The course to command for ``setpoint``: its air-relative heading led by the
@@ -228,6 +237,13 @@ class CourseLead:
         wind_n = setpoint.north_m_s - setpoint.airspeed_m_s * math.sin(setpoint.heading_rad)
         if not all(math.isfinite(v) for v in (wind_e, wind_n, setpoint.heading_rad)):
             return self.led_course_deg(setpoint.course_deg, t_s)
+        if self.course_error is not None:
+            self._led = None
+            # (ENU heading rate, counter-clockwise; the compass course falls as it rises)
+            rate = self._filtered_heading_rate(math.degrees(setpoint.heading_rad), t_s)
+            lead = math.degrees(self.course_error(math.radians(rate)))
+            lead = min(max(lead, -self.max_deg), self.max_deg)
+            return self.led_course_deg(setpoint.course_deg, t_s, lead_deg=-lead)
         # (ENU heading in degrees, counter-clockwise: the course's rate has the other sign)
         led = self.led_course_deg(math.degrees(setpoint.heading_rad), t_s)
         self._led = (led, setpoint.airspeed_m_s, wind_e, wind_n)
@@ -258,7 +274,10 @@ class CourseLead:
             return (led_course_deg + ahead) % 360.0
         return self._ground_course_deg(self._led[0] + ahead)
 
-    def led_course_deg(self, course_deg: float, t_s: float) -> float:
+    def led_course_deg(self, course_deg: float, t_s: float,
+                       lead_deg: float | None = None) -> float:
+        """``course_deg`` led by its own rate x the time constant (or by ``lead_deg``); the
+        rate is kept for :meth:`held_course_deg`."""
         prev = self._prev
         self._prev = (t_s, course_deg)
         if prev is None or not t_s > prev[0]:
@@ -266,8 +285,21 @@ class CourseLead:
         dt = t_s - prev[0]
         rate = ((course_deg - prev[1] + 180.0) % 360.0 - 180.0) / dt
         self._rate_deg_s += min(dt / self.rate_tau_s, 1.0) * (rate - self._rate_deg_s)
-        lead = min(max(self._rate_deg_s * self.time_constant_s, -self.max_deg), self.max_deg)
-        return (course_deg + lead) % 360.0
+        if lead_deg is None:
+            lead_deg = min(max(self._rate_deg_s * self.time_constant_s, -self.max_deg),
+                           self.max_deg)
+        return (course_deg + lead_deg) % 360.0
+
+    def _filtered_heading_rate(self, heading_deg: float, t_s: float) -> float:
+        prev = self._heading
+        self._heading = (t_s, heading_deg)
+        if prev is None or not t_s > prev[0]:
+            return self._heading_rate_deg_s
+        dt = t_s - prev[0]
+        rate = ((heading_deg - prev[1] + 180.0) % 360.0 - 180.0) / dt
+        self._heading_rate_deg_s += min(dt / self.rate_tau_s, 1.0) * (
+            rate - self._heading_rate_deg_s)
+        return self._heading_rate_deg_s
 
 
 def finite(*values: float) -> bool:

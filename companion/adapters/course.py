@@ -12,6 +12,7 @@ companion's watchdog commands the hold mode. Messages and parameters: docs/autop
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Literal
@@ -90,6 +91,9 @@ class CourseCommands:
         lag_s = loop.time_constant_s(airspeed) if math.isfinite(airspeed) else \
             self.lead.time_constant_s
         self.lead.time_constant_s = lag_s
+        self.lead.course_error = (None if loop.bank_gain is None
+                                  else functools.partial(loop.course_error_rad,
+                                                         airspeed_m_s=airspeed))
         # a steady turn at the guidance's rate limit needs omega_max x lag of lead
         self.lead.max_deg = max(LEAD_MAX_DEG, math.degrees(self.turn_rate_max_rad_s * lag_s))
         course_deg = self.lead.setpoint_course_deg(setpoint, ctx.t_s)

@@ -5,7 +5,7 @@ A fixed-wing autopilot turns a course error into a turn (a heading rate or a ban
 at a steady rate ``omega`` the course then lags by ``omega T`` with ``T`` the loop's time
 constant (1 / its velocity-error constant: the roll loop inside it shapes the transients, not
 this steady lag), which the Lyapunov field balances with a range error of about
-``r_d omega T`` (docs/autopilots.md, "The course paths' lag"). The time constants, from the
+``r_d omega T`` (docs/autopilots.md, "The course paths' commands"). The time constants, from the
 firmware's sources (stored copies read through the code search, commits as stored):
 
 - PX4 Guided Course: lateral acceleration ``p V sin(e)``, i.e. a heading rate ``p sin(e)``
@@ -56,6 +56,15 @@ class CourseLoop:
         if self.bank_gain is not None:
             return max(airspeed_m_s, 1.0) / (GRAVITY_M_S2 * max(self.bank_gain, MIN_BANK_GAIN))
         return 1.0 / max(self.rate_gain_1_s or PX4_COURSE_GAIN_1_S, MIN_BANK_GAIN)
+
+    def course_error_rad(self, heading_rate_rad_s: float, airspeed_m_s: float) -> float:
+        """A bank loop's steady course error for a turn at ``heading_rate_rad_s`` (rad, the
+        turn's sense): ``atan(omega V / g) / K`` (not linearised: 1 m of range at the orbit's
+        rates). Zero for a heading-rate loop (its lag is led on the heading)."""
+        if self.bank_gain is None:
+            return 0.0
+        bank = math.atan(heading_rate_rad_s * max(airspeed_m_s, 1.0) / GRAVITY_M_S2)
+        return bank / max(self.bank_gain, MIN_BANK_GAIN)
 
 
 PX4_COURSE_LOOP = CourseLoop(rate_gain_1_s=PX4_COURSE_GAIN_1_S)
