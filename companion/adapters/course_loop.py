@@ -59,8 +59,8 @@ class CourseLoop:
 
     def course_error_rad(self, heading_rate_rad_s: float, airspeed_m_s: float) -> float:
         """A bank loop's steady course error for a turn at ``heading_rate_rad_s`` (rad, the
-        turn's sense): ``atan(omega V / g) / K`` (not linearised: 1 m of range at the orbit's
-        rates). Zero for a heading-rate loop (its lag is led on the heading)."""
+        turn's sense): ``atan(omega V / g) / K`` (not linearised: 0.3 m of range on the
+        suite's 02_wind_north). Zero for a heading-rate loop (its lag is led on the heading)."""
         if self.bank_gain is None:
             return 0.0
         bank = math.atan(heading_rate_rad_s * max(airspeed_m_s, 1.0) / GRAVITY_M_S2)
