@@ -22,6 +22,7 @@ from matplotlib.figure import Figure  # noqa: E402
 
 from companion.config.geo import GeoOrigin  # noqa: E402
 from sim.stub.airframes import Demand, DemandKind  # noqa: E402
+from sim.stub.fw_control import CourseLaw  # noqa: E402
 from sim.stub.jsbsim_airframe import (  # noqa: E402
     AIRCRAFT,
     JsbsimAirframe,
@@ -33,7 +34,8 @@ SETTLE_BAND = 0.02
 
 def _frame(model: str) -> JsbsimAirframe:
     return JsbsimAirframe(0.0, 0.0, 100.0, 0.0, AIRCRAFT[model].limits(), GeoOrigin(), model=model,
-                          step_s=STEP_S, roll_limit_rad=math.radians(50.0))  # PX4 FW_R_LIM
+                          step_s=STEP_S,
+                          course_law=CourseLaw("px4", math.radians(50.0)))  # PX4 FW_R_LIM
 
 
 def _metrics(t: list[float], y: list[float], y0: float, y1: float) -> dict[str, float]:

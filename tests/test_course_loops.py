@@ -85,7 +85,8 @@ def test_the_kinematic_fixed_wing_lags_a_turning_course_as_the_companion_models_
     overrides = {} if guided_p is None else {"GUIDED_P": guided_p}
     server = _server(autopilot, overrides)
     frame = server.vehicle.airframe
-    assert isinstance(frame, UnicycleAirframe) and frame.course_law == autopilot
+    assert isinstance(frame, UnicycleAirframe) and frame.course_law is not None
+    assert frame.course_law.autopilot == autopilot
     omega, speed = 0.08, 18.0  # (inside both autopilots' default airspeed limits)
     psi0 = frame.state().psi_rad
     lags = []
@@ -115,12 +116,12 @@ def test_the_served_roll_limit_bounds_the_jsbsim_aircraft_and_changes_in_flight(
 
     server = _server(autopilot, dynamics="jsbsim")
     frame = server.vehicle.airframe
-    assert isinstance(frame, JsbsimAirframe) and frame.autopilot == autopilot
+    assert isinstance(frame, JsbsimAirframe) and frame.course_law.autopilot == autopilot
     default = 50.0 if autopilot == "px4" else 45.0
-    assert math.degrees(frame.roll_limit_rad) == pytest.approx(default)
+    assert math.degrees(frame.course_law.roll_limit_rad) == pytest.approx(default)
     assert server.params.set_native(name, value) is None
     server.vehicle._apply_params()  # what every physics step does first
-    assert math.degrees(frame.roll_limit_rad) == pytest.approx(limit_deg)
+    assert math.degrees(frame.course_law.roll_limit_rad) == pytest.approx(limit_deg)
     rolls = []
     hard = Demand(DemandKind.COURSE, h_m=100.0, speed_m_s=26.0, course_rad=math.pi,
                   turn_rate_max_rad_s=10.0)
@@ -145,8 +146,8 @@ def test_the_autopilots_serve_the_course_loops_parameters() -> None:
                                 param_overrides={"LIM_ROLL_CD": 3000}))
     assert "ROLL_LIMIT_DEG" not in old.params  # before 4.5: centidegrees
     frame = old.vehicle.airframe
-    assert isinstance(frame, UnicycleAirframe)
-    assert math.degrees(frame.roll_limit_rad) == pytest.approx(30.0)
+    assert isinstance(frame, UnicycleAirframe) and frame.course_law is not None
+    assert math.degrees(frame.course_law.roll_limit_rad) == pytest.approx(30.0)
 
 
 def test_the_course_adapters_lead_is_the_autopilots_loop() -> None:

@@ -18,6 +18,7 @@ from companion.config.geo import GeoOrigin
 from sim.fleet.ports import free_port_bases
 from sim.stub.airframes import Demand, DemandKind
 from sim.stub.config import StartState, StubConfig
+from sim.stub.fw_control import CourseLaw
 from sim.stub.host import StubHost
 from sim.stub.jsbsim_airframe import (
     AIRCRAFT,
@@ -32,7 +33,7 @@ CUB = AIRCRAFT["J3Cub"]
 
 def _cub() -> JsbsimAirframe:
     return JsbsimAirframe(0.0, 0.0, 100.0, 0.0, CUB.limits(), GeoOrigin(), step_s=STEP_S,
-                          roll_limit_rad=math.radians(45.0))
+                          course_law=CourseLaw("px4", math.radians(45.0)))
 
 
 def _fly(frame: JsbsimAirframe, demand: Demand, seconds: float,

@@ -29,14 +29,8 @@ from companion.frames import GRAVITY_M_S2
 PX4_COURSE_GAIN_1_S = 0.8885
 """PX4 AirspeedDirectionController ``p_gain_`` (4 pi zeta / T with NPFG's default damping
 0.7071 and period 10 s; a constant there, not a parameter)."""
-PX4_ROLL_TC_S = 0.4
-"""PX4 FW_R_TC default (src/modules/fw_att_control/fw_att_control_params.c; the stub's roll
-loop)."""
 ARDUPLANE_GUIDED_P = 5000.0
 """ArduPlane GUIDED_P default (centidegrees of bank per radian of course error)."""
-ARDUPLANE_ROLL_TC_S = 0.5
-"""ArduPlane RLL2SRV_TCONST default (libraries/APM_Control/AP_RollController.cpp; the
-stub's roll loop)."""
 COURSE_LOOP_PARAMS: dict[str, tuple[str, ...]] = {"px4": (), "ardupilot": ("GUIDED_P",)}
 """What the pre-flight reads of each family for its course loop."""
 MIN_BANK_GAIN = 1e-3

@@ -25,7 +25,7 @@ import numpy as np
 
 from companion.frames import GRAVITY_M_S2, wrap_pi
 from companion.guidance.lyapunov_field import turn_rate_along_field_rad_s, unit_field
-from sim.stub.fw_control import ardupilot_guided_roll_rad, px4_course_turn_rate_rad_s
+from sim.stub.fw_control import CourseLaw, crab_heading_rad
 from sim.stub.params import ParamReader
 
 HEADING_GAIN_1_S = 1.0
@@ -116,16 +116,6 @@ def _finite_or(value: float, fallback: float) -> float:
     return value if math.isfinite(value) else fallback
 
 
-def crab_heading_rad(course_rad: float, airspeed_m_s: float,
-                     wind_m_s: tuple[float, float]) -> float:
-    """Air-relative heading whose ground track is ``course_rad`` (ENU) in the wind: the
-    crosswind component is cancelled, ``V sin(psi - course) = -W . n`` (n: left normal).
-    A crosswind stronger than the airspeed is cancelled as far as it goes."""
-    cross = -wind_m_s[0] * math.sin(course_rad) + wind_m_s[1] * math.cos(course_rad)
-    ratio = min(max(-cross / max(airspeed_m_s, 1e-3), -1.0), 1.0)
-    return course_rad + math.asin(ratio)
-
-
 @dataclass
 class UnicycleLimits:
     """Fixed-wing limits, read from the parameters each step (they may change in flight)."""
@@ -158,25 +148,23 @@ class UnicycleAirframe:
         self._orbit_sense = 1
         self._state: AirframeState | None = None
         """state() until the next step or reset (read several times per step)."""
-        self.course_law: str | None = None
-        """Whose course law flies COURSE demands ("px4", "ardupilot": sim.stub.fw_control;
-        set for the fixed-wing command paths), None: the heading P loop."""
+        self.course_law: CourseLaw | None = None
+        """The firmware's course law for COURSE demands (set for the fixed-wing command
+        paths); None: the heading P loop."""
         self.step_s = 0.02
         """The physics step (s): the bank's lag is integrated once per :meth:`command`."""
-        self.roll_limit_rad = math.radians(50.0)
-        self.roll_tc_s = 0.0
-        self.guided_p = 0.0
+        self._bank_alpha = 1.0
+        """The bank lag's step weight, 1 - exp(-step / roll time constant)."""
         self._course_turn: float | None = None
 
     def apply_params(self, params: ParamReader) -> None:
-        """The course law's parameters (FW_R_LIM, FW_R_TC, ArduPlane GUIDED_P), read again
-        whenever a parameter changes."""
-        if self.course_law is None:
+        """The course law's parameters, read again whenever a parameter changes."""
+        law = self.course_law
+        if law is None:
             return
-        self.roll_limit_rad = math.radians(params.get("FW_R_LIM"))
-        self.roll_tc_s = params.get("FW_R_TC")
-        if self.course_law == "ardupilot":
-            self.guided_p = params.get("GUIDED_P")
+        law.read(params)
+        self._bank_alpha = (1.0 - math.exp(-self.step_s / law.roll_tc_s) if law.roll_tc_s > 0.0
+                            else 1.0)
 
     def reset_to(self, x_m: float, y_m: float, h_m: float, psi_rad: float) -> None:
         self._state = None
@@ -215,29 +203,18 @@ class UnicycleAirframe:
         """The firmware's course law (PX4 Guided Course: a heading rate; ArduPlane GUIDED: a
         bank, as the turn rate it flies) through a first-order lag of the bank's time
         constant (FW_R_TC / RLL2SRV_TCONST): the kinematic model of a banking aircraft."""
-        cap = demand.turn_rate_max_rad_s
-        if self.course_law == "ardupilot":
-            v = max(airspeed_m_s, 1.0)
-            ground_e = v * math.cos(self._psi) + wind_m_s[0]
-            ground_n = v * math.sin(self._psi) + wind_m_s[1]
-            current = (self._psi if demand.course_is_heading or math.hypot(ground_e, ground_n) < 1.0
-                       else math.atan2(ground_n, ground_e))
-            bank_limit = self.roll_limit_rad
-            if cap is not None:
-                bank_limit = min(bank_limit, math.atan(max(cap, 0.0) * v / GRAVITY_M_S2))
-            roll = ardupilot_guided_roll_rad(course_rad, current, self.guided_p, bank_limit)
+        assert self.course_law is not None
+        v = max(airspeed_m_s, 1.0)
+        psi = self._psi
+        turn, roll = self.course_law.command(
+            course_rad, is_heading=demand.course_is_heading, cap_rad_s=demand.turn_rate_max_rad_s,
+            airspeed_sp_m_s=airspeed_m_s, wind_m_s=wind_m_s, psi_rad=psi, air_heading_rad=psi,
+            ground_e_m_s=v * math.cos(psi) + wind_m_s[0],
+            ground_n_m_s=v * math.sin(psi) + wind_m_s[1], airspeed_m_s=v)
+        if roll is not None:  # (a banked unicycle turns at g tan(roll) / V)
             turn = -GRAVITY_M_S2 * math.tan(roll) / v
-        else:
-            heading_sp = (course_rad if demand.course_is_heading
-                          else crab_heading_rad(course_rad, airspeed_m_s, wind_m_s))
-            turn = px4_course_turn_rate_rad_s(heading_sp, self._psi)
-            if cap is not None:
-                turn = min(max(turn, -cap), cap)
-        if self._course_turn is None:
-            self._course_turn = self._turn
-        if self.roll_tc_s > 0.0:
-            turn = self._course_turn + (turn - self._course_turn) * (
-                1.0 - math.exp(-self.step_s / self.roll_tc_s))
+        prev = self._turn if self._course_turn is None else self._course_turn
+        turn = prev + (turn - prev) * self._bank_alpha
         self._course_turn = turn
         return turn
 

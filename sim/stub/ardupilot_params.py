@@ -4,7 +4,7 @@ failsafe parameters, and the views that map them onto the vehicle core's interna
 
 from __future__ import annotations
 
-from companion.adapters.course_loop import ARDUPLANE_GUIDED_P, ARDUPLANE_ROLL_TC_S
+from companion.adapters.course_loop import ARDUPLANE_GUIDED_P
 from companion.mavlink.enums import MavParamType
 from companion.mavlink.firmware import FirmwareVersion
 from sim.stub.modes import FailsafeAction
@@ -172,7 +172,7 @@ PLANE_PARAMS = (
     ParamSpec("GUIDED_P", FLT, ARDUPLANE_GUIDED_P, 0.0, 100000.0,
               "GUIDED course error -> bank gain (cdeg/rad)"),
     # libraries/APM_Control/AP_RollController.cpp TCONST in the RLL2SRV_ group: 0.5 s
-    ParamSpec("RLL2SRV_TCONST", FLT, ARDUPLANE_ROLL_TC_S, 0.4, 1.0,
+    ParamSpec("RLL2SRV_TCONST", FLT, 0.5, 0.4, 1.0,
               "roll time constant (s)"),
     # stub only (SITL-style SIM_ name): no ArduPlane parameter
     ParamSpec("SIM_FW_TURN_RMAX", FLT, 0.2, 0.01, 3.0, "stub: max turn rate (rad/s)"),

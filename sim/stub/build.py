@@ -4,8 +4,6 @@ airframe at its start state."""
 
 from __future__ import annotations
 
-import math
-
 from companion.mavlink.firmware import FirmwareVersion
 from companion.mavlink.signing import Signing
 from sim.stub.airframes import (
@@ -19,7 +17,8 @@ from sim.stub.airframes import (
 from sim.stub.ardupilot import ARDUPILOT_FIRMWARES, ArduPilotPersonality
 from sim.stub.ardupilot_params import plane_airspeed_param_names
 from sim.stub.config import JSBSIM, StubConfig
-from sim.stub.jsbsim_airframe import AIRCRAFT
+from sim.stub.fw_control import CourseLaw
+from sim.stub.jsbsim_airframe import AIRCRAFT, JsbsimAirframe
 from sim.stub.params import ParamReader, ParamStore
 from sim.stub.personality import Personality
 from sim.stub.px4 import PX4_FIRMWARES, Px4Personality
@@ -88,19 +87,14 @@ def make_airframe(config: StubConfig, params: ParamReader) -> Airframe:
         trim = min(max(params.get("FW_AIRSPD_TRIM"), lo), hi)
         limits = UnicycleLimits(airspeed_min_m_s=lo, airspeed_max_m_s=hi,
                                 airspeed_trim_m_s=trim)
+        law = CourseLaw.from_params(config.autopilot, params)  # on COURSE demands
         if config.dynamics == JSBSIM:
-            from sim.stub.jsbsim_airframe import (  # noqa: PLC0415 (jsbsim is optional)
-                JsbsimAirframe,
-            )
             return JsbsimAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, limits, config.origin,
                                   model=config.fdm_model, step_s=config.physics_step_s,
                                   wind_m_s=config.wind_m_s, turbulence=config.turbulence,
-                                  roll_limit_rad=math.radians(params.get("FW_R_LIM")),
-                                  autopilot=config.autopilot,
-                                  guided_p=(params.get("GUIDED_P")
-                                            if config.autopilot == "ardupilot" else None))
+                                  course_law=law)
         frame = UnicycleAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, limits)
-        frame.course_law = config.autopilot  # the firmware's course law on COURSE demands
+        frame.course_law = law
         frame.step_s = config.physics_step_s
         return frame
     return MulticopterAirframe(s.x_m, s.y_m, s.h_m, s.psi_rad, MulticopterLimits())

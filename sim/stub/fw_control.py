@@ -41,8 +41,20 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from companion.adapters.course_loop import PX4_COURSE_GAIN_1_S, PX4_ROLL_TC_S
+from companion.adapters.course_loop import ARDUPLANE_GUIDED_P, PX4_COURSE_GAIN_1_S
 from companion.frames import GRAVITY_M_S2, wrap_pi
+from sim.stub.params import ParamReader
+from sim.stub.px4_params import PX4_ROLL_TC_S
+
+
+def crab_heading_rad(course_rad: float, airspeed_m_s: float,
+                     wind_m_s: tuple[float, float]) -> float:
+    """Air-relative heading whose ground track is ``course_rad`` (ENU) in the wind: the
+    crosswind component is cancelled, ``V sin(psi - course) = -W . n`` (n: left normal).
+    A crosswind stronger than the airspeed is cancelled as far as it goes."""
+    cross = -wind_m_s[0] * math.sin(course_rad) + wind_m_s[1] * math.cos(course_rad)
+    ratio = min(max(-cross / max(airspeed_m_s, 1e-3), -1.0), 1.0)
+    return course_rad + math.asin(ratio)
 
 
 def px4_course_turn_rate_rad_s(heading_sp_rad: float, heading_rad: float,
@@ -65,6 +77,56 @@ def ardupilot_guided_roll_rad(course_sp_rad: float, course_rad: float, guided_p:
     return _clip(roll, -bank_limit_rad, bank_limit_rad)
 
 
+@dataclass
+class CourseLaw:
+    """One autopilot's course law with the parameters it reads: the roll limit (FW_R_LIM;
+    ArduPlane ROLL_LIMIT_DEG or LIM_ROLL_CD through the personality's view), the roll time
+    constant (FW_R_TC; RLL2SRV_TCONST) and ArduPlane's GUIDED_P."""
+
+    autopilot: str
+    """"px4" or "ardupilot"."""
+    roll_limit_rad: float
+    roll_tc_s: float = PX4_ROLL_TC_S
+    guided_p: float = ARDUPLANE_GUIDED_P
+
+    @classmethod
+    def from_params(cls, autopilot: str, params: ParamReader) -> CourseLaw:
+        law = cls(autopilot, 0.0)
+        law.read(params)
+        return law
+
+    def read(self, params: ParamReader) -> None:
+        """The parameters again (whenever one changes)."""
+        self.roll_limit_rad = math.radians(params.get("FW_R_LIM"))
+        self.roll_tc_s = params.get("FW_R_TC")
+        if self.autopilot == "ardupilot":
+            self.guided_p = params.get("GUIDED_P")
+
+    def command(self, course_rad: float, *, is_heading: bool, cap_rad_s: float | None,
+                airspeed_sp_m_s: float, wind_m_s: tuple[float, float], psi_rad: float,
+                air_heading_rad: float, ground_e_m_s: float, ground_n_m_s: float,
+                airspeed_m_s: float) -> tuple[float, float | None]:
+        """(heading rate, bank or None) for a course (ENU; the yaw for ``is_heading``): PX4's
+        heading rate on the wind-corrected heading against the air velocity's direction,
+        within ``cap_rad_s``; ArduPlane's bank on the ground course's error, within
+        min(atan(cap V / g), the roll limit) (param3's lateral acceleration: cap x V)."""
+        if self.autopilot == "ardupilot":
+            slow = math.hypot(ground_e_m_s, ground_n_m_s) < 1.0
+            current = (psi_rad if is_heading or slow
+                       else math.atan2(ground_n_m_s, ground_e_m_s))
+            bank_limit = self.roll_limit_rad
+            if cap_rad_s is not None:
+                bank_limit = min(bank_limit, math.atan(max(cap_rad_s, 0.0) * airspeed_m_s
+                                                       / GRAVITY_M_S2))
+            return 0.0, ardupilot_guided_roll_rad(course_rad, current, self.guided_p, bank_limit)
+        heading_sp = (course_rad if is_heading
+                      else crab_heading_rad(course_rad, airspeed_sp_m_s, wind_m_s))
+        turn = px4_course_turn_rate_rad_s(heading_sp, air_heading_rad)
+        if cap_rad_s is not None:
+            turn = min(max(turn, -cap_rad_s), cap_rad_s)
+        return turn, None
+
+
 def _clip(value: float, low: float, high: float) -> float:
     return min(max(value, low), high)
 
@@ -73,7 +135,7 @@ def _clip(value: float, low: float, high: float) -> float:
 class FwGains:
     """Inner-loop gains of one aircraft (time constants in s)."""
 
-    roll_tc_s: float = PX4_ROLL_TC_S  # FW_R_TC (served: JsbsimAirframe.apply_params)
+    roll_tc_s: float = PX4_ROLL_TC_S  # FW_R_TC (served: CourseLaw.read)
     roll_rate_p: float = 2.5        # (PX4 FW_RR_P 0.05, FW_RR_I 0.1, FW_RR_FF 0.5: its sim
     roll_rate_i: float = 0.5        # plane's; J3Cub's small ailerons need more)
     roll_rate_ff: float = 0.4

@@ -29,23 +29,15 @@ from dataclasses import dataclass
 from typing import Any
 
 from companion.config.geo import GeoOrigin
-from companion.frames import GRAVITY_M_S2, wrap_pi
+from companion.frames import wrap_pi
 from sim.stub.airframes import (
     AirframeState,
     Demand,
     DemandKind,
     UnicycleAirframe,
     UnicycleLimits,
-    crab_heading_rad,
 )
-from sim.stub.fw_control import (
-    FwAircraftState,
-    FwController,
-    FwGains,
-    FwSetpoint,
-    ardupilot_guided_roll_rad,
-    px4_course_turn_rate_rad_s,
-)
+from sim.stub.fw_control import CourseLaw, FwAircraftState, FwController, FwGains, FwSetpoint
 from sim.stub.params import ParamReader
 
 FT_M = 0.3048
@@ -58,9 +50,10 @@ FCS_INPUTS = frozenset({"fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm",
 """The only properties written once the aircraft flies."""
 ON_GROUND_M = 0.3
 HEADING_GAIN_1_S = 0.65
-"""Heading error -> heading-rate demand (the kinematic model's 1/s rings against the roll
-dynamics: the bank lags the demand; 0.5 settles a course step without overshoot but lags a
-circle by ~10 deg, 0.8 rings: scripts/jsbsim_steps.py)."""
+"""Heading error -> heading-rate demand on carrot and loiter demands (COURSE demands fly the
+personality's course law, fw_control.CourseLaw); the kinematic model's 1/s rings against the
+bank's lag, 0.5 lags a circle by ~10 deg (measured with scripts/jsbsim_steps.py when course
+steps went through this loop)."""
 TRIMMED_CONTROLS = ("fcs/throttle-cmd-norm", "fcs/elevator-cmd-norm", "fcs/pitch-trim-cmd-norm",
                     "fcs/aileron-cmd-norm", "fcs/rudder-cmd-norm")
 """The controls JSBSim's trim sets (kept when the aircraft is restarted in the wind)."""
@@ -196,9 +189,8 @@ class JsbsimAirframe:
     def __init__(self, x_m: float, y_m: float, h_m: float, psi_rad: float,
                  limits: UnicycleLimits, origin: GeoOrigin, *, model: str = DEFAULT_MODEL,
                  step_s: float = 0.02, wind_m_s: tuple[float, float] = (0.0, 0.0),
-                 roll_limit_rad: float = math.radians(45.0), gains: FwGains | None = None,
-                 turbulence: tuple[str, int] | None = None, autopilot: str = "px4",
-                 guided_p: float | None = None) -> None:
+                 gains: FwGains | None = None, turbulence: tuple[str, int] | None = None,
+                 course_law: CourseLaw | None = None) -> None:
         if h_m <= ON_GROUND_M:
             raise ValueError("--airframe jsbsim starts in the air (start altitude > 0): "
                              "the stub has no runway take-off for it")
@@ -206,14 +198,6 @@ class JsbsimAirframe:
         self.limits = limits
         self.origin = origin
         self.model = model
-        self.roll_limit_rad = roll_limit_rad
-        """FW_R_LIM / ROLL_LIMIT_DEG (:meth:`apply_params`)."""
-        self.autopilot = autopilot
-        """Whose course law flies COURSE demands: "px4" or "ardupilot" (fw_control)."""
-        if autopilot == "ardupilot" and guided_p is None:
-            raise ValueError("an ArduPlane JSBSim aircraft needs GUIDED_P (its course gain)")
-        self.guided_p = 0.0 if guided_p is None else guided_p
-        """ArduPlane GUIDED_P (cdeg of bank per rad of course error)."""
         self.substeps = max(1, math.ceil(step_s * FDM_RATE_HZ - 1e-9))
         self.step_s = step_s
         fdm = jsbsim.FGFDMExec(None)
@@ -250,6 +234,9 @@ class JsbsimAirframe:
             self._start_in_wind(psi_rad, wind_m_s)
         self.controller = FwController(gains or FwGains(),
                                        airspeed_trim_m_s=limits.airspeed_trim_m_s)
+        self.course_law = course_law or CourseLaw("px4", math.radians(45.0),
+                                                  self.controller.gains.roll_tc_s)
+        """The personality's course law and roll limit (:meth:`apply_params`)."""
         self._guide = UnicycleAirframe(x_m, y_m, h_m, psi_rad, limits)
         self._guide._on_ground = False
         self._guide.heading_gain_1_s = HEADING_GAIN_1_S
@@ -349,38 +336,23 @@ class JsbsimAirframe:
                     s: AirframeState) -> tuple[float, float | None]:
         """(heading rate, bank or None) for a COURSE demand, as the personality's firmware
         computes it (fw_control: PX4 Guided Course, ArduPlane GUIDED)."""
-        course = 0.0 if demand.course_rad is None else demand.course_rad
-        cap = demand.turn_rate_max_rad_s  # ArduPlane: param3's lateral acceleration / V
-        if self.autopilot == "ardupilot":
-            # error against the ground velocity's direction (the yaw for a HEADING command)
-            moving = math.hypot(s.east_m_s, s.north_m_s) > 1.0
-            current = (math.atan2(s.north_m_s, s.east_m_s)
-                       if moving and not demand.course_is_heading else s.psi_rad)
-            bank_limit = self.roll_limit_rad
-            if cap is not None:
-                bank_limit = min(bank_limit, math.atan(max(cap, 0.0) * s.airspeed_m_s
-                                                       / GRAVITY_M_S2))
-            return 0.0, ardupilot_guided_roll_rad(course, current, self.guided_p, bank_limit)
-        heading_sp = (course if demand.course_is_heading
-                      else crab_heading_rad(course, airspeed_m_s, wind_m_s))
         air_e, air_n = s.east_m_s - wind_m_s[0], s.north_m_s - wind_m_s[1]
-        heading = math.atan2(air_n, air_e) if math.hypot(air_e, air_n) > 1.0 else s.psi_rad
-        turn = px4_course_turn_rate_rad_s(heading_sp, heading)
-        if cap is not None:
-            turn = min(max(turn, -cap), cap)
-        return turn, None
+        return self.course_law.command(
+            0.0 if demand.course_rad is None else demand.course_rad,
+            is_heading=demand.course_is_heading, cap_rad_s=demand.turn_rate_max_rad_s,
+            airspeed_sp_m_s=airspeed_m_s, wind_m_s=wind_m_s, psi_rad=s.psi_rad,
+            air_heading_rad=(math.atan2(air_n, air_e) if math.hypot(air_e, air_n) > 1.0
+                             else s.psi_rad),
+            ground_e_m_s=s.east_m_s, ground_n_m_s=s.north_m_s, airspeed_m_s=s.airspeed_m_s)
 
     def apply_params(self, params: ParamReader) -> None:
-        """The served roll limit (PX4 FW_R_LIM; ArduPlane ROLL_LIMIT_DEG or, before 4.5,
-        LIM_ROLL_CD), the roll time constant (FW_R_TC; RLL2SRV_TCONST) and ArduPlane's
-        GUIDED_P, read again whenever a parameter changes."""
-        self.roll_limit_rad = math.radians(params.get("FW_R_LIM"))
-        roll_tc_s = params.get("FW_R_TC")
-        if roll_tc_s != self.controller.gains.roll_tc_s:
+        """The course law's parameters (CourseLaw.read), the roll time constant into the
+        roll loop; read again whenever a parameter changes."""
+        law = self.course_law
+        law.read(params)
+        if law.roll_tc_s != self.controller.gains.roll_tc_s:
             self.controller.gains = dataclasses.replace(self.controller.gains,
-                                                        roll_tc_s=roll_tc_s)
-        if self.autopilot == "ardupilot":
-            self.guided_p = params.get("GUIDED_P")
+                                                        roll_tc_s=law.roll_tc_s)
 
     def fly(self, sp: FwSetpoint, dt_s: float) -> None:
         """The inner loops and the FDM for ``dt_s`` under an (airspeed, turn, climb) setpoint."""
@@ -395,7 +367,7 @@ class JsbsimAirframe:
             p_rad_s=f["velocities/p-rad_sec"], q_rad_s=f["velocities/q-rad_sec"],
             r_rad_s=f["velocities/r-rad_sec"], climb_m_s=-f["velocities/v-down-fps"] * FT_M,
             accel_m_s2=self._accel_m_s2, beta_rad=f["aero/beta-rad"])
-        out = self.controller.update(sp, aircraft, self.roll_limit_rad, dt_s)
+        out = self.controller.update(sp, aircraft, self.course_law.roll_limit_rad, dt_s)
         f["fcs/aileron-cmd-norm"] = out.aileron
         f["fcs/elevator-cmd-norm"] = out.elevator
         f["fcs/rudder-cmd-norm"] = out.rudder

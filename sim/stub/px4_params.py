@@ -3,11 +3,12 @@ multicopter tables with PX4's shipped defaults (and the source each comes from).
 
 from __future__ import annotations
 
-from companion.adapters.course_loop import PX4_ROLL_TC_S
 from companion.mavlink.enums import MavParamType
 from sim.stub.params import ParamSpec
 
 INT, FLT = MavParamType.INT32, MavParamType.REAL32
+PX4_ROLL_TC_S = 0.4
+"""FW_R_TC default (src/modules/fw_att_control/fw_att_control_params.c)."""
 
 COMMON_PARAMS = (
     # PX4 src/modules/commander/commander_params.c: the shipped defaults
