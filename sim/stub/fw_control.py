@@ -139,7 +139,7 @@ class FwGains:
     roll_rate_p: float = 2.5        # (PX4 FW_RR_P 0.05, FW_RR_I 0.1, FW_RR_FF 0.5: its sim
     roll_rate_i: float = 0.5        # plane's; J3Cub's small ailerons need more)
     roll_rate_ff: float = 0.4
-    roll_rate_max_rad_s: float = math.radians(70.0)  # PX4 FW_R_RMAX
+    roll_rate_max_rad_s: float = math.radians(70.0)  # PX4 FW_R_RMAX (fw_att_control_params.c)
     pitch_tc_s: float = 0.4         # PX4 FW_P_TC
     pitch_rate_p: float = 0.6
     pitch_rate_i: float = 0.1
